@@ -1,0 +1,60 @@
+"""The `robotctl` command: sub-commands are registered by one module each in this package."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from robot_ctl import __version__
+from robot_ctl.errors import ExitCode, RobotCtlError
+
+# Each module defines `register(subparsers)`, adding its sub-commands with a `func(args) -> int`.
+COMMAND_MODULES = (
+    "run",
+    "scan",
+    "sim",
+    "gait",
+    "config",
+    "firmware",
+    "router",
+    "monitor",
+    "mocap",
+    "record",
+    "model",
+    "analyze",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full argument parser with every sub-command registered."""
+    parser = argparse.ArgumentParser(
+        prog="robotctl",
+        description="Control, simulate, record and analyse AX-12A centipede robots.",
+    )
+    parser.add_argument("--version", action="version", version=f"robotctl {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"robot_ctl.cli.{name}").register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of `robotctl`; returns the exit code (see `robot_ctl.errors.ExitCode`)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return ExitCode.USAGE
+    try:
+        return int(args.func(args))
+    except RobotCtlError as err:
+        print(f"robotctl {args.command}: error: {err}", file=sys.stderr)
+        return int(err.exit_code)
+    except KeyboardInterrupt:
+        return ExitCode.OK
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,28 @@
+"""Hardware abstraction: the `ServoBus` interface, typed errors, the AX-12A control table."""
+
+from __future__ import annotations
+
+from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState
+from robot_ctl.hal.errors import (
+    AlarmBits,
+    BusError,
+    BusTimeout,
+    CorruptPacket,
+    PortGone,
+    ServoAlarm,
+    decode_alarm_bits,
+)
+
+__all__ = [
+    "AlarmBits",
+    "BusError",
+    "BusTimeout",
+    "CorruptPacket",
+    "PingInfo",
+    "PortGone",
+    "ReadResult",
+    "ServoAlarm",
+    "ServoBus",
+    "ServoState",
+    "decode_alarm_bits",
+]

@@ -1,0 +1,112 @@
+"""The `ServoBus` interface shared by the real U2D2 driver and the loopback simulated driver."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from types import TracebackType
+
+from robot_ctl.hal.errors import BusError, BusTimeout
+
+
+@dataclass(frozen=True)
+class PingInfo:
+    """What a servo says about itself: id, model number (12 for AX-12A) and firmware version."""
+
+    id: int
+    model: int
+    firmware: int
+
+
+@dataclass(frozen=True)
+class ServoState:
+    """One servo's readback, in SI units (rad, rad/s, V, °C); `position_ticks` kept for logs."""
+
+    id: int
+    position_rad: float
+    position_ticks: int
+    speed_rad_s: float
+    load: float  # signed fraction of max torque, -1..1, positive counter-clockwise
+    voltage_v: float
+    temperature_c: float
+    moving: bool
+    error_byte: int = 0  # the status packet's error bits; non-zero means an alarm
+
+
+@dataclass
+class ReadResult:
+    """Result of `read_states`: what was read, which ids failed and why, which were not reached."""
+
+    states: dict[int, ServoState] = field(default_factory=dict)
+    failed: dict[int, BusError] = field(default_factory=dict)
+    skipped: list[int] = field(default_factory=list)  # not attempted: the time budget ran out
+
+
+class ServoBus(ABC):
+    """A Dynamixel Protocol 1.0 bus of AX-12A servos.
+
+    Every method raises a `BusError` subclass on failure (`BusTimeout`, `CorruptPacket`,
+    `ServoAlarm`, `PortGone`); none fails silently. Values are raw control-table units at this
+    interface except where the method says otherwise; SI conversion lives in `robot_ctl.hal.units`.
+    """
+
+    @abstractmethod
+    def open(self) -> None:
+        """Open the port (raises PortGone if it cannot be opened)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Close the port; safe to call twice."""
+
+    def __enter__(self) -> ServoBus:
+        self.open()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    @abstractmethod
+    def ping(self, servo_id: int) -> PingInfo:
+        """Ping one servo; returns its model and firmware, raises BusTimeout if absent."""
+
+    def scan(self, ids: Iterable[int] = range(254)) -> list[PingInfo]:
+        """Ping each id in `ids` and return the servos that answered, in id order."""
+        found: list[PingInfo] = []
+        for servo_id in ids:
+            try:
+                found.append(self.ping(servo_id))
+            except BusTimeout:
+                continue
+        return found
+
+    @abstractmethod
+    def read(self, servo_id: int, item: str) -> int:
+        """Read one control-table item (by name, raw units) from one servo."""
+
+    @abstractmethod
+    def write(self, servo_id: int, item: str, value: int) -> None:
+        """Write one control-table item (by name, raw units) and wait for the status reply."""
+
+    @abstractmethod
+    def write_goals(
+        self, ids: Sequence[int], ticks: Sequence[int], speeds: Sequence[int] | None = None
+    ) -> None:
+        """Send goal positions (ticks 0..1023), optionally with moving speeds, as ONE SYNC_WRITE."""
+
+    @abstractmethod
+    def read_states(self, ids: Sequence[int], budget_s: float | None = None) -> ReadResult:
+        """Read position, speed, load, voltage, temperature and moving from each id in turn.
+
+        Stops starting new reads once `budget_s` seconds have passed; ids not reached are listed
+        in `skipped`. A servo that fails goes into `failed` and the others are still read.
+        """
+
+    @abstractmethod
+    def set_torque(self, ids: Sequence[int], enabled: bool) -> None:
+        """Enable or disable torque on each id (raises on the first id that fails)."""

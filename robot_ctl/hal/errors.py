@@ -1,0 +1,78 @@
+"""Typed servo-bus errors. No bus failure is ever silent: each raises one of these."""
+
+from __future__ import annotations
+
+from enum import IntFlag
+
+from robot_ctl.errors import ExitCode, RobotCtlError
+
+
+class AlarmBits(IntFlag):
+    """The error byte of a Protocol 1.0 status packet (AX-12A e-manual, status packet)."""
+
+    INPUT_VOLTAGE = 0x01
+    ANGLE_LIMIT = 0x02
+    OVERHEATING = 0x04
+    RANGE = 0x08
+    CHECKSUM = 0x10
+    OVERLOAD = 0x20
+    INSTRUCTION = 0x40
+
+
+def decode_alarm_bits(error_byte: int) -> list[str]:
+    """Names of every error bit set in a status packet's error byte (not just the first)."""
+    return [bit.name.lower() for bit in AlarmBits if error_byte & bit and bit.name]
+
+
+class BusError(RobotCtlError):
+    """Base of all servo-bus failures."""
+
+    exit_code = ExitCode.BUS
+
+    def __init__(self, message: str, fix: str = "", servo_id: int | None = None) -> None:
+        super().__init__(message, fix)
+        self.servo_id = servo_id
+
+
+class BusTimeout(BusError):
+    """A servo did not answer within the packet timeout."""
+
+
+class CorruptPacket(BusError):
+    """A reply was malformed: bad header, length, id or checksum."""
+
+
+class PortGone(BusError):
+    """The serial device disappeared (unplugged U2D2, closed pty) or cannot be opened."""
+
+
+class ServoAlarm(BusError):
+    """A servo reported error bits in its status packet; `bits` holds all of them decoded."""
+
+    exit_code = ExitCode.ALARM
+
+    def __init__(self, servo_id: int, error_byte: int, value: int | None = None) -> None:
+        self.error_byte = error_byte
+        self.bits = decode_alarm_bits(error_byte)
+        self.value = value
+        names = ", ".join(self.bits) or "none"
+        super().__init__(
+            f"servo {servo_id} reports alarm: {names} (error byte 0x{error_byte:02X})",
+            fix=_alarm_fix(AlarmBits(error_byte)),
+            servo_id=servo_id,
+        )
+
+
+def _alarm_fix(bits: AlarmBits) -> str:
+    hints = []
+    if bits & AlarmBits.OVERLOAD:
+        hints.append("free the jammed joint, then power-cycle the servo or re-enable torque")
+    if bits & AlarmBits.OVERHEATING:
+        hints.append("let the servo cool below its temperature limit before running again")
+    if bits & AlarmBits.INPUT_VOLTAGE:
+        hints.append("check the supply (the paper's robots use 11.2 V) and the voltage limits")
+    if bits & AlarmBits.ANGLE_LIMIT:
+        hints.append("keep goals inside the CW/CCW angle limits (robotctl firmware verify)")
+    if bits & (AlarmBits.CHECKSUM | AlarmBits.INSTRUCTION | AlarmBits.RANGE):
+        hints.append("check cabling and that only one program drives the bus")
+    return "; ".join(hints)

@@ -1,0 +1,1 @@
+"""Simulation backend: AX-12A emulator, virtual U2D2, loopback driver, simulated world and mocap."""
