@@ -1,9 +1,97 @@
-"""`robotctl config` (being built)."""
+"""`robotctl config check FILE...`: validate robot and servo-provisioning configs.
+
+Each FILE is a robot config, or a provisioning config when its top level has `settings:`. Prints a
+summary of each valid file; the first invalid one ends the command with its error (file, key path,
+value, fix) and exit code 3 (ExitCode.CONFIG). With `--gait NAME` each robot is also checked
+against that gait's joint limits and self-collision envelope (exit code 4 if refused).
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+from pathlib import Path
+
+import yaml
+
+from robot_ctl.config import default_robot_path, load_firmware, load_robot
+from robot_ctl.config.firmware import FirmwareConfig
+from robot_ctl.config.robot import RobotConfig
+from robot_ctl.errors import ExitCode, UsageError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add this module's sub-commands to `subparsers` (none yet)."""
+    """Add `config check` to `subparsers`."""
+    parser = subparsers.add_parser("config", help="validate robot and firmware configs")
+    sub = parser.add_subparsers(dest="config_command", metavar="ACTION")
+    check = sub.add_parser(
+        "check",
+        help="validate config files and print a summary",
+        description="Validate robot configs (firmware_config/robot_n*.yaml or your own) and "
+        "provisioning configs (ax12a.yaml); exit 3 with the first error.",
+    )
+    check.add_argument(
+        "files",
+        nargs="*",
+        type=Path,
+        metavar="FILE",
+        help="robot or firmware YAML files (default: the shipped 6-module robot)",
+    )
+    check.add_argument(
+        "--gait", metavar="NAME", help="also check this gait on each robot (e.g. body60)"
+    )
+    check.add_argument(
+        "--freq", type=float, metavar="HZ", help="with --gait: gait frequency to check speeds at"
+    )
+    check.set_defaults(func=check_command)
+    parser.set_defaults(func=lambda args: _usage(parser))
+
+
+def _usage(parser: argparse.ArgumentParser) -> int:
+    parser.print_help()
+    return ExitCode.USAGE
+
+
+def _is_firmware_file(path: Path) -> bool:
+    """A provisioning file has a top-level `settings` mapping; anything else is a robot."""
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return False  # let the robot loader report the problem with its context
+    return isinstance(data, dict) and "settings" in data and "modules" not in data
+
+
+def check_command(args: argparse.Namespace) -> int:
+    """Validate each file and print its summary; errors propagate as ConfigError (exit 3)."""
+    if args.freq is not None and args.gait is None:
+        raise UsageError("--freq needs --gait", "add --gait NAME, e.g. --gait body60")
+    if args.freq is not None and not (math.isfinite(args.freq) and args.freq > 0):
+        raise UsageError(f"--freq must be > 0 Hz, got {args.freq}", "e.g. --freq 0.5")
+    files = list(args.files) or [default_robot_path()]
+    for path in files:
+        if _is_firmware_file(path):
+            print(_firmware_summary(load_firmware(path)))
+            continue
+        robot = load_robot(path)
+        print(f"{path}: OK")
+        print(robot.summary())
+        if args.gait:
+            print(_gait_summary(robot, args.gait, args.freq))
+    return ExitCode.OK
+
+
+def _firmware_summary(firmware: FirmwareConfig) -> str:
+    lines = [f"{firmware.source}: OK (provisioning for model {firmware.model_number})"]
+    if firmware.angle_limits_from_robot:
+        lines.append("  cw_angle_limit / ccw_angle_limit: each joint's min_ticks / max_ticks")
+    lines += [f"  {name} = {value}" for name, value in firmware.settings]
+    return "\n".join(lines)
+
+
+def _gait_summary(robot: RobotConfig, gait_name: str, freq_hz: float | None) -> str:
+    from robot_ctl.control.safety import check_gait
+    from robot_ctl.gait import GaitGenerator, parse_gait
+
+    params = parse_gait(gait_name)
+    generator = GaitGenerator(params, robot.n_modules)
+    return check_gait(robot, generator, freq_hz=freq_hz).summary()

@@ -1,9 +1,196 @@
-"""`robotctl firmware` (being built)."""
+"""`robotctl firmware diff|apply|verify|set-id`: provision the servos of a robot.
+
+- `diff`: read every wanted setting back from each servo and print what differs (exit 0).
+- `apply`: write only what differs (each write confirmed by a read-back), print what was written.
+- `verify`: re-read everything; exit 0 when all match, 3 (CONFIG) listing what does not.
+- `set-id --from A --to B`: renumber one servo; refused (exit 3) if B is taken or A absent.
+
+Settings come from `--firmware FILE` (default: the shipped ax12a.yaml) and each joint's angle
+limits from `--robot FILE` (default: the shipped 6-module robot).
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+from robot_ctl import provisioning
+from robot_ctl.config import default_robot_path, load_firmware, load_robot
+from robot_ctl.config.firmware import FirmwareConfig
+from robot_ctl.config.robot import RobotConfig
+from robot_ctl.errors import ConfigError, ExitCode, UsageError
+from robot_ctl.hal.bus import ServoBus
+
+AREA_CHOICES = {"all": provisioning.AREAS, "eeprom": ("EEPROM",), "ram": ("RAM",)}
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add this module's sub-commands to `subparsers` (none yet)."""
+    """Add `robotctl firmware ...` to `subparsers`."""
+    parser = subparsers.add_parser(
+        "firmware", help="provision servos: diff, apply, verify settings; set ids"
+    )
+    sub = parser.add_subparsers(dest="firmware_command", metavar="ACTION")
+    for name, func, text in (
+        ("diff", diff_command, "show settings that differ from the wanted ones"),
+        ("apply", apply_command, "write only the settings that differ"),
+        ("verify", verify_command, "re-read every setting; exit 3 if any differs"),
+    ):
+        action = sub.add_parser(name, help=text, description=text)
+        _add_bus_flags(action)
+        action.add_argument(
+            "--robot",
+            type=Path,
+            metavar="FILE",
+            help="robot config with the servo ids and joint limits (default: robot_n6.yaml)",
+        )
+        action.add_argument(
+            "--firmware",
+            type=Path,
+            metavar="FILE",
+            help="provisioning settings (default: the shipped ax12a.yaml)",
+        )
+        action.add_argument(
+            "--area",
+            choices=sorted(AREA_CHOICES),
+            default="all",
+            help="memory area to handle: eeprom (kept at power-off), ram (reset) or all",
+        )
+        action.add_argument("--json", action="store_true", help="print the settings as JSON")
+        action.set_defaults(func=func)
+    set_id = sub.add_parser(
+        "set-id",
+        help="renumber one servo (e.g. a new one, which ships as id 1)",
+        description="Change a servo's id. Refused if --to is taken or nothing answers at --from. "
+        "Connect one servo with the --from id at a time.",
+    )
+    _add_bus_flags(set_id)
+    set_id.add_argument("--from", dest="from_id", type=int, required=True, metavar="A")
+    set_id.add_argument("--to", dest="to_id", type=int, required=True, metavar="B")
+    set_id.set_defaults(func=set_id_command)
+    parser.set_defaults(func=lambda args: _usage(parser))
+
+
+def _add_bus_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--port", required=True, help="serial device path, or 'auto' to find a U2D2"
+    )
+    parser.add_argument(
+        "--baud", type=int, default=1_000_000, help="bus speed in bit/s (default 1000000)"
+    )
+    parser.add_argument(
+        "--latency-ms",
+        type=float,
+        default=1.0,
+        help="USB latency the reply timeout allows for (default 1; use 16 if the FTDI latency "
+        "timer cannot be lowered)",
+    )
+
+
+def _usage(parser: argparse.ArgumentParser) -> int:
+    parser.print_help()
+    return ExitCode.USAGE
+
+
+def open_bus(args: argparse.Namespace) -> ServoBus:
+    """The DynamixelBus for `--port` / `--baud` (not yet opened)."""
+    from robot_ctl.hal.dynamixel_bus import SUPPORTED_BAUD_RATES, DynamixelBus
+    from robot_ctl.hal.port_discovery import resolve_port
+
+    if args.baud not in SUPPORTED_BAUD_RATES:
+        rates = ", ".join(str(b) for b in SUPPORTED_BAUD_RATES)
+        raise UsageError(f"--baud {args.baud} is not an AX-12A baud rate", f"use one of {rates}")
+    if not 0 < args.latency_ms <= 255:
+        raise UsageError(
+            f"--latency-ms {args.latency_ms} must be above 0 and at most 255",
+            "give the FTDI latency timer in ms (1 after the fix; 16 is the Linux default)",
+        )
+    return DynamixelBus(resolve_port(args.port), baud=args.baud, latency_timer_ms=args.latency_ms)
+
+
+def _configs(args: argparse.Namespace) -> tuple[RobotConfig, FirmwareConfig]:
+    robot = load_robot(args.robot if args.robot is not None else default_robot_path())
+    return robot, load_firmware(args.firmware)
+
+
+def _run(
+    args: argparse.Namespace,
+    action: Callable[[ServoBus, RobotConfig, FirmwareConfig], list[provisioning.SettingDiff]],
+) -> tuple[RobotConfig, FirmwareConfig, list[provisioning.SettingDiff]]:
+    robot, firmware = _configs(args)
+    with open_bus(args) as bus:
+        return robot, firmware, action(bus, robot, firmware)
+
+
+def diff_command(args: argparse.Namespace) -> int:
+    """Print the settings that differ; exit 0 either way."""
+    areas = AREA_CHOICES[args.area]
+    robot, firmware, found = _run(args, lambda b, r, f: provisioning.diff(b, r, f, areas))
+    n = len(robot.all_servo_ids())
+    if args.json:
+        print(json.dumps([d.as_dict() for d in found]))
+    elif found:
+        print(provisioning.format_diff_table(found))
+        print(provisioning.summarize(found, n))
+    else:
+        print(f"all {n} servos of {robot.name} match {firmware.source}")
+    return ExitCode.OK
+
+
+def apply_command(args: argparse.Namespace) -> int:
+    """Write only what differs and print it; exit 0."""
+    areas = AREA_CHOICES[args.area]
+    robot, firmware, written = _run(args, lambda b, r, f: provisioning.apply(b, r, f, areas))
+    n = len(robot.all_servo_ids())
+    if args.json:
+        print(json.dumps([d.as_dict() for d in written]))
+        return ExitCode.OK
+    if not written:
+        print(f"nothing to write: all {n} servos of {robot.name} match {firmware.source}")
+        return ExitCode.OK
+    print(provisioning.format_diff_table(written))
+    eeprom = sum(d.area == "EEPROM" for d in written)
+    servos = len({d.servo_id for d in written})
+    print(
+        f"wrote {len(written)} settings (EEPROM {eeprom}, RAM {len(written) - eeprom}) on "
+        f"{servos} of {n} servos; {n - servos} already matched"
+    )
+    if any(d.item == "baud_rate" for d in written):
+        print(
+            f"the baud rate changed: the servos now answer at {firmware.baud_rate_bps} bit/s; "
+            f"verify with --baud {firmware.baud_rate_bps}"
+        )
+    return ExitCode.OK
+
+
+def verify_command(args: argparse.Namespace) -> int:
+    """Re-read everything; exit 0 when all match, raise ConfigError (exit 3) otherwise."""
+    areas = AREA_CHOICES[args.area]
+    robot, firmware, left = _run(args, lambda b, r, f: provisioning.verify(b, r, f, areas))
+    n = len(robot.all_servo_ids())
+    if args.json:
+        print(json.dumps([d.as_dict() for d in left]))
+    if not left:
+        if not args.json:
+            print(f"verified: all {n} servos of {robot.name} match {firmware.source}")
+        return ExitCode.OK
+    if not args.json:
+        print(provisioning.format_diff_table(left))
+    raise ConfigError(
+        f"verify failed: {provisioning.summarize(left, n)}",
+        f"run `robotctl firmware apply --port {args.port} --robot "
+        f"{args.robot or default_robot_path()}` (RAM settings reset at every power-up)",
+    )
+
+
+def set_id_command(args: argparse.Namespace) -> int:
+    """Renumber one servo; print its ping at the new id."""
+    with open_bus(args) as bus:
+        info = provisioning.set_id(bus, args.from_id, args.to_id)
+    model = "AX-12A" if info.model == 12 else f"model {info.model}"
+    print(
+        f"servo {args.from_id} is now id {info.id} ({model}, firmware {info.firmware}); "
+        "update the robot config if it is part of a robot"
+    )
+    return ExitCode.OK

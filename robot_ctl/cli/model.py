@@ -1,9 +1,359 @@
-"""`robotctl model` (being built)."""
+"""`robotctl model`: the locomotion model from the command line.
+
+- `robotctl model step --gait NAME --modules N [--freq F] [--mu M] [--phase-lag DEG] [--json]`:
+  one gait's quasi-static step length, speed and foot slip (optionally the dynamic model too).
+- `robotctl model sweep --modules 4,8 --body 0:90:5 --leg 0:60:5 [--out DIR]`: the performance
+  space as CSV, heat-map PNG and optimum-per-n PNG/JSON.
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from robot_ctl.errors import UsageError
+from robot_ctl.gait import GaitParams, parse_gait
+from robot_ctl.model.geometry import (
+    DEFAULT_LEG_LENGTH_M,
+    DEFAULT_MODULE_LENGTH_M,
+    RobotGeometry,
+)
+
+DEFAULT_SWEEP_DIR = "model-sweep"
+MAX_MODULES = 64
+MAX_GRID_POINTS = 20000
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add this module's sub-commands to `subparsers` (none yet)."""
+    """Add `model step` and `model sweep` to `subparsers`."""
+    model = subparsers.add_parser(
+        "model",
+        help="locomotion model: one gait's step length and slip, or the performance space",
+        description="Quasi-static Coulomb model of the robot (and its dynamic version).",
+    )
+    sub = model.add_subparsers(dest="model_command", metavar="SUBCOMMAND")
+
+    step = sub.add_parser("step", help="step length, speed and foot slip of one gait")
+    step.add_argument(
+        "--gait", required=True, help="gait name (body60, leg30, hybrid45_15) or YAML"
+    )
+    step.add_argument("--modules", required=True, help="number of modules n (>= 2)")
+    step.add_argument("--freq", default="1.0", help="gait frequency in Hz (default 1.0)")
+    step.add_argument("--mu", default="0.5", help="friction coefficient μ (default 0.5)")
+    step.add_argument(
+        "--phase-lag",
+        default=None,
+        help="body–leg lag in deg, τ_c = τ_b − lag (default (ξ/n + 1/2)·180°)",
+    )
+    step.add_argument("--phases", default="256", help="phase steps per cycle (default 256)")
+    step.add_argument("--pitch", default=None, help="module pitch in m (default 0.10)")
+    step.add_argument("--leg-length", default=None, help="leg length in m (default 0.12)")
+    step.add_argument("--dynamic", action="store_true", help="also run the dynamic model from rest")
+    step.add_argument("--cycles", default="8", help="cycles of the dynamic run (default 8)")
+    step.add_argument("--json", action="store_true", help="print one JSON object")
+    step.set_defaults(func=run_step)
+
+    sweep = sub.add_parser("sweep", help="performance space over Θ_body × Θ_leg (CSV + PNG)")
+    sweep.add_argument("--modules", default="4,8", help="comma-separated n values (default 4,8)")
+    sweep.add_argument("--body", default="0:90:5", help="Θ_body START:STOP:STEP deg (inclusive)")
+    sweep.add_argument("--leg", default="0:60:5", help="Θ_leg START:STOP:STEP deg (inclusive)")
+    sweep.add_argument("--out", default=DEFAULT_SWEEP_DIR, help="output directory")
+    sweep.add_argument("--phases", default="64", help="phase steps per cycle (default 64)")
+    sweep.add_argument("--freq", default="1.0", help="gait frequency in Hz for velocity_m_s")
+    sweep.add_argument("--pitch", default=None, help="module pitch in m (default 0.10)")
+    sweep.add_argument("--leg-length", default=None, help="leg length in m (default 0.12)")
+    sweep.add_argument("--json", action="store_true", help="print the summary as JSON")
+    sweep.set_defaults(func=run_sweep_command)
+    model.set_defaults(func=lambda args: _help(model))
+
+
+def _help(parser: argparse.ArgumentParser) -> int:
+    parser.print_help()
+    return 2
+
+
+# ----------------------------------------------------------------------------- flag parsing
+
+
+def parse_int(flag: str, text: str, low: int, high: int) -> int:
+    """An integer flag value in [low, high]; UsageError naming the flag otherwise."""
+    try:
+        value = int(text)
+    except (TypeError, ValueError):
+        raise UsageError(
+            f"{flag}: expected an integer, got {text!r}", f"e.g. {flag} {low}"
+        ) from None
+    if not low <= value <= high:
+        raise UsageError(f"{flag}: must be between {low} and {high}, got {value}")
+    return value
+
+
+def parse_float(flag: str, text: str, positive: bool = True) -> float:
+    """A finite float flag value (> 0 when `positive`); UsageError naming the flag otherwise."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise UsageError(f"{flag}: expected a number, got {text!r}") from None
+    if not math.isfinite(value) or (positive and value <= 0):
+        raise UsageError(
+            f"{flag}: must be a {'positive ' if positive else ''}finite number, got {text}"
+        )
+    return value
+
+
+def parse_module_list(flag: str, text: str) -> list[int]:
+    """Comma-separated module counts, e.g. "4,8"."""
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    if not parts:
+        raise UsageError(f"{flag}: give at least one module count", f"e.g. {flag} 4,8")
+    return [parse_int(flag, p, 2, MAX_MODULES) for p in parts]
+
+
+def parse_range(flag: str, text: str) -> np.ndarray:
+    """START:STOP:STEP in deg, STOP included when on the grid; a single number is one value."""
+    fields = text.split(":")
+    try:
+        numbers = [float(f) for f in fields]
+    except ValueError:
+        raise UsageError(
+            f"{flag}: expected START:STOP:STEP in degrees, got {text!r}", f"e.g. {flag} 0:90:5"
+        ) from None
+    if not all(math.isfinite(x) for x in numbers):
+        raise UsageError(f"{flag}: values must be finite, got {text!r}")
+    if len(numbers) == 1:
+        values = np.array(numbers)
+    elif len(numbers) == 3:
+        start, stop, step = numbers
+        if step <= 0 or stop < start:
+            raise UsageError(f"{flag}: need STEP > 0 and STOP >= START, got {text!r}")
+        count = math.floor((stop - start) / step + 1e-9) + 1
+        values = start + step * np.arange(count)
+    else:
+        raise UsageError(
+            f"{flag}: expected START:STOP:STEP in degrees, got {text!r}", f"e.g. {flag} 0:90:5"
+        )
+    if (values < 0).any() or (values > 180).any():
+        raise UsageError(f"{flag}: amplitudes must lie in [0, 180] deg, got {text!r}")
+    return values
+
+
+def _geometry(args: argparse.Namespace, n: int) -> RobotGeometry:
+    """The robot geometry of n modules from --pitch and --leg-length (defaults otherwise)."""
+    pitch = DEFAULT_MODULE_LENGTH_M if args.pitch is None else parse_float("--pitch", args.pitch)
+    leg = (
+        DEFAULT_LEG_LENGTH_M
+        if args.leg_length is None
+        else parse_float("--leg-length", args.leg_length)
+    )
+    return RobotGeometry(n, pitch, leg)
+
+
+def _gait(args: argparse.Namespace) -> GaitParams:
+    """The --gait value (a name or a YAML file) with --phase-lag applied."""
+    try:
+        gait = parse_gait(args.gait)
+    except UsageError as err:
+        raise UsageError(f"--gait: {err.message}", err.fix) from None
+    if args.phase_lag is not None:
+        lag = parse_float("--phase-lag", args.phase_lag, positive=False)
+        gait = dataclasses.replace(gait, phase_lag=math.radians(lag))
+    return gait
+
+
+# ----------------------------------------------------------------------------- step
+
+
+def run_step(args: argparse.Namespace) -> int:
+    """`robotctl model step`: print one gait's quasi-static figures (and optionally dynamic)."""
+    from robot_ctl.model.quasistatic import simulate_cycles
+    from robot_ctl.model.slip import foot_slips, gait_slip_summary
+
+    n = parse_int("--modules", args.modules, 2, MAX_MODULES)
+    freq = parse_float("--freq", args.freq)
+    mu = parse_float("--mu", args.mu)
+    phases = parse_int("--phases", args.phases, 8, 8192)
+    cycles = parse_int("--cycles", args.cycles, 1, 200)
+    geometry = _geometry(args, n)
+    gait = _gait(args)
+    batch = simulate_cycles([gait], geometry, phases, mu=mu)
+    summary = gait_slip_summary(batch)
+    disp = batch.displacement_m[0]
+    heading = batch.heading_dir[0]
+    drift = math.degrees(
+        math.atan2(heading[0] * disp[1] - heading[1] * disp[0], float(heading @ disp))
+    )
+    out: dict[str, object] = {
+        "schema": "robotctl.model.step/1",
+        "model": "quasi-static Coulomb",
+        "gait": gait.to_dict(n),
+        "modules": n,
+        "geometry": dataclasses.asdict(geometry) | {"body_length_m": geometry.body_length_m},
+        "freq_hz": freq,
+        "mu": mu,
+        "phases_per_cycle": phases,
+        "phase_lag_deg": math.degrees(gait.contact_lag(n)),
+        "step_length_m": float(batch.step_length_m[0]),
+        "step_length_bl": float(batch.step_length_bl[0]),
+        "velocity_m_s": float(batch.velocity_m_s(freq)[0]),
+        "velocity_bl_s": float(batch.step_length_bl[0] * freq),
+        "displacement_m": [float(disp[0]), float(disp[1])],
+        "heading_change_deg": float(math.degrees(batch.heading_change_rad[0])),
+        "drift_deg": drift,
+        "slip": {
+            "fore_aft_index": float(summary["fore_aft_index"][0]),
+            "lateral_fraction": float(summary["lateral_fraction"][0]),
+            "fore_aft_index_module": float(summary["fore_aft_index_module"][0]),
+            "lateral_fraction_module": float(summary["lateral_fraction_module"][0]),
+            "path_bl_per_cycle": float(summary["slip_path_bl"][0]),
+            "feet": [f.to_dict() for f in foot_slips(batch, 0)],
+        },
+    }
+    if args.dynamic:
+        from robot_ctl.model.dynamic import simulate_dynamic
+
+        run = simulate_dynamic(gait, geometry, [freq], [mu], cycles=cycles)
+        qs = float(batch.step_length_m[0])
+        out["dynamic"] = {
+            "cycles": cycles,
+            "cycle_step_m": [float(x) for x in run.cycle_step_m[0]],
+            "steady_step_m": float(run.steady_step_m[0]),
+            "steady_over_quasi_static": float(run.steady_step_m[0] / qs) if qs else None,
+            "cycles_to_limit_cycle": int(run.cycles_to_converge(run.steady_step_m)[0]),
+            "inertia_number": (2 * math.pi * freq) ** 2 * geometry.module_length_m / (mu * 9.81),
+        }
+    if args.json:
+        print(json.dumps(_json_safe(out), indent=2))
+    else:
+        _print_step(out)
+    return 0
+
+
+def _print_step(out: dict[str, object]) -> None:
+    slip = out["slip"]
+    assert isinstance(slip, dict)
+    print(
+        f"{out['gait']['name']} on {out['modules']} modules: "  # type: ignore[index]
+        f"step {out['step_length_m']:+.4f} m/cycle ({out['step_length_bl']:+.3f} BL/cycle), "
+        f"{out['velocity_m_s']:+.4f} m/s at {out['freq_hz']} Hz"
+    )
+    print(
+        f"  lag {out['phase_lag_deg']:.1f} deg, turn {out['heading_change_deg']:+.3f} deg/cycle, "
+        f"slip fore-aft index {slip['fore_aft_index']:.2f} (0 sideways, 1 fore-aft), "
+        f"path {slip['path_bl_per_cycle']:.3f} BL/cycle"
+    )
+    if "dynamic" in out:
+        dyn = out["dynamic"]
+        assert isinstance(dyn, dict)
+        print(
+            f"  dynamic: steady {dyn['steady_step_m']:+.4f} m/cycle "
+            f"({dyn['steady_over_quasi_static']:.4f} × quasi-static), "
+            f"limit cycle after {dyn['cycles_to_limit_cycle']} cycle(s)"
+        )
+
+
+def _json_safe(value: object) -> object:
+    """Replace NaN/inf by None (JSON has no NaN) recursively."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+# ----------------------------------------------------------------------------- sweep
+
+
+def run_sweep_command(args: argparse.Namespace) -> int:
+    """`robotctl model sweep`: write sweep.csv, heatmap.png, optimum.png, optimum.json to --out."""
+    from robot_ctl.model import plots
+    from robot_ctl.model.performance import run_sweep, write_csv
+
+    ns = parse_module_list("--modules", args.modules)
+    body = parse_range("--body", args.body)
+    leg = parse_range("--leg", args.leg)
+    phases = parse_int("--phases", args.phases, 8, 4096)
+    freq = parse_float("--freq", args.freq)
+    if len(ns) * body.size * leg.size > MAX_GRID_POINTS:
+        raise UsageError(
+            f"--body/--leg/--modules: {len(ns) * body.size * leg.size} gaits is more than "
+            f"{MAX_GRID_POINTS}",
+            "use a coarser STEP",
+        )
+    out_dir = Path(args.out)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"--out: cannot create {out_dir}: {err.strerror}") from None
+    geometry = _geometry(args, ns[0])
+    bar = _ProgressBar(sys.stderr) if sys.stderr.isatty() else None
+    start = time.perf_counter()
+    result = run_sweep(ns, body, leg, geometry, phases, freq, progress=bar)
+    elapsed = time.perf_counter() - start
+    if bar is not None:
+        bar.finish()
+    csv_path = out_dir / "sweep.csv"
+    write_csv(result, csv_path)
+    heat = plots.save(plots.heatmap_figure(result), out_dir / "heatmap.png")
+    optimum = plots.save(plots.optimum_figure(result), out_dir / "optimum.png")
+    optima = [result.optimum(i).to_dict() for i in range(len(ns))]
+    feasible = []
+    for i in range(len(ns)):
+        try:
+            feasible.append(result.optimum(i, min_clearance_m=0.0).to_dict())
+        except ValueError:
+            feasible.append(None)
+    summary = {
+        "schema": "robotctl.model.sweep/1",
+        "modules": ns,
+        "body_deg": [float(x) for x in body],
+        "leg_deg": [float(x) for x in leg],
+        "phases_per_cycle": phases,
+        "seconds": elapsed,
+        "files": {"csv": str(csv_path), "heatmap": str(heat), "optimum": str(optimum)},
+        "optimum": optima,
+        "optimum_legs_not_crossing": feasible,
+    }
+    (out_dir / "optimum.json").write_text(json.dumps(_json_safe(summary), indent=2) + "\n")
+    if args.json:
+        print(json.dumps(_json_safe(summary), indent=2))
+    else:
+        print(
+            f"{len(ns) * body.size * leg.size} gaits in {elapsed:.1f} s; wrote {csv_path}, "
+            f"{heat}, {optimum}"
+        )
+        for opt in optima:
+            print(
+                f"  n = {opt['n_modules']}: optimum (≥ P90) centroid Θ_body "
+                f"{opt['centroid_body_deg']:.1f}°, "
+                f"Θ_leg {opt['centroid_leg_deg']:.1f}°; best {opt['best_body_deg']:g}°/"
+                f"{opt['best_leg_deg']:g}° at {100 * opt['best_step_length_m']:.1f} cm/cycle"
+            )
+    return 0
+
+
+class _ProgressBar:
+    """A one-line progress bar on a TTY stream: `[#####-----] done/total gaits`."""
+
+    WIDTH = 30
+
+    def __init__(self, stream) -> None:
+        self.stream = stream
+
+    def __call__(self, done: int, total: int) -> None:
+        filled = int(self.WIDTH * done / max(total, 1))
+        bar = "#" * filled + "-" * (self.WIDTH - filled)
+        self.stream.write(f"\r[{bar}] {done}/{total} gaits")
+        self.stream.flush()
+
+    def finish(self) -> None:
+        self.stream.write("\n")
+        self.stream.flush()

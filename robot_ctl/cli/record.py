@@ -1,9 +1,119 @@
-"""`robotctl record` (being built)."""
+"""`robotctl recover`, `robotctl info` and `robotctl replay`: trial files after recording."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+from pathlib import Path
+
+from robot_ctl.errors import ExitCode
+from robot_ctl.telemetry.session import add_zenoh_flags
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add this module's sub-commands to `subparsers` (none yet)."""
+    """Add the top-level `recover`, `info` and `replay` sub-commands."""
+    recover = subparsers.add_parser(
+        "recover",
+        help="rebuild a valid trial file from one whose recording was killed",
+        description="Copy every complete record of BROKEN into a new indexed file FIXED.",
+    )
+    recover.add_argument("broken", type=Path, metavar="BROKEN.mcap")
+    recover.add_argument("fixed", type=Path, metavar="FIXED.mcap")
+    recover.add_argument("--force", action="store_true", help="overwrite FIXED if it exists")
+    recover.add_argument("--json", action="store_true", help="print the report as JSON")
+    recover.set_defaults(func=run_recover)
+
+    info = subparsers.add_parser(
+        "info",
+        help="show what a trial file holds",
+        description="Duration, topics with counts and rates, gait and metadata, mocap drops/gaps.",
+    )
+    info.add_argument("trial", type=Path, metavar="TRIAL.mcap")
+    info.add_argument("--json", action="store_true", help="print one JSON object")
+    info.set_defaults(func=run_info)
+
+    replay = subparsers.add_parser(
+        "replay",
+        help="republish a trial on its zenoh keys with its original timing",
+        description="Publish the recorded payloads, byte for byte, on robotctl/<robot>/<kind>.",
+    )
+    replay.add_argument("trial", type=Path, metavar="TRIAL.mcap")
+    replay.add_argument(
+        "--rate",
+        default="1.0",
+        help="time scale: 1.0 real time, 2 twice as fast, max (default 1.0)",
+    )
+    replay.add_argument(
+        "--topics",
+        nargs="+",
+        metavar="TOPIC",
+        help="topics to replay (default: /cmd /state "
+        "/loop /event /mocap); /mocap/raw and /markers only when named",
+    )
+    replay.add_argument("--robot", help="robot name for the keys (default: from the trial)")
+    replay.add_argument(
+        "--wait-subscriber",
+        type=float,
+        default=3.0,
+        metavar="S",
+        help="wait up to S seconds for a subscriber before starting (default 3; 0 = no wait)",
+    )
+    add_zenoh_flags(replay)
+    replay.add_argument("--json", action="store_true", help="print the report as JSON")
+    replay.set_defaults(func=run_replay)
+
+
+def run_recover(args: argparse.Namespace) -> int:
+    """Handler of `robotctl recover`."""
+    from robot_ctl.record.recover import format_report, recover_trial
+
+    report = recover_trial(args.broken, args.fixed, overwrite=args.force)
+    print(json.dumps(report.to_dict()) if args.json else format_report(report))
+    return ExitCode.OK
+
+
+def run_info(args: argparse.Namespace) -> int:
+    """Handler of `robotctl info`."""
+    from robot_ctl.record.info import format_info, trial_info
+
+    info = trial_info(args.trial)
+    print(json.dumps(info) if args.json else format_info(info))
+    return ExitCode.OK
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    """Handler of `robotctl replay`: opens a zenoh session, replays, always closes it."""
+    from robot_ctl.record.reader import open_trial
+    from robot_ctl.record.replay import parse_rate, replay_trial
+    from robot_ctl.telemetry.session import config_from_args, open_session
+
+    rate = parse_rate(args.rate)
+    open_trial(args.trial).close()  # a bad file is reported before any network is opened
+    config = config_from_args(args, role="robot")
+    with open_session(config) as session:
+        print(f"replaying {args.trial} (rate {args.rate})", file=sys.stderr)
+        report = replay_trial(
+            args.trial,
+            session,
+            rate=rate,
+            topics=args.topics,
+            robot=args.robot,
+            wait_for_subscriber_s=args.wait_subscriber,
+        )
+    if args.json:
+        print(json.dumps(report.to_dict()))
+    else:
+        topics = ", ".join(f"{t}={n}" for t, n in report.by_topic.items())
+        late = ""
+        if report.lateness_max_us is not None:
+            late = (
+                f", lateness p50 {report.lateness_p50_us:.0f} µs"
+                f" max {report.lateness_max_us:.0f} µs"
+            )
+        print(
+            f"replayed {report.messages} messages as robot {report.robot!r} ({topics}) "
+            f"in {report.wall_time_s:.3f} s for a {report.trial_span_s:.3f} s trial{late}"
+            + ("" if report.subscriber_found else "; no subscriber was seen")
+        )
+    return ExitCode.OK

@@ -1,9 +1,69 @@
-"""`robotctl router` (being built)."""
+"""`robotctl router`: a zenoh router for labs where the robot PC and the monitors are apart.
+
+There is no `zenohd` on PyPI or Debian; a Python zenoh session opened in router mode routes
+between clients and peers. `--auth FILE` makes it accept only clients that present one of the
+`user:password` pairs in FILE (zenoh user/password authentication: it authenticates, it does not
+encrypt). Runs until Ctrl-C or SIGTERM and exits 0.
+"""
 
 from __future__ import annotations
 
 import argparse
+import signal
+import threading
+
+from robot_ctl.telemetry import session as zsession
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add this module's sub-commands to `subparsers` (none yet)."""
+    """Add `robotctl router` to `subparsers`."""
+    parser = subparsers.add_parser(
+        "router",
+        help="run a zenoh router so robots and monitors on different machines find each other",
+        description="Run a zenoh router (a Python session in router mode). Robots and monitors "
+        "then use --zenoh-connect tcp/<router-host>:7447. Default: listen on "
+        f"{zsession.DEFAULT_ENDPOINT} only; pass --listen tcp/0.0.0.0:7447 for a lab network.",
+    )
+    zsession.add_zenoh_flags(parser, listen_aliases=("--listen",))
+    parser.add_argument(
+        zsession.AUTH_FLAG,
+        dest="auth",
+        metavar="FILE",
+        help="accept only clients with one of the user:password lines of FILE "
+        "(# comments allowed); clients put transport.auth.usrpwd.user/password in "
+        "their --zenoh-config file",
+    )
+    parser.set_defaults(func=run_router)
+
+
+def run_router(args: argparse.Namespace) -> int:
+    """Run the router until SIGINT/SIGTERM; returns exit code 0."""
+    config = zsession.config_from_args(args, role="router")
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda _sig, _frame: stop.set())
+    try:
+        with zsession.open_session(config, auth_file=args.auth):
+            listen = ", ".join(zsession.endpoints(config, "listen")) or "nothing"
+            connect = zsession.endpoints(config, "connect")
+            auth = (
+                f"; user/password required ({len(zsession.read_auth_file(args.auth))} users "
+                f"from {args.auth})"
+                if args.auth
+                else "; no authentication"
+            )
+            print(
+                f"robotctl router: listening on {listen}"
+                + (f"; connecting to {', '.join(connect)}" if connect else "")
+                + auth
+                + " (Ctrl-C to stop)",
+                flush=True,
+            )
+            try:
+                while not stop.wait(0.5):
+                    pass
+            except KeyboardInterrupt:
+                pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    print("robotctl router: stopped", flush=True)
+    return 0

@@ -1,9 +1,291 @@
-"""`robotctl run` (being built)."""
+"""`robotctl run`: run a gait on the robot (or the simulator) at a fixed rate, with telemetry."""
 
 from __future__ import annotations
 
 import argparse
+import gc
+import math
+import signal
+import socket
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
+from pathlib import Path
+from types import FrameType
+from typing import Any, TextIO
+
+from robot_ctl import __version__, messages
+from robot_ctl.config import default_robot_path, load_robot
+from robot_ctl.config.firmware import default_firmware_path
+from robot_ctl.control.realtime import enable_realtime
+from robot_ctl.control.trial import TrialPlan, TrialResult, TrialRunner
+from robot_ctl.errors import ExitCode, UsageError
+from robot_ctl.gait import parse_gait
+from robot_ctl.hal.bus import ServoBus
+from robot_ctl.telemetry.publisher import TelemetryPublisher
+from robot_ctl.telemetry.session import add_zenoh_flags, config_from_args, open_session
+
+MAX_FREQ_HZ = 5.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add this module's sub-commands to `subparsers` (none yet)."""
+    """Add `robotctl run`."""
+    p = subparsers.add_parser(
+        "run",
+        help="run a gait on the robot or the simulator",
+        description="Run a gait at a fixed set-point rate: connect, check the servos against the "
+        "robot config, torque on, ramp into the gait, run, ramp to rest, torque off. Ctrl-C or "
+        "SIGTERM stops safely (press Ctrl-C twice to skip the ramp to rest).",
+    )
+    p.add_argument("--gait", required=True, help="body60, leg30, hybrid45_15, or a gait YAML file")
+    p.add_argument("--hz", type=float, default=200.0, help="set points per second (1-1000)")
+    p.add_argument("--freq", type=float, default=0.5, help="gait cycles per second")
+    p.add_argument("--robot", help="robot config YAML (default: the shipped robot_n6.yaml)")
+    p.add_argument("--modules", type=int, help="use the shipped robot_n<N>.yaml (4..8)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--port", help="serial port of the U2D2, or 'auto'")
+    where.add_argument("--sim", action="store_true", help="run on the simulated servos")
+    p.add_argument("--baud", type=int, default=1_000_000, help="bus baud rate (default 1000000)")
+    end = p.add_mutually_exclusive_group()
+    end.add_argument("--cycles", type=float, help="stop after this many gait cycles")
+    end.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--force", action="store_true", help="run even if the bus differs from config")
+    p.add_argument(
+        "--keep-torque", action="store_true", help="leave torque on at the end (default: off)"
+    )
+    p.add_argument("--record", metavar="DIR", help="record the trial to an MCAP file in DIR")
+    p.add_argument("--surface", help="surface label stored with the recording")
+    p.add_argument("--mu", type=float, help="friction coefficient stored with the recording")
+    p.add_argument("--no-telemetry", action="store_true", help="do not open a zenoh session")
+    add_zenoh_flags(p)
+    p.set_defaults(func=run_command)
+
+
+def _validate(args: argparse.Namespace) -> None:
+    if not (math.isfinite(args.hz) and 1.0 <= args.hz <= 1000.0):
+        raise UsageError(f"--hz {args.hz:g} is outside 1..1000", "pass e.g. --hz 200")
+    if not (math.isfinite(args.freq) and 0.0 < args.freq <= MAX_FREQ_HZ):
+        raise UsageError(
+            f"--freq {args.freq:g} is outside (0, {MAX_FREQ_HZ:g}] gait cycles/s",
+            "pass e.g. --freq 0.5",
+        )
+    if args.freq * 4 > args.hz:
+        raise UsageError(
+            f"--hz {args.hz:g} gives under 4 set points per gait cycle at --freq {args.freq:g}",
+            "raise --hz or lower --freq",
+        )
+    for flag in ("cycles", "duration"):
+        value = getattr(args, flag)
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise UsageError(f"--{flag} {value:g} must be > 0", f"pass a positive --{flag}")
+    if args.mu is not None and not (math.isfinite(args.mu) and args.mu > 0):
+        raise UsageError(f"--mu {args.mu:g} must be > 0", "pass the floor's friction, e.g. 0.3")
+    if not args.sim and args.port is None:
+        raise UsageError(
+            "no bus given", "pass --port /dev/ttyUSB0 (or --port auto) for the robot, or --sim"
+        )
+    if args.robot and args.modules:
+        raise UsageError("--robot and --modules both given", "pass only one of them")
+
+
+def _robot_path(args: argparse.Namespace) -> Path:
+    if args.robot:
+        return Path(args.robot)
+    if args.modules is not None:
+        if not 4 <= args.modules <= 8:
+            raise UsageError(
+                f"--modules {args.modules}: robots ship for 4..8 modules",
+                "pass --modules 4..8 or --robot FILE",
+            )
+        return default_robot_path(args.modules)
+    return default_robot_path()
+
+
+def _open_bus(args: argparse.Namespace, servo_ids: list[int]) -> ServoBus:
+    if args.sim:
+        from sim_backend.loopback import LoopbackBus  # the CLI's --sim is where sim_backend enters
+
+        return LoopbackBus(ids=servo_ids)
+    from robot_ctl.hal.dynamixel_bus import DynamixelBus
+    from robot_ctl.hal.port_discovery import resolve_port
+
+    try:
+        return DynamixelBus(resolve_port(args.port), baud=args.baud)
+    except ValueError as err:
+        raise UsageError(str(err), "pass a baud rate the AX-12A supports") from None
+
+
+class StatusLine:
+    """One status line refreshed in place on a terminal; silent when `stream` is not a TTY."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream = stream
+        self.enabled = stream.isatty()
+        self._shown = False
+
+    def update(self, text: str) -> None:
+        """Replace the status line with `text`."""
+        if self.enabled:
+            self.stream.write("\r\x1b[2K" + text)
+            self.stream.flush()
+            self._shown = True
+
+    def finish(self) -> None:
+        """End the status line so what follows starts on a new line."""
+        if self._shown:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._shown = False
+
+
+@contextmanager
+def _signals_stop(runner: TrialRunner) -> Iterator[None]:
+    """SIGINT and SIGTERM ask the runner for a safe stop while the trial runs."""
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        runner.request_stop(signal.Signals(signum).name)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _info_payload(plan: TrialPlan, robot_yaml: str) -> bytes:
+    return messages.encode(
+        "info",
+        {
+            "robot": plan.robot.name,
+            "n_modules": plan.robot.n_modules,
+            "gait": plan.gait.name,
+            "gait_params": _gait_fields(plan),
+            "hz": plan.hz,
+            "freq_hz": plan.freq_hz,
+            "software_version": __version__,
+            "robot_yaml": robot_yaml,
+        },
+    )
+
+
+def _gait_fields(plan: TrialPlan) -> dict[str, Any]:
+    g = plan.gait
+    return {
+        "body_amp_rad": g.body_amp,
+        "leg_amp_rad": g.leg_amp,
+        "xi": g.xi,
+        "duty": g.duty,
+        "direction": g.direction,
+        "contact_lag_rad": g.contact_lag(plan.robot.n_modules),
+    }
+
+
+def _trial_metadata(args: argparse.Namespace, plan: TrialPlan) -> dict[str, Any]:
+    meta: dict[str, Any] = {
+        "gait": plan.gait.name,
+        **_gait_fields(plan),
+        "robot": plan.robot.name,
+        "n_modules": plan.robot.n_modules,
+        "hz": plan.hz,
+        "freq_hz": plan.freq_hz,
+        "software_version": __version__,
+        "host": socket.gethostname(),
+        "bus": "sim" if args.sim else str(args.port),
+    }
+    if args.surface:
+        meta["surface"] = args.surface
+    if args.mu is not None:
+        meta["mu"] = args.mu
+    return meta
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Run one trial as the flags say; returns the exit code of how it ended."""
+    _validate(args)
+    robot_path = _robot_path(args)
+    robot = load_robot(robot_path)
+    gait = parse_gait(args.gait)
+    plan = TrialPlan(
+        robot=robot,
+        gait=gait,
+        hz=args.hz,
+        freq_hz=args.freq,
+        cycles=args.cycles,
+        duration_s=args.duration,
+        torque_off_at_end=not args.keep_torque,
+        force=args.force,
+    )
+    robot_yaml = robot_path.read_text(encoding="utf-8")
+    status = StatusLine(sys.stdout)
+    sinks: list[Callable[[str, bytes, int], None]] = []
+
+    def sink(kind: str, payload: bytes, t_ns: int) -> None:
+        for s in sinks:
+            s(kind, payload, t_ns)
+
+    bus = _open_bus(args, robot.all_servo_ids())
+    # The runner runs the safety checks: an unsafe gait is refused before anything is opened.
+    runner = TrialRunner(bus, plan, sink, on_status=status.update)
+    with ExitStack() as stack:
+        if not args.no_telemetry:
+            session = stack.enter_context(open_session(config_from_args(args, "robot")))
+            publisher = TelemetryPublisher(session, robot.name, _info_payload(plan, robot_yaml))
+            stack.enter_context(publisher)
+            sinks.append(lambda kind, payload, t_ns: publisher.publish(kind, payload))
+        recorder = None
+        if args.record:
+            recorder = _open_recorder(args, plan, robot_yaml)
+            stack.callback(recorder.close)
+            sinks.append(recorder.log)
+        stack.enter_context(_opened(bus))
+        # Everything allocated so far lives for the whole trial: keep the collector off it, so
+        # a full collection cannot pause the loop for tens of milliseconds.
+        gc.collect()
+        gc.freeze()
+        rt = enable_realtime()
+        if rt.message:
+            print(f"robotctl run: {rt.message}", file=sys.stderr)
+        with _signals_stop(runner):
+            result = runner.run()
+        status.finish()
+    _print_summary(result, recorder.path if recorder else None)
+    return int(result.exit_code)
+
+
+@contextmanager
+def _opened(bus: ServoBus) -> Iterator[ServoBus]:
+    bus.open()
+    try:
+        yield bus
+    finally:
+        bus.close()
+
+
+def _open_recorder(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) -> Any:
+    from robot_ctl.record.writer import TrialRecorder, default_trial_path
+
+    directory = Path(args.record)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(
+            f"--record {directory}: cannot create the directory ({err.strerror})",
+            "pass a writable directory",
+        ) from None
+    path = default_trial_path(directory, plan.gait.name, plan.robot.n_modules)
+    attachments = {
+        plan.robot.source.name: robot_yaml.encode(),
+        "ax12a.yaml": default_firmware_path().read_bytes(),
+    }
+    recorder = TrialRecorder(path, _trial_metadata(args, plan), attachments)
+    recorder.start()
+    return recorder
+
+
+def _print_summary(result: TrialResult, trial_path: Path | None) -> None:
+    stream = sys.stdout if result.exit_code is ExitCode.OK else sys.stderr
+    for line in result.summary_lines():
+        print(line, file=stream)
+    if trial_path is not None:
+        print(f"trial recorded to {trial_path}", file=stream)

@@ -1,9 +1,200 @@
-"""`robotctl scan` (being built)."""
+"""`robotctl scan`: list every servo on a bus with id, model, firmware, voltage and temperature.
+
+Exit codes: 0 when at least one servo answered and none reported trouble; 6 (ALARM) when a servo
+answered with alarm bits (it is still listed, with its alarms); 5 (BUS) when no servo answered,
+or a reply was corrupt (two servos sharing an id, bad cabling). The listing is printed first in
+every case, `[]` with `--json` when nothing answered, so scripts can read it either way.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+from robot_ctl.errors import ExitCode, UsageError
+from robot_ctl.hal.bus import ServoBus
+from robot_ctl.hal.control_table import MAX_ID
+from robot_ctl.hal.errors import BusError, BusTimeout, PortGone, ServoAlarm
+from robot_ctl.hal.units import voltage_raw_to_v
+
+
+@dataclass
+class FoundServo:
+    """One servo that answered a scan; voltage in V, temperature in °C."""
+
+    id: int
+    model: int
+    firmware: int | None
+    voltage_v: float | None
+    temperature_c: float | None
+    alarms: list[str] = field(default_factory=list)
+
+
+@dataclass
+class ScanReport:
+    """What a scan found: the servos, and the ids whose replies were unusable (with why)."""
+
+    servos: list[FoundServo] = field(default_factory=list)
+    bad_ids: dict[int, str] = field(default_factory=dict)
+
+
+def parse_id_ranges(text: str) -> list[int]:
+    """Servo ids from `0-253`, `1,2,5-9` style text (sorted, unique); UsageError if invalid."""
+    ids: set[int] = set()
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        low_text, _, high_text = part.partition("-")
+        try:
+            low = int(low_text)
+            high = int(high_text) if high_text else low
+        except ValueError:
+            raise UsageError(
+                f"--ids {text!r}: {part!r} is not an id or a range",
+                fix="write ids like 0-253 or 1,2,5-9",
+            ) from None
+        if not 0 <= low <= high <= MAX_ID:
+            raise UsageError(
+                f"--ids {text!r}: {part!r} is outside 0..{MAX_ID} or reversed",
+                fix=f"use ids between 0 and {MAX_ID}, low-high",
+            )
+        ids.update(range(low, high + 1))
+    if not ids:
+        raise UsageError(f"--ids {text!r} names no servo", fix="write ids like 0-253 or 1,2,5-9")
+    return sorted(ids)
+
+
+def scan_bus(bus: ServoBus, ids: list[int]) -> ScanReport:
+    """Ping each id; for each servo found read firmware, voltage and temperature.
+
+    Servos reporting alarm bits are listed with the alarm names; ids whose replies were corrupt
+    are listed in `bad_ids`. PortGone propagates.
+    """
+    report = ScanReport()
+    for servo_id in ids:
+        try:
+            report.servos.append(probe_servo(bus, servo_id))
+        except BusTimeout:
+            continue
+        except PortGone:
+            raise
+        except BusError as err:
+            report.bad_ids[servo_id] = err.message
+    return report
+
+
+def probe_servo(bus: ServoBus, servo_id: int) -> FoundServo:
+    """Ping one servo and read its firmware, voltage and temperature; alarms are collected.
+
+    Raises BusTimeout when nothing answers, other BusErrors when a reply is unusable.
+    """
+    alarms: set[str] = set()
+
+    def value(read: Callable[[], int]) -> int | None:
+        try:
+            return int(read())
+        except ServoAlarm as alarm:
+            alarms.update(alarm.bits)
+            return alarm.value
+
+    model = value(lambda: bus.ping(servo_id).model)
+    firmware = value(lambda: bus.read(servo_id, "firmware_version"))
+    voltage = value(lambda: bus.read(servo_id, "present_voltage"))
+    temperature = value(lambda: bus.read(servo_id, "present_temperature"))
+    return FoundServo(
+        id=servo_id,
+        model=model if model is not None else -1,
+        firmware=firmware,
+        voltage_v=None if voltage is None else round(voltage_raw_to_v(voltage), 1),
+        temperature_c=None if temperature is None else float(temperature),
+        alarms=sorted(alarms),
+    )
+
+
+def format_table(report: ScanReport) -> str:
+    """A human-readable table of the servos found."""
+    lines = [f"{'id':>3}  {'model':>5}  {'firmware':>8}  {'voltage':>8}  {'temp':>6}  alarms"]
+    for s in report.servos:
+        model = "AX-12A" if s.model == 12 else str(s.model)
+        voltage = "?" if s.voltage_v is None else f"{s.voltage_v:.1f} V"
+        temperature = "?" if s.temperature_c is None else f"{s.temperature_c:.0f} °C"
+        firmware = "?" if s.firmware is None else str(s.firmware)
+        alarms = ", ".join(s.alarms) or "-"
+        lines.append(
+            f"{s.id:>3}  {model:>5}  {firmware:>8}  {voltage:>8}  {temperature:>6}  {alarms}"
+        )
+    return "\n".join(lines)
+
+
+def run_scan(args: argparse.Namespace) -> int:
+    """Handler of `robotctl scan`: open the port, scan, print, return the exit code."""
+    from robot_ctl.hal.dynamixel_bus import SUPPORTED_BAUD_RATES, DynamixelBus
+    from robot_ctl.hal.port_discovery import resolve_port
+
+    ids = parse_id_ranges(args.ids)
+    if args.baud not in SUPPORTED_BAUD_RATES:
+        rates = ", ".join(str(b) for b in SUPPORTED_BAUD_RATES)
+        raise UsageError(
+            f"--baud {args.baud} is not an AX-12A baud rate", fix=f"use one of {rates}"
+        )
+    if not 0 < args.latency_ms <= 255:
+        raise UsageError(
+            f"--latency-ms {args.latency_ms} must be above 0 and at most 255",
+            fix="give the FTDI latency timer in ms (1 after the fix; 16 is the Linux default)",
+        )
+    port = resolve_port(args.port)
+    with DynamixelBus(port, baud=args.baud, latency_timer_ms=args.latency_ms) as bus:
+        report = scan_bus(bus, ids)
+    if args.json:
+        keys = ("id", "model", "firmware", "voltage_v", "temperature_c", "alarms")
+        rows = [{k: asdict(s)[k] for k in keys} for s in report.servos]
+        print(json.dumps(rows))
+    elif report.servos:
+        print(format_table(report))
+    for servo_id, why in sorted(report.bad_ids.items()):
+        print(f"robotctl scan: id {servo_id}: {why}", file=sys.stderr)
+    if not report.servos:
+        print(
+            f"robotctl scan: error: no servo answered on {port} at {args.baud} baud "
+            f"(ids {args.ids})\n  fix: check the servo power supply and cable, and try the other "
+            "baud rates with --baud (a new AX-12A is at 1000000)",
+            file=sys.stderr,
+        )
+        return ExitCode.BUS
+    if report.bad_ids:
+        return ExitCode.BUS
+    if any(s.alarms for s in report.servos):
+        return ExitCode.ALARM
+    return ExitCode.OK
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add this module's sub-commands to `subparsers` (none yet)."""
+    """Add `robotctl scan` to `subparsers`."""
+    parser = subparsers.add_parser(
+        "scan",
+        help="list the servos on a bus (id, model, firmware, voltage, temperature)",
+        description="Ping every id and list the servos that answer. Exit 0: servos found; "
+        "5: none found or a corrupt reply; 6: a servo reports an alarm.",
+    )
+    parser.add_argument(
+        "--port", required=True, help="serial device path, or 'auto' to find a U2D2 (0403:6014)"
+    )
+    parser.add_argument("--ids", default=f"0-{MAX_ID}", help="ids to ping, e.g. 1-18 or 1,2,5-9")
+    parser.add_argument("--baud", type=int, default=1_000_000, help="bits/s (default 1000000)")
+    parser.add_argument(
+        "--latency-ms",
+        type=float,
+        default=1.0,
+        help="USB latency the reply timeout allows for (default 1; use 16 if the FTDI latency "
+        "timer cannot be lowered)",
+    )
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print a JSON list of {id, model, firmware, voltage_v, temperature_c, alarms}",
+    )
+    parser.set_defaults(func=run_scan)

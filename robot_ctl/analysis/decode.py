@@ -1,0 +1,384 @@
+"""Decoding `/cmd` and `/mocap` payloads into numpy arrays, fast.
+
+`json.loads` costs 15 µs per `/cmd` and 30–100 µs per `/mocap` payload here (the NatNet frame
+carries far more than the analysis reads), i.e. 10–20 s for a 10-minute trial. Our payloads are
+compact JSON written by `robot_ctl.messages` (separators `,` and `:`), so the few fields needed
+are cut out of the bytes in bulk instead: one regular-expression pass per field over all
+payloads joined, numbers parsed by `np.fromstring`. Every fast decode is checked — the number of
+values must match the number of messages, and a sample of messages (first, last and a spread in
+between) is decoded again with `json.loads` and compared — and falls back to plain `json.loads`
+per message when anything disagrees (`CmdArrays.decoder` / `MocapFrames.decoder` say which ran).
+
+Fields used: `/cmd` mode, phase, tick, goal_rad, contact_l, contact_r (log time = `t_ns`);
+`/mocap` frame_number and labeled_markers[].id, .pos, .occluded (log time = mid-exposure `t_ns`).
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_ctl.analysis.mcapscan import TopicPayloads
+
+MODES = ("ramp_in", "gait", "ramp_out")
+MODE_CODE = {name: code for code, name in enumerate(MODES)}
+GAIT_MODE = MODE_CODE["gait"]
+UNKNOWN_MODE = -1
+NO_CONTACT = -1  # contact value of a message that carries none (ramps)
+SPOT_CHECKS = 12
+
+_NUMBER = rb"-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?"
+_MODE_RE = re.compile(rb'"mode":"([a-z_]+)"')
+_PHASE_RE = re.compile(rb'"phase":(' + _NUMBER + rb")")
+_TICK_RE = re.compile(rb'"tick":(-?\d+)')
+_GOAL_RE = re.compile(rb'"goal_rad":\[([^\]]*)\]')
+_CONTACT_RE = {side: re.compile(rb'"contact_' + side + rb'":\[([^\]]*)\]') for side in (b"l", b"r")}
+_LM_KEY = b'"labeled_markers":['
+_FRAME_KEY = b'"frame_number":'
+_ID_RE = re.compile(rb'"id":(-?\d+)')
+_POS_RE = re.compile(rb'"pos":\[([^\]]*)\]')
+_OCC_RE = re.compile(rb'"occluded":(true|false)')
+
+
+class _Mismatch(Exception):
+    """The fast decode disagrees with the data: use the JSON path."""
+
+
+@dataclass(frozen=True)
+class CmdArrays:
+    """`/cmd` messages as arrays (K messages, S servos, n modules), in log-time order.
+
+    t_ns: log time (controller monotonic ns). mode: code into `MODES` (−1 unknown). phase: τ_b
+    (rad). tick: loop tick. goal_rad (K, S): commanded joint angles in the servo order of the
+    first message's `ids`. contact_l/contact_r (K, n): 0/1, −1 where a message has none.
+    bad: messages that could not be decoded (left out). decoder: "fast" or "json".
+    """
+
+    t_ns: np.ndarray
+    mode: np.ndarray
+    phase: np.ndarray
+    tick: np.ndarray
+    goal_rad: np.ndarray
+    ids: tuple[int, ...]
+    contact_l: np.ndarray
+    contact_r: np.ndarray
+    bad: int
+    decoder: str
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
+
+@dataclass(frozen=True)
+class MocapFrames:
+    """`/mocap` frames (F) with their labeled markers flattened (M markers in all).
+
+    t_ns (F,): mid-exposure time (controller monotonic ns). frame_number (F,): NatNet frame
+    number (−1 if absent). counts (F,): markers per frame; ids (M,), pos (M, 3) (m, Motive's
+    frame), occluded (M,) bool: the markers of frame f are rows counts[:f].sum() onward.
+    bad: frames that could not be decoded (left out). decoder: "fast" or "json".
+    """
+
+    t_ns: np.ndarray
+    frame_number: np.ndarray
+    counts: np.ndarray
+    ids: np.ndarray
+    pos: np.ndarray
+    occluded: np.ndarray
+    bad: int
+    decoder: str
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
+    @property
+    def frame_of_marker(self) -> np.ndarray:
+        """(M,) index of the frame each marker row belongs to."""
+        return np.repeat(np.arange(self.counts.size), self.counts)
+
+
+def _floats(chunks: Sequence[bytes], expected: int) -> np.ndarray:
+    """Comma-separated numbers of all `chunks` as one float array; _Mismatch unless `expected`."""
+    if expected == 0:
+        return np.empty(0)
+    values = np.fromstring(b",".join(chunks), dtype=float, sep=",")
+    if values.size != expected:
+        raise _Mismatch(f"parsed {values.size} numbers, expected {expected}")
+    return values
+
+
+def _spot_indices(count: int) -> list[int]:
+    if count == 0:
+        return []
+    return sorted({0, count - 1, *np.linspace(0, count - 1, SPOT_CHECKS).astype(int).tolist()})
+
+
+def _without_gc(function: Callable[[], object]) -> object:
+    """Run `function` with the cyclic GC paused (json.loads of many small dicts triggers it)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return function()
+    finally:
+        if enabled:
+            gc.enable()
+
+
+# ----------------------------------------------------------------------------------- /cmd
+
+
+def decode_cmd(messages: TopicPayloads) -> CmdArrays:
+    """Decode `/cmd` payloads (see `CmdArrays`); the fast path with a JSON fallback."""
+    try:
+        return _decode_cmd_fast(messages)
+    except _Mismatch:
+        return _without_gc(lambda: _decode_cmd_json(messages))  # type: ignore[return-value]
+
+
+def _decode_cmd_fast(messages: TopicPayloads) -> CmdArrays:
+    k = len(messages)
+    if k == 0:
+        return _empty_cmd("fast")
+    first = json.loads(messages.payloads[0])
+    ids = tuple(int(i) for i in first.get("ids", ()))
+    n = len(first.get("contact_l", ())) or None
+    buffer = b"\n".join(messages.payloads)
+    if buffer.count(b"\n") != k - 1:
+        raise _Mismatch("a payload contains a raw newline")
+    modes = _MODE_RE.findall(buffer)
+    phases = _PHASE_RE.findall(buffer)
+    ticks = _TICK_RE.findall(buffer)
+    goals = _GOAL_RE.findall(buffer)
+    if not len(modes) == len(phases) == len(ticks) == len(goals) == k:
+        raise _Mismatch("a /cmd field is missing from some messages")
+    mode = np.array([MODE_CODE.get(m.decode(), UNKNOWN_MODE) for m in modes], dtype=np.int8)
+    phase = _floats(phases, k)
+    tick = _floats(ticks, k).astype(np.int64)
+    goal = _floats(goals, k * len(ids)).reshape(k, len(ids))
+    starts = np.concatenate(([0], np.cumsum([len(p) + 1 for p in messages.payloads])[:-1]))
+    contacts = []
+    for side in (b"l", b"r"):
+        found = [(m.start(), m.group(1)) for m in _CONTACT_RE[side].finditer(buffer)]
+        if n is None and found:
+            n = found[0][1].count(b",") + 1
+        array = np.full((k, n or 0), NO_CONTACT, dtype=np.int8)
+        if found:
+            rows = np.searchsorted(starts, [pos for pos, _ in found], side="right") - 1
+            values = _floats([v for _, v in found], len(found) * (n or 0))
+            array[rows] = values.reshape(len(found), n or 0).astype(np.int8)
+        contacts.append(array)
+    out = CmdArrays(
+        messages.log_time_ns, mode, phase, tick, goal, ids, contacts[0], contacts[1], 0, "fast"
+    )
+    _check_cmd_sample(messages, out)
+    return out
+
+
+def _check_cmd_sample(messages: TopicPayloads, out: CmdArrays) -> None:
+    for i in _spot_indices(len(messages)):
+        message = json.loads(messages.payloads[i])
+        if MODE_CODE.get(message.get("mode"), UNKNOWN_MODE) != out.mode[i]:
+            raise _Mismatch(f"mode of message {i}")
+        if float(message["phase"]) != out.phase[i]:
+            raise _Mismatch(f"phase of message {i}")
+        if not np.array_equal(np.asarray(message["goal_rad"], dtype=float), out.goal_rad[i]):
+            raise _Mismatch(f"goal_rad of message {i}")
+        for key, array in (("contact_l", out.contact_l), ("contact_r", out.contact_r)):
+            expected = message.get(key)
+            got = array[i] if array.shape[1] else np.empty(0)
+            if expected is None:
+                if (got != NO_CONTACT).any():
+                    raise _Mismatch(f"{key} of message {i}")
+            elif not np.array_equal(np.asarray(expected), got):
+                raise _Mismatch(f"{key} of message {i}")
+
+
+def _empty_cmd(decoder: str) -> CmdArrays:
+    empty_i = np.empty(0, dtype=np.int64)
+    return CmdArrays(
+        empty_i,
+        np.empty(0, dtype=np.int8),
+        np.empty(0),
+        empty_i,
+        np.empty((0, 0)),
+        (),
+        np.empty((0, 0), dtype=np.int8),
+        np.empty((0, 0), dtype=np.int8),
+        0,
+        decoder,
+    )
+
+
+def _decode_cmd_json(messages: TopicPayloads) -> CmdArrays:
+    rows: list[int] = []
+    modes: list[int] = []
+    phases: list[float] = []
+    ticks: list[int] = []
+    goals: list[list[float]] = []
+    contact_rows: dict[str, list[tuple[int, list[int]]]] = {"contact_l": [], "contact_r": []}
+    ids: tuple[int, ...] | None = None
+    bad = 0
+    for i, payload in enumerate(messages.payloads):
+        try:
+            message = json.loads(payload)
+            goal = [float(v) for v in message["goal_rad"]]
+            phase = float(message["phase"])
+            if ids is None:
+                ids = tuple(int(v) for v in message.get("ids", ()))
+            if len(goal) != len(ids):
+                raise ValueError("goal_rad length differs from ids")
+        except (ValueError, KeyError, TypeError):
+            bad += 1
+            continue
+        row = len(rows)
+        rows.append(i)
+        modes.append(MODE_CODE.get(message.get("mode"), UNKNOWN_MODE))
+        phases.append(phase)
+        ticks.append(int(message.get("tick", -1)))
+        goals.append(goal)
+        for key, found in contact_rows.items():
+            value = message.get(key)
+            if isinstance(value, list):
+                found.append((row, [int(v) for v in value]))
+    k = len(rows)
+    n = max((len(v) for found in contact_rows.values() for _, v in found), default=0)
+    contacts = []
+    for found in contact_rows.values():
+        array = np.full((k, n), NO_CONTACT, dtype=np.int8)
+        for row, value in found:
+            if len(value) == n:
+                array[row] = value
+        contacts.append(array)
+    return CmdArrays(
+        messages.log_time_ns[np.asarray(rows, dtype=np.int64)],
+        np.asarray(modes, dtype=np.int8),
+        np.asarray(phases, dtype=float),
+        np.asarray(ticks, dtype=np.int64),
+        np.asarray(goals, dtype=float).reshape(k, len(ids or ())),
+        ids or (),
+        contacts[0],
+        contacts[1],
+        bad,
+        "json",
+    )
+
+
+# ----------------------------------------------------------------------------------- /mocap
+
+
+def decode_mocap(messages: TopicPayloads) -> MocapFrames:
+    """Decode `/mocap` payloads (see `MocapFrames`); the fast path with a JSON fallback."""
+    try:
+        return _decode_mocap_fast(messages)
+    except _Mismatch:
+        return _without_gc(lambda: _decode_mocap_json(messages))  # type: ignore[return-value]
+
+
+def _decode_mocap_fast(messages: TopicPayloads) -> MocapFrames:
+    f = len(messages)
+    sections: list[bytes] = []
+    frame_numbers = np.full(f, -1, dtype=np.int64)
+    key_length, frame_key_length = len(_LM_KEY), len(_FRAME_KEY)
+    for i, payload in enumerate(messages.payloads):
+        start = payload.find(_LM_KEY)
+        if start < 0:
+            if b'"labeled_markers"' in payload:
+                raise _Mismatch(f"frame {i} is not compact JSON")
+            sections.append(b"")
+        else:
+            start += key_length
+            if payload[start : start + 1] == b"]":
+                sections.append(b"")
+            else:
+                end = payload.find(b"}]", start)
+                if end < 0:
+                    raise _Mismatch(f"frame {i}: labeled_markers not closed")
+                sections.append(payload[start : end + 1])
+        at = payload.find(_FRAME_KEY)
+        if at >= 0:
+            at += frame_key_length
+            stop = payload.find(b",", at)
+            try:
+                frame_numbers[i] = int(payload[at : stop if stop >= 0 else None].rstrip(b"}"))
+            except ValueError:
+                raise _Mismatch(f"frame {i}: frame_number") from None
+    counts = np.fromiter((s.count(b"{") for s in sections), dtype=np.int64, count=f)
+    total = int(counts.sum())
+    blob = b",".join(s for s in sections if s)
+    ids_text = _ID_RE.findall(blob)
+    pos_text = _POS_RE.findall(blob)
+    if len(ids_text) != total or len(pos_text) != total:
+        raise _Mismatch("id/pos count differs from the number of markers")
+    ids = _floats(ids_text, total).astype(np.int64)
+    pos = _floats(pos_text, 3 * total).reshape(total, 3)
+    occluded_text = _OCC_RE.findall(blob)
+    if len(occluded_text) == total:
+        occluded = np.fromiter((v == b"true" for v in occluded_text), dtype=bool, count=total)
+    elif not occluded_text:
+        occluded = np.zeros(total, dtype=bool)
+    else:
+        raise _Mismatch("occluded flag on some markers only")
+    out = MocapFrames(messages.log_time_ns, frame_numbers, counts, ids, pos, occluded, 0, "fast")
+    _check_mocap_sample(messages, out)
+    return out
+
+
+def _check_mocap_sample(messages: TopicPayloads, out: MocapFrames) -> None:
+    offsets = np.concatenate(([0], np.cumsum(out.counts)))
+    for i in _spot_indices(len(messages)):
+        message = json.loads(messages.payloads[i])
+        markers = message.get("labeled_markers") or []
+        a, b = offsets[i], offsets[i + 1]
+        if len(markers) != b - a or message.get("frame_number", -1) != out.frame_number[i]:
+            raise _Mismatch(f"frame {i}")
+        for j, marker in enumerate(markers):
+            if int(marker["id"]) != out.ids[a + j]:
+                raise _Mismatch(f"marker id in frame {i}")
+            if not np.array_equal(np.asarray(marker["pos"], dtype=float), out.pos[a + j]):
+                raise _Mismatch(f"marker pos in frame {i}")
+            if bool(marker.get("occluded", False)) != out.occluded[a + j]:
+                raise _Mismatch(f"occluded flag in frame {i}")
+
+
+def _decode_mocap_json(messages: TopicPayloads) -> MocapFrames:
+    keep: list[int] = []
+    frame_numbers: list[int] = []
+    counts: list[int] = []
+    ids: list[int] = []
+    pos: list[list[float]] = []
+    occluded: list[bool] = []
+    bad = 0
+    for i, payload in enumerate(messages.payloads):
+        try:
+            message = json.loads(payload)
+            markers = message.get("labeled_markers") or []
+            frame_ids = [int(m["id"]) for m in markers]
+            frame_pos = [[float(v) for v in m["pos"]] for m in markers]
+            if any(len(p) != 3 for p in frame_pos):
+                raise ValueError("marker position is not [x, y, z]")
+            frame_occ = [bool(m.get("occluded", False)) for m in markers]
+        except (ValueError, KeyError, TypeError, AttributeError):
+            bad += 1
+            continue
+        keep.append(i)
+        number = message.get("frame_number", -1)
+        frame_numbers.append(int(number) if isinstance(number, int) else -1)
+        counts.append(len(frame_ids))
+        ids.extend(frame_ids)
+        pos.extend(frame_pos)
+        occluded.extend(frame_occ)
+    return MocapFrames(
+        messages.log_time_ns[np.asarray(keep, dtype=np.int64)],
+        np.asarray(frame_numbers, dtype=np.int64),
+        np.asarray(counts, dtype=np.int64),
+        np.asarray(ids, dtype=np.int64),
+        np.asarray(pos, dtype=float).reshape(-1, 3),
+        np.asarray(occluded, dtype=bool),
+        bad,
+        "json",
+    )

@@ -1,0 +1,191 @@
+"""Which mocap marker is which module (and foot): the marker map, and dense marker arrays.
+
+One marker sits on each module's centre. Its NatNet labeled-marker id depends on how Motive (or
+the simulated OptiTrack) labels it, so the map is resolved in this order, first match wins:
+
+1. an explicit map given by the caller (`--markers ID1,ID2,...`, module 1 first, or the words
+   `plain` / `rigid`);
+2. the trial metadata: `marker_ids` (JSON list, module 1 first) and optionally
+   `foot_marker_ids` (JSON list of [left, right] per module);
+3. automatically from the ids in the file:
+   - *rigid*: one rigid body (asset) per module, NatNet id = model_id << 16 | member — module i is
+     model i, member 1 its centre marker; members 2 and 3, when present for every module, are its
+     left and right foot markers. This is how `sim_backend.natnet_server` labels them.
+   - *plain*: ids 1..n are modules 1..n (a plain labeled-marker set).
+   Anything else is a DataError that lists the ids seen and shows the `--markers` fix.
+
+Occluded markers (NatNet's occluded flag) count as missing.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_ctl.analysis.decode import MocapFrames
+from robot_ctl.errors import DataError
+
+RIGID_SHIFT = 16
+CENTRE_MEMBER = 1
+LEFT_FOOT_MEMBER = 2
+RIGHT_FOOT_MEMBER = 3
+MAP_FIX = (
+    "pass --markers ID1,ID2,...,IDn (the NatNet marker id on module 1, 2, ... from the head), "
+    "or --markers plain (ids 1..n) or --markers rigid (rigid body i = module i)"
+)
+
+
+@dataclass(frozen=True)
+class MarkerMap:
+    """Marker ids of module 1..n (`modules`) and, optionally, of their (left, right) feet."""
+
+    modules: tuple[int, ...]
+    feet: tuple[tuple[int, int], ...] | None
+    source: str
+
+    def to_dict(self) -> dict[str, object]:
+        """Plain-JSON view."""
+        return {
+            "modules": list(self.modules),
+            "feet": [list(pair) for pair in self.feet] if self.feet else None,
+            "source": self.source,
+        }
+
+
+def rigid_id(module: int, member: int = CENTRE_MEMBER) -> int:
+    """The NatNet id of member `member` of rigid body `module`: module << 16 | member."""
+    return (int(module) << RIGID_SHIFT) | int(member)
+
+
+def _rigid_map(n: int, seen: set[int], source: str) -> MarkerMap:
+    modules = tuple(rigid_id(i) for i in range(1, n + 1))
+    feet: tuple[tuple[int, int], ...] | None = tuple(
+        (rigid_id(i, LEFT_FOOT_MEMBER), rigid_id(i, RIGHT_FOOT_MEMBER)) for i in range(1, n + 1)
+    )
+    if feet is not None and not all(a in seen and b in seen for a, b in feet):
+        feet = None
+    return MarkerMap(modules, feet, source)
+
+
+def parse_marker_option(text: str, n: int) -> MarkerMap | str:
+    """`--markers` value: "plain", "rigid" (returned as is) or a comma list of n marker ids.
+
+    Raises DataError naming the problem and the fix for anything else.
+    """
+    word = text.strip().lower()
+    if word in ("plain", "rigid"):
+        return word
+    try:
+        ids = tuple(int(part) for part in word.split(",") if part.strip())
+    except ValueError:
+        raise DataError(f"--markers {text!r}: not a list of integer marker ids", MAP_FIX) from None
+    if len(ids) != n or len(set(ids)) != n:
+        raise DataError(
+            f"--markers {text!r}: need {n} distinct ids (one per module), got {len(ids)}", MAP_FIX
+        )
+    return MarkerMap(ids, None, "--markers")
+
+
+def resolve_marker_map(
+    frames: MocapFrames,
+    n: int,
+    metadata: Mapping[str, str],
+    override: MarkerMap | str | None = None,
+) -> MarkerMap:
+    """The marker map for a trial of `n` modules (see the module docstring for the rules)."""
+    seen = {int(v) for v in np.unique(frames.ids).tolist()}
+    if isinstance(override, MarkerMap):
+        return override
+    if override == "rigid":
+        return _rigid_map(n, seen, "--markers rigid")
+    if override == "plain":
+        return MarkerMap(tuple(range(1, n + 1)), None, "--markers plain")
+    from_meta = _metadata_map(metadata, n)
+    if from_meta is not None:
+        return from_meta
+    if not seen:
+        raise DataError(
+            "the trial has no labeled mocap markers at all",
+            "check that Motive streamed labeled markers (one per module) during the recording",
+        )
+    rigid_modules = {i >> RIGID_SHIFT for i in seen if i >> RIGID_SHIFT}
+    if rigid_modules and len(rigid_modules & set(range(1, n + 1))) >= 2:
+        return _rigid_map(n, seen, "auto: rigid body i = module i")
+    if len(seen & set(range(1, n + 1))) >= 2:
+        return MarkerMap(tuple(range(1, n + 1)), None, "auto: marker id i = module i")
+    shown = ", ".join(str(i) for i in sorted(seen)[:20])
+    raise DataError(
+        f"cannot tell which mocap marker is which module: ids seen are {shown}", MAP_FIX
+    )
+
+
+def _metadata_map(metadata: Mapping[str, str], n: int) -> MarkerMap | None:
+    text = metadata.get("marker_ids")
+    if not text:
+        return None
+    try:
+        ids = tuple(int(v) for v in json.loads(text))
+        feet_text = metadata.get("foot_marker_ids")
+        feet = (
+            tuple((int(a), int(b)) for a, b in json.loads(feet_text)) if feet_text else None
+        )
+    except (ValueError, TypeError) as err:
+        raise DataError(
+            f"trial metadata marker_ids / foot_marker_ids is not a JSON list of ids: {err}",
+            MAP_FIX,
+        ) from None
+    if len(ids) != n or (feet is not None and len(feet) != n):
+        raise DataError(
+            f"trial metadata marker_ids has {len(ids)} entries for {n} modules", MAP_FIX
+        )
+    return MarkerMap(ids, feet, "trial metadata")
+
+
+@dataclass(frozen=True)
+class DenseMarkers:
+    """Marker positions per frame: modules (F, n, 3) and feet (F, n, 2, 3) or None, NaN = missing.
+
+    occluded: marker samples dropped for the occluded flag; duplicates: samples of an id seen
+    twice in one frame (the last one kept); unknown: samples of ids the map does not name.
+    """
+
+    modules: np.ndarray
+    feet: np.ndarray | None
+    occluded: int
+    duplicates: int
+    unknown: int
+
+
+def dense_markers(frames: MocapFrames, marker_map: MarkerMap) -> DenseMarkers:
+    """Scatter the flattened markers of `frames` into dense arrays by the marker map."""
+    f = len(frames)
+    n = len(marker_map.modules)
+    wanted = list(marker_map.modules)
+    if marker_map.feet:
+        wanted += [i for pair in marker_map.feet for i in pair]
+    wanted_ids = np.asarray(wanted, dtype=np.int64)
+    order = np.argsort(wanted_ids)
+    sorted_ids = wanted_ids[order]
+    ids = frames.ids
+    slot_sorted = np.clip(np.searchsorted(sorted_ids, ids), 0, sorted_ids.size - 1)
+    known = sorted_ids[slot_sorted] == ids
+    slot = order[slot_sorted]
+    visible = known & ~frames.occluded
+    frame = frames.frame_of_marker
+    all_points = np.full((f, len(wanted), 3), np.nan)
+    rows, cols = frame[visible], slot[visible]
+    all_points[rows, cols] = frames.pos[visible]
+    flat = rows * len(wanted) + cols
+    duplicates = int(flat.size - np.unique(flat).size)
+    modules = all_points[:, :n]
+    feet = all_points[:, n:].reshape(f, n, 2, 3) if marker_map.feet else None
+    return DenseMarkers(
+        modules,
+        feet,
+        occluded=int((known & frames.occluded).sum()),
+        duplicates=duplicates,
+        unknown=int((~known).sum()),
+    )

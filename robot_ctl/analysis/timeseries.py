@@ -1,0 +1,101 @@
+"""Time-series helpers for trial analysis: gap-aware interpolation and circular statistics.
+
+Times are float seconds on one clock; values are numpy arrays whose first axis is time. Every
+function is vectorised over the query points; none loops over samples in Python.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def interp_valid(
+    t_query: np.ndarray,
+    t: np.ndarray,
+    values: np.ndarray,
+    valid: np.ndarray | None = None,
+    max_gap_s: float = math.inf,
+) -> np.ndarray:
+    """Linear interpolation of `values` (T, ...) sampled at sorted times `t` (T,) (s) at `t_query`.
+
+    Only samples where `valid` (T,) is True are used. A query gets NaN when it lies outside the
+    valid samples, or when the two valid samples around it are more than `max_gap_s` apart (a
+    mocap gap or an occlusion longer than that is not bridged). A query exactly on a valid sample
+    takes that sample. Returns shape (*t_query.shape, *values.shape[1:]).
+    """
+    tq = np.asarray(t_query, dtype=float)
+    t = np.asarray(t, dtype=float)
+    values = np.asarray(values, dtype=float)
+    if valid is not None:
+        keep = np.asarray(valid, dtype=bool)
+        t = t[keep]
+        values = values[keep]
+    tail = values.shape[1:]
+    flat_q = tq.reshape(-1)
+    out = np.full((flat_q.size, *tail), np.nan)
+    if t.size == 0 or flat_q.size == 0:
+        return out.reshape(*tq.shape, *tail)
+    right = np.searchsorted(t, flat_q, side="left")
+    exact = (right < t.size) & (t[np.minimum(right, t.size - 1)] == flat_q)
+    left = right - 1
+    inside = (left >= 0) & (right < t.size)
+    li = np.clip(left, 0, t.size - 1)
+    ri = np.clip(right, 0, t.size - 1)
+    span = t[ri] - t[li]
+    bridged = inside & (span <= max_gap_s) & (span > 0)
+    weight = np.where(bridged, (flat_q - t[li]) / np.where(span > 0, span, 1.0), 0.0)
+    weight = weight.reshape(-1, *([1] * len(tail)))
+    mixed = values[li] * (1.0 - weight) + values[ri] * weight
+    use = bridged & ~exact
+    out[use] = mixed[use]
+    out[exact] = values[ri[exact]]
+    return out.reshape(*tq.shape, *tail)
+
+
+def circular_mean(angles: np.ndarray, weights: np.ndarray | None = None) -> float:
+    """Weighted circular mean of angles (rad) in (−π, π]; NaN values and zero weights ignored.
+
+    NaN when nothing is left.
+    """
+    a = np.asarray(angles, dtype=float).reshape(-1)
+    w = np.ones_like(a) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
+    ok = np.isfinite(a) & np.isfinite(w) & (w > 0)
+    if not ok.any():
+        return math.nan
+    return math.atan2(float((w[ok] * np.sin(a[ok])).sum()), float((w[ok] * np.cos(a[ok])).sum()))
+
+
+def circular_std(angles: np.ndarray, weights: np.ndarray | None = None) -> float:
+    """Weighted circular standard deviation (rad): sqrt(−2 ln R), R the mean resultant length."""
+    a = np.asarray(angles, dtype=float).reshape(-1)
+    w = np.ones_like(a) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
+    ok = np.isfinite(a) & np.isfinite(w) & (w > 0)
+    if not ok.any():
+        return math.nan
+    total = float(w[ok].sum())
+    c = float((w[ok] * np.cos(a[ok])).sum()) / total
+    s = float((w[ok] * np.sin(a[ok])).sum()) / total
+    r = min(math.hypot(c, s), 1.0)
+    return math.sqrt(-2.0 * math.log(r)) if r > 0 else math.inf
+
+
+def runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end indices (end exclusive) of the runs of True in a 1-D boolean array."""
+    m = np.asarray(mask, dtype=bool).astype(np.int8)
+    edges = np.diff(np.concatenate(([0], m, [0])))
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+
+
+def unwrap_columns(angles: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """`np.unwrap` along axis 0 that skips NaN rows (or rows not `valid`), which stay NaN."""
+    a = np.array(angles, dtype=float)
+    ok = np.isfinite(a) if valid is None else (np.asarray(valid, dtype=bool) & np.isfinite(a))
+    flat = a.reshape(a.shape[0], -1)
+    ok_flat = ok.reshape(a.shape[0], -1)
+    for column in range(flat.shape[1]):
+        rows = ok_flat[:, column]
+        flat[rows, column] = np.unwrap(flat[rows, column])
+        flat[~rows, column] = np.nan
+    return flat.reshape(a.shape)

@@ -1,0 +1,270 @@
+"""The body's motion from the markers: pose fit, CoG, heading and foot tips, per mocap frame.
+
+Frames (DESIGN.md): the analysis works in the *trial frame* — the ground plane with its origin at
+the CoG at the gait start (τ_b = 0) and its x axis along the body heading there, y to the left,
+which is also the world frame of the quasi-static model. Motive's vertical axis is found as the
+marker coordinate that varies least over the trial (or given: `up_axis` "x", "y" or "z"); the
+ground plane is then (x, y) for z up, (x, −z) for y up (Motive's default), (y, z) for x up.
+
+Pose fit: at each frame the commanded shape — module centres and headings along the backbone from
+the commanded body angles, `robot_ctl.model.kinematics.module_chain` — is fitted to the visible
+module markers by the least-squares rotation and translation (2-D Kabsch). With two or more
+markers visible this gives the module headings, and the position of any occluded marker. The CoG
+is the mean of the n module centres (measured where visible, fitted where not) and the heading the
+mean module heading, the model's body frame.
+
+Foot tips: from foot markers when the marker map has them, else from the module centre and
+heading, the commanded retraction angle θ and the geometry: left foot = centre +
+R(heading)(mount_x + l sin θ, l cos θ), right foot = centre + R(heading)(mount_x − l sin θ,
+−l cos θ) (one rigid leg pair; `robot_ctl.control.jointmap`). Planar: the lift tilt is ignored.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_ctl.analysis.timeseries import interp_valid, unwrap_columns
+from robot_ctl.analysis.trial import Trial
+from robot_ctl.errors import DataError
+from robot_ctl.model.kinematics import feet_in_module, module_chain
+
+UP_AXES = ("auto", "x", "y", "z")
+MIN_MARKERS = 2
+# Two coordinates whose 5–95 % spreads are both below this are ambiguous as the vertical.
+AMBIGUOUS_SPREAD_M = 0.03
+LARGE_RESIDUAL_M = 0.02
+
+
+@dataclass(frozen=True)
+class BodyTrack:
+    """Body motion per mocap frame (F frames, n modules), trial frame, SI units.
+
+    t (F,): s from the gait start. markers (F, n, 2): measured module markers (NaN missing).
+    centres (F, n, 2): measured, else fitted. filled (F, n): centre taken from the fit. valid (F,):
+    the frame has a pose (≥ 2 module markers). cog (F, 2), heading (F,) (unwrapped),
+    module_heading (F, n) (unwrapped): rad. feet (F, n, 2, 2): [module, side (0 left), xy].
+    residual (F,): RMS distance of the markers from the fitted shape (m). up_axis: Motive's
+    vertical. origin / rotation: the trial frame is R(−rotation)(ground − origin).
+    """
+
+    t: np.ndarray
+    markers: np.ndarray
+    centres: np.ndarray
+    filled: np.ndarray
+    valid: np.ndarray
+    cog: np.ndarray
+    heading: np.ndarray
+    module_heading: np.ndarray
+    feet: np.ndarray
+    feet_from_markers: bool
+    residual: np.ndarray
+    up_axis: str
+    origin: np.ndarray
+    rotation: float
+    notes: tuple[str, ...]
+
+    def pose_at(self, t_query: np.ndarray, max_gap_s: float) -> np.ndarray:
+        """(…, 3) CoG x, y and heading at `t_query` (s), NaN across gaps longer than max_gap_s."""
+        values = np.column_stack((self.cog, self.heading))
+        return interp_valid(t_query, self.t, values, self.valid, max_gap_s)
+
+
+def ground_plane(points: np.ndarray, up_axis: str) -> np.ndarray:
+    """(…, 2) ground-plane coordinates of (…, 3) Motive points for the given vertical axis."""
+    if up_axis == "z":
+        return points[..., :2].copy()
+    if up_axis == "y":
+        return np.stack((points[..., 0], -points[..., 2]), axis=-1)
+    if up_axis == "x":
+        return points[..., 1:3].copy()
+    raise ValueError(f"up axis must be x, y or z, got {up_axis!r}")
+
+
+def detect_up_axis(points: np.ndarray) -> tuple[str, str | None]:
+    """The vertical axis of (…, 3) marker points (NaN allowed): the least varying coordinate.
+
+    Returns (axis, note); the note explains an ambiguous choice (then z is preferred).
+    """
+    flat = points.reshape(-1, 3)
+    flat = flat[np.isfinite(flat).all(axis=1)]
+    if flat.shape[0] > 200_000:
+        flat = flat[:: flat.shape[0] // 200_000 + 1]
+    if flat.shape[0] < 2:
+        return "z", "too few marker samples to find the vertical axis: assumed z up"
+    spread = np.percentile(flat, 95, axis=0) - np.percentile(flat, 5, axis=0)
+    order = np.argsort(spread)
+    axis = "xyz"[order[0]]
+    if spread[order[1]] < AMBIGUOUS_SPREAD_M:
+        pair = {"xyz"[order[0]], "xyz"[order[1]]}
+        chosen = "z" if "z" in pair else axis
+        return chosen, (
+            f"the vertical axis is ambiguous (markers spread under {AMBIGUOUS_SPREAD_M * 100:g} cm "
+            f"along both {' and '.join(sorted(pair))}): assumed {chosen} up; pass --up-axis"
+        )
+    return axis, None
+
+
+def commanded_at(trial: Trial, t_query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Commanded body angles (Q, n − 1) and retraction angles (Q, n) at times `t_query` (s).
+
+    Linear interpolation between commands; held at the first/last command outside them.
+    """
+    jm = trial.jointmap
+    t_cmd = trial.t_cmd_s
+    goal = trial.cmd.goal_rad
+    body = np.empty((t_query.size, jm.body_index.size))
+    for k, column in enumerate(jm.body_index):
+        body[:, k] = np.interp(t_query, t_cmd, goal[:, column])
+    retract = np.empty((t_query.size, jm.retract_index.size))
+    for k, column in enumerate(jm.retract_index):
+        retract[:, k] = np.interp(t_query, t_cmd, goal[:, column])
+    return body, retract
+
+
+def fit_poses(
+    shape: np.ndarray, measured: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares 2-D rigid fits of `shape` (F, n, 2) onto `measured` (F, n, 2, NaN missing).
+
+    Returns rotation φ (F,) rad, translation (F, 2), visible-marker count (F,) and RMS residual
+    (F,) m; frames with fewer than two markers get NaN.
+    """
+    visible = np.isfinite(measured).all(axis=-1)
+    count = visible.sum(axis=1)
+    w = visible.astype(float)
+    safe = np.where(count > 0, count, 1)[:, None]
+    m = np.where(visible[..., None], measured, 0.0)
+    s_mean = (shape * w[..., None]).sum(axis=1) / safe
+    m_mean = m.sum(axis=1) / safe
+    a = shape - s_mean[:, None, :]
+    b = m - m_mean[:, None, :]
+    dot = (w * (a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1])).sum(axis=1)
+    cross = (w * (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])).sum(axis=1)
+    phi = np.arctan2(cross, dot)
+    c, s = np.cos(phi), np.sin(phi)
+    translation = m_mean - np.stack(
+        (c * s_mean[:, 0] - s * s_mean[:, 1], s * s_mean[:, 0] + c * s_mean[:, 1]), axis=-1
+    )
+    fitted = _apply(shape, phi, translation)
+    sq = np.where(visible, ((fitted - m) ** 2).sum(axis=-1), 0.0)
+    residual = np.sqrt(sq.sum(axis=1) / safe[:, 0])
+    bad = count < MIN_MARKERS
+    phi[bad] = np.nan
+    translation[bad] = np.nan
+    residual[bad] = np.nan
+    return phi, translation, count, residual
+
+
+def _apply(points: np.ndarray, phi: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """Rotate (F, P, 2) points by φ (F,) and add translation (F, 2)."""
+    c = np.cos(phi)[:, None]
+    s = np.sin(phi)[:, None]
+    x, y = points[..., 0], points[..., 1]
+    return np.stack(
+        (c * x - s * y + translation[:, None, 0], s * x + c * y + translation[:, None, 1]), axis=-1
+    )
+
+
+def track_body(trial: Trial, up_axis: str = "auto", max_gap_s: float = 0.05) -> BodyTrack:
+    """Fit the commanded shape to every mocap frame and express everything in the trial frame.
+
+    `max_gap_s` bridges missing frames when finding the pose at the gait start.
+    """
+    notes: list[str] = []
+    raw = trial.markers.modules
+    if up_axis not in UP_AXES:
+        raise ValueError(f"up_axis must be one of {UP_AXES}, got {up_axis!r}")
+    if up_axis == "auto":
+        up_axis, note = detect_up_axis(raw)
+        if note:
+            notes.append(note)
+    ground = ground_plane(raw, up_axis)
+    t = trial.t_mocap_s
+    body, retract = commanded_at(trial, t)
+    geometry = trial.robot.geometry
+    shape, shape_heading = module_chain(body, geometry.module_length_m)
+    phi, translation, _count, residual = fit_poses(shape, ground)
+    valid = np.isfinite(phi)
+    fitted = _apply(shape, np.nan_to_num(phi), np.nan_to_num(translation))
+    visible = np.isfinite(ground).all(axis=-1)
+    centres = np.where(visible[..., None], ground, fitted)
+    centres[~valid] = np.nan
+    module_heading = phi[:, None] + shape_heading
+    heading = phi + shape_heading.mean(axis=1)
+    cog = centres.mean(axis=1)
+
+    # Trial frame: origin at the CoG at τ_b = 0, x along the heading there.
+    start = interp_valid(
+        np.array([0.0]), t, np.column_stack((cog, heading)), valid, max_gap_s
+    )[0]
+    if not np.isfinite(start).all():
+        later = np.flatnonzero(valid & (t >= 0))
+        first = later[0] if later.size else (np.flatnonzero(valid)[0] if valid.any() else None)
+        if first is None:
+            raise_no_pose(trial)
+        start = np.array([*cog[first], heading[first]])
+        notes.append(
+            f"no mocap pose at the gait start: the trial frame is set at t = {t[first]:.3f} s"
+        )
+    origin, rotation = start[:2], float(start[2])
+    c, s = math.cos(-rotation), math.sin(-rotation)
+
+    def to_trial(points: np.ndarray) -> np.ndarray:
+        shifted = points - origin
+        return np.stack(
+            (c * shifted[..., 0] - s * shifted[..., 1], s * shifted[..., 0] + c * shifted[..., 1]),
+            axis=-1,
+        )
+
+    centres_t = to_trial(centres)
+    module_heading_t = unwrap_columns(
+        module_heading - rotation, np.broadcast_to(valid[:, None], visible.shape)
+    )
+    heading_t = unwrap_columns(heading - rotation, valid)
+    if trial.markers.feet is not None:
+        feet = to_trial(ground_plane(trial.markers.feet, up_axis))
+        from_markers = True
+    else:
+        offsets = feet_in_module(retract, -retract, geometry.leg_length_m)
+        offsets[..., 0] += geometry.leg_mount_x_m
+        h = module_heading_t[..., None]
+        ch, sh = np.cos(h), np.sin(h)
+        ox, oy = offsets[..., 0], offsets[..., 1]
+        feet = centres_t[:, :, None, :] + np.stack((ch * ox - sh * oy, sh * ox + ch * oy), -1)
+        from_markers = False
+    filled = valid[:, None] & ~visible
+    med = float(np.nanmedian(residual)) if valid.any() else math.nan
+    if math.isfinite(med) and med > LARGE_RESIDUAL_M:
+        notes.append(
+            f"the markers sit {100 * med:.1f} cm (median) from the commanded shape: check the "
+            "marker map (--markers) and the robot config (--robot)"
+        )
+    return BodyTrack(
+        t=t,
+        markers=to_trial(ground),
+        centres=centres_t,
+        filled=filled,
+        valid=valid,
+        cog=to_trial(cog),
+        heading=heading_t,
+        module_heading=module_heading_t,
+        feet=feet,
+        feet_from_markers=from_markers,
+        residual=residual,
+        up_axis=up_axis,
+        origin=origin,
+        rotation=rotation,
+        notes=tuple(notes),
+    )
+
+
+def raise_no_pose(trial: Trial) -> None:
+    """DataError: no mocap frame has two module markers."""
+    raise DataError(
+        f"{trial.path}: no mocap frame shows two or more module markers "
+        f"(marker map: {trial.marker_map.source}, ids {list(trial.marker_map.modules)})",
+        "check the marker map (--markers ID1,...,IDn) and that Motive tracked the robot",
+    )

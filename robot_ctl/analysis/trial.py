@@ -1,0 +1,365 @@
+"""Loading a trial file into numpy arrays: commands, mocap markers, gait, robot and metadata.
+
+`load_trial(path)` reads a finished (or recovered) trial written by `robot_ctl.record`: the
+`trial` metadata (gait and its parameters, robot, gait frequency, surface and μ), the robot YAML
+attachment (the robot config of the run; `robot=` overrides, the shipped `robot_n<n>.yaml` is
+the last resort), `/cmd` (commanded joint angles, phase, contacts) and `/mocap` (one labeled
+marker per module, mapped to modules by `robot_ctl.analysis.markers`).
+
+Time base: `t0_ns`, the log time of the first `/cmd` in gait mode (phase τ_b = 0), is time zero;
+`t_cmd_s` and `t_mocap_s` are seconds from it on the controller's monotonic clock (mocap frames at
+mid-exposure, as `robot_ctl.mocap` aligns them).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot_ctl.analysis.decode import (
+    GAIT_MODE,
+    CmdArrays,
+    MocapFrames,
+    decode_cmd,
+    decode_mocap,
+)
+from robot_ctl.analysis.markers import (
+    DenseMarkers,
+    MarkerMap,
+    dense_markers,
+    resolve_marker_map,
+)
+from robot_ctl.analysis.mcapscan import read_topics
+from robot_ctl.config import RobotConfig, default_robot_path, load_robot
+from robot_ctl.control.jointmap import JointMap
+from robot_ctl.errors import ConfigError, DataError, UsageError
+from robot_ctl.gait import GaitParams, parse_gait
+from robot_ctl.record.reader import open_trial
+from robot_ctl.record.writer import RECOVERY_METADATA, TRIAL_END_METADATA, TRIAL_METADATA
+
+_STRING_KEYS = ("gait", "robot", "surface", "host", "bus", "software_version", "direction")
+_FIRMWARE_ATTACHMENT = "ax12a.yaml"
+
+
+@dataclass
+class Trial:
+    """One trial as arrays (see the module docstring for the time base).
+
+    cmd / mocap: the decoded topics (`robot_ctl.analysis.decode`). markers: module (and foot)
+    marker positions per mocap frame, NaN where missing, metres in Motive's frame. gait: the gait
+    that ran; robot: its robot config; jointmap: the servo order of `cmd.goal_rad`.
+    notes: what loading had to assume or leave out, for the report.
+    """
+
+    path: Path
+    metadata: dict[str, Any]
+    trial_end: dict[str, Any] | None
+    recovery: dict[str, Any] | None
+    robot: RobotConfig
+    robot_source: str
+    gait: GaitParams
+    freq_hz: float
+    cmd: CmdArrays
+    mocap: MocapFrames
+    markers: DenseMarkers
+    marker_map: MarkerMap
+    jointmap: JointMap
+    t0_ns: int
+    events: list[dict[str, Any]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def name(self) -> str:
+        """The trial's file name without `.mcap`."""
+        return self.path.name.removesuffix(".mcap")
+
+    @property
+    def n_modules(self) -> int:
+        """Number of modules n."""
+        return self.robot.n_modules
+
+    @property
+    def body_length_m(self) -> float:
+        """Body length BL (m): n module pitches."""
+        return self.robot.body_length_m
+
+    @property
+    def t_cmd_s(self) -> np.ndarray:
+        """(K,) command times, s from the gait start."""
+        return (self.cmd.t_ns - self.t0_ns) / 1e9
+
+    @property
+    def t_mocap_s(self) -> np.ndarray:
+        """(F,) mocap mid-exposure times, s from the gait start."""
+        return (self.mocap.t_ns - self.t0_ns) / 1e9
+
+    @property
+    def gait_mask(self) -> np.ndarray:
+        """(K,) True for commands in gait mode (not the ramps)."""
+        return self.cmd.mode == GAIT_MODE
+
+    @property
+    def surface(self) -> str | None:
+        """Surface label of the recording, if given."""
+        value = self.metadata.get("surface")
+        return None if value is None else str(value)
+
+    @property
+    def mu(self) -> float | None:
+        """Friction coefficient of the recording, if given."""
+        value = self.metadata.get("mu")
+        return float(value) if isinstance(value, int | float) else None
+
+    @property
+    def recovered(self) -> bool:
+        """True when the file was rebuilt by `robotctl recover` (the recording was killed)."""
+        return self.recovery is not None
+
+
+def _decode_metadata(values: dict[str, str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, text in values.items():
+        if key in _STRING_KEYS:
+            out[key] = text
+            continue
+        try:
+            out[key] = json.loads(text)
+        except ValueError:
+            out[key] = text
+    return out
+
+
+def load_trial(
+    path: Path | str,
+    *,
+    robot: Path | str | RobotConfig | None = None,
+    gait: str | GaitParams | None = None,
+    markers: MarkerMap | str | None = None,
+) -> Trial:
+    """Read a trial file into a `Trial` (numpy arrays; see the module docstring).
+
+    `robot`: a robot YAML (or config) to use instead of the one attached to the trial. `gait`:
+    the gait, when the trial metadata lacks it. `markers`: the marker map (see
+    `robot_ctl.analysis.markers`). Raises DataError (message and fix) for a file that is not a
+    readable trial: missing, not MCAP, unfinished (fix: `robotctl recover`), no `/cmd` in gait
+    mode, `/cmd` servo ids that do not match the robot, no mocap markers.
+    """
+    path = Path(path)
+    notes: list[str] = []
+    with open_trial(path) as reader:
+        meta_records = reader.metadata()
+        attachments = reader.attachments()
+        topics = read_topics(reader, ["/cmd", "/mocap", "/event"])
+    metadata = _decode_metadata(meta_records.get(TRIAL_METADATA, {}))
+    trial_end = meta_records.get(TRIAL_END_METADATA)
+    recovery = meta_records.get(RECOVERY_METADATA)
+    if recovery is not None:
+        notes.append(
+            f"file recovered after a crash (robotctl recover: {recovery.get('stop_reason', '?')}); "
+            "the recording ends where the crash cut it"
+        )
+    cmd = decode_cmd(topics["/cmd"])
+    mocap = decode_mocap(topics["/mocap"])
+    for label, decoded in (("/cmd", cmd), ("/mocap", mocap)):
+        if decoded.bad:
+            notes.append(f"{decoded.bad} undecodable {label} messages left out")
+        if decoded.decoder != "fast" and len(decoded):
+            notes.append(f"{label} decoded message by message (payloads not in compact form)")
+    if len(cmd) == 0:
+        raise DataError(
+            f"{path} has no /cmd messages: nothing says what the robot was commanded",
+            "analyse a trial recorded with `robotctl run --record DIR`",
+        )
+    gait_rows = np.flatnonzero(cmd.mode == GAIT_MODE)
+    if gait_rows.size == 0:
+        raise DataError(
+            f"{path} has no /cmd message in gait mode: the trial stopped during the ramp-in",
+            "record a trial that runs at least one gait cycle",
+        )
+    steps = np.diff(cmd.phase[gait_rows])
+    if (steps < -1e-9).any():
+        tick = int(cmd.tick[gait_rows[1:][steps < -1e-9][0]])
+        raise DataError(
+            f"{path}: the commanded gait phase goes backwards at tick {tick}",
+            "the file mixes two runs or is corrupt; analyse one run per file",
+        )
+    robot_config, robot_source = _robot(path, robot, attachments, metadata, cmd, notes)
+    jointmap = JointMap(robot_config)
+    cmd = _in_servo_order(path, cmd, jointmap)
+    gait_params = _gait(path, gait, metadata, robot_config.n_modules)
+    freq = _frequency(cmd, gait_rows, metadata, notes)
+    marker_map = resolve_marker_map(
+        mocap, robot_config.n_modules, meta_records.get(TRIAL_METADATA, {}), markers
+    )
+    dense = dense_markers(mocap, marker_map)
+    if dense.occluded:
+        notes.append(f"{dense.occluded} marker samples flagged occluded by Motive treated as missing")
+    if dense.duplicates:
+        notes.append(f"{dense.duplicates} duplicate marker ids within a frame (last one kept)")
+    events = []
+    for payload in topics["/event"].payloads:
+        try:
+            events.append(json.loads(payload))
+        except ValueError:
+            continue
+    return Trial(
+        path=path,
+        metadata=metadata,
+        trial_end=trial_end,
+        recovery=recovery,
+        robot=robot_config,
+        robot_source=robot_source,
+        gait=gait_params,
+        freq_hz=freq,
+        cmd=cmd,
+        mocap=mocap,
+        markers=dense,
+        marker_map=marker_map,
+        jointmap=jointmap,
+        t0_ns=int(cmd.t_ns[gait_rows[0]]),
+        events=events,
+        notes=notes,
+    )
+
+
+def _robot(
+    path: Path,
+    given: Path | str | RobotConfig | None,
+    attachments: list[Any],
+    metadata: dict[str, Any],
+    cmd: CmdArrays,
+    notes: list[str],
+) -> tuple[RobotConfig, str]:
+    if isinstance(given, RobotConfig):
+        return given, f"given ({given.source})"
+    if given is not None:
+        try:
+            return load_robot(given), f"--robot {given}"
+        except ConfigError as err:
+            raise UsageError(f"--robot {given}: {err.message}", err.fix) from None
+    for attachment in attachments:
+        name = attachment.name
+        if not name.endswith((".yaml", ".yml")) or name == _FIRMWARE_ATTACHMENT:
+            continue
+        with tempfile.TemporaryDirectory(prefix="robotctl-analyze-") as tmp:
+            file = Path(tmp) / Path(name).name
+            file.write_bytes(attachment.data)
+            try:
+                config = load_robot(file)
+            except ConfigError as err:
+                raise DataError(
+                    f"{path}: the attached robot config {name} is invalid: {err.message}",
+                    "pass the robot YAML of the run with --robot FILE",
+                ) from None
+        return config, f"attachment {name}"
+    n = metadata.get("n_modules")
+    if not isinstance(n, int):
+        n = cmd.contact_l.shape[1] if cmd.contact_l.size else None
+    if not isinstance(n, int) or n < 1:
+        raise DataError(
+            f"{path} names no robot: no robot YAML attached and no n_modules in its metadata",
+            "pass the robot YAML of the run with --robot FILE",
+        )
+    try:
+        config = load_robot(default_robot_path(n))
+    except (ConfigError, ValueError) as err:
+        raise DataError(
+            f"{path} has no robot YAML attached and no shipped robot for n = {n}: {err}",
+            "pass the robot YAML of the run with --robot FILE",
+        ) from None
+    notes.append(f"no robot YAML in the trial: used the shipped {config.source.name}")
+    return config, f"shipped {config.source.name}"
+
+
+def _in_servo_order(path: Path, cmd: CmdArrays, jointmap: JointMap) -> CmdArrays:
+    """`cmd` with goal_rad columns in the joint map's servo order; DataError if ids differ."""
+    expected = tuple(int(i) for i in jointmap.servo_ids)
+    if cmd.ids == expected:
+        return cmd
+    if sorted(cmd.ids) != sorted(expected):
+        raise DataError(
+            f"{path}: /cmd drives servos {list(cmd.ids)} but robot {jointmap.robot.name!r} has "
+            f"{list(expected)}",
+            "pass the robot YAML of the run with --robot FILE",
+        )
+    column = {servo: k for k, servo in enumerate(cmd.ids)}
+    order = [column[servo] for servo in expected]
+    return CmdArrays(
+        cmd.t_ns,
+        cmd.mode,
+        cmd.phase,
+        cmd.tick,
+        cmd.goal_rad[:, order],
+        expected,
+        cmd.contact_l,
+        cmd.contact_r,
+        cmd.bad,
+        cmd.decoder,
+    )
+
+
+def _gait(path: Path, given: str | GaitParams | None, metadata: dict[str, Any], n: int) -> GaitParams:
+    if isinstance(given, GaitParams):
+        return given
+    if isinstance(given, str):
+        return parse_gait(given)
+    name = metadata.get("gait")
+    body, leg = metadata.get("body_amp_rad"), metadata.get("leg_amp_rad")
+    if isinstance(name, str) and isinstance(body, int | float) and isinstance(leg, int | float):
+        lag = metadata.get("contact_lag_rad")
+        try:
+            return GaitParams(
+                name=name,
+                body_amp=float(body),
+                leg_amp=float(leg),
+                xi=float(metadata.get("xi", 1.0)),
+                duty=float(metadata.get("duty", 0.5)),
+                direction=str(metadata.get("direction", "retrograde")),
+                phase_lag=float(lag) if isinstance(lag, int | float) else None,
+            )
+        except ValueError as err:
+            raise DataError(
+                f"{path}: the gait in the trial metadata is invalid: {err}",
+                "pass the gait that ran with --gait NAME",
+            ) from None
+    if isinstance(name, str):
+        try:
+            return parse_gait(name)
+        except UsageError:
+            pass
+    raise DataError(
+        f"{path}: the trial metadata does not say which gait ran",
+        "pass the gait that ran with --gait NAME (e.g. body60)",
+    )
+
+
+def _frequency(
+    cmd: CmdArrays, gait_rows: np.ndarray, metadata: dict[str, Any], notes: list[str]
+) -> float:
+    """Gait frequency (Hz): the slope of the commanded phase; the metadata's when too short."""
+    t = cmd.t_ns[gait_rows] / 1e9
+    phase = cmd.phase[gait_rows]
+    given = metadata.get("freq_hz")
+    measured = math.nan
+    if t.size >= 2 and t[-1] > t[0]:
+        measured = float(np.polyfit(t - t[0], phase, 1)[0] / (2 * math.pi))
+    if isinstance(given, int | float) and given > 0:
+        if math.isfinite(measured) and abs(measured - given) > 0.02 * given:
+            notes.append(
+                f"the commanded phase advances at {measured:.4f} Hz, not the {given:g} Hz of the "
+                "metadata: the measured rate is used"
+            )
+            return measured
+        return float(given)
+    if not math.isfinite(measured) or measured <= 0:
+        raise DataError(
+            "cannot tell the gait frequency: no freq_hz in the metadata and too few commands",
+            "record a trial that runs at least one gait cycle",
+        )
+    return measured

@@ -1,0 +1,127 @@
+"""Servo provisioning config: the control-table settings flashed onto every servo of a robot.
+
+`firmware_config/ax12a.yaml` lists AX-12A control-table items by name (see
+`robot_ctl.hal.control_table`) with the raw register value wanted on every servo. The angle limits
+are per joint and come from the robot config (cw_angle_limit = min_ticks,
+ccw_angle_limit = max_ticks) when `angle_limits_from_robot` is true. `robot_ctl.provisioning`
+reads, diffs, writes and verifies these values.
+
+EEPROM items keep their value over a power cycle but wear (limited write cycles); RAM items
+(compliance, punch) are reset at power-up, so the run lifecycle re-applies them at start.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from robot_ctl.config.robot import JointConfig, firmware_config_dir
+from robot_ctl.config.validate import load_yaml_document
+from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, BAUD_RATES, CONTROL_TABLE
+
+FROM_ROBOT_ITEMS = ("cw_angle_limit", "ccw_angle_limit")
+"""Items set per joint from the robot config, not from the firmware file."""
+NOT_PROVISIONED = frozenset(
+    {"id", "torque_enable", "led", "goal_position", "moving_speed", "torque_limit", "lock"}
+)
+"""Writable items that are run-time state (or the id), never provisioned."""
+PROVISIONABLE_ITEMS = tuple(
+    name
+    for name, entry in CONTROL_TABLE.items()
+    if entry.access == "RW" and name not in NOT_PROVISIONED and name not in FROM_ROBOT_ITEMS
+)
+REQUIRED_STATUS_RETURN_LEVEL = 2
+"""robotctl confirms every write by its status packet: the servo must answer all instructions."""
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    """Settings to flash: item name → raw value, in write order (baud rate always last)."""
+
+    settings: tuple[tuple[str, int], ...]
+    angle_limits_from_robot: bool
+    source: Path
+    model_number: int = AX12A_MODEL_NUMBER
+
+    def wanted_for(self, joint: JointConfig) -> dict[str, int]:
+        """Item → value wanted on the servo of `joint`, in write order (baud rate last)."""
+        wanted: dict[str, int] = {}
+        if self.angle_limits_from_robot:
+            wanted["cw_angle_limit"] = joint.min_ticks
+            wanted["ccw_angle_limit"] = joint.max_ticks
+        wanted.update(self.settings)
+        if "baud_rate" in wanted:
+            wanted["baud_rate"] = wanted.pop("baud_rate")
+        return wanted
+
+    @property
+    def baud_rate_bps(self) -> int | None:
+        """The bus speed (bit/s) the settings put the servos on, or None if not set."""
+        value = dict(self.settings).get("baud_rate")
+        return None if value is None else BAUD_RATES[value]
+
+
+def default_firmware_path() -> Path:
+    """Path of the shipped AX-12A provisioning file `firmware_config/ax12a.yaml`."""
+    return firmware_config_dir() / "ax12a.yaml"
+
+
+def load_firmware(path: str | Path | None = None) -> FirmwareConfig:
+    """Load and validate a provisioning YAML (default: the shipped ax12a.yaml).
+
+    Raises ConfigError naming file, key path, value and fix for unknown items, values outside an
+    item's range, a baud-rate register value the AX-12A does not support, a status return level
+    other than 2, or a model other than the AX-12A (12).
+    """
+    file = Path(path) if path is not None else default_firmware_path()
+    top = load_yaml_document(
+        file, "firmware config", "check the path; the shipped one is firmware_config/ax12a.yaml"
+    )
+    top.mapping(("settings",), ("model_number", "angle_limits_from_robot", "description"))
+    model = AX12A_MODEL_NUMBER
+    if top.has("model_number"):
+        model = top.child("model_number").int_in(
+            AX12A_MODEL_NUMBER, AX12A_MODEL_NUMBER, "robotctl provisions AX-12A servos (model 12)"
+        )
+    from_robot = True
+    if top.has("angle_limits_from_robot"):
+        from_robot = top.child("angle_limits_from_robot").boolean(
+            "true: write each joint's min/max ticks from the robot as its CW/CCW angle limits"
+        )
+    settings_node = top.child("settings")
+    if isinstance(settings_node.value, dict):
+        for name in settings_node.value:
+            if name in FROM_ROBOT_ITEMS:
+                raise settings_node.child(name).error(
+                    "angle limits are per joint and come from the robot config",
+                    "remove it; set min_ticks/max_ticks of each joint in the robot YAML instead",
+                )
+            if name in NOT_PROVISIONED:
+                raise settings_node.child(name).error(
+                    "this item is run-time state (or the id), not a provisioned setting",
+                    "remove it; use `robotctl firmware set-id` to change an id",
+                )
+    settings_node.mapping((), PROVISIONABLE_ITEMS)
+    settings: list[tuple[str, int]] = []
+    for name in settings_node.value:
+        entry = CONTROL_TABLE[name]
+        node = settings_node.child(name)
+        value = node.int_in(
+            entry.min,
+            entry.max,
+            f"{name} is a raw register value ({entry.area}, address {entry.address}) "
+            f"in {entry.min}..{entry.max}; see the AX-12A e-manual",
+        )
+        if name == "baud_rate" and value not in BAUD_RATES:
+            rates = ", ".join(f"{reg} ({bps} bit/s)" for reg, bps in BAUD_RATES.items())
+            raise node.error(
+                "not a baud-rate register value an AX-12A supports",
+                f"use one of: {rates}; robotctl runs at 1 (1 Mbps)",
+            )
+        if name == "status_return_level" and value != REQUIRED_STATUS_RETURN_LEVEL:
+            raise node.error(
+                "robotctl confirms every write by the servo's status packet",
+                f"use status_return_level: {REQUIRED_STATUS_RETURN_LEVEL} (reply to all)",
+            )
+        settings.append((name, value))
+    return FirmwareConfig(tuple(settings), from_robot, file, model)

@@ -1,0 +1,252 @@
+"""Helpers for loading YAML config files with errors that name file, key path, value and fix.
+
+Every config loader in `robot_ctl.config` goes through `load_yaml_document`, which reads the file,
+reports syntax errors and duplicate keys with their line, and returns a `Node`: the parsed value
+plus its key path (e.g. `modules[3].lift.servo_id`) and source line. The typed accessors on
+`Node` (`int_in`, `number_in`, `mapping`, ...) raise `ConfigError` messages of the form
+
+    robot_n6.yaml:42: modules[3].lift.servo_id = 300: servo ids are 0..253
+      fix: give this joint a free id in 0..253 ...
+
+List indices in key paths are 0-based, as in the YAML list; messages about modules also say the
+module's 1-based number.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from robot_ctl.errors import ConfigError
+
+PathPart = str | int
+
+
+def format_key_path(parts: Iterable[PathPart]) -> str:
+    """`("modules", 3, "lift")` → `modules[3].lift`; the empty path is `<top level>`."""
+    out = ""
+    for part in parts:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += f".{part}" if out else str(part)
+    return out or "<top level>"
+
+
+def closest_key(key: str, valid: Iterable[str]) -> str | None:
+    """The valid key most similar to `key` (for "did you mean"), or None if none is close."""
+    matches = difflib.get_close_matches(str(key), list(valid), n=1, cutoff=0.5)
+    return matches[0] if matches else None
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where a config came from: the file path and the line of each key path (1-based)."""
+
+    path: Path
+    lines: dict[tuple[PathPart, ...], int]
+
+    def line_of(self, parts: tuple[PathPart, ...]) -> int | None:
+        """Line of the deepest known prefix of `parts` (a missing key points at its parent)."""
+        for end in range(len(parts), -1, -1):
+            line = self.lines.get(parts[:end])
+            if line is not None:
+                return line
+        return None
+
+    def error(
+        self, parts: tuple[PathPart, ...], problem: str, fix: str, value: Any = ...
+    ) -> ConfigError:
+        """A ConfigError `FILE:LINE: key.path = value: problem` with `fix`."""
+        line = self.line_of(parts)
+        where = f"{self.path}:{line}" if line else f"{self.path}"
+        shown = f" = {value!r}" if value is not ... else ""
+        return ConfigError(f"{where}: {format_key_path(parts)}{shown}: {problem}", fix)
+
+
+class Node:
+    """A parsed YAML value with its key path, for typed access with precise errors."""
+
+    def __init__(self, value: Any, parts: tuple[PathPart, ...], source: Source) -> None:
+        self.value = value
+        self.parts = parts
+        self.source = source
+
+    @property
+    def path(self) -> str:
+        """This node's key path, e.g. `modules[3].lift`."""
+        return format_key_path(self.parts)
+
+    def error(self, problem: str, fix: str, *, show_value: bool = True) -> ConfigError:
+        """A ConfigError about this node's value."""
+        if show_value:
+            return self.source.error(self.parts, problem, fix, self.value)
+        return self.source.error(self.parts, problem, fix)
+
+    # -- structure -----------------------------------------------------------------------------
+    def mapping(self, required: Iterable[str] = (), optional: Iterable[str] = ()) -> Node:
+        """Check this node is a mapping with only the given keys and all `required` ones."""
+        required, optional = list(required), list(optional)
+        if not isinstance(self.value, dict):
+            raise self.error(
+                f"expected a mapping of keys ({', '.join(required + optional)}), "
+                f"got {type(self.value).__name__}",
+                "write it as `key: value` lines indented under this key",
+            )
+        valid = required + optional
+        for key in self.value:
+            if key not in valid:
+                guess = closest_key(str(key), valid)
+                hint = f"did you mean `{guess}`? " if guess else ""
+                raise self.source.error(
+                    (*self.parts, str(key)),
+                    "unknown key",
+                    f"{hint}valid keys here: {', '.join(valid)}",
+                    self.value[key],
+                )
+        for key in required:
+            if key not in self.value:
+                raise self.source.error(
+                    self.parts,
+                    f"missing key `{key}`",
+                    f"add `{key}:` under {self.path} (required keys: {', '.join(required)})",
+                )
+        return self
+
+    def has(self, key: str) -> bool:
+        """Whether this mapping node has `key`."""
+        return isinstance(self.value, dict) and key in self.value
+
+    def child(self, key: PathPart) -> Node:
+        """The node at `key` (a mapping key or list index) of this node."""
+        return Node(self.value[key], (*self.parts, key), self.source)
+
+    def items(self) -> Iterator[Node]:
+        """The element nodes of this list node (call `sequence` first)."""
+        for index in range(len(self.value)):
+            yield self.child(index)
+
+    def sequence(self, fix: str) -> Node:
+        """Check this node is a list."""
+        if not isinstance(self.value, list):
+            raise self.error(f"expected a list, got {type(self.value).__name__}", fix)
+        return self
+
+    # -- scalars -------------------------------------------------------------------------------
+    def int_in(self, lo: int, hi: int, fix: str) -> int:
+        """This node as an integer in lo..hi (bools, floats and strings are errors)."""
+        value = self.value
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(f"expected an integer in {lo}..{hi}, got {_kind(value)}", fix)
+        if not lo <= value <= hi:
+            raise self.error(f"must be in {lo}..{hi}", fix)
+        return value
+
+    def number_in(self, lo: float, hi: float, fix: str, *, lo_open: bool = False) -> float:
+        """This node as a finite number in [lo, hi] (or (lo, hi] with `lo_open`)."""
+        value = self.value
+        bracket = "(" if lo_open else "["
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.error(f"expected a number in {bracket}{lo}, {hi}], got {_kind(value)}", fix)
+        if not math.isfinite(value):
+            raise self.error("must be a finite number", fix)
+        if (value <= lo if lo_open else value < lo) or value > hi:
+            raise self.error(f"must be in {bracket}{lo}, {hi}]", fix)
+        return float(value)
+
+    def string(self, fix: str) -> str:
+        """This node as a non-empty string."""
+        if not isinstance(self.value, str) or not self.value.strip():
+            raise self.error(f"expected a non-empty string, got {_kind(self.value)}", fix)
+        return self.value
+
+    def boolean(self, fix: str) -> bool:
+        """This node as a YAML boolean (true/false)."""
+        if not isinstance(self.value, bool):
+            raise self.error(f"expected true or false, got {_kind(self.value)}", fix)
+        return self.value
+
+
+def _kind(value: Any) -> str:
+    if value is None:
+        return "nothing (an empty value)"
+    if isinstance(value, bool):
+        return f"the boolean {str(value).lower()}"
+    if isinstance(value, str):
+        return f"the string {value!r}"
+    if isinstance(value, int | float):
+        return f"the number {value!r}"
+    return f"a {type(value).__name__}"
+
+
+def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
+    """Read and parse one YAML file into a `Node` at the top level.
+
+    `what` names the kind of file in messages ("robot config"); `fix_missing` is the fix shown
+    when the file does not exist. Raises ConfigError for a missing or unreadable file, a YAML
+    syntax error (with line and column), a duplicate key (with line) or an empty document.
+    """
+    file = Path(path)
+    try:
+        text = file.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{file}: {what} not found", fix_missing) from None
+    except IsADirectoryError:
+        raise ConfigError(f"{file}: is a directory, not a {what} file", fix_missing) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(
+            f"{file}: cannot read {what}: {err}", "check the file's permissions and encoding"
+        ) from None
+    loader = yaml.SafeLoader(text)
+    try:
+        root = loader.get_single_node()
+        if root is None:
+            raise ConfigError(
+                f"{file}: {what} is empty", f"write the {what} as YAML (see the shipped examples)"
+            )
+        lines: dict[tuple[PathPart, ...], int] = {}
+        _record_lines(root, (), lines, file)
+        data = loader.construct_document(root)
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark or err.context_mark
+        where = f"{file}:{mark.line + 1}:{mark.column + 1}" if mark else str(file)
+        problem = " ".join(p for p in (err.context, err.problem) if p)
+        raise ConfigError(
+            f"{where}: YAML syntax error: {problem}",
+            "fix the YAML at that line (indentation, a missing `:` or an unclosed bracket)",
+        ) from None
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{file}: YAML error: {err}", "fix the YAML syntax") from None
+    finally:
+        loader.dispose()
+    return Node(data, (), Source(file, lines))
+
+
+def _record_lines(
+    node: yaml.Node, parts: tuple[PathPart, ...], lines: dict[tuple[PathPart, ...], int], file: Path
+) -> None:
+    """Map each key path under `node` to its 1-based line; raise on duplicate mapping keys."""
+    lines.setdefault(parts, node.start_mark.line + 1)
+    if isinstance(node, yaml.MappingNode):
+        seen: dict[str, int] = {}
+        for key_node, value_node in node.value:
+            key = str(key_node.value)
+            line = key_node.start_mark.line + 1
+            if key in seen:
+                raise ConfigError(
+                    f"{file}:{line}: {format_key_path((*parts, key))}: duplicate key "
+                    f"(first given at line {seen[key]})",
+                    "keep one of the two entries; YAML would silently use the last one",
+                )
+            seen[key] = line
+            lines[(*parts, key)] = line
+            _record_lines(value_node, (*parts, key), lines, file)
+    elif isinstance(node, yaml.SequenceNode):
+        for index, item_node in enumerate(node.value):
+            _record_lines(item_node, (*parts, index), lines, file)

@@ -1,0 +1,128 @@
+"""Real-time settings for the control-loop thread: SCHED_FIFO and CPU affinity.
+
+Linux applies scheduling policy and affinity per thread, and new threads inherit them from the
+thread that creates them. So: start helper threads (telemetry, recorder, zenoh sessions) first,
+then call `enable_realtime()` from the loop thread; helper threads that might be created later
+call `reset_to_normal()` when they start. When the OS refuses (no CAP_SYS_NICE / rtprio limit,
+not Linux), `RealtimeResult.message` says what was not applied: print it once.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+DEFAULT_PRIORITY = 40  # below the IRQ threads of PREEMPT_RT kernels (50), above everything else
+# The GIL switch interval is left at CPython's 5 ms by default. Measured with tools/bench/loop.py
+# (1 kHz, full tick, telemetry and recorder threads busy): shortening it to 0.5 ms or 0.1 ms made
+# the loop's interval-error p99 worse (helper threads then take the GIL away mid-tick and during
+# the final spin), not better; the loop gets the GIL back quickly anyway because the helpers
+# release it whenever they block.
+DEFAULT_SWITCH_INTERVAL_S: float | None = None
+
+# The CPUs the process could use before any pinning, restored by reset_to_normal().
+_ORIGINAL_CPUS: frozenset[int] | None = (
+    frozenset(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+)
+
+
+@dataclass(frozen=True)
+class RealtimeResult:
+    """What `enable_realtime` achieved.
+
+    fifo: SCHED_FIFO is in force for the calling thread. cpus: the CPUs the thread is pinned to,
+    or None when affinity was not set. switch_interval_s: the GIL switch interval now in force.
+    message: one line for the user when something was not applied (None when all was).
+    """
+
+    fifo: bool
+    priority: int
+    cpus: frozenset[int] | None
+    switch_interval_s: float
+    message: str | None
+
+
+def default_loop_cpus() -> frozenset[int]:
+    """The CPU to pin the loop to: the highest-numbered CPU this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        allowed = os.sched_getaffinity(0)
+        if allowed:
+            return frozenset({max(allowed)})
+    return frozenset()
+
+
+def enable_realtime(
+    priority: int = DEFAULT_PRIORITY,
+    cpus: Iterable[int] | None = None,
+    switch_interval_s: float | None = DEFAULT_SWITCH_INTERVAL_S,
+) -> RealtimeResult:
+    """Put the calling thread on SCHED_FIFO at `priority` (1..99) and pin it to `cpus`.
+
+    cpus None pins to `default_loop_cpus()`; an empty iterable leaves affinity alone.
+    switch_interval_s: sets the interpreter's GIL switch interval (s); None (the default) leaves
+    it alone (see DEFAULT_SWITCH_INTERVAL_S for why). Never raises for a refusal by the OS: the
+    result's `message` says what was not applied.
+    """
+    if not 1 <= priority <= 99:
+        raise ValueError(f"SCHED_FIFO priority must be 1..99, got {priority}")
+    problems: list[str] = []
+    fifo = False
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_FIFO"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            fifo = True
+        except (PermissionError, OSError) as err:
+            problems.append(f"SCHED_FIFO refused ({err.strerror or err})")
+    else:
+        problems.append("SCHED_FIFO is not available on this OS")
+
+    pinned: frozenset[int] | None = None
+    wanted = default_loop_cpus() if cpus is None else frozenset(cpus)
+    if wanted:
+        if hasattr(os, "sched_setaffinity"):
+            global _ORIGINAL_CPUS
+            if _ORIGINAL_CPUS is None:
+                _ORIGINAL_CPUS = frozenset(os.sched_getaffinity(0))
+            try:
+                os.sched_setaffinity(0, wanted)
+                pinned = wanted
+            except (PermissionError, OSError, ValueError) as err:
+                problems.append(f"CPU affinity {sorted(wanted)} refused ({err})")
+        else:
+            problems.append("CPU affinity is not available on this OS")
+
+    if switch_interval_s is not None:
+        sys.setswitchinterval(switch_interval_s)
+
+    message = None
+    if problems:
+        message = (
+            "real-time scheduling not fully applied: "
+            + "; ".join(problems)
+            + " (the loop still runs; for lower jitter run as root or grant CAP_SYS_NICE, "
+            "e.g. `sudo setcap cap_sys_nice+ep $(readlink -f $(which python3))`, or raise "
+            "`rtprio` in /etc/security/limits.conf)"
+        )
+    return RealtimeResult(fifo, priority, pinned, sys.getswitchinterval(), message)
+
+
+def reset_to_normal() -> None:
+    """Put the calling thread back on normal time-sharing and on the process's original CPUs.
+
+    For helper threads that may have inherited the loop thread's settings. Does nothing where the
+    OS lacks the calls; never raises.
+    """
+    if hasattr(os, "sched_getscheduler"):
+        try:
+            if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+    if _ORIGINAL_CPUS and hasattr(os, "sched_setaffinity"):
+        try:
+            if frozenset(os.sched_getaffinity(0)) != _ORIGINAL_CPUS:
+                os.sched_setaffinity(0, _ORIGINAL_CPUS)
+        except OSError:
+            pass

@@ -1,0 +1,345 @@
+"""Safety before motion: joint limits, the self-collision envelope, joint speed, slew limiting.
+
+`check_gait(robot, generator)` evaluates a gait over one full cycle on a fine phase grid and
+refuses it (`UnsafeGaitError`, naming the module, phase and the limit or clearance that failed)
+if any servo target leaves its joint limits, if neighbouring modules' legs and bodies come closer
+than the robot's clearance margin, or (given a gait frequency) if a joint would have to turn
+faster than the robot's max joint speed. It runs before any servo is written.
+
+Self-collision envelope (2-D, seen from above; conservative: the lift tilt, which shortens a
+leg's horizontal reach, is ignored). For each pair of neighbouring modules i, i+1, in a frame with
+body joint i+1 at the origin and module i's axis along +x:
+
+- module i spans [0, L]·x̂, module i+1 spans [−L, 0]·û with û = (cos α, sin α), α = α_{i+1} the
+  body joint angle; L = `geometry.module_length_m` (the pitch);
+- each body is a capsule of radius `body_width_m`/2 along its centreline;
+- each module's leg pair turns about the retraction axis on the centreline at the module centre
+  (+ `leg_mount_x_m` toward the head); the left leg runs from the axis to the foot,
+  ℓ·(sin θ û + cos θ v̂) with v̂ the module's left normal, θ the retraction angle, ℓ =
+  `leg_length_m`; the right leg is the same bar on the other side (excursion −θ). Legs are
+  capsules of radius `leg_width_m`/2;
+- checked on both sides: leg i vs leg i+1, leg i+1 vs body i, leg i vs body i+1. The surface
+  distance must stay ≥ `safety.collision_clearance_m`.
+
+Body–body contact at a joint is bounded by the body joints' limits; modules two apart are not
+checked (their legs are a full pitch further apart than neighbours').
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from robot_ctl.config.robot import RobotConfig
+from robot_ctl.control.jointmap import JointMap, TargetsLike
+from robot_ctl.errors import ConfigError, UnsafeGaitError
+
+DEFAULT_SAMPLES = 360
+TWO_PI = 2.0 * math.pi
+
+
+class GeneratorLike(Protocol):
+    """What the safety check needs from `robot_ctl.gait.GaitGenerator`."""
+
+    n_modules: int
+
+    def sample(self, tau_b: np.ndarray) -> TargetsLike: ...
+
+
+@dataclass(frozen=True)
+class SafetyReport:
+    """Result of a passed `check_gait`: the tightest margins found over one cycle."""
+
+    gait: str
+    robot: str
+    samples: int
+    min_clearance_m: float
+    min_clearance_where: str
+    min_clearance_phase_deg: float
+    min_limit_margin_ticks: int
+    min_limit_margin_joint: str
+    peak_rate_rad_per_rad: float  # max |dq/dτ| over the non-lift joints
+    peak_rate_joint: str
+    max_frequency_hz: float  # highest gait frequency within the robot's max joint speed
+
+    def summary(self) -> str:
+        """Human-readable lines of the margins."""
+        freq = "any" if math.isinf(self.max_frequency_hz) else f"{self.max_frequency_hz:.2f} Hz"
+        return "\n".join(
+            [
+                f"gait {self.gait} is safe on {self.robot} ({self.samples} phases checked)",
+                f"  closest approach {self.min_clearance_m * 1000:.1f} mm: "
+                f"{self.min_clearance_where} at phase {self.min_clearance_phase_deg:.1f} deg",
+                f"  tightest joint limit margin {self.min_limit_margin_ticks} ticks "
+                f"({self.min_limit_margin_joint})",
+                f"  fastest joint {self.peak_rate_joint}; max gait frequency {freq}",
+            ]
+        )
+
+
+# -- geometry ----------------------------------------------------------------------------------
+
+
+def segment_distances(
+    p0: np.ndarray, d1: np.ndarray, q0: np.ndarray, d2: np.ndarray
+) -> npt.NDArray[np.float64]:
+    """Minimum distance between segments p0 + s·d1 and q0 + t·d2, s, t ∈ [0, 1] (m).
+
+    Arrays of 2-D points/vectors, shape (..., 2), broadcast together; neither segment may have
+    zero length. Closest points by clamped projection (Ericson, Real-Time Collision Detection).
+    """
+    r = p0 - q0
+    a = np.einsum("...i,...i->...", d1, d1)
+    e = np.einsum("...i,...i->...", d2, d2)
+    b = np.einsum("...i,...i->...", d1, d2)
+    c = np.einsum("...i,...i->...", d1, r)
+    f = np.einsum("...i,...i->...", d2, r)
+    denom = a * e - b * b
+    parallel = denom <= 1e-12 * a * e
+    s = np.where(parallel, 0.0, np.clip((b * f - c * e) / np.where(parallel, 1.0, denom), 0, 1))
+    t = (b * s + f) / e
+    s = np.where(t < 0, np.clip(-c / a, 0, 1), np.where(t > 1, np.clip((b - c) / a, 0, 1), s))
+    t = np.clip(t, 0, 1)
+    gap = (p0 + s[..., None] * d1) - (q0 + t[..., None] * d2)
+    return np.sqrt(np.einsum("...i,...i->...", gap, gap))
+
+
+CHECK_NAMES = (
+    "left legs of modules {i} and {j}",
+    "left leg of module {j} and body of module {i}",
+    "left leg of module {i} and body of module {j}",
+    "right legs of modules {i} and {j}",
+    "right leg of module {j} and body of module {i}",
+    "right leg of module {i} and body of module {j}",
+)
+
+
+def clearances(
+    robot: RobotConfig, body_rad: npt.ArrayLike, retract_rad: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
+    """Surface clearances (m) of the collision envelope, shape (K, n − 1, 6).
+
+    body_rad: (K, n − 1) body joint angles α_2..α_n; retract_rad: (K, n) retraction angles of
+    modules 1..n. Axis 1 is the neighbour pair (modules i, i+1 at index i − 1); axis 2 follows
+    `CHECK_NAMES`. Negative values are overlaps.
+    """
+    g = robot.geometry
+    alpha = np.atleast_2d(np.asarray(body_rad, dtype=np.float64))
+    theta = np.atleast_2d(np.asarray(retract_rad, dtype=np.float64))
+    pitch, leg = g.module_length_m, g.leg_length_m
+    r_leg, r_body = g.leg_width_m / 2, g.body_width_m / 2
+
+    ones, zeros = np.ones_like(alpha), np.zeros_like(alpha)
+    u_front = np.stack([ones, zeros], axis=-1)
+    u_back = np.stack([np.cos(alpha), np.sin(alpha)], axis=-1)
+    hip_front = (0.5 * pitch + g.leg_mount_x_m) * u_front
+    hip_back = (g.leg_mount_x_m - 0.5 * pitch) * u_back
+    leg_front = leg * _leg_direction(u_front, theta[:, :-1])
+    leg_back = leg * _leg_direction(u_back, theta[:, 1:])
+    origin = np.zeros_like(u_front)
+    body_front, body_back = pitch * u_front, -pitch * u_back
+
+    out = np.empty((*alpha.shape, 6), dtype=np.float64)
+    for side, sign in enumerate((1.0, -1.0)):
+        lf, lb = sign * leg_front, sign * leg_back
+        out[..., 3 * side] = segment_distances(hip_front, lf, hip_back, lb) - 2 * r_leg
+        out[..., 3 * side + 1] = (
+            segment_distances(hip_back, lb, origin, body_front) - r_leg - r_body
+        )
+        out[..., 3 * side + 2] = (
+            segment_distances(hip_front, lf, origin, body_back) - r_leg - r_body
+        )
+    return out
+
+
+def _leg_direction(axis: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Unit vector of the left leg: sin θ along the module axis plus cos θ along its left normal."""
+    normal = np.stack([-axis[..., 1], axis[..., 0]], axis=-1)
+    return np.sin(theta)[..., None] * axis + np.cos(theta)[..., None] * normal
+
+
+# -- checks ------------------------------------------------------------------------------------
+
+
+def check_ticks(jointmap: JointMap, ticks: npt.ArrayLike) -> None:
+    """Raise UnsafeGaitError if any goal tick (servo order) lies outside its joint's limits.
+
+    The per-tick guard of the control loop, after slew limiting and before the bus write.
+    """
+    values = np.asarray(ticks)
+    if (values < jointmap.min_ticks).any() or (values > jointmap.max_ticks).any():
+        excess = np.maximum(jointmap.min_ticks - values, values - jointmap.max_ticks)
+        k = int(np.argmax(excess))
+        raise UnsafeGaitError(
+            f"goal {int(values[k])} ticks for {_joint_label(jointmap, k)} is outside its limits "
+            f"{jointmap.min_ticks[k]}..{jointmap.max_ticks[k]}; nothing was written",
+            f"only send poses from a gait that passed check_gait; check the joint limits in "
+            f"{jointmap.robot.source}",
+        )
+
+
+def check_gait(
+    robot: RobotConfig,
+    generator: GeneratorLike,
+    samples: int = DEFAULT_SAMPLES,
+    *,
+    freq_hz: float | None = None,
+) -> SafetyReport:
+    """Check a gait over one cycle (`samples` phases τ_b = 2πk/K) on `robot`.
+
+    Raises UnsafeGaitError naming module, joint, phase (deg) and the value and limit for a joint
+    limit; the modules, side, phase and clearance (m) for the collision envelope; the joint and
+    the highest safe frequency when `freq_hz` (gait cycles/s) would need a joint faster than
+    `robot.safety.max_joint_speed_rad_s`. Raises ConfigError if the gait is built for another
+    number of modules. Returns the margins found.
+    """
+    if generator.n_modules != robot.n_modules:
+        raise ConfigError(
+            f"the gait is built for {generator.n_modules} modules but robot {robot.name} "
+            f"({robot.source}) has {robot.n_modules}",
+            f"build the gait for {robot.n_modules} modules or pass the matching --robot",
+        )
+    if samples < 8:
+        raise ValueError(f"check_gait needs at least 8 samples, got {samples}")
+    name = _gait_name(generator)
+    jointmap = JointMap(robot)
+    tau = TWO_PI * np.arange(samples) / samples
+    targets = generator.sample(tau)
+    angles = jointmap.to_radians(targets)
+
+    margin_ticks, margin_joint = _check_limits(robot, jointmap, angles, name, samples)
+    clear = clearances(robot, angles[:, jointmap.body_index], angles[:, jointmap.retract_index])
+    worst = int(np.argmin(clear))
+    k, pair, check = np.unravel_index(worst, clear.shape)
+    where = CHECK_NAMES[check].format(i=pair + 1, j=pair + 2)
+    phase_deg = 360.0 * float(k) / samples
+    min_clear = float(clear[k, pair, check])
+    required = robot.safety.collision_clearance_m
+    if min_clear < required:
+        state = "overlap by" if min_clear < 0 else "come within"
+        raise UnsafeGaitError(
+            f"gait {name} on robot {robot.name}: the {where} {state} {abs(min_clear):.4f} m "
+            f"at phase {phase_deg:.1f} deg (clearance {min_clear:.4f} m, at least "
+            f"{required:.4f} m required); nothing was written",
+            "lower the body or leg amplitude: high body and leg amplitudes together make "
+            "neighbouring legs collide (see the collision envelope in robot_ctl.control.safety)",
+        )
+
+    peak, peak_joint, max_freq = _peak_rate(robot, jointmap, angles, samples)
+    if freq_hz is not None and freq_hz > max_freq:
+        speed = TWO_PI * freq_hz * peak
+        raise UnsafeGaitError(
+            f"gait {name} at {freq_hz:g} Hz on robot {robot.name}: {peak_joint} would turn at "
+            f"{math.degrees(speed):.0f} deg/s, above the max joint speed "
+            f"{math.degrees(robot.safety.max_joint_speed_rad_s):.0f} deg/s; nothing was written",
+            f"lower --freq to at most {max_freq:.2f} Hz, or raise safety.max_joint_speed_deg_s "
+            "in the robot config if the servos can follow",
+        )
+    return SafetyReport(
+        gait=name,
+        robot=robot.name,
+        samples=samples,
+        min_clearance_m=min_clear,
+        min_clearance_where=where,
+        min_clearance_phase_deg=phase_deg,
+        min_limit_margin_ticks=margin_ticks,
+        min_limit_margin_joint=margin_joint,
+        peak_rate_rad_per_rad=peak,
+        peak_rate_joint=peak_joint,
+        max_frequency_hz=max_freq,
+    )
+
+
+def _check_limits(
+    robot: RobotConfig, jointmap: JointMap, angles: np.ndarray, name: str, samples: int
+) -> tuple[int, str]:
+    """Raise for the worst joint-limit violation; return the smallest margin (ticks) and joint."""
+    ticks = jointmap.to_ticks(angles)
+    below = jointmap.min_ticks - ticks
+    above = ticks - jointmap.max_ticks
+    excess = np.maximum(below, above)
+    k, j = np.unravel_index(int(np.argmax(excess)), excess.shape)
+    if excess[k, j] > 0:
+        is_low = below[k, j] > 0
+        limit = int(jointmap.min_ticks[j] if is_low else jointmap.max_ticks[j])
+        limit_name = "min_ticks" if is_low else "max_ticks"
+        limit_deg = math.degrees(float(jointmap.from_ticks(np.full(jointmap.size, limit))[j]))
+        module_index = int(jointmap.joint_modules[j])
+        kind = jointmap.joint_kinds[j]
+        raise UnsafeGaitError(
+            f"gait {name} on robot {robot.name}: {_joint_label(jointmap, j)} would go to "
+            f"{int(ticks[k, j])} ticks ({math.degrees(float(angles[k, j])):+.1f} deg) at phase "
+            f"{360.0 * float(k) / samples:.1f} deg, beyond its {limit_name} {limit} "
+            f"({limit_deg:+.1f} deg); nothing was written",
+            f"lower the gait amplitude, or widen modules[{module_index - 1}].{kind}.{limit_name} "
+            f"in {robot.source} if the mechanism allows",
+        )
+    j_min = int(np.argmin(-excess.max(axis=0)))
+    return int(-excess[:, j_min].max()), _joint_label(jointmap, j_min)
+
+
+def _peak_rate(
+    robot: RobotConfig, jointmap: JointMap, angles: np.ndarray, samples: int
+) -> tuple[float, str, float]:
+    """Peak |dq/dτ| (rad/rad) over non-lift joints, its joint, and the max safe frequency (Hz).
+
+    The lift joint steps between ±lift angle at contact changes by design; the slew limiter
+    shapes those steps, so they do not bound the gait frequency.
+    """
+    movers = np.array([kind != "lift" for kind in jointmap.joint_kinds])
+    step = np.abs(np.roll(angles, -1, axis=0) - angles)[:, movers]
+    rates = step.max(axis=0) / (TWO_PI / samples)
+    j = int(np.argmax(rates))
+    peak = float(rates[j])
+    label = _joint_label(jointmap, int(np.flatnonzero(movers)[j]))
+    max_freq = math.inf if peak <= 0 else robot.safety.max_joint_speed_rad_s / (TWO_PI * peak)
+    return peak, label, max_freq
+
+
+def _joint_label(jointmap: JointMap, j: int) -> str:
+    return (
+        f"module {int(jointmap.joint_modules[j])} {jointmap.joint_kinds[j]} "
+        f"(servo {int(jointmap.servo_ids[j])})"
+    )
+
+
+def _gait_name(generator: object) -> str:
+    params = getattr(generator, "params", None)
+    return str(getattr(params, "name", None) or getattr(generator, "name", "?"))
+
+
+# -- slew limiting -----------------------------------------------------------------------------
+
+
+class SlewLimiter:
+    """Limits each joint's change per tick to max speed × dt (rad/s, scalar or per joint)."""
+
+    def __init__(self, max_rad_s: float | npt.ArrayLike) -> None:
+        speeds = np.asarray(max_rad_s, dtype=np.float64)
+        if not np.all(np.isfinite(speeds)) or np.any(speeds <= 0):
+            raise ValueError(f"max joint speeds must be finite and > 0 rad/s, got {max_rad_s!r}")
+        self.max_rad_s = speeds
+        self.limited_ticks = 0  # how many calls had to hold back at least one joint
+
+    @classmethod
+    def for_robot(cls, robot: RobotConfig) -> SlewLimiter:
+        """A limiter at the robot's `safety.max_joint_speed_rad_s` for every joint."""
+        return cls(robot.safety.max_joint_speed_rad_s)
+
+    def limit(
+        self, previous_rad: npt.ArrayLike, target_rad: npt.ArrayLike, dt_s: float
+    ) -> npt.NDArray[np.float64]:
+        """The pose (rad) closest to `target_rad` reachable from `previous_rad` within `dt_s`."""
+        if not dt_s > 0:
+            raise ValueError(f"dt must be > 0 s, got {dt_s!r}")
+        previous = np.asarray(previous_rad, dtype=np.float64)
+        delta = np.asarray(target_rad, dtype=np.float64) - previous
+        bound = self.max_rad_s * dt_s
+        clipped = np.minimum(np.maximum(delta, -bound), bound)
+        if (clipped != delta).any():
+            self.limited_ticks += 1
+        return previous + clipped

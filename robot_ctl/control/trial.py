@@ -1,0 +1,467 @@
+"""One trial on the robot: connect → verify → torque on → ramp in → run the gait → ramp out → off.
+
+The hot path of every tick is gait → slew limit → joint map → one SYNC_WRITE; the command message
+is then handed to the sinks (telemetry thread, recorder queue: neither blocks), and what is left
+of the tick budget reads back a round-robin subset of servos. A trial ends on its own (cycles or
+duration reached), on request (Ctrl-C, SIGTERM), or on a fault: K consecutive bus failures, a
+port that is gone, a servo alarm, sustained scheduler overruns. Every end goes through the same
+safe stop: ramp to the rest pose (unless the bus is gone) and torque off, then a `stop` event.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from robot_ctl import messages
+from robot_ctl.config import RobotConfig
+from robot_ctl.control.jointmap import JointMap
+from robot_ctl.control.ramps import ramp_between
+from robot_ctl.control.safety import SafetyReport, SlewLimiter, check_gait, check_ticks
+from robot_ctl.control.scheduler import FixedRateScheduler
+from robot_ctl.control.stats import SchedulerStats
+from robot_ctl.errors import ConfigError, ExitCode
+from robot_ctl.gait import GaitGenerator, GaitParams
+from robot_ctl.hal.bus import ReadResult, ServoBus
+from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER
+from robot_ctl.hal.errors import BusError, BusTimeout, PortGone, ServoAlarm
+
+Sink = Callable[[str, bytes, int], None]
+"""Receives (kind, encoded payload, t_ns) for every message of the trial; must not block."""
+
+LOOP_MESSAGE_PERIOD_NS = 200_000_000  # `loop` statistics at 5 Hz
+READBACK_MARGIN_NS = 1_000_000  # start no servo read later than this before the next deadline
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class TrialPlan:
+    """What to run: gait on robot at `hz` set points/s and `freq_hz` gait cycles/s.
+
+    The trial ends after `cycles` gait cycles or `duration_s` seconds (whichever is given; neither
+    means until stopped). `ramp_speed_rad_s` bounds joint speed in the ramps in and out.
+    """
+
+    robot: RobotConfig
+    gait: GaitParams
+    hz: float = 200.0
+    freq_hz: float = 0.5
+    cycles: float | None = None
+    duration_s: float | None = None
+    torque_off_at_end: bool = True
+    force: bool = False
+    max_bus_failures: int = 5
+    ramp_speed_rad_s: float = 1.0
+
+    @property
+    def run_ticks(self) -> int | None:
+        """Number of gait ticks (after the ramp in), or None to run until stopped."""
+        if self.cycles is not None:
+            return round(self.cycles * self.hz / self.freq_hz)
+        if self.duration_s is not None:
+            return round(self.duration_s * self.hz)
+        return None
+
+
+@dataclass
+class TrialResult:
+    """How a trial ended: exit code, reason, and the figures for the summary."""
+
+    exit_code: ExitCode
+    reason: str
+    gait_ticks: int = 0
+    cycles: float = 0.0
+    elapsed_s: float = 0.0
+    bus_failures: int = 0
+    alarms: list[str] = field(default_factory=list)
+    stats: SchedulerStats | None = None
+    safety: SafetyReport | None = None
+    final_positions_rad: npt.NDArray[np.float64] | None = None
+
+    def summary_lines(self) -> list[str]:
+        """Human-readable end-of-trial summary."""
+        lines = [
+            f"stopped: {self.reason} (exit {int(self.exit_code)})",
+            f"gait ticks {self.gait_ticks}, cycles {self.cycles:.2f}, "
+            f"elapsed {self.elapsed_s:.1f} s, bus failures {self.bus_failures}",
+        ]
+        if self.stats is not None:
+            lines.extend(self.stats.summary_lines())
+        lines.extend(f"alarm: {a}" for a in self.alarms)
+        return lines
+
+
+class _Stop(Exception):
+    """Ends the gait loop: carries the exit code and reason of the safe stop."""
+
+    def __init__(self, code: ExitCode, reason: str, detail: dict[str, object] | None = None):
+        super().__init__(reason)
+        self.code = code
+        self.reason = reason
+        self.detail = detail or {}
+
+
+def prepare(plan: TrialPlan) -> tuple[GaitGenerator, JointMap, SafetyReport]:
+    """Build the generator and joint map and run the safety checks; touches no bus.
+
+    Raises UnsafeGaitError (limits, self-collision, speed at `plan.freq_hz`) or ConfigError.
+    """
+    generator = GaitGenerator(plan.gait, plan.robot.n_modules)
+    report = check_gait(plan.robot, generator, freq_hz=plan.freq_hz)
+    return generator, JointMap(plan.robot), report
+
+
+PING_ATTEMPTS = 3  # a servo is missing only if it misses this many pings in a row
+
+
+def verify_bus(bus: ServoBus, robot: RobotConfig) -> list[str]:
+    """Ping every servo of `robot`; return one line per problem (missing id, wrong model)."""
+    problems = []
+    for servo_id in robot.all_servo_ids():
+        info = None
+        for _ in range(PING_ATTEMPTS):
+            try:
+                info = bus.ping(servo_id)
+                break
+            except BusTimeout:
+                continue
+        if info is None:
+            module, kind, _ = robot.joint_by_id(servo_id)
+            problems.append(f"servo {servo_id} (module {module} {kind}) does not answer")
+            continue
+        if info.model != AX12A_MODEL_NUMBER:
+            problems.append(
+                f"servo {servo_id} is model {info.model}, expected {AX12A_MODEL_NUMBER} (AX-12A)"
+            )
+    return problems
+
+
+class TrialRunner:
+    """Runs one `TrialPlan` on an open `ServoBus`, sending every message to `sink`."""
+
+    def __init__(
+        self,
+        bus: ServoBus,
+        plan: TrialPlan,
+        sink: Sink,
+        on_status: Callable[[str], None] | None = None,
+    ) -> None:
+        self.bus = bus
+        self.plan = plan
+        self.sink = sink
+        self.on_status = on_status
+        self.generator, self.jointmap, self.safety = prepare(plan)
+        self.ids = [int(i) for i in self.jointmap.servo_ids]
+        self.slew = SlewLimiter.for_robot(plan.robot)
+        self._stop_request: str | None = None
+        self._abort_ramp = threading.Event()
+        self._commanded: npt.NDArray[np.float64] | None = None
+        self._readback_next = 0
+        self._consecutive_failures = 0
+        self.bus_failures = 0
+        self.alarms: list[str] = []
+        self._sched: FixedRateScheduler | None = None  # the one running now (ramp or gait)
+        self._gait_sched: FixedRateScheduler | None = None
+        self._gait_ticks = 0  # gait ticks commanded so far (index of the last one)
+
+    # -- control from other threads / signal handlers ---------------------------------
+
+    def request_stop(self, reason: str = "interrupted") -> None:
+        """Ask for a safe stop (signal-safe). A second request skips the ramp out."""
+        if self._stop_request is not None:
+            self._abort_ramp.set()
+        self._stop_request = reason
+        if self._sched is not None:
+            self._sched.stop()
+
+    # -- the lifecycle ----------------------------------------------------------------
+
+    def run(self) -> TrialResult:
+        """Run the whole lifecycle; always ends torque-safe. Returns how it ended."""
+        robot = self.plan.robot
+        problems = verify_bus(self.bus, robot)
+        if problems and not self.plan.force:
+            raise ConfigError(
+                f"the servos on the bus do not match robot {robot.name} ({robot.source}):\n    "
+                + "\n    ".join(problems),
+                "check power and cabling, fit or re-number the servos (robotctl scan, "
+                "robotctl firmware set-id), or pass --force to run anyway",
+            )
+        self._event("start", "trial start", self._start_detail(problems))
+        t_start = time.monotonic()
+        code, reason, detail = ExitCode.OK, "completed", {}
+        bus_alive = True
+        try:
+            self.bus.set_torque(self.ids, True)
+            present = self._read_all_positions()
+            self._commanded = present
+            start_pose = self.jointmap.to_radians(self.generator.at(0.0))
+            self._ramp(present, start_pose, "ramp_in")
+            self._gait_loop()
+            if self._stop_request is not None:
+                reason = self._stop_request
+        except _Stop as stop:
+            code, reason, detail = stop.code, stop.reason, stop.detail
+        except PortGone as err:
+            code, reason, detail = ExitCode.BUS, f"bus gone: {err.message}", {"fix": err.fix}
+            bus_alive = False
+        except ServoAlarm as err:
+            code, reason, detail = ExitCode.ALARM, err.message, {"bits": err.bits}
+            self.alarms.append(err.message)
+        except BusError as err:
+            code, reason, detail = ExitCode.BUS, f"bus fault: {err.message}", {}
+        if code is not ExitCode.OK:
+            self._event("fault" if code is not ExitCode.ALARM else "alarm", reason, detail)
+        if bus_alive:
+            bus_alive = self._safe_stop()
+        stats = self._gait_sched.stats if self._gait_sched is not None else None
+        gait_ticks = self._gait_ticks
+        result = TrialResult(
+            exit_code=code,
+            reason=reason,
+            gait_ticks=gait_ticks,
+            cycles=gait_ticks * self.plan.freq_hz / self.plan.hz,
+            elapsed_s=time.monotonic() - t_start,
+            bus_failures=self.bus_failures,
+            alarms=self.alarms,
+            stats=stats,
+            safety=self.safety,
+            final_positions_rad=self._commanded,
+        )
+        self._event(
+            "stop",
+            reason,
+            {
+                "exit_code": int(code),
+                "gait_ticks": gait_ticks,
+                "cycles": round(result.cycles, 4),
+                "bus_failures": self.bus_failures,
+                "torque_off": self.plan.torque_off_at_end and bus_alive,
+            },
+        )
+        return result
+
+    # -- stages -----------------------------------------------------------------------
+
+    def _start_detail(self, problems: list[str]) -> dict[str, object]:
+        p = self.plan
+        return {
+            "robot": p.robot.name,
+            "gait": p.gait.name,
+            "body_amp_rad": p.gait.body_amp,
+            "leg_amp_rad": p.gait.leg_amp,
+            "xi": p.gait.xi,
+            "duty": p.gait.duty,
+            "direction": p.gait.direction,
+            "contact_lag_rad": p.gait.contact_lag(p.robot.n_modules),
+            "hz": p.hz,
+            "freq_hz": p.freq_hz,
+            "cycles": p.cycles,
+            "duration_s": p.duration_s,
+            "n_modules": p.robot.n_modules,
+            "forced_past": problems,
+        }
+
+    def _read_all_positions(self) -> npt.NDArray[np.float64]:
+        """Present joint angles (rad) of every servo, in servo order; raises if any fails."""
+        result = self.bus.read_states(self.ids)
+        if result.failed:
+            servo_id, err = next(iter(result.failed.items()))
+            raise err if isinstance(err, BusError) else BusError(str(err), servo_id=servo_id)
+        self._check_alarms(result)
+        ticks = np.array([result.states[i].position_ticks for i in self.ids], dtype=np.float64)
+        return self.jointmap.from_ticks(ticks)
+
+    def _ramp(self, start: np.ndarray, end: np.ndarray, mode: str) -> None:
+        poses = ramp_between(start, end, self.plan.ramp_speed_rad_s, self.plan.hz)
+        sched = FixedRateScheduler(self.plan.hz)
+        self._sched = sched
+        if self._stop_request is not None and mode == "ramp_in":
+            return
+        for tick in sched.ticks():
+            if mode == "ramp_in" and self._stop_request is not None:
+                return
+            if mode == "ramp_out" and self._abort_ramp.is_set():
+                return
+            pose = next(poses, None)
+            if pose is None:
+                return
+            self._command(pose, tick.index, tick.deadline_ns, 0.0, None, mode)
+            self._readback(sched, tick.deadline_ns)
+
+    def _gait_loop(self) -> None:
+        plan = self.plan
+        total = plan.run_ticks
+        sched = FixedRateScheduler(plan.hz)
+        self._sched = self._gait_sched = sched
+        omega = TWO_PI * plan.freq_hz
+        last_loop_msg = 0
+        if self._stop_request is not None:
+            return
+        for tick in sched.ticks():
+            if self._stop_request is not None:
+                break
+            # Phase from the tick's slot in the schedule, so a late tick commands the right pose;
+            # a tick skipped past the end commands the end pose.
+            index = tick.index if total is None else min(tick.index, total)
+            tau = omega * index / plan.hz
+            with sched.stage("gait"):
+                targets = self.generator.at(tau)
+                pose = self.jointmap.to_radians(targets)
+            self._command(pose, index, tick.deadline_ns, tau, targets, "gait")
+            self._gait_ticks = index
+            self._readback(sched, tick.deadline_ns)
+            if tick.t_ns - last_loop_msg >= LOOP_MESSAGE_PERIOD_NS:
+                last_loop_msg = tick.t_ns
+                self._publish_loop(sched)
+            if sched.sustained_overrun():
+                raise _Stop(
+                    ExitCode.OVERRUN,
+                    f"sustained overruns: {sched.overruns_recent()} in the last "
+                    f"{sched.overrun_window_s:g} s at {plan.hz:g} Hz",
+                    {"fix": "lower --hz, or stop other load on this machine"},
+                )
+            if total is not None and index >= total:
+                break
+        self._publish_loop(sched)
+
+    def _command(
+        self,
+        pose: np.ndarray,
+        index: int,
+        deadline_ns: int,
+        tau: float,
+        targets: object | None,
+        mode: str,
+    ) -> None:
+        sched = self._sched
+        assert sched is not None
+        with sched.stage("safety"):
+            previous = self._commanded if self._commanded is not None else pose
+            pose = self.slew.limit(previous, pose, 1.0 / self.plan.hz)
+            goal_ticks = self.jointmap.to_ticks(pose)
+            check_ticks(self.jointmap, goal_ticks)
+        with sched.stage("write"):
+            self.bus.write_goals(self.ids, goal_ticks.tolist())
+        self._commanded = pose
+        body: dict[str, object] = {
+            "tick": index,
+            "mode": mode,
+            "phase": tau,
+            "cycle": tau / TWO_PI,
+            "ids": self.ids,
+            "goal_rad": [round(v, 6) for v in pose.tolist()],
+            "goal_ticks": goal_ticks.tolist(),
+        }
+        if targets is not None:
+            body["contact_l"] = targets.contact_l.astype(int).tolist()  # type: ignore[attr-defined]
+            body["contact_r"] = targets.contact_r.astype(int).tolist()  # type: ignore[attr-defined]
+        self.sink("cmd", messages.encode("cmd", body, deadline_ns), deadline_ns)
+
+    def _readback(self, sched: FixedRateScheduler, deadline_ns: int) -> None:
+        """Read a round-robin subset of servos within what is left of this tick."""
+        next_deadline = deadline_ns + int(sched.period_ns)
+        budget_ns = next_deadline - time.monotonic_ns() - READBACK_MARGIN_NS
+        if budget_ns <= 0:
+            return
+        n = len(self.ids)
+        order = self.ids[self._readback_next :] + self.ids[: self._readback_next]
+        with sched.stage("read"):
+            result = self.bus.read_states(order, budget_s=budget_ns / 1e9)
+        reached = len(result.states) + len(result.failed)
+        self._readback_next = (self._readback_next + max(reached, 1)) % n
+        if result.failed:
+            self.bus_failures += len(result.failed)
+            gone = [e for e in result.failed.values() if isinstance(e, PortGone)]
+            if gone:
+                raise gone[0]
+        if result.states:  # a servo answered: only failures after it can still be consecutive
+            self._consecutive_failures = len(result.failed)
+        else:
+            self._consecutive_failures += len(result.failed)
+        self._publish_state(result, deadline_ns)
+        self._check_alarms(result)
+        if self._consecutive_failures >= self.plan.max_bus_failures:
+            ids = sorted(result.failed)
+            raise _Stop(
+                ExitCode.BUS,
+                f"{self._consecutive_failures} consecutive bus failures (last: servos {ids})",
+                {"fix": "check cabling, power and the U2D2; robotctl scan lists what answers"},
+            )
+
+    def _check_alarms(self, result: ReadResult) -> None:
+        for servo_id, state in result.states.items():
+            if state.error_byte:
+                alarm = ServoAlarm(servo_id, state.error_byte)
+                self.alarms.append(alarm.message)
+                raise _Stop(ExitCode.ALARM, alarm.message, {"bits": alarm.bits, "fix": alarm.fix})
+
+    # -- the safe stop ----------------------------------------------------------------
+
+    def _safe_stop(self) -> bool:
+        """Ramp to rest and torque off; returns False if the bus failed on the way."""
+        try:
+            if self._commanded is not None and not self._abort_ramp.is_set():
+                self._ramp(self._commanded, self.jointmap.rest_pose(), "ramp_out")
+        except _Stop as stop:
+            self._event("fault", f"during ramp to rest: {stop.reason}", stop.detail)
+        except BusError as err:
+            self._event("fault", f"during ramp to rest: {err.message}", {})
+        if not self.plan.torque_off_at_end:
+            return True
+        try:
+            self.bus.set_torque(self.ids, False)
+        except BusError as err:
+            self._event("fault", f"torque off failed: {err.message}", {"fix": err.fix})
+            return False
+        return True
+
+    # -- messages ---------------------------------------------------------------------
+
+    def _event(self, kind: str, reason: str, detail: dict[str, object]) -> None:
+        t_ns = time.monotonic_ns()
+        body = {"kind": kind, "reason": reason, "detail": detail}
+        self.sink("event", messages.encode("event", body, t_ns), t_ns)
+
+    def _publish_state(self, result: ReadResult, deadline_ns: int) -> None:
+        if not result.states and not result.failed:
+            return
+        servos = [
+            {
+                "id": s.id,
+                "position_rad": round(s.position_rad, 6),
+                "position_ticks": s.position_ticks,
+                "speed_rad_s": round(s.speed_rad_s, 5),
+                "load": round(s.load, 5),
+                "voltage_v": round(s.voltage_v, 2),
+                "temperature_c": s.temperature_c,
+                "moving": s.moving,
+                "error_byte": s.error_byte,
+            }
+            for s in result.states.values()
+        ]
+        failed = [{"id": i, "error": type(e).__name__} for i, e in result.failed.items()]
+        t_ns = time.monotonic_ns()
+        body = {"tick": self._sched.stats.ticks if self._sched else 0}
+        body.update({"servos": servos, "failed": failed})  # type: ignore[dict-item]
+        self.sink("state", messages.encode("state", body, t_ns), t_ns)
+
+    def _publish_loop(self, sched: FixedRateScheduler) -> None:
+        stats = sched.stats
+        body = stats.loop_body()
+        body["bus_failures"] = self.bus_failures
+        t_ns = time.monotonic_ns()
+        self.sink("loop", messages.encode("loop", body, t_ns), t_ns)
+        if self.on_status is not None:
+            self.on_status(
+                f"{stats.elapsed_s:6.1f} s  cycle "
+                f"{stats.ticks * self.plan.freq_hz / self.plan.hz:6.2f}  "
+                f"{stats.rate_hz:6.1f} Hz  p99 late {stats.lateness_window.p99_us:6.0f} µs  "
+                f"overruns {stats.overruns}  bus faults {self.bus_failures}"
+            )

@@ -1,0 +1,276 @@
+"""Gait names (`body60`, `leg30`, `hybrid45_15`), the paper's presets, and YAML gait files.
+
+Grammar (degrees, integers or decimals, 0..90):
+- `body<deg>`: Θ_body = deg, Θ_leg = 0 (body-dominated)
+- `leg<deg>`: Θ_body = 0, Θ_leg = deg (leg-dominated)
+- `hybrid<body_deg>_<leg_deg>`: both
+Every named gait uses ξ = 1, D = 0.5, retrograde waves and the paper's default body–leg lag.
+
+A YAML gait file is a mapping with any subset of the keys in `YAML_KEYS`:
+name (default: the file stem), body_deg, leg_deg (default 0), xi (1), duty (0.5),
+direction (retrograde | direct), phase_lag_deg (default: the paper's lag for the robot's n).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Hashable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from robot_ctl.errors import ConfigError, UsageError
+from robot_ctl.gait.params import DIRECTIONS, RETROGRADE, GaitParams
+
+MAX_AMPLITUDE_DEG = 90.0
+YAML_SUFFIXES = (".yaml", ".yml")
+YAML_KEYS = ("name", "body_deg", "leg_deg", "xi", "duty", "direction", "phase_lag_deg")
+
+_NUMBER = r"(\d+(?:\.\d+)?)"
+_BODY = re.compile(rf"body{_NUMBER}")
+_LEG = re.compile(rf"leg{_NUMBER}")
+_HYBRID = re.compile(rf"hybrid{_NUMBER}_{_NUMBER}")
+
+GRAMMAR: tuple[tuple[str, str], ...] = (
+    ("body<deg>", "body wave only: Θ_body = deg, Θ_leg = 0"),
+    ("leg<deg>", "leg wave only: Θ_body = 0, Θ_leg = deg"),
+    ("hybrid<body_deg>_<leg_deg>", "both waves: Θ_body = body_deg, Θ_leg = leg_deg"),
+    ("FILE.yaml", f"a YAML gait with any of the keys {', '.join(YAML_KEYS)}"),
+)
+GRAMMAR_FIX = (
+    "use body<deg>, leg<deg> or hybrid<body_deg>_<leg_deg> with degrees 0..90, integers or "
+    "decimals (e.g. body60, leg37.5, hybrid45_15), or the path of a YAML gait file (.yaml); "
+    "`robotctl gait list` shows the presets"
+)
+
+
+@dataclass(frozen=True)
+class GaitInfo:
+    """One preset for `robotctl gait list`: its name, where it comes from, and its parameters."""
+
+    name: str
+    description: str
+    params: GaitParams
+
+
+_PRESETS: tuple[tuple[str, str], ...] = (
+    ("body60", "body-dominated 'terrestrial swimming' (paper Figs. 1-3: Θ_body = π/3, n = 6, 8)"),
+    ("leg30", "leg-dominated stepping (paper Fig. 3b: Θ_leg = π/6, n = 6)"),
+    ("leg45", "leg-dominated stepping (paper Fig. 4a(ii): n = 4)"),
+    ("hybrid60_15", "hybrid, the speed optimum for n = 4 (paper Fig. 4a(i))"),
+)
+
+
+def list_gaits() -> list[GaitInfo]:
+    """The preset gaits (from the paper's experiments), in display order."""
+    return [GaitInfo(name, text, parse_gait(name)) for name, text in _PRESETS]
+
+
+def format_degrees(value: float) -> str:
+    """Degrees for names and displays, to 9 decimals: 60.0 → "60", 59.99999999999999 → "60"."""
+    return str(np.format_float_positional(round(float(value), 9), trim="-"))
+
+
+def gait_from_degrees(
+    name: str,
+    body_deg: float,
+    leg_deg: float,
+    *,
+    xi: float = 1.0,
+    duty: float = 0.5,
+    direction: str = RETROGRADE,
+    phase_lag_deg: float | None = None,
+) -> GaitParams:
+    """GaitParams from user-facing degrees (amplitudes and lag in degrees → radians inside).
+
+    Raises ValueError for values outside GaitParams' rules; callers turn it into a user error.
+    """
+    return GaitParams(
+        name=name,
+        body_amp=math.radians(body_deg),
+        leg_amp=math.radians(leg_deg),
+        xi=xi,
+        duty=duty,
+        direction=direction,
+        phase_lag=None if phase_lag_deg is None else math.radians(phase_lag_deg),
+    )
+
+
+def parse_gait(name_or_path: str) -> GaitParams:
+    """The gait a user named: a grammar name (see module docstring) or a YAML gait file path.
+
+    Raises UsageError for a name outside the grammar, an amplitude outside 0..90° or a missing
+    file; ConfigError for an invalid YAML gait file.
+    """
+    text = name_or_path.strip()
+    if _looks_like_path(text):
+        return load_gait_file(Path(text))
+    parsed = _parse_name(text.lower())
+    if parsed is None:
+        raise UsageError(f"unknown gait {name_or_path!r}", fix=GRAMMAR_FIX)
+    kind, body_deg, leg_deg = parsed
+    for label, value in (("body", body_deg), ("leg", leg_deg)):
+        if value > MAX_AMPLITUDE_DEG:
+            raise UsageError(
+                f"gait {name_or_path!r}: {label} amplitude {format_degrees(value)}° is above "
+                f"{format_degrees(MAX_AMPLITUDE_DEG)}°",
+                fix=GRAMMAR_FIX,
+            )
+    if kind == "hybrid":
+        canonical = f"hybrid{format_degrees(body_deg)}_{format_degrees(leg_deg)}"
+    else:
+        canonical = f"{kind}{format_degrees(body_deg if kind == 'body' else leg_deg)}"
+    return gait_from_degrees(canonical, body_deg, leg_deg)
+
+
+def load_gait_file(path: Path) -> GaitParams:
+    """Read a YAML gait file (keys in `YAML_KEYS`, degrees) into GaitParams.
+
+    Raises UsageError if the file cannot be read; ConfigError naming the file, the key and the
+    bad value for unknown or duplicate keys, wrong types or out-of-range values.
+    """
+    try:
+        source = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UsageError(
+            f"gait file {str(path)!r} does not exist",
+            fix=f"give an existing file, or {GRAMMAR_FIX}",
+        ) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise UsageError(
+            f"gait file {str(path)!r} cannot be read: {err}", fix="give a readable UTF-8 YAML file"
+        ) from None
+    try:
+        doc = yaml.load(source, Loader=_UniqueKeyLoader)  # a SafeLoader subclass
+    except yaml.YAMLError as err:
+        raise ConfigError(
+            f"{path}: not valid YAML: {err}", fix="fix the YAML syntax at the marked line"
+        ) from None
+    if doc is None:
+        raise ConfigError(f"{path}: the gait file is empty", fix=_keys_fix())
+    if not isinstance(doc, dict):
+        raise ConfigError(
+            f"{path}: a gait file must be a mapping of keys to values, got {type(doc).__name__}",
+            fix=_keys_fix(),
+        )
+    for key in doc:
+        if key not in YAML_KEYS:
+            raise ConfigError(f"{path}: unknown key {key!r}", fix=_keys_fix())
+    name = doc.get("name", path.stem)
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(
+            f"{path}: key 'name': {name!r} is not a non-empty string", fix=_keys_fix()
+        )
+    body_deg = _number(path, doc, "body_deg", 0.0, low=0.0, high=MAX_AMPLITUDE_DEG)
+    leg_deg = _number(path, doc, "leg_deg", 0.0, low=0.0, high=MAX_AMPLITUDE_DEG)
+    xi = _number(path, doc, "xi", 1.0, low=0.0, low_open=True)
+    duty = _number(path, doc, "duty", 0.5, low=0.0, high=1.0, low_open=True, high_open=True)
+    phase_lag_deg = _number(path, doc, "phase_lag_deg", None)
+    direction = doc.get("direction", RETROGRADE)
+    if direction not in DIRECTIONS:
+        raise ConfigError(
+            f"{path}: key 'direction': {direction!r} is not a known direction",
+            fix=f"use one of: {', '.join(DIRECTIONS)}",
+        )
+    try:
+        return gait_from_degrees(
+            name.strip(),
+            body_deg,
+            leg_deg,
+            xi=xi,
+            duty=duty,
+            direction=direction,
+            phase_lag_deg=phase_lag_deg,
+        )
+    except ValueError as err:  # every field is checked above; kept as a guard
+        raise ConfigError(f"{path}: {err}", fix=_keys_fix()) from None
+
+
+def _looks_like_path(text: str) -> bool:
+    """True if `text` names a file: a YAML suffix, a directory part, or an existing file."""
+    return (
+        text.lower().endswith(YAML_SUFFIXES) or "/" in text or "\\" in text or Path(text).is_file()
+    )
+
+
+def _parse_name(text: str) -> tuple[str, float, float] | None:
+    """(kind, body_deg, leg_deg) for a grammar name, or None if it does not match."""
+    if m := _BODY.fullmatch(text):
+        return "body", float(m.group(1)), 0.0
+    if m := _LEG.fullmatch(text):
+        return "leg", 0.0, float(m.group(1))
+    if m := _HYBRID.fullmatch(text):
+        return "hybrid", float(m.group(1)), float(m.group(2))
+    return None
+
+
+def _number(
+    path: Path,
+    doc: dict[str, object],
+    key: str,
+    default: float | None,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> float | None:
+    """doc[key] as a finite float within [low, high] (open ends as flagged), or `default`."""
+    if key not in doc:
+        return default
+    value = doc[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(
+            f"{path}: key {key!r}: {value!r} is not a finite number", fix=_range_fix(key)
+        )
+    too_low = low is not None and (value <= low if low_open else value < low)
+    too_high = high is not None and (value >= high if high_open else value > high)
+    if too_low or too_high:
+        raise ConfigError(f"{path}: key {key!r}: {value!r} is out of range", fix=_range_fix(key))
+    return float(value)
+
+
+_RANGES = {
+    "body_deg": "a number of degrees from 0 to 90",
+    "leg_deg": "a number of degrees from 0 to 90",
+    "xi": "a number of spatial waves greater than 0 (the paper uses 1)",
+    "duty": "a duty factor strictly between 0 and 1 (the paper uses 0.5)",
+    "phase_lag_deg": "a finite number of degrees (omit it for the paper's optimal lag)",
+}
+
+
+def _range_fix(key: str) -> str:
+    """The fix text for a bad value of `key`."""
+    return f"set {key} to {_RANGES[key]}"
+
+
+def _keys_fix() -> str:
+    """The fix text listing the keys a gait file may hold."""
+    return f"a gait file is a YAML mapping with any of the keys: {', '.join(YAML_KEYS)}"
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that refuses duplicate mapping keys instead of keeping the last one."""
+
+
+def _construct_unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict:
+    """Build a mapping, raising a YAML error that marks a repeated key."""
+    seen: set[object] = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node)
+        if not isinstance(key, Hashable):
+            break  # construct_mapping reports the unhashable key
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"duplicate key {key!r}", key_node.start_mark
+            )
+        seen.add(key)
+    return loader.construct_mapping(node)
+
+
+_UniqueKeyLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique_mapping
+)

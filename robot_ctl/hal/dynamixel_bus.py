@@ -1,0 +1,574 @@
+"""`DynamixelBus`: the real AX-12A driver, on dynamixel_sdk (Protocol 1.0) through a U2D2.
+
+Every packet is built, framed and checksummed by the SDK (`PortHandler`, `PacketHandler(1.0)`,
+`GroupSyncWrite`); this module only bounds the SDK in time and turns its results into typed errors.
+It works on any serial path, including the `/dev/pts/N` of the virtual U2D2.
+
+How the SDK traps of ../shared/STYLE.md are handled:
+
+- Missing-reply timeout. The SDK waits `bytes × byte time + 2 × LATENCY_TIMER + 2` ms for a
+  reply, with `dynamixel_sdk.port_handler.LATENCY_TIMER = 16` (34 ms per absent servo). Instead of
+  changing that process-wide constant, our port handler computes the same formula from its own
+  `latency_timer_ms` (default 1 ms, matching an FTDI latency timer set to 1 ms): ~4 ms per missing
+  reply, and two buses in one process cannot fight over a global.
+- Busy-wait receive. The SDK polls `read()` with timeout 0 in a tight loop. Our port handler
+  waits in `select()` on the port's file descriptor until bytes arrive or the packet deadline
+  passes (POSIX; elsewhere the SDK's polling is kept). Same packets, no spinning, no CPU stolen
+  from the servo emulator or the control loop. Past the deadline it hands the SDK no more bytes,
+  so every SDK loop ends: no call can hang on a chattering bus.
+- Wall clock. The SDK times packets with `time.time()`; ours uses `time.monotonic()`.
+- First-bit-only error decoding. The status error byte is decoded here, all bits, into
+  `ServoAlarm(servo_id, error_byte, value)`.
+- `port.is_using` left set after an exception: reset after every call that raises.
+- `GroupSyncWrite.addParam` accepting bad data: `write_goals` validates everything first.
+- `setBaudRate` refusing 200000/250000/400000: for those rates the port is opened through the
+  SDK's `setupPort` with the rate set directly (pyserial sets any rate on Linux).
+
+Not thread-safe by design of the SDK; a lock serialises callers so a packet is never interleaved.
+"""
+
+from __future__ import annotations
+
+import operator
+import select
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager, suppress
+from typing import Any
+
+import dynamixel_sdk
+import serial
+from dynamixel_sdk import robotis_def as sdk_def
+
+from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState
+from robot_ctl.hal.control_table import BAUD_RATES, BROADCAST_ID, MAX_ID, ControlItem, item
+from robot_ctl.hal.errors import BusError, BusTimeout, CorruptPacket, PortGone, ServoAlarm
+from robot_ctl.hal.units import (
+    load_raw_to_fraction,
+    speed_raw_to_rad_s,
+    ticks_to_rad,
+    voltage_raw_to_v,
+)
+
+try:  # termios errors (tcflush/tcdrain on a vanished device) are not OSError subclasses
+    import termios
+
+    _TERMIOS_ERRORS: tuple[type[BaseException], ...] = (termios.error,)
+except ImportError:  # pragma: no cover - Windows
+    _TERMIOS_ERRORS = ()
+
+_PORT_ERRORS: tuple[type[BaseException], ...] = (OSError, serial.SerialException, *_TERMIOS_ERRORS)
+
+SUPPORTED_BAUD_RATES: tuple[int, ...] = tuple(sorted(BAUD_RATES.values(), reverse=True))
+"""Baud rates an AX-12A can be set to (its Baud Rate register), in bits per second."""
+
+STATE_BLOCK_ADDRESS = 36
+"""First address of the block `read_states` reads: present position .. moving (36..46)."""
+STATE_BLOCK_SIZE = 11
+GOAL_POSITION_ADDRESS = item("goal_position").address
+MAX_TICKS = 1023
+MAX_JOINT_SPEED = 1023
+SYNC_WRITE_MAX_PACKET = 250
+"""The SDK's TXPACKET_MAX_LEN: a SYNC_WRITE longer than this is refused."""
+
+_HARD_DEADLINE_SLACK_MS = 1.0
+_OS_TX_BUFFER_BYTES = 4096
+
+
+def write_timeout_s(baud: int) -> float:
+    """How long a write may block (s): 0.1 s plus twice the time to drain a full 4 KiB buffer.
+
+    A device that takes no bytes for that long has stalled; the write raises PortGone.
+    """
+    return 0.1 + 2 * _OS_TX_BUFFER_BYTES * 10 / baud
+
+
+class _BoundedPortHandler(dynamixel_sdk.PortHandler):
+    """The SDK's PortHandler with a per-port latency, a monotonic clock and a blocking wait.
+
+    Only timing is changed; opening, writing and reading bytes stay the SDK's and pyserial's.
+    """
+
+    def __init__(self, port_name: str, latency_timer_ms: float, wait_in_select: bool) -> None:
+        super().__init__(port_name)
+        self.latency_timer_ms = latency_timer_ms
+        self.wait_in_select = wait_in_select
+        self._deadline_ms = 0.0
+        self.received = bytearray()
+        """Bytes handed to the SDK since the last reply deadline was armed (one exchange)."""
+
+    # --- clock and packet deadline -------------------------------------------------------------
+    def getCurrentTime(self) -> float:  # SDK method name
+        """Milliseconds on the monotonic clock (the SDK uses the wall clock)."""
+        return time.monotonic_ns() / 1_000_000.0
+
+    def setPacketTimeout(self, packet_length: int) -> None:  # SDK method name
+        """Arm the reply deadline: wire time of `packet_length` bytes + 2 × latency + 2 ms."""
+        timeout_ms = self.tx_time_per_byte * packet_length + 2.0 * self.latency_timer_ms + 2.0
+        self.setPacketTimeoutMillis(timeout_ms)
+
+    def setPacketTimeoutMillis(self, msec: float) -> None:  # SDK method name
+        """Arm the reply deadline `msec` milliseconds from now."""
+        self.packet_start_time = self.getCurrentTime()
+        self.packet_timeout = msec
+        self._deadline_ms = self.packet_start_time + msec
+        self.received.clear()
+
+    # --- receive -------------------------------------------------------------------------------
+    def readPort(self, length: int) -> bytes:  # SDK method name
+        """Up to `length` bytes: waits (select) until some arrive or the packet deadline passes.
+
+        After the deadline (plus 1 ms) it returns nothing, which ends every SDK receive loop.
+        """
+        remaining_ms = self._deadline_ms - self.getCurrentTime()
+        if remaining_ms < -_HARD_DEADLINE_SLACK_MS:
+            return b""
+        if self.wait_in_select and remaining_ms > 0:
+            select.select([self.ser.fileno()], [], [], remaining_ms / 1000.0)
+        data = self.ser.read(length)
+        self.received += data
+        return data
+
+    def last_packet_matches(self, n_params: int) -> bool:
+        """True when the packet the SDK accepted last has `n_params` parameter bytes.
+
+        The SDK reads exactly up to the end of the packet it accepts, so that packet is the tail
+        of `received`. A late reply to an earlier request (same id, other length) fails this.
+        """
+        size = n_params + 6
+        tail = self.received[-size:]
+        return len(tail) == size and tail[0] == 0xFF and tail[1] == 0xFF and tail[3] == n_params + 2
+
+
+def decode_state_block(servo_id: int, data: Sequence[int], error_byte: int = 0) -> ServoState:
+    """A `ServoState` (rad, rad/s, load fraction, V, °C) from the 11 bytes at addresses 36..46."""
+    if len(data) != STATE_BLOCK_SIZE:
+        raise CorruptPacket(
+            f"servo {servo_id}: state reply has {len(data)} data bytes, expected "
+            f"{STATE_BLOCK_SIZE}",
+            fix="check cabling and that only one program drives the bus",
+            servo_id=servo_id,
+        )
+    position = data[0] | data[1] << 8
+    return ServoState(
+        id=servo_id,
+        position_rad=float(ticks_to_rad(position)),
+        position_ticks=position,
+        speed_rad_s=speed_raw_to_rad_s(data[2] | data[3] << 8),
+        load=load_raw_to_fraction(data[4] | data[5] << 8),
+        voltage_v=voltage_raw_to_v(data[6]),
+        temperature_c=float(data[7]),
+        moving=bool(data[10]),
+        error_byte=error_byte,
+    )
+
+
+def sync_write_packet_bytes(n_servos: int, data_length: int) -> int:
+    """Bytes on the wire of one Protocol 1.0 SYNC_WRITE to `n_servos` with `data_length` each."""
+    return 8 + n_servos * (1 + data_length)
+
+
+def read_exchange_bytes(data_length: int) -> tuple[int, int]:
+    """Bytes of a READ instruction (8) and of its status reply (6 + `data_length`)."""
+    return 8, 6 + data_length
+
+
+def _le_bytes(value: int, size: int) -> list[int]:
+    return [(value >> (8 * i)) & 0xFF for i in range(size)]
+
+
+def _as_int(value: Any) -> int | None:
+    """`value` as a plain int if it is an integer (int, numpy integer), else None."""
+    if isinstance(value, bool):
+        return None
+    try:
+        return operator.index(value)
+    except TypeError:
+        return None
+
+
+def _check_id(servo_id: Any) -> int:
+    """`servo_id` as an int; raises ValueError unless it is an integer 0..253."""
+    as_int = _as_int(servo_id)
+    if as_int is None or not 0 <= as_int <= MAX_ID:
+        raise ValueError(f"servo id {servo_id!r} is not an AX-12A id; use an integer 0..{MAX_ID}")
+    return as_int
+
+
+class DynamixelBus(ServoBus):
+    """AX-12A servos on a U2D2 (or any Protocol 1.0 serial port), through dynamixel_sdk.
+
+    `port` is a serial device path (`/dev/ttyUSB0`, `/dev/serial/by-id/...`, `/dev/pts/N`,
+    `COM3`); resolve `--port auto` with `robot_ctl.hal.port_discovery.resolve_port` first.
+    `baud` in bits per second must be one an AX-12A supports (`SUPPORTED_BAUD_RATES`).
+    `latency_timer_ms` is the USB latency the reply timeout allows for (set the FTDI latency
+    timer to match: 1 ms); a missing reply then costs 2 × latency + 2 ms plus the wire time.
+    `drain_writes` makes `write_goals` return only once the OS has sent the bytes (tcdrain).
+    Status Return Level must be 2 (the default): every WRITE and READ waits for its reply.
+    """
+
+    def __init__(
+        self,
+        port: str,
+        baud: int = 1_000_000,
+        latency_timer_ms: float = 1.0,
+        *,
+        drain_writes: bool = True,
+        wait_in_select: bool = True,
+    ) -> None:
+        if baud not in SUPPORTED_BAUD_RATES:
+            rates = ", ".join(str(b) for b in SUPPORTED_BAUD_RATES)
+            raise ValueError(f"baud rate {baud} is not one an AX-12A supports; use one of {rates}")
+        if not 0 < latency_timer_ms <= 255:
+            raise ValueError(f"latency_timer_ms {latency_timer_ms} must be in (0, 255] ms")
+        self.port_name = port
+        self.baud = baud
+        self.latency_timer_ms = latency_timer_ms
+        self.drain_writes = drain_writes
+        self._port = _BoundedPortHandler(port, latency_timer_ms, wait_in_select)
+        self._packets = dynamixel_sdk.PacketHandler(1.0)
+        self._lock = threading.Lock()
+        self._gone: PortGone | None = None
+
+    # --- lifecycle -----------------------------------------------------------------------------
+    @property
+    def is_open(self) -> bool:
+        """True while the port is open and has not vanished."""
+        return bool(self._port.is_open) and self._gone is None
+
+    def open(self) -> None:
+        """Open the serial port at `baud` (raises PortGone naming the path if it cannot)."""
+        if self.is_open:
+            return
+        self._gone = None
+        self._port.baudrate = self.baud
+        try:
+            # setupPort is what setBaudRate calls for the rates it accepts; calling it directly
+            # also opens 200000, 250000 and 400000, which setBaudRate refuses.
+            self._port.setupPort(self.baud)
+            self._port.ser.write_timeout = write_timeout_s(self.baud)
+            if not hasattr(self._port.ser, "fileno"):  # no select() on Windows serial ports
+                self._port.wait_in_select = False
+        except _PORT_ERRORS as err:
+            self._port.is_open = False
+            raise PortGone(
+                f"cannot open serial port {self.port_name!r} at {self.baud} baud: {err}",
+                fix=_open_fix(err),
+            ) from err
+
+    def close(self) -> None:
+        """Close the port; safe to call twice and after the device vanished."""
+        if self._port.ser is not None and self._port.is_open:
+            with suppress(_PORT_ERRORS):
+                self._port.closePort()
+        self._port.is_open = False
+        self._port.is_using = False
+
+    def reply_timeout_s(self, reply_bytes: int = 6) -> float:
+        """Longest wait for a status reply of `reply_bytes` bytes, in seconds."""
+        byte_ms = 10_000.0 / self.baud
+        return (byte_ms * reply_bytes + 2.0 * self.latency_timer_ms + 2.0) / 1000.0
+
+    # --- single-servo operations ---------------------------------------------------------------
+    def ping(self, servo_id: int) -> PingInfo:
+        """PING `servo_id`, then read its model number and firmware version.
+
+        Raises BusTimeout if no servo answers. Alarm bits in the replies do not raise here (a
+        servo in alarm is still present); the next read or write reports them as ServoAlarm.
+        """
+        servo_id = _check_id(servo_id)
+        with self._transaction(servo_id, "ping"):
+            model, result, _error = self._packets.ping(self._port, servo_id)
+        self._raise_for(result, servo_id, "ping")
+        self._check_reply_shape(servo_id, "ping", 2)  # the SDK's ping ends with a READ of 2
+        firmware, _error = self._read_raw(servo_id, item("firmware_version"))
+        return PingInfo(id=servo_id, model=model, firmware=firmware)
+
+    def read(self, servo_id: int, item_name: str) -> int:
+        """Read control-table item `item_name` (raw units) from `servo_id`.
+
+        Raises KeyError for an unknown item, ServoAlarm (value = the value read) on error bits.
+        """
+        servo_id = _check_id(servo_id)
+        control_item = item(item_name)
+        value, error = self._read_raw(servo_id, control_item)
+        if error:
+            raise ServoAlarm(servo_id, error, value)
+        return value
+
+    def write(self, servo_id: int, item_name: str, value: int) -> None:
+        """Write `value` (raw units) to `item_name` of `servo_id` and wait for the status reply.
+
+        Raises ValueError for a read-only item or an out-of-range value (nothing is sent),
+        ServoAlarm (value = the value written) when the reply carries error bits.
+        """
+        servo_id = _check_id(servo_id)
+        control_item = item(item_name)
+        value = _check_writable(control_item, value)
+        data = _le_bytes(value, control_item.size)
+        with self._transaction(servo_id, f"write {item_name}"):
+            result, error = self._packets.writeTxRx(
+                self._port, servo_id, control_item.address, control_item.size, data
+            )
+        self._raise_for(result, servo_id, f"write {item_name}")
+        self._check_reply_shape(servo_id, f"write {item_name}", 0)
+        if error:
+            raise ServoAlarm(servo_id, error, value)
+
+    # --- multi-servo operations ----------------------------------------------------------------
+    def write_goals(
+        self, ids: Sequence[int], ticks: Sequence[int], speeds: Sequence[int] | None = None
+    ) -> None:
+        """Send goal positions (ticks 0..1023) and optional moving speeds (0..1023) to `ids`.
+
+        ONE SYNC_WRITE packet from address 30 (2 bytes per servo, 4 with speeds). No servo
+        replies to a sync write; with `drain_writes` the call returns once the OS has sent the
+        bytes. Raises ValueError (nothing sent) on unequal lengths, duplicate or bad ids, or
+        values out of range. No ids: nothing to send, nothing sent.
+        """
+        int_ids, int_ticks, int_speeds = _check_goals(ids, ticks, speeds)
+        if not int_ids:
+            return
+        data_length = 2 if int_speeds is None else 4
+        group = dynamixel_sdk.GroupSyncWrite(
+            self._port, self._packets, GOAL_POSITION_ADDRESS, data_length
+        )
+        for index, servo_id in enumerate(int_ids):
+            data = _le_bytes(int_ticks[index], 2)
+            if int_speeds is not None:
+                data += _le_bytes(int_speeds[index], 2)
+            group.addParam(servo_id, data)
+        with self._transaction(BROADCAST_ID, "sync write goals"):
+            result = group.txPacket()
+            if result == sdk_def.COMM_SUCCESS and self.drain_writes:
+                self._port.ser.flush()
+        self._raise_for(result, BROADCAST_ID, "sync write goals")
+
+    def read_states(self, ids: Sequence[int], budget_s: float | None = None) -> ReadResult:
+        """Read addresses 36..46 (position .. moving) of each id in turn, one READ per servo.
+
+        Stops starting new reads once `budget_s` seconds have passed (ids left go to
+        `skipped`). A servo that times out or sends a corrupt reply goes to `failed` and the
+        others are still read; a reply with error bits is kept, its bits in `error_byte`.
+        PortGone is raised, not collected: the whole bus is gone.
+        """
+        int_ids = _check_unique_ids(ids, "read_states")
+        result = ReadResult()
+        started = time.monotonic()
+        for index, servo_id in enumerate(int_ids):
+            if budget_s is not None and time.monotonic() - started >= budget_s:
+                result.skipped.extend(int_ids[index:])
+                break
+            try:
+                result.states[servo_id] = self._read_state(servo_id)
+            except PortGone:
+                raise
+            except BusError as err:
+                result.failed[servo_id] = err
+        return result
+
+    def set_torque(self, ids: Sequence[int], enabled: bool) -> None:
+        """Write Torque Enable (1 or 0) to each id, waiting for each reply.
+
+        All ids are checked before the first write (ValueError: nothing sent).
+        """
+        for servo_id in _check_unique_ids(ids, "set_torque"):
+            self.write(servo_id, "torque_enable", 1 if enabled else 0)
+
+    # --- internals -----------------------------------------------------------------------------
+    def _read_state(self, servo_id: int) -> ServoState:
+        data, error = self._read_block(
+            servo_id, STATE_BLOCK_ADDRESS, STATE_BLOCK_SIZE, "read state"
+        )
+        return decode_state_block(servo_id, data, error)
+
+    def _read_raw(self, servo_id: int, control_item: ControlItem) -> tuple[int, int]:
+        """(value, error byte) of one item; raises on communication failure."""
+        data, error = self._read_block(
+            servo_id, control_item.address, control_item.size, f"read {control_item.name}"
+        )
+        value = data[0] if control_item.size == 1 else data[0] | data[1] << 8
+        return value, error
+
+    def _read_block(
+        self, servo_id: int, address: int, size: int, operation: str
+    ) -> tuple[list[int], int]:
+        """(`size` data bytes, error byte) of one READ; raises unless the reply is that READ's.
+
+        A reply without data but with error bits raises ServoAlarm (value None).
+        """
+        with self._transaction(servo_id, operation):
+            data, result, error = self._packets.readTxRx(self._port, servo_id, address, size)
+        self._raise_for(result, servo_id, operation)
+        if len(data) == size and self._port.last_packet_matches(size):
+            return data, error
+        if error and self._port.last_packet_matches(0):
+            raise ServoAlarm(servo_id, error, None)
+        raise _mismatched_reply(servo_id, operation)
+
+    def _check_reply_shape(self, servo_id: int, operation: str, n_params: int) -> None:
+        """Raise CorruptPacket unless the reply the SDK accepted had `n_params` data bytes."""
+        if not self._port.last_packet_matches(n_params):
+            raise _mismatched_reply(servo_id, operation)
+
+    @contextmanager
+    def _transaction(self, servo_id: int, operation: str) -> Iterator[None]:
+        """One SDK exchange: serialised, port errors → PortGone, `is_using` reset on error."""
+        with self._lock:
+            if self._gone is not None:
+                raise PortGone(self._gone.message, self._gone.fix, servo_id)
+            if not self._port.is_open:
+                raise PortGone(
+                    f"serial port {self.port_name!r} is not open ({operation})",
+                    fix="call open() (or use the bus as a context manager) first",
+                    servo_id=servo_id,
+                )
+            try:
+                yield
+            except _PORT_ERRORS as err:
+                self._port.is_using = False
+                what = (
+                    f"stopped taking bytes for {write_timeout_s(self.baud):.2f} s"
+                    if isinstance(err, serial.SerialTimeoutException)
+                    else "vanished"
+                )
+                self._gone = PortGone(
+                    f"serial port {self.port_name!r} {what} during {operation} "
+                    f"(servo {servo_id}): {err}",
+                    fix="check the U2D2's USB cable, then reopen the bus",
+                    servo_id=servo_id,
+                )
+                self.close()
+                raise self._gone from err
+            except IndexError as err:  # the SDK indexes a malformed reply
+                self._port.is_using = False
+                raise CorruptPacket(
+                    f"servo {servo_id}: malformed reply during {operation}",
+                    fix="check cabling and that only one program drives the bus",
+                    servo_id=servo_id,
+                ) from err
+            finally:
+                # The SDK clears is_using itself on every normal path; make sure, whatever
+                # happened, that the next call is not refused with COMM_PORT_BUSY.
+                self._port.is_using = False
+
+    def _raise_for(self, result: int, servo_id: int, operation: str) -> None:
+        """Raise the typed error for an SDK COMM_* result (nothing for COMM_SUCCESS)."""
+        error = comm_result_error(result, servo_id, operation, self.port_name, self.baud)
+        if error is None:
+            return
+        if isinstance(error, PortGone):
+            self._gone = error
+            self.close()
+        raise error
+
+
+def comm_result_error(
+    result: int, servo_id: int, operation: str, port_name: str = "", baud: int = 0
+) -> BusError | None:
+    """The typed error for a dynamixel_sdk COMM_* result code, or None for COMM_SUCCESS."""
+    where = f"servo {servo_id}" if servo_id != BROADCAST_ID else "broadcast"
+    if result == sdk_def.COMM_SUCCESS:
+        return None
+    if result == sdk_def.COMM_RX_TIMEOUT:
+        return BusTimeout(
+            f"{where}: no reply to {operation} on {port_name} at {baud} baud",
+            fix="check the servo's power, cable, id and baud rate (robotctl scan)",
+            servo_id=servo_id,
+        )
+    if result == sdk_def.COMM_RX_CORRUPT:
+        return CorruptPacket(
+            f"{where}: corrupt or incomplete reply to {operation} on {port_name}",
+            fix="check cabling, that no two servos share an id, and that only one program "
+            "drives the bus",
+            servo_id=servo_id,
+        )
+    if result in (sdk_def.COMM_TX_FAIL, sdk_def.COMM_PORT_BUSY):
+        return PortGone(
+            f"{where}: could not send {operation} on {port_name} (dynamixel_sdk result {result})",
+            fix="check the U2D2's USB cable, then reopen the bus",
+            servo_id=servo_id,
+        )
+    return BusError(
+        f"{where}: {operation} failed with dynamixel_sdk result {result}",
+        fix="this is a driver bug; report it with the command that triggered it",
+        servo_id=servo_id,
+    )
+
+
+def _mismatched_reply(servo_id: int, operation: str) -> CorruptPacket:
+    return CorruptPacket(
+        f"servo {servo_id}: the reply to {operation} has the wrong length (a late reply to an "
+        "earlier request, or a damaged packet); it was discarded",
+        fix="if this repeats, check cabling and that only one program drives the bus",
+        servo_id=servo_id,
+    )
+
+
+def _open_fix(err: BaseException) -> str:
+    text = str(err)
+    if "ermission" in text:
+        return "add your user to the 'dialout' group (sudo usermod -aG dialout $USER), log in again"
+    if "No such file" in text or "could not open" in text:
+        return "check the path (robotctl scan --port auto finds a U2D2) and the USB cable"
+    return "check that no other program has the port open and that the U2D2 is plugged in"
+
+
+def _check_unique_ids(ids: Sequence[Any], operation: str) -> list[int]:
+    """`ids` as ints; ValueError on a bad or repeated id."""
+    int_ids = [_check_id(servo_id) for servo_id in ids]
+    if len(set(int_ids)) != len(int_ids):
+        duplicates = sorted({i for i in int_ids if int_ids.count(i) > 1})
+        raise ValueError(f"{operation} got duplicate servo ids {duplicates}; give each id once")
+    return int_ids
+
+
+def _check_writable(control_item: ControlItem, value: Any) -> int:
+    """`value` as an int; raises ValueError for a read-only item or a value out of range."""
+    if control_item.access != "RW":
+        raise ValueError(
+            f"control-table item {control_item.name!r} is read-only; it cannot be written"
+        )
+    as_int = _as_int(value)
+    if as_int is None:
+        raise ValueError(f"value for {control_item.name!r} must be an integer, got {value!r}")
+    if not control_item.min <= as_int <= control_item.max:
+        raise ValueError(
+            f"value {value} for {control_item.name!r} is out of range "
+            f"{control_item.min}..{control_item.max}"
+        )
+    return as_int
+
+
+def _check_goals(
+    ids: Sequence[int], ticks: Sequence[int], speeds: Sequence[int] | None
+) -> tuple[list[int], list[int], list[int] | None]:
+    """Validate write_goals arguments; returns them as plain int lists."""
+    if len(ticks) != len(ids):
+        raise ValueError(f"write_goals got {len(ids)} ids but {len(ticks)} goal positions")
+    if speeds is not None and len(speeds) != len(ids):
+        raise ValueError(f"write_goals got {len(ids)} ids but {len(speeds)} speeds")
+    int_ids = _check_unique_ids(ids, "write_goals")
+    int_ticks = _check_range("goal position", int_ids, ticks, MAX_TICKS)
+    int_speeds = None
+    if speeds is not None:
+        int_speeds = _check_range("moving speed", int_ids, speeds, MAX_JOINT_SPEED)
+    data_length = 2 if speeds is None else 4
+    if sync_write_packet_bytes(len(int_ids), data_length) > SYNC_WRITE_MAX_PACKET:
+        most = (SYNC_WRITE_MAX_PACKET - 8) // (1 + data_length)
+        raise ValueError(
+            f"write_goals for {len(int_ids)} servos does not fit one sync-write packet "
+            f"(at most {most} servos with {data_length} data bytes each)"
+        )
+    return int_ids, int_ticks, int_speeds
+
+
+def _check_range(what: str, ids: Sequence[int], values: Sequence[Any], top: int) -> list[int]:
+    checked = []
+    for servo_id, value in zip(ids, values, strict=True):
+        as_int = _as_int(value)
+        if as_int is None or not 0 <= as_int <= top:
+            raise ValueError(f"{what} {value!r} for servo {servo_id} is out of range 0..{top}")
+        checked.append(as_int)
+    return checked

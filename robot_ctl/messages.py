@@ -1,0 +1,164 @@
+"""Payloads shared by zenoh telemetry and MCAP recording: built once, encoded once.
+
+Each message is a JSON object with a `schema` field `robotctl.<kind>/<version>`. The same bytes go
+to zenoh (`robotctl/<robot>/<kind>`) and into the trial file (topic `/<kind>`), so a replay is
+byte-identical to the live stream. `SCHEMAS` gives the JSON Schema of each kind for MCAP channels.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any
+
+SCHEMA_VERSION = 1
+KINDS = ("cmd", "state", "loop", "event", "mocap")
+
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
+def schema_name(kind: str) -> str:
+    """The `schema` field value for a message kind, e.g. `robotctl.cmd/1`."""
+    return f"robotctl.{kind}/{SCHEMA_VERSION}"
+
+
+def encode(kind: str, body: dict[str, Any], t_ns: int | None = None) -> bytes:
+    """Encode one message as compact UTF-8 JSON with `schema`, `t_ns` (monotonic) and `wall_ns`.
+
+    `t_ns` is the controller's time.monotonic_ns() of the event (taken now when None); `wall_ns`
+    is always time.time_ns() at encoding. Values must be JSON-native (no NaN: it is not JSON).
+    """
+    head = {
+        "schema": schema_name(kind),
+        "t_ns": time.monotonic_ns() if t_ns is None else int(t_ns),
+        "wall_ns": time.time_ns(),
+    }
+    head.update(body)
+    return _ENCODER.encode(head).encode()
+
+
+def decode(payload: bytes) -> dict[str, Any]:
+    """Decode one message payload back to a dict (no validation beyond JSON)."""
+    return json.loads(payload)
+
+
+def kind_of(message: dict[str, Any]) -> str:
+    """The kind (`cmd`, `state`, ...) named by a decoded message's `schema` field."""
+    schema = str(message.get("schema", ""))
+    return schema.removeprefix("robotctl.").split("/", 1)[0]
+
+
+_NUM = {"type": "number"}
+_INT = {"type": "integer"}
+_NUMS = {"type": "array", "items": _NUM}
+_INTS = {"type": "array", "items": _INT}
+_HEAD = {"schema": {"type": "string"}, "t_ns": _INT, "wall_ns": _INT}
+
+
+def _obj(title: str, props: dict[str, Any], required: list[str]) -> dict[str, Any]:
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "type": "object",
+        "properties": {**_HEAD, **props},
+        "required": ["schema", "t_ns", "wall_ns", *required],
+    }
+
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    # Every tick: the commanded pose. phase = τ_b in rad (unwrapped, 2π f t); cycle = τ_b / 2π.
+    "cmd": _obj(
+        "robotctl.cmd",
+        {
+            "tick": _INT,
+            "mode": {"type": "string", "enum": ["ramp_in", "gait", "ramp_out"]},
+            "phase": _NUM,
+            "cycle": _NUM,
+            "ids": _INTS,
+            "goal_rad": _NUMS,
+            "goal_ticks": _INTS,
+            "contact_l": _INTS,
+            "contact_r": _INTS,
+        },
+        ["tick", "phase", "cycle", "ids", "goal_rad", "goal_ticks"],
+    ),
+    # Readback of a round-robin subset of servos.
+    "state": _obj(
+        "robotctl.state",
+        {
+            "tick": _INT,
+            "servos": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {
+                        "id": _INT,
+                        "position_rad": _NUM,
+                        "position_ticks": _INT,
+                        "speed_rad_s": _NUM,
+                        "load": _NUM,
+                        "voltage_v": _NUM,
+                        "temperature_c": _NUM,
+                        "moving": {"type": "boolean"},
+                        "error_byte": _INT,
+                    },
+                },
+            },
+            "failed": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {"id": _INT, "error": {"type": "string"}},
+                },
+            },
+        },
+        ["tick", "servos"],
+    ),
+    # Scheduler statistics at ~5 Hz.
+    "loop": _obj(
+        "robotctl.loop",
+        {
+            "ticks": _INT,
+            "hz": _NUM,
+            "rate_hz": _NUM,
+            "lateness_p50_us": _NUM,
+            "lateness_p99_us": _NUM,
+            "lateness_max_us": _NUM,
+            "overruns": _INT,
+            "skipped_ticks": _INT,
+            "bus_failures": _INT,
+            "stage_us": {"type": "object", "additionalProperties": _NUM},
+        },
+        ["ticks", "hz", "overruns"],
+    ),
+    # Lifecycle and faults: kind is start | stop | fault | alarm | warning | info.
+    "event": _obj(
+        "robotctl.event",
+        {
+            "kind": {"type": "string"},
+            "reason": {"type": "string"},
+            "detail": {"type": "object"},
+        },
+        ["kind", "reason"],
+    ),
+    # One decoded NatNet frame; t_ns is mid-exposure on the controller's clock when known.
+    "mocap": _obj(
+        "robotctl.mocap",
+        {
+            "frame_number": _INT,
+            "timestamp": _NUM,
+            "stamp_camera_mid_exposure": _INT,
+            "stamp_data_received": _INT,
+            "stamp_transmit": _INT,
+            "labeled_markers": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {"id": _INT, "pos": _NUMS, "size": _NUM, "params": _INT},
+                },
+            },
+            "rigid_bodies": {"type": "array", "items": {"type": "object"}},
+        },
+        ["frame_number", "labeled_markers"],
+    ),
+}

@@ -1,0 +1,552 @@
+"""NatNet client: command channel, data on unicast or multicast, one receive thread.
+
+Lifecycle: `start()` opens the sockets and the receive thread, which sends NAT_CONNECT (again
+every `connect_retry_s` until NAT_SERVERINFO arrives), then NAT_REQUEST_MODELDEF (again whenever a
+frame has the "tracked models changed" bit), NAT_KEEPALIVE every `keepalive_interval_s` in unicast,
+and NAT_ECHOREQUEST (a burst, then every `echo_interval_s`) whose replies feed `ClockSync`.
+`stop()` ends the thread and closes the sockets; the client is also a context manager.
+
+Every datagram from either socket goes through `decoder.parse_packet`; anything it rejects is
+counted in `stats.rejected[reason]` and skipped, and an exception raised by a callback is counted
+in `stats.callback_errors`: nothing raises out of the receive loop. Frames are decoded with the
+NatNet version of NAT_SERVERINFO (or `natnet_version` when given); frames that arrive before any
+version is known are counted in `stats.frames_without_version`. The callbacks run on the receive
+thread and must return quickly (hand the frame to a queue).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ipaddress
+import logging
+import queue
+import selectors
+import socket
+import struct
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+from robot_ctl import __version__
+from robot_ctl.errors import ExitCode, RobotCtlError, UsageError
+from robot_ctl.mocap.clock import ClockSync, EchoSample
+from robot_ctl.mocap.decoder import parse_packet
+from robot_ctl.mocap.packets import (
+    HEADER,
+    MAX_NAME_BYTES,
+    EchoResponse,
+    FrameOfData,
+    MessageId,
+    ModelDefinitions,
+    NatNetVersion,
+    Rejected,
+    Response,
+    ServerInfo,
+    UnrecognizedRequest,
+)
+
+log = logging.getLogger(__name__)
+
+FrameCallback = Callable[[FrameOfData, bytes, int, tuple[str, int]], None]
+"""on_frame(frame, raw datagram bytes, receive time ns on time.monotonic_ns, (source ip, port))."""
+
+RECEIVE_BUFFER_BYTES = 65536  # larger than any UDP/IPv4 datagram: nothing is cut short
+CLIENT_NATNET_VERSION = NatNetVersion(4, 1)
+MAX_PENDING_ECHOES = 64
+MAX_DRAIN_PER_WAKE = 512
+
+
+class MocapError(RobotCtlError):
+    """The NatNet server cannot be reached or does not answer."""
+
+    exit_code = ExitCode.DATA
+
+
+@dataclass(slots=True)
+class ClientStats:
+    """Counters of the receive loop (a copy is returned by `NatNetClient.stats`)."""
+
+    datagrams: int = 0
+    bytes: int = 0
+    frames: int = 0
+    frames_without_version: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    frame_gaps: int = 0  # frames missing between consecutive received frame numbers
+    gap_events: int = 0
+    out_of_order: int = 0  # frame numbers not above the last one (duplicates, reordering)
+    first_frame_number: int | None = None
+    last_frame_number: int | None = None
+    callback_errors: int = 0
+    socket_errors: int = 0
+    connects_sent: int = 0
+    keepalives_sent: int = 0
+    modeldef_requests: int = 0
+    echoes_sent: int = 0
+    echoes_received: int = 0
+    echoes_unmatched: int = 0
+    receive_buffer_bytes: int = 0
+
+    @property
+    def rejected_total(self) -> int:
+        """All rejected datagrams, every reason together."""
+        return sum(self.rejected.values())
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
+def _is_ipv4(text: str) -> bool:
+    try:
+        return isinstance(ipaddress.ip_address(text), ipaddress.IPv4Address)
+    except ValueError:
+        return False
+
+
+def _is_multicast(text: str) -> bool:
+    return _is_ipv4(text) and ipaddress.ip_address(text).is_multicast
+
+
+def _check_port(what: str, port: int, allow_zero: bool) -> None:
+    if not isinstance(port, int) or not (0 if allow_zero else 1) <= port <= 65535:
+        raise UsageError(f"{what} {port!r} is not a UDP port", f"give a {what} in 1..65535")
+
+
+class NatNetClient:
+    """A NatNet client for Motive (or the simulated server); see the module docstring.
+
+    `server`: the server's IP; `command_port`/`data_port`: its command port and the local port
+    data arrives on (0 = any free port, see `data_address`); `multicast_group`: join this group
+    for data (on the interface `local_ip`) instead of unicast; `on_frame`: called per decoded
+    frame. `natnet_version` overrides the version used to decode frames (needed when there is no
+    command channel: `use_command_channel=False`, e.g. when listening to a replayed capture).
+    """
+
+    def __init__(
+        self,
+        server: str,
+        command_port: int = 1510,
+        data_port: int = 1511,
+        multicast_group: str | None = None,
+        local_ip: str | None = None,
+        on_frame: FrameCallback | None = None,
+        *,
+        natnet_version: str | NatNetVersion | None = None,
+        use_command_channel: bool = True,
+        on_server_info: Callable[[ServerInfo], None] | None = None,
+        on_model_definitions: Callable[[ModelDefinitions], None] | None = None,
+        on_echo: Callable[[EchoSample], None] | None = None,
+        echo_interval_s: float = 1.0,
+        echo_burst: int = 10,
+        echo_burst_interval_s: float = 0.02,
+        keepalive_interval_s: float = 1.0,
+        connect_retry_s: float = 0.5,
+        modeldef_retry_s: float = 0.5,
+        socket_buffer_bytes: int = 4 * 1024 * 1024,
+        clock: ClockSync | None = None,
+        client_name: str = "robotctl",
+    ) -> None:
+        _check_port("command port", command_port, allow_zero=False)
+        _check_port("data port", data_port, allow_zero=True)
+        if multicast_group is not None and not _is_multicast(multicast_group):
+            raise UsageError(
+                f"multicast group {multicast_group!r} is not an IPv4 multicast address",
+                "use Motive's group (Edit > Settings > Streaming), e.g. --multicast 239.255.42.99",
+            )
+        if local_ip is not None and not _is_ipv4(local_ip):
+            raise UsageError(
+                f"local IP {local_ip!r} is not an IPv4 address",
+                "give the address of the interface facing Motive, e.g. --local-ip 192.168.0.10",
+            )
+        self.server = server
+        self.command_port = command_port
+        self.data_port = data_port
+        self.multicast_group = multicast_group
+        self.local_ip = local_ip
+        self.on_frame = on_frame
+        self.on_server_info = on_server_info
+        self.on_model_definitions = on_model_definitions
+        self.on_echo = on_echo
+        self.use_command_channel = use_command_channel
+        self.version_override = (
+            NatNetVersion.parse(natnet_version) if natnet_version is not None else None
+        )
+        self.echo_interval_ns = round(echo_interval_s * 1e9)
+        self.echo_burst = echo_burst
+        self.echo_burst_interval_ns = round(echo_burst_interval_s * 1e9)
+        self.keepalive_interval_ns = round(keepalive_interval_s * 1e9)
+        self.connect_retry_ns = round(connect_retry_s * 1e9)
+        self.modeldef_retry_ns = round(modeldef_retry_s * 1e9)
+        self.socket_buffer_bytes = socket_buffer_bytes
+        self.clock = clock if clock is not None else ClockSync()
+        self.client_name = client_name
+
+        self._server_ip = server
+        self._stats = ClientStats()
+        self._server_info: ServerInfo | None = None
+        self._model_definitions: ModelDefinitions | None = None
+        self._server_info_event = threading.Event()
+        self._modeldef_event = threading.Event()
+        self._responses: queue.Queue[Response | UnrecognizedRequest] = queue.Queue(maxsize=16)
+        self._request_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._command_socket: socket.socket | None = None
+        self._data_socket: socket.socket | None = None
+        self._selector: selectors.BaseSelector | None = None
+        self._pending_echoes: OrderedDict[int, None] = OrderedDict()
+        self._send_lock = threading.Lock()
+        self._next_connect_ns = 0
+        self._next_keepalive_ns = 0
+        self._next_echo_ns = 0
+        self._echo_burst_left = echo_burst
+        self._modeldef_wanted = False
+        self._last_modeldef_request_ns = -(1 << 62)
+
+    # ------------------------------------------------------------------ public API
+
+    @property
+    def stats(self) -> ClientStats:
+        """A snapshot of the receive-loop counters."""
+        return replace(self._stats, rejected=dict(self._stats.rejected))
+
+    @property
+    def server_info(self) -> ServerInfo | None:
+        """The last NAT_SERVERINFO, or None before the server answered."""
+        return self._server_info
+
+    @property
+    def model_definitions(self) -> ModelDefinitions | None:
+        """The last NAT_MODELDEF, or None before one arrived."""
+        return self._model_definitions
+
+    @property
+    def natnet_version(self) -> NatNetVersion | None:
+        """The version frames are decoded with (override, else the server's), or None."""
+        if self.version_override is not None:
+            return self.version_override
+        return self._server_info.natnet_version if self._server_info else None
+
+    @property
+    def data_address(self) -> tuple[str, int]:
+        """The local (ip, port) the data socket is bound to (after `start()`)."""
+        if self._data_socket is None:
+            raise MocapError("the NatNet client is not started", "call start() first")
+        return self._data_socket.getsockname()[:2]
+
+    @property
+    def command_address(self) -> tuple[str, int] | None:
+        """The local (ip, port) of the command socket, or None without a command channel."""
+        return self._command_socket.getsockname()[:2] if self._command_socket else None
+
+    def start(self) -> NatNetClient:
+        """Open the sockets and start the receive thread; returns self. Raises MocapError."""
+        if self._thread is not None:
+            return self
+        try:
+            self._server_ip = socket.gethostbyname(self.server)
+        except OSError as err:
+            raise MocapError(
+                f"cannot resolve the NatNet server {self.server!r}: {err}",
+                "give Motive's IP address, e.g. --server 192.168.0.106",
+            ) from err
+        try:
+            self._open_sockets()
+        except OSError as err:
+            self._close_sockets()
+            raise MocapError(
+                f"cannot open the NatNet sockets (data port {self.data_port}, "
+                f"local ip {self.local_ip or 'default'}): {err.strerror or err}",
+                "pick a free --data-port or the right --local-ip; is another client running?",
+            ) from err
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="natnet-client", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop the receive thread and close the sockets (a DISCONNECT is sent first)."""
+        if self._thread is None:
+            return
+        if self._command_socket is not None:
+            self._send(MessageId.DISCONNECT)
+        self._stop.set()
+        self._thread.join(timeout_s)
+        self._thread = None
+        self._close_sockets()
+
+    def __enter__(self) -> NatNetClient:
+        return self.start()
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+    def wait_for_server_info(self, timeout_s: float = 2.0) -> ServerInfo:
+        """Block until NAT_SERVERINFO arrived; raises MocapError after `timeout_s` seconds."""
+        if not self._server_info_event.wait(timeout_s) or self._server_info is None:
+            raise MocapError(
+                f"no NAT_SERVERINFO from {self.server}:{self.command_port} within {timeout_s} s",
+                "check that Motive streams (Edit > Settings > Streaming), the server address "
+                "and --command-port, and that a firewall does not block UDP",
+            )
+        return self._server_info
+
+    def wait_for_model_definitions(self, timeout_s: float = 2.0) -> ModelDefinitions:
+        """Block until a NAT_MODELDEF arrived; raises MocapError after `timeout_s` seconds."""
+        if not self._modeldef_event.wait(timeout_s) or self._model_definitions is None:
+            raise MocapError(
+                f"no NAT_MODELDEF from {self.server}:{self.command_port} within {timeout_s} s",
+                "check that the server answers model-definition requests",
+            )
+        return self._model_definitions
+
+    def request_model_definitions(self) -> None:
+        """Ask the server for its model definitions (the reply updates `model_definitions`)."""
+        self._modeldef_event.clear()
+        self._modeldef_wanted = True
+        self._last_modeldef_request_ns = time.monotonic_ns()
+        self._stats.modeldef_requests += 1
+        self._send(MessageId.REQUEST_MODELDEF)
+
+    def request(self, command: str, timeout_s: float = 1.0) -> Response | UnrecognizedRequest:
+        """Send a NAT_REQUEST text command (e.g. "FrameRate") and wait for its reply."""
+        payload = command.encode("utf-8") + b"\0"
+        with self._request_lock:
+            while True:
+                try:
+                    self._responses.get_nowait()
+                except queue.Empty:
+                    break
+            self._send(MessageId.REQUEST, payload)
+            try:
+                return self._responses.get(timeout=timeout_s)
+            except queue.Empty:
+                raise MocapError(
+                    f"no reply to request {command!r} within {timeout_s} s",
+                    "check the server address and command port",
+                ) from None
+
+    def process_datagram(self, data: bytes, source: tuple[str, int], receive_ns: int) -> None:
+        """Handle one received datagram as the receive loop does (never raises)."""
+        stats = self._stats
+        stats.datagrams += 1
+        stats.bytes += len(data)
+        message = parse_packet(data, self.natnet_version)
+        if isinstance(message, Rejected):
+            if message.reason == "no_version" and message.message_id == MessageId.FRAMEOFDATA:
+                stats.frames_without_version += 1
+            else:
+                stats.rejected[message.reason] = stats.rejected.get(message.reason, 0) + 1
+                log.debug("rejected NatNet datagram from %s: %s", source, message.detail)
+            return
+        if isinstance(message, FrameOfData):
+            self._handle_frame(message, data, receive_ns, source)
+        elif isinstance(message, EchoResponse):
+            self._handle_echo(message, receive_ns)
+        elif isinstance(message, ServerInfo):
+            self._handle_server_info(message)
+        elif isinstance(message, ModelDefinitions):
+            self._model_definitions = message
+            self._modeldef_wanted = False
+            self._modeldef_event.set()
+            self._call(self.on_model_definitions, message)
+        elif isinstance(message, Response | UnrecognizedRequest):
+            with contextlib.suppress(queue.Full):
+                self._responses.put_nowait(message)
+
+    # ------------------------------------------------------------------ handlers
+
+    def _handle_frame(
+        self, frame: FrameOfData, data: bytes, receive_ns: int, source: tuple[str, int]
+    ) -> None:
+        stats = self._stats
+        stats.frames += 1
+        number = frame.frame_number
+        last = stats.last_frame_number
+        if last is None:
+            stats.first_frame_number = number
+            stats.last_frame_number = number
+        elif number == last + 1:
+            stats.last_frame_number = number
+        elif number > last:
+            stats.frame_gaps += number - last - 1
+            stats.gap_events += 1
+            stats.last_frame_number = number
+        else:
+            stats.out_of_order += 1
+        if (
+            frame.tracked_models_changed
+            and self._command_socket is not None
+            and receive_ns - self._last_modeldef_request_ns >= self.modeldef_retry_ns
+        ):
+            self.request_model_definitions()
+        self._call(self.on_frame, frame, data, receive_ns, source)
+
+    def _handle_echo(self, echo: EchoResponse, receive_ns: int) -> None:
+        if echo.client_stamp not in self._pending_echoes:
+            self._stats.echoes_unmatched += 1
+            return
+        del self._pending_echoes[echo.client_stamp]
+        self._stats.echoes_received += 1
+        sample = self.clock.add_echo(echo.client_stamp, echo.server_ticks, receive_ns)
+        self._call(self.on_echo, sample)
+
+    def _handle_server_info(self, info: ServerInfo) -> None:
+        first = self._server_info is None
+        self._server_info = info
+        if info.high_res_clock_frequency:
+            self.clock.set_frequency(info.high_res_clock_frequency)
+        self._server_info_event.set()
+        if first:
+            self.request_model_definitions()
+            self._next_echo_ns = 0
+        self._call(self.on_server_info, info)
+
+    def _call(self, callback: Callable[..., None] | None, *args: object) -> None:
+        if callback is None:
+            return
+        try:
+            callback(*args)
+        except Exception:  # a callback bug must not stop the receive loop
+            self._stats.callback_errors += 1
+            log.exception("NatNet client callback %r failed", callback)
+
+    # ------------------------------------------------------------------ sockets
+
+    def _default_bind_ip(self) -> str:
+        if self.local_ip:
+            return self.local_ip
+        return "127.0.0.1" if _is_loopback(self._server_ip) else "0.0.0.0"
+
+    def _open_sockets(self) -> None:
+        bind_ip = self._default_bind_ip()
+        data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+        self._data_socket = data
+        data.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.socket_buffer_bytes)
+        self._stats.receive_buffer_bytes = data.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        if self.multicast_group:
+            data.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            data.bind(("", self.data_port))
+            interface = socket.inet_aton(self.local_ip or "0.0.0.0")
+            membership = socket.inet_aton(self.multicast_group) + interface
+            data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
+        else:
+            data.bind((bind_ip, self.data_port))
+        data.setblocking(False)
+        selector = selectors.DefaultSelector()
+        self._selector = selector
+        selector.register(data, selectors.EVENT_READ)
+        if self.use_command_channel:
+            command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+            self._command_socket = command
+            command.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.socket_buffer_bytes)
+            command.bind((bind_ip, 0))
+            command.setblocking(False)
+            selector.register(command, selectors.EVENT_READ)
+
+    def _close_sockets(self) -> None:
+        if self._selector is not None:
+            self._selector.close()
+            self._selector = None
+        for sock in (self._command_socket, self._data_socket):
+            if sock is not None:
+                sock.close()
+        self._command_socket = None
+        self._data_socket = None
+
+    def _send(self, message_id: int, payload: bytes = b"") -> bool:
+        sock = self._command_socket
+        if sock is None:
+            return False
+        packet = HEADER.pack(message_id, len(payload)) + payload
+        try:
+            with self._send_lock:
+                sock.sendto(packet, (self._server_ip, self.command_port))
+        except OSError as err:
+            self._stats.socket_errors += 1
+            log.debug("NatNet send of message %d failed: %s", message_id, err)
+            return False
+        return True
+
+    def _connect_payload(self) -> bytes:
+        name = self.client_name.encode("utf-8")[: MAX_NAME_BYTES - 1]
+        numbers = [int(p) for p in __version__.split(".")[:4] if p.isdigit()]
+        app_version = bytes([*numbers, 0, 0, 0, 0][:4])
+        return name.ljust(MAX_NAME_BYTES, b"\0") + app_version + bytes(CLIENT_NATNET_VERSION)
+
+    # ------------------------------------------------------------------ loop
+
+    def _timers(self, now: int) -> int:
+        """Send what is due; returns the ns until the next timer."""
+        if self._command_socket is None:
+            return 50_000_000
+        due: list[int] = []
+        if self._server_info is None:
+            if now >= self._next_connect_ns:
+                self._stats.connects_sent += 1
+                self._send(MessageId.CONNECT, self._connect_payload())
+                self._next_connect_ns = now + self.connect_retry_ns
+            due.append(self._next_connect_ns)
+        else:
+            if self._modeldef_wanted and now - self._last_modeldef_request_ns >= (
+                self.modeldef_retry_ns
+            ):
+                self.request_model_definitions()
+            if not self.multicast_group and self.keepalive_interval_ns > 0:
+                if now >= self._next_keepalive_ns:
+                    self._stats.keepalives_sent += 1
+                    self._send(MessageId.KEEPALIVE)
+                    self._next_keepalive_ns = now + self.keepalive_interval_ns
+                due.append(self._next_keepalive_ns)
+            if self.echo_interval_ns > 0:
+                if now >= self._next_echo_ns:
+                    self._send_echo()
+                    if self._echo_burst_left > 0:
+                        self._echo_burst_left -= 1
+                        self._next_echo_ns = now + self.echo_burst_interval_ns
+                    else:
+                        self._next_echo_ns = now + self.echo_interval_ns
+                due.append(self._next_echo_ns)
+        return max(0, min(due, default=now + 50_000_000) - now)
+
+    def _send_echo(self) -> None:
+        stamp = time.monotonic_ns()
+        self._pending_echoes[stamp] = None
+        while len(self._pending_echoes) > MAX_PENDING_ECHOES:
+            self._pending_echoes.popitem(last=False)
+        if self._send(MessageId.ECHOREQUEST, struct.pack("<Q", stamp)):
+            self._stats.echoes_sent += 1
+
+    def _drain(self, sock: socket.socket, buffer: bytearray, view: memoryview) -> None:
+        for _ in range(MAX_DRAIN_PER_WAKE):
+            try:
+                size, source = sock.recvfrom_into(buffer)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as err:  # e.g. ICMP port unreachable reported on the socket
+                self._stats.socket_errors += 1
+                log.debug("NatNet receive error: %s", err)
+                return
+            receive_ns = time.monotonic_ns()
+            self.process_datagram(bytes(view[:size]), source[:2], receive_ns)
+
+    def _run(self) -> None:
+        buffer = bytearray(RECEIVE_BUFFER_BYTES)
+        view = memoryview(buffer)
+        selector = self._selector
+        assert selector is not None
+        while not self._stop.is_set():
+            try:
+                wait_ns = self._timers(time.monotonic_ns())
+                events = selector.select(min(wait_ns, 50_000_000) / 1e9)
+                for key, _mask in events:
+                    self._drain(key.fileobj, buffer, view)  # type: ignore[arg-type]
+            except Exception:  # the loop must survive anything; count it and go on
+                self._stats.socket_errors += 1
+                log.exception("NatNet receive loop error")
+                time.sleep(0.01)

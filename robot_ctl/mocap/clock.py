@@ -1,0 +1,235 @@
+"""Alignment of the NatNet server clock to the controller's monotonic clock.
+
+Model: server_s = (1 + skew) · controller_s + offset_s, with server_s = ticks / f (f the
+HighResClockFrequency from NAT_SERVERINFO) and controller_s = time.monotonic_ns() / 1e9.
+
+Each echo round trip gives a triple (controller send ns, server ticks, controller receive ns);
+the server stamp is taken to belong to the midpoint of the round trip, so a sample's error is at
+most half its RTT. Samples are grouped into time buckets and only the lowest-RTT sample of each
+bucket is used; a straight-line fit over the kept buckets (a sliding window) gives offset and
+skew. Every triple is also recorded, for the trial file.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Literal
+
+from robot_ctl.mocap.packets import FrameOfData
+
+NS_PER_S = 1_000_000_000
+MidExposureMethod = Literal["echo", "latency", "receive"]
+
+
+@dataclass(frozen=True, slots=True)
+class EchoSample:
+    """One echo round trip: controller send/receive (monotonic ns) and server clock (ticks)."""
+
+    client_send_ns: int
+    server_ticks: int
+    client_receive_ns: int
+
+    @property
+    def rtt_ns(self) -> int:
+        """Round-trip time (ns)."""
+        return self.client_receive_ns - self.client_send_ns
+
+    @property
+    def midpoint_ns(self) -> int:
+        """Controller time (monotonic ns) the server stamp is assigned to."""
+        return (self.client_send_ns + self.client_receive_ns) // 2
+
+    def to_message(self) -> dict[str, int]:
+        """The triple as a JSON-ready dict."""
+        return {
+            "client_send_ns": self.client_send_ns,
+            "server_ticks": self.server_ticks,
+            "client_receive_ns": self.client_receive_ns,
+            "rtt_ns": self.rtt_ns,
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class ClockEstimate:
+    """A fitted mapping between server ticks and controller monotonic time.
+
+    `skew` is dimensionless (server seconds per controller second − 1), `offset_s` the server
+    time at controller time 0, `uncertainty_ns` half the best RTT used (the bound of the error of
+    one sample), `residual_ns` the RMS residual of the fit.
+    """
+
+    frequency_hz: float
+    reference_ticks: int
+    reference_ns: int
+    slope: float  # server ns per controller ns, = 1 + skew
+    samples_used: int
+    uncertainty_ns: float
+    residual_ns: float
+
+    @property
+    def skew(self) -> float:
+        """Server rate relative to the controller's, minus one (e.g. 1e-4 = 100 ppm fast)."""
+        return self.slope - 1.0
+
+    @property
+    def offset_s(self) -> float:
+        """Server time (s) at controller monotonic time 0."""
+        return self.reference_ticks / self.frequency_hz - self.slope * self.reference_ns / NS_PER_S
+
+    def controller_ns(self, ticks: int) -> int:
+        """The controller monotonic time (ns) at which the server clock read `ticks`."""
+        server_ns = (ticks - self.reference_ticks) * NS_PER_S / self.frequency_hz
+        return self.reference_ns + round(server_ns / self.slope)
+
+    def server_ticks(self, controller_ns: int) -> int:
+        """The server clock reading (ticks) at controller monotonic time `controller_ns`."""
+        server_ns = (controller_ns - self.reference_ns) * self.slope
+        return self.reference_ticks + round(server_ns * self.frequency_hz / NS_PER_S)
+
+    def to_message(self) -> dict[str, float | int]:
+        """The estimate as a JSON-ready dict."""
+        return {
+            "frequency_hz": self.frequency_hz,
+            "offset_s": self.offset_s,
+            "skew": self.skew,
+            "samples_used": self.samples_used,
+            "uncertainty_ns": self.uncertainty_ns,
+            "residual_ns": self.residual_ns,
+        }
+
+
+class ClockSync:
+    """Offset and skew of the server clock from echo round trips.
+
+    One thread (the client's receive thread) adds echoes; any thread may read `estimate` and
+    map stamps, since each refit replaces the estimate object as a whole.
+
+    `bucket_s`: width of the time buckets (s) among which the lowest-RTT sample is kept;
+    `window_buckets`: how many of the latest buckets the fit uses (tracks slow drift);
+    `max_rtt_s`: round trips slower than this are recorded but never used;
+    `max_recorded`: bound on the triples kept in `samples` (older ones are counted, then dropped).
+    """
+
+    def __init__(
+        self,
+        frequency_hz: float | None = None,
+        *,
+        bucket_s: float = 0.25,
+        window_buckets: int = 240,
+        max_rtt_s: float = 0.01,
+        max_recorded: int = 1_000_000,
+    ) -> None:
+        if bucket_s <= 0 or window_buckets < 1 or max_rtt_s <= 0 or max_recorded < 1:
+            raise ValueError("bucket_s, window_buckets, max_rtt_s and max_recorded must be > 0")
+        self.frequency_hz = frequency_hz
+        self.bucket_ns = round(bucket_s * NS_PER_S)
+        self.max_rtt_ns = round(max_rtt_s * NS_PER_S)
+        self.samples: deque[EchoSample] = deque(maxlen=max_recorded)
+        self.samples_dropped = 0
+        self.samples_rejected = 0
+        self._buckets: dict[int, EchoSample] = {}
+        self._bucket_order: deque[int] = deque()
+        self._window_buckets = window_buckets
+        self._estimate: ClockEstimate | None = None
+
+    def set_frequency(self, frequency_hz: float) -> None:
+        """Set the server clock frequency (ticks/s) from NAT_SERVERINFO; refits if needed."""
+        if not frequency_hz or frequency_hz <= 0 or not math.isfinite(frequency_hz):
+            raise ValueError(f"clock frequency must be a positive number, got {frequency_hz}")
+        self.frequency_hz = float(frequency_hz)
+        self._estimate = self._fit()
+
+    def add_echo(
+        self, client_send_ns: int, server_ticks: int, client_receive_ns: int
+    ) -> EchoSample:
+        """Record one round trip and update the estimate; returns the recorded sample."""
+        sample = EchoSample(client_send_ns, server_ticks, client_receive_ns)
+        if len(self.samples) == self.samples.maxlen:
+            self.samples_dropped += 1
+        self.samples.append(sample)
+        if not 0 <= sample.rtt_ns <= self.max_rtt_ns:
+            self.samples_rejected += 1
+            return sample
+        bucket = sample.midpoint_ns // self.bucket_ns
+        best = self._buckets.get(bucket)
+        if best is None:
+            self._buckets[bucket] = sample
+            self._bucket_order.append(bucket)
+            while len(self._bucket_order) > self._window_buckets:
+                del self._buckets[self._bucket_order.popleft()]
+        elif sample.rtt_ns < best.rtt_ns:
+            self._buckets[bucket] = sample
+        else:
+            return sample
+        self._estimate = self._fit()
+        return sample
+
+    @property
+    def estimate(self) -> ClockEstimate | None:
+        """The current fit, or None without a clock frequency or a usable echo."""
+        return self._estimate
+
+    def ticks_to_seconds(self, ticks: int) -> float | None:
+        """Server ticks as seconds of the server clock; None without a clock frequency."""
+        return ticks / self.frequency_hz if self.frequency_hz else None
+
+    def controller_ns(self, ticks: int) -> int | None:
+        """The controller monotonic time (ns) of server clock reading `ticks`, when synced."""
+        return self._estimate.controller_ns(ticks) if self._estimate else None
+
+    def mid_exposure_ns(self, frame: FrameOfData, receive_ns: int) -> tuple[int, MidExposureMethod]:
+        """The frame's camera mid-exposure time on the controller's monotonic clock (ns).
+
+        With an echo fit: the mid-exposure stamp mapped through it ("echo"). With only the clock
+        frequency: the receive time minus Motive's own latency, transmit − mid-exposure
+        ("latency"; the network transit is ignored). Otherwise the receive time ("receive").
+        """
+        mid = frame.stamp_camera_mid_exposure
+        if mid is not None and self._estimate is not None:
+            return self._estimate.controller_ns(mid), "echo"
+        if mid is not None and frame.stamp_transmit is not None and self.frequency_hz:
+            latency_ns = (frame.stamp_transmit - mid) * NS_PER_S / self.frequency_hz
+            if 0 <= latency_ns < NS_PER_S:
+                return receive_ns - round(latency_ns), "latency"
+        return receive_ns, "receive"
+
+    def _fit(self) -> ClockEstimate | None:
+        if not self.frequency_hz or not self._buckets:
+            return None
+        points = [self._buckets[b] for b in self._bucket_order]
+        best = min(points, key=lambda s: s.rtt_ns)
+        reference_ticks, reference_ns = best.server_ticks, best.midpoint_ns
+        xs = [float(s.midpoint_ns - reference_ns) for s in points]
+        ys = [(s.server_ticks - reference_ticks) * NS_PER_S / self.frequency_hz for s in points]
+        slope = 1.0
+        intercept = 0.0
+        span = max(xs) - min(xs)
+        if len(points) >= 2 and span >= 2 * self.bucket_ns:
+            weights = [1.0 / (1.0 + s.rtt_ns) ** 2 for s in points]
+            total = sum(weights)
+            mean_x = sum(w * x for w, x in zip(weights, xs, strict=True)) / total
+            mean_y = sum(w * y for w, y in zip(weights, ys, strict=True)) / total
+            sxx = sum(w * (x - mean_x) ** 2 for w, x in zip(weights, xs, strict=True))
+            sxy = sum(
+                w * (x - mean_x) * (y - mean_y) for w, x, y in zip(weights, xs, ys, strict=True)
+            )
+            if sxx > 0:
+                slope = sxy / sxx
+                intercept = mean_y - slope * mean_x
+        if not math.isfinite(slope) or slope <= 0.5 or slope >= 2.0:
+            slope, intercept = 1.0, 0.0
+        # Re-anchor the reference on the fitted line at the best sample's time.
+        reference_ticks += round(intercept * self.frequency_hz / NS_PER_S)
+        residuals = [y - (intercept + slope * x) for x, y in zip(xs, ys, strict=True)]
+        rms = math.sqrt(sum(r * r for r in residuals) / len(residuals))
+        return ClockEstimate(
+            frequency_hz=self.frequency_hz,
+            reference_ticks=reference_ticks,
+            reference_ns=reference_ns,
+            slope=slope,
+            samples_used=len(points),
+            uncertainty_ns=best.rtt_ns / 2,
+            residual_ns=rms,
+        )

@@ -1,0 +1,248 @@
+"""Kinematics of the n-module robot: module poses, foot positions and stance feet (DESIGN.md).
+
+Conventions (DESIGN.md, "Conventions"): module x toward the head, y to the left; modules 1..n from
+the head; body joint i (i = 2..n) at the front of module i, and α_i > 0 turns module i
+counter-clockwise relative to module i − 1, so heading_i = heading_{i−1} + α_i. The leg pair pivots
+on the module axis at `leg_mount_x_m` from the centre (0 by default); the left foot is on the +y
+side and excursion θ > 0 puts a foot forward:
+
+    left foot  = centre + (x_mount, 0) + l (sin θ_l, +cos θ_l)      (module frame)
+    right foot = centre + (x_mount, 0) + l (sin θ_r, −cos θ_r)
+
+with θ_r the paper's θ_l(τ_c + π) as `robot_ctl.gait` gives it. On the physical robot one servo
+turns the rigid pair, so the right foot's excursion is −θ_l; the two agree exactly for D = 0.5,
+which is what the robot can run. For D ≠ 0.5 this model uses the paper's θ_r (the legs move
+independently), which the physical robot cannot do.
+
+The *body frame* has its origin at the centre of geometry (CoG, the mean of the module centres,
+where the mocap markers sit) and its x axis along the mean module heading. Shapes are returned in
+it; the quasi-static solver finds how this frame moves in the world.
+
+Arrays: any leading batch shape (...); modules on axis −1 (angles) or −2 (points); feet are
+(..., n, 2, 2) = [module, side (0 left, 1 right), xy]. Lengths in m, angles in rad.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_ctl.gait import GaitGenerator
+from robot_ctl.model.geometry import RobotGeometry
+
+LEFT = 0
+RIGHT = 1
+# Central-difference half step for shape velocities, rad of phase.
+SHAPE_DIFF_STEP = 1e-5
+
+
+@dataclass(frozen=True)
+class BodyShape:
+    """The robot's shape in the body frame at a batch (...) of phases (m, rad).
+
+    centers (..., n, 2), headings (..., n): module centres and headings in the body frame.
+    feet (..., n, 2, 2): foot positions [module, side, xy]. frame_heading (...): the body frame's
+    heading relative to module 1 (rad). hips (..., n, 2): the legs' pivot points.
+    """
+
+    centers: np.ndarray
+    headings: np.ndarray
+    feet: np.ndarray
+    frame_heading: np.ndarray
+    hips: np.ndarray
+
+
+@dataclass(frozen=True)
+class ShapeSamples:
+    """Shape, shape velocity (per rad of phase) and stance feet of gaits at some phases.
+
+    Leading axes (...) are (K,) for one gait or (G, K) for a batch. tau: body phase τ_b in rad.
+    shape: `BodyShape`. center_vel (..., n, 2), heading_vel (..., n), feet_vel (..., n, 2, 2):
+    d/dτ in the body frame (m/rad, rad/rad). stance (..., n, 2) bool: feet down [module, side].
+    """
+
+    tau: np.ndarray
+    shape: BodyShape
+    center_vel: np.ndarray
+    heading_vel: np.ndarray
+    feet_vel: np.ndarray
+    stance: np.ndarray
+
+
+def unit(angle: np.ndarray) -> np.ndarray:
+    """Unit vectors (cos a, sin a) stacked on a new last axis."""
+    angle = np.asarray(angle, dtype=float)
+    return np.stack((np.cos(angle), np.sin(angle)), axis=-1)
+
+
+def rotate(points: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotate 2-D points (..., 2) counter-clockwise by `angle` (broadcast to points[..., 0])."""
+    c, s = np.cos(angle), np.sin(angle)
+    x, y = points[..., 0], points[..., 1]
+    return np.stack((c * x - s * y, s * x + c * y), axis=-1)
+
+
+def module_chain(body_angles: np.ndarray, module_length_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Module centres (..., n, 2) and headings (..., n) in module 1's frame from joint angles.
+
+    `body_angles` (..., n − 1) are α_2..α_n in rad. Module 1's centre is the origin and its heading
+    0; consecutive centres are joined by half a pitch along each module's axis.
+    """
+    alpha = np.asarray(body_angles, dtype=float)
+    zeros = np.zeros((*alpha.shape[:-1], 1))
+    headings = np.concatenate((zeros, np.cumsum(alpha, axis=-1)), axis=-1)
+    axes = unit(headings)
+    half = 0.5 * module_length_m
+    links = -half * (axes[..., :-1, :] + axes[..., 1:, :])
+    centers = np.concatenate((np.zeros((*alpha.shape[:-1], 1, 2)), np.cumsum(links, axis=-2)), -2)
+    return centers, headings
+
+
+def feet_in_module(leg_l: np.ndarray, leg_r: np.ndarray, leg_length_m: float) -> np.ndarray:
+    """Foot offsets (..., n, 2, 2) from the module centre, in the module frame (m)."""
+    theta_l = np.asarray(leg_l, dtype=float)
+    theta_r = np.asarray(leg_r, dtype=float)
+    left = np.stack((np.sin(theta_l), np.cos(theta_l)), axis=-1)
+    right = np.stack((np.sin(theta_r), -np.cos(theta_r)), axis=-1)
+    return leg_length_m * np.stack((left, right), axis=-2)
+
+
+def body_shape(
+    body_angles: np.ndarray, leg_l: np.ndarray, leg_r: np.ndarray, geometry: RobotGeometry
+) -> BodyShape:
+    """The shape in the body frame (origin at the CoG, x along the mean heading) from joint angles.
+
+    body_angles (..., n − 1), leg_l and leg_r (..., n), in rad (`robot_ctl.gait` targets).
+    """
+    centers1, headings1 = module_chain(body_angles, geometry.module_length_m)
+    frame_heading = headings1.mean(axis=-1)
+    cog = centers1.mean(axis=-2, keepdims=True)
+    centers = rotate(centers1 - cog, -frame_heading[..., None])
+    headings = headings1 - frame_heading[..., None]
+    offsets = feet_in_module(leg_l, leg_r, geometry.leg_length_m)
+    offsets[..., 0] += geometry.leg_mount_x_m
+    feet = centers[..., :, None, :] + rotate(offsets, headings[..., :, None])
+    if geometry.leg_mount_x_m:
+        hips = centers + geometry.leg_mount_x_m * unit(headings)
+    else:
+        hips = centers
+    return BodyShape(centers, headings, feet, frame_heading, hips)
+
+
+def sample_shapes(
+    generators: list[GaitGenerator] | tuple[GaitGenerator, ...],
+    taus: np.ndarray,
+    geometry: RobotGeometry,
+    diff_step: float = SHAPE_DIFF_STEP,
+) -> ShapeSamples:
+    """Shape, phase derivative and stance feet of G gaits at K phases each: leading axes (G, K).
+
+    `taus` (G, K) body phases in rad, row g for `generators[g]`. Derivatives are central
+    differences of ±`diff_step` rad; contacts are the generator's at τ itself.
+    Raises ValueError when a generator's module count differs from the geometry's.
+    """
+    taus = np.asarray(taus, dtype=float)
+    if taus.ndim != 2 or taus.shape[0] != len(generators):
+        raise ValueError(f"taus must have shape (G={len(generators)}, K), got {taus.shape}")
+    n = geometry.n_modules
+    g_count, k = taus.shape
+    body = np.empty((3, g_count, k, n - 1))
+    legs = np.empty((3, 2, g_count, k, n))
+    stance = np.empty((g_count, k, n, 2), dtype=bool)
+    for g, generator in enumerate(generators):
+        if generator.n_modules != n:
+            raise ValueError(
+                f"gait {generator.params.name!r} is for {generator.n_modules} modules "
+                f"but the geometry has {n}"
+            )
+        tau = taus[g]
+        samples = generator.sample(np.concatenate((tau, tau - diff_step, tau + diff_step)))
+        body[:, g] = samples.body.reshape(3, k, n - 1)
+        legs[:, 0, g] = samples.leg_l.reshape(3, k, n)
+        legs[:, 1, g] = samples.leg_r.reshape(3, k, n)
+        stance[g, :, :, LEFT] = samples.contact_l[:k]
+        stance[g, :, :, RIGHT] = samples.contact_r[:k]
+    shape3 = body_shape(body, legs[:, 0], legs[:, 1], geometry)
+    scale = 1.0 / (2.0 * diff_step)
+    shape = BodyShape(
+        shape3.centers[0],
+        shape3.headings[0],
+        shape3.feet[0],
+        shape3.frame_heading[0],
+        shape3.hips[0],
+    )
+    return ShapeSamples(
+        taus.copy(),
+        shape,
+        (shape3.centers[2] - shape3.centers[1]) * scale,
+        (shape3.headings[2] - shape3.headings[1]) * scale,
+        (shape3.feet[2] - shape3.feet[1]) * scale,
+        stance,
+    )
+
+
+def sample_shape(
+    generator: GaitGenerator,
+    tau: np.ndarray,
+    geometry: RobotGeometry,
+    diff_step: float = SHAPE_DIFF_STEP,
+) -> ShapeSamples:
+    """`sample_shapes` for one gait at phases `tau` (K,) rad: arrays with a leading K axis."""
+    tau = np.asarray(tau, dtype=float).reshape(1, -1)
+    s = sample_shapes([generator], tau, geometry, diff_step)
+    return ShapeSamples(
+        s.tau[0],
+        BodyShape(
+            s.shape.centers[0],
+            s.shape.headings[0],
+            s.shape.feet[0],
+            s.shape.frame_heading[0],
+            s.shape.hips[0],
+        ),
+        s.center_vel[0],
+        s.heading_vel[0],
+        s.feet_vel[0],
+        s.stance[0],
+    )
+
+
+def leg_clearance(shape: BodyShape) -> np.ndarray:
+    """Smallest distance (m) between the legs of neighbouring modules on the same side, (...).
+
+    Each leg is the segment from its pivot to its foot, in the ground plane; 0 means two
+    legs cross. A planar check only (legs drawn as lines, lifted feet not raised), a rough
+    stand-in for the robot's real self-collision envelope.
+    """
+    hips = np.broadcast_to(shape.hips[..., :, None, :], shape.feet.shape)
+    return _segment_distance(
+        hips[..., :-1, :, :],
+        shape.feet[..., :-1, :, :],
+        hips[..., 1:, :, :],
+        shape.feet[..., 1:, :, :],
+    ).min(axis=(-1, -2))
+
+
+def _segment_distance(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Distance between 2-D segments p1p2 and q1q2 (..., 2) → (...); 0 where they intersect."""
+
+    def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+    def point_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        ab = b - a
+        length2 = np.einsum("...k,...k->...", ab, ab)
+        t = np.clip(np.einsum("...k,...k->...", p - a, ab) / np.maximum(length2, 1e-300), 0, 1)
+        return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
+
+    r, s, qp = p2 - p1, q2 - q1, q1 - p1
+    denom = cross(r, s)
+    safe = np.where(np.abs(denom) > 1e-15, denom, 1.0)
+    t = cross(qp, s) / safe
+    u = cross(qp, r) / safe
+    crossing = (np.abs(denom) > 1e-15) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
+    ends = np.minimum(
+        np.minimum(point_to_segment(p1, q1, q2), point_to_segment(p2, q1, q2)),
+        np.minimum(point_to_segment(q1, p1, p2), point_to_segment(q2, p1, p2)),
+    )
+    return np.where(crossing, 0.0, ends)

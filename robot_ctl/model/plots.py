@@ -1,0 +1,110 @@
+"""PNG figures of the performance space (paper Fig. 4a heat maps, Fig. 4b optima), Agg backend."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from robot_ctl.model.performance import SweepResult
+
+DPI = 110
+
+
+def heatmap_figure(result: SweepResult, min_clearance_m: float | None = 0.0) -> Figure:
+    """Step length (cm/cycle) over Θ_body × Θ_leg, one panel per n, with iso-lines, the gaits
+    above the 90th percentile (white dots), their centroid (star), and a red dashed line around
+    the gaits whose neighbouring legs never cross in the plane (clearance > `min_clearance_m`)."""
+    count = len(result.n_modules)
+    fig, axes = plt.subplots(1, count, figsize=(4.6 * count, 4.2), squeeze=False)
+    for i, ax in enumerate(axes[0]):
+        values = 100.0 * result.step_length_m[i]
+        extent = _extent(result)
+        image = ax.imshow(
+            values,
+            origin="lower",
+            aspect="auto",
+            extent=extent,
+            cmap="viridis",
+            interpolation="nearest",
+        )
+        ax.contour(result.leg_deg, result.body_deg, values, levels=8, colors="w", linewidths=0.5)
+        fig.colorbar(image, ax=ax, label="step length (cm/cycle)")
+        opt = result.optimum(i)
+        ax.scatter(opt.members[:, 1], opt.members[:, 0], s=8, c="w", label="≥ P90")
+        ax.scatter([opt.leg_deg], [opt.body_deg], marker="*", s=160, c="r", label="P90 centroid")
+        if min_clearance_m is not None:
+            clear = result.leg_clearance_m[i]
+            if (clear <= min_clearance_m).any() and (clear > min_clearance_m).any():
+                ax.contour(
+                    result.leg_deg,
+                    result.body_deg,
+                    (clear > min_clearance_m).astype(float),
+                    levels=[0.5],
+                    colors="r",
+                    linewidths=1.5,
+                    linestyles="--",
+                )
+        geo = result.geometries[i]
+        ax.set_title(f"n = {result.n_modules[i]} (BL {100 * geo.body_length_m:.0f} cm)")
+        ax.set_xlabel("Θ_leg (deg)")
+        ax.set_ylabel("Θ_body (deg)")
+        ax.legend(loc="upper right", fontsize=7)
+    fig.suptitle(
+        "Quasi-static step length (red dashed: below/left of it neighbouring legs never cross)",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    return fig
+
+
+def optimum_figure(result: SweepResult, min_clearance_m: float | None = None) -> Figure:
+    """The optimum per n in the (Θ_leg, Θ_body) plane, coloured by n (paper Fig. 4b): the P90
+    sets as small dots, their centroids as large markers; optionally among collision-free gaits."""
+    fig, ax = plt.subplots(figsize=(5.2, 4.4))
+    cmap = plt.get_cmap("viridis")
+    ns = result.n_modules
+    for i, n in enumerate(ns):
+        color = cmap(0.85 * i / max(len(ns) - 1, 1))
+        opt = result.optimum(i, min_clearance_m=min_clearance_m)
+        ax.scatter(opt.members[:, 1], opt.members[:, 0], s=10, color=color, alpha=0.35)
+        ax.scatter(
+            [opt.leg_deg], [opt.body_deg], s=120, color=color, edgecolor="k", label=f"n = {n}"
+        )
+    ax.set_xlim(result.leg_deg.min() - 2, result.leg_deg.max() + 2)
+    ax.set_ylim(result.body_deg.min() - 2, result.body_deg.max() + 2)
+    ax.set_xlabel("Θ_leg (deg)")
+    ax.set_ylabel("Θ_body (deg)")
+    where = "" if min_clearance_m is None else " (legs not crossing)"
+    ax.set_title(f"Optimum per n: gaits ≥ 90th percentile{where}")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def save(fig: Figure, path: Path) -> Path:
+    """Write `fig` as PNG to `path` and close it."""
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def _extent(result: SweepResult) -> tuple[float, float, float, float]:
+    """imshow extent so that cell centres sit on the grid values (deg)."""
+
+    def half(values: np.ndarray) -> float:
+        return 0.5 * float(values[1] - values[0]) if values.size > 1 else 0.5
+
+    lb, bb = half(result.leg_deg), half(result.body_deg)
+    return (
+        float(result.leg_deg[0]) - lb,
+        float(result.leg_deg[-1]) + lb,
+        float(result.body_deg[0]) - bb,
+        float(result.body_deg[-1]) + bb,
+    )

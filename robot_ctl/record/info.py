@@ -1,0 +1,245 @@
+"""`robotctl info`: what a trial file holds — duration, topics with counts and rates, gait and
+metadata, mocap frame drops (frame-number gaps) and time gaps, recorder drops, recovery.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import statistics
+from array import array
+from dataclasses import dataclass, field
+from itertools import pairwise
+from pathlib import Path
+from typing import Any
+
+from robot_ctl.record.reader import open_trial
+from robot_ctl.record.writer import RECOVERY_METADATA, TRIAL_END_METADATA, TRIAL_METADATA
+
+MOCAP_TOPIC = "/mocap"
+# A mocap interval longer than this many median intervals counts as a time gap.
+GAP_FACTOR = 1.5
+MAX_LISTED_GAPS = 20
+
+_FRAME_NUMBER = re.compile(rb'"frame_number":(-?\d+)')
+
+
+@dataclass
+class _TopicStats:
+    count: int = 0
+    first_ns: int = 0
+    last_ns: int = 0
+    max_interval_ns: int = 0
+
+
+@dataclass
+class _MocapStats:
+    times: array = field(default_factory=lambda: array("q"))
+    frames: array = field(default_factory=lambda: array("q"))
+
+
+def _frame_number(payload: bytes) -> int | None:
+    match = _FRAME_NUMBER.search(payload)
+    if match:
+        return int(match.group(1))
+    try:
+        value = json.loads(payload).get("frame_number")
+    except (ValueError, AttributeError):
+        return None
+    return int(value) if isinstance(value, int) else None
+
+
+def _mocap_summary(mocap: _MocapStats, start_ns: int) -> dict[str, Any]:
+    frames, times = mocap.frames, mocap.times
+    out: dict[str, Any] = {"frames": len(times)}
+    if frames:
+        diffs = [b - a for a, b in pairwise(frames)]
+        out.update(
+            first_frame=frames[0],
+            last_frame=frames[-1],
+            dropped_frames=sum(d - 1 for d in diffs if d > 1),
+            drop_events=sum(1 for d in diffs if d > 1),
+            repeated_or_backward=sum(1 for d in diffs if d <= 0),
+        )
+    if len(times) >= 3:
+        intervals = [b - a for a, b in pairwise(times)]
+        median = statistics.median(intervals)
+        threshold = GAP_FACTOR * median
+        gaps = [(times[i] - start_ns, d) for i, d in enumerate(intervals) if d > threshold]
+        out.update(
+            median_interval_s=median / 1e9,
+            rate_hz=1e9 / median if median > 0 else None,
+            gap_threshold_s=threshold / 1e9,
+            gaps=len(gaps),
+            gap_time_s=sum(d for _, d in gaps) / 1e9,
+            max_interval_s=max(intervals) / 1e9,
+            listed_gaps=[
+                {"at_s": at / 1e9, "length_s": d / 1e9} for at, d in gaps[:MAX_LISTED_GAPS]
+            ],
+        )
+    return out
+
+
+def _decode_json_values(values: dict[str, str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        try:
+            out[key] = json.loads(value) if value[:1] in "{[" else value
+        except ValueError:
+            out[key] = value
+    return out
+
+
+def trial_info(path: Path | str) -> dict[str, Any]:
+    """Everything `robotctl info` shows about a finished trial file, as a JSON-ready dict.
+
+    Times are seconds; `start_time_ns`/`end_time_ns` are MCAP log times (controller monotonic
+    ns). Raises DataError (with the fix) for a missing, non-MCAP or unfinished file.
+    """
+    path = Path(path)
+    with open_trial(path) as trial:
+        metadata = trial.metadata()
+        attachments = [
+            {"name": a.name, "media_type": a.media_type, "bytes": len(a.data)}
+            for a in trial.attachments()
+        ]
+        schema_by_topic = {topic: trial.schema_name(topic) for topic in trial.topics()}
+        stats: dict[str, _TopicStats] = {topic: _TopicStats() for topic in schema_by_topic}
+        mocap = _MocapStats()
+        for message in trial.iter_messages():
+            topic_stats = stats.setdefault(message.topic, _TopicStats())
+            t = message.log_time_ns
+            if topic_stats.count == 0:
+                topic_stats.first_ns = t
+            else:
+                topic_stats.max_interval_ns = max(
+                    topic_stats.max_interval_ns, t - topic_stats.last_ns
+                )
+            topic_stats.last_ns = t
+            topic_stats.count += 1
+            if message.topic == MOCAP_TOPIC:
+                mocap.times.append(t)
+                frame = _frame_number(message.payload)
+                if frame is not None:
+                    mocap.frames.append(frame)
+
+    active = [s for s in stats.values() if s.count]
+    start_ns = min((s.first_ns for s in active), default=0)
+    end_ns = max((s.last_ns for s in active), default=0)
+    topics: dict[str, Any] = {}
+    for topic, s in stats.items():
+        span = (s.last_ns - s.first_ns) / 1e9
+        topics[topic] = {
+            "count": s.count,
+            "rate_hz": (s.count - 1) / span if s.count > 1 and span > 0 else None,
+            "max_interval_s": s.max_interval_ns / 1e9 if s.count > 1 else None,
+            "schema": schema_by_topic.get(topic, ""),
+        }
+    trial_meta = metadata.get(TRIAL_METADATA, {})
+    end_meta = metadata.get(TRIAL_END_METADATA)
+    recovery = metadata.get(RECOVERY_METADATA)
+    recorder_dropped: dict[str, int] | None = None
+    if end_meta and "dropped" in end_meta:
+        try:
+            recorder_dropped = {k: int(v) for k, v in json.loads(end_meta["dropped"]).items()}
+        except (ValueError, AttributeError):
+            recorder_dropped = None
+    return {
+        "path": str(path),
+        "finished": end_meta is not None,
+        "recovered": recovery is not None,
+        "recovery": recovery,
+        "duration_s": (end_ns - start_ns) / 1e9,
+        "start_time_ns": start_ns,
+        "end_time_ns": end_ns,
+        "message_count": sum(s.count for s in stats.values()),
+        "gait": trial_meta.get("gait"),
+        "robot": trial_meta.get("robot"),
+        "start_wall_utc": trial_meta.get("start_wall_utc"),
+        "metadata": _decode_json_values(trial_meta),
+        "other_metadata": {
+            name: values
+            for name, values in metadata.items()
+            if name not in (TRIAL_METADATA, TRIAL_END_METADATA, RECOVERY_METADATA)
+        },
+        "topics": topics,
+        "mocap": _mocap_summary(mocap, start_ns),
+        "recorder_dropped": recorder_dropped,
+        "attachments": attachments,
+    }
+
+
+def _fmt(value: float | None, spec: str, unit: str) -> str:
+    return "-" if value is None else f"{value:{spec}} {unit}"
+
+
+def format_info(info: dict[str, Any]) -> str:
+    """The human-readable `robotctl info` text for a `trial_info` dict."""
+    if info["recovered"]:
+        state = "recovered by `robotctl recover` (the recording did not finish)"
+    elif info["finished"]:
+        state = "finished normally"
+    else:
+        state = "closed without a trial_end record"
+    lines = [
+        f"{info['path']}: {state}",
+        f"  gait: {info['gait'] or '-'}   robot: {info['robot'] or '-'}   "
+        f"start: {info['start_wall_utc'] or '-'}   duration: {info['duration_s']:.3f} s   "
+        f"messages: {info['message_count']}",
+    ]
+    shown = {"gait", "robot", "start_wall_utc"}
+    meta = {k: v for k, v in info["metadata"].items() if k not in shown}
+    if meta:
+        lines.append("  metadata:")
+        lines.extend(
+            f"    {key}: {value if isinstance(value, str) else json.dumps(value)}"
+            for key, value in sorted(meta.items())
+        )
+    for name, values in sorted(info["other_metadata"].items()):
+        lines.append(f"  metadata {name}: " + ", ".join(f"{k}={v}" for k, v in values.items()))
+    lines.append("  topics:")
+    width = max((len(t) for t in info["topics"]), default=6)
+    for topic, t in info["topics"].items():
+        lines.append(
+            f"    {topic:<{width}}  {t['count']:>8} msgs  {_fmt(t['rate_hz'], '8.2f', 'Hz'):>11}"
+            f"  max interval {_fmt(t['max_interval_s'], '.4f', 's'):>10}  {t['schema']}"
+        )
+    m = info["mocap"]
+    if m.get("frames"):
+        text = f"  mocap: {m['frames']} frames"
+        if "first_frame" in m:
+            text += (
+                f" ({m['first_frame']}..{m['last_frame']}), {m['dropped_frames']} dropped "
+                f"in {m['drop_events']} gaps of frame number"
+            )
+            if m["repeated_or_backward"]:
+                text += f", {m['repeated_or_backward']} repeated/backward"
+        lines.append(text)
+        if "gaps" in m:
+            lines.append(
+                f"  mocap time gaps (> {m['gap_threshold_s'] * 1e3:.2f} ms): {m['gaps']}, "
+                f"total {m['gap_time_s']:.4f} s, longest interval {m['max_interval_s']:.4f} s"
+            )
+            lines.extend(
+                f"    at {g['at_s']:.3f} s: {g['length_s'] * 1e3:.2f} ms" for g in m["listed_gaps"]
+            )
+    else:
+        lines.append("  mocap: no frames")
+    dropped = info["recorder_dropped"]
+    if dropped is None:
+        lines.append("  recorder drops: unknown (no trial_end record)")
+    else:
+        nonzero = {k: v for k, v in dropped.items() if v}
+        lines.append(
+            "  recorder drops: "
+            + (", ".join(f"{k}={v}" for k, v in nonzero.items()) if nonzero else "none")
+        )
+    if info["recovery"]:
+        r = info["recovery"]
+        lines.append(
+            f"  recovery: {r.get('messages', '?')} messages from {r.get('source', '?')}; "
+            f"{r.get('stop_reason', '')}"
+        )
+    for a in info["attachments"]:
+        lines.append(f"  attachment: {a['name']} ({a['bytes']} B, {a['media_type']})")
+    return "\n".join(lines)

@@ -1,0 +1,232 @@
+"""Rebuild a valid, indexed trial file from a broken one (killed recorder, power loss).
+
+`mcap.stream_reader.StreamReader` reads records front to back without needing the footer. Every
+complete record is copied into a new file: schemas, channels, messages (same log/publish times and
+sequence numbers), metadata and attachments. Reading stops at the first incomplete or unreadable
+record (the truncated tail); a chunk whose CRC does not match is skipped and counted. A
+`recovery` metadata record says what was done.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    DataEnd,
+    Footer,
+    Message,
+    Metadata,
+    Schema,
+)
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+
+from robot_ctl.errors import UsageError
+from robot_ctl.record.reader import check_mcap_magic
+from robot_ctl.record.writer import LIBRARY, RECOVERY_METADATA, metadata_strings
+
+
+@dataclass
+class RecoveryReport:
+    """What `recover_trial` copied: counts, the recovered time span (ns) and why reading stopped."""
+
+    source: str
+    output: str
+    source_bytes: int
+    bytes_used: int = 0
+    messages: int = 0
+    messages_by_topic: dict[str, int] = field(default_factory=dict)
+    schemas: int = 0
+    channels: int = 0
+    metadata: int = 0
+    attachments: int = 0
+    chunks: int = 0
+    corrupt_chunks: int = 0
+    orphan_messages: int = 0
+    first_log_time_ns: int | None = None
+    last_log_time_ns: int | None = None
+    source_was_complete: bool = False
+    stop_reason: str = ""
+
+    @property
+    def duration_s(self) -> float:
+        """Seconds between the first and last recovered message (0 when fewer than two)."""
+        if self.first_log_time_ns is None or self.last_log_time_ns is None:
+            return 0.0
+        return (self.last_log_time_ns - self.first_log_time_ns) / 1e9
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict of the report, with `duration_s`."""
+        return {**asdict(self), "duration_s": self.duration_s}
+
+
+class _Copier:
+    """Copies records into a new Writer, renumbering schema and channel ids as they appear."""
+
+    def __init__(self, writer: Writer, report: RecoveryReport) -> None:
+        self.writer = writer
+        self.report = report
+        self.schema_ids: dict[int, int] = {0: 0}
+        self.channel_ids: dict[int, int] = {}
+        self.topics: dict[int, str] = {}
+
+    def record(self, record: object) -> None:
+        if isinstance(record, Schema):
+            if record.id not in self.schema_ids:
+                self.schema_ids[record.id] = self.writer.register_schema(
+                    record.name, record.encoding, record.data
+                )
+                self.report.schemas += 1
+        elif isinstance(record, Channel):
+            if record.id not in self.channel_ids:
+                self.channel_ids[record.id] = self.writer.register_channel(
+                    record.topic,
+                    record.message_encoding,
+                    self.schema_ids.get(record.schema_id, 0),
+                    dict(record.metadata),
+                )
+                self.topics[record.id] = record.topic
+                self.report.channels += 1
+        elif isinstance(record, Message):
+            self.message(record)
+        elif isinstance(record, Metadata):
+            self.writer.add_metadata(record.name, dict(record.metadata))
+            self.report.metadata += 1
+        elif isinstance(record, Attachment):
+            self.writer.add_attachment(
+                record.create_time, record.log_time, record.name, record.media_type, record.data
+            )
+            self.report.attachments += 1
+
+    def message(self, message: Message) -> None:
+        channel = self.channel_ids.get(message.channel_id)
+        if channel is None:
+            self.report.orphan_messages += 1
+            return
+        self.writer.add_message(
+            channel, message.log_time, message.data, message.publish_time, message.sequence
+        )
+        report = self.report
+        report.messages += 1
+        topic = self.topics[message.channel_id]
+        report.messages_by_topic[topic] = report.messages_by_topic.get(topic, 0) + 1
+        t = message.log_time
+        if report.first_log_time_ns is None or t < report.first_log_time_ns:
+            report.first_log_time_ns = t
+        if report.last_log_time_ns is None or t > report.last_log_time_ns:
+            report.last_log_time_ns = t
+
+
+def recover_trial(
+    broken: Path | str, fixed: Path | str, *, overwrite: bool = False
+) -> RecoveryReport:
+    """Copy every complete record of `broken` into a new, finished MCAP file `fixed`.
+
+    Refuses (UsageError) to write over `broken` or over an existing `fixed` unless `overwrite`.
+    Raises DataError if `broken` is missing or not MCAP. The output is written beside `fixed`
+    under a temporary name and renamed when complete.
+    """
+    source, target = Path(broken), Path(fixed)
+    check_mcap_magic(source)
+    if target.exists() and target.resolve() == source.resolve():
+        raise UsageError(
+            f"recover would write over its input {source}",
+            "give a different output file, e.g. TRIAL.recovered.mcap",
+        )
+    if target.exists() and not overwrite:
+        raise UsageError(f"output file {target} already exists", "choose another name or --force")
+    report = RecoveryReport(str(source), str(target), source.stat().st_size)
+    partial = target.with_name(f".{target.name}.partial-{os.getpid()}")
+    try:
+        with open(source, "rb") as stream, open(partial, "wb") as out:
+            writer = Writer(out, compression=CompressionType.LZ4)
+            writer.start(profile="", library=LIBRARY)
+            copier = _Copier(writer, report)
+            _copy_records(stream, copier, report)
+            writer.add_metadata(
+                RECOVERY_METADATA,
+                metadata_strings(
+                    {
+                        "source": source.name,
+                        "source_bytes": str(report.source_bytes),
+                        "bytes_used": str(report.bytes_used),
+                        "messages": str(report.messages),
+                        "corrupt_chunks": str(report.corrupt_chunks),
+                        "orphan_messages": str(report.orphan_messages),
+                        "source_was_complete": str(report.source_was_complete).lower(),
+                        "stop_reason": report.stop_reason,
+                        "recovered_wall_ns": str(time.time_ns()),
+                    }
+                ),
+            )
+            writer.finish()
+            out.flush()
+            os.fsync(out.fileno())
+        if target.exists() and not overwrite:
+            raise UsageError(f"output file {target} appeared meanwhile", "choose another name")
+        os.replace(partial, target)
+    finally:
+        partial.unlink(missing_ok=True)
+    return report
+
+
+def _copy_records(stream: Any, copier: _Copier, report: RecoveryReport) -> None:
+    reader = StreamReader(
+        stream,
+        emit_chunks=True,
+        record_size_limit=max(report.source_bytes, 1),
+    )
+    records = reader.records
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            report.stop_reason = "end of file"
+            return
+        except Exception as err:
+            detail = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+            report.stop_reason = f"incomplete record at the end ({detail})"
+            return
+        if isinstance(record, DataEnd | Footer):
+            report.source_was_complete = True
+            report.bytes_used = stream.tell()
+            report.stop_reason = "data end record: the file was complete"
+            return
+        if isinstance(record, Chunk):
+            try:
+                inner = breakup_chunk(record, validate_crc=True)
+            except Exception:
+                report.corrupt_chunks += 1
+                report.bytes_used = stream.tell()
+                continue
+            report.chunks += 1
+            for item in inner:
+                copier.record(item)
+        else:
+            copier.record(record)
+        report.bytes_used = stream.tell()
+
+
+def format_report(report: RecoveryReport) -> str:
+    """Human-readable summary of a recovery."""
+    lines = [
+        f"recovered {report.messages} messages spanning {report.duration_s:.3f} s "
+        f"from {report.source} into {report.output}",
+        f"  used {report.bytes_used} of {report.source_bytes} bytes; {report.stop_reason}",
+        f"  {report.schemas} schemas, {report.channels} channels, {report.metadata} metadata, "
+        f"{report.attachments} attachments, {report.chunks} chunks",
+    ]
+    for topic, count in sorted(report.messages_by_topic.items()):
+        lines.append(f"  {topic}: {count}")
+    if report.corrupt_chunks:
+        lines.append(f"  skipped {report.corrupt_chunks} chunks with a bad CRC")
+    if report.orphan_messages:
+        lines.append(f"  skipped {report.orphan_messages} messages whose channel was lost")
+    return "\n".join(lines)

@@ -1,0 +1,218 @@
+"""`robotctl replay`: republish a trial on its original zenoh keys with its original timing.
+
+Each message goes to `robotctl/<robot>/<kind>` (robot name from the `trial` metadata, kind = the
+topic without its leading `/`, e.g. `/mocap/raw` → `robotctl/<robot>/mocap/raw`) with the very
+bytes that were recorded. Send times are absolute deadlines from the first message's log time,
+scaled by `rate` (`None` = as fast as possible), so a late message never shifts the rest. By
+default only the live-stream topics (`/cmd /state /loop /event /mocap`) are replayed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import statistics
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from robot_ctl import messages
+from robot_ctl.errors import DataError, UsageError
+from robot_ctl.record.reader import open_trial
+from robot_ctl.record.writer import TRIAL_METADATA
+from robot_ctl.telemetry import keys
+
+LIVE_TOPICS: tuple[str, ...] = tuple(f"/{kind}" for kind in messages.KINDS)
+
+
+@dataclass
+class ReplayReport:
+    """What a replay sent: counts per topic, trial span and wall time (s), deadline lateness."""
+
+    robot: str
+    messages: int = 0
+    by_topic: dict[str, int] = field(default_factory=dict)
+    trial_span_s: float = 0.0
+    wall_time_s: float = 0.0
+    lateness_p50_us: float | None = None
+    lateness_max_us: float | None = None
+    waited_for_subscriber_s: float = 0.0
+    subscriber_found: bool = False
+    stopped_early: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict of the report."""
+        return asdict(self)
+
+
+def key_for(robot: str, topic: str) -> str:
+    """The zenoh key of a trial topic: `/cmd` → `robotctl/<robot>/cmd`, `/mocap/raw` →
+    `robotctl/<robot>/mocap/raw`."""
+    return f"{keys.ROOT}/{keys.validate_robot_name(robot)}/{topic.strip('/')}"
+
+
+def parse_rate(text: str) -> float | None:
+    """`--rate` value: a positive factor (1.0 = real time) or `max` (None: no waiting)."""
+    if text.strip().lower() == "max":
+        return None
+    try:
+        rate = float(text)
+    except ValueError:
+        rate = float("nan")
+    if not rate > 0 or rate == float("inf"):
+        raise UsageError(
+            f"--rate {text!r} is not a positive number", "use e.g. --rate 1.0, 0.5, 4 or max"
+        )
+    return rate
+
+
+def robot_name(metadata: dict[str, dict[str, str]], override: str | None = None) -> str:
+    """The robot name for zenoh keys: `override`, else `trial` metadata `robot_name`/`robot`."""
+    trial = metadata.get(TRIAL_METADATA, {})
+    name = override or trial.get("robot_name") or trial.get("robot")
+    if not name:
+        raise DataError(
+            "the trial file names no robot (metadata `trial` has no `robot`)",
+            "give the robot name with --robot NAME",
+        )
+    if not keys.is_valid_robot_name(name):
+        raise DataError(
+            f"robot name {name!r} cannot be used in a zenoh key",
+            "give a plain robot name with --robot NAME (letters, digits, _ - .)",
+        )
+    return name
+
+
+def normalise_topics(requested: Sequence[str] | None, available: Iterable[str]) -> list[str]:
+    """The topics to replay (`cmd` or `/cmd`); default: live-stream topics present in the file."""
+    present = list(available)
+    if not requested:
+        return [t for t in LIVE_TOPICS if t in present]
+    chosen: list[str] = []
+    for name in requested:
+        topic = name if name.startswith("/") else f"/{name}"
+        if topic not in present:
+            raise UsageError(
+                f"topic {name!r} is not in this trial",
+                f"choose from: {' '.join(present)}",
+            )
+        if topic not in chosen:
+            chosen.append(topic)
+    return chosen
+
+
+def _wait_for_subscriber(publishers: Iterable[zenoh.Publisher], timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    pubs = list(publishers)
+    while True:
+        if any(pub.matching_status for pub in pubs):
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+
+
+def replay_trial(
+    path: Path | str,
+    session: zenoh.Session,
+    *,
+    rate: float | None = 1.0,
+    topics: Sequence[str] | None = None,
+    robot: str | None = None,
+    wait_for_subscriber_s: float = 0.0,
+    stop: threading.Event | None = None,
+    declare_liveliness: bool = True,
+) -> ReplayReport:
+    """Republish the trial's messages on `session` (opened and closed by the caller).
+
+    `rate` scales time (2.0 = twice as fast; None = as fast as possible). Waits up to
+    `wait_for_subscriber_s` for a matching subscriber before the first message. Publishers use
+    congestion control BLOCK so a replay loses nothing. With `declare_liveliness` it also holds
+    `robotctl/<robot>/alive` and answers `robotctl/<robot>/info` with the recorded `trial`
+    metadata plus `replay_of`, like a live run. Setting `stop` ends it early.
+    """
+    if rate is not None and not rate > 0:
+        raise UsageError(f"rate must be > 0, got {rate}", "use a positive factor or max")
+    with open_trial(path) as trial:
+        name = robot_name(trial.metadata(), robot)
+        chosen = normalise_topics(topics, trial.topics())
+        report = ReplayReport(robot=name, by_topic=dict.fromkeys(chosen, 0))
+        publishers = {
+            topic: session.declare_publisher(
+                key_for(name, topic),
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+            for topic in chosen
+        }
+        token = queryable = None
+        info = json.dumps(
+            {**trial.metadata().get(TRIAL_METADATA, {}), "replay_of": trial.path.name}
+        )
+        try:
+            if declare_liveliness:
+                queryable = session.declare_queryable(
+                    keys.info_key(name), lambda query: _answer(query, keys.info_key(name), info)
+                )
+                token = session.liveliness().declare_token(keys.alive_key(name))
+            began = time.monotonic()
+            report.subscriber_found = _wait_for_subscriber(
+                publishers.values(), max(0.0, wait_for_subscriber_s)
+            )
+            report.waited_for_subscriber_s = time.monotonic() - began
+            _send_all(trial.iter_messages(chosen), publishers, rate, stop, report)
+        finally:
+            for entity in [*publishers.values(), queryable, token]:
+                if entity is not None:
+                    with contextlib.suppress(zenoh.ZError):
+                        entity.undeclare()
+    return report
+
+
+def _answer(query: zenoh.Query, key: str, payload: str) -> None:
+    with contextlib.suppress(zenoh.ZError):  # the querier went away
+        query.reply(key, payload.encode())
+
+
+def _send_all(
+    stream: Iterable[Any],
+    publishers: dict[str, zenoh.Publisher],
+    rate: float | None,
+    stop: threading.Event | None,
+    report: ReplayReport,
+) -> None:
+    lateness_ns: list[int] = []
+    first_log: int | None = None
+    last_log = 0
+    start = time.monotonic_ns()
+    for message in stream:
+        if stop is not None and stop.is_set():
+            report.stopped_early = True
+            break
+        if first_log is None:
+            first_log = message.log_time_ns
+        last_log = message.log_time_ns
+        if rate is not None:
+            due = start + int((message.log_time_ns - first_log) / rate)
+            delay = due - time.monotonic_ns()
+            if delay > 0:
+                if stop is not None:
+                    if stop.wait(delay / 1e9):
+                        report.stopped_early = True
+                        break
+                else:
+                    time.sleep(delay / 1e9)
+            lateness_ns.append(time.monotonic_ns() - due)
+        publishers[message.topic].put(message.payload)
+        report.messages += 1
+        report.by_topic[message.topic] += 1
+    report.wall_time_s = (time.monotonic_ns() - start) / 1e9
+    report.trial_span_s = 0.0 if first_log is None else (last_log - first_log) / 1e9
+    if lateness_ns:
+        report.lateness_p50_us = statistics.median(lateness_ns) / 1e3
+        report.lateness_max_us = max(lateness_ns) / 1e3

@@ -1,0 +1,277 @@
+"""What `robotctl monitor` shows: per-robot state built from telemetry messages, and its rendering.
+
+`MonitorModel` is fed decoded-or-not samples (key, payload bytes, receive time) and liveliness
+changes; `render()` turns it into text lines (degrees on screen, SI inside). `json_line()` is the
+`--json` output: one line per message holding the key and the payload bytes verbatim. Nothing here
+touches zenoh, so it is tested with plain bytes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+from robot_ctl.messages import kind_of
+from robot_ctl.telemetry import keys
+
+RATE_WINDOW_NS = 1_000_000_000  # receive-rate window for cmd messages
+STALE_AFTER_NS = 2_000_000_000  # "no data for N s" after this silence
+FAULT_EVENT_KINDS = frozenset({"fault", "alarm"})
+_MAX_EVENTS = 6
+_MAX_GOALS_SHOWN = 12
+
+
+def json_line(key: str, payload: bytes) -> str:
+    """One `--json` output line: `{"key":K,"payload":<the payload JSON, byte for byte>}`.
+
+    A payload that is not a JSON object is reported as `{"key":K,"error":...}` instead, so every
+    line stays valid JSON.
+    """
+    key_json = json.dumps(str(key))
+    try:
+        text = payload.decode("utf-8")
+        if not isinstance(json.loads(text), dict):
+            raise ValueError("not a JSON object")
+    except (UnicodeDecodeError, ValueError) as err:
+        reason = json.dumps(f"payload is not a JSON object ({err.__class__.__name__})")
+        return f'{{"key":{key_json},"error":{reason},"bytes":{len(payload)}}}'
+    return f'{{"key":{key_json},"payload":{text}}}'
+
+
+def alive_json_line(key: str, alive: bool) -> str:
+    """One `--json` output line for a liveliness change: `{"key":K,"alive":true|false}`."""
+    return json.dumps({"key": str(key), "alive": bool(alive)}, separators=(",", ":"))
+
+
+@dataclass
+class RobotView:
+    """Everything the monitor knows about one robot."""
+
+    name: str
+    alive: bool | None = None  # None: no liveliness information yet
+    last_rx_ns: int = 0
+    counts: dict[str, int] = field(default_factory=dict)
+    cmd_rx_ns: deque[int] = field(default_factory=deque)
+    last_cmd: dict[str, Any] | None = None
+    last_state: dict[str, Any] | None = None
+    last_loop: dict[str, Any] | None = None
+    last_mocap: dict[str, Any] | None = None
+    events: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=_MAX_EVENTS))
+    faults: int = 0
+    info: dict[str, Any] | None = None
+    bad_messages: int = 0
+
+    def cmd_rate_hz(self, now_ns: int) -> float:
+        """Receive rate of `cmd` messages over the last second (Hz)."""
+        horizon = now_ns - RATE_WINDOW_NS
+        times = self.cmd_rx_ns
+        while times and times[0] <= horizon:
+            times.popleft()
+        return len(times) * 1e9 / RATE_WINDOW_NS
+
+
+class MonitorModel:
+    """Per-robot views built from telemetry; `robot` restricts it to one robot name."""
+
+    def __init__(self, robot: str | None = None) -> None:
+        self.robot = robot
+        self.robots: dict[str, RobotView] = {}
+
+    def _view(self, name: str) -> RobotView:
+        view = self.robots.get(name)
+        if view is None:
+            view = self.robots[name] = RobotView(name)
+        return view
+
+    def _accepts(self, key: str) -> tuple[str, str] | None:
+        parsed = keys.parse_key(key)
+        if parsed is None or (self.robot is not None and parsed[0] != self.robot):
+            return None
+        return parsed
+
+    def on_sample(self, key: str, payload: bytes, now_ns: int) -> str | None:
+        """Take one data message; returns the robot's name, or None when the key is not ours."""
+        parsed = self._accepts(key)
+        if parsed is None:
+            return None
+        name, leaf = parsed
+        view = self._view(name)
+        view.last_rx_ns = now_ns
+        view.counts[leaf] = view.counts.get(leaf, 0) + 1
+        try:
+            message = json.loads(payload)
+            if not isinstance(message, dict):
+                raise ValueError("not an object")
+        except (UnicodeDecodeError, ValueError):
+            view.bad_messages += 1
+            return name
+        kind = kind_of(message) or leaf
+        if kind == "cmd":
+            view.last_cmd = message
+            view.cmd_rx_ns.append(now_ns)
+        elif kind == "state":
+            view.last_state = message
+        elif kind == "loop":
+            view.last_loop = message
+        elif kind == "mocap":
+            view.last_mocap = message
+        elif kind == "event":
+            view.events.append(message)
+            if message.get("kind") in FAULT_EVENT_KINDS:
+                view.faults += 1
+        return name
+
+    def on_alive(self, key: str, alive: bool) -> str | None:
+        """Take one liveliness change of `robotctl/<robot>/alive`; returns the robot's name."""
+        parsed = self._accepts(key)
+        if parsed is None or parsed[1] != keys.ALIVE:
+            return None
+        self._view(parsed[0]).alive = alive
+        return parsed[0]
+
+    def on_info(self, key: str, payload: bytes) -> str | None:
+        """Take the reply of a robot's `info` queryable (a JSON object)."""
+        parsed = self._accepts(key)
+        if parsed is None:
+            return None
+        try:
+            info = json.loads(payload)
+        except (UnicodeDecodeError, ValueError):
+            return None
+        if isinstance(info, dict):
+            self._view(parsed[0]).info = info
+        return parsed[0]
+
+    def render(self, now_ns: int | None = None) -> list[str]:
+        """The full view as text lines (one block per robot)."""
+        now = time.monotonic_ns() if now_ns is None else now_ns
+        if not self.robots:
+            who = f"robot {self.robot!r}" if self.robot else "any robot"
+            return [f"waiting for {who} on robotctl/... (Ctrl-C to quit)"]
+        lines: list[str] = []
+        for name in sorted(self.robots):
+            try:
+                lines.extend(_render_robot(self.robots[name], now))
+            except (TypeError, ValueError, KeyError, AttributeError):
+                lines.append(f"{name}: (unreadable message fields)")
+            lines.append("")
+        return lines[:-1]
+
+    def status_line(self, now_ns: int | None = None) -> str:
+        """One line per robot joined with ` | ` (for a non-terminal stdout)."""
+        now = time.monotonic_ns() if now_ns is None else now_ns
+        if not self.robots:
+            return "waiting for telemetry"
+        parts = []
+        for name in sorted(self.robots):
+            view = self.robots[name]
+            loop = view.last_loop or {}
+            parts.append(
+                f"{name} {_alive_word(view.alive)} cmd {view.cmd_rate_hz(now):.0f} Hz "
+                f"lateness p99 {_num(loop.get('lateness_p99_us'), '.0f')} µs "
+                f"overruns {_num(loop.get('overruns'), 'd')} faults {view.faults}"
+            )
+        return " | ".join(parts)
+
+
+def _alive_word(alive: bool | None) -> str:
+    if alive is None:
+        return "?"
+    return "ALIVE" if alive else "GONE"
+
+
+def _num(value: Any, fmt: str) -> str:
+    """Format a number from a message, or '-' when missing or not a number."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return "-"
+    if fmt.endswith("d"):
+        return format(int(value), fmt)
+    return format(float(value), fmt)
+
+
+def _deg(values: Any, limit: int = _MAX_GOALS_SHOWN) -> str:
+    if not isinstance(values, list):
+        return "-"
+    shown = [
+        f"{math.degrees(v):+.1f}" if isinstance(v, int | float) else "?" for v in values[:limit]
+    ]
+    more = f" … (+{len(values) - limit})" if len(values) > limit else ""
+    return " ".join(shown) + more
+
+
+def _info_text(info: dict[str, Any] | None) -> str:
+    if not info:
+        return ""
+    items = [
+        f"{k} {v}" for k, v in info.items() if isinstance(v, str | int | float) and k != "t_ns"
+    ]
+    return "  (" + ", ".join(items[:5]) + ")" if items else ""
+
+
+def _range(values: list[float], unit: str) -> str:
+    if not values:
+        return "-"
+    low, high = min(values), max(values)
+    return f"{low:.1f}{unit}" if low == high else f"{low:.1f}–{high:.1f}{unit}"
+
+
+def _render_robot(view: RobotView, now: int) -> list[str]:
+    lines = [f"robot {view.name}  {_alive_word(view.alive)}{_info_text(view.info)}"]
+    if view.last_rx_ns and now - view.last_rx_ns > STALE_AFTER_NS:
+        lines.append(f"  no data for {(now - view.last_rx_ns) / 1e9:.0f} s")
+    cmd = view.last_cmd
+    if cmd is not None:
+        lines.append(
+            f"  cmd   rx {view.cmd_rate_hz(now):6.1f} Hz  tick {_num(cmd.get('tick'), 'd')}  "
+            f"cycle {_num(cmd.get('cycle'), '.2f')}  phase {_num(cmd.get('phase'), '.2f')} rad"
+        )
+        lines.append(f"  goal  [deg] {_deg(cmd.get('goal_rad'))}")
+    loop = view.last_loop
+    if loop is not None:
+        lines.append(
+            f"  loop  rate {_num(loop.get('rate_hz'), '.1f')}/{_num(loop.get('hz'), 'g')} Hz  "
+            f"lateness p50 {_num(loop.get('lateness_p50_us'), '.0f')} "
+            f"p99 {_num(loop.get('lateness_p99_us'), '.0f')} "
+            f"max {_num(loop.get('lateness_max_us'), '.0f')} µs  "
+            f"overruns {_num(loop.get('overruns'), 'd')}  "
+            f"skipped {_num(loop.get('skipped_ticks'), 'd')}  "
+            f"bus failures {_num(loop.get('bus_failures'), 'd')}"
+        )
+    state = view.last_state
+    if state is not None:
+        servos = [s for s in state.get("servos") or [] if isinstance(s, dict)]
+        positions = " ".join(
+            f"{s.get('id')}:{math.degrees(s['position_rad']):+.1f}"
+            for s in servos[:_MAX_GOALS_SHOWN]
+            if isinstance(s.get("position_rad"), int | float)
+        )
+        volts = [s["voltage_v"] for s in servos if isinstance(s.get("voltage_v"), int | float)]
+        temps = [
+            s["temperature_c"] for s in servos if isinstance(s.get("temperature_c"), int | float)
+        ]
+        failed = [f.get("id") for f in state.get("failed") or [] if isinstance(f, dict)]
+        lines.append(
+            f"  state [deg] {positions or '-'}  V {_range(volts, ' V')}  T {_range(temps, ' °C')}"
+            + (f"  failed ids {failed}" if failed else "")
+        )
+    if view.last_mocap is not None:
+        markers = view.last_mocap.get("labeled_markers") or []
+        lines.append(
+            f"  mocap frame {_num(view.last_mocap.get('frame_number'), 'd')}  "
+            f"markers {len(markers) if isinstance(markers, list) else '-'}"
+        )
+    if view.events or view.faults:
+        lines.append(f"  events (faults {view.faults}):")
+        for event in view.events:
+            detail = event.get("detail")
+            extra = f" {json.dumps(detail, separators=(',', ':'))[:80]}" if detail else ""
+            lines.append(f"    {event.get('kind', '?')}: {event.get('reason', '')}{extra}")
+    if view.bad_messages:
+        lines.append(f"  {view.bad_messages} message(s) were not JSON objects")
+    if len(lines) == 1:
+        lines.append("  no data yet")
+    return lines

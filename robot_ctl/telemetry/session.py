@@ -1,0 +1,307 @@
+"""zenoh session configuration shared by every robotctl command (run, monitor, replay, router).
+
+Default: local-only. Multicast scouting and gossip are off, and nothing listens beyond
+`tcp/127.0.0.1:7447`. The flags open it up:
+
+    --zenoh-listen EP     listen on EP (repeatable), e.g. tcp/0.0.0.0:7447 for a lab network
+    --zenoh-connect EP    connect to EP (repeatable), e.g. a router tcp/192.168.1.10:7447
+    --zenoh-config FILE   a zenoh JSON5/JSON/YAML config: taken as is (zenoh's own defaults fill
+                          what it leaves out); --zenoh-listen/--zenoh-connect still override it
+
+Roles pick the defaults when no endpoint flag is given: a `robot` (run, replay) listens on
+tcp/127.0.0.1:7447, or only connects when --zenoh-connect is given; a `viewer` (monitor) connects to
+tcp/127.0.0.1:7447 and listens nowhere; a `router` listens on tcp/127.0.0.1:7447.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import tempfile
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Literal
+
+import zenoh
+
+from robot_ctl.errors import ConfigError, UsageError
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+LISTEN_FLAG = "--zenoh-listen"
+CONNECT_FLAG = "--zenoh-connect"
+CONFIG_FLAG = "--zenoh-config"
+AUTH_FLAG = "--auth"
+MODES = ("peer", "client", "router")
+Role = Literal["robot", "viewer", "router"]
+
+_HOST_PORT_PROTOCOLS = {"tcp", "udp", "tls", "quic", "ws"}
+_OTHER_PROTOCOLS = {"unixsock-stream", "unixpipe", "serial", "vsock"}
+_ENDPOINT = re.compile(r"(?P<proto>[a-z][a-z0-9\-]*)/(?P<addr>[^?#]+)(?P<rest>[?#].*)?")
+_CONFIG_SUFFIXES = (".json5", ".json", ".yaml", ".yml")
+
+
+def short_zenoh_error(err: BaseException) -> str:
+    """A zenoh error message without the Rust source location zenoh appends (`... at /path:N.`)."""
+    text = str(err).strip()
+    text = re.sub(r"\s+at /\S+:\d+\.?", "", text)
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+def validate_endpoint(endpoint: str, flag: str) -> str:
+    """Return `endpoint` if it reads `<protocol>/<address>[?meta][#config]`, else UsageError.
+
+    For tcp, udp, tls, quic and ws the address must be HOST:PORT with PORT 0..65535 (IPv6 hosts
+    in brackets). The error names `flag` and shows a valid example.
+    """
+    example = f"e.g. {flag} {DEFAULT_ENDPOINT}"
+    match = _ENDPOINT.fullmatch(endpoint.strip()) if isinstance(endpoint, str) else None
+    if match is None:
+        raise UsageError(
+            f"{flag} {endpoint!r} is not a zenoh endpoint (<protocol>/<address>)", fix=example
+        )
+    proto, addr = match["proto"], match["addr"]
+    if proto in _HOST_PORT_PROTOCOLS:
+        host, sep, port = addr.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise UsageError(
+                f"{flag} {endpoint!r}: the address must be HOST:PORT with PORT 0..65535",
+                fix=example,
+            )
+        if host.startswith("[") != host.endswith("]"):
+            raise UsageError(f"{flag} {endpoint!r}: unbalanced [ ] around the IPv6 host", example)
+    elif proto not in _OTHER_PROTOCOLS:
+        known = ", ".join(sorted(_HOST_PORT_PROTOCOLS | _OTHER_PROTOCOLS))
+        raise UsageError(f"{flag} {endpoint!r}: unknown protocol {proto!r} ({known})", example)
+    return endpoint.strip()
+
+
+def _insert(config: zenoh.Config, key: str, value: object, what: str) -> None:
+    try:
+        config.insert_json5(key, json.dumps(value))
+    except (zenoh.ZError, ValueError) as err:
+        raise UsageError(
+            f"{what}: {short_zenoh_error(err)}", fix=f"fix the value of {what}"
+        ) from err
+
+
+def _load_config_file(path: str | Path) -> zenoh.Config:
+    file = Path(path)
+    if not file.is_file():
+        raise ConfigError(
+            f"{CONFIG_FLAG} {file}: no such file",
+            fix="give the path of a zenoh config file (.json5, .json or .yaml)",
+        )
+    if file.suffix.lower() not in _CONFIG_SUFFIXES:
+        raise ConfigError(
+            f"{CONFIG_FLAG} {file}: zenoh reads only .json5, .json and .yaml config files",
+            fix="rename the file with one of those extensions",
+        )
+    try:
+        file.read_bytes()
+        return zenoh.Config.from_file(str(file))
+    except OSError as err:
+        raise ConfigError(f"{CONFIG_FLAG} {file}: cannot read it ({err.strerror})") from err
+    except zenoh.ZError as err:
+        raise ConfigError(
+            f"{CONFIG_FLAG} {file}: not a valid zenoh config: {short_zenoh_error(err)}",
+            fix="see https://zenoh.io/docs/manual/configuration/ for the keys and format",
+        ) from err
+
+
+def make_config(
+    listen: Sequence[str] | None = None,
+    connect: Sequence[str] | None = None,
+    config_file: str | Path | None = None,
+    mode: str | None = None,
+) -> zenoh.Config:
+    """Build a zenoh.Config; without arguments a local-only peer on tcp/127.0.0.1:7447.
+
+    listen / connect: endpoints (None = the default: listen on DEFAULT_ENDPOINT unless `connect`
+    is given, in which case listen nowhere; with a config file, None keeps the file's value).
+    config_file: a zenoh config file taken as the base (ConfigError when unreadable or invalid).
+    mode: "peer", "client" or "router"; None = "peer", or the file's mode when a file is given.
+    Multicast scouting and gossip are turned off unless a config file is given.
+    Raises UsageError naming --zenoh-listen / --zenoh-connect for a malformed endpoint.
+    """
+    if mode is not None and mode not in MODES:
+        raise UsageError(f"zenoh mode {mode!r} is not one of {', '.join(MODES)}")
+    listen_list = None if listen is None else [validate_endpoint(e, LISTEN_FLAG) for e in listen]
+    connect_list = (
+        None if connect is None else [validate_endpoint(e, CONNECT_FLAG) for e in connect]
+    )
+    if config_file is not None:
+        config = _load_config_file(config_file)
+    else:
+        config = zenoh.Config()
+        mode = mode or "peer"
+        _insert(config, "scouting/multicast/enabled", False, "scouting/multicast/enabled")
+        _insert(config, "scouting/gossip/enabled", False, "scouting/gossip/enabled")
+        if listen_list is None:
+            listen_list = [] if connect_list else [DEFAULT_ENDPOINT]
+        if connect_list is None:
+            connect_list = []
+    if mode is not None:
+        _insert(config, "mode", mode, "zenoh mode")
+    if listen_list is not None:
+        _insert(config, "listen/endpoints", listen_list, LISTEN_FLAG)
+    if connect_list is not None:
+        _insert(config, "connect/endpoints", connect_list, CONNECT_FLAG)
+    return config
+
+
+def add_zenoh_flags(parser: argparse.ArgumentParser, listen_aliases: Sequence[str] = ()) -> None:
+    """Add --zenoh-listen, --zenoh-connect and --zenoh-config to a command's parser.
+
+    listen_aliases: extra option strings for --zenoh-listen (the router's `--listen`).
+    """
+    group = parser.add_argument_group("zenoh (default: local only, tcp/127.0.0.1:7447)")
+    group.add_argument(
+        LISTEN_FLAG,
+        *listen_aliases,
+        dest="zenoh_listen",
+        action="append",
+        metavar="EP",
+        help="listen on this zenoh endpoint (repeatable), e.g. tcp/0.0.0.0:7447",
+    )
+    group.add_argument(
+        CONNECT_FLAG,
+        dest="zenoh_connect",
+        action="append",
+        metavar="EP",
+        help="connect to this zenoh endpoint (repeatable), e.g. tcp/192.168.1.10:7447",
+    )
+    group.add_argument(
+        CONFIG_FLAG,
+        dest="zenoh_config",
+        metavar="FILE",
+        help="zenoh config file (.json5/.json/.yaml) used as is; the two flags above override "
+        "its endpoints",
+    )
+
+
+def config_from_args(args: argparse.Namespace, role: Role = "robot") -> zenoh.Config:
+    """The zenoh.Config for a command from its parsed zenoh flags and its role (see module doc)."""
+    listen = getattr(args, "zenoh_listen", None)
+    connect = getattr(args, "zenoh_connect", None)
+    config_file = getattr(args, "zenoh_config", None)
+    mode = None
+    if role == "viewer" and config_file is None:
+        if listen is None and connect is None:
+            connect = [DEFAULT_ENDPOINT]
+        listen = listen or []
+    elif role == "router":
+        mode = "router"
+        if config_file is None:
+            listen = listen if listen is not None else [DEFAULT_ENDPOINT]
+            connect = connect or []
+    return make_config(listen, connect, config_file, mode)
+
+
+def endpoints(config: zenoh.Config, which: Literal["listen", "connect"]) -> list[str]:
+    """The endpoints a config will listen on or connect to (for messages to the user)."""
+    try:
+        value = json.loads(config.get_json(f"{which}/endpoints"))
+    except (zenoh.ZError, ValueError, TypeError):
+        return []
+    if isinstance(value, dict):  # zenoh's per-mode default: {"router": [...], "peer": [...]}
+        mode = json.loads(config.get_json("mode")) or "peer"
+        value = value.get(mode, [])
+    return [str(e) for e in value] if isinstance(value, list) else []
+
+
+def _open_error(config: zenoh.Config, err: BaseException) -> UsageError:
+    text = short_zenoh_error(err)
+    listen = ", ".join(endpoints(config, "listen")) or "nothing"
+    connect = ", ".join(endpoints(config, "connect")) or "nothing"
+    if "in use" in text.lower():
+        fix = (
+            f"another process (robotctl run, router?) already listens there: pass "
+            f"{LISTEN_FLAG} with a free port, or {CONNECT_FLAG} to join the running one"
+        )
+    elif "unable to connect" in text.lower():
+        fix = (
+            f"check that something listens on {connect} (robotctl run or robotctl router), and "
+            "the user/password in the --zenoh-config file if the router has --auth"
+        )
+    else:
+        fix = f"check {LISTEN_FLAG} / {CONNECT_FLAG} / {CONFIG_FLAG}"
+    return UsageError(
+        f"cannot open the zenoh session (listen: {listen}; connect: {connect}): {text}", fix=fix
+    )
+
+
+def read_auth_file(path: str | Path) -> dict[str, str]:
+    """Read a user/password file for `robotctl router --auth FILE`.
+
+    Format: one `user:password` per line; blank lines and lines starting with `#` are ignored.
+    The user is everything before the first `:` (no spaces), the password the rest of the line
+    (it may contain `:`; surrounding spaces are stripped). Raises ConfigError naming the file and
+    line for anything else, or when the file holds no user.
+    """
+    file = Path(path)
+    try:
+        text = file.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        reason = err.strerror if isinstance(err, OSError) else "not UTF-8 text"
+        raise ConfigError(
+            f"{AUTH_FLAG} {file}: cannot read it ({reason})",
+            fix="give a readable text file with one user:password per line",
+        ) from err
+    users: dict[str, str] = {}
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        user, sep, password = line.partition(":")
+        user, password = user.strip(), password.strip()
+        where = f"{AUTH_FLAG} {file} line {number}"
+        if not sep or not user or not password:
+            raise ConfigError(
+                f"{where}: expected user:password with both parts non-empty",
+                fix="write one user:password per line (# starts a comment line)",
+            )
+        if any(c.isspace() for c in user):
+            raise ConfigError(f"{where}: user name {user!r} contains a space", fix="remove it")
+        if user in users:
+            raise ConfigError(f"{where}: user {user!r} appears twice", fix="keep one line per user")
+        users[user] = password
+    if not users:
+        raise ConfigError(
+            f"{AUTH_FLAG} {file}: no user:password line", fix="add at least one user:password line"
+        )
+    return users
+
+
+@contextmanager
+def open_session(
+    config: zenoh.Config, auth_file: str | Path | None = None
+) -> Iterator[zenoh.Session]:
+    """Open a zenoh session and always close it on exit (zenoh hangs the interpreter otherwise).
+
+    auth_file: a user/password file (see read_auth_file) whose users the session accepts
+    (zenoh `transport/auth/usrpwd`); zenoh reads it at open, from a private copy that is deleted
+    right after. Raises UsageError (naming the endpoints and the flags to change) when zenoh
+    cannot open the session: an address in use, an unreachable endpoint in client mode, a bad
+    config; ConfigError for a bad auth file.
+    """
+    try:
+        if auth_file is None:
+            session = zenoh.open(config)
+        else:
+            users = read_auth_file(auth_file)
+            with tempfile.TemporaryDirectory(prefix="robotctl-auth-") as private:
+                dictionary = Path(private) / "usrpwd.txt"
+                fd = os.open(dictionary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+                with os.fdopen(fd, "w", encoding="utf-8") as out:
+                    out.writelines(f"{user}:{password}\n" for user, password in users.items())
+                _insert(config, "transport/auth/usrpwd/dictionary_file", str(dictionary), AUTH_FLAG)
+                session = zenoh.open(config)
+    except zenoh.ZError as err:
+        raise _open_error(config, err) from err
+    try:
+        yield session
+    finally:
+        session.close()

@@ -1,0 +1,752 @@
+"""Simulated OptiTrack Motive: a NatNet encoder and a UDP server (unicast, 127.0.0.1 by default).
+
+The encoder is written from the NatNet SDK layout (PacketClient.cpp / NatNetClient.py of SDK 4.1),
+independently of `robot_ctl.mocap.decoder`, so that tests of the decoder against it mean something.
+Layout of NAT_FRAMEOFDATA for the versions served here (all little-endian):
+
+    int32 frame number
+    section marker sets:  int32 count [int32 nBytes, 4.1] { cstr name, int32 n, n×float3 }
+    section legacy markers: count [nBytes] { float3 }
+    section rigid bodies: count [nBytes] { int32 id, float3 pos, float4 quat, float err,
+                                            int16 params }
+    section skeletons:    count [nBytes] { int32 id, int32 n, n×rigid body }
+    section assets (4.1): count [nBytes] { int32 id, int32 nRb, nRb×rigid body,
+                                             int32 nMk, nMk×{int32 id, float3, float size,
+                                                            int16 params, float residual} }
+    section labeled markers: count [nBytes] { int32 id, float3, float size, int16 params,
+                                               float residual }
+    section force plates / devices: count [nBytes] { int32 id, int32 nCh, nCh×{int32 n, n×float} }
+    uint32 timecode, uint32 subframe, float64 timestamp,
+    uint64 mid-exposure, uint64 data-received, uint64 transmit ticks,
+    [uint32 precision seconds, uint32 precision fraction, 4.1], int16 params, int32 0 (end tag)
+
+Frames are paced by absolute deadlines (frame k is due at start + k/fps; a late frame is sent at
+once and never skipped, so frame numbers have no gaps). Marker positions come from a callable
+`marker_source(t_s) -> (n, 3) array in metres`, t_s = k / fps for frame k (the stream started
+at controller time `stream_start_ns`); a row of NaN is an occluded marker (left out, its rigid
+body reported untracked). It is called on the streaming thread. The server clock (`ServerClock`)
+runs at a frequency with an offset and skew you choose, so clock alignment can be tested against
+a known truth (`exposure_ns`, `ServerClock.ticks`).
+
+Run it alone: `python -m sim_backend.natnet_server --fps 360 --natnet 4.1 --duration 10`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import socket
+import struct
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+# Message ids (NatNetTypes.h), kept here so the simulator does not depend on the decoder.
+NAT_CONNECT = 0
+NAT_SERVERINFO = 1
+NAT_REQUEST = 2
+NAT_RESPONSE = 3
+NAT_REQUEST_MODELDEF = 4
+NAT_MODELDEF = 5
+NAT_FRAMEOFDATA = 7
+NAT_DISCONNECT = 9
+NAT_KEEPALIVE = 10
+NAT_ECHOREQUEST = 12
+NAT_ECHORESPONSE = 13
+NAT_DISCOVERY = 14
+NAT_UNRECOGNIZED_REQUEST = 100
+
+SUPPORTED_VERSIONS = ((3, 0), (3, 1), (4, 0), (4, 1))
+DESCRIPTION_MARKER_SET = 0
+DESCRIPTION_RIGID_BODY = 1
+MARKER_PARAM_OCCLUDED = 0x01
+MARKER_PARAM_MODEL_SOLVED = 0x04
+MARKER_PARAM_HAS_MODEL = 0x08
+FRAME_PARAM_MODELS_CHANGED = 0x02
+
+MarkerSource = Callable[[float], np.ndarray]
+"""marker_source(t_s) -> (n, 3) marker positions in metres at exposure time t_s (s)."""
+OrientationSource = Callable[[float], np.ndarray]
+"""orientation_source(t_s) -> (n, 4) module orientations (qx, qy, qz, qw)."""
+
+
+# ---------------------------------------------------------------------------- encoder
+
+
+@dataclass(slots=True)
+class SimRigidBody:
+    """A rigid body to encode: id, position (m), quaternion (qx, qy, qz, qw), error (m), params."""
+
+    id: int
+    pos: Sequence[float]
+    quat: Sequence[float] = (0.0, 0.0, 0.0, 1.0)
+    error: float = 0.0
+    params: int = 0x01  # bit 0: tracked
+
+
+@dataclass(slots=True)
+class SimMarker:
+    """A labeled marker to encode: id (model << 16 | member), pos (m), size, params, residual."""
+
+    id: int
+    pos: Sequence[float]
+    size: float = 0.014
+    params: int = MARKER_PARAM_HAS_MODEL
+    residual: float = 0.0
+
+
+@dataclass(slots=True)
+class SimAsset:
+    """A Motive 3 asset to encode (NatNet 4.1 only)."""
+
+    id: int
+    rigid_bodies: list[SimRigidBody] = field(default_factory=list)
+    markers: list[SimMarker] = field(default_factory=list)
+
+
+@dataclass(slots=True)
+class SimAnalog:
+    """A force plate or device to encode: id and per channel the samples of this frame."""
+
+    id: int
+    channels: list[list[float]] = field(default_factory=list)
+
+
+@dataclass(slots=True)
+class SimFrame:
+    """Everything one NAT_FRAMEOFDATA carries, as the encoder takes it."""
+
+    frame_number: int
+    marker_sets: list[tuple[str, list[Sequence[float]]]] = field(default_factory=list)
+    legacy_markers: list[Sequence[float]] = field(default_factory=list)
+    rigid_bodies: list[SimRigidBody] = field(default_factory=list)
+    skeletons: list[tuple[int, list[SimRigidBody]]] = field(default_factory=list)
+    assets: list[SimAsset] = field(default_factory=list)
+    labeled_markers: list[SimMarker] = field(default_factory=list)
+    force_plates: list[SimAnalog] = field(default_factory=list)
+    devices: list[SimAnalog] = field(default_factory=list)
+    timecode: int = 0
+    timecode_subframe: int = 0
+    timestamp_s: float = 0.0
+    stamp_mid_exposure: int = 0
+    stamp_data_received: int = 0
+    stamp_transmit: int = 0
+    precision_secs: int = 0
+    precision_frac_secs: int = 0
+    params: int = 0
+
+
+def parse_version(text: str) -> tuple[int, int]:
+    """(major, minor) of a NatNet version this simulator speaks ("3.0", "3.1", "4.0", "4.1")."""
+    try:
+        major, minor = (int(p) for p in text.split(".")[:2])
+    except ValueError:
+        raise ValueError(f"not a NatNet version: {text!r}") from None
+    if (major, minor) not in SUPPORTED_VERSIONS:
+        names = ", ".join(f"{a}.{b}" for a, b in SUPPORTED_VERSIONS)
+        raise ValueError(f"NatNet {text} is not simulated; choose one of {names}")
+    return major, minor
+
+
+def _packet(message_id: int, payload: bytes) -> bytes:
+    if len(payload) > 0xFFFF:
+        raise ValueError(f"NatNet payload of {len(payload)} bytes does not fit a uint16 length")
+    return struct.pack("<HH", message_id, len(payload)) + payload
+
+
+def _cstr(text: str) -> bytes:
+    return text.encode("utf-8") + b"\0"
+
+
+def _section(version: tuple[int, int], count: int, body: bytes) -> bytes:
+    # NatNet 4.1 puts the byte count of the items right after the item count.
+    if version >= (4, 1):
+        return struct.pack("<ii", count, len(body)) + body
+    return struct.pack("<i", count) + body
+
+
+def _rigid_body_bytes(body: SimRigidBody) -> bytes:
+    return struct.pack("<i3f4ffh", body.id, *body.pos[:3], *body.quat[:4], body.error, body.params)
+
+
+def _marker_bytes(marker: SimMarker) -> bytes:
+    return struct.pack(
+        "<i3ffhf", marker.id, *marker.pos[:3], marker.size, marker.params, marker.residual
+    )
+
+
+def _analog_bytes(devices: list[SimAnalog]) -> bytes:
+    out = bytearray()
+    for device in devices:
+        out += struct.pack("<ii", device.id, len(device.channels))
+        for channel in device.channels:
+            out += struct.pack(f"<i{len(channel)}f", len(channel), *channel)
+    return bytes(out)
+
+
+def encode_frame(frame: SimFrame, version: tuple[int, int] = (4, 1)) -> bytes:
+    """The whole NAT_FRAMEOFDATA datagram for `frame` in NatNet `version` (3.0 … 4.1)."""
+    if tuple(version) not in SUPPORTED_VERSIONS:
+        raise ValueError(f"cannot encode NatNet {version}")
+    out = bytearray(struct.pack("<i", frame.frame_number))
+    body = bytearray()
+    for name, positions in frame.marker_sets:
+        body += _cstr(name) + struct.pack("<i", len(positions))
+        for p in positions:
+            body += struct.pack("<3f", *p[:3])
+    out += _section(version, len(frame.marker_sets), bytes(body))
+    body = b"".join(struct.pack("<3f", *p[:3]) for p in frame.legacy_markers)
+    out += _section(version, len(frame.legacy_markers), body)
+    body = b"".join(_rigid_body_bytes(b) for b in frame.rigid_bodies)
+    out += _section(version, len(frame.rigid_bodies), body)
+    body = b"".join(
+        struct.pack("<ii", skeleton_id, len(bones)) + b"".join(_rigid_body_bytes(b) for b in bones)
+        for skeleton_id, bones in frame.skeletons
+    )
+    out += _section(version, len(frame.skeletons), body)
+    if version >= (4, 1):
+        body = b"".join(
+            struct.pack("<ii", a.id, len(a.rigid_bodies))
+            + b"".join(_rigid_body_bytes(b) for b in a.rigid_bodies)
+            + struct.pack("<i", len(a.markers))
+            + b"".join(_marker_bytes(m) for m in a.markers)
+            for a in frame.assets
+        )
+        out += _section(version, len(frame.assets), body)
+    elif frame.assets:
+        raise ValueError("assets exist only from NatNet 4.1")
+    body = b"".join(_marker_bytes(m) for m in frame.labeled_markers)
+    out += _section(version, len(frame.labeled_markers), body)
+    out += _section(version, len(frame.force_plates), _analog_bytes(frame.force_plates))
+    out += _section(version, len(frame.devices), _analog_bytes(frame.devices))
+    out += struct.pack(
+        "<IId3Q",
+        frame.timecode,
+        frame.timecode_subframe,
+        frame.timestamp_s,
+        frame.stamp_mid_exposure,
+        frame.stamp_data_received,
+        frame.stamp_transmit,
+    )
+    if version >= (4, 1):
+        out += struct.pack("<II", frame.precision_secs, frame.precision_frac_secs)
+    out += struct.pack("<Hi", frame.params & 0xFFFF, 0)
+    return _packet(NAT_FRAMEOFDATA, bytes(out))
+
+
+@dataclass(slots=True)
+class SimRigidBodyDefinition:
+    """A rigid body definition: name, id, parent, offset (m) and markers (offset m, label, name)."""
+
+    name: str
+    id: int
+    marker_offsets: list[Sequence[float]] = field(default_factory=list)
+    marker_names: list[str] = field(default_factory=list)
+    parent_id: int = -1
+    offset: Sequence[float] = (0.0, 0.0, 0.0)
+
+
+def encode_model_definitions(
+    marker_sets: list[tuple[str, list[str]]],
+    rigid_bodies: list[SimRigidBodyDefinition],
+    version: tuple[int, int] = (4, 1),
+) -> bytes:
+    """The whole NAT_MODELDEF datagram: marker sets, then rigid bodies, in NatNet `version`."""
+    items: list[tuple[int, bytes]] = []
+    for name, marker_names in marker_sets:
+        body = _cstr(name) + struct.pack("<i", len(marker_names))
+        body += b"".join(_cstr(m) for m in marker_names)
+        items.append((DESCRIPTION_MARKER_SET, body))
+    for rb in rigid_bodies:
+        n = len(rb.marker_offsets)
+        body = _cstr(rb.name) + struct.pack("<ii3f", rb.id, rb.parent_id, *rb.offset[:3])
+        body += struct.pack("<i", n)
+        body += b"".join(struct.pack("<3f", *o[:3]) for o in rb.marker_offsets)
+        body += struct.pack(f"<{n}i", *([0] * n))  # active labels
+        if version >= (4, 0):
+            names = rb.marker_names or [f"{rb.name}_{i + 1}" for i in range(n)]
+            body += b"".join(_cstr(m) for m in names)
+        items.append((DESCRIPTION_RIGID_BODY, body))
+    out = bytearray(struct.pack("<i", len(items)))
+    for kind, body in items:
+        out += struct.pack("<i", kind)
+        if version >= (4, 1):  # 4.1: each description carries its byte count
+            out += struct.pack("<i", len(body))
+        out += body
+    return _packet(NAT_MODELDEF, bytes(out))
+
+
+def encode_server_info(
+    app_name: str,
+    app_version: Sequence[int],
+    natnet_version: Sequence[int],
+    clock_frequency_hz: int,
+    data_port: int,
+    multicast: bool = False,
+    multicast_group: str = "239.255.42.99",
+) -> bytes:
+    """The whole NAT_SERVERINFO datagram (sSender + clock frequency, data port, multicast)."""
+    name = app_name.encode("utf-8")[:255].ljust(256, b"\0")
+    payload = name + bytes(list(app_version)[:4]) + bytes(list(natnet_version)[:4])
+    payload += struct.pack("<QH?", clock_frequency_hz, data_port, multicast)
+    payload += socket.inet_aton(multicast_group)
+    return _packet(NAT_SERVERINFO, payload)
+
+
+def encode_echo_response(client_stamp: int, server_ticks: int) -> bytes:
+    """The whole NAT_ECHORESPONSE datagram: the client's stamp and the server clock (ticks)."""
+    return _packet(NAT_ECHORESPONSE, struct.pack("<QQ", client_stamp, server_ticks))
+
+
+# ---------------------------------------------------------------------------- sources and clock
+
+
+class LineMarkerSource:
+    """The default markers: `n` modules in a row along x, moving at `speed` m/s along +x.
+
+    Module 1 (the head) leads; modules are `spacing` m apart at height `height` m.
+    """
+
+    def __init__(
+        self, n: int = 4, spacing: float = 0.1, speed: float = 0.05, height: float = 0.03
+    ) -> None:
+        if n < 1:
+            raise ValueError("a marker source needs at least one marker")
+        self.n = n
+        self.spacing = spacing
+        self.speed = speed
+        self.height = height
+
+    def __call__(self, t_s: float) -> np.ndarray:
+        """Marker positions (m) at time t_s (s)."""
+        x = self.speed * t_s - self.spacing * np.arange(self.n)
+        return np.column_stack((x, np.zeros(self.n), np.full(self.n, self.height)))
+
+
+@dataclass(frozen=True, slots=True)
+class ServerClock:
+    """The simulated Motive clock: ticks = ((1 + skew) · monotonic_s + offset_s) · frequency."""
+
+    frequency_hz: int = 10_000_000
+    offset_s: float = 1000.0
+    skew: float = 0.0
+
+    def ticks(self, monotonic_ns: int) -> int:
+        """The server clock (ticks) at controller monotonic time `monotonic_ns`."""
+        seconds = (1.0 + self.skew) * (monotonic_ns / 1e9) + self.offset_s
+        return round(seconds * self.frequency_hz)
+
+    def monotonic_ns(self, ticks: int) -> int:
+        """The controller monotonic time (ns) at which the server clock reads `ticks`."""
+        seconds = (ticks / self.frequency_hz - self.offset_s) / (1.0 + self.skew)
+        return round(seconds * 1e9)
+
+
+# ---------------------------------------------------------------------------- server
+
+
+@dataclass(slots=True)
+class ServerStats:
+    """What the simulated server did."""
+
+    frames_sent: int = 0
+    late_frames: int = 0  # sent more than one period after their deadline
+    max_lateness_ns: int = 0
+    send_errors: int = 0
+    connects: int = 0
+    keepalives: int = 0
+    echoes: int = 0
+    modeldef_requests: int = 0
+    requests: int = 0
+    bad_datagrams: int = 0
+
+
+class SimNatNetServer:
+    """A NatNet server streaming simulated markers (see the module docstring).
+
+    `host`/`command_port`: where it listens for commands (0 = a free port, see `command_port`);
+    `client_host`/`data_port`: where frames go (unicast); `natnet_version` "4.1" (default) or
+    "3.0" …; `fps`; `clock`: the server clock (frequency, offset, skew); `exposure_latency_s`:
+    time from mid-exposure to transmit; `stream_on_connect`: start streaming at the first
+    NAT_CONNECT (else at `start()`).
+    """
+
+    def __init__(
+        self,
+        marker_source: MarkerSource | None = None,
+        *,
+        fps: float = 360.0,
+        natnet_version: str = "4.1",
+        host: str = "127.0.0.1",
+        command_port: int = 1510,
+        client_host: str = "127.0.0.1",
+        data_port: int = 1511,
+        clock: ServerClock | None = None,
+        exposure_latency_s: float = 0.004,
+        orientation_source: OrientationSource | None = None,
+        stream_on_connect: bool = True,
+        first_frame_number: int = 1,
+        app_name: str = "robotctl-sim",
+        marker_size: float = 0.014,
+    ) -> None:
+        if not 0 < fps <= 10_000:
+            raise ValueError(f"fps must be in (0, 10000], got {fps}")
+        self.version = parse_version(natnet_version)
+        self.marker_source = marker_source or LineMarkerSource()
+        self.orientation_source = orientation_source
+        self.fps = fps
+        self.period_ns = round(1e9 / fps)
+        self.host = host
+        self.client_host = client_host
+        self.data_port = data_port
+        self.clock = clock or ServerClock()
+        self.exposure_latency_ns = round(exposure_latency_s * 1e9)
+        self.stream_on_connect = stream_on_connect
+        self.first_frame_number = first_frame_number
+        self.app_name = app_name
+        self.marker_size = marker_size
+        self.stats = ServerStats()
+        self._requested_command_port = command_port
+        self._command_socket: socket.socket | None = None
+        self._data_socket: socket.socket | None = None
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._stream_lock = threading.Lock()
+        self._stream_start_ns: int | None = None
+        self._stream_wanted = False
+        self._n_markers = len(np.asarray(self.marker_source(0.0)).reshape(-1, 3))
+        self._models_changed = False
+
+    # ------------------------------------------------------------------ control
+
+    @property
+    def command_port(self) -> int:
+        """The UDP port the server listens on for commands (after `start()`)."""
+        if self._command_socket is None:
+            return self._requested_command_port
+        return self._command_socket.getsockname()[1]
+
+    @property
+    def streaming(self) -> bool:
+        """True once frames are being sent."""
+        return self._stream_start_ns is not None
+
+    @property
+    def stream_start_ns(self) -> int | None:
+        """Controller monotonic time (ns) of the first frame's deadline, i.e. of t_s = 0 of the
+        marker source (frame k is due at stream_start_ns + k / fps), or None before streaming."""
+        return self._stream_start_ns
+
+    def start(self) -> SimNatNetServer:
+        """Bind the sockets and start the command thread (and the stream, unless on connect)."""
+        command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            command.bind((self.host, self._requested_command_port))
+            data.bind((self.host, 0))
+        except OSError:
+            command.close()
+            data.close()
+            raise
+        command.settimeout(0.05)
+        data.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+        self._command_socket, self._data_socket = command, data
+        self._stream_start_ns = None
+        self._stop.clear()
+        thread = threading.Thread(target=self._command_loop, name="natnet-sim-cmd", daemon=True)
+        thread.start()
+        self._threads.append(thread)
+        if not self.stream_on_connect:
+            self._start_stream()
+        return self
+
+    def stop(self) -> None:
+        """Stop streaming and close the sockets."""
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(2.0)
+        self._threads.clear()
+        for sock in (self._command_socket, self._data_socket):
+            if sock is not None:
+                sock.close()
+        self._command_socket = self._data_socket = None
+
+    def __enter__(self) -> SimNatNetServer:
+        return self.start()
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+    def set_data_destination(self, host: str, port: int) -> None:
+        """Send frames to (host, port) from now on."""
+        self.client_host, self.data_port = host, port
+
+    def set_models_changed(self) -> None:
+        """Set the "tracked models changed" bit on the next frame."""
+        self._models_changed = True
+
+    def exposure_ns(self, frame_number: int) -> int | None:
+        """The true mid-exposure time (controller monotonic ns) of frame `frame_number`."""
+        if self._stream_start_ns is None:
+            return None
+        k = frame_number - self.first_frame_number
+        return self._stream_start_ns + k * self.period_ns - self.exposure_latency_ns
+
+    # ------------------------------------------------------------------ packets
+
+    def server_info_packet(self) -> bytes:
+        """The NAT_SERVERINFO this server sends."""
+        app_version = (3, 1, 0, 0) if self.version >= (4, 0) else (2, 1, 0, 0)
+        return encode_server_info(
+            self.app_name,
+            app_version,
+            (*self.version, 0, 0),
+            self.clock.frequency_hz,
+            self.data_port,
+        )
+
+    def model_definitions_packet(self) -> bytes:
+        """The NAT_MODELDEF: one rigid body "module_i" (id i) with one marker per module."""
+        names = [f"module_{i + 1}" for i in range(self._n_markers)]
+        marker_sets = [(name, ["marker_1"]) for name in names]
+        marker_sets.append(("all", [f"{name}_1" for name in names]))
+        bodies = [
+            SimRigidBodyDefinition(name, i + 1, [(0.0, 0.0, 0.0)], [f"{name}_1"])
+            for i, name in enumerate(names)
+        ]
+        return encode_model_definitions(marker_sets, bodies, self.version)
+
+    def frame_packet(self, frame_number: int, exposure_ns: int, transmit_ns: int) -> bytes:
+        """The NAT_FRAMEOFDATA of frame `frame_number`, exposed at `exposure_ns` (monotonic)."""
+        start = self._stream_start_ns
+        if start is None:
+            start = exposure_ns + self.exposure_latency_ns
+        t_s = (exposure_ns + self.exposure_latency_ns - start) / 1e9  # k / fps for frame k
+        positions = np.asarray(self.marker_source(t_s), dtype=float).reshape(-1, 3)
+        if self.orientation_source is not None:
+            quats = np.asarray(self.orientation_source(t_s), dtype=float).reshape(-1, 4)
+        else:
+            quats = np.tile((0.0, 0.0, 0.0, 1.0), (len(positions), 1))
+        params = 0
+        if len(positions) != self._n_markers:
+            self._n_markers = len(positions)
+            self._models_changed = True
+        if self._models_changed:
+            params |= FRAME_PARAM_MODELS_CHANGED
+            self._models_changed = False
+        bodies, markers, all_positions, module_sets = [], [], [], []
+        for i, (p, q) in enumerate(zip(positions, quats, strict=False)):
+            module_id = i + 1
+            visible = bool(np.all(np.isfinite(p)))
+            pos = tuple(float(v) for v in p) if visible else (0.0, 0.0, 0.0)
+            bodies.append(
+                SimRigidBody(module_id, pos, tuple(float(v) for v in q), 0.0, int(visible))
+            )
+            module_sets.append((f"module_{module_id}", [pos]))
+            all_positions.append(pos)
+            if visible:
+                markers.append(
+                    SimMarker(
+                        (module_id << 16) | 1,
+                        pos,
+                        self.marker_size,
+                        MARKER_PARAM_HAS_MODEL | MARKER_PARAM_MODEL_SOLVED,
+                    )
+                )
+        frame = SimFrame(
+            frame_number=frame_number,
+            marker_sets=[*module_sets, ("all", all_positions)],
+            rigid_bodies=bodies,
+            labeled_markers=markers,
+            timestamp_s=t_s,
+            stamp_mid_exposure=self.clock.ticks(exposure_ns),
+            stamp_data_received=self.clock.ticks(exposure_ns + self.exposure_latency_ns // 2),
+            stamp_transmit=self.clock.ticks(transmit_ns),
+            params=params,
+        )
+        return encode_frame(frame, self.version)
+
+    # ------------------------------------------------------------------ threads
+
+    def _start_stream(self) -> None:
+        with self._stream_lock:
+            if self._stream_start_ns is not None:
+                return
+            self._stream_start_ns = time.monotonic_ns() + self.period_ns
+            thread = threading.Thread(target=self._stream_loop, name="natnet-sim-data", daemon=True)
+            thread.start()
+            self._threads.append(thread)
+
+    def _stream_loop(self) -> None:
+        start = self._stream_start_ns
+        assert start is not None and self._data_socket is not None
+        sock = self._data_socket
+        k = 0
+        while not self._stop.is_set():
+            deadline = start + k * self.period_ns
+            now = time.monotonic_ns()
+            if now < deadline:
+                time.sleep((deadline - now) / 1e9)
+                now = time.monotonic_ns()
+            lateness = now - deadline
+            if lateness > self.stats.max_lateness_ns:
+                self.stats.max_lateness_ns = lateness
+            if lateness > self.period_ns:
+                self.stats.late_frames += 1
+            packet = self.frame_packet(
+                self.first_frame_number + k, deadline - self.exposure_latency_ns, now
+            )
+            try:
+                sock.sendto(packet, (self.client_host, self.data_port))
+                self.stats.frames_sent += 1
+            except OSError as err:
+                self.stats.send_errors += 1
+                log.debug("simulated NatNet send failed: %s", err)
+            k += 1
+
+    def _command_loop(self) -> None:
+        sock = self._command_socket
+        assert sock is not None
+        while not self._stop.is_set():
+            try:
+                data, source = sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    return
+                continue
+            receive_ns = time.monotonic_ns()
+            try:
+                reply = self._handle_command(data, receive_ns)
+            except Exception:  # a bad datagram must not stop the simulated server
+                self.stats.bad_datagrams += 1
+                log.exception("simulated NatNet server: bad command datagram")
+                continue
+            if reply is not None:
+                try:
+                    sock.sendto(reply, source)
+                except OSError:
+                    self.stats.send_errors += 1
+            if self._stream_wanted:  # after the SERVERINFO reply, so it precedes the first frame
+                self._stream_wanted = False
+                self._start_stream()
+
+    def _handle_command(self, data: bytes, receive_ns: int) -> bytes | None:
+        if len(data) < 4:
+            self.stats.bad_datagrams += 1
+            return None
+        message_id, size = struct.unpack_from("<HH", data, 0)
+        payload = data[4 : 4 + size]
+        if message_id in (NAT_CONNECT, NAT_DISCOVERY):
+            self.stats.connects += 1
+            self._stream_wanted = self.stream_on_connect
+            return self.server_info_packet()
+        if message_id == NAT_REQUEST_MODELDEF:
+            self.stats.modeldef_requests += 1
+            return self.model_definitions_packet()
+        if message_id == NAT_ECHOREQUEST and len(payload) >= 8:
+            self.stats.echoes += 1
+            (stamp,) = struct.unpack_from("<Q", payload, 0)
+            return encode_echo_response(stamp, self.clock.ticks(receive_ns))
+        if message_id == NAT_KEEPALIVE:
+            self.stats.keepalives += 1
+            return None
+        if message_id == NAT_REQUEST:
+            self.stats.requests += 1
+            command = payload.split(b"\0", 1)[0].decode("utf-8", "replace")
+            if command == "FrameRate":
+                return _packet(NAT_RESPONSE, struct.pack("<f", self.fps))
+            return _packet(NAT_UNRECOGNIZED_REQUEST, b"")
+        if message_id == NAT_DISCONNECT:
+            return None
+        self.stats.bad_datagrams += 1
+        return None
+
+
+# ---------------------------------------------------------------------------- command line
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Serve simulated NatNet until Ctrl-C or --duration; prints a JSON summary at the end."""
+    parser = argparse.ArgumentParser(
+        prog="python -m sim_backend.natnet_server",
+        description="Simulated OptiTrack Motive (NatNet over UDP unicast).",
+    )
+    parser.add_argument("--fps", type=float, default=360.0, help="frames per second (360)")
+    parser.add_argument("--natnet", default="4.1", help="NatNet version: 4.1 (default) or 3.0")
+    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
+    parser.add_argument("--command-port", type=int, default=1510, help="command port (1510)")
+    parser.add_argument("--client", default="127.0.0.1", help="host frames go to (127.0.0.1)")
+    parser.add_argument("--data-port", type=int, default=1511, help="port frames go to (1511)")
+    parser.add_argument("--modules", type=int, default=4, help="markers/modules on the line (4)")
+    parser.add_argument("--duration", type=float, default=0.0, help="seconds, 0 = until Ctrl-C")
+    parser.add_argument("--clock-offset", type=float, default=1000.0, help="server clock offset s")
+    parser.add_argument(
+        "--clock-skew", type=float, default=0.0, help="server clock skew (1e-4 = 100 ppm)"
+    )
+    args = parser.parse_args(argv)
+    try:
+        version = args.natnet
+        parse_version(version)
+        if args.modules < 1:
+            raise ValueError("--modules must be at least 1")
+    except ValueError as err:
+        print(f"natnet_server: error: {err}", file=sys.stderr)
+        return 2
+    server = SimNatNetServer(
+        LineMarkerSource(args.modules),
+        fps=args.fps,
+        natnet_version=version,
+        host=args.host,
+        command_port=args.command_port,
+        client_host=args.client,
+        data_port=args.data_port,
+        clock=ServerClock(offset_s=args.clock_offset, skew=args.clock_skew),
+        stream_on_connect=False,
+    )
+    try:
+        server.start()
+    except OSError as err:
+        print(
+            f"natnet_server: error: cannot bind {args.host}:{args.command_port}: {err}",
+            file=sys.stderr,
+        )
+        return 2
+    print(
+        f"NatNet {version} server on {args.host}:{server.command_port}, "
+        f"{args.fps:g} FPS to {args.client}:{args.data_port}",
+        flush=True,
+    )
+    try:
+        deadline = time.monotonic() + args.duration if args.duration > 0 else math.inf
+        while time.monotonic() < deadline:
+            time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+    stats = server.stats
+    print(
+        json.dumps(
+            {
+                "frames_sent": stats.frames_sent,
+                "late_frames": stats.late_frames,
+                "max_lateness_ms": stats.max_lateness_ns / 1e6,
+                "send_errors": stats.send_errors,
+            }
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,183 @@
+"""Protocol 1.0 server: executes instruction packets on a set of AX-12A models, builds replies.
+
+Transport-free: the virtual U2D2 feeds it packets framed from a pty, the loopback driver feeds it
+packets it built itself. Behaviour per the ROBOTIS e-manual (Protocol 1.0, AX-12A):
+
+- PING, READ, WRITE, REG_WRITE, ACTION, RESET (factory reset, ID becomes 1), SYNC_WRITE (0x83,
+  broadcast only). Anything else (e.g. 0x82 sync read, 0x92 bulk read) is an instruction error.
+- Broadcast id 254: every listening servo executes, nobody replies (PING included).
+- Status Return Level: 0 replies to PING only, 1 to PING and READ, 2 to everything.
+- A packet with a bad checksum is not executed; the reply (if the level allows) has the checksum
+  bit. ACTION with nothing registered and malformed parameters give the instruction bit.
+- A servo whose Baud Rate register is more than 3 % off the bus baud rate hears nothing.
+- Unknown ids: no reply. The reply carries the id the instruction was sent to (so a reply to a
+  WRITE of a new ID, or to RESET, still reaches the client waiting for that id).
+- Reads past address 49 return zeros (the table's convention); a read of 0 bytes or beyond
+  address 255 is a range error.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+from robot_ctl.hal.errors import AlarmBits
+from sim_backend.faults import NO_FAULT, FaultInjector
+from sim_backend.protocol1 import (
+    BROADCAST_ID,
+    Instruction,
+    InstructionPacket,
+    build_status,
+)
+from sim_backend.servo_model import AX12AServo
+
+BAUD_TOLERANCE = 0.03
+MAX_READ_LENGTH = 253  # a status packet's length byte is data + 2 <= 255
+
+
+@dataclass(frozen=True)
+class Reply:
+    """A status packet ready for the wire (faults applied) and when it may leave."""
+
+    servo_id: int
+    data: bytes
+    return_delay_s: float
+    extra_delay_s: float = 0.0
+
+
+class Protocol1Server:
+    """Executes Protocol 1.0 instructions on `servos`; `handle()` returns the reply, if any."""
+
+    def __init__(
+        self,
+        servos: Iterable[AX12AServo] | Mapping[int, AX12AServo],
+        faults: FaultInjector | None = None,
+        baud: int = 1_000_000,
+    ) -> None:
+        values = servos.values() if isinstance(servos, Mapping) else servos
+        self.servos: list[AX12AServo] = list(values)
+        self.faults = faults
+        self.baud = baud
+        self._baud_registers = frozenset(
+            r for r in range(255) if abs(2_000_000 / (r + 1) - baud) <= BAUD_TOLERANCE * baud
+        )
+        self._by_id: dict[int, AX12AServo] = {}
+        self.refresh_ids()
+
+    def refresh_ids(self) -> None:
+        """Re-read every servo's ID register (call after changing `memory` directly)."""
+        self._by_id = {servo.servo_id: servo for servo in self.servos}
+
+    def servo_by_id(self, servo_id: int) -> AX12AServo | None:
+        """The servo whose ID register is `servo_id`, if any."""
+        return self._by_id.get(servo_id)
+
+    def listening(self, servo: AX12AServo) -> bool:
+        """True when the servo's baud rate matches the bus within the UART tolerance."""
+        return servo.memory[4] in self._baud_registers
+
+    def handle(self, packet: InstructionPacket) -> Reply | None:
+        """Execute one instruction packet; return the status packet to send, or None."""
+        if packet.id == BROADCAST_ID:
+            self._handle_broadcast(packet)
+            return None
+        servo = self._by_id.get(packet.id)
+        if servo is None or not self.listening(servo):
+            return None
+        if not packet.checksum_ok:
+            servo.advance()
+            return self._reply(servo, packet, servo.error_byte | AlarmBits.CHECKSUM)
+        code, params = packet.instruction, packet.params
+        if code == Instruction.PING:
+            servo.advance()
+            return self._reply(servo, packet, servo.error_byte)
+        if code == Instruction.READ:
+            return self._read(servo, packet)
+        if code in (Instruction.WRITE, Instruction.REG_WRITE):
+            if len(params) < 2:
+                return self._reply(servo, packet, servo.error_byte | AlarmBits.INSTRUCTION)
+            write = servo.write_memory if code == Instruction.WRITE else servo.register_write
+            error = write(params[0], params[1:])
+            self.refresh_ids()
+            return self._reply(servo, packet, error)
+        if code == Instruction.ACTION:
+            done = servo.action()
+            self.refresh_ids()
+            return self._reply(
+                servo, packet, servo.error_byte | (0 if done else AlarmBits.INSTRUCTION)
+            )
+        if code == Instruction.RESET:
+            servo.factory_reset()
+            self.refresh_ids()
+            return self._reply(servo, packet, servo.error_byte)
+        servo.advance()
+        return self._reply(servo, packet, servo.error_byte | AlarmBits.INSTRUCTION)
+
+    def _read(self, servo: AX12AServo, packet: InstructionPacket) -> Reply | None:
+        params = packet.params
+        if len(params) != 2:
+            return self._reply(servo, packet, servo.error_byte | AlarmBits.INSTRUCTION)
+        address, length = params
+        if length == 0 or length > MAX_READ_LENGTH or address + length > 256:
+            servo.advance()
+            return self._reply(servo, packet, servo.error_byte | AlarmBits.RANGE)
+        data = servo.read_memory(address, length)
+        return self._reply(servo, packet, servo.error_byte, data)
+
+    def _handle_broadcast(self, packet: InstructionPacket) -> None:
+        if not packet.checksum_ok:
+            return
+        code, params = packet.instruction, packet.params
+        targets = [s for s in self.servos if self.listening(s)]
+        if code == Instruction.SYNC_WRITE:
+            self._sync_write(params)
+        elif code in (Instruction.WRITE, Instruction.REG_WRITE) and len(params) >= 2:
+            for servo in targets:
+                if code == Instruction.WRITE:
+                    servo.write_memory(params[0], params[1:])
+                else:
+                    servo.register_write(params[0], params[1:])
+        elif code == Instruction.ACTION:
+            for servo in targets:
+                servo.action()
+        elif code == Instruction.RESET:
+            for servo in targets:
+                servo.factory_reset()
+        else:
+            return
+        self.refresh_ids()
+
+    def _sync_write(self, params: bytes) -> None:
+        if len(params) < 2:
+            return
+        address, length = params[0], params[1]
+        block = length + 1
+        body = params[2:]
+        if length == 0 or len(body) % block:
+            return  # malformed: a servo cannot tell where the entries start
+        for start in range(0, len(body), block):
+            servo = self._by_id.get(body[start])
+            if servo is not None and self.listening(servo):
+                servo.write_memory(address, body[start + 1 : start + block])
+
+    def _reply(
+        self,
+        servo: AX12AServo,
+        packet: InstructionPacket,
+        error: int,
+        data: bytes = b"",
+    ) -> Reply | None:
+        level = servo.status_return_level
+        code = packet.instruction
+        allowed = (
+            code == Instruction.PING or level >= 2 or (level == 1 and code == Instruction.READ)
+        )
+        if not allowed:
+            return None
+        fault = self.faults.reply_fault(packet.id) if self.faults is not None else NO_FAULT
+        if fault.drop:
+            return None
+        raw = build_status(packet.id, int(error) | fault.error_bits, data)
+        if fault.corrupt:
+            raw = raw[:-1] + bytes((raw[-1] ^ 0xFF,))
+        return Reply(packet.id, raw, servo.return_delay_s, fault.delay_s)

@@ -1,0 +1,431 @@
+"""An AX-12A servo model: the 50-byte control-table memory image and a simple, honest motion model.
+
+Memory follows the ROBOTIS e-manual (AX-12A control table, `robot_ctl.hal.control_table`). Motion
+in joint mode: present position moves toward goal position at constant speed, limited by Moving
+Speed (0 means the no-load maximum of about 114 rpm), only while torque is enabled and the torque
+limit is non-zero. A goal change smaller than the compliance margin on its side causes no motion.
+Present load is a plausible estimate: friction plus a speed-proportional term while moving, the
+opposing torque while holding against an external load. Alarms (input voltage, overheating,
+overload) are evaluated on every advance; an alarm whose bit is in the Shutdown mask sets Torque
+Limit to 0 (e-manual: "the motor output becomes 0 %") and stays latched until Torque Limit is
+written non-zero again. Wheel mode (both angle limits 0) turns continuously at the commanded
+output fraction.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from functools import lru_cache
+
+from robot_ctl.hal.control_table import CONTROL_TABLE, MEMORY_SIZE, ControlItem, item
+from robot_ctl.hal.errors import AlarmBits
+from robot_ctl.hal.units import NO_LOAD_MAX_RPM, RAD_PER_TICK, SPEED_RPM_PER_UNIT, ticks_to_rad
+
+TICKS_PER_S_PER_RPM = 6.0 / math.degrees(RAD_PER_TICK)
+"""Position ticks per second at 1 rpm (6 °/s over 0.293 °/tick)."""
+NO_LOAD_TICKS_PER_S = NO_LOAD_MAX_RPM * TICKS_PER_S_PER_RPM
+SPEED_UNIT_TICKS_PER_S = SPEED_RPM_PER_UNIT * TICKS_PER_S_PER_RPM
+EEPROM_END = 24
+SUPPLY_VOLTAGE_V = 11.2
+AMBIENT_TEMPERATURE_C = 32.0
+THERMAL_TIME_CONSTANT_S = 120.0
+HEATING_C_AT_FULL_LOAD = 40.0
+FRICTION_LOAD = 0.04
+VISCOUS_LOAD_AT_NO_LOAD_SPEED = 0.20
+
+# Address -> item covering it (both bytes of a 2-byte item); reserved addresses are absent.
+_ITEM_AT: dict[int, ControlItem] = {
+    addr: it for it in CONTROL_TABLE.values() for addr in range(it.address, it.address + it.size)
+}
+
+
+@lru_cache(maxsize=512)
+def _writable_items(address: int, length: int) -> tuple[ControlItem, ...] | None:
+    """Items a write of `length` bytes at `address` touches; None if it hits a reserved or
+    read-only address or runs past the table."""
+    if length < 1 or address < 0 or address + length > MEMORY_SIZE:
+        return None
+    touched: dict[str, ControlItem] = {}
+    for addr in range(address, address + length):
+        it = _ITEM_AT.get(addr)
+        if it is None or it.access == "R":
+            return None
+        touched[it.name] = it
+    return tuple(touched.values())
+
+
+_GOAL = CONTROL_TABLE["goal_position"].address
+_SPEED = CONTROL_TABLE["moving_speed"].address
+_TORQUE_LIMIT = CONTROL_TABLE["torque_limit"].address
+_TORQUE_ENABLE = CONTROL_TABLE["torque_enable"].address
+_LOCK = CONTROL_TABLE["lock"].address
+_REGISTERED = CONTROL_TABLE["registered"].address
+
+
+class AX12AServo:
+    """One emulated AX-12A: `memory` is its control table; time comes from `clock` (seconds).
+
+    `overrides` set initial control-table values by item name, e.g. ``return_delay_time=0`` or
+    ``present_position=300`` (the physical starting position; goal follows it unless given).
+    """
+
+    def __init__(
+        self,
+        servo_id: int,
+        firmware: int = 24,
+        clock: Callable[[], float] = time.monotonic,
+        **overrides: int,
+    ) -> None:
+        if not 0 <= servo_id <= 253:
+            raise ValueError(f"servo id {servo_id} outside 0..253")
+        self.clock = clock
+        self.firmware = firmware
+        self.memory = bytearray(MEMORY_SIZE)
+        self.supply_voltage_v = SUPPLY_VOLTAGE_V
+        self.ambient_temperature_c = AMBIENT_TEMPERATURE_C
+        self.temperature_c = AMBIENT_TEMPERATURE_C
+        self.external_load = 0.0
+        self._overload_injected = False
+        self._latched = 0
+        self._condition = 0
+        self._registered: tuple[int, bytes] | None = None
+        self._velocity = 0.0  # ticks/s, positive counter-clockwise
+        self._load = 0.0
+        for name in overrides:
+            item(name)  # raises KeyError naming the known items
+        self._load_defaults(servo_id, overrides.get("present_position", 512))
+        for name, value in overrides.items():
+            it = CONTROL_TABLE[name]
+            if not it.min <= value <= it.max:
+                raise ValueError(f"{name}={value} outside {it.min}..{it.max}")
+            self._set(it.address, it.size, value)
+        if "goal_position" not in overrides:
+            self._set(_GOAL, 2, self._u16(36))
+        if "torque_limit" not in overrides:
+            self._set(_TORQUE_LIMIT, 2, self._u16(14))
+        self._position = float(self._u16(36))
+        self._last_t = clock()
+        self._publish_sensors()
+
+    # ----------------------------------------------------------------- memory
+    def _load_defaults(self, servo_id: int, position: int) -> None:
+        self.memory[:] = bytes(MEMORY_SIZE)
+        for it in CONTROL_TABLE.values():
+            if it.default is not None:
+                self._set(it.address, it.size, it.default)
+        self._set(2, 1, self.firmware)
+        self._set(3, 1, servo_id)
+        self._set(36, 2, position)
+        self._set(_GOAL, 2, position)
+        self._set(_TORQUE_LIMIT, 2, self._u16(14))
+
+    def _u16(self, address: int) -> int:
+        return self.memory[address] | self.memory[address + 1] << 8
+
+    def _set(self, address: int, size: int, value: int) -> None:
+        self.memory[address] = value & 0xFF
+        if size == 2:
+            self.memory[address + 1] = value >> 8 & 0xFF
+
+    def read_memory(self, address: int, length: int) -> bytes:
+        """`length` bytes from `address`, after advancing the model; bytes past 49 read as 0."""
+        if address < 0 or length < 0 or address + length > 256:
+            raise ValueError(
+                f"read of {length} bytes at {address} outside the 0..255 address space"
+            )
+        self.advance()
+        data = bytes(self.memory[address : address + length])
+        return data + bytes(length - len(data))
+
+    def check_write(self, address: int, data: bytes) -> tuple[int, bytearray | None]:
+        """Validate a write without applying it: (error bits, memory image after the write).
+
+        Range error (image None) for writes past the table, to reserved or read-only addresses, to
+        EEPROM while Lock is set, or with a value outside an item's range. A goal outside the CW/CCW
+        angle limits (joint mode) sets the angle-limit bit and is clamped to the nearer limit.
+        """
+        end = address + len(data)
+        touched = _writable_items(address, len(data))
+        locked = self.memory[_LOCK] == 1
+        if touched is None or (locked and address < EEPROM_END):
+            return AlarmBits.RANGE, None
+        image = bytearray(self.memory)
+        image[address:end] = data
+        goal_touched = False
+        for it in touched:
+            goal_touched = goal_touched or it.address == _GOAL
+            value = image[it.address] | (image[it.address + 1] << 8 if it.size == 2 else 0)
+            if not it.min <= value <= it.max:
+                return AlarmBits.RANGE, None
+        if locked and image[_LOCK] == 0:
+            return AlarmBits.RANGE, None
+        error = 0
+        if goal_touched:
+            cw, ccw = image[6] | image[7] << 8, image[8] | image[9] << 8
+            goal = image[_GOAL] | image[_GOAL + 1] << 8
+            if not (cw == 0 and ccw == 0) and not cw <= goal <= ccw:
+                error |= AlarmBits.ANGLE_LIMIT
+                clamped = min(max(goal, cw), ccw)
+                image[_GOAL], image[_GOAL + 1] = clamped & 0xFF, clamped >> 8
+        return error, image
+
+    def write_memory(self, address: int, data: bytes) -> int:
+        """Write `data` at `address` as a WRITE instruction would; returns the status error byte.
+
+        The returned byte holds this write's own bits (range, angle limit) and the current alarm
+        bits (`error_byte`). A range error leaves memory unchanged.
+        """
+        self.advance()
+        error, image = self.check_write(address, bytes(data))
+        if image is not None:
+            self._commit(address, len(data), image)
+        return error | self.error_byte
+
+    def _commit(self, address: int, length: int, image: bytearray) -> None:
+        torque_limit_written = address < _TORQUE_LIMIT + 2 and address + length > _TORQUE_LIMIT
+        self.memory[:] = image
+        if torque_limit_written and self._u16(_TORQUE_LIMIT) > 0:
+            self._latched = 0
+        self._evaluate_alarms()
+
+    def register_write(self, address: int, data: bytes) -> int:
+        """REG_WRITE: validate and hold `data` until `action()`; returns the status error byte."""
+        self.advance()
+        error, image = self.check_write(address, bytes(data))
+        if image is not None:
+            self._registered = (address, bytes(data))
+            self.memory[_REGISTERED] = 1
+        return error | self.error_byte
+
+    def action(self) -> bool:
+        """ACTION: apply the registered write; False (instruction error) when none is held."""
+        if self._registered is None:
+            return False
+        address, data = self._registered
+        self._registered = None
+        self.memory[_REGISTERED] = 0
+        self.write_memory(address, data)
+        return True
+
+    def factory_reset(self) -> None:
+        """RESET: every item back to its factory default, ID 1, torque off; position kept."""
+        self.advance()
+        position = self._u16(36)
+        self._load_defaults(1, position)
+        self._registered = None
+        self._latched = 0
+        self._publish_sensors()
+
+    # ----------------------------------------------------------------- faults and environment
+    def inject_overload(self, active: bool = True) -> None:
+        """Jam the joint (True) or free it (False): an overload alarm while torque is on."""
+        self.advance()
+        self._overload_injected = active
+        self._evaluate_alarms()
+
+    def set_temperature(self, celsius: float) -> None:
+        """Set the internal temperature now; it relaxes toward ambient (time constant 120 s)."""
+        self.advance()
+        self.temperature_c = celsius
+        self._evaluate_alarms()
+        self._publish_sensors()
+
+    def set_supply_voltage(self, volts: float) -> None:
+        """Set the supply voltage seen by the servo (register unit 0.1 V)."""
+        self.advance()
+        self.supply_voltage_v = volts
+        self._evaluate_alarms()
+        self._publish_sensors()
+
+    # ----------------------------------------------------------------- motion
+    def advance(self, now: float | None = None) -> None:
+        """Move the model forward to `now` (s on `clock`, default `clock()`); never backwards."""
+        t = self.clock() if now is None else now
+        dt = t - self._last_t
+        if dt <= 0.0:
+            return
+        self._last_t = t
+        mem = self.memory
+        driving = mem[_TORQUE_ENABLE] == 1 and (mem[_TORQUE_LIMIT] or mem[_TORQUE_LIMIT + 1])
+        if not driving or self._overload_condition():
+            self._velocity = 0.0
+            self._load = self._holding_load() if driving else 0.0
+            mem[46] = 0
+        elif mem[6] == mem[7] == mem[8] == mem[9] == 0:
+            self._advance_wheel(dt)
+        else:
+            self._advance_joint(dt)
+        self._relax_temperature(dt)
+        self._evaluate_alarms()
+        self._publish_sensors()
+
+    def _advance_joint(self, dt: float) -> None:
+        goal = float(self._u16(_GOAL))
+        error = goal - self._position
+        margin = self.memory[26] if error > 0 else self.memory[27]
+        moving = self.memory[46] == 1
+        if abs(error) < 1e-9 or (not moving and abs(error) <= margin):
+            self._velocity = 0.0
+            self._load = self._holding_load()
+            self.memory[46] = 0
+            return
+        speed_raw = self._u16(_SPEED) & 0x3FF
+        limit = NO_LOAD_TICKS_PER_S if speed_raw == 0 else speed_raw * SPEED_UNIT_TICKS_PER_S
+        limit = min(limit, NO_LOAD_TICKS_PER_S)
+        step = min(abs(error), limit * dt)
+        direction = 1.0 if error > 0 else -1.0
+        self._position += direction * step
+        if abs(goal - self._position) < 1e-9:  # arrived during this step: standing now
+            self._position = goal
+            self._velocity = 0.0
+            self._load = self._holding_load()
+            self.memory[46] = 0
+            return
+        self._velocity = direction * step / dt
+        self._load = self._moving_load()
+        self.memory[46] = 1
+
+    def _advance_wheel(self, dt: float) -> None:
+        raw = self._u16(_SPEED)
+        fraction = (raw & 0x3FF) / 1023.0
+        direction = -1.0 if raw & 0x400 else 1.0
+        self._velocity = direction * fraction * NO_LOAD_TICKS_PER_S
+        self._position = (self._position + self._velocity * dt) % 1024.0
+        self._load = self._moving_load() if fraction else self._holding_load()
+        self.memory[46] = 1 if fraction else 0
+
+    def _moving_load(self) -> float:
+        sign = 1.0 if self._velocity > 0 else -1.0
+        demand = FRICTION_LOAD + VISCOUS_LOAD_AT_NO_LOAD_SPEED * abs(self._velocity) / (
+            NO_LOAD_TICKS_PER_S
+        )
+        return max(-1.0, min(1.0, sign * demand - self.external_load))
+
+    def _holding_load(self) -> float:
+        limit = self._u16(_TORQUE_LIMIT) / 1023.0
+        return max(-limit, min(limit, -self.external_load))
+
+    def _overload_condition(self) -> bool:
+        if self.memory[_TORQUE_ENABLE] != 1:
+            return False
+        limit = self._u16(_TORQUE_LIMIT) / 1023.0
+        return self._overload_injected or abs(self.external_load) > limit
+
+    def _relax_temperature(self, dt: float) -> None:
+        target = self.ambient_temperature_c + HEATING_C_AT_FULL_LOAD * abs(self._load)
+        self.temperature_c += (target - self.temperature_c) * (
+            1.0 - math.exp(-dt / THERMAL_TIME_CONSTANT_S)
+        )
+
+    def _evaluate_alarms(self) -> None:
+        condition = 0
+        volts_x10 = round(self.supply_voltage_v * 10)
+        if not self.memory[12] <= volts_x10 <= self.memory[13]:
+            condition |= AlarmBits.INPUT_VOLTAGE
+        if self.temperature_c > self.memory[11]:
+            condition |= AlarmBits.OVERHEATING
+        if self._overload_condition():
+            condition |= AlarmBits.OVERLOAD
+        shutdown = condition & self.memory[18]
+        if shutdown:
+            self._latched |= shutdown
+            self._set(_TORQUE_LIMIT, 2, 0)
+            self._velocity = 0.0
+            self._load = 0.0
+            self.memory[46] = 0
+        self._condition = condition
+
+    def _publish_sensors(self) -> None:
+        mem = self.memory
+        if mem[6] == mem[7] == mem[8] == mem[9] == 0:
+            position = int(self._position) % 1024
+        else:
+            position = min(max(round(self._position), 0), 1023)
+        mem[36] = position & 0xFF
+        mem[37] = position >> 8
+        velocity = self._velocity
+        speed = min(round(abs(velocity) / SPEED_UNIT_TICKS_PER_S), 1023)
+        if velocity < 0 and speed:
+            speed |= 0x400
+        mem[38] = speed & 0xFF
+        mem[39] = speed >> 8
+        load = min(round(abs(self._load) * 1023), 1023)
+        if self._load < 0 and load:
+            load |= 0x400
+        mem[40] = load & 0xFF
+        mem[41] = load >> 8
+        mem[42] = min(max(round(self.supply_voltage_v * 10), 0), 255)
+        mem[43] = min(max(round(self.temperature_c), 0), 255)
+
+    # ----------------------------------------------------------------- accessors
+    @property
+    def error_byte(self) -> int:
+        """Current alarm bits: latched shutdown alarms plus conditions that hold right now."""
+        return self._latched | self._condition
+
+    @property
+    def servo_id(self) -> int:
+        """The ID register (address 3); RESET or a write to ID changes it."""
+        return self.memory[3]
+
+    @property
+    def status_return_level(self) -> int:
+        """Status Return Level (0: PING only, 1: PING and READ, 2: all)."""
+        return self.memory[16]
+
+    @property
+    def return_delay_s(self) -> float:
+        """Return Delay Time in seconds (register unit 2 µs)."""
+        return self.memory[5] * 2e-6
+
+    @property
+    def baud_register(self) -> int:
+        """The Baud Rate register (baud = 2 Mbps / (value + 1))."""
+        return self.memory[4]
+
+    @property
+    def present_position(self) -> int:
+        """Present position in ticks (0..1023), advanced to now."""
+        self.advance()
+        return self._u16(36)
+
+    @property
+    def goal_position(self) -> int:
+        """Goal position in ticks (0..1023)."""
+        return self._u16(_GOAL)
+
+    @property
+    def present_position_rad(self) -> float:
+        """Present position in rad (0 at tick 512, positive counter-clockwise), unrounded."""
+        self.advance()
+        return (self._position - 512.0) * RAD_PER_TICK
+
+    @property
+    def goal_position_rad(self) -> float:
+        """Goal position in rad (0 at tick 512, positive counter-clockwise)."""
+        return float(ticks_to_rad(self.goal_position))
+
+    @property
+    def present_speed_rad_s(self) -> float:
+        """Present speed in rad/s, positive counter-clockwise."""
+        self.advance()
+        return self._velocity * RAD_PER_TICK
+
+    @property
+    def present_load(self) -> float:
+        """Present load as a signed fraction of maximum torque (positive counter-clockwise)."""
+        self.advance()
+        return self._load
+
+    @property
+    def torque_enabled(self) -> bool:
+        """Torque Enable register is 1."""
+        return self.memory[_TORQUE_ENABLE] == 1
+
+    @property
+    def moving(self) -> bool:
+        """Moving register is 1 (goal not yet reached)."""
+        self.advance()
+        return self.memory[46] == 1

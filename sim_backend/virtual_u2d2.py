@@ -1,0 +1,210 @@
+"""The virtual U2D2: emulated AX-12A servos behind a pseudo-terminal, served on a daemon thread.
+
+`port_path` (e.g. ``/dev/pts/3``) opens unchanged with `serial.Serial` and
+`dynamixel_sdk.PortHandler`, so the real driver is what talks to the emulator. The pty slave is in
+raw mode and the server keeps its own slave fd open, so the device survives clients closing and
+reopening it.
+
+With `wire_timing`, the bus is modelled as one half-duplex line at `baud` (10 bits a byte): an
+instruction occupies the line from when it arrives (or the line frees up) for its wire time; a
+reply leaves after that, plus the servo's Return Delay Time, plus its own wire time. So a reply
+never arrives sooner than on a real bus, and an instruction sent without a reply (SYNC_WRITE)
+still delays the next reply by its wire time. Without `wire_timing` replies go out at once.
+
+Unplug (`faults.unplug()`): both pty fds are closed and the device node disappears. A pyserial
+client then gets, on every call: `read()` → `serial.SerialException` ("device reports readiness
+to read but returned no data"), `write()` → `serial.SerialException` ("write failed: [Errno 5]"),
+`in_waiting` → `OSError` (EIO), `reset_input_buffer()` → `termios.error` (EIO); reopening the path
+→ `serial.SerialException` (ENOENT). dynamixel_sdk calls `reset_input_buffer()` first in every
+`txPacket`, so its first call after an unplug raises `termios.error` and leaves `port.is_using`
+set. Bytes not yet read by the client when it is unplugged are lost. `start()` after an unplug
+opens a fresh pty under a new `port_path` (plug back in).
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import threading
+import time
+import tty
+from collections.abc import Iterable, Mapping
+from types import TracebackType
+
+from sim_backend.faults import FaultInjector
+from sim_backend.protocol1 import InstructionFramer, wire_time_s
+from sim_backend.protocol_server import BAUD_TOLERANCE, Protocol1Server
+from sim_backend.servo_model import AX12AServo
+
+SPIN_S = 0.0003
+"""The last part of a timed wait is spun, not slept, for microsecond-accurate reply times."""
+
+
+def baud_register_for(baud: int) -> int:
+    """The AX-12A Baud Rate register value for `baud` (2 Mbps / (value + 1)); ValueError if none."""
+    if baud <= 0:
+        raise ValueError(f"baud rate {baud} must be positive")
+    value = round(2_000_000 / baud - 1)
+    if not 0 <= value <= 254 or abs(2_000_000 / (value + 1) - baud) > BAUD_TOLERANCE * baud:
+        raise ValueError(f"an AX-12A cannot run at {baud} baud (2 Mbps / (n + 1), n = 0..254)")
+    return value
+
+
+class VirtualU2D2:
+    """A U2D2 with emulated AX-12A servos on a pty; a context manager serving in the background.
+
+    `servos` (id → model) replaces the default models (one per id in `ids`, Baud Rate register
+    set to match `baud`). `lock` is held while a packet is executed: hold it to touch the models
+    from another thread.
+    """
+
+    def __init__(
+        self,
+        ids: Iterable[int] = range(1, 19),
+        servos: Mapping[int, AX12AServo] | None = None,
+        baud: int = 1_000_000,
+        wire_timing: bool = False,
+        faults: FaultInjector | None = None,
+    ) -> None:
+        register = baud_register_for(baud)
+        if servos is None:
+            servos = {i: AX12AServo(i, baud_rate=register) for i in ids}
+        self.servos: dict[int, AX12AServo] = dict(servos)
+        self.baud = baud
+        self.wire_timing = wire_timing
+        self.faults = faults if faults is not None else FaultInjector()
+        self.server = Protocol1Server(self.servos, self.faults, baud)
+        self.lock = threading.Lock()
+        self.port_path = ""
+        self._master = -1
+        self._slave = -1
+        self._wake_r = -1
+        self._wake_w = -1
+        self._halt = threading.Event()
+        self._fd_lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._listening = False
+
+    # ----------------------------------------------------------------- lifecycle
+    @property
+    def running(self) -> bool:
+        """True while the pty exists and the serving thread runs."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> None:
+        """Open a pty and serve it on a daemon thread; no-op when already running."""
+        if self.running:
+            return
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        self._master, self._slave = master, slave
+        self._wake_r, self._wake_w = os.pipe()
+        self.port_path = os.ttyname(slave)
+        self._halt.clear()
+        if not self._listening:
+            self.faults.add_unplug_listener(self._on_unplug)
+            self._listening = True
+        self._thread = threading.Thread(
+            target=self._serve, name=f"virtual-u2d2 {self.port_path}", daemon=True
+        )
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop serving and close the pty; safe to call twice."""
+        if self._listening:
+            self.faults.remove_unplug_listener(self._on_unplug)
+            self._listening = False
+        self._halt_and_join()
+
+    def _on_unplug(self) -> None:
+        self._halt_and_join()
+
+    def _halt_and_join(self) -> None:
+        thread = self._thread
+        if thread is None:
+            return
+        self._halt.set()
+        with self._fd_lock:
+            if self._wake_w >= 0:
+                os.write(self._wake_w, b"x")
+        if thread is not threading.current_thread():
+            thread.join(timeout=2.0)
+        self._thread = None
+
+    def __enter__(self) -> VirtualU2D2:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+    # ----------------------------------------------------------------- serving
+    def _serve(self) -> None:
+        framer = InstructionFramer()
+        bus_free_at = 0.0
+        try:
+            while not self._halt.is_set():
+                ready, _, _ = select.select([self._master, self._wake_r], [], [])
+                if self._halt.is_set():
+                    break
+                if self._master not in ready:
+                    continue
+                try:
+                    chunk = os.read(self._master, 4096)
+                except BlockingIOError:
+                    continue
+                except OSError:
+                    break
+                if not chunk:
+                    break
+                now = time.perf_counter()
+                for packet in framer.feed(chunk, now):
+                    with self.lock:
+                        reply = self.server.handle(packet)
+                    due = now + (reply.extra_delay_s if reply is not None else 0.0)
+                    if self.wire_timing:
+                        start = max(now, bus_free_at)
+                        bus_free_at = start + wire_time_s(len(packet.raw), self.baud)
+                        if reply is not None:
+                            bus_free_at += (
+                                reply.return_delay_s
+                                + reply.extra_delay_s
+                                + wire_time_s(len(reply.data), self.baud)
+                            )
+                        due = bus_free_at
+                    if reply is None:
+                        continue
+                    if not self._wait_until(due):
+                        return
+                    self._send(reply.data)
+        finally:
+            self._close_fds()
+
+    def _wait_until(self, due: float) -> bool:
+        remaining = due - time.perf_counter()
+        if remaining > SPIN_S and self._halt.wait(remaining - SPIN_S):
+            return False
+        while time.perf_counter() < due:
+            pass
+        return not self._halt.is_set()
+
+    def _send(self, data: bytes) -> None:
+        try:
+            os.write(self._master, data)
+        except BlockingIOError:
+            pass  # nobody reads the port and its buffer is full: the reply is lost, as on a bus
+        except OSError:
+            self._halt.set()
+
+    def _close_fds(self) -> None:
+        with self._fd_lock:
+            for fd in (self._master, self._slave, self._wake_r, self._wake_w):
+                if fd >= 0:
+                    os.close(fd)
+            self._master = self._slave = self._wake_r = self._wake_w = -1

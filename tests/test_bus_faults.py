@@ -1,0 +1,326 @@
+"""Faults on the real driver: `DynamixelBus` (dynamixel_sdk) against the virtual U2D2's emulator.
+
+Each injected fault (dropped, corrupted, late reply, error bits, unplugged device) must give its
+typed error within a bounded time, never a hang, and the bus must work again afterwards; an
+unplugged device gives PortGone, and a fresh virtual U2D2 then works. Also the dynamixel_sdk traps
+the driver works around (STYLE.md): the 34 ms missing-reply cost, `is_using` left set by an
+exception, the baud rates `setBaudRate` refuses, a receive loop that never ends on a chattering bus.
+"""
+
+from __future__ import annotations
+
+import os
+import pty
+import signal
+import threading
+import time
+import tty
+from collections.abc import Iterator
+
+import dynamixel_sdk
+import pytest
+from dynamixel_sdk import robotis_def
+
+from robot_ctl.hal.dynamixel_bus import DynamixelBus
+from robot_ctl.hal.errors import BusTimeout, CorruptPacket, PortGone, ServoAlarm
+from sim_backend.faults import FaultInjector
+from sim_backend.protocol1 import build_status
+from sim_backend.servo_model import AX12AServo
+from sim_backend.virtual_u2d2 import VirtualU2D2
+
+IDS = (1, 2, 3)
+TOLERANT_LATENCY_MS = 10.0
+"""Reply timeout 22 ms for the tests that check recovery rather than timing: the emulator is a
+thread of this process on a shared machine and can be descheduled for a few ms."""
+TOLERANT_TIMEOUT_S = (2 * TOLERANT_LATENCY_MS + 2 + 1) / 1000
+BOUND_S = 0.25
+"""Upper bound for any single call under any fault: the timeout plus generous scheduling slack."""
+
+
+@pytest.fixture
+def u2d2() -> Iterator[VirtualU2D2]:
+    """Servos 1..3 with Return Delay Time 0 behind a virtual U2D2, with its own fault injector."""
+    servos = {i: AX12AServo(i, return_delay_time=0) for i in IDS}
+    with VirtualU2D2(servos=servos, faults=FaultInjector()) as device:
+        yield device
+
+
+@pytest.fixture
+def bus(u2d2: VirtualU2D2) -> Iterator[DynamixelBus]:
+    """The real driver on the virtual U2D2, with the tolerant reply timeout."""
+    with DynamixelBus(u2d2.port_path, latency_timer_ms=TOLERANT_LATENCY_MS) as driver:
+        yield driver
+
+
+def elapsed_raising(error: type[Exception], call: object) -> tuple[float, Exception]:
+    """Seconds until `call()` raised `error`, and the error; fails if it does not raise."""
+    start = time.monotonic()
+    with pytest.raises(error) as caught:
+        call()  # type: ignore[operator]
+    return time.monotonic() - start, caught.value
+
+
+def assert_bus_works(bus: DynamixelBus) -> None:
+    """Every servo answers ping, read, write and read_states again."""
+    for servo_id in IDS:
+        assert bus.ping(servo_id).model == 12
+        assert bus.read(servo_id, "present_voltage") == 112
+        bus.write(servo_id, "led", 1)
+    assert sorted(bus.read_states(IDS).states) == list(IDS)
+
+
+# --------------------------------------------------------------------------- the timeout trap
+def test_a_missing_reply_costs_about_4_ms_not_34(u2d2: VirtualU2D2) -> None:
+    """Default latency 1 ms: timeout = wire time + 2 × 1 + 2 ms (the SDK's 16 ms gives 34 ms)."""
+    with DynamixelBus(u2d2.port_path) as bus:
+        assert bus.reply_timeout_s(6) == pytest.approx(0.00406)
+        u2d2.faults.drop_replies(count=1, servo_id=1)
+        elapsed, _ = elapsed_raising(BusTimeout, lambda: bus.read(1, "present_position"))
+    assert 0.0039 <= elapsed < 0.025  # well under 34 ms even if this process is descheduled
+
+
+def test_the_sdk_unchanged_waits_34_ms_for_a_missing_reply(u2d2: VirtualU2D2) -> None:
+    """The trap itself, on dynamixel_sdk used directly as an independent client of the emulator."""
+    assert dynamixel_sdk.port_handler.LATENCY_TIMER == 16  # the driver never changes the global
+    port = dynamixel_sdk.PortHandler(u2d2.port_path)
+    assert port.openPort()
+    try:
+        packets = dynamixel_sdk.PacketHandler(1.0)
+        model, result, _ = packets.ping(port, 1)
+        assert (model, result) == (12, robotis_def.COMM_SUCCESS)
+        start = time.monotonic()
+        _, result, _ = packets.read2ByteTxRx(port, 9, 36)  # no servo 9
+        elapsed = time.monotonic() - start
+    finally:
+        port.closePort()
+    assert result == robotis_def.COMM_RX_TIMEOUT
+    assert elapsed >= 0.034
+
+
+# --------------------------------------------------------------------------- reply faults
+@pytest.mark.parametrize("target", ["ping", "read", "write", "read_states"])
+def test_dropped_reply_times_out_then_the_bus_works(
+    u2d2: VirtualU2D2, bus: DynamixelBus, target: str
+) -> None:
+    u2d2.faults.drop_replies(count=1, servo_id=2)
+    if target == "read_states":
+        start = time.monotonic()
+        result = bus.read_states(IDS)
+        assert time.monotonic() - start < BOUND_S
+        assert isinstance(result.failed[2], BusTimeout) and sorted(result.states) == [1, 3]
+    else:
+        calls = {
+            "ping": lambda: bus.ping(2),
+            "read": lambda: bus.read(2, "present_position"),
+            "write": lambda: bus.write(2, "led", 1),
+        }
+        elapsed, error = elapsed_raising(BusTimeout, calls[target])
+        assert TOLERANT_TIMEOUT_S - 0.002 < elapsed < BOUND_S
+        assert error.servo_id == 2  # type: ignore[attr-defined]
+    assert_bus_works(bus)
+
+
+@pytest.mark.parametrize("target", ["ping", "read", "write", "read_states"])
+def test_corrupt_reply_is_a_corrupt_packet_then_the_bus_works(
+    u2d2: VirtualU2D2, bus: DynamixelBus, target: str
+) -> None:
+    u2d2.faults.corrupt_replies(count=1, servo_id=3)
+    if target == "read_states":
+        result = bus.read_states(IDS)
+        assert isinstance(result.failed[3], CorruptPacket) and sorted(result.states) == [1, 2]
+    else:
+        calls = {
+            "ping": lambda: bus.ping(3),
+            "read": lambda: bus.read(3, "present_position"),
+            "write": lambda: bus.write(3, "led", 1),
+        }
+        elapsed, error = elapsed_raising(CorruptPacket, calls[target])
+        assert elapsed < BOUND_S
+        assert error.servo_id == 3  # type: ignore[attr-defined]
+    assert_bus_works(bus)
+
+
+def test_reply_later_than_the_timeout_times_out_without_waiting_for_it(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    u2d2.faults.delay_replies(0.2, count=1, servo_id=1)
+    elapsed, _ = elapsed_raising(BusTimeout, lambda: bus.read(1, "present_position"))
+    assert elapsed < 0.1  # the timeout, not the 200 ms delay
+    time.sleep(0.25)  # the late reply arrives meanwhile and is flushed before the next request
+    assert_bus_works(bus)
+
+
+def test_a_late_reply_is_never_taken_for_the_answer_to_a_later_request(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    """The late 2-byte position reply arrives while 1-byte voltage reads are in flight."""
+    u2d2.faults.delay_replies(0.03, count=1, servo_id=1)
+    with pytest.raises(BusTimeout):
+        bus.read(1, "present_position")
+    outcomes = []
+    deadline = time.monotonic() + 0.2
+    while time.monotonic() < deadline:
+        try:
+            outcomes.append(bus.read(1, "present_voltage"))
+        except (BusTimeout, CorruptPacket) as err:
+            outcomes.append(type(err).__name__)
+    assert outcomes.count(112) >= 1
+    assert set(outcomes) <= {112, "BusTimeout", "CorruptPacket"}  # 512's low byte would be 0
+
+
+def test_reply_delayed_within_the_timeout_is_received(u2d2: VirtualU2D2, bus: DynamixelBus) -> None:
+    u2d2.faults.delay_replies(0.005, count=1, servo_id=2)
+    start = time.monotonic()
+    assert bus.read(2, "present_position") == 512
+    assert time.monotonic() - start >= 0.005
+
+
+def test_error_bits_raise_servo_alarm_with_all_bits_and_clear(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    u2d2.faults.set_error_bits(1, 0x7F)
+    elapsed, alarm = elapsed_raising(ServoAlarm, lambda: bus.read(1, "present_voltage"))
+    assert elapsed < BOUND_S
+    assert isinstance(alarm, ServoAlarm)
+    assert alarm.error_byte == 0x7F and len(alarm.bits) == 7 and alarm.value == 112
+    assert bus.ping(1).model == 12  # a servo in alarm is still present
+    assert bus.read_states([1]).states[1].error_byte == 0x7F
+    u2d2.faults.clear()
+    assert_bus_works(bus)
+
+
+# --------------------------------------------------------------------------- unplug
+def test_unplug_gives_port_gone_quickly_and_keeps_giving_it(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    assert bus.ping(1).id == 1
+    u2d2.faults.unplug()
+    elapsed, error = elapsed_raising(PortGone, lambda: bus.read(1, "present_position"))
+    assert elapsed < BOUND_S
+    assert "vanished" in str(error) and "USB" in error.fix  # type: ignore[attr-defined]
+    assert not bus.is_open
+    for call in (
+        lambda: bus.ping(1),
+        lambda: bus.write(1, "led", 1),
+        lambda: bus.write_goals([1], [500]),
+        lambda: bus.read_states(IDS),  # PortGone is raised, not collected per servo
+        lambda: bus.set_torque(IDS, False),
+    ):
+        elapsed, _ = elapsed_raising(PortGone, call)
+        assert elapsed < 0.01
+    bus.close()
+    bus.close()  # closing a vanished bus twice is fine
+
+
+def test_unplug_in_the_middle_of_an_exchange_gives_port_gone(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    """The driver is waiting for a reply when the device disappears."""
+    u2d2.faults.delay_replies(0.015, count=1, servo_id=2)
+    threading.Timer(0.005, u2d2.faults.unplug).start()
+    elapsed, _ = elapsed_raising(PortGone, lambda: bus.read_states(IDS))
+    assert elapsed < BOUND_S
+
+
+def test_after_unplug_reopening_fails_and_a_fresh_virtual_u2d2_works(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    u2d2.faults.unplug()
+    with pytest.raises(PortGone):
+        bus.ping(1)
+    with pytest.raises(PortGone, match="cannot open"):
+        bus.open()  # the device node is gone
+    with (
+        VirtualU2D2(ids=IDS) as fresh,
+        DynamixelBus(fresh.port_path, latency_timer_ms=TOLERANT_LATENCY_MS) as new_bus,
+    ):
+        assert [info.id for info in new_bus.scan(IDS)] == list(IDS)
+
+
+def test_opening_a_missing_device_names_it_and_the_fix() -> None:
+    bus = DynamixelBus("/dev/ttyUSB-robotctl-absent")
+    with pytest.raises(PortGone) as caught:
+        bus.open()
+    assert "/dev/ttyUSB-robotctl-absent" in str(caught.value)
+    assert "--port auto" in caught.value.fix
+    with pytest.raises(PortGone, match="not open"):
+        bus.ping(1)
+
+
+# --------------------------------------------------------------------------- other SDK traps
+class _Interrupted(Exception):
+    pass
+
+
+def test_an_exception_mid_exchange_does_not_leave_the_port_busy(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    """Ctrl-C while waiting for a reply must not make every later call fail with PORT_BUSY:
+    the safe stop (ramp, torque off) needs the bus right after."""
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise _Interrupted
+
+    previous = signal.signal(signal.SIGUSR1, interrupt)
+    try:
+        u2d2.faults.delay_replies(0.015, count=1, servo_id=1)
+        threading.Timer(0.005, os.kill, (os.getpid(), signal.SIGUSR1)).start()
+        with pytest.raises(_Interrupted):
+            bus.read(1, "present_position")
+    finally:
+        signal.signal(signal.SIGUSR1, previous)
+    time.sleep(0.02)  # let the late reply land; the next request flushes it
+    bus.set_torque(IDS, False)
+    assert_bus_works(bus)
+
+
+@pytest.mark.parametrize("baud", [200_000, 250_000, 400_000])
+def test_baud_rates_the_sdk_refuses_still_open(baud: int) -> None:
+    assert not dynamixel_sdk.PortHandler("/dev/null").setBaudRate(baud)  # the SDK's refusal
+    with (
+        VirtualU2D2(ids=[1], baud=baud) as device,
+        DynamixelBus(device.port_path, baud=baud, latency_timer_ms=TOLERANT_LATENCY_MS) as b,
+    ):
+        assert b.ping(1).model == 12
+        assert b.read(1, "baud_rate") == round(2_000_000 / baud - 1)
+
+
+def test_unsupported_baud_and_latency_are_refused() -> None:
+    with pytest.raises(ValueError, match="1000000"):
+        DynamixelBus("/dev/null", baud=123_456)
+    with pytest.raises(ValueError, match="latency"):
+        DynamixelBus("/dev/null", latency_timer_ms=0)
+
+
+def test_a_chattering_bus_cannot_keep_a_read_waiting() -> None:
+    """Another device streams valid status packets of id 7 without pause; a read of servo 1
+    must still end right after its deadline (BusTimeout, or CorruptPacket when the deadline cuts
+    a packet in half), not loop in the SDK forever."""
+    master, slave = pty.openpty()
+    tty.setraw(slave)
+    stop = threading.Event()
+    chatter = build_status(7, 0, b"\x00\x02") * 8
+
+    def chattering() -> None:
+        os.set_blocking(master, False)
+        while not stop.is_set():
+            try:
+                os.write(master, chatter)
+            except BlockingIOError:
+                time.sleep(0.0002)
+            except OSError:
+                return
+
+    thread = threading.Thread(target=chattering, daemon=True)
+    thread.start()
+    try:
+        with DynamixelBus(os.ttyname(slave)) as bus:
+            start = time.monotonic()
+            with pytest.raises((BusTimeout, CorruptPacket)):
+                bus.read(1, "present_position")
+            assert time.monotonic() - start < 0.05
+    finally:
+        stop.set()
+        thread.join(timeout=1)
+        os.close(master)
+        os.close(slave)

@@ -1,0 +1,92 @@
+"""`robotctl config check`: summaries for good files, exit code 3 and the error for bad ones."""
+
+from __future__ import annotations
+
+import copy
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from test_config_robot import BAD_ROBOTS
+
+from robot_ctl.cli import main
+from robot_ctl.config import default_firmware_path, default_robot_path
+from robot_ctl.errors import ExitCode
+
+
+@pytest.mark.parametrize("n", [4, 5, 6, 7, 8])
+def test_check_shipped_robot_prints_summary(n: int, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config", "check", str(default_robot_path(n))]) == ExitCode.OK
+    out = capsys.readouterr().out
+    assert f"{default_robot_path(n)}: OK" in out
+    assert f"{n} modules, {3 * n - 1} servos" in out
+
+
+def test_check_firmware_file_and_default_robot(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config", "check", str(default_firmware_path())]) == ExitCode.OK
+    out = capsys.readouterr().out
+    assert "provisioning for model 12" in out and "return_delay_time = 0" in out
+    assert main(["config", "check"]) == ExitCode.OK
+    assert "centipede-n6" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("mutate", "expected"),
+    [(case[1], case[2]) for case in BAD_ROBOTS],
+    ids=[case[0] for case in BAD_ROBOTS],
+)
+def test_bad_config_exits_with_config_code_and_names_the_problem(
+    tmp_path: Path, mutate: Any, expected: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = copy.deepcopy(yaml.safe_load(default_robot_path(6).read_text()))
+    mutate(data)
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    assert main(["config", "check", str(path)]) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert err.startswith(f"robotctl config: error: {path}")
+    for text in expected:
+        assert text in err
+    assert "fix: " in err
+
+
+def test_missing_file_and_syntax_error_exit_3(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["config", "check", str(tmp_path / "absent.yaml")]) == ExitCode.CONFIG
+    assert "robot config not found" in capsys.readouterr().err
+    bad = tmp_path / "syntax.yaml"
+    bad.write_text("name: [unclosed\n")
+    assert main(["config", "check", str(bad)]) == ExitCode.CONFIG
+    assert f"{bad}:2:" in capsys.readouterr().err
+
+
+def test_freq_without_gait_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config", "check", "--freq", "1"]) == ExitCode.USAGE
+    assert "--freq needs --gait" in capsys.readouterr().err
+
+
+def test_installed_command_exit_codes(tmp_path: Path) -> None:
+    exe = Path(sys.executable).with_name("robotctl")
+    good = subprocess.run([exe, "config", "check"], capture_output=True, text=True, timeout=30)
+    assert good.returncode == 0, good.stderr
+    data = yaml.safe_load(default_robot_path(6).read_text())
+    data["modules"][3]["lift"]["servo_id"] = 300
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    bad = subprocess.run([exe, "config", "check", path], capture_output=True, text=True, timeout=30)
+    assert bad.returncode == ExitCode.CONFIG == 3
+    assert "modules[3].lift.servo_id = 300" in bad.stderr
+
+
+def test_check_with_gait_reports_margins_or_refuses(capsys: pytest.CaptureFixture[str]) -> None:
+    robot = str(default_robot_path(6))
+    assert main(["config", "check", robot, "--gait", "hybrid45_15"]) == ExitCode.OK
+    assert "gait hybrid45_15 is safe on centipede-n6" in capsys.readouterr().out
+    assert main(["config", "check", robot, "--gait", "hybrid90_60"]) == ExitCode.UNSAFE
+    assert "gait hybrid90_60 on robot centipede-n6" in capsys.readouterr().err
+    assert main(["config", "check", robot, "--gait", "body60", "--freq", "3"]) == ExitCode.UNSAFE
+    assert "lower --freq to at most" in capsys.readouterr().err

@@ -1,0 +1,120 @@
+"""`robotctl firmware ...` end to end on the virtual U2D2 (real driver, pty, emulated servos)."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from collections.abc import Iterator
+
+import pytest
+
+from robot_ctl.cli import main
+from robot_ctl.config import default_robot_path, load_robot
+from robot_ctl.errors import ExitCode
+from sim_backend.protocol1 import Instruction
+from sim_backend.virtual_u2d2 import VirtualU2D2
+
+ROBOT_FILE = default_robot_path(4)
+ROBOT = load_robot(ROBOT_FILE)
+
+
+class PacketCounter:
+    """Counts the instruction packets the emulated servos receive, by instruction."""
+
+    def __init__(self, u2d2: VirtualU2D2) -> None:
+        self.counts: Counter[str] = Counter()
+        handle = u2d2.server.handle
+
+        def counting(packet):  # type: ignore[no-untyped-def]
+            self.counts[Instruction(packet.instruction).name] += 1
+            return handle(packet)
+
+        u2d2.server.handle = counting  # type: ignore[method-assign]
+
+
+@pytest.fixture
+def u2d2() -> Iterator[VirtualU2D2]:
+    with VirtualU2D2(ids=[1, *ROBOT.all_servo_ids()]) as device:  # id 1: a spare servo
+        yield device
+
+
+LATENCY = ["--latency-ms", "10"]
+"""Reply timeout 22 ms instead of ~4: the emulator is a thread of this process on a loaded
+2-core machine and may be descheduled for a few ms (as in test_bus_contract.py)."""
+
+
+def firmware(action: str, port: str, *extra: str) -> list[str]:
+    return ["firmware", action, "--port", port, "--robot", str(ROBOT_FILE), *LATENCY, *extra]
+
+
+def test_apply_then_verify_is_clean_and_second_apply_sends_no_write(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    packets = PacketCounter(u2d2)
+    assert main(firmware("diff", u2d2.port_path)) == ExitCode.OK
+    out = capsys.readouterr().out
+    assert "44 settings differ on 11 of 11 servos (EEPROM 44, RAM 0)" in out
+    assert packets.counts["WRITE"] == 0
+
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.OK
+    out = capsys.readouterr().out
+    assert "wrote 44 settings (EEPROM 44, RAM 0) on 11 of 11 servos" in out
+    assert packets.counts["WRITE"] == 44
+
+    assert main(firmware("verify", u2d2.port_path)) == ExitCode.OK
+    assert "verified: all 11 servos of centipede-n4 match" in capsys.readouterr().out
+
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.OK
+    assert "nothing to write" in capsys.readouterr().out
+    assert packets.counts["WRITE"] == 44  # not one more
+    for servo_id in ROBOT.all_servo_ids():
+        _, kind, joint = ROBOT.joint_by_id(servo_id)
+        memory = u2d2.servos[servo_id].memory
+        assert int.from_bytes(memory[6:8], "little") == joint.min_ticks, kind
+        assert int.from_bytes(memory[8:10], "little") == joint.max_ticks, kind
+        assert memory[5] == 0  # return delay time
+    assert u2d2.servos[1].memory[5] == 250  # the spare is not part of the robot: untouched
+
+
+def test_verify_fails_with_config_exit_code_and_json_lists_the_difference(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(firmware("apply", u2d2.port_path, "--json")) == ExitCode.OK
+    assert len(json.loads(capsys.readouterr().out)) == 44
+    with u2d2.lock:
+        u2d2.servos[7].memory[48] = 90  # punch (RAM) drifted, e.g. after a power cycle
+    assert main(firmware("verify", u2d2.port_path, "--json")) == ExitCode.CONFIG
+    captured = capsys.readouterr()
+    assert json.loads(captured.out) == [
+        {"servo_id": 7, "joint": "m3.body", "item": "punch", "area": "RAM", "current": 90,
+         "wanted": 32}
+    ]  # fmt: skip
+    assert "verify failed: 1 settings differ on 1 of 11 servos (EEPROM 0, RAM 1)" in captured.err
+    assert main(firmware("apply", u2d2.port_path, "--area", "ram")) == ExitCode.OK
+    assert main(firmware("verify", u2d2.port_path)) == ExitCode.OK
+
+
+def test_missing_servo_exits_with_config_code(capsys: pytest.CaptureFixture[str]) -> None:
+    ids = [i for i in ROBOT.all_servo_ids() if i != 12]
+    with VirtualU2D2(ids=ids) as device:
+        assert main(firmware("diff", device.port_path)) == ExitCode.CONFIG
+    assert "do not answer: 12 (m4.retract)" in capsys.readouterr().err
+
+
+def test_set_id(u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["firmware", "set-id", "--port", u2d2.port_path, *LATENCY]
+    assert main([*base, "--from", "1", "--to", "4"]) == ExitCode.CONFIG
+    assert "id 4 is already taken" in capsys.readouterr().err
+    assert main([*base, "--from", "77", "--to", "78"]) == ExitCode.CONFIG
+    assert "no servo answers at id 77" in capsys.readouterr().err
+    assert main([*base, "--from", "1", "--to", "13"]) == ExitCode.OK
+    assert "servo 1 is now id 13 (AX-12A" in capsys.readouterr().out
+    assert u2d2.servos[1].servo_id == 13
+    assert main([*base, "--from", "1", "--to", "300"]) == ExitCode.USAGE
+
+
+def test_bad_port_and_baud(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(firmware("diff", "/dev/does-not-exist")) == ExitCode.BUS
+    assert "/dev/does-not-exist" in capsys.readouterr().err
+    assert main(firmware("diff", "/dev/null", "--baud", "123")) == ExitCode.USAGE
+    assert main(firmware("diff", "/dev/null", "--latency-ms", "0")) == ExitCode.USAGE

@@ -1,0 +1,153 @@
+"""`robotctl scan` end to end: the real driver against the virtual U2D2, output and exit codes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from robot_ctl.cli import main
+from robot_ctl.cli.scan import parse_id_ranges
+from robot_ctl.errors import ExitCode, UsageError
+from sim_backend.faults import FaultInjector
+from sim_backend.servo_model import AX12AServo
+from sim_backend.virtual_u2d2 import VirtualU2D2
+
+LATENCY = ["--latency-ms", "10"]  # tolerate a loaded test machine (timeout 22 ms, see contract)
+
+
+@pytest.fixture
+def u2d2() -> Iterator[VirtualU2D2]:
+    """Servos 1, 2 and 5; servo 5 runs firmware 23 and is warmer."""
+    servos = {1: AX12AServo(1), 2: AX12AServo(2), 5: AX12AServo(5, firmware=23)}
+    servos[5].set_temperature(45.0)
+    with VirtualU2D2(servos=servos, faults=FaultInjector()) as device:
+        yield device
+
+
+def scan(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    """Run `robotctl scan ARGS`; (exit code, stdout, stderr)."""
+    code = main(["scan", *args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_json_lists_every_servo_with_the_documented_keys(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out, _ = scan(capsys, "--port", u2d2.port_path, "--ids", "0-8", "--json", *LATENCY)
+    assert code == ExitCode.OK
+    rows = json.loads(out)
+    assert [row["id"] for row in rows] == [1, 2, 5]
+    for row in rows:
+        assert {"id", "model", "firmware", "voltage_v", "temperature_c"} <= set(row)
+        assert row["model"] == 12
+        assert row["voltage_v"] == 11.2
+        assert row["alarms"] == []
+    assert [row["firmware"] for row in rows] == [24, 24, 23]
+    assert rows[0]["temperature_c"] == 32.0
+    assert rows[2]["temperature_c"] == 45.0
+
+
+def test_human_table_has_a_row_per_servo(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out, _ = scan(capsys, "--port", u2d2.port_path, "--ids", "1-5", *LATENCY)
+    assert code == ExitCode.OK
+    lines = out.strip().splitlines()
+    assert lines[0].split()[:5] == ["id", "model", "firmware", "voltage", "temp"]
+    assert [line.split()[0] for line in lines[1:]] == ["1", "2", "5"]
+    assert "AX-12A" in lines[1] and "11.2 V" in lines[1] and "32 °C" in lines[1]
+
+
+def test_no_servo_found_prints_an_empty_list_and_exits_bus(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out, err = scan(capsys, "--port", u2d2.port_path, "--ids", "10-12", "--json", *LATENCY)
+    assert code == ExitCode.BUS
+    assert json.loads(out) == []
+    assert "no servo answered" in err and "fix:" in err
+
+
+def test_a_servo_in_alarm_is_listed_with_its_alarms_and_exits_alarm(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    u2d2.faults.set_error_bits(2, 0x24)
+    code, out, _ = scan(capsys, "--port", u2d2.port_path, "--ids", "1-2", "--json", *LATENCY)
+    assert code == ExitCode.ALARM
+    rows = {row["id"]: row for row in json.loads(out)}
+    assert rows[2]["alarms"] == ["overheating", "overload"]
+    assert rows[2]["voltage_v"] == 11.2  # the values still come through
+    assert rows[1]["alarms"] == []
+
+
+def test_a_corrupt_reply_is_reported_and_exits_bus(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    u2d2.faults.corrupt_replies(count=1, servo_id=5)
+    code, out, err = scan(capsys, "--port", u2d2.port_path, "--ids", "1-5", "--json", *LATENCY)
+    assert code == ExitCode.BUS
+    assert [row["id"] for row in json.loads(out)] == [1, 2]
+    assert "id 5:" in err and "corrupt" in err
+
+
+@pytest.mark.parametrize(
+    ("flags", "named"),
+    [
+        (["--ids", "3-1"], "--ids"),
+        (["--ids", "0-254"], "--ids"),
+        (["--ids", "one"], "--ids"),
+        (["--baud", "12345"], "--baud"),
+        (["--latency-ms", "0"], "--latency-ms"),
+    ],
+)
+def test_bad_flags_are_usage_errors_naming_the_flag(
+    capsys: pytest.CaptureFixture[str], flags: list[str], named: str
+) -> None:
+    code, _, err = scan(capsys, "--port", "/dev/null", *flags)
+    assert code == ExitCode.USAGE
+    assert named in err and "fix:" in err
+
+
+def test_a_missing_port_is_a_bus_error_naming_it(capsys: pytest.CaptureFixture[str]) -> None:
+    code, _, err = scan(capsys, "--port", "/dev/ttyUSB-robotctl-absent", "--ids", "1")
+    assert code == ExitCode.BUS
+    assert "/dev/ttyUSB-robotctl-absent" in err
+
+
+def test_id_ranges() -> None:
+    assert parse_id_ranges("1-3,7, 9-10") == [1, 2, 3, 7, 9, 10]
+    assert parse_id_ranges("0-253") == list(range(254))
+    assert parse_id_ranges("5,5,4-5") == [4, 5]
+    with pytest.raises(UsageError):
+        parse_id_ranges(",")
+
+
+def test_scan_against_robotctl_sim_bus_as_the_readme_says(tmp_path: Path) -> None:
+    """Two processes, as a user runs them: `robotctl sim bus` and `robotctl scan --json`."""
+    robotctl = str(Path(sys.executable).with_name("robotctl"))
+    server = subprocess.Popen(
+        [robotctl, "sim", "bus", "--ids", "1-3"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        assert server.stdout is not None
+        port = server.stdout.readline().strip()
+        assert port.startswith("/dev/pts/")
+        done = subprocess.run(
+            [robotctl, "scan", "--port", port, "--ids", "0-4", "--json", *LATENCY],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+    assert done.returncode == 0, done.stderr
+    assert [row["id"] for row in json.loads(done.stdout)] == [1, 2, 3]

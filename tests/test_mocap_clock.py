@@ -1,0 +1,148 @@
+"""Clock alignment: offset and skew from echo round trips, mid-exposure on the controller clock."""
+
+from __future__ import annotations
+
+import random
+import statistics
+from pathlib import Path
+
+import pytest
+
+from robot_ctl.mocap.clock import ClockSync
+from robot_ctl.mocap.decoder import decode_packet
+from robot_ctl.mocap.packets import EchoRequest, EchoResponse, FrameOfData, NatNetVersion
+from robot_ctl.mocap.pcapng import read_udp_datagrams
+
+FIXTURES = Path("/work/shared/fixtures/natnet")
+FREQUENCY = 3_312_787  # Hz, as Motive 2.1 reported it
+START_NS = 5_000_000_000_000  # controller monotonic time of the first simulated echo
+
+
+def server_ticks(controller_ns: float, offset_s: float, skew: float) -> int:
+    return round(((1 + skew) * controller_ns / 1e9 + offset_s) * FREQUENCY)
+
+
+def simulate_echoes(
+    sync: ClockSync, offset_s: float, skew: float, n: int, seed: int, spacing_ns: int = 20_000_000
+) -> None:
+    """Round trips with asymmetric, heavy-tailed one-way delays (as on a busy network)."""
+    rng = random.Random(seed)
+    t = START_NS
+    for _ in range(n):
+        t += spacing_ns
+        out = 40_000 + rng.expovariate(1 / 200_000)  # ns
+        back = 40_000 + rng.expovariate(1 / 800_000)
+        stamp = server_ticks(t + out, offset_s, skew)
+        sync.add_echo(t, stamp, round(t + out + back))
+
+
+def test_offset_and_skew_are_recovered_from_noisy_round_trips() -> None:
+    sync = ClockSync(FREQUENCY)
+    offset_s, skew = 123_456.789, 150e-6
+    simulate_echoes(sync, offset_s, skew, n=600, seed=1)  # 12 s of echoes
+    estimate = sync.estimate
+    assert estimate is not None
+    assert estimate.skew == pytest.approx(skew, abs=5e-6)
+    # Mapping back: a server reading at a known controller time lands within the best RTT.
+    for seconds in (1, 6, 11):
+        truth_ns = START_NS + seconds * 10**9
+        error_ns = sync.controller_ns(server_ticks(truth_ns, offset_s, skew)) - truth_ns
+        assert abs(error_ns) < 150_000
+    # offset_s is the server time at controller time 0, START_NS / 1e9 s before the window.
+    assert estimate.offset_s == pytest.approx(offset_s, abs=START_NS / 1e9 * 5e-6)
+
+
+def test_lowest_rtt_samples_beat_the_average() -> None:
+    """The naive mean over all round trips is biased by the slow return path; the fit is not."""
+    sync = ClockSync(FREQUENCY)
+    offset_s, skew = 10.0, 0.0
+    simulate_echoes(sync, offset_s, skew, n=400, seed=2)
+    naive = statistics.mean(
+        s.midpoint_ns - ((s.server_ticks / FREQUENCY - offset_s) * 1e9) for s in sync.samples
+    )
+    middle_ns = START_NS + 4 * 10**9
+    fitted_error_ns = sync.controller_ns(server_ticks(middle_ns, offset_s, skew)) - middle_ns
+    assert abs(naive) > 200_000  # the asymmetric delays bias the mean by ~300 µs
+    assert abs(fitted_error_ns) < abs(naive) / 3
+
+
+def test_every_echo_is_recorded_even_the_unusable_ones() -> None:
+    sync = ClockSync(FREQUENCY, max_rtt_s=0.001)
+    sync.add_echo(1_000_000_000, 5_000_000, 1_000_100_000)  # 100 µs: used
+    sync.add_echo(2_000_000_000, 8_000_000, 2_050_000_000)  # 50 ms: recorded, not used
+    sync.add_echo(3_000_000_000, 9_000_000, 2_999_000_000)  # negative RTT: recorded, not used
+    assert len(sync.samples) == 3
+    assert sync.samples_rejected == 2
+    assert sync.estimate is not None and sync.estimate.samples_used == 1
+    assert sync.samples[1].to_message()["rtt_ns"] == 50_000_000
+
+
+def test_the_echo_record_is_bounded_and_counts_what_it_dropped() -> None:
+    sync = ClockSync(FREQUENCY, max_recorded=5)
+    for i in range(8):
+        sync.add_echo(i * 10**9, i * FREQUENCY, i * 10**9 + 1000)
+    assert len(sync.samples) == 5 and sync.samples_dropped == 3
+    assert sync.samples[0].client_send_ns == 3 * 10**9
+
+
+def test_one_echo_gives_an_offset_at_the_nominal_rate() -> None:
+    sync = ClockSync(FREQUENCY)
+    sync.add_echo(10**9, server_ticks(10**9 + 50_000, 7.0, 0.0), 10**9 + 100_000)
+    estimate = sync.estimate
+    assert estimate is not None and estimate.skew == 0.0
+    assert estimate.offset_s == pytest.approx(7.0, abs=1e-6)
+
+
+def test_without_frequency_there_is_no_estimate_until_serverinfo() -> None:
+    sync = ClockSync()
+    sync.add_echo(10**9, 33_000_000, 10**9 + 100_000)
+    assert sync.estimate is None and sync.ticks_to_seconds(1000) is None
+    sync.set_frequency(FREQUENCY)
+    assert sync.estimate is not None
+    with pytest.raises(ValueError):
+        sync.set_frequency(0)
+
+
+def frame_with_stamps(mid: int | None, transmit: int | None) -> FrameOfData:
+    return FrameOfData(
+        NatNetVersion(3, 0), 1, stamp_camera_mid_exposure=mid, stamp_transmit=transmit
+    )
+
+
+def test_mid_exposure_falls_back_to_motive_latency_then_to_receive_time() -> None:
+    sync = ClockSync()
+    frame = frame_with_stamps(1_000_000, 1_000_000 + FREQUENCY // 200)  # 5 ms inside Motive
+    assert sync.mid_exposure_ns(frame, 10**12) == (10**12, "receive")
+    sync.set_frequency(FREQUENCY)
+    assert sync.ticks_to_seconds(FREQUENCY * 3) == 3.0
+    t, method = sync.mid_exposure_ns(frame, 10**12)
+    assert method == "latency" and 10**12 - t == pytest.approx(5_000_000, abs=1000)
+    assert sync.mid_exposure_ns(frame_with_stamps(None, None), 10**12) == (10**12, "receive")
+
+
+def test_real_capture_echoes_align_the_frames_causally() -> None:
+    """In the Motive capture, every frame must reach the client after Motive transmitted it."""
+    version = NatNetVersion(3, 0)
+    sync = ClockSync(FREQUENCY)
+    sent: dict[int, int] = {}
+    frames: list[tuple[FrameOfData, int]] = []
+    for datagram in read_udp_datagrams(FIXTURES / "python_natnet__traffic.pcapng"):
+        message = decode_packet(datagram.payload, version)
+        if isinstance(message, EchoRequest):
+            sent[message.client_stamp] = datagram.timestamp_ns
+        elif isinstance(message, EchoResponse):
+            sync.add_echo(sent[message.client_stamp], message.server_ticks, datagram.timestamp_ns)
+        elif isinstance(message, FrameOfData):
+            frames.append((message, datagram.timestamp_ns))
+    estimate = sync.estimate
+    assert estimate is not None and estimate.samples_used == 9
+    assert abs(estimate.skew) < 200e-6  # two PC clocks: tens of ppm
+    transit_ms = []
+    for frame, received_ns in frames:
+        mid_ns, method = sync.mid_exposure_ns(frame, received_ns)
+        assert method == "echo"
+        transmit_ns = estimate.controller_ns(frame.stamp_transmit)
+        slack_ns = estimate.uncertainty_ns
+        assert mid_ns < transmit_ns <= received_ns + slack_ns
+        transit_ms.append((received_ns - transmit_ns) / 1e6)
+    assert 0 < statistics.median(transit_ms) < 3  # a LAN hop, not seconds

@@ -1,0 +1,131 @@
+"""`robotctl model step` and `robotctl model sweep` through the real entry point."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import pytest
+
+from robot_ctl.cli import main
+from robot_ctl.errors import ExitCode
+
+
+def run_json(capsys, *argv: str) -> dict:
+    code = main(["model", *argv])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    return json.loads(out)
+
+
+def test_step_json_has_signed_step_length_speed_and_slip(capsys):
+    out = run_json(capsys, "step", "--gait", "body60", "--modules", "6", "--freq", "0.5", "--json")
+    assert out["step_length_m"] > 0  # head first
+    assert out["step_length_bl"] == pytest.approx(out["step_length_m"] / out["geometry"]["body_length_m"])
+    assert out["geometry"]["body_length_m"] == pytest.approx(6 * out["geometry"]["module_length_m"])
+    assert out["velocity_m_s"] == pytest.approx(0.5 * out["step_length_m"])
+    assert out["phase_lag_deg"] == pytest.approx((1 / 6 + 0.5) * 180)
+    slip = out["slip"]
+    assert 0 <= slip["fore_aft_index"] <= 1
+    assert len(slip["feet"]) == 12
+    foot = slip["feet"][0]
+    assert foot["module"] == 1 and foot["side"] == "left"
+    assert {"psi_mean_deg", "fore_aft_index", "mean_speed_bl_per_cycle", "path_bl"} <= foot.keys()
+
+
+def test_step_length_does_not_depend_on_mu_and_frequency_on_the_cli(capsys):
+    a = run_json(capsys, "step", "--gait", "leg30", "--modules", "4", "--mu", "0.1", "--json")
+    b = run_json(
+        capsys, "step", "--gait", "leg30", "--modules", "4", "--mu", "0.6", "--freq", "2", "--json"
+    )
+    assert a["step_length_m"] == pytest.approx(b["step_length_m"], rel=1e-6)
+    assert b["velocity_m_s"] == pytest.approx(2 * a["velocity_m_s"], rel=1e-6)
+
+
+def test_phase_lag_overrides_the_default(capsys):
+    default = run_json(capsys, "step", "--gait", "body60", "--modules", "4", "--json")
+    flipped = run_json(
+        capsys, "step", "--gait", "body60", "--modules", "4", "--phase-lag", "315", "--json"
+    )
+    assert flipped["phase_lag_deg"] == pytest.approx(315)
+    assert flipped["gait"]["phase_lag"] == pytest.approx(math.radians(315))
+    # the other side's feet down: the body wave now drives the robot tail first
+    assert flipped["step_length_m"] < 0 < default["step_length_m"]
+
+
+def test_step_with_the_dynamic_model(capsys):
+    out = run_json(
+        capsys,
+        "step",
+        "--gait",
+        "body60",
+        "--modules",
+        "6",
+        "--freq",
+        "0.25",
+        "--mu",
+        "0.6",
+        "--dynamic",
+        "--cycles",
+        "3",
+        "--json",
+    )
+    dyn = out["dynamic"]
+    assert len(dyn["cycle_step_m"]) == 3
+    assert dyn["steady_over_quasi_static"] == pytest.approx(1.0, abs=0.02)
+
+
+@pytest.mark.parametrize(
+    ("argv", "flag"),
+    [
+        (["step", "--gait", "body60", "--modules", "six"], "--modules"),
+        (["step", "--gait", "body60", "--modules", "1"], "--modules"),
+        (["step", "--gait", "body60", "--modules", "4", "--freq", "-1"], "--freq"),
+        (["step", "--gait", "body60", "--modules", "4", "--mu", "0"], "--mu"),
+        (["step", "--gait", "body60", "--modules", "4", "--phase-lag", "north"], "--phase-lag"),
+        (["step", "--gait", "swim99", "--modules", "4"], "--gait"),
+        (["sweep", "--modules", "4,x"], "--modules"),
+        (["sweep", "--body", "0:90"], "--body"),
+        (["sweep", "--leg", "10:0:5"], "--leg"),
+        (["sweep", "--phases", "2"], "--phases"),
+    ],
+)
+def test_bad_flags_are_usage_errors_naming_the_flag(capsys, argv, flag):
+    code = main(["model", *argv])
+    err = capsys.readouterr().err
+    assert code == ExitCode.USAGE
+    assert flag in err, err
+
+
+def test_sweep_writes_csv_heat_maps_and_optimum(tmp_path, capsys):
+    out_dir = tmp_path / "sweep"
+    code = main(
+        [
+            "model",
+            "sweep",
+            "--modules",
+            "4,5",
+            "--body",
+            "0:60:30",
+            "--leg",
+            "0:30:15",
+            "--phases",
+            "32",
+            "--out",
+            str(out_dir),
+            "--json",
+        ]
+    )
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0
+    rows = list(csv.DictReader((out_dir / "sweep.csv").open()))
+    assert len(rows) == 2 * 3 * 3
+    assert {r["n_modules"] for r in rows} == {"4", "5"}
+    for name in ("heatmap.png", "optimum.png"):
+        data = (out_dir / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    assert [o["n_modules"] for o in summary["optimum"]] == [4, 5]
+    assert json.loads((out_dir / "optimum.json").read_text())["modules"] == [4, 5]
+    best = max(float(r["step_length_m"]) for r in rows if r["n_modules"] == "4")
+    assert summary["optimum"][0]["best_step_length_m"] == pytest.approx(best, abs=1e-6)

@@ -1,0 +1,187 @@
+"""Provisioning on emulated AX-12A servos: diff, write only what differs, verify, set-id."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import pytest
+
+from robot_ctl import provisioning
+from robot_ctl.config import default_robot_path, load_firmware, load_robot
+from robot_ctl.errors import ConfigError, UsageError
+from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus
+from sim_backend.loopback import LoopbackBus
+from sim_backend.servo_model import AX12AServo
+
+ROBOT = load_robot(default_robot_path(4))
+FIRMWARE = load_firmware()
+
+
+class CountingBus(ServoBus):
+    """A thin wrapper around a real bus that records every single-item write it passes on."""
+
+    def __init__(self, inner: ServoBus) -> None:
+        self.inner = inner
+        self.writes: list[tuple[int, str, int]] = []
+
+    def open(self) -> None:
+        self.inner.open()
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def ping(self, servo_id: int) -> PingInfo:
+        return self.inner.ping(servo_id)
+
+    def read(self, servo_id: int, item: str) -> int:
+        return self.inner.read(servo_id, item)
+
+    def write(self, servo_id: int, item: str, value: int) -> None:
+        self.writes.append((servo_id, item, value))
+        self.inner.write(servo_id, item, value)
+
+    def write_goals(
+        self, ids: Sequence[int], ticks: Sequence[int], speeds: Sequence[int] | None = None
+    ) -> None:
+        self.writes.append((-1, "goals", len(ids)))
+        self.inner.write_goals(ids, ticks, speeds)
+
+    def read_states(self, ids: Sequence[int], budget_s: float | None = None) -> ReadResult:
+        return self.inner.read_states(ids, budget_s)
+
+    def set_torque(self, ids: Sequence[int], enabled: bool) -> None:
+        self.writes.append((-1, "torque", int(enabled)))
+        self.inner.set_torque(ids, enabled)
+
+
+def fresh_bus(**servo_overrides: dict[str, int]) -> CountingBus:
+    """A counting wrapper on a loopback bus of factory-fresh servos with the robot's ids."""
+    servos = {i: AX12AServo(i, **servo_overrides.get(str(i), {})) for i in ROBOT.all_servo_ids()}
+    return CountingBus(LoopbackBus(servos=servos))
+
+
+def test_fresh_servos_differ_exactly_in_the_non_factory_settings() -> None:
+    with fresh_bus() as bus:
+        found = provisioning.diff(bus, ROBOT, FIRMWARE)
+    assert bus.writes == []  # diff only reads
+    by_servo: dict[int, dict[str, tuple[int, int]]] = {}
+    for d in found:
+        by_servo.setdefault(d.servo_id, {})[d.item] = (d.current, d.wanted)
+    assert sorted(by_servo) == ROBOT.all_servo_ids()
+    body = ROBOT.modules[1].body
+    assert body is not None
+    # factory: return delay 250, angle limits 0..1023, alarm LED 36 (ax12a.yaml wants 37)
+    assert by_servo[body.servo_id] == {
+        "cw_angle_limit": (0, body.min_ticks),
+        "ccw_angle_limit": (1023, body.max_ticks),
+        "return_delay_time": (250, 0),
+        "alarm_led": (36, 37),
+    }
+    assert {d.area for d in found if d.item == "return_delay_time"} == {"EEPROM"}
+
+
+def test_apply_then_verify_is_clean_and_a_second_apply_writes_nothing() -> None:
+    with fresh_bus() as bus:
+        planned = provisioning.diff(bus, ROBOT, FIRMWARE)
+        written = provisioning.apply(bus, ROBOT, FIRMWARE)
+        assert written == planned
+        assert [(d.servo_id, d.item, d.wanted) for d in written] == bus.writes
+        assert provisioning.verify(bus, ROBOT, FIRMWARE) == []
+        bus.writes.clear()
+        assert provisioning.apply(bus, ROBOT, FIRMWARE) == []
+        assert bus.writes == []
+
+
+def test_only_the_differing_items_are_written_ram_included() -> None:
+    with fresh_bus() as bus:
+        provisioning.apply(bus, ROBOT, FIRMWARE)
+        bus.inner.write(7, "punch", 100)  # a RAM item drifted on one servo
+        bus.inner.write(9, "return_delay_time", 10)  # an EEPROM item on another
+        bus.writes.clear()
+        written = provisioning.apply(bus, ROBOT, FIRMWARE)
+        assert [(d.servo_id, d.item, d.current, d.wanted) for d in written] == [
+            (7, "punch", 100, 32),
+            (9, "return_delay_time", 10, 0),
+        ]
+        assert bus.writes == [(7, "punch", 32), (9, "return_delay_time", 0)]
+        ram = provisioning.verify(bus, ROBOT, FIRMWARE, areas=("RAM",))
+        assert ram == []
+
+
+def test_area_filter_leaves_the_other_area_alone() -> None:
+    with fresh_bus(**{"5": {"punch": 64}}) as bus:
+        written = provisioning.apply(bus, ROBOT, FIRMWARE, areas=("RAM",))
+        assert [(d.servo_id, d.item) for d in written] == [(5, "punch")]
+        assert provisioning.diff(bus, ROBOT, FIRMWARE, areas=("RAM",)) == []
+        assert provisioning.diff(bus, ROBOT, FIRMWARE, areas=("EEPROM",))
+
+
+def test_status_return_level_goes_first_and_baud_rate_last() -> None:
+    # A servo answering only reads (level 1) cannot confirm writes until level 2 is set.
+    overrides = {"6": {"status_return_level": 1, "shutdown": 4}}
+    with fresh_bus(**overrides) as bus:
+        provisioning.apply(bus, ROBOT, FIRMWARE)
+        items = [item for servo_id, item, _ in bus.writes if servo_id == 6]
+        assert items[0] == "status_return_level"
+        assert "shutdown" in items
+        assert provisioning.verify(bus, ROBOT, FIRMWARE) == []
+    firmware_items = [name for name, _ in FIRMWARE.settings]
+    assert firmware_items.index("baud_rate") < len(firmware_items) - 1  # not last in the file
+    wanted = provisioning.wanted_settings(ROBOT, FIRMWARE)
+    assert all(list(items)[-1] == "baud_rate" for _, items in wanted.values())
+
+
+def test_missing_servo_is_named_and_nothing_is_written() -> None:
+    servos = {i: AX12AServo(i) for i in ROBOT.all_servo_ids() if i != 8}
+    bus = CountingBus(LoopbackBus(servos=servos))
+    with bus, pytest.raises(ConfigError) as err:
+        provisioning.apply(bus, ROBOT, FIRMWARE)
+    assert "1 of 11 servos do not answer: 8 (m3.lift)" in err.value.message
+    assert "set-id" in err.value.fix
+    assert bus.writes == []
+
+
+def test_foreign_model_is_refused() -> None:
+    with fresh_bus(**{"4": {"model_number": 29}}) as bus, pytest.raises(ConfigError) as err:
+        provisioning.diff(bus, ROBOT, FIRMWARE)
+    assert "4 is model 29" in err.value.message
+
+
+def test_locked_eeprom_is_refused_with_the_fix() -> None:
+    with fresh_bus(**{"3": {"lock": 1}}) as bus:
+        with pytest.raises(ConfigError) as err:
+            provisioning.apply(bus, ROBOT, FIRMWARE)
+        assert "servo 3 (m1.retract) has its EEPROM locked" in err.value.message
+        assert "power-cycle" in err.value.fix
+        assert all(servo_id != 3 for servo_id, _, _ in bus.writes)
+
+
+def test_set_id_renumbers_a_new_servo_and_refuses_collisions() -> None:
+    servos = {i: AX12AServo(i) for i in [1, *ROBOT.all_servo_ids()]}  # id 1: a new servo
+    with CountingBus(LoopbackBus(servos=servos)) as bus:
+        with pytest.raises(ConfigError, match="id 5 is already taken"):
+            provisioning.set_id(bus, 1, 5)
+        with pytest.raises(ConfigError, match="no servo answers at id 40"):
+            provisioning.set_id(bus, 40, 41)
+        assert bus.writes == []
+        with pytest.raises(UsageError):
+            provisioning.set_id(bus, 1, 1)
+        with pytest.raises(UsageError):
+            provisioning.set_id(bus, 1, 254)
+        info = provisioning.set_id(bus, 1, 13)
+        assert info.id == 13 and info.model == 12
+        assert bus.writes == [(1, "id", 13)]
+        with pytest.raises(ConfigError, match="no servo answers at id 1"):
+            provisioning.set_id(bus, 1, 14)
+
+
+def test_diff_table_and_summary() -> None:
+    with fresh_bus() as bus:
+        found = provisioning.diff(bus, ROBOT, FIRMWARE)
+    table = provisioning.format_diff_table(found)
+    assert table.splitlines()[0].split() == ["servo", "joint", "item", "area", "current", "wanted"]
+    assert "    2  m1.lift    cw_angle_limit         EEPROM       0     393" in table
+    assert (
+        provisioning.summarize(found, 11)
+        == "44 settings differ on 11 of 11 servos (EEPROM 44, RAM 0)"
+    )

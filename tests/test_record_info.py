@@ -1,0 +1,106 @@
+"""`robotctl info`: counts, rates, gait, mocap frame drops and time gaps, clear errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from robot_ctl import messages
+from robot_ctl.cli import main
+from robot_ctl.errors import DataError
+from robot_ctl.record import TrialRecorder
+from robot_ctl.record.info import trial_info
+
+T0 = 2_000_000_000_000
+FRAME_NS = 2_777_778  # 360 FPS
+
+
+def _trial(path: Path) -> None:
+    """2 s of 200 Hz cmd; 360 FPS mocap with frames 100–104 missing and a 50 ms stall at 1 s."""
+    meta = {
+        "gait": "body60",
+        "robot": "n6",
+        "surface": "felt",
+        "mu": 0.31,
+        "gait_params": {"freq_hz": 0.5},
+    }
+    with TrialRecorder(path, meta, {"robot_n6.yaml": b"modules: 6\n"}) as rec:
+        for tick in range(401):
+            t = T0 + tick * 5_000_000
+            body = {
+                "tick": tick,
+                "phase": 0.0,
+                "cycle": 0.0,
+                "ids": [1],
+                "goal_rad": [0.0],
+                "goal_ticks": [512],
+            }
+            rec.log("cmd", messages.encode("cmd", body, t), t)
+        t = T0
+        for frame in range(720):
+            t += FRAME_NS
+            if frame == 360:
+                t += 50_000_000
+            if 100 <= frame < 105:
+                continue
+            body = {"frame_number": 7000 + frame, "labeled_markers": []}
+            rec.log("mocap", messages.encode("mocap", body, t), t)
+
+
+def test_info_reports_counts_rates_drops_and_gaps(tmp_path: Path) -> None:
+    path = tmp_path / "t.mcap"
+    _trial(path)
+    info = trial_info(path)
+    assert info["finished"] and not info["recovered"]
+    assert info["gait"] == "body60" and info["robot"] == "n6"
+    assert info["metadata"]["gait_params"] == {"freq_hz": 0.5}
+    assert info["metadata"]["surface"] == "felt" and info["metadata"]["mu"] == "0.31"
+    assert info["topics"]["/cmd"]["count"] == 401
+    assert info["topics"]["/cmd"]["rate_hz"] == pytest.approx(200.0)
+    assert info["topics"]["/state"]["count"] == 0
+    assert info["topics"]["/mocap"]["count"] == 715
+    assert info["duration_s"] == pytest.approx(2.05, abs=0.01)
+    mocap = info["mocap"]
+    assert mocap["dropped_frames"] == 5 and mocap["drop_events"] == 1
+    assert mocap["first_frame"] == 7000 and mocap["last_frame"] == 7719
+    assert mocap["rate_hz"] == pytest.approx(360.0, rel=1e-3)
+    assert mocap["gaps"] == 2  # the 5 missing frames and the 50 ms stall
+    assert mocap["max_interval_s"] == pytest.approx(0.050 + FRAME_NS / 1e9, abs=1e-6)
+    assert info["recorder_dropped"] == dict.fromkeys(info["recorder_dropped"], 0)
+    assert info["attachments"] == [
+        {"name": "robot_n6.yaml", "media_type": "application/yaml", "bytes": 11}
+    ]
+
+
+def test_info_command_text_and_json(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    path = tmp_path / "t.mcap"
+    _trial(path)
+    assert main(["info", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "finished normally" in text and "gait: body60" in text
+    assert "/cmd" in text and "200.00 Hz" in text and "5 dropped" in text
+    assert main(["info", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["mocap"]["dropped_frames"] == 5
+
+
+def test_bad_files_are_data_errors_with_a_fix(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    with pytest.raises(DataError, match="does not exist"):
+        trial_info(tmp_path / "missing.mcap")
+    text = tmp_path / "notes.mcap"
+    text.write_text("hello, not a trial\n")
+    with pytest.raises(DataError, match="not an MCAP file"):
+        trial_info(text)
+    path = tmp_path / "t.mcap"
+    _trial(path)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-100])
+    assert main(["info", str(cut)]) == 8
+    err = capsys.readouterr().err
+    assert "no valid footer" in err and f"robotctl recover {cut}" in err
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    assert main(["info", str(empty)]) == 8

@@ -1,0 +1,192 @@
+"""Crash safety: a SIGKILLed recording, truncated and corrupted files are recovered."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from robot_ctl import messages
+from robot_ctl.cli import main
+from robot_ctl.errors import DataError, UsageError
+from robot_ctl.record import TrialRecorder, open_trial
+from robot_ctl.record.info import trial_info
+from robot_ctl.record.recover import recover_trial
+
+# A recorder process: 200 Hz cmd and 360 Hz mocap on absolute deadlines, t_ns = monotonic now.
+RECORDER_SCRIPT = r"""
+import sys, time
+from pathlib import Path
+from robot_ctl import messages
+from robot_ctl.record import TrialRecorder
+
+rec = TrialRecorder(Path(sys.argv[1]), {"gait": "body60", "robot": "n4"})
+rec.start()
+print("ready", flush=True)
+start = time.monotonic_ns()
+next_cmd = next_mocap = start
+tick = frame = 0
+while True:
+    due = min(next_cmd, next_mocap)
+    delay = due - time.monotonic_ns()
+    if delay > 0:
+        time.sleep(delay / 1e9)
+    now = time.monotonic_ns()
+    if now >= next_cmd:
+        rec.log("cmd", messages.encode("cmd", {"tick": tick, "phase": 0.0, "cycle": 0.0,
+                "ids": [1, 2, 3], "goal_rad": [0.0] * 3, "goal_ticks": [512] * 3}, now), now)
+        tick += 1
+        next_cmd += 5_000_000
+    if now >= next_mocap:
+        body = {"frame_number": frame, "labeled_markers": [
+            {"id": i, "pos": [0.1 * i, 0.0, 0.0]} for i in range(24)]}
+        payload = messages.encode("mocap", body, now)
+        rec.log_mocap(payload, {**body, "t_ns": now}, now)
+        rec.log_raw_mocap(bytes(800), now, ("127.0.0.1", 1511))
+        frame += 1
+        next_mocap += 2_777_778
+"""
+
+
+def _numbers(path: Path, topic: str, field: str) -> tuple[list[int], list[int]]:
+    values, times = [], []
+    with open(path, "rb") as stream:
+        for _schema, _channel, message in make_reader(stream).iter_messages(topics=[topic]):
+            values.append(json.loads(message.data)[field])
+            times.append(message.log_time)
+    return values, times
+
+
+def test_sigkilled_recording_is_recovered_losing_at_most_about_a_second(tmp_path: Path) -> None:
+    broken, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
+    child = subprocess.Popen(
+        [sys.executable, "-c", RECORDER_SCRIPT, str(broken)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+        started_ns = time.monotonic_ns()
+        time.sleep(2.6)
+        killed_ns = time.monotonic_ns()
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    assert child.returncode == -signal.SIGKILL
+    with pytest.raises(DataError, match="robotctl recover"):
+        open_trial(broken)
+
+    report = recover_trial(broken, fixed)
+    assert not report.source_was_complete and report.corrupt_chunks == 0
+    ticks, cmd_times = _numbers(fixed, "/cmd", "tick")
+    frames, mocap_times = _numbers(fixed, "/mocap", "frame_number")
+    # Every complete record is kept: no holes, only a lost tail.
+    assert ticks == list(range(len(ticks))) and frames == list(range(len(frames)))
+    assert cmd_times[0] >= started_ns - 50_000_000
+    lost_cmd_s = (killed_ns - cmd_times[-1]) / 1e9
+    lost_mocap_s = (killed_ns - mocap_times[-1]) / 1e9
+    assert 0 <= lost_cmd_s <= 1.1, lost_cmd_s
+    assert 0 <= lost_mocap_s <= 1.1, lost_mocap_s
+    assert report.messages_by_topic["/mocap/raw"] == report.messages_by_topic["/markers"]
+    assert report.last_log_time_ns == max(cmd_times[-1], mocap_times[-1])
+
+    info = trial_info(fixed)
+    assert info["recovered"] and not info["finished"]
+    assert info["gait"] == "body60"
+    assert info["mocap"]["dropped_frames"] == 0
+    assert info["topics"]["/cmd"]["rate_hz"] == pytest.approx(200, rel=0.05)
+    assert info["topics"]["/mocap"]["rate_hz"] == pytest.approx(360, rel=0.05)
+
+
+def _many_chunk_trial(path: Path, n: int = 600) -> None:
+    with TrialRecorder(path, {"gait": "g", "robot": "r"}, chunk_size=4096) as rec:
+        for tick in range(n):
+            t = 10**12 + tick * 5_000_000
+            body = {
+                "tick": tick,
+                "phase": 0.0,
+                "cycle": 0.0,
+                "ids": [1],
+                "goal_rad": [0.0],
+                "goal_ticks": [512],
+            }
+            rec.log("cmd", messages.encode("cmd", body, t), t)
+
+
+def test_truncated_files_give_a_prefix_of_their_messages(tmp_path: Path) -> None:
+    whole = tmp_path / "whole.mcap"
+    _many_chunk_trial(whole)
+    data = whole.read_bytes()
+    previous = -1
+    for fraction in (0.05, 0.3, 0.6, 0.9, 0.999):
+        cut = tmp_path / f"cut{fraction}.mcap"
+        cut.write_bytes(data[: int(len(data) * fraction)])
+        out = tmp_path / f"fixed{fraction}.mcap"
+        report = recover_trial(cut, out)
+        ticks, _ = _numbers(out, "/cmd", "tick")
+        assert ticks == list(range(len(ticks)))
+        assert len(ticks) == report.messages >= previous
+        previous = len(ticks)
+    assert previous > 500
+    with open_trial(tmp_path / "fixed0.999.mcap") as trial:
+        assert trial.metadata()["trial"]["gait"] == "g"
+
+
+def test_a_corrupt_chunk_is_skipped_and_later_ones_kept(tmp_path: Path) -> None:
+    whole = tmp_path / "whole.mcap"
+    _many_chunk_trial(whole)
+    with open(whole, "rb") as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    victim = chunks[len(chunks) // 2]
+    data = bytearray(whole.read_bytes())
+    middle = victim.chunk_start_offset + victim.chunk_length - 40
+    data[middle] ^= 0xFF
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(bytes(data))
+    report = recover_trial(broken, tmp_path / "fixed.mcap")
+    assert report.corrupt_chunks == 1
+    assert report.source_was_complete
+    ticks, _ = _numbers(tmp_path / "fixed.mcap", "/cmd", "tick")
+    assert 0 < len(ticks) < 600
+    assert ticks[-1] == 599 and ticks[0] == 0
+
+
+def test_recover_refuses_bad_arguments(tmp_path: Path) -> None:
+    whole = tmp_path / "whole.mcap"
+    _many_chunk_trial(whole, 10)
+    with pytest.raises(UsageError, match="write over its input"):
+        recover_trial(whole, whole)
+    existing = tmp_path / "existing.mcap"
+    existing.write_bytes(b"keep")
+    with pytest.raises(UsageError, match="already exists"):
+        recover_trial(whole, existing)
+    assert existing.read_bytes() == b"keep"
+    with pytest.raises(DataError, match="does not exist"):
+        recover_trial(tmp_path / "missing.mcap", tmp_path / "out.mcap")
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(os.urandom(64))
+    with pytest.raises(DataError, match="not an MCAP file"):
+        recover_trial(junk, tmp_path / "out.mcap")
+    assert not (tmp_path / "out.mcap").exists()
+
+
+def test_recover_command_prints_the_report(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    whole = tmp_path / "whole.mcap"
+    _many_chunk_trial(whole, 40)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole.read_bytes()[:-200])
+    assert main(["recover", str(cut), str(tmp_path / "fixed.mcap"), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["messages"] == 40 and report["duration_s"] == pytest.approx(39 * 0.005)
+    assert main(["recover", str(cut), str(tmp_path / "fixed.mcap")]) == 2
+    assert "already exists" in capsys.readouterr().err

@@ -1,0 +1,174 @@
+"""Replay: a recorded trial republished on zenoh (loopback) arrives byte-identical, in order."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from robot_ctl import messages
+from robot_ctl.cli import main
+from robot_ctl.errors import DataError, UsageError
+from robot_ctl.record import TrialRecorder
+from robot_ctl.record.replay import parse_rate, replay_trial
+from robot_ctl.telemetry.session import make_config
+
+T0 = 5_000_000_000_000
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _record(path: Path, span_s: float = 0.25, robot: str | None = "n4") -> list[tuple[str, bytes]]:
+    """A trial of interleaved cmd (200 Hz), mocap (360 Hz) and one event; returns (topic, payload)
+    in time order."""
+    items: list[tuple[int, str, bytes]] = []
+    for tick in range(int(span_s * 200)):
+        t = T0 + tick * 5_000_000
+        body = {
+            "tick": tick,
+            "phase": 0.0,
+            "cycle": 0.0,
+            "ids": [1],
+            "goal_rad": [0.0],
+            "goal_ticks": [512],
+        }
+        items.append((t, "cmd", messages.encode("cmd", body, t)))
+    for frame in range(int(span_s * 360)):
+        t = T0 + frame * 2_777_778 + 1
+        body = {"frame_number": frame, "labeled_markers": [{"id": 1, "pos": [0.0, 0.1, 0.2]}]}
+        items.append((t, "mocap", messages.encode("mocap", body, t)))
+    items.append(
+        (T0 + 3, "event", messages.encode("event", {"kind": "start", "reason": "x"}, T0 + 3))
+    )
+    meta = {"gait": "body60"} if robot is None else {"gait": "body60", "robot": robot}
+    with TrialRecorder(path, meta) as rec:
+        for t, kind, payload in items:  # logged out of time order on purpose
+            rec.log(kind, payload, t)
+        rec.log("mocap/raw", b'{"size":0}', T0 + 4)
+    items.sort(key=lambda item: item[0])
+    return [(f"robotctl/n4/{kind}", payload) for _, kind, payload in items]
+
+
+class _Subscriber:
+    def __init__(self, session: zenoh.Session, pattern: str) -> None:
+        self.received: list[tuple[str, bytes, int]] = []
+        self._lock = threading.Lock()
+        self.sub = session.declare_subscriber(pattern, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            self.received.append(
+                (str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns())
+            )
+
+    def wait_for(self, count: int, timeout_s: float = 5.0) -> list[tuple[str, bytes, int]]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and len(self.received) < count:
+            time.sleep(0.01)
+        with self._lock:
+            return list(self.received)
+
+
+@pytest.fixture
+def listener() -> Iterator[tuple[zenoh.Session, str]]:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    session = zenoh.open(make_config(listen=[endpoint], connect=[]))
+    try:
+        yield session, endpoint
+    finally:
+        session.close()
+
+
+@pytest.fixture
+def replayer(listener: tuple[zenoh.Session, str]) -> Iterator[zenoh.Session]:
+    session = zenoh.open(make_config(listen=[], connect=[listener[1]]))
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def test_replay_delivers_the_same_payloads_in_the_same_order(
+    tmp_path: Path, listener: tuple[zenoh.Session, str], replayer: zenoh.Session
+) -> None:
+    trial = tmp_path / "t.mcap"
+    expected = _record(trial)
+    subscriber = _Subscriber(listener[0], "robotctl/n4/**")
+    report = replay_trial(trial, replayer, rate=None, wait_for_subscriber_s=5.0)
+    assert report.subscriber_found and report.messages == len(expected)
+    got = subscriber.wait_for(len(expected))
+    assert [(key, payload) for key, payload, _ in got] == expected  # /mocap/raw not by default
+
+
+def test_replay_keeps_the_original_timing_and_answers_info(
+    tmp_path: Path, listener: tuple[zenoh.Session, str], replayer: zenoh.Session
+) -> None:
+    trial = tmp_path / "t.mcap"
+    expected = _record(trial, span_s=0.4)
+    subscriber = _Subscriber(listener[0], "robotctl/n4/cmd")
+    result: dict[str, object] = {}
+    worker = threading.Thread(
+        target=lambda: result.update(
+            report=replay_trial(trial, replayer, rate=1.0, topics=["cmd"], wait_for_subscriber_s=5)
+        )
+    )
+    worker.start()
+    try:
+        subscriber.wait_for(1)
+        replies = list(listener[0].get("robotctl/n4/info", timeout=2.0))
+    finally:
+        worker.join(10)
+    info = json.loads(replies[0].ok.payload.to_bytes())
+    assert info["gait"] == "body60" and info["replay_of"] == "t.mcap"
+    got = subscriber.wait_for(80)
+    assert [p for _, p, _ in got] == [p for k, p in expected if k.endswith("/cmd")]
+    span_s = (got[-1][2] - got[0][2]) / 1e9
+    assert span_s == pytest.approx(79 * 0.005, abs=0.05)
+    report = result["report"]
+    assert report.lateness_max_us < 50_000  # type: ignore[attr-defined]
+
+
+def test_replay_command_over_zenoh_connect(
+    tmp_path: Path, listener: tuple[zenoh.Session, str], capsys: pytest.CaptureFixture
+) -> None:
+    trial = tmp_path / "t.mcap"
+    expected = _record(trial, span_s=0.05)
+    subscriber = _Subscriber(listener[0], "robotctl/**")
+    argv = ["replay", str(trial), "--rate", "max", "--topics", "/mocap", "mocap/raw"]
+    argv += ["--zenoh-connect", listener[1], "--json"]
+    assert main(argv) == 0
+    report = json.loads(capsys.readouterr().out)
+    mocap = [p for k, p in expected if k.endswith("/mocap")]
+    assert report["by_topic"] == {"/mocap": len(mocap), "/mocap/raw": 1}
+    got = subscriber.wait_for(len(mocap) + 1)
+    assert [p for k, p, _ in got if k == "robotctl/n4/mocap"] == mocap
+    assert [k for k, _, _ in got if k.endswith("raw")] == ["robotctl/n4/mocap/raw"]
+
+
+def test_replay_rejects_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert parse_rate("max") is None and parse_rate("2") == 2.0
+    for bad in ("0", "-1", "fast", "inf"):
+        with pytest.raises(UsageError):
+            parse_rate(bad)
+    trial = tmp_path / "t.mcap"
+    _record(trial, span_s=0.02, robot=None)
+    session = zenoh.open(make_config(listen=[], connect=[]))
+    try:
+        with pytest.raises(DataError, match="names no robot"):
+            replay_trial(trial, session, rate=None)
+        with pytest.raises(UsageError, match="not in this trial"):
+            replay_trial(trial, session, rate=None, robot="n4", topics=["/nope"])
+    finally:
+        session.close()
+    assert main(["replay", str(tmp_path / "missing.mcap")]) == 8
+    assert "does not exist" in capsys.readouterr().err

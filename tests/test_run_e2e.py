@@ -1,0 +1,148 @@
+"""`robotctl run --sim` end to end: a subprocess watched over a real zenoh session on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import zenoh
+
+from robot_ctl.errors import ExitCode
+from robot_ctl.telemetry.session import make_config
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def robotctl(*args: str) -> list[str]:
+    return [sys.executable, "-m", "robot_ctl.cli", *args]
+
+
+def wait_for(predicate, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(tmp_path) -> None:
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    received: dict[str, list[tuple[int, dict]]] = {}
+    alive: list[str] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        kind = str(sample.key_expr).rsplit("/", 1)[-1]
+        with lock:
+            received.setdefault(kind, []).append(
+                (time.monotonic_ns(), json.loads(sample.payload.to_bytes()))
+            )
+
+    def on_alive(sample: zenoh.Sample) -> None:
+        with lock:
+            alive.append(str(sample.kind).rsplit(".", 1)[-1])
+
+    # The test listens and the robot connects to it, so the subscribers exist before the robot
+    # starts and its first event (`start`) is not missed.
+    session = zenoh.open(make_config(listen=[endpoint], connect=[], mode="peer"))
+    subs = [
+        session.declare_subscriber("robotctl/*/cmd", on_sample),
+        session.declare_subscriber("robotctl/*/loop", on_sample),
+        session.declare_subscriber("robotctl/*/event", on_sample),
+        session.liveliness().declare_subscriber("robotctl/*/alive", on_alive, history=True),
+    ]
+    proc = subprocess.Popen(
+        robotctl(
+            "run", "--sim", "--gait", "body60", "--hz", "200", "--freq", "1",
+            "--duration", "60", "--zenoh-connect", endpoint,
+        ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+    try:
+        try:
+
+            def gait_cmds() -> int:
+                with lock:
+                    return sum(m["mode"] == "gait" for _, m in received.get("cmd", []))
+
+            assert wait_for(lambda: gait_cmds() > 50, 20), "no gait cmd stream"
+            window_start = time.monotonic_ns()
+            time.sleep(3.0)
+            with lock:
+                gait = [(t, m) for t, m in received["cmd"] if m["mode"] == "gait"]
+            span_s = (gait[-1][0] - gait[0][0]) / 1e9
+            rate = (len(gait) - 1) / span_s
+            ticks = [m["tick"] for _, m in gait]
+            assert 190 <= rate <= 210, f"cmd arrived at {rate:.1f} Hz, commanded 200 Hz"
+            assert (
+                ticks == list(range(ticks[0], ticks[0] + len(ticks)))
+                or len(set(range(ticks[0], ticks[-1] + 1)) - set(ticks)) <= 2
+            ), "cmd ticks have gaps"
+            loops = [(t, m) for t, m in received.get("loop", []) if t >= window_start]
+            assert len(loops) >= 12, f"only {len(loops)} loop messages in 3 s (5 Hz expected)"
+            assert loops[-1][1]["hz"] == 200.0 and "lateness_p99_us" in loops[-1][1]
+            assert "PUT" in alive, "liveliness token did not appear"
+
+            proc.send_signal(signal.SIGINT)
+            out, err = proc.communicate(timeout=20)
+            assert proc.returncode == ExitCode.OK, err
+            assert wait_for(lambda: "DELETE" in alive, 10), "liveliness token did not go away"
+            kinds = [m["kind"] for _, m in received["event"]]
+            assert "start" in kinds and kinds[-1] == "stop", kinds
+            assert received["event"][-1][1]["reason"] == "SIGINT"
+            assert "stopped: SIGINT" in out
+        finally:
+            for s in subs:
+                s.undeclare()
+            session.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_run_rejects_bad_flags_with_a_clear_error_and_no_motion() -> None:
+    cases = [
+        (["--hz", "5000"], "--hz"),
+        (["--freq", "-1"], "--freq"),
+        (["--gait", "walk99"], "gait"),
+        (["--gait", "hybrid90_60"], "collide"),
+        (["--robot", "/nonexistent/robot.yaml"], "robot.yaml"),
+    ]
+    for extra, needle in cases:
+        args = ["run", "--sim", "--gait", "body60", "--cycles", "1", "--no-telemetry"]
+        for i in range(0, len(extra), 2):
+            if extra[i] in args:
+                args[args.index(extra[i]) + 1] = extra[i + 1]
+            else:
+                args += extra[i : i + 2]
+        proc = subprocess.run(robotctl(*args), capture_output=True, text=True, timeout=60)
+        assert proc.returncode not in (0, 1), (extra, proc.returncode, proc.stderr)
+        assert needle in proc.stderr, (extra, proc.stderr)
+        assert "fix:" in proc.stderr or "usage:" in proc.stderr, proc.stderr
+
+
+def test_run_without_a_bus_says_how_to_choose_one() -> None:
+    proc = subprocess.run(
+        robotctl("run", "--gait", "body60", "--no-telemetry"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == ExitCode.USAGE
+    assert "--sim" in proc.stderr and "--port" in proc.stderr

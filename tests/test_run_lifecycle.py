@@ -1,0 +1,237 @@
+"""The trial lifecycle on real buses: the loopback driver, and DynamixelBus on the virtual U2D2.
+
+Faults are injected into the emulated servos while a trial runs; each must end in a safe stop
+with the right exit code and an `event` message saying why.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from robot_ctl.config import default_robot_path, load_robot
+from robot_ctl.control.trial import TrialPlan, TrialRunner
+from robot_ctl.errors import ConfigError, ExitCode, UnsafeGaitError
+from robot_ctl.gait import parse_gait
+from robot_ctl.hal.dynamixel_bus import DynamixelBus
+from robot_ctl.hal.units import ticks_to_rad
+from sim_backend.loopback import LoopbackBus
+from sim_backend.virtual_u2d2 import VirtualU2D2
+
+ROBOT = load_robot(default_robot_path(4))
+
+
+class Collector:
+    """A trial sink that keeps every message, decoded, by kind."""
+
+    def __init__(self) -> None:
+        self.messages: list[tuple[str, dict]] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, kind: str, payload: bytes, t_ns: int) -> None:
+        with self.lock:
+            self.messages.append((kind, json.loads(payload)))
+
+    def of(self, kind: str) -> list[dict]:
+        with self.lock:
+            return [m for k, m in self.messages if k == kind]
+
+    def events(self, kind: str) -> list[dict]:
+        return [e for e in self.of("event") if e["kind"] == kind]
+
+
+def plan(gait: str = "body30", **kw: object) -> TrialPlan:
+    # On a loaded 2-core machine the emulator thread can miss the driver's 4 ms reply timeout a
+    # few times in a row; tests that do not inject faults tolerate that.
+    defaults: dict[str, object] = {
+        "hz": 100.0,
+        "freq_hz": 1.0,
+        "ramp_speed_rad_s": 3.0,
+        "max_bus_failures": 50,
+    }
+    defaults.update(kw)
+    return TrialPlan(robot=ROBOT, gait=parse_gait(gait), **defaults)  # type: ignore[arg-type]
+
+
+@pytest.fixture
+def u2d2() -> Iterator[VirtualU2D2]:
+    with VirtualU2D2(ids=ROBOT.all_servo_ids()) as dev:
+        yield dev
+
+
+def run_in_thread(runner: TrialRunner) -> tuple[threading.Thread, dict]:
+    out: dict = {}
+
+    def target() -> None:
+        try:
+            out["result"] = runner.run()
+        except BaseException as err:  # surfaced by wait_gait
+            out["error"] = err
+
+    thread = threading.Thread(target=target, daemon=True)
+    thread.start()
+    return thread, out
+
+
+def wait_gait(sink: Collector, out: dict, ticks: int, timeout_s: float = 10.0) -> None:
+    """Wait until the trial has commanded `ticks` gait ticks; fail at once if it ended."""
+    deadline = time.monotonic() + timeout_s
+    while len([c for c in sink.of("cmd") if c["mode"] == "gait"]) < ticks:
+        assert "error" not in out, f"trial raised {out['error']!r}"
+        assert "result" not in out, f"trial ended early: {out['result'].summary_lines()}"
+        assert time.monotonic() < deadline, "timed out waiting for gait ticks"
+        time.sleep(0.01)
+
+
+def test_completed_trial_runs_the_gait_then_rests_with_torque_off() -> None:
+    sink = Collector()
+    bus = LoopbackBus(ids=ROBOT.all_servo_ids())
+    with bus:
+        result = TrialRunner(bus, plan(cycles=1.0), sink).run()
+        torque = [bus.read(i, "torque_enable") for i in ROBOT.all_servo_ids()]
+    assert result.exit_code is ExitCode.OK, result.summary_lines()
+    assert result.gait_ticks == 100 and result.cycles == pytest.approx(1.0)
+    cmds = sink.of("cmd")
+    gait = [c for c in cmds if c["mode"] == "gait"]
+    # Ticks 0..100 inclusive (the cycle ends where it started); a loaded machine may skip some.
+    assert gait[-1]["tick"] == 100
+    assert len(gait) + result.stats.skipped == 101
+    assert [c["mode"] for c in cmds[:1]] == ["ramp_in"] and cmds[-1]["mode"] == "ramp_out"
+    assert gait[-1]["cycle"] == pytest.approx(1.0)
+    # The gait's own targets at each deadline: phase follows the schedule, not the wake-up.
+    phases = np.array([c["phase"] for c in gait])
+    ticks = np.array([c["tick"] for c in gait])
+    np.testing.assert_allclose(phases, 2 * np.pi * ticks / 100, rtol=1e-9, atol=1e-12)
+    # The last command of the ramp out is the rest pose.
+    np.testing.assert_allclose(cmds[-1]["goal_rad"], 0.0, atol=1e-9)
+    assert torque == [0] * len(torque)
+    assert sink.of("event")[0]["kind"] == "start"
+    stop = sink.events("stop")[-1]
+    assert stop["reason"] == "completed" and stop["detail"]["exit_code"] == 0
+    assert sink.of("loop") and sink.of("state")
+
+
+def test_ramp_in_starts_from_the_present_pose_and_is_speed_limited() -> None:
+    sink = Collector()
+    bus = LoopbackBus(ids=ROBOT.all_servo_ids())
+    with bus:
+        for servo_id in ROBOT.all_servo_ids():  # park every joint 40 ticks off its zero
+            bus.write(
+                servo_id, "goal_position", ROBOT.joint_by_id(servo_id)[2].zero_offset_ticks + 40
+            )
+            bus.write(servo_id, "torque_enable", 1)
+        time.sleep(0.3)
+        TrialRunner(bus, plan(cycles=0.25), sink).run()
+    ramp = [c for c in sink.of("cmd") if c["mode"] == "ramp_in"]
+    first = np.array(ramp[0]["goal_ticks"])
+    zero = np.array([ROBOT.joint_by_id(i)[2].zero_offset_ticks for i in ramp[0]["ids"]])
+    assert np.all(np.abs(first - zero - 40) <= 2), "the ramp must start where the servos are"
+    goals = np.array([c["goal_rad"] for c in ramp])
+    step = np.abs(np.diff(goals, axis=0)).max()
+    assert step <= 3.0 / 100 + 1e-9, f"ramp step {step} rad exceeds 3 rad/s at 100 Hz"
+
+
+def test_unsafe_gait_is_refused_before_any_servo_moves() -> None:
+    bus = LoopbackBus(ids=ROBOT.all_servo_ids())
+    with bus:
+        before = [bus.read(i, "goal_position") for i in ROBOT.all_servo_ids()]
+        with pytest.raises(UnsafeGaitError):
+            TrialRunner(bus, plan("hybrid90_60"), Collector())
+        after = [bus.read(i, "goal_position") for i in ROBOT.all_servo_ids()]
+        torque = [bus.read(i, "torque_enable") for i in ROBOT.all_servo_ids()]
+    assert before == after and not any(torque)
+
+
+def test_bus_not_matching_the_config_is_refused_with_a_diff_unless_forced() -> None:
+    present = ROBOT.all_servo_ids()[:-1]
+    bus = LoopbackBus(ids=present)
+    with bus:
+        with pytest.raises(ConfigError) as err:
+            TrialRunner(bus, plan(cycles=0.1), Collector()).run()
+        assert f"servo {ROBOT.all_servo_ids()[-1]}" in str(err.value) and "--force" in str(
+            err.value
+        )
+        assert not any(bus.read(i, "torque_enable") for i in present)
+
+
+def test_ctrl_c_ramps_to_rest_and_exits_zero() -> None:
+    sink = Collector()
+    bus = LoopbackBus(ids=ROBOT.all_servo_ids())
+    with bus:
+        runner = TrialRunner(bus, plan(), sink)  # no end: runs until stopped
+        thread, out = run_in_thread(runner)
+        wait_gait(sink, out, 30)
+        runner.request_stop("SIGINT")
+        thread.join(10)
+    result = out["result"]
+    assert result.exit_code is ExitCode.OK and result.reason == "SIGINT"
+    assert sink.of("cmd")[-1]["mode"] == "ramp_out"
+    np.testing.assert_allclose(sink.of("cmd")[-1]["goal_rad"], 0.0, atol=1e-9)
+
+
+def test_unplug_mid_run_stops_with_bus_exit_code_and_event(u2d2: VirtualU2D2) -> None:
+    sink = Collector()
+    with DynamixelBus(u2d2.port_path) as bus:
+        runner = TrialRunner(bus, plan(), sink)
+        thread, out = run_in_thread(runner)
+        wait_gait(sink, out, 20)
+        u2d2.faults.unplug()
+        thread.join(10)
+        assert not thread.is_alive(), "the trial must end within a bounded time after unplug"
+    result = out["result"]
+    assert result.exit_code is ExitCode.BUS
+    fault = sink.events("fault")[0]
+    assert "gone" in fault["reason"]
+    assert sink.events("stop")[-1]["detail"]["exit_code"] == int(ExitCode.BUS)
+
+
+def test_overload_alarm_stops_with_alarm_exit_code(u2d2: VirtualU2D2) -> None:
+    sink = Collector()
+    victim = ROBOT.all_servo_ids()[3]
+    with DynamixelBus(u2d2.port_path) as bus:
+        runner = TrialRunner(bus, plan(), sink)
+        thread, out = run_in_thread(runner)
+        wait_gait(sink, out, 20)
+        u2d2.faults.set_error_bits(victim, 0x20)
+        thread.join(15)
+        assert not thread.is_alive()
+    result = out["result"]
+    assert result.exit_code is ExitCode.ALARM, result.summary_lines()
+    alarm = sink.events("alarm")[0]
+    assert f"servo {victim}" in alarm["reason"] and "overload" in alarm["detail"]["bits"]
+    assert sink.events("stop")[-1]["detail"]["exit_code"] == int(ExitCode.ALARM)
+
+
+def test_repeated_timeouts_stop_with_bus_exit_code(u2d2: VirtualU2D2) -> None:
+    sink = Collector()
+    with DynamixelBus(u2d2.port_path) as bus:
+        runner = TrialRunner(bus, plan(max_bus_failures=5), sink)
+        thread, out = run_in_thread(runner)
+        wait_gait(sink, out, 20)
+        u2d2.faults.drop_replies(count=1000)
+        thread.join(15)
+        assert not thread.is_alive()
+        u2d2.faults.clear()
+    result = out["result"]
+    assert result.exit_code is ExitCode.BUS, result.summary_lines()
+    assert "consecutive bus failures" in sink.events("fault")[0]["reason"]
+    assert result.bus_failures >= 5
+
+
+def test_trial_on_virtual_u2d2_moves_the_servos_along_the_gait(u2d2: VirtualU2D2) -> None:
+    sink = Collector()
+    with DynamixelBus(u2d2.port_path) as bus:
+        result = TrialRunner(bus, plan(cycles=1.0, torque_off_at_end=False), sink).run()
+    assert result.exit_code is ExitCode.OK, result.summary_lines()
+    # Readback saw the body joints swing by about the commanded amplitude (30°).
+    body_ids = {m.body.servo_id for m in ROBOT.modules if m.body is not None}
+    seen = [
+        s["position_ticks"] for st in sink.of("state") for s in st["servos"] if s["id"] in body_ids
+    ]
+    swing = ticks_to_rad(max(seen)) - ticks_to_rad(min(seen))
+    assert swing == pytest.approx(np.radians(60), rel=0.15), f"body swing {np.degrees(swing)}°"

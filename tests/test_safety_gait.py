@@ -1,0 +1,192 @@
+"""Safety before motion: joint limits, the self-collision envelope and speeds over a gait cycle."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from robot_ctl.config import default_robot_path, load_robot
+from robot_ctl.control.safety import (
+    CHECK_NAMES,
+    check_gait,
+    clearances,
+    segment_distances,
+)
+from robot_ctl.errors import ConfigError, UnsafeGaitError
+from robot_ctl.gait import GaitGenerator, GaitParams, parse_gait
+
+ROBOTS = {n: load_robot(default_robot_path(n)) for n in range(4, 9)}
+
+
+def gait(name: str, body_deg: float, leg_deg: float, n: int, **kw: float) -> GaitGenerator:
+    return GaitGenerator(GaitParams(name, math.radians(body_deg), math.radians(leg_deg), **kw), n)
+
+
+# -- geometry primitives ---------------------------------------------------------------------
+
+
+def test_segment_distance_known_cases() -> None:
+    p = np.array
+    # crossing segments
+    assert segment_distances(p([0, 0]), p([2, 0]), p([1, -1]), p([0, 2])) == pytest.approx(0)
+    # parallel, offset by 0.5, overlapping in x
+    assert segment_distances(p([0, 0]), p([2, 0]), p([1, 0.5]), p([2, 0])) == pytest.approx(0.5)
+    # end point to interior
+    assert segment_distances(p([0, 0]), p([1, 0]), p([2, -1]), p([0, 2])) == pytest.approx(1)
+    # end point to end point
+    d = segment_distances(p([0, 0]), p([1, 0]), p([2, 1]), p([1, 1]))
+    assert d == pytest.approx(math.hypot(1, 1))
+    # broadcasting over a leading axis
+    many = segment_distances(
+        np.zeros((3, 2)), np.tile([1.0, 0.0], (3, 1)), p([[0, 1], [0, 2], [0, 3]]), p([1.0, 0.0])
+    )
+    np.testing.assert_allclose(many, [1, 2, 3])
+
+
+def test_straight_robot_clearances_match_the_geometry() -> None:
+    robot = ROBOTS[6]
+    g = robot.geometry
+    c = clearances(robot, np.zeros((1, 5)), np.zeros((1, 6)))
+    assert c.shape == (1, 5, 6)
+    legs = g.module_length_m - g.leg_width_m  # parallel legs one pitch apart
+    leg_body = g.module_length_m / 2 - g.leg_width_m / 2 - g.body_width_m / 2
+    np.testing.assert_allclose(c[0, :, [0, 3]], legs)
+    np.testing.assert_allclose(c[0, :, [1, 2, 4, 5]], leg_body)
+
+
+def test_positive_body_angle_closes_the_right_side_until_the_feet_meet() -> None:
+    robot = ROBOTS[6]
+    g = robot.geometry
+    # Legs perpendicular to modules bent by α meet at (pitch/2)·cot(α/2) from their axes.
+    alpha_touch = 2 * math.atan(g.module_length_m / (2 * g.leg_length_m))
+    body = np.zeros((1, 5))
+    body[0, 2] = alpha_touch  # joint 4, between modules 3 and 4
+    c = clearances(robot, body, np.zeros((1, 6)))
+    right_legs, left_legs = c[0, 2, 3], c[0, 2, 0]
+    assert right_legs == pytest.approx(-g.leg_width_m, abs=1e-9)  # centrelines touch
+    # the left legs diverge: closest at their axes, a chord L·cos(α/2) apart
+    assert left_legs == pytest.approx(g.module_length_m * math.cos(alpha_touch / 2) - g.leg_width_m)
+    assert CHECK_NAMES[3].format(i=3, j=4) == "right legs of modules 3 and 4"
+    body[0, 2] = -alpha_touch
+    mirrored = clearances(robot, body, np.zeros((1, 6)))
+    assert mirrored[0, 2, 0] == pytest.approx(right_legs)
+
+
+def test_leg_excursion_sign_moves_the_left_foot_toward_the_head() -> None:
+    robot = ROBOTS[6]
+    g = robot.geometry
+    theta = np.zeros((1, 6))
+    theta[0, 3] = math.radians(50)  # module 4's left foot forward → toward module 3's left leg
+    c = clearances(robot, np.zeros((1, 5)), theta)
+    tip_gap = g.module_length_m - g.leg_length_m * math.sin(math.radians(50))
+    assert c[0, 2, 0] == pytest.approx(tip_gap - g.leg_width_m)
+    assert c[0, 2, 3] > g.module_length_m - g.leg_width_m - 1e-9  # right foot went back: wider
+
+
+# -- whole gaits on the shipped robots ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("n", [4, 5, 6, 7, 8])
+@pytest.mark.parametrize(
+    ("name", "body", "leg"), [("body60", 60, 0), ("leg45", 0, 45), ("hybrid45_15", 45, 15)]
+)
+def test_paper_gaits_pass_on_every_shipped_robot(
+    n: int, name: str, body: float, leg: float
+) -> None:
+    params = parse_gait(name)
+    assert (params.body_amp, params.leg_amp) == (math.radians(body), math.radians(leg))
+    report = check_gait(ROBOTS[n], GaitGenerator(params, n))
+    assert report.gait == name and report.samples == 360
+    assert report.min_clearance_m >= ROBOTS[n].safety.collision_clearance_m
+    assert report.min_limit_margin_ticks >= 0
+    assert report.max_frequency_hz > 0.5
+
+
+@pytest.mark.parametrize("n", [4, 5, 6, 7, 8])
+def test_high_body_with_high_leg_amplitude_is_refused(n: int) -> None:
+    with pytest.raises(UnsafeGaitError) as err:
+        check_gait(ROBOTS[n], GaitGenerator(parse_gait("hybrid90_60"), n))
+    message = err.value.message
+    assert message.startswith(f"gait hybrid90_60 on robot centipede-n{n}: the ")
+    assert "of module" in message and "at phase" in message and " deg" in message
+    assert "clearance -" in message or "clearance 0.00" in message
+    assert "nothing was written" in message
+    assert "lower the body or leg amplitude" in err.value.fix
+
+
+def test_refusal_names_the_modules_phase_and_clearance_of_the_worst_approach() -> None:
+    robot = ROBOTS[6]
+    gen = gait("hybrid60_30", 60, 30, 6)
+    with pytest.raises(UnsafeGaitError) as err:
+        check_gait(robot, gen, samples=720)
+    # recompute the worst point independently from the same envelope
+    from robot_ctl.control.jointmap import JointMap
+
+    jm = JointMap(robot)
+    tau = 2 * math.pi * np.arange(720) / 720
+    q = jm.to_radians(gen.sample(tau))
+    c = clearances(robot, q[:, jm.body_index], q[:, jm.retract_index])
+    k, pair, check = np.unravel_index(int(np.argmin(c)), c.shape)
+    assert CHECK_NAMES[check].format(i=pair + 1, j=pair + 2) in err.value.message
+    assert f"at phase {360 * k / 720:.1f} deg" in err.value.message
+    assert f"(clearance {c[k, pair, check]:.4f} m" in err.value.message
+
+
+def test_joint_limit_refusal_names_module_joint_phase_value_and_limit() -> None:
+    robot = ROBOTS[6]
+    with pytest.raises(UnsafeGaitError) as err:
+        check_gait(robot, gait("body100", 100, 0, 6))
+    message = err.value.message
+    # α_i = Θ cos(τ − 2π(i−1)/6) reaches −100° at τ = 0 for module 4
+    assert "module 4 body (servo 10) would go to 171 ticks (-100.0 deg) at phase 0.0 deg" in message
+    assert "beyond its min_ticks 188 (-95.0 deg)" in message
+    assert "modules[3].body.min_ticks" in err.value.fix
+
+
+def test_lift_angle_beyond_a_narrowed_lift_limit_is_refused(tmp_path: Path) -> None:
+    data = yaml.safe_load(default_robot_path(4).read_text())
+    data["lift_angle_deg"] = 34
+    path = tmp_path / "robot.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    robot = load_robot(path)
+    check_gait(robot, gait("leg20", 0, 20, 4))  # lift ±34° fits the ±34.9° limits
+    data["modules"][2]["lift"]["max_ticks"] = 620  # now +34° (628 ticks) does not
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    with pytest.raises(ConfigError, match=r"modules\[2\]\.lift"):
+        load_robot(path)  # caught at load time already: lift_angle must fit every lift joint
+
+
+def test_speed_check_gives_the_highest_safe_frequency() -> None:
+    robot = ROBOTS[6]
+    gen = gait("body60", 60, 0, 6)
+    report = check_gait(robot, gen)
+    # peak |dα/dτ| of Θ cos(τ − φ) is Θ (sampled on a 1° grid: within 0.01 %)
+    assert report.peak_rate_rad_per_rad == pytest.approx(math.radians(60), rel=1e-4)
+    expected = robot.safety.max_joint_speed_rad_s / (2 * math.pi * math.radians(60))
+    assert report.max_frequency_hz == pytest.approx(expected, rel=1e-4)
+    check_gait(robot, gen, freq_hz=0.9 * expected)
+    with pytest.raises(UnsafeGaitError) as err:
+        check_gait(robot, gen, freq_hz=1.2 * expected)
+    assert f"lower --freq to at most {report.max_frequency_hz:.2f} Hz" in err.value.fix
+
+
+def test_duty_factor_and_wave_number_are_honoured() -> None:
+    robot = ROBOTS[6]
+    report = check_gait(robot, gait("leg30_d07", 0, 30, 6, duty=0.7, xi=1.5))
+    # stance spans 0.7 of the cycle for 2Θ of excursion, swing 0.3: swing is the fast part
+    assert report.peak_rate_rad_per_rad == pytest.approx(math.radians(30) / 0.6, rel=1e-3)
+
+
+def test_gait_for_another_number_of_modules_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="built for 4 modules but robot centipede-n6"):
+        check_gait(ROBOTS[6], gait("body30", 30, 0, 4))
+
+
+def test_report_summary_is_readable() -> None:
+    text = check_gait(ROBOTS[8], gait("hybrid45_15", 45, 15, 8)).summary()
+    assert text.startswith("gait hybrid45_15 is safe on centipede-n8 (360 phases checked)")
+    assert "closest approach" in text and "max gait frequency" in text

@@ -1,0 +1,289 @@
+"""The AX-12A servo model on a fake clock: memory image, motion, errors, alarms and shutdown."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from robot_ctl.hal.control_table import CONTROL_TABLE, MEMORY_SIZE
+from robot_ctl.hal.errors import AlarmBits
+from robot_ctl.hal.units import RAD_PER_TICK
+from sim_backend.servo_model import AX12AServo
+
+TICKS_PER_S_PER_SPEED_UNIT = 0.111 * 6.0 / math.degrees(RAD_PER_TICK)  # 0.111 rpm in ticks/s
+NO_LOAD_TICKS_PER_S = 114.0 * 6.0 / math.degrees(RAD_PER_TICK)
+
+
+class FakeClock:
+    """A clock that only moves when the test says so (seconds)."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def tick(self, seconds: float) -> None:
+        self.t += seconds
+
+
+@pytest.fixture
+def clock() -> FakeClock:
+    return FakeClock()
+
+
+def u16(data: bytes) -> int:
+    return data[0] | data[1] << 8
+
+
+def write_u16(servo: AX12AServo, address: int, value: int) -> int:
+    return servo.write_memory(address, bytes((value & 0xFF, value >> 8)))
+
+
+def torque_on(servo: AX12AServo) -> None:
+    assert servo.write_memory(24, b"\x01") == 0
+
+
+def test_memory_image_has_the_e_manual_defaults(clock: FakeClock) -> None:
+    servo = AX12AServo(7, clock=clock)
+    mem = servo.memory
+    assert len(mem) == MEMORY_SIZE == 50
+    for it in CONTROL_TABLE.values():
+        if it.default is None or (it.access == "R" and it.address >= 36):
+            continue
+        value = mem[it.address] | (mem[it.address + 1] << 8 if it.size == 2 else 0)
+        assert value == (7 if it.name == "id" else it.default), it.name
+    assert u16(servo.read_memory(0, 2)) == 12  # model number
+    assert servo.read_memory(2, 1) == bytes((24,))  # firmware
+    assert u16(servo.read_memory(34, 2)) == 1023  # torque limit starts at max torque
+    assert u16(servo.read_memory(30, 2)) == u16(servo.read_memory(36, 2)) == 512
+    assert servo.read_memory(42, 2) == bytes((112, 32))  # 11.2 V, 32 °C
+    assert servo.error_byte == 0
+
+
+def test_overrides_set_initial_values_and_reject_bad_ones(clock: FakeClock) -> None:
+    servo = AX12AServo(3, clock=clock, return_delay_time=0, present_position=300)
+    assert servo.memory[5] == 0
+    assert servo.present_position == servo.goal_position == 300
+    with pytest.raises(KeyError, match="return_delay"):
+        AX12AServo(3, clock=clock, return_delay=0)
+    with pytest.raises(ValueError, match="status_return_level"):
+        AX12AServo(3, clock=clock, status_return_level=3)
+
+
+def test_joint_moves_toward_goal_at_the_moving_speed(clock: FakeClock) -> None:
+    servo = AX12AServo(1, clock=clock)
+    torque_on(servo)
+    assert write_u16(servo, 32, 300) == 0  # 33.3 rpm
+    assert write_u16(servo, 30, 800) == 0
+    clock.tick(0.1)
+    expected = 512 + 300 * TICKS_PER_S_PER_SPEED_UNIT * 0.1
+    state = servo.read_memory(36, 11)
+    assert abs(u16(state[0:2]) - expected) <= 1
+    assert u16(state[2:4]) == 300  # present speed, counter-clockwise: no direction bit
+    assert 0 < u16(state[4:6]) < 0x400  # load counter-clockwise
+    assert state[10] == 1  # moving
+    clock.tick(1.0)
+    state = servo.read_memory(36, 11)
+    assert u16(state[0:2]) == 800
+    assert u16(state[2:4]) == 0
+    assert state[10] == 0
+
+
+def test_moving_speed_zero_is_the_no_load_maximum_and_cw_sets_direction_bits(
+    clock: FakeClock,
+) -> None:
+    servo = AX12AServo(1, clock=clock)
+    torque_on(servo)
+    write_u16(servo, 30, 100)
+    clock.tick(0.05)
+    state = servo.read_memory(36, 6)
+    assert abs((512 - u16(state[0:2])) - NO_LOAD_TICKS_PER_S * 0.05) <= 1
+    assert u16(state[2:4]) & 0x400  # clockwise
+    assert abs((u16(state[2:4]) & 0x3FF) * 0.111 - 114.0) < 1.0
+    assert u16(state[4:6]) & 0x400
+    assert servo.present_speed_rad_s < 0 and servo.present_load < 0
+
+
+def test_torque_off_holds_position(clock: FakeClock) -> None:
+    servo = AX12AServo(1, clock=clock)
+    write_u16(servo, 30, 900)
+    clock.tick(1.0)
+    assert servo.read_memory(36, 2) == bytes((0x00, 0x02))
+    torque_on(servo)
+    clock.tick(0.05)
+    moved = u16(servo.read_memory(36, 2))
+    assert moved > 512
+    servo.write_memory(24, b"\x00")
+    clock.tick(1.0)
+    assert u16(servo.read_memory(36, 2)) == moved
+
+
+def test_goal_change_inside_the_compliance_margin_causes_no_motion(clock: FakeClock) -> None:
+    # Standing below (clockwise of) the new goal: the CW margin applies.
+    servo = AX12AServo(1, clock=clock, cw_compliance_margin=3)
+    torque_on(servo)
+    write_u16(servo, 30, 514)
+    clock.tick(1.0)
+    assert servo.present_position == 512
+    write_u16(servo, 30, 520)
+    clock.tick(1.0)
+    assert servo.present_position == 520
+    write_u16(servo, 30, 518)  # 2 ticks clockwise of the position, CCW margin 1: moves
+    clock.tick(1.0)
+    assert servo.present_position == 518
+
+
+def test_goal_outside_angle_limits_sets_the_bit_and_is_clamped(clock: FakeClock) -> None:
+    servo = AX12AServo(1, clock=clock, cw_angle_limit=200, ccw_angle_limit=800)
+    assert write_u16(servo, 30, 900) == AlarmBits.ANGLE_LIMIT
+    assert servo.goal_position == 800
+    assert write_u16(servo, 30, 100) == AlarmBits.ANGLE_LIMIT
+    assert servo.goal_position == 200
+    assert write_u16(servo, 30, 700) == 0
+    assert servo.goal_position == 700
+
+
+@pytest.mark.parametrize(
+    ("address", "data"),
+    [
+        (24, b"\x02"),  # torque enable is 0..1
+        (36, b"\x00\x01"),  # present position is read-only
+        (10, b"\x00"),  # reserved address
+        (49, b"\x00\x00"),  # runs past the table
+        (30, b"\x00\x04"),  # goal 1024
+        (16, b"\x03"),  # status return level 0..2
+    ],
+)
+def test_bad_writes_are_range_errors_and_change_nothing(
+    clock: FakeClock, address: int, data: bytes
+) -> None:
+    servo = AX12AServo(1, clock=clock)
+    before = bytes(servo.memory)
+    assert servo.write_memory(address, data) == AlarmBits.RANGE
+    assert bytes(servo.memory) == before
+
+
+def test_lock_protects_eeprom_until_power_cycle(clock: FakeClock) -> None:
+    servo = AX12AServo(1, clock=clock)
+    assert servo.write_memory(47, b"\x01") == 0
+    assert servo.write_memory(5, b"\x00") == AlarmBits.RANGE
+    assert servo.memory[5] == 250
+    assert servo.write_memory(25, b"\x01") == 0  # RAM still writable
+    assert servo.write_memory(47, b"\x00") == AlarmBits.RANGE
+
+
+def test_overload_shutdown_zeroes_torque_limit_and_latches(clock: FakeClock) -> None:
+    servo = AX12AServo(1, clock=clock)
+    torque_on(servo)
+    servo.inject_overload()
+    assert servo.error_byte == AlarmBits.OVERLOAD
+    assert u16(servo.read_memory(34, 2)) == 0  # shutdown: motor output 0 %
+    write_u16(servo, 30, 900)
+    clock.tick(0.5)
+    assert servo.present_position == 512
+    servo.inject_overload(False)
+    clock.tick(0.1)
+    assert servo.error_byte == AlarmBits.OVERLOAD  # latched
+    assert write_u16(servo, 34, 1023) == 0  # torque limit back: alarm cleared
+    clock.tick(0.1)
+    assert servo.present_position > 512
+
+
+def test_overload_outside_the_shutdown_mask_is_reported_but_not_latched(
+    clock: FakeClock,
+) -> None:
+    servo = AX12AServo(1, clock=clock, shutdown=AlarmBits.OVERHEATING)
+    torque_on(servo)
+    servo.inject_overload()
+    assert servo.error_byte == AlarmBits.OVERLOAD
+    assert u16(servo.read_memory(34, 2)) == 1023
+    servo.inject_overload(False)
+    assert servo.error_byte == 0
+
+
+def test_external_load_beyond_torque_limit_overloads(clock: FakeClock) -> None:
+    servo = AX12AServo(1, clock=clock, shutdown=0)
+    torque_on(servo)
+    servo.external_load = 0.3
+    clock.tick(0.01)
+    servo.advance()
+    assert servo.error_byte == 0
+    assert -0.31 < servo.present_load < -0.29  # holding against the load
+    write_u16(servo, 34, 200)  # ~20 % torque limit
+    assert servo.error_byte == AlarmBits.OVERLOAD
+
+
+def test_overheating_and_voltage_alarms(clock: FakeClock) -> None:
+    servo = AX12AServo(1, clock=clock)
+    servo.set_supply_voltage(5.0)
+    assert servo.error_byte == AlarmBits.INPUT_VOLTAGE
+    assert u16(servo.read_memory(34, 2)) == 1023  # voltage is not in the default shutdown mask
+    assert servo.read_memory(42, 1) == bytes((50,))
+    servo.set_supply_voltage(11.2)
+    servo.set_temperature(80.0)
+    assert servo.error_byte & AlarmBits.OVERHEATING
+    assert u16(servo.read_memory(34, 2)) == 0  # overheating is (default mask 36 = 0x24)
+
+
+def test_temperature_relaxes_toward_ambient(clock: FakeClock) -> None:
+    servo = AX12AServo(1, clock=clock)
+    servo.set_temperature(60.0)
+    clock.tick(120.0)  # one time constant
+    temperature = servo.read_memory(43, 1)[0]
+    assert abs(temperature - (32 + 28 / math.e)) <= 1
+
+
+def test_reg_write_waits_for_action(clock: FakeClock) -> None:
+    servo = AX12AServo(1, clock=clock)
+    assert servo.register_write(30, bytes((0xF4, 0x01))) == 0
+    assert servo.goal_position == 512
+    assert servo.read_memory(44, 1) == b"\x01"
+    assert servo.action() is True
+    assert servo.goal_position == 500
+    assert servo.read_memory(44, 1) == b"\x00"
+    assert servo.action() is False  # nothing registered: instruction error for the server
+
+
+def test_factory_reset_restores_defaults_and_id_1(clock: FakeClock) -> None:
+    servo = AX12AServo(9, clock=clock, return_delay_time=0)
+    torque_on(servo)
+    write_u16(servo, 30, 600)
+    clock.tick(1.0)
+    servo.factory_reset()
+    assert servo.servo_id == 1
+    assert servo.memory[5] == 250
+    assert servo.memory[24] == 0
+    assert servo.present_position == servo.goal_position == 600
+
+
+def test_reads_past_the_table_are_zero(clock: FakeClock) -> None:
+    servo = AX12AServo(1, clock=clock)
+    assert servo.read_memory(48, 4) == bytes((32, 0, 0, 0))
+    assert servo.read_memory(200, 3) == b"\x00\x00\x00"
+    with pytest.raises(ValueError):
+        servo.read_memory(255, 2)
+
+
+def test_wheel_mode_turns_continuously(clock: FakeClock) -> None:
+    servo = AX12AServo(1, clock=clock, cw_angle_limit=0, ccw_angle_limit=0)
+    torque_on(servo)
+    write_u16(servo, 32, 1023 | 0x400)  # full output clockwise
+    clock.tick(0.5)
+    state = servo.read_memory(36, 11)
+    assert state[10] == 1
+    travelled = (512 - u16(state[0:2])) % 1024
+    assert abs(travelled - NO_LOAD_TICKS_PER_S * 0.5 % 1024) <= 2
+
+
+def test_clock_never_runs_backwards(clock: FakeClock) -> None:
+    servo = AX12AServo(1, clock=clock)
+    torque_on(servo)
+    write_u16(servo, 30, 900)
+    clock.tick(0.1)
+    servo.advance()
+    position = servo.present_position_rad
+    servo.advance(now=clock.t - 1.0)
+    assert servo.present_position_rad == position
+    assert servo.goal_position_rad == pytest.approx((900 - 512) * RAD_PER_TICK)

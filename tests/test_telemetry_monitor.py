@@ -1,0 +1,113 @@
+"""The monitor's view logic: JSON lines, per-robot state, rendering."""
+
+from __future__ import annotations
+
+import json
+import math
+
+from robot_ctl import messages
+from robot_ctl.telemetry.monitor import MonitorModel, alive_json_line, json_line
+
+S = 1_000_000_000
+
+
+def test_json_line_keeps_the_payload_byte_for_byte() -> None:
+    payload = messages.encode("cmd", {"tick": 3, "phase": 0.25, "goal_rad": [0.1, -0.2]})
+    line = json_line("robotctl/n8/cmd", payload)
+    assert payload.decode() in line
+    assert json.loads(line) == {"key": "robotctl/n8/cmd", "payload": json.loads(payload)}
+    assert "\n" not in line
+
+
+def test_json_line_reports_non_json_payloads_as_valid_json() -> None:
+    for bad in (b"\xff\xfe", b"not json", b"[1,2]"):
+        line = json.loads(json_line("robotctl/n8/cmd", bad))
+        assert line["key"] == "robotctl/n8/cmd" and "not a JSON object" in line["error"]
+    assert json.loads(alive_json_line("robotctl/n8/alive", False)) == {
+        "key": "robotctl/n8/alive",
+        "alive": False,
+    }
+
+
+def feed_run(model: MonitorModel, robot: str = "n8", hz: int = 200) -> int:
+    """One second of a robot's telemetry; returns the receive time of the last message."""
+    t = 10 * S
+    model.on_alive(f"robotctl/{robot}/alive", True)
+    model.on_info(f"robotctl/{robot}/info", b'{"gait":"body60","robot":"n8","version":"0.1.0"}')
+    model.on_sample(
+        f"robotctl/{robot}/event", messages.encode("event", {"kind": "start", "reason": "run"}), t
+    )
+    for tick in range(hz):
+        t += S // hz
+        body = {"tick": tick, "phase": 0.5, "cycle": 1.25, "goal_rad": [math.radians(10.0), 0.0]}
+        model.on_sample(f"robotctl/{robot}/cmd", messages.encode("cmd", body), t)
+    loop = {
+        "ticks": hz,
+        "hz": float(hz),
+        "rate_hz": 199.9,
+        "lateness_p50_us": 4.0,
+        "lateness_p99_us": 42.0,
+        "lateness_max_us": 90.0,
+        "overruns": 3,
+        "skipped_ticks": 5,
+        "bus_failures": 1,
+    }
+    model.on_sample(f"robotctl/{robot}/loop", messages.encode("loop", loop), t)
+    state = {
+        "tick": hz,
+        "servos": [
+            {"id": 1, "position_rad": math.radians(-5.0), "voltage_v": 11.8, "temperature_c": 38},
+            {"id": 2, "position_rad": 0.0, "voltage_v": 12.1, "temperature_c": 41},
+        ],
+        "failed": [{"id": 7, "error": "timeout"}],
+    }
+    model.on_sample(f"robotctl/{robot}/state", messages.encode("state", state), t)
+    alarm = {"kind": "alarm", "reason": "servo 4 overload", "detail": {"id": 4}}
+    model.on_sample(f"robotctl/{robot}/event", messages.encode("event", alarm), t)
+    return t
+
+
+def test_view_shows_rate_lateness_overruns_commands_state_and_faults() -> None:
+    model = MonitorModel()
+    t = feed_run(model)
+    view = model.robots["n8"]
+    assert view.cmd_rate_hz(t) == 200.0
+    assert view.faults == 1
+    text = "\n".join(model.render(t))
+    assert "robot n8  ALIVE" in text and "gait body60" in text
+    assert "rx  200.0 Hz" in text and "tick 199" in text
+    assert "+10.0 +0.0" in text  # goal in degrees
+    assert "p99 42" in text and "overruns 3" in text and "skipped 5" in text
+    assert "bus failures 1" in text
+    assert "1:-5.0" in text and "11.8–12.1 V" in text and "failed ids [7]" in text
+    assert "alarm: servo 4 overload" in text and "faults 1" in text
+    assert "ALIVE cmd 200 Hz lateness p99 42 µs overruns 3 faults 1" in model.status_line(t)
+
+
+def test_robot_going_away_and_stale_data_are_shown() -> None:
+    model = MonitorModel()
+    t = feed_run(model)
+    model.on_alive("robotctl/n8/alive", False)
+    later = t + 5 * S
+    text = "\n".join(model.render(later))
+    assert "GONE" in text and "no data for 5 s" in text
+    assert model.robots["n8"].cmd_rate_hz(later) == 0.0
+
+
+def test_robot_filter_ignores_other_robots_and_foreign_keys() -> None:
+    model = MonitorModel("n8")
+    assert model.on_sample("robotctl/n4/cmd", b"{}", 0) is None
+    assert model.on_sample("elsewhere/n8/cmd", b"{}", 0) is None
+    assert model.on_alive("robotctl/n4/alive", True) is None
+    assert model.robots == {}
+    assert "waiting for robot 'n8'" in model.render(0)[0]
+
+
+def test_garbage_messages_are_counted_not_fatal() -> None:
+    model = MonitorModel()
+    assert model.on_sample("robotctl/n8/cmd", b"\x00garbage", S) == "n8"
+    weird = b'{"schema":"robotctl.loop/1","overruns":"many","hz":null}'
+    model.on_sample("robotctl/n8/loop", weird, S)
+    text = "\n".join(model.render(S))
+    assert "1 message(s) were not JSON objects" in text
+    assert "overruns -" in text

@@ -1,0 +1,120 @@
+"""TelemetryPublisher over real zenoh sessions on loopback (no multicast, no gossip)."""
+
+from __future__ import annotations
+
+import queue
+import socket
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+import zenoh
+
+from robot_ctl import messages
+from robot_ctl.errors import UsageError
+from robot_ctl.telemetry import keys
+from robot_ctl.telemetry.publisher import TelemetryPublisher
+from robot_ctl.telemetry.session import make_config, open_session
+
+INFO = b'{"robot":"n8","gait":"body60","version":"0.1.0"}'
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if condition():
+            return True
+        time.sleep(0.01)
+    return condition()
+
+
+@pytest.fixture
+def sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
+    """A robot-side session listening on a free loopback port and a viewer connected to it."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with (
+        open_session(make_config(listen=[endpoint])) as robot,
+        open_session(make_config(connect=[endpoint])) as viewer,
+    ):
+        assert wait_for(lambda: bool(viewer.info.peers_zid()))
+        yield robot, viewer
+
+
+def test_messages_arrive_byte_identical_with_liveliness_and_info(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    robot, viewer = sessions
+    data: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+    alive: queue.SimpleQueue[tuple[str, bool]] = queue.SimpleQueue()
+    viewer.declare_subscriber(
+        keys.data_pattern("n8"), lambda s: data.put((str(s.key_expr), s.payload.to_bytes()))
+    )
+    viewer.liveliness().declare_subscriber(
+        keys.alive_pattern(),
+        lambda s: alive.put((str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+        history=True,
+    )
+    telemetry = TelemetryPublisher(robot, "n8", INFO).start()
+    try:
+        assert alive.get(timeout=5) == ("robotctl/n8/alive", True)
+        replies = list(viewer.get(keys.info_pattern(), timeout=2))
+        assert [(str(r.ok.key_expr), r.ok.payload.to_bytes()) for r in replies] == [
+            ("robotctl/n8/info", INFO)
+        ]
+        time.sleep(0.2)  # let the subscriber's declaration reach the publisher's session
+        sent = [
+            ("cmd", messages.encode("cmd", {"tick": 1, "phase": 0.1, "cycle": 0.0})),
+            ("loop", messages.encode("loop", {"ticks": 1, "hz": 200.0, "overruns": 0})),
+            ("event", messages.encode("event", {"kind": "start", "reason": "test"})),
+        ]
+        for kind, payload in sent:
+            assert telemetry.publish(kind, payload) is True
+        got = [data.get(timeout=5) for _ in sent]
+        assert sorted(got) == sorted((f"robotctl/n8/{k}", p) for k, p in sent)
+    finally:
+        telemetry.close()
+    assert alive.get(timeout=5) == ("robotctl/n8/alive", False)
+    assert list(viewer.get(keys.info_pattern(), timeout=0.5)) == []
+    assert telemetry.published == 3 and telemetry.dropped == 0
+
+
+def test_publish_never_blocks_and_counts_drops(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    robot, _viewer = sessions
+    payload = messages.encode("cmd", {"tick": 0, "goal_rad": [0.0] * 24})
+    telemetry = TelemetryPublisher(robot, "n8", INFO, queue_size=1)
+    assert telemetry.publish("cmd", payload) is False  # not started: dropped, not raised
+    with telemetry:
+        accepted = sum(telemetry.publish("cmd", payload) for _ in range(5000))
+    assert telemetry.publish("cmd", payload) is False  # closed
+    assert 0 < accepted < 5000
+    assert telemetry.dropped == 5000 - accepted + 2
+    assert telemetry.published == accepted  # close() flushed everything queued
+    with pytest.raises(ValueError, match="unknown message kind"):
+        telemetry.publish("bogus", payload)
+
+
+def test_close_flushes_queued_messages_to_the_subscriber(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    robot, viewer = sessions
+    received: list[bytes] = []
+    viewer.declare_subscriber("robotctl/n8/event", lambda s: received.append(s.payload.to_bytes()))
+    time.sleep(0.2)
+    with TelemetryPublisher(robot, "n8", INFO) as telemetry:
+        stop = messages.encode("event", {"kind": "stop", "reason": "end of trial"})
+        telemetry.publish("event", stop)
+    assert wait_for(lambda: received == [stop])
+
+
+def test_bad_robot_name_is_refused(sessions: tuple[zenoh.Session, zenoh.Session]) -> None:
+    robot, _ = sessions
+    with pytest.raises(UsageError, match="cannot be used in a zenoh key"):
+        TelemetryPublisher(robot, "my robot", INFO)

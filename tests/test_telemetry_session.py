@@ -1,0 +1,181 @@
+"""zenoh session configuration: local-only defaults, flags, config files, auth files, closing."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from robot_ctl.errors import ConfigError, UsageError
+from robot_ctl.telemetry import session as zs
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def value(config: zenoh.Config, key: str) -> object:
+    return json.loads(config.get_json(key))
+
+
+def test_default_is_local_only() -> None:
+    config = zs.make_config()
+    assert value(config, "mode") == "peer"
+    assert value(config, "scouting/multicast/enabled") is False
+    assert value(config, "scouting/gossip/enabled") is False
+    assert value(config, "listen/endpoints") == ["tcp/127.0.0.1:7447"]
+    assert value(config, "connect/endpoints") == []
+
+
+def test_connect_only_listens_nowhere_and_flags_override() -> None:
+    config = zs.make_config(connect=["tcp/127.0.0.1:9000"])
+    assert value(config, "listen/endpoints") == []
+    assert value(config, "connect/endpoints") == ["tcp/127.0.0.1:9000"]
+    config = zs.make_config(listen=["tcp/0.0.0.0:7448", "tcp/[::1]:7449"], mode="client")
+    assert value(config, "listen/endpoints") == ["tcp/0.0.0.0:7448", "tcp/[::1]:7449"]
+    assert value(config, "mode") == "client"
+
+
+@pytest.mark.parametrize(
+    ("endpoint", "why"),
+    [
+        ("tcp/127.0.0.1", "HOST:PORT"),
+        ("127.0.0.1:7447", "not a zenoh endpoint"),
+        ("tcp/127.0.0.1:99999", "PORT 0..65535"),
+        ("tcp/:7447", "HOST:PORT"),
+        ("bogus/127.0.0.1:7447", "unknown protocol"),
+        ("tcp/[::1:7447", "unbalanced"),
+    ],
+)
+def test_bad_endpoints_name_the_flag(endpoint: str, why: str) -> None:
+    with pytest.raises(UsageError, match=why) as err:
+        zs.make_config(listen=[endpoint])
+    assert "--zenoh-listen" in str(err.value)
+    with pytest.raises(UsageError, match="--zenoh-connect"):
+        zs.make_config(connect=[endpoint])
+
+
+def test_bad_mode_is_refused() -> None:
+    with pytest.raises(UsageError, match="mode"):
+        zs.make_config(mode="broker")
+
+
+def test_config_file_errors_name_the_flag(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"--zenoh-config .*no such file"):
+        zs.make_config(config_file=tmp_path / "missing.json5")
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: 'peer', listen: { endpoints: [")
+    with pytest.raises(ConfigError, match=r"--zenoh-config .*not a valid zenoh config"):
+        zs.make_config(config_file=bad)
+    unknown = tmp_path / "unknown.json5"
+    unknown.write_text("{ mode: 'peer', listn: {} }")
+    with pytest.raises(ConfigError, match="unknown field"):
+        zs.make_config(config_file=unknown)
+    text = tmp_path / "cfg.txt"
+    text.write_text("{}")
+    with pytest.raises(ConfigError, match=r"\.json5"):
+        zs.make_config(config_file=text)
+
+
+def test_config_file_is_the_base_and_flags_override_its_endpoints(tmp_path: Path) -> None:
+    file = tmp_path / "lab.json5"
+    file.write_text(
+        """{
+          // a lab config: a client of the lab router
+          mode: "client",
+          connect: { endpoints: ["tcp/127.0.0.1:7500"] },
+          scouting: { multicast: { enabled: false } },
+        }"""
+    )
+    config = zs.make_config(config_file=file)
+    assert value(config, "mode") == "client"
+    assert value(config, "connect/endpoints") == ["tcp/127.0.0.1:7500"]
+    config = zs.make_config(connect=["tcp/127.0.0.1:7600"], config_file=file)
+    assert value(config, "connect/endpoints") == ["tcp/127.0.0.1:7600"]
+    assert value(config, "mode") == "client"
+
+
+def parse(argv: list[str], aliases: tuple[str, ...] = ()) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    zs.add_zenoh_flags(parser, listen_aliases=aliases)
+    return parser.parse_args(argv)
+
+
+def test_roles_pick_their_defaults() -> None:
+    robot = zs.config_from_args(parse([]), role="robot")
+    assert value(robot, "listen/endpoints") == [zs.DEFAULT_ENDPOINT]
+    viewer = zs.config_from_args(parse([]), role="viewer")
+    assert value(viewer, "listen/endpoints") == []
+    assert value(viewer, "connect/endpoints") == [zs.DEFAULT_ENDPOINT]
+    viewer = zs.config_from_args(parse(["--zenoh-connect", "tcp/127.0.0.1:9"]), role="viewer")
+    assert value(viewer, "connect/endpoints") == ["tcp/127.0.0.1:9"]
+    router = zs.config_from_args(parse(["--listen", "tcp/127.0.0.1:9"], ("--listen",)), "router")
+    assert value(router, "mode") == "router"
+    assert value(router, "listen/endpoints") == ["tcp/127.0.0.1:9"]
+    assert value(router, "scouting/multicast/enabled") is False
+
+
+def test_open_session_always_closes() -> None:
+    config = zs.make_config(listen=[f"tcp/127.0.0.1:{free_port()}"])
+    with zs.open_session(config) as session:
+        assert not session.is_closed()
+    assert session.is_closed()
+    with pytest.raises(RuntimeError, match="boom"), zs.open_session(config) as session:
+        raise RuntimeError("boom")
+    assert session.is_closed()
+
+
+def test_address_in_use_is_a_usage_error_with_a_fix() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with zs.open_session(zs.make_config(listen=[endpoint])):
+        second = zs.make_config(listen=[endpoint])
+        with pytest.raises(UsageError, match=endpoint) as err, zs.open_session(second):
+            pass  # pragma: no cover
+        assert "--zenoh-listen" in err.value.fix and "--zenoh-connect" in err.value.fix
+
+
+def test_client_that_cannot_connect_fails_fast_with_a_fix() -> None:
+    config = zs.make_config(connect=[f"tcp/127.0.0.1:{free_port()}"], mode="client")
+    config.insert_json5("connect/timeout_ms", "300")
+    with (
+        pytest.raises(UsageError, match="cannot open the zenoh session") as err,
+        zs.open_session(config),
+    ):
+        pass  # pragma: no cover
+    assert "robotctl router" in err.value.fix
+
+
+def test_read_auth_file(tmp_path: Path) -> None:
+    file = tmp_path / "users.txt"
+    file.write_text("# lab users\n\nalice:secret\n  bob : pass:with:colons  \n")
+    assert zs.read_auth_file(file) == {"alice": "secret", "bob": "pass:with:colons"}
+
+
+@pytest.mark.parametrize(
+    ("text", "why"),
+    [
+        ("alice\n", "line 1: expected user:password"),
+        ("# c\nalice:\n", "line 2: expected user:password"),
+        (":pw\n", "line 1"),
+        ("al ice:pw\n", "contains a space"),
+        ("a:1\na:2\n", "appears twice"),
+        ("# only comments\n", "no user:password line"),
+    ],
+)
+def test_bad_auth_files_name_file_and_line(tmp_path: Path, text: str, why: str) -> None:
+    file = tmp_path / "users.txt"
+    file.write_text(text)
+    with pytest.raises(ConfigError, match=why) as err:
+        zs.read_auth_file(file)
+    assert "--auth" in str(err.value)
+
+
+def test_missing_auth_file_is_a_config_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"--auth .*cannot read"):
+        zs.read_auth_file(tmp_path / "nope.txt")

@@ -1,0 +1,234 @@
+"""Bus timing benchmark: DynamixelBus (dynamixel_sdk) on the virtual U2D2 with wire timing.
+
+24 AX-12A servos at 1 Mbps, Return Delay Time written to 0 first. Each figure is printed next to
+its wire-time lower bound (packet bytes × 10 bits / baud) and the ratio:
+
+- read: one READ of the 11-byte state block of one servo (`read_states([id])`), instruction
+  8 bytes + status 17 bytes = 250 µs at 1 Mbps, plus the return delay (0).
+- sync write: `write_goals` for 24 servos, ONE SYNC_WRITE of 8 + 24 × 3 = 80 bytes = 800 µs.
+  A sync write gets no reply and a pty has no wire: `write_goals` returns (after tcdrain) long
+  before a real bus could have carried the bytes, so its return time (`sync_write_call_us`)
+  says only what the caller pays. The honest cycle time is how long the write keeps the bus
+  busy as seen by the caller: the emulator models the line as half-duplex, so a read sent right
+  after a sync write is answered only after the sync write's wire time. `sync_write_us` =
+  median(write_goals + one read) − median(one read alone).
+- tick: `write_goals` for 24 + `read_states` of all 24, a full control tick (extra keys).
+
+The emulator runs by default in its own process (`robotctl sim bus --wire-timing`), as a U2D2
+is separate hardware; it then competes with this process for the machine's cores (2 here),
+and its timed replies are spun, not slept, for their last 0.3 ms. `--server thread` runs it on a
+thread of this process instead (GIL shared). The baseline for the driver's blocking receive is
+the SDK's own busy-wait receive, measured in the same run (`read_us_sdk_busy_wait`).
+
+    python tools/bench/bus.py --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import select
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+from robot_ctl.hal.bus import ReadResult
+from robot_ctl.hal.dynamixel_bus import (
+    STATE_BLOCK_SIZE,
+    DynamixelBus,
+    read_exchange_bytes,
+    sync_write_packet_bytes,
+)
+
+BITS_PER_BYTE = 10
+SERVER_START_TIMEOUT_S = 20.0
+
+
+def wire_us(n_bytes: int, baud: int) -> float:
+    """Microseconds `n_bytes` take on the wire at `baud` (8N1: 10 bits a byte)."""
+    return n_bytes * BITS_PER_BYTE / baud * 1e6
+
+
+@contextmanager
+def emulator_process(n_servos: int, baud: int) -> Iterator[str]:
+    """`robotctl sim bus --wire-timing` in a subprocess; yields its pty path."""
+    code = "import sys; from robot_ctl.cli import main; sys.exit(main(sys.argv[1:]))"
+    command = [sys.executable, "-c", code, "sim", "bus", f"--ids=1-{n_servos}"]
+    command += ["--wire-timing", f"--baud={baud}"]
+    server = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+    try:
+        assert server.stdout is not None
+        ready, _, _ = select.select([server.stdout], [], [], SERVER_START_TIMEOUT_S)
+        path = server.stdout.readline().strip() if ready else ""
+        if not path.startswith("/dev/"):
+            raise RuntimeError(f"`robotctl sim bus` did not print a pty path (got {path!r})")
+        yield path
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+
+
+@contextmanager
+def emulator_thread(n_servos: int, baud: int) -> Iterator[str]:
+    """A VirtualU2D2 with wire timing on a thread of this process; yields its pty path."""
+    from sim_backend.virtual_u2d2 import VirtualU2D2
+
+    with VirtualU2D2(ids=range(1, n_servos + 1), baud=baud, wire_timing=True) as u2d2:
+        yield u2d2.port_path
+
+
+def sample_us(call: Callable[[int], object], n: int) -> list[float]:
+    """Durations (µs) of `call(k)` for k = 0..n-1."""
+    out = []
+    for k in range(n):
+        start = time.perf_counter_ns()
+        call(k)
+        out.append((time.perf_counter_ns() - start) / 1000.0)
+    return out
+
+
+def summary(samples: list[float]) -> dict[str, float]:
+    """Mean, median and 99th percentile of `samples` (µs), rounded."""
+    ordered = sorted(samples)
+    return {
+        "mean": round(statistics.fmean(ordered), 1),
+        "median": round(statistics.median(ordered), 1),
+        "p99": round(ordered[int(0.99 * (len(ordered) - 1))], 1),
+    }
+
+
+def measure(port: str, n_servos: int, baud: int, iterations: int) -> dict[str, object]:
+    """Every figure of the benchmark on the emulator behind `port`."""
+    ids = list(range(1, n_servos + 1))
+    goals_a = [500 + (i % 5) for i in ids]
+    goals_b = [520 - (i % 5) for i in ids]
+    result: dict[str, object] = {}
+    failures: dict[str, int] = {}
+
+    def count_failures(what: str, got: ReadResult) -> None:
+        if got.failed:
+            failures[what] = failures.get(what, 0) + len(got.failed)
+
+    with DynamixelBus(port, baud=baud) as bus:
+        for servo_id in ids:
+            bus.write(servo_id, "return_delay_time", 0)
+        assert all(bus.read(i, "return_delay_time") == 0 for i in ids)
+        bus.set_torque(ids, True)
+
+        def read_one(k: int) -> None:
+            count_failures("read", bus.read_states([ids[k % n_servos]]))
+
+        def write_then_read(speeds: list[int] | None) -> tuple[list[float], list[float]]:
+            """(write_goals µs, write_goals + one read µs) per iteration, never back to back:
+            sync writes alone would outrun the emulated 1 Mbps line and fill the pty."""
+            calls, pairs = [], []
+            for k in range(iterations):
+                start = time.perf_counter_ns()
+                bus.write_goals(ids, goals_a if k % 2 else goals_b, speeds)
+                written = time.perf_counter_ns()
+                read_one(k)
+                done = time.perf_counter_ns()
+                calls.append((written - start) / 1000.0)
+                pairs.append((done - start) / 1000.0)
+            return calls, pairs
+
+        def tick(k: int) -> None:
+            bus.write_goals(ids, goals_a if k % 2 else goals_b)
+            count_failures("tick", bus.read_states(ids))
+
+        sample_us(read_one, 200)  # warm up
+        cpu_start = time.process_time()
+        reads = sample_us(read_one, iterations)
+        cpu_per_read = (time.process_time() - cpu_start) / iterations * 1e6
+        calls, pairs = write_then_read(None)
+        calls_speeds, pairs_speeds = write_then_read([300] * n_servos)
+        ticks = sample_us(tick, max(50, iterations // 20))
+        bus.set_torque(ids, False)
+
+    with DynamixelBus(port, baud=baud, wait_in_select=False) as sdk_bus:
+        sdk_bus.read_states([1])
+        cpu_start = time.process_time()
+        busy = sample_us(
+            lambda k: count_failures(
+                "read_sdk_busy_wait", sdk_bus.read_states([ids[k % n_servos]])
+            ),
+            iterations,
+        )
+        cpu_per_busy = (time.process_time() - cpu_start) / iterations * 1e6
+
+    read_wire = wire_us(sum(read_exchange_bytes(STATE_BLOCK_SIZE)), baud)  # + return delay 0
+    sync_bytes = sync_write_packet_bytes(n_servos, 2)
+    sync_wire = wire_us(sync_bytes, baud)
+    read_stats, pair_stats = summary(reads), summary(pairs)
+    sync_cycle = pair_stats["median"] - read_stats["median"]
+    call_stats = summary(calls)
+    tick_stats = summary(ticks)
+    tick_wire = sync_wire + n_servos * read_wire
+    result.update(
+        sync_write_us=round(sync_cycle, 1),
+        sync_write_wire_us=round(sync_wire, 1),
+        sync_write_ratio=round(sync_cycle / sync_wire, 3),
+        read_us=read_stats["median"],
+        read_wire_us=round(read_wire, 1),
+        read_ratio=round(read_stats["median"] / read_wire, 3),
+        read_stats_us=read_stats,
+        read_cpu_us=round(cpu_per_read, 1),
+        read_us_sdk_busy_wait=summary(busy)["median"],
+        read_cpu_us_sdk_busy_wait=round(cpu_per_busy, 1),
+        sync_write_bytes=sync_bytes,
+        sync_write_call_us=call_stats["median"],
+        sync_write_call_stats_us=call_stats,
+        sync_write_call_ratio=round(call_stats["median"] / sync_wire, 3),
+        sync_write_then_read_us=pair_stats,
+        sync_write_with_speeds_us=round(summary(pairs_speeds)["median"] - read_stats["median"], 1),
+        sync_write_with_speeds_call_us=summary(calls_speeds)["median"],
+        sync_write_with_speeds_wire_us=round(wire_us(sync_write_packet_bytes(n_servos, 4), baud)),
+        tick_us=tick_stats["median"],
+        tick_wire_us=round(tick_wire, 1),
+        tick_ratio=round(tick_stats["median"] / tick_wire, 3),
+        failed_reads=failures,
+        sync_write_target_met=sync_cycle <= 1.5 * sync_wire,
+        read_target_met=read_stats["median"] <= 2.0 * read_wire,
+    )
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark and print its figures (one JSON object with --json)."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--servos", type=int, default=24, help="servo count (default 24)")
+    parser.add_argument("--baud", type=int, default=1_000_000, help="bits/s (default 1000000)")
+    parser.add_argument("--iterations", type=int, default=2000, help="samples per figure")
+    parser.add_argument(
+        "--server",
+        choices=("process", "thread"),
+        default="process",
+        help="run the emulator in a subprocess (default) or on a thread of this process",
+    )
+    args = parser.parse_args(argv)
+    start = emulator_process if args.server == "process" else emulator_thread
+    with start(args.servos, args.baud) as port:
+        result = measure(port, args.servos, args.baud, args.iterations)
+    result.update(
+        servos=args.servos,
+        baud=args.baud,
+        iterations=args.iterations,
+        server=args.server,
+        cpus=os.cpu_count(),
+        load_average_1min=round(os.getloadavg()[0], 2),
+    )
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key:34} {value}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
