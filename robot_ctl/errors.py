@@ -21,6 +21,7 @@ class ExitCode(IntEnum):
     ALARM = 6  # a servo raised an alarm (overload, overheating, voltage, ...)
     OVERRUN = 7  # scheduler overran past its threshold
     DATA = 8  # bad input file (trial, capture, packet dump)
+    MOCAP = 9  # the mocap (NatNet) server cannot be reached or does not answer
 
 
 class RobotCtlError(Exception):

@@ -146,7 +146,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "robotctl.mocap",
         {
             "frame_number": _INT,
-            "timestamp": _NUM,
+            "timestamp": {"type": ["number", "null"]},
             "stamp_camera_mid_exposure": _INT,
             "stamp_data_received": _INT,
             "stamp_transmit": _INT,

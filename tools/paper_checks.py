@@ -53,7 +53,12 @@ BODY60 = GaitParams("body60", D(60), 0.0)
 BODY45 = GaitParams("body45", D(45), 0.0)
 LEG30 = GaitParams("leg30", 0.0, D(30))
 HYBRID = GaitParams("hybrid45_15", D(45), D(15))
-LEG_SHORT = 0.06  # the other reading of "a pair of rigidly connected legs (12 cm in length)"
+# Geometry variants (pitch, leg length) in m: the robot configs', the issue's suggested 0.10 m
+# pitch, and 0.06 m legs, the other reading of "a pair of rigidly connected legs (12 cm in length)".
+PRIMARY = "config 0.17/0.12"
+SHORT_PITCH = "pitch 0.10/0.12"
+SHORT_LEG = "legs 0.17/0.06"
+GEOMETRIES = {PRIMARY: (0.17, 0.12), SHORT_PITCH: (0.10, 0.12), SHORT_LEG: (0.17, 0.06)}
 
 
 @dataclass
@@ -146,13 +151,19 @@ def check_phase_lag(rep: Report) -> None:
     rep.add()
     rep.add(f"![step length vs lag]({name})")
     rep.add()
+    dips = [r[0] for r in rows if r[4] > 0.002]
+    dip_text = (
+        f"; at n = {', '.join(str(n) for n in dips)} the default is a shallow local minimum "
+        "between two shoulders of the plateau"
+        if dips
+        else "; the grid argmax is the default itself or within the plateau's rounding"
+    )
     rep.add(
-        "The curve is flat-topped and exactly symmetric about the paper's lag (mirror and time "
+        "The curve is flat-topped and symmetric about the paper's lag (mirror and time "
         "reversal map lag ↦ 2·default − lag for a pure body wave), so the default is the centre "
-        "of the optimum and loses at most a few percent against the best grid point; the single "
-        "argmax sits on one shoulder of the plateau (the default is a shallow local minimum at "
-        "n = 4 and 8). The test `test_default_contact_phase_is_the_speed_optimum` takes the "
-        "band centre as the optimum and also checks the loss is < 3 %. Lag + 180° (the other "
+        f"of the optimum and loses at most {100 * max(r[4] for r in rows):.1f} % against the best "
+        f"grid point{dip_text}. The test `test_default_contact_phase_is_the_speed_optimum` takes "
+        "the band centre as the optimum and also checks the loss is < 3 %. Lag + 180° (the other "
         "side's feet down) drives the robot tail first."
     )
     rep.add()
@@ -192,7 +203,7 @@ def check_geometric(rep: Report) -> dict[str, object]:
         "That it is a physical result and not a tautology shows in the **dynamic full model** "
         "(module masses and yaw inertia, regularised Coulomb friction, implicit steps of 1/384 "
         "cycle), run from rest for 8 cycles. Its dimensionless inertia number is "
-        "Ω = (2πf)² L / (μ g) (L = 0.1 m pitch); mass cancels."
+        f"Ω = (2πf)² L / (μ g) (L = {geo.module_length_m} m pitch); mass cancels."
     )
     rep.add()
     freqs = np.array([0.25, 0.5, 1.0, 2.0] * 2)
@@ -623,85 +634,83 @@ def check_slip(rep: Report) -> None:
     )
     rep.add()
     rep.add(
-        "| legs | n | body60 fore–aft index | leg30 fore–aft index | body60 lateral share | leg30 "
-        "lateral share | body60 / leg30 slip path (BL/cycle) | body60 against module axes |"
+        "| geometry | n | body60 fore–aft index | leg30 fore–aft index | body60 lateral share | "
+        "leg30 lateral share | body60 / leg30 slip path (BL/cycle) | body60 against module axes |"
     )
     rep.add("|---|---|---|---|---|---|---|---|")
-    stats: dict[tuple[float, int], dict[str, np.ndarray]] = {}
-    for leg in (0.12, LEG_SHORT):
-        for n in (4, 6, 8):
-            s = gait_slip_summary(simulate_cycles([BODY60, LEG30], RobotGeometry(n, 0.1, leg), 128))
-            stats[(leg, n)] = s
+    stats: dict[tuple[str, int], dict[str, np.ndarray]] = {}
+    for label, (pitch, leg) in GEOMETRIES.items():
+        for n in (4, 5, 6, 8):
+            geo = RobotGeometry(n, pitch, leg)
+            s = gait_slip_summary(simulate_cycles([BODY60, LEG30], geo, 128))
+            stats[(label, n)] = s
             rep.add(
-                f"| {leg:.2f} m | {n} | {s['fore_aft_index'][0]:.2f} | "
+                f"| {label} | {n} | {s['fore_aft_index'][0]:.2f} | "
                 f"{s['fore_aft_index'][1]:.2f} | "
                 f"{s['lateral_fraction'][0]:.2f} | {s['lateral_fraction'][1]:.2f} | "
                 f"{s['slip_path_bl'][0]:.2f} / {s['slip_path_bl'][1]:.2f} | "
                 f"{s['fore_aft_index_module'][0]:.2f} |"
             )
     rep.add()
-    name_long = slip_figure((BODY60, LEG30), RobotGeometry(6), "slip_n6_leg012.png")
-    name_short = slip_figure(
-        (BODY60, LEG30), RobotGeometry(6, 0.1, LEG_SHORT), "slip_n6_leg006.png"
-    )
-    rep.add("With the 0.12 m legs of our robot configs (n = 6):")
+    name_main = slip_figure((BODY60, LEG30), RobotGeometry(6), "slip_n6_config.png")
+    pitch, leg = GEOMETRIES[SHORT_PITCH]
+    name_alt = slip_figure((BODY60, LEG30), RobotGeometry(6, pitch, leg), "slip_n6_pitch010.png")
+    rep.add(f"With the robot configs' geometry ({PRIMARY}), n = 6:")
     rep.add()
-    rep.add(f"![slip, 0.12 m legs]({name_long})")
+    rep.add(f"![slip, config geometry]({name_main})")
     rep.add()
-    rep.add(
-        "With 0.06 m legs (a 12 cm tip-to-tip leg pair, the other reading of the paper's Methods):"
-    )
+    rep.add(f"With a 0.10 m pitch ({SHORT_PITCH}), n = 6:")
     rep.add()
-    rep.add(f"![slip, 0.06 m legs]({name_short})")
+    rep.add(f"![slip, 0.10 m pitch]({name_alt})")
     rep.add()
 
-    def span(key: str, gait: int, legs: float, ns: tuple[int, ...], scale: float = 1.0) -> str:
-        values = [scale * stats[(legs, n)][key][gait] for n in ns]
-        return (
-            f"{min(values):.2f}–{max(values):.2f}"
-            if scale == 1.0
-            else f"{min(values):.0f}–{max(values):.0f}"
-        )
+    def pct(label: str, ns: tuple[int, ...]) -> str:
+        values = [100 * stats[(label, n)]["lateral_fraction"][0] for n in ns]
+        return f"{min(values):.0f}–{max(values):.0f}"
 
-    leg_fa = span("fore_aft_index", 1, 0.12, (4, 6, 8))
-    short_lat = span("lateral_fraction", 0, LEG_SHORT, (6, 8), 100)
-    long_lat = span("lateral_fraction", 0, 0.12, (6, 8), 100)
-    module_fa = [stats[k]["fore_aft_index_module"][0] for k in stats]
-    n4_worse = stats[(0.12, 4)]["fore_aft_index"][0] > stats[(0.12, 4)]["fore_aft_index"][1]
+    leg_fa = [stats[k]["fore_aft_index"][1] for k in stats]
+    module_fa = [stats[(PRIMARY, n)]["fore_aft_index_module"][0] for n in (6, 8)]
     always_more = all(stats[k]["slip_path_bl"][0] > stats[k]["slip_path_bl"][1] for k in stats)
+    n4 = stats[(PRIMARY, 4)]
+    n4_worse = n4["fore_aft_index"][0] > n4["fore_aft_index"][1]
+    main_lat = pct(PRIMARY, (6, 8))
     rep.add(
-        f"What the model gives: leg-dominated slip is fore–aft (index {leg_fa}, the foot first "
-        "slips forward, Ψ ≈ +90°, then backward) and body-dominated feet slip "
-        f"{'more in every case' if always_more else 'more in most cases'}. Whether body-dominated "
-        "slip is *lateral* depends on the leg length relative to the pitch: with 0.06 m legs "
-        "body60 "
-        f"slip is {short_lat} % lateral at n = 6–8, as the paper reports (Ψ ≈ 0 or π); with 0.12 m "
-        f"legs only {long_lat} % at n = 6–8, and at n = 4 "
-        f"{'more fore–aft than leg30' if n4_worse else 'still more lateral than leg30'}: long legs "
+        f"What the model gives: leg-dominated slip is fore–aft (index {min(leg_fa):.2f}–"
+        f"{max(leg_fa):.2f}; the foot first slips forward, Ψ ≈ +90°, then backward) and "
+        f"body-dominated feet slip {'more in every case' if always_more else 'more mostly'}. "
+        f"With the configs' geometry body60 slip is {main_lat} % lateral at n = 6–8, as the "
+        "paper reports for n = 6 (Ψ ≈ 0 or π), "
+        f"{100 * stats[(PRIMARY, 5)]['lateral_fraction'][0]:.0f} % at n = 5 and only "
+        f"{100 * n4['lateral_fraction'][0]:.0f} % at n = 4"
+        + (" (more fore–aft than leg30 there)" if n4_worse else "")
+        + ". The share depends on the leg length relative to the pitch: with a 0.10 m pitch "
+        f"(legs 1.2 × the pitch) it drops to {pct(SHORT_PITCH, (6, 8))} % at n = 6–8, with "
+        f"0.06 m legs on 0.17 m it is {pct(SHORT_LEG, (4, 8))} % already from n = 4: long legs "
         "turn the module's rotation into fore–aft foot motion (the lθ̇ terms of Eq. 2). Against "
-        f"the module's own axes body-dominated slip is mostly along the module (index "
-        f"{min(module_fa):.2f}–{max(module_fa):.2f}): the modules glide along their axes like a "
-        "snake's body while the feet resist sideways motion; the two angles differ because the "
-        "modules are turned by up to atan(nΘ_body/2π) from the direction of travel."
+        "the module's own axes body-dominated slip is mostly along the module (index "
+        f"{min(module_fa):.2f}–{max(module_fa):.2f} at n = 6–8): the modules glide along their "
+        "axes like a snake's body while the feet resist sideways motion; the two angles differ "
+        "because the modules are turned by up to atan(nΘ_body/2π) from the direction of travel."
     )
     rep.add()
     rep.claim(
         "(a) body-dominated feet slip laterally (Ψ ≈ 0, π), leg-dominated fore–aft and less",
-        f"0.06 m legs: body60 {short_lat} % lateral (n = 6–8), leg30 fore–aft ({leg_fa}); 0.12 m "
-        f"legs: body60 only {long_lat} % lateral at n = 6–8"
-        + (", more fore–aft than leg30 at n = 4" if n4_worse else "")
-        + ("; body slip always larger" if always_more else ""),
-        "reproduced with 0.06 m legs; partly with 0.12 m",
+        f"body60 {main_lat} % lateral at n = 6–8, "
+        f"{100 * n4['lateral_fraction'][0]:.0f} % at n = 4; leg30 fore–aft (index "
+        f"{min(leg_fa):.2f}–{max(leg_fa):.2f})"
+        + ("; body slip always larger" if always_more else "")
+        + f"; with a 0.10 m pitch only {pct(SHORT_PITCH, (6, 8))} % lateral",
+        "reproduced for n ≥ 6 (the paper's n = 6); not at n = 4",
         "§6",
     )
 
 
-def optimum_table(leg: float, body_max: float) -> list:
+def optimum_rows(pitch: float, leg: float, body_max: float) -> tuple[list, object]:
     sweep = run_sweep(
         range(3, 9),
         np.arange(0, body_max + 0.1, 5.0),
         np.arange(0, 60.1, 5.0),
-        RobotGeometry(4, 0.1, leg),
+        RobotGeometry(4, pitch, leg),
     )
     out = []
     for i in range(len(sweep.n_modules)):
@@ -714,29 +723,40 @@ def optimum_table(leg: float, body_max: float) -> list:
     return out, sweep
 
 
+def transition(rows: list) -> bool:
+    """The paper's trend: the optimum's β at n = 4 exceeds that at n = 8 by more than 10°."""
+    return rows[1][1].beta_deg > rows[-1][1].beta_deg + 10.0
+
+
 def check_performance(rep: Report) -> None:
     rep.add("## 7. (b) Performance space and the optimum per n (Fig. 4)")
     rep.add()
     full = run_sweep((4, 8), np.arange(0, 90.1, 5.0), np.arange(0, 60.1, 5.0))
     heat = plots.save(plots.heatmap_figure(full), fig_path("heatmap_n4_n8.png"))
-    rep.add("The issue's grid (Θ_body 0:90:5 × Θ_leg 0:60:5, 64 phase steps), 0.12 m legs:")
+    rep.add(f"The issue's grid (Θ_body 0:90:5 × Θ_leg 0:60:5, 64 phase steps), {PRIMARY}:")
     rep.add()
     rep.add(f"![heat maps](paper_checks/{heat.name})")
     rep.add()
     tables = {}
-    for leg in (0.12, LEG_SHORT):
+    for label, (pitch, leg) in GEOMETRIES.items():
         for body_max in (90.0, 60.0):
-            tables[(leg, body_max)] = optimum_table(leg, body_max)
+            tables[(label, body_max)] = optimum_rows(pitch, leg, body_max)[0]
     rep.add(
         "Centroid of the gaits at or above the 90th percentile of step length (the paper's "
-        "rule), as (Θ_body, Θ_leg) and β = atan(Θ_leg/Θ_body):"
+        "rule), as (Θ_body, Θ_leg) and β = atan(Θ_leg/Θ_body); *legs not crossing* keeps only "
+        "gaits whose neighbouring legs never cross in the plane:"
     )
     rep.add()
-    rep.add(
-        "| n | 0.12 m legs, Θ_body ≤ 90° | 0.12 m, Θ_body ≤ 60° | 0.12 m, legs not crossing | "
-        "0.06 m, Θ_body ≤ 90° | 0.06 m, Θ_body ≤ 60° |"
-    )
-    rep.add("|---|---|---|---|---|---|")
+    columns = [
+        ((PRIMARY, 90.0), False, "config, Θ_body ≤ 90°"),
+        ((PRIMARY, 60.0), False, "config, Θ_body ≤ 60°"),
+        ((PRIMARY, 90.0), True, "config, legs not crossing"),
+        ((SHORT_PITCH, 90.0), False, "pitch 0.10, ≤ 90°"),
+        ((SHORT_PITCH, 60.0), False, "pitch 0.10, ≤ 60°"),
+        ((SHORT_LEG, 90.0), False, "legs 0.06, ≤ 90°"),
+    ]
+    rep.add("| n | " + " | ".join(c[2] for c in columns) + " |")
+    rep.add("|---" * (len(columns) + 1) + "|")
 
     def cell(opt) -> str:
         if opt is None:
@@ -744,25 +764,18 @@ def check_performance(rep: Report) -> None:
         return f"({opt.body_deg:.0f}°, {opt.leg_deg:.0f}°) β {opt.beta_deg:.0f}°"
 
     for row in range(6):
-        n = tables[(0.12, 90.0)][0][row][0]
-        cells = [
-            cell(tables[(0.12, 90.0)][0][row][1]),
-            cell(tables[(0.12, 60.0)][0][row][1]),
-            cell(tables[(0.12, 90.0)][0][row][2]),
-            cell(tables[(LEG_SHORT, 90.0)][0][row][1]),
-            cell(tables[(LEG_SHORT, 60.0)][0][row][1]),
-        ]
+        n = tables[(PRIMARY, 90.0)][row][0]
+        cells = [cell(tables[key][row][2 if feas else 1]) for key, feas, _ in columns]
         rep.add(f"| {n} | " + " | ".join(cells) + " |")
     rep.add()
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.3))
     cmap = plt.get_cmap("viridis")
     for ax, key, title in (
-        (axes[0], (0.12, 90.0), "0.12 m legs, Θ_body ≤ 90° (issue grid)"),
-        (axes[1], (0.12, 60.0), "0.12 m legs, Θ_body ≤ 60°"),
+        (axes[0], (PRIMARY, 90.0), "config geometry, Θ_body ≤ 90° (issue grid)"),
+        (axes[1], (SHORT_PITCH, 60.0), "pitch 0.10 m, Θ_body ≤ 60°"),
     ):
-        rows, _sweep = tables[key]
-        for i, (n, opt, _feas) in enumerate(rows):
-            color = cmap(i / 5)
+        for i, (n, opt, _feas) in enumerate(tables[key]):
+            color = cmap(0.85 * i / 5)
             ax.scatter(opt.members[:, 1], opt.members[:, 0], s=9, color=color, alpha=0.4)
             ax.scatter(
                 [opt.leg_deg], [opt.body_deg], s=130, color=color, edgecolor="k", label=f"n = {n}"
@@ -776,25 +789,17 @@ def check_performance(rep: Report) -> None:
         )
         ax.title.set_fontsize(9)
         ax.legend(fontsize=7)
-    for key, style, label in (
-        ((0.12, 90.0), "o-", "0.12 m, ≤ 90°"),
-        ((0.12, 60.0), "s-", "0.12 m, ≤ 60°"),
-        ((LEG_SHORT, 90.0), "o--", "0.06 m, ≤ 90°"),
-        ((LEG_SHORT, 60.0), "s--", "0.06 m, ≤ 60°"),
+    for (key, feas, label), style in zip(
+        columns, ("o-", "s-", "^:", "o--", "s--", "d-."), strict=True
     ):
-        rows, _ = tables[key]
-        axes[2].plot([r[0] for r in rows], [r[1].beta_deg for r in rows], style, label=label)
-    feas_rows = tables[(0.12, 90.0)][0]
-    axes[2].plot(
-        [r[0] for r in feas_rows if r[2]],
-        [r[2].beta_deg for r in feas_rows if r[2]],
-        "^:",
-        label="0.12 m, legs not crossing",
-    )
+        rows = [r for r in tables[key] if r[2 if feas else 1] is not None]
+        axes[2].plot(
+            [r[0] for r in rows], [r[2 if feas else 1].beta_deg for r in rows], style, label=label
+        )
     axes[2].set(
         xlabel="n (modules)",
         ylabel="β of the optimum (deg): 0 body, 90 leg",
-        title="optimum moves toward body-dominated as n grows?",
+        title="does the optimum move toward body-dominated as n grows?",
     )
     axes[2].title.set_fontsize(9)
     axes[2].legend(fontsize=7)
@@ -802,51 +807,42 @@ def check_performance(rep: Report) -> None:
     name = save(fig, "optimum_vs_n.png")
     rep.add(f"![optimum vs n]({name})")
     rep.add()
-    rows90, rows60 = tables[(0.12, 90.0)][0], tables[(0.12, 60.0)][0]
-    rows_short = tables[(LEG_SHORT, 90.0)][0]
-    beta60 = [r[1].beta_deg for r in rows60]
-    beta90 = [r[1].beta_deg for r in rows90]
-    n4_90, n8_90 = rows90[1][1], rows90[-1][1]
-    n4_60, n8_60 = rows60[1][1], rows60[-1][1]
-    short8 = rows_short[-1][1]
-    body_heavy = n4_90.members[n4_90.members[:, 0] >= 45.0]
-    others = n4_90.members[n4_90.members[:, 0] < 45.0]
-    other_text = (
-        " plus " + ", ".join(f"{b:.0f}°/{lg:.0f}°" for b, lg in others) if others.size else ""
-    )
+    verdicts = {
+        label: transition(tables[key])
+        if not feas
+        else transition([(r[0], r[2] or r[1], None) for r in tables[key]])
+        for key, feas, label in columns
+    }
+    yes = [label for label, ok in verdicts.items() if ok]
+    no = [label for label, ok in verdicts.items() if not ok]
+    main = tables[(PRIMARY, 90.0)]
+    n4, n8 = main[1][1], main[-1][1]
     clear0 = full.leg_clearance_m[0][:, 0] > 0.0
     clear_limit = float(full.body_deg[clear0].max()) if clear0.any() else float("nan")
     rep.add(
-        "On the issue's grid the n = 4 optimum is body-dominated (P90 set at Θ_body "
-        f"{body_heavy[:, 0].min():.0f}–{body_heavy[:, 0].max():.0f}°{other_text}, where "
-        "consecutive modules fold almost to right angles; best "
-        f"{n4_90.best_body_deg:.0f}°/{n4_90.best_leg_deg:.0f}°) and "
-        f"so is n = 8 (best {n8_90.best_body_deg:.0f}°/{n8_90.best_leg_deg:.0f}°): β "
-        f"{beta90[1]:.0f}° at n = 4 and {beta90[-1]:.0f}° at n = 8, **no hybrid-to-body "
-        "transition**. Limiting Θ_body to 60°, the largest body amplitude the paper runs (its "
-        "n = 4 optimum example is Θ_body = 60°, Θ_leg = 15°), the model gives the paper's trend: "
-        f"β falls from {beta60[0]:.0f}° (n = 3) and {beta60[1]:.0f}° (n = 4, centroid "
-        f"{n4_60.body_deg:.0f}°/{n4_60.leg_deg:.0f}°: the P90 set holds both hybrid gaits near "
-        f"60°/15° and leg-heavy ones; best {n4_60.best_body_deg:.0f}°/{n4_60.best_leg_deg:.0f}°) "
-        f"to {beta60[-1]:.0f}° (n = 8, body-dominated, best {n8_60.best_body_deg:.0f}°/"
-        f"{n8_60.best_leg_deg:.0f}°). With 0.06 m legs the n = 8 optimum turns hybrid again "
-        f"(best {short8.best_body_deg:.0f}°/{short8.best_leg_deg:.0f}°, β {short8.beta_deg:.0f}°). "
-        "Two more caveats: the planar check of our 0.12 m legs on a 0.10 m pitch finds "
-        "neighbouring legs crossing for most of the grid (beyond the red dashed line; with the "
-        "legs "
-        f"still, collision-free only up to Θ_body = {clear_limit:.0f}°), so the real robot must "
-        "have a longer pitch or shorter or staggered legs; and at n = 4 the quasi-static step is "
-        "uncertain by several percent (§3), comparable to the differences inside the P90 set. "
-        "The paper's heat maps are experimental; the model alone does not place the n = 4 "
-        "optimum robustly."
+        f"With the configs' geometry on the issue's grid, the n = 4 optimum is body-dominated "
+        f"(centroid {n4.body_deg:.0f}°/{n4.leg_deg:.0f}°, best {n4.best_body_deg:.0f}°/"
+        f"{n4.best_leg_deg:.0f}°) and the n = 8 one "
+        f"{'hybrid' if n8.beta_deg > 20 else 'body-dominated'} (centroid {n8.body_deg:.0f}°/"
+        f"{n8.leg_deg:.0f}°, best {n8.best_body_deg:.0f}°/{n8.best_leg_deg:.0f}°): β goes from "
+        f"{n4.beta_deg:.0f}° to {n8.beta_deg:.0f}°. The paper's transition (β at n = 4 more than "
+        f"10° above β at n = 8) appears in: {', '.join(yes) if yes else 'none of the variants'}; "
+        f"not in: {', '.join(no) if no else 'none'}. So the location of the optimum is sensitive "
+        "to the unknowns (pitch, leg length, largest body amplitude), and the model does not "
+        "reproduce claim (b) robustly. Contributing: (i) the P90 sets are broad and flat (many "
+        "gaits within 10 % of the best), so the centroid moves with small changes; (ii) at n = 4 "
+        "the quasi-static step is uncertain by several percent (§3), comparable to the spread "
+        "inside the P90 set; (iii) our planar leg check finds neighbouring legs crossing beyond "
+        f"the red dashed line (collision-free up to Θ_body = {clear_limit:.0f}° with the legs "
+        "still), and the real robot's self-collision limits are not modelled; (iv) the paper's "
+        "heat maps are measured, with real slip compliance and uneven normal loads."
     )
     rep.add()
     rep.claim(
         "(b) optimum moves from hybrid (n = 4) to body-dominated (n = 8)",
-        f"issue grid (Θ_body ≤ 90°): body-dominated at both n (β {beta90[1]:.0f}°, "
-        f"{beta90[-1]:.0f}°); "
-        f"Θ_body ≤ 60°: β {beta60[1]:.0f}° (n = 4) → {beta60[-1]:.0f}° (n = 8)",
-        "reproduced only with Θ_body ≤ 60°",
+        f"config geometry: β {n4.beta_deg:.0f}° (n = 4) → {n8.beta_deg:.0f}° (n = 8); the "
+        f"trend appears only with: {', '.join(yes) if yes else 'none'}",
+        "not reproduced robustly" if len(yes) < len(columns) else "reproduced",
         "§7",
     )
 
@@ -942,6 +938,25 @@ def check_obstacles(rep: Report) -> None:
     )
 
 
+def magnitudes() -> str:
+    """A paragraph comparing the model's step lengths with the paper's (computed)."""
+    parts = []
+    for label, (pitch, leg) in GEOMETRIES.items():
+        geo = RobotGeometry(6, pitch, leg)
+        step = float(simulate_cycles([BODY60], geo, 256).step_length_m[0])
+        parts.append(f"{label}: {step / geo.body_length_m:.2f} BL = {100 * step:.0f} cm")
+    geo = RobotGeometry(6)
+    eq3 = TWO_PI * steady_velocity(ReducedGait.from_gait(D(60), 0.0, geo)) / geo.body_length_m
+    return (
+        "**Magnitudes.** body60 at n = 6 steps " + "; ".join(parts) + " per cycle. The paper's "
+        "iso-lines at n = 6 are 12–18 cm/cycle, so the model runs 1.3–3 × faster than the "
+        f"experiments; the paper's own Eq. 3 gives {eq3:.2f} BL/cycle with the config geometry, "
+        "the same order as our full model. Pitch and leg length are the most influential "
+        'unknowns (the paper\'s "pair of rigidly connected legs (12 cm in length)" may mean 12 cm '
+        "tip to tip); real feet also stick, bend and load unevenly."
+    )
+
+
 def write_report(rep: Report, seconds: float) -> None:
     head = [
         "# Paper checks: *Self-propulsion via slipping* against robot_ctl.model",
@@ -950,15 +965,16 @@ def write_report(rep: Report, seconds: float) -> None:
         f"({seconds:.0f} s). Every figure below is computed by `robot_ctl.model`.",
         "",
         "**Model and conventions.** Quasi-static Coulomb model (`robot_ctl.model.quasistatic`): "
-        "each "
-        "stance foot carries mg/#stance, friction −μN v/|v|; the body twist minimises the total "
-        "dissipation (batched safeguarded Newton, ε-continuation). Conventions of DESIGN.md: "
-        "world/module x toward the head, y left; body joint i at the front of module i, α_i > 0 "
-        "turns module i counter-clockwise relative to module i − 1; left foot on +y; excursion "
-        "θ > 0 forward; contact phase τ_c = τ_b − (ξ/n + 1/2)π; the paper's θ_r (= −θ_l for D = "
-        "0.5, "
-        "the rigid leg pair). Geometry: pitch 0.10 m (not given in the paper), legs 0.12 m "
-        "(our robot configs), 0.25 kg per module (cancels), BL = n × pitch, ξ = 1, D = 0.5.",
+        "each stance foot carries mg/#stance, friction −μN v/|v|; the body twist minimises the "
+        "total dissipation (batched safeguarded Newton, ε-continuation). Conventions of "
+        "DESIGN.md: world/module x toward the head, y left; body joint i at the front of module "
+        "i, α_i > 0 turns module i counter-clockwise relative to module i − 1; left foot on +y; "
+        "excursion θ > 0 forward; contact phase τ_c = τ_b − (ξ/n + 1/2)π; the paper's θ_r "
+        "(= −θ_l for D = 0.5, the rigid leg pair). Geometry, unless a section says otherwise: "
+        "that of firmware_config/robot_n*.yaml, pitch 0.17 m (the paper gives none; 6 modules "
+        "make its 'meter scale' robot), legs 0.12 m each side, legs pivoting at the module "
+        "centre, 0.25 kg per module (mass cancels), BL = n × pitch, ξ = 1, D = 0.5. Sections 6 "
+        "and 7 also show a 0.10 m pitch and 0.06 m legs.",
         "",
         "## Summary",
         "",
@@ -968,12 +984,7 @@ def write_report(rep: Report, seconds: float) -> None:
     head += [f"| {c} | {m} | {v} | {w} |" for c, m, v, w in rep.summary]
     head += [
         "",
-        "**Magnitudes.** With 0.12 m legs the model's step lengths (e.g. body60 at n = 6: 0.70 "
-        "BL/cycle = 42 cm/cycle) are about twice the paper's iso-lines (12–18 cm/cycle at n = 6); "
-        "the paper's own Eq. 3 gives the same 0.73 BL/cycle with these dimensions. With 0.06 m "
-        "legs body60 makes 0.38 BL/cycle (23 cm/cycle). The leg length is the single most "
-        'influential unknown; "a pair of rigidly connected legs (12 cm in length)" may mean '
-        "12 cm tip to tip.",
+        magnitudes(),
         "",
     ]
     REPORT.write_text("\n".join(head + rep.lines) + "\n")

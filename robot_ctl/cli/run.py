@@ -10,6 +10,7 @@ import socket
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
+from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
@@ -22,6 +23,7 @@ from robot_ctl.control.trial import TrialPlan, TrialResult, TrialRunner
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import parse_gait
 from robot_ctl.hal.bus import ServoBus
+from robot_ctl.mocap.ingest import MocapIngest, parse_mocap_target
 from robot_ctl.telemetry.publisher import TelemetryPublisher
 from robot_ctl.telemetry.session import add_zenoh_flags, config_from_args, open_session
 
@@ -54,6 +56,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--keep-torque", action="store_true", help="leave torque on at the end (default: off)"
     )
     p.add_argument("--record", metavar="DIR", help="record the trial to an MCAP file in DIR")
+    p.add_argument(
+        "--mocap",
+        metavar="HOST[:PORT]",
+        help="record and publish the OptiTrack stream of Motive at HOST (command port, "
+        "default 1510; data arrives unicast on --mocap-data-port)",
+    )
+    p.add_argument("--mocap-data-port", type=int, default=1511, help="local NatNet data port")
     p.add_argument("--surface", help="surface label stored with the recording")
     p.add_argument("--mu", type=float, help="friction coefficient stored with the recording")
     p.add_argument("--no-telemetry", action="store_true", help="do not open a zenoh session")
@@ -238,6 +247,12 @@ def run_command(args: argparse.Namespace) -> int:
             recorder = _open_recorder(args, plan, robot_yaml)
             stack.callback(recorder.close)
             sinks.append(recorder.log)
+        if args.mocap:
+            target = replace(parse_mocap_target(args.mocap), data_port=args.mocap_data_port)
+            publish = None if args.no_telemetry else publisher.publish
+            ingest = MocapIngest(target, recorder=recorder, publish=publish)
+            ingest.start()
+            stack.callback(ingest.stop)
         stack.enter_context(_opened(bus))
         # Everything allocated so far lives for the whole trial: keep the collector off it, so
         # a full collection cannot pause the loop for tens of milliseconds.

@@ -61,7 +61,7 @@ MAX_DRAIN_PER_WAKE = 512
 class MocapError(RobotCtlError):
     """The NatNet server cannot be reached or does not answer."""
 
-    exit_code = ExitCode.DATA
+    exit_code = ExitCode.MOCAP
 
 
 @dataclass(slots=True)

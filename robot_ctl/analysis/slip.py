@@ -1,0 +1,326 @@
+"""Foot slip during stance: slip vectors, slip angle Ψ and magnitude per foot (paper Fig. 3).
+
+Each stance interval is resampled at `samples` + 1 phases evenly spread from touchdown to
+lift-off, less a fraction `trim` of the stance at each end (touchdown and lift-off are commanded
+at the 200 Hz ticks, the foot lands and lifts between them and between mocap frames: the edges
+mix swing into stance); the foot tip's displacement over each of the `samples` sub-intervals is
+its slip there (a foot that grips does not move). Definitions follow `robot_ctl.model.slip`, so measured and
+predicted figures compare key for key:
+
+- Ψ = atan2(d · x_travel, d · medial), in (−π, π]: the angle between the slip d and the medial
+  direction (toward the body's midline), in a frame whose x axis is the direction of travel of the
+  interval's cycle (its CoG displacement). Ψ = 0 or ±π is sideways (medial/lateral) slip, +π/2
+  slip in the direction of travel, −π/2 backward. For a left foot moving head first, medial is
+  the travel frame's −y; it flips for a right foot and for a robot moving tail first.
+- Ψ_module: the same against the module's own axes (x toward the head, medial = −y for a left
+  foot, +y for a right one).
+- magnitude: slip speed in body lengths per cycle, |d| / dτ · 2π / BL.
+
+A sub-interval slower than `stick_bl_per_cycle` counts as gripping: its Ψ is undefined (NaN);
+mocap noise alone gives about 0.01 BL/cycle at 360 FPS. Statistics weight each sub-interval by
+its slip distance |d|, as the model does. Only *included* intervals count: complete, with the
+foot position known at every sample (no mocap gap over `max_gap_s`), in a limit-cycle cycle (all
+valid cycles when the trial has no limit cycle).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_ctl.analysis.cycles import Cycles
+from robot_ctl.analysis.stance import SIDES, StanceIntervals
+from robot_ctl.analysis.timeseries import circular_mean, circular_std, interp_valid
+from robot_ctl.analysis.track import BodyTrack
+from robot_ctl.analysis.trial import Trial
+
+TWO_PI = 2.0 * math.pi
+DEFAULT_SAMPLES = 48
+DEFAULT_STICK_BL_PER_CYCLE = 0.02
+DEFAULT_TRIM = 0.05
+PROFILE_BINS = 64
+
+
+@dataclass(frozen=True)
+class SlipSamples:
+    """Slip of I stance intervals at M sub-intervals each (arrays (I, M) unless said).
+
+    tau, t (I, M + 1): sample phases (rad) and times (s). path (I, M + 1, 2): foot tip, trial
+    frame (m). tau_mid, t_mid: sub-interval midpoints. displacement (I, M, 2): slip vectors (m).
+    speed_bl: BL/cycle. psi, psi_module: rad, NaN when gripping or unknown. weight: |d| (m), 0
+    where unknown. valid (I,): foot known at every sample. included (I,): used in statistics.
+    travel, medial (I, 2): unit vectors of the interval's travel frame. net_bl (I, 2): net slip
+    over the interval along travel and medial (BL).
+    """
+
+    stance: StanceIntervals
+    tau: np.ndarray
+    t: np.ndarray
+    path: np.ndarray
+    tau_mid: np.ndarray
+    t_mid: np.ndarray
+    displacement: np.ndarray
+    speed_bl: np.ndarray
+    psi: np.ndarray
+    psi_module: np.ndarray
+    weight: np.ndarray
+    valid: np.ndarray
+    included: np.ndarray
+    travel: np.ndarray
+    medial: np.ndarray
+    net_bl: np.ndarray
+    stick_bl_per_cycle: float
+    body_length_m: float
+    trim: float
+
+    @property
+    def path_scale(self) -> float:
+        """Factor from the trimmed stance's slip path to the whole stance's (uniform slip)."""
+        return 1.0 / (1.0 - 2.0 * self.trim)
+
+
+def travel_directions(cycles: Cycles) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Per-cycle unit travel directions (K, 2), head-first signs (K,), the overall direction (2,)
+    and its sign: a cycle without a valid displacement takes the overall one (the mean limit-cycle
+    displacement, else of all valid cycles, else the trial frame's x axis)."""
+    use = cycles.limit if cycles.limit.any() else cycles.valid
+    total = cycles.displacement[use].sum(axis=0) if use.any() else np.zeros(2)
+    norm = float(np.hypot(*total))
+    overall = total / norm if norm > 1e-9 else np.array([1.0, 0.0])
+    mean_step = float(np.nanmean(cycles.step_length_m[use])) if use.any() else 1.0
+    overall_sign = 1.0 if not mean_step < 0 else -1.0
+    disp = cycles.displacement
+    length = np.hypot(disp[:, 0], disp[:, 1])
+    ok = cycles.valid & (length > 1e-9)
+    direction = np.where(ok[:, None], disp / np.where(length > 0, length, 1.0)[:, None], overall)
+    sign = np.where(ok, np.sign(np.nan_to_num(cycles.step_length_m)), overall_sign)
+    sign = np.where(sign == 0, overall_sign, sign)
+    return direction, sign, overall, overall_sign
+
+
+def slip_samples(
+    trial: Trial,
+    track: BodyTrack,
+    cycles: Cycles,
+    stance: StanceIntervals,
+    samples: int = DEFAULT_SAMPLES,
+    max_gap_s: float = 0.05,
+    stick_bl_per_cycle: float = DEFAULT_STICK_BL_PER_CYCLE,
+    trim: float = DEFAULT_TRIM,
+) -> SlipSamples:
+    """Resample every stance interval and compute its slip (see the module docstring)."""
+    count = len(stance)
+    m = int(samples)
+    if not 0.0 <= trim < 0.5:
+        raise ValueError(f"trim must be in [0, 0.5), got {trim}")
+    frac = np.linspace(trim, 1.0 - trim, m + 1)
+    tau = stance.tau_on[:, None] + (stance.tau_off - stance.tau_on)[:, None] * frac
+    gait = trial.gait_mask
+    t = np.interp(tau, trial.cmd.phase[gait], trial.t_cmd_s[gait])
+    tau_mid = 0.5 * (tau[:, 1:] + tau[:, :-1])
+    t_mid = 0.5 * (t[:, 1:] + t[:, :-1])
+    path = np.full((count, m + 1, 2), np.nan)
+    module_heading = np.full((count, m), np.nan)
+    foot_ok = np.isfinite(track.feet).all(axis=-1) & track.valid[:, None, None]
+    for i in range(trial.n_modules):
+        heading_rows = np.flatnonzero(stance.module == i + 1)
+        if heading_rows.size:
+            module_heading[heading_rows] = interp_valid(
+                t_mid[heading_rows], track.t, track.module_heading[:, i], track.valid, max_gap_s
+            )
+        for side in (0, 1):
+            rows = stance.of_foot(i + 1, side)
+            if rows.size:
+                path[rows] = interp_valid(
+                    t[rows], track.t, track.feet[:, i, side], foot_ok[:, i, side], max_gap_s
+                )
+    valid = np.isfinite(path).all(axis=(1, 2))
+    displacement = np.diff(path, axis=1)
+    dtau = np.diff(tau, axis=1)
+    length = np.hypot(displacement[..., 0], displacement[..., 1])
+    bl = trial.body_length_m
+    speed = np.where(dtau > 0, length / np.where(dtau > 0, dtau, 1.0), np.nan) * TWO_PI / bl
+
+    # Travel frame of each interval's cycle.
+    direction, sign, overall, overall_sign = travel_directions(cycles)
+    row_of_cycle = {int(c): r for r, c in enumerate(cycles.index.tolist())}
+    rows_c = np.array([row_of_cycle.get(int(c), -1) for c in stance.cycle], dtype=int)
+    known = rows_c >= 0
+    travel = np.where(known[:, None], direction[np.maximum(rows_c, 0)], overall)
+    head_first = np.where(known, sign[np.maximum(rows_c, 0)], overall_sign)
+    side_sign = np.where(stance.side == 0, 1.0, -1.0)
+    left_of_travel = np.column_stack((-travel[:, 1], travel[:, 0]))
+    medial = -(head_first * side_sign)[:, None] * left_of_travel
+    fore = np.einsum("imk,ik->im", displacement, travel)
+    med = np.einsum("imk,ik->im", displacement, medial)
+    moving = np.isfinite(speed) & (speed >= stick_bl_per_cycle)
+    psi = np.where(moving, np.arctan2(fore, med), np.nan)
+    x_m = np.stack((np.cos(module_heading), np.sin(module_heading)), axis=-1)
+    y_m = np.stack((-x_m[..., 1], x_m[..., 0]), axis=-1)
+    fore_m = (displacement * x_m).sum(axis=-1)
+    med_m = -side_sign[:, None] * (displacement * y_m).sum(axis=-1)
+    psi_module = np.where(moving & np.isfinite(module_heading), np.arctan2(fore_m, med_m), np.nan)
+    weight = np.where(np.isfinite(length), length, 0.0)
+    net = path[:, -1] - path[:, 0]
+    net_bl = np.column_stack(((net * travel).sum(axis=1), (net * medial).sum(axis=1))) / bl
+
+    use_cycles = cycles.limit if cycles.limit.any() else cycles.valid
+    in_use = np.zeros(count, dtype=bool)
+    in_use[known] = use_cycles[rows_c[known]]
+    included = stance.complete & valid & in_use
+    return SlipSamples(
+        stance=stance,
+        tau=tau,
+        t=t,
+        path=path,
+        tau_mid=tau_mid,
+        t_mid=t_mid,
+        displacement=displacement,
+        speed_bl=speed,
+        psi=psi,
+        psi_module=psi_module,
+        weight=weight,
+        valid=valid,
+        included=included,
+        travel=travel,
+        medial=medial,
+        net_bl=net_bl,
+        stick_bl_per_cycle=float(stick_bl_per_cycle),
+        body_length_m=bl,
+        trim=float(trim),
+    )
+
+
+def _angle_stats(psi: np.ndarray, weight: np.ndarray) -> tuple[float, float, float, float]:
+    """(circular mean, mean |sin|, share with |cos| > |sin|, circular std), slip-weighted."""
+    ok = np.isfinite(psi) & (weight > 0)
+    if not ok.any():
+        return math.nan, math.nan, math.nan, math.nan
+    a, w = psi[ok], weight[ok]
+    total = float(w.sum())
+    fore_aft = float((w * np.abs(np.sin(a))).sum() / total)
+    lateral = float(w[np.abs(np.cos(a)) > np.abs(np.sin(a))].sum() / total)
+    return circular_mean(a, w), fore_aft, lateral, circular_std(a, w)
+
+
+def _deg(value: float) -> float:
+    return math.degrees(value) if math.isfinite(value) else math.nan
+
+
+def foot_statistics(slip: SlipSamples) -> list[dict[str, object]]:
+    """Slip statistics of every foot (module 1 left first), keys as `robot_ctl.model.slip`'s
+    FootSlip plus stance_count, psi_std, p95 speed and the mean net slip per stance. path_bl is
+    the slip path per stance (one stance per cycle), the trimmed stance's scaled to the whole."""
+    stance = slip.stance
+    n = stance.stance_fraction.shape[0]
+    out: list[dict[str, object]] = []
+    for i in range(n):
+        for side, side_name in enumerate(SIDES):
+            rows = np.flatnonzero(
+                (stance.module == i + 1) & (stance.side == side) & slip.included
+            )
+            w = slip.weight[rows]
+            speed = slip.speed_bl[rows]
+            dtau = np.diff(slip.tau[rows], axis=1)
+            psi = _angle_stats(slip.psi[rows], w)
+            mod = _angle_stats(slip.psi_module[rows], w)
+            have = rows.size > 0
+            net = slip.net_bl[rows].mean(axis=0) if have else np.array([math.nan, math.nan])
+            out.append(
+                {
+                    "module": i + 1,
+                    "side": side_name,
+                    "stance_count": int(rows.size),
+                    "stance_fraction": float(stance.stance_fraction[i, side]),
+                    "path_bl": (
+                        float(w.sum() * slip.path_scale / slip.body_length_m / rows.size)
+                        if have
+                        else math.nan
+                    ),
+                    "mean_speed_bl_per_cycle": (
+                        float((speed * dtau).sum() / dtau.sum()) if have else math.nan
+                    ),
+                    "max_speed_bl_per_cycle": float(speed.max()) if have else math.nan,
+                    "p95_speed_bl_per_cycle": (
+                        float(np.percentile(speed, 95)) if have else math.nan
+                    ),
+                    "psi_mean": psi[0],
+                    "psi_std": psi[3],
+                    "fore_aft_index": psi[1],
+                    "lateral_fraction": psi[2],
+                    "psi_module_mean": mod[0],
+                    "fore_aft_index_module": mod[1],
+                    "lateral_fraction_module": mod[2],
+                    "net_slip_bl": [float(net[0]), float(net[1])],
+                    "psi_mean_deg": _deg(psi[0]),
+                    "psi_module_mean_deg": _deg(mod[0]),
+                }
+            )
+    return out
+
+
+def robot_statistics(slip: SlipSamples) -> dict[str, float]:
+    """Whole-robot slip statistics over the included intervals (keys of `robotctl model step`'s
+    `slip`): fore–aft index and lateral fraction (travel and module axes), slip path per cycle
+    summed over the feet (BL), Ψ's circular mean and std, and the count of intervals used."""
+    rows = np.flatnonzero(slip.included)
+    w = slip.weight[rows]
+    psi = _angle_stats(slip.psi[rows], w)
+    mod = _angle_stats(slip.psi_module[rows], w)
+    stance = slip.stance
+    path = 0.0
+    for i, s in {(int(a), int(b)) for a, b in zip(stance.module[rows], stance.side[rows], strict=True)}:
+        foot = rows[(stance.module[rows] == i) & (stance.side[rows] == s)]
+        path += float(slip.weight[foot].sum()) / foot.size
+    return {
+        "fore_aft_index": psi[1],
+        "lateral_fraction": psi[2],
+        "fore_aft_index_module": mod[1],
+        "lateral_fraction_module": mod[2],
+        "path_bl_per_cycle": (
+            path * slip.path_scale / slip.body_length_m if rows.size else math.nan
+        ),
+        "psi_mean": psi[0],
+        "psi_std": psi[3],
+        "psi_module_mean": mod[0],
+        "stance_intervals": int(rows.size),
+    }
+
+
+@dataclass(frozen=True)
+class SlipProfile:
+    """Slip over the gait cycle per foot: Ψ (slip-weighted circular mean, rad) and mean slip
+    speed (BL/cycle) in B phase bins; arrays (n, 2, B), NaN where a foot is in swing."""
+
+    phase: np.ndarray
+    psi: np.ndarray
+    speed_bl: np.ndarray
+
+
+def slip_profile(slip: SlipSamples, bins: int = PROFILE_BINS) -> SlipProfile:
+    """Bin the included samples of every foot by cycle phase τ_b mod 2π (see `SlipProfile`)."""
+    n = slip.stance.stance_fraction.shape[0]
+    edges = np.linspace(0.0, TWO_PI, bins + 1)
+    rows = np.flatnonzero(slip.included)
+    foot = (slip.stance.module[rows] - 1) * 2 + slip.stance.side[rows]
+    cell = np.floor(np.mod(slip.tau_mid[rows], TWO_PI) / TWO_PI * bins).astype(int) % bins
+    index = (foot[:, None] * bins + cell).reshape(-1)
+    w = slip.weight[rows].reshape(-1)
+    psi = slip.psi[rows].reshape(-1)
+    speed = slip.speed_bl[rows].reshape(-1)
+    size = 2 * n * bins
+    ok = np.isfinite(psi) & (w > 0)
+    c = np.bincount(index[ok], weights=w[ok] * np.cos(psi[ok]), minlength=size)
+    s = np.bincount(index[ok], weights=w[ok] * np.sin(psi[ok]), minlength=size)
+    angle = np.where((c != 0) | (s != 0), np.arctan2(s, c), np.nan)
+    fin = np.isfinite(speed)
+    hits = np.bincount(index[fin], minlength=size)
+    total = np.bincount(index[fin], weights=speed[fin], minlength=size)
+    mean_speed = np.where(hits > 0, total / np.maximum(hits, 1), np.nan)
+    return SlipProfile(
+        0.5 * (edges[1:] + edges[:-1]),
+        angle.reshape(n, 2, bins),
+        mean_speed.reshape(n, 2, bins),
+    )

@@ -1,0 +1,160 @@
+"""Mocap ingest: NatNet frames → one encoded `/mocap` message → recorder and telemetry.
+
+Each frame is encoded once (`messages.encode("mocap", ...)`) with `t_ns` = its mid-exposure time
+on the controller's monotonic clock; the same bytes go to the trial file and to zenoh. The raw
+datagram also goes to `/mocap/raw`, so a trial can be re-parsed later. Echo round trips, server
+info and model definitions are stored as metadata records when the ingest stops.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from robot_ctl import messages
+from robot_ctl.mocap.client import NatNetClient
+from robot_ctl.mocap.clock import EchoSample
+from robot_ctl.mocap.packets import FrameOfData
+
+
+class MocapSink(Protocol):
+    """Where ingested frames go (a `TrialRecorder` satisfies it)."""
+
+    def log_mocap(self, payload: bytes, message: dict[str, Any], t_ns: int) -> bool: ...
+
+    def log_raw_mocap(self, datagram: bytes, receive_ns: int, source: tuple[str, int]) -> bool: ...
+
+    def add_metadata(self, name: str, values: dict[str, Any]) -> None: ...
+
+
+@dataclass(frozen=True)
+class MocapTarget:
+    """Where Motive is: server IP and command port, the local data port, optional multicast."""
+
+    server: str
+    command_port: int = 1510
+    data_port: int = 1511
+    multicast_group: str | None = None
+    local_ip: str | None = None
+
+
+def parse_mocap_target(text: str) -> MocapTarget:
+    """`HOST` or `HOST:PORT` (PORT = Motive's command port, default 1510) as a MocapTarget."""
+    from robot_ctl.errors import UsageError
+
+    host, _, port = text.partition(":")
+    if not host:
+        raise UsageError(f"--mocap {text!r} has no host", "pass --mocap HOST or HOST:PORT")
+    if not port:
+        return MocapTarget(host)
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise UsageError(f"--mocap {text!r}: bad port {port!r}", "pass a port in 1..65535")
+    return MocapTarget(host, command_port=int(port))
+
+
+class MocapIngest:
+    """Runs a NatNet client and forwards every frame to a recorder and/or a publisher.
+
+    `publish(kind, payload)` is e.g. `TelemetryPublisher.publish`; both sinks are optional.
+    """
+
+    def __init__(
+        self,
+        target: MocapTarget,
+        recorder: MocapSink | None = None,
+        publish: Callable[[str, bytes], object] | None = None,
+    ) -> None:
+        self.target = target
+        self.recorder = recorder
+        self.publish = publish
+        self.frames = 0
+        self._echoes: list[dict[str, int]] = []
+        self._lock = threading.Lock()
+        self.client = NatNetClient(
+            target.server,
+            command_port=target.command_port,
+            data_port=target.data_port,
+            multicast_group=target.multicast_group,
+            local_ip=target.local_ip,
+            on_frame=self._on_frame,
+            on_echo=self._on_echo,
+        )
+
+    def start(
+        self, server_info_timeout_s: float = 3.0, clock_timeout_s: float = 1.0
+    ) -> MocapIngest:
+        """Start receiving; wait for the server's info (raises MocapError if none comes).
+
+        Then waits up to `clock_timeout_s` for the first echo clock fit, so that frame times use
+        one method from the start of the trial (frames are recorded meanwhile all the same).
+        """
+        self.client.start()
+        try:
+            self.client.wait_for_server_info(server_info_timeout_s)
+        except BaseException:
+            self.client.stop()
+            raise
+        deadline = time.monotonic() + clock_timeout_s
+        while self.client.clock.estimate is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return self
+
+    def stop(self) -> None:
+        """Stop the client and store server info, model definitions and clock data as metadata."""
+        self.client.stop()
+        if self.recorder is None:
+            return
+        info = self.client.server_info
+        if info is not None:
+            self.recorder.add_metadata("natnet_server", info.to_message())
+        models = self.client.model_definitions
+        if models is not None:
+            self.recorder.add_metadata("natnet_models", models.to_message())
+        estimate = self.client.clock.estimate
+        with self._lock:
+            echoes = list(self._echoes)
+        self.recorder.add_metadata(
+            "natnet_clock",
+            {
+                "estimate": estimate.to_message() if estimate is not None else None,
+                "echoes": echoes,
+                "stats": self.stats_message(),
+            },
+        )
+
+    def stats_message(self) -> dict[str, Any]:
+        """Frames received, frame-number gaps and rejected packets by reason."""
+        stats = self.client.stats
+        return {
+            "frames": self.frames,
+            "frame_gaps": stats.frame_gaps,
+            "rejected": dict(stats.rejected),
+        }
+
+    def __enter__(self) -> MocapIngest:
+        return self.start()
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+    def _on_echo(self, sample: EchoSample) -> None:
+        with self._lock:
+            self._echoes.append(sample.to_message())
+
+    def _on_frame(
+        self, frame: FrameOfData, raw: bytes, receive_ns: int, source: tuple[str, int]
+    ) -> None:
+        t_ns, method = self.client.clock.mid_exposure_ns(frame, receive_ns)
+        message = frame.to_message()
+        message["time_method"] = method
+        message["receive_ns"] = receive_ns
+        payload = messages.encode("mocap", message, t_ns)
+        self.frames += 1
+        if self.recorder is not None:
+            self.recorder.log_raw_mocap(raw, receive_ns, source)
+            self.recorder.log_mocap(payload, message, t_ns)
+        if self.publish is not None:
+            self.publish("mocap", payload)

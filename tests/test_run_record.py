@@ -1,0 +1,75 @@
+"""`robotctl run --sim --record DIR --mocap HOST:PORT`: one trial file with every stream in it."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+
+from mcap.reader import make_reader
+
+from robot_ctl.errors import ExitCode
+from sim_backend.natnet_server import SimNatNetServer
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_recorded_trial_holds_commands_states_events_and_mocap(tmp_path) -> None:
+    data_port = free_udp_port()
+    with SimNatNetServer(fps=360, command_port=0, data_port=data_port) as server:
+        proc = subprocess.run(
+            [
+                sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body45",
+                "--modules", "4", "--hz", "100", "--freq", "1", "--cycles", "2",
+                "--no-telemetry", "--record", str(tmp_path),
+                "--mocap", f"127.0.0.1:{server.command_port}",
+                "--mocap-data-port", str(data_port), "--surface", "felt", "--mu", "0.3",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )  # fmt: skip
+    assert proc.returncode == ExitCode.OK, proc.stderr
+    files = list(tmp_path.glob("*_body45_n4.mcap"))
+    assert len(files) == 1, list(tmp_path.iterdir())
+    assert f"trial recorded to {files[0]}" in proc.stdout
+    counts: dict[str, int] = {}
+    gait_cmds = []
+    frames = []
+    with open(files[0], "rb") as f:
+        reader = make_reader(f)
+        for _, channel, message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == "/cmd":
+                cmd = json.loads(message.data)
+                if cmd["mode"] == "gait":
+                    gait_cmds.append(cmd["tick"])
+            elif channel.topic == "/mocap":
+                frames.append(json.loads(message.data)["frame_number"])
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        attachments = [a.name for a in reader.iter_attachments()]
+    assert gait_cmds[-1] == 200 and len(set(gait_cmds)) >= 195
+    for topic in ("/state", "/loop", "/event", "/mocap/raw", "/markers"):
+        assert counts.get(topic, 0) > 0, (topic, counts)
+    # Log time is mid-exposure on the controller clock: early frames (before the echo clock
+    # fit) may interleave by a frame or two, but none may be missing.
+    frames.sort()
+    assert frames == list(range(frames[0], frames[0] + len(frames))), "mocap frames were lost"
+    assert len(frames) > 360 * 2, len(frames)
+    trial = meta["trial"]
+    assert trial["gait"] == "body45" and trial["surface"] == "felt" and trial["mu"] == "0.3"
+    assert "natnet_server" in meta
+    assert "robot_n4.yaml" in attachments and "ax12a.yaml" in attachments
+    info = subprocess.run(
+        [sys.executable, "-m", "robot_ctl.cli", "info", str(files[0]), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert info.returncode == 0, info.stderr
+    assert "/mocap" in info.stdout
