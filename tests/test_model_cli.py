@@ -22,7 +22,9 @@ def run_json(capsys, *argv: str) -> dict:
 def test_step_json_has_signed_step_length_speed_and_slip(capsys):
     out = run_json(capsys, "step", "--gait", "body60", "--modules", "6", "--freq", "0.5", "--json")
     assert out["step_length_m"] > 0  # head first
-    assert out["step_length_bl"] == pytest.approx(out["step_length_m"] / out["geometry"]["body_length_m"])
+    assert out["step_length_bl"] == pytest.approx(
+        out["step_length_m"] / out["geometry"]["body_length_m"]
+    )
     assert out["geometry"]["body_length_m"] == pytest.approx(6 * out["geometry"]["module_length_m"])
     assert out["velocity_m_s"] == pytest.approx(0.5 * out["step_length_m"])
     assert out["phase_lag_deg"] == pytest.approx((1 / 6 + 0.5) * 180)

@@ -74,8 +74,9 @@ def requested_grid(quasi_static_step):
 def test_dynamic_steady_state_against_quasi_static_on_the_requested_grid(requested_grid, capsys):
     """Prints, for each (μ, f), the steady step over the quasi-static one and the cycles it took.
 
-    Measured: within 2 % where the inertia number Ω = (2πf)²L/(μg) ≲ 0.2; up to ~4 % around
-    Ω ~ 0.5–1 and at Ω = 16 (μ = 0.1, 2 Hz), which also has not settled after 8 cycles.
+    Measured (pitch 0.17 m): within 2 % where the inertia number Ω = (2πf)²L/(μg) ≲ 0.2, i.e. only
+    μ = 0.6 at 0.25 Hz of this grid; 3–4 % off around Ω ~ 0.3–1.7 and at Ω = 27 (μ = 0.1, 2 Hz),
+    which has not settled after 8 cycles either. See tools/paper_checks.md §3.
     """
     run, qs = requested_grid
     ratio = run.steady_step_m / qs
@@ -84,9 +85,10 @@ def test_dynamic_steady_state_against_quasi_static_on_the_requested_grid(request
     rows = []
     for b in range(ratio.size):
         f, mu = run.freq_hz[b], run.mu[b]
+        settled = str(to_qs[b]) if to_qs[b] <= 8 else "never"
         rows.append(
             f"mu={mu:.1f} f={f:.2f} Hz  Omega={inertia_number(f, mu, GEO6):6.2f}  "
-            f"dynamic/quasi-static={ratio[b]:.4f}  cycles to within 2% of QS={to_qs[b]}  "
+            f"dynamic/quasi-static={ratio[b]:.4f}  cycles to within 2% of QS={settled}  "
             f"cycles to limit cycle={to_limit[b]}"
         )
     with capsys.disabled():

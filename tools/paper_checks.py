@@ -474,6 +474,7 @@ def check_reduced(rep: Report) -> None:
         "(BL/cycle) |"
     )
     rep.add("|---|---|---|---|")
+    diffs, s1_off = [], {}
     for gait, n in ((BODY60, 6), (LEG30, 6), (HYBRID, 6), (BODY60, 8)):
         geo = RobotGeometry(n)
         red = ReducedGait.from_gait(gait.body_amp, gait.leg_amp, geo)
@@ -481,15 +482,23 @@ def check_reduced(rep: Report) -> None:
         s1, _ = optimal_stance_start(red)
         full = simulate_cycles([gait], geo, 256).step_length_bl[0]
         s1_deg = (math.degrees(s1) + 180) % 360 - 180
+        diffs.append(abs(TWO_PI * v / geo.body_length_m / full - 1))
+        s1_off[f"{gait.name} (n = {n})"] = s1_deg
         rep.add(
             f"| {gait.name}, {n} | {TWO_PI * v / geo.body_length_m:.3f} | {s1_deg:.1f}° | "
             f"{full:.3f} |"
         )
     rep.add()
+    off = {k: v for k, v in s1_off.items() if abs(v) > 2.0}
     rep.add(
-        "Eq. 4's optimum s1 = 0 holds for pure body and pure leg waves (for a hybrid the reduced "
-        "model prefers a later stance start). The reduced model's steady speed is within ~10 % "
-        "of the full model."
+        "Eq. 4's optimum s1 = 0 holds "
+        + (
+            "for every gait of the table"
+            if not off
+            else "except for " + ", ".join(f"{k} (s1 = {v:.0f}°)" for k, v in off.items())
+        )
+        + f". The reduced model's steady speed is within {100 * max(diffs):.0f} % of the full "
+        "model's."
     )
     rep.add()
     geo = RobotGeometry(6)
@@ -688,7 +697,7 @@ def check_slip(rep: Report) -> None:
         f"0.06 m legs on 0.17 m it is {pct(SHORT_LEG, (4, 8))} % already from n = 4: long legs "
         "turn the module's rotation into fore–aft foot motion (the lθ̇ terms of Eq. 2). Against "
         "the module's own axes body-dominated slip is mostly along the module (index "
-        f"{min(module_fa):.2f}–{max(module_fa):.2f} at n = 6–8): the modules glide along their "
+        f"{min(module_fa):.2f} to {max(module_fa):.2f} at n = 6–8): the modules glide along their "
         "axes like a snake's body while the feet resist sideways motion; the two angles differ "
         "because the modules are turned by up to atan(nΘ_body/2π) from the direction of travel."
     )

@@ -39,7 +39,7 @@ from robot_ctl.analysis.trial import Trial
 TWO_PI = 2.0 * math.pi
 DEFAULT_SAMPLES = 48
 DEFAULT_STICK_BL_PER_CYCLE = 0.02
-DEFAULT_TRIM = 0.05
+DEFAULT_TRIM = 0.0
 PROFILE_BINS = 64
 
 

@@ -50,7 +50,9 @@ class RobotGeometry:
             if not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
         if not math.isfinite(self.leg_mount_x_m) or abs(self.leg_mount_x_m) > self.module_length_m:
-            raise ValueError(f"leg_mount_x_m must lie within ± the pitch, got {self.leg_mount_x_m!r}")
+            raise ValueError(
+                f"leg_mount_x_m must lie within ± the pitch, got {self.leg_mount_x_m!r}"
+            )
 
     @property
     def body_length_m(self) -> float:

@@ -123,10 +123,7 @@ def body_shape(
     offsets = feet_in_module(leg_l, leg_r, geometry.leg_length_m)
     offsets[..., 0] += geometry.leg_mount_x_m
     feet = centers[..., :, None, :] + rotate(offsets, headings[..., :, None])
-    if geometry.leg_mount_x_m:
-        hips = centers + geometry.leg_mount_x_m * unit(headings)
-    else:
-        hips = centers
+    hips = centers + geometry.leg_mount_x_m * unit(headings)
     return BodyShape(centers, headings, feet, frame_heading, hips)
 
 

@@ -54,11 +54,11 @@ def wire_us(n_bytes: int, baud: int) -> float:
 
 
 @contextmanager
-def emulator_process(n_servos: int, baud: int) -> Iterator[str]:
+def emulator_process(n_servos: int, baud: int, wire_timing: bool) -> Iterator[str]:
     """`robotctl sim bus --wire-timing` in a subprocess; yields its pty path."""
     code = "import sys; from robot_ctl.cli import main; sys.exit(main(sys.argv[1:]))"
-    command = [sys.executable, "-c", code, "sim", "bus", f"--ids=1-{n_servos}"]
-    command += ["--wire-timing", f"--baud={baud}"]
+    command = [sys.executable, "-c", code, "sim", "bus", f"--ids=1-{n_servos}", f"--baud={baud}"]
+    command += ["--wire-timing"] if wire_timing else []
     server = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
     try:
         assert server.stdout is not None
@@ -73,11 +73,11 @@ def emulator_process(n_servos: int, baud: int) -> Iterator[str]:
 
 
 @contextmanager
-def emulator_thread(n_servos: int, baud: int) -> Iterator[str]:
-    """A VirtualU2D2 with wire timing on a thread of this process; yields its pty path."""
+def emulator_thread(n_servos: int, baud: int, wire_timing: bool) -> Iterator[str]:
+    """A VirtualU2D2 on a thread of this process; yields its pty path."""
     from sim_backend.virtual_u2d2 import VirtualU2D2
 
-    with VirtualU2D2(ids=range(1, n_servos + 1), baud=baud, wire_timing=True) as u2d2:
+    with VirtualU2D2(ids=range(1, n_servos + 1), baud=baud, wire_timing=wire_timing) as u2d2:
         yield u2d2.port_path
 
 
@@ -210,15 +210,21 @@ def main(argv: list[str] | None = None) -> int:
         default="process",
         help="run the emulator in a subprocess (default) or on a thread of this process",
     )
+    parser.add_argument(
+        "--no-wire-timing",
+        action="store_true",
+        help="profiling: replies as fast as the emulator can (the software overhead alone)",
+    )
     args = parser.parse_args(argv)
     start = emulator_process if args.server == "process" else emulator_thread
-    with start(args.servos, args.baud) as port:
+    with start(args.servos, args.baud, not args.no_wire_timing) as port:
         result = measure(port, args.servos, args.baud, args.iterations)
     result.update(
         servos=args.servos,
         baud=args.baud,
         iterations=args.iterations,
         server=args.server,
+        wire_timing=not args.no_wire_timing,
         cpus=os.cpu_count(),
         load_average_1min=round(os.getloadavg()[0], 2),
     )

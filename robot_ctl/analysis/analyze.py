@@ -1,0 +1,489 @@
+"""`analyze_trial`: one trial's step length, cycles, slip and the model beside them.
+
+Pipeline: `load_trial` (arrays) → `track_body` (pose fit, CoG, heading, foot tips) →
+`segment_cycles` (cycles, transient, limit cycle, step length per cycle) → `stance_intervals`
+(commanded contacts) → `slip_samples` (slip vectors, Ψ, magnitude) → statistics, profiles →
+`predict` (the model for the same gait and robot). `TrialAnalysis.to_dict()` is the JSON report of
+`robotctl analyze --json`: `step_length_m`/`_bl` (mean over the limit cycle, signed: + is head
+first), `per_cycle`, `slip`, `model` (the same keys predicted), `excluded` (what was left out and
+why) and `notes`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot_ctl.analysis import cycles as cycles_mod
+from robot_ctl.analysis import slip as slip_mod
+from robot_ctl.analysis.cycles import Cycles, segment_cycles
+from robot_ctl.analysis.markers import MarkerMap
+from robot_ctl.analysis.prediction import ModelPrediction, predict
+from robot_ctl.analysis.slip import (
+    SlipProfile,
+    SlipSamples,
+    foot_statistics,
+    robot_statistics,
+    slip_profile,
+    slip_samples,
+    travel_directions,
+)
+from robot_ctl.analysis.stance import StanceIntervals, stance_intervals
+from robot_ctl.analysis.timeseries import interp_valid
+from robot_ctl.analysis.track import BodyTrack, track_body
+from robot_ctl.analysis.trial import Trial, load_trial
+from robot_ctl.config import RobotConfig
+from robot_ctl.gait import GaitParams
+
+TWO_PI = 2.0 * math.pi
+REPORT_SCHEMA = "robotctl.analysis/1"
+GAP_FACTOR = 1.5
+MAX_LISTED = 20
+
+
+@dataclass(frozen=True)
+class AnalysisOptions:
+    """Knobs of the analysis (SI units; defaults are what `robotctl analyze` uses).
+
+    up_axis: Motive's vertical ("auto", "x", "y", "z"). max_gap_s: longest stretch without a pose
+    that is bridged by interpolation. transient_cycles: force the transient length (None: the
+    convergence rule of `robot_ctl.analysis.cycles`). rel_tol / abs_tol_bl: that rule's tolerance.
+    samples_per_stance, stance_trim, stick_bl_per_cycle: slip sampling (`robot_ctl.analysis.slip`);
+    stance_trim None: 0 for feet from the module markers and the commanded angles (continuous by
+    construction), one command tick plus one mocap frame at each end for foot markers.
+    model: compute the model prediction; model_phases: its phases per cycle. profile_per_cycle:
+    samples per cycle of the displacement/velocity profile; velocity_window_cycles: its
+    differentiation window. profile_bins: phase bins of the slip profiles.
+    """
+
+    up_axis: str = "auto"
+    max_gap_s: float = 0.05
+    transient_cycles: int | None = None
+    rel_tol: float = cycles_mod.REL_TOL
+    abs_tol_bl: float = cycles_mod.ABS_TOL_BL
+    samples_per_stance: int = slip_mod.DEFAULT_SAMPLES
+    stance_trim: float | None = None
+    stick_bl_per_cycle: float = slip_mod.DEFAULT_STICK_BL_PER_CYCLE
+    model: bool = True
+    model_phases: int = 256
+    profile_per_cycle: int = 100
+    velocity_window_cycles: float = 0.04
+    profile_bins: int = slip_mod.PROFILE_BINS
+
+
+@dataclass(frozen=True)
+class MotionProfile:
+    """CoG displacement and velocity along the direction of travel over the gait (Fig. 1d).
+
+    t (P,): s from the gait start; tau (P,): commanded phase (rad). displacement (P,) m and
+    velocity (P,) m/s along `travel` (unit, trial frame), NaN where unknown; model_displacement,
+    model_velocity: the model's, same grid (None without a model).
+    """
+
+    t: np.ndarray
+    tau: np.ndarray
+    displacement: np.ndarray
+    velocity: np.ndarray
+    travel: np.ndarray
+    model_displacement: np.ndarray | None
+    model_velocity: np.ndarray | None
+
+
+@dataclass
+class TrialAnalysis:
+    """Everything measured on one trial (numpy arrays inside) and the model's prediction."""
+
+    trial: Trial
+    options: AnalysisOptions
+    track: BodyTrack
+    cycles: Cycles
+    stance: StanceIntervals
+    slip: SlipSamples
+    feet: list[dict[str, object]]
+    robot_slip: dict[str, float]
+    profile: SlipProfile
+    motion: MotionProfile
+    prediction: ModelPrediction | None
+    model_error: str | None
+    excluded: list[dict[str, object]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def limit_steps_m(self) -> np.ndarray:
+        """Step lengths (m) of the cycles the mean is over: the limit cycle, else all valid."""
+        use = self.cycles.limit if self.cycles.limit.any() else self.cycles.valid
+        return self.cycles.step_length_m[use]
+
+    @property
+    def step_length_m(self) -> float:
+        """Mean step length over the limit-cycle cycles (m/cycle, + head first); NaN if none."""
+        steps = self.limit_steps_m
+        return float(steps.mean()) if steps.size else math.nan
+
+    @property
+    def step_length_std_m(self) -> float:
+        """Standard deviation of the limit-cycle step lengths (m; 0 for one cycle)."""
+        steps = self.limit_steps_m
+        return float(steps.std(ddof=1)) if steps.size > 1 else (0.0 if steps.size else math.nan)
+
+    @property
+    def step_length_bl(self) -> float:
+        """Mean step length in body lengths per cycle."""
+        return self.step_length_m / self.trial.body_length_m
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON report (NaN as None via `json_safe`)."""
+        return json_safe(_report(self))
+
+
+def analyze_trial(
+    trial: Trial | Path | str,
+    options: AnalysisOptions | None = None,
+    *,
+    robot: Path | str | RobotConfig | None = None,
+    gait: str | GaitParams | None = None,
+    markers: MarkerMap | str | None = None,
+) -> TrialAnalysis:
+    """Analyse a trial (a `Trial` or a path, loaded with `robot`/`gait`/`markers`, see
+    `load_trial`). Raises DataError for a file that cannot be analysed at all; missing or bad
+    data inside a readable trial is left out and listed in `excluded`."""
+    options = options or AnalysisOptions()
+    if not isinstance(trial, Trial):
+        trial = load_trial(trial, robot=robot, gait=gait, markers=markers)
+    notes = list(trial.notes)
+    track = track_body(trial, options.up_axis, options.max_gap_s)
+    notes.extend(track.notes)
+    cycles = segment_cycles(
+        trial, track, options.max_gap_s, options.transient_cycles, options.rel_tol,
+        options.abs_tol_bl,
+    )
+    stance = stance_intervals(trial)
+    trim = options.stance_trim
+    if trim is None:
+        trim = auto_trim(trial, track, stance)
+    slip = slip_samples(
+        trial, track, cycles, stance, options.samples_per_stance, options.max_gap_s,
+        options.stick_bl_per_cycle, trim,
+    )
+    prediction, model_error = None, None
+    if options.model:
+        try:
+            prediction = predict(trial.gait, trial.robot, trial.freq_hz, options.model_phases)
+        except (ImportError, ValueError, AttributeError) as err:
+            model_error = f"no model prediction: {err}"
+            notes.append(model_error)
+    motion = motion_profile(trial, track, cycles, prediction, options)
+    analysis = TrialAnalysis(
+        trial=trial,
+        options=options,
+        track=track,
+        cycles=cycles,
+        stance=stance,
+        slip=slip,
+        feet=foot_statistics(slip),
+        robot_slip=robot_statistics(slip),
+        profile=slip_profile(slip, options.profile_bins),
+        motion=motion,
+        prediction=prediction,
+        model_error=model_error,
+        notes=notes,
+    )
+    analysis.excluded = _exclusions(analysis)
+    _check_contacts(analysis)
+    return analysis
+
+
+def auto_trim(trial: Trial, track: BodyTrack, stance: StanceIntervals) -> float:
+    """Stance fraction trimmed at each end: 0 for kinematic feet; for foot markers one command
+    tick plus one mocap frame (where touchdown and lift-off fall between samples)."""
+    if not track.feet_from_markers or len(stance) == 0:
+        return 0.0
+    tick = float(np.median(np.diff(trial.t_cmd_s))) if len(trial.cmd) > 1 else 0.0
+    frame = float(np.median(np.diff(track.t))) if track.t.size > 1 else 0.0
+    duration = float(np.median(stance.t_off - stance.t_on))
+    return min((tick + frame) / duration, 0.2) if duration > 0 else 0.0
+
+
+def motion_profile(
+    trial: Trial,
+    track: BodyTrack,
+    cycles: Cycles,
+    prediction: ModelPrediction | None,
+    options: AnalysisOptions,
+) -> MotionProfile:
+    """CoG displacement and velocity along the travel direction on a regular grid (Fig. 1d)."""
+    gait = trial.gait_mask
+    t_gait, phase = trial.t_cmd_s[gait], trial.cmd.phase[gait]
+    period = 1.0 / trial.freq_hz
+    dt = period / options.profile_per_cycle
+    t = np.arange(0.0, t_gait[-1] + 0.5 * dt, dt)
+    tau = np.interp(t, t_gait, phase)
+    _, _, travel, _ = travel_directions(cycles)
+    h = 0.5 * options.velocity_window_cycles * period
+
+    def along(points: np.ndarray) -> np.ndarray:
+        return points @ travel
+
+    def measured(times: np.ndarray) -> np.ndarray:
+        return along(interp_valid(times, track.t, track.cog, track.valid, options.max_gap_s))
+
+    disp = measured(t)
+    vel = (measured(t + h) - measured(t - h)) / (2 * h)
+    model_disp = model_vel = None
+    if prediction is not None:
+
+        def model(times: np.ndarray) -> np.ndarray:
+            taus = np.interp(times, t_gait, phase)
+            return along(prediction.pose_at(np.maximum(taus, 0.0))[..., :2])
+
+        model_disp = model(t)
+        model_vel = (model(t + h) - model(t - h)) / (2 * h)
+        # Inside one window of the ends the central difference is one-sided in disguise.
+        edge = (t < h) | (t > t_gait[-1] - h)
+        model_vel[edge] = np.nan
+    return MotionProfile(t, tau, disp, vel, travel, model_disp, model_vel)
+
+
+def _check_contacts(analysis: TrialAnalysis) -> None:
+    """Note when the recorded contacts disagree with the gait the metadata names."""
+    from robot_ctl.gait import GaitGenerator
+
+    trial = analysis.trial
+    gait = trial.gait_mask
+    recorded = trial.cmd.contact_l[gait]
+    if recorded.size == 0 or recorded.shape[1] != trial.n_modules:
+        return
+    expected = GaitGenerator(trial.gait, trial.n_modules).sample(trial.cmd.phase[gait]).contact_l
+    known = recorded >= 0
+    mismatch = float(((recorded == 1) != expected)[known].mean()) if known.any() else 0.0
+    if mismatch > 0.02:
+        analysis.notes.append(
+            f"{100 * mismatch:.0f}% of the recorded contacts differ from gait {trial.gait.name} "
+            "of the metadata: the model prediction may not be for the gait that ran"
+        )
+
+
+def _gaps(track: BodyTrack, mocap_frames: np.ndarray) -> list[dict[str, float]]:
+    t = track.t
+    if t.size < 3:
+        return []
+    step = np.diff(t)
+    median = float(np.median(step))
+    at = np.flatnonzero(step > GAP_FACTOR * median)
+    return [
+        {"at_s": float(t[i]), "length_s": float(step[i]),
+         "frames_missing": int(round(step[i] / median)) - 1}
+        for i in at
+    ]
+
+
+def _exclusions(a: TrialAnalysis) -> list[dict[str, object]]:
+    out: list[dict[str, object]] = []
+    trial, cycles, slip = a.trial, a.cycles, a.slip
+    if cycles.partial_cycles > 1e-6:
+        nxt = int(cycles.index[-1]) + 2 if len(cycles) else 1
+        out.append(
+            {
+                "what": "partial cycle",
+                "count": 1,
+                "reason": f"the gait stopped {cycles.partial_cycles:.2f} cycle into cycle {nxt}",
+            }
+        )
+    for k in np.flatnonzero(~cycles.valid):
+        out.append(
+            {"what": "cycle", "cycle": int(cycles.index[k]) + 1, "count": 1,
+             "reason": cycles.reason[k]}
+        )
+    transient = np.flatnonzero(cycles.transient)
+    if transient.size:
+        out.append(
+            {
+                "what": "transient cycles (not in the mean step length)",
+                "count": int(transient.size),
+                "cycles": [int(cycles.index[k]) + 1 for k in transient],
+                "reason": cycles.rule,
+            }
+        )
+    st = slip.stance
+    partial = int((~st.complete).sum())
+    if partial:
+        out.append({"what": "stance intervals", "count": partial,
+                    "reason": "cut by the gait start or end"})
+    unknown = int((st.complete & ~slip.valid).sum())
+    if unknown:
+        out.append({"what": "stance intervals", "count": unknown,
+                    "reason": f"foot position unknown (mocap gap or pose missing > "
+                              f"{1000 * a.options.max_gap_s:g} ms)"})
+    outside = int((st.complete & slip.valid & ~slip.included).sum())
+    if outside:
+        out.append({"what": "stance intervals", "count": outside,
+                    "reason": "outside the limit cycle (transient or invalid cycle)"})
+    no_pose = int((~a.track.valid).sum())
+    if no_pose:
+        out.append({"what": "mocap frames", "count": no_pose,
+                    "reason": "fewer than two module markers visible: no pose"})
+    filled = a.track.filled.sum(axis=0)
+    if filled.any():
+        out.append(
+            {
+                "what": "occluded module markers (filled from the pose fit)",
+                "count": int(filled.sum()),
+                "per_module": [int(x) for x in filled],
+            }
+        )
+    gaps = _gaps(a.track, trial.mocap.frame_number)
+    if gaps:
+        out.append(
+            {
+                "what": "mocap gaps",
+                "count": len(gaps),
+                "frames_missing": int(sum(g["frames_missing"] for g in gaps)),
+                "gaps": gaps[:MAX_LISTED],
+                "reason": f"frame interval over {GAP_FACTOR:g}× the median",
+            }
+        )
+    if trial.recovered:
+        out.append(
+            {
+                "what": "end of the recording",
+                "count": 1,
+                "reason": "the file was recovered after a crash; the recording ends where it "
+                "was cut (stop_reason: " + str(trial.recovery.get("stop_reason", "?")) + ")",
+            }
+        )
+    return out
+
+
+def _cycle_rows(a: TrialAnalysis) -> list[dict[str, object]]:
+    c = a.cycles
+    bl = a.trial.body_length_m
+    rows = []
+    for k in range(len(c)):
+        step = float(c.step_length_m[k])
+        period = float(c.t_end[k] - c.t_start[k])
+        rows.append(
+            {
+                "cycle": int(c.index[k]) + 1,
+                "t_start_s": float(c.t_start[k]),
+                "t_end_s": float(c.t_end[k]),
+                "step_length_m": step,
+                "step_length_cm": 100.0 * step,
+                "step_length_bl": step / bl,
+                "velocity_m_s": step / period if period > 0 else math.nan,
+                "lateral_drift_m": float(c.lateral_m[k]),
+                "heading_deg": math.degrees(float(c.heading[k])),
+                "heading_change_deg": math.degrees(float(c.heading_change[k])),
+                "mocap_coverage": float(c.coverage[k]),
+                "valid": bool(c.valid[k]),
+                "phase": "transient" if c.transient[k] else ("limit" if c.limit[k] else "-"),
+                "excluded_reason": c.reason[k] or None,
+            }
+        )
+    return rows
+
+
+def _report(a: TrialAnalysis) -> dict[str, Any]:
+    trial = a.trial
+    bl = trial.body_length_m
+    steps = a.limit_steps_m
+    step = a.step_length_m
+    std = a.step_length_std_m
+    slip = {**a.robot_slip, "feet": a.feet,
+            "stick_bl_per_cycle": a.slip.stick_bl_per_cycle,
+            "samples_per_stance": int(a.slip.displacement.shape[1]) if len(a.stance) else 0,
+            "stance_trim": a.slip.trim}
+    report: dict[str, Any] = {
+        "schema": REPORT_SCHEMA,
+        "trial": {
+            "path": str(trial.path),
+            "name": trial.name,
+            "gait": trial.gait.to_dict(trial.n_modules),
+            "n_modules": trial.n_modules,
+            "robot": trial.robot.name,
+            "robot_source": trial.robot_source,
+            "body_length_m": bl,
+            "freq_hz": trial.freq_hz,
+            "hz": trial.metadata.get("hz"),
+            "surface": trial.surface,
+            "mu": trial.mu,
+            "recovered": trial.recovered,
+            "marker_map": trial.marker_map.to_dict(),
+            "up_axis": a.track.up_axis,
+            "feet_from": "foot markers" if a.track.feet_from_markers else
+                         "module markers + commanded retraction + geometry",
+            "mocap_frames": len(trial.mocap),
+            "commands": len(trial.cmd),
+        },
+        "step_length_m": step,
+        "step_length_cm": 100.0 * step,
+        "step_length_bl": step / bl,
+        "step_length_std_m": std,
+        "step_length_std_bl": std / bl,
+        "velocity_m_s": step * trial.freq_hz,
+        "cycles": {
+            "complete": len(a.cycles),
+            "commanded": a.cycles.commanded_cycles,
+            "valid": int(a.cycles.valid.sum()),
+            "transient": [int(a.cycles.index[k]) + 1 for k in np.flatnonzero(a.cycles.transient)],
+            "limit": [int(a.cycles.index[k]) + 1 for k in np.flatnonzero(a.cycles.limit)],
+            "limit_cycle_reached": bool(a.cycles.limit.any()),
+            "converged": a.cycles.converged,
+            "used_for_mean": int(steps.size),
+            "rule": a.cycles.rule,
+        },
+        "per_cycle": _cycle_rows(a),
+        "slip": slip,
+        "model": a.prediction.summary if a.prediction is not None else None,
+        "comparison": _comparison(a),
+        "quality": {
+            "fit_residual_median_m": float(np.nanmedian(a.track.residual))
+            if a.track.valid.any() else None,
+            "frames_with_pose": int(a.track.valid.sum()),
+            "decoder": {"cmd": trial.cmd.decoder, "mocap": trial.mocap.decoder},
+        },
+        "excluded": a.excluded,
+        "notes": a.notes,
+    }
+    if a.model_error:
+        report["model_error"] = a.model_error
+    return report
+
+
+def _comparison(a: TrialAnalysis) -> dict[str, object] | None:
+    p = a.prediction
+    if p is None:
+        return None
+    step = a.step_length_m
+    out: dict[str, object] = {
+        "step_length_ratio": step / p.step_length_m if p.step_length_m else None,
+        "step_length_error_pct": 100.0 * (step - p.step_length_m) / abs(p.step_length_m)
+        if p.step_length_m else None,
+    }
+    model_slip = p.summary["slip"]
+    assert isinstance(model_slip, dict)
+    for key in ("fore_aft_index", "lateral_fraction", "fore_aft_index_module",
+                "lateral_fraction_module", "path_bl_per_cycle"):
+        out[f"{key}_difference"] = a.robot_slip[key] - float(model_slip[key])
+    return out
+
+
+def json_safe(value: object) -> Any:
+    """`value` with NaN/inf floats as None and numpy scalars as Python numbers, recursively."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    return value
+
+
+def with_options(options: AnalysisOptions, **changes: object) -> AnalysisOptions:
+    """A copy of `options` with some fields changed."""
+    return replace(options, **changes)  # type: ignore[arg-type]
