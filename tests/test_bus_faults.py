@@ -72,16 +72,18 @@ def assert_bus_works(bus: DynamixelBus) -> None:
 # --------------------------------------------------------------------------- the timeout trap
 def test_a_missing_reply_costs_about_4_ms_not_34(u2d2: VirtualU2D2) -> None:
     """Default latency 1 ms: timeout = wire time + 2 × 1 + 2 ms (the SDK's 16 ms gives 34 ms)."""
+    sdk_latency = dynamixel_sdk.port_handler.LATENCY_TIMER
     with DynamixelBus(u2d2.port_path) as bus:
         assert bus.reply_timeout_s(6) == pytest.approx(0.00406)
         u2d2.faults.drop_replies(count=1, servo_id=1)
         elapsed, _ = elapsed_raising(BusTimeout, lambda: bus.read(1, "present_position"))
     assert 0.0039 <= elapsed < 0.025  # well under 34 ms even if this process is descheduled
+    assert sdk_latency == dynamixel_sdk.port_handler.LATENCY_TIMER  # no process-wide change
 
 
-def test_the_sdk_unchanged_waits_34_ms_for_a_missing_reply(u2d2: VirtualU2D2) -> None:
+def test_the_sdk_alone_waits_2_latency_plus_2_ms_for_a_missing_reply(u2d2: VirtualU2D2) -> None:
     """The trap itself, on dynamixel_sdk used directly as an independent client of the emulator."""
-    assert dynamixel_sdk.port_handler.LATENCY_TIMER == 16  # the driver never changes the global
+    sdk_wait_s = (2 * dynamixel_sdk.port_handler.LATENCY_TIMER + 2) / 1000  # 34 ms at the default
     port = dynamixel_sdk.PortHandler(u2d2.port_path)
     assert port.openPort()
     try:
@@ -94,7 +96,7 @@ def test_the_sdk_unchanged_waits_34_ms_for_a_missing_reply(u2d2: VirtualU2D2) ->
     finally:
         port.closePort()
     assert result == robotis_def.COMM_RX_TIMEOUT
-    assert elapsed >= 0.034
+    assert elapsed >= sdk_wait_s
 
 
 # --------------------------------------------------------------------------- reply faults

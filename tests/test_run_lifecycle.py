@@ -24,6 +24,9 @@ from sim_backend.loopback import LoopbackBus
 from sim_backend.virtual_u2d2 import VirtualU2D2
 
 ROBOT = load_robot(default_robot_path(4))
+# The emulator is a thread of this process on a shared 2-core machine: a 10 ms latency timer
+# (22 ms reply timeout) keeps load spikes from looking like bus faults.
+LATENCY_MS = 10.0
 
 
 class Collector:
@@ -176,7 +179,7 @@ def test_ctrl_c_ramps_to_rest_and_exits_zero() -> None:
 
 def test_unplug_mid_run_stops_with_bus_exit_code_and_event(u2d2: VirtualU2D2) -> None:
     sink = Collector()
-    with DynamixelBus(u2d2.port_path) as bus:
+    with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
         runner = TrialRunner(bus, plan(), sink)
         thread, out = run_in_thread(runner)
         wait_gait(sink, out, 20)
@@ -193,7 +196,7 @@ def test_unplug_mid_run_stops_with_bus_exit_code_and_event(u2d2: VirtualU2D2) ->
 def test_overload_alarm_stops_with_alarm_exit_code(u2d2: VirtualU2D2) -> None:
     sink = Collector()
     victim = ROBOT.all_servo_ids()[3]
-    with DynamixelBus(u2d2.port_path) as bus:
+    with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
         runner = TrialRunner(bus, plan(), sink)
         thread, out = run_in_thread(runner)
         wait_gait(sink, out, 20)
@@ -209,7 +212,7 @@ def test_overload_alarm_stops_with_alarm_exit_code(u2d2: VirtualU2D2) -> None:
 
 def test_repeated_timeouts_stop_with_bus_exit_code(u2d2: VirtualU2D2) -> None:
     sink = Collector()
-    with DynamixelBus(u2d2.port_path) as bus:
+    with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
         runner = TrialRunner(bus, plan(max_bus_failures=5), sink)
         thread, out = run_in_thread(runner)
         wait_gait(sink, out, 20)
@@ -225,7 +228,7 @@ def test_repeated_timeouts_stop_with_bus_exit_code(u2d2: VirtualU2D2) -> None:
 
 def test_trial_on_virtual_u2d2_moves_the_servos_along_the_gait(u2d2: VirtualU2D2) -> None:
     sink = Collector()
-    with DynamixelBus(u2d2.port_path) as bus:
+    with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
         result = TrialRunner(bus, plan(cycles=1.0, torque_off_at_end=False), sink).run()
     assert result.exit_code is ExitCode.OK, result.summary_lines()
     # Readback saw the body joints swing by about the commanded amplitude (30°).

@@ -505,12 +505,17 @@ def check_reduced(rep: Report) -> None:
     red = ReducedGait.from_gait(D(60), 0.0, geo)
     v_ss = steady_velocity(red)
     fig, ax = plt.subplots(figsize=(6.2, 3.8))
-    text = []
+    text: list[str] = []
+    limit_off: list[float] = []
+    first_cycle: list[int] = []
     for mu, freq, color in ((0.1, 0.5, "C3"), (0.6, 0.5, "C0"), (0.1, 0.25, "C1")):
         run = simulate_one_dimensional(red, 6, freq, mu, cycles=5)
         ax.plot(run.t * freq, run.v, color=color, lw=0.8, label=f"μ = {mu}, f = {freq} Hz")
         ax.axhline(TWO_PI * freq * v_ss, color=color, ls="--", lw=0.8)
         means = run.cycle_means() / (TWO_PI * freq * v_ss)
+        limit_off.append(abs(means[-1] - 1))
+        settled = np.abs(means / means[-1] - 1) <= 0.02
+        first_cycle.append(int(np.flatnonzero(~settled)[-1]) + 2 if (~settled).any() else 1)
         text.append(
             f"μ = {mu}, f = {freq} Hz: cycle means / (2πf v_ss) = "
             + ", ".join(f"{m:.3f}" for m in means)
@@ -531,8 +536,9 @@ def check_reduced(rep: Report) -> None:
     rep.add()
     rep.claim(
         "Eq. 4: s1 = 0 maximises v_ss; the Methods' dynamic model converges to a limit cycle",
-        "s1 = 0 for body and leg waves; 1-D model settles at ≈ 2πf·v_ss (within 1 %) after 1–3 "
-        "cycles",
+        ("s1 = 0 for all four gaits; " if not off else "s1 = 0 except " + ", ".join(off) + "; ")
+        + f"1-D model's limit cycle within {100 * max(limit_off):.1f} % of 2πf·v_ss, settled from "
+        f"cycle {min(first_cycle)}–{max(first_cycle)}",
         "reproduced (with the sign fixes of §4)",
         "§5",
     )

@@ -156,21 +156,29 @@ def _decode_cmd_fast(messages: TopicPayloads) -> CmdArrays:
     goals = _GOAL_RE.findall(buffer)
     if not len(modes) == len(phases) == len(ticks) == len(goals) == k:
         raise _Mismatch("a /cmd field is missing from some messages")
-    mode = np.array([MODE_CODE.get(m.decode(), UNKNOWN_MODE) for m in modes], dtype=np.int8)
+    mode = _mode_codes(modes)
     phase = _floats(phases, k)
     tick = _floats(ticks, k).astype(np.int64)
     goal = _floats(goals, k * len(ids)).reshape(k, len(ids))
-    starts = np.concatenate(([0], np.cumsum([len(p) + 1 for p in messages.payloads])[:-1]))
+    starts = np.concatenate(
+        ([0], np.cumsum(np.fromiter(map(len, messages.payloads), np.int64, k) + 1)[:-1])
+    )
+    gait_rows = np.flatnonzero(mode == GAIT_MODE)
     contacts = []
     for side in (b"l", b"r"):
-        found = [(m.start(), m.group(1)) for m in _CONTACT_RE[side].finditer(buffer)]
-        if n is None and found:
-            n = found[0][1].count(b",") + 1
-        array = np.full((k, n or 0), NO_CONTACT, dtype=np.int8)
-        if found:
-            rows = np.searchsorted(starts, [pos for pos, _ in found], side="right") - 1
-            values = _floats([v for _, v in found], len(found) * (n or 0))
-            array[rows] = values.reshape(len(found), n or 0).astype(np.int8)
+        values_text = _CONTACT_RE[side].findall(buffer)
+        if n is None and values_text:
+            n = values_text[0].count(b",") + 1
+        width = n or 0
+        array = np.full((k, width), NO_CONTACT, dtype=np.int8)
+        if len(values_text) == gait_rows.size:
+            rows = gait_rows  # contacts ride on gait-mode messages only (checked below)
+        else:
+            found = [m.start() for m in _CONTACT_RE[side].finditer(buffer)]
+            rows = np.searchsorted(starts, found, side="right") - 1
+        if values_text:
+            values = _floats(values_text, len(values_text) * width)
+            array[rows] = values.reshape(len(values_text), width).astype(np.int8)
         contacts.append(array)
     out = CmdArrays(
         messages.log_time_ns, mode, phase, tick, goal, ids, contacts[0], contacts[1], 0, "fast"
@@ -179,8 +187,26 @@ def _decode_cmd_fast(messages: TopicPayloads) -> CmdArrays:
     return out
 
 
+def _mode_codes(modes: list[bytes]) -> np.ndarray:
+    """Mode names (bytes) → codes into MODES (−1 for others), vectorised."""
+    names = np.array(modes)
+    codes = np.full(names.size, UNKNOWN_MODE, dtype=np.int8)
+    for name, code in MODE_CODE.items():
+        codes[names == name.encode()] = code
+    return codes
+
+
+def _spot_rows(mode: np.ndarray) -> list[int]:
+    """Spot-check rows: the spread of all rows plus the first and last gait-mode rows."""
+    rows = set(_spot_indices(mode.size))
+    gait = np.flatnonzero(mode == GAIT_MODE)
+    if gait.size:
+        rows |= {int(gait[0]), int(gait[-1]), int(gait[gait.size // 2])}
+    return sorted(rows)
+
+
 def _check_cmd_sample(messages: TopicPayloads, out: CmdArrays) -> None:
-    for i in _spot_indices(len(messages)):
+    for i in _spot_rows(out.mode):
         message = json.loads(messages.payloads[i])
         if MODE_CODE.get(message.get("mode"), UNKNOWN_MODE) != out.mode[i]:
             raise _Mismatch(f"mode of message {i}")
@@ -316,7 +342,7 @@ def _decode_mocap_fast(messages: TopicPayloads) -> MocapFrames:
         raise _Mismatch("id/pos count differs from the number of markers")
     ids = _floats(ids_text, total).astype(np.int64)
     pos = _floats(pos_text, 3 * total).reshape(total, 3)
-    occluded_text = _OCC_RE.findall(blob)
+    occluded_text = _OCC_RE.findall(blob) if b'"occluded":true' in blob else []
     if len(occluded_text) == total:
         occluded = np.fromiter((v == b"true" for v in occluded_text), dtype=bool, count=total)
     elif not occluded_text:

@@ -55,6 +55,14 @@ class MarkerMap:
         }
 
 
+def _distinct(values: np.ndarray) -> np.ndarray:
+    """Sorted distinct values of an int array (sort-based: faster than np.unique's hashing)."""
+    if values.size == 0:
+        return values
+    ordered = np.sort(values)
+    return ordered[np.concatenate(([True], ordered[1:] != ordered[:-1]))]
+
+
 def rigid_id(module: int, member: int = CENTRE_MEMBER) -> int:
     """The NatNet id of member `member` of rigid body `module`: module << 16 | member."""
     return (int(module) << RIGID_SHIFT) | int(member)
@@ -96,7 +104,7 @@ def resolve_marker_map(
     override: MarkerMap | str | None = None,
 ) -> MarkerMap:
     """The marker map for a trial of `n` modules (see the module docstring for the rules)."""
-    seen = {int(v) for v in np.unique(frames.ids).tolist()}
+    seen = {int(v) for v in _distinct(frames.ids).tolist()}
     if isinstance(override, MarkerMap):
         return override
     if override == "rigid":
@@ -179,7 +187,7 @@ def dense_markers(frames: MocapFrames, marker_map: MarkerMap) -> DenseMarkers:
     rows, cols = frame[visible], slot[visible]
     all_points[rows, cols] = frames.pos[visible]
     flat = rows * len(wanted) + cols
-    duplicates = int(flat.size - np.unique(flat).size)
+    duplicates = int(flat.size - _distinct(flat).size)
     modules = all_points[:, :n]
     feet = all_points[:, n:].reshape(f, n, 2, 3) if marker_map.feet else None
     return DenseMarkers(

@@ -3,10 +3,13 @@
 `TrialReader.iter_messages` builds several Python objects per message (~25 µs each here), which
 is 8 s for the 336,000 `/cmd` and `/mocap` messages of a 10-minute trial. The analysis needs only
 the log times and payload bytes of two topics, so this module walks the chunk index of the file's
-summary itself: each chunk is read once, decompressed (lz4, zstd or none), and its records are
-scanned with `struct`, keeping the messages of the wanted channels (MCAP record layout of the
-MCAP specification: opcode u8, length u64, then for a Message channel_id u16, sequence u32,
-log_time u64, publish_time u64, data). A file without a chunk index falls back to the reader.
+summary itself: each chunk is read once with its message index records and decompressed (lz4,
+zstd or none); the message index of each wanted channel gives the log times and record offsets
+as arrays, and the payloads are sliced out (record layout of the MCAP specification: opcode u8,
+length u64, then for a Message channel_id u16, sequence u32, log_time u64, publish_time u64,
+data; a Message Index is channel_id u16 and an array of (log_time u64, offset u64)). A chunk
+without message indexes is walked record by record; a file without a chunk index falls back to
+the reader.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from robot_ctl.record.reader import TrialReader, recover_hint
 
 _OP_MESSAGE = 0x05
 _OP_CHUNK = 0x06
+_OP_MESSAGE_INDEX = 0x07
 _U64 = struct.Struct("<Q")
 _U32 = struct.Struct("<I")
 _U16 = struct.Struct("<H")
@@ -83,31 +87,67 @@ def _scan_chunks(
     if not wanted:
         return
     indexes = sorted(reader.summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-    unpack_q, unpack_h = _U64.unpack_from, _U16.unpack_from
     with open(reader.path, "rb") as stream:
         for index in indexes:
-            if not set(index.message_index_offsets) & wanted.keys() and index.message_index_offsets:
+            offsets = index.message_index_offsets
+            present = [cid for cid in wanted if cid in offsets]
+            if offsets and not present:
                 continue  # the chunk holds none of the wanted channels
             stream.seek(index.chunk_start_offset)
-            records = _chunk_records(reader, stream.read(index.chunk_length))
-            offset, end = 0, len(records)
+            data = stream.read(index.chunk_length + index.message_index_length)
+            records = _chunk_records(reader, data[: index.chunk_length])
             try:
-                while offset < end:
-                    opcode = records[offset]
-                    length = unpack_q(records, offset + 1)[0]
-                    start = offset + 9
-                    if opcode == _OP_MESSAGE:
-                        sink = wanted.get(unpack_h(records, start)[0])
-                        if sink is not None:
-                            sink[0].append(unpack_q(records, start + 6)[0])
-                            sink[1].append(records[start + 22 : start + length])
-                    offset = start + length
-            except struct.error as err:
+                if offsets:
+                    for cid in present:
+                        at = offsets[cid] - index.chunk_start_offset
+                        _take_indexed(records, data, at, wanted[cid])
+                else:
+                    _take_scanned(records, wanted)
+            except (struct.error, ValueError, IndexError) as err:
                 raise DataError(
                     f"{reader.path}: a chunk at byte {index.chunk_start_offset} has a truncated "
-                    f"record ({err})",
+                    f"record or index ({err})",
                     recover_hint(reader.path),
                 ) from err
+
+
+def _take_indexed(
+    records: bytes, data: bytes, at: int, sink: tuple[list[int], list[bytes]]
+) -> None:
+    """Messages of one channel in a chunk via its Message Index record at `data[at:]`."""
+    if data[at] != _OP_MESSAGE_INDEX:
+        raise ValueError(f"expected a message index record (opcode 7), found {data[at]}")
+    # opcode u8, record length u64, channel_id u16, array byte length u32, (log_time, offset)*
+    array_length = _U32.unpack_from(data, at + 11)[0]
+    pairs = np.frombuffer(data, dtype="<u8", count=array_length // 8, offset=at + 15)
+    pairs = pairs.reshape(-1, 2)
+    if pairs.size == 0:
+        return
+    starts = pairs[:, 1].astype(np.int64)
+    raw = np.frombuffer(records, dtype=np.uint8)
+    if int(starts.max()) + 31 > raw.size:
+        raise ValueError("message index points past the chunk's records")
+    length = raw[(starts + 1)[:, None] + np.arange(8)].copy().view("<u8").ravel().astype(np.int64)
+    begin = (starts + 9 + 22).tolist()
+    end = (starts + 9 + length).tolist()
+    sink[0].extend(pairs[:, 0].tolist())
+    sink[1].extend([records[a:b] for a, b in zip(begin, end, strict=True)])
+
+
+def _take_scanned(records: bytes, wanted: dict[int, tuple[list[int], list[bytes]]]) -> None:
+    """Messages of the wanted channels found by walking every record of a chunk."""
+    unpack_q, unpack_h = _U64.unpack_from, _U16.unpack_from
+    offset, end = 0, len(records)
+    while offset < end:
+        opcode = records[offset]
+        length = unpack_q(records, offset + 1)[0]
+        start = offset + 9
+        if opcode == _OP_MESSAGE:
+            sink = wanted.get(unpack_h(records, start)[0])
+            if sink is not None:
+                sink[0].append(unpack_q(records, start + 6)[0])
+                sink[1].append(records[start + 22 : start + length])
+        offset = start + length
 
 
 def _chunk_records(reader: TrialReader, data: bytes) -> bytes:

@@ -117,7 +117,7 @@ def probe_servo(bus: ServoBus, servo_id: int) -> FoundServo:
 
 def format_table(report: ScanReport) -> str:
     """A human-readable table of the servos found."""
-    lines = [f"{'id':>3}  {'model':>5}  {'firmware':>8}  {'voltage':>8}  {'temp':>6}  alarms"]
+    lines = [f"{'id':>3}  {'model':>6}  {'firmware':>8}  {'voltage':>8}  {'temp':>6}  alarms"]
     for s in report.servos:
         model = "AX-12A" if s.model == 12 else str(s.model)
         voltage = "?" if s.voltage_v is None else f"{s.voltage_v:.1f} V"
@@ -125,7 +125,7 @@ def format_table(report: ScanReport) -> str:
         firmware = "?" if s.firmware is None else str(s.firmware)
         alarms = ", ".join(s.alarms) or "-"
         lines.append(
-            f"{s.id:>3}  {model:>5}  {firmware:>8}  {voltage:>8}  {temperature:>6}  {alarms}"
+            f"{s.id:>3}  {model:>6}  {firmware:>8}  {voltage:>8}  {temperature:>6}  {alarms}"
         )
     return "\n".join(lines)
 

@@ -71,4 +71,4 @@ def load_raw_to_fraction(raw: int) -> float:
 
 def voltage_raw_to_v(raw: int) -> float:
     """Present voltage in volts (register unit 0.1 V)."""
-    return raw * VOLTS_PER_UNIT
+    return raw / 10.0  # register unit 0.1 V; dividing keeps 112 -> 11.2 exact

@@ -122,19 +122,25 @@ def measure(port: str, n_servos: int, baud: int, iterations: int) -> dict[str, o
         def read_one(k: int) -> None:
             count_failures("read", bus.read_states([ids[k % n_servos]]))
 
-        def write_then_read(speeds: list[int] | None) -> tuple[list[float], list[float]]:
-            """(write_goals µs, write_goals + one read µs) per iteration, never back to back:
-            sync writes alone would outrun the emulated 1 Mbps line and fill the pty."""
-            calls, pairs = [], []
+        def interleaved(speeds: list[int] | None) -> dict[str, list[float]]:
+            """Per iteration: one read alone, then write_goals followed by one read.
+
+            Interleaving lets both see the same machine load. Never two sync writes back to
+            back: alone they would outrun the emulated 1 Mbps line and fill the pty buffer.
+            """
+            out: dict[str, list[float]] = {"read": [], "call": [], "pair": []}
             for k in range(iterations):
-                start = time.perf_counter_ns()
-                bus.write_goals(ids, goals_a if k % 2 else goals_b, speeds)
-                written = time.perf_counter_ns()
+                t0 = time.perf_counter_ns()
                 read_one(k)
-                done = time.perf_counter_ns()
-                calls.append((written - start) / 1000.0)
-                pairs.append((done - start) / 1000.0)
-            return calls, pairs
+                t1 = time.perf_counter_ns()
+                bus.write_goals(ids, goals_a if k % 2 else goals_b, speeds)
+                t2 = time.perf_counter_ns()
+                read_one(k + 1)
+                t3 = time.perf_counter_ns()
+                out["read"].append((t1 - t0) / 1000.0)
+                out["call"].append((t2 - t1) / 1000.0)
+                out["pair"].append((t3 - t1) / 1000.0)
+            return out
 
         def tick(k: int) -> None:
             bus.write_goals(ids, goals_a if k % 2 else goals_b)
@@ -142,10 +148,9 @@ def measure(port: str, n_servos: int, baud: int, iterations: int) -> dict[str, o
 
         sample_us(read_one, 200)  # warm up
         cpu_start = time.process_time()
-        reads = sample_us(read_one, iterations)
-        cpu_per_read = (time.process_time() - cpu_start) / iterations * 1e6
-        calls, pairs = write_then_read(None)
-        calls_speeds, pairs_speeds = write_then_read([300] * n_servos)
+        plain = interleaved(None)
+        cpu_per_iteration = (time.process_time() - cpu_start) / iterations * 1e6
+        with_speeds = interleaved([300] * n_servos)
         ticks = sample_us(tick, max(50, iterations // 20))
         bus.set_torque(ids, False)
 
@@ -163,9 +168,9 @@ def measure(port: str, n_servos: int, baud: int, iterations: int) -> dict[str, o
     read_wire = wire_us(sum(read_exchange_bytes(STATE_BLOCK_SIZE)), baud)  # + return delay 0
     sync_bytes = sync_write_packet_bytes(n_servos, 2)
     sync_wire = wire_us(sync_bytes, baud)
-    read_stats, pair_stats = summary(reads), summary(pairs)
+    read_stats, pair_stats, call_stats = (summary(plain[k]) for k in ("read", "pair", "call"))
     sync_cycle = pair_stats["median"] - read_stats["median"]
-    call_stats = summary(calls)
+    speeds_cycle = summary(with_speeds["pair"])["median"] - summary(with_speeds["read"])["median"]
     tick_stats = summary(ticks)
     tick_wire = sync_wire + n_servos * read_wire
     result.update(
@@ -176,17 +181,17 @@ def measure(port: str, n_servos: int, baud: int, iterations: int) -> dict[str, o
         read_wire_us=round(read_wire, 1),
         read_ratio=round(read_stats["median"] / read_wire, 3),
         read_stats_us=read_stats,
-        read_cpu_us=round(cpu_per_read, 1),
         read_us_sdk_busy_wait=summary(busy)["median"],
-        read_cpu_us_sdk_busy_wait=round(cpu_per_busy, 1),
+        cpu_us_per_read_sdk_busy_wait=round(cpu_per_busy, 1),
+        cpu_us_per_iteration_select_wait=round(cpu_per_iteration, 1),  # 2 reads + 1 sync write
         sync_write_bytes=sync_bytes,
         sync_write_call_us=call_stats["median"],
         sync_write_call_stats_us=call_stats,
         sync_write_call_ratio=round(call_stats["median"] / sync_wire, 3),
         sync_write_then_read_us=pair_stats,
-        sync_write_with_speeds_us=round(summary(pairs_speeds)["median"] - read_stats["median"], 1),
-        sync_write_with_speeds_call_us=summary(calls_speeds)["median"],
+        sync_write_with_speeds_us=round(speeds_cycle, 1),
         sync_write_with_speeds_wire_us=round(wire_us(sync_write_packet_bytes(n_servos, 4), baud)),
+        sync_write_with_speeds_call_us=summary(with_speeds["call"])["median"],
         tick_us=tick_stats["median"],
         tick_wire_us=round(tick_wire, 1),
         tick_ratio=round(tick_stats["median"] / tick_wire, 3),
