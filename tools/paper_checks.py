@@ -91,7 +91,7 @@ def save(fig: plt.Figure, name: str) -> str:
 def check_head_first(rep: Report) -> None:
     rep.add("## 1. Direction of travel, and body and legs adding up")
     rep.add()
-    rep.add("Quasi-static step length (BL/cycle, + = head first), 128 phase steps per cycle:")
+    rep.add("Quasi-static step length (BL/cycle, + = head first), 256 phase steps per cycle:")
     rep.add()
     rep.add("| n | body60 | leg30 | hybrid45_15 | body45 |")
     rep.add("|---|---|---|---|---|")
@@ -538,7 +538,11 @@ def check_reduced(rep: Report) -> None:
         "Eq. 4: s1 = 0 maximises v_ss; the Methods' dynamic model converges to a limit cycle",
         ("s1 = 0 for all four gaits; " if not off else "s1 = 0 except " + ", ".join(off) + "; ")
         + f"1-D model's limit cycle within {100 * max(limit_off):.1f} % of 2πf·v_ss, settled from "
-        f"cycle {min(first_cycle)}–{max(first_cycle)}",
+        + (
+            f"cycle {min(first_cycle)}"
+            if min(first_cycle) == max(first_cycle)
+            else f"cycle {min(first_cycle)}–{max(first_cycle)}"
+        ),
         "reproduced (with the sign fixes of §4)",
         "§5",
     )
@@ -940,8 +944,15 @@ def check_obstacles(rep: Report) -> None:
     rep.add()
     rep.add(
         "γ for each gait is the full quasi-static model's force–velocity slope (§4), F an assumed "
-        "0.3 μmg (the paper gives no value). Along an iso-step line the predicted loss grows with "
-        "β, so body-dominated gaits keep their speed among obstacles, as the paper argues."
+        "0.3 μmg (the paper gives no value). Along each iso-step line the loss is nil at β = 0 "
+        "(pure body wave: obstacle reactions are lateral) and largest at β = 90° ("
+        + ", ".join(
+            f"{100 * target:.0f} cm/cycle line: {100 * target - means[-1]:.1f} cm lost at 90°, "
+            f"{100 * target - means.min():.1f} cm at most"
+            for target, means, _ in rows
+        )
+        + "), not strictly monotone in between because each gait has its own drag γ; so "
+        "body-dominated gaits keep their speed best among obstacles, as the paper argues."
     )
     rep.add()
     rep.claim(
@@ -955,16 +966,18 @@ def check_obstacles(rep: Report) -> None:
 
 def magnitudes() -> str:
     """A paragraph comparing the model's step lengths with the paper's (computed)."""
-    parts = []
+    parts, steps = [], []
     for label, (pitch, leg) in GEOMETRIES.items():
         geo = RobotGeometry(6, pitch, leg)
         step = float(simulate_cycles([BODY60], geo, 256).step_length_m[0])
+        steps.append(100 * step)
         parts.append(f"{label}: {step / geo.body_length_m:.2f} BL = {100 * step:.0f} cm")
     geo = RobotGeometry(6)
     eq3 = TWO_PI * steady_velocity(ReducedGait.from_gait(D(60), 0.0, geo)) / geo.body_length_m
     return (
         "**Magnitudes.** body60 at n = 6 steps " + "; ".join(parts) + " per cycle. The paper's "
-        "iso-lines at n = 6 are 12–18 cm/cycle, so the model runs 1.3–3 × faster than the "
+        "iso-lines at n = 6 are 12–18 cm/cycle (the fastest gaits measured about 18), so the "
+        f"model steps {min(steps) / 18:.1f}–{max(steps) / 18:.1f} × further than the fastest "
         f"experiments; the paper's own Eq. 3 gives {eq3:.2f} BL/cycle with the config geometry, "
         "the same order as our full model. Pitch and leg length are the most influential "
         'unknowns (the paper\'s "pair of rigidly connected legs (12 cm in length)" may mean 12 cm '

@@ -233,6 +233,9 @@ def motion_profile(
 
     disp = measured(t)
     vel = (measured(t + h) - measured(t - h)) / (2 * h)
+    # Within half a window of the gait's ends the difference mixes in the ramps: left out.
+    edge = (t < h) | (t > t_gait[-1] - h)
+    vel[edge] = np.nan
     model_disp = model_vel = None
     if prediction is not None:
 
@@ -242,8 +245,6 @@ def motion_profile(
 
         model_disp = model(t)
         model_vel = (model(t + h) - model(t - h)) / (2 * h)
-        # Inside one window of the ends the central difference is one-sided in disguise.
-        edge = (t < h) | (t > t_gait[-1] - h)
         model_vel[edge] = np.nan
     return MotionProfile(t, tau, disp, vel, travel, model_disp, model_vel)
 

@@ -78,25 +78,6 @@ def _rigid_map(n: int, seen: set[int], source: str) -> MarkerMap:
     return MarkerMap(modules, feet, source)
 
 
-def parse_marker_option(text: str, n: int) -> MarkerMap | str:
-    """`--markers` value: "plain", "rigid" (returned as is) or a comma list of n marker ids.
-
-    Raises DataError naming the problem and the fix for anything else.
-    """
-    word = text.strip().lower()
-    if word in ("plain", "rigid"):
-        return word
-    try:
-        ids = tuple(int(part) for part in word.split(",") if part.strip())
-    except ValueError:
-        raise DataError(f"--markers {text!r}: not a list of integer marker ids", MAP_FIX) from None
-    if len(ids) != n or len(set(ids)) != n:
-        raise DataError(
-            f"--markers {text!r}: need {n} distinct ids (one per module), got {len(ids)}", MAP_FIX
-        )
-    return MarkerMap(ids, None, "--markers")
-
-
 def resolve_marker_map(
     frames: MocapFrames,
     n: int,
@@ -106,6 +87,11 @@ def resolve_marker_map(
     """The marker map for a trial of `n` modules (see the module docstring for the rules)."""
     seen = {int(v) for v in _distinct(frames.ids).tolist()}
     if isinstance(override, MarkerMap):
+        if len(override.modules) != n or (override.feet is not None and len(override.feet) != n):
+            raise DataError(
+                f"the marker map names {len(override.modules)} modules but the robot has {n}",
+                MAP_FIX,
+            )
         return override
     if override == "rigid":
         return _rigid_map(n, seen, "--markers rigid")

@@ -32,7 +32,8 @@ class ModelPrediction:
     tau_nodes (M + 1,), pose_nodes (M + 1, 3): body-frame pose (x, y, heading) over one cycle,
     world = body frame at τ_b = 0 (the trial frame). tau_mid, dtau (M,). psi, psi_module,
     speed_bl (M, n, 2): per foot, NaN in swing (speed) or when gripping (angles). weight (M, n, 2):
-    slip distance (m). stance (M, n, 2). feet_world (M, n, 2, 2). travel (2,): travel direction.
+    slip distance (m). stance (M, n, 2). feet_world (M, n, 2, 2): foot positions at the
+    midpoints; slip_world (M, n, 2, 2): foot velocities per rad there. travel (2,): direction.
     summary: the JSON-ready figures (step length, velocity, slip).
     """
 
@@ -53,6 +54,7 @@ class ModelPrediction:
     weight: np.ndarray
     stance: np.ndarray
     feet_world: np.ndarray
+    slip_world: np.ndarray
     travel: np.ndarray
     summary: dict[str, object]
 
@@ -81,8 +83,11 @@ class ModelPrediction:
         start = int(onsets[0]) if onsets.size else 0
         order = (start + np.arange(down.size)) % down.size
         order = order[: int(np.argmin(down[order])) or down.size]
-        points = self.feet_world[order, module - 1, side].copy()
-        wrapped = order < start
+        mid = self.feet_world[order, module - 1, side]
+        half = 0.5 * self.slip_world[order, module - 1, side] * self.dtau[order, None]
+        # Interval ends: touchdown, then the end of every stance interval.
+        points = np.concatenate((mid[:1] - half[:1], mid + half))
+        wrapped = np.concatenate(([order[0] < start], order < start))
         if wrapped.any():
             from robot_ctl.model import se2
 
@@ -186,6 +191,7 @@ def _predict(
         weight=angles.weight[0].copy(),
         stance=batch.stance[0].copy(),
         feet_world=batch.feet_world[0].copy(),
+        slip_world=batch.slip_world[0].copy(),
         travel=batch.travel_dir[0].copy(),
         summary=summary_out,
     )

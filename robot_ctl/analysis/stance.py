@@ -1,7 +1,9 @@
 """Stance intervals of every foot from the commanded contacts in `/cmd` (gait mode).
 
-A stance interval of a foot is a run of commands with its contact c = 1: it starts at the command
-where c turns 1 (touchdown) and ends at the command where c turns 0 again (lift-off). An interval
+A stance interval of a foot is a run of commands with its contact c = 1, from the first of them
+(touchdown) to the last (lift-off). The true switches fall between commands, so the interval is
+at most one command period shorter at each end than the stance, and never includes swing (a
+swinging foot moves fast: one tick of it would pass for a large slip). An interval
 already running at the gait start (its touchdown fell in the ramp-in, where both feet are down) or
 still running at the end is *partial* and left out of the slip statistics.
 """
@@ -71,7 +73,7 @@ def stance_intervals(trial: Trial) -> StanceIntervals:
             fields["module"].append(np.full(starts.size, i + 1))
             fields["side"].append(np.full(starts.size, side))
             fields["on"].append(starts)
-            fields["off"].append(np.minimum(ends, k - 1))
+            fields["off"].append(ends - 1)  # the last command of the run
             fields["complete"].append((starts > 0) & (ends < k))
     if not fields["module"]:
         empty = np.empty(0)
@@ -80,15 +82,15 @@ def stance_intervals(trial: Trial) -> StanceIntervals:
             empty.astype(bool), empty.astype(int), fraction,
         )
     on = np.concatenate(fields["on"])
-    off = np.concatenate(fields["off"])
-    tau_on, tau_off = phase[on], phase[off]
+    last = np.concatenate(fields["off"])
+    tau_on, tau_off = phase[on], phase[last]
     return StanceIntervals(
         module=np.concatenate(fields["module"]).astype(int),
         side=np.concatenate(fields["side"]).astype(int),
         tau_on=tau_on,
         tau_off=tau_off,
         t_on=t[on],
-        t_off=t[off],
+        t_off=t[last],
         complete=np.concatenate(fields["complete"]).astype(bool),
         cycle=np.floor(0.5 * (tau_on + tau_off) / TWO_PI).astype(int),
         stance_fraction=fraction,

@@ -14,14 +14,16 @@ body motion built here, with one marker per module centre (and optionally per fo
   slides it medially (Ψ = 0) and "slide_fore_aft" forward (Ψ = +π/2), both at
   `foot_slide_bl_per_cycle`; in swing the foot follows the leg.
 - occlusions (module, t_from, t_to), gaps (t_from, t_to) without frames, Gaussian marker noise.
-- marker ids "plain" (module i = id i) or "rigid" (rigid body i, id i << 16 | member, as the
-  simulated OptiTrack labels them); the trial frame may be placed anywhere in Motive's world,
-  with z or y (Motive's default) up.
+- marker ids "plain" (module i = id i, plus `marker_id_offset`) or "rigid" (rigid body i, id
+  i << 16 | member, as the simulated OptiTrack labels them); the trial frame may be placed
+  anywhere in Motive's world, with z or y (Motive's default) up.
+- `compact` False writes the JSON with spaces (`json.dumps` defaults), as another producer might.
 Times (s) are from the gait start.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,6 +67,7 @@ class SyntheticSpec:
     foot_markers: str | None = None
     foot_slide_bl_per_cycle: float = 0.2
     marker_style: str = "rigid"
+    marker_id_offset: int = 0
     occlusions: tuple[tuple[int, float, float], ...] = ()
     occluded_flag: bool = False
     gaps: tuple[tuple[float, float], ...] = ()
@@ -75,6 +78,7 @@ class SyntheticSpec:
     surface: str | None = "synthetic"
     mu: float | None = 0.5
     full_payload: bool = True
+    compact: bool = True
     raw_mocap: bool = False
     state: bool = False
     chunk_size: int = 1 << 20
@@ -197,15 +201,19 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
         meta["foot_marker_ids"] = foot_ids
     cmd_items: list[tuple[int, str, bytes]] = []
     for k in range(ramp_ticks):
-        cmd_items.append(_cmd(k, "ramp_in", 0.0, ids, ramp_in[k], jm, None, t_in[k]))
+        cmd_items.append(
+            _cmd(k, "ramp_in", 0.0, ids, ramp_in[k], jm, None, t_in[k], spec.compact)
+        )
     for k in range(gait_ticks):
         contact = (samples.contact_l[k], samples.contact_r[k])
         cmd_items.append(
-            _cmd(ramp_ticks + k, "gait", omega * t_gait[k], ids, gait_rad[k], jm, contact, t_gait[k])
+            _cmd(ramp_ticks + k, "gait", omega * t_gait[k], ids, gait_rad[k], jm, contact,
+                 t_gait[k], spec.compact)
         )
     for k in range(ramp_ticks):
         cmd_items.append(
-            _cmd(ramp_ticks + gait_ticks + k, "ramp_out", 0.0, ids, ramp_out[k], jm, None, t_out[k])
+            _cmd(ramp_ticks + gait_ticks + k, "ramp_out", 0.0, ids, ramp_out[k], jm, None,
+                 t_out[k], spec.compact)
         )
     recorder = TrialRecorder(
         path,
@@ -324,11 +332,16 @@ def _marker_ids(spec: SyntheticSpec, n: int) -> tuple[list[int], list[list[int]]
         modules = [rigid_id(i) for i in range(1, n + 1)]
         feet = [[rigid_id(i, 2), rigid_id(i, 3)] for i in range(1, n + 1)]
     elif spec.marker_style == "plain":
-        modules = list(range(1, n + 1))
+        modules = [spec.marker_id_offset + i for i in range(1, n + 1)]
         feet = [[100 + 2 * i, 101 + 2 * i] for i in range(n)]
     else:
         raise ValueError(f"marker_style must be 'plain' or 'rigid', got {spec.marker_style!r}")
     return modules, (feet if spec.foot_markers else None)
+
+
+def _encode(kind: str, body: dict[str, object], t_ns: int, compact: bool) -> bytes:
+    payload = messages.encode(kind, body, t_ns)
+    return payload if compact else json.dumps(json.loads(payload)).encode()
 
 
 def _cmd(
@@ -340,6 +353,7 @@ def _cmd(
     jm: JointMap,
     contact: tuple[np.ndarray, np.ndarray] | None,
     t_s: float,
+    compact: bool = True,
 ) -> tuple[int, str, bytes]:
     t_ns = T0_NS + int(round(t_s * 1e9))
     body: dict[str, object] = {
@@ -354,7 +368,7 @@ def _cmd(
     if contact is not None:
         body["contact_l"] = contact[0].astype(int).tolist()
         body["contact_r"] = contact[1].astype(int).tolist()
-    return t_ns, "cmd", messages.encode("cmd", body, t_ns)
+    return t_ns, "cmd", _encode("cmd", body, t_ns, compact)
 
 
 def _mocap_message(
@@ -452,7 +466,7 @@ def _write_all(
         t_ns = int(frame_ns[f])
         message = _mocap_message(int(frame_numbers[f]), float(t_frames[f]), t_ns, markers,
                                  spec.full_payload)
-        recorder.log_mocap(messages.encode("mocap", message, t_ns), message, t_ns)
+        recorder.log_mocap(_encode("mocap", message, t_ns, spec.compact), message, t_ns)
         if spec.raw_mocap:
             recorder.log_raw_mocap(bytes(64 + 24 * len(markers)), t_ns + 400_000,
                                    ("127.0.0.1", 1511))

@@ -53,7 +53,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="body–leg lag in deg, τ_c = τ_b − lag (default (ξ/n + 1/2)·180°)",
     )
     step.add_argument("--phases", default="256", help="phase steps per cycle (default 256)")
-    step.add_argument("--pitch", default=None, help="module pitch in m (default 0.10)")
+    step.add_argument(
+        "--pitch",
+        default=None,
+        help="module pitch in m (default 0.17, as the shipped robot configs)",
+    )
     step.add_argument("--leg-length", default=None, help="leg length in m (default 0.12)")
     step.add_argument("--dynamic", action="store_true", help="also run the dynamic model from rest")
     step.add_argument("--cycles", default="8", help="cycles of the dynamic run (default 8)")
@@ -67,7 +71,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sweep.add_argument("--out", default=DEFAULT_SWEEP_DIR, help="output directory")
     sweep.add_argument("--phases", default="64", help="phase steps per cycle (default 64)")
     sweep.add_argument("--freq", default="1.0", help="gait frequency in Hz for velocity_m_s")
-    sweep.add_argument("--pitch", default=None, help="module pitch in m (default 0.10)")
+    sweep.add_argument(
+        "--pitch",
+        default=None,
+        help="module pitch in m (default 0.17, as the shipped robot configs)",
+    )
     sweep.add_argument("--leg-length", default=None, help="leg length in m (default 0.12)")
     sweep.add_argument("--json", action="store_true", help="print the summary as JSON")
     sweep.set_defaults(func=run_sweep_command)
@@ -225,7 +233,7 @@ def run_step(args: argparse.Namespace) -> int:
             "cycle_step_m": [float(x) for x in run.cycle_step_m[0]],
             "steady_step_m": float(run.steady_step_m[0]),
             "steady_over_quasi_static": float(run.steady_step_m[0] / qs) if qs else None,
-            "cycles_to_limit_cycle": int(run.cycles_to_converge(run.steady_step_m)[0]),
+            "first_settled_cycle": int(run.cycles_to_converge(run.steady_step_m)[0]),
             "inertia_number": (2 * math.pi * freq) ** 2 * geometry.module_length_m / (mu * 9.81),
         }
     if args.json:
@@ -254,7 +262,7 @@ def _print_step(out: dict[str, object]) -> None:
         print(
             f"  dynamic: steady {dyn['steady_step_m']:+.4f} m/cycle "
             f"({dyn['steady_over_quasi_static']:.4f} × quasi-static), "
-            f"limit cycle after {dyn['cycles_to_limit_cycle']} cycle(s)"
+            f"every cycle from cycle {dyn['first_settled_cycle']} on within 2 % of the last"
         )
 
 

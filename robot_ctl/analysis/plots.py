@@ -1,0 +1,266 @@
+"""Figures of one analysed trial, like the paper's Fig. 1c–d and Fig. 3 (matplotlib, Agg).
+
+- `motion_figure`: (c) the backbone (module markers) at snapshots coloured by time, with the CoG
+  path and the model's; (d) CoG displacement and velocity along the direction of travel over
+  time, with the quasi-static model's curves, the transient cycles shaded.
+- `slip_figure`: for one foot (default the paper's "second foot from the left", module 2 left):
+  (i) its stance trajectories relative to touchdown in the travel frame, coloured by stance
+  progress, with the model's; (ii) Ψ over time, measured (dots) and model (red); (iii) the slip
+  direction Ψ and magnitude profiles of every foot over the gait cycle, measured and model.
+Every figure is titled with the gait, n and the trial name. `save_figure` writes PNG and SVG.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from robot_ctl.analysis.analyze import TrialAnalysis  # noqa: E402
+from robot_ctl.analysis.stance import SIDES  # noqa: E402
+
+DPI = 110
+SNAPSHOTS_PER_CYCLE = 8
+MAX_SNAPSHOT_CYCLES = 12
+MAX_PATH_POINTS = 20_000
+MAX_STANCE_LINES = 60
+MEASURED = "black"
+MODEL = "tab:red"
+MODEL_MOTION = "tab:blue"
+PI_TICKS = ([-math.pi, -math.pi / 2, 0.0, math.pi / 2, math.pi], ["−π", "−π/2", "0", "π/2", "π"])
+
+
+def title(analysis: TrialAnalysis) -> str:
+    """`<gait> · n = <n> · <trial name>`."""
+    trial = analysis.trial
+    return f"{trial.gait.name} · n = {trial.n_modules} · {trial.name}"
+
+
+def motion_figure(analysis: TrialAnalysis) -> Figure:
+    """Fig. 1c–d: backbone trajectory; displacement and velocity with the model (see above)."""
+    fig = plt.figure(figsize=(13.5, 4.4))
+    grid = fig.add_gridspec(1, 3, width_ratios=(1.25, 1, 1))
+    ax_traj = fig.add_subplot(grid[0, 0])
+    ax_disp = fig.add_subplot(grid[0, 1])
+    ax_vel = fig.add_subplot(grid[0, 2])
+    _trajectory(ax_traj, analysis)
+    _profiles(ax_disp, ax_vel, analysis)
+    fig.suptitle(title(analysis))
+    fig.tight_layout()
+    return fig
+
+
+def _trajectory(ax: plt.Axes, a: TrialAnalysis) -> None:
+    track, cycles = a.track, a.cycles
+    t_end = float(a.motion.t[-1]) if a.motion.t.size else 0.0
+    period = 1.0 / a.trial.freq_hz
+    snap_end = min(t_end, MAX_SNAPSHOT_CYCLES * period)
+    snaps = np.arange(0.0, snap_end + 1e-9, period / SNAPSHOTS_PER_CYCLE)
+    rows = np.searchsorted(track.t, snaps).clip(0, track.t.size - 1)
+    rows = rows[track.valid[rows]]
+    cmap = plt.get_cmap("viridis")
+    norm = plt.Normalize(0.0, max(t_end, 1e-9))
+    segments = [track.centres[r] for r in rows]
+    backbone = LineCollection(segments, cmap=cmap, norm=norm, linewidths=1.2, alpha=0.8)
+    backbone.set_array(track.t[rows])
+    ax.add_collection(backbone)
+    ax.scatter(
+        track.centres[rows, :, 0].ravel(),
+        track.centres[rows, :, 1].ravel(),
+        c=np.repeat(track.t[rows], a.trial.n_modules),
+        cmap=cmap,
+        norm=norm,
+        s=6,
+    )
+    in_gait = (track.t >= 0) & (track.t <= t_end) & track.valid
+    path = track.cog[in_gait]
+    step = max(1, path.shape[0] // MAX_PATH_POINTS)
+    ax.plot(path[::step, 0], path[::step, 1], color=MEASURED, lw=1.0, label="CoG (measured)")
+    if a.prediction is not None and a.motion.tau.size:
+        model_xy = a.prediction.pose_at(a.motion.tau)[:, :2]
+        ax.plot(model_xy[:, 0], model_xy[:, 1], color=MODEL_MOTION, lw=1.0, ls="--",
+                label="CoG (quasi-static model)")
+    fig = ax.figure
+    fig.colorbar(backbone, ax=ax, label="time (s)", fraction=0.046, pad=0.02)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view()
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    shown = min(len(cycles), MAX_SNAPSHOT_CYCLES)
+    ax.set_title(f"(c) backbone, first {shown} cycle(s), every 1/{SNAPSHOTS_PER_CYCLE} cycle")
+    ax.legend(loc="best", fontsize=7)
+
+
+def _shade_transient(ax: plt.Axes, a: TrialAnalysis) -> None:
+    c = a.cycles
+    for k in range(len(c)):
+        if c.transient[k]:
+            ax.axvspan(c.t_start[k], c.t_end[k], color="0.9", zorder=0)
+        ax.axvline(c.t_start[k], color="0.8", lw=0.5, zorder=0)
+    if len(c):
+        ax.axvline(c.t_end[-1], color="0.8", lw=0.5, zorder=0)
+
+
+def _profiles(ax_disp: plt.Axes, ax_vel: plt.Axes, a: TrialAnalysis) -> None:
+    m = a.motion
+    for ax in (ax_disp, ax_vel):
+        _shade_transient(ax, a)
+    ax_disp.plot(m.t, 100 * m.displacement, color=MEASURED, lw=1.2, label="measured")
+    ax_vel.plot(m.t, 100 * m.velocity, color=MEASURED, lw=1.0, label="measured")
+    if m.model_displacement is not None and m.model_velocity is not None:
+        ax_disp.plot(m.t, 100 * m.model_displacement, color=MODEL_MOTION, lw=1.0, ls="--",
+                     label="quasi-static model")
+        ax_vel.plot(m.t, 100 * m.model_velocity, color=MODEL_MOTION, lw=1.0, ls="--",
+                    label="quasi-static model")
+    ax_disp.set_xlabel("time (s)")
+    ax_disp.set_ylabel("CoG displacement along travel (cm)")
+    ax_disp.set_title(
+        f"(d) displacement: {100 * a.step_length_m:.1f} cm/cycle "
+        f"({a.step_length_bl:.3f} BL/cycle)"
+    )
+    ax_vel.set_xlabel("time (s)")
+    ax_vel.set_ylabel("CoG velocity along travel (cm/s)")
+    ax_vel.set_title("(d) velocity (shaded: transient)")
+    ax_disp.legend(loc="upper left", fontsize=7)
+    ax_vel.legend(loc="upper left", fontsize=7)
+
+
+def slip_figure(analysis: TrialAnalysis, module: int = 2, side: int = 0) -> Figure:
+    """Fig. 3 for foot (`module` 1..n, `side` 0 left / 1 right) and the slip profiles of all."""
+    n = analysis.trial.n_modules
+    if not 1 <= module <= n or side not in (0, 1):
+        raise ValueError(f"no foot module {module} side {side} on a {n}-module robot")
+    fig = plt.figure(figsize=(12.5, 10.5))
+    grid = fig.add_gridspec(3, 2, height_ratios=(1.2, 1, 1))
+    ax_foot = fig.add_subplot(grid[0, 0])
+    ax_psi = fig.add_subplot(grid[0, 1])
+    profile_axes = [fig.add_subplot(grid[r, c]) for r in (1, 2) for c in (0, 1)]
+    _foot_paths(ax_foot, analysis, module, side)
+    _psi_series(ax_psi, analysis, module, side)
+    _slip_profiles(fig, profile_axes, analysis)
+    fig.suptitle(f"{title(analysis)} — foot slip ({module}{SIDES[side][0].upper()} in (i), (ii))")
+    fig.tight_layout()
+    return fig
+
+
+def _foot_paths(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
+    slip = a.slip
+    rows = slip.stance.of_foot(module, side)
+    rows = rows[slip.included[rows]][:MAX_STANCE_LINES]
+    cmap = plt.get_cmap("plasma")
+    progress = np.linspace(0.0, 1.0, slip.path.shape[1] - 1) if len(a.stance) else np.empty(0)
+    for r in rows:
+        rel = slip.path[r] - slip.path[r, 0]
+        x = rel @ slip.travel[r]
+        y = rel @ np.array([-slip.travel[r, 1], slip.travel[r, 0]])
+        points = 100 * np.column_stack((x, y))
+        lines = LineCollection(
+            np.stack((points[:-1], points[1:]), axis=1), cmap=cmap, norm=plt.Normalize(0, 1)
+        )
+        lines.set_array(progress)
+        lines.set_linewidth(1.2)
+        ax.add_collection(lines)
+        ax.plot(points[0, 0], points[0, 1], "o", color="k", ms=2)
+    if a.prediction is not None:
+        model = 100 * a.prediction.foot_stance_path(module, side)
+        if model.size:
+            ax.plot(model[:, 0], model[:, 1], color=MODEL, lw=1.5, ls="--", label="model",
+                    zorder=3)
+            ax.legend(loc="best", fontsize=7)
+    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, 1))
+    ax.figure.colorbar(sm, ax=ax, label="stance progress", fraction=0.046, pad=0.02)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view()
+    ax.set_xlabel("along travel (cm)")
+    ax.set_ylabel("across travel, + left (cm)")
+    ax.set_title(
+        f"(i) foot {module}{SIDES[side][0].upper()}: {rows.size} stance(s), from touchdown"
+    )
+
+
+def _psi_series(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
+    slip = a.slip
+    rows = slip.stance.of_foot(module, side)
+    rows = rows[slip.included[rows]]
+    t = slip.t_mid[rows].ravel()
+    psi = slip.psi[rows].ravel()
+    ax.plot(t, psi, ".", color=MEASURED, ms=2.5, label="measured")
+    if a.prediction is not None and rows.size:
+        p = a.prediction
+        gait = a.trial.gait_mask
+        t_grid = np.linspace(float(slip.t[rows].min()), float(slip.t[rows].max()), 2000)
+        tau = np.mod(np.interp(t_grid, a.trial.t_cmd_s[gait], a.trial.cmd.phase[gait]), 2 * np.pi)
+        # Piecewise constant on the model's phase intervals: no interpolation across ±π.
+        cell = np.clip(np.searchsorted(p.tau_nodes, tau, side="right") - 1, 0, p.tau_mid.size - 1)
+        model_psi = p.psi[cell, module - 1, side]
+        jumps = np.abs(np.diff(model_psi, prepend=model_psi[:1])) > np.pi
+        model_psi[jumps] = np.nan
+        ax.plot(t_grid, model_psi, color=MODEL, lw=1.2, label="model", zorder=1)
+    ax.set_yticks(*PI_TICKS)
+    ax.set_ylim(-math.pi - 0.2, math.pi + 0.2)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("slip angle Ψ (rad)")
+    ax.set_title("(ii) Ψ over time (0, ±π sideways; ±π/2 fore–aft)")
+    ax.legend(loc="upper right", fontsize=7)
+
+
+def _slip_profiles(fig: Figure, axes: list[plt.Axes], a: TrialAnalysis) -> None:
+    n = a.trial.n_modules
+    bins = a.profile.phase.size
+    labels = [f"{i + 1}{s[0].upper()}" for i in range(n) for s in SIDES]
+    measured_psi = a.profile.psi.reshape(2 * n, bins)
+    measured_speed = a.profile.speed_bl.reshape(2 * n, bins)
+    model_psi = model_speed = None
+    if a.prediction is not None:
+        mp, ms = a.prediction.profile(bins)
+        model_psi, model_speed = mp.reshape(2 * n, bins), ms.reshape(2 * n, bins)
+    speeds = [x for x in (measured_speed, model_speed) if x is not None and np.isfinite(x).any()]
+    vmax = max((float(np.nanpercentile(x, 99)) for x in speeds), default=1.0) or 1.0
+    panels = (
+        (axes[0], measured_psi, "twilight", (-math.pi, math.pi), "(iii) Ψ measured", "Ψ (rad)"),
+        (axes[1], model_psi, "twilight", (-math.pi, math.pi), "(iii) Ψ model", "Ψ (rad)"),
+        (axes[2], measured_speed, "magma", (0.0, vmax), "(iii) slip magnitude measured",
+         "BL/cycle"),
+        (axes[3], model_speed, "magma", (0.0, vmax), "(iii) slip magnitude model", "BL/cycle"),
+    )
+    for ax, values, cmap, (lo, hi), name, unit in panels:
+        data = np.full((2 * n, bins), np.nan) if values is None else values
+        image = ax.imshow(
+            np.ma.masked_invalid(data), aspect="auto", origin="upper", cmap=cmap, vmin=lo,
+            vmax=hi, extent=(0.0, 1.0, 2 * n - 0.5, -0.5), interpolation="nearest",
+        )
+        ax.set_yticks(range(2 * n), labels, fontsize=7)
+        ax.set_xlabel("gait phase τ_b / 2π")
+        ax.set_ylabel("foot (module, side)")
+        ax.set_title(name if values is not None else f"{name} (no model)")
+        bar = fig.colorbar(image, ax=ax, label=unit, fraction=0.046, pad=0.02)
+        if cmap == "twilight":
+            bar.set_ticks(PI_TICKS[0], labels=PI_TICKS[1])
+
+
+def save_figure(fig: Figure, base: Path) -> list[Path]:
+    """Write `fig` as `<base>.png` and `<base>.svg`, close it, return the two paths."""
+    base.parent.mkdir(parents=True, exist_ok=True)
+    paths = [base.parent / f"{base.name}.png", base.parent / f"{base.name}.svg"]
+    for path in paths:
+        fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return paths
+
+
+def write_trial_figures(
+    analysis: TrialAnalysis, out_dir: Path, module: int = 2, side: int = 0
+) -> list[Path]:
+    """Write the motion and slip figures of a trial to `out_dir` (PNG + SVG); returns paths."""
+    stem = analysis.trial.name
+    paths = save_figure(motion_figure(analysis), out_dir / f"{stem}_motion")
+    paths += save_figure(slip_figure(analysis, module, side), out_dir / f"{stem}_slip")
+    return paths

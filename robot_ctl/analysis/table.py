@@ -1,0 +1,232 @@
+"""Many trials at once: one table row per trial, CSV, and the measured performance space.
+
+`trial_row(analysis)` gives the row (gait, n, Θ_body, Θ_leg, ξ, surface, μ, cycles used, step
+length mean ± std in cm and BL, the model's step length, slip statistics measured and predicted);
+`error_row(path, error)` stands in for a trial that could not be analysed. `format_table` prints
+them aligned, `write_csv` writes them. `heatmap_figure(rows)` draws, per n, the step length of the
+trials over Θ_leg × Θ_body (gaits run several times are averaged) beside the model's performance
+space on a grid covering them (`robot_ctl.model.performance.run_sweep`), on one colour scale, like
+the paper's Fig. 4a.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from robot_ctl.analysis.analyze import TrialAnalysis  # noqa: E402
+
+COLUMNS = (
+    "trial",
+    "gait",
+    "n_modules",
+    "body_deg",
+    "leg_deg",
+    "xi",
+    "surface",
+    "mu",
+    "freq_hz",
+    "cycles_used",
+    "step_cm_mean",
+    "step_cm_std",
+    "step_bl_mean",
+    "step_bl_std",
+    "model_step_bl",
+    "step_ratio",
+    "fore_aft_index",
+    "model_fore_aft_index",
+    "lateral_fraction",
+    "model_lateral_fraction",
+    "slip_path_bl_per_cycle",
+    "model_slip_path_bl_per_cycle",
+    "excluded",
+    "error",
+)
+MODEL_GRID_STEP_DEG = 5.0
+
+
+def trial_row(analysis: TrialAnalysis) -> dict[str, object]:
+    """The table row of one analysed trial (SI units except cm and deg where the name says)."""
+    trial = analysis.trial
+    bl = trial.body_length_m
+    model = analysis.prediction.summary if analysis.prediction is not None else None
+    model_slip = model["slip"] if model else None
+    slip = analysis.robot_slip
+    step, std = analysis.step_length_m, analysis.step_length_std_m
+    return {
+        "trial": trial.name,
+        "gait": trial.gait.name,
+        "n_modules": trial.n_modules,
+        "body_deg": math.degrees(trial.gait.body_amp),
+        "leg_deg": math.degrees(trial.gait.leg_amp),
+        "xi": trial.gait.xi,
+        "surface": trial.surface or "",
+        "mu": trial.mu,
+        "freq_hz": trial.freq_hz,
+        "cycles_used": int(analysis.limit_steps_m.size),
+        "step_cm_mean": 100 * step,
+        "step_cm_std": 100 * std,
+        "step_bl_mean": step / bl,
+        "step_bl_std": std / bl,
+        "model_step_bl": model["step_length_bl"] if model else None,
+        "step_ratio": step / model["step_length_m"] if model and model["step_length_m"] else None,
+        "fore_aft_index": slip["fore_aft_index"],
+        "model_fore_aft_index": model_slip["fore_aft_index"] if model_slip else None,
+        "lateral_fraction": slip["lateral_fraction"],
+        "model_lateral_fraction": model_slip["lateral_fraction"] if model_slip else None,
+        "slip_path_bl_per_cycle": slip["path_bl_per_cycle"],
+        "model_slip_path_bl_per_cycle": model_slip["path_bl_per_cycle"] if model_slip else None,
+        "excluded": sum(int(e.get("count", 0)) for e in analysis.excluded
+                        if not str(e["what"]).startswith("transient")),
+        "error": "",
+    }
+
+
+def error_row(path: Path, error: Exception) -> dict[str, object]:
+    """A row for a trial that could not be analysed: its name and the error's first line."""
+    row: dict[str, object] = dict.fromkeys(COLUMNS)
+    row["trial"] = path.name.removesuffix(".mcap")
+    row["error"] = str(error).splitlines()[0]
+    return row
+
+
+def _cell(value: object, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return "-" if not math.isfinite(value) else f"{value:.{digits}f}"
+    return str(value)
+
+
+def format_table(rows: Sequence[dict[str, object]]) -> str:
+    """Aligned text table: trial, gait, n, Θ_body, Θ_leg, ξ, surface, step ± std (cm, BL),
+    model step (BL), fore–aft index and lateral fraction measured / model; errors at the end."""
+    header = ("trial", "gait", "n", "Θb°", "Θl°", "ξ", "surface", "cyc", "step cm",
+              "step BL", "model BL", "ratio", "fore-aft m/model", "lateral m/model")
+    lines = [header]
+    for r in rows:
+        if r.get("error"):
+            continue
+        lines.append(
+            (
+                str(r["trial"]),
+                str(r["gait"]),
+                str(r["n_modules"]),
+                _cell(r["body_deg"], 0),
+                _cell(r["leg_deg"], 0),
+                _cell(r["xi"], 2),
+                str(r["surface"] or "-"),
+                str(r["cycles_used"]),
+                f"{_cell(r['step_cm_mean'], 1)} ± {_cell(r['step_cm_std'], 1)}",
+                f"{_cell(r['step_bl_mean'])} ± {_cell(r['step_bl_std'])}",
+                _cell(r["model_step_bl"]),
+                _cell(r["step_ratio"]),
+                f"{_cell(r['fore_aft_index'], 2)}/{_cell(r['model_fore_aft_index'], 2)}",
+                f"{_cell(r['lateral_fraction'], 2)}/{_cell(r['model_lateral_fraction'], 2)}",
+            )
+        )
+    widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
+    text = ["  ".join(cell.ljust(w) for cell, w in zip(line, widths, strict=True)).rstrip()
+            for line in lines]
+    for r in rows:
+        if r.get("error"):
+            text.append(f"{r['trial']}: not analysed: {r['error']}")
+    return "\n".join(text)
+
+
+def write_csv(rows: Sequence[dict[str, object]], path: Path) -> Path:
+    """Write the rows with the columns of `COLUMNS` (empty cells for None/NaN)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="", encoding="utf-8") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(COLUMNS), extrasaction="ignore")
+        writer.writeheader()
+        for r in rows:
+            writer.writerow(
+                {k: ("" if v is None or (isinstance(v, float) and not math.isfinite(v)) else v)
+                 for k, v in r.items()}
+            )
+    return path
+
+
+def _grid(maximum: float) -> np.ndarray:
+    top = max(MODEL_GRID_STEP_DEG * math.ceil(maximum / MODEL_GRID_STEP_DEG), 30.0)
+    return np.arange(0.0, top + 1e-9, MODEL_GRID_STEP_DEG)
+
+
+def heatmap_figure(
+    rows: Sequence[dict[str, object]], analyses: Sequence[TrialAnalysis] = ()
+) -> Figure:
+    """Measured (left) and model (right) step length (cm/cycle) over Θ_leg × Θ_body per n.
+
+    The model panels use the geometry of the first analysed trial of each n. Raises ValueError
+    when no row has a step length.
+    """
+    from robot_ctl.model.geometry import RobotGeometry
+    from robot_ctl.model.performance import run_sweep
+
+    good = [r for r in rows if not r.get("error") and _finite(r.get("step_cm_mean"))]
+    if not good:
+        raise ValueError("no analysed trial has a step length to draw")
+    ns = sorted({int(r["n_modules"]) for r in good})  # type: ignore[arg-type]
+    geometry_of = {}
+    for a in analyses:
+        g = a.trial.robot.geometry
+        geometry_of.setdefault(
+            a.trial.n_modules,
+            RobotGeometry(a.trial.n_modules, g.module_length_m, g.leg_length_m, g.mass_kg),
+        )
+    fig, axes = plt.subplots(len(ns), 2, figsize=(10.5, 4.2 * len(ns)), squeeze=False)
+    for row_axes, n in zip(axes, ns, strict=True):
+        mine = [r for r in good if r["n_modules"] == n]
+        gaits: dict[tuple[float, float], list[float]] = {}
+        for r in mine:
+            key = (round(float(r["body_deg"]), 6), round(float(r["leg_deg"]), 6))
+            gaits.setdefault(key, []).append(float(r["step_cm_mean"]))
+        body = np.array([k[0] for k in gaits])
+        leg = np.array([k[1] for k in gaits])
+        mean = np.array([np.mean(v) for v in gaits.values()])
+        body_grid, leg_grid = _grid(body.max()), _grid(leg.max())
+        sweep = run_sweep([n], body_grid, leg_grid, geometry_of.get(n), 64)
+        model_cm = 100 * sweep.step_length_m[0]
+        lo = float(min(model_cm.min(), mean.min()))
+        hi = float(max(model_cm.max(), mean.max()))
+        ax_m, ax_q = row_axes
+        points = ax_m.scatter(leg, body, c=mean, s=180, cmap="viridis", vmin=lo, vmax=hi,
+                              edgecolors="k")
+        for x, y, v, key in zip(leg, body, mean, gaits, strict=True):
+            ax_m.annotate(f"{v:.1f} (×{len(gaits[key])})", (x, y), textcoords="offset points",
+                          xytext=(0, 11), ha="center", fontsize=7)
+        ax_m.set_xlim(-2.5, leg_grid[-1] + 2.5)
+        ax_m.set_ylim(-2.5, body_grid[-1] + 8.0)
+        ax_m.set_title(f"n = {n}: measured ({len(mine)} trials)")
+        image = ax_q.imshow(
+            model_cm, origin="lower", aspect="auto", cmap="viridis", vmin=lo, vmax=hi,
+            extent=(leg_grid[0] - 2.5, leg_grid[-1] + 2.5, body_grid[0] - 2.5,
+                    body_grid[-1] + 2.5),
+            interpolation="nearest",
+        )
+        ax_q.scatter(leg, body, s=30, facecolors="none", edgecolors="w", label="trials")
+        ax_q.legend(loc="upper right", fontsize=7)
+        ax_q.set_title(f"n = {n}: quasi-static model")
+        for ax in row_axes:
+            ax.set_xlabel("Θ_leg (deg)")
+            ax.set_ylabel("Θ_body (deg)")
+        fig.colorbar(points, ax=ax_m, label="step length (cm/cycle)")
+        fig.colorbar(image, ax=ax_q, label="step length (cm/cycle)")
+    fig.suptitle("Performance space: measured trials beside the model")
+    fig.tight_layout()
+    return fig
+
+
+def _finite(value: object) -> bool:
+    return isinstance(value, int | float) and math.isfinite(value)

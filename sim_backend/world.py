@@ -1,0 +1,744 @@
+"""The simulated world: the simulated servos' present positions move a body over a floor.
+
+Input: samples (t, q) of every servo joint angle (rad, in `JointMap` servo order) at times t (s on
+the servos' clock), taken from the AX-12A models (`ServoJoints`: the shaft angle the PRESENT
+POSITION register reports, unrounded) at a fixed step (`WorldConfig.step_s`, 1 ms). From them:
+
+- shape: body angles α_2..α_n, retraction θ (the left foot's excursion; the rigid pair puts the
+  right foot at −θ), foot positions (`robot_ctl.model.kinematics.body_shape`);
+- stance from the lift angle: lift > +threshold presses the left foot down and raises the right,
+  lift < −threshold the reverse, |lift| ≤ threshold has both feet down (`stance_from_lift`). The
+  default threshold, 1°, is where the raised foot tip of a 12 cm leg is about 4 mm up;
+- motion: over each interval between samples the shape velocity is the finite difference of the
+  foot positions (body frame), and the body twist comes from the locomotion model with every
+  stance foot carrying mg / #stance: the quasi-static Coulomb balance
+  (`robot_ctl.model.friction.solve_twists`, default) or, with `model="dynamic"`, the implicit
+  momentum step of `robot_ctl.model.dynamic` (body mass, yaw inertia of the modules, friction
+  regularised at `slip_eps_m_s`). With an obstacle field, stance feet held by a brick get its
+  reaction (`sim_backend.obstacles`).
+
+The world's pose is that of the model's body frame: origin at the centre of geometry of the
+module centres (where the mocap markers are), x along the mean module heading. The servos move
+as the models in `sim_backend.servo_model` do, so a gait faster than they can follow arrives late
+and short, and the body moves less, as on the robot.
+
+Quasi-static intervals are solved `batch` at a time (one batched Newton solve); poses are kept in a
+history that `state_at(t)` interpolates (and extrapolates with the last twist just past it).
+`simulate_trial` drives a world without real time: servos on a fake clock, goals written at the
+control rate exactly as `robotctl run` writes them.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robot_ctl.config.robot import RobotConfig
+from robot_ctl.control.jointmap import JointMap
+from robot_ctl.control.safety import SlewLimiter, check_gait
+from robot_ctl.gait import GaitGenerator, GaitParams
+from robot_ctl.hal.units import RAD_PER_TICK, SPEED_RPM_PER_UNIT
+from robot_ctl.model import se2
+from robot_ctl.model.friction import TwistProblem, solve_twists
+from robot_ctl.model.geometry import RobotGeometry
+from robot_ctl.model.kinematics import BodyShape, body_shape
+from robot_ctl.model.quasistatic import simulate_cycles, stance_weights
+from sim_backend.loopback import LoopbackBus
+from sim_backend.obstacles import (
+    DEFAULT_FOOT_RADIUS_M,
+    FootContacts,
+    ObstacleField,
+    solve_contact_twists,
+)
+from sim_backend.servo_model import AX12AServo
+
+QUASISTATIC = "quasistatic"
+DYNAMIC = "dynamic"
+MODELS = (QUASISTATIC, DYNAMIC)
+DEFAULT_STEP_S = 0.001
+DEFAULT_LIFT_THRESHOLD_RAD = math.radians(1.0)
+DEFAULT_SLIP_EPS_M_S = 1e-4
+DEFAULT_BATCH = 40
+EMANUAL_NO_LOAD_RPM = 59.0
+"""AX-12A no-load speed at 12 V in the ROBOTIS e-manual's specification table (354 °/s)."""
+_STILL_M_S = 1e-9  # below this foot shape speed an interval has no quasi-static motion
+_EXTRAPOLATE_MAX_S = 0.05
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """How the world moves the robot.
+
+    mu: floor friction coefficient. model: "quasistatic" or "dynamic". start_pose: (x m, y m,
+    heading rad) of the body frame when the first sample arrives. step_s: sampling step (s).
+    lift_threshold_rad: |lift| at or below which both feet are down. field: bricks (or None).
+    foot_radius_m: foot tip radius for the bricks. slip_eps_m_s: friction regularisation of the
+    dynamic model (m/s). batch: quasi-static intervals solved together.
+    """
+
+    mu: float = 0.5
+    model: str = QUASISTATIC
+    start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    step_s: float = DEFAULT_STEP_S
+    lift_threshold_rad: float = DEFAULT_LIFT_THRESHOLD_RAD
+    field: ObstacleField | None = None
+    foot_radius_m: float = DEFAULT_FOOT_RADIUS_M
+    slip_eps_m_s: float = DEFAULT_SLIP_EPS_M_S
+    batch: int = DEFAULT_BATCH
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("mu", self.mu > 0),
+            ("step_s", 0 < self.step_s <= 0.05),
+            ("lift_threshold_rad", 0 <= self.lift_threshold_rad < math.pi / 2),
+            ("foot_radius_m", 0 < self.foot_radius_m < 0.1),
+            ("slip_eps_m_s", self.slip_eps_m_s > 0),
+        )
+        for name, ok in checks:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and ok):
+                raise ValueError(f"world {name} = {value!r} is out of range")
+        if self.model not in MODELS:
+            raise ValueError(f"world model {self.model!r}: use one of {', '.join(MODELS)}")
+        if len(self.start_pose) != 3 or not all(math.isfinite(v) for v in self.start_pose):
+            raise ValueError(f"start pose {self.start_pose!r} must be three finite numbers")
+        if self.batch < 1:
+            raise ValueError(f"batch {self.batch} must be >= 1")
+
+
+def stance_from_lift(lift_rad: np.ndarray, threshold_rad: float) -> np.ndarray:
+    """Stance feet (..., n, 2) [left, right] from lift angles (..., n) in rad (JointMap sign)."""
+    lift = np.asarray(lift_rad, dtype=float)
+    return np.stack((lift >= -threshold_rad, lift <= threshold_rad), axis=-1)
+
+
+def servo_no_load_register(rpm: float) -> int:
+    """The Moving Speed register value (0.111 rpm units) that caps a simulated servo at `rpm`."""
+    if not 0 < rpm <= 114.0:
+        raise ValueError(f"servo speed {rpm} rpm: an AX-12A register allows 0 < rpm <= 114")
+    return max(1, min(1023, round(rpm / SPEED_RPM_PER_UNIT)))
+
+
+def make_servos(
+    ids: Sequence[int],
+    clock: Callable[[], float] = time.monotonic,
+    no_load_rpm: float | None = None,
+    start_ticks: Mapping[int, int] | None = None,
+) -> dict[int, AX12AServo]:
+    """Simulated AX-12A servos for a robot's ids.
+
+    no_load_rpm: cap every servo at this speed (e.g. `EMANUAL_NO_LOAD_RPM`) by starting it with
+    that Moving Speed (a driver that writes Moving Speed changes it); None keeps the servo model's
+    default (Moving Speed 0: the model's 114 rpm). start_ticks: initial shaft positions.
+    """
+    extra = {} if no_load_rpm is None else {"moving_speed": servo_no_load_register(no_load_rpm)}
+    start = start_ticks or {}
+    return {
+        int(i): AX12AServo(int(i), clock=clock, present_position=int(start.get(i, 512)), **extra)
+        for i in ids
+    }
+
+
+class ServoJoints:
+    """Reads every servo's present shaft angle and returns joint angles in servo order (rad).
+
+    `lock` is held while the models are read (LoopbackBus: its transaction lock; VirtualU2D2:
+    `lock`), so a sample never sees a half-executed packet.
+    """
+
+    def __init__(
+        self,
+        jointmap: JointMap,
+        servos: Mapping[int, AX12AServo],
+        lock: threading.Lock | None = None,
+    ) -> None:
+        missing = [int(i) for i in jointmap.servo_ids if int(i) not in servos]
+        if missing:
+            raise ValueError(f"no simulated servo for ids {missing}")
+        self.jointmap = jointmap
+        self.servos = [servos[int(i)] for i in jointmap.servo_ids]
+        self.clock = self.servos[0].clock
+        self.lock = lock if lock is not None else threading.Lock()
+
+    def read(self) -> tuple[float, np.ndarray]:
+        """(t s, joint angles rad in servo order) now."""
+        with self.lock:
+            t0 = self.clock()
+            rad = [s.present_position_rad for s in self.servos]
+            t1 = self.clock()
+        ticks = 512.0 + np.asarray(rad) / RAD_PER_TICK
+        return 0.5 * (t0 + t1), self.jointmap.from_ticks(ticks)
+
+
+@dataclass
+class WorldHistory:
+    """Integrated samples: times (N,) s, body-frame poses (N, 3) (m, m, rad), joints (N, J) rad,
+    and the bricks' fore–aft reaction impulse on the feet along world x (N s) per interval."""
+
+    t: np.ndarray
+    pose: np.ndarray
+    joints: np.ndarray
+    brick_impulse_x: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+class _Buffer:
+    """Growable arrays for the history."""
+
+    def __init__(self, joints: int) -> None:
+        self.n = 0
+        self.t = np.empty(1024)
+        self.pose = np.empty((1024, 3))
+        self.joints = np.empty((1024, joints))
+        self.impulse = np.empty(1024)
+
+    def append(self, t: np.ndarray, pose: np.ndarray, joints: np.ndarray, imp: np.ndarray) -> None:
+        k = t.shape[0]
+        if self.n + k > self.t.shape[0]:
+            size = max(2 * self.t.shape[0], self.n + k)
+            for name in ("t", "pose", "joints", "impulse"):
+                old = getattr(self, name)
+                new = np.empty((size, *old.shape[1:]))
+                new[: self.n] = old[: self.n]
+                setattr(self, name, new)
+        self.t[self.n : self.n + k] = t
+        self.pose[self.n : self.n + k] = pose
+        self.joints[self.n : self.n + k] = joints
+        self.impulse[self.n : self.n + k] = imp
+        self.n += k
+
+
+class SimWorld:
+    """The robot's body on the floor, moved by joint-angle samples (`feed`), see the module doc."""
+
+    def __init__(self, robot: RobotConfig, config: WorldConfig | None = None) -> None:
+        self.robot = robot
+        self.config = config or WorldConfig()
+        self.jointmap = JointMap(robot)
+        self.geometry = RobotGeometry.from_config(robot)
+        self.n = robot.n_modules
+        self._lock = threading.RLock()
+        self._buffer = _Buffer(self.jointmap.size)
+        self._pending_t: list[float] = []
+        self._pending_q: list[np.ndarray] = []
+        self._pose = np.array(self.config.start_pose, dtype=float)
+        self._last_twist = np.zeros(3)  # body frame, per s
+        self._velocity = np.zeros(2)  # dynamic model: CoG velocity, world (m/s)
+        self._ang_mom = 0.0  # dynamic model: angular momentum about the CoG (kg m²/s)
+        self._contacts = (
+            FootContacts(2 * self.n, self.config.foot_radius_m) if self.config.field else None
+        )
+        self.contact_steps = 0
+        self.solve_s = 0.0
+
+    # ------------------------------------------------------------------ input
+
+    def feed(self, t: float, q: np.ndarray) -> None:
+        """Add the joint angles `q` (rad, servo order) at time `t` (s); integrates a batch when
+        enough samples wait. Samples not later than the previous one are ignored."""
+        with self._lock:
+            last = self._pending_t[-1] if self._pending_t else self._last_time()
+            if last is not None and t <= last:
+                return
+            self._pending_t.append(float(t))
+            self._pending_q.append(np.asarray(q, dtype=float).copy())
+            if self._buffer.n == 0:
+                self._commit_first()
+            elif len(self._pending_t) >= self.config.batch:
+                self.flush()
+
+    def feed_many(self, t: np.ndarray, q: np.ndarray) -> None:
+        """`feed` for samples t (K,) and q (K, J)."""
+        for tk, qk in zip(np.asarray(t), np.asarray(q), strict=True):
+            self.feed(float(tk), qk)
+
+    def flush(self) -> None:
+        """Integrate every waiting sample now."""
+        with self._lock:
+            if not self._pending_t or self._buffer.n == 0:
+                return
+            t = np.array([self._buffer.t[self._buffer.n - 1], *self._pending_t])
+            q = np.vstack([self._buffer.joints[self._buffer.n - 1][None], *self._pending_q])
+            self._pending_t.clear()
+            self._pending_q.clear()
+            start = time.perf_counter()
+            if self.config.model == DYNAMIC:
+                poses, impulse = self._integrate_dynamic(t, q)
+            else:
+                poses, impulse = self._integrate_quasistatic(t, q)
+            self.solve_s += time.perf_counter() - start
+            self._buffer.append(t[1:], poses, q[1:], impulse)
+
+    def _commit_first(self) -> None:
+        t = np.array(self._pending_t[:1])
+        q = np.vstack(self._pending_q[:1])
+        self._pending_t.pop(0)
+        self._pending_q.pop(0)
+        self._buffer.append(t, self._pose[None], q, np.zeros(1))
+        if self._contacts is not None:
+            shape = self.shape(q[0])
+            stance = self.stance(q[0]).reshape(-1)
+            feet = se2.to_world(shape.feet.reshape(-1, 2), self._pose)
+            self._contacts.update(self.config.field, feet, stance)  # type: ignore[arg-type]
+
+    def _last_time(self) -> float | None:
+        return float(self._buffer.t[self._buffer.n - 1]) if self._buffer.n else None
+
+    # ------------------------------------------------------------------ kinematics
+
+    def shape(self, q: np.ndarray) -> BodyShape:
+        """Body-frame shape for joint angles (..., J) in servo order."""
+        q = np.asarray(q, dtype=float)
+        jm = self.jointmap
+        theta = q[..., jm.retract_index]
+        return body_shape(q[..., jm.body_index], theta, -theta, self.geometry)
+
+    def stance(self, q: np.ndarray) -> np.ndarray:
+        """Stance feet (..., n, 2) for joint angles (..., J)."""
+        q = np.asarray(q, dtype=float)
+        return stance_from_lift(q[..., self.jointmap.lift_index], self.config.lift_threshold_rad)
+
+    # ------------------------------------------------------------------ integration
+
+    def _intervals(
+        self, t: np.ndarray, q: np.ndarray
+    ) -> tuple[np.ndarray, BodyShape, BodyShape, np.ndarray, np.ndarray, np.ndarray]:
+        """dt (K,), shapes at the K + 1 samples and the K midpoints, foot velocities (K, F, 2)
+        in the body frame (m/s), stance (K, F) and friction weights μN (K, F)."""
+        dt = np.diff(t)
+        ends = self.shape(q)
+        mid_q = 0.5 * (q[1:] + q[:-1])
+        mids = self.shape(mid_q)
+        feet_vel = (ends.feet[1:] - ends.feet[:-1]).reshape(dt.size, -1, 2) / dt[:, None, None]
+        stance = self.stance(mid_q)
+        weights = stance_weights(stance, self.geometry, self.config.mu).reshape(dt.size, -1)
+        return dt, ends, mids, feet_vel, stance.reshape(dt.size, -1), weights
+
+    def _integrate_quasistatic(
+        self, t: np.ndarray, q: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        dt, _, mids, feet_vel, stance, weights = self._intervals(t, q)
+        k = dt.size
+        feet = mids.feet.reshape(k, -1, 2)
+        twist = np.zeros((k, 3))
+        moving = np.abs(feet_vel).max(axis=(1, 2)) > _STILL_M_S
+        if moving.any():
+            problem = TwistProblem(feet[moving], feet_vel[moving], weights[moving])
+            twist[moving] = solve_twists(problem).twist
+        impulse = np.zeros(k)
+        if self._contacts is not None:
+            twist, impulse = self._resolve_contacts(dt, feet, feet_vel, stance, weights, twist)
+        poses = _compose_steps(self._pose, twist, dt)
+        self._pose = poses[-1].copy()
+        self._last_twist = twist[-1].copy()
+        return poses, impulse
+
+    def _resolve_contacts(
+        self,
+        dt: np.ndarray,
+        feet: np.ndarray,
+        feet_vel: np.ndarray,
+        stance: np.ndarray,
+        weights: np.ndarray,
+        twist: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Re-solve the intervals whose stance feet meet a brick at the poses the twists give,
+        until the set of contacts no longer changes (at most 4 passes)."""
+        field_ = self.config.field
+        contacts = self._contacts
+        assert field_ is not None and contacts is not None
+        k = dt.size
+        reaction_x = np.zeros(k)
+        previous = None
+        for _ in range(4):
+            mid_pose = _compose_steps(self._pose, twist, dt, half=True)
+            feet_world = se2.to_world(feet, mid_pose)
+            dist, normal_world = field_.nearest(feet_world)
+            mask, on_top = _contact_masks(contacts, dist, stance)
+            if previous is not None and np.array_equal(mask, previous):
+                break
+            previous = mask
+            rows = np.flatnonzero(mask.any(axis=1))
+            if rows.size == 0:
+                break
+            normal_body = se2.rotate_vectors(normal_world[rows], -mid_pose[rows, 2])
+            solution = solve_contact_twists(
+                TwistProblem(feet[rows], feet_vel[rows], weights[rows]),
+                np.where(mask[rows][..., None], normal_body, 0.0),
+                mask[rows],
+                start=twist[rows],
+            )
+            twist[rows] = solution.twist
+            world_reaction = se2.rotate_vectors(solution.reaction, mid_pose[rows, 2])
+            reaction_x[:] = 0.0
+            reaction_x[rows] = world_reaction[..., 0].sum(axis=1)
+        contacts.on_top = on_top[-1].copy()
+        contacts.stance = stance[-1].copy()
+        self.contact_steps += int(previous.any(axis=1).sum()) if previous is not None else 0
+        return twist, reaction_x * dt
+
+    def _integrate_dynamic(self, t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        dt, ends, mids, feet_vel, stance, weights = self._intervals(t, q)
+        k = dt.size
+        g = self.geometry
+        m = float(g.mass_kg)  # type: ignore[arg-type]
+        m_mod = g.module_mass_kg
+        feet = mids.feet.reshape(k, -1, 2)
+        centers = mids.centers
+        center_vel = (ends.centers[1:] - ends.centers[:-1]) / dt[:, None, None]
+        inertia = m_mod * (np.einsum("kic,kic->k", centers, centers) + self.n * g.module_length_m**2 / 12.0)
+        coupling = m_mod * (
+            centers[..., 0] * center_vel[..., 1] - centers[..., 1] * center_vel[..., 0]
+        ).sum(axis=-1)
+        poses = np.empty((k, 3))
+        impulse = np.zeros(k)
+        eps = np.array([self.config.slip_eps_m_s])
+        field_, contacts = self.config.field, self._contacts
+        for i in range(k):
+            w_pred = (self._ang_mom - coupling[i]) / inertia[i]
+            heading_mid = self._pose[2] + 0.5 * dt[i] * w_pred
+            c, s = math.cos(heading_mid), math.sin(heading_mid)
+            vx, vy = self._velocity
+            pred = np.array([[c * vx + s * vy, -s * vx + c * vy, w_pred]])
+            stiffness = np.array([[m, m, inertia[i]]]) / dt[i]
+            problem = TwistProblem(feet[i : i + 1], feet_vel[i : i + 1], weights[i : i + 1])
+            solved = False
+            if field_ is not None and contacts is not None:
+                mid_pose = np.array([self._pose[0], self._pose[1], heading_mid])
+                feet_world = se2.to_world(feet[i], mid_pose)
+                dist, normal_world = field_.nearest(feet_world)
+                mask, on_top = _contact_masks(contacts, dist[None], stance[i : i + 1])
+                contacts.on_top, contacts.stance = on_top[-1].copy(), stance[i].copy()
+                if mask.any():
+                    normal_body = se2.rotate_vectors(normal_world[None], np.array([-heading_mid]))
+                    sol = solve_contact_twists(
+                        problem,
+                        np.where(mask[..., None], normal_body, 0.0),
+                        mask,
+                        eps=eps,
+                        stiffness=stiffness,
+                        twist_pred=pred,
+                    )
+                    twist = sol.twist[0]
+                    reaction = se2.rotate_vectors(sol.reaction, np.array([heading_mid]))
+                    impulse[i] = reaction[0, :, 0].sum() * dt[i]
+                    self.contact_steps += 1
+                    solved = True
+            if not solved:
+                twist = solve_twists(problem, eps=eps, stiffness=stiffness, twist_pred=pred).twist[0]
+            self._velocity = np.array(
+                [c * twist[0] - s * twist[1], s * twist[0] + c * twist[1]]
+            )
+            self._ang_mom = inertia[i] * twist[2] + coupling[i]
+            self._pose = se2.compose(self._pose, se2.exp_twist(twist * dt[i]))
+            poses[i] = self._pose
+            self._last_twist = twist
+        return poses, impulse
+
+    # ------------------------------------------------------------------ output
+
+    def history(self) -> WorldHistory:
+        """A copy of every integrated sample so far."""
+        with self._lock:
+            n = self._buffer.n
+            b = self._buffer
+            return WorldHistory(
+                b.t[:n].copy(), b.pose[:n].copy(), b.joints[:n].copy(), b.impulse[:n].copy()
+            )
+
+    @property
+    def latest_time(self) -> float | None:
+        """Time (s) of the last integrated sample, or None before the first."""
+        with self._lock:
+            return self._last_time()
+
+    def state_at(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """(pose (3,), joints (J,)) at time t (s), interpolated in the history; after its end the
+        pose moves on with the last twist (up to 50 ms) and the joints hold the newest sample.
+        Before the first sample: the first state. None when there is no sample yet."""
+        with self._lock:
+            n = self._buffer.n
+            if n == 0:
+                return None
+            times = self._buffer.t[:n]
+            if t >= times[-1]:
+                pose = self._buffer.pose[n - 1].copy()
+                ahead = min(t - times[-1], _EXTRAPOLATE_MAX_S)
+                if ahead > 0 and np.any(self._last_twist):
+                    pose = se2.compose(pose, se2.exp_twist(self._last_twist * ahead))
+                q = self._pending_q[-1] if self._pending_q else self._buffer.joints[n - 1]
+                return pose, q.copy()
+            i = int(np.searchsorted(times, t, side="right"))
+            if i == 0:
+                return self._buffer.pose[0].copy(), self._buffer.joints[0].copy()
+            t0, t1 = times[i - 1], times[i]
+            a = (t - t0) / (t1 - t0)
+            p0, p1 = self._buffer.pose[i - 1], self._buffer.pose[i]
+            pose = p0 + a * (p1 - p0)
+            q = self._buffer.joints[i - 1] + a * (self._buffer.joints[i] - self._buffer.joints[i - 1])
+            return pose, q
+
+    def bodies_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """World module centres (n, 2) m, module headings (n,) rad and feet (n, 2, 2) m at t."""
+        state = self.state_at(t)
+        if state is None:
+            return None
+        pose, q = state
+        shape = self.shape(q)
+        centres = se2.to_world(shape.centers, pose)
+        feet = se2.to_world(shape.feet.reshape(-1, 2), pose).reshape(self.n, 2, 2)
+        return centres, shape.headings + pose[2], feet
+
+
+def _compose_steps(
+    pose: np.ndarray, twist: np.ndarray, dt: np.ndarray, half: bool = False
+) -> np.ndarray:
+    """World poses (K, 3) after each interval of body twist (K, 3) per s over dt (K,), from
+    `pose`; with `half`, the poses at each interval's midpoint instead."""
+    delta = se2.exp_twist(twist * dt[:, None])
+    half_delta = se2.exp_twist(twist * (0.5 * dt)[:, None]) if half else None
+    out = np.empty((dt.size, 3))
+    x, y, h = (float(v) for v in pose)
+    for i in range(dt.size):
+        c, s = math.cos(h), math.sin(h)
+        if half_delta is not None:
+            dx, dy, dh = half_delta[i]
+            out[i] = (x + c * dx - s * dy, y + s * dx + c * dy, h + dh)
+        dx, dy, dh = delta[i]
+        x, y, h = x + c * dx - s * dy, y + s * dx + c * dy, h + dh
+        if half_delta is None:
+            out[i] = (x, y, h)
+    return out
+
+
+def _contact_masks(
+    contacts: FootContacts, dist: np.ndarray, stance: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Contacts (K, F) and on-top states (K, F) over K steps from the tracker's current state,
+    without changing it."""
+    radius = contacts.radius_m
+    on_top = contacts.on_top.copy()
+    prev_stance = contacts.stance.copy()
+    mask = np.zeros(dist.shape, dtype=bool)
+    tops = np.zeros(dist.shape, dtype=bool)
+    for i in range(dist.shape[0]):
+        st = stance[i]
+        touchdown = st & ~prev_stance
+        on_top = st & (on_top | (touchdown & (dist[i] <= 0.0))) & (dist[i] <= radius)
+        mask[i] = st & ~on_top & (dist[i] <= radius)
+        tops[i] = on_top
+        prev_stance = st
+    return mask, tops
+
+
+# ---------------------------------------------------------------------------- running
+
+
+class WorldThread:
+    """Samples the servos every `config.step_s` on absolute deadlines and feeds the world."""
+
+    def __init__(self, world: SimWorld, joints: ServoJoints) -> None:
+        self.world = world
+        self.joints = joints
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.late_samples = 0
+
+    def start(self) -> WorldThread:
+        """Take the first sample now and start the sampling thread."""
+        self.world.feed(*self.joints.read())
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="sim-world", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop sampling, take a last sample and integrate everything."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+            self._thread = None
+        self.world.feed(*self.joints.read())
+        self.world.flush()
+
+    def __enter__(self) -> WorldThread:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _run(self) -> None:
+        period = self.world.config.step_s
+        next_due = time.monotonic() + period
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now < next_due:
+                self._stop.wait(next_due - now)
+                continue
+            self.world.feed(*self.joints.read())
+            next_due += period
+            if time.monotonic() > next_due:
+                self.late_samples += 1
+                next_due = time.monotonic() + period
+
+
+# ---------------------------------------------------------------------------- measuring
+
+
+@dataclass(frozen=True)
+class GaitMotion:
+    """What the body did over the gait: per-cycle step lengths and the totals.
+
+    cycle_steps_m: CoG displacement of each whole cycle along that cycle's mean heading (m, + is
+    head first). distance_m: straight-line CoG displacement over the gait; path_m: CoG path length
+    over the gait; heading_change_rad; total_distance_m: from the first to the last sample.
+    """
+
+    cycle_steps_m: tuple[float, ...]
+    distance_m: float
+    path_m: float
+    heading_change_rad: float
+    total_distance_m: float
+    start_pose: tuple[float, float, float]
+    end_pose: tuple[float, float, float]
+
+    @property
+    def mean_step_m(self) -> float:
+        """Mean step length over the whole cycles (m/cycle), NaN if there is none."""
+        return float(np.mean(self.cycle_steps_m)) if self.cycle_steps_m else math.nan
+
+
+def pose_at(history: WorldHistory, t: np.ndarray) -> np.ndarray:
+    """Poses (K, 3) at times t (K,) by linear interpolation in the history (clamped at its ends)."""
+    t = np.asarray(t, dtype=float)
+    return np.stack([np.interp(t, history.t, history.pose[:, j]) for j in range(3)], axis=-1)
+
+
+def gait_motion(
+    history: WorldHistory, t_start: float, freq_hz: float, cycles: float | None = None
+) -> GaitMotion:
+    """Step lengths of the whole cycles from `t_start` (s, the first gait set point) at `freq_hz`,
+    up to `cycles` cycles or the end of the history; like the model's step length, each cycle's
+    displacement is projected on its mean heading."""
+    end_t = float(history.t[-1])
+    period = 1.0 / freq_hz
+    whole = int(math.floor((end_t - t_start) / period + 1e-9))
+    if cycles is not None:
+        whole = min(whole, int(math.floor(cycles + 1e-9)))
+    steps = []
+    for c in range(max(whole, 0)):
+        ts = t_start + period * np.linspace(c, c + 1, 65)
+        poses = pose_at(history, ts)
+        axis = se2.unit_heading(poses[:-1, 2] + 0.5 * np.diff(poses[:, 2])).mean(axis=0)
+        axis /= np.linalg.norm(axis)
+        steps.append(float(np.dot(poses[-1, :2] - poses[0, :2], axis)))
+    gait_end = t_start + period * (cycles if cycles is not None else (end_t - t_start) / period)
+    inside = (history.t >= t_start) & (history.t <= gait_end)
+    ends = pose_at(history, np.array([t_start, min(gait_end, end_t)]))
+    path_pts = history.pose[inside, :2]
+    path = float(np.linalg.norm(np.diff(path_pts, axis=0), axis=1).sum()) if inside.sum() > 1 else 0.0
+    return GaitMotion(
+        tuple(steps),
+        float(np.linalg.norm(ends[1, :2] - ends[0, :2])),
+        path,
+        float(ends[1, 2] - ends[0, 2]),
+        float(np.linalg.norm(history.pose[-1, :2] - history.pose[0, :2])),
+        tuple(float(v) for v in history.pose[0]),  # type: ignore[arg-type]
+        tuple(float(v) for v in history.pose[-1]),  # type: ignore[arg-type]
+    )
+
+
+def model_step_length(robot: RobotConfig, gait: GaitParams, mu: float) -> float:
+    """The quasi-static model's step length (m/cycle, + head first) for this robot, gait and μ."""
+    geometry = RobotGeometry.from_config(robot)
+    return float(simulate_cycles([gait], geometry, mu=mu).step_length_m[0])
+
+
+# ---------------------------------------------------------------------------- offline trials
+
+
+class FakeClock:
+    """A settable clock (s) for servos and worlds that run faster than real time."""
+
+    def __init__(self, t: float = 0.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+@dataclass(frozen=True)
+class OfflineTrial:
+    """An offline trial: the world after it, the gait start time (s) and the motion."""
+
+    world: SimWorld
+    t_gait_start: float
+    motion: GaitMotion
+    bus: LoopbackBus
+
+
+def simulate_trial(
+    robot: RobotConfig,
+    gait: GaitParams,
+    freq_hz: float,
+    cycles: float,
+    *,
+    hz: float = 200.0,
+    config: WorldConfig | None = None,
+    no_load_rpm: float | None = None,
+    check_safety: bool = True,
+) -> OfflineTrial:
+    """Run `cycles` cycles of `gait` at `freq_hz` without real time, as `robotctl run --sim` does.
+
+    The servos start in the gait's first pose; each control tick (`hz`) writes the slew-limited
+    goals in one SYNC_WRITE on a loopback bus whose servos run on a fake clock, and the world
+    samples them every `config.step_s`. `check_safety` runs `check_gait` at `freq_hz` first
+    (UnsafeGaitError as `robotctl run` would refuse it).
+    """
+    config = config or WorldConfig()
+    generator = GaitGenerator(gait, robot.n_modules)
+    if check_safety:
+        check_gait(robot, generator, freq_hz=freq_hz)
+    jointmap = JointMap(robot)
+    first = jointmap.to_radians(generator.at(0.0))
+    ticks0 = jointmap.to_ticks(first)
+    clock = FakeClock()
+    ids = [int(i) for i in jointmap.servo_ids]
+    servos = make_servos(
+        ids, clock, no_load_rpm, {i: int(v) for i, v in zip(ids, ticks0, strict=True)}
+    )
+    bus = LoopbackBus(servos=servos, clock=clock)
+    bus.open()
+    bus.set_torque(ids, True)
+    world = SimWorld(robot, config)
+    joints = ServoJoints(jointmap, servos)
+    slew = SlewLimiter.for_robot(robot)
+    step = config.step_s
+    period = 1.0 / hz
+    total_ticks = round(cycles * hz / freq_hz)
+    end_t = total_ticks * period + 0.02
+    commanded = first
+    next_tick = 0
+    k = 0
+    omega = TWO_PI * freq_hz
+    while True:
+        t = k * step
+        if t > end_t + 1e-12:
+            break
+        while next_tick <= total_ticks and next_tick * period <= t + 1e-12:
+            clock.t = next_tick * period
+            pose = jointmap.to_radians(generator.at(omega * next_tick * period))
+            commanded = slew.limit(commanded, pose, period)
+            bus.write_goals(ids, jointmap.to_ticks(commanded).tolist())
+            next_tick += 1
+        clock.t = t
+        world.feed(*joints.read())
+        k += 1
+    world.flush()
+    motion = gait_motion(world.history(), 0.0, freq_hz, cycles)
+    return OfflineTrial(world, 0.0, motion, bus)

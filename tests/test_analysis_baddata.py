@@ -1,0 +1,186 @@
+"""Missing and bad data: occluded markers, mocap gaps, a trial stopped mid-cycle, a file recovered
+after a crash, unreadable files, unknown marker ids, payloads another producer wrote. The report
+says what was excluded; files that cannot be analysed raise DataError with a fix."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robot_ctl import messages
+from robot_ctl.analysis import MarkerMap, SyntheticSpec, analyze_trial, write_synthetic_trial
+from robot_ctl.analysis.decode import _decode_cmd_json, _decode_mocap_json, decode_cmd, decode_mocap
+from robot_ctl.analysis.mcapscan import read_topics
+from robot_ctl.cli import main
+from robot_ctl.config import default_robot_path, load_robot
+from robot_ctl.control.jointmap import JointMap
+from robot_ctl.errors import DataError, ExitCode
+from robot_ctl.gait import GaitGenerator, parse_gait
+from robot_ctl.record import TrialRecorder, open_trial
+from robot_ctl.record.recover import recover_trial
+
+
+def _write(tmp: Path, name: str, **spec: object) -> Path:
+    path = tmp / f"{name}.mcap"
+    write_synthetic_trial(path, SyntheticSpec(**spec))  # type: ignore[arg-type]
+    return path
+
+
+def _excluded(report: dict, what: str) -> list[dict]:
+    return [e for e in report["excluded"] if e["what"].startswith(what)]
+
+
+def test_occluded_markers_are_filled_from_the_pose_fit(tmp_path: Path) -> None:
+    path = _write(
+        tmp_path, "occluded", gait="body60", occlusions=((2, 0.5, 3.0), (5, 1.0, 1.2), (6, 1.0, 1.1)),
+    )
+    result = analyze_trial(path)
+    report = result.to_dict()
+    assert result.step_length_m == pytest.approx(result.prediction.step_length_m, rel=0.002)
+    filled = _excluded(report, "occluded module markers")[0]
+    per_module = filled["per_module"]
+    assert per_module[1] == pytest.approx(2.5 * 360, abs=2)  # module 2 hidden for 2.5 s
+    assert per_module[4] == pytest.approx(0.2 * 360, abs=2)
+    assert per_module[0] == per_module[2] == per_module[3] == 0
+    # Filled centres sit where the marker would have been (the world's shape is the commanded one).
+    assert np.isfinite(result.track.centres).all(axis=(1, 2))[result.track.valid].all()
+    assert report["cycles"]["limit"] == [2, 3]
+
+
+def test_markers_flagged_occluded_count_as_missing(tmp_path: Path) -> None:
+    path = _write(tmp_path, "flag", gait="leg45", occlusions=((3, 1.0, 2.0),), occluded_flag=True)
+    result = analyze_trial(path)
+    assert any("flagged occluded" in note for note in result.notes)
+    assert result.trial.markers.occluded == pytest.approx(360, abs=2)
+    assert int(result.track.filled[:, 2].sum()) == pytest.approx(360, abs=2)
+    assert result.step_length_m == pytest.approx(result.prediction.step_length_m, rel=0.002)
+
+
+def test_a_long_gap_at_a_cycle_end_invalidates_two_cycles_a_short_one_is_bridged(
+    tmp_path: Path,
+) -> None:
+    # 0.5 Hz: cycle 2 ends and cycle 3 starts at t = 4 s, inside the 0.3 s gap.
+    path = _write(tmp_path, "gaps", gait="body60", cycles=5.0, gaps=((1.5, 1.53), (3.9, 4.2)))
+    report = analyze_trial(path).to_dict()
+    valid = [row["valid"] for row in report["per_cycle"]]
+    assert valid == [True, False, False, True, True]
+    bad = [row for row in report["per_cycle"] if not row["valid"]]
+    assert all("no CoG at a cycle end" in row["excluded_reason"] for row in bad)
+    assert report["cycles"]["limit"] == [4, 5]
+    gaps = _excluded(report, "mocap gaps")[0]
+    assert gaps["count"] == 2
+    # From the last frame before to the first after: the gap plus up to two frame periods.
+    lengths = sorted(g["length_s"] for g in gaps["gaps"])
+    assert 0.03 < lengths[0] < 0.03 + 2 / 360 and 0.3 < lengths[1] < 0.3 + 2 / 360
+    stance_unknown = [e for e in _excluded(report, "stance intervals") if "unknown" in e["reason"]]
+    assert stance_unknown and stance_unknown[0]["count"] > 0
+    assert report["step_length_m"] == pytest.approx(report["model"]["step_length_m"], rel=0.002)
+
+
+def test_a_trial_stopped_mid_cycle_leaves_out_the_partial_cycle(tmp_path: Path) -> None:
+    report = analyze_trial(_write(tmp_path, "stopped", gait="leg45", cycles=2.6)).to_dict()
+    assert report["cycles"]["complete"] == 2
+    assert report["cycles"]["commanded"] == pytest.approx(2.6)
+    partial = _excluded(report, "partial cycle")[0]
+    assert "0.60 cycle into cycle 3" in partial["reason"]
+    assert report["cycles"]["limit"] == [2]
+    assert report["cycles"]["converged"] is False
+
+
+def test_a_recovered_file_is_analysed_and_the_report_says_so(tmp_path: Path) -> None:
+    full = _write(tmp_path, "full", gait="body60", cycles=3.0, chunk_size=32_000)
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(full.read_bytes()[: int(full.stat().st_size * 0.7)])
+    with pytest.raises(DataError) as caught:
+        analyze_trial(broken)
+    assert "robotctl recover" in caught.value.fix
+    fixed = tmp_path / "fixed.mcap"
+    recover_trial(broken, fixed)
+    result = analyze_trial(fixed)
+    report = result.to_dict()
+    assert report["trial"]["recovered"] is True
+    assert _excluded(report, "end of the recording")
+    assert _excluded(report, "partial cycle")
+    assert 1 <= report["cycles"]["complete"] < 3
+    assert result.step_length_m == pytest.approx(result.prediction.step_length_m, rel=0.002)
+
+
+def test_unreadable_files_raise_data_error_and_the_cli_exits_8(tmp_path: Path, capsys) -> None:
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a trial")
+    for path, words in (
+        (tmp_path / "missing.mcap", "does not exist"),
+        (text, "not an MCAP file"),
+        (tmp_path, "is a directory"),
+    ):
+        with pytest.raises(DataError, match=words):
+            analyze_trial(path)
+    assert main(["analyze", str(text), "--no-plots"]) == ExitCode.DATA
+    assert "not an MCAP file" in capsys.readouterr().err
+
+
+def test_a_trial_without_gait_commands_is_refused(tmp_path: Path) -> None:
+    robot = load_robot(default_robot_path(6))
+    jm = JointMap(robot)
+    path = tmp_path / "ramp_only.mcap"
+    with TrialRecorder(path, {"gait": "body60", "n_modules": 6}, fsync=False) as rec:
+        for k in range(20):
+            t = 10**12 + k * 5_000_000
+            body = {"tick": k, "mode": "ramp_in", "phase": 0.0, "cycle": 0.0,
+                    "ids": [int(i) for i in jm.servo_ids], "goal_rad": [0.0] * jm.size,
+                    "goal_ticks": [512] * jm.size}
+            rec.log("cmd", messages.encode("cmd", body, t), t)
+    with pytest.raises(DataError, match="no /cmd message in gait mode"):
+        analyze_trial(path)
+
+
+def test_unknown_marker_ids_need_a_map_and_work_with_one(tmp_path: Path) -> None:
+    path = _write(tmp_path, "ids", gait="leg45", marker_style="plain", marker_id_offset=500)
+    with pytest.raises(DataError) as caught:
+        analyze_trial(path)
+    assert "501" in caught.value.message and "--markers" in caught.value.fix
+    result = analyze_trial(path, markers=MarkerMap(tuple(range(501, 507)), None, "test"))
+    assert result.step_length_m == pytest.approx(result.prediction.step_length_m, rel=0.002)
+    with pytest.raises(DataError, match="names 3 modules"):
+        analyze_trial(path, markers=MarkerMap((501, 502, 503), None, "test"))
+
+
+def test_payloads_with_spaces_decode_by_json_with_the_same_result(tmp_path: Path) -> None:
+    compact = analyze_trial(_write(tmp_path, "compact", gait="hybrid60_15"))
+    spaced = analyze_trial(_write(tmp_path, "spaced", gait="hybrid60_15", compact=False))
+    assert spaced.trial.cmd.decoder == "json" and spaced.trial.mocap.decoder == "json"
+    assert compact.trial.cmd.decoder == "fast" and compact.trial.mocap.decoder == "fast"
+    assert np.array_equal(compact.trial.cmd.goal_rad, spaced.trial.cmd.goal_rad)
+    assert np.array_equal(compact.trial.cmd.contact_r, spaced.trial.cmd.contact_r)
+    assert np.array_equal(compact.trial.mocap.pos, spaced.trial.mocap.pos)
+    assert compact.step_length_m == spaced.step_length_m
+
+
+def test_fast_decoders_agree_with_json_on_every_message(tmp_path: Path) -> None:
+    path = _write(
+        tmp_path, "decode", gait="body60", cycles=1.0, occlusions=((1, 0.2, 0.4),),
+        occluded_flag=True, foot_markers="grip",
+    )
+    with open_trial(path) as reader:
+        topics = read_topics(reader, ["/cmd", "/mocap"])
+    fast_cmd, slow_cmd = decode_cmd(topics["/cmd"]), _decode_cmd_json(topics["/cmd"])
+    assert fast_cmd.decoder == "fast"
+    for field in ("t_ns", "mode", "phase", "tick", "goal_rad", "contact_l", "contact_r"):
+        assert np.array_equal(getattr(fast_cmd, field), getattr(slow_cmd, field)), field
+    fast_mocap, slow_mocap = decode_mocap(topics["/mocap"]), _decode_mocap_json(topics["/mocap"])
+    assert fast_mocap.decoder == "fast"
+    for field in ("t_ns", "frame_number", "counts", "ids", "pos", "occluded"):
+        assert np.array_equal(getattr(fast_mocap, field), getattr(slow_mocap, field)), field
+    assert fast_mocap.occluded.sum() == pytest.approx(0.2 * 360, abs=2)
+
+
+def test_the_metadata_gait_is_checked_against_the_recorded_contacts(tmp_path: Path) -> None:
+    path = _write(tmp_path, "mislabelled", gait="leg45", metadata={"contact_lag_rad": 0.3})
+    result = analyze_trial(path)
+    assert any("recorded contacts differ" in note for note in result.notes)
+    gait = parse_gait("leg45")
+    assert GaitGenerator(gait, 6).lag != pytest.approx(0.3)
+    assert math.isfinite(result.step_length_m)
