@@ -74,7 +74,8 @@ def test_a_long_gap_at_a_cycle_end_invalidates_two_cycles_a_short_one_is_bridged
     assert gaps["count"] == 2
     # From the last frame before to the first after: the gap plus up to two frame periods.
     lengths = sorted(g["length_s"] for g in gaps["gaps"])
-    assert 0.03 < lengths[0] < 0.03 + 2 / 360 and 0.3 < lengths[1] < 0.3 + 2 / 360
+    assert 0.03 < lengths[0] <= 0.03 + 2 / 360 + 1e-6
+    assert 0.3 < lengths[1] <= 0.3 + 2 / 360 + 1e-6
     stance_unknown = [e for e in _excluded(report, "stance intervals") if "unknown" in e["reason"]]
     assert stance_unknown and stance_unknown[0]["count"] > 0
     assert report["step_length_m"] == pytest.approx(report["model"]["step_length_m"], rel=0.002)

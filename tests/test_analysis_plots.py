@@ -1,0 +1,150 @@
+"""The figures (paper Fig. 1c–d, Fig. 3, the performance space) have the expected axes and series,
+and `robotctl analyze` writes them as PNG and SVG."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import pytest
+from matplotlib.collections import LineCollection
+from matplotlib.image import AxesImage
+
+from robot_ctl.analysis import AnalysisOptions, SyntheticSpec, analyze_trial, write_synthetic_trial
+from robot_ctl.analysis.plots import motion_figure, slip_figure
+from robot_ctl.analysis.table import heatmap_figure, trial_row
+from robot_ctl.cli import main
+
+
+@pytest.fixture(scope="module")
+def trial_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("analysis-plots") / "plot_body60.mcap"
+    write_synthetic_trial(path, SyntheticSpec(gait="body60", cycles=3.0, transient=0.2))
+    return path
+
+
+@pytest.fixture(scope="module")
+def analysis(trial_path: Path):
+    return analyze_trial(trial_path)
+
+
+def _by_title(fig, start: str):
+    matches = [ax for ax in fig.axes if ax.get_title().startswith(start)]
+    assert len(matches) == 1, [ax.get_title() for ax in fig.axes]
+    return matches[0]
+
+
+def _labels(ax) -> list[str]:
+    return ax.get_legend_handles_labels()[1]
+
+
+def test_motion_figure_has_trajectory_displacement_and_velocity_with_the_model(analysis) -> None:
+    fig = motion_figure(analysis)
+    try:
+        assert fig._suptitle.get_text() == "body60 · n = 6 · plot_body60"
+        traj = _by_title(fig, "(c) backbone")
+        assert (traj.get_xlabel(), traj.get_ylabel()) == ("x (m)", "y (m)")
+        backbones = [c for c in traj.collections if isinstance(c, LineCollection)]
+        assert len(backbones) == 1
+        # 3 cycles, a snapshot every 1/8 cycle, plus the one at the end.
+        assert len(backbones[0].get_segments()) == 3 * 8 + 1
+        assert all(len(seg) == 6 for seg in backbones[0].get_segments())
+        assert _labels(traj) == ["CoG (measured)", "CoG (quasi-static model)"]
+        disp = _by_title(fig, "(d) displacement")
+        vel = _by_title(fig, "(d) velocity")
+        for ax, unit in ((disp, "displacement"), (vel, "velocity")):
+            assert ax.get_xlabel() == "time (s)"
+            assert unit in ax.get_ylabel()
+            assert _labels(ax) == ["measured", "quasi-static model"]
+            measured, model = ax.get_lines()[-2:]
+            assert len(measured.get_xdata()) == len(analysis.motion.t) == len(model.get_xdata())
+        # The transient cycle is shaded on both profiles.
+        assert len([p for p in disp.patches]) == 1 and len(vel.patches) == 1
+    finally:
+        plt.close(fig)
+
+
+def test_slip_figure_has_stance_paths_psi_series_and_four_profiles(analysis) -> None:
+    fig = slip_figure(analysis, module=2, side=0)
+    try:
+        foot = _by_title(fig, "(i) foot 2L")
+        assert (foot.get_xlabel(), foot.get_ylabel()) == (
+            "along travel (cm)", "across travel, + left (cm)",
+        )
+        slip = analysis.slip
+        rows = slip.stance.of_foot(2, 0)
+        included = int(slip.included[rows].sum())
+        assert included >= 1
+        assert len([c for c in foot.collections if isinstance(c, LineCollection)]) == included
+        assert _labels(foot) == ["model"]
+        psi = _by_title(fig, "(ii)")
+        assert psi.get_ylabel() == "slip angle Ψ (rad)"
+        assert _labels(psi) == ["measured", "model"]
+        dots = psi.get_lines()[0]
+        assert len(dots.get_xdata()) == included * slip.psi.shape[1]
+        titles = ["(iii) Ψ measured", "(iii) Ψ model", "(iii) slip magnitude measured",
+                  "(iii) slip magnitude model"]
+        for title in titles:
+            ax = _by_title(fig, title)
+            images = [im for im in ax.get_images() if isinstance(im, AxesImage)]
+            assert len(images) == 1
+            assert images[0].get_array().shape == (12, analysis.profile.phase.size)
+            assert ax.get_xlabel() == "gait phase τ_b / 2π"
+            assert len(ax.get_yticklabels()) == 12
+    finally:
+        plt.close(fig)
+
+
+def test_without_the_model_the_figures_say_so(trial_path: Path) -> None:
+    result = analyze_trial(trial_path, AnalysisOptions(model=False))
+    assert result.prediction is None and result.to_dict()["model"] is None
+    fig = slip_figure(result)
+    try:
+        assert _by_title(fig, "(iii) Ψ model").get_title().endswith("(no model)")
+        assert _labels(_by_title(fig, "(ii)")) == ["measured"]
+    finally:
+        plt.close(fig)
+    fig = motion_figure(result)
+    try:
+        assert _labels(_by_title(fig, "(d) velocity")) == ["measured"]
+    finally:
+        plt.close(fig)
+
+
+def test_heatmap_has_measured_and_model_panels_per_n(analysis) -> None:
+    fig = heatmap_figure([trial_row(analysis)], [analysis])
+    try:
+        titles = sorted(ax.get_title() for ax in fig.axes if ax.get_title())
+        assert titles == ["n = 6: measured (1 trials)", "n = 6: quasi-static model"]
+        model_ax = _by_title(fig, "n = 6: quasi-static model")
+        assert len(model_ax.get_images()) == 1
+        for ax in fig.axes:
+            if ax.get_title():
+                assert (ax.get_xlabel(), ax.get_ylabel()) == ("Θ_leg (deg)", "Θ_body (deg)")
+    finally:
+        plt.close(fig)
+
+
+def test_cli_writes_png_svg_and_the_json_report(trial_path: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    assert main(["analyze", str(trial_path), "--out", str(out), "--json", "--foot", "3R"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [
+        "plot_body60.analysis.json",
+        "plot_body60_motion.png",
+        "plot_body60_motion.svg",
+        "plot_body60_slip.png",
+        "plot_body60_slip.svg",
+    ]
+    assert sorted(Path(f).name for f in report["files"]) == names
+    for name in names:
+        data = (out / name).read_bytes()
+        if name.endswith(".png"):
+            assert data.startswith(b"\x89PNG")
+        elif name.endswith(".svg"):
+            assert b"<svg" in data[:400]
+    assert json.loads((out / "plot_body60.analysis.json").read_text())["step_length_m"] == (
+        report["step_length_m"]
+    )
