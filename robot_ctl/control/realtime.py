@@ -15,11 +15,11 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 DEFAULT_PRIORITY = 40  # below the IRQ threads of PREEMPT_RT kernels (50), above everything else
-# The GIL switch interval is left at CPython's 5 ms by default. Measured with tools/bench/loop.py
-# (1 kHz, full tick, telemetry and recorder threads busy): shortening it to 0.5 ms or 0.1 ms made
-# the loop's interval-error p99 worse (helper threads then take the GIL away mid-tick and during
-# the final spin), not better; the loop gets the GIL back quickly anyway because the helpers
-# release it whenever they block.
+# The GIL switch interval is left at CPython's 5 ms by default. With tools/bench/loop.py at 1 kHz
+# (full tick, telemetry and recorder threads running; one 3 s run each on a loaded 2-CPU VM) the
+# interval-error p99 was 23 µs at 5 ms, 108 µs at 0.5 ms and 226 µs at 0.1 ms: a short interval
+# lets helper threads take the GIL away mid-tick and during the final spin, while the loop gets
+# the GIL back soon enough at 5 ms because the helpers release it whenever they block.
 DEFAULT_SWITCH_INTERVAL_S: float | None = None
 
 # The CPUs the process could use before any pinning, restored by reset_to_normal().

@@ -293,7 +293,7 @@ class TrialRunner:
             if pose is None:
                 return
             self._command(pose, tick.index, tick.deadline_ns, 0.0, None, mode)
-            self._readback(sched, tick.deadline_ns)
+            self._readback(sched, tick.index)
 
     def _gait_loop(self) -> None:
         plan = self.plan
@@ -316,7 +316,7 @@ class TrialRunner:
                 pose = self.jointmap.to_radians(targets)
             self._command(pose, index, tick.deadline_ns, tau, targets, "gait")
             self._gait_ticks = index
-            self._readback(sched, tick.deadline_ns)
+            self._readback(sched, tick.index)
             if tick.t_ns - last_loop_msg >= LOOP_MESSAGE_PERIOD_NS:
                 last_loop_msg = tick.t_ns
                 self._publish_loop(sched)
@@ -364,9 +364,10 @@ class TrialRunner:
             body["contact_r"] = targets.contact_r.astype(int).tolist()  # type: ignore[attr-defined]
         self.sink("cmd", messages.encode("cmd", body, deadline_ns), deadline_ns)
 
-    def _readback(self, sched: FixedRateScheduler, deadline_ns: int) -> None:
-        """Read a round-robin subset of servos within what is left of this tick."""
-        next_deadline = deadline_ns + int(sched.period_ns)
+    def _readback(self, sched: FixedRateScheduler, index: int) -> None:
+        """Read a round-robin subset of servos within what is left of tick `index`."""
+        deadline_ns = sched.deadline_ns(index)
+        next_deadline = sched.deadline_ns(index + 1)
         budget_ns = next_deadline - time.monotonic_ns() - READBACK_MARGIN_NS
         if budget_ns <= 0:
             return
@@ -448,7 +449,7 @@ class TrialRunner:
         ]
         failed = [{"id": i, "error": type(e).__name__} for i, e in result.failed.items()]
         t_ns = time.monotonic_ns()
-        body = {"tick": self._sched.stats.ticks if self._sched else 0}
+        body = {"tick": self._sched.tick_count if self._sched else 0}
         body.update({"servos": servos, "failed": failed})  # type: ignore[dict-item]
         self.sink("state", messages.encode("state", body, t_ns), t_ns)
 

@@ -1,0 +1,108 @@
+"""`robotctl analyze`: the JSON report's keys, the multi-trial table and CSV, flag errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from robot_ctl.analysis import SyntheticSpec, write_synthetic_trial
+from robot_ctl.cli import main
+from robot_ctl.errors import ExitCode
+
+SLIP_KEYS = {"fore_aft_index", "lateral_fraction", "fore_aft_index_module",
+             "lateral_fraction_module", "path_bl_per_cycle", "feet"}
+FOOT_KEYS = {"module", "side", "stance_fraction", "path_bl", "mean_speed_bl_per_cycle",
+             "max_speed_bl_per_cycle", "psi_mean", "fore_aft_index", "lateral_fraction",
+             "psi_module_mean", "fore_aft_index_module", "lateral_fraction_module"}
+
+
+@pytest.fixture(scope="module")
+def trials(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("analysis-cli") / "trials"
+    for name, gait, extra in (
+        ("a_body60", "body60", {}),
+        ("b_leg45", "leg45", {"surface": "wood", "mu": 0.6}),
+        ("c_body60", "body60", {"cycles": 2.5}),
+    ):
+        write_synthetic_trial(folder / f"{name}.mcap", SyntheticSpec(gait=gait, **extra))
+    (folder / "d_broken.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 40)
+    return folder
+
+
+def test_json_report_has_step_length_per_cycle_slip_and_the_model_keys(trials, capsys) -> None:
+    assert main(["analyze", str(trials / "b_leg45.mcap"), "--json", "--no-plots",
+                 "--out", str(trials.parent / "out")]) == 0
+    report = json.loads(capsys.readouterr().out)
+    for key in ("step_length_m", "step_length_bl", "per_cycle", "slip", "model", "excluded"):
+        assert key in report
+    assert report["step_length_bl"] == pytest.approx(report["step_length_m"] / 1.02)
+    assert [row["cycle"] for row in report["per_cycle"]] == [1, 2, 3]
+    assert SLIP_KEYS <= set(report["slip"])
+    assert len(report["slip"]["feet"]) == 12
+    assert FOOT_KEYS <= set(report["slip"]["feet"][0])
+    model = report["model"]
+    assert {"step_length_m", "step_length_bl", "velocity_m_s", "slip"} <= set(model)
+    assert SLIP_KEYS <= set(model["slip"])
+    assert FOOT_KEYS <= set(model["slip"]["feet"][0])
+    assert report["step_length_m"] == pytest.approx(model["step_length_m"], rel=0.005)
+    assert report["trial"]["surface"] == "wood" and report["trial"]["mu"] == 0.6
+
+
+def test_text_summary_names_cycles_model_and_exclusions(trials, capsys) -> None:
+    assert main(["analyze", str(trials / "c_body60.mcap"), "--no-plots",
+                 "--out", str(trials.parent / "out")]) == 0
+    text = capsys.readouterr().out
+    assert "body60 on 6 modules" in text
+    assert "cycle 2:" in text and "[limit]" in text and "[transient]" in text
+    assert "model:" in text and "measured/model" in text
+    assert "excluded: 1 partial cycle: the gait stopped 0.50 cycle into cycle 3" in text
+
+
+def test_table_and_csv_one_row_per_trial_bad_ones_reported(trials, tmp_path: Path, capsys) -> None:
+    out_csv = tmp_path / "table.csv"
+    code = main(["analyze", str(trials / "*.mcap"), "--table", "--csv", str(out_csv)])
+    captured = capsys.readouterr()
+    assert code == ExitCode.DATA  # one file could not be analysed
+    lines = captured.out.splitlines()
+    assert lines[0].split()[:3] == ["trial", "gait", "n"]
+    assert any(line.startswith("a_body60 ") for line in lines)
+    assert any("d_broken: not analysed" in line for line in lines)
+    with open(out_csv, newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    assert [r["trial"] for r in rows] == ["a_body60", "b_leg45", "c_body60", "d_broken"]
+    leg = rows[1]
+    assert (leg["gait"], leg["n_modules"], leg["surface"], leg["mu"]) == ("leg45", "6", "wood", "0.6")
+    assert float(leg["body_deg"]) == 0 and float(leg["leg_deg"]) == pytest.approx(45)
+    assert float(leg["step_ratio"]) == pytest.approx(1.0, abs=0.005)
+    assert rows[3]["error"] and not rows[3]["step_cm_mean"]
+
+
+def test_heatmap_files_are_written(trials, tmp_path: Path, capsys) -> None:
+    code = main(["analyze", str(trials / "a_body60.mcap"), str(trials / "b_leg45.mcap"),
+                 "--heatmap", "--out", str(tmp_path), "--json"])
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    assert sorted(Path(f).name for f in report["files"]) == ["heatmap.png", "heatmap.svg"]
+    assert len(report["rows"]) == 2
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--csv", "x.csv"], "--csv needs --table"),
+        (["--foot", "left2"], "--foot"),
+        (["--max-gap-ms", "-1"], "--max-gap-ms"),
+        (["--markers", "1,two"], "--markers"),
+    ],
+)
+def test_bad_flags_are_usage_errors(trials, flags, message, capsys) -> None:
+    assert main(["analyze", str(trials / "a_body60.mcap"), "--no-plots", *flags]) == ExitCode.USAGE
+    assert message in capsys.readouterr().err
+
+
+def test_a_glob_that_matches_nothing_is_a_usage_error(tmp_path: Path, capsys) -> None:
+    assert main(["analyze", str(tmp_path / "*.mcap"), "--table"]) == ExitCode.USAGE
+    assert "no trial file matches" in capsys.readouterr().err

@@ -1,0 +1,75 @@
+"""End to end (issue 8): record `--sim` trials of body60 and leg45 on n = 6 with the simulated world
+and OptiTrack, analyse them: the step length matches the model's within 5 %, and the slip
+statistics differ between the two gaits in the direction the model predicts.
+
+Needs the simulated world (`sim_backend.world`): `robotctl run --sim --gait G --modules 6
+--cycles 3 --record DIR` must record `/mocap` frames of the simulated OptiTrack (one labeled
+marker per module centre) alongside `/cmd`. Skipped until that module exists.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from robot_ctl.analysis import analyze_trial
+
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("sim_backend.world") is None,
+    reason="needs the simulated world (sim_backend.world) to record --sim trials with mocap",
+)
+
+GAITS = ("body60", "leg45")
+# Slip statistics compared between the gaits where the model's difference is clear.
+SLIP_KEYS = ("fore_aft_index", "lateral_fraction", "fore_aft_index_module",
+             "lateral_fraction_module")
+CLEAR_DIFFERENCE = 0.1
+
+
+def _record(gait: str, out: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", gait, "--modules", "6",
+         "--cycles", "3", "--record", str(out), "--no-telemetry"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def test_sim_trials_match_the_model_and_slip_differs_as_predicted(tmp_path: Path) -> None:
+    runs = {gait: _record(gait, tmp_path / gait) for gait in GAITS}
+    results = {}
+    for gait, proc in runs.items():
+        out, err = proc.communicate(timeout=180)
+        assert proc.returncode == 0, f"robotctl run --sim {gait} failed:\n{out}\n{err}"
+        files = sorted((tmp_path / gait).glob("*.mcap"))
+        assert len(files) == 1, f"{gait}: expected one trial file, found {files}"
+        results[gait] = analyze_trial(files[0])
+    for gait, result in results.items():
+        assert len(result.trial.mocap) > 0, f"{gait}: the trial has no /mocap frames"
+        model = result.prediction
+        assert model is not None
+        ratio = result.step_length_m / model.step_length_m
+        assert abs(ratio - 1) < 0.05, (
+            f"{gait}: measured {result.step_length_m:.4f} m/cycle, model "
+            f"{model.step_length_m:.4f} m/cycle (ratio {ratio:.3f})"
+        )
+    body, leg = results["body60"], results["leg45"]
+    compared = 0
+    for key in SLIP_KEYS:
+        predicted = float(body.prediction.summary["slip"][key]) - float(
+            leg.prediction.summary["slip"][key]
+        )
+        if abs(predicted) < CLEAR_DIFFERENCE:
+            continue
+        measured = body.robot_slip[key] - leg.robot_slip[key]
+        compared += 1
+        assert math.copysign(1, measured) == math.copysign(1, predicted), (
+            f"{key}: body60 − leg45 measured {measured:+.3f}, model {predicted:+.3f}"
+        )
+    assert compared >= 1, "the model predicts no clear slip difference between the gaits"

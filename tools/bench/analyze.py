@@ -1,0 +1,136 @@
+"""Benchmark `robotctl analyze` on a long trial: target under 10 s for 10 minutes.
+
+Generates a trial with the real `TrialRecorder` (`robot_ctl.analysis.synthetic`): `--minutes` of
+gait at 200 Hz `/cmd` (+ `/state`), 360 FPS `/mocap` with one marker per module (+ `/markers`
+and `/mocap/raw`, as a live recording has), 0.2 mm marker noise. Then times, in this process:
+
+- `seconds`: the whole `robotctl analyze TRIAL --out DIR --json` (load, analysis, model, both
+  figures as PNG + SVG, the JSON report) — the figure the issue's target is about;
+- `load_s`, `analyze_s`, `plots_s`: its parts, measured separately;
+- `naive_load_s`: the baseline, the plain way of reading the same two topics
+  (`TrialReader.iter_messages` + `json.loads` per message), run on the first `--naive-minutes`
+  of the same file and scaled to the whole.
+
+    python tools/bench/analyze.py --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from robot_ctl.analysis import SyntheticSpec, analyze_trial, load_trial, write_synthetic_trial
+from robot_ctl.analysis.plots import write_trial_figures
+from robot_ctl.cli import main as robotctl
+from robot_ctl.record import open_trial
+
+TARGET_S = 10.0
+
+
+def naive_load_s(path: Path, minutes: float) -> tuple[float, float]:
+    """Seconds the plain reader + json.loads takes for the first `minutes` of /cmd and /mocap,
+    and the gait time that covered (s)."""
+    start = time.perf_counter()
+    first = None
+    with open_trial(path) as reader:
+        for message in reader.iter_messages(["/cmd", "/mocap"]):
+            json.loads(message.payload)
+            first = message.log_time_ns if first is None else first
+            if message.log_time_ns - first > minutes * 60e9:
+                break
+    return time.perf_counter() - start, minutes * 60.0
+
+
+def run(args: argparse.Namespace) -> dict[str, object]:
+    with tempfile.TemporaryDirectory(prefix="bench-analyze-") as tmp:
+        path = Path(args.keep) if args.keep else Path(tmp) / "long_body60_n6.mcap"
+        path.unlink(missing_ok=True)
+        freq = 0.5
+        t0 = time.perf_counter()
+        truth = write_synthetic_trial(
+            path,
+            SyntheticSpec(
+                gait=args.gait, n_modules=args.modules, freq_hz=freq,
+                cycles=args.minutes * 60.0 * freq, noise_m=0.0002, raw_mocap=True, state=True,
+            ),
+        )
+        generate_s = time.perf_counter() - t0
+
+        out = Path(tmp) / "out"
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()) as captured:
+            code = robotctl(["analyze", str(path), "--out", str(out), "--json"])
+        seconds = time.perf_counter() - t0
+        if code != 0:
+            raise SystemExit(f"robotctl analyze failed with exit code {code}")
+        report = json.loads(captured.getvalue())
+
+        t0 = time.perf_counter()
+        trial = load_trial(path)
+        load_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        analysis = analyze_trial(trial)
+        analysis.to_dict()
+        analyze_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        write_trial_figures(analysis, Path(tmp) / "figures")
+        plots_s = time.perf_counter() - t0
+
+        naive_s, covered_s = naive_load_s(path, args.naive_minutes)
+        total_s = args.minutes * 60.0
+        return {
+            "seconds": seconds,
+            "target_s": TARGET_S,
+            "load_s": load_s,
+            "analyze_s": analyze_s,
+            "plots_s": plots_s,
+            "naive_load_s": naive_s * total_s / covered_s,
+            "naive_measured_s": naive_s,
+            "naive_measured_minutes": args.naive_minutes,
+            "load_speedup": naive_s * total_s / covered_s / load_s,
+            "generate_s": generate_s,
+            "file_mb": path.stat().st_size / 1e6,
+            "minutes": args.minutes,
+            "cmd_messages": truth.commands,
+            "mocap_frames": truth.frames,
+            "cycles_used": report["cycles"]["used_for_mean"],
+            "step_length_m": report["step_length_m"],
+            "model_step_length_m": report["model"]["step_length_m"],
+        }
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--minutes", type=float, default=10.0, help="trial length (default 10)")
+    parser.add_argument("--modules", type=int, default=6, help="modules n (default 6)")
+    parser.add_argument("--gait", default="body60", help="gait (default body60)")
+    parser.add_argument(
+        "--naive-minutes", type=float, default=1.0, help="baseline measured on this much"
+    )
+    parser.add_argument("--keep", metavar="FILE", help="write the generated trial here")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    result = run(args)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(
+            f"analyze {args.minutes:g} min: {result['seconds']:.2f} s (target < {TARGET_S:g} s): "
+            f"load {result['load_s']:.2f} s (plain reader + json: {result['naive_load_s']:.1f} s), "
+            f"analysis {result['analyze_s']:.2f} s, figures {result['plots_s']:.2f} s"
+        )
+    return 0 if result["seconds"] < TARGET_S else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
