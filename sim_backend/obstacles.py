@@ -151,7 +151,9 @@ class ObstacleField:
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as err:
-            raise ConfigError(f"obstacle field {path}: cannot read it ({err.strerror})", fix) from None
+            raise ConfigError(
+                f"obstacle field {path}: cannot read it ({err.strerror})", fix
+            ) from None
         lines = list(csv.reader(text.splitlines()))
         if not lines or tuple(c.strip() for c in lines[0]) != CSV_HEADER:
             raise ConfigError(

@@ -222,7 +222,8 @@ class SimWorld:
         self.jointmap = JointMap(robot)
         self.geometry = RobotGeometry.from_config(robot)
         self.n = robot.n_modules
-        self._lock = threading.RLock()
+        self._lock = threading.RLock()  # the history and the pending samples
+        self._integrating = threading.Lock()  # one integration at a time
         self._buffer = _Buffer(self.jointmap.size)
         self._pending_t: list[float] = []
         self._pending_q: list[np.ndarray] = []
@@ -249,8 +250,10 @@ class SimWorld:
             self._pending_q.append(np.asarray(q, dtype=float).copy())
             if self._buffer.n == 0:
                 self._commit_first()
-            elif len(self._pending_t) >= self.config.batch:
-                self.flush()
+                return
+            due = len(self._pending_t) >= self.config.batch
+        if due:
+            self.flush()
 
     def feed_many(self, t: np.ndarray, q: np.ndarray) -> None:
         """`feed` for samples t (K,) and q (K, J)."""
@@ -258,21 +261,24 @@ class SimWorld:
             self.feed(float(tk), qk)
 
     def flush(self) -> None:
-        """Integrate every waiting sample now."""
-        with self._lock:
-            if not self._pending_t or self._buffer.n == 0:
-                return
-            t = np.array([self._buffer.t[self._buffer.n - 1], *self._pending_t])
-            q = np.vstack([self._buffer.joints[self._buffer.n - 1][None], *self._pending_q])
-            self._pending_t.clear()
-            self._pending_q.clear()
+        """Integrate every waiting sample now. Readers (`state_at`) are not held up meanwhile:
+        the history lock is taken only to pick up the samples and to append the result."""
+        with self._integrating:
+            with self._lock:
+                if not self._pending_t or self._buffer.n == 0:
+                    return
+                t = np.array([self._buffer.t[self._buffer.n - 1], *self._pending_t])
+                q = np.vstack([self._buffer.joints[self._buffer.n - 1][None], *self._pending_q])
+                self._pending_t.clear()
+                self._pending_q.clear()
             start = time.perf_counter()
             if self.config.model == DYNAMIC:
                 poses, impulse = self._integrate_dynamic(t, q)
             else:
                 poses, impulse = self._integrate_quasistatic(t, q)
             self.solve_s += time.perf_counter() - start
-            self._buffer.append(t[1:], poses, q[1:], impulse)
+            with self._lock:
+                self._buffer.append(t[1:], poses, q[1:], impulse)
 
     def _commit_first(self) -> None:
         t = np.array(self._pending_t[:1])
@@ -319,9 +325,7 @@ class SimWorld:
         weights = stance_weights(stance, self.geometry, self.config.mu).reshape(dt.size, -1)
         return dt, ends, mids, feet_vel, stance.reshape(dt.size, -1), weights
 
-    def _integrate_quasistatic(
-        self, t: np.ndarray, q: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _integrate_quasistatic(self, t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         dt, _, mids, feet_vel, stance, weights = self._intervals(t, q)
         k = dt.size
         feet = mids.feet.reshape(k, -1, 2)
@@ -391,7 +395,9 @@ class SimWorld:
         feet = mids.feet.reshape(k, -1, 2)
         centers = mids.centers
         center_vel = (ends.centers[1:] - ends.centers[:-1]) / dt[:, None, None]
-        inertia = m_mod * (np.einsum("kic,kic->k", centers, centers) + self.n * g.module_length_m**2 / 12.0)
+        inertia = m_mod * (
+            np.einsum("kic,kic->k", centers, centers) + self.n * g.module_length_m**2 / 12.0
+        )
         coupling = m_mod * (
             centers[..., 0] * center_vel[..., 1] - centers[..., 1] * center_vel[..., 0]
         ).sum(axis=-1)
@@ -430,10 +436,10 @@ class SimWorld:
                     self.contact_steps += 1
                     solved = True
             if not solved:
-                twist = solve_twists(problem, eps=eps, stiffness=stiffness, twist_pred=pred).twist[0]
-            self._velocity = np.array(
-                [c * twist[0] - s * twist[1], s * twist[0] + c * twist[1]]
-            )
+                twist = solve_twists(problem, eps=eps, stiffness=stiffness, twist_pred=pred).twist[
+                    0
+                ]
+            self._velocity = np.array([c * twist[0] - s * twist[1], s * twist[0] + c * twist[1]])
             self._ang_mom = inertia[i] * twist[2] + coupling[i]
             self._pose = se2.compose(self._pose, se2.exp_twist(twist * dt[i]))
             poses[i] = self._pose
@@ -480,7 +486,9 @@ class SimWorld:
             a = (t - t0) / (t1 - t0)
             p0, p1 = self._buffer.pose[i - 1], self._buffer.pose[i]
             pose = p0 + a * (p1 - p0)
-            q = self._buffer.joints[i - 1] + a * (self._buffer.joints[i] - self._buffer.joints[i - 1])
+            q = self._buffer.joints[i - 1] + a * (
+                self._buffer.joints[i] - self._buffer.joints[i - 1]
+            )
             return pose, q
 
     def bodies_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -627,9 +635,9 @@ def gait_motion(
     displacement is projected on its mean heading."""
     end_t = float(history.t[-1])
     period = 1.0 / freq_hz
-    whole = int(math.floor((end_t - t_start) / period + 1e-9))
+    whole = math.floor((end_t - t_start) / period + 1e-9)
     if cycles is not None:
-        whole = min(whole, int(math.floor(cycles + 1e-9)))
+        whole = min(whole, math.floor(cycles + 1e-9))
     steps = []
     for c in range(max(whole, 0)):
         ts = t_start + period * np.linspace(c, c + 1, 65)
@@ -641,7 +649,9 @@ def gait_motion(
     inside = (history.t >= t_start) & (history.t <= gait_end)
     ends = pose_at(history, np.array([t_start, min(gait_end, end_t)]))
     path_pts = history.pose[inside, :2]
-    path = float(np.linalg.norm(np.diff(path_pts, axis=0), axis=1).sum()) if inside.sum() > 1 else 0.0
+    path = (
+        float(np.linalg.norm(np.diff(path_pts, axis=0), axis=1).sum()) if inside.sum() > 1 else 0.0
+    )
     return GaitMotion(
         tuple(steps),
         float(np.linalg.norm(ends[1, :2] - ends[0, :2])),

@@ -12,7 +12,14 @@ import pytest
 
 from robot_ctl import messages
 from robot_ctl.analysis import MarkerMap, SyntheticSpec, analyze_trial, write_synthetic_trial
-from robot_ctl.analysis.decode import _decode_cmd_json, _decode_mocap_json, decode_cmd, decode_mocap
+from robot_ctl.analysis.decode import (
+    _decode_cmd_json,
+    _decode_mocap_json,
+    _decode_state_json,
+    decode_cmd,
+    decode_mocap,
+    decode_state,
+)
 from robot_ctl.analysis.mcapscan import read_topics
 from robot_ctl.cli import main
 from robot_ctl.config import default_robot_path, load_robot
@@ -35,7 +42,10 @@ def _excluded(report: dict, what: str) -> list[dict]:
 
 def test_occluded_markers_are_filled_from_the_pose_fit(tmp_path: Path) -> None:
     path = _write(
-        tmp_path, "occluded", gait="body60", occlusions=((2, 0.5, 3.0), (5, 1.0, 1.2), (6, 1.0, 1.1)),
+        tmp_path,
+        "occluded",
+        gait="body60",
+        occlusions=((2, 0.5, 3.0), (5, 1.0, 1.2), (6, 1.0, 1.1)),
     )
     result = analyze_trial(path)
     report = result.to_dict()
@@ -130,9 +140,15 @@ def test_a_trial_without_gait_commands_is_refused(tmp_path: Path) -> None:
     with TrialRecorder(path, {"gait": "body60", "n_modules": 6}, fsync=False) as rec:
         for k in range(20):
             t = 10**12 + k * 5_000_000
-            body = {"tick": k, "mode": "ramp_in", "phase": 0.0, "cycle": 0.0,
-                    "ids": [int(i) for i in jm.servo_ids], "goal_rad": [0.0] * jm.size,
-                    "goal_ticks": [512] * jm.size}
+            body = {
+                "tick": k,
+                "mode": "ramp_in",
+                "phase": 0.0,
+                "cycle": 0.0,
+                "ids": [int(i) for i in jm.servo_ids],
+                "goal_rad": [0.0] * jm.size,
+                "goal_ticks": [512] * jm.size,
+            }
             rec.log("cmd", messages.encode("cmd", body, t), t)
     with pytest.raises(DataError, match="no /cmd message in gait mode"):
         analyze_trial(path)
@@ -162,19 +178,33 @@ def test_payloads_with_spaces_decode_by_json_with_the_same_result(tmp_path: Path
 
 def test_fast_decoders_agree_with_json_on_every_message(tmp_path: Path) -> None:
     path = _write(
-        tmp_path, "decode", gait="body60", cycles=1.0, occlusions=((1, 0.2, 0.4),),
-        occluded_flag=True, foot_markers="grip",
+        tmp_path,
+        "decode",
+        gait="body60",
+        cycles=1.0,
+        occlusions=((1, 0.2, 0.4),),
+        occluded_flag=True,
+        foot_markers="grip",
+        state=True,
+        servo_lag_s=0.01,
     )
     with open_trial(path) as reader:
-        topics = read_topics(reader, ["/cmd", "/mocap"])
+        topics = read_topics(reader, ["/cmd", "/mocap", "/markers", "/state"])
     fast_cmd, slow_cmd = decode_cmd(topics["/cmd"]), _decode_cmd_json(topics["/cmd"])
     assert fast_cmd.decoder == "fast"
     for field in ("t_ns", "mode", "phase", "tick", "goal_rad", "contact_l", "contact_r"):
         assert np.array_equal(getattr(fast_cmd, field), getattr(slow_cmd, field)), field
-    fast_mocap, slow_mocap = decode_mocap(topics["/mocap"]), _decode_mocap_json(topics["/mocap"])
-    assert fast_mocap.decoder == "fast"
-    for field in ("t_ns", "frame_number", "counts", "ids", "pos", "occluded"):
-        assert np.array_equal(getattr(fast_mocap, field), getattr(slow_mocap, field)), field
+    slow_mocap = _decode_mocap_json(topics["/mocap"])
+    # With the /markers clouds (positions from float32 data) and without (from the JSON text).
+    for points in (topics["/markers"], None):
+        fast_mocap = decode_mocap(topics["/mocap"], points)
+        assert fast_mocap.decoder == "fast"
+        for field in ("t_ns", "frame_number", "counts", "ids", "pos", "occluded"):
+            assert np.array_equal(getattr(fast_mocap, field), getattr(slow_mocap, field)), field
+    fast_state, slow_state = decode_state(topics["/state"]), _decode_state_json(topics["/state"])
+    assert fast_state.decoder == "fast" and len(fast_state) == 17 * len(topics["/state"])
+    for field in ("t_ns", "ids", "ticks"):
+        assert np.array_equal(getattr(fast_state, field), getattr(slow_state, field)), field
     assert fast_mocap.occluded.sum() == pytest.approx(0.2 * 360, abs=2)
 
 
@@ -185,3 +215,15 @@ def test_the_metadata_gait_is_checked_against_the_recorded_contacts(tmp_path: Pa
     gait = parse_gait("leg45")
     assert GaitGenerator(gait, 6).lag != pytest.approx(0.3)
     assert math.isfinite(result.step_length_m)
+
+
+def test_a_marker_label_swap_is_rejected_as_outliers(tmp_path: Path) -> None:
+    path = _write(tmp_path, "swap", gait="body60", swaps=((2, 3, 2.5, 3.0),))
+    result = analyze_trial(path)
+    report = result.to_dict()
+    outliers = _excluded(report, "module marker samples (outliers)")
+    assert outliers and outliers[0]["count"] >= 2 * int(0.5 * 360) - 4
+    assert result.step_length_m == pytest.approx(result.prediction.step_length_m, rel=0.002)
+    slip = result.robot_slip
+    model = result.prediction.summary["slip"]
+    assert abs(slip["fore_aft_index"] - model["fore_aft_index"]) < 0.03

@@ -12,11 +12,28 @@ from robot_ctl.analysis import SyntheticSpec, write_synthetic_trial
 from robot_ctl.cli import main
 from robot_ctl.errors import ExitCode
 
-SLIP_KEYS = {"fore_aft_index", "lateral_fraction", "fore_aft_index_module",
-             "lateral_fraction_module", "path_bl_per_cycle", "feet"}
-FOOT_KEYS = {"module", "side", "stance_fraction", "path_bl", "mean_speed_bl_per_cycle",
-             "max_speed_bl_per_cycle", "psi_mean", "fore_aft_index", "lateral_fraction",
-             "psi_module_mean", "fore_aft_index_module", "lateral_fraction_module"}
+SLIP_KEYS = {
+    "fore_aft_index",
+    "lateral_fraction",
+    "fore_aft_index_module",
+    "lateral_fraction_module",
+    "path_bl_per_cycle",
+    "feet",
+}
+FOOT_KEYS = {
+    "module",
+    "side",
+    "stance_fraction",
+    "path_bl",
+    "mean_speed_bl_per_cycle",
+    "max_speed_bl_per_cycle",
+    "psi_mean",
+    "fore_aft_index",
+    "lateral_fraction",
+    "psi_module_mean",
+    "fore_aft_index_module",
+    "lateral_fraction_module",
+}
 
 
 @pytest.fixture(scope="module")
@@ -33,27 +50,48 @@ def trials(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_json_report_has_step_length_per_cycle_slip_and_the_model_keys(trials, capsys) -> None:
-    assert main(["analyze", str(trials / "b_leg45.mcap"), "--json", "--no-plots",
-                 "--out", str(trials.parent / "out")]) == 0
+    assert (
+        main(
+            [
+                "analyze",
+                str(trials / "b_leg45.mcap"),
+                "--json",
+                "--no-plots",
+                "--out",
+                str(trials.parent / "out"),
+            ]
+        )
+        == 0
+    )
     report = json.loads(capsys.readouterr().out)
     for key in ("step_length_m", "step_length_bl", "per_cycle", "slip", "model", "excluded"):
         assert key in report
     assert report["step_length_bl"] == pytest.approx(report["step_length_m"] / 1.02)
     assert [row["cycle"] for row in report["per_cycle"]] == [1, 2, 3]
-    assert SLIP_KEYS <= set(report["slip"])
+    assert set(report["slip"]) >= SLIP_KEYS
     assert len(report["slip"]["feet"]) == 12
-    assert FOOT_KEYS <= set(report["slip"]["feet"][0])
+    assert set(report["slip"]["feet"][0]) >= FOOT_KEYS
     model = report["model"]
     assert {"step_length_m", "step_length_bl", "velocity_m_s", "slip"} <= set(model)
-    assert SLIP_KEYS <= set(model["slip"])
-    assert FOOT_KEYS <= set(model["slip"]["feet"][0])
+    assert set(model["slip"]) >= SLIP_KEYS
+    assert set(model["slip"]["feet"][0]) >= FOOT_KEYS
     assert report["step_length_m"] == pytest.approx(model["step_length_m"], rel=0.005)
     assert report["trial"]["surface"] == "wood" and report["trial"]["mu"] == 0.6
 
 
 def test_text_summary_names_cycles_model_and_exclusions(trials, capsys) -> None:
-    assert main(["analyze", str(trials / "c_body60.mcap"), "--no-plots",
-                 "--out", str(trials.parent / "out")]) == 0
+    assert (
+        main(
+            [
+                "analyze",
+                str(trials / "c_body60.mcap"),
+                "--no-plots",
+                "--out",
+                str(trials.parent / "out"),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "body60 on 6 modules" in text
     assert "cycle 2:" in text and "[limit]" in text and "[transient]" in text
@@ -74,15 +112,29 @@ def test_table_and_csv_one_row_per_trial_bad_ones_reported(trials, tmp_path: Pat
         rows = list(csv.DictReader(stream))
     assert [r["trial"] for r in rows] == ["a_body60", "b_leg45", "c_body60", "d_broken"]
     leg = rows[1]
-    assert (leg["gait"], leg["n_modules"], leg["surface"], leg["mu"]) == ("leg45", "6", "wood", "0.6")
+    assert (leg["gait"], leg["n_modules"], leg["surface"], leg["mu"]) == (
+        "leg45",
+        "6",
+        "wood",
+        "0.6",
+    )
     assert float(leg["body_deg"]) == 0 and float(leg["leg_deg"]) == pytest.approx(45)
     assert float(leg["step_ratio"]) == pytest.approx(1.0, abs=0.005)
     assert rows[3]["error"] and not rows[3]["step_cm_mean"]
 
 
 def test_heatmap_files_are_written(trials, tmp_path: Path, capsys) -> None:
-    code = main(["analyze", str(trials / "a_body60.mcap"), str(trials / "b_leg45.mcap"),
-                 "--heatmap", "--out", str(tmp_path), "--json"])
+    code = main(
+        [
+            "analyze",
+            str(trials / "a_body60.mcap"),
+            str(trials / "b_leg45.mcap"),
+            "--heatmap",
+            "--out",
+            str(tmp_path),
+            "--json",
+        ]
+    )
     assert code == 0
     report = json.loads(capsys.readouterr().out)
     assert sorted(Path(f).name for f in report["files"]) == ["heatmap.png", "heatmap.svg"]

@@ -70,7 +70,8 @@ def test_slip_figure_has_stance_paths_psi_series_and_four_profiles(analysis) -> 
     try:
         foot = _by_title(fig, "(i) foot 2L")
         assert (foot.get_xlabel(), foot.get_ylabel()) == (
-            "along travel (cm)", "across travel, + left (cm)",
+            "along travel (cm)",
+            "across travel, + left (cm)",
         )
         slip = analysis.slip
         rows = slip.stance.of_foot(2, 0)
@@ -82,9 +83,13 @@ def test_slip_figure_has_stance_paths_psi_series_and_four_profiles(analysis) -> 
         assert psi.get_ylabel() == "slip angle Ψ (rad)"
         assert _labels(psi) == ["measured", "model"]
         dots = psi.get_lines()[0]
-        assert len(dots.get_xdata()) == included * slip.psi.shape[1]
-        titles = ["(iii) Ψ measured", "(iii) Ψ model", "(iii) slip magnitude measured",
-                  "(iii) slip magnitude model"]
+        assert len(dots.get_xdata()) == min(included, 12) * slip.psi.shape[1]
+        titles = [
+            "(iii) Ψ measured",
+            "(iii) Ψ model",
+            "(iii) slip magnitude measured",
+            "(iii) slip magnitude model",
+        ]
         for title in titles:
             ax = _by_title(fig, title)
             images = [im for im in ax.get_images() if isinstance(im, AxesImage)]
@@ -145,6 +150,7 @@ def test_cli_writes_png_svg_and_the_json_report(trial_path: Path, tmp_path: Path
             assert data.startswith(b"\x89PNG")
         elif name.endswith(".svg"):
             assert b"<svg" in data[:400]
-    assert json.loads((out / "plot_body60.analysis.json").read_text())["step_length_m"] == (
-        report["step_length_m"]
+    assert (
+        json.loads((out / "plot_body60.analysis.json").read_text())["step_length_m"]
+        == (report["step_length_m"])
     )

@@ -36,26 +36,49 @@ def trials(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "body60": _write(tmp, "body60", gait="body60"),
         "leg45": _write(tmp, "leg45", gait="leg45", noise_m=0.0001),
         "transient": _write(
-            tmp, "transient", gait="body60", motion="prescribed", step_length_m=0.12,
-            transient=0.3, cycles=4.0,
+            tmp,
+            "transient",
+            gait="body60",
+            motion="prescribed",
+            step_length_m=0.12,
+            transient=0.3,
+            cycles=4.0,
         ),
         "yup": _write(
-            tmp, "yup", gait="hybrid60_15", up_axis="y", marker_style="plain",
+            tmp,
+            "yup",
+            gait="hybrid60_15",
+            up_axis="y",
+            marker_style="plain",
             world_pose=(2.0, 1.0, 2.5),
         ),
         "grip": _write(
             tmp, "grip", gait="leg45", motion="prescribed", step_length_m=0.1, foot_markers="grip"
         ),
         "side": _write(
-            tmp, "side", gait="leg45", motion="prescribed", step_length_m=0.1,
-            foot_markers="slide_sideways", foot_slide_bl_per_cycle=0.3,
+            tmp,
+            "side",
+            gait="leg45",
+            motion="prescribed",
+            step_length_m=0.1,
+            foot_markers="slide_sideways",
+            foot_slide_bl_per_cycle=0.3,
         ),
         "fore": _write(
-            tmp, "fore", gait="leg45", motion="prescribed", step_length_m=0.1,
-            foot_markers="slide_fore_aft", foot_slide_bl_per_cycle=0.3,
+            tmp,
+            "fore",
+            gait="leg45",
+            motion="prescribed",
+            step_length_m=0.1,
+            foot_markers="slide_fore_aft",
+            foot_slide_bl_per_cycle=0.3,
         ),
         "sideways_body": _write(
-            tmp, "sideways_body", gait="body0", motion="prescribed", step_length_m=0.0,
+            tmp,
+            "sideways_body",
+            gait="body0",
+            motion="prescribed",
+            step_length_m=0.0,
             sideways_m_per_cycle=0.1,
         ),
     }
@@ -67,7 +90,9 @@ def test_model_motion_gives_back_the_models_step_length_and_slip(trials) -> None
         model = result.prediction
         assert model is not None
         error = abs(result.step_length_m / model.step_length_m - 1)
-        assert error < 0.005, f"{gait}: measured {result.step_length_m} vs model {model.step_length_m}"
+        assert error < 0.005, (
+            f"{gait}: measured {result.step_length_m} vs model {model.step_length_m}"
+        )
         assert result.step_length_bl == pytest.approx(model.step_length_bl, rel=0.005)
         model_slip = model.summary["slip"]
         for key in ("fore_aft_index", "lateral_fraction", "fore_aft_index_module"):

@@ -34,7 +34,14 @@ import numpy as np
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.gait import GaitParams
-from sim_backend.obstacles import PAPER_BRICKS, PAPER_CELL_M, PAPER_COLS, PAPER_ROWS, ObstacleField
+from sim_backend.obstacles import (
+    DEFAULT_FOOT_RADIUS_M,
+    PAPER_BRICKS,
+    PAPER_CELL_M,
+    PAPER_COLS,
+    PAPER_ROWS,
+    ObstacleField,
+)
 from sim_backend.world import WorldConfig, model_step_length, simulate_trial
 
 STUDY_MODULES = 6
@@ -79,11 +86,17 @@ def save_png(field: ObstacleField, path: Path, title: str) -> None:
 def make_board(args: argparse.Namespace) -> int:
     """Write the board's CSV and PNG; prints their paths."""
     field = ObstacleField.generate(
-        seed=args.seed, bricks=args.bricks, rows=args.rows, cols=args.cols, cell_m=args.cell_cm / 100
+        seed=args.seed,
+        bricks=args.bricks,
+        rows=args.rows,
+        cols=args.cols,
+        cell_m=args.cell_cm / 100,
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = f"lego_field_seed{args.seed}" + ("" if args.bricks == PAPER_BRICKS else f"_{args.bricks}")
+    stem = f"lego_field_seed{args.seed}" + (
+        "" if args.bricks == PAPER_BRICKS else f"_{args.bricks}"
+    )
     csv_path, png_path = out / f"{stem}.csv", out / f"{stem}.png"
     field.save_csv(csv_path)
     length, width = field.size_m
@@ -91,8 +104,8 @@ def make_board(args: argparse.Namespace) -> int:
         field,
         png_path,
         f"Lego field: {field.bricks.shape[0]} bricks on {args.rows} × {args.cols} cells of "
-        f"{args.cell_cm:g} cm ({length * 100:.0f} × {width * 100:.0f} cm), ρ = {field.density:.3f}, "
-        f"seed {args.seed}",
+        f"{args.cell_cm:g} cm ({length * 100:.0f} × {width * 100:.0f} cm), "
+        f"ρ = {field.density:.3f}, seed {args.seed}",
     )
     print(csv_path)
     print(png_path)
@@ -145,16 +158,20 @@ def run_lego_trial(
     freq_hz: float = STUDY_FREQ_HZ,
     mu: float = 0.5,
     step_s: float = 0.001,
+    rows: int = PAPER_ROWS,
+    foot_radius_m: float = DEFAULT_FOOT_RADIUS_M,
 ) -> LegoTrial:
-    """Run `gait` through a new board (seed) with `bricks` bricks; bricks = 0 is the flat floor."""
+    """Run `gait` through a new board (seed) with `bricks` bricks per 100 × 60 cells (a board of
+    `rows` rows gets proportionally more); bricks = 0 is the flat floor."""
     rng = np.random.default_rng(seed)
     start_y = float(rng.uniform(-LATERAL_SPREAD_M, LATERAL_SPREAD_M))
     field = None
     if bricks:
-        board = ObstacleField.generate(seed=seed, bricks=bricks)
+        count = round(bricks * rows / PAPER_ROWS)
+        board = ObstacleField.generate(seed=seed, bricks=count, rows=rows)
         width = board.size_m[1]
         field = board.placed((-START_FROM_EDGE_M, -0.5 * width - start_y))
-    config = WorldConfig(mu=mu, field=field, step_s=step_s)
+    config = WorldConfig(mu=mu, field=field, step_s=step_s, foot_radius_m=foot_radius_m)
     trial = simulate_trial(robot, gait, freq_hz, cycles, config=config)
     beta = math.degrees(math.atan2(gait.leg_amp, gait.body_amp))
     return LegoTrial(
@@ -178,17 +195,21 @@ def study(args: argparse.Namespace) -> int:
     robot = load_robot(default_robot_path(STUDY_MODULES))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    gaits = [
-        iso_step_gait(robot, math.radians(b), args.step_cm / 100, args.mu) for b in args.betas
-    ]
+    gaits = [iso_step_gait(robot, math.radians(b), args.step_cm / 100, args.mu) for b in args.betas]
     started = time.perf_counter()
     trials: list[LegoTrial] = []
     flat: dict[str, float] = {}
+    options = {
+        "mu": args.mu,
+        "cycles": args.cycles,
+        "rows": args.study_rows,
+        "foot_radius_m": args.foot_radius_mm / 1000,
+    }
     for gait in gaits:
-        flat[gait.name] = run_lego_trial(robot, gait, 0, 0, mu=args.mu).step_m
+        flat[gait.name] = run_lego_trial(robot, gait, 0, 0, **options).step_m
         for bricks in args.bricks:
             for k in range(args.trials):
-                trials.append(run_lego_trial(robot, gait, bricks, 1000 * bricks + k, mu=args.mu))
+                trials.append(run_lego_trial(robot, gait, bricks, 1000 * bricks + k, **options))
                 if not args.json:
                     t = trials[-1]
                     print(
@@ -200,7 +221,9 @@ def study(args: argparse.Namespace) -> int:
     for gait in gaits:
         beta = math.atan2(gait.leg_amp, gait.body_amp)
         for bricks in args.bricks:
-            steps = np.array([t.step_m for t in trials if t.gait == gait.name and t.bricks == bricks])
+            steps = np.array(
+                [t.step_m for t in trials if t.gait == gait.name and t.bricks == bricks]
+            )
             rho = bricks / (PAPER_ROWS * PAPER_COLS)
             rows.append(
                 {
@@ -229,13 +252,17 @@ def study(args: argparse.Namespace) -> int:
     for r, a, b in zip(rows, pred_ours, pred_printed, strict=True):
         r["eq6_loss"] = float(a)
         r["eq6_printed_loss"] = float(b)
-        r["eq6_std_rel"] = c_ours * math.sin(math.radians(r["beta_deg"])) * math.sqrt(
-            r["n_rho"] * (1 - r["n_rho"])
+        r["eq6_std_rel"] = (
+            c_ours
+            * math.sin(math.radians(r["beta_deg"]))
+            * math.sqrt(r["n_rho"] * (1 - r["n_rho"]))
         )
     result = {
         "robot": robot.name,
         "freq_hz": STUDY_FREQ_HZ,
-        "cycles": STUDY_CYCLES,
+        "cycles": args.cycles,
+        "board_rows": args.study_rows,
+        "foot_radius_m": args.foot_radius_mm / 1000,
         "mu": args.mu,
         "iso_step_m": args.step_cm / 100,
         "trials_per_point": args.trials,
@@ -264,7 +291,9 @@ def study(args: argparse.Namespace) -> int:
 def _table(result: dict) -> str:
     lines = [
         f"iso-line {result['iso_step_m'] * 100:.0f} cm/cycle, n = {STUDY_MODULES}, "
-        f"{result['trials_per_point']} trials per point, 3 cycles at 1 Hz",
+        f"{result['trials_per_point']} trials per point, {result['cycles']:g} cycles at 1 Hz, "
+        f"board {result['board_rows']} cells long, "
+        f"foot radius {result['foot_radius_m'] * 1000:g} mm",
         "| gait | Θ_body | Θ_leg | β | ρ | nρ | flat cm | mean cm | std cm | loss | Eq.6 nρ "
         "| Eq.6 printed |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
@@ -339,6 +368,13 @@ def main(argv: list[str] | None = None) -> int:
         "--betas",
         default=",".join(f"{b:g}" for b in STUDY_BETAS_DEG),
         help="study: β in degrees, comma separated (0,45,90)",
+    )
+    parser.add_argument("--cycles", type=float, default=STUDY_CYCLES, help="study: cycles (3)")
+    parser.add_argument(
+        "--study-rows", type=int, default=PAPER_ROWS, help="study: board length in cells (100)"
+    )
+    parser.add_argument(
+        "--foot-radius-mm", type=float, default=DEFAULT_FOOT_RADIUS_M * 1000, help="study: (5)"
     )
     parser.add_argument("--json", action="store_true", help="study: print one JSON object")
     args = parser.parse_args(argv)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from robot_ctl.analysis import cycles as cycles_mod
+from robot_ctl.analysis import joints as joints_mod
 from robot_ctl.analysis import slip as slip_mod
 from robot_ctl.analysis.cycles import Cycles, segment_cycles
 from robot_ctl.analysis.markers import MarkerMap
@@ -37,6 +38,7 @@ from robot_ctl.analysis.timeseries import interp_valid
 from robot_ctl.analysis.track import BodyTrack, track_body
 from robot_ctl.analysis.trial import Trial, load_trial
 from robot_ctl.config import RobotConfig
+from robot_ctl.errors import DataError
 from robot_ctl.gait import GaitParams
 
 TWO_PI = 2.0 * math.pi
@@ -49,18 +51,26 @@ MAX_LISTED = 20
 class AnalysisOptions:
     """Knobs of the analysis (SI units; defaults are what `robotctl analyze` uses).
 
-    up_axis: Motive's vertical ("auto", "x", "y", "z"). max_gap_s: longest stretch without a pose
-    that is bridged by interpolation. transient_cycles: force the transient length (None: the
-    convergence rule of `robot_ctl.analysis.cycles`). rel_tol / abs_tol_bl: that rule's tolerance.
+    up_axis: Motive's vertical ("auto", "x", "y", "z"). joints: "auto" (the `/state` readback
+    when it covers every servo, else the commands), "commanded" or "measured";
+    lift_threshold_rad: stance from the measured lift (`robot_ctl.analysis.joints`). feet: "auto"
+    (foot markers when present), "markers" or "kinematic" (`robot_ctl.analysis.track`).
+    max_gap_s: longest stretch without a pose that is bridged by interpolation.
+    transient_cycles: force the transient length (None: the convergence rule of
+    `robot_ctl.analysis.cycles`); rel_tol / abs_tol_bl: that rule's tolerance.
     samples_per_stance, stance_trim, stick_bl_per_cycle: slip sampling (`robot_ctl.analysis.slip`);
-    stance_trim None: 0 for feet from the module markers and the commanded angles (continuous by
-    construction), one command tick plus one mocap frame at each end for foot markers.
-    model: compute the model prediction; model_phases: its phases per cycle. profile_per_cycle:
-    samples per cycle of the displacement/velocity profile; velocity_window_cycles: its
-    differentiation window. profile_bins: phase bins of the slip profiles.
+    stance_trim None: `auto_trim` (0 for kinematic feet, a command tick plus a mocap frame for foot
+    markers); smooth_feet: average the foot tip over one sub-interval before differencing (mocap
+    noise). model: compute the model prediction; model_phases: its phases per cycle.
+    profile_per_cycle: samples per cycle of the displacement/velocity profile;
+    velocity_window_cycles: its differentiation window. profile_bins: phase bins of the slip
+    profiles.
     """
 
     up_axis: str = "auto"
+    joints: str = "auto"
+    feet: str = "auto"
+    lift_threshold_rad: float = joints_mod.DEFAULT_LIFT_THRESHOLD_RAD
     max_gap_s: float = 0.05
     transient_cycles: int | None = None
     rel_tol: float = cycles_mod.REL_TOL
@@ -68,6 +78,7 @@ class AnalysisOptions:
     samples_per_stance: int = slip_mod.DEFAULT_SAMPLES
     stance_trim: float | None = None
     stick_bl_per_cycle: float = slip_mod.DEFAULT_STICK_BL_PER_CYCLE
+    smooth_feet: bool = True
     model: bool = True
     model_phases: int = 256
     profile_per_cycle: int = 100
@@ -109,6 +120,8 @@ class TrialAnalysis:
     motion: MotionProfile
     prediction: ModelPrediction | None
     model_error: str | None
+    joints: joints_mod.Joints | None = None
+    tracking: joints_mod.Tracking | None = None
     excluded: list[dict[str, object]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
@@ -155,19 +168,40 @@ def analyze_trial(
     if not isinstance(trial, Trial):
         trial = load_trial(trial, robot=robot, gait=gait, markers=markers)
     notes = list(trial.notes)
-    track = track_body(trial, options.up_axis, options.max_gap_s)
+    try:
+        joints = joints_mod.choose_joints(trial, options.joints)
+    except ValueError as err:
+        raise DataError(f"{trial.path}: {err}", "use --joints auto or --joints commanded") from None
+    if joints.source == "commanded" and options.joints == "auto":
+        notes.append(
+            f"feet and stance from the commanded angles and contacts ({joints.reason}): servo "
+            "lag shows up as slip"
+        )
+    servo_tracking = joints_mod.tracking(trial, joints) if joints.source == "measured" else None
+    track = track_body(trial, options.up_axis, options.max_gap_s, joints, options.feet)
     notes.extend(track.notes)
     cycles = segment_cycles(
-        trial, track, options.max_gap_s, options.transient_cycles, options.rel_tol,
+        trial,
+        track,
+        options.max_gap_s,
+        options.transient_cycles,
+        options.rel_tol,
         options.abs_tol_bl,
     )
-    stance = stance_intervals(trial)
+    stance = stance_intervals(trial, joints, options.lift_threshold_rad)
     trim = options.stance_trim
     if trim is None:
         trim = auto_trim(trial, track, stance)
     slip = slip_samples(
-        trial, track, cycles, stance, options.samples_per_stance, options.max_gap_s,
-        options.stick_bl_per_cycle, trim,
+        trial,
+        track,
+        cycles,
+        stance,
+        options.samples_per_stance,
+        options.max_gap_s,
+        options.stick_bl_per_cycle,
+        trim,
+        options.smooth_feet,
     )
     prediction, model_error = None, None
     if options.model:
@@ -190,6 +224,8 @@ def analyze_trial(
         motion=motion,
         prediction=prediction,
         model_error=model_error,
+        joints=joints,
+        tracking=servo_tracking,
         notes=notes,
     )
     analysis.excluded = _exclusions(analysis)
@@ -198,14 +234,17 @@ def analyze_trial(
 
 
 def auto_trim(trial: Trial, track: BodyTrack, stance: StanceIntervals) -> float:
-    """Stance fraction trimmed at each end: 0 for kinematic feet; for foot markers one command
-    tick plus one mocap frame (where touchdown and lift-off fall between samples)."""
-    if not track.feet_from_markers or len(stance) == 0:
+    """Stance fraction trimmed at each end: 0 for feet from the module markers and commanded
+    angles (continuous by construction); for foot markers one command tick plus one mocap frame
+    (touchdown and lift-off fall between samples: the edges mix swing into stance)."""
+    if len(stance) == 0 or not track.feet_from_markers:
+        return 0.0
+    duration = float(np.median(stance.t_off - stance.t_on))
+    if duration <= 0:
         return 0.0
     tick = float(np.median(np.diff(trial.t_cmd_s))) if len(trial.cmd) > 1 else 0.0
     frame = float(np.median(np.diff(track.t))) if track.t.size > 1 else 0.0
-    duration = float(np.median(stance.t_off - stance.t_on))
-    return min((tick + frame) / duration, 0.2) if duration > 0 else 0.0
+    return min((tick + frame) / duration, 0.2)
 
 
 def motion_profile(
@@ -276,8 +315,11 @@ def _gaps(track: BodyTrack, mocap_frames: np.ndarray) -> list[dict[str, float]]:
     median = float(np.median(step))
     at = np.flatnonzero(step > GAP_FACTOR * median)
     return [
-        {"at_s": float(t[i]), "length_s": float(step[i]),
-         "frames_missing": int(round(step[i] / median)) - 1}
+        {
+            "at_s": float(t[i]),
+            "length_s": float(step[i]),
+            "frames_missing": round(step[i] / median) - 1,
+        }
         for i in at
     ]
 
@@ -296,8 +338,12 @@ def _exclusions(a: TrialAnalysis) -> list[dict[str, object]]:
         )
     for k in np.flatnonzero(~cycles.valid):
         out.append(
-            {"what": "cycle", "cycle": int(cycles.index[k]) + 1, "count": 1,
-             "reason": cycles.reason[k]}
+            {
+                "what": "cycle",
+                "cycle": int(cycles.index[k]) + 1,
+                "count": 1,
+                "reason": cycles.reason[k],
+            }
         )
     transient = np.flatnonzero(cycles.transient)
     if transient.size:
@@ -312,21 +358,46 @@ def _exclusions(a: TrialAnalysis) -> list[dict[str, object]]:
     st = slip.stance
     partial = int((~st.complete).sum())
     if partial:
-        out.append({"what": "stance intervals", "count": partial,
-                    "reason": "cut by the gait start or end"})
+        out.append(
+            {"what": "stance intervals", "count": partial, "reason": "cut by the gait start or end"}
+        )
     unknown = int((st.complete & ~slip.valid).sum())
     if unknown:
-        out.append({"what": "stance intervals", "count": unknown,
-                    "reason": f"foot position unknown (mocap gap or pose missing > "
-                              f"{1000 * a.options.max_gap_s:g} ms)"})
+        out.append(
+            {
+                "what": "stance intervals",
+                "count": unknown,
+                "reason": f"foot position unknown (mocap gap or pose missing > "
+                f"{1000 * a.options.max_gap_s:g} ms)",
+            }
+        )
     outside = int((st.complete & slip.valid & ~slip.included).sum())
     if outside:
-        out.append({"what": "stance intervals", "count": outside,
-                    "reason": "outside the limit cycle (transient or invalid cycle)"})
+        out.append(
+            {
+                "what": "stance intervals",
+                "count": outside,
+                "reason": "outside the limit cycle (transient or invalid cycle)",
+            }
+        )
+    if a.track.rejected:
+        out.append(
+            {
+                "what": "module marker samples (outliers)",
+                "count": a.track.rejected,
+                "reason": "more than 2 cm from the fitted shape: label swap, ghost marker, or the "
+                "joints not where assumed",
+            }
+        )
     no_pose = int((~a.track.valid).sum())
     if no_pose:
-        out.append({"what": "mocap frames", "count": no_pose,
-                    "reason": "fewer than two module markers visible: no pose"})
+        out.append(
+            {
+                "what": "mocap frames",
+                "count": no_pose,
+                "reason": "fewer than two module markers visible: no pose",
+            }
+        )
     filled = a.track.filled.sum(axis=0)
     if filled.any():
         out.append(
@@ -393,10 +464,13 @@ def _report(a: TrialAnalysis) -> dict[str, Any]:
     steps = a.limit_steps_m
     step = a.step_length_m
     std = a.step_length_std_m
-    slip = {**a.robot_slip, "feet": a.feet,
-            "stick_bl_per_cycle": a.slip.stick_bl_per_cycle,
-            "samples_per_stance": int(a.slip.displacement.shape[1]) if len(a.stance) else 0,
-            "stance_trim": a.slip.trim}
+    slip = {
+        **a.robot_slip,
+        "feet": a.feet,
+        "stick_bl_per_cycle": a.slip.stick_bl_per_cycle,
+        "samples_per_stance": int(a.slip.displacement.shape[1]) if len(a.stance) else 0,
+        "stance_trim": a.slip.trim,
+    }
     report: dict[str, Any] = {
         "schema": REPORT_SCHEMA,
         "trial": {
@@ -414,8 +488,16 @@ def _report(a: TrialAnalysis) -> dict[str, Any]:
             "recovered": trial.recovered,
             "marker_map": trial.marker_map.to_dict(),
             "up_axis": a.track.up_axis,
-            "feet_from": "foot markers" if a.track.feet_from_markers else
-                         "module markers + commanded retraction + geometry",
+            "joints": a.joints.source if a.joints else "commanded",
+            "joints_reason": a.joints.reason if a.joints else "",
+            "stance_from": "measured lift angle"
+            if a.joints is not None and a.joints.source == "measured"
+            else "commanded contacts",
+            "feet_from": "foot markers"
+            if a.track.feet_from_markers
+            else f"module markers + {a.joints.source if a.joints else 'commanded'} retraction "
+            "+ geometry",
+            "servo_tracking": a.tracking.to_dict() if a.tracking else None,
             "mocap_frames": len(trial.mocap),
             "commands": len(trial.cmd),
         },
@@ -442,7 +524,8 @@ def _report(a: TrialAnalysis) -> dict[str, Any]:
         "comparison": _comparison(a),
         "quality": {
             "fit_residual_median_m": float(np.nanmedian(a.track.residual))
-            if a.track.valid.any() else None,
+            if a.track.valid.any()
+            else None,
             "frames_with_pose": int(a.track.valid.sum()),
             "decoder": {"cmd": trial.cmd.decoder, "mocap": trial.mocap.decoder},
         },
@@ -462,12 +545,18 @@ def _comparison(a: TrialAnalysis) -> dict[str, object] | None:
     out: dict[str, object] = {
         "step_length_ratio": step / p.step_length_m if p.step_length_m else None,
         "step_length_error_pct": 100.0 * (step - p.step_length_m) / abs(p.step_length_m)
-        if p.step_length_m else None,
+        if p.step_length_m
+        else None,
     }
     model_slip = p.summary["slip"]
     assert isinstance(model_slip, dict)
-    for key in ("fore_aft_index", "lateral_fraction", "fore_aft_index_module",
-                "lateral_fraction_module", "path_bl_per_cycle"):
+    for key in (
+        "fore_aft_index",
+        "lateral_fraction",
+        "fore_aft_index_module",
+        "lateral_fraction_module",
+        "path_bl_per_cycle",
+    ):
         out[f"{key}_difference"] = a.robot_slip[key] - float(model_slip[key])
     return out
 

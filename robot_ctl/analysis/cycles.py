@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_ctl.analysis.timeseries import interp_valid
 from robot_ctl.analysis.track import BodyTrack
 from robot_ctl.analysis.trial import Trial
 

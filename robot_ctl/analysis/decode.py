@@ -10,11 +10,14 @@ between) is decoded again with `json.loads` and compared — and falls back to p
 per message when anything disagrees (`CmdArrays.decoder` / `MocapFrames.decoder` say which ran).
 
 Fields used: `/cmd` mode, phase, tick, goal_rad, contact_l, contact_r (log time = `t_ns`);
-`/mocap` frame_number and labeled_markers[].id, .pos, .occluded (log time = mid-exposure `t_ns`).
+`/mocap` frame_number and labeled_markers[].id, .pos, .occluded (log time = mid-exposure `t_ns`;
+positions from `/markers` when it matches, see `decode_mocap`);
+`/state` servos[].id and .position_ticks (log time = when the readback finished).
 """
 
 from __future__ import annotations
 
+import binascii
 import gc
 import json
 import re
@@ -43,6 +46,9 @@ _FRAME_KEY = b'"frame_number":'
 _ID_RE = re.compile(rb'"id":(-?\d+)')
 _POS_RE = re.compile(rb'"pos":\[([^\]]*)\]')
 _OCC_RE = re.compile(rb'"occluded":(true|false)')
+_TICKS_KEY = b'"position_ticks":'
+_STATE_ID_RE = re.compile(rb'\{"id":(\d+),"position_rad":')
+_STATE_TICKS_RE = re.compile(rb'"position_ticks":(-?\d+)')
 
 
 class _Mismatch(Exception):
@@ -297,15 +303,98 @@ def _decode_cmd_json(messages: TopicPayloads) -> CmdArrays:
 # ----------------------------------------------------------------------------------- /mocap
 
 
-def decode_mocap(messages: TopicPayloads) -> MocapFrames:
-    """Decode `/mocap` payloads (see `MocapFrames`); the fast path with a JSON fallback."""
+def decode_mocap(messages: TopicPayloads, points: TopicPayloads | None = None) -> MocapFrames:
+    """Decode `/mocap` payloads (see `MocapFrames`); the fast path with a JSON fallback.
+
+    `points`: the trial's `/markers` (foxglove.PointCloud of the same frames, written by
+    `TrialRecorder.log_mocap`). When it has exactly one cloud per frame at the same log times with
+    as many points as the frame has labeled markers, the positions are taken from its packed
+    float32 data (NatNet sends float32: nothing is lost) instead of parsing the JSON numbers.
+    """
     try:
-        return _decode_mocap_fast(messages)
+        return _decode_mocap_with_clouds(messages, points)
+    except _Mismatch:
+        pass
+    try:
+        return _decode_mocap_fast(messages, points)
     except _Mismatch:
         return _without_gc(lambda: _decode_mocap_json(messages))  # type: ignore[return-value]
 
 
-def _decode_mocap_fast(messages: TopicPayloads) -> MocapFrames:
+_DATA_KEY = b'"data":"'
+_DATA_RE = re.compile(rb'"data":"([^"]*)"')
+_LABELED_ID_RE = re.compile(rb'\{"id":(-?\d+),"model_id":')
+_HEAD_BYTES = 160
+_FRAME_RE = re.compile(rb'"frame_number":(-?\d+)')
+
+
+def _decode_mocap_with_clouds(messages: TopicPayloads, points: TopicPayloads | None) -> MocapFrames:
+    """Fastest path, for the recorder's own layout: a labeled marker is `{"id":N,"model_id":…`
+    (`FrameOfData.to_message`) and `/markers` holds one cloud per frame with its positions in
+    the same order (`TrialRecorder.log_mocap`; the JSON encoder refuses NaN, so no marker is
+    left out of a cloud). One pass per field over all payloads joined; the number of ids must
+    match the clouds' point count, and a sample of frames is checked with `json.loads`."""
+    f = len(messages)
+    if (
+        points is None
+        or len(points) != f
+        or not np.array_equal(points.log_time_ns, messages.log_time_ns)
+    ):
+        raise _Mismatch("no /markers cloud per frame")
+    clouds = b"\n".join(points.payloads)
+    data = _DATA_RE.findall(clouds)
+    if len(data) != f or clouds.count(b'"point_stride":12') != f:
+        raise _Mismatch("unexpected /markers layout")
+    sizes = np.fromiter(map(len, data), np.int64, count=f)
+    if (sizes % 16).any():  # 12 bytes per point = 16 base64 characters, no padding
+        raise _Mismatch("cloud data is not whole points")
+    counts = sizes // 16
+    total = int(counts.sum())
+    pos = np.frombuffer(binascii.a2b_base64(b"".join(data)), dtype="<f4").reshape(-1, 3)
+    # frame_number comes first in the body, right after schema, t_ns and wall_ns.
+    frames_text = _FRAME_RE.findall(b"\n".join(p[:_HEAD_BYTES] for p in messages.payloads))
+    buffer = b"\n".join(messages.payloads)
+    if len(frames_text) != f:
+        frames_text = _FRAME_RE.findall(buffer)
+    ids_text = _LABELED_ID_RE.findall(buffer)
+    if len(ids_text) != total or len(frames_text) != f:
+        raise _Mismatch("ids or frame numbers not where expected")
+    ids = _floats(ids_text, total).astype(np.int64)
+    frame_numbers = _floats(frames_text, f).astype(np.int64)
+    if b'"occluded":true' in buffer:
+        occluded_text = _OCC_RE.findall(buffer)
+        if len(occluded_text) != total:
+            raise _Mismatch("occluded flag on some markers only")
+        occluded = np.fromiter((v == b"true" for v in occluded_text), dtype=bool, count=total)
+    else:
+        occluded = np.zeros(total, dtype=bool)
+    out = MocapFrames(
+        messages.log_time_ns, frame_numbers, counts, ids, pos.astype(float), occluded, 0, "fast"
+    )
+    _check_mocap_sample(messages, out)
+    return out
+
+
+def _cloud_points(points: TopicPayloads | None, times: np.ndarray, counts: np.ndarray):
+    """(M, 3) float positions from `/markers` clouds matching the frames, or None."""
+    if points is None or len(points) != times.size or not np.array_equal(points.log_time_ns, times):
+        return None
+    chunks = []
+    for payload in points.payloads:
+        start = payload.find(_DATA_KEY)
+        if start < 0 or b'"point_stride":12' not in payload:
+            return None
+        start += len(_DATA_KEY)
+        end = payload.find(b'"', start)
+        chunks.append(payload[start:end])
+    sizes = np.fromiter(map(len, chunks), np.int64, len(chunks))
+    if not np.array_equal(sizes, 16 * counts):  # 12 bytes per point = 16 base64 characters
+        return None
+    raw = binascii.a2b_base64(b"".join(chunks))
+    return np.frombuffer(raw, dtype="<f4").reshape(-1, 3).astype(float)
+
+
+def _decode_mocap_fast(messages: TopicPayloads, points: TopicPayloads | None) -> MocapFrames:
     f = len(messages)
     sections: list[bytes] = []
     frame_numbers = np.full(f, -1, dtype=np.int64)
@@ -337,11 +426,15 @@ def _decode_mocap_fast(messages: TopicPayloads) -> MocapFrames:
     total = int(counts.sum())
     blob = b",".join(s for s in sections if s)
     ids_text = _ID_RE.findall(blob)
-    pos_text = _POS_RE.findall(blob)
-    if len(ids_text) != total or len(pos_text) != total:
-        raise _Mismatch("id/pos count differs from the number of markers")
+    if len(ids_text) != total:
+        raise _Mismatch("id count differs from the number of markers")
     ids = _floats(ids_text, total).astype(np.int64)
-    pos = _floats(pos_text, 3 * total).reshape(total, 3)
+    pos = _cloud_points(points, messages.log_time_ns, counts)
+    if pos is None:
+        pos_text = _POS_RE.findall(blob)
+        if len(pos_text) != total:
+            raise _Mismatch("pos count differs from the number of markers")
+        pos = _floats(pos_text, 3 * total).reshape(total, 3)
     occluded_text = _OCC_RE.findall(blob) if b'"occluded":true' in blob else []
     if len(occluded_text) == total:
         occluded = np.fromiter((v == b"true" for v in occluded_text), dtype=bool, count=total)
@@ -365,7 +458,11 @@ def _check_mocap_sample(messages: TopicPayloads, out: MocapFrames) -> None:
         for j, marker in enumerate(markers):
             if int(marker["id"]) != out.ids[a + j]:
                 raise _Mismatch(f"marker id in frame {i}")
-            if not np.array_equal(np.asarray(marker["pos"], dtype=float), out.pos[a + j]):
+            want = np.asarray(marker["pos"], dtype=float)
+            if not (
+                np.array_equal(want, out.pos[a + j])
+                or np.array_equal(want.astype(np.float32), out.pos[a + j].astype(np.float32))
+            ):
                 raise _Mismatch(f"marker pos in frame {i}")
             if bool(marker.get("occluded", False)) != out.occluded[a + j]:
                 raise _Mismatch(f"occluded flag in frame {i}")
@@ -405,6 +502,85 @@ def _decode_mocap_json(messages: TopicPayloads) -> MocapFrames:
         np.asarray(ids, dtype=np.int64),
         np.asarray(pos, dtype=float).reshape(-1, 3),
         np.asarray(occluded, dtype=bool),
+        bad,
+        "json",
+    )
+
+
+# ----------------------------------------------------------------------------------- /state
+
+
+@dataclass(frozen=True)
+class StateReadings:
+    """`/state` servo readbacks flattened: R readings of (time, servo id, present position).
+
+    t_ns (R,): log time of the message (controller monotonic ns); ids (R,); ticks (R,): present
+    position in servo ticks (calibrate with `JointMap.from_ticks`). bad: messages left out.
+    """
+
+    t_ns: np.ndarray
+    ids: np.ndarray
+    ticks: np.ndarray
+    bad: int
+    decoder: str
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
+
+def decode_state(messages: TopicPayloads) -> StateReadings:
+    """Decode `/state` payloads (see `StateReadings`); the fast path with a JSON fallback."""
+    try:
+        return _decode_state_fast(messages)
+    except _Mismatch:
+        return _without_gc(lambda: _decode_state_json(messages))  # type: ignore[return-value]
+
+
+def _decode_state_fast(messages: TopicPayloads) -> StateReadings:
+    k = len(messages)
+    counts = np.fromiter((p.count(_TICKS_KEY) for p in messages.payloads), np.int64, count=k)
+    total = int(counts.sum())
+    buffer = b"\n".join(messages.payloads) if total else b""
+    # Each servo entry starts {"id":N,"position_rad":…; failed entries ({"id":N,"error":…}) and
+    # any other layout make the counts differ and send the topic to the JSON path.
+    ids_text = _STATE_ID_RE.findall(buffer)
+    ticks_text = _STATE_TICKS_RE.findall(buffer)
+    if len(ids_text) != total or len(ticks_text) != total:
+        raise _Mismatch("servo entries not in the expected form")
+    ids = _floats(ids_text, total).astype(np.int64)
+    ticks = _floats(ticks_text, total).astype(np.int64)
+    out = StateReadings(np.repeat(messages.log_time_ns, counts), ids, ticks, 0, "fast")
+    offsets = np.concatenate(([0], np.cumsum(counts)))
+    for i in _spot_indices(k):
+        servos = json.loads(messages.payloads[i]).get("servos") or []
+        a, b = offsets[i], offsets[i + 1]
+        if [int(s["id"]) for s in servos] != ids[a:b].tolist():
+            raise _Mismatch(f"state message {i}")
+        if [int(s["position_ticks"]) for s in servos] != ticks[a:b].tolist():
+            raise _Mismatch(f"state message {i}")
+    return out
+
+
+def _decode_state_json(messages: TopicPayloads) -> StateReadings:
+    times: list[int] = []
+    ids: list[int] = []
+    ticks: list[int] = []
+    bad = 0
+    for t_ns, payload in zip(messages.log_time_ns.tolist(), messages.payloads, strict=True):
+        try:
+            servos = json.loads(payload).get("servos") or []
+            pairs = [(int(s["id"]), int(s["position_ticks"])) for s in servos]
+        except (ValueError, KeyError, TypeError, AttributeError):
+            bad += 1
+            continue
+        for servo, position in pairs:
+            times.append(t_ns)
+            ids.append(servo)
+            ticks.append(position)
+    return StateReadings(
+        np.asarray(times, dtype=np.int64),
+        np.asarray(ids, dtype=np.int64),
+        np.asarray(ticks, dtype=np.int64),
         bad,
         "json",
     )

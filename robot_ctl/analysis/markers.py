@@ -123,9 +123,7 @@ def _metadata_map(metadata: Mapping[str, str], n: int) -> MarkerMap | None:
     try:
         ids = tuple(int(v) for v in json.loads(text))
         feet_text = metadata.get("foot_marker_ids")
-        feet = (
-            tuple((int(a), int(b)) for a, b in json.loads(feet_text)) if feet_text else None
-        )
+        feet = tuple((int(a), int(b)) for a, b in json.loads(feet_text)) if feet_text else None
     except (ValueError, TypeError) as err:
         raise DataError(
             f"trial metadata marker_ids / foot_marker_ids is not a JSON list of ids: {err}",

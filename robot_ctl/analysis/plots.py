@@ -2,10 +2,12 @@
 
 - `motion_figure`: (c) the backbone (module markers) at snapshots coloured by time, with the CoG
   path and the model's; (d) CoG displacement and velocity along the direction of travel over
-  time, with the quasi-static model's curves, the transient cycles shaded.
+  time, with the quasi-static model's curves, the transient cycles shaded. A long trial shows
+  its first 6 cycles (the per-cycle step lengths of all are in the report).
 - `slip_figure`: for one foot (default the paper's "second foot from the left", module 2 left):
   (i) its stance trajectories relative to touchdown in the travel frame, coloured by stance
-  progress, with the model's; (ii) Ψ over time, measured (dots) and model (red); (iii) the slip
+  progress, with the model's (at most 60); (ii) Ψ over time, measured (dots) and model (red), for
+  its first 12 stances in the limit cycle (a long trial would be unreadable); (iii) the slip
   direction Ψ and magnitude profiles of every foot over the gait cycle, measured and model.
 Every figure is titled with the gait, n and the trial name. `save_figure` writes PNG and SVG.
 """
@@ -19,19 +21,21 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
 
-from robot_ctl.analysis.analyze import TrialAnalysis  # noqa: E402
-from robot_ctl.analysis.stance import SIDES  # noqa: E402
+from robot_ctl.analysis.analyze import TrialAnalysis
+from robot_ctl.analysis.stance import SIDES
 
 DPI = 110
 SNAPSHOTS_PER_CYCLE = 8
-MAX_SNAPSHOT_CYCLES = 12
+MAX_SNAPSHOT_CYCLES = 6
 MAX_PATH_POINTS = 20_000
 MAX_STANCE_LINES = 60
+MAX_PSI_STANCES = 12
+MAX_PROFILE_POINTS = 6_000
 MEASURED = "black"
 MODEL = "tab:red"
 MODEL_MOTION = "tab:blue"
@@ -58,11 +62,17 @@ def motion_figure(analysis: TrialAnalysis) -> Figure:
     return fig
 
 
+def _window_end(a: TrialAnalysis) -> float:
+    """End (s) of what Fig. 1c–d show: the gait, or its first MAX_SNAPSHOT_CYCLES cycles."""
+    t_end = float(a.motion.t[-1]) if a.motion.t.size else 0.0
+    return min(t_end, MAX_SNAPSHOT_CYCLES / a.trial.freq_hz)
+
+
 def _trajectory(ax: plt.Axes, a: TrialAnalysis) -> None:
     track, cycles = a.track, a.cycles
-    t_end = float(a.motion.t[-1]) if a.motion.t.size else 0.0
     period = 1.0 / a.trial.freq_hz
-    snap_end = min(t_end, MAX_SNAPSHOT_CYCLES * period)
+    snap_end = _window_end(a)
+    t_end = snap_end
     snaps = np.arange(0.0, snap_end + 1e-9, period / SNAPSHOTS_PER_CYCLE)
     rows = np.searchsorted(track.t, snaps).clip(0, track.t.size - 1)
     rows = rows[track.valid[rows]]
@@ -84,10 +94,17 @@ def _trajectory(ax: plt.Axes, a: TrialAnalysis) -> None:
     path = track.cog[in_gait]
     step = max(1, path.shape[0] // MAX_PATH_POINTS)
     ax.plot(path[::step, 0], path[::step, 1], color=MEASURED, lw=1.0, label="CoG (measured)")
-    if a.prediction is not None and a.motion.tau.size:
-        model_xy = a.prediction.pose_at(a.motion.tau)[:, :2]
-        ax.plot(model_xy[:, 0], model_xy[:, 1], color=MODEL_MOTION, lw=1.0, ls="--",
-                label="CoG (quasi-static model)")
+    shown_tau = a.motion.tau[a.motion.t <= t_end]
+    if a.prediction is not None and shown_tau.size:
+        model_xy = a.prediction.pose_at(shown_tau)[:, :2]
+        ax.plot(
+            model_xy[:, 0],
+            model_xy[:, 1],
+            color=MODEL_MOTION,
+            lw=1.0,
+            ls="--",
+            label="CoG (quasi-static model)",
+        )
     fig = ax.figure
     fig.colorbar(backbone, ax=ax, label="time (s)", fraction=0.046, pad=0.02)
     ax.set_aspect("equal", adjustable="datalim")
@@ -95,36 +112,55 @@ def _trajectory(ax: plt.Axes, a: TrialAnalysis) -> None:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     shown = min(len(cycles), MAX_SNAPSHOT_CYCLES)
-    ax.set_title(f"(c) backbone, first {shown} cycle(s), every 1/{SNAPSHOTS_PER_CYCLE} cycle")
+    of = f" of {len(cycles)}" if len(cycles) > shown else ""
+    ax.set_title(f"(c) backbone, {shown}{of} cycle(s), every 1/{SNAPSHOTS_PER_CYCLE} cycle")
     ax.legend(loc="best", fontsize=7)
 
 
-def _shade_transient(ax: plt.Axes, a: TrialAnalysis) -> None:
+def _shade_transient(ax: plt.Axes, a: TrialAnalysis, t_end: float) -> None:
     c = a.cycles
     for k in range(len(c)):
+        if c.t_start[k] > t_end:
+            break
         if c.transient[k]:
             ax.axvspan(c.t_start[k], c.t_end[k], color="0.9", zorder=0)
         ax.axvline(c.t_start[k], color="0.8", lw=0.5, zorder=0)
-    if len(c):
+    if len(c) and c.t_end[-1] <= t_end:
         ax.axvline(c.t_end[-1], color="0.8", lw=0.5, zorder=0)
 
 
 def _profiles(ax_disp: plt.Axes, ax_vel: plt.Axes, a: TrialAnalysis) -> None:
     m = a.motion
+    t_end = _window_end(a)
     for ax in (ax_disp, ax_vel):
-        _shade_transient(ax, a)
-    ax_disp.plot(m.t, 100 * m.displacement, color=MEASURED, lw=1.2, label="measured")
-    ax_vel.plot(m.t, 100 * m.velocity, color=MEASURED, lw=1.0, label="measured")
+        _shade_transient(ax, a, t_end)
+    shown = m.t <= t_end + 1e-9
+    every = max(1, int(shown.sum()) // MAX_PROFILE_POINTS)
+    pick = np.flatnonzero(shown)[::every]
+    t = m.t[pick]
+    ax_disp.plot(t, 100 * m.displacement[pick], color=MEASURED, lw=1.2, label="measured")
+    ax_vel.plot(t, 100 * m.velocity[pick], color=MEASURED, lw=1.0, label="measured")
     if m.model_displacement is not None and m.model_velocity is not None:
-        ax_disp.plot(m.t, 100 * m.model_displacement, color=MODEL_MOTION, lw=1.0, ls="--",
-                     label="quasi-static model")
-        ax_vel.plot(m.t, 100 * m.model_velocity, color=MODEL_MOTION, lw=1.0, ls="--",
-                    label="quasi-static model")
+        ax_disp.plot(
+            t,
+            100 * m.model_displacement[pick],
+            color=MODEL_MOTION,
+            lw=1.0,
+            ls="--",
+            label="quasi-static model",
+        )
+        ax_vel.plot(
+            t,
+            100 * m.model_velocity[pick],
+            color=MODEL_MOTION,
+            lw=1.0,
+            ls="--",
+            label="quasi-static model",
+        )
     ax_disp.set_xlabel("time (s)")
     ax_disp.set_ylabel("CoG displacement along travel (cm)")
     ax_disp.set_title(
-        f"(d) displacement: {100 * a.step_length_m:.1f} cm/cycle "
-        f"({a.step_length_bl:.3f} BL/cycle)"
+        f"(d) displacement: {100 * a.step_length_m:.1f} cm/cycle ({a.step_length_bl:.3f} BL/cycle)"
     )
     ax_vel.set_xlabel("time (s)")
     ax_vel.set_ylabel("CoG velocity along travel (cm/s)")
@@ -172,8 +208,7 @@ def _foot_paths(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
     if a.prediction is not None:
         model = 100 * a.prediction.foot_stance_path(module, side)
         if model.size:
-            ax.plot(model[:, 0], model[:, 1], color=MODEL, lw=1.5, ls="--", label="model",
-                    zorder=3)
+            ax.plot(model[:, 0], model[:, 1], color=MODEL, lw=1.5, ls="--", label="model", zorder=3)
             ax.legend(loc="best", fontsize=7)
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, 1))
     ax.figure.colorbar(sm, ax=ax, label="stance progress", fraction=0.046, pad=0.02)
@@ -189,7 +224,7 @@ def _foot_paths(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
 def _psi_series(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
     slip = a.slip
     rows = slip.stance.of_foot(module, side)
-    rows = rows[slip.included[rows]]
+    rows = rows[slip.included[rows]][:MAX_PSI_STANCES]
     t = slip.t_mid[rows].ravel()
     psi = slip.psi[rows].ravel()
     ax.plot(t, psi, ".", color=MEASURED, ms=2.5, label="measured")
@@ -208,7 +243,7 @@ def _psi_series(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
     ax.set_ylim(-math.pi - 0.2, math.pi + 0.2)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("slip angle Ψ (rad)")
-    ax.set_title("(ii) Ψ over time (0, ±π sideways; ±π/2 fore–aft)")
+    ax.set_title(f"(ii) Ψ over time, {rows.size} stance(s) (0, ±π sideways; ±π/2 fore–aft)")
     ax.legend(loc="upper right", fontsize=7)
 
 
@@ -227,15 +262,27 @@ def _slip_profiles(fig: Figure, axes: list[plt.Axes], a: TrialAnalysis) -> None:
     panels = (
         (axes[0], measured_psi, "twilight", (-math.pi, math.pi), "(iii) Ψ measured", "Ψ (rad)"),
         (axes[1], model_psi, "twilight", (-math.pi, math.pi), "(iii) Ψ model", "Ψ (rad)"),
-        (axes[2], measured_speed, "magma", (0.0, vmax), "(iii) slip magnitude measured",
-         "BL/cycle"),
+        (
+            axes[2],
+            measured_speed,
+            "magma",
+            (0.0, vmax),
+            "(iii) slip magnitude measured",
+            "BL/cycle",
+        ),
         (axes[3], model_speed, "magma", (0.0, vmax), "(iii) slip magnitude model", "BL/cycle"),
     )
     for ax, values, cmap, (lo, hi), name, unit in panels:
         data = np.full((2 * n, bins), np.nan) if values is None else values
         image = ax.imshow(
-            np.ma.masked_invalid(data), aspect="auto", origin="upper", cmap=cmap, vmin=lo,
-            vmax=hi, extent=(0.0, 1.0, 2 * n - 0.5, -0.5), interpolation="nearest",
+            np.ma.masked_invalid(data),
+            aspect="auto",
+            origin="upper",
+            cmap=cmap,
+            vmin=lo,
+            vmax=hi,
+            extent=(0.0, 1.0, 2 * n - 0.5, -0.5),
+            interpolation="nearest",
         )
         ax.set_yticks(range(2 * n), labels, fontsize=7)
         ax.set_xlabel("gait phase τ_b / 2π")

@@ -65,7 +65,9 @@ class ModelPrediction:
         tau = np.asarray(tau, dtype=float)
         k = np.floor(tau / TWO_PI).astype(int)
         r = tau - k * TWO_PI
-        within = np.stack([np.interp(r, self.tau_nodes, self.pose_nodes[:, j]) for j in range(3)], -1)
+        within = np.stack(
+            [np.interp(r, self.tau_nodes, self.pose_nodes[:, j]) for j in range(3)], -1
+        )
         k_max = int(max(k.max(initial=0), 0))
         step = self.pose_nodes[-1] - self.pose_nodes[0]
         starts = np.zeros((k_max + 1, 3))
@@ -128,8 +130,15 @@ def predict(
     refuses; the caller reports either as "no model prediction".
     """
     g = robot.geometry
-    return _predict(gait, robot.n_modules, g.module_length_m, g.leg_length_m, g.mass_kg,
-                    float(freq_hz), int(phases))
+    return _predict(
+        gait,
+        robot.n_modules,
+        g.module_length_m,
+        g.leg_length_m,
+        g.mass_kg,
+        float(freq_hz),
+        int(phases),
+    )
 
 
 @lru_cache(maxsize=64)
@@ -142,9 +151,13 @@ def _predict(
     freq_hz: float,
     phases: int,
 ) -> ModelPrediction:
-    from robot_ctl.model.geometry import RobotGeometry
-    from robot_ctl.model.quasistatic import simulate_cycles
-    from robot_ctl.model.slip import foot_slips, gait_slip_summary, slip_angles
+    from robot_ctl.model import (
+        RobotGeometry,
+        foot_slips,
+        gait_slip_summary,
+        simulate_cycles,
+        slip_angles,
+    )
 
     geometry = RobotGeometry(n, pitch_m, leg_m, mass_kg)
     batch = simulate_cycles([gait], geometry, phases)
@@ -163,8 +176,13 @@ def _predict(
     summary_out: dict[str, object] = {
         "model": MODEL_NAME,
         "phases_per_cycle": phases,
-        "geometry": {"n_modules": n, "module_length_m": pitch_m, "leg_length_m": leg_m,
-                     "mass_kg": mass_kg, "body_length_m": bl},
+        "geometry": {
+            "n_modules": n,
+            "module_length_m": pitch_m,
+            "leg_length_m": leg_m,
+            "mass_kg": mass_kg,
+            "body_length_m": bl,
+        },
         "step_length_m": step,
         "step_length_cm": 100.0 * step,
         "step_length_bl": float(batch.step_length_bl[0]),

@@ -1,11 +1,11 @@
 """Foot slip during stance: slip vectors, slip angle Ψ and magnitude per foot (paper Fig. 3).
 
 Each stance interval is resampled at `samples` + 1 phases evenly spread from touchdown to
-lift-off, less a fraction `trim` of the stance at each end (touchdown and lift-off are commanded
-at the 200 Hz ticks, the foot lands and lifts between them and between mocap frames: the edges
-mix swing into stance); the foot tip's displacement over each of the `samples` sub-intervals is
-its slip there (a foot that grips does not move). Definitions follow `robot_ctl.model.slip`, so measured and
-predicted figures compare key for key:
+lift-off, less a fraction `trim` of the stance at each end (with foot markers: touchdown and
+lift-off are commanded at the 200 Hz ticks, the foot lands and lifts between them and between
+mocap frames, so the edges mix swing into stance); the foot tip's displacement over each of the
+`samples` sub-intervals is its slip there (a foot that grips does not move). Definitions follow
+`robot_ctl.model.slip`, so measured and predicted figures compare key for key:
 
 - Ψ = atan2(d · x_travel, d · medial), in (−π, π]: the angle between the slip d and the medial
   direction (toward the body's midline), in a frame whose x axis is the direction of travel of the
@@ -16,11 +16,14 @@ predicted figures compare key for key:
   foot, +y for a right one).
 - magnitude: slip speed in body lengths per cycle, |d| / dτ · 2π / BL.
 
-A sub-interval slower than `stick_bl_per_cycle` counts as gripping: its Ψ is undefined (NaN);
-mocap noise alone gives about 0.01 BL/cycle at 360 FPS. Statistics weight each sub-interval by
-its slip distance |d|, as the model does. Only *included* intervals count: complete, with the
-foot position known at every sample (no mocap gap over `max_gap_s`), in a limit-cycle cycle (all
-valid cycles when the trial has no limit cycle).
+Mocap noise: with `smooth`, the foot path is first taken at about every mocap frame of the
+stance and averaged over a centred window of one sub-interval (stance / `samples`, e.g. 7 frames
+at 360 FPS and 0.5 Hz) that shrinks toward touchdown and lift-off so that it never reaches into
+swing; 0.2 mm of marker noise then gives about 0.01 BL/cycle of apparent slip instead of 0.03.
+A sub-interval slower than `stick_bl_per_cycle` counts as gripping: its Ψ is undefined (NaN).
+Statistics weight each sub-interval by its slip distance |d|, as the model does. Only *included*
+intervals count: complete, with the foot position known at every sample (no mocap gap over
+`max_gap_s`), in a limit-cycle cycle (all valid cycles when the trial has no limit cycle).
 """
 
 from __future__ import annotations
@@ -32,7 +35,12 @@ import numpy as np
 
 from robot_ctl.analysis.cycles import Cycles
 from robot_ctl.analysis.stance import SIDES, StanceIntervals
-from robot_ctl.analysis.timeseries import circular_mean, circular_std, interp_valid
+from robot_ctl.analysis.timeseries import (
+    circular_mean,
+    circular_std,
+    interp_valid,
+    symmetric_smooth,
+)
 from robot_ctl.analysis.track import BodyTrack
 from robot_ctl.analysis.trial import Trial
 
@@ -109,33 +117,39 @@ def slip_samples(
     max_gap_s: float = 0.05,
     stick_bl_per_cycle: float = DEFAULT_STICK_BL_PER_CYCLE,
     trim: float = DEFAULT_TRIM,
+    smooth: bool = True,
 ) -> SlipSamples:
     """Resample every stance interval and compute its slip (see the module docstring)."""
     count = len(stance)
     m = int(samples)
     if not 0.0 <= trim < 0.5:
         raise ValueError(f"trim must be in [0, 0.5), got {trim}")
-    frac = np.linspace(trim, 1.0 - trim, m + 1)
+    per = _frames_per_sample(track, stance, m, trim) if smooth else 1
+    frac = np.linspace(trim, 1.0 - trim, m * per + 1)
     tau = stance.tau_on[:, None] + (stance.tau_off - stance.tau_on)[:, None] * frac
     gait = trial.gait_mask
     t = np.interp(tau, trial.cmd.phase[gait], trial.t_cmd_s[gait])
-    tau_mid = 0.5 * (tau[:, 1:] + tau[:, :-1])
-    t_mid = 0.5 * (t[:, 1:] + t[:, :-1])
-    path = np.full((count, m + 1, 2), np.nan)
-    module_heading = np.full((count, m), np.nan)
+    path = np.full((count, m * per + 1, 2), np.nan)
     foot_ok = np.isfinite(track.feet).all(axis=-1) & track.valid[:, None, None]
     for i in range(trial.n_modules):
-        heading_rows = np.flatnonzero(stance.module == i + 1)
-        if heading_rows.size:
-            module_heading[heading_rows] = interp_valid(
-                t_mid[heading_rows], track.t, track.module_heading[:, i], track.valid, max_gap_s
-            )
         for side in (0, 1):
             rows = stance.of_foot(i + 1, side)
             if rows.size:
                 path[rows] = interp_valid(
                     t[rows], track.t, track.feet[:, i, side], foot_ok[:, i, side], max_gap_s
                 )
+    if per > 1:
+        path = symmetric_smooth(path, per // 2, axis=1)[:, ::per]
+        tau, t = tau[:, ::per], t[:, ::per]
+    tau_mid = 0.5 * (tau[:, 1:] + tau[:, :-1])
+    t_mid = 0.5 * (t[:, 1:] + t[:, :-1])
+    module_heading = np.full((count, m), np.nan)
+    for i in range(trial.n_modules):
+        heading_rows = np.flatnonzero(stance.module == i + 1)
+        if heading_rows.size:
+            module_heading[heading_rows] = interp_valid(
+                t_mid[heading_rows], track.t, track.module_heading[:, i], track.valid, max_gap_s
+            )
     valid = np.isfinite(path).all(axis=(1, 2))
     displacement = np.diff(path, axis=1)
     dtau = np.diff(tau, axis=1)
@@ -193,6 +207,16 @@ def slip_samples(
     )
 
 
+def _frames_per_sample(track: BodyTrack, stance: StanceIntervals, samples: int, trim: float) -> int:
+    """Mocap frames in one sub-interval (odd, ≥ 1): the foot-path smoothing window."""
+    if len(stance) == 0 or track.t.size < 2:
+        return 1
+    frame = float(np.median(np.diff(track.t)))
+    span = float(np.median(stance.t_off - stance.t_on)) * (1.0 - 2.0 * trim) / samples
+    frames = int(span / frame) if frame > 0 else 1
+    return max(frames - (1 - frames % 2), 1)
+
+
 def _angle_stats(psi: np.ndarray, weight: np.ndarray) -> tuple[float, float, float, float]:
     """(circular mean, mean |sin|, share with |cos| > |sin|, circular std), slip-weighted."""
     ok = np.isfinite(psi) & (weight > 0)
@@ -218,9 +242,7 @@ def foot_statistics(slip: SlipSamples) -> list[dict[str, object]]:
     out: list[dict[str, object]] = []
     for i in range(n):
         for side, side_name in enumerate(SIDES):
-            rows = np.flatnonzero(
-                (stance.module == i + 1) & (stance.side == side) & slip.included
-            )
+            rows = np.flatnonzero((stance.module == i + 1) & (stance.side == side) & slip.included)
             w = slip.weight[rows]
             speed = slip.speed_bl[rows]
             dtau = np.diff(slip.tau[rows], axis=1)
@@ -271,7 +293,9 @@ def robot_statistics(slip: SlipSamples) -> dict[str, float]:
     mod = _angle_stats(slip.psi_module[rows], w)
     stance = slip.stance
     path = 0.0
-    for i, s in {(int(a), int(b)) for a, b in zip(stance.module[rows], stance.side[rows], strict=True)}:
+    for i, s in {
+        (int(a), int(b)) for a, b in zip(stance.module[rows], stance.side[rows], strict=True)
+    }:
         foot = rows[(stance.module[rows] == i) & (stance.side[rows] == s)]
         path += float(slip.weight[foot].sum()) / foot.size
     return {

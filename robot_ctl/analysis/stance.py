@@ -1,4 +1,5 @@
-"""Stance intervals of every foot from the commanded contacts in `/cmd` (gait mode).
+"""Stance intervals of every foot, from the commanded contacts in `/cmd` (gait mode) or, with the
+measured joints, from the measured lift angle at the command ticks (`robot_ctl.analysis.joints`).
 
 A stance interval of a foot is a run of commands with its contact c = 1, from the first of them
 (touchdown) to the last (lift-off). The true switches fall between commands, so the interval is
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robot_ctl.analysis.joints import DEFAULT_LIFT_THRESHOLD_RAD, Joints, lift_contacts
 from robot_ctl.analysis.timeseries import runs
 from robot_ctl.analysis.trial import Trial
 
@@ -50,13 +52,21 @@ class StanceIntervals:
         return np.flatnonzero((self.module == module) & (self.side == side))
 
 
-def stance_intervals(trial: Trial) -> StanceIntervals:
-    """Every foot's stance intervals from the commanded contacts (see the module docstring)."""
+def stance_intervals(
+    trial: Trial,
+    joints: Joints | None = None,
+    lift_threshold_rad: float = DEFAULT_LIFT_THRESHOLD_RAD,
+) -> StanceIntervals:
+    """Every foot's stance intervals (see the module docstring): from the commanded contacts, or
+    with measured `joints` from the measured lift angle at the command ticks."""
     gait = trial.gait_mask
     t = trial.t_cmd_s[gait]
     phase = trial.cmd.phase[gait]
     n = trial.n_modules
-    contacts = (trial.cmd.contact_l[gait], trial.cmd.contact_r[gait])
+    if joints is not None and joints.source == "measured":
+        contacts = lift_contacts(joints, trial, t, lift_threshold_rad)
+    else:
+        contacts = (trial.cmd.contact_l[gait], trial.cmd.contact_r[gait])
     fields: dict[str, list[np.ndarray]] = {
         k: [] for k in ("module", "side", "on", "off", "complete")
     }
@@ -78,8 +88,15 @@ def stance_intervals(trial: Trial) -> StanceIntervals:
     if not fields["module"]:
         empty = np.empty(0)
         return StanceIntervals(
-            empty.astype(int), empty.astype(int), empty, empty, empty, empty,
-            empty.astype(bool), empty.astype(int), fraction,
+            empty.astype(int),
+            empty.astype(int),
+            empty,
+            empty,
+            empty,
+            empty,
+            empty.astype(bool),
+            empty.astype(int),
+            fraction,
         )
     on = np.concatenate(fields["on"])
     last = np.concatenate(fields["off"])

@@ -12,7 +12,12 @@ body motion built here, with one marker per module centre (and optionally per fo
   covers about (1 − c) of a step and the later ones converge to a full step.
 - foot markers: "grip" holds every stance foot where it touched down (no slip), "slide_sideways"
   slides it medially (Ψ = 0) and "slide_fore_aft" forward (Ψ = +π/2), both at
-  `foot_slide_bl_per_cycle`; in swing the foot follows the leg.
+  `foot_slide_bl_per_cycle`; in swing the foot follows the leg; "kinematic" puts them on the leg
+  tips throughout (the truth for the feet the analysis computes from the joints).
+- servos: the world's joints follow the commands `servo_lag_s` late (a pure delay); with `state`
+  `/state` reads them back every command tick (`state_servos` per tick round-robin, default all),
+  as integer ticks like the AX-12A. `swaps` (module a, module b, t_from, t_to) exchange two
+  module markers' labels for a while (a Motive label swap).
 - occlusions (module, t_from, t_to), gaps (t_from, t_to) without frames, Gaussian marker noise.
 - marker ids "plain" (module i = id i, plus `marker_id_offset`) or "rigid" (rigid body i, id
   i << 16 | member, as the simulated OptiTrack labels them); the trial frame may be placed
@@ -36,6 +41,7 @@ from robot_ctl.config import RobotConfig, default_robot_path, load_robot
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.ramps import minimum_jerk
 from robot_ctl.gait import GaitGenerator, GaitParams, parse_gait
+from robot_ctl.hal.units import RAD_PER_TICK
 from robot_ctl.model import se2
 from robot_ctl.model.geometry import RobotGeometry
 from robot_ctl.model.kinematics import body_shape
@@ -44,7 +50,7 @@ from robot_ctl.record import TrialRecorder
 TWO_PI = 2.0 * math.pi
 T0_NS = 5_000_000_000_000
 MARKER_HEIGHT_M = 0.06
-FOOT_MODES = (None, "grip", "slide_sideways", "slide_fore_aft")
+FOOT_MODES = (None, "grip", "slide_sideways", "slide_fore_aft", "kinematic")
 
 
 @dataclass
@@ -81,6 +87,9 @@ class SyntheticSpec:
     compact: bool = True
     raw_mocap: bool = False
     state: bool = False
+    state_servos: int | None = None
+    servo_lag_s: float = 0.0
+    swaps: tuple[tuple[int, int, float, float], ...] = ()
     chunk_size: int = 1 << 20
     metadata: dict[str, object] = field(default_factory=dict)
 
@@ -119,8 +128,8 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
     rest = jm.rest_pose()
 
     # ---- commands ---------------------------------------------------------------------------
-    ramp_ticks = max(int(round(spec.ramp_s * spec.hz)), 1)
-    gait_ticks = int(round(gait_end * spec.hz)) + 1
+    ramp_ticks = max(round(spec.ramp_s * spec.hz), 1)
+    gait_ticks = round(gait_end * spec.hz) + 1
     t_gait = np.arange(gait_ticks) / spec.hz
     samples = generator.sample(omega * t_gait)
     gait_rad = jm.to_radians(samples)
@@ -131,18 +140,23 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
     t_out = gait_end + (np.arange(ramp_ticks) + 1) / spec.hz
 
     # ---- the world: body pose and shape at every mocap frame --------------------------------
-    t_frames = np.arange(
-        math.ceil((-spec.ramp_s - spec.lead_s) * spec.fps),
-        math.floor((gait_end + spec.ramp_s) * spec.fps) + 1,
-    ) / spec.fps
+    t_frames = (
+        np.arange(
+            math.ceil((-spec.ramp_s - spec.lead_s) * spec.fps),
+            math.floor((gait_end + spec.ramp_s) * spec.fps) + 1,
+        )
+        / spec.fps
+    )
     keep = np.ones(t_frames.size, dtype=bool)
     for a, b in spec.gaps:
         keep &= ~((t_frames >= a) & (t_frames <= b))
     frame_numbers = np.arange(t_frames.size)[keep]
     t_frames = t_frames[keep]
-    body_rad, leg_l = _commanded(spec, jm, generator, t_frames, start_pose, end_pose, rest)
-    geometry = RobotGeometry(n, robot.geometry.module_length_m, robot.geometry.leg_length_m,
-                             robot.geometry.mass_kg)
+    world = _world_angles(spec, jm, generator, t_frames, start_pose, end_pose, rest)
+    body_rad, leg_l = world[:, jm.body_index], world[:, jm.retract_index]
+    geometry = RobotGeometry(
+        n, robot.geometry.module_length_m, robot.geometry.leg_length_m, robot.geometry.mass_kg
+    )
     shape = body_shape(body_rad, leg_l, -leg_l, geometry)
     pose = _body_pose(spec, gait, robot, t_frames, gait_end)
     centres = se2.to_world(shape.centers, pose)
@@ -153,7 +167,7 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
         feet = _foot_markers(spec, robot, feet, contacts, in_gait, t_frames)
 
     # Cycle truth from the generated motion: displacement along the cycle-mean heading.
-    k_max = int(math.floor(spec.cycles + 1e-9))
+    k_max = math.floor(spec.cycles + 1e-9)
     bounds = np.arange(k_max + 1) / spec.freq_hz
     pose_b = _body_pose(spec, gait, robot, bounds, gait_end)
     dense_t = np.linspace(0, k_max / spec.freq_hz, 400 * max(k_max, 1) + 1)
@@ -172,6 +186,12 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
         xyz_modules = xyz_modules + rng.normal(0.0, spec.noise_m, xyz_modules.shape)
         if xyz_feet is not None:
             xyz_feet = xyz_feet + rng.normal(0.0, spec.noise_m, xyz_feet.shape)
+    for a, b, t_from, t_to in spec.swaps:
+        rows = (t_frames >= t_from) & (t_frames <= t_to)
+        xyz_modules[rows, a - 1], xyz_modules[rows, b - 1] = (
+            xyz_modules[rows, b - 1].copy(),
+            xyz_modules[rows, a - 1].copy(),
+        )
     hidden = np.zeros((t_frames.size, n), dtype=bool)
     for module, a, b in spec.occlusions:
         hidden[(t_frames >= a) & (t_frames <= b), module - 1] = True
@@ -201,20 +221,42 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
         meta["foot_marker_ids"] = foot_ids
     cmd_items: list[tuple[int, str, bytes]] = []
     for k in range(ramp_ticks):
-        cmd_items.append(
-            _cmd(k, "ramp_in", 0.0, ids, ramp_in[k], jm, None, t_in[k], spec.compact)
-        )
+        cmd_items.append(_cmd(k, "ramp_in", 0.0, ids, ramp_in[k], jm, None, t_in[k], spec.compact))
     for k in range(gait_ticks):
         contact = (samples.contact_l[k], samples.contact_r[k])
         cmd_items.append(
-            _cmd(ramp_ticks + k, "gait", omega * t_gait[k], ids, gait_rad[k], jm, contact,
-                 t_gait[k], spec.compact)
+            _cmd(
+                ramp_ticks + k,
+                "gait",
+                omega * t_gait[k],
+                ids,
+                gait_rad[k],
+                jm,
+                contact,
+                t_gait[k],
+                spec.compact,
+            )
         )
     for k in range(ramp_ticks):
         cmd_items.append(
-            _cmd(ramp_ticks + gait_ticks + k, "ramp_out", 0.0, ids, ramp_out[k], jm, None,
-                 t_out[k], spec.compact)
+            _cmd(
+                ramp_ticks + gait_ticks + k,
+                "ramp_out",
+                0.0,
+                ids,
+                ramp_out[k],
+                jm,
+                None,
+                t_out[k],
+                spec.compact,
+            )
         )
+    state_ticks = None
+    if spec.state:
+        t_cmd = (np.array([item[0] for item in cmd_items]) - T0_NS) / 1e9
+        state_ticks = jm.to_ticks(
+            _world_angles(spec, jm, generator, t_cmd, start_pose, end_pose, rest)
+        ).tolist()
     recorder = TrialRecorder(
         path,
         meta,
@@ -226,8 +268,18 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
     recorder.start()
     try:
         _write_all(
-            recorder, spec, cmd_items, t_frames, frame_numbers, xyz_modules, xyz_feet, hidden,
-            module_ids, foot_ids, ids,
+            recorder,
+            spec,
+            cmd_items,
+            t_frames,
+            frame_numbers,
+            xyz_modules,
+            xyz_feet,
+            hidden,
+            module_ids,
+            foot_ids,
+            ids,
+            state_ticks,
         )
     finally:
         recorder.close()
@@ -236,7 +288,7 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
     return SyntheticTruth(path, gait, robot, np.asarray(steps), int(t_frames.size), len(cmd_items))
 
 
-def _commanded(
+def _world_angles(
     spec: SyntheticSpec,
     jm: JointMap,
     generator: GaitGenerator,
@@ -244,8 +296,10 @@ def _commanded(
     start_pose: np.ndarray,
     end_pose: np.ndarray,
     rest: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Body and left-leg angles the world holds at times t: ramps, then the exact gait."""
+) -> np.ndarray:
+    """(T, S) joint angles the world's servos hold at times t: the ramps and the exact gait,
+    `servo_lag_s` late."""
+    t = np.asarray(t, dtype=float) - spec.servo_lag_s
     gait_end = spec.cycles / spec.freq_hz
     omega = TWO_PI * spec.freq_hz
     pose = np.empty((t.size, jm.size))
@@ -256,7 +310,7 @@ def _commanded(
     u_out = np.clip((t[after] - gait_end) / spec.ramp_s, 0.0, 1.0)
     pose[after] = end_pose + minimum_jerk(u_out)[:, None] * (rest - end_pose)
     pose[during] = jm.to_radians(generator.sample(omega * t[during]))
-    return pose[:, jm.body_index], pose[:, jm.retract_index]
+    return pose
 
 
 def _progress(spec: SyntheticSpec, tau: np.ndarray) -> np.ndarray:
@@ -294,6 +348,8 @@ def _foot_markers(
 ) -> np.ndarray:
     """Foot marker positions (T, n, 2, 2): stance feet held or slid, swing feet on the leg."""
     out = feet.copy()
+    if spec.foot_markers == "kinematic":
+        return out
     speed = spec.foot_slide_bl_per_cycle * robot.body_length_m * spec.freq_hz  # m/s
     n = robot.n_modules
     for side, contact in enumerate((contacts.contact_l, contacts.contact_r)):  # type: ignore[attr-defined]
@@ -355,7 +411,7 @@ def _cmd(
     t_s: float,
     compact: bool = True,
 ) -> tuple[int, str, bytes]:
-    t_ns = T0_NS + int(round(t_s * 1e9))
+    t_ns = T0_NS + round(t_s * 1e9)
     body: dict[str, object] = {
         "tick": tick,
         "mode": mode,
@@ -378,44 +434,63 @@ def _mocap_message(
     markers: list[tuple[int, list[float], bool]],
     full: bool,
 ) -> dict[str, object]:
-    labeled = []
-    for marker_id, pos, occluded in markers:
-        entry: dict[str, object] = {"id": marker_id, "pos": pos}
-        if full:
-            entry.update(
-                model_id=marker_id >> 16,
-                marker_id=marker_id & 0xFFFF,
-                size=0.014,
-                params=1 if occluded else 10,
-                occluded=occluded,
-                residual=0.0002,
-            )
-        labeled.append(entry)
-    message: dict[str, object] = {"frame_number": frame, "timestamp": t_s}
-    if full:
-        message.update(
-            natnet_version="4.1.0",
-            stamp_camera_mid_exposure=frame * 10_000,
-            stamp_data_received=frame * 10_000 + 40,
-            stamp_transmit=frame * 10_000 + 90,
-            timecode=0,
-            timecode_subframe=0,
-            params=0,
-            is_recording=False,
-            tracked_models_changed=False,
-        )
-    message["labeled_markers"] = labeled
-    if full:
-        message["rigid_bodies"] = [
-            {"id": m >> 16, "pos": p, "quat": [0.0, 0.0, 0.0, 1.0], "error": 0.0,
-             "tracking_valid": not o}
-            for m, p, o in markers
-            if m & 0xFFFF == 1
-        ]
-        message.update(marker_sets=[], legacy_markers=[], skeletons=[], assets=[],
-                       force_plates=[], devices=[])
-    message["t_ns"] = t_ns
-    return message
+    """A `/mocap` body; `full` has every field of `FrameOfData.to_message`, in its order."""
+    if not full:
+        return {
+            "frame_number": frame,
+            "timestamp": t_s,
+            "labeled_markers": [{"id": m, "pos": p} for m, p, _ in markers],
+            "t_ns": t_ns,
+        }
+    labeled = [
+        {
+            "id": marker_id,
+            "model_id": marker_id >> 16,
+            "marker_id": marker_id & 0xFFFF,
+            "pos": pos,
+            "size": 0.014,
+            "params": 1 if occluded else 10,
+            "occluded": occluded,
+            "residual": 0.0002,
+        }
+        for marker_id, pos, occluded in markers
+    ]
+    bodies = [
+        {
+            "id": m >> 16,
+            "pos": p,
+            "quat": [0.0, 0.0, 0.0, 1.0],
+            "error": 0.0,
+            "tracking_valid": not o,
+        }
+        for m, p, o in markers
+        if m & 0xFFFF == 1
+    ]
+    return {
+        "frame_number": frame,
+        "natnet_version": "4.1.0",
+        "timestamp": t_s,
+        "stamp_camera_mid_exposure": frame * 10_000,
+        "stamp_data_received": frame * 10_000 + 40,
+        "stamp_transmit": frame * 10_000 + 90,
+        "precision_timestamp_secs": 0,
+        "precision_timestamp_frac_secs": 0,
+        "software_latency": None,
+        "timecode": 0,
+        "timecode_subframe": 0,
+        "params": 0,
+        "is_recording": False,
+        "tracked_models_changed": False,
+        "labeled_markers": labeled,
+        "rigid_bodies": bodies,
+        "marker_sets": [],
+        "legacy_markers": [],
+        "skeletons": [],
+        "assets": [],
+        "force_plates": [],
+        "devices": [],
+        "t_ns": t_ns,
+    }
 
 
 def _write_all(
@@ -430,14 +505,16 @@ def _write_all(
     module_ids: list[int],
     foot_ids: list[list[int]] | None,
     servo_ids: list[int],
+    state_ticks: list[list[int]] | None,
 ) -> None:
     """Log commands and frames in time order (the way a live run interleaves them)."""
     import time
 
     frame_ns = T0_NS + np.round(t_frames * 1e9).astype(np.int64)
     flat_feet = [i for pair in foot_ids for i in pair] if foot_ids else []
-    modules_list = np.round(xyz_modules, 6).tolist()
-    feet_list = np.round(xyz_feet, 6).tolist() if xyz_feet is not None else None
+    # NatNet sends float32 positions: so does the synthetic OptiTrack.
+    modules_list = xyz_modules.astype(np.float32).astype(float).tolist()
+    feet_list = xyz_feet.astype(np.float32).astype(float).tolist() if xyz_feet is not None else None
     recorder.log(
         "event", messages.encode("event", {"kind": "start", "reason": "synthetic"}, T0_NS), T0_NS
     )
@@ -448,8 +525,8 @@ def _write_all(
         while j < n_cmd and cmd_items[j][0] <= limit:
             t_ns, kind, payload = cmd_items[j]
             recorder.log(kind, payload, t_ns)
-            if spec.state and j % 4 == 0:
-                _log_state(recorder, servo_ids, j, t_ns)
+            if state_ticks is not None:
+                _log_state(recorder, spec, servo_ids, state_ticks[j], j, t_ns)
             j += 1
         if f == t_frames.size:
             break
@@ -464,30 +541,53 @@ def _write_all(
             for k, marker_id in enumerate(flat_feet):
                 markers.append((marker_id, feet_list[f][k], False))
         t_ns = int(frame_ns[f])
-        message = _mocap_message(int(frame_numbers[f]), float(t_frames[f]), t_ns, markers,
-                                 spec.full_payload)
+        message = _mocap_message(
+            int(frame_numbers[f]), float(t_frames[f]), t_ns, markers, spec.full_payload
+        )
         recorder.log_mocap(_encode("mocap", message, t_ns, spec.compact), message, t_ns)
         if spec.raw_mocap:
-            recorder.log_raw_mocap(bytes(64 + 24 * len(markers)), t_ns + 400_000,
-                                   ("127.0.0.1", 1511))
+            recorder.log_raw_mocap(
+                bytes(64 + 24 * len(markers)), t_ns + 400_000, ("127.0.0.1", 1511)
+            )
         while recorder.queued > 200_000:
             time.sleep(0.005)
     end_ns = int(frame_ns[-1]) + 1 if t_frames.size else T0_NS
     recorder.log(
-        "event", messages.encode("event", {"kind": "stop", "reason": "end of trial"}, end_ns),
+        "event",
+        messages.encode("event", {"kind": "stop", "reason": "end of trial"}, end_ns),
         end_ns,
     )
 
 
-def _log_state(recorder: TrialRecorder, servo_ids: list[int], j: int, t_ns: int) -> None:
-    chosen = servo_ids[j % len(servo_ids) : j % len(servo_ids) + 4]
+def _log_state(
+    recorder: TrialRecorder,
+    spec: SyntheticSpec,
+    servo_ids: list[int],
+    ticks: list[int],
+    j: int,
+    t_ns: int,
+) -> None:
+    """One `/state` readback after command j: all servos, or `state_servos` of them in turn."""
+    count = len(servo_ids) if spec.state_servos is None else spec.state_servos
+    first = (j * count) % len(servo_ids)
+    chosen = [(first + k) % len(servo_ids) for k in range(min(count, len(servo_ids)))]
     body = {
         "tick": j,
         "servos": [
-            {"id": i, "position_rad": 0.0, "position_ticks": 512, "speed_rad_s": 0.0,
-             "load": 0.0, "voltage_v": 11.2, "temperature_c": 35.0, "moving": True,
-             "error_byte": 0}
-            for i in chosen
+            {
+                "id": servo_ids[k],
+                "position_rad": round((ticks[k] - 512) * RAD_PER_TICK, 6),
+                "position_ticks": ticks[k],
+                "speed_rad_s": 0.0,
+                "load": 0.0,
+                "voltage_v": 11.2,
+                "temperature_c": 35.0,
+                "moving": True,
+                "error_byte": 0,
+            }
+            for k in chosen
         ],
+        "failed": [],
     }
-    recorder.log("state", messages.encode("state", body, t_ns + 1000), t_ns + 1000)
+    t_read = t_ns + 300_000  # read back 0.3 ms after the command went out
+    recorder.log("state", messages.encode("state", body, t_read), t_read)

@@ -20,11 +20,11 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
-from robot_ctl.analysis.analyze import TrialAnalysis  # noqa: E402
+from robot_ctl.analysis.analyze import TrialAnalysis
 
 COLUMNS = (
     "trial",
@@ -86,8 +86,11 @@ def trial_row(analysis: TrialAnalysis) -> dict[str, object]:
         "model_lateral_fraction": model_slip["lateral_fraction"] if model_slip else None,
         "slip_path_bl_per_cycle": slip["path_bl_per_cycle"],
         "model_slip_path_bl_per_cycle": model_slip["path_bl_per_cycle"] if model_slip else None,
-        "excluded": sum(int(e.get("count", 0)) for e in analysis.excluded
-                        if not str(e["what"]).startswith("transient")),
+        "excluded": sum(
+            int(e.get("count", 0))
+            for e in analysis.excluded
+            if not str(e["what"]).startswith("transient")
+        ),
         "error": "",
     }
 
@@ -111,8 +114,22 @@ def _cell(value: object, digits: int = 3) -> str:
 def format_table(rows: Sequence[dict[str, object]]) -> str:
     """Aligned text table: trial, gait, n, Θ_body, Θ_leg, ξ, surface, step ± std (cm, BL),
     model step (BL), fore–aft index and lateral fraction measured / model; errors at the end."""
-    header = ("trial", "gait", "n", "Θb°", "Θl°", "ξ", "surface", "cyc", "step cm",
-              "step BL", "model BL", "ratio", "fore-aft m/model", "lateral m/model")
+    header = (
+        "trial",
+        "gait",
+        "n",
+        "Θb°",
+        "Θl°",
+        "ξ",
+        "surface",
+        "cyc",
+        "step cm",
+        "step BL",
+        "model BL",
+        "ratio",
+        "fore-aft m/model",
+        "lateral m/model",
+    )
     lines = [header]
     for r in rows:
         if r.get("error"):
@@ -136,8 +153,10 @@ def format_table(rows: Sequence[dict[str, object]]) -> str:
             )
         )
     widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
-    text = ["  ".join(cell.ljust(w) for cell, w in zip(line, widths, strict=True)).rstrip()
-            for line in lines]
+    text = [
+        "  ".join(cell.ljust(w) for cell, w in zip(line, widths, strict=True)).rstrip()
+        for line in lines
+    ]
     for r in rows:
         if r.get("error"):
             text.append(f"{r['trial']}: not analysed: {r['error']}")
@@ -152,8 +171,10 @@ def write_csv(rows: Sequence[dict[str, object]], path: Path) -> Path:
         writer.writeheader()
         for r in rows:
             writer.writerow(
-                {k: ("" if v is None or (isinstance(v, float) and not math.isfinite(v)) else v)
-                 for k, v in r.items()}
+                {
+                    k: ("" if v is None or (isinstance(v, float) and not math.isfinite(v)) else v)
+                    for k, v in r.items()
+                }
             )
     return path
 
@@ -171,8 +192,7 @@ def heatmap_figure(
     The model panels use the geometry of the first analysed trial of each n. Raises ValueError
     when no row has a step length.
     """
-    from robot_ctl.model.geometry import RobotGeometry
-    from robot_ctl.model.performance import run_sweep
+    from robot_ctl.model import RobotGeometry, run_sweep
 
     good = [r for r in rows if not r.get("error") and _finite(r.get("step_cm_mean"))]
     if not good:
@@ -201,18 +221,29 @@ def heatmap_figure(
         lo = float(min(model_cm.min(), mean.min()))
         hi = float(max(model_cm.max(), mean.max()))
         ax_m, ax_q = row_axes
-        points = ax_m.scatter(leg, body, c=mean, s=180, cmap="viridis", vmin=lo, vmax=hi,
-                              edgecolors="k")
+        points = ax_m.scatter(
+            leg, body, c=mean, s=180, cmap="viridis", vmin=lo, vmax=hi, edgecolors="k"
+        )
         for x, y, v, key in zip(leg, body, mean, gaits, strict=True):
-            ax_m.annotate(f"{v:.1f} (×{len(gaits[key])})", (x, y), textcoords="offset points",
-                          xytext=(0, 11), ha="center", fontsize=7)
+            ax_m.annotate(
+                f"{v:.1f} (×{len(gaits[key])})",
+                (x, y),
+                textcoords="offset points",
+                xytext=(0, 11),
+                ha="center",
+                fontsize=7,
+            )
         ax_m.set_xlim(-2.5, leg_grid[-1] + 2.5)
         ax_m.set_ylim(-2.5, body_grid[-1] + 8.0)
         ax_m.set_title(f"n = {n}: measured ({len(mine)} trials)")
         image = ax_q.imshow(
-            model_cm, origin="lower", aspect="auto", cmap="viridis", vmin=lo, vmax=hi,
-            extent=(leg_grid[0] - 2.5, leg_grid[-1] + 2.5, body_grid[0] - 2.5,
-                    body_grid[-1] + 2.5),
+            model_cm,
+            origin="lower",
+            aspect="auto",
+            cmap="viridis",
+            vmin=lo,
+            vmax=hi,
+            extent=(leg_grid[0] - 2.5, leg_grid[-1] + 2.5, body_grid[0] - 2.5, body_grid[-1] + 2.5),
             interpolation="nearest",
         )
         ax_q.scatter(leg, body, s=30, facecolors="none", edgecolors="w", label="trials")

@@ -6,15 +6,17 @@ which is also the world frame of the quasi-static model. Motive's vertical axis 
 marker coordinate that varies least over the trial (or given: `up_axis` "x", "y" or "z"); the
 ground plane is then (x, y) for z up, (x, −z) for y up (Motive's default), (y, z) for x up.
 
-Pose fit: at each frame the commanded shape — module centres and headings along the backbone from
-the commanded body angles, `robot_ctl.model.kinematics.module_chain` — is fitted to the visible
+Pose fit: at each frame the shape — module centres and headings along the backbone from the body
+angles (measured or commanded, `robot_ctl.analysis.joints`),
+`robot_ctl.model.kinematics.module_chain` — is fitted to the visible
 module markers by the least-squares rotation and translation (2-D Kabsch). With two or more
 markers visible this gives the module headings, and the position of any occluded marker. The CoG
 is the mean of the n module centres (measured where visible, fitted where not) and the heading the
-mean module heading, the model's body frame.
+mean module heading, the model's body frame. A marker more than `OUTLIER_M` from the fitted shape
+(a label swap or ghost marker) is left out and the frame fitted again.
 
 Foot tips: from foot markers when the marker map has them, else from the module centre and
-heading, the commanded retraction angle θ and the geometry: left foot = centre +
+heading, the retraction angle θ and the geometry: left foot = centre +
 R(heading)(mount_x + l sin θ, l cos θ), right foot = centre + R(heading)(mount_x − l sin θ,
 −l cos θ) (one rigid leg pair; `robot_ctl.control.jointmap`). Planar: the lift tilt is ignored.
 """
@@ -26,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robot_ctl.analysis.joints import Joints, commanded_joints
 from robot_ctl.analysis.timeseries import interp_valid, unwrap_columns
 from robot_ctl.analysis.trial import Trial
 from robot_ctl.errors import DataError
@@ -33,6 +36,8 @@ from robot_ctl.model.kinematics import feet_in_module, module_chain
 
 UP_AXES = ("auto", "x", "y", "z")
 MIN_MARKERS = 2
+# A marker this far from the fitted shape is an outlier (a label swap, a ghost): left out, refit.
+OUTLIER_M = 0.02
 # Two coordinates whose 5–95 % spreads are both below this are ambiguous as the vertical.
 AMBIGUOUS_SPREAD_M = 0.03
 LARGE_RESIDUAL_M = 0.02
@@ -46,7 +51,8 @@ class BodyTrack:
     centres (F, n, 2): measured, else fitted. filled (F, n): centre taken from the fit. valid (F,):
     the frame has a pose (≥ 2 module markers). cog (F, 2), heading (F,) (unwrapped),
     module_heading (F, n) (unwrapped): rad. feet (F, n, 2, 2): [module, side (0 left), xy].
-    residual (F,): RMS distance of the markers from the fitted shape (m). up_axis: Motive's
+    residual (F,): RMS distance of the markers from the fitted shape (m). rejected: marker
+    samples left out as outliers (more than `OUTLIER_M` from the first fit). up_axis: Motive's
     vertical. origin / rotation: the trial frame is R(−rotation)(ground − origin).
     """
 
@@ -61,6 +67,7 @@ class BodyTrack:
     feet: np.ndarray
     feet_from_markers: bool
     residual: np.ndarray
+    rejected: int
     up_axis: str
     origin: np.ndarray
     rotation: float
@@ -107,21 +114,13 @@ def detect_up_axis(points: np.ndarray) -> tuple[str, str | None]:
     return axis, None
 
 
-def commanded_at(trial: Trial, t_query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Commanded body angles (Q, n − 1) and retraction angles (Q, n) at times `t_query` (s).
-
-    Linear interpolation between commands; held at the first/last command outside them.
-    """
+def joint_angles_at(
+    trial: Trial, joints: Joints, t_query: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Body angles (Q, n − 1) and retraction angles (Q, n) at times `t_query` (s), rad."""
     jm = trial.jointmap
-    t_cmd = trial.t_cmd_s
-    goal = trial.cmd.goal_rad
-    body = np.empty((t_query.size, jm.body_index.size))
-    for k, column in enumerate(jm.body_index):
-        body[:, k] = np.interp(t_query, t_cmd, goal[:, column])
-    retract = np.empty((t_query.size, jm.retract_index.size))
-    for k, column in enumerate(jm.retract_index):
-        retract[:, k] = np.interp(t_query, t_cmd, goal[:, column])
-    return body, retract
+    angles = joints.at(t_query)
+    return angles[:, jm.body_index], angles[:, jm.retract_index]
 
 
 def fit_poses(
@@ -168,11 +167,19 @@ def _apply(points: np.ndarray, phi: np.ndarray, translation: np.ndarray) -> np.n
     )
 
 
-def track_body(trial: Trial, up_axis: str = "auto", max_gap_s: float = 0.05) -> BodyTrack:
-    """Fit the commanded shape to every mocap frame and express everything in the trial frame.
-
-    `max_gap_s` bridges missing frames when finding the pose at the gait start.
+def track_body(
+    trial: Trial,
+    up_axis: str = "auto",
+    max_gap_s: float = 0.05,
+    joints: Joints | None = None,
+    feet: str = "auto",
+) -> BodyTrack:
+    """Fit the shape of the joint angles to every mocap frame and express everything in the
+    trial frame. `joints`: measured or commanded angles (default: commanded). `feet`: "auto"
+    (foot markers when the marker map has them), "markers" or "kinematic" (from the joints even
+    when there are foot markers). `max_gap_s` bridges missing frames at the gait start.
     """
+    joints = joints or commanded_joints(trial)
     notes: list[str] = []
     raw = trial.markers.modules
     if up_axis not in UP_AXES:
@@ -183,10 +190,21 @@ def track_body(trial: Trial, up_axis: str = "auto", max_gap_s: float = 0.05) -> 
             notes.append(note)
     ground = ground_plane(raw, up_axis)
     t = trial.t_mocap_s
-    body, retract = commanded_at(trial, t)
+    body, retract = joint_angles_at(trial, joints, t)
     geometry = trial.robot.geometry
     shape, shape_heading = module_chain(body, geometry.module_length_m)
     phi, translation, _count, residual = fit_poses(shape, ground)
+    # One robust pass: markers far from the fitted shape are dropped and the frame refitted.
+    fitted = _apply(shape, np.nan_to_num(phi), np.nan_to_num(translation))
+    distance = np.linalg.norm(fitted - ground, axis=-1)
+    outliers = np.isfinite(distance) & (distance > OUTLIER_M) & np.isfinite(phi)[:, None]
+    if outliers.any():
+        ground = np.where(outliers[..., None], np.nan, ground)
+        phi, translation, _count, residual = fit_poses(shape, ground)
+        notes.append(
+            f"{int(outliers.sum())} module marker samples more than {100 * OUTLIER_M:g} cm from "
+            "the fitted shape left out (label swaps, ghost markers, or joints not where assumed)"
+        )
     valid = np.isfinite(phi)
     fitted = _apply(shape, np.nan_to_num(phi), np.nan_to_num(translation))
     visible = np.isfinite(ground).all(axis=-1)
@@ -197,9 +215,7 @@ def track_body(trial: Trial, up_axis: str = "auto", max_gap_s: float = 0.05) -> 
     cog = centres.mean(axis=1)
 
     # Trial frame: origin at the CoG at τ_b = 0, x along the heading there.
-    start = interp_valid(
-        np.array([0.0]), t, np.column_stack((cog, heading)), valid, max_gap_s
-    )[0]
+    start = interp_valid(np.array([0.0]), t, np.column_stack((cog, heading)), valid, max_gap_s)[0]
     if not np.isfinite(start).all():
         later = np.flatnonzero(valid & (t >= 0))
         first = later[0] if later.size else (np.flatnonzero(valid)[0] if valid.any() else None)
@@ -224,8 +240,15 @@ def track_body(trial: Trial, up_axis: str = "auto", max_gap_s: float = 0.05) -> 
         module_heading - rotation, np.broadcast_to(valid[:, None], visible.shape)
     )
     heading_t = unwrap_columns(heading - rotation, valid)
-    if trial.markers.feet is not None:
-        feet = to_trial(ground_plane(trial.markers.feet, up_axis))
+    if feet not in ("auto", "markers", "kinematic"):
+        raise ValueError(f"feet must be auto, markers or kinematic, got {feet!r}")
+    if feet == "markers" and trial.markers.feet is None:
+        raise DataError(
+            f"{trial.path}: no foot markers in the marker map ({trial.marker_map.source})",
+            "name them in the trial metadata (foot_marker_ids) or analyse kinematic feet",
+        )
+    if trial.markers.feet is not None and feet != "kinematic":
+        foot_points = to_trial(ground_plane(trial.markers.feet, up_axis))
         from_markers = True
     else:
         offsets = feet_in_module(retract, -retract, geometry.leg_length_m)
@@ -233,9 +256,12 @@ def track_body(trial: Trial, up_axis: str = "auto", max_gap_s: float = 0.05) -> 
         h = module_heading_t[..., None]
         ch, sh = np.cos(h), np.sin(h)
         ox, oy = offsets[..., 0], offsets[..., 1]
-        feet = centres_t[:, :, None, :] + np.stack((ch * ox - sh * oy, sh * ox + ch * oy), -1)
+        foot_points = centres_t[:, :, None, :] + np.stack(
+            (ch * ox - sh * oy, sh * ox + ch * oy), -1
+        )
         from_markers = False
     filled = valid[:, None] & ~visible
+    rejected = int(outliers.sum())
     med = float(np.nanmedian(residual)) if valid.any() else math.nan
     if math.isfinite(med) and med > LARGE_RESIDUAL_M:
         notes.append(
@@ -251,9 +277,10 @@ def track_body(trial: Trial, up_axis: str = "auto", max_gap_s: float = 0.05) -> 
         cog=to_trial(cog),
         heading=heading_t,
         module_heading=module_heading_t,
-        feet=feet,
+        feet=foot_points,
         feet_from_markers=from_markers,
         residual=residual,
+        rejected=rejected,
         up_axis=up_axis,
         origin=origin,
         rotation=rotation,

@@ -26,8 +26,10 @@ from robot_ctl.analysis.decode import (
     GAIT_MODE,
     CmdArrays,
     MocapFrames,
+    StateReadings,
     decode_cmd,
     decode_mocap,
+    decode_state,
 )
 from robot_ctl.analysis.markers import (
     DenseMarkers,
@@ -51,9 +53,9 @@ _FIRMWARE_ATTACHMENT = "ax12a.yaml"
 class Trial:
     """One trial as arrays (see the module docstring for the time base).
 
-    cmd / mocap: the decoded topics (`robot_ctl.analysis.decode`). markers: module (and foot)
-    marker positions per mocap frame, NaN where missing, metres in Motive's frame. gait: the gait
-    that ran; robot: its robot config; jointmap: the servo order of `cmd.goal_rad`.
+    cmd / mocap / state: the decoded topics (`robot_ctl.analysis.decode`). markers: module (and
+    foot) marker positions per mocap frame, NaN where missing, metres in Motive's frame. gait:
+    the gait that ran; robot: its robot config; jointmap: the servo order of `cmd.goal_rad`.
     notes: what loading had to assume or leave out, for the report.
     """
 
@@ -67,6 +69,7 @@ class Trial:
     freq_hz: float
     cmd: CmdArrays
     mocap: MocapFrames
+    state: StateReadings
     markers: DenseMarkers
     marker_map: MarkerMap
     jointmap: JointMap
@@ -155,7 +158,7 @@ def load_trial(
     with open_trial(path) as reader:
         meta_records = reader.metadata()
         attachments = reader.attachments()
-        topics = read_topics(reader, ["/cmd", "/mocap", "/event"])
+        topics = read_topics(reader, ["/cmd", "/mocap", "/markers", "/state", "/event"])
     metadata = _decode_metadata(meta_records.get(TRIAL_METADATA, {}))
     trial_end = meta_records.get(TRIAL_END_METADATA)
     recovery = meta_records.get(RECOVERY_METADATA)
@@ -165,8 +168,9 @@ def load_trial(
             "the recording ends where the crash cut it"
         )
     cmd = decode_cmd(topics["/cmd"])
-    mocap = decode_mocap(topics["/mocap"])
-    for label, decoded in (("/cmd", cmd), ("/mocap", mocap)):
+    mocap = decode_mocap(topics["/mocap"], topics["/markers"])
+    state = decode_state(topics["/state"])
+    for label, decoded in (("/cmd", cmd), ("/mocap", mocap), ("/state", state)):
         if decoded.bad:
             notes.append(f"{decoded.bad} undecodable {label} messages left out")
         if decoded.decoder != "fast" and len(decoded):
@@ -199,7 +203,9 @@ def load_trial(
     )
     dense = dense_markers(mocap, marker_map)
     if dense.occluded:
-        notes.append(f"{dense.occluded} marker samples flagged occluded by Motive treated as missing")
+        notes.append(
+            f"{dense.occluded} marker samples flagged occluded by Motive treated as missing"
+        )
     if dense.duplicates:
         notes.append(f"{dense.duplicates} duplicate marker ids within a frame (last one kept)")
     events = []
@@ -219,6 +225,7 @@ def load_trial(
         freq_hz=freq,
         cmd=cmd,
         mocap=mocap,
+        state=state,
         markers=dense,
         marker_map=marker_map,
         jointmap=jointmap,
@@ -304,7 +311,9 @@ def _in_servo_order(path: Path, cmd: CmdArrays, jointmap: JointMap) -> CmdArrays
     )
 
 
-def _gait(path: Path, given: str | GaitParams | None, metadata: dict[str, Any], n: int) -> GaitParams:
+def _gait(
+    path: Path, given: str | GaitParams | None, metadata: dict[str, Any], n: int
+) -> GaitParams:
     if isinstance(given, GaitParams):
         return given
     if isinstance(given, str):

@@ -51,6 +51,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--up-axis", choices=("auto", "x", "y", "z"), default="auto", help="Motive's vertical"
     )
     p.add_argument(
+        "--joints",
+        choices=("auto", "commanded", "measured"),
+        default="auto",
+        help="joint angles and stance from the /state readback (measured) or /cmd (commanded); "
+        "auto: measured when every servo was read back",
+    )
+    p.add_argument(
         "--transient",
         type=int,
         metavar="N",
@@ -100,6 +107,7 @@ def _options(args: argparse.Namespace):  # -> AnalysisOptions
         raise UsageError(f"--transient {args.transient} must be >= 0", "e.g. --transient 1")
     return AnalysisOptions(
         up_axis=args.up_axis,
+        joints=args.joints,
         max_gap_s=args.max_gap_ms / 1000.0,
         transient_cycles=args.transient,
         model=not args.no_model,
@@ -149,7 +157,7 @@ def run_analyze(args: argparse.Namespace) -> int:
     return _many(paths, options, args)
 
 
-def _single(analysis, args: argparse.Namespace, module: int, side: int) -> dict:  # noqa: ANN001
+def _single(analysis, args: argparse.Namespace, module: int, side: int) -> dict:
     from robot_ctl.analysis.plots import write_trial_figures
 
     trial = analysis.trial
@@ -200,8 +208,10 @@ def format_summary(report: dict) -> str:
     for row in report["per_cycle"]:
         value = row["step_length_m"]
         shown = f"{100 * value:+.2f} cm" if value is not None else "excluded"
-        lines.append(f"    cycle {row['cycle']}: {shown} [{row['phase']}]"
-                     + (f" {row['excluded_reason']}" if row["excluded_reason"] else ""))
+        lines.append(
+            f"    cycle {row['cycle']}: {shown} [{row['phase']}]"
+            + (f" {row['excluded_reason']}" if row["excluded_reason"] else "")
+        )
     m = report["model"]
     if m is not None:
         ratio = report["comparison"]["step_length_ratio"]
@@ -225,8 +235,10 @@ def format_summary(report: dict) -> str:
     for item in report["excluded"]:
         if str(item["what"]).startswith("transient"):
             continue
-        lines.append(f"  excluded: {item['count']} {item['what']}"
-                     + (f": {item['reason']}" if item.get("reason") else ""))
+        lines.append(
+            f"  excluded: {item['count']} {item['what']}"
+            + (f": {item['reason']}" if item.get("reason") else "")
+        )
     for note in report["notes"]:
         lines.append(f"  note: {note}")
     for path in report.get("files", []):
@@ -234,10 +246,16 @@ def format_summary(report: dict) -> str:
     return "\n".join(lines)
 
 
-def _many(paths: list[Path], options, args: argparse.Namespace) -> int:  # noqa: ANN001
+def _many(paths: list[Path], options, args: argparse.Namespace) -> int:
     from robot_ctl.analysis import analyze_trial
     from robot_ctl.analysis.plots import save_figure
-    from robot_ctl.analysis.table import error_row, format_table, heatmap_figure, trial_row, write_csv
+    from robot_ctl.analysis.table import (
+        error_row,
+        format_table,
+        heatmap_figure,
+        trial_row,
+        write_csv,
+    )
 
     rows, analyses, failed = [], [], 0
     for path in paths:

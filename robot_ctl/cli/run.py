@@ -16,6 +16,7 @@ from types import FrameType
 from typing import Any, TextIO
 
 from robot_ctl import __version__, messages
+from robot_ctl.cli.sim import SimRun, add_world_flags
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
 from robot_ctl.control.realtime import enable_realtime
@@ -66,6 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--surface", help="surface label stored with the recording")
     p.add_argument("--mu", type=float, help="friction coefficient stored with the recording")
     p.add_argument("--no-telemetry", action="store_true", help="do not open a zenoh session")
+    add_world_flags(p, for_run=True)
     add_zenoh_flags(p)
     p.set_defaults(func=run_command)
 
@@ -233,7 +235,8 @@ def run_command(args: argparse.Namespace) -> int:
         for s in sinks:
             s(kind, payload, t_ns)
 
-    bus = _open_bus(args, robot.all_servo_ids())
+    sim = SimRun(args, plan) if args.sim else None  # loopback servos and the world around them
+    bus = sim.bus if sim is not None else _open_bus(args, robot.all_servo_ids())
     # The runner runs the safety checks: an unsafe gait is refused before anything is opened.
     runner = TrialRunner(bus, plan, sink, on_status=status.update)
     with ExitStack() as stack:
@@ -247,8 +250,14 @@ def run_command(args: argparse.Namespace) -> int:
             recorder = _open_recorder(args, plan, robot_yaml)
             stack.callback(recorder.close)
             sinks.append(recorder.log)
+        target = None
+        if sim is not None:
+            stack.enter_context(sim)  # the world; the simulated OptiTrack unless --mocap is given
+            sinks.append(sim.window)
+            target = sim.mocap_target
         if args.mocap:
             target = replace(parse_mocap_target(args.mocap), data_port=args.mocap_data_port)
+        if target is not None:
             publish = None if args.no_telemetry else publisher.publish
             ingest = MocapIngest(target, recorder=recorder, publish=publish)
             ingest.start()
@@ -265,6 +274,8 @@ def run_command(args: argparse.Namespace) -> int:
             result = runner.run()
         status.finish()
     _print_summary(result, recorder.path if recorder else None)
+    if sim is not None:
+        print("\n".join(sim.summary_lines()))
     return int(result.exit_code)
 
 

@@ -1,13 +1,25 @@
-"""`robotctl sim`: simulators. `sim bus` serves emulated AX-12A servos on a virtual U2D2 (pty)."""
+"""`robotctl sim`: simulators. `sim bus` serves emulated AX-12A servos on a virtual U2D2 (pty);
+`sim mocap` runs the simulated world and streams it as a simulated OptiTrack (NatNet, unicast).
+
+The world flags (`add_world_flags`) are shared with `robotctl run --sim`, which builds its
+simulator with `SimRun`. Nothing here imports `sim_backend` until a simulator is asked for.
+"""
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import ipaddress
+import json
+import math
 import signal
+import socket
 import sys
 import threading
+from dataclasses import dataclass
+from pathlib import Path
 from types import FrameType
+from typing import Any
 
 from robot_ctl.errors import ExitCode, UsageError
 
@@ -20,6 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sim.set_defaults(func=lambda args: _print_help(sim))
     sim_commands = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND")
     register_bus(sim_commands)
+    register_mocap(sim_commands)
 
 
 def _print_help(parser: argparse.ArgumentParser) -> int:
@@ -160,3 +173,497 @@ def _ranges(ids: list[int]) -> str:
         else:
             runs.append([i, i])
     return ",".join(f"{lo}-{hi}" if hi > lo else f"{lo}" for lo, hi in runs) or "none"
+
+
+# ---------------------------------------------------------------------------- the world's flags
+
+WORLD_MODELS = ("quasistatic", "dynamic")
+WORLD_KEYS = (
+    "mu",
+    "model",
+    "start",
+    "lift_threshold_deg",
+    "servo_rpm",
+    "step_ms",
+    "field",
+    "markers",
+)
+MARKER_KEYS = (
+    "height_m",
+    "foot_markers",
+    "noise_mm",
+    "dropout_rate",
+    "dropout_frames",
+    "seed",
+)
+FIELD_FROM_EDGE_M = 0.55  # default placement: the robot's CoG this far in from the near edge
+WORLD_FIX = (
+    "see the world file keys in `robotctl sim mocap --help`: mu, model, start {x_m, y_m, "
+    "heading_deg}, lift_threshold_deg, servo_rpm, step_ms, field {csv, origin_m: [x, y]}, "
+    "markers {height_m, foot_markers, noise_mm, dropout_rate, dropout_frames, seed}"
+)
+
+
+def add_world_flags(parser: argparse.ArgumentParser, *, for_run: bool) -> None:
+    """Add the simulated world's flags (shared by `sim mocap` and `run --sim`)."""
+    group = parser.add_argument_group(
+        "simulated world" + (" (with --sim; --mu sets the floor's friction)" if for_run else "")
+    )
+    group.add_argument(
+        "--world",
+        metavar="FILE",
+        help="world YAML (mu, model, start, lift_threshold_deg, servo_rpm, step_ms, field, "
+        "markers); the flags below override it",
+    )
+    group.add_argument(
+        "--world-model",
+        choices=WORLD_MODELS,
+        help="body motion: quasistatic Coulomb balance (default) or the dynamic full model",
+    )
+    if not for_run:
+        group.add_argument("--mu", type=float, help="floor friction coefficient (default 0.5)")
+    group.add_argument(
+        "--start", metavar="X,Y,HEADING_DEG", help="start pose of the body centre (m, m, deg)"
+    )
+    group.add_argument(
+        "--field", metavar="CSV", help="Lego obstacle field (CSV from tools/lego_field.py)"
+    )
+    group.add_argument(
+        "--field-origin",
+        metavar="X,Y",
+        help=f"world position (m) of the field's corner (default: the start {FIELD_FROM_EDGE_M} m "
+        "in from the near edge, centred across)",
+    )
+    group.add_argument(
+        "--servo-rpm",
+        type=float,
+        help="cap the simulated servos at this speed, e.g. 59 (the e-manual's no-load speed at "
+        "12 V); default: the servo model's 114 rpm",
+    )
+    if for_run:
+        group.add_argument(
+            "--mocap-sim",
+            nargs="?",
+            const="0:0",
+            metavar="CMD_PORT:DATA_PORT",
+            help="stream the simulated OptiTrack on 127.0.0.1 and ingest it (always on with "
+            "--record unless --mocap is given); ports default to free ones",
+        )
+    else:
+        group.add_argument("--marker-noise-mm", type=float, help="Gaussian marker noise σ (mm)")
+        group.add_argument(
+            "--marker-dropout", type=float, help="chance per frame that a marker is occluded"
+        )
+        group.add_argument(
+            "--marker-gap-frames", type=float, help="mean length of an occlusion (frames)"
+        )
+        group.add_argument("--foot-markers", action="store_true", help="add a marker per foot")
+        group.add_argument("--marker-seed", type=int, help="seed for marker noise and occlusions")
+
+
+def _numbers(text: str, count: int, flag: str, example: str) -> list[float]:
+    fix = f"pass {count} comma-separated numbers, e.g. {flag} {example}"
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise UsageError(f"{flag} {text!r} is not {count} numbers", fix) from None
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise UsageError(f"{flag} {text!r} is not {count} finite numbers", fix)
+    return values
+
+
+def _world_file(path: str) -> dict[str, Any]:
+    """The world YAML as plain values, validated (ConfigError naming file, key and fix)."""
+    from robot_ctl.config.validate import load_yaml_document
+
+    top = load_yaml_document(path, "world file", "check the --world path")
+    top.mapping(optional=WORLD_KEYS)
+    out: dict[str, Any] = {}
+    if top.has("mu"):
+        out["mu"] = top.child("mu").number_in(0, 10, "e.g. mu: 0.3", lo_open=True)
+    if top.has("model"):
+        model = top.child("model").string("model: quasistatic or model: dynamic")
+        if model not in WORLD_MODELS:
+            raise top.child("model").error("unknown model", "use quasistatic or dynamic")
+        out["model"] = model
+    if top.has("start"):
+        start = top.child("start").mapping(optional=("x_m", "y_m", "heading_deg"))
+        out["start"] = [
+            start.child(k).number_in(-1e3, 1e3, f"e.g. {k}: 0") if start.has(k) else 0.0
+            for k in ("x_m", "y_m", "heading_deg")
+        ]
+    for key, lo, hi, fix in (
+        ("lift_threshold_deg", 0, 45, "e.g. lift_threshold_deg: 1"),
+        ("servo_rpm", 0, 114, "e.g. servo_rpm: 59"),
+        ("step_ms", 0, 50, "e.g. step_ms: 1"),
+    ):
+        if top.has(key):
+            out[key] = top.child(key).number_in(lo, hi, fix, lo_open=key != "lift_threshold_deg")
+    if top.has("field"):
+        node = top.child("field").mapping(required=("csv",), optional=("origin_m",))
+        csv_path = Path(node.child("csv").string("csv: path/to/lego_field.csv"))
+        out["field_csv"] = str(csv_path if csv_path.is_absolute() else Path(path).parent / csv_path)
+        if node.has("origin_m"):
+            origin = node.child("origin_m").sequence("origin_m: [x, y] in m")
+            if len(origin.value) != 2:
+                raise origin.error("expected two numbers", "origin_m: [x, y] in m")
+            out["field_origin"] = [o.number_in(-1e3, 1e3, "a number in m") for o in origin.items()]
+    if top.has("markers"):
+        node = top.child("markers").mapping(optional=MARKER_KEYS)
+        markers: dict[str, Any] = {}
+        for key, lo, hi in (
+            ("height_m", 0, 1),
+            ("noise_mm", 0, 100),
+            ("dropout_rate", 0, 0.99),
+            ("dropout_frames", 1, 1e6),
+        ):
+            if node.has(key):
+                markers[key] = node.child(key).number_in(lo, hi, f"a number in {lo}..{hi}")
+        if node.has("foot_markers"):
+            markers["foot_markers"] = node.child("foot_markers").boolean("true or false")
+        if node.has("seed"):
+            markers["seed"] = node.child("seed").int_in(0, 2**63 - 1, "e.g. seed: 1")
+        out["markers"] = markers
+    return out
+
+
+@dataclass(frozen=True)
+class SimSetup:
+    """The world, markers and servo speed cap the flags (and --world file) ask for."""
+
+    world: Any  # sim_backend.world.WorldConfig
+    markers: Any  # sim_backend.markers.MarkerConfig
+    servo_rpm: float | None
+
+
+def sim_setup(args: argparse.Namespace, n_modules: int) -> SimSetup:
+    """Build the world's configuration from --world and the flags (flags win)."""
+    from sim_backend.markers import MarkerConfig
+    from sim_backend.obstacles import ObstacleField
+    from sim_backend.world import DEFAULT_LIFT_THRESHOLD_RAD, DEFAULT_STEP_S, WorldConfig
+
+    spec = _world_file(args.world) if getattr(args, "world", None) else {}
+    mu = args.mu if args.mu is not None else spec.get("mu", 0.5)
+    if not (math.isfinite(mu) and mu > 0):
+        raise UsageError(f"--mu {mu:g} must be > 0", "pass the floor's friction, e.g. --mu 0.3")
+    model = args.world_model or spec.get("model", "quasistatic")
+    start = spec.get("start", [0.0, 0.0, 0.0])
+    if args.start:
+        start = _numbers(args.start, 3, "--start", "0,0,0")
+    pose = (start[0], start[1], math.radians(start[2]))
+    servo_rpm = args.servo_rpm if args.servo_rpm is not None else spec.get("servo_rpm")
+    if servo_rpm is not None and not 0 < servo_rpm <= 114:
+        raise UsageError(
+            f"--servo-rpm {servo_rpm:g} is outside (0, 114]", "e.g. --servo-rpm 59 (the e-manual)"
+        )
+    field = None
+    field_csv = args.field or spec.get("field_csv")
+    if field_csv:
+        board = ObstacleField.load_csv(field_csv)
+        origin = spec.get("field_origin")
+        if args.field_origin:
+            origin = _numbers(args.field_origin, 2, "--field-origin", "-0.55,-0.45")
+        if origin is None:
+            origin = [pose[0] - FIELD_FROM_EDGE_M, pose[1] - 0.5 * board.size_m[1]]
+        field = board.placed((origin[0], origin[1]))
+    step_s = spec.get("step_ms", DEFAULT_STEP_S * 1000) / 1000
+    threshold = math.radians(spec["lift_threshold_deg"]) if "lift_threshold_deg" in spec else None
+    world = WorldConfig(
+        mu=mu,
+        model=model,
+        start_pose=pose,
+        step_s=step_s,
+        lift_threshold_rad=DEFAULT_LIFT_THRESHOLD_RAD if threshold is None else threshold,
+        field=field,
+    )
+    m = dict(spec.get("markers", {}))
+    for flag, key in (
+        ("marker_noise_mm", "noise_mm"),
+        ("marker_dropout", "dropout_rate"),
+        ("marker_gap_frames", "dropout_frames"),
+        ("marker_seed", "seed"),
+    ):
+        value = getattr(args, flag, None)
+        if value is not None:
+            m[key] = value
+    if getattr(args, "foot_markers", False):
+        m["foot_markers"] = True
+    try:
+        markers = MarkerConfig(
+            height_m=m.get("height_m", 0.05),
+            foot_markers=m.get("foot_markers", False),
+            noise_m=m.get("noise_mm", 0.0) / 1000,
+            dropout_rate=m.get("dropout_rate", 0.0),
+            dropout_frames=m.get("dropout_frames", 10.0),
+            seed=m.get("seed"),
+        )
+    except ValueError as err:
+        raise UsageError(
+            f"markers: {err}", "noise in mm, dropout rate in [0, 1), gaps >= 1"
+        ) from None
+    return SimSetup(world, markers, servo_rpm)
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port free on `host` right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def _port_pair(text: str) -> tuple[int, int]:
+    fix = "pass CMD_PORT:DATA_PORT, e.g. --mocap-sim 1510:1511 (0 = a free port)"
+    cmd, _, data = text.partition(":")
+    try:
+        ports = int(cmd), int(data or "0")
+    except ValueError:
+        raise UsageError(f"--mocap-sim {text!r} is not CMD_PORT:DATA_PORT", fix) from None
+    if not all(0 <= p < 65536 for p in ports):
+        raise UsageError(f"--mocap-sim {text!r}: ports must be 0..65535", fix)
+    return ports
+
+
+class SimRun:
+    """`robotctl run --sim`: the loopback servos, the world around them (child process), the
+    simulated OptiTrack when recording or with --mocap-sim (not with --mocap), and the summary."""
+
+    def __init__(self, args: argparse.Namespace, plan: Any) -> None:
+        from sim_backend.loopback import LoopbackBus
+        from sim_backend.sim_mocap import GaitWindow, MocapOptions, SimProcess
+        from sim_backend.world import make_servos
+
+        self.plan = plan
+        self.setup = sim_setup(args, plan.robot.n_modules)
+        servos = make_servos(plan.robot.all_servo_ids(), no_load_rpm=self.setup.servo_rpm)
+        self.bus = LoopbackBus(servos=servos)
+        mocap = None
+        wants = args.mocap_sim is not None or bool(args.record)
+        if wants and not args.mocap:
+            command, data = _port_pair(args.mocap_sim or "0:0")
+            mocap = MocapOptions(
+                command_port=command,
+                data_port=data or free_udp_port(),
+                markers=self.setup.markers,
+            )
+        lock = getattr(self.bus, "lock", None) or self.bus._lock
+        self.process = SimProcess(plan.robot, servos, lock, self.setup.world, mocap)
+        self.window = GaitWindow()
+        self.result: Any = None
+
+    @property
+    def mocap_target(self) -> Any:
+        """Where the ingest finds the simulated OptiTrack (a MocapTarget), or None."""
+        from robot_ctl.mocap.ingest import MocapTarget
+
+        if self.process.mocap is None or self.process.command_port is None:
+            return None
+        return MocapTarget("127.0.0.1", self.process.command_port, int(self.process.data_port or 0))
+
+    def __enter__(self) -> SimRun:
+        try:
+            self.process.start()
+        except RuntimeError as err:
+            raise UsageError(
+                f"the simulated world did not start: {err}",
+                "check --world/--field, and that the command port is free (--mocap-sim 0:0)",
+            ) from None
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            self.result = self.process.stop()
+        except (RuntimeError, EOFError, OSError) as err:
+            print(f"robotctl run: the simulated world failed: {err}", file=sys.stderr)
+
+    def summary_lines(self) -> list[str]:
+        """The world's motion next to the model's prediction (empty if the world failed)."""
+        from sim_backend.sim_mocap import run_summary
+
+        if self.result is None:
+            return []
+        summary = run_summary(
+            self.result,
+            self.window,
+            self.plan.robot,
+            self.plan.gait,
+            self.plan.freq_hz,
+            self.plan.hz,
+            self.setup.world,
+        )
+        return list(summary.lines)
+
+
+# ---------------------------------------------------------------------------- sim mocap
+
+
+def register_mocap(sim_commands: argparse._SubParsersAction) -> None:
+    """Add `sim mocap` to the `sim` sub-parsers."""
+    m = sim_commands.add_parser(
+        "mocap",
+        help="simulated OptiTrack streaming the simulated world (NatNet over UDP unicast)",
+        description=(
+            "Run the simulated world (servo models moving a body over a floor with friction mu, "
+            "optionally a Lego field) and stream it as OptiTrack Motive does: NatNet frames with "
+            "one labeled marker and one rigid body per module, SERVERINFO, MODELDEF and echo "
+            "replies on the command port, frames unicast to --client:--data-port once a client "
+            "connects. The first stdout line says where; with --serve-bus the second is the pty "
+            "of the world's servos (drive them with `robotctl run --port PTY`); --gait drives "
+            "them itself. Runs until Ctrl-C/SIGTERM or --duration, then prints a JSON summary."
+        ),
+    )
+    robot = m.add_mutually_exclusive_group()
+    robot.add_argument("--robot", metavar="FILE", help="robot config YAML (default robot_n6)")
+    robot.add_argument("--modules", type=int, help="use the shipped robot_n<N>.yaml (4..8)")
+    m.add_argument("--fps", type=float, default=360.0, help="frames per second (360)")
+    m.add_argument(
+        "--natnet", default="4.1", choices=("4.1", "4.0", "3.1", "3.0"), help="NatNet version"
+    )
+    m.add_argument("--command-port", type=int, default=1510, help="command port (1510; 0 free)")
+    m.add_argument("--data-port", type=int, default=1511, help="port frames go to (1511)")
+    m.add_argument("--client", default="127.0.0.1", help="host frames go to (127.0.0.1)")
+    drive = m.add_mutually_exclusive_group()
+    drive.add_argument(
+        "--serve-bus", action="store_true", help="serve the world's servos on a virtual U2D2"
+    )
+    drive.add_argument("--gait", help="drive the world's servos with this gait (e.g. body60)")
+    m.add_argument("--freq", type=float, default=0.5, help="gait cycles per second for --gait")
+    m.add_argument("--duration", type=float, help="stop after this many seconds")
+    add_world_flags(m, for_run=False)
+    m.set_defaults(func=run_mocap)
+
+
+def _mocap_robot(args: argparse.Namespace) -> Any:
+    from robot_ctl.config import default_robot_path, load_robot
+
+    if args.robot:
+        return load_robot(args.robot)
+    if args.modules is not None:
+        if not 4 <= args.modules <= 8:
+            raise UsageError(
+                f"--modules {args.modules}: robots ship for 4..8 modules",
+                "pass --modules 4..8 or --robot FILE",
+            )
+        return load_robot(default_robot_path(args.modules))
+    return load_robot(default_robot_path())
+
+
+def _check_mocap_flags(args: argparse.Namespace) -> None:
+    if not (math.isfinite(args.fps) and 0 < args.fps <= 1000):
+        raise UsageError(f"--fps {args.fps:g} is outside (0, 1000]", "e.g. --fps 360")
+    for flag in ("command_port", "data_port"):
+        port = getattr(args, flag)
+        lowest = 0 if flag == "command_port" else 1
+        if not lowest <= port < 65536:
+            raise UsageError(
+                f"--{flag.replace('_', '-')} {port} is not a UDP port",
+                f"pass {lowest}..65535",
+            )
+    try:
+        address = ipaddress.IPv4Address(args.client)
+    except ValueError:
+        raise UsageError(
+            f"--client {args.client!r} is not an IPv4 address", "e.g. --client 127.0.0.1"
+        ) from None
+    if address.is_multicast or address.is_unspecified:
+        raise UsageError(
+            f"--client {args.client}: the simulated OptiTrack sends unicast only",
+            "pass the receiving host's address, e.g. --client 127.0.0.1",
+        )
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise UsageError(f"--duration {args.duration:g} must be > 0", "e.g. --duration 10")
+    if not (math.isfinite(args.freq) and 0 < args.freq <= 5):
+        raise UsageError(f"--freq {args.freq:g} is outside (0, 5]", "e.g. --freq 0.5")
+
+
+def run_mocap(args: argparse.Namespace) -> int:
+    """Serve the simulated OptiTrack until SIGINT/SIGTERM or --duration; JSON summary at the end."""
+    _check_mocap_flags(args)
+    robot = _mocap_robot(args)
+    setup = sim_setup(args, robot.n_modules)
+    from robot_ctl.gait import parse_gait
+    from sim_backend.loopback import LoopbackBus
+    from sim_backend.sim_mocap import GaitDriver, MocapOptions, SimProcess
+    from sim_backend.virtual_u2d2 import VirtualU2D2
+    from sim_backend.world import make_servos
+
+    gait = parse_gait(args.gait) if args.gait else None
+    servos = make_servos(robot.all_servo_ids(), no_load_rpm=setup.servo_rpm)
+    mocap = MocapOptions(
+        fps=args.fps,
+        natnet=args.natnet,
+        command_port=args.command_port,
+        client_host=args.client,
+        data_port=args.data_port,
+        markers=setup.markers,
+    )
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    u2d2 = VirtualU2D2(servos=servos) if args.serve_bus else None
+    bus = LoopbackBus(servos=servos)
+    driver = GaitDriver(bus, robot, gait, args.freq) if gait is not None else None
+    lock = u2d2.lock if u2d2 is not None else (getattr(bus, "lock", None) or bus._lock)
+    process = SimProcess(robot, servos, lock, setup.world, mocap)
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            process.start()
+        except RuntimeError as err:
+            raise UsageError(
+                f"the simulated OptiTrack did not start: {err}",
+                f"check that command port {args.command_port} is free (--command-port 0 picks one)",
+            ) from None
+        try:
+            print(
+                f"NatNet {args.natnet} server on 127.0.0.1:{process.command_port}, "
+                f"{args.fps:g} FPS to {args.client}:{args.data_port}",
+                flush=True,
+            )
+            if u2d2 is not None:
+                u2d2.start()
+                print(u2d2.port_path, flush=True)
+            bus.open()
+            if driver is not None:
+                driver.start()
+            print(
+                f"robotctl sim mocap: {robot.name}, {setup.world.model} world, mu "
+                f"{setup.world.mu:g}"
+                + (", Lego field" if setup.world.field else "")
+                + (f", gait {gait.name} at {args.freq:g} Hz" if gait else "")
+                + "; Ctrl-C to stop",
+                file=sys.stderr,
+                flush=True,
+            )
+            stop.wait(args.duration)
+        finally:
+            if driver is not None:
+                driver.stop()
+            if u2d2 is not None:
+                u2d2.stop()
+            result = process.stop()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    import numpy as np
+
+    history = result.history
+    pose = history.pose[-1] if history.t.size else np.zeros(3)
+    print(
+        json.dumps(
+            {
+                **result.server_stats,
+                "marker_frames": result.marker_frames,
+                "occluded_marker_frames": result.occluded_marker_frames,
+                "world_samples": int(history.t.size),
+                "distance_m": float(np.linalg.norm(history.pose[-1, :2] - history.pose[0, :2]))
+                if history.t.size
+                else 0.0,
+                "end_pose": [round(float(v), 6) for v in pose],
+                "sampler_late": result.samples_late,
+            }
+        ),
+        flush=True,
+    )
+    return ExitCode.OK

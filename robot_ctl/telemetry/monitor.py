@@ -206,9 +206,8 @@ def _deg(values: Any, limit: int = _MAX_GOALS_SHOWN) -> str:
 def _info_text(info: dict[str, Any] | None) -> str:
     if not info:
         return ""
-    items = [
-        f"{k} {v}" for k, v in info.items() if isinstance(v, str | int | float) and k != "t_ns"
-    ]
+    shown = ("gait", "hz", "freq_hz", "n_modules", "software_version")
+    items = [f"{k} {info[k]}" for k in shown if isinstance(info.get(k), str | int | float)]
     return "  (" + ", ".join(items[:5]) + ")" if items else ""
 
 

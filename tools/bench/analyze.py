@@ -1,8 +1,9 @@
 """Benchmark `robotctl analyze` on a long trial: target under 10 s for 10 minutes.
 
 Generates a trial with the real `TrialRecorder` (`robot_ctl.analysis.synthetic`): `--minutes` of
-gait at 200 Hz `/cmd` (+ `/state`), 360 FPS `/mocap` with one marker per module (+ `/markers`
-and `/mocap/raw`, as a live recording has), 0.2 mm marker noise. Then times, in this process:
+gait at 200 Hz `/cmd` (+ `/state`, `--state-servos` read back per tick), 360 FPS `/mocap` with one
+marker per module (+ `/markers` and `/mocap/raw`, as a live recording has), 0.2 mm marker noise.
+Then times, in this process:
 
 - `seconds`: the whole `robotctl analyze TRIAL --out DIR --json` (load, analysis, model, both
   figures as PNG + SVG, the JSON report) — the figure the issue's target is about;
@@ -56,8 +57,14 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         truth = write_synthetic_trial(
             path,
             SyntheticSpec(
-                gait=args.gait, n_modules=args.modules, freq_hz=freq,
-                cycles=args.minutes * 60.0 * freq, noise_m=0.0002, raw_mocap=True, state=True,
+                gait=args.gait,
+                n_modules=args.modules,
+                freq_hz=freq,
+                cycles=args.minutes * 60.0 * freq,
+                noise_m=0.0002,
+                raw_mocap=True,
+                state=True,
+                state_servos=args.state_servos,
             ),
         )
         generate_s = time.perf_counter() - t0
@@ -112,6 +119,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--gait", default="body60", help="gait (default body60)")
     parser.add_argument(
         "--naive-minutes", type=float, default=1.0, help="baseline measured on this much"
+    )
+    parser.add_argument(
+        "--state-servos",
+        type=int,
+        default=4,
+        help="servos read back per 200 Hz tick (default 4: what a real 1 Mbps bus with a 1 ms "
+        "FTDI latency fits in a tick; the simulated bus reads all 17)",
     )
     parser.add_argument("--keep", metavar="FILE", help="write the generated trial here")
     parser.add_argument("--json", action="store_true", help="print one JSON object")

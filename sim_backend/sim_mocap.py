@@ -1,0 +1,476 @@
+"""The simulated world and OptiTrack for `robotctl sim mocap` and `robotctl run --sim`.
+
+`SimProcess` keeps the servos where they are (in this process: the loopback bus of `run --sim`,
+or the virtual U2D2 of `sim mocap --serve-bus`) and runs the world and the NatNet server in a
+child process (spawned, so it shares neither the control loop's GIL nor zenoh's threads). A
+sampler thread here reads the servos' present positions every `WorldConfig.step_s` (under the
+bus's lock, about 0.2 ms for 17 servos) and sends them in small batches over a pipe; the child
+integrates them (`sim_backend.world.SimWorld`) and serves frames from the world's state at each
+frame's exposure time (`sim_backend.markers`). When the child has not yet integrated up to a
+frame's time (it integrates every few ms), the pose moves on with the last body twist.
+
+At the end (`stop`) the child returns the world's history; `RunSummary` turns it into the lines
+`run --sim` prints: distance travelled and the step length of each gait cycle next to the
+quasi-static model's prediction for the same gait, robot and μ.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from robot_ctl.config.robot import RobotConfig
+from robot_ctl.control.jointmap import JointMap
+from robot_ctl.gait import GaitParams
+from sim_backend.markers import MarkerConfig, MarkerSynth
+from sim_backend.servo_model import AX12AServo
+from sim_backend.world import (
+    ServoJoints,
+    SimWorld,
+    WorldConfig,
+    WorldHistory,
+    gait_motion,
+    model_step_length,
+)
+
+SEND_EVERY = 5  # samples per pipe message
+START_TIMEOUT_S = 30.0
+STOP_TIMEOUT_S = 60.0
+GAIT_MODE = b'"mode":"gait"'
+CHILD_SWITCH_INTERVAL_S = 0.0005
+CHILD_NICE = 10
+
+
+@dataclass(frozen=True)
+class MocapOptions:
+    """The simulated OptiTrack: NatNet version, frame rate, where it listens and sends, markers.
+
+    command_port 0 picks a free port; frames go unicast to client_host:data_port.
+    """
+
+    fps: float = 360.0
+    natnet: str = "4.1"
+    host: str = "127.0.0.1"
+    command_port: int = 1510
+    client_host: str = "127.0.0.1"
+    data_port: int = 1511
+    markers: MarkerConfig = field(default_factory=MarkerConfig)
+    exposure_latency_s: float = 0.004
+
+
+@dataclass
+class SimResult:
+    """What the child process returns: the world's history and the NatNet server's counters."""
+
+    history: WorldHistory
+    server_stats: dict[str, int] = field(default_factory=dict)
+    marker_frames: int = 0
+    occluded_marker_frames: int = 0
+    solve_s: float = 0.0
+    contact_steps: int = 0
+    samples_late: int = 0
+
+
+class SimProcess:
+    """The world (and optional simulated OptiTrack) in a child process, fed from `servos`.
+
+    `lock`: the lock that guards the servo models (LoopbackBus._lock, VirtualU2D2.lock).
+    After `start()`, `command_port`/`data_port` tell where the NatNet server is.
+    """
+
+    def __init__(
+        self,
+        robot: RobotConfig,
+        servos: Mapping[int, AX12AServo],
+        lock: threading.Lock | None,
+        world: WorldConfig,
+        mocap: MocapOptions | None = None,
+    ) -> None:
+        self.robot = robot
+        self.world_config = world
+        self.mocap = mocap
+        self.joints = ServoJoints(JointMap(robot), servos, lock)
+        self.command_port: int | None = None
+        self.data_port: int | None = mocap.data_port if mocap else None
+        self.result: SimResult | None = None
+        self._conn: Any = None
+        self._process: Any = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._late = 0
+        self._send_lock = threading.Lock()
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> SimProcess:
+        """Spawn the child and wait until its world (and NatNet server) are up; the first servo
+        sample is the world's start. RuntimeError with the child's message if it fails."""
+        context = multiprocessing.get_context("spawn")
+        parent, child = context.Pipe(duplex=True)
+        self._process = context.Process(
+            target=child_main,
+            args=(child, self.robot, self.world_config, self.mocap),
+            name="robotctl-sim-world",
+            daemon=True,
+        )
+        self._process.start()
+        child.close()
+        self._conn = parent
+        if not parent.poll(START_TIMEOUT_S):
+            self._kill()
+            raise RuntimeError("the simulated world did not start within 30 s")
+        kind, payload = parent.recv()
+        if kind != "ready":
+            self._kill()
+            raise RuntimeError(f"the simulated world failed to start: {payload}")
+        self.command_port = payload.get("command_port")
+        t, q = self.joints.read()
+        self._send(np.array([t]), q[None])
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._sample_loop, name="sim-sampler", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> SimResult:
+        """Stop sampling, let the child integrate the last samples, and collect its result."""
+        if self.result is not None:
+            return self.result
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+            self._thread = None
+        try:
+            t, q = self.joints.read()
+            self._send(np.array([t]), q[None])
+            self._conn.send(("stop", None))
+            if not self._conn.poll(STOP_TIMEOUT_S):
+                raise RuntimeError("the simulated world did not finish within 60 s")
+            kind, payload = self._conn.recv()
+            if kind != "done":
+                raise RuntimeError(f"the simulated world failed: {payload}")
+            payload.samples_late = self._late
+            self.result = payload
+        finally:
+            self._conn.close()
+            self._process.join(5.0)
+            if self._process.is_alive():
+                self._kill()
+        return self.result
+
+    def __enter__(self) -> SimProcess:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _kill(self) -> None:
+        if self._process is not None and self._process.is_alive():
+            self._process.terminate()
+            self._process.join(2.0)
+
+    # ------------------------------------------------------------------ sampling
+
+    def _send(self, t: np.ndarray, q: np.ndarray) -> None:
+        with self._send_lock:
+            self._conn.send(("samples", (t, q)))
+
+    def _sample_loop(self) -> None:
+        period = self.world_config.step_s
+        times: list[float] = []
+        joints: list[np.ndarray] = []
+        next_due = time.monotonic() + period
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now < next_due:
+                self._stop.wait(next_due - now)
+                continue
+            t, q = self.joints.read()
+            times.append(t)
+            joints.append(q)
+            if len(times) >= SEND_EVERY:
+                self._send(np.array(times), np.vstack(joints))
+                times.clear()
+                joints.clear()
+            next_due += period
+            if time.monotonic() > next_due:
+                self._late += 1
+                next_due = time.monotonic() + period
+        if times:
+            self._send(np.array(times), np.vstack(joints))
+
+
+def child_main(
+    conn: Any, robot: RobotConfig, config: WorldConfig, mocap: MocapOptions | None
+) -> None:
+    """The child process: integrate samples from `conn`, serve NatNet frames, return the result.
+
+    SIGINT is ignored (the parent decides when the world stops: a Ctrl-C in the terminal reaches
+    the whole process group), the GIL switch interval is 0.5 ms, so the NatNet thread gets to
+    send each frame on time while the main thread integrates, and the process runs at nice 10
+    so that the control loop of the parent keeps its CPU.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sys.setswitchinterval(CHILD_SWITCH_INTERVAL_S)
+    if hasattr(os, "nice"):
+        os.nice(CHILD_NICE)  # the control loop in the parent comes first
+    try:
+        world = SimWorld(robot, config)
+        server = None
+        synth = None
+        if mocap is not None:
+            server, synth = _start_server(world, robot, mocap)
+        conn.send(("ready", {"command_port": server.command_port if server else None}))
+    except Exception as err:  # report any start-up failure to the parent, then end
+        conn.send(("error", f"{type(err).__name__}: {err}"))
+        return
+    try:
+        while True:
+            kind, payload = conn.recv()
+            if kind == "samples":
+                world.feed_many(*payload)
+            elif kind == "stop":
+                break
+        world.flush()
+        stats: dict[str, int] = {}
+        if server is not None:
+            server.stop()
+            s = server.stats
+            stats = {
+                "frames_sent": s.frames_sent,
+                "late_frames": s.late_frames,
+                "max_lateness_us": s.max_lateness_ns // 1000,
+                "send_errors": s.send_errors,
+                "connects": s.connects,
+            }
+        conn.send(
+            (
+                "done",
+                SimResult(
+                    world.history(),
+                    stats,
+                    synth.frames if synth else 0,
+                    synth.occluded_frames if synth else 0,
+                    world.solve_s,
+                    world.contact_steps,
+                ),
+            )
+        )
+    except (EOFError, BrokenPipeError):  # the parent went away: nothing left to report to
+        return
+    except Exception:
+        conn.send(("error", traceback.format_exc()))
+
+
+def _start_server(world: SimWorld, robot: RobotConfig, mocap: MocapOptions) -> tuple[Any, Any]:
+    """A started SimNatNetServer whose markers come from `world` at each frame's exposure time."""
+    from sim_backend.natnet_server import SimNatNetServer
+
+    synth = MarkerSynth(world.bodies_at, robot.n_modules, mocap.markers)
+    holder: dict[str, Any] = {}
+
+    def exposure_s(t_s: float) -> float:
+        server = holder.get("server")
+        start = server.stream_start_ns if server is not None else None
+        if start is None:
+            return time.monotonic()
+        return start / 1e9 + t_s - mocap.exposure_latency_s
+
+    def markers(t_s: float) -> np.ndarray:
+        return synth.positions(exposure_s(t_s))
+
+    def orientations(t_s: float) -> np.ndarray:
+        return synth.orientations(exposure_s(t_s))
+
+    server = SimNatNetServer(
+        markers,
+        fps=mocap.fps,
+        natnet_version=mocap.natnet,
+        host=mocap.host,
+        command_port=mocap.command_port,
+        client_host=mocap.client_host,
+        data_port=mocap.data_port,
+        exposure_latency_s=mocap.exposure_latency_s,
+        orientation_source=orientations,
+    )
+    holder["server"] = server
+    server.start()
+    return server, synth
+
+
+# ---------------------------------------------------------------------------- run --sim summary
+
+
+class GaitWindow:
+    """A trial sink that notes when the gait set points start (t_ns of the first `cmd` in mode
+    "gait", tick 0) and which tick was the last; cheap enough for the control loop (one bytes
+    search per message, the last payload decoded only when asked)."""
+
+    def __init__(self) -> None:
+        self.first_ns: int | None = None
+        self._last_payload: bytes | None = None
+
+    def __call__(self, kind: str, payload: bytes, t_ns: int) -> None:
+        if kind == "cmd" and GAIT_MODE in payload:
+            if self.first_ns is None:
+                self.first_ns = t_ns
+            self._last_payload = payload
+
+    @property
+    def last_tick(self) -> int | None:
+        """Index of the last gait set point (0 = the first), or None before any."""
+        if self._last_payload is None:
+            return None
+        return int(json.loads(self._last_payload)["tick"])
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """The world's motion in a `run --sim` next to the model's prediction."""
+
+    lines: tuple[str, ...]
+    figures: dict[str, Any]
+
+
+def run_summary(
+    result: SimResult,
+    window: GaitWindow,
+    robot: RobotConfig,
+    gait: GaitParams,
+    freq_hz: float,
+    hz: float,
+    config: WorldConfig,
+) -> RunSummary:
+    """Distance travelled, per-cycle step length and the model's step length (same gait, robot,
+    μ) as printable lines and a dict of the figures (m, rad, %)."""
+    history = result.history
+    model = model_step_length(robot, gait, config.mu)
+    head = (
+        f"sim world ({config.model}, mu {config.mu:g}"
+        + (", Lego field" if config.field is not None else "")
+        + f"): model step length {model * 100:+.2f} cm/cycle "
+        f"({model / robot.body_length_m:+.3f} BL)"
+    )
+    figures: dict[str, Any] = {"model_step_m": model}
+    if history.t.size < 2 or window.first_ns is None:
+        return RunSummary((head, "  no gait motion was simulated"), figures)
+    t0 = window.first_ns / 1e9
+    cycles = (window.last_tick or 0) * freq_hz / hz
+    motion = gait_motion(history, t0, freq_hz, cycles)
+    steps = motion.cycle_steps_m
+    mean = motion.mean_step_m
+    figures.update(
+        {
+            "distance_m": motion.total_distance_m,
+            "gait_distance_m": motion.distance_m,
+            "gait_cycles": cycles,
+            "cycle_steps_m": list(steps),
+            "mean_step_m": mean,
+            "step_vs_model_pct": (mean / model - 1.0) * 100 if steps and model else math.nan,
+            "heading_change_deg": math.degrees(motion.heading_change_rad),
+            "end_pose": list(motion.end_pose),
+        }
+    )
+    lines = [
+        head,
+        f"  travelled {motion.total_distance_m:.3f} m in all (start to end pose), "
+        f"{motion.distance_m:.3f} m over {cycles:.2f} gait cycles, heading change "
+        f"{math.degrees(motion.heading_change_rad):+.1f} deg",
+    ]
+    if steps:
+        per_cycle = " ".join(f"{s * 100:+.2f}" for s in steps)
+        lines.append(
+            f"  step length per cycle: {per_cycle} cm; mean {mean * 100:+.2f} cm/cycle "
+            f"({mean / robot.body_length_m:+.3f} BL) vs model {model * 100:+.2f} "
+            f"({(mean / model - 1.0) * 100:+.1f} %)"
+        )
+    else:
+        lines.append("  no whole gait cycle was run: no step length")
+    stats = result.server_stats
+    if stats:
+        lines.append(
+            f"  simulated OptiTrack: {stats.get('frames_sent', 0)} frames sent, "
+            f"{stats.get('late_frames', 0)} sent over a frame period late (max "
+            f"{stats.get('max_lateness_us', 0) / 1000:.1f} ms), none skipped"
+        )
+    return RunSummary(tuple(lines), figures)
+
+
+# ---------------------------------------------------------------------------- a plain gait driver
+
+
+class GaitDriver:
+    """Drives the servos of `bus` with a gait at `hz` set points/s on a thread (`sim mocap --gait`).
+
+    No lifecycle beyond torque on and the robot's slew limit (which also brings the joints from
+    where they are into the gait): a moving robot for the simulated OptiTrack, not a trial. The
+    gait is checked (`check_gait` at `freq_hz`) before anything moves.
+    """
+
+    def __init__(
+        self,
+        bus: Any,
+        robot: RobotConfig,
+        gait: GaitParams,
+        freq_hz: float,
+        hz: float = 200.0,
+    ) -> None:
+        from robot_ctl.control.safety import SlewLimiter, check_gait
+        from robot_ctl.gait import GaitGenerator
+
+        self.bus = bus
+        self.generator = GaitGenerator(gait, robot.n_modules)
+        check_gait(robot, self.generator, freq_hz=freq_hz)
+        self.jointmap = JointMap(robot)
+        self.slew = SlewLimiter.for_robot(robot)
+        self.freq_hz = freq_hz
+        self.hz = hz
+        self.ids = [int(i) for i in self.jointmap.servo_ids]
+        self.ticks = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> GaitDriver:
+        """Torque on and start writing set points."""
+        self.bus.set_torque(self.ids, True)
+        self._thread = threading.Thread(target=self._run, name="sim-gait-driver", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop writing set points (the servos hold their last goals)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+            self._thread = None
+
+    def _run(self) -> None:
+        period = 1.0 / self.hz
+        result = self.bus.read_states(self.ids)
+        present = np.array([result.states[i].position_ticks for i in self.ids], dtype=float)
+        commanded = self.jointmap.from_ticks(present)
+        start = time.monotonic()
+        k = 0
+        while not self._stop.is_set():
+            due = start + k * period
+            now = time.monotonic()
+            if now < due:
+                self._stop.wait(due - now)
+                continue
+            tau = 2.0 * math.pi * self.freq_hz * k * period
+            target = self.jointmap.to_radians(self.generator.at(tau))
+            commanded = self.slew.limit(commanded, target, period)
+            self.bus.write_goals(self.ids, self.jointmap.to_ticks(commanded).tolist())
+            self.ticks = k
+            k = max(k + 1, int((time.monotonic() - start) / period))

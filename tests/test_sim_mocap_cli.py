@@ -1,0 +1,238 @@
+"""`robotctl sim mocap`: the simulated world streamed as NatNet 4.1 and 3.0, read back by the
+ingest's decoder (written from the SDK 4.1 layout, and the one that reads the real 3.0 captures)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from robot_ctl.errors import ExitCode
+from robot_ctl.mocap.decoder import decode_packet
+from robot_ctl.mocap.packets import (
+    EchoResponse,
+    FrameOfData,
+    ModelDefinitions,
+    NatNetVersion,
+    RigidBodyDescription,
+    ServerInfo,
+)
+
+FIRST_LINE = re.compile(r"NatNet (?P<v>[0-9.]+) server on 127\.0\.0\.1:(?P<port>\d+), 360 FPS")
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Stream:
+    info: ServerInfo
+    models: ModelDefinitions
+    echo: EchoResponse
+    frames: list[FrameOfData]
+    summary: dict
+    stdout: str
+
+
+def capture(natnet: str, seconds: float, *extra: str) -> Stream:
+    """Start `sim mocap`, connect like a NatNet client, take `seconds` of frames, stop it."""
+    version = NatNetVersion.parse(natnet)
+    data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    data.bind(("127.0.0.1", 0))
+    data.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+    data.settimeout(0.5)
+    proc = subprocess.Popen(
+        [
+            sys.executable, "-m", "robot_ctl.cli", "sim", "mocap", "--natnet", natnet,
+            "--command-port", "0", "--data-port", str(data.getsockname()[1]), *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+    command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    command.settimeout(2.0)
+    try:
+        first = proc.stdout.readline()
+        match = FIRST_LINE.match(first)
+        assert match, first + proc.stderr.read() if proc.poll() is not None else first
+        server = ("127.0.0.1", int(match["port"]))
+        command.sendto(struct.pack("<HH", 0, 0), server)  # NAT_CONNECT: starts the stream
+        info = decode_packet(command.recv(65536))
+        command.sendto(struct.pack("<HH", 4, 0), server)  # NAT_REQUEST_MODELDEF
+        models = decode_packet(command.recv(65536), version)
+        command.sendto(struct.pack("<HHQ", 12, 8, 123456789), server)  # NAT_ECHOREQUEST
+        echo = decode_packet(command.recv(65536), version)
+        frames: list[FrameOfData] = []
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                packet = data.recv(65536)
+            except TimeoutError:
+                continue
+            frames.append(decode_packet(packet, version))
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        data.close()
+        command.close()
+    assert proc.returncode == ExitCode.OK, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    return Stream(info, models, echo, frames, summary, first + out)
+
+
+def check_stream(stream: Stream, natnet: str, seconds: float) -> None:
+    version = NatNetVersion.parse(natnet)
+    info = stream.info
+    assert isinstance(info, ServerInfo) and info.natnet_version[:2] == version[:2]
+    assert info.high_res_clock_frequency == 10_000_000
+    bodies = [d for d in stream.models.descriptions if isinstance(d, RigidBodyDescription)]
+    assert [b.name for b in bodies] == [f"module_{i}" for i in range(1, 7)]
+    assert isinstance(stream.echo, EchoResponse) and stream.echo.client_stamp == 123456789
+    frames = stream.frames
+    numbers = [f.frame_number for f in frames]
+    assert numbers == list(range(numbers[0], numbers[0] + len(numbers))), "frame gap or reorder"
+    assert len(frames) >= 0.95 * 360 * seconds, len(frames)
+    for frame in frames[:: max(1, len(frames) // 50)]:
+        assert len(frame.labeled_markers) == 6 and len(frame.rigid_bodies) == 6
+        assert [m.id >> 16 for m in frame.labeled_markers] == list(range(1, 7))
+        xs = [m.pos[0] for m in frame.labeled_markers]
+        assert xs == sorted(xs, reverse=True), "module 1 (the head) leads along +x"
+    # Mid-exposure stamps step by 1/360 s of the advertised clock; timestamps say the same.
+    f0, f1 = frames[0], frames[-1]
+    span = (f1.frame_number - f0.frame_number) / 360
+    ticks = f1.stamp_camera_mid_exposure - f0.stamp_camera_mid_exposure
+    assert ticks / info.high_res_clock_frequency == pytest.approx(span, abs=2e-4)
+    assert f1.timestamp - f0.timestamp == pytest.approx(span, abs=1e-6)
+    assert stream.summary["frames_sent"] >= len(frames)
+
+
+@pytest.mark.parametrize("natnet", ["4.1", "3.0"])
+def test_sim_mocap_streams_frames_the_decoder_parses_without_gaps(natnet: str) -> None:
+    stream = capture(natnet, 3.0)
+    check_stream(stream, natnet, 3.0)
+
+
+@pytest.mark.slow
+def test_sim_mocap_360_fps_for_10_s_has_no_frame_gaps() -> None:
+    stream = capture("4.1", 10.0)
+    check_stream(stream, "4.1", 10.0)
+
+
+def test_sim_mocap_with_a_gait_streams_a_robot_moving_head_first() -> None:
+    stream = capture("4.1", 2.5, "--gait", "body60", "--freq", "1", "--modules", "6", "--mu", "0.3")
+    frames = stream.frames
+    head_start = frames[0].labeled_markers[0].pos[0]
+    head_end = frames[-1].labeled_markers[0].pos[0]
+    assert head_end - head_start > 0.2, (head_start, head_end)
+    assert stream.summary["distance_m"] > 0.2, stream.summary
+
+
+def test_sim_mocap_marker_noise_and_dropouts_show_in_the_stream() -> None:
+    stream = capture(
+        "4.1", 1.5, "--marker-dropout", "0.02", "--marker-gap-frames", "20", "--marker-seed", "3"
+    )
+    counts = [len(f.labeled_markers) for f in stream.frames]
+    untracked = sum(1 for f in stream.frames for b in f.rigid_bodies if not b.params & 1)
+    assert min(counts) < 6 and untracked > 0, "some markers occluded"
+    assert sum(counts) > 0.5 * 6 * len(counts), "most markers visible"
+
+
+@pytest.mark.parametrize(
+    ("flags", "expected"),
+    [
+        (["--client", "239.255.42.99"], "unicast only"),
+        (["--fps", "0"], "--fps 0"),
+        (["--field", "/nonexistent/field.csv"], "obstacle field"),
+        (["--start", "1,2"], "--start"),
+        (["--servo-rpm", "200"], "--servo-rpm"),
+    ],
+)
+def test_sim_mocap_bad_flags_fail_clearly_before_serving(flags: list[str], expected: str) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "robot_ctl.cli", "sim", "mocap", "--command-port", "0", *flags],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode != 0
+    assert expected in proc.stderr, proc.stderr
+    assert "NatNet" not in proc.stdout
+
+
+def test_sim_mocap_serve_bus_servos_answer_the_real_driver_and_move_the_markers() -> None:
+    from robot_ctl.hal.dynamixel_bus import DynamixelBus
+
+    data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    data.bind(("127.0.0.1", 0))
+    data.settimeout(1.0)
+    proc = subprocess.Popen(
+        [
+            sys.executable, "-m", "robot_ctl.cli", "sim", "mocap", "--serve-bus", "--modules", "4",
+            "--command-port", "0", "--data-port", str(data.getsockname()[1]),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+    command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        match = FIRST_LINE.match(proc.stdout.readline())
+        assert match
+        pty = proc.stdout.readline().strip()
+        assert pty.startswith("/dev/") and Path(pty).exists(), pty
+        command.sendto(struct.pack("<HH", 0, 0), ("127.0.0.1", int(match["port"])))
+
+        def head_heading() -> float:
+            """Module 1's heading (rad) in the newest frame: drain what is queued first."""
+            time.sleep(0.1)
+            data.setblocking(False)
+            newest = None
+            while True:
+                try:
+                    newest = data.recv(65536)
+                except BlockingIOError:
+                    break
+            data.settimeout(1.0)
+            if newest is None:
+                newest = data.recv(65536)
+            frame = decode_packet(newest, NatNetVersion(4, 1))
+            qz, qw = frame.rigid_bodies[0].quat[2:]
+            return 2 * math.atan2(qz, qw)
+
+        before = head_heading()
+        with DynamixelBus(pty, latency_timer_ms=10.0) as bus:
+            assert bus.ping(4).model == 12
+            bus.set_torque([4], True)  # module 2's body joint (robot_n4: id 3i - 2)
+            bus.write_goals([4], [612])  # +29°: module 2 turns left of module 1
+            time.sleep(0.5)
+        after = head_heading()
+        assert after < before - 0.1, f"the head turns right as the body bends: {before} -> {after}"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == ExitCode.OK, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        data.close()
+        command.close()

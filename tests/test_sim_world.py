@@ -1,0 +1,170 @@
+"""The simulated world's kernel: joint samples in, body poses out, against the locomotion model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from robot_ctl.config import default_robot_path, load_robot
+from robot_ctl.control.jointmap import JointMap
+from robot_ctl.gait import GaitGenerator, parse_gait
+from robot_ctl.model.dynamic import simulate_dynamic
+from robot_ctl.model.geometry import RobotGeometry
+from robot_ctl.model.quasistatic import simulate_cycles
+from sim_backend.markers import MarkerConfig, MarkerSynth
+from sim_backend.world import (
+    FakeClock,
+    ServoJoints,
+    SimWorld,
+    WorldConfig,
+    gait_motion,
+    make_servos,
+    model_step_length,
+    stance_from_lift,
+)
+
+ROBOT = load_robot(default_robot_path(6))
+JM = JointMap(ROBOT)
+
+
+def feed_gait(world: SimWorld, name: str, cycles: float, freq: float = 1.0) -> None:
+    """Feed the exact gait kinematics (no servos) every step_s."""
+    gen = GaitGenerator(parse_gait(name), ROBOT.n_modules)
+    step = world.config.step_s
+    for t in np.arange(0.0, cycles / freq + 1e-9, step):
+        world.feed(float(t), JM.to_radians(gen.at(2 * math.pi * freq * t)))
+    world.flush()
+
+
+def test_stance_follows_the_lift_sign_with_both_feet_down_inside_the_threshold() -> None:
+    lift = np.radians([20.0, -20.0, 0.5, -0.5, 0.0, 1.5, -1.5])
+    stance = stance_from_lift(lift, math.radians(1.0))
+    assert stance.tolist() == [
+        [True, False],  # lift > 0 presses the left (+y) foot down, raises the right
+        [False, True],
+        [True, True],
+        [True, True],
+        [True, True],
+        [True, False],
+        [False, True],
+    ]
+
+
+@pytest.mark.parametrize("name", ["body60", "hybrid45_15"])
+def test_exact_gait_kinematics_reproduce_the_model_step_length(name: str) -> None:
+    world = SimWorld(ROBOT, WorldConfig(mu=0.5))
+    feed_gait(world, name, cycles=2)
+    motion = gait_motion(world.history(), 0.0, 1.0, 2)
+    model = model_step_length(ROBOT, parse_gait(name), 0.5)
+    err = motion.cycle_steps_m[-1] / model - 1
+    assert model > 0 and motion.cycle_steps_m[-1] > 0, "moves head first"
+    assert abs(err) < 0.005, f"{name}: world {motion.cycle_steps_m} m vs model {model:.4f} m"
+
+
+def test_quasistatic_world_does_not_depend_on_mu_and_does_not_move_without_shape_change() -> None:
+    slow = SimWorld(ROBOT, WorldConfig(mu=0.1, step_s=0.002))
+    grippy = SimWorld(ROBOT, WorldConfig(mu=0.9, step_s=0.002))
+    feed_gait(slow, "body45", cycles=0.5)
+    feed_gait(grippy, "body45", cycles=0.5)
+    assert np.allclose(slow.history().pose, grippy.history().pose, atol=1e-9)
+    still = SimWorld(ROBOT, WorldConfig(start_pose=(0.3, -0.2, 0.5)))
+    q = JM.to_radians(GaitGenerator(parse_gait("body60"), 6).at(1.0))
+    for t in np.arange(0, 0.2, 0.001):
+        still.feed(float(t), q)
+    still.flush()
+    assert np.allclose(still.history().pose, [0.3, -0.2, 0.5])
+
+
+def test_start_pose_rotates_and_shifts_the_whole_motion() -> None:
+    base = SimWorld(ROBOT, WorldConfig(step_s=0.002))
+    turned = SimWorld(ROBOT, WorldConfig(step_s=0.002, start_pose=(1.0, 2.0, math.pi / 2)))
+    feed_gait(base, "body60", cycles=0.5)
+    feed_gait(turned, "body60", cycles=0.5)
+    a, b = base.history().pose[-1], turned.history().pose[-1]
+    # Heading +90°: the base's forward x becomes +y.
+    assert b[0] == pytest.approx(1.0 - a[1], abs=1e-9)
+    assert b[1] == pytest.approx(2.0 + a[0], abs=1e-9)
+    assert b[2] == pytest.approx(a[2] + math.pi / 2, abs=1e-9)
+
+
+def test_bodies_are_placed_about_the_pose_and_interpolated_between_samples() -> None:
+    world = SimWorld(ROBOT, WorldConfig(step_s=0.002))
+    feed_gait(world, "body60", cycles=0.25)
+    history = world.history()
+    t = 0.5 * (history.t[10] + history.t[11])
+    centres, headings, feet = world.bodies_at(t)
+    pose, _ = world.state_at(t)
+    assert np.allclose(centres.mean(axis=0), pose[:2], atol=1e-12), "pose origin is the CoG"
+    assert np.allclose(pose, 0.5 * (history.pose[10] + history.pose[11]))
+    assert headings.mean() == pytest.approx(pose[2], abs=1e-12)
+    hip_to_foot = np.linalg.norm(feet - centres[:, None, :], axis=-1)
+    assert np.allclose(hip_to_foot, ROBOT.geometry.leg_length_m)
+    # Past the last sample the pose moves on with the last twist (no jump back to rest).
+    later, _ = world.state_at(history.t[-1] + 0.01)
+    assert not np.allclose(later, history.pose[-1])
+
+
+def test_dynamic_world_follows_the_model_dynamic_full_model() -> None:
+    """The same implicit momentum step as robot_ctl.model.dynamic, driven by joint samples."""
+    world = SimWorld(ROBOT, WorldConfig(mu=0.6, model="dynamic", step_s=0.002))
+    feed_gait(world, "body60", cycles=2, freq=0.5)
+    motion = gait_motion(world.history(), 0.0, 0.5, 2)
+    geometry = RobotGeometry.from_config(ROBOT)
+    run = simulate_dynamic(parse_gait("body60"), geometry, [0.5], [0.6], cycles=2)
+    assert np.allclose(motion.cycle_steps_m, run.cycle_step_m[0], rtol=0.005), (
+        f"dynamic world per cycle {motion.cycle_steps_m} vs model {run.cycle_step_m[0]}"
+    )
+    quasi = model_step_length(ROBOT, parse_gait("body60"), 0.6)
+    assert motion.cycle_steps_m[0] == pytest.approx(quasi, rel=0.01), "from rest: the QS step"
+
+
+def test_servo_joints_read_the_shaft_angles_in_joint_map_order() -> None:
+    clock = FakeClock()
+    ticks = {int(i): 512 + k for k, i in enumerate(JM.servo_ids)}
+    servos = make_servos(list(ticks), clock, start_ticks=ticks)
+    t, q = ServoJoints(JM, servos).read()
+    assert t == 0.0
+    assert np.allclose(q, JM.from_ticks(np.array(list(ticks.values()), dtype=float)))
+    capped = make_servos([2, 3], clock, no_load_rpm=59.0)
+    assert capped[2].memory[32] | capped[2].memory[33] << 8 == round(59.0 / 0.111)
+
+
+def test_model_step_length_is_the_quasistatic_cycle() -> None:
+    gait = parse_gait("leg30")
+    batch = simulate_cycles([gait], RobotGeometry.from_config(ROBOT), mu=0.3)
+    assert model_step_length(ROBOT, gait, 0.3) == pytest.approx(float(batch.step_length_m[0]))
+
+
+def test_markers_sit_on_the_modules_with_seeded_noise_and_occlusions() -> None:
+    world = SimWorld(ROBOT, WorldConfig(step_s=0.002))
+    feed_gait(world, "body60", cycles=0.5)
+    clean = MarkerSynth(world.bodies_at, 6, MarkerConfig(height_m=0.04))
+    truth, _ = world.bodies_at(0.1)[:2]
+    pos = clean.positions(0.1)
+    assert pos.shape == (6, 3) and np.allclose(pos[:, :2], truth) and np.allclose(pos[:, 2], 0.04)
+    config = MarkerConfig(
+        foot_markers=True, noise_m=0.001, dropout_rate=0.05, dropout_frames=5, seed=7
+    )
+    runs = []
+    for _ in range(2):
+        synth = MarkerSynth(world.bodies_at, 6, config)
+        runs.append(np.stack([synth.positions(t) for t in np.arange(0.0, 0.5, 1 / 360)]))
+    a, b = runs
+    assert a.shape[1] == 18, "6 module markers + 12 foot markers"
+    assert np.array_equal(np.isnan(a), np.isnan(b)) and np.allclose(a, b, equal_nan=True)
+    occluded = np.isnan(a[..., 0]).mean()
+    expected = 0.05 * 5 / (1 + 0.05 * 5)
+    assert 0.5 * expected < occluded < 1.5 * expected, occluded
+    seen = ~np.isnan(a[..., 0])
+    noise = (
+        a[:, :6][seen[:, :6]]
+        - np.array([synth.true_positions(t)[0][:6] for t in np.arange(0.0, 0.5, 1 / 360)])[
+            seen[:, :6]
+        ]
+    )
+    assert 0.0007 < noise.std() < 0.0013
+    # Asking again for the same frame gives the same markers (no new randomness).
+    synth = MarkerSynth(world.bodies_at, 6, config)
+    assert np.allclose(synth.positions(0.2), synth.positions(0.2), equal_nan=True)

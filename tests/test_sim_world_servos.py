@@ -1,0 +1,83 @@
+"""The world driven through the simulated servos: `run --sim` moves the body by the model's step
+length, and a gait faster than the servos can follow loses step length."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import pytest
+
+from robot_ctl.config import default_robot_path, load_robot
+from robot_ctl.control.safety import check_gait
+from robot_ctl.errors import ExitCode, UnsafeGaitError
+from robot_ctl.gait import GaitGenerator, parse_gait
+from sim_backend.world import EMANUAL_NO_LOAD_RPM, model_step_length, simulate_trial
+
+ROBOT = load_robot(default_robot_path(6))
+BODY60 = parse_gait("body60")
+STEP_LINE = re.compile(
+    r"step length per cycle: (?P<steps>[-+0-9. ]+) cm; mean (?P<mean>[-+0-9.]+) cm/cycle .* "
+    r"vs model (?P<model>[-+0-9.]+) \((?P<err>[-+0-9.]+) %\)"
+)
+
+
+def run_sim(*flags: str) -> tuple[subprocess.CompletedProcess[str], re.Match[str]]:
+    proc = subprocess.run(
+        [sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--no-telemetry", *flags],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == ExitCode.OK, proc.stdout + proc.stderr
+    match = STEP_LINE.search(proc.stdout)
+    assert match, proc.stdout
+    return proc, match
+
+
+def test_run_sim_body60_3_cycles_at_1hz_moves_head_first_by_the_model_step_length() -> None:
+    proc, m = run_sim("--gait", "body60", "--freq", "1", "--cycles", "3")
+    steps = [float(s) / 100 for s in m["steps"].split()]
+    model = model_step_length(ROBOT, BODY60, 0.5)
+    assert float(m["model"]) / 100 == pytest.approx(model, abs=1e-4)
+    assert len(steps) == 3 and all(s > 0 for s in steps), f"head first: {steps}"
+    mean = sum(steps) / 3
+    assert mean == pytest.approx(model, rel=0.03), (
+        f"sim {steps} m/cycle, mean {mean:.4f} vs model {model:.4f} ({m['err']} %)\n{proc.stdout}"
+    )
+    assert "travelled" in proc.stdout and "over 3.00 gait cycles" in proc.stdout
+
+
+def test_offline_world_agrees_with_the_model_within_3_percent_at_1hz() -> None:
+    trial = simulate_trial(ROBOT, BODY60, 1.0, 2)
+    model = model_step_length(ROBOT, BODY60, 0.5)
+    step = trial.motion.cycle_steps_m[-1]
+    assert step == pytest.approx(model, rel=0.03), f"{step:.4f} vs model {model:.4f}"
+
+
+def test_a_gait_the_servos_cannot_follow_loses_step_length() -> None:
+    """body60 at 1.5 Hz asks the body joints for up to 60° × 2π × 1.5 = 565 °/s: the robot's
+    safety limit (600 °/s) lets it pass, but an AX-12A's no-load speed in the ROBOTIS e-manual is
+    59 rpm = 354 °/s (the servo model's register ceiling, 114 rpm, is not reached by the motor).
+    With the servos capped at that speed the joints fall behind, their swing shrinks and the
+    body moves less; at 0.5 Hz (188 °/s) the same servos keep up."""
+    generator = GaitGenerator(BODY60, ROBOT.n_modules)
+    check_gait(ROBOT, generator, freq_hz=1.5)  # passes the safety check
+    with pytest.raises(UnsafeGaitError):
+        check_gait(ROBOT, generator, freq_hz=1.7)
+    model = model_step_length(ROBOT, BODY60, 0.5)
+    slow = simulate_trial(ROBOT, BODY60, 0.5, 2, no_load_rpm=EMANUAL_NO_LOAD_RPM)
+    fast = simulate_trial(ROBOT, BODY60, 1.5, 2, no_load_rpm=EMANUAL_NO_LOAD_RPM)
+    loss_slow = 1 - slow.motion.cycle_steps_m[-1] / model
+    loss_fast = 1 - fast.motion.cycle_steps_m[-1] / model
+    assert loss_slow < 0.04, f"0.5 Hz: {loss_slow:.1%} below the model"
+    assert loss_fast > 0.10, f"1.5 Hz: only {loss_fast:.1%} below the model"
+    assert loss_fast > loss_slow + 0.08
+
+
+def test_run_sim_at_a_frequency_the_capped_servos_cannot_follow_prints_the_loss() -> None:
+    _, m = run_sim(
+        "--gait", "body60", "--freq", "1.5", "--cycles", "3", "--servo-rpm", "59", "--mu", "0.3"
+    )
+    assert float(m["err"]) < -10.0, m.group(0)
