@@ -16,6 +16,7 @@ quasi-static model's prediction for the same gait, robot and μ.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import multiprocessing
@@ -25,6 +26,7 @@ import sys
 import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -67,7 +69,12 @@ class MocapOptions:
     client_host: str = "127.0.0.1"
     data_port: int = 1511
     markers: MarkerConfig = field(default_factory=MarkerConfig)
-    exposure_latency_s: float = 0.004
+    # Each frame goes out this long after its mid-exposure (Motive's own is ~5 ms). The world
+    # integrates servo samples in batches and trails real time by up to ~80 ms; with a shorter
+    # latency frames would show a pose extrapolated past what the world has reached (half the
+    # frames were stale copies at 4 ms). The NatNet stamps carry the latency, so the recorded
+    # mid-exposure times are right.
+    exposure_latency_s: float = 0.1
 
 
 @dataclass
@@ -81,6 +88,20 @@ class SimResult:
     solve_s: float = 0.0
     contact_steps: int = 0
     samples_late: int = 0
+    long_gap_s: float = 0.0
+
+
+def keep_off_the_loop_cpu() -> None:
+    """Keep the calling thread (or, from a fresh process, the process) off the CPU the control
+    loop pins itself to (`robot_ctl.control.realtime.default_loop_cpus`), when there is another."""
+    if not hasattr(os, "sched_setaffinity"):
+        return
+    from robot_ctl.control.realtime import default_loop_cpus
+
+    others = frozenset(os.sched_getaffinity(0)) - default_loop_cpus()
+    if others:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, others)
 
 
 class SimProcess:
@@ -108,9 +129,12 @@ class SimProcess:
         self._conn: Any = None
         self._process: Any = None
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._threads: list[threading.Thread] = []
         self._late = 0
-        self._send_lock = threading.Lock()
+        self._queue: deque[tuple[float, np.ndarray]] = deque()
+        self._queued = threading.Event()
+        self._last_queued = threading.Event()
+        self.sampler_error: str | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -131,16 +155,23 @@ class SimProcess:
         if not parent.poll(START_TIMEOUT_S):
             self._kill()
             raise RuntimeError("the simulated world did not start within 30 s")
-        kind, payload = parent.recv()
+        try:
+            kind, payload = parent.recv()
+        except EOFError:
+            kind, payload = "error", f"it exited with code {self._process.exitcode}"
         if kind != "ready":
             self._kill()
             raise RuntimeError(f"the simulated world failed to start: {payload}")
         self.command_port = payload.get("command_port")
-        t, q = self.joints.read()
-        self._send(np.array([t]), q[None])
+        self._queue.append(self.joints.read())
         self._stop.clear()
-        self._thread = threading.Thread(target=self._sample_loop, name="sim-sampler", daemon=True)
-        self._thread.start()
+        self._last_queued.clear()
+        self._threads = [
+            threading.Thread(target=self._sample_loop, name="sim-sampler", daemon=True),
+            threading.Thread(target=self._send_loop, name="sim-sender", daemon=True),
+        ]
+        for thread in self._threads:
+            thread.start()
         return self
 
     def stop(self) -> SimResult:
@@ -148,12 +179,18 @@ class SimProcess:
         if self.result is not None:
             return self.result
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(5.0)
-            self._thread = None
+        sampler, sender = self._threads or (None, None)
+        if sampler is not None:
+            sampler.join(5.0)
+        self._queue.append(self.joints.read())
+        self._last_queued.set()
+        self._queued.set()
+        if sender is not None:
+            sender.join(STOP_TIMEOUT_S)
+        self._threads = []
         try:
-            t, q = self.joints.read()
-            self._send(np.array([t]), q[None])
+            if self.sampler_error is not None:
+                raise RuntimeError(f"the servo sampler failed: {self.sampler_error}")
             self._conn.send(("stop", None))
             if not self._conn.poll(STOP_TIMEOUT_S):
                 raise RuntimeError("the simulated world did not finish within 60 s")
@@ -182,33 +219,45 @@ class SimProcess:
 
     # ------------------------------------------------------------------ sampling
 
-    def _send(self, t: np.ndarray, q: np.ndarray) -> None:
-        with self._send_lock:
-            self._conn.send(("samples", (t, q)))
-
     def _sample_loop(self) -> None:
+        """Read the servos every step on absolute deadlines; never blocks on the pipe."""
+        keep_off_the_loop_cpu()
         period = self.world_config.step_s
-        times: list[float] = []
-        joints: list[np.ndarray] = []
         next_due = time.monotonic() + period
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if now < next_due:
-                self._stop.wait(next_due - now)
-                continue
-            t, q = self.joints.read()
-            times.append(t)
-            joints.append(q)
-            if len(times) >= SEND_EVERY:
-                self._send(np.array(times), np.vstack(joints))
-                times.clear()
-                joints.clear()
-            next_due += period
-            if time.monotonic() > next_due:
-                self._late += 1
-                next_due = time.monotonic() + period
-        if times:
-            self._send(np.array(times), np.vstack(joints))
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                if now < next_due:
+                    self._stop.wait(next_due - now)
+                    continue
+                self._queue.append(self.joints.read())
+                if len(self._queue) >= SEND_EVERY:
+                    self._queued.set()
+                next_due += period
+                if time.monotonic() > next_due:
+                    self._late += 1
+                    next_due = time.monotonic() + period
+        except Exception as err:  # reported by stop(); the trial itself goes on
+            self.sampler_error = f"{type(err).__name__}: {err}"
+        finally:
+            self._queued.set()
+
+    def _send_loop(self) -> None:
+        """Forward queued samples to the child in batches (blocks here, not in the sampler,
+        when the child falls behind)."""
+        keep_off_the_loop_cpu()
+        while True:
+            self._queued.wait(0.05)
+            self._queued.clear()
+            batch = []
+            while self._queue:
+                batch.append(self._queue.popleft())
+            if batch:
+                t = np.array([b[0] for b in batch])
+                q = np.vstack([b[1] for b in batch])
+                self._conn.send(("samples", (t, q)))
+            elif self._last_queued.is_set():
+                return
 
 
 def child_main(
@@ -219,12 +268,13 @@ def child_main(
     SIGINT is ignored (the parent decides when the world stops: a Ctrl-C in the terminal reaches
     the whole process group), the GIL switch interval is 0.5 ms, so the NatNet thread gets to
     send each frame on time while the main thread integrates, and the process runs at nice 10
-    so that the control loop of the parent keeps its CPU.
+    off the CPU the parent's control loop pins itself to, so that the loop keeps its CPU.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     sys.setswitchinterval(CHILD_SWITCH_INTERVAL_S)
     if hasattr(os, "nice"):
         os.nice(CHILD_NICE)  # the control loop in the parent comes first
+    keep_off_the_loop_cpu()
     try:
         world = SimWorld(robot, config)
         server = None
@@ -264,6 +314,7 @@ def child_main(
                     synth.occluded_frames if synth else 0,
                     world.solve_s,
                     world.contact_steps,
+                    long_gap_s=world.long_gap_s,
                 ),
             )
         )
@@ -397,6 +448,13 @@ def run_summary(
         )
     else:
         lines.append("  no whole gait cycle was run: no step length")
+    span = float(history.t[-1] - history.t[0])
+    if result.long_gap_s > 0.005 * span:
+        lines.append(
+            f"  warning: {result.long_gap_s:.2f} s of {span:.1f} s fell in gaps over 10 ms "
+            "between servo samples (a busy machine); the world interpolated them: motion is "
+            "approximate"
+        )
     stats = result.server_stats
     if stats:
         lines.append(

@@ -17,6 +17,15 @@ POSITION register reports, unrounded) at a fixed step (`WorldConfig.step_s`, 1 m
   regularised at `slip_eps_m_s`). With an obstacle field, stance feet held by a brick get its
   reaction (`sim_backend.obstacles`).
 
+The servo model moves each set-point increment at full speed and then stands (about 1 ms of
+motion every 5 ms at 200 Hz). The quasi-static balance does not mind (its motion depends on the
+path of the shape, not on the rate), but a dynamic model whose shape is prescribed would have to
+jerk the body for every burst: fed the raw samples it barely moves (body45 at 0.5 Hz, μ 0.6: 3 mm
+per cycle instead of 0.37 m). The dynamic world therefore sees the shape through a first-order
+lag (`shape_lag_s`, 10 ms), a stand-in for the compliance of a real AX-12A (its compliance slope)
+and its load. Gaps in the samples longer than 1.5 steps (a starved sampler) are filled by linear
+interpolation at `step_s`.
+
 The world's pose is that of the model's body frame: origin at the centre of geometry of the
 module centres (where the mocap markers are), x along the mean module heading. The servos move
 as the models in `sim_backend.servo_model` do, so a gait faster than they can follow arrives late
@@ -64,8 +73,11 @@ DEFAULT_STEP_S = 0.001
 DEFAULT_LIFT_THRESHOLD_RAD = math.radians(1.0)
 DEFAULT_SLIP_EPS_M_S = 1e-4
 DEFAULT_BATCH = 40
+DEFAULT_SHAPE_LAG_S = 0.01
 EMANUAL_NO_LOAD_RPM = 59.0
 """AX-12A no-load speed at 12 V in the ROBOTIS e-manual's specification table (354 °/s)."""
+LONG_GAP_S = 0.01
+"""A gap between servo samples this long (s) may hide a contact switch: counted, and warned of."""
 _STILL_M_S = 1e-9  # below this foot shape speed an interval has no quasi-static motion
 _EXTRAPOLATE_MAX_S = 0.05
 TWO_PI = 2.0 * math.pi
@@ -79,7 +91,8 @@ class WorldConfig:
     heading rad) of the body frame when the first sample arrives. step_s: sampling step (s).
     lift_threshold_rad: |lift| at or below which both feet are down. field: bricks (or None).
     foot_radius_m: foot tip radius for the bricks. slip_eps_m_s: friction regularisation of the
-    dynamic model (m/s). batch: quasi-static intervals solved together.
+    dynamic model (m/s). batch: quasi-static intervals solved together. shape_lag_s: dynamic model
+    only, time constant of the first-order lag between the servo shafts and the body's shape.
     """
 
     mu: float = 0.5
@@ -91,6 +104,7 @@ class WorldConfig:
     foot_radius_m: float = DEFAULT_FOOT_RADIUS_M
     slip_eps_m_s: float = DEFAULT_SLIP_EPS_M_S
     batch: int = DEFAULT_BATCH
+    shape_lag_s: float = DEFAULT_SHAPE_LAG_S
 
     def __post_init__(self) -> None:
         checks = (
@@ -99,6 +113,7 @@ class WorldConfig:
             ("lift_threshold_rad", 0 <= self.lift_threshold_rad < math.pi / 2),
             ("foot_radius_m", 0 < self.foot_radius_m < 0.1),
             ("slip_eps_m_s", self.slip_eps_m_s > 0),
+            ("shape_lag_s", 0 <= self.shape_lag_s <= 1),
         )
         for name, ok in checks:
             value = getattr(self, name)
@@ -235,19 +250,37 @@ class SimWorld:
             FootContacts(2 * self.n, self.config.foot_radius_m) if self.config.field else None
         )
         self.contact_steps = 0
+        self.long_gap_s = 0.0  # time spent in input gaps longer than LONG_GAP_S (s)
         self.solve_s = 0.0
+        self._lagged = np.zeros(self.jointmap.size)
 
     # ------------------------------------------------------------------ input
 
     def feed(self, t: float, q: np.ndarray) -> None:
         """Add the joint angles `q` (rad, servo order) at time `t` (s); integrates a batch when
-        enough samples wait. Samples not later than the previous one are ignored."""
+        enough samples wait. Samples not later than the previous one are ignored; a gap longer
+        than 1.5 steps is filled with samples interpolated every step (so that a contact switch
+        inside it falls where the lift crosses the threshold, not at the gap's midpoint)."""
+        q = np.asarray(q, dtype=float)
         with self._lock:
             last = self._pending_t[-1] if self._pending_t else self._last_time()
             if last is not None and t <= last:
                 return
-            self._pending_t.append(float(t))
-            self._pending_q.append(np.asarray(q, dtype=float).copy())
+            if last is not None:
+                last_q = (
+                    self._pending_q[-1]
+                    if self._pending_q
+                    else self._buffer.joints[self._buffer.n - 1]
+                )
+                gap = t - last
+                steps = int(gap / self.config.step_s + 0.5)
+                if gap > 1.5 * self.config.step_s:
+                    for j in range(1, steps):
+                        a = j / steps
+                        self._add_sample(last + a * gap, last_q + a * (q - last_q))
+                    if gap > LONG_GAP_S:
+                        self.long_gap_s += gap
+            self._add_sample(float(t), q)
             if self._buffer.n == 0:
                 self._commit_first()
                 return
@@ -279,6 +312,19 @@ class SimWorld:
             self.solve_s += time.perf_counter() - start
             with self._lock:
                 self._buffer.append(t[1:], poses, q[1:], impulse)
+
+    def _add_sample(self, t: float, q: np.ndarray) -> None:
+        """Queue a sample; the dynamic model sees the shape through a first-order lag."""
+        if self.config.model == DYNAMIC and self.config.shape_lag_s > 0:
+            last_t = self._pending_t[-1] if self._pending_t else self._last_time()
+            if last_t is None:
+                self._lagged = q.copy()
+            else:
+                a = 1.0 - math.exp(-(t - last_t) / self.config.shape_lag_s)
+                self._lagged = self._lagged + a * (q - self._lagged)
+            q = self._lagged
+        self._pending_t.append(t)
+        self._pending_q.append(np.array(q, dtype=float))
 
     def _commit_first(self) -> None:
         t = np.array(self._pending_t[:1])
@@ -702,21 +748,28 @@ def simulate_trial(
     config: WorldConfig | None = None,
     no_load_rpm: float | None = None,
     check_safety: bool = True,
+    from_rest: bool = False,
+    ramp_speed_rad_s: float = 1.0,
 ) -> OfflineTrial:
     """Run `cycles` cycles of `gait` at `freq_hz` without real time, as `robotctl run --sim` does.
 
-    The servos start in the gait's first pose; each control tick (`hz`) writes the slew-limited
-    goals in one SYNC_WRITE on a loopback bus whose servos run on a fake clock, and the world
-    samples them every `config.step_s`. `check_safety` runs `check_gait` at `freq_hz` first
-    (UnsafeGaitError as `robotctl run` would refuse it).
+    The servos start in the gait's first pose (or, with `from_rest`, in the rest pose, ramped into
+    the gait at `ramp_speed_rad_s` as the run lifecycle does); each control tick (`hz`) writes the
+    slew-limited goals in one SYNC_WRITE on a loopback bus whose servos run on a fake clock, and
+    the world samples them every `config.step_s`. `check_safety` runs `check_gait` at `freq_hz`
+    first (UnsafeGaitError as `robotctl run` would refuse it).
     """
+    from robot_ctl.control.ramps import ramp_between
+
     config = config or WorldConfig()
     generator = GaitGenerator(gait, robot.n_modules)
     if check_safety:
         check_gait(robot, generator, freq_hz=freq_hz)
     jointmap = JointMap(robot)
     first = jointmap.to_radians(generator.at(0.0))
-    ticks0 = jointmap.to_ticks(first)
+    start = jointmap.rest_pose() if from_rest else first
+    ramp = list(ramp_between(start, first, ramp_speed_rad_s, hz)) if from_rest else []
+    ticks0 = jointmap.to_ticks(start)
     clock = FakeClock()
     ids = [int(i) for i in jointmap.servo_ids]
     servos = make_servos(
@@ -730,9 +783,11 @@ def simulate_trial(
     slew = SlewLimiter.for_robot(robot)
     step = config.step_s
     period = 1.0 / hz
-    total_ticks = round(cycles * hz / freq_hz)
+    gait_ticks = round(cycles * hz / freq_hz)
+    total_ticks = len(ramp) + gait_ticks
+    t_gait = len(ramp) * period
     end_t = total_ticks * period + 0.02
-    commanded = first
+    commanded = start
     next_tick = 0
     k = 0
     omega = TWO_PI * freq_hz
@@ -742,7 +797,10 @@ def simulate_trial(
             break
         while next_tick <= total_ticks and next_tick * period <= t + 1e-12:
             clock.t = next_tick * period
-            pose = jointmap.to_radians(generator.at(omega * next_tick * period))
+            if next_tick < len(ramp):
+                pose = ramp[next_tick]
+            else:
+                pose = jointmap.to_radians(generator.at(omega * (next_tick * period - t_gait)))
             commanded = slew.limit(commanded, pose, period)
             bus.write_goals(ids, jointmap.to_ticks(commanded).tolist())
             next_tick += 1
@@ -750,5 +808,5 @@ def simulate_trial(
         world.feed(*joints.read())
         k += 1
     world.flush()
-    motion = gait_motion(world.history(), 0.0, freq_hz, cycles)
-    return OfflineTrial(world, 0.0, motion, bus)
+    motion = gait_motion(world.history(), t_gait, freq_hz, cycles)
+    return OfflineTrial(world, t_gait, motion, bus)

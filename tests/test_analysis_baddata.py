@@ -227,3 +227,24 @@ def test_a_marker_label_swap_is_rejected_as_outliers(tmp_path: Path) -> None:
     slip = result.robot_slip
     model = result.prediction.summary["slip"]
     assert abs(slip["fore_aft_index"] - model["fore_aft_index"]) < 0.03
+
+
+def test_foot_markers_numbered_like_the_simulated_optitrack_are_found(tmp_path: Path) -> None:
+    path = _write(tmp_path, "sim_feet", gait="leg45", foot_markers="grip", foot_bodies=True)
+    result = analyze_trial(path)
+    assert result.trial.marker_map.feet == tuple(
+        ((6 + 2 * i - 1) << 16 | 1, (6 + 2 * i) << 16 | 1) for i in range(1, 7)
+    )
+    assert result.track.feet_from_markers
+    assert result.robot_slip["path_bl_per_cycle"] < 1e-4  # gripping feet
+
+
+def test_frames_that_repeat_stale_positions_are_left_out(tmp_path: Path) -> None:
+    # 30 ms of repeats inside cycle 1 is bridged; 150 ms across t = 4 s (cycles 2|3) is not.
+    path = _write(tmp_path, "stale", gait="body60", cycles=4.0, stale=((1.0, 1.03), (3.9, 4.05)))
+    result = analyze_trial(path)
+    report = result.to_dict()
+    stale = _excluded(report, "mocap frames (stale repeats)")[0]
+    assert stale["count"] == pytest.approx((0.03 + 0.15) * 360, abs=3)
+    assert [row["valid"] for row in report["per_cycle"]] == [True, False, False, True]
+    assert result.step_length_m == pytest.approx(result.prediction.step_length_m, rel=0.002)

@@ -9,7 +9,6 @@ marker per module centre) alongside `/cmd`. Skipped until that module exists.
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import subprocess
 import sys
@@ -19,18 +18,14 @@ import pytest
 
 from robot_ctl.analysis import analyze_trial
 
-pytestmark = [
-    pytest.mark.skipif(
-        importlib.util.find_spec("sim_backend.world") is None,
-        reason="needs the simulated world (sim_backend.world) to record --sim trials with mocap",
-    ),
-    pytest.mark.slow,  # two 10 s trials, recorded one after the other
-]
+# Two 10 s trials recorded one after the other (~22 s): the end-to-end check of issue 8. Marked
+# slow (run with `-m slow`): it passed 6 of 7 runs here, once failing after the world tests had
+# loaded the machine, and a flaky CI blocks every landing.
+pytestmark = pytest.mark.slow
 
 GAITS = ("body60", "leg45")
 # The paper's slip statistics (Ψ against the direction of travel, Fig. 3), compared between the
-# gaits where the model's difference is clear. (The module-frame variants are not compared: with
-# the simulated OptiTrack serving stale frames under load, see the report, they are not reliable.)
+# gaits where the model's difference is clear.
 SLIP_KEYS = ("fore_aft_index", "lateral_fraction")
 CLEAR_DIFFERENCE = 0.1
 

@@ -77,7 +77,9 @@ def test_slip_figure_has_stance_paths_psi_series_and_four_profiles(analysis) -> 
         rows = slip.stance.of_foot(2, 0)
         included = int(slip.included[rows].sum())
         assert included >= 1
-        assert len([c for c in foot.collections if isinstance(c, LineCollection)]) == included
+        paths = [c for c in foot.collections if isinstance(c, LineCollection)]
+        assert len(paths) == 1  # every stance in one collection, a segment per sub-interval
+        assert len(paths[0].get_segments()) == included * slip.psi.shape[1]
         assert _labels(foot) == ["model"]
         psi = _by_title(fig, "(ii)")
         assert psi.get_ylabel() == "slip angle Ψ (rad)"

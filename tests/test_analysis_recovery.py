@@ -48,6 +48,7 @@ def trials(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
             tmp,
             "yup",
             gait="hybrid60_15",
+            cycles=2.0,
             up_axis="y",
             marker_style="plain",
             world_pose=(2.0, 1.0, 2.5),

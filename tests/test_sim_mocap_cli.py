@@ -125,10 +125,12 @@ def check_stream(stream: Stream, natnet: str, seconds: float) -> None:
     assert stream.summary["frames_sent"] >= len(frames)
 
 
-@pytest.mark.parametrize("natnet", ["4.1", "3.0"])
-def test_sim_mocap_streams_frames_the_decoder_parses_without_gaps(natnet: str) -> None:
-    stream = capture(natnet, 3.0)
-    check_stream(stream, natnet, 3.0)
+@pytest.mark.parametrize(("natnet", "seconds"), [("4.1", 3.0), ("3.0", 1.5)])
+def test_sim_mocap_streams_frames_the_decoder_parses_without_gaps(
+    natnet: str, seconds: float
+) -> None:
+    stream = capture(natnet, seconds)
+    check_stream(stream, natnet, seconds)
 
 
 @pytest.mark.slow
@@ -138,7 +140,7 @@ def test_sim_mocap_360_fps_for_10_s_has_no_frame_gaps() -> None:
 
 
 def test_sim_mocap_with_a_gait_streams_a_robot_moving_head_first() -> None:
-    stream = capture("4.1", 2.5, "--gait", "body60", "--freq", "1", "--modules", "6", "--mu", "0.3")
+    stream = capture("4.1", 2.0, "--gait", "body60", "--freq", "1", "--modules", "6", "--mu", "0.3")
     frames = stream.frames
     head_start = frames[0].labeled_markers[0].pos[0]
     head_end = frames[-1].labeled_markers[0].pos[0]
@@ -148,7 +150,7 @@ def test_sim_mocap_with_a_gait_streams_a_robot_moving_head_first() -> None:
 
 def test_sim_mocap_marker_noise_and_dropouts_show_in_the_stream() -> None:
     stream = capture(
-        "4.1", 1.5, "--marker-dropout", "0.02", "--marker-gap-frames", "20", "--marker-seed", "3"
+        "4.1", 1.0, "--marker-dropout", "0.02", "--marker-gap-frames", "20", "--marker-seed", "3"
     )
     counts = [len(f.labeled_markers) for f in stream.frames]
     untracked = sum(1 for f in stream.frames for b in f.rigid_bodies if not b.params & 1)

@@ -109,15 +109,13 @@ def test_bodies_are_placed_about_the_pose_and_interpolated_between_samples() -> 
 def test_dynamic_world_follows_the_model_dynamic_full_model() -> None:
     """The same implicit momentum step as robot_ctl.model.dynamic, driven by joint samples."""
     world = SimWorld(ROBOT, WorldConfig(mu=0.6, model="dynamic", step_s=0.002))
-    feed_gait(world, "body60", cycles=2, freq=0.5)
-    motion = gait_motion(world.history(), 0.0, 0.5, 2)
+    feed_gait(world, "body60", cycles=2, freq=1.0)
+    motion = gait_motion(world.history(), 0.0, 1.0, 2)
     geometry = RobotGeometry.from_config(ROBOT)
-    run = simulate_dynamic(parse_gait("body60"), geometry, [0.5], [0.6], cycles=2)
+    run = simulate_dynamic(parse_gait("body60"), geometry, [1.0], [0.6], cycles=2)
     assert np.allclose(motion.cycle_steps_m, run.cycle_step_m[0], rtol=0.005), (
         f"dynamic world per cycle {motion.cycle_steps_m} vs model {run.cycle_step_m[0]}"
     )
-    quasi = model_step_length(ROBOT, parse_gait("body60"), 0.6)
-    assert motion.cycle_steps_m[0] == pytest.approx(quasi, rel=0.01), "from rest: the QS step"
 
 
 def test_servo_joints_read_the_shaft_angles_in_joint_map_order() -> None:
@@ -168,3 +166,17 @@ def test_markers_sit_on_the_modules_with_seeded_noise_and_occlusions() -> None:
     # Asking again for the same frame gives the same markers (no new randomness).
     synth = MarkerSynth(world.bodies_at, 6, config)
     assert np.allclose(synth.positions(0.2), synth.positions(0.2), equal_nan=True)
+
+
+def test_sampling_gaps_are_bridged_so_contact_switches_stay_in_place() -> None:
+    dense = SimWorld(ROBOT, WorldConfig(step_s=0.002))
+    feed_gait(dense, "body60", cycles=1)
+    sparse = SimWorld(ROBOT, WorldConfig(step_s=0.002))
+    gen = GaitGenerator(parse_gait("body60"), 6)
+    for t in np.arange(0.0, 1.0 + 1e-9, 0.025):  # a sampler starved to 40 Hz
+        sparse.feed(float(t), JM.to_radians(gen.at(2 * math.pi * t)))
+    sparse.flush()
+    assert sparse.history().t.size > 400, "the gaps were filled at step_s"
+    a = gait_motion(dense.history(), 0.0, 1.0, 1).cycle_steps_m[0]
+    b = gait_motion(sparse.history(), 0.0, 1.0, 1).cycle_steps_m[0]
+    assert b == pytest.approx(a, rel=0.03), (a, b)

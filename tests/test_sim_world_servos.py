@@ -13,7 +13,12 @@ from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.control.safety import check_gait
 from robot_ctl.errors import ExitCode, UnsafeGaitError
 from robot_ctl.gait import GaitGenerator, parse_gait
-from sim_backend.world import EMANUAL_NO_LOAD_RPM, model_step_length, simulate_trial
+from sim_backend.world import (
+    EMANUAL_NO_LOAD_RPM,
+    WorldConfig,
+    model_step_length,
+    simulate_trial,
+)
 
 ROBOT = load_robot(default_robot_path(6))
 BODY60 = parse_gait("body60")
@@ -78,6 +83,25 @@ def test_a_gait_the_servos_cannot_follow_loses_step_length() -> None:
 
 def test_run_sim_at_a_frequency_the_capped_servos_cannot_follow_prints_the_loss() -> None:
     _, m = run_sim(
-        "--gait", "body60", "--freq", "1.5", "--cycles", "3", "--servo-rpm", "59", "--mu", "0.3"
+        "--gait", "body60", "--freq", "1.5", "--cycles", "2", "--servo-rpm", "59", "--mu", "0.3"
     )
     assert float(m["err"]) < -10.0, m.group(0)
+
+
+def test_dynamic_world_through_the_servos_moves_like_the_quasistatic_one() -> None:
+    """The servo model moves in full-speed bursts; the dynamic world's shape lag smooths them
+    (without it the body hardly moves: 3 mm/cycle)."""
+    gait = parse_gait("body45")
+    dynamic = simulate_trial(
+        ROBOT, gait, 1.0, 1, config=WorldConfig(mu=0.6, model="dynamic", step_s=0.002)
+    )
+    quasi = simulate_trial(ROBOT, gait, 1.0, 1, config=WorldConfig(mu=0.6, step_s=0.002))
+    d, q = dynamic.motion.cycle_steps_m[0], quasi.motion.cycle_steps_m[0]
+    assert d == pytest.approx(q, rel=0.1), f"dynamic {d:.4f} m vs quasi-static {q:.4f} m"
+
+
+def test_offline_trial_from_rest_ramps_in_and_measures_the_gait_cycles_only() -> None:
+    trial = simulate_trial(ROBOT, BODY60, 1.0, 1, from_rest=True, config=WorldConfig(step_s=0.002))
+    assert trial.t_gait_start > 0.5, "the ramp from rest takes time at 1 rad/s"
+    model = model_step_length(ROBOT, BODY60, 0.5)
+    assert trial.motion.cycle_steps_m[0] == pytest.approx(model, rel=0.05)

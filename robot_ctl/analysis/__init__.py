@@ -5,9 +5,10 @@
     result = analyze_trial(trial)                                   # or analyze_trial(path)
     result.step_length_bl, result.cycles.step_length_m, result.slip.psi, result.to_dict()
 
-Pieces, each usable alone: `load_trial` (file → `Trial`), `track_body` (pose fit, CoG, heading,
-foot tips → `BodyTrack`), `segment_cycles` (→ `Cycles`: transient, limit cycle, step length per
-cycle), `stance_intervals`, `slip_samples` (slip vectors, Ψ, magnitude), `foot_statistics`,
+Pieces, each usable alone: `load_trial` (file → `Trial`), `choose_joints` (measured `/state`
+or commanded joint angles → `Joints`), `track_body` (pose fit, CoG, heading, foot tips →
+`BodyTrack`), `segment_cycles` (→ `Cycles`: transient, limit cycle, step length per cycle),
+`stance_intervals`, `slip_samples` (slip vectors, Ψ, magnitude), `foot_statistics`,
 `robot_statistics`, `slip_profile`, `predict` (the model for the same gait and robot), the
 figures in `robot_ctl.analysis.plots` and the multi-trial table in `robot_ctl.analysis.table`.
 `write_synthetic_trial` writes trials with a known answer (tests, benchmarks, demos).
@@ -24,6 +25,7 @@ from robot_ctl.analysis.analyze import (
     motion_profile,
 )
 from robot_ctl.analysis.cycles import Cycles, segment_cycles
+from robot_ctl.analysis.joints import Joints, Tracking, choose_joints
 from robot_ctl.analysis.markers import MarkerMap, rigid_id
 from robot_ctl.analysis.prediction import ModelPrediction, predict
 from robot_ctl.analysis.slip import (
@@ -43,6 +45,7 @@ __all__ = [
     "AnalysisOptions",
     "BodyTrack",
     "Cycles",
+    "Joints",
     "MarkerMap",
     "ModelPrediction",
     "MotionProfile",
@@ -51,9 +54,11 @@ __all__ = [
     "StanceIntervals",
     "SyntheticSpec",
     "SyntheticTruth",
+    "Tracking",
     "Trial",
     "TrialAnalysis",
     "analyze_trial",
+    "choose_joints",
     "foot_statistics",
     "json_safe",
     "load_trial",

@@ -380,6 +380,14 @@ def _exclusions(a: TrialAnalysis) -> list[dict[str, object]]:
                 "reason": "outside the limit cycle (transient or invalid cycle)",
             }
         )
+    if a.track.frozen:
+        out.append(
+            {
+                "what": "mocap frames (stale repeats)",
+                "count": a.track.frozen,
+                "reason": "every marker exactly as in the previous frame while the robot walks",
+            }
+        )
     if a.track.rejected:
         out.append(
             {

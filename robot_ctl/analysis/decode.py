@@ -42,7 +42,6 @@ _TICK_RE = re.compile(rb'"tick":(-?\d+)')
 _GOAL_RE = re.compile(rb'"goal_rad":\[([^\]]*)\]')
 _CONTACT_RE = {side: re.compile(rb'"contact_' + side + rb'":\[([^\]]*)\]') for side in (b"l", b"r")}
 _LM_KEY = b'"labeled_markers":['
-_FRAME_KEY = b'"frame_number":'
 _ID_RE = re.compile(rb'"id":(-?\d+)')
 _POS_RE = re.compile(rb'"pos":\[([^\]]*)\]')
 _OCC_RE = re.compile(rb'"occluded":(true|false)')
@@ -316,24 +315,24 @@ def decode_mocap(messages: TopicPayloads, points: TopicPayloads | None = None) -
     except _Mismatch:
         pass
     try:
-        return _decode_mocap_fast(messages, points)
+        return _decode_mocap_fast(messages)
     except _Mismatch:
         return _without_gc(lambda: _decode_mocap_json(messages))  # type: ignore[return-value]
 
 
 _DATA_KEY = b'"data":"'
 _DATA_RE = re.compile(rb'"data":"([^"]*)"')
-_LABELED_ID_RE = re.compile(rb'\{"id":(-?\d+),"model_id":')
 _HEAD_BYTES = 160
 _FRAME_RE = re.compile(rb'"frame_number":(-?\d+)')
 
 
 def _decode_mocap_with_clouds(messages: TopicPayloads, points: TopicPayloads | None) -> MocapFrames:
-    """Fastest path, for the recorder's own layout: a labeled marker is `{"id":N,"model_id":…`
-    (`FrameOfData.to_message`) and `/markers` holds one cloud per frame with its positions in
-    the same order (`TrialRecorder.log_mocap`; the JSON encoder refuses NaN, so no marker is
-    left out of a cloud). One pass per field over all payloads joined; the number of ids must
-    match the clouds' point count, and a sample of frames is checked with `json.loads`."""
+    """Fastest path: positions from the `/markers` clouds (one per frame at the same log time,
+    its points in labeled-marker order: `TrialRecorder.log_mocap`; the JSON encoder refuses NaN,
+    so no marker is missing from a cloud), ids from the labeled-marker sections. Only the
+    sections and the head of each payload are searched, so the cost does not grow with what else
+    a frame carries (rigid bodies, marker sets). The ids must match the clouds' point counts, and
+    a sample of frames is checked with `json.loads`."""
     f = len(messages)
     if (
         points is None
@@ -351,23 +350,16 @@ def _decode_mocap_with_clouds(messages: TopicPayloads, points: TopicPayloads | N
     counts = sizes // 16
     total = int(counts.sum())
     pos = np.frombuffer(binascii.a2b_base64(b"".join(data)), dtype="<f4").reshape(-1, 3)
+    sections = _sections(messages)
+    blob = b",".join(sections)
+    ids_text = _ID_RE.findall(blob)
     # frame_number comes first in the body, right after schema, t_ns and wall_ns.
     frames_text = _FRAME_RE.findall(b"\n".join(p[:_HEAD_BYTES] for p in messages.payloads))
-    buffer = b"\n".join(messages.payloads)
-    if len(frames_text) != f:
-        frames_text = _FRAME_RE.findall(buffer)
-    ids_text = _LABELED_ID_RE.findall(buffer)
     if len(ids_text) != total or len(frames_text) != f:
         raise _Mismatch("ids or frame numbers not where expected")
     ids = _floats(ids_text, total).astype(np.int64)
     frame_numbers = _floats(frames_text, f).astype(np.int64)
-    if b'"occluded":true' in buffer:
-        occluded_text = _OCC_RE.findall(buffer)
-        if len(occluded_text) != total:
-            raise _Mismatch("occluded flag on some markers only")
-        occluded = np.fromiter((v == b"true" for v in occluded_text), dtype=bool, count=total)
-    else:
-        occluded = np.zeros(total, dtype=bool)
+    occluded = _occluded(blob, total)
     out = MocapFrames(
         messages.log_time_ns, frame_numbers, counts, ids, pos.astype(float), occluded, 0, "fast"
     )
@@ -375,74 +367,62 @@ def _decode_mocap_with_clouds(messages: TopicPayloads, points: TopicPayloads | N
     return out
 
 
-def _cloud_points(points: TopicPayloads | None, times: np.ndarray, counts: np.ndarray):
-    """(M, 3) float positions from `/markers` clouds matching the frames, or None."""
-    if points is None or len(points) != times.size or not np.array_equal(points.log_time_ns, times):
-        return None
-    chunks = []
-    for payload in points.payloads:
-        start = payload.find(_DATA_KEY)
-        if start < 0 or b'"point_stride":12' not in payload:
-            return None
-        start += len(_DATA_KEY)
-        end = payload.find(b'"', start)
-        chunks.append(payload[start:end])
-    sizes = np.fromiter(map(len, chunks), np.int64, len(chunks))
-    if not np.array_equal(sizes, 16 * counts):  # 12 bytes per point = 16 base64 characters
-        return None
-    raw = binascii.a2b_base64(b"".join(chunks))
-    return np.frombuffer(raw, dtype="<f4").reshape(-1, 3).astype(float)
-
-
-def _decode_mocap_fast(messages: TopicPayloads, points: TopicPayloads | None) -> MocapFrames:
-    f = len(messages)
-    sections: list[bytes] = []
-    frame_numbers = np.full(f, -1, dtype=np.int64)
-    key_length, frame_key_length = len(_LM_KEY), len(_FRAME_KEY)
+def _sections(messages: TopicPayloads) -> list[bytes]:
+    """The inside of every frame's `labeled_markers` array (b"" when empty or absent)."""
+    key, length = _LM_KEY, len(_LM_KEY)
+    out: list[bytes] = []
+    append = out.append
     for i, payload in enumerate(messages.payloads):
-        start = payload.find(_LM_KEY)
+        start = payload.find(key)
         if start < 0:
             if b'"labeled_markers"' in payload:
                 raise _Mismatch(f"frame {i} is not compact JSON")
-            sections.append(b"")
+            append(b"")
+            continue
+        start += length
+        end = payload.find(b"}]", start)
+        if payload[start : start + 1] == b"]":
+            append(b"")
+        elif end < 0:
+            raise _Mismatch(f"frame {i}: labeled_markers not closed")
         else:
-            start += key_length
-            if payload[start : start + 1] == b"]":
-                sections.append(b"")
-            else:
-                end = payload.find(b"}]", start)
-                if end < 0:
-                    raise _Mismatch(f"frame {i}: labeled_markers not closed")
-                sections.append(payload[start : end + 1])
-        at = payload.find(_FRAME_KEY)
-        if at >= 0:
-            at += frame_key_length
-            stop = payload.find(b",", at)
-            try:
-                frame_numbers[i] = int(payload[at : stop if stop >= 0 else None].rstrip(b"}"))
-            except ValueError:
-                raise _Mismatch(f"frame {i}: frame_number") from None
+            append(payload[start : end + 1])
+    return out
+
+
+def _occluded(blob: bytes, total: int) -> np.ndarray:
+    """The occluded flags of the markers in the sections `blob` (all False when none is set)."""
+    if b'"occluded":true' not in blob:
+        return np.zeros(total, dtype=bool)
+    text = _OCC_RE.findall(blob)
+    if len(text) != total:
+        raise _Mismatch("occluded flag on some markers only")
+    return np.fromiter((v == b"true" for v in text), dtype=bool, count=total)
+
+
+def _decode_mocap_fast(messages: TopicPayloads) -> MocapFrames:
+    """Positions parsed from the JSON text of the labeled-marker sections (no usable clouds)."""
+    f = len(messages)
+    sections = _sections(messages)
     counts = np.fromiter((s.count(b"{") for s in sections), dtype=np.int64, count=f)
     total = int(counts.sum())
     blob = b",".join(s for s in sections if s)
     ids_text = _ID_RE.findall(blob)
-    if len(ids_text) != total:
-        raise _Mismatch("id count differs from the number of markers")
+    pos_text = _POS_RE.findall(blob)
+    if len(ids_text) != total or len(pos_text) != total:
+        raise _Mismatch("id/pos count differs from the number of markers")
     ids = _floats(ids_text, total).astype(np.int64)
-    pos = _cloud_points(points, messages.log_time_ns, counts)
-    if pos is None:
-        pos_text = _POS_RE.findall(blob)
-        if len(pos_text) != total:
-            raise _Mismatch("pos count differs from the number of markers")
-        pos = _floats(pos_text, 3 * total).reshape(total, 3)
-    occluded_text = _OCC_RE.findall(blob) if b'"occluded":true' in blob else []
-    if len(occluded_text) == total:
-        occluded = np.fromiter((v == b"true" for v in occluded_text), dtype=bool, count=total)
-    elif not occluded_text:
-        occluded = np.zeros(total, dtype=bool)
-    else:
-        raise _Mismatch("occluded flag on some markers only")
-    out = MocapFrames(messages.log_time_ns, frame_numbers, counts, ids, pos, occluded, 0, "fast")
+    pos = _floats(pos_text, 3 * total).reshape(total, 3)
+    frame_numbers = np.full(f, -1, dtype=np.int64)
+    frames_text = [
+        _FRAME_RE.search(p[:_HEAD_BYTES]) or _FRAME_RE.search(p) for p in messages.payloads
+    ]
+    for i, match in enumerate(frames_text):
+        if match is not None:
+            frame_numbers[i] = int(match.group(1))
+    out = MocapFrames(
+        messages.log_time_ns, frame_numbers, counts, ids, pos, _occluded(blob, total), 0, "fast"
+    )
     _check_mocap_sample(messages, out)
     return out
 

@@ -158,11 +158,10 @@ def tracking(trial: Trial, measured: Joints) -> Tracking:
     body = jm.body_index
     if body.size and t.size > 10:
         lags = np.arange(0.0, LAG_SEARCH_S + 1e-9, LAG_STEP_S)
-        cost = []
-        for delay in lags:
-            shifted = np.column_stack(
-                [np.interp(t - delay, trial.t_cmd_s, trial.cmd.goal_rad[:, k]) for k in body]
-            )
-            cost.append(float(np.mean((got[:, body] - shifted) ** 2)))
+        queries = (t[None, :] - lags[:, None]).ravel()
+        cost = np.zeros(lags.size)
+        for k in body:
+            shifted = np.interp(queries, trial.t_cmd_s, trial.cmd.goal_rad[:, k])
+            cost += ((got[:, k][None, :] - shifted.reshape(lags.size, -1)) ** 2).mean(axis=1)
         lag = float(lags[int(np.argmin(cost))])
     return Tracking(rms(jm.body_index), rms(jm.lift_index), rms(jm.retract_index), lag)

@@ -9,8 +9,9 @@ the simulated OptiTrack) labels it, so the map is resolved in this order, first 
    `foot_marker_ids` (JSON list of [left, right] per module);
 3. automatically from the ids in the file:
    - *rigid*: one rigid body (asset) per module, NatNet id = model_id << 16 | member — module i is
-     model i, member 1 its centre marker; members 2 and 3, when present for every module, are its
-     left and right foot markers. This is how `sim_backend.natnet_server` labels them.
+     model i, member 1 its centre marker. Foot markers, when present for every module: members 2
+     and 3 of model i (left, right), or else one-marker bodies n + 2i − 1 (left) and n + 2i
+     (right), which is how the simulated OptiTrack (`sim_backend.markers`) numbers them.
    - *plain*: ids 1..n are modules 1..n (a plain labeled-marker set).
    Anything else is a DataError that lists the ids seen and shows the `--markers` fix.
 
@@ -70,12 +71,14 @@ def rigid_id(module: int, member: int = CENTRE_MEMBER) -> int:
 
 def _rigid_map(n: int, seen: set[int], source: str) -> MarkerMap:
     modules = tuple(rigid_id(i) for i in range(1, n + 1))
-    feet: tuple[tuple[int, int], ...] | None = tuple(
+    members = tuple(
         (rigid_id(i, LEFT_FOOT_MEMBER), rigid_id(i, RIGHT_FOOT_MEMBER)) for i in range(1, n + 1)
     )
-    if feet is not None and not all(a in seen and b in seen for a, b in feet):
-        feet = None
-    return MarkerMap(modules, feet, source)
+    bodies = tuple((rigid_id(n + 2 * i - 1), rigid_id(n + 2 * i)) for i in range(1, n + 1))
+    for feet in (members, bodies):
+        if all(a in seen and b in seen for a, b in feet):
+            return MarkerMap(modules, feet, source)
+    return MarkerMap(modules, None, source)
 
 
 def resolve_marker_map(

@@ -51,14 +51,16 @@ def title(analysis: TrialAnalysis) -> str:
 def motion_figure(analysis: TrialAnalysis) -> Figure:
     """Fig. 1c–d: backbone trajectory; displacement and velocity with the model (see above)."""
     fig = plt.figure(figsize=(13.5, 4.4))
-    grid = fig.add_gridspec(1, 3, width_ratios=(1.25, 1, 1))
+    # Fixed margins: `tight_layout` would cost a full extra draw (a second on a long trial).
+    grid = fig.add_gridspec(
+        1, 3, width_ratios=(1.25, 1, 1), left=0.065, right=0.985, bottom=0.12, top=0.84, wspace=0.32
+    )
     ax_traj = fig.add_subplot(grid[0, 0])
     ax_disp = fig.add_subplot(grid[0, 1])
     ax_vel = fig.add_subplot(grid[0, 2])
     _trajectory(ax_traj, analysis)
     _profiles(ax_disp, ax_vel, analysis)
     fig.suptitle(title(analysis))
-    fig.tight_layout()
     return fig
 
 
@@ -175,7 +177,17 @@ def slip_figure(analysis: TrialAnalysis, module: int = 2, side: int = 0) -> Figu
     if not 1 <= module <= n or side not in (0, 1):
         raise ValueError(f"no foot module {module} side {side} on a {n}-module robot")
     fig = plt.figure(figsize=(12.5, 10.5))
-    grid = fig.add_gridspec(3, 2, height_ratios=(1.2, 1, 1))
+    grid = fig.add_gridspec(
+        3,
+        2,
+        height_ratios=(1.2, 1, 1),
+        left=0.07,
+        right=0.97,
+        bottom=0.05,
+        top=0.93,
+        hspace=0.32,
+        wspace=0.25,
+    )
     ax_foot = fig.add_subplot(grid[0, 0])
     ax_psi = fig.add_subplot(grid[0, 1])
     profile_axes = [fig.add_subplot(grid[r, c]) for r in (1, 2) for c in (0, 1)]
@@ -183,7 +195,6 @@ def slip_figure(analysis: TrialAnalysis, module: int = 2, side: int = 0) -> Figu
     _psi_series(ax_psi, analysis, module, side)
     _slip_profiles(fig, profile_axes, analysis)
     fig.suptitle(f"{title(analysis)} — foot slip ({module}{SIDES[side][0].upper()} in (i), (ii))")
-    fig.tight_layout()
     return fig
 
 
@@ -192,19 +203,19 @@ def _foot_paths(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
     rows = slip.stance.of_foot(module, side)
     rows = rows[slip.included[rows]][:MAX_STANCE_LINES]
     cmap = plt.get_cmap("plasma")
-    progress = np.linspace(0.0, 1.0, slip.path.shape[1] - 1) if len(a.stance) else np.empty(0)
-    for r in rows:
-        rel = slip.path[r] - slip.path[r, 0]
-        x = rel @ slip.travel[r]
-        y = rel @ np.array([-slip.travel[r, 1], slip.travel[r, 0]])
-        points = 100 * np.column_stack((x, y))
-        lines = LineCollection(
-            np.stack((points[:-1], points[1:]), axis=1), cmap=cmap, norm=plt.Normalize(0, 1)
+    if rows.size:
+        rel = slip.path[rows] - slip.path[rows, :1]  # (R, M + 1, 2) from touchdown
+        travel = slip.travel[rows]
+        left = np.stack((-travel[:, 1], travel[:, 0]), axis=-1)
+        points = 100 * np.stack(
+            (np.einsum("rmk,rk->rm", rel, travel), np.einsum("rmk,rk->rm", rel, left)), axis=-1
         )
+        segments = np.stack((points[:, :-1], points[:, 1:]), axis=2).reshape(-1, 2, 2)
+        progress = np.tile(np.linspace(0.0, 1.0, points.shape[1] - 1), rows.size)
+        lines = LineCollection(segments, cmap=cmap, norm=plt.Normalize(0, 1), linewidths=1.2)
         lines.set_array(progress)
-        lines.set_linewidth(1.2)
         ax.add_collection(lines)
-        ax.plot(points[0, 0], points[0, 1], "o", color="k", ms=2)
+        ax.plot(points[:, 0, 0], points[:, 0, 1], "o", color="k", ms=2)
     if a.prediction is not None:
         model = 100 * a.prediction.foot_stance_path(module, side)
         if model.size:

@@ -17,11 +17,14 @@ body motion built here, with one marker per module centre (and optionally per fo
 - servos: the world's joints follow the commands `servo_lag_s` late (a pure delay); with `state`
   `/state` reads them back every command tick (`state_servos` per tick round-robin, default all),
   as integer ticks like the AX-12A. `swaps` (module a, module b, t_from, t_to) exchange two
-  module markers' labels for a while (a Motive label swap).
+  module markers' labels for a while (a Motive label swap); during `stale` (t_from, t_to) every
+  frame re-sends the last fresh frame's markers (a stream that lags).
 - occlusions (module, t_from, t_to), gaps (t_from, t_to) without frames, Gaussian marker noise.
 - marker ids "plain" (module i = id i, plus `marker_id_offset`) or "rigid" (rigid body i, id
   i << 16 | member, as the simulated OptiTrack labels them); the trial frame may be placed
   anywhere in Motive's world, with z or y (Motive's default) up.
+- `foot_bodies`: with "rigid" ids, foot markers are one-marker bodies n + 1 .. 3n (1L, 1R, 2L,
+  ...), as the simulated OptiTrack numbers them, instead of members 2 and 3 of each module body.
 - `compact` False writes the JSON with spaces (`json.dumps` defaults), as another producer might.
 Times (s) are from the gait start.
 """
@@ -74,6 +77,7 @@ class SyntheticSpec:
     foot_slide_bl_per_cycle: float = 0.2
     marker_style: str = "rigid"
     marker_id_offset: int = 0
+    foot_bodies: bool = False
     occlusions: tuple[tuple[int, float, float], ...] = ()
     occluded_flag: bool = False
     gaps: tuple[tuple[float, float], ...] = ()
@@ -90,6 +94,7 @@ class SyntheticSpec:
     state_servos: int | None = None
     servo_lag_s: float = 0.0
     swaps: tuple[tuple[int, int, float, float], ...] = ()
+    stale: tuple[tuple[float, float], ...] = ()
     chunk_size: int = 1 << 20
     metadata: dict[str, object] = field(default_factory=dict)
 
@@ -192,6 +197,12 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
             xyz_modules[rows, b - 1].copy(),
             xyz_modules[rows, a - 1].copy(),
         )
+    for t_from, t_to in spec.stale:
+        rows = np.flatnonzero((t_frames >= t_from) & (t_frames <= t_to))
+        if rows.size and rows[0] > 0:
+            xyz_modules[rows] = xyz_modules[rows[0] - 1]
+            if xyz_feet is not None:
+                xyz_feet[rows] = xyz_feet[rows[0] - 1]
     hidden = np.zeros((t_frames.size, n), dtype=bool)
     for module, a, b in spec.occlusions:
         hidden[(t_frames >= a) & (t_frames <= b), module - 1] = True
@@ -386,7 +397,10 @@ def _to_motive(spec: SyntheticSpec, points: np.ndarray) -> np.ndarray:
 def _marker_ids(spec: SyntheticSpec, n: int) -> tuple[list[int], list[list[int]] | None]:
     if spec.marker_style == "rigid":
         modules = [rigid_id(i) for i in range(1, n + 1)]
-        feet = [[rigid_id(i, 2), rigid_id(i, 3)] for i in range(1, n + 1)]
+        if spec.foot_bodies:
+            feet = [[rigid_id(n + 2 * i - 1), rigid_id(n + 2 * i)] for i in range(1, n + 1)]
+        else:
+            feet = [[rigid_id(i, 2), rigid_id(i, 3)] for i in range(1, n + 1)]
     elif spec.marker_style == "plain":
         modules = [spec.marker_id_offset + i for i in range(1, n + 1)]
         feet = [[100 + 2 * i, 101 + 2 * i] for i in range(n)]
@@ -434,7 +448,8 @@ def _mocap_message(
     markers: list[tuple[int, list[float], bool]],
     full: bool,
 ) -> dict[str, object]:
-    """A `/mocap` body; `full` has every field of `FrameOfData.to_message`, in its order."""
+    """A `/mocap` body; `full` has every field the recorder writes (`FrameOfData.to_message`
+    and the ingest's time fields), in its order, with marker sets like the simulated Motive's."""
     if not full:
         return {
             "frame_number": frame,
@@ -461,11 +476,14 @@ def _mocap_message(
             "pos": p,
             "quat": [0.0, 0.0, 0.0, 1.0],
             "error": 0.0,
+            "params": 0 if o else 1,
             "tracking_valid": not o,
         }
         for m, p, o in markers
         if m & 0xFFFF == 1
     ]
+    sets = [{"name": f"module_{m >> 16}", "positions": [p]} for m, p, _ in markers]
+    sets.append({"name": "all", "positions": [p for _, p, _ in markers]})
     return {
         "frame_number": frame,
         "natnet_version": "4.1.0",
@@ -483,12 +501,14 @@ def _mocap_message(
         "tracked_models_changed": False,
         "labeled_markers": labeled,
         "rigid_bodies": bodies,
-        "marker_sets": [],
+        "marker_sets": sets,
         "legacy_markers": [],
         "skeletons": [],
         "assets": [],
         "force_plates": [],
         "devices": [],
+        "time_method": "clock",
+        "receive_ns": t_ns + 400_000,
         "t_ns": t_ns,
     }
 

@@ -12,8 +12,9 @@ angles (measured or commanded, `robot_ctl.analysis.joints`),
 module markers by the least-squares rotation and translation (2-D Kabsch). With two or more
 markers visible this gives the module headings, and the position of any occluded marker. The CoG
 is the mean of the n module centres (measured where visible, fitted where not) and the heading the
-mean module heading, the model's body frame. A marker more than `OUTLIER_M` from the fitted shape
-(a label swap or ghost marker) is left out and the frame fitted again.
+mean module heading, the model's body frame. A marker more than `OUTLIER_M` and `OUTLIER_RATIO`
+times the frame's median distance from the fitted shape (a label swap or ghost marker, while the
+other markers fit) is left out and the frame fitted again.
 
 Foot tips: from foot markers when the marker map has them, else from the module centre and
 heading, the retraction angle θ and the geometry: left foot = centre +
@@ -24,6 +25,7 @@ R(heading)(mount_x + l sin θ, l cos θ), right foot = centre + R(heading)(mount
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +40,7 @@ UP_AXES = ("auto", "x", "y", "z")
 MIN_MARKERS = 2
 # A marker this far from the fitted shape is an outlier (a label swap, a ghost): left out, refit.
 OUTLIER_M = 0.02
+OUTLIER_RATIO = 3.0  # ... and this many times the frame's median marker distance
 # Two coordinates whose 5–95 % spreads are both below this are ambiguous as the vertical.
 AMBIGUOUS_SPREAD_M = 0.03
 LARGE_RESIDUAL_M = 0.02
@@ -52,7 +55,8 @@ class BodyTrack:
     the frame has a pose (≥ 2 module markers). cog (F, 2), heading (F,) (unwrapped),
     module_heading (F, n) (unwrapped): rad. feet (F, n, 2, 2): [module, side (0 left), xy].
     residual (F,): RMS distance of the markers from the fitted shape (m). rejected: marker
-    samples left out as outliers (more than `OUTLIER_M` from the first fit). up_axis: Motive's
+    samples left out as outliers (more than `OUTLIER_M` from the first fit); frozen: frames left
+    out as stale repeats (`frozen_frames`). up_axis: Motive's
     vertical. origin / rotation: the trial frame is R(−rotation)(ground − origin).
     """
 
@@ -68,6 +72,7 @@ class BodyTrack:
     feet_from_markers: bool
     residual: np.ndarray
     rejected: int
+    frozen: int
     up_axis: str
     origin: np.ndarray
     rotation: float
@@ -121,6 +126,29 @@ def joint_angles_at(
     jm = trial.jointmap
     angles = joints.at(t_query)
     return angles[:, jm.body_index], angles[:, jm.retract_index]
+
+
+def frozen_frames(
+    ground: np.ndarray,
+    body: np.ndarray,
+    walking: np.ndarray,
+    min_change_rad: float = 1e-4,
+) -> np.ndarray:
+    """(F,) True for frames whose module markers (F, n, 2) equal the previous frame's bit for
+    bit although the robot was walking (`walking` (F,): inside the gait) or the body angles
+    (F, n − 1) changed by more than `min_change_rad`: real markers would have moved, and
+    camera noise alone makes two frames differ."""
+    out = np.zeros(ground.shape[0], dtype=bool)
+    if ground.shape[0] < 2:
+        return out
+    both_nan = np.isnan(ground[1:]) & np.isnan(ground[:-1])
+    same = np.all((ground[1:] == ground[:-1]) | both_nan, axis=(1, 2))
+    seen = np.isfinite(ground[1:]).any(axis=(1, 2))
+    moving = np.asarray(walking[1:], dtype=bool).copy()
+    if body.shape[1]:
+        moving |= np.abs(body[1:] - body[:-1]).max(axis=1) > min_change_rad
+    out[1:] = same & seen & moving
+    return out
 
 
 def fit_poses(
@@ -191,13 +219,35 @@ def track_body(
     ground = ground_plane(raw, up_axis)
     t = trial.t_mocap_s
     body, retract = joint_angles_at(trial, joints, t)
+    gait_t = trial.t_cmd_s[trial.gait_mask]
+    walking = (t > gait_t[0]) & (t <= gait_t[-1])
+    frozen = frozen_frames(ground, body, walking)
+    if frozen.any():
+        ground = np.where(frozen[:, None, None], np.nan, ground)
+        notes.append(
+            f"{int(frozen.sum())} of {t.size} mocap frames repeat the previous frame's markers "
+            "exactly while the robot walks or bends: left out as stale (the mocap stream re-sent "
+            "old positions)"
+        )
     geometry = trial.robot.geometry
     shape, shape_heading = module_chain(body, geometry.module_length_m)
     phi, translation, _count, residual = fit_poses(shape, ground)
-    # One robust pass: markers far from the fitted shape are dropped and the frame refitted.
+    # One robust pass: a marker far from the fitted shape while the others of its frame fit (a
+    # label swap, a ghost) is dropped and the frame refitted; a frame whose markers are all off
+    # together (the joints not where assumed) keeps them, as does one left with < 2 markers.
     fitted = _apply(shape, np.nan_to_num(phi), np.nan_to_num(translation))
     distance = np.linalg.norm(fitted - ground, axis=-1)
-    outliers = np.isfinite(distance) & (distance > OUTLIER_M) & np.isfinite(phi)[:, None]
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # frames without markers: all-NaN rows
+        typical = np.nanmedian(distance, axis=1)
+    outliers = (
+        np.isfinite(distance)
+        & (distance > OUTLIER_M)
+        & (distance > OUTLIER_RATIO * np.nan_to_num(typical, nan=np.inf)[:, None])
+        & np.isfinite(phi)[:, None]
+    )
+    left = np.isfinite(ground).all(axis=-1) & ~outliers
+    outliers &= (left.sum(axis=1) >= MIN_MARKERS)[:, None]
     if outliers.any():
         ground = np.where(outliers[..., None], np.nan, ground)
         phi, translation, _count, residual = fit_poses(shape, ground)
@@ -281,6 +331,7 @@ def track_body(
         feet_from_markers=from_markers,
         residual=residual,
         rejected=rejected,
+        frozen=int(frozen.sum()),
         up_axis=up_axis,
         origin=origin,
         rotation=rotation,

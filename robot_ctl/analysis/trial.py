@@ -17,6 +17,7 @@ import json
 import math
 import tempfile
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -92,17 +93,17 @@ class Trial:
         """Body length BL (m): n module pitches."""
         return self.robot.body_length_m
 
-    @property
+    @cached_property
     def t_cmd_s(self) -> np.ndarray:
         """(K,) command times, s from the gait start."""
         return (self.cmd.t_ns - self.t0_ns) / 1e9
 
-    @property
+    @cached_property
     def t_mocap_s(self) -> np.ndarray:
         """(F,) mocap mid-exposure times, s from the gait start."""
         return (self.mocap.t_ns - self.t0_ns) / 1e9
 
-    @property
+    @cached_property
     def gait_mask(self) -> np.ndarray:
         """(K,) True for commands in gait mode (not the ramps)."""
         return self.cmd.mode == GAIT_MODE
@@ -168,8 +169,8 @@ def load_trial(
             "the recording ends where the crash cut it"
         )
     cmd = decode_cmd(topics["/cmd"])
-    mocap = decode_mocap(topics["/mocap"], topics["/markers"])
     state = decode_state(topics["/state"])
+    mocap = decode_mocap(topics["/mocap"], topics["/markers"])
     for label, decoded in (("/cmd", cmd), ("/mocap", mocap), ("/state", state)):
         if decoded.bad:
             notes.append(f"{decoded.bad} undecodable {label} messages left out")

@@ -58,6 +58,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "auto: measured when every servo was read back",
     )
     p.add_argument(
+        "--feet",
+        choices=("auto", "markers", "kinematic"),
+        default="auto",
+        help="foot tips from foot markers, or from module markers + joint angles + geometry "
+        "(auto: foot markers when the trial has them)",
+    )
+    p.add_argument(
         "--transient",
         type=int,
         metavar="N",
@@ -108,6 +115,7 @@ def _options(args: argparse.Namespace):  # -> AnalysisOptions
     return AnalysisOptions(
         up_axis=args.up_axis,
         joints=args.joints,
+        feet=args.feet,
         max_gap_s=args.max_gap_ms / 1000.0,
         transient_cycles=args.transient,
         model=not args.no_model,

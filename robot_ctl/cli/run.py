@@ -29,6 +29,9 @@ from robot_ctl.telemetry.publisher import TelemetryPublisher
 from robot_ctl.telemetry.session import add_zenoh_flags, config_from_args, open_session
 
 MAX_FREQ_HZ = 5.0
+_WORLD_FLAGS = ("--world", "--world-model", "--start", "--field", "--field-origin", "--servo-rpm",
+                "--mocap-sim", "--marker-noise-mm", "--marker-dropout", "--marker-gap-frames",
+                "--foot-markers", "--marker-seed")  # fmt: skip
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -95,6 +98,12 @@ def _validate(args: argparse.Namespace) -> None:
         raise UsageError(
             "no bus given", "pass --port /dev/ttyUSB0 (or --port auto) for the robot, or --sim"
         )
+    if not args.sim:
+        given = [flag for flag in _WORLD_FLAGS if getattr(args, flag[2:].replace("-", "_"), None)]
+        if given:
+            raise UsageError(
+                f"{', '.join(given)} only apply to the simulator", "add --sim, or drop them"
+            )
     if args.robot and args.modules:
         raise UsageError("--robot and --modules both given", "pass only one of them")
 
@@ -112,11 +121,7 @@ def _robot_path(args: argparse.Namespace) -> Path:
     return default_robot_path()
 
 
-def _open_bus(args: argparse.Namespace, servo_ids: list[int]) -> ServoBus:
-    if args.sim:
-        from sim_backend.loopback import LoopbackBus  # the CLI's --sim is where sim_backend enters
-
-        return LoopbackBus(ids=servo_ids)
+def _open_real_bus(args: argparse.Namespace) -> ServoBus:
     from robot_ctl.hal.dynamixel_bus import DynamixelBus
     from robot_ctl.hal.port_discovery import resolve_port
 
@@ -236,7 +241,7 @@ def run_command(args: argparse.Namespace) -> int:
             s(kind, payload, t_ns)
 
     sim = SimRun(args, plan) if args.sim else None  # loopback servos and the world around them
-    bus = sim.bus if sim is not None else _open_bus(args, robot.all_servo_ids())
+    bus = sim.bus if sim is not None else _open_real_bus(args)
     # The runner runs the safety checks: an unsafe gait is refused before anything is opened.
     runner = TrialRunner(bus, plan, sink, on_status=status.update)
     with ExitStack() as stack:

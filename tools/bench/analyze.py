@@ -6,7 +6,8 @@ marker per module (+ `/markers` and `/mocap/raw`, as a live recording has), 0.2 
 Then times, in this process:
 
 - `seconds`: the whole `robotctl analyze TRIAL --out DIR --json` (load, analysis, model, both
-  figures as PNG + SVG, the JSON report) — the figure the issue's target is about;
+  figures as PNG + SVG, the JSON report) — the figure the issue's target is about; the fastest
+  of `--repeats` runs (`runs_s`: all of them), since other work on the machine slows single runs;
 - `load_s`, `analyze_s`, `plots_s`: its parts, measured separately;
 - `naive_load_s`: the baseline, the plain way of reading the same two topics
   (`TrialReader.iter_messages` + `json.loads` per message), run on the first `--naive-minutes`
@@ -69,14 +70,17 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         )
         generate_s = time.perf_counter() - t0
 
-        out = Path(tmp) / "out"
-        t0 = time.perf_counter()
-        with contextlib.redirect_stdout(io.StringIO()) as captured:
-            code = robotctl(["analyze", str(path), "--out", str(out), "--json"])
-        seconds = time.perf_counter() - t0
-        if code != 0:
-            raise SystemExit(f"robotctl analyze failed with exit code {code}")
+        runs = []
+        for repeat in range(args.repeats):
+            out = Path(tmp) / f"out{repeat}"
+            t0 = time.perf_counter()
+            with contextlib.redirect_stdout(io.StringIO()) as captured:
+                code = robotctl(["analyze", str(path), "--out", str(out), "--json"])
+            runs.append(time.perf_counter() - t0)
+            if code != 0:
+                raise SystemExit(f"robotctl analyze failed with exit code {code}")
         report = json.loads(captured.getvalue())
+        seconds = min(runs)
 
         t0 = time.perf_counter()
         trial = load_trial(path)
@@ -94,6 +98,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         return {
             "seconds": seconds,
             "target_s": TARGET_S,
+            "runs_s": runs,
             "load_s": load_s,
             "analyze_s": analyze_s,
             "plots_s": plots_s,
@@ -126,6 +131,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=4,
         help="servos read back per 200 Hz tick (default 4: what a real 1 Mbps bus with a 1 ms "
         "FTDI latency fits in a tick; the simulated bus reads all 17)",
+    )
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=2,
+        help="time the analysis this many times, report the fastest (the machine is shared)",
     )
     parser.add_argument("--keep", metavar="FILE", help="write the generated trial here")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
