@@ -49,13 +49,15 @@ class Collector:
 
 
 def plan(gait: str = "body30", **kw: object) -> TrialPlan:
-    # On a loaded 2-core machine the emulator thread can miss the driver's 4 ms reply timeout a
-    # few times in a row; tests that do not inject faults tolerate that.
+    # On a loaded 2-core machine the emulator thread (in this process) can miss a reply timeout
+    # a few times in a row, and each miss costs whole ticks; tests that do not inject those
+    # faults tolerate them.
     defaults: dict[str, object] = {
         "hz": 100.0,
         "freq_hz": 1.0,
         "ramp_speed_rad_s": 3.0,
         "max_bus_failures": 50,
+        "overrun_limit": 1000,
     }
     defaults.update(kw)
     return TrialPlan(robot=ROBOT, gait=parse_gait(gait), **defaults)  # type: ignore[arg-type]
@@ -238,3 +240,23 @@ def test_trial_on_virtual_u2d2_moves_the_servos_along_the_gait(u2d2: VirtualU2D2
     ]
     swing = ticks_to_rad(max(seen)) - ticks_to_rad(min(seen))
     assert swing == pytest.approx(np.radians(60), rel=0.15), f"body swing {np.degrees(swing)}°"
+
+
+def test_sustained_overruns_stop_the_trial_with_overrun_exit_code() -> None:
+    sink = Collector()
+    late = {"gait": 0}
+
+    def slow_sink(kind: str, payload: bytes, t_ns: int) -> None:
+        sink(kind, payload, t_ns)
+        if kind == "cmd" and b'"mode":"gait"' in payload:
+            late["gait"] += 1
+            time.sleep(0.015)  # a stage that eats 1.5 periods at 100 Hz, every tick
+
+    bus = LoopbackBus(ids=ROBOT.all_servo_ids())
+    with bus:
+        result = TrialRunner(bus, plan(overrun_limit=None), slow_sink).run()
+        torque = [bus.read(i, "torque_enable") for i in ROBOT.all_servo_ids()]
+    assert result.exit_code is ExitCode.OVERRUN, result.summary_lines()
+    assert "sustained overruns" in sink.events("fault")[0]["reason"]
+    assert sink.of("cmd")[-1]["mode"] == "ramp_out" and not any(torque)
+    assert late["gait"] < 100, "the stop must come within about a second"

@@ -53,12 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="body–leg lag in deg, τ_c = τ_b − lag (default (ξ/n + 1/2)·180°)",
     )
     step.add_argument("--phases", default="256", help="phase steps per cycle (default 256)")
-    step.add_argument(
-        "--pitch",
-        default=None,
-        help="module pitch in m (default 0.17, as the shipped robot configs)",
-    )
-    step.add_argument("--leg-length", default=None, help="leg length in m (default 0.12)")
+    _add_geometry_flags(step)
     step.add_argument("--dynamic", action="store_true", help="also run the dynamic model from rest")
     step.add_argument("--cycles", default="8", help="cycles of the dynamic run (default 8)")
     step.add_argument("--json", action="store_true", help="print one JSON object")
@@ -71,15 +66,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sweep.add_argument("--out", default=DEFAULT_SWEEP_DIR, help="output directory")
     sweep.add_argument("--phases", default="64", help="phase steps per cycle (default 64)")
     sweep.add_argument("--freq", default="1.0", help="gait frequency in Hz for velocity_m_s")
-    sweep.add_argument(
+    _add_geometry_flags(sweep)
+    sweep.add_argument("--json", action="store_true", help="print the summary as JSON")
+    sweep.set_defaults(func=run_sweep_command)
+    model.set_defaults(func=lambda args: _help(model))
+
+
+def _add_geometry_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
         "--pitch",
         default=None,
         help="module pitch in m (default 0.17, as the shipped robot configs)",
     )
-    sweep.add_argument("--leg-length", default=None, help="leg length in m (default 0.12)")
-    sweep.add_argument("--json", action="store_true", help="print the summary as JSON")
-    sweep.set_defaults(func=run_sweep_command)
-    model.set_defaults(func=lambda args: _help(model))
+    parser.add_argument("--leg-length", default=None, help="leg length in m (default 0.12)")
 
 
 def _help(parser: argparse.ArgumentParser) -> int:

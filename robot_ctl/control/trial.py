@@ -58,6 +58,7 @@ class TrialPlan:
     force: bool = False
     max_bus_failures: int = 5
     ramp_speed_rad_s: float = 1.0
+    overrun_limit: int | None = None  # overruns in 1 s that stop the trial; None: 10 % of hz
 
     @property
     def run_ticks(self) -> int | None:
@@ -298,7 +299,7 @@ class TrialRunner:
     def _gait_loop(self) -> None:
         plan = self.plan
         total = plan.run_ticks
-        sched = FixedRateScheduler(plan.hz)
+        sched = FixedRateScheduler(plan.hz, overrun_limit=plan.overrun_limit)
         self._sched = self._gait_sched = sched
         omega = TWO_PI * plan.freq_hz
         last_loop_msg = 0
@@ -449,8 +450,8 @@ class TrialRunner:
         ]
         failed = [{"id": i, "error": type(e).__name__} for i, e in result.failed.items()]
         t_ns = time.monotonic_ns()
-        body = {"tick": self._sched.tick_count if self._sched else 0}
-        body.update({"servos": servos, "failed": failed})  # type: ignore[dict-item]
+        tick = self._sched.tick_count if self._sched else 0
+        body = {"tick": tick, "servos": servos, "failed": failed}
         self.sink("state", messages.encode("state", body, t_ns), t_ns)
 
     def _publish_loop(self, sched: FixedRateScheduler) -> None:
