@@ -8,10 +8,12 @@ byte-identical to the live stream. `SCHEMAS` gives the JSON Schema of each kind 
 from __future__ import annotations
 
 import json
+import math
 import time
 from typing import Any
 
 SCHEMA_VERSION = 1
+TWO_PI = 2.0 * math.pi
 KINDS = ("cmd", "state", "loop", "event", "mocap")
 
 _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
@@ -35,6 +37,52 @@ def encode(kind: str, body: dict[str, Any], t_ns: int | None = None) -> bytes:
     }
     head.update(body)
     return _ENCODER.encode(head).encode()
+
+
+class CmdEncoder:
+    """Encodes the `cmd` messages of one trial: the very bytes `encode("cmd", body)` gives for
+    the body {tick, mode, phase, cycle, ids, goal_rad, goal_ticks[, contact_l, contact_r]}.
+
+    The control loop sends one every tick; formatting the fixed parts (schema, ids) once and
+    joining the numbers directly takes about a third of the time of building the dict and
+    running the JSON encoder.
+    """
+
+    def __init__(self, ids: list[int]) -> None:
+        self._head = '{"schema":"' + schema_name("cmd") + '","t_ns":'
+        self._ids = _ENCODER.encode([int(i) for i in ids])
+
+    def encode(
+        self,
+        t_ns: int,
+        tick: int,
+        mode: str,
+        phase: float,
+        goal_rad: list[float],
+        goal_ticks: list[int],
+        contact_l: list[int] | None = None,
+        contact_r: list[int] | None = None,
+    ) -> bytes:
+        """One `cmd` message: phase (rad), goal_rad (rad, servo order), goal_ticks, contacts.
+
+        Raises ValueError for a non-finite phase or goal (JSON has no NaN or infinity).
+        """
+        cycle = phase / TWO_PI
+        if not (math.isfinite(phase) and all(map(math.isfinite, goal_rad))):
+            raise ValueError("cmd values must be finite")
+        text = (
+            f'{self._head}{int(t_ns)},"wall_ns":{time.time_ns()},"tick":{int(tick)},'
+            f'"mode":{_ENCODER.encode(mode)},"phase":{float(phase)!r},'
+            f'"cycle":{cycle!r},"ids":{self._ids},'
+            f'"goal_rad":[{",".join(map(repr, goal_rad))}],'
+            f'"goal_ticks":[{",".join(map(str, goal_ticks))}]'
+        )
+        if contact_l is not None and contact_r is not None:
+            text += (
+                f',"contact_l":[{",".join(map(str, contact_l))}],'
+                f'"contact_r":[{",".join(map(str, contact_r))}]'
+            )
+        return (text + "}").encode()
 
 
 def decode(payload: bytes) -> dict[str, Any]:

@@ -10,7 +10,7 @@ import socket
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
@@ -24,9 +24,9 @@ from robot_ctl.control.trial import TrialPlan, TrialResult, TrialRunner
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import parse_gait
 from robot_ctl.hal.bus import ServoBus
-from robot_ctl.mocap.ingest import MocapIngest, parse_mocap_target
-from robot_ctl.telemetry.publisher import TelemetryPublisher
-from robot_ctl.telemetry.session import add_zenoh_flags, config_from_args, open_session
+from robot_ctl.mocap.ingest import parse_mocap_target
+from robot_ctl.sidecar import MocapSpec, RecordSpec, SidecarLink, SidecarSpec, TelemetrySpec
+from robot_ctl.telemetry.session import add_zenoh_flags
 
 MAX_FREQ_HZ = 5.0
 _WORLD_FLAGS = ("--world", "--world-model", "--start", "--field", "--field-origin", "--servo-rpm",
@@ -244,29 +244,26 @@ def run_command(args: argparse.Namespace) -> int:
     bus = sim.bus if sim is not None else _open_real_bus(args)
     # The runner runs the safety checks: an unsafe gait is refused before anything is opened.
     runner = TrialRunner(bus, plan, sink, on_status=status.update)
+    record = _record_spec(args, plan, robot_yaml) if args.record else None
+    link = None
     with ExitStack() as stack:
-        if not args.no_telemetry:
-            session = stack.enter_context(open_session(config_from_args(args, "robot")))
-            publisher = TelemetryPublisher(session, robot.name, _info_payload(plan, robot_yaml))
-            stack.enter_context(publisher)
-            sinks.append(lambda kind, payload, t_ns: publisher.publish(kind, payload))
-        recorder = None
-        if args.record:
-            recorder = _open_recorder(args, plan, robot_yaml)
-            stack.callback(recorder.close)
-            sinks.append(recorder.log)
-        target = None
+        mocap = None
         if sim is not None:
             stack.enter_context(sim)  # the world; the simulated OptiTrack unless --mocap is given
             sinks.append(sim.window)
-            target = sim.mocap_target
+            mocap = sim.mocap_target
         if args.mocap:
-            target = replace(parse_mocap_target(args.mocap), data_port=args.mocap_data_port)
-        if target is not None:
-            publish = None if args.no_telemetry else publisher.publish
-            ingest = MocapIngest(target, recorder=recorder, publish=publish)
-            ingest.start()
-            stack.callback(ingest.stop)
+            mocap = replace(parse_mocap_target(args.mocap), data_port=args.mocap_data_port)
+        spec = SidecarSpec(
+            telemetry=None if args.no_telemetry else _telemetry_spec(args, plan, robot_yaml),
+            record=record,
+            mocap=MocapSpec(**asdict(mocap)) if mocap is not None else None,
+        )
+        if spec.telemetry or spec.record or spec.mocap:
+            # Telemetry, recording and the NatNet ingest run in their own process: no thread of
+            # theirs can hold the interpreter lock when the loop wakes for a deadline.
+            link = stack.enter_context(SidecarLink(spec))
+            sinks.insert(0, link.send)
         stack.enter_context(_opened(bus))
         # Everything allocated so far lives for the whole trial: keep the collector off it, so
         # a full collection cannot pause the loop for tens of milliseconds.
@@ -278,7 +275,9 @@ def run_command(args: argparse.Namespace) -> int:
         with _signals_stop(runner):
             result = runner.run()
         status.finish()
-    _print_summary(result, recorder.path if recorder else None)
+    _print_summary(result, Path(record.path) if record else None)
+    if link is not None:
+        _print_sidecar_problems(link)
     if sim is not None:
         print("\n".join(sim.summary_lines()))
     return int(result.exit_code)
@@ -293,8 +292,18 @@ def _opened(bus: ServoBus) -> Iterator[ServoBus]:
         bus.close()
 
 
-def _open_recorder(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) -> Any:
-    from robot_ctl.record.writer import TrialRecorder, default_trial_path
+def _telemetry_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) -> TelemetrySpec:
+    return TelemetrySpec(
+        robot=plan.robot.name,
+        info=_info_payload(plan, robot_yaml).decode(),
+        listen=args.zenoh_listen,
+        connect=args.zenoh_connect,
+        config_file=str(args.zenoh_config) if args.zenoh_config else None,
+    )
+
+
+def _record_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) -> RecordSpec:
+    from robot_ctl.record.writer import default_trial_path
 
     directory = Path(args.record)
     try:
@@ -309,9 +318,24 @@ def _open_recorder(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) -
         plan.robot.source.name: robot_yaml.encode(),
         "ax12a.yaml": default_firmware_path().read_bytes(),
     }
-    recorder = TrialRecorder(path, _trial_metadata(args, plan), attachments)
-    recorder.start()
-    return recorder
+    return RecordSpec(str(path), _trial_metadata(args, plan), attachments)
+
+
+def _print_sidecar_problems(link: SidecarLink) -> None:
+    """Say on stderr when telemetry or the recording did not get everything."""
+    if link.gone is not None:
+        print(f"robotctl run: {link.gone}", file=sys.stderr)
+    summary = link.summary
+    if summary is None:
+        print(
+            "robotctl run: the telemetry/recording process gave no summary; if a trial file "
+            "was being written, check it with `robotctl info FILE`",
+            file=sys.stderr,
+        )
+        return
+    dropped = sum((summary.get("record") or {}).get("dropped", {}).values())
+    if dropped:
+        print(f"robotctl run: the recorder dropped {dropped} messages", file=sys.stderr)
 
 
 def _print_summary(result: TrialResult, trial_path: Path | None) -> None:

@@ -26,14 +26,17 @@ from robot_ctl.control.ramps import ramp_between
 from robot_ctl.control.safety import SafetyReport, SlewLimiter, check_gait, check_ticks
 from robot_ctl.control.scheduler import FixedRateScheduler
 from robot_ctl.control.stats import SchedulerStats
-from robot_ctl.errors import ConfigError, ExitCode
+from robot_ctl.errors import ConfigError, ExitCode, RobotCtlError
 from robot_ctl.gait import GaitGenerator, GaitParams
 from robot_ctl.hal.bus import ReadResult, ServoBus
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER
 from robot_ctl.hal.errors import BusError, BusTimeout, PortGone, ServoAlarm
 
 Sink = Callable[[str, bytes, int], None]
-"""Receives (kind, encoded payload, t_ns) for every message of the trial; must not block."""
+"""Receives (kind, encoded payload, t_ns) for every message of the trial; must not block.
+
+A sink that can no longer deliver (the recording process died) raises a RobotCtlError once: the
+trial then stops safely with that error's exit code."""
 
 LOOP_MESSAGE_PERIOD_NS = 200_000_000  # `loop` statistics at 5 Hz
 READBACK_MARGIN_NS = 1_000_000  # start no servo read later than this before the next deadline
@@ -159,7 +162,9 @@ class TrialRunner:
         self.on_status = on_status
         self.generator, self.jointmap, self.safety = prepare(plan)
         self.ids = [int(i) for i in self.jointmap.servo_ids]
+        self._cmd = messages.CmdEncoder(self.ids)
         self.slew = SlewLimiter.for_robot(plan.robot)
+        self._omega = TWO_PI * plan.freq_hz
         self._stop_request: str | None = None
         self._abort_ramp = threading.Event()
         self._commanded: npt.NDArray[np.float64] | None = None
@@ -217,6 +222,8 @@ class TrialRunner:
             self.alarms.append(err.message)
         except BusError as err:
             code, reason, detail = ExitCode.BUS, f"bus fault: {err.message}", {}
+        except RobotCtlError as err:  # a sink that can no longer deliver
+            code, reason, detail = err.exit_code, err.message, {"fix": err.fix}
         if code is not ExitCode.OK:
             self._event("fault" if code is not ExitCode.ALARM else "alarm", reason, detail)
         if bus_alive:
@@ -293,7 +300,7 @@ class TrialRunner:
             pose = next(poses, None)
             if pose is None:
                 return
-            self._command(pose, tick.index, tick.deadline_ns, 0.0, None, mode)
+            self._command(pose, tick.index, tick.deadline_ns, 0.0, None, mode, sched)
             self._readback(sched, tick.index)
 
     def _gait_loop(self) -> None:
@@ -301,7 +308,6 @@ class TrialRunner:
         total = plan.run_ticks
         sched = FixedRateScheduler(plan.hz, overrun_limit=plan.overrun_limit)
         self._sched = self._gait_sched = sched
-        omega = TWO_PI * plan.freq_hz
         last_loop_msg = 0
         if self._stop_request is not None:
             return
@@ -311,11 +317,7 @@ class TrialRunner:
             # Phase from the tick's slot in the schedule, so a late tick commands the right pose;
             # a tick skipped past the end commands the end pose.
             index = tick.index if total is None else min(tick.index, total)
-            tau = omega * index / plan.hz
-            with sched.stage("gait"):
-                targets = self.generator.at(tau)
-                pose = self.jointmap.to_radians(targets)
-            self._command(pose, index, tick.deadline_ns, tau, targets, "gait")
+            self.gait_tick(index, tick.deadline_ns, sched)
             self._gait_ticks = index
             self._readback(sched, tick.index)
             if tick.t_ns - last_loop_msg >= LOOP_MESSAGE_PERIOD_NS:
@@ -332,6 +334,16 @@ class TrialRunner:
                 break
         self._publish_loop(sched)
 
+    def gait_tick(self, index: int, deadline_ns: int, sched: FixedRateScheduler) -> None:
+        """One gait tick for schedule slot `index` (deadline in ns): the gait's targets at
+        τ = 2π·freq·index/hz → joint angles → slew limit → ticks and limit check → one
+        SYNC_WRITE → the `cmd` message to the sink. Stage times go to `sched`."""
+        tau = self._omega * index / self.plan.hz
+        with sched.stage("gait"):
+            targets = self.generator.at(tau)
+            pose = self.jointmap.to_radians(targets)
+        self._command(pose, index, deadline_ns, tau, targets, "gait", sched)
+
     def _command(
         self,
         pose: np.ndarray,
@@ -340,30 +352,32 @@ class TrialRunner:
         tau: float,
         targets: object | None,
         mode: str,
+        sched: FixedRateScheduler,
     ) -> None:
-        sched = self._sched
-        assert sched is not None
         with sched.stage("safety"):
             previous = self._commanded if self._commanded is not None else pose
             pose = self.slew.limit(previous, pose, 1.0 / self.plan.hz)
             goal_ticks = self.jointmap.to_ticks(pose)
             check_ticks(self.jointmap, goal_ticks)
         with sched.stage("write"):
-            self.bus.write_goals(self.ids, goal_ticks.tolist())
+            ticks = goal_ticks.tolist()
+            self.bus.write_goals(self.ids, ticks)
         self._commanded = pose
-        body: dict[str, object] = {
-            "tick": index,
-            "mode": mode,
-            "phase": tau,
-            "cycle": tau / TWO_PI,
-            "ids": self.ids,
-            "goal_rad": [round(v, 6) for v in pose.tolist()],
-            "goal_ticks": goal_ticks.tolist(),
-        }
+        contact_l = contact_r = None
         if targets is not None:
-            body["contact_l"] = targets.contact_l.astype(int).tolist()  # type: ignore[attr-defined]
-            body["contact_r"] = targets.contact_r.astype(int).tolist()  # type: ignore[attr-defined]
-        self.sink("cmd", messages.encode("cmd", body, deadline_ns), deadline_ns)
+            contact_l = targets.contact_l.astype(int).tolist()  # type: ignore[attr-defined]
+            contact_r = targets.contact_r.astype(int).tolist()  # type: ignore[attr-defined]
+        payload = self._cmd.encode(
+            deadline_ns,
+            index,
+            mode,
+            tau,
+            np.round(pose, 6).tolist(),
+            ticks,
+            contact_l,
+            contact_r,
+        )
+        self.sink("cmd", payload, deadline_ns)
 
     def _readback(self, sched: FixedRateScheduler, index: int) -> None:
         """Read a round-robin subset of servos within what is left of tick `index`."""
@@ -408,13 +422,19 @@ class TrialRunner:
 
     def _safe_stop(self) -> bool:
         """Ramp to rest and torque off; returns False if the bus failed on the way."""
-        try:
-            if self._commanded is not None and not self._abort_ramp.is_set():
-                self._ramp(self._commanded, self.jointmap.rest_pose(), "ramp_out")
-        except _Stop as stop:
-            self._event("fault", f"during ramp to rest: {stop.reason}", stop.detail)
-        except BusError as err:
-            self._event("fault", f"during ramp to rest: {err.message}", {})
+        for _attempt in range(2):  # a sink failing mid-ramp stops delivering: ramp on without it
+            try:
+                if self._commanded is not None and not self._abort_ramp.is_set():
+                    self._ramp(self._commanded, self.jointmap.rest_pose(), "ramp_out")
+                break
+            except _Stop as stop:
+                self._event("fault", f"during ramp to rest: {stop.reason}", stop.detail)
+                break
+            except BusError as err:
+                self._event("fault", f"during ramp to rest: {err.message}", {})
+                break
+            except RobotCtlError as err:
+                self._event("fault", f"during ramp to rest: {err.message}", {"fix": err.fix})
         if not self.plan.torque_off_at_end:
             return True
         try:

@@ -229,6 +229,7 @@ class DynamixelBus(ServoBus):
         self._port = _BoundedPortHandler(port, latency_timer_ms, wait_in_select)
         self._packets = dynamixel_sdk.PacketHandler(1.0)
         self._lock = threading.Lock()
+        self._last_goal_ids: list[int] = []  # the ids of the last valid write_goals
         self._gone: PortGone | None = None
 
     # --- lifecycle -----------------------------------------------------------------------------
@@ -327,23 +328,44 @@ class DynamixelBus(ServoBus):
         bytes. Raises ValueError (nothing sent) on unequal lengths, duplicate or bad ids, or
         values out of range. No ids: nothing to send, nothing sent.
         """
-        int_ids, int_ticks, int_speeds = _check_goals(ids, ticks, speeds)
+        int_ids, int_ticks, int_speeds = self._checked_goals(ids, ticks, speeds)
         if not int_ids:
             return
         data_length = 2 if int_speeds is None else 4
-        group = dynamixel_sdk.GroupSyncWrite(
-            self._port, self._packets, GOAL_POSITION_ADDRESS, data_length
-        )
-        for index, servo_id in enumerate(int_ids):
-            data = _le_bytes(int_ticks[index], 2)
-            if int_speeds is not None:
-                data += _le_bytes(int_speeds[index], 2)
-            group.addParam(servo_id, data)
+        # The parameter block GroupSyncWrite would assemble (id, then data bytes LSB first),
+        # built in one pass; the SDK's packet handler frames, checksums and sends it.
+        param: list[int] = []
+        if int_speeds is None:
+            for servo_id, goal in zip(int_ids, int_ticks, strict=True):
+                param += (servo_id, goal & 0xFF, goal >> 8)
+        else:
+            for servo_id, goal, speed in zip(int_ids, int_ticks, int_speeds, strict=True):
+                param += (servo_id, goal & 0xFF, goal >> 8, speed & 0xFF, speed >> 8)
         with self._transaction(BROADCAST_ID, "sync write goals"):
-            result = group.txPacket()
+            result = self._packets.syncWriteTxOnly(
+                self._port, GOAL_POSITION_ADDRESS, data_length, param, len(param)
+            )
             if result == sdk_def.COMM_SUCCESS and self.drain_writes:
                 self._port.ser.flush()
         self._raise_for(result, BROADCAST_ID, "sync write goals")
+
+    def _checked_goals(
+        self, ids: Sequence[int], ticks: Sequence[int], speeds: Sequence[int] | None
+    ) -> tuple[list[int], list[int], list[int] | None]:
+        """`_check_goals`, with a fast path for the control loop's case: the same ids as last
+        time and plain in-range int goals (checked in C by min/max over the list)."""
+        if (
+            speeds is None
+            and type(ids) is list
+            and ids == self._last_goal_ids
+            and len(ticks) == len(ids)
+            and all(type(goal) is int for goal in ticks)
+            and (not ticks or (min(ticks) >= 0 and max(ticks) <= MAX_TICKS))
+        ):
+            return self._last_goal_ids, list(ticks), None
+        checked = _check_goals(ids, ticks, speeds)
+        self._last_goal_ids = checked[0]
+        return checked
 
     def read_states(self, ids: Sequence[int], budget_s: float | None = None) -> ReadResult:
         """Read addresses 36..46 (position .. moving) of each id in turn, one READ per servo.

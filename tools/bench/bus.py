@@ -54,10 +54,13 @@ def wire_us(n_bytes: int, baud: int) -> float:
 
 
 @contextmanager
-def emulator_process(n_servos: int, baud: int, wire_timing: bool) -> Iterator[str]:
-    """`robotctl sim bus --wire-timing` in a subprocess; yields its pty path."""
+def emulator_process(
+    n_servos: int, baud: int, wire_timing: bool, first_id: int = 1
+) -> Iterator[str]:
+    """`robotctl sim bus` (ids first_id, first_id + 1, ...) in a subprocess; yields its pty."""
     code = "import sys; from robot_ctl.cli import main; sys.exit(main(sys.argv[1:]))"
-    command = [sys.executable, "-c", code, "sim", "bus", f"--ids=1-{n_servos}", f"--baud={baud}"]
+    ids = f"--ids={first_id}-{first_id + n_servos - 1}"
+    command = [sys.executable, "-c", code, "sim", "bus", ids, f"--baud={baud}"]
     command += ["--wire-timing"] if wire_timing else []
     server = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
     try:

@@ -15,11 +15,11 @@ For both it reports:
   the slot it served). The baseline falls behind by its sleep overshoot every tick, so both
   grow; ours stays on its slots (lag 0) and only loses the ticks it skipped.
 
-Then `tick_cpu_us`: the CPU time (thread CPU clock) of one full tick for n = 8 (gait → joint map →
-slew limit and limit check → SYNC_WRITE on the loopback bus → encode `cmd` → hand-off to the
-telemetry thread and the MCAP recorder queue), paced at 1 kHz by our scheduler, median over
-`--cpu-ticks` ticks. The parts come from other packages; whatever is missing is listed under
-`tick_cpu.missing` and left out.
+Then `tick_cpu_us`: the CPU time (thread CPU clock) of one full tick for n = 8, paced at 1 kHz by
+our scheduler, median over `--cpu-ticks` ticks: `TrialRunner.gait_tick` of `robotctl run` (gait →
+joint map → slew limit and limit check → SYNC_WRITE through dynamixel-sdk to a virtual U2D2 in
+another process → encode `cmd` → hand-off to the sidecar process that publishes over zenoh and
+records to MCAP). Controller and sidecar run as in `robotctl run`.
 
     python tools/bench/loop.py --json                 # 2 rates × (ours + baseline) × 20 s
     python tools/bench/loop.py --json --seconds 2     # quick run
@@ -44,8 +44,16 @@ from typing import Any
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bus import emulator_process
+
+from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.control.realtime import enable_realtime
 from robot_ctl.control.scheduler import FixedRateScheduler
+from robot_ctl.control.trial import TrialPlan, TrialRunner
+from robot_ctl.gait import parse_gait
+from robot_ctl.hal.dynamixel_bus import DynamixelBus
+from robot_ctl.sidecar import RecordSpec, SidecarLink, SidecarSpec, TelemetrySpec
 
 TWO_PI = 2.0 * math.pi
 N_MODULES = 8
@@ -59,189 +67,48 @@ TARGET_TICK_CPU_US = 150.0
 
 
 class FullTick:
-    """One control tick for n = 8 built from whatever parts exist (see module docstring).
+    """One gait tick of `robotctl run` for n = 8 on the real path, per loop rate.
 
-    `run(index, deadline_ns, start_ns)` does one tick; `stage_cpu_ns` accumulates per-stage
-    thread CPU time when `timed` is true. `included` / `missing` name the parts.
+    `TrialRunner.gait_tick` (gait → joint map → slew limit and limit check → one SYNC_WRITE →
+    encode `cmd` → hand-off), with `DynamixelBus` on a virtual U2D2 in another process
+    (`robotctl sim bus`, so its emulation is not the controller's CPU time) and the sidecar of
+    `robotctl run` (zenoh telemetry on loopback and an MCAP recording) taking the messages.
     """
 
     def __init__(self, stack: ExitStack, workdir: Path) -> None:
-        self.included: list[str] = []
-        self.missing: list[str] = []
-        self.stage_cpu_ns: dict[str, list[int]] = {}
-        self.timed = False
-        self._tick_fns: list[tuple[str, Callable[[dict[str, Any]], None]]] = []
-        self._build(stack, workdir)
+        self.robot = load_robot(default_robot_path(N_MODULES))
+        ids = self.robot.all_servo_ids()
+        port = stack.enter_context(emulator_process(len(ids), 1_000_000, False, first_id=ids[0]))
+        self.bus = stack.enter_context(DynamixelBus(port))
+        self.bus.set_torque(ids, True)
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+        spec = SidecarSpec(
+            telemetry=TelemetrySpec(self.robot.name, "{}", listen=[endpoint]),
+            record=RecordSpec(str(workdir / "bench.mcap"), {"bench": "tools/bench/loop.py"}),
+        )
+        self.link = stack.enter_context(SidecarLink(spec))
+        self.stages = FixedRateScheduler(1000.0)  # collects the stage timers only
+        self._runners: dict[float, TrialRunner] = {}
 
-    def _missing(self, part: str, err: BaseException) -> None:
-        self.missing.append(f"{part}: {type(err).__name__}: {err}")
+    def for_rate(self, hz: float) -> Callable[[int, int], None]:
+        """The tick at `hz` set points/s: a function of (schedule slot, deadline ns)."""
+        runner = self._runners.get(hz)
+        if runner is None:
+            plan = TrialPlan(self.robot, parse_gait(GAIT), hz=hz, freq_hz=GAIT_FREQ_HZ)
+            runner = self._runners[hz] = TrialRunner(self.bus, plan, self.link.send)
 
-    def _build(self, stack: ExitStack, workdir: Path) -> None:
-        generator = jointmap = slew = bus = None
-        ids: list[int] = list(range(1, 3 * N_MODULES))
-        try:
-            from robot_ctl.gait import GaitGenerator, parse_gait
+        def tick(index: int, deadline_ns: int) -> None:
+            runner.gait_tick(index, deadline_ns, self.stages)
 
-            generator = GaitGenerator(parse_gait(GAIT), N_MODULES)
-            self.included.append(f"gait: GaitGenerator(parse_gait({GAIT!r}), {N_MODULES}).at")
-        except Exception as err:
-            self._missing("robot_ctl.gait.GaitGenerator", err)
-        try:
-            from robot_ctl.config.robot import default_robot_path, load_robot
-            from robot_ctl.control.jointmap import JointMap
-
-            jointmap = JointMap(load_robot(default_robot_path(N_MODULES)))
-            ids = [int(i) for i in jointmap.servo_ids]
-            self.included.append("mapping: JointMap.to_radians / to_ticks")
-        except Exception as err:
-            self._missing("robot_ctl.control.jointmap.JointMap", err)
-        check_ticks: Callable[..., None] | None = None
-        try:
-            from robot_ctl.control.safety import SlewLimiter
-            from robot_ctl.control.safety import check_ticks as _check
-
-            slew = SlewLimiter(jointmap.robot.safety.max_joint_speed_rad_s if jointmap else 6.0)
-            check_ticks = _check
-            self.included.append("safety: SlewLimiter.limit + check_ticks")
-        except Exception as err:
-            self._missing("robot_ctl.control.safety.SlewLimiter", err)
-        try:
-            from sim_backend.loopback import LoopbackBus
-
-            bus = LoopbackBus(ids=ids)
-            bus.open()
-            stack.callback(bus.close)
-            self.included.append(
-                "write: LoopbackBus.write_goals (SYNC_WRITE packet built and parsed by the "
-                "emulated servos)"
-            )
-        except Exception as err:
-            self._missing("sim_backend.loopback.LoopbackBus", err)
-        encode: Callable[..., bytes] | None = None
-        try:
-            from robot_ctl import messages
-
-            encode = messages.encode
-            self.included.append("encode: messages.encode('cmd', ...)")
-        except Exception as err:
-            self._missing("robot_ctl.messages.encode", err)
-        publish: Callable[[str, bytes], bool] | None = None
-        try:
-            from robot_ctl.telemetry.publisher import TelemetryPublisher
-            from robot_ctl.telemetry.session import make_config, open_session
-
-            with socket.socket() as sock:
-                sock.bind(("127.0.0.1", 0))
-                port = sock.getsockname()[1]
-            session = stack.enter_context(open_session(make_config([f"tcp/127.0.0.1:{port}"])))
-            telemetry = stack.enter_context(TelemetryPublisher(session, "bench", b"{}"))
-            self.telemetry = telemetry
-            publish = telemetry.publish
-            self.included.append("hand-off: TelemetryPublisher.publish (zenoh on its thread)")
-        except Exception as err:
-            self._missing("robot_ctl.telemetry.publisher.TelemetryPublisher", err)
-        log: Callable[[str, bytes, int], bool] | None = None
-        try:
-            from robot_ctl.record import TrialRecorder
-
-            recorder = TrialRecorder(workdir / "bench.mcap", {"bench": "tools/bench/loop.py"})
-            recorder.start()
-            stack.callback(recorder.close)
-            self.recorder = recorder
-            log = recorder.log
-            self.included.append("hand-off: TrialRecorder.log (MCAP on its thread)")
-        except Exception as err:
-            self._missing("robot_ctl.record.TrialRecorder", err)
-
-        size = len(ids)
-        state: dict[str, Any] = {"previous": None}
-        omega = TWO_PI * GAIT_FREQ_HZ
-
-        def gait(ctx: dict[str, Any]) -> None:
-            tau = omega * (ctx["deadline_ns"] - ctx["start_ns"]) / 1e9
-            ctx["tau"] = tau
-            ctx["targets"] = generator.at(tau) if generator is not None else None
-
-        def mapping(ctx: dict[str, Any]) -> None:
-            if jointmap is not None and ctx["targets"] is not None:
-                ctx["pose"] = jointmap.to_radians(ctx["targets"])
-            else:
-                ctx["pose"] = np.zeros(size)
-
-        def safety(ctx: dict[str, Any]) -> None:
-            pose = ctx["pose"]
-            if slew is not None:
-                previous = state["previous"] if state["previous"] is not None else pose
-                pose = slew.limit(previous, pose, ctx["dt_s"])
-            state["previous"] = pose
-            if jointmap is not None:
-                ctx["ticks"] = jointmap.to_ticks(pose)
-                if check_ticks is not None:
-                    check_ticks(jointmap, ctx["ticks"])
-            else:
-                ctx["ticks"] = np.full(size, 512, dtype=np.int64)
-            ctx["pose"] = pose
-
-        def write(ctx: dict[str, Any]) -> None:
-            if bus is not None:
-                bus.write_goals(ids, ctx["ticks"].tolist())
-
-        def encode_cmd(ctx: dict[str, Any]) -> None:
-            targets = ctx["targets"]
-            body: dict[str, Any] = {
-                "tick": ctx["index"],
-                "phase": ctx["tau"],
-                "cycle": ctx["tau"] / TWO_PI,
-                "ids": ids,
-                "goal_rad": [round(v, 6) for v in ctx["pose"].tolist()],
-                "goal_ticks": ctx["ticks"].tolist(),
-            }
-            if targets is not None:
-                body["contact_l"] = targets.contact_l.astype(int).tolist()
-                body["contact_r"] = targets.contact_r.astype(int).tolist()
-            ctx["payload"] = (
-                encode("cmd", body, ctx["deadline_ns"]) if encode is not None else b"{}"
-            )
-
-        def handoff(ctx: dict[str, Any]) -> None:
-            if publish is not None:
-                publish("cmd", ctx["payload"])
-            if log is not None:
-                log("cmd", ctx["payload"], ctx["deadline_ns"])
-
-        self._tick_fns = [
-            ("gait", gait),
-            ("mapping", mapping),
-            ("safety", safety),
-            ("write", write),
-            ("encode", encode_cmd),
-            ("handoff", handoff),
-        ]
-        self.stage_cpu_ns = {name: [] for name, _ in self._tick_fns}
-
-    def run(self, index: int, deadline_ns: int, start_ns: int, dt_s: float) -> None:
-        """One full tick at schedule slot `index` (deadline and schedule start in ns)."""
-        ctx: dict[str, Any] = {
-            "index": index,
-            "deadline_ns": deadline_ns,
-            "start_ns": start_ns,
-            "dt_s": dt_s,
-        }
-        if not self.timed:
-            for _, fn in self._tick_fns:
-                fn(ctx)
-            return
-        cpu = time.thread_time_ns
-        for name, fn in self._tick_fns:
-            t0 = cpu()
-            fn(ctx)
-            self.stage_cpu_ns[name].append(cpu() - t0)
+        return tick
 
 
-def spin_work(work_ns: int) -> Callable[[int, int, int, float], None]:
+def spin_work(work_ns: int) -> Callable[[int, int], None]:
     """A fixed busy-wait of `work_ns` per tick (the `--work spin` workload)."""
 
-    def run(_index: int, _deadline_ns: int, _start_ns: int, _dt_s: float) -> None:
+    def run(_index: int, _deadline_ns: int) -> None:
         end = time.perf_counter_ns() + work_ns
         while time.perf_counter_ns() < end:
             pass
@@ -273,7 +140,7 @@ def _slot_at(elapsed_ns: int, period_ns: float) -> int:
     return math.floor(elapsed_ns / period_ns)
 
 
-def run_ours(hz: float, seconds: float, work: Callable[[int, int, int, float], None]) -> dict:
+def run_ours(hz: float, seconds: float, work: Callable[[int, int], None]) -> dict:
     """Our scheduler for `seconds`: tick times, lateness, drift, overruns."""
     sched = FixedRateScheduler(hz)
     period = sched.period_ns
@@ -293,7 +160,7 @@ def run_ours(hz: float, seconds: float, work: Callable[[int, int, int, float], N
         late[n] = tick.lateness_ns
         last_index = tick.index
         n += 1
-        work(tick.index, tick.deadline_ns, sched.start_ns, 1.0 / hz)
+        work(tick.index, tick.deadline_ns)
     t, late = t[:n], late[:n]
     intervals = np.abs(np.diff(t) - period)
     ideal = _ideal_ticks(duration_ns, period)
@@ -309,7 +176,7 @@ def run_ours(hz: float, seconds: float, work: Callable[[int, int, int, float], N
     }
 
 
-def run_baseline(hz: float, seconds: float, work: Callable[[int, int, int, float], None]) -> dict:
+def run_baseline(hz: float, seconds: float, work: Callable[[int, int], None]) -> dict:
     """pypot-style loop: work, then time.sleep(period − elapsed); no notion of deadlines."""
     period_s = 1.0 / hz
     period = 1e9 / hz
@@ -327,7 +194,7 @@ def run_baseline(hz: float, seconds: float, work: Callable[[int, int, int, float
         t[n] = t0
         ideal_deadline = start + round(n * period)
         late[n] = t0 - ideal_deadline
-        work(n, ideal_deadline, start, period_s)
+        work(n, ideal_deadline)
         n += 1
         elapsed = (time.monotonic_ns() - t0) / 1e9
         remaining = period_s - elapsed
@@ -347,57 +214,33 @@ def run_baseline(hz: float, seconds: float, work: Callable[[int, int, int, float
 
 
 def measure_tick_cpu(full: FullTick, ticks: int) -> dict[str, Any]:
-    """Thread CPU time of the full tick, paced at 1 kHz by our scheduler.
+    """Thread CPU time of the full tick, paced at 1 kHz by our scheduler (median and more).
 
-    Even ticks measure the whole tick (one pair of clock reads); odd ticks measure the stages
-    (their own clock reads would inflate the total, so they are kept apart).
+    The stage times (wall clock, as `robotctl run` reports them) come from the same ticks.
     """
+    tick_fn = full.for_rate(1000.0)
     sched = FixedRateScheduler(1000.0)
+    full.stages = FixedRateScheduler(1000.0)
     cpu = time.thread_time_ns
     totals: list[int] = []
     wall: list[int] = []
-    for name in full.stage_cpu_ns:
-        full.stage_cpu_ns[name].clear()
     for tick in sched.ticks():
-        full.timed = tick.index % 2 == 1
-        if full.timed:
-            full.run(tick.index, tick.deadline_ns, sched.start_ns, 1e-3)
-            continue
         c0, w0 = cpu(), time.perf_counter_ns()
-        full.run(tick.index, tick.deadline_ns, sched.start_ns, 1e-3)
+        tick_fn(tick.index, tick.deadline_ns)
         totals.append(cpu() - c0)
         wall.append(time.perf_counter_ns() - w0)
         if len(totals) >= ticks:
             break
-    full.timed = False
     arr = np.array(totals)
-    stages = {
-        name: round(float(np.median(v)) / 1e3, 1) for name, v in full.stage_cpu_ns.items() if v
-    }
+    stages = {name: round(stage.run.p50_us, 1) for name, stage in full.stages.stats.stages.items()}
     return {
         "p50_us": round(float(np.median(arr)) / 1e3, 1),
         "mean_us": round(float(arr.mean()) / 1e3, 1),
         "p99_us": round(float(np.percentile(arr, 99)) / 1e3, 1),
         "wall_p50_us": round(float(np.median(wall)) / 1e3, 1),
-        "stage_p50_us": stages,
+        "stage_wall_p50_us": stages,
         "ticks": len(totals),
     }
-
-
-def packet_build_cpu_us(n_servos: int, repeats: int = 2000) -> float | None:
-    """Thread CPU time (µs) of building the SYNC_WRITE goal packet alone (ids, ticks → bytes),
-    the controller's share of `LoopbackBus.write_goals` (the rest is the emulated servos)."""
-    try:
-        from sim_backend.protocol1 import build_sync_write
-    except Exception:
-        return None
-    ticks = [512 + k for k in range(n_servos)]
-    cpu = time.thread_time_ns
-    t0 = cpu()
-    for _ in range(repeats):
-        entries = [(i + 1, bytes((g & 0xFF, g >> 8))) for i, g in enumerate(ticks)]
-        build_sync_write(30, 2, entries)
-    return round((cpu() - t0) / repeats / 1e3, 1)
 
 
 def stats_snapshot_cost_us(repeats: int = 20) -> float:
@@ -445,8 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     cpus = _cpu_count()  # before the loop thread is pinned
 
     with ExitStack() as stack, tempfile.TemporaryDirectory(prefix="robotctl-bench-") as tmp:
-        # Helper threads (zenoh, telemetry, recorder) start before the loop thread goes real-time,
-        # so they do not inherit SCHED_FIFO or the loop's CPU.
+        # As in `robotctl run`: the emulator and the sidecar are other processes, started first.
         full = FullTick(stack, Path(tmp))
         realtime: dict[str, Any] = {"applied": False}
         if not args.no_realtime:
@@ -462,14 +304,15 @@ def main(argv: list[str] | None = None) -> int:
                 "switch_interval_s": rt.switch_interval_s,
                 "message": rt.message,
             }
-        work = full.run if args.work == "tick" else spin_work(int(args.work_us * 1e3))
-        for _ in range(200):  # warm up caches, numpy dispatch, zenoh publishers
-            full.run(0, time.monotonic_ns(), time.monotonic_ns(), 0.005)
+        for _ in range(200):  # warm up caches, numpy dispatch, the bus and the sidecar
+            full.for_rate(1000.0)(0, time.monotonic_ns())
+            time.sleep(0.001)
         gc.collect()  # as `robotctl run` does: no full collection pauses during the loops
         gc.freeze()
 
         results = []
         for hz in rates:
+            work = full.for_rate(hz) if args.work == "tick" else spin_work(int(args.work_us * 1e3))
             ours = run_ours(hz, args.seconds, work)
             base = run_baseline(hz, args.seconds, work)
             ratio = base["interval"]["p99_us"] / max(ours["interval"]["p99_us"], 1e-3)
@@ -501,25 +344,10 @@ def main(argv: list[str] | None = None) -> int:
                 }
             )
         tick_cpu = measure_tick_cpu(full, args.cpu_ticks)
-        packet_us = packet_build_cpu_us(3 * N_MODULES - 1)
-        tick_cpu["sync_write_packet_build_us"] = packet_us
-        write_us = tick_cpu["stage_p50_us"].get("write")
-        if packet_us is not None and write_us is not None:
-            # The same tick with the bus write replaced by building its packet only: what the
-            # controller itself spends (the emulated servos' parsing is not controller work).
-            tick_cpu["controller_only_p50_us"] = round(tick_cpu["p50_us"] - write_us + packet_us, 1)
-        tick_cpu["included"] = full.included
-        tick_cpu["missing"] = full.missing
         tick_cpu["target_us"] = TARGET_TICK_CPU_US
         tick_cpu["target_met"] = tick_cpu["p50_us"] <= TARGET_TICK_CPU_US
-        telemetry = getattr(full, "telemetry", None)
-        recorder = getattr(full, "recorder", None)
-        handoff = {
-            "telemetry_published": telemetry.published if telemetry else None,
-            "telemetry_dropped": telemetry.dropped if telemetry else None,
-        }
-        if recorder is not None:
-            handoff["recorder_dropped"] = sum(getattr(recorder, "dropped", {}).values())
+        sidecar = full.link.close()
+        handoff = {"sent": full.link.sent, "lost": full.link.lost, "sidecar": sidecar}
 
     report = {
         "bench": "loop",
@@ -546,8 +374,6 @@ def main(argv: list[str] | None = None) -> int:
                 f"(baseline {r['baseline_drift_periods']})"
             )
         print(f"tick CPU n={N_MODULES}: {tick_cpu['p50_us']} µs (p99 {tick_cpu['p99_us']} µs)")
-        if full.missing:
-            print("missing parts: " + "; ".join(full.missing))
     return 0
 
 

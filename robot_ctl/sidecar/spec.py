@@ -1,0 +1,80 @@
+"""What the sidecar opens: telemetry (zenoh), a trial recording (MCAP), a NatNet ingest.
+
+A spec travels as JSON in the pipe's first frame, so it holds only plain values.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class TelemetrySpec:
+    """Publish under robotctl/<robot>/…; `info` answers the info queryable (JSON text).
+
+    listen / connect / config_file: the zenoh flags (`robot_ctl.telemetry.session`), None when
+    not given.
+    """
+
+    robot: str
+    info: str
+    listen: list[str] | None = None
+    connect: list[str] | None = None
+    config_file: str | None = None
+
+
+@dataclass(frozen=True)
+class RecordSpec:
+    """Record to `path` (the parent chose it) with trial metadata and attachments (name → bytes)."""
+
+    path: str
+    metadata: dict[str, Any]
+    attachments: dict[str, bytes] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class MocapSpec:
+    """Where Motive (or the simulated OptiTrack) is; the fields of `MocapTarget`."""
+
+    server: str
+    command_port: int = 1510
+    data_port: int = 1511
+    multicast_group: str | None = None
+    local_ip: str | None = None
+
+
+@dataclass(frozen=True)
+class SidecarSpec:
+    """Everything the sidecar opens; each part may be absent."""
+
+    telemetry: TelemetrySpec | None = None
+    record: RecordSpec | None = None
+    mocap: MocapSpec | None = None
+
+    def to_json(self) -> bytes:
+        """The spec as JSON bytes (attachments base64)."""
+        data = asdict(self)
+        if self.record is not None:
+            attachments = self.record.attachments
+            data["record"]["attachments"] = {
+                name: base64.b64encode(blob).decode() for name, blob in attachments.items()
+            }
+        return json.dumps(data).encode()
+
+    @staticmethod
+    def from_json(text: bytes) -> SidecarSpec:
+        """The spec back from `to_json` bytes."""
+        data = json.loads(text)
+        record = data.get("record")
+        if record is not None:
+            record["attachments"] = {
+                name: base64.b64decode(blob) for name, blob in record["attachments"].items()
+            }
+        return SidecarSpec(
+            telemetry=TelemetrySpec(**data["telemetry"]) if data.get("telemetry") else None,
+            record=RecordSpec(**record) if record else None,
+            mocap=MocapSpec(**data["mocap"]) if data.get("mocap") else None,
+        )
