@@ -18,7 +18,10 @@ costs the same (< 0.1 % of the step length) at every f. We step in phase with a 
 over the body twist (u, ω) — the quasi-static problem plus an inertial term, solved by the same
 batched Newton method (`robot_ctl.model.friction`). As f → 0 the inertial term vanishes and the step
 is the quasi-static twist, so the steady state approaches the quasi-static step length; at higher f
-and lower μ inertia matters, measured by the ratio (2πf)² L / (μ g).
+and lower μ inertia matters, measured by the ratio Ω = (2πf)² L / (μ g): for body60 at n = 6 the
+steady step is within 2 % of the quasi-static one for Ω ≤ 0.2, +4 % near Ω = 0.5 (the CoG's
+momentum smooths the velocity and Coulomb friction is nonlinear) and −4 % for Ω ≳ 8 (yaw
+inertia); tools/paper_checks.md §3 has the decomposition.
 
 Several (f, μ) pairs run at once as a batch.
 """
@@ -94,12 +97,19 @@ def simulate_dynamic(
     steps_per_cycle: int = DEFAULT_STEPS_PER_CYCLE,
     slip_eps_rel: float = DEFAULT_SLIP_EPS_REL,
     slip_eps_m_s: float | None = None,
+    *,
+    translational_inertia_scale: float = 1.0,
+    rotational_inertia_scale: float = 1.0,
 ) -> DynamicRun:
     """Run the gait from rest for `cycles` cycles at each (freqs_hz[b], mus[b]) pair.
 
     slip_eps_m_s, if given, is an absolute regularisation speed (m/s) replacing slip_eps_rel × the
-    RMS foot shape speed. The robot starts at rest in the shape of τ_b = 0. Raises ValueError
-    for mismatched or non-positive f and μ, or fewer than 16 steps per cycle.
+    RMS foot shape speed. The robot starts at rest in the shape of τ_b = 0.
+    translational_inertia_scale and rotational_inertia_scale (≥ 0, default 1) multiply the mass in
+    the CoG's momentum and the whole angular momentum about the CoG (I and J alike) while the
+    weight on the feet stays mg: for sensitivity studies (0 makes that degree of freedom
+    quasi-static). Raises ValueError for mismatched or non-positive f and μ, a negative scale, or
+    fewer than 16 steps per cycle.
     """
     freqs = np.asarray(freqs_hz, dtype=float).reshape(-1)
     mu = np.asarray(mus, dtype=float).reshape(-1)
@@ -109,6 +119,9 @@ def simulate_dynamic(
         raise ValueError("gait frequencies and friction coefficients must be > 0")
     if steps_per_cycle < 16 or cycles < 1:
         raise ValueError("need at least 16 steps per cycle and one cycle")
+    scales = (translational_inertia_scale, rotational_inertia_scale)
+    if not all(math.isfinite(x) and x >= 0 for x in scales):
+        raise ValueError(f"inertia scales must be finite and >= 0, got {scales}")
     b = freqs.size
     n = geometry.n_modules
     generator = GaitGenerator(gait, n)
@@ -134,7 +147,8 @@ def simulate_dynamic(
         else slip_eps_rel * max(rms_foot_rad, 1e-9) * omega
     )
     dt = dtau / omega
-    mass = geometry.mass_kg
+    mass_eff = translational_inertia_scale * geometry.mass_kg
+    i_eff = rotational_inertia_scale
     total = cycles * steps_per_cycle
     pose = np.zeros((b, total + 1, 3))
     twist_hist = np.zeros((b, total, 3))
@@ -156,7 +170,8 @@ def simulate_dynamic(
         )
         pred = np.column_stack((u_pred, w_pred))
         stiffness = (
-            np.column_stack((np.full(b, mass), np.full(b, mass), np.full(b, i_k))) / dt[:, None]
+            np.column_stack((np.full(b, mass_eff), np.full(b, mass_eff), np.full(b, i_eff * i_k)))
+            / dt[:, None]
         )
         problem = TwistProblem(
             np.broadcast_to(feet[k], (b, *feet[k].shape)),
