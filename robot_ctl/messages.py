@@ -67,22 +67,39 @@ class CmdEncoder:
 
         Raises ValueError for a non-finite phase or goal (JSON has no NaN or infinity).
         """
-        cycle = phase / TWO_PI
-        if not (math.isfinite(phase) and all(map(math.isfinite, goal_rad))):
+        if not all(map(math.isfinite, goal_rad)):
             raise ValueError("cmd values must be finite")
-        text = (
+        arrays = cmd_arrays_text(goal_rad, goal_ticks, contact_l, contact_r)
+        return self.encode_text(t_ns, tick, mode, phase, arrays)
+
+    def encode_text(self, t_ns: int, tick: int, mode: str, phase: float, arrays: str) -> bytes:
+        """One `cmd` message whose arrays come already formatted by `cmd_arrays_text`."""
+        if not math.isfinite(phase):
+            raise ValueError("cmd values must be finite")
+        return (
             f'{self._head}{int(t_ns)},"wall_ns":{time.time_ns()},"tick":{int(tick)},'
             f'"mode":{_ENCODER.encode(mode)},"phase":{float(phase)!r},'
-            f'"cycle":{cycle!r},"ids":{self._ids},'
-            f'"goal_rad":[{",".join(map(repr, goal_rad))}],'
-            f'"goal_ticks":[{",".join(map(str, goal_ticks))}]'
+            f'"cycle":{phase / TWO_PI!r},"ids":{self._ids},{arrays}}}'
+        ).encode()
+
+
+def cmd_arrays_text(
+    goal_rad: list[float],
+    goal_ticks: list[int],
+    contact_l: list[int] | None = None,
+    contact_r: list[int] | None = None,
+) -> str:
+    """The `goal_rad`, `goal_ticks` (and contact) members of a `cmd` message as JSON text."""
+    text = (
+        f'"goal_rad":[{",".join(map(repr, goal_rad))}],'
+        f'"goal_ticks":[{",".join(map(str, goal_ticks))}]'
+    )
+    if contact_l is not None and contact_r is not None:
+        text += (
+            f',"contact_l":[{",".join(map(str, contact_l))}],'
+            f'"contact_r":[{",".join(map(str, contact_r))}]'
         )
-        if contact_l is not None and contact_r is not None:
-            text += (
-                f',"contact_l":[{",".join(map(str, contact_l))}],'
-                f'"contact_r":[{",".join(map(str, contact_r))}]'
-            )
-        return (text + "}").encode()
+    return text
 
 
 def decode(payload: bytes) -> dict[str, Any]:

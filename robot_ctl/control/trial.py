@@ -21,6 +21,7 @@ import numpy.typing as npt
 
 from robot_ctl import messages
 from robot_ctl.config import RobotConfig
+from robot_ctl.control.cycle_table import build_cycle_table, period_ticks
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.ramps import ramp_between
 from robot_ctl.control.safety import SafetyReport, SlewLimiter, check_gait, check_ticks
@@ -162,8 +163,14 @@ class TrialRunner:
         self.on_status = on_status
         self.generator, self.jointmap, self.safety = prepare(plan)
         self.ids = [int(i) for i in self.jointmap.servo_ids]
-        self._cmd = messages.CmdEncoder(self.ids)
         self.slew = SlewLimiter.for_robot(plan.robot)
+        self._cmd = messages.CmdEncoder(self.ids)
+        self._period = period_ticks(plan.hz, plan.freq_hz)
+        self._table = build_cycle_table(
+            self.generator, self.jointmap, self.slew, plan.hz, plan.freq_hz
+        )
+        self._table_slot: int | None = None  # the slot whose table row was commanded last
+        self.table_ticks = 0  # gait ticks served from the cycle table
         self._omega = TWO_PI * plan.freq_hz
         self._stop_request: str | None = None
         self._abort_ramp = threading.Event()
@@ -337,12 +344,40 @@ class TrialRunner:
     def gait_tick(self, index: int, deadline_ns: int, sched: FixedRateScheduler) -> None:
         """One gait tick for schedule slot `index` (deadline in ns): the gait's targets at
         τ = 2π·freq·index/hz → joint angles → slew limit → ticks and limit check → one
-        SYNC_WRITE → the `cmd` message to the sink. Stage times go to `sched`."""
+        SYNC_WRITE → the `cmd` message to the sink. Stage times go to `sched`.
+
+        When the tick before commanded the previous row of the cycle table, this tick's command
+        is that table's next row, already limited and checked (`robot_ctl.control.cycle_table`).
+        """
         tau = self._omega * index / self.plan.hz
+        table = self._table
+        # The targets' phase from the slot within the repeat period: the same value modulo 2π,
+        # and the same float as the table's row, so contacts agree exactly at phase boundaries.
+        gait_tau = (
+            tau if self._period is None else self._omega * (index % self._period) / self.plan.hz
+        )
+        if table is not None and self._table_slot == index - 1:
+            row = table.row(index)
+            with sched.stage("write"):
+                self.bus.write_goals(self.ids, table.goal_ticks[row])
+            self._commanded = table.pose_rad[row]
+            self._table_slot = index
+            self.table_ticks += 1
+            self.sink(
+                "cmd",
+                self._cmd.encode_text(deadline_ns, index, "gait", tau, table.arrays_text[row]),
+                deadline_ns,
+            )
+            return
         with sched.stage("gait"):
-            targets = self.generator.at(tau)
+            targets = self.generator.at(gait_tau)
             pose = self.jointmap.to_radians(targets)
         self._command(pose, index, deadline_ns, tau, targets, "gait", sched)
+        # Once the computed command is the table's (after the ramp in, or a skip), use the table.
+        assert self._commanded is not None
+        self._table_slot = (
+            index if table is not None and table.matches(index, self._commanded) else None
+        )
 
     def _command(
         self,
