@@ -102,44 +102,18 @@ def test_sleep_stops_spin_margin_before_deadline() -> None:
     assert 0 <= tick.lateness_ns <= 1_000
 
 
-def test_adaptive_spin_margin_grows_to_cover_late_wakeups_then_decays() -> None:
-    """Sleeps that overshoot by 1.2 ms make the margin 1.5 ms after one block of 50 sleeps, so
-    later ticks are on time again; once sleeps are precise it decays to the 0.3 ms floor."""
+@pytest.mark.parametrize(("hz", "margin_s"), [(1000.0, 0.0005), (200.0, 0.002), (10.0, 0.002)])
+def test_default_spin_margin_is_2_ms_at_most_half_a_period(hz: float, margin_s: float) -> None:
+    assert FixedRateScheduler(hz).spin_margin_s == pytest.approx(margin_s)
+
+
+def test_a_late_wakeup_within_the_spin_margin_leaves_the_tick_on_time() -> None:
     clock = FakeClock()
-    clock.oversleep_ns = 1_200_000
+    clock.oversleep_ns = 1_500_000  # a VM that wakes the loop 1.5 ms late
     sched = fake_scheduler(100.0, clock)
-    assert sched.spin_margin_s == pytest.approx(0.0005)
     ticks = sched.ticks()
-    early = [next(ticks) for _ in range(51)]  # the first tick needs no sleep
-    assert min(t.lateness_ns for t in early[1:]) >= 600_000  # 1.2 ms late wake, 0.5 ms spin
-    assert sched.spin_margin_s == pytest.approx(0.0015, rel=0.01)
-    later = [next(ticks) for _ in range(50)]
-    assert max(t.lateness_ns for t in later) <= 1_000
-    clock.oversleep_ns = 10_000
-    for _ in range(8 * 50):
-        next(ticks)
-    assert sched.spin_margin_s == pytest.approx(0.0003)
-
-
-@pytest.mark.parametrize(("hz", "cap_s"), [(1000.0, 0.0005), (100.0, 0.002)])
-def test_adaptive_spin_margin_is_capped(hz: float, cap_s: float) -> None:
-    clock = FakeClock()
-    clock.oversleep_ns = 4_000_000  # a VM stall on every sleep
-    sched = fake_scheduler(hz, clock)
-    ticks = sched.ticks()
-    for _ in range(120):
-        next(ticks)
-    assert sched.spin_margin_s == pytest.approx(cap_s)
-
-
-def test_a_fixed_spin_margin_does_not_adapt() -> None:
-    clock = FakeClock()
-    clock.oversleep_ns = 1_200_000
-    sched = fake_scheduler(100.0, clock, spin_s=0.0005)
-    ticks = sched.ticks()
-    for _ in range(120):
-        next(ticks)
-    assert sched.spin_margin_s == 0.0005
+    seen = [next(ticks) for _ in range(50)]
+    assert max(t.lateness_ns for t in seen) <= 1_000
 
 
 def test_long_work_skips_missed_ticks_and_counts_them() -> None:

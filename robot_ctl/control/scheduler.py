@@ -2,12 +2,13 @@
 
 Deadline k is `start + k * period`, computed exactly in integer nanoseconds from a rational
 period (no float error builds up however long the run). Each tick sleeps until a spin margin
-before its deadline, then busy-spins to it (OS sleeps overshoot; the spin removes that). By
-default the margin adapts: 1.25 × the largest sleep overshoot of the last ~400 sleeps, within
-0.3 ms .. min(2 ms, half a period). On a quiet PC with SCHED_FIFO sleeps overshoot by tens of µs
-and the loop spins little; on a busy VM, where a wake-up can come a millisecond late, it spins
-longer. (Measured on this 2-CPU VM, 200 Hz, full tick: interval-error p99 107/47 µs with a fixed
-0.5 ms margin, 15/4 µs with 2 ms; the pypot-style baseline 226/208 µs.)
+before its deadline, then busy-spins to it (OS sleeps overshoot; the spin removes that). The default
+margin is 2 ms, at most half a period: on a shared VM a wake-up can come a millisecond late.
+Measured on this 2-CPU VM with tools/bench/loop.py's full tick at 200 Hz, the four loops taking
+turns in 2 s segments for 20 s each: interval-error p99 146 µs with a 0.5 ms margin, 62 µs with
+a margin adapted to the recent overshoots, 25 µs with 2 ms; the pypot-style baseline 303 µs.
+Spinning 2 ms of every 5 ms costs 40 % of one core at 200 Hz (at most half of it at any rate, so
+a SCHED_FIFO loop always sleeps and never meets the kernel's real-time throttling).
 When the loop finds itself past one or more deadlines (the caller's work or a late wake-up ate a
 whole period), it serves only the most recent one at once and counts the others as skipped.
 The caller computes the gait phase from `Tick.deadline_ns`, so a late tick commands the pose that
@@ -36,12 +37,7 @@ from robot_ctl.control.stats import RollingWindow, SchedulerStats, Series, Stage
 
 MIN_HZ = 1.0
 MAX_HZ = 1000.0
-INITIAL_SPIN_S = 0.0005
-MIN_SPIN_S = 0.0003
-MAX_SPIN_S = 0.002
-SPIN_HEADROOM = 1.25
-_WAKE_BLOCK = 50  # sleeps per block of the rolling maximum of overshoots
-_WAKE_BLOCKS = 8
+DEFAULT_SPIN_S = 0.002
 _MAX_SLEEP_CHUNK_NS = 50_000_000  # sleep at most 50 ms at a time so stop() is seen promptly
 TICK_STAGE = "tick"  # built-in stage: time from wake-up to the caller asking for the next tick
 
@@ -96,11 +92,11 @@ class FixedRateScheduler:
 
     clock_ns: the clock (ns); time.monotonic_ns by default. sleep: sleeps for seconds
     (time.sleep by default); inject both to test deterministically. spin_s: how long before each
-    deadline to stop sleeping and busy-spin (s; 0 disables spinning); None (the default) adapts
-    it to the sleep overshoots seen (see the module doc). window_s: length of the
-    rolling statistics window (s). overrun_window_s / overrun_limit: `sustained_overrun()` is
-    true when at least `overrun_limit` overruns happened in the last `overrun_window_s` seconds
-    (default limit: 10 % of the ticks in that window, at least 1).
+    deadline to stop sleeping and busy-spin (s; 0 disables spinning); None (the default) is
+    DEFAULT_SPIN_S, at most half a period.
+    window_s: length of the rolling statistics window (s). overrun_window_s / overrun_limit:
+    `sustained_overrun()` is true when at least `overrun_limit` overruns happened in the last
+    `overrun_window_s` seconds (default limit: 10 % of the ticks in that window, at least 1).
     """
 
     def __init__(
@@ -124,18 +120,9 @@ class FixedRateScheduler:
         self._rate = _rational_hz(float(hz))
         self._clock = clock_ns
         self._sleep = sleep
-        self._adaptive = spin_s is None
-        period_ns = 1e9 / float(self._rate)
-        self._max_spin_ns = int(min(MAX_SPIN_S * 1e9, period_ns / 2))
-        self._min_spin_ns = min(int(MIN_SPIN_S * 1e9), self._max_spin_ns)
-        self._spin_ns = (
-            int(spin_s * 1e9)
-            if spin_s is not None
-            else min(int(INITIAL_SPIN_S * 1e9), self._max_spin_ns)
-        )
-        self._overshoot_block_max = 0
-        self._overshoot_count = 0
-        self._overshoot_blocks: deque[int] = deque(maxlen=_WAKE_BLOCKS)
+        if spin_s is None:
+            spin_s = min(DEFAULT_SPIN_S, 0.5 / float(self._rate))
+        self._spin_ns = int(spin_s * 1e9)
         self._window = max(1, math.ceil(window_s * self.hz))
         self._overrun_window_ns = int(overrun_window_s * 1e9)
         self.overrun_window_s = overrun_window_s
@@ -240,33 +227,16 @@ class FixedRateScheduler:
         while now < deadline and not self._stopped:
             remaining = deadline - now
             if remaining > spin_ns:
-                chunk = min(remaining - spin_ns, _MAX_SLEEP_CHUNK_NS)
-                self._sleep(chunk / 1e9)
-                woke = clock()
-                if self._adaptive:
-                    self._note_overshoot(woke - now - chunk)
-                now = woke
+                self._sleep(min(remaining - spin_ns, _MAX_SLEEP_CHUNK_NS) / 1e9)
+                now = clock()
             else:
                 while now < deadline:
                     now = clock()
         return now
 
-    def _note_overshoot(self, overshoot_ns: int) -> None:
-        """Track the rolling maximum sleep overshoot; re-derive the spin margin per block."""
-        if overshoot_ns > self._overshoot_block_max:
-            self._overshoot_block_max = overshoot_ns
-        self._overshoot_count += 1
-        if self._overshoot_count < _WAKE_BLOCK:
-            return
-        self._overshoot_blocks.append(self._overshoot_block_max)
-        self._overshoot_block_max = 0
-        self._overshoot_count = 0
-        wanted = int(SPIN_HEADROOM * max(self._overshoot_blocks))
-        self._spin_ns = max(self._min_spin_ns, min(self._max_spin_ns, wanted))
-
     @property
     def spin_margin_s(self) -> float:
-        """The spin margin in force (s): fixed, or adapted to the recent sleep overshoots."""
+        """How long before each deadline the scheduler stops sleeping and spins (s)."""
         return self._spin_ns / 1e9
 
     # -- overruns ------------------------------------------------------------------------------

@@ -1,7 +1,8 @@
 """Benchmark: our fixed-rate scheduler against a pypot-style `sleep(period − elapsed)` loop.
 
-For each rate (200 Hz and 1000 Hz by default) it runs, in the same process and one after the
-other, our `FixedRateScheduler` and the baseline loop for `--seconds` each, both doing the same
+For each rate (200 Hz and 1000 Hz by default) it runs, in the same process, our
+`FixedRateScheduler` and the baseline loop for `--seconds` each, taking turns in segments of
+`--segment-s` (so that bursts of load on a shared machine hit both alike), both doing the same
 work per tick (the full n = 8 control tick below, or a fixed busy-wait with `--work spin`), both
 under the same real-time settings (`robot_ctl.control.realtime`; `--no-realtime` to compare).
 For both it reports:
@@ -165,8 +166,8 @@ def run_ours(hz: float, seconds: float, work: Callable[[int, int], None]) -> dic
     intervals = np.abs(np.diff(t) - period)
     ideal = _ideal_ticks(duration_ns, period)
     return {
-        "interval": _summary_us(intervals),
-        "lateness": _summary_us(late),
+        "intervals_ns": intervals,
+        "late_ns": late,
         "ticks": n,
         "ideal_ticks": ideal,
         "drift_periods": ideal - n,
@@ -204,12 +205,29 @@ def run_baseline(hz: float, seconds: float, work: Callable[[int, int], None]) ->
     intervals = np.abs(np.diff(t) - period)
     ideal = _ideal_ticks(duration_ns, period)
     return {
-        "interval": _summary_us(intervals),
-        "lateness": _summary_us(late),
+        "intervals_ns": intervals,
+        "late_ns": late,
         "ticks": n,
         "ideal_ticks": ideal,
         "drift_periods": ideal - n,
         "schedule_lag_periods": _slot_at(int(t[-1]) - start, period) - (n - 1),
+        "overruns": 0,
+        "skipped": 0,
+    }
+
+
+def merge_segments(parts: list[dict], lag_adds_up: bool) -> dict:
+    """One result from segments run in turn: intervals and lateness pooled, counts summed; the
+    schedule lag summed (`lag_adds_up`: a loop that falls behind keeps falling) or its max."""
+    lags = [p["schedule_lag_periods"] for p in parts]
+    return {
+        "interval": _summary_us(np.concatenate([p["intervals_ns"] for p in parts])),
+        "lateness": _summary_us(np.concatenate([p["late_ns"] for p in parts])),
+        "schedule_lag_periods": sum(lags) if lag_adds_up else max(lags),
+        **{
+            key: sum(p[key] for p in parts)
+            for key in ("ticks", "ideal_ticks", "drift_periods", "overruns", "skipped")
+        },
     }
 
 
@@ -265,6 +283,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--seconds", type=float, default=20.0, help="per loop and rate (s)")
+    parser.add_argument(
+        "--segment-s", type=float, default=2.0, help="the loops take turns in segments this long"
+    )
     parser.add_argument("--rates", default="200,1000", help="comma-separated rates in Hz")
     parser.add_argument(
         "--work",
@@ -282,8 +303,8 @@ def main(argv: list[str] | None = None) -> int:
         help="GIL switch interval in s (default: robot_ctl.control.realtime's)",
     )
     args = parser.parse_args(argv)
-    if not args.seconds > 0 or args.cpu_ticks < 1:
-        parser.error("--seconds must be > 0 and --cpu-ticks >= 1")
+    if not args.seconds > 0 or not args.segment_s > 0 or args.cpu_ticks < 1:
+        parser.error("--seconds and --segment-s must be > 0 and --cpu-ticks >= 1")
     rates = [float(r) for r in args.rates.split(",") if r.strip()]
     cpus = _cpu_count()  # before the loop thread is pinned
 
@@ -313,8 +334,15 @@ def main(argv: list[str] | None = None) -> int:
         results = []
         for hz in rates:
             work = full.for_rate(hz) if args.work == "tick" else spin_work(int(args.work_us * 1e3))
-            ours = run_ours(hz, args.seconds, work)
-            base = run_baseline(hz, args.seconds, work)
+            # Alternate the two loops in short segments so that both meet the same bursts of
+            # load on a shared machine.
+            segments = max(1, round(args.seconds / args.segment_s))
+            ours_parts, base_parts = [], []
+            for _ in range(segments):
+                ours_parts.append(run_ours(hz, args.seconds / segments, work))
+                base_parts.append(run_baseline(hz, args.seconds / segments, work))
+            ours = merge_segments(ours_parts, lag_adds_up=False)
+            base = merge_segments(base_parts, lag_adds_up=True)
             ratio = base["interval"]["p99_us"] / max(ours["interval"]["p99_us"], 1e-3)
             results.append(
                 {
@@ -334,6 +362,8 @@ def main(argv: list[str] | None = None) -> int:
                     "ideal_ticks": ours["ideal_ticks"],
                     "overruns": ours["overruns"],
                     "skipped": ours["skipped"],
+                    "segments": segments,
+                    "spin_margin_us": round(FixedRateScheduler(hz).spin_margin_s * 1e6, 1),
                     "p99_ratio": round(ratio, 1),
                     "target_ratio": TARGET_RATIO.get(hz),
                     # Drift target on the schedule position at the end (ticks skipped by the
