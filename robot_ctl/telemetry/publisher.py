@@ -1,4 +1,4 @@
-"""Live telemetry of one robot: a telemetry thread publishes what the control loop hands it.
+"""Live telemetry of one robot: a telemetry thread publishes what the trial hands it.
 
 The loop calls `publish(kind, payload)`, which only appends the already-encoded bytes to a
 bounded in-memory queue and returns at once (about 0.2 µs: no lock, no thread wake-up). The
@@ -30,7 +30,6 @@ from robot_ctl.telemetry import keys
 
 DEFAULT_QUEUE_SIZE = 4096
 POLL_S = 0.002  # the telemetry thread drains the queue this often: adds at most 2 ms latency
-EXPRESS_KINDS = frozenset({"cmd"})  # sent at once, not batched: lowest latency for set points
 _CLOSE_TIMEOUT_S = 5.0
 
 
@@ -84,7 +83,9 @@ class TelemetryPublisher:
                     keys.data_key(self.robot_name, kind),
                     encoding=json_encoding,
                     congestion_control=zenoh.CongestionControl.DROP,
-                    express=kind in EXPRESS_KINDS,
+                    # Not express: messages come in bursts (the sidecar's 10 ms batches) and
+                    # express ones each take a slot of zenoh's small transmit queue, so a burst
+                    # was dropped under DROP (3–5 cmd of 1200 lost per 6 s run; batched: none).
                 )
             self._queryable = self._session.declare_queryable(
                 keys.info_key(self.robot_name), self._answer_info
