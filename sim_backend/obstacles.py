@@ -1,4 +1,4 @@
-"""The paper's Lego obstacle board and blocked feet in the quasi-static force balance.
+"""The paper's Lego obstacle board and the bricks' reaction in the quasi-static force balance.
 
 Board (paper, Methods "Lego field built up"): a 150 × 90 cm sheet in 1.5 × 1.5 cm cells, 100 cells
 along its length (x) and 60 across (y); a 100 × 60 matrix of uniform random numbers, and a brick
@@ -7,21 +7,26 @@ seeded numpy generator; `save_csv`/`load_csv` keep one brick per line (`row,col,
 along x, cell centres in board coordinates). In the world the board's corner (cell row 0, col 0,
 outer corner) sits at `origin` (m) and its rows run along world +x.
 
-Bricks are low: they stop feet that are on the floor, lifted feet pass over them, and the bodies
+Bricks are low: they resist feet that are on the floor, lifted feet pass over them, and the bodies
 never touch them. A brick fills its cell (a square of side `cell_m`); a foot tip is a disc of
-radius `foot_radius_m`. A stance foot within that radius of a brick is a contact: the brick may
-push it out along the brick's outward normal n, with any force λ ≥ 0, and never pull.
+radius `foot_radius_m`. A stance foot within that radius of a brick is a contact: the brick pushes
+it out along the brick's outward normal n with a force of at most F_b = κ N (N the foot's normal
+load, κ = `climb_ratio`), never pulls. Pushed harder, the foot rides up the brick's edge: it
+moves into the cell against F_b and, once its tip is inside the cell, stands on the brick like on
+the floor until it is clear of it or lifts (`FootContacts`). This is the paper's assumption
+(Eq. 6) of a constant reaction F from an obstacle. κ: a rounded foot tip of radius R against an
+edge of height h, pushed horizontally, climbs it when the push exceeds N tan φ with cos φ =
+1 − h/R (frictionless edge); h/R = 0.2, 0.3, 0.5 give κ = 0.75, 1.0, 1.7. The default κ = 1
+(DEFAULT_CLIMB_RATIO, two floor frictions at μ = 0.5); a large κ (≳ 10) is a near-rigid wall.
 
 How the reaction enters the force balance (`solve_contact_twists`): the quasi-static twist
-minimises the dissipation Σ μN_j |v_j| (`robot_ctl.model.friction`); for each contact we add the
-one-sided penalty ½ K min(0, n·v_j)², i.e. a stiff viscous wall acting only on slip *into* the
-brick. At the minimum the wall force K max(0, −n·v_j) n is the brick's reaction λ n, and it enters
-the force and torque balance with the friction forces. K = Σ μN / (1e-4 × speed scale), so a
-blocked foot still moves into its brick at under 1e-4 of the problem's slip speed (over a 0.5 s
-stance at 0.2 m/s that is 10 µm). Along the brick face and away from it the foot slips with its
-ordinary Coulomb friction: the brick face itself is taken as frictionless. A foot that touches down
-*on* a brick (its tip inside the cell) stands on it like on the floor until it leaves the brick or
-lifts (`FootContacts`).
+minimises the dissipation Σ μN_j |v_j| (`robot_ctl.model.friction`); each contact adds the convex
+one-sided Coulomb term F_b max(0, −n·v_j) (`BrickTerm`, smoothed with the floor friction's ε),
+passed to `solve_twists` as its extra term. At the minimum its force on the foot, between 0 and
+F_b along n, is the brick's reaction, and it enters the force and torque balance with the
+friction forces: a foot pressed with less than F_b does not move into the brick, one pressed
+harder slips into it (climbs) against F_b. Along the brick face and away from it the foot slips
+with its ordinary Coulomb friction: the brick face itself is taken as frictionless.
 """
 
 from __future__ import annotations
@@ -34,24 +39,16 @@ from pathlib import Path
 import numpy as np
 
 from robot_ctl.errors import ConfigError
-from robot_ctl.model.friction import (
-    TwistProblem,
-    least_squares_twist,
-    slip_velocities,
-    speed_scale,
-)
+from robot_ctl.model.friction import TwistProblem, solve_twists, speed_scale
 
 PAPER_ROWS = 100
 PAPER_COLS = 60
 PAPER_CELL_M = 0.015
 PAPER_BRICKS = 120
 DEFAULT_FOOT_RADIUS_M = 0.005
-PENALTY_REL = 1e-4
+DEFAULT_CLIMB_RATIO = 1.0
 CONTACT_EPS_LEVELS = (1e-2, 1e-3, 1e-4, 1e-5, 1e-7)
 CSV_HEADER = ("row", "col", "x_m", "y_m")
-_ARMIJO = 1e-4
-_MAX_HALVINGS = 40
-_RIDGE = 1e-12
 
 
 @dataclass(frozen=True)
@@ -59,7 +56,8 @@ class ObstacleField:
     """Bricks on a rows × cols board of square cells (`cell_m`, m), the board corner at `origin`.
 
     bricks (K, 2) int: (row, col) of each brick; row i spans x in origin_x + [i, i+1)·cell_m,
-    col j spans y in origin_y + [j, j+1)·cell_m.
+    col j spans y in origin_y + [j, j+1)·cell_m. climb_ratio κ: the most a brick pushes back on
+    a foot, per newton of the foot's normal load (module docstring).
     """
 
     bricks: np.ndarray
@@ -67,12 +65,15 @@ class ObstacleField:
     cols: int = PAPER_COLS
     cell_m: float = PAPER_CELL_M
     origin: tuple[float, float] = (0.0, 0.0)
+    climb_ratio: float = DEFAULT_CLIMB_RATIO
     occupied: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         bricks = np.asarray(self.bricks, dtype=np.int64).reshape(-1, 2)
         if self.rows < 1 or self.cols < 1 or not (math.isfinite(self.cell_m) and self.cell_m > 0):
             raise ValueError(f"bad board {self.rows} × {self.cols} cells of {self.cell_m} m")
+        if not (math.isfinite(self.climb_ratio) and self.climb_ratio > 0):
+            raise ValueError(f"brick climb ratio {self.climb_ratio!r} must be a positive number")
         inside = (bricks[:, 0] >= 0) & (bricks[:, 0] < self.rows)
         inside &= (bricks[:, 1] >= 0) & (bricks[:, 1] < self.cols)
         if not inside.all():
@@ -97,6 +98,7 @@ class ObstacleField:
         cols: int = PAPER_COLS,
         cell_m: float = PAPER_CELL_M,
         origin: tuple[float, float] = (0.0, 0.0),
+        climb_ratio: float = DEFAULT_CLIMB_RATIO,
     ) -> ObstacleField:
         """The paper's procedure: uniform random rows × cols matrix, bricks on the `bricks`
         highest entries. Same seed, same board (numpy's default generator)."""
@@ -106,7 +108,7 @@ class ObstacleField:
         top = np.argsort(values, axis=None, kind="stable")[::-1][:bricks]
         cells = np.column_stack(np.unravel_index(top, (rows, cols)))
         order = np.lexsort((cells[:, 1], cells[:, 0]))
-        return cls(cells[order], rows, cols, cell_m, origin)
+        return cls(cells[order], rows, cols, cell_m, origin, climb_ratio)
 
     @property
     def density(self) -> float:
@@ -124,7 +126,19 @@ class ObstacleField:
 
     def placed(self, origin: tuple[float, float]) -> ObstacleField:
         """The same board with its corner at world `origin` (m)."""
-        return ObstacleField(self.bricks, self.rows, self.cols, self.cell_m, origin)
+        return ObstacleField(
+            self.bricks, self.rows, self.cols, self.cell_m, origin, self.climb_ratio
+        )
+
+    def with_climb_ratio(self, climb_ratio: float) -> ObstacleField:
+        """The same board with bricks of climb ratio κ = `climb_ratio` (F_b / N)."""
+        return ObstacleField(
+            self.bricks, self.rows, self.cols, self.cell_m, self.origin, climb_ratio
+        )
+
+    def reaction_limit(self, normal_load: np.ndarray) -> np.ndarray:
+        """The most a brick pushes back on feet of normal load `normal_load` (N): κ N (N)."""
+        return self.climb_ratio * np.asarray(normal_load, dtype=float)
 
     def save_csv(self, path: str | Path) -> None:
         """One brick per line: row, col and the cell centre (m, board coordinates)."""
@@ -143,6 +157,7 @@ class ObstacleField:
         rows: int = PAPER_ROWS,
         cols: int = PAPER_COLS,
         cell_m: float = PAPER_CELL_M,
+        climb_ratio: float = DEFAULT_CLIMB_RATIO,
     ) -> ObstacleField:
         """Read a board written by `save_csv` (or `tools/lego_field.py`); ConfigError naming the
         file, line and fix for anything else."""
@@ -180,7 +195,8 @@ class ObstacleField:
                 )
             cells.append((row, col))
         try:
-            return cls(np.array(cells, dtype=np.int64).reshape(-1, 2), rows, cols, cell_m, origin)
+            cells_arr = np.array(cells, dtype=np.int64).reshape(-1, 2)
+            return cls(cells_arr, rows, cols, cell_m, origin, climb_ratio)
         except ValueError as err:
             raise ConfigError(f"obstacle field {path}: {err}", fix) from None
 
@@ -229,9 +245,10 @@ class ObstacleField:
 
 
 class FootContacts:
-    """Which stance feet are held by a brick, step by step (feet F, world positions in m).
+    """Which stance feet press on a brick, step by step (feet F, world positions in m).
 
-    A foot that touches down with its tip inside a brick stands on it (`on_top`) until it is clear
+    A stance foot whose tip is inside a brick (signed distance ≤ 0: it touched down there, or it
+    was pushed over the brick's edge) stands on it (`on_top`) like on the floor until it is clear
     of every brick by more than its radius or lifts; any other stance foot within `radius_m` of a
     brick is a contact with that brick's outward normal.
     """
@@ -239,7 +256,19 @@ class FootContacts:
     def __init__(self, n_feet: int, radius_m: float = DEFAULT_FOOT_RADIUS_M) -> None:
         self.radius_m = radius_m
         self.on_top = np.zeros(n_feet, dtype=bool)
-        self.stance = np.zeros(n_feet, dtype=bool)
+
+    def masks(self, dist: np.ndarray, stance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Contacts (K, F) and on-top states (K, F) over K steps with signed distances `dist`
+        (K, F) m and `stance` (K, F), from the current state, without changing it."""
+        on_top = self.on_top.copy()
+        contact = np.zeros(dist.shape, dtype=bool)
+        tops = np.zeros(dist.shape, dtype=bool)
+        for i in range(dist.shape[0]):
+            near = stance[i] & (dist[i] <= self.radius_m)
+            on_top = near & (on_top | (dist[i] <= 0.0))
+            contact[i] = near & ~on_top
+            tops[i] = on_top
+        return contact, tops
 
     def update(
         self, field: ObstacleField, feet_world: np.ndarray, stance: np.ndarray
@@ -247,22 +276,9 @@ class FootContacts:
         """Advance the state to feet at `feet_world` (F, 2) with `stance` (F,); returns the
         contact mask (F,) and normals (F, 2)."""
         dist, normal = field.nearest(feet_world)
-        touchdown = stance & ~self.stance
-        on_top = stance & (self.on_top | (touchdown & (dist <= 0.0))) & (dist <= self.radius_m)
-        self.on_top = on_top
-        self.stance = stance.copy()
-        contact = stance & ~on_top & (dist <= self.radius_m)
-        return contact, np.where(contact[:, None], normal, 0.0)
-
-    def peek(
-        self, field: ObstacleField, feet_world: np.ndarray, stance: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Like `update` but without keeping the new state: (contact, normals, on_top)."""
-        saved = self.on_top.copy(), self.stance.copy()
-        contact, normal = self.update(field, feet_world, stance)
-        on_top = self.on_top.copy()
-        self.on_top, self.stance = saved
-        return contact, normal, on_top
+        contact, tops = self.masks(dist[None], stance[None])
+        self.on_top = tops[0]
+        return contact[0], np.where(contact[0][:, None], normal, 0.0)
 
 
 @dataclass(frozen=True)
@@ -278,146 +294,81 @@ class ContactSolution:
 def solve_contact_twists(
     problem: TwistProblem,
     normals: np.ndarray,
-    contact: np.ndarray,
+    limit: np.ndarray,
     *,
     eps: float | np.ndarray | None = None,
     stiffness: np.ndarray | None = None,
     twist_pred: np.ndarray | None = None,
     start: np.ndarray | None = None,
-    penalty_rel: float = PENALTY_REL,
-    max_iter_per_level: int = 40,
-    rel_tol: float = 1e-13,
 ) -> ContactSolution:
-    """The twist of `robot_ctl.model.friction.solve_twists` with bricks holding some feet.
+    """The twist of `robot_ctl.model.friction.solve_twists` with bricks resisting some feet.
 
-    normals (B, F, 2): outward brick normal at each contact foot; contact (B, F) bool. Minimises
-    Σ w_j sqrt(|v_j|² + ε²) + ½ (t − t_p)ᵀ diag(k) (t − t_p) + ½ K Σ_contacts min(0, n_j·v_j)²
-    by safeguarded Newton steps on every problem at once; eps None runs the quasi-static ε
-    continuation of the model (relative to its speed scale). Returns the twists and the reactions
-    K max(0, −n·v) n on each foot (module docstring).
+    normals (B, F, 2): outward brick normal n_j at each contact foot; limit (B, F): the most the
+    brick can push back, F_b (N; 0 where a foot touches no brick). Adds Σ F_b max(0, −n_j·v_j),
+    smoothed like the floor friction (`BrickTerm`), to the dissipation; eps, stiffness,
+    twist_pred and start as for `solve_twists` (eps None: its continuation from 1e-2 of the speed
+    scale, the start being close). Returns the twists and the reactions on the feet.
     """
+    term = BrickTerm(problem, normals, limit)
     b = problem.points.shape[0]
-    scale = speed_scale(problem)
+    solution = solve_twists(
+        problem,
+        eps=eps,
+        stiffness=stiffness,
+        twist_pred=twist_pred,
+        start=start,
+        extra=term,
+        eps_levels=CONTACT_EPS_LEVELS,
+    )
     if eps is None:
-        levels = [scale * lvl for lvl in CONTACT_EPS_LEVELS]
+        final_eps = speed_scale(problem) * CONTACT_EPS_LEVELS[-1]
     else:
-        levels = [np.broadcast_to(np.asarray(eps, dtype=float), (b,)).copy()]
-    k = np.zeros((b, 3)) if stiffness is None else np.asarray(stiffness, dtype=float)
-    tp = np.zeros((b, 3)) if twist_pred is None else np.asarray(twist_pred, dtype=float)
-    if start is not None:
-        t = np.array(start, dtype=float)
-    elif twist_pred is not None:
-        t = tp.copy()
-    else:
-        t = least_squares_twist(problem)
-    w_total = problem.weights.sum(axis=1) + k[:, :2].sum(axis=1) * scale
-    penalty = np.where(contact, (w_total / (penalty_rel * scale))[:, None], 0.0)
-    n = np.asarray(normals, dtype=float)
-    p = problem.points
-    # a_j = A_jᵀ n_j: how the twist moves foot j along its normal.
-    a = np.stack((n[..., 0], n[..., 1], p[..., 0] * n[..., 1] - p[..., 1] * n[..., 0]), axis=-1)
-    g0 = np.einsum("bfk,bfk->bf", n, problem.shape_vel)
-    tol = rel_tol * np.maximum(w_total, 1e-300) * scale
-    iterations = 0
-    for eps_level in levels:
-        active = np.arange(b)
-        for _ in range(max_iter_per_level):
-            if active.size == 0:
-                break
-            iterations += 1
-            parts = _Parts(problem, active, a, g0, penalty, k, tp, eps_level)
-            value, grad, hess = parts.evaluate(t[active], need_hessian=True)
-            trace = np.trace(hess, axis1=1, axis2=2)
-            ridge = _RIDGE * np.where(trace > 0, trace, 1.0) + 1e-300
-            step = -np.linalg.solve(hess + ridge[:, None, None] * np.eye(3), grad[..., None])[
-                ..., 0
-            ]
-            slope = np.einsum("bi,bi->b", grad, step)
-            done = -slope <= tol[active]
-            alpha = np.ones(active.size)
-            pending = ~done
-            t_a = t[active]
-            for _ in range(_MAX_HALVINGS):
-                if not pending.any():
-                    break
-                idx = np.flatnonzero(pending)
-                trial = t_a[idx] + alpha[idx, None] * step[idx]
-                new_value = parts.subset(idx).evaluate(trial, need_hessian=False)[0]
-                ok = new_value <= value[idx] + _ARMIJO * alpha[idx] * slope[idx]
-                t_a[idx[ok]] = trial[ok]
-                pending[idx[ok]] = False
-                alpha[idx[~ok]] *= 0.5
-            done |= pending
-            t[active] = t_a
-            active = active[~done]
-    g = g0 + np.einsum("bfi,bi->bf", a, t)
-    reaction = (penalty * np.maximum(-g, 0.0))[..., None] * n
-    return ContactSolution(t, reaction, iterations)
+        final_eps = np.broadcast_to(np.asarray(eps, dtype=float), (b,))
+    return ContactSolution(
+        solution.twist, term.reaction(solution.twist, final_eps), solution.iterations
+    )
 
 
-class _Parts:
-    """The objective of `solve_contact_twists` restricted to the problems `rows`."""
+class BrickTerm:
+    """The bricks' share of the dissipation, Σ_j F_j r(−n_j·v_j), for `solve_twists` (a
+    `ConvexTerm`).
 
-    def __init__(
-        self,
-        problem: TwistProblem,
-        rows: np.ndarray,
-        a: np.ndarray,
-        g0: np.ndarray,
-        penalty: np.ndarray,
-        stiffness: np.ndarray,
-        twist_pred: np.ndarray,
-        eps: np.ndarray,
-    ) -> None:
-        self.problem = TwistProblem(
-            problem.points[rows], problem.shape_vel[rows], problem.weights[rows]
+    r(x) = ½(x + sqrt(x² + ε²)) is max(0, x) smoothed at the floor friction's ε: a foot slipping
+    into its brick (speed x = −n·v > 0) dissipates F_j x, one moving along or away from it nothing.
+    Its force on the foot, F_j r'(x) n_j, is the brick's reaction, between 0 and F_j.
+    """
+
+    def __init__(self, problem: TwistProblem, normals: np.ndarray, limit: np.ndarray) -> None:
+        n = np.asarray(normals, dtype=float)
+        p = problem.points
+        # a_j = A_jᵀ n_j: how the twist moves foot j along its normal; n·v = g0 + a·t.
+        self.a = np.stack(
+            (n[..., 0], n[..., 1], p[..., 0] * n[..., 1] - p[..., 1] * n[..., 0]), axis=-1
         )
-        self.a, self.g0, self.penalty = a[rows], g0[rows], penalty[rows]
-        self.k, self.tp, self.eps = stiffness[rows], twist_pred[rows], eps[rows]
-
-    def subset(self, idx: np.ndarray) -> _Parts:
-        """The same objective for a subset of its problems."""
-        out = object.__new__(_Parts)
-        out.problem = TwistProblem(
-            self.problem.points[idx], self.problem.shape_vel[idx], self.problem.weights[idx]
-        )
-        out.a, out.g0, out.penalty = self.a[idx], self.g0[idx], self.penalty[idx]
-        out.k, out.tp, out.eps = self.k[idx], self.tp[idx], self.eps[idx]
-        return out
+        self.g0 = np.einsum("bfk,bfk->bf", n, problem.shape_vel)
+        self.limit = np.asarray(limit, dtype=float)
+        self.normals = n
 
     def evaluate(
-        self, twist: np.ndarray, need_hessian: bool
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Value (B,), gradient (B, 3) and Hessian (B, 3, 3) (the last two only when asked)."""
-        problem = self.problem
-        v = slip_velocities(problem, twist)
-        s = np.sqrt(np.einsum("bfk,bfk->bf", v, v) + (self.eps * self.eps)[:, None])
-        w = problem.weights
-        dt = twist - self.tp
-        g = self.g0 + np.einsum("bfi,bi->bf", self.a, twist)
-        into = np.minimum(g, 0.0)
-        value = (w * s).sum(axis=1) + 0.5 * np.einsum("bi,bi,bi->b", self.k, dt, dt)
-        value += 0.5 * (self.penalty * into * into).sum(axis=1)
+        self, rows: np.ndarray, twist: np.ndarray, eps: np.ndarray, need_hessian: bool
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """Value (R,), gradient (R, 3) and Hessian (R, 3, 3) for problems `rows` (see
+        `robot_ctl.model.friction.ConvexTerm`)."""
+        a, limit = self.a[rows], self.limit[rows]
+        into = -(self.g0[rows] + np.einsum("bfi,bi->bf", a, twist))
+        e2 = (eps * eps)[:, None]
+        root = np.sqrt(into * into + e2)
+        value = 0.5 * (limit * (into + root)).sum(axis=1)
         if not need_hessian:
-            return value, np.empty(0), np.empty(0)
-        p = problem.points
-        px, py = p[..., 0], p[..., 1]
-        ws = w / s
-        gx, gy = ws * v[..., 0], ws * v[..., 1]
-        grad = np.stack((gx.sum(1), gy.sum(1), (px * gy - py * gx).sum(1)), axis=1)
-        grad += self.k * dt + np.einsum("bf,bfi->bi", self.penalty * into, self.a)
-        ws3 = ws / (s * s)
-        mxx = ws - ws3 * v[..., 0] ** 2
-        myy = ws - ws3 * v[..., 1] ** 2
-        mxy = -ws3 * v[..., 0] * v[..., 1]
-        hess = np.empty((twist.shape[0], 3, 3))
-        hess[:, 0, 0] = mxx.sum(1)
-        hess[:, 1, 1] = myy.sum(1)
-        hess[:, 0, 1] = hess[:, 1, 0] = mxy.sum(1)
-        hess[:, 0, 2] = hess[:, 2, 0] = (px * mxy - py * mxx).sum(1)
-        hess[:, 1, 2] = hess[:, 2, 1] = (px * myy - py * mxy).sum(1)
-        hess[:, 2, 2] = (py * py * mxx - 2.0 * px * py * mxy + px * px * myy).sum(1)
-        hess += self.k[:, :, None] * np.eye(3)
-        pressed = self.penalty * (g < 0)
-        hess += np.einsum("bf,bfi,bfj->bij", pressed, self.a, self.a)
+            return value, None, None
+        slope = limit * 0.5 * (1.0 + into / root)
+        grad = -np.einsum("bf,bfi->bi", slope, a)
+        curvature = limit * 0.5 * e2 / (root * root * root)
+        hess = np.einsum("bf,bfi,bfj->bij", curvature, a, a)
         return value, grad, hess
+
+    def reaction(self, twist: np.ndarray, eps: np.ndarray) -> np.ndarray:
+        """The bricks' forces on the feet (B, F, 2) at twists (B, 3), smoothing speeds eps (B,)."""
+        into = -(self.g0 + np.einsum("bfi,bi->bf", self.a, twist))
+        root = np.sqrt(into * into + (eps * eps)[:, None])
+        return (self.limit * 0.5 * (1.0 + into / root))[..., None] * self.normals

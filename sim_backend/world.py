@@ -14,8 +14,8 @@ POSITION register reports, unrounded) at a fixed step (`WorldConfig.step_s`, 1 m
   stance foot carrying mg / #stance: the quasi-static Coulomb balance
   (`robot_ctl.model.friction.solve_twists`, default) or, with `model="dynamic"`, the implicit
   momentum step of `robot_ctl.model.dynamic` (body mass, yaw inertia of the modules, friction
-  regularised at `slip_eps_m_s`). With an obstacle field, stance feet held by a brick get its
-  reaction (`sim_backend.obstacles`).
+  regularised at `slip_eps_m_s`). With an obstacle field, stance feet pressing on a brick get its
+  bounded reaction, at most κ N (`sim_backend.obstacles`).
 
 The servo model moves each set-point increment at full speed and then stands (about 1 ms of
 motion every 5 ms at 200 Hz). The quasi-static balance does not mind (its motion depends on the
@@ -397,39 +397,46 @@ class SimWorld:
         weights: np.ndarray,
         twist: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Re-solve the intervals whose stance feet meet a brick at the poses the twists give,
-        until the set of contacts no longer changes (at most 4 passes)."""
+        """Re-solve the intervals whose stance feet meet a brick. Contacts are taken at each
+        interval's start pose, which only the earlier intervals' twists set, so one pass makes
+        the first interval whose contacts changed final: pass after pass, from there on, the
+        intervals are solved again (free where no foot presses) until no contact changes. An
+        interval whose shape stands still does not move and gets no reaction."""
         field_ = self.config.field
         contacts = self._contacts
         assert field_ is not None and contacts is not None
         k = dt.size
+        free = twist.copy()
         reaction_x = np.zeros(k)
-        previous = None
-        for _ in range(4):
-            mid_pose = _compose_steps(self._pose, twist, dt, half=True)
-            feet_world = se2.to_world(feet, mid_pose)
-            dist, normal_world = field_.nearest(feet_world)
-            mask, on_top = _contact_masks(contacts, dist, stance)
-            if previous is not None and np.array_equal(mask, previous):
+        used = np.zeros(stance.shape, dtype=bool)
+        moving = np.abs(feet_vel).max(axis=(1, 2)) > _STILL_M_S
+        for _ in range(k + 1):
+            ends = _compose_steps(self._pose, twist, dt)
+            start_pose = np.vstack((self._pose[None], ends[:-1]))
+            dist, normal_world = field_.nearest(se2.to_world(feet, start_pose))
+            mask, on_top = contacts.masks(dist, stance)
+            mask &= moving[:, None]
+            changed = np.flatnonzero((mask != used).any(axis=1))
+            if changed.size == 0:
                 break
-            previous = mask
-            rows = np.flatnonzero(mask.any(axis=1))
+            redo = np.arange(changed[0], k)
+            twist[redo], reaction_x[redo], used[redo] = free[redo], 0.0, mask[redo]
+            rows = redo[mask[redo].any(axis=1)]
             if rows.size == 0:
-                break
-            normal_body = se2.rotate_vectors(normal_world[rows], -mid_pose[rows, 2])
+                continue
+            normal_body = se2.rotate_vectors(normal_world[rows], -start_pose[rows, 2])
+            limit = field_.reaction_limit(weights[rows] / self.config.mu)
             solution = solve_contact_twists(
                 TwistProblem(feet[rows], feet_vel[rows], weights[rows]),
                 np.where(mask[rows][..., None], normal_body, 0.0),
-                mask[rows],
-                start=twist[rows],
+                np.where(mask[rows], limit, 0.0),
+                start=free[rows],
             )
             twist[rows] = solution.twist
-            world_reaction = se2.rotate_vectors(solution.reaction, mid_pose[rows, 2])
-            reaction_x[:] = 0.0
+            world_reaction = se2.rotate_vectors(solution.reaction, start_pose[rows, 2])
             reaction_x[rows] = world_reaction[..., 0].sum(axis=1)
         contacts.on_top = on_top[-1].copy()
-        contacts.stance = stance[-1].copy()
-        self.contact_steps += int(previous.any(axis=1).sum()) if previous is not None else 0
+        self.contact_steps += int(used.any(axis=1).sum())
         return twist, reaction_x * dt
 
     def _integrate_dynamic(self, t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -464,14 +471,15 @@ class SimWorld:
                 mid_pose = np.array([self._pose[0], self._pose[1], heading_mid])
                 feet_world = se2.to_world(feet[i], mid_pose)
                 dist, normal_world = field_.nearest(feet_world)
-                mask, on_top = _contact_masks(contacts, dist[None], stance[i : i + 1])
-                contacts.on_top, contacts.stance = on_top[-1].copy(), stance[i].copy()
+                mask, on_top = contacts.masks(dist[None], stance[i : i + 1])
+                contacts.on_top = on_top[-1].copy()
                 if mask.any():
                     normal_body = se2.rotate_vectors(normal_world[None], np.array([-heading_mid]))
+                    limit = field_.reaction_limit(weights[i : i + 1] / self.config.mu)
                     sol = solve_contact_twists(
                         problem,
                         np.where(mask[..., None], normal_body, 0.0),
-                        mask,
+                        np.where(mask, limit, 0.0),
                         eps=eps,
                         stiffness=stiffness,
                         twist_pred=pred,
@@ -568,26 +576,6 @@ def _compose_steps(
         if half_delta is None:
             out[i] = (x, y, h)
     return out
-
-
-def _contact_masks(
-    contacts: FootContacts, dist: np.ndarray, stance: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Contacts (K, F) and on-top states (K, F) over K steps from the tracker's current state,
-    without changing it."""
-    radius = contacts.radius_m
-    on_top = contacts.on_top.copy()
-    prev_stance = contacts.stance.copy()
-    mask = np.zeros(dist.shape, dtype=bool)
-    tops = np.zeros(dist.shape, dtype=bool)
-    for i in range(dist.shape[0]):
-        st = stance[i]
-        touchdown = st & ~prev_stance
-        on_top = st & (on_top | (touchdown & (dist[i] <= 0.0))) & (dist[i] <= radius)
-        mask[i] = st & ~on_top & (dist[i] <= radius)
-        tops[i] = on_top
-        prev_stance = st
-    return mask, tops
 
 
 # ---------------------------------------------------------------------------- running

@@ -20,10 +20,13 @@ from robot_ctl.model.friction import (
     solve_twists,
     speed_scale,
 )
-from sim_backend.obstacles import ObstacleField, solve_contact_twists
-from sim_backend.world import WorldConfig, model_step_length, simulate_trial
+from sim_backend.obstacles import FootContacts, ObstacleField, solve_contact_twists
+from sim_backend.world import WorldConfig, simulate_trial
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tools"))
+import lego_field  # noqa: E402  (tools/lego_field.py: the study's trial and encounter counting)
+
 ROBOT = load_robot(default_robot_path(6))
 
 
@@ -106,43 +109,49 @@ def random_problem(seed: int, b: int = 12, f: int = 10) -> TwistProblem:
 
 def test_contact_solver_without_contacts_is_the_model_solver() -> None:
     problem = random_problem(1)
-    free = solve_contact_twists(problem, np.zeros((12, 10, 2)), np.zeros((12, 10), dtype=bool))
+    free = solve_contact_twists(problem, np.zeros((12, 10, 2)), np.zeros((12, 10)))
     assert np.allclose(free.twist, solve_twists(problem).twist, atol=1e-9)
     assert not free.reaction.any()
 
 
-def test_a_blocked_foot_does_not_move_into_its_brick_and_the_reaction_balances() -> None:
+def brick_wrench(problem: TwistProblem, reaction: np.ndarray) -> np.ndarray:
+    """Net force and torque (B, 3) of the bricks' reactions (B, F, 2) on the body."""
+    p = problem.points
+    torque = (p[..., 0] * reaction[..., 1] - p[..., 1] * reaction[..., 0]).sum(1)
+    return np.column_stack((reaction.sum(1), torque))
+
+
+@pytest.mark.parametrize("limit", [0.3, 100.0])
+def test_a_brick_resists_a_foot_up_to_its_limit_and_the_forces_balance(limit: float) -> None:
     problem = random_problem(2)
     normals = np.zeros((12, 10, 2))
-    normals[:, 0] = (-1.0, 0.0)  # a brick ahead (+x) of foot 0: it may not slip forward
-    contact = np.zeros((12, 10), dtype=bool)
-    contact[:, 0] = True
-    solution = solve_contact_twists(problem, normals, contact)
-    v = slip_velocities(problem, solution.twist)
-    scale = np.abs(problem.shape_vel).max()
-    assert (v[:, 0, 0] <= 1e-3 * scale).all(), "the blocked foot stays out of the brick"
+    normals[:, 0] = (-1.0, 0.0)  # a brick ahead (+x) of foot 0
+    limits = np.zeros((12, 10))
+    limits[:, 0] = limit
+    solution = solve_contact_twists(problem, normals, limits)
     r = solution.reaction
-    assert (r[:, 0, 0] <= 0).all() and not r[:, 1:].any(), "the brick only pushes back"
-    free = solve_twists(problem).twist
-    pushed = slip_velocities(problem, free)[:, 0, 0] > 0
-    assert pushed.any() and (r[pushed, 0, 0] < 0).any()
+    assert (r[:, 0, 0] <= 0).all() and not r[:, 0, 1].any() and not r[:, 1:].any()
+    assert (-r[:, 0, 0] <= limit * (1 + 1e-9)).all(), "never more than F_b"
+    v = slip_velocities(problem, solution.twist)[:, 0, 0]
+    scale = np.abs(problem.shape_vel).max()
+    pushed = slip_velocities(problem, solve_twists(problem).twist)[:, 0, 0] > 0
+    assert pushed.sum() >= 3
+    into = v > 1e-4 * scale
+    # A foot slips into its brick only while the brick gives all it can (it climbs).
+    assert np.allclose(-r[into, 0, 0], limit, rtol=1e-3)
+    if limit > 10:
+        assert not into.any(), f"strong brick: foot 0 moves into it at {v.max():.3g}"
+    else:
+        assert into.any(), "a weak brick is climbed where the foot is pushed hard"
     # Friction plus the brick's reaction: no net force or torque on the body.
-    p = problem.points
-    brick = np.stack(
-        (
-            r[..., 0].sum(1),
-            r[..., 1].sum(1),
-            (p[..., 0] * r[..., 1] - p[..., 1] * r[..., 0]).sum(1),
-        ),
-        axis=1,
-    )
     eps = 1e-7 * speed_scale(problem)
-    w = problem.weights
-    wrench = np.concatenate(
+    friction = np.concatenate(
         [
             friction_wrench(
                 TwistProblem(
-                    p[i : i + 1], problem.shape_vel[i : i + 1], problem.weights[i : i + 1]
+                    problem.points[i : i + 1],
+                    problem.shape_vel[i : i + 1],
+                    problem.weights[i : i + 1],
                 ),
                 solution.twist[i : i + 1],
                 eps=eps[i],
@@ -150,8 +159,23 @@ def test_a_blocked_foot_does_not_move_into_its_brick_and_the_reaction_balances()
             for i in range(12)
         ]
     )
-    total = w.sum(axis=1, keepdims=True)
-    assert np.abs(wrench + brick).max() < 1e-3 * total.max()
+    total = problem.weights.sum(axis=1).max()
+    assert np.abs(friction + brick_wrench(problem, r)).max() < 1e-3 * total
+
+
+def test_a_foot_pushed_over_a_brick_edge_stands_on_it_until_clear() -> None:
+    contacts = FootContacts(1, radius_m=0.005)
+    # Distances to the brick over 7 steps: approach, press, over the edge, on top, off, clear.
+    dist = np.array([[0.008], [0.004], [0.001], [-0.002], [0.003], [0.006], [0.004]])
+    stance = np.ones((7, 1), dtype=bool)
+    contact, on_top = contacts.masks(dist, stance)
+    assert contact[:, 0].tolist() == [False, True, True, False, False, False, True]
+    assert on_top[:, 0].tolist() == [False, False, False, True, True, False, False]
+    lifted = stance.copy()
+    lifted[4] = False  # lifting while on top ends it: the next touchdown near the brick presses
+    contact, on_top = contacts.masks(dist, lifted)
+    assert not on_top[4:, 0].any() and contact[6, 0]
+    assert not contacts.on_top.any(), "masks() leaves the tracker's state alone"
 
 
 def stance_feet_stay_out_of_bricks(trial) -> tuple[int, float]:
@@ -176,65 +200,107 @@ def stance_feet_stay_out_of_bricks(trial) -> tuple[int, float]:
     return checked, deepest
 
 
-def test_feet_that_meet_a_brick_are_blocked_and_the_motion_changes() -> None:
+def test_strong_bricks_hold_feet_out_and_weak_ones_are_climbed() -> None:
     board = ObstacleField.generate(seed=11, bricks=900).placed((-0.55, -0.45))
     gait = GaitParams("leg25", 0.0, math.radians(25))
     flat = simulate_trial(ROBOT, gait, 1.0, 1, config=WorldConfig(step_s=0.002))
-    rough = simulate_trial(ROBOT, gait, 1.0, 1, config=WorldConfig(step_s=0.002, field=board))
-    assert rough.world.contact_steps > 50
-    assert rough.world.history().brick_impulse_x.any()
-    assert rough.motion.end_pose != pytest.approx(flat.motion.end_pose, abs=1e-3)
-    checked, deepest = stance_feet_stay_out_of_bricks(rough)
+    strong = simulate_trial(
+        ROBOT, gait, 1.0, 1, config=WorldConfig(step_s=0.002, field=board.with_climb_ratio(20))
+    )
+    assert strong.world.contact_steps > 50
+    assert strong.world.history().brick_impulse_x.any()
+    assert strong.motion.end_pose != pytest.approx(flat.motion.end_pose, abs=1e-3)
+    checked, deepest = stance_feet_stay_out_of_bricks(strong)
     assert checked >= 8 and deepest > -1e-4, f"{checked} stances, deepest {deepest * 1000:.2f} mm"
+    weak = simulate_trial(
+        ROBOT, gait, 1.0, 1, config=WorldConfig(step_s=0.002, field=board.with_climb_ratio(0.1))
+    )
+    _, deepest_weak = stance_feet_stay_out_of_bricks(weak)
+    assert deepest_weak < -1e-3, "weak bricks let pushed feet ride over their edges"
+    # Impulse per contact step: bounded by κ N dt, so weak bricks give far less.
+    per_step = [
+        np.abs(t.world.history().brick_impulse_x).sum() / t.world.contact_steps
+        for t in (strong, weak)
+    ]
+    assert per_step[1] < 0.5 * per_step[0], per_step
 
 
-def iso_gait(beta: float, step_m: float) -> GaitParams:
-    """Θ_body = s cos β, Θ_leg = s sin β with model step `step_m` (bisection on s)."""
-    lo, hi = 0.0, math.radians(80)
-    for _ in range(30):
-        s = 0.5 * (lo + hi)
-        g = GaitParams(f"beta{math.degrees(beta):.0f}", s * math.cos(beta), s * math.sin(beta))
-        lo, hi = (s, hi) if model_step_length(ROBOT, g, 0.5) < step_m else (lo, s)
-    return g
+# One iso-step line, n = 6: both gaits make 16.0 cm/cycle on the world's flat floor (calibrated
+# with tools/lego_field.py `world_iso_step_gait`; checked below).
+BODY_DOMINATED = GaitParams("beta0", math.radians(16.053183), 0.0)
+LEG_DOMINATED = GaitParams("beta90", 0.0, math.radians(19.927279))
 
 
-def lego_losses(gait: GaitParams, bricks: int, seeds: range) -> np.ndarray:
-    """Loss of step length (fraction of the same world's flat-floor step) on boards of `bricks`
-    bricks per 100 × 60 cells (a 140-cell-long board), 2 cycles at 1 Hz, random lateral start."""
-    flat = simulate_trial(ROBOT, gait, 1.0, 2, config=WorldConfig(step_s=0.002))
-    steps = []
-    for seed in seeds:
-        board = ObstacleField.generate(seed=seed, bricks=round(bricks * 1.4), rows=140)
-        y0 = np.random.default_rng(seed).uniform(-0.2, 0.2)
-        field = board.placed((-0.55, -0.45 - y0))
-        trial = simulate_trial(ROBOT, gait, 1.0, 2, config=WorldConfig(step_s=0.002, field=field))
-        steps.append(trial.motion.mean_step_m)
-    return 1 - np.array(steps) / flat.motion.mean_step_m
+def lego_losses(
+    gait: GaitParams, seeds: range, climb_ratio: float, cycles: int = 2
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """Flat step (m/cycle), and per board (ρ = 0.06, one new board and lateral start per seed):
+    the loss of step length, the fore-aft brick impulse (N s/cycle) and the contact spells per
+    cycle by stance quarter (K, 4)."""
+    options = {"cycles": cycles, "step_s": 0.002}
+    flat = lego_field.run_lego_trial(ROBOT, gait, 0, 0, **options).step_m
+    trials = [
+        lego_field.run_lego_trial(
+            ROBOT, gait, 360, 360000 + seed, climb_ratio=climb_ratio, **options
+        )
+        for seed in seeds
+    ]
+    losses = 1 - np.array([t.step_m for t in trials]) / flat
+    impulse = np.array([t.met.total_impulse_ns for t in trials])
+    spells = np.array([t.met.spells for t in trials])
+    return flat, losses, impulse, spells
+
+
+def compare_gaits(seeds: range, climb_ratio: float, cycles: int) -> tuple[dict, str]:
+    """Both gaits through the same boards; (figures by gait, a report line)."""
+    out = {}
+    for gait in (BODY_DOMINATED, LEG_DOMINATED):
+        flat, losses, impulse, spells = lego_losses(gait, seeds, climb_ratio, cycles)
+        drag = lego_field.gait_drag(ROBOT, gait, 0.5)
+        out[gait.name] = {
+            "flat": flat,
+            "loss": float(losses.mean()),
+            "sem": float(losses.std(ddof=1) / math.sqrt(losses.size)),
+            "impulse": float(impulse.mean()),
+            "fore_aft_loss": -float(impulse.mean()) / drag / flat,  # 1 Hz: F̄ = impulse/cycle
+            "spells": spells.mean(axis=0),
+        }
+    report = f"κ {climb_ratio:g}, ρ 0.06, {len(seeds)} boards: " + "; ".join(
+        f"{name}: flat {r['flat'] * 100:.2f} cm, loss {r['loss']:+.1%} ± {r['sem']:.1%}, "
+        f"fore-aft impulse {r['impulse'] * 1000:+.1f} mN s/cycle (→ {r['fore_aft_loss']:+.2%}), "
+        f"spells Q1–Q4 {np.round(r['spells'], 1)}"
+        for name, r in out.items()
+    )
+    return out, report
+
+
+def test_lego_field_body_dominated_gait_loses_more_than_leg_dominated_unlike_the_paper() -> None:
+    """Equal flat-floor step (16 cm/cycle, n = 6): β = 0 (Θ_body 16°) and β = 90° (Θ_leg 20°)
+    through the same three boards at ρ = 0.06, bricks of climb ratio κ = 1 (a bounded reaction,
+    as Eq. 6 assumes).
+
+    The paper (Eq. 6, Fig. 5): the loss grows with sin β. This world gives the REVERSE: the
+    body-dominated gait loses more. What the model does (tools/paper_checks.md §8): leg-dominated
+    feet do meet bricks mostly just after touchdown (stance quarter Q1, the paper's preceding
+    slip), but the fore-aft brick impulse is small in both gaits and explains under 0.5 % of
+    either loss through the gait's drag γ; the body-dominated loss comes from the lateral
+    reactions (and their torque), which Eq. 6 takes to be harmless.
+    """
+    figures, report = compare_gaits(range(3), 1.0, 2)
+    body, leg = figures["beta0"], figures["beta90"]
+    assert body["flat"] == pytest.approx(leg["flat"], rel=0.03), report
+    assert body["loss"] > 0.01 and body["loss"] > leg["loss"] + 0.005, report
+    assert abs(body["fore_aft_loss"]) < 0.005 and abs(leg["fore_aft_loss"]) < 0.005, report
+    assert leg["spells"][0] > leg["spells"][2], report
 
 
 @pytest.mark.slow
-def test_lego_field_body_and_leg_dominated_gaits_of_equal_step_length() -> None:
-    """Equal flat-floor model step (28 cm/cycle, n = 6): β = 0 (Θ_body 29°) and β = 90° (Θ_leg
-    36°), 8 boards each.
-
-    The paper (Eq. 6, Fig. 5): the loss grows with sin β, nil for β = 0. Measured in this world
-    (tools/lego_field.py --study gives the full table): the loss grows with the density, as Eq. 6
-    with nρ says (the printed 1 − nρ would make it shrink), but the body-dominated gait loses at
-    least as much as the leg-dominated one: the paper's ordering is NOT reproduced. Why: in the
-    quasi-static model body-dominated feet slip ~35 mm forward per stance besides ~90 mm sideways
-    (Eq. 6 takes Ψ ≈ β, no fore-aft slip at β = 0), as much forward as the leg-dominated feet
-    (31 mm), and a brick ahead of a forward-slipping foot pushes the robot back; leg-dominated feet
-    also slip ~32 mm back mid-stance, where a brick behind the foot is a foothold.
-    """
-    body = iso_gait(0.0, 0.28)
-    leg = iso_gait(math.pi / 2, 0.28)
-    body_sparse = lego_losses(body, 120, range(8))
-    body_dense = lego_losses(body, 360, range(8))
-    leg_dense = lego_losses(leg, 360, range(8))
-    report = (
-        f"β=0: ρ 0.02 loss {body_sparse.mean():.1%}, ρ 0.06 {body_dense.mean():.1%} "
-        f"(per board {np.round(body_dense * 100, 1)} %); β=90° at ρ 0.06: {leg_dense.mean():.1%} "
-        f"({np.round(leg_dense * 100, 1)} %)"
-    )
-    assert body_dense.mean() > body_sparse.mean() + 0.01 > 0.01, report
-    assert body_dense.mean() >= leg_dense.mean() - 0.01, report
+@pytest.mark.parametrize("climb_ratio", [0.5, 1.0, 2.0])
+def test_lego_field_ordering_holds_for_each_climb_ratio(climb_ratio: float) -> None:
+    """The fast test's comparison over six boards and three cycles, for κ = 0.5, 1, 2: the
+    body-dominated gait loses at least as much as the leg-dominated one (the paper's ordering is
+    not reproduced at any κ), and the loss grows with κ for the body-dominated gait."""
+    figures, report = compare_gaits(range(6), climb_ratio, 3)
+    body, leg = figures["beta0"], figures["beta90"]
+    assert body["loss"] > 0.005, report
+    assert body["loss"] >= leg["loss"], report

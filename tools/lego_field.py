@@ -34,15 +34,20 @@ import numpy as np
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.gait import GaitParams
+from robot_ctl.model import se2
+from robot_ctl.model.geometry import GRAVITY_M_S2, RobotGeometry
+from robot_ctl.model.performance import force_velocity
 from sim_backend.obstacles import (
+    DEFAULT_CLIMB_RATIO,
     DEFAULT_FOOT_RADIUS_M,
     PAPER_BRICKS,
     PAPER_CELL_M,
     PAPER_COLS,
     PAPER_ROWS,
+    FootContacts,
     ObstacleField,
 )
-from sim_backend.world import WorldConfig, model_step_length, simulate_trial
+from sim_backend.world import OfflineTrial, WorldConfig, model_step_length, simulate_trial
 
 STUDY_MODULES = 6
 STUDY_STEP_M = 0.16  # the paper's middle iso-height line, 16 cm/cycle
@@ -50,6 +55,8 @@ STUDY_BETAS_DEG = (0.0, 45.0, 90.0)
 STUDY_BRICKS = (120, 240, 360)
 STUDY_FREQ_HZ = 1.0
 STUDY_CYCLES = 3
+STUDY_CLIMB_RATIOS = (0.5, 1.0, 2.0)
+STUDY_STEP_S = 0.002
 # The robot's CoG starts 0.55 m from the board's near edge (its tail on the board), in the middle
 # ± `LATERAL_SPREAD_M`, heading along the board.
 START_FROM_EDGE_M = 0.55
@@ -135,9 +142,108 @@ def iso_step_gait(robot: RobotConfig, beta_rad: float, step_m: float, mu: float)
     return gait(0.5 * (lo + hi))
 
 
+def world_iso_step_gait(
+    robot: RobotConfig, beta_rad: float, step_m: float, options: dict, tol: float = 0.005
+) -> tuple[GaitParams, float]:
+    """The gait at β whose step length *in the world on a flat floor* is `step_m` (within `tol`
+    relative, or the closest of 10 bisections): both amplitudes scaled from the model's iso-step
+    gait by a factor in [0.85, 1.25]. Returns the gait and its flat step (m/cycle). `options`:
+    `run_lego_trial` keywords (mu, cycles, step_s, …)."""
+    model = iso_step_gait(robot, beta_rad, step_m, options.get("mu", 0.5))
+    lo, hi = 0.85, 1.25
+    best: tuple[float, GaitParams, float] | None = None
+    for _ in range(10):
+        scale = 0.5 * (lo + hi) if best is not None else 1.0
+        gait = GaitParams(model.name, scale * model.body_amp, scale * model.leg_amp)
+        step = run_lego_trial(robot, gait, 0, 0, **options).step_m
+        error = step / step_m - 1.0
+        if best is None or abs(error) < abs(best[0]):
+            best = (error, gait, step)
+        if abs(error) <= tol:
+            break
+        lo, hi = (scale, hi) if error < 0 else (lo, scale)
+    assert best is not None
+    return best[1], best[2]
+
+
+@dataclass(frozen=True)
+class Encounters:
+    """Where in the stance feet met bricks in one trial, per whole cycle of the gait.
+
+    A contact spell is a run of samples in which one stance foot presses on a brick; spells per
+    cycle are counted in the quarter of that foot's stance in which they began (Q1 follows
+    touchdown: the paper's "preceding slip"). impulse_ns (4,): the bricks' reaction impulse
+    along world x (the direction of travel; negative pushes the robot back) per cycle, N s, by
+    the quarter of the spell it belongs to, shared equally among the feet in contact at a
+    sample. climbs: contact spells per cycle that ended with the foot over the brick's edge.
+    """
+
+    spells: tuple[float, float, float, float]
+    impulse_ns: tuple[float, float, float, float]
+    climbs: float
+
+    @property
+    def total_impulse_ns(self) -> float:
+        """Fore-aft brick impulse per cycle (N s)."""
+        return float(sum(self.impulse_ns))
+
+
+NO_ENCOUNTERS = Encounters((0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), 0.0)
+
+
+def encounters(trial: OfflineTrial, freq_hz: float, cycles: float) -> Encounters:
+    """Replay the trial's history against its board (`Encounters`); none on a flat floor."""
+    world = trial.world
+    field = world.config.field
+    whole = math.floor(cycles + 1e-9)
+    if field is None or whole < 1:
+        return NO_ENCOUNTERS
+    history = world.history()
+    end = trial.t_gait_start + whole / freq_hz
+    keep = ((history.t > trial.t_gait_start) & (history.t <= end))[:, None]
+    shape = world.shape(history.joints)
+    count = history.t.size
+    feet = se2.to_world(shape.feet.reshape(count, -1, 2), history.pose)
+    stance = world.stance(history.joints).reshape(count, -1)
+    dist, _ = field.nearest(feet)
+    contact, on_top = FootContacts(stance.shape[1], world.config.foot_radius_m).masks(dist, stance)
+    fraction = _stance_fraction(stance)
+    share = history.brick_impulse_x / np.maximum(contact.sum(axis=1), 1)
+    before = np.zeros((1, contact.shape[1]), dtype=bool)
+    starts = contact & ~np.vstack((before, contact[:-1]))
+    climbs = on_top & np.vstack((before, contact[:-1]))
+    # Each contact sample belongs to the spell that began at the foot's last spell start.
+    quarter = np.full(contact.shape, -1)
+    for j in range(contact.shape[1]):
+        q = -1
+        for k in np.flatnonzero(contact[:, j]):
+            if starts[k, j]:
+                f = fraction[k, j]
+                q = min(int(4 * f), 3) if math.isfinite(f) else -1
+            quarter[k, j] = q
+    impulse = np.where(contact & keep, share[:, None], 0.0)
+    spells = tuple(float((starts & keep & (quarter == q)).sum()) / whole for q in range(4))
+    per_q = tuple(float(impulse[quarter == q].sum()) / whole for q in range(4))
+    return Encounters(spells, per_q, float((climbs & keep).sum()) / whole)  # type: ignore[arg-type]
+
+
+def _stance_fraction(stance: np.ndarray) -> np.ndarray:
+    """How far each sample is into its foot's stance (K, F), 0 at touchdown … 1 at lift-off
+    (NaN in swing and in stances cut by the history's ends)."""
+    out = np.full(stance.shape, np.nan)
+    k = stance.shape[0]
+    for j in range(stance.shape[1]):
+        edges = np.diff(np.concatenate(([0], stance[:, j].astype(np.int8), [0])))
+        for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
+            if a > 0 and b < k:
+                out[a:b, j] = (np.arange(a, b) - a) / max(b - a, 1)
+    return out
+
+
 @dataclass(frozen=True)
 class LegoTrial:
-    """One trial: gait, bricks, seed, lateral start (m) and mean step length (m/cycle)."""
+    """One trial: gait, bricks, seed, lateral start (m), mean step length (m/cycle), samples with
+    a brick contact, the brick's climb ratio κ and where the feet met bricks."""
 
     gait: str
     beta_deg: float
@@ -146,6 +252,8 @@ class LegoTrial:
     start_y_m: float
     step_m: float
     contact_steps: int
+    climb_ratio: float
+    met: Encounters
 
 
 def run_lego_trial(
@@ -160,22 +268,31 @@ def run_lego_trial(
     step_s: float = 0.001,
     rows: int = PAPER_ROWS,
     foot_radius_m: float = DEFAULT_FOOT_RADIUS_M,
+    climb_ratio: float = DEFAULT_CLIMB_RATIO,
 ) -> LegoTrial:
     """Run `gait` through a new board (seed) with `bricks` bricks per 100 × 60 cells (a board of
-    `rows` rows gets proportionally more); bricks = 0 is the flat floor."""
+    `rows` rows gets proportionally more) of climb ratio κ; bricks = 0 is the flat floor."""
     rng = np.random.default_rng(seed)
     start_y = float(rng.uniform(-LATERAL_SPREAD_M, LATERAL_SPREAD_M))
     field = None
     if bricks:
         count = round(bricks * rows / PAPER_ROWS)
-        board = ObstacleField.generate(seed=seed, bricks=count, rows=rows)
+        board = ObstacleField.generate(seed=seed, bricks=count, rows=rows, climb_ratio=climb_ratio)
         width = board.size_m[1]
         field = board.placed((-START_FROM_EDGE_M, -0.5 * width - start_y))
     config = WorldConfig(mu=mu, field=field, step_s=step_s, foot_radius_m=foot_radius_m)
     trial = simulate_trial(robot, gait, freq_hz, cycles, config=config)
     beta = math.degrees(math.atan2(gait.leg_amp, gait.body_amp))
     return LegoTrial(
-        gait.name, beta, bricks, seed, start_y, trial.motion.mean_step_m, trial.world.contact_steps
+        gait.name,
+        beta,
+        bricks,
+        seed,
+        start_y,
+        trial.motion.mean_step_m,
+        trial.world.contact_steps,
+        climb_ratio,
+        encounters(trial, freq_hz, cycles),
     )
 
 
@@ -190,155 +307,223 @@ def fit_eq6(
     return c, c * basis
 
 
+def gait_drag(robot: RobotConfig, gait: GaitParams, mu: float) -> float:
+    """The gait's effective drag γ in the quasi-static model: the external fore-aft force per
+    m/cycle of step length it costs (N per m/cycle), from the force–velocity slope (Eq. 5)."""
+    geometry = RobotGeometry.from_config(robot)
+    fv = force_velocity(gait, geometry, np.linspace(-0.05, 0.05, 5), mu=mu, phases_per_cycle=64)
+    return mu * geometry.mass_kg * GRAVITY_M_S2 / fv.slope_m_per_rel
+
+
 def study(args: argparse.Namespace) -> int:
     """Run the loss study and write lego_study.json, lego_study.csv and lego_study.png."""
     robot = load_robot(default_robot_path(STUDY_MODULES))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    gaits = [iso_step_gait(robot, math.radians(b), args.step_cm / 100, args.mu) for b in args.betas]
     started = time.perf_counter()
-    trials: list[LegoTrial] = []
-    flat: dict[str, float] = {}
     options = {
         "mu": args.mu,
         "cycles": args.cycles,
         "rows": args.study_rows,
         "foot_radius_m": args.foot_radius_mm / 1000,
+        "step_s": args.step_ms / 1000,
     }
-    for gait in gaits:
-        flat[gait.name] = run_lego_trial(robot, gait, 0, 0, **options).step_m
-        for bricks in args.bricks:
-            for k in range(args.trials):
-                trials.append(run_lego_trial(robot, gait, bricks, 1000 * bricks + k, **options))
-                if not args.json:
-                    t = trials[-1]
-                    print(
-                        f"  {t.gait:<7} bricks {t.bricks:4d} seed {t.seed:6d}: step "
-                        f"{t.step_m * 100:6.2f} cm (flat {flat[gait.name] * 100:.2f})",
-                        file=sys.stderr,
+    gaits, flat = [], {}
+    for beta in args.betas:
+        gait, step = world_iso_step_gait(robot, math.radians(beta), args.step_cm / 100, options)
+        gaits.append(gait)
+        flat[gait.name] = step
+    trials: list[LegoTrial] = []
+    for kappa in args.climb_ratios:
+        for gait in gaits:
+            for bricks in args.bricks:
+                for k in range(args.trials):
+                    t = run_lego_trial(
+                        robot, gait, bricks, 1000 * bricks + k, climb_ratio=kappa, **options
                     )
-    rows = []
-    for gait in gaits:
-        beta = math.atan2(gait.leg_amp, gait.body_amp)
-        for bricks in args.bricks:
-            steps = np.array(
-                [t.step_m for t in trials if t.gait == gait.name and t.bricks == bricks]
-            )
-            rho = bricks / (PAPER_ROWS * PAPER_COLS)
-            rows.append(
-                {
-                    "gait": gait.name,
-                    "body_deg": math.degrees(gait.body_amp),
-                    "leg_deg": math.degrees(gait.leg_amp),
-                    "beta_deg": math.degrees(beta),
-                    "bricks": bricks,
-                    "rho": rho,
-                    "n_rho": STUDY_MODULES * rho,
-                    "flat_step_m": flat[gait.name],
-                    "mean_step_m": float(steps.mean()),
-                    "std_step_m": float(steps.std(ddof=1)) if steps.size > 1 else 0.0,
-                    "loss": 1.0 - float(steps.mean()) / flat[gait.name],
-                    "loss_sem": float(steps.std(ddof=1) / math.sqrt(steps.size)) / flat[gait.name]
-                    if steps.size > 1
-                    else 0.0,
-                    "trials": int(steps.size),
-                }
-            )
-    losses = np.array([r["loss"] for r in rows])
-    betas = np.radians([r["beta_deg"] for r in rows])
-    n_rho = np.array([r["n_rho"] for r in rows])
-    c_ours, pred_ours = fit_eq6(losses, betas, n_rho, printed=False)
-    c_printed, pred_printed = fit_eq6(losses, betas, n_rho, printed=True)
-    for r, a, b in zip(rows, pred_ours, pred_printed, strict=True):
-        r["eq6_loss"] = float(a)
-        r["eq6_printed_loss"] = float(b)
-        r["eq6_std_rel"] = (
-            c_ours
-            * math.sin(math.radians(r["beta_deg"]))
-            * math.sqrt(r["n_rho"] * (1 - r["n_rho"]))
-        )
+                    trials.append(t)
+                    if not args.json:
+                        print(
+                            f"  κ {kappa:g} {t.gait:<7} bricks {t.bricks:4d} seed {t.seed:6d}: "
+                            f"step {t.step_m * 100:6.2f} cm (flat {flat[gait.name] * 100:.2f})",
+                            file=sys.stderr,
+                        )
+    drags = {g.name: gait_drag(robot, g, args.mu) for g in gaits}
+    rows = [
+        _study_row(gait, kappa, bricks, flat[gait.name], drags[gait.name], trials)
+        for kappa in args.climb_ratios
+        for gait in gaits
+        for bricks in args.bricks
+    ]
+    fits = {}
+    for kappa in args.climb_ratios:
+        sel = [r for r in rows if r["climb_ratio"] == kappa]
+        losses = np.array([r["loss"] for r in sel])
+        betas = np.radians([r["beta_deg"] for r in sel])
+        n_rho = np.array([r["n_rho"] for r in sel])
+        c_ours, pred_ours = fit_eq6(losses, betas, n_rho, printed=False)
+        c_printed, pred_printed = fit_eq6(losses, betas, n_rho, printed=True)
+        for r, a_, b_ in zip(sel, pred_ours, pred_printed, strict=True):
+            r["eq6_loss"] = float(a_)
+            r["eq6_printed_loss"] = float(b_)
+        fits[f"{kappa:g}"] = {
+            "eq6_c_n_rho": c_ours,
+            "eq6_c_printed": c_printed,
+            "eq6_rms_n_rho": float(np.sqrt(np.mean((losses - pred_ours) ** 2))),
+            "eq6_rms_printed": float(np.sqrt(np.mean((losses - pred_printed) ** 2))),
+        }
     result = {
         "robot": robot.name,
         "freq_hz": STUDY_FREQ_HZ,
         "cycles": args.cycles,
         "board_rows": args.study_rows,
         "foot_radius_m": args.foot_radius_mm / 1000,
+        "step_s": args.step_ms / 1000,
         "mu": args.mu,
         "iso_step_m": args.step_cm / 100,
         "trials_per_point": args.trials,
-        "eq6_c_n_rho": c_ours,
-        "eq6_c_printed": c_printed,
-        "eq6_rms_n_rho": float(np.sqrt(np.mean((losses - pred_ours) ** 2))),
-        "eq6_rms_printed": float(np.sqrt(np.mean((losses - pred_printed) ** 2))),
+        "climb_ratios": list(args.climb_ratios),
+        "eq6_fits": fits,
         "rows": rows,
         "elapsed_s": time.perf_counter() - started,
     }
     (out / "lego_study.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     with open(out / "lego_study.csv", "w", encoding="utf-8") as f:
-        keys = list(rows[0])
+        keys = [k for k in rows[0] if not isinstance(rows[0][k], list)]
         f.write(",".join(keys) + "\n")
         for r in rows:
             f.write(",".join(f"{r[k]:.6g}" if isinstance(r[k], float) else str(r[k]) for k in keys))
             f.write("\n")
-    _plot_study(rows, out / "lego_study.png")
+    _plot_study(rows, args.climb_ratios, out / "lego_study.png")
     if args.json:
         print(json.dumps(result))
     else:
-        print(_table(result))
+        print(study_table(result))
     return 0
 
 
-def _table(result: dict) -> str:
-    lines = [
-        f"iso-line {result['iso_step_m'] * 100:.0f} cm/cycle, n = {STUDY_MODULES}, "
-        f"{result['trials_per_point']} trials per point, {result['cycles']:g} cycles at 1 Hz, "
-        f"board {result['board_rows']} cells long, "
-        f"foot radius {result['foot_radius_m'] * 1000:g} mm",
-        "| gait | Θ_body | Θ_leg | β | ρ | nρ | flat cm | mean cm | std cm | loss | Eq.6 nρ "
-        "| Eq.6 printed |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+def _study_row(
+    gait: GaitParams,
+    kappa: float,
+    bricks: int,
+    flat_m: float,
+    drag: float,
+    trials: list[LegoTrial],
+) -> dict:
+    """One line of the study: the trials of `gait` through `bricks` bricks of climb ratio κ."""
+    sel = [
+        t for t in trials if t.gait == gait.name and t.bricks == bricks and t.climb_ratio == kappa
     ]
-    for r in result["rows"]:
+    steps = np.array([t.step_m for t in sel])
+    impulse = np.array([t.met.impulse_ns for t in sel]).mean(axis=0)
+    spells = np.array([t.met.spells for t in sel]).mean(axis=0)
+    rho = bricks / (PAPER_ROWS * PAPER_COLS)
+    sem = float(steps.std(ddof=1) / math.sqrt(steps.size)) if steps.size > 1 else 0.0
+    # Eq. 5's linear response: a mean fore-aft force F on the body changes the step by F/γ.
+    fore_aft_step = float(impulse.sum()) * STUDY_FREQ_HZ / drag
+    return {
+        "gait": gait.name,
+        "body_deg": math.degrees(gait.body_amp),
+        "leg_deg": math.degrees(gait.leg_amp),
+        "beta_deg": math.degrees(math.atan2(gait.leg_amp, gait.body_amp)),
+        "climb_ratio": kappa,
+        "bricks": bricks,
+        "rho": rho,
+        "n_rho": STUDY_MODULES * rho,
+        "flat_step_m": flat_m,
+        "mean_step_m": float(steps.mean()),
+        "std_step_m": float(steps.std(ddof=1)) if steps.size > 1 else 0.0,
+        "loss": 1.0 - float(steps.mean()) / flat_m,
+        "loss_sem": sem / flat_m,
+        "impulse_x_ns": float(impulse.sum()),
+        "impulse_x_q1_ns": float(impulse[0]),
+        "impulse_x_by_quarter_ns": [float(v) for v in impulse],
+        "spells_by_quarter": [float(v) for v in spells],
+        "climbs": float(np.mean([t.met.climbs for t in sel])),
+        "drag_n_per_m": drag,
+        "fore_aft_loss": -fore_aft_step / flat_m,
+        "trials": int(steps.size),
+    }
+
+
+def study_table(result: dict) -> str:
+    """The study as Markdown: one table per climb ratio κ, with the Eq. 6 fits."""
+    lines = [
+        f"Iso-line {result['iso_step_m'] * 100:.0f} cm/cycle on the world's flat floor, "
+        f"n = {STUDY_MODULES}, μ = {result['mu']:g}, {result['trials_per_point']} boards per "
+        f"point, {result['cycles']:g} cycles at 1 Hz, board {result['board_rows']} cells long, "
+        f"foot radius {result['foot_radius_m'] * 1000:g} mm. Impulse: the bricks' reaction "
+        "along the direction of travel (+ pushes the robot forward), mN s per cycle, total and "
+        "in the first quarter of the stance (Q1, the preceding slip); spells Q1–Q4: brick "
+        "contacts per cycle by the stance quarter they begin in; 'fore-aft' is the loss that "
+        "impulse alone gives through the gait's drag γ (Eq. 5: Δstep = −F̄/γ).",
+    ]
+    for kappa in result["climb_ratios"]:
+        fit = result["eq6_fits"][f"{kappa:g}"]
+        lines += [
+            "",
+            f"κ = F_b/N = {kappa:g}:",
+            "",
+            "| gait | Θ_body | Θ_leg | β | ρ | nρ | flat cm | Lego cm | loss | impulse (Q1) "
+            "| spells Q1–Q4 | climbs | fore-aft | Eq.6 nρ |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in result["rows"]:
+            if r["climb_ratio"] != kappa:
+                continue
+            spells = "/".join(f"{v:.1f}" for v in r["spells_by_quarter"])
+            lines.append(
+                f"| {r['gait']} | {r['body_deg']:.1f}° | {r['leg_deg']:.1f}° "
+                f"| {r['beta_deg']:.0f}° | {r['rho']:.3f} | {r['n_rho']:.2f} "
+                f"| {r['flat_step_m'] * 100:.2f} | {r['mean_step_m'] * 100:.2f} "
+                f"| {r['loss'] * 100:+.1f} ± {r['loss_sem'] * 100:.1f} % "
+                f"| {r['impulse_x_ns'] * 1000:+.0f} ({r['impulse_x_q1_ns'] * 1000:+.0f}) "
+                f"| {spells} | {r['climbs']:.1f} | {r['fore_aft_loss'] * 100:+.1f} % "
+                f"| {r['eq6_loss'] * 100:+.1f} % |"
+            )
+        lines.append("")
         lines.append(
-            f"| {r['gait']} | {r['body_deg']:.1f}° | {r['leg_deg']:.1f}° | {r['beta_deg']:.0f}° "
-            f"| {r['rho']:.3f} | {r['n_rho']:.2f} | {r['flat_step_m'] * 100:.2f} "
-            f"| {r['mean_step_m'] * 100:.2f} | {r['std_step_m'] * 100:.2f} "
-            f"| {r['loss'] * 100:+.1f} ± {r['loss_sem'] * 100:.1f} % "
-            f"| {r['eq6_loss'] * 100:+.1f} % | {r['eq6_printed_loss'] * 100:+.1f} % |"
+            f"Eq. 6 fit (loss = c sin β · p): c = {fit['eq6_c_n_rho']:.3f} with p = nρ (rms "
+            f"{fit['eq6_rms_n_rho'] * 100:.1f} %), c = {fit['eq6_c_printed']:.3f} with the "
+            f"printed p = 1 − nρ (rms {fit['eq6_rms_printed'] * 100:.1f} %)."
         )
-    lines.append(
-        f"Eq. 6 fit: c = {result['eq6_c_n_rho']:.3f} (nρ, rms {result['eq6_rms_n_rho'] * 100:.1f} "
-        f"%), c = {result['eq6_c_printed']:.3f} (printed 1 − nρ, rms "
-        f"{result['eq6_rms_printed'] * 100:.1f} %)"
-    )
     return "\n".join(lines)
 
 
-def _plot_study(rows: list[dict], path: Path) -> None:
+def _plot_study(rows: list[dict], kappas: list[float], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for gait in dict.fromkeys(r["gait"] for r in rows):
-        sel = [r for r in rows if r["gait"] == gait]
-        rho = [r["rho"] for r in sel]
-        line = ax.errorbar(
-            rho,
-            [100 * r["loss"] for r in sel],
-            yerr=[100 * r["loss_sem"] for r in sel],
-            marker="o",
-            capsize=3,
-            label=f"sim β = {sel[0]['beta_deg']:.0f}°",
-        )
-        ax.plot(rho, [100 * r["eq6_loss"] for r in sel], "--", color=line[0].get_color())
-        ax.plot(rho, [100 * r["eq6_printed_loss"] for r in sel], ":", color=line[0].get_color())
-    ax.axhline(0, color="0.6", lw=0.8)
-    ax.set_xlabel("brick density ρ (bricks per cell)")
-    ax.set_ylabel("loss of step length (%)")
-    ax.set_title("Lego field: sim (points), Eq. 6 with nρ (dashed), as printed (dotted)")
-    ax.legend(fontsize=8)
+    fig, axes = plt.subplots(
+        1, len(kappas), figsize=(4.2 * len(kappas), 4.2), sharey=True, squeeze=False
+    )
+    for ax, kappa in zip(axes[0], kappas, strict=True):
+        mine = [r for r in rows if r["climb_ratio"] == kappa]
+        for gait in dict.fromkeys(r["gait"] for r in mine):
+            sel = [r for r in mine if r["gait"] == gait]
+            rho = [r["rho"] for r in sel]
+            line = ax.errorbar(
+                rho,
+                [100 * r["loss"] for r in sel],
+                yerr=[100 * r["loss_sem"] for r in sel],
+                marker="o",
+                capsize=3,
+                label=f"world β = {sel[0]['beta_deg']:.0f}°",
+            )
+            color = line[0].get_color()
+            ax.plot(rho, [100 * r["eq6_loss"] for r in sel], "--", color=color)
+            ax.plot(rho, [100 * r["fore_aft_loss"] for r in sel], ":", color=color)
+        ax.axhline(0, color="0.6", lw=0.8)
+        ax.set_xlabel("brick density ρ (bricks per cell)")
+        ax.set_title(f"κ = F_b/N = {kappa:g}", fontsize=9)
+    axes[0][0].set_ylabel("loss of step length (%)")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(
+        "Lego field: world (points), Eq. 6 fit with nρ (dashed), fore-aft impulse / γ (dotted)",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -376,13 +561,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--foot-radius-mm", type=float, default=DEFAULT_FOOT_RADIUS_M * 1000, help="study: (5)"
     )
+    parser.add_argument(
+        "--climb-ratios",
+        default=",".join(f"{k:g}" for k in STUDY_CLIMB_RATIOS),
+        help="study: brick climb ratios κ = F_b/N, comma separated (0.5,1,2)",
+    )
+    parser.add_argument(
+        "--step-ms", type=float, default=STUDY_STEP_S * 1000, help="study: world step, ms (2)"
+    )
     parser.add_argument("--json", action="store_true", help="study: print one JSON object")
     args = parser.parse_args(argv)
     try:
         args.betas = [float(b) for b in str(args.betas).split(",")]
         args.bricks_list = [int(b) for b in str(args.study_bricks).split(",")]
+        args.climb_ratios = [float(k) for k in str(args.climb_ratios).split(",")]
     except ValueError:
-        parser.error("--betas and --study-bricks take comma-separated numbers")
+        parser.error("--betas, --study-bricks and --climb-ratios take comma-separated numbers")
+    if not all(k > 0 for k in args.climb_ratios):
+        parser.error("--climb-ratios must be positive")
     if not 0 <= args.bricks <= args.rows * args.cols:
         parser.error(f"--bricks {args.bricks} does not fit {args.rows} × {args.cols} cells")
     if args.study:

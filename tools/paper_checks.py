@@ -23,17 +23,18 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from robot_ctl.gait import GaitParams
-from robot_ctl.model import plots
-from robot_ctl.model.dynamic import simulate_dynamic
+from robot_ctl.model import plots, se2
+from robot_ctl.model.dynamic import DynamicRun, simulate_dynamic
 from robot_ctl.model.geometry import GRAVITY_M_S2, RobotGeometry
 from robot_ctl.model.performance import (
     force_velocity,
     phase_lag_scan,
     run_sweep,
 )
-from robot_ctl.model.quasistatic import simulate_cycles
+from robot_ctl.model.quasistatic import CycleBatch, simulate_cycles
 from robot_ctl.model.reduced import (
     ReducedGait,
+    anterior_friction,
     drag_coefficient,
     drag_slope,
     mean_stance_force,
@@ -181,6 +182,53 @@ def check_phase_lag(rep: Report) -> None:
     )
 
 
+def one_dimensional_instant_mean(red: ReducedGait, n: int, points: int = 2048) -> float:
+    """Cycle mean (m/rad) of the speed at which the 1-D model's n stance feet balance at every
+    instant (its Ω → 0 limit), by vectorised bisection."""
+    tau = (np.arange(points) + 0.5) * TWO_PI / points
+    phase = tau[:, None] + TWO_PI * np.arange(n)[None, :] / n
+    right = np.mod(phase, TWO_PI) < math.pi
+    lo, hi = np.full(points, -1.0), np.full(points, 1.0)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        vx_r, vy_r = red.foot_velocity(phase, mid[:, None], "right")
+        vx_l, vy_l = red.foot_velocity(phase, mid[:, None], "left")
+        force = anterior_friction(np.where(right, vx_r, vx_l), np.where(right, vy_r, vy_l))
+        push = force.sum(axis=1) > 0
+        lo, hi = np.where(push, mid, lo), np.where(push, hi, mid)
+    return float(np.mean(0.5 * (lo + hi)))
+
+
+def inertia_number(freq: float, mu: float, geo: RobotGeometry) -> float:
+    """Ω = (2πf)² L / (μ g), L the module pitch."""
+    return (TWO_PI * freq) ** 2 * geo.module_length_m / (mu * GRAVITY_M_S2)
+
+
+def freq_for(omega: float, mu: float, geo: RobotGeometry) -> float:
+    """Gait frequency (Hz) with inertia number `omega` at friction `mu`."""
+    return math.sqrt(omega * mu * GRAVITY_M_S2 / geo.module_length_m) / TWO_PI
+
+
+def forward_ripple(run: DynamicRun) -> np.ndarray:
+    """(B,) RMS of the CoG velocity along the last cycle's mean heading, over its mean."""
+    k = run.steps_per_cycle
+    vel = run.cog_velocity_world()[:, -k:]
+    axis = se2.unit_heading(run.pose[:, -k:, 2]).mean(axis=1)
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    forward = np.einsum("bsk,bk->bs", vel, axis)
+    return forward.std(axis=1) / forward.mean(axis=1)
+
+
+def quasi_static_ripple(batch: CycleBatch) -> float:
+    """The same for the first gait of a quasi-static cycle (phase-weighted)."""
+    step = np.diff(batch.pose_nodes[0, :, :2], axis=0) @ batch.heading_dir[0]
+    dtau = batch.dtau[0]
+    keep = dtau > 0
+    v, w = step[keep] / dtau[keep], dtau[keep]
+    mean = np.sum(v * w) / np.sum(w)
+    return float(np.sqrt(np.sum((v - mean) ** 2 * w) / np.sum(w)) / mean)
+
+
 def check_geometric(rep: Report) -> dict[str, object]:
     rep.add("## 3. Geometric locomotion: step length vs gait frequency and friction")
     rep.add()
@@ -201,41 +249,123 @@ def check_geometric(rep: Report) -> dict[str, object]:
     rep.add()
     rep.add(
         "That it is a physical result and not a tautology shows in the **dynamic full model** "
-        "(module masses and yaw inertia, regularised Coulomb friction, implicit steps of 1/384 "
-        "cycle), run from rest for 8 cycles. Its dimensionless inertia number is "
-        f"Ω = (2πf)² L / (μ g) (L = {geo.module_length_m} m pitch); mass cancels."
+        "(`robot_ctl.model.dynamic`: module masses m/n and rod yaw inertias, massless legs, "
+        "regularised Coulomb friction with ε = 1e-3 of the RMS foot speed, implicit Euler on the "
+        "CoG momentum and the angular momentum about the CoG, 384 steps per cycle), run from "
+        "rest. Scaling time by 1/(2πf) and speed by 2πf·L leaves one number, the inertia number "
+        f"Ω = (2πf)² L / (μ g) (L = {geo.module_length_m} m pitch): the dynamic/quasi-static ratio "
+        "depends on f and μ only through Ω (test: equal Ω at μ = 0.1 and 0.6 gives the same "
+        "cycles to 1e-7), and mass cancels."
     )
     rep.add()
+    rep.add(
+        "**Numerics verified, so the deviations below are the model's physics.** An independent "
+        "integrator of the same equations — explicit RK4 in the world frame, Newton–Euler about "
+        "the body origin with a general momentum map (it does not assume that the origin is the "
+        "CoG nor that the module spins sum to zero), the shape at the exact time — agrees with the "
+        "implicit solver: steady step / quasi-static 1.0367 vs 1.0366 (μ 0.1, 0.25 Hz, "
+        "ε = 1e-2 rel, RK4 6000 and 12000 steps/cycle, implicit 3072), 1.0271 vs 1.0270 (μ 0.6, "
+        "0.5 Hz), 0.9682 vs 0.9682 (μ 0.1, 1 Hz, the default ε = 1e-3), every cycle of a "
+        "12-cycle run at μ 0.1, 2 Hz within 4e-4 (`tests/test_model_dynamic.py`, "
+        "`test_implicit_steps_agree_with_*`). The default 384 steps per cycle are 0.07 % short "
+        "of converged; with both inertias off the dynamic solver returns 1.0009 × quasi-static "
+        "(ε = 1e-3; 1.0001 at ε = 1e-4), the cost of the regularisation. Without friction it "
+        "conserves momentum and angular momentum (the CoG stays put; test)."
+    )
+    rep.add()
+
+    # The requested grid: 12 cycles reach the limit cycle everywhere (Ω = 27 needs 7).
     freqs = np.array([0.25, 0.5, 1.0, 2.0] * 2)
     mus = np.array([0.1] * 4 + [0.6] * 4)
-    run = simulate_dynamic(BODY60, geo, freqs, mus, cycles=8)
+    grid_omega = np.array([inertia_number(f, m, geo) for f, m in zip(freqs, mus, strict=True)])
+    cycles = 12
+    run = simulate_dynamic(BODY60, geo, freqs, mus, cycles=cycles)
     ratio = run.steady_step_m / qs
     to_qs = run.cycles_to_converge(qs)
     to_limit = run.cycles_to_converge(run.steady_step_m)
+    others = {
+        g.name: simulate_dynamic(g, geo, freqs, mus, cycles=cycles).steady_step_m
+        / float(simulate_cycles([g], geo, 768).step_length_m[0])
+        for g in (HYBRID, LEG30)
+    }
+    red = ReducedGait.from_gait(BODY60.body_amp, BODY60.leg_amp, geo)
+    v_ss = steady_velocity(red)
+    one_d, one_d_cycles = [], []
+    for f, mu, om in zip(freqs, mus, grid_omega, strict=True):
+        n_cyc = 20 if om > 10 else 10
+        means = simulate_one_dimensional(red, 6, f, mu, cycles=n_cyc).cycle_means()
+        means = means / (TWO_PI * f * v_ss)
+        bad = np.flatnonzero(np.abs(means - 1) > 0.02)
+        one_d.append(means[-1])
+        one_d_cycles.append(int(bad[-1]) + 2 if bad.size else 1)
+    instant = one_dimensional_instant_mean(red, 6) / v_ss
     rep.add(
-        'Cycle counts are the first cycle from which every later cycle is within 2 % ("2" = '
-        "settled after one transient cycle)."
+        f"Requested grid, from rest, {cycles} cycles (every run has reached its limit cycle: "
+        "the last two cycles agree to 0.05 %). Cycle counts are the first cycle from which every "
+        'later one is within 2 % ("1" = the first cycle already is; "2" = settled after one '
+        "transient cycle). Last columns: the same full model for hybrid45_15 and leg30 "
+        "(each over its own quasi-static step), and the Methods' 1-D model (`reduced."
+        "simulate_one_dimensional`, RK4 from rest) over 2πf·v_ss of its Eq. 3."
     )
     rep.add()
     rep.add(
-        "| μ | f (Hz) | Ω | steady step / quasi-static | first cycle within 2 % of QS | first "
-        "cycle within 2 % of its own limit cycle |"
+        "| μ | f (Hz) | Ω | body60 dynamic / QS | first cycle within 2 % of QS | first cycle "
+        "within 2 % of its limit cycle | hybrid45_15 | leg30 | 1-D model / v_ss (cycles to "
+        "2 %) |"
     )
-    rep.add("|---|---|---|---|---|---|")
+    rep.add("|---|---|---|---|---|---|---|---|---|")
     for b in range(freqs.size):
-        omega = (TWO_PI * freqs[b]) ** 2 * geo.module_length_m / (mus[b] * GRAVITY_M_S2)
-        qs_cycles = "never (8 run)" if to_qs[b] > 8 else str(to_qs[b])
-        lim_cycles = "not settled" if to_limit[b] > 8 else str(to_limit[b])
+        qs_cycles = f"never ({cycles} run)" if to_qs[b] > cycles else str(to_qs[b])
         rep.add(
-            f"| {mus[b]:.1f} | {freqs[b]:.2f} | {omega:.2f} | {ratio[b]:.4f} | {qs_cycles} | "
-            f"{lim_cycles} |"
+            f"| {mus[b]:.1f} | {freqs[b]:.2f} | {grid_omega[b]:.2f} | {ratio[b]:.4f} | "
+            f"{qs_cycles} | {to_limit[b]} | {others[HYBRID.name][b]:.4f} | "
+            f"{others[LEG30.name][b]:.4f} | {one_d[b]:.4f} ({one_d_cycles[b]}) |"
         )
     rep.add()
-    sweep_omega = np.array([0.01, 0.03, 0.1, 0.2, 0.3, 0.5, 1, 2, 4, 8, 16])
+
+    # Decomposition over Ω (μ = 0.6): which inertia moves the step.
+    sweep_omega = np.array([0.01, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 4.0, 8.0, 27.4])
     sweep_mu = np.full(sweep_omega.size, 0.6)
-    sweep_f = np.sqrt(sweep_omega * sweep_mu * GRAVITY_M_S2 / geo.module_length_m) / TWO_PI
-    sweep = simulate_dynamic(BODY60, geo, sweep_f, sweep_mu, cycles=8)
-    sweep_ratio = sweep.steady_step_m / qs
+    sweep_f = np.array([freq_for(o, 0.6, geo) for o in sweep_omega])
+    variants = {
+        "full": (1.0, 1.0),
+        "CoG momentum only (yaw quasi-static)": (1.0, 0.0),
+        "yaw inertia only (CoG quasi-static)": (0.0, 1.0),
+        "yaw inertia × 10": (1.0, 10.0),
+    }
+    decomposition = {}
+    for label, (t_scale, r_scale) in variants.items():
+        variant_run = simulate_dynamic(
+            BODY60,
+            geo,
+            sweep_f,
+            sweep_mu,
+            cycles=16,
+            translational_inertia_scale=t_scale,
+            rotational_inertia_scale=r_scale,
+        )
+        decomposition[label] = variant_run.steady_step_m / qs
+        if label == "full":
+            full_run = variant_run
+    ripple = forward_ripple(full_run)
+    qs_ripple = quasi_static_ripple(qs_batch)
+    sweep_ratio = decomposition["full"]
+    rep.add(
+        "Which inertia does it — body60, μ = 0.6, 16 cycles from rest, steady step / "
+        "quasi-static, with the mass in the CoG's momentum and the whole angular momentum about "
+        "the CoG scaled independently (the weight on the feet stays mg; `simulate_dynamic(..., "
+        "translational_inertia_scale=, rotational_inertia_scale=)`):"
+    )
+    rep.add()
+    rep.add("| Ω | f (Hz) | " + " | ".join(variants) + " |")
+    rep.add("|---|---|" + "---|" * len(variants))
+    for k in range(sweep_omega.size):
+        rep.add(
+            f"| {sweep_omega[k]:.3g} | {sweep_f[k]:.3f} | "
+            + " | ".join(f"{decomposition[v][k]:.4f}" for v in variants)
+            + " |"
+        )
+    rep.add()
 
     # Fig. 1d-like transient and Fig. 2a/b-like panels.
     fig, axes = plt.subplots(1, 3, figsize=(13.5, 3.9))
@@ -264,54 +394,102 @@ def check_geometric(rep: Report) -> dict[str, object]:
     )
     axes[0].legend(fontsize=7)
     axes[1].legend(fontsize=7)
-    axes[2].semilogx(sweep_omega, sweep_ratio, "o-")
+    for (label, values), style in zip(
+        decomposition.items(), ("o-", "s--", "^--", "v:"), strict=True
+    ):
+        axes[2].semilogx(sweep_omega, values, style, ms=4, label=label)
+    axes[2].semilogx(grid_omega, ratio, "kx", label="requested grid (μ 0.1 and 0.6)")
     axes[2].axhspan(0.98, 1.02, color="0.9")
     axes[2].axhline(1.0, color="k", lw=0.8)
+    axes[2].axvspan(1e-3, 0.15, color="C2", alpha=0.12, lw=0)
+    axes[2].set_xlim(0.008, 35)
     axes[2].set(
-        xlabel="Ω = (2πf)² L / (μ g)",
+        xlabel="Ω = (2πf)² L / (μ g)   (green: the paper's experiments)",
         ylabel="dynamic steady step / quasi-static",
-        title="inertia shifts the step length (grey: ±2 %)",
+        title="body60 n = 6: which inertia shifts the step (grey: ±2 %)",
     )
+    axes[2].legend(fontsize=6)
     for ax in axes:
         ax.title.set_fontsize(9)
     fig.tight_layout()
     name = save(fig, "dynamic_vs_quasistatic.png")
     rep.add(f"![dynamic vs quasi-static]({name})")
     rep.add()
+
     inside = np.abs(sweep_ratio - 1) <= 0.02
     first_out = int(np.argmin(inside)) if not inside.all() else inside.size
     omega_ok = float(sweep_omega[max(first_out - 1, 0)])
-    f_ok = {
-        m: math.sqrt(omega_ok * m * GRAVITY_M_S2 / geo.module_length_m) / TWO_PI for m in (0.1, 0.6)
-    }
-    slow_settle = max(
-        int(x)
-        for x, o in zip(
-            to_limit,
-            [
-                (TWO_PI * f) ** 2 * geo.module_length_m / (m * GRAVITY_M_S2)
-                for f, m in zip(freqs, mus, strict=True)
-            ],
-            strict=True,
-        )
-        if o <= 4.1
-    )
+    f_ok = {m: freq_for(omega_ok, m, geo) for m in (0.1, 0.6)}
+    cog_only = decomposition["CoG momentum only (yaw quasi-static)"]
+    yaw_only = decomposition["yaw inertia only (CoG quasi-static)"]
+    paper_omega = inertia_number(0.33, 0.6, geo)
+    grid_ok = [
+        f"μ {mus[b]:.1f} at {freqs[b]:.2f} Hz"
+        for b in range(freqs.size)
+        if abs(ratio[b] - 1) <= 0.02
+    ]
     rep.add(
-        "As Ω → 0 the dynamic steady state converges to the quasi-static step "
-        f"(Ω = 0.01: {sweep_ratio[0]:.4f}); it stays within 2 % for Ω ≤ {omega_ok:.2g}, peaks at "
-        f"{sweep_ratio.max():.3f} near Ω ≈ {sweep_omega[np.argmax(sweep_ratio)]:.2g} and falls to "
-        f"{sweep_ratio[-1]:.3f} at Ω = 16. So, with this robot's dimensions, **the issue's "
-        f"'within 2 % at μ = 0.1 and 0.6 for 0.25–2 Hz' holds only where Ω ≲ {omega_ok:.2g}** "
-        f"(μ = 0.6 up to about {f_ok[0.6]:.2f} Hz, μ = 0.1 up to about {f_ok[0.1]:.2f} Hz); "
-        "elsewhere "
-        f"in that range inertia moves the step by up to {100 * np.abs(ratio - 1).max():.1f} %. "
-        "The paper's own speeds (≤ 15 cm/s for body60 at n = 6, i.e. "
-        f"f ≲ {0.15 / qs:.2f} Hz with our step length) lie at Ω ≲ "
-        f"{(TWO_PI * 0.15 / qs) ** 2 * 0.1 / (0.6 * GRAVITY_M_S2):.2f} on μ = 0.6, where the model "
-        "agrees with the paper's 'almost constant' step length. From rest, the dynamic model "
-        f"has settled on its limit cycle by cycle {slow_settle} whenever Ω ≤ 4 (the table's last "
-        "column; on μ = 0.1 at 0.25–0.5 Hz after a single transient cycle, as in Fig. 2b), and so "
-        "does the 1-D model of the Methods (§5); at Ω = 16 it needs many cycles."
+        "**Why.** Two inertias act, with opposite signs. (i) *The CoG's momentum* smooths the "
+        "forward velocity (its RMS ripple over the cycle falls from "
+        f"{100 * qs_ripple:.0f} % of the mean in the quasi-static model to "
+        f"{100 * ripple[4]:.0f} % at Ω = 0.5 and {100 * ripple[-1]:.1f} % at Ω = 27). Coulomb "
+        "friction is "
+        "nonlinear in the slip velocity — a foot slipping slowly sideways resists fore–aft "
+        "slip with a steep μN/|v_x| — so the cycle-mean force balance at a smoothed velocity "
+        "is not met at the mean of the instantaneous balances: with a linear drag of constant "
+        "coefficient the two means would coincide exactly (the paper's γ0 argument), with "
+        "Coulomb friction they do not. With the CoG momentum alone the step grows by "
+        f"{100 * (cog_only[2] - 1):.1f} % at Ω = 0.2, {100 * (cog_only[4] - 1):.1f} % at Ω = 0.5 "
+        f"and tends to {100 * (cog_only[-1] - 1):.1f} % as the CoG velocity becomes constant "
+        "(Ω = 27). (ii) *Yaw inertia* barely matters while Ω ≲ 1 (yaw inertia alone: "
+        f"{100 * (yaw_only[4] - 1):+.1f} % at Ω = 0.5; the body's yaw swing stays at 17–18° as in "
+        "the quasi-static model), but once friction can no longer impose the yaw the body "
+        "counter-rotates towards the friction-free, zero-angular-momentum motion (yaw swing "
+        f"34° at Ω = 27) and the step shortens ({100 * (yaw_only[-1] - 1):+.1f} % alone at "
+        "Ω = 27); ten times the yaw inertia moves that regime to ten times smaller Ω. The full "
+        f"model is about their sum while Ω ≲ 1 (peak {sweep_ratio.max():.3f} at Ω ≈ "
+        f"{sweep_omega[np.argmax(sweep_ratio)]:.2g}), crosses 1 near Ω ≈ 2 and settles at "
+        f"{sweep_ratio[-1]:.3f} for Ω ≳ 8. The shift grows linearly from Ω = 0 "
+        f"(≈ {(sweep_ratio[1] - sweep_ratio[0]) / (sweep_omega[1] - sweep_omega[0]):.2f} Ω) and "
+        "is not body60-specific: on the same grid hybrid45_15 ranges "
+        f"{min(others[HYBRID.name]):.3f}–{max(others[HYBRID.name]):.3f} and leg30 "
+        f"{min(others[LEG30.name]):.3f}–{max(others[LEG30.name]):.3f} × its quasi-static step."
+    )
+    rep.add()
+    rep.add(
+        f"**Where the issue's 2 % holds.** For Ω ≤ {omega_ok:.2g} (μ = 0.6 up to "
+        f"{f_ok[0.6]:.2f} Hz, μ = 0.1 up to {f_ok[0.1]:.2f} Hz), and by cancellation in a band "
+        "around Ω ≈ 2; on the requested grid at "
+        + ", ".join(grid_ok)
+        + f" only; elsewhere on it the step is off by up to {100 * np.abs(ratio - 1).max():.1f} %. "
+        "So 'within 2 % at μ = 0.1 and 0.6 for 0.25–2 Hz' is not a property of this model, and "
+        "we do not tune it to pass. The paper's experiments (f ≈ 0.03–0.33 Hz on μ ≈ 0.6) sit at "
+        f"Ω ≤ {paper_omega:.2f}, where the dynamic model is within "
+        f"{100 * (np.interp(paper_omega, sweep_omega, sweep_ratio) - 1):.1f} % of the quasi-static "
+        "step — the paper's 'average speed almost identical in experiments, dynamic and "
+        "quasi-static model'."
+    )
+    rep.add()
+    rep.add(
+        "**The paper's 1-D dynamic model (Methods) against its own v_ss.** The same physics in "
+        "one dimension: as Ω → ∞ its speed is constant over the cycle and the limit cycle is "
+        "exactly Eq. 3's v_ss (the root of the cycle-mean force at constant speed; Ω = 27: "
+        f"{one_d[3]:.4f}); as Ω → 0 it follows the instantaneous balance, whose cycle mean is "
+        f"{instant:.4f} × v_ss. On the requested grid it stays within 2 % of v_ss (largest "
+        f"{100 * max(abs(x - 1) for x in one_d):.1f} % at μ = 0.6, 0.25 Hz, Ω = 0.07), i.e. it "
+        "meets the 2 % criterion there, but only because the grid stops at Ω = 0.07: at the "
+        "paper's slowest gaits it is 2 % above its own Eq. 3 value. In 1-D the constant-speed "
+        "balance is the slower one, in the full model the faster one."
+    )
+    rep.add()
+    slow_settle = max(int(x) for x, o in zip(to_limit, grid_omega, strict=True) if o <= 4.6)
+    rep.add(
+        "**Transient.** From rest, the dynamic model has settled on its limit cycle by cycle "
+        f"{slow_settle} whenever Ω ≤ 4.6 (on μ = 0.1 at 0.25–0.5 Hz after a single transient "
+        f"cycle, as in Fig. 2b); at Ω = 27 (μ = 0.1, 2 Hz) from cycle {to_limit[3]} (cycle "
+        f"{cycles}: {ratio[3]:.4f} × quasi-static; the 16-cycle run above gives "
+        f"{sweep_ratio[-1]:.4f}, and a 30-cycle run stays there to 1e-7, "
+        "`test_low_friction_fast_gait_reaches_its_true_limit_cycle`)."
     )
     rep.add()
     caveat = []
@@ -319,7 +497,7 @@ def check_geometric(rep: Report) -> dict[str, object]:
         g = RobotGeometry(n)
         gaits = (BODY60, LEG30, HYBRID)
         qs_n = simulate_cycles(list(gaits), g, 768).step_length_m
-        f_slow = math.sqrt(0.01 * 0.6 * GRAVITY_M_S2 / g.module_length_m) / TWO_PI
+        f_slow = freq_for(0.01, 0.6, g)
         caveat.append(
             [
                 float(simulate_dynamic(gt, g, [f_slow], [0.6], cycles=2).steady_step_m[0] / q)
@@ -342,19 +520,21 @@ def check_geometric(rep: Report) -> dict[str, object]:
     rep.add()
     rep.claim(
         "step length independent of f and μ (geometric)",
-        f"quasi-static: exactly ({100 * spread:.1g} %); dynamic: within 2 % for Ω ≤ "
-        f"{omega_ok:.2g}, up to "
-        f"{100 * (sweep_ratio.max() - 1):.1f} % off at Ω ~ 0.5–1 and "
-        f"{100 * (1 - sweep_ratio[-1]):.1f} % at Ω = 16",
-        "reproduced in the paper's regime; issue's 2 % criterion fails for part of 0.25–2 Hz",
+        f"quasi-static: exactly ({100 * spread:.1g} %); dynamic (inertia number Ω): within 2 % "
+        f"for Ω ≤ {omega_ok:.2g} (paper's experiments: Ω ≤ {paper_omega:.2f}), "
+        f"+{100 * (sweep_ratio.max() - 1):.1f} % at Ω ≈ 0.5 (CoG momentum × nonlinear friction), "
+        f"{100 * (sweep_ratio[-1] - 1):.1f} % for Ω ≳ 8 (yaw inertia); integrator checked "
+        "against RK4; 1-D model within 2 % of its v_ss on the grid",
+        "reproduced in the paper's regime; the issue's 2 % over 0.25–2 Hz fails (physics, "
+        "not numerics)",
         "§3",
     )
     rep.claim(
         "transient, then a limit cycle within ~1 cycle on low-friction floors",
-        f"settled from cycle ≤ {slow_settle} for Ω ≤ 4 (μ = 0.1 at 0.25 and 0.5 Hz: from cycle "
-        f"{to_limit[0]} and {to_limit[1]}, i.e. after one cycle); from cycle {to_limit[3]} at Ω = "
-        "16",
-        "reproduced for Ω ≲ 4",
+        f"settled from cycle ≤ {slow_settle} for Ω ≤ 4.6 (μ = 0.1 at 0.25 and 0.5 Hz: from cycle "
+        f"{to_limit[0]} and {to_limit[1]}, i.e. after one cycle); from cycle {to_limit[3]} at "
+        "Ω = 27",
+        "reproduced for Ω ≲ 5",
         "§3",
     )
     return {"qs": qs}
@@ -962,6 +1142,87 @@ def check_obstacles(rep: Report) -> None:
         "reproduced (model-internal)",
         "§8",
     )
+    lego_world_study(rep)
+
+
+LEGO_STUDY = FIG_DIR / "lego_study.json"
+LEGO_STUDY_COMMAND = (
+    "python tools/lego_field.py --study --trials 6 --betas 0,45,90 --study-bricks 120,360 "
+    "--climb-ratios 0.5,1,2 --out tools/paper_checks"
+)
+
+
+def lego_world_study(rep: Report) -> None:
+    """§8, second part: the simulated world through the Lego field (tools/lego_field.py --study,
+    read from its lego_study.json; that study takes minutes, so it is run on its own)."""
+    import importlib.util
+    import json
+
+    rep.add("### Through the Lego field in the simulated world")
+    rep.add()
+    if not LEGO_STUDY.exists():
+        rep.add(f"Not run yet: `{LEGO_STUDY_COMMAND}`.")
+        return
+    spec = importlib.util.spec_from_file_location("lego_field", HERE / "lego_field.py")
+    assert spec is not None and spec.loader is not None
+    lego = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("lego_field", lego)
+    spec.loader.exec_module(lego)
+    result = json.loads(LEGO_STUDY.read_text())
+    rep.add(
+        "The world (`sim_backend.world`, quasi-static, servo models, 200 Hz set points) walks "
+        "the gaits of one iso-step line through boards of the paper's procedure "
+        f"(`{LEGO_STUDY_COMMAND}`). A stance foot that presses on a brick meets, as Eq. 6 "
+        "assumes, a bounded reaction: at most F_b = κN along the brick's outward normal (the "
+        "convex one-sided term F_b max(0, −n·v) in the dissipation); pushed harder, the foot "
+        "rides over the brick's edge (`sim_backend.obstacles`). κ = tan φ for a rounded foot of "
+        "radius R against an edge of height h, cos φ = 1 − h/R: 0.75–1.7 for h/R = 0.2–0.5; "
+        "shown for κ = " + ", ".join(f"{k:g}" for k in result["climb_ratios"]) + "."
+    )
+    rep.add()
+    rep.add(lego.study_table(result))
+    rep.add()
+    rep.add("![Lego study](paper_checks/lego_study.png)")
+    rep.add()
+    verdicts = []
+    densest = max(r["bricks"] for r in result["rows"])
+    for kappa in result["climb_ratios"]:
+        sel = {
+            r["beta_deg"]: r
+            for r in result["rows"]
+            if r["climb_ratio"] == kappa and r["bricks"] == densest
+        }
+        body, leg = sel[min(sel)], sel[max(sel)]
+        verdicts.append(
+            f"κ = {kappa:g}: β = {body['beta_deg']:.0f}° loses {body['loss'] * 100:+.1f} ± "
+            f"{body['loss_sem'] * 100:.1f} %, β = {leg['beta_deg']:.0f}° "
+            f"{leg['loss'] * 100:+.1f} ± {leg['loss_sem'] * 100:.1f} %"
+        )
+    rep.add(f"At ρ = {densest / 6000:.2f}: " + "; ".join(verdicts) + ". " + LEGO_VERDICT)
+    rep.claim(
+        "Lego field: larger β loses more (Fig. 5)",
+        "world with a bounded brick reaction: see §8",
+        LEGO_CLAIM_VERDICT,
+        "§8",
+    )
+
+
+LEGO_VERDICT = (
+    "The paper's ordering is **not reproduced**: at every κ the body-dominated gait loses at "
+    "least as much as the leg-dominated one, and its loss grows with κ and ρ. What the model "
+    "does: leg-dominated feet do meet bricks mostly in the first quarter of the stance (the "
+    "paper's preceding slip; spells Q1 ≫ Q3) and there the brick pushes the robot back, as the "
+    "paper argues, but the fore-aft impulse is small in both gaits (tens of mN s per cycle "
+    "against drags γ of 125–200 N per m/cycle) and explains under 0.3 % of any loss (column "
+    "'fore-aft'). The body-dominated loss comes from the lateral reactions and their torque, "
+    "which Eq. 6 takes to be harmless: body-dominated feet slip ~90 mm sideways per stance "
+    "(and ~25 mm forward, not the Ψ ≈ β of Eq. 6), so they meet more bricks (spells in every "
+    "quarter) and each lateral block disturbs the lateral thrust of the body wave. Eq. 6 with "
+    "nρ fits these losses no better than a constant (rms 0.6–2.5 %). Unmodelled and possibly "
+    "decisive on the robot: legs (not just foot tips) striking bricks, bricks sliding or "
+    "tipping, and swing feet grazing bricks during lift-off and touchdown."
+)
+LEGO_CLAIM_VERDICT = "not reproduced (world: body-dominated loses more)"
 
 
 def magnitudes() -> str:

@@ -16,11 +16,16 @@ k = (m, m, I)/dt and t_p the predicted twist. ε smooths the kink of |v| at zero
 quasi-static solve walks it down from 10 % of the problem's speed scale to 1e-7 of it
 (continuation), taking safeguarded Newton steps (ridge on a singular Hessian, Armijo backtracking)
 on every problem at once.
+
+Callers may add one more convex term to Φ (`ConvexTerm`: its value, gradient and Hessian in the
+twist, smoothed with the same ε), e.g. the bricks of `sim_backend.obstacles`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -49,6 +54,17 @@ class TwistProblem:
                 f"points {self.points.shape}, shape_vel {self.shape_vel.shape} and weights "
                 f"{self.weights.shape} must be (B, F, 2), (B, F, 2) and (B, F)"
             )
+
+
+class ConvexTerm(Protocol):
+    """An extra convex term of Φ for the B problems of a `solve_twists` call."""
+
+    def evaluate(
+        self, rows: np.ndarray, twist: np.ndarray, eps: np.ndarray, need_hessian: bool
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The term's value (R,) for problems `rows` (R,) at twists (R, 3), smoothed at speeds
+        `eps` (R,); when asked also its gradient (R, 3) and Hessian (R, 3, 3) (else None)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -111,13 +127,17 @@ def solve_twists(
     twist_pred: np.ndarray | None = None,
     external: np.ndarray | None = None,
     start: np.ndarray | None = None,
+    extra: ConvexTerm | None = None,
+    eps_levels: Sequence[float] = QUASI_STATIC_EPS_LEVELS,
     max_iter_per_level: int = 40,
     rel_tol: float = 1e-13,
 ) -> TwistSolution:
     """Minimise Φ (module docstring) for every problem at once; returns the twists (B, 3).
 
-    eps: smoothing speed (scalar or (B,)); None runs the quasi-static continuation relative to
-    `speed_scale`. stiffness (B, 3) and twist_pred (B, 3): the inertial term (None for none).
+    eps: smoothing speed (scalar or (B,)); None runs the continuation over `eps_levels` (relative
+    to `speed_scale`; the quasi-static 1e-1 … 1e-7 by default). extra: one more convex term of Φ
+    (`ConvexTerm`), None for none. stiffness (B, 3) and twist_pred (B, 3): the inertial term
+    (None for none).
     external (B, 3): external force and torque on the body (body frame). start: initial twists
     (default: twist_pred, else the least-squares twist). Stops a problem when its Newton decrement²
     falls below rel_tol × Σw × scale (or after `max_iter_per_level` steps per ε level).
@@ -125,7 +145,7 @@ def solve_twists(
     b = problem.points.shape[0]
     scale = speed_scale(problem)
     if eps is None:
-        levels = [scale * lvl for lvl in QUASI_STATIC_EPS_LEVELS]
+        levels = [scale * lvl for lvl in eps_levels]
     else:
         levels = [np.broadcast_to(np.asarray(eps, dtype=float), (b,)).copy()]
     k = np.zeros((b, 3)) if stiffness is None else np.asarray(stiffness, dtype=float)
@@ -152,7 +172,9 @@ def solve_twists(
             )
             e_a, k_a, tp_a, ext_a = eps_level[active], k[active], tp[active], ext[active]
             t_a = t[active]
-            value, grad, hess = _objective(sub, t_a, e_a, k_a, tp_a, ext_a, need_hessian=True)
+            value, grad, hess = _objective(
+                sub, t_a, e_a, k_a, tp_a, ext_a, extra, active, need_hessian=True
+            )
             step = -_solve(hess, grad)
             slope = np.einsum("bi,bi->b", grad, step)
             decrement[active] = -slope
@@ -166,7 +188,15 @@ def solve_twists(
                 trial = t_a[idx] + alpha[idx, None] * step[idx]
                 sub_p = TwistProblem(sub.points[idx], sub.shape_vel[idx], sub.weights[idx])
                 new_value = _objective(
-                    sub_p, trial, e_a[idx], k_a[idx], tp_a[idx], ext_a[idx], need_hessian=False
+                    sub_p,
+                    trial,
+                    e_a[idx],
+                    k_a[idx],
+                    tp_a[idx],
+                    ext_a[idx],
+                    extra,
+                    active[idx],
+                    need_hessian=False,
                 )[0]
                 ok = new_value <= value[idx] + _ARMIJO * alpha[idx] * slope[idx]
                 t_a[idx[ok]] = trial[ok]
@@ -186,10 +216,13 @@ def _objective(
     stiffness: np.ndarray,
     twist_pred: np.ndarray,
     external: np.ndarray,
+    extra: ConvexTerm | None,
+    rows: np.ndarray,
     *,
     need_hessian: bool,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """Φ (B,), and when asked its gradient (B, 3) and Hessian (B, 3, 3)."""
+    """Φ (B,), and when asked its gradient (B, 3) and Hessian (B, 3, 3); `rows` are the problems'
+    indices in the caller's batch (for `extra`)."""
     v = slip_velocities(problem, twist)
     e2 = (eps * eps)[:, None]
     s = np.sqrt(np.einsum("bfk,bfk->bf", v, v) + e2)
@@ -197,6 +230,9 @@ def _objective(
     dt = twist - twist_pred
     value = (w * s).sum(axis=1) + 0.5 * np.einsum("bi,bi,bi->b", stiffness, dt, dt)
     value -= np.einsum("bi,bi->b", external, twist)
+    extra_parts = extra.evaluate(rows, twist, eps, need_hessian) if extra is not None else None
+    if extra_parts is not None:
+        value = value + extra_parts[0]
     if not need_hessian:
         return value, None, None
     p = problem.points
@@ -219,6 +255,9 @@ def _objective(
     hess[:, 0, 0] += stiffness[:, 0]
     hess[:, 1, 1] += stiffness[:, 1]
     hess[:, 2, 2] += stiffness[:, 2]
+    if extra_parts is not None:
+        grad += extra_parts[1]
+        hess += extra_parts[2]
     return value, grad, hess
 
 
