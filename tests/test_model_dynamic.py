@@ -16,7 +16,7 @@ from robot_ctl.model.kinematics import body_shape, sample_shape
 from robot_ctl.model.quasistatic import simulate_cycles
 from robot_ctl.model.reduced import (
     ReducedGait,
-    anterior_friction,
+    one_dimensional_instant_mean,
     simulate_one_dimensional,
     steady_velocity,
 )
@@ -285,23 +285,6 @@ def test_low_friction_floor_reaches_its_limit_cycle_within_about_one_cycle(reque
 
 
 # --- The Methods' 1-D dynamic model against its own v_ss ---------------------------------------
-
-
-def one_dimensional_instant_mean(gait: ReducedGait, n: int, points: int = 2048) -> float:
-    """Cycle mean of the speed (m/rad) at which the 1-D model's n stance feet balance at every
-    instant: its Ω → 0 limit."""
-    tau = (np.arange(points) + 0.5) * TWO_PI / points
-    phase = tau[:, None] + TWO_PI * np.arange(n)[None, :] / n
-    right = np.mod(phase, TWO_PI) < math.pi
-    lo, hi = np.full(points, -1.0), np.full(points, 1.0)
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        vx_r, vy_r = gait.foot_velocity(phase, mid[:, None], "right")
-        vx_l, vy_l = gait.foot_velocity(phase, mid[:, None], "left")
-        force = anterior_friction(np.where(right, vx_r, vx_l), np.where(right, vy_r, vy_l))
-        push = force.sum(axis=1) > 0
-        lo, hi = np.where(push, mid, lo), np.where(push, hi, mid)
-    return float(np.mean(0.5 * (lo + hi)))
 
 
 def test_one_dimensional_model_meets_eq3_within_2_percent_on_the_grid(capsys):

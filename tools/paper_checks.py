@@ -34,11 +34,11 @@ from robot_ctl.model.performance import (
 from robot_ctl.model.quasistatic import CycleBatch, simulate_cycles
 from robot_ctl.model.reduced import (
     ReducedGait,
-    anterior_friction,
     drag_coefficient,
     drag_slope,
     mean_stance_force,
     obstacle_step_stats,
+    one_dimensional_instant_mean,
     optimal_stance_start,
     simulate_one_dimensional,
     steady_velocity,
@@ -180,23 +180,6 @@ def check_phase_lag(rep: Report) -> None:
         "reproduced (flat optimum)",
         "§2",
     )
-
-
-def one_dimensional_instant_mean(red: ReducedGait, n: int, points: int = 2048) -> float:
-    """Cycle mean (m/rad) of the speed at which the 1-D model's n stance feet balance at every
-    instant (its Ω → 0 limit), by vectorised bisection."""
-    tau = (np.arange(points) + 0.5) * TWO_PI / points
-    phase = tau[:, None] + TWO_PI * np.arange(n)[None, :] / n
-    right = np.mod(phase, TWO_PI) < math.pi
-    lo, hi = np.full(points, -1.0), np.full(points, 1.0)
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        vx_r, vy_r = red.foot_velocity(phase, mid[:, None], "right")
-        vx_l, vy_l = red.foot_velocity(phase, mid[:, None], "left")
-        force = anterior_friction(np.where(right, vx_r, vx_l), np.where(right, vy_r, vy_l))
-        push = force.sum(axis=1) > 0
-        lo, hi = np.where(push, mid, lo), np.where(push, hi, mid)
-    return float(np.mean(0.5 * (lo + hi)))
 
 
 def inertia_number(freq: float, mu: float, geo: RobotGeometry) -> float:

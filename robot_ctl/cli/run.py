@@ -10,7 +10,7 @@ import socket
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
@@ -25,7 +25,7 @@ from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import parse_gait
 from robot_ctl.hal.bus import ServoBus
 from robot_ctl.mocap.ingest import parse_mocap_target
-from robot_ctl.sidecar import MocapSpec, RecordSpec, SidecarLink, SidecarSpec, TelemetrySpec
+from robot_ctl.sidecar import RecordSpec, SidecarLink, SidecarSpec, TelemetrySpec
 from robot_ctl.telemetry.session import add_zenoh_flags
 
 MAX_FREQ_HZ = 5.0
@@ -257,7 +257,7 @@ def run_command(args: argparse.Namespace) -> int:
         spec = SidecarSpec(
             telemetry=None if args.no_telemetry else _telemetry_spec(args, plan, robot_yaml),
             record=record,
-            mocap=MocapSpec(**asdict(mocap)) if mocap is not None else None,
+            mocap=mocap,
         )
         if spec.telemetry or spec.record or spec.mocap:
             # Telemetry, recording and the NatNet ingest run in their own process: no thread of

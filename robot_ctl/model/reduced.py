@@ -266,6 +266,24 @@ def simulate_one_dimensional(
     return OneDimensionalRun(t, v, freq_hz, steps_per_cycle)
 
 
+def one_dimensional_instant_mean(gait: ReducedGait, n: int, points: int = 2048) -> float:
+    """Cycle mean (m/rad) of the speed at which the 1-D model's n stance feet balance at every
+    instant: the Methods' dynamic model's limit as inertia vanishes (Ω → 0). Vectorised
+    bisection over `points` phases."""
+    tau = (np.arange(points) + 0.5) * TWO_PI / points
+    phase = tau[:, None] + TWO_PI * np.arange(n)[None, :] / n
+    right = np.mod(phase, TWO_PI) < math.pi
+    lo, hi = np.full(points, -1.0), np.full(points, 1.0)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        vx_r, vy_r = gait.foot_velocity(phase, mid[:, None], "right")
+        vx_l, vy_l = gait.foot_velocity(phase, mid[:, None], "left")
+        force = anterior_friction(np.where(right, vx_r, vx_l), np.where(right, vy_r, vy_l))
+        push = force.sum(axis=1) > 0
+        lo, hi = np.where(push, mid, lo), np.where(push, hi, mid)
+    return float(np.mean(0.5 * (lo + hi)))
+
+
 def obstacle_step_stats(
     v_ss: float,
     drag: float,

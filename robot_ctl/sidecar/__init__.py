@@ -10,10 +10,9 @@ waits up to the 5 ms switch interval, which put the 200 Hz interval-error p99 at
 from __future__ import annotations
 
 from robot_ctl.sidecar.link import SidecarGone, SidecarLink
-from robot_ctl.sidecar.spec import MocapSpec, RecordSpec, SidecarSpec, TelemetrySpec
+from robot_ctl.sidecar.spec import RecordSpec, SidecarSpec, TelemetrySpec
 
 __all__ = [
-    "MocapSpec",
     "RecordSpec",
     "SidecarGone",
     "SidecarLink",

@@ -110,11 +110,10 @@ def _open(spec: SidecarSpec, stack: ExitStack) -> tuple[Any, Any, Any]:
         recorder.start()
         stack.callback(recorder.close)
     if spec.mocap is not None:
-        from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
+        from robot_ctl.mocap.ingest import MocapIngest
 
-        target = MocapTarget(**vars(spec.mocap))
         publish = publisher.publish if publisher is not None else None
-        ingest = MocapIngest(target, recorder=recorder, publish=publish)
+        ingest = MocapIngest(spec.mocap, recorder=recorder, publish=publish)
         ingest.start()
         stack.callback(ingest.stop)
     return publisher, recorder, ingest

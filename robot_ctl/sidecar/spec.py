@@ -10,6 +10,8 @@ import json
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from robot_ctl.mocap.ingest import MocapTarget
+
 
 @dataclass(frozen=True)
 class TelemetrySpec:
@@ -36,23 +38,12 @@ class RecordSpec:
 
 
 @dataclass(frozen=True)
-class MocapSpec:
-    """Where Motive (or the simulated OptiTrack) is; the fields of `MocapTarget`."""
-
-    server: str
-    command_port: int = 1510
-    data_port: int = 1511
-    multicast_group: str | None = None
-    local_ip: str | None = None
-
-
-@dataclass(frozen=True)
 class SidecarSpec:
     """Everything the sidecar opens; each part may be absent."""
 
     telemetry: TelemetrySpec | None = None
     record: RecordSpec | None = None
-    mocap: MocapSpec | None = None
+    mocap: MocapTarget | None = None
 
     def to_json(self) -> bytes:
         """The spec as JSON bytes (attachments base64)."""
@@ -76,5 +67,5 @@ class SidecarSpec:
         return SidecarSpec(
             telemetry=TelemetrySpec(**data["telemetry"]) if data.get("telemetry") else None,
             record=RecordSpec(**record) if record else None,
-            mocap=MocapSpec(**data["mocap"]) if data.get("mocap") else None,
+            mocap=MocapTarget(**data["mocap"]) if data.get("mocap") else None,
         )
