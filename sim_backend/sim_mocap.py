@@ -16,7 +16,6 @@ quasi-static model's prediction for the same gait, robot and μ.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import multiprocessing
@@ -35,6 +34,7 @@ import numpy as np
 
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.control.jointmap import JointMap
+from robot_ctl.control.realtime import keep_off_loop_cpu
 from robot_ctl.gait import GaitParams
 from sim_backend.markers import MarkerConfig, MarkerSynth
 from sim_backend.servo_model import AX12AServo
@@ -89,19 +89,6 @@ class SimResult:
     contact_steps: int = 0
     samples_late: int = 0
     long_gap_s: float = 0.0
-
-
-def keep_off_the_loop_cpu() -> None:
-    """Keep the calling thread (or, from a fresh process, the process) off the CPU the control
-    loop pins itself to (`robot_ctl.control.realtime.default_loop_cpus`), when there is another."""
-    if not hasattr(os, "sched_setaffinity"):
-        return
-    from robot_ctl.control.realtime import default_loop_cpus
-
-    others = frozenset(os.sched_getaffinity(0)) - default_loop_cpus()
-    if others:
-        with contextlib.suppress(OSError):
-            os.sched_setaffinity(0, others)
 
 
 class SimProcess:
@@ -221,7 +208,7 @@ class SimProcess:
 
     def _sample_loop(self) -> None:
         """Read the servos every step on absolute deadlines; never blocks on the pipe."""
-        keep_off_the_loop_cpu()
+        keep_off_loop_cpu()
         period = self.world_config.step_s
         next_due = time.monotonic() + period
         try:
@@ -245,7 +232,7 @@ class SimProcess:
     def _send_loop(self) -> None:
         """Forward queued samples to the child in batches (blocks here, not in the sampler,
         when the child falls behind)."""
-        keep_off_the_loop_cpu()
+        keep_off_loop_cpu()
         while True:
             self._queued.wait(0.05)
             self._queued.clear()
@@ -274,7 +261,7 @@ def child_main(
     sys.setswitchinterval(CHILD_SWITCH_INTERVAL_S)
     if hasattr(os, "nice"):
         os.nice(CHILD_NICE)  # the control loop in the parent comes first
-    keep_off_the_loop_cpu()
+    keep_off_loop_cpu()
     try:
         world = SimWorld(robot, config)
         server = None

@@ -207,3 +207,16 @@ def test_a_dead_sidecar_stops_the_trial_safely_with_torque_off(tmp_path: Path) -
     assert cmds[-1]["mode"] == "ramp_out"
     assert cmds[-1]["goal_rad"] == pytest.approx([0.0] * len(cmds[-1]["goal_rad"]), abs=1e-9)
     assert result.elapsed_s < 10
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_the_sidecar_keeps_off_the_loop_cpu(tmp_path: Path) -> None:
+    from robot_ctl.control.realtime import default_loop_cpus
+
+    with SidecarLink(record_spec(tmp_path / "t.mcap")) as link:
+        pid = link.ready["ready"]["pid"]
+        threads = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        assert len(threads) > 1  # the recorder's thread too
+        for tid in threads:
+            cpus = os.sched_getaffinity(tid)
+            assert cpus and not cpus & default_loop_cpus(), (tid, cpus)

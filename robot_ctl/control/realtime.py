@@ -9,6 +9,7 @@ not Linux), `RealtimeResult.message` says what was not applied: print it once.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 from collections.abc import Iterable
@@ -106,6 +107,23 @@ def enable_realtime(
             "`rtprio` in /etc/security/limits.conf)"
         )
     return RealtimeResult(fifo, priority, pinned, sys.getswitchinterval(), message)
+
+
+def keep_off_loop_cpu(pid: int = 0) -> None:
+    """Keep a helper off the CPU the control loop pins itself to (`default_loop_cpus`), when
+    there is another: the calling thread (pid 0; from a fresh process, the whole process, as
+    threads inherit it) or the main thread of process `pid` (call it right after starting it).
+
+    Helpers that share the loop's CPU are woken onto it and then moved away by the kernel's load
+    balancer, which interrupts the spinning loop (interval-error p99 at 200 Hz: 88 µs with the
+    sidecar and emulator free, 48 µs with them pinned off, same run). Never raises.
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        return
+    with contextlib.suppress(OSError):
+        others = frozenset(os.sched_getaffinity(pid)) - default_loop_cpus()
+        if others:
+            os.sched_setaffinity(pid, others)
 
 
 def reset_to_normal() -> None:

@@ -4,7 +4,7 @@ Status lines (JSON, one per line): `{"ready": {...}}` once everything is open, o
 `{"error": {"code", "message", "fix"}}`; `{"summary": {...}}` after the stream ended and every
 file and session is closed. Ctrl-C and SIGTERM are ignored: the loop's process decides when the
 trial ends, and the end of the stream (the loop closed it, or died) is what stops the sidecar,
-so the recording is always closed properly.
+so the recording is always closed properly. It keeps off the control loop's CPU.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from collections import Counter
 from contextlib import ExitStack
 from typing import IO, Any
 
+from robot_ctl.control.realtime import keep_off_loop_cpu
 from robot_ctl.errors import ExitCode, RobotCtlError
 from robot_ctl.sidecar.framing import CODE_KINDS, SPEC_CODE, FrameReader
 from robot_ctl.sidecar.spec import SidecarSpec
@@ -30,6 +31,7 @@ def main() -> int:
     """Run the sidecar on stdin/stdout; returns its exit code."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    keep_off_loop_cpu()  # before zenoh and the recorder start their threads, which inherit it
     status = os.fdopen(os.dup(1), "w", buffering=1, encoding="utf-8")
     os.dup2(2, 1)  # anything else printed goes to stderr, not into the status stream
     sys.stdout = sys.stderr

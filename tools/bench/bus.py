@@ -36,6 +36,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
+from robot_ctl.control.realtime import keep_off_loop_cpu
 from robot_ctl.hal.bus import ReadResult
 from robot_ctl.hal.dynamixel_bus import (
     STATE_BLOCK_SIZE,
@@ -63,6 +64,7 @@ def emulator_process(
     command = [sys.executable, "-c", code, "sim", "bus", ids, f"--baud={baud}"]
     command += ["--wire-timing"] if wire_timing else []
     server = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+    keep_off_loop_cpu(server.pid)  # the servos are other hardware: not on the loop's CPU
     try:
         assert server.stdout is not None
         ready, _, _ = select.select([server.stdout], [], [], SERVER_START_TIMEOUT_S)
