@@ -1,9 +1,15 @@
 """An AX-12A servo model: the 50-byte control-table memory image and a simple, honest motion model.
 
 Memory follows the ROBOTIS e-manual (AX-12A control table, `robot_ctl.hal.control_table`). Motion
-in joint mode: present position moves toward goal position at constant speed, limited by Moving
-Speed (0 means the no-load maximum of about 114 rpm), only while torque is enabled and the torque
-limit is non-zero. A goal change smaller than the compliance margin on its side causes no motion.
+in joint mode, only while torque is enabled and the torque limit is non-zero, follows the
+e-manual's compliance curve (output against position error): no output inside the compliance
+margin, Punch (fraction Punch/1023) at its edge, rising linearly to full output one compliance
+slope further out (the slope register acts by its representative level 2, 4, ..., 128 ticks). The
+shaft turns at output × the no-load speed (about 114 rpm), capped by Moving Speed (0: no cap), so a
+far goal is approached at constant speed and the last slope's worth with a first-order lag
+(slope / no-load speed, about 14 ms at the default 32): a slowly moving goal is followed smoothly,
+not in full-speed bursts. A standing shaft starts only for an error beyond the margin (a goal
+change inside it causes no motion); a moving one carries on at Punch output to the goal.
 Present load is a plausible estimate: friction plus a speed-proportional term while moving, the
 opposing torque while holding against an external load. Alarms (input voltage, overheating,
 overload) are evaluated on every advance; an alarm whose bit is in the Shutdown mask sets Torque
@@ -17,6 +23,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import lru_cache
 
 from robot_ctl.hal.control_table import CONTROL_TABLE, MEMORY_SIZE, ControlItem, item
@@ -62,6 +69,67 @@ _TORQUE_LIMIT = CONTROL_TABLE["torque_limit"].address
 _TORQUE_ENABLE = CONTROL_TABLE["torque_enable"].address
 _LOCK = CONTROL_TABLE["lock"].address
 _REGISTERED = CONTROL_TABLE["registered"].address
+_PUNCH = CONTROL_TABLE["punch"].address
+
+
+def compliance_slope_ticks(register: int) -> int:
+    """The compliance slope (position ticks) a slope register value acts with: the e-manual's
+    representative level of its range (0..3 -> 2, 4..7 -> 4, ..., 128..254 -> 128)."""
+    return 1 << min(max(int(register), 2).bit_length() - 1, 7)
+
+
+@dataclass(frozen=True)
+class ComplianceCurve:
+    """Shaft speed (ticks/s) against position error |e| (ticks) of one moving joint.
+
+    Output fraction: punch + (1 − punch)(|e| − margin)/slope beyond the margin, at most 1, and
+    `punch` inside it (a moving shaft carries on to the goal); speed = output × the no-load
+    speed, at most `cap` (ticks/s: Moving Speed or the no-load speed). margin, slope in ticks;
+    punch a fraction of full output.
+    """
+
+    margin: float
+    slope: float
+    punch: float
+    cap: float
+
+    def speed(self, error: float) -> float:
+        """Speed (ticks/s, >= 0) at position error `error` (ticks, >= 0)."""
+        beyond = max(error - self.margin, 0.0)
+        output = min(1.0, self.punch + (1.0 - self.punch) * beyond / self.slope)
+        return min(output * NO_LOAD_TICKS_PER_S, self.cap)
+
+    def error_after(self, error: float, dt: float) -> float:
+        """|e| (ticks) after `dt` s of motion from `error`; 0 once the goal is reached.
+
+        Exact for the piecewise curve: constant speed where the output or the cap saturates,
+        exponential decay (rate k = (1 − punch) v0 / slope) on the slope's linear part.
+        """
+        v0 = NO_LOAD_TICKS_PER_S
+        k = (1.0 - self.punch) * v0 / self.slope
+        offset = (self.punch * v0 - k * self.margin) / k  # speed = k (e + offset) on the slope
+        # Error below which the speed is on the slope's linear part (not capped, not saturated).
+        linear_top = max((min(self.cap, v0) / k) - offset, self.margin)
+        if error > linear_top:
+            t_flat = (error - linear_top) / self.cap
+            if dt <= t_flat:
+                return error - self.cap * dt
+            dt -= t_flat
+            error = linear_top
+        if error > self.margin:
+            decayed = (error + offset) * math.exp(-k * dt) - offset
+            base = self.margin + offset  # speed(margin) / k: 0 without punch
+            if base <= 0.0:  # no punch: the error decays toward the margin, never past it
+                return decayed
+            t_slope = math.log((error + offset) / base) / k
+            if dt <= t_slope:
+                return decayed
+            dt -= t_slope
+            error = self.margin
+        creep = self.speed(min(error, self.margin))
+        if creep <= 0.0:
+            return error
+        return max(error - creep * dt, 0.0)
 
 
 class AX12AServo:
@@ -264,28 +332,35 @@ class AX12AServo:
     def _advance_joint(self, dt: float) -> None:
         goal = float(self._u16(_GOAL))
         error = goal - self._position
-        margin = self.memory[26] if error > 0 else self.memory[27]
+        clockwise_of_goal = error > 0
+        margin = self.memory[26] if clockwise_of_goal else self.memory[27]
         moving = self.memory[46] == 1
         if abs(error) < 1e-9 or (not moving and abs(error) <= margin):
-            self._velocity = 0.0
-            self._load = self._holding_load()
-            self.memory[46] = 0
+            self._stand()
             return
+        slope = compliance_slope_ticks(self.memory[28] if clockwise_of_goal else self.memory[29])
+        punch = min(self._u16(_PUNCH), 1023) / 1023.0
         speed_raw = self._u16(_SPEED) & 0x3FF
-        limit = NO_LOAD_TICKS_PER_S if speed_raw == 0 else speed_raw * SPEED_UNIT_TICKS_PER_S
-        limit = min(limit, NO_LOAD_TICKS_PER_S)
-        step = min(abs(error), limit * dt)
+        cap = NO_LOAD_TICKS_PER_S if speed_raw == 0 else speed_raw * SPEED_UNIT_TICKS_PER_S
+        curve = ComplianceCurve(margin, slope, punch, min(cap, NO_LOAD_TICKS_PER_S))
+        remaining = curve.error_after(abs(error), dt)
         direction = 1.0 if error > 0 else -1.0
-        self._position += direction * step
-        if abs(goal - self._position) < 1e-9:  # arrived during this step: standing now
+        if remaining <= 0.0:  # arrived during this step: standing now
             self._position = goal
-            self._velocity = 0.0
-            self._load = self._holding_load()
-            self.memory[46] = 0
+            self._stand()
             return
-        self._velocity = direction * step / dt
+        self._position = goal - direction * remaining
+        if curve.speed(remaining) <= 0.0:  # Punch 0: stopped at the margin's edge
+            self._stand()
+            return
+        self._velocity = direction * curve.speed(remaining)
         self._load = self._moving_load()
         self.memory[46] = 1
+
+    def _stand(self) -> None:
+        self._velocity = 0.0
+        self._load = self._holding_load()
+        self.memory[46] = 0
 
     def _advance_wheel(self, dt: float) -> None:
         raw = self._u16(_SPEED)

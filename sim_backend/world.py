@@ -17,13 +17,14 @@ POSITION register reports, unrounded) at a fixed step (`WorldConfig.step_s`, 1 m
   regularised at `slip_eps_m_s`). With an obstacle field, stance feet pressing on a brick get its
   bounded reaction, at most κ N (`sim_backend.obstacles`).
 
-The servo model moves each set-point increment at full speed and then stands (about 1 ms of
-motion every 5 ms at 200 Hz). The quasi-static balance does not mind (its motion depends on the
-path of the shape, not on the rate), but a dynamic model whose shape is prescribed would have to
-jerk the body for every burst: fed the raw samples it barely moves (body45 at 0.5 Hz, μ 0.6: 3 mm
-per cycle instead of 0.37 m). The dynamic world therefore sees the shape through a first-order
-lag (`shape_lag_s`, 10 ms), a stand-in for the compliance of a real AX-12A (its compliance slope)
-and its load. Gaps in the samples longer than 1.5 steps (a starved sampler) are filled by linear
+The servo model follows the e-manual's compliance curve, so a set-point increment larger than
+the compliance slope is still crossed at full speed and then held. The quasi-static balance does
+not mind (its motion depends on the path of the shape, not on the rate; the legs must only move
+together, which the compliance slope gives), but a dynamic model whose shape is prescribed would
+have to jerk the body for every burst: fed full-speed bursts it barely moves (body45 at 0.5 Hz,
+μ 0.6: 3 mm per cycle instead of 0.37 m). The dynamic world therefore sees the shape through a
+first-order lag (`shape_lag_s`, 10 ms), a stand-in for the AX-12A's compliance and load.
+Gaps in the samples longer than 1.5 steps (a starved sampler) are filled by linear
 interpolation at `step_s`.
 
 The world's pose is that of the model's body frame: origin at the centre of geometry of the

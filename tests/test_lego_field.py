@@ -227,8 +227,8 @@ def test_strong_bricks_hold_feet_out_and_weak_ones_are_climbed() -> None:
 
 # One iso-step line, n = 6: both gaits make 16.0 cm/cycle on the world's flat floor (calibrated
 # with tools/lego_field.py `world_iso_step_gait`; checked below).
-BODY_DOMINATED = GaitParams("beta0", math.radians(16.053183), 0.0)
-LEG_DOMINATED = GaitParams("beta90", 0.0, math.radians(19.927279))
+BODY_DOMINATED = GaitParams("beta0", math.radians(16.304014), 0.0)
+LEG_DOMINATED = GaitParams("beta90", 0.0, math.radians(18.992063))
 
 
 def lego_losses(

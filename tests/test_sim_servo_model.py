@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from robot_ctl.hal.control_table import CONTROL_TABLE, MEMORY_SIZE
 from robot_ctl.hal.errors import AlarmBits
 from robot_ctl.hal.units import RAD_PER_TICK
-from sim_backend.servo_model import AX12AServo
+from sim_backend.servo_model import AX12AServo, compliance_slope_ticks
 
 TICKS_PER_S_PER_SPEED_UNIT = 0.111 * 6.0 / math.degrees(RAD_PER_TICK)  # 0.111 rpm in ticks/s
 NO_LOAD_TICKS_PER_S = 114.0 * 6.0 / math.degrees(RAD_PER_TICK)
@@ -287,3 +288,48 @@ def test_clock_never_runs_backwards(clock: FakeClock) -> None:
     servo.advance(now=clock.t - 1.0)
     assert servo.present_position_rad == position
     assert servo.goal_position_rad == pytest.approx((900 - 512) * RAD_PER_TICK)
+
+
+def test_compliance_slope_register_acts_by_its_representative_level() -> None:
+    levels = {0: 2, 3: 2, 4: 4, 7: 4, 8: 8, 25: 16, 32: 32, 63: 32, 64: 64, 128: 128, 254: 128}
+    assert {v: compliance_slope_ticks(v) for v in levels} == levels
+
+
+def test_inside_the_compliance_slope_the_speed_follows_the_e_manual_curve(
+    clock: FakeClock,
+) -> None:
+    # Default margin 1, slope 32, punch 32: an error of 17 ticks is half-way up the slope.
+    servo = AX12AServo(1, clock=clock)
+    torque_on(servo)
+    write_u16(servo, 30, 529)
+    clock.tick(1e-6)
+    punch = 32 / 1023
+    expected = (punch + (1 - punch) * (17 - 1) / 32) * NO_LOAD_TICKS_PER_S
+    assert servo.present_speed_rad_s / RAD_PER_TICK == pytest.approx(expected, rel=1e-3)
+    # The last slope's worth is a first-order approach, then Punch carries it onto the goal.
+    clock.tick(0.005)
+    assert 512 < servo.present_position < 529 and servo.moving
+    clock.tick(0.2)
+    assert servo.present_position == 529 and not servo.moving
+
+
+def test_slowly_moving_goals_are_followed_together_not_in_turns(clock: FakeClock) -> None:
+    """Goals ramped at 0.6 and 1.4 ticks per 5 ms write (integer ticks, as the control loop
+    writes them): both shafts turn at every instant of the ramp, at speeds in the goals' ratio,
+    instead of one standing in the compliance margin while the other jumps at full speed."""
+    slow, fast = AX12AServo(1, clock=clock), AX12AServo(2, clock=clock)
+    for servo in (slow, fast):
+        torque_on(servo)
+    both_moving, speeds = 0, []
+    for k in range(1, 200):
+        for servo, rate in ((slow, 0.6), (fast, 1.4)):
+            write_u16(servo, 30, 512 + round(rate * k))
+        for _ in range(5):
+            clock.tick(0.001)
+            v_slow, v_fast = slow.present_speed_rad_s, fast.present_speed_rad_s
+            if k > 50:
+                both_moving += v_slow > 0 and v_fast > 0
+                speeds.append((v_slow, v_fast))
+    assert both_moving == len(speeds), f"one shaft stood in {len(speeds) - both_moving} samples"
+    mean_slow, mean_fast = np.mean(speeds, axis=0)
+    assert mean_fast / mean_slow == pytest.approx(1.4 / 0.6, rel=0.05)

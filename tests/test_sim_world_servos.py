@@ -105,3 +105,15 @@ def test_offline_trial_from_rest_ramps_in_and_measures_the_gait_cycles_only() ->
     assert trial.t_gait_start > 0.5, "the ramp from rest takes time at 1 rad/s"
     model = model_step_length(ROBOT, BODY60, 0.5)
     assert trial.motion.cycle_steps_m[0] == pytest.approx(model, rel=0.05)
+
+
+@pytest.mark.parametrize("name", ["leg29.997", "leg30"])
+def test_a_slow_leg_dominated_gait_moves_by_the_model_step_length(name: str) -> None:
+    """leg30 at 0.5 Hz turns the retraction servos at most 1.6 ticks per 5 ms write. Servos that
+    stood in their compliance margin and then jumped at full speed moved the legs one at a time,
+    each slipping instead of pushing (−27 % of the model, and 3 % less for 0.003° more
+    amplitude); servos that follow the e-manual's compliance slope move them together."""
+    gait = parse_gait(name)
+    step = simulate_trial(ROBOT, gait, 0.5, 2).motion.cycle_steps_m[-1]
+    model = model_step_length(ROBOT, gait, 0.5)
+    assert step == pytest.approx(model, rel=0.03), f"{name}: {step:.4f} vs model {model:.4f}"
