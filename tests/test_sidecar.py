@@ -11,9 +11,11 @@ import os
 import queue
 import signal
 import socket
+import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 from hypothesis import given, settings
@@ -220,3 +222,34 @@ def test_the_sidecar_keeps_off_the_loop_cpu(tmp_path: Path) -> None:
         for tid in threads:
             cpus = os.sched_getaffinity(tid)
             assert cpus and not cpus & default_loop_cpus(), (tid, cpus)
+
+
+@pytest.fixture
+def full_disk(tmp_path: Path):
+    """A 64 KiB tmpfs (needs root; skipped otherwise), unmounted afterwards."""
+    mount = tmp_path / "small"
+    mount.mkdir()
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mount)], capture_output=True
+    )
+    if done.returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def test_a_recorder_that_cannot_write_stops_the_trial_with_its_reason(full_disk: Path) -> None:
+    """The disk fills mid-trial: the next send raises SidecarGone with the recorder's own error
+    (not a silent drop), and the sidecar has closed the file."""
+    link = SidecarLink(record_spec(full_disk / "t.mcap")).start()
+    rng = np.random.default_rng(1)
+    with pytest.raises(SidecarGone, match=r"recorder failed writing .*No space left") as err:
+        for k in range(2000):  # incompressible payloads: 64 KiB fill within ~20 messages
+            payload = messages.encode("cmd", {"tick": k, "pad": rng.bytes(3000).hex()}, k)
+            link.send("event" if k % 10 == 0 else "cmd", payload, k)  # events flush at once
+            time.sleep(0.002)
+    assert err.value.exit_code is ExitCode.DATA
+    assert "free disk space" in err.value.fix
+    link.close()

@@ -203,6 +203,11 @@ class SidecarLink:
             except BlockingIOError:
                 return
             except OSError as err:
+                # It may have said why before it ended (the recorder failed, say).
+                reply = self._read_status(0.5, want="summary") if self._proc is not None else None
+                error = (reply or {}).get("error")
+                if error:
+                    self._fail(error["message"], error.get("fix", ""))
                 status = self._proc.poll() if self._proc is not None else None
                 self._fail(
                     f"the telemetry/recording process ended (exit status {status}): {err}",

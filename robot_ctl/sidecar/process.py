@@ -20,7 +20,7 @@ from contextlib import ExitStack
 from typing import IO, Any
 
 from robot_ctl.control.realtime import keep_off_loop_cpu
-from robot_ctl.errors import ExitCode, RobotCtlError
+from robot_ctl.errors import DataError, ExitCode, RobotCtlError
 from robot_ctl.sidecar.framing import CODE_KINDS, SPEC_CODE, FrameReader
 from robot_ctl.sidecar.spec import SidecarSpec
 
@@ -64,8 +64,8 @@ def _serve(status: IO[str]) -> int:
             counts[kind] += 1
             if publish is not None:
                 publish(kind, payload)
-            if log is not None:
-                log(kind, payload, t_ns)
+            if log is not None and not log(kind, payload, t_ns):
+                raise _recording_failed(recorder)
     summary: dict[str, Any] = {"messages": dict(counts)}
     if reader.pending_bytes:
         summary["truncated_bytes"] = reader.pending_bytes
@@ -81,6 +81,23 @@ def _serve(status: IO[str]) -> int:
         summary["mocap"] = ingest.stats_message()
     _say(status, {"summary": summary})
     return 0
+
+
+def _recording_failed(recorder: Any) -> RobotCtlError:
+    """The error that ends the sidecar when the recorder refused a message: nothing may be lost
+    silently, so the trial stops (the file keeps everything written before)."""
+    fix = (
+        "free disk space or record to another disk; the trial file holds everything before "
+        f"the failure (check it with `robotctl info {recorder.path}`)"
+    )
+    if recorder.error is not None:
+        return DataError(
+            f"the trial recorder failed writing {recorder.path}: {recorder.error}", fix
+        )
+    return DataError(
+        f"the trial recorder fell behind writing {recorder.path} (its queue is full)",
+        "record to a faster disk or lower --hz",
+    )
 
 
 def _frames(reader: FrameReader) -> Any:
