@@ -106,11 +106,17 @@ def normalise_topics(requested: Sequence[str] | None, available: Iterable[str]) 
     return chosen
 
 
+SUBSCRIBER_SETTLE_S = 0.1
+
+
 def _wait_for_subscriber(publishers: Iterable[zenoh.Publisher], timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
     pubs = list(publishers)
     while True:
         if any(pub.matching_status for pub in pubs):
+            # Matching can be reported a moment before the route carries data: in CI the first
+            # message of a replay was lost once in ~10 runs. Let the route settle.
+            time.sleep(SUBSCRIBER_SETTLE_S)
             return True
         if time.monotonic() >= deadline:
             return False
