@@ -162,16 +162,7 @@ def run_ours(hz: float, seconds: float, work: Callable[[int, int], None]) -> dic
         last_index = tick.index
         n += 1
         work(tick.index, tick.deadline_ns)
-    t, late = t[:n], late[:n]
-    intervals = np.abs(np.diff(t) - period)
-    ideal = _ideal_ticks(duration_ns, period)
-    return {
-        "intervals_ns": intervals,
-        "late_ns": late,
-        "ticks": n,
-        "ideal_ticks": ideal,
-        "drift_periods": ideal - n,
-        "schedule_lag_periods": _slot_at(int(t[-1]) - sched.start_ns, period) - last_index,
+    return _segment(t[:n], late[:n], duration_ns, period, sched.start_ns, last_index) | {
         "overruns": sched.overrun_count,
         "skipped": sched.skipped_count,
     }
@@ -201,18 +192,24 @@ def run_baseline(hz: float, seconds: float, work: Callable[[int, int], None]) ->
         remaining = period_s - elapsed
         if remaining > 0:
             time.sleep(remaining)
-    t, late = t[:n], late[:n]
-    intervals = np.abs(np.diff(t) - period)
-    ideal = _ideal_ticks(duration_ns, period)
-    return {
-        "intervals_ns": intervals,
-        "late_ns": late,
-        "ticks": n,
-        "ideal_ticks": ideal,
-        "drift_periods": ideal - n,
-        "schedule_lag_periods": _slot_at(int(t[-1]) - start, period) - (n - 1),
+    return _segment(t[:n], late[:n], duration_ns, period, start, n - 1) | {
         "overruns": 0,
         "skipped": 0,
+    }
+
+
+def _segment(
+    t: np.ndarray, late: np.ndarray, duration_ns: int, period: float, start: int, last_slot: int
+) -> dict:
+    """One loop's segment from its tick times and lateness (ns): intervals, ticks, drift, lag."""
+    ideal = _ideal_ticks(duration_ns, period)
+    return {
+        "intervals_ns": np.abs(np.diff(t) - period),
+        "late_ns": late,
+        "ticks": t.size,
+        "ideal_ticks": ideal,
+        "drift_periods": ideal - t.size,
+        "schedule_lag_periods": _slot_at(int(t[-1]) - start, period) - last_slot,
     }
 
 
