@@ -244,13 +244,60 @@ class ObstacleField:
         return best.reshape(lead), normal.reshape(*lead, 2)
 
 
-class FootContacts:
-    """Which stance feet press on a brick, step by step (feet F, world positions in m).
+@dataclass(frozen=True)
+class LegProbe:
+    """Where a leg meets bricks: its tip and, with `reach_m` > 0, the low outer part of its shaft.
 
-    A stance foot whose tip is inside a brick (signed distance ≤ 0: it touched down there, or it
-    was pushed over the brick's edge) stands on it (`on_top`) like on the floor until it is clear
-    of every brick by more than its radius or lifts; any other stance foot within `radius_m` of a
-    brick is a contact with that brick's outward normal.
+    The legs run from the hip (retraction axis) to the foot tip. A brick is lower than the
+    retraction axis, so only the leg's outer part (within `reach_m` of the tip) can strike one;
+    the probe samples it at `fractions` (S,) of the way from hip to tip (1 = the tip), no farther
+    apart than the foot radius. A leg's distance to the bricks is that of its nearest sample;
+    when it presses on bricks, every sample within the foot radius of one is a contact, and they
+    share the leg's bounded reaction. A shaft struck from the side is pushed across itself: a leg
+    sweeping fore and aft strikes bricks along its length, one sliding along its own axis only
+    with its tip.
+    """
+
+    fractions: np.ndarray
+
+    @classmethod
+    def along(cls, leg_length_m: float, reach_m: float, spacing_m: float) -> LegProbe:
+        """Samples every ≤ `spacing_m` over the outer `reach_m` of legs `leg_length_m` long (m)."""
+        if not 0 <= reach_m <= leg_length_m:
+            raise ValueError(f"leg reach {reach_m} m must lie within the leg's {leg_length_m} m")
+        count = 1 + math.ceil(reach_m / spacing_m - 1e-9) if reach_m > 0 else 1
+        return cls(1.0 - np.linspace(0.0, reach_m, count) / leg_length_m)
+
+    def samples(self, hips: np.ndarray, feet: np.ndarray) -> np.ndarray:
+        """The sample points (..., F, S, 2) of legs from `hips` to `feet` (..., F, 2), m; given
+        the hips' and feet's velocities (m/s) instead, the samples' velocities."""
+        return hips[..., None, :] + self.fractions[:, None] * (feet - hips)[..., None, :]
+
+    def distances(
+        self, field: ObstacleField, hips: np.ndarray, feet: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance (..., F, S) m from each sample of legs from world `hips` to `feet`
+        (..., F, 2) to its nearest brick, and that brick's outward normal (..., F, S, 2)."""
+        return field.nearest(self.samples(hips, feet))
+
+    @staticmethod
+    def contacts(
+        dist: np.ndarray, legs: np.ndarray, radius_m: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The samples (..., F, S) of the contact `legs` (..., F) that touch a brick (within
+        `radius_m`, from sample distances `dist`), and each one's share of its leg's reaction."""
+        touching = legs[..., None] & (dist <= radius_m)
+        count = touching.sum(axis=-1, keepdims=True)
+        return touching, np.where(touching, 1.0 / np.maximum(count, 1), 0.0)
+
+
+class FootContacts:
+    """Which stance legs press on a brick, step by step (legs F; distances from `LegProbe`).
+
+    A stance leg whose tip (or probed shaft) is inside a brick (signed distance ≤ 0: it touched
+    down there, or it was pushed over the brick's edge) stands on it (`on_top`) like on the floor
+    until it is clear of every brick by more than its radius or lifts; any other stance leg
+    within `radius_m` of a brick is a contact with that brick's outward normal.
     """
 
     def __init__(self, n_feet: int, radius_m: float = DEFAULT_FOOT_RADIUS_M) -> None:
@@ -270,15 +317,12 @@ class FootContacts:
             tops[i] = on_top
         return contact, tops
 
-    def update(
-        self, field: ObstacleField, feet_world: np.ndarray, stance: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Advance the state to feet at `feet_world` (F, 2) with `stance` (F,); returns the
-        contact mask (F,) and normals (F, 2)."""
-        dist, normal = field.nearest(feet_world)
+    def update(self, dist: np.ndarray, stance: np.ndarray) -> np.ndarray:
+        """Advance the state to legs at signed distances `dist` (F,) m from their nearest bricks
+        with `stance` (F,); returns the contact mask (F,)."""
         contact, tops = self.masks(dist[None], stance[None])
         self.on_top = tops[0]
-        return contact[0], np.where(contact[0][:, None], normal, 0.0)
+        return contact[0]
 
 
 @dataclass(frozen=True)
@@ -300,6 +344,8 @@ def solve_contact_twists(
     stiffness: np.ndarray | None = None,
     twist_pred: np.ndarray | None = None,
     start: np.ndarray | None = None,
+    points: np.ndarray | None = None,
+    shape_vel: np.ndarray | None = None,
 ) -> ContactSolution:
     """The twist of `robot_ctl.model.friction.solve_twists` with bricks resisting some feet.
 
@@ -307,9 +353,11 @@ def solve_contact_twists(
     brick can push back, F_b (N; 0 where a foot touches no brick). Adds Σ F_b max(0, −n_j·v_j),
     smoothed like the floor friction (`BrickTerm`), to the dissipation; eps, stiffness,
     twist_pred and start as for `solve_twists` (eps None: its continuation from 1e-2 of the speed
-    scale, the start being close). Returns the twists and the reactions on the feet.
+    scale, the start being close). points, shape_vel (B, F, 2): where each leg touches its brick
+    and that point's velocity in the body frame (m, m/s; default: the foot tips, `LegProbe`).
+    Returns the twists and the reactions on the legs.
     """
-    term = BrickTerm(problem, normals, limit)
+    term = BrickTerm(problem, normals, limit, points, shape_vel)
     b = problem.points.shape[0]
     solution = solve_twists(
         problem,
@@ -338,14 +386,22 @@ class BrickTerm:
     Its force on the foot, F_j r'(x) n_j, is the brick's reaction, between 0 and F_j.
     """
 
-    def __init__(self, problem: TwistProblem, normals: np.ndarray, limit: np.ndarray) -> None:
+    def __init__(
+        self,
+        problem: TwistProblem,
+        normals: np.ndarray,
+        limit: np.ndarray,
+        points: np.ndarray | None = None,
+        shape_vel: np.ndarray | None = None,
+    ) -> None:
         n = np.asarray(normals, dtype=float)
-        p = problem.points
-        # a_j = A_jᵀ n_j: how the twist moves foot j along its normal; n·v = g0 + a·t.
+        p = problem.points if points is None else points
+        v = problem.shape_vel if shape_vel is None else shape_vel
+        # a_j = A_jᵀ n_j: how the twist moves contact j along its normal; n·v = g0 + a·t.
         self.a = np.stack(
             (n[..., 0], n[..., 1], p[..., 0] * n[..., 1] - p[..., 1] * n[..., 0]), axis=-1
         )
-        self.g0 = np.einsum("bfk,bfk->bf", n, problem.shape_vel)
+        self.g0 = np.einsum("bfk,bfk->bf", n, v)
         self.limit = np.asarray(limit, dtype=float)
         self.normals = n
 

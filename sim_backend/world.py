@@ -62,6 +62,7 @@ from sim_backend.loopback import LoopbackBus
 from sim_backend.obstacles import (
     DEFAULT_FOOT_RADIUS_M,
     FootContacts,
+    LegProbe,
     ObstacleField,
     solve_contact_twists,
 )
@@ -75,6 +76,7 @@ DEFAULT_LIFT_THRESHOLD_RAD = math.radians(1.0)
 DEFAULT_SLIP_EPS_M_S = 1e-4
 DEFAULT_BATCH = 40
 DEFAULT_SHAPE_LAG_S = 0.01
+DEFAULT_LEG_REACH_M = 0.0
 EMANUAL_NO_LOAD_RPM = 59.0
 """AX-12A no-load speed at 12 V in the ROBOTIS e-manual's specification table (354 °/s)."""
 LONG_GAP_S = 0.01
@@ -91,9 +93,11 @@ class WorldConfig:
     mu: floor friction coefficient. model: "quasistatic" or "dynamic". start_pose: (x m, y m,
     heading rad) of the body frame when the first sample arrives. step_s: sampling step (s).
     lift_threshold_rad: |lift| at or below which both feet are down. field: bricks (or None).
-    foot_radius_m: foot tip radius for the bricks. slip_eps_m_s: friction regularisation of the
-    dynamic model (m/s). batch: quasi-static intervals solved together. shape_lag_s: dynamic model
-    only, time constant of the first-order lag between the servo shafts and the body's shape.
+    foot_radius_m: foot tip radius for the bricks. leg_reach_m: how much of each leg, from its tip
+    inward, can strike a brick (m; 0: the tip only; `sim_backend.obstacles.LegProbe`).
+    slip_eps_m_s: friction regularisation of the dynamic model (m/s). batch: quasi-static
+    intervals solved together. shape_lag_s: dynamic model only, time constant of the first-order
+    lag between the servo shafts and the body's shape.
     """
 
     mu: float = 0.5
@@ -103,6 +107,7 @@ class WorldConfig:
     lift_threshold_rad: float = DEFAULT_LIFT_THRESHOLD_RAD
     field: ObstacleField | None = None
     foot_radius_m: float = DEFAULT_FOOT_RADIUS_M
+    leg_reach_m: float = DEFAULT_LEG_REACH_M
     slip_eps_m_s: float = DEFAULT_SLIP_EPS_M_S
     batch: int = DEFAULT_BATCH
     shape_lag_s: float = DEFAULT_SHAPE_LAG_S
@@ -113,6 +118,7 @@ class WorldConfig:
             ("step_s", 0 < self.step_s <= 0.05),
             ("lift_threshold_rad", 0 <= self.lift_threshold_rad < math.pi / 2),
             ("foot_radius_m", 0 < self.foot_radius_m < 0.1),
+            ("leg_reach_m", 0 <= self.leg_reach_m < 1),
             ("slip_eps_m_s", self.slip_eps_m_s > 0),
             ("shape_lag_s", 0 <= self.shape_lag_s <= 1),
         )
@@ -250,6 +256,9 @@ class SimWorld:
         self._contacts = (
             FootContacts(2 * self.n, self.config.foot_radius_m) if self.config.field else None
         )
+        self._probe = LegProbe.along(
+            self.geometry.leg_length_m, self.config.leg_reach_m, self.config.foot_radius_m
+        )
         self.contact_steps = 0
         self.long_gap_s = 0.0  # time spent in input gaps longer than LONG_GAP_S (s)
         self.solve_s = 0.0
@@ -334,10 +343,8 @@ class SimWorld:
         self._pending_q.pop(0)
         self._buffer.append(t, self._pose[None], q, np.zeros(1))
         if self._contacts is not None:
-            shape = self.shape(q[0])
-            stance = self.stance(q[0]).reshape(-1)
-            feet = se2.to_world(shape.feet.reshape(-1, 2), self._pose)
-            self._contacts.update(self.config.field, feet, stance)  # type: ignore[arg-type]
+            dist = self.leg_brick_distances(q[0], self._pose)
+            self._contacts.update(dist, self.stance(q[0]).reshape(-1))
 
     def _last_time(self) -> float | None:
         return float(self._buffer.t[self._buffer.n - 1]) if self._buffer.n else None
@@ -350,6 +357,17 @@ class SimWorld:
         jm = self.jointmap
         theta = q[..., jm.retract_index]
         return body_shape(q[..., jm.body_index], theta, -theta, self.geometry)
+
+    def leg_brick_distances(self, q: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """Signed distance (..., F) m from each leg's probed part (`LegProbe`) to its nearest
+        brick, joints q (..., J) rad with the body at world poses (..., 3); +inf far from any."""
+        if self.config.field is None:
+            raise ValueError("the world has no obstacle field")
+        hips, feet = leg_ends(self.shape(q))
+        dist, _ = self._probe.distances(
+            self.config.field, se2.to_world(hips, poses), se2.to_world(feet, poses)
+        )
+        return dist.min(axis=-1)
 
     def stance(self, q: np.ndarray) -> np.ndarray:
         """Stance feet (..., n, 2) for joint angles (..., J)."""
@@ -373,7 +391,7 @@ class SimWorld:
         return dt, ends, mids, feet_vel, stance.reshape(dt.size, -1), weights
 
     def _integrate_quasistatic(self, t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        dt, _, mids, feet_vel, stance, weights = self._intervals(t, q)
+        dt, ends, mids, feet_vel, stance, weights = self._intervals(t, q)
         k = dt.size
         feet = mids.feet.reshape(k, -1, 2)
         twist = np.zeros((k, 3))
@@ -383,7 +401,10 @@ class SimWorld:
             twist[moving] = solve_twists(problem).twist
         impulse = np.zeros(k)
         if self._contacts is not None:
-            twist, impulse = self._resolve_contacts(dt, feet, feet_vel, stance, weights, twist)
+            hips, hips_vel = _hip_motion(ends, mids, dt)
+            twist, impulse = self._resolve_contacts(
+                dt, (hips, hips_vel), (feet, feet_vel), stance, weights, twist
+            )
         poses = _compose_steps(self._pose, twist, dt)
         self._pose = poses[-1].copy()
         self._last_twist = twist[-1].copy()
@@ -392,13 +413,14 @@ class SimWorld:
     def _resolve_contacts(
         self,
         dt: np.ndarray,
-        feet: np.ndarray,
-        feet_vel: np.ndarray,
+        hips: tuple[np.ndarray, np.ndarray],
+        feet: tuple[np.ndarray, np.ndarray],
         stance: np.ndarray,
         weights: np.ndarray,
         twist: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Re-solve the intervals whose stance feet meet a brick. Contacts are taken at each
+        """Re-solve the intervals whose stance legs meet a brick (hips and feet: positions and
+        velocities (K, F, 2), body frame, at the midpoints). Contacts are taken at each
         interval's start pose, which only the earlier intervals' twists set, so one pass makes
         the first interval whose contacts changed final: pass after pass, from there on, the
         intervals are solved again (free where no foot presses) until no contact changes. An
@@ -406,39 +428,78 @@ class SimWorld:
         field_ = self.config.field
         contacts = self._contacts
         assert field_ is not None and contacts is not None
+        (hip_pos, hip_vel), (feet_pos, feet_vel) = hips, feet
         k = dt.size
         free = twist.copy()
         reaction_x = np.zeros(k)
-        used = np.zeros(stance.shape, dtype=bool)
+        used = np.zeros((k, stance.shape[1], self._probe.fractions.size), dtype=bool)
         moving = np.abs(feet_vel).max(axis=(1, 2)) > _STILL_M_S
         for _ in range(k + 1):
             ends = _compose_steps(self._pose, twist, dt)
             start_pose = np.vstack((self._pose[None], ends[:-1]))
-            dist, normal_world = field_.nearest(se2.to_world(feet, start_pose))
-            mask, on_top = contacts.masks(dist, stance)
+            dist, normal_world = self._probe.distances(
+                field_, se2.to_world(hip_pos, start_pose), se2.to_world(feet_pos, start_pose)
+            )
+            mask, on_top = contacts.masks(dist.min(axis=-1), stance)
             mask &= moving[:, None]
-            changed = np.flatnonzero((mask != used).any(axis=1))
+            touching, _ = LegProbe.contacts(dist, mask, self.config.foot_radius_m)
+            changed = np.flatnonzero((touching != used).any(axis=(1, 2)))
             if changed.size == 0:
                 break
             redo = np.arange(changed[0], k)
-            twist[redo], reaction_x[redo], used[redo] = free[redo], 0.0, mask[redo]
+            twist[redo], reaction_x[redo], used[redo] = free[redo], 0.0, touching[redo]
             rows = redo[mask[redo].any(axis=1)]
             if rows.size == 0:
                 continue
-            normal_body = se2.rotate_vectors(normal_world[rows], -start_pose[rows, 2])
-            limit = field_.reaction_limit(weights[rows] / self.config.mu)
+            normals, limit, points, points_vel = self._brick_contacts(
+                dist[rows],
+                normal_world[rows],
+                mask[rows],
+                start_pose[rows, 2],
+                weights[rows],
+                (hip_pos[rows], hip_vel[rows]),
+                (feet_pos[rows], feet_vel[rows]),
+            )
             solution = solve_contact_twists(
-                TwistProblem(feet[rows], feet_vel[rows], weights[rows]),
-                np.where(mask[rows][..., None], normal_body, 0.0),
-                np.where(mask[rows], limit, 0.0),
+                TwistProblem(feet_pos[rows], feet_vel[rows], weights[rows]),
+                normals,
+                limit,
                 start=free[rows],
+                points=points,
+                shape_vel=points_vel,
             )
             twist[rows] = solution.twist
             world_reaction = se2.rotate_vectors(solution.reaction, start_pose[rows, 2])
             reaction_x[rows] = world_reaction[..., 0].sum(axis=1)
         contacts.on_top = on_top[-1].copy()
-        self.contact_steps += int(used.any(axis=1).sum())
+        self.contact_steps += int(used.any(axis=(1, 2)).sum())
         return twist, reaction_x * dt
+
+    def _brick_contacts(
+        self,
+        dist: np.ndarray,
+        normal_world: np.ndarray,
+        legs: np.ndarray,
+        heading: np.ndarray,
+        weights: np.ndarray,
+        hips: tuple[np.ndarray, np.ndarray],
+        feet: tuple[np.ndarray, np.ndarray],
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The contacts of R intervals whose `legs` (R, F) press on bricks, flattened to C = F·S
+        probe samples for `solve_contact_twists`: body-frame normals (R, C, 2), reaction limits
+        (R, C) N (each pressing leg's κN shared by its touching samples), and the samples'
+        positions and velocities (R, C, 2) from the hips' and feet's (m, m/s)."""
+        field_ = self.config.field
+        assert field_ is not None
+        touching, share = LegProbe.contacts(dist, legs, self.config.foot_radius_m)
+        r = legs.shape[0]
+        leg_limit = field_.reaction_limit(weights / self.config.mu)
+        limit = np.where(touching, leg_limit[..., None] * share, 0.0).reshape(r, -1)
+        normals = se2.rotate_vectors(normal_world.reshape(r, -1, 2), -heading)
+        normals = np.where(touching.reshape(r, -1)[..., None], normals, 0.0)
+        points = self._probe.samples(hips[0], feet[0]).reshape(r, -1, 2)
+        points_vel = self._probe.samples(hips[1], feet[1]).reshape(r, -1, 2)
+        return normals, limit, points, points_vel
 
     def _integrate_dynamic(self, t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         dt, ends, mids, feet_vel, stance, weights = self._intervals(t, q)
@@ -447,6 +508,7 @@ class SimWorld:
         m = float(g.mass_kg)  # type: ignore[arg-type]
         m_mod = g.module_mass_kg
         feet = mids.feet.reshape(k, -1, 2)
+        hips, hips_vel = _hip_motion(ends, mids, dt)
         centers = mids.centers
         center_vel = (ends.centers[1:] - ends.centers[:-1]) / dt[:, None, None]
         inertia = m_mod * (
@@ -470,20 +532,30 @@ class SimWorld:
             solved = False
             if field_ is not None and contacts is not None:
                 mid_pose = np.array([self._pose[0], self._pose[1], heading_mid])
-                feet_world = se2.to_world(feet[i], mid_pose)
-                dist, normal_world = field_.nearest(feet_world)
-                mask, on_top = contacts.masks(dist[None], stance[i : i + 1])
+                dist, normal_world = self._probe.distances(
+                    field_, se2.to_world(hips[i], mid_pose), se2.to_world(feet[i], mid_pose)
+                )
+                mask, on_top = contacts.masks(dist.min(axis=-1)[None], stance[i : i + 1])
                 contacts.on_top = on_top[-1].copy()
                 if mask.any():
-                    normal_body = se2.rotate_vectors(normal_world[None], np.array([-heading_mid]))
-                    limit = field_.reaction_limit(weights[i : i + 1] / self.config.mu)
+                    normals, limit, points, points_vel = self._brick_contacts(
+                        dist[None],
+                        normal_world[None],
+                        mask,
+                        np.array([heading_mid]),
+                        weights[i : i + 1],
+                        (hips[i : i + 1], hips_vel[i : i + 1]),
+                        (feet[i : i + 1], feet_vel[i : i + 1]),
+                    )
                     sol = solve_contact_twists(
                         problem,
-                        np.where(mask[..., None], normal_body, 0.0),
-                        np.where(mask, limit, 0.0),
+                        normals,
+                        limit,
                         eps=eps,
                         stiffness=stiffness,
                         twist_pred=pred,
+                        points=points,
+                        shape_vel=points_vel,
                     )
                     twist = sol.twist[0]
                     reaction = se2.rotate_vectors(sol.reaction, np.array([heading_mid]))
@@ -556,6 +628,20 @@ class SimWorld:
         centres = se2.to_world(shape.centers, pose)
         feet = se2.to_world(shape.feet.reshape(-1, 2), pose).reshape(self.n, 2, 2)
         return centres, shape.headings + pose[2], feet
+
+
+def leg_ends(shape: BodyShape) -> tuple[np.ndarray, np.ndarray]:
+    """Each leg's hip and foot tip (..., F, 2), F = 2n legs in foot order [module, side] (m)."""
+    hips = np.broadcast_to(shape.hips[..., :, None, :], shape.feet.shape)
+    lead = shape.feet.shape[:-3]
+    return hips.reshape(*lead, -1, 2), shape.feet.reshape(*lead, -1, 2)
+
+
+def _hip_motion(ends: BodyShape, mids: BodyShape, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The legs' hips at the K interval midpoints and their velocities (K, F, 2), body frame."""
+    hips_end, _ = leg_ends(ends)
+    hips_mid, _ = leg_ends(mids)
+    return hips_mid, (hips_end[1:] - hips_end[:-1]) / dt[:, None, None]
 
 
 def _compose_steps(

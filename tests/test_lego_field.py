@@ -13,6 +13,7 @@ import pytest
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.errors import ConfigError
 from robot_ctl.gait import GaitParams
+from robot_ctl.model import se2
 from robot_ctl.model.friction import (
     TwistProblem,
     friction_wrench,
@@ -20,8 +21,8 @@ from robot_ctl.model.friction import (
     solve_twists,
     speed_scale,
 )
-from sim_backend.obstacles import FootContacts, ObstacleField, solve_contact_twists
-from sim_backend.world import WorldConfig, simulate_trial
+from sim_backend.obstacles import FootContacts, LegProbe, ObstacleField, solve_contact_twists
+from sim_backend.world import WorldConfig, leg_ends, simulate_trial
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
@@ -178,14 +179,21 @@ def test_a_foot_pushed_over_a_brick_edge_stands_on_it_until_clear() -> None:
     assert not contacts.on_top.any(), "masks() leaves the tracker's state alone"
 
 
-def stance_feet_stay_out_of_bricks(trial) -> tuple[int, float]:
-    """Stance phases that began outside a brick, and the deepest any of them went into one."""
+def stance_feet_stay_out_of_bricks(trial, probe: LegProbe | None = None) -> tuple[int, float]:
+    """Stance phases that began outside a brick, and the deepest any of them went into one:
+    the legs' parts the world probes (the tips, and the shafts with `leg_reach_m`), or `probe`'s."""
     world = trial.world
-    field = world.config.field
     history = world.history()
     stance = world.stance(history.joints).reshape(len(history.t), -1)
-    feet = np.array([world.bodies_at(t)[2].reshape(-1, 2) for t in history.t])
-    dist, _ = field.nearest(feet)
+    if probe is None:
+        dist = world.leg_brick_distances(history.joints, history.pose)
+    else:
+        hips, feet = leg_ends(world.shape(history.joints))
+        poses = history.pose
+        dist, _ = probe.distances(
+            world.config.field, se2.to_world(hips, poses), se2.to_world(feet, poses)
+        )
+        dist = dist.min(axis=-1)
     checked, deepest = 0, 0.0
     for j in range(stance.shape[1]):
         start = None
@@ -225,6 +233,53 @@ def test_strong_bricks_hold_feet_out_and_weak_ones_are_climbed() -> None:
     assert per_step[1] < 0.5 * per_step[0], per_step
 
 
+def test_leg_probe_finds_a_brick_beside_the_shaft_that_the_tip_misses() -> None:
+    # One brick, cell (0, 0) spans x, y in [0, 15) mm; a leg along +y whose shaft passes 3 mm
+    # in front of the brick's +x face, its tip 30 mm beyond the brick.
+    board = ObstacleField(np.array([[0, 0]]), rows=4, cols=8)
+    hips = np.array([[0.018, -0.075]])
+    feet = np.array([[0.018, 0.045]])
+    tip_only = LegProbe.along(0.12, 0.0, 0.005)
+    dist, _ = tip_only.distances(board, hips, feet)
+    assert dist.shape == (1, 1) and dist[0, 0] == math.inf, "no brick within a cell of the tip"
+    probe = LegProbe.along(0.12, 0.04, 0.005)
+    assert probe.fractions.size == 9 and probe.fractions[-1] == pytest.approx(1 - 0.04 / 0.12)
+    dist, normal = probe.distances(board, hips, feet)
+    samples = probe.samples(hips, feet)[0]
+    beside = (samples[:, 1] >= 0) & (samples[:, 1] <= 0.015)
+    assert beside.sum() >= 3 and dist[0, beside] == pytest.approx(0.003)
+    assert normal[0, beside] == pytest.approx(np.array([[1.0, 0.0]] * int(beside.sum()))), (
+        "pushed across the shaft, out of the +x face"
+    )
+    touching, share = LegProbe.contacts(dist, np.array([True]), 0.005)
+    assert touching[0].sum() >= 3 and share[0].sum() == pytest.approx(1.0), "one κN per leg"
+    touching, _ = LegProbe.contacts(dist, np.array([False]), 0.005)
+    assert not touching.any(), "a leg that does not press has no contacts"
+    with pytest.raises(ValueError, match="leg reach"):
+        LegProbe.along(0.12, 0.2, 0.005)
+
+
+@pytest.mark.parametrize("model", ["quasistatic", "dynamic"])
+def test_strong_bricks_hold_leg_shafts_out_too(model: str) -> None:
+    """With `leg_reach_m` the outer 4 cm of each leg meet bricks: strong bricks then keep the
+    shafts out of them as they keep the tips out (the contact points and their velocities enter
+    the balance correctly), where probing the tips alone lets the shafts pass through them.
+
+    On this board no leg jams. Where one does (a shaft wedged between two bricks, or two legs
+    pressing on bricks from opposite sides: reactions at their bounds that cancel), the servos'
+    prescribed sweep pushes it through, as no model here stalls a servo."""
+    board = ObstacleField.generate(seed=11, bricks=400).placed((-0.55, -0.45))
+    gait = GaitParams("leg25", 0.0, math.radians(25))
+    options = {"mu": 0.6, "model": model, "step_s": 0.002, "field": board.with_climb_ratio(20)}
+    tips = simulate_trial(ROBOT, gait, 1.0, 1, config=WorldConfig(**options))
+    shafts = simulate_trial(ROBOT, gait, 1.0, 1, config=WorldConfig(leg_reach_m=0.04, **options))
+    _, tips_deepest = stance_feet_stay_out_of_bricks(tips, LegProbe.along(0.12, 0.04, 0.005))
+    assert tips_deepest < -3e-3, "probing only the tips lets the shafts sweep through bricks"
+    checked, deepest = stance_feet_stay_out_of_bricks(shafts)
+    assert checked >= 8 and deepest > -2e-4, f"{checked} stances, deepest {deepest * 1000:.2f} mm"
+    assert np.abs(shafts.world.history().brick_impulse_x).sum() > 0.1, "the shafts were pushed"
+
+
 # One iso-step line, n = 6: both gaits make 16.0 cm/cycle on the world's flat floor (calibrated
 # with tools/lego_field.py `world_iso_step_gait`; checked below).
 BODY_DOMINATED = GaitParams("beta0", math.radians(16.304014), 0.0)
@@ -232,12 +287,12 @@ LEG_DOMINATED = GaitParams("beta90", 0.0, math.radians(18.992063))
 
 
 def lego_losses(
-    gait: GaitParams, seeds: range, climb_ratio: float, cycles: int = 2
+    gait: GaitParams, seeds: range, climb_ratio: float, cycles: int = 2, leg_reach_m: float = 0.0
 ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
     """Flat step (m/cycle), and per board (ρ = 0.06, one new board and lateral start per seed):
     the loss of step length, the fore-aft brick impulse (N s/cycle) and the contact spells per
     cycle by stance quarter (K, 4)."""
-    options = {"cycles": cycles, "step_s": 0.002}
+    options = {"cycles": cycles, "step_s": 0.002, "leg_reach_m": leg_reach_m}
     flat = lego_field.run_lego_trial(ROBOT, gait, 0, 0, **options).step_m
     trials = [
         lego_field.run_lego_trial(
@@ -251,11 +306,13 @@ def lego_losses(
     return flat, losses, impulse, spells
 
 
-def compare_gaits(seeds: range, climb_ratio: float, cycles: int) -> tuple[dict, str]:
+def compare_gaits(
+    seeds: range, climb_ratio: float, cycles: int, leg_reach_m: float = 0.0
+) -> tuple[dict, str]:
     """Both gaits through the same boards; (figures by gait, a report line)."""
     out = {}
     for gait in (BODY_DOMINATED, LEG_DOMINATED):
-        flat, losses, impulse, spells = lego_losses(gait, seeds, climb_ratio, cycles)
+        flat, losses, impulse, spells = lego_losses(gait, seeds, climb_ratio, cycles, leg_reach_m)
         drag = lego_field.gait_drag(ROBOT, gait, 0.5)
         out[gait.name] = {
             "flat": flat,
@@ -265,7 +322,7 @@ def compare_gaits(seeds: range, climb_ratio: float, cycles: int) -> tuple[dict, 
             "fore_aft_loss": -float(impulse.mean()) / drag / flat,  # 1 Hz: F̄ = impulse/cycle
             "spells": spells.mean(axis=0),
         }
-    report = f"κ {climb_ratio:g}, ρ 0.06, {len(seeds)} boards: " + "; ".join(
+    report = f"κ {climb_ratio:g}, ρ 0.06, reach {leg_reach_m} m, {len(seeds)} boards: " + "; ".join(
         f"{name}: flat {r['flat'] * 100:.2f} cm, loss {r['loss']:+.1%} ± {r['sem']:.1%}, "
         f"fore-aft impulse {r['impulse'] * 1000:+.1f} mN s/cycle (→ {r['fore_aft_loss']:+.2%}), "
         f"spells Q1–Q4 {np.round(r['spells'], 1)}"
@@ -304,3 +361,16 @@ def test_lego_field_ordering_holds_for_each_climb_ratio(climb_ratio: float) -> N
     body, leg = figures["beta0"], figures["beta90"]
     assert body["loss"] > 0.005, report
     assert body["loss"] >= leg["loss"], report
+
+
+@pytest.mark.slow
+def test_lego_field_with_leg_shafts_the_leg_dominated_gait_is_pushed_back_harder_yet_no_ordering():
+    """The same comparison with each leg's outer 4 cm striking bricks (tools/paper_checks.md §8):
+    the bricks now push the leg-dominated gait back harder than the body-dominated one, as the
+    paper argues, and it loses several per cent; the body-dominated gait still loses about as
+    much or more, so the paper's ordering is still not reproduced."""
+    figures, report = compare_gaits(range(6), 1.0, 3, leg_reach_m=0.04)
+    body, leg = figures["beta0"], figures["beta90"]
+    assert leg["impulse"] < body["impulse"] < 0, report
+    assert leg["loss"] > 0.03, report
+    assert body["loss"] > leg["loss"] - 0.01, report

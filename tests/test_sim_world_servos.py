@@ -85,7 +85,10 @@ def test_run_sim_at_a_frequency_the_capped_servos_cannot_follow_prints_the_loss(
     _, m = run_sim(
         "--gait", "body60", "--freq", "1.5", "--cycles", "2", "--servo-rpm", "59", "--mu", "0.3"
     )
-    assert float(m["err"]) < -10.0, m.group(0)
+    # About −16 % on a quiet machine; the real-time run varies with load (it once printed less
+    # than −10 % in a loaded full suite), so the magnitude is checked offline above, on a fake
+    # clock, and here only that the run shows and prints a clear loss.
+    assert float(m["err"]) < -5.0, m.group(0)
 
 
 def test_dynamic_world_through_the_servos_moves_like_the_quasistatic_one() -> None:

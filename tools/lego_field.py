@@ -34,7 +34,6 @@ import numpy as np
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.gait import GaitParams
-from robot_ctl.model import se2
 from robot_ctl.model.geometry import GRAVITY_M_S2, RobotGeometry
 from robot_ctl.model.performance import force_velocity
 from sim_backend.obstacles import (
@@ -47,7 +46,13 @@ from sim_backend.obstacles import (
     FootContacts,
     ObstacleField,
 )
-from sim_backend.world import OfflineTrial, WorldConfig, model_step_length, simulate_trial
+from sim_backend.world import (
+    DEFAULT_LEG_REACH_M,
+    OfflineTrial,
+    WorldConfig,
+    model_step_length,
+    simulate_trial,
+)
 
 STUDY_MODULES = 6
 STUDY_STEP_M = 0.16  # the paper's middle iso-height line, 16 cm/cycle
@@ -201,11 +206,9 @@ def encounters(trial: OfflineTrial, freq_hz: float, cycles: float) -> Encounters
     history = world.history()
     end = trial.t_gait_start + whole / freq_hz
     keep = ((history.t > trial.t_gait_start) & (history.t <= end))[:, None]
-    shape = world.shape(history.joints)
     count = history.t.size
-    feet = se2.to_world(shape.feet.reshape(count, -1, 2), history.pose)
     stance = world.stance(history.joints).reshape(count, -1)
-    dist, _ = field.nearest(feet)
+    dist = world.leg_brick_distances(history.joints, history.pose)
     contact, on_top = FootContacts(stance.shape[1], world.config.foot_radius_m).masks(dist, stance)
     fraction = _stance_fraction(stance)
     share = history.brick_impulse_x / np.maximum(contact.sum(axis=1), 1)
@@ -269,6 +272,7 @@ def run_lego_trial(
     rows: int = PAPER_ROWS,
     foot_radius_m: float = DEFAULT_FOOT_RADIUS_M,
     climb_ratio: float = DEFAULT_CLIMB_RATIO,
+    leg_reach_m: float = DEFAULT_LEG_REACH_M,
 ) -> LegoTrial:
     """Run `gait` through a new board (seed) with `bricks` bricks per 100 × 60 cells (a board of
     `rows` rows gets proportionally more) of climb ratio κ; bricks = 0 is the flat floor."""
@@ -280,7 +284,9 @@ def run_lego_trial(
         board = ObstacleField.generate(seed=seed, bricks=count, rows=rows, climb_ratio=climb_ratio)
         width = board.size_m[1]
         field = board.placed((-START_FROM_EDGE_M, -0.5 * width - start_y))
-    config = WorldConfig(mu=mu, field=field, step_s=step_s, foot_radius_m=foot_radius_m)
+    config = WorldConfig(
+        mu=mu, field=field, step_s=step_s, foot_radius_m=foot_radius_m, leg_reach_m=leg_reach_m
+    )
     trial = simulate_trial(robot, gait, freq_hz, cycles, config=config)
     beta = math.degrees(math.atan2(gait.leg_amp, gait.body_amp))
     return LegoTrial(
@@ -315,8 +321,14 @@ def gait_drag(robot: RobotConfig, gait: GaitParams, mu: float) -> float:
     return mu * geometry.mass_kg * GRAVITY_M_S2 / fv.slope_m_per_rel
 
 
+def study_stem(leg_reach_m: float) -> str:
+    """File stem of a study's outputs: lego_study, or lego_study_reach<MM> for probed shafts."""
+    return "lego_study" if leg_reach_m == 0 else f"lego_study_reach{leg_reach_m * 1000:g}"
+
+
 def study(args: argparse.Namespace) -> int:
-    """Run the loss study and write lego_study.json, lego_study.csv and lego_study.png."""
+    """Run the loss study and write lego_study.json, lego_study.csv and lego_study.png
+    (`study_stem`: lego_study_reach<MM>.* with --leg-reach-mm)."""
     robot = load_robot(default_robot_path(STUDY_MODULES))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -327,6 +339,7 @@ def study(args: argparse.Namespace) -> int:
         "rows": args.study_rows,
         "foot_radius_m": args.foot_radius_mm / 1000,
         "step_s": args.step_ms / 1000,
+        "leg_reach_m": args.leg_reach_mm / 1000,
     }
     gaits, flat = [], {}
     for beta in args.betas:
@@ -378,6 +391,7 @@ def study(args: argparse.Namespace) -> int:
         "cycles": args.cycles,
         "board_rows": args.study_rows,
         "foot_radius_m": args.foot_radius_mm / 1000,
+        "leg_reach_m": args.leg_reach_mm / 1000,
         "step_s": args.step_ms / 1000,
         "mu": args.mu,
         "iso_step_m": args.step_cm / 100,
@@ -387,14 +401,15 @@ def study(args: argparse.Namespace) -> int:
         "rows": rows,
         "elapsed_s": time.perf_counter() - started,
     }
-    (out / "lego_study.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-    with open(out / "lego_study.csv", "w", encoding="utf-8") as f:
+    stem = study_stem(args.leg_reach_mm / 1000)
+    (out / f"{stem}.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    with open(out / f"{stem}.csv", "w", encoding="utf-8") as f:
         keys = [k for k in rows[0] if not isinstance(rows[0][k], list)]
         f.write(",".join(keys) + "\n")
         for r in rows:
             f.write(",".join(f"{r[k]:.6g}" if isinstance(r[k], float) else str(r[k]) for k in keys))
             f.write("\n")
-    _plot_study(rows, args.climb_ratios, out / "lego_study.png")
+    _plot_study(rows, args.climb_ratios, out / f"{stem}.png")
     if args.json:
         print(json.dumps(result))
     else:
@@ -562,6 +577,13 @@ def main(argv: list[str] | None = None) -> int:
         "--foot-radius-mm", type=float, default=DEFAULT_FOOT_RADIUS_M * 1000, help="study: (5)"
     )
     parser.add_argument(
+        "--leg-reach-mm",
+        type=float,
+        default=DEFAULT_LEG_REACH_M * 1000,
+        help="study: length of each leg, from its tip, that meets bricks (0: the tip only); "
+        "its files are named lego_study_reach<MM>",
+    )
+    parser.add_argument(
         "--climb-ratios",
         default=",".join(f"{k:g}" for k in STUDY_CLIMB_RATIOS),
         help="study: brick climb ratios κ = F_b/N, comma separated (0.5,1,2)",
@@ -579,6 +601,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--betas, --study-bricks and --climb-ratios take comma-separated numbers")
     if not all(k > 0 for k in args.climb_ratios):
         parser.error("--climb-ratios must be positive")
+    leg_mm = RobotGeometry.from_config(load_robot(default_robot_path(STUDY_MODULES))).leg_length_m
+    leg_mm *= 1000
+    if not 0 <= args.leg_reach_mm <= leg_mm:
+        parser.error(f"--leg-reach-mm {args.leg_reach_mm:g} must lie within the {leg_mm:g} mm legs")
     if not 0 <= args.bricks <= args.rows * args.cols:
         parser.error(f"--bricks {args.bricks} does not fit {args.rows} × {args.cols} cells")
     if args.study:

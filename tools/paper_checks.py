@@ -1182,12 +1182,63 @@ def lego_world_study(rep: Report) -> None:
             f"{leg['loss'] * 100:+.1f} ± {leg['loss_sem'] * 100:.1f} %"
         )
     rep.add(f"At ρ = {densest / 6000:.2f}: " + "; ".join(verdicts) + ". " + LEGO_VERDICT)
+    lego_shaft_study(rep, lego)
     rep.claim(
         "Lego field: larger β loses more (Fig. 5)",
-        "world with a bounded brick reaction: see §8",
+        "world with a bounded brick reaction, tips and shafts: see §8",
         LEGO_CLAIM_VERDICT,
         "§8",
     )
+
+
+LEGO_SHAFT_REACH_M = 0.04
+LEGO_SHAFT_COMMAND = (
+    "python tools/lego_field.py --study --trials 6 --betas 0,45,90 --study-bricks 120,360 "
+    "--climb-ratios 1 --leg-reach-mm 40 --out tools/paper_checks"
+)
+
+
+def lego_shaft_study(rep: Report, lego: object) -> None:
+    """§8, third part: the same study with the legs' outer 4 cm striking bricks
+    (`WorldConfig.leg_reach_m`), read from its lego_study_reach40.json."""
+    import json
+
+    stem = lego.study_stem(LEGO_SHAFT_REACH_M)  # type: ignore[attr-defined]
+    path = FIG_DIR / f"{stem}.json"
+    rep.add()
+    rep.add("### Legs that strike bricks along their shafts")
+    rep.add()
+    if not path.exists():
+        rep.add(f"Not run yet: `{LEGO_SHAFT_COMMAND}`.")
+        return
+    result = json.loads(path.read_text())
+    rep.add(
+        "Above, only the foot tips meet bricks. A Lego brick (about 11 mm with its studs) is "
+        "lower than the retraction axis but higher than the outer part of a stance leg, so the "
+        "leg's shaft strikes bricks too; struck from the side it is pushed across itself. The "
+        "paper's cartoon (Fig. 5a.1) draws whole legs among the bricks, and this is where the "
+        "slip direction should matter most: a shaft swept fore and aft (leg-dominated) strikes "
+        "bricks along its length, one sliding along its own axis (lateral slip) only with its "
+        "tip. Here each leg's outer 4 cm is probed every 5 mm (`sim_backend.obstacles.LegProbe`, "
+        "`WorldConfig.leg_reach_m`; the samples touching bricks share the leg's κN), "
+        f"`{LEGO_SHAFT_COMMAND}`:"
+    )
+    rep.add()
+    rep.add(lego.study_table(result))  # type: ignore[attr-defined]
+    rep.add()
+    rep.add(f"![Lego study, shafts](paper_checks/{stem}.png)")
+    rep.add()
+    densest = max(r["bricks"] for r in result["rows"])
+    sel = {r["beta_deg"]: r for r in result["rows"] if r["bricks"] == densest}
+    body, leg = sel[min(sel)], sel[max(sel)]
+    rep.add(
+        f"At ρ = {densest / 6000:.2f}, κ = {body['climb_ratio']:g}: β = 0° loses "
+        f"{body['loss'] * 100:+.1f} ± {body['loss_sem'] * 100:.1f} % (bricks' fore-aft impulse "
+        f"{body['impulse_x_ns'] * 1000:+.0f} mN s/cycle), β = 90° {leg['loss'] * 100:+.1f} ± "
+        f"{leg['loss_sem'] * 100:.1f} % ({leg['impulse_x_ns'] * 1000:+.0f} mN s/cycle). "
+        + LEGO_SHAFT_VERDICT
+    )
+    rep.add()
 
 
 LEGO_VERDICT = (
@@ -1201,11 +1252,24 @@ LEGO_VERDICT = (
     "which Eq. 6 takes to be harmless: body-dominated feet slip ~90 mm sideways per stance "
     "(and ~25 mm forward, not the Ψ ≈ β of Eq. 6), so they meet more bricks (spells in every "
     "quarter) and each lateral block disturbs the lateral thrust of the body wave. Eq. 6 with "
-    "nρ fits these losses no better than a constant (rms 0.6–2.5 %). Unmodelled and possibly "
-    "decisive on the robot: legs (not just foot tips) striking bricks, bricks sliding or "
-    "tipping, and swing feet grazing bricks during lift-off and touchdown."
+    "nρ fits these losses no better than a constant (rms 0.6–2.5 %). Legs that strike bricks "
+    "along their shafts (below) close most of the gap but do not reverse it. Unmodelled and "
+    "possibly decisive on the robot: servos that stall against a jammed leg (here the servos' "
+    "sweep is prescribed), bricks sliding or tipping, feet that tilt the module when they "
+    "stand on a brick, and swing feet grazing bricks during lift-off and touchdown."
 )
-LEGO_CLAIM_VERDICT = "not reproduced (world: body-dominated loses more)"
+LEGO_SHAFT_VERDICT = (
+    "With the shafts, at the higher density the bricks' fore-aft push grows with β, as the "
+    "paper's mechanism says (column 'impulse': the leg-dominated gait is pushed back hardest, "
+    "about half of it in the first stance quarter; not so at the lower density), and the "
+    "leg-dominated gait now loses several per cent there, where with tips alone it lost "
+    "nothing. But the body-dominated gait loses as much or more at both densities: its legs, "
+    "perpendicular to modules that yaw with the body wave, are swept across their own axes "
+    "too, and its loss is mostly not the fore-aft push (column 'fore-aft') but the lateral "
+    "reactions and their torque. The ordering is still **not reproduced**; Eq. 6's premise "
+    "that lateral reactions cost nothing does not hold in this model."
+)
+LEGO_CLAIM_VERDICT = "not reproduced (world: body-dominated loses as much or more, tips or shafts)"
 
 
 def magnitudes() -> str:
