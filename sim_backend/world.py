@@ -77,8 +77,6 @@ DEFAULT_SLIP_EPS_M_S = 1e-4
 DEFAULT_BATCH = 40
 DEFAULT_SHAPE_LAG_S = 0.01
 DEFAULT_LEG_REACH_M = 0.0
-EMANUAL_NO_LOAD_RPM = 59.0
-"""AX-12A no-load speed at 12 V in the ROBOTIS e-manual's specification table (354 °/s)."""
 LONG_GAP_S = 0.01
 """A gap between servo samples this long (s) may hide a contact switch: counted, and warned of."""
 _STILL_M_S = 1e-9  # below this foot shape speed an interval has no quasi-static motion
@@ -155,9 +153,10 @@ def make_servos(
 ) -> dict[int, AX12AServo]:
     """Simulated AX-12A servos for a robot's ids.
 
-    no_load_rpm: cap every servo at this speed (e.g. `EMANUAL_NO_LOAD_RPM`) by starting it with
-    that Moving Speed (a driver that writes Moving Speed changes it); None keeps the servo model's
-    default (Moving Speed 0: the model's 114 rpm). start_ticks: initial shaft positions.
+    no_load_rpm: cap every servo at this speed (e.g. `robot_ctl.hal.units.RATED_NO_LOAD_RPM`)
+    by starting it with that Moving Speed (a driver that writes Moving Speed changes it); None
+    keeps the servo model's default (Moving Speed 0: the model's 114 rpm). start_ticks: initial
+    shaft positions.
     """
     extra = {} if no_load_rpm is None else {"moving_speed": servo_no_load_register(no_load_rpm)}
     start = start_ticks or {}

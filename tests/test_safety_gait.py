@@ -15,6 +15,7 @@ from robot_ctl.control.safety import (
     check_gait,
     clearances,
     segment_distances,
+    servo_speed_warning,
 )
 from robot_ctl.errors import ConfigError, UnsafeGaitError
 from robot_ctl.gait import GaitGenerator, GaitParams, parse_gait
@@ -172,6 +173,19 @@ def test_speed_check_gives_the_highest_safe_frequency() -> None:
     with pytest.raises(UnsafeGaitError) as err:
         check_gait(robot, gen, freq_hz=1.2 * expected)
     assert f"lower --freq to at most {report.max_frequency_hz:.2f} Hz" in err.value.fix
+
+
+def test_a_gait_faster_than_the_servos_rated_speed_passes_with_a_warning() -> None:
+    """body60 needs 2π f · 60° per second of its body joints: above 354 °/s (59 rpm, the
+    e-manual's no-load speed at 12 V) the servos lag, though the 600 °/s safety limit allows it."""
+    report = check_gait(ROBOTS[6], gait("body60", 60, 0, 6), freq_hz=1.5)
+    keep_up = (59 / 60 * 360) / (2 * math.pi * 60)  # rated °/s over the peak °/s per Hz
+    text = servo_speed_warning(report, 1.5)
+    assert text is not None
+    assert "565 deg/s" in text and "354 deg/s, 59 rpm" in text, text
+    assert "body" in text and f"at most {keep_up:.2f} Hz keeps up" in text, text
+    assert servo_speed_warning(report, 0.99 * keep_up) is None
+    assert servo_speed_warning(report, 1.01 * keep_up) is not None
 
 
 def test_duty_factor_and_wave_number_are_honoured() -> None:

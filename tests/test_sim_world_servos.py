@@ -13,8 +13,8 @@ from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.control.safety import check_gait
 from robot_ctl.errors import ExitCode, UnsafeGaitError
 from robot_ctl.gait import GaitGenerator, parse_gait
+from robot_ctl.hal.units import RATED_NO_LOAD_RPM
 from sim_backend.world import (
-    EMANUAL_NO_LOAD_RPM,
     WorldConfig,
     model_step_length,
     simulate_trial,
@@ -72,8 +72,8 @@ def test_a_gait_the_servos_cannot_follow_loses_step_length() -> None:
     with pytest.raises(UnsafeGaitError):
         check_gait(ROBOT, generator, freq_hz=1.7)
     model = model_step_length(ROBOT, BODY60, 0.5)
-    slow = simulate_trial(ROBOT, BODY60, 0.5, 2, no_load_rpm=EMANUAL_NO_LOAD_RPM)
-    fast = simulate_trial(ROBOT, BODY60, 1.5, 2, no_load_rpm=EMANUAL_NO_LOAD_RPM)
+    slow = simulate_trial(ROBOT, BODY60, 0.5, 2, no_load_rpm=RATED_NO_LOAD_RPM)
+    fast = simulate_trial(ROBOT, BODY60, 1.5, 2, no_load_rpm=RATED_NO_LOAD_RPM)
     loss_slow = 1 - slow.motion.cycle_steps_m[-1] / model
     loss_fast = 1 - fast.motion.cycle_steps_m[-1] / model
     assert loss_slow < 0.04, f"0.5 Hz: {loss_slow:.1%} below the model"
@@ -82,9 +82,11 @@ def test_a_gait_the_servos_cannot_follow_loses_step_length() -> None:
 
 
 def test_run_sim_at_a_frequency_the_capped_servos_cannot_follow_prints_the_loss() -> None:
-    _, m = run_sim(
+    proc, m = run_sim(
         "--gait", "body60", "--freq", "1.5", "--cycles", "2", "--servo-rpm", "59", "--mu", "0.3"
     )
+    assert "warning: gait body60 at 1.5 Hz asks module" in proc.stderr, proc.stderr
+    assert "at most 0.94 Hz keeps up" in proc.stderr, proc.stderr
     # About −16 % on a quiet machine; the real-time run varies with load (it once printed less
     # than −10 % in a loaded full suite), so the magnitude is checked offline above, on a fake
     # clock, and here only that the run shows and prints a clear loss.

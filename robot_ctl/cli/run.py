@@ -20,6 +20,7 @@ from robot_ctl.cli.sim import SimRun, add_world_flags
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
 from robot_ctl.control.realtime import enable_realtime
+from robot_ctl.control.safety import servo_speed_warning
 from robot_ctl.control.trial import TrialPlan, TrialResult, TrialRunner
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import parse_gait
@@ -244,6 +245,9 @@ def run_command(args: argparse.Namespace) -> int:
     bus = sim.bus if sim is not None else _open_real_bus(args)
     # The runner runs the safety checks: an unsafe gait is refused before anything is opened.
     runner = TrialRunner(bus, plan, sink, on_status=status.update)
+    lag = servo_speed_warning(runner.safety, plan.freq_hz)
+    if lag:
+        print(f"robotctl run: warning: {lag}", file=sys.stderr)
     record = _record_spec(args, plan, robot_yaml) if args.record else None
     link = None
     with ExitStack() as stack:

@@ -37,6 +37,7 @@ import numpy.typing as npt
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.control.jointmap import JointMap, TargetsLike
 from robot_ctl.errors import ConfigError, UnsafeGaitError
+from robot_ctl.hal.units import RATED_NO_LOAD_RPM
 
 DEFAULT_SAMPLES = 360
 TWO_PI = 2.0 * math.pi
@@ -251,6 +252,23 @@ def check_gait(
         peak_rate_rad_per_rad=peak,
         peak_rate_joint=peak_joint,
         max_frequency_hz=max_freq,
+    )
+
+
+def servo_speed_warning(report: SafetyReport, freq_hz: float) -> str | None:
+    """A warning when the gait at `freq_hz` (cycles/s) asks a joint for more than an AX-12A's
+    rated no-load speed (59 rpm at 12 V), which the safety limit may still allow: the joint
+    would lag and its swing shrink. None when every joint can follow."""
+    need = TWO_PI * freq_hz * report.peak_rate_rad_per_rad
+    rated = RATED_NO_LOAD_RPM * TWO_PI / 60.0
+    if need <= rated:
+        return None
+    keep_up = rated / (TWO_PI * report.peak_rate_rad_per_rad)
+    return (
+        f"gait {report.gait} at {freq_hz:g} Hz asks {report.peak_rate_joint} for "
+        f"{math.degrees(need):.0f} deg/s, more than an AX-12A turns without load at 12 V "
+        f"({math.degrees(rated):.0f} deg/s, {RATED_NO_LOAD_RPM:g} rpm): the joints will lag and "
+        f"the step shorten; at most {keep_up:.2f} Hz keeps up"
     )
 
 

@@ -16,6 +16,9 @@ SPEED_RPM_PER_UNIT = 0.111
 RAD_S_PER_SPEED_UNIT = SPEED_RPM_PER_UNIT * 2 * math.pi / 60.0
 DIRECTION_BIT = 1 << 10
 NO_LOAD_MAX_RPM = 114.0
+"""Moving Speed 0 or 1023: the register's ceiling, which the motor itself does not reach."""
+RATED_NO_LOAD_RPM = 59.0
+"""AX-12A no-load speed at 12 V in the ROBOTIS e-manual's specification table (354 °/s)."""
 VOLTS_PER_UNIT = 0.1
 
 
