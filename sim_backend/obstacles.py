@@ -18,6 +18,8 @@ the floor until it is clear of it or lifts (`FootContacts`). This is the paper's
 edge of height h, pushed horizontally, climbs it when the push exceeds N tan φ with cos φ =
 1 − h/R (frictionless edge); h/R = 0.2, 0.3, 0.5 give κ = 0.75, 1.0, 1.7. The default κ = 1
 (DEFAULT_CLIMB_RATIO, two floor frictions at μ = 0.5); a large κ (≳ 10) is a near-rigid wall.
+By default only the foot tips meet bricks; `LegProbe` also samples the low outer part of each
+leg's shaft (the world's `leg_reach_m`), whose touching samples share the leg's κ N.
 
 How the reaction enters the force balance (`solve_contact_twists`): the quasi-static twist
 minimises the dissipation Σ μN_j |v_j| (`robot_ctl.model.friction`); each contact adds the convex

@@ -15,7 +15,8 @@ POSITION register reports, unrounded) at a fixed step (`WorldConfig.step_s`, 1 m
   (`robot_ctl.model.friction.solve_twists`, default) or, with `model="dynamic"`, the implicit
   momentum step of `robot_ctl.model.dynamic` (body mass, yaw inertia of the modules, friction
   regularised at `slip_eps_m_s`). With an obstacle field, stance feet pressing on a brick get its
-  bounded reaction, at most κ N (`sim_backend.obstacles`).
+  bounded reaction, at most κ N (`sim_backend.obstacles`); with `leg_reach_m` > 0 the outer
+  part of each leg's shaft meets bricks too (`LegProbe`).
 
 The servo model follows the e-manual's compliance curve, so a set-point increment larger than
 the compliance slope is still crossed at full speed and then held. The quasi-static balance does
