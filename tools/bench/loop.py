@@ -10,11 +10,11 @@ For both it reports:
 - interval error |t_k − t_(k−1) − period| between consecutive tick starts: p50/p99/max in µs;
 - lateness against the absolute schedule start + k·period (k = the tick's slot: ours skips missed
   slots, the baseline has no notion of them, so its k is the count of ticks done);
-- drift after the run: `drift_periods` = ideal ticks in the run (deadlines before its end) minus
-  ticks done (for ours that is the ticks skipped by the overrun policy); `schedule_lag_periods` =
-  how many periods behind the ideal schedule the last tick was (the ideal slot at its time minus
-  the slot it served). The baseline falls behind by its sleep overshoot every tick, so both
-  grow; ours stays on its slots (lag 0) and only loses the ticks it skipped.
+- drift after the run: `drift_periods` = how many periods behind the ideal schedule the last tick
+  was (the ideal slot at its time minus the slot it served). The baseline falls behind by its
+  sleep overshoot every tick; ours stays on its slots (0). `missed_ticks` = ideal ticks in the
+  run (deadlines before its end) minus ticks done: for the baseline its drift again, for ours
+  the ticks skipped by the overrun policy (the host stalling the loop for over a period).
 
 Then `tick_cpu_us`: the CPU time (thread CPU clock) of one full tick for n = 8, paced at 1 kHz by
 our scheduler, median over `--cpu-ticks` ticks: `TrialRunner.gait_tick` of `robotctl run` (gait →
@@ -201,29 +201,29 @@ def run_baseline(hz: float, seconds: float, work: Callable[[int, int], None]) ->
 def _segment(
     t: np.ndarray, late: np.ndarray, duration_ns: int, period: float, start: int, last_slot: int
 ) -> dict:
-    """One loop's segment from its tick times and lateness (ns): intervals, ticks, drift, lag."""
+    """One loop's segment from its tick times and lateness (ns): intervals, ticks, drift."""
     ideal = _ideal_ticks(duration_ns, period)
     return {
         "intervals_ns": np.abs(np.diff(t) - period),
         "late_ns": late,
         "ticks": t.size,
         "ideal_ticks": ideal,
-        "drift_periods": ideal - t.size,
-        "schedule_lag_periods": _slot_at(int(t[-1]) - start, period) - last_slot,
+        "missed_ticks": ideal - t.size,
+        "drift_periods": _slot_at(int(t[-1]) - start, period) - last_slot,
     }
 
 
-def merge_segments(parts: list[dict], lag_adds_up: bool) -> dict:
+def merge_segments(parts: list[dict], drift_adds_up: bool) -> dict:
     """One result from segments run in turn: intervals and lateness pooled, counts summed; the
-    schedule lag summed (`lag_adds_up`: a loop that falls behind keeps falling) or its max."""
-    lags = [p["schedule_lag_periods"] for p in parts]
+    drift summed (`drift_adds_up`: a loop that falls behind keeps falling) or its max."""
+    drifts = [p["drift_periods"] for p in parts]
     return {
         "interval": _summary_us(np.concatenate([p["intervals_ns"] for p in parts])),
         "lateness": _summary_us(np.concatenate([p["late_ns"] for p in parts])),
-        "schedule_lag_periods": sum(lags) if lag_adds_up else max(lags),
+        "drift_periods": sum(drifts) if drift_adds_up else max(drifts),
         **{
             key: sum(p[key] for p in parts)
-            for key in ("ticks", "ideal_ticks", "drift_periods", "overruns", "skipped")
+            for key in ("ticks", "ideal_ticks", "missed_ticks", "overruns", "skipped")
         },
     }
 
@@ -338,8 +338,8 @@ def main(argv: list[str] | None = None) -> int:
             for _ in range(segments):
                 ours_parts.append(run_ours(hz, args.seconds / segments, work))
                 base_parts.append(run_baseline(hz, args.seconds / segments, work))
-            ours = merge_segments(ours_parts, lag_adds_up=False)
-            base = merge_segments(base_parts, lag_adds_up=True)
+            ours = merge_segments(ours_parts, drift_adds_up=False)
+            base = merge_segments(base_parts, drift_adds_up=True)
             ratio = base["interval"]["p99_us"] / max(ours["interval"]["p99_us"], 1e-3)
             results.append(
                 {
@@ -349,8 +349,8 @@ def main(argv: list[str] | None = None) -> int:
                     "drift_periods": ours["drift_periods"],
                     "baseline_p99_us": base["interval"]["p99_us"],
                     "baseline_drift_periods": base["drift_periods"],
-                    "schedule_lag_periods": ours["schedule_lag_periods"],
-                    "baseline_schedule_lag_periods": base["schedule_lag_periods"],
+                    "missed_ticks": ours["missed_ticks"],
+                    "baseline_missed_ticks": base["missed_ticks"],
                     "baseline_p50_us": base["interval"]["p50_us"],
                     "baseline_max_us": base["interval"]["max_us"],
                     "baseline_lateness_p99_us": base["lateness"]["p99_us"],
@@ -363,11 +363,7 @@ def main(argv: list[str] | None = None) -> int:
                     "spin_margin_us": round(FixedRateScheduler(hz).spin_margin_s * 1e6, 1),
                     "p99_ratio": round(ratio, 1),
                     "target_ratio": TARGET_RATIO.get(hz),
-                    # Drift target on the schedule position at the end (ticks skipped by the
-                    # overrun policy are reported in drift_periods and skipped, not as drift).
-                    "target_met": (
-                        ratio >= TARGET_RATIO.get(hz, 1.0) and ours["schedule_lag_periods"] < 1
-                    ),
+                    "target_met": ratio >= TARGET_RATIO.get(hz, 1.0) and ours["drift_periods"] < 1,
                 }
             )
         tick_cpu = measure_tick_cpu(full, args.cpu_ticks)
@@ -398,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{r['hz']:6g} Hz  interval error p50/p99/max {r['p50_us']}/{r['p99_us']}/"
                 f"{r['max_us']} µs (baseline p99 {r['baseline_p99_us']} µs, ×{r['p99_ratio']}); "
                 f"lateness p99 {r['lateness_p99_us']} µs; drift {r['drift_periods']} periods "
-                f"(baseline {r['baseline_drift_periods']})"
+                f"(baseline {r['baseline_drift_periods']}); {r['skipped']} ticks skipped"
             )
         print(f"tick CPU n={N_MODULES}: {tick_cpu['p50_us']} µs (p99 {tick_cpu['p99_us']} µs)")
     return 0

@@ -1,0 +1,69 @@
+"""The benchmarks under tools/bench run and print the JSON their issues name (short settings).
+
+Slow: CI skips them (`-m "not slow"`); `python -m pytest -q -m slow` runs them. The figures
+themselves are only meaningful from full runs on a quiet machine, so nothing here bounds them.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "tools" / "bench"
+
+QUICK = {
+    "loop": ["--seconds", "1", "--cpu-ticks", "200"],
+    "bus": ["--iterations", "50"],
+    "gait": ["--batches", "2", "--reps", "500"],
+    "model": ["--naive-gaits", "4"],
+    "record": ["--duration", "1", "--messages", "2000", "--repeats", "1"],
+    "analyze": ["--minutes", "0.2", "--naive-minutes", "0.1", "--repeats", "1"],
+}
+KEYS = {
+    "loop": ("rates", "tick_cpu_us"),
+    "model": ("sweep_s", "naive_sweep_s"),
+    "record": ("msgs_per_s", "plain_msgs_per_s", "ratio"),
+}
+RATE_KEYS = (
+    "hz",
+    "p50_us",
+    "p99_us",
+    "max_us",
+    "lateness_p99_us",
+    "drift_periods",
+    "baseline_p99_us",
+    "baseline_drift_periods",
+)
+
+
+def run_bench(name: str) -> dict:
+    proc = subprocess.run(
+        [sys.executable, str(BENCH / f"{name}.py"), "--json", *QUICK[name]],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    # record.py exits 1 when its throughput ratio misses 0.7, which a run this short may do.
+    allowed = (0, 1) if name == "record" else (0,)
+    assert proc.returncode in allowed, proc.stdout[-2000:] + proc.stderr[-2000:]
+    return json.loads(proc.stdout)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(QUICK))
+def test_bench_prints_one_json_object(name: str) -> None:
+    report = run_bench(name)
+    for key in KEYS.get(name, ()):
+        assert key in report, f"{name}: {key} missing from {sorted(report)}"
+    if name == "loop":
+        assert [r["hz"] for r in report["rates"]] == [200.0, 1000.0]
+        for rate in report["rates"]:
+            missing = [k for k in RATE_KEYS if k not in rate]
+            assert not missing, f"loop rate {rate['hz']}: {missing} missing"
+            assert rate["drift_periods"] == 0, "our scheduler stays on its slots"
+    if name == "record":
+        assert report["mocap_dropped"] == 0 and report["throughput_dropped"] == 0, report
