@@ -210,6 +210,15 @@ def test_monitor_count_exits_by_itself(robot_endpoint: str) -> None:
     assert keys == ["robotctl/n8/cmd", "robotctl/n8/cmd"]
 
 
+def test_monitor_json_says_on_stderr_where_it_listens_and_when_nothing_comes() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nobody listens here
+    proc = run_robotctl("monitor", "--zenoh-connect", endpoint, "--json", "--duration", "6.5")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "", "stdout carries only JSON lines"
+    assert f"watching robotctl/*/** via {endpoint}" in proc.stderr, proc.stderr
+    assert f"nothing from robotctl/*/** via {endpoint} in 5 s" in proc.stderr, proc.stderr
+
+
 def test_monitor_bad_flags() -> None:
     proc = run_robotctl("monitor", "--robot", "a/b")
     assert proc.returncode == 2 and "--robot 'a/b'" in proc.stderr

@@ -19,6 +19,7 @@ from robot_ctl.telemetry.monitor import MonitorModel, alive_json_line, json_line
 REFRESH_S = 0.25  # terminal view refresh period
 STATUS_S = 1.0  # status-line period when stdout is not a terminal
 INFO_TIMEOUT_S = 2.0
+QUIET_HINT_S = 5.0  # --json: say so on stderr when nothing has arrived by then
 _HOME = "\x1b[H"  # cursor to the top left
 _CLEAR_LINE = "\x1b[K"  # clear to the end of the line
 _CLEAR_BELOW = "\x1b[J"  # clear to the end of the screen
@@ -119,14 +120,17 @@ def _watch(
     session.declare_subscriber(keys.data_pattern(robot), inbox.on_data)
     session.liveliness().declare_subscriber(keys.alive_pattern(robot), inbox.on_alive, history=True)
     session.get(keys.info_pattern(robot), inbox.on_info, timeout=INFO_TIMEOUT_S)
-    if not as_json:
-        endpoints = ", ".join(zsession.endpoints(config, "connect")) or "the network"
-        print(f"robotctl monitor: watching {keys.data_pattern(robot)} via {endpoints}", file=out)
+    endpoints = ", ".join(zsession.endpoints(config, "connect")) or "the network"
+    # With --json, stdout carries only the JSON lines: notes for the user go to stderr.
+    notes = sys.stderr if as_json else out
+    print(f"robotctl monitor: watching {keys.data_pattern(robot)} via {endpoints}", file=notes)
     if tty:
         out.write(_CLEAR_SCREEN)
     start = time.monotonic()
     deadline = start + args.duration if args.duration else None
     shown = 0
+    heard = False  # any sample or liveliness token yet
+    quiet_hint_at = start + QUIET_HINT_S if as_json else None
     next_draw = start
     period = REFRESH_S if tty else STATUS_S
     while not stop.is_set():
@@ -136,6 +140,15 @@ def _watch(
         if not as_json and now >= next_draw:
             _draw(model, out, tty)
             next_draw = now + period
+        if quiet_hint_at is not None and now >= quiet_hint_at:
+            quiet_hint_at = None
+            if not heard:
+                print(
+                    f"robotctl monitor: nothing from {keys.data_pattern(robot)} via {endpoints} "
+                    f"in {QUIET_HINT_S:g} s: is a robotctl run (or router) reachable there?",
+                    file=sys.stderr,
+                    flush=True,
+                )
         wait = 0.2 if as_json else min(0.2, next_draw - now)
         if deadline is not None:
             wait = min(wait, deadline - now)
@@ -143,6 +156,7 @@ def _watch(
             tag, key, value = inbox.items.get(timeout=max(0.0, wait))
         except queue.Empty:
             continue
+        heard = True
         if tag == "data":
             assert isinstance(value, bytes)
             if model.on_sample(key, value, time.monotonic_ns()) is None:
