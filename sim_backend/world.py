@@ -632,9 +632,8 @@ class SimWorld:
 
 def leg_ends(shape: BodyShape) -> tuple[np.ndarray, np.ndarray]:
     """Each leg's hip and foot tip (..., F, 2), F = 2n legs in foot order [module, side] (m)."""
-    hips = np.broadcast_to(shape.hips[..., :, None, :], shape.feet.shape)
     lead = shape.feet.shape[:-3]
-    return hips.reshape(*lead, -1, 2), shape.feet.reshape(*lead, -1, 2)
+    return shape.leg_hips.reshape(*lead, -1, 2), shape.feet.reshape(*lead, -1, 2)
 
 
 def _hip_motion(ends: BodyShape, mids: BodyShape, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

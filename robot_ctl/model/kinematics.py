@@ -52,6 +52,11 @@ class BodyShape:
     frame_heading: np.ndarray
     hips: np.ndarray
 
+    @property
+    def leg_hips(self) -> np.ndarray:
+        """Each leg's pivot (..., n, 2, 2) [module, side, xy], laid out like `feet` (m)."""
+        return np.broadcast_to(self.hips[..., :, None, :], self.feet.shape)
+
 
 @dataclass(frozen=True)
 class ShapeSamples:
@@ -211,7 +216,7 @@ def leg_clearance(shape: BodyShape) -> np.ndarray:
     legs cross. A planar check only (legs drawn as lines, lifted feet not raised), a rough
     stand-in for the robot's real self-collision envelope.
     """
-    hips = np.broadcast_to(shape.hips[..., :, None, :], shape.feet.shape)
+    hips = shape.leg_hips
     return _segment_distance(
         hips[..., :-1, :, :],
         shape.feet[..., :-1, :, :],
