@@ -87,10 +87,17 @@ def test_run_sim_at_a_frequency_the_capped_servos_cannot_follow_prints_the_loss(
     )
     assert "warning: gait body60 at 1.5 Hz asks module" in proc.stderr, proc.stderr
     assert "at most 0.94 Hz keeps up" in proc.stderr, proc.stderr
+    assert "pass --servo-rpm 59 to see the lag" not in proc.stderr, "these servos are capped"
     # About −16 % on a quiet machine; the real-time run varies with load (it once printed less
     # than −10 % in a loaded full suite), so the magnitude is checked offline above, on a fake
     # clock, and here only that the run shows and prints a clear loss.
     assert float(m["err"]) < -5.0, m.group(0)
+
+
+def test_run_sim_with_uncapped_servos_says_how_to_see_the_lag_the_robot_would_have() -> None:
+    proc, _ = run_sim("--gait", "body60", "--freq", "1.5", "--cycles", "1")
+    assert "warning: gait body60 at 1.5 Hz" in proc.stderr, proc.stderr
+    assert "simulated servos turn at up to 114 rpm: pass --servo-rpm 59" in proc.stderr
 
 
 def test_dynamic_world_through_the_servos_moves_like_the_quasistatic_one() -> None:
