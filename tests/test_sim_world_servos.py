@@ -95,7 +95,7 @@ def test_run_sim_at_a_frequency_the_capped_servos_cannot_follow_prints_the_loss(
 
 
 def test_run_sim_with_uncapped_servos_says_how_to_see_the_lag_the_robot_would_have() -> None:
-    proc, _ = run_sim("--gait", "body60", "--freq", "1.5", "--cycles", "1")
+    proc, _ = run_sim("--gait", "body60", "--freq", "1.5", "--cycles", "2")
     assert "warning: gait body60 at 1.5 Hz" in proc.stderr, proc.stderr
     assert "simulated servos turn at up to 114 rpm: pass --servo-rpm 59" in proc.stderr
 
