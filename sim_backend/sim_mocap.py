@@ -404,7 +404,11 @@ def run_summary(
     if history.t.size < 2 or window.first_ns is None:
         return RunSummary((head, "  no gait motion was simulated"), figures)
     t0 = window.first_ns / 1e9
+    # Tick k commands phase k·freq/hz cycles, the last one the end of the gait; --cycles is
+    # rounded to whole ticks, so a count within half a tick of a whole number is that number.
     cycles = (window.last_tick or 0) * freq_hz / hz
+    if abs(cycles - round(cycles)) <= 0.5 * freq_hz / hz:
+        cycles = float(round(cycles))
     motion = gait_motion(history, t0, freq_hz, cycles)
     steps = motion.cycle_steps_m
     mean = motion.mean_step_m
