@@ -442,7 +442,7 @@ class SimWorld:
             )
             mask, on_top = contacts.masks(dist.min(axis=-1), stance)
             mask &= moving[:, None]
-            touching, _ = LegProbe.contacts(dist, mask, self.config.foot_radius_m)
+            touching, share = LegProbe.contacts(dist, mask, self.config.foot_radius_m)
             changed = np.flatnonzero((touching != used).any(axis=(1, 2)))
             if changed.size == 0:
                 break
@@ -452,9 +452,9 @@ class SimWorld:
             if rows.size == 0:
                 continue
             normals, limit, points, points_vel = self._brick_contacts(
-                dist[rows],
+                touching[rows],
+                share[rows],
                 normal_world[rows],
-                mask[rows],
                 start_pose[rows, 2],
                 weights[rows],
                 (hip_pos[rows], hip_vel[rows]),
@@ -477,22 +477,22 @@ class SimWorld:
 
     def _brick_contacts(
         self,
-        dist: np.ndarray,
+        touching: np.ndarray,
+        share: np.ndarray,
         normal_world: np.ndarray,
-        legs: np.ndarray,
         heading: np.ndarray,
         weights: np.ndarray,
         hips: tuple[np.ndarray, np.ndarray],
         feet: tuple[np.ndarray, np.ndarray],
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The contacts of R intervals whose `legs` (R, F) press on bricks, flattened to C = F·S
-        probe samples for `solve_contact_twists`: body-frame normals (R, C, 2), reaction limits
-        (R, C) N (each pressing leg's κN shared by its touching samples), and the samples'
-        positions and velocities (R, C, 2) from the hips' and feet's (m, m/s)."""
+        """The contacts of R intervals, the probe samples `touching` bricks and their `share`s of
+        their legs' reactions (R, F, S, from `LegProbe.contacts`), flattened to C = F·S for
+        `solve_contact_twists`: body-frame normals (R, C, 2), reaction limits (R, C) N (each
+        pressing leg's κN shared by its touching samples), and the samples' positions and
+        velocities (R, C, 2) from the hips' and feet's (m, m/s)."""
         field_ = self.config.field
         assert field_ is not None
-        touching, share = LegProbe.contacts(dist, legs, self.config.foot_radius_m)
-        r = legs.shape[0]
+        r = touching.shape[0]
         leg_limit = field_.reaction_limit(weights / self.config.mu)
         limit = np.where(touching, leg_limit[..., None] * share, 0.0).reshape(r, -1)
         normals = se2.rotate_vectors(normal_world.reshape(r, -1, 2), -heading)
@@ -508,7 +508,6 @@ class SimWorld:
         m = float(g.mass_kg)  # type: ignore[arg-type]
         m_mod = g.module_mass_kg
         feet = mids.feet.reshape(k, -1, 2)
-        hips, hips_vel = _hip_motion(ends, mids, dt)
         centers = mids.centers
         center_vel = (ends.centers[1:] - ends.centers[:-1]) / dt[:, None, None]
         inertia = m_mod * (
@@ -521,6 +520,8 @@ class SimWorld:
         impulse = np.zeros(k)
         eps = np.array([self.config.slip_eps_m_s])
         field_, contacts = self.config.field, self._contacts
+        if field_ is not None:
+            hips, hips_vel = _hip_motion(ends, mids, dt)
         for i in range(k):
             w_pred = (self._ang_mom - coupling[i]) / inertia[i]
             heading_mid = self._pose[2] + 0.5 * dt[i] * w_pred
@@ -538,10 +539,11 @@ class SimWorld:
                 mask, on_top = contacts.masks(dist.min(axis=-1)[None], stance[i : i + 1])
                 contacts.on_top = on_top[-1].copy()
                 if mask.any():
+                    touching, share = LegProbe.contacts(dist[None], mask, self.config.foot_radius_m)
                     normals, limit, points, points_vel = self._brick_contacts(
-                        dist[None],
+                        touching,
+                        share,
                         normal_world[None],
-                        mask,
                         np.array([heading_mid]),
                         weights[i : i + 1],
                         (hips[i : i + 1], hips_vel[i : i + 1]),
