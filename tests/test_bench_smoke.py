@@ -37,6 +37,8 @@ RATE_KEYS = (
     "drift_periods",
     "baseline_p99_us",
     "baseline_drift_periods",
+    "rt_baseline_p99_us",
+    "rt_baseline_p99_ratio",
 )
 
 

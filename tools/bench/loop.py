@@ -3,9 +3,12 @@
 For each rate (200 Hz and 1000 Hz by default) it runs, in the same process, our
 `FixedRateScheduler` and the baseline loop for `--seconds` each, taking turns in segments of
 `--segment-s` (so that bursts of load on a shared machine hit both alike), both doing the same
-work per tick (the full n = 8 control tick below, or a fixed busy-wait with `--work spin`), both
-under the same real-time settings (`robot_ctl.control.realtime`; `--no-realtime` to compare).
-For both it reports:
+work per tick (the full n = 8 control tick below, or a fixed busy-wait with `--work spin`).
+Ours runs as `robotctl run` runs it, under `robot_ctl.control.realtime` (SCHED_FIFO and a pinned
+CPU where the OS permits). The baseline runs as pypot runs it, on normal time-sharing on any CPU
+(`baseline_*`), and a third time under our real-time settings (`rt_baseline_*`: what the sleep
+and spin and the absolute deadlines add on their own). `--no-realtime` runs all on normal
+time-sharing. For each it reports:
 
 - interval error |t_k − t_(k−1) − period| between consecutive tick starts: p50/p99/max in µs;
 - lateness against the absolute schedule start + k·period (k = the tick's slot: ours skips missed
@@ -49,7 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bus import emulator_process
 
 from robot_ctl.config import default_robot_path, load_robot
-from robot_ctl.control.realtime import enable_realtime
+from robot_ctl.control.realtime import enable_realtime, reset_to_normal
 from robot_ctl.control.scheduler import FixedRateScheduler
 from robot_ctl.control.trial import TrialPlan, TrialRunner
 from robot_ctl.gait import parse_gait
@@ -309,19 +312,21 @@ def main(argv: list[str] | None = None) -> int:
         # As in `robotctl run`: the emulator and the sidecar are other processes, started first.
         full = FullTick(stack, Path(tmp))
         realtime: dict[str, Any] = {"applied": False}
-        if not args.no_realtime:
-            rt = (
-                enable_realtime()
-                if args.switch_interval is None
-                else enable_realtime(switch_interval_s=args.switch_interval)
-            )
-            realtime = {
-                "applied": rt.message is None,
-                "fifo": rt.fifo,
-                "cpus": sorted(rt.cpus) if rt.cpus else None,
-                "switch_interval_s": rt.switch_interval_s,
-                "message": rt.message,
-            }
+        if args.switch_interval is not None:
+            sys.setswitchinterval(args.switch_interval)  # for every loop alike
+
+        def realtime_on() -> None:
+            if not args.no_realtime:
+                rt = enable_realtime(switch_interval_s=None)
+                realtime.update(
+                    applied=rt.message is None,
+                    fifo=rt.fifo,
+                    cpus=sorted(rt.cpus) if rt.cpus else None,
+                    switch_interval_s=rt.switch_interval_s,
+                    message=rt.message,
+                )
+
+        realtime_on()
         for _ in range(200):  # warm up caches, numpy dispatch, the bus and the sidecar
             full.for_rate(1000.0)(0, time.monotonic_ns())
             time.sleep(0.001)
@@ -334,13 +339,27 @@ def main(argv: list[str] | None = None) -> int:
             # Alternate the two loops in short segments so that both meet the same bursts of
             # load on a shared machine.
             segments = max(1, round(args.seconds / args.segment_s))
-            ours_parts, base_parts = [], []
-            for _ in range(segments):
-                ours_parts.append(run_ours(hz, args.seconds / segments, work))
-                base_parts.append(run_baseline(hz, args.seconds / segments, work))
-            ours = merge_segments(ours_parts, drift_adds_up=False)
-            base = merge_segments(base_parts, drift_adds_up=True)
+            seg_s = args.seconds / segments
+            loops: dict[str, tuple[Callable[[], None], Callable[..., dict]]] = {
+                "ours": (realtime_on, run_ours),
+                "baseline": (reset_to_normal, run_baseline),
+            }
+            if not args.no_realtime:
+                loops["rt_baseline"] = (realtime_on, run_baseline)
+            parts: dict[str, list[dict]] = {name: [] for name in loops}
+            names = list(loops)
+            for k in range(segments):
+                for name in names[k % len(names) :] + names[: k % len(names)]:  # rotate the order
+                    settings, run = loops[name]
+                    settings()
+                    parts[name].append(run(hz, seg_s, work))
+            realtime_on()
+            ours = merge_segments(parts["ours"], drift_adds_up=False)
+            base = merge_segments(parts["baseline"], drift_adds_up=True)
+            rt_parts = parts.get("rt_baseline", parts["baseline"])
+            rt_base = merge_segments(rt_parts, drift_adds_up=True)
             ratio = base["interval"]["p99_us"] / max(ours["interval"]["p99_us"], 1e-3)
+            rt_ratio = rt_base["interval"]["p99_us"] / max(ours["interval"]["p99_us"], 1e-3)
             results.append(
                 {
                     "hz": hz,
@@ -354,6 +373,10 @@ def main(argv: list[str] | None = None) -> int:
                     "baseline_p50_us": base["interval"]["p50_us"],
                     "baseline_max_us": base["interval"]["max_us"],
                     "baseline_lateness_p99_us": base["lateness"]["p99_us"],
+                    "rt_baseline_p50_us": rt_base["interval"]["p50_us"],
+                    "rt_baseline_p99_us": rt_base["interval"]["p99_us"],
+                    "rt_baseline_drift_periods": rt_base["drift_periods"],
+                    "rt_baseline_p99_ratio": round(rt_ratio, 1),
                     "ticks": ours["ticks"],
                     "baseline_ticks": base["ticks"],
                     "ideal_ticks": ours["ideal_ticks"],
@@ -394,7 +417,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"{r['hz']:6g} Hz  interval error p50/p99/max {r['p50_us']}/{r['p99_us']}/"
                 f"{r['max_us']} µs (baseline p99 {r['baseline_p99_us']} µs, ×{r['p99_ratio']}); "
                 f"lateness p99 {r['lateness_p99_us']} µs; drift {r['drift_periods']} periods "
-                f"(baseline {r['baseline_drift_periods']}); {r['skipped']} ticks skipped"
+                f"(baseline {r['baseline_drift_periods']}); {r['skipped']} ticks skipped; "
+                f"baseline under our real-time settings p99 {r['rt_baseline_p99_us']} µs "
+                f"(×{r['rt_baseline_p99_ratio']})"
             )
         print(f"tick CPU n={N_MODULES}: {tick_cpu['p50_us']} µs (p99 {tick_cpu['p99_us']} µs)")
     return 0
