@@ -22,6 +22,7 @@ class ExitCode(IntEnum):
     OVERRUN = 7  # scheduler overran past its threshold
     DATA = 8  # bad input file (trial, capture, packet dump)
     MOCAP = 9  # the mocap (NatNet) server cannot be reached or does not answer
+    INTERRUPTED = 130  # Ctrl-C ended a command before its work was done (128 + SIGINT)
 
 
 class RobotCtlError(Exception):

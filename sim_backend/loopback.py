@@ -15,7 +15,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 
-from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState
+from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState, write_torque_each
 from robot_ctl.hal.control_table import MAX_ID, item
 from robot_ctl.hal.errors import BusTimeout, CorruptPacket, PortGone, ServoAlarm
 from robot_ctl.hal.units import (
@@ -104,6 +104,7 @@ class LoopbackBus(ServoBus):
         self.faults = faults if faults is not None else FaultInjector()
         self.clock = clock
         self.reply_timeout_s = reply_timeout_s
+        self._reply_cap_s: float | None = None  # s: the longest wait read_states allows now
         self.server = Protocol1Server(self.servos, self.faults)
         self.is_open = False
         self._lock = threading.Lock()
@@ -140,6 +141,14 @@ class LoopbackBus(ServoBus):
             raise BusTimeout(
                 f"servo {reply_from} did not answer {what} within "
                 f"{self.reply_timeout_s * 1000:.1f} ms",
+                fix=_TIMEOUT_FIX,
+                servo_id=reply_from,
+            )
+        cap = self._reply_cap_s
+        if cap is not None and reply.extra_delay_s > cap:  # read_states' budget ends first
+            time.sleep(max(cap, 0.0))
+            raise BusTimeout(
+                f"servo {reply_from} did not answer {what} within the read budget",
                 fix=_TIMEOUT_FIX,
                 servo_id=reply_from,
             )
@@ -259,7 +268,7 @@ class LoopbackBus(ServoBus):
         A failed servo (BusTimeout, CorruptPacket; ServoAlarm for an error reply without data)
         goes into `failed`; error bits on a full reply do not raise but set
         `ServoState.error_byte`. Once `budget_s` has passed on `clock`, the remaining ids are
-        `skipped`. PortGone propagates.
+        `skipped`, and a delayed reply is waited for only until then. PortGone propagates.
         """
         checked = _checked_ids(ids)
         result = ReadResult()
@@ -268,18 +277,21 @@ class LoopbackBus(ServoBus):
             if budget_s is not None and self.clock() - start >= budget_s:
                 result.skipped.extend(checked[k:])
                 break
+            if budget_s is not None:  # a delayed reply is waited for until the budget ends
+                self._reply_cap_s = budget_s - (self.clock() - start)
             try:
                 status = self._read_raw(servo_id, STATE_ADDRESS, STATE_LENGTH, "READ state")
             except (BusTimeout, CorruptPacket, ServoAlarm) as err:
                 result.failed[servo_id] = err
                 continue
+            finally:
+                self._reply_cap_s = None
             result.states[servo_id] = _decode_state(servo_id, status)
         return result
 
     def set_torque(self, ids: Sequence[int], enabled: bool) -> None:
-        """Write Torque Enable to each id; raises on the first id that fails."""
-        for servo_id in _checked_ids(ids):
-            self.write(servo_id, "torque_enable", 1 if enabled else 0)
+        """Write Torque Enable to every id, past ids that fail; then raise TorqueFailed."""
+        write_torque_each(self.write, _checked_ids(ids), enabled)
 
 
 def _decode_state(servo_id: int, status: StatusPacket) -> ServoState:

@@ -20,7 +20,7 @@ import pytest
 from robot_ctl.hal.bus import ServoBus, ServoState
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, CONTROL_TABLE
 from robot_ctl.hal.dynamixel_bus import DynamixelBus
-from robot_ctl.hal.errors import AlarmBits, BusTimeout, ServoAlarm
+from robot_ctl.hal.errors import AlarmBits, BusTimeout, ServoAlarm, TorqueFailed
 from robot_ctl.hal.units import RAD_S_PER_SPEED_UNIT, ticks_to_rad
 from sim_backend.faults import FaultInjector
 from sim_backend.loopback import LoopbackBus
@@ -62,7 +62,8 @@ def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
             with bus:
                 yield Rig("dynamixel", bus, faults)
     else:
-        with LoopbackBus(servos=make_servos(), faults=faults) as bus:
+        timeout_s = (2 * TEST_LATENCY_MS + 2) / 1000  # the real driver's reply timeout here
+        with LoopbackBus(servos=make_servos(), faults=faults, reply_timeout_s=timeout_s) as bus:
             yield Rig("loopback", bus, faults)
 
 
@@ -332,10 +333,31 @@ def test_torque_on_and_off(rig: Rig) -> None:
     assert states[2].position_ticks > 512
 
 
-def test_set_torque_raises_on_an_absent_servo(rig: Rig) -> None:
-    with pytest.raises(BusTimeout) as caught:
+def test_set_torque_writes_past_an_absent_servo_then_names_it(rig: Rig) -> None:
+    with pytest.raises(TorqueFailed) as caught:
         rig.bus.set_torque([1, ABSENT_ID, 2], True)
-    assert caught.value.servo_id == ABSENT_ID
+    assert sorted(caught.value.failed) == [ABSENT_ID]
+    assert isinstance(caught.value.failed[ABSENT_ID], BusTimeout)
+    assert f"[{ABSENT_ID}]" in caught.value.message
+    assert [rig.bus.read(i, "torque_enable") for i in (1, 2)] == [1, 1]
+
+
+def test_torque_off_reaches_every_servo_past_an_overloaded_one(rig: Rig) -> None:
+    rig.bus.set_torque(IDS, True)
+    rig.faults.set_error_bits(2, int(AlarmBits.OVERLOAD))
+    rig.bus.set_torque(IDS, False)  # the overloaded servo carried the write out: no error
+    rig.faults.clear()
+    assert [rig.bus.read(i, "torque_enable") for i in IDS] == [0, 0, 0, 0]
+
+
+def test_torque_off_reports_a_servo_that_refused_the_instruction(rig: Rig) -> None:
+    rig.bus.set_torque(IDS, True)
+    rig.faults.set_error_bits(3, int(AlarmBits.INSTRUCTION))
+    with pytest.raises(TorqueFailed) as caught:
+        rig.bus.set_torque(IDS, False)
+    rig.faults.clear()
+    assert sorted(caught.value.failed) == [3]
+    assert [rig.bus.read(i, "torque_enable") for i in (1, 2, 4)] == [0, 0, 0]
 
 
 # --------------------------------------------------------------------------- alarms
@@ -410,12 +432,22 @@ def test_zero_budget_skips_everything(rig: Rig) -> None:
     assert result.skipped == list(IDS)
 
 
-def test_spent_budget_skips_the_rest_in_order(rig: Rig) -> None:
-    rig.faults.delay_replies(0.0015, count=1, servo_id=1)  # shorter than either reply timeout
-    result = rig.bus.read_states(IDS, budget_s=0.001)
-    assert list(result.states) == [1]
-    assert result.failed == {}
+def test_a_reply_later_than_the_budget_is_not_waited_for(rig: Rig) -> None:
+    rig.faults.delay_replies(0.018, count=1, servo_id=1)  # within the 22 ms reply timeout
+    start = time.monotonic()
+    result = rig.bus.read_states(IDS, budget_s=0.004)
+    elapsed = time.monotonic() - start
+    assert isinstance(result.failed[1], BusTimeout) and result.states == {}
     assert result.skipped == [2, 3, 4]
+    assert elapsed < 0.012, f"waited {elapsed * 1e3:.1f} ms on a 4 ms budget"
+    assert sorted(rig.bus.read_states(IDS).states) == list(IDS)
+
+
+def test_spent_budget_skips_the_rest_in_order(rig: Rig) -> None:
+    rig.faults.delay_replies(0.010, count=1, servo_id=1)  # within the budget
+    result = rig.bus.read_states(IDS, budget_s=0.016)
+    assert list(result.states)[:1] == [1] and result.failed == {}
+    assert list(result.states) + result.skipped == list(IDS)  # read in order, the rest skipped
 
 
 def test_generous_budget_reads_everything(rig: Rig) -> None:

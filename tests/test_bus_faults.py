@@ -326,3 +326,41 @@ def test_a_chattering_bus_cannot_keep_a_read_waiting() -> None:
         thread.join(timeout=1)
         os.close(master)
         os.close(slave)
+
+
+# --------------------------------------------------------------------------- the read budget
+def test_a_lost_reply_never_keeps_read_states_past_its_budget(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    """The control loop reads back within what is left of a tick: with a 22 ms reply timeout, a
+    lost reply must cost the rest of a 5 ms budget, not the whole timeout (an overrun)."""
+    assert sorted(bus.read_states(IDS).states) == list(IDS)  # learn how long a read takes
+    u2d2.faults.drop_replies(count=1, servo_id=2)
+    budget_s = 0.005
+    start = time.monotonic()
+    result = bus.read_states(IDS, budget_s=budget_s)
+    elapsed = time.monotonic() - start
+    # Scheduling slack on a loaded machine, still far below the 22 ms the timeout would cost.
+    assert elapsed < budget_s + 0.008, f"read_states took {elapsed * 1e3:.1f} ms"
+    assert isinstance(result.failed[2], BusTimeout) and 1 in result.states
+    assert 3 in result.skipped, "no time was left for servo 3 after the lost reply"
+    assert_bus_works(bus)
+
+
+def test_read_states_starts_no_read_that_cannot_finish_in_the_budget(bus: DynamixelBus) -> None:
+    assert sorted(bus.read_states(IDS).states) == list(IDS)
+    result = bus.read_states(IDS, budget_s=1e-6)
+    assert result.skipped == list(IDS) and not result.failed
+
+
+# --------------------------------------------------------------------------- one owner per port
+def test_a_second_driver_on_the_same_port_is_refused(u2d2: VirtualU2D2, bus: DynamixelBus) -> None:
+    second = DynamixelBus(u2d2.port_path, latency_timer_ms=TOLERANT_LATENCY_MS)
+    with pytest.raises(PortGone) as caught:
+        second.open()
+    assert "in use by another process" in caught.value.message
+    assert "stop the other robotctl" in caught.value.fix
+    assert_bus_works(bus)  # the first owner is undisturbed
+    bus.close()
+    with second:  # free again once the first has closed it
+        assert second.ping(1).model == 12

@@ -85,14 +85,23 @@ def test_a_servo_in_alarm_is_listed_with_its_alarms_and_exits_alarm(
     assert rows[1]["alarms"] == []
 
 
-def test_a_corrupt_reply_is_reported_and_exits_bus(
+def test_corrupt_replies_in_a_row_are_reported_and_exit_bus(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    u2d2.faults.corrupt_replies(count=1000, servo_id=5)
+    code, out, err = scan(capsys, "--port", u2d2.port_path, "--ids", "1-5", "--json", *LATENCY)
+    assert code == ExitCode.BUS
+    assert [row["id"] for row in json.loads(out)] == [1, 2]
+    assert "id 5:" in err and "corrupt" in err and "3 tries" in err
+
+
+def test_one_corrupt_reply_is_line_noise_and_is_retried(
     u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
 ) -> None:
     u2d2.faults.corrupt_replies(count=1, servo_id=5)
     code, out, err = scan(capsys, "--port", u2d2.port_path, "--ids", "1-5", "--json", *LATENCY)
-    assert code == ExitCode.BUS
-    assert [row["id"] for row in json.loads(out)] == [1, 2]
-    assert "id 5:" in err and "corrupt" in err
+    assert code == ExitCode.OK, err
+    assert [row["id"] for row in json.loads(out)] == [1, 2, 5]
 
 
 @pytest.mark.parametrize(

@@ -18,9 +18,13 @@ from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.control.trial import TrialPlan, TrialRunner
 from robot_ctl.errors import ConfigError, ExitCode, UnsafeGaitError
 from robot_ctl.gait import parse_gait
+from robot_ctl.hal.control_table import CONTROL_TABLE
 from robot_ctl.hal.dynamixel_bus import DynamixelBus
+from robot_ctl.hal.errors import ServoAlarm
 from robot_ctl.hal.units import ticks_to_rad
+from sim_backend.faults import FaultInjector
 from sim_backend.loopback import LoopbackBus
+from sim_backend.servo_model import AX12AServo
 from sim_backend.virtual_u2d2 import VirtualU2D2
 
 ROBOT = load_robot(default_robot_path(4))
@@ -260,3 +264,119 @@ def test_sustained_overruns_stop_the_trial_with_overrun_exit_code() -> None:
     assert "sustained overruns" in sink.events("fault")[0]["reason"]
     assert sink.of("cmd")[-1]["mode"] == "ramp_out" and not any(torque)
     assert late["gait"] < 100, "the stop must come within about a second"
+
+
+# --- the safe stop reaches every servo; nothing is energised before the checks ----------------
+
+
+def torque_states(bus: DynamixelBus | LoopbackBus) -> dict[int, int]:
+    return {i: bus.read(i, "torque_enable") for i in ROBOT.all_servo_ids()}
+
+
+def test_an_alarm_still_ramps_to_rest_and_turns_every_servo_off(u2d2: VirtualU2D2) -> None:
+    sink = Collector()
+    victim = ROBOT.all_servo_ids()[3]
+    with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
+        runner = TrialRunner(bus, plan(), sink)
+        thread, out = run_in_thread(runner)
+        wait_gait(sink, out, 20)
+        u2d2.faults.set_error_bits(victim, 0x20)  # every reply of the victim says overload
+        thread.join(15)
+        assert not thread.is_alive()
+        u2d2.faults.clear()
+        torque = torque_states(bus)
+    result = out["result"]
+    assert result.exit_code is ExitCode.ALARM, result.summary_lines()
+    assert torque == dict.fromkeys(ROBOT.all_servo_ids(), 0), f"torque left on: {torque}"
+    assert result.torque_warning is None and sink.events("stop")[-1]["detail"]["torque_off"]
+    ramp_out = [c for c in sink.of("cmd") if c["mode"] == "ramp_out"]
+    assert ramp_out, "the ramp to rest must run although the alarm is still latched"
+    np.testing.assert_allclose(ramp_out[-1]["goal_rad"], 0.0, atol=1e-9)
+    summary = "\n".join(result.summary_lines())
+    assert summary.count(f"servo {victim} reports alarm") == 1, summary
+
+
+def test_one_silent_servo_stops_the_trial_naming_it(u2d2: VirtualU2D2) -> None:
+    sink = Collector()
+    victim = ROBOT.all_servo_ids()[4]
+    with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
+        runner = TrialRunner(bus, plan(max_bus_failures=5), sink)
+        thread, out = run_in_thread(runner)
+        wait_gait(sink, out, 20)
+        u2d2.faults.drop_replies(count=100_000, servo_id=victim)
+        thread.join(20)
+        assert not thread.is_alive()
+        u2d2.faults.clear()
+        torque = torque_states(bus)
+    result = out["result"]
+    assert result.exit_code is ExitCode.BUS, result.summary_lines()
+    module, kind, _ = ROBOT.joint_by_id(victim)
+    assert f"servo {victim} (module {module} {kind}) failed 5 reads in a row" in result.reason
+    # The others were turned off; the silent one could not confirm, and the user is told.
+    assert all(torque[i] == 0 for i in ROBOT.all_servo_ids() if i != victim), torque
+    assert result.torque_warning is not None and f"[{victim}]" in result.torque_warning
+    assert any("WARNING: torque may still be ON" in line for line in result.summary_lines())
+    assert sink.events("stop")[-1]["detail"]["torque_off"] is False
+
+
+def test_a_joint_outside_its_limits_is_refused_before_torque_on() -> None:
+    ids = ROBOT.all_servo_ids()
+    retract = ROBOT.modules[1].retract
+    servos = {i: AX12AServo(i) for i in ids}
+    servos[retract.servo_id] = AX12AServo(retract.servo_id, present_position=retract.min_ticks - 50)
+    bus = LoopbackBus(servos=servos)
+    sink = Collector()
+    with bus:
+        with pytest.raises(ConfigError) as caught:
+            TrialRunner(bus, plan(cycles=0.1), sink).run()
+        torque = torque_states(bus)
+    message = str(caught.value)
+    assert f"servo {retract.servo_id}" in message and f"{retract.min_ticks - 50} ticks" in message
+    assert "move the joint into its range by hand" in message
+    assert not any(torque.values()) and not sink.of("cmd") and not sink.events("start")
+
+
+def test_a_servo_in_alarm_before_the_start_is_refused_before_torque_on() -> None:
+    faults = FaultInjector()
+    bus = LoopbackBus(ids=ROBOT.all_servo_ids(), faults=faults)
+    victim = ROBOT.all_servo_ids()[2]
+    with bus:
+        faults.set_error_bits(victim, 0x04)
+        with pytest.raises(ServoAlarm) as caught:
+            TrialRunner(bus, plan(cycles=0.1), Collector()).run()
+        faults.clear()
+        torque = torque_states(bus)
+    assert caught.value.servo_id == victim and "overheating" in caught.value.bits
+    assert not any(torque.values())
+
+
+class GoalAtTorqueOn(AX12AServo):
+    """An emulated AX-12A that remembers its goal register when torque is switched on."""
+
+    goal_at_torque_on: int | None = None
+
+    def write_memory(self, address: int, data: bytes) -> int:
+        if address == CONTROL_TABLE["torque_enable"].address and data[:1] == b"\x01":
+            self.goal_at_torque_on = self.goal_position
+        return super().write_memory(address, data)
+
+
+def test_a_joint_moved_by_hand_does_not_snap_back_when_torque_comes_on() -> None:
+    """An AX-12A keeps its last goal: one moved while limp would jump back to it at full speed
+    when torque is enabled, unless the goal is set to where it stands first."""
+    servos = {
+        i: GoalAtTorqueOn(i, present_position=480, goal_position=600) for i in ROBOT.all_servo_ids()
+    }
+    with LoopbackBus(servos=servos) as bus:
+        TrialRunner(bus, plan(cycles=0.1), Collector()).run()
+    goals = {i: s.goal_at_torque_on for i, s in servos.items()}
+    assert all(g is not None and abs(g - 480) <= 1 for g in goals.values()), goals
+
+
+def test_force_never_runs_without_a_servo() -> None:
+    present = ROBOT.all_servo_ids()[:-1]
+    with LoopbackBus(ids=present) as bus:
+        with pytest.raises(ConfigError) as caught:
+            TrialRunner(bus, plan(cycles=0.1, force=True), Collector()).run()
+        assert not any(bus.read(i, "torque_enable") for i in present)
+    assert "never without a servo" in str(caught.value)

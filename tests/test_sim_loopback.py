@@ -6,8 +6,16 @@ import time
 
 import pytest
 
+from robot_ctl.errors import ExitCode
 from robot_ctl.hal.bus import PingInfo
-from robot_ctl.hal.errors import AlarmBits, BusTimeout, CorruptPacket, PortGone, ServoAlarm
+from robot_ctl.hal.errors import (
+    AlarmBits,
+    BusTimeout,
+    CorruptPacket,
+    PortGone,
+    ServoAlarm,
+    TorqueFailed,
+)
 from robot_ctl.hal.units import (
     load_raw_to_fraction,
     speed_raw_to_rad_s,
@@ -180,8 +188,10 @@ def test_error_bits_raise_servo_alarm_but_read_states_keeps_the_state(
     assert err.value.servo_id == 2
     assert err.value.bits == ["overheating", "overload"]
     assert err.value.value == 512
-    with pytest.raises(ServoAlarm):
+    with pytest.raises(TorqueFailed) as failed:
         bus.set_torque([1, 2, 3], True)
+    assert isinstance(failed.value.failed[2], ServoAlarm) and sorted(failed.value.failed) == [2]
+    assert failed.value.exit_code is ExitCode.ALARM
     result = bus.read_states([1, 2, 3])
     assert result.states[2].error_byte == 0x24
     assert result.states[1].error_byte == 0

@@ -54,7 +54,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"robotctl {args.command}: error: {err}", file=sys.stderr)
         return int(err.exit_code)
     except KeyboardInterrupt:
-        return ExitCode.OK
+        # Commands that run until stopped (run's trial, monitor, router, sim) handle Ctrl-C
+        # themselves and exit 0; anywhere else it cut the work short.
+        print(f"robotctl {args.command}: interrupted (Ctrl-C) before it finished", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     except BrokenPipeError:  # `robotctl ... | head`: the reader left; not an error of ours
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())

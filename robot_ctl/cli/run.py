@@ -106,8 +106,10 @@ def _validate(args: argparse.Namespace) -> None:
             raise UsageError(
                 f"{', '.join(given)} only apply to the simulator", "add --sim, or drop them"
             )
-    if args.robot and args.modules:
+    if args.robot and args.modules is not None:
         raise UsageError("--robot and --modules both given", "pass only one of them")
+    if args.record is not None and not args.record.strip():
+        raise UsageError("--record is empty", "pass the directory for trial files, e.g. trials/")
 
 
 def _robot_path(args: argparse.Namespace) -> Path:
@@ -255,7 +257,36 @@ def run_command(args: argparse.Namespace) -> int:
                 f"--servo-rpm {RATED_NO_LOAD_RPM:g} to see the lag)"
             )
         print(f"robotctl run: warning: {lag}", file=sys.stderr)
-    record = _record_spec(args, plan, robot_yaml) if args.record else None
+    record = _record_spec(args, plan, robot_yaml) if args.record is not None else None
+    try:
+        result, link = _run_trial(args, plan, runner, sim, bus, sinks, record, robot_yaml)
+    except BaseException:
+        status.finish()
+        # Refused or interrupted before the trial started: nothing moved and nothing of a
+        # trial was recorded, so leave no empty trial file behind to be mistaken for one.
+        if record is not None and not runner.started:
+            Path(record.path).unlink(missing_ok=True)
+        raise
+    status.finish()
+    _print_summary(result, Path(record.path) if record else None)
+    if link is not None:
+        _print_sidecar_problems(link)
+    if sim is not None:
+        print("\n".join(sim.summary_lines()))
+    return int(result.exit_code)
+
+
+def _run_trial(
+    args: argparse.Namespace,
+    plan: TrialPlan,
+    runner: TrialRunner,
+    sim: SimRun | None,
+    bus: ServoBus,
+    sinks: list[Callable[[str, bytes, int], None]],
+    record: RecordSpec | None,
+    robot_yaml: str,
+) -> tuple[TrialResult, SidecarLink | None]:
+    """Start the world and the sidecar, open the bus and run the trial; all closed on return."""
     link = None
     with ExitStack() as stack:
         mocap = None
@@ -285,13 +316,7 @@ def run_command(args: argparse.Namespace) -> int:
             print(f"robotctl run: {rt.message}", file=sys.stderr)
         with _signals_stop(runner):
             result = runner.run()
-        status.finish()
-    _print_summary(result, Path(record.path) if record else None)
-    if link is not None:
-        _print_sidecar_problems(link)
-    if sim is not None:
-        print("\n".join(sim.summary_lines()))
-    return int(result.exit_code)
+    return result, link
 
 
 @contextmanager
@@ -317,6 +342,10 @@ def _record_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) -> 
     from robot_ctl.record.writer import default_trial_path
 
     directory = Path(args.record)
+    if directory.exists() and not directory.is_dir():
+        raise UsageError(
+            f"--record {directory} is a file, not a directory", "pass a directory for trial files"
+        )
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as err:

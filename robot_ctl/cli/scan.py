@@ -68,6 +68,9 @@ def parse_id_ranges(text: str) -> list[int]:
     return sorted(ids)
 
 
+CORRUPT_ATTEMPTS = 3  # an id is reported bad only after this many unusable replies in a row
+
+
 def scan_bus(bus: ServoBus, ids: list[int]) -> ScanReport:
     """Ping each id; for each servo found read firmware, voltage and temperature.
 
@@ -76,14 +79,18 @@ def scan_bus(bus: ServoBus, ids: list[int]) -> ScanReport:
     """
     report = ScanReport()
     for servo_id in ids:
-        try:
-            report.servos.append(probe_servo(bus, servo_id))
-        except BusTimeout:
-            continue
-        except PortGone:
-            raise
-        except BusError as err:
-            report.bad_ids[servo_id] = err.message
+        for attempt in range(CORRUPT_ATTEMPTS):  # one garbled reply is line noise, not a clash
+            try:
+                report.servos.append(probe_servo(bus, servo_id))
+            except BusTimeout:
+                pass
+            except PortGone:
+                raise
+            except BusError as err:
+                if attempt + 1 < CORRUPT_ATTEMPTS:
+                    continue
+                report.bad_ids[servo_id] = f"{err.message} ({CORRUPT_ATTEMPTS} tries)"
+            break
     return report
 
 

@@ -183,6 +183,27 @@ def check_ticks(jointmap: JointMap, ticks: npt.ArrayLike) -> None:
         )
 
 
+def check_start_positions(jointmap: JointMap, ticks: npt.ArrayLike) -> None:
+    """Raise ConfigError if any servo's present position (ticks, servo order) lies outside its
+    joint's limits: the trial would start out of range. Checked before torque is switched on."""
+    values = np.asarray(ticks)
+    excess = np.maximum(jointmap.min_ticks - values, values - jointmap.max_ticks)
+    outside = np.flatnonzero(excess > 0)
+    if outside.size == 0:
+        return
+    where = "; ".join(
+        f"{_joint_label(jointmap, int(k))} is at {int(values[k])} ticks, outside its limits "
+        f"{jointmap.min_ticks[k]}..{jointmap.max_ticks[k]}"
+        for k in outside
+    )
+    raise ConfigError(
+        f"{where}; nothing was switched on",
+        "with torque off, move the joint into its range by hand; if it is where it should be, "
+        f"correct its zero_offset_ticks or limits in {jointmap.robot.source} "
+        "(robotctl scan shows present positions)",
+    )
+
+
 def check_gait(
     robot: RobotConfig,
     generator: GeneratorLike,

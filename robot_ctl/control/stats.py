@@ -245,8 +245,8 @@ class SchedulerStats:
         lat = self.lateness_run
         lines = [
             f"ticks {self.ticks} in {self.elapsed_s:.1f} s at {self.hz:g} Hz "
-            f"(measured {self.rate_hz:.1f} Hz), overruns {self.overruns}, "
-            f"skipped ticks {self.skipped}",
+            f"({self.ticks / max(self.elapsed_s, 1e-9):.1f} ticks/s over the run), "
+            f"overruns {self.overruns}, skipped ticks {self.skipped}",
             f"lateness p50 {lat.p50_us:.0f} µs, p99 {lat.p99_us:.0f} µs, max {lat.max_us:.0f} µs",
         ]
         for name, stage in self.stages.items():

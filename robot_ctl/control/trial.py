@@ -24,14 +24,27 @@ from robot_ctl.config import RobotConfig
 from robot_ctl.control.cycle_table import build_cycle_table, period_ticks
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.ramps import ramp_between
-from robot_ctl.control.safety import SafetyReport, SlewLimiter, check_gait, check_ticks
+from robot_ctl.control.safety import (
+    SafetyReport,
+    SlewLimiter,
+    check_gait,
+    check_start_positions,
+    check_ticks,
+)
 from robot_ctl.control.scheduler import FixedRateScheduler
 from robot_ctl.control.stats import SchedulerStats
 from robot_ctl.errors import ConfigError, ExitCode, RobotCtlError
 from robot_ctl.gait import GaitGenerator, GaitParams
 from robot_ctl.hal.bus import ReadResult, ServoBus
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER
-from robot_ctl.hal.errors import BusError, BusTimeout, PortGone, ServoAlarm
+from robot_ctl.hal.errors import (
+    BusError,
+    BusTimeout,
+    CorruptPacket,
+    PortGone,
+    ServoAlarm,
+    TorqueFailed,
+)
 
 Sink = Callable[[str, bytes, int], None]
 """Receives (kind, encoded payload, t_ns) for every message of the trial; must not block.
@@ -88,17 +101,21 @@ class TrialResult:
     stats: SchedulerStats | None = None
     safety: SafetyReport | None = None
     final_positions_rad: npt.NDArray[np.float64] | None = None
+    torque_warning: str | None = None  # set when torque may still be on against the plan
 
     def summary_lines(self) -> list[str]:
         """Human-readable end-of-trial summary."""
         lines = [
             f"stopped: {self.reason} (exit {int(self.exit_code)})",
-            f"gait ticks {self.gait_ticks}, cycles {self.cycles:.2f}, "
-            f"elapsed {self.elapsed_s:.1f} s, bus failures {self.bus_failures}",
+            f"gait reached slot {self.gait_ticks} (cycle {self.cycles:.2f}), "
+            f"elapsed {self.elapsed_s:.1f} s with checks and ramps, "
+            f"bus failures {self.bus_failures}",
         ]
+        if self.torque_warning is not None:
+            lines.append(f"WARNING: {self.torque_warning}")
         if self.stats is not None:
             lines.extend(self.stats.summary_lines())
-        lines.extend(f"alarm: {a}" for a in self.alarms)
+        lines.extend(f"alarm: {a}" for a in self.alarms if a != self.reason)
         return lines
 
 
@@ -125,20 +142,27 @@ def prepare(plan: TrialPlan) -> tuple[GaitGenerator, JointMap, SafetyReport]:
 PING_ATTEMPTS = 3  # a servo is missing only if it misses this many pings in a row
 
 
+MISSING = "does not answer"  # the words of verify_bus's line for a servo that is not there
+
+
 def verify_bus(bus: ServoBus, robot: RobotConfig) -> list[str]:
     """Ping every servo of `robot`; return one line per problem (missing id, wrong model)."""
     problems = []
     for servo_id in robot.all_servo_ids():
         info = None
+        corrupt = False
         for _ in range(PING_ATTEMPTS):
             try:
                 info = bus.ping(servo_id)
                 break
             except BusTimeout:
                 continue
+            except CorruptPacket:  # a garbled or cut reply: noise on the line, or a slow bus
+                corrupt = True
         if info is None:
             module, kind, _ = robot.joint_by_id(servo_id)
-            problems.append(f"servo {servo_id} (module {module} {kind}) does not answer")
+            why = " properly (corrupt replies)" if corrupt else ""
+            problems.append(f"servo {servo_id} (module {module} {kind}) {MISSING}{why}")
             continue
         if info.model != AX12A_MODEL_NUMBER:
             problems.append(
@@ -176,7 +200,10 @@ class TrialRunner:
         self._abort_ramp = threading.Event()
         self._commanded: npt.NDArray[np.float64] | None = None
         self._readback_next = 0
-        self._consecutive_failures = 0
+        self._consecutive_failures = 0  # reads in a row that failed, over all servos
+        self._servo_failures: dict[int, int] = {}  # reads in a row that failed, per servo
+        self._stopping = False  # in the safe stop: faults are recorded, no longer raised
+        self.started = False  # the checks passed and the start event went out
         self.bus_failures = 0
         self.alarms: list[str] = []
         self._sched: FixedRateScheduler | None = None  # the one running now (ramp or gait)
@@ -199,21 +226,28 @@ class TrialRunner:
         """Run the whole lifecycle; always ends torque-safe. Returns how it ended."""
         robot = self.plan.robot
         problems = verify_bus(self.bus, robot)
-        if problems and not self.plan.force:
+        missing = [p for p in problems if MISSING in p]
+        if missing or (problems and not self.plan.force):
             raise ConfigError(
                 f"the servos on the bus do not match robot {robot.name} ({robot.source}):\n    "
                 + "\n    ".join(problems),
                 "check power and cabling, fit or re-number the servos (robotctl scan, "
-                "robotctl firmware set-id), or pass --force to run anyway",
+                "robotctl firmware set-id)"
+                + ("" if missing else ", or pass --force to run anyway")
+                + (" (--force runs past a wrong model, never without a servo)" if missing else ""),
             )
+        present = self._preflight()
+        self.started = True
         self._event("start", "trial start", self._start_detail(problems))
         t_start = time.monotonic()
         code, reason, detail = ExitCode.OK, "completed", {}
         bus_alive = True
         try:
-            self.bus.set_torque(self.ids, True)
-            present = self._read_all_positions()
+            # Goal := present before torque on: an AX-12A keeps its last goal, so a joint moved
+            # by hand while limp would otherwise snap back at full speed.
+            self.bus.write_goals(self.ids, self.jointmap.to_ticks(present).tolist())
             self._commanded = present
+            self.bus.set_torque(self.ids, True)
             start_pose = self.jointmap.to_radians(self.generator.at(0.0))
             self._ramp(present, start_pose, "ramp_in")
             self._gait_loop()
@@ -227,14 +261,13 @@ class TrialRunner:
         except ServoAlarm as err:
             code, reason, detail = ExitCode.ALARM, err.message, {"bits": err.bits}
             self.alarms.append(err.message)
-        except BusError as err:
-            code, reason, detail = ExitCode.BUS, f"bus fault: {err.message}", {}
+        except BusError as err:  # TorqueFailed of alarmed servos carries the alarm exit code
+            code, reason, detail = err.exit_code, f"bus fault: {err.message}", {"fix": err.fix}
         except RobotCtlError as err:  # a sink that can no longer deliver
             code, reason, detail = err.exit_code, err.message, {"fix": err.fix}
         if code is not ExitCode.OK:
             self._event("fault" if code is not ExitCode.ALARM else "alarm", reason, detail)
-        if bus_alive:
-            bus_alive = self._safe_stop()
+        torque_warning = self._safe_stop() if bus_alive else self._torque_unknown()
         stats = self._gait_sched.stats if self._gait_sched is not None else None
         gait_ticks = self._gait_ticks
         result = TrialResult(
@@ -248,6 +281,7 @@ class TrialRunner:
             stats=stats,
             safety=self.safety,
             final_positions_rad=self._commanded,
+            torque_warning=torque_warning,
         )
         self._event(
             "stop",
@@ -257,7 +291,7 @@ class TrialRunner:
                 "gait_ticks": gait_ticks,
                 "cycles": round(result.cycles, 4),
                 "bus_failures": self.bus_failures,
-                "torque_off": self.plan.torque_off_at_end and bus_alive,
+                "torque_off": self.plan.torque_off_at_end and torque_warning is None,
             },
         )
         return result
@@ -283,15 +317,19 @@ class TrialRunner:
             "forced_past": problems,
         }
 
-    def _read_all_positions(self) -> npt.NDArray[np.float64]:
-        """Present joint angles (rad) of every servo, in servo order; raises if any fails."""
+    def _preflight(self) -> npt.NDArray[np.float64]:
+        """Before anything is energised: every servo's present angle (rad, servo order), each
+        inside its joint limits and none in alarm. Raises ServoAlarm, BusError or ConfigError."""
         result = self.bus.read_states(self.ids)
         if result.failed:
             servo_id, err = next(iter(result.failed.items()))
             raise err if isinstance(err, BusError) else BusError(str(err), servo_id=servo_id)
-        self._check_alarms(result)
-        ticks = np.array([result.states[i].position_ticks for i in self.ids], dtype=np.float64)
-        return self.jointmap.from_ticks(ticks)
+        for servo_id, state in result.states.items():
+            if state.error_byte:
+                raise ServoAlarm(servo_id, state.error_byte)
+        ticks = np.array([result.states[i].position_ticks for i in self.ids], dtype=np.int64)
+        check_start_positions(self.jointmap, ticks)
+        return self.jointmap.from_ticks(ticks.astype(np.float64))
 
     def _ramp(self, start: np.ndarray, end: np.ndarray, mode: str) -> None:
         poses = ramp_between(start, end, self.plan.ramp_speed_rad_s, self.plan.hz)
@@ -335,7 +373,15 @@ class TrialRunner:
                     ExitCode.OVERRUN,
                     f"sustained overruns: {sched.overruns_recent()} in the last "
                     f"{sched.overrun_window_s:g} s at {plan.hz:g} Hz",
-                    {"fix": "lower --hz, or stop other load on this machine"},
+                    {
+                        "fix": "lower --hz, or stop other load on this machine"
+                        + (
+                            f"; {self.bus_failures} servo reads failed so far: check the bus "
+                            "cabling and power too"
+                            if self.bus_failures
+                            else ""
+                        )
+                    },
                 )
             if total is not None and index >= total:
                 break
@@ -436,27 +482,58 @@ class TrialRunner:
             self._consecutive_failures = len(result.failed)
         else:
             self._consecutive_failures += len(result.failed)
+        for servo_id in result.states:
+            self._servo_failures[servo_id] = 0
+        for servo_id in result.failed:
+            self._servo_failures[servo_id] = self._servo_failures.get(servo_id, 0) + 1
         self._publish_state(result, deadline_ns)
         self._check_alarms(result)
-        if self._consecutive_failures >= self.plan.max_bus_failures:
+        if self._stopping:
+            return
+        limit = self.plan.max_bus_failures
+        if self._consecutive_failures >= limit:
             ids = sorted(result.failed)
             raise _Stop(
                 ExitCode.BUS,
                 f"{self._consecutive_failures} consecutive bus failures (last: servos {ids})",
                 {"fix": "check cabling, power and the U2D2; robotctl scan lists what answers"},
             )
+        for servo_id, err in result.failed.items():
+            if self._servo_failures[servo_id] >= limit:
+                module, kind, _ = self.plan.robot.joint_by_id(servo_id)
+                raise _Stop(
+                    ExitCode.BUS,
+                    f"servo {servo_id} (module {module} {kind}) failed {limit} reads in a row "
+                    f"(last: {err.message})",
+                    {
+                        "fix": "check that servo's cable, connector and power; robotctl scan lists "
+                        "what answers"
+                    },
+                )
 
     def _check_alarms(self, result: ReadResult) -> None:
+        """Stop on a servo alarm; in the safe stop, record each new alarm and carry on."""
         for servo_id, state in result.states.items():
             if state.error_byte:
                 alarm = ServoAlarm(servo_id, state.error_byte)
+                if alarm.message in self.alarms and self._stopping:
+                    continue
                 self.alarms.append(alarm.message)
-                raise _Stop(ExitCode.ALARM, alarm.message, {"bits": alarm.bits, "fix": alarm.fix})
+                detail = {"bits": alarm.bits, "fix": alarm.fix}
+                if self._stopping:
+                    self._event("alarm", f"during the safe stop: {alarm.message}", detail)
+                    continue
+                raise _Stop(ExitCode.ALARM, alarm.message, detail)
 
     # -- the safe stop ----------------------------------------------------------------
 
-    def _safe_stop(self) -> bool:
-        """Ramp to rest and torque off; returns False if the bus failed on the way."""
+    def _safe_stop(self) -> str | None:
+        """Ramp to rest and torque off every servo, past servos that fail or are in alarm.
+
+        Returns None when all is as planned, else the warning for the user: which servos may
+        still hold torque, and what to do.
+        """
+        self._stopping = True
         for _attempt in range(2):  # a sink failing mid-ramp stops delivering: ramp on without it
             try:
                 if self._commanded is not None and not self._abort_ramp.is_set():
@@ -471,13 +548,28 @@ class TrialRunner:
             except RobotCtlError as err:
                 self._event("fault", f"during ramp to rest: {err.message}", {"fix": err.fix})
         if not self.plan.torque_off_at_end:
-            return True
+            return None
         try:
             self.bus.set_torque(self.ids, False)
+        except TorqueFailed as err:
+            self._event("fault", f"torque off failed: {err.message}", {"fix": err.fix})
+            return (
+                f"torque may still be ON on servo(s) {sorted(err.failed)}: {err.fix} "
+                "(every other servo is off)"
+            )
         except BusError as err:
             self._event("fault", f"torque off failed: {err.message}", {"fix": err.fix})
-            return False
-        return True
+            return self._torque_unknown()
+        return None
+
+    def _torque_unknown(self) -> str | None:
+        """The warning when the bus is gone before torque could be turned off."""
+        if not self.plan.torque_off_at_end:
+            return None
+        return (
+            "the bus is gone, so torque could not be turned off: servos keep their last goal "
+            "and torque; switch the robot's servo power off before touching it"
+        )
 
     # -- messages ---------------------------------------------------------------------
 

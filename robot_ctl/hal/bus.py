@@ -3,11 +3,18 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
 
-from robot_ctl.hal.errors import BusError, BusTimeout
+from robot_ctl.hal.errors import (
+    NOT_EXECUTED_BITS,
+    BusError,
+    BusTimeout,
+    PortGone,
+    ServoAlarm,
+    TorqueFailed,
+)
 
 
 @dataclass(frozen=True)
@@ -103,10 +110,39 @@ class ServoBus(ABC):
     def read_states(self, ids: Sequence[int], budget_s: float | None = None) -> ReadResult:
         """Read position, speed, load, voltage, temperature and moving from each id in turn.
 
-        Stops starting new reads once `budget_s` seconds have passed; ids not reached are listed
-        in `skipped`. A servo that fails goes into `failed` and the others are still read.
+        The call returns within `budget_s` seconds (None: no limit): a driver with wire timing
+        starts a read only when a normal reply fits in what is left and stops waiting for a
+        lost one when the budget ends. Ids not reached are listed in `skipped`. A servo that
+        fails goes into `failed` and the others are still read.
         """
 
     @abstractmethod
     def set_torque(self, ids: Sequence[int], enabled: bool) -> None:
-        """Enable or disable torque on each id (raises on the first id that fails)."""
+        """Enable or disable torque on every id, also past ids that fail (`write_torque_each`);
+        then raises TorqueFailed naming each that failed (PortGone at once if the port is gone).
+        """
+
+
+def write_torque_each(
+    write: Callable[[int, str, int], None], ids: Sequence[int], enabled: bool
+) -> None:
+    """Write Torque Enable (1 or 0) to every id with `write(id, item, value)`, continuing past
+    servos that fail, so that one dead or alarmed servo never leaves the others energised.
+
+    A reply with alarm bits counts as written when turning torque off (the servo carried the
+    write out and reports a standing overload or heat), unless its bits say it refused the
+    instruction. Raises TorqueFailed for the ids that failed; PortGone as soon as the port is gone.
+    """
+    failed: dict[int, BusError] = {}
+    for servo_id in ids:
+        try:
+            write(servo_id, "torque_enable", 1 if enabled else 0)
+        except PortGone:
+            raise
+        except ServoAlarm as err:
+            if enabled or err.error_byte & NOT_EXECUTED_BITS:
+                failed[servo_id] = err
+        except BusError as err:
+            failed[servo_id] = err
+    if failed:
+        raise TorqueFailed(enabled, failed)

@@ -33,6 +33,7 @@ import operator
 import select
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, suppress
 from typing import Any
@@ -41,7 +42,7 @@ import dynamixel_sdk
 import serial
 from dynamixel_sdk import robotis_def as sdk_def
 
-from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState
+from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState, write_torque_each
 from robot_ctl.hal.control_table import BAUD_RATES, BROADCAST_ID, MAX_ID, ControlItem, item
 from robot_ctl.hal.errors import BusError, BusTimeout, CorruptPacket, PortGone, ServoAlarm
 from robot_ctl.hal.units import (
@@ -50,6 +51,11 @@ from robot_ctl.hal.units import (
     ticks_to_rad,
     voltage_raw_to_v,
 )
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: no port lock
+    fcntl = None  # type: ignore[assignment]
 
 try:  # termios errors (tcflush/tcdrain on a vanished device) are not OSError subclasses
     import termios
@@ -95,6 +101,8 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         self.latency_timer_ms = latency_timer_ms
         self.wait_in_select = wait_in_select
         self._deadline_ms = 0.0
+        self.reply_cap_ms: float | None = None
+        """When set (monotonic ms), no reply is waited for past it (`DynamixelBus.read_states`)."""
         self.received = bytearray()
         """Bytes handed to the SDK since the last reply deadline was armed (one exchange)."""
 
@@ -109,10 +117,13 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         self.setPacketTimeoutMillis(timeout_ms)
 
     def setPacketTimeoutMillis(self, msec: float) -> None:  # SDK method name
-        """Arm the reply deadline `msec` milliseconds from now."""
+        """Arm the reply deadline `msec` milliseconds from now (no later than `reply_cap_ms`)."""
         self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = msec
-        self._deadline_ms = self.packet_start_time + msec
+        deadline = self.packet_start_time + msec
+        if self.reply_cap_ms is not None:
+            deadline = min(deadline, self.reply_cap_ms)
+        self.packet_timeout = deadline - self.packet_start_time
+        self._deadline_ms = deadline
         self.received.clear()
 
     # --- receive -------------------------------------------------------------------------------
@@ -230,6 +241,7 @@ class DynamixelBus(ServoBus):
         self._packets = dynamixel_sdk.PacketHandler(1.0)
         self._lock = threading.Lock()
         self._last_goal_ids: list[int] = []  # the ids of the last valid write_goals
+        self._read_times: deque[float] = deque(maxlen=16)  # s, the last successful state reads
         self._gone: PortGone | None = None
 
     # --- lifecycle -----------------------------------------------------------------------------
@@ -256,6 +268,22 @@ class DynamixelBus(ServoBus):
             raise PortGone(
                 f"cannot open serial port {self.port_name!r} at {self.baud} baud: {err}",
                 fix=_open_fix(err),
+            ) from err
+        self._claim_port()
+
+    def _claim_port(self) -> None:
+        """Take the port's exclusive lock (flock, as pyserial's `exclusive=True`), so that a
+        second robotctl on the same U2D2 is refused instead of interleaving packets."""
+        if fcntl is None or not self._port.wait_in_select:
+            return
+        try:
+            fcntl.flock(self._port.ser.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            self.close()
+            raise PortGone(
+                f"serial port {self.port_name!r} is in use by another process ({err.strerror})",
+                fix="stop the other robotctl (run, scan, firmware) or program using this port, "
+                "then try again",
             ) from err
 
     def close(self) -> None:
@@ -370,33 +398,47 @@ class DynamixelBus(ServoBus):
     def read_states(self, ids: Sequence[int], budget_s: float | None = None) -> ReadResult:
         """Read addresses 36..46 (position .. moving) of each id in turn, one READ per servo.
 
-        Stops starting new reads once `budget_s` seconds have passed (ids left go to
-        `skipped`). A servo that times out or sends a corrupt reply goes to `failed` and the
-        others are still read; a reply with error bits is kept, its bits in `error_byte`.
-        PortGone is raised, not collected: the whole bus is gone.
+        Returns within `budget_s` seconds: a read starts only while the longest of the last
+        successful reads still fits in what is left, and a lost reply is waited for only until
+        the budget ends (ids not reached go to `skipped`). A servo that times out or sends a
+        corrupt reply goes to `failed` and the others are still read; a reply with error bits
+        is kept, its bits in `error_byte`. PortGone is raised, not collected: the bus is gone.
         """
         int_ids = _check_unique_ids(ids, "read_states")
         result = ReadResult()
-        started = time.monotonic()
-        for index, servo_id in enumerate(int_ids):
-            if budget_s is not None and time.monotonic() - started >= budget_s:
-                result.skipped.extend(int_ids[index:])
-                break
-            try:
-                result.states[servo_id] = self._read_state(servo_id)
-            except PortGone:
-                raise
-            except BusError as err:
-                result.failed[servo_id] = err
+        end = None if budget_s is None else time.monotonic() + budget_s
+        self._port.reply_cap_ms = None if end is None else end * 1000.0
+        try:
+            for index, servo_id in enumerate(int_ids):
+                t0 = time.monotonic()
+                if end is not None and end - t0 < self._expected_read_s():
+                    result.skipped.extend(int_ids[index:])
+                    break
+                try:
+                    result.states[servo_id] = self._read_state(servo_id)
+                    self._read_times.append(time.monotonic() - t0)
+                except PortGone:
+                    raise
+                except BusError as err:
+                    result.failed[servo_id] = err
+        finally:
+            self._port.reply_cap_ms = None
         return result
 
+    def _expected_read_s(self) -> float:
+        """How long a state read takes here: the longest of the last successful ones (s), or
+        the wire time of request and reply before any."""
+        if self._read_times:
+            return max(self._read_times)
+        return 10.0 * (8 + 6 + STATE_BLOCK_SIZE) / self.baud
+
     def set_torque(self, ids: Sequence[int], enabled: bool) -> None:
-        """Write Torque Enable (1 or 0) to each id, waiting for each reply.
+        """Write Torque Enable (1 or 0) to every id, waiting for each reply, also past servos
+        that fail; then raise TorqueFailed naming each that failed (`write_torque_each`).
 
         All ids are checked before the first write (ValueError: nothing sent).
         """
-        for servo_id in _check_unique_ids(ids, "set_torque"):
-            self.write(servo_id, "torque_enable", 1 if enabled else 0)
+        write_torque_each(self.write, _check_unique_ids(ids, "set_torque"), enabled)
 
     # --- internals -----------------------------------------------------------------------------
     def _read_state(self, servo_id: int) -> ServoState:

@@ -63,6 +63,36 @@ class ServoAlarm(BusError):
         )
 
 
+# Error bits with which a servo refuses the instruction itself; any other alarm bit only reports
+# a standing condition (overload, heat, voltage), and the write it answers was carried out.
+NOT_EXECUTED_BITS = AlarmBits.INSTRUCTION | AlarmBits.CHECKSUM | AlarmBits.RANGE
+
+
+class TorqueFailed(BusError):
+    """Torque Enable could not be written to some servos; every other servo was written.
+
+    `failed` maps each servo id that failed to its error; `enabled` is what was being written.
+    """
+
+    def __init__(self, enabled: bool, failed: dict[int, BusError]) -> None:
+        self.enabled = enabled
+        self.failed = dict(failed)
+        state = "on" if enabled else "off"
+        each = "; ".join(f"servo {i}: {err.message}" for i, err in sorted(failed.items()))
+        super().__init__(
+            f"torque could not be turned {state} on servo(s) {sorted(failed)} ({each})",
+            fix=(
+                "switch the robot's servo power off before touching it; then check those "
+                "servos' cables and power (robotctl scan)"
+                if not enabled
+                else "check those servos' cables and power (robotctl scan)"
+            ),
+            servo_id=min(failed),
+        )
+        if all(isinstance(err, ServoAlarm) for err in failed.values()):
+            self.exit_code = ExitCode.ALARM
+
+
 def _alarm_fix(bits: AlarmBits) -> str:
     hints = []
     if bits & AlarmBits.OVERLOAD:

@@ -1,0 +1,107 @@
+"""`robotctl run` against `robotctl sim bus` in other processes, as a user runs them: refusals
+leave nothing behind, one U2D2 has one owner, and a lossy bus is a bus problem, not an overrun."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from robot_ctl.errors import ExitCode
+
+ROBOTCTL = str(Path(sys.executable).with_name("robotctl"))
+
+
+@contextmanager
+def sim_bus(*flags: str) -> Iterator[str]:
+    """A `robotctl sim bus` process; yields its pty path."""
+    server = subprocess.Popen(
+        [ROBOTCTL, "sim", "bus", *flags],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        assert server.stdout is not None
+        port = server.stdout.readline().strip()
+        assert port.startswith("/dev/pts/"), port
+        yield port
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+
+
+def wait_until_open(pid: int, path: str, timeout_s: float) -> bool:
+    """True once process `pid` has `path` open (seen in /proc, without touching the port)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError):
+            for fd in Path(f"/proc/{pid}/fd").iterdir():
+                with contextlib.suppress(OSError):
+                    if os.readlink(fd) == path:
+                        return True
+        time.sleep(0.05)
+    return False
+
+
+def run(*flags: str, timeout: float = 90) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [ROBOTCTL, "run", "--no-telemetry", *flags],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_a_refused_run_leaves_no_trial_file(tmp_path: Path) -> None:
+    trials = tmp_path / "trials"
+    with sim_bus("--ids", "2-10,12-18") as port:  # robot_n6 needs 2..18: servo 11 is missing
+        done = run("--port", port, "--gait", "body60", "--cycles", "1", "--record", str(trials))
+    assert done.returncode == ExitCode.CONFIG, done.stderr
+    assert "servo 11" in done.stderr and "never without a servo" in done.stderr
+    assert list(trials.glob("*.mcap")) == [], "a refused trial must not leave an empty file"
+
+
+def test_a_second_run_on_the_same_u2d2_is_refused_and_the_first_is_undisturbed() -> None:
+    with sim_bus("--ids", "2-18") as port:
+        flags = ["--port", port, "--gait", "body30", "--hz", "50", "--duration", "6"]
+        first = subprocess.Popen(
+            [ROBOTCTL, "run", "--no-telemetry", *flags],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            assert wait_until_open(first.pid, port, timeout_s=30), "the first run never opened"
+            second = run("--port", port, "--gait", "body30", "--hz", "50", "--duration", "1")
+            out, err = first.communicate(timeout=60)
+        finally:
+            if first.poll() is None:
+                first.kill()
+    assert second.returncode == ExitCode.BUS, second.stderr
+    assert "in use by another process" in second.stderr, second.stderr
+    assert first.returncode == ExitCode.OK, out + err
+    assert "stopped: completed" in out, out
+
+
+def test_a_lossy_bus_at_200_hz_completes_counting_the_failures() -> None:
+    """1 % of replies lost: each costs what is left of its tick, never an overrun."""
+    with sim_bus("--ids", "2-18", "--drop-rate", "0.01", "--seed", "2") as port:
+        done = run("--port", port, "--gait", "body60", "--hz", "200", "--duration", "4")
+    assert done.returncode == ExitCode.OK, done.stdout + done.stderr
+    failures = int(done.stdout.split("bus failures ")[1].split()[0])
+    assert failures > 0, done.stdout
+
+
+def test_record_must_name_a_directory(tmp_path: Path) -> None:
+    afile = tmp_path / "a.txt"
+    afile.write_text("x")
+    for value, needle in (("", "--record is empty"), (str(afile), "is a file, not a directory")):
+        done = run("--sim", "--gait", "body30", "--cycles", "0.3", "--record", value)
+        assert done.returncode == ExitCode.USAGE, (value, done.stderr)
+        assert needle in done.stderr, done.stderr
