@@ -364,3 +364,11 @@ def test_a_second_driver_on_the_same_port_is_refused(u2d2: VirtualU2D2, bus: Dyn
     bus.close()
     with second:  # free again once the first has closed it
         assert second.ping(1).model == 12
+
+
+def test_a_path_that_is_not_a_serial_device_says_so(tmp_path) -> None:
+    plain = tmp_path / "not_a_port"
+    plain.write_bytes(b"")
+    with pytest.raises(PortGone) as caught:
+        DynamixelBus(str(plain)).open()
+    assert "not a serial device" in caught.value.fix

@@ -265,3 +265,25 @@ def test_to_dict_is_plain_json() -> None:
     assert "body" not in data["modules"][0]
     assert data["modules"][1]["body"]["servo_id"] == 4
     assert data["geometry"]["leg_length_m"] == 0.12
+
+
+def test_an_alias_bomb_is_refused_quickly(tmp_path: Path) -> None:
+    """Nested YAML aliases ("billion laughs") must not make loading exponential."""
+    text = default_robot_path(4).read_text() + 'a0: &a0 ["x", "x", "x", "x", "x", "x", "x"]\n'
+    for k in range(1, 12):
+        text += f"a{k}: &a{k} [{', '.join([f'*a{k - 1}'] * 7)}]\n"
+    path = tmp_path / "bomb.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_robot(path)
+    message = str(err.value)
+    assert "unknown key" in message and len(message) < 600, message
+
+
+def test_a_number_yaml_reads_as_text_is_explained(tmp_path: Path, n6_data) -> None:
+    path = tmp_path / "robot.yaml"
+    text = yaml.safe_dump(n6_data, sort_keys=False)
+    path.write_text(text.replace("lift_angle_deg: 20", "lift_angle_deg: 2e1"))
+    with pytest.raises(ConfigError) as err:
+        load_robot(path)
+    assert "'2e1'" in str(err.value) and "write it as 2.0e+1" in str(err.value)

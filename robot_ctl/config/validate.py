@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
+import reprlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,7 +68,7 @@ class Source:
         """A ConfigError `FILE:LINE: key.path = value: problem` with `fix`."""
         line = self.line_of(parts)
         where = f"{self.path}:{line}" if line else f"{self.path}"
-        shown = f" = {value!r}" if value is not ... else ""
+        shown = f" = {_short_repr.repr(value)}" if value is not ... else ""
         return ConfigError(f"{where}: {format_key_path(parts)}{shown}: {problem}", fix)
 
 
@@ -173,16 +175,41 @@ class Node:
         return self.value
 
 
+# Values in messages are cut short: a whole module list (or an alias bomb) is no help there.
+_short_repr = reprlib.Repr()
+_short_repr.maxstring = 60
+_short_repr.maxother = 60
+_short_repr.maxlist = _short_repr.maxdict = 4
+_short_repr.maxlevel = 2
+
+
 def _kind(value: Any) -> str:
     if value is None:
         return "nothing (an empty value)"
     if isinstance(value, bool):
         return f"the boolean {str(value).lower()}"
     if isinstance(value, str):
-        return f"the string {value!r}"
+        if _LOOKS_LIKE_NUMBER.fullmatch(value.strip()):
+            # YAML 1.1 reads 1e9 (no dot, no exponent sign) as a string.
+            number = _as_yaml_float(value)
+            return f"the string {value!r} (YAML reads it as text: write it as {number})"
+        return f"the string {_short_repr.repr(value)}"
     if isinstance(value, int | float):
         return f"the number {value!r}"
     return f"a {type(value).__name__}"
+
+
+_LOOKS_LIKE_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
+def _as_yaml_float(text: str) -> str:
+    """`text` (a number YAML 1.1 took for a string) written so that YAML reads a number."""
+    mantissa, exponent = re.split("[eE]", text.strip())
+    if "." not in mantissa:
+        mantissa += ".0"
+    if exponent[0] not in "+-":
+        exponent = "+" + exponent
+    return f"{mantissa}e{exponent}"
 
 
 def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
@@ -211,7 +238,7 @@ def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
                 f"{file}: {what} is empty", f"write the {what} as YAML (see the shipped examples)"
             )
         lines: dict[tuple[PathPart, ...], int] = {}
-        _record_lines(root, (), lines, file)
+        _record_lines(root, (), lines, file, set())
         data = loader.construct_document(root)
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
@@ -229,10 +256,21 @@ def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
 
 
 def _record_lines(
-    node: yaml.Node, parts: tuple[PathPart, ...], lines: dict[tuple[PathPart, ...], int], file: Path
+    node: yaml.Node,
+    parts: tuple[PathPart, ...],
+    lines: dict[tuple[PathPart, ...], int],
+    file: Path,
+    visited: set[int],
 ) -> None:
-    """Map each key path under `node` to its 1-based line; raise on duplicate mapping keys."""
+    """Map each key path under `node` to its 1-based line; raise on duplicate mapping keys.
+
+    A node reached again through a YAML alias is not walked again (`visited` holds node ids),
+    so nested aliases cannot make the walk exponential.
+    """
     lines.setdefault(parts, node.start_mark.line + 1)
+    if id(node) in visited:
+        return
+    visited.add(id(node))
     if isinstance(node, yaml.MappingNode):
         seen: dict[str, int] = {}
         for key_node, value_node in node.value:
@@ -246,7 +284,7 @@ def _record_lines(
                 )
             seen[key] = line
             lines[(*parts, key)] = line
-            _record_lines(value_node, (*parts, key), lines, file)
+            _record_lines(value_node, (*parts, key), lines, file, visited)
     elif isinstance(node, yaml.SequenceNode):
         for index, item_node in enumerate(node.value):
-            _record_lines(item_node, (*parts, index), lines, file)
+            _record_lines(item_node, (*parts, index), lines, file, visited)

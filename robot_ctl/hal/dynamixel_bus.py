@@ -574,6 +574,8 @@ def _open_fix(err: BaseException) -> str:
     text = str(err)
     if "ermission" in text:
         return "add your user to the 'dialout' group (sudo usermod -aG dialout $USER), log in again"
+    if "Inappropriate ioctl" in text:
+        return "that path is not a serial device: pass the U2D2 port (/dev/ttyUSB0, --port auto)"
     if "No such file" in text or "could not open" in text:
         return "check the path (robotctl scan --port auto finds a U2D2) and the USB cable"
     return "check that no other program has the port open and that the U2D2 is plugged in"
