@@ -54,6 +54,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     where.add_argument("--port", help="serial port of the U2D2, or 'auto'")
     where.add_argument("--sim", action="store_true", help="run on the simulated servos")
     p.add_argument("--baud", type=int, default=1_000_000, help="bus baud rate (default 1000000)")
+    p.add_argument(
+        "--latency-ms",
+        type=float,
+        default=1.0,
+        help="USB latency the reply timeout allows for (default 1; use 16 if the FTDI latency "
+        "timer cannot be lowered)",
+    )
     end = p.add_mutually_exclusive_group()
     end.add_argument("--cycles", type=float, help="stop after this many gait cycles")
     end.add_argument("--duration", type=float, help="stop after this many seconds")
@@ -106,6 +113,11 @@ def _validate(args: argparse.Namespace) -> None:
             raise UsageError(
                 f"{', '.join(given)} only apply to the simulator", "add --sim, or drop them"
             )
+    if not (math.isfinite(args.latency_ms) and 0 < args.latency_ms <= 255):
+        raise UsageError(
+            f"--latency-ms {args.latency_ms:g} must be above 0 and at most 255",
+            "give the FTDI latency timer in ms (1 after the fix; 16 is the Linux default)",
+        )
     if args.robot and args.modules is not None:
         raise UsageError("--robot and --modules both given", "pass only one of them")
     if args.record is not None and not args.record.strip():
@@ -130,7 +142,9 @@ def _open_real_bus(args: argparse.Namespace) -> ServoBus:
     from robot_ctl.hal.port_discovery import resolve_port
 
     try:
-        return DynamixelBus(resolve_port(args.port), baud=args.baud)
+        return DynamixelBus(
+            resolve_port(args.port), baud=args.baud, latency_timer_ms=args.latency_ms
+        )
     except ValueError as err:
         raise UsageError(str(err), "pass a baud rate the AX-12A supports") from None
 
@@ -334,7 +348,7 @@ def _telemetry_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) 
         info=_info_payload(plan, robot_yaml).decode(),
         listen=args.zenoh_listen,
         connect=args.zenoh_connect,
-        config_file=str(args.zenoh_config) if args.zenoh_config else None,
+        config_file=None if args.zenoh_config is None else str(args.zenoh_config),
     )
 
 

@@ -321,6 +321,12 @@ class TrialRunner:
         """Before anything is energised: every servo's present angle (rad, servo order), each
         inside its joint limits and none in alarm. Raises ServoAlarm, BusError or ConfigError."""
         result = self.bus.read_states(self.ids)
+        for _ in range(PING_ATTEMPTS - 1):  # a lost reply is not yet a fault: ask again
+            if not result.failed:
+                break
+            again = self.bus.read_states(sorted(result.failed))
+            result.states.update(again.states)
+            result.failed = again.failed
         if result.failed:
             servo_id, err = next(iter(result.failed.items()))
             raise err if isinstance(err, BusError) else BusError(str(err), servo_id=servo_id)

@@ -123,11 +123,15 @@ class ServoBus(ABC):
         """
 
 
+TORQUE_WRITE_ATTEMPTS = 3  # tries per servo before a Torque Enable write counts as failed
+
+
 def write_torque_each(
     write: Callable[[int, str, int], None], ids: Sequence[int], enabled: bool
 ) -> None:
     """Write Torque Enable (1 or 0) to every id with `write(id, item, value)`, continuing past
-    servos that fail, so that one dead or alarmed servo never leaves the others energised.
+    servos that fail, so that one dead or alarmed servo never leaves the others energised. A
+    servo whose reply is lost or garbled is asked again, up to TORQUE_WRITE_ATTEMPTS times.
 
     A reply with alarm bits counts as written when turning torque off (the servo carried the
     write out and reports a standing overload or heat), unless its bits say it refused the
@@ -135,14 +139,18 @@ def write_torque_each(
     """
     failed: dict[int, BusError] = {}
     for servo_id in ids:
-        try:
-            write(servo_id, "torque_enable", 1 if enabled else 0)
-        except PortGone:
-            raise
-        except ServoAlarm as err:
-            if enabled or err.error_byte & NOT_EXECUTED_BITS:
+        for attempt in range(TORQUE_WRITE_ATTEMPTS):
+            try:
+                write(servo_id, "torque_enable", 1 if enabled else 0)
+            except PortGone:
+                raise
+            except ServoAlarm as err:
+                if enabled or err.error_byte & NOT_EXECUTED_BITS:
+                    failed[servo_id] = err
+            except BusError as err:  # a lost or garbled reply: the write is safe to repeat
+                if attempt + 1 < TORQUE_WRITE_ATTEMPTS:
+                    continue
                 failed[servo_id] = err
-        except BusError as err:
-            failed[servo_id] = err
+            break
     if failed:
         raise TorqueFailed(enabled, failed)
