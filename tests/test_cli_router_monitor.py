@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
+import pty
 import queue
 import signal
 import socket
@@ -19,7 +22,12 @@ import zenoh
 from robot_ctl import messages
 from robot_ctl.errors import UsageError
 from robot_ctl.telemetry.publisher import TelemetryPublisher
-from robot_ctl.telemetry.session import make_config, open_session
+from robot_ctl.telemetry.session import (
+    add_zenoh_flags,
+    config_from_args,
+    make_config,
+    open_session,
+)
 
 ROBOTCTL = "import sys; from robot_ctl.cli import main; sys.exit(main(sys.argv[1:]))"
 INFO = b'{"robot":"n8","gait":"body60","version":"0.1.0"}'
@@ -187,6 +195,10 @@ def test_monitor_json_prints_each_message_and_liveliness(robot_endpoint: str) ->
             lines = [monitor.next_line() for _ in sent]
             expected = [f'{{"key":"robotctl/n8/{k}","payload":{p.decode()}}}' for k, p in sent]
             assert sorted(lines) == sorted(expected)
+            session.put("robotctl/n8/state", b'{"voltage_v": NaN, "t": [Infinity, 1]}')  # foreign
+            assert monitor.next_line() == (
+                '{"key":"robotctl/n8/state","payload":{"voltage_v":null,"t":[null,1]}}'
+            )
             telemetry.close()
             assert json.loads(monitor.next_line()) == {"key": "robotctl/n8/alive", "alive": False}
         finally:
@@ -210,17 +222,169 @@ def test_monitor_count_exits_by_itself(robot_endpoint: str) -> None:
     assert keys == ["robotctl/n8/cmd", "robotctl/n8/cmd"]
 
 
-def test_monitor_json_says_on_stderr_where_it_listens_and_when_nothing_comes() -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nobody listens here
-    proc = run_robotctl("monitor", "--zenoh-connect", endpoint, "--json", "--duration", "6.5")
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout == "", "stdout carries only JSON lines"
-    assert f"watching robotctl/*/** via {endpoint}" in proc.stderr, proc.stderr
-    assert f"nothing from robotctl/*/** via {endpoint} in 5 s" in proc.stderr, proc.stderr
-
-
 def test_monitor_bad_flags() -> None:
     proc = run_robotctl("monitor", "--robot", "a/b")
     assert proc.returncode == 2 and "--robot 'a/b'" in proc.stderr
     proc = run_robotctl("monitor", "--zenoh-connect", "localhost")
     assert proc.returncode == 2 and "--zenoh-connect" in proc.stderr
+    proc = run_robotctl("monitor", "--zenoh-connect", "tcp//127.0.0.1:27447")
+    assert proc.returncode == 2 and "contains '/'" in proc.stderr, proc.stderr
+    assert "tcp/HOST:PORT" in proc.stderr
+    proc = run_robotctl("monitor", "--count", "abc")
+    assert proc.returncode == 2 and "_positive_int" not in proc.stderr
+    assert "argument --count: expected a whole number >= 1" in proc.stderr, proc.stderr
+    proc = run_robotctl("monitor", "--duration", "soon")
+    assert proc.returncode == 2 and "argument --duration: expected seconds > 0" in proc.stderr
+    proc = run_robotctl("router", "--auth", "")
+    assert proc.returncode == 3 and "--auth '': empty file name" in proc.stderr, proc.stderr
+
+
+def viewer_session_args(endpoint: str) -> argparse.Namespace:
+    """The parsed flags of `robotctl monitor --zenoh-connect ENDPOINT`."""
+    parser = argparse.ArgumentParser()
+    add_zenoh_flags(parser)
+    return parser.parse_args(["--zenoh-connect", endpoint])
+
+
+def test_run_through_a_router_reaches_monitors(router: Robotctl, router_endpoint: str) -> None:
+    """The README topology: router, `run --zenoh-connect R`, `monitor --zenoh-connect R`.
+
+    With peer sessions on both sides the router relayed nothing; data, the liveliness token and
+    the info queryable must all pass through it.
+    """
+    monitor = Robotctl("monitor", "--zenoh-connect", router_endpoint, "--json")
+    config = config_from_args(viewer_session_args(router_endpoint), role="viewer")
+    alive: queue.SimpleQueue[bool] = queue.SimpleQueue()
+    try:
+        with open_session(config) as viewer:
+            viewer.liveliness().declare_subscriber(
+                "robotctl/*/alive", lambda s: alive.put(s.kind == zenoh.SampleKind.PUT)
+            )
+            run_argv = ["run", "--sim", "--gait", "body60", "--freq", "1", "--cycles", "1"]
+            run = subprocess.Popen(
+                [sys.executable, "-c", ROBOTCTL, *run_argv, "--zenoh-connect", router_endpoint],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            try:
+                assert alive.get(timeout=30) is True, "no liveliness token through the router"
+                replies = [r.ok for r in viewer.get("robotctl/*/info", timeout=5) if r.ok]
+                assert replies, "the info queryable did not answer through the router"
+                info = json.loads(replies[0].payload.to_bytes())
+                assert str(replies[0].key_expr) == "robotctl/centipede-n6/info"
+                assert (info["robot"], info["gait"]) == ("centipede-n6", "body60")
+                _, run_err = run.communicate(timeout=60)
+            finally:
+                if run.poll() is None:
+                    run.kill()
+                    run.wait()
+            assert run.returncode == 0, run_err
+            assert alive.get(timeout=10) is False
+        lines = []
+        while {"key": "robotctl/centipede-n6/alive", "alive": False} not in lines:
+            lines.append(json.loads(monitor.next_line()))
+    finally:
+        monitor.stop()
+    while not monitor.lines.empty():  # the token may go before the last messages arrive
+        lines.append(json.loads(monitor.lines.get()))
+    assert lines[0] == {"key": "robotctl/centipede-n6/alive", "alive": True}
+    kinds = [line["key"].rsplit("/", 1)[1] for line in lines if "payload" in line]
+    assert kinds.count("cmd") > 100 and "loop" in kinds and "state" in kinds
+    events = [line["payload"]["kind"] for line in lines if line["key"].endswith("/event")]
+    assert events[0] == "start" and events[-1] == "stop", events
+
+
+def read_all(fd: int, into: list[bytes]) -> None:
+    """Read a pty master until the child side closes (EIO on Linux)."""
+    while True:
+        try:
+            chunk = os.read(fd, 4096)
+        except OSError:
+            return
+        if not chunk:
+            return
+        into.append(chunk)
+
+
+def test_every_monitor_view_says_why_nothing_arrives(tmp_path: Path, router_endpoint: str) -> None:
+    """After 5 s of silence each view says why: nothing listens there, a router refused the
+    session (credentials), or nobody connected to a listening monitor. Runs side by side."""
+    users = tmp_path / "users.txt"
+    users.write_text("alice:s3cret\n")
+    router = Robotctl("router", "--listen", router_endpoint, "--auth", str(users))
+    nobody = f"tcp/127.0.0.1:{free_port()}"
+    listen = f"tcp/127.0.0.1:{free_port()}"
+    try:
+        assert "user/password required" in router.next_line()
+        duration = ["--duration", "6.5"]
+        views = {
+            "plain": ["monitor", "--zenoh-connect", nobody, *duration],
+            "json": ["monitor", "--zenoh-connect", nobody, "--json", *duration],
+            "auth": ["monitor", "--zenoh-connect", router_endpoint, "--json", *duration],
+            "listen": ["monitor", "--zenoh-listen", listen, *duration],
+        }
+        procs = {
+            name: subprocess.Popen(
+                [sys.executable, "-c", ROBOTCTL, *argv],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for name, argv in views.items()
+        }
+        master, child = pty.openpty()
+        terminal = subprocess.Popen(
+            [sys.executable, "-c", ROBOTCTL, "monitor", "--zenoh-connect", nobody, *duration],
+            stdout=child,
+            stderr=subprocess.PIPE,
+        )
+        os.close(child)
+        screen: list[bytes] = []
+        reader = threading.Thread(target=read_all, args=(master, screen), daemon=True)
+        reader.start()
+        results = {name: proc.communicate(timeout=30) for name, proc in procs.items()}
+        assert terminal.wait(30) == 0
+        reader.join(10)
+        os.close(master)
+    finally:
+        router.stop(signal.SIGTERM)
+    for name, proc in procs.items():
+        assert proc.returncode == 0, (name, results[name])
+    out, err = results["plain"]
+    assert f"robotctl monitor: watching robotctl/*/** via {nobody}" in out
+    assert f"nothing from robotctl/*/** via {nobody} in 5 s: nothing accepts connections" in out
+    assert "waiting for telemetry" in out
+    out, err = results["json"]
+    assert out == "", "stdout carries only JSON lines"
+    assert f"nothing from robotctl/*/** via {nobody} in 5 s: nothing accepts connections" in err
+    out, err = results["auth"]
+    assert out == ""
+    assert f"{router_endpoint} accepts connections but refused the zenoh session" in err, err
+    assert "--auth" in err and "user and password" in err
+    out, err = results["listen"]
+    assert f"watching robotctl/*/** listening on {listen}" in out, out
+    assert "via the network" not in out
+    assert f"no robot connected: start robotctl run --zenoh-connect {listen}" in out
+    drawn = b"".join(screen).decode("utf-8", "replace")
+    assert "waiting for any robot" in drawn
+    assert f"nothing from robotctl/*/** via {nobody} in 5 s: nothing accepts" in drawn, drawn[-500:]
+
+
+def test_monitor_started_before_the_run_gets_it_when_it_comes_up(robot_endpoint: str) -> None:
+    """The local setup: a monitor (a client) waiting for a run that listens (a peer)."""
+    monitor = Robotctl("monitor", "--zenoh-connect", robot_endpoint, "--json", "--count", "50")
+    try:
+        time.sleep(1.0)  # the monitor finds nothing to connect to yet and keeps trying
+        assert monitor.proc.poll() is None
+        run = run_robotctl(
+            "run", "--sim", "--gait", "body60", "--freq", "1", "--cycles", "1",
+            "--zenoh-listen", robot_endpoint,
+        )  # fmt: skip
+        assert run.returncode == 0, run.stderr
+        lines = [json.loads(monitor.next_line()) for _ in range(51)]
+        assert monitor.proc.wait(10) == 0
+    finally:
+        monitor.stop()
+    assert lines[0] == {"key": "robotctl/centipede-n6/alive", "alive": True}
+    assert all(line["key"].startswith("robotctl/centipede-n6/") for line in lines)

@@ -111,3 +111,30 @@ def test_garbage_messages_are_counted_not_fatal() -> None:
     text = "\n".join(model.render(S))
     assert "1 message(s) were not JSON objects" in text
     assert "overruns -" in text
+
+
+def strict_json(line: str) -> object:
+    def refuse(constant: str) -> None:
+        raise AssertionError(f"{constant} is not JSON")
+
+    return json.loads(line, parse_constant=refuse)
+
+
+def test_json_line_is_strict_json_for_nan_and_infinity() -> None:
+    foreign = b'{"x": NaN, "y": [Infinity, -Infinity], "z": 1e999, "w": 1.5, "s": "NaN"}'
+    line = json_line("robotctl/n8/state", foreign)
+    assert strict_json(line) == {
+        "key": "robotctl/n8/state",
+        "payload": {"x": None, "y": [None, None], "z": None, "w": 1.5, "s": "NaN"},
+    }
+    multi_line = json_line("robotctl/n8/state", b'{"a":\n  1}')
+    assert "\n" not in multi_line and strict_json(multi_line)["payload"] == {"a": 1}
+
+
+def test_deeply_nested_payload_is_counted_not_fatal() -> None:
+    bomb = b"[" * 100_000
+    assert "not a JSON object" in json.loads(json_line("robotctl/n8/cmd", bomb))["error"]
+    model = MonitorModel()
+    assert model.on_sample("robotctl/n8/cmd", bomb, S) == "n8"
+    assert model.robots["n8"].bad_messages == 1
+    assert model.on_info("robotctl/n8/info", bomb) is None  # ignored, not raised

@@ -51,6 +51,7 @@ def test_connect_only_listens_nowhere_and_flags_override() -> None:
         ("tcp/:7447", "HOST:PORT"),
         ("bogus/127.0.0.1:7447", "unknown protocol"),
         ("tcp/[::1:7447", "unbalanced"),
+        ("tcp//127.0.0.1:7447", "contains '/'"),
     ],
 )
 def test_bad_endpoints_name_the_flag(endpoint: str, why: str) -> None:
@@ -59,6 +60,27 @@ def test_bad_endpoints_name_the_flag(endpoint: str, why: str) -> None:
     assert "--zenoh-listen" in str(err.value)
     with pytest.raises(UsageError, match="--zenoh-connect"):
         zs.make_config(connect=[endpoint])
+
+
+def test_slash_in_host_shows_the_right_form() -> None:
+    with pytest.raises(UsageError) as err:
+        zs.make_config(connect=["tcp//127.0.0.1:27447"])
+    assert "--zenoh-connect 'tcp//127.0.0.1:27447'" in str(err.value)
+    assert "tcp/HOST:PORT" in err.value.fix
+
+
+def test_connecting_without_listening_is_a_client_else_a_peer() -> None:
+    assert value(zs.make_config(connect=["tcp/127.0.0.1:9000"]), "mode") == "client"
+    both = zs.make_config(listen=["tcp/127.0.0.1:9001"], connect=["tcp/127.0.0.1:9000"])
+    assert value(both, "mode") == "peer"
+    assert value(zs.make_config(), "mode") == "peer"
+    assert value(zs.make_config(connect=["tcp/127.0.0.1:9000"], mode="peer"), "mode") == "peer"
+    robot = zs.config_from_args(parse(["--zenoh-connect", "tcp/127.0.0.1:9"]), role="robot")
+    assert value(robot, "mode") == "client"
+    assert value(zs.config_from_args(parse([]), role="viewer"), "mode") == "client"
+    listening_viewer = zs.config_from_args(parse(["--zenoh-listen", "tcp/127.0.0.1:9"]), "viewer")
+    assert value(listening_viewer, "mode") == "peer"
+    assert value(listening_viewer, "connect/endpoints") == []
 
 
 def test_bad_mode_is_refused() -> None:
@@ -81,6 +103,29 @@ def test_config_file_errors_name_the_flag(tmp_path: Path) -> None:
     text.write_text("{}")
     with pytest.raises(ConfigError, match=r"\.json5"):
         zs.make_config(config_file=text)
+
+
+def test_config_file_messages_say_what_is_wrong(tmp_path: Path) -> None:
+    truncated = tmp_path / "truncated.json5"
+    truncated.write_text('{ mode: "client",\n  connect: { endpoints: [')
+    with pytest.raises(ConfigError) as err:
+        zs.make_config(config_file=truncated)
+    message = str(err.value)
+    assert "line 2, column 26: expected array, boolean, null, number, object, or string" in message
+    assert "connect: { endpoints: [" in message and "^" in message
+    half_auth = tmp_path / "half_auth.json5"
+    half_auth.write_text('{ mode: "client", transport: { auth: { usrpwd: { user: "alice" } } } }')
+    with pytest.raises(ConfigError) as err:
+        zs.make_config(config_file=half_auth)
+    message = str(err.value)
+    assert "transport.auth.usrpwd has a user but no password" in message
+    assert len(message) < 300, "no dump of the whole config"
+    folder = tmp_path / "lab.json5"
+    folder.mkdir()
+    with pytest.raises(ConfigError, match="is a directory"):
+        zs.make_config(config_file=folder)
+    with pytest.raises(ConfigError, match="empty file name"):
+        zs.make_config(config_file="")
 
 
 def test_config_file_is_the_base_and_flags_override_its_endpoints(tmp_path: Path) -> None:
@@ -179,3 +224,19 @@ def test_bad_auth_files_name_file_and_line(tmp_path: Path, text: str, why: str) 
 def test_missing_auth_file_is_a_config_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"--auth .*cannot read"):
         zs.read_auth_file(tmp_path / "nope.txt")
+    with pytest.raises(ConfigError, match=r"--auth '': empty file name"):
+        zs.read_auth_file("")
+    with pytest.raises(ConfigError, match="is a directory"):
+        zs.read_auth_file(tmp_path)
+
+
+def test_unreachable_reason_tells_nothing_there_from_a_refusal() -> None:
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        busy = f"tcp/127.0.0.1:{listener.getsockname()[1]}"
+        nobody = f"tcp/127.0.0.1:{free_port()}"
+        assert "nothing accepts connections" in zs.unreachable_reason([nobody])
+        refused = zs.unreachable_reason([nobody, busy])
+        assert f"{busy} accepts connections but refused" in refused and "--auth" in refused
+        assert "check the user/password" in zs.unreachable_reason([busy], has_credentials=True)

@@ -8,10 +8,13 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
+from contextlib import ExitStack
 from typing import TextIO
 
 import zenoh
 
+from robot_ctl.errors import UsageError
 from robot_ctl.telemetry import keys
 from robot_ctl.telemetry import session as zsession
 from robot_ctl.telemetry.monitor import MonitorModel, alive_json_line, json_line
@@ -19,7 +22,8 @@ from robot_ctl.telemetry.monitor import MonitorModel, alive_json_line, json_line
 REFRESH_S = 0.25  # terminal view refresh period
 STATUS_S = 1.0  # status-line period when stdout is not a terminal
 INFO_TIMEOUT_S = 2.0
-QUIET_HINT_S = 5.0  # --json: say so on stderr when nothing has arrived by then
+QUIET_HINT_S = 5.0  # say why when nothing has arrived by then (--json: on stderr)
+RETRY_S = 0.25  # a client monitor retries reaching its endpoints this often
 _HOME = "\x1b[H"  # cursor to the top left
 _CLEAR_LINE = "\x1b[K"  # clear to the end of the line
 _CLEAR_BELOW = "\x1b[J"  # clear to the end of the screen
@@ -27,16 +31,22 @@ _CLEAR_SCREEN = "\x1b[2J"  # once, before the first view
 
 
 def _positive_int(text: str) -> int:
-    value = int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
     if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1 (e.g. 100), got {text!r}")
     return value
 
 
 def _positive_float(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected seconds > 0 (e.g. 10 or 2.5), got {text!r}")
     return value
 
 
@@ -89,14 +99,18 @@ class _Inbox:
 
 
 def run_monitor(args: argparse.Namespace) -> int:
-    """Run the monitor until Ctrl-C, SIGTERM, --count or --duration; returns 0."""
+    """Run the monitor until Ctrl-C, SIGTERM, --count or --duration; returns 0.
+
+    A monitor that only connects (a zenoh client) keeps trying to reach its endpoints until
+    then, and says why nothing arrives after QUIET_HINT_S (nothing listens there, or a router
+    refused the session: credentials).
+    """
     robot = keys.validate_robot_name(args.robot, "--robot") if args.robot is not None else None
     config = zsession.config_from_args(args, role="viewer")
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda _sig, _frame: stop.set())
     try:
-        with zsession.open_session(config) as session:
-            return _watch(session, config, robot, args, stop, sys.stdout)
+        return _Monitor(config, robot, args, stop, sys.stdout).run()
     except KeyboardInterrupt:
         return 0
     except BrokenPipeError:  # e.g. piped into `head`
@@ -105,84 +119,176 @@ def run_monitor(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
 
 
-def _watch(
-    session: zenoh.Session,
-    config: zenoh.Config,
-    robot: str | None,
-    args: argparse.Namespace,
-    stop: threading.Event,
-    out: TextIO,
-) -> int:
-    inbox = _Inbox()
-    model = MonitorModel(robot)
-    as_json = bool(args.json)
-    tty = out.isatty() and not as_json
-    session.declare_subscriber(keys.data_pattern(robot), inbox.on_data)
-    session.liveliness().declare_subscriber(keys.alive_pattern(robot), inbox.on_alive, history=True)
-    session.get(keys.info_pattern(robot), inbox.on_info, timeout=INFO_TIMEOUT_S)
-    endpoints = ", ".join(zsession.endpoints(config, "connect")) or "the network"
-    # With --json, stdout carries only the JSON lines: notes for the user go to stderr.
-    notes = sys.stderr if as_json else out
-    print(f"robotctl monitor: watching {keys.data_pattern(robot)} via {endpoints}", file=notes)
-    if tty:
-        out.write(_CLEAR_SCREEN)
-    start = time.monotonic()
-    deadline = start + args.duration if args.duration else None
-    shown = 0
-    heard = False  # any sample or liveliness token yet
-    quiet_hint_at = start + QUIET_HINT_S if as_json else None
-    next_draw = start
-    period = REFRESH_S if tty else STATUS_S
-    while not stop.is_set():
-        now = time.monotonic()
-        if deadline is not None and now >= deadline:
-            break
-        if not as_json and now >= next_draw:
-            _draw(model, out, tty)
-            next_draw = now + period
-        if quiet_hint_at is not None and now >= quiet_hint_at:
-            quiet_hint_at = None
-            if not heard:
-                print(
-                    f"robotctl monitor: nothing from {keys.data_pattern(robot)} via {endpoints} "
-                    f"in {QUIET_HINT_S:g} s: is a robotctl run (or router) reachable there?",
-                    file=sys.stderr,
-                    flush=True,
-                )
-        wait = 0.2 if as_json else min(0.2, next_draw - now)
-        if deadline is not None:
-            wait = min(wait, deadline - now)
-        try:
-            tag, key, value = inbox.items.get(timeout=max(0.0, wait))
-        except queue.Empty:
-            continue
-        heard = True
-        if tag == "data":
-            assert isinstance(value, bytes)
-            if model.on_sample(key, value, time.monotonic_ns()) is None:
-                continue
-            shown += 1
-            if as_json:
-                print(json_line(key, value), file=out, flush=True)
-            if args.count is not None and shown >= args.count:
+def _where(config: zenoh.Config) -> str:
+    """Where the monitor looks, for messages: the endpoints it connects to and/or listens on."""
+    connect = ", ".join(zsession.endpoints(config, "connect"))
+    listen = ", ".join(zsession.endpoints(config, "listen"))
+    if connect and listen:
+        return f"via {connect} (and listening on {listen})"
+    if connect:
+        return f"via {connect}"
+    return f"listening on {listen}" if listen else "via no endpoint (check --zenoh-config)"
+
+
+def _is_unreachable(err: UsageError) -> bool:
+    return "unable to connect" in str(err.__cause__ or err).lower()
+
+
+class _Monitor:
+    """One monitor run: reach the endpoints, subscribe, show what arrives."""
+
+    def __init__(
+        self,
+        config: zenoh.Config,
+        robot: str | None,
+        args: argparse.Namespace,
+        stop: threading.Event,
+        out: TextIO,
+    ) -> None:
+        self.config = config
+        self.robot = robot
+        self.args = args
+        self.stop = stop
+        self.out = out
+        self.inbox = _Inbox()
+        self.model = MonitorModel(robot)
+        self.as_json = bool(args.json)
+        self.tty = out.isatty() and not self.as_json
+        # With --json, stdout carries only the JSON lines: notes for the user go to stderr.
+        self.notes = sys.stderr if self.as_json else out
+        self.pattern = keys.data_pattern(robot)
+        self.where = _where(config)
+        self.client = zsession.mode_of(config) == "client"
+        self.start = time.monotonic()
+        self.deadline = self.start + args.duration if args.duration else None
+        self.hint: str | None = None  # shown in the terminal view while nothing has arrived
+        self.hint_at: float | None = self.start + QUIET_HINT_S
+        self.next_draw = self.start
+        self.period = REFRESH_S if self.tty else STATUS_S
+
+    def run(self) -> int:
+        """Reach the endpoints, then watch; returns 0."""
+        print(f"robotctl monitor: watching {self.pattern} {self.where}", file=self.notes)
+        if self.tty:
+            self.out.write(_CLEAR_SCREEN)
+        with ExitStack() as stack:
+            session = self._open(stack)
+            if session is not None:
+                self._watch(session)
+        if not self.as_json:
+            self._draw()
+        return 0
+
+    def _time_left(self, now: float) -> bool:
+        return not self.stop.is_set() and (self.deadline is None or now < self.deadline)
+
+    def _open(self, stack: ExitStack) -> zenoh.Session | None:
+        """The open session, or None when stopped before any endpoint could be reached."""
+        while True:
+            try:
+                session = stack.enter_context(zsession.open_session(self.config))
+            except UsageError as err:
+                if not (self.client and _is_unreachable(err)):
+                    raise
+            else:
+                if self.hint is not None:  # reached at last: the next hint, if any, says why
+                    self.hint = None
+                    self.hint_at = time.monotonic() + QUIET_HINT_S
+                return session
+            retry_at = time.monotonic() + RETRY_S
+            while True:
+                now = time.monotonic()
+                if not self._time_left(now):
+                    return None
+                if now >= retry_at:
+                    break
+                self._tick(now, self._unreachable_hint)
+                time.sleep(min(0.05, retry_at - now))
+
+    def _unreachable_hint(self) -> str:
+        reason = zsession.unreachable_reason(
+            zsession.endpoints(self.config, "connect"), zsession.has_credentials(self.config)
+        )
+        return f"{reason}; still trying"
+
+    def _quiet_hint(self) -> str:
+        if self.client:
+            return (
+                "connected, but no robot publishes there: is a robotctl run up and connected "
+                "to it (--zenoh-connect)?"
+            )
+        if not zsession.endpoints(self.config, "connect"):
+            listen = ", ".join(zsession.endpoints(self.config, "listen"))
+            return f"no robot connected: start robotctl run --zenoh-connect {listen}"
+        return "is a robotctl run (or router) reachable there?"
+
+    def _tick(self, now: float, hint: Callable[[], str]) -> None:
+        """Redraw when due, and give the quiet hint once when it is due."""
+        if self.hint_at is not None and now >= self.hint_at:
+            self.hint_at = None
+            self.hint = (
+                f"robotctl monitor: nothing from {self.pattern} {self.where} in "
+                f"{QUIET_HINT_S:g} s: {hint()}"
+            )
+            if not self.tty:
+                print(self.hint, file=self.notes, flush=True)
+        if not self.as_json and now >= self.next_draw:
+            self._draw()
+            self.next_draw = now + self.period
+
+    def _watch(self, session: zenoh.Session) -> None:
+        inbox, model, args, out = self.inbox, self.model, self.args, self.out
+        robot = self.robot
+        session.declare_subscriber(self.pattern, inbox.on_data)
+        session.liveliness().declare_subscriber(
+            keys.alive_pattern(robot), inbox.on_alive, history=True
+        )
+        session.get(keys.info_pattern(robot), inbox.on_info, timeout=INFO_TIMEOUT_S)
+        if self.hint_at is not None:  # give the liveliness history a moment to arrive
+            self.hint_at = max(self.hint_at, time.monotonic() + 1.0)
+        shown = 0
+        while True:
+            now = time.monotonic()
+            if not self._time_left(now):
                 break
-        elif tag == "alive":
-            name = model.on_alive(key, bool(value))
-            if name is not None and as_json:
-                print(alive_json_line(key, bool(value)), file=out, flush=True)
-            if name is not None and value:
-                session.get(keys.info_pattern(name), inbox.on_info, timeout=INFO_TIMEOUT_S)
-        elif tag == "info":
-            assert isinstance(value, bytes)
-            model.on_info(key, value)
-    if not as_json:
-        _draw(model, out, tty)
-    return 0
+            self._tick(now, self._quiet_hint)
+            wait = 0.2 if self.as_json else min(0.2, self.next_draw - now)
+            if self.hint_at is not None:
+                wait = min(wait, self.hint_at - now)
+            if self.deadline is not None:
+                wait = min(wait, self.deadline - now)
+            try:
+                tag, key, value = inbox.items.get(timeout=max(0.0, wait))
+            except queue.Empty:
+                continue
+            self.hint_at = self.hint = None  # something arrived: no hint any more
+            if tag == "data":
+                assert isinstance(value, bytes)
+                if model.on_sample(key, value, time.monotonic_ns()) is None:
+                    continue
+                shown += 1
+                if self.as_json:
+                    print(json_line(key, value), file=out, flush=True)
+                if args.count is not None and shown >= args.count:
+                    break
+            elif tag == "alive":
+                name = model.on_alive(key, bool(value))
+                if name is not None and self.as_json:
+                    print(alive_json_line(key, bool(value)), file=out, flush=True)
+                if name is not None and value:
+                    session.get(keys.info_pattern(name), inbox.on_info, timeout=INFO_TIMEOUT_S)
+            elif tag == "info":
+                assert isinstance(value, bytes)
+                model.on_info(key, value)
+
+    def _draw(self) -> None:
+        _draw(self.model, self.out, self.tty, self.hint)
 
 
-def _draw(model: MonitorModel, out: TextIO, tty: bool) -> None:
+def _draw(model: MonitorModel, out: TextIO, tty: bool, hint: str | None = None) -> None:
     if tty:  # redraw in place without clearing first (no flicker)
-        body = "\n".join(line + _CLEAR_LINE for line in model.render())
+        lines = model.render() + (["", hint] if hint else [])
+        body = "\n".join(line + _CLEAR_LINE for line in lines)
         out.write(_HOME + body + "\n" + _CLEAR_BELOW)
     else:
         out.write(model.status_line() + "\n")

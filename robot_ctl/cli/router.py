@@ -21,7 +21,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "router",
         help="run a zenoh router so robots and monitors on different machines find each other",
         description="Run a zenoh router (a Python session in router mode). Robots and monitors "
-        "then use --zenoh-connect tcp/<router-host>:7447. Default: listen on "
+        "then use --zenoh-connect tcp/<router-host>:7447 without --zenoh-listen (zenoh clients: "
+        "a router does not relay between peers). Default: listen on "
         f"{zsession.DEFAULT_ENDPOINT} only; pass --listen tcp/0.0.0.0:7447 for a lab network.",
     )
     zsession.add_zenoh_flags(parser, listen_aliases=("--listen",))

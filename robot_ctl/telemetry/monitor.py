@@ -29,16 +29,34 @@ def json_line(key: str, payload: bytes) -> str:
     """One `--json` output line: `{"key":K,"payload":<the payload JSON, byte for byte>}`.
 
     A payload that is not a JSON object is reported as `{"key":K,"error":...}` instead, so every
-    line stays valid JSON.
+    line stays valid JSON. A payload with NaN / Infinity / -Infinity (not JSON, but Python's
+    json writes them) or a number beyond a double is re-encoded with null in their place, so
+    every line is strict JSON.
+    A payload spread over several lines is re-encoded on one line.
     """
     key_json = json.dumps(str(key))
+    non_finite: list[str] = []
+
+    def _null(constant: str) -> None:
+        non_finite.append(constant)
+
+    def _float(literal: str) -> float | None:
+        number = float(literal)
+        if math.isfinite(number):
+            return number
+        non_finite.append(literal)  # e.g. 1e999: beyond a double
+        return None
+
     try:
         text = payload.decode("utf-8")
-        if not isinstance(json.loads(text), dict):
+        message = json.loads(text, parse_constant=_null, parse_float=_float)
+        if not isinstance(message, dict):
             raise ValueError("not a JSON object")
-    except (UnicodeDecodeError, ValueError) as err:
+    except (UnicodeDecodeError, ValueError, RecursionError) as err:
         reason = json.dumps(f"payload is not a JSON object ({err.__class__.__name__})")
         return f'{{"key":{key_json},"error":{reason},"bytes":{len(payload)}}}'
+    if non_finite or "\n" in text or "\r" in text:
+        text = json.dumps(message, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
     return f'{{"key":{key_json},"payload":{text}}}'
 
 
@@ -106,7 +124,7 @@ class MonitorModel:
             message = json.loads(payload)
             if not isinstance(message, dict):
                 raise ValueError("not an object")
-        except (UnicodeDecodeError, ValueError):
+        except (UnicodeDecodeError, ValueError, RecursionError):
             view.bad_messages += 1
             return name
         kind = kind_of(message) or leaf
@@ -140,7 +158,7 @@ class MonitorModel:
             return None
         try:
             info = json.loads(payload)
-        except (UnicodeDecodeError, ValueError):
+        except (UnicodeDecodeError, ValueError, RecursionError):
             return None
         if isinstance(info, dict):
             self._view(parsed[0]).info = info

@@ -11,6 +11,11 @@ Default: local-only. Multicast scouting and gossip are off, and nothing listens 
 Roles pick the defaults when no endpoint flag is given: a `robot` (run, replay) listens on
 tcp/127.0.0.1:7447, or only connects when --zenoh-connect is given; a `viewer` (monitor) connects to
 tcp/127.0.0.1:7447 and listens nowhere; a `router` listens on tcp/127.0.0.1:7447.
+
+Mode: a session that connects and listens nowhere is a zenoh *client*, otherwise a *peer* (a router
+is a router). This matters: a zenoh router does not relay between two peers that reached it with
+gossip off, so `run --zenoh-connect R` and `monitor --zenoh-connect R` must both be clients of R.
+A client opens only once it reaches one of its endpoints (and reconnects by itself later).
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import argparse
 import json
 import os
 import re
+import socket
 import tempfile
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -43,11 +49,57 @@ _ENDPOINT = re.compile(r"(?P<proto>[a-z][a-z0-9\-]*)/(?P<addr>[^?#]+)(?P<rest>[?
 _CONFIG_SUFFIXES = (".json5", ".json", ".yaml", ".yml")
 
 
+def _strip_location(text: str) -> str:
+    return re.sub(r"\s+at /\S+:\d+\.?", "", str(text).strip()).strip()
+
+
 def short_zenoh_error(err: BaseException) -> str:
     """A zenoh error message without the Rust source location zenoh appends (`... at /path:N.`)."""
-    text = str(err).strip()
-    text = re.sub(r"\s+at /\S+:\d+\.?", "", text)
+    text = _strip_location(str(err))
     return text.splitlines()[0] if text else type(err).__name__
+
+
+def _parse_error_text(text: str) -> str:
+    """zenoh's JSON5 syntax error (` --> L:C`, the source line, a caret, `= expected ...`) as
+    `line L, column C: expected ...`, followed by the offending line and the caret."""
+    where = re.search(r"-->\s*(\d+):(\d+)", text)
+    reason = re.search(r"^\s*=\s*(.+)$", text, re.MULTILINE)
+    if where is None or reason is None:
+        lines = [line.rstrip() for line in text.splitlines() if line.strip()]
+        return " / ".join(lines) if lines else "unreadable"
+    source = re.search(r"^\s*\d+\s*\|\s?(.*)$", text, re.MULTILINE)
+    caret = re.search(r"^\s*\|(\s*\^.*)$", text, re.MULTILINE)
+    out = f"line {where[1]}, column {where[2]}: {reason[1].strip()}"
+    if source is not None:
+        out += f"\n    {source[1]}"
+        if caret is not None:
+            out += f"\n   {caret[1].rstrip('-')}"
+    return out
+
+
+def _rejected_config_reason(text: str) -> str:
+    """Why zenoh refused a syntactically valid config (it says only `Invalid configuration:
+    <the whole config as JSON>`): the one check we can name, else a short generic reason."""
+    start = text.find("{")
+    config: object = None
+    if start >= 0:
+        try:
+            config, _ = json.JSONDecoder().raw_decode(text[start:])
+        except ValueError:
+            config = None
+    usrpwd: object = None
+    if isinstance(config, dict):
+        auth = (config.get("transport") or {}).get("auth") or {}
+        usrpwd = auth.get("usrpwd") if isinstance(auth, dict) else None
+    if isinstance(usrpwd, dict):
+        user, password = usrpwd.get("user"), usrpwd.get("password")
+        if (user is None) != (password is None):
+            given, missing = ("user", "password") if password is None else ("password", "user")
+            return (
+                f"transport.auth.usrpwd has a {given} but no {missing}: zenoh needs both "
+                "(or neither)"
+            )
+    return "zenoh refused the configuration (one of its values is inconsistent)"
 
 
 def validate_endpoint(endpoint: str, flag: str) -> str:
@@ -70,6 +122,12 @@ def validate_endpoint(endpoint: str, flag: str) -> str:
                 f"{flag} {endpoint!r}: the address must be HOST:PORT with PORT 0..65535",
                 fix=example,
             )
+        if "/" in host:
+            raise UsageError(
+                f"{flag} {endpoint!r}: the host {host!r} contains '/' (one '/' goes between the "
+                f"protocol and HOST:PORT)",
+                fix=f"write {proto}/HOST:PORT, {example}",
+            )
         if host.startswith("[") != host.endswith("]"):
             raise UsageError(f"{flag} {endpoint!r}: unbalanced [ ] around the IPv6 host", example)
     elif proto not in _OTHER_PROTOCOLS:
@@ -88,7 +146,17 @@ def _insert(config: zenoh.Config, key: str, value: object, what: str) -> None:
 
 
 def _load_config_file(path: str | Path) -> zenoh.Config:
+    if not str(path).strip():
+        raise ConfigError(
+            f"{CONFIG_FLAG} '': empty file name",
+            fix="give the path of a zenoh config file (.json5, .json or .yaml)",
+        )
     file = Path(path)
+    if file.is_dir():
+        raise ConfigError(
+            f"{CONFIG_FLAG} {file}: is a directory, not a file",
+            fix="give the path of a zenoh config file (.json5, .json or .yaml) inside it",
+        )
     if not file.is_file():
         raise ConfigError(
             f"{CONFIG_FLAG} {file}: no such file",
@@ -105,8 +173,13 @@ def _load_config_file(path: str | Path) -> zenoh.Config:
     except OSError as err:
         raise ConfigError(f"{CONFIG_FLAG} {file}: cannot read it ({err.strerror})") from err
     except zenoh.ZError as err:
+        text = _strip_location(str(err))
+        if text.startswith("Invalid configuration"):
+            reason = _rejected_config_reason(text)
+        else:
+            reason = _parse_error_text(text)
         raise ConfigError(
-            f"{CONFIG_FLAG} {file}: not a valid zenoh config: {short_zenoh_error(err)}",
+            f"{CONFIG_FLAG} {file}: not a valid zenoh config: {reason}",
             fix="see https://zenoh.io/docs/manual/configuration/ for the keys and format",
         ) from err
 
@@ -122,7 +195,8 @@ def make_config(
     listen / connect: endpoints (None = the default: listen on DEFAULT_ENDPOINT unless `connect`
     is given, in which case listen nowhere; with a config file, None keeps the file's value).
     config_file: a zenoh config file taken as the base (ConfigError when unreadable or invalid).
-    mode: "peer", "client" or "router"; None = "peer", or the file's mode when a file is given.
+    mode: "peer", "client" or "router"; None = "client" when it connects and listens nowhere,
+    else "peer"; with a config file, None keeps the file's mode.
     Multicast scouting and gossip are turned off unless a config file is given.
     Raises UsageError naming --zenoh-listen / --zenoh-connect for a malformed endpoint.
     """
@@ -136,13 +210,14 @@ def make_config(
         config = _load_config_file(config_file)
     else:
         config = zenoh.Config()
-        mode = mode or "peer"
         _insert(config, "scouting/multicast/enabled", False, "scouting/multicast/enabled")
         _insert(config, "scouting/gossip/enabled", False, "scouting/gossip/enabled")
         if listen_list is None:
             listen_list = [] if connect_list else [DEFAULT_ENDPOINT]
         if connect_list is None:
             connect_list = []
+        if mode is None:
+            mode = "client" if connect_list and not listen_list else "peer"
     if mode is not None:
         _insert(config, "mode", mode, "zenoh mode")
     if listen_list is not None:
@@ -212,20 +287,69 @@ def endpoints(config: zenoh.Config, which: Literal["listen", "connect"]) -> list
     return [str(e) for e in value] if isinstance(value, list) else []
 
 
+def mode_of(config: zenoh.Config) -> str:
+    """The zenoh mode a config opens in ("peer", "client" or "router"; zenoh's default "peer")."""
+    try:
+        mode = json.loads(config.get_json("mode"))
+    except (zenoh.ZError, ValueError, TypeError):
+        mode = None
+    return mode if mode in MODES else "peer"
+
+
+def tcp_listener_at(endpoint: str, timeout_s: float = 0.5) -> bool | None:
+    """Whether something accepts TCP connections at a tcp/HOST:PORT endpoint (None: not tcp or
+    not decidable). Tells "nothing runs there" from "it refused our zenoh session"."""
+    match = _ENDPOINT.fullmatch(endpoint.strip())
+    if match is None or match["proto"] != "tcp":
+        return None
+    host, _, port = match["addr"].rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            return True
+    except (OSError, ValueError):
+        return False
+
+
+def unreachable_reason(connect: Sequence[str], has_credentials: bool = False) -> str:
+    """Why a client could not open towards `connect`, probed per tcp endpoint: nothing listens,
+    or something listens and refused the session (credentials of a router with --auth)."""
+    answering = [e for e in connect if tcp_listener_at(e)]
+    if not answering:
+        where = ", ".join(connect) or "nothing"
+        return (
+            f"nothing accepts connections on {where}: start robotctl run or robotctl router "
+            "there, or fix the endpoint"
+        )
+    creds = (
+        "check the user/password in your --zenoh-config file"
+        if has_credentials
+        else "a robotctl router started with --auth needs transport.auth.usrpwd user and "
+        "password in a --zenoh-config file"
+    )
+    return f"{', '.join(answering)} accepts connections but refused the zenoh session: {creds}"
+
+
+def has_credentials(config: zenoh.Config) -> bool:
+    """True when the config carries a transport.auth.usrpwd user."""
+    try:
+        return json.loads(config.get_json("transport/auth/usrpwd/user")) is not None
+    except (zenoh.ZError, ValueError, TypeError):
+        return False
+
+
 def _open_error(config: zenoh.Config, err: BaseException) -> UsageError:
     text = short_zenoh_error(err)
     listen = ", ".join(endpoints(config, "listen")) or "nothing"
-    connect = ", ".join(endpoints(config, "connect")) or "nothing"
+    connect_list = endpoints(config, "connect")
+    connect = ", ".join(connect_list) or "nothing"
     if "in use" in text.lower():
         fix = (
             f"another process (robotctl run, router?) already listens there: pass "
             f"{LISTEN_FLAG} with a free port, or {CONNECT_FLAG} to join the running one"
         )
     elif "unable to connect" in text.lower():
-        fix = (
-            f"check that something listens on {connect} (robotctl run or robotctl router), and "
-            "the user/password in the --zenoh-config file if the router has --auth"
-        )
+        fix = unreachable_reason(connect_list, has_credentials(config))
     else:
         fix = f"check {LISTEN_FLAG} / {CONNECT_FLAG} / {CONFIG_FLAG}"
     return UsageError(
@@ -241,7 +365,17 @@ def read_auth_file(path: str | Path) -> dict[str, str]:
     (it may contain `:`; surrounding spaces are stripped). Raises ConfigError naming the file and
     line for anything else, or when the file holds no user.
     """
+    if not str(path).strip():
+        raise ConfigError(
+            f"{AUTH_FLAG} '': empty file name",
+            fix="give a text file with one user:password per line",
+        )
     file = Path(path)
+    if file.is_dir():
+        raise ConfigError(
+            f"{AUTH_FLAG} {file}: is a directory, not a file",
+            fix="give a text file with one user:password per line",
+        )
     try:
         text = file.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
