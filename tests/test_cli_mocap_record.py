@@ -9,11 +9,15 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 
 from robot_ctl.errors import ExitCode
-from sim_backend.natnet_server import SimNatNetServer
+from sim_backend.natnet_server import SimNatNetServer, encode_server_info
+
+FIXTURES = Path("/work/shared/fixtures/natnet")
 
 
 def free_udp_port() -> int:
@@ -101,3 +105,102 @@ def test_existing_output_is_refused(tmp_path) -> None:
     )
     assert proc.returncode == ExitCode.USAGE and "never overwritten" in proc.stderr
     assert out.read_bytes() == b"precious"
+
+
+class ClaimingServer(SimNatNetServer):
+    """The simulated Motive whose server info reports `claim` as its NatNet version."""
+
+    def __init__(self, claim: tuple[int, int, int, int], **options) -> None:
+        super().__init__(**options)
+        self.claim = claim
+
+    def server_info_packet(self) -> bytes:
+        return encode_server_info(
+            self.app_name, (3, 1, 0, 0), self.claim, self.clock.frequency_hz, self.data_port
+        )
+
+
+def record(server: SimNatNetServer, out, data_port: int, seconds: float = 1.0):
+    return subprocess.run(
+        robotctl(
+            "mocap", "record", "--server", "127.0.0.1", "--command-port", str(server.command_port),
+            "--data-port", str(data_port), "--out", str(out), "--duration", str(seconds),
+        ),
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("claim", [(9, 9, 0, 0), (1, 0, 0, 0)])
+def test_an_unsupported_natnet_version_is_refused_at_connect(tmp_path, claim) -> None:
+    out = tmp_path / "v.mcap"
+    data_port = free_udp_port()
+    with ClaimingServer(claim, command_port=0, data_port=data_port) as server:
+        proc = record(server, out, data_port)
+    assert proc.returncode == ExitCode.MOCAP, proc.stderr
+    assert f"speaks NatNet {claim[0]}.{claim[1]}.0.0" in proc.stderr
+    assert "fix:" in proc.stderr and "Bitstream" in proc.stderr
+    assert not out.exists()
+
+
+def test_frames_in_another_layout_than_claimed_fail_and_say_why(tmp_path) -> None:
+    out = tmp_path / "lie.mcap"
+    data_port = free_udp_port()
+    with ClaimingServer(
+        (3, 0, 0, 0), natnet_version="4.1", command_port=0, data_port=data_port
+    ) as server:
+        proc = record(server, out, data_port)
+    assert proc.returncode == ExitCode.MOCAP, proc.stderr
+    assert "recorded 0 frames" in proc.stdout
+    assert "but none was usable as NatNet 3.0" in proc.stderr
+    assert "malformed" in proc.stderr and "fix:" in proc.stderr
+    assert not out.exists()
+
+
+def test_a_wrong_data_port_warns_and_fails_naming_the_reported_port(tmp_path) -> None:
+    out = tmp_path / "port.mcap"
+    streams_to, listens_on = free_udp_port(), free_udp_port()
+    with SimNatNetServer(command_port=0, data_port=streams_to) as server:
+        proc = record(server, out, listens_on)
+    assert proc.returncode == ExitCode.MOCAP, proc.stderr
+    assert f"the server reports data port {streams_to}" in proc.stderr
+    assert f"--data-port {streams_to}" in proc.stderr
+    assert "recorded 0 frames" in proc.stdout and not out.exists()
+
+
+def test_a_stray_server_info_during_a_recording_changes_nothing(tmp_path) -> None:
+    """The audit's repro: a real NatNet 3.0 server info sent once to the data port mid-run."""
+    out = tmp_path / "stray.mcap"
+    data_port = free_udp_port()
+    stray = (FIXTURES / "python_natnet__serverinfo_packet_v3.bin").read_bytes()
+    with SimNatNetServer(fps=360, command_port=0, data_port=data_port) as server:
+        proc = subprocess.Popen(
+            robotctl(
+                "mocap", "record", "--server", "127.0.0.1",
+                "--command-port", str(server.command_port), "--data-port", str(data_port),
+                "--out", str(out), "--duration", "2",
+            ),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )  # fmt: skip
+        try:
+            assert proc.stdout.readline().startswith("recording"), proc.stderr.read()
+            time.sleep(0.5)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
+                sender.sendto(stray, ("127.0.0.1", data_port))
+                sender.sendto(os.urandom(279), ("127.0.0.1", data_port))
+            stdout, stderr = proc.communicate(timeout=20)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == ExitCode.OK, stderr
+    assert "rejected packets 2 (foreign_sender 2)" in stdout
+    topics = read_topics(out)
+    frames = sorted(m["frame_number"] for m in topics["/mocap"])
+    assert len(frames) > 500 and frames == list(range(frames[0], frames[0] + len(frames)))
+    server_meta = topics["_meta"][0]["natnet_server"]
+    assert server_meta["natnet_version"] == "4.1.0.0"
+    assert server_meta["high_res_clock_frequency"] == "10000000"

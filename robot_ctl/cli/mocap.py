@@ -8,12 +8,16 @@ import signal
 import socket
 import sys
 import threading
+import time
 from pathlib import Path
 from types import FrameType
 
 from robot_ctl import __version__
 from robot_ctl.errors import ExitCode, UsageError
+from robot_ctl.mocap.client import MocapError
 from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
+
+NO_FRAMES_WARNING_S = 2.0  # warn on stderr when no usable frame came within this long
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -89,20 +93,62 @@ def record_command(args: argparse.Namespace) -> int:
             recorder.close()
             args.out.unlink(missing_ok=True)  # nothing was recorded: leave no empty trial behind
             raise
+        started = time.monotonic()
         try:
             print(f"recording {args.server}:{args.command_port} to {args.out}", flush=True)
-            done.wait(args.duration)
+            _warn_data_port(ingest, args.data_port)
+            _wait(done, args.duration, ingest)
         finally:
             ingest.stop()
     finally:
         recorder.close()
         for s, h in previous.items():
             signal.signal(s, h)
+    waited_s = time.monotonic() - started
     stats = ingest.stats_message()
     dropped = sum(recorder.dropped.values())
+    rejected = stats["rejected"]
+    reasons = f" ({_reasons(rejected)})" if rejected else ""
     print(
         f"recorded {stats['frames']} frames to {args.out}: frame gaps {stats['frame_gaps']}, "
-        f"rejected packets {sum(stats['rejected'].values())}, recorder drops {dropped}",
+        f"rejected packets {sum(rejected.values())}{reasons}, recorder drops {dropped}",
         file=sys.stdout,
     )
+    problem = ingest.no_frames_problem(waited_s)
+    if problem is not None:
+        args.out.unlink(missing_ok=True)  # a trial without a single frame is no recording
+        message, fix = problem
+        raise MocapError(f"{message}; removed the empty {args.out}", fix)
     return ExitCode.OK
+
+
+def _reasons(rejected: dict[str, int]) -> str:
+    return ", ".join(f"{reason} {count}" for reason, count in sorted(rejected.items()))
+
+
+def _warn_data_port(ingest: MocapIngest, data_port: int) -> None:
+    """Warn at once when the server says it streams to another port than the one we listen on."""
+    info = ingest.client.server_info
+    if info is not None and info.data_port and info.data_port != data_port:
+        print(
+            f"warning: listening on data port {data_port}, but the server reports data port "
+            f"{info.data_port}; pass --data-port {info.data_port} if no frames arrive",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
+def _wait(done: threading.Event, duration: float | None, ingest: MocapIngest) -> None:
+    """Wait for the end (duration or signal); warns once if no frame came within a few s."""
+    if duration is not None and duration <= NO_FRAMES_WARNING_S:
+        done.wait(duration)  # too short for a warning: the summary says what went wrong
+        return
+    deadline = None if duration is None else time.monotonic() + duration
+    first = NO_FRAMES_WARNING_S
+    if done.wait(first):
+        return
+    problem = ingest.no_frames_problem(first)
+    if problem is not None:
+        message, fix = problem
+        print(f"warning: {message}\n  fix: {fix}", file=sys.stderr, flush=True)
+    done.wait(None if deadline is None else max(0.0, deadline - time.monotonic()))

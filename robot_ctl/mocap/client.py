@@ -12,6 +12,19 @@ in `stats.callback_errors`: nothing raises out of the receive loop. Frames are d
 NatNet version of NAT_SERVERINFO (or `natnet_version` when given); frames that arrive before any
 version is known are counted in `stats.frames_without_version`. The callbacks run on the receive
 thread and must return quickly (hand the frame to a queue).
+
+Who may say what (each refusal is counted in `stats.rejected` under the key given):
+- the command socket takes datagrams only from the server's (ip, command port)
+  ("foreign_sender"); the data socket takes only frames ("unexpected_on_data_socket",
+  "server_info_on_data_socket") and only from the server's IP ("foreign_sender"), and once a frame
+  came, only from that frame's (ip, port) until that source is silent for `DATA_SOURCE_SILENCE_S`;
+- NAT_SERVERINFO is taken once, while connecting: a NatNet version outside `SUPPORTED_NATNET`, or
+  an impossible clock frequency or data port, refuses the server (`wait_for_server_info` raises
+  MocapError) instead of decoding frames wrongly. Later server infos never change the version,
+  clock or metadata: an identical one is counted in `stats.server_info_repeats`, a different one
+  refused ("server_info_changed");
+- frames whose number or stamps cannot follow the stream (`sanity.FrameSanity`) are refused under
+  the reason it gives, so gap statistics and recorded times stay meaningful.
 """
 
 from __future__ import annotations
@@ -32,7 +45,7 @@ from dataclasses import dataclass, field, replace
 from robot_ctl import __version__
 from robot_ctl.errors import ExitCode, RobotCtlError, UsageError
 from robot_ctl.mocap.clock import ClockSync, EchoSample
-from robot_ctl.mocap.decoder import parse_packet
+from robot_ctl.mocap.decoder import OLDEST_VERSION, parse_packet
 from robot_ctl.mocap.packets import (
     HEADER,
     MAX_NAME_BYTES,
@@ -46,6 +59,7 @@ from robot_ctl.mocap.packets import (
     ServerInfo,
     UnrecognizedRequest,
 )
+from robot_ctl.mocap.sanity import FrameSanity, frame_point
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +70,16 @@ RECEIVE_BUFFER_BYTES = 65536  # larger than any UDP/IPv4 datagram: nothing is cu
 CLIENT_NATNET_VERSION = NatNetVersion(4, 1)
 MAX_PENDING_ECHOES = 64
 MAX_DRAIN_PER_WAKE = 512
+NEWEST_MAJOR = 4  # NatNet 4.x (Motive 3.x) is the newest layout family the decoder knows
+SUPPORTED_NATNET = f"{OLDEST_VERSION[0]}.{OLDEST_VERSION[1]} to {NEWEST_MAJOR}.x"
+MIN_CLOCK_HZ = 1_000  # NAT_SERVERINFO clock frequencies outside this range are corrupt
+MAX_CLOCK_HZ = 100_000_000_000
+DATA_SOURCE_SILENCE_S = 1.0  # after this long without frames, another source port may take over
+
+
+def natnet_version_supported(version: NatNetVersion) -> bool:
+    """True for NatNet versions the decoder reads (2.0 up to 4.x)."""
+    return version >= OLDEST_VERSION and version.major <= NEWEST_MAJOR
 
 
 class MocapError(RobotCtlError):
@@ -70,7 +94,8 @@ class ClientStats:
 
     datagrams: int = 0
     bytes: int = 0
-    frames: int = 0
+    frames: int = 0  # frames accepted and handed to on_frame
+    frame_datagrams: int = 0  # NAT_FRAMEOFDATA datagrams from the server, decodable or not
     frames_without_version: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
     frame_gaps: int = 0  # frames missing between consecutive received frame numbers
@@ -78,6 +103,8 @@ class ClientStats:
     out_of_order: int = 0  # frame numbers not above the last one (duplicates, reordering)
     first_frame_number: int | None = None
     last_frame_number: int | None = None
+    resyncs: int = 0  # times a restarted stream (new frame numbering) was taken as reference
+    server_info_repeats: int = 0  # identical NAT_SERVERINFO after the first (harmless)
     callback_errors: int = 0
     socket_errors: int = 0
     connects_sent: int = 0
@@ -92,6 +119,10 @@ class ClientStats:
     def rejected_total(self) -> int:
         """All rejected datagrams, every reason together."""
         return sum(self.rejected.values())
+
+    def count_rejected(self, reason: str) -> None:
+        """Count one refused datagram under `reason`."""
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
 
 def _is_loopback(host: str) -> bool:
@@ -207,6 +238,10 @@ class NatNetClient:
         self._echo_burst_left = echo_burst
         self._modeldef_wanted = False
         self._last_modeldef_request_ns = -(1 << 62)
+        self._refusal: MocapError | None = None
+        self._sanity = FrameSanity()
+        self._data_source: tuple[str, int] | None = None
+        self._data_source_ns = 0
 
     # ------------------------------------------------------------------ public API
 
@@ -287,8 +322,12 @@ class NatNetClient:
         self.stop()
 
     def wait_for_server_info(self, timeout_s: float = 2.0) -> ServerInfo:
-        """Block until NAT_SERVERINFO arrived; raises MocapError after `timeout_s` seconds."""
-        if not self._server_info_event.wait(timeout_s) or self._server_info is None:
+        """Block until NAT_SERVERINFO arrived; raises MocapError after `timeout_s` seconds, or
+        at once when the server's info was refused (unsupported NatNet version, corrupt)."""
+        self._server_info_event.wait(timeout_s)
+        if self._refusal is not None:
+            raise self._refusal
+        if self._server_info is None:
             raise MocapError(
                 f"no NAT_SERVERINFO from {self.server}:{self.command_port} within {timeout_s} s",
                 "check that Motive streams (Edit > Settings > Streaming), the server address "
@@ -331,18 +370,46 @@ class NatNetClient:
                     "check the server address and command port",
                 ) from None
 
-    def process_datagram(self, data: bytes, source: tuple[str, int], receive_ns: int) -> None:
-        """Handle one received datagram as the receive loop does (never raises)."""
+    @property
+    def refusal(self) -> MocapError | None:
+        """Why the server's NAT_SERVERINFO was refused (None if it was not)."""
+        return self._refusal
+
+    def process_datagram(
+        self,
+        data: bytes,
+        source: tuple[str, int],
+        receive_ns: int,
+        *,
+        on_command_socket: bool = False,
+    ) -> None:
+        """Handle one received datagram as the receive loop does (never raises).
+
+        `on_command_socket`: it came to the command socket (else to the data socket).
+        """
         stats = self._stats
         stats.datagrams += 1
         stats.bytes += len(data)
+        message_id = int.from_bytes(data[:2], "little") if len(data) >= 2 else None
+        if not self._sender_allowed(source, receive_ns, on_command_socket, message_id):
+            stats.count_rejected("foreign_sender")
+            log.debug("dropped NatNet datagram from %s (not the server)", source)
+            return
+        if message_id == MessageId.FRAMEOFDATA:
+            stats.frame_datagrams += 1
         message = parse_packet(data, self.natnet_version)
         if isinstance(message, Rejected):
             if message.reason == "no_version" and message.message_id == MessageId.FRAMEOFDATA:
                 stats.frames_without_version += 1
             else:
-                stats.rejected[message.reason] = stats.rejected.get(message.reason, 0) + 1
+                stats.count_rejected(message.reason)
                 log.debug("rejected NatNet datagram from %s: %s", source, message.detail)
+            return
+        if not on_command_socket and not isinstance(message, FrameOfData):
+            if isinstance(message, ServerInfo):
+                stats.count_rejected("server_info_on_data_socket")
+            else:
+                stats.count_rejected("unexpected_on_data_socket")
             return
         if isinstance(message, FrameOfData):
             self._handle_frame(message, data, receive_ns, source)
@@ -361,15 +428,45 @@ class NatNetClient:
 
     # ------------------------------------------------------------------ handlers
 
+    def _sender_allowed(
+        self,
+        source: tuple[str, int],
+        receive_ns: int,
+        on_command_socket: bool,
+        message_id: int | None,
+    ) -> bool:
+        """Only the server talks to us: its command port on the command socket, its IP (and
+        the port its frames come from) on the data socket."""
+        if on_command_socket:
+            return source[0] == self._server_ip and source[1] == self.command_port
+        if source[0] != self._server_ip:
+            return False
+        if self._data_source is None or source == self._data_source:
+            return True
+        silence_ns = receive_ns - self._data_source_ns
+        # Another port of the server's host: only when the known source fell silent (restart).
+        return message_id == MessageId.FRAMEOFDATA and silence_ns > DATA_SOURCE_SILENCE_S * 1e9
+
     def _handle_frame(
         self, frame: FrameOfData, data: bytes, receive_ns: int, source: tuple[str, int]
     ) -> None:
         stats = self._stats
+        point = frame_point(frame, receive_ns, self.clock.frequency_hz)
+        reason, new_reference = self._sanity.check(point)
+        if reason is not None:
+            stats.count_rejected(reason)
+            log.debug("implausible NatNet frame %d from %s: %s", point.number, source, reason)
+            return
+        self._data_source, self._data_source_ns = source, receive_ns
         stats.frames += 1
+        stats.resyncs = self._sanity.resyncs
         number = frame.frame_number
         last = stats.last_frame_number
         if last is None:
             stats.first_frame_number = number
+            stats.last_frame_number = number
+        elif new_reference:  # a restarted stream: its jump is no gap
+            log.info("NatNet frame numbering restarted: %d after %d", number, last)
             stats.last_frame_number = number
         elif number == last + 1:
             stats.last_frame_number = number
@@ -397,15 +494,50 @@ class NatNetClient:
         self._call(self.on_echo, sample)
 
     def _handle_server_info(self, info: ServerInfo) -> None:
-        first = self._server_info is None
+        if self._server_info is not None or self._refusal is not None:
+            if info == self._server_info:
+                self._stats.server_info_repeats += 1
+            else:  # never change version, clock or metadata mid-session
+                self._stats.count_rejected("server_info_changed")
+                log.warning("ignored a different NAT_SERVERINFO mid-session: %s", info)
+            return
+        problem = self._server_info_problem(info)
+        if problem is not None:
+            self._refusal = problem
+            self._server_info_event.set()
+            return
         self._server_info = info
         if info.high_res_clock_frequency:
             self.clock.set_frequency(info.high_res_clock_frequency)
         self._server_info_event.set()
-        if first:
-            self.request_model_definitions()
-            self._next_echo_ns = 0
+        self.request_model_definitions()
+        self._next_echo_ns = 0
         self._call(self.on_server_info, info)
+
+    def _server_info_problem(self, info: ServerInfo) -> MocapError | None:
+        """Why this NAT_SERVERINFO cannot be used, or None."""
+        where = f"the NatNet server {self.server}:{self.command_port} ({info.app_name!r})"
+        version = info.natnet_version
+        if self.version_override is None and not natnet_version_supported(version):
+            return MocapError(
+                f"{where} speaks NatNet {version}; robotctl reads NatNet {SUPPORTED_NATNET}",
+                "set Motive's streaming bitstream version to 4.1 or 3.1 (Edit > Settings > "
+                "Streaming, or Motive 3.x 'Bitstream Version'), or use a robotctl that knows "
+                f"NatNet {version}",
+            )
+        frequency = info.high_res_clock_frequency
+        if frequency is not None and not MIN_CLOCK_HZ <= frequency <= MAX_CLOCK_HZ:
+            return MocapError(
+                f"{where} reports a clock frequency of {frequency} Hz, outside "
+                f"{MIN_CLOCK_HZ}..{MAX_CLOCK_HZ} Hz: its server info is corrupt",
+                "check that only Motive answers on that address and command port",
+            )
+        if info.data_port is not None and info.data_port == 0:
+            return MocapError(
+                f"{where} reports data port 0: its server info is corrupt",
+                "check that only Motive answers on that address and command port",
+            )
+        return None
 
     def _call(self, callback: Callable[..., None] | None, *args: object) -> None:
         if callback is None:
@@ -486,6 +618,8 @@ class NatNetClient:
         if self._command_socket is None:
             return 50_000_000
         due: list[int] = []
+        if self._refusal is not None:
+            return 50_000_000
         if self._server_info is None:
             if now >= self._next_connect_ns:
                 self._stats.connects_sent += 1
@@ -523,6 +657,7 @@ class NatNetClient:
             self._stats.echoes_sent += 1
 
     def _drain(self, sock: socket.socket, buffer: bytearray, view: memoryview) -> None:
+        on_command_socket = sock is self._command_socket
         for _ in range(MAX_DRAIN_PER_WAKE):
             try:
                 size, source = sock.recvfrom_into(buffer)
@@ -533,7 +668,9 @@ class NatNetClient:
                 log.debug("NatNet receive error: %s", err)
                 return
             receive_ns = time.monotonic_ns()
-            self.process_datagram(bytes(view[:size]), source[:2], receive_ns)
+            self.process_datagram(
+                bytes(view[:size]), source[:2], receive_ns, on_command_socket=on_command_socket
+            )
 
     def _run(self) -> None:
         buffer = bytearray(RECEIVE_BUFFER_BYTES)

@@ -130,9 +130,52 @@ class MocapIngest:
         stats = self.client.stats
         return {
             "frames": self.frames,
+            "frame_datagrams": stats.frame_datagrams,
+            "frames_without_version": stats.frames_without_version,
             "frame_gaps": stats.frame_gaps,
+            "out_of_order": stats.out_of_order,
+            "resyncs": stats.resyncs,
             "rejected": dict(stats.rejected),
         }
+
+    def no_frames_problem(self, waited_s: float) -> tuple[str, str] | None:
+        """(message, fix) saying why no frame was taken in `waited_s` s, or None if some were.
+
+        Tells apart: frames came but none decoded or passed the checks (the rejection reasons),
+        and no frame came at all (naming the data port the server said it streams to).
+        """
+        if self.frames:
+            return None
+        stats = self.client.stats
+        target = self.target
+        info = self.client.server_info
+        where = f"{target.server}:{target.command_port}"
+        if stats.frame_datagrams:
+            version = self.client.natnet_version
+            reasons = ", ".join(f"{k} {v}" for k, v in sorted(stats.rejected.items()))
+            return (
+                f"{stats.frame_datagrams} frame datagrams from {where} arrived in "
+                f"{waited_s:.1f} s but none was usable as NatNet {version} "
+                f"(rejected datagrams: {reasons or 'none'})",
+                "the server streams another NatNet layout than its server info claims: set "
+                "Motive's bitstream version (Edit > Settings > Streaming) to the one it reports, "
+                "and check that nothing else sends to the data port",
+            )
+        reported = info.data_port if info is not None else None
+        if reported and reported != target.data_port:
+            return (
+                f"no frames arrived on data port {target.data_port} in {waited_s:.1f} s; "
+                f"the server {where} reports data port {reported}",
+                f"pass --data-port {reported} (or set Motive's data port to {target.data_port})",
+            )
+        said = " (the port the server reports)" if reported else ""
+        return (
+            f"no frames arrived on data port {target.data_port}{said} from {where} in "
+            f"{waited_s:.1f} s",
+            "check that Motive is in Live mode and streams frame data (Edit > Settings > "
+            "Streaming: Broadcast Frame Data), unicast to this computer, and that a firewall "
+            f"lets UDP port {target.data_port} in",
+        )
 
     def __enter__(self) -> MocapIngest:
         return self.start()

@@ -1,0 +1,116 @@
+"""Plausibility of a frame's number and stamps against the stream it arrives in.
+
+A datagram can decode cleanly and still be nonsense: a bit flip in the frame number or in a
+stamp, a stray packet, an old capture replayed into the data port. `FrameSanity.check` compares
+each frame with the last accepted one (its number, Motive timestamp in s, mid-exposure stamp in
+server ticks, and the controller receive time in ns):
+
+- the same number again is a duplicate; a number a little lower (within `REORDER_WINDOW`) is a
+  late, reordered frame and accepted; far lower is refused;
+- a higher number must fit the time that passed: at most `MAX_FPS` frames per second of the
+  frame's own timestamp (or, without one, of receive time plus `STALL_TOLERANCE_S`);
+- a timestamp or mid-exposure stamp must advance like the receive clock, within
+  `STALL_TOLERANCE_S` (the longest receive stall that is still taken as normal).
+
+A refused frame is not lost for good when the stream really restarted (Motive restarted, a take
+looped in playback): once `RESYNC_FRAMES` refused frames in a row are plausible successors of each
+other, with no accepted frame in between, the newest becomes the new reference (a "resync").
+A lone corrupt frame, or a replay interleaved with the live stream, never builds such a run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from robot_ctl.mocap.packets import FrameOfData
+
+MAX_FPS = 2000.0  # above any OptiTrack camera rate (high-speed modes included)
+SLACK_FRAMES = 8  # allowed on top of MAX_FPS × elapsed (float32 timestamps are coarse)
+REORDER_WINDOW = 16  # frames a reordered datagram may lag behind the newest one
+STALL_TOLERANCE_S = 2.0  # stamp advance vs receive-time advance may differ by this much
+RESYNC_FRAMES = 8  # consistent refused frames in a row that start a new reference
+
+
+@dataclass(frozen=True, slots=True)
+class FramePoint:
+    """What the checks use of one frame: number, timestamp (s), mid-exposure (s), receive ns."""
+
+    number: int
+    timestamp_s: float | None
+    mid_exposure_s: float | None
+    receive_ns: int
+
+
+def frame_point(
+    frame: FrameOfData, receive_ns: int, clock_frequency_hz: float | None
+) -> FramePoint:
+    """The frame's number, timestamp (s) and mid-exposure stamp (s, when the frequency is known)."""
+    mid = frame.stamp_camera_mid_exposure
+    mid_s = mid / clock_frequency_hz if mid is not None and clock_frequency_hz else None
+    return FramePoint(frame.frame_number, frame.timestamp, mid_s, receive_ns)
+
+
+def implausible(point: FramePoint, reference: FramePoint) -> str | None:
+    """Why `point` cannot follow `reference` in one stream (a reason key), or None if it can."""
+    dn = point.number - reference.number
+    if dn == 0:
+        return "duplicate_frame"
+    if dn < -REORDER_WINDOW:
+        return "frame_number_backwards"
+    elapsed_s = max(0.0, (point.receive_ns - reference.receive_ns) / 1e9)
+    for now, before, reason in (
+        (point.timestamp_s, reference.timestamp_s, "timestamp_jump"),
+        (point.mid_exposure_s, reference.mid_exposure_s, "exposure_stamp_jump"),
+    ):
+        if now is None or before is None:
+            continue
+        advance_s = now - before
+        if not abs(advance_s - elapsed_s) <= STALL_TOLERANCE_S:  # also refuses NaN
+            return reason
+        if dn > 0 and dn > MAX_FPS * max(advance_s, 0.0) + SLACK_FRAMES:
+            return "frame_number_jump"
+    if dn > MAX_FPS * (elapsed_s + STALL_TOLERANCE_S) + SLACK_FRAMES:
+        return "frame_number_jump"
+    return None
+
+
+class FrameSanity:
+    """Accepts or refuses frames one by one (see the module docstring); not thread-safe."""
+
+    def __init__(self) -> None:
+        self.reference: FramePoint | None = None
+        self.resyncs = 0
+        self._candidate: FramePoint | None = None
+        self._run = 0
+
+    def check(self, point: FramePoint) -> tuple[str | None, bool]:
+        """(reason the frame is refused or None, True when it starts a new reference).
+
+        An accepted frame with a higher number becomes the reference; a reordered one does not.
+        """
+        reference = self.reference
+        if reference is None:
+            self._accept(point)
+            return None, True
+        reason = implausible(point, reference)
+        if reason is None:
+            if point.number > reference.number:
+                self._accept(point)
+            self._candidate, self._run = None, 0
+            return None, False
+        candidate = self._candidate
+        if candidate is not None and point.number > candidate.number:
+            follows = implausible(point, candidate) is None
+        else:
+            follows = False
+        self._run = self._run + 1 if follows else 1
+        self._candidate = point
+        if self._run >= RESYNC_FRAMES:
+            self.resyncs += 1
+            self._accept(point)
+            self._candidate, self._run = None, 0
+            return None, True
+        return reason, False
+
+    def _accept(self, point: FramePoint) -> None:
+        self.reference = point

@@ -1,0 +1,68 @@
+"""Frame plausibility rules (`robot_ctl.mocap.sanity`) on fixture frames and made-up streams."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from robot_ctl.mocap.decoder import decode_packet
+from robot_ctl.mocap.packets import NatNetVersion
+from robot_ctl.mocap.sanity import (
+    REORDER_WINDOW,
+    FramePoint,
+    FrameSanity,
+    frame_point,
+    implausible,
+)
+
+FIXTURES = Path("/work/shared/fixtures/natnet")
+MS = 1_000_000
+
+
+def point(number: int, t_s: float | None, receive_ms: float, mid_s: float | None = None):
+    return FramePoint(number, t_s, mid_s, round(receive_ms * MS))
+
+
+def test_a_real_outage_is_a_gap_not_an_implausible_jump() -> None:
+    # 60 s without frames at 360 FPS: numbers, timestamp and receive time all moved 60 s.
+    assert implausible(point(21_601, 60.0, 60_000), point(1, 0.0, 0)) is None
+    # The same number jump after 3 ms is a corrupt frame number.
+    assert implausible(point(21_601, 0.003, 3), point(1, 0.0, 0)) == "frame_number_jump"
+
+
+def test_a_receive_stall_within_the_tolerance_is_accepted() -> None:
+    # The frame after a 1.5 s stall of the receiver was queued: its stamp is 1/360 s later.
+    assert implausible(point(2, 1 / 360, 1500, 1 / 360), point(1, 0.0, 0, 0.0)) is None
+
+
+def test_nan_and_backwards_stamps_are_refused_small_reordering_is_not() -> None:
+    ref = point(100, 1.0, 1000)
+    assert implausible(point(101, float("nan"), 1003), ref) == "timestamp_jump"
+    assert implausible(point(101, -50.0, 1003), ref) == "timestamp_jump"
+    assert implausible(point(101, 1.003, 1003, 1e12), point(100, 1.0, 1000, 1.0)) == (
+        "exposure_stamp_jump"
+    )
+    assert implausible(point(100 - REORDER_WINDOW, 0.96, 1003), ref) is None
+    assert implausible(point(99 - REORDER_WINDOW, 0.96, 1003), ref) == "frame_number_backwards"
+
+
+def test_frames_without_timestamps_use_receive_time_natnet_2_5() -> None:
+    raw = (FIXTURES / "optirx__frame-motive-1.5.0-001.bin").read_bytes()
+    frame = decode_packet(raw, NatNetVersion(2, 5))
+    first = frame_point(frame, 0, None)
+    assert first.timestamp_s is None and first.mid_exposure_s is None
+    sanity = FrameSanity()
+    assert sanity.check(first) == (None, True)
+    later = FramePoint(frame.frame_number + 4, None, None, 10 * MS)
+    assert sanity.check(later) == (None, False)
+    absurd = FramePoint(frame.frame_number + 1_000_000, None, None, 13 * MS)
+    assert sanity.check(absurd) == ("frame_number_jump", False)
+    assert sanity.reference == later
+
+
+def test_real_v3_frame_stamps_are_read_in_seconds() -> None:
+    raw = (FIXTURES / "python_natnet__mocapframe_packet_v3.bin").read_bytes()
+    frame = decode_packet(raw, NatNetVersion(3, 0))
+    p = frame_point(frame, 0, 3_312_787)  # the clock of the matching server-info fixture
+    assert p.number == 162734
+    assert abs(p.timestamp_s - 1356.1167) < 1e-3
+    assert abs(p.mid_exposure_s - 1416497730518 / 3_312_787) < 1e-9

@@ -1,0 +1,277 @@
+"""Who may talk to the NatNet client, and which frames it believes (real UDP on 127.0.0.1 only).
+
+A stray NAT_SERVERINFO, a foreign sender, a bit-flipped or replayed frame must be counted and
+ignored, never change the session's version and clock or end up in a recording.
+"""
+
+from __future__ import annotations
+
+import gc
+import itertools
+import os
+import socket
+import struct
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from robot_ctl.mocap.client import MocapError, NatNetClient
+from robot_ctl.mocap.packets import FrameOfData, NatNetVersion
+from robot_ctl.mocap.sanity import RESYNC_FRAMES
+from sim_backend.natnet_server import LineMarkerSource, SimNatNetServer, encode_server_info
+
+FIXTURES = Path("/work/shared/fixtures/natnet")
+SERVER_INFO_V3 = (FIXTURES / "python_natnet__serverinfo_packet_v3.bin").read_bytes()
+FRAME_V3 = (FIXTURES / "python_natnet__mocapframe_packet_v3.bin").read_bytes()
+# NatNet 4.1 frame tail: timecode, subframe, float64 timestamp, 3 × uint64 stamps, precision
+# seconds and fraction, int16 params, int32 end tag = 54 bytes from the end of the datagram.
+TIMESTAMP_FROM_END = 54 - 8
+MID_EXPOSURE_FROM_END = 54 - 16
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+class ScriptedServer(SimNatNetServer):
+    """The simulated Motive, with a server info that may lie and frames that may be altered.
+
+    `claim`: the NatNet version its server info reports (default: the one it streams);
+    `alter(k, packet)`: edits the datagram of the k-th frame sent (k from 0) in place.
+    """
+
+    def __init__(
+        self,
+        *,
+        claim: tuple[int, int, int, int] | None = None,
+        claim_frequency: int | None = None,
+        alter: Callable[[int, bytearray], None] | None = None,
+        **options,
+    ) -> None:
+        super().__init__(LineMarkerSource(4), **options)
+        self.claim = claim
+        self.claim_frequency = claim_frequency
+        self.alter = alter
+
+    def server_info_packet(self) -> bytes:
+        return encode_server_info(
+            self.app_name,
+            (3, 1, 0, 0),
+            self.claim or (*self.version, 0, 0),
+            self.claim_frequency or self.clock.frequency_hz,
+            self.data_port,
+        )
+
+    def frame_packet(self, frame_number: int, exposure_ns: int, transmit_ns: int) -> bytes:
+        packet = bytearray(super().frame_packet(frame_number, exposure_ns, transmit_ns))
+        if self.alter is not None:
+            self.alter(frame_number - self.first_frame_number, packet)
+        return bytes(packet)
+
+    def send_from_server(self, packet: bytes) -> None:
+        """Send `packet` to the client's data port from the server's own data socket."""
+        sock = self._data_socket
+        assert sock is not None
+        sock.sendto(packet, (self.client_host, self.data_port))
+
+
+class Frames:
+    """Collects frames from the client's callback."""
+
+    def __init__(self) -> None:
+        self.frames: list[FrameOfData] = []
+
+    def __call__(self, frame: FrameOfData, raw: bytes, receive_ns: int, source) -> None:
+        self.frames.append(frame)
+
+    @property
+    def numbers(self) -> list[int]:
+        return [f.frame_number for f in self.frames]
+
+
+def run(server: ScriptedServer, seconds: float, during=None, **options):
+    """Run `server` and a client for `seconds`; `during(client, server)` runs after connecting."""
+    gc.collect()
+    frames = Frames()
+    with server:
+        client = NatNetClient(
+            "127.0.0.1", server.command_port, server.data_port, on_frame=frames, **options
+        )
+        with client:
+            client.wait_for_server_info(2.0)
+            if during is not None:
+                during(client, server)
+            time.sleep(seconds)
+        stats = client.stats
+    return client, stats, frames
+
+
+# ---------------------------------------------------------------------------- finding 1
+
+
+def test_stray_server_info_and_garbage_never_change_a_running_session() -> None:
+    """The fixture's real NatNet 3.0 server info, sent mid-session from another socket to the
+    data port and to the command socket, and random bytes: all dropped and counted."""
+
+    def inject(client: NatNetClient, server: ScriptedServer) -> None:
+        time.sleep(0.3)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stray:
+            stray.sendto(SERVER_INFO_V3, client.data_address)
+            stray.sendto(SERVER_INFO_V3, client.command_address)
+            stray.sendto(os.urandom(279), client.data_address)
+            stray.sendto(b"\x01\x00" + os.urandom(300), client.command_address)
+
+    server = ScriptedServer(fps=360, command_port=0, data_port=free_udp_port())
+    client, stats, frames = run(server, 1.0, inject)
+    assert client.natnet_version == NatNetVersion(4, 1)
+    info = client.server_info
+    assert info is not None and info.app_name == "robotctl-sim"
+    assert info.natnet_version == (4, 1, 0, 0) and info.high_res_clock_frequency == 10_000_000
+    assert client.clock.frequency_hz == 10_000_000
+    assert stats.rejected == {"foreign_sender": 4}
+    numbers = frames.numbers
+    assert numbers == list(range(numbers[0], numbers[0] + len(numbers))) and len(numbers) > 300
+
+
+def test_server_info_from_the_server_itself_mid_session_changes_nothing() -> None:
+    """Server info on the data socket is refused; a different one on the command socket after
+    connecting is refused; an identical repeat is harmless. Frames keep decoding."""
+    server = ScriptedServer(fps=360, command_port=0, data_port=free_udp_port())
+
+    def inject(client: NatNetClient, server: ScriptedServer) -> None:
+        time.sleep(0.2)
+        server.send_from_server(SERVER_INFO_V3)  # from the data socket, to the data port
+        # A different and an identical server info from the server's own command port:
+        sock = server._command_socket
+        assert sock is not None
+        command = client.command_address
+        assert command is not None
+        sock.sendto(SERVER_INFO_V3, command)
+        sock.sendto(server.server_info_packet(), command)
+
+    client, stats, frames = run(server, 0.8, inject)
+    assert client.natnet_version == NatNetVersion(4, 1)
+    assert client.server_info is not None and client.server_info.data_port == server.data_port
+    assert stats.rejected == {"server_info_on_data_socket": 1, "server_info_changed": 1}
+    assert stats.server_info_repeats >= 1
+    assert stats.frame_gaps == 0 and len(frames.frames) > 250
+
+
+def test_a_corrupt_clock_frequency_refuses_the_server() -> None:
+    server = ScriptedServer(claim_frequency=4372271979617858085, command_port=0, data_port=0)
+    with server:
+        client = NatNetClient("127.0.0.1", server.command_port, free_udp_port())
+        with client, pytest.raises(MocapError) as err:
+            client.wait_for_server_info(2.0)
+    assert "4372271979617858085 Hz" in err.value.message and err.value.fix
+    assert client.server_info is None and client.natnet_version is None
+
+
+# ---------------------------------------------------------------------------- finding 3
+
+
+def _set_number(packet: bytearray, number: int) -> None:
+    struct.pack_into("<i", packet, 4, number)
+
+
+def _add_to_timestamp(packet: bytearray, seconds: float) -> None:
+    at = len(packet) - TIMESTAMP_FROM_END
+    (value,) = struct.unpack_from("<d", packet, at)
+    struct.pack_into("<d", packet, at, value + seconds)
+
+
+def _number(packet: bytearray) -> int:
+    return struct.unpack_from("<i", packet, 4)[0]
+
+
+def _flip_mid_exposure_high_byte(packet: bytearray) -> None:
+    packet[len(packet) - MID_EXPOSURE_FROM_END + 7] = 0x40  # + 4.6e18 ticks
+
+
+def _increasing(values: list) -> bool:
+    return all(b > a for a, b in itertools.pairwise(values))
+
+
+def _consecutive(numbers: list[int]) -> bool:
+    return numbers == list(range(numbers[0], numbers[0] + len(numbers)))
+
+
+def test_implausible_frame_numbers_and_stamps_are_refused_and_gaps_stay_meaningful() -> None:
+    bad = {
+        100: ("frame_number_jump", lambda p: _set_number(p, 1_000_000_000)),
+        130: ("frame_number_jump", lambda p: _set_number(p, _number(p) + 4096)),
+        160: ("timestamp_jump", lambda p: _add_to_timestamp(p, 1_998_446_027.0)),
+        190: ("exposure_stamp_jump", _flip_mid_exposure_high_byte),
+        220: ("frame_number_backwards", lambda p: _set_number(p, 3)),
+        250: ("duplicate_frame", lambda p: _set_number(p, _number(p) - 1)),
+    }
+
+    def alter(k: int, packet: bytearray) -> None:
+        if k in bad:
+            bad[k][1](packet)
+
+    server = ScriptedServer(fps=360, command_port=0, data_port=free_udp_port(), alter=alter)
+    _, stats, frames = run(server, 1.2)
+    numbers = frames.numbers
+    assert len(numbers) > 300
+    assert max(numbers) < 1000, "a bit-flipped frame number was recorded"
+    assert _increasing(numbers)
+    expected: dict[str, int] = {}
+    for reason, _ in bad.values():
+        expected[reason] = expected.get(reason, 0) + 1
+    assert stats.rejected == expected
+    # The six altered frames are missing: 6 gaps of one frame each, nothing absurd.
+    assert stats.frame_gaps == 6 and stats.gap_events == 6 and stats.resyncs == 0
+    stamps = [f.timestamp for f in frames.frames]
+    assert max(b - a for a, b in itertools.pairwise(stamps)) < 0.01
+    mids = [f.stamp_camera_mid_exposure for f in frames.frames]
+    assert max(b - a for a, b in itertools.pairwise(mids)) < 0.01 * 10_000_000
+
+
+def test_old_frames_replayed_into_the_data_port_are_not_recorded() -> None:
+    """Real NatNet 3.0 frames of another session (frame 162734, 1356 s), from a foreign socket
+    and from the server's own source port, while the live NatNet 3.0 stream goes on."""
+
+    def replay(client: NatNetClient, server: ScriptedServer) -> None:
+        time.sleep(0.2)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stray:
+            for _ in range(20):
+                stray.sendto(FRAME_V3, client.data_address)
+        for _ in range(20):
+            server.send_from_server(FRAME_V3)
+            time.sleep(0.001)
+
+    server = ScriptedServer(
+        fps=360, natnet_version="3.0", command_port=0, data_port=free_udp_port()
+    )
+    _, stats, frames = run(server, 0.6, replay)
+    assert 162734 not in frames.numbers
+    assert stats.rejected.pop("foreign_sender") == 20
+    assert sum(stats.rejected.values()) == 20 and stats.resyncs == 0
+    assert set(stats.rejected) <= {"timestamp_jump", "frame_number_jump", "duplicate_frame"}
+    assert _consecutive(frames.numbers)
+
+
+def test_a_restarted_frame_numbering_is_taken_after_a_short_run() -> None:
+    """Motive looping a take in playback: numbers and timestamps start over. After
+    RESYNC_FRAMES consistent frames the new numbering is the reference; no gap is counted."""
+    loop_at, back = 150, 140
+
+    def alter(k: int, packet: bytearray) -> None:
+        if k >= loop_at:
+            _set_number(packet, struct.unpack_from("<i", packet, 4)[0] - back)
+            _add_to_timestamp(packet, -back / 360)
+
+    server = ScriptedServer(fps=360, command_port=0, data_port=free_udp_port(), alter=alter)
+    _, stats, frames = run(server, 1.0)
+    numbers = frames.numbers
+    restart = numbers.index(loop_at) + 1  # frame k = loop_at - 1 has number loop_at
+    assert _consecutive(numbers[:restart])
+    assert numbers[restart] == loop_at + 1 - back + RESYNC_FRAMES - 1  # the run that resynced
+    assert _consecutive(numbers[restart:]) and len(numbers) - restart > 100
+    assert stats.resyncs == 1 and stats.frame_gaps == 0
+    assert stats.rejected == {"frame_number_backwards": RESYNC_FRAMES - 1}
