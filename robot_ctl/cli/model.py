@@ -9,17 +9,20 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
+import os
 import sys
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
 
 from robot_ctl.errors import UsageError
-from robot_ctl.gait import GaitParams, parse_gait
+from robot_ctl.gait import MAX_AMPLITUDE_DEG, GaitParams, parse_gait
 from robot_ctl.model.geometry import (
     DEFAULT_LEG_LENGTH_M,
     DEFAULT_MODULE_LENGTH_M,
@@ -29,6 +32,9 @@ from robot_ctl.model.geometry import (
 DEFAULT_SWEEP_DIR = "model-sweep"
 MAX_MODULES = 64
 MAX_GRID_POINTS = 20000
+MAX_CYCLES = 200
+DEFAULT_CYCLES = 8
+MAX_PHASE_LAG_DEG = 1e6  # beyond this, wrapping modulo 360° keeps too few significant digits
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -55,7 +61,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     step.add_argument("--phases", default="256", help="phase steps per cycle (default 256)")
     _add_geometry_flags(step)
     step.add_argument("--dynamic", action="store_true", help="also run the dynamic model from rest")
-    step.add_argument("--cycles", default="8", help="cycles of the dynamic run (default 8)")
+    step.add_argument(
+        "--cycles",
+        default=str(DEFAULT_CYCLES),
+        help=f"cycles of the dynamic run (default {DEFAULT_CYCLES}, at most {MAX_CYCLES})",
+    )
     step.add_argument("--json", action="store_true", help="print one JSON object")
     step.set_defaults(func=run_step)
 
@@ -117,10 +127,21 @@ def parse_float(flag: str, text: str, positive: bool = True) -> float:
 
 def parse_module_list(flag: str, text: str) -> list[int]:
     """Comma-separated module counts, e.g. "4,8"."""
-    parts = [p.strip() for p in text.split(",") if p.strip()]
-    if not parts:
+    parts = [p.strip() for p in text.split(",")]
+    if not any(parts):
         raise UsageError(f"{flag}: give at least one module count", f"e.g. {flag} 4,8")
-    return [parse_int(flag, p, 2, MAX_MODULES) for p in parts]
+    if not all(parts):
+        raise UsageError(
+            f"{flag}: empty entry in {text!r}", f"separate counts by single commas, e.g. {flag} 4,8"
+        )
+    counts = [parse_int(flag, p, 2, MAX_MODULES) for p in parts]
+    repeated = sorted({n for n in counts if counts.count(n) > 1})
+    if repeated:
+        raise UsageError(
+            f"{flag}: {', '.join(map(str, repeated))} given more than once in {text!r}",
+            f"give each module count once, e.g. {flag} {','.join(map(str, dict.fromkeys(counts)))}",
+        )
+    return counts
 
 
 def parse_range(flag: str, text: str) -> np.ndarray:
@@ -146,8 +167,12 @@ def parse_range(flag: str, text: str) -> np.ndarray:
         raise UsageError(
             f"{flag}: expected START:STOP:STEP in degrees, got {text!r}", f"e.g. {flag} 0:90:5"
         )
-    if (values < 0).any() or (values > 180).any():
-        raise UsageError(f"{flag}: amplitudes must lie in [0, 180] deg, got {text!r}")
+    if (values < 0).any() or (values > MAX_AMPLITUDE_DEG + 1e-9).any():
+        raise UsageError(
+            f"{flag}: amplitudes must lie in [0, {MAX_AMPLITUDE_DEG:g}] deg (the gait range, as "
+            f"`model step --gait`), got {text!r}",
+            f"e.g. {flag} 0:{MAX_AMPLITUDE_DEG:g}:5",
+        )
     return values
 
 
@@ -169,9 +194,29 @@ def _gait(args: argparse.Namespace) -> GaitParams:
     except UsageError as err:
         raise UsageError(f"--gait: {err.message}", err.fix) from None
     if args.phase_lag is not None:
-        lag = parse_float("--phase-lag", args.phase_lag, positive=False)
+        lag = wrap_lag_deg(
+            "--phase-lag", parse_float("--phase-lag", args.phase_lag, positive=False)
+        )
+        gait = dataclasses.replace(gait, phase_lag=math.radians(lag))
+    elif gait.phase_lag is not None:
+        lag = wrap_lag_deg(f"--gait {args.gait}: phase_lag_deg", math.degrees(gait.phase_lag))
         gait = dataclasses.replace(gait, phase_lag=math.radians(lag))
     return gait
+
+
+def wrap_lag_deg(source: str, lag_deg: float) -> float:
+    """A body–leg lag (deg) wrapped into [0, 360); UsageError naming `source` when |lag| is so
+    large (> MAX_PHASE_LAG_DEG) that wrapping it loses the digits that matter."""
+    if abs(lag_deg) > MAX_PHASE_LAG_DEG:
+        raise UsageError(
+            f"{source}: {lag_deg:.10g} deg is too large to wrap modulo 360 deg precisely "
+            f"(|lag| must be at most {MAX_PHASE_LAG_DEG:g} deg)",
+            "give the lag as an angle in [0, 360) deg, e.g. 120",
+        )
+    wrapped = math.fmod(lag_deg, 360.0)
+    if wrapped < 0:
+        wrapped += 360.0
+    return 0.0 if wrapped >= 360.0 else wrapped
 
 
 # ----------------------------------------------------------------------------- step
@@ -186,7 +231,7 @@ def run_step(args: argparse.Namespace) -> int:
     freq = parse_float("--freq", args.freq)
     mu = parse_float("--mu", args.mu)
     phases = parse_int("--phases", args.phases, 8, 8192)
-    cycles = parse_int("--cycles", args.cycles, 1, 200)
+    cycles = parse_int("--cycles", args.cycles, 1, MAX_CYCLES)
     geometry = _geometry(args, n)
     gait = _gait(args)
     batch = simulate_cycles([gait], geometry, phases, mu=mu)
@@ -223,18 +268,7 @@ def run_step(args: argparse.Namespace) -> int:
         },
     }
     if args.dynamic:
-        from robot_ctl.model.dynamic import simulate_dynamic
-
-        run = simulate_dynamic(gait, geometry, [freq], [mu], cycles=cycles)
-        qs = float(batch.step_length_m[0])
-        out["dynamic"] = {
-            "cycles": cycles,
-            "cycle_step_m": [float(x) for x in run.cycle_step_m[0]],
-            "steady_step_m": float(run.steady_step_m[0]),
-            "steady_over_quasi_static": float(run.steady_step_m[0] / qs) if qs else None,
-            "first_settled_cycle": int(run.cycles_to_converge(run.steady_step_m)[0]),
-            "inertia_number": (2 * math.pi * freq) ** 2 * geometry.module_length_m / (mu * 9.81),
-        }
+        out["dynamic"] = _dynamic_summary(gait, geometry, freq, mu, cycles, batch.step_length_m[0])
     if args.json:
         print(json.dumps(_json_safe(out), indent=2))
     else:
@@ -252,17 +286,81 @@ def _print_step(out: dict[str, object]) -> None:
     )
     print(
         f"  lag {out['phase_lag_deg']:.1f} deg, turn {out['heading_change_deg']:+.3f} deg/cycle, "
-        f"slip fore-aft index {slip['fore_aft_index']:.2f} (0 sideways, 1 fore-aft), "
+        f"slip fore-aft index {_index_text(slip['fore_aft_index'])} (0 sideways, 1 fore-aft), "
         f"path {slip['path_bl_per_cycle']:.3f} BL/cycle"
     )
     if "dynamic" in out:
         dyn = out["dynamic"]
         assert isinstance(dyn, dict)
-        print(
-            f"  dynamic: steady {dyn['steady_step_m']:+.4f} m/cycle "
-            f"({dyn['steady_over_quasi_static']:.4f} × quasi-static), "
-            f"every cycle from cycle {dyn['first_settled_cycle']} on within 2 % of the last"
+        print(_dynamic_line(dyn))
+
+
+def _index_text(value: float) -> str:
+    """The slip fore-aft index to 2 decimals, or "n/a (no slip)" when no foot slips (NaN)."""
+    return f"{value:.2f}" if math.isfinite(value) else "n/a (no slip)"
+
+
+def _dynamic_summary(
+    gait: GaitParams, geometry: RobotGeometry, freq: float, mu: float, cycles: int, qs: float
+) -> dict[str, object]:
+    """The dynamic run from rest: per-cycle steps (m) and whether they settled (see `settling`);
+    the steady_* figures are None when the run has not settled."""
+    from robot_ctl.model.dynamic import simulate_dynamic
+
+    run = simulate_dynamic(gait, geometry, [freq], [mu], cycles=cycles)
+    verdict = run.settling(0)
+    last = float(run.cycle_step_m[0, -1])
+    steady = last if verdict.settled else None
+    return {
+        "cycles": cycles,
+        "cycle_step_m": [float(x) for x in run.cycle_step_m[0]],
+        "last_cycle_step_m": last,
+        "settled": verdict.settled,
+        "settle_rel_tol": verdict.rel_tol,
+        "last_change_rel": verdict.last_change_rel,
+        "extrapolated_step_m": verdict.limit_m,
+        "cycles_needed_estimate": verdict.cycles_needed,
+        "steady_step_m": steady,
+        "steady_over_quasi_static": steady / qs if steady is not None and qs else None,
+        "first_settled_cycle": (
+            int(run.cycles_to_converge(run.steady_step_m)[0]) if verdict.settled else None
+        ),
+        "inertia_number": (2 * math.pi * freq) ** 2 * geometry.module_length_m / (mu * 9.81),
+    }
+
+
+def _dynamic_line(dyn: dict) -> str:
+    """The human line of the dynamic run: steady figures, or why it has not settled."""
+    tol = 100 * dyn["settle_rel_tol"]
+    if dyn["settled"]:
+        ratio = dyn["steady_over_quasi_static"]
+        ratio_text = f"{ratio:.4f} × quasi-static" if ratio is not None else "quasi-static step 0"
+        return (
+            f"  dynamic: steady {dyn['steady_step_m']:+.4f} m/cycle ({ratio_text}), "
+            f"every cycle from cycle {dyn['first_settled_cycle']} on within {tol:g} % of the last"
         )
+    cycles = dyn["cycles"]
+    text = (
+        f"  dynamic: NOT settled within {cycles} cycle{'s' if cycles != 1 else ''}: "
+        f"last cycle {dyn['last_cycle_step_m']:+.4f} m/cycle"
+    )
+    if dyn["last_change_rel"] is not None:
+        text += f", {100 * dyn['last_change_rel']:.2g} % change from the cycle before"
+    needed = dyn["cycles_needed_estimate"]
+    if dyn["extrapolated_step_m"] is not None:
+        text += f", extrapolated limit ≈ {dyn['extrapolated_step_m']:+.4f} m/cycle"
+    if needed is not None and needed <= MAX_CYCLES:
+        text += f"\n    fix: pass --cycles {needed} (estimated to settle within {tol:g} %)"
+    elif needed is not None:
+        text += (
+            f"\n    fix: it needs about {needed} cycles, more than --cycles allows "
+            f"({MAX_CYCLES}); it settles faster at a lower --freq or a higher --mu"
+        )
+    elif cycles < 3:
+        text += f"\n    fix: pass --cycles {max(DEFAULT_CYCLES, 3)} or more (3 cycles at least)"
+    else:
+        text += f"\n    fix: the steps do not converge; pass a larger --cycles than {cycles}"
+    return text
 
 
 def _json_safe(value: object) -> object:
@@ -296,21 +394,23 @@ def run_sweep_command(args: argparse.Namespace) -> int:
             "use a coarser STEP",
         )
     out_dir = Path(args.out)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UsageError(f"--out: cannot create {out_dir}: {err.strerror}") from None
+    files = {
+        "csv": out_dir / "sweep.csv",
+        "heatmap": out_dir / "heatmap.png",
+        "optimum": out_dir / "optimum.png",
+        "summary": out_dir / "optimum.json",
+    }
     geometry = _geometry(args, ns[0])
+    _prepare_out_dir(out_dir, files.values())
     bar = _ProgressBar(sys.stderr) if sys.stderr.isatty() else None
     start = time.perf_counter()
     result = run_sweep(ns, body, leg, geometry, phases, freq, progress=bar)
     elapsed = time.perf_counter() - start
     if bar is not None:
         bar.finish()
-    csv_path = out_dir / "sweep.csv"
-    write_csv(result, csv_path)
-    heat = plots.save(plots.heatmap_figure(result), out_dir / "heatmap.png")
-    optimum = plots.save(plots.optimum_figure(result), out_dir / "optimum.png")
+    _write_output(files["csv"], lambda path: write_csv(result, path))
+    _write_output(files["heatmap"], lambda path: plots.save(plots.heatmap_figure(result), path))
+    _write_output(files["optimum"], lambda path: plots.save(plots.optimum_figure(result), path))
     optima = [result.optimum(i).to_dict() for i in range(len(ns))]
     feasible = []
     for i in range(len(ns)):
@@ -325,17 +425,19 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         "leg_deg": [float(x) for x in leg],
         "phases_per_cycle": phases,
         "seconds": elapsed,
-        "files": {"csv": str(csv_path), "heatmap": str(heat), "optimum": str(optimum)},
+        "files": {key: str(path) for key, path in files.items()},
         "optimum": optima,
         "optimum_legs_not_crossing": feasible,
     }
-    (out_dir / "optimum.json").write_text(json.dumps(_json_safe(summary), indent=2) + "\n")
+    text = json.dumps(_json_safe(summary), indent=2) + "\n"
+    _write_output(files["summary"], lambda path: path.write_text(text))
+    csv_path, heat, optimum = files["csv"], files["heatmap"], files["optimum"]
     if args.json:
         print(json.dumps(_json_safe(summary), indent=2))
     else:
         print(
             f"{len(ns) * body.size * leg.size} gaits in {elapsed:.1f} s; wrote {csv_path}, "
-            f"{heat}, {optimum}"
+            f"{heat}, {optimum}, {files['summary']}"
         )
         for opt in optima:
             print(
@@ -345,6 +447,41 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                 f"{opt['best_leg_deg']:g}° at {100 * opt['best_step_length_m']:.1f} cm/cycle"
             )
     return 0
+
+
+def _prepare_out_dir(out_dir: Path, targets: Iterable[Path]) -> None:
+    """Create --out and refuse, before the sweep runs, targets that cannot be files."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(
+            f"--out: cannot create {out_dir}: {err.strerror or err}",
+            "pass --out a writable directory (it is created if missing)",
+        ) from None
+    for target in targets:
+        if target.is_dir():
+            raise UsageError(
+                f"--out: cannot write {target}: it is a directory",
+                f"remove or rename {target}, or pass another --out directory",
+            )
+
+
+def _write_output(path: Path, write: Callable[[Path], object]) -> None:
+    """Run `write(tmp)` on a temporary sibling of `path`, then move it onto `path`, so a failed
+    write (disk full, permission, a directory in the way) leaves no half file; OSError becomes a
+    UsageError naming the file."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise UsageError(
+            f"--out: cannot write {path}: {err.strerror or err}",
+            f"free disk space or fix the permissions of {path.parent}, remove anything in the "
+            "way, or pass another --out directory",
+        ) from None
 
 
 class _ProgressBar:

@@ -44,6 +44,68 @@ from robot_ctl.model.quasistatic import stance_weights
 TWO_PI = 2.0 * math.pi
 DEFAULT_STEPS_PER_CYCLE = 384
 DEFAULT_SLIP_EPS_REL = 1e-3
+SETTLE_REL_TOL = 0.02
+NOISE_REL = 1e-3  # a last change below NOISE_REL × tolerance is converged whatever its trend
+
+
+@dataclass(frozen=True)
+class Settling:
+    """Whether a run's per-cycle step lengths have settled, judged from its last three cycles.
+
+    settled: the last change and the extrapolated remaining drift are both within `rel_tol` of
+    the step (needs at least 3 cycles). last_change_rel: |s_C − s_{C−1}| over |s_C| (None with one
+    cycle). limit_m: the extrapolated limit-cycle step (m/cycle; Aitken Δ², None when the changes
+    do not shrink). cycles_needed: estimated total cycles to settle when not settled (None when it
+    cannot be estimated: fewer than 3 cycles, or changes that do not shrink).
+    """
+
+    settled: bool
+    cycles_run: int
+    rel_tol: float
+    last_change_rel: float | None
+    limit_m: float | None
+    cycles_needed: int | None
+
+
+def settling(
+    cycle_step_m: Sequence[float], rel_tol: float = SETTLE_REL_TOL, floor_m: float = 1e-9
+) -> Settling:
+    """Judge convergence of one run's per-cycle steps (m/cycle) toward its limit cycle.
+
+    With changes d = s_C − s_{C−1} shrinking by a ratio r (|r| < 1) the remaining drift is
+    |d|·|r|/(1 − |r|); the run is settled when that and |d| are within rel_tol × |s_C| (floor_m
+    keeps a zero step from demanding exact zeros). Fewer than 3 cycles cannot be judged and are
+    reported as not settled.
+    """
+    steps = np.asarray(cycle_step_m, dtype=float).reshape(-1)
+    count = steps.size
+    if count < 2:
+        return Settling(False, count, rel_tol, None, None, None)
+    scale = max(abs(float(steps[-1])), floor_m)
+    last = float(steps[-1] - steps[-2])
+    last_rel = abs(last) / scale
+    if count < 3:
+        return Settling(False, count, rel_tol, last_rel, None, None)
+    if abs(last) <= NOISE_REL * rel_tol * scale:
+        return Settling(True, count, rel_tol, last_rel, float(steps[-1]), None)
+    before = float(steps[-2] - steps[-3])
+    ratio = last / before if before != 0.0 else math.inf
+    if not abs(ratio) < 1.0:
+        return Settling(False, count, rel_tol, last_rel, None, None)
+    q = abs(ratio)
+    limit = float(steps[-1]) + last * ratio / (1.0 - ratio)
+    remaining = abs(last) * q / (1.0 - q)
+    if abs(last) <= rel_tol * scale and remaining <= rel_tol * scale:
+        return Settling(True, count, rel_tol, last_rel, limit, None)
+    target = rel_tol * max(abs(limit), floor_m)
+    more = 1
+    if q > 0.0:
+        needs = (
+            math.log(target / abs(last)) / math.log(q),
+            math.log(target * (1.0 - q) / (abs(last) * q)) / math.log(q),
+        )
+        more = max(1, math.ceil(max(needs)))
+    return Settling(False, count, rel_tol, last_rel, limit, count + more)
 
 
 @dataclass(frozen=True)
@@ -69,6 +131,10 @@ class DynamicRun:
     def steady_step_m(self) -> np.ndarray:
         """(B,) the last cycle's step length (m/cycle)."""
         return self.cycle_step_m[:, -1]
+
+    def settling(self, index: int = 0, rel_tol: float = SETTLE_REL_TOL) -> Settling:
+        """Whether run `index` has settled on its limit cycle (see `settling`)."""
+        return settling(self.cycle_step_m[index], rel_tol)
 
     def cog_velocity_world(self) -> np.ndarray:
         """(B, S, 2) CoG velocity in the world over each step (m/s)."""

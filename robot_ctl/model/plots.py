@@ -20,7 +20,8 @@ DPI = 110
 def heatmap_figure(result: SweepResult, min_clearance_m: float | None = 0.0) -> Figure:
     """Step length (cm/cycle) over Θ_body × Θ_leg, one panel per n, with iso-lines, the gaits
     above the 90th percentile (white dots), their centroid (star), and a red dashed line around
-    the gaits whose neighbouring legs never cross in the plane (clearance > `min_clearance_m`)."""
+    the gaits whose neighbouring legs never cross in the plane (clearance > `min_clearance_m`).
+    A grid with a single Θ_body or Θ_leg value (or a flat step length) gets no iso-lines."""
     count = len(result.n_modules)
     fig, axes = plt.subplots(1, count, figsize=(4.6 * count, 4.2), squeeze=False)
     for i, ax in enumerate(axes[0]):
@@ -34,14 +35,19 @@ def heatmap_figure(result: SweepResult, min_clearance_m: float | None = 0.0) -> 
             cmap="viridis",
             interpolation="nearest",
         )
-        ax.contour(result.leg_deg, result.body_deg, values, levels=8, colors="w", linewidths=0.5)
+        contourable = result.body_deg.size > 1 and result.leg_deg.size > 1
+        if contourable and np.ptp(values) > 0:
+            ax.contour(
+                result.leg_deg, result.body_deg, values, levels=8, colors="w", linewidths=0.5
+            )
         fig.colorbar(image, ax=ax, label="step length (cm/cycle)")
         opt = result.optimum(i)
         ax.scatter(opt.members[:, 1], opt.members[:, 0], s=8, c="w", label="≥ P90")
         ax.scatter([opt.leg_deg], [opt.body_deg], marker="*", s=160, c="r", label="P90 centroid")
         if min_clearance_m is not None:
             clear = result.leg_clearance_m[i]
-            if (clear <= min_clearance_m).any() and (clear > min_clearance_m).any():
+            crossing = (clear <= min_clearance_m).any() and (clear > min_clearance_m).any()
+            if contourable and crossing:
                 ax.contour(
                     result.leg_deg,
                     result.body_deg,
@@ -89,9 +95,11 @@ def optimum_figure(result: SweepResult, min_clearance_m: float | None = None) ->
 
 
 def save(fig: Figure, path: Path) -> Path:
-    """Write `fig` as PNG to `path` and close it."""
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    """Write `fig` as PNG to `path` (whatever its suffix) and close it, also when writing fails."""
+    try:
+        fig.savefig(path, dpi=DPI, format="png")
+    finally:
+        plt.close(fig)
     return path
 
 

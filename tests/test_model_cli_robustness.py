@@ -1,0 +1,245 @@
+"""Audit findings on `robotctl model`: degenerate sweep grids, output write errors, unsettled
+dynamic runs, huge phase lags and the sweep's flag limits — through the real entry point."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from robot_ctl.cli import main
+from robot_ctl.errors import ExitCode
+from robot_ctl.model.dynamic import settling
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+SWEEP_FILES = ("sweep.csv", "heatmap.png", "optimum.png", "optimum.json")
+
+
+def run_model(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main(["model", *argv])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def step_json(capsys, *argv: str) -> dict:
+    code, out, err = run_model(capsys, "step", *argv, "--json")
+    assert code == 0, err
+    return json.loads(out)
+
+
+def sweep(tmp_path, capsys, body: str, leg: str, *extra: str) -> tuple[int, str, str]:
+    return run_model(
+        capsys,
+        "sweep",
+        "--modules",
+        "4",
+        "--body",
+        body,
+        "--leg",
+        leg,
+        "--phases",
+        "16",
+        "--out",
+        str(tmp_path / "out"),
+        *extra,
+    )
+
+
+# --- 1. sweep: degenerate grids and write errors ------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("body", "leg", "cells"),
+    [("10:10:5", "20:20:5", 1), ("10:10:5", "0:20:10", 3), ("0:30:15", "20", 3)],
+)
+def test_sweep_of_a_single_row_or_cell_writes_every_file(tmp_path, capsys, body, leg, cells):
+    code, _out, err = sweep(tmp_path, capsys, body, leg)
+    assert code == 0, err
+    out_dir = tmp_path / "out"
+    rows = list(csv.DictReader((out_dir / "sweep.csv").open()))
+    assert len(rows) == cells
+    for name in ("heatmap.png", "optimum.png"):
+        assert (out_dir / name).read_bytes()[:8] == PNG_MAGIC
+    assert json.loads((out_dir / "optimum.json").read_text())["modules"] == [4]
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("name", SWEEP_FILES)
+def test_sweep_refuses_a_directory_in_place_of_an_output_file(tmp_path, capsys, name):
+    (tmp_path / "out" / name).mkdir(parents=True)
+    code, _out, err = sweep(tmp_path, capsys, "0:90:45", "0:30:30")
+    assert code == ExitCode.USAGE
+    assert f"cannot write {tmp_path / 'out' / name}" in err and "fix:" in err, err
+    # refused before the sweep ran: none of the other files was written
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [name]
+
+
+def test_sweep_write_failure_after_the_run_names_the_file_and_leaves_no_half_file(tmp_path, capsys):
+    # a directory where the temporary file goes makes the real write fail after the sweep ran
+    out_dir = tmp_path / "out"
+    (out_dir / ".optimum.json.tmp").mkdir(parents=True)
+    code, _out, err = sweep(tmp_path, capsys, "0:90:45", "0:30:30")
+    assert code == ExitCode.USAGE
+    assert f"cannot write {out_dir / 'optimum.json'}" in err and "fix:" in err, err
+    assert not (out_dir / "optimum.json").exists()
+    assert (out_dir / "sweep.csv").exists()  # the files before it were written whole
+
+
+def test_sweep_out_below_a_file_is_a_usage_error(tmp_path, capsys):
+    (tmp_path / "plain").write_text("x")
+    code, _out, err = run_model(capsys, "sweep", "--body", "0", "--out", str(tmp_path / "plain/s"))
+    assert code == ExitCode.USAGE
+    assert "--out" in err and "cannot create" in err, err
+
+
+def test_sweep_summary_line_lists_every_file_written(tmp_path, capsys):
+    code, out, err = sweep(tmp_path, capsys, "0:30:30", "0:30:30")
+    assert code == 0, err
+    for name in SWEEP_FILES:
+        assert str(tmp_path / "out" / name) in out, out
+
+
+# --- 2. dynamic: not settled is not "steady" ----------------------------------------------------
+
+
+def test_one_dynamic_cycle_is_not_called_steady(capsys):
+    argv = ("step", "--gait", "body60", "--modules", "6", "--dynamic", "--cycles", "1")
+    code, out, err = run_model(capsys, *argv)
+    assert code == 0, err
+    assert "steady" not in out
+    assert "NOT settled within 1 cycle" in out and "--cycles" in out, out
+    dyn = step_json(capsys, *argv[1:])["dynamic"]
+    assert dyn["settled"] is False
+    assert dyn["steady_step_m"] is None and dyn["first_settled_cycle"] is None
+    assert dyn["last_cycle_step_m"] == pytest.approx(dyn["cycle_step_m"][0])
+
+
+def test_a_settled_dynamic_run_reports_its_steady_step(capsys):
+    dyn = step_json(capsys, "--gait", "body60", "--modules", "6", "--dynamic")["dynamic"]
+    assert dyn["settled"] is True
+    steps = dyn["cycle_step_m"]
+    assert dyn["steady_step_m"] == steps[-1]
+    assert abs(steps[-1] / steps[-2] - 1) < 0.02
+    assert dyn["first_settled_cycle"] <= len(steps)
+
+
+def test_a_slowly_converging_run_is_not_settled_and_gets_a_cycle_estimate(capsys):
+    argv = ("step", "--gait", "leg90", "--modules", "3", "--dynamic", "--freq", "5", "--mu", "0.01")
+    code, out, err = run_model(capsys, *argv)
+    assert code == 0, err
+    assert "steady" not in out and "NOT settled within 8 cycles" in out, out
+    dyn = step_json(capsys, *argv[1:])["dynamic"]
+    assert dyn["settled"] is False and dyn["steady_over_quasi_static"] is None
+    steps = dyn["cycle_step_m"]
+    assert steps[-1] > 1.1 * steps[-2]  # still growing: the old output called this steady
+    assert dyn["cycles_needed_estimate"] > 8
+    assert dyn["extrapolated_step_m"] > steps[-1]
+
+
+def test_the_suggested_cycle_count_settles_the_run(capsys):
+    argv = ("step", "--gait", "body60", "--modules", "6", "--dynamic", "--freq", "2", "--mu", "0.1")
+    short = step_json(capsys, *argv[1:], "--cycles", "3")["dynamic"]
+    assert short["settled"] is False
+    needed = short["cycles_needed_estimate"]
+    assert 3 < needed <= 20
+    code, out, err = run_model(capsys, *argv, "--cycles", "3")
+    assert code == 0, err
+    assert f"pass --cycles {needed}" in out, out
+    longer = step_json(capsys, *argv[1:], "--cycles", str(needed))["dynamic"]
+    assert longer["settled"] is True
+
+
+def test_settling_of_a_geometric_approach_is_estimated_exactly():
+    limit, ratio = 0.1, 0.8
+    steps = limit * (1 - ratio ** np.arange(1, 9))
+    early = settling(steps)
+    assert not early.settled
+    assert early.limit_m == pytest.approx(limit)
+    needed = early.cycles_needed
+    full = limit * (1 - ratio ** np.arange(1, needed + 1))
+    assert settling(full).settled
+    assert not settling(full[:-1]).settled
+
+
+@pytest.mark.parametrize(
+    "steps",
+    [[0.4], [0.4, 0.4], [0.1, 0.2, 0.3, 0.4], [0.3, 0.1, 0.4, -0.2]],
+)
+def test_settling_refuses_too_few_cycles_and_non_converging_steps(steps):
+    verdict = settling(steps)
+    assert not verdict.settled
+    assert verdict.cycles_needed is None
+
+
+def test_settling_accepts_a_constant_or_zero_step():
+    assert settling([0.3, 0.3, 0.3]).settled
+    assert settling([0.0, 0.0, 0.0]).settled
+
+
+# --- 3. huge phase lags -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("lag", "same_as"), [("480", "120"), ("-240", "120"), ("1e6", "280")])
+def test_phase_lag_is_wrapped_modulo_360(capsys, lag, same_as):
+    base = ("--gait", "body60", "--modules", "6", "--phase-lag")
+    wrapped = step_json(capsys, *base, lag)
+    direct = step_json(capsys, *base, same_as)
+    assert wrapped["phase_lag_deg"] == pytest.approx(float(same_as), abs=1e-9)
+    assert wrapped["step_length_m"] == pytest.approx(direct["step_length_m"], rel=1e-9)
+    assert wrapped["slip"]["fore_aft_index"] == pytest.approx(direct["slip"]["fore_aft_index"])
+
+
+@pytest.mark.parametrize("lag", ["1e20", "1e300", "-1000001"])
+def test_phase_lag_too_large_to_wrap_is_a_usage_error(capsys, lag):
+    code, out, err = run_model(
+        capsys, "step", "--gait", "body60", "--modules", "6", "--phase-lag", lag
+    )
+    assert code == ExitCode.USAGE
+    assert "--phase-lag" in err and "fix:" in err, err
+    assert out == ""
+
+
+# --- 4. sweep limits as `model step` ------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("argv", "flag"),
+    [
+        (["--body", "0:180:45"], "--body"),
+        (["--body", "91"], "--body"),
+        (["--leg", "0:95:5"], "--leg"),
+        (["--modules", "4,4"], "--modules"),
+        (["--modules", "4,,8"], "--modules"),
+        (["--modules", "4,"], "--modules"),
+    ],
+)
+def test_sweep_refuses_what_model_step_refuses(tmp_path, capsys, argv, flag):
+    out_dir = tmp_path / "out"
+    code, _out, err = run_model(capsys, "sweep", *argv, "--out", str(out_dir))
+    assert code == ExitCode.USAGE
+    assert flag in err and "fix:" in err, err
+    assert not out_dir.exists()
+
+
+def test_sweep_accepts_the_gait_range_edge_of_90_degrees(tmp_path, capsys):
+    code, _out, err = sweep(tmp_path, capsys, "90", "0:90:90")
+    assert code == 0, err
+    rows = list(csv.DictReader((tmp_path / "out" / "sweep.csv").open()))
+    assert [(r["body_deg"], r["leg_deg"]) for r in rows] == [("90", "0"), ("90", "90")]
+
+
+def test_a_gait_file_lag_is_wrapped_and_a_huge_one_refused(tmp_path, capsys):
+    wrapped_file = tmp_path / "wrapped.yaml"
+    wrapped_file.write_text("name: wide\nbody_deg: 60\nphase_lag_deg: 480\n")
+    huge_file = tmp_path / "huge.yaml"
+    huge_file.write_text("name: huge\nbody_deg: 60\nphase_lag_deg: 1.0e+20\n")
+    wrapped = step_json(capsys, "--gait", str(wrapped_file), "--modules", "6")
+    direct = step_json(capsys, "--gait", "body60", "--modules", "6", "--phase-lag", "120")
+    assert wrapped["phase_lag_deg"] == pytest.approx(120)
+    assert wrapped["step_length_m"] == pytest.approx(direct["step_length_m"], rel=1e-9)
+    code, out, err = run_model(capsys, "step", "--gait", str(huge_file), "--modules", "6")
+    assert code == ExitCode.USAGE
+    assert "phase_lag_deg" in err and str(huge_file) in err, err
+    assert out == ""
