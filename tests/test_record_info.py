@@ -104,3 +104,27 @@ def test_bad_files_are_data_errors_with_a_fix(
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
     assert main(["info", str(empty)]) == 8
+
+
+def test_info_takes_several_files_and_reports_each_bad_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    first, second = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    _trial(first)
+    _trial(second)
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    assert main(["info", str(first), str(second)]) == 0
+    text = capsys.readouterr().out
+    assert f"{first}: finished normally" in text and f"{second}: finished normally" in text
+    assert main(["info", str(first), str(empty), str(second), "--json"]) == 8
+    captured = capsys.readouterr()
+    infos = json.loads(captured.out)
+    assert [i["path"] for i in infos] == [str(first), str(empty), str(second)]
+    assert infos[0]["topics"]["/cmd"]["count"] == 401 == infos[2]["topics"]["/cmd"]["count"]
+    assert "empty file (0 bytes)" in infos[1]["error"] and infos[1]["fix"]
+    assert "empty file (0 bytes): the recording never started" in captured.err
+    assert "1 of 3 files not read" in captured.err
+    # One file alone: one JSON object, as before.
+    assert main(["info", str(first), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["path"] == str(first)

@@ -127,8 +127,16 @@ def test_truncated_files_give_a_prefix_of_their_messages(tmp_path: Path) -> None
     whole = tmp_path / "whole.mcap"
     _many_chunk_trial(whole)
     data = whole.read_bytes()
-    previous = -1
-    for fraction in (0.05, 0.3, 0.6, 0.9, 0.999):
+    # 5 % of the file ends inside the first chunk: no complete message, so nothing is written.
+    cut = tmp_path / "cut0.05.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.05)])
+    with pytest.raises(DataError, match="no complete message could be recovered") as caught:
+        recover_trial(cut, tmp_path / "fixed0.05.mcap")
+    assert "record the trial again" in caught.value.fix
+    assert not (tmp_path / "fixed0.05.mcap").exists()
+    assert [p.name for p in tmp_path.iterdir() if "partial" in p.name] == []
+    previous = 1
+    for fraction in (0.3, 0.6, 0.9, 0.999):
         cut = tmp_path / f"cut{fraction}.mcap"
         cut.write_bytes(data[: int(len(data) * fraction)])
         out = tmp_path / f"fixed{fraction}.mcap"
@@ -190,3 +198,51 @@ def test_recover_command_prints_the_report(tmp_path: Path, capsys: pytest.Captur
     assert report["messages"] == 40 and report["duration_s"] == pytest.approx(39 * 0.005)
     assert main(["recover", str(cut), str(tmp_path / "fixed.mcap")]) == 2
     assert "already exists" in capsys.readouterr().err
+
+
+def test_recover_output_paths_that_cannot_be_written_are_usage_errors(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    whole = tmp_path / "whole.mcap"
+    _many_chunk_trial(whole, 10)
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    a_file = tmp_path / "plain.txt"
+    a_file.write_text("x")
+    for target, words in (
+        (tmp_path / "no_such_dir" / "x.mcap", "does not exist"),
+        (a_file / "x.mcap", "is not a directory"),
+        (folder, "is a directory, not a file"),
+    ):
+        for force in (False, True):
+            with pytest.raises(UsageError, match=words) as caught:
+                recover_trial(whole, target, overwrite=force)
+            assert str(target) in caught.value.message and caught.value.fix
+    assert list(folder.iterdir()) == []
+    argv = ["recover", str(whole), str(folder), "--force"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "is a directory" in err and "Traceback" not in err
+    assert f"{folder / 'whole.recovered.mcap'}" in err  # the fix names a file to use instead
+    if Path("/proc").is_dir():
+        assert main(["recover", str(whole), "/proc/x.mcap"]) == 2
+        err = capsys.readouterr().err
+        assert "cannot write the output file /proc/x.mcap" in err and "Traceback" not in err
+
+
+def test_recover_of_nothing_is_a_data_error_and_writes_no_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(DataError, match=r"empty file \(0 bytes\): the recording never started"):
+        recover_trial(empty, tmp_path / "out.mcap")
+    # A complete file that holds no message: recovering it yields nothing either.
+    hollow = tmp_path / "hollow.mcap"
+    with TrialRecorder(hollow, {"gait": "body60", "robot": "n4"}):
+        pass
+    assert main(["recover", str(hollow), str(tmp_path / "out.mcap")]) == 8
+    err = capsys.readouterr().err
+    assert "holds no messages: nothing to recover" in err and "fix:" in err
+    assert not (tmp_path / "out.mcap").exists()
+    assert not [p for p in tmp_path.iterdir() if "partial" in p.name]

@@ -172,3 +172,42 @@ def test_replay_rejects_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture)
         session.close()
     assert main(["replay", str(tmp_path / "missing.mcap")]) == 8
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_replay_waits_for_a_subscriber_that_arrives_late(
+    tmp_path: Path, listener: tuple[zenoh.Session, str], replayer: zenoh.Session
+) -> None:
+    trial = tmp_path / "t.mcap"
+    expected = _record(trial, span_s=0.05)
+    result: dict[str, object] = {}
+    worker = threading.Thread(
+        target=lambda: result.update(
+            report=replay_trial(trial, replayer, rate=None, wait_for_subscriber_s=10.0)
+        )
+    )
+    worker.start()
+    time.sleep(0.6)
+    assert worker.is_alive() and "report" not in result  # still waiting: nothing sent yet
+    subscriber = _Subscriber(listener[0], "robotctl/n4/**")
+    worker.join(10)
+    report = result["report"]
+    assert report.subscriber_found  # type: ignore[attr-defined]
+    assert 0.5 < report.waited_for_subscriber_s < 9.0  # type: ignore[attr-defined]
+    got = subscriber.wait_for(len(expected))
+    assert [(key, payload) for key, payload, _ in got] == expected  # none lost to the wait
+
+
+def test_replay_without_a_subscriber_waits_the_given_time_and_says_so(
+    tmp_path: Path, listener: tuple[zenoh.Session, str], capsys: pytest.CaptureFixture
+) -> None:
+    trial = tmp_path / "t.mcap"
+    _record(trial, span_s=0.05)
+    argv = ["replay", str(trial), "--rate", "max", "--wait-subscriber", "0.5"]
+    began = time.monotonic()
+    assert main([*argv, "--zenoh-connect", listener[1]]) == 0
+    assert time.monotonic() - began >= 0.5
+    assert "; no subscriber was seen" in capsys.readouterr().out
+    assert main([*argv, "--zenoh-connect", listener[1], "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["subscriber_found"] is False
+    assert report["waited_for_subscriber_s"] == pytest.approx(0.5, abs=0.3)

@@ -188,6 +188,8 @@ def analyze_trial(
         options.rel_tol,
         options.abs_tol_bl,
     )
+    if len(cycles) == 0:
+        raise no_cycle_error(trial, cycles)
     stance = stance_intervals(trial, joints, options.lift_threshold_rad)
     trim = options.stance_trim
     if trim is None:
@@ -231,6 +233,58 @@ def analyze_trial(
     analysis.excluded = _exclusions(analysis)
     _check_contacts(analysis)
     return analysis
+
+
+def no_cycle_error(trial: Trial, cycles: Cycles) -> DataError:
+    """DataError for a trial whose gait did not run one whole cycle."""
+    ran = cycles.commanded_cycles
+    return DataError(
+        f"{trial.path}: no whole gait cycle: the gait ran {ran:.2f} cycle"
+        f"{'' if ran == 1 else 's'} ({ran / trial.freq_hz:.2f} s at {trial.freq_hz:g} Hz); step "
+        "length and slip are measured per whole cycle",
+        "record a trial of at least 2 gait cycles (e.g. `robotctl run --cycles 3 --record DIR`)",
+    )
+
+
+def no_step_error(analysis: TrialAnalysis) -> DataError | None:
+    """DataError saying why no step length could be measured (None when there is one): which
+    cycles failed and the likely cause (stale mocap frames, markers not seen, gaps)."""
+    if math.isfinite(analysis.step_length_m):
+        return None
+    trial, track, cycles = analysis.trial, analysis.track, analysis.cycles
+    reasons: dict[str, int] = {}
+    for reason in cycles.reason:
+        if reason:
+            reasons[reason] = reasons.get(reason, 0) + 1
+    why = "; ".join(f"{count} × {reason}" for reason, count in reasons.items())
+    frames = max(track.t.size, 1)
+    if track.frozen >= 0.1 * frames:
+        cause = (
+            f"{track.frozen} of {track.t.size} mocap frames are stale repeats of the frame before"
+        )
+        fix = (
+            "the mocap stream re-sent old frames: check Motive's streaming and the network "
+            "to it (`robotctl info FILE` shows the frame rate), then record again"
+        )
+    elif track.no_markers >= 0.1 * frames:
+        cause = (
+            f"{track.no_markers} of {track.t.size} mocap frames show fewer than two module markers"
+        )
+        fix = (
+            "check that Motive tracked every module marker and the marker map "
+            f"({trial.marker_map.source}; --markers ID1,...,IDn), then record again"
+        )
+    else:
+        cause = "mocap gaps at the cycle ends"
+        fix = (
+            "`robotctl info FILE` lists the mocap gaps; bridge longer ones with --max-gap-ms, "
+            "or record again with a steady mocap stream"
+        )
+    return DataError(
+        f"{trial.path}: no step length: none of the {len(cycles)} complete cycles has mocap poses "
+        f"at both ends and over half of it ({why}); {cause}",
+        fix,
+    )
 
 
 def auto_trim(trial: Trial, track: BodyTrack, stance: StanceIntervals) -> float:
@@ -397,7 +451,7 @@ def _exclusions(a: TrialAnalysis) -> list[dict[str, object]]:
                 "joints not where assumed",
             }
         )
-    no_pose = int((~a.track.valid).sum())
+    no_pose = a.track.no_markers
     if no_pose:
         out.append(
             {
@@ -566,7 +620,24 @@ def _comparison(a: TrialAnalysis) -> dict[str, object] | None:
         "path_bl_per_cycle",
     ):
         out[f"{key}_difference"] = a.robot_slip[key] - float(model_slip[key])
+    out["model_path_bl_per_cycle_measured_feet"] = model_path_of_feet(
+        p, slip_mod.measured_feet(a.slip)
+    )
     return out
+
+
+def model_path_of_feet(prediction: ModelPrediction, feet: list[tuple[int, int]]) -> float:
+    """The model's slip path per cycle (BL) summed over `feet` ((module 1..n, side 0/1) pairs):
+    the like-for-like figure when only some feet were measured. NaN for no feet."""
+    model_slip = prediction.summary["slip"]
+    assert isinstance(model_slip, dict)
+    wanted = {(module, slip_mod.SIDES[side]) for module, side in feet}
+    paths = [
+        float(foot["path_bl"])
+        for foot in model_slip["feet"]
+        if (int(foot["module"]), str(foot["side"])) in wanted
+    ]
+    return float(sum(paths)) if paths else math.nan
 
 
 def json_safe(value: object) -> Any:

@@ -98,7 +98,10 @@ def segment_cycles(
     heading_change = pose_bounds[1:, 2] - pose_bounds[:-1, 2] if count else np.empty(0)
 
     # Cycle-mean heading and coverage from the frames inside each cycle.
-    which = np.searchsorted(t_bounds, track.t, side="right") - 1 if count else np.empty(0, int)
+    if count:
+        which = np.searchsorted(t_bounds, track.t, side="right") - 1
+    else:  # no complete cycle: no frame is inside one
+        which = np.full(track.t.shape, -1, dtype=int)
     inside = (which >= 0) & (which < count)
     ok = inside & track.valid
     w = np.bincount(which[ok], minlength=count).astype(float)

@@ -54,6 +54,32 @@ class _Mismatch(Exception):
     """The fast decode disagrees with the data: use the JSON path."""
 
 
+# What the fast paths can raise on payloads they were not written for (another producer, a
+# corrupt file): every one of them sends the topic to the message-by-message JSON path.
+_FAST_PATH_ERRORS = (_Mismatch, ValueError, TypeError, AttributeError, KeyError, IndexError)
+
+
+class _BadMessage(Exception):
+    """One payload is not a message of the expected kind; the text says why."""
+
+
+_JSON_TYPE = {list: "an array", str: "a string", int: "a number", float: "a number"}
+
+
+def _json_object(payload: bytes) -> dict:
+    """The payload as a JSON object; _BadMessage (saying why) when it is not one."""
+    try:
+        message = json.loads(payload)
+    except UnicodeDecodeError:
+        raise _BadMessage("not UTF-8 text") from None
+    except ValueError:
+        raise _BadMessage("not JSON") from None
+    if not isinstance(message, dict):
+        kind = "null" if message is None else _JSON_TYPE.get(type(message), "not an object")
+        raise _BadMessage(f"a JSON value that is {kind}, not an object")
+    return message
+
+
 @dataclass(frozen=True)
 class CmdArrays:
     """`/cmd` messages as arrays (K messages, S servos, n modules), in log-time order.
@@ -62,6 +88,7 @@ class CmdArrays:
     (rad). tick: loop tick. goal_rad (K, S): commanded joint angles in the servo order of the
     first message's `ids`. contact_l/contact_r (K, n): 0/1, −1 where a message has none.
     bad: messages that could not be decoded (left out). decoder: "fast" or "json".
+    bad_reason: why the first of them could not be decoded ('' when none was bad).
     """
 
     t_ns: np.ndarray
@@ -74,6 +101,7 @@ class CmdArrays:
     contact_r: np.ndarray
     bad: int
     decoder: str
+    bad_reason: str = ""
 
     def __len__(self) -> int:
         return int(self.t_ns.size)
@@ -141,7 +169,7 @@ def decode_cmd(messages: TopicPayloads) -> CmdArrays:
     """Decode `/cmd` payloads (see `CmdArrays`); the fast path with a JSON fallback."""
     try:
         return _decode_cmd_fast(messages)
-    except _Mismatch:
+    except _FAST_PATH_ERRORS:
         return _without_gc(lambda: _decode_cmd_json(messages))  # type: ignore[return-value]
 
 
@@ -245,6 +273,54 @@ def _empty_cmd(decoder: str) -> CmdArrays:
     )
 
 
+def _number(message: dict, key: str) -> float:
+    value = message.get(key)
+    if value is None:
+        raise _BadMessage(f"no {key!r} field")
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise _BadMessage(f"field {key!r} is not a number")
+    return float(value)
+
+
+def _numbers(message: dict, key: str, required: bool) -> list[float] | None:
+    value = message.get(key)
+    if value is None:
+        if required:
+            raise _BadMessage(f"no {key!r} field")
+        return None
+    if not isinstance(value, list) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in value
+    ):
+        raise _BadMessage(f"field {key!r} is not a list of numbers")
+    return [float(v) for v in value]
+
+
+def _cmd_fields(
+    payload: bytes,
+) -> tuple[int, float, int, list[float], tuple[int, ...], dict[str, list[int]]]:
+    """(mode code, phase, tick, goal_rad, ids, contacts) of one `/cmd` payload; _BadMessage
+    saying which field is missing or of the wrong type."""
+    message = _json_object(payload)
+    goal = _numbers(message, "goal_rad", required=True)
+    phase = _number(message, "phase")
+    ids = tuple(int(v) for v in _numbers(message, "ids", required=False) or ())
+    mode = message.get("mode")
+    tick = message.get("tick")
+    contacts = {}
+    for key in ("contact_l", "contact_r"):
+        values = _numbers(message, key, required=False)
+        if values is not None:
+            contacts[key] = [int(v) for v in values]
+    return (
+        MODE_CODE.get(mode, UNKNOWN_MODE) if isinstance(mode, str) else UNKNOWN_MODE,
+        phase,
+        tick if isinstance(tick, int) and not isinstance(tick, bool) else -1,
+        goal or [],
+        ids,
+        contacts,
+    )
+
+
 def _decode_cmd_json(messages: TopicPayloads) -> CmdArrays:
     rows: list[int] = []
     modes: list[int] = []
@@ -254,37 +330,36 @@ def _decode_cmd_json(messages: TopicPayloads) -> CmdArrays:
     contact_rows: dict[str, list[tuple[int, list[int]]]] = {"contact_l": [], "contact_r": []}
     ids: tuple[int, ...] | None = None
     bad = 0
+    bad_reason = ""
     for i, payload in enumerate(messages.payloads):
         try:
-            message = json.loads(payload)
-            goal = [float(v) for v in message["goal_rad"]]
-            phase = float(message["phase"])
+            mode, phase, tick, goal, message_ids, contacts = _cmd_fields(payload)
             if ids is None:
-                ids = tuple(int(v) for v in message.get("ids", ()))
+                ids = message_ids
             if len(goal) != len(ids):
-                raise ValueError("goal_rad length differs from ids")
-        except (ValueError, KeyError, TypeError):
+                raise _BadMessage(f"goal_rad has {len(goal)} values for {len(ids)} servo ids")
+        except _BadMessage as err:
             bad += 1
+            bad_reason = bad_reason or f"message {i + 1}: {err}"
             continue
         row = len(rows)
         rows.append(i)
-        modes.append(MODE_CODE.get(message.get("mode"), UNKNOWN_MODE))
+        modes.append(mode)
         phases.append(phase)
-        ticks.append(int(message.get("tick", -1)))
+        ticks.append(tick)
         goals.append(goal)
         for key, found in contact_rows.items():
-            value = message.get(key)
-            if isinstance(value, list):
-                found.append((row, [int(v) for v in value]))
+            if key in contacts:
+                found.append((row, contacts[key]))
     k = len(rows)
     n = max((len(v) for found in contact_rows.values() for _, v in found), default=0)
-    contacts = []
+    contacts_out = []
     for found in contact_rows.values():
         array = np.full((k, n), NO_CONTACT, dtype=np.int8)
         for row, value in found:
             if len(value) == n:
                 array[row] = value
-        contacts.append(array)
+        contacts_out.append(array)
     return CmdArrays(
         messages.log_time_ns[np.asarray(rows, dtype=np.int64)],
         np.asarray(modes, dtype=np.int8),
@@ -292,10 +367,11 @@ def _decode_cmd_json(messages: TopicPayloads) -> CmdArrays:
         np.asarray(ticks, dtype=np.int64),
         np.asarray(goals, dtype=float).reshape(k, len(ids or ())),
         ids or (),
-        contacts[0],
-        contacts[1],
+        contacts_out[0],
+        contacts_out[1],
         bad,
         "json",
+        bad_reason,
     )
 
 
@@ -312,11 +388,11 @@ def decode_mocap(messages: TopicPayloads, points: TopicPayloads | None = None) -
     """
     try:
         return _decode_mocap_with_clouds(messages, points)
-    except _Mismatch:
+    except _FAST_PATH_ERRORS:
         pass
     try:
         return _decode_mocap_fast(messages)
-    except _Mismatch:
+    except _FAST_PATH_ERRORS:
         return _without_gc(lambda: _decode_mocap_json(messages))  # type: ignore[return-value]
 
 
@@ -512,7 +588,7 @@ def decode_state(messages: TopicPayloads) -> StateReadings:
     """Decode `/state` payloads (see `StateReadings`); the fast path with a JSON fallback."""
     try:
         return _decode_state_fast(messages)
-    except _Mismatch:
+    except _FAST_PATH_ERRORS:
         return _without_gc(lambda: _decode_state_json(messages))  # type: ignore[return-value]
 
 

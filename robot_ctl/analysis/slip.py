@@ -162,6 +162,8 @@ def slip_samples(
     row_of_cycle = {int(c): r for r, c in enumerate(cycles.index.tolist())}
     rows_c = np.array([row_of_cycle.get(int(c), -1) for c in stance.cycle], dtype=int)
     known = rows_c >= 0
+    if len(cycles) == 0:  # no complete cycle: every interval takes the overall direction
+        direction, sign = overall[None, :], np.array([overall_sign])
     travel = np.where(known[:, None], direction[np.maximum(rows_c, 0)], overall)
     head_first = np.where(known, sign[np.maximum(rows_c, 0)], overall_sign)
     side_sign = np.where(stance.side == 0, 1.0, -1.0)
@@ -283,29 +285,45 @@ def foot_statistics(slip: SlipSamples) -> list[dict[str, object]]:
     return out
 
 
+def measured_feet(slip: SlipSamples) -> list[tuple[int, int]]:
+    """(module 1..n, side 0/1) of every foot with at least one included stance interval."""
+    rows = np.flatnonzero(slip.included)
+    pairs = zip(slip.stance.module[rows].tolist(), slip.stance.side[rows].tolist(), strict=True)
+    return sorted({(int(m), int(s)) for m, s in pairs})
+
+
 def robot_statistics(slip: SlipSamples) -> dict[str, float]:
     """Whole-robot slip statistics over the included intervals (keys of `robotctl model step`'s
-    `slip`): fore–aft index and lateral fraction (travel and module axes), slip path per cycle
-    summed over the feet (BL), Ψ's circular mean and std, and the count of intervals used."""
+    `slip`): fore–aft index and lateral fraction (travel and module axes), Ψ's circular mean and
+    std, the count of intervals used, and the slip path per cycle (BL).
+
+    The path per cycle is the sum over all 2n feet of each foot's mean path per stance, as the
+    model's is. Feet slip by different amounts (head and tail modules differ), so it is only
+    known when every foot has an included stance: otherwise `path_bl_per_cycle` is NaN, and
+    `path_bl_per_cycle_measured_feet` is the sum over the `feet_measured` feet that have one
+    (`measured_feet` lists them), to compare with the model's path over the same feet.
+    """
     rows = np.flatnonzero(slip.included)
     w = slip.weight[rows]
     psi = _angle_stats(slip.psi[rows], w)
     mod = _angle_stats(slip.psi_module[rows], w)
     stance = slip.stance
+    feet = measured_feet(slip)
+    total_feet = 2 * int(stance.stance_fraction.shape[0])
     path = 0.0
-    for i, s in {
-        (int(a), int(b)) for a, b in zip(stance.module[rows], stance.side[rows], strict=True)
-    }:
-        foot = rows[(stance.module[rows] == i) & (stance.side[rows] == s)]
+    for module, side in feet:
+        foot = rows[(stance.module[rows] == module) & (stance.side[rows] == side)]
         path += float(slip.weight[foot].sum()) / foot.size
+    path_bl = path * slip.path_scale / slip.body_length_m if feet else math.nan
     return {
         "fore_aft_index": psi[1],
         "lateral_fraction": psi[2],
         "fore_aft_index_module": mod[1],
         "lateral_fraction_module": mod[2],
-        "path_bl_per_cycle": (
-            path * slip.path_scale / slip.body_length_m if rows.size else math.nan
-        ),
+        "path_bl_per_cycle": path_bl if feet and len(feet) == total_feet else math.nan,
+        "path_bl_per_cycle_measured_feet": path_bl,
+        "feet_measured": len(feet),
+        "feet_total": total_feet,
         "psi_mean": psi[0],
         "psi_std": psi[3],
         "psi_module_mean": mod[0],

@@ -49,14 +49,18 @@ COLUMNS = (
     "model_lateral_fraction",
     "slip_path_bl_per_cycle",
     "model_slip_path_bl_per_cycle",
+    "slip_feet_measured",
     "excluded",
     "error",
 )
 MODEL_GRID_STEP_DEG = 5.0
+DEG_DIGITS = 6  # gait amplitudes in the rows: 60, not 59.99999999999999 from rad → deg
+CSV_SIGNIFICANT = 10  # significant digits of the numbers in the CSV
 
 
-def trial_row(analysis: TrialAnalysis) -> dict[str, object]:
-    """The table row of one analysed trial (SI units except cm and deg where the name says)."""
+def trial_row(analysis: TrialAnalysis, label: str | None = None) -> dict[str, object]:
+    """The table row of one analysed trial (SI units except cm and deg where the name says);
+    `label`: the trial's name in the table (default its file name without `.mcap`)."""
     trial = analysis.trial
     bl = trial.body_length_m
     model = analysis.prediction.summary if analysis.prediction is not None else None
@@ -64,11 +68,11 @@ def trial_row(analysis: TrialAnalysis) -> dict[str, object]:
     slip = analysis.robot_slip
     step, std = analysis.step_length_m, analysis.step_length_std_m
     return {
-        "trial": trial.name,
+        "trial": label or trial.name,
         "gait": trial.gait.name,
         "n_modules": trial.n_modules,
-        "body_deg": math.degrees(trial.gait.body_amp),
-        "leg_deg": math.degrees(trial.gait.leg_amp),
+        "body_deg": round(math.degrees(trial.gait.body_amp), DEG_DIGITS),
+        "leg_deg": round(math.degrees(trial.gait.leg_amp), DEG_DIGITS),
         "xi": trial.gait.xi,
         "surface": trial.surface or "",
         "mu": trial.mu,
@@ -86,6 +90,7 @@ def trial_row(analysis: TrialAnalysis) -> dict[str, object]:
         "model_lateral_fraction": model_slip["lateral_fraction"] if model_slip else None,
         "slip_path_bl_per_cycle": slip["path_bl_per_cycle"],
         "model_slip_path_bl_per_cycle": model_slip["path_bl_per_cycle"] if model_slip else None,
+        "slip_feet_measured": slip["feet_measured"],
         "excluded": sum(
             int(e.get("count", 0))
             for e in analysis.excluded
@@ -95,10 +100,11 @@ def trial_row(analysis: TrialAnalysis) -> dict[str, object]:
     }
 
 
-def error_row(path: Path, error: Exception) -> dict[str, object]:
-    """A row for a trial that could not be analysed: its name and the error's first line."""
+def error_row(trial: Path | str, error: Exception) -> dict[str, object]:
+    """A row for a trial that could not be analysed: its name (a path: the file name without
+    `.mcap`; a string: used as it is) and the error's first line."""
     row: dict[str, object] = dict.fromkeys(COLUMNS)
-    row["trial"] = path.name.removesuffix(".mcap")
+    row["trial"] = trial.name.removesuffix(".mcap") if isinstance(trial, Path) else trial
     row["error"] = str(error).splitlines()[0]
     return row
 
@@ -164,19 +170,24 @@ def format_table(rows: Sequence[dict[str, object]]) -> str:
 
 
 def write_csv(rows: Sequence[dict[str, object]], path: Path) -> Path:
-    """Write the rows with the columns of `COLUMNS` (empty cells for None/NaN)."""
+    """Write the rows with the columns of `COLUMNS` (empty cells for None/NaN, floats to 10
+    significant digits); OSError when the file cannot be written."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="", encoding="utf-8") as stream:
         writer = csv.DictWriter(stream, fieldnames=list(COLUMNS), extrasaction="ignore")
         writer.writeheader()
         for r in rows:
-            writer.writerow(
-                {
-                    k: ("" if v is None or (isinstance(v, float) and not math.isfinite(v)) else v)
-                    for k, v in r.items()
-                }
-            )
+            writer.writerow({k: _csv_value(v) for k, v in r.items()})
     return path
+
+
+def _csv_value(value: object) -> object:
+    """A CSV cell: empty for None/NaN, floats to `CSV_SIGNIFICANT` significant digits."""
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return f"{value:.{CSV_SIGNIFICANT}g}" if math.isfinite(value) else ""
+    return value
 
 
 def _grid(maximum: float) -> np.ndarray:

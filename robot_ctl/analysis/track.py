@@ -55,8 +55,8 @@ class BodyTrack:
     the frame has a pose (≥ 2 module markers). cog (F, 2), heading (F,) (unwrapped),
     module_heading (F, n) (unwrapped): rad. feet (F, n, 2, 2): [module, side (0 left), xy].
     residual (F,): RMS distance of the markers from the fitted shape (m). rejected: marker
-    samples left out as outliers (more than `OUTLIER_M` from the first fit); frozen: frames left
-    out as stale repeats (`frozen_frames`). up_axis: Motive's
+    samples left out as outliers (more than `OUTLIER_M` from the first fit); stale (F,): frames
+    left out as stale repeats (`frozen_frames`), `frozen` their count. up_axis: Motive's
     vertical. origin / rotation: the trial frame is R(−rotation)(ground − origin).
     """
 
@@ -72,11 +72,22 @@ class BodyTrack:
     feet_from_markers: bool
     residual: np.ndarray
     rejected: int
-    frozen: int
+    stale: np.ndarray
     up_axis: str
     origin: np.ndarray
     rotation: float
     notes: tuple[str, ...]
+
+    @property
+    def frozen(self) -> int:
+        """Number of frames left out as stale repeats."""
+        return int(self.stale.sum())
+
+    @property
+    def no_markers(self) -> int:
+        """Frames without a pose for lack of markers (fewer than two module markers seen), not
+        counting the stale frames, which are left out for another reason."""
+        return int((~self.valid & ~self.stale).sum())
 
     def pose_at(self, t_query: np.ndarray, max_gap_s: float) -> np.ndarray:
         """(…, 3) CoG x, y and heading at `t_query` (s), NaN across gaps longer than max_gap_s."""
@@ -331,7 +342,7 @@ def track_body(
         feet_from_markers=from_markers,
         residual=residual,
         rejected=rejected,
-        frozen=int(frozen.sum()),
+        stale=frozen,
         up_axis=up_axis,
         origin=origin,
         rotation=rotation,

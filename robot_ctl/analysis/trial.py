@@ -38,7 +38,7 @@ from robot_ctl.analysis.markers import (
     dense_markers,
     resolve_marker_map,
 )
-from robot_ctl.analysis.mcapscan import read_topics
+from robot_ctl.analysis.mcapscan import TopicPayloads, read_topics
 from robot_ctl.config import RobotConfig, default_robot_path, load_robot
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.errors import ConfigError, DataError, UsageError
@@ -57,7 +57,8 @@ class Trial:
     cmd / mocap / state: the decoded topics (`robot_ctl.analysis.decode`). markers: module (and
     foot) marker positions per mocap frame, NaN where missing, metres in Motive's frame. gait:
     the gait that ran; robot: its robot config; jointmap: the servo order of `cmd.goal_rad`.
-    notes: what loading had to assume or leave out, for the report.
+    notes: what loading had to assume or leave out, for the report. gait_override: the warning
+    when a given gait replaced the one the trial recorded (None otherwise).
     """
 
     path: Path
@@ -77,6 +78,7 @@ class Trial:
     t0_ns: int
     events: list[dict[str, Any]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    gait_override: str | None = None
 
     @property
     def name(self) -> str:
@@ -159,6 +161,7 @@ def load_trial(
     with open_trial(path) as reader:
         meta_records = reader.metadata()
         attachments = reader.attachments()
+        counts = reader.topics()
         topics = read_topics(reader, ["/cmd", "/mocap", "/markers", "/state", "/event"])
     metadata = _decode_metadata(meta_records.get(TRIAL_METADATA, {}))
     trial_end = meta_records.get(TRIAL_END_METADATA)
@@ -173,14 +176,12 @@ def load_trial(
     mocap = decode_mocap(topics["/mocap"], topics["/markers"])
     for label, decoded in (("/cmd", cmd), ("/mocap", mocap), ("/state", state)):
         if decoded.bad:
-            notes.append(f"{decoded.bad} undecodable {label} messages left out")
+            why = f" ({decoded.bad_reason})" if getattr(decoded, "bad_reason", "") else ""
+            notes.append(f"{decoded.bad} undecodable {label} messages left out{why}")
         if decoded.decoder != "fast" and len(decoded):
             notes.append(f"{label} decoded message by message (payloads not in compact form)")
     if len(cmd) == 0:
-        raise DataError(
-            f"{path} has no /cmd messages: nothing says what the robot was commanded",
-            "analyse a trial recorded with `robotctl run --record DIR`",
-        )
+        raise _no_commands(path, counts, topics, cmd)
     gait_rows = np.flatnonzero(cmd.mode == GAIT_MODE)
     if gait_rows.size == 0:
         raise DataError(
@@ -197,11 +198,17 @@ def load_trial(
     robot_config, robot_source = _robot(path, robot, attachments, metadata, cmd, notes)
     jointmap = JointMap(robot_config)
     cmd = _in_servo_order(path, cmd, jointmap)
-    gait_params = _gait(path, gait, metadata, robot_config.n_modules)
+    gait_params, gait_override = _chosen_gait(path, gait, metadata, robot_config.n_modules)
+    if gait_override:
+        notes.append(gait_override)
     freq = _frequency(cmd, gait_rows, metadata, notes)
-    marker_map = resolve_marker_map(
-        mocap, robot_config.n_modules, meta_records.get(TRIAL_METADATA, {}), markers
-    )
+    _check_mocap(path, counts, mocap)
+    try:
+        marker_map = resolve_marker_map(
+            mocap, robot_config.n_modules, meta_records.get(TRIAL_METADATA, {}), markers
+        )
+    except DataError as err:
+        raise DataError(f"{path}: {err.message}", err.fix) from None
     dense = dense_markers(mocap, marker_map)
     if dense.occluded:
         notes.append(
@@ -233,7 +240,54 @@ def load_trial(
         t0_ns=int(cmd.t_ns[gait_rows[0]]),
         events=events,
         notes=notes,
+        gait_override=gait_override,
     )
+
+
+def _no_commands(
+    path: Path, counts: dict[str, int], topics: dict[str, TopicPayloads], cmd: CmdArrays
+) -> DataError:
+    """The DataError for a trial without one decodable `/cmd` message, saying which case."""
+    fix = "analyse a trial recorded with `robotctl run --record DIR`"
+    if not len(topics["/cmd"]):
+        if not any(counts.values()) and not any(len(t) for t in topics.values()):
+            return DataError(
+                f"{path} holds no messages at all: the recording stopped before its first command",
+                "record the trial again (`robotctl run --record DIR`)",
+            )
+        return DataError(
+            f"{path} has no /cmd messages: nothing says what the robot was commanded "
+            "(not a trial recorded by `robotctl run`?)",
+            fix,
+        )
+    return DataError(
+        f"{path}: none of its {cmd.bad} /cmd messages is a robotctl command message "
+        f"({cmd.bad_reason}); the file was not written by `robotctl run` or is corrupt",
+        fix,
+    )
+
+
+def _check_mocap(path: Path, counts: dict[str, int], mocap: MocapFrames) -> None:
+    """DataError when the trial has no mocap to measure the motion from, saying which case."""
+    if "/mocap" not in counts:
+        raise DataError(
+            f"{path} has no /mocap topic: the trial was recorded without motion capture, so "
+            "there is no body motion to measure",
+            "record with the mocap on: `robotctl run --mocap HOST --record DIR` "
+            "(the simulator records its simulated OptiTrack)",
+        )
+    if len(mocap) == 0:
+        bad = f" ({mocap.bad} undecodable)" if mocap.bad else ""
+        raise DataError(
+            f"{path}: its /mocap topic holds no frames{bad}: no mocap frame arrived during the "
+            "recording",
+            "check that Motive streams to this host (robotctl mocap) and record again",
+        )
+    if mocap.ids.size == 0:
+        raise DataError(
+            f"{path}: none of its {len(mocap)} mocap frames carries a labeled marker",
+            "check that Motive streamed labeled markers (one per module) during the recording",
+        )
 
 
 def _robot(
@@ -309,6 +363,39 @@ def _in_servo_order(path: Path, cmd: CmdArrays, jointmap: JointMap) -> CmdArrays
         cmd.contact_r,
         cmd.bad,
         cmd.decoder,
+    )
+
+
+def _chosen_gait(
+    path: Path, given: str | GaitParams | None, metadata: dict[str, Any], n: int
+) -> tuple[GaitParams, str | None]:
+    """The gait to analyse with and, when a given gait differs from the one the trial recorded,
+    the warning that says so (the given one is used: e.g. for a trial whose metadata is wrong,
+    or to compare with another gait's model)."""
+    if given is None:
+        return _gait(path, None, metadata, n), None
+    chosen = _gait(path, given, metadata, n)
+    try:
+        recorded = _gait(path, None, metadata, n)
+    except DataError:
+        return chosen, None  # the trial lacks a gait: what --gait is for
+    if _same_gait(chosen, recorded, n):
+        return chosen, None
+    return chosen, (
+        f"--gait {chosen.name} overrides the gait {recorded.name} recorded in the trial: the "
+        f"model prediction is for {chosen.name}, not for the gait the metadata names"
+    )
+
+
+def _same_gait(a: GaitParams, b: GaitParams, n: int) -> bool:
+    """True when two gaits prescribe the same motion for n modules (names may differ)."""
+    return (
+        math.isclose(a.body_amp, b.body_amp, abs_tol=1e-9)
+        and math.isclose(a.leg_amp, b.leg_amp, abs_tol=1e-9)
+        and math.isclose(a.xi, b.xi, abs_tol=1e-9)
+        and math.isclose(a.duty, b.duty, abs_tol=1e-9)
+        and a.direction == b.direction
+        and math.isclose(a.contact_lag(n), b.contact_lag(n), abs_tol=1e-9)
     )
 
 

@@ -6,6 +6,10 @@
 - `robotctl analyze trials/*.mcap --table [--csv FILE]`: one row per trial.
 - `robotctl analyze trials/*.mcap --heatmap [--out DIR]`: measured performance space beside the
   model's (`heatmap.png`/`.svg`).
+
+Every trial given is analysed; one that cannot be (unreadable, shorter than a gait cycle, no step
+length) is reported on stderr and the exit code is 8 at the end. Trials sharing a file name are
+labelled by their directories (`day1/fixed`), and with `--out` written to `DIR/day1/`.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ import math
 import sys
 from pathlib import Path
 
-from robot_ctl.errors import DataError, ExitCode, RobotCtlError, UsageError
+from robot_ctl.errors import DataError, ExitCode, UsageError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,7 +44,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--heatmap", action="store_true", help="measured performance space beside the model's"
     )
     p.add_argument("--robot", metavar="FILE", help="robot YAML, instead of the one in the trial")
-    p.add_argument("--gait", help="the gait that ran, when the trial's metadata lacks it")
+    p.add_argument(
+        "--gait",
+        help="the gait that ran, when the trial's metadata lacks it (on a trial that recorded "
+        "another gait it is used with a warning)",
+    )
     p.add_argument(
         "--markers",
         metavar="IDS",
@@ -142,44 +150,139 @@ def _markers(args: argparse.Namespace, n_hint: int | None):  # -> MarkerMap | st
     return MarkerMap(ids, None, "--markers")
 
 
-def run_analyze(args: argparse.Namespace) -> int:
-    """Analyse the trials as the flags say; returns the exit code."""
+def _unique_paths(paths: list[Path]) -> list[Path]:
+    """`paths` without repeats of the same file (a file named twice is analysed once)."""
+    seen: set[Path] = set()
+    out: list[Path] = []
+    for path in paths:
+        key = path.resolve()
+        if key not in seen:
+            seen.add(key)
+            out.append(path)
+    return out
+
+
+def trial_labels(paths: list[Path]) -> dict[Path, str]:
+    """A distinct display name per trial: its file name without `.mcap`, or, for trials that
+    share a name, as many of the directories above it as tell them apart (`day1/fixed`)."""
+    names = {path: path.name.removesuffix(".mcap") for path in paths}
+    labels = dict(names)
+    for name in set(names.values()):
+        group = [path for path in paths if names[path] == name]
+        if len(group) < 2:
+            continue
+        parts = {path: path.resolve().parent.parts for path in group}
+        depth = 1
+        while depth < max(len(p) for p in parts.values()):
+            suffixes = {path: parts[path][-depth:] for path in group}
+            if len(set(suffixes.values())) == len(group):
+                break
+            depth += 1
+        for path in group:
+            labels[path] = "/".join((*parts[path][-depth:], name)).lstrip("/")
+    return labels
+
+
+def _named(err: DataError, path: Path) -> DataError:
+    """`err` with the trial's path in front of its message when the message does not name it."""
+    if str(path) in err.message:
+        return err
+    return DataError(f"{path}: {err.message}", err.fix)
+
+
+def _load(path: Path, args: argparse.Namespace, module: int):  # -> Trial
+    """Load one trial; checks --foot against its modules and warns when --gait overrides."""
+    from robot_ctl.analysis import load_trial
+
+    try:
+        trial = load_trial(path, robot=args.robot, gait=args.gait, markers=_markers(args, None))
+    except DataError as err:
+        raise _named(err, path) from None
+    if not 1 <= module <= trial.n_modules:
+        raise UsageError(
+            f"--foot {args.foot}: {path} has modules 1..{trial.n_modules}",
+            "e.g. --foot 2L",
+        )
+    if trial.gait_override:
+        print(f"robotctl analyze: warning: {path}: {trial.gait_override}", file=sys.stderr)
+    return trial
+
+
+def _analyze(path: Path, args: argparse.Namespace, options, module: int):  # -> TrialAnalysis
     from robot_ctl.analysis import analyze_trial
 
-    paths = _trial_paths(args.trials)
+    trial = _load(path, args, module)
+    try:
+        return analyze_trial(trial, options)
+    except DataError as err:
+        raise _named(err, path) from None
+
+
+def run_analyze(args: argparse.Namespace) -> int:
+    """Analyse the trials as the flags say; returns the exit code. Each trial is analysed even
+    when another one fails; a trial that cannot be analysed (unreadable, or no step length could
+    be measured) is reported on stderr and makes the exit code 8 at the end."""
+    from robot_ctl.analysis.analyze import no_step_error
+
+    paths = _unique_paths(_trial_paths(args.trials))
     options = _options(args)
     module, side = _foot(args.foot)
     if args.csv and not args.table:
         raise UsageError("--csv needs --table", "add --table")
-    many = args.table or args.heatmap
-    if not many:
-        outputs = []
-        for path in paths:
-            analysis = analyze_trial(
-                path, options, robot=args.robot, gait=args.gait, markers=_markers(args, None)
-            )
-            outputs.append(_single(analysis, args, module, side))
-        if args.json:
-            print(json.dumps(outputs[0] if len(outputs) == 1 else outputs, indent=2))
+    labels = trial_labels(paths)
+    if args.table or args.heatmap:
+        return _many(paths, labels, options, args, module)
+    outputs: list[dict] = []
+    errors: list[DataError] = []
+    for path in paths:
+        try:
+            analysis = _analyze(path, args, options, module)
+        except DataError as err:
+            if len(paths) == 1:
+                raise
+            errors.append(err)
+            outputs.append({"path": str(path), "error": err.message, "fix": err.fix})
+            print(f"robotctl analyze: error: {err}", file=sys.stderr)
+            continue
+        report = _single(analysis, args, module, side, labels[path])
+        outputs.append(report)
+        problem = no_step_error(analysis)
+        if problem is not None:
+            errors.append(problem)
+            report["error"], report["fix"] = problem.message, problem.fix
+            if len(paths) > 1:
+                print(f"robotctl analyze: error: {problem}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(outputs[0] if len(outputs) == 1 else outputs, indent=2))
+    if not errors:
         return int(ExitCode.OK)
-    return _many(paths, options, args)
+    if len(paths) == 1:
+        raise errors[0]
+    print(f"robotctl analyze: {len(errors)} of {len(paths)} trials not analysed", file=sys.stderr)
+    return int(ExitCode.DATA)
 
 
-def _single(analysis, args: argparse.Namespace, module: int, side: int) -> dict:
+def _out_dir(args: argparse.Namespace, trial, label: str) -> Path:
+    """Where a trial's report and figures go: --out (in a sub-directory named after the
+    directories that tell apart trials of the same name), else `<trial>.analysis/` beside it."""
+    if not args.out:
+        return trial.path.with_name(f"{trial.name}.analysis")
+    out = Path(args.out)
+    parent = label.rpartition("/")[0]
+    return out / parent if parent else out
+
+
+def _single(analysis, args: argparse.Namespace, module: int, side: int, label: str) -> dict:
     from robot_ctl.analysis.plots import write_trial_figures
 
     trial = analysis.trial
-    out_dir = Path(args.out) if args.out else trial.path.with_name(f"{trial.name}.analysis")
+    out_dir = _out_dir(args, trial, label)
     report = analysis.to_dict()
+    report["trial"]["label"] = label
     files: list[str] = []
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         if not args.no_plots:
-            if not 1 <= module <= trial.n_modules:
-                raise UsageError(
-                    f"--foot {args.foot}: the robot has modules 1..{trial.n_modules}",
-                    "e.g. --foot 2L",
-                )
             files = [str(p) for p in write_trial_figures(analysis, out_dir, module, side)]
         report_path = out_dir / f"{trial.name}.analysis.json"
         report["files"] = [*files, str(report_path)]
@@ -198,14 +301,15 @@ def format_summary(report: dict) -> str:
     """Human-readable lines of a trial report."""
     t = report["trial"]
     lines = [
-        f"{t['name']}: {t['gait']['name']} on {t['n_modules']} modules ({t['robot']}), "
+        f"{t.get('label') or t['name']}: {t['gait']['name']} on {t['n_modules']} modules "
+        f"({t['robot']}), "
         f"{t['freq_hz']:g} Hz, surface {t['surface'] or '-'}"
         + (f", μ {t['mu']:g}" if t["mu"] is not None else ""),
     ]
     c = report["cycles"]
     step = report["step_length_m"]
     if step is None:
-        lines.append("  no complete cycle with mocap: no step length")
+        lines.append("  no step length: no complete cycle has mocap poses at both ends")
     else:
         lines.append(
             f"  step length {100 * step:+.2f} ± {100 * (report['step_length_std_m'] or 0):.2f} "
@@ -237,8 +341,7 @@ def format_summary(report: dict) -> str:
 
     lines.append(
         f"  slip: fore-aft index {pair('fore_aft_index')}, lateral fraction "
-        f"{pair('lateral_fraction')}, path {pair('path_bl_per_cycle')} BL/cycle, over "
-        f"{s['stance_intervals']} stance intervals"
+        f"{pair('lateral_fraction')}, {_path_text(s, ms, report.get('comparison'))}"
     )
     for item in report["excluded"]:
         if str(item["what"]).startswith("transient"):
@@ -254,40 +357,64 @@ def format_summary(report: dict) -> str:
     return "\n".join(lines)
 
 
-def _many(paths: list[Path], options, args: argparse.Namespace) -> int:
-    from robot_ctl.analysis import analyze_trial
-    from robot_ctl.analysis.plots import save_figure
-    from robot_ctl.analysis.table import (
-        error_row,
-        format_table,
-        heatmap_figure,
-        trial_row,
-        write_csv,
+def _path_text(s: dict, ms: dict | None, comparison: dict | None) -> str:
+    """The slip-path part of the summary: over all feet when every foot was measured, else over
+    the measured feet beside the model's path of the same feet."""
+    measured, total = s.get("feet_measured", 0), s.get("feet_total", 0)
+    intervals = f"over {s['stance_intervals']} stance intervals"
+    model_all = ms.get("path_bl_per_cycle") if ms else None
+    if measured == total and s.get("path_bl_per_cycle") is not None:
+        model = f" (model {model_all:.2f})" if model_all is not None else ""
+        return f"path {s['path_bl_per_cycle']:.2f}{model} BL/cycle, {intervals} of all {total} feet"
+    if not measured:
+        model = f" (model {model_all:.2f})" if model_all is not None else ""
+        return f"path -{model} BL/cycle, {intervals}"
+    same = (comparison or {}).get("model_path_bl_per_cycle_measured_feet")
+    model = f" (model {same:.2f} for the same feet)" if same is not None else ""
+    return (
+        f"path over all {total} feet unknown: only {measured} of {total} feet have a whole "
+        f"stance in the cycles used; those {measured} feet: "
+        f"{s['path_bl_per_cycle_measured_feet']:.2f}{model} BL/cycle, {intervals}"
     )
+
+
+def _many(
+    paths: list[Path], labels: dict[Path, str], options, args: argparse.Namespace, module: int
+) -> int:
+    from robot_ctl.analysis.analyze import no_step_error
+    from robot_ctl.analysis.plots import save_figure
+    from robot_ctl.analysis.table import error_row, format_table, heatmap_figure, trial_row
 
     rows, analyses, failed = [], [], 0
     for path in paths:
         try:
-            analysis = analyze_trial(
-                path, options, robot=args.robot, gait=args.gait, markers=_markers(args, None)
-            )
-        except RobotCtlError as err:
+            analysis = _analyze(path, args, options, module)
+            problem = no_step_error(analysis)
+            if problem is not None:
+                raise problem
+        except DataError as err:
             failed += 1
-            rows.append(error_row(path, err))
-            print(f"robotctl analyze: {path}: {err}", file=sys.stderr)
+            rows.append(error_row(labels[path], err))
+            print(f"robotctl analyze: error: {err}", file=sys.stderr)
             continue
         analyses.append(analysis)
-        rows.append(trial_row(analysis))
+        rows.append(trial_row(analysis, labels[path]))
     written: list[str] = []
     if args.csv:
-        written.append(str(write_csv(rows, Path(args.csv))))
+        written.append(str(_write_csv(rows, Path(args.csv))))
     if args.heatmap:
         out_dir = Path(args.out or "analysis")
         try:
             figure = heatmap_figure(rows, analyses)
         except ValueError as err:
             raise DataError(f"--heatmap: {err}", "analyse trials that have mocap data") from None
-        written += [str(p) for p in save_figure(figure, out_dir / "heatmap")]
+        try:
+            written += [str(p) for p in save_figure(figure, out_dir / "heatmap")]
+        except OSError as err:
+            raise UsageError(
+                f"--out {out_dir}: cannot write the heatmap ({err.strerror or err})",
+                "pass a writable directory with --out",
+            ) from None
     if args.json:
         from robot_ctl.analysis.analyze import json_safe
 
@@ -297,4 +424,24 @@ def _many(paths: list[Path], options, args: argparse.Namespace) -> int:
             print(format_table(rows))
         for path in written:
             print(f"wrote {path}")
+    if failed:
+        print(f"robotctl analyze: {failed} of {len(paths)} trials not analysed", file=sys.stderr)
     return int(ExitCode.DATA if failed else ExitCode.OK)
+
+
+def _write_csv(rows: list[dict], path: Path) -> Path:
+    """`write_csv`, with a file that cannot be written reported as a UsageError naming it."""
+    from robot_ctl.analysis.table import write_csv
+
+    if path.is_dir():
+        raise UsageError(
+            f"--csv {path} is a directory, not a file",
+            f"give a file name, e.g. {path / 'table.csv'}",
+        )
+    try:
+        return write_csv(rows, path)
+    except OSError as err:
+        raise UsageError(
+            f"--csv {path}: cannot write the table ({err.strerror or err})",
+            "pass a writable file path with --csv",
+        ) from None

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from robot_ctl.errors import ExitCode
+from robot_ctl.errors import ExitCode, RobotCtlError
 from robot_ctl.telemetry.session import add_zenoh_flags
 
 
@@ -26,11 +26,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     info = subparsers.add_parser(
         "info",
-        help="show what a trial file holds",
-        description="Duration, topics with counts and rates, gait and metadata, mocap drops/gaps.",
+        help="show what trial files hold",
+        description="Duration, topics with counts and rates, gait and metadata, mocap drops/gaps "
+        "of each trial file.",
     )
-    info.add_argument("trial", type=Path, metavar="TRIAL.mcap")
-    info.add_argument("--json", action="store_true", help="print one JSON object")
+    info.add_argument("trials", type=Path, nargs="+", metavar="TRIAL.mcap")
+    info.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object (a list of them for several files)",
+    )
     info.set_defaults(func=run_info)
 
     replay = subparsers.add_parser(
@@ -74,11 +79,34 @@ def run_recover(args: argparse.Namespace) -> int:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    """Handler of `robotctl info`."""
+    """Handler of `robotctl info`: every file is described; a file that cannot be read is
+    reported on stderr and the others still shown (exit 8 at the end if any failed)."""
     from robot_ctl.record.info import format_info, trial_info
 
-    info = trial_info(args.trial)
-    print(json.dumps(info) if args.json else format_info(info))
+    if len(args.trials) == 1:
+        info = trial_info(args.trials[0])
+        print(json.dumps(info) if args.json else format_info(info))
+        return ExitCode.OK
+    infos: list[dict] = []
+    failed = 0
+    for path in args.trials:
+        try:
+            info = trial_info(path)
+        except RobotCtlError as err:
+            failed += 1
+            print(f"robotctl info: error: {err}", file=sys.stderr)
+            if args.json:
+                infos.append({"path": str(path), "error": err.message, "fix": err.fix})
+            continue
+        if args.json:
+            infos.append(info)
+        else:
+            print(("\n" if path is not args.trials[0] else "") + format_info(info))
+    if args.json:
+        print(json.dumps(infos))
+    if failed:
+        print(f"robotctl info: {failed} of {len(args.trials)} files not read", file=sys.stderr)
+        return ExitCode.DATA
     return ExitCode.OK
 
 

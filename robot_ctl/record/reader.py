@@ -60,6 +60,11 @@ def check_mcap_magic(path: Path) -> None:
         raise DataError(f"{path} is a directory, not a trial file", "pass a .mcap file") from err
     except OSError as err:
         raise DataError(f"cannot read {path}: {err.strerror or err}", "check permissions") from err
+    if not head:
+        raise DataError(
+            f"{path} is an empty file (0 bytes): the recording never started",
+            "record the trial again; an empty file holds nothing to analyse or recover",
+        )
     if head != _MAGIC:
         raise DataError(
             f"{path} is not an MCAP file (no MCAP magic at the start)",

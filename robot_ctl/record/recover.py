@@ -28,7 +28,7 @@ from mcap.records import (
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from robot_ctl.errors import UsageError
+from robot_ctl.errors import DataError, UsageError
 from robot_ctl.record.reader import check_mcap_magic
 from robot_ctl.record.writer import LIBRARY, RECOVERY_METADATA, metadata_strings
 
@@ -129,12 +129,43 @@ def recover_trial(
 ) -> RecoveryReport:
     """Copy every complete record of `broken` into a new, finished MCAP file `fixed`.
 
-    Refuses (UsageError) to write over `broken` or over an existing `fixed` unless `overwrite`.
-    Raises DataError if `broken` is missing or not MCAP. The output is written beside `fixed`
-    under a temporary name and renamed when complete.
+    Refuses (UsageError) to write over `broken`, over an existing `fixed` unless `overwrite`, onto
+    a directory, or where the output cannot be created. Raises DataError if `broken` is missing,
+    empty or not MCAP, or holds no complete message (then nothing is written). The output is
+    written beside `fixed` under a temporary name and renamed when complete.
     """
     source, target = Path(broken), Path(fixed)
     check_mcap_magic(source)
+    _check_target(source, target, overwrite)
+    report = RecoveryReport(str(source), str(target), source.stat().st_size)
+    partial = target.with_name(f".{target.name}.partial-{os.getpid()}")
+    try:
+        with open(source, "rb") as stream:
+            try:
+                out = open(partial, "wb")  # noqa: SIM115 - closed by the with below
+            except OSError as err:
+                raise _cannot_write(target, err) from None
+            with out:
+                _write_recovered(stream, out, source, report)
+        if report.messages == 0:
+            raise _nothing_recovered(source, target, report)
+        if target.exists() and not overwrite:
+            raise UsageError(f"output file {target} appeared meanwhile", "choose another name")
+        os.replace(partial, target)
+    except OSError as err:
+        raise _cannot_write(target, err) from None
+    finally:
+        partial.unlink(missing_ok=True)
+    return report
+
+
+def _check_target(source: Path, target: Path, overwrite: bool) -> None:
+    """UsageError unless `target` is a new file (or, with `overwrite`, a file) in a directory."""
+    if target.is_dir():
+        raise UsageError(
+            f"output {target} is a directory, not a file",
+            f"give the output file name, e.g. {target / (source.stem + '.recovered.mcap')}",
+        )
     if target.exists() and target.resolve() == source.resolve():
         raise UsageError(
             f"recover would write over its input {source}",
@@ -142,39 +173,62 @@ def recover_trial(
         )
     if target.exists() and not overwrite:
         raise UsageError(f"output file {target} already exists", "choose another name or --force")
-    report = RecoveryReport(str(source), str(target), source.stat().st_size)
-    partial = target.with_name(f".{target.name}.partial-{os.getpid()}")
-    try:
-        with open(source, "rb") as stream, open(partial, "wb") as out:
-            writer = Writer(out, compression=CompressionType.LZ4)
-            writer.start(profile="", library=LIBRARY)
-            copier = _Copier(writer, report)
-            _copy_records(stream, copier, report)
-            writer.add_metadata(
-                RECOVERY_METADATA,
-                metadata_strings(
-                    {
-                        "source": source.name,
-                        "source_bytes": str(report.source_bytes),
-                        "bytes_used": str(report.bytes_used),
-                        "messages": str(report.messages),
-                        "corrupt_chunks": str(report.corrupt_chunks),
-                        "orphan_messages": str(report.orphan_messages),
-                        "source_was_complete": str(report.source_was_complete).lower(),
-                        "stop_reason": report.stop_reason,
-                        "recovered_wall_ns": str(time.time_ns()),
-                    }
-                ),
-            )
-            writer.finish()
-            out.flush()
-            os.fsync(out.fileno())
-        if target.exists() and not overwrite:
-            raise UsageError(f"output file {target} appeared meanwhile", "choose another name")
-        os.replace(partial, target)
-    finally:
-        partial.unlink(missing_ok=True)
-    return report
+    parent = target.parent
+    if not parent.is_dir():
+        what = "is not a directory" if parent.exists() else "does not exist"
+        raise UsageError(
+            f"cannot write {target}: {parent} {what}",
+            "create the directory first or choose another output path",
+        )
+
+
+def _cannot_write(target: Path, err: OSError) -> UsageError:
+    return UsageError(
+        f"cannot write the output file {target}: {err.strerror or err}",
+        "choose an output path in a writable directory with free space",
+    )
+
+
+def _nothing_recovered(source: Path, target: Path, report: RecoveryReport) -> DataError:
+    if report.source_was_complete:
+        return DataError(
+            f"{source} is a complete trial file that holds no messages: nothing to recover "
+            f"({target} was not written)",
+            "the recording stopped before its first command; record the trial again",
+        )
+    return DataError(
+        f"{source}: no complete message could be recovered from its {report.source_bytes} "
+        f"bytes ({report.stop_reason}); {target} was not written",
+        "the recorder died before it wrote its first chunk (it flushes twice a second): "
+        "record the trial again",
+    )
+
+
+def _write_recovered(stream: Any, out: Any, source: Path, report: RecoveryReport) -> None:
+    """Copy the records of `stream` into the MCAP writer on `out`, add the recovery record."""
+    writer = Writer(out, compression=CompressionType.LZ4)
+    writer.start(profile="", library=LIBRARY)
+    copier = _Copier(writer, report)
+    _copy_records(stream, copier, report)
+    writer.add_metadata(
+        RECOVERY_METADATA,
+        metadata_strings(
+            {
+                "source": source.name,
+                "source_bytes": str(report.source_bytes),
+                "bytes_used": str(report.bytes_used),
+                "messages": str(report.messages),
+                "corrupt_chunks": str(report.corrupt_chunks),
+                "orphan_messages": str(report.orphan_messages),
+                "source_was_complete": str(report.source_was_complete).lower(),
+                "stop_reason": report.stop_reason,
+                "recovered_wall_ns": str(time.time_ns()),
+            }
+        ),
+    )
+    writer.finish()
+    out.flush()
+    os.fsync(out.fileno())
 
 
 def _copy_records(stream: Any, copier: _Copier, report: RecoveryReport) -> None:

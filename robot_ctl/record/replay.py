@@ -109,11 +109,18 @@ def normalise_topics(requested: Sequence[str] | None, available: Iterable[str]) 
 SUBSCRIBER_SETTLE_S = 0.1
 
 
+def has_subscriber(publishers: Iterable[zenoh.Publisher]) -> bool:
+    """True when some subscriber matches one of `publishers` now (`MatchingStatus.matching`; the
+    status object itself is always truthy)."""
+    return any(pub.matching_status.matching for pub in publishers)
+
+
 def _wait_for_subscriber(publishers: Iterable[zenoh.Publisher], timeout_s: float) -> bool:
+    """Wait up to `timeout_s` for a matching subscriber; True if one was seen."""
     deadline = time.monotonic() + timeout_s
     pubs = list(publishers)
     while True:
-        if any(pub.matching_status for pub in pubs):
+        if has_subscriber(pubs):
             # Matching can be reported a moment before the route carries data: in CI the first
             # message of a replay was lost once in ~10 runs. Let the route settle.
             time.sleep(SUBSCRIBER_SETTLE_S)
