@@ -233,3 +233,9 @@ def test_markers_payload_is_a_foxglove_point_cloud() -> None:
     assert len(points) == 4
     for point, marker in zip(points, message["labeled_markers"][:4], strict=True):
         assert point == pytest.approx(marker["pos"], abs=1e-6)
+
+
+def test_a_long_gait_name_still_makes_a_valid_file_name(tmp_path: Path) -> None:
+    path = default_trial_path(tmp_path, "g" * 300, 6)
+    path.write_bytes(b"")  # the OS accepts it (255-byte name limit)
+    assert path.exists() and len(path.name) < 120

@@ -101,19 +101,24 @@ RECORDER_KINDS: tuple[str, ...] = tuple(spec.kind for spec in TOPICS)
 _SAFE_NAME = re.compile(r"[^A-Za-z0-9._+-]+")
 
 
+MAX_GAIT_NAME_CHARS = 80  # of the gait name in a trial's file name
+
+
 def default_trial_path(
     directory: Path, gait_name: str, n_modules: int, when: datetime | None = None
 ) -> Path:
     """`<directory>/<UTC %Y%m%dT%H%M%SZ>_<gait>_n<modules>.mcap`, never an existing file.
 
     `when` defaults to now (naive datetimes are taken as UTC). Characters of the gait name other
-    than letters, digits and `._+-` become `-`. When the name is taken, `_2`, `_3`, ... is added
-    before `.mcap`; `TrialRecorder` still refuses to overwrite if the file appears meanwhile.
+    than letters, digits and `._+-` become `-`, and it is cut to MAX_GAIT_NAME_CHARS. When the
+    name is taken, `_2`, `_3`, ... is added before `.mcap`; `TrialRecorder` still refuses to
+    overwrite if the file appears meanwhile.
     """
     moment = when or datetime.now(UTC)
     if moment.tzinfo is not None:
         moment = moment.astimezone(UTC)
-    gait = _SAFE_NAME.sub("-", gait_name).strip("-") or "gait"
+    # File names have a 255-byte limit; a gait file's long `name:` is cut to keep clear of it.
+    gait = _SAFE_NAME.sub("-", gait_name).strip("-")[:MAX_GAIT_NAME_CHARS].strip("-") or "gait"
     stem = f"{moment:%Y%m%dT%H%M%SZ}_{gait}_n{int(n_modules)}"
     candidate = Path(directory) / f"{stem}.mcap"
     suffix = 2
