@@ -6,8 +6,12 @@ child process (spawned, so it shares neither the control loop's GIL nor zenoh's 
 sampler thread here reads the servos' present positions every `WorldConfig.step_s` (under the
 bus's lock, about 0.2 ms for 17 servos) and sends them in small batches over a pipe; the child
 integrates them (`sim_backend.world.SimWorld`) and serves frames from the world's state at each
-frame's exposure time (`sim_backend.markers`). When the child has not yet integrated up to a
-frame's time (it integrates every few ms), the pose moves on with the last body twist.
+frame's exposure time (`sim_backend.markers`), which trails the frame's send time by
+`exposure_latency_s`. A frame whose exposure time the world has not reached yet waits for it (up
+to `WORLD_WAIT_MAX_S` past its due time: sent late, but right); one served before the world got
+there anyway is stale (the last pose held or moved on with the last body twist) and counted
+(`WorldWatch`), and the summary warns when there were many. A world that fell behind integrates
+its backlog in larger batches, which cost less per sample (`SimWorld.feed_many`).
 
 At the end (`stop`) the child returns the world's history; `RunSummary` turns it into the lines
 `run --sim` prints: distance travelled and the step length of each gait cycle next to the
@@ -34,11 +38,12 @@ import numpy as np
 
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.control.jointmap import JointMap
-from robot_ctl.control.realtime import keep_off_loop_cpu
+from robot_ctl.control.realtime import default_loop_cpus, keep_off_loop_cpu
 from robot_ctl.gait import GaitParams
 from sim_backend.markers import MarkerConfig, MarkerSynth
 from sim_backend.servo_model import AX12AServo
 from sim_backend.world import (
+    QUASISTATIC,
     ServoJoints,
     SimWorld,
     WorldConfig,
@@ -52,7 +57,15 @@ START_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 60.0
 GAIT_MODE = b'"mode":"gait"'
 CHILD_SWITCH_INTERVAL_S = 0.0005
-CHILD_NICE = 10
+CHILD_NICE = 10  # only where the world must share the control loop's CPU
+WORLD_WAIT_MAX_S = 0.5
+"""A frame waits for the world at most this long (s) past its due time, then goes out stale."""
+CATCH_UP_SAMPLES = 400
+"""Most samples a quasi-static world on a flat floor integrates in one batch when behind."""
+STALE_WARN_SHARE = 0.01
+"""The summary warns when more than this share of the served frames was stale."""
+MODEL_STEP_FOR_PERCENT_M = 5e-5
+"""Below this model step length (m/cycle; it prints as 0.00 cm) no percentage is given."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +102,10 @@ class SimResult:
     contact_steps: int = 0
     samples_late: int = 0
     long_gap_s: float = 0.0
+    frames_served: int = 0
+    frames_waited: int = 0
+    frames_stale: int = 0
+    max_stale_s: float = 0.0
 
 
 class SimProcess:
@@ -193,6 +210,11 @@ class SimProcess:
                 self._kill()
         return self.result
 
+    @property
+    def world_pid(self) -> int | None:
+        """The child process's pid once started, else None."""
+        return self._process.pid if self._process is not None else None
+
     def __enter__(self) -> SimProcess:
         return self.start()
 
@@ -254,32 +276,33 @@ def child_main(
 
     SIGINT is ignored (the parent decides when the world stops: a Ctrl-C in the terminal reaches
     the whole process group), the GIL switch interval is 0.5 ms, so the NatNet thread gets to
-    send each frame on time while the main thread integrates, and the process runs at nice 10
-    off the CPU the parent's control loop pins itself to, so that the loop keeps its CPU.
+    send each frame on time while the main thread integrates, and the process runs off the CPU
+    the parent's control loop pins itself to, so that the loop keeps its CPU; only where it
+    cannot (one CPU) it runs at nice 10 as well (`_nice_if_sharing_the_loop_cpu`).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     sys.setswitchinterval(CHILD_SWITCH_INTERVAL_S)
-    if hasattr(os, "nice"):
-        os.nice(CHILD_NICE)  # the control loop in the parent comes first
+    loop_cpus = default_loop_cpus()  # before keep_off_loop_cpu narrows what this may use
     keep_off_loop_cpu()
+    _nice_if_sharing_the_loop_cpu(loop_cpus)
     try:
         world = SimWorld(robot, config)
+        watch = WorldWatch(world)
         server = None
         synth = None
         if mocap is not None:
-            server, synth = _start_server(world, robot, mocap)
+            server, synth = _start_server(world, watch, robot, mocap)
         conn.send(("ready", {"command_port": server.command_port if server else None}))
     except Exception as err:  # report any start-up failure to the parent, then end
         conn.send(("error", f"{type(err).__name__}: {err}"))
         return
+    flat = config.model == QUASISTATIC and config.field is None
+    most = max(config.batch, CATCH_UP_SAMPLES) if flat else config.batch
     try:
-        while True:
-            kind, payload = conn.recv()
-            if kind == "samples":
-                world.feed_many(*payload)
-            elif kind == "stop":
-                break
+        while _integrate_next(conn, world, most):
+            watch.advanced()
         world.flush()
+        watch.finish()
         stats: dict[str, int] = {}
         if server is not None:
             server.stop()
@@ -302,6 +325,10 @@ def child_main(
                     world.solve_s,
                     world.contact_steps,
                     long_gap_s=world.long_gap_s,
+                    frames_served=watch.frames,
+                    frames_waited=watch.waited,
+                    frames_stale=watch.stale,
+                    max_stale_s=watch.max_behind_s,
                 ),
             )
         )
@@ -311,8 +338,109 @@ def child_main(
         conn.send(("error", traceback.format_exc()))
 
 
-def _start_server(world: SimWorld, robot: RobotConfig, mocap: MocapOptions) -> tuple[Any, Any]:
-    """A started SimNatNetServer whose markers come from `world` at each frame's exposure time."""
+def _nice_if_sharing_the_loop_cpu(loop_cpus: frozenset[int]) -> None:
+    """Lower this process's priority (nice CHILD_NICE) when it may run on the loop's CPUs.
+
+    Off that CPU, nice would only starve the world behind other work: with two busy loops on a
+    2-CPU VM (body60 0.5 Hz, 3 cycles, recorded), at nice 10 40-52 % of the frames were served
+    before the world reached them and the stream fell up to 7 s behind; at nice 0 under 1 %
+    and at most 0.2 s, with the loop's lateness p99 the same (7-17 µs).
+    """
+    if not hasattr(os, "nice"):
+        return
+    cpus = frozenset(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    if cpus is None or cpus & loop_cpus:
+        os.nice(CHILD_NICE)  # the control loop in the parent comes first
+
+
+def _integrate_next(conn: Any, world: SimWorld, most: int) -> bool:
+    """Feed the world the next batch of samples from `conn`: the next message and, when more
+    wait (the world fell behind), those too, up to `most` samples. False once "stop" came."""
+    kind, payload = conn.recv()
+    if kind == "stop":
+        return False
+    if kind != "samples":
+        return True
+    times, joints = [payload[0]], [payload[1]]
+    count = len(payload[0])
+    going = True
+    while count < most and conn.poll(0):
+        kind, payload = conn.recv()
+        if kind == "stop":
+            going = False
+            break
+        if kind == "samples":
+            times.append(payload[0])
+            joints.append(payload[1])
+            count += len(payload[0])
+    world.feed_many(np.concatenate(times), np.vstack(joints))
+    return going
+
+
+class WorldWatch:
+    """Lets the NatNet thread wait until the world (integrated by the child's main thread) has
+    reached a frame's exposure time, and counts the frames served before it had: stale ones,
+    whose pose is the world's last one held or moved on with its last body twist.
+
+    A frame waits at most `max_wait_s` past its due time (it goes out that much late, and the
+    ingest still dates it by its mid-exposure stamp); after `finish` (no samples will come)
+    frames neither wait nor count.
+    """
+
+    def __init__(self, world: SimWorld, max_wait_s: float = WORLD_WAIT_MAX_S) -> None:
+        self.world = world
+        self.max_wait_s = max_wait_s
+        self.frames = 0
+        self.waited = 0
+        self.stale = 0
+        self.max_behind_s = 0.0
+        self._finished = False
+        self._changed = threading.Condition()
+
+    def advanced(self) -> None:
+        """The world may have integrated further: wake the waiting frame."""
+        with self._changed:
+            self._changed.notify_all()
+
+    def finish(self) -> None:
+        """The world has integrated its last sample: stop waiting and counting."""
+        with self._changed:
+            self._finished = True
+            self._changed.notify_all()
+
+    def wait_for(self, exposure_s: float, due_s: float) -> bool:
+        """Wait until the world reached `exposure_s` (monotonic s), at most until `due_s` +
+        `max_wait_s`; False (and counted stale) when it had not by then."""
+        with self._changed:
+            if self._finished:
+                return True
+            self.frames += 1
+            latest = self.world.latest_time
+            if latest is not None and latest >= exposure_s:
+                return True
+            self.waited += 1
+            give_up = due_s + self.max_wait_s
+            while not self._finished:
+                left = give_up - time.monotonic()
+                if left <= 0:
+                    break
+                self._changed.wait(left)
+                latest = self.world.latest_time
+                if latest is not None and latest >= exposure_s:
+                    return True
+            if self._finished:
+                return True
+            self.stale += 1
+            if latest is not None:
+                self.max_behind_s = max(self.max_behind_s, exposure_s - latest)
+            return False
+
+
+def _start_server(
+    world: SimWorld, watch: WorldWatch, robot: RobotConfig, mocap: MocapOptions
+) -> tuple[Any, Any]:
+    """A started SimNatNetServer whose markers come from `world` at each frame's exposure time
+    (waiting for the world through `watch`)."""
     from sim_backend.natnet_server import SimNatNetServer
 
     synth = MarkerSynth(world.bodies_at, robot.n_modules, mocap.markers)
@@ -326,7 +454,11 @@ def _start_server(world: SimWorld, robot: RobotConfig, mocap: MocapOptions) -> t
         return start / 1e9 + t_s - mocap.exposure_latency_s
 
     def markers(t_s: float) -> np.ndarray:
-        return synth.positions(exposure_s(t_s))
+        exposure = exposure_s(t_s)
+        server = holder.get("server")
+        if server is not None and server.stream_start_ns is not None:
+            watch.wait_for(exposure, exposure + mocap.exposure_latency_s)
+        return synth.positions(exposure)
 
     def orientations(t_s: float) -> np.ndarray:
         return synth.orientations(exposure_s(t_s))
@@ -419,7 +551,11 @@ def run_summary(
             "gait_cycles": cycles,
             "cycle_steps_m": list(steps),
             "mean_step_m": mean,
-            "step_vs_model_pct": (mean / model - 1.0) * 100 if steps and model else math.nan,
+            "step_vs_model_pct": (
+                (mean / model - 1.0) * 100
+                if steps and abs(model) >= MODEL_STEP_FOR_PERCENT_M
+                else math.nan
+            ),
             "heading_change_deg": math.degrees(motion.heading_change_rad),
             "end_pose": list(motion.end_pose),
         }
@@ -432,10 +568,14 @@ def run_summary(
     ]
     if steps:
         per_cycle = " ".join(f"{s * 100:+.2f}" for s in steps)
+        versus = (
+            f"({(mean / model - 1.0) * 100:+.1f} %)"
+            if abs(model) >= MODEL_STEP_FOR_PERCENT_M
+            else "(the model does not move: no percentage)"
+        )
         lines.append(
             f"  step length per cycle: {per_cycle} cm; mean {mean * 100:+.2f} cm/cycle "
-            f"({mean / robot.body_length_m:+.3f} BL) vs model {model * 100:+.2f} "
-            f"({(mean / model - 1.0) * 100:+.1f} %)"
+            f"({mean / robot.body_length_m:+.3f} BL) vs model {model * 100:+.2f} {versus}"
         )
     else:
         lines.append("  no whole gait cycle was run: no step length")
@@ -448,12 +588,39 @@ def run_summary(
         )
     stats = result.server_stats
     if stats:
+        waited = (
+            f"; {result.frames_waited} waited for the world to reach their exposure time"
+            if result.frames_waited
+            else ""
+        )
         lines.append(
             f"  simulated OptiTrack: {stats.get('frames_sent', 0)} frames sent, "
             f"{stats.get('late_frames', 0)} sent over a frame period late (max "
-            f"{stats.get('max_lateness_us', 0) / 1000:.1f} ms), none skipped"
+            f"{stats.get('max_lateness_us', 0) / 1000:.1f} ms), none skipped{waited}"
         )
+        figures["mocap_frames_stale"] = result.frames_stale
+        figures["mocap_frames_served"] = result.frames_served
+        stale_line = stale_frames_warning(result)
+        if stale_line:
+            lines.append(stale_line)
     return RunSummary(tuple(lines), figures)
+
+
+def stale_frames_warning(result: SimResult) -> str | None:
+    """The summary's warning when more than STALE_WARN_SHARE of the simulated OptiTrack's frames
+    were served before the world had reached their exposure time; None otherwise."""
+    served, stale = result.frames_served, result.frames_stale
+    if not served or stale <= STALE_WARN_SHARE * served:
+        return None
+    return (
+        f"  warning: {stale} of {served} simulated OptiTrack frames ({stale / served:.0%}) were "
+        "stale: the world had not reached their exposure time (up to "
+        f"{result.max_stale_s * 1000:.0f} ms short), so they repeat its last pose or extrapolate "
+        "it. The simulated world fell behind on this loaded machine; step lengths measured from "
+        "this recording are unreliable: rerun on a quieter machine or lower --hz. (The step "
+        "lengths printed above come from the world's own history, which it completed after the "
+        "fact, not from these frames.)"
+    )
 
 
 # ---------------------------------------------------------------------------- a plain gait driver

@@ -271,11 +271,28 @@ class SimWorld:
         enough samples wait. Samples not later than the previous one are ignored; a gap longer
         than 1.5 steps is filled with samples interpolated every step (so that a contact switch
         inside it falls where the lift crosses the threshold, not at the gap's midpoint)."""
+        if self._queue_sample(t, q):
+            self.flush()
+
+    def feed_many(self, t: np.ndarray, q: np.ndarray) -> None:
+        """`feed` for samples t (K,) and q (K, J), integrated together: when at least a batch
+        waits, all of it goes in one batch. On a flat floor one quasi-static batch of 400
+        intervals costs a third of ten of 40 (body60, 6 modules: 0.09 vs 0.28 s per simulated
+        second, same poses), so a world that fell behind catches up by feeding its backlog at
+        once. With bricks larger batches cost more (contact passes redo the batch's tail)."""
+        due = False
+        for tk, qk in zip(np.asarray(t), np.asarray(q), strict=True):
+            due = self._queue_sample(float(tk), qk) or due
+        if due:
+            self.flush()
+
+    def _queue_sample(self, t: float, q: np.ndarray) -> bool:
+        """Queue a sample (and the gap filling before it, see `feed`); True when a batch is due."""
         q = np.asarray(q, dtype=float)
         with self._lock:
             last = self._pending_t[-1] if self._pending_t else self._last_time()
             if last is not None and t <= last:
-                return
+                return False
             if last is not None:
                 last_q = (
                     self._pending_q[-1]
@@ -293,15 +310,8 @@ class SimWorld:
             self._add_sample(float(t), q)
             if self._buffer.n == 0:
                 self._commit_first()
-                return
-            due = len(self._pending_t) >= self.config.batch
-        if due:
-            self.flush()
-
-    def feed_many(self, t: np.ndarray, q: np.ndarray) -> None:
-        """`feed` for samples t (K,) and q (K, J)."""
-        for tk, qk in zip(np.asarray(t), np.asarray(q), strict=True):
-            self.feed(float(tk), qk)
+                return False
+            return len(self._pending_t) >= self.config.batch
 
     def flush(self) -> None:
         """Integrate every waiting sample now. Readers (`state_at`) are not held up meanwhile:

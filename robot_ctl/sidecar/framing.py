@@ -1,7 +1,9 @@
 """Frames on the loop → sidecar pipe: a 13-byte header (kind code, t_ns, length) and the payload.
 
 Payloads are the encoded messages themselves (`robot_ctl.messages`), so the sidecar publishes and
-records the very bytes the loop encoded once. Code 255 carries the sidecar's spec (JSON).
+records the very bytes the loop encoded once. Code 255 carries the sidecar's spec (JSON), the
+first frame; code 254 (no payload) is the last frame of a stream the loop closed on purpose, so
+the sidecar can tell a controller that closed the stream from one that vanished (SIGKILL).
 """
 
 from __future__ import annotations
@@ -13,9 +15,15 @@ from robot_ctl import messages
 
 HEADER = struct.Struct("<BqI")  # kind code (u8), t_ns (i64, monotonic ns), payload length (u32)
 SPEC_CODE = 255
+END_CODE = 254
 KIND_CODES: dict[str, int] = {kind: code for code, kind in enumerate(messages.KINDS)}
 CODE_KINDS: dict[int, str] = {code: kind for kind, code in KIND_CODES.items()}
 MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
+
+
+def end_frame(t_ns: int) -> bytes:
+    """The last frame of a stream the loop closes on purpose (`t_ns`: its monotonic ns)."""
+    return HEADER.pack(END_CODE, t_ns, 0)
 
 
 class FrameError(ValueError):
@@ -46,7 +54,7 @@ class FrameReader:
         size = HEADER.size
         while len(buffer) - start >= size:
             code, t_ns, length = HEADER.unpack_from(buffer, start)
-            if code not in CODE_KINDS and code != SPEC_CODE:
+            if code not in CODE_KINDS and code not in (SPEC_CODE, END_CODE):
                 raise FrameError(f"unknown frame kind code {code} at stream offset {start}")
             if length > MAX_PAYLOAD_BYTES:
                 raise FrameError(f"frame of {length} bytes is larger than {MAX_PAYLOAD_BYTES}")

@@ -24,7 +24,7 @@ from types import TracebackType
 from typing import Any
 
 from robot_ctl.errors import ExitCode, RobotCtlError
-from robot_ctl.sidecar.framing import frame, spec_frame
+from robot_ctl.sidecar.framing import end_frame, frame, spec_frame
 from robot_ctl.sidecar.spec import SidecarSpec
 
 STARTUP_TIMEOUT_S = 30.0
@@ -113,7 +113,9 @@ class SidecarLink:
         return self
 
     def close(self, timeout_s: float = CLOSE_TIMEOUT_S) -> dict[str, Any] | None:
-        """Hand over what is pending, end the stream and wait for the sidecar to finish.
+        """Hand over what is pending and the end frame, end the stream and wait for the sidecar
+        to finish. (A stream that ends without the end frame tells the sidecar that the loop's
+        process vanished: it records that in the trial file.)
 
         Returns its summary (messages, telemetry and recorder counts), None if it gave none.
         """
@@ -124,6 +126,9 @@ class SidecarLink:
         deadline = time.monotonic() + timeout_s
         if self._gone is None and self._fd >= 0:
             # A failure here is kept in `gone`; the summary says what the sidecar got.
+            end = end_frame(time.monotonic_ns())
+            self._pending.append(end)
+            self._pending_bytes += len(end)
             with contextlib.suppress(OSError, SidecarGone):
                 self._drain(deadline)
         assert proc.stdin is not None

@@ -5,6 +5,15 @@ Status lines (JSON, one per line): `{"ready": {...}}` once everything is open, o
 file and session is closed. Ctrl-C and SIGTERM are ignored: the loop's process decides when the
 trial ends, and the end of the stream (the loop closed it, or died) is what stops the sidecar,
 so the recording is always closed properly. It keeps off the control loop's CPU.
+
+A stream the loop closed on purpose ends with the end frame. One that ends without it, or that
+began a trial (`start` event) and closed without its `stop` event, gets a last `event` of kind
+`fault` from the sidecar (recorded and published) and a `trial_abort` metadata record saying why
+(`reason`), so that the trial file does not look like a normal finish. When the loop's process
+is gone its status pipe is too: the sidecar then says one plain line on stderr instead.
+
+With a NatNet ingest and a recording, the sidecar waits at the end (up to MOCAP_TAIL_MAX_S) for
+the frames exposed up to the stream's last message, which arrive a latency later.
 """
 
 from __future__ import annotations
@@ -14,17 +23,33 @@ import json
 import os
 import signal
 import sys
+import threading
+import time
 import traceback
 from collections import Counter
-from contextlib import ExitStack
-from typing import IO, Any
+from contextlib import ExitStack, suppress
+from dataclasses import dataclass
+from typing import Any
 
+from robot_ctl import messages
 from robot_ctl.control.realtime import keep_off_loop_cpu
 from robot_ctl.errors import DataError, ExitCode, RobotCtlError
-from robot_ctl.sidecar.framing import CODE_KINDS, SPEC_CODE, FrameReader
+from robot_ctl.sidecar.framing import CODE_KINDS, END_CODE, SPEC_CODE, FrameReader
 from robot_ctl.sidecar.spec import SidecarSpec
 
 READ_CHUNK_BYTES = 1024 * 1024
+ABORT_METADATA = "trial_abort"
+"""Metadata record the sidecar adds when the trial did not end with the controller's stop."""
+VANISHED_IN_TRIAL = "the controller process ended without a stop event (killed?)"
+VANISHED = "the controller process ended without closing the stream (killed?)"
+FAILED_IN_TRIAL = (
+    "the controller closed the stream after the trial start without a stop event (it failed: "
+    "see its messages)"
+)
+MOCAP_TAIL_MAX_S = 3.0
+"""Longest wait (s) at the end for mocap frames exposed up to the stream's last message."""
+MOCAP_QUIET_S = 0.5
+"""The tail wait also ends when no mocap frame came for this long (s): the stream stopped."""
 
 
 def main() -> int:
@@ -32,21 +57,78 @@ def main() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     keep_off_loop_cpu()  # before zenoh and the recorder start their threads, which inherit it
-    status = os.fdopen(os.dup(1), "w", buffering=1, encoding="utf-8")
+    status = StatusPipe(os.dup(1))
     os.dup2(2, 1)  # anything else printed goes to stderr, not into the status stream
     sys.stdout = sys.stderr
     try:
         return _serve(status)
     except RobotCtlError as err:
-        _say(status, {"error": _error(err.exit_code, err.message, err.fix)})
+        status.say({"error": _error(err.exit_code, err.message, err.fix)})
         return int(err.exit_code)
     except Exception as err:
         traceback.print_exc()
-        _say(status, {"error": _error(ExitCode.INTERNAL, f"sidecar failed: {err!r}", "")})
+        status.say({"error": _error(ExitCode.INTERNAL, f"sidecar failed: {err!r}", "")})
         return int(ExitCode.INTERNAL)
 
 
-def _serve(status: IO[str]) -> int:
+class StatusPipe:
+    """The status stream to the loop's process (JSON lines, unbuffered). Once its reader is gone
+    (the loop's process died) writes are dropped: `gone` is set, nothing raises."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.gone = False
+
+    def say(self, message: dict[str, Any]) -> bool:
+        """Write one status line; False (and `gone`) when the loop's end is closed."""
+        if self.gone:
+            return False
+        data = (json.dumps(message) + "\n").encode()
+        try:
+            while data:
+                data = data[os.write(self.fd, data) :]
+        except OSError:
+            self.gone = True
+            return False
+        return True
+
+
+@dataclass
+class StreamEnd:
+    """How the stream from the loop ended: whether with the end frame, whether the trial's
+    `start` and `stop` events came, the last message's time (monotonic ns)."""
+
+    closed: bool = False
+    started: bool = False
+    stopped: bool = False
+    last_ns: int = 0
+
+    @property
+    def abort_reason(self) -> str | None:
+        """Why the trial did not end normally, or None when it did: its `stop` event came, or
+        the loop closed a stream in which no trial started (e.g. a refused configuration)."""
+        if self.stopped:
+            return None
+        if self.started:
+            return FAILED_IN_TRIAL if self.closed else VANISHED_IN_TRIAL
+        return None if self.closed else VANISHED
+
+    def note(self, kind: str, payload: bytes, t_ns: int) -> None:
+        """Follow one message of the stream (events are few: each is decoded)."""
+        self.last_ns = max(self.last_ns, t_ns)
+        if kind != "event":
+            return
+        try:
+            event_kind = json.loads(payload).get("kind")
+        except (ValueError, AttributeError):
+            return
+        if event_kind == "start":
+            self.started = True
+        elif event_kind == "stop":
+            self.stopped = True
+
+
+def _serve(status: StatusPipe) -> int:
     reader = FrameReader()
     frames = _frames(reader)
     first = next(frames, None)
@@ -54,21 +136,34 @@ def _serve(status: IO[str]) -> int:
         raise RobotCtlError("the sidecar's stream did not start with its spec", "")
     spec = SidecarSpec.from_json(first[2])
     counts: Counter[str] = Counter()
+    end = StreamEnd()
+    tail_wait_s = 0.0
     with ExitStack() as stack:
-        publisher, recorder, ingest = _open(spec, stack)
-        _say(status, {"ready": {"pid": os.getpid()}})
+        publisher, recorder, ingest, tail = _open(spec, stack)
+        status.say({"ready": {"pid": os.getpid()}})
         publish = publisher.publish if publisher is not None else None
         log = recorder.log if recorder is not None else None
         for code, t_ns, payload in frames:
+            if code == END_CODE:
+                end.closed = True
+                break
             kind = CODE_KINDS[code]
             counts[kind] += 1
+            end.note(kind, payload, t_ns)
             if publish is not None:
                 publish(kind, payload)
             if log is not None and not log(kind, payload, t_ns):
                 raise _recording_failed(recorder)
+        reason = end.abort_reason
+        if reason is not None:
+            _record_abort(reason, end, reader.pending_bytes, publish, recorder)
+        if tail is not None:
+            tail_wait_s = tail.wait_until(end.last_ns)
     summary: dict[str, Any] = {"messages": dict(counts)}
     if reader.pending_bytes:
         summary["truncated_bytes"] = reader.pending_bytes
+    if reason is not None:
+        summary["abort_reason"] = reason
     if publisher is not None:
         summary["telemetry"] = {"published": publisher.published, "dropped": publisher.dropped}
     if recorder is not None:
@@ -78,9 +173,34 @@ def _serve(status: IO[str]) -> int:
             "dropped": recorder.dropped,
         }
     if ingest is not None:
-        summary["mocap"] = ingest.stats_message()
-    _say(status, {"summary": summary})
+        summary["mocap"] = {**ingest.stats_message(), "tail_wait_s": round(tail_wait_s, 3)}
+    if not status.say({"summary": summary}) and not end.closed:
+        where = f"; the trial file {recorder.path} is closed" if recorder is not None else ""
+        _tell_stderr(f"robotctl sidecar: {reason or VANISHED}{where}")
     return 0
+
+
+def _record_abort(
+    reason: str, end: StreamEnd, truncated_bytes: int, publish: Any, recorder: Any
+) -> None:
+    """Close the trial's story: a last `fault` event (recorded and published) and the
+    `trial_abort` metadata record, both saying `reason`."""
+    t_ns = max(time.monotonic_ns(), end.last_ns)
+    detail = {"source": "sidecar", "last_message_t_ns": end.last_ns}
+    if truncated_bytes:
+        detail["truncated_bytes"] = truncated_bytes
+    payload = messages.encode("event", {"kind": "fault", "reason": reason, "detail": detail}, t_ns)
+    if publish is not None:
+        publish("event", payload)
+    if recorder is not None:
+        recorder.log("event", payload, t_ns)
+        recorder.add_metadata(ABORT_METADATA, {"reason": reason, **detail})
+
+
+def _tell_stderr(line: str) -> None:
+    """One plain line on stderr, if stderr still works (the loop's terminal may be gone)."""
+    with suppress(OSError):
+        os.write(2, (line + "\n").encode())
 
 
 def _recording_failed(recorder: Any) -> RobotCtlError:
@@ -108,9 +228,53 @@ def _frames(reader: FrameReader) -> Any:
         yield from reader.feed(data)
 
 
-def _open(spec: SidecarSpec, stack: ExitStack) -> tuple[Any, Any, Any]:
-    """Open the session and publisher, the recorder and the ingest the spec asks for."""
-    publisher = recorder = ingest = None
+class MocapTail:
+    """Stands between the NatNet ingest and the recorder, noting the newest frame's time, so
+    that the end of the trial can wait for the frames exposed before it."""
+
+    def __init__(self, recorder: Any) -> None:
+        self.recorder = recorder
+        self.newest_ns = 0
+        self._arrived = time.monotonic()
+        self._changed = threading.Condition()
+
+    def log_mocap(self, payload: bytes, message: dict[str, Any], t_ns: int) -> bool:
+        """`TrialRecorder.log_mocap`, noting `t_ns` (mid-exposure, monotonic ns)."""
+        accepted = self.recorder.log_mocap(payload, message, t_ns)
+        with self._changed:
+            self.newest_ns = max(self.newest_ns, t_ns)
+            self._arrived = time.monotonic()
+            self._changed.notify_all()
+        return bool(accepted)
+
+    def log_raw_mocap(self, datagram: bytes, receive_ns: int, source: tuple[str, int]) -> bool:
+        """`TrialRecorder.log_raw_mocap`."""
+        return bool(self.recorder.log_raw_mocap(datagram, receive_ns, source))
+
+    def add_metadata(self, name: str, values: dict[str, Any]) -> None:
+        """`TrialRecorder.add_metadata`."""
+        self.recorder.add_metadata(name, values)
+
+    def wait_until(
+        self, t_ns: int, max_s: float = MOCAP_TAIL_MAX_S, quiet_s: float = MOCAP_QUIET_S
+    ) -> float:
+        """Wait until a frame exposed at or after `t_ns` was recorded, no frame came for
+        `quiet_s`, or `max_s` passed; returns the seconds waited."""
+        start = time.monotonic()
+        with self._changed:
+            while self.newest_ns < t_ns:
+                now = time.monotonic()
+                left = min(start + max_s, self._arrived + quiet_s) - now
+                if left <= 0:
+                    break
+                self._changed.wait(left)
+        return time.monotonic() - start
+
+
+def _open(spec: SidecarSpec, stack: ExitStack) -> tuple[Any, Any, Any, MocapTail | None]:
+    """Open the session and publisher, the recorder and the ingest the spec asks for (with the
+    ingest and a recorder, the `MocapTail` between them)."""
+    publisher = recorder = ingest = tail = None
     if spec.telemetry is not None:
         from robot_ctl.telemetry.publisher import TelemetryPublisher
         from robot_ctl.telemetry.session import config_from_args, open_session
@@ -132,15 +296,12 @@ def _open(spec: SidecarSpec, stack: ExitStack) -> tuple[Any, Any, Any]:
         from robot_ctl.mocap.ingest import MocapIngest
 
         publish = publisher.publish if publisher is not None else None
-        ingest = MocapIngest(spec.mocap, recorder=recorder, publish=publish)
+        tail = MocapTail(recorder) if recorder is not None else None
+        ingest = MocapIngest(spec.mocap, recorder=tail, publish=publish)
         ingest.start()
         stack.callback(ingest.stop)
-    return publisher, recorder, ingest
+    return publisher, recorder, ingest, tail
 
 
 def _error(code: ExitCode, message: str, fix: str) -> dict[str, Any]:
     return {"code": int(code), "message": message, "fix": fix}
-
-
-def _say(status: IO[str], message: dict[str, Any]) -> None:
-    status.write(json.dumps(message) + "\n")

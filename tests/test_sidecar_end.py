@@ -1,0 +1,251 @@
+"""How the sidecar ends a trial file: a controller that vanished (SIGKILL) or failed mid-trial is
+recorded as such, without a traceback; mocap frames exposed up to the last message are waited for.
+
+Every test runs the real `python -m robot_ctl.sidecar` child and reads the real MCAP file back.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robot_ctl import messages
+from robot_ctl.errors import ExitCode
+from robot_ctl.mocap.ingest import MocapTarget
+from robot_ctl.record.info import format_info, trial_info
+from robot_ctl.record.reader import open_trial
+from robot_ctl.sidecar import RecordSpec, SidecarLink, SidecarSpec
+from robot_ctl.sidecar.framing import frame, spec_frame
+from robot_ctl.sidecar.process import (
+    ABORT_METADATA,
+    FAILED_IN_TRIAL,
+    VANISHED,
+    VANISHED_IN_TRIAL,
+)
+from sim_backend.natnet_server import SimNatNetServer
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def event(kind: str, reason: str, t_ns: int) -> bytes:
+    return messages.encode("event", {"kind": kind, "reason": reason, "detail": {}}, t_ns)
+
+
+def cmd(k: int, t_ns: int) -> bytes:
+    return messages.encode("cmd", {"tick": k, "mode": "gait"}, t_ns)
+
+
+def events(path: Path) -> list[dict]:
+    with open_trial(path) as trial:
+        return [json.loads(m.payload) for m in trial.iter_messages(["/event"])]
+
+
+def metadata(path: Path) -> dict[str, dict[str, str]]:
+    with open_trial(path) as trial:
+        return trial.metadata()
+
+
+def spec_for(path: Path) -> SidecarSpec:
+    return SidecarSpec(record=RecordSpec(str(path), {"test": "sidecar end"}))
+
+
+def test_a_killed_controller_leaves_one_plain_line_and_a_file_that_says_so(tmp_path: Path) -> None:
+    """The controller's side as a SIGKILL leaves it: the status pipe's reader is gone, the
+    stream stops mid-frame without the end frame. The sidecar prints no traceback, one line
+    on stderr, and closes the file with a `fault` event and a `trial_abort` record."""
+    path = tmp_path / "t.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "robot_ctl.sidecar"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stdin is not None and proc.stdout is not None and proc.stderr is not None
+    try:
+        proc.stdin.write(spec_frame(spec_for(path).to_json()))
+        proc.stdin.flush()
+        assert b'"ready"' in proc.stdout.readline()
+        proc.stdout.close()  # the controller is gone: nobody reads the status any more
+        t0 = time.monotonic_ns()
+        proc.stdin.write(frame("event", event("start", "trial start", t0), t0))
+        for k in range(100):
+            t_ns = t0 + k * 5_000_000
+            proc.stdin.write(frame("cmd", cmd(k, t_ns), t_ns))
+        last = frame("cmd", cmd(100, t0 + 100 * 5_000_000), t0 + 100 * 5_000_000)
+        proc.stdin.write(last[:20])  # cut mid-frame, as a kill may leave it
+        proc.stdin.close()
+        code = proc.wait(timeout=30)
+        stderr = proc.stderr.read().decode()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+    assert "Traceback" not in stderr and "Error" not in stderr, stderr
+    assert stderr.strip().splitlines() == [
+        f"robotctl sidecar: {VANISHED_IN_TRIAL}; the trial file {path} is closed"
+    ]
+    assert code == 0
+    kinds = [(e["kind"], e["reason"]) for e in events(path)]
+    assert kinds == [("start", "trial start"), ("fault", VANISHED_IN_TRIAL)]
+    fault = events(path)[-1]
+    assert fault["detail"]["source"] == "sidecar"
+    assert fault["detail"]["truncated_bytes"] == 20
+    assert fault["t_ns"] >= t0 + 99 * 5_000_000
+    abort = metadata(path)[ABORT_METADATA]
+    assert abort["reason"] == VANISHED_IN_TRIAL
+    info = trial_info(path)
+    assert VANISHED_IN_TRIAL in format_info(info)  # `robotctl info` shows why
+    assert info["topics"]["/cmd"]["count"] == 100
+
+
+def test_a_stream_ended_without_the_end_frame_before_any_trial_says_the_controller_vanished(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "t.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "robot_ctl.sidecar"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    out, err = proc.communicate(spec_frame(spec_for(path).to_json()), timeout=30)
+    assert proc.returncode == 0, err
+    summary = json.loads(out.decode().splitlines()[-1])["summary"]
+    assert summary["abort_reason"] == VANISHED
+    assert b"Traceback" not in err and err == b"", err  # the status pipe worked: no stderr line
+    assert [(e["kind"], e["reason"]) for e in events(path)] == [("fault", VANISHED)]
+
+
+def test_a_trial_closed_after_its_stop_event_is_a_normal_finish(tmp_path: Path) -> None:
+    path = tmp_path / "t.mcap"
+    t0 = time.monotonic_ns()
+    with SidecarLink(spec_for(path)) as link:
+        link.send("event", event("start", "trial start", t0), t0)
+        for k in range(20):
+            link.send("cmd", cmd(k, t0 + k), t0 + k)
+        link.send("event", event("stop", "completed", t0 + 100), t0 + 100)
+    assert link.summary is not None and "abort_reason" not in link.summary
+    assert [e["kind"] for e in events(path)] == ["start", "stop"]
+    assert ABORT_METADATA not in metadata(path)
+
+
+def test_a_link_closed_without_any_trial_is_no_abort(tmp_path: Path) -> None:
+    """E.g. `run` refused the servos on the bus after opening the recording: nothing began."""
+    path = tmp_path / "t.mcap"
+    with SidecarLink(spec_for(path)):
+        pass
+    assert events(path) == []
+    assert ABORT_METADATA not in metadata(path)
+
+
+def test_a_controller_that_closed_mid_trial_without_stop_is_recorded_as_failed(
+    tmp_path: Path,
+) -> None:
+    """The controller raised out of its trial (a bug) but its link still closed the stream."""
+    path = tmp_path / "t.mcap"
+    t0 = time.monotonic_ns()
+    with SidecarLink(spec_for(path)) as link:
+        link.send("event", event("start", "trial start", t0), t0)
+        link.send("cmd", cmd(0, t0 + 1), t0 + 1)
+    assert link.summary is not None and link.summary["abort_reason"] == FAILED_IN_TRIAL
+    assert [(e["kind"], e["reason"]) for e in events(path)][-1] == ("fault", FAILED_IN_TRIAL)
+    assert metadata(path)[ABORT_METADATA]["reason"] == FAILED_IN_TRIAL
+
+
+def test_the_recording_waits_for_mocap_frames_exposed_before_the_stop(tmp_path: Path) -> None:
+    """Frames reach the ingest a latency after their exposure (here 0.3 s): the sidecar keeps
+    recording after the stream ended until a frame exposed at or after the last message came."""
+    path = tmp_path / "t.mcap"
+    data_port = free_udp_port()
+    markers = np.zeros((3, 3))
+    server = SimNatNetServer(
+        lambda t: markers + t, fps=120, command_port=0, data_port=data_port,
+        exposure_latency_s=0.3,
+    )  # fmt: skip
+    with server:
+        target = MocapTarget("127.0.0.1", server.command_port, data_port)
+        spec = SidecarSpec(record=RecordSpec(str(path), {"test": "tail"}), mocap=target)
+        with SidecarLink(spec) as link:
+            t0 = time.monotonic_ns()
+            link.send("event", event("start", "trial start", t0), t0)
+            time.sleep(1.0)
+            t_stop = time.monotonic_ns()
+            link.send("event", event("stop", "completed", t_stop), t_stop)
+            closing = time.monotonic()
+        waited = time.monotonic() - closing
+    assert link.summary is not None
+    assert 0.2 < link.summary["mocap"]["tail_wait_s"] < 1.5, link.summary
+    assert waited > 0.2
+    with open_trial(path) as trial:
+        times = [m.log_time_ns for m in trial.iter_messages(["/mocap"])]
+    assert times and max(times) >= t_stop, f"last frame {(max(times) - t_stop) / 1e6:.1f} ms"
+
+
+@pytest.mark.slow
+def test_sigkill_of_robotctl_run_leaves_no_traceback_and_info_tells(tmp_path: Path) -> None:
+    """The audit's case: `robotctl run --sim --record` SIGKILLed mid-trial."""
+    stderr_path = tmp_path / "stderr.txt"
+    with open(stderr_path, "wb") as stderr:
+        run = subprocess.Popen(
+            [
+                sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body60",
+                "--modules", "4", "--duration", "20", "--no-telemetry", "--record", str(tmp_path),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=stderr,
+        )  # fmt: skip
+    assert run.stdout is not None
+    children: list[int] = []
+    deadline = time.monotonic() + 30
+    while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(2.0)  # into the trial
+    for tid in os.listdir(f"/proc/{run.pid}/task"):
+        children += [
+            int(c) for c in Path(f"/proc/{run.pid}/task/{tid}/children").read_text().split()
+        ]
+    os.kill(run.pid, signal.SIGKILL)
+    run.wait()
+    run.stdout.close()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and any(_alive(pid) for pid in children):
+        time.sleep(0.1)
+    for pid in children:  # the sidecar and the simulated world should have ended by themselves
+        if _alive(pid):
+            os.kill(pid, signal.SIGKILL)
+            pytest.fail(f"process {pid} of the killed run did not end")
+    text = stderr_path.read_text()
+    assert "Traceback" not in text, text
+    (trial,) = tmp_path.glob("*.mcap")
+    assert text.strip().splitlines()[-1] == (
+        f"robotctl sidecar: {VANISHED_IN_TRIAL}; the trial file {trial} is closed"
+    )
+    info = subprocess.run(
+        [sys.executable, "-m", "robot_ctl.cli", "info", str(trial)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert info.returncode == ExitCode.OK, info.stderr
+    assert VANISHED_IN_TRIAL in info.stdout, info.stdout
+    assert [e["kind"] for e in events(trial)] == ["start", "fault"]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, IndexError):
+        return False
+    return state != "Z"

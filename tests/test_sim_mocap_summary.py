@@ -1,0 +1,113 @@
+"""The `run --sim` end summary (`run_summary`): gaits whose model does not move, and the warning
+when the simulated OptiTrack served frames the world had not reached (a loaded machine)."""
+
+from __future__ import annotations
+
+import math
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from robot_ctl import messages
+from robot_ctl.config import default_robot_path, load_robot
+from robot_ctl.errors import ExitCode
+from robot_ctl.gait import parse_gait
+from sim_backend.sim_mocap import GaitWindow, SimResult, run_summary
+from sim_backend.world import WorldConfig, WorldHistory, model_step_length
+
+ROBOT = load_robot(default_robot_path(6))
+HZ, FREQ = 100.0, 0.5
+T_GAIT = 0.1  # s: the first gait set point
+STEP_LINE = re.compile(
+    r"step length per cycle: (?P<steps>[-+0-9. ]+) cm; mean (?P<mean>[-+0-9.]+) cm/cycle .* "
+    r"vs model (?P<model>[-+0-9.]+) (?P<versus>\(.*\))$"
+)
+
+
+def straight_run(speed_m_s: float) -> SimResult:
+    """A world history moving head first at `speed_m_s` for 2.3 s (1 ms samples)."""
+    t = np.arange(0.0, 2.3, 0.001)
+    pose = np.column_stack((speed_m_s * t, np.zeros_like(t), np.zeros_like(t)))
+    joints = np.zeros((t.size, 3 * ROBOT.n_modules))
+    return SimResult(WorldHistory(t, pose, joints))
+
+
+def one_cycle_window() -> GaitWindow:
+    """Gait set points tick 0..200 at HZ from T_GAIT: one cycle at FREQ."""
+    window = GaitWindow()
+    for k in range(201):
+        t_ns = round((T_GAIT + k / HZ) * 1e9)
+        window("cmd", messages.encode("cmd", {"tick": k, "mode": "gait"}, t_ns), t_ns)
+    return window
+
+
+def summary_of(result: SimResult, gait: str) -> tuple[list[str], dict]:
+    out = run_summary(result, one_cycle_window(), ROBOT, parse_gait(gait), FREQ, HZ, WorldConfig())
+    return list(out.lines), out.figures
+
+
+@pytest.mark.parametrize("gait", ["body0", "leg0", "hybrid0_0"])
+def test_a_gait_whose_model_does_not_move_gets_a_step_line_without_percentage(gait: str) -> None:
+    assert model_step_length(ROBOT, parse_gait(gait), 0.5) == 0.0
+    lines, figures = summary_of(straight_run(0.0), gait)
+    (step,) = [m for m in map(STEP_LINE.search, lines) if m]
+    assert step["steps"].split() == ["+0.00"] and step["model"] == "+0.00"
+    assert step["versus"] == "(the model does not move: no percentage)"
+    assert "model step length +0.00 cm/cycle" in lines[0]
+    assert math.isnan(figures["step_vs_model_pct"])
+    assert figures["cycle_steps_m"] == [pytest.approx(0.0, abs=1e-12)]
+
+
+def test_a_moving_model_still_gets_the_percentage() -> None:
+    lines, figures = summary_of(straight_run(0.2), "body60")  # 0.4 m per 2 s cycle
+    (step,) = [m for m in map(STEP_LINE.search, lines) if m]
+    model = model_step_length(ROBOT, parse_gait("body60"), 0.5)
+    expected = (0.4 / model - 1) * 100
+    assert step["steps"].split() == ["+40.00"]
+    assert step["versus"] == f"({expected:+.1f} %)"
+    assert figures["step_vs_model_pct"] == pytest.approx(expected, abs=0.01)
+
+
+def with_mocap(result: SimResult, served: int, stale: int, waited: int = 0) -> SimResult:
+    result.server_stats = {"frames_sent": served, "late_frames": 0, "max_lateness_us": 0}
+    result.frames_served, result.frames_stale, result.frames_waited = served, stale, waited
+    result.max_stale_s = 0.25 if stale else 0.0
+    return result
+
+
+def test_many_stale_frames_give_a_warning_with_the_count_and_what_to_do() -> None:
+    lines, figures = summary_of(with_mocap(straight_run(0.2), 3600, 1200, 1500), "body60")
+    (warning,) = [line for line in lines if "stale" in line]
+    assert warning.startswith("  warning: 1200 of 3600 simulated OptiTrack frames (33%) were stale")
+    assert "up to 250 ms short" in warning
+    assert "the simulated world fell behind on this loaded machine" in warning.lower()
+    assert "step lengths measured from this recording are unreliable" in warning
+    assert "rerun on a quieter machine or lower --hz" in warning
+    assert "come from the world's own history" in warning
+    assert figures["mocap_frames_stale"] == 1200 and figures["mocap_frames_served"] == 3600
+    (optitrack,) = [line for line in lines if "simulated OptiTrack:" in line]
+    assert "1500 waited for the world" in optitrack
+
+
+@pytest.mark.parametrize("stale", [0, 36])  # 36 of 3600 is 1 %: not noticeable
+def test_few_or_no_stale_frames_give_no_warning(stale: int) -> None:
+    lines, _ = summary_of(with_mocap(straight_run(0.2), 3600, stale), "body60")
+    assert not [line for line in lines if "stale" in line], lines
+    (optitrack,) = [line for line in lines if "simulated OptiTrack:" in line]
+    assert "waited" not in optitrack
+
+
+def test_run_sim_with_a_gait_that_does_not_move_prints_its_summary() -> None:
+    proc = subprocess.run(
+        [
+            sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body0",
+            "--modules", "4", "--cycles", "1", "--freq", "2", "--no-telemetry",
+        ],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == ExitCode.OK, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    assert "vs model +0.00 (the model does not move: no percentage)" in proc.stdout, proc.stdout
