@@ -108,7 +108,8 @@ def test_a_killed_controller_leaves_one_plain_line_and_a_file_that_says_so(tmp_p
     abort = metadata(path)[ABORT_METADATA]
     assert abort["reason"] == VANISHED_IN_TRIAL
     info = trial_info(path)
-    assert VANISHED_IN_TRIAL in format_info(info)  # `robotctl info` shows why
+    first_line = format_info(info).splitlines()[0]  # `robotctl info` says so first
+    assert "the trial did not end normally" in first_line and VANISHED_IN_TRIAL in first_line
     assert info["topics"]["/cmd"]["count"] == 100
 
 

@@ -14,7 +14,12 @@ from pathlib import Path
 from typing import Any
 
 from robot_ctl.record.reader import open_trial
-from robot_ctl.record.writer import RECOVERY_METADATA, TRIAL_END_METADATA, TRIAL_METADATA
+from robot_ctl.record.writer import (
+    RECOVERY_METADATA,
+    TRIAL_ABORT_METADATA,
+    TRIAL_END_METADATA,
+    TRIAL_METADATA,
+)
 
 MOCAP_TOPIC = "/mocap"
 # A mocap interval longer than this many median intervals counts as a time gap.
@@ -149,6 +154,7 @@ def trial_info(path: Path | str) -> dict[str, Any]:
         "finished": end_meta is not None,
         "recovered": recovery is not None,
         "recovery": recovery,
+        "abort": metadata.get(TRIAL_ABORT_METADATA),
         "duration_s": (end_ns - start_ns) / 1e9,
         "start_time_ns": start_ns,
         "end_time_ns": end_ns,
@@ -160,7 +166,8 @@ def trial_info(path: Path | str) -> dict[str, Any]:
         "other_metadata": {
             name: values
             for name, values in metadata.items()
-            if name not in (TRIAL_METADATA, TRIAL_END_METADATA, RECOVERY_METADATA)
+            if name
+            not in (TRIAL_METADATA, TRIAL_END_METADATA, RECOVERY_METADATA, TRIAL_ABORT_METADATA)
         },
         "topics": topics,
         "mocap": _mocap_summary(mocap, start_ns),
@@ -177,6 +184,8 @@ def format_info(info: dict[str, Any]) -> str:
     """The human-readable `robotctl info` text for a `trial_info` dict."""
     if info["recovered"]:
         state = "recovered by `robotctl recover` (the recording did not finish)"
+    elif info.get("abort"):
+        state = f"recording closed, but the trial did not end normally: {info['abort']['reason']}"
     elif info["finished"]:
         state = "finished normally"
     else:

@@ -45,6 +45,7 @@ log = logging.getLogger(__name__)
 TRIAL_METADATA = "trial"
 TRIAL_END_METADATA = "trial_end"
 RECOVERY_METADATA = "recovery"
+TRIAL_ABORT_METADATA = "trial_abort"  # the trial ended without its stop event (sidecar)
 PROFILE = ""  # no MCAP profile: plain JSON channels
 LIBRARY = f"robotctl/{__version__}"
 

@@ -34,11 +34,12 @@ from typing import Any
 from robot_ctl import messages
 from robot_ctl.control.realtime import keep_off_loop_cpu
 from robot_ctl.errors import DataError, ExitCode, RobotCtlError
+from robot_ctl.record.writer import TRIAL_ABORT_METADATA
 from robot_ctl.sidecar.framing import CODE_KINDS, END_CODE, SPEC_CODE, FrameReader
 from robot_ctl.sidecar.spec import SidecarSpec
 
 READ_CHUNK_BYTES = 1024 * 1024
-ABORT_METADATA = "trial_abort"
+ABORT_METADATA = TRIAL_ABORT_METADATA
 """Metadata record the sidecar adds when the trial did not end with the controller's stop."""
 VANISHED_IN_TRIAL = "the controller process ended without a stop event (killed?)"
 VANISHED = "the controller process ended without closing the stream (killed?)"
