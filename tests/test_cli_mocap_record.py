@@ -204,3 +204,22 @@ def test_a_stray_server_info_during_a_recording_changes_nothing(tmp_path) -> Non
     server_meta = topics["_meta"][0]["natnet_server"]
     assert server_meta["natnet_version"] == "4.1.0.0"
     assert server_meta["high_res_clock_frequency"] == "10000000"
+
+
+def test_run_with_mocap_on_the_wrong_data_port_warns_at_the_end(tmp_path) -> None:
+    """`robotctl run --mocap` that recorded no frame says why and how to fix it."""
+    streams_to, listens_on = free_udp_port(), free_udp_port()
+    with SimNatNetServer(command_port=0, data_port=streams_to) as server:
+        proc = subprocess.run(
+            robotctl(
+                "run", "--sim", "--gait", "body30", "--cycles", "0.5", "--no-telemetry",
+                "--record", str(tmp_path), "--mocap", f"127.0.0.1:{server.command_port}",
+                "--mocap-data-port", str(listens_on),
+            ),
+            capture_output=True,
+            text=True,
+            timeout=90,
+        )  # fmt: skip
+    assert proc.returncode == ExitCode.OK, proc.stderr
+    assert "warning: no mocap frame was recorded" in proc.stderr, proc.stderr
+    assert f"data port {streams_to}" in proc.stderr

@@ -390,6 +390,13 @@ def _print_sidecar_problems(link: SidecarLink) -> None:
     dropped = sum((summary.get("record") or {}).get("dropped", {}).values())
     if dropped:
         print(f"robotctl run: the recorder dropped {dropped} messages", file=sys.stderr)
+    problem = (summary.get("mocap") or {}).get("problem")
+    if problem:
+        print(
+            f"robotctl run: warning: no mocap frame was recorded: {problem['message']}\n"
+            f"  fix: {problem['fix']}",
+            file=sys.stderr,
+        )
 
 
 def _print_summary(result: TrialResult, trial_path: Path | None) -> None:

@@ -141,6 +141,7 @@ def _serve(status: StatusPipe) -> int:
     tail_wait_s = 0.0
     with ExitStack() as stack:
         publisher, recorder, ingest, tail = _open(spec, stack)
+        opened = time.monotonic()
         status.say({"ready": {"pid": os.getpid()}})
         publish = publisher.publish if publisher is not None else None
         log = recorder.log if recorder is not None else None
@@ -175,6 +176,9 @@ def _serve(status: StatusPipe) -> int:
         }
     if ingest is not None:
         summary["mocap"] = {**ingest.stats_message(), "tail_wait_s": round(tail_wait_s, 3)}
+        problem = ingest.no_frames_problem(time.monotonic() - opened)
+        if problem is not None:
+            summary["mocap"]["problem"] = {"message": problem[0], "fix": problem[1]}
     if not status.say({"summary": summary}) and not end.closed:
         where = f"; the trial file {recorder.path} is closed" if recorder is not None else ""
         _tell_stderr(f"robotctl sidecar: {reason or VANISHED}{where}")
