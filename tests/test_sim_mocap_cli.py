@@ -146,6 +146,7 @@ def test_sim_mocap_with_a_gait_streams_a_robot_moving_head_first() -> None:
     head_end = frames[-1].labeled_markers[0].pos[0]
     assert head_end - head_start > 0.2, (head_start, head_end)
     assert stream.summary["distance_m"] > 0.2, stream.summary
+    assert {"frames_stale", "frames_waited", "max_stale_s"} <= set(stream.summary)
 
 
 def test_sim_mocap_marker_noise_and_dropouts_show_in_the_stream() -> None:

@@ -662,8 +662,16 @@ def run_mocap(args: argparse.Namespace) -> int:
                 else 0.0,
                 "end_pose": [round(float(v), 6) for v in pose],
                 "sampler_late": result.samples_late,
+                "frames_stale": result.frames_stale,
+                "frames_waited": result.frames_waited,
+                "max_stale_s": round(result.max_stale_s, 4),
             }
         ),
         flush=True,
     )
+    from sim_backend.sim_mocap import stale_frames_warning
+
+    stale = stale_frames_warning(result)
+    if stale is not None:
+        print(f"robotctl sim mocap: {stale}", file=sys.stderr, flush=True)
     return ExitCode.OK
