@@ -127,6 +127,7 @@ def test_unknown_key_names_the_file_the_key_and_the_allowed_keys(tmp_path: Path)
         ("duty: 1\n", "duty"),
         ("duty: 0\n", "duty"),
         ("phase_lag_deg: .inf\n", "phase_lag_deg"),
+        ("phase_lag_deg: 1.0e+20\n", "phase_lag_deg"),
         ("direction: sideways\n", "direction"),
         ("name: ''\n", "name"),
         ("name: 5\n", "name"),
@@ -161,3 +162,8 @@ def test_a_missing_gait_file_is_a_usage_error(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="does not exist") as err:
         parse_gait(str(missing))
     assert str(missing) in err.value.message
+
+
+def test_a_lag_in_a_gait_file_is_taken_modulo_360(tmp_path: Path) -> None:
+    wrapped = parse_gait(str(write(tmp_path, "body_deg: 30\nphase_lag_deg: 480\n")))
+    assert wrapped.phase_lag == pytest.approx(math.radians(120))

@@ -240,6 +240,6 @@ def test_a_gait_file_lag_is_wrapped_and_a_huge_one_refused(tmp_path, capsys):
     assert wrapped["phase_lag_deg"] == pytest.approx(120)
     assert wrapped["step_length_m"] == pytest.approx(direct["step_length_m"], rel=1e-9)
     code, out, err = run_model(capsys, "step", "--gait", str(huge_file), "--modules", "6")
-    assert code == ExitCode.USAGE
+    assert code == ExitCode.CONFIG  # a bad gait file is a config error
     assert "phase_lag_deg" in err and str(huge_file) in err, err
     assert out == ""

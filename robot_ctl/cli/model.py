@@ -198,10 +198,7 @@ def _gait(args: argparse.Namespace) -> GaitParams:
             "--phase-lag", parse_float("--phase-lag", args.phase_lag, positive=False)
         )
         gait = dataclasses.replace(gait, phase_lag=math.radians(lag))
-    elif gait.phase_lag is not None:
-        lag = wrap_lag_deg(f"--gait {args.gait}: phase_lag_deg", math.degrees(gait.phase_lag))
-        gait = dataclasses.replace(gait, phase_lag=math.radians(lag))
-    return gait
+    return gait  # a gait file's phase_lag_deg is wrapped (and bounded) when it is read
 
 
 def wrap_lag_deg(source: str, lag_deg: float) -> float:

@@ -168,7 +168,9 @@ def load_gait_file(path: Path) -> GaitParams:
     leg_deg = _number(path, doc, "leg_deg", 0.0, low=0.0, high=MAX_AMPLITUDE_DEG)
     xi = _number(path, doc, "xi", 1.0, low=0.0, low_open=True)
     duty = _number(path, doc, "duty", 0.5, low=0.0, high=1.0, low_open=True, high_open=True)
-    phase_lag_deg = _number(path, doc, "phase_lag_deg", None)
+    phase_lag_deg = _number(path, doc, "phase_lag_deg", None, low=-1e6, high=1e6)
+    if phase_lag_deg is not None:
+        phase_lag_deg %= 360.0  # a lag is a phase: 480° is 120°
     direction = doc.get("direction", RETROGRADE)
     if direction not in DIRECTIONS:
         raise ConfigError(
@@ -238,7 +240,7 @@ _RANGES = {
     "leg_deg": "a number of degrees from 0 to 90",
     "xi": "a number of spatial waves greater than 0 (the paper uses 1)",
     "duty": "a duty factor strictly between 0 and 1 (the paper uses 0.5)",
-    "phase_lag_deg": "a finite number of degrees (omit it for the paper's optimal lag)",
+    "phase_lag_deg": "degrees within ±1e6, taken modulo 360 (omit it for the paper's optimal lag)",
 }
 
 
