@@ -42,12 +42,16 @@ def free_port() -> int:
 class Robotctl:
     """A `robotctl ...` subprocess whose stdout lines are read by a thread."""
 
-    def __init__(self, *args: str) -> None:
+    def __init__(self, *args: str, sigint_ignored: bool = False) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-c", ROBOTCTL, *args],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            # As a script's background job (`robotctl router &`) is started: SIGINT ignored.
+            preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+            if sigint_ignored
+            else None,
         )
         self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -388,3 +392,18 @@ def test_monitor_started_before_the_run_gets_it_when_it_comes_up(robot_endpoint:
         monitor.stop()
     assert lines[0] == {"key": "robotctl/centipede-n6/alive", "alive": True}
     assert all(line["key"].startswith("robotctl/centipede-n6/") for line in lines)
+
+
+@pytest.mark.parametrize("command", ["router", "monitor"])
+def test_started_in_the_background_it_still_stops_on_sigint(command: str) -> None:
+    """A script's `robotctl router &` has SIGINT ignored from birth; `kill -INT` must still stop
+    it (Python raises no KeyboardInterrupt then, so the handler is explicit)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    flag = "--listen" if command == "router" else "--zenoh-listen"
+    proc = Robotctl(command, flag, endpoint, sigint_ignored=True)
+    try:
+        time.sleep(1.5)
+        assert proc.proc.poll() is None, proc.stderr()
+    finally:
+        code = proc.stop(signal.SIGINT, timeout_s=10.0)
+    assert code == 0

@@ -108,15 +108,19 @@ def run_monitor(args: argparse.Namespace) -> int:
     robot = keys.validate_robot_name(args.robot, "--robot") if args.robot is not None else None
     config = zsession.config_from_args(args, role="viewer")
     stop = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda _sig, _frame: stop.set())
+    # Both signals set `stop` explicitly: a monitor started in the background by a script has
+    # SIGINT ignored from birth, and Python would then never raise KeyboardInterrupt.
+    previous = {
+        sig: signal.signal(sig, lambda _sig, _frame: stop.set())
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
     try:
         return _Monitor(config, robot, args, stop, sys.stdout).run()
-    except KeyboardInterrupt:
-        return 0
     except BrokenPipeError:  # e.g. piped into `head`
         return 0
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _where(config: zenoh.Config) -> str:

@@ -41,7 +41,12 @@ def run_router(args: argparse.Namespace) -> int:
     """Run the router until SIGINT/SIGTERM; returns exit code 0."""
     config = zsession.config_from_args(args, role="router")
     stop = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda _sig, _frame: stop.set())
+    # Both signals set `stop` explicitly: a router started in the background by a script has
+    # SIGINT ignored from birth, and Python would then never raise KeyboardInterrupt.
+    previous = {
+        sig: signal.signal(sig, lambda _sig, _frame: stop.set())
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
     try:
         with zsession.open_session(config, auth_file=args.auth):
             listen = ", ".join(zsession.endpoints(config, "listen")) or "nothing"
@@ -59,12 +64,10 @@ def run_router(args: argparse.Namespace) -> int:
                 + " (Ctrl-C to stop)",
                 flush=True,
             )
-            try:
-                while not stop.wait(0.5):
-                    pass
-            except KeyboardInterrupt:
+            while not stop.wait(0.5):
                 pass
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     print("robotctl router: stopped", flush=True)
     return 0
