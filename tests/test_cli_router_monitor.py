@@ -390,7 +390,8 @@ def test_monitor_started_before_the_run_gets_it_when_it_comes_up(robot_endpoint:
         assert monitor.proc.wait(10) == 0
     finally:
         monitor.stop()
-    assert lines[0] == {"key": "robotctl/centipede-n6/alive", "alive": True}
+    # The token and the first samples come on separate subscriptions: either may come first.
+    assert {"key": "robotctl/centipede-n6/alive", "alive": True} in lines
     assert all(line["key"].startswith("robotctl/centipede-n6/") for line in lines)
 
 
