@@ -97,6 +97,10 @@ def wait_gait(sink: Collector, out: dict, ticks: int, timeout_s: float = 10.0) -
         time.sleep(0.01)
 
 
+def torque_states(bus: DynamixelBus | LoopbackBus) -> dict[int, int]:
+    return {i: bus.read(i, "torque_enable") for i in ROBOT.all_servo_ids()}
+
+
 def test_completed_trial_runs_the_gait_then_rests_with_torque_off() -> None:
     sink = Collector()
     bus = LoopbackBus(ids=ROBOT.all_servo_ids())
@@ -200,20 +204,30 @@ def test_unplug_mid_run_stops_with_bus_exit_code_and_event(u2d2: VirtualU2D2) ->
 
 
 def test_overload_alarm_stops_with_alarm_exit_code(u2d2: VirtualU2D2) -> None:
+    """It still ramps to rest and turns every servo off, though the alarm stays latched."""
     sink = Collector()
     victim = ROBOT.all_servo_ids()[3]
     with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
         runner = TrialRunner(bus, plan(), sink)
         thread, out = run_in_thread(runner)
         wait_gait(sink, out, 20)
-        u2d2.faults.set_error_bits(victim, 0x20)
+        u2d2.faults.set_error_bits(victim, 0x20)  # every reply of the victim says overload
         thread.join(15)
         assert not thread.is_alive()
+        u2d2.faults.clear()
+        torque = torque_states(bus)
     result = out["result"]
     assert result.exit_code is ExitCode.ALARM, result.summary_lines()
     alarm = sink.events("alarm")[0]
     assert f"servo {victim}" in alarm["reason"] and "overload" in alarm["detail"]["bits"]
     assert sink.events("stop")[-1]["detail"]["exit_code"] == int(ExitCode.ALARM)
+    assert torque == dict.fromkeys(ROBOT.all_servo_ids(), 0), f"torque left on: {torque}"
+    assert result.torque_warning is None and sink.events("stop")[-1]["detail"]["torque_off"]
+    ramp_out = [c for c in sink.of("cmd") if c["mode"] == "ramp_out"]
+    assert ramp_out, "the ramp to rest must run although the alarm is still latched"
+    np.testing.assert_allclose(ramp_out[-1]["goal_rad"], 0.0, atol=1e-9)
+    summary = "\n".join(result.summary_lines())
+    assert summary.count(f"servo {victim} reports alarm") == 1, summary
 
 
 def test_repeated_timeouts_stop_with_bus_exit_code(u2d2: VirtualU2D2) -> None:
@@ -267,33 +281,6 @@ def test_sustained_overruns_stop_the_trial_with_overrun_exit_code() -> None:
 
 
 # --- the safe stop reaches every servo; nothing is energised before the checks ----------------
-
-
-def torque_states(bus: DynamixelBus | LoopbackBus) -> dict[int, int]:
-    return {i: bus.read(i, "torque_enable") for i in ROBOT.all_servo_ids()}
-
-
-def test_an_alarm_still_ramps_to_rest_and_turns_every_servo_off(u2d2: VirtualU2D2) -> None:
-    sink = Collector()
-    victim = ROBOT.all_servo_ids()[3]
-    with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
-        runner = TrialRunner(bus, plan(), sink)
-        thread, out = run_in_thread(runner)
-        wait_gait(sink, out, 20)
-        u2d2.faults.set_error_bits(victim, 0x20)  # every reply of the victim says overload
-        thread.join(15)
-        assert not thread.is_alive()
-        u2d2.faults.clear()
-        torque = torque_states(bus)
-    result = out["result"]
-    assert result.exit_code is ExitCode.ALARM, result.summary_lines()
-    assert torque == dict.fromkeys(ROBOT.all_servo_ids(), 0), f"torque left on: {torque}"
-    assert result.torque_warning is None and sink.events("stop")[-1]["detail"]["torque_off"]
-    ramp_out = [c for c in sink.of("cmd") if c["mode"] == "ramp_out"]
-    assert ramp_out, "the ramp to rest must run although the alarm is still latched"
-    np.testing.assert_allclose(ramp_out[-1]["goal_rad"], 0.0, atol=1e-9)
-    summary = "\n".join(result.summary_lines())
-    assert summary.count(f"servo {victim} reports alarm") == 1, summary
 
 
 def test_one_silent_servo_stops_the_trial_naming_it(u2d2: VirtualU2D2) -> None:
