@@ -58,6 +58,16 @@ def metadata(path: Path) -> dict[str, dict[str, str]]:
         return trial.metadata()
 
 
+def start_sidecar() -> subprocess.Popen[bytes]:
+    """`python -m robot_ctl.sidecar` with its stream, status and stderr all piped to the test."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "robot_ctl.sidecar"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+
+
 def spec_for(path: Path) -> SidecarSpec:
     return SidecarSpec(record=RecordSpec(str(path), {"test": "sidecar end"}))
 
@@ -67,12 +77,7 @@ def test_a_killed_controller_leaves_one_plain_line_and_a_file_that_says_so(tmp_p
     stream stops mid-frame without the end frame. The sidecar prints no traceback, one line
     on stderr, and closes the file with a `fault` event and a `trial_abort` record."""
     path = tmp_path / "t.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "robot_ctl.sidecar"],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
+    proc = start_sidecar()
     assert proc.stdin is not None and proc.stdout is not None and proc.stderr is not None
     try:
         proc.stdin.write(spec_frame(spec_for(path).to_json()))
@@ -117,12 +122,7 @@ def test_a_stream_ended_without_the_end_frame_before_any_trial_says_the_controll
     tmp_path: Path,
 ) -> None:
     path = tmp_path / "t.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "robot_ctl.sidecar"],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
+    proc = start_sidecar()
     out, err = proc.communicate(spec_frame(spec_for(path).to_json()), timeout=30)
     assert proc.returncode == 0, err
     summary = json.loads(out.decode().splitlines()[-1])["summary"]
