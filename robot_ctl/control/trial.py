@@ -142,12 +142,18 @@ def prepare(plan: TrialPlan) -> tuple[GaitGenerator, JointMap, SafetyReport]:
 PING_ATTEMPTS = 3  # a servo is missing only if it misses this many pings in a row
 
 
-MISSING = "does not answer"  # the words of verify_bus's line for a servo that is not there
+@dataclass(frozen=True)
+class BusCheck:
+    """What `verify_bus` found: one line per problem, and the ids that did not answer."""
+
+    problems: list[str]
+    missing: list[int]
 
 
-def verify_bus(bus: ServoBus, robot: RobotConfig) -> list[str]:
-    """Ping every servo of `robot`; return one line per problem (missing id, wrong model)."""
+def verify_bus(bus: ServoBus, robot: RobotConfig) -> BusCheck:
+    """Ping every servo of `robot`: the problems (missing id, wrong model) and the missing ids."""
     problems = []
+    missing = []
     for servo_id in robot.all_servo_ids():
         info = None
         corrupt = False
@@ -162,13 +168,14 @@ def verify_bus(bus: ServoBus, robot: RobotConfig) -> list[str]:
         if info is None:
             module, kind, _ = robot.joint_by_id(servo_id)
             why = " properly (corrupt replies)" if corrupt else ""
-            problems.append(f"servo {servo_id} (module {module} {kind}) {MISSING}{why}")
+            problems.append(f"servo {servo_id} (module {module} {kind}) does not answer{why}")
+            missing.append(servo_id)
             continue
         if info.model != AX12A_MODEL_NUMBER:
             problems.append(
                 f"servo {servo_id} is model {info.model}, expected {AX12A_MODEL_NUMBER} (AX-12A)"
             )
-    return problems
+    return BusCheck(problems, missing)
 
 
 class TrialRunner:
@@ -225,8 +232,8 @@ class TrialRunner:
     def run(self) -> TrialResult:
         """Run the whole lifecycle; always ends torque-safe. Returns how it ended."""
         robot = self.plan.robot
-        problems = verify_bus(self.bus, robot)
-        missing = [p for p in problems if MISSING in p]
+        check = verify_bus(self.bus, robot)
+        problems, missing = check.problems, check.missing
         if missing or (problems and not self.plan.force):
             raise ConfigError(
                 f"the servos on the bus do not match robot {robot.name} ({robot.source}):\n    "
