@@ -11,8 +11,10 @@ import sys
 import threading
 import time
 
+import pytest
 import zenoh
 
+from robot_ctl.cli import main
 from robot_ctl.errors import ExitCode
 from robot_ctl.telemetry.session import make_config
 
@@ -146,3 +148,20 @@ def test_run_without_a_bus_says_how_to_choose_one() -> None:
     )
     assert proc.returncode == ExitCode.USAGE
     assert "--sim" in proc.stderr and "--port" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("flags", "needle"),
+    [
+        (["--mocap-data-port", "1600"], "--mocap-data-port without --mocap"),
+        (["--mocap", "127.0.0.1", "--mocap-data-port", "0"], "is not a UDP port"),
+        (["--mocap", "127.0.0.1", "--mocap-data-port", "70000"], "is not a UDP port"),
+    ],
+)
+def test_mocap_data_port_is_refused_without_mocap_or_out_of_range(
+    flags: list[str], needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = main(["run", "--sim", "--gait", "body60", "--cycles", "1", "--no-telemetry", *flags])
+    err = capsys.readouterr().err
+    assert code == ExitCode.USAGE, err
+    assert needle in err and "fix:" in err, err

@@ -31,6 +31,7 @@ from robot_ctl.sidecar import RecordSpec, SidecarLink, SidecarSpec, TelemetrySpe
 from robot_ctl.telemetry.session import add_zenoh_flags
 
 MAX_FREQ_HZ = 5.0
+DEFAULT_MOCAP_DATA_PORT = 1511
 _WORLD_FLAGS = ("--world", "--world-model", "--start", "--field", "--field-origin", "--servo-rpm",
                 "--mocap-sim", "--marker-noise-mm", "--marker-dropout", "--marker-gap-frames",
                 "--foot-markers", "--marker-seed")  # fmt: skip
@@ -75,7 +76,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="record and publish the OptiTrack stream of Motive at HOST (command port, "
         "default 1510; data arrives unicast on --mocap-data-port)",
     )
-    p.add_argument("--mocap-data-port", type=int, default=1511, help="local NatNet data port")
+    p.add_argument(
+        "--mocap-data-port",
+        type=int,
+        help=f"local NatNet data port (with --mocap; default {DEFAULT_MOCAP_DATA_PORT})",
+    )
     p.add_argument("--surface", help="surface label stored with the recording")
     p.add_argument("--mu", type=float, help="friction coefficient stored with the recording")
     p.add_argument("--no-telemetry", action="store_true", help="do not open a zenoh session")
@@ -120,6 +125,17 @@ def _validate(args: argparse.Namespace) -> None:
         )
     if args.robot and args.modules is not None:
         raise UsageError("--robot and --modules both given", "pass only one of them")
+    if args.mocap_data_port is not None:
+        if not args.mocap:
+            raise UsageError(
+                "--mocap-data-port without --mocap",
+                "add --mocap HOST (Motive's address), or drop --mocap-data-port",
+            )
+        if not 1 <= args.mocap_data_port <= 65535:
+            raise UsageError(
+                f"--mocap-data-port {args.mocap_data_port} is not a UDP port",
+                "pass the local port Motive sends frames to, in 1..65535 (Motive's default 1511)",
+            )
     if args.record is not None and not args.record.strip():
         raise UsageError("--record is empty", "pass the directory for trial files, e.g. trials/")
 
@@ -309,7 +325,10 @@ def _run_trial(
             sinks.append(sim.window)
             mocap = sim.mocap_target
         if args.mocap:
-            mocap = replace(parse_mocap_target(args.mocap), data_port=args.mocap_data_port)
+            mocap = replace(
+                parse_mocap_target(args.mocap),
+                data_port=args.mocap_data_port or DEFAULT_MOCAP_DATA_PORT,
+            )
         spec = SidecarSpec(
             telemetry=None if args.no_telemetry else _telemetry_spec(args, plan, robot_yaml),
             record=record,
