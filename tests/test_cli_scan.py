@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
 from pathlib import Path
 
 import pytest
@@ -136,27 +137,17 @@ def test_id_ranges() -> None:
         parse_id_ranges(",")
 
 
-def test_scan_against_robotctl_sim_bus_as_the_readme_says(tmp_path: Path) -> None:
+def test_scan_against_robotctl_sim_bus_as_the_readme_says(
+    sim_bus: Callable[..., AbstractContextManager[str]],
+) -> None:
     """Two processes, as a user runs them: `robotctl sim bus` and `robotctl scan --json`."""
     robotctl = str(Path(sys.executable).with_name("robotctl"))
-    server = subprocess.Popen(
-        [robotctl, "sim", "bus", "--ids", "1-3"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-    )
-    try:
-        assert server.stdout is not None
-        port = server.stdout.readline().strip()
-        assert port.startswith("/dev/pts/")
+    with sim_bus("--ids", "1-3") as port:
         done = subprocess.run(
             [robotctl, "scan", "--port", port, "--ids", "0-4", "--json", *LATENCY],
             capture_output=True,
             text=True,
             timeout=30,
         )
-    finally:
-        server.terminate()
-        server.wait(timeout=10)
     assert done.returncode == 0, done.stderr
     assert [row["id"] for row in json.loads(done.stdout)] == [1, 2, 3]

@@ -9,8 +9,8 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from pathlib import Path
 
 import pytest
@@ -18,25 +18,7 @@ import pytest
 from robot_ctl.errors import ExitCode
 
 ROBOTCTL = str(Path(sys.executable).with_name("robotctl"))
-
-
-@contextmanager
-def sim_bus(*flags: str) -> Iterator[str]:
-    """A `robotctl sim bus` process; yields its pty path."""
-    server = subprocess.Popen(
-        [ROBOTCTL, "sim", "bus", *flags],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-    )
-    try:
-        assert server.stdout is not None
-        port = server.stdout.readline().strip()
-        assert port.startswith("/dev/pts/"), port
-        yield port
-    finally:
-        server.terminate()
-        server.wait(timeout=10)
+SimBus = Callable[..., AbstractContextManager[str]]  # the `sim_bus` fixture of conftest.py
 
 
 def wait_until_open(pid: int, path: str, timeout_s: float) -> bool:
@@ -66,7 +48,7 @@ def run(*flags: str, timeout: float = 90) -> subprocess.CompletedProcess[str]:
     )
 
 
-def test_a_refused_run_leaves_no_trial_file(tmp_path: Path) -> None:
+def test_a_refused_run_leaves_no_trial_file(tmp_path: Path, sim_bus: SimBus) -> None:
     trials = tmp_path / "trials"
     with sim_bus("--ids", "2-10,12-18") as port:  # robot_n6 needs 2..18: servo 11 is missing
         done = run("--port", port, "--gait", "body60", "--cycles", "1", "--record", str(trials))
@@ -75,7 +57,9 @@ def test_a_refused_run_leaves_no_trial_file(tmp_path: Path) -> None:
     assert list(trials.glob("*.mcap")) == [], "a refused trial must not leave an empty file"
 
 
-def test_a_second_run_on_the_same_u2d2_is_refused_and_the_first_is_undisturbed() -> None:
+def test_a_second_run_on_the_same_u2d2_is_refused_and_the_first_is_undisturbed(
+    sim_bus: SimBus,
+) -> None:
     with sim_bus("--ids", "2-18") as port:
         flags = ["--port", port, "--gait", "body30", "--hz", "50", "--duration", "60"]
         first = subprocess.Popen(
@@ -101,7 +85,7 @@ def test_a_second_run_on_the_same_u2d2_is_refused_and_the_first_is_undisturbed()
 
 
 @pytest.mark.slow
-def test_a_lossy_bus_at_200_hz_completes() -> None:
+def test_a_lossy_bus_at_200_hz_completes(sim_bus: SimBus) -> None:
     """1 % of replies lost: each costs what is left of its tick, never an overrun (before, a
     lost reply cost a whole reply timeout and this ended in "sustained overruns" within 2 s).
     Slow: a loaded machine overruns at 200 Hz on its own; tests/test_bus_faults.py checks the

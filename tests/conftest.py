@@ -1,0 +1,38 @@
+"""Fixtures shared by the test files that run `robotctl` as a user does, in other processes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager
+from pathlib import Path
+
+import pytest
+
+ROBOTCTL = str(Path(sys.executable).with_name("robotctl"))
+
+
+@contextmanager
+def _sim_bus_process(*flags: str) -> Iterator[str]:
+    """A `robotctl sim bus` process (virtual U2D2 on a pty) for the block; yields its pty path."""
+    server = subprocess.Popen(
+        [ROBOTCTL, "sim", "bus", *flags],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        assert server.stdout is not None
+        port = server.stdout.readline().strip()
+        assert port.startswith("/dev/pts/"), port
+        yield port
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+
+
+@pytest.fixture
+def sim_bus() -> Callable[..., AbstractContextManager[str]]:
+    """`with sim_bus("--ids", "2-18") as port:` runs `robotctl sim bus` with those flags."""
+    return _sim_bus_process
