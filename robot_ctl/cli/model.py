@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robot_ctl.cli.outdir import make_output_dir
 from robot_ctl.errors import UsageError
 from robot_ctl.gait import MAX_AMPLITUDE_DEG, GaitParams, parse_gait
 from robot_ctl.model.geometry import (
@@ -448,13 +449,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
 
 def _prepare_out_dir(out_dir: Path, targets: Iterable[Path]) -> None:
     """Create --out and refuse, before the sweep runs, targets that cannot be files."""
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UsageError(
-            f"--out: cannot create {out_dir}: {err.strerror or err}",
-            "pass --out a writable directory (it is created if missing)",
-        ) from None
+    make_output_dir(out_dir, "--out")
     for target in targets:
         if target.is_dir():
             raise UsageError(

@@ -16,6 +16,7 @@ from types import FrameType
 from typing import Any, TextIO
 
 from robot_ctl import __version__, messages
+from robot_ctl.cli.outdir import make_output_dir
 from robot_ctl.cli.sim import SimRun, add_world_flags
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
@@ -375,17 +376,7 @@ def _record_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) -> 
     from robot_ctl.record.writer import default_trial_path
 
     directory = Path(args.record)
-    if directory.exists() and not directory.is_dir():
-        raise UsageError(
-            f"--record {directory} is a file, not a directory", "pass a directory for trial files"
-        )
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UsageError(
-            f"--record {directory}: cannot create the directory ({err.strerror})",
-            "pass a writable directory",
-        ) from None
+    make_output_dir(directory, "--record")
     path = default_trial_path(directory, plan.gait.name, plan.robot.n_modules)
     attachments = {
         plan.robot.source.name: robot_yaml.encode(),
