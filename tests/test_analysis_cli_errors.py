@@ -192,7 +192,8 @@ def test_without_a_step_length_the_report_is_written_and_the_exit_is_8(
         assert cause in err and fix in err
         report = json.loads(text)  # the report is still printed and written
         assert report["step_length_m"] is None and "no step length" in report["error"]
-        assert (out / f"{path.stem}.analysis.json").exists()
+        written = json.loads((out / f"{path.stem}.analysis.json").read_text())
+        assert written["error"] == report["error"] and fix in written["fix"], written.keys()
     # Stale frames are reported once, as stale, not again as frames without markers.
     report = json.loads((out / "stale.analysis.json").read_text())
     whats = [e["what"] for e in report["excluded"]]

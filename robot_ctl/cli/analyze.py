@@ -244,12 +244,10 @@ def run_analyze(args: argparse.Namespace) -> int:
             outputs.append({"path": str(path), "error": err.message, "fix": err.fix})
             print(f"robotctl analyze: error: {err}", file=sys.stderr)
             continue
-        report = _single(analysis, args, module, side, labels[path])
-        outputs.append(report)
         problem = no_step_error(analysis)
+        outputs.append(_single(analysis, args, module, side, labels[path], problem))
         if problem is not None:
             errors.append(problem)
-            report["error"], report["fix"] = problem.message, problem.fix
             if len(paths) > 1:
                 print(f"robotctl analyze: error: {problem}", file=sys.stderr)
     if args.json:
@@ -272,13 +270,24 @@ def _out_dir(args: argparse.Namespace, trial, label: str) -> Path:
     return out / parent if parent else out
 
 
-def _single(analysis, args: argparse.Namespace, module: int, side: int, label: str) -> dict:
+def _single(
+    analysis,
+    args: argparse.Namespace,
+    module: int,
+    side: int,
+    label: str,
+    problem: DataError | None,
+) -> dict:
+    """Write one trial's figures and `<trial>.analysis.json` (with `error` and `fix` when no
+    step length could be measured: `problem`), print its summary, return the report."""
     from robot_ctl.analysis.plots import write_trial_figures
 
     trial = analysis.trial
     out_dir = _out_dir(args, trial, label)
     report = analysis.to_dict()
     report["trial"]["label"] = label
+    if problem is not None:
+        report["error"], report["fix"] = problem.message, problem.fix
     files: list[str] = []
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
