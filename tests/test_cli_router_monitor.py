@@ -408,3 +408,39 @@ def test_started_in_the_background_it_still_stops_on_sigint(command: str) -> Non
     finally:
         code = proc.stop(signal.SIGINT, timeout_s=10.0)
     assert code == 0
+
+
+def test_router_says_when_its_connect_endpoint_is_not_reached_then_when_it_is() -> None:
+    upstream = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there yet
+    proc = Robotctl(
+        "router", "--listen", f"tcp/127.0.0.1:{free_port()}", "--zenoh-connect", upstream
+    )
+    other = None
+    try:
+        assert proc.next_line().startswith("robotctl router: listening on")
+        time.sleep(6.5)  # past the 5 s hint
+        other = Robotctl("router", "--listen", upstream)
+        assert other.next_line().startswith(f"robotctl router: listening on {upstream}")
+        assert proc.next_line(timeout_s=20) == f"robotctl router: connected to {upstream}"
+    finally:
+        proc.stop()
+        if other is not None:
+            other.stop()
+    err = proc.stderr()
+    assert f"warning: not connected to {upstream} after 5 s" in err, err
+    assert "nothing accepts connections" in err and "still trying" in err, err
+
+
+def test_a_peer_monitor_on_a_router_is_told_to_be_a_client(
+    router: Robotctl, router_endpoint: str
+) -> None:
+    """A monitor that listens and connects is a zenoh peer, and the router will not relay a
+    peer robot's data to it: its quiet hint says so and how to fix it."""
+    listen = f"tcp/127.0.0.1:{free_port()}"
+    done = run_robotctl(
+        "monitor", "--zenoh-listen", listen, "--zenoh-connect", router_endpoint,
+        "--json", "--duration", "6.5",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "a router does not relay between peers" in done.stderr, done.stderr
+    assert "drop --zenoh-listen" in done.stderr

@@ -163,6 +163,7 @@ class _Monitor:
         self.pattern = keys.data_pattern(robot)
         self.where = _where(config)
         self.client = zsession.mode_of(config) == "client"
+        self.session: zenoh.Session | None = None  # once open: the quiet hint asks it
         self.start = time.monotonic()
         self.deadline = self.start + args.duration if args.duration else None
         self.hint: str | None = None  # shown in the terminal view while nothing has arrived
@@ -224,6 +225,14 @@ class _Monitor:
         if not zsession.endpoints(self.config, "connect"):
             listen = ", ".join(zsession.endpoints(self.config, "listen"))
             return f"no robot connected: start robotctl run --zenoh-connect {listen}"
+        if self.session is not None and list(self.session.info.routers_zid()):
+            # Measured with zenoh 1.x: a router relays peer↔client and client↔client, not
+            # peer↔peer, and a run that listens and connects is a peer.
+            return (
+                "this monitor is a zenoh peer connected to a router, and a router does not relay "
+                'between peers: drop --zenoh-listen (or set mode: "client" in the '
+                "--zenoh-config file) here and on the robot"
+            )
         return "is a robotctl run (or router) reachable there?"
 
     def _tick(self, now: float, hint: Callable[[], str]) -> None:
@@ -241,6 +250,7 @@ class _Monitor:
             self.next_draw = now + self.period
 
     def _watch(self, session: zenoh.Session) -> None:
+        self.session = session
         inbox, model, args, out = self.inbox, self.model, self.args, self.out
         robot = self.robot
         session.declare_subscriber(self.pattern, inbox.on_data)

@@ -10,9 +10,16 @@ from __future__ import annotations
 
 import argparse
 import signal
+import sys
 import threading
+import time
+from collections.abc import Sequence
+
+import zenoh
 
 from robot_ctl.telemetry import session as zsession
+
+CONNECT_HINT_S = 5.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -48,7 +55,7 @@ def run_router(args: argparse.Namespace) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM)
     }
     try:
-        with zsession.open_session(config, auth_file=args.auth):
+        with zsession.open_session(config, auth_file=args.auth) as session:
             listen = ", ".join(zsession.endpoints(config, "listen")) or "nothing"
             connect = zsession.endpoints(config, "connect")
             auth = (
@@ -64,10 +71,42 @@ def run_router(args: argparse.Namespace) -> int:
                 + " (Ctrl-C to stop)",
                 flush=True,
             )
+            watch = _ConnectWatch(session, connect, zsession.has_credentials(config))
             while not stop.wait(0.5):
-                pass
+                watch.check()
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     print("robotctl router: stopped", flush=True)
     return 0
+
+
+class _ConnectWatch:
+    """Says on stderr when the router's --zenoh-connect endpoints are not reached after
+    CONNECT_HINT_S seconds (zenoh keeps retrying silently), and again once they are."""
+
+    def __init__(self, session: zenoh.Session, connect: Sequence[str], credentials: bool) -> None:
+        self.session = session
+        self.connect = list(connect)
+        self.credentials = credentials
+        self.hint_at = time.monotonic() + CONNECT_HINT_S
+        self.warned = False
+
+    def check(self) -> None:
+        """Call periodically: prints the warning once when due, and the recovery once after."""
+        if not self.connect or time.monotonic() < self.hint_at:
+            return
+        linked = bool(list(self.session.info.routers_zid()) or list(self.session.info.peers_zid()))
+        if not linked and not self.warned:
+            reason = zsession.unreachable_reason(self.connect, self.credentials)
+            print(
+                f"robotctl router: warning: not connected to {', '.join(self.connect)} after "
+                f"{CONNECT_HINT_S:g} s: {reason}; still trying",
+                file=sys.stderr,
+                flush=True,
+            )
+            self.warned = True
+        elif linked:
+            if self.warned:
+                print(f"robotctl router: connected to {', '.join(self.connect)}", flush=True)
+            self.connect = []
