@@ -57,12 +57,20 @@ class Protocol1Server:
         values = servos.values() if isinstance(servos, Mapping) else servos
         self.servos: list[AX12AServo] = list(values)
         self.faults = faults
-        self.baud = baud
-        self._baud_registers = frozenset(
-            r for r in range(255) if abs(2_000_000 / (r + 1) - baud) <= BAUD_TOLERANCE * baud
-        )
+        self.baud = 0
+        self._baud_registers: frozenset[int] = frozenset()
+        self.set_line_baud(baud)
         self._by_id: dict[int, AX12AServo] = {}
         self.refresh_ids()
+
+    def set_line_baud(self, baud: int) -> None:
+        """The line's baud rate (bits/s): servos hear it when their Baud Rate register is within
+        the UART tolerance of it."""
+        if baud != self.baud:
+            self.baud = baud
+            self._baud_registers = frozenset(
+                r for r in range(255) if abs(2_000_000 / (r + 1) - baud) <= BAUD_TOLERANCE * baud
+            )
 
     def refresh_ids(self) -> None:
         """Re-read every servo's ID register (call after changing `memory` directly)."""

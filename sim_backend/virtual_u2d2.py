@@ -5,7 +5,12 @@
 raw mode and the server keeps its own slave fd open, so the device survives clients closing and
 reopening it.
 
-With `wire_timing`, the bus is modelled as one half-duplex line at `baud` (10 bits a byte): an
+The line runs at the baud rate the client set on the pty (read back from the kernel's termios
+before each chunk is served), as a U2D2 runs at whatever its host opened it at: servos whose Baud
+Rate register does not match it hear nothing, so a client at the wrong baud finds no servo, as on
+a real bus. `baud` sets the servos' Baud Rate registers and the line until a client sets its own.
+
+With `wire_timing`, the bus is modelled as one half-duplex line at that baud (10 bits a byte): an
 instruction occupies the line from when it arrives (or the line frees up) for its wire time; a
 reply leaves after that, plus the servo's Return Delay Time, plus its own wire time. So a reply
 never arrives sooner than on a real bus, and an instruction sent without a reply (SYNC_WRITE)
@@ -23,8 +28,10 @@ opens a fresh pty under a new `port_path` (plug back in).
 
 from __future__ import annotations
 
+import fcntl
 import os
 import select
+import struct
 import threading
 import time
 import tty
@@ -38,6 +45,42 @@ from sim_backend.servo_model import AX12AServo
 
 SPIN_S = 0.0003
 """The last part of a timed wait is spun, not slept, for microsecond-accurate reply times."""
+
+
+# Linux TCGETS2/TCSETS2 (asm-generic, x86 and arm): struct termios2, c_cflag at byte 8 and
+# c_ispeed/c_ospeed in bits/s at 36/40; BOTHER in c_cflag's CBAUD bits means "use those".
+_TCGETS2 = 0x802C542A
+_TCSETS2 = 0x402C542B
+_TERMIOS2_SIZE = 44
+_CFLAG_OFFSET = 8
+_ISPEED_OFFSET = 36
+_OSPEED_OFFSET = 40
+_CBAUD = 0o010017
+_BOTHER = 0o010000
+
+
+def line_baud(fd: int) -> int | None:
+    """The output baud rate (bits/s) set on the tty behind `fd` (a pty master reports its
+    slave's), standard or not; None where the kernel does not tell (not Linux, not a tty)."""
+    try:
+        raw = fcntl.ioctl(fd, _TCGETS2, bytes(_TERMIOS2_SIZE))
+    except OSError:
+        return None
+    (speed,) = struct.unpack_from("I", raw, _OSPEED_OFFSET)
+    return int(speed) or None
+
+
+def set_line_baud(fd: int, baud: int) -> None:
+    """Set the tty behind `fd` to `baud` bits/s in and out (as a client opening it would);
+    a no-op where the kernel has no TCSETS2."""
+    try:
+        raw = bytearray(fcntl.ioctl(fd, _TCGETS2, bytes(_TERMIOS2_SIZE)))
+        (cflag,) = struct.unpack_from("I", raw, _CFLAG_OFFSET)
+        struct.pack_into("I", raw, _CFLAG_OFFSET, (cflag & ~_CBAUD) | _BOTHER)
+        struct.pack_into("II", raw, _ISPEED_OFFSET, baud, baud)
+        fcntl.ioctl(fd, _TCSETS2, bytes(raw))
+    except OSError:
+        pass
 
 
 def baud_register_for(baud: int) -> int:
@@ -97,6 +140,7 @@ class VirtualU2D2:
             return
         master, slave = os.openpty()
         tty.setraw(slave)
+        set_line_baud(slave, self.baud)  # until a client sets its own
         os.set_blocking(master, False)
         self._master, self._slave = master, slave
         self._wake_r, self._wake_w = os.pipe()
@@ -164,18 +208,21 @@ class VirtualU2D2:
                 if not chunk:
                     break
                 now = time.perf_counter()
+                baud = line_baud(self._master)
+                if baud is not None:
+                    self.server.set_line_baud(baud)
                 for packet in framer.feed(chunk, now):
                     with self.lock:
                         reply = self.server.handle(packet)
                     due = now + (reply.extra_delay_s if reply is not None else 0.0)
                     if self.wire_timing:
                         start = max(now, bus_free_at)
-                        bus_free_at = start + wire_time_s(len(packet.raw), self.baud)
+                        bus_free_at = start + wire_time_s(len(packet.raw), self.server.baud)
                         if reply is not None:
                             bus_free_at += (
                                 reply.return_delay_s
                                 + reply.extra_delay_s
-                                + wire_time_s(len(reply.data), self.baud)
+                                + wire_time_s(len(reply.data), self.server.baud)
                             )
                         due = bus_free_at
                     if reply is None:

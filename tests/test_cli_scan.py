@@ -151,3 +151,27 @@ def test_scan_against_robotctl_sim_bus_as_the_readme_says(
         )
     assert done.returncode == 0, done.stderr
     assert [row["id"] for row in json.loads(done.stdout)] == [1, 2, 3]
+
+
+def test_scan_at_the_wrong_baud_finds_nothing_and_says_to_try_others(
+    sim_bus: Callable[..., AbstractContextManager[str]],
+) -> None:
+    """Servos at 57600 (`sim bus --baud 57600`): the default 1 Mbps scan hears nobody and says
+    so, as on a real bus; `--baud 57600` finds them."""
+    robotctl = str(Path(sys.executable).with_name("robotctl"))
+    with sim_bus("--ids", "1-2", "--baud", "57600") as port:
+        scans = [
+            subprocess.run(
+                [robotctl, "scan", "--port", port, "--ids", "0-3", "--json", *LATENCY, *flags],
+                capture_output=True,
+                text=True,
+                timeout=30,
+            )
+            for flags in ([], ["--baud", "57600"])
+        ]
+    wrong, right = scans
+    assert wrong.returncode == ExitCode.BUS, wrong.stderr
+    assert "no servo answered" in wrong.stderr and "at 1000000 baud" in wrong.stderr
+    assert "--baud" in wrong.stderr
+    assert right.returncode == 0, right.stderr
+    assert [row["id"] for row in json.loads(right.stdout)] == [1, 2]

@@ -307,3 +307,22 @@ def test_cli_id_syntax() -> None:
     assert sim_cli.parse_ids("1-18") == list(range(1, 19))
     assert sim_cli.parse_ids("1,2,5-7") == [1, 2, 5, 6, 7]
     assert sim_cli.parse_ids(" 7, 0-1 ,7") == [0, 1, 7]
+
+
+def test_servos_answer_only_a_client_at_their_baud_rate() -> None:
+    """The line runs at the baud the client opened the pty at, as a U2D2 does: servos set to
+    57600 are silent to a client at 1 Mbps and answer one at 57600; a servo moved to another
+    rate (its Baud Rate register written) is heard only at that rate from then on."""
+    with VirtualU2D2(ids=[1, 2], baud=57600) as device:
+        with serial.Serial(device.port_path, 1_000_000, timeout=0) as ser:
+            assert exchange(ser, build_instruction(1, Instruction.PING), 6, timeout=0.05) == b""
+        with serial.Serial(device.port_path, 57600, timeout=0) as ser:
+            assert exchange(ser, build_instruction(1, Instruction.PING), 6) == build_status(1, 0)
+            # Baud Rate register (address 4) := 1 → 2 Mbps / 2 = 1 Mbps; the reply still goes
+            # out at the old rate, then servo 1 is at 1 Mbps.
+            write = build_instruction(1, Instruction.WRITE, bytes([4, 1]))
+            assert exchange(ser, write, 6) == build_status(1, 0)
+            assert exchange(ser, build_instruction(1, Instruction.PING), 6, timeout=0.05) == b""
+            ser.baudrate = 1_000_000
+            assert exchange(ser, build_instruction(1, Instruction.PING), 6) == build_status(1, 0)
+            assert exchange(ser, build_instruction(2, Instruction.PING), 6, timeout=0.05) == b""
