@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import signal
 import socket
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 from mcap.reader import make_reader
 
@@ -73,3 +78,55 @@ def test_recorded_trial_holds_commands_states_events_and_mocap(tmp_path) -> None
     )
     assert info.returncode == 0, info.stderr
     assert "/mocap" in info.stdout
+
+
+def _sidecar_of(pid: int) -> int | None:
+    """The pid of the `robot_ctl.sidecar` child of process `pid`, if it runs yet."""
+    for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
+        with contextlib.suppress(OSError):
+            if b"robot_ctl.sidecar" in Path(f"/proc/{child}/cmdline").read_bytes():
+                return int(child)
+    return None
+
+
+def test_a_killed_recorder_stops_the_robot_and_says_how_to_recover_the_file(tmp_path) -> None:
+    """The recording process SIGKILLed mid-trial: the run stops safely with exit 8, says the
+    trial file was left unfinished and how to rebuild it, and `recover` gets the trial back."""
+    proc = subprocess.Popen(
+        [
+            sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body45",
+            "--modules", "4", "--hz", "100", "--duration", "60", "--no-telemetry",
+            "--record", str(tmp_path),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 30
+        while (sidecar := _sidecar_of(proc.pid)) is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert sidecar is not None, "no sidecar process"
+        time.sleep(3.0)  # into the trial
+        os.kill(sidecar, signal.SIGKILL)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == ExitCode.DATA, err
+    assert "stopped: the telemetry/recording process ended" in err, err
+    (trial,) = tmp_path.glob("*_body45_n4.mcap")
+    assert f"trial file {trial} was left unfinished" in err and "robotctl recover" in err, err
+    assert "trial recorded to" not in out + err
+    fixed = tmp_path / "fixed.mcap"
+    done = subprocess.run(
+        [sys.executable, "-m", "robot_ctl.cli", "recover", str(trial), str(fixed)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == ExitCode.OK, done.stderr
+    with open(fixed, "rb") as f:
+        topics = [channel.topic for _, channel, _ in make_reader(f).iter_messages()]
+    assert topics.count("/cmd") > 100, topics.count("/cmd")

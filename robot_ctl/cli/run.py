@@ -299,7 +299,8 @@ def run_command(args: argparse.Namespace) -> int:
             Path(record.path).unlink(missing_ok=True)
         raise
     status.finish()
-    _print_summary(result, Path(record.path) if record else None)
+    closed = link is not None and "record" in (link.summary or {})
+    _print_summary(result, Path(record.path) if record else None, closed)
     if link is not None:
         _print_sidecar_problems(link)
     if sim is not None:
@@ -409,9 +410,19 @@ def _print_sidecar_problems(link: SidecarLink) -> None:
         )
 
 
-def _print_summary(result: TrialResult, trial_path: Path | None) -> None:
+def _print_summary(result: TrialResult, trial_path: Path | None, closed: bool) -> None:
+    """Print the trial's summary; `closed`: the recorder reported the trial file finished."""
     stream = sys.stdout if result.exit_code is ExitCode.OK else sys.stderr
     for line in result.summary_lines():
         print(line, file=stream)
-    if trial_path is not None:
+    if trial_path is None:
+        return
+    if closed:
         print(f"trial recorded to {trial_path}", file=stream)
+    else:
+        fixed = trial_path.with_name(f"{trial_path.stem}.recovered.mcap")
+        print(
+            f"trial file {trial_path} was left unfinished (the recorder did not close it): "
+            f"rebuild it with `robotctl recover {trial_path} {fixed}`",
+            file=stream,
+        )
