@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import resource
 import signal
 import socket
 import subprocess
@@ -130,3 +131,39 @@ def test_a_killed_recorder_stops_the_robot_and_says_how_to_recover_the_file(tmp_
     with open(fixed, "rb") as f:
         topics = [channel.topic for _, channel, _ in make_reader(f).iter_messages()]
     assert topics.count("/cmd") > 100, topics.count("/cmd")
+
+
+def _file_size_limit(limit_bytes: int) -> None:
+    """In the child: writes past `limit_bytes` fail with EFBIG, as on a full disk (ENOSPC)."""
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+
+
+def test_a_full_disk_stops_the_robot_and_keeps_what_was_recorded(tmp_path) -> None:
+    proc = subprocess.run(
+        [
+            sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body45",
+            "--modules", "4", "--hz", "100", "--duration", "60", "--no-telemetry",
+            "--record", str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=90,
+        preexec_fn=lambda: _file_size_limit(400_000),
+    )  # fmt: skip
+    assert proc.returncode == ExitCode.DATA, proc.stderr
+    (trial,) = tmp_path.glob("*_body45_n4.mcap")
+    assert f"the trial recorder failed writing {trial}" in proc.stderr, proc.stderr
+    assert "free disk space" in proc.stderr and "robotctl recover" in proc.stderr
+    assert "gave no summary" not in proc.stderr  # one explanation, not three
+    fixed = tmp_path / "fixed.mcap"
+    done = subprocess.run(
+        [sys.executable, "-m", "robot_ctl.cli", "recover", str(trial), str(fixed)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == ExitCode.OK, done.stderr
+    with open(fixed, "rb") as f:
+        topics = [channel.topic for _, channel, _ in make_reader(f).iter_messages()]
+    assert topics.count("/cmd") > 50, topics.count("/cmd")

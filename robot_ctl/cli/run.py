@@ -392,6 +392,8 @@ def _print_sidecar_problems(link: SidecarLink) -> None:
         print(f"robotctl run: {link.gone}", file=sys.stderr)
     summary = link.summary
     if summary is None:
+        if link.gone is not None:
+            return  # said above, with its fix
         print(
             "robotctl run: the telemetry/recording process gave no summary; if a trial file "
             "was being written, check it with `robotctl info FILE`",
