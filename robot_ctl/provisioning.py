@@ -13,22 +13,44 @@ goes through the `ServoBus` interface, one item at a time:
 - `verify` re-reads everything and returns what still differs.
 - `set_id` renumbers one servo (e.g. a new AX-12A, which ships as id 1) after checking that the
   old id answers and the new one is free.
+
+A lost or corrupt reply is retried (`ATTEMPTS` tries: reads, pings and same-value writes are
+idempotent), so one glitch can neither make a taken id look free nor stop an apply halfway. When an
+apply does stop (a servo vanishes, Ctrl-C), `ApplyIncomplete` says what was written, what was not
+and how to finish. All baud-rate writes come after every other setting of every servo, so a stop
+before that phase leaves the whole bus at its old rate.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
+from typing import TypeVar
 
 from robot_ctl.config.firmware import FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
-from robot_ctl.errors import ConfigError, UsageError
+from robot_ctl.errors import ConfigError, ExitCode, RobotCtlError, UsageError
 from robot_ctl.hal.bus import PingInfo, ServoBus
-from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, MAX_ID, item
-from robot_ctl.hal.errors import BusError, BusTimeout
+from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, BAUD_RATES, MAX_ID, item
+from robot_ctl.hal.errors import BusError, BusTimeout, CorruptPacket
 
 AREAS = ("EEPROM", "RAM")
+ATTEMPTS = 3
+"""Tries per exchange before a servo counts as silent or garbled (a lost reply is retried)."""
+
+_T = TypeVar("_T")
+
+
+def _retrying(exchange: Callable[[], _T]) -> _T:
+    """`exchange()`, tried up to ATTEMPTS times while it times out or gets a corrupt reply."""
+    for attempt in range(ATTEMPTS):
+        try:
+            return exchange()
+        except (BusTimeout, CorruptPacket):
+            if attempt == ATTEMPTS - 1:
+                raise
+    raise AssertionError("unreachable")
 
 
 @dataclass(frozen=True)
@@ -66,47 +88,123 @@ def wanted_settings(
     return out
 
 
-def check_servos_present(
-    bus: ServoBus, robot: RobotConfig, model: int = AX12A_MODEL_NUMBER
-) -> dict[int, PingInfo]:
-    """Ping every servo of the robot; raise ConfigError listing absent ids and wrong models."""
+@dataclass(frozen=True)
+class Presence:
+    """Which of some servo ids answer a ping: `found` (id → ping), `silent`, `garbled` (corrupt
+    replies every time: two servos sharing the id, or bad cabling)."""
+
+    found: dict[int, PingInfo]
+    silent: list[int]
+    garbled: list[int]
+
+
+def probe(bus: ServoBus, ids: Iterable[int]) -> Presence:
+    """Ping each id (retrying lost or corrupt replies) and sort it into found, silent, garbled."""
     found: dict[int, PingInfo] = {}
-    missing: list[int] = []
-    for servo_id in robot.all_servo_ids():
+    silent: list[int] = []
+    garbled: list[int] = []
+    for servo_id in ids:
         try:
-            found[servo_id] = bus.ping(servo_id)
+            found[servo_id] = _retrying(lambda i=servo_id: bus.ping(i))
         except BusTimeout:
-            missing.append(servo_id)
-    wrong = {i: info.model for i, info in found.items() if info.model != model}
-    if missing:
-        labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in missing)
+            silent.append(servo_id)
+        except CorruptPacket:
+            garbled.append(servo_id)
+    return Presence(found, silent, garbled)
+
+
+def check_servos_present(
+    bus: ServoBus,
+    robot: RobotConfig,
+    model: int = AX12A_MODEL_NUMBER,
+    ids: Sequence[int] | None = None,
+) -> dict[int, PingInfo]:
+    """Ping every servo of the robot (or `ids` of it); raise ConfigError listing absent ids,
+    ids whose replies are always corrupt (two servos sharing an id) and wrong models."""
+    chosen = list(robot.all_servo_ids()) if ids is None else list(ids)
+    presence = probe(bus, chosen)
+    if presence.garbled:
+        labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in presence.garbled)
         raise ConfigError(
-            f"robot {robot.name} ({robot.source}): {len(missing)} of "
-            f"{len(robot.all_servo_ids())} servos do not answer: {labels}",
+            f"robot {robot.name}: servo id(s) {labels} answer only with corrupt replies "
+            f"({ATTEMPTS} tries each); nothing was written",
+            "two servos probably share that id (or its cable is bad): connect the servos of "
+            "that id one at a time and give each its own id with `robotctl firmware set-id`",
+        )
+    if presence.silent:
+        labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in presence.silent)
+        raise ConfigError(
+            f"robot {robot.name} ({robot.source}): {len(presence.silent)} of "
+            f"{len(chosen)} servos do not answer: {labels}",
             "check power and cabling, the --baud rate, and the ids (robotctl scan); give a new "
             "servo its id with `robotctl firmware set-id --from 1 --to ID`",
         )
+    wrong = {i: info.model for i, info in presence.found.items() if info.model != model}
     if wrong:
         listed = ", ".join(f"{i} is model {m}" for i, m in sorted(wrong.items()))
         raise ConfigError(
             f"robot {robot.name}: servos that are not AX-12A (model {model}): {listed}",
             "fit AX-12A servos, or fix the ids in the robot config",
         )
-    return found
+    return presence.found
 
 
 def diff(
-    bus: ServoBus, robot: RobotConfig, firmware: FirmwareConfig, areas: Iterable[str] = AREAS
+    bus: ServoBus,
+    robot: RobotConfig,
+    firmware: FirmwareConfig,
+    areas: Iterable[str] = AREAS,
+    ids: Sequence[int] | None = None,
 ) -> list[SettingDiff]:
-    """Every (servo, item) whose current value differs from the wanted one, in write order."""
-    check_servos_present(bus, robot, firmware.model_number)
+    """Every (servo, item) whose current value differs from the wanted one, in write order.
+
+    `ids` limits it to those servos of the robot (default: all of them).
+    """
+    check_servos_present(bus, robot, firmware.model_number, ids)
+    chosen = None if ids is None else set(ids)
     out: list[SettingDiff] = []
     for servo_id, (joint, wanted) in wanted_settings(robot, firmware, areas).items():
+        if chosen is not None and servo_id not in chosen:
+            continue
         for name, value in wanted.items():
-            current = bus.read(servo_id, name)
+            current = _retrying(lambda i=servo_id, n=name: bus.read(i, n))
             if current != value:
                 out.append(SettingDiff(servo_id, joint, name, item(name).area, current, value))
     return out
+
+
+class ApplyIncomplete(RobotCtlError):
+    """An apply stopped part way: `written` were written and confirmed, `pending` were not.
+
+    Its exit code is the cause's (5 bus fault, 6 alarm, 130 Ctrl-C).
+    """
+
+    def __init__(
+        self,
+        message: str,
+        fix: str,
+        exit_code: ExitCode,
+        written: Sequence[SettingDiff],
+        pending: Sequence[SettingDiff],
+    ) -> None:
+        super().__init__(message, fix)
+        self.exit_code = exit_code
+        self.written = list(written)
+        self.pending = list(pending)
+
+
+def write_plan(differences: Sequence[SettingDiff]) -> list[SettingDiff]:
+    """The order `apply` writes in: per servo status return level first, then the rest; every
+    servo's baud rate only after all other settings of all servos (a stop before that phase
+    leaves the whole bus at one rate)."""
+    by_servo: dict[int, list[SettingDiff]] = {}
+    for entry in differences:
+        by_servo.setdefault(entry.servo_id, []).append(entry)
+    plan: list[SettingDiff] = []
+    for entries in by_servo.values():
+        plan += sorted((e for e in entries if e.item != "baud_rate"), key=_write_rank)
+    plan += [e for e in differences if e.item == "baud_rate"]
+    return plan
 
 
 def apply(
@@ -115,27 +213,76 @@ def apply(
     firmware: FirmwareConfig,
     areas: Iterable[str] = AREAS,
     differences: Sequence[SettingDiff] | None = None,
+    ids: Sequence[int] | None = None,
 ) -> list[SettingDiff]:
     """Write only the items that differ (from `differences`, else a fresh `diff`); return them.
 
-    Per servo: status return level first (a servo that does not answer writes cannot confirm
-    the rest), baud rate last. Refuses EEPROM writes to a servo whose Lock is set. Each item
-    written (except the baud rate) is read back; a mismatch raises BusError.
+    Order: `write_plan`. Before the first write every servo with an EEPROM item to write is
+    checked for a set Lock (ConfigError, nothing written). Each written item (except the baud
+    rate) is read back; a mismatch raises BusError. Any stop after the first write (bus fault,
+    alarm, Ctrl-C) raises ApplyIncomplete listing what was and was not written.
     """
-    todo = list(differences) if differences is not None else diff(bus, robot, firmware, areas)
-    by_servo: dict[int, list[SettingDiff]] = {}
-    for entry in todo:
-        by_servo.setdefault(entry.servo_id, []).append(entry)
-    for servo_id, entries in by_servo.items():
-        if any(e.area == "EEPROM" for e in entries) and bus.read(servo_id, "lock"):
-            raise ConfigError(
-                f"servo {servo_id} ({entries[0].joint}) has its EEPROM locked (Lock = 1); "
-                f"{len(entries)} settings were not written",
-                "power-cycle the servo (Lock clears only at power-off), then apply again",
-            )
-        for entry in sorted(entries, key=_write_rank):
+    todo = list(differences) if differences is not None else diff(bus, robot, firmware, areas, ids)
+    plan = write_plan(todo)
+    eeprom_servos = sorted({e.servo_id for e in plan if e.area == "EEPROM"})
+    locked = [i for i in eeprom_servos if _retrying(lambda i=i: bus.read(i, "lock"))]
+    if locked:
+        labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in locked)
+        raise ConfigError(
+            f"servo(s) {labels} have their EEPROM locked (Lock = 1); nothing was written",
+            "power-cycle the robot (Lock clears only at power-off), then apply again",
+        )
+    written: list[SettingDiff] = []
+    try:
+        for entry in plan:
             _write_setting(bus, entry)
+            written.append(entry)
+    except KeyboardInterrupt:
+        raise _incomplete("interrupted (Ctrl-C)", ExitCode.INTERRUPTED, plan, written) from None
+    except RobotCtlError as err:
+        raise _incomplete(str(err), err.exit_code, plan, written) from err
     return todo
+
+
+def _incomplete(
+    cause: str, exit_code: ExitCode, plan: Sequence[SettingDiff], written: Sequence[SettingDiff]
+) -> ApplyIncomplete:
+    pending = list(plan[len(written) :])
+    message = (
+        f"apply stopped after writing {len(written)} of {len(plan)} settings "
+        f"({_count_by_servo(written) or 'none'}); not written: {_count_by_servo(pending)}"
+    )
+    if pending:
+        first = pending[0]
+        message += (
+            f"; the write in progress was servo {first.servo_id} ({first.joint}) "
+            f"{first.item} = {first.wanted}, which may or may not have taken"
+        )
+    moved = [e for e in written if e.item == "baud_rate"]
+    fix = (
+        "fix the cause, then run the same `robotctl firmware apply` again: it re-reads every "
+        "servo and writes only what still differs"
+    )
+    if moved:
+        new_bps = BAUD_RATES.get(moved[0].wanted, moved[0].wanted)
+        old = sorted({e.servo_id for e in pending if e.item == "baud_rate"})
+        message += (
+            f"; servos {_ids_text([e.servo_id for e in moved])} now answer only at {new_bps} "
+            f"bit/s, servos {_ids_text(old)} still at the old rate"
+        )
+        fix += " (it finds servos at either rate and finishes the baud change)"
+    return ApplyIncomplete(f"{message}. Cause: {cause}", fix, exit_code, written, pending)
+
+
+def _count_by_servo(entries: Sequence[SettingDiff]) -> str:
+    counts: dict[int, int] = {}
+    for e in entries:
+        counts[e.servo_id] = counts.get(e.servo_id, 0) + 1
+    return ", ".join(f"servo {i}: {n}" for i, n in counts.items())
+
+
+def _ids_text(ids: Iterable[int]) -> str:
+    return ", ".join(str(i) for i in sorted(set(ids))) or "none"
 
 
 def _write_rank(entry: SettingDiff) -> int:
@@ -143,16 +290,18 @@ def _write_rank(entry: SettingDiff) -> int:
 
 
 def _write_setting(bus: ServoBus, entry: SettingDiff) -> None:
-    """Write one item and confirm it by reading it back (not for the baud rate)."""
+    """Write one item and confirm it by reading it back (the baud rate: by the servo falling
+    silent at the old rate, or reading the new value); a lost reply is retried."""
+    if entry.item == "baud_rate":
+        _write_baud_rate(bus, entry)
+        return
     if entry.item == "status_return_level" and entry.current < entry.wanted:
         # The servo does not yet answer writes: the write works but its reply never comes.
         with contextlib.suppress(BusTimeout):
             bus.write(entry.servo_id, entry.item, entry.wanted)
     else:
-        bus.write(entry.servo_id, entry.item, entry.wanted)
-    if entry.item == "baud_rate":
-        return
-    readback = bus.read(entry.servo_id, entry.item)
+        _retrying(lambda: bus.write(entry.servo_id, entry.item, entry.wanted))
+    readback = _retrying(lambda: bus.read(entry.servo_id, entry.item))
     if readback != entry.wanted:
         raise BusError(
             f"servo {entry.servo_id} ({entry.joint}): wrote {entry.item} = {entry.wanted} but "
@@ -162,18 +311,48 @@ def _write_setting(bus: ServoBus, entry: SettingDiff) -> None:
         )
 
 
+def _write_baud_rate(bus: ServoBus, entry: SettingDiff) -> None:
+    """Write the Baud Rate register; if its reply is lost, tell whether it took: a servo that
+    took it is silent at the old rate (confirmed later at the new one)."""
+    for _ in range(ATTEMPTS):
+        try:
+            bus.write(entry.servo_id, entry.item, entry.wanted)
+            return
+        except (BusTimeout, CorruptPacket):
+            pass
+        try:
+            now = _retrying(lambda: bus.read(entry.servo_id, entry.item))
+        except BusTimeout:
+            return  # silent at the old rate: it runs at the new one
+        if now == entry.wanted:
+            return
+    raise BusTimeout(
+        f"servo {entry.servo_id} ({entry.joint}): no confirmed write of baud_rate = "
+        f"{entry.wanted} after {ATTEMPTS} tries, and it still answers at the old rate",
+        "check its cable and power, then apply again",
+        servo_id=entry.servo_id,
+    )
+
+
 def verify(
-    bus: ServoBus, robot: RobotConfig, firmware: FirmwareConfig, areas: Iterable[str] = AREAS
+    bus: ServoBus,
+    robot: RobotConfig,
+    firmware: FirmwareConfig,
+    areas: Iterable[str] = AREAS,
+    ids: Sequence[int] | None = None,
 ) -> list[SettingDiff]:
     """Re-read every wanted item; return what still differs (empty when provisioned)."""
-    return diff(bus, robot, firmware, areas)
+    return diff(bus, robot, firmware, areas, ids)
 
 
 def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
     """Renumber the servo at `from_id` to `to_id`; returns its ping at the new id.
 
-    Raises UsageError for ids outside 0..253 or equal ids, ConfigError if nothing answers at
-    `from_id` or something already answers at `to_id` (so two servos never share an id).
+    Raises UsageError for ids outside 0..253 or equal ids, ConfigError (nothing written) if
+    nothing answers at `from_id`, if anything answers at `to_id`, or if either id gets only
+    corrupt replies (two servos sharing it). Each check retries lost replies, so one lost reply
+    never makes a taken id look free. After the write, the servo must answer at `to_id` and
+    nothing at `from_id` (else a second servo had `from_id`: BusError saying so).
     Connect one servo with the id being changed at a time: every servo at `from_id` obeys.
     """
     for flag, value in (("--from", from_id), ("--to", to_id)):
@@ -181,34 +360,59 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
             raise UsageError(f"{flag} {value!r} is not a servo id", f"use an id in 0..{MAX_ID}")
     if from_id == to_id:
         raise UsageError(f"--from and --to are both {from_id}", "give the servo a different id")
-    try:
-        taken = bus.ping(to_id)
-    except BusTimeout:
-        pass
-    else:
+    target = probe(bus, [to_id])
+    if target.found:
         raise ConfigError(
-            f"id {to_id} is already taken by a servo on the bus (model {taken.model}); "
-            "nothing was changed",
+            f"id {to_id} is already taken by a servo on the bus (model "
+            f"{target.found[to_id].model}); nothing was changed",
             "choose a free id (robotctl scan lists the ids in use), or renumber that servo first",
         )
-    try:
-        bus.ping(from_id)
-    except BusTimeout:
+    if target.garbled:
+        raise ConfigError(
+            f"something answers at id {to_id}, with corrupt replies ({ATTEMPTS} tries): the id "
+            "is taken, perhaps by two servos; nothing was changed",
+            "choose a free id (robotctl scan), or connect the servos one at a time",
+        )
+    source = probe(bus, [from_id])
+    if source.garbled:
+        raise ConfigError(
+            f"servo id {from_id} answers only with corrupt replies ({ATTEMPTS} tries): two or "
+            "more servos probably share it (new AX-12A all ship as id 1); nothing was changed",
+            f"connect only the servo to renumber (one servo at id {from_id}), then try again",
+        )
+    if not source.found:
         raise ConfigError(
             f"no servo answers at id {from_id}; nothing was changed",
             "check power, cabling and --baud; `robotctl scan` lists the ids that answer "
             "(a new AX-12A answers at id 1, 1000000 baud)",
-        ) from None
-    with contextlib.suppress(BusTimeout):  # the reply may come from the new id: ping decides
-        bus.write(from_id, "id", to_id)
+        )
     try:
-        info = bus.ping(to_id)
-    except BusTimeout:
-        raise BusError(
-            f"servo {from_id} did not take the new id {to_id}",
-            "check that its EEPROM is not locked (power-cycle it) and try again",
+        with contextlib.suppress(BusTimeout, CorruptPacket):  # ping at the new id decides
+            bus.write(from_id, "id", to_id)
+    except KeyboardInterrupt:
+        raise RobotCtlError(
+            f"interrupted (Ctrl-C) while writing id {to_id} to servo {from_id}: it answers at "
+            "one of the two ids",
+            f"run `robotctl scan --ids {min(from_id, to_id)},{max(from_id, to_id)}` to see which",
         ) from None
-    return info
+    moved = probe(bus, [to_id])
+    if not moved.found:
+        raise BusError(
+            f"servo {from_id} did not take the new id {to_id}"
+            + (" (corrupt replies at the new id)" if moved.garbled else ""),
+            "check that its EEPROM is not locked (power-cycle it) and try again; "
+            f"`robotctl scan --ids {from_id},{to_id}` shows where it answers",
+        )
+    left = probe(bus, [from_id])
+    if left.found or left.garbled:
+        raise BusError(
+            f"servo {from_id} now answers at id {to_id}, but something still answers at id "
+            f"{from_id}: there were two servos at id {from_id}, and now both {from_id} and "
+            f"{to_id} may be shared",
+            f"connect one servo at a time and check each with `robotctl scan --ids "
+            f"{from_id},{to_id}`; renumber with set-id until every id is unique",
+        )
+    return moved.found[to_id]
 
 
 def _joint_name(robot: RobotConfig, servo_id: int) -> str:

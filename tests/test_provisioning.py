@@ -151,9 +151,10 @@ def test_locked_eeprom_is_refused_with_the_fix() -> None:
     with fresh_bus(**{"3": {"lock": 1}}) as bus:
         with pytest.raises(ConfigError) as err:
             provisioning.apply(bus, ROBOT, FIRMWARE)
-        assert "servo 3 (m1.retract) has its EEPROM locked" in err.value.message
+        assert "servo(s) 3 (m1.retract) have their EEPROM locked" in err.value.message
+        assert "nothing was written" in err.value.message
         assert "power-cycle" in err.value.fix
-        assert all(servo_id != 3 for servo_id, _, _ in bus.writes)
+        assert bus.writes == []  # checked before the first write: no servo got one
 
 
 def test_set_id_renumbers_a_new_servo_and_refuses_collisions() -> None:

@@ -1,18 +1,24 @@
 """`robotctl firmware diff|apply|verify|set-id`: provision the servos of a robot.
 
 - `diff`: read every wanted setting back from each servo and print what differs (exit 0).
-- `apply`: write only what differs (each write confirmed by a read-back), print what was written.
+- `apply`: write only what differs (each write confirmed by a read-back), print what was written;
+  `--dry-run` prints what it would write and writes nothing. A baud-rate change is confirmed by
+  re-reading every servo at the new rate.
 - `verify`: re-read everything; exit 0 when all match, 3 (CONFIG) listing what does not.
 - `set-id --from A --to B`: renumber one servo; refused (exit 3) if B is taken or A absent.
 
 Settings come from `--firmware FILE` (default: the shipped ax12a.yaml) and each joint's angle
-limits from `--robot FILE` (default: the shipped 6-module robot).
+limits from `--robot FILE` (default: the shipped 6-module robot). Both are validated before the
+port is opened. When the firmware file sets a baud rate and some servos are silent at `--baud`,
+they are looked for at that rate and at 1 Mbps (an earlier apply stopped during its baud-rate
+phase): each servo is then handled at the rate it answers at, so the same command finishes it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -20,7 +26,7 @@ from robot_ctl import provisioning
 from robot_ctl.config import default_robot_path, load_firmware, load_robot
 from robot_ctl.config.firmware import FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
-from robot_ctl.errors import ConfigError, ExitCode, UsageError
+from robot_ctl.errors import ConfigError, ExitCode, RobotCtlError, UsageError
 from robot_ctl.hal.bus import ServoBus
 
 AREA_CHOICES = {"all": provisioning.AREAS, "eeprom": ("EEPROM",), "ram": ("RAM",)}
@@ -58,6 +64,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             help="memory area to handle: eeprom (kept at power-off), ram (reset) or all",
         )
         action.add_argument("--json", action="store_true", help="print the settings as JSON")
+        if name == "apply":
+            action.add_argument(
+                "--dry-run",
+                action="store_true",
+                help="print what would be written (as diff does) and write nothing",
+            )
         action.set_defaults(func=func)
     set_id = sub.add_parser(
         "set-id",
@@ -93,8 +105,8 @@ def _usage(parser: argparse.ArgumentParser) -> int:
     return ExitCode.USAGE
 
 
-def open_bus(args: argparse.Namespace) -> ServoBus:
-    """The DynamixelBus for `--port` / `--baud` (not yet opened)."""
+def open_bus(args: argparse.Namespace, baud: int | None = None) -> ServoBus:
+    """The DynamixelBus for `--port` at `baud` (default `--baud`), not yet opened."""
     from robot_ctl.hal.dynamixel_bus import SUPPORTED_BAUD_RATES, DynamixelBus
     from robot_ctl.hal.port_discovery import resolve_port
 
@@ -106,7 +118,8 @@ def open_bus(args: argparse.Namespace) -> ServoBus:
             f"--latency-ms {args.latency_ms} must be above 0 and at most 255",
             "give the FTDI latency timer in ms (1 after the fix; 16 is the Linux default)",
         )
-    return DynamixelBus(resolve_port(args.port), baud=args.baud, latency_timer_ms=args.latency_ms)
+    rate = args.baud if baud is None else baud
+    return DynamixelBus(resolve_port(args.port), baud=rate, latency_timer_ms=args.latency_ms)
 
 
 def _configs(args: argparse.Namespace) -> tuple[RobotConfig, FirmwareConfig]:
@@ -114,19 +127,67 @@ def _configs(args: argparse.Namespace) -> tuple[RobotConfig, FirmwareConfig]:
     return robot, load_firmware(args.firmware)
 
 
+Action = Callable[
+    [ServoBus, RobotConfig, FirmwareConfig, list[int]], list[provisioning.SettingDiff]
+]
+
+
+def _rates_to_try(args: argparse.Namespace, firmware: FirmwareConfig) -> list[int]:
+    """Other bus rates where servos of an interrupted baud change may be: the firmware's target
+    and the factory 1 Mbps (only when the firmware file sets a baud rate)."""
+    if firmware.baud_rate_bps is None:
+        return []
+    rates = [firmware.baud_rate_bps, 1_000_000]
+    return [r for i, r in enumerate(rates) if r != args.baud and r not in rates[:i]]
+
+
+def _servos_by_rate(
+    args: argparse.Namespace, robot: RobotConfig, firmware: FirmwareConfig
+) -> dict[int, list[int]]:
+    """bus rate → the robot's servo ids to handle at it (all at `--baud` unless some are silent
+    there and answer at another rate a baud change would have left them at)."""
+    ids = list(robot.all_servo_ids())
+    groups = {args.baud: ids}
+    others = _rates_to_try(args, firmware)
+    if not others:
+        return groups
+    with open_bus(args) as bus:
+        silent = provisioning.probe(bus, ids).silent
+    for rate in others:
+        if not silent:
+            break
+        with open_bus(args, rate) as bus:
+            found = sorted(provisioning.probe(bus, silent).found)
+        if found:
+            groups[rate] = found
+            silent = [i for i in silent if i not in found]
+    moved = {i for rate, found in groups.items() if rate != args.baud for i in found}
+    groups[args.baud] = [i for i in ids if i not in moved]
+    for rate, found in groups.items():
+        if rate != args.baud:
+            print(
+                f"servos {', '.join(map(str, found))} answer at {rate} bit/s, not --baud "
+                f"{args.baud} (an interrupted baud-rate change): handling them at {rate}",
+                file=sys.stderr,
+            )
+    return {rate: found for rate, found in groups.items() if found}
+
+
 def _run(
-    args: argparse.Namespace,
-    action: Callable[[ServoBus, RobotConfig, FirmwareConfig], list[provisioning.SettingDiff]],
+    args: argparse.Namespace, action: Action
 ) -> tuple[RobotConfig, FirmwareConfig, list[provisioning.SettingDiff]]:
     robot, firmware = _configs(args)
-    with open_bus(args) as bus:
-        return robot, firmware, action(bus, robot, firmware)
+    out: list[provisioning.SettingDiff] = []
+    for rate, ids in _servos_by_rate(args, robot, firmware).items():
+        with open_bus(args, rate) as bus:
+            out += action(bus, robot, firmware, ids)
+    return robot, firmware, out
 
 
 def diff_command(args: argparse.Namespace) -> int:
     """Print the settings that differ; exit 0 either way."""
     areas = AREA_CHOICES[args.area]
-    robot, firmware, found = _run(args, lambda b, r, f: provisioning.diff(b, r, f, areas))
+    robot, firmware, found = _run(args, lambda b, r, f, i: provisioning.diff(b, r, f, areas, i))
     n = len(robot.all_servo_ids())
     if args.json:
         print(json.dumps([d.as_dict() for d in found]))
@@ -141,8 +202,15 @@ def diff_command(args: argparse.Namespace) -> int:
 def apply_command(args: argparse.Namespace) -> int:
     """Write only what differs and print it; exit 0."""
     areas = AREA_CHOICES[args.area]
-    robot, firmware, written = _run(args, lambda b, r, f: provisioning.apply(b, r, f, areas))
+    if args.dry_run:
+        return _dry_run(args, areas)
+    robot, firmware, written = _run(
+        args, lambda b, r, f, i: provisioning.apply(b, r, f, areas, None, i)
+    )
     n = len(robot.all_servo_ids())
+    moved = firmware.baud_rate_bps is not None and any(d.item == "baud_rate" for d in written)
+    if moved:
+        _confirm_new_rate(args, robot, firmware, areas)
     if args.json:
         print(json.dumps([d.as_dict() for d in written]))
         return ExitCode.OK
@@ -156,18 +224,60 @@ def apply_command(args: argparse.Namespace) -> int:
         f"wrote {len(written)} settings (EEPROM {eeprom}, RAM {len(written) - eeprom}) on "
         f"{servos} of {n} servos; {n - servos} already matched"
     )
-    if any(d.item == "baud_rate" for d in written):
+    if moved:
         print(
-            f"the baud rate changed: the servos now answer at {firmware.baud_rate_bps} bit/s; "
-            f"verify with --baud {firmware.baud_rate_bps}"
+            f"the baud rate changed: all {n} servos answer at {firmware.baud_rate_bps} bit/s and "
+            f"match (re-read at that rate); from now on pass --baud {firmware.baud_rate_bps}"
         )
     return ExitCode.OK
+
+
+def _dry_run(args: argparse.Namespace, areas: tuple[str, ...]) -> int:
+    """`apply --dry-run`: what apply would write, in its order; nothing is written."""
+    robot, firmware, found = _run(args, lambda b, r, f, i: provisioning.diff(b, r, f, areas, i))
+    plan = provisioning.write_plan(found)
+    n = len(robot.all_servo_ids())
+    if args.json:
+        print(json.dumps([d.as_dict() for d in plan]))
+    elif plan:
+        print(provisioning.format_diff_table(plan))
+        print(f"dry run: would write {provisioning.summarize(plan, n)}; nothing was written")
+    else:
+        print(f"dry run: nothing to write: all {n} servos of {robot.name} match {firmware.source}")
+    return ExitCode.OK
+
+
+def _confirm_new_rate(
+    args: argparse.Namespace,
+    robot: RobotConfig,
+    firmware: FirmwareConfig,
+    areas: tuple[str, ...],
+) -> None:
+    """After a baud-rate change: every servo must answer at the new rate and match there."""
+    rate = firmware.baud_rate_bps
+    assert rate is not None
+    try:
+        with open_bus(args, rate) as bus:
+            left = provisioning.verify(bus, robot, firmware, areas)
+    except RobotCtlError as err:
+        raise ConfigError(
+            f"the baud-rate change was written, but the servos do not all answer at {rate} "
+            f"bit/s: {err.message}",
+            "run the same `robotctl firmware apply` again: it looks for the servos at both "
+            f"rates; `robotctl scan --baud {rate}` and `--baud {args.baud}` show where each is",
+        ) from err
+    if left:
+        raise ConfigError(
+            "after the baud-rate change: "
+            + provisioning.summarize(left, len(robot.all_servo_ids())),
+            f"run `robotctl firmware apply --baud {rate}` with the same --robot and --firmware",
+        )
 
 
 def verify_command(args: argparse.Namespace) -> int:
     """Re-read everything; exit 0 when all match, raise ConfigError (exit 3) otherwise."""
     areas = AREA_CHOICES[args.area]
-    robot, firmware, left = _run(args, lambda b, r, f: provisioning.verify(b, r, f, areas))
+    robot, firmware, left = _run(args, lambda b, r, f, i: provisioning.verify(b, r, f, areas, i))
     n = len(robot.all_servo_ids())
     if args.json:
         print(json.dumps([d.as_dict() for d in left]))

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from robot_ctl.config.robot import JointConfig, firmware_config_dir
-from robot_ctl.config.validate import load_yaml_document
+from robot_ctl.config.validate import Node, load_yaml_document
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, BAUD_RATES, CONTROL_TABLE
 
 FROM_ROBOT_ITEMS = ("cw_angle_limit", "ccw_angle_limit")
@@ -32,6 +32,18 @@ PROVISIONABLE_ITEMS = tuple(
 )
 REQUIRED_STATUS_RETURN_LEVEL = 2
 """robotctl confirms every write by its status packet: the servo must answer all instructions."""
+MIN_MAX_TORQUE = 100
+"""Lowest max_torque accepted (~10 % of stall torque): below it a joint cannot carry the robot."""
+MAX_TEMPERATURE_LIMIT_C = 70
+"""The AX-12A's factory Temperature Limit; the e-manual advises against raising it."""
+MIN_TEMPERATURE_LIMIT_C = 50
+"""Below this a servo warming up in normal use would raise its overheating alarm and stop."""
+SUPPLY_RANGE_TENTHS_V = (111, 120)
+"""The voltage window must contain 11.1 V (the AX-12A's recommended supply) to 12 V (ours)."""
+MAX_COMPLIANCE_MARGIN = 32
+"""Widest dead band accepted (ticks, ~9.4 deg): wider, a joint stops far from its goal."""
+SHUTDOWN_REQUIRED_BITS = 4
+"""Shutdown must include overheating (bit 2, value 4): otherwise a stalled servo burns."""
 
 
 @dataclass(frozen=True)
@@ -123,5 +135,52 @@ def load_firmware(path: str | Path | None = None) -> FirmwareConfig:
                 "robotctl confirms every write by the servo's status packet",
                 f"use status_return_level: {REQUIRED_STATUS_RETURN_LEVEL} (reply to all)",
             )
+        _check_usable(name, value, node)
         settings.append((name, value))
+    values = dict(settings)
+    low, high = values.get("min_voltage_limit", 60), values.get("max_voltage_limit", 140)
+    if not (low <= SUPPLY_RANGE_TENTHS_V[0] and high >= SUPPLY_RANGE_TENTHS_V[1]):
+        name = "min_voltage_limit" if low > SUPPLY_RANGE_TENTHS_V[0] else "max_voltage_limit"
+        raise settings_node.child(name).error(
+            f"the voltage window {low / 10:.1f}..{high / 10:.1f} V leaves out the supply "
+            f"({SUPPLY_RANGE_TENTHS_V[0] / 10:.1f}..{SUPPLY_RANGE_TENTHS_V[1] / 10:.1f} V): every "
+            "servo would raise its input-voltage alarm",
+            "keep min_voltage_limit <= 111 and max_voltage_limit >= 120 (0.1 V units; factory "
+            "60 and 140)",
+        )
     return FirmwareConfig(tuple(settings), from_robot, file, model)
+
+
+def _check_usable(name: str, value: int, node: Node) -> None:
+    """Refuse values that are in the register's range but leave a servo unusable or unsafe."""
+    error = node.error
+    if name == "max_torque" and value < MIN_MAX_TORQUE:
+        raise error(
+            f"max_torque {value} of 1023 is too weak to move a joint of the robot",
+            f"use {MIN_MAX_TORQUE}..1023 (1023 = full torque, the factory value)",
+        )
+    if name == "temperature_limit" and not (
+        MIN_TEMPERATURE_LIMIT_C <= value <= MAX_TEMPERATURE_LIMIT_C
+    ):
+        raise error(
+            f"temperature_limit {value} deg C would "
+            + (
+                "let a servo overheat"
+                if value > MAX_TEMPERATURE_LIMIT_C
+                else "stop servos in normal use with an overheating alarm"
+            ),
+            f"use {MIN_TEMPERATURE_LIMIT_C}..{MAX_TEMPERATURE_LIMIT_C} (factory "
+            f"{MAX_TEMPERATURE_LIMIT_C}), or leave it out",
+        )
+    if name in ("cw_compliance_margin", "ccw_compliance_margin") and value > MAX_COMPLIANCE_MARGIN:
+        raise error(
+            f"a dead band of {value} ticks ({value * 300 / 1023:.1f} deg) around the goal: the "
+            "joint would stop that far from where the gait sends it",
+            f"use 0..{MAX_COMPLIANCE_MARGIN} (factory 1)",
+        )
+    if name == "shutdown" and not value & SHUTDOWN_REQUIRED_BITS:
+        raise error(
+            "without the overheating bit (4) a servo keeps its torque on while it overheats",
+            f"add 4 to the mask, e.g. shutdown: {value | SHUTDOWN_REQUIRED_BITS} (factory 36 = "
+            "overheating + overload)",
+        )

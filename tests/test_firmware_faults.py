@@ -1,0 +1,231 @@
+"""`robotctl firmware` under a careless user and a faulty bus, on the virtual U2D2 (real driver).
+
+Lost replies must neither make a taken id look free nor stop an apply; a servo that vanishes, or
+Ctrl-C, mid-apply must be reported (written / not written / how to finish) and the same command
+must then finish the job, also across an interrupted baud-rate change; unusable settings and
+locked servos are refused before the first write.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from robot_ctl.cli import main
+from robot_ctl.config import default_robot_path, load_robot
+from robot_ctl.errors import ExitCode
+from sim_backend.protocol1 import Instruction
+from sim_backend.virtual_u2d2 import VirtualU2D2
+
+ROBOT_FILE = default_robot_path(4)
+ROBOT = load_robot(ROBOT_FILE)
+LATENCY = ["--latency-ms", "10"]  # see test_cli_firmware.py: the emulator shares this process
+
+
+def firmware(action: str, port: str, *extra: str) -> list[str]:
+    return ["firmware", action, "--port", port, "--robot", str(ROBOT_FILE), *LATENCY, *extra]
+
+
+def on_write(u2d2: VirtualU2D2, after: int, hook: Callable[[], None]) -> list[int]:
+    """Call `hook()` (under the U2D2's lock) when the emulator receives WRITE number `after`,
+    before executing it; returns the running WRITE count (one-element list)."""
+    handle = u2d2.server.handle
+    count = [0]
+
+    def counting(packet):  # type: ignore[no-untyped-def]
+        if packet.instruction == Instruction.WRITE:
+            count[0] += 1
+            if count[0] == after:
+                hook()
+        return handle(packet)
+
+    u2d2.server.handle = counting  # type: ignore[method-assign]
+    return count
+
+
+@pytest.fixture
+def u2d2() -> Iterator[VirtualU2D2]:
+    with VirtualU2D2(ids=[1, *ROBOT.all_servo_ids()]) as device:
+        yield device
+
+
+def test_set_id_is_refused_when_the_taken_ids_first_reply_is_lost(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    u2d2.faults.drop_replies(count=1, servo_id=4)  # one lost ping must not make id 4 look free
+    base = ["firmware", "set-id", "--port", u2d2.port_path, *LATENCY]
+    assert main([*base, "--from", "1", "--to", "4"]) == ExitCode.CONFIG
+    assert "id 4 is already taken" in capsys.readouterr().err
+    assert sorted(s.servo_id for s in u2d2.servos.values()) == [1, *ROBOT.all_servo_ids()]
+
+
+def test_set_id_refuses_an_id_two_servos_answer_at(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Two new servos at id 1 answer at once: their replies collide, so every reply is corrupt.
+    u2d2.faults.corrupt_replies(count=1000, servo_id=1)
+    base = ["firmware", "set-id", "--port", u2d2.port_path, *LATENCY]
+    assert main([*base, "--from", "1", "--to", "13"]) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert "two or more servos probably share it" in err
+    assert "connect only the servo to renumber" in err
+    assert u2d2.servos[1].servo_id == 1  # nothing written
+
+
+def test_apply_rides_over_lost_and_corrupt_replies(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    u2d2.faults.drop_replies(count=2, servo_id=5)
+    u2d2.faults.corrupt_replies(count=2, servo_id=9)
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.OK
+    assert "wrote 44 settings" in capsys.readouterr().out
+    assert main(firmware("verify", u2d2.port_path)) == ExitCode.OK
+
+
+def test_servo_vanishing_mid_apply_is_reported_and_the_rerun_finishes(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    gone = u2d2.servos[7]
+    # Its cable comes loose at the 21st write, its first (servos 2..6 took 4 settings each).
+    on_write(u2d2, 21, lambda: gone.memory.__setitem__(4, 207))  # deaf: hears only 9600 baud
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.BUS
+    err = capsys.readouterr().err
+    assert "apply stopped after writing 20 of 44 settings" in err
+    assert "not written: servo 7: 4, servo 8: 4" in err
+    assert "servo 7 (m3.body) cw_angle_limit = 188, which may or may not have taken" in err
+    assert "run the same `robotctl firmware apply` again" in err
+    with u2d2.lock:
+        gone.memory[4] = 1  # plugged back in
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.OK
+    assert "wrote 24 settings" in capsys.readouterr().out
+    assert main(firmware("verify", u2d2.port_path)) == ExitCode.OK
+
+
+def test_ctrl_c_mid_apply_says_what_was_written(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    on_write(u2d2, 10, lambda: os.kill(os.getpid(), signal.SIGINT))
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.INTERRUPTED
+    err = capsys.readouterr().err
+    assert "apply stopped after writing" in err and "interrupted (Ctrl-C)" in err
+    assert "not written:" in err
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.OK
+    assert main(firmware("verify", u2d2.port_path)) == ExitCode.OK
+
+
+def baud_firmware(tmp_path: Path, register: int) -> Path:
+    path = tmp_path / "fw.yaml"
+    path.write_text(f"settings:\n  return_delay_time: 0\n  baud_rate: {register}\n")
+    return path
+
+
+def test_baud_change_is_confirmed_at_the_new_rate(
+    u2d2: VirtualU2D2, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    fw = ["--firmware", str(baud_firmware(tmp_path, 34))]
+    assert main(firmware("apply", u2d2.port_path, *fw)) == ExitCode.OK
+    out = capsys.readouterr().out
+    assert "all 11 servos answer at 57600 bit/s and match" in out
+    assert all(u2d2.servos[i].memory[4] == 34 for i in ROBOT.all_servo_ids())
+    assert all(u2d2.servos[i].memory[5] == 0 for i in ROBOT.all_servo_ids())
+    assert main(firmware("verify", u2d2.port_path, *fw, "--baud", "57600")) == ExitCode.OK
+
+
+def test_ctrl_c_in_the_baud_phase_is_finished_by_the_same_command(
+    u2d2: VirtualU2D2, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    fw = ["--firmware", str(baud_firmware(tmp_path, 34))]
+    n = len(ROBOT.all_servo_ids())
+    # 3 settings a servo (angle limits, return delay) first, then the baud phase: Ctrl-C comes
+    # with the 4th baud write (servo 5's).
+    on_write(u2d2, 3 * n + 4, lambda: os.kill(os.getpid(), signal.SIGINT))
+    assert main(firmware("apply", u2d2.port_path, *fw)) == ExitCode.INTERRUPTED
+    err = capsys.readouterr().err
+    assert f"apply stopped after writing {3 * n + 3} of {4 * n} settings" in err
+    assert "servos 2, 3, 4 now answer only at 57600 bit/s" in err
+    assert "servo 5 (m2.lift) baud_rate = 34, which may or may not have taken" in err
+    assert "it finds servos at either rate" in err
+    assert [u2d2.servos[i].memory[4] for i in (2, 3, 4, 6)] == [34, 34, 34, 1]
+    # A plain diff at 1 Mbps finds the moved servos at 57600 and lists what is left.
+    assert main(firmware("diff", u2d2.port_path, *fw)) == ExitCode.OK
+    captured = capsys.readouterr()
+    assert "servos 2, 3, 4" in captured.err and "answer at 57600 bit/s" in captured.err
+    assert "baud_rate" in captured.out
+    assert main(firmware("apply", u2d2.port_path, *fw)) == ExitCode.OK
+    assert f"all {n} servos answer at 57600 bit/s and match" in capsys.readouterr().out
+    assert all(u2d2.servos[i].memory[4] == 34 for i in ROBOT.all_servo_ids())
+    assert main(firmware("verify", u2d2.port_path, *fw, "--baud", "57600")) == ExitCode.OK
+
+
+def test_servo_lost_in_the_baud_phase_is_caught_at_the_new_rate(
+    u2d2: VirtualU2D2, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    fw = ["--firmware", str(baud_firmware(tmp_path, 34))]
+    n = len(ROBOT.all_servo_ids())
+    vanished = u2d2.servos[5]  # its cable comes loose just as its baud rate is written
+    on_write(u2d2, 3 * n + 4, lambda: vanished.memory.__setitem__(4, 207))
+    # A servo that went silent looks like one that took the new rate, until it is looked for
+    # there: the check at 57600 finds it missing.
+    assert main(firmware("apply", u2d2.port_path, *fw)) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert "do not all answer at 57600 bit/s" in err and "5 (m2.lift)" in err
+    assert "run the same `robotctl firmware apply` again" in err
+    with u2d2.lock:
+        vanished.memory[4] = 1  # back, still at 1 Mbps
+    assert main(firmware("apply", u2d2.port_path, *fw)) == ExitCode.OK
+    assert f"all {n} servos answer at 57600 bit/s and match" in capsys.readouterr().out
+    assert main(firmware("verify", u2d2.port_path, *fw, "--baud", "57600")) == ExitCode.OK
+
+
+def test_locked_servo_is_refused_before_any_write(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    count = on_write(u2d2, 10**9, lambda: None)
+    with u2d2.lock:
+        u2d2.servos[10].memory[47] = 1  # Lock: the last servo in write order
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert "10 (m4.body) have their EEPROM locked" in err and "nothing was written" in err
+    assert count[0] == 0
+
+
+def test_dry_run_lists_the_plan_and_writes_nothing(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    count = on_write(u2d2, 10**9, lambda: None)
+    assert main(firmware("apply", u2d2.port_path, "--dry-run")) == ExitCode.OK
+    out = capsys.readouterr().out
+    assert "dry run: would write 44 settings differ on 11 of 11 servos" in out
+    assert "nothing was written" in out
+    assert count[0] == 0
+
+
+@pytest.mark.parametrize(
+    ("settings", "named"),
+    [
+        ("max_torque: 0", "too weak to move a joint"),
+        ("temperature_limit: 150", "let a servo overheat"),
+        ("min_voltage_limit: 150\n  max_voltage_limit: 160", "input-voltage alarm"),
+        ("cw_compliance_margin: 200", "dead band of 200 ticks"),
+        ("shutdown: 0", "overheating bit (4)"),
+        ("baud_rate: 2", "not a baud-rate register value"),
+    ],
+)
+def test_unusable_settings_are_refused_before_the_port_is_touched(
+    u2d2: VirtualU2D2,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    settings: str,
+    named: str,
+) -> None:
+    count = on_write(u2d2, 10**9, lambda: None)
+    path = tmp_path / "bad.yaml"
+    path.write_text(f"settings:\n  {settings}\n")
+    assert main(firmware("apply", u2d2.port_path, "--firmware", str(path))) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert named in err and "bad.yaml:2" in err and "fix:" in err
+    assert count[0] == 0
