@@ -21,7 +21,7 @@ import dynamixel_sdk
 import pytest
 from dynamixel_sdk import robotis_def
 
-from robot_ctl.hal.dynamixel_bus import DynamixelBus
+from robot_ctl.hal.dynamixel_bus import READ_TIME_MEMORY_S, DynamixelBus
 from robot_ctl.hal.errors import BusTimeout, CorruptPacket, PortGone, ServoAlarm
 from sim_backend.faults import FaultInjector
 from sim_backend.protocol1 import build_status
@@ -351,6 +351,24 @@ def test_read_states_starts_no_read_that_cannot_finish_in_the_budget(bus: Dynami
     assert sorted(bus.read_states(IDS).states) == list(IDS)
     result = bus.read_states(IDS, budget_s=1e-6)
     assert result.skipped == list(IDS) and not result.failed
+
+
+def test_one_slow_reply_does_not_stop_readback_for_good(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    """A reply delayed 8 ms (a stall) makes reads look longer than a 200 Hz tick's 4 ms budget;
+    while that estimate stands no read starts, so it must be forgotten (READ_TIME_MEMORY_S) or
+    readback, and with it the detection of a silent servo, would stop for the rest of the run."""
+    assert sorted(bus.read_states(IDS).states) == list(IDS)
+    u2d2.faults.delay_replies(0.008, count=1, servo_id=1)
+    assert sorted(bus.read_states(IDS, budget_s=0.05).states) == list(IDS)  # the slow one
+    assert bus.read_states(IDS, budget_s=0.004).skipped == list(IDS)  # gated, as it should be
+    deadline = time.monotonic() + READ_TIME_MEMORY_S + 1.0
+    read: set[int] = set()
+    while time.monotonic() < deadline and read != set(IDS):
+        read |= set(bus.read_states(IDS, budget_s=0.004).states)
+        time.sleep(0.005)  # one call per 200 Hz tick
+    assert read == set(IDS), f"readback never resumed: only {sorted(read)} read"
 
 
 # --------------------------------------------------------------------------- one owner per port

@@ -79,6 +79,9 @@ SYNC_WRITE_MAX_PACKET = 250
 """The SDK's TXPACKET_MAX_LEN: a SYNC_WRITE longer than this is refused."""
 
 _HARD_DEADLINE_SLACK_MS = 1.0
+READ_TIME_MEMORY_S = 1.0
+"""How long a state read's duration counts towards the estimate that gates new reads: one read
+slowed by a stall (the OS, a busy machine) must not keep later reads from starting for good."""
 _OS_TX_BUFFER_BYTES = 4096
 
 
@@ -241,7 +244,8 @@ class DynamixelBus(ServoBus):
         self._packets = dynamixel_sdk.PacketHandler(1.0)
         self._lock = threading.Lock()
         self._last_goal_ids: list[int] = []  # the ids of the last valid write_goals
-        self._read_times: deque[float] = deque(maxlen=16)  # s, the last successful state reads
+        # (monotonic s when done, duration s) of the last successful state reads
+        self._read_times: deque[tuple[float, float]] = deque(maxlen=16)
         self._gone: PortGone | None = None
 
     # --- lifecycle -----------------------------------------------------------------------------
@@ -416,7 +420,8 @@ class DynamixelBus(ServoBus):
                     break
                 try:
                     result.states[servo_id] = self._read_state(servo_id)
-                    self._read_times.append(time.monotonic() - t0)
+                    done = time.monotonic()
+                    self._read_times.append((done, done - t0))
                 except PortGone:
                     raise
                 except BusError as err:
@@ -426,10 +431,15 @@ class DynamixelBus(ServoBus):
         return result
 
     def _expected_read_s(self) -> float:
-        """How long a state read takes here: the longest of the last successful ones (s), or
-        the wire time of request and reply before any."""
+        """How long a state read takes here (s): the longest of the last successful ones done
+        within READ_TIME_MEMORY_S, else the wire time of request and reply. Forgetting old
+        reads matters: while the estimate exceeds the budget no read starts, so nothing else
+        would ever bring it down again."""
+        horizon = time.monotonic() - READ_TIME_MEMORY_S
+        while self._read_times and self._read_times[0][0] < horizon:
+            self._read_times.popleft()
         if self._read_times:
-            return max(self._read_times)
+            return max(duration for _, duration in self._read_times)
         return 10.0 * (8 + 6 + STATE_BLOCK_SIZE) / self.baud
 
     def set_torque(self, ids: Sequence[int], enabled: bool) -> None:
