@@ -20,6 +20,9 @@ edge of height h, pushed horizontally, climbs it when the push exceeds N tan φ 
 (DEFAULT_CLIMB_RATIO, two floor frictions at μ = 0.5); a large κ (≳ 10) is a near-rigid wall.
 By default only the foot tips meet bricks; `LegProbe` also samples the low outer part of each
 leg's shaft (the world's `leg_reach_m`), whose touching samples share the leg's κ N.
+Bricks have no height in the stance contacts; with the world's `swing_stall` a brick of
+`DEFAULT_BRICK_HEIGHT_M` also stops a raised foot that grazes it and with it its leg pair's
+retraction servo (`SwingStall`).
 
 How the reaction enters the force balance (`solve_contact_twists`): the quasi-static twist
 minimises the dissipation Σ μN_j |v_j| (`robot_ctl.model.friction`); each contact adds the convex
@@ -49,6 +52,8 @@ PAPER_CELL_M = 0.015
 PAPER_BRICKS = 120
 DEFAULT_FOOT_RADIUS_M = 0.005
 DEFAULT_CLIMB_RATIO = 1.0
+DEFAULT_BRICK_HEIGHT_M = 0.0114
+"""A Lego brick's height with its studs (9.6 mm + 1.8 mm); only the swing stall uses it."""
 CONTACT_EPS_LEVELS = (1e-2, 1e-3, 1e-4, 1e-5, 1e-7)
 CSV_HEADER = ("row", "col", "x_m", "y_m")
 
@@ -430,3 +435,194 @@ class BrickTerm:
         into = -(self.g0 + np.einsum("bfi,bi->bf", self.a, twist))
         root = np.sqrt(into * into + (eps * eps)[:, None])
         return (self.limit * 0.5 * (1.0 + into / root))[..., None] * self.normals
+
+
+@dataclass
+class StallState:
+    """Where the retraction servos are while raised feet graze bricks (`SwingStall`).
+
+    theta (n,): each leg pair's actual retraction angle θ (rad, the left foot's excursion);
+    lag (n,): the unobstructed servo's angle minus θ (rad; 0 when the servo is free and caught
+    up); blocked (n,): the pair is held by a brick now. spells: stall spells begun so far;
+    blocked_s: pair-seconds spent blocked; lag_rad_s: ∫ Σ |lag| dt (rad s).
+    """
+
+    theta: np.ndarray
+    lag: np.ndarray
+    blocked: np.ndarray
+    spells: int = 0
+    blocked_s: float = 0.0
+    lag_rad_s: float = 0.0
+    max_lag_rad: float = 0.0
+
+    @classmethod
+    def at(cls, theta: np.ndarray) -> StallState:
+        """A free state with every pair at `theta` (n,) rad."""
+        theta = np.array(theta, dtype=float)
+        return cls(theta, np.zeros_like(theta), np.zeros(theta.shape, dtype=bool))
+
+    def copy(self) -> StallState:
+        """An independent copy."""
+        return StallState(
+            self.theta.copy(),
+            self.lag.copy(),
+            self.blocked.copy(),
+            self.spells,
+            self.blocked_s,
+            self.lag_rad_s,
+            self.max_lag_rad,
+        )
+
+
+class SwingStall:
+    """A raised (swing) foot that grazes a brick stalls its leg pair's retraction servo.
+
+    One retraction servo turns a rigid leg pair (right foot at −θ); the lift servo tilts the
+    pair about the module's long axis, pressing one foot down and raising the other. With the
+    module held level by the rest of the body and the stance foot on the floor, a point of the
+    raised leg at lateral distance r from the module axis is (r + l|cos θ|) sin|lift| up (the
+    tip: 2 l |cos θ| sin|lift|, 4 mm at 1°, a 11.4 mm brick's top at 2.7°); the shaft rises
+    from its tip to the brick's top over the probed reach (`LegProbe`; tips only: the tip
+    alone). A probe sample of the raised leg below the brick's top and within the foot radius of
+    a brick, which the pair's retraction would move further into it (nearer or deeper), blocks
+    the pair: θ stops at the blocking angle (bisection; an AX-12A cannot push a glued brick), so
+    the stance foot of the same pair loses its stroke too, until the raised foot has risen above
+    the brick or the servo's motion turns away from it. Then θ catches up with the unobstructed
+    servo's angle at the AX-12A's no-load speed (`max_speed_rad_s`).
+
+    Only the retraction is constrained. A raised foot carries no load, and the brick's push on
+    it (and so on the module) is ignored: a raised foot that the body's own motion (body wave,
+    module yaw, sliding) carries into a brick is not stopped, but the retraction servo cannot
+    then turn it deeper in. The unobstructed angle is the servo model's present position
+    (which tracks its goal), so the servo's register does not see the stall.
+    """
+
+    def __init__(
+        self,
+        field: ObstacleField,
+        probe: LegProbe,
+        *,
+        leg_length_m: float,
+        reach_m: float,
+        foot_radius_m: float,
+        brick_height_m: float,
+        lift_threshold_rad: float,
+        max_speed_rad_s: float,
+        bisections: int = 12,
+    ) -> None:
+        self.field = field
+        self.fractions = probe.fractions
+        self.leg_length_m = leg_length_m
+        self.radius_m = foot_radius_m
+        self.brick_height_m = brick_height_m
+        self.threshold_rad = lift_threshold_rad
+        self.max_speed_rad_s = max_speed_rad_s
+        self.bisections = bisections
+        # Height of each probe sample above the floor with the pair level (m): the shaft rises
+        # from the tip (fraction 1) to the brick's top at the probe's reach.
+        from_tip = (1.0 - self.fractions) * leg_length_m
+        self.static_m = brick_height_m * from_tip / reach_m if reach_m > 0 else 0.0 * from_tip
+
+    def raised_side(self, lift_rad: np.ndarray) -> np.ndarray:
+        """The raised foot (...,) per pair: 1 (right) for lift > threshold, 0 (left) for lift <
+        −threshold, −1 with both feet down (`sim_backend.world.stance_from_lift`)."""
+        lift = np.asarray(lift_rad, dtype=float)
+        return np.where(lift > self.threshold_rad, 1, np.where(lift < -self.threshold_rad, 0, -1))
+
+    def heights(self, theta: np.ndarray, lift_rad: np.ndarray) -> np.ndarray:
+        """Height (..., S) m above the floor of the raised leg's probe samples, pairs at
+        retraction `theta` and lift `lift_rad` (...,) rad (meaningful where a foot is raised)."""
+        lateral = self.leg_length_m * np.abs(np.cos(theta))[..., None]
+        tilt = np.sin(np.abs(np.asarray(lift_rad, dtype=float)))[..., None]
+        return self.static_m + (1.0 + self.fractions) * lateral * tilt
+
+    def low(self, theta: np.ndarray, lift_rad: np.ndarray) -> np.ndarray:
+        """Probe samples (..., S) of raised legs below the bricks' top (False with feet down)."""
+        raised = (self.raised_side(lift_rad) >= 0)[..., None]
+        return raised & (self.heights(theta, lift_rad) < self.brick_height_m)
+
+    def idle(self, state: StallState, theta: np.ndarray, lift_rad: np.ndarray) -> bool:
+        """True when the next samples (K, n) certainly pass unchanged: every pair caught up and
+        no raised leg below the bricks' top (whatever the pose)."""
+        return not state.lag.any() and not self.low(theta, lift_rad).any()
+
+    def samples(
+        self, hips: np.ndarray, headings: np.ndarray, theta: np.ndarray, side: np.ndarray
+    ) -> np.ndarray:
+        """World probe samples (P, S, 2) of legs on `side` (P,) (0 left, 1 right) of pairs at
+        world `hips` (P, 2) and module `headings` (P,), retraction `theta` (P,) rad."""
+        sign = np.where(side == 0, 1.0, -1.0)
+        local = np.stack((sign * np.sin(theta), sign * np.cos(theta)), axis=-1)
+        c, s = np.cos(headings), np.sin(headings)
+        world = np.stack((c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1]), -1)
+        reach = self.leg_length_m * self.fractions
+        return hips[:, None, :] + reach[None, :, None] * world[:, None, :]
+
+    def _blocked(
+        self,
+        hips: np.ndarray,
+        headings: np.ndarray,
+        side: np.ndarray,
+        lift: np.ndarray,
+        theta: np.ndarray,
+        before: np.ndarray,
+    ) -> np.ndarray:
+        """Pairs (P,) whose raised leg at `theta` is in (within the radius of) a brick, below
+        its top, and nearer or deeper than at signed distances `before` (P, S)."""
+        dist, _ = self.field.nearest(self.samples(hips, headings, theta, side))
+        low = self.heights(theta, lift) < self.brick_height_m
+        return (low & (dist < self.radius_m) & (dist < before - 1e-12)).any(axis=-1)
+
+    def advance(
+        self,
+        state: StallState,
+        dt: np.ndarray,
+        theta: np.ndarray,
+        lift_rad: np.ndarray,
+        hips: np.ndarray,
+        headings: np.ndarray,
+    ) -> tuple[np.ndarray, StallState]:
+        """The actual retraction angles (K, n) rad at K samples, `dt` (K,) s apart (the first
+        after the state's), from the unobstructed servo angles `theta` (K, n), lifts `lift_rad`
+        (K, n), world hips (K, n, 2) m and module headings (K, n) rad; and the state after them
+        (`state` is left unchanged)."""
+        st = state.copy()
+        out = np.empty_like(np.asarray(theta, dtype=float))
+        for k in range(theta.shape[0]):
+            want = theta[k]
+            lagging = st.lag != 0.0
+            dt_k = float(dt[k])
+            cap = self.max_speed_rad_s * dt_k
+            step = np.where(lagging, np.clip(want - st.theta, -cap, cap), want - st.theta)
+            side = self.raised_side(lift_rad[k])
+            check = np.flatnonzero((side >= 0) & self.low(st.theta + step, lift_rad[k]).any(-1))
+            blocked = np.zeros(st.theta.shape, dtype=bool)
+            if check.size:
+                h, hd, sd, lf = hips[k, check], headings[k, check], side[check], lift_rad[k, check]
+                cur = st.theta[check]
+                before, _ = self.field.nearest(self.samples(h, hd, cur, sd))
+                hit = self._blocked(h, hd, sd, lf, cur + step[check], before)
+                if hit.any():
+                    rows = np.flatnonzero(hit)
+                    lo, hi = np.zeros(rows.size), np.ones(rows.size)
+                    for _ in range(self.bisections):
+                        mid = 0.5 * (lo + hi)
+                        trial = cur[rows] + mid * step[check][rows]
+                        bad = self._blocked(
+                            h[rows], hd[rows], sd[rows], lf[rows], trial, before[rows]
+                        )
+                        hi = np.where(bad, mid, hi)
+                        lo = np.where(bad, lo, mid)
+                    step[check[rows]] *= lo
+                    blocked[check[rows]] = True
+            moved = st.theta + step
+            caught = np.abs(want - moved) <= 1e-12
+            st.theta = np.where(caught, want, moved)
+            st.lag = np.where(caught, 0.0, want - st.theta)
+            st.spells += int((blocked & ~st.blocked).sum())
+            st.blocked = blocked
+            st.blocked_s += dt_k * float(blocked.sum())
+            st.lag_rad_s += dt_k * float(np.abs(st.lag).sum())
+            st.max_lag_rad = max(st.max_lag_rad, float(np.abs(st.lag).max(initial=0.0)))
+            out[k] = st.theta
+        return out, st

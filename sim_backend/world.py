@@ -16,7 +16,10 @@ POSITION register reports, unrounded) at a fixed step (`WorldConfig.step_s`, 1 m
   momentum step of `robot_ctl.model.dynamic` (body mass, yaw inertia of the modules, friction
   regularised at `slip_eps_m_s`). With an obstacle field, stance feet pressing on a brick get its
   bounded reaction, at most κ N (`sim_backend.obstacles`); with `leg_reach_m` > 0 the outer
-  part of each leg's shaft meets bricks too (`LegProbe`).
+  part of each leg's shaft meets bricks too (`LegProbe`). With `swing_stall`, a raised foot
+  that its retraction would turn into a brick below `brick_height_m` holds that pair's
+  retraction angle (`SwingStall`): the world then moves the body with the stalled angle, not
+  the servo's, and keeps the stalled angle in its history.
 
 The servo model follows the e-manual's compliance curve, so a set-point increment larger than
 the compliance slope is still crossed at full speed and then held. The quasi-static balance does
@@ -53,7 +56,7 @@ from robot_ctl.config.robot import RobotConfig
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.safety import SlewLimiter, check_gait
 from robot_ctl.gait import GaitGenerator, GaitParams
-from robot_ctl.hal.units import RAD_PER_TICK, SPEED_RPM_PER_UNIT
+from robot_ctl.hal.units import NO_LOAD_MAX_RPM, RAD_PER_TICK, SPEED_RPM_PER_UNIT
 from robot_ctl.model import se2
 from robot_ctl.model.friction import TwistProblem, solve_twists
 from robot_ctl.model.geometry import RobotGeometry
@@ -61,10 +64,13 @@ from robot_ctl.model.kinematics import BodyShape, body_shape
 from robot_ctl.model.quasistatic import simulate_cycles, stance_weights
 from sim_backend.loopback import LoopbackBus
 from sim_backend.obstacles import (
+    DEFAULT_BRICK_HEIGHT_M,
     DEFAULT_FOOT_RADIUS_M,
     FootContacts,
     LegProbe,
     ObstacleField,
+    StallState,
+    SwingStall,
     solve_contact_twists,
 )
 from sim_backend.servo_model import AX12AServo
@@ -78,6 +84,10 @@ DEFAULT_SLIP_EPS_M_S = 1e-4
 DEFAULT_BATCH = 40
 DEFAULT_SHAPE_LAG_S = 0.01
 DEFAULT_LEG_REACH_M = 0.0
+STALL_PASSES = 4
+"""Swing stall: integrations of a batch at most, until its poses and stalls agree."""
+STALL_CATCH_UP_RAD_S = NO_LOAD_MAX_RPM * 2.0 * math.pi / 60.0
+"""Swing stall: a released retraction servo catches up at the AX-12A's no-load speed (rad/s)."""
 LONG_GAP_S = 0.01
 """A gap between servo samples this long (s) may hide a contact switch: counted, and warned of."""
 _STILL_M_S = 1e-9  # below this foot shape speed an interval has no quasi-static motion
@@ -96,7 +106,10 @@ class WorldConfig:
     inward, can strike a brick (m; 0: the tip only; `sim_backend.obstacles.LegProbe`).
     slip_eps_m_s: friction regularisation of the dynamic model (m/s). batch: quasi-static
     intervals solved together. shape_lag_s: dynamic model only, time constant of the first-order
-    lag between the servo shafts and the body's shape.
+    lag between the servo shafts and the body's shape. swing_stall: with a field, a raised foot
+    (or the probed low part of its shaft) that the retraction would move into a brick lower
+    than `brick_height_m` (m) stalls that leg pair's retraction (`sim_backend.obstacles.
+    SwingStall`); off by default.
     """
 
     mu: float = 0.5
@@ -110,6 +123,8 @@ class WorldConfig:
     slip_eps_m_s: float = DEFAULT_SLIP_EPS_M_S
     batch: int = DEFAULT_BATCH
     shape_lag_s: float = DEFAULT_SHAPE_LAG_S
+    swing_stall: bool = False
+    brick_height_m: float = DEFAULT_BRICK_HEIGHT_M
 
     def __post_init__(self) -> None:
         checks = (
@@ -120,6 +135,7 @@ class WorldConfig:
             ("leg_reach_m", 0 <= self.leg_reach_m < 1),
             ("slip_eps_m_s", self.slip_eps_m_s > 0),
             ("shape_lag_s", 0 <= self.shape_lag_s <= 1),
+            ("brick_height_m", 0 < self.brick_height_m < 0.1),
         )
         for name, ok in checks:
             value = getattr(self, name)
@@ -259,6 +275,23 @@ class SimWorld:
         self._probe = LegProbe.along(
             self.geometry.leg_length_m, self.config.leg_reach_m, self.config.foot_radius_m
         )
+        self._stall = (
+            SwingStall(
+                self.config.field,
+                self._probe,
+                leg_length_m=self.geometry.leg_length_m,
+                reach_m=self.config.leg_reach_m,
+                foot_radius_m=self.config.foot_radius_m,
+                brick_height_m=self.config.brick_height_m,
+                lift_threshold_rad=self.config.lift_threshold_rad,
+                max_speed_rad_s=STALL_CATCH_UP_RAD_S,
+            )
+            if self.config.swing_stall and self.config.field is not None
+            else None
+        )
+        self._stall_state: StallState | None = None
+        self.stall_unsettled = 0  # batches whose stalls and poses still differed after the passes
+        self._last_added_q: np.ndarray | None = None
         self.contact_steps = 0
         self.long_gap_s = 0.0  # time spent in input gaps longer than LONG_GAP_S (s)
         self.solve_s = 0.0
@@ -294,11 +327,7 @@ class SimWorld:
             if last is not None and t <= last:
                 return False
             if last is not None:
-                last_q = (
-                    self._pending_q[-1]
-                    if self._pending_q
-                    else self._buffer.joints[self._buffer.n - 1]
-                )
+                last_q = self._pending_q[-1] if self._pending_q else self._last_added_q
                 gap = t - last
                 steps = int(gap / self.config.step_s + 0.5)
                 if gap > 1.5 * self.config.step_s:
@@ -325,10 +354,10 @@ class SimWorld:
                 self._pending_t.clear()
                 self._pending_q.clear()
             start = time.perf_counter()
-            if self.config.model == DYNAMIC:
-                poses, impulse = self._integrate_dynamic(t, q)
+            if self._stall is not None:
+                poses, impulse, q = self._integrate_stalled(t, q)
             else:
-                poses, impulse = self._integrate_quasistatic(t, q)
+                poses, impulse = self._integrate(t, q)
             self.solve_s += time.perf_counter() - start
             with self._lock:
                 self._buffer.append(t[1:], poses, q[1:], impulse)
@@ -345,6 +374,7 @@ class SimWorld:
             q = self._lagged
         self._pending_t.append(t)
         self._pending_q.append(np.array(q, dtype=float))
+        self._last_added_q = self._pending_q[-1]
 
     def _commit_first(self) -> None:
         t = np.array(self._pending_t[:1])
@@ -352,6 +382,8 @@ class SimWorld:
         self._pending_t.pop(0)
         self._pending_q.pop(0)
         self._buffer.append(t, self._pose[None], q, np.zeros(1))
+        if self._stall is not None:
+            self._stall_state = StallState.at(q[0, self.jointmap.retract_index])
         if self._contacts is not None:
             dist = self.leg_brick_distances(q[0], self._pose)
             self._contacts.update(dist, self.stance(q[0]).reshape(-1))
@@ -385,6 +417,80 @@ class SimWorld:
         return stance_from_lift(q[..., self.jointmap.lift_index], self.config.lift_threshold_rad)
 
     # ------------------------------------------------------------------ integration
+
+    def _integrate(self, t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Poses (K, 3) and brick impulses (K,) over the K intervals of samples t, q (K + 1)."""
+        if self.config.model == DYNAMIC:
+            return self._integrate_dynamic(t, q)
+        return self._integrate_quasistatic(t, q)
+
+    def _integrate_stalled(
+        self, t: np.ndarray, q: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`_integrate` with the swing stall: the retraction angles of rows 1..K of q replaced by
+        the stalled ones (`SwingStall.advance`), which depend on the poses they produce. The
+        first pass takes the poses of the last twist carried on; each further pass restarts the
+        batch from the same state with the poses of the previous one, until the stalled angles
+        no longer change (at most `STALL_PASSES`). Returns poses, impulses and the q used."""
+        stall, state0 = self._stall, self._stall_state
+        assert stall is not None and state0 is not None
+        jm = self.jointmap
+        retract, lift = q[1:, jm.retract_index], q[1:, jm.lift_index]
+        if stall.idle(state0, retract, lift):
+            caught_up = state0.copy()
+            caught_up.theta = retract[-1].copy()
+            caught_up.blocked[:] = False
+            self._stall_state = caught_up
+            poses, impulse = self._integrate(t, q)
+            return poses, impulse, q
+        dt = np.diff(t)
+        shape = self.shape(q[1:])
+        saved = self._integration_state()
+        poses = _compose_steps(self._pose, np.broadcast_to(self._last_twist, (dt.size, 3)), dt)
+        used: np.ndarray | None = None
+        used_state = state0
+        for attempt in range(STALL_PASSES + 1):
+            hips = se2.to_world(shape.hips, poses)
+            headings = shape.headings + poses[:, 2:3]
+            theta, state = stall.advance(state0, dt, retract, lift, hips, headings)
+            if used is not None and np.array_equal(theta, used[1:, jm.retract_index]):
+                break
+            if attempt == STALL_PASSES:
+                self.stall_unsettled += 1
+                break
+            if used is not None:
+                self._restore_integration_state(saved)
+            used, used_state = q.copy(), state
+            used[1:, jm.retract_index] = theta
+            poses, impulse = self._integrate(t, used)
+        assert used is not None
+        self._stall_state = used_state
+        return poses, impulse, used
+
+    def _integration_state(self) -> tuple:
+        """What integrating a batch changes, to run it again (`_restore_integration_state`)."""
+        on_top = None if self._contacts is None else self._contacts.on_top.copy()
+        return (
+            self._pose.copy(),
+            self._last_twist.copy(),
+            self._velocity.copy(),
+            self._ang_mom,
+            on_top,
+            self.contact_steps,
+        )
+
+    def _restore_integration_state(self, saved: tuple) -> None:
+        pose, twist, velocity, ang_mom, on_top, steps = saved
+        self._pose, self._last_twist, self._velocity = pose.copy(), twist.copy(), velocity.copy()
+        self._ang_mom, self.contact_steps = ang_mom, steps
+        if self._contacts is not None and on_top is not None:
+            self._contacts.on_top = on_top.copy()
+
+    @property
+    def stall_state(self) -> StallState | None:
+        """The swing stall's counts so far (a copy; None without the swing stall)."""
+        with self._lock:
+            return None if self._stall_state is None else self._stall_state.copy()
 
     def _intervals(
         self, t: np.ndarray, q: np.ndarray

@@ -17,6 +17,10 @@ is fitted with one constant c = F/(γ0 v_ss): mean loss c·sin β·nρ (the chan
 obstacle is nρ, which we implement) and, for comparison, the printed c·sin β·(1 − nρ).
 
     python tools/lego_field.py --study --trials 8 --out DIR [--json]
+
+With `--swing-stall` a raised foot that grazes a brick lower than `--brick-height-mm` (11.4) stalls
+its leg pair's retraction servo (`sim_backend.obstacles.SwingStall`); the table then gives the
+stall spells per cycle, the time the pairs were held and the largest retraction lag.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from robot_ctl.gait import GaitParams
 from robot_ctl.model.geometry import GRAVITY_M_S2, RobotGeometry
 from robot_ctl.model.performance import force_velocity
 from sim_backend.obstacles import (
+    DEFAULT_BRICK_HEIGHT_M,
     DEFAULT_CLIMB_RATIO,
     DEFAULT_FOOT_RADIUS_M,
     PAPER_BRICKS,
@@ -244,9 +249,23 @@ def _stance_fraction(stance: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class Stalls:
+    """Retraction servos stalled by raised feet on bricks (`WorldConfig.swing_stall`), per whole
+    cycle of the trial: stall spells, pair-seconds held (s), and the largest lag of a pair
+    behind its unobstructed servo over the trial (rad)."""
+
+    spells: float
+    blocked_s: float
+    max_lag_rad: float
+
+
+NO_STALLS = Stalls(0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
 class LegoTrial:
     """One trial: gait, bricks, seed, lateral start (m), mean step length (m/cycle), samples with
-    a brick contact, the brick's climb ratio κ and where the feet met bricks."""
+    a brick contact, the brick's climb ratio κ, where the feet met bricks and the swing stalls."""
 
     gait: str
     beta_deg: float
@@ -257,6 +276,7 @@ class LegoTrial:
     contact_steps: int
     climb_ratio: float
     met: Encounters
+    stalls: Stalls = NO_STALLS
 
 
 def run_lego_trial(
@@ -273,9 +293,13 @@ def run_lego_trial(
     foot_radius_m: float = DEFAULT_FOOT_RADIUS_M,
     climb_ratio: float = DEFAULT_CLIMB_RATIO,
     leg_reach_m: float = DEFAULT_LEG_REACH_M,
+    swing_stall: bool = False,
+    brick_height_m: float = DEFAULT_BRICK_HEIGHT_M,
 ) -> LegoTrial:
     """Run `gait` through a new board (seed) with `bricks` bricks per 100 × 60 cells (a board of
-    `rows` rows gets proportionally more) of climb ratio κ; bricks = 0 is the flat floor."""
+    `rows` rows gets proportionally more) of climb ratio κ; bricks = 0 is the flat floor.
+    swing_stall: raised feet grazing bricks `brick_height_m` (m) high stall their pair's
+    retraction (`WorldConfig.swing_stall`)."""
     rng = np.random.default_rng(seed)
     start_y = float(rng.uniform(-LATERAL_SPREAD_M, LATERAL_SPREAD_M))
     field = None
@@ -285,10 +309,23 @@ def run_lego_trial(
         width = board.size_m[1]
         field = board.placed((-START_FROM_EDGE_M, -0.5 * width - start_y))
     config = WorldConfig(
-        mu=mu, field=field, step_s=step_s, foot_radius_m=foot_radius_m, leg_reach_m=leg_reach_m
+        mu=mu,
+        field=field,
+        step_s=step_s,
+        foot_radius_m=foot_radius_m,
+        leg_reach_m=leg_reach_m,
+        swing_stall=swing_stall,
+        brick_height_m=brick_height_m,
     )
     trial = simulate_trial(robot, gait, freq_hz, cycles, config=config)
     beta = math.degrees(math.atan2(gait.leg_amp, gait.body_amp))
+    stall = trial.world.stall_state
+    whole = max(math.floor(cycles + 1e-9), 1)
+    stalls = (
+        NO_STALLS
+        if stall is None
+        else Stalls(stall.spells / whole, stall.blocked_s / whole, stall.max_lag_rad)
+    )
     return LegoTrial(
         gait.name,
         beta,
@@ -299,6 +336,7 @@ def run_lego_trial(
         trial.world.contact_steps,
         climb_ratio,
         encounters(trial, freq_hz, cycles),
+        stalls,
     )
 
 
@@ -321,9 +359,11 @@ def gait_drag(robot: RobotConfig, gait: GaitParams, mu: float) -> float:
     return mu * geometry.mass_kg * GRAVITY_M_S2 / fv.slope_m_per_rel
 
 
-def study_stem(leg_reach_m: float) -> str:
-    """File stem of a study's outputs: lego_study, or lego_study_reach<MM> for probed shafts."""
-    return "lego_study" if leg_reach_m == 0 else f"lego_study_reach{leg_reach_m * 1000:g}"
+def study_stem(leg_reach_m: float, swing_stall: bool = False) -> str:
+    """File stem of a study's outputs: lego_study, lego_study_reach<MM> for probed shafts, and
+    _swingstall appended with the swing stall."""
+    stem = "lego_study" if leg_reach_m == 0 else f"lego_study_reach{leg_reach_m * 1000:g}"
+    return stem + ("_swingstall" if swing_stall else "")
 
 
 def study(args: argparse.Namespace) -> int:
@@ -340,6 +380,8 @@ def study(args: argparse.Namespace) -> int:
         "foot_radius_m": args.foot_radius_mm / 1000,
         "step_s": args.step_ms / 1000,
         "leg_reach_m": args.leg_reach_mm / 1000,
+        "swing_stall": args.swing_stall,
+        "brick_height_m": args.brick_height_mm / 1000,
     }
     gaits, flat = [], {}
     for beta in args.betas:
@@ -356,9 +398,13 @@ def study(args: argparse.Namespace) -> int:
                     )
                     trials.append(t)
                     if not args.json:
+                        stalled = (
+                            f", stalls {t.stalls.spells:.1f}/cycle" if args.swing_stall else ""
+                        )
                         print(
                             f"  κ {kappa:g} {t.gait:<7} bricks {t.bricks:4d} seed {t.seed:6d}: "
-                            f"step {t.step_m * 100:6.2f} cm (flat {flat[gait.name] * 100:.2f})",
+                            f"step {t.step_m * 100:6.2f} cm (flat {flat[gait.name] * 100:.2f})"
+                            f"{stalled}",
                             file=sys.stderr,
                         )
     drags = {g.name: gait_drag(robot, g, args.mu) for g in gaits}
@@ -392,6 +438,8 @@ def study(args: argparse.Namespace) -> int:
         "board_rows": args.study_rows,
         "foot_radius_m": args.foot_radius_mm / 1000,
         "leg_reach_m": args.leg_reach_mm / 1000,
+        "swing_stall": args.swing_stall,
+        "brick_height_m": args.brick_height_mm / 1000,
         "step_s": args.step_ms / 1000,
         "mu": args.mu,
         "iso_step_m": args.step_cm / 100,
@@ -401,7 +449,7 @@ def study(args: argparse.Namespace) -> int:
         "rows": rows,
         "elapsed_s": time.perf_counter() - started,
     }
-    stem = study_stem(args.leg_reach_mm / 1000)
+    stem = study_stem(args.leg_reach_mm / 1000, args.swing_stall)
     (out / f"{stem}.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     with open(out / f"{stem}.csv", "w", encoding="utf-8") as f:
         keys = [k for k in rows[0] if not isinstance(rows[0][k], list)]
@@ -457,6 +505,9 @@ def _study_row(
         "climbs": float(np.mean([t.met.climbs for t in sel])),
         "drag_n_per_m": drag,
         "fore_aft_loss": -fore_aft_step / flat_m,
+        "stall_spells": float(np.mean([t.stalls.spells for t in sel])),
+        "stall_blocked_s": float(np.mean([t.stalls.blocked_s for t in sel])),
+        "stall_max_lag_deg": math.degrees(max(t.stalls.max_lag_rad for t in sel)),
         "trials": int(steps.size),
     }
 
@@ -473,6 +524,14 @@ def study_table(result: dict) -> str:
         "contacts per cycle by the stance quarter they begin in; 'fore-aft' is the loss that "
         "impulse alone gives through the gait's drag γ (Eq. 5: Δstep = −F̄/γ).",
     ]
+    stalled = bool(result.get("swing_stall"))
+    if stalled:
+        lines[0] += (
+            f" Swing stall on (bricks {result['brick_height_m'] * 1000:g} mm high, legs probed "
+            f"over their outer {result['leg_reach_m'] * 1000:g} mm): stalls, spells per cycle in "
+            "which a raised foot on a brick held its pair's retraction (ms held per cycle, "
+            "summed over the pairs; the largest lag behind the unobstructed servo)."
+        )
     for kappa in result["climb_ratios"]:
         fit = result["eq6_fits"][f"{kappa:g}"]
         lines += [
@@ -480,8 +539,10 @@ def study_table(result: dict) -> str:
             f"κ = F_b/N = {kappa:g}:",
             "",
             "| gait | Θ_body | Θ_leg | β | ρ | nρ | flat cm | Lego cm | loss | impulse (Q1) "
-            "| spells Q1–Q4 | climbs | fore-aft | Eq.6 nρ |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "| spells Q1–Q4 | climbs | fore-aft | Eq.6 nρ |"
+            + (" stalls (ms, lag) |" if stalled else ""),
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+            + ("---|" if stalled else ""),
         ]
         for r in result["rows"]:
             if r["climb_ratio"] != kappa:
@@ -495,6 +556,12 @@ def study_table(result: dict) -> str:
                 f"| {r['impulse_x_ns'] * 1000:+.0f} ({r['impulse_x_q1_ns'] * 1000:+.0f}) "
                 f"| {spells} | {r['climbs']:.1f} | {r['fore_aft_loss'] * 100:+.1f} % "
                 f"| {r['eq6_loss'] * 100:+.1f} % |"
+                + (
+                    f" {r['stall_spells']:.1f} ({r['stall_blocked_s'] * 1000:.0f} ms, "
+                    f"{r['stall_max_lag_deg']:.2f}°) |"
+                    if stalled
+                    else ""
+                )
             )
         lines.append("")
         lines.append(
@@ -584,6 +651,18 @@ def main(argv: list[str] | None = None) -> int:
         "its files are named lego_study_reach<MM>",
     )
     parser.add_argument(
+        "--swing-stall",
+        action="store_true",
+        help="study: raised feet grazing a brick stall their leg pair's retraction servo; "
+        "its files are named ..._swingstall",
+    )
+    parser.add_argument(
+        "--brick-height-mm",
+        type=float,
+        default=DEFAULT_BRICK_HEIGHT_M * 1000,
+        help="study, with --swing-stall: brick height with studs, mm (11.4)",
+    )
+    parser.add_argument(
         "--climb-ratios",
         default=",".join(f"{k:g}" for k in STUDY_CLIMB_RATIOS),
         help="study: brick climb ratios κ = F_b/N, comma separated (0.5,1,2)",
@@ -601,6 +680,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--betas, --study-bricks and --climb-ratios take comma-separated numbers")
     if not all(k > 0 for k in args.climb_ratios):
         parser.error("--climb-ratios must be positive")
+    if not 0 < args.brick_height_mm < 100:
+        parser.error(f"--brick-height-mm {args.brick_height_mm:g} must lie between 0 and 100")
     leg_mm = RobotGeometry.from_config(load_robot(default_robot_path(STUDY_MODULES))).leg_length_m
     leg_mm *= 1000
     if not 0 <= args.leg_reach_mm <= leg_mm:
