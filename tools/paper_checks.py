@@ -1183,9 +1183,10 @@ def lego_world_study(rep: Report) -> None:
         )
     rep.add(f"At ρ = {densest / 6000:.2f}: " + "; ".join(verdicts) + ". " + LEGO_VERDICT)
     lego_shaft_study(rep, lego)
+    lego_swing_stall_study(rep, lego)
     rep.claim(
         "Lego field: larger β loses more (Fig. 5)",
-        "world with a bounded brick reaction, tips and shafts: see §8",
+        "world with a bounded brick reaction, tips, shafts and swing stall: see §8",
         LEGO_CLAIM_VERDICT,
         "§8",
     )
@@ -1241,6 +1242,90 @@ def lego_shaft_study(rep: Report, lego: object) -> None:
     rep.add()
 
 
+LEGO_STALL_COMMAND = (
+    "python tools/lego_field.py --study --trials 6 --betas 0,45,90 --study-bricks 120,360 "
+    "--climb-ratios 1 --swing-stall [--leg-reach-mm 40] --out tools/paper_checks"
+)
+
+
+def lego_swing_stall_study(rep: Report, lego: object) -> None:
+    """§8, fourth part: swing feet that graze bricks stall their pair's retraction servo
+    (`WorldConfig.swing_stall`), tips only and with 4 cm shafts, read from
+    lego_study[_reach40]_swingstall.json, each beside the same boards without the stall."""
+    import json
+
+    studies = {}
+    for label, reach in (("tips", 0.0), ("shafts", LEGO_SHAFT_REACH_M)):
+        stalled = FIG_DIR / f"{lego.study_stem(reach, swing_stall=True)}.json"  # type: ignore[attr-defined]
+        plain = FIG_DIR / f"{lego.study_stem(reach)}.json"  # type: ignore[attr-defined]
+        if not (stalled.exists() and plain.exists()):
+            rep.add(f"Swing stall: not run yet: `{LEGO_STALL_COMMAND}`.")
+            return
+        studies[label] = (json.loads(stalled.read_text()), json.loads(plain.read_text()))
+    rep.add("### Swing feet that graze bricks stall the retraction servo")
+    rep.add()
+    rep.add(
+        "One AX-12A turns each rigid leg pair, so a raised foot that a brick blocks should stop "
+        "the pair, and with it the stance foot's stroke; a leg-dominated gait, which swings its "
+        "feet far fore and aft, should suffer most. With `WorldConfig.swing_stall` "
+        "(`sim_backend.obstacles.SwingStall`) a raised-leg probe point below a brick's top "
+        "(11.4 mm with studs; the raised tip is 2 l |cos θ| sin|lift| up) holds the pair's "
+        "retraction angle wherever the retraction would turn it into a brick, until the foot "
+        "rises clear or the servo turns back; then it catches up at the no-load 114 rpm. The "
+        "brick's push on a raised foot, which carries no load, is ignored. "
+        f"`{LEGO_STALL_COMMAND}`, κ = 1, 6 boards per point; loss with the stall (without it, "
+        "same boards, from the tables above), and stall spells per cycle (ms held per cycle, "
+        "largest lag behind the servo):"
+    )
+    rep.add()
+    rep.add(
+        "| β | ρ | tips: loss (without) | tips: stalls | shafts 40 mm: loss (without) "
+        "| shafts: stalls |"
+    )
+    rep.add("|---|---|---|---|---|---|")
+
+    def rows(result: dict) -> dict:
+        return {(r["beta_deg"], r["bricks"]): r for r in result["rows"] if r["climb_ratio"] == 1.0}
+
+    tips, tips_plain = (rows(x) for x in studies["tips"])
+    shafts, shafts_plain = (rows(x) for x in studies["shafts"])
+
+    def loss(r: dict) -> str:
+        return f"{r['loss'] * 100:+.1f} ± {r['loss_sem'] * 100:.1f} %"
+
+    def stalls(r: dict) -> str:
+        spells = r.get("stall_spells") or 0.0
+        if not spells:
+            return "0"
+        return f"{spells:.1f} ({r['stall_blocked_s'] * 1000:.0f} ms, {r['stall_max_lag_deg']:.2f}°)"
+
+    for key in sorted(tips):
+        beta, bricks = key
+        rep.add(
+            f"| {beta:.0f}° | {bricks / 6000:.2f} | {loss(tips[key])} ({loss(tips_plain[key])}) | "
+            f"{stalls(tips[key])} | {loss(shafts[key])} ({loss(shafts_plain[key])}) | "
+            f"{stalls(shafts[key])} |"
+        )
+    rep.add()
+    shift = max(
+        abs(stalled[key]["loss"] - plain[key]["loss"])
+        for stalled, plain in ((tips, tips_plain), (shafts, shafts_plain))
+        for key in stalled
+    )
+    rep.add(LEGO_STALL_VERDICT.format(shift=100 * shift))
+    rep.add()
+
+
+LEGO_STALL_VERDICT = (
+    "Only the leg-dominated gait stalls, and briefly: the lift servo tilts the pair ±20° at "
+    "the AX-12A's speed, so a raised foot is below a brick's top for only about 3 ms after "
+    "lift-off and before touchdown, and those are the moments the retraction turns round at "
+    "±Θ_leg: in them it moves the tip about 0.13 mm (β = 90°; the body's own motion moves it "
+    "0.4–0.5 mm). At β = 0° the retraction never moves; at β = 45° it stands inside the "
+    "servo's compliance dead band in those moments. On the same boards the stall changes no "
+    "loss by more than {shift:.1f} % (within the spread). The mechanism is negligible on "
+    "this robot, and the paper's ordering is **not reproduced** with it either."
+)
 LEGO_VERDICT = (
     "The paper's ordering is **not reproduced**: at every κ the body-dominated gait loses at "
     "least as much as the leg-dominated one, and its loss grows with κ and ρ. What the model "
@@ -1254,9 +1339,10 @@ LEGO_VERDICT = (
     "quarter) and each lateral block disturbs the lateral thrust of the body wave. Eq. 6 with "
     "nρ fits these losses no better than a constant (rms 0.6–2.5 %). Legs that strike bricks "
     "along their shafts (below) close most of the gap but do not reverse it. Unmodelled and "
-    "possibly decisive on the robot: servos that stall against a jammed leg (here the servos' "
-    "sweep is prescribed), bricks sliding or tipping, feet that tilt the module when they "
-    "stand on a brick, and swing feet grazing bricks during lift-off and touchdown."
+    "possibly decisive on the robot: servos that stall against a jammed stance leg (here the "
+    "stance sweep is prescribed), bricks sliding or tipping, and feet that tilt the module "
+    "when they stand on a brick. Swing feet grazing bricks, which stall the pair's servo, are "
+    "modelled below and change nothing."
 )
 LEGO_SHAFT_VERDICT = (
     "With the shafts, at the higher density the bricks' fore-aft push grows with β, as the "
@@ -1269,7 +1355,9 @@ LEGO_SHAFT_VERDICT = (
     "reactions and their torque. The ordering is still **not reproduced**; Eq. 6's premise "
     "that lateral reactions cost nothing does not hold in this model."
 )
-LEGO_CLAIM_VERDICT = "not reproduced (world: body-dominated loses as much or more, tips or shafts)"
+LEGO_CLAIM_VERDICT = (
+    "not reproduced (world: body-dominated loses as much or more, tips, shafts or swing stall)"
+)
 
 
 def magnitudes() -> str:
