@@ -112,6 +112,7 @@ class SimProcess:
     """The world (and optional simulated OptiTrack) in a child process, fed from `servos`.
 
     `lock`: the lock that guards the servo models (LoopbackBus._lock, VirtualU2D2.lock).
+    `yield_to_servos`: the child runs at nice 10 (see `child_main`).
     After `start()`, `command_port`/`data_port` tell where the NatNet server is.
     """
 
@@ -122,8 +123,10 @@ class SimProcess:
         lock: threading.Lock | None,
         world: WorldConfig,
         mocap: MocapOptions | None = None,
+        yield_to_servos: bool = False,
     ) -> None:
         self.robot = robot
+        self.yield_to_servos = yield_to_servos
         self.world_config = world
         self.mocap = mocap
         self.joints = ServoJoints(JointMap(robot), servos, lock)
@@ -149,7 +152,7 @@ class SimProcess:
         parent, child = context.Pipe(duplex=True)
         self._process = context.Process(
             target=child_main,
-            args=(child, self.robot, self.world_config, self.mocap),
+            args=(child, self.robot, self.world_config, self.mocap, self.yield_to_servos),
             name="robotctl-sim-world",
             daemon=True,
         )
@@ -270,7 +273,11 @@ class SimProcess:
 
 
 def child_main(
-    conn: Any, robot: RobotConfig, config: WorldConfig, mocap: MocapOptions | None
+    conn: Any,
+    robot: RobotConfig,
+    config: WorldConfig,
+    mocap: MocapOptions | None,
+    yield_to_servos: bool = False,
 ) -> None:
     """The child process: integrate samples from `conn`, serve NatNet frames, return the result.
 
@@ -279,12 +286,19 @@ def child_main(
     send each frame on time while the main thread integrates, and the process runs off the CPU
     the parent's control loop pins itself to, so that the loop keeps its CPU; only where it
     cannot (one CPU) it runs at nice 10 as well (`_nice_if_sharing_the_loop_cpu`).
+    `yield_to_servos` (`sim mocap --serve-bus`): nice 10 always, because the world then shares
+    its CPU with the virtual U2D2, whose replies a `robotctl run` times out on (2 CPUs, body60
+    at 200 Hz, 2 cycles: 45-109 failed reads at nice 0, 36-38 at nice 10, 12 with the world
+    stopped, 5-6 against `robotctl sim bus`).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     sys.setswitchinterval(CHILD_SWITCH_INTERVAL_S)
     loop_cpus = default_loop_cpus()  # before keep_off_loop_cpu narrows what this may use
     keep_off_loop_cpu()
-    _nice_if_sharing_the_loop_cpu(loop_cpus)
+    if yield_to_servos and hasattr(os, "nice"):
+        os.nice(CHILD_NICE)
+    else:
+        _nice_if_sharing_the_loop_cpu(loop_cpus)
     try:
         world = SimWorld(robot, config)
         watch = WorldWatch(world)

@@ -38,6 +38,7 @@ import tty
 from collections.abc import Iterable, Mapping
 from types import TracebackType
 
+from robot_ctl.control.realtime import keep_off_loop_cpu
 from sim_backend.faults import FaultInjector
 from sim_backend.protocol1 import InstructionFramer, wire_time_s
 from sim_backend.protocol_server import BAUD_TOLERANCE, Protocol1Server
@@ -98,7 +99,8 @@ class VirtualU2D2:
 
     `servos` (id → model) replaces the default models (one per id in `ids`, Baud Rate register
     set to match `baud`). `lock` is held while a packet is executed: hold it to touch the models
-    from another thread.
+    from another thread. `off_loop_cpu`: serve from the CPUs other than the one `robotctl run`
+    pins its loop to (`robot_ctl.control.realtime.keep_off_loop_cpu`), as the CLIs do.
     """
 
     def __init__(
@@ -108,6 +110,7 @@ class VirtualU2D2:
         baud: int = 1_000_000,
         wire_timing: bool = False,
         faults: FaultInjector | None = None,
+        off_loop_cpu: bool = False,
     ) -> None:
         register = baud_register_for(baud)
         if servos is None:
@@ -115,6 +118,7 @@ class VirtualU2D2:
         self.servos: dict[int, AX12AServo] = dict(servos)
         self.baud = baud
         self.wire_timing = wire_timing
+        self.off_loop_cpu = off_loop_cpu
         self.faults = faults if faults is not None else FaultInjector()
         self.server = Protocol1Server(self.servos, self.faults, baud)
         self.lock = threading.Lock()
@@ -190,6 +194,10 @@ class VirtualU2D2:
 
     # ----------------------------------------------------------------- serving
     def _serve(self) -> None:
+        if self.off_loop_cpu:
+            # Woken on the CPU where a `robotctl run` loop spins at real-time priority, the
+            # server would wait there for the kernel to move it: replies late, reads failed.
+            keep_off_loop_cpu()
         framer = InstructionFramer()
         bus_free_at = 0.0
         try:

@@ -185,3 +185,26 @@ def test_the_world_process_keeps_off_the_loop_cpu_at_normal_priority() -> None:
         assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0)
         cpus = os.sched_getaffinity(pid)
         assert cpus and not cpus & default_loop_cpus(), cpus
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_behind_a_virtual_u2d2_the_world_yields_to_the_servos() -> None:
+    """`sim mocap --serve-bus`: the emulated servos stand in for hardware that answers at once,
+    so the world runs at nice 10 and the emulator serves off the loop's CPU."""
+    from robot_ctl.control.realtime import default_loop_cpus
+    from sim_backend.virtual_u2d2 import VirtualU2D2
+
+    servos = make_servos(ROBOT.all_servo_ids())
+    with (
+        VirtualU2D2(servos=servos, off_loop_cpu=True) as u2d2,
+        SimProcess(ROBOT, servos, u2d2.lock, WorldConfig(), yield_to_servos=True) as sim,
+    ):
+        pid = sim.world_pid
+        assert pid is not None
+        assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0) + 10
+        thread = u2d2._thread
+        assert thread is not None and thread.native_id is not None
+        deadline = time.monotonic() + 2.0
+        while (cpus := os.sched_getaffinity(thread.native_id)) & default_loop_cpus():
+            assert time.monotonic() < deadline, f"the emulator may run on the loop CPU: {cpus}"
+            time.sleep(0.01)

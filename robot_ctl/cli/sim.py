@@ -147,7 +147,9 @@ def run_bus(args: argparse.Namespace) -> int:
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with VirtualU2D2(ids=ids, baud=baud, wire_timing=args.wire_timing, faults=faults) as u2d2:
+        with VirtualU2D2(
+            ids=ids, baud=baud, wire_timing=args.wire_timing, faults=faults, off_loop_cpu=True
+        ) as u2d2:
             print(u2d2.port_path, flush=True)
             print(
                 f"robotctl sim bus: serving {len(ids)} AX-12A servo(s) (ids {_ranges(ids)}) at "
@@ -601,11 +603,12 @@ def run_mocap(args: argparse.Namespace) -> int:
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
-    u2d2 = VirtualU2D2(servos=servos) if args.serve_bus else None
+    u2d2 = VirtualU2D2(servos=servos, off_loop_cpu=True) if args.serve_bus else None
     bus = LoopbackBus(servos=servos)
     driver = GaitDriver(bus, robot, gait, args.freq) if gait is not None else None
     lock = u2d2.lock if u2d2 is not None else (getattr(bus, "lock", None) or bus._lock)
-    process = SimProcess(robot, servos, lock, setup.world, mocap)
+    # With --serve-bus the servos stand in for hardware that answers at once: the world yields.
+    process = SimProcess(robot, servos, lock, setup.world, mocap, yield_to_servos=u2d2 is not None)
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
