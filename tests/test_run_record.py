@@ -81,6 +81,19 @@ def test_recorded_trial_holds_commands_states_events_and_mocap(tmp_path) -> None
     assert "/mocap" in info.stdout
 
 
+def recovered_topics(trial: Path, fixed: Path) -> list[str]:
+    """`robotctl recover TRIAL FIXED` (must exit 0); the topic of each message in FIXED."""
+    done = subprocess.run(
+        [sys.executable, "-m", "robot_ctl.cli", "recover", str(trial), str(fixed)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == ExitCode.OK, done.stderr
+    with open(fixed, "rb") as f:
+        return [channel.topic for _, channel, _ in make_reader(f).iter_messages()]
+
+
 def _sidecar_of(pid: int) -> int | None:
     """The pid of the `robot_ctl.sidecar` child of process `pid`, if it runs yet."""
     for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
@@ -120,16 +133,7 @@ def test_a_killed_recorder_stops_the_robot_and_says_how_to_recover_the_file(tmp_
     (trial,) = tmp_path.glob("*_body45_n4.mcap")
     assert f"trial file {trial} was left unfinished" in err and "robotctl recover" in err, err
     assert "trial recorded to" not in out + err
-    fixed = tmp_path / "fixed.mcap"
-    done = subprocess.run(
-        [sys.executable, "-m", "robot_ctl.cli", "recover", str(trial), str(fixed)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert done.returncode == ExitCode.OK, done.stderr
-    with open(fixed, "rb") as f:
-        topics = [channel.topic for _, channel, _ in make_reader(f).iter_messages()]
+    topics = recovered_topics(trial, tmp_path / "fixed.mcap")
     assert topics.count("/cmd") > 100, topics.count("/cmd")
 
 
@@ -156,14 +160,5 @@ def test_a_full_disk_stops_the_robot_and_keeps_what_was_recorded(tmp_path) -> No
     assert f"the trial recorder failed writing {trial}" in proc.stderr, proc.stderr
     assert "free disk space" in proc.stderr and "robotctl recover" in proc.stderr
     assert "gave no summary" not in proc.stderr  # one explanation, not three
-    fixed = tmp_path / "fixed.mcap"
-    done = subprocess.run(
-        [sys.executable, "-m", "robot_ctl.cli", "recover", str(trial), str(fixed)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert done.returncode == ExitCode.OK, done.stderr
-    with open(fixed, "rb") as f:
-        topics = [channel.topic for _, channel, _ in make_reader(f).iter_messages()]
+    topics = recovered_topics(trial, tmp_path / "fixed.mcap")
     assert topics.count("/cmd") > 50, topics.count("/cmd")

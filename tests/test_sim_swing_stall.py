@@ -39,13 +39,14 @@ def brick_at(point: np.ndarray) -> ObstacleField:
     return ObstacleField(np.array([[1, 1]]), rows=3, cols=3, cell_m=CELL_M, origin=origin)
 
 
-def stall_model(field: ObstacleField) -> SwingStall:
-    """The swing stall of a 12 cm leg probed at its tip, bricks 11.4 mm high, threshold 1°."""
+def stall_model(field: ObstacleField, reach_m: float = 0.0) -> SwingStall:
+    """The swing stall of a 12 cm leg probed at its tip (and over its outer `reach_m`), bricks
+    11.4 mm high, threshold 1°."""
     return SwingStall(
         field,
-        LegProbe.along(LEG_M, 0.0, RADIUS_M),
+        LegProbe.along(LEG_M, reach_m, RADIUS_M),
         leg_length_m=LEG_M,
-        reach_m=0.0,
+        reach_m=reach_m,
         foot_radius_m=RADIUS_M,
         brick_height_m=0.0114,
         lift_threshold_rad=math.radians(1.0),
@@ -127,16 +128,7 @@ def test_raised_foot_height_grows_with_lift_and_along_the_leg() -> None:
     up = tips.heights(np.array([0.0, 0.0]), np.radians([1.0, 2.72]))[:, 0]
     assert up[0] == pytest.approx(2 * LEG_M * math.sin(math.radians(1.0)))
     assert up[1] == pytest.approx(0.0114, abs=1e-4)
-    shafts = SwingStall(
-        brick_at(np.zeros(2)),
-        LegProbe.along(LEG_M, 0.04, RADIUS_M),
-        leg_length_m=LEG_M,
-        reach_m=0.04,
-        foot_radius_m=RADIUS_M,
-        brick_height_m=0.0114,
-        lift_threshold_rad=math.radians(1.0),
-        max_speed_rad_s=STALL_CATCH_UP_RAD_S,
-    )
+    shafts = stall_model(brick_at(np.zeros(2)), reach_m=0.04)
     level = shafts.heights(np.array(0.0), np.array(0.0))
     assert level[0] == 0.0 and level[-1] == pytest.approx(0.0114)
     assert np.all(np.diff(level) > 0)
