@@ -246,6 +246,25 @@ def test_repeated_timeouts_stop_with_bus_exit_code(u2d2: VirtualU2D2) -> None:
     assert result.bus_failures >= 5
 
 
+def test_a_short_bus_stall_is_counted_but_does_not_stop_the_trial(u2d2: VirtualU2D2) -> None:
+    """Five replies lost in a row (about five 100 Hz ticks, ~50 ms: a stall of a loaded machine)
+    pass K = 5 failures but not MIN_FAILING_NS: the trial goes on and ends normally."""
+    sink = Collector()
+    with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
+        runner = TrialRunner(bus, plan(max_bus_failures=5), sink)
+        thread, out = run_in_thread(runner)
+        wait_gait(sink, out, 20)
+        u2d2.faults.drop_replies(count=5)
+        wait_gait(sink, out, 100)
+        runner.request_stop("SIGINT")
+        thread.join(15)
+        assert not thread.is_alive()
+    result = out["result"]
+    assert result.exit_code is ExitCode.OK, result.summary_lines()
+    assert result.bus_failures >= 5
+    assert not sink.events("fault"), sink.events("fault")
+
+
 def test_trial_on_virtual_u2d2_moves_the_servos_along_the_gait(u2d2: VirtualU2D2) -> None:
     sink = Collector()
     with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:

@@ -3,7 +3,8 @@
 The hot path of every tick is gait → slew limit → joint map → one SYNC_WRITE; the command message
 is then handed to the sinks (telemetry thread, recorder queue: neither blocks), and what is left
 of the tick budget reads back a round-robin subset of servos. A trial ends on its own (cycles or
-duration reached), on request (Ctrl-C, SIGTERM), or on a fault: K consecutive bus failures, a
+duration reached), on request (Ctrl-C, SIGTERM), or on a fault: K consecutive bus failures (over
+at least 0.1 s), one servo failing K reads in a row (over at least 0.1 s), a
 port that is gone, a servo alarm, sustained scheduler overruns. Every end goes through the same
 safe stop: ramp to the rest pose (unless the bus is gone) and torque off, then a `stop` event.
 """
@@ -54,6 +55,9 @@ trial then stops safely with that error's exit code."""
 
 LOOP_MESSAGE_PERIOD_NS = 200_000_000  # `loop` statistics at 5 Hz
 READBACK_MARGIN_NS = 1_000_000  # start no servo read later than this before the next deadline
+MIN_FAILING_NS = 100_000_000
+"""A stop on failed reads also needs them to have gone on this long (ns): K failures are 25 ms
+at 200 Hz, which a loaded machine's stall can cut; a servo or bus that is gone stays gone."""
 TWO_PI = 2.0 * math.pi
 
 
@@ -208,7 +212,9 @@ class TrialRunner:
         self._commanded: npt.NDArray[np.float64] | None = None
         self._readback_next = 0
         self._consecutive_failures = 0  # reads in a row that failed, over all servos
+        self._failing_since_ns = 0  # monotonic ns of the first of those
         self._servo_failures: dict[int, int] = {}  # reads in a row that failed, per servo
+        self._servo_failing_since_ns: dict[int, int] = {}  # ... and when the first of them was
         self._stopping = False  # in the safe stop: faults are recorded, no longer raised
         self.started = False  # the checks passed and the start event went out
         self.bus_failures = 0
@@ -491,20 +497,29 @@ class TrialRunner:
             gone = [e for e in result.failed.values() if isinstance(e, PortGone)]
             if gone:
                 raise gone[0]
+        now_ns = time.monotonic_ns()
         if result.states:  # a servo answered: only failures after it can still be consecutive
             self._consecutive_failures = len(result.failed)
+            self._failing_since_ns = now_ns
         else:
+            if not self._consecutive_failures:
+                self._failing_since_ns = now_ns
             self._consecutive_failures += len(result.failed)
         for servo_id in result.states:
             self._servo_failures[servo_id] = 0
         for servo_id in result.failed:
+            if not self._servo_failures.get(servo_id):
+                self._servo_failing_since_ns[servo_id] = now_ns
             self._servo_failures[servo_id] = self._servo_failures.get(servo_id, 0) + 1
         self._publish_state(result, deadline_ns)
         self._check_alarms(result)
         if self._stopping:
             return
         limit = self.plan.max_bus_failures
-        if self._consecutive_failures >= limit:
+        # A count alone would also stop on a stall of a few ticks (reads cut at the tick's end,
+        # e.g. a loaded machine's emulator); a bus or servo that is really gone stays gone.
+        silent_ns = now_ns - self._failing_since_ns
+        if self._consecutive_failures >= limit and silent_ns >= MIN_FAILING_NS:
             ids = sorted(result.failed)
             raise _Stop(
                 ExitCode.BUS,
@@ -512,7 +527,8 @@ class TrialRunner:
                 {"fix": "check cabling, power and the U2D2; robotctl scan lists what answers"},
             )
         for servo_id, err in result.failed.items():
-            if self._servo_failures[servo_id] >= limit:
+            failing_ns = now_ns - self._servo_failing_since_ns[servo_id]
+            if self._servo_failures[servo_id] >= limit and failing_ns >= MIN_FAILING_NS:
                 module, kind, _ = self.plan.robot.joint_by_id(servo_id)
                 raise _Stop(
                     ExitCode.BUS,
