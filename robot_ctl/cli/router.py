@@ -96,7 +96,12 @@ class _ConnectWatch:
         """Call periodically: prints the warning once when due, and the recovery once after."""
         if not self.connect or time.monotonic() < self.hint_at:
             return
-        linked = bool(list(self.session.info.routers_zid()) or list(self.session.info.peers_zid()))
+        # A peer in the list may also be one that connected to our own listen endpoint: count
+        # peers only while something answers at a connect endpoint.
+        linked = bool(list(self.session.info.routers_zid())) or (
+            bool(list(self.session.info.peers_zid()))
+            and any(zsession.tcp_listener_at(e) for e in self.connect)
+        )
         if not linked and not self.warned:
             reason = zsession.unreachable_reason(self.connect, self.credentials)
             print(
