@@ -199,7 +199,7 @@ def test_dry_run_lists_the_plan_and_writes_nothing(
     count = on_write(u2d2, 10**9, lambda: None)
     assert main(firmware("apply", u2d2.port_path, "--dry-run")) == ExitCode.OK
     out = capsys.readouterr().out
-    assert "dry run: would write 44 settings differ on 11 of 11 servos" in out
+    assert "dry run: 44 settings differ on 11 of 11 servos" in out and "nothing was written" in out
     assert "nothing was written" in out
     assert count[0] == 0
 

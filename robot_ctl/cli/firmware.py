@@ -241,7 +241,7 @@ def _dry_run(args: argparse.Namespace, areas: tuple[str, ...]) -> int:
         print(json.dumps([d.as_dict() for d in plan]))
     elif plan:
         print(provisioning.format_diff_table(plan))
-        print(f"dry run: would write {provisioning.summarize(plan, n)}; nothing was written")
+        print(f"dry run: {provisioning.summarize(plan, n)}; nothing was written")
     else:
         print(f"dry run: nothing to write: all {n} servos of {robot.name} match {firmware.source}")
     return ExitCode.OK
