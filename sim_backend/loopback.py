@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 
 from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState, write_torque_each
 from robot_ctl.hal.control_table import MAX_ID, item
-from robot_ctl.hal.errors import BusTimeout, CorruptPacket, PortGone, ServoAlarm
+from robot_ctl.hal.errors import BusTimeout, CorruptPacket, LateReply, PortGone, ServoAlarm
 from robot_ctl.hal.units import (
     RAD_PER_TICK,
     RAD_S_PER_SPEED_UNIT,
@@ -147,7 +147,7 @@ class LoopbackBus(ServoBus):
         cap = self._reply_cap_s
         if cap is not None and reply.extra_delay_s > cap:  # read_states' budget ends first
             time.sleep(max(cap, 0.0))
-            raise BusTimeout(
+            raise LateReply(
                 f"servo {reply_from} did not answer {what} within the read budget",
                 fix=_TIMEOUT_FIX,
                 servo_id=reply_from,

@@ -20,7 +20,7 @@ import pytest
 from robot_ctl.hal.bus import ServoBus, ServoState
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, CONTROL_TABLE
 from robot_ctl.hal.dynamixel_bus import DynamixelBus
-from robot_ctl.hal.errors import AlarmBits, BusTimeout, ServoAlarm, TorqueFailed
+from robot_ctl.hal.errors import AlarmBits, BusTimeout, LateReply, ServoAlarm, TorqueFailed
 from robot_ctl.hal.units import RAD_S_PER_SPEED_UNIT, ticks_to_rad
 from sim_backend.faults import FaultInjector
 from sim_backend.loopback import LoopbackBus
@@ -424,6 +424,7 @@ def test_absent_servo_in_read_states_is_failed_not_fatal(rig: Rig) -> None:
     result = rig.bus.read_states([1, ABSENT_ID, 4])
     assert sorted(result.states) == [1, 4]
     assert isinstance(result.failed[ABSENT_ID], BusTimeout)
+    assert not isinstance(result.failed[ABSENT_ID], LateReply)  # it had its whole timeout
 
 
 def test_zero_budget_skips_everything(rig: Rig) -> None:
@@ -437,7 +438,7 @@ def test_a_reply_later_than_the_budget_is_not_waited_for(rig: Rig) -> None:
     start = time.monotonic()
     result = rig.bus.read_states(IDS, budget_s=0.004)
     elapsed = time.monotonic() - start
-    assert isinstance(result.failed[1], BusTimeout) and result.states == {}
+    assert isinstance(result.failed[1], LateReply) and result.states == {}
     assert result.skipped == [2, 3, 4]
     assert elapsed < 0.012, f"waited {elapsed * 1e3:.1f} ms on a 4 ms budget"
     assert sorted(rig.bus.read_states(IDS).states) == list(IDS)

@@ -263,6 +263,9 @@ def test_a_short_bus_stall_is_counted_but_does_not_stop_the_trial(u2d2: VirtualU
     assert result.exit_code is ExitCode.OK, result.summary_lines()
     assert result.bus_failures >= 5
     assert not sink.events("fault"), sink.events("fault")
+    # The lost replies were waited for until the tick's budget ran out, not their 22 ms timeout.
+    assert result.late_replies >= 5, result.summary_lines()
+    assert "of them replies later than the tick's read budget" in result.summary_lines()[1]
 
 
 def test_trial_on_virtual_u2d2_moves_the_servos_along_the_gait(u2d2: VirtualU2D2) -> None:

@@ -42,6 +42,7 @@ from robot_ctl.hal.errors import (
     BusError,
     BusTimeout,
     CorruptPacket,
+    LateReply,
     PortGone,
     ServoAlarm,
     TorqueFailed,
@@ -101,6 +102,7 @@ class TrialResult:
     cycles: float = 0.0
     elapsed_s: float = 0.0
     bus_failures: int = 0
+    late_replies: int = 0  # of bus_failures: reads the tick's budget cut short (LateReply)
     alarms: list[str] = field(default_factory=list)
     stats: SchedulerStats | None = None
     safety: SafetyReport | None = None
@@ -113,7 +115,12 @@ class TrialResult:
             f"stopped: {self.reason} (exit {int(self.exit_code)})",
             f"gait reached slot {self.gait_ticks} (cycle {self.cycles:.2f}), "
             f"elapsed {self.elapsed_s:.1f} s with checks and ramps, "
-            f"bus failures {self.bus_failures}",
+            f"bus failures {self.bus_failures}"
+            + (
+                f" ({self.late_replies} of them replies later than the tick's read budget)"
+                if self.late_replies
+                else ""
+            ),
         ]
         if self.torque_warning is not None:
             lines.append(f"WARNING: {self.torque_warning}")
@@ -218,6 +225,7 @@ class TrialRunner:
         self._stopping = False  # in the safe stop: faults are recorded, no longer raised
         self.started = False  # the checks passed and the start event went out
         self.bus_failures = 0
+        self.late_replies = 0
         self.alarms: list[str] = []
         self._sched: FixedRateScheduler | None = None  # the one running now (ramp or gait)
         self._gait_sched: FixedRateScheduler | None = None
@@ -290,6 +298,7 @@ class TrialRunner:
             cycles=gait_ticks * self.plan.freq_hz / self.plan.hz,
             elapsed_s=time.monotonic() - t_start,
             bus_failures=self.bus_failures,
+            late_replies=self.late_replies,
             alarms=self.alarms,
             stats=stats,
             safety=self.safety,
@@ -494,6 +503,7 @@ class TrialRunner:
         self._readback_next = (self._readback_next + max(reached, 1)) % n
         if result.failed:
             self.bus_failures += len(result.failed)
+            self.late_replies += sum(isinstance(e, LateReply) for e in result.failed.values())
             gone = [e for e in result.failed.values() if isinstance(e, PortGone)]
             if gone:
                 raise gone[0]

@@ -44,7 +44,14 @@ from dynamixel_sdk import robotis_def as sdk_def
 
 from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState, write_torque_each
 from robot_ctl.hal.control_table import BAUD_RATES, BROADCAST_ID, MAX_ID, ControlItem, item
-from robot_ctl.hal.errors import BusError, BusTimeout, CorruptPacket, PortGone, ServoAlarm
+from robot_ctl.hal.errors import (
+    BusError,
+    BusTimeout,
+    CorruptPacket,
+    LateReply,
+    PortGone,
+    ServoAlarm,
+)
 from robot_ctl.hal.units import (
     load_raw_to_fraction,
     speed_raw_to_rad_s,
@@ -106,6 +113,8 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         self._deadline_ms = 0.0
         self.reply_cap_ms: float | None = None
         """When set (monotonic ms), no reply is waited for past it (`DynamixelBus.read_states`)."""
+        self.capped = False
+        """True when the last armed reply deadline is `reply_cap_ms`, before the packet timeout."""
         self.received = bytearray()
         """Bytes handed to the SDK since the last reply deadline was armed (one exchange)."""
 
@@ -123,6 +132,7 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         """Arm the reply deadline `msec` milliseconds from now (no later than `reply_cap_ms`)."""
         self.packet_start_time = self.getCurrentTime()
         deadline = self.packet_start_time + msec
+        self.capped = self.reply_cap_ms is not None and self.reply_cap_ms < deadline
         if self.reply_cap_ms is not None:
             deadline = min(deadline, self.reply_cap_ms)
         self.packet_timeout = deadline - self.packet_start_time
@@ -424,6 +434,8 @@ class DynamixelBus(ServoBus):
                     self._read_times.append((done, done - t0))
                 except PortGone:
                     raise
+                except BusTimeout as err:
+                    result.failed[servo_id] = _late(err) if self._port.capped else err
                 except BusError as err:
                     result.failed[servo_id] = err
         finally:
@@ -536,6 +548,15 @@ class DynamixelBus(ServoBus):
             self._gone = error
             self.close()
         raise error
+
+
+def _late(err: BusTimeout) -> LateReply:
+    """The timeout `err` of a read whose wait the time budget cut short, as a LateReply."""
+    return LateReply(
+        f"{err.message} before the tick's read budget ran out",
+        fix=err.fix,
+        servo_id=err.servo_id,
+    )
 
 
 def comm_result_error(

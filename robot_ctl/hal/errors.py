@@ -38,6 +38,11 @@ class BusTimeout(BusError):
     """A servo did not answer within the packet timeout."""
 
 
+class LateReply(BusTimeout):
+    """No reply yet when `read_states`' time budget ran out, before the packet timeout: a servo
+    slower than usual for a moment, or one that is gone. Judged like a timeout, counted apart."""
+
+
 class CorruptPacket(BusError):
     """A reply was malformed: bad header, length, id or checksum."""
 
