@@ -25,15 +25,15 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import TypeVar
 
-from robot_ctl.config.firmware import FirmwareConfig
+from robot_ctl.config.firmware import REQUIRED_STATUS_RETURN_LEVEL, FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.errors import ConfigError, ExitCode, RobotCtlError, UsageError
 from robot_ctl.hal.bus import PingInfo, ServoBus
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, BAUD_RATES, MAX_ID, item
-from robot_ctl.hal.errors import BusError, BusTimeout, CorruptPacket
+from robot_ctl.hal.errors import BusError, BusTimeout, CorruptPacket, PingOnly
 
 AREAS = ("EEPROM", "RAM")
 ATTEMPTS = 3
@@ -96,6 +96,7 @@ class Presence:
     found: dict[int, PingInfo]
     silent: list[int]
     garbled: list[int]
+    ping_only: list[int] = field(default_factory=list)  # answer PING, not READ: SRL 0
 
 
 def probe(bus: ServoBus, ids: Iterable[int]) -> Presence:
@@ -103,14 +104,17 @@ def probe(bus: ServoBus, ids: Iterable[int]) -> Presence:
     found: dict[int, PingInfo] = {}
     silent: list[int] = []
     garbled: list[int] = []
+    only: list[int] = []
     for servo_id in ids:
         try:
             found[servo_id] = _retrying(lambda i=servo_id: bus.ping(i))
+        except PingOnly:
+            only.append(servo_id)
         except BusTimeout:
             silent.append(servo_id)
         except CorruptPacket:
             garbled.append(servo_id)
-    return Presence(found, silent, garbled)
+    return Presence(found, silent, garbled, only)
 
 
 def check_servos_present(
@@ -130,6 +134,14 @@ def check_servos_present(
             f"({ATTEMPTS} tries each); nothing was written",
             "two servos probably share that id (or its cable is bad): connect the servos of "
             "that id one at a time and give each its own id with `robotctl firmware set-id`",
+        )
+    if presence.ping_only:
+        labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in presence.ping_only)
+        raise ConfigError(
+            f"robot {robot.name}: servo(s) {labels} answer PING but not READ: their Status "
+            "Return Level is 0; nothing was written",
+            "`robotctl firmware apply` sets it to 2 first (reply to all), then the rest; if "
+            "apply itself says this, that servo's EEPROM is locked: power-cycle it, apply again",
         )
     if presence.silent:
         labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in presence.silent)
@@ -171,6 +183,31 @@ def diff(
             if current != value:
                 out.append(SettingDiff(servo_id, joint, name, item(name).area, current, value))
     return out
+
+
+def restore_status_replies(
+    bus: ServoBus, robot: RobotConfig, ids: Sequence[int] | None = None
+) -> list[SettingDiff]:
+    """For `apply`: a servo of the robot (or of `ids`) that answers PING only (Status Return
+    Level 0, so no read or write of robotctl can be confirmed) gets level 2 written blind (no
+    status comes back to that write). Returns what was written; servos still at level 0 are
+    then reported by `diff`."""
+    chosen = list(robot.all_servo_ids()) if ids is None else list(ids)
+    written = []
+    for servo_id in probe(bus, chosen).ping_only:
+        with contextlib.suppress(BusTimeout):
+            bus.write(servo_id, "status_return_level", REQUIRED_STATUS_RETURN_LEVEL)
+        written.append(
+            SettingDiff(
+                servo_id,
+                _joint_name(robot, servo_id),
+                "status_return_level",
+                "EEPROM",
+                0,
+                REQUIRED_STATUS_RETURN_LEVEL,
+            )
+        )
+    return written
 
 
 class ApplyIncomplete(RobotCtlError):
@@ -220,8 +257,10 @@ def apply(
     Order: `write_plan`. Before the first write every servo with an EEPROM item to write is
     checked for a set Lock (ConfigError, nothing written). Each written item (except the baud
     rate) is read back; a mismatch raises BusError. Any stop after the first write (bus fault,
-    alarm, Ctrl-C) raises ApplyIncomplete listing what was and was not written.
+    alarm, Ctrl-C) raises ApplyIncomplete listing what was and was not written. Servos that
+    answer PING only get Status Return Level 2 first (`restore_status_replies`, returned too).
     """
+    restored = [] if differences is not None else restore_status_replies(bus, robot, ids)
     todo = list(differences) if differences is not None else diff(bus, robot, firmware, areas, ids)
     plan = write_plan(todo)
     eeprom_servos = sorted({e.servo_id for e in plan if e.area == "EEPROM"})
@@ -241,7 +280,7 @@ def apply(
         raise _incomplete("interrupted (Ctrl-C)", ExitCode.INTERRUPTED, plan, written) from None
     except RobotCtlError as err:
         raise _incomplete(str(err), err.exit_code, plan, written) from err
-    return todo
+    return restored + todo
 
 
 def _incomplete(

@@ -17,7 +17,14 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 
 from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState, write_torque_each
 from robot_ctl.hal.control_table import MAX_ID, item
-from robot_ctl.hal.errors import BusTimeout, CorruptPacket, LateReply, PortGone, ServoAlarm
+from robot_ctl.hal.errors import (
+    BusTimeout,
+    CorruptPacket,
+    LateReply,
+    PortGone,
+    ServoAlarm,
+    ping_only,
+)
 from robot_ctl.hal.units import (
     RAD_PER_TICK,
     RAD_S_PER_SPEED_UNIT,
@@ -194,7 +201,10 @@ class LoopbackBus(ServoBus):
         servo_id = _checked_id(servo_id)
         ping = self._transact(build_instruction(servo_id, Instruction.PING), servo_id, "PING")
         assert ping is not None
-        model = self._read_raw(servo_id, 0, 2, "READ model number")
+        try:
+            model = self._read_raw(servo_id, 0, 2, "READ model number")
+        except BusTimeout:
+            raise ping_only(servo_id) from None
         firmware = self._read_raw(servo_id, 2, 1, "READ firmware version")
         number = model.params[0] | model.params[1] << 8
         error = ping.error | model.error | firmware.error

@@ -11,6 +11,7 @@ peeking at emulator internals the other lacks.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -20,7 +21,14 @@ import pytest
 from robot_ctl.hal.bus import ServoBus, ServoState
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, CONTROL_TABLE
 from robot_ctl.hal.dynamixel_bus import DynamixelBus
-from robot_ctl.hal.errors import AlarmBits, BusTimeout, LateReply, ServoAlarm, TorqueFailed
+from robot_ctl.hal.errors import (
+    AlarmBits,
+    BusTimeout,
+    LateReply,
+    PingOnly,
+    ServoAlarm,
+    TorqueFailed,
+)
 from robot_ctl.hal.units import RAD_S_PER_SPEED_UNIT, ticks_to_rad
 from sim_backend.faults import FaultInjector
 from sim_backend.loopback import LoopbackBus
@@ -471,3 +479,20 @@ def test_each_call_is_bounded_in_time_with_every_reply_dropped(rig: Rig) -> None
     result = rig.bus.read_states(IDS)
     assert time.monotonic() - start < len(IDS) * CALL_BOUND_S
     assert sorted(result.failed) == list(IDS)
+
+
+def test_a_servo_at_status_return_level_0_is_told_apart_from_a_silent_one(rig: Rig) -> None:
+    """Level 0: an AX-12A answers PING only. ping raises PingOnly (a BusTimeout) naming the
+    setting and its fix; an absent id stays a plain BusTimeout."""
+    with pytest.raises(BusTimeout):  # the write's own reply is already suppressed
+        rig.bus.write(2, "status_return_level", 0)
+    with pytest.raises(PingOnly) as caught:
+        rig.bus.ping(2)
+    assert caught.value.servo_id == 2 and "Status Return Level is 0" in caught.value.message
+    assert "firmware apply" in caught.value.fix
+    with pytest.raises(BusTimeout) as absent:
+        rig.bus.ping(ABSENT_ID)
+    assert not isinstance(absent.value, PingOnly)
+    with contextlib.suppress(BusTimeout):  # written blind, as `firmware apply` does
+        rig.bus.write(2, "status_return_level", 2)
+    assert rig.bus.ping(2).model == AX12A_MODEL_NUMBER

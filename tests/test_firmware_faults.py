@@ -229,3 +229,40 @@ def test_unusable_settings_are_refused_before_the_port_is_touched(
     err = capsys.readouterr().err
     assert named in err and "bad.yaml:2" in err and "fix:" in err
     assert count[0] == 0
+
+
+def test_a_servo_at_status_return_level_0_is_named_by_diff_and_restored_by_apply(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Level 0 (PING only): nothing robotctl writes can be confirmed. `diff` names the servo
+    and the fix; `apply` writes level 2 blind first, then the rest, and `verify` passes."""
+    victim = ROBOT.all_servo_ids()[3]
+    u2d2.servos[victim].memory[16] = 0
+    assert main(firmware("diff", u2d2.port_path)) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert f"servo(s) {victim} " in err and "answer PING but not READ" in err, err
+    assert "firmware apply" in err
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.OK
+    out = capsys.readouterr().out
+    assert "status_return_level" in out
+    assert u2d2.servos[victim].memory[16] == 2
+    assert main(firmware("verify", u2d2.port_path)) == ExitCode.OK
+
+
+def test_run_and_scan_name_a_servo_that_answers_pings_only(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    victim = ROBOT.all_servo_ids()[3]
+    u2d2.servos[victim].memory[16] = 0
+    ids = ",".join(str(i) for i in ROBOT.all_servo_ids())
+    assert main(["scan", "--port", u2d2.port_path, "--ids", ids, *LATENCY]) == ExitCode.BUS
+    err = capsys.readouterr().err
+    assert f"id {victim}: servo {victim} answers PING but not READ" in err, err
+    code = main(
+        ["run", "--port", u2d2.port_path, "--robot", str(ROBOT_FILE), "--gait", "body30",
+         "--cycles", "1", "--no-telemetry", *LATENCY]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == ExitCode.CONFIG, err
+    assert f"servo {victim} " in err and "answers PING but not READ (Status Return Level 0)" in err
+    assert not any(u2d2.servos[i].memory[24] for i in ROBOT.all_servo_ids())  # torque stays off

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.hal.bus import ServoBus
 from robot_ctl.hal.control_table import MAX_ID
-from robot_ctl.hal.errors import BusError, BusTimeout, PortGone, ServoAlarm
+from robot_ctl.hal.errors import BusError, BusTimeout, PingOnly, PortGone, ServoAlarm
 from robot_ctl.hal.units import voltage_raw_to_v
 
 
@@ -82,6 +82,8 @@ def scan_bus(bus: ServoBus, ids: list[int]) -> ScanReport:
         for attempt in range(CORRUPT_ATTEMPTS):  # one garbled reply is line noise, not a clash
             try:
                 report.servos.append(probe_servo(bus, servo_id))
+            except PingOnly as err:
+                report.bad_ids[servo_id] = f"{err.message}; fix: {err.fix}"
             except BusTimeout:
                 pass
             except PortGone:

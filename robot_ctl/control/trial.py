@@ -43,6 +43,7 @@ from robot_ctl.hal.errors import (
     BusTimeout,
     CorruptPacket,
     LateReply,
+    PingOnly,
     PortGone,
     ServoAlarm,
     TorqueFailed,
@@ -161,25 +162,30 @@ class BusCheck:
     missing: list[int]
 
 
+PING_ONLY_WHY = " PING but not READ (Status Return Level 0): `robotctl firmware apply` sets it to 2"
+
+
 def verify_bus(bus: ServoBus, robot: RobotConfig) -> BusCheck:
     """Ping every servo of `robot`: the problems (missing id, wrong model) and the missing ids."""
     problems = []
     missing = []
     for servo_id in robot.all_servo_ids():
         info = None
-        corrupt = False
+        why = ""
         for _ in range(PING_ATTEMPTS):
             try:
                 info = bus.ping(servo_id)
                 break
+            except PingOnly:
+                why = PING_ONLY_WHY
             except BusTimeout:
                 continue
             except CorruptPacket:  # a garbled or cut reply: noise on the line, or a slow bus
-                corrupt = True
+                why = why or " properly (corrupt replies)"
         if info is None:
             module, kind, _ = robot.joint_by_id(servo_id)
-            why = " properly (corrupt replies)" if corrupt else ""
-            problems.append(f"servo {servo_id} (module {module} {kind}) does not answer{why}")
+            answer = "answers" if why == PING_ONLY_WHY else "does not answer"
+            problems.append(f"servo {servo_id} (module {module} {kind}) {answer}{why}")
             missing.append(servo_id)
             continue
         if info.model != AX12A_MODEL_NUMBER:

@@ -51,6 +51,7 @@ from robot_ctl.hal.errors import (
     LateReply,
     PortGone,
     ServoAlarm,
+    ping_only,
 )
 from robot_ctl.hal.units import (
     load_raw_to_fraction,
@@ -323,10 +324,19 @@ class DynamixelBus(ServoBus):
         servo_id = _check_id(servo_id)
         with self._transaction(servo_id, "ping"):
             model, result, _error = self._packets.ping(self._port, servo_id)
+            if result == sdk_def.COMM_RX_TIMEOUT and self._answers_bare_ping(servo_id):
+                raise ping_only(servo_id)
         self._raise_for(result, servo_id, "ping")
         self._check_reply_shape(servo_id, "ping", 2)  # the SDK's ping ends with a READ of 2
         firmware, _error = self._read_raw(servo_id, item("firmware_version"))
         return PingInfo(id=servo_id, model=model, firmware=firmware)
+
+    def _answers_bare_ping(self, servo_id: int) -> bool:
+        """True when `servo_id` answers a PING alone (the SDK's ping also READs the model
+        number, which a servo at Status Return Level 0 does not answer)."""
+        packet = [0xFF, 0xFF, servo_id, 2, sdk_def.INST_PING, 0]  # id, length, instruction
+        _reply, result, _error = self._packets.txRxPacket(self._port, packet)
+        return result == sdk_def.COMM_SUCCESS
 
     def read(self, servo_id: int, item_name: str) -> int:
         """Read control-table item `item_name` (raw units) from `servo_id`.

@@ -43,6 +43,25 @@ class LateReply(BusTimeout):
     slower than usual for a moment, or one that is gone. Judged like a timeout, counted apart."""
 
 
+class PingOnly(BusTimeout):
+    """A servo answers PING but not READ: its Status Return Level is 0 (PING only)."""
+
+
+PING_ONLY_FIX = (
+    "`robotctl firmware apply` sets Status Return Level 2 (reply to all); robotctl needs every "
+    "reply to confirm its writes"
+)
+
+
+def ping_only(servo_id: int) -> PingOnly:
+    """The PingOnly error for `servo_id`, with its message and fix."""
+    return PingOnly(
+        f"servo {servo_id} answers PING but not READ: its Status Return Level is 0",
+        fix=PING_ONLY_FIX,
+        servo_id=servo_id,
+    )
+
+
 class CorruptPacket(BusError):
     """A reply was malformed: bad header, length, id or checksum."""
 
