@@ -165,3 +165,19 @@ def test_mocap_data_port_is_refused_without_mocap_or_out_of_range(
     err = capsys.readouterr().err
     assert code == ExitCode.USAGE, err
     assert needle in err and "fix:" in err, err
+
+
+def test_run_called_in_process_leaves_the_caller_on_normal_scheduling() -> None:
+    """`run` puts its loop thread on SCHED_FIFO and one CPU; called from a longer-lived process
+    (a script, a test) it must hand the thread back as it found it, or every thread started
+    afterwards inherits real-time priority on one CPU (an emulator thread then starves)."""
+    policy, cpus, interval = (
+        os.sched_getscheduler(0),
+        os.sched_getaffinity(0),
+        sys.getswitchinterval(),
+    )
+    code = main(["run", "--sim", "--gait", "body60", "--cycles", "0.2", "--no-telemetry"])
+    assert code == ExitCode.OK
+    assert os.sched_getscheduler(0) == policy
+    assert os.sched_getaffinity(0) == cpus
+    assert sys.getswitchinterval() == interval
