@@ -85,16 +85,27 @@ def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(tmp_path) 
             assert wait_for(lambda: gait_cmds() > 50, 20), "no gait cmd stream"
             window_start = time.monotonic_ns()
             time.sleep(3.0)
+            window_end = time.monotonic_ns()
             with lock:
-                gait = [(t, m) for t, m in received["cmd"] if m["mode"] == "gait"]
-            span_s = (gait[-1][0] - gait[0][0]) / 1e9
+                gait = [
+                    (t, m)
+                    for t, m in received["cmd"]
+                    if m["mode"] == "gait" and window_start <= t <= window_end
+                ]
+            # The rate is taken on the robot's clock (each cmd's t_ns; monotonic clocks are shared
+            # between processes), so a subscriber thread that the test machine schedules late
+            # cannot fake a slow robot; missing ticks (skipped or dropped) still lower it.
+            span_s = (gait[-1][1]["t_ns"] - gait[0][1]["t_ns"]) / 1e9
             rate = (len(gait) - 1) / span_s
+            assert 190 <= rate <= 210, f"cmd received at {rate:.1f} Hz of robot time, commanded 200"
             ticks = [m["tick"] for _, m in gait]
-            assert 190 <= rate <= 210, f"cmd arrived at {rate:.1f} Hz, commanded 200 Hz"
-            assert (
-                ticks == list(range(ticks[0], ticks[0] + len(ticks)))
-                or len(set(range(ticks[0], ticks[-1] + 1)) - set(ticks)) <= 2
-            ), "cmd ticks have gaps"
+            missing = set(range(ticks[0], ticks[-1] + 1)) - set(ticks)
+            assert len(missing) <= 2, f"cmd ticks missing in the window: {sorted(missing)[:20]}"
+            delays_ms = sorted((t - m["t_ns"]) / 1e6 for t, m in gait)
+            median_ms = delays_ms[len(delays_ms) // 2]
+            assert delays_ms[0] >= 0 and median_ms < 20 and delays_ms[-1] < 500, (
+                f"cmd not live: delay median {median_ms:.1f} ms, max {delays_ms[-1]:.1f} ms"
+            )
             loops = [(t, m) for t, m in received.get("loop", []) if t >= window_start]
             assert len(loops) >= 12, f"only {len(loops)} loop messages in 3 s (5 Hz expected)"
             assert loops[-1][1]["hz"] == 200.0 and "lateness_p99_us" in loops[-1][1]
