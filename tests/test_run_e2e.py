@@ -98,9 +98,23 @@ def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(tmp_path) 
             span_s = (gait[-1][1]["t_ns"] - gait[0][1]["t_ns"]) / 1e9
             rate = (len(gait) - 1) / span_s
             assert 190 <= rate <= 210, f"cmd received at {rate:.1f} Hz of robot time, commanded 200"
+            # A tick missing from the stream is either one the loop skipped (the host stalled it
+            # past a deadline: counted in `loop`'s skipped_ticks) or a message lost on the way.
+            assert wait_for(
+                lambda: bool(received.get("loop")) and received["loop"][-1][0] > window_end, 2
+            ), "loop stats stopped"
+            with lock:
+                loops_seen = list(received["loop"])
+            before = [m.get("skipped_ticks", 0) for t, m in loops_seen if t < window_start]
+            skipped_before = max(before, default=0)
+            skipped_after = next(m.get("skipped_ticks", 0) for t, m in loops_seen if t > window_end)
+            skipped = skipped_after - skipped_before
             ticks = [m["tick"] for _, m in gait]
             missing = set(range(ticks[0], ticks[-1] + 1)) - set(ticks)
-            assert len(missing) <= 2, f"cmd ticks missing in the window: {sorted(missing)[:20]}"
+            assert len(missing) <= skipped + 2, (
+                f"{len(missing)} cmd ticks missing in the window {sorted(missing)[:20]}, "
+                f"of which the loop skipped {skipped}"
+            )
             delays_ms = sorted((t - m["t_ns"]) / 1e6 for t, m in gait)
             median_ms = delays_ms[len(delays_ms) // 2]
             assert delays_ms[0] >= 0 and median_ms < 20 and delays_ms[-1] < 500, (
