@@ -34,6 +34,7 @@ Run it alone: `python -m sim_backend.natnet_server --fps 360 --natnet 4.1 --dura
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import logging
 import math
@@ -154,6 +155,25 @@ def parse_version(text: str) -> tuple[int, int]:
         names = ", ".join(f"{a}.{b}" for a, b in SUPPORTED_VERSIONS)
         raise ValueError(f"NatNet {text} is not simulated; choose one of {names}")
     return major, minor
+
+
+def unicast_problem(host: str) -> str | None:
+    """Why frames cannot be sent unicast to `host` (an IPv4 address), or None if they can.
+
+    The simulated Motive streams unicast only: a name that is not an IPv4 address, the
+    unspecified address, a multicast group or the broadcast address is refused.
+    """
+    try:
+        address = ipaddress.IPv4Address(host)
+    except ValueError:
+        return f"{host!r} is not an IPv4 address"
+    if (
+        address.is_unspecified
+        or address.is_multicast
+        or address == ipaddress.IPv4Address("255.255.255.255")
+    ):
+        return f"{host} is not a unicast address (the simulated OptiTrack sends unicast only)"
+    return None
 
 
 def _packet(message_id: int, payload: bytes) -> bytes:
@@ -361,6 +381,7 @@ class ServerStats:
     late_frames: int = 0  # sent more than one period after their deadline
     max_lateness_ns: int = 0
     send_errors: int = 0
+    frame_errors: int = 0  # frames that could not be built (the marker source failed)
     connects: int = 0
     keepalives: int = 0
     echoes: int = 0
@@ -399,6 +420,12 @@ class SimNatNetServer:
     ) -> None:
         if not 0 < fps <= 10_000:
             raise ValueError(f"fps must be in (0, 10000], got {fps}")
+        problem = unicast_problem(client_host)
+        if problem is not None:
+            raise ValueError(f"client host {problem}")
+        for what, port in (("command port", command_port), ("data port", data_port)):
+            if not 0 <= port <= 65535:
+                raise ValueError(f"{what} {port} is not a UDP port (0..65535)")
         self.version = parse_version(natnet_version)
         self.marker_source = marker_source or LineMarkerSource()
         self.orientation_source = orientation_source
@@ -486,7 +513,10 @@ class SimNatNetServer:
         self.stop()
 
     def set_data_destination(self, host: str, port: int) -> None:
-        """Send frames to (host, port) from now on."""
+        """Send frames to (host, port) from now on (unicast IPv4 only; ValueError otherwise)."""
+        problem = unicast_problem(host)
+        if problem is not None or not 0 < port <= 65535:
+            raise ValueError(f"cannot stream to {host}:{port}: {problem or 'not a UDP port'}")
         self.client_host, self.data_port = host, port
 
     def set_models_changed(self) -> None:
@@ -601,9 +631,16 @@ class SimNatNetServer:
                 self.stats.max_lateness_ns = lateness
             if lateness > self.period_ns:
                 self.stats.late_frames += 1
-            packet = self.frame_packet(
-                self.first_frame_number + k, deadline - self.exposure_latency_ns, now
-            )
+            try:
+                packet = self.frame_packet(
+                    self.first_frame_number + k, deadline - self.exposure_latency_ns, now
+                )
+            except Exception:  # a bad marker source must not end the stream silently
+                self.stats.frame_errors += 1
+                if self.stats.frame_errors == 1:
+                    log.exception("simulated NatNet server: cannot build frame %d", k)
+                k += 1
+                continue
             try:
                 sock.sendto(packet, (self.client_host, self.data_port))
                 self.stats.frames_sent += 1
@@ -675,6 +712,53 @@ class SimNatNetServer:
 # ---------------------------------------------------------------------------- command line
 
 
+def _check_options(args: argparse.Namespace) -> None:
+    """Raise ValueError, naming the flag and a good value, for options that cannot work."""
+    checks = (
+        (
+            math.isfinite(args.fps) and 0 < args.fps <= 10_000,
+            "--fps",
+            "a rate in (0, 10000], e.g. --fps 360",
+        ),
+        (0 <= args.command_port <= 65535, "--command-port", "a port in 0..65535 (0 = a free one)"),
+        (0 < args.data_port <= 65535, "--data-port", "a port in 1..65535, e.g. --data-port 1511"),
+        (
+            unicast_problem(args.client) is None,
+            "--client",
+            "a unicast IPv4 address, e.g. --client 127.0.0.1",
+        ),
+        (args.modules >= 1, "--modules", "1 or more"),
+        (
+            math.isfinite(args.duration) and args.duration >= 0,
+            "--duration",
+            "0 (until Ctrl-C) or a positive number of seconds",
+        ),
+        (
+            math.isfinite(args.clock_offset) and 0 <= args.clock_offset <= 1e9,
+            "--clock-offset",
+            "0..1e9 s, e.g. --clock-offset 1000",
+        ),
+        (
+            math.isfinite(args.clock_skew) and abs(args.clock_skew) < 0.01,
+            "--clock-skew",
+            "|skew| < 0.01, e.g. --clock-skew 1e-4",
+        ),
+    )
+    for ok, flag, good in checks:
+        if not ok:
+            value = getattr(args, flag[2:].replace("-", "_"))
+            raise ValueError(f"{flag} {value!r} is not usable; pass {good}")
+
+
+def _check_datagram_sizes(args: argparse.Namespace, server: SimNatNetServer) -> None:
+    """Raise ValueError when the server's datagrams would not fit NatNet's 16-bit length."""
+    try:
+        server.model_definitions_packet()
+        server.frame_packet(server.first_frame_number, 0, 0)
+    except ValueError as err:
+        raise ValueError(f"--modules {args.modules} is too many: {err}") from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Serve simulated NatNet until Ctrl-C or --duration; prints a JSON summary at the end."""
     parser = argparse.ArgumentParser(
@@ -697,22 +781,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         version = args.natnet
         parse_version(version)
-        if args.modules < 1:
-            raise ValueError("--modules must be at least 1")
+        _check_options(args)
+        server = SimNatNetServer(
+            LineMarkerSource(args.modules),
+            fps=args.fps,
+            natnet_version=version,
+            host=args.host,
+            command_port=args.command_port,
+            client_host=args.client,
+            data_port=args.data_port,
+            clock=ServerClock(offset_s=args.clock_offset, skew=args.clock_skew),
+            stream_on_connect=False,
+        )
+        _check_datagram_sizes(args, server)
     except ValueError as err:
         print(f"natnet_server: error: {err}", file=sys.stderr)
         return 2
-    server = SimNatNetServer(
-        LineMarkerSource(args.modules),
-        fps=args.fps,
-        natnet_version=version,
-        host=args.host,
-        command_port=args.command_port,
-        client_host=args.client,
-        data_port=args.data_port,
-        clock=ServerClock(offset_s=args.clock_offset, skew=args.clock_skew),
-        stream_on_connect=False,
-    )
     try:
         server.start()
     except OSError as err:

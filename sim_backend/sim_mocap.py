@@ -89,6 +89,16 @@ class MocapOptions:
     # mid-exposure times are right.
     exposure_latency_s: float = 0.1
 
+    def __post_init__(self) -> None:
+        from robot_ctl.errors import UsageError
+        from sim_backend.natnet_server import unicast_problem
+
+        problem = unicast_problem(self.client_host)
+        if problem is not None:
+            raise UsageError(
+                f"--client {problem}", "pass the receiving host's address, e.g. --client 127.0.0.1"
+            )
+
 
 @dataclass
 class SimResult:

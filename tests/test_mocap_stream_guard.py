@@ -19,7 +19,6 @@ import pytest
 
 from robot_ctl.mocap.client import MocapError, NatNetClient
 from robot_ctl.mocap.packets import FrameOfData, NatNetVersion
-from robot_ctl.mocap.sanity import RESYNC_FRAMES
 from sim_backend.natnet_server import LineMarkerSource, SimNatNetServer, encode_server_info
 
 FIXTURES = Path("/work/shared/fixtures/natnet")
@@ -258,7 +257,8 @@ def test_old_frames_replayed_into_the_data_port_are_not_recorded() -> None:
 
 def test_a_restarted_frame_numbering_is_taken_after_a_short_run() -> None:
     """Motive looping a take in playback: numbers and timestamps start over. After
-    RESYNC_FRAMES consistent frames the new numbering is the reference; no gap is counted."""
+    RESYNC_FRAMES consistent frames the new numbering is the reference; no gap is counted, and
+    the run's first RESYNC_FRAMES - 1 frames, held back meanwhile, are handed on too."""
     loop_at, back = 150, 140
 
     def alter(k: int, packet: bytearray) -> None:
@@ -271,7 +271,7 @@ def test_a_restarted_frame_numbering_is_taken_after_a_short_run() -> None:
     numbers = frames.numbers
     restart = numbers.index(loop_at) + 1  # frame k = loop_at - 1 has number loop_at
     assert _consecutive(numbers[:restart])
-    assert numbers[restart] == loop_at + 1 - back + RESYNC_FRAMES - 1  # the run that resynced
+    assert numbers[restart] == loop_at + 1 - back  # the first frame after the loop: none lost
     assert _consecutive(numbers[restart:]) and len(numbers) - restart > 100
     assert stats.resyncs == 1 and stats.frame_gaps == 0
-    assert stats.rejected == {"frame_number_backwards": RESYNC_FRAMES - 1}
+    assert stats.rejected == {}

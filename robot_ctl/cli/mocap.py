@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import errno
+import ipaddress
 import math
 import signal
 import socket
@@ -18,6 +20,7 @@ from robot_ctl.mocap.client import MocapError
 from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
 
 NO_FRAMES_WARNING_S = 2.0  # warn on stderr when no usable frame came within this long
+POLL_S = 0.1  # how often the recording checks on the stream
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -53,6 +56,7 @@ def record_command(args: argparse.Namespace) -> int:
     """Record until --duration or a signal; prints what was recorded."""
     from robot_ctl.record.writer import TrialRecorder
 
+    _check_flags(args)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration {args.duration:g} must be > 0", "pass e.g. --duration 10")
     if args.multicast and not args.local_ip:
@@ -85,19 +89,28 @@ def record_command(args: argparse.Namespace) -> int:
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     recorder = TrialRecorder(args.out, metadata)
     ingest = MocapIngest(target, recorder=recorder)
+    watch = _StreamWatch(ingest)
     recorder.start()
     try:
         try:
             ingest.start()
-        except BaseException:
+        except BaseException as err:
             recorder.close()
             args.out.unlink(missing_ok=True)  # nothing was recorded: leave no empty trial behind
+            cause = err.__cause__
+            if isinstance(cause, OSError) and cause.errno == errno.EADDRINUSE:
+                raise UsageError(
+                    f"--data-port {args.data_port} is in use on this computer "
+                    "(another recorder, robotctl run --mocap or NatNet client?)",
+                    "stop the other client, or pass a free --data-port and make the server "
+                    "stream to it",
+                ) from None
             raise
         started = time.monotonic()
         try:
             print(f"recording {args.server}:{args.command_port} to {args.out}", flush=True)
             _warn_data_port(ingest, args.data_port)
-            _wait(done, args.duration, ingest)
+            _wait(done, args.duration, ingest, watch)
         finally:
             ingest.stop()
     finally:
@@ -109,9 +122,19 @@ def record_command(args: argparse.Namespace) -> int:
     dropped = sum(recorder.dropped.values())
     rejected = stats["rejected"]
     reasons = f" ({_reasons(rejected)})" if rejected else ""
+    extra = ""
+    if stats["out_of_order"]:
+        extra += f", out of order {stats['out_of_order']}"
+    if stats["resyncs"]:
+        extra += f", stream restarts {stats['resyncs']}"
+    if watch.silences:
+        extra += (
+            f", stream silent {watch.silences} time(s) for {watch.silent_s:.1f} s in all "
+            f"(longest {watch.longest_s:.1f} s)"
+        )
     print(
-        f"recorded {stats['frames']} frames to {args.out}: frame gaps {stats['frame_gaps']}, "
-        f"rejected packets {sum(rejected.values())}{reasons}, recorder drops {dropped}",
+        f"recorded {stats['frames']} frames to {args.out}: frame gaps {stats['frame_gaps']}"
+        f"{extra}, rejected packets {sum(rejected.values())}{reasons}, recorder drops {dropped}",
         file=sys.stdout,
     )
     problem = ingest.no_frames_problem(waited_s)
@@ -120,6 +143,83 @@ def record_command(args: argparse.Namespace) -> int:
         message, fix = problem
         raise MocapError(f"{message}; removed the empty {args.out}", fix)
     return ExitCode.OK
+
+
+def _check_flags(args: argparse.Namespace) -> None:
+    """Refuse flag values that can never work, naming the flag and the fix (UsageError)."""
+    for flag, port in (("--command-port", args.command_port), ("--data-port", args.data_port)):
+        if not 1 <= port <= 65535:
+            raise UsageError(
+                f"{flag} {port} is not a UDP port",
+                f"pass {flag} 1..65535 (Motive's defaults: --command-port 1510, --data-port 1511)",
+            )
+    server = args.server.strip()
+    if not server or any(c.isspace() for c in server):
+        raise UsageError(
+            f"--server {args.server!r} is not a host name or IP address",
+            "pass Motive's IP address, e.g. --server 192.168.0.106",
+        )
+    try:
+        address = ipaddress.ip_address(server)
+    except ValueError:
+        return  # a host name: resolved (and checked) when connecting
+    if address.version != 4:
+        raise UsageError(
+            f"--server {server}: NatNet runs over IPv4 only",
+            "pass Motive's IPv4 address, e.g. --server 192.168.0.106",
+        )
+    from robot_ctl.mocap.client import check_server_ip
+
+    check_server_ip(server, server)
+
+
+class _StreamWatch:
+    """Notices, while recording, when frames stop coming and when they come again."""
+
+    def __init__(self, ingest: MocapIngest, silence_s: float = NO_FRAMES_WARNING_S) -> None:
+        self.ingest = ingest
+        self.silence_s = silence_s
+        self.silences = 0  # times the stream stopped for longer than silence_s
+        self.silent_s = 0.0  # time without frames in those silences (s)
+        self.longest_s = 0.0
+        self._silent_since_ns: int | None = None
+
+    def poll(self) -> None:
+        """Warn on stderr once a running stream is silent for silence_s, and when it resumes."""
+        last_ns = self.ingest.last_frame_ns
+        if last_ns is None:
+            return  # no frame yet: the no-frames warning covers that
+        now_ns = time.monotonic_ns()
+        if self._silent_since_ns is not None and last_ns > self._silent_since_ns:
+            gap_s = (last_ns - self._silent_since_ns) / 1e9
+            self._end_silence(gap_s)
+            print(
+                f"frames again after {gap_s:.1f} s without any (now at frame "
+                f"{self.ingest.last_frame_number})",
+                file=sys.stderr,
+                flush=True,
+            )
+        elif self._silent_since_ns is None and now_ns - last_ns > self.silence_s * 1e9:
+            self._silent_since_ns = last_ns
+            self.silences += 1
+            print(
+                f"warning: no frames from {self.ingest.target.server} for {self.silence_s:g} s "
+                f"(last frame {self.ingest.last_frame_number}); still recording\n"
+                "  fix: check that Motive is still running and streaming (Live mode, "
+                "Broadcast Frame Data); recording resumes when frames come again",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    def finish(self) -> None:
+        """Count a silence still going on at the end of the recording."""
+        if self._silent_since_ns is not None:
+            self._end_silence((time.monotonic_ns() - self._silent_since_ns) / 1e9)
+
+    def _end_silence(self, gap_s: float) -> None:
+        self.silent_s += gap_s
+        self.longest_s = max(self.longest_s, gap_s)
+        self._silent_since_ns = None
 
 
 def _reasons(rejected: dict[str, int]) -> str:
@@ -138,17 +238,26 @@ def _warn_data_port(ingest: MocapIngest, data_port: int) -> None:
         )
 
 
-def _wait(done: threading.Event, duration: float | None, ingest: MocapIngest) -> None:
-    """Wait for the end (duration or signal); warns once if no frame came within a few s."""
-    if duration is not None and duration <= NO_FRAMES_WARNING_S:
-        done.wait(duration)  # too short for a warning: the summary says what went wrong
-        return
+def _wait(
+    done: threading.Event, duration: float | None, ingest: MocapIngest, watch: _StreamWatch
+) -> None:
+    """Wait for the end (duration or signal); warns once if no frame came within a few s, and
+    whenever a running stream falls silent (and comes back)."""
     deadline = None if duration is None else time.monotonic() + duration
-    first = NO_FRAMES_WARNING_S
-    if done.wait(first):
-        return
-    problem = ingest.no_frames_problem(first)
-    if problem is not None:
-        message, fix = problem
-        print(f"warning: {message}\n  fix: {fix}", file=sys.stderr, flush=True)
-    done.wait(None if deadline is None else max(0.0, deadline - time.monotonic()))
+    warned = duration is not None and duration <= NO_FRAMES_WARNING_S  # the summary says it
+    started = time.monotonic()
+    while True:
+        left = None if deadline is None else deadline - time.monotonic()
+        if left is not None and left <= 0:
+            break
+        if done.wait(POLL_S if left is None else min(POLL_S, left)):
+            break
+        watch.poll()
+        waited = time.monotonic() - started
+        if not warned and waited >= NO_FRAMES_WARNING_S:
+            warned = True
+            problem = ingest.no_frames_problem(waited)
+            if problem is not None:
+                message, fix = problem
+                print(f"warning: {message}\n  fix: {fix}", file=sys.stderr, flush=True)
+    watch.finish()

@@ -59,7 +59,7 @@ from robot_ctl.mocap.packets import (
     ServerInfo,
     UnrecognizedRequest,
 )
-from robot_ctl.mocap.sanity import FrameSanity, frame_point
+from robot_ctl.mocap.sanity import REORDER_WINDOW, FrameSanity, frame_point
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +74,10 @@ NEWEST_MAJOR = 4  # NatNet 4.x (Motive 3.x) is the newest layout family the deco
 SUPPORTED_NATNET = f"{OLDEST_VERSION[0]}.{OLDEST_VERSION[1]} to {NEWEST_MAJOR}.x"
 MIN_CLOCK_HZ = 1_000  # NAT_SERVERINFO clock frequencies outside this range are corrupt
 MAX_CLOCK_HZ = 100_000_000_000
+BROADCAST = ipaddress.IPv4Address("255.255.255.255")
 DATA_SOURCE_SILENCE_S = 1.0  # after this long without frames, another source port may take over
+RECONNECT_AFTER_S = 2.0  # without frames this long after connecting, CONNECT again ...
+RECONNECT_EVERY_S = 1.0  # ... this often, until frames come (a restarted server forgot us)
 
 
 def natnet_version_supported(version: NatNetVersion) -> bool:
@@ -98,9 +101,9 @@ class ClientStats:
     frame_datagrams: int = 0  # NAT_FRAMEOFDATA datagrams from the server, decodable or not
     frames_without_version: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
-    frame_gaps: int = 0  # frames missing between consecutive received frame numbers
+    frame_gaps: int = 0  # frame numbers skipped in the stream and not delivered late since
     gap_events: int = 0
-    out_of_order: int = 0  # frame numbers not above the last one (duplicates, reordering)
+    out_of_order: int = 0  # accepted frames numbered below the newest one (reordering)
     first_frame_number: int | None = None
     last_frame_number: int | None = None
     resyncs: int = 0  # times a restarted stream (new frame numbering) was taken as reference
@@ -141,6 +144,30 @@ def _is_ipv4(text: str) -> bool:
 
 def _is_multicast(text: str) -> bool:
     return _is_ipv4(text) and ipaddress.ip_address(text).is_multicast
+
+
+def check_server_ip(server: str, ip: str) -> None:
+    """Refuse a NatNet server address that no single Motive answers from (raises UsageError).
+
+    `ip` is `server` resolved. Commands go unicast to the server and only its replies are
+    believed, so an empty, unspecified (0.0.0.0), broadcast or multicast address can never work
+    (and would send the commands to every host of the network).
+    """
+    address = ipaddress.IPv4Address(ip)
+    if address.is_unspecified or address.is_multicast or address == BROADCAST:
+        kind = (
+            "an unspecified (0.0.0.0)"
+            if address.is_unspecified
+            else "a multicast"
+            if address.is_multicast
+            else "the broadcast"
+        )
+        shown = f"{server!r}" if server == ip else f"{server!r} ({ip})"
+        raise UsageError(
+            f"NatNet server {shown} is {kind} address, not one server",
+            "give Motive's own unicast IP address, e.g. --server 192.168.0.106 "
+            "(for data sent to a multicast group add --multicast GROUP)",
+        )
 
 
 def _check_port(what: str, port: int, allow_zero: bool) -> None:
@@ -240,8 +267,11 @@ class NatNetClient:
         self._last_modeldef_request_ns = -(1 << 62)
         self._refusal: MocapError | None = None
         self._sanity = FrameSanity()
+        self._restart_run: list[tuple[FrameOfData, bytes, int, tuple[str, int], str]] = []
+        self._missing: set[int] = set()  # frame numbers of recent gaps a late frame may fill
         self._data_source: tuple[str, int] | None = None
         self._data_source_ns = 0
+        self._server_info_ns = 0  # when NAT_SERVERINFO was taken (monotonic ns)
 
     # ------------------------------------------------------------------ public API
 
@@ -290,6 +320,7 @@ class NatNetClient:
                 f"cannot resolve the NatNet server {self.server!r}: {err}",
                 "give Motive's IP address, e.g. --server 192.168.0.106",
             ) from err
+        check_server_ip(self.server, self._server_ip)
         try:
             self._open_sockets()
         except OSError as err:
@@ -456,7 +487,34 @@ class NatNetClient:
         if reason is not None:
             stats.count_rejected(reason)
             log.debug("implausible NatNet frame %d from %s: %s", point.number, source, reason)
+            # Keep the refused frames that may be the start of a restarted stream: when their
+            # run resyncs they are handed on too, so a restart loses nothing.
+            run = self._sanity.run_length
+            if run <= 1:
+                self._restart_run = []
+            if run >= 1:
+                self._restart_run.append((frame, data, receive_ns, source, reason))
             return
+        run, self._restart_run = self._restart_run, []
+        if new_reference and stats.last_frame_number is not None and run:
+            for earlier, earlier_data, earlier_ns, earlier_source, earlier_reason in run:
+                stats.rejected[earlier_reason] -= 1
+                if not stats.rejected[earlier_reason]:
+                    del stats.rejected[earlier_reason]
+                self._accept_frame(earlier, earlier_data, earlier_ns, earlier_source, new_reference)
+                new_reference = False
+        self._accept_frame(frame, data, receive_ns, source, new_reference)
+
+    def _accept_frame(
+        self,
+        frame: FrameOfData,
+        data: bytes,
+        receive_ns: int,
+        source: tuple[str, int],
+        new_reference: bool,
+    ) -> None:
+        """Count an accepted frame (gaps, reordering, restarts) and hand it to on_frame."""
+        stats = self._stats
         self._data_source, self._data_source_ns = source, receive_ns
         stats.frames += 1
         stats.resyncs = self._sanity.resyncs
@@ -468,14 +526,24 @@ class NatNetClient:
         elif new_reference:  # a restarted stream: its jump is no gap
             log.info("NatNet frame numbering restarted: %d after %d", number, last)
             stats.last_frame_number = number
+            self._missing.clear()
+            # A restarted server may run another clock: echo again at once to find out.
+            self._echo_burst_left = self.echo_burst
+            self._next_echo_ns = 0
         elif number == last + 1:
             stats.last_frame_number = number
         elif number > last:
             stats.frame_gaps += number - last - 1
             stats.gap_events += 1
             stats.last_frame_number = number
+            self._missing.update(range(max(last + 1, number - REORDER_WINDOW), number))
         else:
             stats.out_of_order += 1
+            if number in self._missing:  # a late frame fills its gap: it was not lost
+                self._missing.discard(number)
+                stats.frame_gaps -= 1
+        if len(self._missing) > 4 * REORDER_WINDOW:  # forget gaps too old to be filled
+            self._missing = {n for n in self._missing if n >= number - REORDER_WINDOW}
         if (
             frame.tracked_models_changed
             and self._command_socket is not None
@@ -507,6 +575,7 @@ class NatNetClient:
             self._server_info_event.set()
             return
         self._server_info = info
+        self._server_info_ns = time.monotonic_ns()
         if info.high_res_clock_frequency:
             self.clock.set_frequency(info.high_res_clock_frequency)
         self._server_info_event.set()
@@ -631,6 +700,17 @@ class NatNetClient:
                 self.modeldef_retry_ns
             ):
                 self.request_model_definitions()
+            # A server that restarted forgot this client: when frames stop, CONNECT again (a
+            # server that is still up only answers with the same server info again).
+            silent_since = max(self._data_source_ns, self._server_info_ns)
+            if now - silent_since >= RECONNECT_AFTER_S * 1e9:
+                if now >= self._next_connect_ns:
+                    self._stats.connects_sent += 1
+                    self._send(MessageId.CONNECT, self._connect_payload())
+                    self._next_connect_ns = now + round(RECONNECT_EVERY_S * 1e9)
+                due.append(self._next_connect_ns)
+            else:
+                due.append(silent_since + round(RECONNECT_AFTER_S * 1e9))
             if not self.multicast_group and self.keepalive_interval_ns > 0:
                 if now >= self._next_keepalive_ns:
                     self._stats.keepalives_sent += 1

@@ -8,6 +8,12 @@ the server stamp is taken to belong to the midpoint of the round trip, so a samp
 most half its RTT. Samples are grouped into time buckets and only the lowest-RTT sample of each
 bucket is used; a straight-line fit over the kept buckets (a sliding window) gives offset and
 skew. Every triple is also recorded, for the trial file.
+
+A server clock that jumps (Motive's computer restarted while recording, another server on the
+same address) is noticed: an echo far off the fit (`CLOCK_JUMP_S`) is held, and when the next one
+agrees with it instead of the fit, the fit starts over from those two (`clock_jumps`). Meanwhile,
+and for any frame whose mapped mid-exposure time cannot be (after it was received, or more than
+`MAX_FRAME_AGE_S` before), frames are timed from Motive's latency stamps instead.
 """
 
 from __future__ import annotations
@@ -20,6 +26,9 @@ from typing import Literal
 from robot_ctl.mocap.packets import FrameOfData
 
 NS_PER_S = 1_000_000_000
+CLOCK_JUMP_S = 0.5  # an echo this far off the fit means the server clock jumped
+MAX_FRAME_AGE_S = 2.0  # a frame exposed longer than this before it arrived is a wrong mapping
+FUTURE_SLACK_NS = 20_000_000  # a frame mapped this far after its arrival is a wrong mapping
 MidExposureMethod = Literal["echo", "latency", "receive"]
 
 
@@ -133,6 +142,8 @@ class ClockSync:
         self._bucket_order: deque[int] = deque()
         self._window_buckets = window_buckets
         self._estimate: ClockEstimate | None = None
+        self._jump: EchoSample | None = None  # an echo far off the fit, not confirmed yet
+        self.clock_jumps = 0  # times the fit started over on a jumped server clock
 
     def set_frequency(self, frequency_hz: float) -> None:
         """Set the server clock frequency (ticks/s) from NAT_SERVERINFO; refits if needed."""
@@ -152,6 +163,41 @@ class ClockSync:
         if not 0 <= sample.rtt_ns <= self.max_rtt_ns:
             self.samples_rejected += 1
             return sample
+        if self._off_the_fit(sample):
+            held, self._jump = self._jump, sample
+            if held is None or not self._agree(held, sample):
+                return sample  # held until the next echo confirms (or not) the jump
+            self.clock_jumps += 1
+            self._jump = None
+            self._buckets.clear()
+            self._bucket_order.clear()
+            self._add_to_bucket(held)
+            self._add_to_bucket(sample)
+            self._estimate = self._fit()
+            return sample
+        self._jump = None
+        if self._add_to_bucket(sample):
+            self._estimate = self._fit()
+        return sample
+
+    def _off_the_fit(self, sample: EchoSample) -> bool:
+        """True when the sample's server stamp is more than CLOCK_JUMP_S off the current fit."""
+        estimate = self._estimate
+        if estimate is None:
+            return False
+        predicted = estimate.server_ticks(sample.midpoint_ns)
+        return abs(sample.server_ticks - predicted) > CLOCK_JUMP_S * estimate.frequency_hz
+
+    def _agree(self, first: EchoSample, second: EchoSample) -> bool:
+        """True when two samples fit one server clock running at the controller's rate."""
+        assert self.frequency_hz
+        server_ns = (second.server_ticks - first.server_ticks) * NS_PER_S / self.frequency_hz
+        controller_ns = second.midpoint_ns - first.midpoint_ns
+        tolerance_ns = first.rtt_ns + second.rtt_ns + 1e-3 * abs(controller_ns)
+        return abs(server_ns - controller_ns) <= tolerance_ns
+
+    def _add_to_bucket(self, sample: EchoSample) -> bool:
+        """Keep the sample if it is the best of its time bucket; True when it was kept."""
         bucket = sample.midpoint_ns // self.bucket_ns
         best = self._buckets.get(bucket)
         if best is None:
@@ -162,9 +208,8 @@ class ClockSync:
         elif sample.rtt_ns < best.rtt_ns:
             self._buckets[bucket] = sample
         else:
-            return sample
-        self._estimate = self._fit()
-        return sample
+            return False
+        return True
 
     @property
     def estimate(self) -> ClockEstimate | None:
@@ -182,13 +227,17 @@ class ClockSync:
     def mid_exposure_ns(self, frame: FrameOfData, receive_ns: int) -> tuple[int, MidExposureMethod]:
         """The frame's camera mid-exposure time on the controller's monotonic clock (ns).
 
-        With an echo fit: the mid-exposure stamp mapped through it ("echo"). With only the clock
+        With an echo fit: the mid-exposure stamp mapped through it ("echo"), unless that lands
+        after `receive_ns` or more than MAX_FRAME_AGE_S before it. Else, with the clock
         frequency: the receive time minus Motive's own latency, transmit − mid-exposure
         ("latency"; the network transit is ignored). Otherwise the receive time ("receive").
         """
         mid = frame.stamp_camera_mid_exposure
         if mid is not None and self._estimate is not None:
-            return self._estimate.controller_ns(mid), "echo"
+            mapped = self._estimate.controller_ns(mid)
+            if receive_ns - MAX_FRAME_AGE_S * NS_PER_S <= mapped <= receive_ns + FUTURE_SLACK_NS:
+                return mapped, "echo"
+            # The fit does not belong to this frame's clock (it jumped): Motive's own latency.
         if mid is not None and frame.stamp_transmit is not None and self.frequency_hz:
             latency_ns = (frame.stamp_transmit - mid) * NS_PER_S / self.frequency_hz
             if 0 <= latency_ns < NS_PER_S:

@@ -71,6 +71,8 @@ class MocapIngest:
         self.recorder = recorder
         self.publish = publish
         self.frames = 0
+        self.last_frame_ns: int | None = None  # receive time (monotonic ns) of the newest frame
+        self.last_frame_number: int | None = None
         self._echoes: list[dict[str, int]] = []
         self._lock = threading.Lock()
         self.client = NatNetClient(
@@ -196,6 +198,7 @@ class MocapIngest:
         message["receive_ns"] = receive_ns
         payload = messages.encode("mocap", message, t_ns)
         self.frames += 1
+        self.last_frame_ns, self.last_frame_number = receive_ns, frame.frame_number
         if self.recorder is not None:
             self.recorder.log_raw_mocap(raw, receive_ns, source)
             self.recorder.log_mocap(payload, message, t_ns)

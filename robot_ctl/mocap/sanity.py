@@ -5,8 +5,9 @@ stamp, a stray packet, an old capture replayed into the data port. `FrameSanity.
 each frame with the last accepted one (its number, Motive timestamp in s, mid-exposure stamp in
 server ticks, and the controller receive time in ns):
 
-- the same number again is a duplicate; a number a little lower (within `REORDER_WINDOW`) is a
-  late, reordered frame and accepted; far lower is refused;
+- a number already accepted within the last `REORDER_WINDOW` frames is a duplicate; a number a
+  little lower (within `REORDER_WINDOW`) that was not seen yet is a late, reordered frame and
+  accepted; far lower is refused;
 - a higher number must fit the time that passed: at most `MAX_FPS` frames per second of the
   frame's own timestamp (or, without one, of receive time plus `STALL_TOLERANCE_S`);
 - a timestamp or mid-exposure stamp must advance like the receive clock, within
@@ -14,12 +15,15 @@ server ticks, and the controller receive time in ns):
 
 A refused frame is not lost for good when the stream really restarted (Motive restarted, a take
 looped in playback): once `RESYNC_FRAMES` refused frames in a row are plausible successors of each
-other, with no accepted frame in between, the newest becomes the new reference (a "resync").
-A lone corrupt frame, or a replay interleaved with the live stream, never builds such a run.
+other, with no accepted frame in between, the newest becomes the new reference (a "resync");
+`run_length` says how many refused frames the current run holds, so that a caller can keep them
+and hand them on when the run resyncs (nothing of a restarted stream is lost). A lone corrupt
+frame, or a replay interleaved with the live stream, never builds such a run.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 from robot_ctl.mocap.packets import FrameOfData
@@ -82,6 +86,16 @@ class FrameSanity:
         self.resyncs = 0
         self._candidate: FramePoint | None = None
         self._run = 0
+        self._recent: deque[int] = deque(maxlen=2 * REORDER_WINDOW + 1)
+        self._run_numbers: list[int] = []
+
+    @property
+    def run_length(self) -> int:
+        """Refused frames in the current run of plausible successors (0 when there is none).
+
+        After a refused frame, 1 means it starts a new run (an earlier run was broken off).
+        """
+        return self._run
 
     def check(self, point: FramePoint) -> tuple[str | None, bool]:
         """(reason the frame is refused or None, True when it starts a new reference).
@@ -93,10 +107,14 @@ class FrameSanity:
             self._accept(point)
             return None, True
         reason = implausible(point, reference)
+        if reason is None and point.number in self._recent:
+            reason = "duplicate_frame"  # an older frame again (a duplicated datagram)
         if reason is None:
+            self._recent.append(point.number)
             if point.number > reference.number:
-                self._accept(point)
+                self.reference = point
             self._candidate, self._run = None, 0
+            self._run_numbers = []
             return None, False
         candidate = self._candidate
         if candidate is not None and point.number > candidate.number:
@@ -107,10 +125,17 @@ class FrameSanity:
         self._candidate = point
         if self._run >= RESYNC_FRAMES:
             self.resyncs += 1
+            earlier = self._run_numbers  # the run's refused frames, all numbered below point
             self._accept(point)
+            self._recent.extendleft(reversed(earlier))
             self._candidate, self._run = None, 0
+            self._run_numbers = []
             return None, True
+        self._run_numbers = [*self._run_numbers, point.number] if follows else [point.number]
         return reason, False
 
     def _accept(self, point: FramePoint) -> None:
+        """Make `point` the reference of a new (or the first) stream."""
         self.reference = point
+        self._recent.clear()
+        self._recent.append(point.number)

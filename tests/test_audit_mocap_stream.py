@@ -1,0 +1,172 @@
+"""Audit of the NatNet ingest against a misbehaving stream (real UDP on 127.0.0.1 only).
+
+Duplicated and reordered datagrams, a server that restarts (forgetting its client, with another
+clock), a server that stops mid-recording: nothing may be recorded twice, no frame that arrived
+may count as lost, and the recording must come back by itself and say what happened.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+from robot_ctl.mocap.client import NatNetClient
+from robot_ctl.mocap.packets import FrameOfData
+from sim_backend.natnet_server import ServerClock, SimNatNetServer
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+class HandServer(SimNatNetServer):
+    """The simulated Motive answering commands, but sending only the frames a test asks for."""
+
+    def _start_stream(self) -> None:
+        pass
+
+    def send_frame(self, number: int) -> None:
+        """Frame `number`, exposed now (its stamps follow the clock), from the data socket."""
+        now = time.monotonic_ns()
+        packet = self.frame_packet(number, now - self.exposure_latency_ns, now)
+        assert self._data_socket is not None
+        self._data_socket.sendto(packet, (self.client_host, self.data_port))
+
+
+class Frames:
+    """Collects (frame, receive ns) from the client's callback, thread-safely."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[FrameOfData, int]] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, frame: FrameOfData, raw: bytes, receive_ns: int, source) -> None:
+        with self.lock:
+            self.items.append((frame, receive_ns))
+
+    @property
+    def numbers(self) -> list[int]:
+        with self.lock:
+            return [f.frame_number for f, _ in self.items]
+
+
+def wait_until(condition, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.01)
+    return condition()
+
+
+def test_duplicated_and_reordered_datagrams_are_recorded_once_and_not_counted_lost() -> None:
+    """Before: frames 3 and 2 sent again were handed on (recorded) twice, and frame 4 arriving
+    after 5 still counted as one lost frame."""
+    frames = Frames()
+    with HandServer(command_port=0, data_port=free_udp_port()) as server:
+        client = NatNetClient(
+            "127.0.0.1", server.command_port, server.data_port, on_frame=frames, echo_interval_s=0
+        )
+        with client:
+            client.wait_for_server_info(2.0)
+            sent = [1, 2, 3, 5, 4, 6, 3, 6, 2, 7, 7, 8]
+            for number in sent:
+                server.send_frame(number)
+                time.sleep(0.002)
+            assert wait_until(lambda: client.stats.frame_datagrams == len(sent), 2.0)
+            stats = client.stats
+    assert frames.numbers == [1, 2, 3, 5, 4, 6, 7, 8]
+    assert stats.frame_gaps == 0 and stats.out_of_order == 1
+    assert stats.rejected == {"duplicate_frame": 4}
+
+
+def test_a_restarted_server_is_reconnected_and_its_new_clock_is_used() -> None:
+    """Motive restarts mid-recording on another clock (its PC rebooted): a unicast server
+    streams only to clients that CONNECT after it started. Before: the client never connected
+    again (no frame after the restart, for ever), and had the stream come back, its frames
+    were timed through the old server clock, ~995 s off."""
+    data_port = free_udp_port()
+    frames = Frames()
+    first = SimNatNetServer(fps=240, command_port=0, data_port=data_port, first_frame_number=9000)
+    first.start()
+    command_port = first.command_port
+    client = NatNetClient(
+        "127.0.0.1", command_port, data_port, on_frame=frames, echo_interval_s=0.2
+    )
+    client.start()
+    try:
+        assert client.wait_for_server_info(2.0)
+        assert wait_until(lambda: len(frames.numbers) > 50, 2.0)
+        first.stop()
+        before = len(frames.numbers)
+        second = SimNatNetServer(
+            fps=240, command_port=command_port, data_port=data_port, clock=ServerClock(offset_s=5.0)
+        )
+        with second:
+            assert wait_until(lambda: len(frames.numbers) > before + 100, 4.5), (
+                "no frames after the server restarted"
+            )
+            time.sleep(0.1)
+            stats = client.stats
+            clock = client.clock
+            with frames.lock:
+                after = [(f, ns) for f, ns in frames.items[before:]]
+            errors_ms = []
+            for frame, receive_ns in after[-50:]:
+                mid_ns, _ = clock.mid_exposure_ns(frame, receive_ns)
+                truth = second.exposure_ns(frame.frame_number)
+                assert truth is not None
+                errors_ms.append(abs(mid_ns - truth) / 1e6)
+    finally:
+        client.stop()
+        first.stop()
+    assert second.stats.connects >= 1  # the client connected again
+    assert after[0][0].frame_number == 1  # the restarted stream from its first frame
+    assert stats.resyncs == 1 and stats.frame_gaps == 0 and stats.rejected == {}
+    assert clock.clock_jumps == 1
+    assert max(errors_ms) < 20, max(errors_ms)
+
+
+def test_mocap_record_says_when_the_stream_stops_and_when_it_comes_back(tmp_path) -> None:
+    """Before: a server silent for seconds mid-recording went unmentioned (`frame gaps 0`)."""
+    data_port = free_udp_port()
+    out = tmp_path / "silent.mcap"
+    server = SimNatNetServer(fps=120, command_port=0, data_port=data_port)
+    server.start()
+    proc = subprocess.Popen(
+        [
+            sys.executable, "-m", "robot_ctl.cli", "mocap", "record", "--server", "127.0.0.1",
+            "--command-port", str(server.command_port), "--data-port", str(data_port),
+            "--out", str(out), "--duration", "3.3",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().startswith("recording ")  # connected, frames flowing
+        time.sleep(0.3)
+        port = server.command_port
+        server.stop()
+        time.sleep(2.5)
+        server = SimNatNetServer(
+            fps=120, command_port=port, data_port=data_port, stream_on_connect=False
+        )
+        server.start()
+        rest, stderr = proc.communicate(timeout=20)
+        stdout = rest
+    finally:
+        server.stop()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    assert "warning: no frames from 127.0.0.1 for 2 s" in stderr and "fix:" in stderr
+    assert "frames again after" in stderr
+    assert "stream restarts 1" in stdout and "stream silent 1 time(s)" in stdout, stdout
+    assert "Traceback" not in stderr
