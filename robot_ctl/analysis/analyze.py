@@ -480,7 +480,7 @@ def _exclusions(a: TrialAnalysis) -> list[dict[str, object]]:
                 "reason": f"frame interval over {GAP_FACTOR:g}× the median",
             }
         )
-    if trial.recovered:
+    if trial.cut_by_crash:
         out.append(
             {
                 "what": "end of the recording",

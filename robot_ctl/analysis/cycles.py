@@ -108,7 +108,8 @@ def segment_cycles(
     frames = np.bincount(which[inside], minlength=count).astype(float)
     cos_sum = np.bincount(which[ok], weights=np.cos(track.heading[ok]), minlength=count)
     sin_sum = np.bincount(which[ok], weights=np.sin(track.heading[ok]), minlength=count)
-    heading = np.arctan2(sin_sum, cos_sum)
+    # A cycle without a single pose has no heading (NaN), not arctan2(0, 0) = 0.
+    heading = np.where(w > 0, np.arctan2(sin_sum, cos_sum), np.nan)
     rate = _frame_rate(track.t)
     expected = np.maximum((t_end - t_start) * rate, 1.0)
     coverage = np.minimum(w / expected, 1.0)

@@ -44,6 +44,7 @@ from robot_ctl.control.jointmap import JointMap
 from robot_ctl.errors import ConfigError, DataError, UsageError
 from robot_ctl.gait import GaitParams, parse_gait
 from robot_ctl.record.reader import open_trial
+from robot_ctl.record.recover import recording_was_complete
 from robot_ctl.record.writer import RECOVERY_METADATA, TRIAL_END_METADATA, TRIAL_METADATA
 
 _STRING_KEYS = ("gait", "robot", "surface", "host", "bus", "software_version", "direction")
@@ -127,6 +128,13 @@ class Trial:
         """True when the file was rebuilt by `robotctl recover` (the recording was killed)."""
         return self.recovery is not None
 
+    @property
+    def cut_by_crash(self) -> bool:
+        """True when the file was rebuilt from a cut recording, so its end is where the crash
+        cut it; False for a finished file, or one `robotctl recover` copied from a complete
+        file."""
+        return self.recovery is not None and not recording_was_complete(self.recovery)
+
 
 def _decode_metadata(values: dict[str, str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
@@ -166,7 +174,9 @@ def load_trial(
     metadata = _decode_metadata(meta_records.get(TRIAL_METADATA, {}))
     trial_end = meta_records.get(TRIAL_END_METADATA)
     recovery = meta_records.get(RECOVERY_METADATA)
-    if recovery is not None:
+    if recovery is not None and recording_was_complete(recovery):
+        notes.append("file copied by robotctl recover from a complete file: nothing was lost")
+    elif recovery is not None:
         notes.append(
             f"file recovered after a crash (robotctl recover: {recovery.get('stop_reason', '?')}); "
             "the recording ends where the crash cut it"
@@ -276,10 +286,15 @@ def _check_mocap(path: Path, counts: dict[str, int], mocap: MocapFrames) -> None
             "record with the mocap on: `robotctl run --mocap HOST --record DIR` "
             "(the simulator records its simulated OptiTrack)",
         )
-    if len(mocap) == 0:
-        bad = f" ({mocap.bad} undecodable)" if mocap.bad else ""
+    if len(mocap) == 0 and mocap.bad:
         raise DataError(
-            f"{path}: its /mocap topic holds no frames{bad}: no mocap frame arrived during the "
+            f"{path}: none of its {mocap.bad} /mocap messages could be decoded: the file was "
+            "not written by `robotctl run` or is corrupt",
+            "analyse a trial recorded with `robotctl run --record DIR`",
+        )
+    if len(mocap) == 0:
+        raise DataError(
+            f"{path}: its /mocap topic holds no frames: no mocap frame arrived during the "
             "recording",
             "check that Motive streams to this host (robotctl mocap) and record again",
         )

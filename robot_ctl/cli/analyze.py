@@ -117,7 +117,10 @@ def _options(args: argparse.Namespace):  # -> AnalysisOptions
     from robot_ctl.analysis import AnalysisOptions
 
     if not (math.isfinite(args.max_gap_ms) and args.max_gap_ms >= 0):
-        raise UsageError(f"--max-gap-ms {args.max_gap_ms:g} must be >= 0", "e.g. --max-gap-ms 50")
+        raise UsageError(
+            f"--max-gap-ms {args.max_gap_ms:g} must be a finite number >= 0",
+            "e.g. --max-gap-ms 50",
+        )
     if args.transient is not None and args.transient < 0:
         raise UsageError(f"--transient {args.transient} must be >= 0", "e.g. --transient 1")
     return AnalysisOptions(
@@ -229,6 +232,13 @@ def run_analyze(args: argparse.Namespace) -> int:
     module, side = _foot(args.foot)
     if args.csv and not args.table:
         raise UsageError("--csv needs --table", "add --table")
+    if args.csv:
+        _check_csv_target(Path(args.csv), paths)  # before minutes of analysis, not after
+    if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise UsageError(
+            f"--out {args.out} is a file, not a directory",
+            "pass a directory (it is created if missing) with --out",
+        )
     labels = trial_labels(paths)
     if args.table or args.heatmap:
         return _many(paths, labels, options, args, module)
@@ -410,7 +420,7 @@ def _many(
         rows.append(trial_row(analysis, labels[path]))
     written: list[str] = []
     if args.csv:
-        written.append(str(_write_csv(rows, Path(args.csv))))
+        written.append(str(_write_csv(rows, Path(args.csv), paths)))
     if args.heatmap:
         out_dir = Path(args.out or "analysis")
         try:
@@ -438,15 +448,41 @@ def _many(
     return int(ExitCode.DATA if failed else ExitCode.OK)
 
 
-def _write_csv(rows: list[dict], path: Path) -> Path:
-    """`write_csv`, with a file that cannot be written reported as a UsageError naming it."""
-    from robot_ctl.analysis.table import write_csv
+def _is_mcap(path: Path) -> bool:
+    """True when `path` is an existing file that starts with the MCAP magic (a trial file)."""
+    from robot_ctl.record.reader import check_mcap_magic
 
+    if not path.is_file():
+        return False
+    try:
+        check_mcap_magic(path)
+    except DataError:
+        return False
+    return True
+
+
+def _check_csv_target(path: Path, trials: list[Path]) -> None:
+    """UsageError when `--csv` names a directory, one of the trials given, or any MCAP file: the
+    table must never be written over a recording."""
     if path.is_dir():
         raise UsageError(
             f"--csv {path} is a directory, not a file",
             f"give a file name, e.g. {path / 'table.csv'}",
         )
+    target = path.resolve()
+    if any(target == trial.resolve() for trial in trials) or _is_mcap(path):
+        raise UsageError(
+            f"--csv {path} is a trial file: writing the table there would destroy the recording",
+            f"give a new file name, e.g. {path.with_name('table.csv')}",
+        )
+
+
+def _write_csv(rows: list[dict], path: Path, trials: list[Path]) -> Path:
+    """`write_csv`, with a file that cannot be written reported as a UsageError naming it; never
+    over a directory, one of the `trials` or any other MCAP file."""
+    from robot_ctl.analysis.table import write_csv
+
+    _check_csv_target(path, trials)
     try:
         return write_csv(rows, path)
     except OSError as err:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from robot_ctl.record.reader import open_trial
+from robot_ctl.record.recover import recording_was_complete
 from robot_ctl.record.writer import (
     RECOVERY_METADATA,
     TRIAL_ABORT_METADATA,
@@ -182,7 +183,9 @@ def _fmt(value: float | None, spec: str, unit: str) -> str:
 
 def format_info(info: dict[str, Any]) -> str:
     """The human-readable `robotctl info` text for a `trial_info` dict."""
-    if info["recovered"]:
+    if info["recovered"] and recording_was_complete(info["recovery"]):
+        state = "copied by `robotctl recover` from a complete file (nothing was lost)"
+    elif info["recovered"]:
         state = "recovered by `robotctl recover` (the recording did not finish)"
     elif info.get("abort"):
         state = f"recording closed, but the trial did not end normally: {info['abort']['reason']}"

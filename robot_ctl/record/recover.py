@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,7 +54,14 @@ class RecoveryReport:
     first_log_time_ns: int | None = None
     last_log_time_ns: int | None = None
     source_was_complete: bool = False
+    earlier_recovery_lost_data: bool = False
     stop_reason: str = ""
+
+    @property
+    def recording_complete(self) -> bool:
+        """True when nothing of the recording is missing: the source was complete and was not
+        itself rebuilt from a cut file by an earlier recovery."""
+        return self.source_was_complete and not self.earlier_recovery_lost_data
 
     @property
     def duration_s(self) -> float:
@@ -63,8 +71,19 @@ class RecoveryReport:
         return (self.last_log_time_ns - self.first_log_time_ns) / 1e9
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict of the report, with `duration_s`."""
-        return {**asdict(self), "duration_s": self.duration_s}
+        """A JSON-ready dict of the report, with `duration_s` and `recording_complete`."""
+        return {
+            **asdict(self),
+            "duration_s": self.duration_s,
+            "recording_complete": self.recording_complete,
+        }
+
+
+def recording_was_complete(recovery: Mapping[str, str] | None) -> bool:
+    """True when a `recovery` metadata record says the recovered file lost nothing: it was
+    copied from a complete file (`robotctl recover` run on a finished trial). False for a file
+    rebuilt from a cut recording, and for records written before this was stated."""
+    return recovery is not None and recovery.get("recording_complete") == "true"
 
 
 class _Copier:
@@ -97,6 +116,8 @@ class _Copier:
         elif isinstance(record, Message):
             self.message(record)
         elif isinstance(record, Metadata):
+            if record.name == RECOVERY_METADATA and not recording_was_complete(record.metadata):
+                self.report.earlier_recovery_lost_data = True
             self.writer.add_metadata(record.name, dict(record.metadata))
             self.report.metadata += 1
         elif isinstance(record, Attachment):
@@ -221,6 +242,7 @@ def _write_recovered(stream: Any, out: Any, source: Path, report: RecoveryReport
                 "corrupt_chunks": str(report.corrupt_chunks),
                 "orphan_messages": str(report.orphan_messages),
                 "source_was_complete": str(report.source_was_complete).lower(),
+                "recording_complete": str(report.recording_complete).lower(),
                 "stop_reason": report.stop_reason,
                 "recovered_wall_ns": str(time.time_ns()),
             }

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import statistics
 import threading
 import time
@@ -23,7 +24,7 @@ import zenoh
 
 from robot_ctl import messages
 from robot_ctl.errors import DataError, UsageError
-from robot_ctl.record.reader import open_trial
+from robot_ctl.record.reader import TrialReader, open_trial
 from robot_ctl.record.writer import TRIAL_METADATA
 from robot_ctl.telemetry import keys
 
@@ -56,8 +57,12 @@ def key_for(robot: str, topic: str) -> str:
     return f"{keys.ROOT}/{keys.validate_robot_name(robot)}/{topic.strip('/')}"
 
 
+MIN_RATE = 0.01  # slower than 100× real time is a typo, not a replay
+
+
 def parse_rate(text: str) -> float | None:
-    """`--rate` value: a positive factor (1.0 = real time) or `max` (None: no waiting)."""
+    """`--rate` value: a time factor of at least MIN_RATE (1.0 = real time) or `max` (None: no
+    waiting)."""
     if text.strip().lower() == "max":
         return None
     try:
@@ -67,6 +72,11 @@ def parse_rate(text: str) -> float | None:
     if not rate > 0 or rate == float("inf"):
         raise UsageError(
             f"--rate {text!r} is not a positive number", "use e.g. --rate 1.0, 0.5, 4 or max"
+        )
+    if rate < MIN_RATE:
+        raise UsageError(
+            f"--rate {text} would replay {1 / rate:.3g} times slower than the trial ran",
+            f"use a rate of at least {MIN_RATE:g} (e.g. --rate 0.1 for ten times slower)",
         )
     return rate
 
@@ -104,6 +114,31 @@ def normalise_topics(requested: Sequence[str] | None, available: Iterable[str]) 
         if topic not in chosen:
             chosen.append(topic)
     return chosen
+
+
+def check_replayable(
+    trial: TrialReader, topics: Sequence[str] | None = None, robot: str | None = None
+) -> tuple[str, list[str]]:
+    """The robot name and topics a replay of `trial` would use, checked before anything is sent.
+
+    UsageError for a topic that is not in the trial; DataError (naming the file) when the trial
+    names no usable robot or holds no message on the chosen topics: nothing to replay.
+    """
+    try:
+        name = robot_name(trial.metadata(), robot)
+    except DataError as err:
+        raise DataError(f"{trial.path}: {err.message}", err.fix) from None
+    counts = trial.topics()
+    chosen = normalise_topics(topics, counts)
+    stats_known = trial.summary.statistics is not None
+    if not chosen or (stats_known and sum(counts[t] for t in chosen) == 0):
+        which = " ".join(chosen) if chosen else " ".join(LIVE_TOPICS)
+        raise DataError(
+            f"{trial.path} holds no messages on {which}: nothing to replay",
+            "replay a trial recorded with `robotctl run --record DIR` (`robotctl info` shows "
+            "its topics), or name topics that have messages with --topics",
+        )
+    return name, chosen
 
 
 SUBSCRIBER_SETTLE_S = 0.1
@@ -149,11 +184,15 @@ def replay_trial(
     `robotctl/<robot>/alive` and answers `robotctl/<robot>/info` with the recorded `trial`
     metadata plus `replay_of`, like a live run. Setting `stop` ends it early.
     """
-    if rate is not None and not rate > 0:
+    if rate is not None and not (rate > 0 and math.isfinite(rate)):
         raise UsageError(f"rate must be > 0, got {rate}", "use a positive factor or max")
+    if not (math.isfinite(wait_for_subscriber_s) and wait_for_subscriber_s >= 0):
+        raise UsageError(
+            f"wait for a subscriber of {wait_for_subscriber_s} s: must be a finite number >= 0",
+            "e.g. --wait-subscriber 3 (0 = do not wait)",
+        )
     with open_trial(path) as trial:
-        name = robot_name(trial.metadata(), robot)
-        chosen = normalise_topics(topics, trial.topics())
+        name, chosen = check_replayable(trial, topics, robot)
         report = ReplayReport(robot=name, by_topic=dict.fromkeys(chosen, 0))
         publishers = {
             topic: session.declare_publisher(
@@ -175,7 +214,7 @@ def replay_trial(
                 token = session.liveliness().declare_token(keys.alive_key(name))
             began = time.monotonic()
             report.subscriber_found = _wait_for_subscriber(
-                publishers.values(), max(0.0, wait_for_subscriber_s)
+                publishers.values(), wait_for_subscriber_s
             )
             report.waited_for_subscriber_s = time.monotonic() - began
             _send_all(trial.iter_messages(chosen), publishers, rate, stop, report)
