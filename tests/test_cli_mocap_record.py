@@ -15,6 +15,7 @@ import pytest
 from mcap.reader import make_reader
 
 from robot_ctl.errors import ExitCode
+from robot_ctl.record.writer import decode_raw_mocap
 from sim_backend.natnet_server import SimNatNetServer, encode_server_info
 
 FIXTURES = Path("/work/shared/fixtures/natnet")
@@ -155,7 +156,14 @@ def test_frames_in_another_layout_than_claimed_fail_and_say_why(tmp_path) -> Non
     assert "recorded 0 frames" in proc.stdout
     assert "but none was usable as NatNet 3.0" in proc.stderr
     assert "malformed" in proc.stderr and "fix:" in proc.stderr
-    assert not out.exists()
+    # Nothing the server sent is lost: every datagram is in /mocap/raw, byte for byte.
+    assert "kept the" in proc.stderr and str(out) in proc.stderr
+    topics = read_topics(out)
+    assert "/mocap" not in topics and len(topics["/mocap/raw"]) > 200
+    datagram, _, source = decode_raw_mocap(
+        json.dumps(topics["/mocap/raw"][0], separators=(",", ":")).encode()
+    )
+    assert int.from_bytes(datagram[:2], "little") == 7 and source[0] == "127.0.0.1"
 
 
 def test_a_wrong_data_port_warns_and_fails_naming_the_reported_port(tmp_path) -> None:

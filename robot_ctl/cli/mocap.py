@@ -139,8 +139,15 @@ def record_command(args: argparse.Namespace) -> int:
     )
     problem = ingest.no_frames_problem(waited_s)
     if problem is not None:
-        args.out.unlink(missing_ok=True)  # a trial without a single frame is no recording
         message, fix = problem
+        undecoded = ingest.client.stats.frame_datagrams
+        if undecoded:  # their bytes are in /mocap/raw: a later decoder may read them
+            raise MocapError(
+                f"{message}; kept the {undecoded} undecoded frame datagrams in {args.out} "
+                "(/mocap/raw)",
+                fix,
+            )
+        args.out.unlink(missing_ok=True)  # a trial without a single datagram is no recording
         raise MocapError(f"{message}; removed the empty {args.out}", fix)
     return ExitCode.OK
 

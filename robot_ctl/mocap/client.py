@@ -65,6 +65,8 @@ log = logging.getLogger(__name__)
 
 FrameCallback = Callable[[FrameOfData, bytes, int, tuple[str, int]], None]
 """on_frame(frame, raw datagram bytes, receive time ns on time.monotonic_ns, (source ip, port))."""
+DatagramCallback = Callable[[bytes, int, tuple[str, int]], None]
+"""on_datagram(raw datagram bytes, receive time ns on time.monotonic_ns, (source ip, port))."""
 
 RECEIVE_BUFFER_BYTES = 65536  # larger than any UDP/IPv4 datagram: nothing is cut short
 CLIENT_NATNET_VERSION = NatNetVersion(4, 1)
@@ -181,7 +183,9 @@ class NatNetClient:
     `server`: the server's IP; `command_port`/`data_port`: its command port and the local port
     data arrives on (0 = any free port, see `data_address`); `multicast_group`: join this group
     for data (on the interface `local_ip`) instead of unicast; `on_frame`: called per decoded
-    frame. `natnet_version` overrides the version used to decode frames (needed when there is no
+    frame; `on_datagram`: called, before decoding, with every datagram the server sent to the data
+    socket, decodable or not (for `/mocap/raw`, so a trial can be re-parsed by a later decoder).
+    `natnet_version` overrides the version used to decode frames (needed when there is no
     command channel: `use_command_channel=False`, e.g. when listening to a replayed capture).
     """
 
@@ -199,6 +203,7 @@ class NatNetClient:
         on_server_info: Callable[[ServerInfo], None] | None = None,
         on_model_definitions: Callable[[ModelDefinitions], None] | None = None,
         on_echo: Callable[[EchoSample], None] | None = None,
+        on_datagram: DatagramCallback | None = None,
         echo_interval_s: float = 1.0,
         echo_burst: int = 10,
         echo_burst_interval_s: float = 0.02,
@@ -230,6 +235,7 @@ class NatNetClient:
         self.on_server_info = on_server_info
         self.on_model_definitions = on_model_definitions
         self.on_echo = on_echo
+        self.on_datagram = on_datagram
         self.use_command_channel = use_command_channel
         self.version_override = (
             NatNetVersion.parse(natnet_version) if natnet_version is not None else None
@@ -428,6 +434,8 @@ class NatNetClient:
             return
         if message_id == MessageId.FRAMEOFDATA:
             stats.frame_datagrams += 1
+        if not on_command_socket:
+            self._call(self.on_datagram, data, receive_ns, source)
         message = parse_packet(data, self.natnet_version)
         if isinstance(message, Rejected):
             if message.reason == "no_version" and message.message_id == MessageId.FRAMEOFDATA:

@@ -2,7 +2,8 @@
 
 Each frame is encoded once (`messages.encode("mocap", ...)`) with `t_ns` = its mid-exposure time
 on the controller's monotonic clock; the same bytes go to the trial file and to zenoh. The raw
-datagram also goes to `/mocap/raw`, so a trial can be re-parsed later. Echo round trips, server
+datagram, and every other datagram the server sends to the data port (undecodable, refused or
+not a frame), goes to `/mocap/raw`, so a trial can be re-parsed later. Echo round trips, server
 info and model definitions are stored as metadata records when the ingest stops.
 """
 
@@ -83,6 +84,7 @@ class MocapIngest:
             local_ip=target.local_ip,
             on_frame=self._on_frame,
             on_echo=self._on_echo,
+            on_datagram=self._on_datagram if recorder is not None else None,
         )
 
     def start(
@@ -189,6 +191,10 @@ class MocapIngest:
         with self._lock:
             self._echoes.append(sample.to_message())
 
+    def _on_datagram(self, raw: bytes, receive_ns: int, source: tuple[str, int]) -> None:
+        assert self.recorder is not None
+        self.recorder.log_raw_mocap(raw, receive_ns, source)
+
     def _on_frame(
         self, frame: FrameOfData, raw: bytes, receive_ns: int, source: tuple[str, int]
     ) -> None:
@@ -200,7 +206,6 @@ class MocapIngest:
         self.frames += 1
         self.last_frame_ns, self.last_frame_number = receive_ns, frame.frame_number
         if self.recorder is not None:
-            self.recorder.log_raw_mocap(raw, receive_ns, source)
             self.recorder.log_mocap(payload, message, t_ns)
         if self.publish is not None:
             self.publish("mocap", payload)
