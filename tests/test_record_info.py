@@ -11,7 +11,7 @@ from robot_ctl import messages
 from robot_ctl.cli import main
 from robot_ctl.errors import DataError
 from robot_ctl.record import TrialRecorder
-from robot_ctl.record.info import trial_info
+from robot_ctl.record.info import frame_number_accounting, trial_info
 
 T0 = 2_000_000_000_000
 FRAME_NS = 2_777_778  # 360 FPS
@@ -128,3 +128,32 @@ def test_info_takes_several_files_and_reports_each_bad_one(
     # One file alone: one JSON object, as before.
     assert main(["info", str(first), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["path"] == str(first)
+
+
+def test_frame_numbers_a_restart_reordering_and_a_repeat_are_not_drops() -> None:
+    # 1..100, then 103 before 102 (reordered), 101 never comes (a drop), 103 again (a repeat),
+    # then Motive restarts at 5 and runs to 50 without a hole.
+    frames = [*range(1, 101), 103, 102, 103, 104, *range(5, 51)]
+    assert frame_number_accounting(frames) == {
+        "dropped_frames": 1,
+        "drop_events": 1,
+        "repeated": 1,
+        "out_of_order": 1,
+        "restarts": 1,
+    }
+    assert frame_number_accounting(list(range(7000, 7100)))["dropped_frames"] == 0
+
+
+def test_info_text_names_a_restarted_numbering(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "restart.mcap"
+    with TrialRecorder(path, {"gait": "body60", "robot": "n6"}) as rec:
+        t = T0
+        for number in [*range(9000, 9300), *range(1, 300)]:
+            t += FRAME_NS
+            body = {"frame_number": number, "labeled_markers": []}
+            rec.log("mocap", messages.encode("mocap", body, t), t)
+    mocap = trial_info(path)["mocap"]
+    assert mocap["dropped_frames"] == 0 and mocap["restarts"] == 1, mocap
+    assert main(["info", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "0 dropped" in text and "1 numbering restarts" in text, text

@@ -8,11 +8,13 @@ import json
 import re
 import statistics
 from array import array
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
+from robot_ctl.mocap.sanity import REORDER_WINDOW
 from robot_ctl.record.reader import open_trial
 from robot_ctl.record.recover import recording_was_complete
 from robot_ctl.record.writer import (
@@ -55,18 +57,50 @@ def _frame_number(payload: bytes) -> int | None:
     return int(value) if isinstance(value, int) else None
 
 
+def frame_number_accounting(frames: Sequence[int]) -> dict[str, int]:
+    """Drops, repeats and restarts in a file's mocap frame numbers (in log-time order).
+
+    A number more than `REORDER_WINDOW` below the newest one starts a new numbering (Motive
+    restarted, a take looped: `restarts`); within one numbering, numbers that never came are
+    `dropped_frames` (in `drop_events` runs), numbers that came twice `repeated`, and numbers
+    that came after a higher one `out_of_order` (reordered, not lost).
+    """
+    dropped = events = repeated = reordered = restarts = 0
+    seen: set[int] = set()
+    newest = frames[0]
+
+    def close(numbers: set[int]) -> tuple[int, int]:
+        ordered = sorted(numbers)
+        holes = [b - a - 1 for a, b in pairwise(ordered) if b - a > 1]
+        return sum(holes), len(holes)
+
+    for number in frames:
+        if number < newest - REORDER_WINDOW:
+            lost, runs = close(seen)
+            dropped, events, restarts = dropped + lost, events + runs, restarts + 1
+            seen, newest = set(), number
+        if number in seen:
+            repeated += 1
+            continue
+        if number < newest:
+            reordered += 1
+        seen.add(number)
+        newest = max(newest, number)
+    lost, runs = close(seen)
+    return {
+        "dropped_frames": dropped + lost,
+        "drop_events": events + runs,
+        "repeated": repeated,
+        "out_of_order": reordered,
+        "restarts": restarts,
+    }
+
+
 def _mocap_summary(mocap: _MocapStats, start_ns: int) -> dict[str, Any]:
     frames, times = mocap.frames, mocap.times
     out: dict[str, Any] = {"frames": len(times)}
     if frames:
-        diffs = [b - a for a, b in pairwise(frames)]
-        out.update(
-            first_frame=frames[0],
-            last_frame=frames[-1],
-            dropped_frames=sum(d - 1 for d in diffs if d > 1),
-            drop_events=sum(1 for d in diffs if d > 1),
-            repeated_or_backward=sum(1 for d in diffs if d <= 0),
-        )
+        out.update(first_frame=frames[0], last_frame=frames[-1], **frame_number_accounting(frames))
     if len(times) >= 3:
         intervals = [b - a for a, b in pairwise(times)]
         median = statistics.median(intervals)
@@ -224,8 +258,13 @@ def format_info(info: dict[str, Any]) -> str:
                 f" ({m['first_frame']}..{m['last_frame']}), {m['dropped_frames']} dropped "
                 f"in {m['drop_events']} gaps of frame number"
             )
-            if m["repeated_or_backward"]:
-                text += f", {m['repeated_or_backward']} repeated/backward"
+            for key, what in (
+                ("out_of_order", "out of order"),
+                ("repeated", "repeated"),
+                ("restarts", "numbering restarts"),
+            ):
+                if m.get(key):
+                    text += f", {m[key]} {what}"
         lines.append(text)
         if "gaps" in m:
             lines.append(
