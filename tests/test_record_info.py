@@ -157,3 +157,15 @@ def test_info_text_names_a_restarted_numbering(tmp_path: Path, capsys) -> None:
     assert main(["info", str(path)]) == 0
     text = capsys.readouterr().out
     assert "0 dropped" in text and "1 numbering restarts" in text, text
+
+
+def test_info_text_cuts_long_metadata_values_and_json_keeps_them(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "clock.mcap"
+    echoes = json.dumps([{"rtt_ns": 200_000 + i, "server_ticks": i} for i in range(400)])
+    with TrialRecorder(path, {"gait": "body60", "robot": "n6"}) as rec:
+        rec.add_metadata("natnet_clock", {"echoes": echoes})
+    assert main(["info", str(path)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "natnet_clock" in x)
+    assert len(line) < 250 and f"({len(echoes)} characters; --json shows all)" in line
+    assert main(["info", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["other_metadata"]["natnet_clock"]["echoes"] == echoes

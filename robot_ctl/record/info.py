@@ -28,6 +28,7 @@ MOCAP_TOPIC = "/mocap"
 # A mocap interval longer than this many median intervals counts as a time gap.
 GAP_FACTOR = 1.5
 MAX_LISTED_GAPS = 20
+MAX_SHOWN_VALUE_CHARS = 120  # longer metadata values are cut in the text view
 
 _FRAME_NUMBER = re.compile(rb'"frame_number":(-?\d+)')
 
@@ -94,6 +95,13 @@ def frame_number_accounting(frames: Sequence[int]) -> dict[str, int]:
         "out_of_order": reordered,
         "restarts": restarts,
     }
+
+
+def _short(value: str, limit: int = MAX_SHOWN_VALUE_CHARS) -> str:
+    """A metadata value for the text view: long ones (every echo round trip) are cut."""
+    if len(value) <= limit:
+        return value
+    return f"{value[:limit]}… ({len(value)} characters; --json shows all)"
 
 
 def _mocap_summary(mocap: _MocapStats, start_ns: int) -> dict[str, Any]:
@@ -242,7 +250,9 @@ def format_info(info: dict[str, Any]) -> str:
             for key, value in sorted(meta.items())
         )
     for name, values in sorted(info["other_metadata"].items()):
-        lines.append(f"  metadata {name}: " + ", ".join(f"{k}={v}" for k, v in values.items()))
+        lines.append(
+            f"  metadata {name}: " + ", ".join(f"{k}={_short(v)}" for k, v in values.items())
+        )
     lines.append("  topics:")
     width = max((len(t) for t in info["topics"]), default=6)
     for topic, t in info["topics"].items():
