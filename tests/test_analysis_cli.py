@@ -158,3 +158,14 @@ def test_bad_flags_are_usage_errors(trials, flags, message, capsys) -> None:
 def test_a_glob_that_matches_nothing_is_a_usage_error(tmp_path: Path, capsys) -> None:
     assert main(["analyze", str(tmp_path / "*.mcap"), "--table"]) == ExitCode.USAGE
     assert "no trial file matches" in capsys.readouterr().err
+
+
+def test_a_transient_longer_than_the_trial_is_named_in_the_notes(trials, capsys) -> None:
+    out = str(trials.parent / "out")
+    argv = ["analyze", str(trials / "a_body60.mcap"), "--json", "--no-plots", "--out", out]
+    assert main([*argv, "--transient", "99"]) == 0
+    notes = json.loads(capsys.readouterr().out)["notes"]
+    assert any("--transient 99 leaves 0 limit cycle(s) of the trial's 3" in n for n in notes)
+    assert any("pass --transient 1 or less" in n for n in notes), notes
+    assert main([*argv, "--transient", "1"]) == 0
+    assert not any("--transient" in n for n in json.loads(capsys.readouterr().out)["notes"])

@@ -190,6 +190,13 @@ def analyze_trial(
     )
     if len(cycles) == 0:
         raise no_cycle_error(trial, cycles)
+    given = options.transient_cycles
+    if given is not None and int(cycles.limit.sum()) < 2:
+        notes.append(
+            f"--transient {given} leaves {int(cycles.limit.sum())} limit cycle(s) of the trial's "
+            f"{len(cycles)}: the step length is the mean over all cycles, transient included; "
+            f"pass --transient {max(len(cycles) - 2, 0)} or less"
+        )
     stance = stance_intervals(trial, joints, options.lift_threshold_rad)
     trim = options.stance_trim
     if trim is None:
