@@ -308,3 +308,16 @@ def test_a_few_foreign_cmd_payloads_are_left_out_and_named_in_a_note(
     assert any(note in n for n in result.notes)
     reference = analyze_trial(good)
     assert result.step_length_m == pytest.approx(reference.step_length_m, rel=1e-6)
+
+
+def test_mocap_that_cannot_be_decoded_is_not_called_missing(tmp_path: Path, good: Path) -> None:
+    broken = _copy(
+        good,
+        tmp_path / "broken_mocap.mcap",
+        set(),
+        lambda topic, data: b"[1, 2" if topic == "/mocap" else data,
+    )
+    with pytest.raises(DataError) as caught:
+        analyze_trial(broken)
+    assert "could be decoded" in caught.value.message
+    assert "no mocap frame arrived" not in caught.value.message

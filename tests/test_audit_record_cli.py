@@ -10,13 +10,11 @@ import sys
 from pathlib import Path
 
 import pytest
-from mcap.reader import make_reader
-from mcap.writer import Writer
 
 from robot_ctl import messages
 from robot_ctl.analysis import SyntheticSpec, analyze_trial, load_trial, write_synthetic_trial
 from robot_ctl.cli import main
-from robot_ctl.errors import DataError, ExitCode
+from robot_ctl.errors import ExitCode
 from robot_ctl.record import TrialRecorder
 from robot_ctl.record.info import format_info, trial_info
 from robot_ctl.record.recover import recover_trial
@@ -156,34 +154,6 @@ def test_a_cycle_without_any_mocap_pose_has_no_heading(tmp_path: Path) -> None:
     assert blind, rows
     assert all(row["heading_deg"] is None and not row["valid"] for row in blind)
     assert all(row["heading_deg"] is not None for row in rows if row["valid"])
-
-
-def test_mocap_that_cannot_be_decoded_is_not_called_missing(
-    tmp_path: Path, synthetic: Path
-) -> None:
-    broken = tmp_path / "broken_mocap.mcap"
-    with open(synthetic, "rb") as stream, open(broken, "wb") as out:
-        reader = make_reader(stream)
-        writer = Writer(out)
-        writer.start(profile="", library="test-copy")
-        channels: dict[int, int] = {}
-        for schema, channel, message in reader.iter_messages():
-            if channel.id not in channels:
-                schema_id = writer.register_schema(schema.name, schema.encoding, schema.data)
-                channels[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding, schema_id
-                )
-            data = b"[1, 2" if channel.topic == "/mocap" else message.data
-            writer.add_message(channels[channel.id], message.log_time, data, message.publish_time)
-        for record in reader.iter_metadata():
-            writer.add_metadata(record.name, dict(record.metadata))
-        for a in reader.iter_attachments():
-            writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-        writer.finish()
-    with pytest.raises(DataError) as caught:
-        load_trial(broken)
-    assert "could be decoded" in caught.value.message
-    assert "no mocap frame arrived" not in caught.value.message
 
 
 def test_recover_json_reports_whether_the_recording_is_complete(
