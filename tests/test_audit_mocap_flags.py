@@ -94,7 +94,8 @@ def test_sim_mocap_refuses_a_broadcast_client() -> None:
         "sim", "mocap", "--command-port", "0", "--client", "255.255.255.255", "--duration", "1"
     )
     assert proc.returncode == ExitCode.USAGE, proc.stderr
-    assert "--client 255.255.255.255" in proc.stderr and "fix:" in proc.stderr
+    assert "--client 255.255.255.255: the simulated OptiTrack sends unicast only" in proc.stderr
+    assert "fix:" in proc.stderr
     assert "Traceback" not in proc.stderr and "NatNet" not in proc.stdout
 
 

@@ -566,7 +566,11 @@ def _check_mocap_flags(args: argparse.Namespace) -> None:
         raise UsageError(
             f"--client {args.client!r} is not an IPv4 address", "e.g. --client 127.0.0.1"
         ) from None
-    if address.is_multicast or address.is_unspecified:
+    if (
+        address.is_multicast
+        or address.is_unspecified
+        or address == ipaddress.IPv4Address("255.255.255.255")
+    ):
         raise UsageError(
             f"--client {args.client}: the simulated OptiTrack sends unicast only",
             "pass the receiving host's address, e.g. --client 127.0.0.1",
