@@ -22,11 +22,13 @@ QUICK = {
     "model": ["--naive-gaits", "4"],
     "record": ["--duration", "1", "--messages", "2000", "--repeats", "1"],
     "analyze": ["--minutes", "0.2", "--naive-minutes", "0.1", "--repeats", "1"],
+    "host_noise": ["--seconds", "0.5"],
 }
 KEYS = {
     "loop": ("rates", "tick_cpu_us"),
     "model": ("sweep_s", "naive_sweep_s"),
     "record": ("msgs_per_s", "plain_msgs_per_s", "ratio"),
+    "host_noise": ("sleep_overshoot_p99_us", "stalls_per_s", "stolen_fraction", "quiet"),
 }
 RATE_KEYS = (
     "hz",

@@ -1,0 +1,104 @@
+"""Probe: is this machine quiet enough for tools/bench/loop.py's figures to mean anything?
+
+A loop on one CPU at 200 Hz that sleeps until 2 ms before each deadline and then spins (the
+scheduler's own pattern), under SCHED_FIFO where the OS permits. It reports how late the sleeps
+wake (`sleep_overshoot_*_us`: the host's wake-up latency) and the stalls seen while spinning
+(`stalls_per_s`, `stolen_fraction`: time the thread was not running although it was runnable).
+On a quiet host the overshoot p99 stays well under the 2 ms spin margin; when it reaches it, the
+loop benchmark measures the host's stalls, not the scheduler (its p99 ratio tends to 1).
+
+    python tools/bench/host_noise.py --json [--seconds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+PERIOD_NS = 5_000_000  # 200 Hz
+SPIN_NS = 2_000_000  # the scheduler's default spin margin at 200 Hz
+STALL_NS = 50_000  # a clock step this long while spinning is a stall
+QUIET_OVERSHOOT_P99_US = 1000.0  # half the spin margin: a quiet host by this probe's measure
+
+
+def _pin_and_raise_priority() -> str | None:
+    """Pin to the last CPU and ask for SCHED_FIFO; the reason when the OS refused, else None."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpus[-1]})
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except (AttributeError, OSError) as err:
+        return f"ran without SCHED_FIFO/affinity: {err}"
+    return None
+
+
+def probe(seconds: float) -> dict[str, object]:
+    """Run the probe for `seconds` s; figures in µs, counts per second of spinning."""
+    refused = _pin_and_raise_priority()
+    clock = time.perf_counter_ns
+    overshoot: list[int] = []
+    stalls: list[int] = []
+    spun_ns = 0
+    deadline = clock() + PERIOD_NS
+    end = clock() + int(seconds * 1e9)
+    while deadline < end:
+        wake_at = deadline - SPIN_NS
+        remaining = wake_at - clock()
+        if remaining > 0:
+            time.sleep(remaining / 1e9)
+        last = clock()
+        overshoot.append(max(0, last - wake_at))
+        start = last
+        while last < deadline:
+            now = clock()
+            if now - last > STALL_NS:
+                stalls.append(now - last)
+            last = now
+        spun_ns += last - start
+        deadline += PERIOD_NS
+    over = np.array(overshoot, dtype=float) / 1e3
+    stall = np.array(stalls or [0], dtype=float) / 1e3
+    p99 = float(np.percentile(over, 99))
+    return {
+        "bench": "host_noise",
+        "seconds": seconds,
+        "realtime": refused or "SCHED_FIFO on one CPU",
+        "sleep_overshoot_p50_us": round(float(np.percentile(over, 50)), 1),
+        "sleep_overshoot_p99_us": round(p99, 1),
+        "sleep_overshoot_max_us": round(float(over.max()), 1),
+        "stalls_per_s": round(len(stalls) / max(spun_ns / 1e9, 1e-9), 1),
+        "stall_max_us": round(float(stall.max()), 1),
+        "stolen_fraction": round(sum(stalls) / max(spun_ns, 1), 4),
+        "quiet": p99 < QUIET_OVERSHOOT_P99_US,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the probe's figures (one JSON object with --json). Returns 0."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--seconds", type=float, default=5.0, help="how long to probe (s)")
+    args = parser.parse_args(argv)
+    if not args.seconds > 0:
+        parser.error("--seconds must be > 0")
+    report = probe(args.seconds)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(
+            f"sleep overshoot p50/p99/max {report['sleep_overshoot_p50_us']}/"
+            f"{report['sleep_overshoot_p99_us']}/{report['sleep_overshoot_max_us']} µs; "
+            f"{report['stalls_per_s']} stalls/s while spinning (max {report['stall_max_us']} µs, "
+            f"{100 * float(report['stolen_fraction']):.1f} % stolen); "
+            f"{'quiet' if report['quiet'] else 'NOT quiet: loop.py figures measure the host'}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
