@@ -157,6 +157,15 @@ def parse_version(text: str) -> tuple[int, int]:
     return major, minor
 
 
+def is_unicast(address: ipaddress.IPv4Address) -> bool:
+    """False for the unspecified address, a multicast group and the broadcast address."""
+    return not (
+        address.is_unspecified
+        or address.is_multicast
+        or address == ipaddress.IPv4Address("255.255.255.255")
+    )
+
+
 def unicast_problem(host: str) -> str | None:
     """Why frames cannot be sent unicast to `host` (an IPv4 address), or None if they can.
 
@@ -167,11 +176,7 @@ def unicast_problem(host: str) -> str | None:
         address = ipaddress.IPv4Address(host)
     except ValueError:
         return f"{host!r} is not an IPv4 address"
-    if (
-        address.is_unspecified
-        or address.is_multicast
-        or address == ipaddress.IPv4Address("255.255.255.255")
-    ):
+    if not is_unicast(address):
         return f"{host} is not a unicast address (the simulated OptiTrack sends unicast only)"
     return None
 

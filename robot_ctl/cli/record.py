@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
-from robot_ctl.errors import ExitCode, RobotCtlError, UsageError
+from robot_ctl.errors import ExitCode, RobotCtlError
 from robot_ctl.telemetry.session import add_zenoh_flags
 
 
@@ -114,16 +113,16 @@ def run_info(args: argparse.Namespace) -> int:
 def run_replay(args: argparse.Namespace) -> int:
     """Handler of `robotctl replay`: opens a zenoh session, replays, always closes it."""
     from robot_ctl.record.reader import open_trial
-    from robot_ctl.record.replay import check_replayable, parse_rate, replay_trial
+    from robot_ctl.record.replay import (
+        check_replayable,
+        check_wait_for_subscriber,
+        parse_rate,
+        replay_trial,
+    )
     from robot_ctl.telemetry.session import config_from_args, open_session
 
     rate = parse_rate(args.rate)
-    wait = args.wait_subscriber
-    if not (math.isfinite(wait) and wait >= 0):
-        raise UsageError(
-            f"--wait-subscriber {wait:g} must be a finite number of seconds >= 0",
-            "e.g. --wait-subscriber 3 (0 = do not wait)",
-        )
+    check_wait_for_subscriber(args.wait_subscriber)
     # A bad file, topic or robot name is reported before any network is opened.
     with open_trial(args.trial) as trial:
         check_replayable(trial, args.topics, args.robot)

@@ -560,17 +560,15 @@ def _check_mocap_flags(args: argparse.Namespace) -> None:
                 f"--{flag.replace('_', '-')} {port} is not a UDP port",
                 f"pass {lowest}..65535",
             )
+    from sim_backend.natnet_server import is_unicast
+
     try:
         address = ipaddress.IPv4Address(args.client)
     except ValueError:
         raise UsageError(
             f"--client {args.client!r} is not an IPv4 address", "e.g. --client 127.0.0.1"
         ) from None
-    if (
-        address.is_multicast
-        or address.is_unspecified
-        or address == ipaddress.IPv4Address("255.255.255.255")
-    ):
+    if not is_unicast(address):
         raise UsageError(
             f"--client {args.client}: the simulated OptiTrack sends unicast only",
             "pass the receiving host's address, e.g. --client 127.0.0.1",

@@ -116,6 +116,15 @@ def normalise_topics(requested: Sequence[str] | None, available: Iterable[str]) 
     return chosen
 
 
+def check_wait_for_subscriber(seconds: float) -> None:
+    """UsageError unless `seconds` (how long to wait for a subscriber) is finite and >= 0."""
+    if not (math.isfinite(seconds) and seconds >= 0):
+        raise UsageError(
+            f"--wait-subscriber {seconds:g} must be a finite number of seconds >= 0",
+            "e.g. --wait-subscriber 3 (0 = do not wait)",
+        )
+
+
 def check_replayable(
     trial: TrialReader, topics: Sequence[str] | None = None, robot: str | None = None
 ) -> tuple[str, list[str]]:
@@ -186,11 +195,7 @@ def replay_trial(
     """
     if rate is not None and not (rate > 0 and math.isfinite(rate)):
         raise UsageError(f"rate must be > 0, got {rate}", "use a positive factor or max")
-    if not (math.isfinite(wait_for_subscriber_s) and wait_for_subscriber_s >= 0):
-        raise UsageError(
-            f"wait for a subscriber of {wait_for_subscriber_s} s: must be a finite number >= 0",
-            "e.g. --wait-subscriber 3 (0 = do not wait)",
-        )
+    check_wait_for_subscriber(wait_for_subscriber_s)
     with open_trial(path) as trial:
         name, chosen = check_replayable(trial, topics, robot)
         report = ReplayReport(robot=name, by_topic=dict.fromkeys(chosen, 0))
