@@ -420,7 +420,7 @@ def _many(
         rows.append(trial_row(analysis, labels[path]))
     written: list[str] = []
     if args.csv:
-        written.append(str(_write_csv(rows, Path(args.csv), paths)))
+        written.append(str(_write_csv(rows, Path(args.csv))))
     if args.heatmap:
         out_dir = Path(args.out or "analysis")
         try:
@@ -477,12 +477,11 @@ def _check_csv_target(path: Path, trials: list[Path]) -> None:
         )
 
 
-def _write_csv(rows: list[dict], path: Path, trials: list[Path]) -> Path:
-    """`write_csv`, with a file that cannot be written reported as a UsageError naming it; never
-    over a directory, one of the `trials` or any other MCAP file."""
+def _write_csv(rows: list[dict], path: Path) -> Path:
+    """`write_csv`, with a file that cannot be written reported as a UsageError naming it (the
+    target was checked by `_check_csv_target` before the analysis)."""
     from robot_ctl.analysis.table import write_csv
 
-    _check_csv_target(path, trials)
     try:
         return write_csv(rows, path)
     except OSError as err:
