@@ -82,7 +82,7 @@ class Protocol1Server:
 
     def listening(self, servo: AX12AServo) -> bool:
         """True when the servo's baud rate matches the bus within the UART tolerance."""
-        return servo.memory[4] in self._baud_registers
+        return servo.baud_register in self._baud_registers
 
     def handle(self, packet: InstructionPacket) -> Reply | None:
         """Execute one instruction packet; return the status packet to send, or None."""

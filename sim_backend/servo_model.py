@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 from robot_ctl.hal.control_table import CONTROL_TABLE, MEMORY_SIZE, ControlItem, item
@@ -92,6 +92,20 @@ class ComplianceCurve:
     slope: float
     punch: float
     cap: float
+    # Derived once (curves are cached per register set, see `_curve_for`): the slope's decay rate
+    # k = (1 − punch) v0 / slope, the offset with speed = k (e + offset) on the slope, and the
+    # error above which the speed is capped or saturated rather than on the slope's linear part.
+    _k: float = field(init=False, repr=False, compare=False)
+    _offset: float = field(init=False, repr=False, compare=False)
+    _linear_top: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        v0 = NO_LOAD_TICKS_PER_S
+        k = (1.0 - self.punch) * v0 / self.slope
+        offset = (self.punch * v0 - k * self.margin) / k
+        object.__setattr__(self, "_k", k)
+        object.__setattr__(self, "_offset", offset)
+        object.__setattr__(self, "_linear_top", max((min(self.cap, v0) / k) - offset, self.margin))
 
     def speed(self, error: float) -> float:
         """Speed (ticks/s, >= 0) at position error `error` (ticks, >= 0)."""
@@ -105,11 +119,9 @@ class ComplianceCurve:
         Exact for the piecewise curve: constant speed where the output or the cap saturates,
         exponential decay (rate k = (1 − punch) v0 / slope) on the slope's linear part.
         """
-        v0 = NO_LOAD_TICKS_PER_S
-        k = (1.0 - self.punch) * v0 / self.slope
-        offset = (self.punch * v0 - k * self.margin) / k  # speed = k (e + offset) on the slope
-        # Error below which the speed is on the slope's linear part (not capped, not saturated).
-        linear_top = max((min(self.cap, v0) / k) - offset, self.margin)
+        k = self._k
+        offset = self._offset
+        linear_top = self._linear_top
         if error > linear_top:
             t_flat = (error - linear_top) / self.cap
             if dt <= t_flat:
@@ -132,6 +144,18 @@ class ComplianceCurve:
         return max(error - creep * dt, 0.0)
 
 
+@lru_cache(maxsize=4096)
+def _curve_for(margin: int, slope_register: int, punch_raw: int, speed_raw: int) -> ComplianceCurve:
+    """The compliance curve of one side of the goal from its raw registers (cached: a joint
+    advances hundreds of times a second with the same registers)."""
+    punch = min(punch_raw, 1023) / 1023.0
+    speed_raw &= 0x3FF
+    cap = NO_LOAD_TICKS_PER_S if speed_raw == 0 else speed_raw * SPEED_UNIT_TICKS_PER_S
+    return ComplianceCurve(
+        margin, compliance_slope_ticks(slope_register), punch, min(cap, NO_LOAD_TICKS_PER_S)
+    )
+
+
 class AX12AServo:
     """One emulated AX-12A: `memory` is its control table; time comes from `clock` (seconds).
 
@@ -150,7 +174,7 @@ class AX12AServo:
             raise ValueError(f"servo id {servo_id} outside 0..253")
         self.clock = clock
         self.firmware = firmware
-        self.memory = bytearray(MEMORY_SIZE)
+        self._memory = bytearray(MEMORY_SIZE)
         self.supply_voltage_v = SUPPLY_VOLTAGE_V
         self.ambient_temperature_c = AMBIENT_TEMPERATURE_C
         self.temperature_c = AMBIENT_TEMPERATURE_C
@@ -159,6 +183,7 @@ class AX12AServo:
         self._latched = 0
         self._condition = 0
         self._registered: tuple[int, bytes] | None = None
+        self._sensors_stale = False
         self._velocity = 0.0  # ticks/s, positive counter-clockwise
         self._load = 0.0
         for name in overrides:
@@ -178,8 +203,15 @@ class AX12AServo:
         self._publish_sensors()
 
     # ----------------------------------------------------------------- memory
+    @property
+    def memory(self) -> bytearray:
+        """The 50-byte control table, present values (36..43) up to the last advance."""
+        if self._sensors_stale:
+            self._publish_sensors()
+        return self._memory
+
     def _load_defaults(self, servo_id: int, position: int) -> None:
-        self.memory[:] = bytes(MEMORY_SIZE)
+        self._memory[:] = bytes(MEMORY_SIZE)
         for it in CONTROL_TABLE.values():
             if it.default is not None:
                 self._set(it.address, it.size, it.default)
@@ -190,12 +222,12 @@ class AX12AServo:
         self._set(_TORQUE_LIMIT, 2, self._u16(14))
 
     def _u16(self, address: int) -> int:
-        return self.memory[address] | self.memory[address + 1] << 8
+        return self._memory[address] | self._memory[address + 1] << 8
 
     def _set(self, address: int, size: int, value: int) -> None:
-        self.memory[address] = value & 0xFF
+        self._memory[address] = value & 0xFF
         if size == 2:
-            self.memory[address + 1] = value >> 8 & 0xFF
+            self._memory[address + 1] = value >> 8 & 0xFF
 
     def read_memory(self, address: int, length: int) -> bytes:
         """`length` bytes from `address`, after advancing the model; bytes past 49 read as 0."""
@@ -216,10 +248,10 @@ class AX12AServo:
         """
         end = address + len(data)
         touched = _writable_items(address, len(data))
-        locked = self.memory[_LOCK] == 1
+        locked = self._memory[_LOCK] == 1
         if touched is None or (locked and address < EEPROM_END):
             return AlarmBits.RANGE, None
-        image = bytearray(self.memory)
+        image = bytearray(self._memory)
         image[address:end] = data
         goal_touched = False
         for it in touched:
@@ -253,7 +285,7 @@ class AX12AServo:
 
     def _commit(self, address: int, length: int, image: bytearray) -> None:
         torque_limit_written = address < _TORQUE_LIMIT + 2 and address + length > _TORQUE_LIMIT
-        self.memory[:] = image
+        self._memory[:] = image
         if torque_limit_written and self._u16(_TORQUE_LIMIT) > 0:
             self._latched = 0
         self._evaluate_alarms()
@@ -264,7 +296,7 @@ class AX12AServo:
         error, image = self.check_write(address, bytes(data))
         if image is not None:
             self._registered = (address, bytes(data))
-            self.memory[_REGISTERED] = 1
+            self._memory[_REGISTERED] = 1
         return error | self.error_byte
 
     def action(self) -> bool:
@@ -273,13 +305,14 @@ class AX12AServo:
             return False
         address, data = self._registered
         self._registered = None
-        self.memory[_REGISTERED] = 0
+        self._memory[_REGISTERED] = 0
         self.write_memory(address, data)
         return True
 
     def factory_reset(self) -> None:
         """RESET: every item back to its factory default, ID 1, torque off; position kept."""
         self.advance()
+        self._publish_sensors()
         position = self._u16(36)
         self._load_defaults(1, position)
         self._registered = None
@@ -315,7 +348,7 @@ class AX12AServo:
         if dt <= 0.0:
             return
         self._last_t = t
-        mem = self.memory
+        mem = self._memory
         driving = mem[_TORQUE_ENABLE] == 1 and (mem[_TORQUE_LIMIT] or mem[_TORQUE_LIMIT + 1])
         if not driving or self._overload_condition():
             self._velocity = 0.0
@@ -327,22 +360,26 @@ class AX12AServo:
             self._advance_joint(dt)
         self._relax_temperature(dt)
         self._evaluate_alarms()
-        self._publish_sensors()
+        # Present values are written into memory when memory is next read (`memory`,
+        # `read_memory`), not on every advance: the world samples shafts a thousand times a
+        # second and reads registers far less often.
+        self._sensors_stale = True
 
     def _advance_joint(self, dt: float) -> None:
-        goal = float(self._u16(_GOAL))
+        mem = self._memory
+        goal = float(mem[_GOAL] | mem[_GOAL + 1] << 8)
         error = goal - self._position
         clockwise_of_goal = error > 0
-        margin = self.memory[26] if clockwise_of_goal else self.memory[27]
-        moving = self.memory[46] == 1
-        if abs(error) < 1e-9 or (not moving and abs(error) <= margin):
+        margin = mem[26] if clockwise_of_goal else mem[27]
+        if abs(error) < 1e-9 or (mem[46] != 1 and abs(error) <= margin):
             self._stand()
             return
-        slope = compliance_slope_ticks(self.memory[28] if clockwise_of_goal else self.memory[29])
-        punch = min(self._u16(_PUNCH), 1023) / 1023.0
-        speed_raw = self._u16(_SPEED) & 0x3FF
-        cap = NO_LOAD_TICKS_PER_S if speed_raw == 0 else speed_raw * SPEED_UNIT_TICKS_PER_S
-        curve = ComplianceCurve(margin, slope, punch, min(cap, NO_LOAD_TICKS_PER_S))
+        curve = _curve_for(
+            margin,
+            mem[28] if clockwise_of_goal else mem[29],
+            mem[_PUNCH] | mem[_PUNCH + 1] << 8,
+            mem[_SPEED] | mem[_SPEED + 1] << 8,
+        )
         remaining = curve.error_after(abs(error), dt)
         direction = 1.0 if error > 0 else -1.0
         if remaining <= 0.0:  # arrived during this step: standing now
@@ -350,17 +387,18 @@ class AX12AServo:
             self._stand()
             return
         self._position = goal - direction * remaining
-        if curve.speed(remaining) <= 0.0:  # Punch 0: stopped at the margin's edge
+        speed = curve.speed(remaining)
+        if speed <= 0.0:  # Punch 0: stopped at the margin's edge
             self._stand()
             return
-        self._velocity = direction * curve.speed(remaining)
+        self._velocity = direction * speed
         self._load = self._moving_load()
-        self.memory[46] = 1
+        mem[46] = 1
 
     def _stand(self) -> None:
         self._velocity = 0.0
         self._load = self._holding_load()
-        self.memory[46] = 0
+        self._memory[46] = 0
 
     def _advance_wheel(self, dt: float) -> None:
         raw = self._u16(_SPEED)
@@ -369,7 +407,7 @@ class AX12AServo:
         self._velocity = direction * fraction * NO_LOAD_TICKS_PER_S
         self._position = (self._position + self._velocity * dt) % 1024.0
         self._load = self._moving_load() if fraction else self._holding_load()
-        self.memory[46] = 1 if fraction else 0
+        self._memory[46] = 1 if fraction else 0
 
     def _moving_load(self) -> float:
         sign = 1.0 if self._velocity > 0 else -1.0
@@ -383,7 +421,7 @@ class AX12AServo:
         return max(-limit, min(limit, -self.external_load))
 
     def _overload_condition(self) -> bool:
-        if self.memory[_TORQUE_ENABLE] != 1:
+        if self._memory[_TORQUE_ENABLE] != 1:
             return False
         limit = self._u16(_TORQUE_LIMIT) / 1023.0
         return self._overload_injected or abs(self.external_load) > limit
@@ -397,42 +435,40 @@ class AX12AServo:
     def _evaluate_alarms(self) -> None:
         condition = 0
         volts_x10 = round(self.supply_voltage_v * 10)
-        if not self.memory[12] <= volts_x10 <= self.memory[13]:
+        if not self._memory[12] <= volts_x10 <= self._memory[13]:
             condition |= AlarmBits.INPUT_VOLTAGE
-        if self.temperature_c > self.memory[11]:
+        if self.temperature_c > self._memory[11]:
             condition |= AlarmBits.OVERHEATING
         if self._overload_condition():
             condition |= AlarmBits.OVERLOAD
-        shutdown = condition & self.memory[18]
+        shutdown = condition & self._memory[18]
         if shutdown:
             self._latched |= shutdown
             self._set(_TORQUE_LIMIT, 2, 0)
             self._velocity = 0.0
             self._load = 0.0
-            self.memory[46] = 0
+            self._memory[46] = 0
         self._condition = condition
 
     def _publish_sensors(self) -> None:
-        mem = self.memory
+        self._sensors_stale = False
+        mem = self._memory
         if mem[6] == mem[7] == mem[8] == mem[9] == 0:
             position = int(self._position) % 1024
         else:
             position = min(max(round(self._position), 0), 1023)
-        mem[36] = position & 0xFF
-        mem[37] = position >> 8
         velocity = self._velocity
         speed = min(round(abs(velocity) / SPEED_UNIT_TICKS_PER_S), 1023)
         if velocity < 0 and speed:
             speed |= 0x400
-        mem[38] = speed & 0xFF
-        mem[39] = speed >> 8
         load = min(round(abs(self._load) * 1023), 1023)
         if self._load < 0 and load:
             load |= 0x400
-        mem[40] = load & 0xFF
-        mem[41] = load >> 8
-        mem[42] = min(max(round(self.supply_voltage_v * 10), 0), 255)
-        mem[43] = min(max(round(self.temperature_c), 0), 255)
+        volts = min(max(round(self.supply_voltage_v * 10), 0), 255)
+        celsius = min(max(round(self.temperature_c), 0), 255)
+        # Present position .. present temperature (36..43) in one slice assignment.
+        sensors = (position & 0xFF, position >> 8, speed & 0xFF, speed >> 8, load & 0xFF)
+        mem[36:44] = bytes((*sensors, load >> 8, volts, celsius))
 
     # ----------------------------------------------------------------- accessors
     @property
@@ -443,27 +479,28 @@ class AX12AServo:
     @property
     def servo_id(self) -> int:
         """The ID register (address 3); RESET or a write to ID changes it."""
-        return self.memory[3]
+        return self._memory[3]
 
     @property
     def status_return_level(self) -> int:
         """Status Return Level (0: PING only, 1: PING and READ, 2: all)."""
-        return self.memory[16]
+        return self._memory[16]
 
     @property
     def return_delay_s(self) -> float:
         """Return Delay Time in seconds (register unit 2 µs)."""
-        return self.memory[5] * 2e-6
+        return self._memory[5] * 2e-6
 
     @property
     def baud_register(self) -> int:
         """The Baud Rate register (baud = 2 Mbps / (value + 1))."""
-        return self.memory[4]
+        return self._memory[4]
 
     @property
     def present_position(self) -> int:
         """Present position in ticks (0..1023), advanced to now."""
         self.advance()
+        self._publish_sensors()
         return self._u16(36)
 
     @property
@@ -497,10 +534,10 @@ class AX12AServo:
     @property
     def torque_enabled(self) -> bool:
         """Torque Enable register is 1."""
-        return self.memory[_TORQUE_ENABLE] == 1
+        return self._memory[_TORQUE_ENABLE] == 1
 
     @property
     def moving(self) -> bool:
         """Moving register is 1 (goal not yet reached)."""
         self.advance()
-        return self.memory[46] == 1
+        return self._memory[46] == 1

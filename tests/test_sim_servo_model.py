@@ -333,3 +333,20 @@ def test_slowly_moving_goals_are_followed_together_not_in_turns(clock: FakeClock
     assert both_moving == len(speeds), f"one shaft stood in {len(speeds) - both_moving} samples"
     mean_slow, mean_fast = np.mean(speeds, axis=0)
     assert mean_fast / mean_slow == pytest.approx(1.4 / 0.6, rel=0.05)
+
+
+def test_memory_shows_the_present_values_of_the_last_advance(clock: FakeClock) -> None:
+    # Present values reach `memory` lazily (the world samples shafts far more often than the
+    # bus reads registers); whoever reads memory must still see the advanced state.
+    servo = AX12AServo(1, clock=clock)
+    torque_on(servo)
+    write_u16(servo, 30, 800)
+    clock.tick(0.05)
+    moving_rad = servo.present_position_rad  # advances without reading registers
+    ticks = round(512 + moving_rad / RAD_PER_TICK)
+    mem = servo.memory
+    assert 512 < ticks < 800
+    assert mem[36] | mem[37] << 8 == ticks
+    assert mem[38] | mem[39] << 8 > 0  # moving: speed is reported
+    assert mem[46] == 1
+    assert u16(servo.read_memory(36, 2)) == ticks
