@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 
 from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState, write_torque_each
 from robot_ctl.hal.control_table import MAX_ID, item
+from robot_ctl.hal.dynamixel_bus import reply_deadline_ms
 from robot_ctl.hal.errors import (
     BusTimeout,
     CorruptPacket,
@@ -48,8 +49,8 @@ STATE_LENGTH = 11
 GOAL_ADDRESS = 30
 MAX_TICKS = 1023
 SYNC_WRITE_MAX_PACKET = 250  # dynamixel_sdk's TXPACKET_MAX_LEN, the real driver's limit
-DEFAULT_REPLY_TIMEOUT_S = 0.004
-"""What the real driver waits for a reply with dynamixel_sdk LATENCY_TIMER = 1 ms (2·1 + 2 ms)."""
+DEFAULT_REPLY_TIMEOUT_S = reply_deadline_ms(0.01, 8, 6 + STATE_LENGTH, 1.0) / 1000.0
+"""What the real driver waits for a state reply at 1 Mbps with a 1 ms latency timer (s)."""
 
 _TIMEOUT_FIX = "check that the servo is powered, cabled, and at the bus baud rate"
 _CORRUPT_FIX = "check cabling and termination; only one program may drive the bus"

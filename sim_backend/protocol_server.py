@@ -8,7 +8,8 @@ packets it built itself. Behaviour per the ROBOTIS e-manual (Protocol 1.0, AX-12
 - Broadcast id 254: every listening servo executes, nobody replies (PING included).
 - Status Return Level: 0 replies to PING only, 1 to PING and READ, 2 to everything.
 - A packet with a bad checksum is not executed; the reply (if the level allows) has the checksum
-  bit. ACTION with nothing registered and malformed parameters give the instruction bit.
+  bit. ACTION with nothing registered and malformed parameters give the instruction bit. Each
+  such error bit that is in the servo's Shutdown mask also shuts it down (Torque Limit 0).
 - A servo whose Baud Rate register is more than 3 % off the bus baud rate hears nothing.
 - Unknown ids: no reply. The reply carries the id the instruction was sent to (so a reply to a
   WRITE of a new ID, or to RESET, still reaches the client waiting for that id).
@@ -94,7 +95,7 @@ class Protocol1Server:
             return None
         if not packet.checksum_ok:
             servo.advance()
-            return self._reply(servo, packet, servo.error_byte | AlarmBits.CHECKSUM)
+            return self._reply(servo, packet, servo.instruction_error(AlarmBits.CHECKSUM))
         code, params = packet.instruction, packet.params
         if code == Instruction.PING:
             servo.advance()
@@ -103,7 +104,8 @@ class Protocol1Server:
             return self._read(servo, packet)
         if code in (Instruction.WRITE, Instruction.REG_WRITE):
             if len(params) < 2:
-                return self._reply(servo, packet, servo.error_byte | AlarmBits.INSTRUCTION)
+                servo.advance()
+                return self._reply(servo, packet, servo.instruction_error(AlarmBits.INSTRUCTION))
             write = servo.write_memory if code == Instruction.WRITE else servo.register_write
             error = write(params[0], params[1:])
             self.refresh_ids()
@@ -112,23 +114,24 @@ class Protocol1Server:
             done = servo.action()
             self.refresh_ids()
             return self._reply(
-                servo, packet, servo.error_byte | (0 if done else AlarmBits.INSTRUCTION)
+                servo, packet, servo.instruction_error(0 if done else AlarmBits.INSTRUCTION)
             )
         if code == Instruction.RESET:
             servo.factory_reset()
             self.refresh_ids()
             return self._reply(servo, packet, servo.error_byte)
         servo.advance()
-        return self._reply(servo, packet, servo.error_byte | AlarmBits.INSTRUCTION)
+        return self._reply(servo, packet, servo.instruction_error(AlarmBits.INSTRUCTION))
 
     def _read(self, servo: AX12AServo, packet: InstructionPacket) -> Reply | None:
         params = packet.params
         if len(params) != 2:
-            return self._reply(servo, packet, servo.error_byte | AlarmBits.INSTRUCTION)
+            servo.advance()
+            return self._reply(servo, packet, servo.instruction_error(AlarmBits.INSTRUCTION))
         address, length = params
         if length == 0 or length > MAX_READ_LENGTH or address + length > 256:
             servo.advance()
-            return self._reply(servo, packet, servo.error_byte | AlarmBits.RANGE)
+            return self._reply(servo, packet, servo.instruction_error(AlarmBits.RANGE))
         data = servo.read_memory(address, length)
         return self._reply(servo, packet, servo.error_byte, data)
 

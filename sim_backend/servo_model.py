@@ -14,8 +14,11 @@ Present load is a plausible estimate: friction plus a speed-proportional term wh
 opposing torque while holding against an external load. Alarms (input voltage, overheating,
 overload) are evaluated on every advance; an alarm whose bit is in the Shutdown mask sets Torque
 Limit to 0 (e-manual: "the motor output becomes 0 %") and stays latched until Torque Limit is
-written non-zero again. Wheel mode (both angle limits 0) turns continuously at the commanded
-output fraction.
+written non-zero again. The Shutdown mask covers the errors an instruction raises too (angle
+limit, range, checksum, instruction; e-manual, Alarm LED/Shutdown and Goal Position): such an
+error with its bit in the mask also sets Torque Limit to 0, which only a non-zero Torque Limit
+write undoes (the bit itself is reported in that instruction's reply only). Wheel mode (both
+angle limits 0) turns continuously at the commanded output fraction.
 """
 
 from __future__ import annotations
@@ -281,7 +284,7 @@ class AX12AServo:
         error, image = self.check_write(address, bytes(data))
         if image is not None:
             self._commit(address, len(data), image)
-        return error | self.error_byte
+        return self.instruction_error(error)
 
     def _commit(self, address: int, length: int, image: bytearray) -> None:
         torque_limit_written = address < _TORQUE_LIMIT + 2 and address + length > _TORQUE_LIMIT
@@ -297,7 +300,20 @@ class AX12AServo:
         if image is not None:
             self._registered = (address, bytes(data))
             self._memory[_REGISTERED] = 1
-        return error | self.error_byte
+        return self.instruction_error(error)
+
+    def instruction_error(self, bits: int) -> int:
+        """Apply the Shutdown mask (address 18) to the error bits an instruction itself raised
+        (angle limit, range, checksum, instruction) and return the status error byte.
+
+        The e-manual's Shutdown covers every error bit: one set in the mask makes the motor
+        output 0 % by setting Torque Limit to 0, as a standing alarm does; a later non-zero
+        Torque Limit write restores it. Returns `bits` plus the current alarm bits, as of the
+        last advance (the instruction's own handling advanced the model).
+        """
+        if bits & self._memory[18]:
+            self._shut_down()
+        return bits | self.error_byte
 
     def action(self) -> bool:
         """ACTION: apply the registered write; False (instruction error) when none is held."""
@@ -444,11 +460,15 @@ class AX12AServo:
         shutdown = condition & self._memory[18]
         if shutdown:
             self._latched |= shutdown
-            self._set(_TORQUE_LIMIT, 2, 0)
-            self._velocity = 0.0
-            self._load = 0.0
-            self._memory[46] = 0
+            self._shut_down()
         self._condition = condition
+
+    def _shut_down(self) -> None:
+        """Alarm shutdown: Torque Limit 0, so the motor output is 0 % and the shaft stops."""
+        self._set(_TORQUE_LIMIT, 2, 0)
+        self._velocity = 0.0
+        self._load = 0.0
+        self._memory[46] = 0
 
     def _publish_sensors(self) -> None:
         self._sensors_stale = False

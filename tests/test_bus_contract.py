@@ -20,7 +20,7 @@ import pytest
 
 from robot_ctl.hal.bus import ServoBus, ServoState
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, CONTROL_TABLE
-from robot_ctl.hal.dynamixel_bus import DynamixelBus
+from robot_ctl.hal.dynamixel_bus import DynamixelBus, reply_deadline_ms
 from robot_ctl.hal.errors import (
     AlarmBits,
     BusTimeout,
@@ -70,7 +70,8 @@ def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
             with bus:
                 yield Rig("dynamixel", bus, faults)
     else:
-        timeout_s = (2 * TEST_LATENCY_MS + 2) / 1000  # the real driver's reply timeout here
+        # the real driver's timeout for a state read here (1 Mbps: 0.01 ms per byte)
+        timeout_s = reply_deadline_ms(0.01, 8, 17, TEST_LATENCY_MS) / 1000
         with LoopbackBus(servos=make_servos(), faults=faults, reply_timeout_s=timeout_s) as bus:
             yield Rig("loopback", bus, faults)
 

@@ -71,10 +71,11 @@ def assert_bus_works(bus: DynamixelBus) -> None:
 
 # --------------------------------------------------------------------------- the timeout trap
 def test_a_missing_reply_costs_about_4_ms_not_34(u2d2: VirtualU2D2) -> None:
-    """Default latency 1 ms: timeout = wire time + 2 × 1 + 2 ms (the SDK's 16 ms gives 34 ms)."""
+    """Default latency 1 ms: timeout = wire time of request and reply + the longest Return Delay
+    Time (0.508 ms) + 2 × 1 + 2 ms (the SDK's 16 ms gives 34 ms)."""
     sdk_latency = dynamixel_sdk.port_handler.LATENCY_TIMER
     with DynamixelBus(u2d2.port_path) as bus:
-        assert bus.reply_timeout_s(6) == pytest.approx(0.00406)
+        assert bus.reply_timeout_s(6) == pytest.approx(0.00014 + 0.000508 + 0.004)
         u2d2.faults.drop_replies(count=1, servo_id=1)
         elapsed, _ = elapsed_raising(BusTimeout, lambda: bus.read(1, "present_position"))
     assert 0.0039 <= elapsed < 0.025  # well under 34 ms even if this process is descheduled

@@ -208,7 +208,7 @@ def test_dry_run_lists_the_plan_and_writes_nothing(
     ("settings", "named"),
     [
         ("max_torque: 0", "too weak to move a joint"),
-        ("temperature_limit: 150", "let a servo overheat"),
+        ("temperature_limit: 90", "let a servo overheat"),  # register range 0..100
         ("min_voltage_limit: 150\n  max_voltage_limit: 160", "input-voltage alarm"),
         ("cw_compliance_margin: 200", "dead band of 200 ticks"),
         ("shutdown: 0", "overheating bit (4)"),

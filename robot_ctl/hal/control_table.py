@@ -45,7 +45,7 @@ _ITEMS: tuple[ControlItem, ...] = (
     _item("return_delay_time", 5, 1, "RW", 250, 0, 254),
     _item("cw_angle_limit", 6, 2, "RW", 0, 0, 1023),
     _item("ccw_angle_limit", 8, 2, "RW", 1023, 0, 1023),
-    _item("temperature_limit", 11, 1, "RW", 70, 0, 150),
+    _item("temperature_limit", 11, 1, "RW", 70, 0, 100),
     _item("min_voltage_limit", 12, 1, "RW", 60, 50, 160),
     _item("max_voltage_limit", 13, 1, "RW", 140, 50, 160),
     _item("max_torque", 14, 2, "RW", 1023, 0, 1023),

@@ -6,11 +6,15 @@ It works on any serial path, including the `/dev/pts/N` of the virtual U2D2.
 
 How the SDK traps of ../shared/STYLE.md are handled:
 
-- Missing-reply timeout. The SDK waits `bytes × byte time + 2 × LATENCY_TIMER + 2` ms for a
+- Missing-reply timeout. The SDK waits `reply bytes × byte time + 2 × LATENCY_TIMER + 2` ms for a
   reply, with `dynamixel_sdk.port_handler.LATENCY_TIMER = 16` (34 ms per absent servo). Instead of
-  changing that process-wide constant, our port handler computes the same formula from its own
-  `latency_timer_ms` (default 1 ms, matching an FTDI latency timer set to 1 ms): ~4 ms per missing
-  reply, and two buses in one process cannot fight over a global.
+  changing that process-wide constant, our port handler uses its own `latency_timer_ms` (default
+  1 ms, matching an FTDI latency timer set to 1 ms): ~4.6 ms per missing reply at 1 Mbps, and two
+  buses in one process cannot fight over a global. The SDK arms that deadline as soon as the
+  instruction is handed to the OS, before it is on the wire, and a servo answers only its Return
+  Delay Time (up to 254 × 2 µs) after receiving it (e-manual); the SDK's 32 ms of latency hides
+  both, 2 ms does not (at 19200 baud a READ instruction alone takes 4 ms). So our deadline also
+  counts the instruction's wire time and the longest Return Delay Time.
 - Busy-wait receive. The SDK polls `read()` with timeout 0 in a tight loop. Our port handler
   waits in `select()` on the port's file descriptor until bytes arrive or the packet deadline
   passes (POSIX; elsewhere the SDK's polling is kept). Same packets, no spinning, no CPU stolen
@@ -87,6 +91,9 @@ SYNC_WRITE_MAX_PACKET = 250
 """The SDK's TXPACKET_MAX_LEN: a SYNC_WRITE longer than this is refused."""
 
 _HARD_DEADLINE_SLACK_MS = 1.0
+MAX_RETURN_DELAY_S = 254 * 2e-6
+"""Longest Return Delay Time an AX-12A can be set to (register 254, unit 2 µs): how long after
+receiving an instruction a servo may wait before it starts its status packet."""
 READ_TIME_MEMORY_S = 1.0
 """How long a state read's duration counts towards the estimate that gates new reads: one read
 slowed by a stall (the OS, a busy machine) must not keep later reads from starting for good."""
@@ -118,6 +125,15 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         """True when the last armed reply deadline is `reply_cap_ms`, before the packet timeout."""
         self.received = bytearray()
         """Bytes handed to the SDK since the last reply deadline was armed (one exchange)."""
+        self.sent_bytes = 0
+        """Length of the last instruction packet written (bytes): still on the wire when the
+        SDK arms the reply deadline."""
+
+    # --- transmit ------------------------------------------------------------------------------
+    def writePort(self, packet: list[int]) -> int:  # SDK method name
+        """Write one instruction packet (the SDK's write) and remember its length in bytes."""
+        self.sent_bytes = len(packet)
+        return int(super().writePort(packet) or 0)
 
     # --- clock and packet deadline -------------------------------------------------------------
     def getCurrentTime(self) -> float:  # SDK method name
@@ -125,8 +141,11 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         return time.monotonic_ns() / 1_000_000.0
 
     def setPacketTimeout(self, packet_length: int) -> None:  # SDK method name
-        """Arm the reply deadline: wire time of `packet_length` bytes + 2 × latency + 2 ms."""
-        timeout_ms = self.tx_time_per_byte * packet_length + 2.0 * self.latency_timer_ms + 2.0
+        """Arm the reply deadline (ms): wire time of the instruction just written and of the
+        `packet_length`-byte reply, the longest Return Delay Time, and 2 × latency + 2 ms."""
+        timeout_ms = reply_deadline_ms(
+            self.tx_time_per_byte, self.sent_bytes, packet_length, self.latency_timer_ms
+        )
         self.setPacketTimeoutMillis(timeout_ms)
 
     def setPacketTimeoutMillis(self, msec: float) -> None:  # SDK method name
@@ -164,6 +183,20 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         size = n_params + 6
         tail = self.received[-size:]
         return len(tail) == size and tail[0] == 0xFF and tail[1] == 0xFF and tail[3] == n_params + 2
+
+
+def reply_deadline_ms(
+    byte_ms: float, request_bytes: int, reply_bytes: int, latency_timer_ms: float
+) -> float:
+    """Longest wait (ms) from handing an instruction of `request_bytes` to the OS to the end of
+    a `reply_bytes` status reply: both packets' wire time (`byte_ms` per byte), the longest
+    Return Delay Time, the USB latency both ways and 2 ms of slack."""
+    return (
+        byte_ms * (request_bytes + reply_bytes)
+        + MAX_RETURN_DELAY_S * 1000.0
+        + 2.0 * latency_timer_ms
+        + 2.0
+    )
 
 
 def decode_state_block(servo_id: int, data: Sequence[int], error_byte: int = 0) -> ServoState:
@@ -309,10 +342,12 @@ class DynamixelBus(ServoBus):
         self._port.is_open = False
         self._port.is_using = False
 
-    def reply_timeout_s(self, reply_bytes: int = 6) -> float:
-        """Longest wait for a status reply of `reply_bytes` bytes, in seconds."""
+    def reply_timeout_s(self, reply_bytes: int = 6, request_bytes: int = 8) -> float:
+        """Longest wait (s) for a status reply of `reply_bytes` bytes to an instruction of
+        `request_bytes` bytes (8: a READ), counted from handing the instruction to the OS."""
         byte_ms = 10_000.0 / self.baud
-        return (byte_ms * reply_bytes + 2.0 * self.latency_timer_ms + 2.0) / 1000.0
+        deadline_ms = reply_deadline_ms(byte_ms, request_bytes, reply_bytes, self.latency_timer_ms)
+        return deadline_ms / 1000.0
 
     # --- single-servo operations ---------------------------------------------------------------
     def ping(self, servo_id: int) -> PingInfo:

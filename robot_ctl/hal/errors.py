@@ -117,12 +117,21 @@ class TorqueFailed(BusError):
             self.exit_code = ExitCode.ALARM
 
 
+SHUTDOWN_RECOVERY = (
+    "a servo that shut down has Torque Limit 0 and stays limp even with torque re-enabled: "
+    "power-cycle it (Torque Limit is reloaded from Max Torque) or write a non-zero Torque Limit"
+)
+"""How an AX-12A recovers from an alarm shutdown (e-manual, Torque Limit (34))."""
+
+
 def _alarm_fix(bits: AlarmBits) -> str:
     hints = []
     if bits & AlarmBits.OVERLOAD:
-        hints.append("free the jammed joint, then power-cycle the servo or re-enable torque")
+        hints.append("free the jammed joint")
     if bits & AlarmBits.OVERHEATING:
         hints.append("let the servo cool below its temperature limit before running again")
+    if bits & (AlarmBits.OVERLOAD | AlarmBits.OVERHEATING):  # the Shutdown bits of ax12a.yaml
+        hints.append(SHUTDOWN_RECOVERY)
     if bits & AlarmBits.INPUT_VOLTAGE:
         hints.append("check the supply (the paper's robots use 11.2 V) and the voltage limits")
     if bits & AlarmBits.ANGLE_LIMIT:
