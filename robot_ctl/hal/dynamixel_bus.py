@@ -261,7 +261,8 @@ class DynamixelBus(ServoBus):
     `COM3`); resolve `--port auto` with `robot_ctl.hal.port_discovery.resolve_port` first.
     `baud` in bits per second must be one an AX-12A supports (`SUPPORTED_BAUD_RATES`).
     `latency_timer_ms` is the USB latency the reply timeout allows for (set the FTDI latency
-    timer to match: 1 ms); a missing reply then costs 2 × latency + 2 ms plus the wire time.
+    timer to match: 1 ms); a missing reply then costs 2 × latency + 2 ms plus both packets'
+    wire time and the longest Return Delay Time (`reply_deadline_ms`).
     `drain_writes` makes `write_goals` return only once the OS has sent the bytes (tcdrain).
     Status Return Level must be 2 (the default): every WRITE and READ waits for its reply.
     """
