@@ -24,4 +24,4 @@ settings:
   ccw_compliance_margin: 1
   cw_compliance_slope: 32         # torque ramp near the goal (levels 2, 4, 8, 16, 32, 64, 128)
   ccw_compliance_slope: 32
-  punch: 32                       # minimum current to start moving (0..1023)
+  punch: 32                       # minimum current to start moving (32..1023)

@@ -143,3 +143,11 @@ def test_temperature_limit_range_is_the_e_manuals_0_to_100() -> None:
     assert servo.memory[11] == 70
     with pytest.raises(ValueError, match=r"0\.\.100"):
         DynamixelBus("/dev/null").write(1, "temperature_limit", 120)
+
+
+def test_punch_below_0x20_is_a_range_error() -> None:
+    """e-manual, Punch (48): values from 0x20 to 0x3FF; a lower write is refused, memory kept."""
+    servo = AX12AServo(1)
+    assert servo.write_memory(48, bytes((31, 0))) & AlarmBits.RANGE
+    assert servo.memory[48] == 32
+    assert servo.write_memory(48, bytes((32, 0))) == 0

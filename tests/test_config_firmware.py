@@ -36,7 +36,8 @@ def test_wanted_settings_take_angle_limits_from_the_joint_and_baud_last() -> Non
 
 BAD_FIRMWARE = [
     ("settings:\n  retrun_delay_time: 0\n", "settings.retrun_delay_time", "return_delay_time"),
-    ("settings:\n  punch: 2000\n", "settings.punch = 2000", "0..1023"),
+    ("settings:\n  punch: 2000\n", "settings.punch = 2000", "32..1023"),
+    ("settings:\n  punch: 16\n", "settings.punch = 16", "32..1023"),  # e-manual: 0x20..0x3FF
     ("settings:\n  baud_rate: 2\n", "settings.baud_rate = 2", "1 (1000000 bit/s)"),
     ("settings:\n  status_return_level: 1\n", "settings.status_return_level = 1", "level: 2"),
     ("settings:\n  cw_angle_limit: 0\n", "settings.cw_angle_limit = 0", "robot YAML"),

@@ -69,7 +69,7 @@ _ITEMS: tuple[ControlItem, ...] = (
     _item("registered", 44, 1, "R", 0, 0, 1),
     _item("moving", 46, 1, "R", 0, 0, 1),
     _item("lock", 47, 1, "RW", 0, 0, 1),
-    _item("punch", 48, 2, "RW", 32, 0, 1023),
+    _item("punch", 48, 2, "RW", 32, 32, 1023),  # e-manual: 0x20..0x3FF
 )
 
 CONTROL_TABLE: dict[str, ControlItem] = {item.name: item for item in _ITEMS}
