@@ -28,7 +28,13 @@ KEYS = {
     "loop": ("rates", "tick_cpu_us"),
     "model": ("sweep_s", "naive_sweep_s"),
     "record": ("msgs_per_s", "plain_msgs_per_s", "ratio"),
-    "host_noise": ("sleep_overshoot_p99_us", "stalls_per_s", "stolen_fraction", "quiet"),
+    "host_noise": (
+        "sleep_overshoot_p99_us",
+        "stalls_per_s",
+        "long_stalls_per_s",
+        "stolen_fraction",
+        "quiet",
+    ),
 }
 RATE_KEYS = (
     "hz",

@@ -3,9 +3,11 @@
 A loop on one CPU at 200 Hz that sleeps until 2 ms before each deadline and then spins (the
 scheduler's own pattern), under SCHED_FIFO where the OS permits. It reports how late the sleeps
 wake (`sleep_overshoot_*_us`: the host's wake-up latency) and the stalls seen while spinning
-(`stalls_per_s`, `stolen_fraction`: time the thread was not running although it was runnable).
-On a quiet host the overshoot p99 stays well under the 2 ms spin margin; when it reaches it, the
-loop benchmark measures the host's stalls, not the scheduler (its p99 ratio tends to 1).
+(`stalls_per_s`, `stolen_fraction`: time the thread was not running although it was runnable;
+`long_stalls_per_s`: stalls of half a 1 kHz period or more). A quiet host (`quiet`) keeps the
+overshoot p99 well under the 2 ms spin margin and has fewer than 2 long stalls a second; else the
+loop benchmark measures the host's stalls, not the scheduler (its p99 ratio tends to 1: at 1 kHz
+a long stall makes a tick skip its slot).
 
     python tools/bench/host_noise.py --json [--seconds 5]
 """
@@ -24,6 +26,10 @@ PERIOD_NS = 5_000_000  # 200 Hz
 SPIN_NS = 2_000_000  # the scheduler's default spin margin at 200 Hz
 STALL_NS = 50_000  # a clock step this long while spinning is a stall
 QUIET_OVERSHOOT_P99_US = 1000.0  # half the spin margin: a quiet host by this probe's measure
+LONG_STALL_NS = 500_000  # half a 1 kHz period: a stall this long makes a 1 kHz tick late
+QUIET_LONG_STALLS_PER_S = 2.0
+"""At 1 kHz each long stall spoils about two tick intervals: more than 2 per second puts the
+scheduler's interval-error p99 (10 intervals per second) into the host's stalls."""
 
 
 def _pin_and_raise_priority() -> str | None:
@@ -64,6 +70,8 @@ def probe(seconds: float) -> dict[str, object]:
     over = np.array(overshoot, dtype=float) / 1e3
     stall = np.array(stalls or [0], dtype=float) / 1e3
     p99 = float(np.percentile(over, 99))
+    spun_s = max(spun_ns / 1e9, 1e-9)
+    long_per_s = sum(1 for ns in stalls if ns >= LONG_STALL_NS) / spun_s
     return {
         "bench": "host_noise",
         "seconds": seconds,
@@ -71,10 +79,11 @@ def probe(seconds: float) -> dict[str, object]:
         "sleep_overshoot_p50_us": round(float(np.percentile(over, 50)), 1),
         "sleep_overshoot_p99_us": round(p99, 1),
         "sleep_overshoot_max_us": round(float(over.max()), 1),
-        "stalls_per_s": round(len(stalls) / max(spun_ns / 1e9, 1e-9), 1),
+        "stalls_per_s": round(len(stalls) / spun_s, 1),
+        "long_stalls_per_s": round(long_per_s, 2),
         "stall_max_us": round(float(stall.max()), 1),
         "stolen_fraction": round(sum(stalls) / max(spun_ns, 1), 4),
-        "quiet": p99 < QUIET_OVERSHOOT_P99_US,
+        "quiet": p99 < QUIET_OVERSHOOT_P99_US and long_per_s < QUIET_LONG_STALLS_PER_S,
     }
 
 
@@ -94,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             f"sleep overshoot p50/p99/max {report['sleep_overshoot_p50_us']}/"
             f"{report['sleep_overshoot_p99_us']}/{report['sleep_overshoot_max_us']} µs; "
             f"{report['stalls_per_s']} stalls/s while spinning (max {report['stall_max_us']} µs, "
+            f"{report['long_stalls_per_s']}/s over {LONG_STALL_NS // 1000} µs, "
             f"{100 * float(report['stolen_fraction']):.1f} % stolen); "
             f"{'quiet' if report['quiet'] else 'NOT quiet: loop.py figures measure the host'}"
         )
