@@ -94,8 +94,7 @@ class Protocol1Server:
         if servo is None or not self.listening(servo):
             return None
         if not packet.checksum_ok:
-            servo.advance()
-            return self._reply(servo, packet, servo.instruction_error(AlarmBits.CHECKSUM))
+            return self._refused(servo, packet, AlarmBits.CHECKSUM)
         code, params = packet.instruction, packet.params
         if code == Instruction.PING:
             servo.advance()
@@ -104,8 +103,7 @@ class Protocol1Server:
             return self._read(servo, packet)
         if code in (Instruction.WRITE, Instruction.REG_WRITE):
             if len(params) < 2:
-                servo.advance()
-                return self._reply(servo, packet, servo.instruction_error(AlarmBits.INSTRUCTION))
+                return self._refused(servo, packet, AlarmBits.INSTRUCTION)
             write = servo.write_memory if code == Instruction.WRITE else servo.register_write
             error = write(params[0], params[1:])
             self.refresh_ids()
@@ -120,18 +118,21 @@ class Protocol1Server:
             servo.factory_reset()
             self.refresh_ids()
             return self._reply(servo, packet, servo.error_byte)
+        return self._refused(servo, packet, AlarmBits.INSTRUCTION)
+
+    def _refused(self, servo: AX12AServo, packet: InstructionPacket, bits: int) -> Reply | None:
+        """The reply to an instruction the servo refuses with error `bits` (after advancing it,
+        and shutting it down when a bit is in its Shutdown mask)."""
         servo.advance()
-        return self._reply(servo, packet, servo.instruction_error(AlarmBits.INSTRUCTION))
+        return self._reply(servo, packet, servo.instruction_error(bits))
 
     def _read(self, servo: AX12AServo, packet: InstructionPacket) -> Reply | None:
         params = packet.params
         if len(params) != 2:
-            servo.advance()
-            return self._reply(servo, packet, servo.instruction_error(AlarmBits.INSTRUCTION))
+            return self._refused(servo, packet, AlarmBits.INSTRUCTION)
         address, length = params
         if length == 0 or length > MAX_READ_LENGTH or address + length > 256:
-            servo.advance()
-            return self._reply(servo, packet, servo.instruction_error(AlarmBits.RANGE))
+            return self._refused(servo, packet, AlarmBits.RANGE)
         data = servo.read_memory(address, length)
         return self._reply(servo, packet, servo.error_byte, data)
 
