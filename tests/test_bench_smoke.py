@@ -33,6 +33,7 @@ KEYS = {
         "stalls_per_s",
         "long_stalls_per_s",
         "stolen_fraction",
+        "latency_hold",
         "quiet",
     ),
 }

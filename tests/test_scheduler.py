@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -333,3 +334,32 @@ def test_enable_realtime_says_what_was_refused_without_privilege() -> None:
         pytest.skip("this user may use SCHED_FIFO without CAP_SYS_NICE (rtprio limit set)")
     assert fifo == "False"
     assert "SCHED_FIFO refused" in message and "CAP_SYS_NICE" in message
+
+
+@pytest.mark.skipif(
+    not os.access(realtime.CPU_LATENCY_DEVICE, os.R_OK | os.W_OK),
+    reason="needs read and write access to /dev/cpu_dma_latency (root here)",
+)
+def test_the_latency_hold_sets_the_kernels_target_to_zero_while_open_and_lifts_it() -> None:
+    before = realtime.cpu_latency_request_us()
+    assert before is not None
+    with realtime.CpuWakeLatencyHold() as hold:
+        assert hold.held and hold.message is None
+        assert realtime.cpu_latency_request_us() == 0
+        hold.acquire()  # idempotent: still one request
+        assert hold.held
+    assert not hold.held
+    assert realtime.cpu_latency_request_us() == before
+
+
+def test_the_latency_hold_explains_a_refusal_and_never_raises(tmp_path: Path) -> None:
+    missing = tmp_path / "cpu_dma_latency"
+    hold = realtime.CpuWakeLatencyHold(str(missing))
+    assert hold.acquire() is False
+    assert not hold.held
+    assert hold.message is not None
+    assert str(missing) in hold.message and "udev" in hold.message and "root" in hold.message
+    hold.release()  # harmless when nothing is held
+    # Refused even for root: a directory cannot be opened for writing.
+    with realtime.CpuWakeLatencyHold(str(tmp_path)) as refused:
+        assert not refused.held and "Is a directory" in (refused.message or "")

@@ -20,7 +20,7 @@ from robot_ctl.cli.outdir import make_output_dir
 from robot_ctl.cli.sim import SimRun, add_world_flags
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
-from robot_ctl.control.realtime import enable_realtime, reset_to_normal
+from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, reset_to_normal
 from robot_ctl.control.safety import servo_speed_warning
 from robot_ctl.control.trial import TrialPlan, TrialResult, TrialRunner
 from robot_ctl.errors import ExitCode, UsageError
@@ -351,9 +351,11 @@ def _run_trial(
         # process (tests, scripts), whose later threads would inherit SCHED_FIFO and the CPU.
         stack.callback(sys.setswitchinterval, sys.getswitchinterval())
         stack.callback(reset_to_normal)
+        latency = stack.enter_context(CpuWakeLatencyHold())
         rt = enable_realtime()
-        if rt.message:
-            print(f"robotctl run: {rt.message}", file=sys.stderr)
+        for message in (rt.message, latency.message):
+            if message:
+                print(f"robotctl run: {message}", file=sys.stderr)
         with _signals_stop(runner):
             result = runner.run()
     return result, link

@@ -1,19 +1,24 @@
-"""Real-time settings for the control-loop thread: SCHED_FIFO and CPU affinity.
+"""Real-time settings for the control loop: SCHED_FIFO, CPU affinity, a CPU wake-up latency hold.
 
 Linux applies scheduling policy and affinity per thread, and new threads inherit them from the
 thread that creates them. So: start helper threads (telemetry, recorder, zenoh sessions) first,
 then call `enable_realtime()` from the loop thread; helper threads that might be created later
 call `reset_to_normal()` when they start. When the OS refuses (no CAP_SYS_NICE / rtprio limit,
 not Linux), `RealtimeResult.message` says what was not applied: print it once.
+
+`CpuWakeLatencyHold` is process-wide: while it is open, idle CPUs poll instead of entering a sleep
+state, so the loop's wake-ups do not wait for a CPU (or, in a VM, the hypervisor) to wake.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import struct
 import sys
 from collections.abc import Iterable
 from dataclasses import dataclass
+from types import TracebackType
 
 DEFAULT_PRIORITY = 40  # below the IRQ threads of PREEMPT_RT kernels (50), above everything else
 # The GIL switch interval is left at CPython's 5 ms by default. With tools/bench/loop.py at 1 kHz
@@ -144,3 +149,94 @@ def reset_to_normal() -> None:
                 os.sched_setaffinity(0, _ORIGINAL_CPUS)
         except OSError:
             pass
+
+
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
+
+
+def cpu_latency_request_us(device: str = CPU_LATENCY_DEVICE) -> int | None:
+    """The kernel's CPU wake-up latency target now (µs; 0 while some process holds it there), or
+    None when `device` cannot be read (not root, not Linux)."""
+    try:
+        fd = os.open(device, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        data = os.read(fd, 4)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+    return int(struct.unpack("=i", data)[0]) if len(data) == 4 else None
+
+
+class CpuWakeLatencyHold:
+    """Asks the kernel for 0 µs CPU wake-up latency while open (Linux PM QoS, as cyclictest does).
+
+    Writing a 32-bit 0 to /dev/cpu_dma_latency and keeping the file open keeps every idle CPU in
+    its polling state; closing the file (or the process ending, however it ends) lifts the
+    request. On this project's 2-CPU VM (a KVM guest whose idle state is a halt) the hold cut
+    tools/bench/host_noise.py's sleep-overshoot p99 from 410-530 µs to 100-120 µs, stalls of a
+    spinning thread from ~250 to ~65 per second, and stolen time from 2 % to 0.4 %; under
+    tools/bench/loop.py's load the VM's steal fell from 5-13 % to 0.1 %. The cost is power: idle
+    CPUs spin for the length of the trial.
+
+    device: path of the PM QoS device. When it cannot be opened or written (not root, no such
+    device), `held` is False and `message` says what to do; nothing raises.
+    """
+
+    def __init__(self, device: str = CPU_LATENCY_DEVICE) -> None:
+        self.device = device
+        self._fd: int | None = None
+        self.message: str | None = None
+
+    @property
+    def held(self) -> bool:
+        """True while the 0 µs request is in force."""
+        return self._fd is not None
+
+    def acquire(self) -> bool:
+        """Make the request (idempotent); return `held`. A refusal sets `message`."""
+        if self._fd is not None:
+            return True
+        try:
+            fd = os.open(self.device, os.O_WRONLY | getattr(os, "O_CLOEXEC", 0))
+        except OSError as err:
+            self.message = self._refused(err)
+            return False
+        try:
+            os.write(fd, struct.pack("=i", 0))
+        except OSError as err:
+            os.close(fd)
+            self.message = self._refused(err)
+            return False
+        self._fd = fd
+        self.message = None
+        return True
+
+    def release(self) -> None:
+        """Lift the request (idempotent)."""
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def _refused(self, err: OSError) -> str:
+        return (
+            f"CPU wake-up latency not held at 0 µs: cannot write {self.device} "
+            f"({err.strerror or err}); idle CPUs may sleep and wake the loop late (run as root, or "
+            f'let the user write it with a udev rule: KERNEL=="cpu_dma_latency", '
+            f'GROUP="<group>", MODE="0660")'
+        )
+
+    def __enter__(self) -> CpuWakeLatencyHold:
+        self.acquire()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.release()

@@ -6,7 +6,9 @@ before its deadline, then busy-spins to it (OS sleeps overshoot; the spin remove
 margin is 2 ms, at most half a period: on a shared VM a wake-up can come a millisecond late.
 Measured on this 2-CPU VM with tools/bench/loop.py's full tick at 200 Hz, the four loops taking
 turns in 2 s segments for 20 s each: interval-error p99 146 µs with a 0.5 ms margin, 62 µs with
-a margin adapted to the recent overshoots, 25 µs with 2 ms; the pypot-style baseline 303 µs.
+a margin adapted to the recent overshoots, 25 µs with 2 ms; the pypot-style baseline 303 µs
+(before `robot_ctl.control.realtime.CpuWakeLatencyHold`, which `robotctl run` takes: with it the
+VM's sleeps overshoot by about 110 µs at p99 instead of 400-500 µs).
 Spinning 2 ms of every 5 ms costs 40 % of one core at 200 Hz (at most half of it at any rate, so
 a SCHED_FIFO loop always sleeps and never meets the kernel's real-time throttling).
 When the loop finds itself past one or more deadlines (the caller's work or a late wake-up ate a

@@ -1,13 +1,14 @@
 """Probe: is this machine quiet enough for tools/bench/loop.py's figures to mean anything?
 
 A loop on one CPU at 200 Hz that sleeps until 2 ms before each deadline and then spins (the
-scheduler's own pattern), under SCHED_FIFO where the OS permits. It reports how late the sleeps
-wake (`sleep_overshoot_*_us`: the host's wake-up latency) and the stalls seen while spinning
-(`stalls_per_s`, `stolen_fraction`: time the thread was not running although it was runnable;
-`long_stalls_per_s`: stalls of half a 1 kHz period or more). A quiet host (`quiet`) keeps the
-overshoot p99 well under the 2 ms spin margin and has fewer than 2 long stalls a second; else the
-loop benchmark measures the host's stalls, not the scheduler (its p99 ratio tends to 1: at 1 kHz
-a long stall makes a tick skip its slot).
+scheduler's own pattern), under SCHED_FIFO and the 0 µs CPU wake-up latency hold where the OS
+permits (as `robotctl run` and loop.py's own loop run; `latency_hold` says whether it was held).
+It reports how late the sleeps wake (`sleep_overshoot_*_us`: the host's wake-up latency) and the
+stalls seen while spinning (`stalls_per_s`, `stolen_fraction`: time the thread was not running
+although it was runnable; `long_stalls_per_s`: stalls of half a 1 kHz period or more). A quiet
+host (`quiet`) keeps the overshoot p99 well under the 2 ms spin margin and has fewer than 2 long
+stalls a second; else the loop benchmark measures the host's stalls, not the scheduler (its p99
+ratio tends to 1: at 1 kHz a long stall makes a tick skip its slot).
 
     python tools/bench/host_noise.py --json [--seconds 5]
 """
@@ -21,6 +22,8 @@ import sys
 import time
 
 import numpy as np
+
+from robot_ctl.control.realtime import CpuWakeLatencyHold
 
 PERIOD_NS = 5_000_000  # 200 Hz
 SPIN_NS = 2_000_000  # the scheduler's default spin margin at 200 Hz
@@ -46,6 +49,11 @@ def _pin_and_raise_priority() -> str | None:
 def probe(seconds: float) -> dict[str, object]:
     """Run the probe for `seconds` s; figures in µs, counts per second of spinning."""
     refused = _pin_and_raise_priority()
+    with CpuWakeLatencyHold() as hold:
+        return _probe(seconds, refused, hold.held)
+
+
+def _probe(seconds: float, refused: str | None, latency_hold: bool) -> dict[str, object]:
     clock = time.perf_counter_ns
     overshoot: list[int] = []
     stalls: list[int] = []
@@ -76,6 +84,7 @@ def probe(seconds: float) -> dict[str, object]:
         "bench": "host_noise",
         "seconds": seconds,
         "realtime": refused or "SCHED_FIFO on one CPU",
+        "latency_hold": latency_hold,
         "sleep_overshoot_p50_us": round(float(np.percentile(over, 50)), 1),
         "sleep_overshoot_p99_us": round(p99, 1),
         "sleep_overshoot_max_us": round(float(over.max()), 1),

@@ -4,11 +4,11 @@ For each rate (200 Hz and 1000 Hz by default) it runs, in the same process, our
 `FixedRateScheduler` and the baseline loop for `--seconds` each, taking turns in segments of
 `--segment-s` (so that bursts of load on a shared machine hit both alike), both doing the same
 work per tick (the full n = 8 control tick below, or a fixed busy-wait with `--work spin`).
-Ours runs as `robotctl run` runs it, under `robot_ctl.control.realtime` (SCHED_FIFO and a pinned
-CPU where the OS permits). The baseline runs as pypot runs it, on normal time-sharing on any CPU
-(`baseline_*`), and a third time under our real-time settings (`rt_baseline_*`: what the sleep
-and spin and the absolute deadlines add on their own). `--no-realtime` runs all on normal
-time-sharing. For each it reports:
+Ours runs as `robotctl run` runs it, under `robot_ctl.control.realtime` (SCHED_FIFO, a pinned
+CPU and the 0 µs CPU wake-up latency hold where the OS permits). The baseline runs as pypot runs
+it, on normal time-sharing on any CPU with no hold (`baseline_*`), and a third time under all our
+real-time settings (`rt_baseline_*`: what the sleep and spin and the absolute deadlines add on
+their own). `--no-realtime` runs all on normal time-sharing without the hold. For each it reports:
 
 - interval error |t_k − t_(k−1) − period| between consecutive tick starts: p50/p99/max in µs;
 - lateness against the absolute schedule start + k·period (k = the tick's slot: ours skips missed
@@ -52,7 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bus import emulator_process
 
 from robot_ctl.config import default_robot_path, load_robot
-from robot_ctl.control.realtime import enable_realtime, reset_to_normal
+from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, reset_to_normal
 from robot_ctl.control.scheduler import FixedRateScheduler
 from robot_ctl.control.trial import TrialPlan, TrialRunner
 from robot_ctl.gait import parse_gait
@@ -314,17 +314,26 @@ def main(argv: list[str] | None = None) -> int:
         realtime: dict[str, Any] = {"applied": False}
         if args.switch_interval is not None:
             sys.setswitchinterval(args.switch_interval)  # for every loop alike
+        latency = stack.enter_context(CpuWakeLatencyHold())
+        latency.release()  # held only while a loop runs under our settings
 
         def realtime_on() -> None:
             if not args.no_realtime:
                 rt = enable_realtime(switch_interval_s=None)
+                latency.acquire()
+                messages = [m for m in (rt.message, latency.message) if m]
                 realtime.update(
-                    applied=rt.message is None,
+                    applied=not messages,
                     fifo=rt.fifo,
                     cpus=sorted(rt.cpus) if rt.cpus else None,
+                    latency_hold=latency.held,
                     switch_interval_s=rt.switch_interval_s,
-                    message=rt.message,
+                    message="; ".join(messages) or None,
                 )
+
+        def realtime_off() -> None:
+            reset_to_normal()
+            latency.release()
 
         realtime_on()
         for _ in range(200):  # warm up caches, numpy dispatch, the bus and the sidecar
@@ -342,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
             seg_s = args.seconds / segments
             loops: dict[str, tuple[Callable[[], None], Callable[..., dict]]] = {
                 "ours": (realtime_on, run_ours),
-                "baseline": (reset_to_normal, run_baseline),
+                "baseline": (realtime_off, run_baseline),
             }
             if not args.no_realtime:
                 loops["rt_baseline"] = (realtime_on, run_baseline)
