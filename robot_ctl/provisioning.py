@@ -42,7 +42,7 @@ ATTEMPTS = 3
 _T = TypeVar("_T")
 
 
-def _retrying(exchange: Callable[[], _T]) -> _T:
+def retrying(exchange: Callable[[], _T]) -> _T:
     """`exchange()`, tried up to ATTEMPTS times while it times out or gets a corrupt reply."""
     for attempt in range(ATTEMPTS):
         try:
@@ -107,7 +107,7 @@ def probe(bus: ServoBus, ids: Iterable[int]) -> Presence:
     only: list[int] = []
     for servo_id in ids:
         try:
-            found[servo_id] = _retrying(lambda i=servo_id: bus.ping(i))
+            found[servo_id] = retrying(lambda i=servo_id: bus.ping(i))
         except PingOnly:
             only.append(servo_id)
         except BusTimeout:
@@ -179,7 +179,7 @@ def diff(
         if chosen is not None and servo_id not in chosen:
             continue
         for name, value in wanted.items():
-            current = _retrying(lambda i=servo_id, n=name: bus.read(i, n))
+            current = retrying(lambda i=servo_id, n=name: bus.read(i, n))
             if current != value:
                 out.append(SettingDiff(servo_id, joint, name, item(name).area, current, value))
     return out
@@ -264,7 +264,7 @@ def apply(
     todo = list(differences) if differences is not None else diff(bus, robot, firmware, areas, ids)
     plan = write_plan(todo)
     eeprom_servos = sorted({e.servo_id for e in plan if e.area == "EEPROM"})
-    locked = [i for i in eeprom_servos if _retrying(lambda i=i: bus.read(i, "lock"))]
+    locked = [i for i in eeprom_servos if retrying(lambda i=i: bus.read(i, "lock"))]
     if locked:
         labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in locked)
         raise ConfigError(
@@ -339,8 +339,8 @@ def _write_setting(bus: ServoBus, entry: SettingDiff) -> None:
         with contextlib.suppress(BusTimeout):
             bus.write(entry.servo_id, entry.item, entry.wanted)
     else:
-        _retrying(lambda: bus.write(entry.servo_id, entry.item, entry.wanted))
-    readback = _retrying(lambda: bus.read(entry.servo_id, entry.item))
+        retrying(lambda: bus.write(entry.servo_id, entry.item, entry.wanted))
+    readback = retrying(lambda: bus.read(entry.servo_id, entry.item))
     if readback != entry.wanted:
         raise BusError(
             f"servo {entry.servo_id} ({entry.joint}): wrote {entry.item} = {entry.wanted} but "
@@ -360,7 +360,7 @@ def _write_baud_rate(bus: ServoBus, entry: SettingDiff) -> None:
         except (BusTimeout, CorruptPacket):
             pass
         try:
-            now = _retrying(lambda: bus.read(entry.servo_id, entry.item))
+            now = retrying(lambda: bus.read(entry.servo_id, entry.item))
         except BusTimeout:
             return  # silent at the old rate: it runs at the new one
         if now == entry.wanted:

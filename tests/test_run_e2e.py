@@ -15,6 +15,8 @@ import pytest
 import zenoh
 
 from robot_ctl.cli import main
+from robot_ctl.cli import run as run_module
+from robot_ctl.control import realtime
 from robot_ctl.control.realtime import cpu_latency_request_us
 from robot_ctl.errors import ExitCode
 from robot_ctl.telemetry.session import make_config
@@ -211,3 +213,19 @@ def test_run_called_in_process_leaves_the_caller_on_normal_scheduling() -> None:
     assert os.sched_getscheduler(0) == policy
     assert os.sched_getaffinity(0) == cpus
     assert sys.getswitchinterval() == interval
+
+
+def test_run_without_the_latency_hold_still_runs_and_says_once_how_to_get_it(
+    tmp_path, monkeypatch, capsys
+) -> None:
+    """A lab PC where the user may not write /dev/cpu_dma_latency: the trial runs all the same
+    and stderr says, once, what was not held and how to allow it."""
+    refusing = str(tmp_path)  # a directory: cannot be opened for writing, even by root
+    monkeypatch.setattr(
+        run_module, "CpuWakeLatencyHold", lambda: realtime.CpuWakeLatencyHold(refusing)
+    )
+    code = main(["run", "--sim", "--gait", "body60", "--cycles", "0.2", "--no-telemetry"])
+    err = capsys.readouterr().err
+    assert code == ExitCode.OK, err
+    assert err.count("CPU wake-up latency not held") == 1, err
+    assert refusing in err and "udev" in err

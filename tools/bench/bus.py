@@ -44,6 +44,7 @@ from robot_ctl.hal.dynamixel_bus import (
     read_exchange_bytes,
     sync_write_packet_bytes,
 )
+from robot_ctl.provisioning import retrying
 
 BITS_PER_BYTE = 10
 SERVER_START_TIMEOUT_S = 20.0
@@ -119,9 +120,10 @@ def measure(port: str, n_servos: int, baud: int, iterations: int) -> dict[str, o
             failures[what] = failures.get(what, 0) + len(got.failed)
 
     with DynamixelBus(port, baud=baud) as bus:
+        # Set-up exchanges retry a lost reply (an emulator the host stalled), as provisioning does.
         for servo_id in ids:
-            bus.write(servo_id, "return_delay_time", 0)
-        assert all(bus.read(i, "return_delay_time") == 0 for i in ids)
+            retrying(lambda i=servo_id: bus.write(i, "return_delay_time", 0))
+        assert all(retrying(lambda i=i: bus.read(i, "return_delay_time")) == 0 for i in ids)
         bus.set_torque(ids, True)
 
         def read_one(k: int) -> None:
