@@ -18,7 +18,6 @@ import struct
 import sys
 from collections.abc import Iterable
 from dataclasses import dataclass
-from types import TracebackType
 
 DEFAULT_PRIORITY = 40  # below the IRQ threads of PREEMPT_RT kernels (50), above everything else
 # The GIL switch interval is left at CPython's 5 ms by default. With tools/bench/loop.py at 1 kHz
@@ -233,10 +232,5 @@ class CpuWakeLatencyHold:
         self.acquire()
         return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self.release()
