@@ -104,9 +104,15 @@ def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(tmp_path) 
             assert 190 <= rate <= 210, f"cmd received at {rate:.1f} Hz of robot time, commanded 200"
             # A tick missing from the stream is either one the loop skipped (the host stalled it
             # past a deadline: counted in `loop`'s skipped_ticks) or a message lost on the way.
-            assert wait_for(
-                lambda: bool(received.get("loop")) and received["loop"][-1][0] > window_end, 2
-            ), "loop stats stopped"
+            # 10 s: on a slow host this process decodes the 200 Hz streams seconds behind.
+            if not wait_for(
+                lambda: bool(received.get("loop")) and received["loop"][-1][0] > window_end, 10
+            ):
+                ended = proc.poll() is not None
+                pytest.fail(
+                    "loop stats stopped"
+                    + (f"; the run ended: {proc.communicate(timeout=20)}" if ended else "")
+                )
             with lock:
                 loops_seen = list(received["loop"])
             before = [m.get("skipped_ticks", 0) for t, m in loops_seen if t < window_start]

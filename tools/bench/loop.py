@@ -314,8 +314,8 @@ def main(argv: list[str] | None = None) -> int:
         realtime: dict[str, Any] = {"applied": False}
         if args.switch_interval is not None:
             sys.setswitchinterval(args.switch_interval)  # for every loop alike
-        latency = stack.enter_context(CpuWakeLatencyHold())
-        latency.release()  # held only while a loop runs under our settings
+        latency = CpuWakeLatencyHold()  # held only while a loop runs under our settings
+        stack.callback(latency.release)
 
         def realtime_on() -> None:
             if not args.no_realtime:
