@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 
 import numpy as np
 
-from robot_ctl.control.realtime import CpuWakeLatencyHold
+from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime
 
 PERIOD_NS = 5_000_000  # 200 Hz
 SPIN_NS = 2_000_000  # the scheduler's default spin margin at 200 Hz
@@ -35,20 +34,9 @@ QUIET_LONG_STALLS_PER_S = 2.0
 scheduler's interval-error p99 (10 intervals per second) into the host's stalls."""
 
 
-def _pin_and_raise_priority() -> str | None:
-    """Pin to the last CPU and ask for SCHED_FIFO; the reason when the OS refused, else None."""
-    try:
-        cpus = sorted(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {cpus[-1]})
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-    except (AttributeError, OSError) as err:
-        return f"ran without SCHED_FIFO/affinity: {err}"
-    return None
-
-
 def probe(seconds: float) -> dict[str, object]:
     """Run the probe for `seconds` s; figures in µs, counts per second of spinning."""
-    refused = _pin_and_raise_priority()
+    refused = enable_realtime(switch_interval_s=None).message  # as `robotctl run` pins its loop
     with CpuWakeLatencyHold() as hold:
         return _probe(seconds, refused, hold.held)
 
