@@ -220,7 +220,8 @@ def test_run_with_mocap_on_the_wrong_data_port_warns_at_the_end(tmp_path) -> Non
     with SimNatNetServer(command_port=0, data_port=streams_to) as server:
         proc = subprocess.run(
             robotctl(
-                "run", "--sim", "--gait", "body30", "--cycles", "0.5", "--no-telemetry",
+                "run", "--sim", "--gait", "body30", "--hz", "50", "--cycles", "0.5",
+                "--no-telemetry",
                 "--record", str(tmp_path), "--mocap", f"127.0.0.1:{server.command_port}",
                 "--mocap-data-port", str(listens_on),
             ),

@@ -264,7 +264,10 @@ def test_run_through_a_router_reaches_monitors(router: Robotctl, router_endpoint
             viewer.liveliness().declare_subscriber(
                 "robotctl/*/alive", lambda s: alive.put(s.kind == zenoh.SampleKind.PUT)
             )
-            run_argv = ["run", "--sim", "--gait", "body60", "--freq", "1", "--cycles", "1"]
+            run_argv = [
+                *("run", "--sim", "--gait", "body60"),
+                *("--hz", "50", "--freq", "1", "--cycles", "1"),
+            ]
             run = subprocess.Popen(
                 [sys.executable, "-c", ROBOTCTL, *run_argv, "--zenoh-connect", router_endpoint],
                 stdout=subprocess.PIPE,
@@ -382,7 +385,7 @@ def test_monitor_started_before_the_run_gets_it_when_it_comes_up(robot_endpoint:
         time.sleep(1.0)  # the monitor finds nothing to connect to yet and keeps trying
         assert monitor.proc.poll() is None
         run = run_robotctl(
-            "run", "--sim", "--gait", "body60", "--freq", "1", "--cycles", "1",
+            "run", "--sim", "--gait", "body60", "--hz", "50", "--freq", "1", "--cycles", "1",
             "--zenoh-listen", robot_endpoint,
         )  # fmt: skip
         assert run.returncode == 0, run.stderr

@@ -105,15 +105,10 @@ def assert_no_gaps(stats, recorder: Recorder, seconds: float, fps: float) -> Non
 
 
 def test_360_fps_for_3_seconds_without_a_gap() -> None:
-    server, _, stats, recorder = run_pair(3.0)
+    """Numbering and count only: how many frames went out late is a matter of the host (a CI
+    host once stalled a quarter of them by up to 24 ms); the slow 10 s test below bounds it."""
+    _, _, stats, recorder = run_pair(3.0)
     assert_no_gaps(stats, recorder, 3.0, 360.0)
-    # Late frames catch up (none skipped, checked above): a stall of the shared machine makes a
-    # burst of them late (288 ms once under load), a server that cannot keep up makes all late.
-    late, sent = server.stats.late_frames, server.stats.frames_sent
-    assert late < 0.1 * sent, (
-        f"{late} of {sent} frames sent over a period late "
-        f"(max {server.stats.max_lateness_ns / 1e6:.0f} ms)"
-    )
 
 
 def test_natnet_3_0_mode_streams_without_a_gap() -> None:

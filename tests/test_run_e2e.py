@@ -214,7 +214,9 @@ def test_run_called_in_process_leaves_the_caller_on_normal_scheduling() -> None:
         os.sched_getaffinity(0),
         sys.getswitchinterval(),
     )
-    code = main(["run", "--sim", "--gait", "body60", "--cycles", "0.2", "--no-telemetry"])
+    code = main(
+        ["run", "--sim", "--gait", "body60", "--hz", "50", "--cycles", "0.2", "--no-telemetry"]
+    )
     assert code == ExitCode.OK
     assert os.sched_getscheduler(0) == policy
     assert os.sched_getaffinity(0) == cpus
@@ -230,7 +232,9 @@ def test_run_without_the_latency_hold_still_runs_and_says_once_how_to_get_it(
     monkeypatch.setattr(
         run_module, "CpuWakeLatencyHold", lambda: realtime.CpuWakeLatencyHold(refusing)
     )
-    code = main(["run", "--sim", "--gait", "body60", "--cycles", "0.2", "--no-telemetry"])
+    code = main(
+        ["run", "--sim", "--gait", "body60", "--hz", "50", "--cycles", "0.2", "--no-telemetry"]
+    )
     err = capsys.readouterr().err
     assert code == ExitCode.OK, err
     assert err.count("CPU wake-up latency not held") == 1, err

@@ -6,6 +6,7 @@ with the right exit code and an `event` message saying why.
 
 from __future__ import annotations
 
+import bisect
 import json
 import threading
 import time
@@ -273,13 +274,32 @@ def test_trial_on_virtual_u2d2_moves_the_servos_along_the_gait(u2d2: VirtualU2D2
     with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
         result = TrialRunner(bus, plan(cycles=1.0, torque_off_at_end=False), sink).run()
     assert result.exit_code is ExitCode.OK, result.summary_lines()
-    # Readback saw the body joints swing by about the commanded amplitude (30°).
+    # Each readback of a body joint against the goal of the tick before it: the servos follow
+    # the ±30° swing. (The extremes of sparse readback alone under-read the swing on a slow host,
+    # where fewer reads fit in a tick.)
     body_ids = {m.body.servo_id for m in ROBOT.modules if m.body is not None}
-    seen = [
-        s["position_ticks"] for st in sink.of("state") for s in st["servos"] if s["id"] in body_ids
-    ]
-    swing = ticks_to_rad(max(seen)) - ticks_to_rad(min(seen))
-    assert swing == pytest.approx(np.radians(60), rel=0.15), f"body swing {np.degrees(swing)}°"
+    gait_cmds = [c for c in sink.of("cmd") if c["mode"] == "gait"]
+    cmd_times = [c["t_ns"] for c in gait_cmds]
+    errors_deg, goals = [], []
+    for state in sink.of("state"):
+        at = bisect.bisect_right(cmd_times, state["t_ns"]) - 1
+        if at < 1 or state["t_ns"] > cmd_times[-1]:
+            continue  # the ramps, not the gait
+        cmd = gait_cmds[at]
+        for servo in state["servos"]:
+            if servo["id"] in body_ids:
+                goal = cmd["goal_ticks"][cmd["ids"].index(servo["id"])]
+                goals.append(goal)
+                error = ticks_to_rad(servo["position_ticks"]) - ticks_to_rad(goal)
+                errors_deg.append(abs(np.degrees(error)))
+    assert len(errors_deg) >= 20, f"only {len(errors_deg)} body-joint readbacks in the gait"
+    span = np.degrees(ticks_to_rad(max(goals)) - ticks_to_rad(min(goals)))
+    assert span > 40, f"readback covered only {span:.0f}° of the 60° swing"
+    within = np.mean(np.array(errors_deg) < 10)
+    assert np.median(errors_deg) < 5 and within >= 0.8, (
+        f"joints off their goals: median {np.median(errors_deg):.1f}°, "
+        f"{within:.0%} within 10° ({len(errors_deg)} readbacks)"
+    )
 
 
 def test_sustained_overruns_stop_the_trial_with_overrun_exit_code() -> None:

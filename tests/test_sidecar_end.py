@@ -204,7 +204,8 @@ def test_sigkill_of_robotctl_run_leaves_no_traceback_and_info_tells(tmp_path: Pa
         run = subprocess.Popen(
             [
                 sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body60",
-                "--modules", "4", "--duration", "20", "--no-telemetry", "--record", str(tmp_path),
+                "--modules", "4", "--hz", "50", "--duration", "20", "--no-telemetry",
+                "--record", str(tmp_path),
             ],
             stdout=subprocess.PIPE,
             stderr=stderr,

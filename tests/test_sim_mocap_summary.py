@@ -104,7 +104,7 @@ def test_run_sim_with_a_gait_that_does_not_move_prints_its_summary() -> None:
     proc = subprocess.run(
         [
             sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body0",
-            "--modules", "4", "--cycles", "1", "--freq", "2", "--no-telemetry",
+            "--modules", "4", "--hz", "50", "--cycles", "1", "--freq", "2", "--no-telemetry",
         ],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
