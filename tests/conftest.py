@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
@@ -9,6 +11,8 @@ from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 
 import pytest
+
+from robot_ctl.control.realtime import CPU_LATENCY_DEVICE
 
 ROBOTCTL = str(Path(sys.executable).with_name("robotctl"))
 
@@ -36,3 +40,19 @@ def _sim_bus_process(*flags: str) -> Iterator[str]:
 def sim_bus() -> Callable[..., AbstractContextManager[str]]:
     """`with sim_bus("--ids", "2-18") as port:` runs `robotctl sim bus` with those flags."""
     return _sim_bus_process
+
+
+@pytest.fixture
+def latency_requests_open() -> Callable[[int], int]:
+    """`latency_requests_open(pid)`: how many open files of process `pid` are the CPU wake-up
+    latency device. The kernel's target is the least of all open requests, and with tests in
+    parallel another process may hold one: a process's own request is its open file."""
+
+    def count(pid: int) -> int:
+        total = 0
+        for fd in Path(f"/proc/{pid}/fd").iterdir():
+            with contextlib.suppress(OSError):
+                total += os.readlink(fd) == CPU_LATENCY_DEVICE
+        return total
+
+    return count

@@ -41,7 +41,9 @@ def wait_for(predicate, timeout_s: float) -> bool:
     return False
 
 
-def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(tmp_path) -> None:
+def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(
+    tmp_path, latency_requests_open
+) -> None:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     received: dict[str, list[tuple[int, dict]]] = {}
@@ -68,7 +70,7 @@ def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(tmp_path) 
         session.declare_subscriber("robotctl/*/event", on_sample),
         session.liveliness().declare_subscriber("robotctl/*/alive", on_alive, history=True),
     ]
-    latency_before = cpu_latency_request_us()
+    latency_readable = cpu_latency_request_us() is not None
     proc = subprocess.Popen(
         robotctl(
             "run", "--sim", "--gait", "body60", "--hz", "200", "--freq", "1",
@@ -134,13 +136,14 @@ def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(tmp_path) 
             assert len(loops) >= 12, f"only {len(loops)} loop messages in 3 s (5 Hz expected)"
             assert loops[-1][1]["hz"] == 200.0 and "lateness_p99_us" in loops[-1][1]
             assert "PUT" in alive, "liveliness token did not appear"
-            if latency_before is not None:  # readable (root): the run holds it at 0 µs
-                assert cpu_latency_request_us() == 0, "run does not hold the CPU wake-up latency"
+            if latency_readable:  # root: the run holds it at 0 µs
+                assert cpu_latency_request_us() == 0 and latency_requests_open(proc.pid) == 1, (
+                    "run does not hold the CPU wake-up latency"
+                )
 
             proc.send_signal(signal.SIGINT)
             out, err = proc.communicate(timeout=20)
             assert proc.returncode == ExitCode.OK, err
-            assert cpu_latency_request_us() == latency_before, "the latency hold outlived the run"
             assert wait_for(lambda: "DELETE" in alive, 10), "liveliness token did not go away"
             kinds = [m["kind"] for _, m in received["event"]]
             assert "start" in kinds and kinds[-1] == "stop", kinds

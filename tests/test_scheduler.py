@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -340,16 +341,20 @@ def test_enable_realtime_says_what_was_refused_without_privilege() -> None:
     not os.access(realtime.CPU_LATENCY_DEVICE, os.R_OK | os.W_OK),
     reason="needs read and write access to /dev/cpu_dma_latency (root here)",
 )
-def test_the_latency_hold_sets_the_kernels_target_to_zero_while_open_and_lifts_it() -> None:
-    before = realtime.cpu_latency_request_us()
-    assert before is not None
+def test_the_latency_hold_sets_the_kernels_target_to_zero_while_open_and_lifts_it(
+    latency_requests_open: Callable[[int], int],
+) -> None:
+    # The kernel's target is the least of all open requests, and other processes (a parallel
+    # test's `run`) may hold one too: our own request is the open file in this process.
+    assert realtime.cpu_latency_request_us() is not None
+    assert latency_requests_open(os.getpid()) == 0
     with realtime.CpuWakeLatencyHold() as hold:
         assert hold.held and hold.message is None
         assert realtime.cpu_latency_request_us() == 0
         hold.acquire()  # idempotent: still one request
-        assert hold.held
+        assert hold.held and latency_requests_open(os.getpid()) == 1
     assert not hold.held
-    assert realtime.cpu_latency_request_us() == before
+    assert latency_requests_open(os.getpid()) == 0
 
 
 def test_the_latency_hold_explains_a_refusal_and_never_raises(tmp_path: Path) -> None:

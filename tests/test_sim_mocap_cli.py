@@ -227,8 +227,10 @@ def test_sim_mocap_serve_bus_servos_answer_the_real_driver_and_move_the_markers(
             assert bus.ping(4).model == 12
             bus.set_torque([4], True)  # module 2's body joint (robot_n4: id 3i - 2)
             bus.write_goals([4], [612])  # +29°: module 2 turns left of module 1
-            time.sleep(0.5)
-        after = head_heading()
+            # The servo needs about 0.1 s; a loaded host may serve the world's frames later.
+            deadline = time.monotonic() + 5.0
+            while (after := head_heading()) > before - 0.1 and time.monotonic() < deadline:
+                pass
         assert after < before - 0.1, f"the head turns right as the body bends: {before} -> {after}"
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
