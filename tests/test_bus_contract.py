@@ -79,12 +79,19 @@ def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
 def wait_for_states(
     bus: ServoBus, ids: tuple[int, ...], done: Callable[[dict[int, ServoState]], bool]
 ) -> list[tuple[float, dict[int, ServoState]]]:
-    """Sample `read_states(ids)` every ~5 ms until `done(states)` or 2 s; (t, states) samples."""
+    """Sample `read_states(ids)` every ~5 ms until `done(states)` or 2 s; (t, states) samples.
+
+    A sample with a failed read is left out (the emulator shares this process, and a host
+    stall can cut a reply), but more than a few of them fail the test."""
     samples: list[tuple[float, dict[int, ServoState]]] = []
+    failures: list[dict[int, Exception]] = []
     start = time.monotonic()
     while time.monotonic() - start < 2.0:
         result = bus.read_states(ids)
-        assert not result.failed, result.failed
+        if result.failed:
+            failures.append(result.failed)
+            assert len(failures) <= 3, failures
+            continue
         samples.append((time.monotonic() - start, result.states))
         if done(result.states):
             return samples

@@ -329,6 +329,37 @@ def test_a_chattering_bus_cannot_keep_a_read_waiting() -> None:
         os.close(slave)
 
 
+# --------------------------------------------------------------------------- late replies
+def test_a_late_reply_is_never_taken_for_the_next_reads(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    """Protocol 1.0 status packets name the servo, not the address: a reply that misses its
+    deadline and comes during the next READ of the same servo and length would be taken for
+    that READ's (a stall once made `firmware verify` read servo 6's compliance slope as 1, its
+    margin). The next exchange with that servo waits the late reply out first."""
+    assert bus.read(2, "cw_compliance_margin") == 1
+    assert bus.read(2, "cw_compliance_slope") == 32
+    late_s = bus.reply_timeout_s(7) * 1.3  # past the deadline, within one more
+    u2d2.faults.delay_replies(late_s, count=1, servo_id=2)
+    with pytest.raises(BusTimeout):
+        bus.read(2, "cw_compliance_margin")
+    assert bus.read(2, "cw_compliance_slope") == 32, "the margin's late reply was taken"
+    assert bus.read(2, "cw_compliance_margin") == 1
+
+
+def test_a_late_reply_costs_no_wait_before_other_servos(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    """Another servo's reply names another id, which the SDK never takes for its own: a scan
+    over ids that do not answer waits for none of them twice."""
+    u2d2.faults.delay_replies(bus.reply_timeout_s(7) * 1.3, count=1, servo_id=2)
+    with pytest.raises(BusTimeout):
+        bus.read(2, "cw_compliance_margin")
+    start = time.monotonic()
+    assert bus.read(3, "cw_compliance_slope") == 32
+    assert time.monotonic() - start < bus.reply_timeout_s(7), "waited for servo 2's late reply"
+
+
 # --------------------------------------------------------------------------- the read budget
 def test_a_lost_reply_never_keeps_read_states_past_its_budget(
     u2d2: VirtualU2D2, bus: DynamixelBus

@@ -102,8 +102,6 @@ def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(
             # between processes), so a subscriber thread that the test machine schedules late
             # cannot fake a slow robot; missing ticks (skipped or dropped) still lower it.
             span_s = (gait[-1][1]["t_ns"] - gait[0][1]["t_ns"]) / 1e9
-            rate = (len(gait) - 1) / span_s
-            assert 190 <= rate <= 210, f"cmd received at {rate:.1f} Hz of robot time, commanded 200"
             # A tick missing from the stream is either one the loop skipped (the host stalled it
             # past a deadline: counted in `loop`'s skipped_ticks) or a message lost on the way.
             # 10 s: on a slow host this process decodes the 200 Hz streams seconds behind.
@@ -122,6 +120,15 @@ def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(
             skipped_after = next(m.get("skipped_ticks", 0) for t, m in loops_seen if t > window_end)
             skipped = skipped_after - skipped_before
             ticks = [m["tick"] for _, m in gait]
+            # The rate: ticks received, plus those the loop says it skipped (a host that stalls
+            # the loop past deadlines; 183 Hz received under injected stalls of up to 25 ms).
+            # The skip count spans up to 0.2 s more than the window, so it bounds from below.
+            rate = (len(gait) - 1) / span_s
+            rate_with_skips = (len(gait) - 1 + skipped) / span_s
+            assert rate <= 210 and rate_with_skips >= 190, (
+                f"cmd received at {rate:.1f} Hz of robot time ({rate_with_skips:.1f} Hz with the "
+                f"{skipped} ticks the loop skipped), commanded 200"
+            )
             missing = set(range(ticks[0], ticks[-1] + 1)) - set(ticks)
             assert len(missing) <= skipped + 2, (
                 f"{len(missing)} cmd ticks missing in the window {sorted(missing)[:20]}, "

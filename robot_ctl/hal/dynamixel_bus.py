@@ -119,6 +119,8 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         self.latency_timer_ms = latency_timer_ms
         self.wait_in_select = wait_in_select
         self._deadline_ms = 0.0
+        self.armed_timeout_ms = 0.0
+        """The last reply deadline armed, in ms after sending (kept when it expires)."""
         self.reply_cap_ms: float | None = None
         """When set (monotonic ms), no reply is waited for past it (`DynamixelBus.read_states`)."""
         self.capped = False
@@ -156,6 +158,7 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         if self.reply_cap_ms is not None:
             deadline = min(deadline, self.reply_cap_ms)
         self.packet_timeout = deadline - self.packet_start_time
+        self.armed_timeout_ms = self.packet_timeout  # the SDK zeroes packet_timeout on expiry
         self._deadline_ms = deadline
         self.received.clear()
 
@@ -265,6 +268,8 @@ class DynamixelBus(ServoBus):
     wire time and the longest Return Delay Time (`reply_deadline_ms`).
     `drain_writes` makes `write_goals` return only once the OS has sent the bytes (tcdrain).
     Status Return Level must be 2 (the default): every WRITE and READ waits for its reply.
+    After a lost or cut reply, the next unbudgeted exchange with that servo first waits out one
+    more reply deadline, so the late reply is flushed instead of taken for that exchange's.
     """
 
     def __init__(
@@ -291,6 +296,8 @@ class DynamixelBus(ServoBus):
         self._last_goal_ids: list[int] = []  # the ids of the last valid write_goals
         # (monotonic s when done, duration s) of the last successful state reads
         self._read_times: deque[tuple[float, float]] = deque(maxlen=16)
+        # servo id → monotonic s until which a reply it failed to deliver in time may still come
+        self._late_reply_until: dict[int, float] = {}
         self._gone: PortGone | None = None
 
     # --- lifecycle -----------------------------------------------------------------------------
@@ -470,6 +477,7 @@ class DynamixelBus(ServoBus):
         self._port.reply_cap_ms = None if end is None else end * 1000.0
         try:
             for index, servo_id in enumerate(int_ids):
+                self._wait_out_late_reply(servo_id)  # not part of how long a read takes
                 t0 = time.monotonic()
                 if end is not None and end - t0 < self._expected_read_s():
                     result.skipped.extend(int_ids[index:])
@@ -537,12 +545,12 @@ class DynamixelBus(ServoBus):
             return data, error
         if error and self._port.last_packet_matches(0):
             raise ServoAlarm(servo_id, error, None)
-        raise _mismatched_reply(servo_id, operation)
+        raise self._mismatched(servo_id, operation)
 
     def _check_reply_shape(self, servo_id: int, operation: str, n_params: int) -> None:
         """Raise CorruptPacket unless the reply the SDK accepted had `n_params` data bytes."""
         if not self._port.last_packet_matches(n_params):
-            raise _mismatched_reply(servo_id, operation)
+            raise self._mismatched(servo_id, operation)
 
     @contextmanager
     def _transaction(self, servo_id: int, operation: str) -> Iterator[None]:
@@ -556,6 +564,7 @@ class DynamixelBus(ServoBus):
                     fix="call open() (or use the bus as a context manager) first",
                     servo_id=servo_id,
                 )
+            self._wait_out_late_reply(servo_id)
             try:
                 yield
             except _PORT_ERRORS as err:
@@ -575,6 +584,7 @@ class DynamixelBus(ServoBus):
                 raise self._gone from err
             except IndexError as err:  # the SDK indexes a malformed reply
                 self._port.is_using = False
+                self._expect_late_reply(servo_id)
                 raise CorruptPacket(
                     f"servo {servo_id}: malformed reply during {operation}",
                     fix="check cabling and that only one program drives the bus",
@@ -593,7 +603,38 @@ class DynamixelBus(ServoBus):
         if isinstance(error, PortGone):
             self._gone = error
             self.close()
+        elif isinstance(error, BusTimeout | CorruptPacket):
+            self._expect_late_reply(servo_id)
         raise error
+
+    def _mismatched(self, servo_id: int, operation: str) -> CorruptPacket:
+        """The error for a reply of the wrong shape; that servo's own reply may still come."""
+        self._expect_late_reply(servo_id)
+        return _mismatched_reply(servo_id, operation)
+
+    def _expect_late_reply(self, servo_id: int) -> None:
+        """Note that `servo_id`'s reply to the exchange just ended may still arrive, for as
+        long again as that exchange's deadline."""
+        if servo_id != BROADCAST_ID:
+            window_s = max(self._port.armed_timeout_ms, 0.0) / 1000.0
+            self._late_reply_until[servo_id] = time.monotonic() + window_s
+
+    def _wait_out_late_reply(self, servo_id: int) -> None:
+        """Before a new exchange with a servo whose last reply failed: wait until that reply
+        would have come, so the SDK's input flush before sending drops it.
+
+        A Protocol 1.0 status names the servo but not the instruction, so a late reply during
+        the next READ of the same servo and length would be taken for that READ's. Replies of
+        other servos name another id, which the SDK never accepts: no wait for them. Budgeted
+        reads (`read_states` in the control loop) do not wait; they read each servo at most
+        once per call and the next call starts past it.
+        """
+        until = self._late_reply_until.pop(servo_id, None)
+        if until is None or self._port.reply_cap_ms is not None:
+            return
+        remaining = until - time.monotonic()
+        if remaining > 0:
+            time.sleep(remaining)
 
 
 def _late(err: BusTimeout) -> LateReply:
