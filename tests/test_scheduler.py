@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import subprocess
@@ -258,10 +259,16 @@ def test_real_clock_short_run_holds_rate() -> None:
         ticks.append(tick)
         if tick.t_ns - ticks[0].t_ns >= 300 * MS:
             break
-    intervals = np.diff([t.t_ns for t in ticks]) / 1e6
+    # Wake-to-wake intervals of consecutive slots: each is the period plus the change in
+    # lateness, so their median is the period however late a loaded host wakes us (a CI run
+    # beside a CPU-bound test saw a median of 6.6 ms over all intervals, skips included).
+    intervals = [
+        (b.t_ns - a.t_ns) / 1e6 for a, b in itertools.pairwise(ticks)
+        if b.index == a.index + 1
+    ]  # fmt: skip
     # Loose bounds: a shared CI machine can stall, but the schedule itself must not drift.
     assert 55 <= len(ticks) + sum(t.skipped for t in ticks) <= 63
-    assert np.median(intervals) == pytest.approx(5.0, abs=0.5)
+    assert len(intervals) >= 20 and np.median(intervals) == pytest.approx(5.0, abs=0.5)
     assert all(t.deadline_ns == ticks[0].deadline_ns + t.index * 5 * MS for t in ticks)
 
 

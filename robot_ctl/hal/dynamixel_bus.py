@@ -120,7 +120,7 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         self.wait_in_select = wait_in_select
         self._deadline_ms = 0.0
         self.armed_timeout_ms = 0.0
-        """The last reply deadline armed, in ms after sending (kept when it expires)."""
+        """The last reply timeout asked for (ms after sending), before any `reply_cap_ms`."""
         self.reply_cap_ms: float | None = None
         """When set (monotonic ms), no reply is waited for past it (`DynamixelBus.read_states`)."""
         self.capped = False
@@ -158,7 +158,7 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         if self.reply_cap_ms is not None:
             deadline = min(deadline, self.reply_cap_ms)
         self.packet_timeout = deadline - self.packet_start_time
-        self.armed_timeout_ms = self.packet_timeout  # the SDK zeroes packet_timeout on expiry
+        self.armed_timeout_ms = msec  # before the cap; the SDK zeroes packet_timeout on expiry
         self._deadline_ms = deadline
         self.received.clear()
 
@@ -629,9 +629,10 @@ class DynamixelBus(ServoBus):
         reads (`read_states` in the control loop) do not wait; they read each servo at most
         once per call and the next call starts past it.
         """
-        until = self._late_reply_until.pop(servo_id, None)
+        until = self._late_reply_until.get(servo_id)
         if until is None or self._port.reply_cap_ms is not None:
             return
+        del self._late_reply_until[servo_id]
         remaining = until - time.monotonic()
         if remaining > 0:
             time.sleep(remaining)
