@@ -7,21 +7,16 @@ may count as lost, and the recording must come back by itself and say what happe
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import threading
 import time
 
+from ports import free_udp_port
+
 from robot_ctl.mocap.client import NatNetClient
 from robot_ctl.mocap.packets import FrameOfData
 from sim_backend.natnet_server import ServerClock, SimNatNetServer
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 class HandServer(SimNatNetServer):

@@ -13,18 +13,13 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from ports import free_udp_port
 
 from robot_ctl.errors import ExitCode
 from robot_ctl.record.writer import decode_raw_mocap
 from sim_backend.natnet_server import SimNatNetServer, encode_server_info
 
 FIXTURES = Path("/work/shared/fixtures/natnet")
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def robotctl(*args: str) -> list[str]:

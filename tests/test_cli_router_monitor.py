@@ -8,7 +8,6 @@ import os
 import pty
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -18,6 +17,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from ports import free_port
 
 from robot_ctl import messages
 from robot_ctl.errors import UsageError
@@ -31,12 +31,6 @@ from robot_ctl.telemetry.session import (
 
 ROBOTCTL = "import sys; from robot_ctl.cli import main; sys.exit(main(sys.argv[1:]))"
 INFO = b'{"robot":"n8","gait":"body60","version":"0.1.0"}'
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 class Robotctl:

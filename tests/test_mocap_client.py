@@ -9,17 +9,12 @@ import threading
 import time
 
 import pytest
+from ports import free_udp_port
 
 from robot_ctl.errors import UsageError
 from robot_ctl.mocap.client import MocapError, NatNetClient
 from robot_ctl.mocap.packets import FrameOfData, NatNetVersion, Response, UnrecognizedRequest
 from sim_backend.natnet_server import LineMarkerSource, ServerClock, SimNatNetServer
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 class Recorder:

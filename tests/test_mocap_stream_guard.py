@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from ports import free_udp_port
 
 from robot_ctl.mocap.client import MocapError, NatNetClient
 from robot_ctl.mocap.packets import FrameOfData, NatNetVersion
@@ -28,12 +29,6 @@ FRAME_V3 = (FIXTURES / "python_natnet__mocapframe_packet_v3.bin").read_bytes()
 # seconds and fraction, int16 params, int32 end tag = 54 bytes from the end of the datagram.
 TIMESTAMP_FROM_END = 54 - 8
 MID_EXPOSURE_FROM_END = 54 - 16
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 class ScriptedServer(SimNatNetServer):

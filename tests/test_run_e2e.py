@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -13,6 +12,7 @@ import time
 
 import pytest
 import zenoh
+from ports import free_port
 
 from robot_ctl.cli import main
 from robot_ctl.cli import run as run_module
@@ -20,12 +20,6 @@ from robot_ctl.control import realtime
 from robot_ctl.control.realtime import cpu_latency_request_us
 from robot_ctl.errors import ExitCode
 from robot_ctl.telemetry.session import make_config
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def robotctl(*args: str) -> list[str]:

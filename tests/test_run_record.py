@@ -7,22 +7,16 @@ import json
 import os
 import resource
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 from mcap.reader import make_reader
+from ports import free_udp_port
 
 from robot_ctl.errors import ExitCode
 from sim_backend.natnet_server import SimNatNetServer
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_recorded_trial_holds_commands_states_events_and_mocap(tmp_path) -> None:

@@ -10,7 +10,6 @@ import json
 import os
 import queue
 import signal
-import socket
 import subprocess
 import time
 from pathlib import Path
@@ -20,6 +19,7 @@ import pytest
 import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from ports import free_port
 
 from robot_ctl import messages
 from robot_ctl.config import default_robot_path, load_robot
@@ -33,12 +33,6 @@ from robot_ctl.sidecar.link import PIPE_SIZE_BYTES, SidecarError
 from robot_ctl.telemetry import keys
 from robot_ctl.telemetry.session import make_config, open_session
 from sim_backend.loopback import LoopbackBus
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def cmd(k: int, pad: int = 0) -> bytes:

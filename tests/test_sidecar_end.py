@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ports import free_udp_port
 
 from robot_ctl import messages
 from robot_ctl.errors import ExitCode
@@ -32,12 +32,6 @@ from robot_ctl.sidecar.process import (
     VANISHED_IN_TRIAL,
 )
 from sim_backend.natnet_server import SimNatNetServer
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def event(kind: str, reason: str, t_ns: int) -> bytes:

@@ -32,12 +32,6 @@ from robot_ctl.mocap.packets import (
 FIRST_LINE = re.compile(r"NatNet (?P<v>[0-9.]+) server on 127\.0\.0\.1:(?P<port>\d+), 360 FPS")
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @dataclass
 class Stream:
     info: ServerInfo

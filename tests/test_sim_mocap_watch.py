@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import socket
 import threading
 import time
 from typing import Any
 
 import numpy as np
 import pytest
+from ports import free_udp_port
 
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.control.jointmap import JointMap
@@ -141,12 +141,6 @@ def test_the_stop_message_ends_the_catch_up_after_the_samples_before_it() -> Non
     world.flush()
     assert world.latest_time == pytest.approx(0.014)
     assert not receiver.poll(0)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def test_the_simulated_optitrack_counts_the_frames_it_served_for_the_summary() -> None:

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import queue
-import socket
 import time
 from collections.abc import Callable, Iterator
 
 import pytest
 import zenoh
+from ports import free_port
 
 from robot_ctl import messages
 from robot_ctl.errors import UsageError
@@ -17,12 +17,6 @@ from robot_ctl.telemetry.publisher import TelemetryPublisher
 from robot_ctl.telemetry.session import make_config, open_session
 
 INFO = b'{"robot":"n8","gait":"body60","version":"0.1.0"}'
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:

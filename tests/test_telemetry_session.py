@@ -9,15 +9,10 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from ports import free_port
 
 from robot_ctl.errors import ConfigError, UsageError
 from robot_ctl.telemetry import session as zs
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def value(config: zenoh.Config, key: str) -> object:
