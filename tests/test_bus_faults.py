@@ -368,14 +368,21 @@ def test_a_lost_reply_never_keeps_read_states_past_its_budget(
     lost reply must cost the rest of a 5 ms budget, not the whole timeout (an overrun)."""
     budget_s = 0.005
     took: list[float] = []
-    for _ in range(3):  # the best of three: a host stall can hit any one of them
+    for _ in range(5):  # the best of those that reach servo 2: a host stall can hit any one
         assert sorted(bus.read_states(IDS).states) == list(IDS)  # learn how long a read takes
         u2d2.faults.drop_replies(count=1, servo_id=2)
         start = time.monotonic()
         result = bus.read_states(IDS, budget_s=budget_s)
-        took.append(time.monotonic() - start)
+        elapsed = time.monotonic() - start
+        u2d2.faults.clear()  # a drop left pending when a stalled read made servo 2 skipped
+        if 2 not in result.failed:
+            continue
+        took.append(elapsed)
         assert isinstance(result.failed[2], BusTimeout) and 1 in result.states
         assert 3 in result.skipped, "no time was left for servo 3 after the lost reply"
+        if len(took) == 3:
+            break
+    assert took, "no read of servo 2 started in five tries"
     # Scheduling slack on a loaded machine, still far below the 22 ms the timeout would cost.
     assert min(took) < budget_s + 0.008, f"read_states took {[round(t * 1e3, 1) for t in took]} ms"
     assert_bus_works(bus)
