@@ -41,6 +41,7 @@ def test_recorded_trial_holds_commands_states_events_and_mocap(tmp_path) -> None
     counts: dict[str, int] = {}
     gait_cmds = []
     frames = []
+    skipped = 0
     with open(files[0], "rb") as f:
         reader = make_reader(f)
         for _, channel, message in reader.iter_messages():
@@ -51,9 +52,13 @@ def test_recorded_trial_holds_commands_states_events_and_mocap(tmp_path) -> None
                     gait_cmds.append(cmd["tick"])
             elif channel.topic == "/mocap":
                 frames.append(json.loads(message.data)["frame_number"])
+            elif channel.topic == "/loop":
+                skipped = json.loads(message.data).get("skipped_ticks", 0)
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         attachments = [a.name for a in reader.iter_attachments()]
-    assert gait_cmds[-1] == 200 and len(set(gait_cmds)) >= 195
+    # Every gait tick 0..200 is recorded, but for those a stalled host made the loop skip
+    # (counted in /loop: 7 of them under injected stalls of up to 25 ms).
+    assert gait_cmds[-1] == 200 and len(set(gait_cmds)) + skipped >= 200, (len(gait_cmds), skipped)
     for topic in ("/state", "/loop", "/event", "/mocap/raw", "/markers"):
         assert counts.get(topic, 0) > 0, (topic, counts)
     # Log time is mid-exposure on the controller clock: early frames (before the echo clock

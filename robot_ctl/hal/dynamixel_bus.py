@@ -629,10 +629,11 @@ class DynamixelBus(ServoBus):
         reads (`read_states` in the control loop) do not wait; they read each servo at most
         once per call and the next call starts past it.
         """
-        until = self._late_reply_until.get(servo_id)
-        if until is None or self._port.reply_cap_ms is not None:
+        if self._port.reply_cap_ms is not None:
             return
-        del self._late_reply_until[servo_id]
+        until = self._late_reply_until.pop(servo_id, None)
+        if until is None:
+            return
         remaining = until - time.monotonic()
         if remaining > 0:
             time.sleep(remaining)
