@@ -456,7 +456,8 @@ def test_a_reply_later_than_the_budget_is_not_waited_for(rig: Rig) -> None:
     elapsed = time.monotonic() - start
     assert isinstance(result.failed[1], LateReply) and result.states == {}
     assert result.skipped == [2, 3, 4]
-    assert elapsed < 0.012, f"waited {elapsed * 1e3:.1f} ms on a 4 ms budget"
+    # Waiting for the reply would take its 18 ms; the rest is slack for a loaded host.
+    assert elapsed < 0.016, f"waited {elapsed * 1e3:.1f} ms on a 4 ms budget"
     assert sorted(rig.bus.read_states(IDS).states) == list(IDS)
 
 

@@ -210,7 +210,7 @@ def test_unplug_gives_port_gone_quickly_and_keeps_giving_it(
         lambda: bus.set_torque(IDS, False),
     ):
         elapsed, _ = elapsed_raising(PortGone, call)
-        assert elapsed < 0.01
+        assert elapsed < 0.02  # no I/O: a reply timeout here is 22 ms
     bus.close()
     bus.close()  # closing a vanished bus twice is fine
 

@@ -38,7 +38,7 @@ def test_a_frame_the_world_has_reached_is_served_at_once() -> None:
     watch = WorldWatch(still_world(0.1), max_wait_s=1.0)
     start = time.monotonic()
     assert watch.wait_for(0.05, due_s=start) is True
-    assert time.monotonic() - start < 0.05
+    assert time.monotonic() - start < 0.1  # waiting would take 0.2 s or more
     assert (watch.frames, watch.waited, watch.stale) == (1, 0, 0)
 
 
@@ -73,7 +73,7 @@ def test_a_frame_the_world_does_not_reach_in_time_is_counted_stale() -> None:
     # A frame already later than the longest wait does not wait at all.
     start = time.monotonic()
     assert watch.wait_for(0.5, due_s=start - 1.0) is False
-    assert time.monotonic() - start < 0.05
+    assert time.monotonic() - start < 0.1  # waiting would take 0.2 s or more
     assert watch.stale == 2 and watch.max_behind_s == pytest.approx(0.4, abs=1e-9)
 
 
@@ -82,7 +82,7 @@ def test_after_the_world_finished_frames_neither_wait_nor_count() -> None:
     watch.finish()
     start = time.monotonic()
     assert watch.wait_for(3.0, due_s=start) is True
-    assert time.monotonic() - start < 0.05
+    assert time.monotonic() - start < 0.1  # waiting would take 0.2 s or more
     assert (watch.frames, watch.stale) == (0, 0)
 
 
