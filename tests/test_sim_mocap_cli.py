@@ -93,7 +93,8 @@ def capture(natnet: str, seconds: float, *extra: str) -> Stream:
     return Stream(info, models, echo, frames, summary, first + out)
 
 
-def check_stream(stream: Stream, natnet: str, seconds: float) -> None:
+def check_stream(stream: Stream, natnet: str, seconds: float, min_rate: float = 0.95) -> None:
+    """The stream's content; at least `min_rate` of 360 FPS arrived in the window."""
     version = NatNetVersion.parse(natnet)
     info = stream.info
     assert isinstance(info, ServerInfo) and info.natnet_version[:2] == version[:2]
@@ -104,7 +105,7 @@ def check_stream(stream: Stream, natnet: str, seconds: float) -> None:
     frames = stream.frames
     numbers = [f.frame_number for f in frames]
     assert numbers == list(range(numbers[0], numbers[0] + len(numbers))), "frame gap or reorder"
-    assert len(frames) >= 0.95 * 360 * seconds, len(frames)
+    assert len(frames) >= min_rate * 360 * seconds, len(frames)
     for frame in frames[:: max(1, len(frames) // 50)]:
         assert len(frame.labeled_markers) == 6 and len(frame.rigid_bodies) == 6
         assert [m.id >> 16 for m in frame.labeled_markers] == list(range(1, 7))
@@ -124,7 +125,9 @@ def test_sim_mocap_streams_frames_the_decoder_parses_without_gaps(
     natnet: str, seconds: float
 ) -> None:
     stream = capture(natnet, seconds)
-    check_stream(stream, natnet, seconds)
+    # The server catches late frames up, but a stalled host can leave it behind at the end of
+    # a short window (438 of 540 under injected stalls): the slow 10 s test asks for 95 %.
+    check_stream(stream, natnet, seconds, min_rate=0.75)
 
 
 @pytest.mark.slow
