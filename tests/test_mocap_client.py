@@ -174,14 +174,18 @@ def test_garbage_and_failing_callbacks_never_stop_the_receive_loop() -> None:
             raise RuntimeError("callback bug")
 
     def inject(client: NatNetClient, server: SimNatNetServer) -> None:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as bad:
-            target = client.data_address
-            bad.sendto(b"\x07", target)  # short header
-            bad.sendto(struct.pack("<HH", 7, 100) + b"\0" * 10, target)  # truncated
-            bad.sendto(struct.pack("<HH", 7, 2) + b"\0" * 10, target)  # oversized
-            bad.sendto(struct.pack("<HHiii", 7, 12, 1, 0x7FFFFFFF, 0), target)  # huge count
-            bad.sendto(struct.pack("<HH", 999, 0), target)  # unknown message
-            bad.sendto(b"\xff" * 65000, target)  # declares 65535 bytes: truncated
+        # From the server's own data socket: the client takes data only from the source of the
+        # frames once one came, and the stream may have begun (a CI run counted these as
+        # foreign_sender when the first frame beat them).
+        bad = server._data_socket
+        assert bad is not None
+        target = client.data_address
+        bad.sendto(b"\x07", target)  # short header
+        bad.sendto(struct.pack("<HH", 7, 100) + b"\0" * 10, target)  # truncated
+        bad.sendto(struct.pack("<HH", 7, 2) + b"\0" * 10, target)  # oversized
+        bad.sendto(struct.pack("<HHiii", 7, 12, 1, 0x7FFFFFFF, 0), target)  # huge count
+        bad.sendto(struct.pack("<HH", 999, 0), target)  # unknown message
+        bad.sendto(b"\xff" * 65000, target)  # declares 65535 bytes: truncated
 
     _, _, stats, _ = run_pair(0.5, on_frame=failing, between=inject)
     assert stats.rejected == {
