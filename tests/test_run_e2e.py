@@ -92,9 +92,6 @@ def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(
                     for t, m in received["cmd"]
                     if m["mode"] == "gait" and window_start <= t <= window_end
                 ]
-            # The rate is taken on the robot's clock (each cmd's t_ns; monotonic clocks are shared
-            # between processes), so a subscriber thread that the test machine schedules late
-            # cannot fake a slow robot; missing ticks (skipped or dropped) still lower it.
             span_s = (gait[-1][1]["t_ns"] - gait[0][1]["t_ns"]) / 1e9
             # A tick missing from the stream is either one the loop skipped (the host stalled it
             # past a deadline: counted in `loop`'s skipped_ticks) or a message lost on the way.
@@ -114,9 +111,12 @@ def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(
             skipped_after = next(m.get("skipped_ticks", 0) for t, m in loops_seen if t > window_end)
             skipped = skipped_after - skipped_before
             ticks = [m["tick"] for _, m in gait]
-            # The rate: ticks received, plus those the loop says it skipped (a host that stalls
-            # the loop past deadlines; 183 Hz received under injected stalls of up to 25 ms).
-            # The skip count spans up to 0.2 s more than the window, so it bounds from below.
+            # The rate is taken on the robot's clock (each cmd's t_ns; monotonic clocks are shared
+            # between processes), so a subscriber thread that the test machine schedules late
+            # cannot fake a slow robot. Ticks received, plus those the loop says it skipped (a
+            # host that stalls the loop past deadlines; 183 Hz received under injected stalls
+            # of up to 25 ms): the skip count spans up to 0.2 s more than the window, so with
+            # it the rate is bounded from below only.
             rate = (len(gait) - 1) / span_s
             rate_with_skips = (len(gait) - 1 + skipped) / span_s
             assert rate <= 210 and rate_with_skips >= 190, (

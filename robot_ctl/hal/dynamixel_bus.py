@@ -610,7 +610,12 @@ class DynamixelBus(ServoBus):
     def _mismatched(self, servo_id: int, operation: str) -> CorruptPacket:
         """The error for a reply of the wrong shape; that servo's own reply may still come."""
         self._expect_late_reply(servo_id)
-        return _mismatched_reply(servo_id, operation)
+        return CorruptPacket(
+            f"servo {servo_id}: the reply to {operation} has the wrong length (a late reply to an "
+            "earlier request, or a damaged packet); it was discarded",
+            fix="if this repeats, check cabling and that only one program drives the bus",
+            servo_id=servo_id,
+        )
 
     def _expect_late_reply(self, servo_id: int) -> None:
         """Note that `servo_id`'s reply to the exchange just ended may still arrive, for as
@@ -677,15 +682,6 @@ def comm_result_error(
     return BusError(
         f"{where}: {operation} failed with dynamixel_sdk result {result}",
         fix="this is a driver bug; report it with the command that triggered it",
-        servo_id=servo_id,
-    )
-
-
-def _mismatched_reply(servo_id: int, operation: str) -> CorruptPacket:
-    return CorruptPacket(
-        f"servo {servo_id}: the reply to {operation} has the wrong length (a late reply to an "
-        "earlier request, or a damaged packet); it was discarded",
-        fix="if this repeats, check cabling and that only one program drives the bus",
         servo_id=servo_id,
     )
 
