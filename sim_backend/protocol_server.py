@@ -77,10 +77,6 @@ class Protocol1Server:
         """Re-read every servo's ID register (call after changing `memory` directly)."""
         self._by_id = {servo.servo_id: servo for servo in self.servos}
 
-    def servo_by_id(self, servo_id: int) -> AX12AServo | None:
-        """The servo whose ID register is `servo_id`, if any."""
-        return self._by_id.get(servo_id)
-
     def listening(self, servo: AX12AServo) -> bool:
         """True when the servo's baud rate matches the bus within the UART tolerance."""
         return servo.baud_register in self._baud_registers

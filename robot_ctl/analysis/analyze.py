@@ -12,7 +12,7 @@ why) and `notes`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -368,7 +368,7 @@ def _check_contacts(analysis: TrialAnalysis) -> None:
         )
 
 
-def _gaps(track: BodyTrack, mocap_frames: np.ndarray) -> list[dict[str, float]]:
+def _gaps(track: BodyTrack) -> list[dict[str, float]]:
     t = track.t
     if t.size < 3:
         return []
@@ -476,7 +476,7 @@ def _exclusions(a: TrialAnalysis) -> list[dict[str, object]]:
                 "per_module": [int(x) for x in filled],
             }
         )
-    gaps = _gaps(a.track, trial.mocap.frame_number)
+    gaps = _gaps(a.track)
     if gaps:
         out.append(
             {
@@ -658,8 +658,3 @@ def json_safe(value: object) -> Any:
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     return value
-
-
-def with_options(options: AnalysisOptions, **changes: object) -> AnalysisOptions:
-    """A copy of `options` with some fields changed."""
-    return replace(options, **changes)  # type: ignore[arg-type]

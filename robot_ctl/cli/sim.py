@@ -199,11 +199,6 @@ MARKER_KEYS = (
     "seed",
 )
 FIELD_FROM_EDGE_M = 0.55  # default placement: the robot's CoG this far in from the near edge
-WORLD_FIX = (
-    "see the world file keys in `robotctl sim mocap --help`: mu, model, start {x_m, y_m, "
-    "heading_deg}, lift_threshold_deg, servo_rpm, step_ms, field {csv, origin_m: [x, y]}, "
-    "markers {height_m, foot_markers, noise_mm, dropout_rate, dropout_frames, seed}"
-)
 
 
 def add_world_flags(parser: argparse.ArgumentParser, *, for_run: bool) -> None:

@@ -75,8 +75,6 @@ _ITEMS: tuple[ControlItem, ...] = (
 CONTROL_TABLE: dict[str, ControlItem] = {item.name: item for item in _ITEMS}
 """AX-12A control table by item name."""
 
-CONTROL_TABLE_BY_ADDRESS: dict[int, ControlItem] = {item.address: item for item in _ITEMS}
-
 MEMORY_SIZE = 50
 """Bytes of control-table memory (addresses 0..49); reads past the last item return 0."""
 
@@ -94,8 +92,3 @@ def item(name: str) -> ControlItem:
         raise KeyError(
             f"unknown AX-12A control-table item {name!r}; known items: {known}"
         ) from None
-
-
-def baud_from_register(value: int) -> float:
-    """Bits per second for a Baud Rate register value (2 Mbps / (value + 1))."""
-    return 2_000_000 / (value + 1)

@@ -29,42 +29,15 @@ def ticks_to_rad(ticks: int | npt.NDArray[np.integer]) -> float | npt.NDArray[np
     return (ticks - CENTER_TICK) * RAD_PER_TICK
 
 
-def rad_to_ticks(rad: float | npt.NDArray[np.floating]) -> int | npt.NDArray[np.int64]:
-    """Position ticks (rounded, clipped to 0..1023) for a joint angle in radians."""
-    if isinstance(rad, np.ndarray):
-        t = np.rint(rad / RAD_PER_TICK) + CENTER_TICK
-        return np.clip(t, 0, TICKS_PER_REV_RANGE).astype(np.int64)
-    t = round(rad / RAD_PER_TICK) + CENTER_TICK
-    return min(max(t, 0), TICKS_PER_REV_RANGE)
-
-
 def signed_from_direction_bit(raw: int) -> int:
     """Signed magnitude for present speed/load: bits 0-9 magnitude, bit 10 set means clockwise."""
     magnitude = raw & 0x3FF
     return -magnitude if raw & DIRECTION_BIT else magnitude
 
 
-def direction_bit_from_signed(value: int) -> int:
-    """Raw register value (bit 10 = clockwise) for a signed speed or load magnitude."""
-    magnitude = min(abs(value), 0x3FF)
-    return magnitude | DIRECTION_BIT if value < 0 else magnitude
-
-
 def speed_raw_to_rad_s(raw: int) -> float:
     """Present speed in rad/s (positive counter-clockwise) from its raw register value."""
     return signed_from_direction_bit(raw) * RAD_S_PER_SPEED_UNIT
-
-
-def moving_speed_to_rad_s(raw: int) -> float:
-    """Joint-mode Moving Speed register (1..1023) in rad/s; 0 means the no-load maximum."""
-    if raw == 0:
-        return NO_LOAD_MAX_RPM * 2 * math.pi / 60.0
-    return (raw & 0x3FF) * RAD_S_PER_SPEED_UNIT
-
-
-def rad_s_to_moving_speed(rad_s: float) -> int:
-    """Moving Speed register value (1..1023) for a joint speed in rad/s (0 is never returned)."""
-    return int(min(max(round(abs(rad_s) / RAD_S_PER_SPEED_UNIT), 1), 1023))
 
 
 def load_raw_to_fraction(raw: int) -> float:

@@ -87,12 +87,6 @@ _FIELDS_JSON = json.dumps(
 _IDENTITY_POSE_JSON = '{"position":{"x":0,"y":0,"z":0},"orientation":{"x":0,"y":0,"z":0,"w":1}}'
 
 
-def foxglove_time(t_ns: int) -> dict[str, int]:
-    """A nanosecond time as Foxglove's `{sec, nsec}` (t_ns ≥ 0)."""
-    sec, nsec = divmod(int(t_ns), 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
-
-
 def foxglove_markers_payload(
     mocap_message: dict[str, Any], frame_id: str = MARKERS_FRAME_ID
 ) -> bytes:

@@ -141,10 +141,6 @@ class TelemetryPublisher:
         queue.append((kind, payload))
         return True
 
-    def set_info(self, info_payload: bytes) -> None:
-        """Replace the bytes the `info` queryable answers with (e.g. once the gait is known)."""
-        self._info_payload = bytes(info_payload)
-
     @property
     def queued(self) -> int:
         """Messages waiting for the telemetry thread."""
