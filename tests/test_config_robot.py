@@ -208,6 +208,31 @@ def test_error_points_at_the_line_of_the_bad_key(tmp_path: Path) -> None:
     assert err.value.message.startswith(f"{path}:{line}: modules[3].lift.servo_id = 300:")
 
 
+def test_a_robot_file_damaged_by_zero_bytes_or_deep_nesting_is_a_config_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Zero padding is what a file can look like after a crash; YAML's reader refuses it (and
+    other control characters) before parsing, and nesting can run out of stack."""
+    from robot_ctl.cli import main
+
+    text = default_robot_path(6).read_text()
+    padded = tmp_path / "padded.yaml"
+    padded.write_bytes(text.encode() + bytes(4096))
+    with pytest.raises(ConfigError) as err:
+        load_robot(padded)
+    line = text.count("\n") + 1
+    assert err.value.message.startswith(f"{padded}:{line}: character #x0000 is not allowed")
+    assert "damaged" in err.value.fix
+    deep = tmp_path / "deep.yaml"
+    deep.write_text("a: " + "[" * 5000 + "\n")
+    bell = tmp_path / "bell.yaml"
+    bell.write_bytes(b"name: a\x07b\n")
+    for path, needle in ((padded, "#x0000"), (deep, "nested too deeply"), (bell, "#x0007")):
+        assert main(["config", "check", str(path)]) == ExitCode.CONFIG
+        err_text = capsys.readouterr().err
+        assert needle in err_text and "fix:" in err_text and "Traceback" not in err_text
+
+
 def test_yaml_syntax_error_gives_line_and_column(tmp_path: Path) -> None:
     path = tmp_path / "robot.yaml"
     path.write_text("name: x\nn_modules: 6\nmodules:\n  - lift: {servo_id: 2\n")

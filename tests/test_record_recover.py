@@ -17,7 +17,7 @@ from robot_ctl import messages
 from robot_ctl.cli import main
 from robot_ctl.errors import DataError, UsageError
 from robot_ctl.record import TrialRecorder, open_trial
-from robot_ctl.record.info import trial_info
+from robot_ctl.record.info import format_info, trial_info
 from robot_ctl.record.recover import recover_trial
 
 # A recorder process: 200 Hz cmd and 360 Hz mocap on absolute deadlines, t_ns = monotonic now.
@@ -167,6 +167,11 @@ def test_a_corrupt_chunk_is_skipped_and_later_ones_kept(tmp_path: Path) -> None:
     ticks, _ = _numbers(tmp_path / "fixed.mcap", "/cmd", "tick")
     assert 0 < len(ticks) < 600
     assert ticks[-1] == 599 and ticks[0] == 0
+    # A skipped chunk is a loss: neither the report nor the rebuilt file may say otherwise.
+    assert not report.recording_complete
+    info = trial_info(tmp_path / "fixed.mcap")
+    assert info["recovery"]["recording_complete"] == "false"
+    assert "nothing was lost" not in format_info(info)
 
 
 def test_recover_refuses_bad_arguments(tmp_path: Path) -> None:

@@ -195,6 +195,24 @@ def test_run_without_a_bus_says_how_to_choose_one() -> None:
 @pytest.mark.parametrize(
     ("flags", "needle"),
     [
+        (["--cycles", "1e307"], "--cycles 1e+307 is more than"),
+        (["--duration", "1e307"], "--duration 1e+307 is more than"),
+        (["--freq", "5e-324"], "--freq 4.94066e-324 is outside 0.001..5"),
+    ],
+)
+def test_a_trial_length_or_frequency_no_trial_can_have_is_a_usage_error(
+    flags: list[str], needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Finite but absurd values once overflowed the tick count after torque was on."""
+    code = main(["run", "--sim", "--gait", "body60", "--no-telemetry", *flags])
+    err = capsys.readouterr().err
+    assert code == ExitCode.USAGE, err
+    assert needle in err and "fix:" in err, err
+
+
+@pytest.mark.parametrize(
+    ("flags", "needle"),
+    [
         (["--mocap-data-port", "1600"], "--mocap-data-port without --mocap"),
         (["--mocap", "127.0.0.1", "--mocap-data-port", "0"], "is not a UDP port"),
         (["--mocap", "127.0.0.1", "--mocap-data-port", "70000"], "is not a UDP port"),
@@ -243,3 +261,38 @@ def test_run_without_the_latency_hold_still_runs_and_says_once_how_to_get_it(
     assert code == ExitCode.OK, err
     assert err.count("CPU wake-up latency not held") == 1, err
     assert refusing in err and "udev" in err
+
+
+@pytest.mark.parametrize("hangup", ["handled", "nohup"])
+def test_a_hang_up_stops_the_trial_safely_unless_run_under_nohup(tmp_path, hangup: str) -> None:
+    """Closing the terminal or losing the ssh session (SIGHUP) is a safe stop with a finished
+    trial file, like Ctrl-C; under `nohup` (SIGHUP ignored) the trial carries on."""
+    from robot_ctl.record.info import trial_info
+
+    ignore = signal.SIG_IGN if hangup == "nohup" else signal.SIG_DFL
+    proc = subprocess.Popen(
+        robotctl("run", "--sim", "--gait", "body60", "--hz", "50", "--freq", "1",
+                 "--duration", "4" if hangup == "nohup" else "60", "--no-telemetry",
+                 "--record", str(tmp_path)),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGHUP, ignore),
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.5)  # into the gait
+        proc.send_signal(signal.SIGHUP)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == ExitCode.OK, err
+    (trial,) = tmp_path.glob("*.mcap")
+    info = trial_info(trial)
+    assert info["finished"], info
+    if hangup == "nohup":
+        assert "stopped: completed" in out, out
+    else:
+        assert "stopped: SIGHUP" in out, out
+        assert "torque may still be ON" not in out + err

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from robot_ctl.config import default_robot_path, load_robot
-from robot_ctl.control.trial import TrialPlan, TrialRunner
+from robot_ctl.control import trial as trial_module
+from robot_ctl.control.trial import StartInterrupted, TrialPlan, TrialRunner
 from robot_ctl.errors import ConfigError, ExitCode, UnsafeGaitError
 from robot_ctl.gait import parse_gait
 from robot_ctl.hal.control_table import CONTROL_TABLE
@@ -247,9 +248,14 @@ def test_repeated_timeouts_stop_with_bus_exit_code(u2d2: VirtualU2D2) -> None:
     assert result.bus_failures >= 5
 
 
-def test_a_short_bus_stall_is_counted_but_does_not_stop_the_trial(u2d2: VirtualU2D2) -> None:
+def test_a_short_bus_stall_is_counted_but_does_not_stop_the_trial(
+    u2d2: VirtualU2D2, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Five replies lost in a row (about five 100 Hz ticks, ~50 ms: a stall of a loaded machine)
-    pass K = 5 failures but not MIN_FAILING_NS: the trial goes on and ends normally."""
+    pass K = 5 failures but not MIN_FAILING_NS: the trial goes on and ends normally. The window
+    is 1 s here: on a loaded host ticks whose read budget is gone read nothing, so the five
+    failures can spread over more than the real 0.1 s (one CI run: 19 ticks)."""
+    monkeypatch.setattr(trial_module, "MIN_FAILING_NS", 1_000_000_000)
     sink = Collector()
     with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
         runner = TrialRunner(bus, plan(max_bus_failures=5), sink)
@@ -409,3 +415,65 @@ def test_force_never_runs_without_a_servo() -> None:
             TrialRunner(bus, plan(cycles=0.1, force=True), Collector()).run()
         assert not any(bus.read(i, "torque_enable") for i in present)
     assert "never without a servo" in str(caught.value)
+
+
+class StopDuringPing(LoopbackBus):
+    """A loopback bus whose first PING is answered while Ctrl-C arrives (the handler's call)."""
+
+    runner: TrialRunner | None = None
+
+    def ping(self, servo_id: int):  # type: ignore[no-untyped-def]
+        if self.runner is not None:
+            self.runner.request_stop("SIGINT")
+            self.runner = None
+        return super().ping(servo_id)
+
+
+def test_a_stop_asked_during_the_checks_never_switches_torque_on() -> None:
+    servos = {i: AX12AServo(i) for i in ROBOT.all_servo_ids()}
+    moved = ROBOT.modules[1].retract.servo_id
+    servos[moved] = AX12AServo(moved, present_position=600)  # the ramp in would move it
+    bus = StopDuringPing(servos=servos)
+    sink = Collector()
+    torque_writes: list[int] = []
+    real_set_torque = bus.set_torque
+    bus.set_torque = lambda ids, on: (torque_writes.append(on), real_set_torque(ids, on))[1]  # type: ignore[method-assign]
+    runner = TrialRunner(bus, plan(cycles=1.0), sink)
+    bus.runner = runner
+    with bus:
+        with pytest.raises(StartInterrupted) as caught:
+            runner.run()
+        torque = torque_states(bus)
+    assert caught.value.exit_code is ExitCode.INTERRUPTED
+    assert "SIGINT during the checks" in str(caught.value) and "nothing moved" in str(caught.value)
+    assert not runner.started and not sink.events("start") and not sink.of("cmd")
+    assert torque_writes == [] and not any(torque.values())
+    assert servos[moved].present_position == 600
+
+
+class FailsMidGait(LoopbackBus):
+    """A loopback bus on which one gait tick's SYNC_WRITE meets a bug of ours (not a bus fault)."""
+
+    writes = 0
+
+    def write_goals(self, ids, ticks, speeds=None):  # type: ignore[no-untyped-def]
+        self.writes += 1
+        if self.writes == 60:
+            raise ZeroDivisionError("a bug in the loop")
+        return super().write_goals(ids, ticks, speeds)
+
+
+def test_an_unexpected_error_mid_gait_still_ramps_to_rest_and_switches_torque_off() -> None:
+    sink = Collector()
+    bus = FailsMidGait(ids=ROBOT.all_servo_ids())
+    with bus:
+        with pytest.raises(ZeroDivisionError):
+            TrialRunner(bus, plan(cycles=2.0), sink).run()
+        torque = torque_states(bus)
+    assert not any(torque.values())
+    modes = [c["mode"] for c in sink.of("cmd")]
+    assert "gait" in modes and modes[-1] == "ramp_out"
+    np.testing.assert_allclose(sink.of("cmd")[-1]["goal_rad"], 0.0, atol=1e-9)
+    stop = sink.events("stop")[-1]
+    assert stop["detail"]["exit_code"] == int(ExitCode.INTERNAL)
+    assert "ZeroDivisionError" in stop["reason"] and stop["detail"]["torque_off"]

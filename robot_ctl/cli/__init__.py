@@ -43,7 +43,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of `robotctl`; returns the exit code (see `robot_ctl.errors.ExitCode`)."""
-    parser = build_parser()
+    try:
+        parser = build_parser()  # imports every command: the first half second of a start
+    except KeyboardInterrupt:
+        print("robotctl: interrupted (Ctrl-C) before it started", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

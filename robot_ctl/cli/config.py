@@ -56,7 +56,7 @@ def _is_firmware_file(path: Path) -> bool:
     """A provisioning file has a top-level `settings` mapping; anything else is a robot."""
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError):
         return False  # let the robot loader report the problem with its context
     return isinstance(data, dict) and "settings" in data and "modules" not in data
 

@@ -11,11 +11,12 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
 from robot_ctl import __version__
-from robot_ctl.errors import ExitCode, UsageError
+from robot_ctl.errors import DataError, ExitCode, UsageError
 from robot_ctl.mocap.client import MocapError
 from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
 
@@ -54,6 +55,7 @@ def _help(parser: argparse.ArgumentParser) -> int:
 
 def record_command(args: argparse.Namespace) -> int:
     """Record until --duration or a signal; prints what was recorded."""
+    from robot_ctl.record.reader import write_failed_fix
     from robot_ctl.record.writer import TrialRecorder
 
     _check_flags(args)
@@ -62,6 +64,10 @@ def record_command(args: argparse.Namespace) -> int:
     if args.multicast and not args.local_ip:
         raise UsageError(
             "--multicast needs --local-ip", "pass the address of the interface facing Motive"
+        )
+    if not str(args.out).strip() or args.out.is_dir():
+        raise UsageError(
+            f"--out {str(args.out)!r} is not a file name", "pass the new file, e.g. mocap.mcap"
         )
     if args.out.exists():
         raise UsageError(
@@ -86,11 +92,11 @@ def record_command(args: argparse.Namespace) -> int:
     def stop(signum: int, frame: FrameType | None) -> None:
         done.set()
 
-    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     recorder = TrialRecorder(args.out, metadata)
+    recorder.start()  # DataError (exit 8), leaving no file, when the disk refuses it
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     ingest = MocapIngest(target, recorder=recorder)
     watch = _StreamWatch(ingest)
-    recorder.start()
     try:
         try:
             ingest.start()
@@ -110,7 +116,7 @@ def record_command(args: argparse.Namespace) -> int:
         try:
             print(f"recording {args.server}:{args.command_port} to {args.out}", flush=True)
             _warn_data_port(ingest, args.data_port)
-            _wait(done, args.duration, ingest, watch)
+            _wait(done, args.duration, ingest, watch, lambda: recorder.error is not None)
         finally:
             ingest.stop()
     finally:
@@ -119,6 +125,12 @@ def record_command(args: argparse.Namespace) -> int:
             signal.signal(s, h)
     waited_s = time.monotonic() - started
     stats = ingest.stats_message()
+    if recorder.error is not None:  # nothing may be lost silently: say so, exit 8
+        raise DataError(
+            f"the recorder failed writing {args.out} after {waited_s:.1f} s "
+            f"({stats['frames']} frames received): {recorder.error}",
+            write_failed_fix(args.out),
+        )
     dropped = sum(recorder.dropped.values())
     rejected = stats["rejected"]
     reasons = f" ({_reasons(rejected)})" if rejected else ""
@@ -246,10 +258,15 @@ def _warn_data_port(ingest: MocapIngest, data_port: int) -> None:
 
 
 def _wait(
-    done: threading.Event, duration: float | None, ingest: MocapIngest, watch: _StreamWatch
+    done: threading.Event,
+    duration: float | None,
+    ingest: MocapIngest,
+    watch: _StreamWatch,
+    failed: Callable[[], bool],
 ) -> None:
-    """Wait for the end (duration or signal); warns once if no frame came within a few s, and
-    whenever a running stream falls silent (and comes back)."""
+    """Wait for the end (duration, signal, or `failed()`: the recorder can no longer write);
+    warns once if no frame came within a few s, and whenever a running stream falls silent (and
+    comes back)."""
     deadline = None if duration is None else time.monotonic() + duration
     warned = duration is not None and duration <= NO_FRAMES_WARNING_S  # the summary says it
     started = time.monotonic()
@@ -257,7 +274,7 @@ def _wait(
         left = None if deadline is None else deadline - time.monotonic()
         if left is not None and left <= 0:
             break
-        if done.wait(POLL_S if left is None else min(POLL_S, left)):
+        if done.wait(POLL_S if left is None else min(POLL_S, left)) or failed():
             break
         watch.poll()
         waited = time.monotonic() - started

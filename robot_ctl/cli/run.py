@@ -9,7 +9,7 @@ import signal
 import socket
 import sys
 from collections.abc import Callable, Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import replace
 from pathlib import Path
 from types import FrameType
@@ -32,6 +32,8 @@ from robot_ctl.sidecar import RecordSpec, SidecarLink, SidecarSpec, TelemetrySpe
 from robot_ctl.telemetry.session import add_zenoh_flags
 
 MAX_FREQ_HZ = 5.0
+MIN_FREQ_HZ = 0.001  # one cycle in under 17 minutes
+MAX_RUN_TICKS = 10**11  # over three years at 1 kHz: longer is a typo, not a trial
 DEFAULT_MOCAP_DATA_PORT = 1511
 _WORLD_FLAGS = ("--world", "--world-model", "--start", "--field", "--field-origin", "--servo-rpm",
                 "--mocap-sim", "--marker-noise-mm", "--marker-dropout", "--marker-gap-frames",
@@ -93,9 +95,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _validate(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.hz) and 1.0 <= args.hz <= 1000.0):
         raise UsageError(f"--hz {args.hz:g} is outside 1..1000", "pass e.g. --hz 200")
-    if not (math.isfinite(args.freq) and 0.0 < args.freq <= MAX_FREQ_HZ):
+    if not (math.isfinite(args.freq) and MIN_FREQ_HZ <= args.freq <= MAX_FREQ_HZ):
         raise UsageError(
-            f"--freq {args.freq:g} is outside (0, {MAX_FREQ_HZ:g}] gait cycles/s",
+            f"--freq {args.freq:g} is outside {MIN_FREQ_HZ:g}..{MAX_FREQ_HZ:g} gait cycles/s",
             "pass e.g. --freq 0.5",
         )
     if args.freq * 4 > args.hz:
@@ -107,6 +109,13 @@ def _validate(args: argparse.Namespace) -> None:
         value = getattr(args, flag)
         if value is not None and not (math.isfinite(value) and value > 0):
             raise UsageError(f"--{flag} {value:g} must be > 0", f"pass a positive --{flag}")
+        ticks = None if value is None else value * args.hz / (args.freq if flag == "cycles" else 1)
+        if ticks is not None and ticks > MAX_RUN_TICKS:
+            raise UsageError(
+                f"--{flag} {value:g} is more than {MAX_RUN_TICKS:.0e} set points "
+                f"at --hz {args.hz:g}",
+                f"pass a shorter --{flag}, or leave it out to run until Ctrl-C",
+            )
     if args.mu is not None and not (math.isfinite(args.mu) and args.mu > 0):
         raise UsageError(f"--mu {args.mu:g} must be > 0", "pass the floor's friction, e.g. 0.3")
     if not args.sim and args.port is None:
@@ -191,12 +200,16 @@ class StatusLine:
 
 @contextmanager
 def _signals_stop(runner: TrialRunner) -> Iterator[None]:
-    """SIGINT and SIGTERM ask the runner for a safe stop while the trial runs."""
+    """SIGINT, SIGTERM and SIGHUP (the terminal or ssh session closed) ask the runner for a
+    safe stop while the trial runs; under `nohup` (SIGHUP ignored) a hang-up stays ignored."""
 
     def handler(signum: int, frame: FrameType | None) -> None:
         runner.request_stop(signal.Signals(signum).name)
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    signals = [signal.SIGINT, signal.SIGTERM]
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+        signals.append(signal.SIGHUP)
+    previous = {s: signal.signal(s, handler) for s in signals}
     try:
         yield
     finally:
@@ -296,7 +309,8 @@ def run_command(args: argparse.Namespace) -> int:
         # Refused or interrupted before the trial started: nothing moved and nothing of a
         # trial was recorded, so leave no empty trial file behind to be mistaken for one.
         if record is not None and not runner.started:
-            Path(record.path).unlink(missing_ok=True)
+            with suppress(OSError):  # e.g. a read-only disk, where the file never came to be
+                Path(record.path).unlink(missing_ok=True)
         raise
     status.finish()
     closed = link is not None and "record" in (link.summary or {})

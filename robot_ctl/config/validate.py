@@ -230,7 +230,15 @@ def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
         raise ConfigError(
             f"{file}: cannot read {what}: {err}", "check the file's permissions and encoding"
         ) from None
-    loader = yaml.SafeLoader(text)
+    try:
+        loader = yaml.SafeLoader(text)  # its reader refuses control characters here already
+    except yaml.reader.ReaderError as err:
+        line = text.count("\n", 0, err.position) + 1
+        raise ConfigError(
+            f"{file}:{line}: character #x{err.character:04X} is not allowed in YAML "
+            f"(read as a {what})",
+            "the file is damaged (e.g. zero bytes after a crash): restore it, or write it anew",
+        ) from None
     try:
         root = loader.get_single_node()
         if root is None:
@@ -250,6 +258,10 @@ def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
         ) from None
     except yaml.YAMLError as err:
         raise ConfigError(f"{file}: YAML error: {err}", "fix the YAML syntax") from None
+    except RecursionError:
+        raise ConfigError(
+            f"{file}: {what} is nested too deeply to read", "write it with ordinary nesting"
+        ) from None
     finally:
         loader.dispose()
     return Node(data, (), Source(file, lines))

@@ -131,6 +131,13 @@ class TrialResult:
         return lines
 
 
+class StartInterrupted(RobotCtlError):
+    """A stop was asked for (Ctrl-C, SIGTERM, SIGHUP) during the checks before the start:
+    nothing was switched on and nothing moved."""
+
+    exit_code = ExitCode.INTERRUPTED
+
+
 class _Stop(Exception):
     """Ends the gait loop: carries the exit code and reason of the safe stop."""
 
@@ -264,16 +271,23 @@ class TrialRunner:
                 + (" (--force runs past a wrong model, never without a servo)" if missing else ""),
             )
         present = self._preflight()
+        # Goal := present before torque on: an AX-12A keeps its last goal, so a joint moved by
+        # hand while limp would otherwise snap back at full speed. Torque is still off here.
+        self.bus.write_goals(self.ids, self.jointmap.to_ticks(present).tolist())
+        self._commanded = present
+        if self._stop_request is not None:  # asked during the checks: never switch on
+            raise StartInterrupted(
+                f"{self._stop_request} during the checks before the start: nothing was "
+                "switched on and nothing moved",
+                "run the command again when you are ready",
+            )
         self.started = True
         self._event("start", "trial start", self._start_detail(problems))
         t_start = time.monotonic()
         code, reason, detail = ExitCode.OK, "completed", {}
         bus_alive = True
+        unexpected: Exception | None = None
         try:
-            # Goal := present before torque on: an AX-12A keeps its last goal, so a joint moved
-            # by hand while limp would otherwise snap back at full speed.
-            self.bus.write_goals(self.ids, self.jointmap.to_ticks(present).tolist())
-            self._commanded = present
             self.bus.set_torque(self.ids, True)
             start_pose = self.jointmap.to_radians(self.generator.at(0.0))
             self._ramp(present, start_pose, "ramp_in")
@@ -292,6 +306,10 @@ class TrialRunner:
             code, reason, detail = err.exit_code, f"bus fault: {err.message}", {"fix": err.fix}
         except RobotCtlError as err:  # a sink that can no longer deliver
             code, reason, detail = err.exit_code, err.message, {"fix": err.fix}
+        except Exception as err:  # a bug of ours: still ramp to rest and switch off, then raise
+            unexpected = err
+            code, reason = ExitCode.INTERNAL, f"internal error: {type(err).__name__}: {err}"
+            detail = {"fix": "report this with the trial file; the robot was stopped safely"}
         if code is not ExitCode.OK:
             self._event("fault" if code is not ExitCode.ALARM else "alarm", reason, detail)
         torque_warning = self._safe_stop() if bus_alive else self._torque_unknown()
@@ -322,6 +340,8 @@ class TrialRunner:
                 "torque_off": self.plan.torque_off_at_end and torque_warning is None,
             },
         )
+        if unexpected is not None:
+            raise unexpected
         return result
 
     # -- stages -----------------------------------------------------------------------

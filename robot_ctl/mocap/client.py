@@ -368,7 +368,8 @@ class NatNetClient:
             raise MocapError(
                 f"no NAT_SERVERINFO from {self.server}:{self.command_port} within {timeout_s} s",
                 "check that Motive streams (Edit > Settings > Streaming), the server address "
-                "and --command-port, and that a firewall does not block UDP",
+                "and its command port (Motive's default 1510), and that a firewall does not "
+                "block UDP",
             )
         return self._server_info
 

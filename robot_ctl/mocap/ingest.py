@@ -18,7 +18,7 @@ from typing import Any, Protocol
 from robot_ctl import messages
 from robot_ctl.mocap.client import NatNetClient
 from robot_ctl.mocap.clock import EchoSample
-from robot_ctl.mocap.packets import FrameOfData
+from robot_ctl.mocap.packets import FrameOfData, ModelDefinitions
 
 
 class MocapSink(Protocol):
@@ -85,6 +85,7 @@ class MocapIngest:
             on_frame=self._on_frame,
             on_echo=self._on_echo,
             on_datagram=self._on_datagram if recorder is not None else None,
+            on_model_definitions=self._on_models if recorder is not None else None,
         )
 
     def start(
@@ -92,22 +93,28 @@ class MocapIngest:
     ) -> MocapIngest:
         """Start receiving; wait for the server's info (raises MocapError if none comes).
 
-        Then waits up to `clock_timeout_s` for the first echo clock fit, so that frame times use
-        one method from the start of the trial (frames are recorded meanwhile all the same).
+        The server info (NatNet version: what `/mocap/raw` needs to be parsed again) goes into the
+        recording at once, and the model definitions when they come, so that a recording cut
+        off by SIGKILL or power loss keeps them. Then waits up to `clock_timeout_s` for the first
+        echo clock fit, so that frame times use one method from the start of the trial (frames
+        are recorded meanwhile all the same).
         """
         self.client.start()
         try:
-            self.client.wait_for_server_info(server_info_timeout_s)
+            info = self.client.wait_for_server_info(server_info_timeout_s)
         except BaseException:
             self.client.stop()
             raise
+        if self.recorder is not None:
+            self.recorder.add_metadata("natnet_server", info.to_message())
         deadline = time.monotonic() + clock_timeout_s
         while self.client.clock.estimate is None and time.monotonic() < deadline:
             time.sleep(0.01)
         return self
 
     def stop(self) -> None:
-        """Stop the client and store server info, model definitions and clock data as metadata."""
+        """Stop the client and store server info, model definitions (the last ones: they replace
+        those recorded when they came) and clock data (its echoes) as metadata."""
         self.client.stop()
         if self.recorder is None:
             return
@@ -190,6 +197,10 @@ class MocapIngest:
     def _on_echo(self, sample: EchoSample) -> None:
         with self._lock:
             self._echoes.append(sample.to_message())
+
+    def _on_models(self, models: ModelDefinitions) -> None:
+        assert self.recorder is not None
+        self.recorder.add_metadata("natnet_models", models.to_message())
 
     def _on_datagram(self, raw: bytes, receive_ns: int, source: tuple[str, int]) -> None:
         assert self.recorder is not None

@@ -49,6 +49,17 @@ def recover_hint(path: Path) -> str:
     return f"run `robotctl recover {path} {fixed}` and use the recovered file"
 
 
+def write_failed_fix(path: Path) -> str:
+    """The fix text when writing the trial file `path` failed (a full disk, say) mid-recording:
+    what was written before is in it, but it has no footer until `robotctl recover` rebuilds it."""
+    fixed = path.with_name(f"{path.stem}.recovered.mcap")
+    return (
+        "free disk space, or record to another disk; everything written before the failure is "
+        f"in the file: rebuild it with `robotctl recover {path} {fixed}` once there is space "
+        "(or give recover an output on another disk)"
+    )
+
+
 def check_mcap_magic(path: Path) -> None:
     """Raise DataError unless `path` is a readable file that starts with the MCAP magic."""
     try:

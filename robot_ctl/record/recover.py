@@ -59,9 +59,15 @@ class RecoveryReport:
 
     @property
     def recording_complete(self) -> bool:
-        """True when nothing of the recording is missing: the source was complete and was not
-        itself rebuilt from a cut file by an earlier recovery."""
-        return self.source_was_complete and not self.earlier_recovery_lost_data
+        """True when nothing of the recording is missing: the source was complete, no chunk of it
+        was skipped as corrupt or message dropped with its channel, and it was not itself
+        rebuilt from a cut file by an earlier recovery."""
+        return (
+            self.source_was_complete
+            and not self.earlier_recovery_lost_data
+            and self.corrupt_chunks == 0
+            and self.orphan_messages == 0
+        )
 
     @property
     def duration_s(self) -> float:

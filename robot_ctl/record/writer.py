@@ -28,6 +28,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Mapping
+from contextlib import suppress
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -339,6 +340,25 @@ class TrialRecorder:
             ) from err
         self._start_mono_ns = time.monotonic_ns()
         self._start_wall_ns = time.time_ns()
+        try:
+            self._writer = self._write_head()
+        except OSError as err:  # e.g. a full disk: nothing of the trial is in the file yet
+            self._accepting = False
+            with suppress(OSError):  # closing flushes what the disk had no room for
+                self._file.close()
+            with suppress(OSError):
+                self.path.unlink()
+            raise DataError(
+                f"cannot write trial file {self.path}: {err.strerror or err}",
+                "free disk space, or record to another disk",
+            ) from err
+        self._thread = threading.Thread(
+            target=self._run, name=f"trial-writer:{self.path.name}", daemon=True
+        )
+        self._thread.start()
+
+    def _write_head(self) -> Writer:
+        """Header, `trial` metadata, attachments, schemas and channels, flushed to the disk."""
         writer = Writer(
             self._file,
             chunk_size=self._chunk_size,
@@ -363,11 +383,7 @@ class TrialRecorder:
             assert channel_id == index + 1, "channel ids follow TOPICS order"
         # Header, metadata and attachments reach the disk before the first message.
         writer.flush()
-        self._writer = writer
-        self._thread = threading.Thread(
-            target=self._run, name=f"trial-writer:{self.path.name}", daemon=True
-        )
-        self._thread.start()
+        return writer
 
     def close(self, timeout_s: float | None = None) -> None:
         """Stop accepting messages, let the writer thread drain the queue, write `trial_end`,

@@ -211,13 +211,12 @@ def _tell_stderr(line: str) -> None:
 def _recording_failed(recorder: Any) -> RobotCtlError:
     """The error that ends the sidecar when the recorder refused a message: nothing may be lost
     silently, so the trial stops (the file keeps everything written before)."""
-    fix = (
-        "free disk space or record to another disk; the trial file holds everything before "
-        f"the failure (check it with `robotctl info {recorder.path}`)"
-    )
+    from robot_ctl.record.reader import write_failed_fix
+
     if recorder.error is not None:
         return DataError(
-            f"the trial recorder failed writing {recorder.path}: {recorder.error}", fix
+            f"the trial recorder failed writing {recorder.path}: {recorder.error}",
+            write_failed_fix(recorder.path),
         )
     return DataError(
         f"the trial recorder fell behind writing {recorder.path} (its queue is full)",
