@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 
 from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState, write_torque_each
 from robot_ctl.hal.control_table import MAX_ID, item
-from robot_ctl.hal.dynamixel_bus import reply_deadline_ms
+from robot_ctl.hal.dynamixel_bus import PING_ONLY_READS, reply_deadline_ms
 from robot_ctl.hal.errors import (
     BusTimeout,
     CorruptPacket,
@@ -200,12 +200,21 @@ class LoopbackBus(ServoBus):
         BusTimeout if absent; ServoAlarm (value = model number) if a reply has error bits.
         """
         servo_id = _checked_id(servo_id)
-        ping = self._transact(build_instruction(servo_id, Instruction.PING), servo_id, "PING")
-        assert ping is not None
+        packet = build_instruction(servo_id, Instruction.PING)
         try:
-            model = self._read_raw(servo_id, 0, 2, "READ model number")
-        except BusTimeout:
-            raise ping_only(servo_id) from None
+            ping = self._transact(packet, servo_id, "PING")
+        except BusTimeout:  # as the real driver, ask a bare PING again before calling it absent
+            ping = self._transact(packet, servo_id, "PING")
+        assert ping is not None
+        model = None
+        for _ in range(1 + PING_ONLY_READS):  # one lost reply is noise, not Status Return Level 0
+            try:
+                model = self._read_raw(servo_id, 0, 2, "READ model number")
+                break
+            except BusTimeout:
+                continue
+        if model is None:
+            raise ping_only(servo_id)
         firmware = self._read_raw(servo_id, 2, 1, "READ firmware version")
         number = model.params[0] | model.params[1] << 8
         error = ping.error | model.error | firmware.error

@@ -176,6 +176,8 @@ class ObstacleField:
             raise ConfigError(
                 f"obstacle field {path}: cannot read it ({err.strerror})", fix
             ) from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"obstacle field {path}: not a text (CSV) file", fix) from None
         lines = list(csv.reader(text.splitlines()))
         if not lines or tuple(c.strip() for c in lines[0]) != CSV_HEADER:
             raise ConfigError(

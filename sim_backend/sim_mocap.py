@@ -31,6 +31,7 @@ import time
 import traceback
 from collections import deque
 from collections.abc import Mapping
+from contextlib import suppress
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -236,7 +237,7 @@ class SimProcess:
 
     def _kill(self) -> None:
         if self._process is not None and self._process.is_alive():
-            self._process.terminate()
+            self._process.kill()  # SIGTERM is ignored there (see child_main)
             self._process.join(2.0)
 
     # ------------------------------------------------------------------ sampling
@@ -291,17 +292,20 @@ def child_main(
 ) -> None:
     """The child process: integrate samples from `conn`, serve NatNet frames, return the result.
 
-    SIGINT is ignored (the parent decides when the world stops: a Ctrl-C in the terminal reaches
-    the whole process group), the GIL switch interval is 0.5 ms, so the NatNet thread gets to
-    send each frame on time while the main thread integrates, and the process runs off the CPU
-    the parent's control loop pins itself to, so that the loop keeps its CPU; only where it
-    cannot (one CPU) it runs at nice 10 as well (`_nice_if_sharing_the_loop_cpu`).
+    SIGINT and SIGTERM are ignored (the parent decides when the world stops: a Ctrl-C in the
+    terminal, or `kill -TERM -PGID` from a service manager, reaches the whole process group; the
+    child ends by itself when the parent's end of the pipe closes), the GIL switch interval is
+    0.5 ms, so the NatNet thread gets to send each frame on time while the main thread
+    integrates, and the process runs off the CPU the parent's control loop pins itself to, so
+    that the loop keeps its CPU; only where it cannot (one CPU) it runs at nice 10 as well
+    (`_nice_if_sharing_the_loop_cpu`).
     `yield_to_servos` (`sim mocap --serve-bus`): nice 10 always, because the world then shares
     its CPU with the virtual U2D2, whose replies a `robotctl run` times out on (2 CPUs, body60
     at 200 Hz, 2 cycles: 45-109 failed reads at nice 0, 36-38 at nice 10, 12 with the world
     stopped, 5-6 against `robotctl sim bus`).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     sys.setswitchinterval(CHILD_SWITCH_INTERVAL_S)
     loop_cpus = default_loop_cpus()  # before keep_off_loop_cpu narrows what this may use
     keep_off_loop_cpu()
@@ -359,7 +363,8 @@ def child_main(
     except (EOFError, BrokenPipeError):  # the parent went away: nothing left to report to
         return
     except Exception:
-        conn.send(("error", traceback.format_exc()))
+        with suppress(EOFError, OSError):  # the parent may be gone as well
+            conn.send(("error", traceback.format_exc()))
 
 
 def _nice_if_sharing_the_loop_cpu(loop_cpus: frozenset[int]) -> None:

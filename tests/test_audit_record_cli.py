@@ -59,12 +59,14 @@ def test_analyze_csv_never_writes_over_a_trial_file(
 ) -> None:
     other = _small_trial(tmp_path / "other.mcap")
     before = {p: _sha(p) for p in (synthetic, other)}
-    for target in (synthetic, other, tmp_path / ".." / tmp_path.name / "other.mcap"):
+    new_mcap_name = tmp_path / "table.mcap"  # the next `analyze DIR/*.mcap` would read it
+    for target in (synthetic, other, tmp_path / ".." / tmp_path.name / "other.mcap", new_mcap_name):
         code, out, err = _run(["analyze", str(synthetic), "--table", "--csv", str(target)], capsys)
         assert code == ExitCode.USAGE
-        assert "is a trial file" in err and "fix:" in err and len(err.splitlines()) == 2
+        assert "a trial file" in err and "fix:" in err and len(err.splitlines()) == 2
         assert out == ""  # refused before anything was analysed or printed
     assert {p: _sha(p) for p in before} == before
+    assert not new_mcap_name.exists()
 
 
 def test_analyze_out_that_is_a_file_is_refused_before_the_analysis(
@@ -118,8 +120,8 @@ def test_replay_errors_about_the_robot_name_name_the_file_before_any_network(
     assert code == ExitCode.DATA and f"{trial}: the trial file names no robot" in err
     assert "replaying" not in err and len(err.splitlines()) == 2
     argv = ["replay", str(trial), "--robot", "a/b", "--rate", "max", *NO_CLASH]
-    code, _, err = _run(argv, capsys)
-    assert code == ExitCode.DATA and "cannot be used in a zenoh key" in err
+    code, _, err = _run(argv, capsys)  # a bad flag, not a bad file
+    assert code == ExitCode.USAGE and "--robot 'a/b' cannot be used in a zenoh key" in err
     argv = ["replay", str(trial), "--robot", "n4", "--topics", "/nope", *NO_CLASH]
     code, _, err = _run(argv, capsys)
     assert code == ExitCode.USAGE and "not in this trial" in err and "replaying" not in err
@@ -172,3 +174,13 @@ def test_replay_rate_far_below_real_time_is_refused_as_a_typo() -> None:
     with pytest.raises(UsageError) as refused:
         parse_rate("1e-9")
     assert "--rate 1e-9" in str(refused.value) and "at least 0.01" in refused.value.fix
+
+
+def test_analyze_with_an_invalid_robot_config_is_a_config_error(
+    tmp_path: Path, synthetic: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """Exit 3, as the README's table and `run` with the same file say, not 2."""
+    robot = tmp_path / "robot.yaml"
+    robot.write_text("name: x\n")
+    code, _out, err = _run(["analyze", str(synthetic), "--robot", str(robot)], capsys)
+    assert code == ExitCode.CONFIG and f"--robot {robot}:" in err and "fix:" in err, err

@@ -490,6 +490,13 @@ def test_each_call_is_bounded_in_time_with_every_reply_dropped(rig: Rig) -> None
     assert sorted(result.failed) == list(IDS)
 
 
+def test_one_lost_reply_in_a_ping_is_neither_absence_nor_status_return_level_0(rig: Rig) -> None:
+    """A reply lost on the line or read late over USB: the servo is found, with its model."""
+    for _ in range(3):
+        rig.faults.drop_replies(count=1, servo_id=2)
+        assert rig.bus.ping(2).model == AX12A_MODEL_NUMBER
+
+
 def test_a_servo_at_status_return_level_0_is_told_apart_from_a_silent_one(rig: Rig) -> None:
     """Level 0: an AX-12A answers PING only. ping raises PingOnly (a BusTimeout) naming the
     setting and its fix; an absent id stays a plain BusTimeout."""

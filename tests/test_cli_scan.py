@@ -12,9 +12,11 @@ from pathlib import Path
 import pytest
 
 from robot_ctl.cli import main
-from robot_ctl.cli.scan import parse_id_ranges
+from robot_ctl.cli.scan import parse_id_ranges, scan_bus
 from robot_ctl.errors import ExitCode, UsageError
+from robot_ctl.hal.errors import BusTimeout
 from sim_backend.faults import FaultInjector
+from sim_backend.loopback import LoopbackBus
 from sim_backend.servo_model import AX12AServo
 from sim_backend.virtual_u2d2 import VirtualU2D2
 
@@ -103,6 +105,35 @@ def test_one_corrupt_reply_is_line_noise_and_is_retried(
     code, out, err = scan(capsys, "--port", u2d2.port_path, "--ids", "1-5", "--json", *LATENCY)
     assert code == ExitCode.OK, err
     assert [row["id"] for row in json.loads(out)] == [1, 2, 5]
+
+
+def test_one_lost_reply_is_neither_a_missing_servo_nor_status_return_level_0(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Once told to run `firmware apply` for a reply lost on the line or read late over USB."""
+    u2d2.faults.drop_replies(count=1, servo_id=5)
+    code, out, err = scan(capsys, "--port", u2d2.port_path, "--ids", "1-5", "--json", *LATENCY)
+    assert code == ExitCode.OK, err
+    assert [row["id"] for row in json.loads(out)] == [1, 2, 5]
+    assert "Status Return Level" not in err
+
+
+class LosesOneVoltageRead(LoopbackBus):
+    lost = False
+
+    def read(self, servo_id: int, item_name: str) -> int:
+        if item_name == "present_voltage" and servo_id == 2 and not self.lost:
+            self.lost = True
+            raise BusTimeout("servo 2 did not answer READ present_voltage", servo_id=2)
+        return super().read(servo_id, item_name)
+
+
+def test_a_servo_that_answered_its_ping_is_listed_when_a_later_read_is_lost() -> None:
+    with LosesOneVoltageRead(ids=[1, 2, 3]) as bus:
+        report = scan_bus(bus, [1, 2, 3, 4])
+    rows = {s.id: s for s in report.servos}
+    assert sorted(rows) == [1, 2, 3] and not report.bad_ids
+    assert rows[2].voltage_v is None and rows[2].model == 12 and rows[1].voltage_v == 11.2
 
 
 @pytest.mark.parametrize(

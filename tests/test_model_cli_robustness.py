@@ -243,3 +243,18 @@ def test_a_gait_file_lag_is_wrapped_and_a_huge_one_refused(tmp_path, capsys):
     assert code == ExitCode.CONFIG  # a bad gait file is a config error
     assert "phase_lag_deg" in err and str(huge_file) in err, err
     assert out == ""
+
+
+def test_a_sweep_grid_too_fine_to_hold_is_refused_before_it_is_built(tmp_path, capsys):
+    """A typo'd STEP once asked numpy for 671 GiB (MemoryError, a traceback)."""
+    code, _out, err = sweep(tmp_path, capsys, "0:90:1e-9", "0:60:30")
+    assert code == ExitCode.USAGE
+    assert "--body 0:90:1e-9: 90000000001 values" in err and "fix:" in err, err
+
+
+def test_a_friction_coefficient_no_floor_has_is_refused(capsys):
+    code, _out, err = run_model(
+        capsys, "step", "--gait", "body60", "--modules", "6", "--mu", "1e300", "--json"
+    )
+    assert code == ExitCode.USAGE
+    assert "--mu 1e+300 is above 10" in err and "fix:" in err, err

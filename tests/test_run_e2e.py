@@ -296,3 +296,26 @@ def test_a_hang_up_stops_the_trial_safely_unless_run_under_nohup(tmp_path, hangu
     else:
         assert "stopped: SIGHUP" in out, out
         assert "torque may still be ON" not in out + err
+
+
+def test_sigterm_to_the_whole_process_group_stops_a_sim_run_cleanly(tmp_path) -> None:
+    """What systemd or `docker stop` do: every process of the group gets SIGTERM. The world's
+    process leaves the stop to `run`, so the trial ends as for Ctrl-C, world summary and all."""
+    proc = subprocess.Popen(
+        robotctl("run", "--sim", "--gait", "body60", "--hz", "50", "--freq", "1",
+                 "--duration", "60", "--no-telemetry", "--record", str(tmp_path)),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.5)
+        os.killpg(proc.pid, signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == ExitCode.OK, err
+    assert "stopped: SIGTERM" in out and "sim world" in out, out
+    assert "Traceback" not in err and "world failed" not in err, err

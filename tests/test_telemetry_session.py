@@ -235,3 +235,23 @@ def test_unreachable_reason_tells_nothing_there_from_a_refusal() -> None:
         refused = zs.unreachable_reason([nobody, busy])
         assert f"{busy} accepts connections but refused" in refused and "--auth" in refused
         assert "check the user/password" in zs.unreachable_reason([busy], has_credentials=True)
+
+
+def test_a_router_given_a_config_without_listen_endpoints_listens_on_loopback_only(
+    tmp_path: Path,
+) -> None:
+    """zenoh's own router default is every interface; the README's client config file (which
+    names only where to connect) must not open a router to the LAN."""
+    client = tmp_path / "client.json5"
+    client.write_text(
+        '{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7447"] },\n'
+        "  scouting: { multicast: { enabled: false }, gossip: { enabled: false } } }\n"
+    )
+    flags = argparse.Namespace(zenoh_listen=None, zenoh_connect=None, zenoh_config=str(client))
+    config = zs.config_from_args(flags, "router")
+    assert zs.endpoints(config, "listen") == [zs.DEFAULT_ENDPOINT]
+    port = free_port()
+    listening = tmp_path / "router.json5"
+    listening.write_text(f'{{ listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }} }}\n')
+    flags.zenoh_config = str(listening)
+    assert zs.endpoints(zs.config_from_args(flags, "router"), "listen") == [f"tcp/127.0.0.1:{port}"]

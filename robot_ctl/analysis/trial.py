@@ -319,7 +319,7 @@ def _robot(
         try:
             return load_robot(given), f"--robot {given}"
         except ConfigError as err:
-            raise UsageError(f"--robot {given}: {err.message}", err.fix) from None
+            raise ConfigError(f"--robot {given}: {err.message}", err.fix) from None
     for attachment in attachments:
         name = attachment.name
         if not name.endswith((".yaml", ".yml")) or name == _FIRMWARE_ATTACHMENT:

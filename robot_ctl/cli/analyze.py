@@ -470,9 +470,10 @@ def _check_csv_target(path: Path, trials: list[Path]) -> None:
             f"give a file name, e.g. {path / 'table.csv'}",
         )
     target = path.resolve()
-    if any(target == trial.resolve() for trial in trials) or _is_mcap(path):
+    named_mcap = path.suffix.lower() == ".mcap"  # the next `analyze DIR/*.mcap` would read it
+    if any(target == trial.resolve() for trial in trials) or _is_mcap(path) or named_mcap:
         raise UsageError(
-            f"--csv {path} is a trial file: writing the table there would destroy the recording",
+            f"--csv {path} is (or is named as) a trial file: the table must not be written there",
             f"give a new file name, e.g. {path.with_name('table.csv')}",
         )
 

@@ -24,6 +24,7 @@ import numpy as np
 from robot_ctl.cli.outdir import make_output_dir
 from robot_ctl.errors import UsageError
 from robot_ctl.gait import MAX_AMPLITUDE_DEG, GaitParams, parse_gait
+from robot_ctl.model.friction import MAX_MU
 from robot_ctl.model.geometry import (
     DEFAULT_LEG_LENGTH_M,
     DEFAULT_MODULE_LENGTH_M,
@@ -163,6 +164,11 @@ def parse_range(flag: str, text: str) -> np.ndarray:
         if step <= 0 or stop < start:
             raise UsageError(f"{flag}: need STEP > 0 and STOP >= START, got {text!r}")
         count = math.floor((stop - start) / step + 1e-9) + 1
+        if count > MAX_GRID_POINTS:  # before the array: a tiny STEP would not fit in memory
+            raise UsageError(
+                f"{flag} {text}: {count} values, more than the {MAX_GRID_POINTS} a sweep takes",
+                f"use a coarser STEP, e.g. {flag} {start:g}:{stop:g}:5",
+            )
         values = start + step * np.arange(count)
     else:
         raise UsageError(
@@ -228,6 +234,8 @@ def run_step(args: argparse.Namespace) -> int:
     n = parse_int("--modules", args.modules, 2, MAX_MODULES)
     freq = parse_float("--freq", args.freq)
     mu = parse_float("--mu", args.mu)
+    if mu > MAX_MU:
+        raise UsageError(f"--mu {mu:g} is above {MAX_MU:g}", "pass the floor's μ, e.g. --mu 0.5")
     phases = parse_int("--phases", args.phases, 8, 8192)
     cycles = parse_int("--cycles", args.cycles, 1, MAX_CYCLES)
     geometry = _geometry(args, n)

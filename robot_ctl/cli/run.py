@@ -28,6 +28,7 @@ from robot_ctl.gait import parse_gait
 from robot_ctl.hal.bus import ServoBus
 from robot_ctl.hal.units import NO_LOAD_MAX_RPM, RATED_NO_LOAD_RPM
 from robot_ctl.mocap.ingest import parse_mocap_target
+from robot_ctl.model.friction import MAX_MU
 from robot_ctl.sidecar import RecordSpec, SidecarLink, SidecarSpec, TelemetrySpec
 from robot_ctl.telemetry.session import add_zenoh_flags
 
@@ -116,8 +117,10 @@ def _validate(args: argparse.Namespace) -> None:
                 f"at --hz {args.hz:g}",
                 f"pass a shorter --{flag}, or leave it out to run until Ctrl-C",
             )
-    if args.mu is not None and not (math.isfinite(args.mu) and args.mu > 0):
-        raise UsageError(f"--mu {args.mu:g} must be > 0", "pass the floor's friction, e.g. 0.3")
+    if args.mu is not None and not (math.isfinite(args.mu) and 0 < args.mu <= MAX_MU):
+        raise UsageError(
+            f"--mu {args.mu:g} is outside (0, {MAX_MU:g}]", "pass the floor's friction, e.g. 0.3"
+        )
     if not args.sim and args.port is None:
         raise UsageError(
             "no bus given", "pass --port /dev/ttyUSB0 (or --port auto) for the robot, or --sim"

@@ -17,7 +17,14 @@ from dataclasses import asdict, dataclass, field
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.hal.bus import ServoBus
 from robot_ctl.hal.control_table import MAX_ID
-from robot_ctl.hal.errors import BusError, BusTimeout, PingOnly, PortGone, ServoAlarm
+from robot_ctl.hal.errors import (
+    BusError,
+    BusTimeout,
+    CorruptPacket,
+    PingOnly,
+    PortGone,
+    ServoAlarm,
+)
 from robot_ctl.hal.units import voltage_raw_to_v
 
 
@@ -99,18 +106,23 @@ def scan_bus(bus: ServoBus, ids: list[int]) -> ScanReport:
 def probe_servo(bus: ServoBus, servo_id: int) -> FoundServo:
     """Ping one servo and read its firmware, voltage and temperature; alarms are collected.
 
-    Raises BusTimeout when nothing answers, other BusErrors when a reply is unusable.
+    Raises BusTimeout when nothing answers the ping, other BusErrors when its reply is unusable.
+    A servo that answered the ping is listed even when a later read is lost (that value None).
     """
     alarms: set[str] = set()
 
-    def value(read: Callable[[], int]) -> int | None:
+    def value(read: Callable[[], int], found: bool = True) -> int | None:
         try:
             return int(read())
         except ServoAlarm as alarm:
             alarms.update(alarm.bits)
             return alarm.value
+        except (BusTimeout, CorruptPacket):
+            if not found:
+                raise
+            return None
 
-    model = value(lambda: bus.ping(servo_id).model)
+    model = value(lambda: bus.ping(servo_id).model, found=False)
     firmware = value(lambda: bus.read(servo_id, "firmware_version"))
     voltage = value(lambda: bus.read(servo_id, "present_voltage"))
     temperature = value(lambda: bus.read(servo_id, "present_temperature"))

@@ -22,6 +22,7 @@ from types import FrameType
 from typing import Any
 
 from robot_ctl.errors import ExitCode, UsageError
+from robot_ctl.model.friction import MAX_MU
 
 DEFAULT_IDS = "1-18"
 
@@ -198,6 +199,7 @@ MARKER_KEYS = (
     "dropout_frames",
     "seed",
 )
+MIN_WORLD_STEP_MS = 0.1  # finer steps cost more than real time: the world never catches up
 FIELD_FROM_EDGE_M = 0.55  # default placement: the robot's CoG this far in from the near edge
 
 
@@ -277,7 +279,7 @@ def _world_file(path: str) -> dict[str, Any]:
     top.mapping(optional=WORLD_KEYS)
     out: dict[str, Any] = {}
     if top.has("mu"):
-        out["mu"] = top.child("mu").number_in(0, 10, "e.g. mu: 0.3", lo_open=True)
+        out["mu"] = top.child("mu").number_in(0, MAX_MU, "e.g. mu: 0.3", lo_open=True)
     if top.has("model"):
         model = top.child("model").string("model: quasistatic or model: dynamic")
         if model not in WORLD_MODELS:
@@ -292,7 +294,7 @@ def _world_file(path: str) -> dict[str, Any]:
     for key, lo, hi, fix in (
         ("lift_threshold_deg", 0, 45, "e.g. lift_threshold_deg: 1"),
         ("servo_rpm", 0, 114, "e.g. servo_rpm: 59"),
-        ("step_ms", 0, 50, "e.g. step_ms: 1"),
+        ("step_ms", MIN_WORLD_STEP_MS, 50, "e.g. step_ms: 1"),
     ):
         if top.has(key):
             out[key] = top.child(key).number_in(lo, hi, fix, lo_open=key != "lift_threshold_deg")
@@ -341,8 +343,10 @@ def sim_setup(args: argparse.Namespace, n_modules: int) -> SimSetup:
 
     spec = _world_file(args.world) if getattr(args, "world", None) else {}
     mu = args.mu if args.mu is not None else spec.get("mu", 0.5)
-    if not (math.isfinite(mu) and mu > 0):
-        raise UsageError(f"--mu {mu:g} must be > 0", "pass the floor's friction, e.g. --mu 0.3")
+    if not (math.isfinite(mu) and 0 < mu <= MAX_MU):
+        raise UsageError(
+            f"--mu {mu:g} is outside (0, {MAX_MU:g}]", "pass the floor's friction, e.g. --mu 0.3"
+        )
     model = args.world_model or spec.get("model", "quasistatic")
     start = spec.get("start", [0.0, 0.0, 0.0])
     if args.start:

@@ -199,8 +199,7 @@ def check_start_positions(jointmap: JointMap, ticks: npt.ArrayLike) -> None:
     raise ConfigError(
         f"{where}; nothing was switched on",
         "with torque off, move the joint into its range by hand; if it is where it should be, "
-        f"correct its zero_offset_ticks or limits in {jointmap.robot.source} "
-        "(robotctl scan shows present positions)",
+        f"correct its zero_offset_ticks or limits in {jointmap.robot.source}",
     )
 
 
@@ -258,7 +257,7 @@ def check_gait(
             f"gait {name} at {freq_hz:g} Hz on robot {robot.name}: {peak_joint} would turn at "
             f"{math.degrees(speed):.0f} deg/s, above the max joint speed "
             f"{math.degrees(robot.safety.max_joint_speed_rad_s):.0f} deg/s; nothing was written",
-            f"lower --freq to at most {max_freq:.2f} Hz, or raise safety.max_joint_speed_deg_s "
+            f"lower --freq to at most {max_freq:.3g} Hz, or raise safety.max_joint_speed_deg_s "
             "in the robot config if the servos can follow",
         )
     return SafetyReport(

@@ -265,8 +265,13 @@ class TrialRunner:
             raise ConfigError(
                 f"the servos on the bus do not match robot {robot.name} ({robot.source}):\n    "
                 + "\n    ".join(problems),
-                "check power and cabling, fit or re-number the servos (robotctl scan, "
-                "robotctl firmware set-id)"
+                (
+                    "no servo answers: check power and cabling, and --baud (robotctl scan "
+                    "tries a rate: `robotctl scan --port PORT --baud 57600`)"
+                    if len(missing) == len(robot.all_servo_ids())
+                    else "check power and cabling, fit or re-number the servos (robotctl scan, "
+                    "robotctl firmware set-id)"
+                )
                 + ("" if missing else ", or pass --force to run anyway")
                 + (" (--force runs past a wrong model, never without a servo)" if missing else ""),
             )

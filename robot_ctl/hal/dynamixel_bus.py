@@ -86,6 +86,10 @@ STATE_BLOCK_ADDRESS = 36
 STATE_BLOCK_SIZE = 11
 GOAL_POSITION_ADDRESS = item("goal_position").address
 MAX_TICKS = 1023
+PING_ONLY_READS = 2
+"""READs of the model number that must go unanswered, after a lost reply of the SDK's ping, before
+a servo that answers a bare PING is said to be at Status Return Level 0 (one lost reply is noise
+on the line or a late USB read, not a setting)."""
 MAX_JOINT_SPEED = 1023
 SYNC_WRITE_MAX_PACKET = 250
 """The SDK's TXPACKET_MAX_LEN: a SYNC_WRITE longer than this is refused."""
@@ -367,12 +371,26 @@ class DynamixelBus(ServoBus):
         servo_id = _check_id(servo_id)
         with self._transaction(servo_id, "ping"):
             model, result, _error = self._packets.ping(self._port, servo_id)
-            if result == sdk_def.COMM_RX_TIMEOUT and self._answers_bare_ping(servo_id):
-                raise ping_only(servo_id)
-        self._raise_for(result, servo_id, "ping")
-        self._check_reply_shape(servo_id, "ping", 2)  # the SDK's ping ends with a READ of 2
+            answers = result == sdk_def.COMM_RX_TIMEOUT and self._answers_bare_ping(servo_id)
+        if answers:
+            model = self._model_of_a_servo_that_answers_ping(servo_id)
+        else:
+            self._raise_for(result, servo_id, "ping")
+            self._check_reply_shape(servo_id, "ping", 2)  # the SDK's ping ends with a READ of 2
         firmware, _error = self._read_raw(servo_id, item("firmware_version"))
         return PingInfo(id=servo_id, model=model, firmware=firmware)
+
+    def _model_of_a_servo_that_answers_ping(self, servo_id: int) -> int:
+        """The model number of a servo whose ping lost a reply but which answers a bare PING:
+        read again (after its late reply's window); PingOnly only when no READ is answered."""
+        self._expect_late_reply(servo_id)
+        for _ in range(PING_ONLY_READS):
+            try:
+                model, _error = self._read_raw(servo_id, item("model_number"))
+                return model
+            except (BusTimeout, CorruptPacket):
+                continue
+        raise ping_only(servo_id)
 
     def _answers_bare_ping(self, servo_id: int) -> bool:
         """True when `servo_id` answers a PING alone (the SDK's ping also READs the model

@@ -29,6 +29,9 @@ from typing import Protocol
 
 import numpy as np
 
+MAX_MU = 10.0
+"""The largest friction coefficient the commands take (rubber on rough ground is about 1)."""
+
 QUASI_STATIC_EPS_LEVELS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-7)
 _ARMIJO = 1e-4
 _MAX_HALVINGS = 40

@@ -83,6 +83,11 @@ def parse_rate(text: str) -> float | None:
 
 def robot_name(metadata: dict[str, dict[str, str]], override: str | None = None) -> str:
     """The robot name for zenoh keys: `override`, else `trial` metadata `robot_name`/`robot`."""
+    if override is not None and not keys.is_valid_robot_name(override):  # a bad flag, not file
+        raise UsageError(
+            f"--robot {override!r} cannot be used in a zenoh key",
+            "give a plain robot name with --robot NAME (letters, digits, _ - .)",
+        )
     trial = metadata.get(TRIAL_METADATA, {})
     name = override or trial.get("robot_name") or trial.get("robot")
     if not name:
