@@ -239,6 +239,15 @@ def test_foot_markers_numbered_like_the_simulated_optitrack_are_found(tmp_path: 
     assert result.robot_slip["path_bl_per_cycle"] < 1e-4  # gripping feet
 
 
+def test_a_robot_that_stands_still_is_not_taken_for_a_stale_stream(tmp_path: Path) -> None:
+    """body0 moves no joint: noise-free markers (the simulated OptiTrack's default) repeat bit
+    for bit and are still real frames (once 2 of 3 were dropped, the trial refused as stale)."""
+    path = _write(tmp_path, "still", gait="body0", cycles=3.0)
+    report = analyze_trial(path).to_dict()
+    assert not _excluded(report, "mocap frames (stale repeats)")
+    assert report["step_length_m"] == pytest.approx(0.0, abs=1e-6)
+
+
 def test_frames_that_repeat_stale_positions_are_left_out(tmp_path: Path) -> None:
     # 30 ms of repeats inside cycle 1 is bridged; 150 ms across t = 4 s (cycles 2|3) is not.
     path = _write(tmp_path, "stale", gait="body60", cycles=4.0, stale=((1.0, 1.03), (3.9, 4.05)))

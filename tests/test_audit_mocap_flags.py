@@ -106,3 +106,14 @@ def test_sim_server_streams_unicast_only(host) -> None:
     server = SimNatNetServer()
     with pytest.raises(ValueError, match="cannot stream"):
         server.set_data_destination(host, 1511)
+
+
+def test_local_ip_without_multicast_is_refused_not_ignored(tmp_path, capsys) -> None:
+    from robot_ctl.cli import main
+
+    out = tmp_path / "m.mcap"
+    code = main(["mocap", "record", "--server", "127.0.0.1", "--local-ip", "127.0.0.1",
+                 "--out", str(out)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "--local-ip without --multicast" in err and "fix:" in err, err
+    assert not out.exists()

@@ -184,3 +184,27 @@ def test_analyze_with_an_invalid_robot_config_is_a_config_error(
     robot.write_text("name: x\n")
     code, _out, err = _run(["analyze", str(synthetic), "--robot", str(robot)], capsys)
     assert code == ExitCode.CONFIG and f"--robot {robot}:" in err and "fix:" in err, err
+
+
+def test_a_log_time_near_2_to_the_63_is_a_bad_file_for_replay_and_analyze(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """A corrupt or foreign log time once crashed replay (time.sleep) and analyze (int64)."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "far.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        writer.add_metadata("trial", {"gait": "body60", "robot": "n4"})
+        schema = writer.register_schema("robotctl.cmd/1", "jsonschema", b"{}")
+        channel = writer.register_channel("/cmd", "json", schema)
+        for log_time in (T0, 2**63 + 5):
+            body = {"tick": 0, "phase": 0.0, "cycle": 0.0, "ids": [1], "goal_rad": [0.0]}
+            payload = messages.encode("cmd", body, T0)
+            writer.add_message(channel, log_time=log_time, data=payload, publish_time=log_time)
+        writer.finish()
+    code, _out, err = _run(["replay", str(path), "--rate", "max", *NO_CLASH], capsys)
+    assert code == ExitCode.DATA and "a log time is corrupt" in err, err
+    code, _out, err = _run(["analyze", str(path)], capsys)
+    assert code == ExitCode.DATA and "fix:" in err, err

@@ -90,6 +90,23 @@ def test_lego_field_tool_writes_csv_and_png(tmp_path: Path) -> None:
     assert np.array_equal(loaded.bricks, ObstacleField.generate(seed=3).bricks)
 
 
+@pytest.mark.parametrize(
+    ("flags", "needle"),
+    [(["--seed", "-1"], "--seed -1 must be 0 or more"), (["--bricks", "7000"], "does not fit")],
+)
+def test_lego_field_tool_refuses_bad_flags_and_unwritable_outputs(
+    tmp_path: Path, flags: list[str], needle: str
+) -> None:
+    tool = [sys.executable, str(ROOT / "tools" / "lego_field.py")]
+    proc = subprocess.run([*tool, *flags, "--out", str(tmp_path)], capture_output=True, text=True)
+    assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    proc = subprocess.run([*tool, "--out", str(a_file)], capture_output=True, text=True)
+    assert proc.returncode == 2 and "cannot write" in proc.stderr and "fix:" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
 def test_nearest_brick_distance_and_outward_normal() -> None:
     board = ObstacleField(np.array([[2, 3]]), rows=10, cols=10, cell_m=0.1, origin=(1.0, 0.0))
     # The brick spans x 1.2..1.3, y 0.3..0.4.

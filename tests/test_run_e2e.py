@@ -198,6 +198,7 @@ def test_run_without_a_bus_says_how_to_choose_one() -> None:
         (["--cycles", "1e307"], "--cycles 1e+307 is more than"),
         (["--duration", "1e307"], "--duration 1e+307 is more than"),
         (["--freq", "5e-324"], "--freq 4.94066e-324 is outside 0.001..5"),
+        (["--zenoh-connect", "tcp/127.0.0.1:1"], "--no-telemetry with --zenoh-connect"),
     ],
 )
 def test_a_trial_length_or_frequency_no_trial_can_have_is_a_usage_error(
@@ -208,6 +209,15 @@ def test_a_trial_length_or_frequency_no_trial_can_have_is_a_usage_error(
     err = capsys.readouterr().err
     assert code == ExitCode.USAGE, err
     assert needle in err and "fix:" in err, err
+
+
+def test_a_simulator_flag_given_zero_on_the_real_bus_is_refused(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """`--servo-rpm 0` was taken for "not given" and silently ignored on the real bus."""
+    code = main(["run", "--port", "/dev/null", "--gait", "body60", "--servo-rpm", "0"])
+    err = capsys.readouterr().err
+    assert code == ExitCode.USAGE and "--servo-rpm only apply to the simulator" in err, err
 
 
 @pytest.mark.parametrize(

@@ -102,26 +102,28 @@ def save_png(field: ObstacleField, path: Path, title: str) -> None:
 
 def make_board(args: argparse.Namespace) -> int:
     """Write the board's CSV and PNG; prints their paths."""
-    field = ObstacleField.generate(
-        seed=args.seed,
-        bricks=args.bricks,
-        rows=args.rows,
-        cols=args.cols,
-        cell_m=args.cell_cm / 100,
-    )
+    field = ObstacleField.generate(seed=args.seed, bricks=args.bricks)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     stem = f"lego_field_seed{args.seed}" + (
         "" if args.bricks == PAPER_BRICKS else f"_{args.bricks}"
     )
     csv_path, png_path = out / f"{stem}.csv", out / f"{stem}.png"
-    field.save_csv(csv_path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        field.save_csv(csv_path)
+    except OSError as err:
+        print(
+            f"lego_field.py: error: cannot write {csv_path}: {err.strerror or err}\n"
+            "  fix: pass --out a directory you can write to",
+            file=sys.stderr,
+        )
+        return 2
     length, width = field.size_m
     save_png(
         field,
         png_path,
-        f"Lego field: {field.bricks.shape[0]} bricks on {args.rows} × {args.cols} cells of "
-        f"{args.cell_cm:g} cm ({length * 100:.0f} × {width * 100:.0f} cm), "
+        f"Lego field: {field.bricks.shape[0]} bricks on {PAPER_ROWS} × {PAPER_COLS} cells of "
+        f"{PAPER_CELL_M * 100:g} cm ({length * 100:.0f} × {width * 100:.0f} cm), "
         f"ρ = {field.density:.3f}, seed {args.seed}",
     )
     print(csv_path)
@@ -619,9 +621,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=".", help="output directory (default: here)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the board (0)")
     parser.add_argument("--bricks", type=int, default=PAPER_BRICKS, help="bricks (120)")
-    parser.add_argument("--rows", type=int, default=PAPER_ROWS, help="cells along x (100)")
-    parser.add_argument("--cols", type=int, default=PAPER_COLS, help="cells along y (60)")
-    parser.add_argument("--cell-cm", type=float, default=PAPER_CELL_M * 100, help="cell (1.5)")
     parser.add_argument("--study", action="store_true", help="run the loss study instead")
     parser.add_argument("--trials", type=int, default=8, help="study: trials per point (8)")
     parser.add_argument("--mu", type=float, default=0.5, help="study: floor friction (0.5)")
@@ -686,8 +685,10 @@ def main(argv: list[str] | None = None) -> int:
     leg_mm *= 1000
     if not 0 <= args.leg_reach_mm <= leg_mm:
         parser.error(f"--leg-reach-mm {args.leg_reach_mm:g} must lie within the {leg_mm:g} mm legs")
-    if not 0 <= args.bricks <= args.rows * args.cols:
-        parser.error(f"--bricks {args.bricks} does not fit {args.rows} × {args.cols} cells")
+    if not 0 <= args.bricks <= PAPER_ROWS * PAPER_COLS:
+        parser.error(f"--bricks {args.bricks} does not fit the {PAPER_ROWS} × {PAPER_COLS} cells")
+    if args.seed < 0:
+        parser.error(f"--seed {args.seed} must be 0 or more")
     if args.study:
         args.bricks = args.bricks_list
         return study(args)

@@ -67,7 +67,14 @@ def read_topics(reader: TrialReader, topics: Iterable[str]) -> dict[str, TopicPa
             payloads[message.topic].append(message.payload)
     out: dict[str, TopicPayloads] = {}
     for topic in wanted:
-        t = np.asarray(times[topic], dtype=np.int64)
+        try:
+            t = np.asarray(times[topic], dtype=np.int64)
+        except OverflowError:  # MCAP log times are unsigned; ours are monotonic ns, far below
+            raise DataError(
+                f"{reader.path}: a {topic} message has a log time past 2^63 ns: the file is "
+                "corrupt or not a robotctl trial",
+                "analyse a trial recorded with `robotctl run --record DIR`",
+            ) from None
         items = payloads[topic]
         if t.size > 1 and (np.diff(t) < 0).any():
             order = np.argsort(t, kind="stable")

@@ -142,22 +142,27 @@ def joint_angles_at(
 def frozen_frames(
     ground: np.ndarray,
     body: np.ndarray,
+    retract: np.ndarray,
     walking: np.ndarray,
     min_change_rad: float = 1e-4,
 ) -> np.ndarray:
     """(F,) True for frames whose module markers (F, n, 2) equal the previous frame's bit for
-    bit although the robot was walking (`walking` (F,): inside the gait) or the body angles
-    (F, n − 1) changed by more than `min_change_rad`: real markers would have moved, and
-    camera noise alone makes two frames differ."""
+    bit although the body angles (F, n − 1) changed by more than `min_change_rad`, or the
+    retraction angles (F, n) did while the robot walked (`walking` (F,): inside the gait):
+    real markers would have moved, and camera noise alone makes two frames differ. A gait that
+    moves no joint (body0 with still legs) stands still: its markers may repeat."""
     out = np.zeros(ground.shape[0], dtype=bool)
     if ground.shape[0] < 2:
         return out
     both_nan = np.isnan(ground[1:]) & np.isnan(ground[:-1])
     same = np.all((ground[1:] == ground[:-1]) | both_nan, axis=(1, 2))
     seen = np.isfinite(ground[1:]).any(axis=(1, 2))
-    moving = np.asarray(walking[1:], dtype=bool).copy()
+    moving = np.zeros(ground.shape[0] - 1, dtype=bool)
     if body.shape[1]:
         moving |= np.abs(body[1:] - body[:-1]).max(axis=1) > min_change_rad
+    if retract.shape[1]:
+        stepping = np.abs(retract[1:] - retract[:-1]).max(axis=1) > min_change_rad
+        moving |= stepping & np.asarray(walking[1:], dtype=bool)
     out[1:] = same & seen & moving
     return out
 
@@ -232,7 +237,7 @@ def track_body(
     body, retract = joint_angles_at(trial, joints, t)
     gait_t = trial.t_cmd_s[trial.gait_mask]
     walking = (t > gait_t[0]) & (t <= gait_t[-1])
-    frozen = frozen_frames(ground, body, walking)
+    frozen = frozen_frames(ground, body, retract, walking)
     if frozen.any():
         ground = np.where(frozen[:, None, None], np.nan, ground)
         notes.append(

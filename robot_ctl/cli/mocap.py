@@ -61,6 +61,11 @@ def record_command(args: argparse.Namespace) -> int:
     _check_flags(args)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration {args.duration:g} must be > 0", "pass e.g. --duration 10")
+    if args.local_ip and not args.multicast:
+        raise UsageError(
+            "--local-ip without --multicast: unicast frames come to every interface",
+            "add --multicast to join the group on that interface, or drop --local-ip",
+        )
     if args.multicast and not args.local_ip:
         raise UsageError(
             "--multicast needs --local-ip", "pass the address of the interface facing Motive"

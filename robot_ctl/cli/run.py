@@ -126,7 +126,8 @@ def _validate(args: argparse.Namespace) -> None:
             "no bus given", "pass --port /dev/ttyUSB0 (or --port auto) for the robot, or --sim"
         )
     if not args.sim:
-        given = [flag for flag in _WORLD_FLAGS if getattr(args, flag[2:].replace("-", "_"), None)]
+        values = {flag: getattr(args, flag[2:].replace("-", "_"), None) for flag in _WORLD_FLAGS}
+        given = [flag for flag, v in values.items() if v is not None and v is not False]
         if given:
             raise UsageError(
                 f"{', '.join(given)} only apply to the simulator", "add --sim, or drop them"
@@ -136,6 +137,21 @@ def _validate(args: argparse.Namespace) -> None:
             f"--latency-ms {args.latency_ms:g} must be above 0 and at most 255",
             "give the FTDI latency timer in ms (1 after the fix; 16 is the Linux default)",
         )
+    if args.no_telemetry:
+        zenoh_flags = [
+            flag
+            for flag, value in (
+                ("--zenoh-listen", args.zenoh_listen),
+                ("--zenoh-connect", args.zenoh_connect),
+                ("--zenoh-config", args.zenoh_config),
+            )
+            if value is not None
+        ]
+        if zenoh_flags:
+            raise UsageError(
+                f"--no-telemetry with {', '.join(zenoh_flags)}: no zenoh session is opened",
+                "drop --no-telemetry to publish there, or drop the zenoh flags",
+            )
     if args.robot and args.modules is not None:
         raise UsageError("--robot and --modules both given", "pass only one of them")
     if args.mocap_data_port is not None:

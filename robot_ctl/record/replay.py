@@ -152,10 +152,20 @@ def check_replayable(
             "replay a trial recorded with `robotctl run --record DIR` (`robotctl info` shows "
             "its topics), or name topics that have messages with --topics",
         )
+    statistics = trial.summary.statistics
+    if statistics is not None:
+        span_s = (statistics.message_end_time - statistics.message_start_time) / 1e9
+        if span_s > MAX_REPLAY_SPAN_S:
+            raise DataError(
+                f"{trial.path}: its messages span {span_s:.3g} s, more than a trial lasts: a log "
+                "time is corrupt",
+                "check the file with `robotctl info`; replay another trial",
+            )
     return name, chosen
 
 
 SUBSCRIBER_SETTLE_S = 0.1
+MAX_REPLAY_SPAN_S = 7 * 86400.0  # a week: a longer span is a corrupt log time, not a trial
 
 
 def has_subscriber(publishers: Iterable[zenoh.Publisher]) -> bool:
