@@ -215,7 +215,10 @@ class LoopbackBus(ServoBus):
                 continue
         if model is None:
             raise ping_only(servo_id)
-        firmware = self._read_raw(servo_id, 2, 1, "READ firmware version")
+        try:
+            firmware = self._read_raw(servo_id, 2, 1, "READ firmware version")
+        except (BusTimeout, CorruptPacket):  # the servo answered: one lost reply is noise
+            firmware = self._read_raw(servo_id, 2, 1, "READ firmware version")
         number = model.params[0] | model.params[1] << 8
         error = ping.error | model.error | firmware.error
         if error:

@@ -30,8 +30,8 @@ import threading
 import time
 import traceback
 from collections import deque
-from collections.abc import Mapping
-from contextlib import suppress
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -167,9 +167,17 @@ class SimProcess:
             name="robotctl-sim-world",
             daemon=True,
         )
-        self._process.start()
-        child.close()
-        self._conn = parent
+        try:
+            with _stop_signals_held():
+                self._process.start()
+            child.close()
+            self._conn = parent
+            return self._wait_ready(parent)
+        except BaseException:  # Ctrl-C or SIGTERM mid-start: end the child before it speaks
+            self._kill()
+            raise
+
+    def _wait_ready(self, parent: Any) -> SimProcess:
         if not parent.poll(START_TIMEOUT_S):
             self._kill()
             raise RuntimeError("the simulated world did not start within 30 s")
@@ -283,6 +291,31 @@ class SimProcess:
                 return
 
 
+@contextmanager
+def _stop_signals_held() -> Iterator[None]:
+    """Hold SIGINT, SIGTERM and SIGHUP back while the child is spawned, then raise them again
+    for their own handlers: cut off half way through its start-up data, the child prints a
+    traceback of its own. (A thread's signal mask would not do: numpy's BLAS threads would
+    take the signal, and Python runs its handler in the main thread all the same.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+
+    def note(signum: int, frame: object) -> None:
+        caught.append(signum)
+
+    stop_signals = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    previous = {s: signal.signal(s, note) for s in stop_signals}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        for s in dict.fromkeys(caught):
+            signal.raise_signal(s)
+
+
 def child_main(
     conn: Any,
     robot: RobotConfig,
@@ -292,8 +325,8 @@ def child_main(
 ) -> None:
     """The child process: integrate samples from `conn`, serve NatNet frames, return the result.
 
-    SIGINT and SIGTERM are ignored (the parent decides when the world stops: a Ctrl-C in the
-    terminal, or `kill -TERM -PGID` from a service manager, reaches the whole process group; the
+    SIGINT, SIGTERM and SIGHUP are ignored (the parent decides when the world stops: a Ctrl-C
+    or a closed terminal, or `kill -TERM -PGID` from a service manager, reaches the whole group; the
     child ends by itself when the parent's end of the pipe closes), the GIL switch interval is
     0.5 ms, so the NatNet thread gets to send each frame on time while the main thread
     integrates, and the process runs off the CPU the parent's control loop pins itself to, so
@@ -306,6 +339,7 @@ def child_main(
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
     sys.setswitchinterval(CHILD_SWITCH_INTERVAL_S)
     loop_cpus = default_loop_cpus()  # before keep_off_loop_cpu narrows what this may use
     keep_off_loop_cpu()
@@ -322,7 +356,8 @@ def child_main(
             server, synth = _start_server(world, watch, robot, mocap)
         conn.send(("ready", {"command_port": server.command_port if server else None}))
     except Exception as err:  # report any start-up failure to the parent, then end
-        conn.send(("error", f"{type(err).__name__}: {err}"))
+        with suppress(EOFError, OSError):  # the parent may be gone already
+            conn.send(("error", f"{type(err).__name__}: {err}"))
         return
     flat = config.model == QUASISTATIC and config.field is None
     most = max(config.batch, CATCH_UP_SAMPLES) if flat else config.batch

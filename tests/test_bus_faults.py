@@ -105,7 +105,8 @@ def test_the_sdk_alone_waits_2_latency_plus_2_ms_for_a_missing_reply(u2d2: Virtu
 def test_dropped_reply_times_out_then_the_bus_works(
     u2d2: VirtualU2D2, bus: DynamixelBus, target: str
 ) -> None:
-    u2d2.faults.drop_replies(count=1, servo_id=2)
+    # A ping survives one lost reply (it asks a bare PING before calling the servo absent): two.
+    u2d2.faults.drop_replies(count=2 if target == "ping" else 1, servo_id=2)
     if target == "read_states":
         start = time.monotonic()
         result = bus.read_states(IDS)
@@ -368,7 +369,7 @@ def test_a_lost_reply_never_keeps_read_states_past_its_budget(
     lost reply must cost the rest of a 5 ms budget, not the whole timeout (an overrun)."""
     budget_s = 0.005
     took: list[float] = []
-    for _ in range(5):  # the best of those that reach servo 2: a host stall can hit any one
+    for _ in range(12):  # the best of those that reach servo 2: a host stall can hit any one
         assert sorted(bus.read_states(IDS).states) == list(IDS)  # learn how long a read takes
         u2d2.faults.drop_replies(count=1, servo_id=2)
         start = time.monotonic()
@@ -376,13 +377,16 @@ def test_a_lost_reply_never_keeps_read_states_past_its_budget(
         elapsed = time.monotonic() - start
         u2d2.faults.clear()  # a drop left pending when a stalled read made servo 2 skipped
         if 2 not in result.failed:
+            # A stalled read inflates the read-time estimate for READ_TIME_MEMORY_S (1 s), and
+            # while it stands servo 2 does not fit the budget: let it age before the next try.
+            time.sleep(0.3)
             continue
         took.append(elapsed)
         assert isinstance(result.failed[2], BusTimeout) and 1 in result.states
         assert 3 in result.skipped, "no time was left for servo 3 after the lost reply"
         if len(took) == 3:
             break
-    assert took, "no read of servo 2 started in five tries"
+    assert took, "no read of servo 2 started in twelve tries"
     # Scheduling slack on a loaded machine, still far below the 22 ms the timeout would cost.
     assert min(took) < budget_s + 0.008, f"read_states took {[round(t * 1e3, 1) for t in took]} ms"
     assert_bus_works(bus)

@@ -128,12 +128,28 @@ class LosesOneVoltageRead(LoopbackBus):
         return super().read(servo_id, item_name)
 
 
-def test_a_servo_that_answered_its_ping_is_listed_when_a_later_read_is_lost() -> None:
-    with LosesOneVoltageRead(ids=[1, 2, 3]) as bus:
+class LosesOneFirmwareReply(LoopbackBus):
+    """The last reply of a ping (its firmware READ) is lost once, for servo 2."""
+
+    lost = False
+
+    def _read_raw(self, servo_id, address, length, what):  # type: ignore[no-untyped-def]
+        if servo_id == 2 and address == 2 and not self.lost:
+            self.lost = True
+            raise BusTimeout(f"servo 2 did not answer {what}", servo_id=2)
+        return super()._read_raw(servo_id, address, length, what)
+
+
+@pytest.mark.parametrize("bus_type", [LosesOneVoltageRead, LosesOneFirmwareReply])
+def test_a_servo_that_answered_its_ping_is_listed_when_a_later_read_is_lost(bus_type) -> None:
+    with bus_type(ids=[1, 2, 3]) as bus:
         report = scan_bus(bus, [1, 2, 3, 4])
+        assert bus.lost  # the fault did fire
     rows = {s.id: s for s in report.servos}
     assert sorted(rows) == [1, 2, 3] and not report.bad_ids
-    assert rows[2].voltage_v is None and rows[2].model == 12 and rows[1].voltage_v == 11.2
+    assert rows[2].model == 12 and rows[1].voltage_v == 11.2
+    if bus_type is LosesOneVoltageRead:
+        assert rows[2].voltage_v is None
 
 
 @pytest.mark.parametrize(

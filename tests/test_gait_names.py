@@ -148,6 +148,8 @@ def test_bad_values_name_the_file_and_key(tmp_path: Path, text: str, key: str) -
         ("- body_deg: 30\n", "mapping"),
         ("body_deg: [30\n", "not valid YAML"),
         ("body_deg: 30\nbody_deg: 40\n", "duplicate key"),
+        ("name: " + "[" * 5000 + "\n", "nested too deeply"),
+        ("body_deg: 30\n\x00\x00", "not valid YAML"),
     ],
 )
 def test_malformed_files_are_config_errors(tmp_path: Path, text: str, words: str) -> None:

@@ -251,3 +251,13 @@ def test_recover_of_nothing_is_a_data_error_and_writes_no_file(
     assert "holds no messages: nothing to recover" in err and "fix:" in err
     assert not (tmp_path / "out.mcap").exists()
     assert not [p for p in tmp_path.iterdir() if "partial" in p.name]
+
+
+def test_an_older_recovery_record_that_skipped_chunks_is_not_called_complete() -> None:
+    """Recoveries written before skipped chunks counted as a loss stored "true" for them too."""
+    from robot_ctl.record.recover import recording_was_complete
+
+    old = {"recording_complete": "true", "corrupt_chunks": "1", "orphan_messages": "0"}
+    assert not recording_was_complete(old)
+    assert recording_was_complete({**old, "corrupt_chunks": "0"})
+    assert not recording_was_complete(None)

@@ -275,8 +275,9 @@ def test_run_without_the_latency_hold_still_runs_and_says_once_how_to_get_it(
 
 @pytest.mark.parametrize("hangup", ["handled", "nohup"])
 def test_a_hang_up_stops_the_trial_safely_unless_run_under_nohup(tmp_path, hangup: str) -> None:
-    """Closing the terminal or losing the ssh session (SIGHUP) is a safe stop with a finished
-    trial file, like Ctrl-C; under `nohup` (SIGHUP ignored) the trial carries on."""
+    """Closing the terminal or losing the ssh session sends SIGHUP to the whole process group:
+    a safe stop with a finished trial file, like Ctrl-C (the recorder and the world leave the
+    stop to `run`); under `nohup` (SIGHUP ignored) the trial carries on."""
     from robot_ctl.record.info import trial_info
 
     ignore = signal.SIG_IGN if hangup == "nohup" else signal.SIG_DFL
@@ -284,7 +285,7 @@ def test_a_hang_up_stops_the_trial_safely_unless_run_under_nohup(tmp_path, hangu
         robotctl("run", "--sim", "--gait", "body60", "--hz", "50", "--freq", "1",
                  "--duration", "4" if hangup == "nohup" else "60", "--no-telemetry",
                  "--record", str(tmp_path)),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
         preexec_fn=lambda: signal.signal(signal.SIGHUP, ignore),
     )  # fmt: skip
     try:
@@ -292,11 +293,11 @@ def test_a_hang_up_stops_the_trial_safely_unless_run_under_nohup(tmp_path, hangu
         while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
             time.sleep(0.1)
         time.sleep(1.5)  # into the gait
-        proc.send_signal(signal.SIGHUP)
+        os.killpg(proc.pid, signal.SIGHUP)
         out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
-            proc.kill()
+            os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == ExitCode.OK, err
     (trial,) = tmp_path.glob("*.mcap")
     info = trial_info(trial)
@@ -304,8 +305,8 @@ def test_a_hang_up_stops_the_trial_safely_unless_run_under_nohup(tmp_path, hangu
     if hangup == "nohup":
         assert "stopped: completed" in out, out
     else:
-        assert "stopped: SIGHUP" in out, out
-        assert "torque may still be ON" not in out + err
+        assert "stopped: SIGHUP" in out and f"trial recorded to {trial}" in out, out
+        assert "torque may still be ON" not in out + err and "Traceback" not in err, err
 
 
 def test_sigterm_to_the_whole_process_group_stops_a_sim_run_cleanly(tmp_path) -> None:
@@ -329,3 +330,57 @@ def test_sigterm_to_the_whole_process_group_stops_a_sim_run_cleanly(tmp_path) ->
     assert proc.returncode == ExitCode.OK, err
     assert "stopped: SIGTERM" in out and "sim world" in out, out
     assert "Traceback" not in err and "world failed" not in err, err
+
+
+def test_the_status_line_goes_quiet_when_the_terminal_is_gone() -> None:
+    """After a hang-up writes to the tty fail (EIO); the trial must not fail with them."""
+
+    class GoneTerminal:
+        writes = 0
+
+        def isatty(self) -> bool:
+            return True
+
+        def write(self, text: str) -> int:
+            self.writes += 1
+            raise OSError(5, "Input/output error")
+
+        def flush(self) -> None:
+            pass
+
+    tty = GoneTerminal()
+    status = run_module.StatusLine(tty)  # type: ignore[arg-type]
+    status.update("cycle 1")
+    status.update("cycle 2")
+    status.finish()
+    assert tty.writes == 1 and not status.enabled
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            return [int(p) for p in f.read().split()]
+    except OSError:
+        return []
+
+
+def test_sigterm_during_the_start_up_is_exit_130_with_nothing_moved_and_no_file(tmp_path) -> None:
+    """Between the flags and the trial (the world and the recorder starting, about a second),
+    SIGTERM ends the command as Ctrl-C does, instead of killing it outright."""
+    proc = subprocess.Popen(
+        robotctl("run", "--sim", "--gait", "body60", "--hz", "50", "--cycles", "1",
+                 "--no-telemetry", "--record", str(tmp_path)),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while not _children(proc.pid) and time.monotonic() < deadline:  # the world's process
+            time.sleep(0.005)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == ExitCode.INTERRUPTED, (proc.returncode, out, err)
+    assert "interrupted" in err and "Traceback" not in err, err
+    assert "ramp" not in out and list(tmp_path.glob("*.mcap")) == []

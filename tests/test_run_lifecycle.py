@@ -477,3 +477,55 @@ def test_an_unexpected_error_mid_gait_still_ramps_to_rest_and_switches_torque_of
     stop = sink.events("stop")[-1]
     assert stop["detail"]["exit_code"] == int(ExitCode.INTERNAL)
     assert "ZeroDivisionError" in stop["reason"] and stop["detail"]["torque_off"]
+
+
+class CmdSinkBreaksFor(Collector):
+    """A sink with a bug from the 60th `cmd` on: every later command fails (as a broken
+    encoder or display would), the ramp out's too."""
+
+    def __call__(self, kind: str, payload: bytes, t_ns: int) -> None:
+        if kind == "cmd" and len(self.of("cmd")) >= 60:
+            raise TypeError("a bug that fires on every command")
+        super().__call__(kind, payload, t_ns)
+
+
+def test_an_error_that_fires_again_in_the_ramp_out_still_switches_torque_off() -> None:
+    sink = CmdSinkBreaksFor()
+    bus = LoopbackBus(ids=ROBOT.all_servo_ids())
+    with bus:
+        with pytest.raises(TypeError):
+            TrialRunner(bus, plan(cycles=2.0), sink).run()
+        torque = torque_states(bus)
+    assert not any(torque.values()), torque
+    faults = [e["reason"] for e in sink.events("fault")]
+    assert any("during ramp to rest: internal error: TypeError" in r for r in faults), faults
+    assert sink.events("stop")[-1]["detail"]["torque_off"]
+
+
+class StopsAtTheStartEvent(Collector):
+    """Ctrl-C landing after the pre-start check, as the start event goes out."""
+
+    runner: TrialRunner | None = None
+
+    def __call__(self, kind: str, payload: bytes, t_ns: int) -> None:
+        super().__call__(kind, payload, t_ns)
+        if self.runner is not None and self.events("start"):
+            self.runner.request_stop("SIGINT")
+            self.runner = None
+
+
+def test_a_stop_as_torque_comes_on_switches_it_off_where_the_robot_stands() -> None:
+    """Past the check a stop can still land before torque is on (signal handlers run between
+    any two bytecodes): nothing has moved, so the safe stop switches off without a ramp."""
+    servos = {i: AX12AServo(i) for i in ROBOT.all_servo_ids()}
+    moved = ROBOT.modules[1].retract.servo_id
+    servos[moved] = AX12AServo(moved, present_position=600)
+    sink = StopsAtTheStartEvent()
+    with LoopbackBus(servos=servos) as bus:
+        runner = TrialRunner(bus, plan(cycles=1.0), sink)
+        sink.runner = runner
+        result = runner.run()
+        torque = torque_states(bus)
+    assert result.reason == "SIGINT" and not any(torque.values())
+    assert not sink.of("cmd"), [c["mode"] for c in sink.of("cmd")]
+    assert abs(servos[moved].present_position - 600) <= 1

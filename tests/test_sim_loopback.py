@@ -173,7 +173,7 @@ def test_faults_on_single_calls(bus: LoopbackBus) -> None:
     started = time.perf_counter()
     assert bus.read(1, "id") == 1
     assert time.perf_counter() - started >= 0.002
-    bus.faults.delay_replies(0.05)  # longer: a timeout
+    bus.faults.delay_replies(0.05, count=2)  # longer: a timeout (a ping asks PING twice)
     with pytest.raises(BusTimeout):
         bus.ping(1)
     assert bus.ping(1).id == 1

@@ -244,8 +244,10 @@ def test_a_router_given_a_config_without_listen_endpoints_listens_on_loopback_on
     names only where to connect) must not open a router to the LAN."""
     client = tmp_path / "client.json5"
     client.write_text(
+        "// a client: it does not listen\n"
         '{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7447"] },\n'
-        "  scouting: { multicast: { enabled: false }, gossip: { enabled: false } } }\n"
+        "  scouting: { multicast: { enabled: false, listen: false },\n"
+        "              gossip: { enabled: false } } }\n"
     )
     flags = argparse.Namespace(zenoh_listen=None, zenoh_connect=None, zenoh_config=str(client))
     config = zs.config_from_args(flags, "router")

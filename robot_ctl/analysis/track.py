@@ -147,21 +147,26 @@ def frozen_frames(
     min_change_rad: float = 1e-4,
 ) -> np.ndarray:
     """(F,) True for frames whose module markers (F, n, 2) equal the previous frame's bit for
-    bit although the body angles (F, n − 1) changed by more than `min_change_rad`, or the
-    retraction angles (F, n) did while the robot walked (`walking` (F,): inside the gait):
-    real markers would have moved, and camera noise alone makes two frames differ. A gait that
-    moves no joint (body0 with still legs) stands still: its markers may repeat."""
+    bit although, since the last frame that differed, the body angles (F, n − 1) changed by
+    more than `min_change_rad`, or the retraction angles (F, n) did while the robot walked
+    (`walking` (F,): inside the gait): real markers would have moved, and camera noise alone
+    makes two frames differ. Measured from the last distinct frame, so that a slow gait's
+    repeats are caught too. A gait that moves no joint (body0 with still legs) stands still:
+    its markers may repeat."""
     out = np.zeros(ground.shape[0], dtype=bool)
     if ground.shape[0] < 2:
         return out
     both_nan = np.isnan(ground[1:]) & np.isnan(ground[:-1])
     same = np.all((ground[1:] == ground[:-1]) | both_nan, axis=(1, 2))
     seen = np.isfinite(ground[1:]).any(axis=(1, 2))
+    # The first frame of each run of repeats: where each frame's markers were last new.
+    index = np.arange(ground.shape[0])
+    last_new = np.maximum.accumulate(np.where(np.r_[True, ~same], index, 0))[1:]
     moving = np.zeros(ground.shape[0] - 1, dtype=bool)
     if body.shape[1]:
-        moving |= np.abs(body[1:] - body[:-1]).max(axis=1) > min_change_rad
+        moving |= np.abs(body[1:] - body[last_new]).max(axis=1) > min_change_rad
     if retract.shape[1]:
-        stepping = np.abs(retract[1:] - retract[:-1]).max(axis=1) > min_change_rad
+        stepping = np.abs(retract[1:] - retract[last_new]).max(axis=1) > min_change_rad
         moving |= stepping & np.asarray(walking[1:], dtype=bool)
     out[1:] = same & seen & moving
     return out

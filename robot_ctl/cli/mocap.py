@@ -98,10 +98,13 @@ def record_command(args: argparse.Namespace) -> int:
         done.set()
 
     recorder = TrialRecorder(args.out, metadata)
-    recorder.start()  # DataError (exit 8), leaving no file, when the disk refuses it
-    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    ingest = MocapIngest(target, recorder=recorder)
+    ingest = MocapIngest(target, recorder=recorder)  # bad addresses are refused here, no file
     watch = _StreamWatch(ingest)
+    recorder.start()  # DataError (exit 8), leaving no file, when the disk refuses it
+    signals = [signal.SIGINT, signal.SIGTERM]
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:  # not under nohup
+        signals.append(signal.SIGHUP)  # a closed terminal finishes the file too
+    previous = {s: signal.signal(s, stop) for s in signals}
     try:
         try:
             ingest.start()

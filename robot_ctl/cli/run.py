@@ -203,18 +203,23 @@ class StatusLine:
         self._shown = False
 
     def update(self, text: str) -> None:
-        """Replace the status line with `text`."""
+        """Replace the status line with `text`; off for good once the terminal is gone."""
         if self.enabled:
-            self.stream.write("\r\x1b[2K" + text)
-            self.stream.flush()
-            self._shown = True
+            self._write("\r\x1b[2K" + text)
+            self._shown = self.enabled
 
     def finish(self) -> None:
         """End the status line so what follows starts on a new line."""
         if self._shown:
-            self.stream.write("\n")
-            self.stream.flush()
+            self._write("\n")
             self._shown = False
+
+    def _write(self, text: str) -> None:
+        try:
+            self.stream.write(text)
+            self.stream.flush()
+        except OSError:  # the terminal was closed (SIGHUP, EIO): the trial goes on without it
+            self.enabled = self._shown = False
 
 
 @contextmanager
@@ -284,7 +289,27 @@ def _trial_metadata(args: argparse.Namespace, plan: TrialPlan) -> dict[str, Any]
 
 
 def run_command(args: argparse.Namespace) -> int:
-    """Run one trial as the flags say; returns the exit code of how it ended."""
+    """Run one trial as the flags say; returns the exit code of how it ended.
+
+    Until the trial's own handlers take over, SIGTERM and SIGHUP end the start-up as Ctrl-C
+    does (exit 130, nothing moved, no trial file) instead of killing the process outright.
+    """
+
+    def interrupt(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    wanted = [signal.SIGTERM]
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+        wanted.append(signal.SIGHUP)
+    previous = {s: signal.signal(s, interrupt) for s in wanted}
+    try:
+        return _run_command(args)
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _run_command(args: argparse.Namespace) -> int:
     _validate(args)
     robot_path = _robot_path(args)
     robot = load_robot(robot_path)
@@ -333,11 +358,14 @@ def run_command(args: argparse.Namespace) -> int:
         raise
     status.finish()
     closed = link is not None and "record" in (link.summary or {})
-    _print_summary(result, Path(record.path) if record else None, closed)
-    if link is not None:
-        _print_sidecar_problems(link)
-    if sim is not None:
-        print("\n".join(sim.summary_lines()))
+    with suppress(OSError):  # the terminal may be gone (SIGHUP): the trial file holds it all
+        _print_summary(result, Path(record.path) if record else None, closed)
+        if link is not None:
+            _print_sidecar_problems(link)
+        if sim is not None:
+            print("\n".join(sim.summary_lines()))
+    if record is not None and not closed and result.exit_code is ExitCode.OK:
+        return int(ExitCode.DATA)  # the robot stopped as asked, but the file is unfinished
     return int(result.exit_code)
 
 

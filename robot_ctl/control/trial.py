@@ -11,6 +11,7 @@ safe stop: ramp to the rest pose (unless the bus is gone) and torque off, then a
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -61,6 +62,7 @@ MIN_FAILING_NS = 100_000_000
 """A stop on failed reads also needs them to have gone on this long (ns): K failures are 25 ms
 at 200 Hz, which a loaded machine's stall can cut; a servo or bus that is gone stays gone."""
 TWO_PI = 2.0 * math.pi
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -236,6 +238,7 @@ class TrialRunner:
         self._servo_failures: dict[int, int] = {}  # reads in a row that failed, per servo
         self._servo_failing_since_ns: dict[int, int] = {}  # ... and when the first of them was
         self._stopping = False  # in the safe stop: faults are recorded, no longer raised
+        self._moved = False  # a goal other than where the servos stood was sent
         self.started = False  # the checks passed and the start event went out
         self.bus_failures = 0
         self.late_replies = 0
@@ -316,7 +319,8 @@ class TrialRunner:
             code, reason = ExitCode.INTERNAL, f"internal error: {type(err).__name__}: {err}"
             detail = {"fix": "report this with the trial file; the robot was stopped safely"}
         if code is not ExitCode.OK:
-            self._event("fault" if code is not ExitCode.ALARM else "alarm", reason, detail)
+            kind = "fault" if code is not ExitCode.ALARM else "alarm"
+            self._event_best_effort(kind, reason, detail)
         torque_warning = self._safe_stop() if bus_alive else self._torque_unknown()
         stats = self._gait_sched.stats if self._gait_sched is not None else None
         gait_ticks = self._gait_ticks
@@ -501,6 +505,7 @@ class TrialRunner:
             check_ticks(self.jointmap, goal_ticks)
         with sched.stage("write"):
             ticks = goal_ticks.tolist()
+            self._moved = True  # from the first goal after torque-on, the safe stop ramps to rest
             self.bus.write_goals(self.ids, ticks)
         self._commanded = pose
         contact_l = contact_r = None
@@ -604,31 +609,38 @@ class TrialRunner:
         still hold torque, and what to do.
         """
         self._stopping = True
+        # Nothing moved yet (a stop as torque came on): switch off where it stands, no ramp.
+        ramp = self._moved and self._commanded is not None
         for _attempt in range(2):  # a sink failing mid-ramp stops delivering: ramp on without it
             try:
-                if self._commanded is not None and not self._abort_ramp.is_set():
+                if ramp and not self._abort_ramp.is_set():
                     self._ramp(self._commanded, self.jointmap.rest_pose(), "ramp_out")
                 break
             except _Stop as stop:
-                self._event("fault", f"during ramp to rest: {stop.reason}", stop.detail)
+                self._event_best_effort("fault", f"during ramp to rest: {stop.reason}", stop.detail)
                 break
             except BusError as err:
-                self._event("fault", f"during ramp to rest: {err.message}", {})
+                self._event_best_effort("fault", f"during ramp to rest: {err.message}", {})
                 break
             except RobotCtlError as err:
-                self._event("fault", f"during ramp to rest: {err.message}", {"fix": err.fix})
+                detail = {"fix": err.fix}
+                self._event_best_effort("fault", f"during ramp to rest: {err.message}", detail)
+            except Exception as err:  # a bug that fires again: give up the ramp, not torque off
+                reason = f"during ramp to rest: internal error: {type(err).__name__}: {err}"
+                self._event_best_effort("fault", reason, {})
+                break
         if not self.plan.torque_off_at_end:
             return None
         try:
             self.bus.set_torque(self.ids, False)
         except TorqueFailed as err:
-            self._event("fault", f"torque off failed: {err.message}", {"fix": err.fix})
+            self._event_best_effort("fault", f"torque off failed: {err.message}", {"fix": err.fix})
             return (
                 f"torque may still be ON on servo(s) {sorted(err.failed)}: {err.fix} "
                 "(every other servo is off)"
             )
         except BusError as err:
-            self._event("fault", f"torque off failed: {err.message}", {"fix": err.fix})
+            self._event_best_effort("fault", f"torque off failed: {err.message}", {"fix": err.fix})
             return self._torque_unknown()
         return None
 
@@ -642,6 +654,14 @@ class TrialRunner:
         )
 
     # -- messages ---------------------------------------------------------------------
+
+    def _event_best_effort(self, kind: str, reason: str, detail: dict[str, object]) -> None:
+        """`_event` on the way to a safe stop: a sink that fails now must not keep the robot
+        from being switched off (that failure is the sink's to report)."""
+        try:
+            self._event(kind, reason, detail)
+        except Exception as err:
+            log.warning("event %r not delivered on the way to the safe stop: %s", reason, err)
 
     def _event(self, kind: str, reason: str, detail: dict[str, object]) -> None:
         t_ns = time.monotonic_ns()

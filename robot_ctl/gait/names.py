@@ -149,6 +149,10 @@ def load_gait_file(path: Path) -> GaitParams:
         raise ConfigError(
             f"{path}: not valid YAML: {err}", fix="fix the YAML syntax at the marked line"
         ) from None
+    except RecursionError:
+        raise ConfigError(
+            f"{path}: the gait file is nested too deeply to read", fix=_keys_fix()
+        ) from None
     if doc is None:
         raise ConfigError(f"{path}: the gait file is empty", fix=_keys_fix())
     if not isinstance(doc, dict):

@@ -377,7 +377,10 @@ class DynamixelBus(ServoBus):
         else:
             self._raise_for(result, servo_id, "ping")
             self._check_reply_shape(servo_id, "ping", 2)  # the SDK's ping ends with a READ of 2
-        firmware, _error = self._read_raw(servo_id, item("firmware_version"))
+        try:
+            firmware, _error = self._read_raw(servo_id, item("firmware_version"))
+        except (BusTimeout, CorruptPacket):  # the servo answered: one lost reply is noise
+            firmware, _error = self._read_raw(servo_id, item("firmware_version"))
         return PingInfo(id=servo_id, model=model, firmware=firmware)
 
     def _model_of_a_servo_that_answers_ping(self, servo_id: int) -> int:

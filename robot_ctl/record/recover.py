@@ -89,7 +89,10 @@ def recording_was_complete(recovery: Mapping[str, str] | None) -> bool:
     """True when a `recovery` metadata record says the recovered file lost nothing: it was
     copied from a complete file (`robotctl recover` run on a finished trial). False for a file
     rebuilt from a cut recording, and for records written before this was stated."""
-    return recovery is not None and recovery.get("recording_complete") == "true"
+    if recovery is None or recovery.get("recording_complete") != "true":
+        return False
+    # Files recovered before skipped chunks counted as a loss said "true" for them too.
+    return all(recovery.get(key, "0") == "0" for key in ("corrupt_chunks", "orphan_messages"))
 
 
 class _Copier:

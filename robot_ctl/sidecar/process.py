@@ -57,6 +57,7 @@ def main() -> int:
     """Run the sidecar on stdin/stdout; returns its exit code."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)  # a closed terminal: the loop decides
     keep_off_loop_cpu()  # before zenoh and the recorder start their threads, which inherit it
     status = StatusPipe(os.dup(1))
     os.dup2(2, 1)  # anything else printed goes to stderr, not into the status stream

@@ -272,20 +272,22 @@ def config_from_args(args: argparse.Namespace, role: Role = "robot") -> zenoh.Co
         if config_file is None:
             listen = listen if listen is not None else [DEFAULT_ENDPOINT]
             connect = connect or []
-        elif listen is None and not _names_listen(config_file):
-            # zenoh's own default for a router is every interface (tcp/[::]:7447): a client's
-            # config file must not open the router to the LAN unasked.
-            listen = [DEFAULT_ENDPOINT]
+        elif listen is None:
+            config = make_config(listen, connect, config_file, mode)
+            if _listen_left_to_zenoh(config):
+                # zenoh's own default for a router is every interface (tcp/[::]:7447): a
+                # client's config file must not open the router to the LAN unasked.
+                listen = [DEFAULT_ENDPOINT]
     return make_config(listen, connect, config_file, mode)
 
 
-def _names_listen(config_file: str) -> bool:
-    """Whether a zenoh config file sets `listen` at all (False when it cannot be read: the
-    config loader then reports the file)."""
+def _listen_left_to_zenoh(config: zenoh.Config) -> bool:
+    """True when a config names no listen endpoints of its own: zenoh then reports its
+    per-mode defaults ({"router": [...], "peer": [...]}) instead of a list."""
     try:
-        return "listen" in Path(config_file).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError):
-        return False
+        return isinstance(json.loads(config.get_json("listen/endpoints")), dict)
+    except (zenoh.ZError, ValueError, TypeError):
+        return True
 
 
 def endpoints(config: zenoh.Config, which: Literal["listen", "connect"]) -> list[str]:
