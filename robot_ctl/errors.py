@@ -57,6 +57,12 @@ class UnsafeGaitError(RobotCtlError):
     exit_code = ExitCode.UNSAFE
 
 
+class Interrupted(RobotCtlError):
+    """Ctrl-C (or SIGTERM, SIGHUP) cut a command short; the message says where it left things."""
+
+    exit_code = ExitCode.INTERRUPTED
+
+
 class DataError(RobotCtlError):
     """An input data file (trial MCAP, capture) is unreadable or inconsistent."""
 

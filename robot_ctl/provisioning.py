@@ -30,7 +30,7 @@ from typing import TypeVar
 
 from robot_ctl.config.firmware import REQUIRED_STATUS_RETURN_LEVEL, FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
-from robot_ctl.errors import ConfigError, ExitCode, RobotCtlError, UsageError
+from robot_ctl.errors import ConfigError, ExitCode, Interrupted, RobotCtlError, UsageError
 from robot_ctl.hal.bus import PingInfo, ServoBus
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, BAUD_RATES, MAX_ID, item
 from robot_ctl.hal.errors import BusError, BusTimeout, CorruptPacket, PingOnly
@@ -412,7 +412,19 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
             "is taken, perhaps by two servos; nothing was changed",
             "choose a free id (robotctl scan), or connect the servos one at a time",
         )
+    if target.ping_only:
+        raise ConfigError(
+            f"id {to_id} is already taken by a servo at Status Return Level 0 (it answers PING "
+            "only); nothing was changed",
+            "choose a free id (robotctl scan names that servo), or renumber it first",
+        )
     source = probe(bus, [from_id])
+    if source.ping_only:
+        raise ConfigError(
+            f"servo {from_id} is at Status Return Level 0 (it answers PING only), so a new id "
+            "could not be confirmed; nothing was changed",
+            "`robotctl firmware apply` sets it to 2 first; then run set-id again",
+        )
     if source.garbled:
         raise ConfigError(
             f"servo id {from_id} answers only with corrupt replies ({ATTEMPTS} tries): two or "
@@ -429,7 +441,7 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
         with contextlib.suppress(BusTimeout, CorruptPacket):  # ping at the new id decides
             bus.write(from_id, "id", to_id)
     except KeyboardInterrupt:
-        raise RobotCtlError(
+        raise Interrupted(
             f"interrupted (Ctrl-C) while writing id {to_id} to servo {from_id}: it answers at "
             "one of the two ids",
             f"run `robotctl scan --ids {min(from_id, to_id)},{max(from_id, to_id)}` to see which",

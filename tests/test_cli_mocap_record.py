@@ -227,3 +227,32 @@ def test_run_with_mocap_on_the_wrong_data_port_warns_at_the_end(tmp_path) -> Non
     assert proc.returncode == ExitCode.OK, proc.stderr
     assert "warning: no mocap frame was recorded" in proc.stderr, proc.stderr
     assert f"data port {streams_to}" in proc.stderr
+
+
+def test_run_with_mocap_says_so_when_the_stream_stops_part_way(tmp_path) -> None:
+    """Motive stopped (or its network went) mid-trial: once the trial ran on silently, with
+    `info` reporting no gap, and only `analyze` failed later with a wrong fix."""
+    data_port = free_udp_port()
+    server = SimNatNetServer(command_port=0, data_port=data_port).start()
+    try:
+        proc = subprocess.Popen(
+            robotctl(
+                "run", "--sim", "--gait", "body30", "--hz", "50", "--freq", "1",
+                "--duration", "5", "--no-telemetry", "--record", str(tmp_path),
+                "--mocap", f"127.0.0.1:{server.command_port}", "--mocap-data-port", str(data_port),
+            ),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(2.0)
+    finally:
+        server.stop()
+    try:
+        _out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == ExitCode.OK, err
+    assert "warning: the mocap stream stopped" in err and "before the end of the trial" in err, err

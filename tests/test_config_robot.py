@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -231,6 +232,15 @@ def test_a_robot_file_damaged_by_zero_bytes_or_deep_nesting_is_a_config_error(
         assert main(["config", "check", str(path)]) == ExitCode.CONFIG
         err_text = capsys.readouterr().err
         assert needle in err_text and "fix:" in err_text and "Traceback" not in err_text
+
+
+def test_an_integer_beyond_a_double_is_a_config_error(tmp_path: Path) -> None:
+    text = default_robot_path(6).read_text()
+    huge = "1" + "0" * 400
+    path = tmp_path / "robot.yaml"
+    path.write_text(re.sub(r"module_length_m: \S+", f"module_length_m: {huge}", text))
+    with pytest.raises(ConfigError, match="module_length_m .*must be a finite number"):
+        load_robot(path)
 
 
 def test_yaml_syntax_error_gives_line_and_column(tmp_path: Path) -> None:

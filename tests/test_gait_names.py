@@ -149,6 +149,7 @@ def test_bad_values_name_the_file_and_key(tmp_path: Path, text: str, key: str) -
         ("body_deg: [30\n", "not valid YAML"),
         ("body_deg: 30\nbody_deg: 40\n", "duplicate key"),
         ("name: " + "[" * 5000 + "\n", "nested too deeply"),
+        ("xi: 1" + "0" * 400 + "\n", "is not a finite number"),  # an int beyond a double
         ("body_deg: 30\n\x00\x00", "not valid YAML"),
     ],
 )

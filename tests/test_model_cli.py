@@ -131,3 +131,27 @@ def test_sweep_writes_csv_heat_maps_and_optimum(tmp_path, capsys):
     assert json.loads((out_dir / "optimum.json").read_text())["modules"] == [4, 5]
     best = max(float(r["step_length_m"]) for r in rows if r["n_modules"] == "4")
     assert summary["optimum"][0]["best_step_length_m"] == pytest.approx(best, abs=1e-6)
+
+
+def test_sigterm_ends_a_finite_job_as_ctrl_c_does(tmp_path) -> None:
+    """SIGTERM (a service manager, `kill`) or SIGHUP (a closed terminal) cut a finite job short
+    with its Ctrl-C message and exit 130, as `run` and `mocap record` treat them too."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "robot_ctl.cli", "model", "sweep", "--modules", "4,8",
+         "--body", "0:90:1", "--leg", "0:60:1", "--out", str(tmp_path / "out")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        time.sleep(3.0)
+        proc.send_signal(signal.SIGTERM)
+        _out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err, err

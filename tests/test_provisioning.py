@@ -176,6 +176,19 @@ def test_set_id_renumbers_a_new_servo_and_refuses_collisions() -> None:
             provisioning.set_id(bus, 1, 14)
 
 
+def test_set_id_never_gives_a_servo_the_id_of_one_at_status_return_level_0() -> None:
+    """A level-0 servo answers PING only: its id is taken all the same (two servos on one id
+    would collide on every later reply), and one at level 0 cannot be renumbered blind."""
+    servos = {1: AX12AServo(1), 4: AX12AServo(4, status_return_level=0)}
+    with CountingBus(LoopbackBus(servos=servos)) as bus:
+        with pytest.raises(ConfigError, match="id 4 is already taken by a servo at Status"):
+            provisioning.set_id(bus, 1, 4)
+        with pytest.raises(ConfigError, match="servo 4 is at Status Return Level 0") as err:
+            provisioning.set_id(bus, 4, 9)
+        assert "firmware apply" in err.value.fix
+        assert bus.writes == []
+
+
 def test_diff_table_and_summary() -> None:
     with fresh_bus() as bus:
         found = provisioning.diff(bus, ROBOT, FIRMWARE)

@@ -138,3 +138,17 @@ def test_deeply_nested_payload_is_counted_not_fatal() -> None:
     assert model.on_sample("robotctl/n8/cmd", bomb, S) == "n8"
     assert model.robots["n8"].bad_messages == 1
     assert model.on_info("robotctl/n8/info", bomb) is None  # ignored, not raised
+
+
+def test_foreign_events_with_odd_kinds_or_lone_surrogates_are_not_fatal() -> None:
+    """An event `kind` that is a list or an object, and a string holding a lone surrogate
+    (valid JSON escapes, but not writable as UTF-8), once ended the monitor with a traceback."""
+    model = MonitorModel()
+    for body in (b'{"kind":{"a":1},"reason":"x"}', b'{"kind":["event"],"reason":"x"}'):
+        assert model.on_sample("robotctl/n8/event", body, S) == "n8"
+    model.on_sample("robotctl/n8/event", b'{"kind":"fault","reason":"\\ud800"}', S)
+    "\n".join(model.render(S)).encode("utf-8", errors="backslashreplace")
+    for payload in (b'{"a":"\\ud800","b":NaN}', b'{"a":"\\ud800",\n"b":1}'):
+        line = json_line("robotctl/x/cmd", payload)
+        line.encode("utf-8")  # printable as UTF-8
+        assert strict_json(line)["payload"]["a"] == "\ud800"  # type: ignore[index]

@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
 from collections.abc import Sequence
+from types import FrameType
 
 from robot_ctl import __version__
 from robot_ctl.errors import ExitCode, RobotCtlError
@@ -42,7 +44,32 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of `robotctl`; returns the exit code (see `robot_ctl.errors.ExitCode`)."""
+    """Entry point of `robotctl`; returns the exit code (see `robot_ctl.errors.ExitCode`).
+
+    SIGTERM and SIGHUP (a closed terminal or ssh session; not under `nohup`) act as Ctrl-C in
+    every command, so each ends as its Ctrl-C path says (what was written, exit 130, a
+    finished file) instead of being killed outright; commands that run until stopped install
+    their own handlers for the time they run.
+    """
+    previous = _signals_as_ctrl_c()
+    try:
+        return _main(argv)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _signals_as_ctrl_c() -> dict[int, object]:
+    def interrupt(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    wanted = [signal.SIGTERM]
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+        wanted.append(signal.SIGHUP)
+    return {sig: signal.signal(sig, interrupt) for sig in wanted}
+
+
+def _main(argv: Sequence[str] | None) -> int:
     try:
         parser = build_parser()  # imports every command: the first half second of a start
     except KeyboardInterrupt:

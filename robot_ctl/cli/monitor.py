@@ -114,6 +114,8 @@ def run_monitor(args: argparse.Namespace) -> int:
         sig: signal.signal(sig, lambda _sig, _frame: stop.set())
         for sig in (signal.SIGINT, signal.SIGTERM)
     }
+    if hasattr(sys.stdout, "reconfigure"):  # a foreign string with a lone surrogate: escaped
+        sys.stdout.reconfigure(errors="backslashreplace")
     try:
         return _Monitor(config, robot, args, stop, sys.stdout).run()
     except BrokenPipeError:  # e.g. piped into `head`

@@ -289,27 +289,9 @@ def _trial_metadata(args: argparse.Namespace, plan: TrialPlan) -> dict[str, Any]
 
 
 def run_command(args: argparse.Namespace) -> int:
-    """Run one trial as the flags say; returns the exit code of how it ended.
-
-    Until the trial's own handlers take over, SIGTERM and SIGHUP end the start-up as Ctrl-C
-    does (exit 130, nothing moved, no trial file) instead of killing the process outright.
-    """
-
-    def interrupt(signum: int, frame: FrameType | None) -> None:
-        raise KeyboardInterrupt
-
-    wanted = [signal.SIGTERM]
-    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
-        wanted.append(signal.SIGHUP)
-    previous = {s: signal.signal(s, interrupt) for s in wanted}
-    try:
-        return _run_command(args)
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
-
-
-def _run_command(args: argparse.Namespace) -> int:
+    """Run one trial as the flags say; returns the exit code of how it ended. Until the trial's
+    own handlers take over, SIGTERM and SIGHUP end the start-up as Ctrl-C does (`cli.main`):
+    exit 130, nothing moved, no trial file."""
     _validate(args)
     robot_path = _robot_path(args)
     robot = load_robot(robot_path)
@@ -471,6 +453,15 @@ def _print_sidecar_problems(link: SidecarLink) -> None:
     dropped = sum((summary.get("record") or {}).get("dropped", {}).values())
     if dropped:
         print(f"robotctl run: the recorder dropped {dropped} messages", file=sys.stderr)
+    silent_s = (summary.get("mocap") or {}).get("silent_at_end_s")
+    if silent_s:
+        print(
+            f"robotctl run: warning: the mocap stream stopped {silent_s:.1f} s before the end "
+            "of the trial: the trial's end has no mocap frames\n"
+            "  fix: check that Motive kept streaming (and the network to it); `robotctl info "
+            "TRIAL.mcap` shows the frames recorded",
+            file=sys.stderr,
+        )
     problem = (summary.get("mocap") or {}).get("problem")
     if problem:
         print(

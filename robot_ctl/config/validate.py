@@ -18,6 +18,7 @@ import difflib
 import math
 import re
 import reprlib
+import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -156,7 +157,7 @@ class Node:
         bracket = "(" if lo_open else "["
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise self.error(f"expected a number in {bracket}{lo}, {hi}], got {_kind(value)}", fix)
-        if not math.isfinite(value):
+        if abs(value) > sys.float_info.max or not math.isfinite(value):  # int: no overflow
             raise self.error("must be a finite number", fix)
         if (value <= lo if lo_open else value < lo) or value > hi:
             raise self.error(f"must be in {bracket}{lo}, {hi}]", fix)

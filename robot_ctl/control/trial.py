@@ -35,7 +35,7 @@ from robot_ctl.control.safety import (
 )
 from robot_ctl.control.scheduler import FixedRateScheduler
 from robot_ctl.control.stats import SchedulerStats
-from robot_ctl.errors import ConfigError, ExitCode, RobotCtlError
+from robot_ctl.errors import ConfigError, ExitCode, Interrupted, RobotCtlError
 from robot_ctl.gait import GaitGenerator, GaitParams
 from robot_ctl.hal.bus import ReadResult, ServoBus
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER
@@ -133,11 +133,9 @@ class TrialResult:
         return lines
 
 
-class StartInterrupted(RobotCtlError):
+class StartInterrupted(Interrupted):
     """A stop was asked for (Ctrl-C, SIGTERM, SIGHUP) during the checks before the start:
     nothing was switched on and nothing moved."""
-
-    exit_code = ExitCode.INTERRUPTED
 
 
 class _Stop(Exception):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 from collections.abc import Hashable
 from dataclasses import dataclass
 from pathlib import Path
@@ -228,9 +229,11 @@ def _number(
     if key not in doc:
         return default
     value = doc[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not number or abs(value) > sys.float_info.max or not math.isfinite(value):
+        shown = f"{value!r}" if len(repr(value)) < 40 else f"{repr(value)[:20]}..."
         raise ConfigError(
-            f"{path}: key {key!r}: {value!r} is not a finite number", fix=_range_fix(key)
+            f"{path}: key {key!r}: {shown} is not a finite number", fix=_range_fix(key)
         )
     too_low = low is not None and (value <= low if low_open else value < low)
     too_high = high is not None and (value >= high if high_open else value > high)

@@ -34,6 +34,7 @@ Not thread-safe by design of the SDK; a lock serialises callers so a packet is n
 from __future__ import annotations
 
 import operator
+import os
 import select
 import threading
 import time
@@ -303,6 +304,7 @@ class DynamixelBus(ServoBus):
         # servo id → monotonic s until which a reply it failed to deliver in time may still come
         self._late_reply_until: dict[int, float] = {}
         self._gone: PortGone | None = None
+        self._lock_fd: int | None = None  # holds the port's flock while open (see _claim_port)
 
     # --- lifecycle -----------------------------------------------------------------------------
     @property
@@ -316,6 +318,7 @@ class DynamixelBus(ServoBus):
             return
         self._gone = None
         self._port.baudrate = self.baud
+        self._claim_port()  # before the port is configured and its input flushed: see there
         try:
             # setupPort is what setBaudRate calls for the rates it accepts; calling it directly
             # also opens 200000, 250000 and 400000, which setBaudRate refuses.
@@ -325,26 +328,43 @@ class DynamixelBus(ServoBus):
                 self._port.wait_in_select = False
         except _PORT_ERRORS as err:
             self._port.is_open = False
+            self._release_port()
             raise PortGone(
                 f"cannot open serial port {self.port_name!r} at {self.baud} baud: {err}",
                 fix=_open_fix(err),
             ) from err
-        self._claim_port()
 
     def _claim_port(self) -> None:
         """Take the port's exclusive lock (flock, as pyserial's `exclusive=True`), so that a
-        second robotctl on the same U2D2 is refused instead of interleaving packets."""
-        if fcntl is None or not self._port.wait_in_select:
+        second robotctl on the same U2D2 is refused instead of interleaving packets.
+
+        The lock is taken on a descriptor of its own before pyserial opens the port: opening
+        configures the line and flushes its input, which would throw away a reply the owner is
+        waiting for (a second run on a busy U2D2 stopped the first with "port vanished").
+        A path that cannot be opened here is left for pyserial to report.
+        """
+        if fcntl is None or os.name != "posix":
             return
         try:
-            fcntl.flock(self._port.ser.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fd = os.open(self.port_name, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError:
+            return
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as err:
-            self.close()
+            os.close(fd)
             raise PortGone(
                 f"serial port {self.port_name!r} is in use by another process ({err.strerror})",
                 fix="stop the other robotctl (run, scan, firmware) or program using this port, "
                 "then try again",
             ) from err
+        self._lock_fd = fd
+
+    def _release_port(self) -> None:
+        if self._lock_fd is not None:
+            with suppress(OSError):
+                os.close(self._lock_fd)
+            self._lock_fd = None
 
     def close(self) -> None:
         """Close the port; safe to call twice and after the device vanished."""
@@ -353,6 +373,7 @@ class DynamixelBus(ServoBus):
                 self._port.closePort()
         self._port.is_open = False
         self._port.is_using = False
+        self._release_port()
 
     def reply_timeout_s(self, reply_bytes: int = 6, request_bytes: int = 8) -> float:
         """Longest wait (s) for a status reply of `reply_bytes` bytes to an instruction of

@@ -51,6 +51,8 @@ MOCAP_TAIL_MAX_S = 3.0
 """Longest wait (s) at the end for mocap frames exposed up to the stream's last message."""
 MOCAP_QUIET_S = 0.5
 """The tail wait also ends when no mocap frame came for this long (s): the stream stopped."""
+MOCAP_SILENT_AT_END_S = 1.0
+"""A stream without frames for this long (s) at the trial's end stopped part way: said so."""
 
 
 def main() -> int:
@@ -180,6 +182,10 @@ def _serve(status: StatusPipe) -> int:
         problem = ingest.no_frames_problem(time.monotonic() - opened)
         if problem is not None:
             summary["mocap"]["problem"] = {"message": problem[0], "fix": problem[1]}
+        elif ingest.last_frame_ns is not None:  # the stream may have stopped part way
+            silent_s = (time.monotonic_ns() - ingest.last_frame_ns) / 1e9 - tail_wait_s
+            if silent_s > MOCAP_SILENT_AT_END_S:
+                summary["mocap"]["silent_at_end_s"] = round(silent_s, 2)
     if not status.say({"summary": summary}) and not end.closed:
         where = f"; the trial file {recorder.path} is closed" if recorder is not None else ""
         _tell_stderr(f"robotctl sidecar: {reason or VANISHED}{where}")

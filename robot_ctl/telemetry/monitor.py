@@ -56,7 +56,8 @@ def json_line(key: str, payload: bytes) -> str:
         reason = json.dumps(f"payload is not a JSON object ({err.__class__.__name__})")
         return f'{{"key":{key_json},"error":{reason},"bytes":{len(payload)}}}'
     if non_finite or "\n" in text or "\r" in text:
-        text = json.dumps(message, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+        # ASCII escapes: a lone surrogate ("\ud800", valid JSON) cannot be written as UTF-8.
+        text = json.dumps(message, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
     return f'{{"key":{key_json},"payload":{text}}}'
 
 
@@ -139,7 +140,8 @@ class MonitorModel:
             view.last_mocap = message
         elif kind == "event":
             view.events.append(message)
-            if message.get("kind") in FAULT_EVENT_KINDS:
+            kind_of_event = message.get("kind")
+            if isinstance(kind_of_event, str) and kind_of_event in FAULT_EVENT_KINDS:
                 view.faults += 1
         return name
 
