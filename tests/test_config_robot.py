@@ -239,7 +239,7 @@ def test_an_integer_beyond_a_double_is_a_config_error(tmp_path: Path) -> None:
     huge = "1" + "0" * 400
     path = tmp_path / "robot.yaml"
     path.write_text(re.sub(r"module_length_m: \S+", f"module_length_m: {huge}", text))
-    with pytest.raises(ConfigError, match="module_length_m .*must be a finite number"):
+    with pytest.raises(ConfigError, match=r"module_length_m .*must be a finite number"):
         load_robot(path)
 
 

@@ -135,11 +135,20 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         self.sent_bytes = 0
         """Length of the last instruction packet written (bytes): still on the wire when the
         SDK arms the reply deadline."""
+        self.queued_ms = 0.0
+        """Wire time (ms) of earlier packets still going out ahead of the last one written: a
+        READ right after a SYNC_WRITE waits behind it (16 ms for 18 servos at 57600 baud; the
+        OS and the U2D2 take the bytes long before the wire has carried them)."""
+        self._wire_free_ms = 0.0
 
     # --- transmit ------------------------------------------------------------------------------
     def writePort(self, packet: list[int]) -> int:  # SDK method name
-        """Write one instruction packet (the SDK's write) and remember its length in bytes."""
+        """Write one instruction packet (the SDK's write) and remember its length in bytes and
+        what is still on the wire ahead of it."""
+        now = self.getCurrentTime()
         self.sent_bytes = len(packet)
+        self.queued_ms = max(self._wire_free_ms - now, 0.0)
+        self._wire_free_ms = now + self.queued_ms + len(packet) * self.tx_time_per_byte
         return int(super().writePort(packet) or 0)
 
     # --- clock and packet deadline -------------------------------------------------------------
@@ -148,12 +157,13 @@ class _BoundedPortHandler(dynamixel_sdk.PortHandler):
         return time.monotonic_ns() / 1_000_000.0
 
     def setPacketTimeout(self, packet_length: int) -> None:  # SDK method name
-        """Arm the reply deadline (ms): wire time of the instruction just written and of the
-        `packet_length`-byte reply, the longest Return Delay Time, and 2 × latency + 2 ms."""
+        """Arm the reply deadline (ms): wire time of what is still ahead of the instruction just
+        written, of that instruction and of the `packet_length`-byte reply, the longest Return
+        Delay Time, and 2 × latency + 2 ms."""
         timeout_ms = reply_deadline_ms(
             self.tx_time_per_byte, self.sent_bytes, packet_length, self.latency_timer_ms
         )
-        self.setPacketTimeoutMillis(timeout_ms)
+        self.setPacketTimeoutMillis(timeout_ms + self.queued_ms)
 
     def setPacketTimeoutMillis(self, msec: float) -> None:  # SDK method name
         """Arm the reply deadline `msec` milliseconds from now (no later than `reply_cap_ms`)."""
