@@ -273,17 +273,18 @@ def test_run_without_the_latency_hold_still_runs_and_says_once_how_to_get_it(
     assert refusing in err and "udev" in err
 
 
-@pytest.mark.parametrize("hangup", ["handled", "nohup"])
-def test_a_hang_up_stops_the_trial_safely_unless_run_under_nohup(tmp_path, hangup: str) -> None:
-    """Closing the terminal or losing the ssh session sends SIGHUP to the whole process group:
-    a safe stop with a finished trial file, like Ctrl-C (the recorder and the world leave the
-    stop to `run`); under `nohup` (SIGHUP ignored) the trial carries on."""
+@pytest.mark.parametrize("case", ["SIGHUP", "SIGTERM", "nohup"])
+def test_a_signal_to_the_whole_process_group_stops_the_trial_safely(tmp_path, case: str) -> None:
+    """A closed terminal or ssh session (SIGHUP) and a service manager (SIGTERM: systemd,
+    `docker stop`) signal every process of the group: the recorder and the world leave the stop
+    to `run`, which ends as for Ctrl-C, trial file finished and world summary printed; under
+    `nohup` (SIGHUP ignored) the trial carries on to its end."""
     from robot_ctl.record.info import trial_info
 
-    ignore = signal.SIG_IGN if hangup == "nohup" else signal.SIG_DFL
+    ignore = signal.SIG_IGN if case == "nohup" else signal.SIG_DFL
     proc = subprocess.Popen(
         robotctl("run", "--sim", "--gait", "body60", "--hz", "50", "--freq", "1",
-                 "--duration", "4" if hangup == "nohup" else "60", "--no-telemetry",
+                 "--duration", "4" if case == "nohup" else "60", "--no-telemetry",
                  "--record", str(tmp_path)),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
         preexec_fn=lambda: signal.signal(signal.SIGHUP, ignore),
@@ -293,43 +294,19 @@ def test_a_hang_up_stops_the_trial_safely_unless_run_under_nohup(tmp_path, hangu
         while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
             time.sleep(0.1)
         time.sleep(1.5)  # into the gait
-        os.killpg(proc.pid, signal.SIGHUP)
+        os.killpg(proc.pid, signal.SIGTERM if case == "SIGTERM" else signal.SIGHUP)
         out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == ExitCode.OK, err
     (trial,) = tmp_path.glob("*.mcap")
-    info = trial_info(trial)
-    assert info["finished"], info
-    if hangup == "nohup":
-        assert "stopped: completed" in out, out
-    else:
-        assert "stopped: SIGHUP" in out and f"trial recorded to {trial}" in out, out
-        assert "torque may still be ON" not in out + err and "Traceback" not in err, err
-
-
-def test_sigterm_to_the_whole_process_group_stops_a_sim_run_cleanly(tmp_path) -> None:
-    """What systemd or `docker stop` do: every process of the group gets SIGTERM. The world's
-    process leaves the stop to `run`, so the trial ends as for Ctrl-C, world summary and all."""
-    proc = subprocess.Popen(
-        robotctl("run", "--sim", "--gait", "body60", "--hz", "50", "--freq", "1",
-                 "--duration", "60", "--no-telemetry", "--record", str(tmp_path)),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-    )  # fmt: skip
-    try:
-        deadline = time.monotonic() + 60
-        while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        time.sleep(1.5)
-        os.killpg(proc.pid, signal.SIGTERM)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == ExitCode.OK, err
-    assert "stopped: SIGTERM" in out and "sim world" in out, out
+    assert trial_info(trial)["finished"]
+    stopped = "completed" if case == "nohup" else case
+    assert f"stopped: {stopped}" in out and f"trial recorded to {trial}" in out, out
+    assert "sim world" in out, out
     assert "Traceback" not in err and "world failed" not in err, err
+    assert "torque may still be ON" not in out + err
 
 
 def test_the_status_line_goes_quiet_when_the_terminal_is_gone() -> None:

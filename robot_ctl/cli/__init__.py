@@ -63,9 +63,9 @@ def _signals_as_ctrl_c() -> dict[int, object]:
     def interrupt(signum: int, frame: FrameType | None) -> None:
         raise KeyboardInterrupt
 
-    wanted = [signal.SIGTERM]
-    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
-        wanted.append(signal.SIGHUP)
+    from robot_ctl.cli.signals import stop_signals
+
+    wanted = [sig for sig in stop_signals() if sig is not signal.SIGINT]  # Python's own already
     return {sig: signal.signal(sig, interrupt) for sig in wanted}
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from types import FrameType
 
 from robot_ctl import __version__
+from robot_ctl.cli.signals import stop_signals
 from robot_ctl.errors import DataError, ExitCode, UsageError
 from robot_ctl.mocap.client import MocapError
 from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
@@ -101,10 +102,7 @@ def record_command(args: argparse.Namespace) -> int:
     ingest = MocapIngest(target, recorder=recorder)  # bad addresses are refused here, no file
     watch = _StreamWatch(ingest)
     recorder.start()  # DataError (exit 8), leaving no file, when the disk refuses it
-    signals = [signal.SIGINT, signal.SIGTERM]
-    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:  # not under nohup
-        signals.append(signal.SIGHUP)  # a closed terminal finishes the file too
-    previous = {s: signal.signal(s, stop) for s in signals}
+    previous = {s: signal.signal(s, stop) for s in stop_signals()}  # SIGHUP finishes it too
     try:
         try:
             ingest.start()

@@ -17,6 +17,7 @@ from typing import Any, TextIO
 
 from robot_ctl import __version__, messages
 from robot_ctl.cli.outdir import make_output_dir
+from robot_ctl.cli.signals import stop_signals
 from robot_ctl.cli.sim import SimRun, add_world_flags
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
@@ -230,10 +231,7 @@ def _signals_stop(runner: TrialRunner) -> Iterator[None]:
     def handler(signum: int, frame: FrameType | None) -> None:
         runner.request_stop(signal.Signals(signum).name)
 
-    signals = [signal.SIGINT, signal.SIGTERM]
-    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
-        signals.append(signal.SIGHUP)
-    previous = {s: signal.signal(s, handler) for s in signals}
+    previous = {s: signal.signal(s, handler) for s in stop_signals()}
     try:
         yield
     finally:
