@@ -118,3 +118,19 @@ def test_bad_port_and_baud(capsys: pytest.CaptureFixture[str]) -> None:
     assert "/dev/does-not-exist" in capsys.readouterr().err
     assert main(firmware("diff", "/dev/null", "--baud", "123")) == ExitCode.USAGE
     assert main(firmware("diff", "/dev/null", "--latency-ms", "0")) == ExitCode.USAGE
+
+
+def test_verify_fix_repeats_the_settings_file_and_bus_flags_it_was_given(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str], tmp_path
+) -> None:
+    """Followed literally, the fix once dropped --firmware (and --baud): `apply` then used the
+    shipped settings, and after a baud change found no servo at all."""
+    from robot_ctl.config.firmware import default_firmware_path
+
+    settings = tmp_path / "mine.yaml"
+    settings.write_text(default_firmware_path().read_text())
+    argv = firmware("verify", u2d2.port_path, "--firmware", str(settings), "--latency-ms", "10")
+    assert main(argv) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert f"--firmware {settings}" in err and "--latency-ms 10" in err, err
+    assert "EEPROM settings differ" in err and "RAM settings reset" not in err, err

@@ -199,6 +199,7 @@ def test_run_without_a_bus_says_how_to_choose_one() -> None:
         (["--duration", "1e307"], "--duration 1e+307 is more than"),
         (["--freq", "5e-324"], "--freq 4.94066e-324 is outside 0.001..5"),
         (["--zenoh-connect", "tcp/127.0.0.1:1"], "--no-telemetry with --zenoh-connect"),
+        (["--mocap-sim", "0:0", "--mocap", "127.0.0.1"], "--mocap-sim with --mocap"),
     ],
 )
 def test_a_trial_length_or_frequency_no_trial_can_have_is_a_usage_error(

@@ -18,6 +18,7 @@ from robot_ctl.config import default_robot_path, load_firmware, load_robot
 from robot_ctl.config.firmware import FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.errors import ExitCode, UsageError
+from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -65,8 +66,14 @@ def check_command(args: argparse.Namespace) -> int:
     """Validate each file and print its summary; errors propagate as ConfigError (exit 3)."""
     if args.freq is not None and args.gait is None:
         raise UsageError("--freq needs --gait", "add --gait NAME, e.g. --gait body60")
-    if args.freq is not None and not (math.isfinite(args.freq) and args.freq > 0):
-        raise UsageError(f"--freq must be > 0 Hz, got {args.freq}", "e.g. --freq 0.5")
+    if args.freq is not None and not (
+        math.isfinite(args.freq) and MIN_FREQ_HZ <= args.freq <= MAX_FREQ_HZ
+    ):
+        raise UsageError(
+            f"--freq {args.freq:g} is outside {MIN_FREQ_HZ:g}..{MAX_FREQ_HZ:g} gait cycles/s "
+            "(the range `robotctl run` takes)",
+            "e.g. --freq 0.5",
+        )
     files = list(args.files) or [default_robot_path()]
     for path in files:
         if _is_firmware_file(path):
@@ -89,9 +96,11 @@ def _firmware_summary(firmware: FirmwareConfig) -> str:
 
 
 def _gait_summary(robot: RobotConfig, gait_name: str, freq_hz: float | None) -> str:
-    from robot_ctl.control.safety import check_gait
+    from robot_ctl.control.safety import check_gait, servo_speed_warning
     from robot_ctl.gait import GaitGenerator, parse_gait
 
     params = parse_gait(gait_name)
     generator = GaitGenerator(params, robot.n_modules)
-    return check_gait(robot, generator, freq_hz=freq_hz).summary()
+    report = check_gait(robot, generator, freq_hz=freq_hz)
+    lag = servo_speed_warning(report, freq_hz) if freq_hz is not None else None
+    return report.summary() + (f"\nwarning: {lag}" if lag else "")

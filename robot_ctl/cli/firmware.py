@@ -287,11 +287,31 @@ def verify_command(args: argparse.Namespace) -> int:
         return ExitCode.OK
     if not args.json:
         print(provisioning.format_diff_table(left))
+    areas_left = {d.area for d in left}
+    why = (
+        " (RAM settings reset at every power-up)"
+        if areas_left == {"RAM"}
+        else " (EEPROM settings differ: they were never written, or a write was cut short)"
+    )
     raise ConfigError(
         f"verify failed: {provisioning.summarize(left, n)}",
-        f"run `robotctl firmware apply --port {args.port} --robot "
-        f"{args.robot or default_robot_path()}` (RAM settings reset at every power-up)",
+        f"run `{_apply_command(args)}`{why}",
     )
+
+
+def _apply_command(args: argparse.Namespace) -> str:
+    """The `firmware apply` command for the bus, robot and settings these flags name."""
+    words = ["robotctl firmware apply", f"--port {args.port}"]
+    if args.baud != 1_000_000:
+        words.append(f"--baud {args.baud}")
+    if args.latency_ms != 1.0:
+        words.append(f"--latency-ms {args.latency_ms:g}")
+    words.append(f"--robot {args.robot or default_robot_path()}")
+    if args.firmware is not None:
+        words.append(f"--firmware {args.firmware}")
+    if args.area != "all":
+        words.append(f"--area {args.area}")
+    return " ".join(words)
 
 
 def set_id_command(args: argparse.Namespace) -> int:

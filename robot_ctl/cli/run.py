@@ -25,7 +25,7 @@ from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, rese
 from robot_ctl.control.safety import servo_speed_warning
 from robot_ctl.control.trial import TrialPlan, TrialResult, TrialRunner
 from robot_ctl.errors import ExitCode, UsageError
-from robot_ctl.gait import parse_gait
+from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
 from robot_ctl.hal.bus import ServoBus
 from robot_ctl.hal.units import NO_LOAD_MAX_RPM, RATED_NO_LOAD_RPM
 from robot_ctl.mocap.ingest import parse_mocap_target
@@ -33,8 +33,6 @@ from robot_ctl.model.friction import MAX_MU
 from robot_ctl.sidecar import RecordSpec, SidecarLink, SidecarSpec, TelemetrySpec
 from robot_ctl.telemetry.session import add_zenoh_flags
 
-MAX_FREQ_HZ = 5.0
-MIN_FREQ_HZ = 0.001  # one cycle in under 17 minutes
 MAX_RUN_TICKS = 10**11  # over three years at 1 kHz: longer is a typo, not a trial
 DEFAULT_MOCAP_DATA_PORT = 1511
 _WORLD_FLAGS = ("--world", "--world-model", "--start", "--field", "--field-origin", "--servo-rpm",

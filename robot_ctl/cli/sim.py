@@ -438,6 +438,11 @@ class SimRun:
         servos = make_servos(plan.robot.all_servo_ids(), no_load_rpm=self.setup.servo_rpm)
         self.bus = LoopbackBus(servos=servos)
         mocap = None
+        if args.mocap_sim is not None and args.mocap:
+            raise UsageError(
+                "--mocap-sim with --mocap: the trial records the real OptiTrack, not the sim",
+                "drop --mocap-sim, or drop --mocap to record the simulated OptiTrack",
+            )
         wants = args.mocap_sim is not None or bool(args.record)
         if wants and not args.mocap:
             command, data = _port_pair(args.mocap_sim or "0:0")

@@ -9,6 +9,8 @@ from robot_ctl.gait.generator import GaitGenerator, GaitSamples, JointTargets
 from robot_ctl.gait.names import (
     GRAMMAR,
     MAX_AMPLITUDE_DEG,
+    MAX_FREQ_HZ,
+    MIN_FREQ_HZ,
     YAML_KEYS,
     GaitInfo,
     format_degrees,
@@ -24,6 +26,8 @@ __all__ = [
     "DIRECTIONS",
     "GRAMMAR",
     "MAX_AMPLITUDE_DEG",
+    "MAX_FREQ_HZ",
+    "MIN_FREQ_HZ",
     "RETROGRADE",
     "YAML_KEYS",
     "GaitGenerator",
