@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from robot_ctl.cli.signals import stop_signals
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.realtime import default_loop_cpus, keep_off_loop_cpu
@@ -305,8 +306,7 @@ def _stop_signals_held() -> Iterator[None]:
     def note(signum: int, frame: object) -> None:
         caught.append(signum)
 
-    stop_signals = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-    previous = {s: signal.signal(s, note) for s in stop_signals}
+    previous = {s: signal.signal(s, note) for s in stop_signals()}
     try:
         yield
     finally:

@@ -477,7 +477,9 @@ def _print_summary(result: TrialResult, trial_path: Path | None, closed: bool) -
     if closed:
         print(f"trial recorded to {trial_path}", file=stream)
     else:
-        fixed = trial_path.with_name(f"{trial_path.stem}.recovered.mcap")
+        from robot_ctl.record.reader import recovered_path
+
+        fixed = recovered_path(trial_path)
         print(
             f"trial file {trial_path} was left unfinished (the recorder did not close it): "
             f"rebuild it with `robotctl recover {trial_path} {fixed}`",

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 from robot_ctl.errors import ExitCode, UsageError
-from robot_ctl.hal.bus import ServoBus
+from robot_ctl.hal.bus import PingInfo, ServoBus
 from robot_ctl.hal.control_table import MAX_ID
 from robot_ctl.hal.errors import (
     BusError,
@@ -122,8 +122,16 @@ def probe_servo(bus: ServoBus, servo_id: int) -> FoundServo:
                 raise
             return None
 
-    model = value(lambda: bus.ping(servo_id).model, found=False)
-    firmware = value(lambda: bus.read(servo_id, "firmware_version"))
+    pinged: list[PingInfo] = []
+
+    def ping() -> int:
+        pinged.append(bus.ping(servo_id))
+        return pinged[0].model
+
+    model = value(ping, found=False)
+    firmware = (  # the ping read it already, unless its replies carried alarm bits
+        pinged[0].firmware if pinged else value(lambda: bus.read(servo_id, "firmware_version"))
+    )
     voltage = value(lambda: bus.read(servo_id, "present_voltage"))
     temperature = value(lambda: bus.read(servo_id, "present_temperature"))
     return FoundServo(

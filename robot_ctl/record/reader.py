@@ -43,16 +43,21 @@ class AttachmentInfo:
     data: bytes
 
 
+def recovered_path(path: Path) -> Path:
+    """Where `robotctl recover` output for the trial file `path` is suggested: beside it."""
+    return path.with_name(f"{path.stem}.recovered.mcap")
+
+
 def recover_hint(path: Path) -> str:
     """The fix text for a trial file without a valid footer."""
-    fixed = path.with_name(f"{path.stem}.recovered.mcap")
+    fixed = recovered_path(path)
     return f"run `robotctl recover {path} {fixed}` and use the recovered file"
 
 
 def write_failed_fix(path: Path) -> str:
     """The fix text when writing the trial file `path` failed (a full disk, say) mid-recording:
     what was written before is in it, but it has no footer until `robotctl recover` rebuilds it."""
-    fixed = path.with_name(f"{path.stem}.recovered.mcap")
+    fixed = recovered_path(path)
     return (
         "free disk space, or record to another disk; everything written before the failure is "
         f"in the file: rebuild it with `robotctl recover {path} {fixed}` once there is space "
