@@ -54,7 +54,7 @@ def test_mocap_record_on_a_data_port_in_use_names_the_flag(tmp_path) -> None:
             "--out", str(out), "--duration", "1",
         )  # fmt: skip
     assert proc.returncode == ExitCode.USAGE, proc.stderr
-    assert f"--data-port {port} is in use" in proc.stderr and "fix:" in proc.stderr
+    assert f"data port {port} is in use" in proc.stderr and "pass a free --data-port" in proc.stderr
     assert "Traceback" not in proc.stderr and not out.exists()
 
 

@@ -161,7 +161,7 @@ def test_mocap_record_says_when_the_stream_stops_and_when_it_comes_back(tmp_path
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, stderr
-    assert "warning: no frames from 127.0.0.1 for 2 s" in stderr and "fix:" in stderr
+    assert "warning: no mocap frames from 127.0.0.1 for 2 s" in stderr and "fix:" in stderr
     assert "frames again after" in stderr
     assert "stream restarts 1" in stdout and "stream silent 1 time(s)" in stdout, stdout
     assert "Traceback" not in stderr

@@ -256,3 +256,13 @@ def test_run_with_mocap_says_so_when_the_stream_stops_part_way(tmp_path) -> None
             proc.kill()
     assert proc.returncode == ExitCode.OK, err
     assert "warning: the mocap stream stopped" in err and "before the end of the trial" in err, err
+    # ... and said it while the trial ran, not only at its end (the warning comes before the
+    # summary's), and `info` shows it in the file.
+    live = err.index("robotctl run: warning: no mocap frames from 127.0.0.1 for 2 s")
+    assert live < err.index("warning: the mocap stream stopped"), err
+    (trial,) = tmp_path.glob("*.mcap")
+    info = subprocess.run(
+        robotctl("info", str(trial)), capture_output=True, text=True, timeout=60
+    )  # fmt: skip
+    assert info.returncode == ExitCode.OK, info.stderr
+    assert "mocap silent at the end: no frame in the last" in info.stdout, info.stdout

@@ -74,6 +74,31 @@ def test_info_reports_counts_rates_drops_and_gaps(tmp_path: Path) -> None:
     ]
 
 
+def test_info_reports_a_mocap_stream_that_began_late_or_stopped_early(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """Silence at either end is no gap between frames: once `info` said nothing about it."""
+    path = tmp_path / "t.mcap"
+    with TrialRecorder(path, {"gait": "body60"}) as rec:
+        for tick in range(1001):  # 5 s of commands
+            t = T0 + tick * 5_000_000
+            body = {"tick": tick, "phase": 0.0, "cycle": 0.0, "ids": [1], "goal_rad": [0.0]}
+            rec.log("cmd", messages.encode("cmd", body, t), t)
+        for frame in range(360):  # frames from 1.5 s to 2.5 s only
+            t = T0 + 1_500_000_000 + frame * FRAME_NS
+            body = {"frame_number": frame, "labeled_markers": []}
+            rec.log("mocap", messages.encode("mocap", body, t), t)
+    mocap = trial_info(path)["mocap"]
+    assert mocap["silent_at_start_s"] == pytest.approx(1.5)
+    assert mocap["silent_at_end_s"] == pytest.approx(5.0 - 1.5 - 359 * FRAME_NS / 1e9)
+    assert main(["info", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "no frame in the first 1.5 s" in text and "no frame in the last 2.5 s" in text, text
+    _trial(tmp_path / "whole.mcap")  # frames over the whole trial: neither is reported
+    whole = trial_info(tmp_path / "whole.mcap")["mocap"]
+    assert "silent_at_start_s" not in whole and "silent_at_end_s" not in whole
+
+
 def test_info_command_text_and_json(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     path = tmp_path / "t.mcap"
     _trial(path)

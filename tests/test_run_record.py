@@ -7,6 +7,7 @@ import json
 import os
 import resource
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -161,3 +162,24 @@ def test_a_full_disk_stops_the_robot_and_keeps_what_was_recorded(tmp_path) -> No
     assert "gave no summary" not in proc.stderr  # one explanation, not three
     topics = recovered_topics(trial, tmp_path / "fixed.mcap")
     assert topics.count("/cmd") > 50, topics.count("/cmd")
+
+
+def test_a_mocap_data_port_in_use_refuses_the_run_naming_its_flag(tmp_path) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        proc = subprocess.run(
+            [
+                sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body45",
+                "--modules", "4", "--cycles", "1", "--no-telemetry", "--record", str(tmp_path),
+                "--mocap", "127.0.0.1", "--mocap-data-port", str(port),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )  # fmt: skip
+    assert proc.returncode == ExitCode.USAGE, proc.stderr
+    assert f"data port {port} is in use" in proc.stderr, proc.stderr
+    assert "pass a free --mocap-data-port" in proc.stderr and "Traceback" not in proc.stderr
+    assert "torque" not in proc.stdout.lower(), proc.stdout
+    assert list(tmp_path.glob("*.mcap")) == []

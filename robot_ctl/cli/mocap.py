@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import errno
 import ipaddress
 import math
 import signal
@@ -20,6 +19,7 @@ from robot_ctl.cli.signals import stop_signals
 from robot_ctl.errors import DataError, ExitCode, UsageError
 from robot_ctl.mocap.client import MocapError
 from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
+from robot_ctl.mocap.watch import StreamWatch
 
 NO_FRAMES_WARNING_S = 2.0  # warn on stderr when no usable frame came within this long
 POLL_S = 0.1  # how often the recording checks on the stream
@@ -100,23 +100,15 @@ def record_command(args: argparse.Namespace) -> int:
 
     recorder = TrialRecorder(args.out, metadata)
     ingest = MocapIngest(target, recorder=recorder)  # bad addresses are refused here, no file
-    watch = _StreamWatch(ingest)
+    watch = StreamWatch(ingest, _say)
     recorder.start()  # DataError (exit 8), leaving no file, when the disk refuses it
     previous = {s: signal.signal(s, stop) for s in stop_signals()}  # SIGHUP finishes it too
     try:
         try:
             ingest.start()
-        except BaseException as err:
+        except BaseException:
             recorder.close()
             args.out.unlink(missing_ok=True)  # nothing was recorded: leave no empty trial behind
-            cause = err.__cause__
-            if isinstance(cause, OSError) and cause.errno == errno.EADDRINUSE:
-                raise UsageError(
-                    f"--data-port {args.data_port} is in use on this computer "
-                    "(another recorder, robotctl run --mocap or NatNet client?)",
-                    "stop the other client, or pass a free --data-port and make the server "
-                    "stream to it",
-                ) from None
             raise
         started = time.monotonic()
         try:
@@ -198,53 +190,8 @@ def _check_flags(args: argparse.Namespace) -> None:
     check_server_ip(server, server)
 
 
-class _StreamWatch:
-    """Notices, while recording, when frames stop coming and when they come again."""
-
-    def __init__(self, ingest: MocapIngest, silence_s: float = NO_FRAMES_WARNING_S) -> None:
-        self.ingest = ingest
-        self.silence_s = silence_s
-        self.silences = 0  # times the stream stopped for longer than silence_s
-        self.silent_s = 0.0  # time without frames in those silences (s)
-        self.longest_s = 0.0
-        self._silent_since_ns: int | None = None
-
-    def poll(self) -> None:
-        """Warn on stderr once a running stream is silent for silence_s, and when it resumes."""
-        last_ns = self.ingest.last_frame_ns
-        if last_ns is None:
-            return  # no frame yet: the no-frames warning covers that
-        now_ns = time.monotonic_ns()
-        if self._silent_since_ns is not None and last_ns > self._silent_since_ns:
-            gap_s = (last_ns - self._silent_since_ns) / 1e9
-            self._end_silence(gap_s)
-            print(
-                f"frames again after {gap_s:.1f} s without any (now at frame "
-                f"{self.ingest.last_frame_number})",
-                file=sys.stderr,
-                flush=True,
-            )
-        elif self._silent_since_ns is None and now_ns - last_ns > self.silence_s * 1e9:
-            self._silent_since_ns = last_ns
-            self.silences += 1
-            print(
-                f"warning: no frames from {self.ingest.target.server} for {self.silence_s:g} s "
-                f"(last frame {self.ingest.last_frame_number}); still recording\n"
-                "  fix: check that Motive is still running and streaming (Live mode, "
-                "Broadcast Frame Data); recording resumes when frames come again",
-                file=sys.stderr,
-                flush=True,
-            )
-
-    def finish(self) -> None:
-        """Count a silence still going on at the end of the recording."""
-        if self._silent_since_ns is not None:
-            self._end_silence((time.monotonic_ns() - self._silent_since_ns) / 1e9)
-
-    def _end_silence(self, gap_s: float) -> None:
-        self.silent_s += gap_s
-        self.longest_s = max(self.longest_s, gap_s)
-        self._silent_since_ns = None
+def _say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
 
 
 def _reasons(rejected: dict[str, int]) -> str:
@@ -267,7 +214,7 @@ def _wait(
     done: threading.Event,
     duration: float | None,
     ingest: MocapIngest,
-    watch: _StreamWatch,
+    watch: StreamWatch,
     failed: Callable[[], bool],
 ) -> None:
     """Wait for the end (duration, signal, or `failed()`: the recorder can no longer write);

@@ -369,6 +369,7 @@ def _run_trial(
             mocap = replace(
                 parse_mocap_target(args.mocap),
                 data_port=args.mocap_data_port or DEFAULT_MOCAP_DATA_PORT,
+                data_port_flag="--mocap-data-port",
             )
         spec = SidecarSpec(
             telemetry=None if args.no_telemetry else _telemetry_spec(args, plan, robot_yaml),

@@ -334,7 +334,7 @@ class NatNetClient:
             raise MocapError(
                 f"cannot open the NatNet sockets (data port {self.data_port}, "
                 f"local ip {self.local_ip or 'default'}): {err.strerror or err}",
-                "pick a free --data-port or the right --local-ip; is another client running?",
+                "pick another data port, or check that the local ip is an address of this computer",
             ) from err
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="natnet-client", daemon=True)

@@ -9,6 +9,7 @@ info and model definitions are stored as metadata records when the ingest stops.
 
 from __future__ import annotations
 
+import errno
 import threading
 import time
 from collections.abc import Callable
@@ -16,7 +17,8 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from robot_ctl import messages
-from robot_ctl.mocap.client import NatNetClient
+from robot_ctl.errors import RobotCtlError, UsageError
+from robot_ctl.mocap.client import MocapError, NatNetClient
 from robot_ctl.mocap.clock import EchoSample
 from robot_ctl.mocap.packets import FrameOfData, ModelDefinitions
 
@@ -40,12 +42,11 @@ class MocapTarget:
     data_port: int = 1511
     multicast_group: str | None = None
     local_ip: str | None = None
+    data_port_flag: str = "--data-port"  # the command's flag for data_port, named in fixes
 
 
 def parse_mocap_target(text: str) -> MocapTarget:
     """`HOST` or `HOST:PORT` (PORT = Motive's command port, default 1510) as a MocapTarget."""
-    from robot_ctl.errors import UsageError
-
     host, _, port = text.partition(":")
     if not host:
         raise UsageError(f"--mocap {text!r} has no host", "pass --mocap HOST or HOST:PORT")
@@ -99,7 +100,10 @@ class MocapIngest:
         echo clock fit, so that frame times use one method from the start of the trial (frames
         are recorded meanwhile all the same).
         """
-        self.client.start()
+        try:
+            self.client.start()
+        except MocapError as err:
+            raise self._socket_problem(err) from err.__cause__
         try:
             info = self.client.wait_for_server_info(server_info_timeout_s)
         except BaseException:
@@ -111,6 +115,25 @@ class MocapIngest:
         while self.client.clock.estimate is None and time.monotonic() < deadline:
             time.sleep(0.01)
         return self
+
+    def _socket_problem(self, err: MocapError) -> RobotCtlError:
+        """The error to give when the client could not open its sockets: a data port already
+        taken on this computer is the user's choice to mend (exit 2), naming their flag."""
+        cause = err.__cause__
+        flag = self.target.data_port_flag
+        if isinstance(cause, OSError) and cause.errno == errno.EADDRINUSE:
+            return UsageError(
+                f"data port {self.target.data_port} is in use on this computer (another "
+                "robotctl mocap record, robotctl run --mocap or NatNet client?)",
+                f"stop the other client, or pass a free {flag} and make Motive stream to it",
+            )
+        if self.target.local_ip is None:
+            return MocapError(err.message, f"pick a free {flag}")
+        return MocapError(
+            err.message,
+            f"pick a free {flag}, and check that --local-ip {self.target.local_ip} is an address "
+            "of this computer",
+        )
 
     def stop(self) -> None:
         """Stop the client and store server info, model definitions (the last ones: they replace
@@ -177,7 +200,8 @@ class MocapIngest:
             return (
                 f"no frames arrived on data port {target.data_port} in {waited_s:.1f} s; "
                 f"the server {where} reports data port {reported}",
-                f"pass --data-port {reported} (or set Motive's data port to {target.data_port})",
+                f"pass {target.data_port_flag} {reported} (or set Motive's data port to "
+                f"{target.data_port})",
             )
         said = " (the port the server reports)" if reported else ""
         return (

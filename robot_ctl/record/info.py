@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from robot_ctl.mocap.sanity import REORDER_WINDOW
+from robot_ctl.mocap.watch import SILENT_AT_END_S
 from robot_ctl.record.reader import open_trial
 from robot_ctl.record.recover import recording_was_complete
 from robot_ctl.record.writer import (
@@ -104,11 +105,20 @@ def _short(value: str, limit: int = MAX_SHOWN_VALUE_CHARS) -> str:
     return f"{value[:limit]}… ({len(value)} characters; --json shows all)"
 
 
-def _mocap_summary(mocap: _MocapStats, start_ns: int) -> dict[str, Any]:
+def _mocap_summary(mocap: _MocapStats, start_ns: int, end_ns: int) -> dict[str, Any]:
+    """Frame and time accounting of `/mocap`; `start_ns`..`end_ns` span every topic, so a
+    stream that began late or stopped early shows as silence at the trial's start or end."""
     frames, times = mocap.frames, mocap.times
     out: dict[str, Any] = {"frames": len(times)}
     if frames:
         out.update(first_frame=frames[0], last_frame=frames[-1], **frame_number_accounting(frames))
+    if times:
+        for key, silent_ns in (
+            ("silent_at_start_s", min(times) - start_ns),
+            ("silent_at_end_s", end_ns - max(times)),
+        ):
+            if silent_ns > SILENT_AT_END_S * 1e9:
+                out[key] = silent_ns / 1e9
     if len(times) >= 3:
         intervals = [b - a for a, b in pairwise(times)]
         median = statistics.median(intervals)
@@ -213,7 +223,7 @@ def trial_info(path: Path | str) -> dict[str, Any]:
             not in (TRIAL_METADATA, TRIAL_END_METADATA, RECOVERY_METADATA, TRIAL_ABORT_METADATA)
         },
         "topics": topics,
-        "mocap": _mocap_summary(mocap, start_ns),
+        "mocap": _mocap_summary(mocap, start_ns, end_ns),
         "recorder_dropped": recorder_dropped,
         "attachments": attachments,
     }
@@ -283,6 +293,15 @@ def format_info(info: dict[str, Any]) -> str:
             )
             lines.extend(
                 f"    at {g['at_s']:.3f} s: {g['length_s'] * 1e3:.2f} ms" for g in m["listed_gaps"]
+            )
+        if "silent_at_start_s" in m:
+            lines.append(
+                f"  mocap silent at the start: no frame in the first {m['silent_at_start_s']:.1f} s"
+            )
+        if "silent_at_end_s" in m:
+            lines.append(
+                f"  mocap silent at the end: no frame in the last {m['silent_at_end_s']:.1f} s "
+                "(the stream stopped before the trial did)"
             )
     else:
         lines.append("  mocap: no frames")

@@ -27,7 +27,8 @@ import threading
 import time
 import traceback
 from collections import Counter
-from contextlib import ExitStack, suppress
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,8 +52,8 @@ MOCAP_TAIL_MAX_S = 3.0
 """Longest wait (s) at the end for mocap frames exposed up to the stream's last message."""
 MOCAP_QUIET_S = 0.5
 """The tail wait also ends when no mocap frame came for this long (s): the stream stopped."""
-MOCAP_SILENT_AT_END_S = 1.0
-"""A stream without frames for this long (s) at the trial's end stopped part way: said so."""
+WATCH_POLL_S = 0.1
+"""How often (s) the sidecar checks that mocap frames still come."""
 
 
 def main() -> int:
@@ -144,6 +145,7 @@ def _serve(status: StatusPipe) -> int:
     tail_wait_s = 0.0
     with ExitStack() as stack:
         publisher, recorder, ingest, tail = _open(spec, stack)
+        watch = stack.enter_context(_watched(ingest)) if ingest is not None else None
         opened = time.monotonic()
         status.say({"ready": {"pid": os.getpid()}})
         publish = publisher.publish if publisher is not None else None
@@ -179,12 +181,16 @@ def _serve(status: StatusPipe) -> int:
         }
     if ingest is not None:
         summary["mocap"] = {**ingest.stats_message(), "tail_wait_s": round(tail_wait_s, 3)}
+        if watch is not None:
+            summary["mocap"].update(watch.summary())
         problem = ingest.no_frames_problem(time.monotonic() - opened)
         if problem is not None:
             summary["mocap"]["problem"] = {"message": problem[0], "fix": problem[1]}
         elif ingest.last_frame_ns is not None:  # the stream may have stopped part way
+            from robot_ctl.mocap.watch import SILENT_AT_END_S
+
             silent_s = (time.monotonic_ns() - ingest.last_frame_ns) / 1e9 - tail_wait_s
-            if silent_s > MOCAP_SILENT_AT_END_S:
+            if silent_s > SILENT_AT_END_S:
                 summary["mocap"]["silent_at_end_s"] = round(silent_s, 2)
     if not status.say({"summary": summary}) and not end.closed:
         where = f"; the trial file {recorder.path} is closed" if recorder is not None else ""
@@ -207,6 +213,42 @@ def _record_abort(
     if recorder is not None:
         recorder.log("event", payload, t_ns)
         recorder.add_metadata(ABORT_METADATA, {"reason": reason, **detail})
+
+
+@contextmanager
+def _watched(ingest: Any) -> Iterator[Any]:
+    """Watch the NatNet stream while the trial runs and tell the user on stderr, at once, when
+    it falls silent and when it resumes; yields the `StreamWatch` (finished on exit)."""
+    from robot_ctl.mocap.watch import StreamWatch
+
+    watch = StreamWatch(ingest, _tell_user)
+    done = threading.Event()
+
+    def poll() -> None:
+        while not done.wait(WATCH_POLL_S):
+            watch.poll()
+
+    thread = threading.Thread(target=poll, name="mocap-watch", daemon=True)
+    thread.start()
+    try:
+        yield watch
+    finally:
+        done.set()
+        thread.join()
+        watch.finish()
+
+
+def _tell_user(text: str) -> None:
+    """`robotctl run: TEXT` on stderr, clearing the loop's status line on a terminal first."""
+    clear = "\r\x1b[2K" if _stderr_is_a_tty() else ""
+    _tell_stderr(f"{clear}robotctl run: {text}")
+
+
+def _stderr_is_a_tty() -> bool:
+    try:
+        return os.isatty(2)
+    except OSError:
+        return False
 
 
 def _tell_stderr(line: str) -> None:
