@@ -92,6 +92,17 @@ def test_check_with_gait_reports_margins_or_refuses(capsys: pytest.CaptureFixtur
     assert "lower --freq to at most" in capsys.readouterr().err
 
 
+def test_check_with_gait_refuses_waves_the_robot_cannot_show(
+    capsys: pytest.CaptureFixture[str], tmp_path
+) -> None:
+    gait = tmp_path / "xi2.yaml"
+    gait.write_text("body_deg: 30\nxi: 2\n", encoding="utf-8")
+    robot = str(default_robot_path(4))
+    assert main(["config", "check", robot, "--gait", str(gait)]) == ExitCode.CONFIG
+    assert "xi 2 spatial waves on 4 modules" in capsys.readouterr().err
+    assert main(["config", "check", str(default_robot_path(6)), "--gait", str(gait)]) == 0
+
+
 def test_check_with_gait_says_what_run_would_say(capsys: pytest.CaptureFixture[str]) -> None:
     """The same --freq range as `run`, and `run`'s warning when a joint cannot keep up."""
     assert main(["config", "check", "--gait", "body60", "--freq", "1.5"]) == ExitCode.OK

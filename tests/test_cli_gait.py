@@ -39,7 +39,7 @@ def test_show_csv_has_exactly_the_documented_columns_and_k_rows(capsys) -> None:
     assert [float(r["phase"]) for r in rows] == [2 * math.pi * k / 7 for k in range(7)]
 
 
-@pytest.mark.parametrize("n", [2, 3, 8])
+@pytest.mark.parametrize("n", [3, 4, 8])
 def test_show_csv_values_are_the_generator_in_radians(capsys, n: int) -> None:
     code, out, _ = run(capsys, "gait", "show", "hybrid60_15", "--modules", str(n), "-k", "12")
     assert code == 0
@@ -92,6 +92,7 @@ def test_show_reads_a_yaml_gait(capsys, tmp_path: Path) -> None:
     ("argv", "words"),
     [
         (["gait", "show", "body60", "--modules", "1"], "--modules 1"),
+        (["gait", "show", "body60", "--modules", "2"], "--modules 2"),  # one wave needs n > 2
         (["gait", "show", "body60", "--modules", "9"], "--modules 9"),
         (["gait", "show", "body60", "--modules", "4", "--samples", "0"], "--samples 0"),
         (["gait", "show", "walk", "--modules", "4"], "body<deg>"),
@@ -104,6 +105,23 @@ def test_show_usage_errors_exit_2_without_output(capsys, argv: list[str], words:
     assert code == 2
     assert out == ""
     assert words in err and "fix:" in err
+
+
+@pytest.mark.parametrize(
+    ("xi", "n", "seen"),
+    [(5, 6, "xi -1, a wave running the other way"), (3, 6, "a standing wave"), (2, 3, "xi -1")],
+)
+def test_show_refuses_more_spatial_waves_than_the_modules_can_show(
+    capsys, tmp_path: Path, xi: float, n: int, seen: str
+) -> None:
+    """Sampled at n modules, xi >= n/2 aliases: xi 5 on 6 modules once showed a xi = -1 wave
+    (running tail to head) under the name of a head-to-tail one."""
+    path = tmp_path / "many.yaml"
+    path.write_text(f"body_deg: 30\nxi: {xi}\n", encoding="utf-8")
+    code, out, err = run(capsys, "gait", "show", str(path), "--modules", str(n))
+    assert code == 3 and out == ""
+    assert f"xi {xi} spatial waves on {n} modules" in err and seen in err, err
+    assert f"use xi below {n / 2:g}" in err
 
 
 def test_show_bad_yaml_gait_exits_3(capsys, tmp_path: Path) -> None:

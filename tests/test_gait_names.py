@@ -42,7 +42,8 @@ def test_names_parse_to_degrees_in_radians(
 @pytest.mark.parametrize(
     "text",
     ["", "body", "leg", "hybrid45", "hybrid_15", "body-5", "body6O", "body.5", "body60_15",
-     "hybrid45_15_3", "walk", "legs30", "body 60", "body60deg", "body1e2"],
+     "hybrid45_15_3", "walk", "legs30", "body 60", "body60deg", "body1e2",
+     "body\u0666\u0660", "leg\uff13\uff10"],  # Arabic-Indic and fullwidth digits
 )  # fmt: skip
 def test_bad_names_say_what_the_grammar_is(text: str) -> None:
     with pytest.raises(UsageError) as err:

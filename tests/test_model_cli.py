@@ -83,6 +83,8 @@ def test_step_with_the_dynamic_model(capsys):
     [
         (["step", "--gait", "body60", "--modules", "six"], "--modules"),
         (["step", "--gait", "body60", "--modules", "1"], "--modules"),
+        (["step", "--gait", "body60", "--modules", "2"], "between 3 and"),  # one wave needs n > 2
+        (["sweep", "--modules", "2,4"], "--modules"),
         (["step", "--gait", "body60", "--modules", "4", "--freq", "-1"], "--freq"),
         (["step", "--gait", "body60", "--modules", "4", "--mu", "0"], "--mu"),
         (["step", "--gait", "body60", "--modules", "4", "--phase-lag", "north"], "--phase-lag"),

@@ -181,6 +181,21 @@ def test_run_rejects_bad_flags_with_a_clear_error_and_no_motion() -> None:
         assert "fix:" in proc.stderr or "usage:" in proc.stderr, proc.stderr
 
 
+def test_run_refuses_a_gait_with_more_waves_than_the_robot_can_show(tmp_path) -> None:
+    """xi 5 on 6 modules is sampled as xi -1: the robot would run a wave the other way."""
+    gait = tmp_path / "aliased.yaml"
+    gait.write_text("body_deg: 30\nxi: 5\n", encoding="utf-8")
+    proc = subprocess.run(
+        robotctl("run", "--sim", "--gait", str(gait), "--cycles", "1", "--no-telemetry"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == ExitCode.CONFIG, proc.stderr
+    assert "xi 5 spatial waves on 6 modules" in proc.stderr and "use xi below 3" in proc.stderr
+    assert "torque" not in proc.stdout.lower() and "Traceback" not in proc.stderr
+
+
 def test_run_without_a_bus_says_how_to_choose_one() -> None:
     proc = subprocess.run(
         robotctl("run", "--gait", "body60", "--no-telemetry"),

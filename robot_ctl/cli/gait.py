@@ -19,9 +19,10 @@ from robot_ctl.gait import (
     format_degrees,
     list_gaits,
     parse_gait,
+    require_resolved_wave,
 )
 
-MIN_MODULES, MAX_MODULES = 2, 8
+MIN_MODULES, MAX_MODULES = 3, 8  # the robots'; fewer cannot show one spatial wave
 DEFAULT_SAMPLES = 100
 MAX_SAMPLES = 1_000_000
 
@@ -95,6 +96,7 @@ def run_show(args: argparse.Namespace, out: TextIO | None = None) -> int:
             fix=f"give at least 1 and at most {MAX_SAMPLES} samples per cycle",
         )
     params = parse_gait(args.gait)
+    require_resolved_wave(params, args.modules)
     generator = GaitGenerator(params, args.modules)
     phases = 2.0 * math.pi * np.arange(args.samples) / args.samples
     samples = generator.sample(phases)

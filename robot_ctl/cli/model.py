@@ -23,7 +23,7 @@ import numpy as np
 
 from robot_ctl.cli.outdir import make_output_dir
 from robot_ctl.errors import UsageError
-from robot_ctl.gait import MAX_AMPLITUDE_DEG, GaitParams, parse_gait
+from robot_ctl.gait import MAX_AMPLITUDE_DEG, GaitParams, parse_gait, require_resolved_wave
 from robot_ctl.model.friction import MAX_MU
 from robot_ctl.model.geometry import (
     DEFAULT_LEG_LENGTH_M,
@@ -32,6 +32,7 @@ from robot_ctl.model.geometry import (
 )
 
 DEFAULT_SWEEP_DIR = "model-sweep"
+MIN_MODULES = 3  # fewer cannot show one spatial wave (xi = 1 needs n > 2)
 MAX_MODULES = 64
 MAX_GRID_POINTS = 20000
 MAX_CYCLES = 200
@@ -52,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     step.add_argument(
         "--gait", required=True, help="gait name (body60, leg30, hybrid45_15) or YAML"
     )
-    step.add_argument("--modules", required=True, help="number of modules n (>= 2)")
+    step.add_argument("--modules", required=True, help="number of modules n (>= 3)")
     step.add_argument("--freq", default="1.0", help="gait frequency in Hz (default 1.0)")
     step.add_argument("--mu", default="0.5", help="friction coefficient μ (default 0.5)")
     step.add_argument(
@@ -136,7 +137,7 @@ def parse_module_list(flag: str, text: str) -> list[int]:
         raise UsageError(
             f"{flag}: empty entry in {text!r}", f"separate counts by single commas, e.g. {flag} 4,8"
         )
-    counts = [parse_int(flag, p, 2, MAX_MODULES) for p in parts]
+    counts = [parse_int(flag, p, MIN_MODULES, MAX_MODULES) for p in parts]
     repeated = sorted({n for n in counts if counts.count(n) > 1})
     if repeated:
         raise UsageError(
@@ -231,7 +232,7 @@ def run_step(args: argparse.Namespace) -> int:
     from robot_ctl.model.quasistatic import simulate_cycles
     from robot_ctl.model.slip import foot_slips, gait_slip_summary
 
-    n = parse_int("--modules", args.modules, 2, MAX_MODULES)
+    n = parse_int("--modules", args.modules, MIN_MODULES, MAX_MODULES)
     freq = parse_float("--freq", args.freq)
     mu = parse_float("--mu", args.mu)
     if mu > MAX_MU:
@@ -240,6 +241,7 @@ def run_step(args: argparse.Namespace) -> int:
     cycles = parse_int("--cycles", args.cycles, 1, MAX_CYCLES)
     geometry = _geometry(args, n)
     gait = _gait(args)
+    require_resolved_wave(gait, n)
     batch = simulate_cycles([gait], geometry, phases, mu=mu)
     summary = gait_slip_summary(batch)
     disp = batch.displacement_m[0]

@@ -588,13 +588,15 @@ def run_mocap(args: argparse.Namespace) -> int:
     _check_mocap_flags(args)
     robot = _mocap_robot(args)
     setup = sim_setup(args, robot.n_modules)
-    from robot_ctl.gait import parse_gait
+    from robot_ctl.gait import parse_gait, require_resolved_wave
     from sim_backend.loopback import LoopbackBus
     from sim_backend.sim_mocap import GaitDriver, MocapOptions, SimProcess
     from sim_backend.virtual_u2d2 import VirtualU2D2
     from sim_backend.world import make_servos
 
     gait = parse_gait(args.gait) if args.gait else None
+    if gait is not None:
+        require_resolved_wave(gait, robot.n_modules)
     servos = make_servos(robot.all_servo_ids(), no_load_rpm=setup.servo_rpm)
     mocap = MocapOptions(
         fps=args.fps,

@@ -37,6 +37,7 @@ import numpy.typing as npt
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.control.jointmap import JointMap, TargetsLike
 from robot_ctl.errors import ConfigError, UnsafeGaitError
+from robot_ctl.gait.params import require_resolved_wave
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM
 
 DEFAULT_SAMPLES = 360
@@ -224,6 +225,9 @@ def check_gait(
             f"({robot.source}) has {robot.n_modules}",
             f"build the gait for {robot.n_modules} modules or pass the matching --robot",
         )
+    params = getattr(generator, "params", None)
+    if params is not None:
+        require_resolved_wave(params, robot.n_modules)
     if samples < 8:
         raise ValueError(f"check_gait needs at least 8 samples, got {samples}")
     name = _gait_name(generator)

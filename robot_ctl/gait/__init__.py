@@ -19,7 +19,13 @@ from robot_ctl.gait.names import (
     load_gait_file,
     parse_gait,
 )
-from robot_ctl.gait.params import DIRECT, DIRECTIONS, RETROGRADE, GaitParams
+from robot_ctl.gait.params import (
+    DIRECT,
+    DIRECTIONS,
+    RETROGRADE,
+    GaitParams,
+    require_resolved_wave,
+)
 
 __all__ = [
     "DIRECT",
@@ -40,4 +46,5 @@ __all__ = [
     "list_gaits",
     "load_gait_file",
     "parse_gait",
+    "require_resolved_wave",
 ]

@@ -32,7 +32,7 @@ MAX_FREQ_HZ = 5.0  # ... up to five a second
 YAML_SUFFIXES = (".yaml", ".yml")
 YAML_KEYS = ("name", "body_deg", "leg_deg", "xi", "duty", "direction", "phase_lag_deg")
 
-_NUMBER = r"(\d+(?:\.\d+)?)"
+_NUMBER = r"([0-9]+(?:\.[0-9]+)?)"  # ASCII digits only: "body٦٠" is no name
 _BODY = re.compile(rf"body{_NUMBER}")
 _LEG = re.compile(rf"leg{_NUMBER}")
 _HYBRID = re.compile(rf"hybrid{_NUMBER}_{_NUMBER}")

@@ -23,6 +23,8 @@ import math
 import numbers
 from dataclasses import dataclass
 
+from robot_ctl.errors import ConfigError
+
 RETROGRADE = "retrograde"
 DIRECT = "direct"
 DIRECTIONS = (RETROGRADE, DIRECT)
@@ -110,3 +112,21 @@ def _require_finite(field_name: str, value: object) -> None:
         raise ValueError(f"gait {field_name} must be a number, got {value!r}")
     if not math.isfinite(value):
         raise ValueError(f"gait {field_name} must be finite, got {value!r}")
+
+
+def require_resolved_wave(params: GaitParams, n_modules: int) -> None:
+    """Refuse a gait whose spatial waves the robot cannot show: n modules sample the wave once
+    each, so ξ ≥ n/2 aliases (ξ = n/2 is a standing wave, ξ above it looks like
+    ξ − n, a wave running the other way). Raises ConfigError naming ξ, n and the alias."""
+    limit = n_modules / 2.0
+    if params.xi < limit:
+        return
+    alias = (params.xi + limit) % n_modules - limit
+    seen = "a standing wave" if math.isclose(abs(alias), limit) else f"xi {alias:g}"
+    if not math.isclose(abs(alias), limit) and alias < 0:
+        seen += ", a wave running the other way"
+    raise ConfigError(
+        f"gait {params.name!r}: xi {params.xi:g} spatial waves on {n_modules} modules is at or "
+        f"above n/2 = {limit:g}: {n_modules} modules sample it as {seen}",
+        f"use xi below {limit:g} for this robot (the paper uses 1 and 1.3)",
+    )
