@@ -93,6 +93,11 @@ class MocapError(RobotCtlError):
     exit_code = ExitCode.MOCAP
 
 
+class SocketOpenError(MocapError):
+    """This computer refused the client's sockets (a data port in use, a foreign local ip);
+    the OSError is the `__cause__`."""
+
+
 @dataclass(slots=True)
 class ClientStats:
     """Counters of the receive loop (a copy is returned by `NatNetClient.stats`)."""
@@ -167,8 +172,8 @@ def check_server_ip(server: str, ip: str) -> None:
         shown = f"{server!r}" if server == ip else f"{server!r} ({ip})"
         raise UsageError(
             f"NatNet server {shown} is {kind} address, not one server",
-            "give Motive's own unicast IP address, e.g. --server 192.168.0.106 "
-            "(for data sent to a multicast group add --multicast GROUP)",
+            "give Motive's own unicast IP address, e.g. 192.168.0.106 (a stream sent to a "
+            "multicast group is received with `robotctl mocap record --multicast GROUP`)",
         )
 
 
@@ -324,14 +329,14 @@ class NatNetClient:
         except OSError as err:
             raise MocapError(
                 f"cannot resolve the NatNet server {self.server!r}: {err}",
-                "give Motive's IP address, e.g. --server 192.168.0.106",
+                "give Motive's IP address, e.g. 192.168.0.106",
             ) from err
         check_server_ip(self.server, self._server_ip)
         try:
             self._open_sockets()
         except OSError as err:
             self._close_sockets()
-            raise MocapError(
+            raise SocketOpenError(
                 f"cannot open the NatNet sockets (data port {self.data_port}, "
                 f"local ip {self.local_ip or 'default'}): {err.strerror or err}",
                 "pick another data port, or check that the local ip is an address of this computer",

@@ -18,7 +18,7 @@ from typing import Any, Protocol
 
 from robot_ctl import messages
 from robot_ctl.errors import RobotCtlError, UsageError
-from robot_ctl.mocap.client import MocapError, NatNetClient
+from robot_ctl.mocap.client import MocapError, NatNetClient, SocketOpenError
 from robot_ctl.mocap.clock import EchoSample
 from robot_ctl.mocap.packets import FrameOfData, ModelDefinitions
 
@@ -102,7 +102,7 @@ class MocapIngest:
         """
         try:
             self.client.start()
-        except MocapError as err:
+        except SocketOpenError as err:
             raise self._socket_problem(err) from err.__cause__
         try:
             info = self.client.wait_for_server_info(server_info_timeout_s)
@@ -116,7 +116,7 @@ class MocapIngest:
             time.sleep(0.01)
         return self
 
-    def _socket_problem(self, err: MocapError) -> RobotCtlError:
+    def _socket_problem(self, err: SocketOpenError) -> RobotCtlError:
         """The error to give when the client could not open its sockets: a data port already
         taken on this computer is the user's choice to mend (exit 2), naming their flag."""
         cause = err.__cause__
