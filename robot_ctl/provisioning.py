@@ -389,7 +389,8 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
 
     Raises UsageError for ids outside 0..253 or equal ids, ConfigError (nothing written) if
     nothing answers at `from_id`, if anything answers at `to_id`, or if either id gets only
-    corrupt replies (two servos sharing it). Each check retries lost replies, so one lost reply
+    corrupt replies (two servos sharing it). A servo at `from_id` at Status Return Level 0 (it
+    answers PING only) first gets level 2 written blind, as `firmware apply` does. Each check retries lost replies, so one lost reply
     never makes a taken id look free. After the write, the servo must answer at `to_id` and
     nothing at `from_id` (else a second servo had `from_id`: BusError saying so).
     Connect one servo with the id being changed at a time: every servo at `from_id` obeys.
@@ -419,12 +420,17 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
             "choose a free id (robotctl scan names that servo), or renumber it first",
         )
     source = probe(bus, [from_id])
-    if source.ping_only:
-        raise ConfigError(
-            f"servo {from_id} is at Status Return Level 0 (it answers PING only), so a new id "
-            "could not be confirmed; nothing was changed",
-            "`robotctl firmware apply` sets it to 2 first; then run set-id again",
-        )
+    if source.ping_only:  # no write could be confirmed: give it status replies back first
+        with contextlib.suppress(BusTimeout):
+            bus.write(from_id, "status_return_level", REQUIRED_STATUS_RETURN_LEVEL)
+        source = probe(bus, [from_id])
+        if source.ping_only:
+            raise ConfigError(
+                f"servo {from_id} is at Status Return Level 0 (it answers PING only) and did "
+                f"not take level {REQUIRED_STATUS_RETURN_LEVEL}, so a new id could not be "
+                "confirmed; nothing else was changed",
+                "check that its EEPROM is not locked (power-cycle it) and try again",
+            )
     if source.garbled:
         raise ConfigError(
             f"servo id {from_id} answers only with corrupt replies ({ATTEMPTS} tries): two or "
@@ -436,6 +442,12 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
             f"no servo answers at id {from_id}; nothing was changed",
             "check power, cabling and --baud; `robotctl scan` lists the ids that answer "
             "(a new AX-12A answers at id 1, 1000000 baud)",
+        )
+    if retrying(lambda: bus.read(from_id, "lock")):  # the id write would be refused
+        raise ConfigError(
+            f"servo {from_id} has its EEPROM locked (Lock = 1), so it cannot take a new id; "
+            "nothing was changed",
+            "power-cycle it (the lock clears at power-up), then run set-id again",
         )
     try:
         with contextlib.suppress(BusTimeout, CorruptPacket):  # ping at the new id decides

@@ -33,6 +33,7 @@ class _Counted:
     remaining: int
     servo_id: int | None
     delay_s: float = 0.0
+    skip: int = 0  # matching replies to let through before the fault starts
 
     def matches(self, servo_id: int) -> bool:
         return self.remaining > 0 and (self.servo_id is None or self.servo_id == servo_id)
@@ -60,11 +61,14 @@ class FaultInjector:
         self._active = False
 
     # ----------------------------------------------------------------- scripting
-    def drop_replies(self, count: int = 1, servo_id: int | None = None) -> None:
-        """Drop the next `count` replies (of `servo_id`, or of any servo when None)."""
+    def drop_replies(self, count: int = 1, servo_id: int | None = None, after: int = 0) -> None:
+        """Drop `count` replies (of `servo_id`, or of any servo when None), after letting the
+        next `after` of them through."""
         _check_count(count)
+        if after < 0:
+            raise ValueError(f"after must be >= 0, got {after}")
         with self._lock:
-            self._drops.append(_Counted(count, servo_id))
+            self._drops.append(_Counted(count, servo_id, skip=after))
             self._active = True
 
     def corrupt_replies(self, count: int = 1, servo_id: int | None = None) -> None:
@@ -159,6 +163,9 @@ class FaultInjector:
 def _consume(rules: list[_Counted], servo_id: int) -> _Counted | None:
     for rule in rules:
         if rule.matches(servo_id):
+            if rule.skip:
+                rule.skip -= 1
+                continue
             rule.remaining -= 1
             if rule.remaining == 0:
                 rules.remove(rule)

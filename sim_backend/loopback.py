@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 
 from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState, write_torque_each
 from robot_ctl.hal.control_table import MAX_ID, item
-from robot_ctl.hal.dynamixel_bus import PING_ONLY_READS, reply_deadline_ms
+from robot_ctl.hal.dynamixel_bus import FIRMWARE_READS, PING_ONLY_READS, reply_deadline_ms
 from robot_ctl.hal.errors import (
     BusTimeout,
     CorruptPacket,
@@ -215,15 +215,18 @@ class LoopbackBus(ServoBus):
                 continue
         if model is None:
             raise ping_only(servo_id)
-        try:
-            firmware = self._read_raw(servo_id, 2, 1, "READ firmware version")
-        except (BusTimeout, CorruptPacket):  # the servo answered: one lost reply is noise
-            firmware = self._read_raw(servo_id, 2, 1, "READ firmware version")
+        firmware = None
+        for _ in range(FIRMWARE_READS):  # the servo answered: a lost firmware read is noise
+            try:
+                firmware = self._read_raw(servo_id, 2, 1, "READ firmware version")
+                break
+            except (BusTimeout, CorruptPacket):
+                continue
         number = model.params[0] | model.params[1] << 8
-        error = ping.error | model.error | firmware.error
+        error = ping.error | model.error | (firmware.error if firmware else 0)
         if error:
             raise ServoAlarm(servo_id, error, number)
-        return PingInfo(servo_id, number, firmware.params[0])
+        return PingInfo(servo_id, number, firmware.params[0] if firmware else None)
 
     def read(self, servo_id: int, item_name: str) -> int:
         """Read one control-table item (raw units); ServoAlarm when the reply has error bits."""

@@ -497,6 +497,16 @@ def test_one_lost_reply_in_a_ping_is_neither_absence_nor_status_return_level_0(r
         assert rig.bus.ping(2).model == AX12A_MODEL_NUMBER
 
 
+def test_a_servo_whose_firmware_reads_are_lost_is_still_found(rig: Rig) -> None:
+    """It answered PING and the model READ: once `scan` dropped it without a word."""
+    rig.faults.drop_replies(count=3, servo_id=2, after=2)  # every firmware READ of the ping
+    info = rig.bus.ping(2)
+    assert (info.id, info.model, info.firmware) == (2, AX12A_MODEL_NUMBER, None)
+    assert rig.bus.ping(2).firmware == FIRMWARE  # the faults are used up
+    rig.faults.drop_replies(count=2, servo_id=2, after=2)  # two of three lost: still read
+    assert rig.bus.ping(2).firmware == FIRMWARE
+
+
 def test_a_servo_at_status_return_level_0_is_told_apart_from_a_silent_one(rig: Rig) -> None:
     """Level 0: an AX-12A answers PING only. ping raises PingOnly (a BusTimeout) naming the
     setting and its fix; an absent id stays a plain BusTimeout."""

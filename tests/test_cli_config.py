@@ -80,6 +80,12 @@ def test_installed_command_exit_codes(tmp_path: Path) -> None:
     bad = subprocess.run([exe, "config", "check", path], capture_output=True, text=True, timeout=30)
     assert bad.returncode == ExitCode.CONFIG == 3
     assert "modules[3].lift.servo_id = 300" in bad.stderr
+    # `robotctl ... 2>&1 | head -1`: the reader of stderr has gone before the error is told;
+    # the exit code stays the error's (once the broken pipe made it 1, "a bug of ours").
+    gone = subprocess.Popen([exe, "config", "check", path], stderr=subprocess.PIPE)
+    assert gone.stderr is not None
+    gone.stderr.close()
+    assert gone.wait(timeout=30) == ExitCode.CONFIG
 
 
 def test_check_with_gait_reports_margins_or_refuses(capsys: pytest.CaptureFixture[str]) -> None:

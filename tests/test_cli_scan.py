@@ -152,6 +152,17 @@ def test_a_servo_that_answered_its_ping_is_listed_when_a_later_read_is_lost(bus_
         assert rows[2].voltage_v is None
 
 
+def test_scan_lists_a_servo_whose_firmware_reads_were_all_lost(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The real driver's ping lost every firmware READ: the servo is listed with `?`."""
+    u2d2.faults.drop_replies(count=3, servo_id=2, after=2)
+    code, out, err = scan(capsys, "--port", u2d2.port_path, "--ids", "1-5", "--json", *LATENCY)
+    assert code == ExitCode.OK, err
+    rows = {row["id"]: row for row in json.loads(out)}
+    assert sorted(rows) == [1, 2, 5] and rows[2]["firmware"] is None and rows[2]["model"] == 12
+
+
 @pytest.mark.parametrize(
     ("flags", "named"),
     [

@@ -10,6 +10,7 @@ from robot_ctl import provisioning
 from robot_ctl.config import default_robot_path, load_firmware, load_robot
 from robot_ctl.errors import ConfigError, UsageError
 from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus
+from robot_ctl.hal.control_table import CONTROL_TABLE
 from sim_backend.loopback import LoopbackBus
 from sim_backend.servo_model import AX12AServo
 
@@ -178,15 +179,41 @@ def test_set_id_renumbers_a_new_servo_and_refuses_collisions() -> None:
 
 def test_set_id_never_gives_a_servo_the_id_of_one_at_status_return_level_0() -> None:
     """A level-0 servo answers PING only: its id is taken all the same (two servos on one id
-    would collide on every later reply), and one at level 0 cannot be renumbered blind."""
+    would collide on every later reply)."""
     servos = {1: AX12AServo(1), 4: AX12AServo(4, status_return_level=0)}
     with CountingBus(LoopbackBus(servos=servos)) as bus:
         with pytest.raises(ConfigError, match="id 4 is already taken by a servo at Status"):
             provisioning.set_id(bus, 1, 4)
-        with pytest.raises(ConfigError, match="servo 4 is at Status Return Level 0") as err:
-            provisioning.set_id(bus, 4, 9)
-        assert "firmware apply" in err.value.fix
         assert bus.writes == []
+
+
+def test_set_id_on_a_locked_servo_says_locked_and_writes_nothing() -> None:
+    """The id write of a locked servo gets a range error: once exit 6, 'check cabling'."""
+    servos = {1: AX12AServo(1)}
+    servos[1].memory[CONTROL_TABLE["lock"].address] = 1
+    with CountingBus(LoopbackBus(servos=servos)) as bus:
+        with pytest.raises(ConfigError, match="servo 1 has its EEPROM locked") as err:
+            provisioning.set_id(bus, 1, 9)
+        assert "power-cycle" in err.value.fix and bus.writes == []
+
+
+def test_set_id_gives_a_servo_at_status_return_level_0_its_replies_back_first() -> None:
+    """Once set-id refused it and sent the user to `firmware apply`, which reaches only a
+    robot's ids: a new servo at id 1 and level 0 could not be renumbered at all."""
+    servos = {1: AX12AServo(1, status_return_level=0)}
+    with CountingBus(LoopbackBus(servos=servos)) as bus:
+        info = provisioning.set_id(bus, 1, 9)
+        assert info.id == 9 and info.model == 12
+        assert bus.writes == [(1, "status_return_level", 2), (1, "id", 9)]
+        assert bus.read(9, "status_return_level") == 2
+    locked = {1: AX12AServo(1, status_return_level=0)}
+    locked[1].memory[CONTROL_TABLE["lock"].address] = 1  # level 2 cannot take: nothing else
+
+    with CountingBus(LoopbackBus(servos=locked)) as bus:
+        with pytest.raises(ConfigError, match="did not take level 2") as err:
+            provisioning.set_id(bus, 1, 9)
+        assert "locked" in err.value.fix
+        assert [w[1] for w in bus.writes] == ["status_return_level"]
 
 
 def test_diff_table_and_summary() -> None:

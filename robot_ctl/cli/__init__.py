@@ -73,7 +73,7 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         parser = build_parser()  # imports every command: the first half second of a start
     except KeyboardInterrupt:
-        print("robotctl: interrupted (Ctrl-C) before it started", file=sys.stderr)
+        _tell("robotctl: interrupted (Ctrl-C) before it started")
         return ExitCode.INTERRUPTED
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -82,14 +82,24 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         return int(args.func(args))
     except RobotCtlError as err:
-        print(f"robotctl {args.command}: error: {err}", file=sys.stderr)
+        _tell(f"robotctl {args.command}: error: {err}")
         return int(err.exit_code)
     except KeyboardInterrupt:
         # Commands that run until stopped (run's trial, monitor, router, sim) handle Ctrl-C
         # themselves and exit 0; anywhere else it cut the work short.
-        print(f"robotctl {args.command}: interrupted (Ctrl-C) before it finished", file=sys.stderr)
+        _tell(f"robotctl {args.command}: interrupted (Ctrl-C) before it finished")
         return ExitCode.INTERRUPTED
     except BrokenPipeError:  # `robotctl ... | head`: the reader left; not an error of ours
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return ExitCode.OK
+
+
+def _tell(text: str) -> None:
+    """The command's last word on stderr; a reader that has gone (`2>&1 | head -1`) must not
+    turn the command's exit code into 1, so a failed write silences stderr instead."""
+    try:
+        print(text, file=sys.stderr, flush=True)
+    except OSError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stderr.fileno())

@@ -320,7 +320,8 @@ def set_id_command(args: argparse.Namespace) -> int:
         info = provisioning.set_id(bus, args.from_id, args.to_id)
     model = "AX-12A" if info.model == 12 else f"model {info.model}"
     print(
-        f"servo {args.from_id} is now id {info.id} ({model}, firmware {info.firmware}); "
+        f"servo {args.from_id} is now id {info.id} ({model}, firmware "
+        f"{'?' if info.firmware is None else info.firmware}); "
         "update the robot config if it is part of a robot"
     )
     return ExitCode.OK

@@ -19,11 +19,12 @@ from robot_ctl.hal.errors import (
 
 @dataclass(frozen=True)
 class PingInfo:
-    """What a servo says about itself: id, model number (12 for AX-12A) and firmware version."""
+    """What a servo says about itself: id, model number (12 for AX-12A) and firmware version
+    (None when the servo answered but its firmware reads were lost)."""
 
     id: int
     model: int
-    firmware: int
+    firmware: int | None
 
 
 @dataclass(frozen=True)

@@ -91,6 +91,8 @@ PING_ONLY_READS = 2
 """READs of the model number that must go unanswered, after a lost reply of the SDK's ping, before
 a servo that answers a bare PING is said to be at Status Return Level 0 (one lost reply is noise
 on the line or a late USB read, not a setting)."""
+FIRMWARE_READS = 3
+"""Tries of the firmware-version READ in a ping; the servo is found (firmware None) without it."""
 MAX_JOINT_SPEED = 1023
 SYNC_WRITE_MAX_PACKET = 250
 """The SDK's TXPACKET_MAX_LEN: a SYNC_WRITE longer than this is refused."""
@@ -396,7 +398,8 @@ class DynamixelBus(ServoBus):
     def ping(self, servo_id: int) -> PingInfo:
         """PING `servo_id`, then read its model number and firmware version.
 
-        Raises BusTimeout if no servo answers. Alarm bits in the replies do not raise here (a
+        Raises BusTimeout if no servo answers. A servo that answered but whose firmware reads
+        were all lost is still found, with firmware None. Alarm bits in the replies do not raise here (a
         servo in alarm is still present); the next read or write reports them as ServoAlarm.
         """
         servo_id = _check_id(servo_id)
@@ -408,10 +411,13 @@ class DynamixelBus(ServoBus):
         else:
             self._raise_for(result, servo_id, "ping")
             self._check_reply_shape(servo_id, "ping", 2)  # the SDK's ping ends with a READ of 2
-        try:
-            firmware, _error = self._read_raw(servo_id, item("firmware_version"))
-        except (BusTimeout, CorruptPacket):  # the servo answered: one lost reply is noise
-            firmware, _error = self._read_raw(servo_id, item("firmware_version"))
+        firmware = None
+        for _ in range(FIRMWARE_READS):  # the servo answered: a lost firmware read is noise
+            try:
+                firmware, _error = self._read_raw(servo_id, item("firmware_version"))
+                break
+            except (BusTimeout, CorruptPacket):
+                continue
         return PingInfo(id=servo_id, model=model, firmware=firmware)
 
     def _model_of_a_servo_that_answers_ping(self, servo_id: int) -> int:
