@@ -390,9 +390,10 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
     Raises UsageError for ids outside 0..253 or equal ids, ConfigError (nothing written) if
     nothing answers at `from_id`, if anything answers at `to_id`, or if either id gets only
     corrupt replies (two servos sharing it). A servo at `from_id` at Status Return Level 0 (it
-    answers PING only) first gets level 2 written blind, as `firmware apply` does. Each check retries lost replies, so one lost reply
-    never makes a taken id look free. After the write, the servo must answer at `to_id` and
-    nothing at `from_id` (else a second servo had `from_id`: BusError saying so).
+    answers PING only) first gets level 2 written blind, as `firmware apply` does. Each check
+    retries lost replies, so one lost reply never makes a taken id look free. After the write,
+    the servo must answer at `to_id` and nothing at `from_id` (else a second servo had
+    `from_id`: BusError saying so).
     Connect one servo with the id being changed at a time: every servo at `from_id` obeys.
     """
     for flag, value in (("--from", from_id), ("--to", to_id)):

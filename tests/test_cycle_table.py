@@ -123,3 +123,13 @@ def test_after_a_skipped_tick_the_slew_limit_applies_again() -> None:
     assert np.abs(after - before).max() <= bound + 1e-6
     wanted = runner.jointmap.to_radians(runner.generator.at(2 * math.pi * 230 / 100.0))
     assert np.abs(after - wanted).max() > 0.05
+
+
+@pytest.mark.parametrize(
+    ("cycles", "hz", "freq", "ticks"), [(4, 50, 1.5, 134), (2, 100, 1.0, 200), (3, 200, 0.3, 2000)]
+)
+def test_cycles_are_rounded_up_so_that_every_cycle_is_run(cycles, hz, freq, ticks) -> None:
+    """4 cycles at 1.5 Hz and 50 Hz is 133.3 ticks: once 133, which stopped at cycle 3.99 and
+    left analyze one cycle short."""
+    plan = trial(cycles=float(cycles), hz=float(hz), freq_hz=freq)
+    assert plan.run_ticks == ticks and plan.run_ticks * freq / hz >= cycles - 1e-12

@@ -120,6 +120,26 @@ def test_mid_exposure_falls_back_to_motive_latency_then_to_receive_time() -> Non
     assert sync.mid_exposure_ns(frame_with_stamps(None, None), 10**12) == (10**12, "receive")
 
 
+def test_a_frame_sent_late_keeps_the_echo_mapping_and_a_jumped_clock_does_not() -> None:
+    """A starved sender sent frames 2.3 s after their exposure: they were once timed by their
+    arrival (2.3 s late), which cut the trial's cycles at the wrong places."""
+    sync = ClockSync(FREQUENCY)
+    for k in range(4):  # server clock = controller clock + 5 s
+        t = 10**9 * (k + 1)
+        sync.add_echo(t, (t + 5 * 10**9) * FREQUENCY // 10**9, t + 100_000)
+    estimate = sync.estimate
+    assert estimate is not None
+    received = 20 * 10**9
+    exposed = received - 2_300_000_000
+    ticks = (exposed + 5 * 10**9) * FREQUENCY // 10**9
+    sent_ticks = (received - 1_000_000 + 5 * 10**9) * FREQUENCY // 10**9
+    t, method = sync.mid_exposure_ns(frame_with_stamps(ticks, sent_ticks), received)
+    assert method == "echo" and t == pytest.approx(exposed, abs=100_000)  # the echo RTT
+    # The same exposure stamp with a transmit stamp as old: the fit is of another clock.
+    t, method = sync.mid_exposure_ns(frame_with_stamps(ticks, ticks + FREQUENCY // 200), received)
+    assert method == "latency" and received - t == pytest.approx(5_000_000, abs=1000)
+
+
 def test_real_capture_echoes_align_the_frames_causally() -> None:
     """In the Motive capture, every frame must reach the client after Motive transmitted it."""
     version = NatNetVersion(3, 0)

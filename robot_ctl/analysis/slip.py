@@ -36,13 +36,12 @@ import numpy as np
 from robot_ctl.analysis.cycles import Cycles
 from robot_ctl.analysis.stance import SIDES, StanceIntervals
 from robot_ctl.analysis.timeseries import (
-    circular_mean,
-    circular_std,
     interp_valid,
     symmetric_smooth,
 )
 from robot_ctl.analysis.track import BodyTrack
 from robot_ctl.analysis.trial import Trial
+from robot_ctl.model.slip import angle_statistics
 
 TWO_PI = 2.0 * math.pi
 DEFAULT_SAMPLES = 48
@@ -219,16 +218,12 @@ def _frames_per_sample(track: BodyTrack, stance: StanceIntervals, samples: int, 
     return max(frames - (1 - frames % 2), 1)
 
 
-def _angle_stats(psi: np.ndarray, weight: np.ndarray) -> tuple[float, float, float, float]:
-    """(circular mean, mean |sin|, share with |cos| > |sin|, circular std), slip-weighted."""
-    ok = np.isfinite(psi) & (weight > 0)
-    if not ok.any():
-        return math.nan, math.nan, math.nan, math.nan
-    a, w = psi[ok], weight[ok]
-    total = float(w.sum())
-    fore_aft = float((w * np.abs(np.sin(a))).sum() / total)
-    lateral = float(w[np.abs(np.cos(a)) > np.abs(np.sin(a))].sum() / total)
-    return circular_mean(a, w), fore_aft, lateral, circular_std(a, w)
+def _angle_stats(psi: np.ndarray, weight: np.ndarray) -> tuple[float, float, float, float, float]:
+    """`robot_ctl.model.slip.angle_statistics` (mean, fore–aft index, lateral fraction, R) and
+    the circular std sqrt(−2 ln R), slip-weighted."""
+    mean, fore_aft, lateral, r = angle_statistics(psi, weight)
+    std = math.sqrt(-2.0 * math.log(r)) if r > 0 else (math.inf if r == 0 else math.nan)
+    return mean, fore_aft, lateral, std, r
 
 
 def _deg(value: float) -> float:
@@ -272,6 +267,7 @@ def foot_statistics(slip: SlipSamples) -> list[dict[str, object]]:
                     ),
                     "psi_mean": psi[0],
                     "psi_std": psi[3],
+                    "psi_resultant": psi[4],
                     "fore_aft_index": psi[1],
                     "lateral_fraction": psi[2],
                     "psi_module_mean": mod[0],
@@ -326,6 +322,7 @@ def robot_statistics(slip: SlipSamples) -> dict[str, float]:
         "feet_total": total_feet,
         "psi_mean": psi[0],
         "psi_std": psi[3],
+        "psi_resultant": psi[4],
         "psi_module_mean": mod[0],
         "stance_intervals": int(rows.size),
     }

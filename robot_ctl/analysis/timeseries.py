@@ -54,33 +54,6 @@ def interp_valid(
     return out.reshape(*tq.shape, *tail)
 
 
-def circular_mean(angles: np.ndarray, weights: np.ndarray | None = None) -> float:
-    """Weighted circular mean of angles (rad) in (−π, π]; NaN values and zero weights ignored.
-
-    NaN when nothing is left.
-    """
-    a = np.asarray(angles, dtype=float).reshape(-1)
-    w = np.ones_like(a) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
-    ok = np.isfinite(a) & np.isfinite(w) & (w > 0)
-    if not ok.any():
-        return math.nan
-    return math.atan2(float((w[ok] * np.sin(a[ok])).sum()), float((w[ok] * np.cos(a[ok])).sum()))
-
-
-def circular_std(angles: np.ndarray, weights: np.ndarray | None = None) -> float:
-    """Weighted circular standard deviation (rad): sqrt(−2 ln R), R the mean resultant length."""
-    a = np.asarray(angles, dtype=float).reshape(-1)
-    w = np.ones_like(a) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
-    ok = np.isfinite(a) & np.isfinite(w) & (w > 0)
-    if not ok.any():
-        return math.nan
-    total = float(w[ok].sum())
-    c = float((w[ok] * np.cos(a[ok])).sum()) / total
-    s = float((w[ok] * np.sin(a[ok])).sum()) / total
-    r = min(math.hypot(c, s), 1.0)
-    return math.sqrt(-2.0 * math.log(r)) if r > 0 else math.inf
-
-
 def runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Start and end indices (end exclusive) of the runs of True in a 1-D boolean array."""
     m = np.asarray(mask, dtype=bool).astype(np.int8)

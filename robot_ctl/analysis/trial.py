@@ -47,6 +47,7 @@ from robot_ctl.record.reader import open_trial
 from robot_ctl.record.recover import recording_was_complete
 from robot_ctl.record.writer import RECOVERY_METADATA, TRIAL_END_METADATA, TRIAL_METADATA
 
+ARRIVAL_TIMED = b'"time_method":"receive"'  # in a /mocap payload timed by its arrival
 _STRING_KEYS = ("gait", "robot", "surface", "host", "bus", "software_version", "direction")
 _FIRMWARE_ATTACHMENT = "ax12a.yaml"
 
@@ -149,6 +150,19 @@ def _decode_metadata(values: dict[str, str]) -> dict[str, Any]:
     return out
 
 
+def _arrival_timed_note(mocap: TopicPayloads) -> str | None:
+    """A note when some `/mocap` frames were timed by their arrival (`time_method` "receive":
+    the ingest had no server-clock mapping for them), or None."""
+    arrival = sum(ARRIVAL_TIMED in payload for payload in mocap.payloads)
+    if not arrival:
+        return None
+    return (
+        f"{arrival} of {len(mocap)} mocap frames are timed by their arrival, not their exposure "
+        "(no server-clock mapping for them): their times are late by the network and Motive's "
+        "latency, more if they were sent late, and cycle cuts near them may be off"
+    )
+
+
 def load_trial(
     path: Path | str,
     *,
@@ -190,6 +204,9 @@ def load_trial(
             notes.append(f"{decoded.bad} undecodable {label} messages left out{why}")
         if decoded.decoder != "fast" and len(decoded):
             notes.append(f"{label} decoded message by message (payloads not in compact form)")
+    arrival_note = _arrival_timed_note(topics["/mocap"])
+    if arrival_note:
+        notes.append(arrival_note)
     if len(cmd) == 0:
         raise _no_commands(path, counts, topics, cmd)
     gait_rows = np.flatnonzero(cmd.mode == GAIT_MODE)

@@ -87,9 +87,10 @@ class TrialPlan:
 
     @property
     def run_ticks(self) -> int | None:
-        """Number of gait ticks (after the ramp in), or None to run until stopped."""
+        """Number of gait ticks (after the ramp in), or None to run until stopped. `cycles` is
+        rounded up to a whole tick, so that the gait completes every cycle asked for."""
         if self.cycles is not None:
-            return round(self.cycles * self.hz / self.freq_hz)
+            return math.ceil(self.cycles * self.hz / self.freq_hz - 1e-9)
         if self.duration_s is not None:
             return round(self.duration_s * self.hz)
         return None

@@ -399,8 +399,8 @@ class DynamixelBus(ServoBus):
         """PING `servo_id`, then read its model number and firmware version.
 
         Raises BusTimeout if no servo answers. A servo that answered but whose firmware reads
-        were all lost is still found, with firmware None. Alarm bits in the replies do not raise here (a
-        servo in alarm is still present); the next read or write reports them as ServoAlarm.
+        were all lost is still found, with firmware None. Alarm bits in the replies do not raise
+        here (a servo in alarm is still present); the next read or write reports them.
         """
         servo_id = _check_id(servo_id)
         with self._transaction(servo_id, "ping"):

@@ -13,7 +13,8 @@ A server clock that jumps (Motive's computer restarted while recording, another 
 same address) is noticed: an echo far off the fit (`CLOCK_JUMP_S`) is held, and when the next one
 agrees with it instead of the fit, the fit starts over from those two (`clock_jumps`). Meanwhile,
 and for any frame whose mapped mid-exposure time cannot be (after it was received, or more than
-`MAX_FRAME_AGE_S` before), frames are timed from Motive's latency stamps instead.
+`MAX_FRAME_AGE_S` before while its transmit stamp maps as far off), frames are timed from
+Motive's latency stamps instead.
 """
 
 from __future__ import annotations
@@ -228,21 +229,34 @@ class ClockSync:
         """The frame's camera mid-exposure time on the controller's monotonic clock (ns).
 
         With an echo fit: the mid-exposure stamp mapped through it ("echo"), unless that lands
-        after `receive_ns` or more than MAX_FRAME_AGE_S before it. Else, with the clock
+        after `receive_ns` or more than MAX_FRAME_AGE_S before it and the transmit stamp does
+        too (a frame sent late keeps its mapping: only its transmit stamp must be near its
+        arrival). Else, with the clock
         frequency: the receive time minus Motive's own latency, transmit − mid-exposure
         ("latency"; the network transit is ignored). Otherwise the receive time ("receive").
         """
         mid = frame.stamp_camera_mid_exposure
         if mid is not None and self._estimate is not None:
             mapped = self._estimate.controller_ns(mid)
-            if receive_ns - MAX_FRAME_AGE_S * NS_PER_S <= mapped <= receive_ns + FUTURE_SLACK_NS:
+            if self._plausible(mapped, receive_ns):
                 return mapped, "echo"
-            # The fit does not belong to this frame's clock (it jumped): Motive's own latency.
+            # Exposed long before it came: a frame sent late (a starved sender; its transmit
+            # stamp maps to its arrival, so the fit holds) or a fit of another clock (it jumped).
+            sent = frame.stamp_transmit
+            sent_at = self._estimate.controller_ns(sent) if sent is not None else None
+            if sent_at is not None and sent >= mid and self._plausible(sent_at, receive_ns):
+                return mapped, "echo"
         if mid is not None and frame.stamp_transmit is not None and self.frequency_hz:
             latency_ns = (frame.stamp_transmit - mid) * NS_PER_S / self.frequency_hz
             if 0 <= latency_ns < NS_PER_S:
                 return receive_ns - round(latency_ns), "latency"
         return receive_ns, "receive"
+
+    @staticmethod
+    def _plausible(mapped_ns: int, receive_ns: int) -> bool:
+        """Whether a server time mapped to `mapped_ns` can belong to a datagram received at
+        `receive_ns`: not after it, nor more than MAX_FRAME_AGE_S before it."""
+        return receive_ns - MAX_FRAME_AGE_S * NS_PER_S <= mapped_ns <= receive_ns + FUTURE_SLACK_NS
 
     def _fit(self) -> ClockEstimate | None:
         if not self.frequency_hz or not self._buckets:

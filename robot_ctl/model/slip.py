@@ -53,8 +53,10 @@ class FootSlip:
 
     fore_aft_index: slip-weighted mean |sin Ψ| (0 = all sideways, 1 = all fore–aft).
     lateral_fraction: share of the slip distance with |cos Ψ| > |sin Ψ| (more sideways than
-    fore–aft). psi_mean: slip-weighted circular mean of Ψ. Same with `_module` against the module's
-    own axes. path_bl: slip path length per cycle; mean_speed_bl_per_cycle: mean over stance.
+    fore–aft). psi_mean: slip-weighted circular mean of Ψ, meaningful only when psi_resultant
+    (its mean resultant length, 0..1) is near 1 (see `angle_statistics`). Same with `_module`
+    against the module's own axes. path_bl: slip path length per cycle;
+    mean_speed_bl_per_cycle: mean over stance.
     """
 
     module: int
@@ -64,6 +66,7 @@ class FootSlip:
     mean_speed_bl_per_cycle: float
     max_speed_bl_per_cycle: float
     psi_mean: float
+    psi_resultant: float
     fore_aft_index: float
     lateral_fraction: float
     psi_module_mean: float
@@ -122,8 +125,8 @@ def foot_slips(batch: CycleBatch, gait_index: int = 0) -> list[FootSlip]:
             w = angles.weight[g, :, i, s]
             speed = angles.speed_bl_per_cycle[g, :, i, s]
             stance_time = float(dtau[stance].sum())
-            psi_stats = _angle_stats(angles.psi[g, :, i, s], w)
-            mod_stats = _angle_stats(angles.psi_module[g, :, i, s], w)
+            psi_stats = angle_statistics(angles.psi[g, :, i, s], w)
+            mod_stats = angle_statistics(angles.psi_module[g, :, i, s], w)
             out.append(
                 FootSlip(
                     module=i + 1,
@@ -137,6 +140,7 @@ def foot_slips(batch: CycleBatch, gait_index: int = 0) -> list[FootSlip]:
                     ),
                     max_speed_bl_per_cycle=float(np.nanmax(speed)) if stance.any() else 0.0,
                     psi_mean=psi_stats[0],
+                    psi_resultant=psi_stats[3],
                     fore_aft_index=psi_stats[1],
                     lateral_fraction=psi_stats[2],
                     psi_module_mean=mod_stats[0],
@@ -171,17 +175,24 @@ def gait_slip_summary(batch: CycleBatch) -> dict[str, np.ndarray]:
     }
 
 
-def _angle_stats(psi: np.ndarray, weight: np.ndarray) -> tuple[float, float, float]:
-    """(circular mean, mean |sin|, fraction with |cos| > |sin|) of angles, weighted; NaN if none."""
-    ok = np.isfinite(psi) & (weight > 0)
+def angle_statistics(psi: np.ndarray, weight: np.ndarray) -> tuple[float, float, float, float]:
+    """Slip-weighted statistics of slip angles Ψ (rad): (circular mean, fore–aft index = mean
+    |sin Ψ|, lateral fraction = share with |cos Ψ| > |sin Ψ|, mean resultant length R in 0..1).
+    NaN where no angle is finite with a positive weight.
+
+    The circular mean means something only when R is near 1: a foot slipping now medially
+    (Ψ ≈ 0) and now laterally (Ψ ≈ π) has R near 0 and a mean near ±π/2 that is no direction
+    of its slip; the fore–aft index and the lateral fraction say what kind of slip it is.
+    """
+    ok = np.isfinite(psi) & np.isfinite(weight) & (weight > 0)
     if not ok.any():
-        return math.nan, math.nan, math.nan
+        return math.nan, math.nan, math.nan, math.nan
     a, w = psi[ok], weight[ok]
-    total = w.sum()
-    mean = math.atan2(float((w * np.sin(a)).sum()), float((w * np.cos(a)).sum()))
+    total = float(w.sum())
+    c, s = float((w * np.cos(a)).sum()), float((w * np.sin(a)).sum())
     fore_aft = float((w * np.abs(np.sin(a))).sum() / total)
     lateral = float(w[np.abs(np.cos(a)) > np.abs(np.sin(a))].sum() / total)
-    return mean, fore_aft, lateral
+    return math.atan2(s, c), fore_aft, lateral, min(math.hypot(c, s) / total, 1.0)
 
 
 def _deg(angle: float) -> float:
