@@ -19,9 +19,10 @@ import numpy as np
 
 from robot_ctl.config import RobotConfig
 from robot_ctl.gait import GaitParams
+from robot_ctl.model.quasistatic import DEFAULT_PHASES_PER_CYCLE
 
 TWO_PI = 2.0 * math.pi
-DEFAULT_PHASES = 256
+DEFAULT_PHASES = DEFAULT_PHASES_PER_CYCLE
 MODEL_NAME = "quasi-static Coulomb (robot_ctl.model)"
 
 

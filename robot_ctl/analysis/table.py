@@ -227,7 +227,7 @@ def heatmap_figure(
         leg = np.array([k[1] for k in gaits])
         mean = np.array([np.mean(v) for v in gaits.values()])
         body_grid, leg_grid = _grid(body.max()), _grid(leg.max())
-        sweep = run_sweep([n], body_grid, leg_grid, geometry_of.get(n), 64)
+        sweep = run_sweep([n], body_grid, leg_grid, geometry_of.get(n))
         model_cm = 100 * sweep.step_length_m[0]
         lo = float(min(model_cm.min(), mean.min()))
         hi = float(max(model_cm.max(), mean.max()))

@@ -30,6 +30,7 @@ from robot_ctl.model.geometry import (
     DEFAULT_MODULE_LENGTH_M,
     RobotGeometry,
 )
+from robot_ctl.model.quasistatic import DEFAULT_PHASES_PER_CYCLE
 
 DEFAULT_SWEEP_DIR = "model-sweep"
 MIN_MODULES = 3  # fewer cannot show one spatial wave (xi = 1 needs n > 2)
@@ -61,7 +62,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="body–leg lag in deg, τ_c = τ_b − lag (default (ξ/n + 1/2)·180°)",
     )
-    step.add_argument("--phases", default="256", help="phase steps per cycle (default 256)")
+    step.add_argument(
+        "--phases",
+        default=str(DEFAULT_PHASES_PER_CYCLE),
+        help=f"phase steps per cycle (default {DEFAULT_PHASES_PER_CYCLE})",
+    )
     _add_geometry_flags(step)
     step.add_argument("--dynamic", action="store_true", help="also run the dynamic model from rest")
     step.add_argument(
@@ -77,7 +82,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sweep.add_argument("--body", default="0:90:5", help="Θ_body START:STOP:STEP deg (inclusive)")
     sweep.add_argument("--leg", default="0:60:5", help="Θ_leg START:STOP:STEP deg (inclusive)")
     sweep.add_argument("--out", default=DEFAULT_SWEEP_DIR, help="output directory")
-    sweep.add_argument("--phases", default="64", help="phase steps per cycle (default 64)")
+    sweep.add_argument(
+        "--phases",
+        default=str(DEFAULT_PHASES_PER_CYCLE),
+        help=f"phase steps per cycle (default {DEFAULT_PHASES_PER_CYCLE}, as model step)",
+    )
     sweep.add_argument("--freq", default="1.0", help="gait frequency in Hz for velocity_m_s")
     _add_geometry_flags(sweep)
     sweep.add_argument("--json", action="store_true", help="print the summary as JSON")

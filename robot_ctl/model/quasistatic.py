@@ -29,7 +29,7 @@ from robot_ctl.model.geometry import GRAVITY_M_S2, RobotGeometry
 from robot_ctl.model.kinematics import ShapeSamples, sample_shapes
 
 TWO_PI = 2.0 * math.pi
-DEFAULT_PHASES_PER_CYCLE = 64
+DEFAULT_PHASES_PER_CYCLE = 256  # every figure of robotctl uses this unless told otherwise
 _EVENT_MERGE_TOL = 1e-9
 
 

@@ -29,12 +29,17 @@ from robot_ctl.model.friction import TwistProblem, solve_twists
 from robot_ctl.model.geometry import RobotGeometry
 from robot_ctl.model.kinematics import sample_shapes
 from robot_ctl.model.performance import run_sweep
-from robot_ctl.model.quasistatic import cycle_nodes, solve_phase_twists, stance_weights
+from robot_ctl.model.quasistatic import (
+    DEFAULT_PHASES_PER_CYCLE,
+    cycle_nodes,
+    solve_phase_twists,
+    stance_weights,
+)
 
 MODULES = (4, 8)
 BODY_DEG = np.arange(0.0, 90.1, 5.0)
 LEG_DEG = np.arange(0.0, 60.1, 5.0)
-PHASES = 64
+PHASES = DEFAULT_PHASES_PER_CYCLE  # as `robotctl model sweep` runs by default
 TARGET_S = 30.0
 
 
