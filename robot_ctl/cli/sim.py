@@ -251,7 +251,10 @@ def add_world_flags(parser: argparse.ArgumentParser, *, for_run: bool) -> None:
     else:
         group.add_argument("--marker-noise-mm", type=float, help="Gaussian marker noise σ (mm)")
         group.add_argument(
-            "--marker-dropout", type=float, help="chance per frame that a marker is occluded"
+            "--marker-dropout",
+            type=float,
+            help="chance per frame that a visible marker becomes occluded (for "
+            "--marker-gap-frames frames on average)",
         )
         group.add_argument(
             "--marker-gap-frames", type=float, help="mean length of an occlusion (frames)"
