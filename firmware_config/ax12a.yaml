@@ -2,8 +2,9 @@
 # of a robot (`robotctl firmware diff|apply|verify --port P --robot FILE [--firmware THIS_FILE]`).
 # Keys are control-table item names (ROBOTIS e-manual, AX-12A, Protocol 1.0), values raw register
 # units. `apply` reads every item back first and writes only the ones that differ: EEPROM items
-# (addresses 0..23) wear with each write; RAM items (24..49) are lost at power-off, so the run
-# lifecycle re-applies them at start.
+# (addresses 0..23) wear with each write; RAM items (24..49) go back to the factory values at
+# power-up (those below are the factory values); a firmware file with other RAM values needs
+# `robotctl firmware apply --area ram` after every power-up (`run` does not write them).
 
 model_number: 12                  # refuse to provision anything that is not an AX-12A
 

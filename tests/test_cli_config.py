@@ -93,7 +93,11 @@ def test_check_with_gait_reports_margins_or_refuses(capsys: pytest.CaptureFixtur
     assert main(["config", "check", robot, "--gait", "hybrid45_15"]) == ExitCode.OK
     assert "gait hybrid45_15 is safe on centipede-n6" in capsys.readouterr().out
     assert main(["config", "check", robot, "--gait", "hybrid90_60"]) == ExitCode.UNSAFE
-    assert "gait hybrid90_60 on robot centipede-n6" in capsys.readouterr().err
+    refused = capsys.readouterr()
+    assert "gait hybrid90_60 on robot centipede-n6" in refused.err
+    assert "OK" not in refused.out  # once "FILE: OK", then exit 4
+    assert main(["config", "check", robot, "--gait", "walk"]) == ExitCode.USAGE
+    assert capsys.readouterr().out == ""
     assert main(["config", "check", robot, "--gait", "body60", "--freq", "3"]) == ExitCode.UNSAFE
     assert "lower --freq to at most" in capsys.readouterr().err
 

@@ -96,6 +96,19 @@ def test_corrupt_replies_in_a_row_are_reported_and_exit_bus(
     assert code == ExitCode.BUS
     assert [row["id"] for row in json.loads(out)] == [1, 2]
     assert "id 5:" in err and "corrupt" in err and "3 tries" in err
+    assert "two servos probably share this id" in err and "firmware set-id" in err
+
+
+def test_a_bus_of_only_garbled_replies_does_not_say_nothing_answered(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Two new servos on id 1 and nothing else: once 'no servo answered ... try the other baud
+    rates', which sent the user the wrong way."""
+    u2d2.faults.corrupt_replies(count=1000, servo_id=5)
+    code, out, err = scan(capsys, "--port", u2d2.port_path, "--ids", "5", "--json", *LATENCY)
+    assert code == ExitCode.BUS and json.loads(out) == []
+    assert "no servo answered cleanly" in err and "other baud rates" not in err
+    assert "two servos probably share this id" in err
 
 
 def test_one_corrupt_reply_is_line_noise_and_is_retried(

@@ -18,7 +18,7 @@ from robot_ctl.config import default_robot_path, load_firmware, load_robot
 from robot_ctl.config.firmware import FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.errors import ExitCode, UsageError
-from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ
+from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, GaitParams, parse_gait
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -75,15 +75,17 @@ def check_command(args: argparse.Namespace) -> int:
             "e.g. --freq 0.5",
         )
     files = list(args.files) or [default_robot_path()]
+    gait = parse_gait(args.gait) if args.gait else None  # an unknown gait: exit 2, nothing shown
     for path in files:
         if _is_firmware_file(path):
             print(_firmware_summary(load_firmware(path)))
             continue
         robot = load_robot(path)
-        print(f"{path}: OK")
+        gait_text = _gait_summary(robot, gait, args.freq) if gait is not None else None
+        print(f"{path}: OK")  # only once the gait, if any, passed too: no OK before a refusal
         print(robot.summary())
-        if args.gait:
-            print(_gait_summary(robot, args.gait, args.freq))
+        if gait_text is not None:
+            print(gait_text)
     return ExitCode.OK
 
 
@@ -95,11 +97,10 @@ def _firmware_summary(firmware: FirmwareConfig) -> str:
     return "\n".join(lines)
 
 
-def _gait_summary(robot: RobotConfig, gait_name: str, freq_hz: float | None) -> str:
+def _gait_summary(robot: RobotConfig, params: GaitParams, freq_hz: float | None) -> str:
     from robot_ctl.control.safety import check_gait, servo_speed_warning
-    from robot_ctl.gait import GaitGenerator, parse_gait
+    from robot_ctl.gait import GaitGenerator
 
-    params = parse_gait(gait_name)
     generator = GaitGenerator(params, robot.n_modules)
     report = check_gait(robot, generator, freq_hz=freq_hz)
     lag = servo_speed_warning(report, freq_hz) if freq_hz is not None else None

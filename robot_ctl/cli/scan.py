@@ -98,7 +98,11 @@ def scan_bus(bus: ServoBus, ids: list[int]) -> ScanReport:
             except BusError as err:
                 if attempt + 1 < CORRUPT_ATTEMPTS:
                     continue
-                report.bad_ids[servo_id] = f"{err.message} ({CORRUPT_ATTEMPTS} tries)"
+                report.bad_ids[servo_id] = (
+                    f"{err.message} ({CORRUPT_ATTEMPTS} tries); fix: two servos probably share "
+                    "this id (a new AX-12A is id 1), or its cable is bad: connect the servos one "
+                    "at a time and give each its own id with `robotctl firmware set-id`"
+                )
             break
     return report
 
@@ -186,6 +190,13 @@ def run_scan(args: argparse.Namespace) -> int:
         print(format_table(report))
     for servo_id, why in sorted(report.bad_ids.items()):
         print(f"robotctl scan: id {servo_id}: {why}", file=sys.stderr)
+    if not report.servos and report.bad_ids:
+        print(
+            f"robotctl scan: error: no servo answered cleanly on {port} at {args.baud} baud: "
+            "only unusable replies (above)\n  fix: see the fix of each id above",
+            file=sys.stderr,
+        )
+        return ExitCode.BUS
     if not report.servos:
         print(
             f"robotctl scan: error: no servo answered on {port} at {args.baud} baud "

@@ -115,6 +115,7 @@ def _ids_from_robot(path: str) -> list[int]:
 
 def run_bus(args: argparse.Namespace) -> int:
     """Serve the virtual U2D2 until SIGINT/SIGTERM; the pty path is the first stdout line."""
+    from robot_ctl.hal.control_table import BAUD_RATES
     from sim_backend.faults import FaultInjector
     from sim_backend.virtual_u2d2 import VirtualU2D2, baud_register_for
 
@@ -126,6 +127,9 @@ def run_bus(args: argparse.Namespace) -> int:
     try:
         baud = int(args.baud)
         baud_register_for(baud)
+        rates = sorted(BAUD_RATES.values(), reverse=True)  # those scan, run and firmware take
+        if baud not in rates:
+            raise ValueError(f"robotctl takes {', '.join(map(str, rates))}")
     except ValueError as err:
         raise UsageError(
             f"--baud: {args.baud!r} is not an AX-12A baud rate ({err})",

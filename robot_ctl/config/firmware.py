@@ -7,7 +7,9 @@ ccw_angle_limit = max_ticks) when `angle_limits_from_robot` is true. `robot_ctl.
 reads, diffs, writes and verifies these values.
 
 EEPROM items keep their value over a power cycle but wear (limited write cycles); RAM items
-(compliance, punch) are reset at power-up, so the run lifecycle re-applies them at start.
+(compliance, punch) are reset to the factory values at power-up (the shipped file's values);
+`robotctl run` does not write them, so other values need `firmware apply --area ram` after each
+power-up.
 """
 
 from __future__ import annotations
