@@ -441,3 +441,28 @@ def test_a_peer_monitor_on_a_router_is_told_to_be_a_client(
     assert done.returncode == 0, done.stderr
     assert "a router does not relay between peers" in done.stderr, done.stderr
     assert "drop --zenoh-listen" in done.stderr
+
+
+def test_monitor_json_onto_a_full_disk_stops_with_exit_8(robot_endpoint: str) -> None:
+    """Once a traceback and exit 1. /dev/full answers every write with ENOSPC."""
+    with (
+        open_session(make_config(listen=[robot_endpoint])) as session,
+        TelemetryPublisher(session, "n8", INFO) as telemetry,
+        open("/dev/full", "w") as full,
+    ):
+        argv = ["monitor", "--zenoh-connect", robot_endpoint, "--json"]
+        proc = subprocess.Popen(
+            [sys.executable, "-c", ROBOTCTL, *argv], stdout=full, stderr=subprocess.PIPE, text=True
+        )
+        try:
+            deadline = time.monotonic() + 30
+            while proc.poll() is None and time.monotonic() < deadline:
+                telemetry.publish("cmd", messages.encode("cmd", {"tick": 1, "phase": 0.5}))
+                time.sleep(0.005)
+            _, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == 8, err
+    assert "cannot write the monitor's output: No space left" in err, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err

@@ -183,3 +183,45 @@ def test_a_mocap_data_port_in_use_refuses_the_run_naming_its_flag(tmp_path) -> N
     assert "pass a free --mocap-data-port" in proc.stderr and "Traceback" not in proc.stderr
     assert "torque" not in proc.stdout.lower(), proc.stdout
     assert list(tmp_path.glob("*.mcap")) == []
+
+
+def test_a_stuck_subscriber_gives_no_false_mocap_silence_warning(tmp_path) -> None:
+    """A remote subscriber whose callback blocks holds up the zenoh session's close for seconds:
+    that time was once counted as mocap silence ('the mocap stream stopped 2 s before the end')
+    although the file's /mocap ran up to the stop."""
+    import threading
+
+    from ports import free_port
+
+    from robot_ctl.errors import UsageError
+    from robot_ctl.telemetry.session import make_config, open_session
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    release = threading.Event()
+    proc = subprocess.Popen(
+        [
+            sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body60",
+            "--hz", "50", "--duration", "2", "--record", str(tmp_path),
+            "--zenoh-listen", endpoint,
+        ],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 30
+        with contextlib.ExitStack() as stack:
+            session = None
+            while session is None and time.monotonic() < deadline and proc.poll() is None:
+                try:
+                    session = stack.enter_context(open_session(make_config(connect=[endpoint])))
+                except UsageError:  # the run is not listening yet
+                    time.sleep(0.1)
+            assert session is not None, "could not reach the run's zenoh listener"
+            session.declare_subscriber("robotctl/**", lambda sample: release.wait(8.0))
+            _, err = proc.communicate(timeout=90)
+            release.set()
+    finally:
+        release.set()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == ExitCode.OK, err
+    assert "mocap stream stopped" not in err, err

@@ -152,3 +152,28 @@ def test_foreign_events_with_odd_kinds_or_lone_surrogates_are_not_fatal() -> Non
         line = json_line("robotctl/x/cmd", payload)
         line.encode("utf-8")  # printable as UTF-8
         assert strict_json(line)["payload"]["a"] == "\ud800"  # type: ignore[index]
+
+
+def test_infinite_and_nan_numbers_show_as_a_dash_and_keep_the_robot_shown() -> None:
+    """`{"tick":1e400}` from any publisher once ended the monitor with an OverflowError, and a
+    NaN tick blanked the real robot's whole block."""
+    model = MonitorModel()
+    t = feed_run(model)
+    model.on_sample("robotctl/n8/cmd", b'{"tick":1e400,"cycle":NaN,"phase":0.5}', t)
+    model.on_sample("robotctl/n8/loop", b'{"overruns":NaN,"rate_hz":Infinity,"hz":200}', t)
+    text = "\n".join(model.render(t))
+    assert "tick -" in text and "overruns -" in text and "unreadable" not in text, text
+    assert "overruns -" in model.status_line(t)
+
+
+def test_control_characters_from_a_publisher_never_reach_the_terminal() -> None:
+    """An event reason with OSC/CSI sequences retitled, cleared and repainted the terminal."""
+    model = MonitorModel()
+    t = feed_run(model)
+    attack = "\x1b]0;OWNED\x07\x1b[2J\x1b[41mFAKE ALARM\u202e"
+    body = {"kind": "alarm", "reason": attack, "detail": {"x": "\x1b[31m"}}
+    model.on_sample("robotctl/n8/event", messages.encode("event", body), t)
+    model.on_info("robotctl/n8/info", json.dumps({"gait": "\x1b[2J", "hz": 200}).encode())
+    lines = [*model.render(t), model.status_line(t)]
+    assert not any(ch in line for line in lines for ch in "\x1b\x07\u202e"), lines
+    assert any("\\x1b]0;OWNED\\x07" in line for line in lines)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import queue
 import signal
 import sys
@@ -14,7 +15,7 @@ from typing import TextIO
 
 import zenoh
 
-from robot_ctl.errors import UsageError
+from robot_ctl.errors import DataError, UsageError
 from robot_ctl.telemetry import keys
 from robot_ctl.telemetry import session as zsession
 from robot_ctl.telemetry.monitor import MonitorModel, alive_json_line, json_line
@@ -120,6 +121,13 @@ def run_monitor(args: argparse.Namespace) -> int:
         return _Monitor(config, robot, args, stop, sys.stdout).run()
     except BrokenPipeError:  # e.g. piped into `head`
         return 0
+    except OSError as err:  # `--json > FILE` on a full disk: what was written stays
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second failure
+        raise DataError(
+            f"cannot write the monitor's output: {err.strerror or err}",
+            "free disk space, or write elsewhere; the output keeps the lines written before "
+            "(the last one may be cut)",
+        ) from None
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -166,6 +166,7 @@ def _serve(status: StatusPipe) -> int:
             _record_abort(reason, end, reader.pending_bytes, publish, recorder)
         if tail is not None:
             tail_wait_s = tail.wait_until(end.last_ns)
+        ended_ns = time.monotonic_ns()  # before closing: a blocked subscriber can hold that up
     summary: dict[str, Any] = {"messages": dict(counts)}
     if reader.pending_bytes:
         summary["truncated_bytes"] = reader.pending_bytes
@@ -189,7 +190,7 @@ def _serve(status: StatusPipe) -> int:
         elif ingest.last_frame_ns is not None:  # the stream may have stopped part way
             from robot_ctl.mocap.watch import SILENT_AT_END_S
 
-            silent_s = (time.monotonic_ns() - ingest.last_frame_ns) / 1e9 - tail_wait_s
+            silent_s = (ended_ns - ingest.last_frame_ns) / 1e9 - tail_wait_s
             if silent_s > SILENT_AT_END_S:
                 summary["mocap"]["silent_at_end_s"] = round(silent_s, 2)
     if not status.say({"summary": summary}) and not end.closed:

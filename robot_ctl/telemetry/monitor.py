@@ -176,10 +176,10 @@ class MonitorModel:
         for name in sorted(self.robots):
             try:
                 lines.extend(_render_robot(self.robots[name], now))
-            except (TypeError, ValueError, KeyError, AttributeError):
+            except (TypeError, ValueError, KeyError, AttributeError, OverflowError):
                 lines.append(f"{name}: (unreadable message fields)")
             lines.append("")
-        return lines[:-1]
+        return [printable(line) for line in lines[:-1]]
 
     def status_line(self, now_ns: int | None = None) -> str:
         """One line per robot joined with ` | ` (for a non-terminal stdout)."""
@@ -195,7 +195,18 @@ class MonitorModel:
                 f"lateness p99 {_num(loop.get('lateness_p99_us'), '.0f')} µs "
                 f"overruns {_num(loop.get('overruns'), 'd')} faults {view.faults}"
             )
-        return " | ".join(parts)
+        return printable(" | ".join(parts))
+
+
+def printable(text: str) -> str:
+    """`text` with every control character (C0, DEL, C1) and bidirectional override shown as
+    an escape: anyone may publish on the robot's keys, and a raw ESC or OSC sequence in an
+    event reason would reach the user's terminal (clear it, retitle it, fake an alarm)."""
+    return text.translate(_ESCAPED)
+
+
+_CONTROL = [*range(0x00, 0x20), *range(0x7F, 0xA0), *range(0x202A, 0x202F), *range(0x2066, 0x206A)]
+_ESCAPED = {c: f"\\x{c:02x}" if c < 0x100 else f"\\u{c:04x}" for c in _CONTROL}
 
 
 def _alive_word(alive: bool | None) -> str:
@@ -205,8 +216,10 @@ def _alive_word(alive: bool | None) -> str:
 
 
 def _num(value: Any, fmt: str) -> str:
-    """Format a number from a message, or '-' when missing or not a number."""
+    """Format a number from a message, or '-' when missing, not a number or not finite."""
     if isinstance(value, bool) or not isinstance(value, int | float):
+        return "-"
+    if isinstance(value, float) and not math.isfinite(value):
         return "-"
     if fmt.endswith("d"):
         return format(int(value), fmt)
