@@ -466,3 +466,30 @@ def test_monitor_json_onto_a_full_disk_stops_with_exit_8(robot_endpoint: str) ->
     assert proc.returncode == 8, err
     assert "cannot write the monitor's output: No space left" in err, err
     assert "Traceback" not in err and "Exception ignored" not in err, err
+
+
+def test_a_monitor_waiting_for_a_run_sees_its_start_event_and_first_command(
+    robot_endpoint: str,
+) -> None:
+    """The monitor first, then the run it connects to: 5 of 7 such monitors once missed the
+    `start` event (the run sent it a few ms after its listener opened)."""
+    monitor = Robotctl("monitor", "--zenoh-connect", robot_endpoint, "--json")
+    try:
+        time.sleep(1.0)  # the monitor is retrying: nothing listens yet
+        run = subprocess.run(
+            [
+                sys.executable, "-c", ROBOTCTL, "run", "--sim", "--gait", "body60", "--hz", "50",
+                "--cycles", "0.5", "--zenoh-listen", robot_endpoint,
+            ],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert run.returncode == 0, run.stderr
+        seen: list[dict] = []
+        while not any(line.get("payload", {}).get("kind") == "stop" for line in seen):
+            seen.append(json.loads(monitor.next_line()))
+    finally:
+        monitor.stop(signal.SIGINT)
+    events = [line["payload"]["kind"] for line in seen if line["key"].endswith("/event")]
+    first_cmd = next(line["payload"] for line in seen if line["key"].endswith("/cmd"))
+    assert events[0] == "start" and events[-1] == "stop", events
+    assert first_cmd["tick"] == 0 and first_cmd["mode"] == "ramp_in", first_cmd

@@ -24,7 +24,8 @@ REFRESH_S = 0.25  # terminal view refresh period
 STATUS_S = 1.0  # status-line period when stdout is not a terminal
 INFO_TIMEOUT_S = 2.0
 QUIET_HINT_S = 5.0  # say why when nothing has arrived by then (--json: on stderr)
-RETRY_S = 0.25  # a client monitor retries reaching its endpoints this often
+RETRY_S = 0.05  # a client monitor retries reaching its endpoints this often (a run publishes
+# its start event ~0.2 s after its listener opens: a slower retry missed it)
 _HOME = "\x1b[H"  # cursor to the top left
 _CLEAR_LINE = "\x1b[K"  # clear to the end of the line
 _CLEAR_BELOW = "\x1b[J"  # clear to the end of the screen

@@ -52,6 +52,9 @@ MOCAP_TAIL_MAX_S = 3.0
 """Longest wait (s) at the end for mocap frames exposed up to the stream's last message."""
 MOCAP_QUIET_S = 0.5
 """The tail wait also ends when no mocap frame came for this long (s): the stream stopped."""
+SUBSCRIBER_WAIT_S = 0.25
+"""How long (s) a new telemetry session waits for a subscriber (a monitor retrying every 0.05 s
+connects in that time) before the trial starts; no wait once one matches."""
 WATCH_POLL_S = 0.1
 """How often (s) the sidecar checks that mocap frames still come."""
 
@@ -339,6 +342,7 @@ def _open(spec: SidecarSpec, stack: ExitStack) -> tuple[Any, Any, Any, MocapTail
         )
         session = stack.enter_context(open_session(config_from_args(flags, "robot")))
         publisher = stack.enter_context(TelemetryPublisher(session, t.robot, t.info.encode()))
+        publisher.wait_for_subscriber(SUBSCRIBER_WAIT_S)
     if spec.record is not None:
         from robot_ctl.record.writer import TrialRecorder
 

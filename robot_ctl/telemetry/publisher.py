@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+import time
 from collections import deque
 from types import TracebackType
 
@@ -100,6 +101,20 @@ class TelemetryPublisher:
         self._accepting = True
         self._thread.start()
         return self
+
+    def wait_for_subscriber(self, timeout_s: float) -> bool:
+        """Wait up to `timeout_s` s until some subscriber matches this robot's events; True if
+        one does. A monitor that was waiting for the run connects as its listener opens, a few
+        ms before the first event: without this wait it missed the `start` event."""
+        publisher = self._publishers.get("event")
+        if publisher is None:
+            return False
+        deadline = time.monotonic() + timeout_s
+        while not publisher.matching_status.matching:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
+        return True
 
     def close(self, timeout_s: float = _CLOSE_TIMEOUT_S) -> None:
         """Publish what is queued, stop the thread, undeclare everything; safe to call twice."""
