@@ -493,3 +493,26 @@ def test_a_monitor_waiting_for_a_run_sees_its_start_event_and_first_command(
     first_cmd = next(line["payload"] for line in seen if line["key"].endswith("/cmd"))
     assert events[0] == "start" and events[-1] == "stop", events
     assert first_cmd["tick"] == 0 and first_cmd["mode"] == "ramp_in", first_cmd
+
+
+def test_a_second_robot_of_the_same_name_is_refused(robot_endpoint: str, tmp_path: Path) -> None:
+    """Two robots built from one shipped config share its name: their runs once merged into
+    one view (commands alternating, a second start mid-trial), both exiting 0."""
+    with (
+        open_session(make_config(listen=[robot_endpoint])) as session,
+        TelemetryPublisher(session, "centipede-n6", INFO),
+    ):
+        with open_session(make_config(connect=[robot_endpoint])) as other:
+            with pytest.raises(UsageError, match="already live on this zenoh network"):
+                TelemetryPublisher(other, "centipede-n6", INFO).start()
+            TelemetryPublisher(other, "centipede-n4", INFO).start().close()  # another name
+        run = subprocess.run(
+            [
+                sys.executable, "-c", ROBOTCTL, "run", "--sim", "--gait", "body60",
+                "--cycles", "0.5", "--record", str(tmp_path), "--zenoh-connect", robot_endpoint,
+            ],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+    assert run.returncode == 2, run.stderr
+    assert "robot 'centipede-n6' is already live" in run.stderr and "name:" in run.stderr
+    assert "torque" not in run.stdout.lower() and list(tmp_path.glob("*.mcap")) == []

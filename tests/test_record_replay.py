@@ -28,7 +28,12 @@ def _free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def _record(path: Path, span_s: float = 0.25, robot: str | None = "n4") -> list[tuple[str, bytes]]:
+def _record(
+    path: Path,
+    span_s: float = 0.25,
+    robot: str | None = "n4",
+    attachments: dict[str, bytes] | None = None,
+) -> list[tuple[str, bytes]]:
     """A trial of interleaved cmd (200 Hz), mocap (360 Hz) and one event; returns (topic, payload)
     in time order."""
     items: list[tuple[int, str, bytes]] = []
@@ -51,7 +56,7 @@ def _record(path: Path, span_s: float = 0.25, robot: str | None = "n4") -> list[
         (T0 + 3, "event", messages.encode("event", {"kind": "start", "reason": "x"}, T0 + 3))
     )
     meta = {"gait": "body60"} if robot is None else {"gait": "body60", "robot": robot}
-    with TrialRecorder(path, meta) as rec:
+    with TrialRecorder(path, meta, attachments or {}) as rec:
         for t, kind, payload in items:  # logged out of time order on purpose
             rec.log(kind, payload, t)
         rec.log("mocap/raw", b'{"size":0}', T0 + 4)
@@ -138,6 +143,29 @@ def test_replay_keeps_the_original_timing_and_answers_info(
     assert report.lateness_max_us < 50_000  # type: ignore[attr-defined]
 
 
+def test_replay_answers_info_as_the_live_run_did(
+    tmp_path: Path, listener: tuple[zenoh.Session, str], replayer: zenoh.Session
+) -> None:
+    """Once the trial metadata, all strings ("hz":"100.0") and no gait_params: scripts reading
+    `info` broke on a replay."""
+    live = messages.encode("info", {"robot": "n4", "hz": 100.0, "gait_params": {"xi": 1.0}})
+    trial = tmp_path / "t.mcap"
+    _record(trial, span_s=0.4, attachments={"telemetry_info.json": live})
+    subscriber = _Subscriber(listener[0], "robotctl/n4/cmd")
+    worker = threading.Thread(
+        target=lambda: replay_trial(trial, replayer, topics=["cmd"], wait_for_subscriber_s=5)
+    )
+    worker.start()
+    try:
+        subscriber.wait_for(1)
+        replies = list(listener[0].get("robotctl/n4/info", timeout=2.0))
+    finally:
+        worker.join(10)
+    info = json.loads(replies[0].ok.payload.to_bytes())
+    assert info == {**json.loads(live), "replay_of": "t.mcap"}
+    assert info["hz"] == 100.0 and info["gait_params"] == {"xi": 1.0}
+
+
 def test_replay_command_over_zenoh_connect(
     tmp_path: Path, listener: tuple[zenoh.Session, str], capsys: pytest.CaptureFixture
 ) -> None:
@@ -211,3 +239,18 @@ def test_replay_without_a_subscriber_waits_the_given_time_and_says_so(
     report = json.loads(capsys.readouterr().out)
     assert report["subscriber_found"] is False
     assert report["waited_for_subscriber_s"] == pytest.approx(0.5, abs=0.3)
+
+
+def test_replay_beside_the_live_robot_of_its_name_is_refused(
+    tmp_path: Path, listener: tuple[zenoh.Session, str], replayer: zenoh.Session
+) -> None:
+    """A replay of n4 while n4 runs would merge both into one monitor view."""
+    from robot_ctl.telemetry.publisher import TelemetryPublisher
+
+    trial = tmp_path / "t.mcap"
+    _record(trial)
+    with TelemetryPublisher(listener[0], "n4", b"{}"):
+        with pytest.raises(UsageError, match="robot 'n4' is already live"):
+            replay_trial(trial, replayer, rate=None)
+        report = replay_trial(trial, replayer, rate=None, robot="n4-replay")
+    assert report.messages > 0

@@ -421,7 +421,7 @@ def _telemetry_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) 
 
 
 def _record_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) -> RecordSpec:
-    from robot_ctl.record.writer import default_trial_path
+    from robot_ctl.record.writer import TELEMETRY_INFO_ATTACHMENT, default_trial_path
 
     directory = Path(args.record)
     make_output_dir(directory, "--record")
@@ -429,6 +429,7 @@ def _record_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) -> 
     attachments = {
         plan.robot.source.name: robot_yaml.encode(),
         "ax12a.yaml": default_firmware_path().read_bytes(),
+        TELEMETRY_INFO_ATTACHMENT: _info_payload(plan, robot_yaml),
     }
     return RecordSpec(str(path), _trial_metadata(args, plan), attachments)
 

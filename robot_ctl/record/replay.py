@@ -25,8 +25,9 @@ import zenoh
 from robot_ctl import messages
 from robot_ctl.errors import DataError, UsageError
 from robot_ctl.record.reader import TrialReader, open_trial
-from robot_ctl.record.writer import TRIAL_METADATA
+from robot_ctl.record.writer import TELEMETRY_INFO_ATTACHMENT, TRIAL_METADATA
 from robot_ctl.telemetry import keys
+from robot_ctl.telemetry.publisher import refuse_a_live_namesake
 
 LIVE_TOPICS: tuple[str, ...] = tuple(f"/{kind}" for kind in messages.KINDS)
 
@@ -205,8 +206,9 @@ def replay_trial(
     `rate` scales time (2.0 = twice as fast; None = as fast as possible). Waits up to
     `wait_for_subscriber_s` for a matching subscriber before the first message. Publishers use
     congestion control BLOCK so a replay loses nothing. With `declare_liveliness` it also holds
-    `robotctl/<robot>/alive` and answers `robotctl/<robot>/info` with the recorded `trial`
-    metadata plus `replay_of`, like a live run. Setting `stop` ends it early.
+    `robotctl/<robot>/alive` and answers `robotctl/<robot>/info` with what the live run
+    answered (its `telemetry_info.json` attachment; older trials: the `trial` metadata) plus
+    `replay_of`. Setting `stop` ends it early.
     """
     if rate is not None and not (rate > 0 and math.isfinite(rate)):
         raise UsageError(f"rate must be > 0, got {rate}", "use a positive factor or max")
@@ -223,11 +225,10 @@ def replay_trial(
             for topic in chosen
         }
         token = queryable = None
-        info = json.dumps(
-            {**trial.metadata().get(TRIAL_METADATA, {}), "replay_of": trial.path.name}
-        )
+        info = _info_payload(trial)
         try:
             if declare_liveliness:
+                refuse_a_live_namesake(session, name)
                 queryable = session.declare_queryable(
                     keys.info_key(name), lambda query: _answer(query, keys.info_key(name), info)
                 )
@@ -288,3 +289,18 @@ def _send_all(
     if lateness_ns:
         report.lateness_p50_us = statistics.median(lateness_ns) / 1e3
         report.lateness_max_us = max(lateness_ns) / 1e3
+
+
+def _info_payload(trial: TrialReader) -> str:
+    """The `info` answer of a replay: the live run's own (recorded as an attachment), so that
+    scripts read one shape, plus `replay_of`; the `trial` metadata for a trial without it."""
+    for attachment in trial.attachments():
+        if attachment.name == TELEMETRY_INFO_ATTACHMENT:
+            try:
+                live = json.loads(attachment.data)
+            except ValueError:
+                break
+            if isinstance(live, dict):
+                return json.dumps({**live, "replay_of": trial.path.name})
+            break
+    return json.dumps({**trial.metadata().get(TRIAL_METADATA, {}), "replay_of": trial.path.name})

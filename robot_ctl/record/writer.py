@@ -44,6 +44,8 @@ from robot_ctl.record.foxglove import POINT_CLOUD_SCHEMA, foxglove_markers_paylo
 log = logging.getLogger(__name__)
 
 TRIAL_METADATA = "trial"
+TELEMETRY_INFO_ATTACHMENT = "telemetry_info.json"
+"""Attachment holding the live run's `robotctl/<robot>/info` answer, which replay gives back."""
 TRIAL_END_METADATA = "trial_end"
 RECOVERY_METADATA = "recovery"
 TRIAL_ABORT_METADATA = "trial_abort"  # the trial ended without its stop event (sidecar)

@@ -26,12 +26,14 @@ from types import TracebackType
 import zenoh
 
 from robot_ctl.control.realtime import reset_to_normal
+from robot_ctl.errors import UsageError
 from robot_ctl.messages import KINDS
 from robot_ctl.telemetry import keys
 
 DEFAULT_QUEUE_SIZE = 4096
 POLL_S = 0.002  # the telemetry thread drains the queue this often: adds at most 2 ms latency
 _CLOSE_TIMEOUT_S = 5.0
+NAMESAKE_TIMEOUT_S = 0.2  # how long the check for a live robot of the same name waits (s)
 
 
 class TelemetryPublisher:
@@ -77,6 +79,7 @@ class TelemetryPublisher:
         telemetry thread. Returns self."""
         if self._thread is not None:
             raise RuntimeError("TelemetryPublisher already started")
+        refuse_a_live_namesake(self._session, self.robot_name)
         json_encoding = zenoh.Encoding.APPLICATION_JSON
         try:
             for kind in KINDS:
@@ -199,3 +202,20 @@ class TelemetryPublisher:
             with contextlib.suppress(zenoh.ZError):
                 self._token.undeclare()
             self._token = None
+
+
+def refuse_a_live_namesake(session: zenoh.Session, robot_name: str) -> None:
+    """UsageError when another session already holds `robot_name`'s liveliness token: two runs
+    (or a replay beside the live robot) of one name would merge into one view."""
+    key = keys.alive_key(robot_name)
+    try:
+        replies = list(session.liveliness().get(key, timeout=NAMESAKE_TIMEOUT_S))
+    except zenoh.ZError:
+        return  # cannot tell: publish all the same
+    if any(reply.ok is not None for reply in replies):
+        raise UsageError(
+            f"robot {robot_name!r} is already live on this zenoh network ({key} is held by "
+            "another robotctl run or replay); nothing was started",
+            "stop the other one, or give this robot a name of its own (`name:` in its robot "
+            "YAML; `robotctl replay --robot NAME`)",
+        )
