@@ -170,15 +170,36 @@ def test_servo_lost_in_the_baud_phase_is_caught_at_the_new_rate(
     on_write(u2d2, 3 * n + 4, lambda: vanished.memory.__setitem__(4, 207))
     # A servo that went silent looks like one that took the new rate, until it is looked for
     # there: the check at 57600 finds it missing.
-    assert main(firmware("apply", u2d2.port_path, *fw)) == ExitCode.CONFIG
-    err = capsys.readouterr().err
+    # Exit 5 as for any apply that stops (was 3), with what was written told first (was none).
+    assert main(firmware("apply", u2d2.port_path, *fw)) == ExitCode.BUS
+    out, err = capsys.readouterr()
     assert "do not all answer at 57600 bit/s" in err and "5 (m2.lift)" in err
     assert "run the same `robotctl firmware apply` again" in err
+    assert "wrote " in out and "baud_rate" in out, out
     with u2d2.lock:
         vanished.memory[4] = 1  # back, still at 1 Mbps
     assert main(firmware("apply", u2d2.port_path, *fw)) == ExitCode.OK
     assert f"all {n} servos answer at 57600 bit/s and match" in capsys.readouterr().out
     assert main(firmware("verify", u2d2.port_path, *fw, "--baud", "57600")) == ExitCode.OK
+
+
+def test_ctrl_c_while_checking_the_new_baud_rate_says_where_the_servos_are(
+    u2d2: VirtualU2D2, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch
+) -> None:
+    """Every Ctrl-C of the audit's baud phase landed in the check at the new rate, which said
+    only 'interrupted before it finished': not that every servo now runs at 57600."""
+    from robot_ctl import provisioning
+
+    def interrupted(*args: object, **kwargs: object) -> None:
+        raise KeyboardInterrupt  # the user's Ctrl-C, as the check at the new rate begins
+
+    fw = ["--firmware", str(baud_firmware(tmp_path, 34))]
+    monkeypatch.setattr(provisioning, "verify", interrupted)
+    assert main(firmware("apply", u2d2.port_path, *fw)) == ExitCode.INTERRUPTED
+    out, err = capsys.readouterr()
+    assert "while checking the servos at the new baud rate 57600 bit/s" in err, err
+    assert "run the same `robotctl firmware apply` again" in err and "baud_rate" in out
+    assert all(u2d2.servos[i].memory[4] == 34 for i in ROBOT.all_servo_ids())
 
 
 def test_locked_servo_is_refused_before_any_write(

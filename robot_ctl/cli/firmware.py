@@ -26,8 +26,9 @@ from robot_ctl import provisioning
 from robot_ctl.config import default_robot_path, load_firmware, load_robot
 from robot_ctl.config.firmware import FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
-from robot_ctl.errors import ConfigError, ExitCode, RobotCtlError, UsageError
+from robot_ctl.errors import ConfigError, ExitCode, Interrupted, RobotCtlError, UsageError
 from robot_ctl.hal.bus import ServoBus
+from robot_ctl.hal.errors import BusError
 
 AREA_CHOICES = {"all": provisioning.AREAS, "eeprom": ("EEPROM",), "ram": ("RAM",)}
 
@@ -209,26 +210,28 @@ def apply_command(args: argparse.Namespace) -> int:
     )
     n = len(robot.all_servo_ids())
     moved = firmware.baud_rate_bps is not None and any(d.item == "baud_rate" for d in written)
+    # What was written is told first: the check at a new baud rate may still fail or be cut.
+    if args.json:
+        print(json.dumps([d.as_dict() for d in written]), flush=True)
+    elif not written:
+        print(f"nothing to write: all {n} servos of {robot.name} match {firmware.source}")
+    else:
+        print(provisioning.format_diff_table(written))
+        eeprom = sum(d.area == "EEPROM" for d in written)
+        servos = len({d.servo_id for d in written})
+        print(
+            f"wrote {len(written)} settings (EEPROM {eeprom}, RAM {len(written) - eeprom}) on "
+            f"{servos} of {n} servos; {n - servos} already matched",
+            flush=True,
+        )
     if moved:
         _confirm_new_rate(args, robot, firmware, areas)
-    if args.json:
-        print(json.dumps([d.as_dict() for d in written]))
-        return ExitCode.OK
-    if not written:
-        print(f"nothing to write: all {n} servos of {robot.name} match {firmware.source}")
-        return ExitCode.OK
-    print(provisioning.format_diff_table(written))
-    eeprom = sum(d.area == "EEPROM" for d in written)
-    servos = len({d.servo_id for d in written})
-    print(
-        f"wrote {len(written)} settings (EEPROM {eeprom}, RAM {len(written) - eeprom}) on "
-        f"{servos} of {n} servos; {n - servos} already matched"
-    )
-    if moved:
-        print(
-            f"the baud rate changed: all {n} servos answer at {firmware.baud_rate_bps} bit/s and "
-            f"match (re-read at that rate); from now on pass --baud {firmware.baud_rate_bps}"
-        )
+        if not args.json:
+            print(
+                f"the baud rate changed: all {n} servos answer at {firmware.baud_rate_bps} "
+                f"bit/s and match (re-read at that rate); from now on pass --baud "
+                f"{firmware.baud_rate_bps}"
+            )
     return ExitCode.OK
 
 
@@ -256,15 +259,24 @@ def _confirm_new_rate(
     """After a baud-rate change: every servo must answer at the new rate and match there."""
     rate = firmware.baud_rate_bps
     assert rate is not None
+    again = (
+        "run the same `robotctl firmware apply` again: it looks for the servos at both rates; "
+        f"`robotctl scan --baud {rate}` and `--baud {args.baud}` show where each is"
+    )
     try:
         with open_bus(args, rate) as bus:
             left = provisioning.verify(bus, robot, firmware, areas)
+    except KeyboardInterrupt:
+        raise Interrupted(
+            f"interrupted (Ctrl-C) while checking the servos at the new baud rate {rate} bit/s: "
+            "the settings above were written and the baud-rate change sent",
+            again,
+        ) from None
     except RobotCtlError as err:
-        raise ConfigError(
-            f"the baud-rate change was written, but the servos do not all answer at {rate} "
+        raise BusError(
+            f"the baud-rate change was sent, but the servos do not all answer at {rate} "
             f"bit/s: {err.message}",
-            "run the same `robotctl firmware apply` again: it looks for the servos at both "
-            f"rates; `robotctl scan --baud {rate}` and `--baud {args.baud}` show where each is",
+            again,
         ) from err
     if left:
         raise ConfigError(
