@@ -14,7 +14,7 @@ import pytest
 from robot_ctl.cli import main
 from robot_ctl.cli.scan import parse_id_ranges, scan_bus
 from robot_ctl.errors import ExitCode, UsageError
-from robot_ctl.hal.errors import BusTimeout
+from robot_ctl.hal.errors import BusTimeout, PortGone
 from sim_backend.faults import FaultInjector
 from sim_backend.loopback import LoopbackBus
 from sim_backend.servo_model import AX12AServo
@@ -151,6 +151,23 @@ class LosesOneFirmwareReply(LoopbackBus):
             self.lost = True
             raise BusTimeout(f"servo 2 did not answer {what}", servo_id=2)
         return super()._read_raw(servo_id, address, length, what)
+
+
+class VanishesAtServo4(LoopbackBus):
+    """The U2D2 is unplugged as servo 4 is pinged."""
+
+    def ping(self, servo_id: int):  # type: ignore[no-untyped-def]
+        if servo_id == 4:
+            raise PortGone("the port vanished during ping (servo 4)")
+        return super().ping(servo_id)
+
+
+def test_a_port_that_vanishes_mid_scan_keeps_the_servos_found_before() -> None:
+    """Once the error alone: the servos already found were not listed."""
+    with VanishesAtServo4(ids=[1, 2, 3, 5]) as bus:
+        report = scan_bus(bus, [1, 2, 3, 4, 5])
+    assert [s.id for s in report.servos] == [1, 2, 3]
+    assert report.port_gone is not None and "servo 4" in report.port_gone.message
 
 
 @pytest.mark.parametrize("bus_type", [LosesOneVoltageRead, LosesOneFirmwareReply])

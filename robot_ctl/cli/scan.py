@@ -46,6 +46,7 @@ class ScanReport:
 
     servos: list[FoundServo] = field(default_factory=list)
     bad_ids: dict[int, str] = field(default_factory=dict)
+    port_gone: PortGone | None = None  # the port vanished part way: the ids after it unscanned
 
 
 def parse_id_ranges(text: str) -> list[int]:
@@ -82,7 +83,8 @@ def scan_bus(bus: ServoBus, ids: list[int]) -> ScanReport:
     """Ping each id; for each servo found read firmware, voltage and temperature.
 
     Servos reporting alarm bits are listed with the alarm names; ids whose replies were corrupt
-    are listed in `bad_ids`. PortGone propagates.
+    are listed in `bad_ids`. A port that vanishes ends the scan with what was found so far and
+    the error in `port_gone`.
     """
     report = ScanReport()
     for servo_id in ids:
@@ -93,8 +95,9 @@ def scan_bus(bus: ServoBus, ids: list[int]) -> ScanReport:
                 report.bad_ids[servo_id] = f"{err.message}; fix: {err.fix}"
             except BusTimeout:
                 pass
-            except PortGone:
-                raise
+            except PortGone as err:
+                report.port_gone = err
+                return report
             except BusError as err:
                 if attempt + 1 < CORRUPT_ATTEMPTS:
                     continue
@@ -190,6 +193,8 @@ def run_scan(args: argparse.Namespace) -> int:
         print(format_table(report))
     for servo_id, why in sorted(report.bad_ids.items()):
         print(f"robotctl scan: id {servo_id}: {why}", file=sys.stderr)
+    if report.port_gone is not None:  # after the listing of what was found before it went
+        raise report.port_gone
     if not report.servos and report.bad_ids:
         print(
             f"robotctl scan: error: no servo answered cleanly on {port} at {args.baud} baud: "
