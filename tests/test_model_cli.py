@@ -157,3 +157,4 @@ def test_sigterm_ends_a_finite_job_as_ctrl_c_does(tmp_path) -> None:
             proc.kill()
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err, err
+    assert "interrupted (SIGTERM) before it finished" in err, err  # it said "Ctrl-C"

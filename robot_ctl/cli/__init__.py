@@ -59,8 +59,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             signal.signal(sig, handler)
 
 
+_received: list[str] = []  # the stop signal that became the KeyboardInterrupt, if not SIGINT
+
+
 def _signals_as_ctrl_c() -> dict[int, object]:
     def interrupt(signum: int, frame: FrameType | None) -> None:
+        _received.append(signal.Signals(signum).name)
         raise KeyboardInterrupt
 
     from robot_ctl.cli.signals import stop_signals
@@ -73,7 +77,7 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         parser = build_parser()  # imports every command: the first half second of a start
     except KeyboardInterrupt:
-        _tell("robotctl: interrupted (Ctrl-C) before it started")
+        _tell(f"robotctl: interrupted ({_cause()}) before it started")
         return ExitCode.INTERRUPTED
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -87,7 +91,7 @@ def _main(argv: Sequence[str] | None) -> int:
     except KeyboardInterrupt:
         # Commands that run until stopped (run's trial, monitor, router, sim) handle Ctrl-C
         # themselves and exit 0; anywhere else it cut the work short.
-        _tell(f"robotctl {args.command}: interrupted (Ctrl-C) before it finished")
+        _tell(f"robotctl {args.command}: interrupted ({_cause()}) before it finished")
         return ExitCode.INTERRUPTED
     except BrokenPipeError:  # `robotctl ... | head`: the reader left; not an error of ours
         devnull = os.open(os.devnull, os.O_WRONLY)
@@ -103,3 +107,8 @@ def _tell(text: str) -> None:
     except OSError:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stderr.fileno())
+
+
+def _cause() -> str:
+    """What interrupted the command, for its last line: Ctrl-C or the stop signal's name."""
+    return _received[-1] if _received else "Ctrl-C"
