@@ -92,8 +92,11 @@ def test_config_file_errors_name_the_flag(tmp_path: Path) -> None:
         zs.make_config(config_file=bad)
     unknown = tmp_path / "unknown.json5"
     unknown.write_text("{ mode: 'peer', listn: {} }")
-    with pytest.raises(ConfigError, match="unknown field"):
+    with pytest.raises(ConfigError, match="unknown field") as err:
         zs.make_config(config_file=unknown)
+    # zenoh's serde error as a line, not Rust's debug text `Message { msg: ..., location: ...}`
+    assert "line 1, column" in err.value.message and "Message {" not in err.value.message
+    assert "location" not in err.value.message
     text = tmp_path / "cfg.txt"
     text.write_text("{}")
     with pytest.raises(ConfigError, match=r"\.json5"):

@@ -64,6 +64,13 @@ def _parse_error_text(text: str) -> str:
     `line L, column C: expected ...`, followed by the offending line and the caret."""
     where = re.search(r"-->\s*(\d+):(\d+)", text)
     reason = re.search(r"^\s*=\s*(.+)$", text, re.MULTILINE)
+    # A well-formed file with a key or value zenoh does not take: its serde error, as Rust's
+    # debug text `Message { msg: "...", location: Some(Location { line: L, column: C }) }`.
+    serde = re.search(r'msg: "((?:[^"\\]|\\.)*)"', text)
+    if serde is not None:
+        at = re.search(r"line: (\d+), column: (\d+)", text)
+        prefix = f"line {at[1]}, column {at[2]}: " if at else ""
+        return prefix + serde[1].replace('\\"', '"')
     if where is None or reason is None:
         lines = [line.rstrip() for line in text.splitlines() if line.strip()]
         return " / ".join(lines) if lines else "unreadable"
