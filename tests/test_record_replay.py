@@ -115,12 +115,12 @@ def test_replay_delivers_the_same_payloads_in_the_same_order(
     assert [(key, payload) for key, payload, _ in got] == expected  # /mocap/raw not by default
 
 
-def test_replay_keeps_the_original_timing_and_answers_info(
-    tmp_path: Path, listener: tuple[zenoh.Session, str], replayer: zenoh.Session
-) -> None:
-    trial = tmp_path / "t.mcap"
-    expected = _record(trial, span_s=0.4)
-    subscriber = _Subscriber(listener[0], "robotctl/n4/cmd")
+def _replay_asking_info(
+    trial: Path, listener: zenoh.Session, replayer: zenoh.Session
+) -> tuple[dict, _Subscriber, dict[str, object]]:
+    """Replay `trial`'s cmd at rate 1 in a thread and ask its `info` once the first message came:
+    (the info answer, the cmd subscriber, {"report": ReplayReport} once the replay is done)."""
+    subscriber = _Subscriber(listener, "robotctl/n4/cmd")
     result: dict[str, object] = {}
     worker = threading.Thread(
         target=lambda: result.update(
@@ -130,10 +130,18 @@ def test_replay_keeps_the_original_timing_and_answers_info(
     worker.start()
     try:
         subscriber.wait_for(1)
-        replies = list(listener[0].get("robotctl/n4/info", timeout=2.0))
+        replies = list(listener.get("robotctl/n4/info", timeout=2.0))
     finally:
         worker.join(10)
-    info = json.loads(replies[0].ok.payload.to_bytes())
+    return json.loads(replies[0].ok.payload.to_bytes()), subscriber, result
+
+
+def test_replay_keeps_the_original_timing_and_answers_info(
+    tmp_path: Path, listener: tuple[zenoh.Session, str], replayer: zenoh.Session
+) -> None:
+    trial = tmp_path / "t.mcap"
+    expected = _record(trial, span_s=0.4)
+    info, subscriber, result = _replay_asking_info(trial, listener[0], replayer)
     assert info["gait"] == "body60" and info["replay_of"] == "t.mcap"
     got = subscriber.wait_for(80)
     assert [p for _, p, _ in got] == [p for k, p in expected if k.endswith("/cmd")]
@@ -151,17 +159,7 @@ def test_replay_answers_info_as_the_live_run_did(
     live = messages.encode("info", {"robot": "n4", "hz": 100.0, "gait_params": {"xi": 1.0}})
     trial = tmp_path / "t.mcap"
     _record(trial, span_s=0.4, attachments={"telemetry_info.json": live})
-    subscriber = _Subscriber(listener[0], "robotctl/n4/cmd")
-    worker = threading.Thread(
-        target=lambda: replay_trial(trial, replayer, topics=["cmd"], wait_for_subscriber_s=5)
-    )
-    worker.start()
-    try:
-        subscriber.wait_for(1)
-        replies = list(listener[0].get("robotctl/n4/info", timeout=2.0))
-    finally:
-        worker.join(10)
-    info = json.loads(replies[0].ok.payload.to_bytes())
+    info, _, _ = _replay_asking_info(trial, listener[0], replayer)
     assert info == {**json.loads(live), "replay_of": "t.mcap"}
     assert info["hz"] == 100.0 and info["gait_params"] == {"xi": 1.0}
 
