@@ -23,6 +23,9 @@ STALE_AFTER_NS = 2_000_000_000  # "no data for N s" after this silence
 FAULT_EVENT_KINDS = frozenset({"fault", "alarm"})
 _MAX_EVENTS = 6
 _MAX_GOALS_SHOWN = 12
+# Shown as escapes (`printable`): C0 and C1 controls, DEL, and the bidirectional overrides.
+_CONTROL = [*range(0x00, 0x20), *range(0x7F, 0xA0), *range(0x202A, 0x202F), *range(0x2066, 0x206A)]
+_ESCAPED = {c: f"\\x{c:02x}" if c < 0x100 else f"\\u{c:04x}" for c in _CONTROL}
 
 
 def json_line(key: str, payload: bytes) -> str:
@@ -203,10 +206,6 @@ def printable(text: str) -> str:
     an escape: anyone may publish on the robot's keys, and a raw ESC or OSC sequence in an
     event reason would reach the user's terminal (clear it, retitle it, fake an alarm)."""
     return text.translate(_ESCAPED)
-
-
-_CONTROL = [*range(0x00, 0x20), *range(0x7F, 0xA0), *range(0x202A, 0x202F), *range(0x2066, 0x206A)]
-_ESCAPED = {c: f"\\x{c:02x}" if c < 0x100 else f"\\u{c:04x}" for c in _CONTROL}
 
 
 def _alive_word(alive: bool | None) -> str:
