@@ -223,11 +223,23 @@ class ApplyIncomplete(RobotCtlError):
         exit_code: ExitCode,
         written: Sequence[SettingDiff],
         pending: Sequence[SettingDiff],
+        cause: str = "",
     ) -> None:
         super().__init__(message, fix)
         self.exit_code = exit_code
         self.written = list(written)
         self.pending = list(pending)
+        self.cause = cause
+
+    def after(self, earlier: Sequence[SettingDiff]) -> ApplyIncomplete:
+        """The same stop, its account counting `earlier` (written before this apply began:
+        the servos handled at another baud rate) as written too."""
+        return _incomplete(
+            self.cause,
+            self.exit_code,
+            [*earlier, *self.written, *self.pending],
+            [*earlier, *self.written],
+        )
 
 
 def write_plan(differences: Sequence[SettingDiff]) -> list[SettingDiff]:
@@ -307,10 +319,12 @@ def _incomplete(
         old = sorted({e.servo_id for e in pending if e.item == "baud_rate"})
         message += (
             f"; servos {_ids_text([e.servo_id for e in moved])} now answer only at {new_bps} "
-            f"bit/s, servos {_ids_text(old)} still at the old rate"
+            "bit/s" + (f", servos {_ids_text(old)} still at the old rate" if old else "")
         )
         fix += " (it finds servos at either rate and finishes the baud change)"
-    return ApplyIncomplete(f"{message}. Cause: {cause}", fix, exit_code, written, pending)
+    return ApplyIncomplete(
+        f"{message}. Cause: {cause}", fix, exit_code, written, pending, cause=cause
+    )
 
 
 def _count_by_servo(entries: Sequence[SettingDiff]) -> str:

@@ -202,6 +202,29 @@ def test_ctrl_c_while_checking_the_new_baud_rate_says_where_the_servos_are(
     assert all(u2d2.servos[i].memory[4] == 34 for i in ROBOT.all_servo_ids())
 
 
+def test_apply_over_two_baud_rates_writes_the_servos_at_the_final_rate_first_and_counts_all(
+    u2d2: VirtualU2D2, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """One servo at 57600, the rest at 1 Mbps, the firmware's rate: once the 57600 group went
+    first (its baud change before any other servo's settings), and a stop in the other group
+    left its writes out of the account ("25 of 40" where 30 of 45 were)."""
+    fw = tmp_path / "fw.yaml"
+    fw.write_text("settings:\n  return_delay_time: 0\n  baud_rate: 1\n")
+    odd = u2d2.servos[6]
+    with u2d2.lock:
+        odd.memory[4] = 34  # servo 6 at 57600
+    n = len(ROBOT.all_servo_ids())
+    first_group = 3 * (n - 1)  # angle limits and return delay of the servos at 1 Mbps
+    on_write(u2d2, first_group + 2, lambda: odd.memory.__setitem__(4, 207))  # 6 goes silent
+    argv = firmware("apply", u2d2.port_path, "--firmware", str(fw), "--baud", "57600")
+    assert main(argv) == ExitCode.BUS
+    err = capsys.readouterr().err
+    total = 3 * n + 1  # and servo 6's baud change
+    assert f"apply stopped after writing {first_group + 1} of {total} settings" in err, err
+    assert "servo 6: 1" in err and "servo 2: 3" in err
+    assert all(u2d2.servos[i].memory[5] == 0 for i in ROBOT.all_servo_ids() if i != 6)
+
+
 def test_locked_servo_is_refused_before_any_write(
     u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -168,10 +168,15 @@ def _servos_by_rate(
         if rate != args.baud:
             print(
                 f"servos {', '.join(map(str, found))} answer at {rate} bit/s, not --baud "
-                f"{args.baud} (an interrupted baud-rate change): handling them at {rate}",
+                f"{args.baud} (another rate than the rest: an interrupted baud-rate change, or "
+                f"a servo set so): handling them at {rate}",
                 file=sys.stderr,
             )
-    return {rate: found for rate, found in groups.items() if found}
+    # The servos already at the firmware's rate first: they need no baud change, so every
+    # baud-rate write comes after their settings, and a stop leaves them where they will stay.
+    target = firmware.baud_rate_bps
+    order = sorted(groups, key=lambda rate: rate != target)
+    return {rate: groups[rate] for rate in order if groups[rate]}
 
 
 def _run(
@@ -181,7 +186,10 @@ def _run(
     out: list[provisioning.SettingDiff] = []
     for rate, ids in _servos_by_rate(args, robot, firmware).items():
         with open_bus(args, rate) as bus:
-            out += action(bus, robot, firmware, ids)
+            try:
+                out += action(bus, robot, firmware, ids)
+            except provisioning.ApplyIncomplete as err:  # its account must hold every group's
+                raise err.after(out) if out else err from err.__cause__
     return robot, firmware, out
 
 
