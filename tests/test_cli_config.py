@@ -121,3 +121,14 @@ def test_check_with_gait_says_what_run_would_say(capsys: pytest.CaptureFixture[s
     for freq in ("6", "0.0009"):
         assert main(["config", "check", "--gait", "body60", "--freq", freq]) == ExitCode.USAGE
         assert "outside 0.001..5" in capsys.readouterr().err
+
+
+def test_a_firmware_file_without_settings_is_checked_as_firmware(
+    capsys: pytest.CaptureFixture[str], tmp_path
+) -> None:
+    """Once checked as a robot config: 'unknown key model_number, did you mean modules?'."""
+    path = tmp_path / "fw.yaml"
+    path.write_text("model_number: 12\n", encoding="utf-8")
+    assert main(["config", "check", str(path)]) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert "missing key `settings`" in err and "modules" not in err, err

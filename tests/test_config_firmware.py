@@ -42,6 +42,8 @@ BAD_FIRMWARE = [
     ("settings:\n  status_return_level: 1\n", "settings.status_return_level = 1", "level: 2"),
     ("settings:\n  cw_angle_limit: 0\n", "settings.cw_angle_limit = 0", "robot YAML"),
     ("settings:\n  id: 5\n", "settings.id = 5", "set-id"),
+    ("settings:\n  lock: 1\n", "settings.lock = 1", "freezes the EEPROM"),
+    ("settings:\n  torque_enable: 1\n", "settings.torque_enable = 1", "run-time state alone"),
     ("settings:\n  max_torque: high\n", "settings.max_torque = 'high'", "register value"),
     ("model_number: 29\nsettings: {}\n", "model_number = 29", "AX-12A"),
     ("settings:\n  punch: 1\n  punch: 2\n", "duplicate key", "keep one"),

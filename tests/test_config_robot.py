@@ -147,6 +147,7 @@ BAD_ROBOTS: list[tuple[str, Callable[[dict[str, Any]], None], list[str], str]] =
      ["modules[1].lift.zero_offset_ticks = 300", "outside the joint limits 393..631"],
      "recalibrate"),
     ("n does not match modules", _drop_module, ["n_modules = 6", "5 entries"], "n_modules: 5"),
+    ("no modules", _set(("modules",), []), ["n_modules = 6", "0 entries"], "robots have 3..8"),
     ("n above 8", _set(("n_modules",), 9), ["n_modules = 9", "3..8"], "3..8"),
     ("n below 3", _set(("n_modules",), 2), ["n_modules = 2", "3..8"], "3..8"),
     ("non-numeric ticks", _set(("modules", 5, "body", "zero_offset_ticks"), "512a"),

@@ -59,7 +59,9 @@ def _is_firmware_file(path: Path) -> bool:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError):
         return False  # let the robot loader report the problem with its context
-    return isinstance(data, dict) and "settings" in data and "modules" not in data
+    if not isinstance(data, dict) or "modules" in data:
+        return False
+    return any(key in data for key in ("settings", "model_number", "angle_limits_from_robot"))
 
 
 def check_command(args: argparse.Namespace) -> int:

@@ -27,6 +27,10 @@ NOT_PROVISIONED = frozenset(
     {"id", "torque_enable", "led", "goal_position", "moving_speed", "torque_limit", "lock"}
 )
 """Writable items that are run-time state (or the id), never provisioned."""
+_NOT_PROVISIONED_FIX = {
+    "id": "remove it; use `robotctl firmware set-id` to change an id",
+    "lock": "remove it: Lock = 1 freezes the EEPROM until power-off, so robotctl never sets it",
+}
 PROVISIONABLE_ITEMS = tuple(
     name
     for name, entry in CONTROL_TABLE.items()
@@ -113,7 +117,9 @@ def load_firmware(path: str | Path | None = None) -> FirmwareConfig:
             if name in NOT_PROVISIONED:
                 raise settings_node.child(name).error(
                     "this item is run-time state (or the id), not a provisioned setting",
-                    "remove it; use `robotctl firmware set-id` to change an id",
+                    _NOT_PROVISIONED_FIX.get(
+                        name, "remove it: provisioning leaves run-time state alone"
+                    ),
                 )
     settings_node.mapping((), PROVISIONABLE_ITEMS)
     settings: list[tuple[str, int]] = []

@@ -324,9 +324,12 @@ def _load_safety(node: Node) -> SafetyConfig:
 def _load_modules(node: Node, n_modules: int, n_node: Node) -> tuple[ModuleConfig, ...]:
     node.sequence("list the modules head first, one `- lift: ...` entry per module")
     if len(node.value) != n_modules:
+        listed = len(node.value)
         raise n_node.error(
-            f"does not match the {len(node.value)} entries of `modules`",
-            f"set n_modules: {len(node.value)}, or list exactly {n_modules} modules",
+            f"does not match the {listed} entries of `modules`",
+            f"set n_modules: {listed}, or list exactly {n_modules} modules"
+            if MIN_MODULES <= listed <= MAX_MODULES
+            else f"list exactly {n_modules} modules (robots have {MIN_MODULES}..{MAX_MODULES})",
         )
     modules: list[ModuleConfig] = []
     seen_ids: dict[int, str] = {}
