@@ -464,6 +464,7 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
             "nothing was changed",
             "power-cycle it (the lock clears at power-up), then run set-id again",
         )
+    where = f"run `robotctl scan --ids {min(from_id, to_id)},{max(from_id, to_id)}` to see which"
     try:
         with contextlib.suppress(BusTimeout, CorruptPacket):  # ping at the new id decides
             bus.write(from_id, "id", to_id)
@@ -471,9 +472,17 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
         raise Interrupted(
             f"interrupted (Ctrl-C) while writing id {to_id} to servo {from_id}: it answers at "
             "one of the two ids",
-            f"run `robotctl scan --ids {min(from_id, to_id)},{max(from_id, to_id)}` to see which",
+            where,
         ) from None
-    moved = probe(bus, [to_id])
+    try:
+        moved = probe(bus, [to_id])
+        left = probe(bus, [from_id])
+    except KeyboardInterrupt:
+        raise Interrupted(
+            f"interrupted (Ctrl-C) while confirming that servo {from_id} took id {to_id}: it "
+            f"answers at one of the two ids (likely {to_id}: set-id would now call {to_id} taken)",
+            where,
+        ) from None
     if not moved.found:
         raise BusError(
             f"servo {from_id} did not take the new id {to_id}"
@@ -481,7 +490,6 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
             "check that its EEPROM is not locked (power-cycle it) and try again; "
             f"`robotctl scan --ids {from_id},{to_id}` shows where it answers",
         )
-    left = probe(bus, [from_id])
     if left.found or left.garbled:
         raise BusError(
             f"servo {from_id} now answers at id {to_id}, but something still answers at id "

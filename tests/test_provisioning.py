@@ -8,7 +8,7 @@ import pytest
 
 from robot_ctl import provisioning
 from robot_ctl.config import default_robot_path, load_firmware, load_robot
-from robot_ctl.errors import ConfigError, UsageError
+from robot_ctl.errors import ConfigError, Interrupted, UsageError
 from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus
 from robot_ctl.hal.control_table import CONTROL_TABLE
 from sim_backend.loopback import LoopbackBus
@@ -185,6 +185,23 @@ def test_set_id_never_gives_a_servo_the_id_of_one_at_status_return_level_0() -> 
         with pytest.raises(ConfigError, match="id 4 is already taken by a servo at Status"):
             provisioning.set_id(bus, 1, 4)
         assert bus.writes == []
+
+
+class CtrlCAfterTheIdWrite(CountingBus):
+    """The user's Ctrl-C lands as set-id pings the new id to confirm it."""
+
+    def ping(self, servo_id: int) -> PingInfo:
+        if any(item == "id" for _, item, _ in self.writes):
+            raise KeyboardInterrupt
+        return super().ping(servo_id)
+
+
+def test_ctrl_c_while_set_id_confirms_says_where_the_servo_may_answer() -> None:
+    """Once a bare 'interrupted', and the same set-id again called the new id 'taken'."""
+    bus = CtrlCAfterTheIdWrite(LoopbackBus(servos={1: AX12AServo(1)}))
+    with bus, pytest.raises(Interrupted, match="while confirming that servo 1 took id 9") as err:
+        provisioning.set_id(bus, 1, 9)
+    assert "robotctl scan --ids 1,9" in err.value.fix
 
 
 def test_set_id_on_a_locked_servo_says_locked_and_writes_nothing() -> None:
