@@ -132,3 +132,18 @@ def test_a_firmware_file_without_settings_is_checked_as_firmware(
     assert main(["config", "check", str(path)]) == ExitCode.CONFIG
     err = capsys.readouterr().err
     assert "missing key `settings`" in err and "modules" not in err, err
+
+
+def test_a_robot_using_the_factory_id_is_warned_about(
+    capsys: pytest.CaptureFixture[str], tmp_path
+) -> None:
+    """Every new AX-12A answers at id 1: one plugged into the robot's bus would share it."""
+    data = yaml.safe_load(default_robot_path(6).read_text())
+    data["modules"][2]["lift"]["servo_id"] = 1
+    path = tmp_path / "id1.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    assert main(["config", "check", str(path)]) == ExitCode.OK
+    err = capsys.readouterr().err
+    assert "module 3 lift uses servo id 1, the id every new AX-12A ships with" in err, err
+    assert main(["config", "check", str(default_robot_path(6))]) == ExitCode.OK
+    assert "warning" not in capsys.readouterr().err

@@ -260,3 +260,12 @@ def test_a_router_given_a_config_without_listen_endpoints_listens_on_loopback_on
     listening.write_text(f'{{ listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }} }}\n')
     flags.zenoh_config = str(listening)
     assert zs.endpoints(zs.config_from_args(flags, "router"), "listen") == [f"tcp/127.0.0.1:{port}"]
+
+
+def test_an_endpoint_given_twice_is_one_endpoint() -> None:
+    """`--zenoh-listen EP --zenoh-listen EP` once failed as "another process already listens
+    there": the session tried to listen on EP twice."""
+    ep = "tcp/127.0.0.1:17447"
+    config = zs.make_config(listen=[ep, ep], connect=[ep.replace("17447", "17448")] * 2)
+    assert zs.endpoints(config, "listen") == [ep]
+    assert zs.endpoints(config, "connect") == ["tcp/127.0.0.1:17448"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import yaml
@@ -19,6 +20,8 @@ from robot_ctl.config.firmware import FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, GaitParams, parse_gait
+
+FACTORY_ID = 1  # the id of every new AX-12A
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -86,6 +89,14 @@ def check_command(args: argparse.Namespace) -> int:
         gait_text = _gait_summary(robot, gait, args.freq) if gait is not None else None
         print(f"{path}: OK")  # only once the gait, if any, passed too: no OK before a refusal
         print(robot.summary())
+        if FACTORY_ID in robot.all_servo_ids():
+            module, kind, _ = robot.joint_by_id(FACTORY_ID)
+            print(
+                f"warning: module {module} {kind} uses servo id {FACTORY_ID}, the id every new "
+                "AX-12A ships with: a new servo plugged into this bus would share it (give it "
+                "another id with `robotctl firmware set-id`)",
+                file=sys.stderr,
+            )
         if gait_text is not None:
             print(gait_text)
     return ExitCode.OK

@@ -209,9 +209,16 @@ def make_config(
     """
     if mode is not None and mode not in MODES:
         raise UsageError(f"zenoh mode {mode!r} is not one of {', '.join(MODES)}")
-    listen_list = None if listen is None else [validate_endpoint(e, LISTEN_FLAG) for e in listen]
+    # An endpoint given twice is one endpoint (listening on it twice failed as "in use").
+    listen_list = (
+        None
+        if listen is None
+        else list(dict.fromkeys(validate_endpoint(e, LISTEN_FLAG) for e in listen))
+    )
     connect_list = (
-        None if connect is None else [validate_endpoint(e, CONNECT_FLAG) for e in connect]
+        None
+        if connect is None
+        else list(dict.fromkeys(validate_endpoint(e, CONNECT_FLAG) for e in connect))
     )
     if config_file is not None:
         config = _load_config_file(config_file)
