@@ -10,7 +10,7 @@ if TYPE_CHECKING:
     from robot_ctl.mocap.ingest import MocapIngest
 
 SILENCE_WARNING_S = 2.0  # a running stream without a frame for this long is reported
-SILENT_AT_END_S = 1.0  # a trial whose last this-many seconds have no frame lost its stream
+SILENT_AT_END_S = 1.0  # no frame in a trial's first or last this-many seconds: the stream was lost
 
 
 class StreamWatch:
