@@ -20,7 +20,7 @@ import zenoh
 from ports import free_port
 
 from robot_ctl import messages
-from robot_ctl.errors import UsageError
+from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.telemetry.publisher import TelemetryPublisher
 from robot_ctl.telemetry.session import (
     add_zenoh_flags,
@@ -400,11 +400,39 @@ def test_started_in_the_background_it_still_stops_on_sigint(command: str) -> Non
     flag = "--listen" if command == "router" else "--zenoh-listen"
     proc = Robotctl(command, flag, endpoint, sigint_ignored=True)
     try:
-        time.sleep(1.5)
+        assert "listening on" in proc.next_line(timeout_s=30.0)
         assert proc.proc.poll() is None, proc.stderr()
     finally:
         code = proc.stop(signal.SIGINT, timeout_s=10.0)
     assert code == 0
+
+
+START_UP_INTERRUPTED = """
+import os, signal, sys, time
+import robot_ctl.cli as cli
+real_build_parser = cli.build_parser
+def slow_start():  # the SIGINT arrives while the commands and zenoh are imported
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(10)
+    return real_build_parser()
+cli.build_parser = slow_start
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def test_started_in_the_background_a_sigint_while_it_starts_up_stops_it() -> None:
+    """A `kill -INT` that reaches a background job (SIGINT ignored from birth) before its
+    command has installed a handler (the imports take a second or more on a busy machine) is
+    not lost: the command says it was interrupted before it started, exit 130."""
+    result = subprocess.run(
+        [sys.executable, "-c", START_UP_INTERRUPTED, "router", "--listen", "tcp/127.0.0.1:1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    assert result.returncode == ExitCode.INTERRUPTED, result.stderr
+    assert "interrupted (Ctrl-C) before it started" in result.stderr
 
 
 def test_router_says_when_its_connect_endpoint_is_not_reached_then_when_it_is() -> None:

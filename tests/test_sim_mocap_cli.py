@@ -137,12 +137,14 @@ def test_sim_mocap_360_fps_for_10_s_has_no_frame_gaps() -> None:
 
 
 def test_sim_mocap_with_a_gait_streams_a_robot_moving_head_first() -> None:
-    stream = capture("4.1", 2.0, "--gait", "body60", "--freq", "1", "--modules", "6", "--mu", "0.3")
+    stream = capture("4.1", 3.0, "--gait", "body60", "--freq", "1", "--modules", "6", "--mu", "0.3")
     frames = stream.frames
     head_start = frames[0].labeled_markers[0].pos[0]
     head_end = frames[-1].labeled_markers[0].pos[0]
-    assert head_end - head_start > 0.2, (head_start, head_end)
-    assert stream.summary["distance_m"] > 0.2, stream.summary
+    # After the ramp, about two cycles of 45 cm; a starved host (CI beside other jobs on two
+    # cores) runs the world's servo clock slow, so ask only for a clear head-first walk.
+    assert head_end - head_start > 0.15, (head_start, head_end, stream.summary)
+    assert stream.summary["distance_m"] > 0.15, stream.summary
     assert {"frames_stale", "frames_waited", "max_stale_s"} <= set(stream.summary)
 
 

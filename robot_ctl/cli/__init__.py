@@ -47,9 +47,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of `robotctl`; returns the exit code (see `robot_ctl.errors.ExitCode`).
 
     SIGTERM and SIGHUP (a closed terminal or ssh session; not under `nohup`) act as Ctrl-C in
-    every command, so each ends as its Ctrl-C path says (what was written, exit 130, a
-    finished file) instead of being killed outright; commands that run until stopped install
-    their own handlers for the time they run.
+    every command, and so does SIGINT when the command was started with it ignored (a
+    script's background job), so each ends as its Ctrl-C path says (what was written, exit
+    130, a finished file) instead of being killed outright or not at all; commands that run
+    until stopped install their own handlers for the time they run.
     """
     previous = _signals_as_ctrl_c()
     try:
@@ -70,7 +71,13 @@ def _signals_as_ctrl_c() -> dict[int, object]:
     from robot_ctl.cli.signals import stop_signals
 
     wanted = [sig for sig in stop_signals() if sig is not signal.SIGINT]  # Python's own already
-    return {sig: signal.signal(sig, interrupt) for sig in wanted}
+    previous = {sig: signal.signal(sig, interrupt) for sig in wanted}
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        # A script's background job (`robotctl router &`) starts with SIGINT ignored, and Python
+        # then installs no handler: `kill -INT` must still stop it, also while it starts up,
+        # before a command that runs until stopped installs its own.
+        previous[signal.SIGINT] = signal.signal(signal.SIGINT, signal.default_int_handler)
+    return previous
 
 
 def _main(argv: Sequence[str] | None) -> int:
