@@ -34,6 +34,7 @@ from robot_ctl.errors import ConfigError, ExitCode, Interrupted, RobotCtlError, 
 from robot_ctl.hal.bus import PingInfo, ServoBus
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, BAUD_RATES, MAX_ID, item
 from robot_ctl.hal.errors import BusError, BusTimeout, CorruptPacket, PingOnly
+from robot_ctl.interrupts import interrupt_cause
 
 AREAS = ("EEPROM", "RAM")
 ATTEMPTS = 3
@@ -234,7 +235,7 @@ class ApplyIncomplete(RobotCtlError):
     def after(self, earlier: Sequence[SettingDiff]) -> ApplyIncomplete:
         """The same stop, its account counting `earlier` (written before this apply began:
         the servos handled at another baud rate) as written too."""
-        return _incomplete(
+        return incomplete(
             self.cause,
             self.exit_code,
             [*earlier, *self.written, *self.pending],
@@ -256,46 +257,93 @@ def write_plan(differences: Sequence[SettingDiff]) -> list[SettingDiff]:
     return plan
 
 
+@dataclass(frozen=True)
+class ApplyPlan:
+    """What `apply` will write to a set of servos, found by `plan_apply`: `restored` were
+    already written (Status Return Level 2 to servos that answered PING only), `todo` differ
+    and are written in `write_plan` order."""
+
+    restored: list[SettingDiff]
+    todo: list[SettingDiff]
+
+
+def plan_apply(
+    bus: ServoBus,
+    robot: RobotConfig,
+    firmware: FirmwareConfig,
+    areas: Iterable[str] = AREAS,
+    ids: Sequence[int] | None = None,
+) -> ApplyPlan:
+    """Find what `apply` would write to the robot's servos (or `ids`), writing nothing but
+    Status Return Level 2 to servos that answer PING only (`restore_status_replies`: no setting
+    of theirs can be read otherwise). ConfigError when a servo with an EEPROM item to write has
+    its Lock set."""
+    restored = restore_status_replies(bus, robot, ids)
+    todo = diff(bus, robot, firmware, areas, ids)
+    refuse_locked(bus, robot, write_plan(todo), restored)
+    return ApplyPlan(restored, todo)
+
+
+def refuse_locked(
+    bus: ServoBus,
+    robot: RobotConfig,
+    plan: Sequence[SettingDiff],
+    restored: Sequence[SettingDiff] = (),
+) -> None:
+    """ConfigError naming every servo with an EEPROM item in `plan` whose Lock is set (its
+    EEPROM takes no write until power-off); `restored` is what was written before the check."""
+    eeprom_servos = sorted({e.servo_id for e in plan if e.area == "EEPROM"})
+    locked = [i for i in eeprom_servos if retrying(lambda i=i: bus.read(i, "lock"))]
+    if not locked:
+        return
+    labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in locked)
+    written = (
+        "nothing was written but Status Return Level 2 to servo(s) "
+        + _ids_text(e.servo_id for e in restored)
+        + " (so that they answer)"
+        if restored
+        else "nothing was written"
+    )
+    raise ConfigError(
+        f"servo(s) {labels} have their EEPROM locked (Lock = 1); {written}",
+        "power-cycle the robot (Lock clears only at power-off), then apply again",
+    )
+
+
 def apply(
     bus: ServoBus,
     robot: RobotConfig,
     firmware: FirmwareConfig,
     areas: Iterable[str] = AREAS,
-    differences: Sequence[SettingDiff] | None = None,
     ids: Sequence[int] | None = None,
+    planned: ApplyPlan | None = None,
 ) -> list[SettingDiff]:
-    """Write only the items that differ (from `differences`, else a fresh `diff`); return them.
+    """Write only the items that differ (`planned`, else a fresh `plan_apply`); return them.
 
     Order: `write_plan`. Before the first write every servo with an EEPROM item to write is
-    checked for a set Lock (ConfigError, nothing written). Each written item (except the baud
-    rate) is read back; a mismatch raises BusError. Any stop after the first write (bus fault,
-    alarm, Ctrl-C) raises ApplyIncomplete listing what was and was not written. Servos that
-    answer PING only get Status Return Level 2 first (`restore_status_replies`, returned too).
+    checked for a set Lock (ConfigError, nothing written; done by `plan_apply`). Each written
+    item (except the baud rate) is read back; a mismatch raises BusError. Any stop after the
+    first write (bus fault, alarm, Ctrl-C) raises ApplyIncomplete listing what was and was not
+    written. Servos that answer PING only get Status Return Level 2 first (returned too).
     """
-    restored = [] if differences is not None else restore_status_replies(bus, robot, ids)
-    todo = list(differences) if differences is not None else diff(bus, robot, firmware, areas, ids)
-    plan = write_plan(todo)
-    eeprom_servos = sorted({e.servo_id for e in plan if e.area == "EEPROM"})
-    locked = [i for i in eeprom_servos if retrying(lambda i=i: bus.read(i, "lock"))]
-    if locked:
-        labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in locked)
-        raise ConfigError(
-            f"servo(s) {labels} have their EEPROM locked (Lock = 1); nothing was written",
-            "power-cycle the robot (Lock clears only at power-off), then apply again",
-        )
+    if planned is None:
+        planned = plan_apply(bus, robot, firmware, areas, ids)
+    plan = write_plan(planned.todo)
     written: list[SettingDiff] = []
     try:
         for entry in plan:
             _write_setting(bus, entry)
             written.append(entry)
     except KeyboardInterrupt:
-        raise _incomplete("interrupted (Ctrl-C)", ExitCode.INTERRUPTED, plan, written) from None
+        raise incomplete(
+            f"interrupted ({interrupt_cause()})", ExitCode.INTERRUPTED, plan, written
+        ) from None
     except RobotCtlError as err:
-        raise _incomplete(str(err), err.exit_code, plan, written) from err
-    return restored + todo
+        raise incomplete(str(err), err.exit_code, plan, written) from err
+    return planned.restored + planned.todo
 
 
-def _incomplete(
+def incomplete(
     cause: str, exit_code: ExitCode, plan: Sequence[SettingDiff], written: Sequence[SettingDiff]
 ) -> ApplyIncomplete:
     pending = list(plan[len(written) :])
@@ -470,8 +518,8 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
             bus.write(from_id, "id", to_id)
     except KeyboardInterrupt:
         raise Interrupted(
-            f"interrupted (Ctrl-C) while writing id {to_id} to servo {from_id}: it answers at "
-            "one of the two ids",
+            f"interrupted ({interrupt_cause()}) while writing id {to_id} to servo {from_id}: it "
+            "answers at one of the two ids",
             where,
         ) from None
     try:
@@ -479,8 +527,9 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
         left = probe(bus, [from_id])
     except KeyboardInterrupt:
         raise Interrupted(
-            f"interrupted (Ctrl-C) while confirming that servo {from_id} took id {to_id}: it "
-            f"answers at one of the two ids (likely {to_id}: set-id would now call {to_id} taken)",
+            f"interrupted ({interrupt_cause()}) while confirming that servo {from_id} took id "
+            f"{to_id}: it answers at one of the two ids (likely {to_id}: set-id would now call "
+            f"{to_id} taken)",
             where,
         ) from None
     if not moved.found:

@@ -237,6 +237,43 @@ def test_locked_servo_is_refused_before_any_write(
     assert count[0] == 0
 
 
+def test_a_locked_servo_at_another_baud_rate_is_refused_before_any_write(
+    u2d2: VirtualU2D2, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The servos at the firmware's rate are written first; a Lock found only when the servo
+    at the other rate was reached came after ten servos' EEPROM writes, and the refusal said
+    'nothing was written'. Every group is checked before the first write."""
+    fw = tmp_path / "fw.yaml"
+    fw.write_text("settings:\n  return_delay_time: 0\n  baud_rate: 1\n")
+    count = on_write(u2d2, 10**9, lambda: None)
+    odd = u2d2.servos[6]
+    with u2d2.lock:
+        odd.memory[4] = 34  # servo 6 at 57600
+        odd.memory[47] = 1  # and its EEPROM locked
+    argv = firmware("apply", u2d2.port_path, "--firmware", str(fw), "--baud", "57600")
+    assert main(argv) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert "6 (m2.retract) have their EEPROM locked" in err and "nothing was written" in err
+    assert count[0] == 0
+    assert all(u2d2.servos[i].memory[5] != 0 for i in ROBOT.all_servo_ids())
+
+
+def test_a_sigterm_mid_apply_is_named_in_its_account(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """SIGTERM acts as Ctrl-C in every command; the account of a stopped apply said
+    'interrupted (Ctrl-C)' all the same."""
+    on_write(u2d2, 3, lambda: os.kill(os.getpid(), signal.SIGTERM))
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.INTERRUPTED
+    err = capsys.readouterr().err
+    assert "Cause: interrupted (SIGTERM)" in err, err
+    assert main(firmware("diff", u2d2.port_path, "--json")) == ExitCode.OK  # a later command
+    capsys.readouterr()
+    on_write(u2d2, 1, lambda: os.kill(os.getpid(), signal.SIGINT))
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.INTERRUPTED
+    assert "Cause: interrupted (Ctrl-C)" in capsys.readouterr().err
+
+
 def test_dry_run_lists_the_plan_and_writes_nothing(
     u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -12,6 +12,7 @@ from types import FrameType
 
 from robot_ctl import __version__
 from robot_ctl.errors import ExitCode, RobotCtlError
+from robot_ctl.interrupts import forget_stop_signals, interrupt_cause, note_stop_signal
 
 # Each module defines `register(subparsers)`, adding its sub-commands with a `func(args) -> int`.
 COMMAND_MODULES = (
@@ -52,6 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     130, a finished file) instead of being killed outright or not at all; commands that run
     until stopped install their own handlers for the time they run.
     """
+    forget_stop_signals()
     previous = _signals_as_ctrl_c()
     try:
         return _main(argv)
@@ -60,12 +62,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             signal.signal(sig, handler)
 
 
-_received: list[str] = []  # the stop signal that became the KeyboardInterrupt, if not SIGINT
-
-
 def _signals_as_ctrl_c() -> dict[int, object]:
     def interrupt(signum: int, frame: FrameType | None) -> None:
-        _received.append(signal.Signals(signum).name)
+        note_stop_signal(signal.Signals(signum).name)
         raise KeyboardInterrupt
 
     from robot_ctl.cli.signals import stop_signals
@@ -84,7 +83,7 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         parser = build_parser()  # imports every command: the first half second of a start
     except KeyboardInterrupt:
-        _tell(f"robotctl: interrupted ({_cause()}) before it started")
+        _tell(f"robotctl: interrupted ({interrupt_cause()}) before it started")
         return ExitCode.INTERRUPTED
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -98,7 +97,7 @@ def _main(argv: Sequence[str] | None) -> int:
     except KeyboardInterrupt:
         # Commands that run until stopped (run's trial, monitor, router, sim) handle Ctrl-C
         # themselves and exit 0; anywhere else it cut the work short.
-        _tell(f"robotctl {args.command}: interrupted ({_cause()}) before it finished")
+        _tell(f"robotctl {args.command}: interrupted ({interrupt_cause()}) before it finished")
         return ExitCode.INTERRUPTED
     except BrokenPipeError:  # `robotctl ... | head`: the reader left; not an error of ours
         devnull = os.open(os.devnull, os.O_WRONLY)
@@ -114,8 +113,3 @@ def _tell(text: str) -> None:
     except OSError:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stderr.fileno())
-
-
-def _cause() -> str:
-    """What interrupted the command, for its last line: Ctrl-C or the stop signal's name."""
-    return _received[-1] if _received else "Ctrl-C"

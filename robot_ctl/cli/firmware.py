@@ -29,6 +29,7 @@ from robot_ctl.config.robot import RobotConfig
 from robot_ctl.errors import ConfigError, ExitCode, Interrupted, RobotCtlError, UsageError
 from robot_ctl.hal.bus import ServoBus
 from robot_ctl.hal.errors import BusError
+from robot_ctl.interrupts import interrupt_cause
 
 AREA_CHOICES = {"all": provisioning.AREAS, "eeprom": ("EEPROM",), "ram": ("RAM",)}
 
@@ -182,15 +183,44 @@ def _servos_by_rate(
 def _run(
     args: argparse.Namespace, action: Action
 ) -> tuple[RobotConfig, FirmwareConfig, list[provisioning.SettingDiff]]:
+    """`action` (reads only) on each group of servos at its bus rate; the results joined."""
     robot, firmware = _configs(args)
     out: list[provisioning.SettingDiff] = []
     for rate, ids in _servos_by_rate(args, robot, firmware).items():
         with open_bus(args, rate) as bus:
-            try:
-                out += action(bus, robot, firmware, ids)
-            except provisioning.ApplyIncomplete as err:  # its account must hold every group's
-                raise err.after(out) if out else err from err.__cause__
+            out += action(bus, robot, firmware, ids)
     return robot, firmware, out
+
+
+def _apply_all(
+    args: argparse.Namespace, areas: tuple[str, ...]
+) -> tuple[RobotConfig, FirmwareConfig, list[provisioning.SettingDiff]]:
+    """`provisioning.apply` on each group of servos at its bus rate. Every group is planned
+    and checked for a set Lock before the first write at any rate, and a stop in a later group
+    accounts for the writes made in the earlier ones."""
+    robot, firmware = _configs(args)
+    groups = _servos_by_rate(args, robot, firmware)
+    plans: dict[int, provisioning.ApplyPlan] = {}
+    for rate, ids in groups.items():
+        with open_bus(args, rate) as bus:
+            plans[rate] = provisioning.plan_apply(bus, robot, firmware, areas, ids)
+    written: list[provisioning.SettingDiff] = []
+    for rate, ids in groups.items():
+        try:
+            with open_bus(args, rate) as bus:
+                written += provisioning.apply(bus, robot, firmware, areas, ids, plans[rate])
+        except provisioning.ApplyIncomplete as err:  # its account must hold every group's
+            raise err.after(written) if written else err from err.__cause__
+        except (RobotCtlError, KeyboardInterrupt) as err:  # before this group's first write
+            if not written:
+                raise
+            plan = [*written, *provisioning.write_plan(plans[rate].todo)]
+            if isinstance(err, KeyboardInterrupt):
+                cause, code = f"interrupted ({interrupt_cause()})", ExitCode.INTERRUPTED
+            else:
+                cause, code = str(err), err.exit_code
+            raise provisioning.incomplete(cause, code, plan, written) from None
+    return robot, firmware, written
 
 
 def diff_command(args: argparse.Namespace) -> int:
@@ -213,9 +243,7 @@ def apply_command(args: argparse.Namespace) -> int:
     areas = AREA_CHOICES[args.area]
     if args.dry_run:
         return _dry_run(args, areas)
-    robot, firmware, written = _run(
-        args, lambda b, r, f, i: provisioning.apply(b, r, f, areas, None, i)
-    )
+    robot, firmware, written = _apply_all(args, areas)
     n = len(robot.all_servo_ids())
     moved = firmware.baud_rate_bps is not None and any(d.item == "baud_rate" for d in written)
     # What was written is told first: the check at a new baud rate may still fail or be cut.
@@ -276,8 +304,8 @@ def _confirm_new_rate(
             left = provisioning.verify(bus, robot, firmware, areas)
     except KeyboardInterrupt:
         raise Interrupted(
-            f"interrupted (Ctrl-C) while checking the servos at the new baud rate {rate} bit/s: "
-            "the settings above were written and the baud-rate change sent",
+            f"interrupted ({interrupt_cause()}) while checking the servos at the new baud rate "
+            f"{rate} bit/s: the settings above were written and the baud-rate change sent",
             again,
         ) from None
     except RobotCtlError as err:
