@@ -12,6 +12,7 @@ from robot_ctl.cli import main
 from robot_ctl.errors import DataError
 from robot_ctl.record import TrialRecorder
 from robot_ctl.record.info import frame_number_accounting, trial_info
+from robot_ctl.record.writer import encode_raw_mocap
 
 T0 = 2_000_000_000_000
 FRAME_NS = 2_777_778  # 360 FPS
@@ -97,6 +98,37 @@ def test_info_reports_a_mocap_stream_that_began_late_or_stopped_early(
     _trial(tmp_path / "whole.mcap")  # frames over the whole trial: neither is reported
     whole = trial_info(tmp_path / "whole.mcap")["mocap"]
     assert "silent_at_start_s" not in whole and "silent_at_end_s" not in whole
+
+
+def test_info_measures_silence_within_the_trial_so_frames_that_came_late_are_no_silence(
+    tmp_path: Path,
+) -> None:
+    """`/mocap` carries exposure times, `/mocap/raw` arrival times. A loaded sender whose
+    frames all arrived 1.5 s late (exposures cover the whole trial) was reported as a stream
+    that stopped 1.5 s before the end: the raw datagrams lengthened the trial. One that did
+    stop still is."""
+
+    def trial(path: Path, last_arrival_s: float) -> dict:
+        with TrialRecorder(path, {"gait": "body60"}) as rec:
+            for tick in range(1001):  # 5 s of commands
+                t = T0 + tick * 5_000_000
+                body = {"tick": tick, "phase": 0.0, "cycle": 0.0, "ids": [1], "goal_rad": [0.0]}
+                rec.log("cmd", messages.encode("cmd", body, t), t)
+            for frame in range(5 * 360):  # exposures over the whole trial
+                exposure = T0 + frame * FRAME_NS
+                arrival = exposure + 1_500_000_000
+                if arrival > T0 + last_arrival_s * 1e9:
+                    break
+                body = {"frame_number": frame, "labeled_markers": []}
+                rec.log("mocap", messages.encode("mocap", body, exposure), exposure)
+                raw = encode_raw_mocap(b"\x07\x00\x00\x00", arrival, ("127.0.0.1", 1511))
+                rec.log("mocap/raw", raw, arrival)
+        return trial_info(path)["mocap"]
+
+    late = trial(tmp_path / "late.mcap", last_arrival_s=6.5)
+    assert "silent_at_end_s" not in late and "silent_at_start_s" not in late, late
+    stopped = trial(tmp_path / "stopped.mcap", last_arrival_s=3.0)  # exposures end at 1.5 s
+    assert stopped["silent_at_end_s"] == pytest.approx(3.5, abs=0.01), stopped
 
 
 def test_info_command_text_and_json(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

@@ -26,6 +26,8 @@ from robot_ctl.record.writer import (
 )
 
 MOCAP_TOPIC = "/mocap"
+RAW_MOCAP_TOPIC = "/mocap/raw"
+CONTROLLER_TOPICS = ("/cmd", "/state", "/loop", "/event")
 # A mocap interval longer than this many median intervals counts as a time gap.
 GAP_FACTOR = 1.5
 MAX_LISTED_GAPS = 20
@@ -105,17 +107,23 @@ def _short(value: str, limit: int = MAX_SHOWN_VALUE_CHARS) -> str:
     return f"{value[:limit]}… ({len(value)} characters; --json shows all)"
 
 
-def _mocap_summary(mocap: _MocapStats, start_ns: int, end_ns: int) -> dict[str, Any]:
-    """Frame and time accounting of `/mocap`; `start_ns`..`end_ns` span every topic, so a
-    stream that began late or stopped early shows as silence at the trial's start or end."""
+def _mocap_summary(
+    mocap: _MocapStats, start_ns: int, silence: tuple[tuple[int, int], tuple[int, int]] | None
+) -> dict[str, Any]:
+    """Frame and time accounting of `/mocap` (gap times from `start_ns`, the file's start).
+
+    `silence` is ((trial start, end), (first, last frame time)) in ns, like measured with
+    like (`_silence_spans`): a stream that began late or stopped early shows as silence at
+    the trial's start or end."""
     frames, times = mocap.frames, mocap.times
     out: dict[str, Any] = {"frames": len(times)}
     if frames:
         out.update(first_frame=frames[0], last_frame=frames[-1], **frame_number_accounting(frames))
-    if times:
+    if silence is not None:
+        (trial_start, trial_end), (first, last) = silence
         for key, silent_ns in (
-            ("silent_at_start_s", min(times) - start_ns),
-            ("silent_at_end_s", end_ns - max(times)),
+            ("silent_at_start_s", first - trial_start),
+            ("silent_at_end_s", trial_end - last),
         ):
             if silent_ns > SILENT_AT_END_S * 1e9:
                 out[key] = silent_ns / 1e9
@@ -136,6 +144,29 @@ def _mocap_summary(mocap: _MocapStats, start_ns: int, end_ns: int) -> dict[str, 
             ],
         )
     return out
+
+
+def _silence_spans(
+    stats: dict[str, _TopicStats], mocap: _MocapStats
+) -> tuple[tuple[int, int], tuple[int, int]] | None:
+    """((trial start, end), (first, last frame)) ns for `_mocap_summary`; None without frames.
+
+    With the controller's topics (`run`), the trial is their span and frames count by their
+    `/mocap` time (mid-exposure on the controller's clock): frames that arrived late are no
+    silence, and the raw datagrams received after the trial's last message do not lengthen it.
+    Without them (`mocap record`) the recording is the span of every topic and frames count
+    by their `/mocap/raw` arrival, when recorded."""
+    if not mocap.times:
+        return None
+    exposures = (min(mocap.times), max(mocap.times))
+    controller = [stats[t] for t in CONTROLLER_TOPICS if t in stats and stats[t].count]
+    if controller:
+        trial = (min(s.first_ns for s in controller), max(s.last_ns for s in controller))
+        return trial, exposures
+    active = [s for s in stats.values() if s.count]
+    whole = (min(s.first_ns for s in active), max(s.last_ns for s in active))
+    raw = stats.get(RAW_MOCAP_TOPIC)
+    return whole, ((raw.first_ns, raw.last_ns) if raw is not None and raw.count else exposures)
 
 
 def _decode_json_values(values: dict[str, str]) -> dict[str, Any]:
@@ -223,7 +254,7 @@ def trial_info(path: Path | str) -> dict[str, Any]:
             not in (TRIAL_METADATA, TRIAL_END_METADATA, RECOVERY_METADATA, TRIAL_ABORT_METADATA)
         },
         "topics": topics,
-        "mocap": _mocap_summary(mocap, start_ns, end_ns),
+        "mocap": _mocap_summary(mocap, start_ns, _silence_spans(stats, mocap)),
         "recorder_dropped": recorder_dropped,
         "attachments": attachments,
     }
