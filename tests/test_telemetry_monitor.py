@@ -164,6 +164,11 @@ def test_infinite_and_nan_numbers_show_as_a_dash_and_keep_the_robot_shown() -> N
     text = "\n".join(model.render(t))
     assert "tick -" in text and "overruns -" in text and "unreadable" not in text, text
     assert "overruns -" in model.status_line(t)
+    # A JSON integer beyond a double (valid JSON) ended a logging monitor's status line.
+    huge = "1" + "0" * 400
+    model.on_sample("robotctl/n8/loop", f'{{"lateness_p99_us":{huge},"hz":200}}'.encode(), t)
+    assert "lateness p99 - µs" in model.status_line(t)
+    assert "unreadable" not in "\n".join(model.render(t))
 
 
 def test_control_characters_from_a_publisher_never_reach_the_terminal() -> None:

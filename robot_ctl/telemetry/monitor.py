@@ -193,11 +193,14 @@ class MonitorModel:
         for name in sorted(self.robots):
             view = self.robots[name]
             loop = view.last_loop or {}
-            parts.append(
-                f"{name} {_alive_word(view.alive)} cmd {view.cmd_rate_hz(now):.0f} Hz "
-                f"lateness p99 {_num(loop.get('lateness_p99_us'), '.0f')} µs "
-                f"overruns {_num(loop.get('overruns'), 'd')} faults {view.faults}"
-            )
+            try:
+                parts.append(
+                    f"{name} {_alive_word(view.alive)} cmd {view.cmd_rate_hz(now):.0f} Hz "
+                    f"lateness p99 {_num(loop.get('lateness_p99_us'), '.0f')} µs "
+                    f"overruns {_num(loop.get('overruns'), 'd')} faults {view.faults}"
+                )
+            except (TypeError, ValueError, KeyError, AttributeError, OverflowError):
+                parts.append(f"{name} (unreadable message fields)")
         return printable(" | ".join(parts))
 
 
@@ -222,7 +225,10 @@ def _num(value: Any, fmt: str) -> str:
         return "-"
     if fmt.endswith("d"):
         return format(int(value), fmt)
-    return format(float(value), fmt)
+    try:
+        return format(float(value), fmt)
+    except OverflowError:  # a JSON integer beyond a double
+        return "-"
 
 
 def _deg(values: Any, limit: int = _MAX_GOALS_SHOWN) -> str:
