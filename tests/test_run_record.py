@@ -185,6 +185,30 @@ def test_a_mocap_data_port_in_use_refuses_the_run_naming_its_flag(tmp_path) -> N
     assert list(tmp_path.glob("*.mcap")) == []
 
 
+def test_a_simulated_mocap_data_port_in_use_names_the_mocap_sim_flag(tmp_path) -> None:
+    """With --mocap-sim the fix said 'pass a free --data-port and make Motive stream to it':
+    run has no --data-port, and the simulator has no Motive."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        proc = subprocess.run(
+            [
+                sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body45",
+                "--modules", "4", "--cycles", "1", "--no-telemetry", "--record", str(tmp_path),
+                "--mocap-sim", f"0:{port}",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )  # fmt: skip
+    assert proc.returncode == ExitCode.USAGE, proc.stderr
+    assert f"data port {port} is in use" in proc.stderr, proc.stderr
+    assert "--mocap-sim CMD_PORT:DATA_PORT" in proc.stderr, proc.stderr
+    assert "Motive" not in proc.stderr and "--data-port" not in proc.stderr
+    assert "torque" not in proc.stdout.lower(), proc.stdout
+    assert list(tmp_path.glob("*.mcap")) == []
+
+
 def test_a_stuck_subscriber_gives_no_false_mocap_silence_warning(tmp_path) -> None:
     """A remote subscriber whose callback blocks holds up the zenoh session's close for seconds:
     that time was once counted as mocap silence ('the mocap stream stopped 2 s before the end')

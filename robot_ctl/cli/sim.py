@@ -470,7 +470,13 @@ class SimRun:
 
         if self.process.mocap is None or self.process.command_port is None:
             return None
-        return MocapTarget("127.0.0.1", self.process.command_port, int(self.process.data_port or 0))
+        return MocapTarget(
+            "127.0.0.1",
+            self.process.command_port,
+            int(self.process.data_port or 0),
+            data_port_flag="data port in --mocap-sim CMD_PORT:DATA_PORT (0:0 picks free ports)",
+            simulated=True,
+        )
 
     def __enter__(self) -> SimRun:
         try:

@@ -43,6 +43,7 @@ class MocapTarget:
     multicast_group: str | None = None
     local_ip: str | None = None
     data_port_flag: str = "--data-port"  # the command's flag for data_port, named in fixes
+    simulated: bool = False  # the simulated OptiTrack (no Motive to set up)
 
 
 def parse_mocap_target(text: str) -> MocapTarget:
@@ -125,7 +126,8 @@ class MocapIngest:
             return UsageError(
                 f"data port {self.target.data_port} is in use on this computer (another "
                 "robotctl mocap record, robotctl run --mocap or NatNet client?)",
-                f"stop the other client, or pass a free {flag} and make Motive stream to it",
+                f"stop the other client, or pass a free {flag}"
+                + ("" if self.target.simulated else " and make Motive stream to it"),
             )
         if self.target.local_ip is None:
             return MocapError(err.message, f"pick a free {flag}")
