@@ -55,6 +55,7 @@ import numpy as np
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.safety import SlewLimiter, check_gait
+from robot_ctl.control.trial import ticks_for_cycles
 from robot_ctl.gait import GaitGenerator, GaitParams
 from robot_ctl.hal.units import NO_LOAD_MAX_RPM, RAD_PER_TICK, SPEED_RPM_PER_UNIT
 from robot_ctl.model import se2
@@ -975,7 +976,7 @@ def simulate_trial(
     slew = SlewLimiter.for_robot(robot)
     step = config.step_s
     period = 1.0 / hz
-    gait_ticks = round(cycles * hz / freq_hz)
+    gait_ticks = ticks_for_cycles(cycles, hz, freq_hz)
     total_ticks = len(ramp) + gait_ticks
     t_gait = len(ramp) * period
     end_t = total_ticks * period + 0.02

@@ -95,7 +95,7 @@ def test_run_sim_at_a_frequency_the_capped_servos_cannot_follow_prints_the_loss(
 
 
 def test_run_sim_with_uncapped_servos_says_how_to_see_the_lag_the_robot_would_have() -> None:
-    # One cycle at 1.5 Hz is 133 ticks at 200 Hz (133.3 rounded): still one whole cycle measured.
+    # One cycle at 1.5 Hz is 134 ticks at 200 Hz (133.3 rounded up): one whole cycle measured.
     proc, m = run_sim("--gait", "body60", "--freq", "1.5", "--cycles", "1")
     assert len(m["steps"].split()) == 1 and "over 1.00 gait cycles" in proc.stdout, proc.stdout
     assert "warning: gait body60 at 1.5 Hz" in proc.stderr, proc.stderr

@@ -90,10 +90,16 @@ class TrialPlan:
         """Number of gait ticks (after the ramp in), or None to run until stopped. `cycles` is
         rounded up to a whole tick, so that the gait completes every cycle asked for."""
         if self.cycles is not None:
-            return math.ceil(self.cycles * self.hz / self.freq_hz - 1e-9)
+            return ticks_for_cycles(self.cycles, self.hz, self.freq_hz)
         if self.duration_s is not None:
             return round(self.duration_s * self.hz)
         return None
+
+
+def ticks_for_cycles(cycles: float, hz: float, freq_hz: float) -> int:
+    """Gait ticks at `hz` set points per second for `cycles` gait cycles at `freq_hz`, rounded
+    up to a whole tick so that the gait completes every cycle asked for."""
+    return math.ceil(cycles * hz / freq_hz - 1e-9)
 
 
 @dataclass
