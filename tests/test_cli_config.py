@@ -117,7 +117,7 @@ def test_check_with_gait_says_what_run_would_say(capsys: pytest.CaptureFixture[s
     """The same --freq range as `run`, and `run`'s warning when a joint cannot keep up."""
     assert main(["config", "check", "--gait", "body60", "--freq", "1.5"]) == ExitCode.OK
     out = capsys.readouterr().out
-    assert "warning: gait body60 at 1.5 Hz" in out and "at most 0.94 Hz keeps up" in out, out
+    assert "warning: gait body60 at 1.5 Hz" in out and "at most 0.939 Hz keeps up" in out, out
     for freq in ("6", "0.0009"):
         assert main(["config", "check", "--gait", "body60", "--freq", freq]) == ExitCode.USAGE
         assert "outside 0.001..5" in capsys.readouterr().err

@@ -14,6 +14,7 @@ from robot_ctl.control.safety import (
     CHECK_NAMES,
     check_gait,
     clearances,
+    hz_at_most,
     segment_distances,
     servo_speed_warning,
 )
@@ -119,6 +120,18 @@ def test_high_body_with_high_leg_amplitude_is_refused(n: int) -> None:
     assert "lower the body or leg amplitude" in err.value.fix
 
 
+@pytest.mark.parametrize("n", [4, 5, 6, 7, 8])
+def test_the_preset_list_is_right_that_the_shipped_robots_refuse_hybrid60_15(n: int) -> None:
+    """`gait list` offers hybrid60_15 (the paper's n = 4 optimum) and says the shipped robots
+    refuse it; if a geometry change lets it pass, the list must say so."""
+    from robot_ctl.gait.names import list_gaits
+
+    (preset,) = [g for g in list_gaits() if g.name == "hybrid60_15"]
+    assert "shipped robots" in preset.description and "refuse it" in preset.description
+    with pytest.raises(UnsafeGaitError, match="legs of modules"):
+        check_gait(ROBOTS[n], GaitGenerator(preset.params, n))
+
+
 def test_refusal_names_the_modules_phase_and_clearance_of_the_worst_approach() -> None:
     robot = ROBOTS[6]
     gen = gait("hybrid60_30", 60, 30, 6)
@@ -135,6 +148,12 @@ def test_refusal_names_the_modules_phase_and_clearance_of_the_worst_approach() -
     assert CHECK_NAMES[check].format(i=pair + 1, j=pair + 2) in err.value.message
     assert f"at phase {360 * k / 720:.1f} deg" in err.value.message
     assert f"(clearance {c[k, pair, check]:.4f} m" in err.value.message
+    # The worst legs' centre lines meet: 'overlap by 0.0120 m' was only twice the leg radius.
+    assert c[k, pair, check] == pytest.approx(-robot.geometry.leg_width_m)
+    assert "cross (their centre lines meet)" in err.value.message
+    with pytest.raises(UnsafeGaitError) as near:  # surfaces within the clearance, not crossing
+        check_gait(ROBOTS[8], gait("hybrid60_15", 60, 15, 8))
+    assert "overlap by 0.0050 m" in near.value.message, near.value.message
 
 
 def test_joint_limit_refusal_names_module_joint_phase_value_and_limit() -> None:
@@ -161,6 +180,20 @@ def test_lift_angle_beyond_a_narrowed_lift_limit_is_refused(tmp_path: Path) -> N
         load_robot(path)  # caught at load time already: lift_angle must fit every lift joint
 
 
+def test_a_lift_angle_at_the_limit_shown_for_its_joint_is_accepted(tmp_path: Path) -> None:
+    """Limits 393..631 show as ±34.9°; lift_angle_deg 34.9 (631.007 ticks unrounded, 631 sent)
+    was refused with 'needs ticks 393..631 but the limits are 393..631'."""
+    data = yaml.safe_load(default_robot_path(4).read_text())
+    data["lift_angle_deg"] = 34.9
+    path = tmp_path / "robot.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    check_gait(load_robot(path), gait("leg20", 0, 20, 4))
+    data["lift_angle_deg"] = 35.1  # 632 ticks: beyond
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    with pytest.raises(ConfigError, match=r"needs ticks 392\.\.632 but the limits are 393\.\.631"):
+        load_robot(path)
+
+
 def test_speed_check_gives_the_highest_safe_frequency() -> None:
     robot = ROBOTS[6]
     gen = gait("body60", 60, 0, 6)
@@ -172,7 +205,33 @@ def test_speed_check_gives_the_highest_safe_frequency() -> None:
     check_gait(robot, gen, freq_hz=0.9 * expected)
     with pytest.raises(UnsafeGaitError) as err:
         check_gait(robot, gen, freq_hz=1.2 * expected)
-    assert f"lower --freq to at most {report.max_frequency_hz:.2f} Hz" in err.value.fix
+    assert f"lower --freq to at most {hz_at_most(report.max_frequency_hz)}" in err.value.fix
+
+
+@pytest.mark.parametrize(("body_deg", "n"), [(57, 6), (60, 6), (45, 4), (30, 8)])
+def test_the_highest_frequency_shown_is_itself_allowed(body_deg: float, n: int) -> None:
+    """The fix once said 'at most 1.68 Hz' for body57 (1.6753 Hz): following it failed again."""
+    gen = gait(f"body{body_deg}", body_deg, 0, n)
+    report = check_gait(ROBOTS[n], gen)
+    shown = float(hz_at_most(report.max_frequency_hz).split()[0])
+    last_digit = 10 ** (math.floor(math.log10(shown)) - 2)  # 3 significant digits
+    assert shown <= report.max_frequency_hz < shown + last_digit
+    check_gait(ROBOTS[n], gen, freq_hz=shown)
+    assert hz_at_most(1.6753) == "1.67 Hz" and hz_at_most(0.09549) == "0.0954 Hz"
+    assert hz_at_most(math.inf) == "any"
+
+
+def test_the_speed_check_finds_the_peak_of_a_swing_squeezed_into_a_sliver_of_the_cycle() -> None:
+    """Duty 0.99: the leg swings back 2Θ in 1 % of the cycle, peak |dθ/dτ| = Θ/(2(1 − D)) (the
+    piecewise cosine); on 360 phases the check saw 7 % less and let a frequency 7 % too high
+    pass."""
+    gen = gait("leg20_d99", 0, 20, 6, duty=0.99)
+    report = check_gait(ROBOTS[6], gen)
+    exact = math.radians(20) / (2 * 0.01)
+    assert report.peak_rate_rad_per_rad == pytest.approx(exact, rel=2e-3)
+    limit = ROBOTS[6].safety.max_joint_speed_rad_s / (2 * math.pi * exact)
+    with pytest.raises(UnsafeGaitError):
+        check_gait(ROBOTS[6], gen, freq_hz=1.005 * limit)
 
 
 def test_a_gait_faster_than_the_servos_rated_speed_passes_with_a_warning() -> None:
@@ -182,8 +241,8 @@ def test_a_gait_faster_than_the_servos_rated_speed_passes_with_a_warning() -> No
     keep_up = (59 / 60 * 360) / (2 * math.pi * 60)  # rated °/s over the peak °/s per Hz
     text = servo_speed_warning(report, 1.5)
     assert text is not None
-    assert "565 deg/s" in text and "354 deg/s, 59 rpm" in text, text
-    assert "body" in text and f"at most {keep_up:.2f} Hz keeps up" in text, text
+    assert "566 deg/s" in text and "354 deg/s, 59 rpm" in text, text  # 565.5 rounded up
+    assert "body" in text and f"at most {hz_at_most(keep_up)} keeps up" in text, text
     assert servo_speed_warning(report, 0.99 * keep_up) is None
     assert servo_speed_warning(report, 1.01 * keep_up) is not None
 
@@ -193,6 +252,19 @@ def test_duty_factor_and_wave_number_are_honoured() -> None:
     report = check_gait(robot, gait("leg30_d07", 0, 30, 6, duty=0.7, xi=1.5))
     # stance spans 0.7 of the cycle for 2Θ of excursion, swing 0.3: swing is the fast part
     assert report.peak_rate_rad_per_rad == pytest.approx(math.radians(30) / 0.6, rel=1e-3)
+
+
+@pytest.mark.parametrize("duty", [0.3, 0.49])
+def test_a_duty_factor_below_one_half_is_refused_for_the_rigid_leg_pairs(duty: float) -> None:
+    """Neither foot in stance is 'both feet down' on the robot (one lift servo per pair), so
+    D = 0.3 ran as D = 0.7 shifted, while the trial recorded 0.3."""
+    with pytest.raises(ConfigError) as err:
+        check_gait(ROBOTS[6], gait("short", 30, 20, 6, duty=duty))
+    assert f"duty {duty:g} is below 0.5" in err.value.message
+    assert f"each foot {1 - duty:.0%}" in err.value.message
+    assert "duty 0.5 or more" in err.value.fix
+    check_gait(ROBOTS[6], gait("long", 30, 20, 6, duty=0.5))
+    check_gait(ROBOTS[6], gait("long", 30, 20, 6, duty=0.7))
 
 
 def test_gait_for_another_number_of_modules_is_a_config_error() -> None:

@@ -86,7 +86,7 @@ def test_run_sim_at_a_frequency_the_capped_servos_cannot_follow_prints_the_loss(
         "--gait", "body60", "--freq", "1.5", "--cycles", "2", "--servo-rpm", "59", "--mu", "0.3"
     )
     assert "warning: gait body60 at 1.5 Hz asks module" in proc.stderr, proc.stderr
-    assert "at most 0.94 Hz keeps up" in proc.stderr, proc.stderr
+    assert "at most 0.939 Hz keeps up" in proc.stderr, proc.stderr
     assert "pass --servo-rpm 59 to see the lag" not in proc.stderr, "these servos are capped"
     # About −16 % on a quiet machine; the real-time run varies with load (it once printed less
     # than −10 % in a loaded full suite), so the magnitude is checked offline above, on a fake

@@ -49,7 +49,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "gait", metavar="NAME", help="body<deg>, leg<deg>, hybrid<b>_<l> or FILE.yaml"
     )
     show.add_argument(
-        "--modules", "-n", type=int, required=True, metavar="N", help="number of modules, 2..8"
+        "--modules",
+        "-n",
+        type=int,
+        required=True,
+        metavar="N",
+        help=f"number of modules, {MIN_MODULES}..{MAX_MODULES}",
     )
     show.add_argument(
         "--samples",

@@ -404,14 +404,13 @@ def _load_joint(node: Node, module_index: int, kind: str) -> JointConfig:
 
 
 def _check_lift_fits(top: Node, robot: RobotConfig) -> None:
-    """Each lift joint must reach ±lift_angle inside its limits (the gait always uses both)."""
+    """Each lift joint must reach ±lift_angle inside its limits (the gait always uses both),
+    compared in the whole ticks the goal is sent as, as the gait's own limit check does."""
     for module in robot.modules:
         joint = module.lift
-        if joint.min_rad > -robot.lift_angle_rad or joint.max_rad < robot.lift_angle_rad:
+        need = sorted(round(joint.angle_to_ticks(s * robot.lift_angle_rad)) for s in (-1.0, 1.0))
+        if need[0] < joint.min_ticks or need[1] > joint.max_ticks:
             node = top.child("modules").child(module.index - 1).child("lift")
-            need = sorted(
-                round(joint.angle_to_ticks(s * robot.lift_angle_rad)) for s in (-1.0, 1.0)
-            )
             raise node.error(
                 f"module {module.index}: lift_angle_deg {math.degrees(robot.lift_angle_rad):g} "
                 f"needs ticks {need[0]}..{need[1]} but the limits are "

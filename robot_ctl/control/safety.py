@@ -37,10 +37,14 @@ import numpy.typing as npt
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.control.jointmap import JointMap, TargetsLike
 from robot_ctl.errors import ConfigError, UnsafeGaitError
-from robot_ctl.gait.params import require_resolved_wave
+from robot_ctl.gait.params import GaitParams, require_resolved_wave
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM
 
 DEFAULT_SAMPLES = 360
+RATE_SAMPLES = 8192
+"""Phases the joint-speed check differentiates over: a duty factor near 0 or 1 makes a leg
+sweep its stance (or swing) in a sliver of the cycle, whose peak rate 360 phases missed by 7 %
+(D = 0.01)."""
 TWO_PI = 2.0 * math.pi
 
 
@@ -70,7 +74,7 @@ class SafetyReport:
 
     def summary(self) -> str:
         """Human-readable lines of the margins."""
-        freq = "any" if math.isinf(self.max_frequency_hz) else f"{self.max_frequency_hz:.2f} Hz"
+        freq = hz_at_most(self.max_frequency_hz)
         return "\n".join(
             [
                 f"gait {self.gait} is safe on {self.robot} ({self.samples} phases checked)",
@@ -158,6 +162,13 @@ def clearances(
     return out
 
 
+def _surface_allowance(robot: RobotConfig, check: int) -> float:
+    """The half widths (m) `clearances` subtracts for check `check` (axis 2): two legs' for a
+    leg–leg check, a leg's and the body's for a leg–body one."""
+    g = robot.geometry
+    return g.leg_width_m if check % 3 == 0 else (g.leg_width_m + g.body_width_m) / 2
+
+
 def _leg_direction(axis: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """Unit vector of the left leg: sin θ along the module axis plus cos θ along its left normal."""
     normal = np.stack([-axis[..., 1], axis[..., 0]], axis=-1)
@@ -228,6 +239,7 @@ def check_gait(
     params = getattr(generator, "params", None)
     if params is not None:
         require_resolved_wave(params, robot.n_modules)
+        require_one_foot_down(params)
     if samples < 8:
         raise ValueError(f"check_gait needs at least 8 samples, got {samples}")
     name = _gait_name(generator)
@@ -245,24 +257,31 @@ def check_gait(
     min_clear = float(clear[k, pair, check])
     required = robot.safety.collision_clearance_m
     if min_clear < required:
-        state = "overlap by" if min_clear < 0 else "come within"
+        if min_clear + _surface_allowance(robot, int(check)) <= 1e-9:
+            state = "cross (their centre lines meet)"
+        elif min_clear < 0:
+            state = f"overlap by {-min_clear:.4f} m"
+        else:
+            state = f"come within {min_clear:.4f} m"
         raise UnsafeGaitError(
-            f"gait {name} on robot {robot.name}: the {where} {state} {abs(min_clear):.4f} m "
+            f"gait {name} on robot {robot.name}: the {where} {state} "
             f"at phase {phase_deg:.1f} deg (clearance {min_clear:.4f} m, at least "
             f"{required:.4f} m required); nothing was written",
             "lower the body or leg amplitude: high body and leg amplitudes together make "
             "neighbouring legs collide (see the collision envelope in robot_ctl.control.safety)",
         )
 
-    peak, peak_joint, max_freq = _peak_rate(robot, jointmap, angles, samples)
+    rate_tau = TWO_PI * np.arange(RATE_SAMPLES) / RATE_SAMPLES
+    rate_angles = jointmap.to_radians(generator.sample(rate_tau))
+    peak, peak_joint, max_freq = _peak_rate(robot, jointmap, rate_angles, RATE_SAMPLES)
     if freq_hz is not None and freq_hz > max_freq:
         speed = TWO_PI * freq_hz * peak
         raise UnsafeGaitError(
             f"gait {name} at {freq_hz:g} Hz on robot {robot.name}: {peak_joint} would turn at "
             f"{math.degrees(speed):.0f} deg/s, above the max joint speed "
             f"{math.degrees(robot.safety.max_joint_speed_rad_s):.0f} deg/s; nothing was written",
-            f"lower --freq to at most {max_freq:.3g} Hz, or raise safety.max_joint_speed_deg_s "
-            "in the robot config if the servos can follow",
+            f"lower --freq to at most {hz_at_most(max_freq)}, or raise "
+            "safety.max_joint_speed_deg_s in the robot config if the servos can follow",
         )
     return SafetyReport(
         gait=name,
@@ -290,10 +309,41 @@ def servo_speed_warning(report: SafetyReport, freq_hz: float) -> str | None:
     keep_up = rated / (TWO_PI * report.peak_rate_rad_per_rad)
     return (
         f"gait {report.gait} at {freq_hz:g} Hz asks {report.peak_rate_joint} for "
-        f"{math.degrees(need):.0f} deg/s, more than an AX-12A turns without load at 12 V "
+        f"{math.ceil(math.degrees(need))} deg/s, more than an AX-12A turns without load at 12 V "
         f"({math.degrees(rated):.0f} deg/s, {RATED_NO_LOAD_RPM:g} rpm): the joints will lag and "
-        f"the step shorten; at most {keep_up:.2f} Hz keeps up"
+        f"the step shorten; at most {hz_at_most(keep_up)} keeps up"
     )
+
+
+def require_one_foot_down(params: GaitParams) -> None:
+    """Refuse a duty factor below 0.5 on the robot: one lift servo tilts each rigid leg pair,
+    so it cannot raise both feet, and where the gait asks for neither foot in stance both stand
+    (DESIGN.md's lift rule). Each foot would stand 1 − D of the cycle, not the D asked for and
+    recorded. Raises ConfigError naming D and what the robot would do instead."""
+    if params.duty >= 0.5:
+        return
+    both = 1.0 - 2.0 * params.duty
+    raise ConfigError(
+        f"gait {params.name!r}: duty {params.duty:g} is below 0.5, but one lift servo tilts "
+        "each rigid leg pair and cannot raise both feet: for "
+        f"{both:.0%} of the cycle both would stand, each foot {1 - params.duty:.0%} of it, so the "
+        f"robot would not do the duty {params.duty:g} it records",
+        "use duty 0.5 or more on a robot with rigid leg pairs (0.5 keeps one foot of each pair "
+        "down at a time)",
+    )
+
+
+def hz_at_most(freq_hz: float) -> str:
+    """A highest allowed frequency (Hz) as text, rounded down to 3 significant digits, so
+    that the value shown is itself allowed ("any" for no limit)."""
+    if math.isinf(freq_hz):
+        return "any"
+    if freq_hz <= 0:
+        return "0 Hz"
+    digits = 2 - math.floor(math.log10(freq_hz))
+    scale = 10.0**digits
+    shown = math.floor(freq_hz * scale) / scale
+    return f"{shown:.{max(digits, 0)}f} Hz"
 
 
 def _check_limits(

@@ -63,7 +63,11 @@ _PRESETS: tuple[tuple[str, str], ...] = (
     ("body60", "body-dominated 'terrestrial swimming' (paper Figs. 1-3: Θ_body = π/3, n = 6, 8)"),
     ("leg30", "leg-dominated stepping (paper Fig. 3b: Θ_leg = π/6, n = 6)"),
     ("leg45", "leg-dominated stepping (paper Fig. 4a(ii): n = 4)"),
-    ("hybrid60_15", "hybrid, the speed optimum for n = 4 (paper Fig. 4a(i))"),
+    (
+        "hybrid60_15",
+        "hybrid, the speed optimum for n = 4 (paper Fig. 4a(i)); the shipped robots (12 cm legs "
+        "on a 17 cm pitch) refuse it: neighbouring legs cross",
+    ),
 )
 
 
