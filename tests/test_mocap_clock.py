@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import random
 import statistics
-from pathlib import Path
 
 import pytest
+from natnet_fixtures import NATNET_FIXTURES
 
 from robot_ctl.mocap.clock import ClockSync
 from robot_ctl.mocap.decoder import decode_packet
 from robot_ctl.mocap.packets import EchoRequest, EchoResponse, FrameOfData, NatNetVersion
 from robot_ctl.mocap.pcapng import read_udp_datagrams
 
-FIXTURES = Path("/work/shared/fixtures/natnet")
+FIXTURES = NATNET_FIXTURES
 FREQUENCY = 3_312_787  # Hz, as Motive 2.1 reported it
 START_NS = 5_000_000_000_000  # controller monotonic time of the first simulated echo
 

@@ -1,4 +1,4 @@
-"""Real Motive captures (shared/fixtures/natnet) decode with exactly the values in their README."""
+"""Real Motive captures (tests/fixtures/natnet) decode with exactly the values in their README."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from natnet_fixtures import NATNET_FIXTURES
 
 from robot_ctl.mocap.client import NatNetClient
 from robot_ctl.mocap.decoder import PacketError, decode_packet
@@ -33,9 +34,7 @@ from robot_ctl.mocap.packets import (
 )
 from robot_ctl.mocap.pcapng import PcapngStats, read_udp_datagrams
 
-FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "natnet"
-if not FIXTURES.is_dir():  # the tree may be checked out elsewhere
-    FIXTURES = Path("/work/shared/fixtures/natnet")
+FIXTURES = NATNET_FIXTURES
 
 V25, V26, V27, V29, V30, V41 = (
     NatNetVersion.parse(v) for v in ("2.5", "2.6", "2.7", "2.9", "3.0", "4.1")

@@ -12,11 +12,11 @@ import random
 import struct
 import time
 import tracemalloc
-from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from natnet_fixtures import NATNET_FIXTURES
 
 from robot_ctl.mocap.decoder import parse_packet
 from robot_ctl.mocap.packets import MessageId, NatNetVersion, Rejected
@@ -31,7 +31,7 @@ from sim_backend.natnet_server import (
     encode_frame,
 )
 
-FIXTURES = Path("/work/shared/fixtures/natnet")
+FIXTURES = NATNET_FIXTURES
 VERSIONS = [
     None,
     NatNetVersion(1, 0),  # unsupported

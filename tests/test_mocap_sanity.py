@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+from natnet_fixtures import NATNET_FIXTURES
 
 from robot_ctl.mocap.decoder import decode_packet
 from robot_ctl.mocap.packets import NatNetVersion
@@ -14,7 +14,7 @@ from robot_ctl.mocap.sanity import (
     implausible,
 )
 
-FIXTURES = Path("/work/shared/fixtures/natnet")
+FIXTURES = NATNET_FIXTURES
 MS = 1_000_000
 
 

@@ -13,16 +13,16 @@ import socket
 import struct
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import pytest
+from natnet_fixtures import NATNET_FIXTURES
 from ports import free_udp_port
 
 from robot_ctl.mocap.client import MocapError, NatNetClient
 from robot_ctl.mocap.packets import FrameOfData, NatNetVersion
 from sim_backend.natnet_server import LineMarkerSource, SimNatNetServer, encode_server_info
 
-FIXTURES = Path("/work/shared/fixtures/natnet")
+FIXTURES = NATNET_FIXTURES
 SERVER_INFO_V3 = (FIXTURES / "python_natnet__serverinfo_packet_v3.bin").read_bytes()
 FRAME_V3 = (FIXTURES / "python_natnet__mocapframe_packet_v3.bin").read_bytes()
 # NatNet 4.1 frame tail: timecode, subframe, float64 timestamp, 3 × uint64 stamps, precision

@@ -8,12 +8,12 @@ import math
 import socket
 import struct
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from natnet_fixtures import NATNET_FIXTURES
 
 from robot_ctl.mocap.decoder import PacketError, decode_packet
 from robot_ctl.mocap.packets import (
@@ -39,7 +39,7 @@ from sim_backend.natnet_server import (
     parse_version,
 )
 
-FIXTURES = Path("/work/shared/fixtures/natnet")
+FIXTURES = NATNET_FIXTURES
 V30, V41 = NatNetVersion(3, 0), NatNetVersion(4, 1)
 
 
