@@ -9,17 +9,17 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from natnet_fixtures import NATNET_FIXTURES
 from ports import free_udp_port
 
 from robot_ctl.errors import ExitCode
 from robot_ctl.record.writer import decode_raw_mocap
 from sim_backend.natnet_server import SimNatNetServer, encode_server_info
 
-FIXTURES = Path("/work/shared/fixtures/natnet")
+FIXTURES = NATNET_FIXTURES
 
 
 def robotctl(*args: str) -> list[str]:
@@ -126,6 +126,27 @@ def record(server: SimNatNetServer, out, data_port: int, seconds: float = 1.0):
         text=True,
         timeout=30,
     )  # fmt: skip
+
+
+def test_missing_directories_of_out_are_made_as_by_run_record(tmp_path) -> None:
+    """`run --record trials/` makes trials/; `mocap record --out trials/m.mcap` refused it
+    ('create it first'), though the README's next step analyses trials/*.mcap."""
+    data_port = free_udp_port()
+    out = tmp_path / "new" / "session" / "mocap.mcap"
+    with SimNatNetServer(fps=120, command_port=0, data_port=data_port) as server:
+        proc = record(server, out, data_port, seconds=0.5)
+    assert proc.returncode == ExitCode.OK, proc.stderr
+    assert read_topics(out)["/mocap"]
+    (tmp_path / "plain").write_text("a file")
+    proc = subprocess.run(
+        robotctl(
+            "mocap", "record", "--server", "127.0.0.1", "--out", str(tmp_path / "plain" / "m.mcap")
+        ),
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert proc.returncode == ExitCode.USAGE and "is not a directory" in proc.stderr, proc.stderr
 
 
 @pytest.mark.parametrize("claim", [(9, 9, 0, 0), (1, 0, 0, 0)])

@@ -233,7 +233,7 @@ def test_a_simulator_flag_given_zero_on_the_real_bus_is_refused(
     """`--servo-rpm 0` was taken for "not given" and silently ignored on the real bus."""
     code = main(["run", "--port", "/dev/null", "--gait", "body60", "--servo-rpm", "0"])
     err = capsys.readouterr().err
-    assert code == ExitCode.USAGE and "--servo-rpm only apply to the simulator" in err, err
+    assert code == ExitCode.USAGE and "--servo-rpm only applies to the simulator" in err, err
 
 
 @pytest.mark.parametrize(

@@ -276,3 +276,8 @@ def test_report_summary_is_readable() -> None:
     text = check_gait(ROBOTS[8], gait("hybrid45_15", 45, 15, 8)).summary()
     assert text.startswith("gait hybrid45_15 is safe on centipede-n8 (360 phases checked)")
     assert "closest approach" in text and "max gait frequency" in text
+    # The safety limit (600 °/s) allows more than the servos do: the summary says both.
+    report = check_gait(ROBOTS[6], gait("body60", 60, 0, 6))
+    keep_up = (59 / 60 * 360) / (2 * math.pi * 60)
+    assert f"max gait frequency {hz_at_most(report.max_frequency_hz)} within" in report.summary()
+    assert f"keeps up to {hz_at_most(keep_up)}" in report.summary()

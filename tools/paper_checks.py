@@ -2,8 +2,8 @@
 
     python tools/paper_checks.py            # about a minute on 2 cores
 
-Every number in the report is computed here, from `robot_ctl.model`, with the conventions of
-DESIGN.md. Figures go to tools/paper_checks/*.png.
+Every number in the report is computed here, from `robot_ctl.model`, with the conventions stated
+in the header of firmware_config/robot_n6.yaml. Figures go to tools/paper_checks/*.png.
 """
 
 from __future__ import annotations
@@ -1390,9 +1390,10 @@ def write_report(rep: Report, seconds: float) -> None:
         "",
         "**Model and conventions.** Quasi-static Coulomb model (`robot_ctl.model.quasistatic`): "
         "each stance foot carries mg/#stance, friction −μN v/|v|; the body twist minimises the "
-        "total dissipation (batched safeguarded Newton, ε-continuation). Conventions of "
-        "DESIGN.md: world/module x toward the head, y left; body joint i at the front of module "
-        "i, α_i > 0 turns module i counter-clockwise relative to module i − 1; left foot on +y; "
+        "total dissipation (batched safeguarded Newton, ε-continuation). Conventions (as the "
+        "header of firmware_config/robot_n6.yaml states them): world/module x toward the "
+        "head, y left; body joint i at the front of module i, α_i > 0 turns module i "
+        "counter-clockwise relative to module i − 1; left foot on +y; "
         "excursion θ > 0 forward; contact phase τ_c = τ_b − (ξ/n + 1/2)π; the paper's θ_r "
         "(= −θ_l for D = 0.5, the rigid leg pair). Geometry, unless a section says otherwise: "
         "that of firmware_config/robot_n*.yaml, pitch 0.17 m (the paper gives none; 6 modules "

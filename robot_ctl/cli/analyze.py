@@ -35,7 +35,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "and robot. Writes a JSON report and figures per trial.",
     )
     p.add_argument("trials", nargs="+", metavar="TRIAL.mcap", help="trial file(s) or glob(s)")
-    p.add_argument("--out", metavar="DIR", help="where figures and reports go")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="where figures and reports go (default: TRIAL.analysis/ beside each trial; "
+        "analysis/ for --heatmap)",
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--no-plots", action="store_true", help="do not draw the figures")
     p.add_argument("--table", action="store_true", help="one row per trial")

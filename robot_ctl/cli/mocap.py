@@ -80,9 +80,10 @@ def record_command(args: argparse.Namespace) -> int:
             f"--out {args.out} exists; recordings are never overwritten",
             "pass a new file name",
         )
-    if not args.out.parent.is_dir():
+    parent = next((d for d in args.out.parents if d.exists()), None)
+    if parent is not None and not parent.is_dir():  # missing directories are made, as by run
         raise UsageError(
-            f"--out {args.out}: directory {args.out.parent} does not exist", "create it first"
+            f"--out {args.out}: {parent} is not a directory", "pass a file in a directory"
         )
     target = MocapTarget(
         args.server, args.command_port, args.data_port, args.multicast, args.local_ip

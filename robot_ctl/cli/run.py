@@ -50,8 +50,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "SIGTERM stops safely (press Ctrl-C twice to skip the ramp to rest).",
     )
     p.add_argument("--gait", required=True, help="body60, leg30, hybrid45_15, or a gait YAML file")
-    p.add_argument("--hz", type=float, default=200.0, help="set points per second (1-1000)")
-    p.add_argument("--freq", type=float, default=0.5, help="gait cycles per second")
+    p.add_argument(
+        "--hz", type=float, default=200.0, help="set points per second (1-1000, default 200)"
+    )
+    p.add_argument(
+        "--freq", type=float, default=0.5, help="gait cycles per second (0.001-5, default 0.5)"
+    )
     p.add_argument("--robot", help="robot config YAML (default: the shipped robot_n6.yaml)")
     p.add_argument("--modules", type=int, help="use the shipped robot_n<N>.yaml (4..8)")
     where = p.add_mutually_exclusive_group()
@@ -129,7 +133,10 @@ def _validate(args: argparse.Namespace) -> None:
         given = [flag for flag, v in values.items() if v is not None and v is not False]
         if given:
             raise UsageError(
-                f"{', '.join(given)} only apply to the simulator", "add --sim, or drop them"
+                f"{', '.join(given)} "
+                + ("only applies" if len(given) == 1 else "only apply")
+                + " to the simulator",
+                "add --sim, or drop " + ("it" if len(given) == 1 else "them"),
             )
     if not (math.isfinite(args.latency_ms) and 0 < args.latency_ms <= 255):
         raise UsageError(

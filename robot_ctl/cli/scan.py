@@ -228,7 +228,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--port", required=True, help="serial device path, or 'auto' to find a U2D2 (0403:6014)"
     )
-    parser.add_argument("--ids", default=f"0-{MAX_ID}", help="ids to ping, e.g. 1-18 or 1,2,5-9")
+    parser.add_argument(
+        "--ids",
+        default=f"0-{MAX_ID}",
+        help=f"ids to ping, e.g. 1-18 or 1,2,5-9 (default 0-{MAX_ID}, the whole bus)",
+    )
     parser.add_argument("--baud", type=int, default=1_000_000, help="bits/s (default 1000000)")
     parser.add_argument(
         "--latency-ms",

@@ -82,7 +82,9 @@ class SafetyReport:
                 f"{self.min_clearance_where} at phase {self.min_clearance_phase_deg:.1f} deg",
                 f"  tightest joint limit margin {self.min_limit_margin_ticks} ticks "
                 f"({self.min_limit_margin_joint})",
-                f"  fastest joint {self.peak_rate_joint}; max gait frequency {freq}",
+                f"  fastest joint {self.peak_rate_joint}; max gait frequency {freq} within the "
+                f"safety speed limit; an AX-12A ({RATED_NO_LOAD_RPM:g} rpm at 12 V) keeps up to "
+                f"{hz_at_most(rated_keep_up_hz(self))}",
             ]
         )
 
@@ -298,6 +300,13 @@ def check_gait(
     )
 
 
+def rated_keep_up_hz(report: SafetyReport) -> float:
+    """The highest gait frequency (Hz) at which every checked joint stays within an AX-12A's
+    rated no-load speed (59 rpm at 12 V); inf for a gait whose joints stand still."""
+    peak = report.peak_rate_rad_per_rad
+    return math.inf if peak <= 0 else RATED_NO_LOAD_RPM * TWO_PI / 60.0 / (TWO_PI * peak)
+
+
 def servo_speed_warning(report: SafetyReport, freq_hz: float) -> str | None:
     """A warning when the gait at `freq_hz` (cycles/s) asks a joint for more than an AX-12A's
     rated no-load speed (59 rpm at 12 V), which the safety limit may still allow: the joint
@@ -306,7 +315,7 @@ def servo_speed_warning(report: SafetyReport, freq_hz: float) -> str | None:
     rated = RATED_NO_LOAD_RPM * TWO_PI / 60.0
     if need <= rated:
         return None
-    keep_up = rated / (TWO_PI * report.peak_rate_rad_per_rad)
+    keep_up = rated_keep_up_hz(report)
     return (
         f"gait {report.gait} at {freq_hz:g} Hz asks {report.peak_rate_joint} for "
         f"{math.ceil(math.degrees(need))} deg/s, more than an AX-12A turns without load at 12 V "
