@@ -140,6 +140,48 @@ def test_a_frame_sent_late_keeps_the_echo_mapping_and_a_jumped_clock_does_not() 
     assert method == "latency" and received - t == pytest.approx(5_000_000, abs=1000)
 
 
+def test_a_backlog_that_arrived_late_keeps_the_echo_mapping_a_restarted_server_does_not() -> None:
+    """A receiver or network that stalls 2.5 s then delivers the held frames: their exposure and
+    transmit stamps are both 2.5 s old, so they were timed by their arrival, up to 2.5 s late,
+    and `info` counted tens of thousands of false drops from the shuffled numbering."""
+    sync = ClockSync(FREQUENCY)
+    offset_ns = 5 * 10**9  # server clock = controller clock + 5 s
+    for k in range(4):
+        t = 10**9 * (k + 1)
+        sync.add_echo(t, (t + offset_ns) * FREQUENCY // 10**9, t + 100_000)
+
+    def frame(number: int, exposed_ns: int) -> FrameOfData:
+        mid = (exposed_ns + offset_ns) * FREQUENCY // 10**9
+        return FrameOfData(
+            NatNetVersion(4, 1),
+            number,
+            stamp_camera_mid_exposure=mid,
+            stamp_transmit=mid + FREQUENCY // 200,
+        )
+
+    period = 10**9 / 360
+    start = 20 * 10**9
+    for k in range(-10, 1):  # on time up to frame 1000
+        exposed = start + round(k * period)
+        assert sync.mid_exposure_ns(frame(1000 + k, exposed), exposed + 6_000_000)[1] == "echo"
+    # The stall ends 2.5 s later: first a live frame, then the 899 held ones, oldest first.
+    released = start + 2_500_000_000
+    live = start + round(900 * period)
+    assert sync.mid_exposure_ns(frame(1900, live), released)[1] == "echo"
+    for k in range(1, 900):
+        exposed = start + round(k * period)
+        t, method = sync.mid_exposure_ns(frame(1000 + k, exposed), released + k * 10_000)
+        assert method == "echo" and t == pytest.approx(exposed, abs=100_000), k
+    # Motive restarted: new numbering, a new clock near zero. Not the old fit's frames.
+    restarted = FrameOfData(
+        NatNetVersion(4, 1), 3, stamp_camera_mid_exposure=FREQUENCY, stamp_transmit=FREQUENCY + 5
+    )
+    assert sync.mid_exposure_ns(restarted, released + 10**10)[1] == "latency"
+    # A higher number whose stamps do not advance at a frame period: another clock as well.
+    odd = frame(5000, start - 60 * 10**9)
+    assert sync.mid_exposure_ns(odd, released + 10**10)[1] == "latency"
+
+
 def test_real_capture_echoes_align_the_frames_causally() -> None:
     """In the Motive capture, every frame must reach the client after Motive transmitted it."""
     version = NatNetVersion(3, 0)

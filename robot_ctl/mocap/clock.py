@@ -14,7 +14,10 @@ same address) is noticed: an echo far off the fit (`CLOCK_JUMP_S`) is held, and 
 agrees with it instead of the fit, the fit starts over from those two (`clock_jumps`). Meanwhile,
 and for any frame whose mapped mid-exposure time cannot be (after it was received, or more than
 `MAX_FRAME_AGE_S` before while its transmit stamp maps as far off), frames are timed from
-Motive's latency stamps instead.
+Motive's latency stamps instead. A frame that only arrived late (a backlog behind a stalled
+receiver or network) is told from one of another clock by its numbering: when its frame number
+and exposure stamp lie on the line that the frames timed by the fit drew (stamps advancing one
+camera frame period per frame number), it keeps its mapped time.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ NS_PER_S = 1_000_000_000
 CLOCK_JUMP_S = 0.5  # an echo this far off the fit means the server clock jumped
 MAX_FRAME_AGE_S = 2.0  # a frame exposed longer than this before it arrived is a wrong mapping
 FUTURE_SLACK_NS = 20_000_000  # a frame mapped this far after its arrival is a wrong mapping
+MAX_FRAME_PERIOD_S = 0.1  # a frame continues the last one's clock only at 10 FPS or more
+MIN_FRAME_PERIOD_S = 1e-4  # ... and at 10000 FPS or less
 MidExposureMethod = Literal["echo", "latency", "receive"]
 
 
@@ -145,12 +150,17 @@ class ClockSync:
         self._estimate: ClockEstimate | None = None
         self._jump: EchoSample | None = None  # an echo far off the fit, not confirmed yet
         self.clock_jumps = 0  # times the fit started over on a jumped server clock
+        # The frames timed by the fit: the first (frame number, mid ticks) of the current run
+        # and the ticks per frame number since (None until two frames give one).
+        self._line_start: tuple[int, int] | None = None
+        self._ticks_per_frame: float | None = None
 
     def set_frequency(self, frequency_hz: float) -> None:
         """Set the server clock frequency (ticks/s) from NAT_SERVERINFO; refits if needed."""
         if not frequency_hz or frequency_hz <= 0 or not math.isfinite(frequency_hz):
             raise ValueError(f"clock frequency must be a positive number, got {frequency_hz}")
         self.frequency_hz = float(frequency_hz)
+        self._forget_frame_line()
         self._estimate = self._fit()
 
     def add_echo(
@@ -170,6 +180,7 @@ class ClockSync:
                 return sample  # held until the next echo confirms (or not) the jump
             self.clock_jumps += 1
             self._jump = None
+            self._forget_frame_line()
             self._buckets.clear()
             self._bucket_order.clear()
             self._add_to_bucket(held)
@@ -231,26 +242,74 @@ class ClockSync:
         With an echo fit: the mid-exposure stamp mapped through it ("echo"), unless that lands
         after `receive_ns` or more than MAX_FRAME_AGE_S before it and the transmit stamp does
         too (a frame sent late keeps its mapping: only its transmit stamp must be near its
-        arrival). Else, with the clock
+        arrival), and the frame does not continue the last frame so timed (a backlog that
+        arrived late keeps its mapping too). Else, with the clock
         frequency: the receive time minus Motive's own latency, transmit − mid-exposure
         ("latency"; the network transit is ignored). Otherwise the receive time ("receive").
         """
         mid = frame.stamp_camera_mid_exposure
         if mid is not None and self._estimate is not None:
             mapped = self._estimate.controller_ns(mid)
-            if self._plausible(mapped, receive_ns):
+            if self._plausible(mapped, receive_ns) or self._sent_late(frame, receive_ns):
+                self._extend_frame_line(frame.frame_number, mid)
                 return mapped, "echo"
-            # Exposed long before it came: a frame sent late (a starved sender; its transmit
-            # stamp maps to its arrival, so the fit holds) or a fit of another clock (it jumped).
-            sent = frame.stamp_transmit
-            sent_at = self._estimate.controller_ns(sent) if sent is not None else None
-            if sent_at is not None and sent >= mid and self._plausible(sent_at, receive_ns):
+            if mapped <= receive_ns + FUTURE_SLACK_NS and self._on_frame_line(frame, mid):
                 return mapped, "echo"
         if mid is not None and frame.stamp_transmit is not None and self.frequency_hz:
             latency_ns = (frame.stamp_transmit - mid) * NS_PER_S / self.frequency_hz
             if 0 <= latency_ns < NS_PER_S:
                 return receive_ns - round(latency_ns), "latency"
         return receive_ns, "receive"
+
+    def _sent_late(self, frame: FrameOfData, receive_ns: int) -> bool:
+        """Exposed long before it came but sent just before it came: a starved sender, whose
+        transmit stamp maps to the arrival, so the fit holds (a fit of another clock would
+        not map it there)."""
+        assert self._estimate is not None
+        sent, mid = frame.stamp_transmit, frame.stamp_camera_mid_exposure
+        if sent is None or mid is None or sent < mid:
+            return False
+        return self._plausible(self._estimate.controller_ns(sent), receive_ns)
+
+    def _forget_frame_line(self) -> None:
+        self._line_start = None
+        self._ticks_per_frame = None
+
+    def _extend_frame_line(self, number: int, mid: int) -> None:
+        """Add a frame timed by the fit to the line of frame number against exposure stamp; a
+        frame off the line (a restart, another frame rate) starts a new one."""
+        if self._line_start is None or not self.frequency_hz:
+            self._line_start = (number, mid)
+            return
+        first_number, first_mid = self._line_start
+        if self._ticks_per_frame is not None and self._on_line(number, mid):
+            frames = number - first_number
+            if frames > 0:  # the longest baseline: the period's rounding error shrinks
+                self._ticks_per_frame = (mid - first_mid) / frames
+            return
+        frames = number - first_number
+        period = (mid - first_mid) / frames if frames > 0 else 0.0
+        if self._ticks_per_frame is None and (
+            MIN_FRAME_PERIOD_S <= period / self.frequency_hz <= MAX_FRAME_PERIOD_S
+        ):
+            self._ticks_per_frame = period
+        else:
+            self._line_start, self._ticks_per_frame = (number, mid), None
+
+    def _on_line(self, number: int, mid: int) -> bool:
+        assert self._line_start is not None and self._ticks_per_frame is not None
+        first_number, first_mid = self._line_start
+        predicted = first_mid + (number - first_number) * self._ticks_per_frame
+        return abs(mid - predicted) <= 0.5 * self._ticks_per_frame
+
+    def _on_frame_line(self, frame: FrameOfData, mid: int) -> bool:
+        """Whether a frame lies on the line the frames timed by the fit drew (its number and
+        exposure stamp one camera frame period apart per frame number): a frame of the same
+        stream that only came late, before or after the newest one. A restarted or other
+        server numbers and stamps anew."""
+        if self._ticks_per_frame is None:
+            return False
+        return self._on_line(frame.frame_number, mid)
 
     @staticmethod
     def _plausible(mapped_ns: int, receive_ns: int) -> bool:
