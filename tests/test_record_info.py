@@ -131,6 +131,25 @@ def test_info_measures_silence_within_the_trial_so_frames_that_came_late_are_no_
     assert stopped["silent_at_end_s"] == pytest.approx(3.5, abs=0.01), stopped
 
 
+def test_a_mocap_recording_whose_stream_died_early_shows_silence_to_when_it_was_stopped(
+    tmp_path: Path,
+) -> None:
+    """`mocap record --duration 7` with Motive gone after 1.5 s: info said 'duration 1.5 s,
+    finished normally' and no silence, measuring the recording by its last frame."""
+    import time
+
+    path = tmp_path / "m.mcap"
+    start = time.monotonic_ns() - 5_000_000_000  # the recording began 5 s ago
+    with TrialRecorder(path, {"kind": "mocap"}) as rec:
+        for frame in range(540):  # 1.5 s of frames, then nothing until the stop (now)
+            t = start + frame * FRAME_NS
+            body = {"frame_number": frame, "labeled_markers": []}
+            rec.log("mocap", messages.encode("mocap", body, t), t)
+    info = trial_info(path)
+    assert info["duration_s"] == pytest.approx(5.0, abs=0.5), info["duration_s"]
+    assert info["mocap"]["silent_at_end_s"] == pytest.approx(3.5, abs=0.5), info["mocap"]
+
+
 def test_info_command_text_and_json(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     path = tmp_path / "t.mcap"
     _trial(path)

@@ -26,7 +26,6 @@ from robot_ctl.record.writer import (
 )
 
 MOCAP_TOPIC = "/mocap"
-RAW_MOCAP_TOPIC = "/mocap/raw"
 CONTROLLER_TOPICS = ("/cmd", "/state", "/loop", "/event")
 # A mocap interval longer than this many median intervals counts as a time gap.
 GAP_FACTOR = 1.5
@@ -146,27 +145,35 @@ def _mocap_summary(
     return out
 
 
+def _controller_stats(stats: dict[str, _TopicStats]) -> list[_TopicStats]:
+    """The controller's topics (`run`) that have messages."""
+    return [stats[t] for t in CONTROLLER_TOPICS if t in stats and stats[t].count]
+
+
+def _int_or(values: dict[str, str] | None, key: str, default: int) -> int:
+    try:
+        return int(values[key]) if values else default
+    except (KeyError, ValueError):
+        return default
+
+
 def _silence_spans(
-    stats: dict[str, _TopicStats], mocap: _MocapStats
+    stats: dict[str, _TopicStats], mocap: _MocapStats, start_ns: int, end_ns: int
 ) -> tuple[tuple[int, int], tuple[int, int]] | None:
     """((trial start, end), (first, last frame)) ns for `_mocap_summary`; None without frames.
 
-    With the controller's topics (`run`), the trial is their span and frames count by their
-    `/mocap` time (mid-exposure on the controller's clock): frames that arrived late are no
-    silence, and the raw datagrams received after the trial's last message do not lengthen it.
-    Without them (`mocap record`) the recording is the span of every topic and frames count
-    by their `/mocap/raw` arrival, when recorded."""
+    Frames count by their `/mocap` time (mid-exposure on the controller's clock), so frames that
+    arrived late are no silence. With the controller's topics (`run`) the trial is their span:
+    the raw datagrams received after the trial's last message do not lengthen it. Without them
+    (`mocap record`) the recording is `start_ns`..`end_ns`, to when it was stopped."""
     if not mocap.times:
         return None
     exposures = (min(mocap.times), max(mocap.times))
-    controller = [stats[t] for t in CONTROLLER_TOPICS if t in stats and stats[t].count]
+    controller = _controller_stats(stats)
     if controller:
         trial = (min(s.first_ns for s in controller), max(s.last_ns for s in controller))
         return trial, exposures
-    active = [s for s in stats.values() if s.count]
-    whole = (min(s.first_ns for s in active), max(s.last_ns for s in active))
-    raw = stats.get(RAW_MOCAP_TOPIC)
-    return whole, ((raw.first_ns, raw.last_ns) if raw is not None and raw.count else exposures)
+    return (start_ns, end_ns), exposures
 
 
 def _decode_json_values(values: dict[str, str]) -> dict[str, Any]:
@@ -215,6 +222,11 @@ def trial_info(path: Path | str) -> dict[str, Any]:
     active = [s for s in stats.values() if s.count]
     start_ns = min((s.first_ns for s in active), default=0)
     end_ns = max((s.last_ns for s in active), default=0)
+    end_meta = metadata.get(TRIAL_END_METADATA)
+    if active and not _controller_stats(stats):
+        # A recording of mocap alone ends when it was stopped, not with its last frame: a
+        # stream that died early is silence to the end (a trial ends with its own messages).
+        end_ns = max(end_ns, _int_or(end_meta, "stop_mono_ns", end_ns))
     topics: dict[str, Any] = {}
     for topic, s in stats.items():
         span = (s.last_ns - s.first_ns) / 1e9
@@ -225,7 +237,6 @@ def trial_info(path: Path | str) -> dict[str, Any]:
             "schema": schema_by_topic.get(topic, ""),
         }
     trial_meta = metadata.get(TRIAL_METADATA, {})
-    end_meta = metadata.get(TRIAL_END_METADATA)
     recovery = metadata.get(RECOVERY_METADATA)
     recorder_dropped: dict[str, int] | None = None
     if end_meta and "dropped" in end_meta:
@@ -254,7 +265,7 @@ def trial_info(path: Path | str) -> dict[str, Any]:
             not in (TRIAL_METADATA, TRIAL_END_METADATA, RECOVERY_METADATA, TRIAL_ABORT_METADATA)
         },
         "topics": topics,
-        "mocap": _mocap_summary(mocap, start_ns, _silence_spans(stats, mocap)),
+        "mocap": _mocap_summary(mocap, start_ns, _silence_spans(stats, mocap, start_ns, end_ns)),
         "recorder_dropped": recorder_dropped,
         "attachments": attachments,
     }
