@@ -155,6 +155,31 @@ def test_server_info_from_the_server_itself_mid_session_changes_nothing() -> Non
     assert stats.frame_gaps == 0 and len(frames.frames) > 250
 
 
+def test_a_server_that_switches_natnet_version_mid_session_is_followed() -> None:
+    """Motive restarted with another bitstream version: its new server info was refused and
+    every later frame too, as malformed (8.6 s of a session in /mocap/raw only, exit 0). Now a
+    frame that does not decode makes the client ask for the server info at once; the frames
+    decode in the new version only, which proves the new info: it is taken, and the frames
+    held meanwhile are read again, so none is lost."""
+    server = ScriptedServer(fps=360, command_port=0, data_port=free_udp_port())
+
+    def inject(client: NatNetClient, server: ScriptedServer) -> None:
+        time.sleep(0.3)
+        server.version = (3, 0)  # frames and server info from now on in NatNet 3.0
+
+    client, stats, frames = run(server, 0.8, inject)
+    versions = [f.version[:2] for f in frames.frames]
+    assert versions[0] == (4, 1) and versions[-1] == (3, 0), versions
+    switch = versions.index((3, 0))
+    assert set(versions[switch:]) == {(3, 0)} and len(versions) - switch > 200
+    assert client.natnet_version == NatNetVersion(3, 0)
+    assert stats.server_info_changes == 1
+    assert [info.natnet_version[:2] for _, info in client.server_info_history] == [(4, 1), (3, 0)]
+    numbers = frames.numbers
+    assert numbers == list(range(numbers[0], numbers[0] + len(numbers))), "a frame was lost"
+    assert "malformed" not in stats.rejected, stats.rejected
+
+
 def test_a_corrupt_clock_frequency_refuses_the_server() -> None:
     server = ScriptedServer(claim_frequency=4372271979617858085, command_port=0, data_port=0)
     with server:

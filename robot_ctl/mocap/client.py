@@ -20,9 +20,11 @@ Who may say what (each refusal is counted in `stats.rejected` under the key give
   came, only from that frame's (ip, port) until that source is silent for `DATA_SOURCE_SILENCE_S`;
 - NAT_SERVERINFO is taken once, while connecting: a NatNet version outside `SUPPORTED_NATNET`, or
   an impossible clock frequency or data port, refuses the server (`wait_for_server_info` raises
-  MocapError) instead of decoding frames wrongly. Later server infos never change the version,
-  clock or metadata: an identical one is counted in `stats.server_info_repeats`, a different one
-  refused ("server_info_changed");
+  MocapError) instead of decoding frames wrongly. A later identical one is counted in
+  `stats.server_info_repeats`; a different one from the server is refused ("server_info_changed")
+  but kept: if the server's frames then stop decoding in the old version and decode in its
+  version (Motive restarted with another bitstream version), it is taken
+  (`stats.server_info_changes`, `server_info_history`), else it changes nothing;
 - frames whose number or stamps cannot follow the stream (`sanity.FrameSanity`) are refused under
   the reason it gives, so gap statistics and recorded times stay meaningful.
 """
@@ -38,7 +40,7 @@ import socket
 import struct
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -80,6 +82,7 @@ BROADCAST = ipaddress.IPv4Address("255.255.255.255")
 DATA_SOURCE_SILENCE_S = 1.0  # after this long without frames, another source port may take over
 RECONNECT_AFTER_S = 2.0  # without frames this long after connecting, CONNECT again ...
 RECONNECT_EVERY_S = 1.0  # ... this often, until frames come (a restarted server forgot us)
+UNDECODED_KEPT = 4096  # frame datagrams held while they do not decode (11 s at 360 FPS)
 
 
 def natnet_version_supported(version: NatNetVersion) -> bool:
@@ -115,6 +118,7 @@ class ClientStats:
     last_frame_number: int | None = None
     resyncs: int = 0  # times a restarted stream (new frame numbering) was taken as reference
     server_info_repeats: int = 0  # identical NAT_SERVERINFO after the first (harmless)
+    server_info_changes: int = 0  # later, different NAT_SERVERINFO taken (frames proved it)
     callback_errors: int = 0
     socket_errors: int = 0
     connects_sent: int = 0
@@ -258,6 +262,14 @@ class NatNetClient:
         self._server_ip = server
         self._stats = ClientStats()
         self._server_info: ServerInfo | None = None
+        self._server_info_candidate: ServerInfo | None = None  # a different one, not yet proven
+        # Frame datagrams that did not decode since the last one that did: read again when a
+        # new server info is taken (a server restarted in another version streams before it
+        # answers the CONNECT that fetches its info).
+        self._undecoded: deque[tuple[bytes, int, tuple[str, int], str]] = deque(
+            maxlen=UNDECODED_KEPT
+        )
+        self.server_info_history: list[tuple[int, ServerInfo]] = []  # (taken at ns, info)
         self._model_definitions: ModelDefinitions | None = None
         self._server_info_event = threading.Event()
         self._modeldef_event = threading.Event()
@@ -443,6 +455,12 @@ class NatNetClient:
         if not on_command_socket:
             self._call(self.on_datagram, data, receive_ns, source)
         message = parse_packet(data, self.natnet_version)
+        if isinstance(message, Rejected) and message_id == MessageId.FRAMEOFDATA:
+            message = self._try_server_info_candidate(data, message, receive_ns)
+            if isinstance(message, Rejected):
+                self._keep_undecoded(data, receive_ns, source, message.reason)
+        elif isinstance(message, FrameOfData):
+            self._undecoded.clear()
         if isinstance(message, Rejected):
             if message.reason == "no_version" and message.message_id == MessageId.FRAMEOFDATA:
                 stats.frames_without_version += 1
@@ -579,9 +597,10 @@ class NatNetClient:
         if self._server_info is not None or self._refusal is not None:
             if info == self._server_info:
                 self._stats.server_info_repeats += 1
-            else:  # never change version, clock or metadata mid-session
+            else:  # taken only once frames prove it (`_try_server_info_candidate`)
                 self._stats.count_rejected("server_info_changed")
-                log.warning("ignored a different NAT_SERVERINFO mid-session: %s", info)
+                if self._refusal is None and self._server_info_problem(info) is None:
+                    self._server_info_candidate = info
             return
         problem = self._server_info_problem(info)
         if problem is not None:
@@ -590,12 +609,73 @@ class NatNetClient:
             return
         self._server_info = info
         self._server_info_ns = time.monotonic_ns()
+        self.server_info_history.append((self._server_info_ns, info))
         if info.high_res_clock_frequency:
             self.clock.set_frequency(info.high_res_clock_frequency)
         self._server_info_event.set()
         self.request_model_definitions()
         self._next_echo_ns = 0
         self._call(self.on_server_info, info)
+
+    def _try_server_info_candidate(
+        self, data: bytes, rejected: Rejected, receive_ns: int
+    ) -> FrameOfData | Rejected:
+        """A frame that does not decode in the current version, with a different server info
+        from the server pending: when the frame decodes in that info's version, the server has
+        changed (Motive restarted with another bitstream version): take the new info."""
+        candidate, current = self._server_info_candidate, self._server_info
+        if candidate is None or current is None or self.version_override is not None:
+            return rejected
+        if candidate.natnet_version == current.natnet_version:
+            return rejected
+        message = parse_packet(data, candidate.natnet_version)
+        if not isinstance(message, FrameOfData):
+            return rejected
+        self._server_info_candidate = None
+        self._server_info = candidate
+        self._stats.server_info_changes += 1
+        self.server_info_history.append((receive_ns, candidate))
+        if candidate.high_res_clock_frequency:
+            self.clock.set_frequency(candidate.high_res_clock_frequency)
+        log.warning(
+            "the NatNet server now speaks NatNet %s (was %s; Motive restarted with another "
+            "bitstream version?): its frames are read as %s, from the first one that did not "
+            "decode (%d held)",
+            candidate.natnet_version,
+            current.natnet_version,
+            candidate.natnet_version,
+            len(self._undecoded),
+        )
+        self.request_model_definitions()
+        self._next_echo_ns = 0
+        self._call(self.on_server_info, candidate)
+        held, self._undecoded = list(self._undecoded), deque(maxlen=UNDECODED_KEPT)
+        for old_data, old_receive_ns, old_source, reason in held:  # oldest first, before this
+            old = parse_packet(old_data, candidate.natnet_version)
+            if isinstance(old, FrameOfData):
+                self._uncount_rejected(reason)
+                self._handle_frame(old, old_data, old_receive_ns, old_source)
+        return message
+
+    def _keep_undecoded(
+        self, data: bytes, receive_ns: int, source: tuple[str, int], reason: str
+    ) -> None:
+        """Hold a frame datagram that did not decode; without a new server info pending, ask
+        the server for one at once (it may have restarted in another NatNet version)."""
+        if self._server_info is None or self.version_override is not None:
+            return
+        self._undecoded.append((data, receive_ns, source, reason))
+        if self._server_info_candidate is None and receive_ns >= self._next_connect_ns:
+            self._stats.connects_sent += 1
+            self._send(MessageId.CONNECT, self._connect_payload())
+            self._next_connect_ns = receive_ns + round(RECONNECT_EVERY_S * 1e9)
+
+    def _uncount_rejected(self, reason: str) -> None:
+        left = self._stats.rejected.get(reason, 0) - 1
+        if left > 0:
+            self._stats.rejected[reason] = left
+        else:
+            self._stats.rejected.pop(reason, None)
 
     def _server_info_problem(self, info: ServerInfo) -> MocapError | None:
         """Why this NAT_SERVERINFO cannot be used, or None."""

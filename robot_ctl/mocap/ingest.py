@@ -146,6 +146,17 @@ class MocapIngest:
         info = self.client.server_info
         if info is not None:
             self.recorder.add_metadata("natnet_server", info.to_message())
+        history = self.client.server_info_history
+        if len(history) > 1:  # the server changed version mid-recording: /mocap/raw needs both
+            self.recorder.add_metadata(
+                "natnet_server_history",
+                {
+                    "infos": [
+                        {"taken_at_ns": taken_ns, **server.to_message()}
+                        for taken_ns, server in history
+                    ]
+                },
+            )
         models = self.client.model_definitions
         if models is not None:
             self.recorder.add_metadata("natnet_models", models.to_message())
@@ -171,6 +182,7 @@ class MocapIngest:
             "frame_gaps": stats.frame_gaps,
             "out_of_order": stats.out_of_order,
             "resyncs": stats.resyncs,
+            "server_info_changes": stats.server_info_changes,
             "rejected": dict(stats.rejected),
         }
 
