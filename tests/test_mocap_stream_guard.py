@@ -180,6 +180,39 @@ def test_a_server_that_switches_natnet_version_mid_session_is_followed() -> None
     assert "malformed" not in stats.rejected, stats.rejected
 
 
+def test_an_unreadable_server_info_is_named_not_reported_as_missing() -> None:
+    """A short NAT_SERVERINFO reply was reported as 'no NAT_SERVERINFO within 3 s' with a
+    firewall hint, though the server had answered."""
+    import threading
+
+    fake = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fake.bind(("127.0.0.1", 0))
+    fake.settimeout(0.1)
+    done = threading.Event()
+
+    def answer() -> None:
+        while not done.is_set():
+            try:
+                data, client = fake.recvfrom(2048)
+            except TimeoutError:
+                continue
+            if data[:2] == b"\x00\x00":  # NAT_CONNECT
+                fake.sendto(struct.pack("<HH", 1, 20) + b"Motive\0" + bytes(13), client)
+
+    thread = threading.Thread(target=answer, daemon=True)
+    thread.start()
+    try:
+        client = NatNetClient("127.0.0.1", fake.getsockname()[1], free_udp_port())
+        with client, pytest.raises(MocapError) as err:
+            client.wait_for_server_info(1.0)
+    finally:
+        done.set()
+        thread.join()
+        fake.close()
+    assert "answered with a NAT_SERVERINFO robotctl cannot read" in err.value.message
+    assert "firewall" not in err.value.fix and "only Motive" in err.value.fix
+
+
 def test_a_corrupt_clock_frequency_refuses_the_server() -> None:
     server = ScriptedServer(claim_frequency=4372271979617858085, command_port=0, data_port=0)
     with server:

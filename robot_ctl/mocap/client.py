@@ -263,6 +263,7 @@ class NatNetClient:
         self._stats = ClientStats()
         self._server_info: ServerInfo | None = None
         self._server_info_candidate: ServerInfo | None = None  # a different one, not yet proven
+        self._unreadable_server_info: str | None = None  # why the last one did not decode
         # Frame datagrams that did not decode since the last one that did: read again when a
         # new server info is taken (a server restarted in another version streams before it
         # answers the CONNECT that fetches its info).
@@ -381,6 +382,15 @@ class NatNetClient:
         self._server_info_event.wait(timeout_s)
         if self._refusal is not None:
             raise self._refusal
+        if self._server_info is None and self._unreadable_server_info is not None:
+            raise MocapError(
+                f"{self.server}:{self.command_port} answered with a NAT_SERVERINFO robotctl "
+                f"cannot read ({self._unreadable_server_info}), and no readable one within "
+                f"{timeout_s} s",
+                "check that only Motive (or another NatNet server) answers on that address and "
+                "command port, and that it is a NatNet version robotctl reads "
+                f"({SUPPORTED_NATNET})",
+            )
         if self._server_info is None:
             raise MocapError(
                 f"no NAT_SERVERINFO from {self.server}:{self.command_port} within {timeout_s} s",
@@ -462,6 +472,8 @@ class NatNetClient:
         elif isinstance(message, FrameOfData):
             self._undecoded.clear()
         if isinstance(message, Rejected):
+            if message.message_id == MessageId.SERVERINFO and on_command_socket:
+                self._unreadable_server_info = f"{message.reason}: {message.detail}"
             if message.reason == "no_version" and message.message_id == MessageId.FRAMEOFDATA:
                 stats.frames_without_version += 1
             else:
