@@ -234,6 +234,34 @@ def test_frames_before_server_info_are_counted_not_decoded() -> None:
     assert stats.frames_without_version >= 20 and stats.frames == 0 and stats.rejected_total == 0
 
 
+class SlowToAnswer(SimNatNetServer):
+    """A server already streaming (multicast, or Motive before our CONNECT) whose server info
+    takes 0.3 s to come."""
+
+    def server_info_packet(self) -> bytes:
+        time.sleep(0.3)
+        return super().server_info_packet()
+
+
+def test_frames_before_server_info_are_read_once_it_comes() -> None:
+    """Frames that beat NAT_SERVERINFO reached only /mocap/raw (1-5 at every start, and every
+    frame of the first moments when the stream was already running)."""
+    data_port = free_udp_port()
+    server = SlowToAnswer(command_port=0, data_port=data_port, stream_on_connect=False)
+    recorder = Recorder()
+    with server:
+        client = NatNetClient("127.0.0.1", server.command_port, data_port, on_frame=recorder)
+        with client:
+            client.wait_for_server_info(2.0)
+            time.sleep(0.3)
+            stats = client.stats
+    numbers = [n for n, _, _ in recorder.frames]
+    assert len(numbers) > 150 and numbers == list(range(numbers[0], numbers[0] + len(numbers)))
+    before = [n for n, t, _ in recorder.frames if t < client._server_info_ns]
+    assert len(before) > 50, "the frames of the first 0.3 s were not read again"
+    assert stats.frames_without_version == 0 and stats.rejected_total == 0
+
+
 @pytest.mark.parametrize(
     ("options", "text"),
     [

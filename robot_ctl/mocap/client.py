@@ -10,7 +10,8 @@ Every datagram from either socket goes through `decoder.parse_packet`; anything 
 counted in `stats.rejected[reason]` and skipped, and an exception raised by a callback is counted
 in `stats.callback_errors`: nothing raises out of the receive loop. Frames are decoded with the
 NatNet version of NAT_SERVERINFO (or `natnet_version` when given); frames that arrive before any
-version is known are counted in `stats.frames_without_version`. The callbacks run on the receive
+version is known are held (up to `UNDECODED_KEPT`) and read once it is, and counted in
+`stats.frames_without_version` until then. The callbacks run on the receive
 thread and must return quickly (hand the frame to a queue).
 
 Who may say what (each refusal is counted in `stats.rejected` under the key given):
@@ -628,6 +629,7 @@ class NatNetClient:
         self.request_model_definitions()
         self._next_echo_ns = 0
         self._call(self.on_server_info, info)
+        self._read_undecoded_again(info.natnet_version)  # frames that came before it
 
     def _try_server_info_candidate(
         self, data: bytes, rejected: Rejected, receive_ns: int
@@ -661,20 +663,35 @@ class NatNetClient:
         self.request_model_definitions()
         self._next_echo_ns = 0
         self._call(self.on_server_info, candidate)
-        held, self._undecoded = list(self._undecoded), deque(maxlen=UNDECODED_KEPT)
-        for old_data, old_receive_ns, old_source, reason in held:  # oldest first, before this
-            old = parse_packet(old_data, candidate.natnet_version)
-            if isinstance(old, FrameOfData):
-                self._uncount_rejected(reason)
-                self._handle_frame(old, old_data, old_receive_ns, old_source)
+        self._read_undecoded_again(candidate.natnet_version)
         return message
+
+    def _read_undecoded_again(self, version: NatNetVersion) -> None:
+        """Decode the held frame datagrams (oldest first) in `version`, which the server now
+        reports, and take those that decode; they are no longer counted as refused."""
+        held, self._undecoded = list(self._undecoded), deque(maxlen=UNDECODED_KEPT)
+        for data, receive_ns, source, reason in held:
+            frame = parse_packet(data, version)
+            if not isinstance(frame, FrameOfData):
+                continue
+            if reason == "no_version":
+                self._stats.frames_without_version -= 1
+            else:
+                self._uncount_rejected(reason)
+            self._handle_frame(frame, data, receive_ns, source)
 
     def _keep_undecoded(
         self, data: bytes, receive_ns: int, source: tuple[str, int], reason: str
     ) -> None:
-        """Hold a frame datagram that did not decode; without a new server info pending, ask
-        the server for one at once (it may have restarted in another NatNet version)."""
-        if self._server_info is None or self.version_override is not None:
+        """Hold a frame datagram that did not decode: one that came before the server info
+        (read once it comes), or one the current version cannot read; then, without a new
+        server info pending, ask the server for one at once (it may have restarted in another
+        NatNet version)."""
+        if self.version_override is not None:
+            return
+        if self._server_info is None:
+            if reason == "no_version" and self._refusal is None:
+                self._undecoded.append((data, receive_ns, source, reason))
             return
         self._undecoded.append((data, receive_ns, source, reason))
         if self._server_info_candidate is None and receive_ns >= self._next_connect_ns:
