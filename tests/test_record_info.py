@@ -150,6 +150,27 @@ def test_a_mocap_recording_whose_stream_died_early_shows_silence_to_when_it_was_
     assert info["mocap"]["silent_at_end_s"] == pytest.approx(3.5, abs=0.5), info["mocap"]
 
 
+def test_info_says_when_frames_were_not_timed_by_the_echo_clock(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """Echo replies 30 ms late: every frame was timed from Motive's latency stamps, which
+    `info` did not mention."""
+    path = tmp_path / "t.mcap"
+    with TrialRecorder(path, {"kind": "mocap"}) as rec:
+        for frame in range(100):
+            t = T0 + frame * FRAME_NS
+            method = "echo" if frame < 10 else "latency"
+            body = {"frame_number": frame, "labeled_markers": [], "time_method": method}
+            rec.log("mocap", messages.encode("mocap", body, t), t)
+    assert trial_info(path)["mocap"]["time_methods"] == {"echo": 10, "latency": 90}
+    assert main(["info", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "mocap frame times: 90 from Motive's latency stamps" in text and "10 by the echo" in text
+    _trial(tmp_path / "echo.mcap")
+    assert main(["info", str(tmp_path / "echo.mcap")]) == 0
+    assert "mocap frame times" not in capsys.readouterr().out
+
+
 def test_info_command_text_and_json(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     path = tmp_path / "t.mcap"
     _trial(path)

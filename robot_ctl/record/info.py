@@ -33,6 +33,13 @@ MAX_LISTED_GAPS = 20
 MAX_SHOWN_VALUE_CHARS = 120  # longer metadata values are cut in the text view
 
 _FRAME_NUMBER = re.compile(rb'"frame_number":(-?\d+)')
+_TIME_METHOD = re.compile(rb'"time_method":"(\w+)"')
+# How a /mocap frame's time was found (robot_ctl.mocap.clock), for the text view.
+TIME_METHOD_WORDS = {
+    "echo": "by the echo clock",
+    "latency": "from Motive's latency stamps (arrival minus Motive's delay)",
+    "receive": "by arrival",
+}
 
 
 @dataclass
@@ -47,6 +54,7 @@ class _TopicStats:
 class _MocapStats:
     times: array = field(default_factory=lambda: array("q"))
     frames: array = field(default_factory=lambda: array("q"))
+    time_methods: dict[str, int] = field(default_factory=dict)
 
 
 def _frame_number(payload: bytes) -> int | None:
@@ -116,6 +124,8 @@ def _mocap_summary(
     the trial's start or end."""
     frames, times = mocap.frames, mocap.times
     out: dict[str, Any] = {"frames": len(times)}
+    if mocap.time_methods:
+        out["time_methods"] = dict(mocap.time_methods)
     if frames:
         out.update(first_frame=frames[0], last_frame=frames[-1], **frame_number_accounting(frames))
     if silence is not None:
@@ -218,6 +228,10 @@ def trial_info(path: Path | str) -> dict[str, Any]:
                 frame = _frame_number(message.payload)
                 if frame is not None:
                     mocap.frames.append(frame)
+                method = _TIME_METHOD.search(message.payload)
+                if method is not None:
+                    key = method.group(1).decode("ascii")
+                    mocap.time_methods[key] = mocap.time_methods.get(key, 0) + 1
 
     active = [s for s in stats.values() if s.count]
     start_ns = min((s.first_ns for s in active), default=0)
@@ -335,6 +349,15 @@ def format_info(info: dict[str, Any]) -> str:
             )
             lines.extend(
                 f"    at {g['at_s']:.3f} s: {g['length_s'] * 1e3:.2f} ms" for g in m["listed_gaps"]
+            )
+        methods = m.get("time_methods", {})
+        if set(methods) - {"echo"}:
+            counts = sorted(methods.items(), key=lambda kv: -kv[1])
+            lines.append(
+                "  mocap frame times: "
+                + ", ".join(f"{n} {TIME_METHOD_WORDS.get(k, k)}" for k, n in counts)
+                + " (frames are timed by the echo clock only while echo round trips to Motive "
+                "take under 10 ms; the other times carry the network's delay)"
             )
         if "silent_at_start_s" in m:
             lines.append(
