@@ -241,7 +241,8 @@ def load_robot(path: str | Path) -> RobotConfig:
     top = load_yaml_document(
         path,
         "robot config",
-        "check the path; shipped robots are firmware_config/robot_n4.yaml .. robot_n8.yaml",
+        f"check the path; the shipped robots are {firmware_config_dir()}/robot_n4.yaml .. "
+        "robot_n8.yaml",
     )
     top.mapping(_TOP_REQUIRED, _TOP_OPTIONAL)
     name_node = top.child("name")
