@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 from ports import free_udp_port
 
@@ -164,15 +165,23 @@ def test_a_full_disk_stops_the_robot_and_keeps_what_was_recorded(tmp_path) -> No
     assert topics.count("/cmd") > 50, topics.count("/cmd")
 
 
-def test_a_mocap_data_port_in_use_refuses_the_run_naming_its_flag(tmp_path) -> None:
+@pytest.mark.parametrize("simulated", [False, True])
+def test_a_mocap_data_port_in_use_refuses_the_run_naming_its_flag(tmp_path, simulated) -> None:
+    """The fix names run's own flag: --mocap-data-port, or for the simulated OptiTrack the data
+    port of --mocap-sim (it once said '--data-port' and 'make Motive stream to it')."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))
         port = busy.getsockname()[1]
+        mocap = (
+            ["--mocap-sim", f"0:{port}"]
+            if simulated
+            else ["--mocap", "127.0.0.1", "--mocap-data-port", str(port)]
+        )
         proc = subprocess.run(
             [
                 sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body45",
                 "--modules", "4", "--cycles", "1", "--no-telemetry", "--record", str(tmp_path),
-                "--mocap", "127.0.0.1", "--mocap-data-port", str(port),
+                *mocap,
             ],
             capture_output=True,
             text=True,
@@ -180,31 +189,12 @@ def test_a_mocap_data_port_in_use_refuses_the_run_naming_its_flag(tmp_path) -> N
         )  # fmt: skip
     assert proc.returncode == ExitCode.USAGE, proc.stderr
     assert f"data port {port} is in use" in proc.stderr, proc.stderr
-    assert "pass a free --mocap-data-port" in proc.stderr and "Traceback" not in proc.stderr
-    assert "torque" not in proc.stdout.lower(), proc.stdout
-    assert list(tmp_path.glob("*.mcap")) == []
-
-
-def test_a_simulated_mocap_data_port_in_use_names_the_mocap_sim_flag(tmp_path) -> None:
-    """With --mocap-sim the fix said 'pass a free --data-port and make Motive stream to it':
-    run has no --data-port, and the simulator has no Motive."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
-        busy.bind(("127.0.0.1", 0))
-        port = busy.getsockname()[1]
-        proc = subprocess.run(
-            [
-                sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body45",
-                "--modules", "4", "--cycles", "1", "--no-telemetry", "--record", str(tmp_path),
-                "--mocap-sim", f"0:{port}",
-            ],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )  # fmt: skip
-    assert proc.returncode == ExitCode.USAGE, proc.stderr
-    assert f"data port {port} is in use" in proc.stderr, proc.stderr
-    assert "--mocap-sim CMD_PORT:DATA_PORT" in proc.stderr, proc.stderr
-    assert "Motive" not in proc.stderr and "--data-port" not in proc.stderr
+    if simulated:
+        assert "data port in --mocap-sim CMD_PORT:DATA_PORT" in proc.stderr, proc.stderr
+        assert "Motive" not in proc.stderr and "--data-port" not in proc.stderr
+    else:
+        assert "pass a free --mocap-data-port and make Motive stream to it" in proc.stderr
+    assert "Traceback" not in proc.stderr
     assert "torque" not in proc.stdout.lower(), proc.stdout
     assert list(tmp_path.glob("*.mcap")) == []
 
