@@ -273,15 +273,21 @@ def plan_apply(
     firmware: FirmwareConfig,
     areas: Iterable[str] = AREAS,
     ids: Sequence[int] | None = None,
+    earlier: Sequence[SettingDiff] = (),
 ) -> ApplyPlan:
     """Find what `apply` would write to the robot's servos (or `ids`), writing nothing but
     Status Return Level 2 to servos that answer PING only (`restore_status_replies`: no setting
-    of theirs can be read otherwise). ConfigError when a servo with an EEPROM item to write has
-    its Lock set."""
+    of theirs can be read otherwise). EEPROMLocked when a servo with an EEPROM item to write
+    has its Lock set; its account names `earlier` (written before, e.g. by the planning of
+    servos at another baud rate) and this planning's own restores."""
     restored = restore_status_replies(bus, robot, ids)
     todo = diff(bus, robot, firmware, areas, ids)
-    refuse_locked(bus, robot, write_plan(todo), restored)
+    refuse_locked(bus, robot, write_plan(todo), [*earlier, *restored])
     return ApplyPlan(restored, todo)
+
+
+class EEPROMLocked(ConfigError):
+    """Servos with EEPROM items to write have their Lock set (it clears only at power-off)."""
 
 
 def refuse_locked(
@@ -304,7 +310,7 @@ def refuse_locked(
         if restored
         else "nothing was written"
     )
-    raise ConfigError(
+    raise EEPROMLocked(
         f"servo(s) {labels} have their EEPROM locked (Lock = 1); {written}",
         "power-cycle the robot (Lock clears only at power-off), then apply again",
     )

@@ -258,6 +258,28 @@ def test_a_locked_servo_at_another_baud_rate_is_refused_before_any_write(
     assert all(u2d2.servos[i].memory[5] != 0 for i in ROBOT.all_servo_ids())
 
 
+def test_a_lock_found_at_the_second_rate_names_the_status_replies_restored_at_the_first(
+    u2d2: VirtualU2D2, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Planning the first rate's servos writes Status Return Level 2 to one that answered PING
+    only; a Lock found at the second rate then said 'nothing was written'."""
+    fw = tmp_path / "fw.yaml"
+    fw.write_text("settings:\n  return_delay_time: 0\n  baud_rate: 16\n")
+    count = on_write(u2d2, 10**9, lambda: None)
+    with u2d2.lock:
+        for i in ROBOT.all_servo_ids():
+            u2d2.servos[i].memory[4] = 34  # all at 57600 ...
+        u2d2.servos[3].memory[16] = 0  # servo 3 answers PING only
+        u2d2.servos[6].memory[4] = 1  # ... but servo 6 at 1 Mbps
+        u2d2.servos[6].memory[47] = 1  # with its EEPROM locked
+    argv = firmware("apply", u2d2.port_path, "--firmware", str(fw), "--baud", "57600")
+    assert main(argv) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert "6 (m2.retract) have their EEPROM locked" in err, err
+    assert "nothing was written but Status Return Level 2 to servo(s) 3" in err, err
+    assert count[0] == 1 and u2d2.servos[3].memory[16] == 2
+
+
 def test_a_sigterm_mid_apply_is_named_in_its_account(
     u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -201,9 +201,18 @@ def _apply_all(
     robot, firmware = _configs(args)
     groups = _servos_by_rate(args, robot, firmware)
     plans: dict[int, provisioning.ApplyPlan] = {}
+    restored: list[provisioning.SettingDiff] = []  # planning writes Status Return Level 2
     for rate, ids in groups.items():
-        with open_bus(args, rate) as bus:
-            plans[rate] = provisioning.plan_apply(bus, robot, firmware, areas, ids)
+        try:
+            with open_bus(args, rate) as bus:
+                plans[rate] = provisioning.plan_apply(bus, robot, firmware, areas, ids, restored)
+        except provisioning.EEPROMLocked:
+            raise  # its account names the restores already made
+        except (RobotCtlError, KeyboardInterrupt) as err:
+            if not restored:
+                raise
+            raise _stopped(err, restored, restored) from None
+        restored += plans[rate].restored
     written: list[provisioning.SettingDiff] = []
     for rate, ids in groups.items():
         try:
@@ -215,12 +224,21 @@ def _apply_all(
             if not written:
                 raise
             plan = [*written, *provisioning.write_plan(plans[rate].todo)]
-            if isinstance(err, KeyboardInterrupt):
-                cause, code = f"interrupted ({interrupt_cause()})", ExitCode.INTERRUPTED
-            else:
-                cause, code = str(err), err.exit_code
-            raise provisioning.incomplete(cause, code, plan, written) from None
+            raise _stopped(err, plan, written) from None
     return robot, firmware, written
+
+
+def _stopped(
+    err: RobotCtlError | KeyboardInterrupt,
+    plan: list[provisioning.SettingDiff],
+    written: list[provisioning.SettingDiff],
+) -> provisioning.ApplyIncomplete:
+    """The account of an apply that `err` stopped after `written` of `plan` were written."""
+    if isinstance(err, KeyboardInterrupt):
+        cause, code = f"interrupted ({interrupt_cause()})", ExitCode.INTERRUPTED
+    else:
+        cause, code = str(err), err.exit_code
+    return provisioning.incomplete(cause, code, plan, written)
 
 
 def diff_command(args: argparse.Namespace) -> int:
