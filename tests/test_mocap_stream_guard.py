@@ -78,9 +78,11 @@ class Frames:
 
     def __init__(self) -> None:
         self.frames: list[FrameOfData] = []
+        self.received_ns: list[int] = []
 
     def __call__(self, frame: FrameOfData, raw: bytes, receive_ns: int, source) -> None:
         self.frames.append(frame)
+        self.received_ns.append(receive_ns)
 
     @property
     def numbers(self) -> list[int]:
@@ -175,9 +177,33 @@ def test_a_server_that_switches_natnet_version_mid_session_is_followed() -> None
     assert client.natnet_version == NatNetVersion(3, 0)
     assert stats.server_info_changes == 1
     assert [info.natnet_version[:2] for _, info in client.server_info_history] == [(4, 1), (3, 0)]
+    # The history's time splits /mocap/raw: the first datagram in the new version, held or not.
+    assert client.server_info_history[1][0] == frames.received_ns[switch]
     numbers = frames.numbers
     assert numbers == list(range(numbers[0], numbers[0] + len(numbers))), "a frame was lost"
     assert "malformed" not in stats.rejected, stats.rejected
+
+
+def test_a_server_that_comes_back_in_a_version_robotctl_cannot_read_is_said_once(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Such a server info was held back silently; the frames then refused as malformed were
+    the only sign, in the end-of-run counts."""
+    server = ScriptedServer(fps=360, command_port=0, data_port=free_udp_port())
+
+    def inject(client: NatNetClient, server: ScriptedServer) -> None:
+        time.sleep(0.2)
+        server.claim = (9, 9, 0, 0)
+        sock = server._command_socket
+        assert sock is not None and client.command_address is not None
+        for _ in range(3):  # as every re-CONNECT would bring it
+            sock.sendto(server.server_info_packet(), client.command_address)
+
+    with caplog.at_level("WARNING", logger="robot_ctl.mocap.client"):
+        client, stats, _ = run(server, 0.5, inject)
+    told = [r.getMessage() for r in caplog.records if "cannot use" in r.getMessage()]
+    assert len(told) == 1 and "NatNet 9.9.0.0" in told[0], told
+    assert client.natnet_version == NatNetVersion(4, 1) and stats.server_info_changes == 0
 
 
 def test_an_unreadable_server_info_is_named_not_reported_as_missing() -> None:

@@ -265,6 +265,7 @@ class NatNetClient:
         self._server_info: ServerInfo | None = None
         self._server_info_candidate: ServerInfo | None = None  # a different one, not yet proven
         self._unreadable_server_info: str | None = None  # why the last one did not decode
+        self._unusable_infos_told: list[ServerInfo] = []  # later server infos refused, said so
         # Frame datagrams that did not decode since the last one that did: read again when a
         # new server info is taken (a server restarted in another version streams before it
         # answers the CONNECT that fetches its info).
@@ -612,8 +613,17 @@ class NatNetClient:
                 self._stats.server_info_repeats += 1
             else:  # taken only once frames prove it (`_try_server_info_candidate`)
                 self._stats.count_rejected("server_info_changed")
-                if self._refusal is None and self._server_info_problem(info) is None:
+                problem = self._server_info_problem(info) if self._refusal is None else None
+                if self._refusal is None and problem is None:
                     self._server_info_candidate = info
+                elif problem is not None and info not in self._unusable_infos_told:
+                    self._unusable_infos_told.append(info)  # once per server info, not per CONNECT
+                    log.warning(
+                        "the NatNet server now reports what robotctl cannot use: %s; frames it "
+                        "sends in another layout are kept in /mocap/raw only (fix: %s)",
+                        problem.message,
+                        problem.fix,
+                    )
             return
         problem = self._server_info_problem(info)
         if problem is not None:
@@ -622,6 +632,7 @@ class NatNetClient:
             return
         self._server_info = info
         self._server_info_ns = time.monotonic_ns()
+        self._next_connect_ns = 0  # the connect retries are over: a later CONNECT may go at once
         self.server_info_history.append((self._server_info_ns, info))
         if info.high_res_clock_frequency:
             self.clock.set_frequency(info.high_res_clock_frequency)
@@ -648,7 +659,16 @@ class NatNetClient:
         self._server_info_candidate = None
         self._server_info = candidate
         self._stats.server_info_changes += 1
-        self.server_info_history.append((receive_ns, candidate))
+        # From the oldest held datagram in the new version on, /mocap/raw is in that version.
+        first_ns = next(
+            (
+                t
+                for d, t, _, _ in self._undecoded
+                if isinstance(parse_packet(d, candidate.natnet_version), FrameOfData)
+            ),
+            receive_ns,
+        )
+        self.server_info_history.append((first_ns, candidate))
         if candidate.high_res_clock_frequency:
             self.clock.set_frequency(candidate.high_res_clock_frequency)
         log.warning(
