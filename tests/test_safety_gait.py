@@ -218,6 +218,7 @@ def test_the_highest_frequency_shown_is_itself_allowed(body_deg: float, n: int) 
     assert shown <= report.max_frequency_hz < shown + last_digit
     check_gait(ROBOTS[n], gen, freq_hz=shown)
     assert hz_at_most(1.6753) == "1.67 Hz" and hz_at_most(0.09549) == "0.0954 Hz"
+    assert hz_at_most(0.028999999999999998) == "0.0289 Hz"  # f·scale rounds up to 290.0
     assert hz_at_most(math.inf) == "any"
 
 

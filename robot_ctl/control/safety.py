@@ -351,7 +351,10 @@ def hz_at_most(freq_hz: float) -> str:
         return "0 Hz"
     digits = 2 - math.floor(math.log10(freq_hz))
     scale = 10.0**digits
-    shown = math.floor(freq_hz * scale) / scale
+    units = math.floor(freq_hz * scale)
+    if units / scale > freq_hz:  # the product rounded up across a boundary (by one ulp)
+        units -= 1
+    shown = units / scale
     return f"{shown:.{max(digits, 0)}f} Hz"
 
 
