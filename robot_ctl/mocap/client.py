@@ -616,8 +616,9 @@ class NatNetClient:
                 problem = self._server_info_problem(info) if self._refusal is None else None
                 if self._refusal is None and problem is None:
                     self._server_info_candidate = info
-                elif problem is not None and info not in self._unusable_infos_told:
-                    self._unusable_infos_told.append(info)  # once per server info, not per CONNECT
+                elif problem is not None and info not in self._unusable_infos_told[-16:]:
+                    # Once per server info, not at every CONNECT; the last 16 remembered.
+                    self._unusable_infos_told = [*self._unusable_infos_told[-15:], info]
                     log.warning(
                         "the NatNet server now reports what robotctl cannot use: %s; frames it "
                         "sends in another layout are kept in /mocap/raw only (fix: %s)",

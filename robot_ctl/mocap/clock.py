@@ -33,8 +33,8 @@ NS_PER_S = 1_000_000_000
 CLOCK_JUMP_S = 0.5  # an echo this far off the fit means the server clock jumped
 MAX_FRAME_AGE_S = 2.0  # a frame exposed longer than this before it arrived is a wrong mapping
 FUTURE_SLACK_NS = 20_000_000  # a frame mapped this far after its arrival is a wrong mapping
-MAX_FRAME_PERIOD_S = 0.1  # a frame continues the last one's clock only at 10 FPS or more
-MIN_FRAME_PERIOD_S = 1e-4  # ... and at 10000 FPS or less
+MAX_FRAME_PERIOD_S = 0.1  # the frame line's period: at least 10 FPS ...
+MIN_FRAME_PERIOD_S = 1e-4  # ... and at most 10000 FPS
 MidExposureMethod = Literal["echo", "latency", "receive"]
 
 
@@ -242,8 +242,9 @@ class ClockSync:
         With an echo fit: the mid-exposure stamp mapped through it ("echo"), unless that lands
         after `receive_ns` or more than MAX_FRAME_AGE_S before it and the transmit stamp does
         too (a frame sent late keeps its mapping: only its transmit stamp must be near its
-        arrival), and the frame does not continue the last frame so timed (a backlog that
-        arrived late keeps its mapping too). Else, with the clock
+        arrival), and the frame does not lie on the line of frame number against exposure stamp
+        that the frames so timed drew (a backlog that arrived late keeps its mapping too). Else,
+        with the clock
         frequency: the receive time minus Motive's own latency, transmit − mid-exposure
         ("latency"; the network transit is ignored). Otherwise the receive time ("receive").
         """
