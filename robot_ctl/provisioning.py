@@ -296,8 +296,9 @@ def refuse_locked(
     plan: Sequence[SettingDiff],
     restored: Sequence[SettingDiff] = (),
 ) -> None:
-    """ConfigError naming every servo with an EEPROM item in `plan` whose Lock is set (its
-    EEPROM takes no write until power-off); `restored` is what was written before the check."""
+    """Raise EEPROMLocked (a ConfigError) naming every servo with an EEPROM item in `plan`
+    whose Lock is set (its EEPROM takes no write until power-off); `restored` is what was
+    written before the check, named in the account."""
     eeprom_servos = sorted({e.servo_id for e in plan if e.area == "EEPROM"})
     locked = [i for i in eeprom_servos if retrying(lambda i=i: bus.read(i, "lock"))]
     if not locked:
@@ -352,6 +353,9 @@ def apply(
 def incomplete(
     cause: str, exit_code: ExitCode, plan: Sequence[SettingDiff], written: Sequence[SettingDiff]
 ) -> ApplyIncomplete:
+    """The ApplyIncomplete of an apply that `cause` stopped after the first len(`written`)
+    entries of `plan`: what was written, what not, the write in progress, servos moved to a
+    new baud rate, and how to finish (the same command again)."""
     pending = list(plan[len(written) :])
     message = (
         f"apply stopped after writing {len(written)} of {len(plan)} settings "
