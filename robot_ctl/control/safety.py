@@ -327,8 +327,8 @@ def servo_speed_warning(report: SafetyReport, freq_hz: float) -> str | None:
 def require_one_foot_down(params: GaitParams) -> None:
     """Refuse a duty factor below 0.5 on the robot: one lift servo tilts each rigid leg pair,
     so it cannot raise both feet, and where the gait asks for neither foot in stance both stand
-    (DESIGN.md's lift rule). Each foot would stand 1 − D of the cycle, not the D asked for and
-    recorded. Raises ConfigError naming D and what the robot would do instead."""
+    (the lift rule in the robot YAML's header). Each foot would stand 1 − D of the cycle, not
+    the D asked for and recorded. Raises ConfigError naming D and what the robot would do."""
     if params.duty >= 0.5:
         return
     both = 1.0 - 2.0 * params.duty
