@@ -13,7 +13,7 @@ from matplotlib.image import AxesImage
 
 from robot_ctl.analysis import AnalysisOptions, SyntheticSpec, analyze_trial, write_synthetic_trial
 from robot_ctl.analysis.plots import motion_figure, slip_figure
-from robot_ctl.analysis.table import heatmap_figure, trial_row
+from robot_ctl.analysis.table import heatmap_figure, on_the_model_map, trial_row
 from robot_ctl.cli import main
 
 
@@ -119,11 +119,30 @@ def test_without_the_model_the_figures_say_so(trial_path: Path) -> None:
         plt.close(fig)
 
 
+def test_heatmap_keeps_gaits_off_the_model_map_out_of_its_cells(analysis) -> None:
+    """A ξ 1.3, D 0.6 gait at Θ 45/15 was averaged with hybrid45_15 into one cell and drawn on
+    the ξ 1, D 0.5 model map; so was a direct-wave body60 with body60."""
+    row = trial_row(analysis)
+    assert on_the_model_map(row)
+    for change in ({"xi": 1.3}, {"duty": 0.6}, {"direction": "direct"}, {"phase_lag_deg": 90.0}):
+        assert not on_the_model_map({**row, **change}), change
+    odd = {**row, "trial": "odd", "duty": 0.6, "step_cm_mean": 1.0}
+    fig = heatmap_figure([row, odd], [analysis])
+    try:
+        measured = _by_title(fig, "n = 6: measured (1 trial)")
+        (points,) = measured.collections
+        assert len(points.get_offsets()) == 1
+    finally:
+        plt.close(fig)
+    with pytest.raises(ValueError, match="model's map"):
+        heatmap_figure([odd], [analysis])
+
+
 def test_heatmap_has_measured_and_model_panels_per_n(analysis) -> None:
     fig = heatmap_figure([trial_row(analysis)], [analysis])
     try:
         titles = sorted(ax.get_title() for ax in fig.axes if ax.get_title())
-        assert titles == ["n = 6: measured (1 trials)", "n = 6: quasi-static model"]
+        assert titles == ["n = 6: measured (1 trial)", "n = 6: quasi-static model"]
         model_ax = _by_title(fig, "n = 6: quasi-static model")
         assert len(model_ax.get_images()) == 1
         for ax in fig.axes:

@@ -33,6 +33,9 @@ COLUMNS = (
     "body_deg",
     "leg_deg",
     "xi",
+    "duty",
+    "direction",
+    "phase_lag_deg",
     "surface",
     "mu",
     "freq_hz",
@@ -50,9 +53,15 @@ COLUMNS = (
     "slip_path_bl_per_cycle",
     "model_slip_path_bl_per_cycle",
     "slip_feet_measured",
-    "excluded",
+    "excluded_cycles",
+    "excluded_stance_intervals",
+    "excluded_mocap_frames",
+    "notes",
     "error",
 )
+"""The CSV's columns (README, "Analysis of trials"): amplitudes in deg, step in cm and BL per
+cycle, slip as in the single-trial report; `excluded_*` count cycles (partial and invalid, not
+the transient), stance intervals and mocap frames left out; `notes` joins the report's notes."""
 MODEL_GRID_STEP_DEG = 5.0
 DEG_DIGITS = 6  # gait amplitudes in the rows: 60, not 59.99999999999999 from rad → deg
 CSV_SIGNIFICANT = 10  # significant digits of the numbers in the CSV
@@ -74,6 +83,9 @@ def trial_row(analysis: TrialAnalysis, label: str | None = None) -> dict[str, ob
         "body_deg": round(math.degrees(trial.gait.body_amp), DEG_DIGITS),
         "leg_deg": round(math.degrees(trial.gait.leg_amp), DEG_DIGITS),
         "xi": trial.gait.xi,
+        "duty": trial.gait.duty,
+        "direction": trial.gait.direction,
+        "phase_lag_deg": round(math.degrees(trial.gait.contact_lag(trial.n_modules)), DEG_DIGITS),
         "surface": trial.surface or "",
         "mu": trial.mu,
         "freq_hz": trial.freq_hz,
@@ -91,13 +103,35 @@ def trial_row(analysis: TrialAnalysis, label: str | None = None) -> dict[str, ob
         "slip_path_bl_per_cycle": slip["path_bl_per_cycle"],
         "model_slip_path_bl_per_cycle": model_slip["path_bl_per_cycle"] if model_slip else None,
         "slip_feet_measured": slip["feet_measured"],
-        "excluded": sum(
+        "excluded_cycles": _excluded(analysis, ("partial cycle", "cycle")),
+        "excluded_stance_intervals": _excluded(analysis, ("stance intervals",)),
+        "excluded_mocap_frames": sum(
             int(e.get("count", 0))
             for e in analysis.excluded
-            if not str(e["what"]).startswith("transient")
+            if str(e["what"]).startswith("mocap frames")
         ),
+        "notes": " | ".join(analysis.notes),
         "error": "",
     }
+
+
+def _excluded(analysis: TrialAnalysis, kinds: tuple[str, ...]) -> int:
+    return sum(int(e.get("count", 0)) for e in analysis.excluded if e["what"] in kinds)
+
+
+def on_the_model_map(row: dict[str, object]) -> bool:
+    """Whether a row's gait is one of the model map's (`run_sweep`): ξ = 1, D = 0.5,
+    head-to-tail waves and the paper's default body–leg lag; only those share its cells."""
+    n = row.get("n_modules")
+    if not isinstance(n, int) or not _finite(row.get("phase_lag_deg")):
+        return False
+    default_lag = (1.0 / n + 0.5) * 180.0
+    return (
+        row.get("xi") == 1.0
+        and row.get("duty") == 0.5
+        and row.get("direction") == "retrograde"
+        and abs(float(row["phase_lag_deg"]) - default_lag) < 1e-6  # type: ignore[arg-type]
+    )
 
 
 def error_row(trial: Path | str, error: Exception) -> dict[str, object]:
@@ -200,14 +234,22 @@ def heatmap_figure(
 ) -> Figure:
     """Measured (left) and model (right) step length (cm/cycle) over Θ_leg × Θ_body per n.
 
-    The model panels use the geometry of the first analysed trial of each n. Raises ValueError
-    when no row has a step length.
+    Only gaits on the model's map (`on_the_model_map`) are drawn: one of another ξ, duty,
+    direction or lag would share a cell with a different gait. The model panels use the
+    geometry of the first analysed trial of each n. Raises ValueError when no such row has a
+    step length.
     """
     from robot_ctl.model import RobotGeometry, run_sweep
 
     good = [r for r in rows if not r.get("error") and _finite(r.get("step_cm_mean"))]
     if not good:
         raise ValueError("no analysed trial has a step length to draw")
+    good = [r for r in good if on_the_model_map(r)]
+    if not good:
+        raise ValueError(
+            "no analysed trial has a gait of the model's map (xi 1, duty 0.5, head-to-tail "
+            "waves, the default body-leg lag)"
+        )
     ns = sorted({int(r["n_modules"]) for r in good})  # type: ignore[arg-type]
     geometry_of = {}
     for a in analyses:
@@ -246,7 +288,7 @@ def heatmap_figure(
             )
         ax_m.set_xlim(-2.5, leg_grid[-1] + 2.5)
         ax_m.set_ylim(-2.5, body_grid[-1] + 8.0)
-        ax_m.set_title(f"n = {n}: measured ({len(mine)} trials)")
+        ax_m.set_title(f"n = {n}: measured ({len(mine)} trial{'s' if len(mine) != 1 else ''})")
         image = ax_q.imshow(
             model_cm,
             origin="lower",

@@ -407,7 +407,13 @@ def _many(
 ) -> int:
     from robot_ctl.analysis.analyze import no_step_error
     from robot_ctl.analysis.plots import save_figure
-    from robot_ctl.analysis.table import error_row, format_table, heatmap_figure, trial_row
+    from robot_ctl.analysis.table import (
+        error_row,
+        format_table,
+        heatmap_figure,
+        on_the_model_map,
+        trial_row,
+    )
 
     rows, analyses, failed = [], [], 0
     for path in paths:
@@ -428,6 +434,14 @@ def _many(
         written.append(str(_write_csv(rows, Path(args.csv))))
     if args.heatmap:
         out_dir = Path(args.out or "analysis")
+        off_map = [str(r["trial"]) for r in rows if not r.get("error") and not on_the_model_map(r)]
+        if off_map:
+            print(
+                f"robotctl analyze: --heatmap leaves out {len(off_map)} trial(s) whose gait is "
+                "not on the model's map (xi 1, duty 0.5, head-to-tail waves, the default "
+                f"body-leg lag): {', '.join(off_map)}; compare them with `robotctl model step`",
+                file=sys.stderr,
+            )
         try:
             figure = heatmap_figure(rows, analyses)
         except ValueError as err:
