@@ -229,6 +229,26 @@ def test_a_marker_label_swap_is_rejected_as_outliers(tmp_path: Path) -> None:
     assert abs(slip["fore_aft_index"] - model["fore_aft_index"]) < 0.03
 
 
+def test_foot_marker_gaps_that_cost_stance_intervals_point_to_kinematic_feet(
+    tmp_path: Path,
+) -> None:
+    """With foot markers, a gap over 50 ms loses that foot's whole stance: the audit's trial kept
+    7 of 16 feet, and nothing said that `--feet kinematic` keeps them all."""
+    hidden = tuple((m, 0.6 + 0.5 * k, 0.75 + 0.5 * k) for m in (1, 3, 5) for k in range(10))
+    path = _write(tmp_path, "gappy", gait="leg45", foot_markers="grip", foot_occlusions=hidden)
+    auto = analyze_trial(path).to_dict()
+    lost = [n for n in auto["notes"] if "lost to foot-marker gaps" in n]
+    assert lost and "`--feet kinematic`" in lost[0], auto["notes"]
+    from robot_ctl.analysis import AnalysisOptions
+
+    kinematic = analyze_trial(path, AnalysisOptions(feet="kinematic")).to_dict()
+    assert not any("foot-marker" in n for n in kinematic["notes"])
+    unknown = [e for e in _excluded(kinematic, "stance intervals") if "unknown" in e["reason"]]
+    assert not unknown, kinematic["excluded"]
+    plain = analyze_trial(_write(tmp_path, "whole", gait="leg45", foot_markers="grip"))
+    assert not any("foot-marker" in n for n in plain.to_dict()["notes"])
+
+
 def test_foot_markers_numbered_like_the_simulated_optitrack_are_found(tmp_path: Path) -> None:
     path = _write(tmp_path, "sim_feet", gait="leg45", foot_markers="grip", foot_bodies=True)
     result = analyze_trial(path)

@@ -212,6 +212,14 @@ def analyze_trial(
         trim,
         options.smooth_feet,
     )
+    complete = int(slip.stance.complete.sum())
+    unknown = int((slip.stance.complete & ~slip.valid).sum())
+    if track.feet_from_markers and options.feet == "auto" and unknown >= max(1, complete // 10):
+        notes.append(
+            f"{unknown} of {complete} stance intervals lost to foot-marker gaps over "
+            f"{1000 * options.max_gap_s:g} ms: `--feet kinematic` takes the feet from the module "
+            "markers and the joint angles instead, and keeps them"
+        )
     prediction, model_error = None, None
     if options.model:
         try:

@@ -19,7 +19,8 @@ body motion built here, with one marker per module centre (and optionally per fo
   as integer ticks like the AX-12A. `swaps` (module a, module b, t_from, t_to) exchange two
   module markers' labels for a while (a Motive label swap); during `stale` (t_from, t_to) every
   frame re-sends the last fresh frame's markers (a stream that lags).
-- occlusions (module, t_from, t_to), gaps (t_from, t_to) without frames, Gaussian marker noise.
+- occlusions (module, t_from, t_to) of module markers, foot_occlusions (module, t_from, t_to) of a
+  module's two foot markers, gaps (t_from, t_to) without frames, Gaussian marker noise.
 - marker ids "plain" (module i = id i, plus `marker_id_offset`) or "rigid" (rigid body i, id
   i << 16 | member, as the simulated OptiTrack labels them); the trial frame may be placed
   anywhere in Motive's world, with z or y (Motive's default) up.
@@ -79,6 +80,7 @@ class SyntheticSpec:
     marker_id_offset: int = 0
     foot_bodies: bool = False
     occlusions: tuple[tuple[int, float, float], ...] = ()
+    foot_occlusions: tuple[tuple[int, float, float], ...] = ()
     occluded_flag: bool = False
     gaps: tuple[tuple[float, float], ...] = ()
     noise_m: float = 0.0
@@ -206,6 +208,9 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
     hidden = np.zeros((t_frames.size, n), dtype=bool)
     for module, a, b in spec.occlusions:
         hidden[(t_frames >= a) & (t_frames <= b), module - 1] = True
+    hidden_feet = np.zeros((t_frames.size, n, 2), dtype=bool)
+    for module, a, b in spec.foot_occlusions:
+        hidden_feet[(t_frames >= a) & (t_frames <= b), module - 1] = True
 
     # ---- write ------------------------------------------------------------------------------
     ids = [int(i) for i in jm.servo_ids]
@@ -287,6 +292,7 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
             xyz_modules,
             xyz_feet,
             hidden,
+            hidden_feet.reshape(t_frames.size, -1),
             module_ids,
             foot_ids,
             ids,
@@ -522,6 +528,7 @@ def _write_all(
     xyz_modules: np.ndarray,
     xyz_feet: np.ndarray | None,
     hidden: np.ndarray,
+    hidden_feet: np.ndarray,
     module_ids: list[int],
     foot_ids: list[list[int]] | None,
     servo_ids: list[int],
@@ -559,7 +566,8 @@ def _write_all(
             markers.append((marker_id, modules_list[f][i], False))
         if feet_list is not None:
             for k, marker_id in enumerate(flat_feet):
-                markers.append((marker_id, feet_list[f][k], False))
+                if not hidden_feet[f, k]:
+                    markers.append((marker_id, feet_list[f][k], False))
         t_ns = int(frame_ns[f])
         message = _mocap_message(
             int(frame_numbers[f]), float(t_frames[f]), t_ns, markers, spec.full_payload
