@@ -249,6 +249,25 @@ def test_foot_marker_gaps_that_cost_stance_intervals_point_to_kinematic_feet(
     assert not any("foot-marker" in n for n in plain.to_dict()["notes"])
 
 
+def test_frames_that_make_the_body_jump_are_noted_and_marker_noise_is_not(tmp_path: Path) -> None:
+    """A recovered trial whose simulated OptiTrack went stale had the module markers jump 48 mm
+    between frames (a 15.7 m/s body): analyze published its slip without a word."""
+    from robot_ctl.analysis.track import MAX_BODY_SPEED_M_S, _body_jumps
+
+    t = np.arange(10) / 360
+    cog = np.zeros((10, 2))
+    cog[:, 0] = 0.3 * t  # walking at 0.3 m/s
+    cog[6:, 0] += 0.048  # then a 48 mm jump between frames 5 and 6
+    jumps, fastest = _body_jumps(t, cog, np.ones(10, dtype=bool))
+    assert jumps == 1 and fastest == pytest.approx(0.048 * 360 + 0.3, rel=1e-6)
+    assert fastest > MAX_BODY_SPEED_M_S
+    valid = np.ones(10, dtype=bool)
+    valid[6:] = False
+    assert _body_jumps(t, cog, valid) == (0, 0.0)
+    noisy = analyze_trial(_write(tmp_path, "noisy", gait="body60", noise_m=0.0005)).to_dict()
+    assert not any("m/s from the frame before" in n for n in noisy["notes"]), noisy["notes"]
+
+
 def test_foot_markers_numbered_like_the_simulated_optitrack_are_found(tmp_path: Path) -> None:
     path = _write(tmp_path, "sim_feet", gait="leg45", foot_markers="grip", foot_bodies=True)
     result = analyze_trial(path)

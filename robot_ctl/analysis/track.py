@@ -46,6 +46,11 @@ AMBIGUOUS_SPREAD_M = 0.03
 LARGE_RESIDUAL_M = 0.02
 
 
+MAX_BODY_SPEED_M_S = 3.0
+"""A CoG faster than this between two mocap frames is no walk of the robot (it walks under
+1 m/s; marker noise of 0.5 mm at 360 FPS is about 0.1 m/s of CoG): the frames are bad."""
+
+
 @dataclass(frozen=True)
 class BodyTrack:
     """Body motion per mocap frame (F frames, n modules), trial frame, SI units.
@@ -333,6 +338,14 @@ def track_body(
         from_markers = False
     filled = valid[:, None] & ~visible
     rejected = int(outliers.sum())
+    jumps, fastest = _body_jumps(t, cog, valid)
+    if jumps:
+        notes.append(
+            f"{jumps} mocap frame(s) put the body more than {MAX_BODY_SPEED_M_S:g} m/s from the "
+            f"frame before (up to {fastest:.1f} m/s; the robot walks under 1 m/s): mocap data "
+            "there are unreliable (stale or mislabelled frames, a stalled OptiTrack), and so are "
+            "slip figures near them"
+        )
     med = float(np.nanmedian(residual)) if valid.any() else math.nan
     if math.isfinite(med) and med > LARGE_RESIDUAL_M:
         notes.append(
@@ -358,6 +371,19 @@ def track_body(
         rotation=rotation,
         notes=tuple(notes),
     )
+
+
+def _body_jumps(t: np.ndarray, cog: np.ndarray, valid: np.ndarray) -> tuple[int, float]:
+    """Frames whose CoG is more than MAX_BODY_SPEED_M_S from the previous valid frame's, and the
+    fastest such speed (m/s)."""
+    rows = np.flatnonzero(valid)
+    if rows.size < 2:
+        return 0, 0.0
+    dt = np.diff(t[rows])
+    step = np.linalg.norm(np.diff(cog[rows], axis=0), axis=1)
+    speed = np.where(dt > 0, step / np.where(dt > 0, dt, 1.0), 0.0)
+    fast = speed > MAX_BODY_SPEED_M_S
+    return int(fast.sum()), float(speed.max()) if fast.any() else 0.0
 
 
 def raise_no_pose(trial: Trial) -> None:
