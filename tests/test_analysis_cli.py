@@ -148,6 +148,7 @@ def test_heatmap_files_are_written(trials, tmp_path: Path, capsys) -> None:
         (["--foot", "left2"], "--foot"),
         (["--max-gap-ms", "-1"], "--max-gap-ms"),
         (["--markers", "1,two"], "--markers"),
+        (["--table", "--out", "reports"], "the table writes no files there"),
     ],
 )
 def test_bad_flags_are_usage_errors(trials, flags, message, capsys) -> None:

@@ -167,8 +167,8 @@ def format_table(rows: Sequence[dict[str, object]]) -> str:
         "step BL",
         "model BL",
         "ratio",
-        "fore-aft m/model",
-        "lateral m/model",
+        "fore-aft meas/model",
+        "lateral meas/model",
     )
     lines = [header]
     for r in rows:

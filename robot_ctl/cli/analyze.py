@@ -237,6 +237,12 @@ def run_analyze(args: argparse.Namespace) -> int:
     module, side = _foot(args.foot)
     if args.csv and not args.table:
         raise UsageError("--csv needs --table", "add --table")
+    if args.out and args.table and not args.heatmap:
+        raise UsageError(
+            "--out with --table: the table writes no files there (only --csv FILE and "
+            "--heatmap do)",
+            "drop --out, or add --heatmap, or analyse the trials one by one for their reports",
+        )
     if args.csv:
         _check_csv_target(Path(args.csv), paths)  # before minutes of analysis, not after
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
