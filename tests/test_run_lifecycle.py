@@ -205,6 +205,28 @@ def test_unplug_mid_run_stops_with_bus_exit_code_and_event(u2d2: VirtualU2D2) ->
     assert sink.events("stop")[-1]["detail"]["exit_code"] == int(ExitCode.BUS)
 
 
+def test_at_1000_hz_the_servos_are_still_read_back_and_an_alarm_stops_the_trial() -> None:
+    """At 1 kHz the read margin (1 ms) was the whole period: nothing was ever read back, so a
+    servo alarm, overheating or a lost servo could not stop the trial. One servo is now read
+    every READBACK_MAX_GAP_NS whatever the tick's budget."""
+    sink = Collector()
+    victim = ROBOT.all_servo_ids()[3]
+    bus = LoopbackBus(ids=ROBOT.all_servo_ids())
+    with bus:
+        runner = TrialRunner(bus, plan(hz=1000.0, cycles=6.0), sink)
+        thread, out = run_in_thread(runner)
+        wait_gait(sink, out, 200)
+        bus.faults.set_error_bits(victim, 0x20)  # every reply of the victim says overload
+        thread.join(20)
+        assert not thread.is_alive()
+        bus.faults.clear()
+    result = out["result"]
+    assert result.exit_code is ExitCode.ALARM, result.summary_lines()
+    assert f"servo {victim}" in sink.events("alarm")[0]["reason"]
+    assert result.forced_reads > 0 and sink.of("state"), "no readback at 1 kHz"
+    assert any("one servo was read every 100 ms" in line for line in result.summary_lines())
+
+
 def test_overload_alarm_stops_with_alarm_exit_code(u2d2: VirtualU2D2) -> None:
     """It still ramps to rest and turns every servo off, though the alarm stays latched."""
     sink = Collector()

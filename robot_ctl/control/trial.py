@@ -58,6 +58,10 @@ trial then stops safely with that error's exit code."""
 
 LOOP_MESSAGE_PERIOD_NS = 200_000_000  # `loop` statistics at 5 Hz
 READBACK_MARGIN_NS = 1_000_000  # start no servo read later than this before the next deadline
+READBACK_MAX_GAP_NS = 100_000_000
+"""Read one servo at least this often (ns), even when the tick leaves no time for it (at 1 kHz
+the margin is the whole period): without reads no alarm, overheating or lost servo is seen.
+Such a forced read may make the next tick late (a skipped tick, counted)."""
 MIN_FAILING_NS = 100_000_000
 """A stop on failed reads also needs them to have gone on this long (ns): K failures are 25 ms
 at 200 Hz, which a loaded machine's stall can cut; a servo or bus that is gone stays gone."""
@@ -113,6 +117,7 @@ class TrialResult:
     elapsed_s: float = 0.0
     bus_failures: int = 0
     late_replies: int = 0  # of bus_failures: reads the tick's budget cut short (LateReply)
+    forced_reads: int = 0  # reads made although the tick left no time (READBACK_MAX_GAP_NS)
     alarms: list[str] = field(default_factory=list)
     stats: SchedulerStats | None = None
     safety: SafetyReport | None = None
@@ -132,6 +137,12 @@ class TrialResult:
                 else ""
             ),
         ]
+        if self.forced_reads:
+            lines.append(
+                f"readback: the ticks left no time to read the servos back, so one servo was read "
+                f"every {READBACK_MAX_GAP_NS / 1e6:.0f} ms anyway ({self.forced_reads} reads, "
+                "each may have delayed a tick); a lower --hz leaves time for the readback"
+            )
         if self.torque_warning is not None:
             lines.append(f"WARNING: {self.torque_warning}")
         if self.stats is not None:
@@ -247,6 +258,8 @@ class TrialRunner:
         self.started = False  # the checks passed and the start event went out
         self.bus_failures = 0
         self.late_replies = 0
+        self.forced_reads = 0
+        self._last_read_ns = 0  # monotonic ns of the last servo readback (0: none yet)
         self.alarms: list[str] = []
         self._sched: FixedRateScheduler | None = None  # the one running now (ramp or gait)
         self._gait_sched: FixedRateScheduler | None = None
@@ -337,6 +350,7 @@ class TrialRunner:
             elapsed_s=time.monotonic() - t_start,
             bus_failures=self.bus_failures,
             late_replies=self.late_replies,
+            forced_reads=self.forced_reads,
             alarms=self.alarms,
             stats=stats,
             safety=self.safety,
@@ -533,13 +547,22 @@ class TrialRunner:
         """Read a round-robin subset of servos within what is left of tick `index`."""
         deadline_ns = sched.deadline_ns(index)
         next_deadline = sched.deadline_ns(index + 1)
-        budget_ns = next_deadline - time.monotonic_ns() - READBACK_MARGIN_NS
-        if budget_ns <= 0:
-            return
+        now_ns = time.monotonic_ns()
+        budget_ns = next_deadline - now_ns - READBACK_MARGIN_NS
         n = len(self.ids)
         order = self.ids[self._readback_next :] + self.ids[: self._readback_next]
+        if budget_ns <= 0:
+            if not self._last_read_ns:
+                self._last_read_ns = now_ns  # the gap counts from the first tick
+            if now_ns - self._last_read_ns < READBACK_MAX_GAP_NS:
+                return
+            self.forced_reads += 1
+            order, budget_s = order[:1], None  # one servo, whatever the tick's budget
+        else:
+            budget_s = budget_ns / 1e9
+        self._last_read_ns = now_ns
         with sched.stage("read"):
-            result = self.bus.read_states(order, budget_s=budget_ns / 1e9)
+            result = self.bus.read_states(order, budget_s=budget_s)
         reached = len(result.states) + len(result.failed)
         self._readback_next = (self._readback_next + max(reached, 1)) % n
         if result.failed:
