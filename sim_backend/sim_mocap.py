@@ -66,6 +66,7 @@ CATCH_UP_SAMPLES = 400
 """Most samples a quasi-static world on a flat floor integrates in one batch when behind."""
 STALE_WARN_SHARE = 0.01
 """The summary warns when more than this share of the served frames was stale."""
+MAX_CYCLES_SHOWN = 12  # step lengths listed one by one in the summary; longer runs are cut
 MODEL_STEP_FOR_PERCENT_M = 5e-5
 """Below this model step length (m/cycle; it prints as 0.00 cm) no percentage is given."""
 
@@ -631,7 +632,10 @@ def run_summary(
         f"{math.degrees(motion.heading_change_rad):+.1f} deg",
     ]
     if steps:
-        per_cycle = " ".join(f"{s * 100:+.2f}" for s in steps)
+        shown = [f"{s * 100:+.2f}" for s in steps]
+        if len(shown) > MAX_CYCLES_SHOWN:  # a long run: the first and last cycles, not 2 KB
+            shown = [*shown[:6], "…", *shown[-5:], f"({len(steps)} cycles)"]
+        per_cycle = " ".join(shown)
         versus = (
             f"({(mean / model - 1.0) * 100:+.1f} %)"
             if abs(model) >= MODEL_STEP_FOR_PERCENT_M

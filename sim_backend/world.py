@@ -226,11 +226,20 @@ class WorldHistory:
     brick_impulse_x: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
+HISTORY_FULL_S = 20.0
+"""The world keeps its last HISTORY_FULL_S seconds at full rate (the simulated OptiTrack's frames
+and the servos' lag read there); older samples are thinned to every HISTORY_STRIDE-th (10 ms
+at the 1 ms step), so an untimed run's memory grows 10× slower (the soak audit measured 12 MiB
+per minute kept whole). Impulses of the dropped samples are added to the kept one."""
+HISTORY_STRIDE = 10
+
+
 class _Buffer:
-    """Growable arrays for the history."""
+    """Growable arrays for the history; samples older than HISTORY_FULL_S are thinned."""
 
     def __init__(self, joints: int) -> None:
         self.n = 0
+        self.coarse = 0  # samples [0, coarse) are already thinned
         self.t = np.empty(1024)
         self.pose = np.empty((1024, 3))
         self.joints = np.empty((1024, joints))
@@ -238,6 +247,8 @@ class _Buffer:
 
     def append(self, t: np.ndarray, pose: np.ndarray, joints: np.ndarray, imp: np.ndarray) -> None:
         k = t.shape[0]
+        if self.n + k > self.t.shape[0]:
+            self._thin()
         if self.n + k > self.t.shape[0]:
             size = max(2 * self.t.shape[0], self.n + k)
             for name in ("t", "pose", "joints", "impulse"):
@@ -250,6 +261,29 @@ class _Buffer:
         self.joints[self.n : self.n + k] = joints
         self.impulse[self.n : self.n + k] = imp
         self.n += k
+
+    def _thin(self) -> None:
+        """Keep every HISTORY_STRIDE-th sample (the last of each group) of those between the
+        thinned part and the last HISTORY_FULL_S seconds; the group's impulses add up on it."""
+        if self.n == 0:
+            return
+        recent = int(np.searchsorted(self.t[: self.n], self.t[self.n - 1] - HISTORY_FULL_S))
+        groups = (recent - self.coarse) // HISTORY_STRIDE
+        if groups < 1:
+            return
+        a, b = self.coarse, self.coarse + groups * HISTORY_STRIDE
+        keep = np.arange(a + HISTORY_STRIDE - 1, b, HISTORY_STRIDE)
+        impulse = self.impulse[a:b].reshape(groups, HISTORY_STRIDE).sum(axis=1)
+        for name in ("t", "pose", "joints"):
+            arr = getattr(self, name)
+            arr[a : a + groups] = arr[keep]
+        self.impulse[a : a + groups] = impulse
+        tail = self.n - b  # the samples after the thinned groups move down behind them
+        for name in ("t", "pose", "joints", "impulse"):
+            arr = getattr(self, name)
+            arr[a + groups : a + groups + tail] = arr[b : self.n].copy()
+        self.coarse = a + groups
+        self.n = self.coarse + tail
 
 
 class SimWorld:

@@ -111,3 +111,18 @@ def test_run_sim_with_a_gait_that_does_not_move_prints_its_summary() -> None:
     assert proc.returncode == ExitCode.OK, proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr, proc.stderr
     assert "vs model +0.00 (the model does not move: no percentage)" in proc.stdout, proc.stdout
+
+
+def test_a_long_run_lists_its_first_and_last_cycles_not_every_one() -> None:
+    """After 300 cycles the per-cycle line was 2.1 KB (no bound on an untimed run)."""
+    t = np.arange(0.0, 40.3, 0.001)
+    pose = np.column_stack((0.05 * t, np.zeros_like(t), np.zeros_like(t)))
+    result = SimResult(WorldHistory(t, pose, np.zeros((t.size, 3 * ROBOT.n_modules))))
+    window = GaitWindow()
+    for k in range(20 * 200 + 1):  # 20 cycles at FREQ
+        t_ns = round((T_GAIT + k / HZ) * 1e9)
+        window("cmd", messages.encode("cmd", {"tick": k, "mode": "gait"}, t_ns), t_ns)
+    out = run_summary(result, window, ROBOT, parse_gait("body60"), FREQ, HZ, WorldConfig())
+    (line,) = [x for x in out.lines if "step length per cycle" in x]
+    assert " … " in line and "(20 cycles)" in line and len(line) < 250, line
+    assert len(out.figures["cycle_steps_m"]) == 20  # the figures keep every cycle
