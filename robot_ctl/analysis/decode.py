@@ -145,6 +145,19 @@ def _floats(chunks: Sequence[bytes], expected: int) -> np.ndarray:
     return values
 
 
+def _ints(chunks: Sequence[bytes], expected: int) -> np.ndarray:
+    """Integers matched as `chunks` (one number each) as an int64 array; _Mismatch unless
+    `expected` of them. Twice as fast as `_floats` for them (numpy parses a bytes array)."""
+    if len(chunks) != expected:
+        raise _Mismatch(f"parsed {len(chunks)} numbers, expected {expected}")
+    if expected == 0:
+        return np.empty(0, dtype=np.int64)
+    try:
+        return np.array(chunks).astype(np.int64)
+    except ValueError as err:  # not an integer after all
+        raise _Mismatch(str(err)) from None
+
+
 def _spot_indices(count: int) -> list[int]:
     if count == 0:
         return []
@@ -191,7 +204,7 @@ def _decode_cmd_fast(messages: TopicPayloads) -> CmdArrays:
         raise _Mismatch("a /cmd field is missing from some messages")
     mode = _mode_codes(modes)
     phase = _floats(phases, k)
-    tick = _floats(ticks, k).astype(np.int64)
+    tick = _ints(ticks, k)
     goal = _floats(goals, k * len(ids)).reshape(k, len(ids))
     starts = np.concatenate(
         ([0], np.cumsum(np.fromiter(map(len, messages.payloads), np.int64, k) + 1)[:-1])
@@ -433,8 +446,8 @@ def _decode_mocap_with_clouds(messages: TopicPayloads, points: TopicPayloads | N
     frames_text = _FRAME_RE.findall(b"\n".join(p[:_HEAD_BYTES] for p in messages.payloads))
     if len(ids_text) != total or len(frames_text) != f:
         raise _Mismatch("ids or frame numbers not where expected")
-    ids = _floats(ids_text, total).astype(np.int64)
-    frame_numbers = _floats(frames_text, f).astype(np.int64)
+    ids = _ints(ids_text, total)
+    frame_numbers = _ints(frames_text, f)
     occluded = _occluded(blob, total)
     out = MocapFrames(
         messages.log_time_ns, frame_numbers, counts, ids, pos.astype(float), occluded, 0, "fast"
@@ -487,7 +500,7 @@ def _decode_mocap_fast(messages: TopicPayloads) -> MocapFrames:
     pos_text = _POS_RE.findall(blob)
     if len(ids_text) != total or len(pos_text) != total:
         raise _Mismatch("id/pos count differs from the number of markers")
-    ids = _floats(ids_text, total).astype(np.int64)
+    ids = _ints(ids_text, total)
     pos = _floats(pos_text, 3 * total).reshape(total, 3)
     frame_numbers = np.full(f, -1, dtype=np.int64)
     frames_text = [
@@ -603,8 +616,8 @@ def _decode_state_fast(messages: TopicPayloads) -> StateReadings:
     ticks_text = _STATE_TICKS_RE.findall(buffer)
     if len(ids_text) != total or len(ticks_text) != total:
         raise _Mismatch("servo entries not in the expected form")
-    ids = _floats(ids_text, total).astype(np.int64)
-    ticks = _floats(ticks_text, total).astype(np.int64)
+    ids = _ints(ids_text, total)
+    ticks = _ints(ticks_text, total)
     out = StateReadings(np.repeat(messages.log_time_ns, counts), ids, ticks, 0, "fast")
     offsets = np.concatenate(([0], np.cumsum(counts)))
     for i in _spot_indices(k):
