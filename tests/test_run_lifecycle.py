@@ -205,21 +205,29 @@ def test_unplug_mid_run_stops_with_bus_exit_code_and_event(u2d2: VirtualU2D2) ->
     assert sink.events("stop")[-1]["detail"]["exit_code"] == int(ExitCode.BUS)
 
 
+def overload_mid_trial(
+    bus, faults: FaultInjector, trial_plan: TrialPlan, victim: int, after_ticks: int
+) -> tuple[Collector, dict]:
+    """Run `trial_plan` on `bus`; after `after_ticks` gait ticks every reply of servo `victim`
+    says overload; wait for the trial's end. Returns the messages and the runner's outcome."""
+    sink = Collector()
+    thread, out = run_in_thread(TrialRunner(bus, trial_plan, sink))
+    wait_gait(sink, out, after_ticks)
+    faults.set_error_bits(victim, 0x20)
+    thread.join(20)
+    assert not thread.is_alive()
+    faults.clear()
+    return sink, out
+
+
 def test_at_1000_hz_the_servos_are_still_read_back_and_an_alarm_stops_the_trial() -> None:
     """At 1 kHz the read margin (1 ms) was the whole period: nothing was ever read back, so a
     servo alarm, overheating or a lost servo could not stop the trial. One servo is now read
     every READBACK_MAX_GAP_NS whatever the tick's budget."""
-    sink = Collector()
     victim = ROBOT.all_servo_ids()[3]
     bus = LoopbackBus(ids=ROBOT.all_servo_ids())
     with bus:
-        runner = TrialRunner(bus, plan(hz=1000.0, cycles=6.0), sink)
-        thread, out = run_in_thread(runner)
-        wait_gait(sink, out, 200)
-        bus.faults.set_error_bits(victim, 0x20)  # every reply of the victim says overload
-        thread.join(20)
-        assert not thread.is_alive()
-        bus.faults.clear()
+        sink, out = overload_mid_trial(bus, bus.faults, plan(hz=1000.0, cycles=6.0), victim, 200)
     result = out["result"]
     assert result.exit_code is ExitCode.ALARM, result.summary_lines()
     assert f"servo {victim}" in sink.events("alarm")[0]["reason"]
@@ -229,16 +237,9 @@ def test_at_1000_hz_the_servos_are_still_read_back_and_an_alarm_stops_the_trial(
 
 def test_overload_alarm_stops_with_alarm_exit_code(u2d2: VirtualU2D2) -> None:
     """It still ramps to rest and turns every servo off, though the alarm stays latched."""
-    sink = Collector()
     victim = ROBOT.all_servo_ids()[3]
     with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
-        runner = TrialRunner(bus, plan(), sink)
-        thread, out = run_in_thread(runner)
-        wait_gait(sink, out, 20)
-        u2d2.faults.set_error_bits(victim, 0x20)  # every reply of the victim says overload
-        thread.join(15)
-        assert not thread.is_alive()
-        u2d2.faults.clear()
+        sink, out = overload_mid_trial(bus, u2d2.faults, plan(), victim, 20)
         torque = torque_states(bus)
     result = out["result"]
     assert result.exit_code is ExitCode.ALARM, result.summary_lines()
