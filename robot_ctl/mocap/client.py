@@ -631,17 +631,23 @@ class NatNetClient:
             self._refusal = problem
             self._server_info_event.set()
             return
-        self._server_info = info
         self._server_info_ns = time.monotonic_ns()
         self._next_connect_ns = 0  # the connect retries are over: a later CONNECT may go at once
-        self.server_info_history.append((self._server_info_ns, info))
+        self._take_server_info(info, self._server_info_ns)  # and the frames that came before it
+        self._server_info_event.set()
+
+    def _take_server_info(self, info: ServerInfo, now_ns: int) -> None:
+        """Decode with `info` from now on (version, clock), ask for its models, and read the
+        held frame datagrams again in its version; `server_info_history` gets it at the first
+        of them taken (where `/mocap/raw` is in its version), else at `now_ns`."""
+        self._server_info = info
         if info.high_res_clock_frequency:
             self.clock.set_frequency(info.high_res_clock_frequency)
-        self._server_info_event.set()
         self.request_model_definitions()
         self._next_echo_ns = 0
         self._call(self.on_server_info, info)
-        self._read_undecoded_again(info.natnet_version)  # frames that came before it
+        first_ns = self._read_undecoded_again(info.natnet_version)
+        self.server_info_history.append((now_ns if first_ns is None else first_ns, info))
 
     def _try_server_info_candidate(
         self, data: bytes, rejected: Rejected, receive_ns: int
@@ -658,20 +664,7 @@ class NatNetClient:
         if not isinstance(message, FrameOfData):
             return rejected
         self._server_info_candidate = None
-        self._server_info = candidate
         self._stats.server_info_changes += 1
-        # From the oldest held datagram in the new version on, /mocap/raw is in that version.
-        first_ns = next(
-            (
-                t
-                for d, t, _, _ in self._undecoded
-                if isinstance(parse_packet(d, candidate.natnet_version), FrameOfData)
-            ),
-            receive_ns,
-        )
-        self.server_info_history.append((first_ns, candidate))
-        if candidate.high_res_clock_frequency:
-            self.clock.set_frequency(candidate.high_res_clock_frequency)
         log.warning(
             "the NatNet server now speaks NatNet %s (was %s; Motive restarted with another "
             "bitstream version?): its frames are read as %s, from the first one that did not "
@@ -681,25 +674,27 @@ class NatNetClient:
             candidate.natnet_version,
             len(self._undecoded),
         )
-        self.request_model_definitions()
-        self._next_echo_ns = 0
-        self._call(self.on_server_info, candidate)
-        self._read_undecoded_again(candidate.natnet_version)
+        self._take_server_info(candidate, receive_ns)
         return message
 
-    def _read_undecoded_again(self, version: NatNetVersion) -> None:
+    def _read_undecoded_again(self, version: NatNetVersion) -> int | None:
         """Decode the held frame datagrams (oldest first) in `version`, which the server now
-        reports, and take those that decode; they are no longer counted as refused."""
+        reports, and take those that decode; they are no longer counted as refused. Returns
+        the receive time (ns) of the first one taken, or None."""
         held, self._undecoded = list(self._undecoded), deque(maxlen=UNDECODED_KEPT)
+        first_ns = None
         for data, receive_ns, source, reason in held:
             frame = parse_packet(data, version)
             if not isinstance(frame, FrameOfData):
                 continue
+            if first_ns is None:
+                first_ns = receive_ns
             if reason == "no_version":
                 self._stats.frames_without_version -= 1
             else:
                 self._uncount_rejected(reason)
             self._handle_frame(frame, data, receive_ns, source)
+        return first_ns
 
     def _keep_undecoded(
         self, data: bytes, receive_ns: int, source: tuple[str, int], reason: str
@@ -716,9 +711,13 @@ class NatNetClient:
             return
         self._undecoded.append((data, receive_ns, source, reason))
         if self._server_info_candidate is None and receive_ns >= self._next_connect_ns:
-            self._stats.connects_sent += 1
-            self._send(MessageId.CONNECT, self._connect_payload())
-            self._next_connect_ns = receive_ns + round(RECONNECT_EVERY_S * 1e9)
+            self._send_connect(receive_ns, round(RECONNECT_EVERY_S * 1e9))
+
+    def _send_connect(self, now_ns: int, next_after_ns: int) -> None:
+        """Send NAT_CONNECT now; the next may go `next_after_ns` later."""
+        self._stats.connects_sent += 1
+        self._send(MessageId.CONNECT, self._connect_payload())
+        self._next_connect_ns = now_ns + next_after_ns
 
     def _uncount_rejected(self, reason: str) -> None:
         left = self._stats.rejected.get(reason, 0) - 1
@@ -835,9 +834,7 @@ class NatNetClient:
             return 50_000_000
         if self._server_info is None:
             if now >= self._next_connect_ns:
-                self._stats.connects_sent += 1
-                self._send(MessageId.CONNECT, self._connect_payload())
-                self._next_connect_ns = now + self.connect_retry_ns
+                self._send_connect(now, self.connect_retry_ns)
             due.append(self._next_connect_ns)
         else:
             if self._modeldef_wanted and now - self._last_modeldef_request_ns >= (
@@ -849,9 +846,7 @@ class NatNetClient:
             silent_since = max(self._data_source_ns, self._server_info_ns)
             if now - silent_since >= RECONNECT_AFTER_S * 1e9:
                 if now >= self._next_connect_ns:
-                    self._stats.connects_sent += 1
-                    self._send(MessageId.CONNECT, self._connect_payload())
-                    self._next_connect_ns = now + round(RECONNECT_EVERY_S * 1e9)
+                    self._send_connect(now, round(RECONNECT_EVERY_S * 1e9))
                 due.append(self._next_connect_ns)
             else:
                 due.append(silent_since + round(RECONNECT_AFTER_S * 1e9))
