@@ -254,7 +254,7 @@ class ClockSync:
             if self._plausible(mapped, receive_ns) or self._sent_late(frame, receive_ns):
                 self._extend_frame_line(frame.frame_number, mid)
                 return mapped, "echo"
-            if mapped <= receive_ns + FUTURE_SLACK_NS and self._on_frame_line(frame, mid):
+            if mapped <= receive_ns + FUTURE_SLACK_NS and self._on_line(frame.frame_number, mid):
                 return mapped, "echo"
         if mid is not None and frame.stamp_transmit is not None and self.frequency_hz:
             latency_ns = (frame.stamp_transmit - mid) * NS_PER_S / self.frequency_hz
@@ -283,7 +283,7 @@ class ClockSync:
             self._line_start = (number, mid)
             return
         first_number, first_mid = self._line_start
-        if self._ticks_per_frame is not None and self._on_line(number, mid):
+        if self._on_line(number, mid):
             frames = number - first_number
             if frames > 0:  # the longest baseline: the period's rounding error shrinks
                 self._ticks_per_frame = (mid - first_mid) / frames
@@ -298,19 +298,15 @@ class ClockSync:
             self._line_start, self._ticks_per_frame = (number, mid), None
 
     def _on_line(self, number: int, mid: int) -> bool:
-        assert self._line_start is not None and self._ticks_per_frame is not None
+        """Whether frame `number` exposed at `mid` lies on the line the frames timed by the fit
+        drew (one camera frame period per frame number): a frame of the same stream that only
+        came late, before or after the newest one. A restarted or other server numbers and
+        stamps anew. False until the line has a period."""
+        if self._line_start is None or self._ticks_per_frame is None:
+            return False
         first_number, first_mid = self._line_start
         predicted = first_mid + (number - first_number) * self._ticks_per_frame
         return abs(mid - predicted) <= 0.5 * self._ticks_per_frame
-
-    def _on_frame_line(self, frame: FrameOfData, mid: int) -> bool:
-        """Whether a frame lies on the line the frames timed by the fit drew (its number and
-        exposure stamp one camera frame period apart per frame number): a frame of the same
-        stream that only came late, before or after the newest one. A restarted or other
-        server numbers and stamps anew."""
-        if self._ticks_per_frame is None:
-            return False
-        return self._on_line(frame.frame_number, mid)
 
     @staticmethod
     def _plausible(mapped_ns: int, receive_ns: int) -> bool:
