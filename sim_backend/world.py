@@ -818,57 +818,6 @@ def _compose_steps(
     return out
 
 
-# ---------------------------------------------------------------------------- running
-
-
-class WorldThread:
-    """Samples the servos every `config.step_s` on absolute deadlines and feeds the world."""
-
-    def __init__(self, world: SimWorld, joints: ServoJoints) -> None:
-        self.world = world
-        self.joints = joints
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.late_samples = 0
-
-    def start(self) -> WorldThread:
-        """Take the first sample now and start the sampling thread."""
-        self.world.feed(*self.joints.read())
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="sim-world", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        """Stop sampling, take a last sample and integrate everything."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(5.0)
-            self._thread = None
-        self.world.feed(*self.joints.read())
-        self.world.flush()
-
-    def __enter__(self) -> WorldThread:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    def _run(self) -> None:
-        period = self.world.config.step_s
-        next_due = time.monotonic() + period
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if now < next_due:
-                self._stop.wait(next_due - now)
-                continue
-            self.world.feed(*self.joints.read())
-            next_due += period
-            if time.monotonic() > next_due:
-                self.late_samples += 1
-                next_due = time.monotonic() + period
-
-
 # ---------------------------------------------------------------------------- measuring
 
 
