@@ -1,25 +1,30 @@
 """An AX-12A servo model: the 50-byte control-table memory image and a simple, honest motion model.
 
-Memory follows the ROBOTIS e-manual (AX-12A control table, `robot_ctl.hal.control_table`). Motion
-in joint mode, only while torque is enabled and the torque limit is non-zero, follows the
-e-manual's compliance curve (output against position error): no output inside the compliance
-margin, Punch (fraction Punch/1023) at its edge, rising linearly to full output one compliance
-slope further out (the slope register acts by its representative level 2, 4, ..., 128 ticks). The
-shaft turns at output × the no-load speed (the e-manual's 59 rpm at 12 V; Moving Speed's scale
-reaches 114 rpm, which the motor does not), capped by Moving Speed (0: no cap), so a far goal is
-approached at constant speed and the last slope's worth with a first-order lag (slope / no-load
-speed, about 27 ms at the default 32): a slowly moving goal is followed smoothly,
-not in full-speed bursts. A standing shaft starts only for an error beyond the margin (a goal
-change inside it causes no motion); a moving one carries on at Punch output to the goal.
-Present load is a plausible estimate: friction plus a speed-proportional term while moving, the
-opposing torque while holding against an external load. Alarms (input voltage, overheating,
-overload) are evaluated on every advance; an alarm whose bit is in the Shutdown mask sets Torque
-Limit to 0 (e-manual: "the motor output becomes 0 %") and stays latched until Torque Limit is
-written non-zero again. The Shutdown mask covers the errors an instruction raises too (angle
-limit, range, checksum, instruction; e-manual, Alarm LED/Shutdown and Goal Position): such an
-error with its bit in the mask also sets Torque Limit to 0, which only a non-zero Torque Limit
-write undoes (the bit itself is reported in that instruction's reply only). Wheel mode (both
-angle limits 0) turns continuously at the commanded output fraction.
+Memory follows the ROBOTIS e-manual (AX-12A control table, `robot_ctl.hal.control_table`). Motion in
+joint mode, only while torque is enabled and the torque limit is non-zero, follows the e-manual's
+compliance curve (output against position error): no output inside the compliance margin, Punch
+(fraction Punch/1023) at its edge, rising linearly to full output one compliance slope further out
+(the slope register acts by its representative level 2, 4, ..., 128 ticks). The shaft turns at
+output × the no-load speed (the e-manual's 59 rpm at 12 V; Moving Speed's scale reaches 114 rpm,
+which the motor does not), capped by Moving Speed (0: no cap), so a far goal is approached at
+constant speed and the last slope's worth with a first-order lag (slope / no-load speed, about 27 ms
+at the default 32): a slowly moving goal is followed smoothly, not in full-speed bursts. A standing
+shaft starts only for an error beyond the margin (a goal change inside it causes no motion); a
+moving one carries on at Punch output to the goal. An external torque on the shaft (`external_load`,
+a signed fraction of the 1.5 N·m stall torque; the simulated world does not set it yet, see
+`robot_ctl.model.torques`) that resists the motion slows it as a DC motor's linear torque–speed line
+does: speed = (output − load) × the no-load speed, so a shaft whose output cannot exceed the load
+stops short of the goal (where output = load) until the load eases; a torque along the motion does
+not speed it up, and a standing shaft is not back-driven. Present load is a plausible estimate:
+friction plus a speed-proportional term while moving, less the external torque, and the opposing
+torque while holding against it. Alarms (input voltage, overheating, overload) are evaluated on
+every advance; an alarm whose bit is in the Shutdown mask sets Torque Limit to 0 (e-manual: "the
+motor output becomes 0 %") and stays latched until Torque Limit is written non-zero again. The
+Shutdown mask covers the errors an instruction raises too (angle limit, range, checksum,
+instruction; e-manual, Alarm LED/Shutdown and Goal Position): such an error with its bit in the mask
+also sets Torque Limit to 0, which only a non-zero Torque Limit write undoes (the bit itself is
+reported in that instruction's reply only). Wheel mode (both angle limits 0) turns continuously at
+the commanded output fraction.
 """
 
 from __future__ import annotations
@@ -88,35 +93,41 @@ class ComplianceCurve:
     """Shaft speed (ticks/s) against position error |e| (ticks) of one moving joint.
 
     Output fraction: punch + (1 − punch)(|e| − margin)/slope beyond the margin, at most 1, and
-    `punch` inside it (a moving shaft carries on to the goal); speed = output × the no-load
-    speed, at most `cap` (ticks/s: Moving Speed or the no-load speed). margin, slope in ticks;
-    punch a fraction of full output.
+    `punch` inside it (a moving shaft carries on to the goal); speed = (output − load) × the
+    no-load speed, at least 0 and at most `cap` (ticks/s: Moving Speed or the no-load speed).
+    margin, slope in ticks; punch and load (the external torque resisting the motion) fractions of
+    full output (stall torque).
     """
 
     margin: float
     slope: float
     punch: float
     cap: float
+    load: float = 0.0
     # Derived once (curves are cached per register set, see `_curve_for`): the slope's decay rate
-    # k = (1 − punch) v0 / slope, the offset with speed = k (e + offset) on the slope, and the
-    # error above which the speed is capped or saturated rather than on the slope's linear part.
+    # k = (1 − punch) v0 / slope, the offset with speed = k (e + offset) on the slope, the top
+    # speed (capped or saturated) and the error above which the shaft turns at it rather than on
+    # the slope's linear part.
     _k: float = field(init=False, repr=False, compare=False)
     _offset: float = field(init=False, repr=False, compare=False)
+    _top_speed: float = field(init=False, repr=False, compare=False)
     _linear_top: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         v0 = NO_LOAD_TICKS_PER_S
         k = (1.0 - self.punch) * v0 / self.slope
-        offset = (self.punch * v0 - k * self.margin) / k
+        offset = ((self.punch - self.load) * v0 - k * self.margin) / k
+        top_speed = min(self.cap, (1.0 - self.load) * v0)
         object.__setattr__(self, "_k", k)
         object.__setattr__(self, "_offset", offset)
-        object.__setattr__(self, "_linear_top", max((min(self.cap, v0) / k) - offset, self.margin))
+        object.__setattr__(self, "_top_speed", top_speed)
+        object.__setattr__(self, "_linear_top", max(top_speed / k - offset, self.margin))
 
     def speed(self, error: float) -> float:
         """Speed (ticks/s, >= 0) at position error `error` (ticks, >= 0)."""
         beyond = max(error - self.margin, 0.0)
         output = min(1.0, self.punch + (1.0 - self.punch) * beyond / self.slope)
-        return min(output * NO_LOAD_TICKS_PER_S, self.cap)
+        return min(max(output - self.load, 0.0) * NO_LOAD_TICKS_PER_S, self.cap)
 
     def error_after(self, error: float, dt: float) -> float:
         """|e| (ticks) after `dt` s of motion from `error`; 0 once the goal is reached.
@@ -124,20 +135,22 @@ class ComplianceCurve:
         Exact for the piecewise curve: constant speed where the output or the cap saturates,
         exponential decay (rate k = (1 − punch) v0 / slope) on the slope's linear part.
         """
+        if self.load >= 1.0:  # stalled: the motor cannot overcome the load at any error
+            return error
         k = self._k
         offset = self._offset
         linear_top = self._linear_top
         if error > linear_top:
-            t_flat = (error - linear_top) / self.cap
+            t_flat = (error - linear_top) / self._top_speed
             if dt <= t_flat:
-                return error - self.cap * dt
+                return error - self._top_speed * dt
             dt -= t_flat
             error = linear_top
         if error > self.margin:
             decayed = (error + offset) * math.exp(-k * dt) - offset
-            base = self.margin + offset  # speed(margin) / k: 0 without punch
-            if base <= 0.0:  # no punch: the error decays toward the margin, never past it
-                return decayed
+            base = self.margin + offset  # speed(margin) / k: 0 without punch and load
+            if base <= 0.0:  # the error decays toward -offset (output = load), never past it
+                return decayed if error > -offset else error
             t_slope = math.log((error + offset) / base) / k
             if dt <= t_slope:
                 return decayed
@@ -149,15 +162,22 @@ class ComplianceCurve:
         return max(error - creep * dt, 0.0)
 
 
-@lru_cache(maxsize=4096)
-def _curve_for(margin: int, slope_register: int, punch_raw: int, speed_raw: int) -> ComplianceCurve:
-    """The compliance curve of one side of the goal from its raw registers (cached: a joint
-    advances hundreds of times a second with the same registers)."""
+@lru_cache(maxsize=16384)
+def _curve_for(
+    margin: int, slope_register: int, punch_raw: int, speed_raw: int, load_units: int = 0
+) -> ComplianceCurve:
+    """The compliance curve of one side of the goal from its raw registers and the resisting load
+    in 1/1023 of the stall torque, the Present Load register's unit (cached: a joint advances
+    hundreds of times a second with the same registers)."""
     punch = min(punch_raw, 1023) / 1023.0
     speed_raw &= 0x3FF
     cap = NO_LOAD_TICKS_PER_S if speed_raw == 0 else speed_raw * SPEED_UNIT_TICKS_PER_S
     return ComplianceCurve(
-        margin, compliance_slope_ticks(slope_register), punch, min(cap, NO_LOAD_TICKS_PER_S)
+        margin,
+        compliance_slope_ticks(slope_register),
+        punch,
+        min(cap, NO_LOAD_TICKS_PER_S),
+        load_units / 1023.0,
     )
 
 
@@ -183,6 +203,8 @@ class AX12AServo:
         self.supply_voltage_v = SUPPLY_VOLTAGE_V
         self.ambient_temperature_c = AMBIENT_TEMPERATURE_C
         self.temperature_c = AMBIENT_TEMPERATURE_C
+        # The environment's torque on the shaft, a signed fraction of the stall torque
+        # (+ counter-clockwise, as Present Load).
         self.external_load = 0.0
         self._overload_injected = False
         self._latched = 0
@@ -392,21 +414,23 @@ class AX12AServo:
         if abs(error) < 1e-9 or (mem[46] != 1 and abs(error) <= margin):
             self._stand()
             return
+        direction = 1.0 if error > 0 else -1.0
+        resisting = -direction * self.external_load
         curve = _curve_for(
             margin,
             mem[28] if clockwise_of_goal else mem[29],
             mem[_PUNCH] | mem[_PUNCH + 1] << 8,
             mem[_SPEED] | mem[_SPEED + 1] << 8,
+            min(round(resisting * 1023), 1023) if resisting > 0 else 0,
         )
         remaining = curve.error_after(abs(error), dt)
-        direction = 1.0 if error > 0 else -1.0
         if remaining <= 0.0:  # arrived during this step: standing now
             self._position = goal
             self._stand()
             return
         self._position = goal - direction * remaining
         speed = curve.speed(remaining)
-        if speed <= 0.0:  # Punch 0: stopped at the margin's edge
+        if speed <= 0.0:  # Punch 0 (stopped at the margin's edge) or held back by the load
             self._stand()
             return
         self._velocity = direction * speed
@@ -422,10 +446,11 @@ class AX12AServo:
         raw = self._u16(_SPEED)
         fraction = (raw & 0x3FF) / 1023.0
         direction = -1.0 if raw & 0x400 else 1.0
-        self._velocity = direction * fraction * NO_LOAD_TICKS_PER_S
+        resisting = max(-direction * self.external_load, 0.0)
+        self._velocity = direction * max(fraction - resisting, 0.0) * NO_LOAD_TICKS_PER_S
         self._position = (self._position + self._velocity * dt) % 1024.0
-        self._load = self._moving_load() if fraction else self._holding_load()
-        self._memory[46] = 1 if fraction else 0
+        self._load = self._moving_load() if self._velocity else self._holding_load()
+        self._memory[46] = 1 if self._velocity else 0
 
     def _moving_load(self) -> float:
         sign = 1.0 if self._velocity > 0 else -1.0

@@ -87,6 +87,8 @@ def test_step_with_the_dynamic_model(capsys):
         (["sweep", "--modules", "2,4"], "--modules"),
         (["step", "--gait", "body60", "--modules", "4", "--freq", "-1"], "--freq"),
         (["step", "--gait", "body60", "--modules", "4", "--mu", "0"], "--mu"),
+        (["step", "--gait", "body60", "--modules", "4", "--mass", "-1"], "--mass"),
+        (["step", "--gait", "body60", "--modules", "4", "--mass", "heavy"], "--mass"),
         (["step", "--gait", "body60", "--modules", "4", "--phase-lag", "north"], "--phase-lag"),
         (["step", "--gait", "swim99", "--modules", "4"], "--gait"),
         (["sweep", "--modules", "4,x"], "--modules"),
@@ -158,3 +160,46 @@ def test_sigterm_ends_a_finite_job_as_ctrl_c_does(tmp_path) -> None:
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err, err
     assert "interrupted (SIGTERM) before it finished" in err, err  # it said "Ctrl-C"
+
+
+def test_step_reports_the_servo_torques_in_proportion_to_weight_and_friction(capsys):
+    """Quasi-static friction forces scale with μ m g, and so do the torques and the work; the step
+    length does not change. body60 on the shipped 6-module robot (1.5 kg, μ 0.5) asks the middle
+    body joint for about 0.47 N·m, 31 % of the AX-12A's stall torque."""
+    base = run_json(capsys, "step", "--gait", "body60", "--modules", "6", "--json")
+    heavy = run_json(
+        capsys, "step", "--gait", "body60", "--modules", "6", "--mass", "3", "--mu", "0.25",
+        "--json",
+    )  # fmt: skip
+    torque, heavy_torque = base["servo_torque_nm"], heavy["servo_torque_nm"]
+    assert len(torque["body"]["peak"]) == 5 and len(torque["retract"]["rms"]) == 6
+    assert 0.4 < max(torque["body"]["peak"]) < 0.55
+    assert torque["peak_fraction_of_stall"] == pytest.approx(max(torque["body"]["peak"]) / 1.5)
+    # Twice the mass on half the friction: the same forces, torques and work.
+    assert heavy_torque["body"]["peak"] == pytest.approx(torque["body"]["peak"], rel=1e-6)
+    assert heavy_torque["work_per_cycle_j"] == pytest.approx(torque["work_per_cycle_j"], rel=1e-6)
+    assert heavy["step_length_m"] == pytest.approx(base["step_length_m"], rel=1e-9)
+    light = run_json(
+        capsys, "step", "--gait", "body60", "--modules", "6", "--mass", "0.75", "--json"
+    )
+    assert light["servo_torque_nm"]["work_per_cycle_j"] == pytest.approx(
+        0.5 * torque["work_per_cycle_j"], rel=1e-6
+    )
+
+
+def test_step_warns_when_a_gait_loads_the_servos_beyond_a_fifth_of_stall(capsys):
+    assert main(["model", "step", "--gait", "body60", "--modules", "6"]) == 0
+    out = capsys.readouterr().out
+    assert "servo torque: body peak 0.469 N·m" in out and "31% of the AX-12A's 1.5 N·m" in out
+    assert "above the e-manual's 1/5 of stall" in out
+    assert main(["model", "step", "--gait", "leg30", "--modules", "6", "--mass", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "servo torque:" in out and "1/5 of stall" not in out
+
+
+def test_sweep_takes_no_mass(capsys):
+    """The sweep reports no torques, so a --mass there would be silently ignored: refused."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(["model", "sweep", "--mass", "2"])
+    assert exit_info.value.code == ExitCode.USAGE
+    assert "unrecognized arguments: --mass 2" in capsys.readouterr().err

@@ -350,3 +350,59 @@ def test_memory_shows_the_present_values_of_the_last_advance(clock: FakeClock) -
     assert mem[38] | mem[39] << 8 > 0  # moving: speed is reported
     assert mem[46] == 1
     assert u16(servo.read_memory(36, 2)) == ticks
+
+
+@pytest.mark.parametrize("load", [0.25, 0.6])
+def test_a_resisting_load_slows_the_shaft_along_the_torque_speed_line(
+    clock: FakeClock, load: float
+) -> None:
+    # Counter-clockwise motion against a clockwise external torque: speed = (1 − load) × no-load.
+    servo = AX12AServo(1, clock=clock)
+    torque_on(servo)
+    servo.external_load = -load
+    write_u16(servo, 30, 900)
+    clock.tick(0.1)
+    travelled = servo.present_position - 512
+    assert travelled == pytest.approx((1 - load) * NO_LOAD_TICKS_PER_S * 0.1, abs=1.0)
+    assert servo.present_speed_rad_s / RAD_PER_TICK == pytest.approx(
+        (1 - load) * NO_LOAD_TICKS_PER_S, rel=0.01
+    )
+    # The motor's load: its own friction and drag plus the external torque it works against.
+    assert servo.present_load > load
+
+
+def test_a_load_along_the_motion_does_not_speed_the_shaft_up(clock: FakeClock) -> None:
+    free, aided = AX12AServo(1, clock=clock), AX12AServo(2, clock=clock)
+    for servo in (free, aided):
+        torque_on(servo)
+        write_u16(servo, 30, 900)
+    aided.external_load = 0.5  # counter-clockwise, as the motion
+    clock.tick(0.1)
+    assert aided.present_position == free.present_position
+
+
+def test_a_load_the_output_cannot_beat_stops_the_shaft_short_of_the_goal(
+    clock: FakeClock,
+) -> None:
+    # Default margin 1, slope 32, punch 32/1023: output = load 0.5 at 1 + 32 (0.5 − p)/(1 − p).
+    servo = AX12AServo(1, clock=clock)
+    torque_on(servo)
+    servo.external_load = -0.5
+    write_u16(servo, 30, 600)
+    clock.tick(1.0)
+    punch = 32 / 1023
+    balance = 1 + 32 * (0.5 - punch) / (1 - punch)
+    assert 600 - servo.present_position == pytest.approx(balance, abs=1.0)
+    # Still executing the goal (Moving 1), but barely turning, with the motor's load at the
+    # external torque plus its own friction.
+    assert abs(servo.present_speed_rad_s) / RAD_PER_TICK < 1.0
+    assert 0.5 < servo.present_load < 0.6
+    servo.external_load = -1.2  # more than the stall torque, torque limit left at 1: stuck, and
+    position = servo.present_position  # an overload alarm in the shutdown mask turns it off
+    clock.tick(0.5)
+    assert servo.present_position == position
+    assert servo.error_byte & AlarmBits.OVERLOAD
+    servo.external_load = 0.0
+    write_u16(servo, 34, 1023)  # a Torque Limit write clears the latched shutdown
+    clock.tick(0.5)
+    assert servo.present_position == 600

@@ -38,6 +38,8 @@ MAX_MODULES = 64
 MAX_GRID_POINTS = 20000
 MAX_CYCLES = 200
 DEFAULT_CYCLES = 8
+STABLE_LOAD_FRACTION = 0.2
+"""The e-manual: stable motion with loads of at most 1/5 of the stall torque."""
 MAX_PHASE_LAG_DEG = 1e6  # beyond this, wrapping modulo 360° keeps too few significant digits
 
 
@@ -68,6 +70,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"phase steps per cycle (default {DEFAULT_PHASES_PER_CYCLE})",
     )
     _add_geometry_flags(step)
+    step.add_argument(
+        "--mass",
+        default=None,
+        help="whole robot's mass in kg, for the servo torques (default 0.25 per module)",
+    )
     step.add_argument("--dynamic", action="store_true", help="also run the dynamic model from rest")
     step.add_argument(
         "--cycles",
@@ -201,7 +208,10 @@ def _geometry(args: argparse.Namespace, n: int) -> RobotGeometry:
         if args.leg_length is None
         else parse_float("--leg-length", args.leg_length)
     )
-    return RobotGeometry(n, pitch, leg)
+    mass_text = getattr(args, "mass", None)  # `model step` only: the sweep reports no torques
+    if mass_text is None:
+        return RobotGeometry(n, pitch, leg)
+    return RobotGeometry(n, pitch, leg, parse_float("--mass", mass_text))
 
 
 def _gait(args: argparse.Namespace) -> GaitParams:
@@ -240,6 +250,7 @@ def run_step(args: argparse.Namespace) -> int:
     """`robotctl model step`: print one gait's quasi-static figures (and optionally dynamic)."""
     from robot_ctl.model.quasistatic import simulate_cycles
     from robot_ctl.model.slip import foot_slips, gait_slip_summary
+    from robot_ctl.model.torques import torque_summary
 
     n = parse_int("--modules", args.modules, MIN_MODULES, MAX_MODULES)
     freq = parse_float("--freq", args.freq)
@@ -283,6 +294,7 @@ def run_step(args: argparse.Namespace) -> int:
             "path_bl_per_cycle": float(summary["slip_path_bl"][0]),
             "feet": [f.to_dict() for f in foot_slips(batch, 0)],
         },
+        "servo_torque_nm": torque_summary(batch, mu),
     }
     if args.dynamic:
         out["dynamic"] = _dynamic_summary(gait, geometry, freq, mu, cycles, batch.step_length_m[0])
@@ -306,10 +318,28 @@ def _print_step(out: dict[str, object]) -> None:
         f"slip fore-aft index {_index_text(slip['fore_aft_index'])} (0 sideways, 1 fore-aft), "
         f"path {slip['path_bl_per_cycle']:.3f} BL/cycle"
     )
+    print(_torque_line(out["servo_torque_nm"]))  # type: ignore[arg-type]
     if "dynamic" in out:
         dyn = out["dynamic"]
         assert isinstance(dyn, dict)
         print(_dynamic_line(dyn))
+
+
+def _torque_line(torque: dict) -> str:
+    """The servos' demand in one line, against the e-manual's advice of at most 1/5 of stall."""
+    body, retract = torque["body"]["peak"], torque["retract"]["peak"]
+    fraction = torque["peak_fraction_of_stall"]
+    line = (
+        f"  servo torque: body peak {max(body, default=0.0):.3f} N·m, retraction peak "
+        f"{max(retract):.3f} N·m ({fraction:.0%} of the AX-12A's {torque['stall_nm']:g} N·m "
+        f"stall), {torque['work_per_cycle_j']:.3f} J per cycle"
+    )
+    if fraction > STABLE_LOAD_FRACTION:
+        line += (
+            "; above the e-manual's 1/5 of stall for stable motion: expect the joints to sag and "
+            "slow (a lighter robot, a lower μ or a smaller body amplitude lowers it)"
+        )
+    return line
 
 
 def _index_text(value: float) -> str:

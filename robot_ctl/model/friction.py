@@ -88,17 +88,26 @@ def slip_velocities(problem: TwistProblem, twist: np.ndarray) -> np.ndarray:
     return np.stack((vx, vy), axis=-1)
 
 
-def friction_wrench(problem: TwistProblem, twist: np.ndarray, eps: float = 0.0) -> np.ndarray:
-    """Net friction force (x, y) and torque about the body origin, (B, 3), for the given twists.
+def friction_forces(
+    problem: TwistProblem, twist: np.ndarray, eps: float | np.ndarray = 0.0
+) -> np.ndarray:
+    """Each foot's friction −w_j v_j / sqrt(|v_j|² + ε²), shape (B, F, 2), for the twists (B, 3).
 
-    Each stance foot gets −w_j v_j / sqrt(|v_j|² + ε²): exact Coulomb for ε = 0 (zero where a foot
-    does not slip at all).
+    ε (scalar or (B,), the problem's speed unit): exact Coulomb for ε = 0 (zero where a foot does
+    not slip at all); with the ε a solve ended at, the forces of its twists balance.
     """
     v = slip_velocities(problem, twist)
-    speed = np.sqrt(np.einsum("bfk,bfk->bf", v, v) + eps * eps)
+    e = np.broadcast_to(np.asarray(eps, dtype=float), problem.weights.shape[:1])
+    speed = np.sqrt(np.einsum("bfk,bfk->bf", v, v) + (e * e)[:, None])
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = np.where(speed > 0, problem.weights / np.where(speed > 0, speed, 1.0), 0.0)
-    f = -scale[..., None] * v
+    return -scale[..., None] * v
+
+
+def friction_wrench(problem: TwistProblem, twist: np.ndarray, eps: float = 0.0) -> np.ndarray:
+    """Net friction force (x, y) and torque about the body origin, (B, 3), for the given twists
+    (`friction_forces` summed)."""
+    f = friction_forces(problem, twist, eps)
     p = problem.points
     torque = (p[..., 0] * f[..., 1] - p[..., 1] * f[..., 0]).sum(axis=-1)
     return np.concatenate((f.sum(axis=1), torque[:, None]), axis=1)

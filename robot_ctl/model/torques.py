@@ -1,0 +1,132 @@
+"""Joint torques: what each servo must exert to hold the body against the forces on its legs.
+
+The legs and modules are massless here (the quasi-static model's premise), so each sub-chain is
+in balance. For body joint i (i = 2..n, at the front of module i), the tail side (modules i..n)
+carries the forces on its legs, and the servo turns module i relative to module i − 1:
+
+    τ_α,i = −Σ_{points on modules ≥ i} (p − J_i) × F        (J_i: joint i's position)
+
+For module k's retraction servo, which turns the rigid leg pair so that θ > 0 swings the left foot
+forward (clockwise seen from above) about the pivot H_k:
+
+    τ_θ,k = +Σ_{points on module k's legs} (p − H_k) × F
+
+Both are the motor's torque along its joint angle's positive sense (N·m), so τ · q̇ > 0 is work
+the servo does; summed over the joints that power equals the dissipation −Σ F·v at the feet
+whenever the forces balance (tests). Forces act at points (feet, or samples along a leg where a
+brick touches it) in the body frame (`robot_ctl.model.kinematics`), each tagged with its module.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_ctl.hal.units import STALL_TORQUE_NM
+from robot_ctl.model.friction import (
+    QUASI_STATIC_EPS_LEVELS,
+    TwistProblem,
+    friction_forces,
+    speed_scale,
+)
+from robot_ctl.model.kinematics import BodyShape, unit
+from robot_ctl.model.quasistatic import CycleBatch, body_foot_velocities, stance_weights
+
+
+@dataclass(frozen=True)
+class JointTorques:
+    """Motor torques (N·m, + along the joint angle): body (..., n − 1) for α_2..α_n, retraction
+    (..., n) for θ of modules 1..n."""
+
+    body: np.ndarray
+    retract: np.ndarray
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def joint_torques(
+    shape: BodyShape,
+    module_length_m: float,
+    points: np.ndarray,
+    forces: np.ndarray,
+    modules: np.ndarray,
+) -> JointTorques:
+    """The servo torques (N·m) that balance `forces` (..., P, 2) N acting at `points` (..., P, 2) m,
+    body frame, on the legs of `modules` (P,) (0-based) of a robot in `shape` (leading shape ...).
+    """
+    n = shape.centers.shape[-2]
+    modules = np.asarray(modules, dtype=int)
+    onehot = modules[:, None] == np.arange(n)[None, :]  # (P, n)
+    # Joint i (0-based module m = 1..n-1) sits half a pitch ahead of module m's centre.
+    joints = shape.centers[..., 1:, :] + 0.5 * module_length_m * unit(shape.headings[..., 1:])
+    lever = points[..., :, None, :] - joints[..., None, :, :]  # (..., P, n - 1, 2)
+    moment_about_joint = _cross(lever, forces[..., None, :])
+    tail = modules[:, None] >= np.arange(1, n)[None, :]  # (P, n - 1): point on the tail of joint
+    body = -(moment_about_joint * tail).sum(axis=-2)
+    hips = np.einsum("pm,...mk->...pk", onehot.astype(float), shape.hips)
+    moment_about_hip = _cross(points - hips, forces)
+    retract = np.einsum("...p,pm->...m", moment_about_hip, onehot.astype(float))
+    return JointTorques(body, retract)
+
+
+def feet_points(shape: BodyShape) -> tuple[np.ndarray, np.ndarray]:
+    """The feet as force points: positions (..., 2n, 2) m in foot order [module, side] and their
+    modules (2n,)."""
+    n = shape.centers.shape[-2]
+    lead = shape.feet.shape[:-3]
+    return shape.feet.reshape(*lead, 2 * n, 2), np.repeat(np.arange(n), 2)
+
+
+def cycle_joint_torques(batch: CycleBatch, mu: float) -> JointTorques:
+    """Servo torques (N·m) at every phase midpoint of a quasi-static cycle batch, leading axes
+    (G, M): the Coulomb forces of the solved twists (smoothed at the solve's last ε, so they
+    balance), each stance foot carrying mg / #stance, on a floor of friction μ."""
+    samples = batch.samples
+    geometry = batch.geometry
+    lead = batch.mid.shape
+    count = int(np.prod(lead))
+    weights = stance_weights(samples.stance, geometry, mu).reshape(count, -1)
+    problem = TwistProblem(
+        samples.shape.feet.reshape(count, -1, 2), samples.feet_vel.reshape(count, -1, 2), weights
+    )
+    eps = QUASI_STATIC_EPS_LEVELS[-1] * speed_scale(problem)
+    forces = friction_forces(problem, batch.twist.reshape(count, 3), eps)
+    points, modules = feet_points(samples.shape)
+    return joint_torques(
+        samples.shape,
+        geometry.module_length_m,
+        points,
+        forces.reshape(*lead, -1, 2),
+        modules,
+    )
+
+
+def torque_summary(batch: CycleBatch, mu: float, gait: int = 0) -> dict[str, object]:
+    """One gait's servo demand over its cycle: per joint the RMS (phase-weighted) and peak |τ|
+    (N·m; body joints 2..n, retraction of modules 1..n), the largest peak as a fraction of the
+    AX-12A's stall torque, and the motors' work per cycle (J, = the friction's dissipation)."""
+    torques = cycle_joint_torques(batch, mu)
+    dtau = batch.dtau[gait]
+    used = dtau > 0
+    weights = dtau / dtau.sum()
+
+    def stats(values: np.ndarray) -> dict[str, list[float]]:
+        rms = np.sqrt((weights[:, None] * values * values).sum(axis=0))
+        peak = np.abs(values[used]).max(axis=0)
+        return {"rms": [float(v) for v in rms], "peak": [float(v) for v in peak]}
+
+    body, retract = torques.body[gait], torques.retract[gait]
+    slip = body_foot_velocities(batch.samples, batch.twist)[gait]  # m per rad of phase
+    friction = stance_weights(batch.stance[gait], batch.geometry, mu)
+    work = float((dtau * (friction * np.linalg.norm(slip, axis=-1)).sum(axis=(-1, -2))).sum())
+    peak = max(float(np.abs(body[used]).max(initial=0.0)), float(np.abs(retract[used]).max()))
+    return {
+        "body": stats(body),
+        "retract": stats(retract),
+        "peak_fraction_of_stall": peak / STALL_TORQUE_NM,
+        "stall_nm": STALL_TORQUE_NM,
+        "work_per_cycle_j": work,
+    }
