@@ -60,3 +60,46 @@ def test_the_summary_says_how_many_feet_the_path_is_over(tmp_path: Path, capsys)
     assert "of all 12 feet" in line and "(model 1.79)" in line
     assert main([*argv, str(short), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["slip"]["feet_measured"] < 12
+
+
+def test_the_slip_kind_is_compared_with_the_model_over_the_same_feet(tmp_path: Path) -> None:
+    """Fore-aft index and lateral fraction: with every foot measured the same-feet model values
+    are the model's own (the per-foot means, weighted by each foot's path, recombine exactly);
+    with feet missing, the report's differences and the table's model columns use the model over
+    the measured feet, which the measured values then match."""
+    from robot_ctl.analysis.table import trial_row
+
+    full = analyze_trial(_trial(tmp_path, 3.0))
+    report = full.to_dict()
+    model = report["model"]["slip"]
+    comparison = report["comparison"]
+    for key in ("fore_aft_index", "lateral_fraction", "fore_aft_index_module"):
+        assert comparison[f"model_{key}_measured_feet"] == pytest.approx(model[key], rel=1e-6)
+
+    short = analyze_trial(_trial(tmp_path, 1.5))  # 8 of 12 feet have a whole stance
+    report = short.to_dict()
+    slip, model, comparison = report["slip"], report["model"]["slip"], report["comparison"]
+    assert slip["feet_measured"] == 8
+    row = trial_row(short)
+    for key in ("fore_aft_index", "lateral_fraction"):
+        same = comparison[f"model_{key}_measured_feet"]
+        assert row[f"model_{key}"] == pytest.approx(same)
+        assert comparison[f"{key}_difference"] == pytest.approx(slip[key] - same)
+        assert slip[key] == pytest.approx(same, abs=0.003), key
+    # Those 8 feet slip more fore-aft than all 12 (0.462 against 0.453): the measured 0.461 is
+    # the model's for them, not 0.008 off the model as the all-feet comparison made it.
+    same = comparison["model_fore_aft_index_measured_feet"]
+    assert same - model["fore_aft_index"] > 0.005
+    assert abs(slip["fore_aft_index"] - same) < 0.3 * abs(
+        slip["fore_aft_index"] - model["fore_aft_index"]
+    )
+
+
+def test_the_summary_names_the_feet_the_model_slip_is_over(tmp_path: Path, capsys) -> None:
+    argv = ["analyze", "--no-plots", "--out", str(tmp_path / "out")]
+    assert main([*argv, str(_trial(tmp_path, 1.5))]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "slip:" in x)
+    assert "fore-aft index 0.46 (model 0.46 for the same 8 feet)" in line, line
+    assert main([*argv, str(_trial(tmp_path, 3.0))]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "slip:" in x)
+    assert "for the same" not in line.split("path")[0]

@@ -640,32 +640,53 @@ def _comparison(a: TrialAnalysis) -> dict[str, object] | None:
     }
     model_slip = p.summary["slip"]
     assert isinstance(model_slip, dict)
-    for key in (
-        "fore_aft_index",
-        "lateral_fraction",
-        "fore_aft_index_module",
-        "lateral_fraction_module",
-        "path_bl_per_cycle",
-    ):
-        out[f"{key}_difference"] = a.robot_slip[key] - float(model_slip[key])
-    out["model_path_bl_per_cycle_measured_feet"] = model_path_of_feet(
-        p, slip_mod.measured_feet(a.slip)
+    same_feet = model_slip_of_feet(p, slip_mod.measured_feet(a.slip))
+    # Slip kind like for like: against the model over the feet that were measured (all of them
+    # when every foot has a whole stance). The path over all feet only when all were measured.
+    for key in ANGLE_KEYS:
+        out[f"{key}_difference"] = a.robot_slip[key] - same_feet[key]
+        out[f"model_{key}_measured_feet"] = same_feet[key]
+    out["path_bl_per_cycle_difference"] = a.robot_slip["path_bl_per_cycle"] - float(
+        model_slip["path_bl_per_cycle"]
     )
+    out["model_path_bl_per_cycle_measured_feet"] = same_feet["path_bl_per_cycle"]
     return out
 
 
-def model_path_of_feet(prediction: ModelPrediction, feet: list[tuple[int, int]]) -> float:
-    """The model's slip path per cycle (BL) summed over `feet` ((module 1..n, side 0/1) pairs):
-    the like-for-like figure when only some feet were measured. NaN for no feet."""
+ANGLE_KEYS = (
+    "fore_aft_index",
+    "lateral_fraction",
+    "fore_aft_index_module",
+    "lateral_fraction_module",
+)
+"""The slip-kind statistics the report compares with the model's (slip-distance weighted)."""
+
+
+def model_slip_of_feet(
+    prediction: ModelPrediction, feet: list[tuple[int, int]]
+) -> dict[str, float]:
+    """The model's slip statistics over `feet` ((module 1..n, side 0/1) pairs), the like-for-like
+    figures when only some feet were measured: `ANGLE_KEYS` as the slip-distance weighted mean of
+    the feet's own (each foot's weight its path per cycle, as over all feet) and
+    `path_bl_per_cycle` summed. NaN for no feet (or, for the angles, no slip)."""
     model_slip = prediction.summary["slip"]
     assert isinstance(model_slip, dict)
     wanted = {(module, slip_mod.SIDES[side]) for module, side in feet}
-    paths = [
-        float(foot["path_bl"])
-        for foot in model_slip["feet"]
-        if (int(foot["module"]), str(foot["side"])) in wanted
+    chosen = [
+        foot for foot in model_slip["feet"] if (int(foot["module"]), str(foot["side"])) in wanted
     ]
-    return float(sum(paths)) if paths else math.nan
+    out = {
+        "path_bl_per_cycle": float(sum(float(f["path_bl"]) for f in chosen)) if chosen else math.nan
+    }
+    for key in ANGLE_KEYS:
+        pairs = [
+            (float(f["path_bl"]), float(f[key]))
+            for f in chosen
+            if f.get(key) is not None and math.isfinite(float(f[key])) and float(f["path_bl"]) > 0
+        ]
+        total = sum(w for w, _ in pairs)
+        out[key] = sum(w * v for w, v in pairs) / total if total > 0 else math.nan
+    return out
 
 
 def json_safe(value: object) -> Any:

@@ -25,7 +25,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from robot_ctl.analysis.analyze import TrialAnalysis
+from robot_ctl.analysis.analyze import TrialAnalysis, model_slip_of_feet
+from robot_ctl.analysis.slip import measured_feet
 
 COLUMNS = (
     "trial",
@@ -77,6 +78,12 @@ def trial_row(analysis: TrialAnalysis, label: str | None = None) -> dict[str, ob
         analysis.prediction.summary if analysis.prediction is not None else None
     )
     model_slip: dict[str, Any] | None = model["slip"] if model else None
+    # The model's slip kind over the same feet as the measured one (`model_slip_of_feet`).
+    same_feet = (
+        model_slip_of_feet(analysis.prediction, measured_feet(analysis.slip))
+        if analysis.prediction is not None
+        else None
+    )
     slip: dict[str, Any] = analysis.robot_slip
     step, std = analysis.step_length_m, analysis.step_length_std_m
     return {
@@ -100,9 +107,9 @@ def trial_row(analysis: TrialAnalysis, label: str | None = None) -> dict[str, ob
         "model_step_bl": model["step_length_bl"] if model else None,
         "step_ratio": step / model["step_length_m"] if model and model["step_length_m"] else None,
         "fore_aft_index": slip["fore_aft_index"],
-        "model_fore_aft_index": model_slip["fore_aft_index"] if model_slip else None,
+        "model_fore_aft_index": same_feet["fore_aft_index"] if same_feet else None,
         "lateral_fraction": slip["lateral_fraction"],
-        "model_lateral_fraction": model_slip["lateral_fraction"] if model_slip else None,
+        "model_lateral_fraction": same_feet["lateral_fraction"] if same_feet else None,
         "slip_path_bl_per_cycle": slip["path_bl_per_cycle"],
         "model_slip_path_bl_per_cycle": model_slip["path_bl_per_cycle"] if model_slip else None,
         "slip_feet_measured": slip["feet_measured"],
@@ -156,7 +163,8 @@ def _cell(value: object, digits: int = 3) -> str:
 
 def format_table(rows: Sequence[dict[str, object]]) -> str:
     """Aligned text table: trial, gait, n, Θ_body, Θ_leg, ξ, surface, step ± std (cm, BL),
-    model step (BL), fore–aft index and lateral fraction measured / model; errors at the end."""
+    model step (BL), fore–aft index and lateral fraction measured / model (over the measured
+    feet); errors at the end."""
     header = (
         "trial",
         "gait",

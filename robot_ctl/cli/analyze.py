@@ -363,14 +363,20 @@ def format_summary(report: dict) -> str:
         )
     s = report["slip"]
     ms = m["slip"] if m is not None else None
+    comparison = report.get("comparison") or {}
+    measured, total = s.get("feet_measured", 0), s.get("feet_total", 0)
+    subset = f" for the same {measured} feet" if 0 < measured < total else ""
 
-    def pair(key: str) -> str:
+    def pair(key: str, label_subset: bool = False) -> str:
         got = s.get(key)
         shown = f"{got:.2f}" if got is not None else "-"
-        return shown + (f" (model {ms[key]:.2f})" if ms and ms.get(key) is not None else "")
+        # The model over the feet that were measured: like for like when some lack a stance.
+        model = comparison.get(f"model_{key}_measured_feet", ms.get(key) if ms else None)
+        where = subset if label_subset else ""
+        return shown + (f" (model {model:.2f}{where})" if model is not None else "")
 
     lines.append(
-        f"  slip: fore-aft index {pair('fore_aft_index')}, lateral fraction "
+        f"  slip: fore-aft index {pair('fore_aft_index', True)}, lateral fraction "
         f"{pair('lateral_fraction')}, {_path_text(s, ms, report.get('comparison'))}"
     )
     for item in report["excluded"]:
