@@ -415,14 +415,17 @@ class AX12AServo:
             self._stand()
             return
         direction = 1.0 if error > 0 else -1.0
-        resisting = -direction * self.external_load
-        curve = _curve_for(
+        registers = (
             margin,
             mem[28] if clockwise_of_goal else mem[29],
             mem[_PUNCH] | mem[_PUNCH + 1] << 8,
             mem[_SPEED] | mem[_SPEED + 1] << 8,
-            min(round(resisting * 1023), 1023) if resisting > 0 else 0,
         )
+        resisting = -direction * self.external_load
+        if resisting > 0:  # in 1/1023 of stall (a shorter cache key without: the hot path)
+            curve = _curve_for(*registers, min(round(resisting * 1023), 1023))
+        else:
+            curve = _curve_for(*registers)
         remaining = curve.error_after(abs(error), dt)
         if remaining <= 0.0:  # arrived during this step: standing now
             self._position = goal
