@@ -282,3 +282,22 @@ def test_report_summary_is_readable() -> None:
     keep_up = (59 / 60 * 360) / (2 * math.pi * 60)
     assert f"max gait frequency {hz_at_most(report.max_frequency_hz)} within" in report.summary()
     assert f"keeps up to {hz_at_most(keep_up)}" in report.summary()
+
+
+def test_a_gait_that_loads_a_servo_past_a_fifth_of_stall_is_warned_of() -> None:
+    """The model's servo torques on the shipped 6-module robot (1.5 kg): body60 on μ 0.5 asks the
+    middle body joint for 0.47 N·m, 31 % of the AX-12A's 1.5 N·m stall, past the e-manual's 1/5;
+    on μ 0.3 the same gait asks 19 %, and leg30 on μ 0.5 16 %: no warning."""
+    from robot_ctl.control.safety import servo_load_warning
+
+    robot = load_robot(default_robot_path(6))
+    warning = servo_load_warning(robot, parse_gait("body60"), 0.5)
+    assert warning is not None
+    assert "module 4 body (servo 10) for 0.47 N·m" in warning, warning
+    assert "1.5 kg (31% of an AX-12A's 1.5 N·m stall torque" in warning
+    assert "simulated" not in warning
+    assert "the simulated servos do not feel" in str(
+        servo_load_warning(robot, parse_gait("body60"), 0.5, simulated=True)
+    )
+    assert servo_load_warning(robot, parse_gait("body60"), 0.3) is None
+    assert servo_load_warning(robot, parse_gait("leg30"), 0.5) is None

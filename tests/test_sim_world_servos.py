@@ -51,6 +51,8 @@ def test_run_sim_body60_3_cycles_at_1hz_moves_head_first_by_the_model_step_lengt
         f"sim {steps} m/cycle, mean {mean:.4f} vs model {model:.4f} ({m['err']} %)\n{proc.stdout}"
     )
     assert "travelled" in proc.stdout and "over 3.00 gait cycles" in proc.stdout
+    # On μ 0.5 the model asks the middle body joint for 31 % of stall: said, for the real robot.
+    assert "for 0.47 N·m at peak" in proc.stderr and "do not feel this load" in proc.stderr
 
 
 def test_offline_world_agrees_with_the_model_within_3_percent_at_1hz() -> None:
@@ -88,6 +90,7 @@ def test_run_sim_at_a_frequency_the_servos_cannot_follow_prints_the_loss() -> No
     # than −10 % in a loaded full suite), so the magnitude is checked offline above, on a fake
     # clock, and here only that the run shows and prints a clear loss.
     assert float(m["err"]) < -5.0, m.group(0)
+    assert "N·m at peak" not in proc.stderr  # μ 0.3: 19 % of stall
 
 
 def test_run_sim_measures_one_whole_cycle_at_1_5_hz() -> None:

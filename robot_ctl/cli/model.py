@@ -38,8 +38,6 @@ MAX_MODULES = 64
 MAX_GRID_POINTS = 20000
 MAX_CYCLES = 200
 DEFAULT_CYCLES = 8
-STABLE_LOAD_FRACTION = 0.2
-"""The e-manual: stable motion with loads of at most 1/5 of the stall torque."""
 MAX_PHASE_LAG_DEG = 1e6  # beyond this, wrapping modulo 360° keeps too few significant digits
 
 
@@ -327,6 +325,8 @@ def _print_step(out: dict[str, object]) -> None:
 
 def _torque_line(torque: dict) -> str:
     """The servos' demand in one line, against the e-manual's advice of at most 1/5 of stall."""
+    from robot_ctl.model.torques import STABLE_LOAD_FRACTION
+
     body, retract = torque["body"]["peak"], torque["retract"]["peak"]
     fraction = torque["peak_fraction_of_stall"]
     line = (

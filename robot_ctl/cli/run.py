@@ -22,7 +22,7 @@ from robot_ctl.cli.sim import SimRun, add_world_flags
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
 from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, reset_to_normal
-from robot_ctl.control.safety import servo_speed_warning
+from robot_ctl.control.safety import servo_load_warning, servo_speed_warning
 from robot_ctl.control.trial import TrialPlan, TrialResult, TrialRunner
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
@@ -323,6 +323,10 @@ def run_command(args: argparse.Namespace) -> int:
     lag = servo_speed_warning(runner.safety, plan.freq_hz)
     if lag:
         print(f"robotctl run: warning: {lag}", file=sys.stderr)
+    mu = sim.setup.world.mu if sim is not None else args.mu  # the floor, when it is known
+    load = servo_load_warning(robot, gait, mu, simulated=sim is not None) if mu else None
+    if load:
+        print(f"robotctl run: warning: {load}", file=sys.stderr)
     record = _record_spec(args, plan, robot_yaml) if args.record is not None else None
     try:
         result, link = _run_trial(args, plan, runner, sim, bus, sinks, record, robot_yaml)

@@ -325,6 +325,44 @@ def servo_speed_warning(report: SafetyReport, freq_hz: float) -> str | None:
     )
 
 
+def servo_load_warning(
+    robot: RobotConfig, params: GaitParams, mu: float, *, simulated: bool = False
+) -> str | None:
+    """A warning when the quasi-static model says `params` on a floor of friction `mu` asks a
+    servo of `robot` (its mass and geometry) for more than 1/5 of an AX-12A's stall torque, the
+    e-manual's limit for stable motion: that joint will sag behind its goal and slow. `simulated`:
+    say that the simulated servos do not feel the load. None when every joint stays below."""
+    from robot_ctl.model.geometry import RobotGeometry
+    from robot_ctl.model.quasistatic import simulate_cycles
+    from robot_ctl.model.torques import STABLE_LOAD_FRACTION, torque_summary
+
+    geometry = RobotGeometry.from_config(robot)
+    summary = torque_summary(simulate_cycles([params], geometry, mu=mu), mu)
+    peaks = [(p, m + 2, "body") for m, p in enumerate(summary["body"]["peak"])]  # type: ignore[index]
+    peaks += [(p, m + 1, "retract") for m, p in enumerate(summary["retract"]["peak"])]  # type: ignore[index]
+    peak, module, kind = max(peaks)
+    stall = float(summary["stall_nm"])  # type: ignore[arg-type]
+    if peak <= STABLE_LOAD_FRACTION * stall:
+        return None
+    jointmap = JointMap(robot)
+    j = next(
+        i
+        for i in range(jointmap.size)
+        if jointmap.joint_modules[i] == module and jointmap.joint_kinds[i] == kind
+    )
+    text = (
+        f"gait {params.name} on a floor of mu {mu:g} asks {_joint_label(jointmap, j)} for "
+        f"{peak:.2f} N·m at peak with this robot's {geometry.mass_kg:g} kg ({peak / stall:.0%} of "
+        f"an AX-12A's {stall:g} N·m stall torque, more than the 1/5 the e-manual advises for "
+        "stable motion): the joints will sag behind their goals and slow; a smaller amplitude, a "
+        "lighter robot or a slicker floor lowers it (`robotctl model step` with --mass and --mu "
+        "shows every joint)"
+    )
+    if simulated:
+        text += "; the simulated servos do not feel this load"
+    return text
+
+
 def require_one_foot_down(params: GaitParams) -> None:
     """Refuse a duty factor below 0.5 on the robot: one lift servo tilts each rigid leg pair,
     so it cannot raise both feet, and where the gait asks for neither foot in stance both stand

@@ -33,6 +33,10 @@ from robot_ctl.model.friction import (
 from robot_ctl.model.kinematics import BodyShape, unit
 from robot_ctl.model.quasistatic import CycleBatch, body_foot_velocities, stance_weights
 
+STABLE_LOAD_FRACTION = 0.2
+"""The e-manual: "stable motions are possible with robots designed for loads with 1/5 or less of
+the stall torque"."""
+
 
 @dataclass(frozen=True)
 class JointTorques:
