@@ -45,6 +45,7 @@ from robot_ctl.gait import GaitParams
 from sim_backend.markers import MarkerConfig, MarkerSynth
 from sim_backend.servo_model import AX12AServo
 from sim_backend.world import (
+    LONG_GAP_S,
     QUASISTATIC,
     ServoJoints,
     SimWorld,
@@ -650,9 +651,9 @@ def run_summary(
     span = float(history.t[-1] - history.t[0])
     if result.long_gap_s > 0.005 * span:
         lines.append(
-            f"  warning: {result.long_gap_s:.2f} s of {span:.1f} s fell in gaps over 10 ms "
-            "between servo samples (a busy machine); the world interpolated them: motion is "
-            "approximate"
+            f"  warning: {result.long_gap_s:.2f} s of {span:.1f} s fell in gaps over "
+            f"{LONG_GAP_S * 1000:.0f} ms between servo samples (a busy machine); the world "
+            "interpolated them: motion is approximate"
         )
     stats = result.server_stats
     if stats:

@@ -89,8 +89,12 @@ STALL_PASSES = 4
 """Swing stall: integrations of a batch at most, until its poses and stalls agree."""
 STALL_CATCH_UP_RAD_S = RATED_NO_LOAD_RPM * 2.0 * math.pi / 60.0
 """Swing stall: a released retraction servo catches up at the AX-12A's no-load speed (rad/s)."""
-LONG_GAP_S = 0.01
-"""A gap between servo samples this long (s) may hide a contact switch: counted, and warned of."""
+LONG_GAP_S = 0.025
+"""A gap between servo samples longer than this (s) is counted, and warned of: the sampler was
+starved. Shorter ones are routine under `run --sim`: the sampler thread waits for the control
+loop's interpreter lock (its tick and its 2 ms spin before each deadline hold it), which on a
+quiet 2-CPU machine leaves about 28 gaps of 10-15 ms in a 10 s body60 run. Interpolated across
+25 ms, a 60° joint at 1 Hz is off by at most 0.2° (a ω² h² / 8)."""
 _STILL_M_S = 1e-9  # below this foot shape speed an interval has no quasi-static motion
 _EXTRAPOLATE_MAX_S = 0.05
 TWO_PI = 2.0 * math.pi

@@ -182,6 +182,22 @@ def test_sampling_gaps_are_bridged_so_contact_switches_stay_in_place() -> None:
     assert b == pytest.approx(a, rel=0.03), (a, b)
 
 
+def test_only_gaps_a_starved_sampler_leaves_are_counted_as_long() -> None:
+    """Gaps of 10-15 ms are routine under `run --sim` (the sampler waits for the control loop's
+    interpreter lock) and are only bridged; gaps over 25 ms are counted for the summary's
+    warning."""
+    gen = GaitGenerator(parse_gait("body60"), 6)
+    counted = {}
+    for gap_s in (0.015, 0.03):
+        world = SimWorld(ROBOT, WorldConfig())
+        for t in np.arange(0.0, 0.5 + 1e-9, gap_s):
+            world.feed(float(t), JM.to_radians(gen.at(2 * math.pi * t)))
+        world.flush()
+        counted[gap_s] = world.long_gap_s
+    assert counted[0.015] == 0.0
+    assert counted[0.03] == pytest.approx(0.48, abs=0.031)
+
+
 def test_the_world_history_of_a_long_run_is_thinned_beyond_its_recent_seconds() -> None:
     """The soak audit measured the world child growing 12 MiB per minute (every 1 ms sample
     kept): an untimed run grows without bound. Beyond HISTORY_FULL_S the history keeps every
