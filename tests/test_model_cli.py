@@ -89,6 +89,8 @@ def test_step_with_the_dynamic_model(capsys):
         (["step", "--gait", "body60", "--modules", "4", "--mu", "0"], "--mu"),
         (["step", "--gait", "body60", "--modules", "4", "--mass", "-1"], "--mass"),
         (["step", "--gait", "body60", "--modules", "4", "--mass", "heavy"], "--mass"),
+        (["sweep", "--mu", "-0.1"], "--mu"),
+        (["sweep", "--module-mass", "0"], "--module-mass"),
         (["step", "--gait", "body60", "--modules", "4", "--phase-lag", "north"], "--phase-lag"),
         (["step", "--gait", "swim99", "--modules", "4"], "--gait"),
         (["sweep", "--modules", "4,x"], "--modules"),
@@ -197,9 +199,34 @@ def test_step_warns_when_a_gait_loads_the_servos_beyond_a_fifth_of_stall(capsys)
     assert "servo torque:" in out and "1/5 of stall" not in out
 
 
-def test_sweep_takes_no_mass(capsys):
-    """The sweep reports no torques, so a --mass there would be silently ignored: refused."""
+def test_sweep_takes_a_module_mass_not_a_robot_mass(capsys):
+    """Over several n a whole robot's mass is ambiguous: the sweep takes --module-mass."""
     with pytest.raises(SystemExit) as exit_info:
         main(["model", "sweep", "--mass", "2"])
     assert exit_info.value.code == ExitCode.USAGE
     assert "unrecognized arguments: --mass 2" in capsys.readouterr().err
+
+
+def test_sweep_reports_each_gaits_peak_servo_torque_in_proportion_to_weight(tmp_path, capsys):
+    """The CSV's peak servo torque is `model step`'s (body60 at n = 6: 0.469 N·m, 31 % of
+    stall) and scales with μ and the module mass; the step length does not."""
+
+    def sweep(out: str, *flags: str) -> dict[tuple[str, str], dict[str, str]]:
+        argv = ["model", "sweep", "--modules", "6", "--body", "0:60:30", "--leg", "0:30:30"]
+        assert main([*argv, "--phases", "256", "--out", str(tmp_path / out), *flags]) == 0
+        capsys.readouterr()
+        rows = csv.DictReader((tmp_path / out / "sweep.csv").open())
+        return {(r["body_deg"], r["leg_deg"]): r for r in rows}
+
+    base = sweep("base")
+    scaled = sweep("scaled", "--mu", "0.25", "--module-mass", "1.0")  # μ m twice the default
+    body60 = base[("60", "0")]
+    assert float(body60["peak_torque_nm"]) == pytest.approx(0.469, abs=0.001)
+    assert float(body60["peak_torque_of_stall"]) == pytest.approx(0.469 / 1.5, abs=0.001)
+    for key, row in base.items():
+        assert float(scaled[key]["peak_torque_nm"]) == pytest.approx(
+            2 * float(row["peak_torque_nm"]),
+            abs=2e-4,  # the CSV's 4 decimals
+        )
+        assert scaled[key]["step_length_m"] == row["step_length_m"]
+    assert float(base[("0", "0")]["peak_torque_nm"]) == 0.0  # standing still

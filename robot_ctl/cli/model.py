@@ -93,7 +93,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"phase steps per cycle (default {DEFAULT_PHASES_PER_CYCLE}, as model step)",
     )
     sweep.add_argument("--freq", default="1.0", help="gait frequency in Hz for velocity_m_s")
+    sweep.add_argument(
+        "--mu", default="0.5", help="friction coefficient μ for the servo torques (default 0.5)"
+    )
     _add_geometry_flags(sweep)
+    sweep.add_argument(
+        "--module-mass",
+        default=None,
+        help="mass per module in kg, for the servo torques (default 0.25)",
+    )
     sweep.add_argument("--json", action="store_true", help="print the summary as JSON")
     sweep.set_defaults(func=run_sweep_command)
     model.set_defaults(func=lambda args: _help(model))
@@ -206,10 +214,13 @@ def _geometry(args: argparse.Namespace, n: int) -> RobotGeometry:
         if args.leg_length is None
         else parse_float("--leg-length", args.leg_length)
     )
-    mass_text = getattr(args, "mass", None)  # `model step` only: the sweep reports no torques
-    if mass_text is None:
-        return RobotGeometry(n, pitch, leg)
-    return RobotGeometry(n, pitch, leg, parse_float("--mass", mass_text))
+    mass_text = getattr(args, "mass", None)  # `model step`: the whole robot
+    module_text = getattr(args, "module_mass", None)  # `model sweep`: over several n, per module
+    if mass_text is not None:
+        return RobotGeometry(n, pitch, leg, parse_float("--mass", mass_text))
+    if module_text is not None:
+        return RobotGeometry(n, pitch, leg, n * parse_float("--module-mass", module_text))
+    return RobotGeometry(n, pitch, leg)
 
 
 def _gait(args: argparse.Namespace) -> GaitParams:
@@ -434,6 +445,9 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     leg = parse_range("--leg", args.leg)
     phases = parse_int("--phases", args.phases, 8, 4096)
     freq = parse_float("--freq", args.freq)
+    mu = parse_float("--mu", args.mu)
+    if mu > MAX_MU:
+        raise UsageError(f"--mu {mu:g} is above {MAX_MU:g}", "pass the floor's μ, e.g. --mu 0.5")
     if len(ns) * body.size * leg.size > MAX_GRID_POINTS:
         raise UsageError(
             f"--body/--leg/--modules: {len(ns) * body.size * leg.size} gaits is more than "
@@ -451,7 +465,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     _prepare_out_dir(out_dir, files.values())
     bar = _ProgressBar(sys.stderr) if sys.stderr.isatty() else None
     start = time.perf_counter()
-    result = run_sweep(ns, body, leg, geometry, phases, freq, progress=bar)
+    result = run_sweep(ns, body, leg, geometry, phases, freq, progress=bar, mu=mu)
     elapsed = time.perf_counter() - start
     if bar is not None:
         bar.finish()

@@ -16,10 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from robot_ctl.gait import GaitParams
+from robot_ctl.hal.units import STALL_TORQUE_NM
 from robot_ctl.model.geometry import RobotGeometry
 from robot_ctl.model.kinematics import leg_clearance
 from robot_ctl.model.quasistatic import DEFAULT_PHASES_PER_CYCLE, simulate_cycles
 from robot_ctl.model.slip import gait_slip_summary
+from robot_ctl.model.torques import peak_torques
 
 OPTIMUM_PERCENTILE = 90.0
 DEFAULT_CHUNK = 64
@@ -69,7 +71,9 @@ class SweepResult:
     step_length_m/bl: signed step length per cycle. heading_change_deg: turn per cycle (≈ 0 for
     these symmetric gaits). leg_clearance_m: smallest distance between neighbouring same-side legs
     over the cycle (0 = legs cross, see `kinematics.leg_clearance`). fore_aft_index: slip-weighted
-    mean |sin Ψ| (0 sideways … 1 fore–aft).
+    mean |sin Ψ| (0 sideways … 1 fore–aft). peak_torque_nm: the largest servo torque over the
+    cycle and the joints (`robot_ctl.model.torques`) on a floor of friction `mu`, with the
+    geometries' masses.
     """
 
     n_modules: tuple[int, ...]
@@ -83,6 +87,8 @@ class SweepResult:
     heading_change_deg: np.ndarray
     leg_clearance_m: np.ndarray
     fore_aft_index: np.ndarray
+    peak_torque_nm: np.ndarray
+    mu: float
 
     @property
     def velocity_m_s(self) -> np.ndarray:
@@ -134,11 +140,13 @@ def run_sweep(
     xi: float = 1.0,
     chunk: int = DEFAULT_CHUNK,
     progress: ProgressCallback | None = None,
+    mu: float = 0.5,
 ) -> SweepResult:
     """Quasi-static step length of every (n, Θ_body, Θ_leg) of the grid (angles in deg).
 
     `geometry` gives the module (pitch, leg length, mass per module) and is re-chained for each n;
     default `RobotGeometry` values. `progress(done, total)` is called after each chunk of gaits.
+    `mu` (floor friction) scales only the servo torques.
     Raises ValueError for an empty grid, a negative amplitude or n < 2.
     """
     ns = tuple(int(n) for n in n_modules)
@@ -151,7 +159,7 @@ def run_sweep(
     base = geometry or RobotGeometry(ns[0])
     grid = [(b, lg) for b in body for lg in leg]
     shape = (len(ns), body.size, leg.size)
-    out = {k: np.empty(shape) for k in ("step", "bl", "turn", "clear", "fore")}
+    out = {k: np.empty(shape) for k in ("step", "bl", "turn", "clear", "fore", "torque")}
     total = len(ns) * len(grid)
     done = 0
     geometries = []
@@ -171,6 +179,7 @@ def run_sweep(
             flat["turn"].append(np.degrees(batch.heading_change_rad))
             flat["clear"].append(leg_clearance(batch.samples.shape).min(axis=1))
             flat["fore"].append(gait_slip_summary(batch)["fore_aft_index"])
+            flat["torque"].append(peak_torques(batch, mu))
             done += len(part)
             if progress is not None:
                 progress(done, total)
@@ -188,6 +197,8 @@ def run_sweep(
         out["turn"],
         out["clear"],
         out["fore"],
+        out["torque"],
+        mu,
     )
 
 
@@ -201,13 +212,16 @@ CSV_COLUMNS = (
     "heading_change_deg",
     "leg_clearance_m",
     "fore_aft_index",
+    "peak_torque_nm",
+    "peak_torque_of_stall",
     "above_p90",
 )
 
 
 def write_csv(result: SweepResult, path: Path) -> None:
     """One row per (n, Θ_body, Θ_leg) with the columns of `CSV_COLUMNS` (SI units, angles in deg);
-    `above_p90` marks the gaits of the paper's optimum (all gaits taking part)."""
+    `peak_torque_of_stall` is the peak servo torque over the AX-12A's stall torque; `above_p90`
+    marks the gaits of the paper's optimum (all gaits taking part)."""
     with path.open("w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(CSV_COLUMNS)
@@ -227,6 +241,8 @@ def write_csv(result: SweepResult, path: Path) -> None:
                             f"{result.heading_change_deg[i, bi, li]:.4f}",
                             f"{result.leg_clearance_m[i, bi, li]:.5f}",
                             f"{result.fore_aft_index[i, bi, li]:.4f}",
+                            f"{result.peak_torque_nm[i, bi, li]:.4f}",
+                            f"{result.peak_torque_nm[i, bi, li] / STALL_TORQUE_NM:.4f}",
                             int(step >= threshold),
                         )
                     )

@@ -11,17 +11,22 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.patches import Patch
 
+from robot_ctl.hal.units import STALL_TORQUE_NM
 from robot_ctl.model.performance import SweepResult
+from robot_ctl.model.torques import STABLE_LOAD_FRACTION
 
 DPI = 110
 
 
 def heatmap_figure(result: SweepResult, min_clearance_m: float | None = 0.0) -> Figure:
     """Step length (cm/cycle) over Θ_body × Θ_leg, one panel per n, with iso-lines, the gaits
-    above the 90th percentile (white dots), their centroid (star), and a red dashed line around
-    the gaits whose neighbouring legs never cross in the plane (clearance > `min_clearance_m`).
-    A grid with a single Θ_body or Θ_leg value (or a flat step length) gets no iso-lines."""
+    above the 90th percentile (white dots), their centroid (star), a red dashed line around
+    the gaits whose neighbouring legs never cross in the plane (clearance > `min_clearance_m`),
+    and hatching over those whose servos need more than 1/5 of the AX-12A's stall torque (the
+    e-manual's limit for stable motion). A grid with a single Θ_body or Θ_leg value
+    (or a flat step length) gets no iso-lines."""
     count = len(result.n_modules)
     fig, axes = plt.subplots(1, count, figsize=(4.6 * count, 4.2), squeeze=False)
     for i, ax in enumerate(axes[0]):
@@ -57,14 +62,30 @@ def heatmap_figure(result: SweepResult, min_clearance_m: float | None = 0.0) -> 
                     linewidths=1.5,
                     linestyles="--",
                 )
+        over = result.peak_torque_nm[i] > STABLE_LOAD_FRACTION * STALL_TORQUE_NM
+        if contourable and over.any():
+            ax.contourf(
+                result.leg_deg,
+                result.body_deg,
+                over.astype(float),
+                levels=[0.5, 1.5],
+                colors="none",
+                hatches=["////"],
+            )
+
         geo = result.geometries[i]
         ax.set_title(f"n = {result.n_modules[i]} (BL {100 * geo.body_length_m:.0f} cm)")
         ax.set_xlabel("Θ_leg (deg)")
         ax.set_ylabel("Θ_body (deg)")
-        ax.legend(loc="upper right", fontsize=7)
+        handles, _ = ax.get_legend_handles_labels()
+        if contourable and over.any():
+            handles.append(Patch(facecolor="none", hatch="////", label="servo > 1/5 stall"))
+        ax.legend(handles=handles, loc="upper right", fontsize=7)
     fig.suptitle(
-        "Quasi-static step length (red dashed: below/left of it neighbouring legs never cross)",
-        fontsize=10,
+        "Quasi-static step length (red dashed: below/left of it neighbouring legs never cross)\n"
+        f"hatched: a servo needs more than 1/5 of the AX-12A's stall torque (μ {result.mu:g}, "
+        f"{result.geometries[0].module_mass_kg:g} kg per module)",
+        fontsize=9,
     )
     fig.tight_layout()
     return fig

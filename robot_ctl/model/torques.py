@@ -62,17 +62,18 @@ def joint_torques(
     body frame, on the legs of `modules` (P,) (0-based) of a robot in `shape` (leading shape ...).
     """
     n = shape.centers.shape[-2]
-    modules = np.asarray(modules, dtype=int)
-    onehot = modules[:, None] == np.arange(n)[None, :]  # (P, n)
-    # Joint i (0-based module m = 1..n-1) sits half a pitch ahead of module m's centre.
+    onehot = (np.asarray(modules, dtype=int)[:, None] == np.arange(n)[None, :]).astype(float)
+    # Per module: the force on its legs and that force's moment about the body origin; the
+    # moment about any point c is then Σ p × F − c × Σ F.
+    force = np.einsum("...pk,pm->...mk", forces, onehot)  # (..., n, 2)
+    moment = np.einsum("...p,pm->...m", _cross(points, forces), onehot)  # (..., n)
+    # Tail sides: modules m..n of joint m (0-based m = 1..n−1), by a reversed cumulative sum.
+    tail_force = np.flip(np.cumsum(np.flip(force, -2), axis=-2), -2)[..., 1:, :]
+    tail_moment = np.flip(np.cumsum(np.flip(moment, -1), axis=-1), -1)[..., 1:]
+    # Joint m sits half a pitch ahead of module m's centre.
     joints = shape.centers[..., 1:, :] + 0.5 * module_length_m * unit(shape.headings[..., 1:])
-    lever = points[..., :, None, :] - joints[..., None, :, :]  # (..., P, n - 1, 2)
-    moment_about_joint = _cross(lever, forces[..., None, :])
-    tail = modules[:, None] >= np.arange(1, n)[None, :]  # (P, n - 1): point on the tail of joint
-    body = -(moment_about_joint * tail).sum(axis=-2)
-    hips = np.einsum("pm,...mk->...pk", onehot.astype(float), shape.hips)
-    moment_about_hip = _cross(points - hips, forces)
-    retract = np.einsum("...p,pm->...m", moment_about_hip, onehot.astype(float))
+    body = -(tail_moment - _cross(joints, tail_force))
+    retract = moment - _cross(shape.hips, force)
     return JointTorques(body, retract)
 
 
@@ -134,3 +135,12 @@ def torque_summary(batch: CycleBatch, mu: float, gait: int = 0) -> dict[str, obj
         "stall_nm": STALL_TORQUE_NM,
         "work_per_cycle_j": work,
     }
+
+
+def peak_torques(batch: CycleBatch, mu: float) -> np.ndarray:
+    """Each gait's largest servo torque |τ| (N·m) over its cycle and all joints, (G,)."""
+    torques = cycle_joint_torques(batch, mu)
+    used = (batch.dtau > 0)[..., None]
+    body = np.where(used, np.abs(torques.body), 0.0).max(axis=(1, 2), initial=0.0)
+    retract = np.where(used, np.abs(torques.retract), 0.0).max(axis=(1, 2))
+    return np.maximum(body, retract)
