@@ -63,18 +63,32 @@ def test_the_summary_says_how_many_feet_the_path_is_over(tmp_path: Path, capsys)
 
 
 def test_the_slip_kind_is_compared_with_the_model_over_the_same_feet(tmp_path: Path) -> None:
-    """Fore-aft index and lateral fraction: with every foot measured the same-feet model values
-    are the model's own (the per-foot means, weighted by each foot's path, recombine exactly);
-    with feet missing, the report's differences and the table's model columns use the model over
-    the measured feet, which the measured values then match."""
+    """Fore-aft index and lateral fraction pool every included stance, weighted by its slip
+    distance; the model's are taken over the same feet, each foot's own statistics weighted by
+    its slip path × its included stances. With every foot measured once that is the model's
+    whole-robot figure; with feet missing or measured twice, it is the like-for-like one, which
+    the measured values then match, and the report's differences and the table's model columns
+    use it."""
+    from robot_ctl.analysis import slip as slip_mod
     from robot_ctl.analysis.table import trial_row
 
-    full = analyze_trial(_trial(tmp_path, 3.0))
-    report = full.to_dict()
+    once = analyze_trial(_trial(tmp_path, 2.5))  # all 12 feet, one stance each
+    assert set(slip_mod.stance_counts(once.slip).values()) == {1}
+    report = once.to_dict()
     model = report["model"]["slip"]
     comparison = report["comparison"]
     for key in ("fore_aft_index", "lateral_fraction", "fore_aft_index_module"):
         assert comparison[f"model_{key}_measured_feet"] == pytest.approx(model[key], rel=1e-6)
+
+    twice = analyze_trial(_trial(tmp_path, 3.0))  # all 12 feet, some with two stances
+    assert set(slip_mod.stance_counts(twice.slip).values()) == {1, 2}
+    report = twice.to_dict()
+    slip, model, comparison = report["slip"], report["model"]["slip"], report["comparison"]
+    same = comparison["model_fore_aft_index_measured_feet"]
+    # measured 0.4482; the model over those stances 0.4496, over one stance per foot 0.4531
+    assert abs(slip["fore_aft_index"] - same) < 0.5 * abs(
+        slip["fore_aft_index"] - model["fore_aft_index"]
+    )
 
     short = analyze_trial(_trial(tmp_path, 1.5))  # 8 of 12 feet have a whole stance
     report = short.to_dict()

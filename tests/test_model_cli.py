@@ -209,7 +209,8 @@ def test_sweep_takes_a_module_mass_not_a_robot_mass(capsys):
 
 def test_sweep_reports_each_gaits_peak_servo_torque_in_proportion_to_weight(tmp_path, capsys):
     """The CSV's peak servo torque is `model step`'s (body60 at n = 6: 0.469 N·m, 31 % of
-    stall) and scales with μ and the module mass; the step length does not."""
+    stall); every torque scales with the module mass, the friction's with μ too, the lift's
+    (0.294 N·m: a module's weight 0.12 m off its axis) not; the step length with neither."""
 
     def sweep(out: str, *flags: str) -> dict[tuple[str, str], dict[str, str]]:
         argv = ["model", "sweep", "--modules", "6", "--body", "0:60:30", "--leg", "0:30:30"]
@@ -218,15 +219,20 @@ def test_sweep_reports_each_gaits_peak_servo_torque_in_proportion_to_weight(tmp_
         rows = csv.DictReader((tmp_path / out / "sweep.csv").open())
         return {(r["body_deg"], r["leg_deg"]): r for r in rows}
 
+    def peak(rows: dict, key: tuple[str, str]) -> float:
+        return float(rows[key]["peak_torque_nm"])
+
     base = sweep("base")
-    scaled = sweep("scaled", "--mu", "0.25", "--module-mass", "1.0")  # μ m twice the default
-    body60 = base[("60", "0")]
-    assert float(body60["peak_torque_nm"]) == pytest.approx(0.469, abs=0.001)
-    assert float(body60["peak_torque_of_stall"]) == pytest.approx(0.469 / 1.5, abs=0.001)
-    for key, row in base.items():
-        assert float(scaled[key]["peak_torque_nm"]) == pytest.approx(
-            2 * float(row["peak_torque_nm"]),
-            abs=2e-4,  # the CSV's 4 decimals
+    heavy = sweep("heavy", "--module-mass", "0.5")
+    slick = sweep("slick", "--mu", "0.25")
+    assert peak(base, ("60", "0")) == pytest.approx(0.469, abs=0.001)
+    assert float(base[("60", "0")]["peak_torque_of_stall"]) == pytest.approx(0.469 / 1.5, abs=1e-3)
+    for key in base:
+        assert peak(heavy, key) == pytest.approx(2 * peak(base, key), abs=2e-4)  # 4 decimals
+        assert (
+            heavy[key]["step_length_m"] == slick[key]["step_length_m"] == base[key]["step_length_m"]
         )
-        assert scaled[key]["step_length_m"] == row["step_length_m"]
-    assert float(base[("0", "0")]["peak_torque_nm"]) == 0.0  # standing still
+    # On half the friction body60's body joints need 0.234 N·m: the lift's 0.294 is the peak.
+    assert peak(slick, ("60", "0")) == pytest.approx(0.294, abs=0.001)
+    # Standing still the feet do not slip, but the lift servos still carry the weight.
+    assert peak(base, ("0", "0")) == pytest.approx(0.294, abs=0.001)

@@ -128,3 +128,23 @@ def test_over_a_gait_cycle_the_servos_do_the_work_friction_dissipates(name: str)
     summary = torque_summary(batch, 0.5)
     assert summary["work_per_cycle_j"] > 0
     assert work == pytest.approx(summary["work_per_cycle_j"], rel=2e-3)
+
+
+def test_a_lift_servo_holds_its_stance_foot_up_by_the_foot_s_sideways_distance() -> None:
+    """Straight body, legs square: a left stance foot carrying N sits l to the left of the module
+    axis, and lift > 0 presses the left foot down: the lift motor holds +N l. A right one: −N l."""
+    n = GEOMETRY.n_modules
+    q = np.zeros(2 * n - 1)
+    q[n - 1 + 2] = 0.5  # module 3 retracted by 0.5 rad: its feet l cos 0.5 from the axis
+    shape = shape_at(q)
+    points, modules = feet_points(shape)
+    normal = np.zeros(2 * n)
+    normal[2 * 2 + 0] = 3.0  # module 3, left foot
+    normal[2 * 4 + 1] = 2.0  # module 5, right foot
+    t = joint_torques(
+        shape, GEOMETRY.module_length_m, points, np.zeros((2 * n, 2)), modules, normal
+    )
+    leg = GEOMETRY.leg_length_m
+    expected = [0, 0, 3.0 * leg * np.cos(0.5), 0, -2.0 * leg, 0]
+    assert t.lift == pytest.approx(expected, abs=1e-12)
+    assert not t.body.any() and not t.retract.any()

@@ -287,7 +287,8 @@ def test_report_summary_is_readable() -> None:
 def test_a_gait_that_loads_a_servo_past_a_fifth_of_stall_is_warned_of() -> None:
     """The model's servo torques on the shipped 6-module robot (1.5 kg): body60 on μ 0.5 asks the
     middle body joint for 0.47 N·m, 31 % of the AX-12A's 1.5 N·m stall, past the e-manual's 1/5;
-    on μ 0.3 the same gait asks 19 %, and leg30 on μ 0.5 16 %: no warning."""
+    on μ 0.3 the same gait asks 19 %, and leg30 on μ 0.5 20 % (its lift servos, which carry
+    the weight): no warning."""
     from robot_ctl.control.safety import servo_load_warning
 
     robot = load_robot(default_robot_path(6))
@@ -295,9 +296,51 @@ def test_a_gait_that_loads_a_servo_past_a_fifth_of_stall_is_warned_of() -> None:
     assert warning is not None
     assert "module 4 body (servo 10) for 0.47 N·m" in warning, warning
     assert "1.5 kg (31% of an AX-12A's 1.5 N·m stall torque" in warning
+    assert "a lighter robot or a slicker floor lowers it, a smaller amplitude does not" in warning
+    assert "model step --gait body60 --modules 6 --mass 1.5 --mu 0.5 --json" in warning
     assert "simulated" not in warning
     assert "the simulated servos do not feel" in str(
         servo_load_warning(robot, parse_gait("body60"), 0.5, simulated=True)
     )
     assert servo_load_warning(robot, parse_gait("body60"), 0.3) is None
     assert servo_load_warning(robot, parse_gait("leg30"), 0.5) is None
+
+
+def test_with_coulomb_friction_a_smaller_body_wave_does_not_ease_the_servos() -> None:
+    """Every slipping foot pulls with μN however slowly it slips, so a 10° body wave loads the
+    body joints at least as much as a 60° one (the warning must not advise a smaller amplitude)."""
+    from robot_ctl.model.geometry import RobotGeometry
+    from robot_ctl.model.quasistatic import simulate_cycles
+    from robot_ctl.model.torques import torque_summary
+
+    geometry = RobotGeometry(6)
+    peaks = {
+        name: max(
+            torque_summary(simulate_cycles([parse_gait(name)], geometry), 0.5)["body"]["peak"]
+        )
+        for name in ("body10", "body60")
+    }
+    assert peaks["body10"] >= peaks["body60"] > 0.4, peaks
+
+
+def test_a_load_past_stall_says_the_servo_cannot_hold_the_joint() -> None:
+    from robot_ctl.control.safety import servo_load_warning
+
+    warning = str(servo_load_warning(load_robot(default_robot_path(8)), parse_gait("body60"), 1.2))
+    assert "for 1.58 N·m" in warning and "(105% of an AX-12A's 1.5 N·m stall torque)" in warning
+    assert "cannot hold that joint, and an overload alarm will turn its torque off" in warning
+
+
+def test_the_lift_servos_carry_the_weight_and_only_a_lighter_robot_eases_them(
+    tmp_path: Path,
+) -> None:
+    """A 2 kg 6-module robot on leg30: each stance foot carries 2 × 9.81 / 6 = 3.27 N at 0.12 m
+    from the module axis, 0.39 N·m on its lift servo (26 % of stall), the gait's largest load."""
+    from robot_ctl.control.safety import servo_load_warning
+
+    text = default_robot_path(6).read_text()
+    heavy = tmp_path / "heavy.yaml"
+    heavy.write_text(text.replace("mass_kg: 1.50", "mass_kg: 2.00"))
+    warning = str(servo_load_warning(load_robot(heavy), parse_gait("leg30"), 0.5))
+    assert "lift (servo" in warning and "for 0.39 N·m" in warning, warning
+    assert "; a lighter robot lowers it" in warning

@@ -640,7 +640,7 @@ def _comparison(a: TrialAnalysis) -> dict[str, object] | None:
     }
     model_slip = p.summary["slip"]
     assert isinstance(model_slip, dict)
-    same_feet = model_slip_of_feet(p, slip_mod.measured_feet(a.slip))
+    same_feet = model_slip_of_feet(p, slip_mod.stance_counts(a.slip))
     # Slip kind like for like: against the model over the feet that were measured (all of them
     # when every foot has a whole stance). The path over all feet only when all were measured.
     for key in ANGLE_KEYS:
@@ -663,26 +663,30 @@ ANGLE_KEYS = (
 
 
 def model_slip_of_feet(
-    prediction: ModelPrediction, feet: list[tuple[int, int]]
+    prediction: ModelPrediction, feet: dict[tuple[int, int], int]
 ) -> dict[str, float]:
-    """The model's slip statistics over `feet` ((module 1..n, side 0/1) pairs), the like-for-like
-    figures when only some feet were measured: `ANGLE_KEYS` as the slip-distance weighted mean of
-    the feet's own (each foot's weight its path per cycle, as over all feet) and
-    `path_bl_per_cycle` summed. NaN for no feet (or, for the angles, no slip)."""
+    """The model's slip statistics over the measured `feet` ((module 1..n, side 0/1) → included
+    stance intervals), like for like with the measured ones, which pool every included stance
+    weighted by its slip distance: `ANGLE_KEYS` as the mean of the feet's own statistics, each
+    weighted by its slip path per stance (the model's per cycle) × its stance count; and
+    `path_bl_per_cycle`, the measured feet's paths summed (each foot's mean, as measured). Over
+    all feet with equal counts this is the model's whole-robot figure. NaN for no feet (or, for
+    the angles, no slip)."""
     model_slip = prediction.summary["slip"]
     assert isinstance(model_slip, dict)
-    wanted = {(module, slip_mod.SIDES[side]) for module, side in feet}
+    counts = {(module, slip_mod.SIDES[side]): n for (module, side), n in feet.items()}
     chosen = [
-        foot for foot in model_slip["feet"] if (int(foot["module"]), str(foot["side"])) in wanted
+        (foot, counts[foot_key])
+        for foot in model_slip["feet"]
+        if (foot_key := (int(foot["module"]), str(foot["side"]))) in counts
     ]
-    out = {
-        "path_bl_per_cycle": float(sum(float(f["path_bl"]) for f in chosen)) if chosen else math.nan
-    }
+    paths = [float(foot["path_bl"]) for foot, _ in chosen]
+    out = {"path_bl_per_cycle": float(sum(paths)) if chosen else math.nan}
     for key in ANGLE_KEYS:
         pairs = [
-            (float(f["path_bl"]), float(f[key]))
-            for f in chosen
-            if f.get(key) is not None and math.isfinite(float(f[key])) and float(f["path_bl"]) > 0
+            (float(foot["path_bl"]) * n, float(foot[key]))
+            for foot, n in chosen
+            if foot.get(key) is not None and math.isfinite(float(foot[key]))
         ]
         total = sum(w for w, _ in pairs)
         out[key] = sum(w * v for w, v in pairs) / total if total > 0 else math.nan

@@ -289,9 +289,19 @@ def foot_statistics(slip: SlipSamples) -> list[dict[str, object]]:
 
 def measured_feet(slip: SlipSamples) -> list[tuple[int, int]]:
     """(module 1..n, side 0/1) of every foot with at least one included stance interval."""
+    return sorted(stance_counts(slip))
+
+
+def stance_counts(slip: SlipSamples) -> dict[tuple[int, int], int]:
+    """Included stance intervals per foot, keyed (module 1..n, side 0/1): how much each foot
+    weighs in the whole-robot statistics, which pool every included stance."""
     rows = np.flatnonzero(slip.included)
     pairs = zip(slip.stance.module[rows].tolist(), slip.stance.side[rows].tolist(), strict=True)
-    return sorted({(int(m), int(s)) for m, s in pairs})
+    counts: dict[tuple[int, int], int] = {}
+    for module, side in pairs:
+        key = (int(module), int(side))
+        counts[key] = counts.get(key, 0) + 1
+    return counts
 
 
 def robot_statistics(slip: SlipSamples) -> dict[str, float]:

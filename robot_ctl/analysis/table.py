@@ -26,7 +26,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from robot_ctl.analysis.analyze import TrialAnalysis, model_slip_of_feet
-from robot_ctl.analysis.slip import measured_feet
+from robot_ctl.analysis.slip import stance_counts
 
 COLUMNS = (
     "trial",
@@ -80,7 +80,7 @@ def trial_row(analysis: TrialAnalysis, label: str | None = None) -> dict[str, ob
     model_slip: dict[str, Any] | None = model["slip"] if model else None
     # The model's slip kind over the same feet as the measured one (`model_slip_of_feet`).
     same_feet = (
-        model_slip_of_feet(analysis.prediction, measured_feet(analysis.slip))
+        model_slip_of_feet(analysis.prediction, stance_counts(analysis.slip))
         if analysis.prediction is not None
         else None
     )

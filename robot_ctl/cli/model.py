@@ -328,6 +328,8 @@ def _print_step(out: dict[str, object]) -> None:
         f"path {slip['path_bl_per_cycle']:.3f} BL/cycle"
     )
     print(_torque_line(out["servo_torque_nm"]))  # type: ignore[arg-type]
+    if out["gait"]["duty"] != 0.5:  # type: ignore[index]
+        print("  (retraction torques assume the robot's rigid leg pair, duty factor 0.5)")
     if "dynamic" in out:
         dyn = out["dynamic"]
         assert isinstance(dyn, dict)
@@ -338,17 +340,24 @@ def _torque_line(torque: dict) -> str:
     """The servos' demand in one line, against the e-manual's advice of at most 1/5 of stall."""
     from robot_ctl.model.torques import STABLE_LOAD_FRACTION
 
-    body, retract = torque["body"]["peak"], torque["retract"]["peak"]
+    peaks = {kind: max(torque[kind]["peak"], default=0.0) for kind in ("body", "retract", "lift")}
     fraction = torque["peak_fraction_of_stall"]
     line = (
-        f"  servo torque: body peak {max(body, default=0.0):.3f} N·m, retraction peak "
-        f"{max(retract):.3f} N·m ({fraction:.0%} of the AX-12A's {torque['stall_nm']:g} N·m "
+        f"  servo torque: body peak {peaks['body']:.3f} N·m, retraction {peaks['retract']:.3f}, "
+        f"lift {peaks['lift']:.3f} ({fraction:.0%} of the AX-12A's {torque['stall_nm']:g} N·m "
         f"stall), {torque['work_per_cycle_j']:.3f} J per cycle"
     )
-    if fraction > STABLE_LOAD_FRACTION:
+    if fraction >= 1.0:
+        line += "; more than stall: the servo cannot hold that joint (an overload alarm)"
+    elif fraction > STABLE_LOAD_FRACTION:
+        remedy = (
+            "a lighter robot"
+            if max(peaks, key=peaks.__getitem__) == "lift"
+            else ("a lighter robot or a lower μ")
+        )
         line += (
             "; above the e-manual's 1/5 of stall for stable motion: expect the joints to sag and "
-            "slow (a lighter robot, a lower μ or a smaller body amplitude lowers it)"
+            f"slow ({remedy} lowers it; with Coulomb friction a smaller amplitude does not)"
         )
     return line
 

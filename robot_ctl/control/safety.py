@@ -330,18 +330,25 @@ def servo_load_warning(
 ) -> str | None:
     """A warning when the quasi-static model says `params` on a floor of friction `mu` asks a
     servo of `robot` (its mass and geometry) for more than 1/5 of an AX-12A's stall torque, the
-    e-manual's limit for stable motion: that joint will sag behind its goal and slow. `simulated`:
-    say that the simulated servos do not feel the load. None when every joint stays below."""
-    from robot_ctl.model.geometry import RobotGeometry
+    e-manual's limit for stable motion (that joint will sag behind its goal and slow), or for
+    more than the stall torque itself (the servo cannot hold it and an overload alarm will shut
+    it down). `simulated`: say that the simulated servos do not feel the load. None when every
+    joint stays within 1/5 of stall."""
+    from robot_ctl.model.geometry import (
+        DEFAULT_LEG_LENGTH_M,
+        DEFAULT_MODULE_LENGTH_M,
+        RobotGeometry,
+    )
     from robot_ctl.model.quasistatic import simulate_cycles
     from robot_ctl.model.torques import STABLE_LOAD_FRACTION, torque_summary
 
     geometry = RobotGeometry.from_config(robot)
-    summary = torque_summary(simulate_cycles([params], geometry, mu=mu), mu)
-    peaks = [(p, m + 2, "body") for m, p in enumerate(summary["body"]["peak"])]  # type: ignore[index]
-    peaks += [(p, m + 1, "retract") for m, p in enumerate(summary["retract"]["peak"])]  # type: ignore[index]
+    summary: dict = torque_summary(simulate_cycles([params], geometry, mu=mu), mu)
+    peaks = [(p, m + 2, "body") for m, p in enumerate(summary["body"]["peak"])]
+    for kind in ("retract", "lift"):
+        peaks += [(p, m + 1, kind) for m, p in enumerate(summary[kind]["peak"])]
     peak, module, kind = max(peaks)
-    stall = float(summary["stall_nm"])  # type: ignore[arg-type]
+    stall = float(summary["stall_nm"])
     if peak <= STABLE_LOAD_FRACTION * stall:
         return None
     jointmap = JointMap(robot)
@@ -350,13 +357,36 @@ def servo_load_warning(
         for i in range(jointmap.size)
         if jointmap.joint_modules[i] == module and jointmap.joint_kinds[i] == kind
     )
-    text = (
+    asks = (
         f"gait {params.name} on a floor of mu {mu:g} asks {_joint_label(jointmap, j)} for "
         f"{peak:.2f} N·m at peak with this robot's {geometry.mass_kg:g} kg ({peak / stall:.0%} of "
-        f"an AX-12A's {stall:g} N·m stall torque, more than the 1/5 the e-manual advises for "
-        "stable motion): the joints will sag behind their goals and slow; a smaller amplitude, a "
-        "lighter robot or a slicker floor lowers it (`robotctl model step` with --mass and --mu "
-        "shows every joint)"
+        f"an AX-12A's {stall:g} N·m stall torque"
+    )
+    # The lift servos carry the weight, the others the friction: only what scales a load lowers
+    # it (with Coulomb friction a smaller amplitude does not).
+    remedy = "a lighter robot" if kind == "lift" else "a lighter robot or a slicker floor"
+    if peak >= stall:
+        text = (
+            f"{asks}): the servo cannot hold that joint, and an overload alarm will turn its "
+            f"torque off mid-trial; only {remedy} lowers it"
+        )
+    else:
+        text = (
+            f"{asks}, more than the 1/5 the e-manual advises for stable motion): the joints will "
+            f"sag behind their goals and slow; {remedy} lowers it, a smaller amplitude does not"
+        )
+    shape_flags = "".join(
+        f" --{flag} {value:g}"
+        for flag, value, default in (
+            ("pitch", geometry.module_length_m, DEFAULT_MODULE_LENGTH_M),
+            ("leg-length", geometry.leg_length_m, DEFAULT_LEG_LENGTH_M),
+        )
+        if value != default
+    )
+    text += (
+        f" (`robotctl model step --gait {params.name} --modules {robot.n_modules} --mass "
+        f"{geometry.mass_kg:g} --mu {mu:g}{shape_flags} --json` lists every joint"
+        + ("; the retraction torques assume the duty factor 0.5)" if params.duty != 0.5 else ")")
     )
     if simulated:
         text += "; the simulated servos do not feel this load"

@@ -15,6 +15,16 @@ Both are the motor's torque along its joint angle's positive sense (N·m), so τ
 the servo does; summed over the joints that power equals the dissipation −Σ F·v at the feet
 whenever the forces balance (tests). Forces act at points (feet, or samples along a leg where a
 brick touches it) in the body frame (`robot_ctl.model.kinematics`), each tagged with its module.
+
+The lift servo tilts the pair about the module's long axis (lift > 0 presses the left foot down)
+and carries the floor's normal load N on each stance foot at the foot's sideways distance from
+that axis, d = (p − H_k) · (left normal of module k) (= ±l cos θ):
+
+    τ_lift,k = Σ_{stance feet of module k} N d
+
+(the foot's depth below the axis and the sideways friction's moment about it are not modelled:
+the model is planar). It does no work in the plane. Retraction torques assume the rigid pair the
+robot has (the right foot at −θ, the duty factor 0.5).
 """
 
 from __future__ import annotations
@@ -41,10 +51,11 @@ the stall torque"."""
 @dataclass(frozen=True)
 class JointTorques:
     """Motor torques (N·m, + along the joint angle): body (..., n − 1) for α_2..α_n, retraction
-    (..., n) for θ of modules 1..n."""
+    and lift (..., n) for modules 1..n (lift zero where no normal loads were given)."""
 
     body: np.ndarray
     retract: np.ndarray
+    lift: np.ndarray
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -57,10 +68,11 @@ def joint_torques(
     points: np.ndarray,
     forces: np.ndarray,
     modules: np.ndarray,
+    normal_loads: np.ndarray | None = None,
 ) -> JointTorques:
     """The servo torques (N·m) that balance `forces` (..., P, 2) N acting at `points` (..., P, 2) m,
-    body frame, on the legs of `modules` (P,) (0-based) of a robot in `shape` (leading shape ...).
-    """
+    body frame, on the legs of `modules` (P,) (0-based) of a robot in `shape` (leading shape ...),
+    and, for the lift servos, the floor's `normal_loads` (..., P) N at those points."""
     n = shape.centers.shape[-2]
     onehot = (np.asarray(modules, dtype=int)[:, None] == np.arange(n)[None, :]).astype(float)
     # Per module: the force on its legs and that force's moment about the body origin; the
@@ -74,7 +86,14 @@ def joint_torques(
     joints = shape.centers[..., 1:, :] + 0.5 * module_length_m * unit(shape.headings[..., 1:])
     body = -(tail_moment - _cross(joints, tail_force))
     retract = moment - _cross(shape.hips, force)
-    return JointTorques(body, retract)
+    lift = np.zeros_like(retract)
+    if normal_loads is not None:
+        module_index = np.asarray(modules, dtype=int)
+        headings = shape.headings[..., module_index]  # (..., P)
+        offset = points - shape.hips[..., module_index, :]
+        sideways = -np.sin(headings) * offset[..., 0] + np.cos(headings) * offset[..., 1]
+        lift = np.einsum("...p,pm->...m", normal_loads * sideways, onehot)
+    return JointTorques(body, retract, lift)
 
 
 def feet_points(shape: BodyShape) -> tuple[np.ndarray, np.ndarray]:
@@ -106,13 +125,15 @@ def cycle_joint_torques(batch: CycleBatch, mu: float) -> JointTorques:
         points,
         forces.reshape(*lead, -1, 2),
         modules,
+        weights.reshape(*lead, -1) / mu,  # N = μN / μ
     )
 
 
 def torque_summary(batch: CycleBatch, mu: float, gait: int = 0) -> dict[str, object]:
     """One gait's servo demand over its cycle: per joint the RMS (phase-weighted) and peak |τ|
-    (N·m; body joints 2..n, retraction of modules 1..n), the largest peak as a fraction of the
-    AX-12A's stall torque, and the motors' work per cycle (J, = the friction's dissipation)."""
+    (N·m; body joints 2..n, retraction and lift of modules 1..n), the largest peak as a fraction
+    of the AX-12A's stall torque, and the motors' work per cycle (J, = the friction's
+    dissipation; the lift servos do none in the plane)."""
     torques = cycle_joint_torques(batch, mu)
     dtau = batch.dtau[gait]
     used = dtau > 0
@@ -123,14 +144,19 @@ def torque_summary(batch: CycleBatch, mu: float, gait: int = 0) -> dict[str, obj
         peak = np.abs(values[used]).max(axis=0)
         return {"rms": [float(v) for v in rms], "peak": [float(v) for v in peak]}
 
-    body, retract = torques.body[gait], torques.retract[gait]
+    body, retract, lift = torques.body[gait], torques.retract[gait], torques.lift[gait]
     slip = body_foot_velocities(batch.samples, batch.twist)[gait]  # m per rad of phase
     friction = stance_weights(batch.stance[gait], batch.geometry, mu)
     work = float((dtau * (friction * np.linalg.norm(slip, axis=-1)).sum(axis=(-1, -2))).sum())
-    peak = max(float(np.abs(body[used]).max(initial=0.0)), float(np.abs(retract[used]).max()))
+    peak = max(
+        float(np.abs(body[used]).max(initial=0.0)),
+        float(np.abs(retract[used]).max()),
+        float(np.abs(lift[used]).max()),
+    )
     return {
         "body": stats(body),
         "retract": stats(retract),
+        "lift": stats(lift),
         "peak_fraction_of_stall": peak / STALL_TORQUE_NM,
         "stall_nm": STALL_TORQUE_NM,
         "work_per_cycle_j": work,
@@ -142,5 +168,5 @@ def peak_torques(batch: CycleBatch, mu: float) -> np.ndarray:
     torques = cycle_joint_torques(batch, mu)
     used = (batch.dtau > 0)[..., None]
     body = np.where(used, np.abs(torques.body), 0.0).max(axis=(1, 2), initial=0.0)
-    retract = np.where(used, np.abs(torques.retract), 0.0).max(axis=(1, 2))
-    return np.maximum(body, retract)
+    legs = np.maximum(np.abs(torques.retract), np.abs(torques.lift))
+    return np.maximum(body, np.where(used, legs, 0.0).max(axis=(1, 2)))
