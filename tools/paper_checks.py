@@ -1340,7 +1340,10 @@ LEGO_VERDICT = (
     "nρ fits these losses no better than a constant (rms 0.6–2.5 %). Legs that strike bricks "
     "along their shafts (below) close most of the gap but do not reverse it. Unmodelled and "
     "possibly decisive on the robot: servos that stall against a jammed stance leg (here the "
-    "stance sweep is prescribed), bricks sliding or tipping, and feet that tilt the module "
+    "stance sweep is prescribed; but a brick's reaction, at most κN, loads a retraction servo "
+    "by at most κ N l ≈ 0.29κ N·m on the configs' 1.5 kg robot, 20 % of an AX-12A's stall "
+    "torque at κ = 1 (`robot_ctl.model.torques`): enough to sag the servo, not to stall it), "
+    "bricks sliding or tipping, and feet that tilt the module "
     "when they stand on a brick. Swing feet grazing bricks, which stall the pair's servo, are "
     "modelled below and change nothing."
 )
