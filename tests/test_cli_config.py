@@ -123,6 +123,23 @@ def test_check_with_gait_says_what_run_would_say(capsys: pytest.CaptureFixture[s
         assert "outside 0.001..5" in capsys.readouterr().err
 
 
+def test_check_with_gait_and_mu_warns_of_the_servo_torque_as_run_does(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["config", "check", "--gait", "body60", "--mu", "0.5"]) == ExitCode.OK
+    out = capsys.readouterr().out
+    assert "warning: gait body60 on a floor of mu 0.5 asks module 4 body (servo 10)" in out, out
+    assert main(["config", "check", "--gait", "body60", "--mu", "0.3"]) == ExitCode.OK
+    assert "N·m" not in capsys.readouterr().out
+    for argv, message in (
+        (["--mu", "0.5"], "--mu needs --gait"),
+        (["--gait", "body60", "--mu", "0"], "--mu 0 is outside (0, 10]"),
+        (["--gait", "body60", "--mu", "nan"], "--mu nan is outside"),
+    ):
+        assert main(["config", "check", *argv]) == ExitCode.USAGE
+        assert message in capsys.readouterr().err
+
+
 def test_a_firmware_file_without_settings_is_checked_as_firmware(
     capsys: pytest.CaptureFixture[str], tmp_path
 ) -> None:
