@@ -406,3 +406,32 @@ def test_a_load_the_output_cannot_beat_stops_the_shaft_short_of_the_goal(
     write_u16(servo, 34, 1023)  # a Torque Limit write clears the latched shutdown
     clock.tick(0.5)
     assert servo.present_position == 600
+
+
+def test_the_loaded_compliance_curve_moves_exactly_as_integrating_its_speed() -> None:
+    """`error_after` is the closed form of de/dt = −speed(e) on each piece of the curve; with a
+    load the pieces shift (top speed (1 − load) v0, rest where output = load). Checked against
+    midpoint integration for loads below punch, between, near and past stall, and a speed cap
+    below the loaded top speed."""
+    import itertools
+
+    from sim_backend.servo_model import ComplianceCurve
+
+    def integrated(curve: ComplianceCurve, error: float, dt: float, steps: int = 2000) -> float:
+        h = dt / steps
+        for _ in range(steps):
+            if error <= 0.0:
+                return 0.0
+            half = error - 0.5 * h * curve.speed(error)
+            error -= h * curve.speed(max(half, 0.0))
+        return max(error, 0.0)
+
+    v0 = NO_LOAD_TICKS_PER_S
+    worst = 0.0
+    for slope, punch, cap, load, error, dt in itertools.product(
+        (2, 32), (0.0, 32 / 1023, 0.3), (v0, 0.3 * v0), (0.0, 0.2, 0.5, 1.2), (3.0, 40.0, 300.0),
+        (0.01, 0.1),
+    ):  # fmt: skip
+        curve = ComplianceCurve(1, slope, punch, cap, load)
+        worst = max(worst, abs(curve.error_after(error, dt) - integrated(curve, error, dt)))
+    assert worst < 0.01, f"largest difference {worst:.2e} ticks"
