@@ -338,7 +338,7 @@ def _print_step(out: dict[str, object]) -> None:
 
 def _torque_line(torque: dict) -> str:
     """The servos' demand in one line, against the e-manual's advice of at most 1/5 of stall."""
-    from robot_ctl.model.torques import STABLE_LOAD_FRACTION
+    from robot_ctl.model.torques import STABLE_LOAD_FRACTION, load_remedy
 
     peaks = {kind: max(torque[kind]["peak"], default=0.0) for kind in ("body", "retract", "lift")}
     fraction = torque["peak_fraction_of_stall"]
@@ -350,11 +350,7 @@ def _torque_line(torque: dict) -> str:
     if fraction >= 1.0:
         line += "; more than stall: the servo cannot hold that joint (an overload alarm)"
     elif fraction > STABLE_LOAD_FRACTION:
-        remedy = (
-            "a lighter robot"
-            if max(peaks, key=peaks.__getitem__) == "lift"
-            else ("a lighter robot or a lower μ")
-        )
+        remedy = load_remedy(max(peaks, key=peaks.__getitem__))
         line += (
             "; above the e-manual's 1/5 of stall for stable motion: expect the joints to sag and "
             f"slow ({remedy} lowers it; with Coulomb friction a smaller amplitude does not)"

@@ -340,7 +340,7 @@ def servo_load_warning(
         RobotGeometry,
     )
     from robot_ctl.model.quasistatic import simulate_cycles
-    from robot_ctl.model.torques import STABLE_LOAD_FRACTION, torque_summary
+    from robot_ctl.model.torques import STABLE_LOAD_FRACTION, load_remedy, torque_summary
 
     geometry = RobotGeometry.from_config(robot)
     summary: dict = torque_summary(simulate_cycles([params], geometry, mu=mu), mu)
@@ -362,9 +362,7 @@ def servo_load_warning(
         f"{peak:.2f} N·m at peak with this robot's {geometry.mass_kg:g} kg ({peak / stall:.0%} of "
         f"an AX-12A's {stall:g} N·m stall torque"
     )
-    # The lift servos carry the weight, the others the friction: only what scales a load lowers
-    # it (with Coulomb friction a smaller amplitude does not).
-    remedy = "a lighter robot" if kind == "lift" else "a lighter robot or a slicker floor"
+    remedy = load_remedy(kind)
     if peak >= stall:
         text = (
             f"{asks}): the servo cannot hold that joint, and an overload alarm will turn its "

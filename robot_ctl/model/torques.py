@@ -48,6 +48,13 @@ STABLE_LOAD_FRACTION = 0.2
 the stall torque"."""
 
 
+def load_remedy(kind: str) -> str:
+    """What lowers the load of a servo of `kind` ("body", "retract" or "lift"): the lift servos
+    carry the weight, the others the friction (μ m g); with Coulomb friction the amplitude does
+    not lower either."""
+    return "a lighter robot" if kind == "lift" else "a lighter robot or a slicker floor"
+
+
 @dataclass(frozen=True)
 class JointTorques:
     """Motor torques (N·m, + along the joint angle): body (..., n − 1) for α_2..α_n, retraction
@@ -144,19 +151,17 @@ def torque_summary(batch: CycleBatch, mu: float, gait: int = 0) -> dict[str, obj
         peak = np.abs(values[used]).max(axis=0)
         return {"rms": [float(v) for v in rms], "peak": [float(v) for v in peak]}
 
-    body, retract, lift = torques.body[gait], torques.retract[gait], torques.lift[gait]
+    kinds = {
+        "body": stats(torques.body[gait]),
+        "retract": stats(torques.retract[gait]),
+        "lift": stats(torques.lift[gait]),
+    }
     slip = body_foot_velocities(batch.samples, batch.twist)[gait]  # m per rad of phase
     friction = stance_weights(batch.stance[gait], batch.geometry, mu)
     work = float((dtau * (friction * np.linalg.norm(slip, axis=-1)).sum(axis=(-1, -2))).sum())
-    peak = max(
-        float(np.abs(body[used]).max(initial=0.0)),
-        float(np.abs(retract[used]).max()),
-        float(np.abs(lift[used]).max()),
-    )
+    peak = max(max(k["peak"], default=0.0) for k in kinds.values())
     return {
-        "body": stats(body),
-        "retract": stats(retract),
-        "lift": stats(lift),
+        **kinds,
         "peak_fraction_of_stall": peak / STALL_TORQUE_NM,
         "stall_nm": STALL_TORQUE_NM,
         "work_per_cycle_j": work,
