@@ -402,7 +402,8 @@ class SimNatNetServer:
     `client_host`/`data_port`: where frames go (unicast); `natnet_version` "4.1" (default) or
     "3.0" …; `fps`; `clock`: the server clock (frequency, offset, skew); `exposure_latency_s`:
     time from mid-exposure to transmit; `stream_on_connect`: start streaming at the first
-    NAT_CONNECT (else at `start()`).
+    NAT_CONNECT (else at `start()`); `reported_clock_hz`: the clock frequency its server info
+    states, when it is to misreport its clock (the ingest must notice; default: the clock's).
     """
 
     def __init__(
@@ -422,6 +423,7 @@ class SimNatNetServer:
         first_frame_number: int = 1,
         app_name: str = "robotctl-sim",
         marker_size: float = 0.014,
+        reported_clock_hz: int | None = None,
     ) -> None:
         if not 0 < fps <= 10_000:
             raise ValueError(f"fps must be in (0, 10000], got {fps}")
@@ -445,6 +447,7 @@ class SimNatNetServer:
         self.first_frame_number = first_frame_number
         self.app_name = app_name
         self.marker_size = marker_size
+        self.reported_clock_hz = reported_clock_hz
         self.stats = ServerStats()
         self._requested_command_port = command_port
         self._command_socket: socket.socket | None = None
@@ -544,7 +547,7 @@ class SimNatNetServer:
             self.app_name,
             app_version,
             (*self.version, 0, 0),
-            self.clock.frequency_hz,
+            self.reported_clock_hz or self.clock.frequency_hz,
             self.data_port,
         )
 

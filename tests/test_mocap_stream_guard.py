@@ -34,7 +34,8 @@ MID_EXPOSURE_FROM_END = 54 - 16
 class ScriptedServer(SimNatNetServer):
     """The simulated Motive, with a server info that may lie and frames that may be altered.
 
-    `claim`: the NatNet version its server info reports (default: the one it streams);
+    `claim`: the NatNet version its server info reports (default: the one it streams; the
+    clock frequency it reports is SimNatNetServer's `reported_clock_hz`);
     `alter(k, packet)`: edits the datagram of the k-th frame sent (k from 0) in place.
     """
 
@@ -42,13 +43,11 @@ class ScriptedServer(SimNatNetServer):
         self,
         *,
         claim: tuple[int, int, int, int] | None = None,
-        claim_frequency: int | None = None,
         alter: Callable[[int, bytearray], None] | None = None,
         **options,
     ) -> None:
         super().__init__(LineMarkerSource(4), **options)
         self.claim = claim
-        self.claim_frequency = claim_frequency
         self.alter = alter
 
     def server_info_packet(self) -> bytes:
@@ -56,7 +55,7 @@ class ScriptedServer(SimNatNetServer):
             self.app_name,
             (3, 1, 0, 0),
             self.claim or (*self.version, 0, 0),
-            self.claim_frequency or self.clock.frequency_hz,
+            self.reported_clock_hz or self.clock.frequency_hz,
             self.data_port,
         )
 
@@ -240,7 +239,7 @@ def test_an_unreadable_server_info_is_named_not_reported_as_missing() -> None:
 
 
 def test_a_corrupt_clock_frequency_refuses_the_server() -> None:
-    server = ScriptedServer(claim_frequency=4372271979617858085, command_port=0, data_port=0)
+    server = ScriptedServer(reported_clock_hz=4372271979617858085, command_port=0, data_port=0)
     with server:
         client = NatNetClient("127.0.0.1", server.command_port, free_udp_port())
         with client, pytest.raises(MocapError) as err:
@@ -354,3 +353,4 @@ def test_a_restarted_frame_numbering_is_taken_after_a_short_run() -> None:
     assert _consecutive(numbers[restart:]) and len(numbers) - restart > 100
     assert stats.resyncs == 1 and stats.frame_gaps == 0
     assert stats.rejected == {}
+

@@ -138,6 +138,12 @@ def record_command(args: argparse.Namespace) -> int:
         extra += f", out of order {stats['out_of_order']}"
     if stats["resyncs"]:
         extra += f", stream restarts {stats['resyncs']}"
+    frequency = stats["clock_frequency"]
+    if frequency is not None and not frequency["matches"]:
+        extra += (
+            f", clock frequency {frequency['used_hz']:.0f} Hz measured from the frames (the "
+            f"server said {frequency['reported_hz']:.0f})"
+        )
     if watch.silences:
         extra += (
             f", stream silent {watch.silences} time(s) for {watch.silent_s:.1f} s in all "

@@ -28,6 +28,11 @@ Who may say what (each refusal is counted in `stats.rejected` under the key give
   (`stats.server_info_changes`, `server_info_history`), else it changes nothing;
 - frames whose number or stamps cannot follow the stream (`sanity.FrameSanity`) are refused under
   the reason it gives, so gap statistics and recorded times stay meaningful.
+
+The server's clock frequency is checked against its frames' own stamps (`frequency`): until
+they confirm it, the stamp checks leave the mid-exposure stamp out; a frequency they refute is
+replaced by the one they measure (`frequency_verdict`; `mocap.watch.StreamWatch` tells the
+user), so the echo fit and the frame times stay right.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ from robot_ctl import __version__
 from robot_ctl.errors import ExitCode, RobotCtlError, UsageError
 from robot_ctl.mocap.clock import ClockSync, EchoSample
 from robot_ctl.mocap.decoder import OLDEST_VERSION, parse_packet
+from robot_ctl.mocap.frequency import FrequencyCheck, FrequencyVerdict
 from robot_ctl.mocap.packets import (
     HEADER,
     MAX_NAME_BYTES,
@@ -293,6 +299,8 @@ class NatNetClient:
         self._last_modeldef_request_ns = -(1 << 62)
         self._refusal: MocapError | None = None
         self._sanity = FrameSanity()
+        self._frequency_check: FrequencyCheck | None = None  # the current server info's
+        self._checked_frequency_hz: float | None = None  # the frequency the frames confirmed
         self._restart_run: list[tuple[FrameOfData, bytes, int, tuple[str, int], str]] = []
         self._missing: set[int] = set()  # frame numbers of recent gaps a late frame may fill
         self._data_source: tuple[str, int] | None = None
@@ -310,6 +318,19 @@ class NatNetClient:
     def server_info(self) -> ServerInfo | None:
         """The last NAT_SERVERINFO, or None before the server answered."""
         return self._server_info
+
+    @property
+    def frequency_verdict(self) -> FrequencyVerdict | None:
+        """The server's clock frequency against the one its frames show, once they did (None
+        before, and for servers without a frequency or without frame stamps)."""
+        check = self._frequency_check
+        return check.verdict if check is not None else None
+
+    @property
+    def frequency_pending(self) -> bool:
+        """True while the server reports a clock frequency its frames did not yet measure."""
+        check = self._frequency_check
+        return check is not None and check.verdict is None
 
     @property
     def model_definitions(self) -> ModelDefinitions | None:
@@ -528,7 +549,7 @@ class NatNetClient:
         self, frame: FrameOfData, data: bytes, receive_ns: int, source: tuple[str, int]
     ) -> None:
         stats = self._stats
-        point = frame_point(frame, receive_ns, self.clock.frequency_hz)
+        point = frame_point(frame, receive_ns, self._checked_frequency_hz)
         reason, new_reference = self._sanity.check(point)
         if reason is not None:
             stats.count_rejected(reason)
@@ -571,6 +592,8 @@ class NatNetClient:
             stats.last_frame_number = number
         elif new_reference:  # a restarted stream: its jump is no gap
             log.info("NatNet frame numbering restarted: %d after %d", number, last)
+            if self._frequency_check is not None:
+                self._frequency_check.restart()
             stats.last_frame_number = number
             self._missing.clear()
             # A restarted server may run another clock: echo again at once to find out.
@@ -590,6 +613,7 @@ class NatNetClient:
                 stats.frame_gaps -= 1
         if len(self._missing) > 4 * REORDER_WINDOW:  # forget gaps too old to be filled
             self._missing = {n for n in self._missing if n >= number - REORDER_WINDOW}
+        self._check_frequency(frame)
         if (
             frame.tracked_models_changed
             and self._command_socket is not None
@@ -597,6 +621,30 @@ class NatNetClient:
         ):
             self.request_model_definitions()
         self._call(self.on_frame, frame, data, receive_ns, source)
+
+    def _check_frequency(self, frame: FrameOfData) -> None:
+        """Feed the frame's stamps to the frequency check; at its verdict, time frames with the
+        frequency the frames confirmed or measured (and say so when it is not the server's)."""
+        check = self._frequency_check
+        if check is None:
+            return
+        verdict = check.add(frame.timestamp, frame.stamp_camera_mid_exposure)
+        if verdict is None:
+            return
+        self._checked_frequency_hz = verdict.used_hz
+        if verdict.matches:
+            return
+        self.clock.set_frequency(verdict.measured_hz)
+        log.info(  # the user is told by mocap.watch.StreamWatch
+            "the NatNet server %s:%d reports a clock frequency of %d Hz, but its frames' "
+            "stamps advance %.0f ticks per second of their timestamps: frames are timed with "
+            "%.0f Hz",
+            self.server,
+            self.command_port,
+            verdict.reported_hz,
+            verdict.measured_hz,
+            verdict.measured_hz,
+        )
 
     def _handle_echo(self, echo: EchoResponse, receive_ns: int) -> None:
         if echo.client_stamp not in self._pending_echoes:
@@ -643,6 +691,10 @@ class NatNetClient:
         self._server_info = info
         if info.high_res_clock_frequency:
             self.clock.set_frequency(info.high_res_clock_frequency)
+            self._frequency_check = FrequencyCheck(info.high_res_clock_frequency)
+        else:
+            self._frequency_check = None
+        self._checked_frequency_hz = None
         self.request_model_definitions()
         self._next_echo_ns = 0
         self._call(self.on_server_info, info)

@@ -98,8 +98,9 @@ class MocapIngest:
         The server info (NatNet version: what `/mocap/raw` needs to be parsed again) goes into the
         recording at once, and the model definitions when they come, so that a recording cut
         off by SIGKILL or power loss keeps them. Then waits up to `clock_timeout_s` for the first
-        echo clock fit, so that frame times use one method from the start of the trial (frames
-        are recorded meanwhile all the same).
+        echo clock fit and for the frames to confirm (or correct) the server's clock frequency,
+        so that frame times use one method from the start of the trial (frames are recorded
+        meanwhile all the same).
         """
         try:
             self.client.start()
@@ -113,7 +114,10 @@ class MocapIngest:
         if self.recorder is not None:
             self.recorder.add_metadata("natnet_server", info.to_message())
         deadline = time.monotonic() + clock_timeout_s
-        while self.client.clock.estimate is None and time.monotonic() < deadline:
+        client = self.client
+        while time.monotonic() < deadline and (
+            client.clock.estimate is None or client.frequency_pending
+        ):
             time.sleep(0.01)
         return self
 
@@ -175,6 +179,7 @@ class MocapIngest:
     def stats_message(self) -> dict[str, Any]:
         """Frames received, frame-number gaps and rejected packets by reason."""
         stats = self.client.stats
+        verdict = self.client.frequency_verdict
         return {
             "frames": self.frames,
             "frame_datagrams": stats.frame_datagrams,
@@ -184,6 +189,7 @@ class MocapIngest:
             "resyncs": stats.resyncs,
             "server_info_changes": stats.server_info_changes,
             "rejected": dict(stats.rejected),
+            "clock_frequency": verdict.to_message() if verdict is not None else None,
         }
 
     def no_frames_problem(self, waited_s: float) -> tuple[str, str] | None:

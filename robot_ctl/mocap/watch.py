@@ -33,9 +33,12 @@ class StreamWatch:
         self.silent_s = 0.0  # time without frames in those silences (s)
         self.longest_s = 0.0
         self._silent_since_ns: int | None = None
+        self._frequency_told: object = None
 
     def poll(self) -> None:
-        """Report once a running stream is silent for `silence_s`, and again when it resumes."""
+        """Report once a running stream is silent for `silence_s`, and again when it resumes;
+        and once per server info when its clock frequency does not match its frames."""
+        self._tell_frequency()
         last_ns = self.ingest.last_frame_ns
         if last_ns is None:
             return  # no frame yet: the no-frames warning covers that
@@ -56,6 +59,20 @@ class StreamWatch:
                 "  fix: check that Motive is still running and streaming (Live mode, Broadcast "
                 "Frame Data) and the network to it; frames are taken again as soon as they come"
             )
+
+    def _tell_frequency(self) -> None:
+        verdict = self.ingest.client.frequency_verdict
+        if verdict is None or verdict.matches or verdict is self._frequency_told:
+            return
+        self._frequency_told = verdict
+        self.say(
+            f"warning: the NatNet server {self.ingest.target.server} reports a clock frequency "
+            f"of {verdict.reported_hz:.0f} Hz, but its frames' stamps advance "
+            f"{verdict.measured_hz:.0f} ticks per second: frames are timed with the measured "
+            "frequency\n  fix: check that only Motive answers on that address and command port; "
+            "if it does, its server info is wrong (report it to OptiTrack); this trial's times "
+            "are right"
+        )
 
     def finish(self) -> None:
         """Count a silence still going on at the end of the recording."""

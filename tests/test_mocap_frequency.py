@@ -1,0 +1,198 @@
+"""The server's clock frequency checked against its frames' stamps (real UDP on 127.0.0.1 only).
+
+A NAT_SERVERINFO whose HighResClockFrequency is wrong once went unnoticed: the echo fit never
+settled, frames were refused as stamp jumps and taken back as "stream restarts", and their times
+were off by the same factor. The frames' own timestamps measure the rate (on Motive's capture
+to 13 ppm), so the client times frames with the frequency they confirm or measure.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from mcap.reader import make_reader
+from natnet_fixtures import NATNET_FIXTURES
+from ports import free_udp_port
+
+from robot_ctl.errors import ExitCode
+from robot_ctl.mocap.client import NatNetClient
+from robot_ctl.mocap.decoder import decode_packet
+from robot_ctl.mocap.frequency import MIN_SPAN_S, TOLERANCE, FrequencyCheck
+from robot_ctl.mocap.packets import FrameOfData, NatNetVersion
+from robot_ctl.mocap.pcapng import read_udp_datagrams
+from sim_backend.natnet_server import SimNatNetServer
+
+MOTIVE_HZ = 3312787  # the capture's NAT_SERVERINFO
+SIM_HZ = 10_000_000  # the simulated server's clock
+
+
+def motive_frames() -> list[FrameOfData]:
+    frames = []
+    for datagram in read_udp_datagrams(NATNET_FIXTURES / "python_natnet__traffic.pcapng"):
+        message = decode_packet(datagram.payload, NatNetVersion(3, 0))
+        if isinstance(message, FrameOfData):
+            frames.append(message)
+    return frames
+
+
+def verdict_of(check: FrequencyCheck, frames: list[FrameOfData]):
+    for frame in frames:
+        verdict = check.add(frame.timestamp, frame.stamp_camera_mid_exposure)
+        if verdict is not None:
+            return verdict, frame
+    raise AssertionError("no verdict from the frames")
+
+
+def test_motive_frames_confirm_the_frequency_motive_reports() -> None:
+    frames = motive_frames()
+    verdict, last = verdict_of(FrequencyCheck(MOTIVE_HZ), frames)
+    ppm = (verdict.measured_hz / MOTIVE_HZ - 1) * 1e6
+    assert verdict.matches and abs(ppm) < 100, f"measured {verdict.measured_hz:.0f} Hz, {ppm} ppm"
+    assert verdict.used_hz == MOTIVE_HZ  # the reported one: exact when confirmed
+    took_s = last.timestamp - frames[0].timestamp
+    assert MIN_SPAN_S <= took_s < MIN_SPAN_S + 0.02, took_s
+
+
+@pytest.mark.parametrize("reported_hz", [1_000_000, round(MOTIVE_HZ * (1 + 3 * TOLERANCE))])
+def test_a_misreported_frequency_is_refuted_and_measured(reported_hz: int) -> None:
+    verdict, _ = verdict_of(FrequencyCheck(reported_hz), motive_frames())
+    assert not verdict.matches
+    assert abs(verdict.used_hz / MOTIVE_HZ - 1) < 1e-4, verdict
+
+
+def test_a_few_corrupt_stamps_do_not_move_the_measure() -> None:
+    check = FrequencyCheck(MOTIVE_HZ)
+    for k, frame in enumerate(motive_frames()):
+        mid = frame.stamp_camera_mid_exposure
+        assert mid is not None
+        if k % 7 == 3:
+            mid += 10**12 if k % 2 else -(10**9)  # bit flips high and low
+        verdict = check.add(frame.timestamp, mid)
+        if verdict is not None:
+            break
+    assert verdict is not None and verdict.matches, verdict
+
+
+def test_a_restart_forgets_the_frames_of_the_stream_before() -> None:
+    frames = motive_frames()
+    check = FrequencyCheck(MOTIVE_HZ)
+    for frame in frames[:20]:  # the stream before: stamps 10 s further on
+        assert check.add(frame.timestamp + 10.0, frame.stamp_camera_mid_exposure) is None
+    check.restart()
+    verdict, last = verdict_of(check, frames)
+    assert verdict.matches and last.timestamp - frames[0].timestamp >= MIN_SPAN_S
+
+
+def test_frames_without_stamps_give_no_verdict() -> None:
+    check = FrequencyCheck(MOTIVE_HZ)
+    for k in range(2000):
+        assert check.add(k / 360, None) is None
+        assert check.add(None, k * 9202) is None
+    assert check.verdict is None
+
+
+class Timed:
+    """Each frame's mid-exposure time as the ingest takes it (on the receive thread)."""
+
+    def __init__(self) -> None:
+        self.client: NatNetClient | None = None
+        self.items: list[tuple[int, int, str, bool]] = []  # number, t_ns, method, verdict yet
+        self.lock = threading.Lock()
+
+    def __call__(self, frame: FrameOfData, raw: bytes, receive_ns: int, source) -> None:
+        assert self.client is not None
+        t_ns, method = self.client.clock.mid_exposure_ns(frame, receive_ns)
+        checked = self.client.frequency_verdict is not None
+        with self.lock:
+            self.items.append((frame.frame_number, t_ns, method, checked))
+
+
+@pytest.mark.parametrize("reported_hz", [1_000_000, 100_000_000, SIM_HZ])
+def test_the_client_times_frames_right_whatever_frequency_the_server_reports(
+    reported_hz: int,
+) -> None:
+    """Before: 1 MHz reported for a 10 MHz clock gave echo fits of one sample, frames refused
+    as exposure stamp jumps and taken back as restarts, and times 36 ms off; 100 MHz gave
+    times compressed tenfold."""
+    timed = Timed()
+    with SimNatNetServer(
+        fps=360, command_port=0, data_port=free_udp_port(), reported_clock_hz=reported_hz
+    ) as server:
+        client = NatNetClient(
+            "127.0.0.1", server.command_port, server.data_port, on_frame=timed,
+            echo_interval_s=0.1,
+        )  # fmt: skip
+        timed.client = client
+        with client:
+            client.wait_for_server_info(2.0)
+            time.sleep(1.5)
+            stats, verdict = client.stats, client.frequency_verdict
+        with timed.lock:
+            items = list(timed.items)
+        errors_ms = [
+            abs(t_ns - server.exposure_ns(number)) / 1e6
+            for number, t_ns, _, checked in items
+            if checked
+        ]
+    assert verdict is not None and verdict.reported_hz == reported_hz
+    assert verdict.matches == (reported_hz == SIM_HZ)
+    assert abs(verdict.used_hz / SIM_HZ - 1) < 1e-4, verdict
+    assert stats.rejected == {} and stats.resyncs == 0 and stats.frame_gaps == 0, stats
+    assert client.clock.frequency_hz == verdict.used_hz
+    assert len(errors_ms) > 300
+    assert statistics.median(errors_ms) < 2 and max(errors_ms) < 20, (
+        f"median {statistics.median(errors_ms):.2f} ms, max {max(errors_ms):.2f} ms"
+    )
+    methods = {method for _, _, method, checked in items if checked}
+    assert methods == {"echo"}, methods
+
+
+def test_mocap_record_says_the_server_misreports_its_clock_and_times_frames_right(
+    tmp_path,
+) -> None:
+    out = tmp_path / "misreported.mcap"
+    data_port = free_udp_port()
+    with SimNatNetServer(
+        fps=360, command_port=0, data_port=data_port, reported_clock_hz=1_000_000
+    ) as server:
+        proc = subprocess.run(
+            [
+                sys.executable, "-m", "robot_ctl.cli", "mocap", "record", "--server",
+                "127.0.0.1", "--command-port", str(server.command_port), "--data-port",
+                str(data_port), "--out", str(out), "--duration", "2",
+            ],
+            capture_output=True, text=True, timeout=30,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )  # fmt: skip
+        with open(out, "rb") as f:
+            reader = make_reader(f)
+            times = [
+                (json.loads(m.data)["frame_number"], m.log_time)
+                for _, channel, m in reader.iter_messages()
+                if channel.topic == "/mocap"
+            ]
+            meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        errors_ms = [abs(t - server.exposure_ns(n)) / 1e6 for n, t in times]
+    assert proc.returncode == ExitCode.OK, proc.stderr
+    assert proc.stderr.count("reports a clock frequency of 1000000 Hz") == 1, proc.stderr
+    advance = re.search(r"stamps advance (\d+) ticks per second", proc.stderr)
+    assert advance and abs(int(advance[1]) / SIM_HZ - 1) < 1e-4, proc.stderr
+    assert "measured from the frames (the server said 1000000)" in proc.stdout, proc.stdout
+    assert "stream restarts" not in proc.stdout and "rejected packets 0" in proc.stdout
+    stats = json.loads(meta["natnet_clock"]["stats"])
+    assert stats["clock_frequency"]["matches"] is False
+    assert abs(stats["clock_frequency"]["used_hz"] / SIM_HZ - 1) < 1e-4
+    estimate = json.loads(meta["natnet_clock"]["estimate"])
+    assert abs(estimate["skew"]) < 1e-3, estimate
+    # Frames from the start of the trial on: the ingest waited for the verdict before it
+    # handed over (the few frames of that wait are timed within a few ms as well).
+    assert len(times) > 600
+    assert statistics.median(errors_ms) < 2 and max(errors_ms) < 50, max(errors_ms)
