@@ -66,3 +66,36 @@ def test_real_v3_frame_stamps_are_read_in_seconds() -> None:
     assert p.number == 162734
     assert abs(p.timestamp_s - 1356.1167) < 1e-3
     assert abs(p.mid_exposure_s - 1416497730518 / 3_312_787) < 1e-9
+
+
+def test_a_late_frame_on_the_streams_frame_line_is_plausible_one_off_it_is_not() -> None:
+    """A backlog: the receiver stalled 2.5 s, then read the held frames. Before, their stamps
+    (1/360 s on) against 2.5 s of receive time were refused, and 8 in a row taken as a
+    "stream restart"."""
+    period = 1 / 360
+    reference = point(1000, 1000 * period, 2778, 1000 * period)
+    late = point(1001, 1001 * period, 2778 + 2500, 1001 * period)
+    assert implausible(late, reference) == "timestamp_jump"  # without the period
+    assert implausible(late, reference, period) is None
+    # Off the line by a whole period, or stamps ahead of the receive clock: still refused.
+    off = point(1001, 1002.2 * period, 2778 + 2500, 1002.2 * period)
+    assert implausible(off, reference, period) == "timestamp_jump"
+    mid_off = point(1001, 1001 * period, 2778 + 2500, 1003 * period)
+    assert implausible(mid_off, reference, period) == "exposure_stamp_jump"
+    ahead = point(1000 + 3600, 1000 * period + 10.0, 2778 + 3, 1000 * period + 10.0)
+    assert implausible(ahead, reference, period) == "timestamp_jump"
+
+
+def test_the_frame_period_is_learnt_from_accepted_frames_and_forgotten_at_a_restart() -> None:
+    sanity = FrameSanity()
+    for k in range(5):
+        assert sanity.check(point(10 + k, k / 120, k * 8.3)) == (None, k == 0)
+    assert sanity.period_s is not None and abs(sanity.period_s - 1 / 120) < 1e-12
+    # The receiver stalls 3 s; the held frames come all at once: the same stream.
+    for k in range(5, 400):
+        assert sanity.check(point(10 + k, k / 120, 3000 + k * 0.01)) == (None, False), k
+    assert sanity.resyncs == 0
+    # A looped take (numbers and stamps start over) still resyncs, and its period is new.
+    for k in range(8):
+        _, new = sanity.check(point(1 + k, k / 240, 3010 + k * 4.2))
+    assert new and sanity.resyncs == 1 and sanity.period_s is None

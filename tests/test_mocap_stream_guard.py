@@ -354,3 +354,41 @@ def test_a_restarted_frame_numbering_is_taken_after_a_short_run() -> None:
     assert stats.resyncs == 1 and stats.frame_gaps == 0
     assert stats.rejected == {}
 
+
+def test_a_backlog_after_a_receive_stall_is_the_same_stream_not_a_restart() -> None:
+    """The receiver (or the network) stalls 2.5 s, then hands over the 900 frames it held, in
+    order. Before: the first eight failed the stamps-against-receive-time check and were taken
+    back as a "stream restart" (`stream restarts 1` for a stream that never restarted)."""
+    from sim_backend.natnet_server import SimFrame, encode_frame
+
+    hz, period_s, offset_s = 10_000_000, 1 / 360, 1000.0
+    frames: list[int] = []
+    client = NatNetClient(
+        "127.0.0.1", 1510, 1511, on_frame=lambda f, *_: frames.append(f.frame_number)
+    )
+    server = ("127.0.0.1", 1510)
+    info = encode_server_info("Motive", (3, 1, 0, 0), (4, 1, 0, 0), hz, 1511)
+    client.process_datagram(info, server, 0, on_command_socket=True)
+
+    def datagram(k: int) -> bytes:
+        mid = round((offset_s + k * period_s) * hz)
+        frame = SimFrame(
+            frame_number=100 + k, timestamp_s=k * period_s, stamp_mid_exposure=mid,
+            stamp_data_received=mid + 10_000, stamp_transmit=mid + 40_000,
+        )  # fmt: skip
+        return encode_frame(frame)
+
+    def on_time_ns(k: int) -> int:
+        return round((k * period_s + 0.005) * 1e9)
+
+    held = range(1000, 1900)
+    released_ns = on_time_ns(held.stop)
+    for k in range(3000):
+        if k in held:
+            receive_ns = released_ns + (k - held.start) * 10_000  # read as fast as it can
+        else:
+            receive_ns = on_time_ns(k) + (len(held) * 10_000 if k == held.stop else 0)
+        client.process_datagram(datagram(k), server, receive_ns)
+    stats = client.stats
+    assert frames == list(range(100, 3100))
+    assert stats.resyncs == 0 and stats.rejected == {} and stats.frame_gaps == 0, stats

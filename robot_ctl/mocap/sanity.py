@@ -11,7 +11,10 @@ server ticks, and the controller receive time in ns):
 - a higher number must fit the time that passed: at most `MAX_FPS` frames per second of the
   frame's own timestamp (or, without one, of receive time plus `STALL_TOLERANCE_S`);
 - a timestamp or mid-exposure stamp must advance like the receive clock, within
-  `STALL_TOLERANCE_S` (the longest receive stall that is still taken as normal).
+  `STALL_TOLERANCE_S` (the longest receive stall that is still taken as normal), unless it
+  advanced less, by just the frames its number says at the stream's frame period
+  (`FrameSanity.period_s`, learnt from the accepted frames): a backlog that a stalled receiver
+  or network delivered late is the same stream, not a new one.
 
 A refused frame is not lost for good when the stream really restarted (Motive restarted, a take
 looped in playback): once `RESYNC_FRAMES` refused frames in a row are plausible successors of each
@@ -33,6 +36,7 @@ SLACK_FRAMES = 8  # allowed on top of MAX_FPS × elapsed (float32 timestamps are
 REORDER_WINDOW = 16  # frames a reordered datagram may lag behind the newest one
 STALL_TOLERANCE_S = 2.0  # stamp advance vs receive-time advance may differ by this much
 RESYNC_FRAMES = 8  # consistent refused frames in a row that start a new reference
+MAX_PERIOD_S = 1.0  # a longer "frame period" is an outage between two frames, not a rate
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,8 +58,14 @@ def frame_point(
     return FramePoint(frame.frame_number, frame.timestamp, mid_s, receive_ns)
 
 
-def implausible(point: FramePoint, reference: FramePoint) -> str | None:
-    """Why `point` cannot follow `reference` in one stream (a reason key), or None if it can."""
+def implausible(
+    point: FramePoint, reference: FramePoint, period_s: float | None = None
+) -> str | None:
+    """Why `point` cannot follow `reference` in one stream (a reason key), or None if it can.
+
+    `period_s`: the stream's frame period (s), when known: a frame whose stamps advanced less
+    than the receive clock, by its frame numbers at that period, came late and is plausible.
+    """
     dn = point.number - reference.number
     if dn == 0:
         return "duplicate_frame"
@@ -69,7 +79,8 @@ def implausible(point: FramePoint, reference: FramePoint) -> str | None:
         if now is None or before is None:
             continue
         advance_s = now - before
-        if not abs(advance_s - elapsed_s) <= STALL_TOLERANCE_S:  # also refuses NaN
+        late = advance_s < elapsed_s and _on_frame_line(advance_s, dn, period_s)
+        if not abs(advance_s - elapsed_s) <= STALL_TOLERANCE_S and not late:  # refuses NaN too
             return reason
         if dn > 0 and dn > MAX_FPS * max(advance_s, 0.0) + SLACK_FRAMES:
             return "frame_number_jump"
@@ -78,11 +89,19 @@ def implausible(point: FramePoint, reference: FramePoint) -> str | None:
     return None
 
 
+def _on_frame_line(advance_s: float, frames: int, period_s: float | None) -> bool:
+    """Whether a stamp advance of `advance_s` is `frames` frame periods, within half a period."""
+    if period_s is None:
+        return False
+    return abs(advance_s - frames * period_s) <= 0.5 * period_s
+
+
 class FrameSanity:
     """Accepts or refuses frames one by one (see the module docstring); not thread-safe."""
 
     def __init__(self) -> None:
         self.reference: FramePoint | None = None
+        self.period_s: float | None = None  # the stream's frame period, from accepted frames
         self.resyncs = 0
         self._candidate: FramePoint | None = None
         self._run = 0
@@ -106,12 +125,13 @@ class FrameSanity:
         if reference is None:
             self._accept(point)
             return None, True
-        reason = implausible(point, reference)
+        reason = implausible(point, reference, self.period_s)
         if reason is None and point.number in self._recent:
             reason = "duplicate_frame"  # an older frame again (a duplicated datagram)
         if reason is None:
             self._recent.append(point.number)
             if point.number > reference.number:
+                self._learn_period(point, reference)
                 self.reference = point
             self._candidate, self._run = None, 0
             self._run_numbers = []
@@ -134,8 +154,17 @@ class FrameSanity:
         self._run_numbers = [*self._run_numbers, point.number] if follows else [point.number]
         return reason, False
 
+    def _learn_period(self, point: FramePoint, reference: FramePoint) -> None:
+        """The frame period (s) from the timestamps of two accepted frames of one stream."""
+        if point.timestamp_s is None or reference.timestamp_s is None:
+            return
+        period = (point.timestamp_s - reference.timestamp_s) / (point.number - reference.number)
+        if 1.0 / MAX_FPS <= period <= MAX_PERIOD_S:
+            self.period_s = period
+
     def _accept(self, point: FramePoint) -> None:
         """Make `point` the reference of a new (or the first) stream."""
+        self.period_s = None
         self.reference = point
         self._recent.clear()
         self._recent.append(point.number)
