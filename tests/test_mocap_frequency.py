@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 
 import pytest
 from mcap.reader import make_reader
@@ -28,24 +29,25 @@ from robot_ctl.mocap.decoder import decode_packet
 from robot_ctl.mocap.frequency import MIN_SPAN_S, TOLERANCE, FrequencyCheck
 from robot_ctl.mocap.packets import FrameOfData, NatNetVersion
 from robot_ctl.mocap.pcapng import read_udp_datagrams
-from sim_backend.natnet_server import SimNatNetServer
+from sim_backend.natnet_server import SimFrame, SimNatNetServer, encode_frame, encode_server_info
 
 MOTIVE_HZ = 3312787  # the capture's NAT_SERVERINFO
 SIM_HZ = 10_000_000  # the simulated server's clock
 
 
-def motive_frames() -> list[FrameOfData]:
+def motive_frames() -> list[tuple[FrameOfData, int]]:
+    """The capture's frames and the times (ns) the capturing client received them."""
     frames = []
     for datagram in read_udp_datagrams(NATNET_FIXTURES / "python_natnet__traffic.pcapng"):
         message = decode_packet(datagram.payload, NatNetVersion(3, 0))
         if isinstance(message, FrameOfData):
-            frames.append(message)
+            frames.append((message, datagram.timestamp_ns))
     return frames
 
 
-def verdict_of(check: FrequencyCheck, frames: list[FrameOfData]):
-    for frame in frames:
-        verdict = check.add(frame.timestamp, frame.stamp_camera_mid_exposure)
+def verdict_of(check: FrequencyCheck, frames: list[tuple[FrameOfData, int]]):
+    for frame, receive_ns in frames:
+        verdict = check.add(frame.timestamp, frame.stamp_camera_mid_exposure, receive_ns)
         if verdict is not None:
             return verdict, frame
     raise AssertionError("no verdict from the frames")
@@ -55,47 +57,71 @@ def test_motive_frames_confirm_the_frequency_motive_reports() -> None:
     frames = motive_frames()
     verdict, last = verdict_of(FrequencyCheck(MOTIVE_HZ), frames)
     ppm = (verdict.measured_hz / MOTIVE_HZ - 1) * 1e6
-    assert verdict.matches and abs(ppm) < 100, f"measured {verdict.measured_hz:.0f} Hz, {ppm} ppm"
-    assert verdict.used_hz == MOTIVE_HZ  # the reported one: exact when confirmed
-    took_s = last.timestamp - frames[0].timestamp
+    assert verdict.confirmed and abs(ppm) < 100, f"measured {verdict.measured_hz:.0f} Hz, {ppm} ppm"
+    assert not verdict.refuted and verdict.used_hz == MOTIVE_HZ  # exact when confirmed
+    # The capturing client's receive times (over a LAN) give the rate to well under 1 %.
+    assert verdict.receive_hz is not None and abs(verdict.receive_hz / MOTIVE_HZ - 1) < 0.01
+    took_s = last.timestamp - frames[0][0].timestamp
     assert MIN_SPAN_S <= took_s < MIN_SPAN_S + 0.02, took_s
 
 
 @pytest.mark.parametrize("reported_hz", [1_000_000, round(MOTIVE_HZ * (1 + 3 * TOLERANCE))])
 def test_a_misreported_frequency_is_refuted_and_measured(reported_hz: int) -> None:
     verdict, _ = verdict_of(FrequencyCheck(reported_hz), motive_frames())
-    assert not verdict.matches
+    assert verdict.refuted and not verdict.confirmed
     assert abs(verdict.used_hz / MOTIVE_HZ - 1) < 1e-4, verdict
+
+
+def test_timestamps_of_a_take_played_at_half_speed_do_not_refute_the_frequency() -> None:
+    """Motive playing a take back at 0.5x: the frame timestamps (take time) advance half as
+    fast as the clock behind the stamps, which the receive times follow. The frequency is
+    right; only the timestamps are not real time."""
+    slow = [
+        (replace(frame, timestamp=0.5 * frame.timestamp), receive_ns)
+        for frame, receive_ns in motive_frames()
+    ]
+    verdict, _ = verdict_of(FrequencyCheck(MOTIVE_HZ), slow)
+    assert not verdict.confirmed and not verdict.refuted
+    assert verdict.measured_hz == pytest.approx(2 * MOTIVE_HZ, rel=1e-3)
+    assert verdict.used_hz == MOTIVE_HZ
+
+
+def test_frames_that_all_came_at_once_cannot_refute_the_frequency() -> None:
+    burst = [(frame, 0) for frame, _ in motive_frames()]
+    verdict, _ = verdict_of(FrequencyCheck(1_000_000), burst)
+    assert verdict.receive_hz is None and not verdict.refuted and verdict.used_hz == 1_000_000
 
 
 def test_a_few_corrupt_stamps_do_not_move_the_measure() -> None:
     check = FrequencyCheck(MOTIVE_HZ)
-    for k, frame in enumerate(motive_frames()):
+    for k, (frame, receive_ns) in enumerate(motive_frames()):
         mid = frame.stamp_camera_mid_exposure
         assert mid is not None
         if k % 7 == 3:
             mid += 10**12 if k % 2 else -(10**9)  # bit flips high and low
-        verdict = check.add(frame.timestamp, mid)
+        verdict = check.add(frame.timestamp, mid, receive_ns)
         if verdict is not None:
             break
-    assert verdict is not None and verdict.matches, verdict
+    assert verdict is not None and verdict.confirmed, verdict
 
 
 def test_a_restart_forgets_the_frames_of_the_stream_before() -> None:
     frames = motive_frames()
     check = FrequencyCheck(MOTIVE_HZ)
-    for frame in frames[:20]:  # the stream before: stamps 10 s further on
-        assert check.add(frame.timestamp + 10.0, frame.stamp_camera_mid_exposure) is None
+    for frame, receive_ns in frames[:20]:  # the stream before: stamps 10 s further on
+        assert (
+            check.add(frame.timestamp + 10.0, frame.stamp_camera_mid_exposure, receive_ns) is None
+        )
     check.restart()
     verdict, last = verdict_of(check, frames)
-    assert verdict.matches and last.timestamp - frames[0].timestamp >= MIN_SPAN_S
+    assert verdict.confirmed and last.timestamp - frames[0][0].timestamp >= MIN_SPAN_S
 
 
 def test_frames_without_stamps_give_no_verdict() -> None:
     check = FrequencyCheck(MOTIVE_HZ)
     for k in range(2000):
-        assert check.add(k / 360, None) is None
-        assert check.add(None, k * 9202) is None
+        assert check.add(k / 360, None, k) is None
+        assert check.add(None, k * 9202, k) is None
     assert check.verdict is None
 
 
@@ -143,7 +169,7 @@ def test_the_client_times_frames_right_whatever_frequency_the_server_reports(
             if checked
         ]
     assert verdict is not None and verdict.reported_hz == reported_hz
-    assert verdict.matches == (reported_hz == SIM_HZ)
+    assert verdict.refuted == (reported_hz != SIM_HZ) and verdict.receive_hz is not None
     assert abs(verdict.used_hz / SIM_HZ - 1) < 1e-4, verdict
     assert stats.rejected == {} and stats.resyncs == 0 and stats.frame_gaps == 0, stats
     assert client.clock.frequency_hz == verdict.used_hz
@@ -188,11 +214,68 @@ def test_mocap_record_says_the_server_misreports_its_clock_and_times_frames_righ
     assert "measured from the frames (the server said 1000000)" in proc.stdout, proc.stdout
     assert "stream restarts" not in proc.stdout and "rejected packets 0" in proc.stdout
     stats = json.loads(meta["natnet_clock"]["stats"])
-    assert stats["clock_frequency"]["matches"] is False
+    assert stats["clock_frequency"]["refuted"] is True
     assert abs(stats["clock_frequency"]["used_hz"] / SIM_HZ - 1) < 1e-4
     estimate = json.loads(meta["natnet_clock"]["estimate"])
     assert abs(estimate["skew"]) < 1e-3, estimate
-    # Frames from the start of the trial on: the ingest waited for the verdict before it
-    # handed over (the few frames of that wait are timed within a few ms as well).
+    # Every frame from the first on: the stream's first frames were held back until the
+    # frames had measured the frequency, then timed with it.
     assert len(times) > 600
-    assert statistics.median(errors_ms) < 2 and max(errors_ms) < 50, max(errors_ms)
+    assert statistics.median(errors_ms) < 2 and max(errors_ms) < 20, max(errors_ms)
+
+
+def frame_datagram(k: int, timestamp_s: float, hz: int = SIM_HZ) -> bytes:
+    """Frame 100 + k of a 360 FPS stream, exposed at k/360 s, with the given timestamp."""
+    mid = round((1000.0 + k / 360) * hz)
+    return encode_frame(
+        SimFrame(100 + k, timestamp_s=timestamp_s, stamp_mid_exposure=mid,
+                 stamp_data_received=mid + 10_000, stamp_transmit=mid + 40_000)
+    )  # fmt: skip
+
+
+def test_frames_wait_for_the_check_at_most_a_second_and_none_is_lost() -> None:
+    """Timestamps that never advance give no verdict: the held frames go on after 1 s."""
+    delivered: list[int] = []
+    client = NatNetClient(
+        "127.0.0.1", 1510, 1511, on_frame=lambda f, *_: delivered.append(f.frame_number)
+    )
+    server = ("127.0.0.1", 1510)
+    info = encode_server_info("Motive", (3, 1, 0, 0), (4, 1, 0, 0), SIM_HZ, 1511)
+    client.process_datagram(info, server, 0, on_command_socket=True)
+    for k in range(540):
+        client.process_datagram(frame_datagram(k, 5.0), server, round(k / 360 * 1e9))
+        if k == 350:
+            assert delivered == [] and client.frequency_pending
+    assert delivered == list(range(100, 640)) and client.frequency_pending
+
+
+class HandServer(SimNatNetServer):
+    """The simulated Motive answering commands, sending only the frames the test sends."""
+
+    def _start_stream(self) -> None:
+        pass
+
+    def send(self, datagram: bytes) -> None:
+        assert self._data_socket is not None
+        self._data_socket.sendto(datagram, (self.client_host, self.data_port))
+
+
+def test_frames_held_for_the_check_are_handed_on_when_the_client_stops() -> None:
+    delivered: list[int] = []
+    with HandServer(command_port=0, data_port=free_udp_port()) as server:
+        client = NatNetClient(
+            "127.0.0.1", server.command_port, server.data_port, echo_interval_s=0,
+            on_frame=lambda f, *_: delivered.append(f.frame_number),
+        )  # fmt: skip
+        client.start()
+        try:
+            client.wait_for_server_info(2.0)
+            for k in range(20):  # 55 ms of a stream: too short for a verdict
+                server.send(frame_datagram(k, k / 360))
+            deadline = time.monotonic() + 2.0
+            while client.stats.frames < 20 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert client.stats.frames == 20 and delivered == []
+        finally:
+            client.stop()
+    assert delivered == list(range(100, 120))

@@ -139,7 +139,7 @@ def record_command(args: argparse.Namespace) -> int:
     if stats["resyncs"]:
         extra += f", stream restarts {stats['resyncs']}"
     frequency = stats["clock_frequency"]
-    if frequency is not None and not frequency["matches"]:
+    if frequency is not None and frequency["refuted"]:
         extra += (
             f", clock frequency {frequency['used_hz']:.0f} Hz measured from the frames (the "
             f"server said {frequency['reported_hz']:.0f})"

@@ -30,9 +30,11 @@ Who may say what (each refusal is counted in `stats.rejected` under the key give
   the reason it gives, so gap statistics and recorded times stay meaningful.
 
 The server's clock frequency is checked against its frames' own stamps (`frequency`): until
-they confirm it, the stamp checks leave the mid-exposure stamp out; a frequency they refute is
-replaced by the one they measure (`frequency_verdict`; `mocap.watch.StreamWatch` tells the
-user), so the echo fit and the frame times stay right.
+they confirm it, the stamp checks leave the mid-exposure stamp out, and the accepted frames
+are held back (at most `FREQUENCY_HOLD_S`, then handed on as they are), so that `on_frame`
+times every frame with a checked frequency; a frequency they refute is replaced by the one
+they measure (`frequency_verdict`; `mocap.watch.StreamWatch` tells the user), so the echo
+fit and the frame times stay right.
 """
 
 from __future__ import annotations
@@ -90,6 +92,7 @@ DATA_SOURCE_SILENCE_S = 1.0  # after this long without frames, another source po
 RECONNECT_AFTER_S = 2.0  # without frames this long after connecting, CONNECT again ...
 RECONNECT_EVERY_S = 1.0  # ... this often, until frames come (a restarted server forgot us)
 UNDECODED_KEPT = 4096  # frame datagrams held while they do not decode (11 s at 360 FPS)
+FREQUENCY_HOLD_S = 1.0  # longest a stream's first frames wait for the clock frequency check
 
 
 def natnet_version_supported(version: NatNetVersion) -> bool:
@@ -301,6 +304,8 @@ class NatNetClient:
         self._sanity = FrameSanity()
         self._frequency_check: FrequencyCheck | None = None  # the current server info's
         self._checked_frequency_hz: float | None = None  # the frequency the frames confirmed
+        self._held: list[tuple[FrameOfData, bytes, int, tuple[str, int]]] = []  # see _deliver
+        self._holding = True  # False once this server info's hold ran out
         self._restart_run: list[tuple[FrameOfData, bytes, int, tuple[str, int], str]] = []
         self._missing: set[int] = set()  # frame numbers of recent gaps a late frame may fill
         self._data_source: tuple[str, int] | None = None
@@ -390,8 +395,11 @@ class NatNetClient:
             self._send(MessageId.DISCONNECT)
         self._stop.set()
         self._thread.join(timeout_s)
+        stopped = not self._thread.is_alive()
         self._thread = None
         self._close_sockets()
+        if stopped:  # frames still held for the frequency check go on: none is dropped
+            self._release_held()
 
     def __enter__(self) -> NatNetClient:
         return self.start()
@@ -613,26 +621,45 @@ class NatNetClient:
                 stats.frame_gaps -= 1
         if len(self._missing) > 4 * REORDER_WINDOW:  # forget gaps too old to be filled
             self._missing = {n for n in self._missing if n >= number - REORDER_WINDOW}
-        self._check_frequency(frame)
+        self._check_frequency(frame, receive_ns)
         if (
             frame.tracked_models_changed
             and self._command_socket is not None
             and receive_ns - self._last_modeldef_request_ns >= self.modeldef_retry_ns
         ):
             self.request_model_definitions()
+        self._deliver(frame, data, receive_ns, source)
+
+    def _deliver(
+        self, frame: FrameOfData, data: bytes, receive_ns: int, source: tuple[str, int]
+    ) -> None:
+        """Hand the frame to on_frame, after the frames held back for the frequency check:
+        while it is pending they are held, for at most FREQUENCY_HOLD_S of receive time."""
+        held = self._held
+        if self.frequency_pending and self._holding:
+            if not held or receive_ns - held[0][2] < FREQUENCY_HOLD_S * 1e9:
+                held.append((frame, data, receive_ns, source))
+                return
+            self._holding = False  # no verdict in time: frames go on as they come
+        self._release_held()
         self._call(self.on_frame, frame, data, receive_ns, source)
 
-    def _check_frequency(self, frame: FrameOfData) -> None:
+    def _release_held(self) -> None:
+        held, self._held = self._held, []
+        for item in held:
+            self._call(self.on_frame, *item)
+
+    def _check_frequency(self, frame: FrameOfData, receive_ns: int) -> None:
         """Feed the frame's stamps to the frequency check; at its verdict, time frames with the
         frequency the frames confirmed or measured (and say so when it is not the server's)."""
         check = self._frequency_check
         if check is None:
             return
-        verdict = check.add(frame.timestamp, frame.stamp_camera_mid_exposure)
+        verdict = check.add(frame.timestamp, frame.stamp_camera_mid_exposure, receive_ns)
         if verdict is None:
             return
         self._checked_frequency_hz = verdict.used_hz
-        if verdict.matches:
+        if not verdict.refuted:
             return
         self.clock.set_frequency(verdict.measured_hz)
         log.info(  # the user is told by mocap.watch.StreamWatch
@@ -695,6 +722,7 @@ class NatNetClient:
         else:
             self._frequency_check = None
         self._checked_frequency_hz = None
+        self._holding = True
         self.request_model_definitions()
         self._next_echo_ns = 0
         self._call(self.on_server_info, info)

@@ -7,9 +7,14 @@ to 13 ppm. A frequency that does not match (corrupt server info, a second server
 commands) would make the echo fit, the frame times and the stamp checks all wrong, so the
 client times frames only with a frequency the frames confirmed (`FrequencyCheck`).
 
-The rate is the median of the slopes (ticks per timestamp second) between frames half the
-collected span apart: long baselines make the stamps' jitter negligible, and the median ignores
-a few corrupt stamps.
+Timestamps that do not run in real time (a take played back at another speed) would also
+disagree with the frequency, while the frequency is right: so a disagreement refutes the
+frequency only when the frames' receive times side with the timestamps (the ticks advance at
+the timestamps' rate on the controller's clock too). Receive times are noisier (network, host
+scheduling), which is why they only arbitrate.
+
+Each rate is the median of the slopes between frames half the collected span apart: long
+baselines make the jitter negligible, and the median ignores a few corrupt stamps.
 """
 
 from __future__ import annotations
@@ -26,52 +31,71 @@ TOLERANCE = 2e-3  # relative; real clocks agree to ~1e-4, and 2e-3 drifts 2 s in
 
 @dataclass(frozen=True, slots=True)
 class FrequencyVerdict:
-    """The server's reported clock frequency and the one its frames show (Hz)."""
+    """The server's reported clock frequency and the rates its frames show (Hz): ticks per
+    second of their timestamps, and ticks per second of their receive times (None when the
+    frames came all at once)."""
 
     reported_hz: float
     measured_hz: float
+    receive_hz: float | None
 
     @property
-    def matches(self) -> bool:
-        """True when the two agree within TOLERANCE."""
+    def confirmed(self) -> bool:
+        """True when the timestamps' rate agrees with the reported one within TOLERANCE."""
         return abs(self.measured_hz / self.reported_hz - 1.0) <= TOLERANCE
 
     @property
-    def used_hz(self) -> float:
-        """The frequency to time frames with: the reported one when the frames confirm it
-        (it is exact), else the measured one."""
-        return self.reported_hz if self.matches else self.measured_hz
+    def refuted(self) -> bool:
+        """True when the reported frequency is wrong: the timestamps disagree with it and the
+        receive times side with the timestamps."""
+        if self.confirmed or self.receive_hz is None:
+            return False
+        return abs(math.log(self.receive_hz / self.measured_hz)) < abs(
+            math.log(self.receive_hz / self.reported_hz)
+        )
 
-    def to_message(self) -> dict[str, float | bool]:
+    @property
+    def used_hz(self) -> float:
+        """The frequency to time frames with: the measured one when the reported one is
+        refuted, else the reported one (exact when confirmed; when neither, the timestamps do
+        not run in real time and the receive times back the reported frequency)."""
+        return self.measured_hz if self.refuted else self.reported_hz
+
+    def to_message(self) -> dict[str, float | bool | None]:
         """The verdict as a JSON-ready dict."""
+        receive = round(self.receive_hz, 1) if self.receive_hz is not None else None
         return {
             "reported_hz": self.reported_hz,
             "measured_hz": round(self.measured_hz, 1),
+            "receive_hz": receive,
             "used_hz": round(self.used_hz, 1),
-            "matches": self.matches,
+            "confirmed": self.confirmed,
+            "refuted": self.refuted,
         }
 
 
 class FrequencyCheck:
-    """Collects (timestamp s, mid-exposure ticks) of one stream's frames until they measure
-    the clock rate; `verdict` is None until then. `restart()` forgets the frames (a restarted
-    stream numbers and stamps anew)."""
+    """Collects (timestamp s, mid-exposure ticks, receive ns) of one stream's frames until they
+    measure the clock rate; `verdict` is None until then. `restart()` forgets the frames (a
+    restarted stream numbers and stamps anew)."""
 
     def __init__(self, reported_hz: float) -> None:
         if not reported_hz > 0:
             raise ValueError(f"the reported frequency must be > 0 Hz, got {reported_hz}")
         self.reported_hz = float(reported_hz)
         self.verdict: FrequencyVerdict | None = None
-        self._points: list[tuple[float, int]] = []
+        self._points: list[tuple[float, int, int]] = []
         self._first_s = self._last_s = 0.0  # earliest and latest timestamp in _points
 
     def restart(self) -> None:
         """Forget the frames collected so far (not a verdict already reached)."""
         self._points = []
 
-    def add(self, timestamp_s: float | None, mid_ticks: int | None) -> FrequencyVerdict | None:
-        """Take one accepted frame's stamps; returns the verdict when this frame completes it
-        (None before, and after: it is given once)."""
+    def add(
+        self, timestamp_s: float | None, mid_ticks: int | None, receive_ns: int
+    ) -> FrequencyVerdict | None:
+        """Take one accepted frame's stamps and receive time (monotonic ns); returns the verdict
+        when this frame completes it (None before, and after: it is given once)."""
         if self.verdict is not None or timestamp_s is None or mid_ticks is None:
             return None
         if not math.isfinite(timestamp_s):
@@ -79,24 +103,29 @@ class FrequencyCheck:
         points = self._points
         if len(points) >= MAX_POINTS:  # stamps that never spanned MIN_SPAN_S: start over
             points.clear()
-        points.append((timestamp_s, mid_ticks))
+        points.append((timestamp_s, mid_ticks, receive_ns))
         self._first_s = timestamp_s if len(points) == 1 else min(self._first_s, timestamp_s)
         self._last_s = timestamp_s if len(points) == 1 else max(self._last_s, timestamp_s)
         if len(points) < MIN_FRAMES or self._last_s - self._first_s < MIN_SPAN_S:
             return None
         ordered = sorted(points)
-        half = len(ordered) // 2
-        slopes = [
-            (late_ticks - early_ticks) / (late_s - early_s)
-            for (early_s, early_ticks), (late_s, late_ticks) in zip(
-                ordered, ordered[half:], strict=False
-            )
-            if late_s > early_s
-        ]
-        measured = median(slopes)
+        pairs = list(zip(ordered, ordered[len(ordered) // 2 :], strict=False))
+        measured = median(
+            (late[1] - early[1]) / (late[0] - early[0])
+            for early, late in pairs
+            if late[0] > early[0]
+        )
         if not measured > 0:  # stamps that do not advance with the timestamps: start over
             points.clear()
             return None
-        self.verdict = FrequencyVerdict(self.reported_hz, measured)
+        by_receive = [
+            (late[1] - early[1]) * 1e9 / (late[2] - early[2])
+            for early, late in pairs
+            if late[2] > early[2]
+        ]
+        receive = median(by_receive) if by_receive else None
+        self.verdict = FrequencyVerdict(
+            self.reported_hz, measured, receive if receive is None or receive > 0 else None
+        )
         self._points = []
         return self.verdict

@@ -62,7 +62,7 @@ class StreamWatch:
 
     def _tell_frequency(self) -> None:
         verdict = self.ingest.client.frequency_verdict
-        if verdict is None or verdict.matches or verdict is self._frequency_told:
+        if verdict is None or not verdict.refuted or verdict is self._frequency_told:
             return
         self._frequency_told = verdict
         self.say(
