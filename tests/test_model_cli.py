@@ -6,9 +6,11 @@ import csv
 import json
 import math
 
+import matplotlib.pyplot as plt
 import pytest
 
 from robot_ctl.cli import main
+from robot_ctl.cli.model import parse_range
 from robot_ctl.errors import ExitCode
 
 
@@ -236,3 +238,37 @@ def test_sweep_reports_each_gaits_peak_servo_torque_in_proportion_to_weight(tmp_
     assert peak(slick, ("60", "0")) == pytest.approx(0.294, abs=0.001)
     # Standing still the feet do not slip, but the lift servos still carry the weight.
     assert peak(base, ("0", "0")) == pytest.approx(0.294, abs=0.001)
+
+
+@pytest.mark.parametrize(
+    ("body", "leg"), [("60", "0:60:30"), ("5", "0"), ("0:5:5", "20:25:5"), ("0:90:45", "0:60:30")]
+)
+def test_the_heat_map_hatches_exactly_the_cells_above_a_fifth_of_stall(body, leg) -> None:
+    """Before, only 2-D grids were hatched, and between cell centres: a row or a single gait
+    over the limit had no hatch, an edge cell half of one, a lone cell a corner triangle."""
+    from matplotlib.patches import Rectangle
+
+    from robot_ctl.model.performance import run_sweep
+    from robot_ctl.model.plots import HATCH, _extent, heatmap_figure
+
+    result = run_sweep([4, 8], parse_range("--body", body), parse_range("--leg", leg))
+    fig = heatmap_figure(result)
+    try:
+        for i, ax in enumerate(fig.axes[: len(result.n_modules)]):
+            over = result.peak_torque_nm[i] > 0.2 * 1.5
+            hatched = [p for p in ax.patches if isinstance(p, Rectangle) and p.get_hatch() == HATCH]
+            assert len(hatched) == over.sum() > 0
+            left, right, bottom, top = _extent(result)
+            width = (right - left) / result.leg_deg.size
+            height = (top - bottom) / result.body_deg.size
+            cells = sorted(
+                (round((p.get_x() - left) / width), round((p.get_y() - bottom) / height))
+                for p in hatched
+            )
+            assert cells == sorted((int(c), int(r)) for r, c in zip(*over.nonzero(), strict=True))
+            assert all(
+                p.get_width() == pytest.approx(width) and p.get_height() == pytest.approx(height)
+                for p in hatched
+            )
+    finally:
+        plt.close(fig)

@@ -10,14 +10,16 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
-from matplotlib.patches import Patch
+from matplotlib.patches import Patch, Rectangle
 
 from robot_ctl.hal.units import STALL_TORQUE_NM
 from robot_ctl.model.performance import SweepResult
 from robot_ctl.model.torques import STABLE_LOAD_FRACTION
 
 DPI = 110
+HATCH = "////"  # over the gaits whose servos need more than 1/5 of stall
 
 
 def heatmap_figure(result: SweepResult, min_clearance_m: float | None = 0.0) -> Figure:
@@ -63,23 +65,15 @@ def heatmap_figure(result: SweepResult, min_clearance_m: float | None = 0.0) -> 
                     linestyles="--",
                 )
         over = result.peak_torque_nm[i] > STABLE_LOAD_FRACTION * STALL_TORQUE_NM
-        if contourable and over.any():
-            ax.contourf(
-                result.leg_deg,
-                result.body_deg,
-                over.astype(float),
-                levels=[0.5, 1.5],
-                colors="none",
-                hatches=["////"],
-            )
+        _hatch_cells(ax, result, over)
 
         geo = result.geometries[i]
         ax.set_title(f"n = {result.n_modules[i]} (BL {100 * geo.body_length_m:.0f} cm)")
         ax.set_xlabel("Θ_leg (deg)")
         ax.set_ylabel("Θ_body (deg)")
         handles, _ = ax.get_legend_handles_labels()
-        if contourable and over.any():
-            handles.append(Patch(facecolor="none", hatch="////", label="servo > 1/5 stall"))
+        if over.any():
+            handles.append(Patch(facecolor="none", hatch=HATCH, label="servo > 1/5 stall"))
         ax.legend(handles=handles, loc="upper right", fontsize=7)
     fig.suptitle(
         "Quasi-static step length (red dashed: below/left of it neighbouring legs never cross)\n"
@@ -124,13 +118,25 @@ def save(fig: Figure, path: Path) -> Path:
     return path
 
 
+def _hatch_cells(ax: Axes, result: SweepResult, cells: np.ndarray) -> None:
+    """Hatch each heat-map cell where `cells` (Θ_body × Θ_leg) is True, edge to edge as
+    imshow draws it, on any grid shape."""
+    lb, bb = _half_cell(result.leg_deg), _half_cell(result.body_deg)
+    for row, col in zip(*np.nonzero(cells), strict=True):
+        leg, body = float(result.leg_deg[col]), float(result.body_deg[row])
+        ax.add_patch(
+            Rectangle((leg - lb, body - bb), 2 * lb, 2 * bb, fill=False, hatch=HATCH, linewidth=0)
+        )
+
+
+def _half_cell(values: np.ndarray) -> float:
+    """Half a heat-map cell along one axis (deg): half the grid step, 0.5 for one value."""
+    return 0.5 * float(values[1] - values[0]) if values.size > 1 else 0.5
+
+
 def _extent(result: SweepResult) -> tuple[float, float, float, float]:
     """imshow extent so that cell centres sit on the grid values (deg)."""
-
-    def half(values: np.ndarray) -> float:
-        return 0.5 * float(values[1] - values[0]) if values.size > 1 else 0.5
-
-    lb, bb = half(result.leg_deg), half(result.body_deg)
+    lb, bb = _half_cell(result.leg_deg), _half_cell(result.body_deg)
     return (
         float(result.leg_deg[0]) - lb,
         float(result.leg_deg[-1]) + lb,
