@@ -59,8 +59,6 @@ def test_motive_frames_confirm_the_frequency_motive_reports() -> None:
     ppm = (verdict.measured_hz / MOTIVE_HZ - 1) * 1e6
     assert verdict.confirmed and abs(ppm) < 100, f"measured {verdict.measured_hz:.0f} Hz, {ppm} ppm"
     assert not verdict.refuted and verdict.used_hz == MOTIVE_HZ  # exact when confirmed
-    # The capturing client's receive times (over a LAN) give the rate to well under 1 %.
-    assert verdict.receive_hz is not None and abs(verdict.receive_hz / MOTIVE_HZ - 1) < 0.01
     took_s = last.timestamp - frames[0][0].timestamp
     assert MIN_SPAN_S <= took_s < MIN_SPAN_S + 0.02, took_s
 
@@ -70,6 +68,23 @@ def test_a_misreported_frequency_is_refuted_and_measured(reported_hz: int) -> No
     verdict, _ = verdict_of(FrequencyCheck(reported_hz), motive_frames())
     assert verdict.refuted and not verdict.confirmed
     assert abs(verdict.used_hz / MOTIVE_HZ - 1) < 1e-4, verdict
+    # The capturing client's receive times (over a LAN) give the rate to well under 1 %.
+    assert verdict.receive_hz is not None and abs(verdict.receive_hz / MOTIVE_HZ - 1) < 0.01
+
+
+def test_a_server_clock_step_in_the_window_does_not_refute_a_right_frequency() -> None:
+    """Audit 16: ticks that jump 50 ms 0.1 s into the window (timestamps do not) once gave
+    14 MHz for a right 10 MHz, since every half-span pair straddled the step."""
+    frames = motive_frames()
+    start = frames[0][0].timestamp
+    step = round(0.05 * MOTIVE_HZ)
+    stepped = []
+    for frame, receive_ns in frames:
+        late = frame.timestamp - start > 0.1
+        mid = frame.stamp_camera_mid_exposure + (step if late else 0)
+        stepped.append((replace(frame, stamp_camera_mid_exposure=mid), receive_ns))
+    verdict, _ = verdict_of(FrequencyCheck(MOTIVE_HZ), stepped)
+    assert verdict.confirmed and verdict.used_hz == MOTIVE_HZ, verdict
 
 
 def test_timestamps_of_a_take_played_at_half_speed_do_not_refute_the_frequency() -> None:
@@ -86,10 +101,13 @@ def test_timestamps_of_a_take_played_at_half_speed_do_not_refute_the_frequency()
     assert verdict.used_hz == MOTIVE_HZ
 
 
-def test_frames_that_all_came_at_once_cannot_refute_the_frequency() -> None:
-    burst = [(frame, 0) for frame, _ in motive_frames()]
-    verdict, _ = verdict_of(FrequencyCheck(1_000_000), burst)
-    assert verdict.receive_hz is None and not verdict.refuted and verdict.used_hz == 1_000_000
+def test_frames_that_all_came_at_once_give_no_verdict_on_a_disagreement() -> None:
+    """Receive times that back neither rate (a burst) cannot tell a wrong frequency from
+    timestamps that are not real time: no verdict; the frames are collected anew."""
+    check = FrequencyCheck(1_000_000)
+    for frame, _ in motive_frames():
+        assert check.add(frame.timestamp, frame.stamp_camera_mid_exposure, 0) is None
+    assert check.verdict is None
 
 
 def test_a_few_corrupt_stamps_do_not_move_the_measure() -> None:
@@ -169,7 +187,8 @@ def test_the_client_times_frames_right_whatever_frequency_the_server_reports(
             if checked
         ]
     assert verdict is not None and verdict.reported_hz == reported_hz
-    assert verdict.refuted == (reported_hz != SIM_HZ) and verdict.receive_hz is not None
+    assert verdict.refuted == (reported_hz != SIM_HZ)
+    assert (verdict.receive_hz is not None) == verdict.refuted  # only asked when needed
     assert abs(verdict.used_hz / SIM_HZ - 1) < 1e-4, verdict
     assert stats.rejected == {} and stats.resyncs == 0 and stats.frame_gaps == 0, stats
     assert client.clock.frequency_hz == verdict.used_hz
@@ -279,3 +298,26 @@ def test_frames_held_for_the_check_are_handed_on_when_the_client_stops() -> None
         finally:
             client.stop()
     assert delivered == list(range(100, 120))
+
+
+def test_held_frames_go_on_after_a_second_when_the_stream_stops_in_its_first_frames() -> None:
+    """Audit 16: held frames once waited for the next frame. A stream that stopped in its
+    first 0.25 s kept them until the end: no silence warning, a false "none was usable"."""
+    delivered: list[int] = []
+    with HandServer(command_port=0, data_port=free_udp_port()) as server:
+        client = NatNetClient(
+            "127.0.0.1", server.command_port, server.data_port, echo_interval_s=0,
+            on_frame=lambda f, *_: delivered.append(f.frame_number),
+        )  # fmt: skip
+        with client:
+            client.wait_for_server_info(2.0)
+            for k in range(20):
+                server.send(frame_datagram(k, k / 360))
+            time.sleep(0.5)
+            assert delivered == []
+            deadline = time.monotonic() + 2.0
+            while not delivered and time.monotonic() < deadline:
+                time.sleep(0.01)
+            waited_s = time.monotonic() - deadline + 2.0 + 0.5
+            assert delivered == list(range(100, 120)), delivered
+    assert waited_s < 1.5, waited_s

@@ -99,3 +99,24 @@ def test_the_frame_period_is_learnt_from_accepted_frames_and_forgotten_at_a_rest
     for k in range(8):
         _, new = sanity.check(point(1 + k, k / 240, 3010 + k * 4.2))
     assert new and sanity.resyncs == 1 and sanity.period_s is None
+
+
+def test_live_frames_after_a_backlog_cut_short_by_a_full_buffer_fit_the_last_on_time_frame():
+    """Audit 16: the receive buffer kept only the 8.3 s stall's first 500 frames; the live
+    frames after them are 2500 numbers on. Against the newest (late) frame their stamps run ahead of
+    the receive clock, and they once resynced as a "restart" (its jump no gap)."""
+    period = 1 / 360
+    sanity = FrameSanity()
+    for k in range(1000):
+        assert sanity.check(point(k, k * period, k * period * 1000 + 5, k * period)) == (
+            None,
+            k == 0,
+        )
+    released_ms = 4000 * period * 1000  # the stall lasted 3000 frames; 500 were kept
+    for k in range(1000, 1500):
+        late = point(k, k * period, released_ms + (k - 1000) * 0.01, k * period)
+        assert sanity.check(late) == (None, False), k
+    for k in range(4000, 4100):  # live again, 2500 frames after the last one kept
+        live = point(k, k * period, k * period * 1000 + 5, k * period)
+        assert sanity.check(live) == (None, False), k
+    assert sanity.resyncs == 0

@@ -355,10 +355,13 @@ def test_a_restarted_frame_numbering_is_taken_after_a_short_run() -> None:
     assert stats.rejected == {}
 
 
-def test_a_backlog_after_a_receive_stall_is_the_same_stream_not_a_restart() -> None:
-    """The receiver (or the network) stalls 2.5 s, then hands over the 900 frames it held, in
+@pytest.mark.parametrize("kept", [1500, 300])
+def test_a_backlog_after_a_receive_stall_is_the_same_stream_not_a_restart(kept: int) -> None:
+    """The receiver (or the network) stalls 4.2 s, then hands over the 1500 frames it held, in
     order. Before: the first eight failed the stamps-against-receive-time check and were taken
-    back as a "stream restart" (`stream restarts 1` for a stream that never restarted)."""
+    back as a "stream restart" (`stream restarts 1` for a stream that never restarted). With a
+    receive buffer that kept only the first 300, the live frames after them are a gap of 1200
+    (audit 16: they resynced, and `frame gaps 0` hid the loss)."""
     from sim_backend.natnet_server import SimFrame, encode_frame
 
     hz, period_s, offset_s = 10_000_000, 1 / 360, 1000.0
@@ -381,14 +384,17 @@ def test_a_backlog_after_a_receive_stall_is_the_same_stream_not_a_restart() -> N
     def on_time_ns(k: int) -> int:
         return round((k * period_s + 0.005) * 1e9)
 
-    held = range(1000, 1900)
+    held = range(1000, 1000 + 1500)  # 4.2 s of frames
     released_ns = on_time_ns(held.stop)
-    for k in range(3000):
+    for k in range(3500):
+        if k in held and k >= held.start + kept:
+            continue  # dropped: the receive buffer was full
         if k in held:
             receive_ns = released_ns + (k - held.start) * 10_000  # read as fast as it can
         else:
             receive_ns = on_time_ns(k) + (len(held) * 10_000 if k == held.stop else 0)
         client.process_datagram(datagram(k), server, receive_ns)
     stats = client.stats
-    assert frames == list(range(100, 3100))
-    assert stats.resyncs == 0 and stats.rejected == {} and stats.frame_gaps == 0, stats
+    lost = range(100 + held.start + kept, 100 + held.stop)
+    assert frames == [n for n in range(100, 3600) if n not in lost]
+    assert stats.resyncs == 0 and stats.rejected == {} and stats.frame_gaps == len(lost), stats

@@ -644,6 +644,18 @@ class NatNetClient:
         self._release_held()
         self._call(self.on_frame, frame, data, receive_ns, source)
 
+    def _release_expired_hold(self, now: int) -> int:
+        """Hand on the held frames once they waited FREQUENCY_HOLD_S, even when no frame comes
+        after them (a stream that stopped); returns the ns until that is due."""
+        if not self._held:
+            return 50_000_000
+        due = self._held[0][2] + round(FREQUENCY_HOLD_S * 1e9)
+        if now < due:
+            return due - now
+        self._holding = False
+        self._release_held()
+        return 50_000_000
+
     def _release_held(self) -> None:
         held, self._held = self._held, []
         for item in held:
@@ -978,7 +990,8 @@ class NatNetClient:
         assert selector is not None
         while not self._stop.is_set():
             try:
-                wait_ns = self._timers(time.monotonic_ns())
+                now = time.monotonic_ns()
+                wait_ns = min(self._release_expired_hold(now), self._timers(now))
                 events = selector.select(min(wait_ns, 50_000_000) / 1e9)
                 for key, _mask in events:
                     self._drain(key.fileobj, buffer, view)  # type: ignore[arg-type]

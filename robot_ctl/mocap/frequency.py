@@ -13,8 +13,11 @@ frequency only when the frames' receive times side with the timestamps (the tick
 the timestamps' rate on the controller's clock too). Receive times are noisier (network, host
 scheduling), which is why they only arbitrate.
 
-Each rate is the median of the slopes between frames half the collected span apart: long
-baselines make the jitter negligible, and the median ignores a few corrupt stamps.
+Each rate is the median of the slopes between frames an eighth of the collected frames apart
+(in timestamp order): long enough baselines make the jitter small, and a step of the server
+clock, or a few corrupt stamps, touch too few of the pairs to move the median. When the receive
+times back neither rate (a stall or a burst in the window), there is no verdict yet: the frames
+are collected anew.
 """
 
 from __future__ import annotations
@@ -26,14 +29,16 @@ from statistics import median
 MIN_SPAN_S = 0.25  # timestamp span of the frames the rate is measured over
 MIN_FRAMES = 8
 MAX_POINTS = 4096  # above MIN_SPAN_S at any camera rate up to 10000 FPS
-TOLERANCE = 2e-3  # relative; real clocks agree to ~1e-4, and 2e-3 drifts 2 s in 1000 s
+TOLERANCE = 2e-3  # relative; real clocks agree to ~1e-4 (the fixture: 1.3e-5)
+RECEIVE_TOLERANCE = 0.05  # relative; how near the receive rate must be to the rate it backs
+PAIR_GAP_FRACTION = 8  # pairs are len(frames) // 8 frames apart
 
 
 @dataclass(frozen=True, slots=True)
 class FrequencyVerdict:
     """The server's reported clock frequency and the rates its frames show (Hz): ticks per
-    second of their timestamps, and ticks per second of their receive times (None when the
-    frames came all at once)."""
+    second of their timestamps, and ticks per second of their receive times (None when not
+    needed: the timestamps confirmed the reported frequency)."""
 
     reported_hz: float
     measured_hz: float
@@ -109,23 +114,27 @@ class FrequencyCheck:
         if len(points) < MIN_FRAMES or self._last_s - self._first_s < MIN_SPAN_S:
             return None
         ordered = sorted(points)
-        pairs = list(zip(ordered, ordered[len(ordered) // 2 :], strict=False))
-        measured = median(
+        gap = max(1, len(ordered) // PAIR_GAP_FRACTION)
+        pairs = list(zip(ordered, ordered[gap:], strict=False))
+        by_timestamp = [
             (late[1] - early[1]) / (late[0] - early[0])
             for early, late in pairs
             if late[0] > early[0]
-        )
-        if not measured > 0:  # stamps that do not advance with the timestamps: start over
-            points.clear()
-            return None
-        by_receive = [
-            (late[1] - early[1]) * 1e9 / (late[2] - early[2])
-            for early, late in pairs
-            if late[2] > early[2]
         ]
-        receive = median(by_receive) if by_receive else None
-        self.verdict = FrequencyVerdict(
-            self.reported_hz, measured, receive if receive is None or receive > 0 else None
-        )
-        self._points = []
-        return self.verdict
+        measured = median(by_timestamp) if by_timestamp else 0.0
+        verdict = FrequencyVerdict(self.reported_hz, measured, None) if measured > 0 else None
+        if verdict is not None and not verdict.confirmed:
+            by_receive = [
+                (late[1] - early[1]) * 1e9 / (late[2] - early[2])
+                for early, late in pairs
+                if late[2] > early[2]
+            ]
+            receive = median(by_receive) if by_receive else 0.0
+            backs = [
+                rate for rate in (measured, self.reported_hz)
+                if receive > 0 and abs(receive / rate - 1.0) <= RECEIVE_TOLERANCE
+            ]  # fmt: skip
+            verdict = FrequencyVerdict(self.reported_hz, measured, receive) if backs else None
+        points.clear()  # a verdict is given once; without one the frames are collected anew
+        self.verdict = verdict
+        return verdict

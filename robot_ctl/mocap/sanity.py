@@ -2,8 +2,9 @@
 
 A datagram can decode cleanly and still be nonsense: a bit flip in the frame number or in a
 stamp, a stray packet, an old capture replayed into the data port. `FrameSanity.check` compares
-each frame with the last accepted one (its number, Motive timestamp in s, mid-exposure stamp in
-server ticks, and the controller receive time in ns):
+each frame with the last accepted one that came on time (its number, Motive timestamp in s,
+mid-exposure stamp in server ticks, and the controller receive time in ns), and when that fails
+with the newest accepted one:
 
 - a number already accepted within the last `REORDER_WINDOW` frames is a duplicate; a number a
   little lower (within `REORDER_WINDOW`) that was not seen yet is a late, reordered frame and
@@ -14,7 +15,9 @@ server ticks, and the controller receive time in ns):
   `STALL_TOLERANCE_S` (the longest receive stall that is still taken as normal), unless it
   advanced less, by just the frames its number says at the stream's frame period
   (`FrameSanity.period_s`, learnt from the accepted frames): a backlog that a stalled receiver
-  or network delivered late is the same stream, not a new one.
+  or network delivered late is the same stream, not a new one; and a frame that fits the last
+  frame that came on time fits too (the live frames after a backlog that lost its newest
+  frames to a full receive buffer: a gap, not a restart).
 
 A refused frame is not lost for good when the stream really restarted (Motive restarted, a take
 looped in playback): once `RESYNC_FRAMES` refused frames in a row are plausible successors of each
@@ -102,6 +105,7 @@ class FrameSanity:
     def __init__(self) -> None:
         self.reference: FramePoint | None = None
         self.period_s: float | None = None  # the stream's frame period, from accepted frames
+        self._on_time: FramePoint | None = None  # the newest frame accepted without lateness
         self.resyncs = 0
         self._candidate: FramePoint | None = None
         self._run = 0
@@ -125,7 +129,15 @@ class FrameSanity:
         if reference is None:
             self._accept(point)
             return None, True
-        reason = implausible(point, reference, self.period_s)
+        on_time = self._on_time or reference
+        reason = implausible(point, on_time)
+        if reason is None:
+            if point.number > on_time.number:
+                self._on_time = point
+        elif on_time is not reference:
+            reason = implausible(point, reference)  # fits the newest frame, itself late
+        if reason is not None:
+            reason = implausible(point, reference, self.period_s)  # late, on the frame line
         if reason is None and point.number in self._recent:
             reason = "duplicate_frame"  # an older frame again (a duplicated datagram)
         if reason is None:
@@ -165,6 +177,6 @@ class FrameSanity:
     def _accept(self, point: FramePoint) -> None:
         """Make `point` the reference of a new (or the first) stream."""
         self.period_s = None
-        self.reference = point
+        self.reference = self._on_time = point
         self._recent.clear()
         self._recent.append(point.number)
