@@ -133,7 +133,7 @@ def test_check_with_gait_and_mu_warns_of_the_servo_torque_as_run_does(
     assert "N·m" not in capsys.readouterr().out
     for argv, message in (
         (["--mu", "0.5"], "--mu needs --gait"),
-        (["--gait", "body60", "--mu", "0"], "--mu 0 is outside (0, 10]"),
+        (["--gait", "body60", "--mu", "0"], "--mu 0 is outside [0.001, 10]"),
         (["--gait", "body60", "--mu", "nan"], "--mu nan is outside"),
     ):
         assert main(["config", "check", *argv]) == ExitCode.USAGE

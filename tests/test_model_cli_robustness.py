@@ -257,4 +257,4 @@ def test_a_friction_coefficient_no_floor_has_is_refused(capsys):
         capsys, "step", "--gait", "body60", "--modules", "6", "--mu", "1e300", "--json"
     )
     assert code == ExitCode.USAGE
-    assert "--mu 1e+300 is above 10" in err and "fix:" in err, err
+    assert "--mu 1e+300 is outside [0.001, 10]" in err and "fix:" in err, err

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -297,7 +298,7 @@ def test_a_gait_that_loads_a_servo_past_a_fifth_of_stall_is_warned_of() -> None:
     assert "module 4 body (servo 10) for 0.47 N·m" in warning, warning
     assert "1.5 kg (31% of an AX-12A's 1.5 N·m stall torque" in warning
     assert "a lighter robot or a slicker floor lowers it, a smaller amplitude does not" in warning
-    assert "model step --gait body60 --modules 6 --mass 1.5 --mu 0.5 --json" in warning
+    assert f"model step --gait body60 --robot {robot.source} --mu 0.5 --json" in warning
     assert "simulated" not in warning
     assert "the simulated servos do not feel" in str(
         servo_load_warning(robot, parse_gait("body60"), 0.5, simulated=True)
@@ -343,4 +344,41 @@ def test_the_lift_servos_carry_the_weight_and_only_a_lighter_robot_eases_them(
     heavy.write_text(text.replace("mass_kg: 1.50", "mass_kg: 2.00"))
     warning = str(servo_load_warning(load_robot(heavy), parse_gait("leg30"), 0.5))
     assert "lift (servo" in warning and "for 0.39 N·m" in warning, warning
-    assert "; a lighter robot lowers it" in warning
+    assert "; a lighter robot lowers it (`" in warning  # the weight: amplitude is beside the point
+
+
+def test_the_warnings_command_gives_its_figures_for_a_gait_file_and_a_robots_own_geometry(
+    tmp_path: Path, capsys
+) -> None:
+    """Audit 16: the warning named `model step --gait <the file's name:> --modules ...`: for a
+    gait file that is no preset it failed (exit 2), for one named after a preset it modelled
+    the preset; and a robot's leg_mount_x_m, which model step had no flag for, was left out
+    (33 % in the warning, 24 % from its command)."""
+    import shlex
+
+    from robot_ctl.cli import main
+    from robot_ctl.control.safety import servo_load_warning
+
+    gait_file = tmp_path / "fake 60.yaml"  # a name like a preset's, a path with a space
+    gait_file.write_text("name: body60\nbody_deg: 10\nleg_deg: 0\nxi: 1.3\n")
+    robot_file = tmp_path / "mounted.yaml"
+    text = default_robot_path(6).read_text()
+    robot_file.write_text(text.replace("leg_mount_x_m: 0.0 ", "leg_mount_x_m: 0.03"))
+    robot = load_robot(robot_file)
+    warning = servo_load_warning(robot, parse_gait(str(gait_file)), 0.5, gait_arg=str(gait_file))
+    assert warning is not None
+    command = warning.split("`")[1]
+    argv = shlex.split(command)
+    assert argv[:2] == ["robotctl", "model"] and str(robot_file) in argv and str(gait_file) in argv
+    assert main(argv[1:]) == 0
+    torque = json.loads(capsys.readouterr().out)["servo_torque_nm"]
+    peak = max(max(torque[kind]["peak"]) for kind in ("body", "retract", "lift"))
+    assert f"for {peak:.2f} N·m" in warning, (peak, warning)
+    assert f"{torque['peak_fraction_of_stall']:.0%} of an AX-12A" in warning
+
+
+def test_a_load_just_past_a_fifth_of_stall_never_reads_as_20_percent() -> None:
+    from robot_ctl.model.torques import percent_of_stall
+
+    assert percent_of_stall(0.2004) == "20.0%" and percent_of_stall(0.2049) == "20.5%"
+    assert percent_of_stall(0.31) == "31%" and percent_of_stall(1.003) == "100.3%"

@@ -46,4 +46,4 @@ def test_a_friction_coefficient_no_floor_has_is_a_usage_error(
 ) -> None:
     argv = RUN if command == "run" else ["sim", "mocap", "--duration", "0.1"]
     code, err = _run([*argv, "--mu", "1e300"], capsys)
-    assert code == ExitCode.USAGE and "--mu 1e+300 is outside (0, 10]" in err, err
+    assert code == ExitCode.USAGE and "--mu 1e+300 is outside [0.001, 10]" in err, err

@@ -20,7 +20,7 @@ from robot_ctl.config.firmware import FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, GaitParams, parse_gait
-from robot_ctl.model.friction import MAX_MU
+from robot_ctl.model.friction import mu_problem
 
 FACTORY_ID = 1  # the id of every new AX-12A
 
@@ -87,10 +87,8 @@ def check_command(args: argparse.Namespace) -> int:
         )
     if args.mu is not None and args.gait is None:
         raise UsageError("--mu needs --gait", "add --gait NAME, e.g. --gait body60")
-    if args.mu is not None and not (math.isfinite(args.mu) and 0 < args.mu <= MAX_MU):
-        raise UsageError(
-            f"--mu {args.mu:g} is outside (0, {MAX_MU:g}]", "pass the floor's friction, e.g. 0.3"
-        )
+    if args.mu is not None and mu_problem(args.mu):
+        raise UsageError(f"--mu {mu_problem(args.mu)}", "pass the floor's friction, e.g. 0.3")
     files = list(args.files) or [default_robot_path()]
     gait = parse_gait(args.gait) if args.gait else None  # an unknown gait: exit 2, nothing shown
     for path in files:
@@ -98,7 +96,9 @@ def check_command(args: argparse.Namespace) -> int:
             print(_firmware_summary(load_firmware(path)))
             continue
         robot = load_robot(path)
-        gait_text = _gait_summary(robot, gait, args.freq, args.mu) if gait is not None else None
+        gait_text = (
+            _gait_summary(robot, gait, args.gait, args.freq, args.mu) if gait is not None else None
+        )
         print(f"{path}: OK")  # only once the gait, if any, passed too: no OK before a refusal
         print(robot.summary())
         if FACTORY_ID in robot.all_servo_ids():
@@ -123,10 +123,15 @@ def _firmware_summary(firmware: FirmwareConfig) -> str:
 
 
 def _gait_summary(
-    robot: RobotConfig, params: GaitParams, freq_hz: float | None, mu: float | None
+    robot: RobotConfig,
+    params: GaitParams,
+    gait_arg: str,
+    freq_hz: float | None,
+    mu: float | None,
 ) -> str:
     """The gait's safety summary on `robot`, with `run`'s warnings: joint speed at `freq_hz`
-    (cycles/s) and servo torque on a floor of friction `mu`, each when given."""
+    (cycles/s) and servo torque on a floor of friction `mu`, each when given (`gait_arg`: the
+    --gait value, named in the torque warning's command)."""
     from robot_ctl.control.safety import check_gait, servo_load_warning, servo_speed_warning
     from robot_ctl.gait import GaitGenerator
 
@@ -134,6 +139,6 @@ def _gait_summary(
     report = check_gait(robot, generator, freq_hz=freq_hz)
     warnings = [
         servo_speed_warning(report, freq_hz) if freq_hz is not None else None,
-        servo_load_warning(robot, params, mu) if mu is not None else None,
+        servo_load_warning(robot, params, mu, gait_arg=gait_arg) if mu is not None else None,
     ]
     return report.summary() + "".join(f"\nwarning: {w}" for w in warnings if w)

@@ -24,7 +24,7 @@ import numpy as np
 from robot_ctl.cli.outdir import make_output_dir
 from robot_ctl.errors import UsageError
 from robot_ctl.gait import MAX_AMPLITUDE_DEG, GaitParams, parse_gait, require_resolved_wave
-from robot_ctl.model.friction import MAX_MU
+from robot_ctl.model.friction import mu_problem
 from robot_ctl.model.geometry import (
     DEFAULT_LEG_LENGTH_M,
     DEFAULT_MODULE_LENGTH_M,
@@ -54,7 +54,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     step.add_argument(
         "--gait", required=True, help="gait name (body60, leg30, hybrid45_15) or YAML"
     )
-    step.add_argument("--modules", required=True, help="number of modules n (>= 3)")
+    step.add_argument("--modules", default=None, help="number of modules n (>= 3)")
+    step.add_argument(
+        "--robot",
+        default=None,
+        help="robot config YAML: its modules, geometry and mass (instead of --modules, "
+        "--pitch, --leg-length and --mass)",
+    )
     step.add_argument("--freq", default="1.0", help="gait frequency in Hz (default 1.0)")
     step.add_argument("--mu", default="0.5", help="friction coefficient μ (default 0.5)")
     step.add_argument(
@@ -206,6 +212,35 @@ def parse_range(flag: str, text: str) -> np.ndarray:
     return values
 
 
+def _step_geometry(args: argparse.Namespace) -> RobotGeometry:
+    """`model step`'s robot: a robot config (--robot) or --modules with the geometry flags."""
+    if args.robot is None:
+        if args.modules is None:
+            raise UsageError(
+                "model step needs the robot: --modules N or --robot FILE",
+                "e.g. --modules 6, or --robot firmware_config/robot_n6.yaml",
+            )
+        return _geometry(args, parse_int("--modules", args.modules, MIN_MODULES, MAX_MODULES))
+    given = [
+        flag
+        for flag, value in (
+            ("--modules", args.modules),
+            ("--pitch", args.pitch),
+            ("--leg-length", args.leg_length),
+            ("--mass", args.mass),
+        )
+        if value is not None
+    ]
+    if given:
+        raise UsageError(
+            f"--robot and {', '.join(given)} both given: the robot config sets them",
+            f"drop {' and '.join(given)}, or drop --robot",
+        )
+    from robot_ctl.config.robot import load_robot
+
+    return RobotGeometry.from_config(load_robot(args.robot))  # ConfigError (exit 3) names it
+
+
 def _geometry(args: argparse.Namespace, n: int) -> RobotGeometry:
     """The robot geometry of n modules from --pitch and --leg-length (defaults otherwise)."""
     pitch = DEFAULT_MODULE_LENGTH_M if args.pitch is None else parse_float("--pitch", args.pitch)
@@ -217,10 +252,27 @@ def _geometry(args: argparse.Namespace, n: int) -> RobotGeometry:
     mass_text = getattr(args, "mass", None)  # `model step`: the whole robot
     module_text = getattr(args, "module_mass", None)  # `model sweep`: over several n, per module
     if mass_text is not None:
-        return RobotGeometry(n, pitch, leg, parse_float("--mass", mass_text))
+        return RobotGeometry(n, pitch, leg, parse_mass("--mass", mass_text, 1))
     if module_text is not None:
-        return RobotGeometry(n, pitch, leg, n * parse_float("--module-mass", module_text))
+        return RobotGeometry(n, pitch, leg, n * parse_mass("--module-mass", module_text, n))
     return RobotGeometry(n, pitch, leg)
+
+
+def parse_mass(flag: str, text: str, modules: int) -> float:
+    """A mass flag (kg) of which `modules` make a whole robot, whose mass must lie within a
+    robot config's bounds (MIN_ROBOT_MASS_KG..MAX_ROBOT_MASS_KG); UsageError naming the flag."""
+    from robot_ctl.config.robot import MAX_ROBOT_MASS_KG, MIN_ROBOT_MASS_KG
+
+    mass = parse_float(flag, text)
+    low, high = MIN_ROBOT_MASS_KG / modules, MAX_ROBOT_MASS_KG / modules
+    if not low <= mass <= high:
+        whole = "" if modules == 1 else f" (x {modules} modules: {mass * modules:g} kg)"
+        raise UsageError(
+            f"{flag} {mass:g}{whole} is outside the robot masses the model takes "
+            f"({MIN_ROBOT_MASS_KG:g}..{MAX_ROBOT_MASS_KG:g} kg, as a robot config's mass_kg)",
+            f"pass {flag} between {low:.3g} and {high:.3g}",
+        )
+    return mass
 
 
 def _gait(args: argparse.Namespace) -> GaitParams:
@@ -261,14 +313,14 @@ def run_step(args: argparse.Namespace) -> int:
     from robot_ctl.model.slip import foot_slips, gait_slip_summary
     from robot_ctl.model.torques import torque_summary
 
-    n = parse_int("--modules", args.modules, MIN_MODULES, MAX_MODULES)
     freq = parse_float("--freq", args.freq)
     mu = parse_float("--mu", args.mu)
-    if mu > MAX_MU:
-        raise UsageError(f"--mu {mu:g} is above {MAX_MU:g}", "pass the floor's μ, e.g. --mu 0.5")
+    if mu_problem(mu):
+        raise UsageError(f"--mu {mu_problem(mu)}", "pass the floor's μ, e.g. --mu 0.5")
     phases = parse_int("--phases", args.phases, 8, 8192)
     cycles = parse_int("--cycles", args.cycles, 1, MAX_CYCLES)
-    geometry = _geometry(args, n)
+    geometry = _step_geometry(args)
+    n = geometry.n_modules
     gait = _gait(args)
     require_resolved_wave(gait, n)
     batch = simulate_cycles([gait], geometry, phases, mu=mu)
@@ -338,22 +390,24 @@ def _print_step(out: dict[str, object]) -> None:
 
 def _torque_line(torque: dict) -> str:
     """The servos' demand in one line, against the e-manual's advice of at most 1/5 of stall."""
-    from robot_ctl.model.torques import STABLE_LOAD_FRACTION, load_remedy
+    from robot_ctl.model.torques import STABLE_LOAD_FRACTION, load_remedy, percent_of_stall
 
     peaks = {kind: max(torque[kind]["peak"], default=0.0) for kind in ("body", "retract", "lift")}
     fraction = torque["peak_fraction_of_stall"]
     line = (
         f"  servo torque: body peak {peaks['body']:.3f} N·m, retraction {peaks['retract']:.3f}, "
-        f"lift {peaks['lift']:.3f} ({fraction:.0%} of the AX-12A's {torque['stall_nm']:g} N·m "
+        f"lift {peaks['lift']:.3f} ({percent_of_stall(fraction)} of the AX-12A's "
+        f"{torque['stall_nm']:g} N·m "
         f"stall), {torque['work_per_cycle_j']:.3f} J per cycle"
     )
     if fraction >= 1.0:
         line += "; more than stall: the servo cannot hold that joint (an overload alarm)"
     elif fraction > STABLE_LOAD_FRACTION:
-        remedy = load_remedy(max(peaks, key=peaks.__getitem__))
+        kind = max(peaks, key=peaks.__getitem__)
+        amplitude = "" if kind == "lift" else "; with Coulomb friction a smaller amplitude does not"
         line += (
             "; above the e-manual's 1/5 of stall for stable motion: expect the joints to sag and "
-            f"slow ({remedy} lowers it; with Coulomb friction a smaller amplitude does not)"
+            f"slow ({load_remedy(kind)} lowers it{amplitude})"
         )
     return line
 
@@ -451,14 +505,18 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     phases = parse_int("--phases", args.phases, 8, 4096)
     freq = parse_float("--freq", args.freq)
     mu = parse_float("--mu", args.mu)
-    if mu > MAX_MU:
-        raise UsageError(f"--mu {mu:g} is above {MAX_MU:g}", "pass the floor's μ, e.g. --mu 0.5")
+    if mu_problem(mu):
+        raise UsageError(f"--mu {mu_problem(mu)}", "pass the floor's μ, e.g. --mu 0.5")
+    if args.module_mass is not None:
+        parse_mass("--module-mass", args.module_mass, max(ns))  # the heaviest robot of the sweep
     if len(ns) * body.size * leg.size > MAX_GRID_POINTS:
         raise UsageError(
             f"--body/--leg/--modules: {len(ns) * body.size * leg.size} gaits is more than "
             f"{MAX_GRID_POINTS}",
             "use a coarser STEP",
         )
+    if not args.out.strip():
+        raise UsageError("--out is empty", f"pass a directory, e.g. --out {DEFAULT_SWEEP_DIR}")
     out_dir = Path(args.out)
     files = {
         "csv": out_dir / "sweep.csv",

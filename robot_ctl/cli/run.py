@@ -28,7 +28,7 @@ from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
 from robot_ctl.hal.bus import ServoBus
 from robot_ctl.mocap.ingest import parse_mocap_target
-from robot_ctl.model.friction import MAX_MU
+from robot_ctl.model.friction import mu_problem
 from robot_ctl.sidecar import RecordSpec, SidecarLink, SidecarSpec, TelemetrySpec
 from robot_ctl.telemetry.session import add_zenoh_flags
 
@@ -119,10 +119,8 @@ def _validate(args: argparse.Namespace) -> None:
                 f"at --hz {args.hz:g}",
                 f"pass a shorter --{flag}, or leave it out to run until Ctrl-C",
             )
-    if args.mu is not None and not (math.isfinite(args.mu) and 0 < args.mu <= MAX_MU):
-        raise UsageError(
-            f"--mu {args.mu:g} is outside (0, {MAX_MU:g}]", "pass the floor's friction, e.g. 0.3"
-        )
+    if args.mu is not None and mu_problem(args.mu):
+        raise UsageError(f"--mu {mu_problem(args.mu)}", "pass the floor's friction, e.g. 0.3")
     if not args.sim and args.port is None:
         raise UsageError(
             "no bus given", "pass --port /dev/ttyUSB0 (or --port auto) for the robot, or --sim"
@@ -324,7 +322,11 @@ def run_command(args: argparse.Namespace) -> int:
     if lag:
         print(f"robotctl run: warning: {lag}", file=sys.stderr)
     mu = sim.setup.world.mu if sim is not None else args.mu  # the floor, when it is known
-    load = servo_load_warning(robot, gait, mu, simulated=sim is not None) if mu else None
+    load = (
+        servo_load_warning(robot, gait, mu, gait_arg=args.gait, simulated=sim is not None)
+        if mu
+        else None
+    )
     if load:
         print(f"robotctl run: warning: {load}", file=sys.stderr)
     record = _record_spec(args, plan, robot_yaml) if args.record is not None else None

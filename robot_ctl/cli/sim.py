@@ -23,7 +23,7 @@ from typing import Any
 
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM
-from robot_ctl.model.friction import MAX_MU
+from robot_ctl.model.friction import MAX_MU, MIN_MU, mu_problem
 
 DEFAULT_IDS = "1-18"
 
@@ -309,7 +309,7 @@ def _world_file(path: str) -> dict[str, Any]:
     top.mapping(optional=WORLD_KEYS)
     out: dict[str, Any] = {}
     if top.has("mu"):
-        out["mu"] = top.child("mu").number_in(0, MAX_MU, "e.g. mu: 0.3", lo_open=True)
+        out["mu"] = top.child("mu").number_in(MIN_MU, MAX_MU, "e.g. mu: 0.3")
     if top.has("model"):
         model = top.child("model").string("model: quasistatic or model: dynamic")
         if model not in WORLD_MODELS:
@@ -373,10 +373,8 @@ def sim_setup(args: argparse.Namespace, n_modules: int) -> SimSetup:
 
     spec = _world_file(args.world) if getattr(args, "world", None) else {}
     mu = args.mu if args.mu is not None else spec.get("mu", 0.5)
-    if not (math.isfinite(mu) and 0 < mu <= MAX_MU):
-        raise UsageError(
-            f"--mu {mu:g} is outside (0, {MAX_MU:g}]", "pass the floor's friction, e.g. --mu 0.3"
-        )
+    if mu_problem(mu):
+        raise UsageError(f"--mu {mu_problem(mu)}", "pass the floor's friction, e.g. --mu 0.3")
     model = args.world_model or spec.get("model", "quasistatic")
     start = spec.get("start", [0.0, 0.0, 0.0])
     if args.start:

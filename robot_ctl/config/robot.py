@@ -40,6 +40,8 @@ asking more runs with a warning that the joints will lag)."""
 _NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 _JOINT_KEYS = ("servo_id", "zero_offset_ticks", "direction", "min_ticks", "max_ticks")
+MIN_ROBOT_MASS_KG = 0.01  # the whole robot; lighter, the model's torques lose their digits
+MAX_ROBOT_MASS_KG = 50.0
 _GEOMETRY_REQUIRED = ("module_length_m", "leg_length_m", "mass_kg", "body_width_m")
 _GEOMETRY_OPTIONAL = ("leg_width_m", "leg_mount_x_m")
 _SAFETY_KEYS = ("collision_clearance_m", "max_joint_speed_deg_s")
@@ -286,7 +288,7 @@ def _load_geometry(node: Node) -> Geometry:
         0.0, 1.0, "axis-to-foot leg length in metres (the paper: 0.12)", lo_open=True
     )
     mass = node.child("mass_kg").number_in(
-        0.0, 50.0, "the whole robot's mass in kg, e.g. `mass_kg: 1.5`", lo_open=True
+        MIN_ROBOT_MASS_KG, MAX_ROBOT_MASS_KG, "the whole robot's mass in kg, e.g. `mass_kg: 1.5`"
     )
     width = node.child("body_width_m").number_in(
         0.0, pitch, "the module body width in metres, less than the pitch", lo_open=True

@@ -28,6 +28,7 @@ checked (their legs are a full pitch further apart than neighbours').
 from __future__ import annotations
 
 import math
+import shlex
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -326,21 +327,29 @@ def servo_speed_warning(report: SafetyReport, freq_hz: float) -> str | None:
 
 
 def servo_load_warning(
-    robot: RobotConfig, params: GaitParams, mu: float, *, simulated: bool = False
+    robot: RobotConfig,
+    params: GaitParams,
+    mu: float,
+    *,
+    gait_arg: str | None = None,
+    simulated: bool = False,
 ) -> str | None:
     """A warning when the quasi-static model says `params` on a floor of friction `mu` asks a
     servo of `robot` (its mass and geometry) for more than 1/5 of an AX-12A's stall torque, the
     e-manual's limit for stable motion (that joint will sag behind its goal and slow), or for
     more than the stall torque itself (the servo cannot hold it and an overload alarm will shut
-    it down). `simulated`: say that the simulated servos do not feel the load. None when every
-    joint stays within 1/5 of stall."""
-    from robot_ctl.model.geometry import (
-        DEFAULT_LEG_LENGTH_M,
-        DEFAULT_MODULE_LENGTH_M,
-        RobotGeometry,
-    )
+    it down). It names the `model step` command that gives the same figures: `gait_arg` is the
+    gait as the user gave it (a name or a YAML path; default `params.name`). `simulated`: say
+    that the simulated servos do not feel the load. None when every joint stays within 1/5 of
+    stall."""
+    from robot_ctl.model.geometry import RobotGeometry
     from robot_ctl.model.quasistatic import simulate_cycles
-    from robot_ctl.model.torques import STABLE_LOAD_FRACTION, load_remedy, torque_summary
+    from robot_ctl.model.torques import (
+        STABLE_LOAD_FRACTION,
+        load_remedy,
+        percent_of_stall,
+        torque_summary,
+    )
 
     geometry = RobotGeometry.from_config(robot)
     summary: dict = torque_summary(simulate_cycles([params], geometry, mu=mu), mu)
@@ -359,8 +368,8 @@ def servo_load_warning(
     )
     asks = (
         f"gait {params.name} on a floor of mu {mu:g} asks {_joint_label(jointmap, j)} for "
-        f"{peak:.2f} N·m at peak with this robot's {geometry.mass_kg:g} kg ({peak / stall:.0%} of "
-        f"an AX-12A's {stall:g} N·m stall torque"
+        f"{peak:.2f} N·m at peak with this robot's {geometry.mass_kg:g} kg "
+        f"({percent_of_stall(peak / stall)} of an AX-12A's {stall:g} N·m stall torque"
     )
     remedy = load_remedy(kind)
     if peak >= stall:
@@ -371,19 +380,13 @@ def servo_load_warning(
     else:
         text = (
             f"{asks}, more than the 1/5 the e-manual advises for stable motion): the joints will "
-            f"sag behind their goals and slow; {remedy} lowers it, a smaller amplitude does not"
+            f"sag behind their goals and slow; {remedy} lowers it"
+            + ("" if kind == "lift" else ", a smaller amplitude does not")
         )
-    shape_flags = "".join(
-        f" --{flag} {value:g}"
-        for flag, value, default in (
-            ("pitch", geometry.module_length_m, DEFAULT_MODULE_LENGTH_M),
-            ("leg-length", geometry.leg_length_m, DEFAULT_LEG_LENGTH_M),
-        )
-        if value != default
-    )
+    gait = shlex.quote(gait_arg if gait_arg is not None else params.name)
     text += (
-        f" (`robotctl model step --gait {params.name} --modules {robot.n_modules} --mass "
-        f"{geometry.mass_kg:g} --mu {mu:g}{shape_flags} --json` lists every joint"
+        f" (`robotctl model step --gait {gait} --robot {shlex.quote(str(robot.source))} "
+        f"--mu {mu:g} --json` lists every joint"
         + ("; the retraction torques assume the duty factor 0.5)" if params.duty != 0.5 else ")")
     )
     if simulated:

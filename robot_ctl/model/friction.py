@@ -23,6 +23,7 @@ twist, smoothed with the same ε), e.g. the bricks of `sim_backend.obstacles`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -31,6 +32,17 @@ import numpy as np
 
 MAX_MU = 10.0
 """The largest friction coefficient the commands take (rubber on rough ground is about 1)."""
+MIN_MU = 1e-3
+"""The smallest: below, the torques' N = μN/μ and the solve lose their digits (μ 1e-320 once
+gave a step of 0 m); ice on ice is about 0.02."""
+
+
+def mu_problem(mu: float) -> str | None:
+    """Why `mu` is no friction coefficient the commands take (`MIN_MU`..`MAX_MU`), or None."""
+    if math.isfinite(mu) and MIN_MU <= mu <= MAX_MU:
+        return None
+    return f"{mu:g} is outside [{MIN_MU:g}, {MAX_MU:g}]"
+
 
 QUASI_STATIC_EPS_LEVELS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-7)
 _ARMIJO = 1e-4

@@ -48,6 +48,13 @@ STABLE_LOAD_FRACTION = 0.2
 the stall torque"."""
 
 
+def percent_of_stall(fraction: float) -> str:
+    """A fraction of stall as a percentage: whole percents, one decimal near the 1/5 and the
+    stall limits, so that a load just past one never reads as exactly on it."""
+    near = any(abs(fraction - limit) < 0.005 for limit in (STABLE_LOAD_FRACTION, 1.0))
+    return f"{fraction:.1%}" if near else f"{fraction:.0%}"
+
+
 def load_remedy(kind: str) -> str:
     """What lowers the load of a servo of `kind` ("body", "retract" or "lift"): the lift servos
     carry the weight, the others the friction (μ m g); with Coulomb friction the amplitude does
