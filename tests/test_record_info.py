@@ -266,3 +266,22 @@ def test_info_text_cuts_long_metadata_values_and_json_keeps_them(tmp_path: Path,
     assert len(line) < 250 and f"({len(echoes)} characters; --json shows all)" in line
     assert main(["info", str(path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["other_metadata"]["natnet_clock"]["echoes"] == echoes
+
+
+def test_frames_timed_out_of_their_order_are_counted_in_the_order_they_arrived(
+    tmp_path: Path,
+) -> None:
+    """Audit 16 (and 13): frames that a stall left timed by arrival sat among later frames in
+    log time, and `info` counted each as a new numbering with its holes: thousands of false
+    drops. Counted in arrival order (each frame's receive_ns), nothing is lost."""
+    path = tmp_path / "misplaced.mcap"
+    with TrialRecorder(path, {"kind": "mocap"}) as rec:
+        for frame in range(1000):
+            received = T0 + frame * FRAME_NS + 5_000_000
+            late = 300 <= frame < 600  # timed 2 s late, among frames that came after them
+            t = received + (2_000_000_000 if late else 0)
+            body = {"frame_number": frame, "labeled_markers": [], "receive_ns": received}
+            rec.log("mocap", messages.encode("mocap", body, t), t)
+    mocap = trial_info(path)["mocap"]
+    assert mocap["dropped_frames"] == 0 and mocap["restarts"] == 0, mocap
+    assert mocap["out_of_order"] == 0 and mocap["frames"] == 1000

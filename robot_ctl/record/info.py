@@ -34,6 +34,7 @@ MAX_SHOWN_VALUE_CHARS = 120  # longer metadata values are cut in the text view
 
 _FRAME_NUMBER = re.compile(rb'"frame_number":(-?\d+)')
 _TIME_METHOD = re.compile(rb'"time_method":"(\w+)"')
+_RECEIVE_NS = re.compile(rb'"receive_ns":(\d+)')
 # How a /mocap frame's time was found (robot_ctl.mocap.clock), for the text view.
 TIME_METHOD_WORDS = {
     "echo": "by the echo clock",
@@ -54,7 +55,16 @@ class _TopicStats:
 class _MocapStats:
     times: array = field(default_factory=lambda: array("q"))
     frames: array = field(default_factory=lambda: array("q"))
+    receive_ns: array = field(default_factory=lambda: array("q"))  # one per frame, when all have
     time_methods: dict[str, int] = field(default_factory=dict)
+
+    def arrival_order(self) -> Sequence[int]:
+        """The frame numbers in the order the recorder received them (its `receive_ns`), else
+        in log-time order: a frame timed wrongly (log time) still arrived where it did."""
+        if len(self.receive_ns) != len(self.frames):
+            return self.frames
+        order = sorted(range(len(self.frames)), key=self.receive_ns.__getitem__)
+        return [self.frames[i] for i in order]
 
 
 def _frame_number(payload: bytes) -> int | None:
@@ -69,7 +79,7 @@ def _frame_number(payload: bytes) -> int | None:
 
 
 def frame_number_accounting(frames: Sequence[int]) -> dict[str, int]:
-    """Drops, repeats and restarts in a file's mocap frame numbers (in log-time order).
+    """Drops, repeats and restarts in a file's mocap frame numbers (in arrival order).
 
     A number more than `REORDER_WINDOW` below the newest one starts a new numbering (Motive
     restarted, a take looped: `restarts`); within one numbering, numbers that never came are
@@ -127,7 +137,8 @@ def _mocap_summary(
     if mocap.time_methods:
         out["time_methods"] = dict(mocap.time_methods)
     if frames:
-        out.update(first_frame=frames[0], last_frame=frames[-1], **frame_number_accounting(frames))
+        arrived = mocap.arrival_order()
+        out.update(first_frame=frames[0], last_frame=frames[-1], **frame_number_accounting(arrived))
     if silence is not None:
         (trial_start, trial_end), (first, last) = silence
         for key, silent_ns in (
@@ -228,6 +239,9 @@ def trial_info(path: Path | str) -> dict[str, Any]:
                 frame = _frame_number(message.payload)
                 if frame is not None:
                     mocap.frames.append(frame)
+                    received = _RECEIVE_NS.search(message.payload)
+                    if received is not None:
+                        mocap.receive_ns.append(int(received.group(1)))
                 method = _TIME_METHOD.search(message.payload)
                 if method is not None:
                     key = method.group(1).decode("ascii")
