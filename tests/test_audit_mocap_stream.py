@@ -127,6 +127,51 @@ def test_a_restarted_server_is_reconnected_and_its_new_clock_is_used() -> None:
     assert max(errors_ms) < 20, max(errors_ms)
 
 
+def test_a_server_restarted_on_a_clock_of_another_frequency_is_timed_with_it() -> None:
+    """Audit 16: Motive restarted on a computer whose clock runs at 1 MHz (its server info says
+    so). The new info was refused (same NatNet version: no proof), frames were latency-timed
+    about 4 ms late through the old 10 MHz, and nothing was said. The new stream's frames now
+    measure its clock again, which proves the new server info."""
+    data_port = free_udp_port()
+    frames = Frames()
+    first = SimNatNetServer(fps=240, command_port=0, data_port=data_port, first_frame_number=9000)
+    first.start()
+    command_port = first.command_port
+    client = NatNetClient(
+        "127.0.0.1", command_port, data_port, on_frame=frames, echo_interval_s=0.2
+    )
+    client.start()
+    try:
+        assert client.wait_for_server_info(2.0)
+        assert wait_until(lambda: len(frames.numbers) > 100, 2.0)
+        first.stop()
+        before = len(frames.numbers)
+        clock = ServerClock(frequency_hz=1_000_000, offset_s=5.0)
+        second = SimNatNetServer(
+            fps=240, command_port=command_port, data_port=data_port, clock=clock
+        )
+        with second:
+            assert wait_until(lambda: len(frames.numbers) > before + 400, 6.0)
+            time.sleep(0.2)
+            stats, info = client.stats, client.server_info
+            with frames.lock:
+                after = list(frames.items[before:])
+            errors_ms = []
+            for frame, receive_ns in after[-100:]:
+                mid_ns, method = client.clock.mid_exposure_ns(frame, receive_ns)
+                truth = second.exposure_ns(frame.frame_number)
+                assert truth is not None and method == "echo", method
+                errors_ms.append(abs(mid_ns - truth) / 1e6)
+    finally:
+        client.stop()
+        first.stop()
+    assert info is not None and info.high_res_clock_frequency == 1_000_000
+    assert stats.server_info_changes == 1 and stats.resyncs == 1, stats
+    verdict = client.frequency_verdict
+    assert verdict is not None and verdict.confirmed and verdict.reported_hz == 1_000_000
+    assert max(errors_ms) < 2, max(errors_ms)
+
+
 def test_mocap_record_says_when_the_stream_stops_and_when_it_comes_back(tmp_path) -> None:
     """Before: a server silent for seconds mid-recording went unmentioned (`frame gaps 0`)."""
     data_port = free_udp_port()

@@ -120,3 +120,14 @@ def test_live_frames_after_a_backlog_cut_short_by_a_full_buffer_fit_the_last_on_
         live = point(k, k * period, k * period * 1000 + 5, k * period)
         assert sanity.check(live) == (None, False), k
     assert sanity.resyncs == 0
+
+
+def test_forgetting_the_exposure_stamps_lets_a_new_clock_frequency_start_afresh() -> None:
+    sanity = FrameSanity()  # a server clock 1000 s on
+    assert sanity.check(point(1, 0.0, 0, 1000.0)) == (None, True)
+    assert sanity.check(point(2, 1 / 360, 2.8, 1000 + 1 / 360)) == (None, False)
+    # The same stamps read with a frequency 10x lower: 10x the seconds, a jump...
+    assert sanity.check(point(3, 2 / 360, 5.6, 10_000 + 20 / 360)) == ("exposure_stamp_jump", False)
+    sanity.forget_exposure_stamps()  # ...unless the stamps kept are forgotten
+    assert sanity.check(point(3, 2 / 360, 5.6, 10_000 + 20 / 360)) == (None, False)
+    assert sanity.check(point(4, 3 / 360, 8.3, 10_000 + 30 / 360)) == (None, False)

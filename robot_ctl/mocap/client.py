@@ -600,8 +600,9 @@ class NatNetClient:
             stats.last_frame_number = number
         elif new_reference:  # a restarted stream: its jump is no gap
             log.info("NatNet frame numbering restarted: %d after %d", number, last)
-            if self._frequency_check is not None:
-                self._frequency_check.restart()
+            if self._frequency_check is not None:  # check the new stream's clock again
+                self._frequency_check = FrequencyCheck(self._frequency_check.reported_hz)
+                self._holding = False  # without holding its frames back
             stats.last_frame_number = number
             self._missing.clear()
             # A restarted server may run another clock: echo again at once to find out.
@@ -670,8 +671,8 @@ class NatNetClient:
         verdict = check.add(frame.timestamp, frame.stamp_camera_mid_exposure, receive_ns)
         if verdict is None:
             return
-        self._checked_frequency_hz = verdict.used_hz
-        if not verdict.refuted:
+        self._use_checked_frequency(verdict.used_hz)
+        if not verdict.refuted or self._take_candidate_clock(verdict, receive_ns):
             return
         self.clock.set_frequency(verdict.measured_hz)
         log.info(  # the user is told by mocap.watch.StreamWatch
@@ -684,6 +685,42 @@ class NatNetClient:
             verdict.measured_hz,
             verdict.measured_hz,
         )
+
+    def _use_checked_frequency(self, frequency_hz: float) -> None:
+        """Check mid-exposure stamps with `frequency_hz` from now on (afresh if it changed)."""
+        if frequency_hz != self._checked_frequency_hz:  # None too: the kept ones may be older
+            self._sanity.forget_exposure_stamps()
+        self._checked_frequency_hz = frequency_hz
+
+    def _take_candidate_clock(self, verdict: FrequencyVerdict, now_ns: int) -> bool:
+        """A refuted frequency where a different server info from the server is pending with
+        the version in use and the frequency the frames measured: the server restarted on
+        another clock (Motive on another computer), and its new info is right: take it (True)."""
+        candidate, current = self._server_info_candidate, self._server_info
+        frequency = candidate.high_res_clock_frequency if candidate is not None else None
+        if candidate is None or current is None or not frequency:
+            return False
+        if candidate.natnet_version != current.natnet_version:
+            return False
+        confirmed = FrequencyVerdict(frequency, verdict.measured_hz, None)
+        if not confirmed.confirmed:
+            return False
+        self._server_info_candidate = None
+        self._stats.server_info_changes += 1
+        log.warning(
+            "the NatNet server %s:%d changed its clock frequency from %d to %d Hz (Motive "
+            "restarted on another computer?): frames are timed with the new one",
+            self.server,
+            self.command_port,
+            verdict.reported_hz,
+            frequency,
+        )
+        self._take_server_info(candidate, now_ns)
+        assert self._frequency_check is not None
+        self._frequency_check.verdict = confirmed  # its frames measured it already
+        self._use_checked_frequency(float(frequency))
+        self._holding = False
+        return True
 
     def _handle_echo(self, echo: EchoResponse, receive_ns: int) -> None:
         if echo.client_stamp not in self._pending_echoes:

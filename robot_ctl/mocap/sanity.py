@@ -30,7 +30,7 @@ frame, or a replay interleaved with the live stream, never builds such a run.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from robot_ctl.mocap.packets import FrameOfData
 
@@ -165,6 +165,14 @@ class FrameSanity:
             return None, True
         self._run_numbers = [*self._run_numbers, point.number] if follows else [point.number]
         return reason, False
+
+    def forget_exposure_stamps(self) -> None:
+        """Compare mid-exposure stamps afresh from the next frame on: the clock frequency that
+        converts them to seconds changed (the ones kept were converted with the old one)."""
+        self.reference, self._on_time, self._candidate = (
+            None if p is None else replace(p, mid_exposure_s=None)
+            for p in (self.reference, self._on_time, self._candidate)
+        )
 
     def _learn_period(self, point: FramePoint, reference: FramePoint) -> None:
         """The frame period (s) from the timestamps of two accepted frames of one stream."""
