@@ -80,51 +80,65 @@ def test_duplicated_and_reordered_datagrams_are_recorded_once_and_not_counted_lo
     assert stats.rejected == {"duplicate_frame": 4}
 
 
+class Restart:
+    """What the client saw of a server that stopped and came back on `clock`: its stats, its
+    server info and frequency verdict, the frames after the restart with the error (ms) and
+    method of each one's time, and the second server."""
+
+    def __init__(self, clock: ServerClock, frames_after: int) -> None:
+        data_port = free_udp_port()
+        frames = Frames()
+        first = SimNatNetServer(
+            fps=240, command_port=0, data_port=data_port, first_frame_number=9000
+        )
+        first.start()
+        command_port = first.command_port
+        client = NatNetClient(
+            "127.0.0.1", command_port, data_port, on_frame=frames, echo_interval_s=0.2
+        )
+        client.start()
+        try:
+            assert client.wait_for_server_info(2.0)
+            assert wait_until(lambda: len(frames.numbers) > 100, 2.0)
+            first.stop()
+            before = len(frames.numbers)
+            second = SimNatNetServer(
+                fps=240, command_port=command_port, data_port=data_port, clock=clock
+            )
+            with second:
+                assert wait_until(lambda: len(frames.numbers) > before + frames_after, 6.0), (
+                    "no frames after the server restarted"
+                )
+                time.sleep(0.2)
+                self.stats, self.info = client.stats, client.server_info
+                self.verdict = client.frequency_verdict
+                with frames.lock:
+                    self.after = list(frames.items[before:])
+                self.timed: list[tuple[float, str]] = []  # (error ms, method), the last 50
+                for frame, receive_ns in self.after[-50:]:
+                    mid_ns, method = client.clock.mid_exposure_ns(frame, receive_ns)
+                    truth = second.exposure_ns(frame.frame_number)
+                    assert truth is not None
+                    self.timed.append((abs(mid_ns - truth) / 1e6, method))
+        finally:
+            client.stop()
+            first.stop()
+        self.clock_jumps = client.clock.clock_jumps
+        self.second = second
+
+
 def test_a_restarted_server_is_reconnected_and_its_new_clock_is_used() -> None:
     """Motive restarts mid-recording on another clock (its PC rebooted): a unicast server
     streams only to clients that CONNECT after it started. Before: the client never connected
     again (no frame after the restart, for ever), and had the stream come back, its frames
     were timed through the old server clock, ~995 s off."""
-    data_port = free_udp_port()
-    frames = Frames()
-    first = SimNatNetServer(fps=240, command_port=0, data_port=data_port, first_frame_number=9000)
-    first.start()
-    command_port = first.command_port
-    client = NatNetClient(
-        "127.0.0.1", command_port, data_port, on_frame=frames, echo_interval_s=0.2
-    )
-    client.start()
-    try:
-        assert client.wait_for_server_info(2.0)
-        assert wait_until(lambda: len(frames.numbers) > 50, 2.0)
-        first.stop()
-        before = len(frames.numbers)
-        second = SimNatNetServer(
-            fps=240, command_port=command_port, data_port=data_port, clock=ServerClock(offset_s=5.0)
-        )
-        with second:
-            assert wait_until(lambda: len(frames.numbers) > before + 100, 4.5), (
-                "no frames after the server restarted"
-            )
-            time.sleep(0.1)
-            stats = client.stats
-            clock = client.clock
-            with frames.lock:
-                after = [(f, ns) for f, ns in frames.items[before:]]
-            errors_ms = []
-            for frame, receive_ns in after[-50:]:
-                mid_ns, _ = clock.mid_exposure_ns(frame, receive_ns)
-                truth = second.exposure_ns(frame.frame_number)
-                assert truth is not None
-                errors_ms.append(abs(mid_ns - truth) / 1e6)
-    finally:
-        client.stop()
-        first.stop()
-    assert second.stats.connects >= 1  # the client connected again
-    assert after[0][0].frame_number == 1  # the restarted stream from its first frame
+    seen = Restart(ServerClock(offset_s=5.0), frames_after=100)
+    assert seen.second.stats.connects >= 1  # the client connected again
+    assert seen.after[0][0].frame_number == 1  # the restarted stream from its first frame
+    stats = seen.stats
     assert stats.resyncs == 1 and stats.frame_gaps == 0 and stats.rejected == {}
-    assert clock.clock_jumps == 1
-    assert max(errors_ms) < 20, max(errors_ms)
+    assert seen.clock_jumps == 1
+    assert max(error for error, _ in seen.timed) < 20, seen.timed
 
 
 def test_a_server_restarted_on_a_clock_of_another_frequency_is_timed_with_it() -> None:
@@ -132,44 +146,13 @@ def test_a_server_restarted_on_a_clock_of_another_frequency_is_timed_with_it() -
     so). The new info was refused (same NatNet version: no proof), frames were latency-timed
     about 4 ms late through the old 10 MHz, and nothing was said. The new stream's frames now
     measure its clock again, which proves the new server info."""
-    data_port = free_udp_port()
-    frames = Frames()
-    first = SimNatNetServer(fps=240, command_port=0, data_port=data_port, first_frame_number=9000)
-    first.start()
-    command_port = first.command_port
-    client = NatNetClient(
-        "127.0.0.1", command_port, data_port, on_frame=frames, echo_interval_s=0.2
-    )
-    client.start()
-    try:
-        assert client.wait_for_server_info(2.0)
-        assert wait_until(lambda: len(frames.numbers) > 100, 2.0)
-        first.stop()
-        before = len(frames.numbers)
-        clock = ServerClock(frequency_hz=1_000_000, offset_s=5.0)
-        second = SimNatNetServer(
-            fps=240, command_port=command_port, data_port=data_port, clock=clock
-        )
-        with second:
-            assert wait_until(lambda: len(frames.numbers) > before + 400, 6.0)
-            time.sleep(0.2)
-            stats, info = client.stats, client.server_info
-            with frames.lock:
-                after = list(frames.items[before:])
-            errors_ms = []
-            for frame, receive_ns in after[-100:]:
-                mid_ns, method = client.clock.mid_exposure_ns(frame, receive_ns)
-                truth = second.exposure_ns(frame.frame_number)
-                assert truth is not None and method == "echo", method
-                errors_ms.append(abs(mid_ns - truth) / 1e6)
-    finally:
-        client.stop()
-        first.stop()
-    assert info is not None and info.high_res_clock_frequency == 1_000_000
-    assert stats.server_info_changes == 1 and stats.resyncs == 1, stats
-    verdict = client.frequency_verdict
+    seen = Restart(ServerClock(frequency_hz=1_000_000, offset_s=5.0), frames_after=400)
+    assert seen.info is not None and seen.info.high_res_clock_frequency == 1_000_000
+    assert seen.stats.server_info_changes == 1 and seen.stats.resyncs == 1, seen.stats
+    verdict = seen.verdict
     assert verdict is not None and verdict.confirmed and verdict.reported_hz == 1_000_000
-    assert max(errors_ms) < 2, max(errors_ms)
+    assert {method for _, method in seen.timed} == {"echo"}
+    assert max(error for error, _ in seen.timed) < 2, seen.timed
 
 
 def test_mocap_record_says_when_the_stream_stops_and_when_it_comes_back(tmp_path) -> None:

@@ -20,7 +20,7 @@ from dataclasses import replace
 
 import pytest
 from mcap.reader import make_reader
-from natnet_fixtures import NATNET_FIXTURES
+from natnet_fixtures import NATNET_FIXTURES, offline_client
 from ports import free_udp_port
 
 from robot_ctl.errors import ExitCode
@@ -29,7 +29,7 @@ from robot_ctl.mocap.decoder import decode_packet
 from robot_ctl.mocap.frequency import MIN_SPAN_S, TOLERANCE, FrequencyCheck
 from robot_ctl.mocap.packets import FrameOfData, NatNetVersion
 from robot_ctl.mocap.pcapng import read_udp_datagrams
-from sim_backend.natnet_server import SimFrame, SimNatNetServer, encode_frame, encode_server_info
+from sim_backend.natnet_server import SimFrame, SimNatNetServer, encode_frame
 
 MOTIVE_HZ = 3312787  # the capture's NAT_SERVERINFO
 SIM_HZ = 10_000_000  # the simulated server's clock
@@ -255,12 +255,7 @@ def frame_datagram(k: int, timestamp_s: float, hz: int = SIM_HZ) -> bytes:
 def test_frames_wait_for_the_check_at_most_a_second_and_none_is_lost() -> None:
     """Timestamps that never advance give no verdict: the held frames go on after 1 s."""
     delivered: list[int] = []
-    client = NatNetClient(
-        "127.0.0.1", 1510, 1511, on_frame=lambda f, *_: delivered.append(f.frame_number)
-    )
-    server = ("127.0.0.1", 1510)
-    info = encode_server_info("Motive", (3, 1, 0, 0), (4, 1, 0, 0), SIM_HZ, 1511)
-    client.process_datagram(info, server, 0, on_command_socket=True)
+    client, server = offline_client(lambda f, *_: delivered.append(f.frame_number), SIM_HZ)
     for k in range(540):
         client.process_datagram(frame_datagram(k, 5.0), server, round(k / 360 * 1e9))
         if k == 350:
@@ -279,13 +274,18 @@ class HandServer(SimNatNetServer):
         self._data_socket.sendto(datagram, (self.client_host, self.data_port))
 
 
+def hand_client(server: HandServer, delivered: list[int]) -> NatNetClient:
+    """A client of `server` that appends each frame number handed on to `delivered`."""
+    return NatNetClient(
+        "127.0.0.1", server.command_port, server.data_port, echo_interval_s=0,
+        on_frame=lambda f, *_: delivered.append(f.frame_number),
+    )  # fmt: skip
+
+
 def test_frames_held_for_the_check_are_handed_on_when_the_client_stops() -> None:
     delivered: list[int] = []
     with HandServer(command_port=0, data_port=free_udp_port()) as server:
-        client = NatNetClient(
-            "127.0.0.1", server.command_port, server.data_port, echo_interval_s=0,
-            on_frame=lambda f, *_: delivered.append(f.frame_number),
-        )  # fmt: skip
+        client = hand_client(server, delivered)
         client.start()
         try:
             client.wait_for_server_info(2.0)
@@ -305,10 +305,7 @@ def test_held_frames_go_on_after_a_second_when_the_stream_stops_in_its_first_fra
     first 0.25 s kept them until the end: no silence warning, a false "none was usable"."""
     delivered: list[int] = []
     with HandServer(command_port=0, data_port=free_udp_port()) as server:
-        client = NatNetClient(
-            "127.0.0.1", server.command_port, server.data_port, echo_interval_s=0,
-            on_frame=lambda f, *_: delivered.append(f.frame_number),
-        )  # fmt: skip
+        client = hand_client(server, delivered)
         with client:
             client.wait_for_server_info(2.0)
             for k in range(20):

@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 
 import pytest
-from natnet_fixtures import NATNET_FIXTURES
+from natnet_fixtures import NATNET_FIXTURES, offline_client
 from ports import free_udp_port
 
 from robot_ctl.mocap.client import MocapError, NatNetClient
@@ -366,12 +366,7 @@ def test_a_backlog_after_a_receive_stall_is_the_same_stream_not_a_restart(kept: 
 
     hz, period_s, offset_s = 10_000_000, 1 / 360, 1000.0
     frames: list[int] = []
-    client = NatNetClient(
-        "127.0.0.1", 1510, 1511, on_frame=lambda f, *_: frames.append(f.frame_number)
-    )
-    server = ("127.0.0.1", 1510)
-    info = encode_server_info("Motive", (3, 1, 0, 0), (4, 1, 0, 0), hz, 1511)
-    client.process_datagram(info, server, 0, on_command_socket=True)
+    client, server = offline_client(lambda f, *_: frames.append(f.frame_number), hz)
 
     def datagram(k: int) -> bytes:
         mid = round((offset_s + k * period_s) * hz)
