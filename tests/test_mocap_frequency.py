@@ -12,6 +12,7 @@ import json
 import os
 import re
 import statistics
+import struct
 import subprocess
 import sys
 import threading
@@ -318,3 +319,31 @@ def test_held_frames_go_on_after_a_second_when_the_stream_stops_in_its_first_fra
             waited_s = time.monotonic() - deadline + 2.0 + 0.5
             assert delivered == list(range(100, 120)), delivered
     assert waited_s < 1.5, waited_s
+
+
+class FrozenTimestampServer(SimNatNetServer):
+    """The simulated Motive with a frame timestamp that never advances (NatNet 4.1 layout:
+    the float64 timestamp sits 46 bytes from the end of a frame)."""
+
+    def frame_packet(self, frame_number: int, exposure_ns: int, transmit_ns: int) -> bytes:
+        packet = bytearray(super().frame_packet(frame_number, exposure_ns, transmit_ns))
+        struct.pack_into("<d", packet, len(packet) - 46, 5.0)
+        return bytes(packet)
+
+
+def test_mocap_record_says_when_the_frames_never_checked_the_clock_frequency(tmp_path) -> None:
+    """Audit 16: with timestamps that never advance there is no verdict, so the stamp checks
+    leave the mid-exposure stamp out for the whole recording: the last line says so."""
+    data_port = free_udp_port()
+    with FrozenTimestampServer(fps=360, command_port=0, data_port=data_port) as server:
+        proc = subprocess.run(
+            [
+                sys.executable, "-m", "robot_ctl.cli", "mocap", "record", "--server",
+                "127.0.0.1", "--command-port", str(server.command_port), "--data-port",
+                str(data_port), "--out", str(tmp_path / "frozen.mcap"), "--duration", "1.5",
+            ],
+            capture_output=True, text=True, timeout=30,
+        )  # fmt: skip
+    assert proc.returncode == ExitCode.OK, proc.stderr
+    assert "clock frequency unchecked (the frames' timestamps never measured it)" in proc.stdout
+    assert "rejected packets 0" in proc.stdout, proc.stdout

@@ -144,6 +144,8 @@ def record_command(args: argparse.Namespace) -> int:
             f", clock frequency {frequency['used_hz']:.0f} Hz measured from the frames (the "
             f"server said {frequency['reported_hz']:.0f})"
         )
+    elif frequency is None and ingest.client.frequency_pending and stats["frames"]:
+        extra += ", clock frequency unchecked (the frames' timestamps never measured it)"
     if watch.silences:
         extra += (
             f", stream silent {watch.silences} time(s) for {watch.silent_s:.1f} s in all "
