@@ -30,7 +30,7 @@ from robot_ctl.mocap.decoder import decode_packet
 from robot_ctl.mocap.frequency import MIN_SPAN_S, TOLERANCE, FrequencyCheck
 from robot_ctl.mocap.packets import FrameOfData, NatNetVersion
 from robot_ctl.mocap.pcapng import read_udp_datagrams
-from sim_backend.natnet_server import SimFrame, SimNatNetServer, encode_frame
+from sim_backend.natnet_server import SimFrame, SimNatNetServer, encode_frame, encode_server_info
 
 MOTIVE_HZ = 3312787  # the capture's NAT_SERVERINFO
 SIM_HZ = 10_000_000  # the simulated server's clock
@@ -124,16 +124,31 @@ def test_a_few_corrupt_stamps_do_not_move_the_measure() -> None:
     assert verdict is not None and verdict.confirmed, verdict
 
 
-def test_a_restart_forgets_the_frames_of_the_stream_before() -> None:
-    frames = motive_frames()
-    check = FrequencyCheck(MOTIVE_HZ)
-    for frame, receive_ns in frames[:20]:  # the stream before: stamps 10 s further on
-        assert (
-            check.add(frame.timestamp + 10.0, frame.stamp_camera_mid_exposure, receive_ns) is None
-        )
-    check.restart()
-    verdict, last = verdict_of(check, frames)
-    assert verdict.confirmed and last.timestamp - frames[0][0].timestamp >= MIN_SPAN_S
+def test_restarted_streams_keep_the_verdict_and_the_user_is_told_once() -> None:
+    """Review 16: each restarted stream (a take looping in playback) got a new check whose
+    verdict was None until its frames measured the clock again: a recording that ended then
+    said "unchecked", and each loop's refutation was told again."""
+    from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
+    from robot_ctl.mocap.watch import StreamWatch
+
+    ingest = MocapIngest(MocapTarget("127.0.0.1"))
+    client, server = ingest.client, ("127.0.0.1", 1510)
+    info = encode_server_info("Motive", (3, 1, 0, 0), (4, 1, 0, 0), 1_000_000, 1511)
+    client.process_datagram(info, server, 0, on_command_socket=True)
+    said: list[str] = []
+    watch = StreamWatch(ingest, said.append)
+    received_ns = 0
+    for loop, frames in enumerate((360, 360, 360, 29)):  # the take loops; the last is cut short
+        for k in range(frames):
+            received_ns += round(1e9 / 360)
+            datagram = frame_datagram(k, k / 360)  # numbers and stamps start over each loop
+            client.process_datagram(datagram, server, received_ns)
+        watch.poll()
+        verdict = client.frequency_verdict
+        assert verdict is not None and verdict.refuted and not client.frequency_pending, loop
+    assert client.stats.resyncs == 3
+    assert sum("reports a clock frequency of 1000000 Hz" in text for text in said) == 1, said
+    assert abs(client.clock.frequency_hz / SIM_HZ - 1) < 1e-4
 
 
 def test_frames_without_stamps_give_no_verdict() -> None:

@@ -96,7 +96,8 @@ def test_step_with_the_dynamic_model(capsys):
         # Audit 16: huge or subnormal masses and frictions gave NaN, wrong figures or a traceback.
         (["step", "--gait", "body60", "--modules", "6", "--mass", "1e308"], "0.01..50 kg"),
         (["step", "--gait", "body60", "--modules", "6", "--mass", "1e-320"], "--mass"),
-        (["sweep", "--modules", "4,8", "--module-mass", "7"], "x 8 modules: 56 kg"),
+        (["sweep", "--modules", "4,8", "--module-mass", "7"], "x 4..8 modules: 28..56 kg"),
+        (["sweep", "--modules", "8,4", "--module-mass", "0.002"], "between 0.0025 and 6.25"),
         (["sweep", "--module-mass", "1e308"], "--module-mass"),
         (["step", "--gait", "leg30", "--modules", "6", "--mu", "5e-324"], "[0.001, 10]"),
         (["sweep", "--mu", "1e-320"], "--mu"),

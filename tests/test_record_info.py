@@ -278,10 +278,11 @@ def test_frames_timed_out_of_their_order_are_counted_in_the_order_they_arrived(
     with TrialRecorder(path, {"kind": "mocap"}) as rec:
         for frame in range(1000):
             received = T0 + frame * FRAME_NS + 5_000_000
-            late = 300 <= frame < 600  # timed 2 s late, among frames that came after them
+            late = frame < 5 or 300 <= frame < 600  # timed 2 s late, among later frames
             t = received + (2_000_000_000 if late else 0)
             body = {"frame_number": frame, "labeled_markers": [], "receive_ns": received}
             rec.log("mocap", messages.encode("mocap", body, t), t)
     mocap = trial_info(path)["mocap"]
     assert mocap["dropped_frames"] == 0 and mocap["restarts"] == 0, mocap
     assert mocap["out_of_order"] == 0 and mocap["frames"] == 1000
+    assert (mocap["first_frame"], mocap["last_frame"]) == (0, 999), mocap

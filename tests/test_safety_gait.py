@@ -380,5 +380,6 @@ def test_the_warnings_command_gives_its_figures_for_a_gait_file_and_a_robots_own
 def test_a_load_just_past_a_fifth_of_stall_never_reads_as_20_percent() -> None:
     from robot_ctl.model.torques import percent_of_stall
 
-    assert percent_of_stall(0.2004) == "20.0%" and percent_of_stall(0.2049) == "20.5%"
-    assert percent_of_stall(0.31) == "31%" and percent_of_stall(1.003) == "100.3%"
+    assert percent_of_stall(0.2004) == "20.1%" and percent_of_stall(0.2049) == "20.5%"
+    assert percent_of_stall(0.1996) == "19.9%" and percent_of_stall(0.9996) == "99.9%"
+    assert percent_of_stall(0.31) == "31%" and percent_of_stall(1.0004) == "100.1%"

@@ -20,7 +20,7 @@ from robot_ctl.config.firmware import FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, GaitParams, parse_gait
-from robot_ctl.model.friction import mu_problem
+from robot_ctl.model.friction import require_mu
 
 FACTORY_ID = 1  # the id of every new AX-12A
 
@@ -87,8 +87,8 @@ def check_command(args: argparse.Namespace) -> int:
         )
     if args.mu is not None and args.gait is None:
         raise UsageError("--mu needs --gait", "add --gait NAME, e.g. --gait body60")
-    if args.mu is not None and mu_problem(args.mu):
-        raise UsageError(f"--mu {mu_problem(args.mu)}", "pass the floor's friction, e.g. 0.3")
+    if args.mu is not None:
+        require_mu(args.mu)
     files = list(args.files) or [default_robot_path()]
     gait = parse_gait(args.gait) if args.gait else None  # an unknown gait: exit 2, nothing shown
     for path in files:

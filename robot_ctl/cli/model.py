@@ -24,7 +24,7 @@ import numpy as np
 from robot_ctl.cli.outdir import make_output_dir
 from robot_ctl.errors import UsageError
 from robot_ctl.gait import MAX_AMPLITUDE_DEG, GaitParams, parse_gait, require_resolved_wave
-from robot_ctl.model.friction import mu_problem
+from robot_ctl.model.friction import require_mu
 from robot_ctl.model.geometry import (
     DEFAULT_LEG_LENGTH_M,
     DEFAULT_MODULE_LENGTH_M,
@@ -252,23 +252,26 @@ def _geometry(args: argparse.Namespace, n: int) -> RobotGeometry:
     mass_text = getattr(args, "mass", None)  # `model step`: the whole robot
     module_text = getattr(args, "module_mass", None)  # `model sweep`: over several n, per module
     if mass_text is not None:
-        return RobotGeometry(n, pitch, leg, parse_mass("--mass", mass_text, 1))
+        return RobotGeometry(n, pitch, leg, parse_mass("--mass", mass_text, (1, 1)))
     if module_text is not None:
-        return RobotGeometry(n, pitch, leg, n * parse_mass("--module-mass", module_text, n))
+        return RobotGeometry(n, pitch, leg, n * parse_mass("--module-mass", module_text, (n, n)))
     return RobotGeometry(n, pitch, leg)
 
 
-def parse_mass(flag: str, text: str, modules: int) -> float:
-    """A mass flag (kg) of which `modules` make a whole robot, whose mass must lie within a
-    robot config's bounds (MIN_ROBOT_MASS_KG..MAX_ROBOT_MASS_KG); UsageError naming the flag."""
+def parse_mass(flag: str, text: str, modules: tuple[int, int]) -> float:
+    """A mass flag (kg) of which (fewest, most) `modules` make the robots modelled, each of
+    whose mass must lie within a robot config's bounds (MIN_ROBOT_MASS_KG..MAX_ROBOT_MASS_KG);
+    UsageError naming the flag and the one range that fits them all."""
     from robot_ctl.config.robot import MAX_ROBOT_MASS_KG, MIN_ROBOT_MASS_KG
 
     mass = parse_float(flag, text)
-    low, high = MIN_ROBOT_MASS_KG / modules, MAX_ROBOT_MASS_KG / modules
+    fewest, most = modules
+    low, high = MIN_ROBOT_MASS_KG / fewest, MAX_ROBOT_MASS_KG / most
     if not low <= mass <= high:
-        whole = "" if modules == 1 else f" (x {modules} modules: {mass * modules:g} kg)"
+        robots = "" if most == 1 else f" (x {fewest}..{most} modules: {mass * fewest:g}.."
+        robots += "" if most == 1 else f"{mass * most:g} kg)"
         raise UsageError(
-            f"{flag} {mass:g}{whole} is outside the robot masses the model takes "
+            f"{flag} {mass:g}{robots} is outside the robot masses the model takes "
             f"({MIN_ROBOT_MASS_KG:g}..{MAX_ROBOT_MASS_KG:g} kg, as a robot config's mass_kg)",
             f"pass {flag} between {low:.3g} and {high:.3g}",
         )
@@ -315,8 +318,7 @@ def run_step(args: argparse.Namespace) -> int:
 
     freq = parse_float("--freq", args.freq)
     mu = parse_float("--mu", args.mu)
-    if mu_problem(mu):
-        raise UsageError(f"--mu {mu_problem(mu)}", "pass the floor's μ, e.g. --mu 0.5")
+    require_mu(mu)
     phases = parse_int("--phases", args.phases, 8, 8192)
     cycles = parse_int("--cycles", args.cycles, 1, MAX_CYCLES)
     geometry = _step_geometry(args)
@@ -505,10 +507,9 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     phases = parse_int("--phases", args.phases, 8, 4096)
     freq = parse_float("--freq", args.freq)
     mu = parse_float("--mu", args.mu)
-    if mu_problem(mu):
-        raise UsageError(f"--mu {mu_problem(mu)}", "pass the floor's μ, e.g. --mu 0.5")
-    if args.module_mass is not None:
-        parse_mass("--module-mass", args.module_mass, max(ns))  # the heaviest robot of the sweep
+    require_mu(mu)
+    if args.module_mass is not None:  # every robot of the sweep, before any is built
+        parse_mass("--module-mass", args.module_mass, (min(ns), max(ns)))
     if len(ns) * body.size * leg.size > MAX_GRID_POINTS:
         raise UsageError(
             f"--body/--leg/--modules: {len(ns) * body.size * leg.size} gaits is more than "

@@ -28,7 +28,7 @@ from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
 from robot_ctl.hal.bus import ServoBus
 from robot_ctl.mocap.ingest import parse_mocap_target
-from robot_ctl.model.friction import mu_problem
+from robot_ctl.model.friction import require_mu
 from robot_ctl.sidecar import RecordSpec, SidecarLink, SidecarSpec, TelemetrySpec
 from robot_ctl.telemetry.session import add_zenoh_flags
 
@@ -119,8 +119,8 @@ def _validate(args: argparse.Namespace) -> None:
                 f"at --hz {args.hz:g}",
                 f"pass a shorter --{flag}, or leave it out to run until Ctrl-C",
             )
-    if args.mu is not None and mu_problem(args.mu):
-        raise UsageError(f"--mu {mu_problem(args.mu)}", "pass the floor's friction, e.g. 0.3")
+    if args.mu is not None:
+        require_mu(args.mu)
     if not args.sim and args.port is None:
         raise UsageError(
             "no bus given", "pass --port /dev/ttyUSB0 (or --port auto) for the robot, or --sim"

@@ -23,7 +23,7 @@ from typing import Any
 
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM
-from robot_ctl.model.friction import MAX_MU, MIN_MU, mu_problem
+from robot_ctl.model.friction import MAX_MU, MIN_MU, require_mu
 
 DEFAULT_IDS = "1-18"
 
@@ -373,8 +373,7 @@ def sim_setup(args: argparse.Namespace, n_modules: int) -> SimSetup:
 
     spec = _world_file(args.world) if getattr(args, "world", None) else {}
     mu = args.mu if args.mu is not None else spec.get("mu", 0.5)
-    if mu_problem(mu):
-        raise UsageError(f"--mu {mu_problem(mu)}", "pass the floor's friction, e.g. --mu 0.3")
+    require_mu(mu)
     model = args.world_model or spec.get("model", "quasistatic")
     start = spec.get("start", [0.0, 0.0, 0.0])
     if args.start:

@@ -29,12 +29,13 @@ Who may say what (each refusal is counted in `stats.rejected` under the key give
 - frames whose number or stamps cannot follow the stream (`sanity.FrameSanity`) are refused under
   the reason it gives, so gap statistics and recorded times stay meaningful.
 
-The server's clock frequency is checked against its frames' own stamps (`frequency`): until
-they confirm it, the stamp checks leave the mid-exposure stamp out, and the accepted frames
-are held back (at most `FREQUENCY_HOLD_S`, then handed on as they are), so that `on_frame`
-times every frame with a checked frequency; a frequency they refute is replaced by the one
-they measure (`frequency_verdict`; `mocap.watch.StreamWatch` tells the user), so the echo
-fit and the frame times stay right.
+The server's clock frequency is checked against its frames' own stamps (`frequency`): until the
+first frames of a server info confirm it, the stamp checks leave the mid-exposure stamp out, and
+the accepted frames are held back (at most `FREQUENCY_HOLD_S`, then handed on as they are), so
+that `on_frame` times every frame with a checked frequency; each restarted stream is checked
+again (meanwhile the frequency checked before is used). A frequency they refute is replaced by
+the one they measure (`frequency_verdict`; `mocap.watch.StreamWatch` tells the user), so the
+echo fit and the frame times stay right.
 """
 
 from __future__ import annotations
@@ -302,7 +303,8 @@ class NatNetClient:
         self._last_modeldef_request_ns = -(1 << 62)
         self._refusal: MocapError | None = None
         self._sanity = FrameSanity()
-        self._frequency_check: FrequencyCheck | None = None  # the current server info's
+        self._frequency_check: FrequencyCheck | None = None  # the current stream's
+        self._verdict: FrequencyVerdict | None = None  # the latest one of this server info
         self._checked_frequency_hz: float | None = None  # the frequency the frames confirmed
         self._held: list[tuple[FrameOfData, bytes, int, tuple[str, int]]] = []  # see _deliver
         self._holding = True  # False once this server info's hold ran out
@@ -326,16 +328,15 @@ class NatNetClient:
 
     @property
     def frequency_verdict(self) -> FrequencyVerdict | None:
-        """The server's clock frequency against the one its frames show, once they did (None
-        before, and for servers without a frequency or without frame stamps)."""
-        check = self._frequency_check
-        return check.verdict if check is not None else None
+        """The server's clock frequency against the one its frames show: the latest verdict
+        of this server info's streams (None before the first, and for servers without a
+        frequency or without frame stamps)."""
+        return self._verdict
 
     @property
     def frequency_pending(self) -> bool:
         """True while the server reports a clock frequency its frames did not yet measure."""
-        check = self._frequency_check
-        return check is not None and check.verdict is None
+        return self._frequency_check is not None and self._verdict is None
 
     @property
     def model_definitions(self) -> ModelDefinitions | None:
@@ -388,7 +389,8 @@ class NatNetClient:
         return self
 
     def stop(self, timeout_s: float = 2.0) -> None:
-        """Stop the receive thread and close the sockets (a DISCONNECT is sent first)."""
+        """Stop the receive thread and close the sockets (a DISCONNECT is sent first); frames
+        still held for the frequency check then go to `on_frame`, on the caller's thread."""
         if self._thread is None:
             return
         if self._command_socket is not None:
@@ -400,6 +402,13 @@ class NatNetClient:
         self._close_sockets()
         if stopped:  # frames still held for the frequency check go on: none is dropped
             self._release_held()
+        elif self._held:  # the thread may still be handing them on: never twice
+            log.warning(
+                "the NatNet receive thread did not stop within %.1f s: %d frames held for the "
+                "clock frequency check were not handed on",
+                timeout_s,
+                len(self._held),
+            )
 
     def __enter__(self) -> NatNetClient:
         return self.start()
@@ -671,8 +680,11 @@ class NatNetClient:
         verdict = check.add(frame.timestamp, frame.stamp_camera_mid_exposure, receive_ns)
         if verdict is None:
             return
+        if verdict.refuted and self._take_candidate_clock(verdict, receive_ns):
+            return  # published as the new server info's (confirmed) verdict
         self._use_checked_frequency(verdict.used_hz)
-        if not verdict.refuted or self._take_candidate_clock(verdict, receive_ns):
+        self._verdict = verdict  # published only now: a taken candidate's refutation never is
+        if not verdict.refuted:
             return
         self.clock.set_frequency(verdict.measured_hz)
         log.info(  # the user is told by mocap.watch.StreamWatch
@@ -705,19 +717,15 @@ class NatNetClient:
         confirmed = FrequencyVerdict(frequency, verdict.measured_hz, None)
         if not confirmed.confirmed:
             return False
-        self._server_info_candidate = None
-        self._stats.server_info_changes += 1
-        log.warning(
-            "the NatNet server %s:%d changed its clock frequency from %d to %d Hz (Motive "
-            "restarted on another computer?): frames are timed with the new one",
-            self.server,
-            self.command_port,
-            verdict.reported_hz,
-            frequency,
+        self._adopt_candidate(
+            candidate,
+            now_ns,
+            f"the NatNet server {self.server}:{self.command_port} changed its clock frequency "
+            f"from {verdict.reported_hz:.0f} to {frequency} Hz (Motive restarted on another "
+            "computer?): frames are timed with the new one",
         )
-        self._take_server_info(candidate, now_ns)
         assert self._frequency_check is not None
-        self._frequency_check.verdict = confirmed  # its frames measured it already
+        self._frequency_check.verdict = self._verdict = confirmed  # its frames measured it
         self._use_checked_frequency(float(frequency))
         self._holding = False
         return True
@@ -770,6 +778,7 @@ class NatNetClient:
             self._frequency_check = FrequencyCheck(info.high_res_clock_frequency)
         else:
             self._frequency_check = None
+        self._verdict = None
         self._checked_frequency_hz = None
         self._holding = True
         self.request_model_definitions()
@@ -792,19 +801,22 @@ class NatNetClient:
         message = parse_packet(data, candidate.natnet_version)
         if not isinstance(message, FrameOfData):
             return rejected
+        self._adopt_candidate(
+            candidate,
+            receive_ns,
+            f"the NatNet server now speaks NatNet {candidate.natnet_version} (was "
+            f"{current.natnet_version}; Motive restarted with another bitstream version?): its "
+            f"frames are read as {candidate.natnet_version}, from the first one that did not "
+            f"decode ({len(self._undecoded)} held)",
+        )
+        return message
+
+    def _adopt_candidate(self, candidate: ServerInfo, now_ns: int, why: str) -> None:
+        """Take the pending server info that the frames proved (`why` says how, on stderr)."""
         self._server_info_candidate = None
         self._stats.server_info_changes += 1
-        log.warning(
-            "the NatNet server now speaks NatNet %s (was %s; Motive restarted with another "
-            "bitstream version?): its frames are read as %s, from the first one that did not "
-            "decode (%d held)",
-            candidate.natnet_version,
-            current.natnet_version,
-            candidate.natnet_version,
-            len(self._undecoded),
-        )
-        self._take_server_info(candidate, receive_ns)
-        return message
+        log.warning("%s", why)
+        self._take_server_info(candidate, now_ns)
 
     def _read_undecoded_again(self, version: NatNetVersion) -> int | None:
         """Decode the held frame datagrams (oldest first) in `version`, which the server now

@@ -81,8 +81,8 @@ class FrequencyVerdict:
 
 class FrequencyCheck:
     """Collects (timestamp s, mid-exposure ticks, receive ns) of one stream's frames until they
-    measure the clock rate; `verdict` is None until then. `restart()` forgets the frames (a
-    restarted stream numbers and stamps anew)."""
+    measure the clock rate; `verdict` is None until then (a restarted stream, which numbers and
+    stamps anew, gets a new check)."""
 
     def __init__(self, reported_hz: float) -> None:
         if not reported_hz > 0:
@@ -91,10 +91,6 @@ class FrequencyCheck:
         self.verdict: FrequencyVerdict | None = None
         self._points: list[tuple[float, int, int]] = []
         self._first_s = self._last_s = 0.0  # earliest and latest timestamp in _points
-
-    def restart(self) -> None:
-        """Forget the frames collected so far (not a verdict already reached)."""
-        self._points = []
 
     def add(
         self, timestamp_s: float | None, mid_ticks: int | None, receive_ns: int

@@ -33,11 +33,11 @@ class StreamWatch:
         self.silent_s = 0.0  # time without frames in those silences (s)
         self.longest_s = 0.0
         self._silent_since_ns: int | None = None
-        self._frequency_told: object = None
+        self._frequency_told: set[tuple[float, float]] = set()  # (reported, measured) Hz
 
     def poll(self) -> None:
         """Report once a running stream is silent for `silence_s`, and again when it resumes;
-        and once per server info when its clock frequency does not match its frames."""
+        and once per wrong clock frequency (not again for each restarted stream)."""
         self._tell_frequency()
         last_ns = self.ingest.last_frame_ns
         if last_ns is None:
@@ -62,9 +62,12 @@ class StreamWatch:
 
     def _tell_frequency(self) -> None:
         verdict = self.ingest.client.frequency_verdict
-        if verdict is None or not verdict.refuted or verdict is self._frequency_told:
+        if verdict is None or not verdict.refuted:
             return
-        self._frequency_told = verdict
+        told = (verdict.reported_hz, round(verdict.measured_hz, -3))  # within a kHz: the same
+        if told in self._frequency_told:
+            return
+        self._frequency_told.add(told)
         self.say(
             f"warning: the NatNet server {self.ingest.target.server} reports a clock frequency "
             f"of {verdict.reported_hz:.0f} Hz, but its frames' stamps advance "

@@ -30,6 +30,8 @@ from typing import Protocol
 
 import numpy as np
 
+from robot_ctl.errors import UsageError
+
 MAX_MU = 10.0
 """The largest friction coefficient the commands take (rubber on rough ground is about 1)."""
 MIN_MU = 1e-3
@@ -37,11 +39,15 @@ MIN_MU = 1e-3
 gave a step of 0 m); ice on ice is about 0.02."""
 
 
-def mu_problem(mu: float) -> str | None:
-    """Why `mu` is no friction coefficient the commands take (`MIN_MU`..`MAX_MU`), or None."""
+def require_mu(mu: float, flag: str = "--mu") -> float:
+    """`mu` when it is a friction coefficient the commands take (`MIN_MU`..`MAX_MU`); else
+    UsageError naming `flag`, the range and an example."""
     if math.isfinite(mu) and MIN_MU <= mu <= MAX_MU:
-        return None
-    return f"{mu:g} is outside [{MIN_MU:g}, {MAX_MU:g}]"
+        return mu
+    raise UsageError(
+        f"{flag} {mu:g} is outside [{MIN_MU:g}, {MAX_MU:g}]",
+        f"pass the floor's friction coefficient, e.g. {flag} 0.5",
+    )
 
 
 QUASI_STATIC_EPS_LEVELS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-7)

@@ -29,6 +29,7 @@ robot has (the right foot at −θ, the duty factor 0.5).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,8 +52,12 @@ the stall torque"."""
 def percent_of_stall(fraction: float) -> str:
     """A fraction of stall as a percentage: whole percents, one decimal near the 1/5 and the
     stall limits, so that a load just past one never reads as exactly on it."""
-    near = any(abs(fraction - limit) < 0.005 for limit in (STABLE_LOAD_FRACTION, 1.0))
-    return f"{fraction:.1%}" if near else f"{fraction:.0%}"
+    for limit in (STABLE_LOAD_FRACTION, 1.0):
+        if abs(fraction - limit) < 0.005 and fraction != limit:  # away from it, by 0.1 %
+            tenths = 1000 * fraction
+            tenths = math.ceil(tenths) if fraction > limit else math.floor(tenths)
+            return f"{tenths / 10:.1f}%"
+    return f"{fraction:.0%}"
 
 
 def load_remedy(kind: str) -> str:

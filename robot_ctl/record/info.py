@@ -138,7 +138,9 @@ def _mocap_summary(
         out["time_methods"] = dict(mocap.time_methods)
     if frames:
         arrived = mocap.arrival_order()
-        out.update(first_frame=frames[0], last_frame=frames[-1], **frame_number_accounting(arrived))
+        out.update(
+            first_frame=arrived[0], last_frame=arrived[-1], **frame_number_accounting(arrived)
+        )
     if silence is not None:
         (trial_start, trial_end), (first, last) = silence
         for key, silent_ns in (
