@@ -401,20 +401,29 @@ def test_read_states_starts_no_read_that_cannot_finish_in_the_budget(bus: Dynami
 def test_one_slow_reply_does_not_stop_readback_for_good(
     u2d2: VirtualU2D2, bus: DynamixelBus
 ) -> None:
-    """A reply delayed 8 ms (a stall) makes reads look longer than a 200 Hz tick's 4 ms budget;
+    """A reply delayed 8 ms (a stall; twice the budget) makes reads look longer than a 200 Hz
+    tick's 4 ms budget;
     while that estimate stands no read starts, so it must be forgotten (READ_TIME_MEMORY_S) or
     readback, and with it the detection of a silent servo, would stop for the rest of the run."""
     assert sorted(bus.read_states(IDS).states) == list(IDS)
-    u2d2.faults.delay_replies(0.008, count=1, servo_id=1)
-    assert sorted(bus.read_states(IDS, budget_s=0.05).states) == list(IDS)  # the slow one
-    assert bus.read_states(IDS, budget_s=0.004).skipped == list(IDS)  # gated, as it should be
-    deadline = time.monotonic() + READ_TIME_MEMORY_S + 1.0
+    # A loaded CI host once took over 4 ms per read, so no read fitted the tick's budget and
+    # the gate never opened (session 16): budget and stall scale with this host's read time.
+    took = []
+    for _ in range(10):
+        t0 = time.monotonic()
+        bus.read_states(IDS[:1])
+        took.append(time.monotonic() - t0)
+    budget_s = max(0.004, 3 * sorted(took)[len(took) // 2])
+    u2d2.faults.delay_replies(2 * budget_s, count=1, servo_id=1)
+    assert sorted(bus.read_states(IDS, budget_s=0.2).states) == list(IDS)  # the slow one
+    assert bus.read_states(IDS, budget_s=budget_s).skipped == list(IDS)  # gated, as it should be
+    deadline = time.monotonic() + READ_TIME_MEMORY_S + 3.0
     read: set[int] = set()
     turn = 0
     while time.monotonic() < deadline and read != set(IDS):
         # Round robin, as the control loop asks: on a slow host one read fills the budget.
         ids = IDS[turn % len(IDS) :] + IDS[: turn % len(IDS)]
-        read |= set(bus.read_states(ids, budget_s=0.004).states)
+        read |= set(bus.read_states(ids, budget_s=budget_s).states)
         turn += 1
         time.sleep(0.005)  # one call per 200 Hz tick
     assert read == set(IDS), f"readback never resumed: only {sorted(read)} read"
