@@ -362,3 +362,18 @@ def test_mocap_record_says_when_the_frames_never_checked_the_clock_frequency(tmp
     assert proc.returncode == ExitCode.OK, proc.stderr
     assert "clock frequency unchecked (the frames' timestamps never measured it)" in proc.stdout
     assert "rejected packets 0" in proc.stdout, proc.stdout
+
+
+def test_a_restarted_stream_that_confirms_the_reported_frequency_brings_the_clock_back() -> None:
+    """The server's first stream ran its stamps at 10 MHz against the 1 MHz it reports, the
+    next one (restarted) at the 1 MHz: the clock must follow the frames back to it."""
+    client, server = offline_client(lambda *_: None, 1_000_000)
+    received_ns = 0
+    for hz in (SIM_HZ, 1_000_000):
+        for k in range(200):
+            received_ns += round(1e9 / 360)
+            client.process_datagram(frame_datagram(k, k / 360, hz), server, received_ns)
+        verdict = client.frequency_verdict
+        assert verdict is not None and verdict.refuted == (hz == SIM_HZ), verdict
+        assert client.clock.frequency_hz == pytest.approx(hz, rel=1e-4)
+    assert client.stats.resyncs == 1

@@ -684,9 +684,10 @@ class NatNetClient:
             return  # published as the new server info's (confirmed) verdict
         self._use_checked_frequency(verdict.used_hz)
         self._verdict = verdict  # published only now: a taken candidate's refutation never is
+        if self.clock.frequency_hz != verdict.used_hz:  # refuted, or confirmed after a refutation
+            self.clock.set_frequency(verdict.used_hz)
         if not verdict.refuted:
             return
-        self.clock.set_frequency(verdict.measured_hz)
         log.info(  # the user is told by mocap.watch.StreamWatch
             "the NatNet server %s:%d reports a clock frequency of %d Hz, but its frames' "
             "stamps advance %.0f ticks per second of their timestamps: frames are timed with "
