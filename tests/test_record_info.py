@@ -232,6 +232,8 @@ def test_frame_numbers_a_restart_reordering_and_a_repeat_are_not_drops() -> None
     # then Motive restarts at 5 and runs to 50 without a hole.
     frames = [*range(1, 101), 103, 102, 103, 104, *range(5, 51)]
     assert frame_number_accounting(frames) == {
+        "first_frame": 1,
+        "last_frame": 50,
         "dropped_frames": 1,
         "drop_events": 1,
         "repeated": 1,
@@ -286,3 +288,7 @@ def test_frames_timed_out_of_their_order_are_counted_in_the_order_they_arrived(
     assert mocap["dropped_frames"] == 0 and mocap["restarts"] == 0, mocap
     assert mocap["out_of_order"] == 0 and mocap["frames"] == 1000
     assert (mocap["first_frame"], mocap["last_frame"]) == (0, 999), mocap
+    # Audit 16: two neighbours swapped at either end once cut the range to 1..998.
+    ends = [1, 0, *range(2, 998), 999, 998]
+    accounting = frame_number_accounting(ends)
+    assert (accounting["first_frame"], accounting["last_frame"]) == (0, 999), accounting

@@ -174,6 +174,43 @@ def test_a_corrupt_chunk_is_skipped_and_later_ones_kept(tmp_path: Path) -> None:
     assert "nothing was lost" not in format_info(info)
 
 
+def test_a_corrupt_first_chunk_loses_only_its_own_messages(tmp_path: Path) -> None:
+    """Audit 16: the first chunk defines the channels; corrupt, it once orphaned every later
+    message ("a complete trial file that holds no messages"). The summary's channels now
+    stand in for it, so only that chunk's messages are lost."""
+    whole = tmp_path / "whole.mcap"
+    _many_chunk_trial(whole)
+    with open(whole, "rb") as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    first = chunks[0]
+    data = bytearray(whole.read_bytes())
+    data[first.chunk_start_offset + first.chunk_length - 40] ^= 0xFF
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(bytes(data))
+    report = recover_trial(broken, tmp_path / "fixed.mcap")
+    assert report.corrupt_chunks == 1 and report.orphan_messages == 0, report
+    ticks, _ = _numbers(tmp_path / "fixed.mcap", "/cmd", "tick")
+    assert ticks[-1] == 599 and ticks[0] > 0 and ticks == list(range(ticks[0], 600))
+    assert not report.recording_complete
+
+
+def test_a_file_whose_every_chunk_is_corrupt_is_not_called_empty(tmp_path: Path) -> None:
+    whole = tmp_path / "whole.mcap"
+    _many_chunk_trial(whole, n=20)
+    with open(whole, "rb") as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    data = bytearray(whole.read_bytes())
+    for chunk in chunks:
+        data[chunk.chunk_start_offset + chunk.chunk_length - 40] ^= 0xFF
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(bytes(data))
+    with pytest.raises(DataError) as caught:
+        recover_trial(broken, tmp_path / "fixed.mcap")
+    assert f"{len(chunks)} of its {len(chunks)} chunks are corrupt" in caught.value.message
+    assert "holds no messages" not in caught.value.message
+    assert not (tmp_path / "fixed.mcap").exists()
+
+
 def test_recover_refuses_bad_arguments(tmp_path: Path) -> None:
     whole = tmp_path / "whole.mcap"
     _many_chunk_trial(whole, 10)

@@ -84,11 +84,13 @@ def frame_number_accounting(frames: Sequence[int]) -> dict[str, int]:
     A number more than `REORDER_WINDOW` below the newest one starts a new numbering (Motive
     restarted, a take looped: `restarts`); within one numbering, numbers that never came are
     `dropped_frames` (in `drop_events` runs), numbers that came twice `repeated`, and numbers
-    that came after a higher one `out_of_order` (reordered, not lost).
+    that came after a higher one `out_of_order` (reordered, not lost). `first_frame` is the
+    lowest number of the first numbering, `last_frame` the highest of the last.
     """
     dropped = events = repeated = reordered = restarts = 0
     seen: set[int] = set()
     newest = frames[0]
+    first_frame: int | None = None
 
     def close(numbers: set[int]) -> tuple[int, int]:
         ordered = sorted(numbers)
@@ -97,6 +99,7 @@ def frame_number_accounting(frames: Sequence[int]) -> dict[str, int]:
 
     for number in frames:
         if number < newest - REORDER_WINDOW:
+            first_frame = min(seen) if first_frame is None else first_frame
             lost, runs = close(seen)
             dropped, events, restarts = dropped + lost, events + runs, restarts + 1
             seen, newest = set(), number
@@ -109,6 +112,8 @@ def frame_number_accounting(frames: Sequence[int]) -> dict[str, int]:
         newest = max(newest, number)
     lost, runs = close(seen)
     return {
+        "first_frame": min(seen) if first_frame is None else first_frame,
+        "last_frame": max(seen),
         "dropped_frames": dropped + lost,
         "drop_events": events + runs,
         "repeated": repeated,
@@ -137,10 +142,7 @@ def _mocap_summary(
     if mocap.time_methods:
         out["time_methods"] = dict(mocap.time_methods)
     if frames:
-        arrived = mocap.arrival_order()
-        out.update(
-            first_frame=arrived[0], last_frame=arrived[-1], **frame_number_accounting(arrived)
-        )
+        out.update(frame_number_accounting(mocap.arrival_order()))
     if silence is not None:
         (trial_start, trial_end), (first, last) = silence
         for key, silent_ns in (

@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mcap.reader import make_reader
 from mcap.records import (
     Attachment,
     Channel,
@@ -220,6 +221,14 @@ def _cannot_write(target: Path, err: OSError) -> UsageError:
 
 
 def _nothing_recovered(source: Path, target: Path, report: RecoveryReport) -> DataError:
+    if report.corrupt_chunks or report.orphan_messages:
+        return DataError(
+            f"{source}: no message could be recovered: {report.corrupt_chunks} of its "
+            f"{report.corrupt_chunks + report.chunks} chunks are corrupt and "
+            f"{report.orphan_messages} messages lost their channel ({target} was not written)",
+            "the file is damaged beyond what recover can mend; keep it (a later tool may read "
+            "more), and record the trial again",
+        )
     if report.source_was_complete:
         return DataError(
             f"{source} is a complete trial file that holds no messages: nothing to recover "
@@ -239,6 +248,7 @@ def _write_recovered(stream: Any, out: Any, source: Path, report: RecoveryReport
     writer = Writer(out, compression=CompressionType.LZ4)
     writer.start(profile="", library=LIBRARY)
     copier = _Copier(writer, report)
+    _register_summary_channels(stream, copier)
     _copy_records(stream, copier, report)
     writer.add_metadata(
         RECOVERY_METADATA,
@@ -260,6 +270,25 @@ def _write_recovered(stream: Any, out: Any, source: Path, report: RecoveryReport
     writer.finish()
     out.flush()
     os.fsync(out.fileno())
+
+
+def _register_summary_channels(stream: Any, copier: _Copier) -> None:
+    """Register the schemas and channels that the file's summary section lists, when it has a
+    readable one: each is defined once, in the chunk where its topic is first used, so a
+    corrupt chunk would otherwise orphan that topic's messages in every later, intact chunk.
+    Leaves `stream` at its start."""
+    try:
+        summary = make_reader(stream).get_summary()
+    except Exception:  # a cut or damaged file: the chunks' own definitions are all there is
+        summary = None
+    finally:
+        stream.seek(0)
+    if summary is None:
+        return
+    for schema in summary.schemas.values():
+        copier.record(schema)
+    for channel in summary.channels.values():
+        copier.record(channel)
 
 
 def _copy_records(stream: Any, copier: _Copier, report: RecoveryReport) -> None:
