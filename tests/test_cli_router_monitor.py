@@ -433,6 +433,35 @@ def test_monitor_started_before_the_run_gets_it_when_it_comes_up(robot_endpoint:
 
 
 @pytest.mark.parametrize("command", ["router", "monitor"])
+def test_a_closed_terminal_sighup_ends_it_as_ctrl_c_does(command: str) -> None:
+    """Audit 16: SIGHUP (the terminal or ssh session closed, the normal end of a monitor or a
+    router) gave exit 130 "interrupted before it finished"; Ctrl-C and SIGTERM give 0."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    flag = "--listen" if command == "router" else "--zenoh-listen"
+    proc = Robotctl(command, flag, endpoint)
+    try:
+        assert "listening on" in proc.next_line(timeout_s=30.0)
+    finally:
+        code = proc.stop(signal.SIGHUP, timeout_s=10.0)
+    assert code == 0, proc.stderr()
+
+
+def test_a_monitor_given_several_connect_endpoints_says_it_uses_one() -> None:
+    """Audit 16: a client connects to one of its endpoints, so a monitor given two showed the
+    robots behind one only, without a word."""
+    ends = [f"tcp/127.0.0.1:{free_port()}" for _ in range(2)]
+    argv = ["monitor", "--json", "--duration", "0.5"]
+    for end in ends:
+        argv += ["--zenoh-connect", end]
+    proc = subprocess.run(
+        [sys.executable, "-m", "robot_ctl.cli", *argv], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "uses one of the 2 --zenoh-connect endpoints" in proc.stderr, proc.stderr
+    assert "fix: connect every run to one router" in proc.stderr
+
+
+@pytest.mark.parametrize("command", ["router", "monitor"])
 def test_started_in_the_background_it_still_stops_on_sigint(command: str) -> None:
     """A script's `robotctl router &` has SIGINT ignored from birth; `kill -INT` must still stop
     it (Python raises no KeyboardInterrupt then, so the handler is explicit)."""

@@ -15,6 +15,7 @@ from typing import TextIO
 
 import zenoh
 
+from robot_ctl.cli.signals import stop_signals
 from robot_ctl.errors import DataError, UsageError
 from robot_ctl.telemetry import keys
 from robot_ctl.telemetry import session as zsession
@@ -113,9 +114,17 @@ def run_monitor(args: argparse.Namespace) -> int:
     # Both signals set `stop` explicitly: a monitor started in the background by a script has
     # SIGINT ignored from birth, and Python would then never raise KeyboardInterrupt.
     previous = {
-        sig: signal.signal(sig, lambda _sig, _frame: stop.set())
-        for sig in (signal.SIGINT, signal.SIGTERM)
-    }
+        sig: signal.signal(sig, lambda _sig, _frame: stop.set()) for sig in stop_signals()
+    }  # SIGHUP too: a monitor ends when its terminal closes, with nothing left to finish
+    connect = zsession.endpoints(config, "connect")
+    if len(connect) > 1 and zsession.mode_of(config) == "client":
+        print(
+            f"robotctl monitor: warning: a zenoh client uses one of the {len(connect)} "
+            f"--zenoh-connect endpoints (the first that answers), so robots behind the others "
+            "are not shown\n  fix: connect every run to one router and give only it, or start "
+            "one monitor per endpoint",
+            file=sys.stderr,
+        )
     if hasattr(sys.stdout, "reconfigure"):  # a foreign string with a lone surrogate: escaped
         sys.stdout.reconfigure(errors="backslashreplace")
     try:

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 import zenoh
 
+from robot_ctl.cli.signals import stop_signals
 from robot_ctl.telemetry import session as zsession
 
 CONNECT_HINT_S = 5.0
@@ -51,9 +52,8 @@ def run_router(args: argparse.Namespace) -> int:
     # Both signals set `stop` explicitly: a router started in the background by a script has
     # SIGINT ignored from birth, and Python would then never raise KeyboardInterrupt.
     previous = {
-        sig: signal.signal(sig, lambda _sig, _frame: stop.set())
-        for sig in (signal.SIGINT, signal.SIGTERM)
-    }
+        sig: signal.signal(sig, lambda _sig, _frame: stop.set()) for sig in stop_signals()
+    }  # SIGHUP too: a router ends when its terminal closes, with nothing left to finish
     try:
         with zsession.open_session(config, auth_file=args.auth) as session:
             listen = ", ".join(zsession.endpoints(config, "listen")) or "nothing"
