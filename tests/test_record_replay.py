@@ -252,3 +252,25 @@ def test_replay_beside_the_live_robot_of_its_name_is_refused(
             replay_trial(trial, replayer, rate=None)
         report = replay_trial(trial, replayer, rate=None, robot="n4-replay")
     assert report.messages > 0
+
+
+def test_a_foreign_file_with_robotctl_topic_names_is_not_replayed(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """Audit 16: an MCAP from another tool whose topics are named /cmd /state ... and whose
+    metadata names a robot was replayed (exit 0): its payloads went out as a live run's."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "foreign.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        schema = writer.register_schema("acme.Foo", "jsonschema", b"{}")
+        channel = writer.register_channel("/cmd", "json", schema)
+        for k in range(10):
+            writer.add_message(channel, 10**9 + k * 10**7, b'{"x": 1}', 10**9 + k * 10**7)
+        writer.add_metadata("trial", {"robot": "x"})
+        writer.finish()
+    assert main(["replay", str(path), "--rate", "max", "--wait-subscriber", "0"]) == 8
+    err = capsys.readouterr().err
+    assert "is not a robotctl trial" in err and "/cmd: acme.Foo" in err, err

@@ -136,9 +136,22 @@ def check_replayable(
 ) -> tuple[str, list[str]]:
     """The robot name and topics a replay of `trial` would use, checked before anything is sent.
 
-    UsageError for a topic that is not in the trial; DataError (naming the file) when the trial
-    names no usable robot or holds no message on the chosen topics: nothing to replay.
+    UsageError for a topic that is not in the trial; DataError (naming the file) when a live
+    topic's schema is not robotctl's (a foreign file: its payloads would pass for a live run's),
+    the trial names no usable robot, or holds no message on the chosen topics.
     """
+    foreign = {
+        topic: schema
+        for topic in LIVE_TOPICS
+        if topic in trial.topics()
+        and not _robotctl_schema(schema := trial.schema_name(topic), topic)
+    }
+    if foreign:
+        found = ", ".join(f"{topic}: {schema or 'none'}" for topic, schema in foreign.items())
+        raise DataError(
+            f"{trial.path} is not a robotctl trial: its topics carry foreign schemas ({found})",
+            "replay a trial recorded with `robotctl run --record DIR`",
+        )
     try:
         name = robot_name(trial.metadata(), robot)
     except DataError as err:
@@ -163,6 +176,12 @@ def check_replayable(
                 "check the file with `robotctl info`; replay another trial",
             )
     return name, chosen
+
+
+def _robotctl_schema(schema: str, topic: str) -> bool:
+    """Whether `schema` is robotctl's for live `topic` (`robotctl.cmd`, or with a version)."""
+    kind = f"robotctl.{topic.removeprefix('/')}"
+    return schema == kind or schema.startswith(f"{kind}/")
 
 
 SUBSCRIBER_SETTLE_S = 0.1
