@@ -172,6 +172,13 @@ def test_a_corrupt_chunk_is_skipped_and_later_ones_kept(tmp_path: Path) -> None:
     info = trial_info(tmp_path / "fixed.mcap")
     assert info["recovery"]["recording_complete"] == "false"
     assert "nothing was lost" not in format_info(info)
+    # Audit 16: the end is intact (the file was complete), so it is no "crash" and no cut end.
+    first = format_info(info).splitlines()[0]
+    assert "1 corrupt chunks skipped: holes inside the recording; its end is intact" in first
+    assert "did not finish" not in first
+    from robot_ctl.record.recover import source_end_intact  # analyze's "cut by a crash"
+
+    assert source_end_intact(info["recovery"])
 
 
 def test_a_corrupt_first_chunk_loses_only_its_own_messages(tmp_path: Path) -> None:

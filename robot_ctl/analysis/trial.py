@@ -37,7 +37,7 @@ from robot_ctl.control.jointmap import JointMap
 from robot_ctl.errors import ConfigError, DataError, UsageError
 from robot_ctl.gait import GaitParams, parse_gait
 from robot_ctl.record.reader import open_trial
-from robot_ctl.record.recover import recording_was_complete
+from robot_ctl.record.recover import recording_was_complete, recovery_losses, source_end_intact
 from robot_ctl.record.writer import RECOVERY_METADATA, TRIAL_END_METADATA, TRIAL_METADATA
 
 _STRING_KEYS = ("gait", "robot", "surface", "host", "bus", "software_version", "direction")
@@ -126,7 +126,7 @@ class Trial:
         """True when the file was rebuilt from a cut recording, so its end is where the crash
         cut it; False for a finished file, or one `robotctl recover` copied from a complete
         file."""
-        return self.recovery is not None and not recording_was_complete(self.recovery)
+        return self.recovery is not None and not source_end_intact(self.recovery)
 
 
 def _decode_metadata(values: dict[str, str]) -> dict[str, Any]:
@@ -189,8 +189,8 @@ def load_trial(
         notes.append("file copied by robotctl recover from a complete file: nothing was lost")
     elif recovery is not None:
         notes.append(
-            f"file recovered after a crash (robotctl recover: {recovery.get('stop_reason', '?')}); "
-            "the recording ends where the crash cut it"
+            f"file rebuilt by robotctl recover ({recovery_losses(recovery)}; stop reason: "
+            f"{recovery.get('stop_reason', '?')})"
         )
     cmd, state, mocap = topics.cmd, topics.state, topics.mocap
     for label, decoded in (("/cmd", cmd), ("/mocap", mocap), ("/state", state)):

@@ -17,7 +17,7 @@ from typing import Any
 from robot_ctl.mocap.sanity import REORDER_WINDOW
 from robot_ctl.mocap.watch import SILENT_AT_END_S
 from robot_ctl.record.reader import open_trial
-from robot_ctl.record.recover import recording_was_complete
+from robot_ctl.record.recover import recording_was_complete, recovery_losses
 from robot_ctl.record.writer import (
     RECOVERY_METADATA,
     TRIAL_ABORT_METADATA,
@@ -312,7 +312,7 @@ def format_info(info: dict[str, Any]) -> str:
     if info["recovered"] and recording_was_complete(info["recovery"]):
         state = "copied by `robotctl recover` from a complete file (nothing was lost)"
     elif info["recovered"]:
-        state = "recovered by `robotctl recover` (the recording did not finish)"
+        state = f"recovered by `robotctl recover` ({recovery_losses(info['recovery'])})"
     elif info.get("abort"):
         state = f"recording closed, but the trial did not end normally: {info['abort']['reason']}"
     elif info["finished"]:

@@ -86,6 +86,31 @@ class RecoveryReport:
         }
 
 
+def source_end_intact(recovery: Mapping[str, str] | None) -> bool:
+    """True when a `recovery` record says its source file was complete (it had its data end
+    record): whatever was lost, its end was not cut by a crash."""
+    return recovery is not None and recovery.get("source_was_complete") == "true"
+
+
+def recovery_losses(recovery: Mapping[str, str]) -> str:
+    """What a `recovery` record says the rebuilt file lost, in words: nothing, chunks skipped
+    inside a complete file (holes; its end is intact), or the end a crash cut."""
+    if recording_was_complete(recovery):
+        return "nothing was lost"
+    skipped = int(recovery.get("corrupt_chunks", "0") or 0)
+    orphans = int(recovery.get("orphan_messages", "0") or 0)
+    holes = (
+        f"{skipped} corrupt chunks skipped"
+        + (f", {orphans} messages without a channel" if orphans else "")
+        if skipped or orphans
+        else ""
+    )
+    if source_end_intact(recovery):
+        return f"{holes or 'records lost'}: holes inside the recording; its end is intact"
+    cut = "the recording did not finish: it ends where it was cut"
+    return f"{cut}; also {holes}" if holes else cut
+
+
 def recording_was_complete(recovery: Mapping[str, str] | None) -> bool:
     """True when a `recovery` metadata record says the recovered file lost nothing: it was
     copied from a complete file (`robotctl recover` run on a finished trial). False for a file
