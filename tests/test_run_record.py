@@ -44,14 +44,18 @@ def test_recorded_trial_holds_commands_states_events_and_mocap(tmp_path) -> None
     gait_cmds = []
     frames = []
     skipped = 0
+    last_cmd: dict = {}
+    state_after_cmd = []  # (tick of the last cmd before a state, the state's tick)
     with open(files[0], "rb") as f:
         reader = make_reader(f)
         for _, channel, message in reader.iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic == "/cmd":
-                cmd = json.loads(message.data)
+                cmd = last_cmd = json.loads(message.data)
                 if cmd["mode"] == "gait":
                     gait_cmds.append(cmd["tick"])
+            elif channel.topic == "/state" and last_cmd:
+                state_after_cmd.append((last_cmd["tick"], json.loads(message.data)["tick"]))
             elif channel.topic == "/mocap":
                 frames.append(json.loads(message.data)["frame_number"])
             elif channel.topic == "/loop":
@@ -63,6 +67,11 @@ def test_recorded_trial_holds_commands_states_events_and_mocap(tmp_path) -> None
     assert gait_cmds[-1] == 200 and len(set(gait_cmds)) + skipped >= 200, (len(gait_cmds), skipped)
     for topic in ("/state", "/loop", "/event", "/mocap/raw", "/markers"):
         assert counts.get(topic, 0) > 0, (topic, counts)
+    # A state carries the tick of the slot it was read in: the cmd just before it (audit 16:
+    # it was one more, so 201 followed the gait's last tick 200).
+    assert state_after_cmd and all(cmd == state for cmd, state in state_after_cmd), [
+        pair for pair in state_after_cmd if pair[0] != pair[1]
+    ][:5]
     # Log time is mid-exposure on the controller clock: early frames (before the echo clock
     # fit) may interleave by a frame or two, but none may be missing.
     frames.sort()

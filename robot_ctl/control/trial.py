@@ -734,7 +734,8 @@ class TrialRunner:
         ]
         failed = [{"id": i, "error": type(e).__name__} for i, e in result.failed.items()]
         t_ns = time.monotonic_ns()
-        tick = self._sched.tick_count if self._sched else 0
+        # The slot's own tick (0-based, as the cmd of that slot: tick_count counts it done).
+        tick = max(self._sched.tick_count - 1, 0) if self._sched else 0
         body = {"tick": tick, "servos": servos, "failed": failed}
         self.sink("state", messages.encode("state", body, t_ns), t_ns)
 
