@@ -56,7 +56,14 @@ class RecoveryReport:
     last_log_time_ns: int | None = None
     source_was_complete: bool = False
     earlier_recovery_lost_data: bool = False
+    earlier_recovery_cut_end: bool = False  # an earlier recovery rebuilt it from a cut file
     stop_reason: str = ""
+
+    @property
+    def end_intact(self) -> bool:
+        """True when the recording's end is there: the source was complete and no earlier
+        recovery rebuilt it from a cut file (chunks skipped inside it are holes, not an end)."""
+        return self.source_was_complete and not self.earlier_recovery_cut_end
 
     @property
     def recording_complete(self) -> bool:
@@ -87,9 +94,11 @@ class RecoveryReport:
 
 
 def source_end_intact(recovery: Mapping[str, str] | None) -> bool:
-    """True when a `recovery` record says its source file was complete (it had its data end
-    record): whatever was lost, its end was not cut by a crash."""
-    return recovery is not None and recovery.get("source_was_complete") == "true"
+    """True when a `recovery` record says the recording's end is there (`end_intact`; records
+    written before it: the source file was complete): whatever was lost, no crash cut it."""
+    if recovery is None:
+        return False
+    return recovery.get("end_intact", recovery.get("source_was_complete")) == "true"
 
 
 def recovery_losses(recovery: Mapping[str, str]) -> str:
@@ -153,6 +162,8 @@ class _Copier:
         elif isinstance(record, Metadata):
             if record.name == RECOVERY_METADATA and not recording_was_complete(record.metadata):
                 self.report.earlier_recovery_lost_data = True
+            if record.name == RECOVERY_METADATA and not source_end_intact(record.metadata):
+                self.report.earlier_recovery_cut_end = True
             self.writer.add_metadata(record.name, dict(record.metadata))
             self.report.metadata += 1
         elif isinstance(record, Attachment):
@@ -286,6 +297,7 @@ def _write_recovered(stream: Any, out: Any, source: Path, report: RecoveryReport
                 "corrupt_chunks": str(report.corrupt_chunks),
                 "orphan_messages": str(report.orphan_messages),
                 "source_was_complete": str(report.source_was_complete).lower(),
+                "end_intact": str(report.end_intact).lower(),
                 "recording_complete": str(report.recording_complete).lower(),
                 "stop_reason": report.stop_reason,
                 "recovered_wall_ns": str(time.time_ns()),
