@@ -8,6 +8,7 @@ import os
 import pty
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -336,6 +337,94 @@ def test_run_through_a_router_reaches_monitors(router: Robotctl, router_endpoint
     assert events[0] == "start" and events[-1] == "stop", events
 
 
+def test_a_router_lost_mid_run_is_named_by_run_and_monitor_and_both_reconnect(
+    router_endpoint: str,
+) -> None:
+    """The router stops for a few seconds while a run publishes through it: the monitor says
+    the connection is lost (the robot is unknown, not GONE), the run warns that its telemetry
+    has no route, and both say when it is back; the trial's stop event still arrives."""
+    router = Robotctl("router", "--listen", router_endpoint)
+    assert router.next_line().startswith("robotctl router: listening on")
+    monitor = Robotctl("monitor", "--json", "--zenoh-connect", router_endpoint)
+    run = subprocess.Popen(
+        [
+            *(sys.executable, "-c", ROBOTCTL, "run", "--sim", "--gait", "body60"),
+            *("--hz", "50", "--duration", "9", "--zenoh-connect", router_endpoint),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    alive_key = "robotctl/centipede-n6/alive"
+    lines: list[dict] = []
+    try:
+        while {"key": alive_key, "alive": True} not in lines:
+            lines.append(json.loads(monitor.next_line(timeout_s=30)))
+        time.sleep(1.0)
+        router.stop()
+        time.sleep(2.0)
+        router = Robotctl("router", "--listen", router_endpoint)
+        _, run_err = run.communicate(timeout=60)
+        while {"key": alive_key, "alive": False} not in lines:
+            lines.append(json.loads(monitor.next_line(timeout_s=20)))
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        monitor.stop()
+        router.stop()
+    assert run.returncode == 0, run_err
+    assert f"warning: lost the zenoh connection to {router_endpoint}" in run_err, run_err
+    assert f"connected again to {router_endpoint} after" in run_err, run_err
+    assert "live telemetry had no zenoh connection for" in run_err, run_err
+    monitor_err = monitor.stderr()
+    assert f"lost the connection to {router_endpoint}; still trying" in monitor_err, monitor_err
+    assert f"connected again to {router_endpoint} after" in monitor_err, monitor_err
+    alive = [line["alive"] for line in lines if line["key"] == alive_key]
+    assert alive.count(True) >= 2 and alive[-1] is False and alive.count(False) == 1, alive
+    events = [line["payload"]["kind"] for line in lines if line["key"].endswith("/event")]
+    assert events[-1] == "stop", events
+
+
+def test_a_robot_that_ended_while_the_router_was_down_is_gone_once_it_is_back(
+    router_endpoint: str,
+) -> None:
+    """No liveliness news comes for a run that ended during the outage: once the link is back
+    and the liveliness history has had its time, the monitor shows it gone."""
+    router = Robotctl("router", "--listen", router_endpoint)
+    assert router.next_line().startswith("robotctl router: listening on")
+    monitor = Robotctl("monitor", "--json", "--zenoh-connect", router_endpoint)
+    run = subprocess.Popen(
+        [
+            *(sys.executable, "-c", ROBOTCTL, "run", "--sim", "--gait", "body60"),
+            *("--hz", "50", "--duration", "1", "--zenoh-connect", router_endpoint),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    alive_key = "robotctl/centipede-n6/alive"
+    lines: list[dict] = []
+    try:
+        while {"key": alive_key, "alive": True} not in lines:
+            lines.append(json.loads(monitor.next_line(timeout_s=30)))
+        router.stop()
+        run.communicate(timeout=60)
+        router = Robotctl("router", "--listen", router_endpoint)
+        while {"key": alive_key, "alive": False} not in lines:
+            lines.append(json.loads(monitor.next_line(timeout_s=20)))
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        monitor.stop()
+        router.stop()
+    monitor_err = monitor.stderr()
+    assert f"connected again to {router_endpoint} after" in monitor_err, monitor_err
+    events = [line["payload"]["kind"] for line in lines if line["key"].endswith("/event")]
+    assert "stop" not in events, "the stop event was sent while the router was down"
+
+
 def read_all(fd: int, into: list[bytes]) -> None:
     """Read a pty master until the child side closes (EIO on Linux)."""
     while True:
@@ -350,12 +439,17 @@ def read_all(fd: int, into: list[bytes]) -> None:
 
 def test_every_monitor_view_says_why_nothing_arrives(tmp_path: Path, router_endpoint: str) -> None:
     """After 5 s of silence each view says why: nothing listens there, a router refused the
-    session (credentials), or nobody connected to a listening monitor. Runs side by side."""
+    session (credentials), something accepts TCP but does not speak zenoh (each attempt gives
+    up after 2 s, not zenoh's 10), or nobody connected to a listening monitor. Side by side."""
     users = tmp_path / "users.txt"
     users.write_text("alice:s3cret\n")
     router = Robotctl("router", "--listen", router_endpoint, "--auth", str(users))
     nobody = f"tcp/127.0.0.1:{free_port()}"
     listen = f"tcp/127.0.0.1:{free_port()}"
+    mute = socket.socket()  # accepts TCP (the kernel's backlog) and never answers
+    mute.bind(("127.0.0.1", 0))
+    mute.listen(16)
+    not_zenoh = f"tcp/127.0.0.1:{mute.getsockname()[1]}"
     try:
         assert "user/password required" in router.next_line()
         duration = ["--duration", "6.5"]
@@ -364,6 +458,7 @@ def test_every_monitor_view_says_why_nothing_arrives(tmp_path: Path, router_endp
             "json": ["monitor", "--zenoh-connect", nobody, "--json", *duration],
             "auth": ["monitor", "--zenoh-connect", router_endpoint, "--json", *duration],
             "listen": ["monitor", "--zenoh-listen", listen, *duration],
+            "not zenoh": ["monitor", "--zenoh-connect", not_zenoh, "--json", *duration],
         }
         procs = {
             name: subprocess.Popen(
@@ -390,6 +485,7 @@ def test_every_monitor_view_says_why_nothing_arrives(tmp_path: Path, router_endp
         os.close(master)
     finally:
         router.stop(signal.SIGTERM)
+        mute.close()
     for name, proc in procs.items():
         assert proc.returncode == 0, (name, results[name])
     out, err = results["plain"]
@@ -403,6 +499,9 @@ def test_every_monitor_view_says_why_nothing_arrives(tmp_path: Path, router_endp
     assert out == ""
     assert f"{router_endpoint} accepts connections but refused the zenoh session" in err, err
     assert "--auth" in err and "user and password" in err
+    out, err = results["not zenoh"]
+    assert f"{not_zenoh} accepts TCP connections but did not answer as zenoh within 2 s" in err
+    assert "--auth" not in err, err
     out, err = results["listen"]
     assert f"watching robotctl/*/** listening on {listen}" in out, out
     assert "via the network" not in out
@@ -504,7 +603,7 @@ def test_started_in_the_background_a_sigint_while_it_starts_up_stops_it() -> Non
     assert "interrupted (Ctrl-C) before it started" in result.stderr
 
 
-def test_router_says_when_its_connect_endpoint_is_not_reached_then_when_it_is() -> None:
+def test_router_says_when_its_connect_endpoint_is_not_reached_lost_and_back() -> None:
     upstream = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there yet
     proc = Robotctl(
         "router", "--listen", f"tcp/127.0.0.1:{free_port()}", "--zenoh-connect", upstream
@@ -516,6 +615,10 @@ def test_router_says_when_its_connect_endpoint_is_not_reached_then_when_it_is() 
         other = Robotctl("router", "--listen", upstream)
         assert other.next_line().startswith(f"robotctl router: listening on {upstream}")
         assert proc.next_line(timeout_s=20) == f"robotctl router: connected to {upstream}"
+        other.stop()
+        time.sleep(1.0)  # the loss is seen within 0.5 s
+        other = Robotctl("router", "--listen", upstream)
+        assert proc.next_line(timeout_s=20) == f"robotctl router: connected to {upstream}"
     finally:
         proc.stop()
         if other is not None:
@@ -523,6 +626,7 @@ def test_router_says_when_its_connect_endpoint_is_not_reached_then_when_it_is() 
     err = proc.stderr()
     assert f"warning: not connected to {upstream} after 5 s" in err, err
     assert "nothing accepts connections" in err and "still trying" in err, err
+    assert f"warning: lost the connection to {upstream}; still trying" in err, err
 
 
 def test_a_peer_monitor_on_a_router_is_told_to_be_a_client(

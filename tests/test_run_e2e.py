@@ -5,10 +5,12 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -377,3 +379,22 @@ def test_sigterm_during_the_start_up_is_exit_130_with_nothing_moved_and_no_file(
     assert proc.returncode == ExitCode.INTERRUPTED, (proc.returncode, out, err)
     assert "interrupted" in err and "Traceback" not in err, err
     assert "ramp" not in out and list(tmp_path.glob("*.mcap")) == []
+
+
+def test_a_run_told_to_connect_where_no_zenoh_answers_stops_before_motion_naming_it(
+    tmp_path: Path,
+) -> None:
+    with socket.socket() as mute:
+        mute.bind(("127.0.0.1", 0))
+        mute.listen(4)
+        endpoint = f"tcp/127.0.0.1:{mute.getsockname()[1]}"
+        proc = subprocess.run(
+            robotctl("run", "--sim", "--gait", "body60", "--zenoh-connect", endpoint),
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=tmp_path,
+        )
+    assert proc.returncode == ExitCode.USAGE, proc.stderr
+    assert f"{endpoint} accepts TCP connections but did not answer as zenoh" in proc.stderr
+    assert proc.stdout == "", "the trial never started"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import socket
+import time
 from pathlib import Path
 
 import pytest
@@ -269,3 +270,23 @@ def test_an_endpoint_given_twice_is_one_endpoint() -> None:
     config = zs.make_config(listen=[ep, ep], connect=[ep.replace("17447", "17448")] * 2)
     assert zs.endpoints(config, "listen") == [ep]
     assert zs.endpoints(config, "connect") == ["tcp/127.0.0.1:17448"]
+
+
+def test_an_endpoint_that_accepts_tcp_but_never_speaks_zenoh_is_named_after_2_s() -> None:
+    """zenoh's own 10 s handshake limit held a monitor and a run that long, and the message
+    then guessed a router's --auth."""
+    with socket.socket() as mute:
+        mute.bind(("127.0.0.1", 0))
+        mute.listen(4)  # the kernel accepts; nothing ever answers
+        endpoint = f"tcp/127.0.0.1:{mute.getsockname()[1]}"
+        config = zs.make_config(connect=[endpoint])
+        assert value(config, "transport/unicast/open_timeout") == 2000
+        began = time.monotonic()
+        with pytest.raises(UsageError) as caught, zs.open_session(config):
+            pass
+        waited = time.monotonic() - began
+    assert 1.6 <= waited < 9.0, waited
+    assert f"{endpoint} accepts TCP connections but did not answer as zenoh within 2 s" in (
+        caught.value.fix
+    ), caught.value.fix
+    assert "--auth" not in caught.value.fix

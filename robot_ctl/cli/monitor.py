@@ -19,6 +19,7 @@ from robot_ctl.cli.signals import stop_signals
 from robot_ctl.errors import DataError, UsageError
 from robot_ctl.telemetry import keys
 from robot_ctl.telemetry import session as zsession
+from robot_ctl.telemetry.link import LinkWatch
 from robot_ctl.telemetry.monitor import MonitorModel, alive_json_line, json_line
 
 REFRESH_S = 0.25  # terminal view refresh period
@@ -27,6 +28,11 @@ INFO_TIMEOUT_S = 2.0
 QUIET_HINT_S = 5.0  # say why when nothing has arrived by then (--json: on stderr)
 RETRY_S = 0.05  # a client monitor retries reaching its endpoints this often (a run publishes
 # its start event ~0.2 s after its listener opens: a slower retry missed it)
+LINK_POLL_S = 0.25  # how often the link to the router is checked
+# A robot's liveliness ends before the monitor's link to a dying router is seen to go: its end
+# is shown only after this long, and not at all when the link went meanwhile.
+GONE_GRACE_S = 0.5
+RESETTLE_S = 2.0  # after the link is back: robots not heard alive by then are gone
 _HOME = "\x1b[H"  # cursor to the top left
 _CLEAR_LINE = "\x1b[K"  # clear to the end of the line
 _CLEAR_BELOW = "\x1b[J"  # clear to the end of the screen
@@ -188,6 +194,11 @@ class _Monitor:
         self.deadline = self.start + args.duration if args.duration else None
         self.hint: str | None = None  # shown in the terminal view while nothing has arrived
         self.hint_at: float | None = self.start + QUIET_HINT_S
+        self.unreachable = ""  # why the last attempt to reach the endpoints failed
+        self.link: LinkWatch | None = None  # the link to a router, once open
+        self.next_link_poll = self.start
+        self.gone_at: dict[str, float] = {}  # liveliness ends held back: key -> when to show
+        self.resettle_at: float | None = None
         self.next_draw = self.start
         self.period = REFRESH_S if self.tty else STATUS_S
 
@@ -215,6 +226,7 @@ class _Monitor:
             except UsageError as err:
                 if not (self.client and _is_unreachable(err)):
                     raise
+                self.unreachable = err.fix
             else:
                 if self.hint is not None:  # reached at last: the next hint, if any, says why
                     self.hint = None
@@ -231,10 +243,7 @@ class _Monitor:
                 time.sleep(min(0.05, retry_at - now))
 
     def _unreachable_hint(self) -> str:
-        reason = zsession.unreachable_reason(
-            zsession.endpoints(self.config, "connect"), zsession.has_credentials(self.config)
-        )
-        return f"{reason}; still trying"
+        return f"{self.unreachable}; still trying"
 
     def _quiet_hint(self) -> str:
         if self.client:
@@ -278,6 +287,9 @@ class _Monitor:
             keys.alive_pattern(robot), inbox.on_alive, history=True
         )
         session.get(keys.info_pattern(robot), inbox.on_info, timeout=INFO_TIMEOUT_S)
+        connect = zsession.endpoints(self.config, "connect")
+        if connect:
+            self.link = LinkWatch(session, connect, count_peers=False, unreached_after_s=1e9)
         if self.hint_at is not None:  # give the liveliness history a moment to arrive
             self.hint_at = max(self.hint_at, time.monotonic() + 1.0)
         shown = 0
@@ -285,10 +297,14 @@ class _Monitor:
             now = time.monotonic()
             if not self._time_left(now):
                 break
+            self._follow_link(now)
             self._tick(now, self._quiet_hint)
             wait = 0.2 if self.as_json else min(0.2, self.next_draw - now)
-            if self.hint_at is not None:
-                wait = min(wait, self.hint_at - now)
+            for due in (self.hint_at, self.resettle_at, *self.gone_at.values()):
+                if due is not None:
+                    wait = min(wait, due - now)
+            if self.link is not None:
+                wait = min(wait, self.next_link_poll - now)
             if self.deadline is not None:
                 wait = min(wait, self.deadline - now)
             try:
@@ -308,11 +324,11 @@ class _Monitor:
                 if args.count is not None and shown >= args.count:
                     break
             elif tag == "alive":
-                name = model.on_alive(key, bool(value))
-                if name is not None and self.as_json:
-                    print(alive_json_line(key, bool(value)), file=out, flush=True)
-                if name is not None and value:
-                    session.get(keys.info_pattern(name), inbox.on_info, timeout=INFO_TIMEOUT_S)
+                if not value and self.link is not None:
+                    self.gone_at[key] = time.monotonic() + GONE_GRACE_S
+                else:
+                    self.gone_at.pop(key, None)
+                    self._alive(key, bool(value))
             elif tag == "info":
                 assert isinstance(value, bytes)
                 model.on_info(key, value)
@@ -326,8 +342,61 @@ class _Monitor:
                 flush=True,
             )
 
+    def _alive(self, key: str, alive: bool) -> None:
+        """Show one liveliness change (and ask a robot that came alive for its info)."""
+        name = self.model.on_alive(key, alive)
+        if name is not None and self.as_json:
+            print(alive_json_line(key, alive), file=self.out, flush=True)
+        if name is not None and alive and self.session is not None:
+            self.session.get(keys.info_pattern(name), self.inbox.on_info, timeout=INFO_TIMEOUT_S)
+
+    def _follow_link(self, now: float) -> None:
+        """Follow the link to the router: say when it is lost and when it is back; a robot whose
+        liveliness ended as the link went is unknown, not gone."""
+        link = self.link
+        if link is None:
+            return
+        if now >= self.next_link_poll or any(due <= now for due in self.gone_at.values()):
+            self.next_link_poll = now + LINK_POLL_S
+            event = link.poll(now)
+            if event == "lost":
+                self.model.link_lost = True
+                self.model.forget_liveliness()  # what comes after says again who is alive
+                print(
+                    f"robotctl monitor: lost the connection to {', '.join(link.connect)}; still "
+                    "trying (the robots may still be running: their state is unknown until it "
+                    "is back)",
+                    file=self.notes,
+                    flush=True,
+                )
+            elif event == "back":
+                self.model.link_lost = False
+                self.resettle_at = now + RESETTLE_S
+                print(
+                    f"robotctl monitor: connected again to {', '.join(link.connect)} after "
+                    f"{link.last_outage_s:.1f} s; what the robots sent meanwhile is not shown",
+                    file=self.notes,
+                    flush=True,
+                )
+        for key, due in list(self.gone_at.items()):
+            if due <= now:
+                del self.gone_at[key]
+                if link.lost_since is None:
+                    self._alive(key, False)
+        if self.resettle_at is not None and now >= self.resettle_at:
+            self.resettle_at = None
+            for name in self.model.unknown_liveliness():
+                self._alive(keys.alive_key(name), False)
+
     def _draw(self) -> None:
-        _draw(self.model, self.out, self.tty, self.hint)
+        hint = self.hint
+        link = self.link
+        if link is not None and link.lost_since is not None:
+            hint = (
+                f"robotctl monitor: connection to {', '.join(link.connect)} lost "
+                f"{time.monotonic() - link.lost_since:.0f} s ago; still trying"
+            )
+        _draw(self.model, self.out, self.tty, hint)
 
 
 def _drain(items: queue.SimpleQueue[tuple[str, str, object]]) -> list[tuple[str, str, object]]:

@@ -12,15 +12,13 @@ import argparse
 import signal
 import sys
 import threading
-import time
 from collections.abc import Sequence
 
 import zenoh
 
 from robot_ctl.cli.signals import stop_signals
 from robot_ctl.telemetry import session as zsession
-
-CONNECT_HINT_S = 5.0
+from robot_ctl.telemetry.link import UNREACHED_AFTER_S, LinkWatch
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -83,35 +81,28 @@ def run_router(args: argparse.Namespace) -> int:
 
 class _ConnectWatch:
     """Says on stderr when the router's --zenoh-connect endpoints are not reached after
-    CONNECT_HINT_S seconds (zenoh keeps retrying silently), and again once they are."""
+    UNREACHED_AFTER_S seconds or the link to them is lost (zenoh keeps retrying silently), and
+    on stdout once they are reached."""
 
     def __init__(self, session: zenoh.Session, connect: Sequence[str], credentials: bool) -> None:
-        self.session = session
-        self.connect = list(connect)
+        self.watch = LinkWatch(session, connect, listening=True)
+        self.where = ", ".join(connect)
         self.credentials = credentials
-        self.hint_at = time.monotonic() + CONNECT_HINT_S
-        self.warned = False
 
     def check(self) -> None:
-        """Call periodically: prints the warning once when due, and the recovery once after."""
-        if not self.connect or time.monotonic() < self.hint_at:
-            return
-        # A peer in the list may also be one that connected to our own listen endpoint: count
-        # peers only while something answers at a connect endpoint.
-        linked = bool(list(self.session.info.routers_zid())) or (
-            bool(list(self.session.info.peers_zid()))
-            and any(zsession.tcp_listener_at(e) for e in self.connect)
-        )
-        if not linked and not self.warned:
-            reason = zsession.unreachable_reason(self.connect, self.credentials)
-            print(
-                f"robotctl router: warning: not connected to {', '.join(self.connect)} after "
-                f"{CONNECT_HINT_S:g} s: {reason}; still trying",
-                file=sys.stderr,
-                flush=True,
+        """Call periodically: prints what changed since the last call."""
+        event = self.watch.poll()
+        if event == "unreached":
+            reason = zsession.unreachable_reason(self.watch.connect, self.credentials)
+            _warn(
+                f"not connected to {self.where} after {UNREACHED_AFTER_S:g} s: {reason}; "
+                "still trying"
             )
-            self.warned = True
-        elif linked:
-            if self.warned:
-                print(f"robotctl router: connected to {', '.join(self.connect)}", flush=True)
-            self.connect = []
+        elif event == "lost":
+            _warn(f"lost the connection to {self.where}; still trying")
+        elif event == "back":
+            print(f"robotctl router: connected to {self.where}", flush=True)
+
+
+def _warn(text: str) -> None:
+    print(f"robotctl router: warning: {text}", file=sys.stderr, flush=True)

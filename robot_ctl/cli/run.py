@@ -457,6 +457,20 @@ def _print_sidecar_problems(link: SidecarLink) -> None:
     dropped = sum((summary.get("record") or {}).get("dropped", {}).values())
     if dropped:
         print(f"robotctl run: the recorder dropped {dropped} messages", file=sys.stderr)
+    telemetry = summary.get("telemetry") or {}
+    kept = "the trial file has it all" if "record" in summary else "it was not recorded"
+    if telemetry.get("unlinked_s"):
+        print(
+            f"robotctl run: warning: live telemetry had no zenoh connection for "
+            f"{telemetry['unlinked_s']:.1f} s of the trial: monitors missed that time ({kept})",
+            file=sys.stderr,
+        )
+    if telemetry.get("dropped"):
+        print(
+            f"robotctl run: warning: live telemetry dropped {telemetry['dropped']} messages "
+            f"(its queue was full: a slow network or subscriber; {kept})",
+            file=sys.stderr,
+        )
     silent_s = (summary.get("mocap") or {}).get("silent_at_end_s")
     if silent_s:
         print(

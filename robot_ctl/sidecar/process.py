@@ -57,6 +57,8 @@ SUBSCRIBER_WAIT_S = 0.25
 connects in that time) before the trial starts; no wait once one matches."""
 WATCH_POLL_S = 0.1
 """How often (s) the sidecar checks that mocap frames still come."""
+LINK_POLL_S = 0.5
+"""How often (s) the sidecar checks the link to the --zenoh-connect endpoints."""
 
 
 def main() -> int:
@@ -147,7 +149,7 @@ def _serve(status: StatusPipe) -> int:
     end = StreamEnd()
     tail_wait_s = 0.0
     with ExitStack() as stack:
-        publisher, recorder, ingest, tail = _open(spec, stack)
+        publisher, recorder, ingest, tail, link = _open(spec, stack)
         watch = stack.enter_context(_watched(ingest)) if ingest is not None else None
         opened = time.monotonic()
         status.say({"ready": {"pid": os.getpid()}})
@@ -170,6 +172,7 @@ def _serve(status: StatusPipe) -> int:
         if tail is not None:
             tail_wait_s = tail.wait_until(end.last_ns)
         ended_ns = time.monotonic_ns()  # before closing: a blocked subscriber can hold that up
+        ended_s = ended_ns / 1e9
     summary: dict[str, Any] = {"messages": dict(counts)}
     if reader.pending_bytes:
         summary["truncated_bytes"] = reader.pending_bytes
@@ -177,6 +180,8 @@ def _serve(status: StatusPipe) -> int:
         summary["abort_reason"] = reason
     if publisher is not None:
         summary["telemetry"] = {"published": publisher.published, "dropped": publisher.dropped}
+        if link is not None and link.unlinked_s(ended_s) > 0:
+            summary["telemetry"]["unlinked_s"] = round(link.unlinked_s(ended_s), 2)
     if recorder is not None:
         summary["record"] = {
             "path": str(recorder.path),
@@ -328,10 +333,11 @@ class MocapTail:
         return time.monotonic() - start
 
 
-def _open(spec: SidecarSpec, stack: ExitStack) -> tuple[Any, Any, Any, MocapTail | None]:
+def _open(spec: SidecarSpec, stack: ExitStack) -> tuple[Any, Any, Any, MocapTail | None, Any]:
     """Open the session and publisher, the recorder and the ingest the spec asks for (with the
-    ingest and a recorder, the `MocapTail` between them)."""
-    publisher = recorder = ingest = tail = None
+    ingest and a recorder, the `MocapTail` between them; with --zenoh-connect, the watch on the
+    link to it)."""
+    publisher = recorder = ingest = tail = link = None
     if spec.telemetry is not None:
         from robot_ctl.telemetry.publisher import TelemetryPublisher
         from robot_ctl.telemetry.session import config_from_args, open_session
@@ -340,9 +346,11 @@ def _open(spec: SidecarSpec, stack: ExitStack) -> tuple[Any, Any, Any, MocapTail
         flags = argparse.Namespace(
             zenoh_listen=t.listen, zenoh_connect=t.connect, zenoh_config=t.config_file
         )
-        session = stack.enter_context(open_session(config_from_args(flags, "robot")))
+        config = config_from_args(flags, "robot")
+        session = stack.enter_context(open_session(config))
         publisher = stack.enter_context(TelemetryPublisher(session, t.robot, t.info.encode()))
         publisher.wait_for_subscriber(SUBSCRIBER_WAIT_S)
+        link = stack.enter_context(_link_watched(session, config, spec.record is not None))
     if spec.record is not None:
         from robot_ctl.record.writer import TrialRecorder
 
@@ -358,7 +366,57 @@ def _open(spec: SidecarSpec, stack: ExitStack) -> tuple[Any, Any, Any, MocapTail
         ingest = MocapIngest(spec.mocap, recorder=tail, publish=publish)
         ingest.start()
         stack.callback(ingest.stop)
-    return publisher, recorder, ingest, tail
+    return publisher, recorder, ingest, tail, link
+
+
+@contextmanager
+def _link_watched(session: Any, config: Any, recording: bool) -> Iterator[Any]:
+    """Follow the link to the --zenoh-connect endpoints while the trial runs and tell the user
+    on stderr, at once, when live telemetry loses its route and when it is back; yields the
+    `LinkWatch` (None without a connect endpoint)."""
+    from robot_ctl.telemetry.link import UNREACHED_AFTER_S, LinkWatch
+    from robot_ctl.telemetry.session import endpoints, has_credentials, unreachable_reason
+
+    connect = endpoints(config, "connect")
+    if not connect:
+        yield None
+        return
+    watch = LinkWatch(session, connect, listening=bool(endpoints(config, "listen")))
+    where = ", ".join(connect)
+    kept = (
+        "the trial file still records everything"
+        if recording
+        else "nothing of it is recorded without --record"
+    )
+    done = threading.Event()
+
+    def poll() -> None:
+        while not done.wait(LINK_POLL_S):
+            event = watch.poll()
+            if event == "unreached":
+                reason = unreachable_reason(connect, has_credentials(config))
+                _tell_user(
+                    f"warning: not connected to {where} after {UNREACHED_AFTER_S:g} s ({reason}):"
+                    f" live telemetry reaches no monitor; still trying ({kept})"
+                )
+            elif event == "lost":
+                _tell_user(
+                    f"warning: lost the zenoh connection to {where}: live telemetry reaches no "
+                    f"monitor until it is back; zenoh retries by itself ({kept})"
+                )
+            elif event == "back":
+                _tell_user(
+                    f"connected again to {where} after {watch.last_outage_s:.1f} s: live "
+                    "telemetry flows again (what was sent meanwhile reached no monitor)"
+                )
+
+    thread = threading.Thread(target=poll, name="zenoh-link-watch", daemon=True)
+    thread.start()
+    try:
+        yield watch
+    finally:
+        done.set()
+        thread.join()
 
 
 def _error(code: ExitCode, message: str, fix: str) -> dict[str, Any]:

@@ -102,6 +102,8 @@ class MonitorModel:
     def __init__(self, robot: str | None = None) -> None:
         self.robot = robot
         self.robots: dict[str, RobotView] = {}
+        self.link_lost = False  # the monitor's link to the router is lost: liveliness unknown
+        self._unsettled: set[str] = set()
 
     def _view(self, name: str) -> RobotView:
         view = self.robots.get(name)
@@ -156,6 +158,20 @@ class MonitorModel:
         self._view(parsed[0]).alive = alive
         return parsed[0]
 
+    def forget_liveliness(self) -> None:
+        """Take every robot shown alive as unknown (the link to the router is lost: once it is
+        back, the liveliness history says again which are alive)."""
+        for view in self.robots.values():
+            if view.alive:
+                view.alive = None
+                self._unsettled.add(view.name)
+
+    def unknown_liveliness(self) -> list[str]:
+        """The robots forgotten by forget_liveliness that no liveliness news came for since."""
+        names = sorted(n for n in self._unsettled if self.robots[n].alive is None)
+        self._unsettled.clear()
+        return names
+
     def on_info(self, key: str, payload: bytes) -> str | None:
         """Take the reply of a robot's `info` queryable (a JSON object)."""
         parsed = self._accepts(key)
@@ -178,7 +194,7 @@ class MonitorModel:
         lines: list[str] = []
         for name in sorted(self.robots):
             try:
-                lines.extend(_render_robot(self.robots[name], now))
+                lines.extend(_render_robot(self.robots[name], now, self.link_lost))
             except (TypeError, ValueError, KeyError, AttributeError, OverflowError):
                 lines.append(f"{name}: (unreadable message fields)")
             lines.append("")
@@ -195,7 +211,8 @@ class MonitorModel:
             loop = view.last_loop or {}
             try:
                 parts.append(
-                    f"{name} {_alive_word(view.alive)} cmd {view.cmd_rate_hz(now):.0f} Hz "
+                    f"{name} {_alive_word(view.alive, self.link_lost)} "
+                    f"cmd {view.cmd_rate_hz(now):.0f} Hz "
                     f"lateness p99 {_num(loop.get('lateness_p99_us'), '.0f')} µs "
                     f"overruns {_num(loop.get('overruns'), 'd')} faults {view.faults}"
                 )
@@ -211,7 +228,9 @@ def printable(text: str) -> str:
     return text.translate(_ESCAPED)
 
 
-def _alive_word(alive: bool | None) -> str:
+def _alive_word(alive: bool | None, link_lost: bool = False) -> str:
+    if link_lost and alive is not False:
+        return "UNKNOWN (connection lost)"
     if alive is None:
         return "?"
     return "ALIVE" if alive else "GONE"
@@ -256,8 +275,8 @@ def _range(values: list[float], unit: str) -> str:
     return f"{low:.1f}{unit}" if low == high else f"{low:.1f}–{high:.1f}{unit}"
 
 
-def _render_robot(view: RobotView, now: int) -> list[str]:
-    lines = [f"robot {view.name}  {_alive_word(view.alive)}{_info_text(view.info)}"]
+def _render_robot(view: RobotView, now: int, link_lost: bool = False) -> list[str]:
+    lines = [f"robot {view.name}  {_alive_word(view.alive, link_lost)}{_info_text(view.info)}"]
     if view.last_rx_ns and now - view.last_rx_ns > STALE_AFTER_NS:
         lines.append(f"  no data for {(now - view.last_rx_ns) / 1e9:.0f} s")
     cmd = view.last_cmd

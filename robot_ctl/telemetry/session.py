@@ -26,6 +26,7 @@ import os
 import re
 import socket
 import tempfile
+import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -42,6 +43,10 @@ CONFIG_FLAG = "--zenoh-config"
 AUTH_FLAG = "--auth"
 MODES = ("peer", "client", "router")
 Role = Literal["robot", "viewer", "router"]
+# How long opening a link may take (zenoh's transport/unicast/open_timeout; its 10 s default
+# held a monitor 10 s at an endpoint that accepts TCP and never answers zenoh). A zenoh
+# handshake takes milliseconds on a lab network.
+OPEN_TIMEOUT_S = 2.0
 
 _HOST_PORT_PROTOCOLS = {"tcp", "udp", "tls", "quic", "ws"}
 _OTHER_PROTOCOLS = {"unixsock-stream", "unixpipe", "serial", "vsock"}
@@ -226,6 +231,12 @@ def make_config(
         config = zenoh.Config()
         _insert(config, "scouting/multicast/enabled", False, "scouting/multicast/enabled")
         _insert(config, "scouting/gossip/enabled", False, "scouting/gossip/enabled")
+        _insert(
+            config,
+            "transport/unicast/open_timeout",
+            round(OPEN_TIMEOUT_S * 1000),
+            "transport/unicast/open_timeout",
+        )
         if listen_list is None:
             listen_list = [] if connect_list else [DEFAULT_ENDPOINT]
         if connect_list is None:
@@ -340,15 +351,25 @@ def tcp_listener_at(endpoint: str, timeout_s: float = 0.5) -> bool | None:
         return False
 
 
-def unreachable_reason(connect: Sequence[str], has_credentials: bool = False) -> str:
-    """Why a client could not open towards `connect`, probed per tcp endpoint: nothing listens,
-    or something listens and refused the session (credentials of a router with --auth)."""
+def unreachable_reason(
+    connect: Sequence[str], has_credentials: bool = False, timed_out_s: float | None = None
+) -> str:
+    """Why a client could not open towards `connect`, probed per tcp endpoint: nothing listens;
+    something listens but did not answer as zenoh within `timed_out_s` seconds (the open waited
+    that long: another program, or a stopped process); or it refused the session quickly
+    (credentials of a router with --auth)."""
     answering = [e for e in connect if tcp_listener_at(e)]
     if not answering:
         where = ", ".join(connect) or "nothing"
         return (
             f"nothing accepts connections on {where}: start robotctl run or robotctl router "
             "there, or fix the endpoint"
+        )
+    if timed_out_s is not None:
+        return (
+            f"{', '.join(answering)} accepts TCP connections but did not answer as zenoh within "
+            f"{timed_out_s:g} s: is a robotctl run or router listening there, or another "
+            "program (or a stopped one)? Fix the endpoint"
         )
     creds = (
         "check the user/password in your --zenoh-config file"
@@ -367,7 +388,16 @@ def has_credentials(config: zenoh.Config) -> bool:
         return False
 
 
-def _open_error(config: zenoh.Config, err: BaseException) -> UsageError:
+def open_timeout_s(config: zenoh.Config) -> float:
+    """How long the config lets zenoh open a link (transport/unicast/open_timeout, s)."""
+    try:
+        return float(json.loads(config.get_json("transport/unicast/open_timeout"))) / 1000
+    except (zenoh.ZError, ValueError, TypeError):
+        return 10.0  # zenoh's default
+
+
+def _open_error(config: zenoh.Config, err: BaseException, waited_s: float) -> UsageError:
+    """The error for a failed zenoh.open that took `waited_s` seconds."""
     text = short_zenoh_error(err)
     listen = ", ".join(endpoints(config, "listen")) or "nothing"
     connect_list = endpoints(config, "connect")
@@ -378,7 +408,10 @@ def _open_error(config: zenoh.Config, err: BaseException) -> UsageError:
             f"{LISTEN_FLAG} with a free port, or {CONNECT_FLAG} to join the running one"
         )
     elif "unable to connect" in text.lower():
-        fix = unreachable_reason(connect_list, has_credentials(config))
+        limit = open_timeout_s(config)
+        # A refusal (credentials) comes at once; an endpoint that never answers takes the limit.
+        timed_out = limit if waited_s >= 0.8 * limit else None
+        fix = unreachable_reason(connect_list, has_credentials(config), timed_out)
     else:
         fix = f"check {LISTEN_FLAG} / {CONNECT_FLAG} / {CONFIG_FLAG}"
     return UsageError(
@@ -450,6 +483,7 @@ def open_session(
     cannot open the session: an address in use, an unreachable endpoint in client mode, a bad
     config; ConfigError for a bad auth file.
     """
+    began = time.monotonic()
     try:
         if auth_file is None:
             session = zenoh.open(config)
@@ -463,7 +497,7 @@ def open_session(
                 _insert(config, "transport/auth/usrpwd/dictionary_file", str(dictionary), AUTH_FLAG)
                 session = zenoh.open(config)
     except zenoh.ZError as err:
-        raise _open_error(config, err) from err
+        raise _open_error(config, err, time.monotonic() - began) from err
     try:
         yield session
     finally:
