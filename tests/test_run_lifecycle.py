@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import bisect
 import contextlib
+import itertools
 import json
 import threading
 import time
@@ -130,6 +131,21 @@ def test_completed_trial_runs_the_gait_then_rests_with_torque_off() -> None:
     stop = sink.events("stop")[-1]
     assert stop["reason"] == "completed" and stop["detail"]["exit_code"] == 0
     assert sink.of("loop") and sink.of("state")
+
+
+def test_loop_statistics_come_every_fifth_of_a_second_of_ticks() -> None:
+    """Timed off the clock, a tick a little early after a late one missed the 0.2 s mark:
+    at 50 Hz the messages came every 10 or 11 ticks (4.7 Hz, not 5)."""
+    sink = Collector()
+    with LoopbackBus(ids=ROBOT.all_servo_ids()) as bus:
+        result = TrialRunner(bus, plan(hz=50.0, cycles=3.0), sink).run()
+    assert result.exit_code is ExitCode.OK, result.summary_lines()
+    loops = sink.of("loop")[:-1]  # the last one comes at the end of the gait, whenever it is
+    steps = [
+        (b["ticks"] - a["ticks"]) + (b["skipped_ticks"] - a["skipped_ticks"])
+        for a, b in itertools.pairwise(loops)
+    ]
+    assert len(steps) >= 13 and set(steps) == {10}, steps
 
 
 def test_ramp_in_starts_from_the_present_pose_and_is_speed_limited() -> None:

@@ -39,7 +39,13 @@ def feed_run(model: MonitorModel, robot: str = "n8", hz: int = 200) -> int:
     )
     for tick in range(hz):
         t += S // hz
-        body = {"tick": tick, "phase": 0.5, "cycle": 1.25, "goal_rad": [math.radians(10.0), 0.0]}
+        body = {
+            "mode": "gait",
+            "tick": tick,
+            "phase": 0.5,
+            "cycle": 1.25,
+            "goal_rad": [math.radians(10.0), 0.0],
+        }
         model.on_sample(f"robotctl/{robot}/cmd", messages.encode("cmd", body), t)
     loop = {
         "ticks": hz,
@@ -75,7 +81,7 @@ def test_view_shows_rate_lateness_overruns_commands_state_and_faults() -> None:
     assert view.faults == 1
     text = "\n".join(model.render(t))
     assert "robot n8  ALIVE" in text and "gait body60" in text
-    assert "rx  200.0 Hz" in text and "tick 199" in text
+    assert "cmd   gait  rx  200.0 Hz" in text and "tick 199" in text  # ramps show their mode
     assert "+10.0 +0.0" in text  # goal in degrees
     assert "p99 42" in text and "overruns 3" in text and "skipped 5" in text
     assert "bus failures 1" in text

@@ -19,7 +19,6 @@ Units inside are SI (m, kg, rad, rad/s); the YAML uses degrees only in keys endi
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -28,6 +27,7 @@ from robot_ctl.config.validate import Node, load_yaml_document
 from robot_ctl.errors import ConfigError
 from robot_ctl.hal.control_table import MAX_ID
 from robot_ctl.hal.units import RAD_PER_TICK, TICKS_PER_REV_RANGE
+from robot_ctl.telemetry import keys
 
 MIN_MODULES = 3
 MAX_MODULES = 8
@@ -37,7 +37,6 @@ MAX_SERVO_SPEED_DEG_S = 684.0
 """Moving Speed's ceiling, 114 rpm, in degrees per second: the most a joint's speed limit may
 allow (the motor itself turns at most 59 rpm, `robot_ctl.hal.units.RATED_NO_LOAD_RPM`: a gait
 asking more runs with a warning that the joints will lag)."""
-_NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 _JOINT_KEYS = ("servo_id", "zero_offset_ticks", "direction", "min_ticks", "max_ticks")
 MIN_ROBOT_MASS_KG = 0.01  # the whole robot; lighter, the model's torques lose their digits
@@ -251,9 +250,9 @@ def load_robot(path: str | Path) -> RobotConfig:
     top.mapping(_TOP_REQUIRED, _TOP_OPTIONAL)
     name_node = top.child("name")
     name = name_node.string("give the robot a short name, e.g. `name: centipede-n6`")
-    if not _NAME_PATTERN.match(name):
+    if not keys.is_valid_robot_name(name):
         raise name_node.error(
-            "robot names become zenoh keys (robotctl/<name>/cmd): letters, digits, _ . - only",
+            f"robot names become zenoh keys (robotctl/<name>/cmd): {keys.ROBOT_NAME_RULE}",
             "rename it, e.g. `name: centipede-n6`",
         )
     n_node = top.child("n_modules")

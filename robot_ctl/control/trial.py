@@ -59,7 +59,7 @@ Sink = Callable[[str, bytes, int], None]
 A sink that can no longer deliver (the recording process died) raises a RobotCtlError once: the
 trial then stops safely with that error's exit code."""
 
-LOOP_MESSAGE_PERIOD_NS = 200_000_000  # `loop` statistics at 5 Hz
+LOOP_MESSAGE_PERIOD_S = 0.2  # `loop` statistics at 5 Hz
 READBACK_MARGIN_NS = 1_000_000  # start no servo read later than this before the next deadline
 READBACK_MAX_GAP_NS = 100_000_000
 """Read one servo at least this often (ns), even when the tick leaves no time for it (at 1 kHz
@@ -454,7 +454,10 @@ class TrialRunner:
         total = plan.run_ticks
         sched = FixedRateScheduler(plan.hz, overrun_limit=plan.overrun_limit)
         self._sched = self._gait_sched = sched
-        last_loop_msg = 0
+        # Counted in ticks, not read off the clock: a tick a little early after a late one
+        # missed the 0.2 s mark and the message came a tick later (4.7 Hz at 50 Hz).
+        loop_every = max(1, round(plan.hz * LOOP_MESSAGE_PERIOD_S))
+        next_loop_msg = 0
         if self._stop_request is not None:
             return
         for tick in sched.ticks():
@@ -466,8 +469,8 @@ class TrialRunner:
             self.gait_tick(index, tick.deadline_ns, sched)
             self._gait_ticks = index
             self._readback(sched, tick.index)
-            if tick.t_ns - last_loop_msg >= LOOP_MESSAGE_PERIOD_NS:
-                last_loop_msg = tick.t_ns
+            if tick.index >= next_loop_msg:
+                next_loop_msg = tick.index + loop_every
                 self._publish_loop(sched)
             if sched.sustained_overrun():
                 raise _Stop(

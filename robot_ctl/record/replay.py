@@ -87,7 +87,7 @@ def robot_name(metadata: dict[str, dict[str, str]], override: str | None = None)
     if override is not None and not keys.is_valid_robot_name(override):  # a bad flag, not file
         raise UsageError(
             f"--robot {override!r} cannot be used in a zenoh key",
-            "give a plain robot name with --robot NAME (letters, digits, _ - .)",
+            f"give a plain robot name with --robot NAME ({keys.ROBOT_NAME_RULE})",
         )
     trial = metadata.get(TRIAL_METADATA, {})
     name = override or trial.get("robot_name") or trial.get("robot")
@@ -99,7 +99,7 @@ def robot_name(metadata: dict[str, dict[str, str]], override: str | None = None)
     if not keys.is_valid_robot_name(name):
         raise DataError(
             f"robot name {name!r} cannot be used in a zenoh key",
-            "give a plain robot name with --robot NAME (letters, digits, _ - .)",
+            f"give a plain robot name with --robot NAME ({keys.ROBOT_NAME_RULE})",
         )
     return name
 

@@ -16,6 +16,7 @@ ROOT = "robotctl"
 ALIVE = "alive"
 INFO = "info"
 _ROBOT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
+ROBOT_NAME_RULE = "1-64 letters, digits, '_', '-' or '.', starting with a letter or digit"
 
 
 def is_valid_robot_name(name: str) -> bool:
@@ -29,8 +30,7 @@ def validate_robot_name(name: str, what: str = "robot name") -> str:
     if not is_valid_robot_name(name):
         raise UsageError(
             f"{what} {name!r} cannot be used in a zenoh key",
-            fix="use 1-64 letters, digits, '_', '-' or '.', starting with a letter or digit "
-            "(e.g. centipede_n8)",
+            fix=f"use {ROBOT_NAME_RULE} (e.g. centipede_n8)",
         )
     return name
 

@@ -281,8 +281,10 @@ def _render_robot(view: RobotView, now: int, link_lost: bool = False) -> list[st
         lines.append(f"  no data for {(now - view.last_rx_ns) / 1e9:.0f} s")
     cmd = view.last_cmd
     if cmd is not None:
+        mode = cmd.get("mode")
         lines.append(
-            f"  cmd   rx {view.cmd_rate_hz(now):6.1f} Hz  tick {_num(cmd.get('tick'), 'd')}  "
+            f"  cmd   {mode + '  ' if isinstance(mode, str) else ''}"
+            f"rx {view.cmd_rate_hz(now):6.1f} Hz  tick {_num(cmd.get('tick'), 'd')}  "
             f"cycle {_num(cmd.get('cycle'), '.2f')}  phase {_num(cmd.get('phase'), '.2f')} rad"
         )
         lines.append(f"  goal  [deg] {_deg(cmd.get('goal_rad'))}")
