@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import random
 import statistics
 
@@ -101,6 +102,41 @@ def test_without_frequency_there_is_no_estimate_until_serverinfo() -> None:
     assert sync.estimate is not None
     with pytest.raises(ValueError):
         sync.set_frequency(0)
+
+
+def test_a_better_echo_moves_the_frame_times_gradually_not_in_a_step() -> None:
+    """Echoes of 8 ms RTT on a loaded host put the fit 4 ms off; when a fast echo came the
+    frame times stepped by 4 ms, and `info` counted a mocap time gap that was not there."""
+    sync = ClockSync(FREQUENCY)
+    offset_s = 42.0  # server time = controller time + 42 s
+    period_ns = 10**9 / 360
+    t = START_NS
+    for k in range(4):  # slow echoes: out 7.9 ms, back 0.1 ms: midpoint 3.9 ms late
+        send = t + k * 250_000_000
+        sync.add_echo(send, server_ticks(send + 7_900_000, offset_s, 0.0), send + 8_000_000)
+    fast_at = START_NS + 1_100_000_000
+    times = []
+    for i in range(1080):  # 3 s of frames, each mapped as it arrives
+        exposed = START_NS + 1_000_000_000 + i * period_ns
+        echo_at = fast_at + round((exposed - fast_at) / 250e6) * 250_000_000
+        if exposed >= fast_at - period_ns / 2 and abs(exposed - echo_at) < period_ns / 2:
+            # 50 µs echoes from here on, every 0.25 s: the truth
+            sync.add_echo(echo_at, server_ticks(echo_at + 25_000, offset_s, 0.0), echo_at + 50_000)
+        times.append(sync.controller_ns(server_ticks(exposed, offset_s, 0.0)) - exposed)
+    errors_ms = [e / 1e6 for e in times]
+    assert errors_ms[0] < -3.5, "the slow echoes put the fit about 4 ms early"
+    steps = [abs(b - a) for a, b in itertools.pairwise(errors_ms)]
+    # 1 % slew, plus the new fit's own skew while its echoes span only a second.
+    assert max(steps) < 0.02 * period_ns / 1e6, max(steps)
+    assert abs(errors_ms[-1]) < 0.05, errors_ms[-1]  # slewed in (4 ms at 1 % take 0.4 s)
+    # A server clock that jumped is no slow error: it is followed at once (two echoes agree).
+    jump_at = fast_at + 2_600_000_000
+    for k in range(2):
+        send = jump_at + k * 100_000_000
+        sync.add_echo(send, server_ticks(send + 25_000, offset_s + 60.0, 0.0), send + 50_000)
+    later = jump_at + 200_000_000
+    error_ns = sync.controller_ns(server_ticks(later, offset_s + 60.0, 0.0)) - later
+    assert abs(error_ns) < 100_000 and sync.clock_jumps == 1
 
 
 def frame_with_stamps(mid: int | None, transmit: int | None) -> FrameOfData:

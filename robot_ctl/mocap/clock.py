@@ -22,6 +22,7 @@ camera frame period per frame number), it keeps its mapped time.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -35,6 +36,12 @@ MAX_FRAME_AGE_S = 2.0  # a frame exposed longer than this before it arrived is a
 FUTURE_SLACK_NS = 20_000_000  # a frame mapped this far after its arrival is a wrong mapping
 MAX_FRAME_PERIOD_S = 0.1  # the frame line's period: at least 10 FPS ...
 MIN_FRAME_PERIOD_S = 1e-4  # ... and at most 10000 FPS
+# A refit moves the mapping by up to half the RTT of the echoes it had (milliseconds on a loaded
+# host): stepped, it put false gaps between frames. The move is slewed in instead, at this rate
+# (frame intervals stretch or shrink by at most 1 %; 5 ms take 0.5 s), unless it is larger than
+# MAX_SLEW_NS (then a step: the old fit was wrong, not noisy).
+SLEW_RATE = 0.01
+MAX_SLEW_NS = 20_000_000
 MidExposureMethod = Literal["echo", "latency", "receive"]
 
 
@@ -72,7 +79,9 @@ class ClockEstimate:
 
     `skew` is dimensionless (server seconds per controller second − 1), `offset_s` the server
     time at controller time 0, `uncertainty_ns` half the best RTT used (the bound of the error of
-    one sample), `residual_ns` the RMS residual of the fit.
+    one sample), `residual_ns` the RMS residual of the fit. `slew_ns` is what is added to the
+    fitted mapping at controller time `slew_at_ns` (the previous fit's mapping there, so a
+    refit does not step); it shrinks by SLEW_RATE per ns away from that time.
     """
 
     frequency_hz: float
@@ -82,6 +91,8 @@ class ClockEstimate:
     samples_used: int
     uncertainty_ns: float
     residual_ns: float
+    slew_ns: int = 0
+    slew_at_ns: int = 0
 
     @property
     def skew(self) -> float:
@@ -96,7 +107,24 @@ class ClockEstimate:
     def controller_ns(self, ticks: int) -> int:
         """The controller monotonic time (ns) at which the server clock read `ticks`."""
         server_ns = (ticks - self.reference_ticks) * NS_PER_S / self.frequency_hz
-        return self.reference_ns + round(server_ns / self.slope)
+        fitted = self.reference_ns + round(server_ns / self.slope)
+        if self.slew_ns:
+            left = abs(self.slew_ns) - SLEW_RATE * abs(fitted - self.slew_at_ns)
+            if left > 0:
+                return fitted + round(math.copysign(left, self.slew_ns))
+        return fitted
+
+    def slewed_from(self, previous: ClockEstimate, at_ns: int) -> ClockEstimate:
+        """This fit, joined without a step to `previous` at controller time `at_ns` (ns): the
+        difference is slewed in at SLEW_RATE, or stepped when above MAX_SLEW_NS."""
+        if previous.frequency_hz != self.frequency_hz:
+            return self
+        ticks = self.server_ticks(at_ns)
+        fitted = self.controller_ns(ticks)
+        difference = previous.controller_ns(ticks) - fitted
+        if difference == 0 or abs(difference) > MAX_SLEW_NS:
+            return self
+        return dataclasses.replace(self, slew_ns=difference, slew_at_ns=fitted)
 
     def server_ticks(self, controller_ns: int) -> int:
         """The server clock reading (ticks) at controller monotonic time `controller_ns`."""
@@ -189,7 +217,10 @@ class ClockSync:
             return sample
         self._jump = None
         if self._add_to_bucket(sample):
-            self._estimate = self._fit()
+            fitted, previous = self._fit(), self._estimate
+            if fitted is not None and previous is not None:
+                fitted = fitted.slewed_from(previous, sample.client_receive_ns)
+            self._estimate = fitted
         return sample
 
     def _off_the_fit(self, sample: EchoSample) -> bool:
