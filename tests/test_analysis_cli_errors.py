@@ -178,11 +178,15 @@ def test_without_a_step_length_the_report_is_written_and_the_exit_is_8(
     stale = tmp_path / "stale.mcap"
     write_synthetic_trial(stale, SyntheticSpec(gait="body60", stale=((0.5, 7.0),)))
     gaps = tmp_path / "gaps.mcap"
-    write_synthetic_trial(gaps, SyntheticSpec(gait="body60", gaps=((0.5, 7.0),)))
+    ends = ((1.8, 2.2), (3.8, 4.2), (5.8, 6.2))  # every cycle end is inside a gap
+    write_synthetic_trial(gaps, SyntheticSpec(gait="body60", gaps=ends))
+    cut = tmp_path / "cut.mcap"  # the mocap stops inside the first cycle: nothing to bridge
+    write_synthetic_trial(cut, SyntheticSpec(gait="body60", gaps=((0.5, 99.0),)))
     out = tmp_path / "out"
     for path, cause, fix in (
         (stale, "mocap frames are stale repeats", "the mocap stream re-sent old frames"),
         (gaps, "mocap gaps at the cycle ends", "--max-gap-ms"),
+        (cut, "mocap frames end 0.50 s into the gait: no whole cycle", "nothing to bridge"),
     ):
         code, text, err = _run(
             ["analyze", str(path), "--no-plots", "--out", str(out), "--json"], capsys

@@ -21,7 +21,7 @@ import numpy as np
 from robot_ctl.analysis import cycles as cycles_mod
 from robot_ctl.analysis import joints as joints_mod
 from robot_ctl.analysis import slip as slip_mod
-from robot_ctl.analysis.cycles import Cycles, segment_cycles
+from robot_ctl.analysis.cycles import MOCAP_ENDS, MOCAP_STARTS, Cycles, segment_cycles
 from robot_ctl.analysis.markers import MarkerMap
 from robot_ctl.analysis.memory import release_free_memory
 from robot_ctl.analysis.prediction import ModelPrediction, predict
@@ -292,6 +292,24 @@ def no_step_error(analysis: TrialAnalysis) -> DataError | None:
         fix = (
             "check that Motive tracked every module marker and the marker map "
             f"({trial.marker_map.source}; --markers ID1,...,IDn), then record again"
+        )
+    elif all(r.startswith((MOCAP_ENDS, MOCAP_STARTS)) for r in cycles.reason if r):
+        edges = [
+            f"{which} {t:.2f} s into the gait"
+            for which, t, prefix in (
+                ("start", track.t[0], MOCAP_STARTS),
+                ("end", track.t[-1], MOCAP_ENDS),
+            )
+            if any(r.startswith(prefix) for r in cycles.reason)
+        ]
+        cause = (
+            f"the recording's mocap frames {' and '.join(edges)}: no whole cycle has them at "
+            "both ends"
+        )
+        fix = (
+            "nothing to bridge: the mocap stream started late or stopped early, or the "
+            "recording was cut (`robotctl info FILE` says which); record again and let the "
+            "trial run its cycles"
         )
     else:
         cause = "mocap gaps at the cycle ends"

@@ -36,6 +36,10 @@ REL_TOL = 0.10
 ABS_TOL_BL = 0.01
 
 
+MOCAP_ENDS = "the mocap frames end"  # a cycle reason: the recording's mocap stops inside it
+MOCAP_STARTS = "the mocap frames start"
+
+
 @dataclass(frozen=True)
 class Cycles:
     """Complete gait cycles of a trial (K of them) and the transient / limit-cycle split.
@@ -119,7 +123,11 @@ def segment_cycles(
     lateral = u[:, 0] * displacement[:, 1] - u[:, 1] * displacement[:, 0]
     reasons = []
     for k in range(count):
-        if not np.isfinite(cog_start[k]).all() or not np.isfinite(cog_end[k]).all():
+        if track.t.size and t_end[k] > track.t[-1] + max_gap_s:
+            reasons.append(f"{MOCAP_ENDS} {t_end[k] - track.t[-1]:.2f} s before the cycle does")
+        elif track.t.size and t_start[k] < track.t[0] - max_gap_s:
+            reasons.append(f"{MOCAP_STARTS} {track.t[0] - t_start[k]:.2f} s after the cycle does")
+        elif not np.isfinite(cog_start[k]).all() or not np.isfinite(cog_end[k]).all():
             reasons.append("no CoG at a cycle end (mocap gap or too few markers)")
         elif coverage[k] < MIN_COVERAGE:
             reasons.append(f"only {100 * coverage[k]:.0f}% of the cycle has mocap poses")
