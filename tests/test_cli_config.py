@@ -116,8 +116,9 @@ def test_check_with_gait_refuses_waves_the_robot_cannot_show(
 def test_check_with_gait_says_what_run_would_say(capsys: pytest.CaptureFixture[str]) -> None:
     """The same --freq range as `run`, and `run`'s warning when a joint cannot keep up."""
     assert main(["config", "check", "--gait", "body60", "--freq", "1.5"]) == ExitCode.OK
-    out = capsys.readouterr().out
-    assert "warning: gait body60 at 1.5 Hz" in out and "at most 0.939 Hz keeps up" in out, out
+    out, err = capsys.readouterr()
+    assert "warning: gait body60 at 1.5 Hz" in err and "at most 0.939 Hz keeps up" in err, err
+    assert "warning" not in out and "OK" in out, "warnings go to stderr, as run gives them"
     for freq in ("6", "0.0009"):
         assert main(["config", "check", "--gait", "body60", "--freq", freq]) == ExitCode.USAGE
         assert "outside 0.001..5" in capsys.readouterr().err
@@ -127,10 +128,10 @@ def test_check_with_gait_and_mu_warns_of_the_servo_torque_as_run_does(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     assert main(["config", "check", "--gait", "body60", "--mu", "0.5"]) == ExitCode.OK
-    out = capsys.readouterr().out
-    assert "warning: gait body60 on a floor of mu 0.5 asks module 4 body (servo 10)" in out, out
+    err = capsys.readouterr().err
+    assert "warning: gait body60 on a floor of mu 0.5 asks module 4 body (servo 10)" in err, err
     assert main(["config", "check", "--gait", "body60", "--mu", "0.3"]) == ExitCode.OK
-    assert "N·m" not in capsys.readouterr().out
+    assert "N·m" not in capsys.readouterr().err
     for argv, message in (
         (["--mu", "0.5"], "--mu needs --gait"),
         (["--gait", "body60", "--mu", "0"], "--mu 0 is outside [0.001, 10]"),

@@ -96,8 +96,10 @@ def check_command(args: argparse.Namespace) -> int:
             print(_firmware_summary(load_firmware(path)))
             continue
         robot = load_robot(path)
-        gait_text = (
-            _gait_summary(robot, gait, args.gait, args.freq, args.mu) if gait is not None else None
+        gait_text, gait_warnings = (
+            _gait_summary(robot, gait, args.gait, args.freq, args.mu)
+            if gait is not None
+            else (None, [])
         )
         print(f"{path}: OK")  # only once the gait, if any, passed too: no OK before a refusal
         print(robot.summary())
@@ -111,6 +113,8 @@ def check_command(args: argparse.Namespace) -> int:
             )
         if gait_text is not None:
             print(gait_text)
+        for warning in gait_warnings:  # on stderr, as run gives them and as the id warning above
+            print(f"warning: {warning}", file=sys.stderr)
     return ExitCode.OK
 
 
@@ -128,8 +132,8 @@ def _gait_summary(
     gait_arg: str,
     freq_hz: float | None,
     mu: float | None,
-) -> str:
-    """The gait's safety summary on `robot`, with `run`'s warnings: joint speed at `freq_hz`
+) -> tuple[str, list[str]]:
+    """The gait's safety summary on `robot`, and `run`'s warnings: joint speed at `freq_hz`
     (cycles/s) and servo torque on a floor of friction `mu`, each when given (`gait_arg`: the
     --gait value, named in the torque warning's command)."""
     from robot_ctl.control.safety import check_gait, servo_load_warning, servo_speed_warning
@@ -141,4 +145,4 @@ def _gait_summary(
         servo_speed_warning(report, freq_hz) if freq_hz is not None else None,
         servo_load_warning(robot, params, mu, gait_arg=gait_arg) if mu is not None else None,
     ]
-    return report.summary() + "".join(f"\nwarning: {w}" for w in warnings if w)
+    return report.summary(), [w for w in warnings if w]
