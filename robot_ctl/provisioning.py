@@ -292,6 +292,7 @@ def plan_apply(
     restored = restore_status_replies(bus, robot, ids)
     todo = diff(bus, robot, firmware, areas, ids)
     refuse_locked(bus, robot, write_plan(todo), [*earlier, *restored])
+    refuse_torque_on(bus, robot, write_plan(todo), [*earlier, *restored])
     return ApplyPlan(restored, todo)
 
 
@@ -312,17 +313,51 @@ def refuse_locked(
     locked = [i for i in eeprom_servos if retrying(partial(bus.read, i, "lock"))]
     if not locked:
         return
-    labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in locked)
-    written = (
+    raise EEPROMLocked(
+        f"servo(s) {_labels(robot, locked)} have their EEPROM locked (Lock = 1); "
+        f"{_nothing_written(restored)}",
+        "power-cycle the robot (Lock clears only at power-off), then apply again",
+    )
+
+
+class TorqueOn(ConfigError):
+    """Servos with EEPROM items to write hold torque (changed angle limits could move them)."""
+
+
+def refuse_torque_on(
+    bus: ServoBus,
+    robot: RobotConfig,
+    plan: Sequence[SettingDiff],
+    restored: Sequence[SettingDiff] = (),
+) -> None:
+    """Raise TorqueOn (a ConfigError) naming every servo with an EEPROM item in `plan` whose
+    Torque Enable is 1: angle limits changed under torque can move a joint (both 0 is wheel
+    mode, where Moving Speed turns it), and the e-manual writes EEPROM with torque off.
+    `restored`: what was written before the check, named in the account."""
+    eeprom_servos = sorted({e.servo_id for e in plan if e.area == "EEPROM"})
+    holding = [i for i in eeprom_servos if retrying(partial(bus.read, i, "torque_enable"))]
+    if not holding:
+        return
+    raise TorqueOn(
+        f"servo(s) {_labels(robot, holding)} have torque on, and EEPROM settings are written "
+        "with torque off only (angle limits changed under torque can move a joint); "
+        f"{_nothing_written(restored)}",
+        "power-cycle the robot (torque is off at power-on; `robotctl run --keep-torque` "
+        "leaves it on), then apply again",
+    )
+
+
+def _labels(robot: RobotConfig, ids: Iterable[int]) -> str:
+    return ", ".join(f"{i} ({_joint_name(robot, i)})" for i in ids)
+
+
+def _nothing_written(restored: Sequence[SettingDiff]) -> str:
+    if not restored:
+        return "nothing was written"
+    return (
         "nothing was written but Status Return Level 2 to servo(s) "
         + _ids_text(e.servo_id for e in restored)
         + " (so that they answer)"
-        if restored
-        else "nothing was written"
-    )
-    raise EEPROMLocked(
-        f"servo(s) {labels} have their EEPROM locked (Lock = 1); {written}",
-        "power-cycle the robot (Lock clears only at power-off), then apply again",
     )
 
 

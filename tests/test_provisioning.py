@@ -161,6 +161,23 @@ def test_locked_eeprom_is_refused_with_the_fix() -> None:
         assert bus.writes == []  # checked before the first write: no servo got one
 
 
+def test_eeprom_writes_to_servos_holding_torque_are_refused_before_any_write() -> None:
+    """After `run --keep-torque` the joints hold: new angle limits written under torque could
+    move one (both 0 is wheel mode), so nothing is written and the servos are named."""
+    holding = {"torque_enable": 1, "punch": 64}  # punch: a RAM setting to write
+    with fresh_bus(**{"3": holding, "7": {"torque_enable": 1}}) as bus:
+        with pytest.raises(provisioning.TorqueOn) as err:
+            provisioning.apply(bus, ROBOT, FIRMWARE)
+        assert err.value.exit_code == ExitCode.CONFIG
+        assert "servo(s) 3 (m1.retract), 7 (m3.body) have torque on" in err.value.message
+        assert "nothing was written" in err.value.message
+        assert "--keep-torque" in err.value.fix and "power-cycle" in err.value.fix
+        assert bus.writes == []
+        # RAM settings alone are written under torque, as a run does.
+        ram = provisioning.apply(bus, ROBOT, FIRMWARE, areas=("RAM",))
+        assert [(e.servo_id, e.item) for e in ram] == [(3, "punch")]
+
+
 def test_set_id_renumbers_a_new_servo_and_refuses_collisions() -> None:
     servos = {i: AX12AServo(i) for i in [1, *ROBOT.all_servo_ids()]}  # id 1: a new servo
     with CountingBus(LoopbackBus(servos=servos)) as bus:

@@ -208,7 +208,7 @@ def _apply_all(
         try:
             with open_bus(args, rate) as bus:
                 plans[rate] = provisioning.plan_apply(bus, robot, firmware, areas, ids, restored)
-        except provisioning.EEPROMLocked:
+        except (provisioning.EEPROMLocked, provisioning.TorqueOn):
             raise  # its account names the restores already made
         except (RobotCtlError, KeyboardInterrupt) as err:
             if not restored:
