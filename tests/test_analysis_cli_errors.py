@@ -182,11 +182,14 @@ def test_without_a_step_length_the_report_is_written_and_the_exit_is_8(
     write_synthetic_trial(gaps, SyntheticSpec(gait="body60", gaps=ends))
     cut = tmp_path / "cut.mcap"  # the mocap stops inside the first cycle: nothing to bridge
     write_synthetic_trial(cut, SyntheticSpec(gait="body60", gaps=((0.5, 99.0),)))
+    edge = tmp_path / "edge.mcap"  # it stops 20 ms (< --max-gap-ms 50) before cycle 0 ends
+    write_synthetic_trial(edge, SyntheticSpec(gait="body60", gaps=((1.98, 99.0),)))
     out = tmp_path / "out"
     for path, cause, fix in (
         (stale, "mocap frames are stale repeats", "the mocap stream re-sent old frames"),
         (gaps, "mocap gaps at the cycle ends", "--max-gap-ms"),
         (cut, "mocap frames end 0.50 s into the gait: no whole cycle", "nothing to bridge"),
+        (edge, "mocap frames end 1.98 s into the gait: no whole cycle", "nothing to bridge"),
     ):
         code, text, err = _run(
             ["analyze", str(path), "--no-plots", "--out", str(out), "--json"], capsys

@@ -132,6 +132,11 @@ def test_check_with_gait_and_mu_warns_of_the_servo_torque_as_run_does(
     assert "warning: gait body60 on a floor of mu 0.5 asks module 4 body (servo 10)" in err, err
     assert main(["config", "check", "--gait", "body60", "--mu", "0.3"]) == ExitCode.OK
     assert "N·m" not in capsys.readouterr().err
+    n6, n8 = default_robot_path(6), default_robot_path(8)
+    argv = ["config", "check", str(n6), str(n8), "--gait", "body60", "--mu", "0.8"]
+    assert main(argv) == ExitCode.OK
+    err = capsys.readouterr().err
+    assert f"warning: {n6}: gait body60" in err and f"warning: {n8}: gait body60" in err, err
     for argv, message in (
         (["--mu", "0.5"], "--mu needs --gait"),
         (["--gait", "body60", "--mu", "0"], "--mu 0 is outside [0.001, 10]"),

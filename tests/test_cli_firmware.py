@@ -134,3 +134,22 @@ def test_verify_fix_repeats_the_settings_file_and_bus_flags_it_was_given(
     err = capsys.readouterr().err
     assert f"--firmware {settings}" in err and "--latency-ms 10" in err, err
     assert "EEPROM settings differ" in err and "RAM settings reset" not in err, err
+
+
+def test_dry_run_says_the_apply_would_be_refused_for_torque_and_ram_only_applies(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """After `run --keep-torque` a dry run listed the EEPROM writes and exited 0, and the real
+    apply then failed; `--area ram` said every servo matched when only EEPROM did not."""
+    with u2d2.lock:
+        u2d2.servos[7].memory[24] = 1  # Torque Enable: the joint holds
+    assert main(firmware("apply", u2d2.port_path, "--dry-run")) == ExitCode.CONFIG
+    out, err = capsys.readouterr()
+    assert "dry run: 44 settings differ" in out and "nothing was written" in out, out
+    assert "servo(s) 7 (m3.body) have torque on" in err, err
+    assert main(firmware("apply", u2d2.port_path, "--area", "ram")) == ExitCode.OK
+    out = capsys.readouterr().out
+    assert "nothing to write: the RAM settings of all 11 servos of centipede-n4 match" in out
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.CONFIG
+    assert "have torque on" in capsys.readouterr().err
+    assert u2d2.servos[7].memory[5] == 250  # nothing written: the factory return delay

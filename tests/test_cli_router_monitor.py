@@ -376,7 +376,7 @@ def test_a_router_lost_mid_run_is_named_by_run_and_monitor_and_both_reconnect(
     assert run.returncode == 0, run_err
     assert f"warning: lost the zenoh connection to {router_endpoint}" in run_err, run_err
     assert f"connected again to {router_endpoint} after" in run_err, run_err
-    assert "live telemetry had no zenoh connection for" in run_err, run_err
+    assert f"live telemetry had no zenoh connection to {router_endpoint} for" in run_err
     monitor_err = monitor.stderr()
     assert f"lost the connection to {router_endpoint}; still trying" in monitor_err, monitor_err
     assert f"connected again to {router_endpoint} after" in monitor_err, monitor_err

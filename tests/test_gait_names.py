@@ -152,6 +152,7 @@ def test_bad_values_name_the_file_and_key(tmp_path: Path, text: str, key: str) -
         ("name: " + "[" * 5000 + "\n", "nested too deeply"),
         ("xi: 1" + "0" * 400 + "\n", "is not a finite number"),  # an int beyond a double
         ("body_deg: 30\n\x00\x00", "not valid YAML"),
+        ("body_deg: 1e1\n", r"YAML reads it as text: write it as 1\.0e\+1"),
     ],
 )
 def test_malformed_files_are_config_errors(tmp_path: Path, text: str, words: str) -> None:

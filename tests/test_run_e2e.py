@@ -217,6 +217,8 @@ def test_run_without_a_bus_says_how_to_choose_one() -> None:
         (["--freq", "5e-324"], "--freq 4.94066e-324 is outside 0.001..5"),
         (["--zenoh-connect", "tcp/127.0.0.1:1"], "--no-telemetry with --zenoh-connect"),
         (["--mocap-sim", "0:0", "--mocap", "127.0.0.1"], "--mocap-sim with --mocap"),
+        (["--start", "1e15,0,0"], "--start 1e15,0,0 is outside ±1000 (m, m, deg)"),
+        (["--baud", "0"], "--baud only applies to the real bus"),
     ],
 )
 def test_a_trial_length_or_frequency_no_trial_can_have_is_a_usage_error(
@@ -377,7 +379,8 @@ def test_sigterm_during_the_start_up_is_exit_130_with_nothing_moved_and_no_file(
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == ExitCode.INTERRUPTED, (proc.returncode, out, err)
-    assert "interrupted" in err and "Traceback" not in err, err
+    assert "interrupted (SIGTERM) before the trial started: nothing moved" in err, err
+    assert "Traceback" not in err and "before it finished" not in err, err
     assert "ramp" not in out and list(tmp_path.glob("*.mcap")) == []
 
 
@@ -398,3 +401,41 @@ def test_a_run_told_to_connect_where_no_zenoh_answers_stops_before_motion_naming
     assert proc.returncode == ExitCode.USAGE, proc.stderr
     assert f"{endpoint} accepts TCP connections but did not answer as zenoh" in proc.stderr
     assert proc.stdout == "", "the trial never started"
+
+
+def test_a_run_that_listens_and_cannot_reach_its_router_says_only_that_route_is_missing(
+    tmp_path: Path,
+) -> None:
+    """A peer run opens without its --zenoh-connect endpoint; monitors on its own listen
+    endpoint still get everything, so the warning names the route that is missing."""
+    nobody = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.run(
+        robotctl(
+            *("run", "--sim", "--gait", "body60", "--hz", "50", "--duration", "6.5"),
+            *("--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--zenoh-connect", nobody),
+        ),
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == ExitCode.OK, proc.stderr
+    assert f"warning: not connected to {nobody} after 5 s (nothing accepts connections" in (
+        proc.stderr
+    )
+    assert f"reaches no monitor through {nobody} (those on this run's --zenoh-listen" in (
+        proc.stderr
+    )
+    assert f"no zenoh connection to {nobody} for" in proc.stderr
+    assert f"monitors through {nobody} missed that time" in proc.stderr
+
+
+def test_simulated_servos_slowed_by_servo_rpm_give_the_speed_warning(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """`--servo-rpm 10` halved the step without a word: the warning only knew the AX-12A."""
+    argv = ["run", "--sim", "--gait", "body60", "--servo-rpm", "10", "--cycles", "0.1"]
+    assert main([*argv, "--hz", "50", "--no-telemetry"]) == ExitCode.OK
+    err = capsys.readouterr().err
+    assert "more than the simulated servos turn (60 deg/s, 10 rpm)" in err, err
+    assert "at most 0.159 Hz keeps up" in err, err

@@ -146,6 +146,37 @@ def test_loop_statistics_come_every_fifth_of_a_second_of_ticks() -> None:
         for a, b in itertools.pairwise(loops)
     ]
     assert len(steps) >= 13 and set(steps) == {10}, steps
+    counts = [m["ticks"] for m in sink.of("loop")]
+    assert len(set(counts)) == len(counts), "the end's statistics were sent twice"
+
+
+def test_a_stop_asked_during_the_ramp_to_rest_lets_it_finish_and_a_second_skips_it() -> None:
+    """One Ctrl-C after the gait completed cut the ramp out: the robot went limp in the gait's
+    last pose (a servo at -48 degrees) instead of at rest."""
+    for requests in (1, 2):
+        sink = Collector()
+        with LoopbackBus(ids=ROBOT.all_servo_ids()) as bus:
+            runner = TrialRunner(bus, plan(cycles=1.0, ramp_speed_rad_s=1.0), sink)
+            thread, out = run_in_thread(runner)
+            deadline = time.monotonic() + 20
+            while not any(c["mode"] == "ramp_out" for c in sink.of("cmd")):
+                assert "result" not in out and time.monotonic() < deadline, out
+                time.sleep(0.005)
+            for _ in range(requests):
+                runner.request_stop("SIGINT")
+                time.sleep(0.05)
+            thread.join(20)
+        result = out["result"]
+        assert result.exit_code is ExitCode.OK, result.summary_lines()
+        last = np.asarray(sink.of("cmd")[-1]["goal_rad"])
+        if requests == 1:
+            np.testing.assert_allclose(last, 0.0, atol=1e-9)  # at rest
+            assert "completed (SIGINT during the ramp to rest: the ramp finished)" in (
+                result.reason
+            )
+        else:
+            assert np.abs(last).max() > 0.05, "the second request skips the rest of the ramp"
+            assert "the rest of the ramp was skipped at the second" in result.reason
 
 
 def test_ramp_in_starts_from_the_present_pose_and_is_speed_limited() -> None:

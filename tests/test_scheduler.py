@@ -250,6 +250,8 @@ def test_statistics_report_lateness_stages_and_loop_body() -> None:
     assert body["lateness_p50_us"] == pytest.approx(200.0)
     assert body["stage_us"]["gait"] == pytest.approx(300.0)
     assert any("lateness p50" in line for line in stats.summary_lines())
+    # 100 ticks span 99 periods: the summary said 101.0 ticks/s for an exact 100 Hz
+    assert "ticks 100 in 1.0 s at 100 Hz (100.0 ticks/s over the run)" in stats.summary_lines()[0]
 
 
 def test_real_clock_short_run_holds_rate() -> None:

@@ -239,6 +239,8 @@ def test_unreachable_reason_tells_nothing_there_from_a_refusal() -> None:
         refused = zs.unreachable_reason([nobody, busy])
         assert f"{busy} accepts connections but refused" in refused and "--auth" in refused
         assert "check the user/password" in zs.unreachable_reason([busy], has_credentials=True)
+        unknown = zs.unreachable_reason([busy], open_failed=False)  # a peer retrying silently
+        assert "either it refuses this one" in unknown and "it is not zenoh" in unknown
 
 
 def test_a_router_given_a_config_without_listen_endpoints_listens_on_loopback_only(

@@ -123,9 +123,10 @@ def segment_cycles(
     lateral = u[:, 0] * displacement[:, 1] - u[:, 1] * displacement[:, 0]
     reasons = []
     for k in range(count):
-        if track.t.size and t_end[k] > track.t[-1] + max_gap_s:
+        # A bound outside the frames cannot be bridged, whatever --max-gap-ms allows.
+        if track.t.size and t_end[k] > track.t[-1]:
             reasons.append(f"{MOCAP_ENDS} {t_end[k] - track.t[-1]:.2f} s before the cycle does")
-        elif track.t.size and t_start[k] < track.t[0] - max_gap_s:
+        elif track.t.size and t_start[k] < track.t[0]:
             reasons.append(f"{MOCAP_STARTS} {track.t[0] - t_start[k]:.2f} s after the cycle does")
         elif not np.isfinite(cog_start[k]).all() or not np.isfinite(cog_end[k]).all():
             reasons.append("no CoG at a cycle end (mocap gap or too few markers)")

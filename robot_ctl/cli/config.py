@@ -102,19 +102,20 @@ def check_command(args: argparse.Namespace) -> int:
             else (None, [])
         )
         print(f"{path}: OK")  # only once the gait, if any, passed too: no OK before a refusal
+        where = f"{path}: " if len(files) > 1 else ""  # several robots: say whose warning it is
         print(robot.summary())
         if FACTORY_ID in robot.all_servo_ids():
             module, kind, _ = robot.joint_by_id(FACTORY_ID)
             print(
-                f"warning: module {module} {kind} uses servo id {FACTORY_ID}, the id every new "
-                "AX-12A ships with: a new servo plugged into this bus would share it (give it "
-                "another id with `robotctl firmware set-id`)",
+                f"warning: {where}module {module} {kind} uses servo id {FACTORY_ID}, the id "
+                "every new AX-12A ships with: a new servo plugged into this bus would share it "
+                "(give it another id with `robotctl firmware set-id`)",
                 file=sys.stderr,
             )
         if gait_text is not None:
             print(gait_text)
         for warning in gait_warnings:  # on stderr, as run gives them and as the id warning above
-            print(f"warning: {warning}", file=sys.stderr)
+            print(f"warning: {where}{warning}", file=sys.stderr)
     return ExitCode.OK
 
 

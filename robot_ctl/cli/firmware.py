@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from robot_ctl import provisioning
@@ -254,7 +254,7 @@ def diff_command(args: argparse.Namespace) -> int:
         print(provisioning.format_diff_table(found))
         print(provisioning.summarize(found, n))
     else:
-        print(f"all {n} servos of {robot.name} match {firmware.source}")
+        print(_all_match(robot, firmware, areas))
     return ExitCode.OK
 
 
@@ -270,7 +270,7 @@ def apply_command(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps([d.as_dict() for d in written]), flush=True)
     elif not written:
-        print(f"nothing to write: all {n} servos of {robot.name} match {firmware.source}")
+        print(f"nothing to write: {_all_match(robot, firmware, areas)}")
     else:
         print(provisioning.format_diff_table(written))
         eeprom = sum(d.area == "EEPROM" for d in written)
@@ -292,18 +292,41 @@ def apply_command(args: argparse.Namespace) -> int:
 
 
 def _dry_run(args: argparse.Namespace, areas: tuple[str, ...]) -> int:
-    """`apply --dry-run`: what apply would write, in its order; nothing is written."""
-    robot, firmware, found = _run(args, lambda b, r, f, i: provisioning.diff(b, r, f, areas, i))
+    """`apply --dry-run`: what apply would write, in its order; nothing is written. When apply
+    would refuse (a Lock set, torque on), that refusal is raised after the list."""
+    refusals: list[ConfigError] = []
+
+    def planned(
+        bus: ServoBus, robot: RobotConfig, firmware: FirmwareConfig, ids: Sequence[int]
+    ) -> list[provisioning.SettingDiff]:
+        found = provisioning.diff(bus, robot, firmware, areas, ids)
+        plan = provisioning.write_plan(found)
+        for refuse in (provisioning.refuse_locked, provisioning.refuse_torque_on):
+            try:
+                refuse(bus, robot, plan)
+            except (provisioning.EEPROMLocked, provisioning.TorqueOn) as err:
+                refusals.append(err)
+        return found
+
+    robot, firmware, found = _run(args, planned)
     plan = provisioning.write_plan(found)
     n = len(robot.all_servo_ids())
     if args.json:
-        print(json.dumps([d.as_dict() for d in plan]))
+        print(json.dumps([d.as_dict() for d in plan]), flush=True)
     elif plan:
         print(provisioning.format_diff_table(plan))
-        print(f"dry run: {provisioning.summarize(plan, n)}; nothing was written")
+        print(f"dry run: {provisioning.summarize(plan, n)}; nothing was written", flush=True)
     else:
-        print(f"dry run: nothing to write: all {n} servos of {robot.name} match {firmware.source}")
+        print(f"dry run: nothing to write: {_all_match(robot, firmware, areas)}")
+    if refusals:
+        raise refusals[0]  # the real apply stops there, before any write
     return ExitCode.OK
+
+
+def _all_match(robot: RobotConfig, firmware: FirmwareConfig, areas: tuple[str, ...]) -> str:
+    """`all N servos of NAME match FILE`, naming the area when only one was compared."""
+    what = "" if len(areas) > 1 else f"the {areas[0]} settings of "
+    return f"{what}all {len(robot.all_servo_ids())} servos of {robot.name} match {firmware.source}"
 
 
 def _confirm_new_rate(
@@ -351,7 +374,7 @@ def verify_command(args: argparse.Namespace) -> int:
         print(json.dumps([d.as_dict() for d in left]))
     if not left:
         if not args.json:
-            print(f"verified: all {n} servos of {robot.name} match {firmware.source}")
+            print(f"verified: {_all_match(robot, firmware, areas)}")
         return ExitCode.OK
     if not args.json:
         print(provisioning.format_diff_table(left))

@@ -324,7 +324,7 @@ class _Monitor:
                 if args.count is not None and shown >= args.count:
                     break
             elif tag == "alive":
-                if not value and self.link is not None:
+                if not value and self.link is not None and self.link.ever_linked:
                     self.gone_at[key] = time.monotonic() + GONE_GRACE_S
                 else:
                     self.gone_at.pop(key, None)

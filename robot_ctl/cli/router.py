@@ -93,7 +93,9 @@ class _ConnectWatch:
         """Call periodically: prints what changed since the last call."""
         event = self.watch.poll()
         if event == "unreached":
-            reason = zsession.unreachable_reason(self.watch.connect, self.credentials)
+            reason = zsession.unreachable_reason(
+                self.watch.connect, self.credentials, open_failed=False
+            )
             _warn(
                 f"not connected to {self.where} after {UNREACHED_AFTER_S:g} s: {reason}; "
                 "still trying"

@@ -24,9 +24,10 @@ from robot_ctl.config.firmware import default_firmware_path
 from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, reset_to_normal
 from robot_ctl.control.safety import servo_load_warning, servo_speed_warning
 from robot_ctl.control.trial import TrialPlan, TrialResult, TrialRunner
-from robot_ctl.errors import ExitCode, UsageError
+from robot_ctl.errors import ExitCode, Interrupted, UsageError
 from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
 from robot_ctl.hal.bus import ServoBus
+from robot_ctl.interrupts import interrupt_cause
 from robot_ctl.mocap.ingest import parse_mocap_target
 from robot_ctl.model.friction import require_mu
 from robot_ctl.sidecar import RecordSpec, SidecarLink, SidecarSpec, TelemetrySpec
@@ -34,6 +35,7 @@ from robot_ctl.telemetry.session import add_zenoh_flags
 
 MAX_RUN_TICKS = 10**11  # over three years at 1 kHz: longer is a typo, not a trial
 DEFAULT_MOCAP_DATA_PORT = 1511
+DEFAULT_BAUD = 1_000_000  # the AX-12A factory rate, and what robotctl provisions
 _WORLD_FLAGS = ("--world", "--world-model", "--start", "--field", "--field-origin", "--servo-rpm",
                 "--mocap-sim", "--marker-noise-mm", "--marker-dropout", "--marker-gap-frames",
                 "--foot-markers", "--marker-seed")  # fmt: skip
@@ -60,7 +62,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     where = p.add_mutually_exclusive_group()
     where.add_argument("--port", help="serial port of the U2D2, or 'auto'")
     where.add_argument("--sim", action="store_true", help="run on the simulated servos")
-    p.add_argument("--baud", type=int, default=1_000_000, help="bus baud rate (default 1000000)")
+    p.add_argument("--baud", type=int, help=f"bus baud rate (default {DEFAULT_BAUD})")
     p.add_argument(
         "--latency-ms",
         type=float,
@@ -135,6 +137,10 @@ def _validate(args: argparse.Namespace) -> None:
                 + " to the simulator",
                 "add --sim, or drop " + ("it" if len(given) == 1 else "them"),
             )
+    if args.sim and args.baud is not None:  # the simulated servos have no line to set
+        raise UsageError(
+            "--baud only applies to the real bus", "drop it, or use --port instead of --sim"
+        )
     if not (math.isfinite(args.latency_ms) and 0 < args.latency_ms <= 255):
         raise UsageError(
             f"--latency-ms {args.latency_ms:g} must be above 0 and at most 255",
@@ -192,7 +198,8 @@ def _open_real_bus(args: argparse.Namespace) -> ServoBus:
     port = resolve_port(args.port)
     latency = bus_latency_ms(port, args.latency_ms, loop_hz=args.hz)
     try:
-        return DynamixelBus(port, baud=args.baud, latency_timer_ms=latency)
+        baud = args.baud if args.baud is not None else DEFAULT_BAUD
+        return DynamixelBus(port, baud=baud, latency_timer_ms=latency)
     except ValueError as err:
         raise UsageError(str(err), "pass a baud rate the AX-12A supports") from None
 
@@ -292,6 +299,20 @@ def run_command(args: argparse.Namespace) -> int:
     """Run one trial as the flags say; returns the exit code of how it ended. Until the trial's
     own handlers take over, SIGTERM and SIGHUP end the start-up as Ctrl-C does (`cli.main`):
     exit 130, nothing moved, no trial file."""
+    runners: list[TrialRunner] = []
+    try:
+        return _run_command(args, runners)
+    except KeyboardInterrupt:
+        if runners and runners[0].started:
+            raise
+        raise Interrupted(
+            f"interrupted ({interrupt_cause()}) before the trial started: nothing moved",
+            "run the command again when you are ready",
+        ) from None
+
+
+def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
+    """run_command's work; `runners` receives the trial's runner once it exists."""
     _validate(args)
     robot_path = _robot_path(args)
     robot = load_robot(robot_path)
@@ -318,7 +339,10 @@ def run_command(args: argparse.Namespace) -> int:
     bus = sim.bus if sim is not None else _open_real_bus(args)
     # The runner runs the safety checks: an unsafe gait is refused before anything is opened.
     runner = TrialRunner(bus, plan, sink, on_status=status.update)
-    lag = servo_speed_warning(runner.safety, plan.freq_hz)
+    runners.append(runner)
+    lag = servo_speed_warning(
+        runner.safety, plan.freq_hz, sim.setup.servo_rpm if sim is not None else None
+    )
     if lag:
         print(f"robotctl run: warning: {lag}", file=sys.stderr)
     mu = sim.setup.world.mu if sim is not None else args.mu  # the floor, when it is known
@@ -460,9 +484,12 @@ def _print_sidecar_problems(link: SidecarLink) -> None:
     telemetry = summary.get("telemetry") or {}
     kept = "the trial file has it all" if "record" in summary else "it was not recorded"
     if telemetry.get("unlinked_s"):
+        via = telemetry.get("unlinked_via", "its --zenoh-connect endpoint")
+        who = f"monitors through {via}" if telemetry.get("listening") else "monitors"
         print(
-            f"robotctl run: warning: live telemetry had no zenoh connection for "
-            f"{telemetry['unlinked_s']:.1f} s of the trial: monitors missed that time ({kept})",
+            f"robotctl run: warning: live telemetry had no zenoh connection to {via} for "
+            f"{telemetry['unlinked_s']:.1f} s of the trial (counted from when the loss was "
+            f"seen): {who} missed that time ({kept})",
             file=sys.stderr,
         )
     if telemetry.get("dropped"):

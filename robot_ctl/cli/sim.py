@@ -290,6 +290,9 @@ def add_world_flags(parser: argparse.ArgumentParser, *, for_run: bool) -> None:
         group.add_argument("--marker-seed", type=int, help="seed for marker noise and occlusions")
 
 
+MAX_START = 1e3  # |x|, |y| (m) and |heading| (deg) of a start pose
+
+
 def _numbers(text: str, count: int, flag: str, example: str) -> list[float]:
     fix = f"pass {count} comma-separated numbers, e.g. {flag} {example}"
     try:
@@ -318,7 +321,7 @@ def _world_file(path: str) -> dict[str, Any]:
     if top.has("start"):
         start = top.child("start").mapping(optional=("x_m", "y_m", "heading_deg"))
         out["start"] = [
-            start.child(k).number_in(-1e3, 1e3, f"e.g. {k}: 0") if start.has(k) else 0.0
+            start.child(k).number_in(-MAX_START, MAX_START, f"e.g. {k}: 0") if start.has(k) else 0.0
             for k in ("x_m", "y_m", "heading_deg")
         ]
     for key, lo, hi, fix in (
@@ -378,6 +381,12 @@ def sim_setup(args: argparse.Namespace, n_modules: int) -> SimSetup:
     start = spec.get("start", [0.0, 0.0, 0.0])
     if args.start:
         start = _numbers(args.start, 3, "--start", "0,0,0")
+        if not all(-MAX_START <= v <= MAX_START for v in start):
+            raise UsageError(
+                f"--start {args.start} is outside ±{MAX_START:g} (m, m, deg), the range a world "
+                "file's start takes",
+                "e.g. --start 0,0,0 or --start 1.5,-0.2,90",
+            )
     pose = (start[0], start[1], math.radians(start[2]))
     servo_rpm = args.servo_rpm if args.servo_rpm is not None else spec.get("servo_rpm")
     if servo_rpm is not None and not 0 < servo_rpm <= RATED_NO_LOAD_RPM:

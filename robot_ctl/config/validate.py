@@ -190,9 +190,8 @@ def _kind(value: Any) -> str:
     if isinstance(value, bool):
         return f"the boolean {str(value).lower()}"
     if isinstance(value, str):
-        if _LOOKS_LIKE_NUMBER.fullmatch(value.strip()):
-            # YAML 1.1 reads 1e9 (no dot, no exponent sign) as a string.
-            number = _as_yaml_float(value)
+        number = yaml_number_for(value)
+        if number is not None:
             return f"the string {value!r} (YAML reads it as text: write it as {number})"
         return f"the string {_short_repr.repr(value)}"
     if isinstance(value, int | float):
@@ -203,8 +202,11 @@ def _kind(value: Any) -> str:
 _LOOKS_LIKE_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
 
 
-def _as_yaml_float(text: str) -> str:
-    """`text` (a number YAML 1.1 took for a string) written so that YAML reads a number."""
+def yaml_number_for(text: str) -> str | None:
+    """`text` written so that YAML reads a number, when it is one YAML 1.1 took for a string
+    (1e9: no dot, no exponent sign); else None."""
+    if not _LOOKS_LIKE_NUMBER.fullmatch(text.strip()):
+        return None
     mantissa, exponent = re.split("[eE]", text.strip())
     if "." not in mantissa:
         mantissa += ".0"
@@ -226,7 +228,9 @@ def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
     except FileNotFoundError:
         raise ConfigError(f"{file}: {what} not found", fix_missing) from None
     except IsADirectoryError:
-        raise ConfigError(f"{file}: is a directory, not a {what} file", fix_missing) from None
+        raise ConfigError(
+            f"{file}: is a directory, not a {what.removesuffix(' file')} file", fix_missing
+        ) from None
     except (OSError, UnicodeDecodeError) as err:
         raise ConfigError(
             f"{file}: cannot read {what}: {err}", "check the file's permissions and encoding"
@@ -244,7 +248,7 @@ def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
         root = loader.get_single_node()
         if root is None:
             raise ConfigError(
-                f"{file}: {what} is empty", f"write the {what} as YAML (see the shipped examples)"
+                f"{file}: {what} is empty", f"write the {what} as YAML (the README lists its keys)"
             )
         lines: dict[tuple[PathPart, ...], int] = {}
         _record_lines(root, (), lines, file, set())

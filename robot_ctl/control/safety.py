@@ -35,7 +35,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from robot_ctl.config.robot import RobotConfig
+from robot_ctl.config.robot import MAX_SERVO_SPEED_DEG_S, RobotConfig
 from robot_ctl.control.jointmap import JointMap, TargetsLike
 from robot_ctl.errors import ConfigError, UnsafeGaitError
 from robot_ctl.gait.params import GaitParams, require_resolved_wave
@@ -284,8 +284,14 @@ def check_gait(
             f"gait {name} at {freq_hz:g} Hz on robot {robot.name}: {peak_joint} would turn at "
             f"{math.degrees(speed):.0f} deg/s, above the max joint speed "
             f"{math.degrees(robot.safety.max_joint_speed_rad_s):.0f} deg/s; nothing was written",
-            f"lower --freq to at most {hz_at_most(max_freq)}, or raise "
-            "safety.max_joint_speed_deg_s in the robot config if the servos can follow",
+            f"lower --freq to at most {hz_at_most(max_freq)}"
+            + (
+                ", or raise safety.max_joint_speed_deg_s in the robot config if the servos can "
+                "follow"
+                if math.degrees(speed) <= MAX_SERVO_SPEED_DEG_S
+                else f" (no AX-12A turns at that speed: the config allows at most "
+                f"{MAX_SERVO_SPEED_DEG_S:.0f} deg/s)"
+            ),
         )
     return SafetyReport(
         gait=name,
@@ -302,26 +308,35 @@ def check_gait(
     )
 
 
-def rated_keep_up_hz(report: SafetyReport) -> float:
-    """The highest gait frequency (Hz) at which every checked joint stays within an AX-12A's
-    rated no-load speed (59 rpm at 12 V); inf for a gait whose joints stand still."""
+def rated_keep_up_hz(report: SafetyReport, rpm: float = RATED_NO_LOAD_RPM) -> float:
+    """The highest gait frequency (Hz) at which every checked joint stays within `rpm` (default
+    an AX-12A's rated no-load speed, 59 rpm at 12 V); inf for a gait whose joints stand still."""
     peak = report.peak_rate_rad_per_rad
-    return math.inf if peak <= 0 else RATED_NO_LOAD_RPM * TWO_PI / 60.0 / (TWO_PI * peak)
+    return math.inf if peak <= 0 else rpm * TWO_PI / 60.0 / (TWO_PI * peak)
 
 
-def servo_speed_warning(report: SafetyReport, freq_hz: float) -> str | None:
+def servo_speed_warning(
+    report: SafetyReport, freq_hz: float, simulated_rpm: float | None = None
+) -> str | None:
     """A warning when the gait at `freq_hz` (cycles/s) asks a joint for more than an AX-12A's
-    rated no-load speed (59 rpm at 12 V), which the safety limit may still allow: the joint
-    would lag and its swing shrink. None when every joint can follow."""
+    rated no-load speed (59 rpm at 12 V), or than `simulated_rpm` (the simulated servos' top
+    speed, --servo-rpm), which the safety limit may still allow: the joint would lag and its
+    swing shrink. None when every joint can follow."""
+    rpm = RATED_NO_LOAD_RPM if simulated_rpm is None else simulated_rpm
     need = TWO_PI * freq_hz * report.peak_rate_rad_per_rad
-    rated = RATED_NO_LOAD_RPM * TWO_PI / 60.0
+    rated = rpm * TWO_PI / 60.0
     if need <= rated:
         return None
-    keep_up = rated_keep_up_hz(report)
+    keep_up = rated_keep_up_hz(report, rpm)
+    servo = (
+        "an AX-12A turns without load at 12 V"
+        if simulated_rpm is None
+        else "the simulated servos turn"
+    )
     return (
         f"gait {report.gait} at {freq_hz:g} Hz asks {report.peak_rate_joint} for "
-        f"{math.ceil(math.degrees(need))} deg/s, more than an AX-12A turns without load at 12 V "
-        f"({math.degrees(rated):.0f} deg/s, {RATED_NO_LOAD_RPM:g} rpm): the joints will lag and "
+        f"{math.ceil(math.degrees(need))} deg/s, more than {servo} "
+        f"({math.degrees(rated):.0f} deg/s, {rpm:g} rpm): the joints will lag and "
         f"the step shorten; at most {hz_at_most(keep_up)} keeps up"
     )
 

@@ -245,8 +245,13 @@ class SchedulerStats:
         lat = self.lateness_run
         lines = [
             f"ticks {self.ticks} in {self.elapsed_s:.1f} s at {self.hz:g} Hz "
-            f"({self.ticks / max(self.elapsed_s, 1e-9):.1f} ticks/s over the run), "
-            f"overruns {self.overruns}, skipped ticks {self.skipped}",
+            # elapsed runs from the first tick to the last: ticks - 1 periods
+            + (
+                f"({(self.ticks - 1) / self.elapsed_s:.1f} ticks/s over the run), "
+                if self.ticks > 1 and self.elapsed_s > 0
+                else "(too few for a rate), "
+            )
+            + f"overruns {self.overruns}, skipped ticks {self.skipped}",
             f"lateness p50 {lat.p50_us:.0f} µs, p99 {lat.p99_us:.0f} µs, max {lat.max_us:.0f} µs",
         ]
         for name, stage in self.stages.items():

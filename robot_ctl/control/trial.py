@@ -276,7 +276,17 @@ class TrialRunner:
     # -- control from other threads / signal handlers ---------------------------------
 
     def request_stop(self, reason: str = "interrupted") -> None:
-        """Ask for a safe stop (signal-safe). A second request skips the ramp out."""
+        """Ask for a safe stop (signal-safe). A second request skips the ramp out; a first one
+        that comes while the robot already ramps to rest (the gait completed, or a fault) lets
+        that ramp finish."""
+        if self._stopping:
+            if self._stop_request is not None:  # the second: skip what is left of the ramp
+                self._abort_ramp.set()
+                if self._sched is not None:
+                    self._sched.stop()
+            else:
+                self._stop_request = reason
+            return
         if self._stop_request is not None:
             self._abort_ramp.set()
         self._stop_request = reason
@@ -288,6 +298,7 @@ class TrialRunner:
     def run(self) -> TrialResult:
         """Run the whole lifecycle; always ends torque-safe. Returns how it ended."""
         robot = self.plan.robot
+        t_start = time.monotonic()  # the summary's elapsed time includes the checks
         check = verify_bus(self.bus, robot)
         problems, missing = check.problems, check.missing
         if len(check.silent) == len(robot.all_servo_ids()):
@@ -321,7 +332,6 @@ class TrialRunner:
             )
         self.started = True
         self._event("start", "trial start", self._start_detail(problems))
-        t_start = time.monotonic()
         code, reason, detail = ExitCode.OK, "completed", {}
         bus_alive = True
         unexpected: Exception | None = None
@@ -351,7 +361,14 @@ class TrialRunner:
         if code is not ExitCode.OK:
             kind = "fault" if code is not ExitCode.ALARM else "alarm"
             self._event_best_effort(kind, reason, detail)
+        asked_before = self._stop_request
         torque_warning = self._safe_stop() if bus_alive else self._torque_unknown()
+        if asked_before is None and self._stop_request is not None:
+            reason += f" ({self._stop_request} during the ramp to rest: " + (
+                "the rest of the ramp was skipped at the second)"
+                if self._abort_ramp.is_set()
+                else "the ramp finished)"
+            )
         stats = self._gait_sched.stats if self._gait_sched is not None else None
         gait_ticks = self._gait_ticks
         result = TrialResult(
@@ -458,6 +475,7 @@ class TrialRunner:
         # missed the 0.2 s mark and the message came a tick later (4.7 Hz at 50 Hz).
         loop_every = max(1, round(plan.hz * LOOP_MESSAGE_PERIOD_S))
         next_loop_msg = 0
+        published_loop = False
         if self._stop_request is not None:
             return
         for tick in sched.ticks():
@@ -469,7 +487,8 @@ class TrialRunner:
             self.gait_tick(index, tick.deadline_ns, sched)
             self._gait_ticks = index
             self._readback(sched, tick.index)
-            if tick.index >= next_loop_msg:
+            published_loop = tick.index >= next_loop_msg
+            if published_loop:
                 next_loop_msg = tick.index + loop_every
                 self._publish_loop(sched)
             if sched.sustained_overrun():
@@ -489,7 +508,8 @@ class TrialRunner:
                 )
             if total is not None and index >= total:
                 break
-        self._publish_loop(sched)
+        if not published_loop:  # the last tick's statistics, unless just sent
+            self._publish_loop(sched)
 
     def gait_tick(self, index: int, deadline_ns: int, sched: FixedRateScheduler) -> None:
         """One gait tick for schedule slot `index` (deadline in ns): the gait's targets at

@@ -24,6 +24,7 @@ from typing import overload
 import numpy as np
 import yaml
 
+from robot_ctl.config.validate import yaml_number_for
 from robot_ctl.errors import ConfigError, UsageError
 from robot_ctl.gait.params import DIRECTIONS, RETROGRADE, GaitParams
 
@@ -271,6 +272,9 @@ def _number(
         or not math.isfinite(value)
     ):
         shown = f"{value!r}" if len(repr(value)) < 40 else f"{repr(value)[:20]}..."
+        number = yaml_number_for(value) if isinstance(value, str) else None
+        if number is not None:  # YAML 1.1 reads 1e1 as text
+            shown += f" (YAML reads it as text: write it as {number})"
         raise ConfigError(
             f"{path}: key {key!r}: {shown} is not a finite number", fix=_range_fix(key)
         )

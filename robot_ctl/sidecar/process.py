@@ -182,6 +182,8 @@ def _serve(status: StatusPipe) -> int:
         summary["telemetry"] = {"published": publisher.published, "dropped": publisher.dropped}
         if link is not None and link.unlinked_s(ended_s) > 0:
             summary["telemetry"]["unlinked_s"] = round(link.unlinked_s(ended_s), 2)
+            summary["telemetry"]["unlinked_via"] = ", ".join(link.connect)
+            summary["telemetry"]["listening"] = link.listening
     if recorder is not None:
         summary["record"] = {
             "path": str(recorder.path),
@@ -383,6 +385,12 @@ def _link_watched(session: Any, config: Any, recording: bool) -> Iterator[Any]:
         return
     watch = LinkWatch(session, connect, listening=bool(endpoints(config, "listen")))
     where = ", ".join(connect)
+    # A run that also listens still reaches the monitors connected to it directly.
+    reaches = (
+        f"no monitor through {where} (those on this run's --zenoh-listen endpoint still get it)"
+        if watch.listening
+        else "no monitor"
+    )
     kept = (
         "the trial file still records everything"
         if recording
@@ -394,20 +402,20 @@ def _link_watched(session: Any, config: Any, recording: bool) -> Iterator[Any]:
         while not done.wait(LINK_POLL_S):
             event = watch.poll()
             if event == "unreached":
-                reason = unreachable_reason(connect, has_credentials(config))
+                reason = unreachable_reason(connect, has_credentials(config), open_failed=False)
                 _tell_user(
                     f"warning: not connected to {where} after {UNREACHED_AFTER_S:g} s ({reason}):"
-                    f" live telemetry reaches no monitor; still trying ({kept})"
+                    f" live telemetry reaches {reaches}; still trying ({kept})"
                 )
             elif event == "lost":
                 _tell_user(
-                    f"warning: lost the zenoh connection to {where}: live telemetry reaches no "
-                    f"monitor until it is back; zenoh retries by itself ({kept})"
+                    f"warning: lost the zenoh connection to {where}: live telemetry reaches "
+                    f"{reaches} until it is back; zenoh retries by itself ({kept})"
                 )
             elif event == "back":
                 _tell_user(
                     f"connected again to {where} after {watch.last_outage_s:.1f} s: live "
-                    "telemetry flows again (what was sent meanwhile reached no monitor)"
+                    f"telemetry flows through it again (what was sent meanwhile did not)"
                 )
 
     thread = threading.Thread(target=poll, name="zenoh-link-watch", daemon=True)

@@ -48,7 +48,7 @@ class LinkWatch:
         self.session = session
         self.connect = list(connect)
         self._count_peers = count_peers
-        self._listening = listening
+        self.listening = listening  # the session also listens (monitors may be on it)
         self._opened = time.monotonic()
         self._unreached_after_s = unreached_after_s
         self.ever_linked = False
@@ -64,7 +64,7 @@ class LinkWatch:
             return True
         if not self._count_peers or not list(info.peers_zid()):
             return False
-        return not self._listening or any(tcp_listener_at(e) for e in self.connect)
+        return not self.listening or any(tcp_listener_at(e) for e in self.connect)
 
     def poll(self, now: float | None = None) -> LinkEvent | None:
         """Call periodically; returns the event that just happened, if any.

@@ -352,12 +352,16 @@ def tcp_listener_at(endpoint: str, timeout_s: float = 0.5) -> bool | None:
 
 
 def unreachable_reason(
-    connect: Sequence[str], has_credentials: bool = False, timed_out_s: float | None = None
+    connect: Sequence[str],
+    has_credentials: bool = False,
+    timed_out_s: float | None = None,
+    open_failed: bool = True,
 ) -> str:
-    """Why a client could not open towards `connect`, probed per tcp endpoint: nothing listens;
+    """Why a session could not reach `connect`, probed per tcp endpoint: nothing listens;
     something listens but did not answer as zenoh within `timed_out_s` seconds (the open waited
     that long: another program, or a stopped process); or it refused the session quickly
-    (credentials of a router with --auth)."""
+    (credentials of a router with --auth). `open_failed` False: no open failed to tell the two
+    apart (a peer or router that keeps retrying in the background), so both are named."""
     answering = [e for e in connect if tcp_listener_at(e)]
     if not answering:
         where = ", ".join(connect) or "nothing"
@@ -377,6 +381,12 @@ def unreachable_reason(
         else "a robotctl router started with --auth needs transport.auth.usrpwd user and "
         "password in a --zenoh-config file"
     )
+    if not open_failed:
+        return (
+            f"{', '.join(answering)} accepts TCP connections but no zenoh session opened: "
+            f"either it refuses this one ({creds}) or it is not zenoh (another program, or a "
+            "stopped one)"
+        )
     return f"{', '.join(answering)} accepts connections but refused the zenoh session: {creds}"
 
 
