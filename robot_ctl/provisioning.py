@@ -309,8 +309,7 @@ def refuse_locked(
     """Raise EEPROMLocked (a ConfigError) naming every servo with an EEPROM item in `plan`
     whose Lock is set (its EEPROM takes no write until power-off); `restored` is what was
     written before the check, named in the account."""
-    eeprom_servos = sorted({e.servo_id for e in plan if e.area == "EEPROM"})
-    locked = [i for i in eeprom_servos if retrying(partial(bus.read, i, "lock"))]
+    locked = _eeprom_servos_reading(bus, plan, "lock")
     if not locked:
         return
     raise EEPROMLocked(
@@ -334,8 +333,7 @@ def refuse_torque_on(
     Torque Enable is 1: angle limits changed under torque can move a joint (both 0 is wheel
     mode, where Moving Speed turns it), and the e-manual writes EEPROM with torque off.
     `restored`: what was written before the check, named in the account."""
-    eeprom_servos = sorted({e.servo_id for e in plan if e.area == "EEPROM"})
-    holding = [i for i in eeprom_servos if retrying(partial(bus.read, i, "torque_enable"))]
+    holding = _eeprom_servos_reading(bus, plan, "torque_enable")
     if not holding:
         return
     raise TorqueOn(
@@ -345,6 +343,12 @@ def refuse_torque_on(
         "power-cycle the robot (torque is off at power-on; `robotctl run --keep-torque` "
         "leaves it on), then apply again",
     )
+
+
+def _eeprom_servos_reading(bus: ServoBus, plan: Sequence[SettingDiff], item: str) -> list[int]:
+    """The servos with an EEPROM item in `plan` whose `item` (Lock, Torque Enable) is set."""
+    ids = sorted({e.servo_id for e in plan if e.area == "EEPROM"})
+    return [i for i in ids if retrying(partial(bus.read, i, item))]
 
 
 def _labels(robot: RobotConfig, ids: Iterable[int]) -> str:

@@ -337,29 +337,54 @@ def test_run_through_a_router_reaches_monitors(router: Robotctl, router_endpoint
     assert events[0] == "start" and events[-1] == "stop", events
 
 
+ALIVE_KEY = "robotctl/centipede-n6/alive"
+
+
+def run_seen_through_router(
+    endpoint: str, duration_s: float
+) -> tuple[Robotctl, Robotctl, subprocess.Popen[str], list[dict]]:
+    """A router, a `monitor --json` on it and a `run --sim` through it, once the monitor saw
+    the run alive: (router, monitor, run, the monitor's lines so far)."""
+    router = Robotctl("router", "--listen", endpoint)
+    assert router.next_line().startswith("robotctl router: listening on")
+    monitor = Robotctl("monitor", "--json", "--zenoh-connect", endpoint)
+    run = subprocess.Popen(
+        [
+            *(sys.executable, "-c", ROBOTCTL, "run", "--sim", "--gait", "body60"),
+            *("--hz", "50", "--duration", f"{duration_s:g}", "--zenoh-connect", endpoint),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    lines: list[dict] = []
+    try:
+        while {"key": ALIVE_KEY, "alive": True} not in lines:
+            lines.append(json.loads(monitor.next_line(timeout_s=30)))
+    except BaseException:
+        stop_all(run, monitor, router)
+        raise
+    return router, monitor, run, lines
+
+
+def stop_all(run: subprocess.Popen[str], monitor: Robotctl, router: Robotctl) -> None:
+    """Kill the run if it still runs; stop the monitor and the router."""
+    if run.poll() is None:
+        run.kill()
+        run.wait()
+    monitor.stop()
+    router.stop()
+
+
 def test_a_router_lost_mid_run_is_named_by_run_and_monitor_and_both_reconnect(
     router_endpoint: str,
 ) -> None:
     """The router stops for a few seconds while a run publishes through it: the monitor says
     the connection is lost (the robot is unknown, not GONE), the run warns that its telemetry
     has no route, and both say when it is back; the trial's stop event still arrives."""
-    router = Robotctl("router", "--listen", router_endpoint)
-    assert router.next_line().startswith("robotctl router: listening on")
-    monitor = Robotctl("monitor", "--json", "--zenoh-connect", router_endpoint)
-    run = subprocess.Popen(
-        [
-            *(sys.executable, "-c", ROBOTCTL, "run", "--sim", "--gait", "body60"),
-            *("--hz", "50", "--duration", "9", "--zenoh-connect", router_endpoint),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    alive_key = "robotctl/centipede-n6/alive"
-    lines: list[dict] = []
+    router, monitor, run, lines = run_seen_through_router(router_endpoint, 9)
+    alive_key = ALIVE_KEY
     try:
-        while {"key": alive_key, "alive": True} not in lines:
-            lines.append(json.loads(monitor.next_line(timeout_s=30)))
         time.sleep(1.0)
         router.stop()
         time.sleep(2.0)
@@ -368,11 +393,7 @@ def test_a_router_lost_mid_run_is_named_by_run_and_monitor_and_both_reconnect(
         while {"key": alive_key, "alive": False} not in lines:
             lines.append(json.loads(monitor.next_line(timeout_s=20)))
     finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
-        monitor.stop()
-        router.stop()
+        stop_all(run, monitor, router)
     assert run.returncode == 0, run_err
     assert f"warning: lost the zenoh connection to {router_endpoint}" in run_err, run_err
     assert f"connected again to {router_endpoint} after" in run_err, run_err
@@ -391,34 +412,16 @@ def test_a_robot_that_ended_while_the_router_was_down_is_gone_once_it_is_back(
 ) -> None:
     """No liveliness news comes for a run that ended during the outage: once the link is back
     and the liveliness history has had its time, the monitor shows it gone."""
-    router = Robotctl("router", "--listen", router_endpoint)
-    assert router.next_line().startswith("robotctl router: listening on")
-    monitor = Robotctl("monitor", "--json", "--zenoh-connect", router_endpoint)
-    run = subprocess.Popen(
-        [
-            *(sys.executable, "-c", ROBOTCTL, "run", "--sim", "--gait", "body60"),
-            *("--hz", "50", "--duration", "1", "--zenoh-connect", router_endpoint),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    alive_key = "robotctl/centipede-n6/alive"
-    lines: list[dict] = []
+    router, monitor, run, lines = run_seen_through_router(router_endpoint, 1)
+    alive_key = ALIVE_KEY
     try:
-        while {"key": alive_key, "alive": True} not in lines:
-            lines.append(json.loads(monitor.next_line(timeout_s=30)))
         router.stop()
         run.communicate(timeout=60)
         router = Robotctl("router", "--listen", router_endpoint)
         while {"key": alive_key, "alive": False} not in lines:
             lines.append(json.loads(monitor.next_line(timeout_s=20)))
     finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
-        monitor.stop()
-        router.stop()
+        stop_all(run, monitor, router)
     monitor_err = monitor.stderr()
     assert f"connected again to {router_endpoint} after" in monitor_err, monitor_err
     events = [line["payload"]["kind"] for line in lines if line["key"].endswith("/event")]

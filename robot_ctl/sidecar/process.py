@@ -233,20 +233,29 @@ def _watched(ingest: Any) -> Iterator[Any]:
     from robot_ctl.mocap.watch import StreamWatch
 
     watch = StreamWatch(ingest, _tell_user)
+    try:
+        with _polled(watch.poll, WATCH_POLL_S, "mocap-watch"):
+            yield watch
+    finally:
+        watch.finish()
+
+
+@contextmanager
+def _polled(poll: Any, period_s: float, name: str) -> Iterator[None]:
+    """Call `poll()` every `period_s` seconds on a thread of its own while the block runs."""
     done = threading.Event()
 
-    def poll() -> None:
-        while not done.wait(WATCH_POLL_S):
-            watch.poll()
+    def loop() -> None:
+        while not done.wait(period_s):
+            poll()
 
-    thread = threading.Thread(target=poll, name="mocap-watch", daemon=True)
+    thread = threading.Thread(target=loop, name=name, daemon=True)
     thread.start()
     try:
-        yield watch
+        yield
     finally:
         done.set()
         thread.join()
-        watch.finish()
 
 
 def _tell_user(text: str) -> None:
@@ -396,35 +405,28 @@ def _link_watched(session: Any, config: Any, recording: bool) -> Iterator[Any]:
         if recording
         else "nothing of it is recorded without --record"
     )
-    done = threading.Event()
 
     def poll() -> None:
-        while not done.wait(LINK_POLL_S):
-            event = watch.poll()
-            if event == "unreached":
-                reason = unreachable_reason(connect, has_credentials(config), open_failed=False)
-                _tell_user(
-                    f"warning: not connected to {where} after {UNREACHED_AFTER_S:g} s ({reason}):"
-                    f" live telemetry reaches {reaches}; still trying ({kept})"
-                )
-            elif event == "lost":
-                _tell_user(
-                    f"warning: lost the zenoh connection to {where}: live telemetry reaches "
-                    f"{reaches} until it is back; zenoh retries by itself ({kept})"
-                )
-            elif event == "back":
-                _tell_user(
-                    f"connected again to {where} after {watch.last_outage_s:.1f} s: live "
-                    f"telemetry flows through it again (what was sent meanwhile did not)"
-                )
+        event = watch.poll()
+        if event == "unreached":
+            reason = unreachable_reason(connect, has_credentials(config), open_failed=False)
+            _tell_user(
+                f"warning: not connected to {where} after {UNREACHED_AFTER_S:g} s ({reason}):"
+                f" live telemetry reaches {reaches}; still trying ({kept})"
+            )
+        elif event == "lost":
+            _tell_user(
+                f"warning: lost the zenoh connection to {where}: live telemetry reaches "
+                f"{reaches} until it is back; zenoh retries by itself ({kept})"
+            )
+        elif event == "back":
+            _tell_user(
+                f"connected again to {where} after {watch.last_outage_s:.1f} s: live "
+                f"telemetry flows through it again (what was sent meanwhile did not)"
+            )
 
-    thread = threading.Thread(target=poll, name="zenoh-link-watch", daemon=True)
-    thread.start()
-    try:
+    with _polled(poll, LINK_POLL_S, "zenoh-link-watch"):
         yield watch
-    finally:
-        done.set()
-        thread.join()
 
 
 def _error(code: ExitCode, message: str, fix: str) -> dict[str, Any]:
