@@ -24,7 +24,7 @@ from robot_ctl.errors import ConfigError, ExitCode, UnsafeGaitError
 from robot_ctl.gait import parse_gait
 from robot_ctl.hal.control_table import CONTROL_TABLE
 from robot_ctl.hal.dynamixel_bus import DynamixelBus
-from robot_ctl.hal.errors import BusTimeout, ServoAlarm, ServoShutDown
+from robot_ctl.hal.errors import BusError, BusTimeout, ServoAlarm, ServoShutDown
 from robot_ctl.hal.units import ticks_to_rad
 from sim_backend.faults import FaultInjector
 from sim_backend.loopback import LoopbackBus
@@ -220,6 +220,20 @@ def test_bus_not_matching_the_config_is_refused_with_a_diff_unless_forced() -> N
             err.value
         )
         assert not any(bus.read(i, "torque_enable") for i in present)
+
+
+def test_replies_held_back_by_a_usb_latency_timer_are_named_as_a_possible_cause() -> None:
+    """A 16 ms latency timer the bus does not know of (a pseudo-terminal has none to read) made
+    servos look silent or garbled, and the fix only spoke of cabling and Status Return Level."""
+    with (
+        VirtualU2D2(ids=ROBOT.all_servo_ids(), usb_latency_ms=16.0) as u2d2,
+        DynamixelBus(u2d2.port_path) as bus,
+    ):
+        with pytest.raises((ConfigError, BusError)) as err:
+            TrialRunner(bus, plan(cycles=0.1), Collector()).run()
+        assert not any(s.memory[24] for s in u2d2.servos.values()), "no torque came on"
+    assert "USB latency timer above --latency-ms" in err.value.fix, err.value
+    assert "--latency-ms 16" in err.value.fix
 
 
 def test_ctrl_c_ramps_to_rest_and_exits_zero() -> None:

@@ -113,7 +113,9 @@ def _validate(args: argparse.Namespace) -> None:
     for flag in ("cycles", "duration"):
         value = getattr(args, flag)
         if value is not None and not (math.isfinite(value) and value > 0):
-            raise UsageError(f"--{flag} {value:g} must be > 0", f"pass a positive --{flag}")
+            raise UsageError(
+                f"--{flag} {value:g} must be a finite number > 0", f"pass a positive --{flag}"
+            )
         ticks = None if value is None else value * args.hz / (args.freq if flag == "cycles" else 1)
         if ticks is not None and ticks > MAX_RUN_TICKS:
             raise UsageError(

@@ -60,6 +60,11 @@ A sink that can no longer deliver (the recording process died) raises a RobotCtl
 trial then stops safely with that error's exit code."""
 
 LOOP_MESSAGE_PERIOD_S = 0.2  # `loop` statistics at 5 Hz
+LATE_REPLIES_HINT = (
+    "several servos silent or garbled at once can also be replies held back by a USB latency "
+    "timer above --latency-ms (Linux's default is 16 ms): set the timer to 1 ms, or pass "
+    "--latency-ms 16"
+)
 READBACK_MARGIN_NS = 1_000_000  # start no servo read later than this before the next deadline
 READBACK_MAX_GAP_NS = 100_000_000
 """Read one servo at least this often (ns), even when the tick leaves no time for it (at 1 kHz
@@ -308,7 +313,8 @@ class TrialRunner:
                 f"no servo of robot {robot.name} answers on the bus{at} (ids "
                 f"{id_ranges(robot.all_servo_ids())})",
                 fix="check the servo power supply and the cable; a new AX-12A is at 1000000 "
-                "baud: find the servos' rate with `robotctl scan --port PORT --baud RATE`",
+                "baud: find the servos' rate with `robotctl scan --port PORT --baud RATE`; "
+                + LATE_REPLIES_HINT,
             )
         if missing or (problems and not self.plan.force):
             raise ConfigError(
@@ -317,7 +323,8 @@ class TrialRunner:
                 "check power and cabling, fit or re-number the servos (robotctl scan, "
                 "robotctl firmware set-id)"
                 + ("" if missing else ", or pass --force to run anyway")
-                + (" (--force runs past a wrong model, never without a servo)" if missing else ""),
+                + (" (--force runs past a wrong model, never without a servo)" if missing else "")
+                + (f"; {LATE_REPLIES_HINT}" if len(problems) > 1 else ""),
             )
         present = self._preflight()
         # Goal := present before torque on: an AX-12A keeps its last goal, so a joint moved by
@@ -771,7 +778,7 @@ class TrialRunner:
         if self.on_status is not None:
             self.on_status(
                 f"{stats.elapsed_s:6.1f} s  cycle "
-                f"{stats.ticks * self.plan.freq_hz / self.plan.hz:6.2f}  "
+                f"{max(stats.ticks - 1, 0) * self.plan.freq_hz / self.plan.hz:6.2f}  "
                 f"{stats.rate_hz:6.1f} Hz  p99 late {stats.lateness_window.p99_us:6.0f} µs  "
-                f"overruns {stats.overruns}  bus faults {self.bus_failures}"
+                f"overruns {stats.overruns}  bus failures {self.bus_failures}"
             )
