@@ -201,6 +201,47 @@ def test_a_corrupt_first_chunk_loses_only_its_own_messages(tmp_path: Path) -> No
     assert not report.recording_complete
 
 
+def test_a_damaged_chunk_header_or_file_header_loses_only_that_chunk(tmp_path: Path) -> None:
+    """Audit 17: a bit flipped in a chunk's length field stopped the copy there (53 % of a
+    trial gone, and `info` then called the file cut), and a flipped byte in the MCAP header
+    gave up on an intact file. Reading now goes on from the next record the summary lists."""
+    whole = tmp_path / "whole.mcap"
+    _many_chunk_trial(whole)
+    with open(whole, "rb") as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    victim = chunks[len(chunks) // 3]
+    data = bytearray(whole.read_bytes())
+    data[victim.chunk_start_offset + 8] ^= 0x10  # the high byte of the record's length
+    broken = tmp_path / "length.mcap"
+    broken.write_bytes(bytes(data))
+    report = recover_trial(broken, tmp_path / "fixed_length.mcap")
+    assert report.corrupt_chunks == 1 and report.source_was_complete, report
+    ticks, _ = _numbers(tmp_path / "fixed_length.mcap", "/cmd", "tick")
+    assert ticks[0] == 0 and ticks[-1] == 599 and 500 < len(ticks) < 600, len(ticks)
+    first = format_info(trial_info(tmp_path / "fixed_length.mcap")).splitlines()[0]
+    assert "its end is intact" in first and "did not finish" not in first, first
+
+    data = bytearray(whole.read_bytes())
+    data[20] ^= 0xFF  # inside the header record's profile string
+    broken = tmp_path / "header.mcap"
+    broken.write_bytes(bytes(data))
+    report = recover_trial(broken, tmp_path / "fixed_header.mcap")
+    assert report.corrupt_chunks == 0 and report.recording_complete, report
+    ticks, _ = _numbers(tmp_path / "fixed_header.mcap", "/cmd", "tick")
+    assert ticks == list(range(600))
+
+
+def test_recover_never_writes_over_a_device_or_fifo(tmp_path: Path) -> None:
+    """`recover --force X /dev/full` turned the device into a regular file (as root)."""
+    whole = tmp_path / "whole.mcap"
+    _many_chunk_trial(whole, 10)
+    fifo = tmp_path / "pipe.mcap"
+    os.mkfifo(fifo)
+    with pytest.raises(UsageError, match="is not a regular file"):
+        recover_trial(whole, fifo, overwrite=True)
+    assert fifo.is_fifo()
+
+
 def test_a_file_whose_every_chunk_is_corrupt_is_not_called_empty(tmp_path: Path) -> None:
     whole = tmp_path / "whole.mcap"
     _many_chunk_trial(whole, n=20)

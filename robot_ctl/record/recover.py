@@ -3,8 +3,9 @@
 `mcap.stream_reader.StreamReader` reads records front to back without needing the footer. Every
 complete record is copied into a new file: schemas, channels, messages (same log/publish times and
 sequence numbers), metadata and attachments. Reading stops at the first incomplete or unreadable
-record (the truncated tail); a chunk whose CRC does not match is skipped and counted. A
-`recovery` metadata record says what was done.
+record (the truncated tail), unless the file's summary lists a later record to go on from (a
+damaged record inside a complete file); a chunk whose CRC does not match is skipped and counted.
+A `recovery` metadata record says what was done.
 """
 
 from __future__ import annotations
@@ -233,6 +234,12 @@ def _check_target(source: Path, target: Path, overwrite: bool) -> None:
             f"output {target} is a directory, not a file",
             f"give the output file name, e.g. {target / (source.stem + '.recovered.mcap')}",
         )
+    if target.exists() and not target.is_file():
+        raise UsageError(
+            f"output {target} is not a regular file (a device, FIFO or socket): recover writes "
+            "a trial file, never over one of those, even with --force",
+            f"give a file name, e.g. {target.parent / (source.stem + '.recovered.mcap')}",
+        )
     if target.exists() and target.resolve() == source.resolve():
         raise UsageError(
             f"recover would write over its input {source}",
@@ -284,8 +291,8 @@ def _write_recovered(stream: Any, out: Any, source: Path, report: RecoveryReport
     writer = Writer(out, compression=CompressionType.LZ4)
     writer.start(profile="", library=LIBRARY)
     copier = _Copier(writer, report)
-    _register_summary_channels(stream, copier)
-    _copy_records(stream, copier, report)
+    summary = _register_summary_channels(stream, copier)
+    _copy_records(stream, copier, report, _record_offsets(summary))
     writer.add_metadata(
         RECOVERY_METADATA,
         metadata_strings(
@@ -309,11 +316,11 @@ def _write_recovered(stream: Any, out: Any, source: Path, report: RecoveryReport
     os.fsync(out.fileno())
 
 
-def _register_summary_channels(stream: Any, copier: _Copier) -> None:
+def _register_summary_channels(stream: Any, copier: _Copier) -> Any:
     """Register the schemas and channels that the file's summary section lists, when it has a
     readable one: each is defined once, in the chunk where its topic is first used, so a
     corrupt chunk would otherwise orphan that topic's messages in every later, intact chunk.
-    Leaves `stream` at its start."""
+    Returns the summary (None without one); leaves `stream` at its start."""
     try:
         summary = make_reader(stream).get_summary()
     except Exception:  # a cut or damaged file: the chunks' own definitions are all there is
@@ -321,20 +328,38 @@ def _register_summary_channels(stream: Any, copier: _Copier) -> None:
     finally:
         stream.seek(0)
     if summary is None:
-        return
+        return None
     for schema in summary.schemas.values():
         copier.record(schema)
     for channel in summary.channels.values():
         copier.record(channel)
+    return summary
 
 
-def _copy_records(stream: Any, copier: _Copier, report: RecoveryReport) -> None:
-    reader = StreamReader(
-        stream,
-        emit_chunks=True,
-        record_size_limit=max(report.source_bytes, 1),
-    )
-    records = reader.records
+MAGIC_BYTES = 8  # an MCAP file starts with 8 magic bytes, then its header record
+
+
+def _record_offsets(summary: Any) -> list[int]:
+    """Where the summary says chunks, metadata and attachments start (file offsets), sorted:
+    the places reading can go on from after a damaged record."""
+    if summary is None:
+        return []
+    offsets = {index.chunk_start_offset for index in summary.chunk_indexes}
+    offsets |= {index.offset for index in summary.metadata_indexes}
+    offsets |= {index.offset for index in summary.attachment_indexes}
+    return sorted(offsets)
+
+
+def _copy_records(
+    stream: Any, copier: _Copier, report: RecoveryReport, resync_offsets: list[int]
+) -> None:
+    """Copy every readable record. A record that cannot be read (a damaged length or opcode)
+    ends a cut file; in a file whose summary lists where records start, reading goes on from
+    the next of those (`resync_offsets`), and the damaged record counts as a corrupt chunk (the
+    MCAP header, rewritten anyway, costs nothing)."""
+    limit = max(report.source_bytes, 1)
+    records = StreamReader(stream, emit_chunks=True, record_size_limit=limit).records
+    record_start = stream.tell()
     while True:
         try:
             record = next(records)
@@ -343,8 +368,18 @@ def _copy_records(stream: Any, copier: _Copier, report: RecoveryReport) -> None:
             return
         except Exception as err:
             detail = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
-            report.stop_reason = f"incomplete record at the end ({detail})"
-            return
+            later = [o for o in resync_offsets if o > max(record_start, report.bytes_used)]
+            if not later:
+                report.stop_reason = f"incomplete record at the end ({detail})"
+                return
+            if record_start > MAGIC_BYTES:  # the header (first record) is rewritten anyway
+                report.corrupt_chunks += 1
+            stream.seek(later[0])
+            report.bytes_used = record_start = later[0]
+            records = StreamReader(
+                stream, skip_magic=True, emit_chunks=True, record_size_limit=limit
+            ).records
+            continue
         if isinstance(record, DataEnd | Footer):
             report.source_was_complete = True
             report.bytes_used = stream.tell()
@@ -355,14 +390,14 @@ def _copy_records(stream: Any, copier: _Copier, report: RecoveryReport) -> None:
                 inner = breakup_chunk(record, validate_crc=True)
             except Exception:
                 report.corrupt_chunks += 1
-                report.bytes_used = stream.tell()
+                report.bytes_used = record_start = stream.tell()
                 continue
             report.chunks += 1
             for item in inner:
                 copier.record(item)
         else:
             copier.record(record)
-        report.bytes_used = stream.tell()
+        report.bytes_used = record_start = stream.tell()
 
 
 def format_report(report: RecoveryReport) -> str:
