@@ -16,7 +16,7 @@ from robot_ctl.cli import main
 from robot_ctl.cli.scan import parse_id_ranges, scan_bus
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.hal import port_discovery
-from robot_ctl.hal.errors import BusTimeout, PortGone
+from robot_ctl.hal.errors import PING_ONLY_FIX, BusTimeout, PingOnly, PortGone
 from sim_backend.faults import FaultInjector
 from sim_backend.loopback import LoopbackBus
 from sim_backend.servo_model import AX12AServo
@@ -99,6 +99,7 @@ def test_corrupt_replies_in_a_row_are_reported_and_exit_bus(
     assert [row["id"] for row in json.loads(out)] == [1, 2]
     assert "id 5:" in err and "corrupt" in err and "3 tries" in err
     assert "two servos probably share this id" in err and "firmware set-id" in err
+    assert "error: 1 id(s) gave only unusable replies (above), so they are not in the list" in err
 
 
 def factory_reset(u2d2: VirtualU2D2, servo_id: int) -> None:
@@ -153,6 +154,31 @@ def test_one_lost_reply_is_neither_a_missing_servo_nor_status_return_level_0(
     assert code == ExitCode.OK, err
     assert [row["id"] for row in json.loads(out)] == [1, 2, 5]
     assert "Status Return Level" not in err
+
+
+class FlakyPings(LoopbackBus):
+    """Servo 2's first ping is lost; servo 3's first probe reads as PING-only (its READs lost)."""
+
+    def __init__(self, *args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(*args, **kwargs)
+        self.pinged: list[int] = []
+
+    def ping(self, servo_id: int):  # type: ignore[no-untyped-def]
+        self.pinged.append(servo_id)
+        if self.pinged.count(servo_id) == 1 and servo_id == 2:
+            raise BusTimeout("servo 2 did not answer PING", servo_id=2)
+        if self.pinged.count(servo_id) == 1 and servo_id == 3:
+            raise PingOnly("servo 3 answers PING but not READ", PING_ONLY_FIX, servo_id=3)
+        return super().ping(servo_id)
+
+
+def test_a_ping_lost_once_or_one_ping_only_probe_is_line_noise_not_a_finding() -> None:
+    """Audit 17: on a lossy line servos were missing from the list, and three were said to be
+    at Status Return Level 0 (`firmware apply`) when only their READ replies had been lost."""
+    with FlakyPings(ids=[1, 2, 3]) as bus:
+        report = scan_bus(bus, [1, 2, 3, 4])
+    assert [s.id for s in report.servos] == [1, 2, 3] and report.bad_ids == {}, report
+    assert bus.pinged.count(4) == 2, "an absent id is pinged twice"
 
 
 class LosesOneVoltageRead(LoopbackBus):

@@ -79,6 +79,10 @@ def parse_id_ranges(text: str) -> list[int]:
 CORRUPT_ATTEMPTS = 3  # an id is reported bad only after this many unusable replies in a row
 
 
+PING_ATTEMPTS = 2  # an id whose PING goes unanswered this often has no servo (absent ids
+# cost each attempt's reply timeout, so a full 0..253 scan takes twice as long as one try)
+
+
 def scan_bus(bus: ServoBus, ids: list[int]) -> ScanReport:
     """Ping each id; for each servo found read firmware, voltage and temperature.
 
@@ -88,13 +92,19 @@ def scan_bus(bus: ServoBus, ids: list[int]) -> ScanReport:
     """
     report = ScanReport()
     for servo_id in ids:
-        for attempt in range(CORRUPT_ATTEMPTS):  # one garbled reply is line noise, not a clash
+        # One garbled reply is line noise, not a clash; one lost PING or READ is noise too,
+        # not an absent servo or one at Status Return Level 0.
+        for attempt in range(CORRUPT_ATTEMPTS):
+            last = attempt + 1 == CORRUPT_ATTEMPTS
             try:
                 report.servos.append(probe_servo(bus, servo_id))
             except PingOnly as err:
+                if not last:
+                    continue
                 report.bad_ids[servo_id] = f"{err.message}; fix: {err.fix}"
             except BusTimeout:
-                pass
+                if attempt + 1 < PING_ATTEMPTS:
+                    continue
             except PortGone as err:
                 report.port_gone = err
                 return report
@@ -207,11 +217,19 @@ def run_scan(args: argparse.Namespace) -> int:
         print(
             f"robotctl scan: error: no servo answered on {port} at {args.baud} baud "
             f"(ids {args.ids})\n  fix: check the servo power supply and cable, and try the other "
-            "baud rates with --baud (a new AX-12A is at 1000000)",
+            "baud rates with --baud (a new AX-12A is at 1000000); replies held back by a USB "
+            "latency timer above --latency-ms (Linux's default is 16 ms) are missed too: pass "
+            "--latency-ms 16 or set the timer to 1 ms",
             file=sys.stderr,
         )
         return ExitCode.BUS
     if report.bad_ids:
+        print(
+            f"robotctl scan: error: {len(report.bad_ids)} id(s) gave only unusable replies "
+            f"(above), so they are not in the list\n  fix: see each id's fix above; replies "
+            "lost or garbled on several ids point at the cable or the power supply",
+            file=sys.stderr,
+        )
         return ExitCode.BUS
     if any(s.alarms for s in report.servos):
         return ExitCode.ALARM
