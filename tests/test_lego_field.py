@@ -92,7 +92,11 @@ def test_lego_field_tool_writes_csv_and_png(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("flags", "needle"),
-    [(["--seed", "-1"], "--seed -1 must be 0 or more"), (["--bricks", "7000"], "does not fit")],
+    [
+        (["--seed", "-1"], "--seed -1 must be 0 or more"),
+        (["--bricks", "7000"], "does not fit the 100 × 60 cells: give 0..6000"),
+        (["--mu", "5", "--json"], "--mu, --json only apply with --study"),
+    ],
 )
 def test_lego_field_tool_refuses_bad_flags_and_unwritable_outputs(
     tmp_path: Path, flags: list[str], needle: str

@@ -137,7 +137,10 @@ def test_sim_mocap_360_fps_for_10_s_has_no_frame_gaps() -> None:
 
 
 def test_sim_mocap_with_a_gait_streams_a_robot_moving_head_first() -> None:
-    stream = capture("4.1", 3.0, "--gait", "body60", "--freq", "1", "--modules", "6", "--mu", "0.3")
+    stream = capture(
+        *("4.1", 3.0, "--gait", "body60", "--freq", "1", "--modules", "6", "--mu", "0.3"),
+        *("--start", "0,0,30"),
+    )
     frames = stream.frames
     head_start = frames[0].labeled_markers[0].pos[0]
     head_end = frames[-1].labeled_markers[0].pos[0]
@@ -146,6 +149,8 @@ def test_sim_mocap_with_a_gait_streams_a_robot_moving_head_first() -> None:
     assert head_end - head_start > 0.15, (head_start, head_end, stream.summary)
     assert stream.summary["distance_m"] > 0.15, stream.summary
     assert {"frames_stale", "frames_waited", "max_stale_s"} <= set(stream.summary)
+    x, _, heading_deg = stream.summary["end_pose_m_m_deg"]  # in --start's units (m, m, deg)
+    assert x > 0.15 and 10 < heading_deg < 50, stream.summary  # started at 30 deg
 
 
 def test_sim_mocap_marker_noise_and_dropouts_show_in_the_stream() -> None:

@@ -686,7 +686,17 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 <= args.leg_reach_mm <= leg_mm:
         parser.error(f"--leg-reach-mm {args.leg_reach_mm:g} must lie within the {leg_mm:g} mm legs")
     if not 0 <= args.bricks <= PAPER_ROWS * PAPER_COLS:
-        parser.error(f"--bricks {args.bricks} does not fit the {PAPER_ROWS} × {PAPER_COLS} cells")
+        parser.error(
+            f"--bricks {args.bricks} does not fit the {PAPER_ROWS} × {PAPER_COLS} cells: give "
+            f"0..{PAPER_ROWS * PAPER_COLS} (the paper's board has {PAPER_BRICKS})"
+        )
+    study_only = [
+        flag
+        for flag, dest in (("--trials", "trials"), ("--mu", "mu"), ("--cycles", "cycles"))
+        if getattr(args, dest) != parser.get_default(dest)
+    ] + (["--json"] if args.json else [])
+    if study_only and not args.study:  # a board is made from --seed and --bricks alone
+        parser.error(f"{', '.join(study_only)} only apply with --study: add it, or drop them")
     if args.seed < 0:
         parser.error(f"--seed {args.seed} must be 0 or more")
     if args.study:

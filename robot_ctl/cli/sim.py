@@ -715,7 +715,12 @@ def run_mocap(args: argparse.Namespace) -> int:
                 "distance_m": float(np.linalg.norm(history.pose[-1, :2] - history.pose[0, :2]))
                 if history.t.size
                 else 0.0,
-                "end_pose": [round(float(v), 6) for v in pose],
+                # as --start gives it: x, y (m), heading (deg)
+                "end_pose_m_m_deg": [
+                    round(float(pose[0]), 6),
+                    round(float(pose[1]), 6),
+                    round(math.degrees(float(pose[2])), 4),
+                ],
                 "sampler_late": result.samples_late,
                 "frames_stale": result.frames_stale,
                 "frames_waited": result.frames_waited,
