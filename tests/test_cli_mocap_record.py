@@ -128,6 +128,18 @@ def record(server: SimNatNetServer, out, data_port: int, seconds: float = 1.0):
     )  # fmt: skip
 
 
+def test_duration_counts_from_the_connect_not_from_after_the_frequency_check(tmp_path) -> None:
+    """`--duration 3` recorded 3.26 s: the frames held while the clock frequency was checked
+    came on top."""
+    data_port = free_udp_port()
+    out = tmp_path / "d.mcap"
+    with SimNatNetServer(fps=120, command_port=0, data_port=data_port) as server:
+        proc = record(server, out, data_port, seconds=1.0)
+    assert proc.returncode == ExitCode.OK, proc.stderr
+    frames = len(read_topics(out)["/mocap"])
+    assert 90 <= frames <= 126, frames  # 1 s at 120 FPS, less what the connect took
+
+
 def test_missing_directories_of_out_are_made_as_by_run_record(tmp_path) -> None:
     """`run --record trials/` makes trials/; `mocap record --out trials/m.mcap` refused it
     ('create it first'), though the README's next step analyses trials/*.mcap."""

@@ -105,6 +105,8 @@ def record_command(args: argparse.Namespace) -> int:
     recorder.start()  # DataError (exit 8), leaving no file, when the disk refuses it
     previous = {s: signal.signal(s, stop) for s in stop_signals()}  # SIGHUP finishes it too
     try:
+        begun = time.monotonic()  # --duration counts from here: the frames held while the
+        # clock frequency is checked (ingest.start waits for it) are recorded too
         try:
             ingest.start()
         except BaseException:
@@ -115,7 +117,8 @@ def record_command(args: argparse.Namespace) -> int:
         try:
             print(f"recording {args.server}:{args.command_port} to {args.out}", flush=True)
             _warn_data_port(ingest, args.data_port)
-            _wait(done, args.duration, ingest, watch, lambda: recorder.error is not None)
+            deadline = None if args.duration is None else begun + args.duration
+            _wait(done, deadline, args.duration, ingest, watch, lambda: recorder.error is not None)
         finally:
             ingest.stop()
     finally:
@@ -221,15 +224,15 @@ def _warn_data_port(ingest: MocapIngest, data_port: int) -> None:
 
 def _wait(
     done: threading.Event,
+    deadline: float | None,
     duration: float | None,
     ingest: MocapIngest,
     watch: StreamWatch,
     failed: Callable[[], bool],
 ) -> None:
-    """Wait for the end (duration, signal, or `failed()`: the recorder can no longer write);
-    warns once if no frame came within a few s, and whenever a running stream falls silent (and
-    comes back)."""
-    deadline = None if duration is None else time.monotonic() + duration
+    """Wait for the end (`deadline` on the monotonic clock, signal, or `failed()`: the recorder
+    can no longer write); warns once if no frame came within a few s, and whenever a running
+    stream falls silent (and comes back)."""
     warned = duration is not None and duration <= NO_FRAMES_WARNING_S  # the summary says it
     started = time.monotonic()
     while True:
