@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.reader import make_reader
@@ -123,6 +124,14 @@ def _many_chunk_trial(path: Path, n: int = 600) -> None:
             rec.log("cmd", messages.encode("cmd", body, t), t)
 
 
+def _many_chunk_trial_and_its_chunks(tmp_path: Path) -> tuple[Path, list[Any]]:
+    """`_many_chunk_trial` at tmp_path/whole.mcap, and the chunk indexes of its summary."""
+    whole = tmp_path / "whole.mcap"
+    _many_chunk_trial(whole)
+    with open(whole, "rb") as stream:
+        return whole, list(make_reader(stream).get_summary().chunk_indexes)
+
+
 def test_truncated_files_give_a_prefix_of_their_messages(tmp_path: Path) -> None:
     whole = tmp_path / "whole.mcap"
     _many_chunk_trial(whole)
@@ -151,10 +160,7 @@ def test_truncated_files_give_a_prefix_of_their_messages(tmp_path: Path) -> None
 
 
 def test_a_corrupt_chunk_is_skipped_and_later_ones_kept(tmp_path: Path) -> None:
-    whole = tmp_path / "whole.mcap"
-    _many_chunk_trial(whole)
-    with open(whole, "rb") as stream:
-        chunks = make_reader(stream).get_summary().chunk_indexes
+    whole, chunks = _many_chunk_trial_and_its_chunks(tmp_path)
     victim = chunks[len(chunks) // 2]
     data = bytearray(whole.read_bytes())
     middle = victim.chunk_start_offset + victim.chunk_length - 40
@@ -185,10 +191,7 @@ def test_a_corrupt_first_chunk_loses_only_its_own_messages(tmp_path: Path) -> No
     """Audit 16: the first chunk defines the channels; corrupt, it once orphaned every later
     message ("a complete trial file that holds no messages"). The summary's channels now
     stand in for it, so only that chunk's messages are lost."""
-    whole = tmp_path / "whole.mcap"
-    _many_chunk_trial(whole)
-    with open(whole, "rb") as stream:
-        chunks = make_reader(stream).get_summary().chunk_indexes
+    whole, chunks = _many_chunk_trial_and_its_chunks(tmp_path)
     first = chunks[0]
     data = bytearray(whole.read_bytes())
     data[first.chunk_start_offset + first.chunk_length - 40] ^= 0xFF
@@ -205,10 +208,7 @@ def test_a_damaged_chunk_header_or_file_header_loses_only_that_chunk(tmp_path: P
     """Audit 17: a bit flipped in a chunk's length field stopped the copy there (53 % of a
     trial gone, and `info` then called the file cut), and a flipped byte in the MCAP header
     gave up on an intact file. Reading now goes on from the next record the summary lists."""
-    whole = tmp_path / "whole.mcap"
-    _many_chunk_trial(whole)
-    with open(whole, "rb") as stream:
-        chunks = make_reader(stream).get_summary().chunk_indexes
+    whole, chunks = _many_chunk_trial_and_its_chunks(tmp_path)
     victim = chunks[len(chunks) // 3]
     data = bytearray(whole.read_bytes())
     data[victim.chunk_start_offset + 8] ^= 0x10  # the high byte of the record's length
