@@ -291,9 +291,20 @@ def plan_apply(
     servos at another baud rate) and this planning's own restores."""
     restored = restore_status_replies(bus, robot, ids)
     todo = diff(bus, robot, firmware, areas, ids)
-    refuse_locked(bus, robot, write_plan(todo), [*earlier, *restored])
-    refuse_torque_on(bus, robot, write_plan(todo), [*earlier, *restored])
+    refuse_unwritable(bus, robot, write_plan(todo), [*earlier, *restored])
     return ApplyPlan(restored, todo)
+
+
+def refuse_unwritable(
+    bus: ServoBus,
+    robot: RobotConfig,
+    plan: Sequence[SettingDiff],
+    restored: Sequence[SettingDiff] = (),
+) -> None:
+    """Raise what stops `apply` before its first write: EEPROMLocked (`refuse_locked`), then
+    TorqueOn (`refuse_torque_on`); `restored` is named in the account."""
+    refuse_locked(bus, robot, plan, restored)
+    refuse_torque_on(bus, robot, plan, restored)
 
 
 class EEPROMLocked(ConfigError):

@@ -300,12 +300,10 @@ def _dry_run(args: argparse.Namespace, areas: tuple[str, ...]) -> int:
         bus: ServoBus, robot: RobotConfig, firmware: FirmwareConfig, ids: Sequence[int]
     ) -> list[provisioning.SettingDiff]:
         found = provisioning.diff(bus, robot, firmware, areas, ids)
-        plan = provisioning.write_plan(found)
-        for refuse in (provisioning.refuse_locked, provisioning.refuse_torque_on):
-            try:
-                refuse(bus, robot, plan)
-            except (provisioning.EEPROMLocked, provisioning.TorqueOn) as err:
-                refusals.append(err)
+        try:
+            provisioning.refuse_unwritable(bus, robot, provisioning.write_plan(found))
+        except (provisioning.EEPROMLocked, provisioning.TorqueOn) as err:
+            refusals.append(err)
         return found
 
     robot, firmware, found = _run(args, planned)

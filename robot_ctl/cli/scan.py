@@ -109,7 +109,7 @@ def scan_bus(bus: ServoBus, ids: list[int]) -> ScanReport:
                 report.port_gone = err
                 return report
             except BusError as err:
-                if attempt + 1 < CORRUPT_ATTEMPTS:
+                if not last:
                     continue
                 report.bad_ids[servo_id] = (
                     f"{err.message} ({CORRUPT_ATTEMPTS} tries); fix: two servos probably share "

@@ -359,7 +359,6 @@ def _copy_records(
     MCAP header, rewritten anyway, costs nothing)."""
     limit = max(report.source_bytes, 1)
     records = StreamReader(stream, emit_chunks=True, record_size_limit=limit).records
-    record_start = stream.tell()
     while True:
         try:
             record = next(records)
@@ -368,14 +367,15 @@ def _copy_records(
             return
         except Exception as err:
             detail = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
-            later = [o for o in resync_offsets if o > max(record_start, report.bytes_used)]
+            # report.bytes_used is where the unreadable record starts (0: the header's).
+            later = [o for o in resync_offsets if o > report.bytes_used]
             if not later:
                 report.stop_reason = f"incomplete record at the end ({detail})"
                 return
-            if record_start > MAGIC_BYTES:  # the header (first record) is rewritten anyway
+            if report.bytes_used > MAGIC_BYTES:  # the header (first record) is rewritten anyway
                 report.corrupt_chunks += 1
             stream.seek(later[0])
-            report.bytes_used = record_start = later[0]
+            report.bytes_used = later[0]
             records = StreamReader(
                 stream, skip_magic=True, emit_chunks=True, record_size_limit=limit
             ).records
@@ -390,14 +390,14 @@ def _copy_records(
                 inner = breakup_chunk(record, validate_crc=True)
             except Exception:
                 report.corrupt_chunks += 1
-                report.bytes_used = record_start = stream.tell()
+                report.bytes_used = stream.tell()
                 continue
             report.chunks += 1
             for item in inner:
                 copier.record(item)
         else:
             copier.record(record)
-        report.bytes_used = record_start = stream.tell()
+        report.bytes_used = stream.tell()
 
 
 def format_report(report: RecoveryReport) -> str:

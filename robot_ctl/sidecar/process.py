@@ -180,8 +180,9 @@ def _serve(status: StatusPipe) -> int:
         summary["abort_reason"] = reason
     if publisher is not None:
         summary["telemetry"] = {"published": publisher.published, "dropped": publisher.dropped}
-        if link is not None and link.unlinked_s(ended_s) > 0:
-            summary["telemetry"]["unlinked_s"] = round(link.unlinked_s(ended_s), 2)
+        unlinked_s = link.unlinked_s(ended_s) if link is not None else 0.0
+        if link is not None and unlinked_s > 0:
+            summary["telemetry"]["unlinked_s"] = round(unlinked_s, 2)
             summary["telemetry"]["unlinked_via"] = ", ".join(link.connect)
             summary["telemetry"]["listening"] = link.listening
     if recorder is not None:
