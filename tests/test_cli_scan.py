@@ -13,7 +13,8 @@ import dynamixel_sdk as sdk
 import pytest
 
 from robot_ctl.cli import main
-from robot_ctl.cli.scan import parse_id_ranges, scan_bus
+from robot_ctl.cli.scan import scan_bus
+from robot_ctl.cli.servo_ids import parse_id_ranges
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.hal import port_discovery
 from robot_ctl.hal.errors import PING_ONLY_FIX, BusTimeout, PingOnly, PortGone
@@ -271,8 +272,27 @@ def test_id_ranges() -> None:
     assert parse_id_ranges("1-3,7, 9-10") == [1, 2, 3, 7, 9, 10]
     assert parse_id_ranges("0-253") == list(range(254))
     assert parse_id_ranges("5,5,4-5") == [4, 5]
-    with pytest.raises(UsageError):
-        parse_id_ranges(",")
+    assert parse_id_ranges(" 7, 0-1 ,7") == [0, 1, 7]
+
+
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [
+        (",", "empty entry"),
+        ("1,,2", "empty entry"),
+        ("1,2,", "empty entry"),
+        ("5-", "'5-' is not an id"),
+        ("-5", "'-5' is not an id"),
+        ("x", "'x' is not an id"),
+        ("9-3", "runs high to low"),
+        ("254", "outside 0..253"),
+    ],
+)
+def test_id_ranges_refuse_what_was_probably_a_typo(text: str, named: str) -> None:
+    """An empty part or a half range is refused, not skipped: `1,,2` is most often `1,12,2`."""
+    with pytest.raises(UsageError, match=named) as caught:
+        parse_id_ranges(text, "--ids")
+    assert "--ids" in caught.value.message and "1,2,5-9" in caught.value.fix
 
 
 def test_scan_against_robotctl_sim_bus_as_the_readme_says(

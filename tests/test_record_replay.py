@@ -14,7 +14,7 @@ import zenoh
 
 from robot_ctl import messages
 from robot_ctl.cli import main
-from robot_ctl.errors import DataError, UsageError
+from robot_ctl.errors import DataError, ExitCode, UsageError
 from robot_ctl.record import TrialRecorder
 from robot_ctl.record.replay import parse_rate, replay_trial
 from robot_ctl.telemetry.session import make_config
@@ -240,9 +240,13 @@ def test_replay_without_a_subscriber_waits_the_given_time_and_says_so(
 
 
 def test_replay_beside_the_live_robot_of_its_name_is_refused(
-    tmp_path: Path, listener: tuple[zenoh.Session, str], replayer: zenoh.Session
+    tmp_path: Path,
+    listener: tuple[zenoh.Session, str],
+    replayer: zenoh.Session,
+    capsys: pytest.CaptureFixture,
 ) -> None:
-    """A replay of n4 while n4 runs would merge both into one monitor view."""
+    """A replay of n4 while n4 runs would merge both into one monitor view. The command says
+    nothing of replaying before it is refused (audit17_tools: it printed "replaying ...")."""
     from robot_ctl.telemetry.publisher import TelemetryPublisher
 
     trial = tmp_path / "t.mcap"
@@ -250,6 +254,11 @@ def test_replay_beside_the_live_robot_of_its_name_is_refused(
     with TelemetryPublisher(listener[0], "n4", b"{}"):
         with pytest.raises(UsageError, match="robot 'n4' is already live"):
             replay_trial(trial, replayer, rate=None)
+        capsys.readouterr()
+        argv = ["replay", str(trial), "--rate", "max", "--zenoh-connect", listener[1]]
+        assert main(argv) == ExitCode.USAGE
+        err = capsys.readouterr().err
+        assert "already live" in err and "replaying" not in err
         report = replay_trial(trial, replayer, rate=None, robot="n4-replay")
     assert report.messages > 0
 

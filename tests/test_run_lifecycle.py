@@ -642,3 +642,35 @@ def test_a_stop_as_torque_comes_on_switches_it_off_where_the_robot_stands() -> N
     assert result.reason == "SIGINT" and not any(torque.values())
     assert not sink.of("cmd"), [c["mode"] for c in sink.of("cmd")]
     assert abs(servos[moved].present_position - 600) <= 1
+
+
+class StallsOneWrite(LoopbackBus):
+    """A loopback bus whose 40th SYNC_WRITE takes 45 ms, as a host stall would: at 100 Hz the
+    scheduler skips the slots it overran."""
+
+    writes = 0
+
+    def write_goals(self, ids, ticks, speeds=None):  # type: ignore[no-untyped-def]
+        self.writes += 1
+        if self.writes == 40:
+            time.sleep(0.045)
+        return super().write_goals(ids, ticks, speeds)
+
+
+def test_a_state_after_skipped_slots_carries_its_slots_tick() -> None:
+    """Each state is the readback of the slot whose cmd went just before it, and says that
+    slot's tick. It said the count of ticks run, which falls behind at every skipped slot: after
+    a stall every state was one or more ticks behind its cmd (CI, session 18)."""
+    sink = Collector()
+    bus = StallsOneWrite(ids=ROBOT.all_servo_ids())
+    with bus:
+        result = TrialRunner(bus, plan(cycles=1.0), sink).run()
+    assert result.stats.skipped > 0, "the stall should have skipped slots"
+    last_cmd: dict = {}
+    pairs = []
+    for kind, message in sink.messages:
+        if kind == "cmd":
+            last_cmd = message
+        elif kind == "state" and last_cmd:
+            pairs.append((last_cmd["tick"], message["tick"]))
+    assert pairs and all(cmd == state for cmd, state in pairs), [p for p in pairs if p[0] != p[1]]

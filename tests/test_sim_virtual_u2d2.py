@@ -329,12 +329,6 @@ def test_cli_bad_values_are_usage_errors(flags: list[str], named: str) -> None:
         args.func(args)
 
 
-def test_cli_id_syntax() -> None:
-    assert sim_cli.parse_ids("1-18") == list(range(1, 19))
-    assert sim_cli.parse_ids("1,2,5-7") == [1, 2, 5, 6, 7]
-    assert sim_cli.parse_ids(" 7, 0-1 ,7") == [0, 1, 7]
-
-
 def test_servos_answer_only_a_client_at_their_baud_rate() -> None:
     """The line runs at the baud the client opened the pty at, as a U2D2 does: servos set to
     57600 are silent to a client at 1 Mbps and answer one at 57600; a servo moved to another

@@ -128,7 +128,6 @@ def run_replay(args: argparse.Namespace) -> int:
         check_replayable(trial, args.topics, args.robot)
     config = config_from_args(args, role="robot")
     with open_session(config) as session:
-        print(f"replaying {args.trial} (rate {args.rate})", file=sys.stderr)
         report = replay_trial(
             args.trial,
             session,
@@ -136,6 +135,7 @@ def run_replay(args: argparse.Namespace) -> int:
             topics=args.topics,
             robot=args.robot,
             wait_for_subscriber_s=args.wait_subscriber,
+            on_start=lambda: print(f"replaying {args.trial} (rate {args.rate})", file=sys.stderr),
         )
     if args.json:
         print(json.dumps(report.to_dict()))

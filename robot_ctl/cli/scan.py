@@ -14,6 +14,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
+from robot_ctl.cli.servo_ids import parse_id_ranges
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.hal.bus import PingInfo, ServoBus
 from robot_ctl.hal.control_table import MAX_ID
@@ -47,33 +48,6 @@ class ScanReport:
     servos: list[FoundServo] = field(default_factory=list)
     bad_ids: dict[int, str] = field(default_factory=dict)
     port_gone: PortGone | None = None  # the port vanished part way: the ids after it unscanned
-
-
-def parse_id_ranges(text: str) -> list[int]:
-    """Servo ids from `0-253`, `1,2,5-9` style text (sorted, unique); UsageError if invalid."""
-    ids: set[int] = set()
-    for part in text.split(","):
-        part = part.strip()
-        if not part:
-            continue
-        low_text, _, high_text = part.partition("-")
-        try:
-            low = int(low_text)
-            high = int(high_text) if high_text else low
-        except ValueError:
-            raise UsageError(
-                f"--ids {text!r}: {part!r} is not an id or a range",
-                fix="write ids like 0-253 or 1,2,5-9",
-            ) from None
-        if not 0 <= low <= high <= MAX_ID:
-            raise UsageError(
-                f"--ids {text!r}: {part!r} is outside 0..{MAX_ID} or reversed",
-                fix=f"use ids between 0 and {MAX_ID}, low-high",
-            )
-        ids.update(range(low, high + 1))
-    if not ids:
-        raise UsageError(f"--ids {text!r} names no servo", fix="write ids like 0-253 or 1,2,5-9")
-    return sorted(ids)
 
 
 CORRUPT_ATTEMPTS = 3  # an id is reported bad only after this many unusable replies in a row

@@ -21,6 +21,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from robot_ctl.cli.servo_ids import parse_id_ranges
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM
 from robot_ctl.model.friction import MAX_MU, MIN_MU, require_mu
@@ -81,24 +82,6 @@ def register_bus(sim_commands: argparse._SubParsersAction) -> None:
     bus.set_defaults(func=run_bus)
 
 
-def parse_ids(text: str, flag: str = "--ids") -> list[int]:
-    """Servo ids from `1-18` / `1,2,5-7` syntax, sorted; UsageError naming `flag` if invalid."""
-    ids: set[int] = set()
-    fix = f"give ids 0..253 as a list and/or ranges, e.g. {flag} 1-18 or {flag} 1,2,5-7"
-    for part in text.split(","):
-        part = part.strip()
-        lo_text, dash, hi_text = part.partition("-")
-        try:
-            lo = int(lo_text)
-            hi = int(hi_text) if dash else lo
-        except ValueError:
-            raise UsageError(f"{flag}: {part!r} is not an id or a range in {text!r}", fix) from None
-        if not 0 <= lo <= hi <= 253:
-            raise UsageError(f"{flag}: {part!r} is not within 0..253 (low to high)", fix)
-        ids.update(range(lo, hi + 1))
-    return sorted(ids)
-
-
 def _parse_rate(text: str, flag: str) -> float:
     try:
         rate = float(text)
@@ -129,7 +112,7 @@ def run_bus(args: argparse.Namespace) -> int:
     ids = (
         _ids_from_robot(args.robot)
         if args.robot
-        else parse_ids(DEFAULT_IDS if args.ids is None else args.ids)
+        else parse_id_ranges(DEFAULT_IDS if args.ids is None else args.ids)
     )
     try:
         baud = int(args.baud)

@@ -493,7 +493,7 @@ class TrialRunner:
             index = tick.index if total is None else min(tick.index, total)
             self.gait_tick(index, tick.deadline_ns, sched)
             self._gait_ticks = index
-            self._readback(sched, tick.index)
+            self._readback(sched, tick.index, cmd_tick=index)
             published_loop = tick.index >= next_loop_msg
             if published_loop:
                 next_loop_msg = tick.index + loop_every
@@ -592,9 +592,9 @@ class TrialRunner:
         )
         self.sink("cmd", payload, deadline_ns)
 
-    def _readback(self, sched: FixedRateScheduler, index: int) -> None:
-        """Read a round-robin subset of servos within what is left of tick `index`."""
-        deadline_ns = sched.deadline_ns(index)
+    def _readback(self, sched: FixedRateScheduler, index: int, cmd_tick: int | None = None) -> None:
+        """Read a round-robin subset of servos within what is left of slot `index`; the state
+        carries `cmd_tick` (default `index`), the tick of the slot's cmd."""
         next_deadline = sched.deadline_ns(index + 1)
         now_ns = time.monotonic_ns()
         budget_ns = next_deadline - now_ns - READBACK_MARGIN_NS
@@ -634,7 +634,7 @@ class TrialRunner:
             if not self._servo_failures.get(servo_id):
                 self._servo_failing_since_ns[servo_id] = now_ns
             self._servo_failures[servo_id] = self._servo_failures.get(servo_id, 0) + 1
-        self._publish_state(result, deadline_ns)
+        self._publish_state(result, index if cmd_tick is None else cmd_tick)
         self._check_alarms(result)
         if self._stopping:
             return
@@ -745,7 +745,7 @@ class TrialRunner:
         body = {"kind": kind, "reason": reason, "detail": detail}
         self.sink("event", messages.encode("event", body, t_ns), t_ns)
 
-    def _publish_state(self, result: ReadResult, deadline_ns: int) -> None:
+    def _publish_state(self, result: ReadResult, tick: int) -> None:
         if not result.states and not result.failed:
             return
         servos = [
@@ -764,8 +764,7 @@ class TrialRunner:
         ]
         failed = [{"id": i, "error": type(e).__name__} for i, e in result.failed.items()]
         t_ns = time.monotonic_ns()
-        # The slot's own tick (0-based, as the cmd of that slot: tick_count counts it done).
-        tick = max(self._sched.tick_count - 1, 0) if self._sched else 0
+        # The slot's own tick, as its cmd: a count of ticks run would fall behind at a skip.
         body = {"tick": tick, "servos": servos, "failed": failed}
         self.sink("state", messages.encode("state", body, t_ns), t_ns)
 

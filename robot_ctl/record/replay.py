@@ -15,7 +15,7 @@ import math
 import statistics
 import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -219,6 +219,7 @@ def replay_trial(
     wait_for_subscriber_s: float = 0.0,
     stop: threading.Event | None = None,
     declare_liveliness: bool = True,
+    on_start: Callable[[], None] | None = None,
 ) -> ReplayReport:
     """Republish the trial's messages on `session` (opened and closed by the caller).
 
@@ -227,7 +228,8 @@ def replay_trial(
     congestion control BLOCK so a replay loses nothing. With `declare_liveliness` it also holds
     `robotctl/<robot>/alive` and answers `robotctl/<robot>/info` with what the live run
     answered (its `telemetry_info.json` attachment; older trials: the `trial` metadata) plus
-    `replay_of`. Setting `stop` ends it early.
+    `replay_of`. `on_start` is called once every check has passed, before the wait for a
+    subscriber (the CLI says "replaying" there). Setting `stop` ends it early.
     """
     if rate is not None and not (rate > 0 and math.isfinite(rate)):
         raise UsageError(f"rate must be > 0, got {rate}", "use a positive factor or max")
@@ -252,6 +254,8 @@ def replay_trial(
                     keys.info_key(name), lambda query: _answer(query, keys.info_key(name), info)
                 )
                 token = session.liveliness().declare_token(keys.alive_key(name))
+            if on_start is not None:
+                on_start()
             began = time.monotonic()
             report.subscriber_found = _wait_for_subscriber(
                 publishers.values(), wait_for_subscriber_s
