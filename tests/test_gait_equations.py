@@ -185,6 +185,22 @@ def test_contralateral_legs_alternate_at_half_duty(xi: float, n: int) -> None:
     np.testing.assert_array_equal(s.contact_l ^ s.contact_r, True)
 
 
+@pytest.mark.parametrize("n", [3, 4, 5, 6, 7, 8])
+def test_exactly_one_foot_of_a_pair_stands_at_the_phases_the_robot_and_model_use(n: int) -> None:
+    """On the grids `run` (200 Hz at 0.5 Hz: 400 slots per cycle) and the model (256 phases)
+    sample, D = 0.5 never has both feet of a pair in stance or both in swing. Wrapped on their
+    own, the right phases rounded apart from the left ones: at n = 8 a few samples a cycle had
+    both (audit18_model 5), and the lift was commanded 0 in the middle of its flip."""
+    gen = GaitGenerator(GaitParams("body60", math.radians(60), 0.0), n)
+    for slots in (256, 400, 1000):
+        taus = TWO_PI * np.arange(3 * slots) / slots  # three cycles, as a run's ticks
+        s = gen.sample(taus)
+        np.testing.assert_array_equal(s.contact_l ^ s.contact_r, True, err_msg=f"K={slots}")
+        for k in range(0, 3 * slots, 7):
+            tick = gen.at(float(taus[k]))
+            np.testing.assert_array_equal(tick.contact_l ^ tick.contact_r, True)
+
+
 @pytest.mark.parametrize("duty", [0.2, 0.5, 0.65, 0.9])
 def test_right_leg_is_the_left_half_a_cycle_later(duty: float) -> None:
     gen = GaitGenerator(GaitParams("g", 0.5, 0.4, xi=1.3, duty=duty), 6)

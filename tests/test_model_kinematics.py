@@ -105,6 +105,9 @@ def test_positive_excursion_puts_both_feet_forward():
     [(4, 60, 0, 0.5), (6, 45, 15, 0.5), (5, 30, 25, 0.6), (8, 0, 30, 0.5)],
 )
 def test_feet_and_contacts_match_the_paper_reference(n, body, leg, duty):
+    """The paper's joints and contacts, with the right foot at −θ_l: one servo turns the rigid
+    leg pair (for D = 0.5 that is the paper's θ_r; audit18_model 1: at D = 0.6 the model moved
+    the paper's independent right leg, which the robot and the simulated world cannot)."""
     geo = RobotGeometry(n, 0.1, 0.12)
     params = GaitParams("g", math.radians(body), math.radians(leg), duty=duty)
     tau = np.linspace(0, TWO_PI, 37) + 0.0123  # off the contact switches
@@ -113,7 +116,9 @@ def test_feet_and_contacts_match_the_paper_reference(n, body, leg, duty):
         alphas, th_l, th_r, c_l, c_r = reference_joints(
             t, n, math.radians(body), math.radians(leg), 1.0, duty
         )
-        ref = reference_feet(alphas, th_l, th_r, 0.1, 0.12)
+        if duty == 0.5:
+            assert np.allclose(th_r, -np.asarray(th_l), atol=1e-12)
+        ref = reference_feet(alphas, th_l, [-th for th in th_l], 0.1, 0.12)
         assert np.allclose(to_module1_frame(samples.shape, k), ref, atol=1e-12)
         assert (samples.stance[k, :, LEFT] == np.array(c_l)).all()
         assert (samples.stance[k, :, RIGHT] == np.array(c_r)).all()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -61,6 +62,20 @@ def test_exact_gait_kinematics_reproduce_the_model_step_length(name: str) -> Non
     err = motion.cycle_steps_m[-1] / model - 1
     assert model > 0 and motion.cycle_steps_m[-1] > 0, "moves head first"
     assert abs(err) < 0.005, f"{name}: world {motion.cycle_steps_m} m vs model {model:.4f} m"
+
+
+def test_the_model_moves_the_feet_the_robot_moves_at_a_duty_above_half(tmp_path: Path) -> None:
+    """D = 0.7: one servo turns the rigid leg pair, so the right foot follows −θ_l, not the
+    paper's θ_l(τ_c + π). The model took the paper's right leg and predicted +17.7 cm/cycle and
+    no turn, where the world (and the robot) step +11 cm and turn (audit18_model 1)."""
+    gait_file = tmp_path / "leg30d7.yaml"
+    gait_file.write_text("leg_deg: 30\nduty: 0.7\n", encoding="utf-8")
+    world = SimWorld(ROBOT, WorldConfig(mu=0.5))
+    feed_gait(world, str(gait_file), cycles=2)
+    motion = gait_motion(world.history(), 0.0, 1.0, 2)
+    model = model_step_length(ROBOT, parse_gait(str(gait_file)), 0.5)
+    err = motion.cycle_steps_m[-1] / model - 1
+    assert abs(err) < 0.01, f"world {motion.cycle_steps_m} m vs model {model:.4f} m"
 
 
 def test_quasistatic_world_does_not_depend_on_mu_and_does_not_move_without_shape_change() -> None:

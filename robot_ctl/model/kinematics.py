@@ -9,10 +9,12 @@ side and excursion θ > 0 puts a foot forward:
     left foot  = centre + (x_mount, 0) + l (sin θ_l, +cos θ_l)      (module frame)
     right foot = centre + (x_mount, 0) + l (sin θ_r, −cos θ_r)
 
-with θ_r the paper's θ_l(τ_c + π) as `robot_ctl.gait` gives it. On the physical robot one servo
-turns the rigid pair, so the right foot's excursion is −θ_l; the two agree exactly for D = 0.5,
-which is what the robot can run. For D ≠ 0.5 this model uses the paper's θ_r (the legs move
-independently), which the physical robot cannot do.
+with θ_r = −θ_l: one servo turns the rigid leg pair (the robot's, and the paper's "pair of
+rigidly connected legs"), as `robot_ctl.control.jointmap` commands it. For D = 0.5 that is the
+paper's θ_l(τ_c + π) exactly; for D ≠ 0.5 the paper's θ_r would need legs that move
+independently, so the model, like the simulated world, moves the feet the robot moves
+(`model_shape_samples`; the contacts stay the paper's c_r = c_l(τ_c + π), which the lift servo
+can make for D ≥ 0.5).
 
 The *body frame* has its origin at the centre of geometry (CoG, the mean of the module centres,
 where the mocap markers sit) and its x axis along the mean module heading. Shapes are returned in
@@ -162,7 +164,7 @@ def sample_shapes(
         samples = generator.sample(np.concatenate((tau, tau - diff_step, tau + diff_step)))
         body[:, g] = samples.body.reshape(3, k, n - 1)
         legs[:, 0, g] = samples.leg_l.reshape(3, k, n)
-        legs[:, 1, g] = samples.leg_r.reshape(3, k, n)
+        legs[:, 1, g] = -samples.leg_l.reshape(3, k, n)  # the rigid pair, not the paper's θ_r
         stance[g, :, :, LEFT] = samples.contact_l[:k]
         stance[g, :, :, RIGHT] = samples.contact_r[:k]
     shape3 = body_shape(body, legs[:, 0], legs[:, 1], geometry)
