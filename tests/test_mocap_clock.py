@@ -139,6 +139,36 @@ def test_a_better_echo_moves_the_frame_times_gradually_not_in_a_step() -> None:
     assert abs(error_ns) < 100_000 and sync.clock_jumps == 1
 
 
+def test_a_refit_does_not_step_frames_that_arrive_after_it_but_were_exposed_before() -> None:
+    """The simulated Motive (and a loaded one) sends each frame ~100 ms after its exposure, so
+    the frames mapped right after a refit were exposed before the refit's join: the slew,
+    shrinking backwards in time too, gave them almost all of the step (0.5-1.2 ms intervals
+    off at every echo, once a false time gap; audit18_mocap 1)."""
+    sync = ClockSync(FREQUENCY)
+    offset_s = 42.0
+    period_ns = 10**9 / 360
+    latency_ns = 100_000_000
+    for k in range(4):  # slow echoes: the fit ends up about 3.9 ms early
+        send = START_NS + k * 250_000_000
+        sync.add_echo(send, server_ticks(send + 7_900_000, offset_s, 0.0), send + 8_000_000)
+    fast_echoes = [START_NS + 1_500_000_000 + k * 250_000_000 for k in range(8)]
+    errors_ns = []
+    for i in range(900):  # 2.5 s of frames, mapped in arrival order among the echoes
+        exposed = START_NS + 1_000_000_000 + i * period_ns
+        arrival = exposed + latency_ns
+        while fast_echoes and fast_echoes[0] <= arrival:
+            at = fast_echoes.pop(0)
+            sync.add_echo(at, server_ticks(at + 25_000, offset_s, 0.0), at + 50_000)
+        stamp = server_ticks(round(exposed), offset_s, 0.0)
+        frame = FrameOfData(NatNetVersion(3, 0), i, stamp_camera_mid_exposure=stamp)
+        mapped, method = sync.mid_exposure_ns(frame, round(arrival))
+        assert method == "echo"
+        errors_ns.append(mapped - exposed)
+    steps = [abs(b - a) for a, b in itertools.pairwise(errors_ns)]
+    assert max(steps) < 0.02 * period_ns, f"largest step {max(steps) / 1e3:.0f} µs"
+    assert abs(errors_ns[-1]) < 1_000_000, "and the slew is under way"
+
+
 def frame_with_stamps(mid: int | None, transmit: int | None) -> FrameOfData:
     return FrameOfData(
         NatNetVersion(3, 0), 1, stamp_camera_mid_exposure=mid, stamp_transmit=transmit

@@ -81,7 +81,8 @@ class ClockEstimate:
     time at controller time 0, `uncertainty_ns` half the best RTT used (the bound of the error of
     one sample), `residual_ns` the RMS residual of the fit. `slew_ns` is what is added to the
     fitted mapping at controller time `slew_at_ns` (the previous fit's mapping there, so a
-    refit does not step); it shrinks by SLEW_RATE per ns away from that time.
+    refit does not step); it shrinks by SLEW_RATE per ns after that time, and applies whole
+    before it (frames still arriving from then were exposed under the previous fit).
     """
 
     frequency_hz: float
@@ -109,17 +110,18 @@ class ClockEstimate:
         server_ns = (ticks - self.reference_ticks) * NS_PER_S / self.frequency_hz
         fitted = self.reference_ns + round(server_ns / self.slope)
         if self.slew_ns:
-            left = abs(self.slew_ns) - SLEW_RATE * abs(fitted - self.slew_at_ns)
+            # Not shrunk backwards: a frame sent 100 ms after its exposure, mapped after the
+            # refit, was exposed before the join and got most of the step (audit18_mocap 1).
+            left = abs(self.slew_ns) - SLEW_RATE * max(fitted - self.slew_at_ns, 0)
             if left > 0:
                 return fitted + round(math.copysign(left, self.slew_ns))
         return fitted
 
-    def slewed_from(self, previous: ClockEstimate, at_ns: int) -> ClockEstimate:
-        """This fit, joined without a step to `previous` at controller time `at_ns` (ns): the
+    def slewed_from(self, previous: ClockEstimate, ticks: int) -> ClockEstimate:
+        """This fit, joined without a step to `previous` at server clock reading `ticks`: the
         difference is slewed in at SLEW_RATE, or stepped when above MAX_SLEW_NS."""
         if previous.frequency_hz != self.frequency_hz:
             return self
-        ticks = self.server_ticks(at_ns)
         fitted = self.controller_ns(ticks)
         difference = previous.controller_ns(ticks) - fitted
         if difference == 0 or abs(difference) > MAX_SLEW_NS:
@@ -182,6 +184,10 @@ class ClockSync:
         # and the ticks per frame number since (None until two frames give one).
         self._line_start: tuple[int, int] | None = None
         self._ticks_per_frame: float | None = None
+        # The latest exposure stamp (ticks) a frame was timed by through the fit: a refit joins
+        # the old mapping there, where the frames are, not at the echo's arrival (frames come
+        # ~100 ms after their exposure from Motive, and the old mapping was still slewing).
+        self._newest_mapped_ticks: int | None = None
 
     def set_frequency(self, frequency_hz: float) -> None:
         """Set the server clock frequency (ticks/s) from NAT_SERVERINFO; refits if needed."""
@@ -219,7 +225,10 @@ class ClockSync:
         if self._add_to_bucket(sample):
             fitted, previous = self._fit(), self._estimate
             if fitted is not None and previous is not None:
-                fitted = fitted.slewed_from(previous, sample.client_receive_ns)
+                join = self._newest_mapped_ticks
+                if join is None:
+                    join = fitted.server_ticks(sample.client_receive_ns)
+                fitted = fitted.slewed_from(previous, join)
             self._estimate = fitted
         return sample
 
@@ -284,14 +293,19 @@ class ClockSync:
             mapped = self._estimate.controller_ns(mid)
             if self._plausible(mapped, receive_ns) or self._sent_late(frame, receive_ns):
                 self._extend_frame_line(frame.frame_number, mid)
-                return mapped, "echo"
+                return self._timed(mapped, mid), "echo"
             if mapped <= receive_ns + FUTURE_SLACK_NS and self._on_line(frame.frame_number, mid):
-                return mapped, "echo"
+                return self._timed(mapped, mid), "echo"
         if mid is not None and frame.stamp_transmit is not None and self.frequency_hz:
             latency_ns = (frame.stamp_transmit - mid) * NS_PER_S / self.frequency_hz
             if 0 <= latency_ns < NS_PER_S:
                 return receive_ns - round(latency_ns), "latency"
         return receive_ns, "receive"
+
+    def _timed(self, mapped_ns: int, ticks: int) -> int:
+        if self._newest_mapped_ticks is None or ticks > self._newest_mapped_ticks:
+            self._newest_mapped_ticks = ticks
+        return mapped_ns
 
     def _sent_late(self, frame: FrameOfData, receive_ns: int) -> bool:
         """Exposed long before it came but sent just before it came: a starved sender, whose
@@ -306,6 +320,7 @@ class ClockSync:
     def _forget_frame_line(self) -> None:
         self._line_start = None
         self._ticks_per_frame = None
+        self._newest_mapped_ticks = None  # stamps of another clock (or frequency)
 
     def _extend_frame_line(self, number: int, mid: int) -> None:
         """Add a frame timed by the fit to the line of frame number against exposure stamp; a
