@@ -79,7 +79,7 @@ def test_sweep_refuses_a_directory_in_place_of_an_output_file(tmp_path, capsys, 
 def test_sweep_write_failure_after_the_run_names_the_file_and_leaves_no_half_file(tmp_path, capsys):
     # a directory where the temporary file goes makes the real write fail after the sweep ran
     out_dir = tmp_path / "out"
-    (out_dir / ".optimum.json.tmp").mkdir(parents=True)
+    (out_dir / ".optimum.partial.json").mkdir(parents=True)
     code, _out, err = sweep(tmp_path, capsys, "0:90:45", "0:30:30")
     assert code == ExitCode.USAGE
     assert f"cannot write {out_dir / 'optimum.json'}" in err and "fix:" in err, err

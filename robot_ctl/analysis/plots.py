@@ -28,6 +28,7 @@ from matplotlib.figure import Figure
 
 from robot_ctl.analysis.analyze import TrialAnalysis
 from robot_ctl.analysis.stance import SIDES
+from robot_ctl.atomic import write_replacing
 
 DPI = 110
 SNAPSHOTS_PER_CYCLE = 8
@@ -305,11 +306,12 @@ def _slip_profiles(fig: Figure, axes: list[plt.Axes], a: TrialAnalysis) -> None:
 
 
 def save_figure(fig: Figure, base: Path) -> list[Path]:
-    """Write `fig` as `<base>.png` and `<base>.svg`, close it, return the two paths."""
+    """Write `fig` as `<base>.png` and `<base>.svg` (each replaced whole: an interrupted write
+    leaves the earlier file), close it, return the two paths."""
     base.parent.mkdir(parents=True, exist_ok=True)
     paths = [base.parent / f"{base.name}.png", base.parent / f"{base.name}.svg"]
     for path in paths:
-        fig.savefig(path, dpi=DPI)
+        write_replacing(path, lambda tmp: fig.savefig(tmp, dpi=DPI))
     plt.close(fig)
     return paths
 

@@ -27,6 +27,7 @@ from matplotlib.figure import Figure
 
 from robot_ctl.analysis.analyze import TrialAnalysis, model_slip_of_feet
 from robot_ctl.analysis.slip import stance_counts
+from robot_ctl.atomic import write_replacing
 
 COLUMNS = (
     "trial",
@@ -216,13 +217,17 @@ def format_table(rows: Sequence[dict[str, object]]) -> str:
 
 def write_csv(rows: Sequence[dict[str, object]], path: Path) -> Path:
     """Write the rows with the columns of `COLUMNS` (empty cells for None/NaN, floats to 10
-    significant digits); OSError when the file cannot be written."""
+    significant digits), replaced whole; OSError when the file cannot be written."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="", encoding="utf-8") as stream:
-        writer = csv.DictWriter(stream, fieldnames=list(COLUMNS), extrasaction="ignore")
-        writer.writeheader()
-        for r in rows:
-            writer.writerow({k: _csv_value(v) for k, v in r.items()})
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "w", newline="", encoding="utf-8") as stream:
+            writer = csv.DictWriter(stream, fieldnames=list(COLUMNS), extrasaction="ignore")
+            writer.writeheader()
+            for r in rows:
+                writer.writerow({k: _csv_value(v) for k, v in r.items()})
+
+    write_replacing(path, write)
     return path
 
 

@@ -21,6 +21,7 @@ import math
 import sys
 from pathlib import Path
 
+from robot_ctl.atomic import write_replacing
 from robot_ctl.errors import DataError, ExitCode, UsageError
 
 
@@ -316,7 +317,8 @@ def _single(
             files = [str(p) for p in write_trial_figures(analysis, out_dir, module, side)]
         report_path = out_dir / f"{trial.name}.analysis.json"
         report["files"] = [*files, str(report_path)]
-        report_path.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+        text = json.dumps(report, indent=2) + "\n"
+        write_replacing(report_path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     except OSError as err:
         raise UsageError(
             f"--out {out_dir}: cannot write the report ({err.strerror or err})",

@@ -9,11 +9,9 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import math
-import os
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -21,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robot_ctl.atomic import write_replacing
 from robot_ctl.cli.outdir import make_output_dir
 from robot_ctl.errors import UsageError
 from robot_ctl.gait import MAX_AMPLITUDE_DEG, GaitParams, parse_gait, require_resolved_wave
@@ -589,13 +588,9 @@ def _write_output(path: Path, write: Callable[[Path], object]) -> None:
     """Run `write(tmp)` on a temporary sibling of `path`, then move it onto `path`, so a failed
     write (disk full, permission, a directory in the way) leaves no half file; OSError becomes a
     UsageError naming the file."""
-    tmp = path.with_name(f".{path.name}.tmp")
     try:
-        write(tmp)
-        os.replace(tmp, path)
+        write_replacing(path, write)
     except OSError as err:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
         raise UsageError(
             f"--out: cannot write {path}: {err.strerror or err}",
             f"free disk space or fix the permissions of {path.parent}, remove anything in the "

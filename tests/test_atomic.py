@@ -1,0 +1,52 @@
+"""Output files are replaced whole: an interrupted write leaves the file of the earlier run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import pytest
+from matplotlib.text import Text
+
+from robot_ctl.analysis.plots import save_figure  # sets the Agg backend
+from robot_ctl.atomic import write_replacing
+
+
+def test_an_interrupted_write_keeps_the_old_file_and_leaves_no_partial(tmp_path: Path) -> None:
+    path = tmp_path / "x.analysis.json"
+    path.write_text('{"old": true}\n', encoding="utf-8")
+
+    def half_then_ctrl_c(tmp: Path) -> None:
+        tmp.write_text('{"new": ', encoding="utf-8")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        write_replacing(path, half_then_ctrl_c)
+    assert path.read_text(encoding="utf-8") == '{"old": true}\n'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.analysis.json"]
+    write_replacing(path, lambda tmp: tmp.write_text("{}\n", encoding="utf-8"))
+    assert path.read_text(encoding="utf-8") == "{}\n"
+
+
+class CtrlCWhileDrawn(Text):
+    def draw(self, renderer):  # type: ignore[no-untyped-def]
+        raise KeyboardInterrupt
+
+
+def test_a_figure_interrupted_while_saved_leaves_the_earlier_png_and_svg_whole(
+    tmp_path: Path,
+) -> None:
+    """audit18_analysis 1: Ctrl-C while `analyze` wrote its figures truncated the complete
+    figures of an earlier run (5 of 10 interrupts), beside an old report that looked whole."""
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    first = save_figure(fig, tmp_path / "t_slip")
+    before = {p: p.read_bytes() for p in first}
+    assert before[tmp_path / "t_slip.png"].endswith(b"IEND\xaeB`\x82")
+    fig, ax = plt.subplots()
+    ax.add_artist(CtrlCWhileDrawn(0.5, 0.5, "boom"))
+    with pytest.raises(KeyboardInterrupt):
+        save_figure(fig, tmp_path / "t_slip")
+    plt.close("all")
+    assert {p: p.read_bytes() for p in first} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t_slip.png", "t_slip.svg"]
