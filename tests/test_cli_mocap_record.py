@@ -90,6 +90,39 @@ def test_no_server_is_a_clear_error_and_leaves_no_file(tmp_path) -> None:
     assert not out.exists()
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_waiting_for_a_silent_server_stops_at_once(tmp_path, sig) -> None:
+    """audit18_mocap 2: Ctrl-C while waiting for the server's info was ignored, and 2.4 s later
+    the command exited 9 (no NAT_SERVERINFO). It stops now: exit 130, no file."""
+    out = tmp_path / "silent.mcap"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:  # reads, never answers
+        silent.bind(("127.0.0.1", 0))
+        proc = subprocess.Popen(
+            robotctl(
+                "mocap", "record", "--server", "127.0.0.1",
+                "--command-port", str(silent.getsockname()[1]),
+                "--data-port", str(free_udp_port()), "--out", str(out),
+            ),
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        try:
+            silent.settimeout(20)
+            silent.recv(4096)  # its CONNECT: it is waiting for the answer now
+            time.sleep(0.3)
+            proc.send_signal(sig)
+            began = time.monotonic()
+            _, stderr = proc.communicate(timeout=20)
+            took = time.monotonic() - began
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == ExitCode.INTERRUPTED, stderr
+    assert f"interrupted ({sig.name})" in stderr and "NAT_SERVERINFO" not in stderr, stderr
+    assert took < 1.5, f"took {took:.1f} s to stop"
+    assert not out.exists()
+
+
 def test_existing_output_is_refused(tmp_path) -> None:
     out = tmp_path / "taken.mcap"
     out.write_bytes(b"precious")

@@ -171,6 +171,24 @@ def test_info_says_when_frames_were_not_timed_by_the_echo_clock(
     assert "mocap frame times" not in capsys.readouterr().out
 
 
+def test_info_says_frames_of_a_natnet_2_server_carry_no_stamps(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """audit18_mocap 7: frames of a NatNet 2.x server, timed by arrival because they have no
+    server clock stamp, were blamed on slow echo round trips."""
+    path = tmp_path / "old.mcap"
+    with TrialRecorder(path, {"kind": "mocap"}) as rec:
+        rec.add_metadata("natnet_server", {"app_name": "Motive", "natnet_version": "2.9.0.0"})
+        for frame in range(100):
+            t = T0 + frame * FRAME_NS
+            body = {"frame_number": frame, "labeled_markers": [], "time_method": "receive"}
+            rec.log("mocap", messages.encode("mocap", body, t), t)
+    assert main(["info", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "100 by arrival (NatNet 2.9.0.0 frames carry no server clock stamp" in text, text
+    assert "echo round trips" not in text
+
+
 def test_info_command_text_and_json(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     path = tmp_path / "t.mcap"
     _trial(path)

@@ -61,12 +61,13 @@ def test_finished_file_reads_back_with_plain_mcap_reader(tmp_path: Path) -> None
             sent["/cmd"].append(payload)
         for frame in range(90):
             message = mocap_frame(frame)
-            payload = messages.encode("mocap", message, message["t_ns"])
-            assert rec.log_mocap(payload, message, message["t_ns"])
+            t_ns = message.pop("t_ns")  # as the ingest passes it: the time apart
+            payload = messages.encode("mocap", message, t_ns)
+            assert rec.log_mocap(payload, message, t_ns)
             sent["/mocap"].append(payload)
-            sent["/markers"].append(foxglove_markers_payload(message))
+            sent["/markers"].append(foxglove_markers_payload({**message, "t_ns": t_ns}))
             datagram = bytes([7, 0, frame % 256, 1]) * 20
-            assert rec.log_raw_mocap(datagram, message["t_ns"] + 1000, ("127.0.0.1", 1511))
+            assert rec.log_raw_mocap(datagram, t_ns + 1000, ("127.0.0.1", 1511))
         event = messages.encode("event", {"kind": "stop", "reason": "end of trial"}, T0 + 10**9)
         rec.log("event", event, T0 + 10**9)
         sent["/event"].append(event)
@@ -90,6 +91,9 @@ def test_finished_file_reads_back_with_plain_mcap_reader(tmp_path: Path) -> None
         attachments = list(reader.iter_attachments())
     for topic in ("/cmd", "/mocap", "/markers", "/event"):
         assert got[topic] == sent[topic], topic
+    # Each point cloud is stamped with its frame's time (audit18_mocap 3: every stamp was 0).
+    stamp = json.loads(got["/markers"][7])["timestamp"]
+    assert stamp["sec"] * 10**9 + stamp["nsec"] == mocap_frame(7)["t_ns"]
     assert len(raw) == 90
     datagram, receive_ns, source = decode_raw_mocap(raw[3])
     assert datagram == bytes([7, 0, 3, 1]) * 20

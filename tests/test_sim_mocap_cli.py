@@ -42,8 +42,11 @@ class Stream:
     stdout: str
 
 
-def capture(natnet: str, seconds: float, *extra: str) -> Stream:
-    """Start `sim mocap`, connect like a NatNet client, take `seconds` of frames, stop it."""
+def capture(
+    natnet: str, seconds: float, *extra: str, stop_with: signal.Signals = signal.SIGINT
+) -> Stream:
+    """Start `sim mocap`, connect like a NatNet client, take `seconds` of frames, stop it with
+    `stop_with`."""
     version = NatNetVersion.parse(natnet)
     data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     data.bind(("127.0.0.1", 0))
@@ -80,7 +83,7 @@ def capture(natnet: str, seconds: float, *extra: str) -> Stream:
             except TimeoutError:
                 continue
             frames.append(decode_packet(packet, version))
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(stop_with)
         out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -120,11 +123,16 @@ def check_stream(stream: Stream, natnet: str, seconds: float, min_rate: float = 
     assert stream.summary["frames_sent"] >= len(frames)
 
 
-@pytest.mark.parametrize(("natnet", "seconds"), [("4.1", 3.0), ("3.0", 1.5)])
+@pytest.mark.parametrize(
+    ("natnet", "seconds", "stop_with"),
+    [("4.1", 3.0, signal.SIGINT), ("3.0", 1.5, signal.SIGHUP)],
+)
 def test_sim_mocap_streams_frames_the_decoder_parses_without_gaps(
-    natnet: str, seconds: float
+    natnet: str, seconds: float, stop_with: signal.Signals
 ) -> None:
-    stream = capture(natnet, seconds)
+    """Stopped by Ctrl-C, or by SIGHUP (a closed terminal) as every robotctl command is: it was
+    an abort, exit 130 with no summary (audit18_mocap 4)."""
+    stream = capture(natnet, seconds, stop_with=stop_with)
     # The server catches late frames up, but a stalled host can leave it behind at the end of
     # a short window (438 of 540 under injected stalls): the slow 10 s test asks for 95 %.
     check_stream(stream, natnet, seconds, min_rate=0.75)
@@ -171,6 +179,11 @@ def test_sim_mocap_marker_noise_and_dropouts_show_in_the_stream() -> None:
         (["--field", "/nonexistent/field.csv"], "obstacle field"),
         (["--start", "1,2"], "--start"),
         (["--servo-rpm", "200"], "--servo-rpm"),
+        # the world file's ranges (audit18_mocap 5: -1 failed inside the world, blaming the port)
+        (["--marker-seed", "-1"], "--marker-seed -1 is outside 0..9223372036854775807"),
+        (["--marker-noise-mm", "500"], "--marker-noise-mm 500.0 is outside 0..100"),
+        (["--marker-dropout", "0.995"], "--marker-dropout 0.995 is outside 0..0.99"),
+        (["--marker-gap-frames", "nan"], "--marker-gap-frames nan is outside 1..1000000.0"),
     ],
 )
 def test_sim_mocap_bad_flags_fail_clearly_before_serving(flags: list[str], expected: str) -> None:
@@ -180,7 +193,8 @@ def test_sim_mocap_bad_flags_fail_clearly_before_serving(flags: list[str], expec
         text=True,
         timeout=60,
     )
-    assert proc.returncode != 0
+    file_flag = "--field" in flags  # a file that cannot be read is a config error
+    assert proc.returncode == (ExitCode.CONFIG if file_flag else ExitCode.USAGE), proc.stderr
     assert expected in proc.stderr, proc.stderr
     assert "NatNet" not in proc.stdout
 

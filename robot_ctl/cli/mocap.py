@@ -17,6 +17,7 @@ from types import FrameType
 from robot_ctl import __version__
 from robot_ctl.cli.signals import stop_signals
 from robot_ctl.errors import DataError, ExitCode, UsageError
+from robot_ctl.interrupts import note_stop_signal
 from robot_ctl.mocap.client import MocapError
 from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
 from robot_ctl.mocap.watch import StreamWatch
@@ -61,7 +62,9 @@ def record_command(args: argparse.Namespace) -> int:
 
     _check_flags(args)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise UsageError(f"--duration {args.duration:g} must be > 0", "pass e.g. --duration 10")
+        raise UsageError(
+            f"--duration {args.duration:g} must be a finite number > 0", "pass e.g. --duration 10"
+        )
     if args.local_ip and not args.multicast:
         raise UsageError(
             "--local-ip without --multicast: unicast frames come to every interface",
@@ -95,9 +98,16 @@ def record_command(args: argparse.Namespace) -> int:
         "host": socket.gethostname(),
     }
     done = threading.Event()
+    recording = threading.Event()  # ingest.start() returned: the recording is under way
 
     def stop(signum: int, frame: FrameType | None) -> None:
         done.set()
+        if not recording.is_set() and not ingest.client.stats.frame_datagrams:
+            # Still waiting for the server's info with nothing recorded: stop now (exit 130),
+            # not after the 3 s wait as "no NAT_SERVERINFO" (audit18_mocap 2). Frames already
+            # arriving (the clock check) are kept: the recording then ends as it starts.
+            note_stop_signal(signal.Signals(signum).name)
+            raise KeyboardInterrupt
 
     recorder = TrialRecorder(args.out, metadata)
     ingest = MocapIngest(target, recorder=recorder)  # bad addresses are refused here, no file
@@ -113,7 +123,7 @@ def record_command(args: argparse.Namespace) -> int:
             recorder.close()
             args.out.unlink(missing_ok=True)  # nothing was recorded: leave no empty trial behind
             raise
-        started = time.monotonic()
+        recording.set()
         try:
             print(f"recording {args.server}:{args.command_port} to {args.out}", flush=True)
             _warn_data_port(ingest, args.data_port)
@@ -125,7 +135,7 @@ def record_command(args: argparse.Namespace) -> int:
         recorder.close()
         for s, h in previous.items():
             signal.signal(s, h)
-    waited_s = time.monotonic() - started
+    waited_s = time.monotonic() - begun  # as --duration: from the connect (audit18_mocap 6)
     stats = ingest.stats_message()
     if recorder.error is not None:  # nothing may be lost silently: say so, exit 8
         raise DataError(

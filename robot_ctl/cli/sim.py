@@ -22,6 +22,7 @@ from types import FrameType
 from typing import Any
 
 from robot_ctl.cli.servo_ids import parse_id_ranges
+from robot_ctl.cli.signals import stop_signals
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM
 from robot_ctl.model.friction import MAX_MU, MIN_MU, require_mu
@@ -149,7 +150,7 @@ def run_bus(args: argparse.Namespace) -> int:
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {sig: signal.signal(sig, on_signal) for sig in stop_signals()}  # SIGHUP too
     try:
         with VirtualU2D2(
             ids=ids,
@@ -274,6 +275,14 @@ def add_world_flags(parser: argparse.ArgumentParser, *, for_run: bool) -> None:
 
 
 MAX_START = 1e3  # |x|, |y| (m) and |heading| (deg) of a start pose
+# What a world file's `markers:` and the --marker-* flags take (one rule for both).
+MARKER_RANGES = {
+    "height_m": (0, 1),
+    "noise_mm": (0, 100),
+    "dropout_rate": (0, 0.99),
+    "dropout_frames": (1, 1e6),
+}
+MAX_MARKER_SEED = 2**63 - 1
 
 
 def _numbers(text: str, count: int, flag: str, example: str) -> list[float]:
@@ -326,18 +335,13 @@ def _world_file(path: str) -> dict[str, Any]:
     if top.has("markers"):
         node = top.child("markers").mapping(optional=MARKER_KEYS)
         markers: dict[str, Any] = {}
-        for key, low, high in (
-            ("height_m", 0, 1),
-            ("noise_mm", 0, 100),
-            ("dropout_rate", 0, 0.99),
-            ("dropout_frames", 1, 1e6),
-        ):
+        for key, (low, high) in MARKER_RANGES.items():
             if node.has(key):
                 markers[key] = node.child(key).number_in(low, high, f"a number in {low}..{high}")
         if node.has("foot_markers"):
             markers["foot_markers"] = node.child("foot_markers").boolean("true or false")
         if node.has("seed"):
-            markers["seed"] = node.child("seed").int_in(0, 2**63 - 1, "e.g. seed: 1")
+            markers["seed"] = node.child("seed").int_in(0, MAX_MARKER_SEED, "e.g. seed: 1")
         out["markers"] = markers
     return out
 
@@ -406,8 +410,14 @@ def sim_setup(args: argparse.Namespace, n_modules: int) -> SimSetup:
         ("marker_seed", "seed"),
     ):
         value = getattr(args, flag, None)
-        if value is not None:
-            m[key] = value
+        if value is None:
+            continue
+        name = "--" + flag.replace("_", "-")
+        low, high = MARKER_RANGES.get(key, (0, MAX_MARKER_SEED))
+        if not low <= value <= high:  # NaN fails too
+            example = 1 if key == "seed" else low
+            raise UsageError(f"{name} {value} is outside {low}..{high}", f"e.g. {name} {example}")
+        m[key] = value
     if getattr(args, "foot_markers", False):
         m["foot_markers"] = True
     try:
@@ -605,7 +615,9 @@ def _check_mocap_flags(args: argparse.Namespace) -> None:
             "pass the receiving host's address, e.g. --client 127.0.0.1",
         )
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise UsageError(f"--duration {args.duration:g} must be > 0", "e.g. --duration 10")
+        raise UsageError(
+            f"--duration {args.duration:g} must be a finite number > 0", "e.g. --duration 10"
+        )
     if not (math.isfinite(args.freq) and 0 < args.freq <= 5):
         raise UsageError(f"--freq {args.freq:g} is outside (0, 5]", "e.g. --freq 0.5")
 
@@ -644,7 +656,7 @@ def run_mocap(args: argparse.Namespace) -> int:
     lock = u2d2.lock if u2d2 is not None else (getattr(bus, "lock", None) or bus._lock)
     # With --serve-bus the servos stand in for hardware that answers at once: the world yields.
     process = SimProcess(robot, servos, lock, setup.world, mocap, yield_to_servos=u2d2 is not None)
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {sig: signal.signal(sig, on_signal) for sig in stop_signals()}  # SIGHUP too
     try:
         try:
             process.start()

@@ -129,6 +129,12 @@ def _short(value: str, limit: int = MAX_SHOWN_VALUE_CHARS) -> str:
     return f"{value[:limit]}… ({len(value)} characters; --json shows all)"
 
 
+def _before_natnet_3(version: str) -> bool:
+    """Whether a recorded `natnet_version` ("2.9.0.0") is older than 3.0 (no frame stamps)."""
+    major = version.split(".", 1)[0]
+    return major.isdigit() and int(major) < 3
+
+
 def _mocap_summary(
     mocap: _MocapStats, start_ns: int, silence: tuple[tuple[int, int], tuple[int, int]] | None
 ) -> dict[str, Any]:
@@ -371,11 +377,21 @@ def format_info(info: dict[str, Any]) -> str:
         methods = m.get("time_methods", {})
         if set(methods) - {"echo"}:
             counts = sorted(methods.items(), key=lambda kv: -kv[1])
+            natnet = str(info["other_metadata"].get("natnet_server", {}).get("natnet_version", ""))
+            if _before_natnet_3(natnet):
+                why = (
+                    f"NatNet {natnet} frames carry no server clock stamp, so they are timed by "
+                    "their arrival, with the network's delay and jitter: time gaps may be false"
+                )
+            else:
+                why = (
+                    "frames are timed by the echo clock only while echo round trips to Motive "
+                    "take under 10 ms; the other times carry the network's delay"
+                )
             lines.append(
                 "  mocap frame times: "
                 + ", ".join(f"{n} {TIME_METHOD_WORDS.get(k, k)}" for k, n in counts)
-                + " (frames are timed by the echo clock only while echo round trips to Motive "
-                "take under 10 ms; the other times carry the network's delay)"
+                + f" ({why})"
             )
         if "silent_at_start_s" in m:
             lines.append(

@@ -268,7 +268,8 @@ class TrialRecorder:
         Returns False if the `/mocap` message itself was dropped.
         """
         accepted = self.log("mocap", payload, t_ns)
-        self.log(MARKERS_KIND, foxglove_markers_payload(dict(message)), t_ns)
+        # The cloud's header stamp is the frame's time (it was 0: the dict has no t_ns).
+        self.log(MARKERS_KIND, foxglove_markers_payload({**message, "t_ns": t_ns}), t_ns)
         return accepted
 
     def add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
