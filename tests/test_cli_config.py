@@ -69,6 +69,12 @@ def test_freq_without_gait_is_a_usage_error(capsys: pytest.CaptureFixture[str]) 
     assert "--freq needs --gait" in capsys.readouterr().err
 
 
+def test_an_empty_gait_is_refused_not_taken_for_no_gait(capsys: pytest.CaptureFixture[str]) -> None:
+    """audit18_model 4: `--gait ""` checked no gait and exited 0, ignoring --freq and --mu."""
+    assert main(["config", "check", "--gait", "", "--freq", "5"]) == ExitCode.USAGE
+    assert "unknown gait ''" in capsys.readouterr().err
+
+
 def test_installed_command_exit_codes(tmp_path: Path) -> None:
     exe = Path(sys.executable).with_name("robotctl")
     good = subprocess.run([exe, "config", "check"], capture_output=True, text=True, timeout=30)

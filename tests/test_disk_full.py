@@ -74,3 +74,20 @@ def test_mocap_record_stops_at_a_write_failure_says_so_and_keeps_what_it_wrote(
     # before its end still says how to parse its /mocap/raw datagrams.
     server_info = trial_info(fixed)["other_metadata"]["natnet_server"]
     assert server_info["natnet_version"].startswith("4.1"), server_info
+
+
+def test_output_a_full_disk_refuses_is_exit_8_with_one_line_not_a_traceback() -> None:
+    """audit18_model 3: `gait show ... > /dev/full` (and model step, model sweep) ended in a
+    Python traceback, exit 1."""
+    with open("/dev/full", "w") as full:
+        done = subprocess.run(
+            [sys.executable, "-m", "robot_ctl.cli", "gait", "show", "body60", "--modules", "6"],
+            stdout=full,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=60,
+        )
+    assert done.returncode == ExitCode.DATA, done.stderr
+    assert "Traceback" not in done.stderr
+    assert "cannot write the output (No space left on device)" in done.stderr, done.stderr
+    assert "fix:" in done.stderr

@@ -258,3 +258,30 @@ def test_a_friction_coefficient_no_floor_has_is_refused(capsys):
     )
     assert code == ExitCode.USAGE
     assert "--mu 1e+300 is outside [0.001, 10]" in err and "fix:" in err, err
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "named"),
+    [
+        ("--pitch", "1e308", "--pitch 1e308 m is above 1 m"),
+        ("--leg-length", "5", "--leg-length 5 m is above 1 m"),
+        ("--freq", "1e308", "--freq 1e308 Hz is above 5 Hz"),
+        ("--freq", "1e-9", "--freq 1e-9 Hz is below 0.001 Hz"),
+        ("--freq", "0", "--freq: must be a positive finite number"),
+    ],
+)
+@pytest.mark.parametrize("command", ["step", "sweep"])
+def test_geometry_and_frequency_take_what_a_robot_config_and_run_take(
+    tmp_path, capsys, command, flag, value, named
+):
+    """audit18_model 2: --pitch 1e308 gave NaN steps and numpy warnings with exit 0; a robot
+    config refuses a pitch or leg above 1 m, and `run` a frequency outside 0.001..5 Hz."""
+    if command == "step":
+        argv = ["step", "--gait", "body60", "--modules", "6", flag, value]
+    else:
+        argv = ["sweep", "--modules", "4", "--body", "0:60:60", "--leg", "0", "--out"]
+        argv += [str(tmp_path / "out"), flag, value]
+    code, out, err = run_model(capsys, *argv)
+    assert code == ExitCode.USAGE, err
+    assert named in err and "fix: pass" in err, err
+    assert "nan" not in out and "Warning" not in err

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import os
 import signal
@@ -96,7 +97,9 @@ def _main(argv: Sequence[str] | None) -> int:
         parser.print_help()
         return ExitCode.USAGE
     try:
-        return int(args.func(args))
+        code = int(args.func(args))
+        sys.stdout.flush()  # a full disk under `> file` fails here, not at the exit's flush
+        return code
     except RobotCtlError as err:
         _tell(f"robotctl {args.command}: error: {err}")
         return int(err.exit_code)
@@ -106,9 +109,28 @@ def _main(argv: Sequence[str] | None) -> int:
         _tell(f"robotctl {args.command}: interrupted ({interrupt_cause()}) before it finished")
         return ExitCode.INTERRUPTED
     except BrokenPipeError:  # `robotctl ... | head`: the reader left; not an error of ours
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
+        _silence_stdout()
         return ExitCode.OK
+    except OSError as err:
+        if err.errno not in _DISK_REFUSED or err.filename is not None:
+            raise
+        # `> /dev/full`, a full disk or quota under stdout (the files a command writes itself
+        # report their own errors): the output is incomplete; say so, without a traceback.
+        _silence_stdout()
+        _tell(
+            f"robotctl {args.command}: error: cannot write the output ({err.strerror}): it is "
+            "incomplete\n  fix: free disk space, or redirect the output elsewhere"
+        )
+        return ExitCode.DATA
+
+
+_DISK_REFUSED = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO}
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so the interpreter's flush at exit cannot fail again."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
 
 
 def _tell(text: str) -> None:

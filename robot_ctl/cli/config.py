@@ -90,7 +90,7 @@ def check_command(args: argparse.Namespace) -> int:
     if args.mu is not None:
         require_mu(args.mu)
     files = list(args.files) or [default_robot_path()]
-    gait = parse_gait(args.gait) if args.gait else None  # an unknown gait: exit 2, nothing shown
+    gait = parse_gait(args.gait) if args.gait is not None else None  # unknown or "": exit 2
     for path in files:
         if _is_firmware_file(path):
             print(_firmware_summary(load_firmware(path)))

@@ -21,8 +21,16 @@ import numpy as np
 
 from robot_ctl.atomic import write_replacing
 from robot_ctl.cli.outdir import make_output_dir
+from robot_ctl.config.robot import MAX_LENGTH_M
 from robot_ctl.errors import UsageError
-from robot_ctl.gait import MAX_AMPLITUDE_DEG, GaitParams, parse_gait, require_resolved_wave
+from robot_ctl.gait import (
+    MAX_AMPLITUDE_DEG,
+    MAX_FREQ_HZ,
+    MIN_FREQ_HZ,
+    GaitParams,
+    parse_gait,
+    require_resolved_wave,
+)
 from robot_ctl.model.friction import require_mu
 from robot_ctl.model.geometry import (
     DEFAULT_LEG_LENGTH_M,
@@ -138,21 +146,42 @@ def parse_int(flag: str, text: str, low: int, high: int) -> int:
             f"{flag}: expected an integer, got {text!r}", f"e.g. {flag} {low}"
         ) from None
     if not low <= value <= high:
-        raise UsageError(f"{flag}: must be between {low} and {high}, got {value}")
+        raise UsageError(
+            f"{flag}: must be between {low} and {high}, got {value}",
+            f"pass {flag} an integer {low}..{high}",
+        )
     return value
 
 
-def parse_float(flag: str, text: str, positive: bool = True) -> float:
-    """A finite float flag value (> 0 when `positive`); UsageError naming the flag otherwise."""
+def parse_float(
+    flag: str, text: str, positive: bool = True, at_most: float | None = None, unit: str = ""
+) -> float:
+    """A finite float flag value (> 0 when `positive`, ≤ `at_most` when given, in `unit`);
+    UsageError naming the flag and the range otherwise."""
+    limit = f" up to {at_most:g}{unit}" if at_most is not None else ""
+    fix = f"pass {flag} a {'positive ' if positive else ''}number{limit}"
     try:
         value = float(text)
     except (TypeError, ValueError):
-        raise UsageError(f"{flag}: expected a number, got {text!r}") from None
+        raise UsageError(f"{flag}: expected a number, got {text!r}", fix) from None
     if not math.isfinite(value) or (positive and value <= 0):
         raise UsageError(
-            f"{flag}: must be a {'positive ' if positive else ''}finite number, got {text}"
+            f"{flag}: must be a {'positive ' if positive else ''}finite number, got {text}", fix
         )
+    if at_most is not None and value > at_most:
+        raise UsageError(f"{flag} {text}{unit} is above {at_most:g}{unit}", fix)
     return value
+
+
+def parse_freq(text: str) -> float:
+    """--freq in Hz, within what `robotctl run` and `config check` take; UsageError otherwise."""
+    freq = parse_float("--freq", text, at_most=MAX_FREQ_HZ, unit=" Hz")
+    if freq < MIN_FREQ_HZ:
+        raise UsageError(
+            f"--freq {text} Hz is below {MIN_FREQ_HZ:g} Hz",
+            f"pass --freq {MIN_FREQ_HZ:g}..{MAX_FREQ_HZ:g} Hz (the range `robotctl run` takes)",
+        )
+    return freq
 
 
 def parse_module_list(flag: str, text: str) -> list[int]:
@@ -242,11 +271,15 @@ def _step_geometry(args: argparse.Namespace) -> RobotGeometry:
 
 def _geometry(args: argparse.Namespace, n: int) -> RobotGeometry:
     """The robot geometry of n modules from --pitch and --leg-length (defaults otherwise)."""
-    pitch = DEFAULT_MODULE_LENGTH_M if args.pitch is None else parse_float("--pitch", args.pitch)
+    pitch = (
+        DEFAULT_MODULE_LENGTH_M
+        if args.pitch is None
+        else parse_float("--pitch", args.pitch, at_most=MAX_LENGTH_M, unit=" m")
+    )
     leg = (
         DEFAULT_LEG_LENGTH_M
         if args.leg_length is None
-        else parse_float("--leg-length", args.leg_length)
+        else parse_float("--leg-length", args.leg_length, at_most=MAX_LENGTH_M, unit=" m")
     )
     mass_text = getattr(args, "mass", None)  # `model step`: the whole robot
     module_text = getattr(args, "module_mass", None)  # `model sweep`: over several n, per module
@@ -315,7 +348,7 @@ def run_step(args: argparse.Namespace) -> int:
     from robot_ctl.model.slip import foot_slips, gait_slip_summary
     from robot_ctl.model.torques import torque_summary
 
-    freq = parse_float("--freq", args.freq)
+    freq = parse_freq(args.freq)
     mu = parse_float("--mu", args.mu)
     require_mu(mu)
     phases = parse_int("--phases", args.phases, 8, 8192)
@@ -504,7 +537,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     body = parse_range("--body", args.body)
     leg = parse_range("--leg", args.leg)
     phases = parse_int("--phases", args.phases, 8, 4096)
-    freq = parse_float("--freq", args.freq)
+    freq = parse_freq(args.freq)
     mu = parse_float("--mu", args.mu)
     require_mu(mu)
     if args.module_mass is not None:  # every robot of the sweep, before any is built

@@ -278,13 +278,16 @@ def load_robot(path: str | Path) -> RobotConfig:
     return robot
 
 
+MAX_LENGTH_M = 1.0  # a module pitch or leg length beyond this is a typo (cm for m), not a robot
+
+
 def _load_geometry(node: Node) -> Geometry:
     node.mapping(_GEOMETRY_REQUIRED, _GEOMETRY_OPTIONAL)
     pitch = node.child("module_length_m").number_in(
-        0.0, 1.0, "the module pitch in metres, e.g. `module_length_m: 0.17`", lo_open=True
+        0.0, MAX_LENGTH_M, "the module pitch in metres, e.g. `module_length_m: 0.17`", lo_open=True
     )
     leg = node.child("leg_length_m").number_in(
-        0.0, 1.0, "axis-to-foot leg length in metres (the paper: 0.12)", lo_open=True
+        0.0, MAX_LENGTH_M, "axis-to-foot leg length in metres (the paper: 0.12)", lo_open=True
     )
     mass = node.child("mass_kg").number_in(
         MIN_ROBOT_MASS_KG, MAX_ROBOT_MASS_KG, "the whole robot's mass in kg, e.g. `mass_kg: 1.5`"
