@@ -24,7 +24,7 @@ from robot_ctl.analysis.mcapscan import read_topics
 from robot_ctl.cli import main
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.control.jointmap import JointMap
-from robot_ctl.errors import DataError, ExitCode
+from robot_ctl.errors import DataError, ExitCode, UsageError
 from robot_ctl.gait import GaitGenerator, parse_gait
 from robot_ctl.record import TrialRecorder, open_trial
 from robot_ctl.record.recover import recover_trial
@@ -161,7 +161,7 @@ def test_unknown_marker_ids_need_a_map_and_work_with_one(tmp_path: Path) -> None
     assert "501" in caught.value.message and "--markers" in caught.value.fix
     result = analyze_trial(path, markers=MarkerMap(tuple(range(501, 507)), None, "test"))
     assert result.step_length_m == pytest.approx(result.prediction.step_length_m, rel=0.002)
-    with pytest.raises(DataError, match="names 3 modules"):
+    with pytest.raises(UsageError, match="names 3 modules"):
         analyze_trial(path, markers=MarkerMap((501, 502, 503), None, "test"))
 
 

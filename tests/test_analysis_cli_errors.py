@@ -252,6 +252,22 @@ def test_trials_with_the_same_name_get_separate_outputs_and_rows(
     assert code == 0 and rows == ["day1/fixed", "day2/fixed"]
 
 
+def test_x_mcap_and_x_in_one_directory_are_refused_before_either_report_is_written(
+    tmp_path: Path, capsys
+) -> None:
+    """audit18_analysis 3: both wrote x.analysis/x.analysis.json (the first report lost) and
+    shared the table name x."""
+    write_synthetic_trial(tmp_path / "x.mcap", SyntheticSpec(gait="body60"))
+    (tmp_path / "x").write_bytes((tmp_path / "x.mcap").read_bytes())
+    for extra in ([], ["--table"]):
+        code, _, err = _run(
+            ["analyze", str(tmp_path / "x.mcap"), str(tmp_path / "x"), *extra], capsys
+        )
+        assert code == ExitCode.USAGE, err
+        assert "would write the same report" in err and "rename one" in err
+    assert not (tmp_path / "x.analysis").exists()
+
+
 def test_gait_flag_overriding_the_recorded_gait_is_warned_about(
     tmp_path: Path, good: Path, capsys
 ) -> None:
@@ -271,9 +287,10 @@ def test_gait_flag_overriding_the_recorded_gait_is_warned_about(
 def test_foot_is_checked_against_the_robot_even_without_plots(
     tmp_path: Path, good: Path, capsys
 ) -> None:
-    for extra in (["--no-plots", "--out", str(tmp_path)], ["--table"]):
-        code, _, err = _run(["analyze", str(good), "--foot", "9L", *extra], capsys)
-        assert code == ExitCode.USAGE and f"--foot 9L: {good} has modules 1..6" in err
+    code, _, err = _run(
+        ["analyze", str(good), "--foot", "9L", "--no-plots", "--out", str(tmp_path)], capsys
+    )
+    assert code == ExitCode.USAGE and f"--foot 9L: {good} has modules 1..6" in err
 
 
 def test_csv_numbers_are_rounded_and_unwritable_outputs_are_usage_errors(
@@ -328,3 +345,69 @@ def test_mocap_that_cannot_be_decoded_is_not_called_missing(tmp_path: Path, good
         analyze_trial(broken)
     assert "could be decoded" in caught.value.message
     assert "no mocap frame arrived" not in caught.value.message
+
+
+@pytest.mark.parametrize(
+    ("markers", "named"),
+    [("1,2,3", "names 3 modules but the trial's robot has 6"), (",", "one distinct id per module")],
+)
+def test_a_marker_map_of_the_wrong_length_is_a_flag_error(
+    tmp_path: Path, good: Path, capsys, markers: str, named: str
+) -> None:
+    """audit18_analysis 5: `--markers 1,2,3` on a 6-module trial exited 8 (a bad data file)."""
+    argv = ["analyze", str(good), "--no-plots", "--out", str(tmp_path), "--markers", markers]
+    code, _, err = _run(argv, capsys)
+    assert code == ExitCode.USAGE, err
+    assert "--markers" in err and named in err and "fix:" in err, err
+
+
+@pytest.mark.parametrize("gap_ms", ["1", "2.5", "4"])
+def test_a_max_gap_below_the_frame_interval_is_a_flag_error(
+    tmp_path: Path, good: Path, capsys, gap_ms: str
+) -> None:
+    """audit18_analysis 6: --max-gap-ms 1 (frames 2.78 ms apart) was blamed on the data: "no
+    mocap pose at the gait start", exit 8."""
+    argv = ["analyze", str(good), "--no-plots", "--out", str(tmp_path), "--max-gap-ms", gap_ms]
+    code, _, err = _run(argv, capsys)
+    assert code == ExitCode.USAGE, err
+    assert f"--max-gap-ms {gap_ms} is shorter than 1.5 mocap frame intervals (2.78 ms" in err, err
+    assert "fix: pass --max-gap-ms 9 or more" in err
+
+
+def test_analysis_options_refuse_values_that_would_give_nan() -> None:
+    from robot_ctl.analysis import AnalysisOptions
+
+    for bad in ({"max_gap_s": float("nan")}, {"max_gap_s": -1.0}, {"transient_cycles": -1}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            AnalysisOptions(**bad)
+
+
+def test_a_heatmap_of_off_map_gaits_only_says_which_gaits_it_takes(tmp_path: Path, capsys) -> None:
+    """audit18_analysis 7: the fix said "analyse trials that have mocap data" to trials that
+    had it, but whose gait (xi 1.3) is not on the model's map."""
+    from robot_ctl.gait import GaitParams
+
+    path = tmp_path / "wide.mcap"
+    write_synthetic_trial(path, SyntheticSpec(gait=GaitParams("wide", 0.8, 0.2, xi=1.3)))
+    code, _, err = _run(["analyze", str(path), "--heatmap", "--out", str(tmp_path / "hm")], capsys)
+    assert code == ExitCode.DATA, err
+    assert "--heatmap: no analysed trial has a gait of the model's map" in err
+    assert "fix: include trials of named gaits" in err and "have mocap data" not in err
+
+
+def test_a_foot_one_trial_of_a_batch_lacks_fails_that_trial_only(
+    tmp_path: Path, good: Path, capsys
+) -> None:
+    """audit18_analysis 8: `--foot 5L` over an n6 and an n4 trial stopped at the n4 one (the
+    trials after it never analysed, --json printed nothing), and aborted --table too, which
+    draws no foot."""
+    small = tmp_path / "n4.mcap"
+    write_synthetic_trial(small, SyntheticSpec(gait="body60", n_modules=4))
+    argv = ["analyze", str(small), str(good), "--foot", "5L", "--no-plots", "--json"]
+    code, out, err = _run([*argv, "--out", str(tmp_path / "o")], capsys)
+    assert code == ExitCode.USAGE, err
+    reports = json.loads(out)
+    assert "--foot 5L" in reports[0]["error"] and reports[1]["step_length_m"] > 0
+    assert "1 of 2 trials not analysed" in err
+    code, out, err = _run(["analyze", str(small), str(good), "--foot", "5L", "--table"], capsys)
+    assert code == ExitCode.USAGE and "--table and --heatmap draw none" in err, err

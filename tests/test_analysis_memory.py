@@ -166,3 +166,24 @@ def test_decoders_give_the_same_arrays_when_asked_twice(trial_path: Path) -> Non
     for first, second in pairs:
         for f in dataclasses.fields(first):  # type: ignore[arg-type]
             assert _same(getattr(first, f.name), getattr(second, f.name)), f.name
+
+
+@pytest.mark.parametrize("up", [1, 2])
+def test_the_least_varying_axis_is_vertical_even_when_the_walk_is_narrow(up: int) -> None:
+    """audit18_analysis 2: a straight leg gait in Motive's Y-up frame (lateral spread 2 cm,
+    vertical noise 1 mm) was taken as z up, and every slip figure came out of the wrong plane."""
+    rng = np.random.default_rng(4)
+    frames = 3000
+    along = np.linspace(0.0, 0.7, frames)[:, None] + np.arange(6)[None, :] * -0.17
+    lateral = 0.01 * np.sin(np.linspace(0, 12 * np.pi, frames))[:, None] + np.zeros((1, 6))
+    vertical = 0.05 + rng.normal(0, 0.0003, (frames, 6))
+    points = np.zeros((frames, 6, 3))
+    points[..., 0] = along
+    points[..., up] = vertical
+    points[..., 3 - up] = lateral  # the other horizontal axis
+    axis, note = detect_up_axis(points)
+    assert axis == "xyz"[up] and note is None
+    flat = points.copy()
+    flat[..., 3 - up] = vertical + 0.0005  # as flat as the vertical: ambiguous, still the least
+    axis, note = detect_up_axis(flat)
+    assert note is not None and "pass --up-axis" in note

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import matplotlib.pyplot as plt
+import numpy as np
 import pytest
 from matplotlib.collections import LineCollection
 from matplotlib.image import AxesImage
@@ -15,6 +16,7 @@ from robot_ctl.analysis import AnalysisOptions, SyntheticSpec, analyze_trial, wr
 from robot_ctl.analysis.plots import motion_figure, slip_figure
 from robot_ctl.analysis.table import heatmap_figure, on_the_model_map, trial_row
 from robot_ctl.cli import main
+from robot_ctl.errors import DataError
 
 
 @pytest.fixture(scope="module")
@@ -37,6 +39,19 @@ def _by_title(fig, start: str):
 
 def _labels(ax) -> list[str]:
     return ax.get_legend_handles_labels()[1]
+
+
+def test_a_tail_first_walk_shows_negative_displacement_and_velocity(tmp_path: Path) -> None:
+    """+ is head first in the motion figure as in every step figure: a tail-first trial read
+    +77 cm of displacement under a title of -25.8 cm/cycle (audit18_analysis 4)."""
+    path = tmp_path / "backwards.mcap"
+    write_synthetic_trial(path, SyntheticSpec(motion="prescribed", step_length_m=-0.10))
+    result = analyze_trial(path)
+    assert result.step_length_m == pytest.approx(-0.10, abs=0.005)
+    disp = result.motion.displacement
+    finite = disp[np.isfinite(disp)]
+    assert finite[-1] == pytest.approx(-0.30, abs=0.02), finite[-1]
+    assert np.nanmedian(result.motion.velocity) < 0
 
 
 def test_motion_figure_has_trajectory_displacement_and_velocity_with_the_model(analysis) -> None:
@@ -134,7 +149,7 @@ def test_heatmap_keeps_gaits_off_the_model_map_out_of_its_cells(analysis) -> Non
         assert len(points.get_offsets()) == 1
     finally:
         plt.close(fig)
-    with pytest.raises(ValueError, match="model's map"):
+    with pytest.raises(DataError, match="model's map"):
         heatmap_figure([odd], [analysis])
 
 

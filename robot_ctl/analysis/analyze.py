@@ -39,7 +39,7 @@ from robot_ctl.analysis.timeseries import interp_valid
 from robot_ctl.analysis.track import BodyTrack, track_body
 from robot_ctl.analysis.trial import Trial, load_trial
 from robot_ctl.config import RobotConfig
-from robot_ctl.errors import DataError
+from robot_ctl.errors import DataError, UsageError
 from robot_ctl.gait import GaitParams
 
 TWO_PI = 2.0 * math.pi
@@ -87,13 +87,27 @@ class AnalysisOptions:
     velocity_window_cycles: float = 0.04
     profile_bins: int = slip_mod.PROFILE_BINS
 
+    def __post_init__(self) -> None:
+        """Refuse options that would give NaN figures without a word (ValueError)."""
+        if not (math.isfinite(self.max_gap_s) and self.max_gap_s > 0):
+            raise ValueError(
+                f"max_gap_s must be a finite number of seconds > 0, got {self.max_gap_s}"
+            )
+        if self.transient_cycles is not None and not (
+            isinstance(self.transient_cycles, int) and self.transient_cycles >= 0
+        ):
+            raise ValueError(
+                f"transient_cycles must be None or an int >= 0, got {self.transient_cycles}"
+            )
+
 
 @dataclass(frozen=True)
 class MotionProfile:
     """CoG displacement and velocity along the direction of travel over the gait (Fig. 1d).
 
     t (P,): s from the gait start; tau (P,): commanded phase (rad). displacement (P,) m and
-    velocity (P,) m/s along `travel` (unit, trial frame), NaN where unknown; model_displacement,
+    velocity (P,) m/s along `travel` (unit, trial frame, pointing the way a head-first walk
+    goes: + is head first), NaN where unknown; model_displacement,
     model_velocity: the model's, same grid (None without a model).
     """
 
@@ -155,6 +169,21 @@ class TrialAnalysis:
         return json_safe(_report(self))
 
 
+def _check_max_gap(trial: Trial, max_gap_s: float) -> None:
+    """UsageError when `max_gap_s` cannot bridge even one mocap frame interval (then no pose
+    between frames is known and every cycle looks like a gap)."""
+    times = trial.t_mocap_s
+    if times.size < 2:
+        return
+    interval = float(np.median(np.diff(times)))
+    if interval > 0 and max_gap_s < 1.5 * interval:
+        raise UsageError(
+            f"--max-gap-ms {max_gap_s * 1e3:g} is shorter than 1.5 mocap frame intervals "
+            f"({interval * 1e3:.2f} ms each): no pose between frames could be bridged",
+            f"pass --max-gap-ms {math.ceil(3 * interval * 1e3)} or more (default 50)",
+        )
+
+
 def analyze_trial(
     trial: Trial | Path | str,
     options: AnalysisOptions | None = None,
@@ -169,6 +198,7 @@ def analyze_trial(
     options = options or AnalysisOptions()
     if not isinstance(trial, Trial):
         trial = load_trial(trial, robot=robot, gait=gait, markers=markers)
+    _check_max_gap(trial, options.max_gap_s)
     notes = list(trial.notes)
     try:
         joints = joints_mod.choose_joints(trial, options.joints)
@@ -345,14 +375,17 @@ def motion_profile(
     prediction: ModelPrediction | None,
     options: AnalysisOptions,
 ) -> MotionProfile:
-    """CoG displacement and velocity along the travel direction on a regular grid (Fig. 1d)."""
+    """CoG displacement and velocity on a regular grid (Fig. 1d), along the travel direction
+    signed so that + is head first, as every step figure (a tail-first walk read +77 cm under a
+    title of -25.8 cm/cycle; audit18_analysis 4)."""
     gait = trial.gait_mask
     t_gait, phase = trial.t_cmd_s[gait], trial.cmd.phase[gait]
     period = 1.0 / trial.freq_hz
     dt = period / options.profile_per_cycle
     t = np.arange(0.0, t_gait[-1] + 0.5 * dt, dt)
     tau = np.interp(t, t_gait, phase)
-    _, _, travel, _ = travel_directions(cycles)
+    _, _, direction, head_first = travel_directions(cycles)
+    travel = head_first * direction
     h = 0.5 * options.velocity_window_cycles * period
 
     def along(points: np.ndarray) -> np.ndarray:

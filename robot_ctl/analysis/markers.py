@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot_ctl.analysis.decode import MocapFrames
-from robot_ctl.errors import DataError
+from robot_ctl.errors import DataError, UsageError
 
 RIGID_SHIFT = 16
 CHUNK_FRAMES = 16384  # mocap frames scattered at a time (bounds the temporaries)
@@ -92,8 +92,10 @@ def resolve_marker_map(
     seen = {int(v) for v in _distinct(frames.ids).tolist()}
     if isinstance(override, MarkerMap):
         if len(override.modules) != n or (override.feet is not None and len(override.feet) != n):
-            raise DataError(
-                f"the marker map names {len(override.modules)} modules but the robot has {n}",
+            # The map is the caller's (--markers), not the file's: a usage error (exit 2).
+            raise UsageError(
+                f"{override.source}: the marker map names {len(override.modules)} modules but "
+                f"the trial's robot has {n}",
                 MAP_FIX,
             )
         return override

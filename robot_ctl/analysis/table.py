@@ -28,6 +28,7 @@ from matplotlib.figure import Figure
 from robot_ctl.analysis.analyze import TrialAnalysis, model_slip_of_feet
 from robot_ctl.analysis.slip import stance_counts
 from robot_ctl.atomic import write_replacing
+from robot_ctl.errors import DataError
 
 COLUMNS = (
     "trial",
@@ -252,19 +253,24 @@ def heatmap_figure(
 
     Only gaits on the model's map (`on_the_model_map`) are drawn: one of another ξ, duty,
     direction or lag would share a cell with a different gait. The model panels use the
-    geometry of the first analysed trial of each n. Raises ValueError when no such row has a
-    step length.
+    geometry of the first analysed trial of each n. Raises DataError (with the fix) when no
+    such row has a step length.
     """
     from robot_ctl.model import RobotGeometry, run_sweep
 
     good = [r for r in rows if not r.get("error") and _finite(r.get("step_cm_mean"))]
     if not good:
-        raise ValueError("no analysed trial has a step length to draw")
+        raise DataError(
+            "no analysed trial has a step length to draw",
+            "analyse trials with mocap data over at least one whole gait cycle",
+        )
     good = [r for r in good if on_the_model_map(r)]
     if not good:
-        raise ValueError(
+        raise DataError(
             "no analysed trial has a gait of the model's map (xi 1, duty 0.5, head-to-tail "
-            "waves, the default body-leg lag)"
+            "waves, the default body-leg lag)",
+            "include trials of named gaits (bodyX, legY, hybridX_Y), or compare these trials "
+            "with `robotctl model step --gait FILE` one by one",
         )
     ns = sorted({int(cast(int, r["n_modules"])) for r in good})
     geometry_of: dict[int, RobotGeometry] = {}

@@ -44,6 +44,7 @@ OUTLIER_M = 0.02
 OUTLIER_RATIO = 3.0  # ... and this many times the frame's median marker distance
 # Two coordinates whose 5–95 % spreads are both below this are ambiguous as the vertical.
 AMBIGUOUS_SPREAD_M = 0.03
+AMBIGUOUS_RATIO = 3.0  # ... and within this factor of the least varying one
 LARGE_RESIDUAL_M = 0.02
 
 
@@ -120,7 +121,10 @@ def ground_plane(points: np.ndarray, up_axis: str) -> np.ndarray:
 def detect_up_axis(points: np.ndarray) -> tuple[str, str | None]:
     """The vertical axis of (…, 3) marker points (NaN allowed): the least varying coordinate.
 
-    Returns (axis, note); the note explains an ambiguous choice (then z is preferred).
+    Returns (axis, note); the note explains an ambiguous choice: two coordinates both spread
+    under AMBIGUOUS_SPREAD_M and within a factor AMBIGUOUS_RATIO of each other. The least varying
+    one is kept even then: preferring z had put Motive's default Y-up frame on its side for a
+    straight leg gait (lateral spread 2 cm, vertical 1 mm; audit18_analysis 2).
     """
     flat = _finite_points(points, 200_000)
     if flat.shape[0] < 2:
@@ -128,12 +132,13 @@ def detect_up_axis(points: np.ndarray) -> tuple[str, str | None]:
     spread = np.percentile(flat, 95, axis=0) - np.percentile(flat, 5, axis=0)
     order = np.argsort(spread)
     axis = "xyz"[order[0]]
-    if spread[order[1]] < AMBIGUOUS_SPREAD_M:
+    least, next_least = spread[order[0]], spread[order[1]]
+    if next_least < AMBIGUOUS_SPREAD_M and next_least < AMBIGUOUS_RATIO * least:
         pair = {"xyz"[order[0]], "xyz"[order[1]]}
-        chosen = "z" if "z" in pair else axis
-        return chosen, (
+        return axis, (
             f"the vertical axis is ambiguous (markers spread under {AMBIGUOUS_SPREAD_M * 100:g} cm "
-            f"along both {' and '.join(sorted(pair))}): assumed {chosen} up; pass --up-axis"
+            f"along both {' and '.join(sorted(pair))}): assumed {axis} up, the least varying; "
+            "pass --up-axis"
         )
     return axis, None
 

@@ -92,7 +92,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--foot",
-        default="2L",
+        default=None,
         help="foot of the stance-trajectory plot: module and L/R (default 2L, the paper's)",
     )
     p.add_argument("--no-model", action="store_true", help="skip the model prediction")
@@ -154,8 +154,11 @@ def _markers(args: argparse.Namespace, n_hint: int | None):  # -> MarkerMap | st
             f"--markers {args.markers!r}: not a list of marker ids",
             "e.g. --markers 65537,131073,196609 or --markers plain",
         ) from None
-    if len(set(ids)) != len(ids) or (n_hint is not None and len(ids) != n_hint):
-        raise UsageError(f"--markers {args.markers!r}: need one distinct id per module")
+    if not ids or len(set(ids)) != len(ids) or (n_hint is not None and len(ids) != n_hint):
+        raise UsageError(
+            f"--markers {args.markers!r}: need one distinct id per module, head first",
+            "e.g. --markers 65537,131073,196609 or --markers plain",
+        )
     return MarkerMap(ids, None, "--markers")
 
 
@@ -181,6 +184,13 @@ def trial_labels(paths: list[Path]) -> dict[Path, str]:
         if len(group) < 2:
             continue
         parts = {path: path.resolve().parent.parts for path in group}
+        if len(set(parts.values())) < len(group):  # `x.mcap` and `x` in one directory
+            clash = [str(p) for p in group if list(parts.values()).count(parts[p]) > 1]
+            raise UsageError(
+                f"{' and '.join(clash)} would write the same report and figures "
+                f"({name}.analysis, {name}_motion.png, ...) and share one name in a table",
+                "rename one of them, or analyse them in separate runs with --out",
+            )
         depth = 1
         while depth < max(len(p) for p in parts.values()):
             suffixes = {path: parts[path][-depth:] for path in group}
@@ -199,15 +209,16 @@ def _named(err: DataError, path: Path) -> DataError:
     return DataError(f"{path}: {err.message}", err.fix)
 
 
-def _load(path: Path, args: argparse.Namespace, module: int):  # -> Trial
-    """Load one trial; checks --foot against its modules and warns when --gait overrides."""
+def _load(path: Path, args: argparse.Namespace, module: int | None):  # -> Trial
+    """Load one trial; checks --foot (`module`, None: no foot figure) against its modules and
+    warns when --gait overrides."""
     from robot_ctl.analysis import load_trial
 
     try:
         trial = load_trial(path, robot=args.robot, gait=args.gait, markers=_markers(args, None))
     except DataError as err:
         raise _named(err, path) from None
-    if not 1 <= module <= trial.n_modules:
+    if module is not None and not 1 <= module <= trial.n_modules:
         raise UsageError(
             f"--foot {args.foot}: {path} has modules 1..{trial.n_modules}",
             "e.g. --foot 2L",
@@ -217,7 +228,7 @@ def _load(path: Path, args: argparse.Namespace, module: int):  # -> Trial
     return trial
 
 
-def _analyze(path: Path, args: argparse.Namespace, options, module: int):  # -> TrialAnalysis
+def _analyze(path: Path, args: argparse.Namespace, options, module: int | None):  # -> TrialAnalysis
     from robot_ctl.analysis import analyze_trial
 
     trial = _load(path, args, module)
@@ -235,7 +246,13 @@ def run_analyze(args: argparse.Namespace) -> int:
 
     paths = _unique_paths(_trial_paths(args.trials))
     options = _options(args)
-    module, side = _foot(args.foot)
+    if args.foot is not None and (args.table or args.heatmap):
+        raise UsageError(
+            f"--foot {args.foot}: only a single trial's slip figure shows a foot; --table and "
+            "--heatmap draw none",
+            "drop --foot, or analyse the trials without --table for their figures",
+        )
+    module, side = _foot("2L" if args.foot is None else args.foot)
     if args.csv and not args.table:
         raise UsageError("--csv needs --table", "add --table")
     if args.out and args.table and not args.heatmap:
@@ -253,13 +270,15 @@ def run_analyze(args: argparse.Namespace) -> int:
         )
     labels = trial_labels(paths)
     if args.table or args.heatmap:
-        return _many(paths, labels, options, args, module)
+        return _many(paths, labels, options, args)
     outputs: list[dict] = []
-    errors: list[DataError] = []
+    errors: list[DataError | UsageError] = []
     for path in paths:
         try:
             analysis = _analyze(path, args, options, module)
-        except DataError as err:
+        except (DataError, UsageError) as err:
+            # In a batch a flag that does not fit one trial (--foot 5L on a 4-module robot) is
+            # that trial's error, reported as the others' are; the rest is still analysed.
             if len(paths) == 1:
                 raise
             errors.append(err)
@@ -279,7 +298,8 @@ def run_analyze(args: argparse.Namespace) -> int:
     if len(paths) == 1:
         raise errors[0]
     print(f"robotctl analyze: {len(errors)} of {len(paths)} trials not analysed", file=sys.stderr)
-    return int(ExitCode.DATA)
+    flag_errors = any(isinstance(err, UsageError) for err in errors)
+    return int(ExitCode.USAGE if flag_errors else ExitCode.DATA)
 
 
 def _out_dir(args: argparse.Namespace, trial, label: str) -> Path:
@@ -416,9 +436,7 @@ def _path_text(s: dict, ms: dict | None, comparison: dict | None) -> str:
     )
 
 
-def _many(
-    paths: list[Path], labels: dict[Path, str], options, args: argparse.Namespace, module: int
-) -> int:
+def _many(paths: list[Path], labels: dict[Path, str], options, args: argparse.Namespace) -> int:
     from robot_ctl.analysis.analyze import no_step_error
     from robot_ctl.analysis.plots import save_figure
     from robot_ctl.analysis.table import (
@@ -432,7 +450,7 @@ def _many(
     rows, analyses, failed = [], [], 0
     for path in paths:
         try:
-            analysis = _analyze(path, args, options, module)
+            analysis = _analyze(path, args, options, None)  # a table draws no foot figure
             problem = no_step_error(analysis)
             if problem is not None:
                 raise problem
@@ -458,8 +476,8 @@ def _many(
             )
         try:
             figure = heatmap_figure(rows, analyses)
-        except ValueError as err:
-            raise DataError(f"--heatmap: {err}", "analyse trials that have mocap data") from None
+        except DataError as err:
+            raise DataError(f"--heatmap: {err.message}", err.fix) from None
         try:
             written += [str(p) for p in save_figure(figure, out_dir / "heatmap")]
         except OSError as err:
