@@ -89,3 +89,17 @@ def test_sim_trials_match_the_model_and_slip_differs_as_predicted(tmp_path: Path
             f"{key}: body60 − leg45 measured {measured:+.3f}, model {predicted:+.3f}"
         )
     assert compared >= 1, "the model predicts no clear slip difference between the gaits"
+
+
+def test_marker_noise_that_lengthens_the_slip_paths_is_named(tmp_path) -> None:
+    """audit18_analysis 9: 1 mm of marker noise made leg30's slip path 13 % longer (3 mm: 77 %)
+    and nothing said so."""
+    from robot_ctl.analysis import SyntheticSpec, analyze_trial, write_synthetic_trial
+
+    notes = {}
+    for noise in (0.0, 0.002):
+        path = tmp_path / f"noise{noise}.mcap"
+        write_synthetic_trial(path, SyntheticSpec(gait="leg30", noise_m=noise))
+        notes[noise] = [n for n in analyze_trial(path).notes if "mm (median)" in n]
+    assert not notes[0.0]
+    assert notes[0.002] and "slip paths" in notes[0.002][0], notes

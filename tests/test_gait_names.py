@@ -160,6 +160,11 @@ def test_malformed_files_are_config_errors(tmp_path: Path, text: str, words: str
     with pytest.raises(ConfigError, match=words) as err:
         parse_gait(str(path))
     assert str(path) in err.value.message
+    # one line, file:line:column, as a robot config's (audit18_model 7: a 4-8 line pyyaml dump
+    # naming "<unicode string>")
+    assert "\n" not in err.value.message and "<unicode string>" not in err.value.message
+    if words in ("not valid YAML", "duplicate key"):
+        assert f"{path}:2:" in err.value.message or f"{path}:1:" in err.value.message
 
 
 def test_a_missing_gait_file_is_a_usage_error(tmp_path: Path) -> None:

@@ -285,3 +285,18 @@ def test_geometry_and_frequency_take_what_a_robot_config_and_run_take(
     assert code == ExitCode.USAGE, err
     assert named in err and "fix: pass" in err, err
     assert "nan" not in out and "Warning" not in err
+
+
+def test_cycles_without_dynamic_is_refused_not_ignored(capsys):
+    """audit18_model 8: `model step --cycles 50` without --dynamic ran and ignored it."""
+    code, _, err = run_model(capsys, "step", "--gait", "body60", "--modules", "6", "--cycles", "50")
+    assert code == ExitCode.USAGE and "add --dynamic" in err, err
+
+
+def test_an_unsettled_run_prints_no_extrapolated_limit(capsys):
+    """audit18_model 6: far from settling the "extrapolated limit" was 40 % off; the text gives
+    the last cycle and the cycles needed only."""
+    argv = ("step", "--gait", "body60", "--modules", "6", "--dynamic", "--mu", "0.005")
+    code, out, err = run_model(capsys, *argv, "--cycles", "3")
+    assert code == 0, err
+    assert "NOT settled within 3 cycles" in out and "extrapolated" not in out, out

@@ -181,6 +181,7 @@ def test_sim_mocap_marker_noise_and_dropouts_show_in_the_stream() -> None:
         (["--servo-rpm", "200"], "--servo-rpm"),
         # the world file's ranges (audit18_mocap 5: -1 failed inside the world, blaming the port)
         (["--marker-seed", "-1"], "--marker-seed -1 is outside 0..9223372036854775807"),
+        (["--command-port", "7690", "--data-port", "7690"], "are both 7690"),  # the last wins
         (["--marker-noise-mm", "500"], "--marker-noise-mm 500.0 is outside 0..100"),
         (["--marker-dropout", "0.995"], "--marker-dropout 0.995 is outside 0..0.99"),
         (["--marker-gap-frames", "nan"], "--marker-gap-frames nan is outside 1..1000000.0"),

@@ -46,6 +46,7 @@ OUTLIER_RATIO = 3.0  # ... and this many times the frame's median marker distanc
 AMBIGUOUS_SPREAD_M = 0.03
 AMBIGUOUS_RATIO = 3.0  # ... and within this factor of the least varying one
 LARGE_RESIDUAL_M = 0.02
+NOISY_RESIDUAL_M = 0.001  # above this the marker noise shows in the slip paths
 
 
 CHUNK_FRAMES = 8192
@@ -386,7 +387,13 @@ def track_body(
     if math.isfinite(med) and med > LARGE_RESIDUAL_M:
         notes.append(
             f"the markers sit {100 * med:.1f} cm (median) from the commanded shape: check the "
-            "marker map (--markers) and the robot config (--robot)"
+            "marker map (--markers), the robot config (--robot) and the vertical (--up-axis)"
+        )
+    elif math.isfinite(med) and med > NOISY_RESIDUAL_M:
+        notes.append(
+            f"the markers sit {1000 * med:.1f} mm (median) from the fitted shape (marker noise, "
+            "or markers off the module centres): if it is noise, slip paths, which add up small "
+            "motions, read long (1 mm of noise: about +13 % on leg30); step lengths do not"
         )
     for sl in slices:  # in place: the ground-plane markers become the trial frame's
         ground[sl] = to_trial(ground[sl])

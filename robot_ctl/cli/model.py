@@ -89,7 +89,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     step.add_argument("--dynamic", action="store_true", help="also run the dynamic model from rest")
     step.add_argument(
         "--cycles",
-        default=str(DEFAULT_CYCLES),
+        default=None,
         help=f"cycles of the dynamic run (default {DEFAULT_CYCLES}, at most {MAX_CYCLES})",
     )
     step.add_argument("--json", action="store_true", help="print one JSON object")
@@ -352,7 +352,12 @@ def run_step(args: argparse.Namespace) -> int:
     mu = parse_float("--mu", args.mu)
     require_mu(mu)
     phases = parse_int("--phases", args.phases, 8, 8192)
-    cycles = parse_int("--cycles", args.cycles, 1, MAX_CYCLES)
+    if args.cycles is not None and not args.dynamic:
+        raise UsageError(
+            f"--cycles {args.cycles}: the quasi-static step needs no cycles (it is one cycle's)",
+            "add --dynamic to run the inertial model for that many cycles, or drop --cycles",
+        )
+    cycles = parse_int("--cycles", args.cycles or str(DEFAULT_CYCLES), 1, MAX_CYCLES)
     geometry = _step_geometry(args)
     n = geometry.n_modules
     gait = _gait(args)
@@ -498,8 +503,8 @@ def _dynamic_line(dyn: dict) -> str:
     if dyn["last_change_rel"] is not None:
         text += f", {100 * dyn['last_change_rel']:.2g} % change from the cycle before"
     needed = dyn["cycles_needed_estimate"]
-    if dyn["extrapolated_step_m"] is not None:
-        text += f", extrapolated limit ≈ {dyn['extrapolated_step_m']:+.4f} m/cycle"
+    # No extrapolated limit here: far from settled it was off by 40 % (Ω = 137: +0.61 against
+    # a settled +0.44; audit18_model 6); the JSON keeps it as `extrapolated_step_m`.
     if needed is not None and needed <= MAX_CYCLES:
         text += f"\n    fix: pass --cycles {needed} (estimated to settle within {tol:g} %)"
     elif needed is not None:

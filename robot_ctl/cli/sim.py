@@ -452,6 +452,8 @@ def _port_pair(text: str) -> tuple[int, int]:
         raise UsageError(f"--mocap-sim {text!r} is not CMD_PORT:DATA_PORT", fix) from None
     if not all(0 <= p < 65536 for p in ports):
         raise UsageError(f"--mocap-sim {text!r}: ports must be 0..65535", fix)
+    if ports[0] == ports[1] != 0:
+        raise UsageError(f"--mocap-sim {text!r}: the command and data ports are one port", fix)
     return ports
 
 
@@ -601,6 +603,11 @@ def _check_mocap_flags(args: argparse.Namespace) -> None:
                 f"--{flag.replace('_', '-')} {port} is not a UDP port",
                 f"pass {lowest}..65535",
             )
+    if args.command_port == args.data_port:  # the frames would go to the server's own socket
+        raise UsageError(
+            f"--command-port and --data-port are both {args.data_port}",
+            "give the data port the client listens on, e.g. --command-port 1510 --data-port 1511",
+        )
     from sim_backend.natnet_server import is_unicast
 
     try:
