@@ -82,6 +82,8 @@ def test_a_long_gap_at_a_cycle_end_invalidates_two_cycles_a_short_one_is_bridged
     assert report["cycles"]["limit"] == [4, 5]
     gaps = _excluded(report, "mocap gaps")[0]
     assert gaps["count"] == 2
+    # the 30 ms one is bridged (--max-gap-ms 50), and the report says so (audit18_analysis 10)
+    assert gaps["bridged"] == 1 and "1 of them bridged by interpolation" in gaps["reason"]
     # From the last frame before to the first after: the gap plus up to two frame periods.
     lengths = sorted(g["length_s"] for g in gaps["gaps"])
     assert 0.03 < lengths[0] <= 0.03 + 2 / 360 + 1e-6
@@ -89,6 +91,15 @@ def test_a_long_gap_at_a_cycle_end_invalidates_two_cycles_a_short_one_is_bridged
     stance_unknown = [e for e in _excluded(report, "stance intervals") if "unknown" in e["reason"]]
     assert stance_unknown and stance_unknown[0]["count"] > 0
     assert report["step_length_m"] == pytest.approx(report["model"]["step_length_m"], rel=0.002)
+
+
+def test_the_text_report_names_each_excluded_cycle(tmp_path: Path, capsys) -> None:
+    """audit18_analysis 10: two invalid cycles printed as "excluded: 1 cycle: ..." twice."""
+    path = _write(tmp_path, "gaps", gait="body60", cycles=5.0, gaps=((3.9, 4.2),))
+    assert main(["analyze", str(path), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert "excluded: cycle 2: " in out and "excluded: cycle 3: " in out, out
+    assert "excluded: 1 cycle" not in out
 
 
 def test_a_trial_stopped_mid_cycle_leaves_out_the_partial_cycle(tmp_path: Path) -> None:

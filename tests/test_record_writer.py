@@ -243,3 +243,26 @@ def test_a_long_gait_name_still_makes_a_valid_file_name(tmp_path: Path) -> None:
     path = default_trial_path(tmp_path, "g" * 300, 6)
     path.write_bytes(b"")  # the OS accepts it (255-byte name limit)
     assert path.exists() and len(path.name) < 120
+
+
+def test_a_file_still_being_recorded_is_told_apart_from_a_cut_one(tmp_path: Path) -> None:
+    """audit18_analysis 10: `analyze`/`info` on a trial that a run was still writing said "the
+    recording was killed before it finished" and suggested `recover`."""
+    from robot_ctl.errors import UsageError
+    from robot_ctl.record.info import trial_info
+    from robot_ctl.record.recover import recover_trial
+
+    path = tmp_path / "live.mcap"
+    with TrialRecorder(path, {"gait": "body60"}) as rec:
+        rec.log("cmd", cmd(0), T0)
+        time.sleep(0.2)  # the writer thread has written the header
+        with pytest.raises(DataError, match="still being recorded") as caught:
+            trial_info(path)
+        assert "do not recover" in caught.value.fix
+        with pytest.raises(UsageError, match="still being recorded"):
+            recover_trial(path, tmp_path / "fixed.mcap")
+    assert "/cmd" in trial_info(path)["topics"]  # finished: readable
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-100])  # no writer holds it: cut, as before
+    with pytest.raises(DataError, match="killed before it finished"):
+        trial_info(cut)

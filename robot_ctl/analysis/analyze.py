@@ -548,13 +548,17 @@ def _exclusions(a: TrialAnalysis) -> list[dict[str, Any]]:
         )
     gaps = _gaps(a.track)
     if gaps:
+        bridged = sum(g["length_s"] <= a.options.max_gap_s for g in gaps)
         out.append(
             {
                 "what": "mocap gaps",
                 "count": len(gaps),
+                "bridged": bridged,
                 "frames_missing": int(sum(g["frames_missing"] for g in gaps)),
                 "gaps": gaps[:MAX_LISTED],
-                "reason": f"frame interval over {GAP_FACTOR:g}× the median",
+                "reason": f"frame interval over {GAP_FACTOR:g}× the median; {bridged} of them "
+                f"bridged by interpolation (up to --max-gap-ms {1000 * a.options.max_gap_s:g}), "
+                "the rest leave no pose",
             }
         )
     if trial.cut_by_crash:

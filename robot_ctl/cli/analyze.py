@@ -404,10 +404,9 @@ def format_summary(report: dict) -> str:
     for item in report["excluded"]:
         if str(item["what"]).startswith("transient"):
             continue
-        lines.append(
-            f"  excluded: {item['count']} {item['what']}"
-            + (f": {item['reason']}" if item.get("reason") else "")
-        )
+        count = f"{item['count']} {item['what']}"
+        what = f"cycle {item['cycle']}" if item["what"] == "cycle" else count
+        lines.append(f"  excluded: {what}" + (f": {item['reason']}" if item.get("reason") else ""))
     for note in report["notes"]:
         lines.append(f"  note: {note}")
     for path in report.get("files", []):

@@ -19,6 +19,7 @@ from mcap.records import Channel
 from mcap.summary import Summary
 
 from robot_ctl.errors import DataError
+from robot_ctl.record.recording_lock import being_recorded
 
 _MAGIC = b"\x89MCAP0\r\n"
 
@@ -100,6 +101,12 @@ class TrialReader:
             summary = self._reader.get_summary()
         except (InvalidMagic, McapError, ValueError, OSError) as err:
             self._stream.close()
+            if being_recorded(self.path):
+                raise DataError(
+                    f"trial file {self.path} is still being recorded (a running robotctl is "
+                    "writing it)",
+                    "wait for that run to finish, then read it; do not recover it",
+                ) from err
             raise DataError(
                 f"trial file {self.path} has no valid footer: the recording was killed before "
                 "it finished, or the file is truncated",

@@ -33,6 +33,7 @@ from mcap.writer import CompressionType, Writer
 
 from robot_ctl.errors import DataError, UsageError
 from robot_ctl.record.reader import check_mcap_magic
+from robot_ctl.record.recording_lock import being_recorded
 from robot_ctl.record.writer import LIBRARY, RECOVERY_METADATA, metadata_strings
 
 
@@ -204,6 +205,12 @@ def recover_trial(
     """
     source, target = Path(broken), Path(fixed)
     check_mcap_magic(source)
+    if being_recorded(source):
+        raise UsageError(
+            f"{source} is still being recorded (a running robotctl is writing it): it is not "
+            "broken",
+            "wait for that run to finish; its file is then complete, with nothing to recover",
+        )
     _check_target(source, target, overwrite)
     report = RecoveryReport(str(source), str(target), source.stat().st_size)
     partial = target.with_name(f".{target.name}.partial-{os.getpid()}")

@@ -40,6 +40,7 @@ from mcap.writer import CompressionType, Writer
 from robot_ctl import __version__, messages
 from robot_ctl.errors import DataError
 from robot_ctl.record.foxglove import POINT_CLOUD_SCHEMA, foxglove_markers_payload
+from robot_ctl.record.recording_lock import hold_while_recording
 
 log = logging.getLogger(__name__)
 
@@ -341,6 +342,7 @@ class TrialRecorder:
                 f"cannot create trial file {self.path}: {err.strerror or err}",
                 "check that the directory is writable and the disk has space",
             ) from err
+        hold_while_recording(self._file)  # `info`/`analyze` can tell "still recording" from cut
         self._start_mono_ns = time.monotonic_ns()
         self._start_wall_ns = time.time_ns()
         try:
