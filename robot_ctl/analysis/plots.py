@@ -183,7 +183,7 @@ def slip_figure(analysis: TrialAnalysis, module: int = 2, side: int = 0) -> Figu
         2,
         height_ratios=(1.2, 1, 1),
         left=0.07,
-        right=0.97,
+        right=0.93,  # room for the right column's colourbar labels (BL/cycle was cut)
         bottom=0.05,
         top=0.93,
         hspace=0.32,
