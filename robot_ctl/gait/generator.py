@@ -12,9 +12,8 @@ retrograde waves (head to tail, the default) and s = −1 for direct waves (tail
 - c_r(i), θ_r(i): the same at τ_c + π (the contralateral leg half a cycle later).
 
 Applying the piecewise formula to the wrapped phase makes θ continuous at both transitions.
-The right phase is derived from the wrapped left phase (u ± π), not wrapped on its own: wrapped
-separately, the two round independently, and at n = 8 one sample in ~100 had both feet in stance
-(or both in swing) at D = 0.5. Derived, c_r = not c_l exactly for D = 0.5.
+For D = 0.5 the right contact is taken as not c_l: the two phases, wrapped apart, round apart,
+and at n = 8 one sample in ~100 had both feet of a pair in stance (or both in swing).
 θ_r is exactly the paper's θ_l(τ_c + π); it equals −θ_l (one rigid leg pair, DESIGN.md) only for
 D = 0.5, which is what the robot's single retraction servo can do.
 
@@ -79,8 +78,7 @@ class GaitGenerator:
 
         self._nb = n - 1
         self._nl = self._nb + n
-        # Phase shift of each evaluated angle relative to τ_b: body, left legs, right legs (the
-        # right legs' slots are overwritten by `_wrap_leg_phases`).
+        # Phase shift of each evaluated angle relative to τ_b: body, left legs, right legs.
         self._shift = np.concatenate(
             (
                 -self.module_offsets[1:],
@@ -92,6 +90,7 @@ class GaitGenerator:
             (np.full(self._nb, params.body_amp), np.full(2 * n, params.leg_amp))
         )
         self._stance_end = TWO_PI * params.duty
+        self._half_duty = params.duty == 0.5  # then exactly one foot of a pair stands
         # The piecewise cosine as cos(w(u)): w maps stance [0, 2πD) linearly onto [0, π) and
         # swing [2πD, 2π) onto [π, 2π), since −cos(v) = cos(v + π). One np.interp call.
         self._warp_u = np.array([0.0, self._stance_end, TWO_PI])
@@ -109,8 +108,10 @@ class GaitGenerator:
             raise ValueError(f"gait phase must be finite, got {tau_b!r}")
         x, legs = self._x, self._x_legs
         np.add(self._shift, tau_b, out=x)
-        _wrap_leg_phases(legs, self.n_modules)
+        np.mod(legs, TWO_PI, out=legs)
         stance = np.less(legs, self._stance_end)
+        if self._half_duty:
+            np.logical_not(stance[: self.n_modules], out=stance[self.n_modules :])
         legs[...] = np.interp(legs, self._warp_u, self._warp_w)
         values = np.cos(x)
         np.multiply(values, self._amp, out=values)
@@ -132,8 +133,10 @@ class GaitGenerator:
             raise ValueError("gait phases must be finite")
         x = tau[:, None] + self._shift[None, :]
         legs = x[:, self._nb :]
-        _wrap_leg_phases(legs, self.n_modules)
+        np.mod(legs, TWO_PI, out=legs)
         stance = legs < self._stance_end
+        if self._half_duty:
+            np.logical_not(stance[:, : self.n_modules], out=stance[:, self.n_modules :])
         legs[...] = np.interp(legs, self._warp_u, self._warp_w)
         values = np.cos(x)
         values *= self._amp
@@ -149,14 +152,3 @@ class GaitGenerator:
 
     def __repr__(self) -> str:
         return f"GaitGenerator({self.params!r}, n_modules={self.n_modules})"
-
-
-def _wrap_leg_phases(legs: np.ndarray, n: int) -> None:
-    """Wrap the left legs' phases (last axis [:n]) into [0, 2π) and set the right legs' ([n:])
-    to the left ones half a cycle on, in place (rad)."""
-    left, right = legs[..., :n], legs[..., n:]
-    np.mod(left, TWO_PI, out=left)
-    left[left >= TWO_PI] = 0.0  # mod of a tiny negative phase rounds up to 2π
-    first_half = left < math.pi
-    np.add(left, math.pi, out=right, where=first_half)
-    np.subtract(left, math.pi, out=right, where=~first_half)
