@@ -361,7 +361,7 @@ def test_a_marker_map_of_the_wrong_length_is_a_flag_error(
     assert "--markers" in err and named in err and "fix:" in err, err
 
 
-@pytest.mark.parametrize("gap_ms", ["1", "2.5", "4"])
+@pytest.mark.parametrize("gap_ms", ["1", "2.5"])
 def test_a_max_gap_below_the_frame_interval_is_a_flag_error(
     tmp_path: Path, good: Path, capsys, gap_ms: str
 ) -> None:
@@ -370,8 +370,21 @@ def test_a_max_gap_below_the_frame_interval_is_a_flag_error(
     argv = ["analyze", str(good), "--no-plots", "--out", str(tmp_path), "--max-gap-ms", gap_ms]
     code, _, err = _run(argv, capsys)
     assert code == ExitCode.USAGE, err
-    assert f"--max-gap-ms {gap_ms} is shorter than 1.5 mocap frame intervals (2.78 ms" in err, err
-    assert "fix: pass --max-gap-ms 9 or more" in err
+    assert (
+        f"--max-gap-ms {gap_ms} (50 unless given) is shorter than one mocap frame interval (2.78"
+        in err
+    ), err
+    assert "fix: pass --max-gap-ms 6 or more" in err
+
+
+def test_low_rate_mocap_is_analysed_at_the_default_max_gap(tmp_path: Path, capsys) -> None:
+    """review18 2: 25 FPS mocap (40 ms frames) was refused at the default --max-gap-ms 50."""
+    path = tmp_path / "fps25.mcap"
+    write_synthetic_trial(path, SyntheticSpec(gait="body60", fps=25))
+    code, _, err = _run(["analyze", str(path), "--no-plots", "--out", str(tmp_path / "o")], capsys)
+    assert code == 0, err
+    code, _, err = _run(["analyze", str(path), "--no-plots", "--max-gap-ms", "0"], capsys)
+    assert code == ExitCode.USAGE and "must be a finite number > 0" in err, err
 
 
 def test_analysis_options_refuse_values_that_would_give_nan() -> None:

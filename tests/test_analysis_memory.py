@@ -5,6 +5,7 @@ joint angles of a few servos, the vertical axis from the markers a few frames at
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -184,6 +185,11 @@ def test_the_least_varying_axis_is_vertical_even_when_the_walk_is_narrow(up: int
     axis, note = detect_up_axis(points)
     assert axis == "xyz"[up] and note is None
     flat = points.copy()
-    flat[..., 3 - up] = vertical + 0.0005  # as flat as the vertical: ambiguous, still the least
+    flat[..., 3 - up] = vertical + 0.0005  # as flat as the vertical: ambiguous, z preferred
     axis, note = detect_up_axis(flat)
-    assert note is not None and "pass --up-axis" in note
+    assert axis == "z" and note is not None and "pass --up-axis" in note
+    tilted = np.zeros((frames, 6, 3))  # z up on a floor tilted 1° along the walk: z varies
+    tilted[..., 0] = along
+    tilted[..., 1] = lateral  # 2 cm of sway, more than ...
+    tilted[..., 2] = 0.05 + along * math.tan(math.radians(1.0))  # ... the tilt's 1.4 cm
+    assert detect_up_axis(tilted)[0] == "z"  # review18 7: "least varying" alone took y

@@ -50,3 +50,18 @@ def test_a_figure_interrupted_while_saved_leaves_the_earlier_png_and_svg_whole(
     plt.close("all")
     assert {p: p.read_bytes() for p in first} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t_slip.png", "t_slip.svg"]
+
+
+def test_a_link_is_written_through_and_a_file_keeps_its_mode(tmp_path: Path) -> None:
+    """review18 5: the report path, a symlink into a shared directory, became a regular file
+    (the shared copy kept the old report), and a 0640 report came back 0644."""
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    (shared / "r.json").write_text("old\n", encoding="utf-8")
+    (shared / "r.json").chmod(0o640)
+    link = tmp_path / "r.json"
+    link.symlink_to(shared / "r.json")
+    write_replacing(link, lambda tmp: tmp.write_text("new\n", encoding="utf-8"))
+    assert link.is_symlink() and (shared / "r.json").read_text(encoding="utf-8") == "new\n"
+    assert (shared / "r.json").stat().st_mode & 0o777 == 0o640
+    assert sorted(p.name for p in shared.iterdir()) == ["r.json"]

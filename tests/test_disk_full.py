@@ -91,3 +91,22 @@ def test_output_a_full_disk_refuses_is_exit_8_with_one_line_not_a_traceback() ->
     assert "Traceback" not in done.stderr
     assert "cannot write the output (No space left on device)" in done.stderr, done.stderr
     assert "fix:" in done.stderr
+
+
+def test_an_io_error_that_is_not_stdouts_is_not_blamed_on_the_disk(monkeypatch) -> None:
+    """review18 6: an EIO read error (a failing disk, a pty gone) was reported as "cannot write
+    the output ... free disk space"; it is not stdout's and goes on as the error it is."""
+    import errno
+
+    import pytest
+
+    from robot_ctl.cli import analyze as analyze_cli
+    from robot_ctl.cli import main
+
+    def fails_reading(args):  # type: ignore[no-untyped-def]
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(analyze_cli, "run_analyze", fails_reading)
+    with pytest.raises(OSError) as caught:
+        main(["analyze", "x.mcap"])
+    assert caught.value.errno == errno.EIO

@@ -147,11 +147,11 @@ def test_bad_values_name_the_file_and_key(tmp_path: Path, text: str, key: str) -
     [
         ("", "empty"),
         ("- body_deg: 30\n", "mapping"),
-        ("body_deg: [30\n", "not valid YAML"),
+        ("body_deg: [30\n", "YAML syntax error"),
         ("body_deg: 30\nbody_deg: 40\n", "duplicate key"),
         ("name: " + "[" * 5000 + "\n", "nested too deeply"),
         ("xi: 1" + "0" * 400 + "\n", "is not a finite number"),  # an int beyond a double
-        ("body_deg: 30\n\x00\x00", "not valid YAML"),
+        ("body_deg: 30\n\x00\x00", "not allowed in YAML"),
         ("body_deg: 1e1\n", r"YAML reads it as text: write it as 1\.0e\+1"),
     ],
 )
@@ -163,7 +163,7 @@ def test_malformed_files_are_config_errors(tmp_path: Path, text: str, words: str
     # one line, file:line:column, as a robot config's (audit18_model 7: a 4-8 line pyyaml dump
     # naming "<unicode string>")
     assert "\n" not in err.value.message and "<unicode string>" not in err.value.message
-    if words in ("not valid YAML", "duplicate key"):
+    if words in ("YAML syntax error", "duplicate key", "not allowed in YAML"):
         assert f"{path}:2:" in err.value.message or f"{path}:1:" in err.value.message
 
 

@@ -184,7 +184,7 @@ def test_sim_mocap_marker_noise_and_dropouts_show_in_the_stream() -> None:
         (["--command-port", "7690", "--data-port", "7690"], "are both 7690"),  # the last wins
         (["--marker-noise-mm", "500"], "--marker-noise-mm 500.0 is outside 0..100"),
         (["--marker-dropout", "0.995"], "--marker-dropout 0.995 is outside 0..0.99"),
-        (["--marker-gap-frames", "nan"], "--marker-gap-frames nan is outside 1..1000000.0"),
+        (["--marker-gap-frames", "nan"], "--marker-gap-frames nan is outside 1..1000000"),
     ],
 )
 def test_sim_mocap_bad_flags_fail_clearly_before_serving(flags: list[str], expected: str) -> None:

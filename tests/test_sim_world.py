@@ -64,12 +64,17 @@ def test_exact_gait_kinematics_reproduce_the_model_step_length(name: str) -> Non
     assert abs(err) < 0.005, f"{name}: world {motion.cycle_steps_m} m vs model {model:.4f} m"
 
 
-def test_the_model_moves_the_feet_the_robot_moves_at_a_duty_above_half(tmp_path: Path) -> None:
+@pytest.mark.parametrize("duty", [0.3, 0.4, 0.7])
+def test_the_model_moves_the_feet_the_robot_moves_at_a_duty_off_half(
+    tmp_path: Path, duty: float
+) -> None:
     """D = 0.7: one servo turns the rigid leg pair, so the right foot follows −θ_l, not the
     paper's θ_l(τ_c + π). The model took the paper's right leg and predicted +17.7 cm/cycle and
-    no turn, where the world (and the robot) step +11 cm and turn (audit18_model 1)."""
-    gait_file = tmp_path / "leg30d7.yaml"
-    gait_file.write_text("leg_deg: 30\nduty: 0.7\n", encoding="utf-8")
+    no turn, where the world (and the robot) step +11 cm and turn (audit18_model 1). D < 0.5:
+    one lift servo cannot raise both feet, so both stand where the paper has both in swing; the
+    model let them swing and predicted 3 times the world's step (review18 1)."""
+    gait_file = tmp_path / "legd.yaml"
+    gait_file.write_text(f"leg_deg: 30\nduty: {duty}\n", encoding="utf-8")
     world = SimWorld(ROBOT, WorldConfig(mu=0.5))
     feed_gait(world, str(gait_file), cycles=2)
     motion = gait_motion(world.history(), 0.0, 1.0, 2)

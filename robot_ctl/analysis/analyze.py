@@ -170,17 +170,17 @@ class TrialAnalysis:
 
 
 def _check_max_gap(trial: Trial, max_gap_s: float) -> None:
-    """UsageError when `max_gap_s` cannot bridge even one mocap frame interval (then no pose
-    between frames is known and every cycle looks like a gap)."""
+    """UsageError when `max_gap_s` is shorter than one mocap frame interval: then no pose between
+    frames can be interpolated and every cycle looks like a gap."""
     times = trial.t_mocap_s
     if times.size < 2:
         return
     interval = float(np.median(np.diff(times)))
-    if interval > 0 and max_gap_s < 1.5 * interval:
+    if interval > 0 and max_gap_s < interval:
         raise UsageError(
-            f"--max-gap-ms {max_gap_s * 1e3:g} is shorter than 1.5 mocap frame intervals "
-            f"({interval * 1e3:.2f} ms each): no pose between frames could be bridged",
-            f"pass --max-gap-ms {math.ceil(3 * interval * 1e3)} or more (default 50)",
+            f"--max-gap-ms {max_gap_s * 1e3:g} (50 unless given) is shorter than one mocap frame "
+            f"interval ({interval * 1e3:.2f} ms): no pose between frames could be bridged",
+            f"pass --max-gap-ms {math.ceil(2 * interval * 1e3)} or more",
         )
 
 

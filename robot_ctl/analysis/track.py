@@ -122,10 +122,11 @@ def ground_plane(points: np.ndarray, up_axis: str) -> np.ndarray:
 def detect_up_axis(points: np.ndarray) -> tuple[str, str | None]:
     """The vertical axis of (…, 3) marker points (NaN allowed): the least varying coordinate.
 
-    Returns (axis, note); the note explains an ambiguous choice: two coordinates both spread
-    under AMBIGUOUS_SPREAD_M and within a factor AMBIGUOUS_RATIO of each other. The least varying
-    one is kept even then: preferring z had put Motive's default Y-up frame on its side for a
-    straight leg gait (lateral spread 2 cm, vertical 1 mm; audit18_analysis 2).
+    Returns (axis, note). Two coordinates that both spread under AMBIGUOUS_SPREAD_M and within a
+    factor AMBIGUOUS_RATIO of each other are ambiguous: then z is preferred (a tilted floor or
+    markers at uneven heights make a z-up vertical vary more than a narrow walk's sideways
+    sway) and the note says so. Without the ratio test a straight leg gait in Motive's Y-up
+    frame (sideways 2 cm, vertical 1.6 mm) was taken as z up (audit18_analysis 2).
     """
     flat = _finite_points(points, 200_000)
     if flat.shape[0] < 2:
@@ -136,10 +137,10 @@ def detect_up_axis(points: np.ndarray) -> tuple[str, str | None]:
     least, next_least = spread[order[0]], spread[order[1]]
     if next_least < AMBIGUOUS_SPREAD_M and next_least < AMBIGUOUS_RATIO * least:
         pair = {"xyz"[order[0]], "xyz"[order[1]]}
-        return axis, (
+        chosen = "z" if "z" in pair else axis
+        return chosen, (
             f"the vertical axis is ambiguous (markers spread under {AMBIGUOUS_SPREAD_M * 100:g} cm "
-            f"along both {' and '.join(sorted(pair))}): assumed {axis} up, the least varying; "
-            "pass --up-axis"
+            f"along both {' and '.join(sorted(pair))}, alike): assumed {chosen} up; pass --up-axis"
         )
     return axis, None
 

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import errno
 import importlib
 import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
 from types import FrameType
-from typing import Any
+from typing import Any, TextIO, cast
 
 from robot_ctl import __version__
 from robot_ctl.errors import ExitCode, RobotCtlError
@@ -60,11 +59,40 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     forget_stop_signals()
     previous = _signals_as_ctrl_c()
+    given_stdout = sys.stdout
+    sys.stdout = cast(TextIO, _WatchedStdout(given_stdout))
     try:
         return _main(argv)
     finally:
+        sys.stdout = given_stdout
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+class _WatchedStdout:
+    """sys.stdout as given, remembering a write or flush that failed, so that a full disk under
+    `> file` is told apart from other OSErrors (a failing serial port, a disk read)."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self._stream = stream
+        self.failed: OSError | None = None
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except OSError as err:
+            self.failed = err
+            raise
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except OSError as err:
+            self.failed = err
+            raise
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
 
 
 def _signals_as_ctrl_c() -> dict[signal.Signals, _Handler]:
@@ -112,19 +140,17 @@ def _main(argv: Sequence[str] | None) -> int:
         _silence_stdout()
         return ExitCode.OK
     except OSError as err:
-        if err.errno not in _DISK_REFUSED or err.filename is not None:
+        if getattr(sys.stdout, "failed", None) is not err:
             raise
         # `> /dev/full`, a full disk or quota under stdout (the files a command writes itself
         # report their own errors): the output is incomplete; say so, without a traceback.
         _silence_stdout()
-        _tell(
-            f"robotctl {args.command}: error: cannot write the output ({err.strerror}): it is "
-            "incomplete\n  fix: free disk space, or redirect the output elsewhere"
+        problem = RobotCtlError(
+            f"cannot write the output ({err.strerror or err}): it is incomplete",
+            "free disk space, or redirect the output elsewhere",
         )
+        _tell(f"robotctl {args.command}: error: {problem}")
         return ExitCode.DATA
-
-
-_DISK_REFUSED = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO}
 
 
 def _silence_stdout() -> None:

@@ -122,9 +122,9 @@ def _foot(text: str) -> tuple[int, int]:
 def _options(args: argparse.Namespace):  # -> AnalysisOptions
     from robot_ctl.analysis import AnalysisOptions
 
-    if not (math.isfinite(args.max_gap_ms) and args.max_gap_ms >= 0):
+    if not (math.isfinite(args.max_gap_ms) and args.max_gap_ms > 0):
         raise UsageError(
-            f"--max-gap-ms {args.max_gap_ms:g} must be a finite number >= 0",
+            f"--max-gap-ms {args.max_gap_ms:g} must be a finite number > 0",
             "e.g. --max-gap-ms 50",
         )
     if args.transient is not None and args.transient < 0:
@@ -183,7 +183,9 @@ def trial_labels(paths: list[Path]) -> dict[Path, str]:
         group = [path for path in paths if names[path] == name]
         if len(group) < 2:
             continue
-        parts = {path: path.resolve().parent.parts for path in group}
+        # The directory as given, not resolved: reports go beside the path given (a symlink's
+        # too), so that is where two trials clash (review18 4).
+        parts = {path: path.absolute().parent.parts for path in group}
         if len(set(parts.values())) < len(group):  # `x.mcap` and `x` in one directory
             clash = [str(p) for p in group if list(parts.values()).count(parts[p]) > 1]
             raise UsageError(

@@ -98,11 +98,11 @@ def record_command(args: argparse.Namespace) -> int:
         "host": socket.gethostname(),
     }
     done = threading.Event()
-    recording = threading.Event()  # ingest.start() returned: the recording is under way
+    starting = threading.Event()  # inside ingest.start(), whose except removes the empty file
 
     def stop(signum: int, frame: FrameType | None) -> None:
         done.set()
-        if not recording.is_set() and not ingest.client.stats.frame_datagrams:
+        if starting.is_set() and not ingest.client.stats.frame_datagrams:
             # Still waiting for the server's info with nothing recorded: stop now (exit 130),
             # not after the 3 s wait as "no NAT_SERVERINFO" (audit18_mocap 2). Frames already
             # arriving (the clock check) are kept: the recording then ends as it starts.
@@ -118,12 +118,14 @@ def record_command(args: argparse.Namespace) -> int:
         begun = time.monotonic()  # --duration counts from here: the frames held while the
         # clock frequency is checked (ingest.start waits for it) are recorded too
         try:
+            starting.set()
             ingest.start()
+            starting.clear()
         except BaseException:
+            starting.clear()
             recorder.close()
             args.out.unlink(missing_ok=True)  # nothing was recorded: leave no empty trial behind
             raise
-        recording.set()
         try:
             print(f"recording {args.server}:{args.command_port} to {args.out}", flush=True)
             _warn_data_port(ingest, args.data_port)

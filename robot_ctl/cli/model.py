@@ -357,7 +357,9 @@ def run_step(args: argparse.Namespace) -> int:
             f"--cycles {args.cycles}: the quasi-static step needs no cycles (it is one cycle's)",
             "add --dynamic to run the inertial model for that many cycles, or drop --cycles",
         )
-    cycles = parse_int("--cycles", args.cycles or str(DEFAULT_CYCLES), 1, MAX_CYCLES)
+    cycles = parse_int(
+        "--cycles", str(DEFAULT_CYCLES) if args.cycles is None else args.cycles, 1, MAX_CYCLES
+    )
     geometry = _step_geometry(args)
     n = geometry.n_modules
     gait = _gait(args)
@@ -419,8 +421,6 @@ def _print_step(out: dict[str, object]) -> None:
         f"path {slip['path_bl_per_cycle']:.3f} BL/cycle"
     )
     print(_torque_line(out["servo_torque_nm"]))  # type: ignore[arg-type]
-    if out["gait"]["duty"] != 0.5:  # type: ignore[index]
-        print("  (retraction torques assume the robot's rigid leg pair, duty factor 0.5)")
     if "dynamic" in out:
         dyn = out["dynamic"]
         assert isinstance(dyn, dict)

@@ -24,6 +24,7 @@ from typing import Any
 from robot_ctl.cli.servo_ids import parse_id_ranges
 from robot_ctl.cli.signals import stop_signals
 from robot_ctl.errors import ExitCode, UsageError
+from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM
 from robot_ctl.model.friction import MAX_MU, MIN_MU, require_mu
 
@@ -280,7 +281,7 @@ MARKER_RANGES = {
     "height_m": (0, 1),
     "noise_mm": (0, 100),
     "dropout_rate": (0, 0.99),
-    "dropout_frames": (1, 1e6),
+    "dropout_frames": (1, 1_000_000),
 }
 MAX_MARKER_SEED = 2**63 - 1
 
@@ -625,8 +626,11 @@ def _check_mocap_flags(args: argparse.Namespace) -> None:
         raise UsageError(
             f"--duration {args.duration:g} must be a finite number > 0", "e.g. --duration 10"
         )
-    if not (math.isfinite(args.freq) and 0 < args.freq <= 5):
-        raise UsageError(f"--freq {args.freq:g} is outside (0, 5]", "e.g. --freq 0.5")
+    if not (math.isfinite(args.freq) and MIN_FREQ_HZ <= args.freq <= MAX_FREQ_HZ):
+        raise UsageError(
+            f"--freq {args.freq:g} is outside {MIN_FREQ_HZ:g}..{MAX_FREQ_HZ:g} Hz (as run takes)",
+            "e.g. --freq 0.5",
+        )
 
 
 def run_mocap(args: argparse.Namespace) -> int:

@@ -215,6 +215,25 @@ def yaml_number_for(text: str) -> str | None:
     return f"{mantissa}e{exponent}"
 
 
+DAMAGED_FILE_FIX = (
+    "the file is damaged (e.g. zero bytes after a crash): restore it, or write it anew"
+)
+
+
+def yaml_syntax_message(file: str | Path, err: yaml.MarkedYAMLError) -> str:
+    """One line `FILE:LINE:COL: YAML syntax error: PROBLEM` for a YAML error with a mark."""
+    mark = err.problem_mark or err.context_mark
+    where = f"{file}:{mark.line + 1}:{mark.column + 1}" if mark else str(file)
+    problem = " ".join(p for p in (err.context, err.problem) if p)
+    return f"{where}: YAML syntax error: {problem}"
+
+
+def yaml_character_message(file: str | Path, text: str, err: yaml.reader.ReaderError) -> str:
+    """One line `FILE:LINE: character #xNN is not allowed in YAML` for a reader error."""
+    line = text.count("\n", 0, err.position) + 1
+    return f"{file}:{line}: character #x{err.character:04X} is not allowed in YAML"
+
+
 def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
     """Read and parse one YAML file into a `Node` at the top level.
 
@@ -238,11 +257,8 @@ def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
     try:
         loader = yaml.SafeLoader(text)  # its reader refuses control characters here already
     except yaml.reader.ReaderError as err:
-        line = text.count("\n", 0, err.position) + 1
         raise ConfigError(
-            f"{file}:{line}: character #x{err.character:04X} is not allowed in YAML "
-            f"(read as a {what})",
-            "the file is damaged (e.g. zero bytes after a crash): restore it, or write it anew",
+            f"{yaml_character_message(file, text, err)} (read as a {what})", DAMAGED_FILE_FIX
         ) from None
     try:
         root = loader.get_single_node()
@@ -254,11 +270,8 @@ def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
         _record_lines(root, (), lines, file, set())
         data = loader.construct_document(root)
     except yaml.MarkedYAMLError as err:
-        mark = err.problem_mark or err.context_mark
-        where = f"{file}:{mark.line + 1}:{mark.column + 1}" if mark else str(file)
-        problem = " ".join(p for p in (err.context, err.problem) if p)
         raise ConfigError(
-            f"{where}: YAML syntax error: {problem}",
+            yaml_syntax_message(file, err),
             "fix the YAML at that line (indentation, a missing `:` or an unclosed bracket)",
         ) from None
     except yaml.YAMLError as err:

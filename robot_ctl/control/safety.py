@@ -401,8 +401,7 @@ def servo_load_warning(
     gait = shlex.quote(gait_arg if gait_arg is not None else params.name)
     text += (
         f" (`robotctl model step --gait {gait} --robot {shlex.quote(str(robot.source))} "
-        f"--mu {mu:g} --json` lists every joint"
-        + ("; the retraction torques assume the duty factor 0.5)" if params.duty != 0.5 else ")")
+        f"--mu {mu:g} --json` lists every joint)"
     )
     if simulated:
         text += "; the simulated servos do not feel this load"

@@ -24,7 +24,12 @@ from typing import overload
 import numpy as np
 import yaml
 
-from robot_ctl.config.validate import yaml_number_for
+from robot_ctl.config.validate import (
+    DAMAGED_FILE_FIX,
+    yaml_character_message,
+    yaml_number_for,
+    yaml_syntax_message,
+)
 from robot_ctl.errors import ConfigError, UsageError
 from robot_ctl.gait.params import DIRECTIONS, RETROGRADE, GaitParams
 
@@ -155,19 +160,12 @@ def load_gait_file(path: Path) -> GaitParams:
     try:
         doc = yaml.load(source, Loader=_UniqueKeyLoader)  # a SafeLoader subclass
     except yaml.MarkedYAMLError as err:  # one line with file:line:column, as a robot config's
-        mark = err.problem_mark or err.context_mark
-        where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else str(path)
-        problem = " ".join(p for p in (err.context, err.problem) if p)
         raise ConfigError(
-            f"{where}: not valid YAML: {problem}",
+            yaml_syntax_message(path, err),
             fix="fix the YAML at that line (indentation, a tab, a missing `:`, a repeated key)",
         ) from None
     except yaml.reader.ReaderError as err:
-        line = source.count("\n", 0, err.position) + 1
-        raise ConfigError(
-            f"{path}:{line}: not valid YAML: character #x{err.character:04X} is not allowed",
-            fix="the file is damaged (e.g. zero bytes after a crash): restore it, or write it anew",
-        ) from None
+        raise ConfigError(yaml_character_message(path, source, err), DAMAGED_FILE_FIX) from None
     except yaml.YAMLError as err:
         raise ConfigError(
             f"{path}: not valid YAML: {' '.join(str(err).split())}", fix="fix the YAML syntax"

@@ -13,8 +13,8 @@ with θ_r = −θ_l: one servo turns the rigid leg pair (the robot's, and the pa
 rigidly connected legs"), as `robot_ctl.control.jointmap` commands it. For D = 0.5 that is the
 paper's θ_l(τ_c + π) exactly; for D ≠ 0.5 the paper's θ_r would need legs that move
 independently, so the model, like the simulated world, moves the feet the robot moves
-(`model_shape_samples`; the contacts stay the paper's c_r = c_l(τ_c + π), which the lift servo
-can make for D ≥ 0.5).
+(`sample_shapes`). Its contacts are the robot's too: the paper's c_r = c_l(τ_c + π), except that
+where both feet would swing (D < 0.5) both stand, since one lift servo tilts the pair.
 
 The *body frame* has its origin at the centre of geometry (CoG, the mean of the module centres,
 where the mocap markers sit) and its x axis along the mean module heading. Shapes are returned in
@@ -165,8 +165,11 @@ def sample_shapes(
         body[:, g] = samples.body.reshape(3, k, n - 1)
         legs[:, 0, g] = samples.leg_l.reshape(3, k, n)
         legs[:, 1, g] = -samples.leg_l.reshape(3, k, n)  # the rigid pair, not the paper's θ_r
-        stance[g, :, :, LEFT] = samples.contact_l[:k]
-        stance[g, :, :, RIGHT] = samples.contact_r[:k]
+        # The robot's contacts: one lift servo cannot raise both feet, so where the paper has
+        # both in swing (D < 0.5) both stand (lift 0, as `robot_ctl.control.jointmap`).
+        c_l, c_r = samples.contact_l[:k], samples.contact_r[:k]
+        stance[g, :, :, LEFT] = c_l | ~c_r
+        stance[g, :, :, RIGHT] = c_r | ~c_l
     shape3 = body_shape(body, legs[:, 0], legs[:, 1], geometry)
     scale = 1.0 / (2.0 * diff_step)
     shape = BodyShape(

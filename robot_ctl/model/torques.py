@@ -23,8 +23,8 @@ that axis, d = (p − H_k) · (left normal of module k) (= ±l cos θ):
     τ_lift,k = Σ_{stance feet of module k} N d
 
 (the foot's depth below the axis and the sideways friction's moment about it are not modelled:
-the model is planar). It does no work in the plane. Retraction torques assume the rigid pair the
-robot has (the right foot at −θ, the duty factor 0.5).
+the model is planar). It does no work in the plane. The feet move as the robot's rigid pairs
+(the right foot at −θ, `robot_ctl.model.kinematics`) at every duty factor.
 """
 
 from __future__ import annotations
