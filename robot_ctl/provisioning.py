@@ -24,9 +24,10 @@ before that phase leaves the whole bus at its old rate.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import partial
+from typing import TypeVar, cast
 
 from robot_ctl.config.firmware import REQUIRED_STATUS_RETURN_LEVEL, FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
@@ -34,13 +35,17 @@ from robot_ctl.errors import ConfigError, ExitCode, Interrupted, RobotCtlError, 
 from robot_ctl.hal.bus import EXCHANGE_ATTEMPTS, PingInfo, ServoBus, retrying
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, BAUD_RATES, MAX_ID, item
 from robot_ctl.hal.errors import (
+    NOT_EXECUTED_BITS,
     BusError,
     BusTimeout,
     CorruptPacket,
     InstructionCorrupted,
     PingOnly,
+    ServoAlarm,
 )
 from robot_ctl.interrupts import interrupt_cause
+
+_T = TypeVar("_T")
 
 AREAS = ("EEPROM", "RAM")
 ATTEMPTS = EXCHANGE_ATTEMPTS
@@ -153,6 +158,15 @@ def check_servos_present(
             "`robotctl firmware apply` sets it to 2 first (reply to all), then the rest; if "
             "apply itself says this, that servo's EEPROM is locked: power-cycle it, apply again",
         )
+    if presence.silent and len(presence.silent) == len(chosen):  # none answers: the bus (exit 5)
+        baud = getattr(bus, "baud", None)
+        raise BusError(
+            f"no servo of robot {robot.name} answers on the bus"
+            + (f" at {baud} baud" if baud else "")
+            + f" (ids {', '.join(map(str, chosen))}); nothing was written",
+            fix="check the servo power supply and the cable; servos set to another rate answer "
+            "only there: find it with `robotctl scan --port PORT --baud RATE`, then pass --baud",
+        )
     if presence.silent:
         labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in presence.silent)
         raise ConfigError(
@@ -189,7 +203,7 @@ def diff(
         if chosen is not None and servo_id not in chosen:
             continue
         for name, value in wanted.items():
-            current = retrying(partial(bus.read, servo_id, name))
+            current = despite_standing_alarm(partial(bus.read, servo_id, name))
             if current != value:
                 out.append(SettingDiff(servo_id, joint, name, item(name).area, current, value))
     return out
@@ -359,7 +373,20 @@ def refuse_torque_on(
 def _eeprom_servos_reading(bus: ServoBus, plan: Sequence[SettingDiff], item: str) -> list[int]:
     """The servos with an EEPROM item in `plan` whose `item` (Lock, Torque Enable) is set."""
     ids = sorted({e.servo_id for e in plan if e.area == "EEPROM"})
-    return [i for i in ids if retrying(partial(bus.read, i, item))]
+    return [i for i in ids if despite_standing_alarm(partial(bus.read, i, item))]
+
+
+def despite_standing_alarm(exchange: Callable[[], _T]) -> _T:
+    """`retrying(exchange)`, taking a reply whose error bits report only a standing condition
+    (input voltage, overheating, overload: the servo carried the instruction out) as the answer.
+    Those alarms must not stop the reads and writes that clear them: a min_voltage_limit above
+    the supply raised the alarm that refused the write fixing it (audit18_servos 3)."""
+    try:
+        return retrying(exchange)
+    except ServoAlarm as err:
+        if err.error_byte & NOT_EXECUTED_BITS or err.value is None:
+            raise
+        return cast(_T, err.value)
 
 
 def _labels(robot: RobotConfig, ids: Iterable[int]) -> str:
@@ -470,8 +497,8 @@ def _write_setting(bus: ServoBus, entry: SettingDiff) -> None:
         with contextlib.suppress(BusTimeout):
             bus.write(entry.servo_id, entry.item, entry.wanted)
     else:
-        retrying(lambda: bus.write(entry.servo_id, entry.item, entry.wanted))
-    readback = retrying(lambda: bus.read(entry.servo_id, entry.item))
+        despite_standing_alarm(lambda: bus.write(entry.servo_id, entry.item, entry.wanted))
+    readback = despite_standing_alarm(lambda: bus.read(entry.servo_id, entry.item))
     if readback != entry.wanted:
         raise BusError(
             f"servo {entry.servo_id} ({entry.joint}): wrote {entry.item} = {entry.wanted} but "

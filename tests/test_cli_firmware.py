@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections import Counter
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -101,6 +102,18 @@ def test_missing_servo_exits_with_config_code(capsys: pytest.CaptureFixture[str]
     assert "do not answer: 12 (m4.retract)" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command", ["diff", "verify", "apply"])
+def test_no_servo_answering_is_a_bus_fault_naming_the_baud(
+    command: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """audit18_servos 4: every servo at 57600 baud gave exit 3 (a config error); `run` and
+    `scan` say 5 (the README's table: none answering is a bus fault) and point at --baud."""
+    with VirtualU2D2(ids=ROBOT.all_servo_ids(), baud=57600) as device:
+        assert main(firmware(command, device.port_path)) == ExitCode.BUS
+    err = capsys.readouterr().err
+    assert "no servo of robot" in err and "at 1000000 baud" in err and "--baud" in err, err
+
+
 def test_set_id(u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]) -> None:
     base = ["firmware", "set-id", "--port", u2d2.port_path, *LATENCY]
     assert main([*base, "--from", "1", "--to", "4"]) == ExitCode.CONFIG
@@ -153,3 +166,30 @@ def test_dry_run_says_the_apply_would_be_refused_for_torque_and_ram_only_applies
     assert main(firmware("apply", u2d2.port_path)) == ExitCode.CONFIG
     assert "have torque on" in capsys.readouterr().err
     assert u2d2.servos[7].memory[5] == 250  # nothing written: the factory return delay
+
+
+def test_a_servo_alarmed_by_its_own_voltage_limit_can_be_repaired(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """audit18_servos 3: a servo whose min_voltage_limit (13 V) lies above the supply raised
+    the input-voltage alarm on every reply, so diff, apply and --dry-run all stopped with exit 6
+    and no command could write the limit that clears it."""
+    from robot_ctl.hal.control_table import CONTROL_TABLE
+
+    victim = ROBOT.all_servo_ids()[3]
+    limit = CONTROL_TABLE["min_voltage_limit"]
+    fixed = tmp_path / "fw.yaml"
+    fixed.write_text(
+        (Path(ROBOT_FILE).parent / "ax12a.yaml")
+        .read_text(encoding="utf-8")
+        .replace("settings:\n", "settings:\n  min_voltage_limit: 60\n", 1),
+        encoding="utf-8",
+    )
+    with VirtualU2D2(ids=ROBOT.all_servo_ids()) as device:
+        device.servos[victim].write_memory(limit.address, bytes([130]))  # 13.0 V
+        assert main(firmware("diff", device.port_path, "--firmware", str(fixed))) == ExitCode.OK
+        assert "min_voltage_limit" in capsys.readouterr().out
+        assert main(firmware("apply", device.port_path, "--firmware", str(fixed))) == ExitCode.OK
+        capsys.readouterr()
+        assert device.servos[victim].memory[limit.address] == 60
+        assert main(firmware("verify", device.port_path, "--firmware", str(fixed))) == ExitCode.OK

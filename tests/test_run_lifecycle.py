@@ -222,6 +222,21 @@ def test_bus_not_matching_the_config_is_refused_with_a_diff_unless_forced() -> N
         assert not any(bus.read(i, "torque_enable") for i in present)
 
 
+def test_force_says_what_it_runs_past_before_anything_moves() -> None:
+    """audit18_servos 5: `run --force` ran a model-18 servo as an AX-12A without a word."""
+    odd = ROBOT.all_servo_ids()[5]
+    bus = LoopbackBus(ids=ROBOT.all_servo_ids())
+    bus.servos[odd].memory[0:2] = (18).to_bytes(2, "little")  # model number 18 (read-only)
+    warnings: list[str] = []
+    with bus:
+        result = TrialRunner(
+            bus, plan(cycles=0.1, force=True), Collector(), on_warning=warnings.append
+        ).run()
+    assert result.exit_code is ExitCode.OK
+    assert len(warnings) == 1 and warnings[0].startswith("--force runs past: ")
+    assert f"servo {odd}" in warnings[0] and "18" in warnings[0], warnings
+
+
 def test_replies_held_back_by_a_usb_latency_timer_are_named_as_a_possible_cause() -> None:
     """A 16 ms latency timer the bus does not know of (a pseudo-terminal has none to read) made
     servos look silent or garbled, and the fix only spoke of cabling and Status Return Level."""
@@ -481,6 +496,34 @@ def test_a_servo_shut_down_before_the_start_is_refused_before_torque_on(u2d2: Vi
         torque = torque_states(bus)
     assert caught.value.servo_ids == [victim] and caught.value.exit_code is ExitCode.ALARM
     assert "power-cycle" in caught.value.fix
+    assert not any(torque.values())
+
+
+@pytest.mark.parametrize(
+    ("settings", "named"),
+    [
+        ({"cw_angle_limit": 0, "ccw_angle_limit": 0}, "is in wheel mode"),
+        ({"cw_angle_limit": 400}, "has angle limits 400..1023 ticks, narrower than its joint's"),
+        ({"status_return_level": 1}, "is at Status Return Level 1 (it does not answer writes)"),
+    ],
+)
+def test_servo_eeprom_settings_that_would_disobey_the_gait_are_refused_before_torque_on(
+    u2d2: VirtualU2D2, settings: dict[str, int], named: str
+) -> None:
+    """audit18_servos 1, 2: a servo in wheel mode spun 2.4 turns through a trial that exited 0;
+    limits narrower than the joint's clamped the gait without a word; Status Return Level 1 let
+    torque on happen, then stopped as a bus fault with torque maybe still on."""
+    victim = ROBOT.all_servo_ids()[4]
+    for item, value in settings.items():  # in the servo's own EEPROM, as another tool left it
+        spec = CONTROL_TABLE[item]
+        u2d2.servos[victim].write_memory(spec.address, value.to_bytes(spec.size, "little"))
+    with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
+        with pytest.raises(ConfigError) as caught:
+            TrialRunner(bus, plan(cycles=0.1), Collector()).run()
+        torque = torque_states(bus)
+    assert f"(servo {victim}) {named}" in caught.value.message, caught.value.message
+    assert "nothing was switched on" in caught.value.message
+    assert "firmware apply" in caught.value.fix
     assert not any(torque.values())
 
 

@@ -340,7 +340,13 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
     sim = SimRun(args, plan) if args.sim else None  # loopback servos and the world around them
     bus = sim.bus if sim is not None else _open_real_bus(args)
     # The runner runs the safety checks: an unsafe gait is refused before anything is opened.
-    runner = TrialRunner(bus, plan, sink, on_status=status.update)
+    runner = TrialRunner(
+        bus,
+        plan,
+        sink,
+        on_status=status.update,
+        on_warning=lambda text: print(f"robotctl run: warning: {text}", file=sys.stderr),
+    )
     runners.append(runner)
     lag = servo_speed_warning(
         runner.safety, plan.freq_hz, sim.setup.servo_rpm if sim is not None else None

@@ -219,6 +219,45 @@ def check_start_positions(jointmap: JointMap, ticks: npt.ArrayLike) -> None:
     )
 
 
+def check_servo_settings(
+    jointmap: JointMap,
+    cw_limits: npt.ArrayLike,
+    ccw_limits: npt.ArrayLike,
+    status_return_levels: npt.ArrayLike,
+) -> None:
+    """Raise ConfigError, before torque on, for servo EEPROM settings that would make the servos
+    disobey the gait: wheel mode (CW and CCW Angle Limit 0: the servo turns without end instead
+    of holding goals), angle limits narrower than the joint's (the servo stops short of the
+    gait's goals, and no status reply to a SYNC_WRITE says so) and a Status Return Level below 2
+    (no replies to writes: torque on would look like a bus fault). Arrays in servo order."""
+    cw, ccw = np.asarray(cw_limits), np.asarray(ccw_limits)
+    srl = np.asarray(status_return_levels)
+    problems = []
+    for k in range(len(jointmap.servo_ids)):
+        label = _joint_label(jointmap, k)
+        low, high = int(jointmap.min_ticks[k]), int(jointmap.max_ticks[k])
+        if cw[k] == 0 and ccw[k] == 0:
+            problems.append(
+                f"{label} is in wheel mode (CW and CCW Angle Limit 0): it would turn without "
+                "end, not hold its goals"
+            )
+        elif cw[k] > low or ccw[k] < high:
+            problems.append(
+                f"{label} has angle limits {int(cw[k])}..{int(ccw[k])} ticks, narrower than its "
+                f"joint's {low}..{high}: it would stop short of the gait's goals"
+            )
+        if srl[k] < 2:
+            problems.append(
+                f"{label} is at Status Return Level {int(srl[k])} (it does not answer writes)"
+            )
+    if problems:
+        raise ConfigError(
+            "; ".join(problems) + "; nothing was switched on",
+            f"`robotctl firmware apply --port PORT --robot {jointmap.robot.source}` writes the "
+            "joints' angle limits and Status Return Level 2 (with torque off)",
+        )
+
+
 def check_gait(
     robot: RobotConfig,
     generator: GeneratorLike,

@@ -32,6 +32,7 @@ from robot_ctl.control.safety import (
     SafetyReport,
     SlewLimiter,
     check_gait,
+    check_servo_settings,
     check_start_positions,
     check_ticks,
 )
@@ -242,11 +243,13 @@ class TrialRunner:
         plan: TrialPlan,
         sink: Sink,
         on_status: Callable[[str], None] | None = None,
+        on_warning: Callable[[str], None] | None = None,
     ) -> None:
         self.bus = bus
         self.plan = plan
         self.sink = sink
         self.on_status = on_status
+        self.on_warning = on_warning  # a line for the user, before anything moves
         self.generator, self.jointmap, self.safety = prepare(plan)
         self.ids = [int(i) for i in self.jointmap.servo_ids]
         self.slew = SlewLimiter.for_robot(plan.robot)
@@ -326,6 +329,8 @@ class TrialRunner:
                 + (" (--force runs past a wrong model, never without a servo)" if missing else "")
                 + (f"; {LATE_REPLIES_HINT}" if len(problems) > 1 else ""),
             )
+        if problems and self.on_warning is not None:  # --force: say what it ran past
+            self.on_warning("--force runs past: " + "; ".join(problems))
         present = self._preflight()
         # Goal := present before torque on: an AX-12A keeps its last goal, so a joint moved by
         # hand while limp would otherwise snap back at full speed. Torque is still off here.
@@ -452,6 +457,15 @@ class TrialRunner:
         ]
         if shut_down:
             raise ServoShutDown(shut_down)
+        # Settings only the EEPROM holds, which no status reply to a SYNC_WRITE would reveal
+        # (audit18_servos 1, 2: a servo in wheel mode spun 2.4 turns through a run that exited 0).
+        check_servo_settings(
+            self.jointmap,
+            *(
+                [retrying(partial(self.bus.read, i, item)) for i in self.ids]
+                for item in ("cw_angle_limit", "ccw_angle_limit", "status_return_level")
+            ),
+        )
         ticks = np.array([result.states[i].position_ticks for i in self.ids], dtype=np.int64)
         check_start_positions(self.jointmap, ticks)
         return self.jointmap.from_ticks(ticks.astype(np.float64))
