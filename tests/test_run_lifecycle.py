@@ -527,6 +527,21 @@ def test_servo_eeprom_settings_that_would_disobey_the_gait_are_refused_before_to
     assert not any(torque.values())
 
 
+def test_a_torque_limit_too_weak_to_move_a_joint_is_refused_before_torque_on(
+    u2d2: VirtualU2D2,
+) -> None:
+    """audit18_servos 6: Max Torque 50 (so Torque Limit 50 from power-up) ran with exit 0 and
+    no word, where `config check` refuses that value as too weak to move a joint."""
+    victim = ROBOT.all_servo_ids()[2]
+    u2d2.servos[victim].write_memory(
+        CONTROL_TABLE["torque_limit"].address, (50).to_bytes(2, "little")
+    )
+    with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
+        with pytest.raises(ConfigError, match=f"servo {victim} at 50 of 1023 is too weak"):
+            TrialRunner(bus, plan(cycles=0.1), Collector()).run()
+        assert not any(torque_states(bus).values())
+
+
 def test_servos_that_all_answer_ping_only_are_named_as_such_not_as_silent() -> None:
     """Status Return Level 0 on every servo: each answers PING, so 'no servo answers' (power,
     cable, baud) would send the user the wrong way; the refusal names firmware apply."""

@@ -276,7 +276,8 @@ def apply_command(args: argparse.Namespace) -> int:
         eeprom = sum(d.area == "EEPROM" for d in written)
         servos = len({d.servo_id for d in written})
         print(
-            f"wrote {len(written)} settings (EEPROM {eeprom}, RAM {len(written) - eeprom}) on "
+            f"wrote {len(written)} setting{'' if len(written) == 1 else 's'} (EEPROM {eeprom}, "
+            f"RAM {len(written) - eeprom}) on "
             f"{servos} of {n} servos; {n - servos} already matched",
             flush=True,
         )

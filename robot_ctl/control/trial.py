@@ -24,6 +24,7 @@ import numpy.typing as npt
 
 from robot_ctl import messages
 from robot_ctl.config import RobotConfig
+from robot_ctl.config.firmware import MIN_MAX_TORQUE
 from robot_ctl.config.robot import id_ranges
 from robot_ctl.control.cycle_table import build_cycle_table, period_ticks
 from robot_ctl.control.jointmap import JointMap
@@ -324,7 +325,8 @@ class TrialRunner:
                 f"the servos on the bus do not match robot {robot.name} ({robot.source}):\n    "
                 + "\n    ".join(problems),
                 "check power and cabling, fit or re-number the servos (robotctl scan, "
-                "robotctl firmware set-id)"
+                "robotctl firmware set-id); a servo set to another baud rate answers only there "
+                "(robotctl scan --baud RATE)"
                 + ("" if missing else ", or pass --force to run anyway")
                 + (" (--force runs past a wrong model, never without a servo)" if missing else "")
                 + (f"; {LATE_REPLIES_HINT}" if len(problems) > 1 else ""),
@@ -452,11 +454,19 @@ class TrialRunner:
             if state.error_byte:
                 raise ServoAlarm(servo_id, state.error_byte)
         # An alarm shutdown leaves Torque Limit 0, which the state block (36..46) does not hold.
-        shut_down = [
-            i for i in self.ids if retrying(partial(self.bus.read, i, "torque_limit")) == 0
-        ]
+        torque_limits = {i: retrying(partial(self.bus.read, i, "torque_limit")) for i in self.ids}
+        shut_down = [i for i, limit in torque_limits.items() if limit == 0]
         if shut_down:
             raise ServoShutDown(shut_down)
+        weak = {i: limit for i, limit in torque_limits.items() if limit < MIN_MAX_TORQUE}
+        if weak:  # Torque Limit starts from Max Torque at power-up (audit18_servos 6)
+            listed = ", ".join(f"servo {i} at {limit}" for i, limit in sorted(weak.items()))
+            raise ConfigError(
+                f"Torque Limit {listed} of 1023 is too weak to move a joint of the robot; "
+                "nothing was switched on",
+                f"`robotctl firmware apply` sets Max Torque {MIN_MAX_TORQUE}..1023 (power-cycle "
+                "the robot afterwards: Torque Limit takes Max Torque at power-up)",
+            )
         # Settings only the EEPROM holds, which no status reply to a SYNC_WRITE would reveal
         # (audit18_servos 1, 2: a servo in wheel mode spun 2.4 turns through a run that exited 0).
         check_servo_settings(
