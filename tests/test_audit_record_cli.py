@@ -84,7 +84,7 @@ def test_analyze_max_gap_inf_is_refused_with_the_right_reason(
 ) -> None:
     trial = _small_trial(tmp_path / "t.mcap")
     code, _, err = _run(["analyze", str(trial), "--max-gap-ms", "inf"], capsys)
-    assert code == ExitCode.USAGE and "must be a finite number >= 0" in err
+    assert code == ExitCode.USAGE and "must be a finite number > 0" in err
 
 
 @pytest.mark.parametrize("wait", ["-1", "nan", "inf"])
