@@ -24,28 +24,29 @@ before that phase leaves the whole bus at its old rate.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import partial
-from typing import TypeVar, cast
 
 from robot_ctl.config.firmware import REQUIRED_STATUS_RETURN_LEVEL, FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.errors import ConfigError, ExitCode, Interrupted, RobotCtlError, UsageError
-from robot_ctl.hal.bus import EXCHANGE_ATTEMPTS, PingInfo, ServoBus, retrying
+from robot_ctl.hal.bus import (
+    EXCHANGE_ATTEMPTS,
+    PingInfo,
+    ServoBus,
+    despite_standing_alarm,
+    retrying,
+)
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER, BAUD_RATES, MAX_ID, item
 from robot_ctl.hal.errors import (
-    NOT_EXECUTED_BITS,
     BusError,
     BusTimeout,
     CorruptPacket,
     InstructionCorrupted,
     PingOnly,
-    ServoAlarm,
 )
 from robot_ctl.interrupts import interrupt_cause
-
-_T = TypeVar("_T")
 
 AREAS = ("EEPROM", "RAM")
 ATTEMPTS = EXCHANGE_ATTEMPTS
@@ -374,19 +375,6 @@ def _eeprom_servos_reading(bus: ServoBus, plan: Sequence[SettingDiff], item: str
     """The servos with an EEPROM item in `plan` whose `item` (Lock, Torque Enable) is set."""
     ids = sorted({e.servo_id for e in plan if e.area == "EEPROM"})
     return [i for i in ids if despite_standing_alarm(partial(bus.read, i, item))]
-
-
-def despite_standing_alarm(exchange: Callable[[], _T]) -> _T:
-    """`retrying(exchange)`, taking a reply whose error bits report only a standing condition
-    (input voltage, overheating, overload: the servo carried the instruction out) as the answer.
-    Those alarms must not stop the reads and writes that clear them: a min_voltage_limit above
-    the supply raised the alarm that refused the write fixing it (audit18_servos 3)."""
-    try:
-        return retrying(exchange)
-    except ServoAlarm as err:
-        if err.error_byte & NOT_EXECUTED_BITS or err.value is None:
-            raise
-        return cast(_T, err.value)
 
 
 def _labels(robot: RobotConfig, ids: Iterable[int]) -> str:

@@ -542,6 +542,21 @@ def test_a_torque_limit_too_weak_to_move_a_joint_is_refused_before_torque_on(
         assert not any(torque_states(bus).values())
 
 
+def test_a_voltage_alarm_before_the_start_names_the_servos_own_limits(u2d2: VirtualU2D2) -> None:
+    """audit18_servos 3: a min_voltage_limit above the supply raised the alarm, and the fix
+    said "check the supply ... and the voltage limits" without giving either."""
+    victim = ROBOT.all_servo_ids()[1]
+    u2d2.servos[victim].write_memory(CONTROL_TABLE["min_voltage_limit"].address, bytes([130]))
+    with (
+        DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus,
+        pytest.raises(ServoAlarm) as caught,
+    ):
+        TrialRunner(bus, plan(cycles=0.1), Collector()).run()
+    assert not any(s.memory[CONTROL_TABLE["torque_enable"].address] for s in u2d2.servos.values())
+    fix = caught.value.fix
+    assert "against its limits 13.0..14.0 V" in fix and "firmware apply" in fix, fix
+
+
 def test_servos_that_all_answer_ping_only_are_named_as_such_not_as_silent() -> None:
     """Status Return Level 0 on every servo: each answers PING, so 'no servo answers' (power,
     cable, baud) would send the user the wrong way; the refusal names firmware apply."""

@@ -11,6 +11,7 @@ safe stop: ramp to the rest pose (unless the bus is gone) and torque off, then a
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -41,9 +42,10 @@ from robot_ctl.control.scheduler import FixedRateScheduler
 from robot_ctl.control.stats import SchedulerStats
 from robot_ctl.errors import ConfigError, ExitCode, Interrupted, RobotCtlError
 from robot_ctl.gait import GaitGenerator, GaitParams
-from robot_ctl.hal.bus import ReadResult, ServoBus, retrying
+from robot_ctl.hal.bus import ReadResult, ServoBus, despite_standing_alarm, retrying
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER
 from robot_ctl.hal.errors import (
+    AlarmBits,
     BusError,
     BusTimeout,
     CorruptPacket,
@@ -449,10 +451,12 @@ class TrialRunner:
             result.failed = again.failed
         if result.failed:
             servo_id, err = next(iter(result.failed.items()))
+            if isinstance(err, ServoAlarm):
+                raise self._explained_alarm(err)
             raise err if isinstance(err, BusError) else BusError(str(err), servo_id=servo_id)
         for servo_id, state in result.states.items():
             if state.error_byte:
-                raise ServoAlarm(servo_id, state.error_byte)
+                raise self._explained_alarm(ServoAlarm(servo_id, state.error_byte))
         # An alarm shutdown leaves Torque Limit 0, which the state block (36..46) does not hold.
         torque_limits = {i: retrying(partial(self.bus.read, i, "torque_limit")) for i in self.ids}
         shut_down = [i for i, limit in torque_limits.items() if limit == 0]
@@ -479,6 +483,33 @@ class TrialRunner:
         ticks = np.array([result.states[i].position_ticks for i in self.ids], dtype=np.int64)
         check_start_positions(self.jointmap, ticks)
         return self.jointmap.from_ticks(ticks.astype(np.float64))
+
+    def _explained_alarm(self, alarm: ServoAlarm) -> ServoAlarm:
+        """`alarm` of a servo found in alarm before the start, its fix naming the servo's own
+        limit beside the measured value (the limit may be what is wrong: audit18_servos 3)."""
+        servo_id = alarm.servo_id
+        assert servo_id is not None
+
+        def read(item: str) -> int:
+            return despite_standing_alarm(partial(self.bus.read, servo_id, item))
+
+        facts = []
+        with contextlib.suppress(BusError):  # the plain alarm is still the answer
+            if alarm.error_byte & AlarmBits.INPUT_VOLTAGE:
+                volts, low, high = (
+                    read(item) / 10
+                    for item in ("present_voltage", "min_voltage_limit", "max_voltage_limit")
+                )
+                facts.append(f"it reads {volts:.1f} V against its limits {low:.1f}..{high:.1f} V")
+            if alarm.error_byte & AlarmBits.OVERHEATING:
+                celsius, limit = read("present_temperature"), read("temperature_limit")
+                facts.append(f"it reads {celsius} °C against its limit {limit} °C")
+        if facts:
+            alarm.fix = (
+                "; ".join(facts)
+                + f"; {alarm.fix}; if the limit is wrong, `robotctl firmware apply` writes it"
+            )
+        return alarm
 
     def _ramp(self, start: np.ndarray, end: np.ndarray, mode: str) -> None:
         poses = ramp_between(start, end, self.plan.ramp_speed_rad_s, self.plan.hz)

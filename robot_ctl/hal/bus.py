@@ -6,7 +6,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import TypeVar
+from typing import TypeVar, cast
 
 from robot_ctl.hal.errors import (
     NOT_EXECUTED_BITS,
@@ -144,6 +144,19 @@ def retrying(exchange: Callable[[], _T], attempts: int = EXCHANGE_ATTEMPTS) -> _
             if attempt == attempts - 1:
                 raise
     raise AssertionError("unreachable")
+
+
+def despite_standing_alarm(exchange: Callable[[], _T]) -> _T:
+    """`retrying(exchange)`, taking a reply whose error bits report only a standing condition
+    (input voltage, overheating, overload: the servo carried the instruction out) as the answer.
+    Those alarms must not stop the reads and writes that clear them: a min_voltage_limit above
+    the supply raised the alarm that refused the write fixing it (audit18_servos 3)."""
+    try:
+        return retrying(exchange)
+    except ServoAlarm as err:
+        if err.error_byte & NOT_EXECUTED_BITS or err.value is None:
+            raise
+        return cast(_T, err.value)
 
 
 def write_torque_each(
