@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, field
 from functools import partial
 
 from robot_ctl.config.firmware import REQUIRED_STATUS_RETURN_LEVEL, FirmwareConfig
-from robot_ctl.config.robot import RobotConfig
+from robot_ctl.config.robot import RobotConfig, id_ranges
 from robot_ctl.errors import ConfigError, ExitCode, Interrupted, RobotCtlError, UsageError
 from robot_ctl.hal.bus import (
     EXCHANGE_ATTEMPTS,
@@ -133,6 +133,28 @@ def probe(bus: ServoBus, ids: Iterable[int]) -> Presence:
     return Presence(found, silent, garbled, only)
 
 
+LATE_REPLIES_HINT = (
+    "several servos silent or garbled at once can also be replies held back by a USB latency "
+    "timer above --latency-ms (Linux's default is 16 ms): set the timer to 1 ms, or pass "
+    "--latency-ms 16"
+)
+
+
+def no_servo_answers(
+    bus: ServoBus, robot: RobotConfig, ids: Sequence[int], then: str = ""
+) -> BusError:
+    """The bus fault (exit 5) when none of the robot's servos `ids` answers: power, cable or
+    baud rate; `then` ends the message (what was or was not done)."""
+    baud = getattr(bus, "baud", None)
+    at = f" at {baud} baud" if baud else ""
+    return BusError(
+        f"no servo of robot {robot.name} answers on the bus{at} (ids {id_ranges(list(ids))}){then}",
+        fix="check the servo power supply and the cable; a new AX-12A is at 1000000 baud: find "
+        "the servos' rate with `robotctl scan --port PORT --baud RATE` and pass it as --baud; "
+        + LATE_REPLIES_HINT,
+    )
+
+
 def check_servos_present(
     bus: ServoBus,
     robot: RobotConfig,
@@ -160,14 +182,7 @@ def check_servos_present(
             "apply itself says this, that servo's EEPROM is locked: power-cycle it, apply again",
         )
     if presence.silent and len(presence.silent) == len(chosen):  # none answers: the bus (exit 5)
-        baud = getattr(bus, "baud", None)
-        raise BusError(
-            f"no servo of robot {robot.name} answers on the bus"
-            + (f" at {baud} baud" if baud else "")
-            + f" (ids {', '.join(map(str, chosen))}); nothing was written",
-            fix="check the servo power supply and the cable; servos set to another rate answer "
-            "only there: find it with `robotctl scan --port PORT --baud RATE`, then pass --baud",
-        )
+        raise no_servo_answers(bus, robot, chosen, "; nothing was written")
     if presence.silent:
         labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in presence.silent)
         raise ConfigError(

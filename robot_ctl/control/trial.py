@@ -26,7 +26,6 @@ import numpy.typing as npt
 from robot_ctl import messages
 from robot_ctl.config import RobotConfig
 from robot_ctl.config.firmware import MIN_MAX_TORQUE
-from robot_ctl.config.robot import id_ranges
 from robot_ctl.control.cycle_table import build_cycle_table, period_ticks
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.ramps import ramp_between
@@ -56,6 +55,7 @@ from robot_ctl.hal.errors import (
     ServoShutDown,
     TorqueFailed,
 )
+from robot_ctl.provisioning import LATE_REPLIES_HINT, no_servo_answers
 
 Sink = Callable[[str, bytes, int], None]
 """Receives (kind, encoded payload, t_ns) for every message of the trial; must not block.
@@ -64,11 +64,6 @@ A sink that can no longer deliver (the recording process died) raises a RobotCtl
 trial then stops safely with that error's exit code."""
 
 LOOP_MESSAGE_PERIOD_S = 0.2  # `loop` statistics at 5 Hz
-LATE_REPLIES_HINT = (
-    "several servos silent or garbled at once can also be replies held back by a USB latency "
-    "timer above --latency-ms (Linux's default is 16 ms): set the timer to 1 ms, or pass "
-    "--latency-ms 16"
-)
 READBACK_MARGIN_NS = 1_000_000  # start no servo read later than this before the next deadline
 READBACK_MAX_GAP_NS = 100_000_000
 """Read one servo at least this often (ns), even when the tick leaves no time for it (at 1 kHz
@@ -313,15 +308,7 @@ class TrialRunner:
         check = verify_bus(self.bus, robot)
         problems, missing = check.problems, check.missing
         if len(check.silent) == len(robot.all_servo_ids()):
-            baud = getattr(self.bus, "baud", None)
-            at = f" at {baud} baud" if baud else ""
-            raise BusError(
-                f"no servo of robot {robot.name} answers on the bus{at} (ids "
-                f"{id_ranges(robot.all_servo_ids())})",
-                fix="check the servo power supply and the cable; a new AX-12A is at 1000000 "
-                "baud: find the servos' rate with `robotctl scan --port PORT --baud RATE`; "
-                + LATE_REPLIES_HINT,
-            )
+            raise no_servo_answers(self.bus, robot, robot.all_servo_ids())
         if missing or (problems and not self.plan.force):
             raise ConfigError(
                 f"the servos on the bus do not match robot {robot.name} ({robot.source}):\n    "
