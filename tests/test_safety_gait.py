@@ -13,8 +13,12 @@ import yaml
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.control.safety import (
     CHECK_NAMES,
+    DISTANT_CHECKS,
     check_gait,
     clearances,
+    distant_check_name,
+    distant_clearances,
+    distant_pairs,
     hz_at_most,
     segment_distances,
     servo_speed_warning,
@@ -90,6 +94,47 @@ def test_leg_excursion_sign_moves_the_left_foot_toward_the_head() -> None:
     assert c[0, 2, 3] > g.module_length_m - g.leg_width_m - 1e-9  # right foot went back: wider
 
 
+def test_distant_modules_of_a_straight_robot_are_a_pitch_or_more_apart() -> None:
+    robot = ROBOTS[6]
+    g = robot.geometry
+    c = distant_clearances(robot, np.zeros((1, 5)), np.zeros((1, 6)))
+    pairs = distant_pairs(6)
+    assert c.shape == (1, len(pairs), len(DISTANT_CHECKS)) == (1, 10, 9)
+    two_apart = pairs.index((2, 4))
+    assert c[0, two_apart, 0] == pytest.approx(g.module_length_m - g.body_width_m)  # end to end
+    assert c[0, two_apart, 1] == pytest.approx(2 * g.module_length_m - g.leg_width_m)
+    assert distant_check_name((2, 4), 0) == "bodies of modules 2 and 4"
+    assert distant_check_name((1, 5), 5) == "left leg of module 1 and body of module 5"
+
+
+def test_a_body_bent_into_a_square_closes_on_its_head() -> None:
+    """Four modules with three 90° bends: module 4's tail end meets module 1's head end."""
+    robot = ROBOTS[4]
+    g = robot.geometry
+    c = distant_clearances(robot, np.full((1, 3), math.pi / 2), np.zeros((1, 4)))
+    pairs = distant_pairs(4)
+    assert pairs == [(1, 3), (1, 4), (2, 4)]
+    assert c[0, pairs.index((1, 4)), 0] == pytest.approx(-g.body_width_m, abs=1e-12)
+    assert c[0, pairs.index((1, 3)), 0] == pytest.approx(g.module_length_m - g.body_width_m)
+
+
+def test_a_long_slow_body_wave_that_curls_onto_itself_is_refused() -> None:
+    """n = 8, xi = 0.6, 60°: every neighbour pair stays clear, but the head meets the tail."""
+    robot = ROBOTS[8]
+    gen = gait("curl", 60, 0, 8, xi=0.6)
+    from robot_ctl.control.jointmap import JointMap
+
+    jm = JointMap(robot)
+    q = jm.to_radians(gen.sample(2 * math.pi * np.arange(360) / 360))
+    near = clearances(robot, q[:, jm.body_index], q[:, jm.retract_index])
+    assert near.min() > robot.safety.collision_clearance_m  # the neighbour checks alone pass it
+    with pytest.raises(UnsafeGaitError) as err:
+        check_gait(robot, gen)
+    assert "the bodies of modules 1 and 8 cross (their centre lines meet)" in err.value.message
+    assert "raise xi" in err.value.fix
+    check_gait(robot, gait("wave", 60, 0, 8, xi=1.0))  # the paper's one wave is fine
+
+
 # -- whole gaits on the shipped robots ---------------------------------------------------------
 
 
@@ -118,7 +163,7 @@ def test_high_body_with_high_leg_amplitude_is_refused(n: int) -> None:
     assert "of module" in message and "at phase" in message and " deg" in message
     assert "clearance -" in message or "clearance 0.00" in message
     assert "nothing was written" in message
-    assert "lower the body or leg amplitude" in err.value.fix
+    assert "lower the body" in err.value.fix  # n = 8 also curls its body onto itself
 
 
 @pytest.mark.parametrize("n", [4, 5, 6, 7, 8])

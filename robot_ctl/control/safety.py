@@ -21,8 +21,10 @@ body joint i+1 at the origin and module i's axis along +x:
 - checked on both sides: leg i vs leg i+1, leg i+1 vs body i, leg i vs body i+1. The surface
   distance must stay ≥ `safety.collision_clearance_m`.
 
-Body–body contact at a joint is bounded by the body joints' limits; modules two apart are not
-checked (their legs are a full pitch further apart than neighbours').
+Body–body contact at a joint is bounded by the body joints' limits. Modules two or more apart
+(`distant_clearances`) are checked for every contact, bodies included, on the whole chain in
+module 1's frame: a long, slow spatial wave (small ξ) at a high body amplitude curls the body back
+onto itself (n = 8, ξ = 0.6, 60°: the head meets the tail) while every neighbour pair stays clear.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from robot_ctl.control.jointmap import JointMap, TargetsLike
 from robot_ctl.errors import ConfigError, UnsafeGaitError
 from robot_ctl.gait.params import GaitParams, require_resolved_wave
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM
+from robot_ctl.model.kinematics import module_chain, unit
 
 DEFAULT_SAMPLES = 360
 RATE_SAMPLES = 8192
@@ -164,6 +167,65 @@ def clearances(
             segment_distances(hip_front, lf, origin, body_back) - r_leg - r_body
         )
     return out
+
+
+BODY, LEFT_LEG, RIGHT_LEG = 0, 1, 2
+_PART_NAMES = ("body", "left leg", "right leg")
+DISTANT_CHECKS = (
+    (BODY, BODY),
+    (LEFT_LEG, LEFT_LEG),
+    (RIGHT_LEG, RIGHT_LEG),
+    (LEFT_LEG, RIGHT_LEG),
+    (RIGHT_LEG, LEFT_LEG),
+    (LEFT_LEG, BODY),
+    (RIGHT_LEG, BODY),
+    (BODY, LEFT_LEG),
+    (BODY, RIGHT_LEG),
+)
+"""The contacts `distant_clearances` checks (axis 2): (part of module i, part of module j)."""
+
+
+def distant_pairs(n_modules: int) -> list[tuple[int, int]]:
+    """The module pairs (i, j), 1-based, i < j, two or more modules apart."""
+    return [(i, j) for i in range(1, n_modules + 1) for j in range(i + 2, n_modules + 1)]
+
+
+def distant_check_name(pair: tuple[int, int], check: int) -> str:
+    """'left leg of module 1 and body of module 8' for a `distant_clearances` entry."""
+    (i, j), (part_i, part_j) = pair, DISTANT_CHECKS[check]
+    if part_i == part_j:
+        plural = "bodies" if part_i == BODY else f"{_PART_NAMES[part_i]}s"
+        return f"{plural} of modules {i} and {j}"
+    return f"{_PART_NAMES[part_i]} of module {i} and {_PART_NAMES[part_j]} of module {j}"
+
+
+def distant_clearances(
+    robot: RobotConfig, body_rad: npt.ArrayLike, retract_rad: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
+    """Surface clearances (m) between modules two or more apart, shape (K, P, 9).
+
+    body_rad: (K, n − 1) body joint angles α_2..α_n; retract_rad: (K, n) retraction angles.
+    Axis 1 follows `distant_pairs(n)`, axis 2 `DISTANT_CHECKS`. Negative values are overlaps.
+    """
+    g = robot.geometry
+    alpha = np.atleast_2d(np.asarray(body_rad, dtype=np.float64))
+    theta = np.atleast_2d(np.asarray(retract_rad, dtype=np.float64))
+    centers, headings = module_chain(alpha, g.module_length_m)
+    axes = unit(headings)
+    hips = centers + g.leg_mount_x_m * axes
+    left = g.leg_length_m * _leg_direction(axes, theta)
+    starts = np.stack([centers - 0.5 * g.module_length_m * axes, hips, hips], axis=-2)
+    spans = np.stack([g.module_length_m * axes, left, -left], axis=-2)
+    radius = np.array([g.body_width_m, g.leg_width_m, g.leg_width_m]) / 2
+
+    pairs = np.array(distant_pairs(theta.shape[-1]), dtype=np.intp).reshape(-1, 2) - 1
+    parts = np.array(DISTANT_CHECKS, dtype=np.intp)
+    mi, mj = pairs[:, None, 0], pairs[:, None, 1]  # (P, 1) against parts (9,)
+    pi, pj = parts[None, :, 0], parts[None, :, 1]
+    gap = segment_distances(
+        starts[:, mi, pi], spans[:, mi, pi], starts[:, mj, pj], spans[:, mj, pj]
+    )
+    return gap - radius[pi] - radius[pj]
 
 
 def _surface_allowance(robot: RobotConfig, check: int) -> float:
@@ -292,15 +354,11 @@ def check_gait(
     angles = jointmap.to_radians(targets)
 
     margin_ticks, margin_joint = _check_limits(robot, jointmap, angles, name, samples)
-    clear = clearances(robot, angles[:, jointmap.body_index], angles[:, jointmap.retract_index])
-    worst = int(np.argmin(clear))
-    k, pair, check = np.unravel_index(worst, clear.shape)
-    where = CHECK_NAMES[check].format(i=pair + 1, j=pair + 2)
+    min_clear, where, k, allowance, curled = _closest_approach(robot, angles, jointmap)
     phase_deg = 360.0 * float(k) / samples
-    min_clear = float(clear[k, pair, check])
     required = robot.safety.collision_clearance_m
     if min_clear < required:
-        if min_clear + _surface_allowance(robot, int(check)) <= 1e-9:
+        if min_clear + allowance <= 1e-9:
             state = "cross (their centre lines meet)"
         elif min_clear < 0:
             state = f"overlap by {-min_clear:.4f} m"
@@ -310,7 +368,11 @@ def check_gait(
             f"gait {name} on robot {robot.name}: the {where} {state} "
             f"at phase {phase_deg:.1f} deg (clearance {min_clear:.4f} m, at least "
             f"{required:.4f} m required); nothing was written",
-            "lower the body or leg amplitude: high body and leg amplitudes together make "
+            "lower the body amplitude, or raise xi (more spatial waves): at this amplitude the "
+            "body wave curls the body back onto itself (see the collision envelope in "
+            "robot_ctl.control.safety)"
+            if curled
+            else "lower the body or leg amplitude: high body and leg amplitudes together make "
             "neighbouring legs collide (see the collision envelope in robot_ctl.control.safety)",
         )
 
@@ -345,6 +407,39 @@ def check_gait(
         peak_rate_joint=peak_joint,
         max_frequency_hz=max_freq,
     )
+
+
+def _closest_approach(
+    robot: RobotConfig, angles: np.ndarray, jointmap: JointMap
+) -> tuple[float, str, int, float, bool]:
+    """The worst contact of the collision envelope over the samples `angles` (K, servos, rad):
+    its clearance (m), its name, its sample, the widths its clearance subtracts (m) and whether
+    it is between modules two or more apart."""
+    body, retract = angles[:, jointmap.body_index], angles[:, jointmap.retract_index]
+    near = clearances(robot, body, retract)
+    k, pair, check = np.unravel_index(int(np.argmin(near)), near.shape)
+    worst = (
+        float(near[k, pair, check]),
+        CHECK_NAMES[check].format(i=pair + 1, j=pair + 2),
+        int(k),
+        _surface_allowance(robot, int(check)),
+        False,
+    )
+    far = distant_clearances(robot, body, retract)
+    if far.size and far.min() < worst[0]:
+        k, pair, check = np.unravel_index(int(np.argmin(far)), far.shape)
+        parts = DISTANT_CHECKS[check]
+        g = robot.geometry
+        widths = [g.body_width_m if part == BODY else g.leg_width_m for part in parts]
+        pairs = distant_pairs(robot.n_modules)
+        return (
+            float(far[k, pair, check]),
+            distant_check_name(pairs[pair], int(check)),
+            int(k),
+            sum(widths) / 2,
+            True,
+        )
+    return worst
 
 
 def rated_keep_up_hz(report: SafetyReport, rpm: float = RATED_NO_LOAD_RPM) -> float:
