@@ -112,11 +112,3 @@ def test_to_ticks_never_clips_and_the_guard_refuses_out_of_limit_goals() -> None
         check_ticks(jm, ticks)
     assert "module 3 lift (servo 8)" in err.value.message
     assert "393..631" in err.value.message
-
-
-def test_limits_in_radians_match_the_config() -> None:
-    robot = load_robot(default_robot_path(6))
-    jm = JointMap(robot)
-    for j, (_, _, joint) in enumerate(robot.joints()):
-        assert jm.min_rad()[j] == pytest.approx(joint.min_rad)
-        assert jm.max_rad()[j] == pytest.approx(joint.max_rad)

@@ -1,4 +1,4 @@
-"""Slew limiting, minimum-jerk ramps, and ramps on a bus that never start an unsafe gait."""
+"""Slew limiting and minimum-jerk ramps (the trial's use of them on a bus: test_run_lifecycle)."""
 
 from __future__ import annotations
 
@@ -8,21 +8,12 @@ import numpy as np
 import pytest
 
 from robot_ctl.config import default_robot_path, load_robot
-from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.ramps import (
     minimum_jerk,
     ramp_between,
     ramp_duration_s,
-    ramp_into_gait,
-    ramp_poses,
-    ramp_to_rest,
 )
 from robot_ctl.control.safety import SlewLimiter
-from robot_ctl.errors import UnsafeGaitError
-from robot_ctl.gait.generator import GaitGenerator
-from robot_ctl.gait.params import GaitParams
-from sim_backend.loopback import LoopbackBus
-from sim_backend.servo_model import AX12AServo
 
 
 def test_slew_limiter_caps_each_joint_step_and_passes_small_moves() -> None:
@@ -59,7 +50,7 @@ def test_ramp_respects_speed_ends_exactly_and_has_the_planned_length() -> None:
     start = np.array([0.0, 1.0, -0.5])
     end = np.array([1.0, 1.0, 0.5])
     speed, rate = 2.0, 200.0
-    poses = ramp_poses(start, end, speed, rate)
+    poses = np.array(list(ramp_between(start, end, speed, rate)))
     duration = ramp_duration_s(start, end, speed)
     assert duration == pytest.approx(1.875 * 1.0 / 2.0)
     assert len(poses) == math.ceil(duration * rate)
@@ -77,52 +68,3 @@ def test_ramp_between_equal_poses_yields_the_pose_once_and_checks_input() -> Non
     with pytest.raises(ValueError):
         list(ramp_between([0.0, 1.0], [1.0], 1.0, 100))
     assert ramp_duration_s([0], [1], 1.0, min_duration_s=5.0) == 5.0
-
-
-def _gait(name: str, body_deg: float, leg_deg: float, n: int) -> GaitGenerator:
-    return GaitGenerator(GaitParams(name, math.radians(body_deg), math.radians(leg_deg)), n)
-
-
-def _goals(bus: LoopbackBus, ids: list[int]) -> list[int]:
-    return [bus.read(i, "goal_position") for i in ids]
-
-
-def test_unsafe_gait_is_refused_before_any_servo_is_written() -> None:
-    robot = load_robot(default_robot_path(6))
-    ids = robot.all_servo_ids()
-    with LoopbackBus(ids=ids) as bus:
-        for i in ids:
-            bus.write(i, "goal_position", 500)
-        before = _goals(bus, ids)
-        with pytest.raises(UnsafeGaitError, match="hybrid90_60"):
-            ramp_into_gait(bus, robot, _gait("hybrid90_60", 90, 60, 6), 1000, sleep=lambda s: None)
-        assert _goals(bus, ids) == before
-        assert not any(bus.read(i, "torque_enable") for i in ids)
-
-
-def test_safe_gait_ramps_in_from_the_present_pose_and_back_to_rest() -> None:
-    robot = load_robot(default_robot_path(4))
-    jm = JointMap(robot)
-    ids = robot.all_servo_ids()
-    gen = _gait("hybrid45_15", 45, 15, 4)
-    with LoopbackBus(ids=ids) as bus:
-        report = ramp_into_gait(bus, robot, gen, 2000, sleep=lambda s: None)
-        assert report.gait == "hybrid45_15"
-        assert all(bus.read(i, "torque_enable") == 1 for i in ids)
-        start = jm.to_ticks(jm.to_radians(gen.at(0.0)))
-        assert _goals(bus, ids) == start.tolist()
-        ramp_to_rest(bus, robot, 2000, from_rad=jm.to_radians(gen.at(0.0)), sleep=lambda s: None)
-        assert _goals(bus, ids) == [512] * len(ids)
-        assert not any(bus.read(i, "torque_enable") for i in ids)
-
-
-def test_joint_moved_past_its_limit_by_hand_is_not_ramped() -> None:
-    robot = load_robot(default_robot_path(4))
-    ids = robot.all_servo_ids()
-    # module 2 lift (servo 5, limits 393..631) pushed to 700 ticks
-    servos = {i: AX12AServo(i, present_position=700 if i == 5 else 512) for i in ids}
-    with LoopbackBus(servos=servos) as bus:
-        before = _goals(bus, ids)
-        with pytest.raises(UnsafeGaitError, match=r"servo 5\) is at 700 ticks"):
-            ramp_into_gait(bus, robot, _gait("body30", 30, 0, 4), 1000, sleep=lambda s: None)
-        assert _goals(bus, ids) == before

@@ -122,13 +122,3 @@ class JointMap:
     def rest_pose(self) -> npt.NDArray[np.float64]:
         """The rest pose in rad: body straight, legs lateral, both feet down (all joints 0)."""
         return np.zeros(self.size, dtype=np.float64)
-
-    def min_rad(self) -> npt.NDArray[np.float64]:
-        """Lower joint limits (rad) in servo order."""
-        ends = self.from_ticks(np.stack([self.min_ticks, self.max_ticks]))
-        return ends.min(axis=0)
-
-    def max_rad(self) -> npt.NDArray[np.float64]:
-        """Upper joint limits (rad) in servo order."""
-        ends = self.from_ticks(np.stack([self.min_ticks, self.max_ticks]))
-        return ends.max(axis=0)

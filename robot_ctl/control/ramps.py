@@ -1,9 +1,7 @@
 """Smooth moves between poses: into the gait's start pose and out of the gait to rest.
 
-Pure part: `minimum_jerk`, `ramp_duration_s`, `ramp_between` (poses in rad). Bus part:
-`ramp_into_gait` checks the gait (limits, self-collision, speed) BEFORE it touches the bus, then
-holds the present pose, enables torque and ramps to the gait's start pose; `ramp_to_rest` ramps
-from the present (or last commanded) pose to the rest pose and turns torque off.
+`minimum_jerk`, `ramp_duration_s` and `ramp_between` (poses in rad); the trial
+(`robot_ctl.control.trial`) drives the bus with them.
 
 A ramp follows the minimum-jerk profile s(u) = 10u³ − 15u⁴ + 6u⁵ (u = t/T ∈ [0, 1]): zero velocity
 and acceleration at both ends. Its peak speed is 1.875·|Δq|/T, so the duration is chosen as
@@ -14,17 +12,10 @@ Poses are radians in the joint map's servo order.
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import numpy.typing as npt
-
-from robot_ctl.config.robot import RobotConfig
-from robot_ctl.control.jointmap import JointMap
-from robot_ctl.control.safety import GeneratorLike, SafetyReport, check_gait, check_ticks
-from robot_ctl.errors import UnsafeGaitError
-from robot_ctl.hal.bus import ServoBus
 
 MIN_JERK_PEAK_SPEED = 1.875
 """Peak of ds/du for the minimum-jerk profile (at u = 1/2)."""
@@ -78,133 +69,3 @@ def ramp_between(
     for k in range(1, ticks):
         yield start + float(minimum_jerk(k / ticks)) * delta
     yield end.copy()
-
-
-def ramp_poses(
-    start_rad: npt.ArrayLike,
-    end_rad: npt.ArrayLike,
-    max_speed_rad_s: float | npt.ArrayLike,
-    rate_hz: float,
-    min_duration_s: float = 0.0,
-) -> npt.NDArray[np.float64]:
-    """All poses of `ramp_between` as one (N, joints) array."""
-    return np.array(
-        list(ramp_between(start_rad, end_rad, max_speed_rad_s, rate_hz, min_duration_s))
-    )
-
-
-def present_pose(bus: ServoBus, jointmap: JointMap) -> npt.NDArray[np.float64]:
-    """Present joint angles (rad, servo order), read servo by servo.
-
-    Raises UnsafeGaitError if a joint sits outside its limits (moved by hand past them): ramping
-    from there would start with goals the servo refuses; move it back with torque off first.
-    """
-    ticks = np.array(
-        [bus.read(int(servo_id), "present_position") for servo_id in jointmap.servo_ids],
-        dtype=np.int64,
-    )
-    outside = (ticks < jointmap.min_ticks) | (ticks > jointmap.max_ticks)
-    if outside.any():
-        j = int(np.flatnonzero(outside)[0])
-        raise UnsafeGaitError(
-            f"module {int(jointmap.joint_modules[j])} {jointmap.joint_kinds[j]} (servo "
-            f"{int(jointmap.servo_ids[j])}) is at {int(ticks[j])} ticks, outside its limits "
-            f"{jointmap.min_ticks[j]}..{jointmap.max_ticks[j]}; nothing was moved",
-            "with torque off, move the joint back inside its range by hand, then start again",
-        )
-    return jointmap.from_ticks(ticks)
-
-
-def drive_ramp(
-    bus: ServoBus,
-    jointmap: JointMap,
-    start_rad: npt.ArrayLike,
-    end_rad: npt.ArrayLike,
-    max_speed_rad_s: float | npt.ArrayLike,
-    rate_hz: float,
-    *,
-    clock: Callable[[], float] = time.monotonic,
-    sleep: Callable[[float], None] = time.sleep,
-) -> npt.NDArray[np.float64]:
-    """Send a minimum-jerk ramp as one SYNC_WRITE per tick on absolute deadlines; returns the end.
-
-    Every pose is checked against the joint limits (`check_ticks`) before it is written.
-    """
-    t0 = clock()
-    pose = np.asarray(start_rad, dtype=np.float64)
-    for k, pose in enumerate(ramp_between(start_rad, end_rad, max_speed_rad_s, rate_hz), 1):
-        ticks = jointmap.to_ticks(pose)
-        check_ticks(jointmap, ticks)
-        bus.write_goals(jointmap.servo_ids.tolist(), ticks.tolist())
-        delay = t0 + k / rate_hz - clock()
-        if delay > 0:
-            sleep(delay)
-    return pose
-
-
-def ramp_into_gait(
-    bus: ServoBus,
-    robot: RobotConfig,
-    generator: GeneratorLike,
-    rate_hz: float,
-    *,
-    phase_rad: float = 0.0,
-    freq_hz: float | None = None,
-    enable_torque: bool = True,
-    clock: Callable[[], float] = time.monotonic,
-    sleep: Callable[[float], None] = time.sleep,
-) -> SafetyReport:
-    """Check the gait, then move the robot smoothly from its present pose to the gait's pose.
-
-    Order: `check_gait` (raises UnsafeGaitError/ConfigError before any bus traffic) → read the
-    present pose → write it as the goal (so enabling torque does not jump) → torque on → ramp at
-    the robot's max joint speed to the pose at `phase_rad`. Returns the safety report.
-    """
-    report = check_gait(robot, generator, freq_hz=freq_hz)
-    jointmap = JointMap(robot)
-    start = present_pose(bus, jointmap)
-    bus.write_goals(jointmap.servo_ids.tolist(), jointmap.to_ticks(start).tolist())
-    if enable_torque:
-        bus.set_torque(jointmap.servo_ids.tolist(), True)
-    target = jointmap.to_radians(generator.sample(np.array([phase_rad])))[0]
-    drive_ramp(
-        bus,
-        jointmap,
-        start,
-        target,
-        robot.safety.max_joint_speed_rad_s,
-        rate_hz,
-        clock=clock,
-        sleep=sleep,
-    )
-    return report
-
-
-def ramp_to_rest(
-    bus: ServoBus,
-    robot: RobotConfig,
-    rate_hz: float,
-    *,
-    from_rad: npt.ArrayLike | None = None,
-    torque_off: bool = True,
-    clock: Callable[[], float] = time.monotonic,
-    sleep: Callable[[float], None] = time.sleep,
-) -> None:
-    """Ramp from `from_rad` (default: the present pose) to the rest pose, then torque off.
-
-    The rest pose is all joints at 0: body straight, legs lateral, both feet down.
-    """
-    jointmap = JointMap(robot)
-    start = present_pose(bus, jointmap) if from_rad is None else np.asarray(from_rad, float)
-    drive_ramp(
-        bus,
-        jointmap,
-        start,
-        jointmap.rest_pose(),
-        robot.safety.max_joint_speed_rad_s,
-        rate_hz,
-        clock=clock,
-        sleep=sleep,
-    )
-    if torque_off:
-        bus.set_torque(jointmap.servo_ids.tolist(), False)
