@@ -20,9 +20,14 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 
-from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, ServoState, write_torque_each
+from robot_ctl.hal.bus import PingInfo, ReadResult, ServoBus, write_torque_each
 from robot_ctl.hal.control_table import MAX_ID, item
-from robot_ctl.hal.dynamixel_bus import FIRMWARE_READS, PING_ONLY_READS, reply_deadline_ms
+from robot_ctl.hal.dynamixel_bus import (
+    FIRMWARE_READS,
+    PING_ONLY_READS,
+    decode_state_block,
+    reply_deadline_ms,
+)
 from robot_ctl.hal.errors import (
     AlarmBits,
     BusTimeout,
@@ -32,11 +37,6 @@ from robot_ctl.hal.errors import (
     ServoAlarm,
     ping_only,
     reply_error,
-)
-from robot_ctl.hal.units import (
-    RAD_PER_TICK,
-    RAD_S_PER_SPEED_UNIT,
-    VOLTS_PER_UNIT,
 )
 from sim_backend.faults import FaultInjector
 from sim_backend.protocol1 import (
@@ -314,12 +314,13 @@ class LoopbackBus(ServoBus):
                 self._reply_cap_s = budget_s - (self.clock() - start)
             try:
                 status = self._read_raw(servo_id, STATE_ADDRESS, STATE_LENGTH, "READ state")
+                state = decode_state_block(servo_id, status.params, status.error)
             except (BusTimeout, CorruptPacket, ServoAlarm) as err:
                 result.failed[servo_id] = err
                 continue
             finally:
                 self._reply_cap_s = None
-            result.states[servo_id] = _decode_state(servo_id, status)
+            result.states[servo_id] = state
         return result
 
     def set_torque(self, ids: Sequence[int], enabled: bool) -> None:
@@ -333,21 +334,3 @@ def _taken(data: bytes) -> bytes:
     if len(data) >= 4 and data[:2] == HEADER:
         return data[: data[3] + 4]
     return data
-
-
-def _decode_state(servo_id: int, status: StatusPacket) -> ServoState:
-    p = status.params
-    ticks = p[0] | p[1] << 8
-    speed = p[2] | (p[3] & 0x03) << 8
-    load = p[4] | (p[5] & 0x03) << 8
-    return ServoState(
-        id=servo_id,
-        position_rad=(ticks - 512) * RAD_PER_TICK,
-        position_ticks=ticks,
-        speed_rad_s=(-speed if p[3] & 0x04 else speed) * RAD_S_PER_SPEED_UNIT,
-        load=(-load if p[5] & 0x04 else load) / 1023.0,
-        voltage_v=p[6] * VOLTS_PER_UNIT,
-        temperature_c=float(p[7]),
-        moving=p[10] == 1,
-        error_byte=status.error,
-    )
