@@ -177,3 +177,10 @@ def test_a_missing_gait_file_is_a_usage_error(tmp_path: Path) -> None:
 def test_a_lag_in_a_gait_file_is_taken_modulo_360(tmp_path: Path) -> None:
     wrapped = parse_gait(str(write(tmp_path, "body_deg: 30\nphase_lag_deg: 480\n")))
     assert wrapped.phase_lag == pytest.approx(math.radians(120))
+    # A lag a hair below 0 is 0, not 2π (`-1e-17 % 360` is 360.0), from a file as in code.
+    tiny = parse_gait(str(write(tmp_path, "body_deg: 30\nphase_lag_deg: -1.0e-17\n")))
+    assert tiny.phase_lag == 0.0
+    assert GaitParams("g", 0.5, 0.0, phase_lag=-1e-19).phase_lag == 0.0
+    assert GaitParams("g", 0.5, 0.0, phase_lag=-math.pi / 2).phase_lag == pytest.approx(
+        1.5 * math.pi
+    )

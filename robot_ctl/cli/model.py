@@ -317,26 +317,24 @@ def _gait(args: argparse.Namespace) -> GaitParams:
     except UsageError as err:
         raise UsageError(f"--gait: {err.message}", err.fix) from None
     if args.phase_lag is not None:
-        lag = wrap_lag_deg(
+        lag = bounded_lag_deg(
             "--phase-lag", parse_float("--phase-lag", args.phase_lag, positive=False)
         )
         gait = dataclasses.replace(gait, phase_lag=math.radians(lag))
-    return gait  # a gait file's phase_lag_deg is wrapped (and bounded) when it is read
+    return gait  # a gait file's phase_lag_deg is bounded when it is read
 
 
-def wrap_lag_deg(source: str, lag_deg: float) -> float:
-    """A body–leg lag (deg) wrapped into [0, 360); UsageError naming `source` when |lag| is so
-    large (> MAX_PHASE_LAG_DEG) that wrapping it loses the digits that matter."""
+def bounded_lag_deg(source: str, lag_deg: float) -> float:
+    """`lag_deg` (a body–leg lag, deg; GaitParams wraps it into [0, 360)); UsageError naming
+    `source` when |lag| is so large (> MAX_PHASE_LAG_DEG) that wrapping it loses the digits that
+    matter."""
     if abs(lag_deg) > MAX_PHASE_LAG_DEG:
         raise UsageError(
             f"{source}: {lag_deg:.10g} deg is too large to wrap modulo 360 deg precisely "
             f"(|lag| must be at most {MAX_PHASE_LAG_DEG:g} deg)",
             "give the lag as an angle in [0, 360) deg, e.g. 120",
         )
-    wrapped = math.fmod(lag_deg, 360.0)
-    if wrapped < 0:
-        wrapped += 360.0
-    return 0.0 if wrapped >= 360.0 else wrapped
+    return lag_deg
 
 
 # ----------------------------------------------------------------------------- step

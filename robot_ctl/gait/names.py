@@ -194,8 +194,6 @@ def load_gait_file(path: Path) -> GaitParams:
     xi = _number(path, doc, "xi", 1.0, low=0.0, low_open=True)
     duty = _number(path, doc, "duty", 0.5, low=0.0, high=1.0, low_open=True, high_open=True)
     phase_lag_deg = _number(path, doc, "phase_lag_deg", None, low=-1e6, high=1e6)
-    if phase_lag_deg is not None:
-        phase_lag_deg %= 360.0  # a lag is a phase: 480° is 120°
     direction = doc.get("direction", RETROGRADE)
     if direction not in DIRECTIONS:
         raise ConfigError(

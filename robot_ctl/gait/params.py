@@ -30,6 +30,14 @@ DIRECT = "direct"
 DIRECTIONS = (RETROGRADE, DIRECT)
 
 
+def wrap_phase(angle_rad: float) -> float:
+    """A phase (rad) wrapped into [0, 2π); -1e-17 gives 0, not 2π."""
+    wrapped = math.fmod(angle_rad, 2.0 * math.pi)
+    if wrapped < 0.0:
+        wrapped += 2.0 * math.pi
+    return 0.0 if wrapped >= 2.0 * math.pi else wrapped
+
+
 @dataclass(frozen=True)
 class GaitParams:
     """One gait: amplitudes in rad, ξ waves, duty factor D, wave direction, optional lag in rad.
@@ -55,6 +63,7 @@ class GaitParams:
             _require_finite(field_name, getattr(self, field_name))
         if self.phase_lag is not None:
             _require_finite("phase_lag", self.phase_lag)
+            object.__setattr__(self, "phase_lag", wrap_phase(self.phase_lag))  # 480° is 120°
         if self.body_amp < 0 or self.leg_amp < 0:
             raise ValueError(
                 f"gait {self.name!r}: amplitudes must be >= 0 rad, got body_amp={self.body_amp}, "
