@@ -25,6 +25,9 @@ QUICK = {
     "host_noise": ["--seconds", "0.5"],
 }
 KEYS = {
+    "bus": ("read_us", "read_wire_us", "sync_write_us", "sync_write_wire_us", "tick_ratio"),
+    "gait": ("tick_us", "loop_tick_us", "speedup_vs_loop", "max_abs_diff_rad"),
+    "analyze": ("seconds", "peak_rss_mb", "rss_mb_per_trial_s", "naive_load_s", "load_speedup"),
     "loop": ("rates", "tick_cpu_us"),
     "model": ("sweep_s", "naive_sweep_s"),
     "record": ("msgs_per_s", "plain_msgs_per_s", "ratio"),
@@ -68,7 +71,7 @@ def run_bench(name: str) -> dict:
 @pytest.mark.parametrize("name", sorted(QUICK))
 def test_bench_prints_one_json_object(name: str) -> None:
     report = run_bench(name)
-    for key in KEYS.get(name, ()):
+    for key in KEYS[name]:
         assert key in report, f"{name}: {key} missing from {sorted(report)}"
     if name == "loop":
         assert [r["hz"] for r in report["rates"]] == [200.0, 1000.0]
@@ -78,3 +81,5 @@ def test_bench_prints_one_json_object(name: str) -> None:
             assert rate["drift_periods"] == 0, "our scheduler stays on its slots"
     if name == "record":
         assert report["mocap_dropped"] == 0 and report["throughput_dropped"] == 0, report
+    if name == "gait":
+        assert report["max_abs_diff_rad"] < 1e-9, "the vectorised tick and the loop agree"
