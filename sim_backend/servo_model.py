@@ -582,11 +582,6 @@ class AX12AServo:
         return self._load
 
     @property
-    def torque_enabled(self) -> bool:
-        """Torque Enable register is 1."""
-        return self._memory[_TORQUE_ENABLE] == 1
-
-    @property
     def moving(self) -> bool:
         """Moving register is 1 (goal not yet reached)."""
         self.advance()

@@ -57,7 +57,7 @@ from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.safety import SlewLimiter, check_gait
 from robot_ctl.control.trial import ticks_for_cycles
 from robot_ctl.gait import GaitGenerator, GaitParams
-from robot_ctl.hal.units import RAD_PER_TICK, RATED_NO_LOAD_RPM, SPEED_RPM_PER_UNIT
+from robot_ctl.hal.units import RAD_PER_TICK, RATED_NO_LOAD_RPM, SPEED_RPM_PER_UNIT, rpm_to_rad_s
 from robot_ctl.model import se2
 from robot_ctl.model.friction import TwistProblem, solve_twists
 from robot_ctl.model.geometry import RobotGeometry
@@ -87,7 +87,7 @@ DEFAULT_SHAPE_LAG_S = 0.01
 DEFAULT_LEG_REACH_M = 0.0
 STALL_PASSES = 4
 """Swing stall: integrations of a batch at most, until its poses and stalls agree."""
-STALL_CATCH_UP_RAD_S = RATED_NO_LOAD_RPM * 2.0 * math.pi / 60.0
+STALL_CATCH_UP_RAD_S = rpm_to_rad_s(RATED_NO_LOAD_RPM)
 """Swing stall: a released retraction servo catches up at the AX-12A's no-load speed (rad/s)."""
 LONG_GAP_S = 0.025
 """A gap between servo samples longer than this (s) is counted, and warned of: the sampler was

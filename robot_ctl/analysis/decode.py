@@ -135,11 +135,6 @@ class MocapFrames:
     def __len__(self) -> int:
         return int(self.t_ns.size)
 
-    @property
-    def frame_of_marker(self) -> np.ndarray:
-        """(M,) index of the frame each marker row belongs to."""
-        return np.repeat(np.arange(self.counts.size), self.counts)
-
 
 def _floats(chunks: Sequence[bytes], expected: int) -> np.ndarray:
     """Comma-separated numbers of all `chunks` as one float array; _Mismatch unless `expected`."""
@@ -635,7 +630,6 @@ class MocapDecoder(_BatchDecoder):
 _NO_TIMES = np.empty(0, dtype=np.int64)
 
 
-_DATA_KEY = b'"data":"'
 _DATA_RE = re.compile(rb'"data":"([^"]*)"')
 _HEAD_BYTES = 160
 _FRAME_RE = re.compile(rb'"frame_number":(-?\d+)')

@@ -17,6 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from robot_ctl.analysis.slip import binned_slip, phase_cell
 from robot_ctl.config import RobotConfig
 from robot_ctl.gait import GaitParams
 from robot_ctl.model.quasistatic import DEFAULT_PHASES_PER_CYCLE
@@ -104,22 +105,17 @@ class ModelPrediction:
     def profile(self, bins: int) -> tuple[np.ndarray, np.ndarray]:
         """Ψ (weighted circular mean) and slip speed (BL/cycle) per foot in `bins` phase bins,
         binned like `robot_ctl.analysis.slip.slip_profile`: arrays (n, 2, bins)."""
-        cell = np.floor(np.mod(self.tau_mid, TWO_PI) / TWO_PI * bins).astype(int) % bins
         n = self.n_modules
-        psi = np.full((n, 2, bins), np.nan)
-        speed = np.full((n, 2, bins), np.nan)
-        for i in range(n):
-            for s in (0, 1):
-                a, w, v = self.psi[:, i, s], self.weight[:, i, s], self.speed_bl[:, i, s]
-                ok = np.isfinite(a) & (w > 0)
-                c = np.bincount(cell[ok], weights=w[ok] * np.cos(a[ok]), minlength=bins)
-                sn = np.bincount(cell[ok], weights=w[ok] * np.sin(a[ok]), minlength=bins)
-                psi[i, s] = np.where((c != 0) | (sn != 0), np.arctan2(sn, c), np.nan)
-                fin = np.isfinite(v)
-                hits = np.bincount(cell[fin], minlength=bins)
-                total = np.bincount(cell[fin], weights=v[fin], minlength=bins)
-                speed[i, s] = np.where(hits > 0, total / np.maximum(hits, 1), np.nan)
-        return psi, speed
+        feet = np.arange(2 * n)
+        index = (feet[None, :] * bins + phase_cell(self.tau_mid, bins)[:, None]).reshape(-1)
+        psi, speed = binned_slip(
+            index,
+            2 * n * bins,
+            self.psi.reshape(-1),
+            self.weight.reshape(-1),
+            self.speed_bl.reshape(-1),
+        )
+        return psi.reshape(n, 2, bins), speed.reshape(n, 2, bins)
 
 
 def predict(

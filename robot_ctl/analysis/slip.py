@@ -41,7 +41,7 @@ from robot_ctl.analysis.timeseries import (
 )
 from robot_ctl.analysis.track import BodyTrack
 from robot_ctl.analysis.trial import Trial
-from robot_ctl.model.slip import angle_statistics
+from robot_ctl.model.slip import angle_statistics, degrees_or_nan
 
 TWO_PI = 2.0 * math.pi
 DEFAULT_SAMPLES = 48
@@ -232,10 +232,6 @@ def _angle_stats(psi: np.ndarray, weight: np.ndarray) -> tuple[float, float, flo
     return mean, fore_aft, lateral, std, r
 
 
-def _deg(value: float) -> float:
-    return math.degrees(value) if math.isfinite(value) else math.nan
-
-
 def foot_statistics(slip: SlipSamples) -> list[dict[str, object]]:
     """Slip statistics of every foot (module 1 left first), keys as `robot_ctl.model.slip`'s
     FootSlip plus stance_count, psi_std, p95 speed and the mean net slip per stance. path_bl is
@@ -280,8 +276,8 @@ def foot_statistics(slip: SlipSamples) -> list[dict[str, object]]:
                     "fore_aft_index_module": mod[1],
                     "lateral_fraction_module": mod[2],
                     "net_slip_bl": [float(net[0]), float(net[1])],
-                    "psi_mean_deg": _deg(psi[0]),
-                    "psi_module_mean_deg": _deg(mod[0]),
+                    "psi_mean_deg": degrees_or_nan(psi[0]),
+                    "psi_module_mean_deg": degrees_or_nan(mod[0]),
                 }
             )
     return out
@@ -354,26 +350,40 @@ class SlipProfile:
     speed_bl: np.ndarray
 
 
+def phase_cell(tau: np.ndarray, bins: int) -> np.ndarray:
+    """The phase bin (0..bins − 1) of each body phase τ_b (rad), taken mod 2π."""
+    return np.floor(np.mod(tau, TWO_PI) / TWO_PI * bins).astype(int) % bins
+
+
+def binned_slip(
+    index: np.ndarray, size: int, psi: np.ndarray, weight: np.ndarray, speed: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell 0..size − 1 of the flat `index`: the `weight`-weighted circular mean of `psi`
+    (rad) and the mean of `speed`; NaN where a cell has no (finite) sample."""
+    ok = np.isfinite(psi) & (weight > 0)
+    c = np.bincount(index[ok], weights=weight[ok] * np.cos(psi[ok]), minlength=size)
+    s = np.bincount(index[ok], weights=weight[ok] * np.sin(psi[ok]), minlength=size)
+    angle = np.where((c != 0) | (s != 0), np.arctan2(s, c), np.nan)
+    fin = np.isfinite(speed)
+    hits = np.bincount(index[fin], minlength=size)
+    total = np.bincount(index[fin], weights=speed[fin], minlength=size)
+    return angle, np.where(hits > 0, total / np.maximum(hits, 1), np.nan)
+
+
 def slip_profile(slip: SlipSamples, bins: int = PROFILE_BINS) -> SlipProfile:
     """Bin the included samples of every foot by cycle phase τ_b mod 2π (see `SlipProfile`)."""
     n = slip.stance.stance_fraction.shape[0]
     edges = np.linspace(0.0, TWO_PI, bins + 1)
     rows = np.flatnonzero(slip.included)
     foot = (slip.stance.module[rows] - 1) * 2 + slip.stance.side[rows]
-    cell = np.floor(np.mod(slip.tau_mid[rows], TWO_PI) / TWO_PI * bins).astype(int) % bins
-    index = (foot[:, None] * bins + cell).reshape(-1)
-    w = slip.weight[rows].reshape(-1)
-    psi = slip.psi[rows].reshape(-1)
-    speed = slip.speed_bl[rows].reshape(-1)
-    size = 2 * n * bins
-    ok = np.isfinite(psi) & (w > 0)
-    c = np.bincount(index[ok], weights=w[ok] * np.cos(psi[ok]), minlength=size)
-    s = np.bincount(index[ok], weights=w[ok] * np.sin(psi[ok]), minlength=size)
-    angle = np.where((c != 0) | (s != 0), np.arctan2(s, c), np.nan)
-    fin = np.isfinite(speed)
-    hits = np.bincount(index[fin], minlength=size)
-    total = np.bincount(index[fin], weights=speed[fin], minlength=size)
-    mean_speed = np.where(hits > 0, total / np.maximum(hits, 1), np.nan)
+    index = (foot[:, None] * bins + phase_cell(slip.tau_mid[rows], bins)).reshape(-1)
+    angle, mean_speed = binned_slip(
+        index,
+        2 * n * bins,
+        slip.psi[rows].reshape(-1),
+        slip.weight[rows].reshape(-1),
+        slip.speed_bl[rows].reshape(-1),
+    )
     return SlipProfile(
         0.5 * (edges[1:] + edges[:-1]),
         angle.reshape(n, 2, bins),

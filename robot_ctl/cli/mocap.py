@@ -41,9 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rec.add_argument("--server", required=True, help="Motive's IP address")
     rec.add_argument("--command-port", type=int, default=1510, help="Motive's command port")
     rec.add_argument("--data-port", type=int, default=1511, help="local port data arrives on")
-    how = rec.add_mutually_exclusive_group()
-    how.add_argument("--multicast", metavar="GROUP", help="join this multicast group for data")
-    how.add_argument("--unicast", action="store_true", help="unicast data (the default)")
+    rec.add_argument(
+        "--multicast", metavar="GROUP", help="join this multicast group for data (default: unicast)"
+    )
     rec.add_argument("--local-ip", help="interface address for --multicast")
     rec.add_argument("--out", required=True, type=Path, help="the MCAP file to write")
     rec.add_argument("--duration", type=float, help="stop after this many seconds")

@@ -41,7 +41,7 @@ from robot_ctl.config.robot import MAX_SERVO_SPEED_DEG_S, RobotConfig
 from robot_ctl.control.jointmap import JointMap, TargetsLike
 from robot_ctl.errors import ConfigError, UnsafeGaitError
 from robot_ctl.gait.params import GaitParams, require_resolved_wave
-from robot_ctl.hal.units import RATED_NO_LOAD_RPM
+from robot_ctl.hal.units import RATED_NO_LOAD_RPM, rpm_to_rad_s
 from robot_ctl.model.kinematics import module_chain, unit
 
 DEFAULT_SAMPLES = 360
@@ -446,7 +446,7 @@ def rated_keep_up_hz(report: SafetyReport, rpm: float = RATED_NO_LOAD_RPM) -> fl
     """The highest gait frequency (Hz) at which every checked joint stays within `rpm` (default
     an AX-12A's rated no-load speed, 59 rpm at 12 V); inf for a gait whose joints stand still."""
     peak = report.peak_rate_rad_per_rad
-    return math.inf if peak <= 0 else rpm * TWO_PI / 60.0 / (TWO_PI * peak)
+    return math.inf if peak <= 0 else rpm_to_rad_s(rpm) / (TWO_PI * peak)
 
 
 def servo_speed_warning(
@@ -458,7 +458,7 @@ def servo_speed_warning(
     swing shrink. None when every joint can follow."""
     rpm = RATED_NO_LOAD_RPM if simulated_rpm is None else simulated_rpm
     need = TWO_PI * freq_hz * report.peak_rate_rad_per_rad
-    rated = rpm * TWO_PI / 60.0
+    rated = rpm_to_rad_s(rpm)
     if need <= rated:
         return None
     keep_up = rated_keep_up_hz(report, rpm)

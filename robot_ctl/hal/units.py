@@ -13,10 +13,15 @@ RANGE_RAD = math.radians(300.0)
 CENTER_TICK = 512
 RAD_PER_TICK = RANGE_RAD / TICKS_PER_REV_RANGE
 SPEED_RPM_PER_UNIT = 0.111
-RAD_S_PER_SPEED_UNIT = SPEED_RPM_PER_UNIT * 2 * math.pi / 60.0
+
+
+def rpm_to_rad_s(rpm: float) -> float:
+    """Revolutions per minute (the e-manual's speed unit) in rad/s."""
+    return rpm * 2.0 * math.pi / 60.0
+
+
+RAD_S_PER_SPEED_UNIT = rpm_to_rad_s(SPEED_RPM_PER_UNIT)
 DIRECTION_BIT = 1 << 10
-NO_LOAD_MAX_RPM = 114.0
-"""Moving Speed 0 or 1023: the register's ceiling, which the motor itself does not reach."""
 RATED_NO_LOAD_RPM = 59.0
 """AX-12A no-load speed at 12 V in the ROBOTIS e-manual's specification table (354 °/s)."""
 STALL_TORQUE_NM = 1.5

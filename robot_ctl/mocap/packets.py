@@ -397,11 +397,6 @@ class Response:
         """The payload as float32 when it is 4 bytes long, else None."""
         return struct.unpack("<f", self.payload)[0] if len(self.payload) == 4 else None
 
-    @property
-    def as_text(self) -> str:
-        """The payload up to its first NUL, decoded as UTF-8 (invalid bytes replaced)."""
-        return self.payload.split(b"\0", 1)[0].decode("utf-8", "replace")
-
 
 @dataclass(frozen=True, slots=True)
 class MessageString:

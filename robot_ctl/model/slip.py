@@ -76,8 +76,8 @@ class FootSlip:
     def to_dict(self) -> dict[str, object]:
         """Plain-JSON view with angles also in degrees."""
         out = asdict(self)
-        out["psi_mean_deg"] = _deg(self.psi_mean)
-        out["psi_module_mean_deg"] = _deg(self.psi_module_mean)
+        out["psi_mean_deg"] = degrees_or_nan(self.psi_mean)
+        out["psi_module_mean_deg"] = degrees_or_nan(self.psi_module_mean)
         return out
 
 
@@ -195,6 +195,6 @@ def angle_statistics(psi: np.ndarray, weight: np.ndarray) -> tuple[float, float,
     return math.atan2(s, c), fore_aft, lateral, min(math.hypot(c, s) / total, 1.0)
 
 
-def _deg(angle: float) -> float:
-    """Degrees, keeping NaN."""
+def degrees_or_nan(angle: float) -> float:
+    """`angle` (rad) in degrees for display; NaN (no slip to measure) stays NaN."""
     return math.degrees(angle) if math.isfinite(angle) else math.nan
