@@ -19,7 +19,7 @@ from robot_ctl.cli import main
 from robot_ctl.errors import DataError, UsageError
 from robot_ctl.record import TrialRecorder, open_trial
 from robot_ctl.record.info import format_info, trial_info
-from robot_ctl.record.recover import recover_trial
+from robot_ctl.record.recover import format_report, recover_trial
 
 # A recorder process: 200 Hz cmd and 360 Hz mocap on absolute deadlines, t_ns = monotonic now.
 RECORDER_SCRIPT = r"""
@@ -180,7 +180,7 @@ def test_a_corrupt_chunk_is_skipped_and_later_ones_kept(tmp_path: Path) -> None:
     assert "nothing was lost" not in format_info(info)
     # Audit 16: the end is intact (the file was complete), so it is no "crash" and no cut end.
     first = format_info(info).splitlines()[0]
-    assert "1 corrupt chunks skipped: holes inside the recording; its end is intact" in first
+    assert "1 corrupt chunk skipped: holes inside the recording; its end is intact" in first
     assert "did not finish" not in first
     from robot_ctl.record.recover import source_end_intact  # analyze's "cut by a crash"
 
@@ -204,22 +204,46 @@ def test_a_corrupt_first_chunk_loses_only_its_own_messages(tmp_path: Path) -> No
     assert not report.recording_complete
 
 
-def test_a_damaged_chunk_header_or_file_header_loses_only_that_chunk(tmp_path: Path) -> None:
+def test_a_damaged_chunk_header_loses_nothing_and_a_damaged_file_header_nothing(
+    tmp_path: Path,
+) -> None:
     """Audit 17: a bit flipped in a chunk's length field stopped the copy there (53 % of a
-    trial gone, and `info` then called the file cut), and a flipped byte in the MCAP header
-    gave up on an intact file. Reading now goes on from the next record the summary lists."""
+    trial gone), and a flipped byte in the MCAP header gave up on an intact file. Audit 19:
+    reading then went on from the next record, still losing the intact chunk (262 messages,
+    called "a bad CRC"). The chunk is now read by the length its chunk index gives."""
     whole, chunks = _many_chunk_trial_and_its_chunks(tmp_path)
     victim = chunks[len(chunks) // 3]
+    for name, offset, flip in (("length", 8, 0x10), ("huge", 1, None), ("opcode", 0, 0xFF)):
+        data = bytearray(whole.read_bytes())
+        at = victim.chunk_start_offset + offset
+        if flip is None:
+            data[at : at + 8] = (10**9).to_bytes(8, "little")  # the whole length field
+        else:
+            data[at] ^= flip
+        broken = tmp_path / f"{name}.mcap"
+        broken.write_bytes(bytes(data))
+        out = tmp_path / f"fixed_{name}.mcap"
+        report = recover_trial(broken, out)
+        assert report.reheaded_chunks == 1 and report.corrupt_chunks == 0, (name, report)
+        assert report.recording_complete, (name, report)
+        ticks, _ = _numbers(out, "/cmd", "tick")
+        assert ticks == list(range(600)), name
+        assert "whose record header was damaged" in format_report(report)
+        assert "nothing was lost" in format_info(trial_info(out)).splitlines()[0]
+
+    # A damaged length over a chunk whose bytes are damaged too: that chunk alone is lost.
     data = bytearray(whole.read_bytes())
-    data[victim.chunk_start_offset + 8] ^= 0x10  # the high byte of the record's length
-    broken = tmp_path / "length.mcap"
+    data[victim.chunk_start_offset + 8] ^= 0x10
+    data[victim.chunk_start_offset + victim.chunk_length - 40] ^= 0xFF
+    broken = tmp_path / "both.mcap"
     broken.write_bytes(bytes(data))
-    report = recover_trial(broken, tmp_path / "fixed_length.mcap")
-    assert report.corrupt_chunks == 1 and report.source_was_complete, report
-    ticks, _ = _numbers(tmp_path / "fixed_length.mcap", "/cmd", "tick")
+    report = recover_trial(broken, tmp_path / "fixed_both.mcap")
+    assert report.corrupt_chunks == 1 and report.reheaded_chunks == 0, report
+    ticks, _ = _numbers(tmp_path / "fixed_both.mcap", "/cmd", "tick")
     assert ticks[0] == 0 and ticks[-1] == 599 and 500 < len(ticks) < 600, len(ticks)
-    first = format_info(trial_info(tmp_path / "fixed_length.mcap")).splitlines()[0]
-    assert "its end is intact" in first and "did not finish" not in first, first
+    assert "skipped 1 damaged chunk (a bad CRC" in format_report(report)
+    first = format_info(trial_info(tmp_path / "fixed_both.mcap")).splitlines()[0]
+    assert "1 corrupt chunk skipped: holes inside the recording; its end is intact" in first
 
     data = bytearray(whole.read_bytes())
     data[20] ^= 0xFF  # inside the header record's profile string

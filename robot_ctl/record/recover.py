@@ -4,12 +4,14 @@
 complete record is copied into a new file: schemas, channels, messages (same log/publish times and
 sequence numbers), metadata and attachments. Reading stops at the first incomplete or unreadable
 record (the truncated tail), unless the file's summary lists a later record to go on from (a
-damaged record inside a complete file); a chunk whose CRC does not match is skipped and counted.
+damaged record inside a complete file). A chunk whose record header is damaged is read by the
+length its chunk index gives; a chunk whose CRC does not match is skipped and counted.
 A `recovery` metadata record says what was done.
 """
 
 from __future__ import annotations
 
+import io
 import os
 import time
 from collections.abc import Mapping
@@ -17,6 +19,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import (
     Attachment,
@@ -53,6 +56,7 @@ class RecoveryReport:
     attachments: int = 0
     chunks: int = 0
     corrupt_chunks: int = 0
+    reheaded_chunks: int = 0  # chunks read by the summary's index past a damaged length field
     orphan_messages: int = 0
     first_log_time_ns: int | None = None
     last_log_time_ns: int | None = None
@@ -111,7 +115,7 @@ def recovery_losses(recovery: Mapping[str, str]) -> str:
     skipped = int(recovery.get("corrupt_chunks", "0") or 0)
     orphans = int(recovery.get("orphan_messages", "0") or 0)
     holes = (
-        f"{skipped} corrupt chunks skipped"
+        f"{_count(skipped, 'corrupt chunk')} skipped"
         + (f", {orphans} messages without a channel" if orphans else "")
         if skipped or orphans
         else ""
@@ -299,7 +303,7 @@ def _write_recovered(stream: Any, out: Any, source: Path, report: RecoveryReport
     writer.start(profile="", library=LIBRARY)
     copier = _Copier(writer, report)
     summary = _register_summary_channels(stream, copier)
-    _copy_records(stream, copier, report, _record_offsets(summary))
+    _copy_records(stream, copier, report, _record_offsets(summary), _chunk_lengths(summary))
     writer.add_metadata(
         RECOVERY_METADATA,
         metadata_strings(
@@ -344,6 +348,7 @@ def _register_summary_channels(stream: Any, copier: _Copier) -> Any:
 
 
 MAGIC_BYTES = 8  # an MCAP file starts with 8 magic bytes, then its header record
+RECORD_PREFIX_BYTES = 9  # each record: a 1-byte opcode, then its 8-byte length
 
 
 def _record_offsets(summary: Any) -> list[int]:
@@ -357,54 +362,109 @@ def _record_offsets(summary: Any) -> list[int]:
     return sorted(offsets)
 
 
+def _chunk_lengths(summary: Any) -> dict[int, int]:
+    """The chunk records' lengths (bytes, opcode and length field included) by file offset, as
+    the summary's chunk indexes give them."""
+    if summary is None:
+        return {}
+    return {index.chunk_start_offset: index.chunk_length for index in summary.chunk_indexes}
+
+
+def _indexed_chunk(stream: Any, offset: int, length: int) -> Chunk | None:
+    """The chunk at `offset` read by the `length` its chunk index gives, with its opcode and
+    length field written from the index (they may be what was damaged); None if the bytes there
+    do not make a chunk record. Its CRC is still to be checked."""
+    stream.seek(offset)
+    data = bytearray(stream.read(length))
+    if len(data) != length or length < RECORD_PREFIX_BYTES:
+        return None
+    data[0] = Opcode.CHUNK
+    data[1:RECORD_PREFIX_BYTES] = (length - RECORD_PREFIX_BYTES).to_bytes(8, "little")
+    try:
+        record = next(
+            StreamReader(io.BytesIO(bytes(data)), skip_magic=True, emit_chunks=True).records
+        )
+    except Exception:
+        return None
+    return record if isinstance(record, Chunk) else None
+
+
+def _copy_chunk(chunk: Chunk, copier: _Copier, report: RecoveryReport) -> bool:
+    """Copy the records of `chunk` if its CRC matches (True), else count it corrupt (False)."""
+    try:
+        inner = breakup_chunk(chunk, validate_crc=True)
+    except Exception:
+        report.corrupt_chunks += 1
+        return False
+    report.chunks += 1
+    for item in inner:
+        copier.record(item)
+    return True
+
+
 def _copy_records(
-    stream: Any, copier: _Copier, report: RecoveryReport, resync_offsets: list[int]
+    stream: Any,
+    copier: _Copier,
+    report: RecoveryReport,
+    resync_offsets: list[int],
+    chunk_lengths: dict[int, int],
 ) -> None:
     """Copy every readable record. A record that cannot be read (a damaged length or opcode)
-    ends a cut file; in a file whose summary lists where records start, reading goes on from
-    the next of those (`resync_offsets`), and the damaged record counts as a corrupt chunk (the
+    ends a cut file. In a file whose summary lists where records start, a chunk listed there
+    that does not read as one (damaged opcode or length; an unknown opcode is otherwise skipped
+    without a word) is read by its indexed length (`chunk_lengths`); any other unreadable record
+    is passed over to the next listed one (`resync_offsets`), counting as a corrupt chunk (the
     MCAP header, rewritten anyway, costs nothing)."""
     limit = max(report.source_bytes, 1)
-    records = StreamReader(stream, emit_chunks=True, record_size_limit=limit).records
+
+    def reader(skip_magic: bool) -> Any:
+        return StreamReader(
+            stream, skip_magic=skip_magic, emit_chunks=True, record_size_limit=limit
+        ).records
+
+    records = reader(False)
     while True:
+        start = report.bytes_used  # where the next record begins (0: the file's magic)
+        failure = ""
         try:
-            record = next(records)
+            record: object = next(records)
         except StopIteration:
             report.stop_reason = "end of file"
             return
         except Exception as err:
-            detail = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
-            # report.bytes_used is where the unreadable record starts (0: the header's).
-            later = [o for o in resync_offsets if o > report.bytes_used]
+            record = None
+            failure = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+        indexed = chunk_lengths.get(start)
+        if indexed is not None and not isinstance(record, Chunk):
+            chunk = _indexed_chunk(stream, start, indexed)
+            if chunk is None:
+                report.corrupt_chunks += 1
+            elif _copy_chunk(chunk, copier, report):
+                report.reheaded_chunks += 1
+            resume = start + indexed
+        elif failure:
+            later = [o for o in resync_offsets if o > start]
             if not later:
-                report.stop_reason = f"incomplete record at the end ({detail})"
+                report.stop_reason = f"incomplete record at the end ({failure})"
                 return
-            if report.bytes_used > MAGIC_BYTES:  # the header (first record) is rewritten anyway
+            if start > MAGIC_BYTES:  # the header (first record) is rewritten anyway
                 report.corrupt_chunks += 1
-            stream.seek(later[0])
-            report.bytes_used = later[0]
-            records = StreamReader(
-                stream, skip_magic=True, emit_chunks=True, record_size_limit=limit
-            ).records
-            continue
-        if isinstance(record, DataEnd | Footer):
-            report.source_was_complete = True
-            report.bytes_used = stream.tell()
-            report.stop_reason = "data end record: the file was complete"
-            return
-        if isinstance(record, Chunk):
-            try:
-                inner = breakup_chunk(record, validate_crc=True)
-            except Exception:
-                report.corrupt_chunks += 1
-                report.bytes_used = stream.tell()
-                continue
-            report.chunks += 1
-            for item in inner:
-                copier.record(item)
+            resume = later[0]
         else:
-            copier.record(record)
-        report.bytes_used = stream.tell()
+            if isinstance(record, DataEnd | Footer):
+                report.source_was_complete = True
+                report.bytes_used = stream.tell()
+                report.stop_reason = "data end record: the file was complete"
+                return
+            if isinstance(record, Chunk):
+                _copy_chunk(record, copier, report)
+            else:
+                copier.record(record)
+            report.bytes_used = stream.tell()
+            continue
+        stream.seek(resume)
+        report.bytes_used = resume
+        records = reader(True)
 
 
 def format_report(report: RecoveryReport) -> str:
@@ -418,8 +478,21 @@ def format_report(report: RecoveryReport) -> str:
     ]
     for topic, count in sorted(report.messages_by_topic.items()):
         lines.append(f"  {topic}: {count}")
+    if report.reheaded_chunks:
+        lines.append(
+            f"  read {_count(report.reheaded_chunks, 'chunk')} whose record header was damaged "
+            "by the length the file's chunk index gives (its CRC matches: nothing lost)"
+        )
     if report.corrupt_chunks:
-        lines.append(f"  skipped {report.corrupt_chunks} chunks with a bad CRC")
+        lines.append(
+            f"  skipped {_count(report.corrupt_chunks, 'damaged chunk')} (a bad CRC, or a "
+            "record that could not be read)"
+        )
     if report.orphan_messages:
         lines.append(f"  skipped {report.orphan_messages} messages whose channel was lost")
     return "\n".join(lines)
+
+
+def _count(number: int, noun: str) -> str:
+    """'1 chunk', '3 chunks'."""
+    return f"{number} {noun}" if number == 1 else f"{number} {noun}s"
