@@ -225,3 +225,38 @@ def test_frames_timed_by_their_arrival_are_noted() -> None:
     note = _arrival_timed_note(arrival_timed(payloads), len(payloads))
     assert note is not None and note.startswith("3 of 11 mocap frames are timed by their arrival")
     assert _arrival_timed_note(arrival_timed(payloads[:7]), 7) is None
+
+
+def test_a_trial_that_did_not_end_normally_is_noted(trials, tmp_path: Path) -> None:
+    """A killed controller leaves a trial_abort record; analyze named nothing (audit19_trials 2)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    from robot_ctl.record.writer import TRIAL_ABORT_METADATA
+
+    aborted = tmp_path / "aborted.mcap"
+    with open(trials["body60"], "rb") as source, open(aborted, "wb") as out:
+        reader = make_reader(source)
+        writer = Writer(out)
+        writer.start()
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {
+            sid: writer.register_schema(s.name, s.encoding, s.data)
+            for sid, s in summary.schemas.items()
+        }
+        channels = {
+            cid: writer.register_channel(c.topic, c.message_encoding, schemas[c.schema_id])
+            for cid, c in summary.channels.items()
+        }
+        for _, channel, message in reader.iter_messages():
+            writer.add_message(
+                channels[channel.id], message.log_time, message.data, message.publish_time
+            )
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, dict(record.metadata))
+        writer.add_metadata(TRIAL_ABORT_METADATA, {"reason": "the controller process ended"})
+        writer.finish()
+    notes = load_trial(aborted).notes
+    assert "the trial did not end normally: the controller process ended" in notes, notes
+    assert not any("did not end normally" in note for note in load_trial(trials["body60"]).notes)

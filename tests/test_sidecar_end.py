@@ -110,6 +110,13 @@ def test_a_killed_controller_leaves_one_plain_line_and_a_file_that_says_so(tmp_p
     first_line = format_info(info).splitlines()[0]  # `robotctl info` says so first
     assert "the trial did not end normally" in first_line and VANISHED_IN_TRIAL in first_line
     assert info["topics"]["/cmd"]["count"] == 100
+    # Recovered (as users do after a killed run), it still says so (audit19_trials 2).
+    from robot_ctl.record.recover import recover_trial
+
+    recover_trial(path, tmp_path / "fixed.mcap")
+    first_line = format_info(trial_info(tmp_path / "fixed.mcap")).splitlines()[0]
+    assert "from a complete file (nothing was lost)" in first_line, first_line
+    assert "the trial did not end normally" in first_line and VANISHED_IN_TRIAL in first_line
 
 
 def test_a_stream_ended_without_the_end_frame_before_any_trial_says_the_controller_vanished(

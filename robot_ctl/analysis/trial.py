@@ -38,7 +38,12 @@ from robot_ctl.errors import ConfigError, DataError, UsageError
 from robot_ctl.gait import GaitParams, parse_gait
 from robot_ctl.record.reader import open_trial
 from robot_ctl.record.recover import recording_was_complete, recovery_losses, source_end_intact
-from robot_ctl.record.writer import RECOVERY_METADATA, TRIAL_END_METADATA, TRIAL_METADATA
+from robot_ctl.record.writer import (
+    RECOVERY_METADATA,
+    TRIAL_ABORT_METADATA,
+    TRIAL_END_METADATA,
+    TRIAL_METADATA,
+)
 
 _STRING_KEYS = ("gait", "robot", "surface", "host", "bus", "software_version", "direction")
 _FIRMWARE_ATTACHMENT = "ax12a.yaml"
@@ -185,6 +190,9 @@ def load_trial(
     metadata = _decode_metadata(meta_records.get(TRIAL_METADATA, {}))
     trial_end = meta_records.get(TRIAL_END_METADATA)
     recovery = meta_records.get(RECOVERY_METADATA)
+    abort = meta_records.get(TRIAL_ABORT_METADATA)
+    if abort is not None:
+        notes.append(f"the trial did not end normally: {abort.get('reason', '?')}")
     if recovery is not None and recording_was_complete(recovery):
         notes.append("file copied by robotctl recover from a complete file: nothing was lost")
     elif recovery is not None:

@@ -315,12 +315,16 @@ def _fmt(value: float | None, spec: str, unit: str) -> str:
 
 def format_info(info: dict[str, Any]) -> str:
     """The human-readable `robotctl info` text for a `trial_info` dict."""
+    abort = info.get("abort")
+    ended_early = f"the trial did not end normally: {abort['reason']}" if abort else ""
     if info["recovered"] and recording_was_complete(info["recovery"]):
         state = "copied by `robotctl recover` from a complete file (nothing was lost)"
+        state += f"; {ended_early}" if ended_early else ""
     elif info["recovered"]:
         state = f"recovered by `robotctl recover` ({recovery_losses(info['recovery'])})"
-    elif info.get("abort"):
-        state = f"recording closed, but the trial did not end normally: {info['abort']['reason']}"
+        state += f"; {ended_early}" if ended_early else ""
+    elif ended_early:
+        state = f"recording closed, but {ended_early}"
     elif info["finished"]:
         state = "finished normally"
     else:
