@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -173,6 +177,43 @@ def test_open_session_always_closes() -> None:
     with pytest.raises(RuntimeError, match="boom"), zs.open_session(config) as session:
         raise RuntimeError("boom")
     assert session.is_closed()
+
+
+def test_a_session_whose_router_stalled_closes_with_a_warning_not_an_error(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """audit19_telemetry 1: a suspended router made zenoh's close time out (~10 s) and raise,
+    which lost the recording process's summary: `run` then called a finished trial file
+    unfinished and exited 8, with a traceback."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen(
+        [sys.executable, "-m", "robot_ctl", "router", "--listen", endpoint],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        config = zs.make_config(connect=[endpoint], mode="client")
+        deadline = time.monotonic() + 20
+        while True:  # the router takes a few seconds to listen
+            try:
+                with socket.create_connection(("127.0.0.1", int(endpoint.rsplit(":", 1)[1]))):
+                    break
+            except OSError:
+                assert time.monotonic() < deadline, "the router never listened"
+                time.sleep(0.2)
+        with zs.open_session(config) as session:
+            publisher = session.declare_publisher("robotctl/test/cmd")
+            os.kill(router.pid, signal.SIGSTOP)
+            for _ in range(4000):  # fill the link the stalled router no longer reads
+                publisher.put(b"x" * 10_000)
+            time.sleep(1.0)
+        # zenoh's close timeout races the router's lease (both ~10 s): the close raised in 2 of 3
+        # runs here before the fix, and closes cleanly otherwise. Either way: no error.
+        err = capsys.readouterr().err
+        assert err == "" or "the zenoh session did not close cleanly" in err, err
+    finally:
+        os.kill(router.pid, signal.SIGKILL)
+        router.wait()
 
 
 def test_address_in_use_is_a_usage_error_with_a_fix() -> None:

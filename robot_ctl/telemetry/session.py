@@ -25,6 +25,7 @@ import json
 import os
 import re
 import socket
+import sys
 import tempfile
 import time
 from collections.abc import Iterator, Sequence
@@ -511,4 +512,18 @@ def open_session(
     try:
         yield session
     finally:
+        close_session(session)
+
+
+def close_session(session: zenoh.Session) -> None:
+    """Close `session`. zenoh gives up closing after about 10 s when a peer or router has
+    stalled (suspended, hung) and raises; by then everything of ours is done (a trial file is
+    closed before telemetry), so that is a warning on stderr, not a failure."""
+    try:
         session.close()
+    except zenoh.ZError as err:
+        print(
+            f"robotctl: warning: the zenoh session did not close cleanly ({err}): a peer or "
+            "router connected to it stopped answering (suspended or hung); nothing is lost",
+            file=sys.stderr,
+        )
