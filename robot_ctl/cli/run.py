@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import math
 import signal
@@ -374,14 +375,15 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
         raise
     status.finish()
     closed = link is not None and "record" in (link.summary or {})
+    if record is not None and not closed and result.exit_code is ExitCode.OK:
+        # The robot stopped as asked, but the trial file is unfinished: say exit 8 throughout.
+        result = dataclasses.replace(result, exit_code=ExitCode.DATA)
     with suppress(OSError):  # the terminal may be gone (SIGHUP): the trial file holds it all
         _print_summary(result, Path(record.path) if record else None, closed)
         if link is not None:
-            _print_sidecar_problems(link)
+            _print_sidecar_problems(link, recording=record is not None)
         if sim is not None:
             print("\n".join(sim.summary_lines()))
-    if record is not None and not closed and result.exit_code is ExitCode.OK:
-        return int(ExitCode.DATA)  # the robot stopped as asked, but the file is unfinished
     return int(result.exit_code)
 
 
@@ -472,8 +474,9 @@ def _record_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) -> 
     return RecordSpec(str(path), _trial_metadata(args, plan), attachments)
 
 
-def _print_sidecar_problems(link: SidecarLink) -> None:
-    """Say on stderr when telemetry or the recording did not get everything."""
+def _print_sidecar_problems(link: SidecarLink, *, recording: bool) -> None:
+    """Say on stderr when telemetry or the recording did not get everything (`recording`: a
+    trial file was being written, whose state the summary has already told)."""
     if link.gone is not None:
         print(f"robotctl run: {link.gone}", file=sys.stderr)
     summary = link.summary
@@ -481,8 +484,8 @@ def _print_sidecar_problems(link: SidecarLink) -> None:
         if link.gone is not None:
             return  # said above, with its fix
         print(
-            "robotctl run: the telemetry/recording process gave no summary; if a trial file "
-            "was being written, check it with `robotctl info FILE`",
+            "robotctl run: the telemetry/recording process ended without its summary (killed?)"
+            + ("" if recording else "; live telemetry may have missed the trial's end"),
             file=sys.stderr,
         )
         return
