@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-import socket
+import re
 import threading
 import time
 from collections.abc import Iterator
@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from mcap.reader import make_reader
+from ports import free_port
 
 from robot_ctl import messages
 from robot_ctl.cli import main
@@ -22,17 +24,12 @@ from robot_ctl.telemetry.session import make_config
 T0 = 5_000_000_000_000
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 def _record(
     path: Path,
     span_s: float = 0.25,
     robot: str | None = "n4",
     attachments: dict[str, bytes] | None = None,
+    chunk_size: int | None = None,
 ) -> list[tuple[str, bytes]]:
     """A trial of interleaved cmd (200 Hz), mocap (360 Hz) and one event; returns (topic, payload)
     in time order."""
@@ -56,7 +53,8 @@ def _record(
         (T0 + 3, "event", messages.encode("event", {"kind": "start", "reason": "x"}, T0 + 3))
     )
     meta = {"gait": "body60"} if robot is None else {"gait": "body60", "robot": robot}
-    with TrialRecorder(path, meta, attachments or {}) as rec:
+    sized = {} if chunk_size is None else {"chunk_size": chunk_size}
+    with TrialRecorder(path, meta, attachments or {}, **sized) as rec:
         for t, kind, payload in items:  # logged out of time order on purpose
             rec.log(kind, payload, t)
         rec.log("mocap/raw", b'{"size":0}', T0 + 4)
@@ -86,7 +84,7 @@ class _Subscriber:
 
 @pytest.fixture
 def listener() -> Iterator[tuple[zenoh.Session, str]]:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     session = zenoh.open(make_config(listen=[endpoint], connect=[]))
     try:
         yield session, endpoint
@@ -113,6 +111,29 @@ def test_replay_delivers_the_same_payloads_in_the_same_order(
     assert report.subscriber_found and report.messages == len(expected)
     got = subscriber.wait_for(len(expected))
     assert [(key, payload) for key, payload, _ in got] == expected  # /mocap/raw not by default
+
+
+def test_a_damaged_chunk_part_way_says_how_much_was_replayed_before_it(
+    tmp_path: Path, replayer: zenoh.Session
+) -> None:
+    """audit19_trials 4: the replay stopped at a corrupt chunk without saying that the part
+    before it had already gone out live."""
+    trial = tmp_path / "t.mcap"
+    _record(trial, span_s=2.0, chunk_size=4096)
+    with open(trial, "rb") as stream:
+        chunks = list(make_reader(stream).get_summary().chunk_indexes)
+    victim = chunks[len(chunks) // 2]
+    data = bytearray(trial.read_bytes())
+    data[victim.chunk_start_offset + victim.chunk_length - 40] ^= 0xFF
+    trial.write_bytes(bytes(data))
+    with pytest.raises(DataError, match="has a corrupt chunk") as err:
+        replay_trial(trial, replayer, rate=None)
+    sent = re.search(
+        r"after (\d+) messages \(([\d.]+) s of the trial\) had been published", err.value.message
+    )
+    assert sent is not None, err.value.message
+    assert int(sent.group(1)) > 0 and 0.0 < float(sent.group(2)) < 2.0
+    assert "robotctl recover" in err.value.fix
 
 
 def _replay_asking_info(

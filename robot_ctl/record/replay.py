@@ -261,7 +261,14 @@ def replay_trial(
                 publishers.values(), wait_for_subscriber_s
             )
             report.waited_for_subscriber_s = time.monotonic() - began
-            _send_all(trial.iter_messages(chosen), publishers, rate, stop, report)
+            try:
+                _send_all(trial.iter_messages(chosen), publishers, rate, stop, report)
+            except DataError as err:  # a damaged chunk part way: say what went out before it
+                raise DataError(
+                    f"{err.message}; the replay stopped there, after {report.messages} messages "
+                    f"({report.trial_span_s:.3f} s of the trial) had been published",
+                    err.fix,
+                ) from None
         finally:
             for entity in [*publishers.values(), queryable, token]:
                 if entity is not None:
@@ -307,6 +314,7 @@ def _send_all(
         publishers[message.topic].put(message.payload)
         report.messages += 1
         report.by_topic[message.topic] += 1
+        report.trial_span_s = (last_log - first_log) / 1e9
     report.wall_time_s = (time.monotonic_ns() - start) / 1e9
     report.trial_span_s = 0.0 if first_log is None else (last_log - first_log) / 1e9
     if lateness_ns:
