@@ -243,6 +243,12 @@ def test_info_takes_several_files_and_reports_each_bad_one(
     # One file alone: one JSON object, as before.
     assert main(["info", str(first), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["path"] == str(first)
+    # One bad file alone: its error object, as a list gives it (it printed no JSON at all).
+    assert main(["info", str(empty), "--json"]) == 8
+    captured = capsys.readouterr()
+    failure = json.loads(captured.out)
+    assert failure["path"] == str(empty) and "empty file (0 bytes)" in failure["error"]
+    assert failure["fix"] and "empty file (0 bytes)" in captured.err
 
 
 def test_frame_numbers_a_restart_reordering_and_a_repeat_are_not_drops() -> None:

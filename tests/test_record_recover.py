@@ -264,6 +264,10 @@ def test_recover_never_writes_over_a_device_or_fifo(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="is not a regular file"):
         recover_trial(whole, fifo, overwrite=True)
     assert fifo.is_fifo()
+    with pytest.raises(UsageError, match="is not a regular file") as err:
+        recover_trial(whole, Path("/dev/full"))
+    # The example is beside the input, not in /dev (audit19_trials 6).
+    assert err.value.fix == f"give a file name, e.g. {tmp_path / 'whole.recovered.mcap'}"
 
 
 def test_a_file_whose_every_chunk_is_corrupt_is_not_called_empty(tmp_path: Path) -> None:

@@ -84,7 +84,14 @@ def run_info(args: argparse.Namespace) -> int:
     from robot_ctl.record.info import format_info, trial_info
 
     if len(args.trials) == 1:
-        info = trial_info(args.trials[0])
+        try:
+            info = trial_info(args.trials[0])
+        except RobotCtlError as err:
+            if args.json:  # the shape a list of files gives for it, for scripts
+                print(
+                    json.dumps({"path": str(args.trials[0]), "error": err.message, "fix": err.fix})
+                )
+            raise
         print(json.dumps(info) if args.json else format_info(info))
         return ExitCode.OK
     infos: list[dict] = []

@@ -35,7 +35,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from robot_ctl.errors import DataError, UsageError
-from robot_ctl.record.reader import check_mcap_magic
+from robot_ctl.record.reader import check_mcap_magic, recovered_path
 from robot_ctl.record.recording_lock import being_recorded
 from robot_ctl.record.writer import LIBRARY, RECOVERY_METADATA, metadata_strings
 
@@ -249,12 +249,12 @@ def _check_target(source: Path, target: Path, overwrite: bool) -> None:
         raise UsageError(
             f"output {target} is not a regular file (a device, FIFO or socket): recover writes "
             "a trial file, never over one of those, even with --force",
-            f"give a file name, e.g. {target.parent / (source.stem + '.recovered.mcap')}",
+            f"give a file name, e.g. {recovered_path(source)}",
         )
     if target.exists() and target.resolve() == source.resolve():
         raise UsageError(
             f"recover would write over its input {source}",
-            "give a different output file, e.g. TRIAL.recovered.mcap",
+            f"give a different output file, e.g. {recovered_path(source)}",
         )
     if target.exists() and not overwrite:
         raise UsageError(f"output file {target} already exists", "choose another name or --force")
