@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from ports import free_port
 
 from robot_ctl import messages
 from robot_ctl.analysis import SyntheticSpec, analyze_trial, load_trial, write_synthetic_trial
@@ -21,7 +22,7 @@ from robot_ctl.record.recover import recover_trial
 
 T0 = 5_000_000_000_000
 # No zenoh session may be needed for a refusal; if one were opened it must not clash.
-NO_CLASH = ["--zenoh-listen", "tcp/127.0.0.1:0"]
+NO_CLASH = ["--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
 
 
 def _sha(path: Path) -> str:

@@ -47,7 +47,8 @@ def test_connect_only_listens_nowhere_and_flags_override() -> None:
     [
         ("tcp/127.0.0.1", "HOST:PORT"),
         ("127.0.0.1:7447", "not a zenoh endpoint"),
-        ("tcp/127.0.0.1:99999", "PORT 0..65535"),
+        ("tcp/127.0.0.1:99999", "PORT 1..65535"),
+        ("tcp/127.0.0.1:0", "port 0 lets the system pick a port"),
         ("tcp/:7447", "HOST:PORT"),
         ("bogus/127.0.0.1:7447", "unknown protocol"),
         ("tcp/[::1:7447", "unbalanced"),
@@ -60,6 +61,38 @@ def test_bad_endpoints_name_the_flag(endpoint: str, why: str) -> None:
     assert "--zenoh-listen" in str(err.value)
     with pytest.raises(UsageError, match="--zenoh-connect"):
         zs.make_config(connect=[endpoint])
+
+
+def test_listening_where_it_connects_is_refused_naming_both_flags(tmp_path: Path) -> None:
+    """audit19_telemetry 2: the run talked to itself and then blamed a router's --auth."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with pytest.raises(UsageError, match="connect to itself") as err:
+        zs.make_config(listen=[endpoint], connect=[endpoint])
+    assert endpoint in err.value.message
+    assert "--zenoh-connect" in err.value.fix and "--zenoh-listen" in err.value.fix
+    config = tmp_path / "own.json5"  # the same from a config file
+    config.write_text(f'{{ listen: {{ endpoints: ["{endpoint}"] }} }}')
+    with pytest.raises(UsageError, match="connect to itself"):
+        zs.make_config(connect=[endpoint], config_file=config)
+
+
+def test_a_run_monitor_or_replay_in_router_mode_is_refused(tmp_path: Path) -> None:
+    """audit19_telemetry 3: a run in router mode took its monitors' link down when it ended,
+    and they showed the robot UNKNOWN, never GONE."""
+    config = tmp_path / "router_mode.json5"
+    config.write_text('{ mode: "router", scouting: { multicast: { enabled: false } } }')
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    for role in ("robot", "viewer"):
+        flags = argparse.Namespace(
+            zenoh_listen=[endpoint], zenoh_connect=None, zenoh_config=str(config)
+        )
+        with pytest.raises(ConfigError, match='mode "router" is for `robotctl router`') as err:
+            zs.config_from_args(flags, role)  # type: ignore[arg-type]
+        assert 'mode: "peer"' in err.value.fix
+    flags = argparse.Namespace(
+        zenoh_listen=[endpoint], zenoh_connect=None, zenoh_config=str(config)
+    )
+    assert zs.mode_of(zs.config_from_args(flags, "router")) == "router"
 
 
 def test_slash_in_host_shows_the_right_form() -> None:
@@ -292,7 +325,7 @@ def test_a_router_given_a_config_without_listen_endpoints_listens_on_loopback_on
     client = tmp_path / "client.json5"
     client.write_text(
         "// a client: it does not listen\n"
-        '{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7447"] },\n'
+        '{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7450"] },\n'
         "  scouting: { multicast: { enabled: false, listen: false },\n"
         "              gossip: { enabled: false } } }\n"
     )

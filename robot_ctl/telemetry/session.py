@@ -118,7 +118,7 @@ def _rejected_config_reason(text: str) -> str:
 def validate_endpoint(endpoint: str, flag: str) -> str:
     """Return `endpoint` if it reads `<protocol>/<address>[?meta][#config]`, else UsageError.
 
-    For tcp, udp, tls, quic and ws the address must be HOST:PORT with PORT 0..65535 (IPv6 hosts
+    For tcp, udp, tls, quic and ws the address must be HOST:PORT with PORT 1..65535 (IPv6 hosts
     in brackets). The error names `flag` and shows a valid example.
     """
     example = f"e.g. {flag} {DEFAULT_ENDPOINT}"
@@ -132,7 +132,7 @@ def validate_endpoint(endpoint: str, flag: str) -> str:
         host, sep, port = addr.rpartition(":")
         if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
             raise UsageError(
-                f"{flag} {endpoint!r}: the address must be HOST:PORT with PORT 0..65535",
+                f"{flag} {endpoint!r}: the address must be HOST:PORT with PORT 1..65535",
                 fix=example,
             )
         if "/" in host:
@@ -143,6 +143,12 @@ def validate_endpoint(endpoint: str, flag: str) -> str:
             )
         if host.startswith("[") != host.endswith("]"):
             raise UsageError(f"{flag} {endpoint!r}: unbalanced [ ] around the IPv6 host", example)
+        if int(port) == 0:
+            raise UsageError(
+                f"{flag} {endpoint!r}: port 0 lets the system pick a port, which nobody could "
+                "then connect to",
+                fix=f"give the port, {example}",
+            )
     elif proto not in _OTHER_PROTOCOLS:
         known = ", ".join(sorted(_HOST_PORT_PROTOCOLS | _OTHER_PROTOCOLS))
         raise UsageError(f"{flag} {endpoint!r}: unknown protocol {proto!r} ({known})", example)
@@ -250,6 +256,14 @@ def make_config(
         _insert(config, "listen/endpoints", listen_list, LISTEN_FLAG)
     if connect_list is not None:
         _insert(config, "connect/endpoints", connect_list, CONNECT_FLAG)
+    own = set(endpoints(config, "listen")) & set(endpoints(config, "connect"))
+    if own:
+        endpoint = sorted(own)[0]
+        raise UsageError(
+            f"{endpoint} is both where this session listens and where it connects: it would "
+            "connect to itself",
+            f"drop it from {CONNECT_FLAG} (others connect to it there) or from {LISTEN_FLAG}",
+        )
     return config
 
 
@@ -304,7 +318,14 @@ def config_from_args(args: argparse.Namespace, role: Role = "robot") -> zenoh.Co
                 # zenoh's own default for a router is every interface (tcp/[::]:7447): a
                 # client's config file must not open the router to the LAN unasked.
                 listen = [DEFAULT_ENDPOINT]
-    return make_config(listen, connect, config_file, mode)
+    config = make_config(listen, connect, config_file, mode)
+    if role != "router" and mode_of(config) == "router":
+        raise ConfigError(
+            f'{CONFIG_FLAG} {config_file}: mode "router" is for `robotctl router`: a run, '
+            "replay or monitor that routes takes its peers' links down with it when it ends",
+            'set mode: "peer" (or "client"), and start `robotctl router` for a router',
+        )
+    return config
 
 
 def _listen_left_to_zenoh(config: zenoh.Config) -> bool:
