@@ -61,6 +61,7 @@ def test_messages_arrive_byte_identical_with_liveliness_and_info(
         assert [(str(r.ok.key_expr), r.ok.payload.to_bytes()) for r in replies] == [
             ("robotctl/n8/info", INFO)
         ]
+        assert str(replies[0].ok.encoding) == "application/json"  # as the data keys
         time.sleep(0.2)  # let the subscriber's declaration reach the publisher's session
         sent = [
             ("cmd", messages.encode("cmd", {"tick": 1, "phase": 0.1, "cycle": 0.0})),

@@ -279,7 +279,7 @@ def replay_trial(
 
 def _answer(query: zenoh.Query, key: str, payload: str) -> None:
     with contextlib.suppress(zenoh.ZError):  # the querier went away
-        query.reply(key, payload.encode())
+        query.reply(key, payload.encode(), encoding=zenoh.Encoding.APPLICATION_JSON)
 
 
 def _send_all(

@@ -188,7 +188,11 @@ class TelemetryPublisher:
     def _answer_info(self, query: zenoh.Query) -> None:
         self.info_queries += 1
         with contextlib.suppress(zenoh.ZError):  # the querier went away: nothing to do
-            query.reply(keys.info_key(self.robot_name), self._info_payload)
+            query.reply(
+                keys.info_key(self.robot_name),
+                self._info_payload,
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+            )
 
     def _undeclare(self) -> None:
         for publisher in self._publishers.values():
