@@ -162,6 +162,12 @@ def test_config_file_messages_say_what_is_wrong(tmp_path: Path) -> None:
         zs.make_config(config_file=folder)
     with pytest.raises(ConfigError, match="empty file name"):
         zs.make_config(config_file="")
+    array = tmp_path / "array.json5"  # zenoh said "expected An hex string of 1-16 bytes"
+    array.write_text("// lab\n[1, 2, 3]\n")
+    with pytest.raises(
+        ConfigError, match=r"it must hold one object, \{ \.\.\. \}, but starts with '\['"
+    ):
+        zs.make_config(config_file=array)
 
 
 def test_config_file_is_the_base_and_flags_override_its_endpoints(tmp_path: Path) -> None:

@@ -193,7 +193,10 @@ def _load_config_file(path: str | Path) -> zenoh.Config:
         raise ConfigError(f"{CONFIG_FLAG} {file}: cannot read it ({err.strerror})") from err
     except zenoh.ZError as err:
         text = _strip_location(str(err))
-        if text.startswith("Invalid configuration"):
+        first = _first_json5_character(file)
+        if first not in ("{", "") and file.suffix.lower() != ".yaml":
+            reason = f"it must hold one object, {{ ... }}, but starts with {first!r}"
+        elif text.startswith("Invalid configuration"):
             reason = _rejected_config_reason(text)
         else:
             reason = _parse_error_text(text)
@@ -201,6 +204,13 @@ def _load_config_file(path: str | Path) -> zenoh.Config:
             f"{CONFIG_FLAG} {file}: not a valid zenoh config: {reason}",
             fix="see https://zenoh.io/docs/manual/configuration/ for the keys and format",
         ) from err
+
+
+def _first_json5_character(file: Path) -> str:
+    """The first character of a JSON5 file past whitespace and comments ('' if none)."""
+    text = file.read_text(encoding="utf-8", errors="replace")
+    text = re.sub(r"//[^\n]*|/\*.*?\*/", "", text, flags=re.DOTALL).lstrip()
+    return text[:1]
 
 
 def make_config(
