@@ -27,6 +27,7 @@ from robot_ctl.model import plots, se2
 from robot_ctl.model.dynamic import DynamicRun, simulate_dynamic
 from robot_ctl.model.geometry import GRAVITY_M_S2, RobotGeometry
 from robot_ctl.model.performance import (
+    Optimum,
     force_velocity,
     phase_lag_scan,
     run_sweep,
@@ -940,7 +941,7 @@ def check_performance(rep: Report) -> None:
     rep.add("| n | " + " | ".join(c[2] for c in columns) + " |")
     rep.add("|---" * (len(columns) + 1) + "|")
 
-    def cell(opt) -> str:
+    def cell(opt: Optimum | None) -> str:
         if opt is None:
             return "—"
         return f"({opt.body_deg:.0f}°, {opt.leg_deg:.0f}°) β {opt.beta_deg:.0f}°"

@@ -20,9 +20,15 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from robot_ctl.atomic import write_replacing
 from robot_ctl.errors import DataError, ExitCode, UsageError
+
+if TYPE_CHECKING:  # imported lazily at run time: `robotctl --help` stays quick
+    from robot_ctl.analysis.analyze import AnalysisOptions, TrialAnalysis
+    from robot_ctl.analysis.markers import MarkerMap
+    from robot_ctl.analysis.trial import Trial
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -119,7 +125,7 @@ def _foot(text: str) -> tuple[int, int]:
     raise UsageError(f"--foot {text!r}: expected a module number and L or R", "e.g. --foot 2L")
 
 
-def _options(args: argparse.Namespace):  # -> AnalysisOptions
+def _options(args: argparse.Namespace) -> AnalysisOptions:
     from robot_ctl.analysis import AnalysisOptions
 
     if not (math.isfinite(args.max_gap_ms) and args.max_gap_ms > 0):
@@ -139,7 +145,7 @@ def _options(args: argparse.Namespace):  # -> AnalysisOptions
     )
 
 
-def _markers(args: argparse.Namespace, n_hint: int | None):  # -> MarkerMap | str | None
+def _markers(args: argparse.Namespace, n_hint: int | None) -> MarkerMap | str | None:
     if not args.markers:
         return None
     word = args.markers.strip().lower()
@@ -211,7 +217,7 @@ def _named(err: DataError, path: Path) -> DataError:
     return DataError(f"{path}: {err.message}", err.fix)
 
 
-def _load(path: Path, args: argparse.Namespace, module: int | None):  # -> Trial
+def _load(path: Path, args: argparse.Namespace, module: int | None) -> Trial:
     """Load one trial; checks --foot (`module`, None: no foot figure) against its modules and
     warns when --gait overrides."""
     from robot_ctl.analysis import load_trial
@@ -230,7 +236,9 @@ def _load(path: Path, args: argparse.Namespace, module: int | None):  # -> Trial
     return trial
 
 
-def _analyze(path: Path, args: argparse.Namespace, options, module: int | None):  # -> TrialAnalysis
+def _analyze(
+    path: Path, args: argparse.Namespace, options: AnalysisOptions, module: int | None
+) -> TrialAnalysis:
     from robot_ctl.analysis import analyze_trial
 
     trial = _load(path, args, module)
@@ -304,7 +312,7 @@ def run_analyze(args: argparse.Namespace) -> int:
     return int(ExitCode.USAGE if flag_errors else ExitCode.DATA)
 
 
-def _out_dir(args: argparse.Namespace, trial, label: str) -> Path:
+def _out_dir(args: argparse.Namespace, trial: Trial, label: str) -> Path:
     """Where a trial's report and figures go: --out (in a sub-directory named after the
     directories that tell apart trials of the same name), else `<trial>.analysis/` beside it."""
     if not args.out:
@@ -315,7 +323,7 @@ def _out_dir(args: argparse.Namespace, trial, label: str) -> Path:
 
 
 def _single(
-    analysis,
+    analysis: TrialAnalysis,
     args: argparse.Namespace,
     module: int,
     side: int,
@@ -437,7 +445,9 @@ def _path_text(s: dict, ms: dict | None, comparison: dict | None) -> str:
     )
 
 
-def _many(paths: list[Path], labels: dict[Path, str], options, args: argparse.Namespace) -> int:
+def _many(
+    paths: list[Path], labels: dict[Path, str], options: AnalysisOptions, args: argparse.Namespace
+) -> int:
     from robot_ctl.analysis.analyze import no_step_error
     from robot_ctl.analysis.plots import save_figure
     from robot_ctl.analysis.table import (
