@@ -27,7 +27,7 @@ QUICK = {
 KEYS = {
     "bus": ("read_us", "read_wire_us", "sync_write_us", "sync_write_wire_us", "tick_ratio"),
     "gait": ("tick_us", "loop_tick_us", "speedup_vs_loop", "max_abs_diff_rad"),
-    "analyze": ("seconds", "peak_rss_mb", "rss_mb_per_trial_s", "naive_load_s", "load_speedup"),
+    "analyze": ("seconds", "seconds_target_met", "rss_mb_per_trial_s", "rss_target_met"),
     "loop": ("rates", "tick_cpu_us"),
     "model": ("sweep_s", "naive_sweep_s"),
     "record": ("msgs_per_s", "plain_msgs_per_s", "ratio"),
@@ -61,8 +61,9 @@ def run_bench(name: str) -> dict:
         text=True,
         timeout=300,
     )
-    # record.py exits 1 when its throughput ratio misses 0.7, which a run this short may do.
-    allowed = (0, 1) if name == "record" else (0,)
+    # record.py exits 1 when its throughput ratio misses 0.7, and analyze.py when its memory per
+    # trial-second misses its target (import memory over a 12 s trial): runs this short may.
+    allowed = (0, 1) if name in ("record", "analyze") else (0,)
     assert proc.returncode in allowed, proc.stdout[-2000:] + proc.stderr[-2000:]
     return json.loads(proc.stdout)
 

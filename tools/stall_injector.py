@@ -15,6 +15,7 @@ Needs CAP_SYS_NICE (root). The kernel's real-time throttling (sched_rt_runtime_u
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import random
 import signal
@@ -53,6 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pause", type=parse_range, default=(50.0, 250.0), help="ms, LOW:HIGH")
     parser.add_argument("--spin", type=parse_range, default=(2.0, 25.0), help="ms, LOW:HIGH")
     args = parser.parse_args(argv)
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        parser.error(f"--seconds {args.seconds}: give a finite number of seconds > 0")
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))

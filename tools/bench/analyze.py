@@ -38,6 +38,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import bench_args
+
 from robot_ctl.analysis import SyntheticSpec, analyze_trial, load_trial, write_synthetic_trial
 from robot_ctl.analysis.plots import write_trial_figures
 from robot_ctl.cli import main as robotctl
@@ -165,6 +167,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "peak_rss_mb": peak_rss_mb,
             "rss_mb_per_trial_s": peak_rss_mb / total_s,
             "target_rss_mb_per_trial_s": TARGET_RSS_MB_PER_S,
+            "seconds_target_met": seconds < TARGET_S,
+            "rss_target_met": peak_rss_mb / total_s <= TARGET_RSS_MB_PER_S,
             "peak_rss_runs_mb": [m["peak_rss_mb"] for m in memory],
             "import_rss_mb": max(m["import_rss_mb"] for m in memory),
             "child_cpu_s": min(m["cpu_s"] for m in memory),
@@ -190,22 +194,29 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--minutes", type=float, default=10.0, help="trial length (default 10)")
-    parser.add_argument("--modules", type=int, default=6, help="modules n (default 6)")
+    parser.add_argument(
+        "--minutes", type=bench_args.positive_float, default=10.0, help="trial length (default 10)"
+    )
+    parser.add_argument(
+        "--modules", type=bench_args.int_in(3, 8), default=6, help="modules n (default 6)"
+    )
     parser.add_argument("--gait", default="body60", help="gait (default body60)")
     parser.add_argument(
-        "--naive-minutes", type=float, default=1.0, help="baseline measured on this much"
+        "--naive-minutes",
+        type=bench_args.positive_float,
+        default=1.0,
+        help="baseline measured on this much",
     )
     parser.add_argument(
         "--state-servos",
-        type=int,
+        type=bench_args.positive_int,
         default=4,
         help="servos read back per 200 Hz tick (default 4: what a real 1 Mbps bus with a 1 ms "
         "FTDI latency fits in a tick; the simulated bus reads all 17)",
     )
     parser.add_argument(
         "--repeats",
-        type=int,
+        type=bench_args.positive_int,
         default=2,
         help="time the analysis this many times, report the fastest (the machine is shared)",
     )
@@ -229,8 +240,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{result['rss_mb_per_trial_s']:.2f} MB per trial-second (target ≤ "
             f"{TARGET_RSS_MB_PER_S:g})"
         )
-    return 0 if result["seconds"] < TARGET_S else 1
+    return 0 if result["seconds_target_met"] and result["rss_target_met"] else 1
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    bench_args.run(main)

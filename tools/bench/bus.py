@@ -37,8 +37,11 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from functools import partial
 
+import bench_args
+
 from robot_ctl.control.realtime import keep_off_loop_cpu
 from robot_ctl.hal.bus import ReadResult, retrying
+from robot_ctl.hal.control_table import BAUD_RATES
 from robot_ctl.hal.dynamixel_bus import (
     STATE_BLOCK_SIZE,
     DynamixelBus,
@@ -213,9 +216,19 @@ def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print its figures (one JSON object with --json)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--servos", type=int, default=24, help="servo count (default 24)")
-    parser.add_argument("--baud", type=int, default=1_000_000, help="bits/s (default 1000000)")
-    parser.add_argument("--iterations", type=int, default=2000, help="samples per figure")
+    parser.add_argument(
+        "--servos", type=bench_args.int_in(1, 253), default=24, help="servo count (default 24)"
+    )
+    parser.add_argument(
+        "--baud",
+        type=int,
+        choices=sorted(BAUD_RATES.values()),
+        default=1_000_000,
+        help="bits/s (default 1000000)",
+    )
+    parser.add_argument(
+        "--iterations", type=bench_args.positive_int, default=2000, help="samples per figure"
+    )
     parser.add_argument(
         "--server",
         choices=("process", "thread"),
@@ -249,4 +262,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    bench_args.run(main)

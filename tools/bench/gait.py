@@ -18,10 +18,10 @@ import json
 import math
 import platform
 import statistics
-import sys
 import time
 from collections.abc import Callable
 
+import bench_args
 import numpy as np
 
 from robot_ctl.gait import GaitGenerator, GaitParams, JointTargets, parse_gait
@@ -135,11 +135,24 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--gait", default="hybrid60_15", help="gait name (default hybrid60_15)")
-    parser.add_argument("--modules", type=int, default=8, help="number of modules (default 8)")
-    parser.add_argument("--xi", type=float, default=1.3, help="spatial waves (default 1.3)")
-    parser.add_argument("--duty", type=float, default=0.6, help="duty factor (default 0.6)")
-    parser.add_argument("--batches", type=int, default=7, help="timed batches (default 7)")
-    parser.add_argument("--reps", type=int, default=20000, help="ticks per batch (default 20000)")
+    parser.add_argument(
+        "--modules", type=bench_args.int_in(3, 64), default=8, help="number of modules (default 8)"
+    )
+    parser.add_argument(
+        "--xi", type=bench_args.positive_float, default=1.3, help="spatial waves (default 1.3)"
+    )
+    parser.add_argument(
+        "--duty", type=bench_args.open_fraction, default=0.6, help="duty factor (default 0.6)"
+    )
+    parser.add_argument(
+        "--batches", type=bench_args.positive_int, default=7, help="timed batches (default 7)"
+    )
+    parser.add_argument(
+        "--reps",
+        type=bench_args.positive_int,
+        default=20000,
+        help="ticks per batch (default 20000)",
+    )
     args = parser.parse_args(argv)
     result = run(args.gait, args.modules, args.batches, args.reps, args.xi, args.duty)
     if args.json:
@@ -154,4 +167,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    bench_args.run(main)

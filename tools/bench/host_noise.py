@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from typing import Any
 
+import bench_args
 import numpy as np
 
 from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime
@@ -85,14 +85,19 @@ def _probe(seconds: float, refused: str | None, latency_hold: bool) -> dict[str,
     }
 
 
+MIN_SECONDS = 0.1
+
+
 def main(argv: list[str] | None = None) -> int:
     """Print the probe's figures (one JSON object with --json). Returns 0."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--seconds", type=float, default=5.0, help="how long to probe (s)")
+    parser.add_argument(
+        "--seconds", type=bench_args.positive_float, default=5.0, help="how long to probe (s)"
+    )
     args = parser.parse_args(argv)
-    if not args.seconds > 0:
-        parser.error("--seconds must be > 0")
+    if args.seconds < MIN_SECONDS:
+        parser.error(f"--seconds must be at least {MIN_SECONDS:g} (enough 200 Hz sleeps to rank)")
     report = probe(args.seconds)
     if args.json:
         print(json.dumps(report))
@@ -109,4 +114,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    bench_args.run(main)

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_args
 from bus import emulator_process
 
 from robot_ctl.config import default_robot_path, load_robot
@@ -284,9 +285,14 @@ def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; print a report (or one JSON object with --json). Returns 0."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--seconds", type=float, default=20.0, help="per loop and rate (s)")
     parser.add_argument(
-        "--segment-s", type=float, default=2.0, help="the loops take turns in segments this long"
+        "--seconds", type=bench_args.positive_float, default=20.0, help="per loop and rate (s)"
+    )
+    parser.add_argument(
+        "--segment-s",
+        type=bench_args.positive_float,
+        default=2.0,
+        help="the loops take turns in segments this long",
     )
     parser.add_argument("--rates", default="200,1000", help="comma-separated rates in Hz")
     parser.add_argument(
@@ -295,19 +301,26 @@ def main(argv: list[str] | None = None) -> int:
         default="tick",
         help="per-tick work in both loops: the full n=8 tick, or a busy-wait of --work-us",
     )
-    parser.add_argument("--work-us", type=float, default=100.0, help="busy-wait for --work spin")
-    parser.add_argument("--cpu-ticks", type=int, default=3000, help="ticks for tick_cpu_us")
+    parser.add_argument(
+        "--work-us", type=bench_args.positive_float, default=100.0, help="busy-wait for --work spin"
+    )
+    parser.add_argument(
+        "--cpu-ticks", type=bench_args.positive_int, default=3000, help="ticks for tick_cpu_us"
+    )
     parser.add_argument("--no-realtime", action="store_true", help="skip SCHED_FIFO/affinity")
     parser.add_argument(
         "--switch-interval",
-        type=float,
+        type=bench_args.positive_float,
         default=None,
         help="GIL switch interval in s (default: robot_ctl.control.realtime's)",
     )
     args = parser.parse_args(argv)
-    if not args.seconds > 0 or not args.segment_s > 0 or args.cpu_ticks < 1:
-        parser.error("--seconds and --segment-s must be > 0 and --cpu-ticks >= 1")
-    rates = [float(r) for r in args.rates.split(",") if r.strip()]
+    try:
+        rates = [bench_args.positive_float(r) for r in args.rates.split(",") if r.strip()]
+    except argparse.ArgumentTypeError as err:
+        parser.error(f"--rates: {err}")
+    if not rates:
+        parser.error("--rates: give at least one rate in Hz, e.g. 200,1000")
     cpus = _cpu_count()  # before the loop thread is pinned
 
     with ExitStack() as stack, tempfile.TemporaryDirectory(prefix="robotctl-bench-") as tmp:
@@ -441,4 +454,4 @@ def _cpu_count() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    bench_args.run(main)

@@ -19,9 +19,9 @@ import json
 import math
 import os
 import platform
-import sys
 import time
 
+import bench_args
 import numpy as np
 
 from robot_ctl.gait import GaitGenerator, GaitParams
@@ -72,7 +72,12 @@ def naive_twists(gait: GaitParams, geometry: RobotGeometry, phases: int) -> tupl
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--naive-gaits", type=int, default=8, help="gaits per n for the baseline")
+    parser.add_argument(
+        "--naive-gaits",
+        type=bench_args.positive_int,
+        default=8,
+        help="gaits per n for the baseline",
+    )
     args = parser.parse_args(argv)
 
     gaits = grid_gaits()
@@ -122,4 +127,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    bench_args.run(main)

@@ -20,13 +20,13 @@ import argparse
 import json
 import random
 import statistics
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
+import bench_args
 from mcap.writer import CompressionType, Writer
 
 from robot_ctl import messages
@@ -224,9 +224,15 @@ def main(argv: list[str] | None = None) -> int:
     """Run both parts and print the results (one JSON object with --json)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--duration", type=float, default=5.0, help="real-rate part, s")
-    parser.add_argument("--messages", type=int, default=100_000, help="throughput part size")
-    parser.add_argument("--repeats", type=int, default=6, help="throughput runs of each writer")
+    parser.add_argument(
+        "--duration", type=bench_args.positive_float, default=5.0, help="real-rate part, s"
+    )
+    parser.add_argument(
+        "--messages", type=bench_args.positive_int, default=100_000, help="throughput part size"
+    )
+    parser.add_argument(
+        "--repeats", type=bench_args.positive_int, default=6, help="throughput runs of each writer"
+    )
     args = parser.parse_args(argv)
 
     with tempfile.TemporaryDirectory(prefix="robotctl-bench-record-") as tmp:
@@ -263,4 +269,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    bench_args.run(main)
