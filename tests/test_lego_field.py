@@ -95,7 +95,17 @@ def test_lego_field_tool_writes_csv_and_png(tmp_path: Path) -> None:
     [
         (["--seed", "-1"], "--seed -1 must be 0 or more"),
         (["--bricks", "7000"], "does not fit the 100 × 60 cells: give 0..6000"),
-        (["--mu", "5", "--json"], "--mu, --json only apply with --study"),
+        (["--mu", "5", "--json"], "--mu, --json apply only to the study (--study)"),
+        (["--leg-reach-mm", "10"], "--leg-reach-mm applies only to the study (--study)"),
+        (["--study", "--seed", "3"], "--seed applies only to a board (without --study)"),
+        # audit19_tools 2: --cycles 0 wrote a study of NaN (exit 0); the rest were tracebacks.
+        (["--study", "--cycles", "0"], "--cycles 0 must lie within 1..100"),
+        (["--study", "--trials", "0"], "--trials 0 must be at least 1"),
+        (["--study", "--mu", "nan"], "--mu nan must lie within"),
+        (["--study", "--step-cm", "0"], "--step-cm 0 must lie within"),
+        (["--study", "--betas", "nan"], "--betas 'nan': every value must be a finite number"),
+        (["--study", "--study-bricks", "99999"], "each count must fit the board's 6000 cells"),
+        (["--study", "--study-rows", "0"], "--study-rows 0 must lie within"),
     ],
 )
 def test_lego_field_tool_refuses_bad_flags_and_unwritable_outputs(

@@ -38,6 +38,7 @@ import numpy as np
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.gait import GaitParams
+from robot_ctl.model.friction import MAX_MU, MIN_MU
 from robot_ctl.model.geometry import GRAVITY_M_S2, RobotGeometry
 from robot_ctl.model.performance import force_velocity
 from sim_backend.obstacles import (
@@ -373,7 +374,15 @@ def study(args: argparse.Namespace) -> int:
     (`study_stem`: lego_study_reach<MM>.* with --leg-reach-mm)."""
     robot = load_robot(default_robot_path(STUDY_MODULES))
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        print(
+            f"lego_field.py: error: cannot make {out}: {err.strerror or err}\n"
+            "  fix: pass --out a directory you can write to",
+            file=sys.stderr,
+        )
+        return 2
     started = time.perf_counter()
     options = {
         "mu": args.mu,
@@ -387,7 +396,15 @@ def study(args: argparse.Namespace) -> int:
     }
     gaits, flat = [], {}
     for beta in args.betas:
-        gait, step = world_iso_step_gait(robot, math.radians(beta), args.step_cm / 100, options)
+        try:
+            gait, step = world_iso_step_gait(robot, math.radians(beta), args.step_cm / 100, options)
+        except ValueError as err:  # no gait of that β steps that far
+            print(
+                f"lego_field.py: error: {err}\n  fix: lower --step-cm (the paper's lines: 12, "
+                "16 and 18 cm/cycle)",
+                file=sys.stderr,
+            )
+            return 2
         gaits.append(gait)
         flat[gait.name] = step
     trials: list[LegoTrial] = []
@@ -613,6 +630,73 @@ def _plot_study(rows: list[dict], kappas: list[float], path: Path) -> None:
     plt.close(fig)
 
 
+def _numbers(parser: argparse.ArgumentParser, flag: str, text: str, kind: type) -> list:
+    """The comma-separated numbers of `flag`, or a parser error naming it."""
+    try:
+        values = [kind(item) for item in str(text).split(",")]
+    except ValueError:
+        parser.error(f"{flag} {text!r}: give comma-separated numbers, e.g. {flag} 0,45,90")
+    if not all(math.isfinite(v) for v in values):
+        parser.error(f"{flag} {text!r}: every value must be a finite number")
+    return values
+
+
+def _check_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse (exit 2, naming the flag) every value the board or the study cannot use, and the
+    flags of the other mode, before anything is simulated or written."""
+    args.betas = _numbers(parser, "--betas", args.betas, float)
+    args.bricks_list = _numbers(parser, "--study-bricks", args.study_bricks, int)
+    args.climb_ratios = _numbers(parser, "--climb-ratios", args.climb_ratios, float)
+    for flag, value, low, high in (
+        ("--mu", args.mu, MIN_MU, MAX_MU),
+        ("--cycles", args.cycles, 1.0, 100.0),
+        ("--step-cm", args.step_cm, 1.0, 40.0),
+        ("--foot-radius-mm", args.foot_radius_mm, 0.5, 50.0),
+        ("--step-ms", args.step_ms, 0.1, 20.0),
+        ("--brick-height-mm", args.brick_height_mm, 1.0, 100.0),
+    ):
+        if not (math.isfinite(value) and low <= value <= high):
+            parser.error(f"{flag} {value:g} must lie within {low:g}..{high:g}")
+    if args.trials < 1:
+        parser.error(f"--trials {args.trials} must be at least 1")
+    if not 10 <= args.study_rows <= 10 * PAPER_ROWS:
+        parser.error(f"--study-rows {args.study_rows} must lie within 10..{10 * PAPER_ROWS}")
+    if not all(0 <= b <= 90 for b in args.betas):
+        parser.error("--betas: each β must lie within 0..90 degrees")
+    if not all(k > 0 for k in args.climb_ratios):
+        parser.error("--climb-ratios must be positive")
+    cells = args.study_rows * PAPER_COLS
+    if not all(0 <= b <= cells for b in args.bricks_list):
+        parser.error(f"--study-bricks: each count must fit the board's {cells} cells (0..{cells})")
+    leg_mm = RobotGeometry.from_config(load_robot(default_robot_path(STUDY_MODULES))).leg_length_m
+    leg_mm *= 1000
+    if not 0 <= args.leg_reach_mm <= leg_mm:
+        parser.error(f"--leg-reach-mm {args.leg_reach_mm:g} must lie within the {leg_mm:g} mm legs")
+    if not 0 <= args.bricks <= PAPER_ROWS * PAPER_COLS:
+        parser.error(
+            f"--bricks {args.bricks} does not fit the {PAPER_ROWS} × {PAPER_COLS} cells: give "
+            f"0..{PAPER_ROWS * PAPER_COLS} (the paper's board has {PAPER_BRICKS})"
+        )
+    if args.seed < 0:
+        parser.error(f"--seed {args.seed} must be 0 or more")
+    board_only = ("seed", "bricks")
+    given = [
+        dest
+        for dest in vars(args)
+        if dest not in ("out", "study", "betas", "bricks_list", "climb_ratios")
+        and getattr(args, dest) != parser.get_default(dest)
+    ]
+    wrong = [d for d in given if (d in board_only) == args.study]
+    if wrong:
+        flags = ", ".join("--" + d.replace("_", "-") for d in wrong)
+        mode = "a board (without --study)" if args.study else "the study (--study)"
+        one = len(wrong) == 1
+        parser.error(
+            f"{flags} {'applies' if one else 'apply'} only to {mode}: drop "
+            f"{'it' if one else 'them'}, or {'drop' if args.study else 'add'} --study"
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Make a board, or (--study) run the loss study."""
     parser = argparse.ArgumentParser(
@@ -671,34 +755,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--json", action="store_true", help="study: print one JSON object")
     args = parser.parse_args(argv)
-    try:
-        args.betas = [float(b) for b in str(args.betas).split(",")]
-        args.bricks_list = [int(b) for b in str(args.study_bricks).split(",")]
-        args.climb_ratios = [float(k) for k in str(args.climb_ratios).split(",")]
-    except ValueError:
-        parser.error("--betas, --study-bricks and --climb-ratios take comma-separated numbers")
-    if not all(k > 0 for k in args.climb_ratios):
-        parser.error("--climb-ratios must be positive")
-    if not 0 < args.brick_height_mm < 100:
-        parser.error(f"--brick-height-mm {args.brick_height_mm:g} must lie between 0 and 100")
-    leg_mm = RobotGeometry.from_config(load_robot(default_robot_path(STUDY_MODULES))).leg_length_m
-    leg_mm *= 1000
-    if not 0 <= args.leg_reach_mm <= leg_mm:
-        parser.error(f"--leg-reach-mm {args.leg_reach_mm:g} must lie within the {leg_mm:g} mm legs")
-    if not 0 <= args.bricks <= PAPER_ROWS * PAPER_COLS:
-        parser.error(
-            f"--bricks {args.bricks} does not fit the {PAPER_ROWS} × {PAPER_COLS} cells: give "
-            f"0..{PAPER_ROWS * PAPER_COLS} (the paper's board has {PAPER_BRICKS})"
-        )
-    study_only = [
-        flag
-        for flag, dest in (("--trials", "trials"), ("--mu", "mu"), ("--cycles", "cycles"))
-        if getattr(args, dest) != parser.get_default(dest)
-    ] + (["--json"] if args.json else [])
-    if study_only and not args.study:  # a board is made from --seed and --bricks alone
-        parser.error(f"{', '.join(study_only)} only apply with --study: add it, or drop them")
-    if args.seed < 0:
-        parser.error(f"--seed {args.seed} must be 0 or more")
+    _check_flags(parser, args)
     if args.study:
         args.bricks = args.bricks_list
         return study(args)
