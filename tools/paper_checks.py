@@ -1,6 +1,7 @@
 """Check the paper's claims against our locomotion model; write tools/paper_checks.md + figures.
 
-    python tools/paper_checks.py            # about a minute on 2 cores
+    python tools/paper_checks.py            # about 5 minutes on 2 cores
+                                            # (it reads the lego studies, run on their own)
 
 Every number in the report is computed here, from `robot_ctl.model`, with the conventions stated
 in the header of firmware_config/robot_n6.yaml. Figures go to tools/paper_checks/*.png.

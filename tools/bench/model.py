@@ -1,8 +1,9 @@
 """Benchmark: the performance-space sweep (batched Newton) against a naive per-point solver.
 
-The sweep is the issue's: n = 4 and 8, Θ_body 0:90:5 × Θ_leg 0:60:5 (2 × 247 gaits), 64 phase
-steps per cycle plus the contact switches. `sweep_s` is its wall time through `run_sweep` (solver,
-kinematics, slip and clearance statistics included).
+The sweep is the issue's: n = 4 and 8, Θ_body 0:90:5 × Θ_leg 0:60:5 (2 × 247 gaits), 256 phase
+steps per cycle (`DEFAULT_PHASES_PER_CYCLE`, as `robotctl model sweep`) plus the contact
+switches. `sweep_s` is its wall time through `run_sweep` (solver, kinematics, slip and clearance
+statistics included).
 
 The baseline solves the same quasi-static problems one phase point at a time: the same safeguarded
 Newton method with ε continuation, called with a batch of one, in a Python loop. It runs on a
