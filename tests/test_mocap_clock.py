@@ -8,11 +8,11 @@ import statistics
 
 import pytest
 from natnet_fixtures import NATNET_FIXTURES
+from pcapng_reader import read_udp_datagrams
 
 from robot_ctl.mocap.clock import ClockSync
 from robot_ctl.mocap.decoder import decode_packet
 from robot_ctl.mocap.packets import EchoRequest, EchoResponse, FrameOfData, NatNetVersion
-from robot_ctl.mocap.pcapng import read_udp_datagrams
 
 FIXTURES = NATNET_FIXTURES
 FREQUENCY = 3_312_787  # Hz, as Motive 2.1 reported it

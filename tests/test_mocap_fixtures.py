@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 from natnet_fixtures import NATNET_FIXTURES
+from pcapng_reader import PcapngStats, read_udp_datagrams
 
 from robot_ctl.mocap.client import NatNetClient
 from robot_ctl.mocap.decoder import PacketError, decode_packet
@@ -32,7 +33,6 @@ from robot_ctl.mocap.packets import (
     ServerInfo,
     UnrecognizedRequest,
 )
-from robot_ctl.mocap.pcapng import PcapngStats, read_udp_datagrams
 
 FIXTURES = NATNET_FIXTURES
 

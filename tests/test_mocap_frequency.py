@@ -22,6 +22,7 @@ from dataclasses import replace
 import pytest
 from mcap.reader import make_reader
 from natnet_fixtures import NATNET_FIXTURES, offline_client
+from pcapng_reader import read_udp_datagrams
 from ports import free_udp_port
 
 from robot_ctl.errors import ExitCode
@@ -29,7 +30,6 @@ from robot_ctl.mocap.client import NatNetClient
 from robot_ctl.mocap.decoder import decode_packet
 from robot_ctl.mocap.frequency import MIN_SPAN_S, TOLERANCE, FrequencyCheck
 from robot_ctl.mocap.packets import FrameOfData, NatNetVersion
-from robot_ctl.mocap.pcapng import read_udp_datagrams
 from sim_backend.natnet_server import SimFrame, SimNatNetServer, encode_frame, encode_server_info
 
 MOTIVE_HZ = 3312787  # the capture's NAT_SERVERINFO

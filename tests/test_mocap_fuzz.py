@@ -17,10 +17,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from natnet_fixtures import NATNET_FIXTURES
+from pcapng_reader import read_udp_datagrams
 
 from robot_ctl.mocap.decoder import parse_packet
 from robot_ctl.mocap.packets import MessageId, NatNetVersion, Rejected
-from robot_ctl.mocap.pcapng import read_udp_datagrams
 from sim_backend.natnet_server import (
     SimAnalog,
     SimAsset,

@@ -4,7 +4,6 @@
 - `decoder`: `decode_packet` (raises `PacketError`) and `parse_packet` (never raises).
 - `client`: `NatNetClient`, the command channel plus a receive thread calling `on_frame`.
 - `clock`: `ClockSync`, server clock → controller monotonic clock from echo round trips.
-- `pcapng`: UDP datagrams out of Wireshark captures.
 """
 
 from __future__ import annotations
