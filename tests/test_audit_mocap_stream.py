@@ -13,6 +13,7 @@ import threading
 import time
 
 from ports import free_udp_port
+from waiting import wait_for
 
 from robot_ctl.mocap.client import NatNetClient
 from robot_ctl.mocap.packets import FrameOfData
@@ -50,15 +51,6 @@ class Frames:
             return [f.frame_number for f, _ in self.items]
 
 
-def wait_until(condition, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return condition()
-
-
 def test_duplicated_and_reordered_datagrams_are_recorded_once_and_not_counted_lost() -> None:
     """Before: frames 3 and 2 sent again were handed on (recorded) twice, and frame 4 arriving
     after 5 still counted as one lost frame."""
@@ -73,7 +65,7 @@ def test_duplicated_and_reordered_datagrams_are_recorded_once_and_not_counted_lo
             for number in sent:
                 server.send_frame(number)
                 time.sleep(0.002)
-            assert wait_until(lambda: client.stats.frame_datagrams == len(sent), 2.0)
+            assert wait_for(lambda: client.stats.frame_datagrams == len(sent), 2.0)
             stats = client.stats
     assert frames.numbers == [1, 2, 3, 5, 4, 6, 7, 8]
     assert stats.frame_gaps == 0 and stats.out_of_order == 1
@@ -99,14 +91,14 @@ class Restart:
         client.start()
         try:
             assert client.wait_for_server_info(2.0)
-            assert wait_until(lambda: len(frames.numbers) > 100, 2.0)
+            assert wait_for(lambda: len(frames.numbers) > 100, 2.0)
             first.stop()
             before = len(frames.numbers)
             second = SimNatNetServer(
                 fps=240, command_port=command_port, data_port=data_port, clock=clock
             )
             with second:
-                assert wait_until(lambda: len(frames.numbers) > before + frames_after, 6.0), (
+                assert wait_for(lambda: len(frames.numbers) > before + frames_after, 6.0), (
                     "no frames after the server restarted"
                 )
                 time.sleep(0.2)

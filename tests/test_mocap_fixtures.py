@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 from natnet_fixtures import NATNET_FIXTURES
 from pcapng_reader import PcapngStats, read_udp_datagrams
+from ports import free_udp_port
 
 from robot_ctl.mocap.client import NatNetClient
 from robot_ctl.mocap.decoder import PacketError, decode_packet
@@ -329,12 +330,6 @@ def test_capture_command_traffic_decodes(capture: list) -> None:
     assert isinstance(by_id[MessageId.REQUEST][0][1], Request)
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
 def test_capture_frames_replayed_over_loopback_arrive_without_loss(capture: list) -> None:
     frames = frames_of(capture)
     received: list[tuple[bytes, int, int]] = []
@@ -347,7 +342,7 @@ def test_capture_frames_replayed_over_loopback_arrive_without_loss(capture: list
 
     client = NatNetClient(
         "127.0.0.1",
-        data_port=_free_udp_port(),
+        data_port=free_udp_port(),
         on_frame=on_frame,
         natnet_version="3.0",
         use_command_channel=False,

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import zenoh
 from ports import free_port
+from waiting import wait_for
 
 from robot_ctl.cli import main
 from robot_ctl.cli import run as run_module
@@ -26,15 +27,6 @@ from robot_ctl.telemetry.session import make_config
 
 def robotctl(*args: str) -> list[str]:
     return [sys.executable, "-m", "robot_ctl.cli", *args]
-
-
-def wait_for(predicate, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import queue
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 import zenoh
 from ports import free_port
+from waiting import wait_for
 
 from robot_ctl import messages
 from robot_ctl.errors import UsageError
@@ -17,15 +18,6 @@ from robot_ctl.telemetry.publisher import TelemetryPublisher
 from robot_ctl.telemetry.session import make_config, open_session
 
 INFO = b'{"robot":"n8","gait":"body60","version":"0.1.0"}'
-
-
-def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return condition()
 
 
 @pytest.fixture

@@ -70,7 +70,7 @@ class SafetyReport:
     samples: int
     min_clearance_m: float
     min_clearance_where: str
-    min_clearance_phase_deg: float
+    min_clearance_phase_rad: float  # body phase τ_b of the closest approach
     min_limit_margin_ticks: int
     min_limit_margin_joint: str
     peak_rate_rad_per_rad: float  # max |dq/dτ| over the non-lift joints
@@ -84,7 +84,8 @@ class SafetyReport:
             [
                 f"gait {self.gait} is safe on {self.robot} ({self.samples} phases checked)",
                 f"  closest approach {self.min_clearance_m * 1000:.1f} mm: "
-                f"{self.min_clearance_where} at phase {self.min_clearance_phase_deg:.1f} deg",
+                f"{self.min_clearance_where} at phase "
+                f"{math.degrees(self.min_clearance_phase_rad):.1f} deg",
                 f"  tightest joint limit margin {self.min_limit_margin_ticks} ticks "
                 f"({self.min_limit_margin_joint})",
                 f"  fastest joint {self.peak_rate_joint}; max gait frequency {freq} within the "
@@ -389,7 +390,7 @@ def check_gait(
             + (
                 ", or raise safety.max_joint_speed_deg_s in the robot config if the servos can "
                 "follow"
-                if math.degrees(speed) <= MAX_SERVO_SPEED_DEG_S
+                if speed <= math.radians(MAX_SERVO_SPEED_DEG_S)
                 else f" (no AX-12A turns at that speed: the config allows at most "
                 f"{MAX_SERVO_SPEED_DEG_S:.0f} deg/s)"
             ),
@@ -400,7 +401,7 @@ def check_gait(
         samples=samples,
         min_clearance_m=min_clear,
         min_clearance_where=where,
-        min_clearance_phase_deg=phase_deg,
+        min_clearance_phase_rad=TWO_PI * k / samples,
         min_limit_margin_ticks=margin_ticks,
         min_limit_margin_joint=margin_joint,
         peak_rate_rad_per_rad=peak,
