@@ -42,7 +42,7 @@ from robot_ctl.control.jointmap import JointMap, TargetsLike
 from robot_ctl.errors import ConfigError, UnsafeGaitError
 from robot_ctl.gait.params import GaitParams, require_resolved_wave
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM, rpm_to_rad_s
-from robot_ctl.model.kinematics import module_chain, unit
+from robot_ctl.model.kinematics import module_chain, segment_distances, unit
 
 DEFAULT_SAMPLES = 360
 RATE_SAMPLES = 8192
@@ -96,30 +96,6 @@ class SafetyReport:
 
 
 # -- geometry ----------------------------------------------------------------------------------
-
-
-def segment_distances(
-    p0: np.ndarray, d1: np.ndarray, q0: np.ndarray, d2: np.ndarray
-) -> npt.NDArray[np.float64]:
-    """Minimum distance between segments p0 + s·d1 and q0 + t·d2, s, t ∈ [0, 1] (m).
-
-    Arrays of 2-D points/vectors, shape (..., 2), broadcast together; neither segment may have
-    zero length. Closest points by clamped projection (Ericson, Real-Time Collision Detection).
-    """
-    r = p0 - q0
-    a = np.einsum("...i,...i->...", d1, d1)
-    e = np.einsum("...i,...i->...", d2, d2)
-    b = np.einsum("...i,...i->...", d1, d2)
-    c = np.einsum("...i,...i->...", d1, r)
-    f = np.einsum("...i,...i->...", d2, r)
-    denom = a * e - b * b
-    parallel = denom <= 1e-12 * a * e
-    s = np.where(parallel, 0.0, np.clip((b * f - c * e) / np.where(parallel, 1.0, denom), 0, 1))
-    t = (b * s + f) / e
-    s = np.where(t < 0, np.clip(-c / a, 0, 1), np.where(t > 1, np.clip((b - c) / a, 0, 1), s))
-    t = np.clip(t, 0, 1)
-    gap = (p0 + s[..., None] * d1) - (q0 + t[..., None] * d2)
-    return np.sqrt(np.einsum("...i,...i->...", gap, gap))
 
 
 CHECK_NAMES = (

@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from robot_ctl.gait import GaitGenerator
 from robot_ctl.model.geometry import RobotGeometry
@@ -221,35 +222,34 @@ def leg_clearance(shape: BodyShape) -> np.ndarray:
     legs cross. A planar check only (legs drawn as lines, lifted feet not raised), a rough
     stand-in for the robot's real self-collision envelope.
     """
-    hips = shape.leg_hips
-    return _segment_distance(
+    hips, feet = shape.leg_hips, shape.feet
+    return segment_distances(
         hips[..., :-1, :, :],
-        shape.feet[..., :-1, :, :],
+        feet[..., :-1, :, :] - hips[..., :-1, :, :],
         hips[..., 1:, :, :],
-        shape.feet[..., 1:, :, :],
+        feet[..., 1:, :, :] - hips[..., 1:, :, :],
     ).min(axis=(-1, -2))
 
 
-def _segment_distance(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Distance between 2-D segments p1p2 and q1q2 (..., 2) → (...); 0 where they intersect."""
+def segment_distances(
+    p0: np.ndarray, d1: np.ndarray, q0: np.ndarray, d2: np.ndarray
+) -> npt.NDArray[np.float64]:
+    """Minimum distance between segments p0 + s·d1 and q0 + t·d2, s, t ∈ [0, 1] (m).
 
-    def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-
-    def point_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        ab = b - a
-        length2 = np.einsum("...k,...k->...", ab, ab)
-        t = np.clip(np.einsum("...k,...k->...", p - a, ab) / np.maximum(length2, 1e-300), 0, 1)
-        return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
-
-    r, s, qp = p2 - p1, q2 - q1, q1 - p1
-    denom = cross(r, s)
-    safe = np.where(np.abs(denom) > 1e-15, denom, 1.0)
-    t = cross(qp, s) / safe
-    u = cross(qp, r) / safe
-    crossing = (np.abs(denom) > 1e-15) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
-    ends = np.minimum(
-        np.minimum(point_to_segment(p1, q1, q2), point_to_segment(p2, q1, q2)),
-        np.minimum(point_to_segment(q1, p1, p2), point_to_segment(q2, p1, p2)),
-    )
-    return np.where(crossing, 0.0, ends)
+    Arrays of 2-D points/vectors, shape (..., 2), broadcast together; neither segment may have
+    zero length. Closest points by clamped projection (Ericson, Real-Time Collision Detection).
+    """
+    r = p0 - q0
+    a = np.einsum("...i,...i->...", d1, d1)
+    e = np.einsum("...i,...i->...", d2, d2)
+    b = np.einsum("...i,...i->...", d1, d2)
+    c = np.einsum("...i,...i->...", d1, r)
+    f = np.einsum("...i,...i->...", d2, r)
+    denom = a * e - b * b
+    parallel = denom <= 1e-12 * a * e
+    s = np.where(parallel, 0.0, np.clip((b * f - c * e) / np.where(parallel, 1.0, denom), 0, 1))
+    t = (b * s + f) / e
+    s = np.where(t < 0, np.clip(-c / a, 0, 1), np.where(t > 1, np.clip((b - c) / a, 0, 1), s))
+    t = np.clip(t, 0, 1)
+    gap = (p0 + s[..., None] * d1) - (q0 + t[..., None] * d2)
+    return np.sqrt(np.einsum("...i,...i->...", gap, gap))
