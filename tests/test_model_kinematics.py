@@ -157,4 +157,4 @@ def test_leg_clearance_is_the_pitch_for_a_straight_body_and_zero_when_legs_cross
     assert leg_clearance(straight) == pytest.approx(0.1)
     # the front leg swept back and the next one forward by 60°: their segments cross.
     crossed = body_shape(np.zeros(2), np.array([-1.0, 1.0, 0.0]), np.array([-1.0, 1.0, 0.0]), geo)
-    assert leg_clearance(crossed) == pytest.approx(0.0, abs=1e-12)
+    assert leg_clearance(crossed) == 0.0

@@ -223,12 +223,13 @@ def leg_clearance(shape: BodyShape) -> np.ndarray:
     stand-in for the robot's real self-collision envelope.
     """
     hips, feet = shape.leg_hips, shape.feet
-    return segment_distances(
+    distance = segment_distances(
         hips[..., :-1, :, :],
         feet[..., :-1, :, :] - hips[..., :-1, :, :],
         hips[..., 1:, :, :],
         feet[..., 1:, :, :] - hips[..., 1:, :, :],
     ).min(axis=(-1, -2))
+    return np.where(distance < 1e-12, 0.0, distance)  # crossing legs: exactly 0, not rounding
 
 
 def segment_distances(
