@@ -283,3 +283,16 @@ def test_the_heat_map_hatches_exactly_the_cells_above_a_fifth_of_stall(body, leg
             )
     finally:
         plt.close(fig)
+
+
+def test_step_warns_when_the_gait_bends_the_body_through_itself(capsys):
+    """body60 on 16 modules curls through itself; the model moved it without a word."""
+    assert main(["model", "step", "--gait", "body60", "--modules", "16", "--json"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["body_crosses_itself"] is True
+    assert "body60 bends 16 modules through themselves (modules " in captured.err
+    assert "no robot can take that shape" in captured.err
+    assert main(["model", "step", "--gait", "body60", "--modules", "8", "--json"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["body_crosses_itself"] is False
+    assert "through themselves" not in captured.err

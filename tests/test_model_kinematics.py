@@ -158,3 +158,12 @@ def test_leg_clearance_is_the_pitch_for_a_straight_body_and_zero_when_legs_cross
     # the front leg swept back and the next one forward by 60°: their segments cross.
     crossed = body_shape(np.zeros(2), np.array([-1.0, 1.0, 0.0]), np.array([-1.0, 1.0, 0.0]), geo)
     assert leg_clearance(crossed) == 0.0
+
+
+def test_body_self_crossing_finds_modules_whose_centre_lines_meet():
+    from robot_ctl.model.kinematics import body_self_crossing
+
+    square = np.array([[0.0, 0.0, 0.0], [np.pi / 2] * 3])  # straight, then bent into a square
+    assert body_self_crossing(square, 0.1) == (1, 1, 4)  # module 4's tail end meets module 1
+    assert body_self_crossing(square[:1], 0.1) is None
+    assert body_self_crossing(np.zeros((1, 1)), 0.1) is None  # two modules: nothing two apart

@@ -341,6 +341,26 @@ def bounded_lag_deg(source: str, lag_deg: float) -> float:
 # ----------------------------------------------------------------------------- step
 
 
+def _body_crossing(gait: GaitParams, geometry: RobotGeometry) -> str | None:
+    """A warning when `gait` bends the body of `geometry` through itself, else None."""
+    from robot_ctl.gait import GaitGenerator
+    from robot_ctl.model.kinematics import body_self_crossing
+
+    samples = 360
+    tau = 2.0 * math.pi * np.arange(samples) / samples
+    body = GaitGenerator(gait, geometry.n_modules).sample(tau).body
+    found = body_self_crossing(body, geometry.module_length_m)
+    if found is None:
+        return None
+    k, i, j = found
+    return (
+        f"{gait.name} bends {geometry.n_modules} modules through themselves (modules {i} and "
+        f"{j} cross at phase {360.0 * k / samples:.0f} deg): no robot can take that shape, so "
+        "these figures are the model's alone; fewer modules, a lower body amplitude or a "
+        "higher xi avoid it"
+    )
+
+
 def run_step(args: argparse.Namespace) -> int:
     """`robotctl model step`: print one gait's quasi-static figures (and optionally dynamic)."""
     from robot_ctl.model.quasistatic import simulate_cycles
@@ -397,6 +417,10 @@ def run_step(args: argparse.Namespace) -> int:
         },
         "servo_torque_nm": torque_summary(batch, mu),
     }
+    crossing = _body_crossing(gait, geometry)
+    out["body_crosses_itself"] = crossing is not None
+    if crossing is not None:
+        print(f"robotctl model: warning: {crossing}", file=sys.stderr)
     if args.dynamic:
         out["dynamic"] = _dynamic_summary(gait, geometry, freq, mu, cycles, batch.step_length_m[0])
     if args.json:

@@ -254,3 +254,30 @@ def segment_distances(
     t = np.clip(t, 0, 1)
     gap = (p0 + s[..., None] * d1) - (q0 + t[..., None] * d2)
     return np.sqrt(np.einsum("...i,...i->...", gap, gap))
+
+
+def body_self_crossing(
+    body_angles: np.ndarray, module_length_m: float
+) -> tuple[int, int, int] | None:
+    """Where the body first passes through itself: (sample k, module i, module j), modules
+    1-based and two or more apart, whose centre lines meet; None if it never does.
+
+    `body_angles` (K, n − 1): α_2..α_n in rad at K phases. A long body at a high amplitude (body60
+    on 16 modules) curls through itself: a shape no robot can take, though the model moves it.
+    """
+    centers, headings = module_chain(np.atleast_2d(body_angles), module_length_m)
+    axes = unit(headings)
+    starts, spans = centers - 0.5 * module_length_m * axes, module_length_m * axes
+    n = centers.shape[-2]
+    pairs = [(i, j) for i in range(n) for j in range(i + 2, n)]
+    if not pairs:
+        return None
+    first, second = (np.array(side) for side in zip(*pairs, strict=True))
+    distance = segment_distances(
+        starts[:, first], spans[:, first], starts[:, second], spans[:, second]
+    )
+    crossing = np.argwhere(distance < 1e-9)
+    if crossing.size == 0:
+        return None
+    k, p = (int(v) for v in crossing[0])
+    return k, pairs[p][0] + 1, pairs[p][1] + 1
