@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from robot_ctl import messages
-from robot_ctl.analysis import MarkerMap, SyntheticSpec, analyze_trial, write_synthetic_trial
+from robot_ctl.analysis import MarkerMap, analyze_trial
 from robot_ctl.analysis.decode import (
     _decode_cmd_json,
     _decode_mocap_json,
@@ -28,6 +28,7 @@ from robot_ctl.errors import DataError, ExitCode, UsageError
 from robot_ctl.gait import GaitGenerator, parse_gait
 from robot_ctl.record import TrialRecorder, open_trial
 from robot_ctl.record.recover import recover_trial
+from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
 
 
 def _write(tmp: Path, name: str, **spec: object) -> Path:

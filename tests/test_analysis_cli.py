@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from robot_ctl.analysis import SyntheticSpec, write_synthetic_trial
 from robot_ctl.cli import main
 from robot_ctl.errors import ExitCode
+from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
 
 SLIP_KEYS = {
     "fore_aft_index",

@@ -13,10 +13,11 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from robot_ctl.analysis import SyntheticSpec, analyze_trial, write_synthetic_trial
+from robot_ctl.analysis import analyze_trial
 from robot_ctl.cli import main
 from robot_ctl.errors import DataError, ExitCode
 from robot_ctl.record import TrialRecorder
+from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
 
 
 @pytest.fixture(scope="module")

@@ -94,7 +94,8 @@ def test_sim_trials_match_the_model_and_slip_differs_as_predicted(tmp_path: Path
 def test_marker_noise_that_lengthens_the_slip_paths_is_named(tmp_path) -> None:
     """audit18_analysis 9: 1 mm of marker noise made leg30's slip path 13 % longer (3 mm: 77 %)
     and nothing said so."""
-    from robot_ctl.analysis import SyntheticSpec, analyze_trial, write_synthetic_trial
+    from robot_ctl.analysis import analyze_trial
+    from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
 
     notes = {}
     for noise in (0.0, 0.002):

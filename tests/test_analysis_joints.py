@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_ctl.analysis import AnalysisOptions, SyntheticSpec, analyze_trial, write_synthetic_trial
+from robot_ctl.analysis import AnalysisOptions, analyze_trial
+from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
 
 LAG_S = 0.04
 KEYS = ("fore_aft_index", "lateral_fraction", "fore_aft_index_module", "path_bl_per_cycle")

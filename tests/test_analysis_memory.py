@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_ctl.analysis import SyntheticSpec, load_trial, write_synthetic_trial
+from robot_ctl.analysis import load_trial
 from robot_ctl.analysis import track as track_mod
 from robot_ctl.analysis.decode import CmdDecoder, MocapDecoder, StateDecoder
 from robot_ctl.analysis.joints import choose_joints
@@ -20,6 +20,7 @@ from robot_ctl.analysis.mcapscan import TopicPayloads, read_topics
 from robot_ctl.analysis.timeseries import symmetric_smooth
 from robot_ctl.analysis.track import BodyTrack, detect_up_axis, track_body
 from robot_ctl.record import open_trial
+from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
 
 
 def _same(a: object, b: object) -> bool:

@@ -12,11 +12,12 @@ import pytest
 from matplotlib.collections import LineCollection
 from matplotlib.image import AxesImage
 
-from robot_ctl.analysis import AnalysisOptions, SyntheticSpec, analyze_trial, write_synthetic_trial
+from robot_ctl.analysis import AnalysisOptions, analyze_trial
 from robot_ctl.analysis.plots import motion_figure, slip_figure
 from robot_ctl.analysis.table import heatmap_figure, on_the_model_map, trial_row
 from robot_ctl.cli import main
 from robot_ctl.errors import DataError
+from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,7 @@
 stance intervals, slip direction and magnitude, the model's figures for the model's motion.
 
 Trials are real MCAP files written by the real TrialRecorder: /cmd from the real GaitGenerator
-and JointMap at 200 Hz, /mocap at 360 FPS from a known body motion (robot_ctl.analysis.synthetic).
+and JointMap at 200 Hz, /mocap at 360 FPS from a known body motion (sim_backend.synthetic_trial).
 """
 
 from __future__ import annotations
@@ -13,14 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_ctl.analysis import (
-    SyntheticSpec,
-    analyze_trial,
-    load_trial,
-    predict,
-    write_synthetic_trial,
-)
+from robot_ctl.analysis import analyze_trial, load_trial, predict
 from robot_ctl.gait import GaitGenerator
+from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
 
 
 def _write(tmp: Path, name: str, **spec: object) -> Path:

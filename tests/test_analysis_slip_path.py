@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from robot_ctl.analysis import SyntheticSpec, analyze_trial, write_synthetic_trial
+from robot_ctl.analysis import analyze_trial
 from robot_ctl.cli import main
+from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
 
 
 def _trial(tmp: Path, cycles: float) -> Path:

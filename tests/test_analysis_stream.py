@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_ctl.analysis import SyntheticSpec, analyze_trial, load_trial, write_synthetic_trial
+from robot_ctl.analysis import analyze_trial, load_trial
 from robot_ctl.analysis.decode import _decode_cmd_json, _decode_mocap_json, _decode_state_json
 from robot_ctl.analysis.mcapscan import read_topics
 from robot_ctl.analysis.trial import Trial
@@ -26,6 +26,7 @@ from robot_ctl.errors import ExitCode
 from robot_ctl.record import TrialRecorder, open_trial
 from robot_ctl.record.recover import recover_trial
 from robot_ctl.record.writer import KIND_BY_TOPIC, TRIAL_METADATA
+from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
 
 BATCHES = (1, 7, 500, None)  # None: each topic at once (every payload held), the reference
 

@@ -13,12 +13,13 @@ import pytest
 from ports import free_port
 
 from robot_ctl import messages
-from robot_ctl.analysis import SyntheticSpec, analyze_trial, load_trial, write_synthetic_trial
+from robot_ctl.analysis import analyze_trial, load_trial
 from robot_ctl.cli import main
 from robot_ctl.errors import ExitCode
 from robot_ctl.record import TrialRecorder
 from robot_ctl.record.info import format_info, trial_info
 from robot_ctl.record.recover import recover_trial
+from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
 
 T0 = 5_000_000_000_000
 # No zenoh session may be needed for a refusal; if one were opened it must not clash.

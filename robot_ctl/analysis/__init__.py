@@ -11,7 +11,7 @@ or commanded joint angles → `Joints`), `track_body` (pose fit, CoG, heading, f
 `stance_intervals`, `slip_samples` (slip vectors, Ψ, magnitude), `foot_statistics`,
 `robot_statistics`, `slip_profile`, `predict` (the model for the same gait and robot), the
 figures in `robot_ctl.analysis.plots` and the multi-trial table in `robot_ctl.analysis.table`.
-`write_synthetic_trial` writes trials with a known answer (tests, benchmarks, demos).
+Trials with a known answer (tests, benchmarks) come from `sim_backend.synthetic_trial`.
 """
 
 from __future__ import annotations
@@ -37,7 +37,6 @@ from robot_ctl.analysis.slip import (
     slip_samples,
 )
 from robot_ctl.analysis.stance import StanceIntervals, stance_intervals
-from robot_ctl.analysis.synthetic import SyntheticSpec, SyntheticTruth, write_synthetic_trial
 from robot_ctl.analysis.track import BodyTrack, track_body
 from robot_ctl.analysis.trial import Trial, load_trial
 
@@ -52,8 +51,6 @@ __all__ = [
     "SlipProfile",
     "SlipSamples",
     "StanceIntervals",
-    "SyntheticSpec",
-    "SyntheticTruth",
     "Tracking",
     "Trial",
     "TrialAnalysis",
@@ -71,5 +68,4 @@ __all__ = [
     "slip_samples",
     "stance_intervals",
     "track_body",
-    "write_synthetic_trial",
 ]

@@ -1,6 +1,6 @@
 """Benchmark `robotctl analyze` on a long trial: target under 10 s for 10 minutes.
 
-Generates a trial with the real `TrialRecorder` (`robot_ctl.analysis.synthetic`): `--minutes` of
+Generates a trial with the real `TrialRecorder` (`sim_backend.synthetic_trial`): `--minutes` of
 gait at 200 Hz `/cmd` (+ `/state`, `--state-servos` read back per tick), 360 FPS `/mocap` with one
 marker per module (+ `/markers` and `/mocap/raw`, as a live recording has), 0.2 mm marker noise.
 Then times, in this process:
@@ -40,10 +40,11 @@ from typing import Any
 
 import bench_args
 
-from robot_ctl.analysis import SyntheticSpec, analyze_trial, load_trial, write_synthetic_trial
+from robot_ctl.analysis import analyze_trial, load_trial
 from robot_ctl.analysis.plots import write_trial_figures
 from robot_ctl.cli import main as robotctl
 from robot_ctl.record import open_trial
+from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
 
 TARGET_S = 10.0
 TARGET_RSS_MB_PER_S = 0.6
