@@ -175,6 +175,23 @@ def test_sigterm_ends_a_finite_job_as_ctrl_c_does(tmp_path) -> None:
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err, err
     assert "interrupted (SIGTERM) before it finished" in err, err  # it said "Ctrl-C"
+    assert not (tmp_path / "out").exists(), "the --out it made is left empty: it is removed"
+
+
+def test_the_sweep_progress_bar_shows_the_time_left_and_ends_its_line() -> None:
+    import io
+
+    from robot_ctl.cli.model import _ProgressBar
+
+    stream = io.StringIO()
+    bar = _ProgressBar(stream)
+    bar.started -= 4.0  # four seconds in
+    bar(100, 400)
+    assert "] 100/400 gaits, 4 s, ~12 s left" in stream.getvalue()
+    bar(400, 400)
+    assert stream.getvalue().endswith("] 400/400 gaits, 4 s\x1b[K")
+    bar.finish()
+    assert stream.getvalue().endswith("\n")
 
 
 def test_step_reports_the_servo_torques_in_proportion_to_weight_and_friction(capsys):

@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
@@ -586,13 +587,21 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         "summary": out_dir / "optimum.json",
     }
     geometry = _geometry(args, ns[0])
+    created = not out_dir.exists()
     _prepare_out_dir(out_dir, files.values())
     bar = _ProgressBar(sys.stderr) if sys.stderr.isatty() else None
     start = time.perf_counter()
-    result = run_sweep(ns, body, leg, geometry, phases, freq, progress=bar, mu=mu)
+    try:
+        result = run_sweep(ns, body, leg, geometry, phases, freq, progress=bar, mu=mu)
+    except BaseException:  # Ctrl-C: leave no empty --out behind
+        if created:
+            with contextlib.suppress(OSError):
+                out_dir.rmdir()
+        raise
+    finally:
+        if bar is not None:
+            bar.finish()  # the next line (a result or the Ctrl-C message) starts on its own
     elapsed = time.perf_counter() - start
-    if bar is not None:
-        bar.finish()
     _write_output(files["csv"], lambda path: write_csv(result, path))
     _write_output(files["heatmap"], lambda path: plots.save(plots.heatmap_figure(result), path))
     _write_output(files["optimum"], lambda path: plots.save(plots.optimum_figure(result), path))
@@ -660,17 +669,20 @@ def _write_output(path: Path, write: Callable[[Path], object]) -> None:
 
 
 class _ProgressBar:
-    """A one-line progress bar on a TTY stream: `[#####-----] done/total gaits`."""
+    """A one-line progress bar on a TTY stream: `[#####-----] done/total gaits, 4 s, ~9 s left`."""
 
     WIDTH = 30
 
     def __init__(self, stream: TextIO) -> None:
         self.stream = stream
+        self.started = time.perf_counter()
 
     def __call__(self, done: int, total: int) -> None:
         filled = int(self.WIDTH * done / max(total, 1))
         bar = "#" * filled + "-" * (self.WIDTH - filled)
-        self.stream.write(f"\r[{bar}] {done}/{total} gaits")
+        spent = time.perf_counter() - self.started
+        left = f", ~{spent * (total - done) / done:.0f} s left" if 0 < done < total else ""
+        self.stream.write(f"\r[{bar}] {done}/{total} gaits, {spent:.0f} s{left}\x1b[K")
         self.stream.flush()
 
     def finish(self) -> None:
