@@ -170,3 +170,12 @@ def test_a_transient_longer_than_the_trial_is_named_in_the_notes(trials, capsys)
     assert any("pass --transient 1 or less" in n for n in notes), notes
     assert main([*argv, "--transient", "1"]) == 0
     assert not any("--transient" in n for n in json.loads(capsys.readouterr().out)["notes"])
+
+
+def test_a_step_length_from_one_cycle_shows_no_spread(tmp_path: Path, capsys) -> None:
+    """One limit-cycle cycle printed "± 0.00", which reads as a perfect repeat."""
+    trial = tmp_path / "two_cycles.mcap"
+    write_synthetic_trial(trial, SyntheticSpec(gait="body60", cycles=2.0))
+    assert main(["analyze", str(trial), "--no-plots", "--out", str(tmp_path / "out")]) == 0
+    (line,) = [s for s in capsys.readouterr().out.splitlines() if "step length" in s]
+    assert "step length +45.43 cm/cycle" in line and "±" not in line, line

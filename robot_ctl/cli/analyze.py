@@ -373,8 +373,13 @@ def format_summary(report: dict) -> str:
     if step is None:
         lines.append("  no step length: no complete cycle has mocap poses at both ends")
     else:
+        spread = (
+            f" ± {100 * (report['step_length_std_m'] or 0):.2f}"
+            if c["used_for_mean"] > 1
+            else ""  # one cycle has no spread to show ("± 0.00" read as a perfect repeat)
+        )
         lines.append(
-            f"  step length {100 * step:+.2f} ± {100 * (report['step_length_std_m'] or 0):.2f} "
+            f"  step length {100 * step:+.2f}{spread} "
             f"cm/cycle ({report['step_length_bl']:+.3f} BL/cycle) over limit-cycle cycles "
             f"{c['limit'] or '-'}; transient {c['transient'] or '-'}"
             + ("" if c["limit_cycle_reached"] else " (no limit cycle: mean over all cycles)")
