@@ -1183,7 +1183,16 @@ def lego_world_study(rep: Report) -> None:
             f"{body['loss_sem'] * 100:.1f} %, β = {leg['beta_deg']:.0f}° "
             f"{leg['loss'] * 100:+.1f} ± {leg['loss_sem'] * 100:.1f} %"
         )
-    rep.add(f"At ρ = {densest / 6000:.2f}: " + "; ".join(verdicts) + ". " + LEGO_VERDICT)
+    fits = result["eq6_fits"].values()
+    rms = [100 * f["eq6_rms_n_rho"] for f in fits]
+    verdict = LEGO_VERDICT.format(
+        fore_aft=100 * max(abs(r["fore_aft_loss"]) for r in result["rows"]),
+        drag_low=min(r["drag_n_per_m"] for r in result["rows"]),
+        drag_high=max(r["drag_n_per_m"] for r in result["rows"]),
+        rms_low=min(rms),
+        rms_high=max(rms),
+    )
+    rep.add(f"At ρ = {densest / 6000:.2f}: " + "; ".join(verdicts) + ". " + verdict)
     lego_shaft_study(rep, lego)
     lego_swing_stall_study(rep, lego)
     rep.claim(
@@ -1314,19 +1323,37 @@ def lego_swing_stall_study(rep: Report, lego: object) -> None:
         for stalled, plain in ((tips, tips_plain), (shafts, shafts_plain))
         for key in stalled
     )
-    rep.add(LEGO_STALL_VERDICT.format(shift=100 * shift))
+    stalled_rows = [r for rows_ in (tips, shafts) for r in rows_.values() if r.get("stall_spells")]
+    stalling = sorted({r["beta_deg"] for r in stalled_rows})
+    still = sorted({beta for beta, _ in tips} - set(stalling))
+    rep.add(
+        LEGO_STALL_VERDICT.format(
+            who=_betas(stalling) + (" stalls" if len(stalling) == 1 else " stall"),
+            still=_betas(still) + (" never stalls" if len(still) == 1 else " never stall"),
+            blocked_ms=1000 * max((r["stall_blocked_s"] for r in stalled_rows), default=0.0),
+            lag_deg=max((r["stall_max_lag_deg"] for r in stalled_rows), default=0.0),
+            shift=100 * shift,
+        )
+    )
     rep.add()
 
 
+def _betas(betas: list[float]) -> str:
+    """'β = 45° and 90°' (or 'no gait')."""
+    if not betas:
+        return "no gait"
+    shown = [f"{b:.0f}°" for b in betas]
+    return "β = " + (shown[0] if len(shown) == 1 else ", ".join(shown[:-1]) + " and " + shown[-1])
+
+
 LEGO_STALL_VERDICT = (
-    "Only the leg-dominated gait stalls, and briefly: the lift servo tilts the pair ±20° at "
-    "the AX-12A's speed, so a raised foot is below a brick's top for only about 3 ms after "
-    "lift-off and before touchdown, and those are the moments the retraction turns round at "
-    "±Θ_leg: in them it moves the tip about 0.13 mm (β = 90°; the body's own motion moves it "
-    "0.4–0.5 mm). At β = 0° the retraction never moves; at β = 45° it stands inside the "
-    "servo's compliance dead band in those moments. On the same boards the stall changes no "
-    "loss by more than {shift:.1f} % (within the spread). The mechanism is negligible on "
-    "this robot, and the paper's ordering is **not reproduced** with it either."
+    "Of these gaits {who}, and briefly: at most {blocked_ms:.0f} ms held per cycle, at most "
+    "{lag_deg:.2f}° behind the servo. The lift servo tilts the pair ±20° at the AX-12A's "
+    "speed, so a raised foot is below a brick's top for only a few ms after lift-off and before "
+    "touchdown, and those are the moments the retraction turns round at ±Θ_leg; {still} (at "
+    "β = 0° the retraction never moves). On the same boards the stall changes no loss by more "
+    "than {shift:.1f} % (within the spread). The mechanism is negligible on this robot, and "
+    "the paper's ordering is **not reproduced** with it either."
 )
 LEGO_VERDICT = (
     "The paper's ordering is **not reproduced**: at every κ the body-dominated gait loses at "
@@ -1334,12 +1361,15 @@ LEGO_VERDICT = (
     "does: leg-dominated feet do meet bricks mostly in the first quarter of the stance (the "
     "paper's preceding slip; spells Q1 ≫ Q3) and there the brick pushes the robot back, as the "
     "paper argues, but the fore-aft impulse is small in both gaits (tens of mN s per cycle "
-    "against drags γ of 125–200 N per m/cycle) and explains under 0.3 % of any loss (column "
+    "against drags γ of {drag_low:.0f}–{drag_high:.0f} N per m/cycle) and explains at most "
+    "{fore_aft:.1f} % of any loss "
+    "(column "
     "'fore-aft'). The body-dominated loss comes from the lateral reactions and their torque, "
     "which Eq. 6 takes to be harmless: body-dominated feet slip ~90 mm sideways per stance "
     "(and ~25 mm forward, not the Ψ ≈ β of Eq. 6), so they meet more bricks (spells in every "
     "quarter) and each lateral block disturbs the lateral thrust of the body wave. Eq. 6 with "
-    "nρ fits these losses no better than a constant (rms 0.6–2.5 %). Legs that strike bricks "
+    "nρ fits these losses no better than a constant (rms {rms_low:.1f}–{rms_high:.1f} %). "
+    "Legs that strike bricks "
     "along their shafts (below) close most of the gap but do not reverse it. Unmodelled and "
     "possibly decisive on the robot: servos that stall against a jammed stance leg (here the "
     "stance sweep is prescribed; but a brick's reaction, at most κN, loads a retraction servo "
