@@ -255,3 +255,17 @@ def test_a_trial_that_did_not_end_normally_is_noted(trials, tmp_path: Path) -> N
     notes = load_trial(aborted).notes
     assert "the trial did not end normally: the controller process ended" in notes, notes
     assert not any("did not end normally" in note for note in load_trial(trials["body60"]).notes)
+
+
+def test_a_direct_wave_trial_is_its_own_gait_again(tmp_path: Path) -> None:
+    """review19: a direct gait records its lag −(ξ/n + ½)π; rebuilt (and wrapped to 2π − x) it
+    no longer matched the same gait given with --gait, which 'overrode the recorded gait'."""
+    from robot_ctl.gait import GaitParams
+
+    direct = GaitParams("dir30_15", math.radians(30), math.radians(15), direction="direct")
+    path = _write(tmp_path, "direct", gait=direct, cycles=2.0)
+    recorded = load_trial(path)
+    assert recorded.gait.phase_lag is None  # the default lag, as it was given
+    assert recorded.gait.contact_lag(6) == pytest.approx(direct.contact_lag(6))
+    again = load_trial(path, gait=direct)
+    assert again.gait_override is None, again.gait_override

@@ -13,6 +13,7 @@ mid-exposure, as `robot_ctl.mocap` aligns them).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import tempfile
@@ -36,6 +37,7 @@ from robot_ctl.config import RobotConfig, default_robot_path, load_robot
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.errors import ConfigError, DataError, UsageError
 from robot_ctl.gait import GaitParams, parse_gait
+from robot_ctl.gait.params import same_phase
 from robot_ctl.record.reader import open_trial
 from robot_ctl.record.recover import recording_was_complete, recovery_losses, source_end_intact
 from robot_ctl.record.writer import (
@@ -427,7 +429,7 @@ def _same_gait(a: GaitParams, b: GaitParams, n: int) -> bool:
         and math.isclose(a.xi, b.xi, abs_tol=1e-9)
         and math.isclose(a.duty, b.duty, abs_tol=1e-9)
         and a.direction == b.direction
-        and math.isclose(a.contact_lag(n), b.contact_lag(n), abs_tol=1e-9)
+        and same_phase(a.contact_lag(n), b.contact_lag(n))
     )
 
 
@@ -443,15 +445,18 @@ def _gait(
     if isinstance(name, str) and isinstance(body, int | float) and isinstance(leg, int | float):
         lag = metadata.get("contact_lag_rad")
         try:
-            return GaitParams(
+            gait = GaitParams(
                 name=name,
                 body_amp=float(body),
                 leg_amp=float(leg),
                 xi=float(metadata.get("xi", 1.0)),
                 duty=float(metadata.get("duty", 0.5)),
                 direction=str(metadata.get("direction", "retrograde")),
-                phase_lag=float(lag) if isinstance(lag, int | float) else None,
             )
+            # The recorded lag is the one used; the paper's default stays implicit, as given.
+            if isinstance(lag, int | float) and not same_phase(float(lag), gait.contact_lag(n)):
+                gait = dataclasses.replace(gait, phase_lag=float(lag))
+            return gait
         except ValueError as err:
             raise DataError(
                 f"{path}: the gait in the trial metadata is invalid: {err}",

@@ -38,6 +38,11 @@ def wrap_phase(angle_rad: float) -> float:
     return 0.0 if wrapped >= 2.0 * math.pi else wrapped
 
 
+def same_phase(a_rad: float, b_rad: float, tol_rad: float = 1e-9) -> bool:
+    """True when two phases (rad) are the same angle: −π/2 and 3π/2 are."""
+    return abs(wrap_phase(a_rad - b_rad + math.pi) - math.pi) <= tol_rad
+
+
 @dataclass(frozen=True)
 class GaitParams:
     """One gait: amplitudes in rad, ξ waves, duty factor D, wave direction, optional lag in rad.
