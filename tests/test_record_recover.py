@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -253,6 +254,63 @@ def test_a_damaged_chunk_header_loses_nothing_and_a_damaged_file_header_nothing(
     assert report.corrupt_chunks == 0 and report.recording_complete, report
     ticks, _ = _numbers(tmp_path / "fixed_header.mcap", "/cmd", "tick")
     assert ticks == list(range(600))
+
+
+def _index_field(data: bytes, chunk: Any) -> int:
+    """Where the summary's chunk index record of `chunk` has its chunk_start_offset field."""
+    times = struct.pack("<QQ", chunk.message_start_time, chunk.message_end_time)
+    return data.rfind(times + struct.pack("<Q", chunk.chunk_start_offset)) + 16
+
+
+@pytest.mark.parametrize(
+    ("case", "lost"),
+    [
+        ("length +5", 0),  # still reads: the reader landed 5 bytes into the next record
+        ("length over the next chunk", 0),  # still reads, and jumped over a listed chunk
+        ("length +32 KiB", 0),  # still reads, past every later chunk (lost 401 messages)
+        ("opcode read as a footer", 0),  # 0x06 → 0x02: "the end" in the middle (lost 423)
+        ("index offset at a message index", 0),  # the index is damaged, not the file
+        ("length and index length", 1),  # nothing says where it ends: that chunk alone
+    ],
+)
+def test_damage_to_a_chunk_header_or_its_index_loses_at_most_that_chunk(
+    tmp_path: Path, case: str, lost: int
+) -> None:
+    """review19: recover trusted whichever length it read first, and lost everything after a
+    length that still parsed, or after a damaged chunk index."""
+    whole, chunks = _many_chunk_trial_and_its_chunks(tmp_path)
+    victim, after = chunks[len(chunks) // 3], chunks[len(chunks) // 3 + 1]
+    at = victim.chunk_start_offset
+    data = bytearray(whole.read_bytes())
+    index = _index_field(bytes(data), victim)
+
+    def length(value: int) -> None:
+        data[at + 1 : at + 9] = value.to_bytes(8, "little")
+
+    body = victim.chunk_length - 9
+    if case == "length +5":
+        length(body + 5)
+    elif case == "length over the next chunk":
+        length(body + after.chunk_length)
+    elif case == "length +32 KiB":
+        data[at + 2] ^= 0x80
+    elif case == "opcode read as a footer":
+        data[at] ^= 0x04
+    elif case == "index offset at a message index":
+        data[index : index + 8] = struct.pack("<Q", at + victim.chunk_length)
+    else:
+        data[at + 8] ^= 0x10
+        data[index + 8 : index + 16] = struct.pack("<Q", 10**7)
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(bytes(data))
+    report = recover_trial(broken, tmp_path / "fixed.mcap")
+    ticks, _ = _numbers(tmp_path / "fixed.mcap", "/cmd", "tick")
+    assert report.source_was_complete and report.corrupt_chunks == lost, (case, report)
+    if lost:
+        assert ticks[0] == 0 and ticks[-1] == 599 and 500 < len(ticks) < 600, len(ticks)
+    else:
+        assert ticks == list(range(600)), (case, len(ticks))
+        assert report.recording_complete
 
 
 def test_recover_never_writes_over_a_device_or_fifo(tmp_path: Path) -> None:

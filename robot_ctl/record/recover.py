@@ -389,12 +389,15 @@ def _indexed_chunk(stream: Any, offset: int, length: int) -> Chunk | None:
     return record if isinstance(record, Chunk) else None
 
 
-def _copy_chunk(chunk: Chunk, copier: _Copier, report: RecoveryReport) -> bool:
-    """Copy the records of `chunk` if its CRC matches (True), else count it corrupt (False)."""
+def _copy_chunk(
+    chunk: Chunk, copier: _Copier, report: RecoveryReport, *, count_corrupt: bool = True
+) -> bool:
+    """Copy the records of `chunk` if its CRC matches (True), else count it corrupt unless told
+    not to (False)."""
     try:
         inner = breakup_chunk(chunk, validate_crc=True)
     except Exception:
-        report.corrupt_chunks += 1
+        report.corrupt_chunks += int(count_corrupt)
         return False
     report.chunks += 1
     for item in inner:
@@ -410,17 +413,30 @@ def _copy_records(
     chunk_lengths: dict[int, int],
 ) -> None:
     """Copy every readable record. A record that cannot be read (a damaged length or opcode)
-    ends a cut file. In a file whose summary lists where records start, a chunk listed there
-    that does not read as one (damaged opcode or length; an unknown opcode is otherwise skipped
-    without a word) is read by its indexed length (`chunk_lengths`); any other unreadable record
-    is passed over to the next listed one (`resync_offsets`), counting as a corrupt chunk (the
-    MCAP header, rewritten anyway, costs nothing)."""
+    ends a cut file. In a file whose summary lists where records start (`resync_offsets`), and
+    how long its chunks are (`chunk_lengths`), reading goes on past damage:
+
+    - a listed chunk that does not read as a chunk (a damaged opcode, which the stream reader
+      would skip without a word or read as another record, or a length it cannot read) is read
+      by its indexed length, and taken if its CRC matches (else what was read stands: the
+      index may be what is damaged);
+    - a listed chunk whose own length carried the reader elsewhere than the next record (a
+      damaged length that still read) is copied, and reading goes on where the index says;
+    - any other unreadable record, or a chunk the index cannot give back either, is passed
+      over to the next listed record, counting as a corrupt chunk (the MCAP header, rewritten
+      anyway, costs nothing).
+
+    Reading never jumps past the next listed record, whatever a length says."""
     limit = max(report.source_bytes, 1)
 
     def reader(skip_magic: bool) -> Any:
         return StreamReader(
             stream, skip_magic=skip_magic, emit_chunks=True, record_size_limit=limit
         ).records
+
+    def next_listed(after: int) -> int | None:
+        later = [o for o in resync_offsets if o > after]
+        return later[0] if later else None
 
     records = reader(False)
     while True:
@@ -434,37 +450,66 @@ def _copy_records(
         except Exception as err:
             record = None
             failure = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+        end = stream.tell()
         indexed = chunk_lengths.get(start)
+        following = next_listed(start)
+        resume: int | None
+        chunk = None
         if indexed is not None and not isinstance(record, Chunk):
             chunk = _indexed_chunk(stream, start, indexed)
-            if chunk is None:
-                report.corrupt_chunks += 1
-            elif _copy_chunk(chunk, copier, report):
-                report.reheaded_chunks += 1
-            resume = start + indexed
+            stream.seek(end)
+        if chunk is not None and _copy_chunk(chunk, copier, report, count_corrupt=False):
+            report.reheaded_chunks += 1  # its opcode or length was damaged; its CRC matches
+            resume = start + indexed if indexed is not None else following
         elif failure:
-            later = [o for o in resync_offsets if o > start]
-            if not later:
+            if following is None:  # nothing listed further on: the file ends here (cut)
                 report.stop_reason = f"incomplete record at the end ({failure})"
                 return
             if start > MAGIC_BYTES:  # the header (first record) is rewritten anyway
                 report.corrupt_chunks += 1
-            resume = later[0]
+            resume = following
+        elif isinstance(record, DataEnd | Footer):
+            report.source_was_complete = True
+            report.bytes_used = end
+            report.stop_reason = "data end record: the file was complete"
+            return
+        elif isinstance(record, Chunk):
+            copied = _copy_chunk(record, copier, report)
+            if indexed is None or end == start + indexed:
+                report.bytes_used = end
+                continue
+            # Its length disagrees with the index: go on where a record really starts.
+            resume = _record_start(stream, (end, start + indexed), following)
+            if copied and resume != end:
+                report.reheaded_chunks += 1
         else:
-            if isinstance(record, DataEnd | Footer):
-                report.source_was_complete = True
-                report.bytes_used = stream.tell()
-                report.stop_reason = "data end record: the file was complete"
-                return
-            if isinstance(record, Chunk):
-                _copy_chunk(record, copier, report)
-            else:
-                copier.record(record)
-            report.bytes_used = stream.tell()
-            continue
+            copier.record(record)
+            if following is None or end <= following:
+                report.bytes_used = end
+                continue
+            resume = following  # a damaged length carried it past a listed record
+        if resume is None:
+            report.stop_reason = f"incomplete record at the end ({failure or 'a damaged length'})"
+            return
+        if following is not None:
+            resume = min(resume, following)
         stream.seek(resume)
         report.bytes_used = resume
         records = reader(True)
+
+
+def _record_start(stream: Any, candidates: tuple[int, ...], limit: int | None) -> int | None:
+    """The first of `candidates` (file offsets, not past `limit`) where a known record type's
+    opcode starts; else `limit`."""
+    for offset in candidates:
+        if (limit is None or offset <= limit) and os.pread(stream.fileno(), 1, offset)[
+            :1
+        ] in _KNOWN_OPCODES:
+            return offset
+    return limit
+
+
+_KNOWN_OPCODES = {bytes([int(op)]) for op in Opcode}
 
 
 def format_report(report: RecoveryReport) -> str:
