@@ -133,6 +133,11 @@ def test_a_long_slow_body_wave_that_curls_onto_itself_is_refused() -> None:
     assert "the bodies of modules 1 and 8 cross (their centre lines meet)" in err.value.message
     assert "raise xi" in err.value.fix
     check_gait(robot, gait("wave", 60, 0, 8, xi=1.0))  # the paper's one wave is fine
+    # review19: where neighbours' legs cross too, raising xi would not help: say so.
+    with pytest.raises(UnsafeGaitError) as both:
+        check_gait(robot, gait("curl85", 85, 0, 8))
+    assert "neighbouring modules' legs collide too" in both.value.fix
+    assert "raise xi" not in both.value.fix
 
 
 # -- whole gaits on the shipped robots ---------------------------------------------------------

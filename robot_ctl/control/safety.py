@@ -331,7 +331,7 @@ def check_gait(
     angles = jointmap.to_radians(targets)
 
     margin_ticks, margin_joint = _check_limits(robot, jointmap, angles, name, samples)
-    min_clear, where, k, allowance, curled = _closest_approach(robot, angles, jointmap)
+    min_clear, where, k, allowance, near_clear = _closest_approach(robot, angles, jointmap)
     phase_deg = 360.0 * float(k) / samples
     required = robot.safety.collision_clearance_m
     if min_clear < required:
@@ -345,12 +345,7 @@ def check_gait(
             f"gait {name} on robot {robot.name}: the {where} {state} "
             f"at phase {phase_deg:.1f} deg (clearance {min_clear:.4f} m, at least "
             f"{required:.4f} m required); nothing was written",
-            "lower the body amplitude, or raise xi (more spatial waves): at this amplitude the "
-            "body wave curls the body back onto itself (see the collision envelope in "
-            "robot_ctl.control.safety)"
-            if curled
-            else "lower the body or leg amplitude: high body and leg amplitudes together make "
-            "neighbouring legs collide (see the collision envelope in robot_ctl.control.safety)",
+            _collision_fix(curled=min_clear < near_clear, neighbours=near_clear < required),
         )
 
     rate_tau = TWO_PI * np.arange(RATE_SAMPLES) / RATE_SAMPLES
@@ -388,10 +383,10 @@ def check_gait(
 
 def _closest_approach(
     robot: RobotConfig, angles: np.ndarray, jointmap: JointMap
-) -> tuple[float, str, int, float, bool]:
+) -> tuple[float, str, int, float, float]:
     """The worst contact of the collision envelope over the samples `angles` (K, servos, rad):
-    its clearance (m), its name, its sample, the widths its clearance subtracts (m) and whether
-    it is between modules two or more apart."""
+    its clearance (m), its name, its sample, the widths its clearance subtracts (m), and the
+    closest approach of neighbouring modules alone (m)."""
     body, retract = angles[:, jointmap.body_index], angles[:, jointmap.retract_index]
     near = clearances(robot, body, retract)
     k, pair, check = np.unravel_index(int(np.argmin(near)), near.shape)
@@ -400,7 +395,7 @@ def _closest_approach(
         CHECK_NAMES[check].format(i=pair + 1, j=pair + 2),
         int(k),
         _surface_allowance(robot, int(check)),
-        False,
+        float(near.min()),
     )
     far = distant_clearances(robot, body, retract)
     if far.size and far.min() < worst[0]:
@@ -414,9 +409,29 @@ def _closest_approach(
             distant_check_name(pairs[pair], int(check)),
             int(k),
             sum(widths) / 2,
-            True,
+            worst[0],
         )
     return worst
+
+
+def _collision_fix(*, curled: bool, neighbours: bool) -> str:
+    """The fix for a refused collision: the body curling onto itself (modules two or more
+    apart), neighbouring modules' legs colliding, or both."""
+    see = " (see the collision envelope in robot_ctl.control.safety)"
+    if curled and not neighbours:
+        return (
+            "lower the body amplitude, or raise xi (more spatial waves): at this amplitude the "
+            "body wave curls the body back onto itself" + see
+        )
+    if curled:
+        return (
+            "lower the body amplitude: the body curls back onto itself, and neighbouring "
+            "modules' legs collide too (lower the leg amplitude as well if they still do)" + see
+        )
+    return (
+        "lower the body or leg amplitude: high body and leg amplitudes together make "
+        "neighbouring legs collide" + see
+    )
 
 
 def rated_keep_up_hz(report: SafetyReport, rpm: float = RATED_NO_LOAD_RPM) -> float:
