@@ -42,7 +42,7 @@ from robot_ctl.control.jointmap import JointMap, TargetsLike
 from robot_ctl.errors import ConfigError, UnsafeGaitError
 from robot_ctl.gait.params import GaitParams, require_resolved_wave
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM, rpm_to_rad_s
-from robot_ctl.model.kinematics import module_chain, segment_distances, unit
+from robot_ctl.model.kinematics import body_segments, modules_two_apart, segment_distances
 
 DEFAULT_SAMPLES = 360
 RATE_SAMPLES = 8192
@@ -164,7 +164,7 @@ DISTANT_CHECKS = (
 
 def distant_pairs(n_modules: int) -> list[tuple[int, int]]:
     """The module pairs (i, j), 1-based, i < j, two or more modules apart."""
-    return [(i, j) for i in range(1, n_modules + 1) for j in range(i + 2, n_modules + 1)]
+    return [(i + 1, j + 1) for i, j in modules_two_apart(n_modules)]
 
 
 def distant_check_name(pair: tuple[int, int], check: int) -> str:
@@ -187,15 +187,14 @@ def distant_clearances(
     g = robot.geometry
     alpha = np.atleast_2d(np.asarray(body_rad, dtype=np.float64))
     theta = np.atleast_2d(np.asarray(retract_rad, dtype=np.float64))
-    centers, headings = module_chain(alpha, g.module_length_m)
-    axes = unit(headings)
+    centers, axes, body_start, body_span = body_segments(alpha, g.module_length_m)
     hips = centers + g.leg_mount_x_m * axes
     left = g.leg_length_m * _leg_direction(axes, theta)
-    starts = np.stack([centers - 0.5 * g.module_length_m * axes, hips, hips], axis=-2)
-    spans = np.stack([g.module_length_m * axes, left, -left], axis=-2)
+    starts = np.stack([body_start, hips, hips], axis=-2)
+    spans = np.stack([body_span, left, -left], axis=-2)
     radius = np.array([g.body_width_m, g.leg_width_m, g.leg_width_m]) / 2
 
-    pairs = np.array(distant_pairs(theta.shape[-1]), dtype=np.intp).reshape(-1, 2) - 1
+    pairs = np.array(modules_two_apart(theta.shape[-1]), dtype=np.intp).reshape(-1, 2)
     parts = np.array(DISTANT_CHECKS, dtype=np.intp)
     mi, mj = pairs[:, None, 0], pairs[:, None, 1]  # (P, 1) against parts (9,)
     pi, pj = parts[None, :, 0], parts[None, :, 1]

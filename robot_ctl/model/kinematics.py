@@ -256,6 +256,21 @@ def segment_distances(
     return np.sqrt(np.einsum("...i,...i->...", gap, gap))
 
 
+def modules_two_apart(n_modules: int) -> list[tuple[int, int]]:
+    """The module pairs (i, j), 0-based, i < j, two or more modules apart (no shared joint)."""
+    return [(i, j) for i in range(n_modules) for j in range(i + 2, n_modules)]
+
+
+def body_segments(
+    body_angles: np.ndarray, module_length_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each module's centre (..., n, 2), axis (..., n, 2), and body centre line as start
+    (..., n, 2) + span (..., n, 2), joint to joint, in module 1's frame (m) from α_2..α_n (rad)."""
+    centers, headings = module_chain(body_angles, module_length_m)
+    axes = unit(headings)
+    return centers, axes, centers - 0.5 * module_length_m * axes, module_length_m * axes
+
+
 def body_self_crossing(
     body_angles: np.ndarray, module_length_m: float
 ) -> tuple[int, int, int] | None:
@@ -265,11 +280,8 @@ def body_self_crossing(
     `body_angles` (K, n − 1): α_2..α_n in rad at K phases. A long body at a high amplitude (body60
     on 16 modules) curls through itself: a shape no robot can take, though the model moves it.
     """
-    centers, headings = module_chain(np.atleast_2d(body_angles), module_length_m)
-    axes = unit(headings)
-    starts, spans = centers - 0.5 * module_length_m * axes, module_length_m * axes
-    n = centers.shape[-2]
-    pairs = [(i, j) for i in range(n) for j in range(i + 2, n)]
+    _, _, starts, spans = body_segments(np.atleast_2d(body_angles), module_length_m)
+    pairs = modules_two_apart(starts.shape[-2])
     if not pairs:
         return None
     first, second = (np.array(side) for side in zip(*pairs, strict=True))
