@@ -97,6 +97,8 @@ def test_lego_field_tool_writes_csv_and_png(tmp_path: Path) -> None:
         (["--bricks", "7000"], "does not fit the 100 × 60 cells: give 0..6000"),
         (["--mu", "5", "--json"], "--mu, --json apply only to the study (--study)"),
         (["--leg-reach-mm", "10"], "--leg-reach-mm applies only to the study (--study)"),
+        (["--betas", "0,45"], "--betas applies only to the study (--study)"),
+        (["--climb-ratios", "2"], "--climb-ratios applies only to the study (--study)"),
         (["--study", "--seed", "3"], "--seed applies only to a board (without --study)"),
         # audit19_tools 2: --cycles 0 wrote a study of NaN (exit 0); the rest were tracebacks.
         (["--study", "--cycles", "0"], "--cycles 0 must lie within 1..100"),

@@ -644,6 +644,11 @@ def _numbers(parser: argparse.ArgumentParser, flag: str, text: str, kind: type) 
 def _check_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """Refuse (exit 2, naming the flag) every value the board or the study cannot use, and the
     flags of the other mode, before anything is simulated or written."""
+    given = [  # before the comma-separated flags become lists
+        dest
+        for dest in vars(args)
+        if dest not in ("out", "study") and getattr(args, dest) != parser.get_default(dest)
+    ]
     args.betas = _numbers(parser, "--betas", args.betas, float)
     args.bricks_list = _numbers(parser, "--study-bricks", args.study_bricks, int)
     args.climb_ratios = _numbers(parser, "--climb-ratios", args.climb_ratios, float)
@@ -680,12 +685,6 @@ def _check_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> N
     if args.seed < 0:
         parser.error(f"--seed {args.seed} must be 0 or more")
     board_only = ("seed", "bricks")
-    given = [
-        dest
-        for dest in vars(args)
-        if dest not in ("out", "study", "betas", "bricks_list", "climb_ratios")
-        and getattr(args, dest) != parser.get_default(dest)
-    ]
     wrong = [d for d in given if (d in board_only) == args.study]
     if wrong:
         flags = ", ".join("--" + d.replace("_", "-") for d in wrong)

@@ -199,7 +199,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--minutes", type=bench_args.positive_float, default=10.0, help="trial length (default 10)"
     )
     parser.add_argument(
-        "--modules", type=bench_args.int_in(3, 8), default=6, help="modules n (default 6)"
+        "--modules", type=bench_args.int_in(4, 8), default=6, help="modules n, 4..8 (default 6)"
     )
     parser.add_argument("--gait", default="body60", help="gait (default body60)")
     parser.add_argument(
