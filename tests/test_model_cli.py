@@ -162,7 +162,7 @@ def test_sigterm_ends_a_finite_job_as_ctrl_c_does(tmp_path) -> None:
 
     proc = subprocess.Popen(
         [sys.executable, "-m", "robot_ctl.cli", "model", "sweep", "--modules", "4,8",
-         "--body", "0:90:1", "--leg", "0:60:1", "--out", str(tmp_path / "out")],
+         "--body", "0:90:1", "--leg", "0:60:1", "--out", str(tmp_path / "out" / "sweep")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
@@ -175,7 +175,7 @@ def test_sigterm_ends_a_finite_job_as_ctrl_c_does(tmp_path) -> None:
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err, err
     assert "interrupted (SIGTERM) before it finished" in err, err  # it said "Ctrl-C"
-    assert not (tmp_path / "out").exists(), "the --out it made is left empty: it is removed"
+    assert not (tmp_path / "out").exists(), "the --out it made (and its parent) is removed"
 
 
 def test_the_sweep_progress_bar_shows_the_time_left_and_ends_its_line() -> None:

@@ -587,16 +587,16 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         "summary": out_dir / "optimum.json",
     }
     geometry = _geometry(args, ns[0])
-    created = not out_dir.exists()
+    made = _missing_directories(out_dir)
     _prepare_out_dir(out_dir, files.values())
     bar = _ProgressBar(sys.stderr) if sys.stderr.isatty() else None
     start = time.perf_counter()
     try:
         result = run_sweep(ns, body, leg, geometry, phases, freq, progress=bar, mu=mu)
-    except BaseException:  # Ctrl-C: leave no empty --out behind
-        if created:
+    except BaseException:  # Ctrl-C: leave no empty --out (nor its new parents) behind
+        for directory in made:
             with contextlib.suppress(OSError):
-                out_dir.rmdir()
+                directory.rmdir()
         raise
     finally:
         if bar is not None:
@@ -666,6 +666,15 @@ def _write_output(path: Path, write: Callable[[Path], object]) -> None:
             f"free disk space or fix the permissions of {path.parent}, remove anything in the "
             "way, or pass another --out directory",
         ) from None
+
+
+def _missing_directories(path: Path) -> list[Path]:
+    """`path` and those of its parents that do not exist yet, deepest first."""
+    missing: list[Path] = []
+    while not path.exists() and path != path.parent:
+        missing.append(path)
+        path = path.parent
+    return missing
 
 
 class _ProgressBar:
