@@ -248,3 +248,19 @@ def test_a_stuck_subscriber_gives_no_false_mocap_silence_warning(tmp_path) -> No
             proc.kill()
     assert proc.returncode == ExitCode.OK, err
     assert "mocap stream stopped" not in err, err
+
+
+def test_a_trial_file_left_open_makes_the_summary_say_exit_8_from_its_first_line() -> None:
+    """audit19_trials 3: with the recorder killed during the final write, run printed
+    'stopped: completed (exit 0)' on stdout and then exited 8."""
+    from robot_ctl.cli.run import unfinished_recording_fails
+    from robot_ctl.control.trial import TrialResult
+
+    done = TrialResult(ExitCode.OK, "completed")
+    failed = unfinished_recording_fails(done, recording=True, closed=False)
+    assert failed.exit_code is ExitCode.DATA
+    assert failed.summary_lines()[0] == "stopped: completed (exit 8)"
+    assert unfinished_recording_fails(done, recording=True, closed=True) is done
+    assert unfinished_recording_fails(done, recording=False, closed=False) is done
+    stopped = TrialResult(ExitCode.BUS, "bus fault")  # its own failure is the one to report
+    assert unfinished_recording_fails(stopped, recording=True, closed=False) is stopped

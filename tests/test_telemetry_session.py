@@ -255,6 +255,22 @@ def test_a_session_whose_router_stalled_closes_with_a_warning_not_an_error(
         router.wait()
 
 
+def test_a_close_that_zenoh_gives_up_on_is_one_warning_line(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The stalled-router test above cannot force zenoh's close timeout (it races the lease);
+    this session's close always raises what zenoh raises then."""
+
+    class TimingOut:
+        def close(self) -> None:
+            raise zenoh.ZError("close operation timed out! at zenoh/src/api/builders/close.rs:135.")
+
+    zs.close_session(TimingOut())  # type: ignore[arg-type]
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith("robotctl: warning: the zenoh session did not close cleanly (")
+    assert "close operation timed out" in line and line.endswith("nothing is lost")
+
+
 def test_address_in_use_is_a_usage_error_with_a_fix() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with zs.open_session(zs.make_config(listen=[endpoint])):

@@ -375,9 +375,7 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
         raise
     status.finish()
     closed = link is not None and "record" in (link.summary or {})
-    if record is not None and not closed and result.exit_code is ExitCode.OK:
-        # The robot stopped as asked, but the trial file is unfinished: say exit 8 throughout.
-        result = dataclasses.replace(result, exit_code=ExitCode.DATA)
+    result = unfinished_recording_fails(result, recording=record is not None, closed=closed)
     with suppress(OSError):  # the terminal may be gone (SIGHUP): the trial file holds it all
         _print_summary(result, Path(record.path) if record else None, closed)
         if link is not None:
@@ -385,6 +383,17 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
         if sim is not None:
             print("\n".join(sim.summary_lines()))
     return int(result.exit_code)
+
+
+def unfinished_recording_fails(
+    result: TrialResult, *, recording: bool, closed: bool
+) -> TrialResult:
+    """`result`, made exit 8 (bad data file) when the robot stopped as asked but the trial file
+    being recorded was not closed (`closed`: the recorder said so): its summary then says exit 8
+    from the stop line on, not 'completed (exit 0)'."""
+    if recording and not closed and result.exit_code is ExitCode.OK:
+        return dataclasses.replace(result, exit_code=ExitCode.DATA)
+    return result
 
 
 def _run_trial(
