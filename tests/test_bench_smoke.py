@@ -84,3 +84,32 @@ def test_bench_prints_one_json_object(name: str) -> None:
         assert report["mocap_dropped"] == 0 and report["throughput_dropped"] == 0, report
     if name == "gait":
         assert report["max_abs_diff_rad"] < 1e-9, "the vectorised tick and the loop agree"
+
+
+@pytest.mark.parametrize(
+    ("name", "flags", "says"),
+    [
+        ("gait", ["--batches", "0"], "argument --batches: 0 must be at least 1"),
+        ("gait", ["--duty", "1"], "argument --duty: 1 must be strictly between 0 and 1"),
+        ("gait", ["--gait", "nosuch"], "error: unknown gait 'nosuch'"),
+        ("bus", ["--baud", "0"], "argument --baud: invalid choice: 0"),
+        ("loop", ["--rates", ","], "--rates: give at least one rate in Hz"),
+        ("record", ["--duration", "inf"], "argument --duration: inf must be a finite number > 0"),
+        ("analyze", ["--modules", "3"], "argument --modules: 3 is outside 4..8"),
+        ("model", ["--naive-gaits", "0"], "argument --naive-gaits: 0 must be at least 1"),
+        ("host_noise", ["--seconds", "0.001"], "--seconds must be at least 0.1"),
+    ],
+)
+def test_a_bad_benchmark_flag_is_one_line_and_exit_2(
+    name: str, flags: list[str], says: str
+) -> None:
+    """audit19_tools 4: each was a traceback (exit 1), some after minutes of setup."""
+    proc = subprocess.run(
+        [sys.executable, str(BENCH / f"{name}.py"), *flags],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert says in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stdout == ""

@@ -300,7 +300,7 @@ def test_damage_to_a_chunk_header_or_its_index_loses_at_most_that_chunk(
         data[index : index + 8] = struct.pack("<Q", at + victim.chunk_length)
     else:
         data[at + 8] ^= 0x10
-        data[index + 8 : index + 16] = struct.pack("<Q", 10**7)
+        data[index + 8 : index + 16] = struct.pack("<Q", 10**15)  # not even read
     broken = tmp_path / "broken.mcap"
     broken.write_bytes(bytes(data))
     report = recover_trial(broken, tmp_path / "fixed.mcap")

@@ -374,9 +374,11 @@ def _indexed_chunk(stream: Any, offset: int, length: int) -> Chunk | None:
     """The chunk at `offset` read by the `length` its chunk index gives, with its opcode and
     length field written from the index (they may be what was damaged); None if the bytes there
     do not make a chunk record. Its CRC is still to be checked."""
+    if length < RECORD_PREFIX_BYTES or offset + length > os.fstat(stream.fileno()).st_size:
+        return None  # a damaged index length (reading 10^15 bytes would not even be tried)
     stream.seek(offset)
     data = bytearray(stream.read(length))
-    if len(data) != length or length < RECORD_PREFIX_BYTES:
+    if len(data) != length:
         return None
     data[0] = Opcode.CHUNK
     data[1:RECORD_PREFIX_BYTES] = (length - RECORD_PREFIX_BYTES).to_bytes(8, "little")
