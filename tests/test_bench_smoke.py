@@ -89,14 +89,14 @@ def test_bench_prints_one_json_object(name: str) -> None:
 @pytest.mark.parametrize(
     ("name", "flags", "says"),
     [
-        ("gait", ["--batches", "0"], "argument --batches: 0 must be at least 1"),
+        ("gait", ["--batches", "0"], "argument --batches: expected a whole number >= 1"),
         ("gait", ["--duty", "1"], "argument --duty: 1 must be strictly between 0 and 1"),
         ("gait", ["--gait", "nosuch"], "error: unknown gait 'nosuch'"),
         ("bus", ["--baud", "0"], "argument --baud: invalid choice: 0"),
         ("loop", ["--rates", ","], "--rates: give at least one rate in Hz"),
-        ("record", ["--duration", "inf"], "argument --duration: inf must be a finite number > 0"),
+        ("record", ["--duration", "inf"], "argument --duration: expected a finite number > 0"),
         ("analyze", ["--modules", "3"], "argument --modules: 3 is outside 4..8"),
-        ("model", ["--naive-gaits", "0"], "argument --naive-gaits: 0 must be at least 1"),
+        ("model", ["--naive-gaits", "0"], "argument --naive-gaits: expected a whole number >= 1"),
         ("host_noise", ["--seconds", "0.001"], "--seconds must be at least 0.1"),
     ],
 )

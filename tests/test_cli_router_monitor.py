@@ -273,7 +273,9 @@ def test_monitor_bad_flags() -> None:
     assert proc.returncode == 2 and "_positive_int" not in proc.stderr
     assert "argument --count: expected a whole number >= 1" in proc.stderr, proc.stderr
     proc = run_robotctl("monitor", "--duration", "soon")
-    assert proc.returncode == 2 and "argument --duration: expected seconds > 0" in proc.stderr
+    assert (
+        proc.returncode == 2 and "argument --duration: expected a finite number > 0" in proc.stderr
+    )
     proc = run_robotctl("router", "--auth", "")
     assert proc.returncode == 3 and "--auth '': empty file name" in proc.stderr, proc.stderr
 

@@ -15,6 +15,7 @@ from typing import TextIO
 
 import zenoh
 
+from robot_ctl.cli.argtypes import positive_float, positive_int
 from robot_ctl.cli.signals import stop_signals
 from robot_ctl.errors import DataError, UsageError
 from robot_ctl.telemetry import keys
@@ -39,26 +40,6 @@ _CLEAR_BELOW = "\x1b[J"  # clear to the end of the screen
 _CLEAR_SCREEN = "\x1b[2J"  # once, before the first view
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1 (e.g. 100), got {text!r}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"expected seconds > 0 (e.g. 10 or 2.5), got {text!r}")
-    return value
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `robotctl monitor` to `subparsers`."""
     parser = subparsers.add_parser(
@@ -79,13 +60,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--count",
-        type=_positive_int,
+        type=positive_int,
         metavar="N",
         help="exit after N data messages (liveliness lines are not counted)",
     )
-    parser.add_argument(
-        "--duration", type=_positive_float, metavar="S", help="exit after S seconds"
-    )
+    parser.add_argument("--duration", type=positive_float, metavar="S", help="exit after S seconds")
     zsession.add_zenoh_flags(parser)
     parser.set_defaults(func=run_monitor)
 

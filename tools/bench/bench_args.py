@@ -5,37 +5,17 @@ fix, and SIGTERM or Ctrl-C still stops the emulator processes a benchmark starte
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 import sys
 from collections.abc import Callable
 from types import FrameType
 
+from robot_ctl.cli.argtypes import positive_float, positive_int
 from robot_ctl.errors import RobotCtlError
 
+__all__ = ["int_in", "open_fraction", "positive_float", "positive_int", "run"]
+
 INTERRUPTED = 130
-
-
-def positive_int(text: str) -> int:
-    """An argparse type: an integer ≥ 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
-    return value
-
-
-def positive_float(text: str) -> float:
-    """An argparse type: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text} must be a finite number > 0")
-    return value
 
 
 def int_in(low: int, high: int) -> Callable[[str], int]:
