@@ -124,7 +124,12 @@ def test_a_damaged_chunk_part_way_says_how_much_was_replayed_before_it(
         chunks = list(make_reader(stream).get_summary().chunk_indexes)
     victim = chunks[len(chunks) // 2]
     data = bytearray(trial.read_bytes())
-    data[victim.chunk_start_offset + victim.chunk_length - 40] ^= 0xFF
+    # The LZ4 frame's magic, after the chunk's opcode, length, times, size, CRC, "lz4" and the
+    # records' length (1+8+8+8+8+4+4+3+8 bytes): a flipped byte inside the compressed data may
+    # decompress to other bytes without an error.
+    frame = victim.chunk_start_offset + 52
+    assert data[frame : frame + 4] == b"\x04\x22\x4d\x18", data[frame : frame + 4]
+    data[frame : frame + 4] = b"\0\0\0\0"
     trial.write_bytes(bytes(data))
     with pytest.raises(DataError, match="has a corrupt chunk") as err:
         replay_trial(trial, replayer, rate=None)
