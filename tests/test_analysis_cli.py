@@ -179,3 +179,28 @@ def test_a_step_length_from_one_cycle_shows_no_spread(tmp_path: Path, capsys) ->
     assert main(["analyze", str(trial), "--no-plots", "--out", str(tmp_path / "out")]) == 0
     (line,) = [s for s in capsys.readouterr().out.splitlines() if "step length" in s]
     assert "step length +45.43 cm/cycle" in line and "±" not in line, line
+
+
+def test_the_table_says_which_trial_files_recover_rebuilt(tmp_path: Path, capsys) -> None:
+    """A batch of trials mixed recovered files in among recorded ones without a word."""
+    from robot_ctl.record.recover import recover_trial
+
+    whole = tmp_path / "src" / "whole.mcap"
+    whole.parent.mkdir()
+    write_synthetic_trial(whole, SyntheticSpec(gait="body60", cycles=4.0))
+    trials = tmp_path / "trials"
+    trials.mkdir()
+    recover_trial(whole, trials / "copied.mcap")  # from a complete file
+    cut = tmp_path / "src" / "cut.mcap"
+    cut.write_bytes(whole.read_bytes()[: int(whole.stat().st_size * 0.8)])
+    recover_trial(cut, trials / "cut.mcap")
+    (trials / "recorded.mcap").write_bytes(whole.read_bytes())
+    out_csv = tmp_path / "table.csv"
+    assert main(["analyze", str(trials / "*.mcap"), "--table", "--csv", str(out_csv)]) == 0
+    text = capsys.readouterr().out
+    with open(out_csv, newline="") as stream:
+        states = {r["trial"]: r["recording"] for r in csv.DictReader(stream)}
+    assert states == {"copied": "recovered", "cut": "recovered, cut", "recorded": "complete"}
+    assert any(line.startswith("copied * ") for line in text.splitlines()), text
+    assert any(line.startswith("recorded ") for line in text.splitlines()), text
+    assert "* file rebuilt by robotctl recover: copied (recovered), cut (recovered, cut)" in text

@@ -60,12 +60,15 @@ COLUMNS = (
     "excluded_cycles",
     "excluded_stance_intervals",
     "excluded_mocap_frames",
+    "recording",
     "notes",
     "error",
 )
 """The CSV's columns (README, "Analysis of trials"): amplitudes in deg, step in cm and BL per
 cycle, slip as in the single-trial report; `excluded_*` count cycles (partial and invalid, not
-the transient), stance intervals and mocap frames left out; `notes` joins the report's notes."""
+the transient), stance intervals and mocap frames left out; `recording` is "complete", or
+"recovered" / "recovered, cut" for a file `robotctl recover` rebuilt (whole, or from a recording
+a crash cut); `notes` joins the report's notes."""
 MODEL_GRID_STEP_DEG = 5.0
 DEG_DIGITS = 6  # gait amplitudes in the rows: 60, not 59.99999999999999 from rad → deg
 CSV_SIGNIFICANT = 10  # significant digits of the numbers in the CSV
@@ -122,9 +125,23 @@ def trial_row(analysis: TrialAnalysis, label: str | None = None) -> dict[str, ob
             for e in analysis.excluded
             if str(e["what"]).startswith("mocap frames")
         ),
+        "recording": _recording(analysis),
         "notes": " | ".join(analysis.notes),
         "error": "",
     }
+
+
+def _rebuilt(row: dict[str, object]) -> bool:
+    """True for the row of a trial file `robotctl recover` rebuilt."""
+    return row.get("recording") not in (None, "", "complete")
+
+
+def _recording(analysis: TrialAnalysis) -> str:
+    """How much of the recording the trial file holds (the `recording` column)."""
+    trial = analysis.trial
+    if not trial.recovered:
+        return "complete"
+    return "recovered, cut" if trial.cut_by_crash else "recovered"
 
 
 def _excluded(analysis: TrialAnalysis, kinds: tuple[str, ...]) -> int:
@@ -166,7 +183,7 @@ def _cell(value: object, digits: int = 3) -> str:
 def format_table(rows: Sequence[dict[str, object]]) -> str:
     """Aligned text table: trial, gait, n, Θ_body, Θ_leg, ξ, surface, step ± std (cm, BL),
     model step (BL), fore–aft index and lateral fraction measured / model (over the measured
-    feet); errors at the end."""
+    feet); a recovered file's trial marked `*` and named below; errors at the end."""
     header = (
         "trial",
         "gait",
@@ -187,9 +204,10 @@ def format_table(rows: Sequence[dict[str, object]]) -> str:
     for r in rows:
         if r.get("error"):
             continue
+        mark = " *" if _rebuilt(r) else ""
         lines.append(
             (
-                str(r["trial"]),
+                str(r["trial"]) + mark,
                 str(r["gait"]),
                 str(r["n_modules"]),
                 _cell(r["body_deg"], 0),
@@ -210,6 +228,14 @@ def format_table(rows: Sequence[dict[str, object]]) -> str:
         "  ".join(cell.ljust(w) for cell, w in zip(line, widths, strict=True)).rstrip()
         for line in lines
     ]
+    marked = [
+        r for r in rows if not r.get("error") and r.get("recording") not in (None, "complete")
+    ]
+    if marked:
+        text.append(
+            "* file rebuilt by robotctl recover: "
+            + ", ".join(f"{r['trial']} ({r['recording']})" for r in marked)
+        )
     for r in rows:
         if r.get("error"):
             text.append(f"{r['trial']}: not analysed: {r['error']}")
