@@ -587,8 +587,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         "summary": out_dir / "optimum.json",
     }
     geometry = _geometry(args, ns[0])
-    made = _missing_directories(out_dir)
-    _prepare_out_dir(out_dir, files.values())
+    made = _prepare_out_dir(out_dir, files.values())
     bar = _ProgressBar(sys.stderr) if sys.stderr.isatty() else None
     start = time.perf_counter()
     try:
@@ -643,15 +642,17 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _prepare_out_dir(out_dir: Path, targets: Iterable[Path]) -> None:
-    """Create --out and refuse, before the sweep runs, targets that cannot be files."""
-    make_output_dir(out_dir, "--out")
+def _prepare_out_dir(out_dir: Path, targets: Iterable[Path]) -> list[Path]:
+    """Create --out and refuse, before the sweep runs, targets that cannot be files; returns the
+    directories it created, deepest first."""
+    made = make_output_dir(out_dir, "--out")
     for target in targets:
         if target.is_dir():
             raise UsageError(
                 f"--out: cannot write {target}: it is a directory",
                 f"remove or rename {target}, or pass another --out directory",
             )
+    return made
 
 
 def _write_output(path: Path, write: Callable[[Path], object]) -> None:
@@ -666,15 +667,6 @@ def _write_output(path: Path, write: Callable[[Path], object]) -> None:
             f"free disk space or fix the permissions of {path.parent}, remove anything in the "
             "way, or pass another --out directory",
         ) from None
-
-
-def _missing_directories(path: Path) -> list[Path]:
-    """`path` and those of its parents that do not exist yet, deepest first."""
-    missing: list[Path] = []
-    while not path.exists() and path != path.parent:
-        missing.append(path)
-        path = path.parent
-    return missing
 
 
 class _ProgressBar:
