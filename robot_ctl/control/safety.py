@@ -162,6 +162,12 @@ DISTANT_CHECKS = (
 """The contacts `distant_clearances` checks (axis 2): (part of module i, part of module j)."""
 
 
+def _part_widths(robot: RobotConfig) -> npt.NDArray[np.float64]:
+    """The widths (m) of a module's body, left leg and right leg (index BODY, LEFT_LEG, ...)."""
+    g = robot.geometry
+    return np.array([g.body_width_m, g.leg_width_m, g.leg_width_m])
+
+
 def distant_pairs(n_modules: int) -> list[tuple[int, int]]:
     """The module pairs (i, j), 1-based, i < j, two or more modules apart."""
     return [(i + 1, j + 1) for i, j in modules_two_apart(n_modules)]
@@ -192,7 +198,7 @@ def distant_clearances(
     left = g.leg_length_m * _leg_direction(axes, theta)
     starts = np.stack([body_start, hips, hips], axis=-2)
     spans = np.stack([body_span, left, -left], axis=-2)
-    radius = np.array([g.body_width_m, g.leg_width_m, g.leg_width_m]) / 2
+    radius = _part_widths(robot) / 2
 
     pairs = np.array(modules_two_apart(theta.shape[-1]), dtype=np.intp).reshape(-1, 2)
     parts = np.array(DISTANT_CHECKS, dtype=np.intp)
@@ -399,15 +405,12 @@ def _closest_approach(
     far = distant_clearances(robot, body, retract)
     if far.size and far.min() < worst[0]:
         k, pair, check = np.unravel_index(int(np.argmin(far)), far.shape)
-        parts = DISTANT_CHECKS[check]
-        g = robot.geometry
-        widths = [g.body_width_m if part == BODY else g.leg_width_m for part in parts]
         pairs = distant_pairs(robot.n_modules)
         return (
             float(far[k, pair, check]),
             distant_check_name(pairs[pair], int(check)),
             int(k),
-            sum(widths) / 2,
+            float(_part_widths(robot)[list(DISTANT_CHECKS[check])].sum()) / 2,
             worst[0],
         )
     return worst
