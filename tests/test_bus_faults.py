@@ -9,9 +9,11 @@ exception, the baud rates `setBaudRate` refuses, a receive loop that never ends 
 
 from __future__ import annotations
 
+import errno
 import os
 import pty
 import signal
+import termios
 import threading
 import time
 import tty
@@ -274,6 +276,31 @@ def test_an_exception_mid_exchange_does_not_leave_the_port_busy(
     finally:
         signal.signal(signal.SIGUSR1, previous)
     time.sleep(0.02)  # let the late reply land; the next request flushes it
+    bus.set_torque(IDS, False)
+    assert_bus_works(bus)
+
+
+def test_a_signal_during_the_goal_write_drain_is_not_a_vanished_port(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    """tcdrain after a goal SYNC_WRITE cut short by a signal (EINTR: Ctrl-C or SIGTERM whose
+    handler asked for the safe stop) is waited out again; taken for a vanished port, the trial
+    would skip the ramp and torque off. A pty's tcdrain returns at once, so the interrupted
+    drain of a real adapter is stood in for by a flush that is interrupted once."""
+    ser = bus._port.ser
+    real_flush = ser.flush
+    calls = []
+
+    def interrupted_once() -> None:
+        calls.append(1)
+        if len(calls) == 1:
+            raise termios.error(errno.EINTR, "Interrupted system call")
+        real_flush()
+
+    ser.flush = interrupted_once
+    bus.write_goals(list(IDS), [600, 610, 620])
+    assert len(calls) == 2
+    assert [bus.read(i, "goal_position") for i in IDS] == [600, 610, 620]
     bus.set_torque(IDS, False)
     assert_bus_works(bus)
 

@@ -34,6 +34,7 @@ Not thread-safe by design of the SDK; a lock serialises callers so a packet is n
 
 from __future__ import annotations
 
+import errno
 import operator
 import os
 import select
@@ -80,6 +81,23 @@ except ImportError:  # pragma: no cover - Windows
     _TERMIOS_ERRORS = ()
 
 _PORT_ERRORS: tuple[type[BaseException], ...] = (OSError, serial.SerialException, *_TERMIOS_ERRORS)
+
+
+def _drain(ser: serial.Serial) -> None:
+    """Wait until the OS has sent what was written (tcdrain), again when a signal cut it short.
+
+    pyserial retries its reads and writes on EINTR but `flush` does not: a Ctrl-C or SIGTERM
+    whose handler returned (the trial's, which asks for the safe stop) would surface as a
+    termios error, taken for a vanished port: no ramp, no torque off.
+    """
+    while True:
+        try:
+            ser.flush()
+            return
+        except _TERMIOS_ERRORS as err:
+            if not err.args or err.args[0] != errno.EINTR:
+                raise
+
 
 SUPPORTED_BAUD_RATES: tuple[int, ...] = tuple(sorted(BAUD_RATES.values(), reverse=True))
 """Baud rates an AX-12A can be set to (its Baud Rate register), in bits per second."""
@@ -501,7 +519,7 @@ class DynamixelBus(ServoBus):
                 self._port, GOAL_POSITION_ADDRESS, data_length, param, len(param)
             )
             if result == sdk_def.COMM_SUCCESS and self.drain_writes:
-                self._port.ser.flush()
+                _drain(self._port.ser)
         self._raise_for(result, BROADCAST_ID, "sync write goals")
 
     def _checked_goals(
