@@ -26,6 +26,7 @@ from robot_ctl.hal.control_table import CONTROL_TABLE
 from robot_ctl.hal.dynamixel_bus import DynamixelBus
 from robot_ctl.hal.errors import BusError, BusTimeout, ServoAlarm, ServoShutDown
 from robot_ctl.hal.units import ticks_to_rad
+from robot_ctl.sidecar.link import SidecarGone
 from sim_backend.faults import FaultInjector
 from sim_backend.loopback import LoopbackBus
 from sim_backend.servo_model import AX12AServo
@@ -454,6 +455,32 @@ def test_one_silent_servo_stops_the_trial_naming_it(u2d2: VirtualU2D2) -> None:
     assert sink.events("stop")[-1]["detail"]["torque_off"] is False
 
 
+def test_a_trial_that_ended_well_but_could_not_switch_a_servo_off_exits_with_the_fault(
+    u2d2: VirtualU2D2,
+) -> None:
+    """Exit 0 means the robot is at rest and off: a servo that stops answering during the ramp
+    to rest of a completed trial makes it a bus fault (5), named with the torque warning."""
+    victim = ROBOT.all_servo_ids()[2]
+    collected = Collector()
+
+    def sink(kind: str, payload: bytes, t_ns: int) -> None:
+        collected(kind, payload, t_ns)
+        if kind == "cmd" and b'"mode":"ramp_out"' in payload:
+            u2d2.faults.drop_replies(count=100_000, servo_id=victim)
+
+    with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
+        result = TrialRunner(bus, plan(cycles=0.3), sink).run()
+        u2d2.faults.clear()
+        torque = torque_states(bus)
+    assert result.exit_code is ExitCode.BUS, result.summary_lines()
+    assert result.reason.startswith("completed, then "), result.reason
+    assert result.torque_warning is not None and f"[{victim}]" in result.torque_warning
+    assert all(torque[i] == 0 for i in ROBOT.all_servo_ids() if i != victim), torque
+    stop = collected.events("stop")[-1]
+    assert stop["detail"]["exit_code"] == int(ExitCode.BUS), stop
+    assert stop["detail"]["torque_off"] is False
+
+
 def test_a_joint_outside_its_limits_is_refused_before_torque_on() -> None:
     ids = ROBOT.all_servo_ids()
     retract = ROBOT.modules[1].retract
@@ -653,16 +680,42 @@ def test_an_unexpected_error_mid_gait_still_ramps_to_rest_and_switches_torque_of
     sink = Collector()
     bus = FailsMidGait(ids=ROBOT.all_servo_ids())
     with bus:
-        with pytest.raises(ZeroDivisionError):
+        with pytest.raises(ZeroDivisionError) as caught:
             TrialRunner(bus, plan(cycles=2.0), sink).run()
         torque = torque_states(bus)
     assert not any(torque.values())
+    # The traceback the user sees ends with the state of the robot.
+    assert caught.value.__notes__ == [
+        "robotctl: the robot was ramped to rest and its torque switched off"
+    ]
     modes = [c["mode"] for c in sink.of("cmd")]
     assert "gait" in modes and modes[-1] == "ramp_out"
     np.testing.assert_allclose(sink.of("cmd")[-1]["goal_rad"], 0.0, atol=1e-9)
     stop = sink.events("stop")[-1]
     assert stop["detail"]["exit_code"] == int(ExitCode.INTERNAL)
     assert "ZeroDivisionError" in stop["reason"] and stop["detail"]["torque_off"]
+
+
+class StopEventUndeliverable(Collector):
+    """A recording process that died after the ramp to rest: the stop event cannot go out."""
+
+    def __call__(self, kind: str, payload: bytes, t_ns: int) -> None:
+        if kind == "event" and b'"kind":"stop"' in payload:
+            raise SidecarGone("the telemetry/recording process ended", "see its error above")
+        super().__call__(kind, payload, t_ns)
+
+
+def test_a_stop_event_that_cannot_be_delivered_still_returns_the_result() -> None:
+    """The summary (with any torque warning) reaches the user though the last event did not;
+    that the recording is unfinished is the recording process's to report."""
+    sink = StopEventUndeliverable()
+    bus = LoopbackBus(ids=ROBOT.all_servo_ids())
+    with bus:
+        result = TrialRunner(bus, plan(cycles=0.3), sink).run()
+        torque = torque_states(bus)
+    assert result.exit_code is ExitCode.OK and result.reason == "completed", result.reason
+    assert not any(torque.values()) and sink.of("cmd")[-1]["mode"] == "ramp_out"
+    assert not sink.events("stop")
 
 
 class CmdSinkBreaksFor(Collector):

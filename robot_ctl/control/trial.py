@@ -365,7 +365,13 @@ class TrialRunner:
             kind = "fault" if code is not ExitCode.ALARM else "alarm"
             self._event_best_effort(kind, reason, detail)
         asked_before = self._stop_request
-        torque_warning = self._safe_stop() if bus_alive else self._torque_unknown()
+        stop_fault: _Stop | None = None
+        if bus_alive:
+            torque_warning, stop_fault = self._safe_stop()
+        else:
+            torque_warning = self._torque_unknown()
+        if code is ExitCode.OK and stop_fault is not None:  # ended well, stopped badly
+            code, reason = stop_fault.code, f"{reason}, then {stop_fault.reason}"
         if asked_before is None and self._stop_request is not None:
             reason += f" ({self._stop_request} during the ramp to rest: " + (
                 "the rest of the ramp was skipped at the second)"
@@ -389,7 +395,7 @@ class TrialRunner:
             final_positions_rad=self._commanded,
             torque_warning=torque_warning,
         )
-        self._event(
+        self._event_best_effort(  # the robot is stopped: a dead sink must not lose the result
             "stop",
             reason,
             {
@@ -401,6 +407,11 @@ class TrialRunner:
             },
         )
         if unexpected is not None:
+            unexpected.add_note(
+                f"robotctl: {torque_warning}"
+                if torque_warning is not None
+                else "robotctl: the robot was ramped to rest and its torque switched off"
+            )
             raise unexpected
         return result
 
@@ -721,13 +732,22 @@ class TrialRunner:
 
     # -- the safe stop ----------------------------------------------------------------
 
-    def _safe_stop(self) -> str | None:
+    def _safe_stop(self) -> tuple[str | None, _Stop | None]:
         """Ramp to rest and torque off every servo, past servos that fail or are in alarm.
 
-        Returns None when all is as planned, else the warning for the user: which servos may
-        still hold torque, and what to do.
+        Returns the warning for the user (None when all is as planned: which servos may still
+        hold torque, and what to do) and the first fault met on the way (None if none), whose
+        exit code a trial that had ended normally takes.
         """
         self._stopping = True
+        fault: _Stop | None = None
+
+        def met(code: ExitCode, what: str, detail: dict[str, object]) -> None:
+            nonlocal fault
+            self._event_best_effort("fault", what, detail)
+            if fault is None:
+                fault = _Stop(code, what, detail)
+
         # Nothing moved yet (a stop as torque came on): switch off where it stands, no ramp.
         for _attempt in range(2):  # a sink failing mid-ramp stops delivering: ramp on without it
             start = self._commanded if self._moved else None  # where the last try left off
@@ -736,32 +756,32 @@ class TrialRunner:
                     self._ramp(start, self.jointmap.rest_pose(), "ramp_out")
                 break
             except _Stop as stop:
-                self._event_best_effort("fault", f"during ramp to rest: {stop.reason}", stop.detail)
+                met(stop.code, f"during ramp to rest: {stop.reason}", stop.detail)
                 break
             except BusError as err:
-                self._event_best_effort("fault", f"during ramp to rest: {err.message}", {})
+                met(err.exit_code, f"during ramp to rest: {err.message}", {"fix": err.fix})
                 break
             except RobotCtlError as err:
-                fix: dict[str, object] = {"fix": err.fix}
-                self._event_best_effort("fault", f"during ramp to rest: {err.message}", fix)
+                met(err.exit_code, f"during ramp to rest: {err.message}", {"fix": err.fix})
             except Exception as err:  # a bug that fires again: give up the ramp, not torque off
                 reason = f"during ramp to rest: internal error: {type(err).__name__}: {err}"
-                self._event_best_effort("fault", reason, {})
+                met(ExitCode.INTERNAL, reason, {})
                 break
         if not self.plan.torque_off_at_end:
-            return None
+            return None, fault
         try:
             self.bus.set_torque(self.ids, False)
         except TorqueFailed as err:
-            self._event_best_effort("fault", f"torque off failed: {err.message}", {"fix": err.fix})
-            return (
+            met(err.exit_code, f"torque off failed: {err.message}", {"fix": err.fix})
+            warning = (
                 f"torque may still be ON on servo(s) {sorted(err.failed)}: {err.fix} "
                 "(every other servo is off)"
             )
+            return warning, fault
         except BusError as err:
-            self._event_best_effort("fault", f"torque off failed: {err.message}", {"fix": err.fix})
-            return self._torque_unknown()
-        return None
+            met(err.exit_code, f"torque off failed: {err.message}", {"fix": err.fix})
+            return self._torque_unknown(), fault
+        return None, fault
 
     def _torque_unknown(self) -> str | None:
         """The warning when the bus is gone before torque could be turned off."""

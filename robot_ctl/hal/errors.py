@@ -140,7 +140,10 @@ class TorqueFailed(BusError):
         self.enabled = enabled
         self.failed = dict(failed)
         state = "on" if enabled else "off"
-        each = "; ".join(f"servo {i}: {err.message}" for i, err in sorted(failed.items()))
+        each = "; ".join(
+            err.message if err.message.startswith(f"servo {i}:") else f"servo {i}: {err.message}"
+            for i, err in sorted(failed.items())
+        )
         super().__init__(
             f"torque could not be turned {state} on servo(s) {sorted(failed)} ({each})",
             fix=(
