@@ -151,6 +151,39 @@ def test_a_sidecar_that_falls_too_far_behind_stops_the_trial(tmp_path: Path) -> 
         link.close()
 
 
+SLOW_RECORDER = """
+from robot_ctl.record import writer
+_init = writer.TrialRecorder.__init__
+def _small_queue(self, *args, **kwargs):
+    kwargs["queue_size"] = 2
+    _init(self, *args, **kwargs)
+writer.TrialRecorder.__init__ = _small_queue
+"""
+
+
+def test_a_recorder_that_falls_behind_ends_its_file_with_the_reason(tmp_path, monkeypatch) -> None:
+    """A disk too slow for the trial (stood in for by a two-message recorder queue in the child,
+    through its sitecustomize): the trial stops with exit 8, and the file it closes says that
+    the trial did not end normally; it had read as a complete trial."""
+    from robot_ctl.record.info import trial_info
+
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(SLOW_RECORDER)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]))
+    path = tmp_path / "t.mcap"
+    link = SidecarLink(record_spec(path)).start()
+    start = messages.encode("event", {"kind": "start", "reason": "trial start", "detail": {}}, 1)
+    link.send("event", start, 1)
+    with pytest.raises(SidecarGone, match="fell behind") as err:
+        for k in range(200_000):
+            link.send("cmd", cmd(k, pad=200), 1000 + k)
+    assert err.value.exit_code is ExitCode.DATA
+    link.close()
+    info = trial_info(path)
+    assert info["abort"] is not None and "fell behind" in info["abort"]["reason"], info
+
+
 def test_ctrl_c_does_not_stop_the_sidecar_the_end_of_the_stream_does(tmp_path: Path) -> None:
     path = tmp_path / "t.mcap"
     with SidecarLink(record_spec(path)) as link:

@@ -165,7 +165,10 @@ def _serve(status: StatusPipe) -> int:
             if publish is not None:
                 publish(kind, payload)
             if log is not None and not log(kind, payload, t_ns):
-                raise _recording_failed(recorder)
+                failure = _recording_failed(recorder)
+                # The file ends here: say so in it, or it reads as a trial that ended normally.
+                _record_abort(failure.message, end, reader.pending_bytes, publish, recorder)
+                raise failure
         reason = end.abort_reason
         if reason is not None:
             _record_abort(reason, end, reader.pending_bytes, publish, recorder)
