@@ -22,6 +22,7 @@ from robot_ctl.control import trial as trial_module
 from robot_ctl.control.trial import StartInterrupted, TrialPlan, TrialRunner
 from robot_ctl.errors import ConfigError, ExitCode, UnsafeGaitError
 from robot_ctl.gait import parse_gait
+from robot_ctl.hal.bus import ReadResult
 from robot_ctl.hal.control_table import CONTROL_TABLE
 from robot_ctl.hal.dynamixel_bus import DynamixelBus
 from robot_ctl.hal.errors import BusError, BusTimeout, ServoAlarm, ServoShutDown
@@ -311,6 +312,29 @@ def test_at_1000_hz_the_servos_are_still_read_back_and_an_alarm_stops_the_trial(
     assert f"servo {victim}" in sink.events("alarm")[0]["reason"]
     assert result.forced_reads > 0 and sink.of("state"), "no readback at 1 kHz"
     assert any("one servo was read every 100 ms" in line for line in result.summary_lines())
+
+
+class NoTimeForOneRead(LoopbackBus):
+    """A bus whose every tick leaves some budget, but less than one servo read takes (the real
+    driver then reads none: `--hz 500` behind a 1 ms FTDI timer)."""
+
+    def read_states(self, ids, budget_s=None):  # type: ignore[no-untyped-def]
+        if budget_s is not None:
+            return ReadResult(skipped=list(ids))
+        return super().read_states(ids)
+
+
+def test_ticks_too_short_for_one_read_still_read_a_servo_every_100_ms() -> None:
+    """The 100 ms forced read once counted from the last attempt, not the last servo reached:
+    with a positive budget too short for any read, no servo was read and an alarm went unseen."""
+    victim = ROBOT.all_servo_ids()[3]
+    bus = NoTimeForOneRead(ids=ROBOT.all_servo_ids())
+    with bus:
+        sink, out = overload_mid_trial(bus, bus.faults, plan(cycles=6.0), victim, 20)
+    result = out["result"]
+    assert result.exit_code is ExitCode.ALARM, result.summary_lines()
+    assert f"servo {victim}" in sink.events("alarm")[0]["reason"]
+    assert result.forced_reads > 0
 
 
 def test_overload_alarm_stops_with_alarm_exit_code(u2d2: VirtualU2D2) -> None:

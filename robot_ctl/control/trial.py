@@ -653,19 +653,23 @@ class TrialRunner:
         budget_ns = next_deadline - now_ns - READBACK_MARGIN_NS
         n = len(self.ids)
         order = self.ids[self._readback_next :] + self.ids[: self._readback_next]
-        if budget_ns <= 0:
-            if not self._last_read_ns:
-                self._last_read_ns = now_ns  # the gap counts from the first tick
-            if now_ns - self._last_read_ns < READBACK_MAX_GAP_NS:
-                return
+        if not self._last_read_ns:
+            self._last_read_ns = now_ns  # the gap counts from the first tick
+        budget_s: float | None
+        if now_ns - self._last_read_ns >= READBACK_MAX_GAP_NS:
+            # No servo reached for that long, whether the ticks left no time at all or too
+            # little for one read: one servo, whatever the tick's budget.
             self.forced_reads += 1
-            order, budget_s = order[:1], None  # one servo, whatever the tick's budget
+            order, budget_s = order[:1], None
+        elif budget_ns <= 0:
+            return
         else:
             budget_s = budget_ns / 1e9
-        self._last_read_ns = now_ns
         with sched.stage("read"):
             result = self.bus.read_states(order, budget_s=budget_s)
         reached = len(result.states) + len(result.failed)
+        if reached:
+            self._last_read_ns = now_ns
         self._readback_next = (self._readback_next + max(reached, 1)) % n
         if result.failed:
             self.bus_failures += len(result.failed)
