@@ -87,7 +87,8 @@ class FaultInjector:
     ) -> None:
         """Damage the next `count` instructions addressed to `servo_id` (any servo when None),
         of one instruction code when given (e.g. WRITE), on the way, as a noisy cable does: the
-        servo finds their checksum wrong."""
+        servo finds their checksum wrong. A damaged broadcast (a SYNC_WRITE; `servo_id` None or
+        254) is dropped by every servo, without a reply."""
         _check_count(count)
         with self._lock:
             self._damaged.append(_Counted(count, servo_id, instruction=instruction))

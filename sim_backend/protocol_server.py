@@ -188,6 +188,10 @@ class Protocol1Server:
     def _handle_broadcast(self, packet: InstructionPacket) -> None:
         if not packet.checksum_ok:
             return
+        if self.faults is not None and self.faults.instruction_damaged(
+            packet.id, packet.instruction
+        ):
+            return  # every servo finds the checksum wrong, and none replies to a broadcast
         code, params = packet.instruction, packet.params
         targets = [s for s in self.servos if self.listening(s)]
         if code == Instruction.SYNC_WRITE:

@@ -645,6 +645,26 @@ def test_a_joint_moved_by_hand_does_not_snap_back_when_torque_comes_on() -> None
     assert all(g is not None and abs(g - 480) <= 1 for g in goals.values()), goals
 
 
+def test_a_damaged_goal_write_before_torque_on_is_caught_and_sent_again() -> None:
+    """The goal := present SYNC_WRITE gets no reply: damaged on the cable, every servo drops it
+    unseen. Each goal is read back before torque on, so no joint snaps back."""
+    from dynamixel_sdk.robotis_def import INST_SYNC_WRITE
+
+    servos = {
+        i: GoalAtTorqueOn(i, present_position=480, goal_position=600) for i in ROBOT.all_servo_ids()
+    }
+    faults = FaultInjector()
+    with (
+        VirtualU2D2(servos=servos, faults=faults) as u2d2,
+        DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus,
+    ):
+        faults.damage_instructions(count=1, instruction=INST_SYNC_WRITE)
+        result = TrialRunner(bus, plan(cycles=0.1), Collector()).run()
+    assert result.exit_code is ExitCode.OK, result.summary_lines()
+    goals = {i: s.goal_at_torque_on for i, s in servos.items()}
+    assert all(g is not None and abs(g - 480) <= 1 for g in goals.values()), goals
+
+
 def test_force_never_runs_without_a_servo() -> None:
     present = ROBOT.all_servo_ids()[:-1]
     with LoopbackBus(ids=present) as bus:

@@ -323,9 +323,7 @@ class TrialRunner:
         if problems and self.on_warning is not None:  # --force: say what it ran past
             self.on_warning("--force runs past: " + "; ".join(problems))
         present = self._preflight()
-        # Goal := present before torque on: an AX-12A keeps its last goal, so a joint moved by
-        # hand while limp would otherwise snap back at full speed. Torque is still off here.
-        self.bus.write_goals(self.ids, self.jointmap.to_ticks(present).tolist())
+        self._hold_where_they_are(present)
         self._commanded = present
         if self._stop_request is not None:  # asked during the checks: never switch on
             raise StartInterrupted(
@@ -435,6 +433,20 @@ class TrialRunner:
             "n_modules": p.robot.n_modules,
             "forced_past": problems,
         }
+
+    def _hold_where_they_are(self, present: npt.NDArray[np.float64]) -> None:
+        """Goal := present angle (rad, servo order) on every servo, confirmed, before torque on.
+
+        An AX-12A keeps its last goal, so a joint moved by hand while limp would otherwise snap
+        back at full speed when torque comes on. The SYNC_WRITE gets no reply and a damaged one
+        is dropped unseen, so each goal is read back, and written again with a reply where it
+        did not take. Torque is still off here. Raises BusError.
+        """
+        goals = [int(goal) for goal in self.jointmap.to_ticks(present)]
+        self.bus.write_goals(self.ids, goals)
+        for servo_id, goal in zip(self.ids, goals, strict=True):
+            if retrying(partial(self.bus.read, servo_id, "goal_position")) != goal:
+                retrying(partial(self.bus.write, servo_id, "goal_position", goal))
 
     def _preflight(self) -> npt.NDArray[np.float64]:
         """Before anything is energised: every servo's present angle (rad, servo order), each
