@@ -323,6 +323,35 @@ def test_a_signal_to_the_whole_process_group_stops_the_trial_safely(tmp_path, ca
     assert "torque may still be ON" not in out + err
 
 
+def test_a_second_ctrl_c_while_the_trial_file_closes_is_waited_out(
+    tmp_path, monkeypatch, capsys
+) -> None:
+    """The robot is at rest and the trial file is closing (a few seconds after a Ctrl-C) when
+    the user presses Ctrl-C again: the close goes on, and the command still prints its summary
+    and exits with the trial's code; it had exited 130, "interrupted before it finished",
+    with no summary and no torque warning."""
+    from robot_ctl.record.info import trial_info
+    from robot_ctl.sidecar.link import SidecarLink
+
+    real_close = SidecarLink.close
+
+    def close_with_a_ctrl_c(self: SidecarLink) -> None:
+        os.kill(os.getpid(), signal.SIGINT)
+        real_close(self)
+
+    monkeypatch.setattr(SidecarLink, "close", close_with_a_ctrl_c)
+    code = main(
+        ["run", "--sim", "--gait", "body60", "--hz", "50", "--cycles", "0.3", "--no-telemetry",
+         "--record", str(tmp_path)]
+    )  # fmt: skip
+    out, err = capsys.readouterr()
+    assert code == ExitCode.OK, err
+    (trial,) = tmp_path.glob("*.mcap")
+    assert "stopped: completed" in out and f"trial recorded to {trial}" in out, out
+    assert "SIGINT: the robot is stopped; finishing the trial file" in err, err
+    assert trial_info(trial)["finished"]
+
+
 def test_the_status_line_goes_quiet_when_the_terminal_is_gone() -> None:
     """After a hang-up writes to the tty fail (EIO); the trial must not fail with them."""
 

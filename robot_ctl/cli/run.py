@@ -235,20 +235,51 @@ class StatusLine:
             self.enabled = self._shown = False
 
 
-@contextmanager
-def _signals_stop(runner: TrialRunner) -> Iterator[None]:
-    """SIGINT, SIGTERM and SIGHUP (the terminal or ssh session closed) ask the runner for a
-    safe stop while the trial runs; under `nohup` (SIGHUP ignored) a hang-up stays ignored."""
+class _TrialSignals:
+    """SIGINT, SIGTERM and SIGHUP (the terminal or ssh session closed) while `run` owns the
+    robot; under `nohup` (SIGHUP ignored) a hang-up stays ignored. Until `trial` they keep the
+    command's start-up handlers (Ctrl-C ends it: nothing moved). During the trial they ask the
+    runner for a safe stop. Once the robot is stopped (`closing`) they are noted and ignored:
+    the trial file, telemetry and world are still closing (bounded waits), and a second Ctrl-C
+    there cut that short and lost the summary. Used as a context: the handlers of before come
+    back at its end."""
 
-    def handler(signum: int, frame: FrameType | None) -> None:
-        runner.request_stop(signal.Signals(signum).name)
+    def __init__(self, runner: TrialRunner) -> None:
+        self._runner = runner
+        self._signals = stop_signals()
+        self._previous: dict[signal.Signals, Any] = {}
+        self._told = False
 
-    previous = {s: signal.signal(s, handler) for s in stop_signals()}
-    try:
-        yield
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+    def __enter__(self) -> _TrialSignals:
+        self._previous = {s: signal.getsignal(s) for s in self._signals}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+
+    def trial(self) -> None:
+        """From here a signal asks the runner for the safe stop."""
+        for s in self._signals:
+            signal.signal(s, self._stop)
+
+    def closing(self) -> None:
+        """From here (the robot is stopped) a signal is noted and waited out."""
+        for s in self._signals:
+            signal.signal(s, self._wait)
+
+    def _stop(self, signum: int, frame: FrameType | None) -> None:
+        self._runner.request_stop(signal.Signals(signum).name)
+
+    def _wait(self, signum: int, frame: FrameType | None) -> None:
+        if not self._told:
+            self._told = True
+            with suppress(OSError):  # the terminal may be gone (SIGHUP)
+                print(
+                    f"\nrobotctl run: {signal.Signals(signum).name}: the robot is stopped; "
+                    "finishing the trial file and telemetry, a few seconds",
+                    file=sys.stderr,
+                )
 
 
 def _info_payload(plan: TrialPlan, robot_yaml: str) -> bytes:
@@ -408,7 +439,7 @@ def _run_trial(
 ) -> tuple[TrialResult, SidecarLink | None]:
     """Start the world and the sidecar, open the bus and run the trial; all closed on return."""
     link = None
-    with ExitStack() as stack:
+    with _TrialSignals(runner) as signals, ExitStack() as stack:
         mocap = None
         if sim is not None:
             stack.enter_context(sim)  # the world; the simulated OptiTrack unless --mocap is given
@@ -445,8 +476,9 @@ def _run_trial(
         for message in (rt.message, latency.message):
             if message:
                 print(f"robotctl run: {message}", file=sys.stderr)
-        with _signals_stop(runner):
-            result = runner.run()
+        signals.trial()
+        result = runner.run()
+        signals.closing()  # the stack's closes run with these handlers, before the old ones
     return result, link
 
 
