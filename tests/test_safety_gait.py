@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from robot_ctl.config import default_robot_path, load_robot
+from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.safety import (
     CHECK_NAMES,
     DISTANT_CHECKS,
@@ -25,6 +26,7 @@ from robot_ctl.control.safety import (
 )
 from robot_ctl.errors import ConfigError, UnsafeGaitError
 from robot_ctl.gait import GaitGenerator, GaitParams, parse_gait
+from robot_ctl.gait.generator import TWO_PI
 
 ROBOTS = {n: load_robot(default_robot_path(n)) for n in range(4, 9)}
 
@@ -216,6 +218,33 @@ def test_joint_limit_refusal_names_module_joint_phase_value_and_limit() -> None:
     assert "module 4 body (servo 10) would go to 171 ticks (-100.0 deg) at phase 0.0 deg" in message
     assert "beyond its min_ticks 188 (-95.0 deg)" in message
     assert "modules[3].body.min_ticks" in err.value.fix
+
+
+def test_a_peak_between_the_check_phases_that_rounds_past_a_limit_is_refused(
+    tmp_path: Path,
+) -> None:
+    """Audit20 gaits 1: with retraction limits 412..612 a 29.4724 deg leg wave peaks at 612.501
+    ticks, at a phase between the 360 checked ones (lag 122.4 deg). The run at 50 Hz, 0.5 Hz
+    commands that phase, and rounds it to 613: `config check` passed the gait and the run
+    stopped mid-trial on the limit. The check now looks between its phases near every peak."""
+    source = default_robot_path(6).read_text(encoding="utf-8")
+    narrowed = source.replace("min_ticks: 273, max_ticks: 751", "min_ticks: 412, max_ticks: 612")
+    assert narrowed != source
+    path = tmp_path / "narrow.yaml"
+    path.write_text(narrowed, encoding="utf-8")
+    robot = load_robot(path)
+    edge = GaitGenerator(
+        GaitParams("edge", 0.0, math.radians(29.4724), phase_lag=math.radians(122.4)), 6
+    )
+    jointmap = JointMap(robot)
+    commanded = jointmap.to_ticks(
+        jointmap.to_radians(edge.sample(TWO_PI * 0.5 * np.arange(100) / 50))
+    )
+    assert commanded.max() == 613  # what the run would send: past max_ticks 612
+    on_grid = jointmap.to_ticks(jointmap.to_radians(edge.sample(TWO_PI * np.arange(360) / 360)))
+    assert on_grid.max() == 612  # what the 360 phases alone see
+    with pytest.raises(UnsafeGaitError, match=r"beyond its (max|min)_ticks"):
+        check_gait(robot, edge)
 
 
 def test_lift_angle_beyond_a_narrowed_lift_limit_is_refused(tmp_path: Path) -> None:

@@ -237,9 +237,9 @@ def check_ticks(jointmap: JointMap, ticks: npt.ArrayLike) -> None:
         k = int(np.argmax(excess))
         raise UnsafeGaitError(
             f"goal {int(values[k])} ticks for {_joint_label(jointmap, k)} is outside its limits "
-            f"{jointmap.min_ticks[k]}..{jointmap.max_ticks[k]}; nothing was written",
-            f"only send poses from a gait that passed check_gait; check the joint limits in "
-            f"{jointmap.robot.source}",
+            f"{jointmap.min_ticks[k]}..{jointmap.max_ticks[k]}; that goal was not sent",
+            "a bug: the gait passed its safety check; report it with the trial file, and check "
+            f"the joint limits in {jointmap.robot.source}",
         )
 
 
@@ -309,7 +309,8 @@ def check_gait(
     *,
     freq_hz: float | None = None,
 ) -> SafetyReport:
-    """Check a gait over one cycle (`samples` phases τ_b = 2πk/K) on `robot`.
+    """Check a gait over one cycle (`samples` phases τ_b = 2πk/K, and finer phases around each
+    joint's peaks, which the run may command and round past a limit) on `robot`.
 
     Raises UnsafeGaitError naming module, joint, phase (deg) and the value and limit for a joint
     limit; the modules, side, phase and clearance (m) for the collision envelope; the joint and
@@ -335,7 +336,15 @@ def check_gait(
     targets = generator.sample(tau)
     angles = jointmap.to_radians(targets)
 
-    margin_ticks, margin_joint = _check_limits(robot, jointmap, angles, name, samples)
+    extreme_tau = _near_extremes(tau, angles)
+    extreme_angles = jointmap.to_radians(generator.sample(extreme_tau))
+    margin_ticks, margin_joint = _check_limits(
+        robot,
+        jointmap,
+        np.concatenate((angles, extreme_angles)),
+        np.concatenate((tau, extreme_tau)),
+        name,
+    )
     min_clear, where, k, allowance, near_clear = _closest_approach(robot, angles, jointmap)
     phase_deg = 360.0 * float(k) / samples
     required = robot.safety.collision_clearance_m
@@ -570,10 +579,28 @@ def hz_at_most(freq_hz: float) -> str:
     return f"{shown:.{max(digits, 0)}f} Hz"
 
 
+EXTREME_REFINE = 64
+"""Phases sampled between the neighbours of each joint's grid maximum and minimum: the run
+commands any phase, and a peak between grid phases can round to one tick more."""
+
+
+def _near_extremes(tau: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Phases (rad) finely spread around every joint's largest and smallest sampled angle.
+
+    `tau`: the (K,) grid; `angles`: (K, J). A smooth peak lies within one grid step of its
+    grid maximum, so the fine phases find it to (step/EXTREME_REFINE)² of its curvature.
+    """
+    step = float(tau[1] - tau[0])
+    centres = np.unique(np.concatenate((tau[angles.argmax(axis=0)], tau[angles.argmin(axis=0)])))
+    offsets = np.linspace(-step, step, 2 * EXTREME_REFINE + 1)
+    return np.mod(centres[:, None] + offsets[None, :], TWO_PI).ravel()
+
+
 def _check_limits(
-    robot: RobotConfig, jointmap: JointMap, angles: np.ndarray, name: str, samples: int
+    robot: RobotConfig, jointmap: JointMap, angles: np.ndarray, tau: np.ndarray, name: str
 ) -> tuple[int, str]:
-    """Raise for the worst joint-limit violation; return the smallest margin (ticks) and joint."""
+    """Raise for the worst joint-limit violation over `angles` (rows at phases `tau`, rad);
+    return the smallest margin (ticks) and its joint."""
     ticks = jointmap.to_ticks(angles)
     below = jointmap.min_ticks - ticks
     above = ticks - jointmap.max_ticks
@@ -589,7 +616,7 @@ def _check_limits(
         raise UnsafeGaitError(
             f"gait {name} on robot {robot.name}: {_joint_label(jointmap, int(j))} would go to "
             f"{int(ticks[k, j])} ticks ({math.degrees(float(angles[k, j])):+.1f} deg) at phase "
-            f"{360.0 * float(k) / samples:.1f} deg, beyond its {limit_name} {limit} "
+            f"{math.degrees(float(tau[k])):.1f} deg, beyond its {limit_name} {limit} "
             f"({limit_deg:+.1f} deg); nothing was written",
             f"lower the gait amplitude, or widen modules[{module_index - 1}].{kind}.{limit_name} "
             f"in {robot.source} if the mechanism allows",
