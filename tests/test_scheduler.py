@@ -194,6 +194,37 @@ def test_sustained_overrun_trips_on_many_recent_overruns_only() -> None:
     assert not sched2.sustained_overrun(clock2.now + 1_100 * MS)
 
 
+def test_recurring_stalls_that_skip_many_deadlines_are_sustained() -> None:
+    """Audit20 bus 2: read stages of up to 116 ms at 200 Hz skipped 230 of 400 deadlines over
+    20 overruns: a run that served under half its set points exited 0, since each stall
+    counted once. The limit counts the set points missed, over at least three overruns; one
+    stall alone (a host hiccup) is still only counted."""
+    clock = FakeClock()
+    sched = fake_scheduler(100.0, clock)  # limit: 10 set points in 1 s
+    flags = []
+    for tick in sched.ticks():
+        if tick.index == 50:
+            clock.work(150 * MS)  # one stall of 15 periods: deadlines 51..64 skipped, 65 served
+        flags.append(sched.sustained_overrun())
+        if tick.index >= 80:
+            break
+    assert sched.stats.overruns == 1 and sched.stats.skipped == 14
+    assert sched.missed_recent() == 14 and not any(flags)
+
+    clock2 = FakeClock()
+    sched2 = fake_scheduler(100.0, clock2)
+    stalls = 0
+    for tick in sched2.ticks():
+        if tick.index % 10 == 0:
+            clock2.work(40 * MS)  # every 10th tick stalls 4 periods: 3 deadlines skipped
+            stalls += 1
+        if sched2.sustained_overrun():
+            break
+        assert tick.index < 100
+    assert stalls == 4, stalls  # 4 overruns, 12 set points: more than 3 overruns and 10 points
+    assert sched2.missed_recent() == 12 and sched2.overruns_recent() == 4
+
+
 def test_stop_ends_the_generator() -> None:
     clock = FakeClock()
     sched = fake_scheduler(50.0, clock)

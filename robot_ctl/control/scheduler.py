@@ -44,6 +44,10 @@ _MAX_SLEEP_CHUNK_NS = 50_000_000  # sleep at most 50 ms at a time so stop() is s
 TICK_STAGE = "tick"  # built-in stage: time from wake-up to the caller asking for the next tick
 
 
+SUSTAINED_MIN_OVERRUNS = 3
+"""Overruns a sustained overrun needs at least: a single stall (a host hiccup) is not one."""
+
+
 class Tick(NamedTuple):
     """One scheduled tick.
 
@@ -97,8 +101,9 @@ class FixedRateScheduler:
     deadline to stop sleeping and busy-spin (s; 0 disables spinning); None (the default) is
     DEFAULT_SPIN_S, at most half a period.
     window_s: length of the rolling statistics window (s). overrun_window_s / overrun_limit:
-    `sustained_overrun()` is true when at least `overrun_limit` overruns happened in the last
-    `overrun_window_s` seconds (default limit: 10 % of the ticks in that window, at least 1).
+    `sustained_overrun()` is true when at least `overrun_limit` set points were late or skipped
+    in the last `overrun_window_s` seconds (default limit: 10 % of the ticks in that window, at
+    least 1), over more than one overrun: an overrun counts the deadlines it skipped, at least 1.
     """
 
     def __init__(
@@ -140,7 +145,8 @@ class FixedRateScheduler:
         self._overruns = 0
         self._skipped = 0
         self._last_t_ns = 0
-        self._recent_overruns: deque[int] = deque()
+        self._recent_overruns: deque[tuple[int, int]] = deque()  # (t_ns, set points missed)
+        self._recent_missed = 0
         self._lateness = Series(self._window)
         self._wake_times = RollingWindow(self._window)
         self._stages: dict[str, Series] = {}
@@ -200,7 +206,7 @@ class FixedRateScheduler:
                 self._skipped += skipped
             if skipped or late_after_work:
                 self._overruns += 1
-                self._note_recent_overrun(now)
+                self._note_recent_overrun(now, max(1, skipped))
             lateness = now - deadline
             self._ticks += 1
             self._last_t_ns = now
@@ -243,24 +249,36 @@ class FixedRateScheduler:
 
     # -- overruns ------------------------------------------------------------------------------
 
-    def _note_recent_overrun(self, t_ns: int) -> None:
-        self._recent_overruns.append(t_ns)
+    def _note_recent_overrun(self, t_ns: int, missed: int) -> None:
+        self._recent_overruns.append((t_ns, missed))
+        self._recent_missed += missed
         self._prune_recent(t_ns)
 
     def _prune_recent(self, now_ns: int) -> None:
         horizon = now_ns - self._overrun_window_ns
         recent = self._recent_overruns
-        while recent and recent[0] <= horizon:
-            recent.popleft()
+        while recent and recent[0][0] <= horizon:
+            self._recent_missed -= recent.popleft()[1]
 
     def overruns_recent(self, now_ns: int | None = None) -> int:
         """Overruns in the last `overrun_window_s` seconds before `now_ns` (the last tick)."""
         self._prune_recent(self._last_t_ns if now_ns is None else now_ns)
         return len(self._recent_overruns)
 
+    def missed_recent(self, now_ns: int | None = None) -> int:
+        """Set points late or skipped in the last `overrun_window_s` seconds before `now_ns`:
+        each overrun counts the deadlines it skipped, at least 1."""
+        self._prune_recent(self._last_t_ns if now_ns is None else now_ns)
+        return self._recent_missed
+
     def sustained_overrun(self, now_ns: int | None = None) -> bool:
-        """True when overruns in the last window reached `overrun_limit` (time for a safe stop)."""
-        return self.overruns_recent(now_ns) >= self.overrun_limit
+        """True when the set points missed in the last window reached `overrun_limit`, over at
+        least SUSTAINED_MIN_OVERRUNS overruns (or `overrun_limit`, if fewer): time for a safe
+        stop. One host stall, however long, is counted, not stopped on; a stall that recurs is
+        stopped on, however few deadlines each one skips."""
+        return self.missed_recent(now_ns) >= self.overrun_limit and self.overruns_recent(
+            now_ns
+        ) >= min(self.overrun_limit, SUSTAINED_MIN_OVERRUNS)
 
     # -- stages --------------------------------------------------------------------------------
 

@@ -566,7 +566,8 @@ class TrialRunner:
             if sched.sustained_overrun():
                 raise _Stop(
                     ExitCode.OVERRUN,
-                    f"sustained overruns: {sched.overruns_recent()} in the last "
+                    f"sustained overruns: {sched.missed_recent()} set points late or skipped "
+                    f"({sched.overruns_recent()} overruns) in the last "
                     f"{sched.overrun_window_s:g} s at {plan.hz:g} Hz",
                     {
                         "fix": "lower --hz, or stop other load on this machine"
