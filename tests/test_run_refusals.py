@@ -61,11 +61,31 @@ def test_a_run_at_a_baud_rate_no_servo_hears_is_a_bus_fault(sim_bus: SimBus) -> 
     """No servo at all is the bus (power, cable, baud), as `scan` says, not a config mismatch;
     and the fix must not suggest the rate that was just tried."""
     with sim_bus("--ids", "2-18") as port:
-        done = run("--port", port, "--baud", "57600", "--gait", "body60", "--cycles", "1")
+        done = run(
+            "--port", port, "--baud", "57600", "--hz", "50", "--gait", "body60", "--cycles", "1"
+        )  # fmt: skip
     assert done.returncode == ExitCode.BUS, done.stderr
     assert "no servo of robot" in done.stderr and "at 57600 baud" in done.stderr
     fix = done.stderr.split("fix:", 1)[1]
     assert "57600" not in fix and "1000000" in fix and "robotctl scan" in fix
+
+
+def test_a_rate_whose_goal_writes_do_not_fit_a_tick_at_the_baud_is_refused_first() -> None:
+    """Audit20 bus 2: at 57600 baud one goal SYNC_WRITE to 17 servos is 10.2 ms, longer than a
+    200 Hz tick: the run skipped over half its set points and exited 0. Refused as a bad flag
+    before any port is looked for, with the rate that fits."""
+    done = run("--port", "/dev/no-such-u2d2", "--baud", "57600", "--hz", "200", "--gait", "body60")
+    assert done.returncode == ExitCode.USAGE, done.stderr
+    assert "--hz 200" in done.stderr and "10.2 ms on the wire at --baud 57600" in done.stderr
+    assert "lower --hz to at most 64" in done.stderr
+
+
+def test_an_unsafe_gait_is_refused_before_any_u2d2_is_looked_for() -> None:
+    """Audit20 gaits 6: `--port auto` without a U2D2 said "no U2D2 found" (exit 5) for a gait
+    that could never run; the safety checks come first, as the README says."""
+    done = run("--port", "auto", "--gait", "hybrid60_15", "--hz", "50", "--cycles", "1")
+    assert done.returncode == ExitCode.UNSAFE, done.stderr
+    assert "overlap" in done.stderr and "U2D2" not in done.stderr
 
 
 def test_a_second_run_on_the_same_u2d2_is_refused_and_the_first_is_undisturbed(

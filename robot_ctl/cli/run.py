@@ -24,7 +24,7 @@ from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
 from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, reset_to_normal
 from robot_ctl.control.safety import servo_load_warning, servo_speed_warning
-from robot_ctl.control.trial import TrialPlan, TrialResult, TrialRunner
+from robot_ctl.control.trial import READBACK_MARGIN_NS, TrialPlan, TrialResult, TrialRunner, prepare
 from robot_ctl.errors import ExitCode, Interrupted, UsageError
 from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
 from robot_ctl.hal.bus import ServoBus
@@ -194,17 +194,37 @@ def _robot_path(args: argparse.Namespace) -> Path:
     return default_robot_path()
 
 
-def _open_real_bus(args: argparse.Namespace) -> ServoBus:
-    from robot_ctl.hal.dynamixel_bus import DynamixelBus
+def _open_real_bus(args: argparse.Namespace, n_servos: int) -> ServoBus:
+    """The U2D2's bus for `args` (not opened yet), once the goal writes of `n_servos` servos fit
+    in a tick at its baud rate; UsageError (exit 2) naming --hz and --baud otherwise."""
+    from robot_ctl.hal.dynamixel_bus import (
+        SUPPORTED_BAUD_RATES,
+        DynamixelBus,
+        goal_write_s,
+        state_read_s,
+    )
     from robot_ctl.hal.port_discovery import bus_latency_ms, resolve_port
 
+    baud = args.baud if args.baud is not None else DEFAULT_BAUD
+    if baud not in SUPPORTED_BAUD_RATES:
+        raise UsageError(
+            f"--baud {baud} is not a baud rate an AX-12A supports",
+            "pass one of " + ", ".join(str(rate) for rate in SUPPORTED_BAUD_RATES),
+        )
+    write_s = goal_write_s(n_servos, baud)
+    if write_s > 1.0 / args.hz:
+        # A tick that also reads one servo back: the write, a state read, the read margin.
+        fitting_hz = 1.0 / (write_s + state_read_s(baud) + READBACK_MARGIN_NS / 1e9)
+        raise UsageError(
+            f"--hz {args.hz:g}: one goal write to the {n_servos} servos takes "
+            f"{write_s * 1e3:.1f} ms on the wire at --baud {baud}, longer than a "
+            f"{1e3 / args.hz:.1f} ms tick: set points would be skipped and no servo read back",
+            f"lower --hz to at most {math.floor(fitting_hz)}, or run the bus at a higher --baud "
+            "(robotctl firmware apply sets the servos' rate)",
+        )
     port = resolve_port(args.port)
     latency = bus_latency_ms(port, args.latency_ms, loop_hz=args.hz)
-    try:
-        baud = args.baud if args.baud is not None else DEFAULT_BAUD
-        return DynamixelBus(port, baud=baud, latency_timer_ms=latency)
-    except ValueError as err:
-        raise UsageError(str(err), "pass a baud rate the AX-12A supports") from None
+    return DynamixelBus(port, baud=baud, latency_timer_ms=latency)
 
 
 class StatusLine:
@@ -369,15 +389,17 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
         for s in sinks:
             s(kind, payload, t_ns)
 
+    # The safety checks first: an unsafe gait is refused before any port is looked for.
+    prepared = prepare(plan)
     sim = SimRun(args, plan) if args.sim else None  # loopback servos and the world around them
-    bus = sim.bus if sim is not None else _open_real_bus(args)
-    # The runner runs the safety checks: an unsafe gait is refused before anything is opened.
+    bus = sim.bus if sim is not None else _open_real_bus(args, len(robot.all_servo_ids()))
     runner = TrialRunner(
         bus,
         plan,
         sink,
         on_status=status.update,
         on_warning=lambda text: print(f"robotctl run: warning: {text}", file=sys.stderr),
+        prepared=prepared,
     )
     runners.append(runner)
     lag = servo_speed_warning(

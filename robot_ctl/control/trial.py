@@ -242,13 +242,15 @@ class TrialRunner:
         sink: Sink,
         on_status: Callable[[str], None] | None = None,
         on_warning: Callable[[str], None] | None = None,
+        prepared: tuple[GaitGenerator, JointMap, SafetyReport] | None = None,
     ) -> None:
         self.bus = bus
         self.plan = plan
         self.sink = sink
         self.on_status = on_status
         self.on_warning = on_warning  # a line for the user, before anything moves
-        self.generator, self.jointmap, self.safety = prepare(plan)
+        # `prepare(plan)` already run by the caller (checks before any port is opened), or now.
+        self.generator, self.jointmap, self.safety = prepared or prepare(plan)
         self.ids = [int(i) for i in self.jointmap.servo_ids]
         self.slew = SlewLimiter.for_robot(plan.robot)
         self._cmd = messages.CmdEncoder(self.ids)

@@ -127,6 +127,19 @@ slowed by a stall (the OS, a busy machine) must not keep later reads from starti
 _OS_TX_BUFFER_BYTES = 4096
 
 
+def goal_write_s(n_servos: int, baud: int) -> float:
+    """Wire time (s) of one goal SYNC_WRITE to `n_servos` servos at `baud` bits per second:
+    8 bytes of frame plus 3 per servo, 10 bits per byte (start, 8 data, stop)."""
+    return (8 + 3 * n_servos) * 10 / baud
+
+
+def state_read_s(baud: int) -> float:
+    """Wire time (s) of one `read_states` exchange with one servo at `baud`: the 8-byte READ and
+    its 17-byte status (6 of frame, the 11-byte state block), 10 bits per byte, without the
+    servo's return delay."""
+    return (8 + 6 + STATE_BLOCK_SIZE) * 10 / baud
+
+
 def write_timeout_s(baud: int) -> float:
     """How long a write may block (s): 0.1 s plus twice the time to drain a full 4 KiB buffer.
 
@@ -584,7 +597,7 @@ class DynamixelBus(ServoBus):
             self._read_times.popleft()
         if self._read_times:
             return max(duration for _, duration in self._read_times)
-        return 10.0 * (8 + 6 + STATE_BLOCK_SIZE) / self.baud
+        return state_read_s(self.baud)
 
     def set_torque(self, ids: Sequence[int], enabled: bool) -> None:
         """Write Torque Enable (1 or 0) to every id, waiting for each reply, also past servos
