@@ -347,6 +347,10 @@ def test_overload_alarm_stops_with_alarm_exit_code(u2d2: VirtualU2D2) -> None:
     assert result.exit_code is ExitCode.ALARM, result.summary_lines()
     alarm = sink.events("alarm")[0]
     assert f"servo {victim}" in alarm["reason"] and "overload" in alarm["detail"]["bits"]
+    # The summary names the joint and says what to do (audit20 bus 3: only the event had it).
+    module, kind, _ = ROBOT.joint_by_id(victim)
+    assert result.reason.endswith(f"at module {module} {kind}"), result.reason
+    assert result.summary_lines()[1] == f"  fix: {alarm['detail']['fix']}"
     assert sink.events("stop")[-1]["detail"]["exit_code"] == int(ExitCode.ALARM)
     assert torque == dict.fromkeys(ROBOT.all_servo_ids(), 0), f"torque left on: {torque}"
     assert result.torque_warning is None and sink.events("stop")[-1]["detail"]["torque_off"]

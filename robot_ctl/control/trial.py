@@ -130,11 +130,13 @@ class TrialResult:
     safety: SafetyReport | None = None
     final_positions_rad: npt.NDArray[np.float64] | None = None
     torque_warning: str | None = None  # set when torque may still be on against the plan
+    fix: str | None = None  # what to do about a stop that was not asked for
 
     def summary_lines(self) -> list[str]:
         """Human-readable end-of-trial summary."""
         lines = [
             f"stopped: {self.reason} (exit {int(self.exit_code)})",
+            *([f"  fix: {self.fix}"] if self.fix else []),
             f"gait reached slot {self.gait_ticks} (cycle {self.cycles:.2f}), "
             f"elapsed {self.elapsed_s:.1f} s with checks and ramps, "
             f"bus failures {self.bus_failures}"
@@ -351,7 +353,7 @@ class TrialRunner:
             code, reason, detail = ExitCode.BUS, f"bus gone: {err.message}", {"fix": err.fix}
             bus_alive = False
         except ServoAlarm as err:
-            code, reason, detail = ExitCode.ALARM, err.message, {"bits": err.bits}
+            code, reason, detail = ExitCode.ALARM, err.message, {"bits": err.bits, "fix": err.fix}
             self.alarms.append(err.message)
         except BusError as err:  # TorqueFailed of alarmed servos carries the alarm exit code
             code, reason, detail = err.exit_code, f"bus fault: {err.message}", {"fix": err.fix}
@@ -372,6 +374,8 @@ class TrialRunner:
             torque_warning = self._torque_unknown()
         if code is ExitCode.OK and stop_fault is not None:  # ended well, stopped badly
             code, reason = stop_fault.code, f"{reason}, then {stop_fault.reason}"
+            detail = stop_fault.detail
+        fix = detail.get("fix")
         if asked_before is None and self._stop_request is not None:
             reason += f" ({self._stop_request} during the ramp to rest: " + (
                 "the rest of the ramp was skipped at the second)"
@@ -394,6 +398,7 @@ class TrialRunner:
             safety=self.safety,
             final_positions_rad=self._commanded,
             torque_warning=torque_warning,
+            fix=fix if isinstance(fix, str) and code is not ExitCode.OK else None,
         )
         self._event_best_effort(  # the robot is stopped: a dead sink must not lose the result
             "stop",
@@ -740,14 +745,16 @@ class TrialRunner:
         for servo_id, state in result.states.items():
             if state.error_byte:
                 alarm = ServoAlarm(servo_id, state.error_byte)
-                if alarm.message in self.alarms and self._stopping:
+                module, kind, _ = self.plan.robot.joint_by_id(servo_id)
+                message = f"{alarm.message} at module {module} {kind}"
+                if message in self.alarms and self._stopping:
                     continue
-                self.alarms.append(alarm.message)
+                self.alarms.append(message)
                 detail: dict[str, object] = {"bits": alarm.bits, "fix": alarm.fix}
                 if self._stopping:
-                    self._event("alarm", f"during the safe stop: {alarm.message}", detail)
+                    self._event("alarm", f"during the safe stop: {message}", detail)
                     continue
-                raise _Stop(ExitCode.ALARM, alarm.message, detail)
+                raise _Stop(ExitCode.ALARM, message, detail)
 
     # -- the safe stop ----------------------------------------------------------------
 
