@@ -17,6 +17,9 @@ settings:
   return_delay_time: 0            # reply at once (2 us units; factory 250 = 0.5 ms per reply)
   status_return_level: 2          # answer every instruction: robotctl confirms each write
   max_torque: 1023                # full torque at power-up (torque_limit starts from this)
+  temperature_limit: 70           # overheating alarm above 70 deg C (factory)
+  min_voltage_limit: 60           # input-voltage alarm below 6.0 V (0.1 V units; factory)
+  max_voltage_limit: 140          # ... and above 14.0 V (factory): the 12 V supply sits inside
   alarm_led: 37                   # blink on input voltage (1) + overheating (4) + overload (32)
   shutdown: 36                    # torque off on overheating (4) + overload (32)
   baud_rate: 1                    # 2 Mbps / (1 + 1) = 1 Mbps; written last on each servo

@@ -173,23 +173,20 @@ def test_a_servo_alarmed_by_its_own_voltage_limit_can_be_repaired(
 ) -> None:
     """audit18_servos 3: a servo whose min_voltage_limit (13 V) lies above the supply raised
     the input-voltage alarm on every reply, so diff, apply and --dry-run all stopped with exit 6
-    and no command could write the limit that clears it."""
+    and no command could write the limit that clears it. audit20_bus 1: the shipped firmware
+    file held no voltage or temperature limit, so `run`'s fix (`firmware apply`) wrote none."""
     from robot_ctl.hal.control_table import CONTROL_TABLE
 
     victim = ROBOT.all_servo_ids()[3]
-    limit = CONTROL_TABLE["min_voltage_limit"]
-    fixed = tmp_path / "fw.yaml"
-    fixed.write_text(
-        (Path(ROBOT_FILE).parent / "ax12a.yaml")
-        .read_text(encoding="utf-8")
-        .replace("settings:\n", "settings:\n  min_voltage_limit: 60\n", 1),
-        encoding="utf-8",
-    )
+    volts, heat = CONTROL_TABLE["min_voltage_limit"], CONTROL_TABLE["temperature_limit"]
     with VirtualU2D2(ids=ROBOT.all_servo_ids()) as device:
-        device.servos[victim].write_memory(limit.address, bytes([130]))  # 13.0 V
-        assert main(firmware("diff", device.port_path, "--firmware", str(fixed))) == ExitCode.OK
-        assert "min_voltage_limit" in capsys.readouterr().out
-        assert main(firmware("apply", device.port_path, "--firmware", str(fixed))) == ExitCode.OK
+        device.servos[victim].write_memory(volts.address, bytes([130]))  # 13.0 V
+        device.servos[victim + 1].write_memory(heat.address, bytes([30]))  # 30 °C
+        assert main(firmware("diff", device.port_path)) == ExitCode.OK
+        out = capsys.readouterr().out
+        assert "min_voltage_limit" in out and "temperature_limit" in out, out
+        assert main(firmware("apply", device.port_path)) == ExitCode.OK
         capsys.readouterr()
-        assert device.servos[victim].memory[limit.address] == 60
-        assert main(firmware("verify", device.port_path, "--firmware", str(fixed))) == ExitCode.OK
+        assert device.servos[victim].memory[volts.address] == 60
+        assert device.servos[victim + 1].memory[heat.address] == 70
+        assert main(firmware("verify", device.port_path)) == ExitCode.OK
