@@ -93,6 +93,10 @@ class MarkerSynth:
             heading = np.concatenate((heading, np.repeat(heading, 2)))
         return pos, heading
 
+    def unseen(self) -> np.ndarray:
+        """A frame of markers none of which was seen (M, 3): every row NaN."""
+        return np.full((self.count, 3), np.nan)
+
     def positions(self, t: float) -> np.ndarray:
         """Measured markers (M, 3) at t: true positions plus noise, NaN rows for occluded ones."""
         with self._lock:

@@ -8,9 +8,10 @@ bus's lock, about 0.2 ms for 17 servos) and sends them in small batches over a p
 integrates them (`sim_backend.world.SimWorld`) and serves frames from the world's state at each
 frame's exposure time (`sim_backend.markers`), which trails the frame's send time by
 `exposure_latency_s`. A frame whose exposure time the world has not reached yet waits for it (up
-to `WORLD_WAIT_MAX_S` past its due time: sent late, but right); one served before the world got
-there anyway is stale (the last pose held or moved on with the last body twist) and counted
-(`WorldWatch`), and the summary warns when there were many. A world that fell behind integrates
+to `WORLD_WAIT_MAX_S` past its due time: sent late, but right); one the world has not reached even
+then is stale: it goes out on time with every marker left out, as Motive sends a frame whose
+markers it lost (a made-up pose would be measured as motion), and is counted (`WorldWatch`); the
+summary warns when there were many. A world that fell behind integrates
 its backlog in larger batches, which cost less per sample (`SimWorld.feed_many`).
 
 At the end (`stop`) the child returns the world's history; `RunSummary` turns it into the lines
@@ -62,7 +63,8 @@ GAIT_MODE = b'"mode":"gait"'
 CHILD_SWITCH_INTERVAL_S = 0.0005
 CHILD_NICE = 10  # only where the world must share the control loop's CPU
 WORLD_WAIT_MAX_S = 0.5
-"""A frame waits for the world at most this long (s) past its due time, then goes out stale."""
+"""A frame waits for the world at most this long (s) past its due time, then goes out stale
+(without markers)."""
 CATCH_UP_SAMPLES = 400
 """Most samples a quasi-static world on a flat floor integrates in one batch when behind."""
 STALE_WARN_SHARE = 0.01
@@ -446,7 +448,7 @@ def _integrate_next(conn: Any, world: SimWorld, most: int) -> bool:
 class WorldWatch:
     """Lets the NatNet thread wait until the world (integrated by the child's main thread) has
     reached a frame's exposure time, and counts the frames served before it had: stale ones,
-    whose pose is the world's last one held or moved on with its last body twist.
+    which go out without markers.
 
     A frame waits at most `max_wait_s` past its due time (it goes out that much late, and the
     ingest still dates it by its mid-exposure stamp); after `finish` (no samples will come)
@@ -522,8 +524,9 @@ def _start_server(
     def markers(t_s: float) -> np.ndarray:
         exposure = exposure_s(t_s)
         server = holder.get("server")
-        if server is not None and server.stream_start_ns is not None:
-            watch.wait_for(exposure, exposure + mocap.exposure_latency_s)
+        streaming = server is not None and server.stream_start_ns is not None
+        if streaming and not watch.wait_for(exposure, exposure + mocap.exposure_latency_s):
+            return synth.unseen()  # the world is not there yet: no pose to show
         return synth.positions(exposure)
 
     def orientations(t_s: float) -> np.ndarray:
@@ -675,20 +678,26 @@ def run_summary(
     return RunSummary(tuple(lines), figures)
 
 
-def stale_frames_warning(result: SimResult) -> str | None:
+def stale_frames_warning(result: SimResult, *, in_run: bool = True) -> str | None:
     """The summary's warning when more than STALE_WARN_SHARE of the simulated OptiTrack's frames
-    were served before the world had reached their exposure time; None otherwise."""
+    were served before the world had reached their exposure time; None otherwise. `in_run`:
+    the summary of `run --sim` (whose step lengths come from the world's history), else that
+    of `sim mocap`."""
     served, stale = result.frames_served, result.frames_stale
     if not served or stale <= STALE_WARN_SHARE * served:
         return None
     return (
         f"  warning: {stale} of {served} simulated OptiTrack frames ({stale / served:.0%}) were "
         "stale: the world had not reached their exposure time (up to "
-        f"{result.max_stale_s * 1000:.0f} ms short), so they repeat its last pose or extrapolate "
-        "it. The simulated world fell behind on this loaded machine; step lengths measured from "
-        "this recording are unreliable: rerun on a quieter machine or lower --hz. (The step "
-        "lengths printed above come from the world's own history, which it completed after the "
-        "fact, not from these frames.)"
+        f"{result.max_stale_s * 1000:.0f} ms short), so they went out without markers. The "
+        "simulated world fell behind on this machine; a recording of these frames has gaps "
+        "there, which analyze leaves out: "
+        + (
+            "rerun on a quieter machine or with a lower --hz. (The step lengths printed above "
+            "come from the world's own history, which it completed after the fact.)"
+            if in_run
+            else "rerun on a quieter machine or with a lower --fps."
+        )
     )
 
 

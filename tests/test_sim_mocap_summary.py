@@ -83,9 +83,10 @@ def test_many_stale_frames_give_a_warning_with_the_count_and_what_to_do() -> Non
     (warning,) = [line for line in lines if "stale" in line]
     assert warning.startswith("  warning: 1200 of 3600 simulated OptiTrack frames (33%) were stale")
     assert "up to 250 ms short" in warning
-    assert "the simulated world fell behind on this loaded machine" in warning.lower()
-    assert "step lengths measured from this recording are unreliable" in warning
-    assert "rerun on a quieter machine or lower --hz" in warning
+    assert "so they went out without markers" in warning
+    assert "the simulated world fell behind on this machine" in warning.lower()
+    assert "which analyze leaves out" in warning
+    assert "rerun on a quieter machine or with a lower --hz" in warning
     assert "come from the world's own history" in warning
     assert figures["mocap_frames_stale"] == 1200 and figures["mocap_frames_served"] == 3600
     (optitrack,) = [line for line in lines if "simulated OptiTrack:" in line]

@@ -17,7 +17,13 @@ from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.gait import parse_gait
 from robot_ctl.mocap.client import NatNetClient
-from sim_backend.sim_mocap import MocapOptions, SimProcess, WorldWatch, _integrate_next
+from sim_backend.sim_mocap import (
+    MocapOptions,
+    SimProcess,
+    WorldWatch,
+    _integrate_next,
+    _start_server,
+)
 from sim_backend.world import SimWorld, WorldConfig, make_servos, simulate_trial
 
 ROBOT = load_robot(default_robot_path(4))
@@ -164,6 +170,35 @@ def test_the_simulated_optitrack_counts_the_frames_it_served_for_the_summary() -
     assert 0.9 * result.server_stats["frames_sent"] <= result.frames_served
     assert result.frames_served <= result.server_stats["frames_sent"]
     assert 0 <= result.frames_stale <= result.frames_waited <= result.frames_served
+
+
+def test_a_frame_the_world_never_reaches_goes_out_on_time_without_markers() -> None:
+    """audit20_newcomer 1: a world that fell seconds behind (a Lego field on a loaded machine)
+    served 97 % of its frames with its last pose held or moved on: analyze measured that as a
+    step of 0.3 cm/cycle with exit 0. A stale frame now carries no marker, as Motive sends a
+    frame whose markers it lost, so a recording shows the gap instead of made-up motion."""
+    world = still_world(0.05)  # integrated to 0.05 s (monotonic): every frame is far ahead
+    watch = WorldWatch(world, max_wait_s=0.005)
+    data_port = free_udp_port()
+    frames: list[Any] = []
+    server, _synth = _start_server(
+        world, watch, ROBOT, MocapOptions(command_port=0, data_port=data_port)
+    )
+    try:
+        client = NatNetClient(
+            "127.0.0.1", server.command_port, data_port, on_frame=lambda f, *_: frames.append(f)
+        )
+        client.start()
+        try:
+            deadline = time.monotonic() + 10
+            while len(frames) < 20 and time.monotonic() < deadline:
+                time.sleep(0.05)
+        finally:
+            client.stop()
+    finally:
+        server.stop()
+    assert len(frames) >= 20 and watch.stale >= 20
+    assert all(not f.labeled_markers for f in frames[5:]), [len(f.labeled_markers) for f in frames]
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")

@@ -737,7 +737,7 @@ def run_mocap(args: argparse.Namespace) -> int:
     )
     from sim_backend.sim_mocap import stale_frames_warning
 
-    stale = stale_frames_warning(result)
+    stale = stale_frames_warning(result, in_run=False)
     if stale is not None:
         print(f"robotctl sim mocap: {stale}", file=sys.stderr, flush=True)
     return ExitCode.OK
