@@ -376,6 +376,44 @@ def test_the_status_line_goes_quiet_when_the_terminal_is_gone() -> None:
     assert tty.writes == 1 and not status.enabled
 
 
+def test_a_terminal_that_stops_reading_never_blocks_the_control_loop() -> None:
+    """audit20_corereview 8: Ctrl-S (XOFF) in the terminal blocked the status write, and with it
+    the real-time loop: no command, no readback, no alarm check, torque on. The loop's update
+    now hands the text over and returns; finish waits a bounded time."""
+
+    class StoppedTerminal:
+        def __init__(self) -> None:
+            self.resume = threading.Event()
+            self.written: list[str] = []
+
+        def isatty(self) -> bool:
+            return True
+
+        def write(self, text: str) -> int:
+            self.resume.wait()  # the tty's output is stopped until Ctrl-Q
+            self.written.append(text)
+            return len(text)
+
+        def flush(self) -> None:
+            pass
+
+    tty = StoppedTerminal()
+    status = run_module.StatusLine(tty)  # type: ignore[arg-type]
+    start = time.monotonic()
+    for k in range(1000):
+        status.update(f"cycle {k}")
+    updates_s = time.monotonic() - start
+    status.finish()
+    finish_s = time.monotonic() - start - updates_s
+    assert updates_s < 0.5, f"1000 updates took {updates_s:.3f} s behind a stopped terminal"
+    assert finish_s < status.FINISH_WAIT_S + 0.5
+    tty.resume.set()  # Ctrl-Q: the writer finishes with the newest status and the newline
+    deadline = time.monotonic() + 5
+    while (not tty.written or tty.written[-1] != "\n") and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert tty.written[-1] == "\n" and tty.written[-2].endswith("cycle 999"), tty.written[-3:]
+
+
 def _children(pid: int) -> list[int]:
     try:
         with open(f"/proc/{pid}/task/{pid}/children") as f:

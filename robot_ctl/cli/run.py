@@ -9,6 +9,7 @@ import math
 import signal
 import socket
 import sys
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import replace
@@ -228,24 +229,61 @@ def _open_real_bus(args: argparse.Namespace, n_servos: int) -> ServoBus:
 
 
 class StatusLine:
-    """One status line refreshed in place on a terminal; silent when `stream` is not a TTY."""
+    """One status line refreshed in place on a terminal; silent when `stream` is not a TTY.
+
+    A thread of its own writes it: a terminal that stops reading (Ctrl-S, a stalled ssh
+    session) blocks that thread, never the control loop that calls `update`. Make it before the
+    loop goes real-time, so the thread keeps normal scheduling.
+    """
+
+    FINISH_WAIT_S = 1.0  # how long `finish` waits for a blocked terminal before going on
 
     def __init__(self, stream: TextIO) -> None:
         self.stream = stream
         self.enabled = stream.isatty()
         self._shown = False
+        self._latest: str | None = None
+        self._wake = threading.Condition()
+        self._closing = False
+        self._thread: threading.Thread | None = None
+        if self.enabled:
+            self._thread = threading.Thread(target=self._write_loop, name="status", daemon=True)
+            self._thread.start()
 
     def update(self, text: str) -> None:
-        """Replace the status line with `text`; off for good once the terminal is gone."""
+        """Replace the status line with `text` (never blocks); off for good once the terminal
+        is gone."""
         if self.enabled:
-            self._write("\r\x1b[2K" + text)
-            self._shown = self.enabled
+            with self._wake:
+                self._latest = text
+                self._wake.notify()
 
     def finish(self) -> None:
-        """End the status line so what follows starts on a new line."""
-        if self._shown:
-            self._write("\n")
-            self._shown = False
+        """Write the last status, end the line so what follows starts on a new one, and stop
+        the writer (waiting at most FINISH_WAIT_S for a terminal that does not read)."""
+        if self._thread is None:
+            return
+        with self._wake:
+            self._closing = True
+            self._wake.notify()
+        self._thread.join(self.FINISH_WAIT_S)
+        self._thread = None
+
+    def _write_loop(self) -> None:
+        while True:
+            with self._wake:
+                while self._latest is None and not self._closing:
+                    self._wake.wait()
+                text, self._latest = self._latest, None
+                closing = self._closing
+            if text is not None and self.enabled:
+                self._write("\r\x1b[2K" + text)
+                self._shown = self.enabled
+            if closing:
+                if self._shown:
+                    self._write("\n")
+                    self._shown = False
+                return
 
     def _write(self, text: str) -> None:
         try:
