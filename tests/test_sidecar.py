@@ -136,7 +136,8 @@ def test_a_stalled_sidecar_never_blocks_the_loop_and_loses_nothing(tmp_path: Pat
 
 
 def test_a_sidecar_that_falls_too_far_behind_stops_the_trial(tmp_path: Path) -> None:
-    link = SidecarLink(record_spec(tmp_path / "t.mcap"), max_pending_bytes=2_000_000).start()
+    path = tmp_path / "t.mcap"
+    link = SidecarLink(record_spec(path), max_pending_bytes=2_000_000).start()
     pid = link.ready["ready"]["pid"]
     os.kill(pid, signal.SIGSTOP)
     try:
@@ -144,11 +145,15 @@ def test_a_sidecar_that_falls_too_far_behind_stops_the_trial(tmp_path: Path) -> 
             for k in range(10_000):
                 link.send("cmd", cmd(k, pad=1000), k)
         assert err.value.exit_code is ExitCode.DATA
+        accepted = link.sent
         link.send("cmd", cmd(0), 0)  # after the failure: dropped, no second raise
-        assert link.lost > 0
+        assert link.lost == 1
     finally:
         os.kill(pid, signal.SIGCONT)
         link.close()
+    # audit20_corereview 9: the megabytes it was behind were thrown away; they are handed over
+    # at the close (the robot has stopped), so the file holds everything up to the failure.
+    assert len(recorded(path)) == accepted and link.lost == 1
 
 
 SLOW_RECORDER = """

@@ -580,6 +580,12 @@ def _print_sidecar_problems(link: SidecarLink, *, recording: bool) -> None:
     trial file was being written, whose state the summary has already told)."""
     if link.gone is not None:
         print(f"robotctl run: {link.gone}", file=sys.stderr)
+    if link.lost:
+        print(
+            f"robotctl run: {link.lost} messages of the trial's end (the stop and the ramp to "
+            "rest) reached neither the trial file nor telemetry",
+            file=sys.stderr,
+        )
     summary = link.summary
     if summary is None:
         if link.gone is not None:

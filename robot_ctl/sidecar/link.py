@@ -69,6 +69,7 @@ class SidecarLink:
         self._pending: deque[bytes | memoryview] = deque()
         self._pending_bytes = 0
         self._gone: SidecarGone | None = None
+        self._behind = False  # gone only as too far behind: what is pending is still its to take
         self.sent = 0
         self.lost = 0
         self.ready: dict[str, Any] = {}
@@ -124,13 +125,18 @@ class SidecarLink:
             return self.summary
         self._proc = None
         deadline = time.monotonic() + timeout_s
-        if self._gone is None and self._fd >= 0:
-            # A failure here is kept in `gone`; the summary says what the sidecar got.
+        if (self._gone is None or self._behind) and self._fd >= 0:
+            # A failure here is kept in `gone`; the summary says what the sidecar got. One that
+            # fell behind is handed what it had not taken: the robot has stopped, it may catch up.
             end = end_frame(time.monotonic_ns())
             self._pending.append(end)
             self._pending_bytes += len(end)
             with contextlib.suppress(OSError, SidecarGone):
                 self._drain(deadline)
+            if self._pending:  # not taken by the deadline: the end frame, and what was before it
+                self.lost += len(self._pending) - 1
+                self._pending.clear()
+                self._pending_bytes = 0
         assert proc.stdin is not None
         with contextlib.suppress(OSError):
             proc.stdin.close()
@@ -179,9 +185,11 @@ class SidecarLink:
         self._next_flush_ns = now + self._flush_interval_ns
         self._flush()
         if self._pending_bytes > self.max_pending_bytes:
+            self._behind = True
             self._fail(
                 f"the telemetry/recording process fell {self._pending_bytes >> 20} MiB behind",
-                "lower --hz, or record to a faster disk; the trial file holds all up to the stop",
+                "lower --hz, or record to a faster disk; the trial file holds everything up to "
+                "that moment (it is handed over after the stop), not the ramp to rest",
             )
 
     def flush(self) -> None:
@@ -238,9 +246,10 @@ class SidecarLink:
 
     def _fail(self, message: str, fix: str) -> None:
         self._gone = SidecarGone(message, fix)
-        self.lost += len(self._pending)
-        self._pending.clear()
-        self._pending_bytes = 0
+        if not self._behind:  # a dead process takes nothing more
+            self.lost += len(self._pending)
+            self._pending.clear()
+            self._pending_bytes = 0
         raise self._gone
 
     # -- status lines ------------------------------------------------------------------------
