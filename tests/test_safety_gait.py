@@ -335,6 +335,15 @@ def test_duty_factor_and_wave_number_are_honoured() -> None:
     assert report.peak_rate_rad_per_rad == pytest.approx(math.radians(30) / 0.6, rel=1e-3)
 
 
+@pytest.mark.parametrize("duty", [0.999, 0.9999])
+def test_a_swing_shorter_than_a_rate_sample_is_timed_at_its_peak(duty: float) -> None:
+    """audit20_gaits 7: at D = 0.9999 the swing (1e-4 cycle) is shorter than one of the 8192
+    rate samples, and the check halved its speed: it passed a frequency twice too fast."""
+    report = check_gait(ROBOTS[6], gait("long_stance", 0, 30, 6, duty=duty))
+    swing_peak = math.radians(30) / (2 * (1 - duty))  # Θ sin over a swing of 2π(1 − D)
+    assert report.peak_rate_rad_per_rad == pytest.approx(swing_peak, rel=1e-3)
+
+
 @pytest.mark.parametrize("duty", [0.3, 0.49])
 def test_a_duty_factor_below_one_half_is_refused_for_the_rigid_leg_pairs(duty: float) -> None:
     """Neither foot in stance is 'both feet down' on the robot (one lift servo per pair), so
@@ -346,6 +355,15 @@ def test_a_duty_factor_below_one_half_is_refused_for_the_rigid_leg_pairs(duty: f
     assert "duty 0.5 or more" in err.value.fix
     check_gait(ROBOTS[6], gait("long", 30, 20, 6, duty=0.5))
     check_gait(ROBOTS[6], gait("long", 30, 20, 6, duty=0.7))
+
+
+def test_a_duty_just_below_one_half_is_shown_with_its_digits() -> None:
+    """audit20_gaits 2: 0.4999999 was refused as "duty 0.5 is below 0.5 ... for 0% of the
+    cycle both would stand"."""
+    with pytest.raises(ConfigError) as err:
+        check_gait(ROBOTS[6], gait("near", 0, 30, 6, duty=0.4999999))
+    assert "duty 0.4999999 is below 0.5" in err.value.message
+    assert "for 0.00002% of the cycle both would stand" in err.value.message
 
 
 def test_gait_for_another_number_of_modules_is_a_config_error() -> None:

@@ -119,6 +119,12 @@ def _validate(args: argparse.Namespace) -> None:
                 f"--{flag} {value:g} must be a finite number > 0", f"pass a positive --{flag}"
             )
         ticks = None if value is None else value * args.hz / (args.freq if flag == "cycles" else 1)
+        if ticks is not None and ticks < 1:
+            shortest = 1 / args.hz * (args.freq if flag == "cycles" else 1)
+            raise UsageError(
+                f"--{flag} {value:g} is shorter than one set point at --hz {args.hz:g}",
+                f"pass --{flag} {shortest:.3g} or more",
+            )
         if ticks is not None and ticks > MAX_RUN_TICKS:
             raise UsageError(
                 f"--{flag} {value:g} is more than {MAX_RUN_TICKS:.0e} set points "

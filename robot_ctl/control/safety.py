@@ -362,9 +362,7 @@ def check_gait(
             _collision_fix(curled=min_clear < near_clear, neighbours=near_clear < required),
         )
 
-    rate_tau = TWO_PI * np.arange(RATE_SAMPLES) / RATE_SAMPLES
-    rate_angles = jointmap.to_radians(generator.sample(rate_tau))
-    peak, peak_joint, max_freq = _peak_rate(robot, jointmap, rate_angles, RATE_SAMPLES)
+    peak, peak_joint, max_freq = _peak_rate(robot, jointmap, generator)
     if freq_hz is not None and freq_hz > max_freq:
         speed = TWO_PI * freq_hz * peak
         raise UnsafeGaitError(
@@ -553,14 +551,25 @@ def require_one_foot_down(params: GaitParams) -> None:
     if params.duty >= 0.5:
         return
     both = 1.0 - 2.0 * params.duty
+    duty = repr(params.duty)  # every digit: 0.4999999 is not "0.5"
     raise ConfigError(
-        f"gait {params.name!r}: duty {params.duty:g} is below 0.5, but one lift servo tilts "
+        f"gait {params.name!r}: duty {duty} is below 0.5, but one lift servo tilts "
         "each rigid leg pair and cannot raise both feet: for "
-        f"{both:.0%} of the cycle both would stand, each foot {1 - params.duty:.0%} of it, so the "
-        f"robot would not do the duty {params.duty:g} it records",
+        f"{_share(both)} of the cycle both would stand, each foot {_share(1 - params.duty)} of "
+        f"it, so the robot would not do the duty {duty} it records",
         "use duty 0.5 or more on a robot with rigid leg pairs (0.5 keeps one foot of each pair "
         "down at a time)",
     )
+
+
+def _share(fraction: float) -> str:
+    """A fraction of the cycle as a percentage, with the digits it needs to not read 0 % or
+    100 % when it is neither."""
+    for digits in range(0, 8):
+        text = f"{100 * fraction:.{digits}f}"
+        if float(text) not in (0.0, 100.0) or fraction in (0.0, 1.0):
+            return f"{text}%"
+    return f"{100 * fraction:g}%"
 
 
 def hz_at_most(freq_hz: float) -> str:
@@ -626,19 +635,29 @@ def _check_limits(
 
 
 def _peak_rate(
-    robot: RobotConfig, jointmap: JointMap, angles: np.ndarray, samples: int
+    robot: RobotConfig, jointmap: JointMap, generator: GeneratorLike
 ) -> tuple[float, str, float]:
     """Peak |dq/dτ| (rad/rad) over non-lift joints, its joint, and the max safe frequency (Hz).
 
-    The lift joint steps between ±lift angle at contact changes by design; the slew limiter
-    shapes those steps, so they do not bound the gait frequency.
+    Differences over RATE_SAMPLES phases, then again EXTREME_REFINE times finer around each
+    joint's fastest step: a swing shorter than one step (a duty near 1) would otherwise be
+    averaged over the step. The lift joint steps between ±lift angle at contact changes by
+    design; the slew limiter shapes those steps, so they do not bound the gait frequency.
     """
-    movers = np.array([kind != "lift" for kind in jointmap.joint_kinds])
-    step = np.abs(np.roll(angles, -1, axis=0) - angles)[:, movers]
-    rates = step.max(axis=0) / (TWO_PI / samples)
-    j = int(np.argmax(rates))
-    peak = float(rates[j])
-    label = _joint_label(jointmap, int(np.flatnonzero(movers)[j]))
+    movers = np.flatnonzero([kind != "lift" for kind in jointmap.joint_kinds])
+    step = TWO_PI / RATE_SAMPLES
+    tau = step * np.arange(RATE_SAMPLES)
+    angles = jointmap.to_radians(generator.sample(tau))[:, movers]
+    fastest = np.abs(np.roll(angles, -1, axis=0) - angles).argmax(axis=0)
+    fine = np.linspace(-step, 2 * step, 3 * EXTREME_REFINE + 1)
+    windows = tau[fastest][:, None] + fine[None, :]  # (J, W): around each joint's fastest step
+    fine_angles = jointmap.to_radians(generator.sample(np.mod(windows, TWO_PI).ravel()))
+    per_joint = fine_angles[:, movers].reshape(movers.size, fine.size, movers.size)
+    own = per_joint[np.arange(movers.size), :, np.arange(movers.size)]  # (J, W)
+    rates = np.abs(np.diff(own, axis=1)).max(axis=1) / (fine[1] - fine[0])
+    peak = float(rates.max())
+    j = int(np.flatnonzero(rates >= peak * (1 - 1e-9))[0])  # equal ones: the first, not noise's
+    label = _joint_label(jointmap, int(movers[j]))
     max_freq = math.inf if peak <= 0 else robot.safety.max_joint_speed_rad_s / (TWO_PI * peak)
     return peak, label, max_freq
 
