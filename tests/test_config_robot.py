@@ -268,8 +268,10 @@ def test_missing_and_empty_files(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="robot config not found"):
         load_robot(tmp_path / "nope.yaml")
     (tmp_path / "empty.yaml").write_text("# nothing\n")
-    with pytest.raises(ConfigError, match="is empty"):
+    with pytest.raises(ConfigError, match="is empty") as empty:
         load_robot(tmp_path / "empty.yaml")
+    # The fix names a file to start from (the README lists no keys: audit20_gaits 3).
+    assert "start from a shipped one" in empty.value.fix and "robot_n4.yaml" in empty.value.fix
     with pytest.raises(ConfigError, match="is a directory"):
         load_robot(tmp_path)
 

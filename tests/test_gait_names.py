@@ -167,6 +167,21 @@ def test_malformed_files_are_config_errors(tmp_path: Path, text: str, words: str
         assert f"{path}:2:" in err.value.message or f"{path}:1:" in err.value.message
 
 
+@pytest.mark.parametrize("text", ["body_deg: 1e400\n", "phase_lag_deg: 1e7\n"])
+def test_no_hint_suggests_a_number_that_would_be_refused_next(tmp_path: Path, text: str) -> None:
+    """audit20_gaits 5: '1e400' was answered with "write it as 1.0e+400", which is infinite."""
+    with pytest.raises(ConfigError, match="is not a finite number") as err:
+        parse_gait(str(write(tmp_path, text)))
+    assert "write it as" not in err.value.message
+
+
+def test_a_yaml_merge_key_works_in_a_gait_file_as_in_a_robot_config(tmp_path: Path) -> None:
+    """audit20_gaits 4: `<<: {...}` gave "could not determine a constructor for the tag"."""
+    params = parse_gait(str(write(tmp_path, "<<: {body_deg: 30, leg_deg: 5}\nleg_deg: 10\n")))
+    assert params.body_amp == pytest.approx(math.radians(30))
+    assert params.leg_amp == pytest.approx(math.radians(10))  # the explicit key wins
+
+
 def test_a_missing_gait_file_is_a_usage_error(tmp_path: Path) -> None:
     missing = tmp_path / "nope.yaml"
     with pytest.raises(UsageError, match="does not exist") as err:

@@ -264,7 +264,10 @@ def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
         root = loader.get_single_node()
         if root is None:
             raise ConfigError(
-                f"{file}: {what} is empty", f"write the {what} as YAML (the README lists its keys)"
+                f"{file}: {what} is empty",
+                f"start from a shipped one: {fix_missing.removeprefix('check the path; ')}"
+                if "shipped" in fix_missing
+                else f"write the {what} as YAML (the README's section on it lists its keys)",
             )
         lines: dict[tuple[PathPart, ...], int] = {}
         _record_lines(root, (), lines, file, set())

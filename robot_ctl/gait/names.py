@@ -283,7 +283,7 @@ def _number(
     ):
         shown = f"{value!r}" if len(repr(value)) < 40 else f"{repr(value)[:20]}..."
         number = yaml_number_for(value) if isinstance(value, str) else None
-        if number is not None:  # YAML 1.1 reads 1e1 as text
+        if number is not None and _within(float(number), low, high):  # YAML 1.1 reads 1e1 as text
             shown += f" (YAML reads it as text: write it as {number})"
         raise ConfigError(
             f"{path}: key {key!r}: {shown} is not a finite number", fix=_range_fix(key)
@@ -293,6 +293,13 @@ def _number(
     if too_low or too_high:
         raise ConfigError(f"{path}: key {key!r}: {value!r} is out of range", fix=_range_fix(key))
     return float(value)
+
+
+def _within(value: float, low: float | None, high: float | None) -> bool:
+    """True when `value` is finite and inside [low, high] (None: no bound)."""
+    return (
+        math.isfinite(value) and (low is None or value >= low) and (high is None or value <= high)
+    )
 
 
 _RANGES = {
@@ -322,6 +329,8 @@ def _construct_unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -
     """Build a mapping, raising a YAML error that marks a repeated key."""
     seen: set[object] = set()
     for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":
+            continue  # `<<: *defaults`: construct_mapping merges it, explicit keys winning
         key = loader.construct_object(key_node)
         if not isinstance(key, Hashable):
             break  # construct_mapping reports the unhashable key
