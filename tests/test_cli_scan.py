@@ -83,12 +83,15 @@ def test_a_servo_in_alarm_is_listed_with_its_alarms_and_exits_alarm(
     u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
 ) -> None:
     u2d2.faults.set_error_bits(2, 0x24)
-    code, out, _ = scan(capsys, "--port", u2d2.port_path, "--ids", "1-2", "--json", *LATENCY)
+    code, out, err = scan(capsys, "--port", u2d2.port_path, "--ids", "1-2", "--json", *LATENCY)
     assert code == ExitCode.ALARM
     rows = {row["id"]: row for row in json.loads(out)}
     assert rows[2]["alarms"] == ["overheating", "overload"]
     assert rows[2]["voltage_v"] == 11.2  # the values still come through
     assert rows[1]["alarms"] == []
+    # Exit 6 says why on stderr, with the fix (audit20_bus 4: it said nothing).
+    assert "servo 2 reports alarm: overheating, overload" in err and "11.2 V" in err, err
+    assert "fix: free the jammed joint" in err and "servo 1" not in err, err
 
 
 def test_corrupt_replies_in_a_row_are_reported_and_exit_bus(

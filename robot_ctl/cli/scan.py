@@ -19,6 +19,7 @@ from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.hal.bus import PingInfo, ServoBus
 from robot_ctl.hal.control_table import MAX_ID
 from robot_ctl.hal.errors import (
+    AlarmBits,
     BusError,
     BusTimeout,
     CorruptPacket,
@@ -205,9 +206,24 @@ def run_scan(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return ExitCode.BUS
-    if any(s.alarms for s in report.servos):
-        return ExitCode.ALARM
-    return ExitCode.OK
+    alarmed = [s for s in report.servos if s.alarms]
+    for servo in alarmed:
+        alarm = ServoAlarm(servo.id, sum(AlarmBits[name.upper()] for name in servo.alarms))
+        reads = ", ".join(
+            text
+            for value, text in (
+                (servo.voltage_v, f"{servo.voltage_v} V"),
+                (servo.temperature_c, f"{servo.temperature_c} °C"),
+            )
+            if value is not None
+        )
+        print(
+            f"robotctl scan: error: {alarm.message}"
+            + (f", reading {reads}" if reads else "")
+            + f"\n  fix: {alarm.fix}",
+            file=sys.stderr,
+        )
+    return ExitCode.ALARM if alarmed else ExitCode.OK
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
