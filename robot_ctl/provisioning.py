@@ -24,7 +24,7 @@ before that phase leaves the whole bus at its old rate.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import partial
 
@@ -545,8 +545,20 @@ def verify(
     return diff(bus, robot, firmware, areas, ids)
 
 
-def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
-    """Renumber the servo at `from_id` to `to_id`; returns its ping at the new id.
+def check_set_id_args(from_id: int, to_id: int) -> None:
+    """Raise UsageError for ids outside 0..253 or equal ids (before any port is opened)."""
+    for flag, value in (("--from", from_id), ("--to", to_id)):
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_ID:
+            raise UsageError(f"{flag} {value!r} is not a servo id", f"use an id in 0..{MAX_ID}")
+    if from_id == to_id:
+        raise UsageError(f"--from and --to are both {from_id}", "give the servo a different id")
+
+
+def set_id(
+    bus: ServoBus, from_id: int, to_id: int, on_note: Callable[[str], None] | None = None
+) -> PingInfo:
+    """Renumber the servo at `from_id` to `to_id`; returns its ping at the new id. `on_note`
+    hears of any other setting it had to write.
 
     Raises UsageError for ids outside 0..253 or equal ids, ConfigError (nothing written) if
     nothing answers at `from_id`, if anything answers at `to_id`, or if either id gets only
@@ -557,11 +569,7 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
     `from_id`: BusError saying so).
     Connect one servo with the id being changed at a time: every servo at `from_id` obeys.
     """
-    for flag, value in (("--from", from_id), ("--to", to_id)):
-        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_ID:
-            raise UsageError(f"{flag} {value!r} is not a servo id", f"use an id in 0..{MAX_ID}")
-    if from_id == to_id:
-        raise UsageError(f"--from and --to are both {from_id}", "give the servo a different id")
+    check_set_id_args(from_id, to_id)
     target = probe(bus, [to_id])
     if target.found:
         raise ConfigError(
@@ -592,6 +600,11 @@ def set_id(bus: ServoBus, from_id: int, to_id: int) -> PingInfo:
                 f"not take level {REQUIRED_STATUS_RETURN_LEVEL}, so a new id could not be "
                 "confirmed; nothing else was changed",
                 "check that its EEPROM is not locked (power-cycle it) and try again",
+            )
+        if on_note is not None:
+            on_note(
+                f"servo {from_id} was at Status Return Level 0 (it answered PING only): wrote "
+                f"level {REQUIRED_STATUS_RETURN_LEVEL}, so it now answers every instruction"
             )
     if source.garbled:
         raise ConfigError(

@@ -13,6 +13,7 @@ from robot_ctl.cli import main
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.errors import ExitCode
 from sim_backend.protocol1 import Instruction
+from sim_backend.servo_model import AX12AServo
 from sim_backend.virtual_u2d2 import VirtualU2D2
 
 ROBOT_FILE = default_robot_path(4)
@@ -124,6 +125,24 @@ def test_set_id(u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]) -> None:
     assert "servo 1 is now id 13 (AX-12A" in capsys.readouterr().out
     assert u2d2.servos[1].servo_id == 13
     assert main([*base, "--from", "1", "--to", "300"]) == ExitCode.USAGE
+
+
+def test_set_id_checks_its_ids_before_the_port_and_says_what_else_it_wrote(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """audit20_bus 6 and 5: bad ids on a missing port were "cannot open serial port" (exit 5);
+    a servo given Status Return Level 2 on the way was not told of."""
+    for ids in (["--from", "300", "--to", "2"], ["--from", "3", "--to", "3"]):
+        argv = ["firmware", "set-id", "--port", "/dev/no-such-u2d2", *ids]
+        assert main(argv) == ExitCode.USAGE
+        assert "no-such-u2d2" not in capsys.readouterr().err
+    servos = {1: AX12AServo(1, status_return_level=0)}
+    with VirtualU2D2(servos=servos) as device:
+        argv = ["firmware", "set-id", "--port", device.port_path, *LATENCY]
+        assert main([*argv, "--from", "1", "--to", "19"]) == ExitCode.OK
+    out = capsys.readouterr().out
+    assert "servo 1 was at Status Return Level 0" in out and "wrote level 2" in out, out
+    assert "servo 1 is now id 19" in out
 
 
 def test_bad_port_and_baud(capsys: pytest.CaptureFixture[str]) -> None:

@@ -406,8 +406,9 @@ def _apply_command(args: argparse.Namespace) -> str:
 
 def set_id_command(args: argparse.Namespace) -> int:
     """Renumber one servo; print its ping at the new id."""
+    provisioning.check_set_id_args(args.from_id, args.to_id)  # before the port is opened
     with open_bus(args) as bus:
-        info = provisioning.set_id(bus, args.from_id, args.to_id)
+        info = provisioning.set_id(bus, args.from_id, args.to_id, on_note=print)
     model = "AX-12A" if info.model == 12 else f"model {info.model}"
     print(
         f"servo {args.from_id} is now id {info.id} ({model}, firmware "
