@@ -218,7 +218,7 @@ def verify_bus(bus: ServoBus, robot: RobotConfig) -> BusCheck:
             except BusTimeout:
                 continue
             except CorruptPacket:  # a garbled or cut reply: noise on the line, or a slow bus
-                why = why or " properly (corrupt replies)"
+                why = why or " properly (corrupt replies: noise, or two servos sharing the id)"
         if info is None:
             module, kind, _ = robot.joint_by_id(servo_id)
             answer = "answers" if why == PING_ONLY_WHY else "does not answer"
