@@ -222,7 +222,10 @@ def test_step_reports_the_servo_torques_in_proportion_to_weight_and_friction(cap
 def test_step_warns_when_a_gait_loads_the_servos_beyond_a_fifth_of_stall(capsys):
     assert main(["model", "step", "--gait", "body60", "--modules", "6"]) == 0
     out = capsys.readouterr().out
-    assert "servo torque: body peak 0.469 N·m" in out and "31% of the AX-12A's 1.5 N·m" in out
+    assert (
+        "servo torque: body peak 0.469 N·m" in out
+        and "(the body's is 31% of the AX-12A's 1.5 N·m stall)" in out
+    )
     assert "above the e-manual's 1/5 of stall" in out
     assert main(["model", "step", "--gait", "leg30", "--modules", "6", "--mass", "1"]) == 0
     out = capsys.readouterr().out

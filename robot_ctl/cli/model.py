@@ -442,7 +442,7 @@ def _print_step(out: dict[str, object]) -> None:
     print(
         f"  lag {out['phase_lag_deg']:.1f} deg, turn {out['heading_change_deg']:+.3f} deg/cycle, "
         f"slip fore-aft index {_index_text(slip['fore_aft_index'])} (0 sideways, 1 fore-aft), "
-        f"path {slip['path_bl_per_cycle']:.3f} BL/cycle"
+        f"slip path of all {2 * out['modules']} feet {slip['path_bl_per_cycle']:.3f} BL/cycle"  # type: ignore[operator]
     )
     print(_torque_line(out["servo_torque_nm"]))  # type: ignore[arg-type]
     if "dynamic" in out:
@@ -457,20 +457,22 @@ def _torque_line(torque: dict) -> str:
 
     peaks = {kind: max(torque[kind]["peak"], default=0.0) for kind in ("body", "retract", "lift")}
     fraction = torque["peak_fraction_of_stall"]
+    largest = max(peaks, key=peaks.__getitem__)
     line = (
         f"  servo torque: body peak {peaks['body']:.3f} N·m, retraction {peaks['retract']:.3f}, "
-        f"lift {peaks['lift']:.3f} ({percent_of_stall(fraction)} of the AX-12A's "
-        f"{torque['stall_nm']:g} N·m "
-        f"stall), {torque['work_per_cycle_j']:.3f} J per cycle"
+        f"lift {peaks['lift']:.3f} (the {'retraction' if largest == 'retract' else largest}'s is "
+        f"{percent_of_stall(fraction)} of the AX-12A's {torque['stall_nm']:g} N·m stall), "
+        f"{torque['work_per_cycle_j']:.3f} J per cycle"
     )
     if fraction >= 1.0:
         line += "; more than stall: the servo cannot hold that joint (an overload alarm)"
     elif fraction > STABLE_LOAD_FRACTION:
-        kind = max(peaks, key=peaks.__getitem__)
-        amplitude = "" if kind == "lift" else "; with Coulomb friction a smaller amplitude does not"
+        amplitude = (
+            "" if largest == "lift" else "; with Coulomb friction a smaller amplitude does not"
+        )
         line += (
             "; above the e-manual's 1/5 of stall for stable motion: expect the joints to sag and "
-            f"slow ({load_remedy(kind)} lowers it{amplitude})"
+            f"slow ({load_remedy(largest)} lowers it{amplitude})"
         )
     return line
 
