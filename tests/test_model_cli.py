@@ -152,6 +152,20 @@ def test_sweep_writes_csv_heat_maps_and_optimum(tmp_path, capsys):
     assert summary["optimum"][0]["best_step_length_m"] == pytest.approx(best, abs=1e-6)
 
 
+def test_the_sweep_text_names_the_optimum_whose_legs_do_not_cross(tmp_path, capsys):
+    """audit20_newcomer 5: at n = 4 the whole P90 set lies past the legs-crossing line, and the
+    walkable optimum was only in optimum.json."""
+    argv = ["model", "sweep", "--modules", "4", "--body", "0:90:10", "--leg", "0:60:10",
+            "--phases", "64", "--out", str(tmp_path / "s")]  # fmt: skip
+    assert main(argv) == 0
+    lines = capsys.readouterr().out.splitlines()
+    summary = json.loads((tmp_path / "s" / "optimum.json").read_text())
+    walkable = summary["optimum_legs_not_crossing"][0]
+    assert walkable != summary["optimum"][0]
+    (note,) = [line for line in lines if "with neighbouring legs not crossing" in line]
+    assert f"best {walkable['best_body_deg']:g}°/{walkable['best_leg_deg']:g}°" in note, note
+
+
 def test_sigterm_ends_a_finite_job_as_ctrl_c_does(tmp_path) -> None:
     """SIGTERM (a service manager, `kill`) or SIGHUP (a closed terminal) cut a finite job short
     with its Ctrl-C message and exit 130, as `run` and `mocap record` treat them too."""

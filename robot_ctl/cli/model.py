@@ -635,12 +635,22 @@ def run_sweep_command(args: argparse.Namespace) -> int:
             f"{len(ns) * body.size * leg.size} gaits in {elapsed:.1f} s; wrote {csv_path}, "
             f"{heat}, {optimum}, {files['summary']}"
         )
-        for opt in best:
+        for opt, walkable in zip(best, feasible, strict=True):
             print(
                 f"  n = {opt.n_modules}: optimum (≥ P90) centroid Θ_body {opt.body_deg:.1f}°, "
                 f"Θ_leg {opt.leg_deg:.1f}°; best {opt.best_body_deg:g}°/"
                 f"{opt.best_leg_deg:g}° at {100 * opt.best_step_length_m:.1f} cm/cycle"
             )
+            if walkable is not None and walkable != opt.to_dict():
+                print(
+                    "    with neighbouring legs not crossing (the red line of the heat map): "
+                    f"centroid {walkable['centroid_body_deg']:.1f}°/"
+                    f"{walkable['centroid_leg_deg']:.1f}°; best {walkable['best_body_deg']:g}°/"
+                    f"{walkable['best_leg_deg']:g}° at "
+                    f"{100 * float(walkable['best_step_length_m']):.1f} cm/cycle"  # type: ignore[arg-type]
+                )
+            elif walkable is None:
+                print("    every gait of the grid has neighbouring legs crossing")
     return 0
 
 
