@@ -119,6 +119,24 @@ def test_slip_figure_has_stance_paths_psi_series_and_four_profiles(analysis) -> 
         plt.close(fig)
 
 
+def test_a_foot_without_included_stances_points_to_the_feet_that_have_some(analysis) -> None:
+    """audit20_newcomer 6: foot 2L with no included stance drew two empty panels and no hint."""
+    import dataclasses
+
+    slip = analysis.slip
+    included = slip.included.copy()
+    included[slip.stance.of_foot(2, 0)] = False
+    missing = dataclasses.replace(analysis, slip=dataclasses.replace(slip, included=included))
+    fig = slip_figure(missing, module=2, side=0)
+    try:
+        foot = _by_title(fig, "(i) foot 2L: 0 stance(s)")
+        (note,) = [t.get_text() for t in foot.texts]
+        assert note.startswith("no included stance of this foot") and "1L, 1R, 2R" in note, note
+        assert "--foot 1L" in note
+    finally:
+        plt.close(fig)
+
+
 def test_without_the_model_the_figures_say_so(trial_path: Path) -> None:
     result = analyze_trial(trial_path, AnalysisOptions(model=False))
     assert result.prediction is None and result.to_dict()["model"] is None

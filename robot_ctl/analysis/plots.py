@@ -222,6 +222,22 @@ def _foot_paths(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
         if model.size:
             ax.plot(model[:, 0], model[:, 1], color=MODEL, lw=1.5, ls="--", label="model", zorder=3)
             ax.legend(loc="best", fontsize=7)
+    if not rows.size:
+        others = _feet_with_stances(a)
+        ax.text(
+            0.5,
+            0.5,
+            "no included stance of this foot\n"
+            + (
+                f"feet with some: {', '.join(others[:8])}\n(pass e.g. --foot {others[0]})"
+                if others
+                else ""
+            ),
+            transform=ax.transAxes,
+            ha="center",
+            va="center",
+            fontsize=9,
+        )
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, 1))
     ax.figure.colorbar(sm, ax=ax, label="stance progress", fraction=0.046, pad=0.02)
     ax.set_aspect("equal", adjustable="datalim")
@@ -231,6 +247,18 @@ def _foot_paths(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
     ax.set_title(
         f"(i) foot {module}{SIDES[side][0].upper()}: {rows.size} stance(s), from touchdown"
     )
+
+
+def _feet_with_stances(a: TrialAnalysis) -> list[str]:
+    """The feet (e.g. "3L") with at least one included stance, in module order."""
+    slip = a.slip
+    feet = []
+    for module in range(1, a.trial.n_modules + 1):
+        for side in (0, 1):
+            rows = slip.stance.of_foot(module, side)
+            if slip.included[rows].any():
+                feet.append(f"{module}{SIDES[side][0].upper()}")
+    return feet
 
 
 def _psi_series(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
