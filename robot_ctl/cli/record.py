@@ -156,7 +156,8 @@ def run_replay(args: argparse.Namespace) -> int:
             )
         print(
             f"replayed {report.messages} messages as robot {report.robot!r} ({topics}) "
-            f"in {report.wall_time_s:.3f} s for a {report.trial_span_s:.3f} s trial{late}"
-            + ("" if report.subscriber_found else "; no subscriber was seen")
+            f"in {report.wall_time_s:.3f} s, spanning {report.trial_span_s:.3f} s of the "
+            f"recording (first to last replayed message; `robotctl info` counts every topic)"
+            f"{late}" + ("" if report.subscriber_found else "; no subscriber was seen")
         )
     return ExitCode.OK
