@@ -38,6 +38,7 @@ import ipaddress
 import json
 import logging
 import math
+import signal
 import socket
 import struct
 import sys
@@ -767,8 +768,21 @@ def _check_datagram_sizes(args: argparse.Namespace, server: SimNatNetServer) -> 
         raise ValueError(f"--modules {args.modules} is too many: {err}") from None
 
 
+def _stop_on_signals() -> None:
+    """Ctrl-C, SIGTERM and SIGHUP (unless ignored, as under nohup) end the serving loop with its
+    summary; also SIGINT in a script's background job, which starts with SIGINT ignored."""
+    from robot_ctl.cli.signals import stop_signals
+
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    for sig in stop_signals():
+        signal.signal(sig, stop)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Serve simulated NatNet until Ctrl-C or --duration; prints a JSON summary at the end."""
+    """Serve simulated NatNet until Ctrl-C, SIGTERM or --duration; prints a JSON summary at the
+    end."""
     parser = argparse.ArgumentParser(
         prog="python -m sim_backend.natnet_server",
         description="Simulated OptiTrack Motive (NatNet over UDP unicast).",
@@ -813,12 +827,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    print(
-        f"NatNet {version} server on {args.host}:{server.command_port}, "
-        f"{args.fps:g} FPS to {args.client}:{args.data_port}",
-        flush=True,
-    )
+    _stop_on_signals()  # before the line that tells a script it is up
     try:
+        print(
+            f"NatNet {version} server on {args.host}:{server.command_port}, "
+            f"{args.fps:g} FPS to {args.client}:{args.data_port}",
+            flush=True,
+        )
         deadline = time.monotonic() + args.duration if args.duration > 0 else math.inf
         while time.monotonic() < deadline:
             time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))

@@ -3,11 +3,14 @@ flag and the fix, no traceback, and nothing sent (only 127.0.0.1 is ever used he
 
 from __future__ import annotations
 
+import json
+import signal
 import socket
 import subprocess
 import sys
 
 import pytest
+from ports import free_udp_port
 
 from robot_ctl.errors import ExitCode
 from sim_backend import natnet_server
@@ -117,3 +120,28 @@ def test_local_ip_without_multicast_is_refused_not_ignored(tmp_path, capsys) -> 
     err = capsys.readouterr().err
     assert code == 2 and "--local-ip without --multicast" in err and "fix:" in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_the_simulated_motive_stops_with_its_summary_on_a_signal_also_in_the_background(
+    sig: signal.Signals,
+) -> None:
+    """audit20_newcomer 9: started as a script's background job (`... &`, SIGINT ignored) it
+    ignored `kill -INT`, and SIGTERM killed it without its summary."""
+    command_port, data_port = free_udp_port(), free_udp_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_backend.natnet_server", "--command-port", str(command_port),
+         "--data-port", str(data_port)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        assert "NatNet 4.1 server on" in proc.stdout.readline()
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "frames_sent" in json.loads(out.strip().splitlines()[-1]), out
