@@ -46,6 +46,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -768,16 +769,21 @@ def _check_datagram_sizes(args: argparse.Namespace, server: SimNatNetServer) -> 
         raise ValueError(f"--modules {args.modules} is too many: {err}") from None
 
 
-def _stop_on_signals() -> None:
-    """Ctrl-C, SIGTERM and SIGHUP (unless ignored, as under nohup) end the serving loop with its
-    summary; also SIGINT in a script's background job, which starts with SIGINT ignored."""
+def _stop_on_signals() -> dict[signal.Signals, Any]:
+    """Make Ctrl-C, SIGTERM and SIGHUP (unless ignored, as under nohup) end the serving loop
+    with its summary, also SIGINT in a script's background job, which starts with SIGINT
+    ignored. Returns the handlers they had, for `_restore_signals`."""
     from robot_ctl.cli.signals import stop_signals
 
     def stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
-    for sig in stop_signals():
-        signal.signal(sig, stop)
+    return {sig: signal.signal(sig, stop) for sig in stop_signals()}
+
+
+def _restore_signals(previous: dict[signal.Signals, Any]) -> None:
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -827,7 +833,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    _stop_on_signals()  # before the line that tells a script it is up
+    previous = _stop_on_signals()  # before the line that tells a script it is up
     try:
         print(
             f"NatNet {version} server on {args.host}:{server.command_port}, "
@@ -840,6 +846,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        for sig in previous:  # a second signal must not cut the stop and the summary short
+            signal.signal(sig, signal.SIG_IGN)
         server.stop()
     stats = server.stats
     print(
@@ -852,6 +860,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             }
         )
     )
+    _restore_signals(previous)  # main() may run in a longer-lived process (tests, scripts)
     return 0
 
 

@@ -145,3 +145,12 @@ def test_the_simulated_motive_stops_with_its_summary_on_a_signal_also_in_the_bac
             proc.kill()
     assert proc.returncode == 0, err
     assert "frames_sent" in json.loads(out.strip().splitlines()[-1]), out
+
+
+def test_the_simulated_motive_in_process_gives_back_the_signal_handlers_it_had() -> None:
+    """review20 1: main() left its KeyboardInterrupt handlers on SIGTERM and SIGHUP behind."""
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    argv = ["--command-port", str(free_udp_port()), "--data-port", str(free_udp_port()),
+            "--duration", "0.1"]  # fmt: skip
+    assert natnet_server.main(argv) == 0
+    assert {sig: signal.getsignal(sig) for sig in before} == before
