@@ -210,6 +210,7 @@ def test_run_without_a_bus_says_how_to_choose_one() -> None:
         (["--duration", "1e307"], "--duration 1e+307 is more than"),
         (["--cycles", "1e-9"], "--cycles 1e-09 is shorter than one set point"),  # audit20_gaits 8
         (["--duration", "1e-9"], "--duration 1e-09 is shorter than one set point"),
+        (["--hz", "300", "--duration", "0.001"], "pass --duration 0.00334 or more"),  # not 0.00333
         (["--freq", "5e-324"], "--freq 4.94066e-324 is outside 0.001..5"),
         (["--zenoh-connect", "tcp/127.0.0.1:1"], "--no-telemetry with --zenoh-connect"),
         (["--mocap-sim", "0:0", "--mocap", "127.0.0.1"], "--mocap-sim with --mocap"),

@@ -99,6 +99,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_command)
 
 
+def _at_least(value: float) -> str:
+    """`value` (> 0) rounded up to 3 significant digits, so that the number shown is enough."""
+    digits = 2 - math.floor(math.log10(value))
+    return f"{math.ceil(value * 10.0**digits - 1e-9) / 10.0**digits:g}"
+
+
 def _validate(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.hz) and 1.0 <= args.hz <= 1000.0):
         raise UsageError(f"--hz {args.hz:g} is outside 1..1000", "pass e.g. --hz 200")
@@ -123,7 +129,7 @@ def _validate(args: argparse.Namespace) -> None:
             shortest = 1 / args.hz * (args.freq if flag == "cycles" else 1)
             raise UsageError(
                 f"--{flag} {value:g} is shorter than one set point at --hz {args.hz:g}",
-                f"pass --{flag} {shortest:.3g} or more",
+                f"pass --{flag} {_at_least(shortest)} or more",
             )
         if ticks is not None and ticks > MAX_RUN_TICKS:
             raise UsageError(
@@ -219,13 +225,15 @@ def _open_real_bus(args: argparse.Namespace, n_servos: int) -> ServoBus:
             "pass one of " + ", ".join(str(rate) for rate in SUPPORTED_BAUD_RATES),
         )
     write_s = goal_write_s(n_servos, baud)
-    if write_s > 1.0 / args.hz:
-        # A tick that also reads one servo back: the write, a state read, the read margin.
-        fitting_hz = 1.0 / (write_s + state_read_s(baud) + READBACK_MARGIN_NS / 1e9)
+    # A tick must hold the goal write, one servo's state read and the read margin.
+    tick_s = write_s + state_read_s(baud) + READBACK_MARGIN_NS / 1e9
+    if tick_s > 1.0 / args.hz:
+        fitting_hz = 1.0 / tick_s
         raise UsageError(
             f"--hz {args.hz:g}: one goal write to the {n_servos} servos takes "
-            f"{write_s * 1e3:.1f} ms on the wire at --baud {baud}, longer than a "
-            f"{1e3 / args.hz:.1f} ms tick: set points would be skipped and no servo read back",
+            f"{write_s * 1e3:.1f} ms on the wire at --baud {baud}, and with one servo read back "
+            f"{tick_s * 1e3:.1f} ms, longer than a {1e3 / args.hz:.1f} ms tick: set points would "
+            "be skipped and the servos not read back",
             f"lower --hz to at most {math.floor(fitting_hz)}, or run the bus at a higher --baud "
             "(robotctl firmware apply sets the servos' rate)",
         )
