@@ -161,9 +161,14 @@ def test_the_sweep_text_names_the_optimum_whose_legs_do_not_cross(tmp_path, caps
     lines = capsys.readouterr().out.splitlines()
     summary = json.loads((tmp_path / "s" / "optimum.json").read_text())
     walkable = summary["optimum_legs_not_crossing"][0]
-    assert walkable != summary["optimum"][0]
+    assert walkable["best_body_deg"] < summary["optimum"][0]["best_body_deg"]  # 70° against 90°
     (note,) = [line for line in lines if "with neighbouring legs not crossing" in line]
     assert f"best {walkable['best_body_deg']:g}°/{walkable['best_leg_deg']:g}°" in note, note
+    # A grid whose optimum has no crossing gait prints no such line (review20 4).
+    argv = ["model", "sweep", "--modules", "6", "--body", "0:20:10", "--leg", "0:10:10",
+            "--phases", "64", "--out", str(tmp_path / "t")]  # fmt: skip
+    assert main(argv) == 0
+    assert "legs not crossing" not in capsys.readouterr().out
 
 
 def test_sigterm_ends_a_finite_job_as_ctrl_c_does(tmp_path) -> None:

@@ -635,13 +635,15 @@ def run_sweep_command(args: argparse.Namespace) -> int:
             f"{len(ns) * body.size * leg.size} gaits in {elapsed:.1f} s; wrote {csv_path}, "
             f"{heat}, {optimum}, {files['summary']}"
         )
-        for opt, walkable in zip(best, feasible, strict=True):
+        for i, (opt, walkable) in enumerate(zip(best, feasible, strict=True)):
             print(
                 f"  n = {opt.n_modules}: optimum (≥ P90) centroid Θ_body {opt.body_deg:.1f}°, "
                 f"Θ_leg {opt.leg_deg:.1f}°; best {opt.best_body_deg:g}°/"
                 f"{opt.best_leg_deg:g}° at {100 * opt.best_step_length_m:.1f} cm/cycle"
             )
-            if walkable is not None and walkable != opt.to_dict():
+            members = result.step_length_m[i] >= opt.threshold_m
+            crossing = bool((members & (result.leg_clearance_m[i] <= 0.0)).any())
+            if walkable is not None and crossing:
                 print(
                     "    with neighbouring legs not crossing (the red line of the heat map): "
                     f"centroid {walkable['centroid_body_deg']:.1f}°/"
@@ -649,7 +651,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                     f"{walkable['best_leg_deg']:g}° at "
                     f"{100 * float(walkable['best_step_length_m']):.1f} cm/cycle"  # type: ignore[arg-type]
                 )
-            elif walkable is None:
+            elif walkable is None and crossing:
                 print("    every gait of the grid has neighbouring legs crossing")
     return 0
 
