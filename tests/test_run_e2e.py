@@ -355,6 +355,38 @@ def test_a_second_ctrl_c_while_the_trial_file_closes_is_waited_out(
     assert trial_info(trial)["finished"]
 
 
+def test_a_third_ctrl_c_stops_waiting_for_the_close_and_still_prints_the_summary(
+    tmp_path, monkeypatch, capsys
+) -> None:
+    """review20 5: the close may take up to minutes (a recorder far behind); a signal after the
+    first noted one stops the waiting: the summary comes, with what that means for the file."""
+    from robot_ctl.sidecar.link import SidecarLink
+
+    real_close = SidecarLink.close
+    links: list[SidecarLink] = []
+
+    def close_with_two_ctrl_c(self: SidecarLink) -> None:
+        links.append(self)
+        os.kill(os.getpid(), signal.SIGINT)  # noted: "wait, or press Ctrl-C again"
+        os.kill(os.getpid(), signal.SIGINT)  # stops the waiting
+        real_close(self)
+
+    monkeypatch.setattr(SidecarLink, "close", close_with_two_ctrl_c)
+    try:
+        code = main(
+            ["run", "--sim", "--gait", "body60", "--hz", "50", "--cycles", "0.3",
+             "--no-telemetry", "--record", str(tmp_path)]
+        )  # fmt: skip
+    finally:
+        for link in links:  # the sidecar the test left waiting
+            real_close(link)
+    out, err = capsys.readouterr()
+    assert "press Ctrl-C again to stop waiting" in err, err
+    assert "the close was cut short" in err and "robotctl recover" in err, err
+    assert "stopped: completed" in out + err, out + err
+    assert code == ExitCode.DATA  # the trial file was not seen closed
+
+
 def test_the_status_line_goes_quiet_when_the_terminal_is_gone() -> None:
     """After a hang-up writes to the tty fail (EIO); the trial must not fail with them."""
 

@@ -313,8 +313,9 @@ class _TrialSignals:
     command's start-up handlers (Ctrl-C ends it: nothing moved). During the trial they ask the
     runner for a safe stop. Once the robot is stopped (`closing`) they are noted and ignored:
     the trial file, telemetry and world are still closing (bounded waits), and a second Ctrl-C
-    there cut that short and lost the summary. Used as a context: the handlers of before come
-    back at its end."""
+    there cut that short and lost the summary; a second one there stops the waiting
+    (`KeyboardInterrupt`, which `_run_trial` turns into the summary with a note). Used as a
+    context: the handlers of before come back at its end."""
 
     def __init__(self, runner: TrialRunner) -> None:
         self._runner = runner
@@ -344,14 +345,16 @@ class _TrialSignals:
         self._runner.request_stop(signal.Signals(signum).name)
 
     def _wait(self, signum: int, frame: FrameType | None) -> None:
-        if not self._told:
-            self._told = True
-            with suppress(OSError):  # the terminal may be gone (SIGHUP)
-                print(
-                    f"\nrobotctl run: {signal.Signals(signum).name}: the robot is stopped; "
-                    "finishing the trial file and telemetry, a few seconds",
-                    file=sys.stderr,
-                )
+        if self._told:
+            raise KeyboardInterrupt  # asked twice: stop waiting for the close
+        self._told = True
+        with suppress(OSError):  # the terminal may be gone (SIGHUP)
+            print(
+                f"\nrobotctl run: {signal.Signals(signum).name}: the robot is stopped; "
+                "finishing the trial file and telemetry (seconds; up to 2 minutes when the "
+                "recording is behind): wait, or press Ctrl-C again to stop waiting",
+                file=sys.stderr,
+            )
 
 
 def _info_payload(plan: TrialPlan, robot_yaml: str) -> bytes:
@@ -512,47 +515,89 @@ def _run_trial(
     robot_yaml: str,
 ) -> tuple[TrialResult, SidecarLink | None]:
     """Start the world and the sidecar, open the bus and run the trial; all closed on return."""
-    link = None
-    with _TrialSignals(runner) as signals, ExitStack() as stack:
-        mocap = None
-        if sim is not None:
-            stack.enter_context(sim)  # the world; the simulated OptiTrack unless --mocap is given
-            sinks.append(sim.window)
-            mocap = sim.mocap_target
-        if args.mocap:
-            mocap = replace(
-                parse_mocap_target(args.mocap),
-                data_port=args.mocap_data_port or DEFAULT_MOCAP_DATA_PORT,
-                data_port_flag="--mocap-data-port",
+    try:
+        return _trial_in_stack(args, plan, runner, sim, bus, sinks, record, robot_yaml)
+    except _CloseCutShort as cut:
+        with suppress(OSError):
+            print(
+                "robotctl run: the close was cut short: the trial file may lack its end "
+                "(`robotctl info FILE` says; `robotctl recover` rebuilds it)",
+                file=sys.stderr,
             )
-        spec = SidecarSpec(
-            telemetry=None if args.no_telemetry else _telemetry_spec(args, plan, robot_yaml),
-            record=record,
-            mocap=mocap,
-        )
-        if spec.telemetry or spec.record or spec.mocap:
-            # Telemetry, recording and the NatNet ingest run in their own process: no thread of
-            # theirs can hold the interpreter lock when the loop wakes for a deadline.
-            link = stack.enter_context(SidecarLink(spec))
-            sinks.insert(0, link.send)
-        stack.enter_context(_opened(bus))
-        # Everything allocated so far lives for the whole trial: keep the collector off it, so
-        # a full collection cannot pause the loop for tens of milliseconds.
-        gc.collect()
-        gc.freeze()
-        stack.callback(gc.unfreeze)
-        # Back to normal scheduling afterwards: run_command may be called in a longer-lived
-        # process (tests, scripts), whose later threads would inherit SCHED_FIFO and the CPU.
-        stack.callback(sys.setswitchinterval, sys.getswitchinterval())
-        stack.callback(reset_to_normal)
-        latency = stack.enter_context(CpuWakeLatencyHold())
-        rt = enable_realtime()
-        for message in (rt.message, latency.message):
-            if message:
-                print(f"robotctl run: {message}", file=sys.stderr)
-        signals.trial()
-        result = runner.run()
-        signals.closing()  # the stack's closes run with these handlers, before the old ones
+        return cut.result, cut.link
+
+
+class _CloseCutShort(Exception):
+    """A second signal stopped the waiting for the close, after the trial had ended."""
+
+    def __init__(self, result: TrialResult, link: SidecarLink | None) -> None:
+        super().__init__("the close was cut short")
+        self.result = result
+        self.link = link
+
+
+def _trial_in_stack(
+    args: argparse.Namespace,
+    plan: TrialPlan,
+    runner: TrialRunner,
+    sim: SimRun | None,
+    bus: ServoBus,
+    sinks: list[Callable[[str, bytes, int], None]],
+    record: RecordSpec | None,
+    robot_yaml: str,
+) -> tuple[TrialResult, SidecarLink | None]:
+    """`_run_trial`'s work: everything opened on an ExitStack, closed before it returns."""
+    link = None
+    result: TrialResult | None = None
+    try:
+        with _TrialSignals(runner) as signals, ExitStack() as stack:
+            mocap = None
+            if sim is not None:
+                stack.enter_context(
+                    sim
+                )  # the world; the simulated OptiTrack unless --mocap is given
+                sinks.append(sim.window)
+                mocap = sim.mocap_target
+            if args.mocap:
+                mocap = replace(
+                    parse_mocap_target(args.mocap),
+                    data_port=args.mocap_data_port or DEFAULT_MOCAP_DATA_PORT,
+                    data_port_flag="--mocap-data-port",
+                )
+            spec = SidecarSpec(
+                telemetry=None if args.no_telemetry else _telemetry_spec(args, plan, robot_yaml),
+                record=record,
+                mocap=mocap,
+            )
+            if spec.telemetry or spec.record or spec.mocap:
+                # Telemetry, recording and the NatNet ingest run in their own process: no thread of
+                # theirs can hold the interpreter lock when the loop wakes for a deadline.
+                link = stack.enter_context(SidecarLink(spec))
+                sinks.insert(0, link.send)
+            stack.enter_context(_opened(bus))
+            # Everything allocated so far lives for the whole trial: keep the collector off it, so
+            # a full collection cannot pause the loop for tens of milliseconds.
+            gc.collect()
+            gc.freeze()
+            stack.callback(gc.unfreeze)
+            # Back to normal scheduling afterwards: run_command may be called in a longer-lived
+            # process (tests, scripts), whose later threads would inherit SCHED_FIFO and the CPU.
+            stack.callback(sys.setswitchinterval, sys.getswitchinterval())
+            stack.callback(reset_to_normal)
+            latency = stack.enter_context(CpuWakeLatencyHold())
+            rt = enable_realtime()
+            for message in (rt.message, latency.message):
+                if message:
+                    print(f"robotctl run: {message}", file=sys.stderr)
+            signals.trial()
+            try:
+                result = runner.run()
+            finally:
+                signals.closing()  # the stack's closes run with these handlers, then the old
+    except KeyboardInterrupt:
+        if result is None:  # before or during the trial: run_command says so
+            raise
+        raise _CloseCutShort(result, link) from None
     return result, link
 
 
