@@ -167,12 +167,21 @@ def test_malformed_files_are_config_errors(tmp_path: Path, text: str, words: str
         assert f"{path}:2:" in err.value.message or f"{path}:1:" in err.value.message
 
 
-@pytest.mark.parametrize("text", ["body_deg: 1e400\n", "phase_lag_deg: 1e7\n"])
-def test_no_hint_suggests_a_number_that_would_be_refused_next(tmp_path: Path, text: str) -> None:
-    """audit20_gaits 5: '1e400' was answered with "write it as 1.0e+400", which is infinite."""
-    with pytest.raises(ConfigError, match="is not a finite number") as err:
+@pytest.mark.parametrize(
+    ("text", "said"),
+    [
+        ("body_deg: 1e400\n", "as a number it would be infinite"),
+        ("body_deg: 1e2\n", "as a number, 100, it would be outside 0..90"),
+    ],
+)
+def test_no_hint_suggests_a_number_that_would_be_refused_next(
+    tmp_path: Path, text: str, said: str
+) -> None:
+    """audit20_gaits 5: '1e400' was answered with "write it as 1.0e+400", which is infinite;
+    review20 6: '1e2' is text to YAML, and 100 would be out of range too."""
+    with pytest.raises(ConfigError) as err:
         parse_gait(str(write(tmp_path, text)))
-    assert "write it as" not in err.value.message
+    assert "write it as" not in err.value.message and said in err.value.message, err.value
 
 
 def test_a_yaml_merge_key_works_in_a_gait_file_as_in_a_robot_config(tmp_path: Path) -> None:

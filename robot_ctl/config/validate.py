@@ -146,7 +146,7 @@ class Node:
         """This node as an integer in lo..hi (bools, floats and strings are errors)."""
         value = self.value
         if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(f"expected an integer in {lo}..{hi}, got {_kind(value)}", fix)
+            raise self.error(f"expected an integer in {lo}..{hi}, got {_kind(value, lo, hi)}", fix)
         if not lo <= value <= hi:
             raise self.error(f"must be in {lo}..{hi}", fix)
         return value
@@ -156,7 +156,9 @@ class Node:
         value = self.value
         bracket = "(" if lo_open else "["
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.error(f"expected a number in {bracket}{lo}, {hi}], got {_kind(value)}", fix)
+            raise self.error(
+                f"expected a number in {bracket}{lo}, {hi}], got {_kind(value, lo, hi)}", fix
+            )
         if abs(value) > sys.float_info.max or not math.isfinite(value):  # int: no overflow
             raise self.error("must be a finite number", fix)
         if (value <= lo if lo_open else value < lo) or value > hi:
@@ -184,15 +186,17 @@ _short_repr.maxlist = _short_repr.maxdict = 4
 _short_repr.maxlevel = 2
 
 
-def _kind(value: Any) -> str:
+def _kind(value: Any, low: float | None = None, high: float | None = None) -> str:
+    """What `value` is, for a message; a string YAML 1.1 took for text gets the number hint
+    (`yaml_number_hint`) against the range [low, high] the key takes."""
     if value is None:
         return "nothing (an empty value)"
     if isinstance(value, bool):
         return f"the boolean {str(value).lower()}"
     if isinstance(value, str):
-        number = yaml_number_for(value)
-        if number is not None:
-            return f"the string {value!r} (YAML reads it as text: write it as {number})"
+        hint = yaml_number_hint(value, low, high)
+        if hint is not None:
+            return f"the string {value!r}{hint}"
         return f"the string {_short_repr.repr(value)}"
     if isinstance(value, int | float):
         return f"the number {value!r}"
@@ -213,6 +217,27 @@ def yaml_number_for(text: str) -> str | None:
     if exponent[0] not in "+-":
         exponent = "+" + exponent
     return f"{mantissa}e{exponent}"
+
+
+def yaml_number_hint(text: str, low: float | None = None, high: float | None = None) -> str | None:
+    """For a number YAML 1.1 read as text (1e1): how to write it, or, when as a number it would
+    be refused anyway (infinite, outside [low, high]), that; None when `text` is no number."""
+    number = yaml_number_for(text)
+    if number is None:
+        return None
+    value = float(number)
+    if not math.isfinite(value):
+        return " (YAML reads it as text; as a number it would be infinite)"
+    if (low is not None and value < low) or (high is not None and value > high):
+        bounds = (
+            f"outside {low:g}..{high:g}"
+            if low is not None and high is not None
+            else f"below {low:g}"
+            if low is not None
+            else f"above {high:g}"
+        )
+        return f" (YAML reads it as text; as a number, {value:g}, it would be {bounds})"
+    return f" (YAML reads it as text: write it as {number})"
 
 
 DAMAGED_FILE_FIX = (

@@ -27,7 +27,7 @@ import yaml
 from robot_ctl.config.validate import (
     DAMAGED_FILE_FIX,
     yaml_character_message,
-    yaml_number_for,
+    yaml_number_hint,
     yaml_syntax_message,
 )
 from robot_ctl.errors import ConfigError, UsageError
@@ -282,9 +282,8 @@ def _number(
         or not math.isfinite(value)
     ):
         shown = f"{value!r}" if len(repr(value)) < 40 else f"{repr(value)[:20]}..."
-        number = yaml_number_for(value) if isinstance(value, str) else None
-        if number is not None and _within(float(number), low, high):  # YAML 1.1 reads 1e1 as text
-            shown += f" (YAML reads it as text: write it as {number})"
+        hint = yaml_number_hint(value, low, high) if isinstance(value, str) else None
+        shown += hint or ""  # YAML 1.1 reads 1e1 as text
         raise ConfigError(
             f"{path}: key {key!r}: {shown} is not a finite number", fix=_range_fix(key)
         )
@@ -293,13 +292,6 @@ def _number(
     if too_low or too_high:
         raise ConfigError(f"{path}: key {key!r}: {value!r} is out of range", fix=_range_fix(key))
     return float(value)
-
-
-def _within(value: float, low: float | None, high: float | None) -> bool:
-    """True when `value` is finite and inside [low, high] (None: no bound)."""
-    return (
-        math.isfinite(value) and (low is None or value >= low) and (high is None or value <= high)
-    )
 
 
 _RANGES = {
