@@ -271,7 +271,8 @@ def test_missing_and_empty_files(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="is empty") as empty:
         load_robot(tmp_path / "empty.yaml")
     # The fix names a file to start from (the README lists no keys: audit20_gaits 3).
-    assert "start from a shipped one" in empty.value.fix and "robot_n4.yaml" in empty.value.fix
+    assert "start from a copy of a shipped robot" in empty.value.fix
+    assert "robot_n6.yaml" in empty.value.fix
     with pytest.raises(ConfigError, match="is a directory"):
         load_robot(tmp_path)
 

@@ -93,7 +93,10 @@ def load_firmware(path: str | Path | None = None) -> FirmwareConfig:
     """
     file = Path(path) if path is not None else default_firmware_path()
     top = load_yaml_document(
-        file, "firmware config", "check the path; the shipped one is firmware_config/ax12a.yaml"
+        file,
+        "firmware config",
+        f"check the path; the shipped one is {default_firmware_path()}",
+        f"start from a copy of the shipped {default_firmware_path()}",
     )
     top.mapping(("settings",), ("model_number", "angle_limits_from_robot", "description"))
     model = AX12A_MODEL_NUMBER

@@ -246,6 +246,7 @@ def load_robot(path: str | Path) -> RobotConfig:
         "robot config",
         f"check the path; the shipped robots are {firmware_config_dir()}/robot_n4.yaml .. "
         "robot_n8.yaml",
+        f"start from a copy of a shipped robot, e.g. {firmware_config_dir()}/robot_n6.yaml",
     )
     top.mapping(_TOP_REQUIRED, _TOP_OPTIONAL)
     name_node = top.child("name")

@@ -259,12 +259,15 @@ def yaml_character_message(file: str | Path, text: str, err: yaml.reader.ReaderE
     return f"{file}:{line}: character #x{err.character:04X} is not allowed in YAML"
 
 
-def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
+def load_yaml_document(
+    path: str | Path, what: str, fix_missing: str, fix_empty: str | None = None
+) -> Node:
     """Read and parse one YAML file into a `Node` at the top level.
 
     `what` names the kind of file in messages ("robot config"); `fix_missing` is the fix shown
-    when the file does not exist. Raises ConfigError for a missing or unreadable file, a YAML
-    syntax error (with line and column), a duplicate key (with line) or an empty document.
+    when the file does not exist, `fix_empty` when it holds nothing. Raises ConfigError for a
+    missing or unreadable file, a YAML syntax error (with line and column), a duplicate key
+    (with line) or an empty document.
     """
     file = Path(path)
     try:
@@ -290,9 +293,8 @@ def load_yaml_document(path: str | Path, what: str, fix_missing: str) -> Node:
         if root is None:
             raise ConfigError(
                 f"{file}: {what} is empty",
-                f"start from a shipped one: {fix_missing.removeprefix('check the path; ')}"
-                if "shipped" in fix_missing
-                else f"write the {what} as YAML (the README's section on it lists its keys)",
+                fix_empty
+                or f"write the {what} as YAML (the README's section on it lists its keys)",
             )
         lines: dict[tuple[PathPart, ...], int] = {}
         _record_lines(root, (), lines, file, set())
