@@ -9,7 +9,7 @@ integrates them (`sim_backend.world.SimWorld`) and serves frames from the world'
 frame's exposure time (`sim_backend.markers`), which trails the frame's send time by
 `exposure_latency_s`. A frame whose exposure time the world has not reached yet waits for it (up
 to `WORLD_WAIT_MAX_S` past its due time: sent late, but right); one the world has not reached even
-then is stale: it goes out on time with every marker left out, as Motive sends a frame whose
+then is stale: it goes out (that late) with every marker left out, as Motive sends a frame whose
 markers it lost (a made-up pose would be measured as motion), and is counted (`WorldWatch`); the
 summary warns when there were many. A world that fell behind integrates
 its backlog in larger batches, which cost less per sample (`SimWorld.feed_many`).

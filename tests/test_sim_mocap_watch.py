@@ -172,7 +172,7 @@ def test_the_simulated_optitrack_counts_the_frames_it_served_for_the_summary() -
     assert 0 <= result.frames_stale <= result.frames_waited <= result.frames_served
 
 
-def test_a_frame_the_world_never_reaches_goes_out_on_time_without_markers() -> None:
+def test_a_frame_the_world_never_reaches_goes_out_without_markers() -> None:
     """audit20_newcomer 1: a world that fell seconds behind (a Lego field on a loaded machine)
     served 97 % of its frames with its last pose held or moved on: analyze measured that as a
     step of 0.3 cm/cycle with exit 0. A stale frame now carries no marker, as Motive sends a
