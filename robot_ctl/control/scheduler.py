@@ -103,7 +103,8 @@ class FixedRateScheduler:
     window_s: length of the rolling statistics window (s). overrun_window_s / overrun_limit:
     `sustained_overrun()` is true when at least `overrun_limit` set points were late or skipped
     in the last `overrun_window_s` seconds (default limit: 10 % of the ticks in that window, at
-    least 1), over more than one overrun: an overrun counts the deadlines it skipped, at least 1.
+    least 1), over at least SUSTAINED_MIN_OVERRUNS overruns (or `overrun_limit`, if fewer): an
+    overrun counts the deadlines it skipped, at least 1.
     """
 
     def __init__(
