@@ -94,9 +94,8 @@ class TrialPlan:
     force: bool = False
     max_bus_failures: int = 5
     ramp_speed_rad_s: float = 1.0
-    overrun_limit: int | None = (
-        None  # set points late or skipped in 1 s that stop it; None: 10 % of hz
-    )
+    # Set points late or skipped in 1 s that stop the trial; None: 10 % of hz.
+    overrun_limit: int | None = None
 
     @property
     def run_ticks(self) -> int | None:
