@@ -405,6 +405,7 @@ def test_the_status_line_goes_quiet_when_the_terminal_is_gone() -> None:
 
     tty = GoneTerminal()
     status = run_module.StatusLine(tty)  # type: ignore[arg-type]
+    status.start()
     status.update("cycle 1")
     status.update("cycle 2")
     status.finish()
@@ -434,6 +435,7 @@ def test_a_terminal_that_stops_reading_never_blocks_the_control_loop() -> None:
 
     tty = StoppedTerminal()
     status = run_module.StatusLine(tty)  # type: ignore[arg-type]
+    status.start()
     start = time.monotonic()
     for k in range(1000):
         status.update(f"cycle {k}")
@@ -442,11 +444,13 @@ def test_a_terminal_that_stops_reading_never_blocks_the_control_loop() -> None:
     finish_s = time.monotonic() - start - updates_s
     assert updates_s < 0.5, f"1000 updates took {updates_s:.3f} s behind a stopped terminal"
     assert finish_s < status.FINISH_WAIT_S + 0.5
-    tty.resume.set()  # Ctrl-Q: the writer finishes with the newest status and the newline
-    deadline = time.monotonic() + 5
-    while (not tty.written or tty.written[-1] != "\n") and time.monotonic() < deadline:
+    tty.resume.set()  # Ctrl-Q: the write under way ends; what finish gave up on is dropped,
+    deadline = time.monotonic() + 5  # or it would land on (and erase) the summary's first line
+    while not tty.written and time.monotonic() < deadline:
         time.sleep(0.01)
-    assert tty.written[-1] == "\n" and tty.written[-2].endswith("cycle 999"), tty.written[-3:]
+    time.sleep(0.1)
+    (only,) = tty.written  # the write that was blocked, nothing after it
+    assert only.startswith("\r\x1b[2Kcycle "), tty.written
 
 
 def _children(pid: int) -> list[int]:

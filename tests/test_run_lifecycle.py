@@ -503,6 +503,8 @@ def test_a_trial_that_ended_well_but_could_not_switch_a_servo_off_exits_with_the
     assert result.exit_code is ExitCode.BUS, result.summary_lines()
     assert result.reason.startswith("completed, then "), result.reason
     assert result.torque_warning is not None and f"[{victim}]" in result.torque_warning
+    summary = "\n".join(result.summary_lines())  # the fix once, in the warning (review20 12)
+    assert summary.count("switch the robot's servo power off before touching it") == 1, summary
     assert all(torque[i] == 0 for i in ROBOT.all_servo_ids() if i != victim), torque
     stop = collected.events("stop")[-1]
     assert stop["detail"]["exit_code"] == int(ExitCode.BUS), stop

@@ -246,8 +246,8 @@ class StatusLine:
     """One status line refreshed in place on a terminal; silent when `stream` is not a TTY.
 
     A thread of its own writes it: a terminal that stops reading (Ctrl-S, a stalled ssh
-    session) blocks that thread, never the control loop that calls `update`. Make it before the
-    loop goes real-time, so the thread keeps normal scheduling.
+    session) blocks that thread, never the control loop that calls `update`. `start` it before
+    the loop goes real-time, so that the thread keeps normal scheduling, and `finish` it.
     """
 
     FINISH_WAIT_S = 1.0  # how long `finish` waits for a blocked terminal before going on
@@ -260,7 +260,10 @@ class StatusLine:
         self._wake = threading.Condition()
         self._closing = False
         self._thread: threading.Thread | None = None
-        if self.enabled:
+
+    def start(self) -> None:
+        """Start the writer (on a terminal only)."""
+        if self.enabled and self._thread is None:
             self._thread = threading.Thread(target=self._write_loop, name="status", daemon=True)
             self._thread.start()
 
@@ -281,6 +284,9 @@ class StatusLine:
             self._closing = True
             self._wake.notify()
         self._thread.join(self.FINISH_WAIT_S)
+        if self._thread.is_alive():  # the terminal does not read: drop what is still to write
+            with self._wake:
+                self.enabled = False
         self._thread = None
 
     def _write_loop(self) -> None:
@@ -471,6 +477,7 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
     if load:
         print(f"robotctl run: warning: {load}", file=sys.stderr)
     record = _record_spec(args, plan, robot_yaml) if args.record is not None else None
+    status.start()  # no earlier: a refusal above leaves no thread behind
     try:
         result, link = _run_trial(args, plan, runner, sim, bus, sinks, record, robot_yaml)
     except BaseException:
@@ -641,8 +648,8 @@ def _print_sidecar_problems(link: SidecarLink, *, recording: bool) -> None:
         print(f"robotctl run: {link.gone}", file=sys.stderr)
     if link.lost:
         print(
-            f"robotctl run: {link.lost} messages of the trial's end (the stop and the ramp to "
-            "rest) reached neither the trial file nor telemetry",
+            f"robotctl run: {link.lost} messages of the trial reached neither the trial file "
+            "nor telemetry",
             file=sys.stderr,
         )
     summary = link.summary

@@ -354,8 +354,9 @@ class TrialRunner:
             code, reason, detail = ExitCode.BUS, f"bus gone: {err.message}", {"fix": err.fix}
             bus_alive = False
         except ServoAlarm as err:
-            code, reason, detail = ExitCode.ALARM, err.message, {"bits": err.bits, "fix": err.fix}
-            self.alarms.append(err.message)
+            named = self._alarm_at_joint(err)
+            code, reason, detail = ExitCode.ALARM, named, {"bits": err.bits, "fix": err.fix}
+            self.alarms.append(named)
         except BusError as err:  # TorqueFailed of alarmed servos carries the alarm exit code
             code, reason, detail = err.exit_code, f"bus fault: {err.message}", {"fix": err.fix}
         except RobotCtlError as err:  # a sink that can no longer deliver
@@ -399,7 +400,13 @@ class TrialRunner:
             safety=self.safety,
             final_positions_rad=self._commanded,
             torque_warning=torque_warning,
-            fix=fix if isinstance(fix, str) and code is not ExitCode.OK else None,
+            fix=(
+                fix
+                if isinstance(fix, str)
+                and code is not ExitCode.OK
+                and (torque_warning is None or fix not in torque_warning)  # said there already
+                else None
+            ),
         )
         self._event_best_effort(  # the robot is stopped: a dead sink must not lose the result
             "stop",
@@ -741,13 +748,19 @@ class TrialRunner:
                     },
                 )
 
+    def _alarm_at_joint(self, alarm: ServoAlarm) -> str:
+        """The alarm's message with the joint of its servo ("... at module 3 lift")."""
+        if alarm.servo_id is None:
+            return alarm.message
+        module, kind, _ = self.plan.robot.joint_by_id(alarm.servo_id)
+        return f"{alarm.message} at module {module} {kind}"
+
     def _check_alarms(self, result: ReadResult) -> None:
         """Stop on a servo alarm; in the safe stop, record each new alarm and carry on."""
         for servo_id, state in result.states.items():
             if state.error_byte:
                 alarm = ServoAlarm(servo_id, state.error_byte)
-                module, kind, _ = self.plan.robot.joint_by_id(servo_id)
-                message = f"{alarm.message} at module {module} {kind}"
+                message = self._alarm_at_joint(alarm)
                 if message in self.alarms and self._stopping:
                     continue
                 self.alarms.append(message)
