@@ -44,7 +44,8 @@ from pathlib import Path
 import numpy as np
 
 from robot_ctl.errors import ConfigError
-from robot_ctl.model.friction import TwistProblem, solve_twists, speed_scale
+from robot_ctl.model.friction import TwistProblem, speed_scale
+from sim_backend.twist_solver import BrickArrays, solve_twists_fast
 
 PAPER_ROWS = 100
 PAPER_COLS = 60
@@ -56,6 +57,9 @@ DEFAULT_BRICK_HEIGHT_M = 0.0114
 """A Lego brick's height with its studs (9.6 mm + 1.8 mm); only the swing stall uses it."""
 CONTACT_EPS_LEVELS = (1e-2, 1e-3, 1e-4, 1e-5, 1e-7)
 CSV_HEADER = ("row", "col", "x_m", "y_m")
+_PAD = 3
+"""Empty cells around the board in `ObstacleField._padded`: `nearest` clips a point's cell to
+two cells off the board and looks one cell further."""
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,8 @@ class ObstacleField:
     origin: tuple[float, float] = (0.0, 0.0)
     climb_ratio: float = DEFAULT_CLIMB_RATIO
     occupied: np.ndarray = field(init=False, repr=False, compare=False)
+    _padded: np.ndarray = field(init=False, repr=False, compare=False)
+    _near: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         bricks = np.asarray(self.bricks, dtype=np.int64).reshape(-1, 2)
@@ -92,6 +98,14 @@ class ObstacleField:
         grid[bricks[:, 0], bricks[:, 1]] = True
         object.__setattr__(self, "bricks", bricks)
         object.__setattr__(self, "occupied", grid)
+        padded = np.zeros((self.rows + 2 * _PAD, self.cols + 2 * _PAD), dtype=bool)
+        padded[_PAD:-_PAD, _PAD:-_PAD] = grid  # for `nearest`
+        near = np.zeros_like(padded)  # cells with a brick in their 3 × 3 neighbourhood
+        h, w = padded.shape
+        for di, dj in _NEIGHBOURS:
+            near[1:-1, 1:-1] |= padded[1 + di : h - 1 + di, 1 + dj : w - 1 + dj]
+        object.__setattr__(self, "_padded", padded)
+        object.__setattr__(self, "_near", near)
         object.__setattr__(self, "origin", (float(self.origin[0]), float(self.origin[1])))
 
     # ------------------------------------------------------------------ making and storing
@@ -214,43 +228,58 @@ class ObstacleField:
     def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance (...) from world points (..., 2) to the nearest brick (m; negative
         inside a brick, +inf when none is within one cell) and that brick's outward normal
-        (..., 2) at the closest point (zero where there is none)."""
+        (..., 2) at the closest point (zero where there is none).
+
+        Only the bricks in the 3 × 3 cells around a point's cell count; of equally near ones,
+        the first in row-major order. A point with no brick there (most of them: 2 % of the
+        paper's cells hold one) costs a look-up in `_near`, the others one vectorised box
+        distance per neighbouring cell."""
         pts = np.asarray(points, dtype=float)
         lead = pts.shape[:-1]
         flat = pts.reshape(-1, 2)
         local = (flat - np.asarray(self.origin)) / self.cell_m
-        base = np.floor(local).astype(np.int64)
         best = np.full(flat.shape[0], np.inf)
         normal = np.zeros_like(flat)
-        for di in (-1, 0, 1):
-            for dj in (-1, 0, 1):
-                i = base[:, 0] + di
-                j = base[:, 1] + dj
-                ok = (i >= 0) & (i < self.rows) & (j >= 0) & (j < self.cols)
-                has = np.zeros(flat.shape[0], dtype=bool)
-                has[ok] = self.occupied[i[ok], j[ok]]
-                if not has.any():
-                    continue
-                # Offset from the brick's centre in cell units, then the box distance.
-                d = local - np.column_stack((i + 0.5, j + 0.5))
-                q = np.abs(d) - 0.5
-                outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
-                inside = np.minimum(q.max(axis=1), 0.0)
-                dist = (outside + inside) * self.cell_m
-                side = np.where(d >= 0, 1.0, -1.0)
-                nrm = np.maximum(q, 0.0) * side
-                length = np.linalg.norm(nrm, axis=1)
-                # Inside the box: out through the nearest face.
-                face = np.argmax(q, axis=1)
-                inner = np.zeros_like(d)
-                rows = np.arange(d.shape[0])
-                inner[rows, face] = side[rows, face]
-                safe = np.where(length > 0, length, 1.0)[:, None]
-                unit = np.where((length > 0)[:, None], nrm / safe, inner)
-                better = has & (dist < best)
-                best[better] = dist[better]
-                normal[better] = unit[better]
+        # Cells in the padded grid, clipped: a cell two or more off the board has no brick
+        # within one cell, like the empty cells around the board they are clipped to.
+        base = np.nan_to_num(np.floor(local), nan=-2.0)
+        hi = np.array([self.rows, self.cols]) + 1.0
+        cell = (np.clip(base, -2.0, hi) + _PAD).astype(np.int64)
+        grid = self._padded
+        rows = np.flatnonzero(self._near[cell[:, 0], cell[:, 1]])
+        if rows.size == 0:
+            return best.reshape(lead), normal.reshape(*lead, 2)
+        at, c = local[rows], cell[rows] - _PAD
+        offsets = np.array(_NEIGHBOURS)
+        i = c[:, None, 0] + offsets[:, 0]  # (P, 9) neighbouring cells
+        j = c[:, None, 1] + offsets[:, 1]
+        has = grid[i + _PAD, j + _PAD]
+        # Offset from each brick's centre in cell units, then the box distance.
+        dx, dy = at[:, None, 0] - (i + 0.5), at[:, None, 1] - (j + 0.5)
+        qx, qy = np.abs(dx) - 0.5, np.abs(dy) - 0.5
+        mx, my = np.maximum(qx, 0.0), np.maximum(qy, 0.0)
+        outside = np.sqrt(mx * mx + my * my)
+        inside = np.minimum(np.maximum(qx, qy), 0.0)
+        dist = np.where(has, (outside + inside) * self.cell_m, np.inf)
+        k = np.argmin(dist, axis=1)  # the first of equally near bricks
+        pick = np.arange(rows.size), k
+        sx = np.where(dx[pick] >= 0, 1.0, -1.0)
+        sy = np.where(dy[pick] >= 0, 1.0, -1.0)
+        nx, ny = mx[pick] * sx, my[pick] * sy
+        length = np.sqrt(nx * nx + ny * ny)
+        # Inside the box: out through the nearest face (x on a tie).
+        x_face = qx[pick] >= qy[pick]
+        inner = np.column_stack((np.where(x_face, sx, 0.0), np.where(x_face, 0.0, sy)))
+        safe = np.where(length > 0, length, 1.0)[:, None]
+        unit = np.where((length > 0)[:, None], np.column_stack((nx, ny)) / safe, inner)
+        best[rows] = dist[pick]
+        normal[rows] = unit
         return best.reshape(lead), normal.reshape(*lead, 2)
+
+
+_NEIGHBOURS = tuple((di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1))
+"""The 3 × 3 cells around a point's cell, row-major (`ObstacleField.nearest` keeps the first
+of equally near bricks in this order)."""
 
 
 @dataclass(frozen=True)
@@ -368,13 +397,14 @@ def solve_contact_twists(
     """
     term = BrickTerm(problem, normals, limit, points, shape_vel)
     b = problem.points.shape[0]
-    solution = solve_twists(
+    # `solve_twists(..., extra=term)`, bit for bit, with less overhead (`sim_backend.twist_solver`)
+    solution = solve_twists_fast(
         problem,
         eps=eps,
         stiffness=stiffness,
         twist_pred=twist_pred,
         start=start,
-        extra=term,
+        bricks=BrickArrays.compact(term.a, term.g0, term.limit),
         eps_levels=CONTACT_EPS_LEVELS,
     )
     if eps is None:

@@ -12,7 +12,8 @@ POSITION register reports, unrounded) at a fixed step (`WorldConfig.step_s`, 1 m
 - motion: over each interval between samples the shape velocity is the finite difference of the
   foot positions (body frame), and the body twist comes from the locomotion model with every
   stance foot carrying mg / #stance: the quasi-static Coulomb balance
-  (`robot_ctl.model.friction.solve_twists`, default) or, with `model="dynamic"`, the implicit
+  (`robot_ctl.model.friction.solve_twists`, default; solved by `sim_backend.twist_solver`, the
+  same bit for bit with less overhead) or, with `model="dynamic"`, the implicit
   momentum step of `robot_ctl.model.dynamic` (body mass, yaw inertia of the modules, friction
   regularised at `slip_eps_m_s`). With an obstacle field, stance feet pressing on a brick get its
   bounded reaction, at most κ N (`sim_backend.obstacles`); with `leg_reach_m` > 0 the outer
@@ -59,7 +60,7 @@ from robot_ctl.control.trial import ticks_for_cycles
 from robot_ctl.gait import GaitGenerator, GaitParams
 from robot_ctl.hal.units import RAD_PER_TICK, RATED_NO_LOAD_RPM, SPEED_RPM_PER_UNIT, rpm_to_rad_s
 from robot_ctl.model import se2
-from robot_ctl.model.friction import TwistProblem, solve_twists
+from robot_ctl.model.friction import TwistProblem
 from robot_ctl.model.geometry import RobotGeometry
 from robot_ctl.model.kinematics import BodyShape, body_shape
 from robot_ctl.model.quasistatic import simulate_cycles, stance_weights
@@ -75,6 +76,7 @@ from sim_backend.obstacles import (
     solve_contact_twists,
 )
 from sim_backend.servo_model import AX12AServo
+from sim_backend.twist_solver import solve_twists_fast
 
 QUASISTATIC = "quasistatic"
 DYNAMIC = "dynamic"
@@ -554,7 +556,7 @@ class SimWorld:
         moving = np.abs(feet_vel).max(axis=(1, 2)) > _STILL_M_S
         if moving.any():
             problem = TwistProblem(feet[moving], feet_vel[moving], weights[moving])
-            twist[moving] = solve_twists(problem).twist
+            twist[moving] = solve_twists_fast(problem).twist
         impulse = np.zeros(k)
         if self._contacts is not None:
             hips, hips_vel = _hip_motion(ends, mids, dt)
@@ -721,9 +723,9 @@ class SimWorld:
                     self.contact_steps += 1
                     solved = True
             if not solved:
-                twist = solve_twists(problem, eps=eps, stiffness=stiffness, twist_pred=pred).twist[
-                    0
-                ]
+                twist = solve_twists_fast(
+                    problem, eps=eps, stiffness=stiffness, twist_pred=pred
+                ).twist[0]
             self._velocity = np.array([c * twist[0] - s * twist[1], s * twist[0] + c * twist[1]])
             self._ang_mom = inertia[i] * twist[2] + coupling[i]
             self._pose = se2.compose(self._pose, se2.exp_twist(twist * dt[i]))

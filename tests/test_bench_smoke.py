@@ -23,6 +23,7 @@ QUICK = {
     "record": ["--duration", "1", "--messages", "2000", "--repeats", "1"],
     "analyze": ["--minutes", "0.2", "--naive-minutes", "0.1", "--repeats", "1"],
     "host_noise": ["--seconds", "0.5"],
+    "world_field": ["--gaits", "leg30", "--hz", "50", "--cycles", "0.5", "--repeats", "1"],
 }
 KEYS = {
     "bus": ("read_us", "read_wire_us", "sync_write_us", "sync_write_wire_us", "tick_ratio"),
@@ -39,6 +40,7 @@ KEYS = {
         "latency_hold",
         "quiet",
     ),
+    "world_field": ("cases", "min_rtf_field", "min_rtf_field_cpu", "target_rtf", "meets_target"),
 }
 RATE_KEYS = (
     "hz",
@@ -61,9 +63,10 @@ def run_bench(name: str) -> dict:
         text=True,
         timeout=300,
     )
-    # record.py exits 1 when its throughput ratio misses 0.7, and analyze.py when its memory per
-    # trial-second misses its target (import memory over a 12 s trial): runs this short may.
-    allowed = (0, 1) if name in ("record", "analyze") else (0,)
+    # record.py exits 1 when its throughput ratio misses 0.7, analyze.py when its memory per
+    # trial-second misses its target (import memory over a 12 s trial), world_field.py when the
+    # world with bricks is slower than 1.5 × real time: runs this short (or busy hosts) may.
+    allowed = (0, 1) if name in ("record", "analyze", "world_field") else (0,)
     assert proc.returncode in allowed, proc.stdout[-2000:] + proc.stderr[-2000:]
     return json.loads(proc.stdout)
 
@@ -84,6 +87,9 @@ def test_bench_prints_one_json_object(name: str) -> None:
         assert report["mocap_dropped"] == 0 and report["throughput_dropped"] == 0, report
     if name == "gait":
         assert report["max_abs_diff_rad"] < 1e-9, "the vectorised tick and the loop agree"
+    if name == "world_field":
+        assert [(c["gait"], c["hz"]) for c in report["cases"]] == [("leg30", 50.0)]
+        assert report["cases"][0]["contact_steps"] > 0, "the feet met bricks"
 
 
 @pytest.mark.parametrize(
@@ -98,6 +104,9 @@ def test_bench_prints_one_json_object(name: str) -> None:
         ("analyze", ["--modules", "3"], "argument --modules: 3 is outside 4..8"),
         ("model", ["--naive-gaits", "0"], "argument --naive-gaits: expected a whole number >= 1"),
         ("host_noise", ["--seconds", "0.001"], "--seconds must be at least 0.1"),
+        ("world_field", ["--repeats", "0"], "argument --repeats: expected a whole number >= 1"),
+        ("world_field", ["--hz", "0"], "argument --hz: expected a finite number > 0"),
+        ("world_field", ["--gaits", "nosuch"], "error: unknown gait 'nosuch'"),
     ],
 )
 def test_a_bad_benchmark_flag_is_one_line_and_exit_2(
