@@ -28,8 +28,7 @@ from robot_ctl.model.friction import (
     QUASI_STATIC_EPS_LEVELS,
     TwistProblem,
     TwistSolution,
-    least_squares_twist,
-    speed_scale,
+    newton_setup,
 )
 
 _ARMIJO = 1e-4  # as robot_ctl.model.friction
@@ -250,27 +249,13 @@ def solve_twists_fast(
     """`robot_ctl.model.friction.solve_twists` with the same arguments and results (module
     docstring); the optional convex term is the bricks' (`bricks`), not any `ConvexTerm`."""
     b = problem.points.shape[0]
-    scale = speed_scale(problem)
-    if eps is None:
-        levels = [scale * lvl for lvl in eps_levels]
-    else:
-        levels = [np.broadcast_to(np.asarray(eps, dtype=float), (b,)).copy()]
-    k = np.zeros((b, 3)) if stiffness is None else np.asarray(stiffness, dtype=float)
-    tp = np.zeros((b, 3)) if twist_pred is None else np.asarray(twist_pred, dtype=float)
-    ext = np.zeros((b, 3)) if external is None else np.asarray(external, dtype=float)
+    setup = newton_setup(problem, eps, stiffness, twist_pred, external, start, eps_levels, rel_tol)
+    levels, t, tol = setup.levels, setup.t, setup.tol
     # Inertia and load only where given: the reference adds exact zeros otherwise.
     given = stiffness is not None or twist_pred is not None or external is not None
-    inertia = (k, tp, ext) if given else None
+    inertia = (setup.k, setup.tp, setup.ext) if given else None
     batch = _Batch(problem.points, problem.shape_vel, problem.weights, inertia, bricks)
     trials = batch.tiled(_ALPHA_BLOCK)
-    if start is not None:
-        t = np.array(start, dtype=float)
-    elif twist_pred is not None:
-        t = tp.copy()
-    else:
-        t = least_squares_twist(problem)
-    w_sum = problem.weights.sum(axis=1) + (k[:, :2].sum(axis=1) * scale)
-    tol = rel_tol * np.maximum(w_sum, 1e-300) * scale
     decrement = np.zeros(b)
     total_iter = 0
     rows = np.arange(b)

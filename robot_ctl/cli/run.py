@@ -521,39 +521,9 @@ def _run_trial(
     record: RecordSpec | None,
     robot_yaml: str,
 ) -> tuple[TrialResult, SidecarLink | None]:
-    """Start the world and the sidecar, open the bus and run the trial; all closed on return."""
-    try:
-        return _trial_in_stack(args, plan, runner, sim, bus, sinks, record, robot_yaml)
-    except _CloseCutShort as cut:
-        with suppress(OSError):
-            print(
-                "robotctl run: the close was cut short: the trial file may lack its end "
-                "(`robotctl info FILE` says; `robotctl recover` rebuilds it)",
-                file=sys.stderr,
-            )
-        return cut.result, cut.link
-
-
-class _CloseCutShort(Exception):
-    """A second signal stopped the waiting for the close, after the trial had ended."""
-
-    def __init__(self, result: TrialResult, link: SidecarLink | None) -> None:
-        super().__init__("the close was cut short")
-        self.result = result
-        self.link = link
-
-
-def _trial_in_stack(
-    args: argparse.Namespace,
-    plan: TrialPlan,
-    runner: TrialRunner,
-    sim: SimRun | None,
-    bus: ServoBus,
-    sinks: list[Callable[[str, bytes, int], None]],
-    record: RecordSpec | None,
-    robot_yaml: str,
-) -> tuple[TrialResult, SidecarLink | None]:
-    """`_run_trial`'s work: everything opened on an ExitStack, closed before it returns."""
+    """Start the world and the sidecar, open the bus and run the trial; all closed on return.
+    A second signal while they close (`_TrialSignals`) stops the waiting: the result is still
+    returned, with a note on stderr."""
     link = None
     result: TrialResult | None = None
     try:
@@ -604,7 +574,12 @@ def _trial_in_stack(
     except KeyboardInterrupt:
         if result is None:  # before or during the trial: run_command says so
             raise
-        raise _CloseCutShort(result, link) from None
+        with suppress(OSError):
+            print(
+                "robotctl run: the close was cut short: the trial file may lack its end "
+                "(`robotctl info FILE` says; `robotctl recover` rebuilds it)",
+                file=sys.stderr,
+            )
     return result, link
 
 

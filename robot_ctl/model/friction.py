@@ -149,6 +149,52 @@ def least_squares_twist(problem: TwistProblem) -> np.ndarray:
     return -_solve(hess, grad)
 
 
+@dataclass
+class NewtonSetup:
+    """What `solve_twists` starts from: the ε levels (each (B,)), the inertial stiffness `k`,
+    predicted twist `tp` and external load `ext` (each (B, 3), zeros when not given), the
+    starting twists `t` (B, 3) and the per-problem stopping tolerance `tol` (B,)."""
+
+    levels: list[np.ndarray]
+    k: np.ndarray
+    tp: np.ndarray
+    ext: np.ndarray
+    t: np.ndarray
+    tol: np.ndarray
+
+
+def newton_setup(
+    problem: TwistProblem,
+    eps: float | np.ndarray | None,
+    stiffness: np.ndarray | None,
+    twist_pred: np.ndarray | None,
+    external: np.ndarray | None,
+    start: np.ndarray | None,
+    eps_levels: Sequence[float],
+    rel_tol: float,
+) -> NewtonSetup:
+    """The inputs of `solve_twists` turned into its starting state (`NewtonSetup`); shared by
+    every implementation of the method (`sim_backend.twist_solver`), so that they agree."""
+    b = problem.points.shape[0]
+    scale = speed_scale(problem)
+    if eps is None:
+        levels = [scale * lvl for lvl in eps_levels]
+    else:
+        levels = [np.broadcast_to(np.asarray(eps, dtype=float), (b,)).copy()]
+    k = np.zeros((b, 3)) if stiffness is None else np.asarray(stiffness, dtype=float)
+    tp = np.zeros((b, 3)) if twist_pred is None else np.asarray(twist_pred, dtype=float)
+    ext = np.zeros((b, 3)) if external is None else np.asarray(external, dtype=float)
+    if start is not None:
+        t = np.array(start, dtype=float)
+    elif twist_pred is not None:
+        t = tp.copy()
+    else:
+        t = least_squares_twist(problem)
+    w_sum = problem.weights.sum(axis=1) + (k[:, :2].sum(axis=1) * scale)
+    tol = rel_tol * np.maximum(w_sum, 1e-300) * scale
+    return NewtonSetup(levels, k, tp, ext, t, tol)
+
+
 def solve_twists(
     problem: TwistProblem,
     *,
@@ -173,22 +219,8 @@ def solve_twists(
     falls below rel_tol × Σw × scale (or after `max_iter_per_level` steps per ε level).
     """
     b = problem.points.shape[0]
-    scale = speed_scale(problem)
-    if eps is None:
-        levels = [scale * lvl for lvl in eps_levels]
-    else:
-        levels = [np.broadcast_to(np.asarray(eps, dtype=float), (b,)).copy()]
-    k = np.zeros((b, 3)) if stiffness is None else np.asarray(stiffness, dtype=float)
-    tp = np.zeros((b, 3)) if twist_pred is None else np.asarray(twist_pred, dtype=float)
-    ext = np.zeros((b, 3)) if external is None else np.asarray(external, dtype=float)
-    if start is not None:
-        t = np.array(start, dtype=float)
-    elif twist_pred is not None:
-        t = tp.copy()
-    else:
-        t = least_squares_twist(problem)
-    w_sum = problem.weights.sum(axis=1) + (k[:, :2].sum(axis=1) * scale)
-    tol = rel_tol * np.maximum(w_sum, 1e-300) * scale
+    setup = newton_setup(problem, eps, stiffness, twist_pred, external, start, eps_levels, rel_tol)
+    levels, k, tp, ext, t, tol = setup.levels, setup.k, setup.tp, setup.ext, setup.t, setup.tol
     decrement = np.zeros(b)
     total_iter = 0
     for eps_level in levels:

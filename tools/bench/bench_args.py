@@ -5,6 +5,8 @@ fix, and SIGTERM or Ctrl-C still stops the emulator processes a benchmark starte
 from __future__ import annotations
 
 import argparse
+import os
+import platform
 import signal
 import sys
 from collections.abc import Callable
@@ -16,6 +18,13 @@ from robot_ctl.errors import RobotCtlError
 __all__ = ["int_in", "open_fraction", "positive_float", "positive_int", "run"]
 
 INTERRUPTED = 130
+
+
+def host_facts() -> dict[str, object]:
+    """The machine and versions a benchmark ran on, for its JSON: CPUs, Python, numpy."""
+    import numpy as np
+
+    return {"cpus": os.cpu_count(), "python": platform.python_version(), "numpy": np.__version__}
 
 
 def int_in(low: int, high: int) -> Callable[[str], int]:

@@ -16,7 +16,6 @@ import argparse
 import dataclasses
 import json
 import math
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -125,8 +124,7 @@ def run(gait: str, n: int, batches: int, reps: int, xi: float, duty: float) -> d
         "loop_tick_us_batches": [round(x, 3) for x in loop_us],
         "sample_1000_phases_us": round(sample_us, 1),
         "max_abs_diff_rad": diff,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
+        **bench_args.host_facts(),
     }
 
 

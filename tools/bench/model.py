@@ -18,8 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
 import time
 
 import bench_args
@@ -115,9 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         "best_step_length_m": {
             str(n): float(result.step_length_m[i].max()) for i, n in enumerate(MODULES)
         },
-        "cpus": os.cpu_count(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
+        **bench_args.host_facts(),
     }
     if args.json:
         print(json.dumps(out))

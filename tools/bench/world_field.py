@@ -26,12 +26,9 @@ import argparse
 import itertools
 import json
 import math
-import os
-import platform
 import time
 
 import bench_args
-import numpy as np
 
 from robot_ctl.cli.sim import FIELD_FROM_EDGE_M
 from robot_ctl.config import default_robot_path, load_robot
@@ -159,9 +156,7 @@ def main(argv: list[str] | None = None) -> int:
         "from_rest": not args.gait_only,
         "batch": with_field.batch,
         "repeats": args.repeats,
-        "cpus": os.cpu_count(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
+        **bench_args.host_facts(),
     }
     if args.json:
         print(json.dumps(out))
