@@ -278,7 +278,8 @@ class TrialRunner:
         self.bus_failures = 0
         self.late_replies = 0
         self.forced_reads = 0
-        self._last_read_ns = 0  # monotonic ns of the last servo readback (0: none yet)
+        self._last_read_ns = 0  # monotonic ns of the last readback that reached a servo (0: none)
+        self._budget_reached_nothing = False  # the last budgeted read reached no servo
         self.alarms: list[str] = []
         self._sched: FixedRateScheduler | None = None  # the one running now (ramp or gait)
         self._gait_sched: FixedRateScheduler | None = None
@@ -684,9 +685,11 @@ class TrialRunner:
         if not self._last_read_ns:
             self._last_read_ns = now_ns  # the gap counts from the first tick
         budget_s: float | None
-        if now_ns - self._last_read_ns >= READBACK_MAX_GAP_NS:
-            # No servo reached for that long, whether the ticks left no time at all or too
-            # little for one read: one servo, whatever the tick's budget.
+        starved = budget_ns <= 0 or self._budget_reached_nothing
+        if starved and now_ns - self._last_read_ns >= READBACK_MAX_GAP_NS:
+            # No servo reached for that long, because the ticks leave no time at all or too
+            # little for one read: one servo, whatever the tick's budget. (A gap from a host
+            # stall, after reads that reached servos, takes the normal budgeted read.)
             self.forced_reads += 1
             order, budget_s = order[:1], None
         elif budget_ns <= 0:
@@ -698,6 +701,8 @@ class TrialRunner:
         reached = len(result.states) + len(result.failed)
         if reached:
             self._last_read_ns = now_ns
+        if budget_s is not None:
+            self._budget_reached_nothing = not reached
         self._readback_next = (self._readback_next + max(reached, 1)) % n
         if result.failed:
             self.bus_failures += len(result.failed)
