@@ -530,9 +530,8 @@ def _run_trial(
         with _TrialSignals(runner) as signals, ExitStack() as stack:
             mocap = None
             if sim is not None:
-                stack.enter_context(
-                    sim
-                )  # the world; the simulated OptiTrack unless --mocap is given
+                # The world; the simulated OptiTrack unless --mocap is given.
+                stack.enter_context(sim)
                 sinks.append(sim.window)
                 mocap = sim.mocap_target
             if args.mocap:
