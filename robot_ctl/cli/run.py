@@ -24,7 +24,7 @@ from robot_ctl.cli.sim import SimRun, add_world_flags
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
 from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, reset_to_normal
-from robot_ctl.control.safety import servo_load_warning, servo_speed_warning
+from robot_ctl.control.safety import servo_load_warning, servo_speed_warning, three_digits
 from robot_ctl.control.trial import READBACK_MARGIN_NS, TrialPlan, TrialResult, TrialRunner, prepare
 from robot_ctl.errors import ExitCode, Interrupted, UsageError
 from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
@@ -99,12 +99,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_command)
 
 
-def _at_least(value: float) -> str:
-    """`value` (> 0) rounded up to 3 significant digits, so that the number shown is enough."""
-    digits = 2 - math.floor(math.log10(value))
-    return f"{math.ceil(value * 10.0**digits - 1e-9) / 10.0**digits:g}"
-
-
 def _validate(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.hz) and 1.0 <= args.hz <= 1000.0):
         raise UsageError(f"--hz {args.hz:g} is outside 1..1000", "pass e.g. --hz 200")
@@ -129,7 +123,7 @@ def _validate(args: argparse.Namespace) -> None:
             shortest = 1 / args.hz * (args.freq if flag == "cycles" else 1)
             raise UsageError(
                 f"--{flag} {value:g} is shorter than one set point at --hz {args.hz:g}",
-                f"pass --{flag} {_at_least(shortest)} or more",
+                f"pass --{flag} {three_digits(shortest, up=True)[0]:g} or more",
             )
         if ticks is not None and ticks > MAX_RUN_TICKS:
             raise UsageError(

@@ -572,6 +572,22 @@ def _share(fraction: float) -> str:
     return f"{100 * fraction:g}%"
 
 
+def three_digits(value: float, *, up: bool) -> tuple[float, int]:
+    """`value` (finite, > 0) rounded down, or `up`, to 3 significant digits, so that the number
+    shown is at most (at least) `value`; and its number of decimals."""
+    digits = 2 - math.floor(math.log10(value))
+    scale = 10.0**digits
+    if up:
+        units = math.ceil(value * scale)
+        if (units - 1) / scale >= value:  # the product rounded up across an integer (one ulp)
+            units -= 1
+    else:
+        units = math.floor(value * scale)
+        if units / scale > value:  # the product rounded up across a boundary (by one ulp)
+            units -= 1
+    return units / scale, max(digits, 0)
+
+
 def hz_at_most(freq_hz: float) -> str:
     """A highest allowed frequency (Hz) as text, rounded down to 3 significant digits, so
     that the value shown is itself allowed ("any" for no limit)."""
@@ -579,13 +595,8 @@ def hz_at_most(freq_hz: float) -> str:
         return "any"
     if freq_hz <= 0:
         return "0 Hz"
-    digits = 2 - math.floor(math.log10(freq_hz))
-    scale = 10.0**digits
-    units = math.floor(freq_hz * scale)
-    if units / scale > freq_hz:  # the product rounded up across a boundary (by one ulp)
-        units -= 1
-    shown = units / scale
-    return f"{shown:.{max(digits, 0)}f} Hz"
+    shown, decimals = three_digits(freq_hz, up=False)
+    return f"{shown:.{decimals}f} Hz"
 
 
 EXTREME_REFINE = 64
