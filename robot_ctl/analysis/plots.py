@@ -195,7 +195,7 @@ def slip_figure(analysis: TrialAnalysis, module: int = 2, side: int = 0) -> Figu
     _foot_paths(ax_foot, analysis, module, side)
     _psi_series(ax_psi, analysis, module, side)
     _slip_profiles(fig, profile_axes, analysis)
-    fig.suptitle(f"{title(analysis)} — foot slip ({module}{SIDES[side][0].upper()} in (i), (ii))")
+    fig.suptitle(f"{title(analysis)} — foot slip ({_foot_name(module, side)} in (i), (ii))")
     return fig
 
 
@@ -244,9 +244,12 @@ def _foot_paths(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
     ax.autoscale_view()
     ax.set_xlabel("along travel (cm)")
     ax.set_ylabel("across travel, + left (cm)")
-    ax.set_title(
-        f"(i) foot {module}{SIDES[side][0].upper()}: {rows.size} stance(s), from touchdown"
-    )
+    ax.set_title(f"(i) foot {_foot_name(module, side)}: {rows.size} stance(s), from touchdown")
+
+
+def _foot_name(module: int, side: int) -> str:
+    """A foot as `--foot` takes it: "2L" for module 2's left (side 0) foot."""
+    return f"{module}{SIDES[side][0].upper()}"
 
 
 def _feet_with_stances(a: TrialAnalysis) -> list[str]:
@@ -257,7 +260,7 @@ def _feet_with_stances(a: TrialAnalysis) -> list[str]:
         for side in (0, 1):
             rows = slip.stance.of_foot(module, side)
             if slip.included[rows].any():
-                feet.append(f"{module}{SIDES[side][0].upper()}")
+                feet.append(_foot_name(module, side))
     return feet
 
 
