@@ -15,16 +15,20 @@ goes through the `ServoBus` interface, one item at a time:
   old id answers and the new one is free.
 
 A lost or corrupt reply is retried (`ATTEMPTS` tries: reads, pings and same-value writes are
-idempotent), so one glitch can neither make a taken id look free nor stop an apply halfway. When an
-apply does stop (a servo vanishes, Ctrl-C), `ApplyIncomplete` says what was written, what was not
-and how to finish. All baud-rate writes come after every other setting of every servo, so a stop
-before that phase leaves the whole bus at its old rate.
+idempotent), so one glitch can neither make a taken id look free nor stop an apply halfway. What
+would stop an apply before its first write (servos missing or of another model, a Lock set,
+torque on) is all looked for first and told in one `Refusal`, each problem with its fix, so that
+one rerun follows one round of fixes; every stop before the first write says that nothing was
+written (`Refusal`, `NothingWritten`). When an apply stops after that (a servo vanishes, Ctrl-C),
+`ApplyIncomplete` says what was written, what was not and how to finish. All baud-rate writes
+come after every other setting of every servo, so a stop before that phase leaves the whole bus
+at its old rate.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import partial
 
@@ -155,50 +159,77 @@ def no_servo_answers(
     )
 
 
+def presence_problems(
+    bus: ServoBus,
+    robot: RobotConfig,
+    model: int = AX12A_MODEL_NUMBER,
+    ids: Sequence[int] | None = None,
+) -> tuple[dict[int, PingInfo], list[RobotCtlError]]:
+    """Ping every servo of the robot (or `ids` of it): (id → ping of each servo of `model`
+    that answers cleanly, every problem with the others). The problems are ConfigErrors with
+    their fixes, in this order: ids whose replies are always corrupt (two servos sharing an
+    id), servos answering PING only, absent ids, wrong models; when none answers at all, the
+    one problem is a bus fault (BusError, exit 5: power, cable or baud rate)."""
+    chosen = list(robot.all_servo_ids()) if ids is None else list(ids)
+    presence = probe(bus, chosen)
+    if presence.silent and len(presence.silent) == len(chosen):
+        return {}, [no_servo_answers(bus, robot, chosen)]
+    problems: list[RobotCtlError] = []
+    if presence.garbled:
+        problems.append(
+            ConfigError(
+                f"robot {robot.name}: servo id(s) {_labels(robot, presence.garbled)} answer "
+                f"only with corrupt replies ({ATTEMPTS} tries each)",
+                "two servos probably share that id (or its cable is bad): connect the servos "
+                "of that id one at a time and give each its own id with `robotctl firmware "
+                "set-id`",
+            )
+        )
+    if presence.ping_only:
+        problems.append(
+            ConfigError(
+                f"robot {robot.name}: servo(s) {_labels(robot, presence.ping_only)} answer PING "
+                "but not READ: their Status Return Level is 0",
+                "`robotctl firmware apply` sets it to 2 first (reply to all), then the rest; if "
+                "apply itself says this, that servo's EEPROM is locked: power-cycle it, apply "
+                "again",
+            )
+        )
+    if presence.silent:
+        problems.append(
+            ConfigError(
+                f"robot {robot.name} ({robot.source}): {len(presence.silent)} of "
+                f"{len(chosen)} servos do not answer: {_labels(robot, presence.silent)}",
+                "check power and cabling, the --baud rate, and the ids (robotctl scan); give a "
+                "new servo its id with `robotctl firmware set-id --from 1 --to ID`",
+            )
+        )
+    wrong = {i: info.model for i, info in presence.found.items() if info.model != model}
+    if wrong:
+        listed = ", ".join(f"{i} is model {m}" for i, m in sorted(wrong.items()))
+        problems.append(
+            ConfigError(
+                f"robot {robot.name}: servos that are not AX-12A (model {model}): {listed}",
+                "fit AX-12A servos, or fix the ids in the robot config",
+            )
+        )
+    usable = {i: info for i, info in presence.found.items() if i not in wrong}
+    return usable, problems
+
+
 def check_servos_present(
     bus: ServoBus,
     robot: RobotConfig,
     model: int = AX12A_MODEL_NUMBER,
     ids: Sequence[int] | None = None,
 ) -> dict[int, PingInfo]:
-    """Ping every servo of the robot (or `ids` of it); raise ConfigError listing absent ids,
-    ids whose replies are always corrupt (two servos sharing an id) and wrong models."""
-    chosen = list(robot.all_servo_ids()) if ids is None else list(ids)
-    presence = probe(bus, chosen)
-    if presence.garbled:
-        labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in presence.garbled)
-        raise ConfigError(
-            f"robot {robot.name}: servo id(s) {labels} answer only with corrupt replies "
-            f"({ATTEMPTS} tries each); nothing was written",
-            "two servos probably share that id (or its cable is bad): connect the servos of "
-            "that id one at a time and give each its own id with `robotctl firmware set-id`",
-        )
-    if presence.ping_only:
-        labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in presence.ping_only)
-        raise ConfigError(
-            f"robot {robot.name}: servo(s) {labels} answer PING but not READ: their Status "
-            "Return Level is 0; nothing was written",
-            "`robotctl firmware apply` sets it to 2 first (reply to all), then the rest; if "
-            "apply itself says this, that servo's EEPROM is locked: power-cycle it, apply again",
-        )
-    if presence.silent and len(presence.silent) == len(chosen):  # none answers: the bus (exit 5)
-        raise no_servo_answers(bus, robot, chosen, "; nothing was written")
-    if presence.silent:
-        labels = ", ".join(f"{i} ({_joint_name(robot, i)})" for i in presence.silent)
-        raise ConfigError(
-            f"robot {robot.name} ({robot.source}): {len(presence.silent)} of "
-            f"{len(chosen)} servos do not answer: {labels}",
-            "check power and cabling, the --baud rate, and the ids (robotctl scan); give a new "
-            "servo its id with `robotctl firmware set-id --from 1 --to ID`",
-        )
-    wrong = {i: info.model for i, info in presence.found.items() if info.model != model}
-    if wrong:
-        listed = ", ".join(f"{i} is model {m}" for i, m in sorted(wrong.items()))
-        raise ConfigError(
-            f"robot {robot.name}: servos that are not AX-12A (model {model}): {listed}",
-            "fit AX-12A servos, or fix the ids in the robot config",
-        )
-    return presence.found
+    """Ping every servo of the robot (or `ids` of it) and return their pings; raise every
+    problem `presence_problems` finds (absent ids, ids whose replies are always corrupt,
+    PING-only servos, wrong models) in one error (`refusal`)."""
+    found, problems = presence_problems(bus, robot, model, ids)
+    if problems:
+        raise refusal(problems)
+    return found
 
 
 def diff(
@@ -210,13 +241,24 @@ def diff(
 ) -> list[SettingDiff]:
     """Every (servo, item) whose current value differs from the wanted one, in write order.
 
-    `ids` limits it to those servos of the robot (default: all of them).
+    `ids` limits it to those servos of the robot (default: all of them). Servos missing, of
+    another model, or not answering READ are refused first (`check_servos_present`).
     """
-    check_servos_present(bus, robot, firmware.model_number, ids)
-    chosen = None if ids is None else set(ids)
+    found = check_servos_present(bus, robot, firmware.model_number, ids)
+    return _differences(bus, robot, firmware, areas, found)
+
+
+def _differences(
+    bus: ServoBus,
+    robot: RobotConfig,
+    firmware: FirmwareConfig,
+    areas: Iterable[str],
+    ids: Collection[int],
+) -> list[SettingDiff]:
+    """Read every wanted item of the servos `ids`; those that differ, in write order."""
     out: list[SettingDiff] = []
     for servo_id, (joint, wanted) in wanted_settings(robot, firmware, areas).items():
-        if chosen is not None and servo_id not in chosen:
+        if servo_id not in ids:
             continue
         for name, value in wanted.items():
             current = despite_standing_alarm(partial(bus.read, servo_id, name))
@@ -226,27 +268,32 @@ def diff(
 
 
 def restore_status_replies(
-    bus: ServoBus, robot: RobotConfig, ids: Sequence[int] | None = None
+    bus: ServoBus,
+    robot: RobotConfig,
+    ids: Sequence[int] | None = None,
+    done: list[SettingDiff] | None = None,
 ) -> list[SettingDiff]:
     """For `apply`: a servo of the robot (or of `ids`) that answers PING only (Status Return
     Level 0, so no read or write of robotctl can be confirmed) gets level 2 written blind (no
-    status comes back to that write). Returns what was written; servos still at level 0 are
-    then reported by `diff`."""
+    status comes back to that write). Returns what was written, each also appended to `done`
+    once written (so a stop part way still knows it); servos still at level 0 are then
+    reported by `diff`."""
     chosen = list(robot.all_servo_ids()) if ids is None else list(ids)
     written = []
     for servo_id in probe(bus, chosen).ping_only:
         with contextlib.suppress(BusTimeout):
             bus.write(servo_id, "status_return_level", REQUIRED_STATUS_RETURN_LEVEL)
-        written.append(
-            SettingDiff(
-                servo_id,
-                _joint_name(robot, servo_id),
-                "status_return_level",
-                "EEPROM",
-                0,
-                REQUIRED_STATUS_RETURN_LEVEL,
-            )
+        entry = SettingDiff(
+            servo_id,
+            _joint_name(robot, servo_id),
+            "status_return_level",
+            "EEPROM",
+            0,
+            REQUIRED_STATUS_RETURN_LEVEL,
         )
+        written.append(entry)
+        if done is not None:
+            done.append(entry)
     return written
 
 
@@ -271,13 +318,16 @@ class ApplyIncomplete(RobotCtlError):
         self.pending = list(pending)
         self.cause = cause
 
-    def after(self, earlier: Sequence[SettingDiff]) -> ApplyIncomplete:
+    def after(
+        self, earlier: Sequence[SettingDiff], later: Sequence[SettingDiff] = ()
+    ) -> ApplyIncomplete:
         """The same stop, its account counting `earlier` (written before this apply began:
-        the servos handled at another baud rate) as written too."""
+        the servos handled at another baud rate, Status Return Level restores) as written too,
+        and `later` (what was to be written after it, at another rate) as not written."""
         return incomplete(
             self.cause,
             self.exit_code,
-            [*earlier, *self.written, *self.pending],
+            [*earlier, *self.written, *self.pending, *later],
             [*earlier, *self.written],
         )
 
@@ -316,71 +366,143 @@ def plan_apply(
 ) -> ApplyPlan:
     """Find what `apply` would write to the robot's servos (or `ids`), writing nothing but
     Status Return Level 2 to servos that answer PING only (`restore_status_replies`: no setting
-    of theirs can be read otherwise). EEPROMLocked when a servo with an EEPROM item to write
-    has its Lock set; its account names `earlier` (written before, e.g. by the planning of
-    servos at another baud rate) and this planning's own restores."""
-    restored = restore_status_replies(bus, robot, ids)
-    todo = diff(bus, robot, firmware, areas, ids)
-    refuse_unwritable(bus, robot, write_plan(todo), [*earlier, *restored])
+    of theirs can be read otherwise). Every problem that stops the apply (`survey`: servos
+    missing or of another model, a Lock set, torque on) is raised in one error (`refusal`), and
+    a bus fault or Ctrl-C while planning as NothingWritten; both say what was written: nothing,
+    or the restores of `earlier` (e.g. the planning of servos at another baud rate) and of this
+    planning."""
+    restored: list[SettingDiff] = []
+    try:
+        restore_status_replies(bus, robot, ids, done=restored)
+        todo, problems = survey(bus, robot, firmware, areas, ids)
+    except (RobotCtlError, KeyboardInterrupt) as err:
+        raise stopped_before_writing(err, [*earlier, *restored]) from err
+    if problems:
+        raise refusal(problems, [*earlier, *restored])
     return ApplyPlan(restored, todo)
 
 
-def refuse_unwritable(
+def survey(
     bus: ServoBus,
     robot: RobotConfig,
-    plan: Sequence[SettingDiff],
-    restored: Sequence[SettingDiff] = (),
-) -> None:
-    """Raise what stops `apply` before its first write: EEPROMLocked (`refuse_locked`), then
-    TorqueOn (`refuse_torque_on`); `restored` is named in the account."""
-    refuse_locked(bus, robot, plan, restored)
-    refuse_torque_on(bus, robot, plan, restored)
+    firmware: FirmwareConfig,
+    areas: Iterable[str] = AREAS,
+    ids: Sequence[int] | None = None,
+) -> tuple[list[SettingDiff], list[RobotCtlError]]:
+    """Reading only: (the settings that differ on the robot's servos, or `ids`, every problem
+    that would stop `apply` before its first write). The problems: those of
+    `presence_problems`, then servos with an EEPROM item to write whose Lock is set (EEPROMLocked)
+    or that hold torque (TorqueOn). The settings are those of the servos that answer properly.
+    A bus fault while reading is raised, or, after problems were found, is the last of them."""
+    found, problems = presence_problems(bus, robot, firmware.model_number, ids)
+    if problems and not isinstance(problems[0], ConfigError):
+        return [], problems  # none answers: nothing more to look at
+    todo: list[SettingDiff] = []
+    try:
+        todo = _differences(bus, robot, firmware, areas, found)
+        plan = write_plan(todo)
+        for check in (_locked, _torque_on):
+            problem = check(bus, robot, plan)
+            if problem is not None:
+                problems.append(problem)
+    except RobotCtlError as err:
+        if not problems:
+            raise
+        problems.append(err)
+    return todo, problems
 
 
-class EEPROMLocked(ConfigError):
+class Refusal(ConfigError):
+    """What stops a command before it writes anything: `problems`, each told with its fix, in
+    one message, so that they can all be fixed before the next run. The exit code is the first
+    problem's (3: refusals are config problems; a bus fault met while looking for more comes
+    after them)."""
+
+    def __init__(self, message: str, fix: str, problems: Sequence[RobotCtlError] = ()) -> None:
+        super().__init__(message, fix)
+        self.problems: list[RobotCtlError] = list(problems) or [self]
+        self.exit_code = self.problems[0].exit_code
+
+
+class NothingWritten(RobotCtlError):
+    """An apply stopped before its first write by `cause` (a bus fault, a bad flag, Ctrl-C:
+    not a config problem); the message is the cause's and what was written (nothing, or only
+    Status Return Level restores); the exit code is the cause's."""
+
+    def __init__(self, cause: RobotCtlError, account: str) -> None:
+        super().__init__(f"{cause.message}; {account}", cause.fix)
+        self.cause = cause
+        self.exit_code = cause.exit_code
+
+
+def refusal(
+    problems: Sequence[RobotCtlError], restored: Sequence[SettingDiff] | None = None
+) -> RobotCtlError:
+    """One error telling every problem of `problems` (found before any write) with its fix.
+
+    With `restored` (an apply's Status Return Level restores, may be empty) the message ends
+    in what was written (`_nothing_written`). One problem alone is itself, or with that account
+    a Refusal of its class (EEPROMLocked, TorqueOn) or a NothingWritten (not a config problem).
+    """
+    account = None if restored is None else _nothing_written(restored)
+    if len(problems) == 1:
+        only = problems[0]
+        if account is None:
+            return only
+        if not isinstance(only, ConfigError):
+            return NothingWritten(only, account)
+        kind = type(only) if isinstance(only, Refusal) else Refusal
+        return kind(f"{only.message}; {account}", only.fix)
+    listed = "".join(
+        f"\n  - {p.message}" + (f"\n    fix: {p.fix}" if p.fix else "") for p in problems
+    )
+    return Refusal(
+        f"{len(problems)} problems{'' if account is None else '; ' + account}:{listed}",
+        "each problem's fix is under it; then run the same command again",
+        problems,
+    )
+
+
+def stopped_before_writing(
+    err: RobotCtlError | KeyboardInterrupt, restored: Sequence[SettingDiff] = ()
+) -> RobotCtlError:
+    """The error of an apply that `err` stopped before its first write: its message ending in
+    what was written (nothing, or the Status Return Level restores `restored`)."""
+    if isinstance(err, KeyboardInterrupt):
+        err = Interrupted(f"interrupted ({interrupt_cause()})", "run the same command again")
+    return refusal([err], restored)
+
+
+class EEPROMLocked(Refusal):
     """Servos with EEPROM items to write have their Lock set (it clears only at power-off)."""
 
 
-def refuse_locked(
-    bus: ServoBus,
-    robot: RobotConfig,
-    plan: Sequence[SettingDiff],
-    restored: Sequence[SettingDiff] = (),
-) -> None:
-    """Raise EEPROMLocked (a ConfigError) naming every servo with an EEPROM item in `plan`
-    whose Lock is set (its EEPROM takes no write until power-off); `restored` is what was
-    written before the check, named in the account."""
+def _locked(bus: ServoBus, robot: RobotConfig, plan: Sequence[SettingDiff]) -> EEPROMLocked | None:
+    """EEPROMLocked naming every servo with an EEPROM item in `plan` whose Lock is set (its
+    EEPROM takes no write until power-off), or None."""
     locked = _eeprom_servos_reading(bus, plan, "lock")
     if not locked:
-        return
-    raise EEPROMLocked(
-        f"servo(s) {_labels(robot, locked)} have their EEPROM locked (Lock = 1); "
-        f"{_nothing_written(restored)}",
+        return None
+    return EEPROMLocked(
+        f"servo(s) {_labels(robot, locked)} have their EEPROM locked (Lock = 1)",
         "power-cycle the robot (Lock clears only at power-off), then apply again",
     )
 
 
-class TorqueOn(ConfigError):
+class TorqueOn(Refusal):
     """Servos with EEPROM items to write hold torque (changed angle limits could move them)."""
 
 
-def refuse_torque_on(
-    bus: ServoBus,
-    robot: RobotConfig,
-    plan: Sequence[SettingDiff],
-    restored: Sequence[SettingDiff] = (),
-) -> None:
-    """Raise TorqueOn (a ConfigError) naming every servo with an EEPROM item in `plan` whose
-    Torque Enable is 1: angle limits changed under torque can move a joint (both 0 is wheel
-    mode, where Moving Speed turns it), and the e-manual writes EEPROM with torque off.
-    `restored`: what was written before the check, named in the account."""
+def _torque_on(bus: ServoBus, robot: RobotConfig, plan: Sequence[SettingDiff]) -> TorqueOn | None:
+    """TorqueOn naming every servo with an EEPROM item in `plan` whose Torque Enable is 1, or
+    None: angle limits changed under torque can move a joint (both 0 is wheel mode, where
+    Moving Speed turns it), and the e-manual writes EEPROM with torque off."""
     holding = _eeprom_servos_reading(bus, plan, "torque_enable")
     if not holding:
-        return
-    raise TorqueOn(
+        return None
+    return TorqueOn(
         f"servo(s) {_labels(robot, holding)} have torque on, and EEPROM settings are written "
-        "with torque off only (angle limits changed under torque can move a joint); "
-        f"{_nothing_written(restored)}",
+        "with torque off only (angle limits changed under torque can move a joint)",
         "power-cycle the robot (torque is off at power-on; `robotctl run --keep-torque` "
         "leaves it on), then apply again",
     )
@@ -416,11 +538,12 @@ def apply(
 ) -> list[SettingDiff]:
     """Write only the items that differ (`planned`, else a fresh `plan_apply`); return them.
 
-    Order: `write_plan`. Before the first write every servo with an EEPROM item to write is
-    checked for a set Lock (ConfigError, nothing written; done by `plan_apply`). Each written
-    item (except the baud rate) is read back; a mismatch raises BusError. Any stop after the
-    first write (bus fault, alarm, Ctrl-C) raises ApplyIncomplete listing what was and was not
-    written. Servos that answer PING only get Status Return Level 2 first (returned too).
+    Order: `write_plan`. Before the first write every problem that stops it (servos missing,
+    a Lock set, torque on) is looked for and raised in one Refusal, nothing written; a fault
+    then raises NothingWritten (done by `plan_apply`). Each written item (except the baud rate)
+    is read back; a mismatch raises BusError. Any stop after the first write (bus fault, alarm,
+    Ctrl-C) raises ApplyIncomplete listing what was and was not written. Servos that answer PING
+    only get Status Return Level 2 first (returned too).
     """
     if planned is None:
         planned = plan_apply(bus, robot, firmware, areas, ids)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
@@ -20,6 +22,7 @@ from robot_ctl.hal import port_discovery
 from robot_ctl.hal.errors import PING_ONLY_FIX, BusTimeout, PingOnly, PortGone
 from sim_backend.faults import FaultInjector
 from sim_backend.loopback import LoopbackBus
+from sim_backend.protocol1 import Instruction
 from sim_backend.servo_model import AX12AServo
 from sim_backend.virtual_u2d2 import VirtualU2D2
 
@@ -384,3 +387,48 @@ def test_run_refuses_an_ftdi_latency_timer_it_cannot_read_back_in_before_any_pac
         )  # fmt: skip
     err = capsys.readouterr().err
     assert code == ExitCode.OK, err
+
+
+def interrupt_at_ping(u2d2: VirtualU2D2, servo_id: int) -> None:
+    """Ctrl-C (SIGINT to this process) as the emulator receives the first PING of `servo_id`."""
+    handle = u2d2.server.handle
+
+    def hook(packet):  # type: ignore[no-untyped-def]
+        if packet.instruction == Instruction.PING and packet.id == servo_id:
+            u2d2.server.handle = handle  # type: ignore[method-assign]
+            os.kill(os.getpid(), signal.SIGINT)
+        return handle(packet)
+
+    u2d2.server.handle = hook  # type: ignore[method-assign]
+
+
+@pytest.mark.parametrize("json_flag", [["--json"], []])
+def test_ctrl_c_part_way_lists_what_was_found_and_the_ids_not_probed(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str], json_flag: list[str]
+) -> None:
+    """Bus-tools audit 2: Ctrl-C dropped the servos already found ('interrupted before it
+    finished', nothing listed); the ids not probed were not named either."""
+    interrupt_at_ping(u2d2, 4)
+    code, out, err = scan(capsys, "--port", u2d2.port_path, "--ids", "1-8", *json_flag, *LATENCY)
+    assert code == ExitCode.INTERRUPTED, err
+    if json_flag:
+        assert [row["id"] for row in json.loads(out)] == [1, 2]
+    else:
+        assert [line.split()[0] for line in out.strip().splitlines()[1:]] == ["1", "2"], out
+    assert "scan: interrupted (Ctrl-C)" in err and "ids 4-8 were not probed" in err, err
+    assert "--ids 4-8" in err, err  # the fix: scan the rest
+
+
+def test_every_error_bit_the_driver_delivers_comes_out_of_scan_whole(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Bus-tools audit 4 (not a bug): scan rebuilds the error byte from the alarm names, which loses
+    nothing: the checksum bit is a damaged instruction (retried, never an alarm), bit 7 makes
+    dynamixel-sdk drop the reply as corrupt, and each of the other six bits has a name."""
+    every_alarm_bit = 0x7F & ~0x10
+    u2d2.faults.set_error_bits(2, every_alarm_bit)
+    code, out, err = scan(capsys, "--port", u2d2.port_path, "--ids", "1-2", "--json", *LATENCY)
+    assert code == ExitCode.ALARM, err
+    rows = {row["id"]: row for row in json.loads(out)}
+    assert len(rows[2]["alarms"]) == 6 and rows[1]["alarms"] == [], rows
+    assert f"(error byte 0x{every_alarm_bit:02X})" in err, err

@@ -384,3 +384,169 @@ def test_run_and_scan_name_a_servo_that_answers_pings_only(
     assert code == ExitCode.CONFIG, err
     assert f"servo {victim} " in err and "answers PING but not READ (Status Return Level 0)" in err
     assert not any(u2d2.servos[i].memory[24] for i in ROBOT.all_servo_ids())  # torque stays off
+
+
+def on_setting_read(u2d2: VirtualU2D2, servo_id: int, hook: Callable[[], None]) -> None:
+    """Call `hook()` once, before the emulator executes the first READ of `servo_id`'s CW Angle
+    Limit (address 6): the first setting an apply's planning reads, after its pings."""
+    handle = u2d2.server.handle
+
+    def watching(packet):  # type: ignore[no-untyped-def]
+        if (
+            packet.instruction == Instruction.READ
+            and packet.id == servo_id
+            and (packet.params[:1] == bytes([6]))
+        ):
+            u2d2.server.handle = handle  # type: ignore[method-assign]
+            hook()
+        return handle(packet)
+
+    u2d2.server.handle = watching  # type: ignore[method-assign]
+
+
+@pytest.mark.parametrize("dry_run", [[], ["--dry-run"]])
+def test_a_locked_servo_and_one_holding_torque_are_refused_in_one_message(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str], dry_run: list[str]
+) -> None:
+    """Bus-tools audit 1: only the Lock was told; the user power-cycled for it, reran, and
+    met the torque refusal (and --dry-run said the same)."""
+    count = on_write(u2d2, 10**9, lambda: None)
+    with u2d2.lock:
+        u2d2.servos[10].memory[47] = 1  # Lock
+        u2d2.servos[7].memory[24] = 1  # Torque Enable
+    assert main(firmware("apply", u2d2.port_path, *dry_run)) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert "2 problems; nothing was written:" in err, err
+    assert "10 (m4.body) have their EEPROM locked" in err, err
+    assert "7 (m3.body) have torque on" in err, err
+    assert "fix: power-cycle the robot (Lock clears only at power-off)" in err, err
+    assert "fix: power-cycle the robot (torque is off at power-on" in err, err
+    assert err.count("nothing was written") == 1, err
+    assert count[0] == 0
+
+
+def test_apply_names_missing_and_foreign_servos_with_a_lock_in_one_message(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """A servo missing, one of another model and one locked: three runs to find them out."""
+    servos = {i: AX12AServo(i) for i in ROBOT.all_servo_ids() if i != 12}
+    servos[4] = AX12AServo(4, model_number=29)
+    servos[10].memory[47] = 1
+    with VirtualU2D2(servos=servos) as device:
+        count = on_write(device, 10**9, lambda: None)
+        assert main(firmware("apply", device.port_path)) == ExitCode.CONFIG
+        err = capsys.readouterr().err
+        assert count[0] == 0
+    assert "3 problems; nothing was written:" in err, err
+    assert "do not answer: 12 (m4.retract)" in err and "firmware set-id" in err, err
+    assert "4 is model 29" in err and "fit AX-12A servos" in err, err
+    assert "10 (m4.body) have their EEPROM locked" in err, err
+
+
+def test_diff_names_every_presence_problem_at_once(capsys: pytest.CaptureFixture[str]) -> None:
+    servos = {i: AX12AServo(i) for i in ROBOT.all_servo_ids() if i != 12}
+    servos[4] = AX12AServo(4, model_number=29)
+    servos[9] = AX12AServo(9, status_return_level=0)
+    with VirtualU2D2(servos=servos) as device:
+        assert main(firmware("diff", device.port_path)) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert "3 problems:" in err, err
+    assert "servo(s) 9 (m3.retract) answer PING but not READ" in err, err
+    assert "do not answer: 12 (m4.retract)" in err and "4 is model 29" in err, err
+    assert "nothing was written" not in err, err  # diff writes nothing anyway
+
+
+def lose_servo_5_replies(device: VirtualU2D2) -> None:
+    on_setting_read(device, 5, lambda: device.faults.drop_replies(count=1000, servo_id=5))
+
+
+def ctrl_c_at_servo_5(device: VirtualU2D2) -> None:
+    on_setting_read(device, 5, lambda: os.kill(os.getpid(), signal.SIGINT))
+
+
+def broken_firmware_file(device: VirtualU2D2, tmp_path: Path) -> list[str]:
+    path = tmp_path / "bad.yaml"
+    path.write_text("settings:\n  max_torque: 0\n")
+    return ["--firmware", str(path)]
+
+
+@pytest.mark.parametrize(
+    ("ids", "setup", "code", "said"),
+    [
+        ([2, 3, 4, 5, 6, 7, 8, 9, 10, 11], None, ExitCode.CONFIG, "do not answer: 12"),
+        (ROBOT.all_servo_ids(), lose_servo_5_replies, ExitCode.BUS, "servo 5"),
+        (ROBOT.all_servo_ids(), ctrl_c_at_servo_5, ExitCode.INTERRUPTED, "interrupted (Ctrl-C)"),
+        (ROBOT.all_servo_ids(), broken_firmware_file, ExitCode.CONFIG, "too weak"),
+    ],
+    ids=["missing-servo", "reads-lost", "ctrl-c", "bad-firmware-file"],
+)
+def test_every_apply_stop_before_the_first_write_says_nothing_was_written(
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+    ids: list[int],
+    setup: Callable[..., object] | None,
+    code: ExitCode,
+    said: str,
+) -> None:
+    """Bus-tools audit 3: these stops said what went wrong but not that no servo had been
+    written, so a user could not tell whether the robot was half-configured."""
+    with VirtualU2D2(ids=ids) as device:
+        count = on_write(device, 10**9, lambda: None)
+        extra: list[str] = []
+        if setup is broken_firmware_file:
+            extra = broken_firmware_file(device, tmp_path)
+        elif setup is not None:
+            setup(device)
+        assert main(firmware("apply", device.port_path, *extra)) == code
+        err = capsys.readouterr().err
+        assert count[0] == 0
+    assert said in err and "nothing was written" in err, err
+
+
+def test_a_stop_before_the_first_setting_names_the_status_replies_restored(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """A servo at Status Return Level 0 gets level 2 while the apply is planned; a missing
+    servo then stopped it with 'apply stopped after writing 1 of 1 settings ...; not written: .'
+    (a half sentence) instead of what the refusals say."""
+    servos = {i: AX12AServo(i) for i in ROBOT.all_servo_ids() if i != 12}
+    servos[3].memory[16] = 0
+    with VirtualU2D2(servos=servos) as device:
+        assert main(firmware("apply", device.port_path)) == ExitCode.CONFIG
+        assert device.servos[3].memory[16] == 2
+    err = capsys.readouterr().err
+    assert "do not answer: 12 (m4.retract)" in err, err
+    assert "nothing was written but Status Return Level 2 to servo(s) 3" in err, err
+
+
+def test_the_account_of_a_stopped_apply_counts_the_status_replies_restored(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Servo 3's level-2 restore is written while planning; the stop at the first setting then
+    said 'after writing 0 of 44 settings (none)'."""
+    with u2d2.lock:
+        u2d2.servos[3].memory[16] = 0
+    first = u2d2.servos[2]
+    on_write(u2d2, 2, lambda: first.memory.__setitem__(4, 207))  # deaf at the first setting
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.BUS
+    err = capsys.readouterr().err
+    assert "apply stopped after writing 1 of 45 settings (servo 3: 1)" in err, err
+
+
+def test_the_account_of_a_stop_at_the_first_rate_lists_the_other_rates_settings_unwritten(
+    u2d2: VirtualU2D2, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Servo 6 at 57600, the rest at the firmware's 1 Mbps (written first): a stop there left
+    servo 6's baud change out of 'not written'."""
+    fw = tmp_path / "fw.yaml"
+    fw.write_text("settings:\n  return_delay_time: 0\n  baud_rate: 1\n")
+    with u2d2.lock:
+        u2d2.servos[6].memory[4] = 34
+    first = u2d2.servos[2]
+    on_write(u2d2, 2, lambda: first.memory.__setitem__(4, 207))
+    argv = firmware("apply", u2d2.port_path, "--firmware", str(fw), "--baud", "57600")
+    assert main(argv) == ExitCode.BUS
+    err = capsys.readouterr().err
+    n = len(ROBOT.all_servo_ids())
+    assert f"apply stopped after writing 1 of {3 * n + 1} settings" in err, err
+    assert "servo 6: 4" in err.split("not written:")[1], err  # all its settings

@@ -198,35 +198,41 @@ def _apply_all(
     args: argparse.Namespace, areas: tuple[str, ...]
 ) -> tuple[RobotConfig, FirmwareConfig, list[provisioning.SettingDiff]]:
     """`provisioning.apply` on each group of servos at its bus rate. Every group is planned
-    and checked for a set Lock before the first write at any rate, and a stop in a later group
-    accounts for the writes made in the earlier ones."""
-    robot, firmware = _configs(args)
-    groups = _servos_by_rate(args, robot, firmware)
+    and checked (servos missing, a Lock set, torque on) before the first write at any rate; a
+    stop before the first write says nothing was written (but the Status Return Level restores
+    of planning), and one after it accounts for the writes and the settings left at every rate.
+    Returns what was written: the restores, then each group's settings."""
+    try:
+        robot, firmware = _configs(args)
+        groups = _servos_by_rate(args, robot, firmware)
+    except (RobotCtlError, KeyboardInterrupt) as err:
+        raise provisioning.stopped_before_writing(err) from err
     plans: dict[int, provisioning.ApplyPlan] = {}
     restored: list[provisioning.SettingDiff] = []  # planning writes Status Return Level 2
     for rate, ids in groups.items():
         try:
             with open_bus(args, rate) as bus:
                 plans[rate] = provisioning.plan_apply(bus, robot, firmware, areas, ids, restored)
-        except (provisioning.EEPROMLocked, provisioning.TorqueOn):
+        except (provisioning.Refusal, provisioning.NothingWritten):
             raise  # its account names the restores already made
-        except (RobotCtlError, KeyboardInterrupt) as err:
-            if not restored:
-                raise
-            raise _stopped(err, restored, restored) from None
+        except (RobotCtlError, KeyboardInterrupt) as err:  # the port at that rate
+            raise provisioning.stopped_before_writing(err, restored) from err
         restored += plans[rate].restored
-    written: list[provisioning.SettingDiff] = []
-    for rate, ids in groups.items():
+    to_write = {rate: provisioning.write_plan(plan.todo) for rate, plan in plans.items()}
+    rates = list(groups)
+    written = list(restored)
+    for k, rate in enumerate(rates):
+        later = [e for other in rates[k + 1 :] for e in to_write[other]]
         try:
             with open_bus(args, rate) as bus:
-                written += provisioning.apply(bus, robot, firmware, areas, ids, plans[rate])
+                provisioning.apply(bus, robot, firmware, areas, groups[rate], plans[rate])
         except provisioning.ApplyIncomplete as err:  # its account must hold every group's
-            raise err.after(written) if written else err from err.__cause__
+            raise err.after(written, later) from err.__cause__
         except (RobotCtlError, KeyboardInterrupt) as err:  # before this group's first write
-            if not written:
-                raise
-            plan = [*written, *provisioning.write_plan(plans[rate].todo)]
-            raise _stopped(err, plan, written) from None
+            if written == restored:  # no setting written yet
+                raise provisioning.stopped_before_writing(err, restored) from err
+            raise _stopped(err, [*written, *to_write[rate], *later], written) from None
+        written += plans[rate].todo
     return robot, firmware, written
 
 
@@ -294,20 +300,21 @@ def apply_command(args: argparse.Namespace) -> int:
 
 def _dry_run(args: argparse.Namespace, areas: tuple[str, ...]) -> int:
     """`apply --dry-run`: what apply would write, in its order; nothing is written. When apply
-    would refuse (a Lock set, torque on), that refusal is raised after the list."""
-    refusals: list[ConfigError] = []
+    would refuse (servos missing, a Lock set, torque on), every such problem is raised after
+    the list, in one error."""
+    problems: list[RobotCtlError] = []
 
     def planned(
         bus: ServoBus, robot: RobotConfig, firmware: FirmwareConfig, ids: Sequence[int]
     ) -> list[provisioning.SettingDiff]:
-        found = provisioning.diff(bus, robot, firmware, areas, ids)
-        try:
-            provisioning.refuse_unwritable(bus, robot, provisioning.write_plan(found))
-        except (provisioning.EEPROMLocked, provisioning.TorqueOn) as err:
-            refusals.append(err)
+        found, stops = provisioning.survey(bus, robot, firmware, areas, ids)
+        problems.extend(stops)
         return found
 
-    robot, firmware, found = _run(args, planned)
+    try:
+        robot, firmware, found = _run(args, planned)
+    except (RobotCtlError, KeyboardInterrupt) as err:
+        raise provisioning.stopped_before_writing(err) from err
     plan = provisioning.write_plan(found)
     n = len(robot.all_servo_ids())
     if args.json:
@@ -317,8 +324,8 @@ def _dry_run(args: argparse.Namespace, areas: tuple[str, ...]) -> int:
         print(f"dry run: {provisioning.summarize(plan, n)}; nothing was written", flush=True)
     else:
         print(f"dry run: nothing to write: {_all_match(robot, firmware, areas)}")
-    if refusals:
-        raise refusals[0]  # the real apply stops there, before any write
+    if problems:
+        raise provisioning.refusal(problems, [])  # the real apply stops there, before any write
     return ExitCode.OK
 
 

@@ -3,7 +3,8 @@
 Exit codes: 0 when at least one servo answered and none reported trouble; 6 (ALARM) when a servo
 answered with alarm bits (it is still listed, with its alarms); 5 (BUS) when no servo answered,
 or a reply was corrupt (two servos sharing an id, bad cabling). The listing is printed first in
-every case, `[]` with `--json` when nothing answered, so scripts can read it either way.
+every case, `[]` with `--json` when nothing answered, so scripts can read it either way; also
+after Ctrl-C part way (exit 130), which then names the ids it did not probe.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 from robot_ctl.cli.servo_ids import parse_id_ranges
+from robot_ctl.config.robot import id_ranges
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.hal.bus import PingInfo, ServoBus
 from robot_ctl.hal.control_table import MAX_ID
@@ -28,6 +30,7 @@ from robot_ctl.hal.errors import (
     ServoAlarm,
 )
 from robot_ctl.hal.units import voltage_raw_to_v
+from robot_ctl.interrupts import interrupt_cause
 
 
 @dataclass
@@ -49,6 +52,8 @@ class ScanReport:
     servos: list[FoundServo] = field(default_factory=list)
     bad_ids: dict[int, str] = field(default_factory=dict)
     port_gone: PortGone | None = None  # the port vanished part way: the ids after it unscanned
+    interrupted: str = ""  # what stopped the scan part way ("Ctrl-C", "SIGTERM"), if anything
+    not_probed: list[int] = field(default_factory=list)  # the ids an interruption left out
 
 
 CORRUPT_ATTEMPTS = 3  # an id is reported bad only after this many unusable replies in a row
@@ -63,36 +68,49 @@ def scan_bus(bus: ServoBus, ids: list[int]) -> ScanReport:
 
     Servos reporting alarm bits are listed with the alarm names; ids whose replies were corrupt
     are listed in `bad_ids`. A port that vanishes ends the scan with what was found so far and
-    the error in `port_gone`.
+    the error in `port_gone`; so does Ctrl-C (or SIGTERM, SIGHUP), with its cause in
+    `interrupted` and the ids from the one being probed on in `not_probed`.
     """
     report = ScanReport()
-    for servo_id in ids:
-        # One garbled reply is line noise, not a clash; one lost PING or READ is noise too,
-        # not an absent servo or one at Status Return Level 0.
-        for attempt in range(CORRUPT_ATTEMPTS):
-            last = attempt + 1 == CORRUPT_ATTEMPTS
-            try:
-                report.servos.append(probe_servo(bus, servo_id))
-            except PingOnly as err:
-                if not last:
-                    continue
-                report.bad_ids[servo_id] = f"{err.message}; fix: {err.fix}"
-            except BusTimeout:
-                if attempt + 1 < PING_ATTEMPTS:
-                    continue
-            except PortGone as err:
-                report.port_gone = err
-                return report
-            except BusError as err:
-                if not last:
-                    continue
-                report.bad_ids[servo_id] = (
-                    f"{err.message} ({CORRUPT_ATTEMPTS} tries); fix: two servos probably share "
-                    "this id (a new AX-12A is id 1), or its cable is bad: connect the servos one "
-                    "at a time and give each its own id with `robotctl firmware set-id`"
-                )
+    for index, servo_id in enumerate(ids):
+        try:
+            _scan_id(bus, servo_id, report)
+        except KeyboardInterrupt:
+            report.interrupted = interrupt_cause()
+            report.not_probed = list(ids[index:])
+            break
+        if report.port_gone is not None:
             break
     return report
+
+
+def _scan_id(bus: ServoBus, servo_id: int, report: ScanReport) -> None:
+    """Probe one id into `report`: its servo, why its replies are unusable, or the port gone."""
+    # One garbled reply is line noise, not a clash; one lost PING or READ is noise too,
+    # not an absent servo or one at Status Return Level 0.
+    for attempt in range(CORRUPT_ATTEMPTS):
+        last = attempt + 1 == CORRUPT_ATTEMPTS
+        try:
+            report.servos.append(probe_servo(bus, servo_id))
+        except PingOnly as err:
+            if not last:
+                continue
+            report.bad_ids[servo_id] = f"{err.message}; fix: {err.fix}"
+        except BusTimeout:
+            if attempt + 1 < PING_ATTEMPTS:
+                continue
+        except PortGone as err:
+            report.port_gone = err
+            return
+        except BusError as err:
+            if not last:
+                continue
+            report.bad_ids[servo_id] = (
+                f"{err.message} ({CORRUPT_ATTEMPTS} tries); fix: two servos probably share "
+                "this id (a new AX-12A is id 1), or its cable is bad: connect the servos one "
+                "at a time and give each its own id with `robotctl firmware set-id`"
+            )
+        break
 
 
 def probe_servo(bus: ServoBus, servo_id: int) -> FoundServo:
@@ -181,6 +199,9 @@ def run_scan(args: argparse.Namespace) -> int:
         print(f"robotctl scan: id {servo_id}: {why}", file=sys.stderr)
     if report.port_gone is not None:  # after the listing of what was found before it went
         raise report.port_gone
+    if report.interrupted:  # the findings so far, then why the scan ended there
+        _tell_alarms(report)
+        return _interrupted(report)
     if not report.servos and report.bad_ids:
         print(
             f"robotctl scan: error: no servo answered cleanly on {port} at {args.baud} baud: "
@@ -206,6 +227,11 @@ def run_scan(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return ExitCode.BUS
+    return ExitCode.ALARM if _tell_alarms(report) else ExitCode.OK
+
+
+def _tell_alarms(report: ScanReport) -> bool:
+    """Print each servo's alarm with its readings and fix on stderr; True if there was any."""
     alarmed = [s for s in report.servos if s.alarms]
     for servo in alarmed:
         alarm = ServoAlarm(servo.id, sum(AlarmBits[name.upper()] for name in servo.alarms))
@@ -223,7 +249,23 @@ def run_scan(args: argparse.Namespace) -> int:
             + f"\n  fix: {alarm.fix}",
             file=sys.stderr,
         )
-    return ExitCode.ALARM if alarmed else ExitCode.OK
+    return bool(alarmed)
+
+
+def _interrupted(report: ScanReport) -> int:
+    """Say that the scan was stopped part way (after its listing) and which ids it left out."""
+    left = id_ranges(report.not_probed)
+    found = len(report.servos)
+    before = f"{found} servo{'' if found == 1 else 's'} found before" + (
+        " (listed above)" if found else ""
+    )
+    print(
+        f"robotctl scan: interrupted ({report.interrupted}): ids {left} were not probed; "
+        f"{before}\n  fix: to scan the rest, run `robotctl scan` again with --ids "
+        f"{left.replace(' ', '')}",
+        file=sys.stderr,
+    )
+    return ExitCode.INTERRUPTED
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
