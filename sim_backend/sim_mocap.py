@@ -39,9 +39,10 @@ from typing import Any
 import numpy as np
 
 from robot_ctl.cli.signals import stop_signals
-from robot_ctl.config.robot import RobotConfig
+from robot_ctl.config.robot import RobotConfig, id_ranges
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.realtime import default_loop_cpus, keep_off_loop_cpu
+from robot_ctl.errors import DataError
 from robot_ctl.gait import GaitParams
 from sim_backend.markers import MarkerConfig, MarkerSynth
 from sim_backend.servo_model import AX12AServo
@@ -52,11 +53,17 @@ from sim_backend.world import (
     SimWorld,
     WorldConfig,
     WorldHistory,
+    field_cycles,
     gait_motion,
     model_step_length,
 )
 
-SEND_EVERY = 5  # samples per pipe message
+SEND_EVERY_S = 0.005
+"""The sampler wakes the sender once this much simulated time (s) of samples waits."""
+SEND_MOST = 400
+"""Most samples in one pipe message: a sender that fell behind sends its backlog in pieces, so
+that building and pickling a message never holds the interpreter lock (shared with the control
+loop) for long: 1000 samples take 1.3 ms, 50000 took 73 ms in one piece."""
 START_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 60.0
 GAIT_MODE = b'"mode":"gait"'
@@ -104,6 +111,11 @@ class MocapOptions:
             raise UsageError(
                 f"--client {problem}", "pass the receiving host's address, e.g. --client 127.0.0.1"
             )
+
+
+class WorldGone(DataError):
+    """The world's child process ended mid-run (exit 8, as a dead recorder: the trial's
+    simulated motion and mocap end there)."""
 
 
 @dataclass
@@ -158,6 +170,8 @@ class SimProcess:
         self._queued = threading.Event()
         self._last_queued = threading.Event()
         self.sampler_error: str | None = None
+        self.failure: str | None = None  # why the child stopped taking samples mid-run
+        self._failure_told = False
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -216,12 +230,21 @@ class SimProcess:
         self._queue.append(self.joints.read())
         self._last_queued.set()
         self._queued.set()
+        behind = False
         if sender is not None:
             sender.join(STOP_TIMEOUT_S)
+            behind = sender.is_alive()  # still inside a send: the pipe is not ours to write
         self._threads = []
         try:
             if self.sampler_error is not None:
                 raise RuntimeError(f"the servo sampler failed: {self.sampler_error}")
+            if self.failure is not None:
+                raise RuntimeError(self.failure)
+            if behind:
+                raise RuntimeError(
+                    f"the simulated world had not taken the trial's samples {STOP_TIMEOUT_S:.0f} "
+                    "s after its end (it fell far behind real time), so it was stopped"
+                )
             self._conn.send(("stop", None))
             if not self._conn.poll(STOP_TIMEOUT_S):
                 raise RuntimeError("the simulated world did not finish within 60 s")
@@ -259,6 +282,7 @@ class SimProcess:
         """Read the servos every step on absolute deadlines; never blocks on the pipe."""
         keep_off_loop_cpu()
         period = self.world_config.step_s
+        send_every = max(1, round(SEND_EVERY_S / period))
         next_due = time.monotonic() + period
         try:
             while not self._stop.is_set():
@@ -267,7 +291,7 @@ class SimProcess:
                     self._stop.wait(next_due - now)
                     continue
                 self._queue.append(self.joints.read())
-                if len(self._queue) >= SEND_EVERY:
+                if len(self._queue) >= send_every:
                     self._queued.set()
                 next_due += period
                 if time.monotonic() > next_due:
@@ -279,21 +303,62 @@ class SimProcess:
             self._queued.set()
 
     def _send_loop(self) -> None:
-        """Forward queued samples to the child in batches (blocks here, not in the sampler,
-        when the child falls behind)."""
+        """Forward queued samples to the child in messages of at most SEND_MOST (blocks here,
+        not in the sampler, when the child falls behind). A child that died ends it, with the
+        cause in `failure`."""
         keep_off_loop_cpu()
         while True:
             self._queued.wait(0.05)
             self._queued.clear()
-            batch = []
+            sent = False
             while self._queue:
-                batch.append(self._queue.popleft())
-            if batch:
+                batch = [self._queue.popleft() for _ in range(min(SEND_MOST, len(self._queue)))]
                 t = np.array([b[0] for b in batch])
                 q = np.vstack([b[1] for b in batch])
-                self._conn.send(("samples", (t, q)))
-            elif self._last_queued.is_set():
+                try:
+                    self._conn.send(("samples", (t, q)))
+                except OSError:  # BrokenPipeError: the child is gone
+                    self.failure = self._why_child_ended()
+                    return
+                sent = True
+            if not sent and self._last_queued.is_set():
                 return
+
+    def _why_child_ended(self) -> str:
+        """What the child said before it ended (its traceback), else how it ended."""
+        with suppress(EOFError, OSError):
+            while self._conn.poll(0):
+                kind, payload = self._conn.recv()
+                if kind == "error":
+                    return f"the simulated world failed: {str(payload).strip()}"
+        self._process.join(1.0)
+        code = self._process.exitcode
+        if code is None:
+            how = "it closed its end of the pipe"
+        elif code < 0:
+            how = f"killed by {signal.Signals(-code).name}" + (
+                ", perhaps for lack of memory" if code == -signal.SIGKILL else ""
+            )
+        else:
+            how = f"exit code {code}"
+        return f"the simulated world (pid {self._process.pid}) ended mid-run ({how})"
+
+    @property
+    def failure_told(self) -> bool:
+        """`check` has raised the child's failure (the trial's stop reason carries it)."""
+        return self._failure_told
+
+    def check(self) -> None:
+        """Raise, once, WorldGone when the child ended mid-run (for the trial's sinks: the trial
+        then stops safely, as for a dead recorder)."""
+        if self.failure is not None and not self._failure_told:
+            self._failure_told = True
+            raise WorldGone(
+                f"{self.failure}: the simulated robot no longer moves and the simulated "
+                "OptiTrack sends nothing",
+                "run it again; if it ends the same way, report this message (and the world's "
+                "traceback, if one is above) with the command line you ran",
+            )
 
 
 @contextmanager
@@ -364,10 +429,11 @@ def child_main(
             conn.send(("error", f"{type(err).__name__}: {err}"))
         return
     flat = config.model == QUASISTATIC and config.field is None
-    most = max(config.batch, CATCH_UP_SAMPLES) if flat else config.batch
+    most = max(config.batch_samples, CATCH_UP_SAMPLES) if flat else config.batch_samples
+    world.on_advance = watch.advanced  # a frame waiting for the world wakes at each batch
     try:
         while _integrate_next(conn, world, most):
-            watch.advanced()
+            pass
         world.flush()
         watch.finish()
         stats: dict[str, int] = {}
@@ -582,6 +648,59 @@ class RunSummary:
     figures: dict[str, Any]
 
 
+def _field_lines(
+    world: SimWorld,
+    result: SimResult,
+    t0: float,
+    freq_hz: float,
+    model: float,
+    figures: dict[str, Any],
+) -> list[str]:
+    """The summary's account of the Lego field per cycle (`field_cycles`: feet over the board,
+    brick contacts), and a warning when cycles ran off the board: their steps are flat floor's,
+    yet the mean above counts them (it did, unsaid: body60 at 1 Hz leaves the 1.5 m board in
+    its third cycle)."""
+    steps = figures["cycle_steps_m"]
+    cycles = field_cycles(world, result.history, t0, freq_hz, len(steps))
+    figures["field_on_board"] = list(cycles.on_board)
+    figures["field_contact_s"] = list(cycles.contact_s)
+    shares = [f"{share * 100:.0f}%" for share in cycles.on_board]
+    contacts = [f"{seconds:.2f}" for seconds in cycles.contact_s]
+    if len(shares) > MAX_CYCLES_SHOWN:
+        shares = [*shares[:6], "…", *shares[-5:]]
+        contacts = [*contacts[:6], "…", *contacts[-5:]]
+    lines = [
+        f"  Lego field, per cycle: feet over the board {' '.join(shares)}; a brick pushing a "
+        f"leg {' '.join(contacts)} s"
+    ]
+    off = [c + 1 for c, share in enumerate(cycles.on_board) if share < 1.0]
+    board = world.config.field
+    board_m = 0.0 if board is None else board.rows * board.cell_m
+    if off:
+        on = [step for step, share in zip(steps, cycles.on_board, strict=True) if share >= 1.0]
+        if on:
+            mean_on = sum(on) / len(on)
+            versus = (
+                f" ({(mean_on / model - 1.0) * 100:+.1f} % vs model)"
+                if abs(model) >= MODEL_STEP_FOR_PERCENT_M
+                else ""
+            )
+            kept = (
+                f"over the {len(on)} cycle(s) wholly on it: mean {mean_on * 100:+.2f} "
+                f"cm/cycle{versus}"
+            )
+        else:
+            kept = "no cycle was wholly on it"
+        figures["field_mean_step_m"] = sum(on) / len(on) if on else math.nan
+        lines.append(
+            f"  warning: cycle(s) {id_ranges(off)} ran partly or wholly off the board, so the "
+            f"mean above mixes the Lego field with the flat floor; {kept}. The board is "
+            f"{board_m:.2f} m long: run fewer cycles, "
+            "or place the board with --field-origin X,Y"
+        )
+    return lines
+
+
 def run_summary(
     result: SimResult,
     window: GaitWindow,
@@ -598,7 +717,8 @@ def run_summary(
     head = (
         f"sim world ({config.model}, mu {config.mu:g}"
         + (", Lego field" if config.field is not None else "")
-        + f"): model step length {model * 100:+.2f} cm/cycle "
+        + f"): {'' if config.model == QUASISTATIC else 'quasi-static '}model step length "
+        f"{model * 100:+.2f} cm/cycle "
         f"({model / robot.body_length_m:+.3f} BL)"
     )
     figures: dict[str, Any] = {"model_step_m": model}
@@ -651,6 +771,8 @@ def run_summary(
         )
     else:
         lines.append("  no whole gait cycle was run: no step length")
+    if config.field is not None and steps:
+        lines += _field_lines(SimWorld(robot, config), result, t0, freq_hz, model, figures)
     span = float(history.t[-1] - history.t[0])
     if result.long_gap_s > 0.005 * span:
         lines.append(

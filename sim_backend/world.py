@@ -84,7 +84,8 @@ MODELS = (QUASISTATIC, DYNAMIC)
 DEFAULT_STEP_S = 0.001
 DEFAULT_LIFT_THRESHOLD_RAD = math.radians(1.0)
 DEFAULT_SLIP_EPS_M_S = 1e-4
-DEFAULT_BATCH = 40
+DEFAULT_BATCH_S = 0.04
+"""Quasi-static intervals are solved this much simulated time (s) at a time (40 at 1 ms)."""
 DEFAULT_SHAPE_LAG_S = 0.01
 DEFAULT_LEG_REACH_M = 0.0
 STALL_PASSES = 4
@@ -112,11 +113,11 @@ class WorldConfig:
     foot_radius_m: foot tip radius for the bricks. leg_reach_m: how much of each leg, from its tip
     inward, can strike a brick (m; 0: the tip only; `sim_backend.obstacles.LegProbe`).
     slip_eps_m_s: friction regularisation of the dynamic model (m/s). batch: quasi-static
-    intervals solved together. shape_lag_s: dynamic model only, time constant of the first-order
-    lag between the servo shafts and the body's shape. swing_stall: with a field, a raised foot
-    (or the probed low part of its shaft) that the retraction would move into a brick lower
-    than `brick_height_m` (m) stalls that leg pair's retraction (`sim_backend.obstacles.
-    SwingStall`); off by default.
+    intervals solved together (None: DEFAULT_BATCH_S of steps; `batch_samples`). shape_lag_s:
+    dynamic model only, time constant of the first-order lag between the servo shafts and the
+    body's shape. swing_stall: with a field, a raised foot (or the probed low part of its
+    shaft) that the retraction would move into a brick lower than `brick_height_m` (m) stalls
+    that leg pair's retraction (`sim_backend.obstacles.SwingStall`); off by default.
     """
 
     mu: float = 0.5
@@ -128,7 +129,7 @@ class WorldConfig:
     foot_radius_m: float = DEFAULT_FOOT_RADIUS_M
     leg_reach_m: float = DEFAULT_LEG_REACH_M
     slip_eps_m_s: float = DEFAULT_SLIP_EPS_M_S
-    batch: int = DEFAULT_BATCH
+    batch: int | None = None
     shape_lag_s: float = DEFAULT_SHAPE_LAG_S
     swing_stall: bool = False
     brick_height_m: float = DEFAULT_BRICK_HEIGHT_M
@@ -152,8 +153,15 @@ class WorldConfig:
             raise ValueError(f"world model {self.model!r}: use one of {', '.join(MODELS)}")
         if len(self.start_pose) != 3 or not all(math.isfinite(v) for v in self.start_pose):
             raise ValueError(f"start pose {self.start_pose!r} must be three finite numbers")
-        if self.batch < 1:
+        if self.batch is not None and self.batch < 1:
             raise ValueError(f"batch {self.batch} must be >= 1")
+
+    @property
+    def batch_samples(self) -> int:
+        """Samples integrated together: `batch`, or DEFAULT_BATCH_S of them at `step_s`."""
+        if self.batch is not None:
+            return self.batch
+        return max(1, round(DEFAULT_BATCH_S / self.step_s))
 
 
 def stance_from_lift(lift_rad: np.ndarray, threshold_rad: float) -> np.ndarray:
@@ -225,12 +233,20 @@ class ServoJoints:
 @dataclass
 class WorldHistory:
     """Integrated samples: times (N,) s, body-frame poses (N, 3) (m, m, rad), joints (N, J) rad,
-    and the bricks' fore–aft reaction impulse on the feet along world x (N s) per interval."""
+    and the bricks' reaction impulse on each leg over each interval (N, L, 2), world frame (N s;
+    L = 2n legs, left then right of each module as `BodyShape.feet`, or 0 without a field)."""
 
     t: np.ndarray
     pose: np.ndarray
     joints: np.ndarray
-    brick_impulse_x: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    brick_impulse: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))
+
+    @property
+    def brick_impulse_x(self) -> np.ndarray:
+        """The bricks' impulse on the whole robot along world x (+ forward), per interval (N s)."""
+        if self.brick_impulse.shape[0] != self.t.shape[0]:
+            return np.zeros(self.t.shape[0])
+        return self.brick_impulse[..., 0].sum(axis=1)
 
 
 HISTORY_FULL_S = 20.0
@@ -242,15 +258,16 @@ HISTORY_STRIDE = 10
 
 
 class _Buffer:
-    """Growable arrays for the history; samples older than HISTORY_FULL_S are thinned."""
+    """Growable arrays for the history; samples older than HISTORY_FULL_S are thinned. impulse:
+    (N, legs, 2) per interval (`WorldHistory.brick_impulse`)."""
 
-    def __init__(self, joints: int) -> None:
+    def __init__(self, joints: int, legs: int = 0) -> None:
         self.n = 0
         self.coarse = 0  # samples [0, coarse) are already thinned
         self.t = np.empty(1024)
         self.pose = np.empty((1024, 3))
         self.joints = np.empty((1024, joints))
-        self.impulse = np.empty(1024)
+        self.impulse = np.empty((1024, legs, 2))
 
     def append(self, t: np.ndarray, pose: np.ndarray, joints: np.ndarray, imp: np.ndarray) -> None:
         k = t.shape[0]
@@ -280,7 +297,8 @@ class _Buffer:
             return
         a, b = self.coarse, self.coarse + groups * HISTORY_STRIDE
         keep = np.arange(a + HISTORY_STRIDE - 1, b, HISTORY_STRIDE)
-        impulse = self.impulse[a:b].reshape(groups, HISTORY_STRIDE).sum(axis=1)
+        impulse = self.impulse[a:b].reshape(groups, HISTORY_STRIDE, *self.impulse.shape[1:])
+        impulse = impulse.sum(axis=1)
         for name in ("t", "pose", "joints"):
             arr = getattr(self, name)
             arr[a : a + groups] = arr[keep]
@@ -304,7 +322,7 @@ class SimWorld:
         self.n = robot.n_modules
         self._lock = threading.RLock()  # the history and the pending samples
         self._integrating = threading.Lock()  # one integration at a time
-        self._buffer = _Buffer(self.jointmap.size)
+        self._buffer = _Buffer(self.jointmap.size, 2 * self.n if self.config.field else 0)
         self._pending_t: list[float] = []
         self._pending_q: list[np.ndarray] = []
         self._pose = np.array(self.config.start_pose, dtype=float)
@@ -338,6 +356,7 @@ class SimWorld:
         self.long_gap_s = 0.0  # time spent in input gaps longer than LONG_GAP_S (s)
         self.solve_s = 0.0
         self._lagged = np.zeros(self.jointmap.size)
+        self.on_advance: Callable[[], None] | None = None  # after each growth of the history
 
     # ------------------------------------------------------------------ input
 
@@ -347,19 +366,16 @@ class SimWorld:
         than 1.5 steps is filled with samples interpolated every step (so that a contact switch
         inside it falls where the lift crosses the threshold, not at the gap's midpoint)."""
         if self._queue_sample(t, q):
-            self.flush()
+            self._integrate_due()
 
     def feed_many(self, t: np.ndarray, q: np.ndarray) -> None:
-        """`feed` for samples t (K,) and q (K, J), integrated together: when at least a batch
-        waits, all of it goes in one batch. On a flat floor one quasi-static batch of 400
-        intervals costs a third of ten of 40 (body60, 6 modules: 0.09 vs 0.28 s per simulated
-        second, same poses), so a world that fell behind catches up by feeding its backlog at
-        once. With bricks larger batches cost more (contact passes redo the batch's tail)."""
+        """`feed` for samples t (K,) and q (K, J), integrated together where that gives the
+        same poses (`_integrate_due`)."""
         due = False
         for tk, qk in zip(np.asarray(t), np.asarray(q), strict=True):
             due = self._queue_sample(float(tk), qk) or due
         if due:
-            self.flush()
+            self._integrate_due()
 
     def _queue_sample(self, t: float, q: np.ndarray) -> bool:
         """Queue a sample (and the gap filling before it, see `feed`); True when a batch is due."""
@@ -382,19 +398,43 @@ class SimWorld:
             if self._buffer.n == 0:
                 self._commit_first()
                 return False
-            return len(self._pending_t) >= self.config.batch
+            return len(self._pending_t) >= self.config.batch_samples
+
+    def _integrate_due(self) -> None:
+        """Integrate the waiting samples that make a batch. With bricks, whole batches of
+        `batch_samples` only, so that batches start at the same samples however the samples
+        arrive: a contact pass takes the poses of a batch's earlier intervals as its previous
+        pass left them, so the result depends (slightly, and chaotically after) on where a batch
+        starts; and larger batches cost more there (passes redo a batch's tail). On a flat floor
+        every waiting sample at once: the poses do not depend on the batches, and one batch of
+        400 intervals costs a third of ten of 40 (body60, 6 modules: 0.09 vs 0.28 s per
+        simulated second), so a world that fell behind catches up by feeding its backlog."""
+        if self.config.field is None:
+            self.flush()
+            return
+        size = self.config.batch_samples
+        while len(self._pending_t) >= size:
+            self._integrate_pending(size)
 
     def flush(self) -> None:
-        """Integrate every waiting sample now. Readers (`state_at`) are not held up meanwhile:
-        the history lock is taken only to pick up the samples and to append the result."""
+        """Integrate every waiting sample now (the end of a run). Readers (`state_at`) are not
+        held up meanwhile: the history lock is taken only to pick up the samples and to append
+        the result."""
+        self._integrate_pending(None)
+
+    def _integrate_pending(self, most: int | None) -> None:
+        """Integrate the first `most` waiting samples (None: all of them)."""
         with self._integrating:
             with self._lock:
                 if not self._pending_t or self._buffer.n == 0:
                     return
-                t = np.array([self._buffer.t[self._buffer.n - 1], *self._pending_t])
-                q = np.vstack([self._buffer.joints[self._buffer.n - 1][None], *self._pending_q])
-                self._pending_t.clear()
-                self._pending_q.clear()
+                take = len(self._pending_t) if most is None else min(most, len(self._pending_t))
+                t = np.array([self._buffer.t[self._buffer.n - 1], *self._pending_t[:take]])
+                q = np.vstack(
+                    [self._buffer.joints[self._buffer.n - 1][None], *self._pending_q[:take]]
+                )
+                del self._pending_t[:take]
+                del self._pending_q[:take]
             start = time.perf_counter()
             if self._stall is not None:
                 poses, impulse, q = self._integrate_stalled(t, q)
@@ -403,6 +443,8 @@ class SimWorld:
             self.solve_s += time.perf_counter() - start
             with self._lock:
                 self._buffer.append(t[1:], poses, q[1:], impulse)
+        if self.on_advance is not None:
+            self.on_advance()
 
     def _add_sample(self, t: float, q: np.ndarray) -> None:
         """Queue a sample; the dynamic model sees the shape through a first-order lag."""
@@ -423,12 +465,16 @@ class SimWorld:
         q = np.vstack(self._pending_q[:1])
         self._pending_t.pop(0)
         self._pending_q.pop(0)
-        self._buffer.append(t, self._pose[None], q, np.zeros(1))
+        self._buffer.append(t, self._pose[None], q, self._no_impulse(1))
         if self._stall is not None:
             self._stall_state = StallState.at(q[0, self.jointmap.retract_index])
         if self._contacts is not None:
             dist = self.leg_brick_distances(q[0], self._pose)
             self._contacts.update(dist, self.stance(q[0]).reshape(-1))
+
+    def _no_impulse(self, k: int) -> np.ndarray:
+        """Zero brick impulses for k intervals, shaped as the history keeps them."""
+        return np.zeros((k, *self._buffer.impulse.shape[1:]))
 
     def _last_time(self) -> float | None:
         return float(self._buffer.t[self._buffer.n - 1]) if self._buffer.n else None
@@ -461,7 +507,8 @@ class SimWorld:
     # ------------------------------------------------------------------ integration
 
     def _integrate(self, t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Poses (K, 3) and brick impulses (K,) over the K intervals of samples t, q (K + 1)."""
+        """Poses (K, 3) and brick impulses (K, L, 2) (`WorldHistory.brick_impulse`) over the K
+        intervals of samples t, q (K + 1)."""
         if self.config.model == DYNAMIC:
             return self._integrate_dynamic(t, q)
         return self._integrate_quasistatic(t, q)
@@ -557,7 +604,7 @@ class SimWorld:
         if moving.any():
             problem = TwistProblem(feet[moving], feet_vel[moving], weights[moving])
             twist[moving] = solve_twists_fast(problem).twist
-        impulse = np.zeros(k)
+        impulse = self._no_impulse(k)
         if self._contacts is not None:
             hips, hips_vel = _hip_motion(ends, mids, dt)
             twist, impulse = self._resolve_contacts(
@@ -589,7 +636,7 @@ class SimWorld:
         (hip_pos, hip_vel), (feet_pos, feet_vel) = hips, feet
         k = dt.size
         free = twist.copy()
-        reaction_x = np.zeros(k)
+        reaction = np.zeros((k, stance.shape[1], 2))  # on each leg, world frame (N)
         used = np.zeros((k, stance.shape[1], self._probe.fractions.size), dtype=bool)
         moving = np.abs(feet_vel).max(axis=(1, 2)) > _STILL_M_S
         for _ in range(k + 1):
@@ -605,7 +652,7 @@ class SimWorld:
             if changed.size == 0:
                 break
             redo = np.arange(changed[0], k)
-            twist[redo], reaction_x[redo], used[redo] = free[redo], 0.0, touching[redo]
+            twist[redo], reaction[redo], used[redo] = free[redo], 0.0, touching[redo]
             rows = redo[mask[redo].any(axis=1)]
             if rows.size == 0:
                 continue
@@ -628,10 +675,10 @@ class SimWorld:
             )
             twist[rows] = solution.twist
             world_reaction = se2.rotate_vectors(solution.reaction, start_pose[rows, 2])
-            reaction_x[rows] = world_reaction[..., 0].sum(axis=1)
+            reaction[rows] = world_reaction.reshape(rows.size, stance.shape[1], -1, 2).sum(axis=2)
         contacts.on_top = on_top[-1].copy()
         self.contact_steps += int(used.any(axis=(1, 2)).sum())
-        return twist, reaction_x * dt
+        return twist, reaction * dt[:, None, None]
 
     def _brick_contacts(
         self,
@@ -675,7 +722,7 @@ class SimWorld:
             centers[..., 0] * center_vel[..., 1] - centers[..., 1] * center_vel[..., 0]
         ).sum(axis=-1)
         poses = np.empty((k, 3))
-        impulse = np.zeros(k)
+        impulse = self._no_impulse(k)
         eps = np.array([self.config.slip_eps_m_s])
         field_, contacts = self.config.field, self._contacts
         if field_ is not None:
@@ -719,7 +766,7 @@ class SimWorld:
                     )
                     twist = sol.twist[0]
                     reaction = se2.rotate_vectors(sol.reaction, np.array([heading_mid]))
-                    impulse[i] = reaction[0, :, 0].sum() * dt[i]
+                    impulse[i] = reaction[0].reshape(impulse.shape[1], -1, 2).sum(axis=1) * dt[i]
                     self.contact_steps += 1
                     solved = True
             if not solved:
@@ -890,6 +937,44 @@ def gait_motion(
         tuple(float(v) for v in history.pose[0]),  # type: ignore[arg-type]
         tuple(float(v) for v in history.pose[-1]),  # type: ignore[arg-type]
     )
+
+
+@dataclass(frozen=True)
+class FieldCycles:
+    """Per whole gait cycle (as `gait_motion` counts them) of a run with a field: the share of
+    the feet that stood over the board (0..1, sampled 64 times a cycle) and how long a brick
+    pushed some leg (s; in the history's thinned part, `HISTORY_FULL_S`, a whole thinned
+    interval counts)."""
+
+    on_board: tuple[float, ...]
+    contact_s: tuple[float, ...]
+
+
+def field_cycles(
+    world: SimWorld, history: WorldHistory, t_start: float, freq_hz: float, cycles: int
+) -> FieldCycles:
+    """`FieldCycles` of the first `cycles` whole cycles from `t_start` (s) at `freq_hz` of a
+    `history` integrated by `world` (which has the field)."""
+    field_ = world.config.field
+    assert field_ is not None
+    period = 1.0 / freq_hz
+    on_board: list[float] = []
+    contacts: list[float] = []
+    pushed = np.abs(history.brick_impulse).sum(axis=(1, 2)) > 0
+    dt = np.diff(history.t, prepend=history.t[0])
+    x0, y0 = field_.origin
+    x1, y1 = x0 + field_.rows * field_.cell_m, y0 + field_.cols * field_.cell_m
+    for c in range(cycles):
+        a, b = t_start + c * period, t_start + (c + 1) * period
+        ts = a + period * (np.arange(64) + 0.5) / 64
+        rows = np.clip(np.searchsorted(history.t, ts), 0, history.t.size - 1)
+        feet = world.shape(history.joints[rows]).feet.reshape(ts.size, -1, 2)
+        xy = se2.to_world(feet, pose_at(history, ts))
+        inside = (xy[..., 0] >= x0) & (xy[..., 0] <= x1) & (xy[..., 1] >= y0) & (xy[..., 1] <= y1)
+        on_board.append(float(inside.mean()))
+        span = (history.t > a) & (history.t <= b)
+        contacts.append(float(dt[span & pushed].sum()) if pushed.size == history.t.size else 0.0)
+    return FieldCycles(tuple(on_board), tuple(contacts))
 
 
 def model_step_length(robot: RobotConfig, gait: GaitParams, mu: float) -> float:

@@ -16,7 +16,7 @@ from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.errors import ExitCode
 from robot_ctl.gait import parse_gait
 from sim_backend.sim_mocap import GaitWindow, SimResult, run_summary
-from sim_backend.world import WorldConfig, WorldHistory, model_step_length
+from sim_backend.world import WorldConfig, WorldHistory, model_step_length, simulate_trial
 
 ROBOT = load_robot(default_robot_path(6))
 HZ, FREQ = 100.0, 0.5
@@ -127,3 +127,36 @@ def test_a_long_run_lists_its_first_and_last_cycles_not_every_one() -> None:
     (line,) = [x for x in out.lines if "step length per cycle" in x]
     assert " … " in line and "(20 cycles)" in line and len(line) < 250, line
     assert len(out.figures["cycle_steps_m"]) == 20  # the figures keep every cycle
+
+
+def test_a_field_run_says_which_cycles_left_the_board_and_their_mean_without_them() -> None:
+    """body60 at 1 Hz leaves the 1.5 m board in its third cycle; the summary averaged the flat
+    floor beyond it into its 'Lego field' step length without saying so."""
+    from sim_backend.obstacles import ObstacleField
+
+    board = ObstacleField.generate(seed=1)
+    config = WorldConfig(field=board.placed((-0.55, -0.5 * board.size_m[1])))
+    gait = parse_gait("body60")
+    trial = simulate_trial(ROBOT, gait, 1.0, 4, hz=HZ, config=config)
+    window = GaitWindow()
+    for k in range(round(4 * HZ) + 1):
+        t_ns = round((trial.t_gait_start + k / HZ) * 1e9)
+        window("cmd", messages.encode("cmd", {"tick": k, "mode": "gait"}, t_ns), t_ns)
+    result = SimResult(trial.world.history(), contact_steps=trial.world.contact_steps)
+    out = run_summary(result, window, ROBOT, gait, 1.0, HZ, config)
+    on_board = out.figures["field_on_board"]
+    assert on_board[0] == 1.0 and on_board[-1] == 0.0, on_board
+    assert out.figures["field_contact_s"][0] > 0
+    assert out.figures["field_contact_s"][-1] == 0
+    (warning,) = [line for line in out.lines if "off the board" in line]
+    off = [c + 1 for c, share in enumerate(on_board) if share < 1.0]
+    assert f"cycle(s) {off[0]}-4 ran partly or wholly off the board" in warning, warning
+    steps = out.figures["cycle_steps_m"]
+    whole = [s for s, share in zip(steps, on_board, strict=True) if share == 1.0]
+    assert f"mean {sum(whole) / len(whole) * 100:+.2f} cm/cycle" in warning, warning
+    assert "Lego field, per cycle: feet over the board 100%" in "\n".join(out.lines)
+
+
+def test_a_flat_floor_run_has_no_field_lines() -> None:
+    lines, figures = summary_of(straight_run(0.1), "body60")
+    assert not any("board" in line for line in lines) and "field_on_board" not in figures

@@ -224,18 +224,18 @@ def test_the_world_history_of_a_long_run_is_thinned_beyond_its_recent_seconds() 
     HISTORY_STRIDE-th sample, the fore-aft impulses summed onto it."""
     from sim_backend.world import HISTORY_FULL_S, HISTORY_STRIDE, _Buffer
 
-    buffer = _Buffer(2)
+    buffer = _Buffer(2, legs=2)
     t = 0.0
     for _ in range(2400):  # 120 s in 50 ms batches of 1 ms samples
         times = t + 0.001 * np.arange(1, 51)
         poses = np.column_stack([0.1 * times, np.zeros(50), np.zeros(50)])
-        buffer.append(times, poses, np.zeros((50, 2)), np.full(50, 1e-3))
+        buffer.append(times, poses, np.zeros((50, 2)), np.full((50, 2, 2), 0.5e-3))
         t = float(times[-1])
     n = buffer.n
     kept = buffer.t[:n]
     assert n < 120_000 / 3, n  # 120000 samples kept whole before
     assert np.all(np.diff(kept) > 0) and kept[-1] == pytest.approx(120.0)
-    assert buffer.impulse[:n].sum() == pytest.approx(120 * 1000 * 1e-3)
+    assert buffer.impulse[:n, :, 0].sum() == pytest.approx(120 * 1000 * 1e-3)
     recent = kept[kept > kept[-1] - HISTORY_FULL_S]
     assert np.diff(recent).max() == pytest.approx(0.001)
     old = kept[: buffer.coarse]

@@ -526,7 +526,7 @@ def _run_trial(
             if sim is not None:
                 # The world; the simulated OptiTrack unless --mocap is given.
                 stack.enter_context(sim)
-                sinks.append(sim.window)
+                sinks.append(sim.sink)
                 mocap = sim.mocap_target
             if args.mocap:
                 mocap = replace(

@@ -518,8 +518,17 @@ class SimRun:
     def __exit__(self, *exc: object) -> None:
         try:
             self.result = self.process.stop()
-        except (RuntimeError, EOFError, OSError) as err:
+        except RuntimeError as err:
+            if not self.process.failure_told:  # else the trial's stop reason said it
+                print(f"robotctl run: {err}; no world summary", file=sys.stderr)
+        except (EOFError, OSError) as err:
             print(f"robotctl run: the simulated world failed: {err}", file=sys.stderr)
+
+    def sink(self, kind: str, payload: bytes, t_ns: int) -> None:
+        """The trial's sink: notes the gait window, and raises (once) `WorldGone` when the
+        world's process ended mid-run, which stops the trial safely (exit 8)."""
+        self.window(kind, payload, t_ns)
+        self.process.check()
 
     def summary_lines(self) -> list[str]:
         """The world's motion next to the model's prediction (empty if the world failed)."""

@@ -1,8 +1,8 @@
 """Benchmark: the simulated world's real-time factor with a Lego field and without (target ≥ 1.5).
 
 `robotctl run --sim` integrates the world in a child process next to the control loop, 1 ms
-samples of the servos in batches of `WorldConfig.batch` (40); the simulated OptiTrack can only
-serve frames the world has reached, so a world slower than real time makes the recording stale.
+samples of the servos in batches of `WorldConfig.batch_samples` (40); the simulated OptiTrack can
+only serve frames the world has reached, so a world slower than real time makes the recording stale.
 This measures that world alone: for each gait and control rate (`--gaits`, `--hz`) the servo
 samples of one offline run (`simulate_trial` on a flat floor, `--freq`, `--cycles`, the shipped
 robot of `--modules`, ramped from the rest pose as `robotctl run` starts; `--gait-only` starts
@@ -10,6 +10,9 @@ in the gait) are fed, a batch at a time as the child feeds them, to a fresh worl
 the field and to one without; `rtf_field` and `rtf_flat` are simulated seconds per wall second
 of that, `rtf_field_cpu` and `rtf_flat_cpu` per CPU second of this process (each the best of
 `--repeats` runs; other work on a shared machine slows the wall clock, less the CPU time).
+`rtf_field_backlog_cpu`: the same with all the samples fed at once, as a world that fell behind
+gets its backlog (once 0.37 against 2.7 a batch at a time: it could not catch up; the world now
+integrates a field in batches of the same size however the samples come).
 The field is the paper's board (`--bricks` on 100 × 60 cells of 1.5 cm, `--seed`) placed as
 `robotctl run --sim --field` places it; `--leg-reach-mm` and `--swing-stall` are the world's
 options of the same names (`tools/lego_field.py --study`).
@@ -59,12 +62,18 @@ def servo_samples(
 
 
 def realtime_factor(
-    robot: RobotConfig, config: WorldConfig, samples: WorldHistory, repeats: int
+    robot: RobotConfig,
+    config: WorldConfig,
+    samples: WorldHistory,
+    repeats: int,
+    backlog: bool = False,
 ) -> tuple[float, float, SimWorld]:
     """Simulated seconds per wall second and per CPU second of this process of a world
-    integrating `samples` a batch at a time (each the best of `repeats`), and the last world."""
+    integrating `samples` a batch at a time (each the best of `repeats`), and the last world;
+    `backlog`: all of them fed at once instead, as a world that fell behind gets them."""
     t, q = samples.t, samples.joints
-    edges = [0, *range(1 + config.batch, t.size, config.batch), t.size]
+    size = t.size if backlog else config.batch_samples
+    edges = [0, *range(1 + size, t.size, size), t.size]
     wall = cpu = math.inf
     world = SimWorld(robot, config)
     for _ in range(repeats):
@@ -126,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
             samples = servo_samples(robot, gait, hz, args.freq, args.cycles, not args.gait_only)
             rtf_field, cpu_field, world = realtime_factor(robot, with_field, samples, args.repeats)
             rtf_flat, cpu_flat, _ = realtime_factor(robot, WorldConfig(), samples, args.repeats)
+            _, cpu_backlog, _ = realtime_factor(robot, with_field, samples, 1, backlog=True)
             cases.append(
                 {
                     "gait": gait,
@@ -135,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
                     "rtf_flat": round(rtf_flat, 3),
                     "rtf_field_cpu": round(cpu_field, 3),
                     "rtf_flat_cpu": round(cpu_flat, 3),
+                    "rtf_field_backlog_cpu": round(cpu_backlog, 3),
                     "contact_steps": world.contact_steps,
                 }
             )
@@ -154,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         "leg_reach_mm": args.leg_reach_mm,
         "swing_stall": args.swing_stall,
         "from_rest": not args.gait_only,
-        "batch": with_field.batch,
+        "batch": with_field.batch_samples,
         "repeats": args.repeats,
         **bench_args.host_facts(),
     }
