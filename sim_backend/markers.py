@@ -57,9 +57,10 @@ class MarkerConfig:
 class MarkerSynth:
     """Marker positions (M, 3) in m and orientations (M, 4) of the world's robot at a time t.
 
-    `bodies_at(t)` gives the world's state (e.g. `SimWorld.bodies_at`); before it has one, every
-    marker sits at `fallback` (the start pose's module line). Randomness advances only when t
-    moves forward, so asking twice for the same frame gives the same markers.
+    `bodies_at(t)` gives the world's state (e.g. `SimWorld.bodies_at`); before it has one,
+    every marker is unseen (NaN rows, as `unseen`): there is no pose to show, and a made-up one
+    would be measured as motion. Randomness advances only when t moves forward, so asking twice
+    for the same frame gives the same markers.
     """
 
     def __init__(self, bodies_at: BodiesAt, n_modules: int, config: MarkerConfig) -> None:
@@ -70,7 +71,7 @@ class MarkerSynth:
         self._rng = np.random.default_rng(config.seed)
         self._occluded = np.zeros(self.count, dtype=bool)
         self._last_t: float | None = None
-        self._last_positions = np.zeros((self.count, 3))
+        self._last_positions = self.unseen()  # until the world has a state
         self._last_quats = np.tile((0.0, 0.0, 0.0, 1.0), (self.count, 1))
         self._lock = threading.Lock()
         self.frames = 0
@@ -98,7 +99,8 @@ class MarkerSynth:
         return np.full((self.count, 3), np.nan)
 
     def positions(self, t: float) -> np.ndarray:
-        """Measured markers (M, 3) at t: true positions plus noise, NaN rows for occluded ones."""
+        """Measured markers (M, 3) in m at t (s): true positions plus noise, NaN rows for
+        occluded ones (all of them before the world has a state)."""
         with self._lock:
             if self._last_t is not None and t <= self._last_t:
                 return self._last_positions.copy()

@@ -34,6 +34,7 @@ Run it alone: `python -m sim_backend.natnet_server --fps 360 --natnet 4.1 --dura
 from __future__ import annotations
 
 import argparse
+import errno
 import ipaddress
 import json
 import logging
@@ -45,7 +46,9 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from contextlib import suppress
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -68,9 +71,16 @@ NAT_DISCOVERY = 14
 NAT_UNRECOGNIZED_REQUEST = 100
 
 SUPPORTED_VERSIONS = ((3, 0), (3, 1), (4, 0), (4, 1))
+FIB_TRIE = Path("/proc/net/fib_trie")  # Linux: the kernel's routes, broadcast addresses too
+LIMITED_BROADCAST = ipaddress.IPv4Address("255.255.255.255")
+LOOPBACK_BROADCAST = ipaddress.IPv4Address("127.255.255.255")
 DESCRIPTION_MARKER_SET = 0
 DESCRIPTION_RIGID_BODY = 1
+# Labeled-marker params bits (NatNet SDK: PacketClient.cpp). Motive flags a marker it measured
+# PointCloudSolved: 0x0A (HasModel | PointCloudSolved) for a rigid body's markers in the real 2.9
+# and 3.0 captures (tests/fixtures/natnet); ModelSolved is a position its solver filled in.
 MARKER_PARAM_OCCLUDED = 0x01
+MARKER_PARAM_POINT_CLOUD_SOLVED = 0x02
 MARKER_PARAM_MODEL_SOLVED = 0x04
 MARKER_PARAM_HAS_MODEL = 0x08
 FRAME_PARAM_MODELS_CHANGED = 0x02
@@ -161,18 +171,15 @@ def parse_version(text: str) -> tuple[int, int]:
 
 def is_unicast(address: ipaddress.IPv4Address) -> bool:
     """False for the unspecified address, a multicast group and the broadcast address."""
-    return not (
-        address.is_unspecified
-        or address.is_multicast
-        or address == ipaddress.IPv4Address("255.255.255.255")
-    )
+    return not (address.is_unspecified or address.is_multicast or address == LIMITED_BROADCAST)
 
 
 def unicast_problem(host: str) -> str | None:
     """Why frames cannot be sent unicast to `host` (an IPv4 address), or None if they can.
 
     The simulated Motive streams unicast only: a name that is not an IPv4 address, the
-    unspecified address, a multicast group or the broadcast address is refused.
+    unspecified address, a multicast group, 255.255.255.255 and the broadcast address of a
+    network this computer is on (`broadcast_addresses`) are refused.
     """
     try:
         address = ipaddress.IPv4Address(host)
@@ -180,6 +187,58 @@ def unicast_problem(host: str) -> str | None:
         return f"{host!r} is not an IPv4 address"
     if not is_unicast(address):
         return f"{host} is not a unicast address (the simulated OptiTrack sends unicast only)"
+    if address in broadcast_addresses():
+        return (
+            f"{host} is the broadcast address of a network of this computer (the simulated "
+            "OptiTrack sends unicast only)"
+        )
+    return None
+
+
+def broadcast_addresses(fib_trie: str | None = None) -> frozenset[ipaddress.IPv4Address]:
+    """The IPv4 broadcast addresses this computer's kernel knows (sends to them fail without
+    SO_BROADCAST): 255.255.255.255, the loopback network's 127.255.255.255, and the broadcast
+    address of every network an interface is on, from Linux's routing table
+    /proc/net/fib_trie (or the table's text `fib_trie`). Without that table (another system)
+    only the first two. A broadcast address of a network this computer is not on cannot be told
+    from a host address here: the kernel routes it like one."""
+    found = {LIMITED_BROADCAST, LOOPBACK_BROADCAST}
+    if fib_trie is None:
+        try:
+            fib_trie = FIB_TRIE.read_text(encoding="ascii", errors="replace")
+        except OSError:
+            fib_trie = ""
+    leaf: str | None = None
+    for line in fib_trie.splitlines():
+        text = line.strip()
+        if text.startswith("|-- "):  # a leaf: an address, its routes on the lines below
+            leaf = text[4:].strip()
+        elif text.startswith("+-- "):
+            leaf = None
+        elif leaf is not None and text.startswith("/32 ") and text.split()[-1] == "BROADCAST":
+            with suppress(ValueError):
+                found.add(ipaddress.IPv4Address(leaf))
+    return frozenset(found)
+
+
+def listen_problem(host: str) -> str | None:
+    """Why the simulated server should not take commands on `host` (an IPv4 address), or None.
+
+    Refused: a name that is not an IPv4 address; 0.0.0.0, every interface, which opens the
+    command port to the whole network; a multicast group or a broadcast address. Whether
+    `host` is an address of this computer, binding tells (EADDRNOTAVAIL).
+    """
+    try:
+        address = ipaddress.IPv4Address(host)
+    except ValueError:
+        return f"{host!r} is not an IPv4 address"
+    if address.is_unspecified:
+        return (
+            f"{host} takes commands on every interface of this computer, which opens the "
+            "command port to the whole network"
+        )
+    if address.is_multicast or address in broadcast_addresses():
+        return f"{host} is a {'multicast' if address.is_multicast else 'broadcast'} address"
     return None
 
 
@@ -390,6 +449,7 @@ class ServerStats:
     send_errors: int = 0
     frame_errors: int = 0  # frames that could not be built (the marker source failed)
     connects: int = 0
+    discoveries: int = 0
     keepalives: int = 0
     echoes: int = 0
     modeldef_requests: int = 0
@@ -598,7 +658,7 @@ class SimNatNetServer:
                         (module_id << 16) | 1,
                         pos,
                         self.marker_size,
-                        MARKER_PARAM_HAS_MODEL | MARKER_PARAM_MODEL_SOLVED,
+                        MARKER_PARAM_HAS_MODEL | MARKER_PARAM_POINT_CLOUD_SOLVED,
                     )
                 )
         frame = SimFrame(
@@ -693,9 +753,14 @@ class SimNatNetServer:
             return None
         message_id, size = struct.unpack_from("<HH", data, 0)
         payload = data[4 : 4 + size]
-        if message_id in (NAT_CONNECT, NAT_DISCOVERY):
+        if message_id == NAT_CONNECT:
             self.stats.connects += 1
             self._stream_wanted = self.stream_on_connect
+            return self.server_info_packet()
+        if message_id == NAT_DISCOVERY:
+            # A client looking for servers (the SDK broadcasts it, then connects to the one it
+            # picks): server info only, as Motive answers it; streaming waits for a CONNECT.
+            self.stats.discoveries += 1
             return self.server_info_packet()
         if message_id == NAT_REQUEST_MODELDEF:
             self.stats.modeldef_requests += 1
@@ -732,11 +797,6 @@ def _check_options(args: argparse.Namespace) -> None:
         ),
         (0 <= args.command_port <= 65535, "--command-port", "a port in 0..65535 (0 = a free one)"),
         (0 < args.data_port <= 65535, "--data-port", "a port in 1..65535, e.g. --data-port 1511"),
-        (
-            unicast_problem(args.client) is None,
-            "--client",
-            "a unicast IPv4 address, e.g. --client 127.0.0.1",
-        ),
         (args.modules >= 1, "--modules", "1 or more"),
         (
             math.isfinite(args.duration) and args.duration >= 0,
@@ -758,6 +818,39 @@ def _check_options(args: argparse.Namespace) -> None:
         if not ok:
             value = getattr(args, flag[2:].replace("-", "_"))
             raise ValueError(f"{flag} {value!r} is not usable; pass {good}")
+    problem = listen_problem(args.host)
+    if problem is not None:
+        raise ValueError(
+            f"--host {problem}; pass --host 127.0.0.1 (this computer only), or the address of "
+            "the one interface the recorder reaches this computer by"
+        )
+    problem = unicast_problem(args.client)
+    if problem is not None:
+        raise ValueError(
+            f"--client {problem}; pass the receiving host's address, e.g. --client 127.0.0.1"
+        )
+    if args.command_port == args.data_port:  # frames to this computer would reach its own socket
+        raise ValueError(
+            f"--command-port and --data-port are both {args.data_port}; give the data port the "
+            "client listens on, e.g. --command-port 1510 --data-port 1511"
+        )
+
+
+def _bind_problem(args: argparse.Namespace, err: OSError) -> str:
+    """What to tell when the server could not bind --host:--command-port, with the fix."""
+    where = f"{args.host}:{args.command_port}"
+    if err.errno == errno.EADDRNOTAVAIL:
+        return (
+            f"cannot listen on {where}: --host {args.host} is not an address of this computer; "
+            "pass --host 127.0.0.1, or an address `ip -4 addr` lists"
+        )
+    if err.errno == errno.EADDRINUSE:
+        return (
+            f"cannot listen on {where}: command port {args.command_port} is in use (another "
+            "NatNet server or robotctl sim mocap?); stop it, or pass another --command-port "
+            "(0 picks a free one)"
+        )
+    return f"cannot listen on {where}: {err.strerror or err}"
 
 
 def _check_datagram_sizes(args: argparse.Namespace, server: SimNatNetServer) -> None:
@@ -795,7 +888,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--fps", type=float, default=360.0, help="frames per second (360)")
     parser.add_argument("--natnet", default="4.1", help="NatNet version: 4.1 (default) or 3.0")
-    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
+    parser.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to take commands on: 127.0.0.1 (default) or one of this computer's "
+        "interfaces (not 0.0.0.0)",
+    )
     parser.add_argument("--command-port", type=int, default=1510, help="command port (1510)")
     parser.add_argument("--client", default="127.0.0.1", help="host frames go to (127.0.0.1)")
     parser.add_argument("--data-port", type=int, default=1511, help="port frames go to (1511)")
@@ -828,10 +926,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         server.start()
     except OSError as err:
-        print(
-            f"natnet_server: error: cannot bind {args.host}:{args.command_port}: {err}",
-            file=sys.stderr,
-        )
+        print(f"natnet_server: error: {_bind_problem(args, err)}", file=sys.stderr)
         return 2
     previous = _stop_on_signals()  # before the line that tells a script it is up
     try:

@@ -54,6 +54,7 @@ def test_a_killed_world_stops_the_trial_with_exit_8_and_says_why(tmp_path: Path)
     assert "the simulated OptiTrack sends nothing (exit 8)" in out + err
     assert "Traceback" not in err, err  # no thread's traceback, one explanation
     assert "completed" not in out, out
+    assert "Motive" not in err, err  # the simulated stream stopped, not Motive's
     (trial,) = tmp_path.glob("*_body45_n4.mcap")
     with trial.open("rb") as f:  # the trial file, closed properly, holds the fault event
         events = [

@@ -26,7 +26,7 @@ from robot_ctl.config.firmware import default_firmware_path
 from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, reset_to_normal
 from robot_ctl.control.safety import servo_load_warning, servo_speed_warning, three_digits
 from robot_ctl.control.trial import READBACK_MARGIN_NS, TrialPlan, TrialResult, TrialRunner, prepare
-from robot_ctl.errors import ExitCode, Interrupted, UsageError
+from robot_ctl.errors import ConfigError, ExitCode, Interrupted, UsageError
 from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
 from robot_ctl.hal.bus import ServoBus
 from robot_ctl.interrupts import interrupt_cause
@@ -385,7 +385,16 @@ def _gait_fields(plan: TrialPlan) -> dict[str, Any]:
     }
 
 
-def _trial_metadata(args: argparse.Namespace, plan: TrialPlan) -> dict[str, Any]:
+def _trial_metadata(
+    args: argparse.Namespace,
+    plan: TrialPlan,
+    sim: SimRun | None = None,
+    attached: dict[str, str] | None = None,
+) -> dict[str, Any]:
+    """The `trial` metadata record's values: gait and its parameters, robot, rates (Hz),
+    version, host, bus, the surface and μ labels; with `sim` the floor's μ (the world's, also
+    when --mu was not given) and `sim_world`, the resolved simulated world (SimSetup.metadata,
+    SI units) with the names of the attachments that hold its files (`attached`)."""
     meta: dict[str, Any] = {
         "gait": plan.gait.name,
         **_gait_fields(plan),
@@ -401,6 +410,9 @@ def _trial_metadata(args: argparse.Namespace, plan: TrialPlan) -> dict[str, Any]
         meta["surface"] = args.surface
     if args.mu is not None:
         meta["mu"] = args.mu
+    if sim is not None:
+        meta["mu"] = sim.setup.world.mu
+        meta["sim_world"] = {**sim.setup.metadata(), "attachments": dict(attached or {})}
     return meta
 
 
@@ -470,7 +482,7 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
     )
     if load:
         print(f"robotctl run: warning: {load}", file=sys.stderr)
-    record = _record_spec(args, plan, robot_yaml) if args.record is not None else None
+    record = _record_spec(args, plan, robot_yaml, sim) if args.record is not None else None
     status.start()  # no earlier: a refusal above leaves no thread behind
     try:
         result, link = _run_trial(args, plan, runner, sim, bus, sinks, record, robot_yaml)
@@ -488,7 +500,7 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
     with suppress(OSError):  # the terminal may be gone (SIGHUP): the trial file holds it all
         _print_summary(result, Path(record.path) if record else None, closed)
         if link is not None:
-            _print_sidecar_problems(link, recording=record is not None)
+            _print_sidecar_problems(link, recording=record is not None, simulated=sim is not None)
         if sim is not None:
             print("\n".join(sim.summary_lines()))
     return int(result.exit_code)
@@ -595,7 +607,9 @@ def _telemetry_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) 
     )
 
 
-def _record_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) -> RecordSpec:
+def _record_spec(
+    args: argparse.Namespace, plan: TrialPlan, robot_yaml: str, sim: SimRun | None = None
+) -> RecordSpec:
     from robot_ctl.record.writer import TELEMETRY_INFO_ATTACHMENT, default_trial_path
 
     directory = Path(args.record)
@@ -606,12 +620,39 @@ def _record_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) -> 
         "ax12a.yaml": default_firmware_path().read_bytes(),
         TELEMETRY_INFO_ATTACHMENT: _info_payload(plan, robot_yaml),
     }
-    return RecordSpec(str(path), _trial_metadata(args, plan), attachments)
+    attached = _attach_sim_files(sim, attachments) if sim is not None else {}
+    return RecordSpec(str(path), _trial_metadata(args, plan, sim, attached), attachments)
 
 
-def _print_sidecar_problems(link: SidecarLink, *, recording: bool) -> None:
+def _attach_sim_files(sim: SimRun, attachments: dict[str, bytes]) -> dict[str, str]:
+    """Add the --world file and the field CSV (when given) to `attachments`, each under its
+    file name (with `sim_` before it while that name is taken); returns {"world_file" |
+    "field_csv": attachment name}. ConfigError when a file cannot be read again."""
+    attached: dict[str, str] = {}
+    for key, given in (("world_file", sim.setup.world_file), ("field_csv", sim.setup.field_csv)):
+        if not given:
+            continue
+        source = Path(given)
+        try:
+            data = source.read_bytes()
+        except OSError as err:
+            raise ConfigError(
+                f"{source}: cannot read it again to attach it to the trial file "
+                f"({err.strerror or err})",
+                "keep the world file and field CSV in place while the run starts",
+            ) from None
+        name = source.name
+        while name in attachments:
+            name = "sim_" + name
+        attachments[name] = data
+        attached[key] = name
+    return attached
+
+
+def _print_sidecar_problems(link: SidecarLink, *, recording: bool, simulated: bool = False) -> None:
     """Say on stderr when telemetry or the recording did not get everything (`recording`: a
-    trial file was being written, whose state the summary has already told)."""
+    trial file was being written, whose state the summary has already told; `simulated`: the
+    mocap stream was the simulated world's, not Motive's)."""
     if link.gone is not None:
         print(f"robotctl run: {link.gone}", file=sys.stderr)
     if link.lost:
@@ -655,8 +696,13 @@ def _print_sidecar_problems(link: SidecarLink, *, recording: bool) -> None:
         print(
             f"robotctl run: warning: the mocap stream stopped {silent_s:.1f} s before the end "
             "of the trial: the trial's end has no mocap frames\n"
-            "  fix: check that Motive kept streaming (and the network to it); `robotctl info "
-            "TRIAL.mcap` shows the frames recorded",
+            "  fix: "
+            + (
+                "the simulated world stopped sending (the lines above say why)"
+                if simulated
+                else "check that Motive kept streaming (and the network to it)"
+            )
+            + "; `robotctl info TRIAL.mcap` shows the frames recorded",
             file=sys.stderr,
         )
     problem = (summary.get("mocap") or {}).get("problem")

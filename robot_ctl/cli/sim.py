@@ -8,6 +8,8 @@ simulator with `SimRun`. Nothing here imports `sim_backend` until a simulator is
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import errno
 import importlib
 import ipaddress
 import json
@@ -29,6 +31,10 @@ from robot_ctl.hal.units import RATED_NO_LOAD_RPM
 from robot_ctl.model.friction import MAX_MU, MIN_MU, require_mu
 
 DEFAULT_IDS = "1-18"
+DEFAULT_GAIT_FREQ_HZ = 0.5  # `sim mocap --gait` without --freq, as `run`
+# `sim mocap` says when more of the world's servo samples were late: a quiet 0.5 s run has ~2 %
+# from its start-up, a starved sampler (a gait and a recorder on 2 busy CPUs) had 18 %.
+SAMPLER_LATE_WARN_SHARE = 0.05
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -81,7 +87,7 @@ def register_bus(sim_commands: argparse._SubParsersAction) -> None:
         "--corrupt-rate", default="0", help="probability 0..1 of corrupting each reply"
     )
     bus.add_argument("--seed", default=None, help="random seed for --drop-rate/--corrupt-rate")
-    bus.set_defaults(func=run_bus)
+    bus.set_defaults(func=run_bus, command="sim bus")  # errors say `robotctl sim bus: error:`
 
 
 def _parse_rate(text: str, flag: str) -> float:
@@ -242,8 +248,9 @@ def add_world_flags(parser: argparse.ArgumentParser, *, for_run: bool) -> None:
     group.add_argument(
         "--field-origin",
         metavar="X,Y",
-        help=f"world position (m) of the field's corner (default: the start {FIELD_FROM_EDGE_M} m "
-        "in from the near edge, centred across)",
+        help="world position (m) of the field's corner, its rows along world +x (default: its "
+        "length along the start heading, turned by the nearest quarter turn, the start "
+        f"{FIELD_FROM_EDGE_M} m in from its near edge, centred across)",
     )
     group.add_argument(
         "--servo-rpm",
@@ -276,6 +283,7 @@ def add_world_flags(parser: argparse.ArgumentParser, *, for_run: bool) -> None:
 
 
 MAX_START = 1e3  # |x|, |y| (m) and |heading| (deg) of a start pose
+MAX_FIELD_ORIGIN_M = 1e3  # |x|, |y| of a Lego field's corner (--field-origin, origin_m)
 # What a world file's `markers:` and the --marker-* flags take (one rule for both).
 MARKER_RANGES = {
     "height_m": (0, 1),
@@ -332,7 +340,10 @@ def _world_file(path: str) -> dict[str, Any]:
             origin = node.child("origin_m").sequence("origin_m: [x, y] in m")
             if len(origin.value) != 2:
                 raise origin.error("expected two numbers", "origin_m: [x, y] in m")
-            out["field_origin"] = [o.number_in(-1e3, 1e3, "a number in m") for o in origin.items()]
+            out["field_origin"] = [
+                o.number_in(-MAX_FIELD_ORIGIN_M, MAX_FIELD_ORIGIN_M, "a number in m")
+                for o in origin.items()
+            ]
     if top.has("markers"):
         node = top.child("markers").mapping(optional=MARKER_KEYS)
         markers: dict[str, Any] = {}
@@ -349,11 +360,55 @@ def _world_file(path: str) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class SimSetup:
-    """The world, markers and servo speed cap the flags (and --world file) ask for."""
+    """The world, markers and servo speed cap (rpm, None: the AX-12A's) the flags and --world
+    file ask for; the world file and field CSV as given, and the quarter turns (deg) by which
+    the default placement turned the field (0 when its corner was given)."""
 
     world: Any  # sim_backend.world.WorldConfig
     markers: Any  # sim_backend.markers.MarkerConfig
     servo_rpm: float | None
+    world_file: str | None = None
+    field_csv: str | None = None
+    field_turn_deg: float = 0.0
+
+    def metadata(self) -> dict[str, Any]:
+        """The resolved world as a JSON-ready dict for a trial's metadata, in SI units (m, s,
+        rad, rad/s; names say which): every scalar of the WorldConfig, the start pose, the
+        Lego field (CSV as given, corner, turn, board, bricks, κ) or None, the markers, the
+        servos' no-load speed, and the world file as given (None without one)."""
+        from robot_ctl.hal.units import rpm_to_rad_s
+
+        world = self.world
+        out: dict[str, Any] = {}
+        for item in dataclasses.fields(world):
+            value = getattr(world, item.name)
+            if item.name == "start_pose":
+                x, y, heading = (float(v) for v in value)
+                out["start_pose"] = {"x_m": x, "y_m": y, "heading_rad": heading}
+            elif value is None or isinstance(value, bool | int | float | str):
+                out[item.name] = value
+        board = world.field
+        out["field"] = (
+            None
+            if board is None
+            else {
+                "csv": self.field_csv,
+                "origin_m": [float(v) for v in board.origin],
+                "turn_deg": self.field_turn_deg,
+                "rows": int(board.rows),
+                "cols": int(board.cols),
+                "cell_m": float(board.cell_m),
+                "bricks": int(board.bricks.shape[0]),
+                "climb_ratio": float(board.climb_ratio),
+            }
+        )
+        out["markers"] = {
+            item.name: getattr(self.markers, item.name) for item in dataclasses.fields(self.markers)
+        }
+        rpm = RATED_NO_LOAD_RPM if self.servo_rpm is None else self.servo_rpm
+        out["servo_no_load_rad_s"] = rpm_to_rad_s(rpm)
+        out["world_file"] = self.world_file
+        return out
 
 
 def sim_setup(args: argparse.Namespace, n_modules: int) -> SimSetup:
@@ -385,13 +440,26 @@ def sim_setup(args: argparse.Namespace, n_modules: int) -> SimSetup:
         )
     field = None
     field_csv = args.field or spec.get("field_csv")
+    origin = spec.get("field_origin")
+    if args.field_origin:
+        origin = _numbers(args.field_origin, 2, "--field-origin", "-0.55,-0.45")
+        if not field_csv:
+            raise UsageError(
+                "--field-origin without a field: neither --field nor the world file gives one",
+                "add --field CSV (or field: {csv: ...} to the --world file), or drop "
+                "--field-origin",
+            )
+        if not all(abs(v) <= MAX_FIELD_ORIGIN_M for v in origin):
+            raise UsageError(
+                f"--field-origin {args.field_origin} is outside ±{MAX_FIELD_ORIGIN_M:g} m, the "
+                "range a world file's origin_m takes",
+                "e.g. --field-origin -0.55,-0.45",
+            )
+    turn_deg = 0.0
     if field_csv:
         board = ObstacleField.load_csv(field_csv)
-        origin = spec.get("field_origin")
-        if args.field_origin:
-            origin = _numbers(args.field_origin, 2, "--field-origin", "-0.55,-0.45")
         if origin is None:
-            origin = [pose[0] - FIELD_FROM_EDGE_M, pose[1] - 0.5 * board.size_m[1]]
+            board, turn_deg, origin = _field_ahead(board, pose)
         field = board.placed((origin[0], origin[1]))
     step_s = spec.get("step_ms", DEFAULT_STEP_S * 1000) / 1000
     threshold = math.radians(spec["lift_threshold_deg"]) if "lift_threshold_deg" in spec else None
@@ -434,7 +502,51 @@ def sim_setup(args: argparse.Namespace, n_modules: int) -> SimSetup:
         raise UsageError(
             f"markers: {err}", "noise in mm, dropout rate in [0, 1), gaps >= 1"
         ) from None
-    return SimSetup(world, markers, servo_rpm)
+    return SimSetup(
+        world,
+        markers,
+        servo_rpm,
+        world_file=getattr(args, "world", None),
+        field_csv=field_csv or None,
+        field_turn_deg=turn_deg,
+    )
+
+
+def _field_ahead(board: Any, pose: tuple[float, float, float]) -> tuple[Any, float, list[float]]:
+    """The default placement of a Lego field for a robot starting at `pose` (x m, y m, heading
+    rad): the board turned by the quarter turn nearest the heading, so that its length (its
+    rows) lies along the way the robot walks, head first, and its corner (m) such that the
+    start is FIELD_FROM_EDGE_M in from its near edge along the heading and centred across it.
+    Returns the turned board, the turn (deg) and the corner."""
+    quarter = round(pose[2] / (0.5 * math.pi))
+    turned = _turned(board, quarter)
+    length = board.size_m[0]  # the length it had along x, now along the heading
+    ahead = 0.5 * length - FIELD_FROM_EDGE_M
+    centre = (pose[0] + ahead * math.cos(pose[2]), pose[1] + ahead * math.sin(pose[2]))
+    size_x, size_y = turned.size_m
+    return turned, 90.0 * (quarter % 4), [centre[0] - 0.5 * size_x, centre[1] - 0.5 * size_y]
+
+
+def _turned(board: Any, quarter_turns: int) -> Any:
+    """`board` (an ObstacleField) turned counter-clockwise by `quarter_turns` × 90° in the
+    plane, as a board whose rows run along world +x again (its cells are square: the turn is
+    exact). Its corner is left for `placed` to set."""
+    import numpy as np
+
+    from sim_backend.obstacles import ObstacleField
+
+    k = quarter_turns % 4
+    if k == 0:
+        return board
+    row, col = board.bricks[:, 0], board.bricks[:, 1]
+    rows, cols = board.rows, board.cols
+    if k == 1:  # board +x along world +y: column c becomes row cols-1-c
+        bricks, shape = np.column_stack((cols - 1 - col, row)), (cols, rows)
+    elif k == 2:
+        bricks, shape = np.column_stack((rows - 1 - row, cols - 1 - col)), (rows, cols)
+    else:
+        bricks, shape = np.column_stack((col, rows - 1 - row)), (cols, rows)
+    return ObstacleField(bricks, shape[0], shape[1], board.cell_m, board.origin, board.climb_ratio)
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -509,6 +621,15 @@ class SimRun:
         try:
             self.process.start()
         except RuntimeError as err:
+            port = self.process.mocap.command_port if self.process.mocap is not None else 0
+            # The child reports its error as text: "OSError: [Errno 98] Address already in use".
+            if port and f"[Errno {errno.EADDRINUSE}]" in str(err):
+                raise UsageError(
+                    f"the simulated OptiTrack cannot take command port {port} on 127.0.0.1: it "
+                    "is in use (another robotctl run --sim, sim mocap or NatNet server?)",
+                    "stop the other one, or give --mocap-sim other ports (--mocap-sim 0:0 "
+                    "picks free ones)",
+                ) from None
             raise UsageError(
                 f"the simulated world did not start: {err}",
                 "check --world/--field, and that the command port is free (--mocap-sim 0:0)",
@@ -575,16 +696,24 @@ def register_mocap(sim_commands: argparse._SubParsersAction) -> None:
     )
     m.add_argument("--command-port", type=int, default=1510, help="command port (1510; 0 free)")
     m.add_argument("--data-port", type=int, default=1511, help="port frames go to (1511)")
-    m.add_argument("--client", default="127.0.0.1", help="host frames go to (127.0.0.1)")
+    m.add_argument(
+        "--client",
+        default="127.0.0.1",
+        help="loopback address frames go to (127.0.0.1): the client connects on this computer",
+    )
     drive = m.add_mutually_exclusive_group()
     drive.add_argument(
         "--serve-bus", action="store_true", help="serve the world's servos on a virtual U2D2"
     )
     drive.add_argument("--gait", help="drive the world's servos with this gait (e.g. body60)")
-    m.add_argument("--freq", type=float, default=0.5, help="gait cycles per second for --gait")
+    m.add_argument(
+        "--freq",
+        type=float,
+        help=f"gait cycles per second for --gait (default {DEFAULT_GAIT_FREQ_HZ:g})",
+    )
     m.add_argument("--duration", type=float, help="stop after this many seconds")
     add_world_flags(m, for_run=False)
-    m.set_defaults(func=run_mocap)
+    m.set_defaults(func=run_mocap, command="sim mocap")  # `robotctl sim mocap: error:`
 
 
 def _mocap_robot(args: argparse.Namespace) -> Any:
@@ -618,27 +747,55 @@ def _check_mocap_flags(args: argparse.Namespace) -> None:
             f"--command-port and --data-port are both {args.data_port}",
             "give the data port the client listens on, e.g. --command-port 1510 --data-port 1511",
         )
-    from sim_backend.natnet_server import is_unicast
-
-    try:
-        address = ipaddress.IPv4Address(args.client)
-    except ValueError:
-        raise UsageError(
-            f"--client {args.client!r} is not an IPv4 address", "e.g. --client 127.0.0.1"
-        ) from None
-    if not is_unicast(address):
-        raise UsageError(
-            f"--client {args.client}: the simulated OptiTrack sends unicast only",
-            "pass the receiving host's address, e.g. --client 127.0.0.1",
-        )
+    _check_client(args.client)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(
             f"--duration {args.duration:g} must be a finite number > 0", "e.g. --duration 10"
         )
-    if not (math.isfinite(args.freq) and MIN_FREQ_HZ <= args.freq <= MAX_FREQ_HZ):
+    if args.freq is not None and args.gait is None:
+        raise UsageError(
+            "--freq without --gait: nothing here drives the servos at a gait frequency",
+            "add --gait NAME (e.g. --gait body60 --freq 1), or drop --freq (with --serve-bus "
+            "the `robotctl run --freq` that drives the servos sets it)",
+        )
+    if args.freq is not None and not (
+        math.isfinite(args.freq) and MIN_FREQ_HZ <= args.freq <= MAX_FREQ_HZ
+    ):
         raise UsageError(
             f"--freq {args.freq:g} is outside {MIN_FREQ_HZ:g}..{MAX_FREQ_HZ:g} Hz (as run takes)",
             "e.g. --freq 0.5",
+        )
+
+
+def _check_client(client: str) -> None:
+    """Refuse a `sim mocap --client` frames cannot reach: not unicast (a broadcast address as
+    far as this computer's kernel knows them, `natnet_server.broadcast_addresses`), or not this
+    computer. The command port is on 127.0.0.1 only and the stream starts at a client's
+    CONNECT there, so the client is on this computer, and robotctl's recorders connected to
+    127.0.0.1 take frames on 127.0.0.1."""
+    from sim_backend.natnet_server import is_unicast, unicast_problem
+
+    try:
+        address = ipaddress.IPv4Address(client)
+    except ValueError:
+        raise UsageError(
+            f"--client {client!r} is not an IPv4 address", "e.g. --client 127.0.0.1"
+        ) from None
+    broadcast = is_unicast(address) and unicast_problem(client) is not None
+    if not is_unicast(address) or broadcast:
+        note = " (a broadcast address of one of this computer's networks)" if broadcast else ""
+        raise UsageError(
+            f"--client {client}: the simulated OptiTrack sends unicast only{note}",
+            "pass the receiving host's address, e.g. --client 127.0.0.1",
+        )
+    if not address.is_loopback:
+        raise UsageError(
+            f"--client {client} is not a loopback address: the simulated OptiTrack takes "
+            "commands on 127.0.0.1 only and starts streaming when a client connects there, so "
+            "its client is on this computer, and robotctl's recorders there take frames on "
+            "127.0.0.1 (a client elsewhere would never get a frame)",
+            "drop --client (frames go to 127.0.0.1) and record on this computer, e.g. "
+            "`robotctl mocap record --server 127.0.0.1 --data-port PORT`",
         )
 
 
@@ -654,8 +811,12 @@ def run_mocap(args: argparse.Namespace) -> int:
     from sim_backend.world import make_servos
 
     gait = parse_gait(args.gait) if args.gait else None
+    freq = DEFAULT_GAIT_FREQ_HZ if args.freq is None else args.freq
     if gait is not None:
         require_resolved_wave(gait, robot.n_modules)
+        lag = _gait_speed_warning(robot, gait, freq, setup.servo_rpm)
+        if lag:
+            print(f"robotctl sim mocap: warning: {lag}", file=sys.stderr, flush=True)
     servos = make_servos(robot.all_servo_ids(), no_load_rpm=setup.servo_rpm)
     mocap = MocapOptions(
         fps=args.fps,
@@ -672,7 +833,7 @@ def run_mocap(args: argparse.Namespace) -> int:
 
     u2d2 = VirtualU2D2(servos=servos, off_loop_cpu=True) if args.serve_bus else None
     bus = LoopbackBus(servos=servos)
-    driver = GaitDriver(bus, robot, gait, args.freq) if gait is not None else None
+    driver = GaitDriver(bus, robot, gait, freq) if gait is not None else None
     lock = u2d2.lock if u2d2 is not None else (getattr(bus, "lock", None) or bus._lock)
     # With --serve-bus the servos stand in for hardware that answers at once: the world yields.
     process = SimProcess(robot, servos, lock, setup.world, mocap, yield_to_servos=u2d2 is not None)
@@ -701,7 +862,7 @@ def run_mocap(args: argparse.Namespace) -> int:
                 f"robotctl sim mocap: {robot.name}, {setup.world.model} world, mu "
                 f"{setup.world.mu:g}"
                 + (", Lego field" if setup.world.field else "")
-                + (f", gait {gait.name} at {args.freq:g} Hz" if gait else "")
+                + (f", gait {gait.name} at {freq:g} Hz" if gait else "")
                 + "; Ctrl-C to stop",
                 file=sys.stderr,
                 flush=True,
@@ -737,6 +898,7 @@ def run_mocap(args: argparse.Namespace) -> int:
                     round(math.degrees(float(pose[2])), 4),
                 ],
                 "sampler_late": result.samples_late,
+                "long_gap_s": round(result.long_gap_s, 4),
                 "frames_stale": result.frames_stale,
                 "frames_waited": result.frames_waited,
                 "max_stale_s": round(result.max_stale_s, 4),
@@ -749,4 +911,51 @@ def run_mocap(args: argparse.Namespace) -> int:
     stale = stale_frames_warning(result, in_run=False)
     if stale is not None:
         print(f"robotctl sim mocap: {stale}", file=sys.stderr, flush=True)
+    starved = sampler_warning(result, setup.world.step_s)
+    if starved is not None:
+        print(f"robotctl sim mocap: warning: {starved}", file=sys.stderr, flush=True)
     return ExitCode.OK
+
+
+def _gait_speed_warning(
+    robot: Any, gait: Any, freq_hz: float, servo_rpm: float | None
+) -> str | None:
+    """`run`'s joint-speed warning for `gait` at `freq_hz` (cycles/s) on the simulated servos
+    (`servo_rpm`, None: the AX-12A's no-load speed), or None when every joint keeps up; an
+    unsafe gait raises here, before anything starts, as `run` refuses it."""
+    from robot_ctl.control.safety import check_gait, servo_speed_warning
+    from robot_ctl.gait import GaitGenerator
+
+    report = check_gait(robot, GaitGenerator(gait, robot.n_modules), freq_hz=freq_hz)
+    return servo_speed_warning(report, freq_hz, servo_rpm)
+
+
+def sampler_warning(result: Any, step_s: float) -> str | None:
+    """In words, when the servo sampler that feeds the world (every `step_s` s) was starved:
+    more than SAMPLER_LATE_WARN_SHARE of its samples late (it woke over a step late and skipped
+    what it missed), or more than 0.5 % of the time (as `run --sim` warns) in gaps over
+    LONG_GAP_S between samples, which the world interpolated. None otherwise. `result`: the
+    world's SimResult."""
+    from sim_backend.world import LONG_GAP_S
+
+    t = result.history.t
+    samples = int(t.size)
+    span = float(t[-1] - t[0]) if samples > 1 else 0.0
+    late = int(result.samples_late)
+    gaps = float(result.long_gap_s) > 0.005 * span > 0
+    if not samples or (late <= SAMPLER_LATE_WARN_SHARE * samples and not gaps):
+        return None
+    text = (
+        f"the servo sampler that feeds the world woke over a {step_s * 1000:g} ms step late "
+        f"{late} times in {samples} samples ({late / samples:.0%}) and skipped the steps it "
+        "missed"
+    )
+    if gaps:
+        text += (
+            f"; {result.long_gap_s:.2f} s of {span:.1f} s fell in gaps over "
+            f"{LONG_GAP_S * 1000:.0f} ms between samples, which the world interpolated"
+        )
+    return (
+        text + ": this computer was too busy for it, so the world's motion (and the markers "
+        "streamed) only approximate the servos' there; rerun on a quieter machine"
+    )

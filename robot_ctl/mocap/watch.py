@@ -56,9 +56,23 @@ class StreamWatch:
             self.say(
                 f"warning: no mocap frames from {self.ingest.target.server} for "
                 f"{self.silence_s:g} s (last frame {self.ingest.last_frame_number})\n"
-                "  fix: check that Motive is still running and streaming (Live mode, Broadcast "
-                "Frame Data) and the network to it; frames are taken again as soon as they come"
+                f"  fix: {self._silence_fix()}; frames are taken again as soon as they come"
             )
+
+    def _silence_fix(self) -> str:
+        """What to check when the stream fell silent: Motive, or the simulated world."""
+        if self.ingest.target.simulated:
+            # Its frames wait at most 0.5 s for a world that fell behind, then go out without
+            # markers: a silence means its process stopped sending, not a slow world.
+            return (
+                "the simulated OptiTrack runs in this run's world process, which stopped "
+                "sending: it died (the trial then stops by itself) or gets no CPU (a world that "
+                "only fell behind sends frames without markers, not silence)"
+            )
+        return (
+            "check that Motive is still running and streaming (Live mode, Broadcast Frame "
+            "Data) and the network to it"
+        )
 
     def _tell_frequency(self) -> None:
         verdict = self.ingest.client.frequency_verdict

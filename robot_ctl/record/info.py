@@ -5,6 +5,7 @@ metadata, mocap frame drops (frame-number gaps) and time gaps, recorder drops, r
 from __future__ import annotations
 
 import json
+import math
 import re
 import statistics
 from array import array
@@ -14,6 +15,7 @@ from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
+from robot_ctl.hal.units import rpm_to_rad_s
 from robot_ctl.mocap.sanity import REORDER_WINDOW
 from robot_ctl.mocap.watch import SILENT_AT_END_S
 from robot_ctl.record.reader import open_trial
@@ -33,6 +35,9 @@ MAX_LISTED_GAPS = 20
 MAX_SHOWN_VALUE_CHARS = 120  # longer metadata values are cut in the text view
 
 _FRAME_NUMBER = re.compile(rb'"frame_number":(-?\d+)')
+_LABELED = b'"labeled_markers":['
+_OCCLUDED = b'"occluded":true'
+_POSITION = b'"pos":'
 _TIME_METHOD = re.compile(rb'"time_method":"(\w+)"')
 _RECEIVE_NS = re.compile(rb'"receive_ns":(\d+)')
 # How a /mocap frame's time was found (robot_ctl.mocap.clock), for the text view.
@@ -57,6 +62,7 @@ class _MocapStats:
     frames: array = field(default_factory=lambda: array("q"))
     receive_ns: array = field(default_factory=lambda: array("q"))  # one per frame, when all have
     time_methods: dict[str, int] = field(default_factory=dict)
+    seen: bytearray = field(default_factory=bytearray)  # per frame: 1 with a measured marker
 
     def arrival_order(self) -> Sequence[int]:
         """The frame numbers in the order the recorder received them (its `receive_ns`), else
@@ -76,6 +82,53 @@ def _frame_number(payload: bytes) -> int | None:
     except (ValueError, AttributeError):
         return None
     return int(value) if isinstance(value, int) else None
+
+
+def _sees_a_marker(payload: bytes) -> bool:
+    """Whether a `/mocap` payload holds a measured labeled marker, one not occluded. A frame
+    without any is a simulated stale frame (the world had not got there), or one whose every
+    marker Motive lost; analyze has no position there. Reads the compact JSON robotctl writes
+    (JSON decoding for anything else)."""
+    start = payload.find(_LABELED)
+    if start < 0:
+        return b'"labeled_markers"' in payload and _sees_a_marker_json(payload)
+    start += len(_LABELED)
+    if payload[start : start + 1] == b"]":
+        return False
+    end = payload.find(b"}]", start)  # a marker's values hold no "}]": the list's end
+    section = payload[start:end] if end >= 0 else payload[start:]
+    markers = section.count(_POSITION)
+    if not markers:
+        return _sees_a_marker_json(payload)
+    return section.count(_OCCLUDED) < markers
+
+
+def _sees_a_marker_json(payload: bytes) -> bool:
+    try:
+        markers = json.loads(payload).get("labeled_markers") or []
+    except (ValueError, AttributeError):
+        return False
+    return any(isinstance(m, dict) and not m.get("occluded", False) for m in markers)
+
+
+def _longest_without_markers_s(times: Sequence[int], seen: bytearray) -> float:
+    """The longest time (s) the frames (log times, ns, in order) went without a measured
+    marker: from the last frame with one to the next (from the first frame before any, to
+    the last after the last)."""
+    longest = 0
+    last_seen: int | None = None
+    run_start: int | None = None  # the first frame without a marker of the current run
+    for t, ok in zip(times, seen, strict=True):
+        if ok:
+            if run_start is not None:
+                longest = max(longest, t - (run_start if last_seen is None else last_seen))
+                run_start = None
+            last_seen = t
+        elif run_start is None:
+            run_start = t
+    if run_start is not None:
+        longest = max(longest, times[-1] - (run_start if last_seen is None else last_seen))
+    return longest / 1e9
 
 
 def frame_number_accounting(frames: Sequence[int]) -> dict[str, int]:
@@ -145,6 +198,10 @@ def _mocap_summary(
     the trial's start or end."""
     frames, times = mocap.frames, mocap.times
     out: dict[str, Any] = {"frames": len(times)}
+    if times:
+        out["frames_without_markers"] = len(times) - sum(mocap.seen)
+        if out["frames_without_markers"]:
+            out["longest_without_markers_s"] = _longest_without_markers_s(times, mocap.seen)
     if mocap.time_methods:
         out["time_methods"] = dict(mocap.time_methods)
     if frames:
@@ -246,6 +303,7 @@ def trial_info(path: Path | str) -> dict[str, Any]:
             topic_stats.count += 1
             if message.topic == MOCAP_TOPIC:
                 mocap.times.append(t)
+                mocap.seen.append(_sees_a_marker(message.payload))
                 frame = _frame_number(message.payload)
                 if frame is not None:
                     mocap.frames.append(frame)
@@ -313,6 +371,52 @@ def _fmt(value: float | None, spec: str, unit: str) -> str:
     return "-" if value is None else f"{value:{spec}} {unit}"
 
 
+def _sim_world_lines(world: dict[str, Any]) -> list[str]:
+    """The text view of a `run --sim` trial's `sim_world` metadata (SI inside; shown in the
+    units of the flags: ms, deg, rpm, mm)."""
+
+    def number(value: Any, scale: float = 1.0) -> str:
+        return f"{value * scale:.4g}" if isinstance(value, int | float) else "-"
+
+    start = world.get("start_pose") or {}
+    lines = [
+        f"  sim world: {world.get('model', '-')}, mu {number(world.get('mu'))}, start "
+        f"{number(start.get('x_m'))}, {number(start.get('y_m'))} m heading "
+        f"{number(start.get('heading_rad'), 180 / math.pi)} deg, step "
+        f"{number(world.get('step_s'), 1e3)} ms, servos at most "
+        f"{number(world.get('servo_no_load_rad_s'), 1 / rpm_to_rad_s(1.0))} rpm"
+        + (f", world file {world['world_file']}" if world.get("world_file") else "")
+    ]
+    board = world.get("field")
+    if isinstance(board, dict):
+        origin = board.get("origin_m") or [None, None]
+        lines.append(
+            f"  sim field: {board.get('csv', '-')}, {board.get('bricks', '-')} bricks on "
+            f"{board.get('rows', '-')} x {board.get('cols', '-')} cells of "
+            f"{number(board.get('cell_m'), 100)} cm, corner at {number(origin[0])}, "
+            f"{number(origin[1])} m, turned {number(board.get('turn_deg'))} deg, climb ratio "
+            f"{number(board.get('climb_ratio'))}"
+        )
+    else:
+        lines.append("  sim field: none (a flat floor)")
+    markers = world.get("markers")
+    if isinstance(markers, dict):
+        lines.append(
+            f"  sim markers: noise {number(markers.get('noise_m'), 1e3)} mm, dropout "
+            f"{number(markers.get('dropout_rate'))} per frame for "
+            f"{number(markers.get('dropout_frames'))} frames, seed {markers.get('seed')}, "
+            f"foot markers {'yes' if markers.get('foot_markers') else 'no'}"
+        )
+    attached = world.get("attachments") or {}
+    if attached:
+        what = {"field_csv": "the field", "world_file": "the world file"}
+        lines.append(
+            "  sim files attached: "
+            + ", ".join(f"{name} ({what.get(key, key)})" for key, name in sorted(attached.items()))
+        )
+    return lines
+
+
 def format_info(info: dict[str, Any]) -> str:
     """The human-readable `robotctl info` text for a `trial_info` dict."""
     abort = info.get("abort")
@@ -335,7 +439,7 @@ def format_info(info: dict[str, Any]) -> str:
         f"start: {info['start_wall_utc'] or '-'}   duration: {info['duration_s']:.3f} s   "
         f"messages: {info['message_count']}",
     ]
-    shown = {"gait", "robot", "start_wall_utc"}
+    shown = {"gait", "robot", "start_wall_utc", "sim_world"}
     meta = {k: v for k, v in info["metadata"].items() if k not in shown}
     if meta:
         lines.append("  metadata:")
@@ -343,6 +447,9 @@ def format_info(info: dict[str, Any]) -> str:
             f"    {key}: {value if isinstance(value, str) else json.dumps(value)}"
             for key, value in sorted(meta.items())
         )
+    world = info["metadata"].get("sim_world")
+    if isinstance(world, dict):
+        lines.extend(_sim_world_lines(world))
     for name, values in sorted(info["other_metadata"].items()):
         lines.append(
             f"  metadata {name}: " + ", ".join(f"{k}={_short(v)}" for k, v in values.items())
@@ -370,6 +477,14 @@ def format_info(info: dict[str, Any]) -> str:
                 if m.get(key):
                     text += f", {m[key]} {what}"
         lines.append(text)
+        if m.get("frames_without_markers"):
+            lines.append(
+                f"  mocap frames without any marker: {m['frames_without_markers']} of "
+                f"{m['frames']} ({m['frames_without_markers'] / m['frames']:.1%}), the longest "
+                f"time without one {m['longest_without_markers_s']:.3f} s (no labeled marker, "
+                "or every one occluded: a simulated world that fell behind, or markers Motive "
+                "lost; analyze has no position there)"
+            )
         if "gaps" in m:
             lines.append(
                 f"  mocap time gaps (> {m['gap_threshold_s'] * 1e3:.2f} ms): {m['gaps']}, "
