@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import resource
 import signal
 import socket
@@ -14,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from children import RUN_60_S, run_killing_child
 from mcap.reader import make_reader
 from ports import free_udp_port
 
@@ -104,41 +104,13 @@ def recovered_topics(trial: Path, fixed: Path) -> list[str]:
         return [channel.topic for _, channel, _ in make_reader(f).iter_messages()]
 
 
-def _sidecar_of(pid: int) -> int | None:
-    """The pid of the `robot_ctl.sidecar` child of process `pid`, if it runs yet."""
-    for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
-        with contextlib.suppress(OSError):
-            if b"robot_ctl.sidecar" in Path(f"/proc/{child}/cmdline").read_bytes():
-                return int(child)
-    return None
-
-
 def test_a_killed_recorder_stops_the_robot_and_says_how_to_recover_the_file(tmp_path) -> None:
     """The recording process SIGKILLed mid-trial: the run stops safely with exit 8, says the
     trial file was left unfinished and how to rebuild it, and `recover` gets the trial back."""
-    proc = subprocess.Popen(
-        [
-            sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body45",
-            "--modules", "4", "--hz", "100", "--duration", "60", "--no-telemetry",
-            "--record", str(tmp_path),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )  # fmt: skip
-    try:
-        deadline = time.monotonic() + 30
-        while (sidecar := _sidecar_of(proc.pid)) is None and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert sidecar is not None, "no sidecar process"
-        time.sleep(3.0)  # into the trial
-        os.kill(sidecar, signal.SIGKILL)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == ExitCode.DATA, err
+    code, out, err, _ = run_killing_child(
+        [*RUN_60_S, "--record", str(tmp_path)], b"robot_ctl.sidecar", after_s=3.0
+    )
+    assert code == ExitCode.DATA, err
     assert "stopped: the telemetry/recording process ended" in err, err
     (trial,) = tmp_path.glob("*_body45_n4.mcap")
     assert f"trial file {trial} was left unfinished" in err and "robotctl recover" in err, err
