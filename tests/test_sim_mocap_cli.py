@@ -3,6 +3,7 @@ ingest's decoder (written from the SDK 4.1 layout, and the one that reads the re
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -37,7 +38,8 @@ class Stream:
     info: ServerInfo
     models: ModelDefinitions
     echo: EchoResponse
-    frames: list[FrameOfData]
+    frames: list[FrameOfData]  # those that arrived within the window
+    late_frames: list[FrameOfData]  # sent before the server stopped, taken after the window
     summary: dict
     stdout: str
 
@@ -85,6 +87,11 @@ def capture(
             frames.append(decode_packet(packet, version))
         proc.send_signal(stop_with)
         out, err = proc.communicate(timeout=60)
+        late: list[FrameOfData] = []
+        data.settimeout(0.2)
+        with contextlib.suppress(TimeoutError):  # the server has ended: what it sent is here
+            while True:
+                late.append(decode_packet(data.recv(65536), version))
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -93,7 +100,7 @@ def capture(
         command.close()
     assert proc.returncode == ExitCode.OK, err
     summary = json.loads(out.strip().splitlines()[-1])
-    return Stream(info, models, echo, frames, summary, first + out)
+    return Stream(info, models, echo, frames, late, summary, first + out)
 
 
 def check_stream(stream: Stream, natnet: str, seconds: float, min_rate: float = 0.95) -> None:
@@ -109,6 +116,10 @@ def check_stream(stream: Stream, natnet: str, seconds: float, min_rate: float = 
     numbers = [f.frame_number for f in frames]
     assert numbers == list(range(numbers[0], numbers[0] + len(numbers))), "frame gap or reorder"
     assert len(frames) >= min_rate * 360 * seconds, len(frames)
+    # None of the frames sent was lost, whatever the window caught of them.
+    every = [f.frame_number for f in frames + stream.late_frames]
+    assert every == list(range(numbers[0], numbers[0] + len(every))), "frame gap or reorder"
+    assert len(every) == stream.summary["frames_sent"]
     # A frame the world had not reached (a loaded host) goes out without markers.
     seen = [f for f in frames if f.labeled_markers]
     assert len(seen) > 0.5 * len(frames), f"{len(seen)} of {len(frames)} frames with markers"
@@ -123,7 +134,6 @@ def check_stream(stream: Stream, natnet: str, seconds: float, min_rate: float = 
     ticks = f1.stamp_camera_mid_exposure - f0.stamp_camera_mid_exposure
     assert ticks / info.high_res_clock_frequency == pytest.approx(span, abs=2e-4)
     assert f1.timestamp - f0.timestamp == pytest.approx(span, abs=1e-6)
-    assert stream.summary["frames_sent"] >= len(frames)
 
 
 @pytest.mark.parametrize(
@@ -137,8 +147,10 @@ def test_sim_mocap_streams_frames_the_decoder_parses_without_gaps(
     an abort, exit 130 with no summary (audit18_mocap 4)."""
     stream = capture(natnet, seconds, stop_with=stop_with)
     # The server catches late frames up, but a stalled host can leave it behind at the end of
-    # a short window (438 of 540 under injected stalls): the slow 10 s test asks for 95 %.
-    check_stream(stream, natnet, seconds, min_rate=0.75)
+    # a short window (438 of 540 under injected stalls, 356 of 540 in a loaded CI run: the
+    # rest came after it): the slow 10 s test asks for 95 %; this one for every frame sent,
+    # and half the rate in the window.
+    check_stream(stream, natnet, seconds, min_rate=0.5)
 
 
 @pytest.mark.slow
