@@ -180,43 +180,85 @@ class ObstacleField:
         cell_m: float = PAPER_CELL_M,
         climb_ratio: float = DEFAULT_CLIMB_RATIO,
     ) -> ObstacleField:
-        """Read a board written by `save_csv` (or `tools/lego_field.py`); ConfigError naming the
-        file, line and fix for anything else."""
+        """Read a board written by `save_csv` (or `tools/lego_field.py`), its corner at world
+        `origin` (m); ConfigError naming the file, line and fix for anything else: a wrong
+        header (the line found is shown), a line that is not exactly row,col,x_m,y_m, a centre
+        (m) that is not finite or not its cell's, a cell given twice, a cell off the board, and
+        a board without bricks (that is the flat floor). A UTF-8 byte-order mark (Excel's "CSV
+        UTF-8") and blank lines, also Excel's all-empty ones (",,,"), are accepted."""
         path = Path(path)
         fix = "make one with `python tools/lego_field.py --out DIR` (columns row,col,x_m,y_m)"
         try:
-            text = path.read_text(encoding="utf-8")
+            text = path.read_text(encoding="utf-8-sig")
         except OSError as err:
             raise ConfigError(
                 f"obstacle field {path}: cannot read it ({err.strerror})", fix
             ) from None
         except UnicodeDecodeError:
             raise ConfigError(f"obstacle field {path}: not a text (CSV) file", fix) from None
-        lines = list(csv.reader(text.splitlines()))
-        if not lines or tuple(c.strip() for c in lines[0]) != CSV_HEADER:
+        header = ",".join(CSV_HEADER)
+        try:
+            lines = list(csv.reader(text.splitlines()))
+        except csv.Error as err:
+            raise ConfigError(f"obstacle field {path}: not a CSV file ({err})", fix) from None
+        if not lines:
             raise ConfigError(
-                f"obstacle field {path}: the first line must be {','.join(CSV_HEADER)}", fix
+                f"obstacle field {path} is empty: its first line must be {header}", fix
             )
-        cells = []
+        if tuple(c.strip() for c in lines[0]) != CSV_HEADER:
+            raise ConfigError(
+                f"obstacle field {path}: the first line must be {header}, found "
+                f"{text.splitlines()[0][:80]!r}",
+                fix,
+            )
+        cells: list[tuple[int, int]] = []
+        seen: dict[tuple[int, int], int] = {}
         for number, line in enumerate(lines[1:], start=2):
-            if not line:
+            if not any(c.strip() for c in line):
                 continue
+            where = f"obstacle field {path}, line {number}"
+            if len(line) != len(CSV_HEADER):
+                raise ConfigError(
+                    f"{where}: {','.join(line)!r} has {len(line)} columns, not the "
+                    f"{len(CSV_HEADER)} of {header}",
+                    f"give one brick per line as {header}, nothing else (or regenerate: {fix})",
+                )
             try:
                 row, col = int(line[0]), int(line[1])
                 x, y = float(line[2]), float(line[3])
-            except (ValueError, IndexError):
+            except ValueError:
+                raise ConfigError(f"{where}: {','.join(line)!r} is not {header}", fix) from None
+            if not (math.isfinite(x) and math.isfinite(y)):
                 raise ConfigError(
-                    f"obstacle field {path}, line {number}: {','.join(line)!r} is not "
-                    "row,col,x_m,y_m",
-                    fix,
-                ) from None
+                    f"{where}: centre ({line[2].strip()}, {line[3].strip()}) is not a finite "
+                    "number",
+                    "give x_m, y_m as the centre of cell (row, col) in m, as "
+                    "tools/lego_field.py writes them",
+                )
+            if not (0 <= row < rows and 0 <= col < cols):
+                raise ConfigError(
+                    f"{where}: cell ({row}, {col}) is off the {rows} × {cols} board",
+                    f"give row 0..{rows - 1} and col 0..{cols - 1} (or regenerate: {fix})",
+                )
             if abs(x - (row + 0.5) * cell_m) > 1e-3 or abs(y - (col + 0.5) * cell_m) > 1e-3:
                 raise ConfigError(
-                    f"obstacle field {path}, line {number}: centre ({x}, {y}) m does not match "
+                    f"{where}: centre ({x}, {y}) m does not match "
                     f"cell ({row}, {col}) of {cell_m * 100:g} cm",
                     "keep x_m, y_m the centre of cell (row, col) as tools/lego_field.py writes",
                 )
+            if (row, col) in seen:
+                raise ConfigError(
+                    f"{where}: cell ({row}, {col}) is already a brick on line {seen[row, col]}",
+                    "keep one line per brick: delete the repeated line",
+                )
+            seen[row, col] = number
             cells.append((row, col))
+        if not cells:
+            raise ConfigError(
+                f"obstacle field {path} has no bricks: that is the flat floor",
+                "drop --field (or `field:` in the --world file) to walk the flat floor, or make "
+                "a board with bricks: `python tools/lego_field.py --out DIR`",
+            )
         try:
             cells_arr = np.array(cells, dtype=np.int64).reshape(-1, 2)
             return cls(cells_arr, rows, cols, cell_m, origin, climb_ratio)

@@ -22,7 +22,7 @@ from robot_ctl.model.friction import (
     speed_scale,
 )
 from sim_backend.obstacles import FootContacts, LegProbe, ObstacleField, solve_contact_twists
-from sim_backend.world import WorldConfig, leg_ends, simulate_trial
+from sim_backend.world import OfflineTrial, WorldConfig, leg_ends, simulate_trial
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
@@ -94,7 +94,9 @@ def test_lego_field_tool_writes_csv_and_png(tmp_path: Path) -> None:
     ("flags", "needle"),
     [
         (["--seed", "-1"], "--seed -1 must be 0 or more"),
-        (["--bricks", "7000"], "does not fit the 100 × 60 cells: give 0..6000"),
+        (["--bricks", "7000"], "does not fit the 100 × 60 cells: give 1..6000"),
+        # audit21_sim U1: a board without bricks is the flat floor, which --field then refused.
+        (["--bricks", "0"], "--bricks 0 is a board without bricks, the flat floor"),
         (["--mu", "5", "--json"], "--mu, --json apply only to the study (--study)"),
         (["--leg-reach-mm", "10"], "--leg-reach-mm applies only to the study (--study)"),
         (["--betas", "0,45"], "--betas applies only to the study (--study)"),
@@ -107,6 +109,12 @@ def test_lego_field_tool_writes_csv_and_png(tmp_path: Path) -> None:
         (["--study", "--step-cm", "0"], "--step-cm 0 must lie within"),
         (["--study", "--betas", "nan"], "--betas 'nan': every value must be a finite number"),
         (["--study", "--study-bricks", "99999"], "each count must fit the board's 6000 cells"),
+        # audit21_sim C3: the example was the β one (0,45,90).
+        (
+            ["--study", "--study-bricks", "1.5"],
+            "--study-bricks '1.5': give comma-separated whole numbers, e.g. --study-bricks 120,360",
+        ),
+        (["--study", "--climb-ratios", "a"], "e.g. --climb-ratios 0.5,1,2"),
         (["--study", "--study-rows", "0"], "--study-rows 0 must lie within"),
     ],
 )
@@ -407,3 +415,75 @@ def test_lego_field_with_leg_shafts_the_leg_dominated_gait_is_pushed_back_harder
     assert leg["impulse"] < body["impulse"] < 0, report
     assert leg["loss"] > 0.03, report
     assert body["loss"] > leg["loss"] - 0.01, report
+
+
+@pytest.fixture(scope="module")
+def leg_dominated_through_bricks() -> OfflineTrial:
+    """β = 90° for three cycles at 1 Hz through a 360-brick board, started (as the study starts
+    its trials) in the gait's first pose, so half the feet are in a stance that began before
+    the trial."""
+    board = ObstacleField.generate(seed=360000, bricks=360).placed((-0.55, -0.45))
+    return simulate_trial(
+        ROBOT, LEG_DOMINATED, 1.0, 3, config=WorldConfig(field=board, step_s=0.002)
+    )
+
+
+def test_encounters_account_for_every_impulse_the_world_applied(
+    leg_dominated_through_bricks: OfflineTrial,
+) -> None:
+    """audit21_sim S1: `encounters` replayed the contacts with other geometry and dropped the
+    stances cut by the history's start: -137 of the world's -191 mN s/cycle. Its quarters now
+    share out exactly what the world applied over the whole cycles."""
+    trial = leg_dominated_through_bricks
+    history = trial.world.history()
+    t0 = trial.t_gait_start
+    window = (history.t > t0) & (history.t <= t0 + 3.0)
+    world_total = float(history.brick_impulse_x[window].sum()) / 3
+    assert abs(world_total) > 0.05, "the bricks must push for this to test anything"
+    met = lego_field.encounters(trial, LEG_DOMINATED, 1.0, 3)
+    assert met.total_impulse_ns == pytest.approx(world_total, rel=1e-9, abs=1e-12)
+
+
+def test_a_contact_in_a_stance_that_began_before_the_trial_is_a_spell(
+    leg_dominated_through_bricks: OfflineTrial,
+) -> None:
+    """Every run of intervals in which the bricks push a leg is one spell, also one in the
+    first stance of a foot that stood at the start (its touchdown is not in the history, so
+    the replay gave it no stance quarter and counted it nowhere)."""
+    trial = leg_dominated_through_bricks
+    world = trial.world
+    history = world.history()
+    pushed = (history.brick_impulse[1:] != 0).any(axis=2)
+    starts = pushed & ~np.vstack((np.zeros((1, pushed.shape[1]), dtype=bool), pushed[:-1]))
+    window = history.t[1:] <= trial.t_gait_start + 3.0
+    stance = world.stance(0.5 * (history.joints[1:] + history.joints[:-1]))
+    stance = stance.reshape(pushed.shape)
+    # Spells before each leg's first lift-off, of legs standing from the start.
+    first_lift = np.argmax(~stance, axis=0)
+    early = starts & (np.arange(pushed.shape[0])[:, None] < first_lift) & stance[0]
+    assert early.sum() >= 1, "a foot standing at the start must meet a brick for this test"
+    met = lego_field.encounters(trial, LEG_DOMINATED, 1.0, 3)
+    assert sum(met.spells) * 3 == pytest.approx(float((starts & window[:, None]).sum()))
+
+
+def test_stance_quarters_follow_the_gait_phase_as_the_world_stands() -> None:
+    """A leg's stance quarter comes from the gait's phase, delayed by as much as the world's
+    feet trail their commands (the lift servo's slew, ~60 ms at 1 Hz): the delayed stance is
+    where the world has the foot down, and each quarter holds a quarter of it."""
+    trial = simulate_trial(ROBOT, LEG_DOMINATED, 1.0, 2, config=WorldConfig(step_s=0.002))
+    world, history = trial.world, trial.world.history()
+    delay = lego_field.stance_delay(world, history, LEG_DOMINATED, 1.0, trial.t_gait_start)
+    assert 0.05 < delay < 0.25, delay
+    mid_t = 0.5 * (history.t[1:] + history.t[:-1])
+    down = world.stance(0.5 * (history.joints[1:] + history.joints[:-1]))
+    down = down.reshape(mid_t.size, -1)
+    phase = 2 * math.pi * (mid_t - trial.t_gait_start)
+    position = np.mod(lego_field.stance_position(LEG_DOMINATED, 6, phase) - delay, 2.0)
+    # Apart from a few ms at each contact change (the world's stance is 6 ms longer).
+    assert ((position < 1.0) == down).mean() > 0.97
+    quarters = lego_field.stance_quarters(LEG_DOMINATED, 6, phase, delay)[down]
+    share = np.bincount(quarters.astype(int), minlength=4) / quarters.size
+    assert share == pytest.approx([0.25] * 4, abs=0.02), share
+    # Without the delay, Q1 would start ~60 ms before the feet are down.
+    plain = lego_field.stance_quarters(LEG_DOMINATED, 6, phase)[down]
+    assert (plain != quarters).mean() > 0.05

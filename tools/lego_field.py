@@ -37,7 +37,7 @@ import numpy as np
 
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.robot import RobotConfig
-from robot_ctl.gait import GaitParams
+from robot_ctl.gait import GaitGenerator, GaitParams
 from robot_ctl.model.friction import MAX_MU, MIN_MU
 from robot_ctl.model.geometry import GRAVITY_M_S2, RobotGeometry
 from robot_ctl.model.performance import force_velocity
@@ -49,13 +49,14 @@ from sim_backend.obstacles import (
     PAPER_CELL_M,
     PAPER_COLS,
     PAPER_ROWS,
-    FootContacts,
     ObstacleField,
 )
 from sim_backend.world import (
     DEFAULT_LEG_REACH_M,
     OfflineTrial,
+    SimWorld,
     WorldConfig,
+    WorldHistory,
     model_step_length,
     simulate_trial,
 )
@@ -181,14 +182,17 @@ def world_iso_step_gait(
 
 @dataclass(frozen=True)
 class Encounters:
-    """Where in the stance feet met bricks in one trial, per whole cycle of the gait.
+    """Where in the stance legs met bricks in one trial, per whole cycle of the gait, from the
+    reactions the world applied (`WorldHistory.brick_impulse`).
 
-    A contact spell is a run of samples in which one stance foot presses on a brick; spells per
-    cycle are counted in the quarter of that foot's stance in which they began (Q1 follows
-    touchdown: the paper's "preceding slip"). impulse_ns (4,): the bricks' reaction impulse
+    A contact spell is a run of consecutive intervals in which the bricks push on one leg (a
+    non-zero reaction impulse); spells per cycle are counted in the quarter of that leg's stance
+    in which they began (Q1 follows touchdown: the paper's "preceding slip"), the stance taken
+    from the gait's phase (`stance_quarters`). impulse_ns (4,): the bricks' reaction impulse
     along world x (the direction of travel; negative pushes the robot back) per cycle, N s, by
-    the quarter of the spell it belongs to, shared equally among the feet in contact at a
-    sample. climbs: contact spells per cycle that ended with the foot over the brick's edge.
+    the quarter of the spell it belongs to: together, all the impulse the world applied over
+    the whole cycles. climbs: contact spells per cycle that ended with the leg over the brick's
+    edge (standing on it).
     """
 
     spells: tuple[float, float, float, float]
@@ -204,51 +208,101 @@ class Encounters:
 NO_ENCOUNTERS = Encounters((0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), 0.0)
 
 
-def encounters(trial: OfflineTrial, freq_hz: float, cycles: float) -> Encounters:
-    """Replay the trial's history against its board (`Encounters`); none on a flat floor."""
+def stance_position(gait: GaitParams, n_modules: int, phase: np.ndarray) -> np.ndarray:
+    """How far each leg is into its commanded stance at body phases `phase` (K,) rad: (K, 2n),
+    legs left then right of each module (as `WorldHistory.brick_impulse`), 0 at touchdown, 1 at
+    lift-off, 1 … 1/D through the swing that follows (D the duty factor)."""
+    generator = GaitGenerator(gait, n_modules)
+    left = -generator.lag - generator.module_offsets
+    shift = np.column_stack((left, left + math.pi)).reshape(-1)
+    u = np.mod(np.asarray(phase, dtype=float)[:, None] + shift, 2 * math.pi)
+    return u / (2 * math.pi * gait.duty)
+
+
+def stance_quarters(
+    gait: GaitParams, n_modules: int, phase: np.ndarray, delay: float = 0.0
+) -> np.ndarray:
+    """The quarter (0..3) of each leg's stance at body phases `phase` (K,) rad, for feet that
+    touch down and lift off `delay` stances after their commands: (K, 2n), legs as
+    `stance_position`. A phase outside that stance counts as the last quarter of the stance
+    before it in the first half of the swing, as the first of the next stance in the second."""
+    position = stance_position(gait, n_modules, phase)
+    f = np.mod(position - delay, 1.0 / gait.duty)
+    swing = (f - 1.0) * gait.duty / (1.0 - gait.duty)  # 0 … 1 through the swing
+    return np.where(f < 1.0, np.minimum(np.floor(4.0 * f), 3.0), np.where(swing < 0.5, 3.0, 0.0))
+
+
+def stance_delay(
+    world: SimWorld, history: WorldHistory, gait: GaitParams, freq_hz: float, t_gait_start: float
+) -> float:
+    """How far the world's stances trail the gait's commanded ones in a trial (in stances; the
+    median over the touchdowns and lift-offs of its gait, 0 if it saw none): the lift servo
+    slews through its ±threshold some 60 ms after each contact change is commanded at 1 Hz."""
+    mid_t = 0.5 * (history.t[1:] + history.t[:-1])
+    mid_q = 0.5 * (history.joints[1:] + history.joints[:-1])
+    gait_part = mid_t >= t_gait_start
+    mid_t, mid_q = mid_t[gait_part], mid_q[gait_part]
+    actual = world.stance(mid_q).reshape(mid_t.size, -1)
+    phase = 2 * math.pi * freq_hz * (mid_t - t_gait_start)
+    commanded = stance_position(gait, world.n, phase) < 1.0
+    stance_s = gait.duty / freq_hz
+    delays = []
+    for leg in range(actual.shape[1]):
+        for down in (True, False):
+            seen = mid_t[1:][(actual[1:, leg] == down) & (actual[:-1, leg] != down)]
+            asked = mid_t[1:][(commanded[1:, leg] == down) & (commanded[:-1, leg] != down)]
+            for t in seen:
+                before = asked[asked <= t]
+                if before.size and t - before[-1] < 0.5 * stance_s:
+                    delays.append((t - before[-1]) / stance_s)
+    return float(np.median(delays)) if delays else 0.0
+
+
+def encounters(trial: OfflineTrial, gait: GaitParams, freq_hz: float, cycles: float) -> Encounters:
+    """The bricks' contact spells and impulse over the whole cycles of a trial of `gait` at
+    `freq_hz` (`Encounters`), read from what the world applied; none on a flat floor. A spell's
+    stance quarter comes from the gait's phase, delayed as the world's stances trail it
+    (`stance_delay`), so a stance that began before the trial counts too. Reads the world's
+    full-rate history (trials shorter than `HISTORY_FULL_S`)."""
     world = trial.world
-    field = world.config.field
     whole = math.floor(cycles + 1e-9)
-    if field is None or whole < 1:
+    if world.config.field is None or whole < 1:
         return NO_ENCOUNTERS
     history = world.history()
+    impulse = history.brick_impulse[1:]  # interval k: from sample k to k + 1
+    t_start, t_end = history.t[:-1], history.t[1:]
     end = trial.t_gait_start + whole / freq_hz
-    keep = ((history.t > trial.t_gait_start) & (history.t <= end))[:, None]
-    count = history.t.size
-    stance = world.stance(history.joints).reshape(count, -1)
-    dist = world.leg_brick_distances(history.joints, history.pose)
-    contact, on_top = FootContacts(stance.shape[1], world.config.foot_radius_m).masks(dist, stance)
-    fraction = _stance_fraction(stance)
-    share = history.brick_impulse_x / np.maximum(contact.sum(axis=1), 1)
-    before = np.zeros((1, contact.shape[1]), dtype=bool)
-    starts = contact & ~np.vstack((before, contact[:-1]))
-    climbs = on_top & np.vstack((before, contact[:-1]))
-    # Each contact sample belongs to the spell that began at the foot's last spell start.
-    quarter = np.full(contact.shape, -1)
-    for j in range(contact.shape[1]):
-        q = -1
-        for k in np.flatnonzero(contact[:, j]):
-            if starts[k, j]:
-                f = fraction[k, j]
-                q = min(int(4 * f), 3) if math.isfinite(f) else -1
-            quarter[k, j] = q
-    impulse = np.where(contact & keep, share[:, None], 0.0)
+    keep = ((t_end > trial.t_gait_start) & (t_end <= end))[:, None]
+    pushed = (impulse != 0.0).any(axis=2)
+    none = np.zeros((1, pushed.shape[1]), dtype=bool)
+    starts = pushed & ~np.vstack((none, pushed[:-1]))
+    phase = 2 * math.pi * freq_hz * (0.5 * (t_start + t_end) - trial.t_gait_start)
+    delay = stance_delay(world, history, gait, freq_hz, trial.t_gait_start)
+    at = stance_quarters(gait, world.n, phase, delay)
+    # Each pushed interval belongs to the spell that began at its leg's last spell start.
+    index = np.arange(pushed.shape[0])[:, None]
+    began = np.maximum.accumulate(np.where(starts, index, 0), axis=0)
+    quarter = np.where(pushed, np.take_along_axis(at, began, axis=0), -1.0)
+    x = impulse[..., 0]
+    per_q = tuple(float(x[keep & (quarter == q)].sum()) / whole for q in range(4))
     spells = tuple(float((starts & keep & (quarter == q)).sum()) / whole for q in range(4))
-    per_q = tuple(float(impulse[quarter == q].sum()) / whole for q in range(4))
-    return Encounters(spells, per_q, float((climbs & keep).sum()) / whole)  # type: ignore[arg-type]
+    return Encounters(spells, per_q, _climbs(world, history, pushed, keep) / whole)  # type: ignore[arg-type]
 
 
-def _stance_fraction(stance: np.ndarray) -> np.ndarray:
-    """How far each sample is into its foot's stance (K, F), 0 at touchdown … 1 at lift-off
-    (NaN in swing and in stances cut by the history's ends)."""
-    out = np.full(stance.shape, np.nan)
-    k = stance.shape[0]
-    for j in range(stance.shape[1]):
-        edges = np.diff(np.concatenate(([0], stance[:, j].astype(np.int8), [0])))
-        for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
-            if a > 0 and b < k:
-                out[a:b, j] = (np.arange(a, b) - a) / max(int(b - a), 1)
-    return out
+def _climbs(world: SimWorld, history: WorldHistory, pushed: np.ndarray, keep: np.ndarray) -> int:
+    """Contact spells (`pushed` (K, L) per interval) that ended, in the intervals `keep`, with
+    the leg over its brick's edge: in stance and inside a brick in the next interval, as the
+    world takes its contacts there (the interval's start pose, its midpoint shape)."""
+    after = np.zeros_like(pushed)
+    after[1:] = pushed[:-1] & ~pushed[1:]  # the first interval after a spell
+    rows, legs = np.nonzero(after & keep)
+    if rows.size == 0:
+        return 0
+    mid_q = 0.5 * (history.joints[rows] + history.joints[rows + 1])
+    dist = world.leg_brick_distances(mid_q, history.pose[rows])
+    stance = world.stance(mid_q).reshape(rows.size, -1)
+    pick = np.arange(rows.size), legs
+    return int((stance[pick] & (dist[pick] <= 0.0)).sum())
 
 
 @dataclass(frozen=True)
@@ -338,7 +392,7 @@ def run_lego_trial(
         trial.motion.mean_step_m,
         trial.world.contact_steps,
         climb_ratio,
-        encounters(trial, freq_hz, cycles),
+        encounters(trial, gait, freq_hz, cycles),
         stalls,
     )
 
@@ -538,10 +592,12 @@ def study_table(result: dict) -> str:
         f"n = {STUDY_MODULES}, μ = {result['mu']:g}, {result['trials_per_point']} boards per "
         f"point, {result['cycles']:g} cycles at 1 Hz, board {result['board_rows']} cells long, "
         f"foot radius {result['foot_radius_m'] * 1000:g} mm. Impulse: the bricks' reaction "
-        "along the direction of travel (+ pushes the robot forward), mN s per cycle, total and "
-        "in the first quarter of the stance (Q1, the preceding slip); spells Q1–Q4: brick "
-        "contacts per cycle by the stance quarter they begin in; 'fore-aft' is the loss that "
-        "impulse alone gives through the gait's drag γ (Eq. 5: Δstep = −F̄/γ).",
+        "as the world applied it, along the direction of travel (+ pushes the robot forward), "
+        "mN s per cycle, total and in the spells that began in the first quarter of a stance "
+        "(Q1, the preceding slip); spells Q1–Q4: runs of a leg pushed by bricks, per cycle, by "
+        "the quarter of its stance (from the gait's phase, as the world's feet trail it) in "
+        "which they begin; 'fore-aft' is the loss that impulse alone gives through the gait's "
+        "drag γ (Eq. 5: Δstep = −F̄/γ).",
     ]
     stalled = bool(result.get("swing_stall"))
     if stalled:
@@ -630,12 +686,16 @@ def _plot_study(rows: list[dict], kappas: list[float], path: Path) -> None:
     plt.close(fig)
 
 
-def _numbers(parser: argparse.ArgumentParser, flag: str, text: str, kind: type) -> list:
-    """The comma-separated numbers of `flag`, or a parser error naming it."""
+def _numbers(
+    parser: argparse.ArgumentParser, flag: str, text: str, kind: type, example: str
+) -> list:
+    """The comma-separated numbers of `flag` (of type `kind`), or a parser error naming it and
+    showing `example`."""
     try:
         values = [kind(item) for item in str(text).split(",")]
     except ValueError:
-        parser.error(f"{flag} {text!r}: give comma-separated numbers, e.g. {flag} 0,45,90")
+        what = "whole numbers" if kind is int else "numbers"
+        parser.error(f"{flag} {text!r}: give comma-separated {what}, e.g. {flag} {example}")
     if not all(math.isfinite(v) for v in values):
         parser.error(f"{flag} {text!r}: every value must be a finite number")
     return values
@@ -649,9 +709,9 @@ def _check_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> N
         for dest in vars(args)
         if dest not in ("out", "study") and getattr(args, dest) != parser.get_default(dest)
     ]
-    args.betas = _numbers(parser, "--betas", args.betas, float)
-    args.bricks_list = _numbers(parser, "--study-bricks", args.study_bricks, int)
-    args.climb_ratios = _numbers(parser, "--climb-ratios", args.climb_ratios, float)
+    args.betas = _numbers(parser, "--betas", args.betas, float, "0,45,90")
+    args.bricks_list = _numbers(parser, "--study-bricks", args.study_bricks, int, "120,360")
+    args.climb_ratios = _numbers(parser, "--climb-ratios", args.climb_ratios, float, "0.5,1,2")
     for flag, value, low, high in (
         ("--mu", args.mu, MIN_MU, MAX_MU),
         ("--cycles", args.cycles, 1.0, 100.0),
@@ -677,10 +737,15 @@ def _check_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> N
     leg_mm *= 1000
     if not 0 <= args.leg_reach_mm <= leg_mm:
         parser.error(f"--leg-reach-mm {args.leg_reach_mm:g} must lie within the {leg_mm:g} mm legs")
+    if args.bricks == 0 and not args.study:
+        parser.error(
+            "--bricks 0 is a board without bricks, the flat floor (run the world without "
+            f"--field for that): give 1..{PAPER_ROWS * PAPER_COLS}"
+        )
     if not 0 <= args.bricks <= PAPER_ROWS * PAPER_COLS:
         parser.error(
             f"--bricks {args.bricks} does not fit the {PAPER_ROWS} × {PAPER_COLS} cells: give "
-            f"0..{PAPER_ROWS * PAPER_COLS} (the paper's board has {PAPER_BRICKS})"
+            f"1..{PAPER_ROWS * PAPER_COLS} (the paper's board has {PAPER_BRICKS})"
         )
     if args.seed < 0:
         parser.error(f"--seed {args.seed} must be 0 or more")

@@ -1185,7 +1185,15 @@ def lego_world_study(rep: Report) -> None:
         )
     fits = result["eq6_fits"].values()
     rms = [100 * f["eq6_rms_n_rho"] for f in fits]
+    leg_q1 = [
+        1000 * r["impulse_x_q1_ns"]
+        for r in result["rows"]
+        if r["beta_deg"] == max(x["beta_deg"] for x in result["rows"])
+    ]
     verdict = LEGO_VERDICT.format(
+        q1_low=min(leg_q1),
+        q1_high=max(leg_q1),
+        impulse=1000 * max(abs(r["impulse_x_ns"]) for r in result["rows"]),
         fore_aft=100 * max(abs(r["fore_aft_loss"]) for r in result["rows"]),
         drag_low=min(r["drag_n_per_m"] for r in result["rows"]),
         drag_high=max(r["drag_n_per_m"] for r in result["rows"]),
@@ -1357,12 +1365,15 @@ LEGO_STALL_VERDICT = (
 )
 LEGO_VERDICT = (
     "The paper's ordering is **not reproduced**: at every κ the body-dominated gait loses at "
-    "least as much as the leg-dominated one, and its loss grows with κ and ρ. What the model "
-    "does: leg-dominated feet do meet bricks mostly in the first quarter of the stance (the "
-    "paper's preceding slip; spells Q1 ≫ Q3) and there the brick pushes the robot back, as the "
-    "paper argues, but the fore-aft impulse is small in both gaits (tens of mN s per cycle "
-    "against drags γ of {drag_low:.0f}–{drag_high:.0f} N per m/cycle) and explains at most "
-    "{fore_aft:.1f} % of any loss "
+    "least as much as the leg-dominated one, and its loss grows with κ, and with ρ but at κ = 1 "
+    "(about the same at both densities). What the model "
+    "does: leg-dominated feet meet bricks mostly at the ends of the stance, just after "
+    "touchdown (Q1, the paper's preceding slip) and before lift-off (Q4), seldom in Q3; but the "
+    "bricks do not push the robot back there, as the paper argues: in Q1 they push the "
+    "leg-dominated gait by {q1_low:+.0f} to {q1_high:+.0f} mN s per cycle, forward at the "
+    "higher density. The fore-aft impulse is small in both gaits (at most {impulse:.0f} mN s "
+    "per cycle against drags γ of {drag_low:.0f}–{drag_high:.0f} N per m/cycle) and explains "
+    "at most {fore_aft:.1f} % of any loss "
     "(column "
     "'fore-aft'). The body-dominated loss comes from the lateral reactions and their torque, "
     "which Eq. 6 takes to be harmless: body-dominated feet slip ~90 mm sideways per stance "
@@ -1380,9 +1391,9 @@ LEGO_VERDICT = (
     "modelled below and change nothing."
 )
 LEGO_SHAFT_VERDICT = (
-    "With the shafts, at the higher density the bricks' fore-aft push grows with β, as the "
-    "paper's mechanism says (column 'impulse': the leg-dominated gait is pushed back hardest, "
-    "about half of it in the first stance quarter; not so at the lower density), and the "
+    "With the shafts, at the higher density the bricks push the leg-dominated gait back "
+    "hardest, as the paper's mechanism says (column 'impulse'; about half of it in the spells "
+    "that begin in the first stance quarter; not so at the lower density), and the "
     "leg-dominated gait now loses several per cent there, where with tips alone it lost "
     "nothing. But the body-dominated gait loses as much or more at both densities: its legs, "
     "perpendicular to modules that yaw with the body wave, are swept across their own axes "
