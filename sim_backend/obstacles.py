@@ -151,6 +151,23 @@ class ObstacleField:
             self.bricks, self.rows, self.cols, self.cell_m, origin, self.climb_ratio
         )
 
+    def turned(self, quarter_turns: int) -> ObstacleField:
+        """The board turned counter-clockwise by `quarter_turns` × 90° in the plane, as a board
+        whose rows run along world +x again (its cells are square: the turn is exact); its
+        corner is left for `placed` to set."""
+        k = quarter_turns % 4
+        if k == 0:
+            return self
+        row, col = self.bricks[:, 0], self.bricks[:, 1]
+        rows, cols = self.rows, self.cols
+        if k == 1:  # the board's +x along world +y: column c becomes row cols-1-c
+            bricks, shape = np.column_stack((cols - 1 - col, row)), (cols, rows)
+        elif k == 2:
+            bricks, shape = np.column_stack((rows - 1 - row, cols - 1 - col)), (rows, cols)
+        else:
+            bricks, shape = np.column_stack((col, rows - 1 - row)), (cols, rows)
+        return ObstacleField(bricks, shape[0], shape[1], self.cell_m, self.origin, self.climb_ratio)
+
     def with_climb_ratio(self, climb_ratio: float) -> ObstacleField:
         """The same board with bricks of climb ratio κ = `climb_ratio` (F_b / N)."""
         return ObstacleField(

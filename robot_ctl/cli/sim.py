@@ -519,34 +519,12 @@ def _field_ahead(board: Any, pose: tuple[float, float, float]) -> tuple[Any, flo
     start is FIELD_FROM_EDGE_M in from its near edge along the heading and centred across it.
     Returns the turned board, the turn (deg) and the corner."""
     quarter = round(pose[2] / (0.5 * math.pi))
-    turned = _turned(board, quarter)
+    turned = board.turned(quarter)
     length = board.size_m[0]  # the length it had along x, now along the heading
     ahead = 0.5 * length - FIELD_FROM_EDGE_M
     centre = (pose[0] + ahead * math.cos(pose[2]), pose[1] + ahead * math.sin(pose[2]))
     size_x, size_y = turned.size_m
     return turned, 90.0 * (quarter % 4), [centre[0] - 0.5 * size_x, centre[1] - 0.5 * size_y]
-
-
-def _turned(board: Any, quarter_turns: int) -> Any:
-    """`board` (an ObstacleField) turned counter-clockwise by `quarter_turns` × 90° in the
-    plane, as a board whose rows run along world +x again (its cells are square: the turn is
-    exact). Its corner is left for `placed` to set."""
-    import numpy as np
-
-    from sim_backend.obstacles import ObstacleField
-
-    k = quarter_turns % 4
-    if k == 0:
-        return board
-    row, col = board.bricks[:, 0], board.bricks[:, 1]
-    rows, cols = board.rows, board.cols
-    if k == 1:  # board +x along world +y: column c becomes row cols-1-c
-        bricks, shape = np.column_stack((cols - 1 - col, row)), (cols, rows)
-    elif k == 2:
-        bricks, shape = np.column_stack((rows - 1 - row, cols - 1 - col)), (rows, cols)
-    else:
-        bricks, shape = np.column_stack((col, rows - 1 - row)), (cols, rows)
-    return ObstacleField(bricks, shape[0], shape[1], board.cell_m, board.origin, board.climb_ratio)
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
