@@ -186,3 +186,47 @@ def test_a_silent_simulated_stream_is_not_blamed_on_motive(simulated: bool) -> N
         assert "Motive" not in said[0] and "this run's world process" in said[0]
     else:
         assert "check that Motive is still running" in said[0]
+
+
+@pytest.mark.parametrize("simulated", [True, False])
+def test_a_stream_that_loses_every_marker_is_told_at_once_and_when_they_return(
+    simulated: bool,
+) -> None:
+    """Frames without any measured marker (a simulated world behind real time, or Motive losing
+    the robot) were told only in the run's summary; now while they come, and when they end."""
+    from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
+    from robot_ctl.mocap.watch import StreamWatch
+
+    line = LineMarkerSource(n=4)
+
+    def lost_between_1_and_4_s(t_s: float) -> np.ndarray:
+        markers = line(t_s)
+        return np.full_like(markers, np.nan) if 1.0 <= t_s < 4.0 else markers
+
+    data_port = free_udp_port()
+    server = SimNatNetServer(
+        command_port=free_udp_port(), data_port=data_port, marker_source=lost_between_1_and_4_s
+    ).start()
+    target = MocapTarget("127.0.0.1", server.command_port, data_port, simulated=simulated)
+    ingest = MocapIngest(target)
+    said: list[str] = []
+    try:
+        ingest.start()
+        watch = StreamWatch(ingest, said.append)
+        deadline = time.monotonic() + 8.0
+        while len(said) < 2 and time.monotonic() < deadline:
+            watch.poll()
+            time.sleep(0.1)
+    finally:
+        server.stop()
+        ingest.stop()
+    assert len(said) == 2, said
+    warning, again = said
+    assert warning.startswith("warning: ") and "hold no measured marker" in warning, warning
+    if simulated:
+        assert "the simulated world is behind real time" in warning and "Motive" not in warning
+    else:
+        assert "enabled in Motive" in warning
+    assert again.startswith("mocap frames hold markers again, after "), again
+    assert watch.summary()["markerless_spells"] == 1
+    assert 0 < ingest.frames_with_markers < ingest.frames

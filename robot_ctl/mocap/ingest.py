@@ -74,6 +74,7 @@ class MocapIngest:
         self.recorder = recorder
         self.publish = publish
         self.frames = 0
+        self.frames_with_markers = 0  # frames holding a measured (not occluded) labeled marker
         self.last_frame_ns: int | None = None  # receive time (monotonic ns) of the newest frame
         self.last_frame_number: int | None = None
         self._echoes: list[dict[str, int]] = []
@@ -182,6 +183,7 @@ class MocapIngest:
         verdict = self.client.frequency_verdict
         return {
             "frames": self.frames,
+            "frames_with_markers": self.frames_with_markers,
             "frame_datagrams": stats.frame_datagrams,
             "frames_without_version": stats.frames_without_version,
             "frame_gaps": stats.frame_gaps,
@@ -259,6 +261,8 @@ class MocapIngest:
         message["receive_ns"] = receive_ns
         payload = messages.encode("mocap", message, t_ns)
         self.frames += 1
+        if any(not marker.occluded for marker in frame.labeled_markers):
+            self.frames_with_markers += 1
         self.last_frame_ns, self.last_frame_number = receive_ns, frame.frame_number
         if self.recorder is not None:
             self.recorder.log_mocap(payload, message, t_ns)

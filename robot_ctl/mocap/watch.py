@@ -1,8 +1,10 @@
-"""Notice, while frames are recorded, when a running NatNet stream falls silent and resumes."""
+"""Notice, while frames are recorded, when a running NatNet stream falls silent or loses every
+marker, and when it recovers."""
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -11,6 +13,12 @@ if TYPE_CHECKING:
 
 SILENCE_WARNING_S = 2.0  # a running stream without a frame for this long is reported
 SILENT_AT_END_S = 1.0  # no frame in a trial's first or last this-many seconds: the stream was lost
+MARKERLESS_WINDOW_S = 2.0
+"""Frames over this long (s) are weighed for the markerless notice."""
+MARKERLESS_SHARE = 0.5
+"""Once markers were seen, the stream is reported markerless while at least this share of the
+frames of the last MARKERLESS_WINDOW_S hold no measured marker."""
+MARKERLESS_MIN_FRAMES = 10  # fewer frames in the window are too few to judge
 
 
 class StreamWatch:
@@ -34,11 +42,15 @@ class StreamWatch:
         self.longest_s = 0.0
         self._silent_since_ns: int | None = None
         self._frequency_told: set[tuple[float, float]] = set()  # (reported, measured) Hz
+        self.markerless_spells = 0  # times most frames came without a measured marker
+        self._counts: deque[tuple[int, int, int]] = deque()  # (ns, frames, with markers)
+        self._markerless_since_ns: int | None = None
 
     def poll(self) -> None:
         """Report once a running stream is silent for `silence_s`, and again when it resumes;
         and once per wrong clock frequency (not again for each restarted stream)."""
         self._tell_frequency()
+        self._watch_markers()
         last_ns = self.ingest.last_frame_ns
         if last_ns is None:
             return  # no frame yet: the no-frames warning covers that
@@ -58,6 +70,47 @@ class StreamWatch:
                 f"{self.silence_s:g} s (last frame {self.ingest.last_frame_number})\n"
                 f"  fix: {self._silence_fix()}; frames are taken again as soon as they come"
             )
+
+    def _watch_markers(self) -> None:
+        """Report once when, after markers were seen, most frames of the last
+        MARKERLESS_WINDOW_S hold none (every marker lost or occluded; a simulated world behind
+        real time sends such frames), and again when they hold markers again."""
+        now_ns = time.monotonic_ns()
+        frames, seen = self.ingest.frames, self.ingest.frames_with_markers
+        self._counts.append((now_ns, frames, seen))
+        while now_ns - self._counts[0][0] > MARKERLESS_WINDOW_S * 1e9:
+            self._counts.popleft()
+        _, frames_then, seen_then = self._counts[0]
+        window, seen_in = frames - frames_then, seen - seen_then
+        if window < MARKERLESS_MIN_FRAMES or seen == 0:
+            return  # too few frames to judge, or no marker seen yet (nothing was lost)
+        share = 1.0 - seen_in / window
+        if self._markerless_since_ns is None and share >= MARKERLESS_SHARE:
+            self._markerless_since_ns = now_ns
+            self.markerless_spells += 1
+            self.say(
+                f"warning: {window - seen_in} of the last {window} mocap frames from "
+                f"{self.ingest.target.server} ({share:.0%}) hold no measured marker: those "
+                f"times have no robot position\n  fix: {self._markerless_fix()}"
+            )
+        elif self._markerless_since_ns is not None and share < MARKERLESS_SHARE:
+            gone_s = (now_ns - self._markerless_since_ns) / 1e9
+            self._markerless_since_ns = None
+            self.say(f"mocap frames hold markers again, after {gone_s:.1f} s mostly without")
+
+    def _markerless_fix(self) -> str:
+        """What to check when most frames came without markers: Motive, or the world."""
+        if self.ingest.target.simulated:
+            return (
+                "the simulated world is behind real time (a busy machine, or a world that costs "
+                "more than real time here: a Lego field, a fine step_ms), so its frames go out "
+                "without markers; it catches up when it can: stop other load here, or lower --hz"
+            )
+        return (
+            "check that the cameras see the robot's markers (occlusion, lighting, a marker come "
+            "off) and that its rigid bodies are enabled in Motive; `analyze` leaves those times "
+            "out"
+        )
 
     def _silence_fix(self) -> str:
         """What to check when the stream fell silent: Motive, or the simulated world."""
@@ -102,6 +155,7 @@ class StreamWatch:
             "silences": self.silences,
             "silent_s": round(self.silent_s, 2),
             "longest_silence_s": round(self.longest_s, 2),
+            "markerless_spells": self.markerless_spells,
         }
 
     def _end_silence(self, gap_s: float) -> None:
