@@ -917,8 +917,8 @@ def sampler_warning(result: Any, step_s: float) -> str | None:
     from sim_backend.world import LONG_GAP_S
 
     t = result.history.t
-    samples = int(t.size)
-    span = float(t[-1] - t[0]) if samples > 1 else 0.0
+    span = float(t[-1] - t[0]) if t.size > 1 else 0.0
+    samples = round(span / step_s) + 1 if t.size else 0  # the history keeps fewer past 20 s
     late = int(result.samples_late)
     gaps = float(result.long_gap_s) > 0.005 * span > 0
     if not samples or (late <= SAMPLER_LATE_WARN_SHARE * samples and not gaps):
