@@ -185,12 +185,12 @@ def test_a_starved_sampler_is_said_in_words() -> None:
 
 
 def test_the_sampler_share_counts_the_samples_taken_not_those_the_history_kept() -> None:
-    """A history past 20 s keeps every 10th old sample: 1000 late samples over 60 s at 1 ms are
-    1.7 %, not 1000 of the ~10000 kept."""
+    """A history past 20 s keeps every 10th old sample: 2000 late samples over 60 s at 1 ms are
+    3.3 % (no warning), not 8.3 % of the 24000 kept."""
     from robot_ctl.cli.sim import sampler_warning
     from sim_backend.sim_mocap import SimResult
     from sim_backend.world import WorldHistory
 
     t = np.concatenate((np.arange(0.0, 40.0, 0.01), np.arange(40.0, 60.0, 0.001)))
     history = WorldHistory(t, np.zeros((t.size, 3)), np.zeros((t.size, 17)))
-    assert sampler_warning(SimResult(history, samples_late=1000), 0.001) is None
+    assert sampler_warning(SimResult(history, samples_late=2000), 0.001) is None
