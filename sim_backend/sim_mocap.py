@@ -648,6 +648,14 @@ class RunSummary:
     figures: dict[str, Any]
 
 
+def _first_and_last(per_cycle: list[str]) -> list[str]:
+    """A summary's per-cycle figures; of a long run (over MAX_CYCLES_SHOWN cycles) the first
+    six and the last five only, not 2 KB."""
+    if len(per_cycle) <= MAX_CYCLES_SHOWN:
+        return per_cycle
+    return [*per_cycle[:6], "…", *per_cycle[-5:]]
+
+
 def _field_lines(
     world: SimWorld,
     result: SimResult,
@@ -664,22 +672,19 @@ def _field_lines(
     cycles = field_cycles(world, result.history, t0, freq_hz, len(steps))
     figures["field_on_board"] = list(cycles.on_board)
     figures["field_contact_s"] = list(cycles.contact_s)
-    shares = [f"{share * 100:.0f}%" for share in cycles.on_board]
-    contacts = [f"{seconds:.2f}" for seconds in cycles.contact_s]
-    if len(shares) > MAX_CYCLES_SHOWN:
-        shares = [*shares[:6], "…", *shares[-5:]]
-        contacts = [*contacts[:6], "…", *contacts[-5:]]
+    shares = _first_and_last([f"{share * 100:.0f}%" for share in cycles.on_board])
+    contacts = _first_and_last([f"{seconds:.2f}" for seconds in cycles.contact_s])
     lines = [
         f"  Lego field, per cycle: feet over the board {' '.join(shares)}; a brick pushing a "
         f"leg {' '.join(contacts)} s"
     ]
     off = [c + 1 for c, share in enumerate(cycles.on_board) if share < 1.0]
-    board = world.config.field
-    board_m = 0.0 if board is None else board.rows * board.cell_m
+    assert world.config.field is not None
     if off:
         on = [step for step, share in zip(steps, cycles.on_board, strict=True) if share >= 1.0]
+        mean_on = sum(on) / len(on) if on else math.nan
+        figures["field_mean_step_m"] = mean_on
         if on:
-            mean_on = sum(on) / len(on)
             versus = (
                 f" ({(mean_on / model - 1.0) * 100:+.1f} % vs model)"
                 if abs(model) >= MODEL_STEP_FOR_PERCENT_M
@@ -691,11 +696,10 @@ def _field_lines(
             )
         else:
             kept = "no cycle was wholly on it"
-        figures["field_mean_step_m"] = sum(on) / len(on) if on else math.nan
         lines.append(
             f"  warning: cycle(s) {id_ranges(off)} ran partly or wholly off the board, so the "
             f"mean above mixes the Lego field with the flat floor; {kept}. The board is "
-            f"{board_m:.2f} m long: run fewer cycles, "
+            f"{world.config.field.size_m[0]:.2f} m long: run fewer cycles, "
             "or place the board with --field-origin X,Y"
         )
     return lines
@@ -756,9 +760,9 @@ def run_summary(
         f"{math.degrees(motion.heading_change_rad):+.1f} deg",
     ]
     if steps:
-        shown = [f"{s * 100:+.2f}" for s in steps]
-        if len(shown) > MAX_CYCLES_SHOWN:  # a long run: the first and last cycles, not 2 KB
-            shown = [*shown[:6], "…", *shown[-5:], f"({len(steps)} cycles)"]
+        shown = _first_and_last([f"{s * 100:+.2f}" for s in steps])
+        if len(steps) > MAX_CYCLES_SHOWN:
+            shown.append(f"({len(steps)} cycles)")
         per_cycle = " ".join(shown)
         versus = (
             f"({(mean / model - 1.0) * 100:+.1f} %)"

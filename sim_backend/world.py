@@ -963,7 +963,7 @@ def field_cycles(
     pushed = np.abs(history.brick_impulse).sum(axis=(1, 2)) > 0
     dt = np.diff(history.t, prepend=history.t[0])
     x0, y0 = field_.origin
-    x1, y1 = x0 + field_.rows * field_.cell_m, y0 + field_.cols * field_.cell_m
+    x1, y1 = x0 + field_.size_m[0], y0 + field_.size_m[1]
     for c in range(cycles):
         a, b = t_start + c * period, t_start + (c + 1) * period
         ts = a + period * (np.arange(64) + 0.5) / 64
