@@ -25,6 +25,7 @@ import pytest
 from robot_ctl import messages
 from robot_ctl.analysis import AnalysisOptions, analyze_trial
 from robot_ctl.analysis.markers import rigid_id
+from robot_ctl.analysis.stance import SHIFTED_LIFT
 from robot_ctl.analysis.timeseries import runs
 from robot_ctl.cli import main as cli_main
 from robot_ctl.config import default_robot_path, load_robot
@@ -311,9 +312,10 @@ def test_feet_markers_without_foot_markers_is_a_usage_error_naming_kinematic(
     assert "--feet kinematic" in capsys.readouterr().err
     assert not (tmp_path / "no_feet.analysis").exists()  # nothing written for the bad flag
     assert cli_main(["analyze", str(path), "--no-plots"]) == ExitCode.OK
-    assert (
-        "feet from: kinematic (module markers + commanded joint angles" in capsys.readouterr().out
-    )
+    out = capsys.readouterr().out
+    assert "feet from: kinematic (module markers + commanded joint angles" in out
+    # The text names the stance source in the JSON report's words (`stance_from`).
+    assert f"stance from the {SHIFTED_LIFT}\n" in out
 
 
 def test_a_table_with_feet_markers_lists_the_other_trials_and_exits_2(

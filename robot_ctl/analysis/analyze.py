@@ -21,6 +21,7 @@ import numpy as np
 from robot_ctl.analysis import cycles as cycles_mod
 from robot_ctl.analysis import joints as joints_mod
 from robot_ctl.analysis import slip as slip_mod
+from robot_ctl.analysis import stance as stance_mod
 from robot_ctl.analysis.cycles import MOCAP_ENDS, MOCAP_STARTS, Cycles, segment_cycles
 from robot_ctl.analysis.markers import MarkerMap
 from robot_ctl.analysis.memory import release_free_memory
@@ -323,7 +324,7 @@ def analyze_trial(
         model_error=model_error,
         joints=joints,
         tracking=servo_tracking,
-        feet_lag=feet_lag(trial, stance, _stance_source(joints)),
+        feet_lag=feet_lag(trial, stance, stance_mod.source(joints)),
         notes=notes,
     )
     analysis.excluded = _exclusions(analysis)
@@ -494,15 +495,6 @@ def model_delay(
     if isinstance(lag_ms, int | float) and math.isfinite(lag_ms):
         return 1e-3 * float(lag_ms), "servo_tracking.lag_ms: the measured joints' lag"
     return 0.0, "servo lag unknown: the model at the commanded phase"
-
-
-def _stance_source(joints: joints_mod.Joints) -> str:
-    """Where the stance windows come from, in words (for `FeetLag.source`)."""
-    if joints.source == "measured":
-        return "measured lift"
-    if getattr(joints, "lag", None) is not None:
-        return "commanded lift, shifted by the servo lag"
-    return "commanded contacts"
 
 
 def feet_lag(trial: Trial, stance: StanceIntervals, source: str) -> FeetLag:
@@ -808,11 +800,7 @@ def _report(a: TrialAnalysis) -> dict[str, Any]:
             "up_axis": a.track.up_axis,
             "joints": a.joints.source if a.joints else "commanded",
             "joints_reason": a.joints.reason if a.joints else "",
-            "stance_from": "measured lift angle"
-            if a.joints is not None and a.joints.source == "measured"
-            else "commanded lift angle, shifted by the servo lag"
-            if a.joints is not None and a.joints.lag is not None
-            else "commanded contacts",
+            "stance_from": stance_mod.source(a.joints),
             "servo_lag": a.joints.lag.to_dict() if a.joints and a.joints.lag else None,
             "feet_from": "foot markers"
             if a.track.feet_from_markers

@@ -67,10 +67,26 @@ class StanceIntervals:
         return np.flatnonzero((self.module == module) & (self.side == side))
 
 
+MEASURED_LIFT = "measured lift angle"
+SHIFTED_LIFT = "commanded lift angle, shifted by the servo lag"
+COMMANDED_CONTACTS = "commanded contacts"
+
+
+def source(joints: Joints | None) -> str:
+    """Where the stance windows come from, in the report's words (`stance_from`): the measured
+    lift angle of `joints`, their commanded lift shifted by the servo lag, or the commanded
+    contacts."""
+    if joints is not None and joints.source == "measured":
+        return MEASURED_LIFT
+    if joints is not None and joints.lag is not None:
+        return SHIFTED_LIFT
+    return COMMANDED_CONTACTS
+
+
 def from_lift(joints: Joints | None) -> bool:
-    """True when stance comes from the lift angle of `joints`: measured, or commanded and shifted
-    by the servo lag; else from the commanded contacts."""
-    return joints is not None and (joints.source == "measured" or joints.lag is not None)
+    """True when stance comes from the lift angle of `joints` (measured, or commanded and
+    shifted by the servo lag); else from the commanded contacts."""
+    return source(joints) != COMMANDED_CONTACTS
 
 
 def _crossing(

@@ -438,8 +438,7 @@ def _feet_text(trial: dict) -> str:
         feet = "foot markers"
     else:
         feet = f"kinematic (module markers + {joints} joint angles + geometry)"
-    stance = "measured lift" if joints == "measured" else "commanded lift shifted by the servo lag"
-    return f"{feet}; stance from the {stance}"
+    return f"{feet}; stance from the {trial.get('stance_from', 'commanded contacts')}"
 
 
 def _slip_caveat(report: dict) -> str:
