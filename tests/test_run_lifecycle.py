@@ -748,11 +748,15 @@ def test_a_start_that_fails_after_the_goal_hold_leaves_every_servo_limp(fault: s
     if fault == "ctrl-c in the hold":
         bus.runner = runner
     with bus:
-        with pytest.raises((StartInterrupted, SidecarGone)):
+        with pytest.raises((StartInterrupted, SidecarGone)) as caught:
             runner.run()
         torque = torque_states(bus)
     assert not any(torque.values()), torque
     assert not sink.of("cmd")
+    if fault == "ctrl-c in the hold":  # not "nothing was switched on": the hold switched them
+        assert caught.value.message.endswith(
+            "nothing moved, and every servo was switched off again"
+        )
 
 
 class FailsMidGait(LoopbackBus):

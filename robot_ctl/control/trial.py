@@ -163,7 +163,18 @@ class TrialResult:
 
 class StartInterrupted(Interrupted):
     """A stop was asked for (Ctrl-C, SIGTERM, SIGHUP) during the checks before the start:
-    nothing was switched on and nothing moved."""
+    nothing moved, and every servo is limp (its message says so, or which may not be)."""
+
+
+def _tell_torque_left_on(err: BaseException, left_on: str) -> None:
+    """Add to the failure `err` of a start that the servos may still hold torque (`left_on`),
+    so its message does not leave the user thinking the robot is limp."""
+    if isinstance(err, RobotCtlError):
+        err.message = f"{err.message}; then {left_on}"
+        power_off = "switch the robot's servo power off before touching it"
+        err.fix = f"{power_off}; then {err.fix}" if err.fix else power_off
+    else:
+        err.add_note(f"{left_on}: switch the robot's servo power off before touching it")
 
 
 class _Stop(Exception):
@@ -329,15 +340,19 @@ class TrialRunner:
         if problems and self.on_warning is not None:  # --force: say what it ran past
             self.on_warning("--force runs past: " + "; ".join(problems))
         present = self._preflight()
-        self._refuse_if_stopped()  # asked during the checks: write nothing
+        self._refuse_if_stopped(held=False)  # asked during the checks: write nothing
         try:
             self._hold_where_they_are(present)
             self._commanded = present
-            self._refuse_if_stopped()
+            self._refuse_if_stopped(held=True)
             self.started = True
             self._event("start", "trial start", self._start_detail(problems))
-        except BaseException:
-            self._limp_again()
+        except BaseException as err:
+            left_on = self._limp_again(err)
+            if left_on is not None:
+                _tell_torque_left_on(err, left_on)
+            elif isinstance(err, StartInterrupted):
+                err.message += ", and every servo was switched off again"
             raise
         code, reason, detail = ExitCode.OK, "completed", {}
         bus_alive = True
@@ -450,22 +465,36 @@ class TrialRunner:
             "forced_past": problems,
         }
 
-    def _refuse_if_stopped(self) -> None:
-        """Raise StartInterrupted when a stop was asked before the trial started."""
+    def _refuse_if_stopped(self, held: bool) -> None:
+        """Raise StartInterrupted when a stop was asked before the trial started; `held`: the
+        goal hold was written (`run` then says whether the servos were switched off again)."""
         if self._stop_request is not None:
+            done = "nothing moved" if held else "nothing was switched on and nothing moved"
             raise StartInterrupted(
-                f"{self._stop_request} during the checks before the start: nothing was "
-                "switched on and nothing moved",
+                f"{self._stop_request} during the checks before the start: {done}",
                 "run the command again when you are ready",
             )
 
-    def _limp_again(self) -> None:
-        """Best effort, when the start failed after the goal hold: torque off on every servo.
-        An AX-12A switches its torque on when Goal Position is written (ROBOTIS forum and
-        driver reports; `sim_backend.servo_model` does the same), so the hold itself may have
-        left them stiff."""
-        with contextlib.suppress(RobotCtlError):
+    def _limp_again(self, failure: BaseException) -> str | None:
+        """When the start failed after the goal hold: torque off on every servo. An AX-12A
+        switches its torque on when Goal Position is written (ROBOTIS forum and driver reports;
+        `sim_backend.servo_model` does the same), so the hold itself may have left them stiff.
+        Returns None when every servo took it, else which may still hold torque, in words
+        (with why, unless it is the start's own `failure`)."""
+        try:
             self.bus.set_torque(self.ids, False)
+        except TorqueFailed as err:
+            return (
+                f"torque may still be ON on servo(s) {sorted(err.failed)} (the goal hold "
+                "switched it on; every other servo is off)"
+            )
+        except RobotCtlError as err:
+            why = "" if err.message in str(failure) else f" ({err.message})"
+            return (
+                f"torque could not be turned off again after the goal hold{why}: the servos may "
+                "hold torque"
+            )
+        return None
 
     def _hold_where_they_are(self, present: npt.NDArray[np.float64]) -> None:
         """Goal := present angle (rad, servo order) on every servo, confirmed, before torque on.
