@@ -6,6 +6,7 @@ and real MCAP files.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -244,16 +245,33 @@ def test_a_dead_sidecar_stops_the_trial_safely_with_torque_off(tmp_path: Path) -
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
-def test_the_sidecar_keeps_off_the_loop_cpu(tmp_path: Path) -> None:
+@pytest.mark.parametrize("telemetry", [False, True])
+def test_the_sidecar_keeps_off_the_loop_cpu(tmp_path: Path, telemetry: bool) -> None:
+    """Every thread, the telemetry publisher's too: it resets itself to normal scheduling, which
+    put it back on the loop's CPU (review23a 2)."""
     from robot_ctl.control.realtime import default_loop_cpus
 
-    with SidecarLink(record_spec(tmp_path / "t.mcap")) as link:
+    spec = record_spec(tmp_path / "t.mcap")
+    if telemetry:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        spec = SidecarSpec(
+            record=spec.record, telemetry=TelemetrySpec("sc", "{}", listen=[endpoint])
+        )
+    on_loop: dict[int, set[int]] = {}
+    with SidecarLink(spec) as link:
         pid = link.ready["ready"]["pid"]
-        threads = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-        assert len(threads) > 1  # the recorder's thread too
-        for tid in threads:
-            cpus = os.sched_getaffinity(tid)
-            assert cpus and not cpus & default_loop_cpus(), (tid, cpus)
+        deadline = time.monotonic() + (1.0 if telemetry else 0.0)
+        while not on_loop:  # the publisher's thread resets itself a moment after it starts
+            threads = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+            assert len(threads) > 1  # the recorder's thread too
+            for tid in threads:
+                with contextlib.suppress(OSError):  # a thread that ended meanwhile
+                    if os.sched_getaffinity(tid) & default_loop_cpus():
+                        on_loop[tid] = os.sched_getaffinity(tid)
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+    assert not on_loop, f"threads allowed on the loop CPU {sorted(default_loop_cpus())}: {on_loop}"
 
 
 @pytest.fixture

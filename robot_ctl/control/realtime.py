@@ -133,15 +133,17 @@ def keep_off_loop_cpu(pid: int = 0) -> None:
 def keep_process_off_loop_cpu() -> None:
     """`keep_off_loop_cpu` for every thread of this process (a helper process of its own: the
     sidecar, the world): imports start threads before it can run (numpy's BLAS pool), and
-    those would stay free to run on the loop's CPU. Threads started later inherit it. Never
-    raises."""
+    those would stay free to run on the loop's CPU. Threads started later inherit it, and
+    `reset_to_normal` keeps them off it. Never raises."""
     if not hasattr(os, "sched_setaffinity"):
         return
+    global _ORIGINAL_CPUS
     with contextlib.suppress(OSError):
         # From the caller's CPUs: a BLAS thread may have pinned itself to the loop's one.
         others = frozenset(os.sched_getaffinity(0)) - default_loop_cpus()
         if not others:
             return
+        _ORIGINAL_CPUS = others  # what reset_to_normal gives back (the publisher's thread)
         for tid in os.listdir("/proc/self/task"):
             with contextlib.suppress(OSError):  # a thread that ended meanwhile
                 os.sched_setaffinity(int(tid), others)
