@@ -51,6 +51,19 @@ def test_no_frames_from_a_simulated_server_says_to_check_the_simulator(app_name)
     assert "robotctl sim mocap" in fix and "Motive" not in fix, fix
 
 
+def test_no_frames_after_the_stop_names_the_port_the_ingest_bound() -> None:
+    """`run --sim` lets the ingest bind a free data port (0) and asks for the no-frames message
+    after the ingest stopped: it named 'data port 0' (review23a 3)."""
+    with SilentServer(command_port=0, data_port=free_udp_port()) as server:
+        ingest = MocapIngest(MocapTarget("127.0.0.1", server.command_port, 0))
+        ingest.start(server_info_timeout_s=2.0, clock_timeout_s=0.1)
+        bound = ingest.data_port
+        ingest.stop()
+    assert bound != 0 and ingest.data_port == bound
+    problem = ingest.no_frames_problem(0.5)
+    assert problem is not None and f"data port {bound} " in problem[0], problem
+
+
 class Switchable:
     """Module markers that vanish (occluded: NaN) once `lost` is set."""
 

@@ -410,16 +410,17 @@ class NatNetClient:
         return self
 
     def stop(self, timeout_s: float = 2.0) -> None:
-        """Stop the receive thread and close the sockets (a DISCONNECT is sent first); frames
-        still held for the frequency check then go to `on_frame`, on the caller's thread."""
+        """Stop the receive thread, send a DISCONNECT and close the sockets; frames still held
+        for the frequency check then go to `on_frame`, on the caller's thread. The DISCONNECT
+        comes after the thread, which could otherwise still send a CONNECT or keepalive after
+        it (the server would then stream to a closed port until its client timeout)."""
         if self._thread is None:
             return
-        if self._command_socket is not None:
-            self._send(MessageId.DISCONNECT)
         self._stop.set()
         self._thread.join(timeout_s)
         stopped = not self._thread.is_alive()
         self._thread = None
+        self._send(MessageId.DISCONNECT)  # nothing without a command socket
         self._close_sockets()
         if stopped:  # frames still held for the frequency check go on: none is dropped
             self._release_held()

@@ -9,7 +9,6 @@ info and model definitions are stored as metadata records when the ingest stops.
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import threading
 import time
@@ -80,6 +79,7 @@ class MocapIngest:
         self.recorder = recorder
         self.publish = publish
         self.frames = 0
+        self._bound_data_port: int | None = None  # once started (kept after the stop)
         self.frames_with_markers = 0  # frames holding a measured (not occluded) labeled marker
         self.last_frame_ns: int | None = None  # receive time (monotonic ns) of the newest frame
         self.last_frame_number: int | None = None
@@ -113,6 +113,7 @@ class MocapIngest:
             self.client.start()
         except SocketOpenError as err:
             raise self._socket_problem(err) from err.__cause__
+        self._bound_data_port = int(self.client.data_address[1])
         try:
             info = self.client.wait_for_server_info(server_info_timeout_s)
         except BaseException:
@@ -208,10 +209,10 @@ class MocapIngest:
 
     @property
     def data_port(self) -> int:
-        """The local port frames arrive on: the bound one once started (`target.data_port` 0
-        asks for a free one), else the target's."""
-        with contextlib.suppress(MocapError):
-            return int(self.client.data_address[1])
+        """The local port frames arrive on: the bound one once started, also after the stop
+        (`target.data_port` 0 asks for a free one), else the target's."""
+        if self._bound_data_port is not None:
+            return self._bound_data_port
         return self.target.data_port
 
     def transmission_problem(self) -> tuple[str, str] | None:
