@@ -29,7 +29,8 @@ class MotiveStub:
     """A unicast NatNet server as Motive: commands on one socket, frames from another (its
     data port) to where each CONNECT came from, paced at FPS. Notes who sent what."""
 
-    def __init__(self) -> None:
+    def __init__(self, frames_from_command_port: bool = False) -> None:
+        self.frames_from_command_port = frames_from_command_port
         self.command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.command.bind(("127.0.0.1", 0))
         self.command.settimeout(0.05)
@@ -93,7 +94,8 @@ class MotiveStub:
             if self.connects:
                 now = time.monotonic_ns()
                 packet = self.encoder.frame_packet(k + 1, deadline - 4_000_000, now)
-                self.data.sendto(packet, self.connects[-1][0])
+                sender = self.command if self.frames_from_command_port else self.data
+                sender.sendto(packet, self.connects[-1][0])
                 self.frames_sent += 1
             k += 1
 
@@ -121,6 +123,27 @@ def test_the_ingest_takes_the_frames_motive_sends_where_its_connect_came_from() 
     assert motive.keepalive_sources == {data_address}  # what holds the session with Motive
     assert stats.rejected == {} and stats.frame_gaps == 0
     assert frames == list(range(frames[0], frames[0] + len(frames)))
+
+
+def test_frames_from_the_servers_command_port_are_kept_raw_too() -> None:
+    """Which port Motive sends unicast frames from is not documented; frames from its command
+    port were decoded but, taken for command traffic, never reached `/mocap/raw` (review23a)."""
+    frames: list[int] = []
+    raw: list[bytes] = []
+    with MotiveStub(frames_from_command_port=True) as motive:
+        client = NatNetClient(
+            "127.0.0.1",
+            motive.command_port,
+            free_udp_port(),
+            on_frame=lambda frame, *_: frames.append(frame.frame_number),
+            on_datagram=lambda data, *_: raw.append(data),
+        )
+        with client:
+            client.wait_for_server_info(2.0)
+            assert wait_for(lambda: len(frames) >= 30, 3.0), client.stats
+            stats = client.stats
+    assert stats.rejected == {} and stats.frame_gaps == 0
+    assert len(raw) >= len(frames) >= 30  # every frame kept as it came
 
 
 def test_a_client_motive_dropped_connects_again_at_once() -> None:

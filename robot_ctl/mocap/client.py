@@ -1087,8 +1087,10 @@ class NatNetClient:
                 log.debug("NatNet receive error: %s", err)
                 return
             receive_ns = time.monotonic_ns()
-            if shared:
-                on_command_socket = source[:2] == command
+            if shared:  # a frame is data whichever of the server's ports it came from
+                on_command_socket = source[:2] == command and not (
+                    size >= 2 and buffer[0] | buffer[1] << 8 == MessageId.FRAMEOFDATA
+                )
             self.process_datagram(
                 bytes(view[:size]), source[:2], receive_ns, on_command_socket=on_command_socket
             )
