@@ -254,8 +254,10 @@ def test_commanded_joints_shifted_by_the_servo_lag_give_the_true_kind_of_slip(
     assert lag is not None
     assert dict(lag.source) == {"body": "markers", "lift": "readback", "retract": "still"}
     assert 0.02 < lag.lag_s["body"] < 0.04 and 0.025 < lag.lag_s["lift"] < 0.045
-    shifted = [n for n in result.notes if "shifted by the servos' estimated lag" in n]
-    assert shifted and "body" in shifted[0] and "lift" in shifted[0] and " ms " in shifted[0]
+    # Both kinds' commands go through the AX-12A servo model, then the lag beyond the model's.
+    late = [n for n in result.notes if "made as late as the servos' estimated lag" in n]
+    assert late and "body" in late[0] and "lift" in late[0] and " ms " in late[0]
+    assert "the body and lift commands passed through the AX-12A servo model" in late[0]
     for note in result.notes:  # the mocap is not blamed for what the commanded joints do
         if "re-sent old positions" in note or "from the fitted shape" in note:
             assert "the joint angles are the commands" in note, note

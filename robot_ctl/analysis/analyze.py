@@ -243,7 +243,7 @@ def analyze_trial(
         raise DataError(f"{trial.path}: {err}", "use --joints auto or --joints commanded") from None
     if joints.source == "commanded" and options.joints == "auto":
         shifted = (
-            "moved later by the servo lag the next note gives: an error in that lag"
+            "made as late as the servos follow them, as the next note says: an error in that lag"
             if joints.lag is not None
             else "not shifted: the servos' lag"
         )

@@ -13,15 +13,25 @@ lift angle: the left foot is down while lift ≥ −threshold, the right while l
 raised foot of a 12 cm leg is then ~4 mm up). Otherwise the commanded angles and contacts are
 used (`source` "commanded"), and the report says why.
 
-Commanded angles are shifted by the servos' lag behind their commands (`ServoLag`, per joint
-kind, `command_lag`), so that feet, body shape and stance follow where the joints are, not where
-they were sent (audit22 W1: unshifted, a 1000 Hz body60 trial read lateral fraction 0.78 against
-a true 0.915). The body joints' lag is the delay that best fits the module markers; the lift's
+Commanded angles are made as late as the servos follow them (`ServoLag`, per joint kind,
+`command_lag`), so that feet, body shape and stance follow where the joints are, not where they
+were sent (audit22 W1: unshifted, a 1000 Hz body60 trial read lateral fraction 0.78 against a
+true 0.915). The body joints' lag is the delay that best fits the module markers; the lift's
 and the retraction's come from the sparse `/state` readback where it holds samples taken while
 they move (`readback_delay`, against the AX-12A servo model: compliance slope and no-load speed,
 `model_lag`), the retraction's else from the foot markers in swing, and otherwise the model's,
 scaled by what the markers measured, or alone. A kind whose commands do not move needs no lag
 ("still").
+
+A servo's lag is no single delay: the AX-12A turns at most at its no-load speed, so it lags a
+step the more the further into it, and falls short of a fast sweep. A lift at duty factor 0.7
+steps ±20° → 0° → ∓20°: a foot lifts 1° into a 20° step (the model ~9 ms behind the commands)
+but lands 19° into one (~68 ms); shifted by one delay every stance window took in 30 ms of swing
+at each end (review23b). So each kind's commands are passed through the servo model
+(`servo_model_track`) and that response is moved by the lag beyond the model's own
+(`ServoLag.extra_s`), unless the measured lag is under `MODEL_MIN_SHARE` of the model's: joints
+that follow faster than an AX-12A can are no AX-12A's (a synthetic trial that moves its markers
+with the commands has no servo at all), and their commands are shifted by the lag alone.
 """
 
 from __future__ import annotations
@@ -55,6 +65,14 @@ COMPLIANCE_SLOPE_RAD = 32 * RAD_PER_TICK
 the servo's output, hence its speed, falls linearly with the position error."""
 NO_LOAD_RAD_S = rpm_to_rad_s(RATED_NO_LOAD_RPM)
 MODEL_SPAN_S = 4.0  # gait commands (s) the servo model is run over for its lag
+MODEL_MIN_SHARE = 0.5
+"""A kind whose measured lag is under this share of the AX-12A model's own follows faster than
+the modelled servo can: its commands are shifted by the lag, not passed through the model."""
+MODEL_CHUNK_S = 2.0
+"""Commands (s) per window that `servo_model_track` runs the servo model over side by side."""
+MODEL_WARMUP_S = 0.5
+"""Commands (s) the servo model runs over before the angles it gives are used (at a readback
+sample, `readback_delay`; in a window of `servo_model_track`): its memory is ~0.14 s."""
 LAG_FROM = {
     "readback": "/state readback",
     "markers": "module-marker fit",
@@ -78,17 +96,35 @@ class ServoLag:
     module-marker fit, body), "feet" (the foot-marker fit, retraction), "scaled" (the servo
     model scaled by the ratio of a kind measured from the markers to its model lag), "model"
     (the servo model alone), "still", "unknown". detail: the words of each estimate (samples
-    used, the scale) for the report.
+    used, the scale) for the report. model_s: the AX-12A model's own lag (s, `model_lag`; NaN
+    or absent when unknown: then the commands are shifted, not modelled).
     """
 
     lag_s: Mapping[str, float]
     source: Mapping[str, str]
     detail: Mapping[str, str] = field(default_factory=dict)
+    model_s: Mapping[str, float] = field(default_factory=dict)
 
     def shift_s(self, kind: str) -> float:
-        """The delay (s) the commands of `kind` are shifted by: 0 when unknown or still."""
+        """The whole lag (s) of the `kind` joints behind their commands: 0 when unknown or
+        still."""
         lag = float(self.lag_s.get(kind, math.nan))
         return lag if math.isfinite(lag) else 0.0
+
+    def through_model(self, kind: str) -> bool:
+        """True when the commands of `kind` are passed through the AX-12A servo model: its lag
+        is known and at least `MODEL_MIN_SHARE` of the model's own."""
+        lag = float(self.lag_s.get(kind, math.nan))
+        model = float(self.model_s.get(kind, math.nan))
+        return math.isfinite(lag) and model > 0.0 and lag >= MODEL_MIN_SHARE * model
+
+    def extra_s(self, kind: str) -> float:
+        """The delay (s) the `kind` joint angles are moved by: through the model, the lag beyond
+        the model's own (lag − model lag, < 0 for servos faster than the model); else the whole
+        lag (`shift_s`)."""
+        if self.through_model(kind):
+            return float(self.lag_s[kind]) - float(self.model_s[kind])
+        return self.shift_s(kind)
 
     @property
     def assumed(self) -> tuple[str, ...]:
@@ -96,24 +132,40 @@ class ServoLag:
         return tuple(k for k in KINDS if self.source.get(k) in ("model", "unknown"))
 
     def describe(self) -> str:
-        """One line: each kind's lag in ms and where it came from."""
+        """One line: each kind's lag in ms, where it came from, and how the commands were made
+        that late (the model's own lag and the extra delay, or a shift)."""
         parts = []
         for kind in KINDS:
             source = self.source.get(kind, "unknown")
             words = LAG_FROM[source] + (f", {self.detail[kind]}" if self.detail.get(kind) else "")
             if source in ("still", "unknown"):
                 parts.append(f"{KIND_NAMES[kind]} {words}")
-            else:
-                parts.append(f"{KIND_NAMES[kind]} {1e3 * self.lag_s[kind]:.1f} ms ({words})")
+                continue
+            model = 1e3 * float(self.model_s.get(kind, math.nan))
+            if self.through_model(kind) and source != "model":
+                extra = 1e3 * self.extra_s(kind)
+                words += f"; the model's {model:.1f} ms {'+-'[extra < 0]} {abs(extra):.1f} ms"
+            elif not self.through_model(kind):
+                words += (
+                    f"; shifted: under {MODEL_MIN_SHARE:.0%} of the model's {model:.1f} ms"
+                    if math.isfinite(model)
+                    else "; shifted"
+                )
+            parts.append(f"{KIND_NAMES[kind]} {1e3 * self.lag_s[kind]:.1f} ms ({words})")
         return ", ".join(parts)
 
     def to_dict(self) -> dict[str, object]:
-        """Plain-JSON view: `<kind>_lag_ms` (None when unknown or still) and `<kind>_lag_from`."""
+        """Plain-JSON view: `<kind>_lag_ms` (None when unknown or still), `<kind>_lag_from`,
+        `<kind>_model_lag_ms` (the AX-12A model's own; None when unknown) and
+        `<kind>_through_model` (the commands passed through the model, else shifted)."""
         out: dict[str, object] = {}
         for kind in KINDS:
             lag = float(self.lag_s.get(kind, math.nan))
+            model = float(self.model_s.get(kind, math.nan))
             out[f"{kind}_lag_ms"] = 1e3 * lag if math.isfinite(lag) else None
             out[f"{kind}_lag_from"] = self.source.get(kind, "unknown")
+            out[f"{kind}_model_lag_ms"] = 1e3 * model if math.isfinite(model) else None
+            out[f"{kind}_through_model"] = self.through_model(kind)
         return out
 
 
@@ -123,7 +175,7 @@ class Joints:
 
     source: "commanded" or "measured". times / angles: per servo, the samples (s from the gait
     start, rad). reason: why this source was chosen. lag: for commanded angles, the servo lag
-    their times are shifted by (each command at its time + its kind's lag); None: unshifted.
+    they were made late by (`commanded_joints`); None: the commands as sent.
     """
 
     source: str
@@ -153,18 +205,30 @@ def kind_index(trial: Trial, kind: str) -> np.ndarray:
 
 
 def commanded_joints(trial: Trial, reason: str = "", lag: ServoLag | None = None) -> Joints:
-    """The commanded angles of `/cmd` (all modes: ramps and gait), each servo's times shifted by
-    its kind's `lag` (s; None: as commanded)."""
+    """The joint angles (rad) the commands of `/cmd` (all modes: ramps and gait) give, as late
+    as `lag` says the servos follow them (None: the commands at their times, s). A kind
+    `lag.through_model` is the AX-12A servo model's response to its commands
+    (`servo_model_track`: late, and at speed short, as the servos), moved by the lag beyond the
+    model's own (`ServoLag.extra_s`, s); any other kind is its commands shifted by its lag."""
     t = trial.t_cmd_s
     goal = trial.cmd.goal_rad
-    shift = np.zeros(goal.shape[1])
+    times = [t] * goal.shape[1]
+    modelled: dict[int, np.ndarray] = {}
     if lag is not None:
         for kind in KINDS:
-            shift[kind_index(trial, kind)] = lag.shift_s(kind)
+            index = kind_index(trial, kind).tolist()
+            if not index:
+                continue
+            if lag.through_model(kind):
+                response = servo_model_track(t, goal[:, index].T)
+                modelled.update((k, response[j]) for j, k in enumerate(index))
+            delay = lag.extra_s(kind)
+            for k in index:
+                times[k] = t + delay if delay else t
     return Joints(
         "commanded",
-        tuple(t + shift[k] if shift[k] else t for k in range(goal.shape[1])),
-        tuple(goal[:, k].copy() for k in range(goal.shape[1])),
+        tuple(times),
+        tuple(modelled[k] if k in modelled else goal[:, k].copy() for k in range(goal.shape[1])),
         reason,
         lag,
     )
@@ -239,6 +303,28 @@ def servo_model_response(t: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return out
 
 
+def servo_model_track(t: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """`servo_model_response` (rad, (J, W)) of J joints driven by the goals `goal` (rad, (J, W))
+    at the command times `t` (s, (W,)), run over windows of `MODEL_CHUNK_S` side by side, each
+    from its goal `MODEL_WARMUP_S` earlier (the first from the first goal, as the whole run).
+    The model forgets where it started within ~0.14 s (slewing to the goal, then 27 ms time
+    constants), so the windows join the whole run's response to far under a tick, in a few
+    thousand steps instead of one per command (six joints, 10 minutes at 1000 Hz: 0.3 s, not 9)."""
+    t = np.asarray(t, dtype=float)
+    goal = np.asarray(goal, dtype=float)
+    size = t.size
+    step = float(np.median(np.diff(t))) if size > 1 else 0.0
+    chunk = math.ceil(MODEL_CHUNK_S / step) if step > 0 else size
+    if size <= chunk:
+        return servo_model_response(t, goal)
+    starts = np.arange(0, size, chunk)
+    warm = int((starts - np.searchsorted(t, t[starts] - MODEL_WARMUP_S)).max())
+    # Rows before the first command repeat it (no time passes): the first window starts there.
+    rows = np.clip(starts[:, None] - warm + np.arange(warm + chunk)[None, :], 0, size - 1)
+    held = servo_model_response(t[rows], goal[:, rows])
+    return held[:, :, warm:].reshape(goal.shape[0], -1)[:, :size]
+
+
 def _crossings(t: np.ndarray, x: np.ndarray, level: float) -> np.ndarray:
     """Times (s) where the linear interpolation of `x` at `t` crosses `level`, either way."""
     above = x >= level
@@ -251,8 +337,10 @@ def model_lag(trial: Trial, kind: str, threshold_rad: float = DEFAULT_LIFT_THRES
     """The lag (s) of the AX-12A servo model (`servo_model_response`) behind the commands of the
     `kind` joint that moves most, over the first `MODEL_SPAN_S` of the gait; NaN if none moves.
     For the body and retraction joints the delay that best aligns the two; for the lift, where
-    the stance windows need it, the mean delay of the lift's ±`threshold_rad` crossings (the lift
-    steps at the slew limit, faster than the servo turns, so its lag grows along the step)."""
+    the stance windows need it, the median delay of the lift's ±`threshold_rad` crossings (the
+    lift steps at the slew limit, faster than the servo turns, so its lag grows along the step,
+    and at a duty factor over 0.5 differs between touchdown and lift-off: `commanded_joints`
+    uses the model's response itself, and this lag as the reference for the lag beyond it)."""
     index = kind_index(trial, kind)
     gait = np.flatnonzero(trial.gait_mask)
     if index.size == 0 or gait.size < 3:
@@ -281,7 +369,6 @@ def model_lag(trial: Trial, kind: str, threshold_rad: float = DEFAULT_LIFT_THRES
 
 READBACK_DELAYS_S = np.arange(-0.05, 0.15 + 1e-9, LAG_STEP_S)
 """Delays (s) of the readback behind the servo model that `readback_delay` tries."""
-MODEL_WARMUP_S = 0.5  # commands the model runs over before a readback sample (its memory ~0.14 s)
 MAX_LAG_SAMPLES = 400  # readback samples per kind `readback_delay` uses at most (evenly spread)
 
 
@@ -405,7 +492,7 @@ def command_lag(trial: Trial) -> ServoLag:
             detail[kind] = f"× {scale:.2f}, the {scaled_by} joints' measured lag over their model's"
         else:
             lag_s[kind], source[kind] = model[kind], "model"
-    return ServoLag(lag_s, source, detail)
+    return ServoLag(lag_s, source, detail, model)
 
 
 def measured_joints(trial: Trial) -> tuple[Joints | None, str]:

@@ -1,6 +1,6 @@
 """Stance intervals of every foot, from the commanded contacts in `/cmd` (gait mode) or, with the
-measured joints or the commanded ones shifted by the servo lag (`robot_ctl.analysis.joints`),
-from the lift angle.
+measured joints or the commanded ones made as late as the servos (`robot_ctl.analysis.joints`:
+through the AX-12A servo model, or shifted by the servo lag), from the lift angle.
 
 A stance interval of a foot is a run of commands with its contact c = 1. From the commanded
 contacts it runs from the first of them (touchdown) to the last (lift-off). From the lift angle
@@ -69,23 +69,24 @@ class StanceIntervals:
 
 MEASURED_LIFT = "measured lift angle"
 SHIFTED_LIFT = "commanded lift angle, shifted by the servo lag"
+MODELLED_LIFT = "commanded lift angle through the AX-12A servo model, delayed by the lag beyond it"
 COMMANDED_CONTACTS = "commanded contacts"
 
 
 def source(joints: Joints | None) -> str:
     """Where the stance windows come from, in the report's words (`stance_from`): the measured
-    lift angle of `joints`, their commanded lift shifted by the servo lag, or the commanded
-    contacts."""
+    lift angle of `joints`, their commanded lift through the AX-12A servo model (and the lag
+    beyond the model's) or shifted by the servo lag, or the commanded contacts."""
     if joints is not None and joints.source == "measured":
         return MEASURED_LIFT
     if joints is not None and joints.lag is not None:
-        return SHIFTED_LIFT
+        return MODELLED_LIFT if joints.lag.through_model("lift") else SHIFTED_LIFT
     return COMMANDED_CONTACTS
 
 
 def from_lift(joints: Joints | None) -> bool:
-    """True when stance comes from the lift angle of `joints` (measured, or commanded and
-    shifted by the servo lag); else from the commanded contacts."""
+    """True when stance comes from the lift angle of `joints` (measured, or commanded and made
+    as late as the servos); else from the commanded contacts."""
     return source(joints) != COMMANDED_CONTACTS
 
 
@@ -127,7 +128,7 @@ def stance_intervals(
     lift_threshold_rad: float = DEFAULT_LIFT_THRESHOLD_RAD,
 ) -> StanceIntervals:
     """Every foot's stance intervals (see the module docstring): from the commanded contacts, or
-    with measured `joints` (or commanded ones shifted by the servo lag) from the lift angle,
+    with measured `joints` (or commanded ones made as late as the servos) from the lift angle,
     touchdown and lift-off at its threshold crossings between the command ticks."""
     gait = trial.gait_mask
     t = trial.t_cmd_s[gait]

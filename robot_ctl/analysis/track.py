@@ -192,6 +192,18 @@ def joint_angles_at(
     return joints.at(t_query, jm.body_index), joints.at(t_query, jm.retract_index)
 
 
+def repeated_frames(points: np.ndarray) -> np.ndarray:
+    """(F,) True for frames whose markers `points` (F, n, d; m, NaN missing) equal the previous
+    frame's bit for bit (NaN where it was NaN); the first frame is never a repeat."""
+    frames = points.shape[0]
+    out = np.zeros(frames, dtype=bool)
+    for sl in _frame_slices(max(frames - 1, 0), CHUNK_FRAMES):  # bool temporaries only
+        now, before = points[sl.start + 1 : sl.stop + 1], points[sl]
+        both_nan = np.isnan(now) & np.isnan(before)
+        out[sl.start + 1 : sl.stop + 1] = np.all((now == before) | both_nan, axis=(1, 2))
+    return out
+
+
 def frozen_frames(
     ground: np.ndarray,
     body: np.ndarray,
@@ -210,14 +222,10 @@ def frozen_frames(
     out = np.zeros(frames, dtype=bool)
     if frames < 2:
         return out
-    # Frame k + 1 against frame k, a chunk of frames at a time (bool temporaries only).
-    same = np.empty(frames - 1, dtype=bool)
+    same = repeated_frames(ground)[1:]  # frame k + 1 against frame k
     seen = np.empty(frames - 1, dtype=bool)
     for sl in _frame_slices(frames - 1, CHUNK_FRAMES):
-        now, before = ground[sl.start + 1 : sl.stop + 1], ground[sl]
-        both_nan = np.isnan(now) & np.isnan(before)
-        same[sl] = np.all((now == before) | both_nan, axis=(1, 2))
-        seen[sl] = np.isfinite(now).any(axis=(1, 2))
+        seen[sl] = np.isfinite(ground[sl.start + 1 : sl.stop + 1]).any(axis=(1, 2))
     # The first frame of each run of repeats: where each frame's markers were last new.
     index = np.arange(frames)
     last_new = np.maximum.accumulate(np.where(np.r_[True, ~same], index, 0))[1:]
@@ -279,10 +287,14 @@ def _apply(points: np.ndarray, phi: np.ndarray, translation: np.ndarray) -> np.n
 
 
 def _lag_rows(trial: Trial, visible: np.ndarray) -> np.ndarray:
-    """Up to `LAG_FRAMES` gait frames (evenly spread) where `visible` (F,) holds."""
+    """Up to `LAG_FRAMES` gait frames (evenly spread) where `visible` (F,) holds, each with module
+    markers other than the frame before's: a repeat is a stale frame (`track_body` leaves them
+    out), an earlier shape that would fit a longer delay (review23b: 35.2 ms for 30 with 30 ms
+    of every 100 ms stale), or the same markers again, which tell nothing new."""
     t = trial.t_mocap_s
     gait_t = trial.t_cmd_s[trial.gait_mask]
-    rows = np.flatnonzero(visible & (t >= gait_t[0]) & (t <= gait_t[-1]))
+    fresh = ~repeated_frames(trial.markers.modules)
+    rows = np.flatnonzero(visible & fresh & (t >= gait_t[0]) & (t <= gait_t[-1]))
     return rows[:: max(1, math.ceil(rows.size / LAG_FRAMES))]
 
 
@@ -382,13 +394,25 @@ def foot_marker_lag(trial: Trial, body_lag_s: float, up_axis: str | None) -> tup
 
 
 def _lag_notes(joints: Joints) -> list[str]:
-    """What the report says of the servo lag the commanded `joints` were shifted by."""
+    """What the report says of the servo lag the commanded `joints` were made late by."""
     lag = joints.lag
     if joints.source != "commanded" or lag is None:
         return []
+    moving = [k for k in joints_mod.KINDS if lag.source.get(k) not in ("still", "unknown")]
+    modelled = [joints_mod.KIND_NAMES[k] for k in moving if lag.through_model(k)]
+    shifted = [joints_mod.KIND_NAMES[k] for k in moving if not lag.through_model(k)]
+    how = ""
+    if modelled:
+        how += (
+            f"; the {' and '.join(modelled)} commands passed through the AX-12A servo model, "
+            "which lags and at speed falls short as the servos do, then delayed by the lag "
+            "beyond the model's own"
+        )
+    if shifted:
+        how += f"; the {' and '.join(shifted)} commands shifted by their lag"
     notes = [
-        "joint angles from the commands, shifted by the servos' estimated lag behind them: "
-        + lag.describe()
+        f"joint angles from the commands, made as late as the servos' estimated lag behind them"
+        f"{how}: {lag.describe()}"
     ]
     assumed = [joints_mod.KIND_NAMES[k] for k in lag.assumed]
     if assumed:
