@@ -311,17 +311,20 @@ class _TrialSignals:
     """SIGINT, SIGTERM and SIGHUP (the terminal or ssh session closed) while `run` owns the
     robot; under `nohup` (SIGHUP ignored) a hang-up stays ignored. Until `trial` they keep the
     command's start-up handlers (Ctrl-C ends it: nothing moved). During the trial they ask the
-    runner for a safe stop. Once the robot is stopped (`closing`) they are noted and ignored:
-    the trial file, telemetry and world are still closing (bounded waits), and a second Ctrl-C
-    there cut that short and lost the summary; a second one there stops the waiting
-    (`KeyboardInterrupt`, which `_run_trial` turns into the summary with a note). Used as a
-    context: the handlers of before come back at its end."""
+    runner for a safe stop; only a further Ctrl-C asks again (which skips the ramp to rest): a
+    closed terminal sends SIGHUP twice (the shell's, then the kernel's as the shell exits), and
+    that second one dropped the robot mid-stride (review23c). Once the robot is stopped
+    (`closing`) they are noted and ignored: the trial file, telemetry and world are still
+    closing (bounded waits), and a second Ctrl-C there cut that short and lost the summary; a
+    further Ctrl-C there stops the waiting (`KeyboardInterrupt`, which `_run_trial` turns into
+    the summary with a note). Used as a context: the handlers of before come back at its end."""
 
     def __init__(self, runner: TrialRunner) -> None:
         self._runner = runner
         self._signals = stop_signals()
         self._previous: dict[signal.Signals, Any] = {}
-        self._told = False
+        self._asked = False  # a stop was asked of the runner
+        self._told = False  # the closing message was printed
 
     def __enter__(self) -> _TrialSignals:
         self._previous = {s: signal.getsignal(s) for s in self._signals}
@@ -342,11 +345,16 @@ class _TrialSignals:
             signal.signal(s, self._wait)
 
     def _stop(self, signum: int, frame: FrameType | None) -> None:
+        if self._asked and signum != signal.SIGINT:
+            return  # already stopping: the ramp to rest goes on
+        self._asked = True
         self._runner.request_stop(signal.Signals(signum).name)
 
     def _wait(self, signum: int, frame: FrameType | None) -> None:
+        if self._told and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # Ctrl-C again: stop waiting for the close
         if self._told:
-            raise KeyboardInterrupt  # asked twice: stop waiting for the close
+            return
         self._told = True
         with suppress(OSError):  # the terminal may be gone (SIGHUP)
             print(
