@@ -25,6 +25,8 @@ from robot_ctl.hal.control_table import MAX_ID, item
 from robot_ctl.hal.dynamixel_bus import (
     FIRMWARE_READS,
     PING_ONLY_READS,
+    STATE_BLOCK_ADDRESS,
+    STATE_BLOCK_SIZE,
     decode_state_block,
     reply_deadline_ms,
 )
@@ -52,8 +54,8 @@ from sim_backend.protocol1 import (
 from sim_backend.protocol_server import Protocol1Server
 from sim_backend.servo_model import AX12AServo
 
-STATE_ADDRESS = 36  # present position .. moving: 36..46 in one READ
-STATE_LENGTH = 11
+STATE_ADDRESS = STATE_BLOCK_ADDRESS  # Torque Limit, present position .. moving: one READ
+STATE_LENGTH = STATE_BLOCK_SIZE
 GOAL_ADDRESS = 30
 MAX_TICKS = 1023
 SYNC_WRITE_MAX_PACKET = 250  # dynamixel_sdk's TXPACKET_MAX_LEN, the real driver's limit
@@ -296,7 +298,8 @@ class LoopbackBus(ServoBus):
         self._transact(build_sync_write(GOAL_ADDRESS, length, entries), None, "SYNC_WRITE")
 
     def read_states(self, ids: Sequence[int], budget_s: float | None = None) -> ReadResult:
-        """Read position, speed, load, voltage, temperature and moving of each id in turn.
+        """Read Torque Limit, position, speed, load, voltage, temperature and moving of each id
+        in turn (the real driver's block, addresses 34..46).
 
         A failed servo (BusTimeout, CorruptPacket; ServoAlarm for an error reply without data)
         goes into `failed`; error bits on a full reply do not raise but set

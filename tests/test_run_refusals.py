@@ -77,11 +77,11 @@ def test_a_rate_whose_goal_writes_do_not_fit_a_tick_at_the_baud_is_refused_first
     done = run("--port", "/dev/no-such-u2d2", "--baud", "57600", "--hz", "200", "--gait", "body60")
     assert done.returncode == ExitCode.USAGE, done.stderr
     assert "--hz 200" in done.stderr and "10.2 ms on the wire at --baud 57600" in done.stderr
-    assert "lower --hz to at most 64" in done.stderr
+    assert "lower --hz to at most 62" in done.stderr  # a goal write + a 13-byte read
     # review20 2: the refusal and the rate it suggests are one rule (90 Hz was let through).
     done = run("--port", "/dev/no-such-u2d2", "--baud", "57600", "--hz", "90", "--gait", "body60")
-    assert done.returncode == ExitCode.USAGE and "at most 64" in done.stderr, done.stderr
-    done = run("--port", "/dev/no-such-u2d2", "--baud", "57600", "--hz", "64", "--gait", "body60")
+    assert done.returncode == ExitCode.USAGE and "at most 62" in done.stderr, done.stderr
+    done = run("--port", "/dev/no-such-u2d2", "--baud", "57600", "--hz", "62", "--gait", "body60")
     assert done.returncode == ExitCode.BUS and "no-such-u2d2" in done.stderr, done.stderr
 
 

@@ -44,6 +44,7 @@ from robot_ctl.gait import GaitGenerator, GaitParams
 from robot_ctl.hal.bus import ReadResult, ServoBus, despite_standing_alarm, retrying
 from robot_ctl.hal.control_table import AX12A_MODEL_NUMBER
 from robot_ctl.hal.errors import (
+    SHUTDOWN_RECOVERY,
     AlarmBits,
     BusError,
     BusTimeout,
@@ -187,6 +188,11 @@ class _Stop(Exception):
         self.detail = detail or {}
 
 
+class _RampAgain(Exception):
+    """Raised by the readback in the safe stop when a servo is found reset: the ramp to rest
+    starts again, that servo's part from where it stands (`TrialRunner._ramp_start`)."""
+
+
 def prepare(plan: TrialPlan) -> tuple[GaitGenerator, JointMap, SafetyReport]:
     """Build the generator and joint map and run the safety checks; touches no bus.
 
@@ -213,15 +219,24 @@ class BusCheck:
 PING_ONLY_WHY = " PING but not READ (Status Return Level 0): `robotctl firmware apply` sets it to 2"
 
 
-def verify_bus(bus: ServoBus, robot: RobotConfig) -> BusCheck:
-    """Ping every servo of `robot`: the problems (missing id, wrong model) and the missing ids."""
-    problems = []
-    missing = []
-    silent = []
+def verify_bus(
+    bus: ServoBus, robot: RobotConfig, stopped: Callable[[], bool] = lambda: False
+) -> BusCheck:
+    """Ping every servo of `robot`: the problems (missing id, wrong model) and the missing ids.
+
+    `stopped()` is asked before each ping; once it is true the check ends there, with what it
+    found so far (the caller refuses to start): with the servo power off every ping waits out
+    its reply timeout, seconds in all, and a Ctrl-C must not wait for them.
+    """
+    problems: list[str] = []
+    missing: list[int] = []
+    silent: list[int] = []
     for servo_id in robot.all_servo_ids():
         info = None
         why = ""
         for _ in range(PING_ATTEMPTS):
+            if stopped():
+                return BusCheck(problems, missing, silent)
             try:
                 info = bus.ping(servo_id)
                 break
@@ -284,6 +299,19 @@ class TrialRunner:
         self._servo_failures: dict[int, int] = {}  # reads in a row that failed, per servo
         self._servo_failing_since_ns: dict[int, int] = {}  # ... and when the first of them was
         self._stopping = False  # in the safe stop: faults are recorded, no longer raised
+        # The first fault the readback met in the safe stop (an alarm, a servo that reset): a
+        # trial that had ended normally takes its exit code.
+        self._stop_fault: _Stop | None = None
+        self._max_torque: dict[int, int] = {}  # Max Torque (EEPROM) per servo, read before start
+        self._torque_limit_at_start: dict[int, int] = {}  # Torque Limit per servo, before start
+        # Servos found reset or shut down mid-trial -> where they stood (ticks): the ramp to rest
+        # starts there for them, not at their last goal, which they never reached.
+        self._stood_ticks: dict[int, int] = {}
+        # How the safe stop's ramp ended: rest, unmoved (nothing had moved), skipped (a second
+        # stop request), failed, or gone (the bus was gone: no safe stop).
+        self._ramp_end = "unmoved"
+        self._second_request: str | None = None  # the stop request that skipped the ramp
+        self._ramp_out_ticks = 0  # set points the ramp to rest commanded
         self._moved = False  # a goal other than where the servos stood was sent
         self.started = False  # the checks passed and the start event went out
         self.bus_failures = 0
@@ -304,6 +332,7 @@ class TrialRunner:
         that ramp finish."""
         if self._stopping:
             if self._stop_request is not None:  # the second: skip what is left of the ramp
+                self._second_request = self._second_request or reason
                 self._abort_ramp.set()
                 if self._sched is not None:
                     self._sched.stop()
@@ -311,6 +340,7 @@ class TrialRunner:
                 self._stop_request = reason
             return
         if self._stop_request is not None:
+            self._second_request = self._second_request or reason
             self._abort_ramp.set()
         self._stop_request = reason
         if self._sched is not None:
@@ -322,7 +352,8 @@ class TrialRunner:
         """Run the whole lifecycle; always ends torque-safe. Returns how it ended."""
         robot = self.plan.robot
         t_start = time.monotonic()  # the summary's elapsed time includes the checks
-        check = verify_bus(self.bus, robot)
+        check = verify_bus(self.bus, robot, stopped=lambda: self._stop_request is not None)
+        self._refuse_if_stopped(held=False)  # before the check's verdict: it may be cut short
         problems, missing = check.problems, check.missing
         if len(check.silent) == len(robot.all_servo_ids()):
             raise no_servo_answers(self.bus, robot, robot.all_servo_ids())
@@ -340,7 +371,8 @@ class TrialRunner:
         if problems and self.on_warning is not None:  # --force: say what it ran past
             self.on_warning("--force runs past: " + "; ".join(problems))
         present = self._preflight()
-        self._refuse_if_stopped(held=False)  # asked during the checks: write nothing
+        self._mark_power_on()
+        self._refuse_if_stopped(held=False)  # asked during the checks: switch nothing on
         try:
             self._hold_where_they_are(present)
             self._commanded = present
@@ -390,16 +422,20 @@ class TrialRunner:
             torque_warning, stop_fault = self._safe_stop()
         else:
             torque_warning = self._torque_unknown()
-        if code is ExitCode.OK and stop_fault is not None:  # ended well, stopped badly
+            self._ramp_end = "gone"
+        ended_ok = code is ExitCode.OK
+        if ended_ok and stop_fault is not None:  # ended well, stopped badly
             code, reason = stop_fault.code, f"{reason}, then {stop_fault.reason}"
             detail = stop_fault.detail
         fix = detail.get("fix")
-        if asked_before is None and self._stop_request is not None:
-            reason += f" ({self._stop_request} during the ramp to rest: " + (
-                "the rest of the ramp was skipped at the second)"
-                if self._abort_ramp.is_set()
-                else "the ramp finished)"
+        # Where the robot was left, unless at rest: the summary's first line must say so.
+        where = self._short_of_rest(torque_warning, after_fault=not ended_ok)
+        if asked_before is None and self._stop_request is not None:  # first asked in the ramp
+            reason += f" ({self._stop_request} during the ramp to rest" + (
+                f"); {where}" if where else ": the ramp finished)"
             )
+        elif where:
+            reason += f"; {where}"
         stats = self._gait_sched.stats if self._gait_sched is not None else None
         gait_ticks = self._gait_ticks
         result = TrialResult(
@@ -436,13 +472,59 @@ class TrialRunner:
             },
         )
         if unexpected is not None:
-            unexpected.add_note(
-                f"robotctl: {torque_warning}"
-                if torque_warning is not None
-                else "robotctl: the robot was ramped to rest and its torque switched off"
-            )
+            unexpected.add_note(f"robotctl: {self._how_left(torque_warning)}")
             raise unexpected
         return result
+
+    def _ramp_cut_short(self, after_fault: bool) -> str | None:
+        """How the ramp to rest fell short, in words: skipped by a second stop request, or
+        failed ("too" `after_fault`: the trial had already stopped on a fault). None when it
+        reached rest, nothing had moved or the bus was gone."""
+        if self._ramp_end == "skipped":
+            second = self._second_request or "stop request"
+            cut = "the rest of the ramp was" if self._ramp_out_ticks else "the ramp to rest was"
+            return f"{cut} skipped at the second {second}"
+        if self._ramp_end == "failed":
+            return "the ramp to rest failed" + (" too" if after_fault else "")
+        return None
+
+    def _left_where_it_stood(self, torque_warning: str | None) -> str:
+        """What became of the robot's torque where the safe stop left it short of rest."""
+        if not self.plan.torque_off_at_end:
+            return "the robot was left where it stood, torque on (--keep-torque)"
+        if torque_warning is not None:  # the warning says which servos may hold torque
+            return "the robot was left where it stood"
+        return "torque was switched off where the robot stood"
+
+    def _short_of_rest(self, torque_warning: str | None, after_fault: bool) -> str | None:
+        """For the stop's reason: where the robot was left when the ramp to rest fell short
+        (None when it reached rest, nothing had moved, or the bus was gone, which the torque
+        warning tells). A ramp that failed after a normal end is already in the reason
+        ("completed, then during ramp to rest: ..."), so only the torque part is added."""
+        if self._ramp_end not in ("skipped", "failed"):
+            return None
+        left = self._left_where_it_stood(torque_warning)
+        cut = self._ramp_cut_short(after_fault)
+        return f"{cut}: {left}" if cut else left
+
+    def _how_left(self, torque_warning: str | None) -> str:
+        """Where and how the safe stop left the robot, in words, for the note on a bug of ours
+        (with the torque warning, if any)."""
+        cut = self._ramp_cut_short(after_fault=True)
+        if cut is not None:
+            if torque_warning is not None:
+                return f"{cut}; {torque_warning}"
+            return f"{cut}: {self._left_where_it_stood(None)}"
+        if self._ramp_end == "gone":
+            return torque_warning or "the bus is gone: the robot was left where it stood"
+        what = "the robot was ramped to rest" if self._ramp_end == "rest" else "nothing had moved"
+        if torque_warning is not None:
+            return f"{what}; {torque_warning}"
+        if not self.plan.torque_off_at_end:
+            return f"{what}; its torque was left on (--keep-torque)"
+        if self._ramp_end == "rest":
+            return f"{what} and its torque switched off"
+        return f"{what}: torque was switched off where the robot stood"
 
     # -- stages -----------------------------------------------------------------------
 
@@ -530,12 +612,26 @@ class TrialRunner:
         for servo_id, state in result.states.items():
             if state.error_byte:
                 raise self._explained_alarm(ServoAlarm(servo_id, state.error_byte))
-        # An alarm shutdown leaves Torque Limit 0, which the state block (36..46) does not hold.
-        torque_limits = {i: retrying(partial(self.bus.read, i, "torque_limit")) for i in self.ids}
+        # An alarm shutdown leaves Torque Limit 0, whether or not its alarm bit still shows.
+        torque_limits = {
+            i: (
+                state.torque_limit
+                if state.torque_limit is not None
+                else retrying(partial(self.bus.read, i, "torque_limit"))
+            )
+            for i, state in result.states.items()
+        }
         shut_down = [i for i, limit in torque_limits.items() if limit == 0]
         if shut_down:
             raise ServoShutDown(shut_down)
-        weak = {i: limit for i, limit in torque_limits.items() if limit < MIN_MAX_TORQUE}
+        self._max_torque = {i: retrying(partial(self.bus.read, i, "max_torque")) for i in self.ids}
+        # One below Max Torque is the power-on marker an earlier run left (`_mark_power_on`): it
+        # stands for Max Torque.
+        weak = {
+            i: limit
+            for i, limit in torque_limits.items()
+            if limit + (limit == self._max_torque[i] - 1) < MIN_MAX_TORQUE
+        }
         if weak:  # Torque Limit starts from Max Torque at power-up (audit18_servos 6)
             listed = ", ".join(f"servo {i} at {limit}" for i, limit in sorted(weak.items()))
             raise ConfigError(
@@ -555,7 +651,23 @@ class TrialRunner:
         )
         ticks = np.array([result.states[i].position_ticks for i in self.ids], dtype=np.int64)
         check_start_positions(self.jointmap, ticks)
+        self._torque_limit_at_start = torque_limits
         return self.jointmap.from_ticks(ticks.astype(np.float64))
+
+    def _mark_power_on(self) -> None:
+        """Set every servo's Torque Limit (RAM) apart from its power-on value, so that a servo
+        that resets mid-trial (a moment without power: torque off, RAM back to its power-on
+        values) shows it in the readback (`_check_torque_limits`): the AX-12A reloads Torque
+        Limit from Max Torque at power-on, and an alarm shutdown sets it to 0 (e-manual, Torque
+        Limit (34)). A servo at Max Torque gets Max Torque − 1: 1/1023 of the stall torque less,
+        which no joint notices. One already below or above it (a marker an earlier run left, a
+        value set by hand) keeps its value. The preflight refused Torque Limit 0 and a Max Torque
+        under MIN_MAX_TORQUE, so the marker is never 0. Raises BusError."""
+        for servo_id in self.ids:
+            max_torque = self._max_torque[servo_id]
+            if self._torque_limit_at_start[servo_id] == max_torque:
+                write = partial(self.bus.write, servo_id, "torque_limit", max_torque - 1)
+                retrying(write)  # the reply confirms it; the same value is safe to send again
 
     def _explained_alarm(self, alarm: ServoAlarm) -> ServoAlarm:
         """`alarm` of a servo found in alarm before the start, its fix naming the servo's own
@@ -584,22 +696,29 @@ class TrialRunner:
             )
         return alarm
 
-    def _ramp(self, start: np.ndarray, end: np.ndarray, mode: str) -> None:
+    def _ramp(self, start: np.ndarray, end: np.ndarray, mode: str) -> bool:
+        """Minimum-jerk ramp from `start` to `end` (rad, servo order) at the plan's rate; True
+        when it commanded `end`, False when a stop request (ramp_in) or a second one (ramp_out)
+        cut it short."""
         poses = ramp_between(start, end, self.plan.ramp_speed_rad_s, self.plan.hz)
         sched = FixedRateScheduler(self.plan.hz)
         self._sched = sched
         if self._stop_request is not None and mode == "ramp_in":
-            return
+            return False
+        pose = next(poses, None)
         for tick in sched.ticks():
-            if mode == "ramp_in" and self._stop_request is not None:
-                return
-            if mode == "ramp_out" and self._abort_ramp.is_set():
-                return
-            pose = next(poses, None)
             if pose is None:
-                return
+                return True
+            if mode == "ramp_in" and self._stop_request is not None:
+                return False
+            if mode == "ramp_out" and self._abort_ramp.is_set():
+                return False
             self._command(pose, tick.index, tick.deadline_ns, 0.0, None, mode, sched)
+            if mode == "ramp_out":
+                self._ramp_out_ticks += 1
             self._readback(sched, tick.index)
+            pose = next(poses, None)
+        return pose is None
 
     def _gait_loop(self) -> None:
         plan = self.plan
@@ -772,6 +891,7 @@ class TrialRunner:
                 self._servo_failing_since_ns[servo_id] = now_ns
             self._servo_failures[servo_id] = self._servo_failures.get(servo_id, 0) + 1
         self._publish_state(result, index if cmd_tick is None else cmd_tick)
+        self._check_torque_limits(result)
         self._check_alarms(result)
         if self._stopping:
             return
@@ -808,7 +928,8 @@ class TrialRunner:
         return f"{alarm.message} at module {module} {kind}"
 
     def _check_alarms(self, result: ReadResult) -> None:
-        """Stop on a servo alarm; in the safe stop, record each new alarm and carry on."""
+        """Stop on a servo alarm; in the safe stop, record each new alarm and carry on (the
+        first is kept as the stop's fault: the servo may have shut itself down)."""
         for servo_id, state in result.states.items():
             if state.error_byte:
                 alarm = ServoAlarm(servo_id, state.error_byte)
@@ -819,8 +940,63 @@ class TrialRunner:
                 detail: dict[str, object] = {"bits": alarm.bits, "fix": alarm.fix}
                 if self._stopping:
                     self._event("alarm", f"during the safe stop: {message}", detail)
+                    if self._stop_fault is None:
+                        reason = f"during ramp to rest: {message}"
+                        self._stop_fault = _Stop(ExitCode.ALARM, reason, detail)
                     continue
                 raise _Stop(ExitCode.ALARM, message, detail)
+
+    def _check_torque_limits(self, result: ReadResult) -> None:
+        """Stop on a servo whose Torque Limit (raw) left the value set before the start
+        (`_mark_power_on`): back at Max Torque, it reset (lost power for a moment: it went limp
+        and its RAM is at its power-on values, and the next goal switches it on and sends it
+        there at full speed); at 0 with no alarm bit showing, an alarm shut it down. Its
+        position is kept for the ramp to rest. In the safe stop the first is kept as the stop's
+        fault, and a reset servo has the ramp start again from where it stands (`_RampAgain`)."""
+        for servo_id, state in result.states.items():
+            limit = state.torque_limit
+            max_torque = self._max_torque.get(servo_id)
+            if limit is None or max_torque is None or servo_id in self._stood_ticks:
+                continue
+            reset = limit == max_torque
+            if not reset and (limit != 0 or state.error_byte):  # an alarm bit: _check_alarms'
+                continue
+            self._stood_ticks[servo_id] = state.position_ticks
+            module, kind, _ = self.plan.robot.joint_by_id(servo_id)
+            joint = f"servo {servo_id} (module {module} {kind})"
+            detail: dict[str, object] = {
+                "servo_id": servo_id,
+                "torque_limit": limit,
+                "max_torque": max_torque,
+                "position_ticks": state.position_ticks,
+            }
+            if reset:
+                code = ExitCode.BUS
+                message = (
+                    f"{joint} reset mid-trial: its Torque Limit is back at its power-on value "
+                    f"(Max Torque {max_torque}), so it lost power for a moment, went limp and "
+                    "forgot its RAM settings"
+                )
+                detail["fix"] = (
+                    "check that servo's power and cabling (its connectors and the daisy chain "
+                    "to it, the supply under load); RAM settings such as compliance are back at "
+                    "their power-on values: `robotctl firmware apply --area ram` writes others"
+                )
+            else:
+                code = ExitCode.ALARM
+                message = (
+                    f"{joint} shut down: its Torque Limit is 0 (an alarm in its Shutdown mask), "
+                    "so it went limp"
+                )
+                detail["fix"] = f"check that servo's power and cabling; {SHUTDOWN_RECOVERY}"
+                self.alarms.append(message)
+            if not self._stopping:
+                raise _Stop(code, message, detail)
+            self._event("fault" if reset else "alarm", f"during the safe stop: {message}", detail)
+            if self._stop_fault is None:
+                self._stop_fault = _Stop(code, f"during ramp to rest: {message}", detail)
+            if reset:
+                raise _RampAgain
 
     # -- the safe stop ----------------------------------------------------------------
 
@@ -828,8 +1004,10 @@ class TrialRunner:
         """Ramp to rest and torque off every servo, past servos that fail or are in alarm.
 
         Returns the warning for the user (None when all is as planned: which servos may still
-        hold torque, and what to do) and the first fault met on the way (None if none), whose
-        exit code a trial that had ended normally takes.
+        hold torque, and what to do) and the first fault met on the way (None if none: a ramp or
+        torque-off failure, else an alarm or reset the readback met), whose exit code a trial
+        that had ended normally takes. How the ramp ended is left in `_ramp_end`: rest, unmoved
+        (nothing had moved), skipped (a second stop request) or failed.
         """
         self._stopping = True
         fault: _Stop | None = None
@@ -841,12 +1019,20 @@ class TrialRunner:
                 fault = _Stop(code, what, detail)
 
         # Nothing moved yet (a stop as torque came on): switch off where it stands, no ramp.
-        for _attempt in range(2):  # a sink failing mid-ramp stops delivering: ramp on without it
-            start = self._commanded if self._moved else None  # where the last try left off
-            try:
-                if start is not None and not self._abort_ramp.is_set():
-                    self._ramp(start, self.jointmap.rest_pose(), "ramp_out")
+        self._ramp_end = "unmoved" if not self._moved else "failed"
+        sink_failures = 0
+        while self._moved:
+            if self._abort_ramp.is_set():
+                self._ramp_end = "skipped"
                 break
+            start = self._ramp_start()  # where the last try left off
+            try:
+                self._commanded = start  # the slew limit goes on from here
+                reached = self._ramp(start, self.jointmap.rest_pose(), "ramp_out")
+                self._ramp_end = "rest" if reached else "skipped"
+                break
+            except _RampAgain:  # a servo reset on the way: ramp again from where it stands
+                continue
             except _Stop as stop:
                 met(stop.code, f"during ramp to rest: {stop.reason}", stop.detail)
                 break
@@ -855,25 +1041,42 @@ class TrialRunner:
                 break
             except RobotCtlError as err:
                 met(err.exit_code, f"during ramp to rest: {err.message}", {"fix": err.fix})
+                sink_failures += 1  # a sink failing mid-ramp stops delivering: ramp on without it
+                if sink_failures == 2:
+                    break
             except Exception as err:  # a bug that fires again: give up the ramp, not torque off
                 reason = f"during ramp to rest: internal error: {type(err).__name__}: {err}"
                 met(ExitCode.INTERNAL, reason, {})
                 break
-        if not self.plan.torque_off_at_end:
-            return None, fault
-        try:
-            self.bus.set_torque(self.ids, False)
-        except TorqueFailed as err:
-            met(err.exit_code, f"torque off failed: {err.message}", {"fix": err.fix})
-            warning = (
-                f"torque may still be ON on servo(s) {sorted(err.failed)}: {err.fix} "
-                "(every other servo is off)"
-            )
-            return warning, fault
-        except BusError as err:
-            met(err.exit_code, f"torque off failed: {err.message}", {"fix": err.fix})
-            return self._torque_unknown(), fault
-        return None, fault
+        warning = None
+        if self.plan.torque_off_at_end:
+            try:
+                self.bus.set_torque(self.ids, False)
+            except TorqueFailed as err:
+                met(err.exit_code, f"torque off failed: {err.message}", {"fix": err.fix})
+                warning = (
+                    f"torque may still be ON on servo(s) {sorted(err.failed)}: {err.fix} "
+                    "(every other servo is off)"
+                )
+            except BusError as err:
+                met(err.exit_code, f"torque off failed: {err.message}", {"fix": err.fix})
+                warning = self._torque_unknown()
+        return warning, fault or self._stop_fault
+
+    def _ramp_start(self) -> npt.NDArray[np.float64]:
+        """Where the ramp to rest starts (rad, servo order): the last command, except for servos
+        found reset or shut down, which start from where they were read standing."""
+        assert self._commanded is not None
+        start = np.array(self._commanded, dtype=np.float64)
+        if self._stood_ticks:
+            stood = [self._stood_ticks.get(int(i), 0) for i in self.jointmap.servo_ids]
+            # A limp joint may have been pushed past its limits: the goals must stay inside.
+            jm = self.jointmap
+            stood_rad = jm.from_ticks(np.clip(stood, jm.min_ticks, jm.max_ticks))
+            for servo_id in self._stood_ticks:
+                index = self.jointmap.index_of(servo_id)
+                start[index] = stood_rad[index]
+        return start
 
     def _torque_unknown(self) -> str | None:
         """The warning when the bus is gone before torque could be turned off."""

@@ -31,7 +31,12 @@ class PingInfo:
 
 @dataclass(frozen=True)
 class ServoState:
-    """One servo's readback, in SI units (rad, rad/s, V, °C); `position_ticks` kept for logs."""
+    """One servo's readback, in SI units (rad, rad/s, V, °C); `position_ticks` kept for logs.
+
+    `torque_limit` is the Torque Limit register (0..1023, None where it was not read), kept raw:
+    it is compared with the servo's Max Torque to tell a power-on reset (the two equal) and an
+    alarm shutdown (0) apart from the value the trial set.
+    """
 
     id: int
     position_rad: float
@@ -42,6 +47,7 @@ class ServoState:
     temperature_c: float
     moving: bool
     error_byte: int = 0  # the status packet's error bits; non-zero means an alarm
+    torque_limit: int | None = None
 
 
 @dataclass
@@ -111,7 +117,8 @@ class ServoBus(ABC):
 
     @abstractmethod
     def read_states(self, ids: Sequence[int], budget_s: float | None = None) -> ReadResult:
-        """Read position, speed, load, voltage, temperature and moving from each id in turn.
+        """Read Torque Limit, position, speed, load, voltage, temperature and moving from each
+        id in turn.
 
         The call returns within `budget_s` seconds (None: no limit): a driver with wire timing
         starts a read only when a normal reply fits in what is left and stops waiting for a

@@ -102,9 +102,10 @@ def _drain(ser: serial.Serial) -> None:
 SUPPORTED_BAUD_RATES: tuple[int, ...] = tuple(sorted(BAUD_RATES.values(), reverse=True))
 """Baud rates an AX-12A can be set to (its Baud Rate register), in bits per second."""
 
-STATE_BLOCK_ADDRESS = 36
-"""First address of the block `read_states` reads: present position .. moving (36..46)."""
-STATE_BLOCK_SIZE = 11
+STATE_BLOCK_ADDRESS = item("torque_limit").address
+"""First address of the block `read_states` reads: Torque Limit, present position .. moving
+(34..46). Torque Limit tells a servo that reset (back at Max Torque) or shut down (0) mid-trial."""
+STATE_BLOCK_SIZE = 13
 GOAL_POSITION_ADDRESS = item("goal_position").address
 MAX_TICKS = 1023
 PING_ONLY_READS = 2
@@ -135,7 +136,7 @@ def goal_write_s(n_servos: int, baud: int) -> float:
 
 def state_read_s(baud: int) -> float:
     """Wire time (s) of one `read_states` exchange with one servo at `baud`: the 8-byte READ and
-    its 17-byte status (6 of frame, the 11-byte state block), 10 bits per byte, without the
+    its 19-byte status (6 of frame, the 13-byte state block), 10 bits per byte, without the
     servo's return delay."""
     return (8 + 6 + STATE_BLOCK_SIZE) * 10 / baud
 
@@ -253,7 +254,8 @@ def reply_deadline_ms(
 
 
 def decode_state_block(servo_id: int, data: Sequence[int], error_byte: int = 0) -> ServoState:
-    """A `ServoState` (rad, rad/s, load fraction, V, °C) from the 11 bytes at addresses 36..46."""
+    """A `ServoState` (rad, rad/s, load fraction, V, °C; Torque Limit raw) from the 13 bytes at
+    addresses 34..46: Torque Limit, then present position .. moving."""
     if len(data) != STATE_BLOCK_SIZE:
         raise CorruptPacket(
             f"servo {servo_id}: state reply has {len(data)} data bytes, expected "
@@ -261,17 +263,18 @@ def decode_state_block(servo_id: int, data: Sequence[int], error_byte: int = 0) 
             fix="check cabling and that only one program drives the bus",
             servo_id=servo_id,
         )
-    position = data[0] | data[1] << 8
+    position = data[2] | data[3] << 8
     return ServoState(
         id=servo_id,
         position_rad=float(ticks_to_rad(position)),
         position_ticks=position,
-        speed_rad_s=speed_raw_to_rad_s(data[2] | data[3] << 8),
-        load=load_raw_to_fraction(data[4] | data[5] << 8),
-        voltage_v=voltage_raw_to_v(data[6]),
-        temperature_c=float(data[7]),
-        moving=bool(data[10]),
+        speed_rad_s=speed_raw_to_rad_s(data[4] | data[5] << 8),
+        load=load_raw_to_fraction(data[6] | data[7] << 8),
+        voltage_v=voltage_raw_to_v(data[8]),
+        temperature_c=float(data[9]),
+        moving=bool(data[12]),
         error_byte=error_byte,
+        torque_limit=data[0] | data[1] << 8,
     )
 
 
@@ -554,7 +557,8 @@ class DynamixelBus(ServoBus):
         return checked
 
     def read_states(self, ids: Sequence[int], budget_s: float | None = None) -> ReadResult:
-        """Read addresses 36..46 (position .. moving) of each id in turn, one READ per servo.
+        """Read addresses 34..46 (Torque Limit, position .. moving) of each id in turn, one READ
+        per servo.
 
         Returns within `budget_s` seconds: a read starts only while the longest of the last
         successful reads still fits in what is left, and a lost reply is waited for only until
