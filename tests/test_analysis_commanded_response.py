@@ -28,178 +28,24 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from world_trials import WorldTrial, stance_errors, true_slip, write_world_trial
 
-from robot_ctl import messages
 from robot_ctl.analysis import analyze_trial, load_trial
 from robot_ctl.analysis import joints as joints_mod
-from robot_ctl.analysis.markers import rigid_id
 from robot_ctl.analysis.stance import SHIFTED_LIFT
-from robot_ctl.analysis.timeseries import runs
-from robot_ctl.config import default_robot_path, load_robot
-from robot_ctl.control.jointmap import JointMap
-from robot_ctl.control.safety import SlewLimiter
-from robot_ctl.control.trial import ticks_for_cycles
-from robot_ctl.gait import GaitGenerator, GaitParams, parse_gait
-from robot_ctl.model import se2
-from robot_ctl.model.slip import angle_statistics
-from robot_ctl.record import TrialRecorder
+from robot_ctl.gait import GaitParams, parse_gait
 from sim_backend.synthetic_trial import (
     SyntheticSpec,
-    _cmd,
-    _mocap_message,
-    state_body,
     write_synthetic_trial,
 )
-from sim_backend.world import simulate_trial
 
-T0_NS = 5_000_000_000_000
-FPS = 360.0
 HZ = 1000.0
 STATE_EVERY_S = 0.1  # `run --hz 1000` reads one servo per 100 ms
-SAMPLES = 48
-STICK_BL_PER_CYCLE = 0.02
-TWO_PI = 2.0 * math.pi
 
 
-def _world_trial(path: Path, gait: GaitParams, freq: float, cycles: float) -> dict:
-    """Simulate `gait` on 6 modules and write its trial file (see the module docstring);
-    returns the truth: world samples, the stance runs at the lift's ±1° crossings, the shape."""
-    robot = load_robot(default_robot_path(6))
-    offline = simulate_trial(robot, gait, freq, cycles, hz=HZ)
-    history = offline.world.history()
-    jm = JointMap(robot)
-    generator = GaitGenerator(gait, robot.n_modules)
-    slew = SlewLimiter.for_robot(robot)
-    ids = [int(i) for i in jm.servo_ids]
-    items: list[tuple[int, str, bytes]] = []
-    commanded = jm.to_radians(generator.at(0.0))
-    for k in range(ticks_for_cycles(cycles, HZ, freq) + 1):
-        t_k = k / HZ
-        targets = generator.at(TWO_PI * freq * t_k)
-        commanded = slew.limit(commanded, jm.to_radians(targets), 1.0 / HZ)
-        contact = (targets.contact_l, targets.contact_r)
-        items.append(_cmd(k, "gait", TWO_PI * freq * t_k, ids, commanded, jm, contact, t_k))
-    end = cycles / freq
-
-    def at(times: np.ndarray, values: np.ndarray) -> np.ndarray:
-        return np.stack(
-            [np.interp(times, history.t, values[:, j]) for j in range(values.shape[1])], -1
-        )
-
-    t_frames = np.arange(0.0, end + 0.05, 1.0 / FPS)
-    centres = se2.to_world(
-        offline.world.shape(at(t_frames, history.joints)).centers, at(t_frames, history.pose)
-    )
-    marker_ids = [rigid_id(i) for i in range(1, robot.n_modules + 1)]
-    frames: dict[int, dict[str, object]] = {}
-    for f, t_f in enumerate(t_frames.tolist()):
-        t_ns = T0_NS + round(t_f * 1e9)
-        markers = [
-            (marker_ids[i], [float(x), float(y), 0.06], False)
-            for i, (x, y) in enumerate(centres[f])
-        ]
-        frames[t_ns] = _mocap_message(f, t_f, t_ns, markers, True)
-        items.append((t_ns, "mocap", messages.encode("mocap", frames[t_ns], t_ns)))
-    for j in range(math.floor(end / STATE_EVERY_S) + 1):
-        t_r = j * STATE_EVERY_S + 3e-4
-        ticks = jm.to_ticks(at(np.array([t_r]), history.joints)[0]).tolist()
-        t_ns = T0_NS + round(t_r * 1e9)
-        body = state_body(j, ids, ticks, [j % len(ids)])
-        items.append((t_ns, "state", messages.encode("state", body, t_ns)))
-    meta = {
-        "gait": gait.name,
-        "body_amp_rad": gait.body_amp,
-        "leg_amp_rad": gait.leg_amp,
-        "xi": gait.xi,
-        "duty": gait.duty,
-        "direction": gait.direction,
-        "contact_lag_rad": gait.contact_lag(robot.n_modules),
-        "robot": robot.name,
-        "n_modules": robot.n_modules,
-        "hz": HZ,
-        "freq_hz": freq,
-        "bus": "sim",
-        "mu": 0.5,
-    }
-    recorder = TrialRecorder(
-        path, meta, {robot.source.name: robot.source.read_bytes()}, queue_size=1 << 22, fsync=False
-    )
-    recorder.start()
-    try:
-        for t_ns, kind, payload in sorted(items, key=lambda item: item[0]):
-            if kind == "mocap":
-                recorder.log_mocap(payload, frames[t_ns], t_ns)
-            else:
-                recorder.log(kind, payload, t_ns)
-    finally:
-        recorder.close()
-    assert recorder.error is None
-    threshold = offline.world.config.lift_threshold_rad
-    stances = []
-    for i, column in enumerate(offline.world.jointmap.lift_index.tolist()):
-        lift = history.joints[:, column]
-        for side, g in enumerate((lift + threshold, threshold - lift)):  # down while g >= 0
-            starts, ends = runs(g >= 0)
-            for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
-                if a == 0 or b == history.t.size:
-                    continue
-                t = history.t
-                on = t[a - 1] + g[a - 1] / (g[a - 1] - g[a]) * (t[a] - t[a - 1])
-                off = t[b - 1] + g[b - 1] / (g[b - 1] - g[b]) * (t[b] - t[b - 1])
-                stances.append((i + 1, side, float(on), float(off)))
-    return {
-        "t": history.t,
-        "pose": history.pose,
-        "joints": history.joints,
-        "stances": stances,
-        "shape": offline.world.shape,
-        "freq": freq,
-        "bl": robot.body_length_m,
-    }
-
-
-def _stance_errors(result: object, truth: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Touchdown and lift-off errors (s, analysis − world) of the complete stance intervals,
-    each against the world's stance of the same foot it overlaps most."""
-    stance = result.stance  # type: ignore[attr-defined]
-    on, off = [], []
-    for r in np.flatnonzero(stance.complete):
-        m, s, a, b = int(stance.module[r]), int(stance.side[r]), stance.t_on[r], stance.t_off[r]
-        same = [x for x in truth["stances"] if x[0] == m and x[1] == s and x[2] < b and x[3] > a]
-        true = max(same, key=lambda x: min(x[3], b) - max(x[2], a))
-        on.append(a - true[2])
-        off.append(b - true[3])
-    return np.array(on), np.array(off)
-
-
-def _true_slip(truth: dict, cycles: set[int]) -> tuple[float, float]:
-    """The world's fore–aft index and lateral fraction over its own stance windows in `cycles`,
-    sampled as the analysis samples (48 sub-intervals, Ψ against the medial direction)."""
-    t = truth["t"]
-
-    def at(times: np.ndarray, values: np.ndarray) -> np.ndarray:
-        return np.stack([np.interp(times, t, values[:, j]) for j in range(values.shape[1])], -1)
-
-    psi, weight = [], []
-    for module, side, on, off in truth["stances"]:
-        cycle = math.floor(0.5 * (on + off) * truth["freq"])
-        if cycle not in cycles:
-            continue
-        ends = at(np.array([cycle, cycle + 1]) / truth["freq"], truth["pose"])
-        travel = ends[1, :2] - ends[0, :2]
-        travel /= np.hypot(*travel)
-        medial = -(1.0 if side == 0 else -1.0) * np.array([-travel[1], travel[0]])
-        ts = np.linspace(on, off, SAMPLES + 1)
-        feet = truth["shape"](at(ts, truth["joints"])).feet[:, module - 1, side]
-        world = se2.to_world(feet[:, None, :], at(ts, truth["pose"]))[:, 0]
-        d = np.diff(world, axis=0)
-        w = np.hypot(d[:, 0], d[:, 1])
-        speed = w / (np.diff(ts) * truth["freq"] * truth["bl"])
-        angle = np.arctan2(d @ travel, d @ medial)
-        psi.append(np.where(speed >= STICK_BL_PER_CYCLE, angle, np.nan))
-        weight.append(w)
-    _, fai, lat, _ = angle_statistics(np.concatenate(psi), np.concatenate(weight))
-    return fai, lat
+def _world_trial(path: Path, gait: GaitParams, freq: float, cycles: float) -> WorldTrial:
+    """`gait` on 6 modules in the simulated world, written as `run --sim --record --hz 1000`."""
+    return write_world_trial(path, gait, HZ, STATE_EVERY_S, cycles=cycles, freq=freq)
 
 
 def test_duty_0_6_stance_windows_from_the_commanded_lift_are_the_feet_own(
@@ -212,9 +58,9 @@ def test_duty_0_6_stance_windows_from_the_commanded_lift_are_the_feet_own(
     result = analyze_trial(path)
     assert result.joints is not None and result.joints.source == "commanded"
     assert result.joints.lag is not None and result.joints.lag.source["lift"] == "readback"
-    on, off = _stance_errors(result, truth)
+    on, off = stance_errors(result, truth)
     limit = {int(c) for c in result.cycles.index[result.cycles.limit]}
-    fai, lat = _true_slip(truth, limit)
+    fai, lat = true_slip(truth, limit)
     measured = result.robot_slip["lateral_fraction"], result.robot_slip["fore_aft_index"]
     # Shifted by one delay: touchdown -28.8 ms, lift-off +29.0 ms (the windows took in 29 ms of
     # swing at each end), lateral fraction 0.152 for a true 0.194, fore-aft 0.864 for 0.838.
@@ -239,7 +85,7 @@ def test_a_2_hz_gait_at_1000_hz_gives_the_true_kind_of_slip(tmp_path: Path) -> N
     result = analyze_trial(path)
     assert result.joints is not None and result.joints.source == "commanded"
     limit = {int(c) for c in result.cycles.index[result.cycles.limit]}
-    fai, lat = _true_slip(truth, limit)
+    fai, lat = true_slip(truth, limit)
     # Shifted commands: lateral fraction 0.592 for a true 0.633, fore-aft 0.695 for 0.675.
     assert result.robot_slip["lateral_fraction"] == pytest.approx(lat, abs=0.02)
     assert result.robot_slip["fore_aft_index"] == pytest.approx(fai, abs=0.02)

@@ -14,218 +14,20 @@ at the rate asked), so the world's own history is the truth.
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
+from world_trials import WorldTrial, stance_errors, true_slip, write_world_trial
 
-from robot_ctl import messages
 from robot_ctl.analysis import AnalysisOptions, analyze_trial
-from robot_ctl.analysis.markers import rigid_id
 from robot_ctl.analysis.stance import SHIFTED_LIFT
-from robot_ctl.analysis.timeseries import runs
 from robot_ctl.cli import main as cli_main
-from robot_ctl.config import default_robot_path, load_robot
-from robot_ctl.control.jointmap import JointMap
-from robot_ctl.control.safety import SlewLimiter
-from robot_ctl.control.trial import ticks_for_cycles
 from robot_ctl.errors import ExitCode, UsageError
-from robot_ctl.gait import GaitGenerator, parse_gait
-from robot_ctl.model import se2
-from robot_ctl.model.kinematics import BodyShape
-from robot_ctl.model.slip import angle_statistics
-from robot_ctl.record import TrialRecorder
 from sim_backend.synthetic_trial import (
     SyntheticSpec,
-    _cmd,
-    _mocap_message,
-    state_body,
     write_synthetic_trial,
 )
-from sim_backend.world import SimWorld, simulate_trial
-
-T0_NS = 5_000_000_000_000
-FPS = 360.0
-SAMPLES = 48  # sub-intervals per stance, as the analysis
-STICK_BL_PER_CYCLE = 0.02
-TWO_PI = 2.0 * math.pi
-
-
-@dataclass(frozen=True)
-class WorldTrial:
-    """A trial file of the simulated world and its truth: the world's samples (t s from the
-    gait start, pose (N, 3), joints (N, J) rad) and the true stance runs (module 1..n, side,
-    touchdown s, lift-off s) at the lift's ±1° crossings."""
-
-    path: Path
-    t: np.ndarray
-    pose: np.ndarray
-    joints: np.ndarray
-    stances: list[tuple[int, int, float, float]]
-    freq_hz: float
-    shape: Callable[[np.ndarray], BodyShape]
-
-
-def _world_trial(
-    path: Path, gait_name: str, hz: float, state_every_s: float | None, cycles: float = 3.0
-) -> WorldTrial:
-    """Simulate `gait_name` on 6 modules at 1 Hz and `hz` set points per second and write its
-    trial file. `state_every_s`: one servo read back (round robin) that often, as `run` reads
-    at 1000 Hz; None: every servo after every tick, as at 200 Hz."""
-    freq = 1.0
-    robot = load_robot(default_robot_path(6))
-    gait = parse_gait(gait_name)
-    offline = simulate_trial(robot, gait, freq, cycles, hz=hz)
-    history = offline.world.history()
-    jm = JointMap(robot)
-    generator = GaitGenerator(gait, robot.n_modules)
-    slew = SlewLimiter.for_robot(robot)
-    ids = [int(i) for i in jm.servo_ids]
-    items: list[tuple[int, str, bytes]] = []
-    commanded = jm.to_radians(generator.at(0.0))
-    for k in range(ticks_for_cycles(cycles, hz, freq) + 1):  # as simulate_trial writes them
-        t_k = k / hz
-        targets = generator.at(TWO_PI * freq * t_k)
-        commanded = slew.limit(commanded, jm.to_radians(targets), 1.0 / hz)
-        contact = (targets.contact_l, targets.contact_r)
-        items.append(_cmd(k, "gait", TWO_PI * freq * t_k, ids, commanded, jm, contact, t_k))
-    end = cycles / freq
-
-    def at(times: np.ndarray, values: np.ndarray) -> np.ndarray:
-        return np.stack(
-            [np.interp(times, history.t, values[:, j]) for j in range(values.shape[1])], -1
-        )
-
-    t_frames = np.arange(0.0, end + 0.05, 1.0 / FPS)
-    centres = se2.to_world(
-        offline.world.shape(at(t_frames, history.joints)).centers, at(t_frames, history.pose)
-    )
-    marker_ids = [rigid_id(i) for i in range(1, robot.n_modules + 1)]
-    frames: dict[int, dict[str, object]] = {}
-    for f, t_f in enumerate(t_frames.tolist()):
-        t_ns = T0_NS + round(t_f * 1e9)
-        markers = [
-            (marker_ids[i], [float(x), float(y), 0.06], False)
-            for i, (x, y) in enumerate(centres[f])
-        ]
-        message = _mocap_message(f, t_f, t_ns, markers, True)
-        frames[t_ns] = message
-        items.append((t_ns, "mocap", messages.encode("mocap", message, t_ns)))
-    if state_every_s is None:
-        reads = [(k / hz + 3e-4, list(range(len(ids)))) for k in range(round(end * hz) + 1)]
-    else:
-        count = math.floor(end / state_every_s) + 1
-        reads = [(j * state_every_s + 3e-4, [j % len(ids)]) for j in range(count)]
-    for j, (t_r, servos) in enumerate(reads):
-        ticks = jm.to_ticks(at(np.array([t_r]), history.joints)[0]).tolist()
-        body = state_body(j, ids, ticks, servos)
-        t_ns = T0_NS + round(t_r * 1e9)
-        items.append((t_ns, "state", messages.encode("state", body, t_ns)))
-    meta = {
-        "gait": gait.name,
-        "body_amp_rad": gait.body_amp,
-        "leg_amp_rad": gait.leg_amp,
-        "xi": gait.xi,
-        "duty": gait.duty,
-        "direction": gait.direction,
-        "contact_lag_rad": gait.contact_lag(robot.n_modules),
-        "robot": robot.name,
-        "n_modules": robot.n_modules,
-        "hz": hz,
-        "freq_hz": freq,
-        "bus": "sim",
-        "mu": 0.5,
-    }
-    recorder = TrialRecorder(
-        path, meta, {robot.source.name: robot.source.read_bytes()}, queue_size=1 << 22, fsync=False
-    )
-    recorder.start()
-    try:
-        for t_ns, kind, payload in sorted(items, key=lambda item: item[0]):
-            if kind == "mocap":
-                recorder.log_mocap(payload, frames[t_ns], t_ns)
-            else:
-                recorder.log(kind, payload, t_ns)
-    finally:
-        recorder.close()
-    assert recorder.error is None
-    stances = _true_stances(offline.world, history.t, history.joints)
-    return WorldTrial(
-        path, history.t, history.pose, history.joints, stances, freq, offline.world.shape
-    )
-
-
-def _true_stances(
-    world: SimWorld, t: np.ndarray, q: np.ndarray
-) -> list[tuple[int, int, float, float]]:
-    """Every foot's stance runs in the world: touchdown and lift-off at the ±1° crossings of
-    its lift angle (linear between the world's 1 ms samples)."""
-    jm = world.jointmap
-    threshold = world.config.lift_threshold_rad
-    out = []
-    for i, column in enumerate(jm.lift_index.tolist()):
-        lift = q[:, column]
-        for side, g in enumerate((lift + threshold, threshold - lift)):  # down while g >= 0
-            starts, ends = runs(g >= 0)
-            for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
-                if a == 0 or b == t.size:
-                    continue
-                on = t[a - 1] + g[a - 1] / (g[a - 1] - g[a]) * (t[a] - t[a - 1])
-                off = t[b - 1] + g[b - 1] / (g[b - 1] - g[b]) * (t[b] - t[b - 1])
-                out.append((i + 1, side, float(on), float(off)))
-    return out
-
-
-def _true_slip(trial: WorldTrial, cycles: set[int]) -> tuple[float, float]:
-    """The true fore–aft index and lateral fraction (paper Fig. 3, as `robot_ctl.analysis.slip`
-    defines them) over the world's stance windows in `cycles` (0-based): each stance sampled at
-    SAMPLES sub-intervals, Ψ against the medial direction in the frame of the cycle's travel."""
-
-    def at(times: np.ndarray, values: np.ndarray) -> np.ndarray:
-        return np.stack(
-            [np.interp(times, trial.t, values[:, j]) for j in range(values.shape[1])], -1
-        )
-
-    bounds = np.arange(0, 10) / trial.freq_hz
-    psi, weight = [], []
-    bl = 1.02
-    for module, side, on, off in trial.stances:
-        cycle = math.floor(0.5 * (on + off) * trial.freq_hz)
-        if cycle not in cycles:
-            continue
-        ends = at(bounds[[cycle, cycle + 1]], trial.pose)
-        travel = ends[1, :2] - ends[0, :2]
-        travel /= np.hypot(*travel)
-        left = np.array([-travel[1], travel[0]])
-        medial = -(1.0 if side == 0 else -1.0) * left  # head first
-        ts = np.linspace(on, off, SAMPLES + 1)
-        feet = trial.shape(at(ts, trial.joints)).feet[:, module - 1, side]
-        world = se2.to_world(feet[:, None, :], at(ts, trial.pose))[:, 0]
-        d = np.diff(world, axis=0)
-        w = np.hypot(d[:, 0], d[:, 1])
-        speed = w / (np.diff(ts) * trial.freq_hz * bl)  # BL per cycle
-        angle = np.arctan2(d @ travel, d @ medial)
-        psi.append(np.where(speed >= STICK_BL_PER_CYCLE, angle, np.nan))
-        weight.append(w)
-    _, fai, lat, _ = angle_statistics(np.concatenate(psi), np.concatenate(weight))
-    return fai, lat
-
-
-def _matched(result: object, trial: WorldTrial) -> tuple[np.ndarray, np.ndarray]:
-    """Touchdown and lift-off errors (s, analysis − world) of the analysis' complete stance
-    intervals, each against the world's stance of the same foot it overlaps most."""
-    stance = result.stance  # type: ignore[attr-defined]
-    on, off = [], []
-    for r in np.flatnonzero(stance.complete):
-        m, s, a, b = int(stance.module[r]), int(stance.side[r]), stance.t_on[r], stance.t_off[r]
-        same = [x for x in trial.stances if x[0] == m and x[1] == s and x[2] < b and x[3] > a]
-        true = max(same, key=lambda x: min(x[3], b) - max(x[2], a))
-        on.append(a - true[2])
-        off.append(b - true[3])
-    return np.array(on), np.array(off)
 
 
 @pytest.fixture(scope="module")
@@ -233,7 +35,7 @@ def sparse_1000hz(tmp_path_factory: pytest.TempPathFactory) -> WorldTrial:
     """The audit's trial: body60, 6 modules, 1 Hz, 3 cycles at 1000 Hz, one servo read back
     every 100 ms."""
     path = tmp_path_factory.mktemp("servo-lag") / "body60_hz1000.mcap"
-    return _world_trial(path, "body60", 1000.0, 0.1)
+    return write_world_trial(path, "body60", 1000.0, 0.1)
 
 
 def test_commanded_joints_shifted_by_the_servo_lag_give_the_true_kind_of_slip(
@@ -242,13 +44,13 @@ def test_commanded_joints_shifted_by_the_servo_lag_give_the_true_kind_of_slip(
     result = analyze_trial(sparse_1000hz.path)
     assert result.joints is not None and result.joints.source == "commanded"  # readback sparse
     limit = {int(c) for c in result.cycles.index[result.cycles.limit]}
-    fai, lat = _true_slip(sparse_1000hz, limit)
+    fai, lat = true_slip(sparse_1000hz, limit)
     assert lat > 0.85  # body60 on 6 modules slips sideways
     # Unshifted: lateral fraction 0.78, fore-aft index 0.50 (truth 0.915, 0.455).
     assert result.robot_slip["lateral_fraction"] == pytest.approx(lat, abs=0.02)
     assert result.robot_slip["fore_aft_index"] == pytest.approx(fai, abs=0.02)
     # The stance windows are the feet's own, not 62 ms early as the commanded contacts are.
-    on, off = _matched(result, sparse_1000hz)
+    on, off = stance_errors(result, sparse_1000hz)
     assert np.abs(on).max() < 0.005 and np.abs(off).max() < 0.005, (on, off)
     lag = result.joints.lag
     assert lag is not None
@@ -281,10 +83,10 @@ def test_servo_lag_unknown_is_a_caveat_on_the_slip_line(tmp_path: Path) -> None:
 
 
 def test_stance_is_timed_between_the_command_ticks(tmp_path: Path) -> None:
-    trial = _world_trial(tmp_path / "body60_hz200.mcap", "body60", 200.0, None, cycles=2.0)
+    trial = write_world_trial(tmp_path / "body60_hz200.mcap", "body60", 200.0, None, cycles=2.0)
     result = analyze_trial(trial.path)
     assert result.joints is not None and result.joints.source == "measured"
-    on, off = _matched(result, trial)
+    on, off = stance_errors(result, trial)
     assert on.size >= 12
     # At the command ticks: +3.0 ms and -2.6 ms on average (audit22 W2), never less than 1.2.
     assert abs(on.mean()) < 0.001 and abs(off.mean()) < 0.001, (on.mean(), off.mean())

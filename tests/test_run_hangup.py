@@ -13,12 +13,12 @@ skips the ramp. (Reproduced with `robotctl run --sim` on a pty whose bash is hun
 
 from __future__ import annotations
 
-import json
 import signal
 import threading
 import time
 
 import numpy as np
+from test_run_lifecycle import Collector
 
 from robot_ctl.cli.run import _TrialSignals
 from robot_ctl.config import default_robot_path, load_robot
@@ -28,20 +28,6 @@ from robot_ctl.gait import parse_gait
 from sim_backend.loopback import LoopbackBus
 
 ROBOT = load_robot(default_robot_path(4))
-
-
-class Collector:
-    def __init__(self) -> None:
-        self.messages: list[tuple[str, dict]] = []
-        self.lock = threading.Lock()
-
-    def __call__(self, kind: str, payload: bytes, t_ns: int) -> None:
-        with self.lock:
-            self.messages.append((kind, json.loads(payload)))
-
-    def cmds(self) -> list[dict]:
-        with self.lock:
-            return [m for k, m in self.messages if k == "cmd"]
 
 
 def test_a_terminal_hangup_that_sends_sighup_twice_still_ramps_to_rest() -> None:
@@ -63,7 +49,7 @@ def test_a_terminal_hangup_that_sends_sighup_twice_still_ramps_to_rest() -> None
 
     def hang_up() -> None:
         deadline = time.monotonic() + 10
-        while sum(c["mode"] == "gait" for c in sink.cmds()) < 30 and time.monotonic() < deadline:
+        while sum(c["mode"] == "gait" for c in sink.of("cmd")) < 30 and time.monotonic() < deadline:
             time.sleep(0.005)
         signal.pthread_kill(main, signal.SIGHUP)  # bash resends its SIGHUP to the job
         time.sleep(0.02)
@@ -88,7 +74,7 @@ def test_a_terminal_hangup_that_sends_sighup_twice_still_ramps_to_rest() -> None
     finally:
         signal.signal(signal.SIGHUP, outside)
     assert result.exit_code is ExitCode.OK and result.reason.startswith("SIGHUP"), result.reason
-    last = sink.cmds()[-1]
+    last = sink.of("cmd")[-1]
     worst = float(np.abs(last["goal_rad"]).max())
     assert last["mode"] == "ramp_out" and worst < 1e-9, (
         f"the hang-up skipped the ramp to rest: torque went off with the last {last['mode']} "
