@@ -31,7 +31,7 @@ KEYS = {
     "analyze": ("seconds", "seconds_target_met", "rss_mb_per_trial_s", "rss_target_met"),
     "loop": ("rates", "tick_cpu_us"),
     "model": ("sweep_s", "naive_sweep_s"),
-    "record": ("msgs_per_s", "plain_msgs_per_s", "ratio"),
+    "record": ("msgs_per_s", "plain_msgs_per_s", "ratio", "meets_target"),
     "host_noise": (
         "sleep_overshoot_p99_us",
         "stalls_per_s",

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -388,3 +390,33 @@ def test_an_endpoint_that_accepts_tcp_but_never_speaks_zenoh_is_named_after_2_s(
         caught.value.fix
     ), caught.value.fix
     assert "--auth" not in caught.value.fix
+
+
+def test_a_program_that_closes_the_connection_is_not_only_blamed_on_credentials() -> None:
+    """Another program that accepts and closes at once (an HTTP server, say) read as a router's
+    --auth refusal only: "needs transport.auth.usrpwd user and password" (review23 README)."""
+    with socket.socket() as closer:
+        closer.bind(("127.0.0.1", 0))
+        closer.listen(4)
+        endpoint = f"tcp/127.0.0.1:{closer.getsockname()[1]}"
+        stop = threading.Event()
+
+        def close_each() -> None:
+            closer.settimeout(0.1)
+            while not stop.is_set():
+                with contextlib.suppress(OSError):
+                    connection, _ = closer.accept()
+                    connection.close()
+
+        thread = threading.Thread(target=close_each, daemon=True)
+        thread.start()
+        try:
+            config = zs.make_config(connect=[endpoint])
+            with pytest.raises(UsageError) as caught, zs.open_session(config):
+                pass
+        finally:
+            stop.set()
+            thread.join(2)
+    fix = caught.value.fix
+    assert f"{endpoint} accepts connections but refused the zenoh session" in fix, fix
+    assert "--auth" in fix and "it is not zenoh (another program" in fix, fix

@@ -392,8 +392,9 @@ def unreachable_reason(
     """Why a session could not reach `connect`, probed per tcp endpoint: nothing listens;
     something listens but did not answer as zenoh within `timed_out_s` seconds (the open waited
     that long: another program, or a stopped process); or it refused the session quickly
-    (credentials of a router with --auth). `open_failed` False: no open failed to tell the two
-    apart (a peer or router that keeps retrying in the background), so both are named."""
+    (credentials of a router with --auth, or another program that closed the connection).
+    `open_failed` False: no open failed to tell the two apart (a peer or router that keeps
+    retrying in the background), so both are named."""
     answering = [e for e in connect if tcp_listener_at(e)]
     if not answering:
         where = ", ".join(connect) or "nothing"
@@ -419,7 +420,11 @@ def unreachable_reason(
             f"either it refuses this one ({creds}) or it is not zenoh (another program, or a "
             "stopped one)"
         )
-    return f"{', '.join(answering)} accepts connections but refused the zenoh session: {creds}"
+    return (
+        f"{', '.join(answering)} accepts connections but refused the zenoh session at once: "
+        f"either it refuses this one ({creds}) or it is not zenoh (another program closed the "
+        "connection: fix the endpoint)"
+    )
 
 
 def has_credentials(config: zenoh.Config) -> bool:

@@ -38,6 +38,7 @@ N_SERVOS = 24
 MOCAP_PERIOD_NS = 1_000_000_000 // 360
 LOOP_PERIOD_NS = 5_000_000
 RAW_BYTES = 730  # a NatNet 3.x frame with 24 labeled markers
+TARGET_RATIO = 0.7  # our recorder against the plain mcap writer, same messages
 
 
 def mocap_body(frame: int, rng: random.Random) -> dict[str, Any]:
@@ -259,13 +260,13 @@ def main(argv: list[str] | None = None) -> int:
         throughput_dropped=dropped,
         mean_payload_bytes=round(sum(len(p) for _, p, _ in mix) / len(mix)),
     )
+    result["meets_target"] = result["mocap_dropped"] == 0 and result["ratio"] >= TARGET_RATIO
     if args.json:
         print(json.dumps(result))
     else:
         for key, value in result.items():
             print(f"{key:>22}: {value}")
-    ok = result["mocap_dropped"] == 0 and result["ratio"] >= 0.7
-    return 0 if ok else 1
+    return 0 if result["meets_target"] else 1
 
 
 if __name__ == "__main__":
