@@ -492,21 +492,28 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
         print(f"robotctl run: warning: {load}", file=sys.stderr)
     record = _record_spec(args, plan, robot_yaml, sim) if args.record is not None else None
     status.start()  # no earlier: a refusal above leaves no thread behind
+    recorded_to: list[Path] = []  # the trial file, once the sidecar has made it
     try:
-        result, link = _run_trial(args, plan, runner, sim, bus, sinks, record, robot_yaml)
+        result, link = _run_trial(
+            args, plan, runner, sim, bus, sinks, record, robot_yaml, recorded_to
+        )
     except BaseException:
         status.finish()
         # Refused or interrupted before the trial started: nothing moved and nothing of a
-        # trial was recorded, so leave no empty trial file behind to be mistaken for one.
-        if record is not None and not runner.started:
-            with suppress(OSError):  # e.g. a read-only disk, where the file never came to be
-                Path(record.path).unlink(missing_ok=True)
+        # trial was recorded, so leave no empty trial file behind to be mistaken for one. Only
+        # our own: a name another run took first is that run's trial (review23e).
+        if recorded_to and not runner.started:
+            with suppress(OSError):
+                recorded_to[0].unlink(missing_ok=True)
         raise
     status.finish()
-    closed = link is not None and "record" in (link.summary or {})
+    summary = (link.summary or {}) if link is not None else {}
+    # Closed whole: the sidecar's summary has the record, and its writer met no error at the end.
+    closed = "record" in summary and not summary["record"].get("error")
     result = unfinished_recording_fails(result, recording=record is not None, closed=closed)
+    trial_path = recorded_to[0] if recorded_to else None
     with suppress(OSError):  # the terminal may be gone (SIGHUP): the trial file holds it all
-        _print_summary(result, Path(record.path) if record else None, closed)
+        _print_summary(result, trial_path, closed)
         if link is not None:
             own_world = sim is not None and not args.mocap  # the world serves the mocap
             _print_sidecar_problems(link, recording=record is not None, simulated=own_world)
@@ -535,10 +542,12 @@ def _run_trial(
     sinks: list[Callable[[str, bytes, int], None]],
     record: RecordSpec | None,
     robot_yaml: str,
+    recorded_to: list[Path],
 ) -> tuple[TrialResult, SidecarLink | None]:
     """Start the world and the sidecar, open the bus and run the trial; all closed on return.
     A second signal while they close (`_TrialSignals`) stops the waiting: the result is still
-    returned, with a note on stderr."""
+    returned, with a note on stderr. `recorded_to` gets the trial file the sidecar made (its
+    name may have moved on to a free suffix)."""
     link = None
     result: TrialResult | None = None
     try:
@@ -565,6 +574,9 @@ def _run_trial(
                 # Telemetry, recording and the NatNet ingest run in their own process: no thread of
                 # theirs can hold the interpreter lock when the loop wakes for a deadline.
                 link = stack.enter_context(SidecarLink(spec))
+                if record is not None:
+                    ready = link.ready.get("ready") or {}
+                    recorded_to.append(Path(ready.get("record_path", record.path)))
                 sinks.insert(0, link.send)
             stack.enter_context(_opened(bus))
             # Everything allocated so far lives for the whole trial: keep the collector off it, so
@@ -631,7 +643,8 @@ def _record_spec(
         TELEMETRY_INFO_ATTACHMENT: _info_payload(plan, robot_yaml),
     }
     attached = _attach_sim_files(sim, attachments) if sim is not None else {}
-    return RecordSpec(str(path), _trial_metadata(args, plan, sim, attached), attachments)
+    metadata = _trial_metadata(args, plan, sim, attached)
+    return RecordSpec(str(path), metadata, attachments, auto_named=True)
 
 
 def _attach_sim_files(sim: SimRun, attachments: dict[str, bytes]) -> dict[str, str]:

@@ -125,10 +125,15 @@ def default_trial_path(
     # File names have a 255-byte limit; a gait file's long `name:` is cut to keep clear of it.
     gait = _SAFE_NAME.sub("-", gait_name).strip("-")[:MAX_GAIT_NAME_CHARS].strip("-") or "gait"
     stem = f"{moment:%Y%m%dT%H%M%SZ}_{gait}_n{int(n_modules)}"
-    candidate = Path(directory) / f"{stem}.mcap"
-    suffix = 2
+    return free_trial_name(Path(directory) / f"{stem}.mcap")
+
+
+def free_trial_name(path: Path) -> Path:
+    """`path` when no file has it, else the first name with `_2`, `_3`, ... before `.mcap`
+    that no file has."""
+    candidate, suffix = path, 2
     while candidate.exists():
-        candidate = Path(directory) / f"{stem}_{suffix}.mcap"
+        candidate = path.with_name(f"{path.stem}_{suffix}.mcap")
         suffix += 1
     return candidate
 

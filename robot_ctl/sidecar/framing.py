@@ -52,18 +52,21 @@ class FrameReader:
         buffer += data
         start = 0
         size = HEADER.size
-        while len(buffer) - start >= size:
-            code, t_ns, length = HEADER.unpack_from(buffer, start)
-            if code not in CODE_KINDS and code not in (SPEC_CODE, END_CODE):
-                raise FrameError(f"unknown frame kind code {code} at stream offset {start}")
-            if length > MAX_PAYLOAD_BYTES:
-                raise FrameError(f"frame of {length} bytes is larger than {MAX_PAYLOAD_BYTES}")
-            end = start + size + length
-            if end > len(buffer):
-                break
-            yield code, t_ns, bytes(buffer[start + size : end])
-            start = end
-        del buffer[:start]
+        try:  # a caller that stops at a frame (the end frame) leaves nothing counted pending
+            while len(buffer) - start >= size:
+                code, t_ns, length = HEADER.unpack_from(buffer, start)
+                if code not in CODE_KINDS and code not in (SPEC_CODE, END_CODE):
+                    raise FrameError(f"unknown frame kind code {code} at stream offset {start}")
+                if length > MAX_PAYLOAD_BYTES:
+                    raise FrameError(f"frame of {length} bytes is larger than {MAX_PAYLOAD_BYTES}")
+                end = start + size + length
+                if end > len(buffer):
+                    break
+                payload = bytes(buffer[start + size : end])
+                start = end
+                yield code, t_ns, payload
+        finally:
+            del buffer[:start]
 
     @property
     def pending_bytes(self) -> int:

@@ -30,14 +30,18 @@ from collections import Counter
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from robot_ctl import messages
 from robot_ctl.control.realtime import keep_process_off_loop_cpu
 from robot_ctl.errors import DataError, ExitCode, RobotCtlError
 from robot_ctl.record.writer import TRIAL_ABORT_METADATA
 from robot_ctl.sidecar.framing import CODE_KINDS, END_CODE, SPEC_CODE, FrameReader
-from robot_ctl.sidecar.spec import SidecarSpec
+from robot_ctl.sidecar.spec import RecordSpec, SidecarSpec
+
+if TYPE_CHECKING:
+    from robot_ctl.record.writer import TrialRecorder
 
 READ_CHUNK_BYTES = 1024 * 1024
 ABORT_METADATA = TRIAL_ABORT_METADATA
@@ -152,12 +156,16 @@ def _serve(status: StatusPipe) -> int:
         publisher, recorder, ingest, tail, link = _open(spec, stack)
         watch = stack.enter_context(_watched(ingest)) if ingest is not None else None
         opened = time.monotonic()
-        status.say({"ready": {"pid": os.getpid()}})
+        ready: dict[str, Any] = {"pid": os.getpid()}
+        if recorder is not None:
+            ready["record_path"] = str(recorder.path)  # a default name may have moved on
+        status.say({"ready": ready})
         publish = publisher.publish if publisher is not None else None
         log = recorder.log if recorder is not None else None
         for code, t_ns, payload in frames:
             if code == END_CODE:
                 end.closed = True
+                frames.close()  # the reader lets go of what it handed out: nothing is pending
                 break
             kind = CODE_KINDS[code]
             counts[kind] += 1
@@ -194,6 +202,8 @@ def _serve(status: StatusPipe) -> int:
             "written": recorder.written,
             "dropped": recorder.dropped,
         }
+        if recorder.error is not None:  # the file did not close whole: `run` must not say so
+            summary["record"]["error"] = str(recorder.error)
     if ingest is not None:
         summary["mocap"] = {
             **ingest.stats_message(),
@@ -352,6 +362,24 @@ class MocapTail:
         return time.monotonic() - start
 
 
+def _start_recorder(spec: RecordSpec) -> TrialRecorder:
+    """Create and start the trial file of `spec`. A default name another run took since the
+    parent chose it (two runs started in the same second) moves on to the next free suffix;
+    any other name is refused as taken (DataError), as is every other failure to create it."""
+    from robot_ctl.record.writer import TrialRecorder, free_trial_name
+
+    path = Path(spec.path)
+    while True:
+        recorder = TrialRecorder(path, spec.metadata, spec.attachments)
+        try:
+            recorder.start()
+            return recorder
+        except DataError as err:
+            if not (spec.auto_named and isinstance(err.__cause__, FileExistsError)):
+                raise
+            path = free_trial_name(Path(spec.path))
+
+
 def _open(spec: SidecarSpec, stack: ExitStack) -> tuple[Any, Any, Any, MocapTail | None, Any]:
     """Open the session and publisher, the recorder and the ingest the spec asks for (with the
     ingest and a recorder, the `MocapTail` between them; with --zenoh-connect, the watch on the
@@ -371,11 +399,7 @@ def _open(spec: SidecarSpec, stack: ExitStack) -> tuple[Any, Any, Any, MocapTail
         publisher.wait_for_subscriber(SUBSCRIBER_WAIT_S)
         link = stack.enter_context(_link_watched(session, config, spec.record is not None))
     if spec.record is not None:
-        from robot_ctl.record.writer import TrialRecorder
-
-        r = spec.record
-        recorder = TrialRecorder(r.path, r.metadata, r.attachments)
-        recorder.start()
+        recorder = _start_recorder(spec.record)
         stack.callback(recorder.close)
     if spec.mocap is not None:
         from robot_ctl.mocap.ingest import MocapIngest
@@ -383,7 +407,14 @@ def _open(spec: SidecarSpec, stack: ExitStack) -> tuple[Any, Any, Any, MocapTail
         publish = publisher.publish if publisher is not None else None
         tail = MocapTail(recorder) if recorder is not None else None
         ingest = MocapIngest(spec.mocap, recorder=tail, publish=publish)
-        ingest.start()
+        try:
+            ingest.start()
+        except BaseException:
+            if recorder is not None:  # the file made above holds no trial: leave none behind
+                recorder.close()
+                with suppress(OSError):
+                    os.unlink(recorder.path)
+            raise
         stack.callback(ingest.stop)
     return publisher, recorder, ingest, tail, link
 

@@ -30,11 +30,14 @@ class TelemetrySpec:
 
 @dataclass(frozen=True)
 class RecordSpec:
-    """Record to `path` (the parent chose it) with trial metadata and attachments (name → bytes)."""
+    """Record to `path` (the parent chose it) with trial metadata and attachments (name → bytes).
+    `auto_named`: `path` is a default trial name (`default_trial_path`); when another run takes
+    it before the sidecar creates it, the next free suffix is used (the ready line says which)."""
 
     path: str
     metadata: dict[str, Any]
     attachments: dict[str, bytes] = field(default_factory=dict)
+    auto_named: bool = False
 
 
 @dataclass(frozen=True)
