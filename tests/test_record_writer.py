@@ -220,6 +220,10 @@ def test_default_trial_path_names_and_never_reuses(tmp_path: Path) -> None:
     first.write_bytes(b"")
     second = default_trial_path(tmp_path, "body60/legs 0.5", 6, when)
     assert second.name == "20240506T070809Z_body60-legs-0.5_n6_2.mcap"
+    # A dangling symlink under the name: the exclusive create would refuse it as existing.
+    os.symlink(tmp_path / "nowhere", second)
+    third = default_trial_path(tmp_path, "body60/legs 0.5", 6, when)
+    assert third.name == "20240506T070809Z_body60-legs-0.5_n6_3.mcap"
 
 
 def test_markers_payload_is_a_foxglove_point_cloud() -> None:

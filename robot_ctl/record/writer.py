@@ -130,9 +130,9 @@ def default_trial_path(
 
 def free_trial_name(path: Path) -> Path:
     """`path` when no file has it, else the first name with `_2`, `_3`, ... before `.mcap`
-    that no file has."""
+    that no file has (a dangling symlink counts: the exclusive create would refuse it)."""
     candidate, suffix = path, 2
-    while candidate.exists():
+    while os.path.lexists(candidate):
         candidate = path.with_name(f"{path.stem}_{suffix}.mcap")
         suffix += 1
     return candidate
