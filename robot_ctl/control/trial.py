@@ -613,14 +613,7 @@ class TrialRunner:
             if state.error_byte:
                 raise self._explained_alarm(ServoAlarm(servo_id, state.error_byte))
         # An alarm shutdown leaves Torque Limit 0, whether or not its alarm bit still shows.
-        torque_limits = {
-            i: (
-                state.torque_limit
-                if state.torque_limit is not None
-                else retrying(partial(self.bus.read, i, "torque_limit"))
-            )
-            for i, state in result.states.items()
-        }
+        torque_limits = {i: state.torque_limit for i, state in result.states.items()}
         shut_down = [i for i, limit in torque_limits.items() if limit == 0]
         if shut_down:
             raise ServoShutDown(shut_down)
@@ -954,9 +947,8 @@ class TrialRunner:
         position is kept for the ramp to rest. In the safe stop the first is kept as the stop's
         fault, and a reset servo has the ramp start again from where it stands (`_RampAgain`)."""
         for servo_id, state in result.states.items():
-            limit = state.torque_limit
-            max_torque = self._max_torque.get(servo_id)
-            if limit is None or max_torque is None or servo_id in self._stood_ticks:
+            limit, max_torque = state.torque_limit, self._max_torque[servo_id]  # read at start
+            if servo_id in self._stood_ticks:
                 continue
             reset = limit == max_torque
             if not reset and (limit != 0 or state.error_byte):  # an alarm bit: _check_alarms'

@@ -33,7 +33,7 @@ class PingInfo:
 class ServoState:
     """One servo's readback, in SI units (rad, rad/s, V, °C); `position_ticks` kept for logs.
 
-    `torque_limit` is the Torque Limit register (0..1023, None where it was not read), kept raw:
+    `torque_limit` is the Torque Limit register (0..1023), kept raw:
     it is compared with the servo's Max Torque to tell a power-on reset (the two equal) and an
     alarm shutdown (0) apart from the value the trial set.
     """
@@ -46,8 +46,8 @@ class ServoState:
     voltage_v: float
     temperature_c: float
     moving: bool
+    torque_limit: int
     error_byte: int = 0  # the status packet's error bits; non-zero means an alarm
-    torque_limit: int | None = None
 
 
 @dataclass
