@@ -86,8 +86,10 @@ def naive_load_s(path: Path, minutes: float) -> tuple[float, float]:
 def analyze_rss(argv: list[str]) -> dict[str, float]:
     """Peak RSS (MB) of `robotctl analyze argv` in a fresh child process, its RSS after the
     imports (MB) and CPU time (s); SystemExit if it fails."""
+    # -P: no working directory on sys.path, so the child imports the robotctl this process did
+    # (from the checkout root, a PYTHONPATH overlay of other code was ignored for the memory).
     proc = subprocess.run(
-        [sys.executable, "-c", _CHILD, *argv], capture_output=True, text=True, check=False
+        [sys.executable, "-P", "-c", _CHILD, *argv], capture_output=True, text=True, check=False
     )
     lines = proc.stderr.strip().splitlines()
     try:
