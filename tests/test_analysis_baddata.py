@@ -184,7 +184,9 @@ def test_payloads_with_spaces_decode_by_json_with_the_same_result(tmp_path: Path
     assert compact.trial.cmd.decoder == "fast" and compact.trial.mocap.decoder == "fast"
     assert np.array_equal(compact.trial.cmd.goal_rad, spaced.trial.cmd.goal_rad)
     assert np.array_equal(compact.trial.cmd.contact_r, spaced.trial.cmd.contact_r)
-    assert np.array_equal(compact.trial.mocap.pos, spaced.trial.mocap.pos)
+    assert np.array_equal(
+        compact.trial.markers.modules, spaced.trial.markers.modules, equal_nan=True
+    )
     assert compact.step_length_m == spaced.step_length_m
 
 

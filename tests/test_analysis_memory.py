@@ -17,6 +17,7 @@ from robot_ctl.analysis.decode import CmdDecoder, MocapDecoder, StateDecoder
 from robot_ctl.analysis.joints import choose_joints
 from robot_ctl.analysis.markers import dense_markers
 from robot_ctl.analysis.mcapscan import TopicPayloads, read_topics
+from robot_ctl.analysis.stream import decode_topics
 from robot_ctl.analysis.timeseries import symmetric_smooth
 from robot_ctl.analysis.track import BodyTrack, detect_up_axis, track_body
 from robot_ctl.record import open_trial
@@ -127,9 +128,12 @@ def test_markers_scattered_in_chunks_of_frames_are_those_scattered_at_once(
     trial_path: Path,
 ) -> None:
     trial = load_trial(trial_path)
-    whole = dense_markers(trial.mocap, trial.marker_map, chunk_frames=None)
+    with open_trial(trial_path) as reader:
+        frames = decode_topics(reader).mocap  # the flat markers, which a Trial does not keep
+    whole = dense_markers(frames, trial.marker_map, chunk_frames=None)
+    assert _same(whole.modules, trial.markers.modules)
     for chunk in (1, 7, 500):
-        part = dense_markers(trial.mocap, trial.marker_map, chunk_frames=chunk)
+        part = dense_markers(frames, trial.marker_map, chunk_frames=chunk)
         assert _same(part.modules, whole.modules)
         assert (part.feet is None) == (whole.feet is None)
         if whole.feet is not None:

@@ -135,6 +135,25 @@ class MocapFrames:
     def __len__(self) -> int:
         return int(self.t_ns.size)
 
+    def times(self) -> MocapTimes:
+        """These frames without their markers: what the analysis keeps once the markers are
+        scattered into dense arrays (`robot_ctl.analysis.markers.dense_markers`)."""
+        return MocapTimes(self.t_ns, self.frame_number, self.bad, self.decoder)
+
+
+@dataclass(frozen=True)
+class MocapTimes:
+    """The `/mocap` frames' times (F): t_ns mid-exposure (controller monotonic ns),
+    frame_number (−1 if absent), bad frames left out, decoder "fast" or "json"."""
+
+    t_ns: np.ndarray
+    frame_number: np.ndarray
+    bad: int
+    decoder: str
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
 
 def _floats(chunks: Sequence[bytes], expected: int) -> np.ndarray:
     """Comma-separated numbers of all `chunks` as one float array; _Mismatch unless `expected`."""

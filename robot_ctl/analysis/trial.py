@@ -24,7 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from robot_ctl.analysis.decode import GAIT_MODE, CmdArrays, MocapFrames, StateReadings
+from robot_ctl.analysis.decode import (
+    GAIT_MODE,
+    CmdArrays,
+    MocapFrames,
+    MocapTimes,
+    StateReadings,
+)
 from robot_ctl.analysis.markers import (
     DenseMarkers,
     MarkerMap,
@@ -55,8 +61,9 @@ _FIRMWARE_ATTACHMENT = "ax12a.yaml"
 class Trial:
     """One trial as arrays (see the module docstring for the time base).
 
-    cmd / mocap / state: the decoded topics (`robot_ctl.analysis.decode`). markers: module (and
-    foot) marker positions per mocap frame, NaN where missing, metres in Motive's frame. gait:
+    cmd / state: the decoded topics (`robot_ctl.analysis.decode`); mocap: the mocap frames'
+    times, whose markers are `markers`: module (and foot) marker positions per mocap frame, NaN
+    where missing, metres in Motive's frame. gait:
     the gait that ran; robot: its robot config; jointmap: the servo order of `cmd.goal_rad`.
     notes: what loading had to assume or leave out, for the report. gait_override: the warning
     when a given gait replaced the one the trial recorded (None otherwise).
@@ -71,7 +78,7 @@ class Trial:
     gait: GaitParams
     freq_hz: float
     cmd: CmdArrays
-    mocap: MocapFrames
+    mocap: MocapTimes
     state: StateReadings
     markers: DenseMarkers
     marker_map: MarkerMap
@@ -243,6 +250,9 @@ def load_trial(
     except DataError as err:
         raise DataError(f"{path}: {err.message}", err.fix) from None
     dense = dense_markers(mocap, marker_map)
+    events = topics.events
+    mocap_times = mocap.times()
+    del topics, mocap  # the flat markers (33 B each): `dense` holds them now
     release_free_memory()
     if dense.occluded:
         notes.append(
@@ -260,13 +270,13 @@ def load_trial(
         gait=gait_params,
         freq_hz=freq,
         cmd=cmd,
-        mocap=mocap,
+        mocap=mocap_times,
         state=state,
         markers=dense,
         marker_map=marker_map,
         jointmap=jointmap,
         t0_ns=int(cmd.t_ns[gait_rows[0]]),
-        events=topics.events,
+        events=events,
         notes=notes,
         gait_override=gait_override,
     )
