@@ -591,10 +591,14 @@ def incomplete(
     )
     if moved:
         new_bps = BAUD_RATES.get(moved[0].wanted, moved[0].wanted)
-        old = sorted({e.servo_id for e in pending if e.item == "baud_rate"})
+        # The write in progress may have moved its servo: it is at one rate or the other.
+        in_progress = pending[0].servo_id if pending and pending[0].item == "baud_rate" else None
+        old = sorted({e.servo_id for e in pending if e.item == "baud_rate"} - {in_progress})
         message += (
             f"; servos {_ids_text([e.servo_id for e in moved])} now answer only at {new_bps} "
-            "bit/s" + (f", servos {_ids_text(old)} still at the old rate" if old else "")
+            "bit/s"
+            + (f", servo {in_progress} at one of the two rates" if in_progress is not None else "")
+            + (f", servos {_ids_text(old)} still at the old rate" if old else "")
         )
         fix += " (it finds servos at either rate and finishes the baud change)"
     return ApplyIncomplete(

@@ -163,6 +163,9 @@ def test_ctrl_c_in_the_baud_phase_is_finished_by_the_same_command(
     assert f"apply stopped after writing {3 * n + 3} of {4 * n} settings" in err
     assert "servos 2, 3, 4 now answer only at 57600 bit/s" in err
     assert "servo 5 (m2.lift) baud_rate = 34, which may or may not have taken" in err
+    # The write in progress took (review24b): servo 5 is not said to be at the old rate.
+    later = ", ".join(str(i) for i in ROBOT.all_servo_ids() if i > 5)
+    assert f"servo 5 at one of the two rates, servos {later} still at the old rate" in err
     assert "it finds servos at either rate" in err
     assert [u2d2.servos[i].memory[4] for i in (2, 3, 4, 6)] == [34, 34, 34, 1]
     # A plain diff at 1 Mbps finds the moved servos at 57600 and lists what is left.
