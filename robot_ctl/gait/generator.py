@@ -31,6 +31,11 @@ import numpy as np
 from robot_ctl.gait.params import GaitParams
 
 TWO_PI = 2.0 * math.pi
+# A wrapped leg phase this close to a stance/swing boundary is on it (rad). Ticks land exactly
+# on boundaries (ξ = 1, D = 0.5 and the default lag at many --hz and --freq), but the phase
+# 2π·f·k/hz, shifted and wrapped in floating point, can fall a rounding short of one: the
+# contact would change a tick late, every cycle.
+ON_BOUNDARY_RAD = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,8 +113,7 @@ class GaitGenerator:
             raise ValueError(f"gait phase must be finite, got {tau_b!r}")
         x, legs = self._x, self._x_legs
         np.add(self._shift, tau_b, out=x)
-        np.mod(legs, TWO_PI, out=legs)
-        stance = np.less(legs, self._stance_end)
+        stance = self._wrap_stance(legs)
         if self._half_duty:
             np.logical_not(stance[: self.n_modules], out=stance[self.n_modules :])
         legs[...] = np.interp(legs, self._warp_u, self._warp_w)
@@ -133,8 +137,7 @@ class GaitGenerator:
             raise ValueError("gait phases must be finite")
         x = tau[:, None] + self._shift[None, :]
         legs = x[:, self._nb :]
-        np.mod(legs, TWO_PI, out=legs)
-        stance = legs < self._stance_end
+        stance = self._wrap_stance(legs)
         if self._half_duty:
             np.logical_not(stance[:, : self.n_modules], out=stance[:, self.n_modules :])
         legs[...] = np.interp(legs, self._warp_u, self._warp_w)
@@ -149,6 +152,14 @@ class GaitGenerator:
             stance[:, :n],
             stance[:, n:],
         )
+
+    def _wrap_stance(self, legs: np.ndarray) -> np.ndarray:
+        """Wrap the leg phases `legs` (rad) into [0, 2π) in place, a phase on the boundary at
+        2π to 0 (just below it, which the warp takes as 0), and return which are in stance (a
+        phase on 2πD is in swing): the contact changes on the tick that reaches the boundary."""
+        np.mod(legs, TWO_PI, out=legs)
+        legs[legs > TWO_PI - ON_BOUNDARY_RAD] -= TWO_PI
+        return legs < self._stance_end - ON_BOUNDARY_RAD
 
     def __repr__(self) -> str:
         return f"GaitGenerator({self.params!r}, n_modules={self.n_modules})"
