@@ -48,5 +48,8 @@ def test_parse_key() -> None:
     assert keys.parse_key("robotctl/n8/cmd") == ("n8", "cmd")
     assert keys.parse_key("robotctl/n8/alive") == ("n8", "alive")
     assert keys.parse_key("other/n8/cmd") is None
-    assert keys.parse_key("robotctl/n8/cmd/extra") is None
+    # A replayed /mocap/raw has a leaf of two levels (review24c: monitor --json dropped it).
+    assert keys.parse_key("robotctl/n8/mocap/raw") == ("n8", "mocap/raw")
+    assert keys.parse_key("robotctl/n8/mocap/raw/extra") is None
+    assert keys.parse_key("robotctl/n8/mocap/") is None
     assert keys.parse_key("robotctl/*/cmd") is None

@@ -72,8 +72,11 @@ def info_pattern(robot: str | None = None) -> str:
 
 
 def parse_key(key: str) -> tuple[str, str] | None:
-    """Split `robotctl/<robot>/<leaf>` into (robot, leaf); None for any other key."""
+    """Split `robotctl/<robot>/<leaf>` into (robot, leaf); the leaf may have one level more (a
+    replayed `robotctl/<robot>/mocap/raw`: leaf `mocap/raw`). None for any other key."""
     parts = str(key).split("/")
-    if len(parts) != 3 or parts[0] != ROOT or not is_valid_robot_name(parts[1]) or not parts[2]:
+    if not 3 <= len(parts) <= 4 or parts[0] != ROOT or not is_valid_robot_name(parts[1]):
         return None
-    return parts[1], parts[2]
+    if not all(parts[2:]):
+        return None
+    return parts[1], "/".join(parts[2:])
