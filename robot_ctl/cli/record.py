@@ -117,8 +117,16 @@ def run_info(args: argparse.Namespace) -> int:
     return ExitCode.OK
 
 
+REPLAY_LINK_POLL_S = 0.25  # how often replay checks its link to --zenoh-connect
+
+
+def _replay_says(text: str) -> None:
+    print(f"robotctl replay: {text}", file=sys.stderr)
+
+
 def run_replay(args: argparse.Namespace) -> int:
     """Handler of `robotctl replay`: opens a zenoh session, replays, always closes it."""
+    from robot_ctl.background import polled
     from robot_ctl.record.reader import open_trial
     from robot_ctl.record.replay import (
         check_replayable,
@@ -126,7 +134,8 @@ def run_replay(args: argparse.Namespace) -> int:
         parse_rate,
         replay_trial,
     )
-    from robot_ctl.telemetry.session import config_from_args, open_session
+    from robot_ctl.telemetry.link import LinkWatch
+    from robot_ctl.telemetry.session import config_from_args, endpoints, open_session
 
     rate = parse_rate(args.rate)
     check_wait_for_subscriber(args.wait_subscriber)
@@ -134,15 +143,42 @@ def run_replay(args: argparse.Namespace) -> int:
     with open_trial(args.trial) as trial:
         check_replayable(trial, args.topics, args.robot)
     config = config_from_args(args, role="robot")
+    connect = endpoints(config, "connect")
+    where = ", ".join(connect)
     with open_session(config) as session:
-        report = replay_trial(
-            args.trial,
-            session,
-            rate=rate,
-            topics=args.topics,
-            robot=args.robot,
-            wait_for_subscriber_s=args.wait_subscriber,
-            on_start=lambda: print(f"replaying {args.trial} (rate {args.rate})", file=sys.stderr),
+        link = LinkWatch(session, connect, listening=bool(endpoints(config, "listen")))
+
+        def poll_link() -> None:
+            event = link.poll()
+            if event in ("lost", "unreached"):
+                what = "lost the zenoh connection to" if event == "lost" else "not connected to"
+                _replay_says(
+                    f"warning: {what} {where}: subscribers through it miss the replay until it "
+                    "is back; zenoh retries by itself"
+                )
+            elif event == "back":
+                _replay_says(
+                    f"connected again to {where} after {link.last_outage_s:.1f} s (what was "
+                    "published meanwhile did not reach the subscribers through it)"
+                )
+
+        with polled(poll_link, REPLAY_LINK_POLL_S, "zenoh-link-watch"):
+            report = replay_trial(
+                args.trial,
+                session,
+                rate=rate,
+                topics=args.topics,
+                robot=args.robot,
+                wait_for_subscriber_s=args.wait_subscriber,
+                on_start=lambda: _replay_says(f"replaying {args.trial} (rate {args.rate})"),
+                link=link if connect else None,
+            )
+    if report.unlinked_messages:
+        _replay_says(
+            f"warning: {report.unlinked_messages} of {report.messages} messages "
+            f"({report.unlinked_trial_s:.1f} s of the trial) were published while the link to "
+            f"{where} was down ({report.unlinked_s:.1f} s): subscribers through it missed them; "
+            "replay again for them"
         )
     if args.json:
         print(json.dumps(report.to_dict()))

@@ -27,6 +27,7 @@ from robot_ctl.errors import DataError, UsageError
 from robot_ctl.record.reader import TrialReader, open_trial
 from robot_ctl.record.writer import TELEMETRY_INFO_ATTACHMENT, TRIAL_METADATA
 from robot_ctl.telemetry import keys
+from robot_ctl.telemetry.link import LinkWatch
 from robot_ctl.telemetry.publisher import refuse_a_live_namesake
 
 LIVE_TOPICS: tuple[str, ...] = tuple(f"/{kind}" for kind in messages.KINDS)
@@ -34,7 +35,13 @@ LIVE_TOPICS: tuple[str, ...] = tuple(f"/{kind}" for kind in messages.KINDS)
 
 @dataclass
 class ReplayReport:
-    """What a replay sent: counts per topic, trial span and wall time (s), deadline lateness."""
+    """What a replay sent: counts per topic, trial span and wall time (s), deadline lateness.
+
+    unlinked_messages: those published while the session had no link to its --zenoh-connect
+    endpoints (subscribers through them missed them; at least these, as a loss is seen within
+    a poll), `unlinked_trial_s` the trial time they span, `unlinked_s` the wall seconds without
+    a link.
+    """
 
     robot: str
     messages: int = 0
@@ -46,6 +53,9 @@ class ReplayReport:
     waited_for_subscriber_s: float = 0.0
     subscriber_found: bool = False
     stopped_early: bool = False
+    unlinked_messages: int = 0
+    unlinked_trial_s: float = 0.0
+    unlinked_s: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict of the report."""
@@ -220,6 +230,7 @@ def replay_trial(
     stop: threading.Event | None = None,
     declare_liveliness: bool = True,
     on_start: Callable[[], None] | None = None,
+    link: LinkWatch | None = None,
 ) -> ReplayReport:
     """Republish the trial's messages on `session` (opened and closed by the caller).
 
@@ -229,7 +240,9 @@ def replay_trial(
     `robotctl/<robot>/alive` and answers `robotctl/<robot>/info` with what the live run
     answered (its `telemetry_info.json` attachment; older trials: the `trial` metadata) plus
     `replay_of`. `on_start` is called once every check has passed, before the wait for a
-    subscriber (the CLI says "replaying" there). Setting `stop` ends it early.
+    subscriber (the CLI says "replaying" there). Setting `stop` ends it early. `link`: the
+    watch on the session's link to its --zenoh-connect endpoints, polled by the caller; what is
+    published while it has none is counted in the report (`unlinked_messages`).
     """
     if rate is not None and not (rate > 0 and math.isfinite(rate)):
         raise UsageError(f"rate must be > 0, got {rate}", "use a positive factor or max")
@@ -262,7 +275,7 @@ def replay_trial(
             )
             report.waited_for_subscriber_s = time.monotonic() - began
             try:
-                _send_all(trial.iter_messages(chosen), publishers, rate, stop, report)
+                _send_all(trial.iter_messages(chosen), publishers, rate, stop, report, link)
             except DataError as err:  # a damaged chunk part way: say what went out before it
                 raise DataError(
                     f"{err.message}; the replay stopped there, after {report.messages} messages "
@@ -288,17 +301,18 @@ def _send_all(
     rate: float | None,
     stop: threading.Event | None,
     report: ReplayReport,
+    link: LinkWatch | None,
 ) -> None:
     lateness_ns: list[int] = []
     first_log: int | None = None
-    last_log = 0
+    last_log = previous_log = 0
     start = time.monotonic_ns()
     for message in stream:
         if stop is not None and stop.is_set():
             report.stopped_early = True
             break
         if first_log is None:
-            first_log = message.log_time_ns
+            first_log = previous_log = message.log_time_ns
         last_log = message.log_time_ns
         if rate is not None:
             due = start + int((message.log_time_ns - first_log) / rate)
@@ -311,11 +325,17 @@ def _send_all(
                 else:
                     time.sleep(delay / 1e9)
             lateness_ns.append(time.monotonic_ns() - due)
+        if link is not None and link.lost_since is not None:
+            report.unlinked_messages += 1
+            report.unlinked_trial_s += (message.log_time_ns - previous_log) / 1e9
         publishers[message.topic].put(message.payload)
         report.messages += 1
         report.by_topic[message.topic] += 1
         report.trial_span_s = (last_log - first_log) / 1e9
+        previous_log = message.log_time_ns
     report.wall_time_s = (time.monotonic_ns() - start) / 1e9
+    if link is not None:
+        report.unlinked_s = link.unlinked_s()
     report.trial_span_s = 0.0 if first_log is None else (last_log - first_log) / 1e9
     if lateness_ns:
         report.lateness_p50_us = statistics.median(lateness_ns) / 1e3

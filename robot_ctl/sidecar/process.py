@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from robot_ctl import messages
+from robot_ctl.background import polled
 from robot_ctl.control.realtime import keep_process_off_loop_cpu
 from robot_ctl.errors import DataError, ExitCode, RobotCtlError
 from robot_ctl.record.writer import TRIAL_ABORT_METADATA
@@ -252,28 +253,10 @@ def _watched(ingest: Any) -> Iterator[Any]:
 
     watch = StreamWatch(ingest, _tell_user)
     try:
-        with _polled(watch.poll, WATCH_POLL_S, "mocap-watch"):
+        with polled(watch.poll, WATCH_POLL_S, "mocap-watch"):
             yield watch
     finally:
         watch.finish()
-
-
-@contextmanager
-def _polled(poll: Any, period_s: float, name: str) -> Iterator[None]:
-    """Call `poll()` every `period_s` seconds on a thread of its own while the block runs."""
-    done = threading.Event()
-
-    def loop() -> None:
-        while not done.wait(period_s):
-            poll()
-
-    thread = threading.Thread(target=loop, name=name, daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        done.set()
-        thread.join()
 
 
 def _tell_user(text: str) -> None:
@@ -464,7 +447,7 @@ def _link_watched(session: Any, config: Any, recording: bool) -> Iterator[Any]:
                 f"telemetry flows through it again (what was sent meanwhile did not)"
             )
 
-    with _polled(poll, LINK_POLL_S, "zenoh-link-watch"):
+    with polled(poll, LINK_POLL_S, "zenoh-link-watch"):
         yield watch
 
 
