@@ -311,12 +311,14 @@ class ApplyIncomplete(RobotCtlError):
         written: Sequence[SettingDiff],
         pending: Sequence[SettingDiff],
         cause: str = "",
+        cause_fix: str = "",
     ) -> None:
         super().__init__(message, fix)
         self.exit_code = exit_code
         self.written = list(written)
         self.pending = list(pending)
         self.cause = cause
+        self.cause_fix = cause_fix
 
     def after(
         self, earlier: Sequence[SettingDiff], later: Sequence[SettingDiff] = ()
@@ -329,6 +331,7 @@ class ApplyIncomplete(RobotCtlError):
             self.exit_code,
             [*earlier, *self.written, *self.pending, *later],
             [*earlier, *self.written],
+            self.cause_fix,
         )
 
 
@@ -563,16 +566,20 @@ def apply(
             f"interrupted ({interrupt_cause()})", ExitCode.INTERRUPTED, plan, written
         ) from None
     except RobotCtlError as err:
-        raise incomplete(str(err), err.exit_code, plan, written) from err
+        raise incomplete(err.message, err.exit_code, plan, written, err.fix) from err
     return planned.restored + planned.todo
 
 
 def incomplete(
-    cause: str, exit_code: ExitCode, plan: Sequence[SettingDiff], written: Sequence[SettingDiff]
+    cause: str,
+    exit_code: ExitCode,
+    plan: Sequence[SettingDiff],
+    written: Sequence[SettingDiff],
+    cause_fix: str = "",
 ) -> ApplyIncomplete:
     """The ApplyIncomplete of an apply that `cause` stopped after the first len(`written`)
     entries of `plan`: what was written, what not, the write in progress, servos moved to a
-    new baud rate, and how to finish (the same command again)."""
+    new baud rate, and how to finish (`cause_fix`, then the same command again)."""
     pending = list(plan[len(written) :])
     message = (
         f"apply stopped after writing {len(written)} of {len(plan)} settings "
@@ -586,8 +593,8 @@ def incomplete(
         )
     moved = [e for e in written if e.item == "baud_rate"]
     fix = (
-        "fix the cause, then run the same `robotctl firmware apply` again: it re-reads every "
-        "servo and writes only what still differs"
+        f"{cause_fix or 'fix the cause'}, then run the same `robotctl firmware apply` again: it "
+        "re-reads every servo and writes only what still differs"
     )
     if moved:
         new_bps = BAUD_RATES.get(moved[0].wanted, moved[0].wanted)
@@ -602,7 +609,13 @@ def incomplete(
         )
         fix += " (it finds servos at either rate and finishes the baud change)"
     return ApplyIncomplete(
-        f"{message}. Cause: {cause}", fix, exit_code, written, pending, cause=cause
+        f"{message}. Cause: {cause}",
+        fix,
+        exit_code,
+        written,
+        pending,
+        cause=cause,
+        cause_fix=cause_fix,
     )
 
 

@@ -120,6 +120,22 @@ def test_servo_vanishing_mid_apply_is_reported_and_the_rerun_finishes(
     assert main(firmware("verify", u2d2.port_path)) == ExitCode.OK
 
 
+def test_the_u2d2_unplugged_mid_apply_gets_one_fix_that_a_user_can_follow(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """review24b: the port's own fix ('then reopen the bus', the driver's words) came as a
+    second `fix:` line before the apply's."""
+    on_write(u2d2, 10, u2d2.faults.unplug)
+    assert main(firmware("apply", u2d2.port_path)) == ExitCode.BUS
+    err = capsys.readouterr().err
+    assert "apply stopped after writing 9 of 44 settings" in err and "vanished" in err
+    fixes = [line for line in err.splitlines() if line.lstrip().startswith("fix:")]
+    assert fixes == [
+        "  fix: check the U2D2's USB cable (plug it back in), then run the same `robotctl "
+        "firmware apply` again: it re-reads every servo and writes only what still differs"
+    ], err
+
+
 def test_ctrl_c_mid_apply_says_what_was_written(
     u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -250,10 +250,10 @@ def _stopped(
 ) -> provisioning.ApplyIncomplete:
     """The account of an apply that `err` stopped after `written` of `plan` were written."""
     if isinstance(err, KeyboardInterrupt):
-        cause, code = f"interrupted ({interrupt_cause()})", ExitCode.INTERRUPTED
-    else:
-        cause, code = str(err), err.exit_code
-    return provisioning.incomplete(cause, code, plan, written)
+        return provisioning.incomplete(
+            f"interrupted ({interrupt_cause()})", ExitCode.INTERRUPTED, plan, written
+        )
+    return provisioning.incomplete(err.message, err.exit_code, plan, written, err.fix)
 
 
 def diff_command(args: argparse.Namespace) -> int:

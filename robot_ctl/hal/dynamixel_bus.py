@@ -675,7 +675,7 @@ class DynamixelBus(ServoBus):
                 self._gone = PortGone(
                     f"serial port {self.port_name!r} {what} during {operation} "
                     f"(servo {servo_id}): {err}",
-                    fix="check the U2D2's USB cable, then reopen the bus",
+                    fix="check the U2D2's USB cable (plug it back in)",
                     servo_id=servo_id,
                 )
                 self.close()
@@ -774,7 +774,7 @@ def comm_result_error(
     if result in (sdk_def.COMM_TX_FAIL, sdk_def.COMM_PORT_BUSY):
         return PortGone(
             f"{where}: could not send {operation} on {port_name} (dynamixel_sdk result {result})",
-            fix="check the U2D2's USB cable, then reopen the bus",
+            fix="check the U2D2's USB cable (plug it back in)",
             servo_id=servo_id,
         )
     return BusError(
