@@ -381,6 +381,43 @@ class DynamixelBus(ServoBus):
                 f"cannot open serial port {self.port_name!r} at {self.baud} baud: {err}",
                 fix=_open_fix(err),
             ) from err
+        try:
+            self._refuse_an_echoing_adapter()
+        except BaseException:
+            self.close()
+            raise
+
+    def _refuse_an_echoing_adapter(self) -> None:
+        """PortGone when the adapter hands back what is sent through it (an echo, as a
+        USB-serial cable with TX and RX tied does; a U2D2 does not): an instruction's echo reads
+        as its servo's reply, so a scan would list a servo at every id. Sends a broadcast PING,
+        which no servo answers (Protocol 1.0 returns no status to the broadcast id) and which
+        changes nothing, and looks for it in what comes back within a reply's time."""
+        packet = [0xFF, 0xFF, BROADCAST_ID, 2, sdk_def.INST_PING, 0]  # the SDK sets the checksum
+        try:
+            self._port.clearPort()
+            result = self._packets.txPacket(self._port, packet)
+            self._port.setPacketTimeout(len(packet))
+            back = bytearray()
+            while len(back) < 2 * len(packet):
+                data = self._port.readPort(2 * len(packet) - len(back))
+                if not data:
+                    break
+                back += data
+        except _PORT_ERRORS as err:
+            raise PortGone(
+                f"serial port {self.port_name!r} vanished as it was opened: {err}",
+                fix="check the U2D2's USB cable (plug it back in)",
+            ) from err
+        finally:
+            self._port.is_using = False
+        if result == sdk_def.COMM_SUCCESS and bytes(packet) in back:
+            raise PortGone(
+                f"the adapter on {self.port_name!r} sends back every byte written to it (an "
+                "echo): each instruction would read as its servo's reply",
+                fix="use a U2D2, or switch the adapter's echo off (a half-duplex circuit must "
+                "not route the host's TX back to its RX)",
+            )
 
     def _claim_port(self) -> None:
         """Take the port's exclusive lock (flock, as pyserial's `exclusive=True`), so that a
