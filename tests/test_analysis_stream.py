@@ -20,6 +20,7 @@ import pytest
 from robot_ctl.analysis import analyze_trial, load_trial
 from robot_ctl.analysis.decode import _decode_cmd_json, _decode_mocap_json, _decode_state_json
 from robot_ctl.analysis.mcapscan import read_topics
+from robot_ctl.analysis.stream import BATCH_MESSAGES, decode_topics
 from robot_ctl.analysis.trial import Trial
 from robot_ctl.cli import main
 from robot_ctl.errors import ExitCode
@@ -130,8 +131,15 @@ def _assert_json_reference(path: Path, trial: Trial) -> None:
     assert trial.cmd.bad_reason == cmd.bad_reason
     for name in ("t_ns", "ids", "ticks", "bad"):
         assert np.array_equal(getattr(trial.state, name), getattr(state, name)), name
-    for name in ("t_ns", "frame_number", "counts", "ids", "pos", "occluded", "bad"):
+    for name in ("t_ns", "frame_number", "bad"):
         assert np.array_equal(getattr(trial.mocap, name), getattr(mocap, name)), name
+    # The flat markers a Trial scatters into `trial.markers` and does not keep, as decoded in
+    # batches of one message and of the default size.
+    for batch in (1, BATCH_MESSAGES):
+        with open_trial(path) as reader:
+            streamed = decode_topics(reader, batch).mocap
+        for name in ("t_ns", "frame_number", "counts", "ids", "pos", "occluded", "bad"):
+            assert np.array_equal(getattr(streamed, name), getattr(mocap, name)), (batch, name)
 
 
 def test_a_sim_recording_loads_the_same_in_batches_as_at_once(sim_trial: Path) -> None:
