@@ -259,6 +259,40 @@ def yaml_character_message(file: str | Path, text: str, err: yaml.reader.ReaderE
     return f"{file}:{line}: character #x{err.character:04X} is not allowed in YAML"
 
 
+# Plain scalars that YAML 1.1 (PyYAML) reads as another number than the decimal written: a
+# leading 0 is octal (0500 is 320), a colon base 60 (1:30 is 90).
+_LEADING_ZERO = re.compile(r"[-+]?0[0-9_]+")
+_BASE_60 = re.compile(r"[-+]?[0-9][0-9_]*(:[0-5]?[0-9])+(\.[0-9_]*)?")
+_NUMBER_TAGS = ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float")
+
+
+def misread_number(node: yaml.Node) -> tuple[str, str] | None:
+    """(why, fix) when the plain scalar `node` is a number YAML 1.1 reads otherwise than the
+    decimal it looks like (a leading zero: octal; a colon: base 60), else None."""
+    if not isinstance(node, yaml.ScalarNode) or node.style is not None:
+        return None
+    if node.tag not in _NUMBER_TAGS:
+        return None
+    text = str(node.value)
+    if _LEADING_ZERO.fullmatch(text):
+        read = yaml.safe_load(text)
+        decimal = text.replace("_", "").lstrip("+")
+        sign = "-" if decimal.startswith("-") else ""
+        written = sign + (decimal.lstrip("-").lstrip("0") or "0")
+        if read == int(written):  # 007: the same either way
+            return None
+        return (
+            f"YAML reads a number with a leading 0 as octal ({read}, not {written})",
+            f"write {written} (without the leading zero)",
+        )
+    if _BASE_60.fullmatch(text):
+        return (
+            f"YAML reads a number with a colon in base 60 ({yaml.safe_load(text)})",
+            "write the number as a plain decimal (or quote it if it is not a number)",
+        )
+    return None
+
+
 def load_yaml_document(
     path: str | Path, what: str, fix_missing: str, fix_empty: str | None = None
 ) -> Node:
@@ -328,6 +362,13 @@ def _record_lines(
     so nested aliases cannot make the walk exponential.
     """
     lines.setdefault(parts, node.start_mark.line + 1)
+    misread = misread_number(node)
+    if misread is not None:
+        why, fix = misread
+        raise ConfigError(
+            f"{file}:{node.start_mark.line + 1}: {format_key_path(parts)} = {node.value}: {why}",
+            fix,
+        )
     if id(node) in visited:
         return
     visited.add(id(node))

@@ -26,6 +26,8 @@ import yaml
 
 from robot_ctl.config.validate import (
     DAMAGED_FILE_FIX,
+    closest_key,
+    misread_number,
     yaml_character_message,
     yaml_number_hint,
     yaml_syntax_message,
@@ -158,7 +160,7 @@ def load_gait_file(path: Path) -> GaitParams:
             f"gait file {str(path)!r} cannot be read: {err}", fix="give a readable UTF-8 YAML file"
         ) from None
     try:
-        doc = yaml.load(source, Loader=_UniqueKeyLoader)  # a SafeLoader subclass
+        doc, lines = _load_with_lines(path, source)
     except yaml.MarkedYAMLError as err:  # one line with file:line:column, as a robot config's
         raise ConfigError(
             yaml_syntax_message(path, err),
@@ -183,21 +185,28 @@ def load_gait_file(path: Path) -> GaitParams:
         )
     for key in doc:
         if key not in YAML_KEYS:
-            raise ConfigError(f"{path}: unknown key {key!r}", fix=_keys_fix())
+            guess = closest_key(str(key), YAML_KEYS)
+            hint = f"did you mean `{guess}`? " if guess else ""
+            raise ConfigError(
+                f"{_at(path, lines, key)}: unknown key {key!r}", fix=hint + _keys_fix()
+            )
     name = doc.get("name", path.stem)
     if not isinstance(name, str) or not name.strip():
         raise ConfigError(
-            f"{path}: key 'name': {name!r} is not a non-empty string", fix=_keys_fix()
+            f"{_at(path, lines, 'name')}: key 'name': {name!r} is not a non-empty string",
+            fix=_keys_fix(),
         )
-    body_deg = _number(path, doc, "body_deg", 0.0, low=0.0, high=MAX_AMPLITUDE_DEG)
-    leg_deg = _number(path, doc, "leg_deg", 0.0, low=0.0, high=MAX_AMPLITUDE_DEG)
-    xi = _number(path, doc, "xi", 1.0, low=0.0, low_open=True)
-    duty = _number(path, doc, "duty", 0.5, low=0.0, high=1.0, low_open=True, high_open=True)
-    phase_lag_deg = _number(path, doc, "phase_lag_deg", None, low=-1e6, high=1e6)
+    where = {key: _at(path, lines, key) for key in doc}
+    body_deg = _number(where, doc, "body_deg", 0.0, low=0.0, high=MAX_AMPLITUDE_DEG)
+    leg_deg = _number(where, doc, "leg_deg", 0.0, low=0.0, high=MAX_AMPLITUDE_DEG)
+    xi = _number(where, doc, "xi", 1.0, low=0.0, low_open=True)
+    duty = _number(where, doc, "duty", 0.5, low=0.0, high=1.0, low_open=True, high_open=True)
+    phase_lag_deg = _number(where, doc, "phase_lag_deg", None, low=-1e6, high=1e6)
     direction = doc.get("direction", RETROGRADE)
     if direction not in DIRECTIONS:
         raise ConfigError(
-            f"{path}: key 'direction': {direction!r} is not a known direction",
+            f"{_at(path, lines, 'direction')}: key 'direction': {direction!r} is not a known "
+            "direction",
             fix=f"use one of: {', '.join(DIRECTIONS)}",
         )
     try:
@@ -212,6 +221,37 @@ def load_gait_file(path: Path) -> GaitParams:
         )
     except ValueError as err:  # every field is checked above; kept as a guard
         raise ConfigError(f"{path}: {err}", fix=_keys_fix()) from None
+
+
+def _load_with_lines(path: Path, source: str) -> tuple[object, dict[str, int]]:
+    """The gait file's document and the line of each top-level key. ConfigError for a number
+    YAML would read otherwise than written (`0500`: octal); YAML errors propagate."""
+    loader = _UniqueKeyLoader(source)
+    try:
+        root = loader.get_single_node()
+        if root is None:
+            return None, {}
+        lines: dict[str, int] = {}
+        if isinstance(root, yaml.MappingNode):
+            for key_node, value_node in root.value:
+                lines.setdefault(str(key_node.value), key_node.start_mark.line + 1)
+                misread = misread_number(value_node)
+                if misread is not None:
+                    why, fix = misread
+                    raise ConfigError(
+                        f"{path}:{value_node.start_mark.line + 1}: key "
+                        f"{str(key_node.value)!r}: {value_node.value}: {why}",
+                        fix,
+                    )
+        return loader.construct_document(root), lines
+    finally:
+        loader.dispose()
+
+
+def _at(path: Path, lines: dict[str, int], key: object) -> str:
+    """`FILE:LINE` of top-level `key` (`FILE` when its line is not known)."""
+    line = lines.get(str(key))
+    return f"{path}:{line}" if line else str(path)
 
 
 def _looks_like_path(text: str) -> bool:
@@ -234,7 +274,7 @@ def _parse_name(text: str) -> tuple[str, float, float] | None:
 
 @overload
 def _number(
-    path: Path,
+    where: dict[str, str],
     doc: dict[str, object],
     key: str,
     default: float,
@@ -248,7 +288,7 @@ def _number(
 
 @overload
 def _number(
-    path: Path,
+    where: dict[str, str],
     doc: dict[str, object],
     key: str,
     default: None,
@@ -261,7 +301,7 @@ def _number(
 
 
 def _number(
-    path: Path,
+    where: dict[str, str],
     doc: dict[str, object],
     key: str,
     default: float | None,
@@ -271,7 +311,8 @@ def _number(
     low_open: bool = False,
     high_open: bool = False,
 ) -> float | None:
-    """doc[key] as a finite float within [low, high] (open ends as flagged), or `default`."""
+    """doc[key] as a finite float within [low, high] (open ends as flagged), or `default`;
+    `where`: each key's `file:line` for the messages."""
     if key not in doc:
         return default
     value = doc[key]
@@ -285,12 +326,14 @@ def _number(
         hint = yaml_number_hint(value, low, high) if isinstance(value, str) else None
         shown += hint or ""  # YAML 1.1 reads 1e1 as text
         raise ConfigError(
-            f"{path}: key {key!r}: {shown} is not a finite number", fix=_range_fix(key)
+            f"{where[key]}: key {key!r}: {shown} is not a finite number", fix=_range_fix(key)
         )
     too_low = low is not None and (value <= low if low_open else value < low)
     too_high = high is not None and (value >= high if high_open else value > high)
     if too_low or too_high:
-        raise ConfigError(f"{path}: key {key!r}: {value!r} is out of range", fix=_range_fix(key))
+        raise ConfigError(
+            f"{where[key]}: key {key!r}: {value!r} is out of range", fix=_range_fix(key)
+        )
     return float(value)
 
 
