@@ -176,3 +176,19 @@ def test_a_robot_using_the_factory_id_is_warned_about(
     assert "module 3 lift uses servo id 1, the id every new AX-12A ships with" in err, err
     assert main(["config", "check", str(default_robot_path(6))]) == ExitCode.OK
     assert "warning" not in capsys.readouterr().err
+
+
+def test_config_check_gait_checks_speeds_at_runs_default_frequency(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """review24d: without --freq it called 'safe' a gait that `run` (default --freq 0.5)
+    refuses for the joint speed limit."""
+    gait = tmp_path / "long_stance.yaml"
+    gait.write_text("leg_deg: 20\nduty: 0.999\n", encoding="utf-8")
+    robot = str(default_robot_path(6))
+    assert main(["run", "--sim", "--robot", robot, "--gait", str(gait), "--no-telemetry"]) == 4
+    capsys.readouterr()
+    assert main(["config", "check", robot, "--gait", str(gait)]) == 4
+    err = capsys.readouterr().err
+    assert "at 0.5 Hz on robot centipede-n6" in err and "above the max joint speed" in err
+

@@ -19,7 +19,7 @@ from robot_ctl.config import default_robot_path, load_firmware, load_robot
 from robot_ctl.config.firmware import FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.errors import ExitCode, UsageError
-from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, GaitParams, parse_gait
+from robot_ctl.gait import DEFAULT_FREQ_HZ, MAX_FREQ_HZ, MIN_FREQ_HZ, GaitParams, parse_gait
 from robot_ctl.model.friction import require_mu
 
 FACTORY_ID = 1  # the id of every new AX-12A
@@ -46,7 +46,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--gait", metavar="NAME", help="also check this gait on each robot (e.g. body60)"
     )
     check.add_argument(
-        "--freq", type=float, metavar="HZ", help="with --gait: gait frequency to check speeds at"
+        "--freq",
+        type=float,
+        metavar="HZ",
+        help=f"with --gait: gait frequency to check speeds at (default {DEFAULT_FREQ_HZ:g})",
     )
     check.add_argument(
         "--mu",
@@ -97,7 +100,7 @@ def check_command(args: argparse.Namespace) -> int:
             continue
         robot = load_robot(path)
         gait_text, gait_warnings = (
-            _gait_summary(robot, gait, args.gait, args.freq, args.mu)
+            _gait_summary(robot, gait, args.gait, args.freq or DEFAULT_FREQ_HZ, args.mu)
             if gait is not None
             else (None, [])
         )
@@ -131,19 +134,19 @@ def _gait_summary(
     robot: RobotConfig,
     params: GaitParams,
     gait_arg: str,
-    freq_hz: float | None,
+    freq_hz: float,
     mu: float | None,
 ) -> tuple[str, list[str]]:
-    """The gait's safety summary on `robot`, and `run`'s warnings: joint speed at `freq_hz`
-    (cycles/s) and servo torque on a floor of friction `mu`, each when given (`gait_arg`: the
-    --gait value, named in the torque warning's command)."""
+    """The gait's safety summary on `robot` with the joint speeds at `freq_hz` (cycles/s), and
+    `run`'s warnings: joint speed, and servo torque on a floor of friction `mu` when given
+    (`gait_arg`: the --gait value, named in the torque warning's command)."""
     from robot_ctl.control.safety import check_gait, servo_load_warning, servo_speed_warning
     from robot_ctl.gait import GaitGenerator
 
     generator = GaitGenerator(params, robot.n_modules)
     report = check_gait(robot, generator, freq_hz=freq_hz)
     warnings = [
-        servo_speed_warning(report, freq_hz) if freq_hz is not None else None,
+        servo_speed_warning(report, freq_hz),
         servo_load_warning(robot, params, mu, gait_arg=gait_arg) if mu is not None else None,
     ]
     return report.summary(), [w for w in warnings if w]

@@ -27,7 +27,7 @@ from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, rese
 from robot_ctl.control.safety import servo_load_warning, servo_speed_warning, three_digits
 from robot_ctl.control.trial import READBACK_MARGIN_NS, TrialPlan, TrialResult, TrialRunner, prepare
 from robot_ctl.errors import ConfigError, ExitCode, Interrupted, UsageError
-from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
+from robot_ctl.gait import DEFAULT_FREQ_HZ, MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
 from robot_ctl.hal.bus import ServoBus
 from robot_ctl.interrupts import interrupt_cause
 from robot_ctl.mocap.ingest import parse_mocap_target
@@ -57,7 +57,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--hz", type=float, default=200.0, help="set points per second (1-1000, default 200)"
     )
     p.add_argument(
-        "--freq", type=float, default=0.5, help="gait cycles per second (0.001-5, default 0.5)"
+        "--freq",
+        type=float,
+        default=DEFAULT_FREQ_HZ,
+        help=f"gait cycles per second (0.001-5, default {DEFAULT_FREQ_HZ:g})",
     )
     p.add_argument("--robot", help="robot config YAML (default: the shipped robot_n6.yaml)")
     p.add_argument("--modules", type=int, help="use the shipped robot_n<N>.yaml (4..8)")

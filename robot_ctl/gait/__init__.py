@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from robot_ctl.gait.generator import GaitGenerator, GaitSamples, JointTargets
 from robot_ctl.gait.names import (
+    DEFAULT_FREQ_HZ,
     GRAMMAR,
     MAX_AMPLITUDE_DEG,
     MAX_FREQ_HZ,
@@ -28,6 +29,7 @@ from robot_ctl.gait.params import (
 )
 
 __all__ = [
+    "DEFAULT_FREQ_HZ",
     "DIRECT",
     "DIRECTIONS",
     "GRAMMAR",

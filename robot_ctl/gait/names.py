@@ -38,6 +38,7 @@ from robot_ctl.gait.params import DIRECTIONS, RETROGRADE, GaitParams
 MAX_AMPLITUDE_DEG = 90.0
 MIN_FREQ_HZ = 0.001  # gait cycles/s a trial may run at: one cycle in under 17 minutes ...
 MAX_FREQ_HZ = 5.0  # ... up to five a second
+DEFAULT_FREQ_HZ = 0.5  # `run --freq` unless given
 YAML_SUFFIXES = (".yaml", ".yml")
 YAML_KEYS = ("name", "body_deg", "leg_deg", "xi", "duty", "direction", "phase_lag_deg")
 
