@@ -163,6 +163,10 @@ BAD_ROBOTS: list[tuple[str, Callable[[dict[str, Any]], None], list[str], str]] =
     ("missing geometry key", _delete(("geometry", "mass_kg")),
      ["geometry", "missing key `mass_kg`"], "mass_kg"),
     ("negative mass", _set(("geometry", "mass_kg"), -1.0), ["geometry.mass_kg = -1.0"], "kg"),
+    # review24d: 20 deg written in radians passed, and the lift servo turned by 2 ticks.
+    ("lift angle in radians", _set(("lift_angle_deg",), 0.35),
+     ["lift_angle_deg = 0.35", "no foot leaves the floor", "looks like radians, 20.1 deg"],
+     "in degrees"),
     ("lift angle beyond lift limits", _set(("lift_angle_deg",), 40),
      ["modules[0].lift", "lift_angle_deg 40", "393..631"], "lower lift_angle_deg"),
     ("name not a zenoh key", _set(("name",), "lab/robot"), ["name = 'lab/robot'", "zenoh"],

@@ -44,6 +44,8 @@ MAX_ROBOT_MASS_KG = 50.0
 _GEOMETRY_REQUIRED = ("module_length_m", "leg_length_m", "mass_kg", "body_width_m")
 _GEOMETRY_OPTIONAL = ("leg_width_m", "leg_mount_x_m")
 _SAFETY_KEYS = ("collision_clearance_m", "max_joint_speed_deg_s")
+MIN_LIFT_DEG = 3.0  # lift_angle_deg: 10 ticks of the lift servo, a foot a few mm up
+MAX_LIFT_DEG = 60.0
 _TOP_REQUIRED = ("name", "n_modules", "lift_angle_deg", "geometry", "modules")
 _TOP_OPTIONAL = ("safety", "description")
 
@@ -260,9 +262,20 @@ def load_robot(path: str | Path) -> RobotConfig:
     n_modules = n_node.int_in(
         MIN_MODULES, MAX_MODULES, f"robots have {MIN_MODULES}..{MAX_MODULES} modules"
     )
-    lift_deg = top.child("lift_angle_deg").number_in(
-        0.0, 60.0, "the lift tilt is a few tens of degrees, e.g. `lift_angle_deg: 20`", lo_open=True
-    )
+    lift_node = top.child("lift_angle_deg")
+    lift_fix = "the lift tilt is a few tens of degrees, e.g. `lift_angle_deg: 20`"
+    lift_deg = lift_node.number_in(0.0, MAX_LIFT_DEG, lift_fix, lo_open=True)
+    if lift_deg < MIN_LIFT_DEG:
+        radians = (
+            f" ({lift_deg:g} looks like radians, {math.degrees(lift_deg):.3g} deg)"
+            if lift_deg <= math.pi / 2
+            else ""
+        )
+        raise lift_node.error(
+            f"under {MIN_LIFT_DEG:g} deg the lift servo turns by a few ticks and no foot leaves "
+            f"the floor{radians}",
+            f"write the tilt in degrees: {lift_fix}",
+        )
     geometry = _load_geometry(top.child("geometry"))
     safety = _load_safety(top.child("safety")) if top.has("safety") else SafetyConfig()
     modules = _load_modules(top.child("modules"), n_modules, n_node)
