@@ -30,3 +30,27 @@ def test_gait_file_value_errors_name_the_line(
     err = capsys.readouterr().err
     assert rc == 3
     assert f"{gait}:{line}" in err, err
+
+
+@pytest.mark.parametrize(
+    ("file_name", "text", "where"),
+    [
+        ("mine.yaml", "name: body60\nbody_deg: 30\n", ":1: its `name:` 'body60'"),
+        ("body60.yaml", "body_deg: 60\nduty: 0.6\n", ": its file name 'body60'"),
+    ],
+)
+def test_a_gait_file_may_not_take_a_built_in_name_with_other_parameters(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], file_name: str, text: str, where: str
+) -> None:
+    """review24d: `name: body60` with body_deg 30 ran as 'body60' (trial file …_body60_n6)."""
+    gait = tmp_path / file_name
+    gait.write_text(text, encoding="utf-8")
+    assert main(["gait", "show", str(gait), "--modules", "6", "--samples", "2"]) == 3
+    err = capsys.readouterr().err
+    assert f"{gait}{where} is a built-in gait's" in err, err
+
+
+def test_a_gait_file_may_repeat_a_built_in_gait_under_its_name(tmp_path: Path) -> None:
+    gait = tmp_path / "body60.yaml"
+    gait.write_text("name: body60\nbody_deg: 60\n", encoding="utf-8")
+    assert main(["gait", "show", str(gait), "--modules", "6", "--samples", "2"]) == 0

@@ -13,6 +13,7 @@ direction (retrograde | direct), phase_lag_deg (default: the paper's lag for the
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import sys
@@ -211,7 +212,7 @@ def load_gait_file(path: Path) -> GaitParams:
             fix=f"use one of: {', '.join(DIRECTIONS)}",
         )
     try:
-        return gait_from_degrees(
+        params = gait_from_degrees(
             name.strip(),
             body_deg,
             leg_deg,
@@ -222,6 +223,29 @@ def load_gait_file(path: Path) -> GaitParams:
         )
     except ValueError as err:  # every field is checked above; kept as a guard
         raise ConfigError(f"{path}: {err}", fix=_keys_fix()) from None
+    _refuse_a_preset_name(path, lines, params)
+    return params
+
+
+def _refuse_a_preset_name(path: Path, lines: dict[str, int], params: GaitParams) -> None:
+    """ConfigError when a gait file's gait is named as a built-in one (`body60`, from `name:`
+    or the file name) with other parameters: its trial files and listings would pass for it."""
+    if _parse_name(params.name.lower()) is None:
+        return
+    try:
+        preset = parse_gait(params.name)
+    except UsageError:  # beyond the grammar's amplitudes: no built-in gait of that name
+        return
+    if dataclasses.replace(preset, name=params.name) == params:
+        return
+    given = "its `name:`" if "name" in lines else "its file name"
+    raise ConfigError(
+        f"{_at(path, lines, 'name')}: {given} {params.name!r} is a built-in gait's (body "
+        f"{format_degrees(math.degrees(preset.body_amp))} deg, leg "
+        f"{format_degrees(math.degrees(preset.leg_amp))} deg, xi 1, duty 0.5, the paper's "
+        "lag), but this file sets other parameters: its trials would be named as that gait's",
+        "give the gait its own name (`name: long_stance`), or use the built-in name without a file",
+    )
 
 
 def _load_with_lines(path: Path, source: str) -> tuple[object, dict[str, int]]:
