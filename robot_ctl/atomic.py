@@ -4,12 +4,19 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import stat
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
+from robot_ctl.interrupts import stop_signals
 
-def write_replacing(path: Path, write: Callable[[Path], object]) -> None:
+Write = Callable[[Path], object]
+"""Writes one output to the path it is given."""
+
+
+def write_replacing(path: Path, write: Write) -> None:
     """Run `write(tmp)` on a hidden sibling of `path` with the same suffix (so writers that go
     by the suffix, as matplotlib's savefig, pick the format), then move it onto `path`.
 
@@ -19,22 +26,68 @@ def write_replacing(path: Path, write: Callable[[Path], object]) -> None:
     mode, and where no sibling can be made (a directory that is not writable, the file itself
     is) the file is written in place as before.
     """
-    target = Path(os.path.realpath(path))
+    write_all_replacing([(path, write)])
+
+
+def write_all_replacing(writes: Sequence[tuple[Path, Write]]) -> None:
+    """Write each (path, write) of `writes` as `write_replacing` writes one, but move them onto
+    their paths only once all are written, one after another with the stop signals held off:
+    an error or a Ctrl-C leaves every path as it was, so outputs that belong together (a
+    sweep's CSV, figures and summary) are never left mixed with an earlier run's."""
+    staged: list[tuple[Path, Path]] = []  # (written sibling, target)
+    try:
+        for path, write in writes:
+            target = Path(os.path.realpath(path))
+            tmp = _sibling(target)
+            if tmp is None:
+                write(target)
+                continue
+            staged.append((tmp, target))
+            write(tmp)
+            with contextlib.suppress(FileNotFoundError):
+                os.chmod(tmp, stat.S_IMODE(target.stat().st_mode))
+        with _stop_signals_held():
+            while staged:
+                tmp, target = staged[0]
+                os.replace(tmp, target)
+                staged.pop(0)
+    except BaseException:
+        for tmp, _target in staged:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+        raise
+
+
+def _sibling(target: Path) -> Path | None:
+    """A hidden sibling of `target` to write into (created empty), or None where none can be
+    made; one an earlier crash left is reused."""
     tmp = target.with_name(f".{target.stem}.partial{target.suffix}")
     try:
         with open(tmp, "xb"):
             pass
     except FileExistsError:
-        pass  # a partial one an earlier crash left: written over below
+        pass  # a partial one an earlier crash left: written over
     except OSError:
-        write(target)
+        return None
+    return tmp
+
+
+@contextlib.contextmanager
+def _stop_signals_held() -> Iterator[None]:
+    """Hold off Ctrl-C, SIGTERM and SIGHUP while the block runs (off the main thread, where no
+    handler can be set, nothing is held); one that came is acted on at its end."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
         return
+    came: list[int] = []
+    previous = {
+        sig: signal.signal(sig, lambda signum, _frame: came.append(signum))
+        for sig in stop_signals()
+    }
     try:
-        write(tmp)
-        with contextlib.suppress(FileNotFoundError):
-            os.chmod(tmp, stat.S_IMODE(target.stat().st_mode))
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if came:
+            signal.raise_signal(came[0])  # its own handler acts on it now

@@ -990,7 +990,7 @@ def _stop_on_signals() -> dict[signal.Signals, Any]:
     """Make Ctrl-C, SIGTERM and SIGHUP (unless ignored, as under nohup) end the serving loop
     with its summary, also SIGINT in a script's background job, which starts with SIGINT
     ignored. Returns the handlers they had, for `_restore_signals`."""
-    from robot_ctl.cli.signals import stop_signals
+    from robot_ctl.interrupts import stop_signals
 
     def stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt

@@ -38,7 +38,6 @@ from typing import Any
 
 import numpy as np
 
-from robot_ctl.cli.signals import stop_signals
 from robot_ctl.config.robot import RobotConfig, id_ranges
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.realtime import (
@@ -48,6 +47,7 @@ from robot_ctl.control.realtime import (
 )
 from robot_ctl.errors import DataError
 from robot_ctl.gait import GaitParams
+from robot_ctl.interrupts import stop_signals
 from sim_backend.markers import MarkerConfig, MarkerSynth
 from sim_backend.servo_model import AX12AServo
 from sim_backend.world import (

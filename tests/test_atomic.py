@@ -9,7 +9,7 @@ import pytest
 from matplotlib.text import Text
 
 from robot_ctl.analysis.plots import save_figure  # sets the Agg backend
-from robot_ctl.atomic import write_replacing
+from robot_ctl.atomic import write_all_replacing, write_replacing
 
 
 def test_an_interrupted_write_keeps_the_old_file_and_leaves_no_partial(tmp_path: Path) -> None:
@@ -65,3 +65,23 @@ def test_a_link_is_written_through_and_a_file_keeps_its_mode(tmp_path: Path) -> 
     assert link.is_symlink() and (shared / "r.json").read_text(encoding="utf-8") == "new\n"
     assert (shared / "r.json").stat().st_mode & 0o777 == 0o640
     assert sorted(p.name for p in shared.iterdir()) == ["r.json"]
+
+
+def test_a_set_of_files_is_replaced_together_or_not_at_all(tmp_path: Path) -> None:
+    """review24e: a Ctrl-C while the third of a sweep's files was written left the first two
+    replaced beside the earlier run's others."""
+    paths = [tmp_path / name for name in ("a.csv", "b.png", "c.json")]
+    for path in paths:
+        path.write_text("earlier")
+
+    def interrupted(tmp: Path) -> None:
+        tmp.write_text("half")
+        raise KeyboardInterrupt
+
+    writes = [(p, lambda tmp: tmp.write_text("new")) for p in paths[:2]]
+    with pytest.raises(KeyboardInterrupt):
+        write_all_replacing([*writes, (paths[2], interrupted)])
+    assert [p.read_text() for p in paths] == ["earlier"] * 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "b.png", "c.json"]
+    write_all_replacing([(p, lambda tmp: tmp.write_text("new")) for p in paths])
+    assert [p.read_text() for p in paths] == ["new"] * 3

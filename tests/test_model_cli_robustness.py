@@ -83,8 +83,23 @@ def test_sweep_write_failure_after_the_run_names_the_file_and_leaves_no_half_fil
     code, _out, err = sweep(tmp_path, capsys, "0:90:45", "0:30:30")
     assert code == ExitCode.USAGE
     assert f"cannot write {out_dir / 'optimum.json'}" in err and "fix:" in err, err
-    assert not (out_dir / "optimum.json").exists()
-    assert (out_dir / "sweep.csv").exists()  # the files before it were written whole
+    # the files are put in place together or not at all (review24e): none is, none half
+    assert sorted(p.name for p in out_dir.iterdir()) == [".optimum.partial.json"]
+
+
+def test_a_sweep_that_fails_at_its_last_file_leaves_the_earlier_sweep_whole(tmp_path, capsys):
+    """review24e: a Ctrl-C (or a failure) after sweep.csv was replaced left the new CSV beside
+    the earlier sweep's figures and optimum.json."""
+    out_dir = tmp_path / "out"
+    assert sweep(tmp_path, capsys, "0:90:45", "0:30:30")[0] == 0
+    before = {name: (out_dir / name).read_bytes() for name in SWEEP_FILES}
+    (out_dir / ".optimum.partial.json").mkdir()
+    code, _out, err = sweep(tmp_path, capsys, "0:90:30", "0:30:15")
+    assert code == ExitCode.USAGE, err
+    assert {name: (out_dir / name).read_bytes() for name in SWEEP_FILES} == before
+    assert sorted(p.name for p in out_dir.iterdir() if p.name.startswith(".")) == [
+        ".optimum.partial.json"
+    ]
 
 
 def test_sweep_out_below_a_file_is_a_usage_error(tmp_path, capsys):

@@ -100,7 +100,7 @@ def _signals_as_ctrl_c() -> dict[signal.Signals, _Handler]:
         note_stop_signal(signal.Signals(signum).name)
         raise KeyboardInterrupt
 
-    from robot_ctl.cli.signals import stop_signals
+    from robot_ctl.interrupts import stop_signals
 
     wanted = [sig for sig in stop_signals() if sig is not signal.SIGINT]  # Python's own already
     previous: dict[signal.Signals, _Handler] = {

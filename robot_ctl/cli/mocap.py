@@ -15,9 +15,8 @@ from pathlib import Path
 from types import FrameType
 
 from robot_ctl import __version__
-from robot_ctl.cli.signals import stop_signals
 from robot_ctl.errors import DataError, ExitCode, UsageError
-from robot_ctl.interrupts import note_stop_signal
+from robot_ctl.interrupts import note_stop_signal, stop_signals
 from robot_ctl.mocap.client import MocapError
 from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
 from robot_ctl.mocap.watch import NO_FRAMES_WARNING_S, StreamWatch

@@ -15,13 +15,13 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 from typing import TextIO
 
 import numpy as np
 
-from robot_ctl.atomic import write_replacing
+from robot_ctl.atomic import Write, write_all_replacing
 from robot_ctl.cli.outdir import make_output_dir
 from robot_ctl.config.robot import MAX_LENGTH_M
 from robot_ctl.errors import UsageError
@@ -603,9 +603,6 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.finish()  # the next line (a result or the Ctrl-C message) starts on its own
     elapsed = time.perf_counter() - start
-    _write_output(files["csv"], lambda path: write_csv(result, path))
-    _write_output(files["heatmap"], lambda path: plots.save(plots.heatmap_figure(result), path))
-    _write_output(files["optimum"], lambda path: plots.save(plots.optimum_figure(result), path))
     best = [result.optimum(i) for i in range(len(ns))]
     optima = [opt.to_dict() for opt in best]
     feasible: list[dict[str, object] | None] = []
@@ -626,7 +623,14 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         "optimum_legs_not_crossing": feasible,
     }
     text = json.dumps(_json_safe(summary), indent=2) + "\n"
-    _write_output(files["summary"], lambda path: path.write_text(text))
+    _write_outputs(
+        [
+            (files["csv"], lambda path: write_csv(result, path)),
+            (files["heatmap"], lambda path: plots.save(plots.heatmap_figure(result), path)),
+            (files["optimum"], lambda path: plots.save(plots.optimum_figure(result), path)),
+            (files["summary"], lambda path: path.write_text(text)),
+        ]
+    )
     csv_path, heat, optimum = files["csv"], files["heatmap"], files["optimum"]
     if args.json:
         print(json.dumps(_json_safe(summary), indent=2))
@@ -669,13 +673,19 @@ def _prepare_out_dir(out_dir: Path, targets: Iterable[Path]) -> list[Path]:
     return made
 
 
-def _write_output(path: Path, write: Callable[[Path], object]) -> None:
-    """Run `write(tmp)` on a temporary sibling of `path`, then move it onto `path`, so a failed
-    write (disk full, permission, a directory in the way) leaves no half file; OSError becomes a
-    UsageError naming the file."""
+def _write_outputs(writes: list[tuple[Path, Write]]) -> None:
+    """Write the sweep's files (path, write(tmp)) each to a temporary sibling, then move them
+    all onto their paths, so a failed write (disk full, permission, a directory in the way) or
+    a Ctrl-C leaves no half file and no mix with an earlier sweep; OSError becomes a UsageError
+    naming the file."""
     try:
-        write_replacing(path, write)
+        write_all_replacing(writes)
     except OSError as err:
+        failed = Path(err.filename) if err.filename else writes[0][0]
+        path = next(  # the output whose hidden sibling it was, else the file itself
+            (p for p, _ in writes if failed.name in (p.name, f".{p.stem}.partial{p.suffix}")),
+            failed,
+        )
         raise UsageError(
             f"--out: cannot write {path}: {err.strerror or err}",
             f"free disk space or fix the permissions of {path.parent}, remove anything in the "

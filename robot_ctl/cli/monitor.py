@@ -16,8 +16,8 @@ from typing import TextIO
 import zenoh
 
 from robot_ctl.cli.argtypes import positive_float, positive_int
-from robot_ctl.cli.signals import stop_signals
 from robot_ctl.errors import DataError, UsageError
+from robot_ctl.interrupts import stop_signals
 from robot_ctl.telemetry import keys
 from robot_ctl.telemetry import session as zsession
 from robot_ctl.telemetry.link import LinkWatch

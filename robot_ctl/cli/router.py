@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 import zenoh
 
-from robot_ctl.cli.signals import stop_signals
+from robot_ctl.interrupts import stop_signals
 from robot_ctl.telemetry import session as zsession
 from robot_ctl.telemetry.link import UNREACHED_AFTER_S, LinkWatch
 

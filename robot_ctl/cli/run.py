@@ -19,7 +19,6 @@ from typing import Any, TextIO
 
 from robot_ctl import __version__, messages
 from robot_ctl.cli.outdir import make_output_dir
-from robot_ctl.cli.signals import stop_signals
 from robot_ctl.cli.sim import SimRun, add_world_flags
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
@@ -29,7 +28,7 @@ from robot_ctl.control.trial import READBACK_MARGIN_NS, TrialPlan, TrialResult, 
 from robot_ctl.errors import ConfigError, ExitCode, Interrupted, UsageError
 from robot_ctl.gait import DEFAULT_FREQ_HZ, MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
 from robot_ctl.hal.bus import ServoBus
-from robot_ctl.interrupts import interrupt_cause
+from robot_ctl.interrupts import interrupt_cause, stop_signals
 from robot_ctl.mocap.ingest import parse_mocap_target
 from robot_ctl.model.friction import require_mu
 from robot_ctl.sidecar import RecordSpec, SidecarLink, SidecarSpec, TelemetrySpec

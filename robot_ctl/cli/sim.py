@@ -23,10 +23,10 @@ from types import FrameType
 from typing import Any
 
 from robot_ctl.cli.servo_ids import parse_id_ranges
-from robot_ctl.cli.signals import stop_signals
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import MAX_FREQ_HZ, MIN_FREQ_HZ
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM
+from robot_ctl.interrupts import stop_signals
 from robot_ctl.model.friction import MAX_MU, MIN_MU, require_mu
 
 DEFAULT_IDS = "1-18"
