@@ -31,30 +31,61 @@ def write_replacing(path: Path, write: Write) -> None:
 
 def write_all_replacing(writes: Sequence[tuple[Path, Write]]) -> None:
     """Write each (path, write) of `writes` as `write_replacing` writes one, but move them onto
-    their paths only once all are written, one after another with the stop signals held off:
-    an error or a Ctrl-C leaves every path as it was, so outputs that belong together (a
-    sweep's CSV, figures and summary) are never left mixed with an earlier run's."""
-    staged: list[tuple[Path, Path]] = []  # (written sibling, target)
-    try:
+    their paths only once all are written (`replaced_together`)."""
+    with replaced_together() as outputs:
         for path, write in writes:
-            target = Path(os.path.realpath(path))
-            tmp = _sibling(target)
-            if tmp is None:
-                write(target)
-                continue
-            staged.append((tmp, target))
-            write(tmp)
-            with contextlib.suppress(FileNotFoundError):
-                os.chmod(tmp, stat.S_IMODE(target.stat().st_mode))
+            outputs.write(path, write)
+
+
+class Outputs:
+    """Files written to hidden siblings now and moved onto their paths together later
+    (`replaced_together`)."""
+
+    def __init__(self) -> None:
+        self._staged: list[tuple[Path, Path]] = []  # (written sibling, target)
+
+    def write(self, path: Path, write: Write) -> Path:
+        """Run `write(tmp)` on a hidden sibling of `path` with the same suffix (so writers that
+        go by the suffix, as matplotlib's savefig, pick the format); returns `path`. Where no
+        sibling can be made, `path` itself is written now."""
+        target = Path(os.path.realpath(path))
+        tmp = _sibling(target)
+        if tmp is None:
+            write(target)
+            return path
+        self._staged.append((tmp, target))
+        write(tmp)
+        with contextlib.suppress(FileNotFoundError):
+            os.chmod(tmp, stat.S_IMODE(target.stat().st_mode))
+        return path
+
+    def _move_all(self) -> None:
         with _stop_signals_held():
-            while staged:
-                tmp, target = staged[0]
+            while self._staged:
+                tmp, target = self._staged[0]
                 os.replace(tmp, target)
-                staged.pop(0)
-    except BaseException:
-        for tmp, _target in staged:
+                self._staged.pop(0)
+
+    def _discard(self) -> None:
+        for tmp, _target in self._staged:
             with contextlib.suppress(OSError):
                 tmp.unlink()
+        self._staged.clear()
+
+
+@contextlib.contextmanager
+def replaced_together() -> Iterator[Outputs]:
+    """The `Outputs` to write a set of files into; once the block ends they are moved onto
+    their paths one after another with the stop signals held off. An error or a Ctrl-C in the
+    block (or a failed move) removes what was written and leaves every path as it was, so
+    outputs that belong together (a sweep's CSV, figures and summary; a trial's figures and
+    report) are never left mixed with an earlier run's."""
+    outputs = Outputs()
+    try:
+        yield outputs
+        outputs._move_all()
+    except BaseException:
+        outputs._discard()
         raise
 
 

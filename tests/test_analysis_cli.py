@@ -211,3 +211,23 @@ def test_the_table_says_which_trial_files_recover_rebuilt(tmp_path: Path, capsys
     assert any(line.startswith("copied * ") for line in text.splitlines()), text
     assert any(line.startswith("recorded ") for line in text.splitlines()), text
     assert "* file rebuilt by robotctl recover: copied (recovered), cut (recovered, cut)" in text
+
+
+def test_a_failed_report_write_leaves_the_earlier_figures_and_report_whole(
+    trials, tmp_path: Path, capsys
+) -> None:
+    """review24e (as for model sweep): the figures and the report replace an earlier analysis's
+    together; a Ctrl-C or a failed write between them left new figures beside an old report."""
+    trial = trials / "a_body60.mcap"
+    out = tmp_path / "out"
+    assert main(["analyze", str(trial), "--out", str(out)]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert len(before) == 5  # motion and slip, PNG and SVG, and the report
+    (out / ".a_body60.analysis.partial.json").mkdir()  # the report's sibling cannot be written
+    capsys.readouterr()
+    assert main(["analyze", str(trial), "--out", str(out), "--foot", "3R"]) == ExitCode.USAGE
+    assert "cannot write the report" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == [
+        ".a_body60.analysis.partial.json"
+    ]

@@ -21,6 +21,7 @@ Every figure is titled with the gait, n and the trial name. `save_figure` writes
 
 from __future__ import annotations
 
+import contextlib
 import math
 from pathlib import Path
 
@@ -35,7 +36,7 @@ from matplotlib.figure import Figure
 
 from robot_ctl.analysis.analyze import TrialAnalysis
 from robot_ctl.analysis.stance import SIDES
-from robot_ctl.atomic import write_replacing
+from robot_ctl.atomic import Outputs, replaced_together
 
 DPI = 110
 SNAPSHOTS_PER_CYCLE = 8
@@ -378,22 +379,32 @@ def _slip_profiles(fig: Figure, axes: list[plt.Axes], a: TrialAnalysis) -> None:
             bar.set_ticks(PI_TICKS[0], labels=PI_TICKS[1])
 
 
-def save_figure(fig: Figure, base: Path) -> list[Path]:
-    """Write `fig` as `<base>.png` and `<base>.svg` (each replaced whole: an interrupted write
-    leaves the earlier file), close it, return the two paths."""
+def save_figure(fig: Figure, base: Path, outputs: Outputs | None = None) -> list[Path]:
+    """Write `fig` as `<base>.png` and `<base>.svg`, close it, return the two paths. The files
+    are replaced whole, together with the rest of `outputs` (`robot_ctl.atomic`) when given,
+    else with each other: an interrupted write leaves the earlier files."""
     base.parent.mkdir(parents=True, exist_ok=True)
     paths = [base.parent / f"{base.name}.png", base.parent / f"{base.name}.svg"]
-    for path in paths:
-        write_replacing(path, lambda tmp: fig.savefig(tmp, dpi=DPI))
-    plt.close(fig)
+    try:
+        with contextlib.nullcontext(outputs) if outputs else replaced_together() as into:
+            for path in paths:
+                into.write(path, lambda tmp: fig.savefig(tmp, dpi=DPI))
+    finally:
+        plt.close(fig)
     return paths
 
 
 def write_trial_figures(
-    analysis: TrialAnalysis, out_dir: Path, module: int = 2, side: int = 0
+    analysis: TrialAnalysis,
+    out_dir: Path,
+    module: int = 2,
+    side: int = 0,
+    outputs: Outputs | None = None,
 ) -> list[Path]:
-    """Write the motion and slip figures of a trial to `out_dir` (PNG + SVG); returns paths."""
+    """Write the motion and slip figures of a trial to `out_dir` (PNG + SVG), replaced together
+    (with the rest of `outputs` when given); returns the paths."""
     stem = analysis.trial.name
-    paths = save_figure(motion_figure(analysis), out_dir / f"{stem}_motion")
-    paths += save_figure(slip_figure(analysis, module, side), out_dir / f"{stem}_slip")
+    with contextlib.nullcontext(outputs) if outputs else replaced_together() as into:
+        paths = save_figure(motion_figure(analysis), out_dir / f"{stem}_motion", into)
+        paths += save_figure(slip_figure(analysis, module, side), out_dir / f"{stem}_slip", into)
     return paths

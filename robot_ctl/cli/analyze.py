@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from robot_ctl.atomic import write_replacing
+from robot_ctl.atomic import replaced_together
 from robot_ctl.errors import DataError, ExitCode, UsageError
 
 if TYPE_CHECKING:  # imported lazily at run time: `robotctl --help` stays quick
@@ -341,14 +341,17 @@ def _single(
     files: list[str] = []
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-        if not args.no_plots:  # matplotlib (~35 MB) imported only to plot
-            from robot_ctl.analysis.plots import write_trial_figures
+        # The figures and the report replace an earlier analysis's together, or not at all.
+        with replaced_together() as outputs:
+            if not args.no_plots:  # matplotlib (~35 MB) imported only to plot
+                from robot_ctl.analysis.plots import write_trial_figures
 
-            files = [str(p) for p in write_trial_figures(analysis, out_dir, module, side)]
-        report_path = out_dir / f"{trial.name}.analysis.json"
-        report["files"] = [*files, str(report_path)]
-        text = json.dumps(report, indent=2) + "\n"
-        write_replacing(report_path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+                written = write_trial_figures(analysis, out_dir, module, side, outputs)
+                files = [str(p) for p in written]
+            report_path = out_dir / f"{trial.name}.analysis.json"
+            report["files"] = [*files, str(report_path)]
+            text = json.dumps(report, indent=2) + "\n"
+            outputs.write(report_path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     except OSError as err:
         raise UsageError(
             f"--out {out_dir}: cannot write the report ({err.strerror or err})",
