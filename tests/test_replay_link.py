@@ -20,10 +20,11 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from cmd_messages import one_servo_cmd
 
 from robot_ctl import messages
 from robot_ctl.record import TrialRecorder
-from robot_ctl.telemetry.session import make_config, open_session
+from robot_ctl.telemetry.session import make_config, open_session, tcp_listener_at
 
 ROBOTCTL = "import sys; from robot_ctl.cli import main; sys.exit(main(sys.argv[1:]))"
 T0 = 7_000_000_000_000
@@ -52,16 +53,7 @@ def _record(path: Path, span_s: float, robot: str, raw: bool = False) -> int:
         n += 1
         for tick in range(int(span_s * 200)):
             t = T0 + 1 + tick * 5_000_000
-            body = {
-                "tick": tick,
-                "mode": "gait",
-                "phase": 0.0,
-                "cycle": 0.0,
-                "ids": [1],
-                "goal_rad": [0.0],
-                "goal_ticks": [512],
-            }
-            rec.log("cmd", messages.encode("cmd", body, t), t)
+            rec.log("cmd", one_servo_cmd(tick, t, mode="gait"), t)
             n += 1
             if raw and tick % 2 == 0:
                 rec.log("mocap/raw", b'{"schema":"robotctl.mocap_raw/1","size":0}', t)
@@ -98,7 +90,9 @@ def test_a_replay_whose_router_goes_away_says_so(tmp_path: Path) -> None:
         with open_session(_client(endpoint)) as session:
             session.declare_subscriber("robotctl/**", lambda s: got.put(str(s.key_expr)))
             replay = _spawn("replay", str(trial), "--zenoh-connect", endpoint, "--json")
-            time.sleep(1.5)  # the replay is about 1 s into the trial
+            deadline = time.monotonic() + 30
+            while got.qsize() < 100 and time.monotonic() < deadline:  # 0.5 s into the trial
+                time.sleep(0.01)
             router.send_signal(signal.SIGKILL)
             router.wait(5)
             out, err = replay.communicate(timeout=20)
@@ -133,7 +127,9 @@ def test_monitor_json_prints_a_replayed_mocap_raw(tmp_path: Path) -> None:
 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
-    time.sleep(1.0)
+    deadline = time.monotonic() + 30
+    while not tcp_listener_at(endpoint) and time.monotonic() < deadline:  # the monitor is up
+        time.sleep(0.05)
     replay = subprocess.run(
         [
             sys.executable, "-c", ROBOTCTL, "replay", str(trial), "--zenoh-connect", endpoint,

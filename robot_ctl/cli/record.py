@@ -162,6 +162,7 @@ def run_replay(args: argparse.Namespace) -> int:
                     "published meanwhile did not reach the subscribers through it)"
                 )
 
+        poll_link()  # the session has just reached its endpoint: a loss from now on is told
         with polled(poll_link, REPLAY_LINK_POLL_S, "zenoh-link-watch"):
             report = replay_trial(
                 args.trial,
