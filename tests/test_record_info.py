@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+from cmd_messages import one_servo_cmd
 
 from robot_ctl import messages
 from robot_ctl.cli import main
@@ -30,15 +31,7 @@ def _trial(path: Path) -> None:
     with TrialRecorder(path, meta, {"robot_n6.yaml": b"modules: 6\n"}) as rec:
         for tick in range(401):
             t = T0 + tick * 5_000_000
-            body = {
-                "tick": tick,
-                "phase": 0.0,
-                "cycle": 0.0,
-                "ids": [1],
-                "goal_rad": [0.0],
-                "goal_ticks": [512],
-            }
-            rec.log("cmd", messages.encode("cmd", body, t), t)
+            rec.log("cmd", one_servo_cmd(tick, t), t)
         t = T0
         for frame in range(720):
             t += FRAME_NS

@@ -13,9 +13,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from cmd_messages import one_servo_cmd
 from mcap.reader import make_reader
 
-from robot_ctl import messages
 from robot_ctl.cli import main
 from robot_ctl.errors import DataError, UsageError
 from robot_ctl.record import TrialRecorder, open_trial
@@ -114,15 +114,7 @@ def _many_chunk_trial(path: Path, n: int = 600) -> None:
     with TrialRecorder(path, {"gait": "g", "robot": "r"}, chunk_size=4096) as rec:
         for tick in range(n):
             t = 10**12 + tick * 5_000_000
-            body = {
-                "tick": tick,
-                "phase": 0.0,
-                "cycle": 0.0,
-                "ids": [1],
-                "goal_rad": [0.0],
-                "goal_ticks": [512],
-            }
-            rec.log("cmd", messages.encode("cmd", body, t), t)
+            rec.log("cmd", one_servo_cmd(tick, t), t)
 
 
 def _many_chunk_trial_and_its_chunks(tmp_path: Path) -> tuple[Path, list[Any]]:

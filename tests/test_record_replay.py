@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from cmd_messages import one_servo_cmd
 from mcap.reader import make_reader
 from ports import free_port
 
@@ -36,15 +37,7 @@ def _record(
     items: list[tuple[int, str, bytes]] = []
     for tick in range(int(span_s * 200)):
         t = T0 + tick * 5_000_000
-        body = {
-            "tick": tick,
-            "phase": 0.0,
-            "cycle": 0.0,
-            "ids": [1],
-            "goal_rad": [0.0],
-            "goal_ticks": [512],
-        }
-        items.append((t, "cmd", messages.encode("cmd", body, t)))
+        items.append((t, "cmd", one_servo_cmd(tick, t)))
     for frame in range(int(span_s * 360)):
         t = T0 + frame * 2_777_778 + 1
         body = {"frame_number": frame, "labeled_markers": [{"id": 1, "pos": [0.0, 0.1, 0.2]}]}
