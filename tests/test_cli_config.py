@@ -191,4 +191,3 @@ def test_config_check_gait_checks_speeds_at_runs_default_frequency(
     assert main(["config", "check", robot, "--gait", str(gait)]) == 4
     err = capsys.readouterr().err
     assert "at 0.5 Hz on robot centipede-n6" in err and "above the max joint speed" in err
-
