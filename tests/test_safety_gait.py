@@ -456,8 +456,8 @@ def test_the_warnings_command_gives_its_figures_for_a_gait_file_and_a_robots_own
     from robot_ctl.cli import main
     from robot_ctl.control.safety import servo_load_warning
 
-    gait_file = tmp_path / "fake 60.yaml"  # a name like a preset's, a path with a space
-    gait_file.write_text("name: body60\nbody_deg: 10\nleg_deg: 0\nxi: 1.3\n")
+    gait_file = tmp_path / "fake 60.yaml"  # a path with a space (a preset's name is refused)
+    gait_file.write_text("name: my_body60\nbody_deg: 10\nleg_deg: 0\nxi: 1.3\n")
     robot_file = tmp_path / "mounted.yaml"
     text = default_robot_path(6).read_text()
     robot_file.write_text(text.replace("leg_mount_x_m: 0.0 ", "leg_mount_x_m: 0.03"))
