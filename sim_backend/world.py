@@ -271,7 +271,10 @@ class _Buffer:
 
     def append(self, t: np.ndarray, pose: np.ndarray, joints: np.ndarray, imp: np.ndarray) -> None:
         k = t.shape[0]
-        if self.n + k > self.t.shape[0]:
+        # Thin once the full-rate part spans twice HISTORY_FULL_S, not only when the arrays are
+        # full: after each doubling it kept minutes at full rate (279 s at 45 min; review24f).
+        full_rate_s = self.t[self.n - 1] - self.t[self.coarse] if self.n > self.coarse else 0.0
+        if self.n + k > self.t.shape[0] or full_rate_s > 2 * HISTORY_FULL_S:
             self._thin()
         if self.n + k > self.t.shape[0]:
             size = max(2 * self.t.shape[0], self.n + k)
