@@ -285,6 +285,26 @@ def test_statistics_report_lateness_stages_and_loop_body() -> None:
     assert "ticks 100 in 1.0 s at 100 Hz (100.0 ticks/s over the run)" in stats.summary_lines()[0]
 
 
+def test_a_stage_that_ran_minutes_ago_is_not_in_the_window() -> None:
+    """review24f: with a cycle table the gait stage runs on the first gait tick only, and its
+    3.8 ms stayed in every loop message for minutes (the window counted samples, not ticks)."""
+    clock = FakeClock()
+    sched = fake_scheduler(200.0, clock)
+    for tick in sched.ticks():
+        if tick.index == 0:
+            with sched.stage("gait"):  # the one computed tick, cold
+                clock.work(3_775_000)
+        with sched.stage("write"):
+            clock.work(200_000)
+        if tick.index == 200 * 600:  # ten minutes of table ticks: write only
+            break
+    stats = sched.stats
+    assert "gait" not in stats.loop_body()["stage_us"]  # type: ignore[operator]
+    assert stats.stages["write"].window.count == 200  # the window: the last second's ticks
+    gait = next(line for line in stats.summary_lines() if line.startswith("stage gait"))
+    assert gait.endswith("(on 1 of 120001 ticks)") and "mean 3775 µs" in gait, gait
+
+
 def test_real_clock_short_run_holds_rate() -> None:
     sched = FixedRateScheduler(200.0)
     ticks = []

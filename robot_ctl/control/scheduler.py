@@ -68,11 +68,14 @@ class Tick(NamedTuple):
 class _StageTimer:
     """Reusable context manager timing one stage on the scheduler's clock."""
 
-    __slots__ = ("_clock", "_series", "_t0")
+    __slots__ = ("_clock", "_scheduler", "_series", "_t0")
 
-    def __init__(self, series: Series, clock_ns: Callable[[], int]) -> None:
+    def __init__(
+        self, series: Series, clock_ns: Callable[[], int], scheduler: FixedRateScheduler
+    ) -> None:
         self._series = series
         self._clock = clock_ns
+        self._scheduler = scheduler
         self._t0 = 0
 
     def __enter__(self) -> _StageTimer:
@@ -85,7 +88,7 @@ class _StageTimer:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        self._series.record(self._clock() - self._t0)
+        self._series.record(self._clock() - self._t0, self._scheduler.tick_count)
 
 
 def _rational_hz(hz: float) -> Fraction:
@@ -215,7 +218,7 @@ class FixedRateScheduler:
             self._wake_times.record(now)
             yield Tick(target, deadline, now, lateness, skipped)
             end = self._clock()
-            self._stage_series(TICK_STAGE).record(end - now)
+            self._stage_series(TICK_STAGE).record(end - now, self._ticks)
             target += 1
             late_after_work = end >= self.deadline_ns(target)
 
@@ -286,19 +289,19 @@ class FixedRateScheduler:
     def _stage_series(self, name: str) -> Series:
         series = self._stages.get(name)
         if series is None:
-            series = self._stages[name] = Series(self._window)
+            series = self._stages[name] = Series(self._window, tagged=True)
         return series
 
     def stage(self, name: str) -> _StageTimer:
         """Context manager timing one stage of the tick on the scheduler's clock (ns)."""
         timer = self._timers.get(name)
         if timer is None:
-            timer = self._timers[name] = _StageTimer(self._stage_series(name), self._clock)
+            timer = self._timers[name] = _StageTimer(self._stage_series(name), self._clock, self)
         return timer
 
     def record_stage(self, name: str, duration_ns: int) -> None:
         """Record a stage's compute time measured by the caller (ns)."""
-        self._stage_series(name).record(int(duration_ns))
+        self._stage_series(name).record(int(duration_ns), self._ticks)
 
     # -- statistics ----------------------------------------------------------------------------
 
@@ -342,8 +345,10 @@ class FixedRateScheduler:
             rate_hz=rate,
             lateness_window=self._lateness.window_summary(),
             lateness_run=self._lateness.run_summary(),
-            stages={
-                name: StageStats(series.window_summary(), series.run_summary())
+            stages={  # the rolling view: the stages' samples of the window's last ticks
+                name: StageStats(
+                    series.window_summary(self._ticks - self._window + 1), series.run_summary()
+                )
                 for name, series in self._stages.items()
             },
         )

@@ -161,26 +161,40 @@ _EMPTY = Summary(0, 0.0, 0.0, 0.0, 0.0)
 
 
 class Series:
-    """One timed quantity (lateness, a stage's compute time) with a rolling and a whole-run view."""
+    """One timed quantity (lateness, a stage's compute time) with a rolling and a whole-run view.
 
-    __slots__ = ("run", "window")
+    With `tagged`, each sample also keeps the number of the tick it was taken at, so that the
+    rolling view can be limited to recent ticks (`window_summary(since_tick)`): a stage that
+    runs on few ticks (the gait, computed only where no cycle table row serves) would otherwise
+    show samples from minutes before.
+    """
 
-    def __init__(self, window_size: int) -> None:
+    __slots__ = ("run", "ticks", "window")
+
+    def __init__(self, window_size: int, *, tagged: bool = False) -> None:
         self.window = RollingWindow(window_size)
+        self.ticks = RollingWindow(window_size) if tagged else None
         self.run = LogHistogram()
 
-    def record(self, value_ns: int) -> None:
-        """Add one sample in ns to both views."""
+    def record(self, value_ns: int, tick: int = 0) -> None:
+        """Add one sample in ns to both views (taken at tick number `tick`, if tagged)."""
         self.window.record(value_ns)
+        if self.ticks is not None:
+            self.ticks.record(tick)
         self.run.record(value_ns)
 
-    def window_summary(self) -> Summary:
-        """Exact percentiles over the rolling window, in µs."""
-        n = len(self.window)
+    def window_summary(self, since_tick: int | None = None) -> Summary:
+        """Exact percentiles over the rolling window, in µs; of a tagged series only the
+        samples taken at tick `since_tick` or later."""
+        values = self.window.filled()
+        if since_tick is not None and self.ticks is not None:
+            values = values[self.ticks.filled() >= since_tick]
+        n = int(values.size)
         if n == 0:
             return _EMPTY
-        values = self.window.filled()
-        p50, p99 = self.window.percentiles_ns((50.0, 99.0))
+        ks = [min(n - 1, max(0, math.ceil(q / 100.0 * n) - 1)) for q in (50.0, 99.0)]
+        part = np.partition(values, ks)
+        p50, p99 = float(part[ks[0]]), float(part[ks[1]])
         return Summary(n, p50 / 1e3, p99 / 1e3, float(values.max()) / 1e3, values.mean() / 1e3)
 
     def run_summary(self) -> Summary:
@@ -237,7 +251,10 @@ class SchedulerStats:
             "lateness_max_us": round(self.lateness_window.max_us, 1),
             "overruns": self.overruns,
             "skipped_ticks": self.skipped,
-            "stage_us": {name: round(s.window.p99_us, 1) for name, s in self.stages.items()},
+            # Only stages that ran in the window: a cycle table's ticks skip gait and safety.
+            "stage_us": {
+                name: round(s.window.p99_us, 1) for name, s in self.stages.items() if s.window.count
+            },
         }
 
     def summary_lines(self) -> list[str]:
@@ -259,5 +276,6 @@ class SchedulerStats:
             lines.append(
                 f"stage {name}: mean {s.mean_us:.0f} µs, p99 {s.p99_us:.0f} µs, "
                 f"max {s.max_us:.0f} µs"
+                + (f" (on {s.count} of {self.ticks} ticks)" if s.count < self.ticks else "")
             )
         return lines
