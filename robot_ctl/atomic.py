@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import signal
 import stat
@@ -49,17 +50,21 @@ class Outputs:
         go by the suffix, as matplotlib's savefig, pick the format); returns `path`. Where no
         sibling can be made, `path` itself is written now."""
         target = Path(os.path.realpath(path))
-        tmp = _sibling(target)
-        if tmp is None:
+        tmp = target.with_name(f".{target.stem}.partial{target.suffix}")
+        self._staged.append((tmp, target))  # before it exists: a Ctrl-C now leaves no stray
+        if not _made(tmp):
+            self._staged.pop()
             write(target)
             return path
-        self._staged.append((tmp, target))
         write(tmp)
         with contextlib.suppress(FileNotFoundError):
             os.chmod(tmp, stat.S_IMODE(target.stat().st_mode))
         return path
 
     def _move_all(self) -> None:
+        for _tmp, target in self._staged:  # what would stop a move part way, before any move
+            if target.is_dir():
+                raise IsADirectoryError(errno.EISDIR, "a directory is in the way", str(target))
         with _stop_signals_held():
             while self._staged:
                 tmp, target = self._staged[0]
@@ -77,9 +82,11 @@ class Outputs:
 def replaced_together() -> Iterator[Outputs]:
     """The `Outputs` to write a set of files into; once the block ends they are moved onto
     their paths one after another with the stop signals held off. An error or a Ctrl-C in the
-    block (or a failed move) removes what was written and leaves every path as it was, so
-    outputs that belong together (a sweep's CSV, figures and summary; a trial's figures and
-    report) are never left mixed with an earlier run's."""
+    block, or a directory in the way of one of them, removes what was written and leaves every
+    path as it was, so outputs that belong together (a sweep's CSV, figures and summary; a
+    trial's figures and report) are not left mixed with an earlier run's. (Only a move that
+    fails for another reason, the directory's permissions changed meanwhile, leaves those
+    moved before it new.)"""
     outputs = Outputs()
     try:
         yield outputs
@@ -89,18 +96,17 @@ def replaced_together() -> Iterator[Outputs]:
         raise
 
 
-def _sibling(target: Path) -> Path | None:
-    """A hidden sibling of `target` to write into (created empty), or None where none can be
-    made; one an earlier crash left is reused."""
-    tmp = target.with_name(f".{target.stem}.partial{target.suffix}")
+def _made(tmp: Path) -> bool:
+    """Create the hidden sibling `tmp` (empty; one an earlier crash left is reused); False
+    where none can be made (a directory that is not writable)."""
     try:
         with open(tmp, "xb"):
             pass
     except FileExistsError:
         pass  # a partial one an earlier crash left: written over
     except OSError:
-        return None
-    return tmp
+        return False
+    return True
 
 
 @contextlib.contextmanager

@@ -231,3 +231,37 @@ def test_a_failed_report_write_leaves_the_earlier_figures_and_report_whole(
     assert [p.name for p in out.iterdir() if p.name.startswith(".")] == [
         ".a_body60.analysis.partial.json"
     ]
+
+
+def test_a_figure_path_in_the_way_leaves_the_earlier_analysis_whole(
+    trials, tmp_path: Path, capsys
+) -> None:
+    """review24g: the figures moved into place one by one, so a directory where the last one
+    goes left the new motion figures beside the earlier slip figure and report."""
+    trial = trials / "a_body60.mcap"
+    out = tmp_path / "out"
+    assert main(["analyze", str(trial), "--out", str(out)]) == 0
+    (out / "a_body60_slip.svg").unlink()
+    (out / "a_body60_slip.svg").mkdir()
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    capsys.readouterr()
+    assert main(["analyze", str(trial), "--out", str(out), "--foot", "3R"]) == ExitCode.USAGE
+    assert "cannot write the report" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+
+
+def test_a_heatmap_that_cannot_be_written_leaves_the_earlier_table_whole(
+    trials, tmp_path: Path, capsys
+) -> None:
+    """review24g: `--table --csv T --heatmap` replaced T before the heat map was drawn and
+    written, so a failure (or a Ctrl-C) there left this batch's table beside an earlier map."""
+    table, maps = tmp_path / "table.csv", tmp_path / "maps"
+    argv = ["--table", "--csv", str(table), "--heatmap", "--out", str(maps)]
+    body, leg = str(trials / "a_body60.mcap"), str(trials / "b_leg45.mcap")
+    assert main(["analyze", body, leg, *argv]) == 0
+    before = table.read_bytes()
+    (maps / ".heatmap.partial.png").mkdir()  # the map's new file cannot be written
+    capsys.readouterr()
+    assert main(["analyze", body, *argv]) == ExitCode.USAGE
+    assert "cannot write the heatmap" in capsys.readouterr().err
+    assert table.read_bytes() == before

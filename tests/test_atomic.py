@@ -85,3 +85,22 @@ def test_a_set_of_files_is_replaced_together_or_not_at_all(tmp_path: Path) -> No
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "b.png", "c.json"]
     write_all_replacing([(p, lambda tmp: tmp.write_text("new")) for p in paths])
     assert [p.read_text() for p in paths] == ["new"] * 3
+
+
+def test_a_directory_in_the_way_of_one_output_leaves_all_as_they_were(tmp_path: Path) -> None:
+    """review24g: the moves went one by one, so a directory in the way of the second output
+    left the first one new beside the earlier third."""
+    first, second, third = (tmp_path / name for name in ("a.csv", "b.png", "c.json"))
+    first.write_text("old")
+    third.write_text("old")
+    second.mkdir()
+    with pytest.raises(IsADirectoryError):
+        write_all_replacing(
+            [(p, lambda tmp: tmp.write_text("new")) for p in (first, second, third)]
+        )
+    assert (first.read_text(), third.read_text()) == ("old", "old")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "b.png", "c.json"]
+
+
+def _new(tmp: Path) -> None:
+    tmp.write_text("new")

@@ -56,3 +56,14 @@ def test_numbers_that_read_the_same_either_way_are_taken(tmp_path: Path) -> None
     gait.write_text("body_deg: 007\nleg_deg: 0\nxi: 0.5\n", encoding="utf-8")
     params = load_gait_file(gait)
     assert math.isclose(params.body_amp, math.radians(7)) and params.leg_amp == 0.0
+
+
+def test_a_misread_number_merged_in_by_a_merge_key_is_refused(tmp_path: Path) -> None:
+    """review24g: `<<: {body_deg: 030}` loaded as 24 deg (only the file's own keys were read)."""
+    gait = tmp_path / "wide.yaml"
+    gait.write_text("name: wide\n<<: {body_deg: 030, leg_deg: 20}\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"wide.yaml:2: key 'body_deg': 030: .* octal"):
+        load_gait_file(gait)
+    gait.write_text("name: wide\n<<: {body_deg: 030}\nbody_deg: 30\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match="octal"):  # anywhere in the file, as in a robot's
+        load_gait_file(gait)

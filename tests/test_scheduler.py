@@ -287,22 +287,38 @@ def test_statistics_report_lateness_stages_and_loop_body() -> None:
 
 def test_a_stage_that_ran_minutes_ago_is_not_in_the_window() -> None:
     """review24f: with a cycle table the gait stage runs on the first gait tick only, and its
-    3.8 ms stayed in every loop message for minutes (the window counted samples, not ticks)."""
+    3.8 ms stayed in every loop message for minutes (the window counted samples, not ticks:
+    200 of them, which at one a trial take forever to leave)."""
     clock = FakeClock()
-    sched = fake_scheduler(200.0, clock)
+    sched = fake_scheduler(200.0, clock, spin_s=0.0)  # no spin: 1000 ticks in a blink
     for tick in sched.ticks():
         if tick.index == 0:
             with sched.stage("gait"):  # the one computed tick, cold
                 clock.work(3_775_000)
         with sched.stage("write"):
             clock.work(200_000)
-        if tick.index == 200 * 600:  # ten minutes of table ticks: write only
+        if tick.index == 200 * 60:  # a minute of table ticks (write only): 60 windows
             break
     stats = sched.stats
     assert "gait" not in stats.loop_body()["stage_us"]  # type: ignore[operator]
     assert stats.stages["write"].window.count == 200  # the window: the last second's ticks
     gait = next(line for line in stats.summary_lines() if line.startswith("stage gait"))
-    assert gait.endswith("(on 1 of 120001 ticks)") and "mean 3775 µs" in gait, gait
+    assert gait.endswith("(on 1 of 12001 ticks)") and "mean 3775 µs" in gait, gait
+
+
+def test_a_stage_that_ran_on_every_tick_says_no_count() -> None:
+    """review24g: the loop breaks out after its last tick, whose built-in tick stage was not
+    timed, so every run's summary read 'stage tick: ... (on N-1 of N ticks)'."""
+    clock = FakeClock()
+    sched = fake_scheduler(1000.0, clock, spin_s=0.0)
+    for tick in sched.ticks():
+        with sched.stage("write"):
+            clock.work(100_000)
+        if tick.index == 49:
+            break
+    lines = sched.stats.summary_lines()
+    assert [line for line in lines if "(on " in line] == [], lines
+    assert sched.stats.stages[TICK_STAGE].run.count == 50
 
 
 def test_real_clock_short_run_holds_rate() -> None:

@@ -27,7 +27,7 @@ from matplotlib.figure import Figure
 
 from robot_ctl.analysis.analyze import TrialAnalysis, model_slip_of_feet, step_from
 from robot_ctl.analysis.slip import stance_counts
-from robot_ctl.atomic import write_replacing
+from robot_ctl.atomic import Outputs, write_replacing
 from robot_ctl.errors import DataError
 
 COLUMNS = (
@@ -256,9 +256,12 @@ def format_table(rows: Sequence[dict[str, object]]) -> str:
     return "\n".join(text)
 
 
-def write_csv(rows: Sequence[dict[str, object]], path: Path) -> Path:
+def write_csv(
+    rows: Sequence[dict[str, object]], path: Path, outputs: Outputs | None = None
+) -> Path:
     """Write the rows with the columns of `COLUMNS` (empty cells for None/NaN, floats to 10
-    significant digits), replaced whole; OSError when the file cannot be written."""
+    significant digits), replaced whole (together with the rest of `outputs` when given,
+    `robot_ctl.atomic`); OSError when the file cannot be written."""
     path.parent.mkdir(parents=True, exist_ok=True)
 
     def write(tmp: Path) -> None:
@@ -268,7 +271,10 @@ def write_csv(rows: Sequence[dict[str, object]], path: Path) -> Path:
             for r in rows:
                 writer.writerow({k: _csv_value(v) for k, v in r.items()})
 
-    write_replacing(path, write)
+    if outputs is not None:
+        outputs.write(path, write)
+    else:
+        write_replacing(path, write)
     return path
 
 

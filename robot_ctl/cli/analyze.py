@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from robot_ctl.atomic import replaced_together
+from robot_ctl.atomic import Outputs, replaced_together
 from robot_ctl.errors import DataError, ExitCode, UsageError
 
 if TYPE_CHECKING:  # imported lazily at run time: `robotctl --help` stays quick
@@ -505,10 +505,9 @@ def _many(
         analyses.append(analysis)
         rows.append(trial_row(analysis, labels[path]))
     written: list[str] = []
-    if args.csv:
-        written.append(str(_write_csv(rows, Path(args.csv))))
-    if args.heatmap:
-        out_dir = Path(args.out or "analysis")
+    figure = None
+    out_dir = Path(args.out or "analysis")
+    if args.heatmap:  # drawn before any file is written: the table and the map go together
         off_map = [str(r["trial"]) for r in rows if not r.get("error") and not on_the_model_map(r)]
         if off_map:
             print(
@@ -521,13 +520,24 @@ def _many(
             figure = heatmap_figure(rows, analyses)
         except DataError as err:
             raise DataError(f"--heatmap: {err.message}", err.fix) from None
-        try:
-            written += [str(p) for p in save_figure(figure, out_dir / "heatmap")]
-        except OSError as err:
+    try:
+        with replaced_together() as outputs:
+            if args.csv:
+                written.append(str(_write_csv(rows, Path(args.csv), outputs)))
+            if figure is not None:
+                written += [str(p) for p in save_figure(figure, out_dir / "heatmap", outputs)]
+    except OSError as err:  # writing the heat map, or moving either into place
+        failed_name = Path(err.filename).name if err.filename else ""
+        csv = Path(args.csv) if args.csv else None
+        if csv is not None and failed_name in (csv.name, f".{csv.stem}.partial{csv.suffix}"):
             raise UsageError(
-                f"--out {out_dir}: cannot write the heatmap ({err.strerror or err})",
-                "pass a writable directory with --out",
+                f"--csv {csv}: cannot write the table ({err.strerror or err})",
+                "pass a writable file path with --csv",
             ) from None
+        raise UsageError(
+            f"--out {out_dir}: cannot write the heatmap ({err.strerror or err})",
+            "pass a writable directory with --out",
+        ) from None
     if args.json:
         from robot_ctl.analysis.analyze import json_safe
 
@@ -574,13 +584,13 @@ def _check_csv_target(path: Path, trials: list[Path]) -> None:
         )
 
 
-def _write_csv(rows: list[dict], path: Path) -> Path:
-    """`write_csv`, with a file that cannot be written reported as a UsageError naming it (the
-    target was checked by `_check_csv_target` before the analysis)."""
+def _write_csv(rows: list[dict], path: Path, outputs: Outputs) -> Path:
+    """`write_csv` into `outputs`, with a file that cannot be written reported as a UsageError
+    naming it (the target was checked by `_check_csv_target` before the analysis)."""
     from robot_ctl.analysis.table import write_csv
 
     try:
-        return write_csv(rows, path)
+        return write_csv(rows, path, outputs)
     except OSError as err:
         raise UsageError(
             f"--csv {path}: cannot write the table ({err.strerror or err})",

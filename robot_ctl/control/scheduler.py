@@ -216,9 +216,11 @@ class FixedRateScheduler:
             self._last_t_ns = now
             self._lateness.record(lateness)
             self._wake_times.record(now)
-            yield Tick(target, deadline, now, lateness, skipped)
-            end = self._clock()
-            self._stage_series(TICK_STAGE).record(end - now, self._ticks)
+            try:
+                yield Tick(target, deadline, now, lateness, skipped)
+            finally:  # also for the last tick, whose caller breaks out of the loop
+                end = self._clock()
+                self._stage_series(TICK_STAGE).record(end - now, self._ticks)
             target += 1
             late_after_work = end >= self.deadline_ns(target)
 

@@ -271,11 +271,14 @@ class SchedulerStats:
             + f"overruns {self.overruns}, skipped ticks {self.skipped}",
             f"lateness p50 {lat.p50_us:.0f} µs, p99 {lat.p99_us:.0f} µs, max {lat.max_us:.0f} µs",
         ]
+        # A stage that ran on fewer ticks than the most-run one says on how many (the last
+        # tick's own stage is not timed when the loop breaks out after it).
+        most = max((stage.run.count for stage in self.stages.values()), default=0)
         for name, stage in self.stages.items():
             s = stage.run
             lines.append(
                 f"stage {name}: mean {s.mean_us:.0f} µs, p99 {s.p99_us:.0f} µs, "
                 f"max {s.max_us:.0f} µs"
-                + (f" (on {s.count} of {self.ticks} ticks)" if s.count < self.ticks else "")
+                + (f" (on {s.count} of {self.ticks} ticks)" if s.count < most else "")
             )
         return lines

@@ -258,7 +258,7 @@ def _load_with_lines(path: Path, source: str) -> tuple[object, dict[str, int]]:
             return None, {}
         lines: dict[str, int] = {}
         if isinstance(root, yaml.MappingNode):
-            for key_node, value_node in root.value:
+            for key_node, value_node in _pairs(root):
                 lines.setdefault(str(key_node.value), key_node.start_mark.line + 1)
                 misread = misread_number(value_node)
                 if misread is not None:
@@ -271,6 +271,23 @@ def _load_with_lines(path: Path, source: str) -> tuple[object, dict[str, int]]:
         return loader.construct_document(root), lines
     finally:
         loader.dispose()
+
+
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+def _pairs(node: yaml.MappingNode) -> list[tuple[yaml.Node, yaml.Node]]:
+    """The (key, value) nodes of a mapping: its own, then those a `<<:` merges in (which its
+    own override, as YAML merges them)."""
+    own = [(k, v) for k, v in node.value if k.tag != _MERGE_TAG]
+    merged: list[tuple[yaml.Node, yaml.Node]] = []
+    for key_node, value_node in node.value:
+        if key_node.tag == _MERGE_TAG:
+            subs = value_node.value if isinstance(value_node, yaml.SequenceNode) else [value_node]
+            for sub in subs:
+                if isinstance(sub, yaml.MappingNode):
+                    merged += _pairs(sub)
+    return own + merged
 
 
 def _at(path: Path, lines: dict[str, int], key: object) -> str:
