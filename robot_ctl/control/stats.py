@@ -130,12 +130,7 @@ class RollingWindow:
 
     def percentiles_ns(self, qs: tuple[float, ...]) -> list[float]:
         """Several nearest-rank percentiles (0..100) in ns with one partial sort."""
-        n = self._filled
-        if n == 0:
-            return [0.0 for _ in qs]
-        ks = [min(n - 1, max(0, math.ceil(q / 100.0 * n) - 1)) for q in qs]
-        part = np.partition(self._buf[:n], ks)
-        return [float(part[k]) for k in ks]
+        return nearest_rank_percentiles(self._buf[: self._filled], qs)
 
     def max_ns(self) -> float:
         """The largest sample in the window (ns); 0.0 when empty."""
@@ -144,6 +139,17 @@ class RollingWindow:
     def mean_ns(self) -> float:
         """Mean of the window (ns); 0.0 when empty."""
         return float(self._buf[: self._filled].mean()) if self._filled else 0.0
+
+
+def nearest_rank_percentiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float]:
+    """Nearest-rank percentiles `qs` (0..100) of `values` (an actual sample each; 0.0 when
+    empty), with one partial sort of a copy."""
+    n = int(values.size)
+    if n == 0:
+        return [0.0 for _ in qs]
+    ks = [min(n - 1, max(0, math.ceil(q / 100.0 * n) - 1)) for q in qs]
+    part = np.partition(values, ks)
+    return [float(part[k]) for k in ks]
 
 
 @dataclass(frozen=True)
@@ -192,9 +198,7 @@ class Series:
         n = int(values.size)
         if n == 0:
             return _EMPTY
-        ks = [min(n - 1, max(0, math.ceil(q / 100.0 * n) - 1)) for q in (50.0, 99.0)]
-        part = np.partition(values, ks)
-        p50, p99 = float(part[ks[0]]), float(part[ks[1]])
+        p50, p99 = nearest_rank_percentiles(values, (50.0, 99.0))
         return Summary(n, p50 / 1e3, p99 / 1e3, float(values.max()) / 1e3, values.mean() / 1e3)
 
     def run_summary(self) -> Summary:
