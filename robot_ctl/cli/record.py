@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -146,9 +147,15 @@ def run_replay(args: argparse.Namespace) -> int:
     connect = endpoints(config, "connect")
     where = ", ".join(connect)
     with open_session(config) as session:
-        link = LinkWatch(session, connect, listening=bool(endpoints(config, "listen")))
+        # Without --zenoh-connect there is no link to follow: no watch, no poll thread.
+        link = (
+            LinkWatch(session, connect, listening=bool(endpoints(config, "listen")))
+            if connect
+            else None
+        )
 
         def poll_link() -> None:
+            assert link is not None
             event = link.poll()
             if event in ("lost", "unreached"):
                 what = "lost the zenoh connection to" if event == "lost" else "not connected to"
@@ -162,8 +169,14 @@ def run_replay(args: argparse.Namespace) -> int:
                     "published meanwhile did not reach the subscribers through it)"
                 )
 
-        poll_link()  # the session has just reached its endpoint: a loss from now on is told
-        with polled(poll_link, REPLAY_LINK_POLL_S, "zenoh-link-watch"):
+        if link is not None:
+            poll_link()  # the session has just reached its endpoint: a loss from now is told
+        watching = (
+            polled(poll_link, REPLAY_LINK_POLL_S, "zenoh-link-watch")
+            if link is not None
+            else contextlib.nullcontext()
+        )
+        with watching:
             report = replay_trial(
                 args.trial,
                 session,
@@ -172,7 +185,7 @@ def run_replay(args: argparse.Namespace) -> int:
                 robot=args.robot,
                 wait_for_subscriber_s=args.wait_subscriber,
                 on_start=lambda: _replay_says(f"replaying {args.trial} (rate {args.rate})"),
-                link=link if connect else None,
+                link=link,
             )
     if report.unlinked_messages:
         _replay_says(
