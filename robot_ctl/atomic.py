@@ -50,7 +50,7 @@ class Outputs:
         go by the suffix, as matplotlib's savefig, pick the format); returns `path`. Where no
         sibling can be made, `path` itself is written now."""
         target = Path(os.path.realpath(path))
-        tmp = target.with_name(f".{target.stem}.partial{target.suffix}")
+        tmp = partial_of(target)
         self._staged.append((tmp, target))  # before it exists: a Ctrl-C now leaves no stray
         if not _made(tmp):
             self._staged.pop()
@@ -94,6 +94,20 @@ def replaced_together() -> Iterator[Outputs]:
     except BaseException:
         outputs._discard()
         raise
+
+
+def partial_of(path: Path) -> Path:
+    """The hidden sibling an output is written to before it is moved onto `path`."""
+    return path.with_name(f".{path.stem}.partial{path.suffix}")
+
+
+def failed_output(err: OSError, paths: Sequence[Path]) -> Path | None:
+    """Which of `paths` the OSError `err` (raised writing or moving them) is about: the one it
+    names, or whose hidden sibling it names; None if none."""
+    if not err.filename:
+        return None
+    failed = Path(os.fsdecode(err.filename)).name
+    return next((p for p in paths if failed in (p.name, partial_of(p).name)), None)
 
 
 def _made(tmp: Path) -> bool:

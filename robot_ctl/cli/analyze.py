@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from robot_ctl.atomic import Outputs, replaced_together
+from robot_ctl.atomic import Outputs, failed_output, replaced_together
 from robot_ctl.errors import DataError, ExitCode, UsageError
 
 if TYPE_CHECKING:  # imported lazily at run time: `robotctl --help` stays quick
@@ -527,9 +527,8 @@ def _many(
             if figure is not None:
                 written += [str(p) for p in save_figure(figure, out_dir / "heatmap", outputs)]
     except OSError as err:  # writing the heat map, or moving either into place
-        failed_name = Path(err.filename).name if err.filename else ""
         csv = Path(args.csv) if args.csv else None
-        if csv is not None and failed_name in (csv.name, f".{csv.stem}.partial{csv.suffix}"):
+        if csv is not None and failed_output(err, [csv]) is not None:
             raise UsageError(
                 f"--csv {csv}: cannot write the table ({err.strerror or err})",
                 "pass a writable file path with --csv",

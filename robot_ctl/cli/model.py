@@ -21,7 +21,7 @@ from typing import TextIO
 
 import numpy as np
 
-from robot_ctl.atomic import Write, write_all_replacing
+from robot_ctl.atomic import Write, failed_output, write_all_replacing
 from robot_ctl.cli.outdir import make_output_dir
 from robot_ctl.config.robot import MAX_LENGTH_M
 from robot_ctl.errors import UsageError
@@ -681,11 +681,8 @@ def _write_outputs(writes: list[tuple[Path, Write]]) -> None:
     try:
         write_all_replacing(writes)
     except OSError as err:
-        failed = Path(err.filename) if err.filename else writes[0][0]
-        path = next(  # the output whose hidden sibling it was, else the file itself
-            (p for p, _ in writes if failed.name in (p.name, f".{p.stem}.partial{p.suffix}")),
-            failed,
-        )
+        paths = [p for p, _ in writes]
+        path = failed_output(err, paths) or (Path(err.filename) if err.filename else paths[0])
         raise UsageError(
             f"--out: cannot write {path}: {err.strerror or err}",
             f"free disk space or fix the permissions of {path.parent}, remove anything in the "
