@@ -1,4 +1,5 @@
-"""A `robotctl run` whose child process (the recorder, the simulated world) is killed mid-trial."""
+"""`robotctl` in a child process: a run that a loaded host may stop, and a run whose child process
+(the recorder, the simulated world) is killed mid-trial."""
 
 from __future__ import annotations
 
@@ -10,11 +11,29 @@ import sys
 import time
 from pathlib import Path
 
+from robot_ctl.errors import ExitCode
+
 RUN_60_S = (
     "run", "--sim", "--gait", "body45", "--modules", "4", "--hz", "100", "--duration", "60",
     "--no-telemetry",
 )  # fmt: skip
 """A minute-long simulated run, long enough to be killed into."""
+
+
+def run_robotctl(args: list[str], timeout_s: float = 120) -> subprocess.CompletedProcess[str]:
+    """`robotctl ARGS` to its end, output captured; once more if a loaded host stopped it with
+    sustained overruns (exit 7), as `.ci/run` reruns the main job: the tests that use it check
+    what the run did, not whether this shared machine held 200 Hz."""
+    for _attempt in range(2):
+        proc = subprocess.run(
+            [sys.executable, "-m", "robot_ctl.cli", *args],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
+        if proc.returncode != ExitCode.OVERRUN:
+            break
+    return proc
 
 
 def child_of(pid: int, marker: bytes) -> int | None:

@@ -7,8 +7,6 @@ those agree with `json.loads` of every message."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import tracemalloc
 from collections.abc import Callable
 from dataclasses import fields
@@ -16,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from children import run_robotctl
 
 from robot_ctl.analysis import analyze_trial, load_trial
 from robot_ctl.analysis.decode import _decode_cmd_json, _decode_mocap_json, _decode_state_json
@@ -38,20 +37,13 @@ def sim_trial(tmp_path_factory: pytest.TempPathFactory) -> Path:
     simulated OptiTrack at 360 FPS). The tests need its 800 /cmd messages (batches of 500), so
     it runs at 200 Hz, once more if a loaded host stopped it with sustained overruns (exit 7,
     as `.ci/run` reruns the main job)."""
-    for _attempt in range(2):
-        out = tmp_path_factory.mktemp("sim")
-        proc = subprocess.run(
-            [
-                sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body60",
-                "--hz", "200", "--freq", "1", "--duration", "4", "--record", str(out),
-                "--no-telemetry",
-            ],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )  # fmt: skip
-        if proc.returncode != ExitCode.OVERRUN:
-            break
+    out = tmp_path_factory.mktemp("sim")
+    proc = run_robotctl(
+        [
+            "run", "--sim", "--gait", "body60", "--hz", "200", "--freq", "1", "--duration", "4",
+            "--record", str(out), "--no-telemetry",
+        ]
+    )  # fmt: skip
     assert proc.returncode == ExitCode.OK, proc.stderr
     (path,) = out.glob("*.mcap")
     return path

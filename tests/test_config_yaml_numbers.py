@@ -32,7 +32,22 @@ def test_zero_offset_with_a_leading_zero_is_refused_naming_its_line(tmp_path: Pa
         f"{path}:{line}: modules[2].body.zero_offset_ticks = 0500: YAML reads a number with a "
         "leading 0 as octal (320, not 500)"
     )
-    assert caught.value.fix == "write 500 (without the leading zero)"
+    assert caught.value.fix == (
+        "write 500 (without the leading zero), or quote it if it is not a number"
+    )
+
+
+def test_a_zero_padded_name_is_told_to_quote_it_and_quoted_loads(tmp_path: Path) -> None:
+    """`name: 0500` used to be told only "write 500", which the name check then refused as
+    not a string; quoting is the fix, and the message says so."""
+    text = default_robot_path(4).read_text(encoding="utf-8")
+    path = tmp_path / "robot.yaml"
+    path.write_text(text.replace("name: centipede-n4", "name: 0500"), "utf-8")
+    with pytest.raises(ConfigError) as caught:
+        load_robot(path)
+    assert "quote it" in caught.value.fix
+    path.write_text(text.replace("name: centipede-n4", 'name: "0500"'), "utf-8")
+    assert load_robot(path).name == "0500"
 
 
 @pytest.mark.parametrize(

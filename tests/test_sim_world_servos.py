@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import pytest
+from children import run_robotctl
 
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.control.safety import check_gait
@@ -28,12 +29,7 @@ STEP_LINE = re.compile(
 
 
 def run_sim(*flags: str) -> tuple[subprocess.CompletedProcess[str], re.Match[str]]:
-    proc = subprocess.run(
-        [sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--no-telemetry", *flags],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = run_robotctl(["run", "--sim", "--no-telemetry", *flags])
     assert proc.returncode == ExitCode.OK, proc.stdout + proc.stderr
     match = STEP_LINE.search(proc.stdout)
     assert match, proc.stdout

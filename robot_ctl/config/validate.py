@@ -283,7 +283,7 @@ def misread_number(node: yaml.Node) -> tuple[str, str] | None:
             return None
         return (
             f"YAML reads a number with a leading 0 as octal ({read}, not {written})",
-            f"write {written} (without the leading zero)",
+            f"write {written} (without the leading zero), or quote it if it is not a number",
         )
     if _BASE_60.fullmatch(text):
         return (
