@@ -7,7 +7,9 @@ silent for `client_timeout_s` (Motive: about 10 s) is dropped and told so (NAT_D
 from the command port); a NAT_DISCONNECT from it drops it at once. Frame numbers run on the
 server's clock whoever listens: a client that connects later starts at the current frame.
 
-The encoder is written from the NatNet SDK layout (PacketClient.cpp / NatNetClient.py of SDK 4.1),
+The encoder is written from the NatNet SDK layout (PacketClient.cpp / NatNetClient.py of SDK 4.1;
+NaturalPoint's 2025 NatNetClient.py for 4.2, whose frames are 4.1's and whose rigid-body
+descriptions add the pivot's orientation after its offset),
 independently of `robot_ctl.mocap.decoder`, so that tests of the decoder against it mean something.
 Layout of NAT_FRAMEOFDATA for the versions served here (all little-endian):
 
@@ -79,7 +81,7 @@ NAT_ECHORESPONSE = 13
 NAT_DISCOVERY = 14
 NAT_UNRECOGNIZED_REQUEST = 100
 
-SUPPORTED_VERSIONS = ((3, 0), (3, 1), (4, 0), (4, 1))
+SUPPORTED_VERSIONS = ((3, 0), (3, 1), (4, 0), (4, 1), (4, 2))
 APP_NAME = "robotctl-sim"  # its server info's name; robot_ctl.mocap.ingest.SIMULATED_APP_NAME
 CLIENT_TIMEOUT_S = 10.0  # a unicast client without a keepalive this long is dropped, as by Motive
 FIB_TRIE = Path("/proc/net/fib_trie")  # Linux: the kernel's routes, broadcast addresses too
@@ -169,7 +171,8 @@ class SimFrame:
 
 
 def parse_version(text: str) -> tuple[int, int]:
-    """(major, minor) of a NatNet version this simulator speaks ("3.0", "3.1", "4.0", "4.1")."""
+    """(major, minor) of a NatNet version this simulator speaks ("3.0", "3.1", "4.0", "4.1",
+    "4.2")."""
     try:
         major, minor = (int(p) for p in text.split(".")[:2])
     except ValueError:
@@ -290,7 +293,7 @@ def _analog_bytes(devices: list[SimAnalog]) -> bytes:
 
 
 def encode_frame(frame: SimFrame, version: tuple[int, int] = (4, 1)) -> bytes:
-    """The whole NAT_FRAMEOFDATA datagram for `frame` in NatNet `version` (3.0 … 4.1)."""
+    """The whole NAT_FRAMEOFDATA datagram for `frame` in NatNet `version` (3.0 … 4.2)."""
     if tuple(version) not in SUPPORTED_VERSIONS:
         raise ValueError(f"cannot encode NatNet {version}")
     out = bytearray(struct.pack("<i", frame.frame_number))
@@ -365,6 +368,8 @@ def encode_model_definitions(
     for rb in rigid_bodies:
         n = len(rb.marker_offsets)
         body = _cstr(rb.name) + struct.pack("<ii3f", rb.id, rb.parent_id, *rb.offset[:3])
+        if version >= (4, 2):  # 4.2: the pivot's orientation (identity here)
+            body += struct.pack("<4f", 0.0, 0.0, 0.0, 1.0)
         body += struct.pack("<i", n)
         body += b"".join(struct.pack("<3f", *o[:3]) for o in rb.marker_offsets)
         body += struct.pack(f"<{n}i", *([0] * n))  # active labels
@@ -490,8 +495,9 @@ class SimNatNetServer:
     NAT_CONNECT came from (see the module docstring); `data_port`: the data port its server
     info reports (Motive reports its own; here it is the port robotctl's recorders bind by
     default, while the frames come from a free port: on one computer the recorder holds this
-    one); `natnet_version` "4.1" (default) or "3.0" …; `fps`; `clock`: the server clock
-    (frequency, offset, skew); `exposure_latency_s`: time from mid-exposure to transmit;
+    one); `natnet_version` "4.1" (default), "4.2", "4.0", "3.1" or "3.0"; `fps`; `clock`: the
+    server clock (frequency, offset, skew); `exposure_latency_s`: time from mid-exposure to
+    transmit;
     `stream_on_connect`: start the frame clock at the first NAT_CONNECT (else at `start()`);
     `reported_clock_hz`: the clock frequency its server info states, when it is to misreport
     its clock (the ingest must notice; default: the clock's); `client_timeout_s`: how long a
@@ -1011,7 +1017,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="Simulated OptiTrack Motive (NatNet over UDP unicast).",
     )
     parser.add_argument("--fps", type=float, default=360.0, help="frames per second (360)")
-    parser.add_argument("--natnet", default="4.1", help="NatNet version: 4.1 (default) or 3.0")
+    parser.add_argument(
+        "--natnet", default="4.1", help="NatNet version: 4.1 (default), 4.2, 4.0, 3.1 or 3.0"
+    )
     parser.add_argument(
         "--host",
         default="127.0.0.1",

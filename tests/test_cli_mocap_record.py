@@ -16,6 +16,8 @@ from natnet_fixtures import NATNET_FIXTURES
 from ports import free_udp_port
 
 from robot_ctl.errors import ExitCode
+from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
+from robot_ctl.mocap.packets import NatNetVersion, ServerInfo
 from robot_ctl.record.writer import decode_raw_mocap
 from sim_backend.natnet_server import SimNatNetServer, encode_server_info
 
@@ -385,3 +387,30 @@ def test_run_with_mocap_says_so_when_the_stream_stops_part_way(tmp_path) -> None
     )  # fmt: skip
     assert info.returncode == ExitCode.OK, info.stderr
     assert "mocap silent at the end: no frame in the last" in info.stdout, info.stdout
+
+
+def _multicast_ingest(joined: str) -> MocapIngest:
+    """A client joined to `joined`, given the server info of a Motive streaming multicast to
+    239.255.42.99 as if it had arrived (no socket is opened)."""
+    target = MocapTarget(
+        "127.0.0.1", command_port=1510, data_port=1511, multicast_group=joined,
+        local_ip="127.0.0.1",
+    )  # fmt: skip
+    ingest = MocapIngest(target)
+    ingest.client._server_info = ServerInfo(
+        "Motive", NatNetVersion(2, 1), NatNetVersion(3, 0), high_res_clock_frequency=3312787,
+        data_port=1511, multicast=True, multicast_group="239.255.42.99",
+    )  # fmt: skip
+    return ingest
+
+
+def test_a_multicast_group_other_than_motives_is_refused_at_once_naming_its_group() -> None:
+    """review25G: a lab that moved Motive's group (several Motive PCs on one network) got no
+    frame and, 2 s later, advice about Live mode and firewalls, while the server info (NatNet
+    3.0 on: IsMulticast, MulticastGroupAddress) had already named the group to join."""
+    message, fix = _multicast_ingest("239.255.42.98").transmission_problem() or ("", "")
+    assert "streams to multicast group 239.255.42.99" in message and "joined 239.255.42.98" in (
+        message
+    )
+    assert fix.startswith("pass --multicast 239.255.42.99")
+    assert _multicast_ingest("239.255.42.99").transmission_problem() is None

@@ -671,7 +671,10 @@ def register_mocap(sim_commands: argparse._SubParsersAction) -> None:
     robot.add_argument("--modules", type=int, help="use the shipped robot_n<N>.yaml (4..8)")
     m.add_argument("--fps", type=float, default=360.0, help="frames per second (360)")
     m.add_argument(
-        "--natnet", default="4.1", choices=("4.1", "4.0", "3.1", "3.0"), help="NatNet version"
+        "--natnet",
+        default="4.1",
+        choices=("4.1", "4.2", "4.0", "3.1", "3.0"),
+        help="NatNet version",
     )
     m.add_argument("--command-port", type=int, default=1510, help="command port (1510; 0 free)")
     m.add_argument(

@@ -1,4 +1,5 @@
-"""Decoding of NatNet datagrams, NatNet 2.5 through 4.1, gated on the version the server reported.
+"""Decoding of NatNet datagrams, NatNet 2.0 through 4.2 (newer 4.x leniently), gated on the version
+the server reported.
 
 The frame layout is not self-describing and the version is not in the frame: the caller passes
 the version from NAT_SERVERINFO (or the bitstream it requested). Version gates (from the SDK's
@@ -173,6 +174,7 @@ class _Layout:
         "precision_timestamp",
         "rb_error",
         "rb_markers",
+        "rb_orientation",
         "residual",
         "section_sizes",
         "skeletons",
@@ -200,6 +202,9 @@ class _Layout:
         self.section_sizes = version >= (4, 1)
         self.assets = version >= (4, 1)
         self.precision_timestamp = version >= (4, 1)
+        # NatNet 4.2 (NaturalPoint's 2025 SDK client) adds the pivot's orientation to a rigid
+        # body's description; its frames are 4.1's.
+        self.rb_orientation = version >= (4, 2)
         # Versions newer than the layout we know may append fields: skip them instead of failing.
         self.strict = version[:2] <= LATEST_LAYOUT[:2]
 
@@ -462,6 +467,9 @@ def _read_rigid_body_description(r: _Reader, layout: _Layout) -> RigidBodyDescri
     body_id = r.i32("rigid body id")
     parent_id = r.i32("rigid body parent id")
     offset = r.vec3("rigid body offset")
+    orientation = (
+        r.unpack(_QUAT, "rigid body orientation") if layout.rb_orientation else (0.0, 0.0, 0.0, 1.0)
+    )
     markers: tuple[RigidBodyMarkerDescription, ...] = ()
     if version >= (3, 0):
         count = r.counted("rigid body marker definitions", 16)
@@ -478,7 +486,7 @@ def _read_rigid_body_description(r: _Reader, layout: _Layout) -> RigidBodyDescri
             )
             for i in range(count)
         )
-    return RigidBodyDescription(name, body_id, parent_id, offset, markers)
+    return RigidBodyDescription(name, body_id, parent_id, offset, markers, orientation)
 
 
 def _read_description(r: _Reader, layout: _Layout, kind: int) -> Description:

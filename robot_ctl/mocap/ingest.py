@@ -10,6 +10,7 @@ info and model definitions are stored as metadata records when the ingest stops.
 from __future__ import annotations
 
 import errno
+import ipaddress
 import threading
 import time
 from collections.abc import Callable
@@ -217,9 +218,10 @@ class MocapIngest:
 
     def transmission_problem(self) -> tuple[str, str] | None:
         """(message, fix) when the server info says the server streams multicast and this
-        client listens unicast, or the other way round: Motive sends frames one way only (its
-        Transmission Type, multicast by default), so none would ever come. None when they
-        agree, or when the server info does not say (NatNet 2.x)."""
+        client listens unicast, or the other way round, or to another multicast group than
+        the client joined: Motive sends frames one way only (its Transmission Type, multicast
+        by default) and to one group, so none would ever come. None when they agree, or when
+        the server info does not say (NatNet 2.x)."""
         info = self.client.server_info
         if info is None or info.multicast is None:
             return None
@@ -237,6 +239,19 @@ class MocapIngest:
                 f"the NatNet server {where} streams multicast (to {group}:{info.data_port}, its "
                 "server info says), but this client receives unicast: no frame would come",
                 fix,
+            )
+        if (
+            info.multicast
+            and target.multicast_group is not None
+            and _is_multicast(info.multicast_group)
+            and info.multicast_group != target.multicast_group
+        ):
+            return (
+                f"the NatNet server {where} streams to multicast group {info.multicast_group} "
+                f"(its server info says), but this client joined {target.multicast_group}: no "
+                "frame would come",
+                f"pass {target.multicast_flag or '--multicast'} {info.multicast_group} (Motive's "
+                "group is set in Edit > Settings > Streaming)",
             )
         if not info.multicast and target.multicast_group is not None:
             return (
@@ -354,3 +369,11 @@ class MocapIngest:
             self.recorder.log_mocap(payload, message, t_ns)
         if self.publish is not None:
             self.publish("mocap", payload)
+
+
+def _is_multicast(address: str | None) -> bool:
+    """True for an IPv4 multicast group's dotted address (a server info's group can be unset)."""
+    try:
+        return address is not None and ipaddress.IPv4Address(address).is_multicast
+    except ValueError:
+        return False

@@ -456,13 +456,15 @@ class RigidBodyMarkerDescription:
 
 @dataclass(frozen=True, slots=True)
 class RigidBodyDescription:
-    """A rigid body definition: name, id, parent id (-1 for none), offset (m), markers (≥ 3.0)."""
+    """A rigid body definition: name, id, parent id (-1 for none), offset (m), markers (≥ 3.0),
+    and the pivot's orientation (qx, qy, qz, qw; sent from NatNet 4.2, identity before)."""
 
     name: str
     id: int
     parent_id: int
     offset: Vec3
     markers: tuple[RigidBodyMarkerDescription, ...] = ()
+    orientation: Quat = (0.0, 0.0, 0.0, 1.0)
 
 
 @dataclass(frozen=True, slots=True)
