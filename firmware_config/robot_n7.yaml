@@ -42,7 +42,7 @@ geometry:                     # metres and kilograms; used by the model and the 
 
 safety:
   collision_clearance_m: 0.005   # legs and bodies of neighbouring modules must stay this far apart
-  max_joint_speed_deg_s: 600     # slew limit for every joint (AX-12A no-load maximum: 684)
+  max_joint_speed_deg_s: 600     # deg/s slew limit, every joint (684 at most; the motor turns 354)
 
 modules:
   # module 1 (head): no body joint

@@ -91,10 +91,9 @@ DESCRIPTION_MARKER_SET = 0
 DESCRIPTION_RIGID_BODY = 1
 # Labeled-marker params bits (NatNet SDK: PacketClient.cpp). Motive flags a marker it measured
 # PointCloudSolved: 0x0A (HasModel | PointCloudSolved) for a rigid body's markers in the real 2.9
-# and 3.0 captures (tests/fixtures/natnet); ModelSolved is a position its solver filled in.
-MARKER_PARAM_OCCLUDED = 0x01
+# and 3.0 captures (tests/fixtures/natnet); ModelSolved (0x04) is a position its solver filled
+# in, Occluded (0x01) a marker it did not see (this server leaves such markers out).
 MARKER_PARAM_POINT_CLOUD_SOLVED = 0x02
-MARKER_PARAM_MODEL_SOLVED = 0x04
 MARKER_PARAM_HAS_MODEL = 0x08
 FRAME_PARAM_MODELS_CHANGED = 0x02
 

@@ -353,7 +353,6 @@ class SimWorld:
             else None
         )
         self._stall_state: StallState | None = None
-        self.stall_unsettled = 0  # batches whose stalls and poses still differed after the passes
         self._last_added_q: np.ndarray | None = None
         self.contact_steps = 0
         self.long_gap_s = 0.0  # time spent in input gaps longer than LONG_GAP_S (s)
@@ -547,8 +546,7 @@ class SimWorld:
             theta, state = stall.advance(state0, dt, retract, lift, hips, headings)
             if used is not None and np.array_equal(theta, used[1:, jm.retract_index]):
                 break
-            if attempt == STALL_PASSES:
-                self.stall_unsettled += 1
+            if attempt == STALL_PASSES:  # stalls and poses may still differ a little: take them
                 break
             if used is not None:
                 self._restore_integration_state(saved)

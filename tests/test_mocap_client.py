@@ -11,11 +11,12 @@ import time
 
 import pytest
 from ports import free_udp_port
+from waiting import wait_for
 
 from robot_ctl.errors import UsageError
 from robot_ctl.mocap import client as client_module
 from robot_ctl.mocap.client import MocapError, NatNetClient
-from robot_ctl.mocap.packets import FrameOfData, NatNetVersion, Response, UnrecognizedRequest
+from robot_ctl.mocap.packets import FrameOfData, NatNetVersion
 from sim_backend.natnet_server import LineMarkerSource, ServerClock, SimNatNetServer
 
 
@@ -69,17 +70,15 @@ def run_pair(
     return server, client, stats, recorder
 
 
-def test_connect_gives_server_info_model_definitions_and_answers_requests() -> None:
+def test_connect_gives_server_info_and_model_definitions() -> None:
     def check(client: NatNetClient, server: SimNatNetServer) -> None:
         info = client.server_info
         assert info is not None
         assert info.app_name == "robotctl-sim" and info.natnet_version == (4, 1, 0, 0)
         assert info.high_res_clock_frequency == server.clock.frequency_hz
-        defs = client.wait_for_model_definitions(2.0)
+        assert wait_for(lambda: client.model_definitions is not None, 2.0)
+        defs = client.model_definitions
         assert [b.name for b in defs.rigid_bodies] == [f"module_{i}" for i in range(1, 9)]
-        reply = client.request("FrameRate")
-        assert isinstance(reply, Response) and reply.as_float == 360.0
-        assert isinstance(client.request("NoSuchCommand"), UnrecognizedRequest)
 
     server, client, stats, recorder = run_pair(0.3, between=check)
     assert client.natnet_version == NatNetVersion(4, 1)
@@ -167,7 +166,7 @@ def test_echoes_come_every_quarter_second_after_the_burst_then_every_second(
 
 def test_model_changed_bit_triggers_a_new_model_definition_request() -> None:
     def change(client: NatNetClient, server: SimNatNetServer) -> None:
-        client.wait_for_model_definitions(2.0)
+        assert wait_for(lambda: client.model_definitions is not None, 2.0)
         time.sleep(0.1)
         server.set_models_changed()
 

@@ -60,7 +60,7 @@ def test_the_default_field_lies_ahead_of_the_start_heading(board: Path, heading_
     """The robot walks head first along its heading: the board's 1.5 m length lies that way,
     the start 0.55 m in from the near edge (it lay along world x, so at 90 deg
     the robot left it after 0.45 m)."""
-    from robot_ctl.cli.sim import FIELD_FROM_EDGE_M, sim_setup
+    from robot_ctl.cli.sim_world import FIELD_FROM_EDGE_M, sim_setup
 
     start = (0.3, -0.2)
     args = build_parser().parse_args(
@@ -91,7 +91,7 @@ def test_the_default_field_lies_ahead_of_the_start_heading(board: Path, heading_
 
 
 def test_a_given_field_corner_keeps_the_board_as_the_csv_has_it(board: Path) -> None:
-    from robot_ctl.cli.sim import sim_setup
+    from robot_ctl.cli.sim_world import sim_setup
 
     args = build_parser().parse_args(
         ["sim", "mocap", "--field", str(board), "--start", "0,0,90", "--field-origin", "1,2"]
@@ -174,7 +174,7 @@ def _result(samples: int, late: int, long_gap_s: float) -> object:
 
 
 def test_a_starved_sampler_is_said_in_words() -> None:
-    from robot_ctl.cli.sim import sampler_warning
+    from robot_ctl.cli.sim_world import sampler_warning
 
     text = sampler_warning(_result(6156, 1109, 0.0), 0.001)
     assert text is not None
@@ -187,7 +187,7 @@ def test_a_starved_sampler_is_said_in_words() -> None:
 def test_the_sampler_share_counts_the_samples_taken_not_those_the_history_kept() -> None:
     """A history past 20 s keeps every 10th old sample: 2000 late samples over 60 s at 1 ms are
     3.3 % (no warning), not 8.3 % of the 24000 kept."""
-    from robot_ctl.cli.sim import sampler_warning
+    from robot_ctl.cli.sim_world import sampler_warning
     from sim_backend.sim_mocap import SimResult
     from sim_backend.world import WorldHistory
 

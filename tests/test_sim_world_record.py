@@ -28,7 +28,7 @@ from sim_backend.obstacles import ObstacleField
 def _metadata_of(argv: list[str]) -> dict:
     """`run`'s trial metadata for `argv` (a `run --sim` command line), as the recorder gets it."""
     from robot_ctl.cli.run import _trial_metadata
-    from robot_ctl.cli.sim import SimRun
+    from robot_ctl.cli.sim_world import SimRun
 
     args = build_parser().parse_args(argv)
     plan = TrialPlan(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import queue
 import time
 from collections.abc import Iterator
+from types import SimpleNamespace
 
 import pytest
 import zenoh
@@ -12,6 +13,7 @@ from ports import free_port
 from waiting import wait_for
 
 from robot_ctl import messages
+from robot_ctl.cli.run import _print_sidecar_problems
 from robot_ctl.errors import UsageError
 from robot_ctl.telemetry import keys
 from robot_ctl.telemetry.publisher import TelemetryPublisher
@@ -105,3 +107,24 @@ def test_bad_robot_name_is_refused(sessions: tuple[zenoh.Session, zenoh.Session]
     robot, _ = sessions
     with pytest.raises(UsageError, match="cannot be used in a zenoh key"):
         TelemetryPublisher(robot, "my robot", INFO)
+
+
+def test_a_put_zenoh_refuses_is_counted_and_run_says_so(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """A put that fails (the session closing under the publisher) was counted in a field
+    nothing read (review25B): the summary now carries it and `run` warns."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with open_session(make_config(listen=[endpoint])) as session:
+        telemetry = TelemetryPublisher(session, "n8", INFO).start()
+        telemetry.publish("cmd", messages.encode("cmd", {"tick": 1, "phase": 0.1, "cycle": 0.0}))
+        assert wait_for(lambda: telemetry.published == 1)
+        session.close()
+        telemetry.publish("cmd", messages.encode("cmd", {"tick": 2, "phase": 0.2, "cycle": 0.0}))
+        assert wait_for(lambda: telemetry.put_errors == 1)
+        telemetry.close()
+    link = SimpleNamespace(
+        gone=None, lost=0, summary={"telemetry": {"published": 1, "put_errors": 1}}
+    )
+    _print_sidecar_problems(link, recording=True)  # type: ignore[arg-type]
+    assert "zenoh refused to send 1 live telemetry messages" in capsys.readouterr().err

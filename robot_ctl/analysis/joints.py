@@ -241,8 +241,7 @@ def _readback(trial: Trial, k: int) -> tuple[np.ndarray, np.ndarray]:
     rows = np.flatnonzero(state.ids == jm.servo_ids[k])
     t = (state.t_ns[rows] - trial.t0_ns) / 1e9
     order = np.argsort(t, kind="stable")
-    ticks = state.ticks[rows][order].astype(float)
-    return t[order], (ticks - jm.zero_ticks[k]) * (jm.direction[k] * RAD_PER_TICK)
+    return t[order], jm.servo_from_ticks(k, state.ticks[rows][order])
 
 
 def lag_grid() -> np.ndarray:
@@ -520,8 +519,7 @@ def measured_joints(trial: Trial) -> tuple[Joints | None, str]:
                 f"the readback of servo {servo} has gaps of up to {gap * 1000:.0f} ms during the "
                 f"gait (more than {MAX_READBACK_GAP_S * 1000:.0f} ms)"
             )
-        ticks = state.ticks[rows][order].astype(float)
-        angle = (ticks - jm.zero_ticks[k]) * (jm.direction[k] * RAD_PER_TICK)
+        angle = jm.servo_from_ticks(k, state.ticks[rows][order])
         times.append(t)
         angles.append(angle)
     return Joints("measured", tuple(times), tuple(angles), "every servo read back"), ""

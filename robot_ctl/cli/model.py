@@ -107,7 +107,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=str(DEFAULT_PHASES_PER_CYCLE),
         help=f"phase steps per cycle (default {DEFAULT_PHASES_PER_CYCLE}, as model step)",
     )
-    sweep.add_argument("--freq", default="1.0", help="gait frequency in Hz for velocity_m_s")
+    sweep.add_argument(
+        "--freq", default="1.0", help="gait frequency in Hz for velocity_m_s (default 1.0)"
+    )
     sweep.add_argument(
         "--mu", default="0.5", help="friction coefficient μ for the servo torques (default 0.5)"
     )

@@ -19,7 +19,7 @@ from typing import Any, TextIO
 
 from robot_ctl import __version__, messages
 from robot_ctl.cli.outdir import make_output_dir
-from robot_ctl.cli.sim import SimRun, add_world_flags
+from robot_ctl.cli.sim_world import SimRun, add_world_flags
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
 from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, reset_to_normal
@@ -714,6 +714,12 @@ def _print_sidecar_problems(link: SidecarLink, *, recording: bool, simulated: bo
         print(
             f"robotctl run: warning: live telemetry dropped {telemetry['dropped']} messages "
             f"(its queue was full: a slow network or subscriber; {kept})",
+            file=sys.stderr,
+        )
+    if telemetry.get("put_errors"):
+        print(
+            f"robotctl run: warning: zenoh refused to send {telemetry['put_errors']} live "
+            f"telemetry messages (its session was failing or closing; {kept})",
             file=sys.stderr,
         )
     mocap = summary.get("mocap") or {}

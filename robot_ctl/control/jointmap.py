@@ -119,6 +119,12 @@ class JointMap:
             self.direction * RAD_PER_TICK
         )
 
+    def servo_from_ticks(self, k: int, ticks: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Angles (rad) of the servo at index `k` in servo order for its ticks (any shape)."""
+        return (np.asarray(ticks, dtype=np.float64) - self.zero_ticks[k]) * (
+            self.direction[k] * RAD_PER_TICK
+        )
+
     def rest_pose(self) -> npt.NDArray[np.float64]:
         """The rest pose in rad: body straight, legs lateral, both feet down (all joints 0)."""
         return np.zeros(self.size, dtype=np.float64)

@@ -130,7 +130,6 @@ class TrialResult:
     alarms: list[str] = field(default_factory=list)
     stats: SchedulerStats | None = None
     safety: SafetyReport | None = None
-    final_positions_rad: npt.NDArray[np.float64] | None = None
     torque_warning: str | None = None  # set when torque may still be on against the plan
     fix: str | None = None  # what to do about a stop that was not asked for
 
@@ -450,7 +449,6 @@ class TrialRunner:
             alarms=self.alarms,
             stats=stats,
             safety=self.safety,
-            final_positions_rad=self._commanded,
             torque_warning=torque_warning,
             fix=(
                 fix

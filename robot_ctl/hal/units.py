@@ -26,7 +26,6 @@ RATED_NO_LOAD_RPM = 59.0
 """AX-12A no-load speed at 12 V in the ROBOTIS e-manual's specification table (354 °/s)."""
 STALL_TORQUE_NM = 1.5
 """AX-12A stall torque at 12 V, 1.5 A (e-manual specification table), N·m."""
-VOLTS_PER_UNIT = 0.1
 
 
 def ticks_to_rad(ticks: int | npt.NDArray[np.integer]) -> float | npt.NDArray[np.float64]:

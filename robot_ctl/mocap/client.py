@@ -50,10 +50,8 @@ echo fit and the frame times stay right.
 
 from __future__ import annotations
 
-import contextlib
 import ipaddress
 import logging
-import queue
 import selectors
 import socket
 import struct
@@ -78,9 +76,7 @@ from robot_ctl.mocap.packets import (
     ModelDefinitions,
     NatNetVersion,
     Rejected,
-    Response,
     ServerInfo,
-    UnrecognizedRequest,
 )
 from robot_ctl.mocap.sanity import REORDER_WINDOW, FrameSanity, frame_point
 
@@ -304,9 +300,6 @@ class NatNetClient:
         self.server_info_history: list[tuple[int, ServerInfo]] = []  # (taken at ns, info)
         self._model_definitions: ModelDefinitions | None = None
         self._server_info_event = threading.Event()
-        self._modeldef_event = threading.Event()
-        self._responses: queue.Queue[Response | UnrecognizedRequest] = queue.Queue(maxsize=16)
-        self._request_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._command_socket: socket.socket | None = None
@@ -462,40 +455,12 @@ class NatNetClient:
             )
         return self._server_info
 
-    def wait_for_model_definitions(self, timeout_s: float = 2.0) -> ModelDefinitions:
-        """Block until a NAT_MODELDEF arrived; raises MocapError after `timeout_s` seconds."""
-        if not self._modeldef_event.wait(timeout_s) or self._model_definitions is None:
-            raise MocapError(
-                f"no NAT_MODELDEF from {self.server}:{self.command_port} within {timeout_s} s",
-                "check that the server answers model-definition requests",
-            )
-        return self._model_definitions
-
     def request_model_definitions(self) -> None:
         """Ask the server for its model definitions (the reply updates `model_definitions`)."""
-        self._modeldef_event.clear()
         self._modeldef_wanted = True
         self._last_modeldef_request_ns = time.monotonic_ns()
         self._stats.modeldef_requests += 1
         self._send(MessageId.REQUEST_MODELDEF)
-
-    def request(self, command: str, timeout_s: float = 1.0) -> Response | UnrecognizedRequest:
-        """Send a NAT_REQUEST text command (e.g. "FrameRate") and wait for its reply."""
-        payload = command.encode("utf-8") + b"\0"
-        with self._request_lock:
-            while True:
-                try:
-                    self._responses.get_nowait()
-                except queue.Empty:
-                    break
-            self._send(MessageId.REQUEST, payload)
-            try:
-                return self._responses.get(timeout=timeout_s)
-            except queue.Empty:
-                raise MocapError(
-                    f"no reply to request {command!r} within {timeout_s} s",
-                    "check the server address and command port",
-                ) from None
 
     @property
     def refusal(self) -> MocapError | None:
@@ -558,11 +523,7 @@ class NatNetClient:
         elif isinstance(message, ModelDefinitions):
             self._model_definitions = message
             self._modeldef_wanted = False
-            self._modeldef_event.set()
             self._call(self.on_model_definitions, message)
-        elif isinstance(message, Response | UnrecognizedRequest):
-            with contextlib.suppress(queue.Full):
-                self._responses.put_nowait(message)
         elif (
             isinstance(message, EmptyMessage)
             and message.message_id == MessageId.DISCONNECTBYTIMEOUT

@@ -141,13 +141,10 @@ class Asset:
     markers: tuple[AssetMarker, ...]
 
 
-# Labeled-marker params bits (NatNet ≥ 2.6; bits 3..5 from 3.0).
+# Labeled-marker params bits (NatNet ≥ 2.6): 0x01 occluded, then point-cloud solved 0x02,
+# model solved 0x04, has model 0x08, unlabeled 0x10, active 0x20 (from 3.0); robotctl reads the
+# first.
 MARKER_OCCLUDED = 0x01
-MARKER_POINT_CLOUD_SOLVED = 0x02
-MARKER_MODEL_SOLVED = 0x04
-MARKER_HAS_MODEL = 0x08
-MARKER_UNLABELED = 0x10
-MARKER_ACTIVE = 0x20
 
 
 @dataclass(frozen=True, slots=True)
@@ -187,10 +184,9 @@ class AnalogDevice:
     channels: tuple[tuple[float, ...], ...]
 
 
-# Frame params bits (NatNet ≥ 2.6).
+# Frame params bits (NatNet ≥ 2.6); 0x04 is "live".
 FRAME_RECORDING = 0x01
 FRAME_MODELS_CHANGED = 0x02
-FRAME_LIVE = 0x04
 
 
 @dataclass(frozen=True, slots=True)

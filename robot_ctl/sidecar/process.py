@@ -191,7 +191,11 @@ def _serve(status: StatusPipe) -> int:
     if reason is not None:
         summary["abort_reason"] = reason
     if publisher is not None:
-        summary["telemetry"] = {"published": publisher.published, "dropped": publisher.dropped}
+        summary["telemetry"] = {
+            "published": publisher.published,
+            "dropped": publisher.dropped,
+            "put_errors": publisher.put_errors,
+        }
         unlinked_s = link.unlinked_s(ended_s) if link is not None else 0.0
         if link is not None and unlinked_s > 0:
             summary["telemetry"]["unlinked_s"] = round(unlinked_s, 2)

@@ -69,8 +69,7 @@ class TelemetryPublisher:
         self._token: zenoh.LivelinessToken | None = None
         self.published = 0
         self.dropped = 0
-        self.put_errors = 0
-        self.info_queries = 0
+        self.put_errors = 0  # puts zenoh refused (a session closing under us)
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -186,7 +185,6 @@ class TelemetryPublisher:
             wake.wait(POLL_S)
 
     def _answer_info(self, query: zenoh.Query) -> None:
-        self.info_queries += 1
         with contextlib.suppress(zenoh.ZError):  # the querier went away: nothing to do
             query.reply(
                 keys.info_key(self.robot_name),

@@ -33,7 +33,7 @@ import time
 
 import bench_args
 
-from robot_ctl.cli.sim import FIELD_FROM_EDGE_M
+from robot_ctl.cli.sim_world import FIELD_FROM_EDGE_M
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.robot import RobotConfig
 from robot_ctl.gait.names import parse_gait
