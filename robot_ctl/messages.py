@@ -147,11 +147,13 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         },
         ["tick", "phase", "cycle", "ids", "goal_rad", "goal_ticks"],
     ),
-    # Readback of a round-robin subset of servos.
+    # Readback of a round-robin subset of servos, in the slot of the cmd of that tick and mode;
+    # read_ns: when each servo's reply was taken (controller monotonic ns).
     "state": _obj(
         "robotctl.state",
         {
             "tick": _INT,
+            "mode": {"type": "string", "enum": ["ramp_in", "gait", "ramp_out"]},
             "servos": {
                 "type": "array",
                 "items": {
@@ -166,6 +168,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                         "temperature_c": _NUM,
                         "moving": {"type": "boolean"},
                         "error_byte": _INT,
+                        "read_ns": _INT,
                     },
                 },
             },
@@ -192,6 +195,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "overruns": _INT,
             "skipped_ticks": _INT,
             "bus_failures": _INT,
+            "unread_ticks": _INT,
             "stage_us": {"type": "object", "additionalProperties": _NUM},
         },
         ["ticks", "hz", "overruns"],

@@ -23,7 +23,7 @@ import dynamixel_sdk
 import pytest
 from dynamixel_sdk import robotis_def
 
-from robot_ctl.hal.dynamixel_bus import READ_TIME_MEMORY_S, DynamixelBus
+from robot_ctl.hal.dynamixel_bus import READ_TIME_FEW_READS, READ_TIME_MEMORY_S, DynamixelBus
 from robot_ctl.hal.errors import BusTimeout, CorruptPacket, PortGone, ServoAlarm
 from sim_backend.faults import FaultInjector
 from sim_backend.protocol1 import build_status
@@ -441,6 +441,7 @@ def test_one_slow_reply_does_not_stop_readback_for_good(
         bus.read_states(IDS[:1])
         took.append(time.monotonic() - t0)
     budget_s = max(0.004, 3 * sorted(took)[len(took) // 2])
+    time.sleep(READ_TIME_MEMORY_S)  # forgotten: with few reads known, the slowest one gates
     u2d2.faults.delay_replies(2 * budget_s, count=1, servo_id=1)
     assert sorted(bus.read_states(IDS, budget_s=0.2).states) == list(IDS)  # the slow one
     assert bus.read_states(IDS, budget_s=budget_s).skipped == list(IDS)  # gated, as it should be
@@ -454,6 +455,25 @@ def test_one_slow_reply_does_not_stop_readback_for_good(
         turn += 1
         time.sleep(0.005)  # one call per 200 Hz tick
     assert read == set(IDS), f"readback never resumed: only {sorted(read)} read"
+
+
+def test_one_slow_read_among_many_does_not_gate_the_next_readbacks(
+    u2d2: VirtualU2D2, bus: DynamixelBus
+) -> None:
+    """review25C: the gate took the longest read of the last second, so one read slowed 4x by
+    a host stall stopped nearly every budgeted readback of the next second (at 200 Hz on the
+    virtual U2D2: read back on 204 of 2900 gait ticks, and the summary blamed --hz). With
+    enough reads known it takes their 90th percentile."""
+    took = []
+    for _ in range(READ_TIME_FEW_READS):
+        t0 = time.monotonic()
+        assert bus.read_states(IDS[:1]).states
+        took.append(time.monotonic() - t0)
+    budget_s = max(0.003, 3 * sorted(took)[len(took) // 2])
+    u2d2.faults.delay_replies(2 * budget_s, count=1, servo_id=2)
+    assert bus.read_states(IDS[1:2]).states  # the slow one, without a budget
+    reached = [bool(bus.read_states(IDS, budget_s=budget_s).states) for _ in range(20)]
+    assert sum(reached) >= 15, f"only {sum(reached)} of 20 readbacks after one slow read"
 
 
 # --------------------------------------------------------------------------- one owner per port

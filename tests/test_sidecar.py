@@ -109,7 +109,7 @@ def test_messages_reach_zenoh_and_the_trial_file_byte_identical(tmp_path: Path) 
     assert recorded(path) == payloads
     assert link.summary is not None
     assert link.summary["messages"] == {"cmd": 300}
-    assert link.summary["telemetry"] == {"published": 300, "dropped": 0}
+    assert link.summary["telemetry"] == {"published": 300, "dropped": 0, "put_errors": 0}
 
 
 def test_a_stalled_sidecar_never_blocks_the_loop_and_loses_nothing(tmp_path: Path) -> None:

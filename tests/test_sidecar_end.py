@@ -252,3 +252,40 @@ def _alive(pid: int) -> bool:
     except (FileNotFoundError, IndexError):
         return False
     return state != "Z"
+
+
+def test_messages_dropped_once_the_sidecar_fell_behind_are_counted_in_the_trial_file(
+    tmp_path: Path,
+) -> None:
+    """review25C: when the sidecar falls too far behind (stopped here with SIGSTOP, as a starved
+    host does), the loop drops what comes after (the ramp to rest and the stop event among
+    them). `run` printed that count; the file said only that the trial did not end normally."""
+    from robot_ctl.sidecar.link import SidecarGone
+
+    path = tmp_path / "behind.mcap"
+    link = SidecarLink(
+        SidecarSpec(record=RecordSpec(str(path), {"gait": "body30"}, {})),
+        max_pending_bytes=1 << 20,
+    ).start()
+    pid = link._proc.pid  # type: ignore[union-attr]
+
+    def cmd(i: int, mode: str) -> None:
+        body = {"tick": i, "mode": mode, "goal_rad": [0.1234567] * 100}
+        link.send("cmd", messages.encode("cmd", body), time.monotonic_ns())
+
+    link.send("event", event("start", "start", time.monotonic_ns()), time.monotonic_ns())
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        with pytest.raises(SidecarGone):
+            for i in range(100_000):
+                cmd(i, "gait")
+        for i in range(50):  # the ramp to rest, which the loop still commands
+            cmd(i, "ramp_out")
+        link.send("event", event("stop", "done", time.monotonic_ns()), time.monotonic_ns())
+    finally:
+        os.kill(pid, signal.SIGCONT)
+        link.close()
+    assert link.lost == 51
+    info = trial_info(path)
+    assert info["abort"]["lost_messages"] == "51"
+    assert "51 later messages of the trial (its stop among them) were dropped" in format_info(info)

@@ -17,7 +17,8 @@ as decoding the whole topic at once, so a long trial is decoded without holding 
 Fields used: `/cmd` mode, phase, tick, goal_rad, contact_l, contact_r (log time = `t_ns`);
 `/mocap` frame_number and labeled_markers[].id, .pos, .occluded (log time = mid-exposure `t_ns`;
 positions from `/markers` when it matches, see `decode_mocap`);
-`/state` servos[].id and .position_ticks (log time = when the readback finished).
+`/state` servos[].id, .position_ticks and .read_ns (when the reply was read; files before it:
+the log time, when the readback finished).
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ _OCC_RE = re.compile(rb'"occluded":(true|false)')
 _TICKS_KEY = b'"position_ticks":'
 _STATE_ID_RE = re.compile(rb'\{"id":(\d+),"position_rad":')
 _STATE_TICKS_RE = re.compile(rb'"position_ticks":(-?\d+)')
+_STATE_READ_NS_RE = re.compile(rb'"read_ns":(\d+)')
 
 
 class _Mismatch(Exception):
@@ -824,8 +826,9 @@ def _decode_mocap_json(messages: TopicPayloads) -> MocapFrames:
 class StateReadings:
     """`/state` servo readbacks flattened: R readings of (time, servo id, present position).
 
-    t_ns (R,): log time of the message (controller monotonic ns); ids (R,); ticks (R,): present
-    position in servo ticks (calibrate with `JointMap.from_ticks`). bad: messages left out.
+    t_ns (R,): when the servo's reply was read (its `read_ns`; for files before it, the log time
+    of the message), controller monotonic ns; ids (R,); ticks (R,): present position in servo
+    ticks (calibrate with `JointMap.from_ticks`). bad: messages left out.
     """
 
     t_ns: np.ndarray
@@ -887,7 +890,11 @@ def _decode_state_fast(messages: TopicPayloads) -> StateReadings:
         raise _Mismatch("servo entries not in the expected form")
     ids = _ints(ids_text, total)
     ticks = _ints(ticks_text, total)
-    out = StateReadings(np.repeat(messages.log_time_ns, counts), ids, ticks, 0, "fast")
+    read_text = _STATE_READ_NS_RE.findall(buffer)
+    if read_text and len(read_text) != total:
+        raise _Mismatch("read_ns in some servo entries only")
+    times = _ints(read_text, total) if read_text else np.repeat(messages.log_time_ns, counts)
+    out = StateReadings(times, ids, ticks, 0, "fast")
     offsets = np.concatenate(([0], np.cumsum(counts)))
     for i in _spot_indices(k):
         servos = json.loads(messages.payloads[i]).get("servos") or []
@@ -895,6 +902,9 @@ def _decode_state_fast(messages: TopicPayloads) -> StateReadings:
         if [int(s["id"]) for s in servos] != ids[a:b].tolist():
             raise _Mismatch(f"state message {i}")
         if [int(s["position_ticks"]) for s in servos] != ticks[a:b].tolist():
+            raise _Mismatch(f"state message {i}")
+        log_ns = int(messages.log_time_ns[i])
+        if [int(s.get("read_ns") or log_ns) for s in servos] != times[a:b].tolist():
             raise _Mismatch(f"state message {i}")
     return out
 
@@ -907,12 +917,15 @@ def _decode_state_json(messages: TopicPayloads) -> StateReadings:
     for t_ns, payload in zip(messages.log_time_ns.tolist(), messages.payloads, strict=True):
         try:
             servos = json.loads(payload).get("servos") or []
-            pairs = [(int(s["id"]), int(s["position_ticks"])) for s in servos]
+            rows = [
+                (int(s.get("read_ns") or t_ns), int(s["id"]), int(s["position_ticks"]))
+                for s in servos
+            ]
         except (ValueError, KeyError, TypeError, AttributeError):
             bad += 1
             continue
-        for servo, position in pairs:
-            times.append(t_ns)
+        for read_ns, servo, position in rows:
+            times.append(read_ns)
             ids.append(servo)
             ticks.append(position)
     return StateReadings(

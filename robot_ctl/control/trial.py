@@ -127,6 +127,8 @@ class TrialResult:
     bus_failures: int = 0
     late_replies: int = 0  # of bus_failures: reads the tick's budget cut short (LateReply)
     forced_reads: int = 0  # reads made although the tick left no time (READBACK_MAX_GAP_NS)
+    readback_ticks: int = 0  # ticks whose readback was tried (ramps and gait)
+    unread_ticks: int = 0  # of those, ticks that read no servo back: no /state for them
     alarms: list[str] = field(default_factory=list)
     stats: SchedulerStats | None = None
     safety: SafetyReport | None = None
@@ -147,6 +149,11 @@ class TrialResult:
                 else ""
             ),
         ]
+        if self.unread_ticks:
+            lines.append(
+                f"readback: {self.unread_ticks} of {self.readback_ticks} ticks read no servo back "
+                "(too little of the tick was left); the trial file has no /state for them"
+            )
         if self.forced_reads:
             lines.append(
                 f"readback: the ticks left no time to read the servos back, so one servo was read "
@@ -316,6 +323,8 @@ class TrialRunner:
         self.bus_failures = 0
         self.late_replies = 0
         self.forced_reads = 0
+        self.readback_ticks = 0  # ticks whose readback was tried, in every mode
+        self.unread_ticks = 0  # of those, ticks that read no servo back (no /state message)
         self._last_read_ns = 0  # monotonic ns of the last readback that reached a servo (0: none)
         self._budget_reached_nothing = False  # the last budgeted read reached no servo
         self.alarms: list[str] = []
@@ -446,6 +455,8 @@ class TrialRunner:
             bus_failures=self.bus_failures,
             late_replies=self.late_replies,
             forced_reads=self.forced_reads,
+            readback_ticks=self.readback_ticks,
+            unread_ticks=self.unread_ticks,
             alarms=self.alarms,
             stats=stats,
             safety=self.safety,
@@ -466,6 +477,8 @@ class TrialRunner:
                 "gait_ticks": gait_ticks,
                 "cycles": round(result.cycles, 4),
                 "bus_failures": self.bus_failures,
+                "readback_ticks": self.readback_ticks,
+                "unread_ticks": self.unread_ticks,
                 "torque_off": self.plan.torque_off_at_end and torque_warning is None,
             },
         )
@@ -707,7 +720,7 @@ class TrialRunner:
             self._command(pose, tick.index, tick.deadline_ns, 0.0, None, mode, sched)
             if mode == "ramp_out":
                 self._ramp_out_ticks += 1
-            self._readback(sched, tick.index)
+            self._readback(sched, tick.index, mode)
             pose = next(poses, None)
         return pose is None
 
@@ -731,7 +744,7 @@ class TrialRunner:
             index = tick.index if total is None else min(tick.index, total)
             self.gait_tick(index, tick.deadline_ns, sched)
             self._gait_ticks = index
-            self._readback(sched, tick.index, cmd_tick=index)
+            self._readback(sched, tick.index, "gait", cmd_tick=index)
             published_loop = tick.index >= next_loop_msg
             if published_loop:
                 next_loop_msg = tick.index + loop_every
@@ -831,9 +844,14 @@ class TrialRunner:
         )
         self.sink("cmd", payload, deadline_ns)
 
-    def _readback(self, sched: FixedRateScheduler, index: int, cmd_tick: int | None = None) -> None:
+    def _readback(
+        self, sched: FixedRateScheduler, index: int, mode: str, cmd_tick: int | None = None
+    ) -> None:
         """Read a round-robin subset of servos within what is left of slot `index`; the state
-        carries `cmd_tick` (default `index`), the tick of the slot's cmd."""
+        carries `mode` and `cmd_tick` (default `index`), the slot's cmd. A tick that reads no
+        servo back (too little time left, or a budget that fit no read) sends no state and is
+        counted in `unread_ticks`."""
+        self.readback_ticks += 1
         next_deadline = sched.deadline_ns(index + 1)
         now_ns = time.monotonic_ns()
         budget_ns = next_deadline - now_ns - READBACK_MARGIN_NS
@@ -850,6 +868,7 @@ class TrialRunner:
             self.forced_reads += 1
             order, budget_s = order[:1], None
         elif budget_ns <= 0:
+            self.unread_ticks += 1
             return
         else:
             budget_s = budget_ns / 1e9
@@ -858,6 +877,8 @@ class TrialRunner:
         reached = len(result.states) + len(result.failed)
         if reached:
             self._last_read_ns = now_ns
+        else:
+            self.unread_ticks += 1
         if budget_s is not None:
             self._budget_reached_nothing = not reached
         self._readback_next = (self._readback_next + max(reached, 1)) % n
@@ -881,7 +902,7 @@ class TrialRunner:
             if not self._servo_failures.get(servo_id):
                 self._servo_failing_since_ns[servo_id] = now_ns
             self._servo_failures[servo_id] = self._servo_failures.get(servo_id, 0) + 1
-        self._publish_state(result, index if cmd_tick is None else cmd_tick)
+        self._publish_state(result, index if cmd_tick is None else cmd_tick, mode)
         self._check_torque_limits(result)
         self._check_alarms(result)
         if self._stopping:
@@ -1092,7 +1113,7 @@ class TrialRunner:
         body = {"kind": kind, "reason": reason, "detail": detail}
         self.sink("event", messages.encode("event", body, t_ns), t_ns)
 
-    def _publish_state(self, result: ReadResult, tick: int) -> None:
+    def _publish_state(self, result: ReadResult, tick: int, mode: str) -> None:
         if not result.states and not result.failed:
             return
         servos = [
@@ -1106,19 +1127,21 @@ class TrialRunner:
                 "temperature_c": s.temperature_c,
                 "moving": s.moving,
                 "error_byte": s.error_byte,
+                "read_ns": s.read_ns,
             }
             for s in result.states.values()
         ]
         failed = [{"id": i, "error": type(e).__name__} for i, e in result.failed.items()]
         t_ns = time.monotonic_ns()
         # The slot's own tick, as its cmd: a count of ticks run would fall behind at a skip.
-        body = {"tick": tick, "servos": servos, "failed": failed}
+        body = {"tick": tick, "mode": mode, "servos": servos, "failed": failed}
         self.sink("state", messages.encode("state", body, t_ns), t_ns)
 
     def _publish_loop(self, sched: FixedRateScheduler) -> None:
         stats = sched.stats
         body = stats.loop_body()
         body["bus_failures"] = self.bus_failures
+        body["unread_ticks"] = self.unread_ticks
         t_ns = time.monotonic_ns()
         self.sink("loop", messages.encode("loop", body, t_ns), t_ns)
         if self.on_status is not None:

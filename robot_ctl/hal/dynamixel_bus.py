@@ -35,6 +35,7 @@ Not thread-safe by design of the SDK; a lock serialises callers so a packet is n
 from __future__ import annotations
 
 import errno
+import math
 import operator
 import os
 import select
@@ -125,6 +126,12 @@ receiving an instruction a servo may wait before it starts its status packet."""
 READ_TIME_MEMORY_S = 1.0
 """How long a state read's duration counts towards the estimate that gates new reads: one read
 slowed by a stall (the OS, a busy machine) must not keep later reads from starting for good."""
+READ_TIME_RANK = 0.9
+"""With READ_TIME_FEW_READS or more reads in memory, the gate takes this nearest-rank quantile of
+their durations, not the longest: one read slowed 4× by a host stall had stopped nearly every
+budgeted readback of the next second (review25C). A read that then overruns what is left is cut
+at the budget's end (a LateReply), never past the tick."""
+READ_TIME_FEW_READS = 10
 _OS_TX_BUFFER_BYTES = 4096
 
 
@@ -255,7 +262,7 @@ def reply_deadline_ms(
 
 def decode_state_block(servo_id: int, data: Sequence[int], error_byte: int = 0) -> ServoState:
     """A `ServoState` (rad, rad/s, load fraction, V, °C; Torque Limit raw) from the 13 bytes at
-    addresses 34..46: Torque Limit, then present position .. moving."""
+    addresses 34..46: Torque Limit, then present position .. moving; read now (`read_ns`)."""
     if len(data) != STATE_BLOCK_SIZE:
         raise CorruptPacket(
             f"servo {servo_id}: state reply has {len(data)} data bytes, expected "
@@ -275,6 +282,7 @@ def decode_state_block(servo_id: int, data: Sequence[int], error_byte: int = 0) 
         moving=bool(data[12]),
         error_byte=error_byte,
         torque_limit=data[0] | data[1] << 8,
+        read_ns=time.monotonic_ns(),
     )
 
 
@@ -597,8 +605,8 @@ class DynamixelBus(ServoBus):
         """Read addresses 34..46 (Torque Limit, position .. moving) of each id in turn, one READ
         per servo.
 
-        Returns within `budget_s` seconds: a read starts only while the longest of the last
-        successful reads still fits in what is left, and a lost reply is waited for only until
+        Returns within `budget_s` seconds: a read starts only while the recent reads' duration
+        (`_expected_read_s`) still fits in what is left, and a lost reply is waited for only until
         the budget ends (ids not reached go to `skipped`). A servo that times out or sends a
         corrupt reply goes to `failed` and the others are still read; a reply with error bits
         is kept, its bits in `error_byte`. PortGone is raised, not collected: the bus is gone.
@@ -629,16 +637,20 @@ class DynamixelBus(ServoBus):
         return result
 
     def _expected_read_s(self) -> float:
-        """How long a state read takes here (s): the longest of the last successful ones done
-        within READ_TIME_MEMORY_S, else the wire time of request and reply. Forgetting old
+        """How long a state read takes here (s), from the successful ones done within
+        READ_TIME_MEMORY_S: their READ_TIME_RANK quantile when there are READ_TIME_FEW_READS or
+        more, else the longest; with none, the wire time of request and reply. Forgetting old
         reads matters: while the estimate exceeds the budget no read starts, so nothing else
         would ever bring it down again."""
         horizon = time.monotonic() - READ_TIME_MEMORY_S
         while self._read_times and self._read_times[0][0] < horizon:
             self._read_times.popleft()
-        if self._read_times:
-            return max(duration for _, duration in self._read_times)
-        return state_read_s(self.baud)
+        if not self._read_times:
+            return state_read_s(self.baud)
+        durations = sorted(duration for _, duration in self._read_times)
+        if len(durations) < READ_TIME_FEW_READS:
+            return durations[-1]
+        return durations[math.ceil(READ_TIME_RANK * len(durations)) - 1]
 
     def set_torque(self, ids: Sequence[int], enabled: bool) -> None:
         """Write Torque Enable (1 or 0) to every id, waiting for each reply, also past servos

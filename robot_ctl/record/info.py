@@ -290,6 +290,7 @@ def trial_info(path: Path | str) -> dict[str, Any]:
         schema_by_topic = {topic: trial.schema_name(topic) for topic in trial.topics()}
         stats: dict[str, _TopicStats] = {topic: _TopicStats() for topic in schema_by_topic}
         mocap = _MocapStats()
+        readback: dict[str, int] | None = None
         for message in trial.iter_messages():
             topic_stats = stats.setdefault(message.topic, _TopicStats())
             t = message.log_time_ns
@@ -301,6 +302,8 @@ def trial_info(path: Path | str) -> dict[str, Any]:
                 )
             topic_stats.last_ns = t
             topic_stats.count += 1
+            if message.topic == "/event" and b'"stop"' in message.payload:
+                readback = _readback_of_stop(message.payload) or readback
             if message.topic == MOCAP_TOPIC:
                 mocap.times.append(t)
                 mocap.seen.append(_sees_a_marker(message.payload))
@@ -346,6 +349,7 @@ def trial_info(path: Path | str) -> dict[str, Any]:
         "recovered": recovery is not None,
         "recovery": recovery,
         "abort": metadata.get(TRIAL_ABORT_METADATA),
+        "readback": readback,
         "duration_s": (end_ns - start_ns) / 1e9,
         "start_time_ns": start_ns,
         "end_time_ns": end_ns,
@@ -421,6 +425,12 @@ def format_info(info: dict[str, Any]) -> str:
     """The human-readable `robotctl info` text for a `trial_info` dict."""
     abort = info.get("abort")
     ended_early = f"the trial did not end normally: {abort['reason']}" if abort else ""
+    lost = _int_or(abort, "lost_messages", 0) if abort else 0
+    if lost:
+        ended_early += (
+            f"; {lost} later messages of the trial (its stop among them) were dropped by the "
+            "controller once the recording fell behind: not in this file"
+        )
     if info["recovered"] and recording_was_complete(info["recovery"]):
         state = "copied by `robotctl recover` from a complete file (nothing was lost)"
         state += f"; {ended_early}" if ended_early else ""
@@ -523,6 +533,15 @@ def format_info(info: dict[str, Any]) -> str:
             )
     else:
         lines.append("  mocap: no frames")
+    readback = info.get("readback")
+    if readback is not None:
+        unread, ticks = readback["unread_ticks"], readback["ticks"]
+        lines.append(
+            f"  readback: {unread} of {ticks} ticks read no servo back (too little of the tick "
+            "was left): no /state for them, not messages lost"
+            if unread
+            else f"  readback: every one of {ticks} ticks read servos back"
+        )
     dropped = info["recorder_dropped"]
     if dropped is None:
         lines.append("  recorder drops: unknown (no trial_end record)")
@@ -541,3 +560,15 @@ def format_info(info: dict[str, Any]) -> str:
     for a in info["attachments"]:
         lines.append(f"  attachment: {a['name']} ({a['bytes']} B, {a['media_type']})")
     return "\n".join(lines)
+
+
+def _readback_of_stop(payload: bytes) -> dict[str, int] | None:
+    """{"ticks", "unread_ticks"} from a stop event's detail (`robot_ctl.control.trial`: ticks
+    whose readback was tried, and those that read no servo), None for another event or a file
+    from before the counts."""
+    try:
+        body = json.loads(payload)
+        detail = body["detail"] if body.get("kind") == "stop" else {}
+        return {"ticks": int(detail["readback_ticks"]), "unread_ticks": int(detail["unread_ticks"])}
+    except (ValueError, KeyError, TypeError, AttributeError):
+        return None

@@ -2,8 +2,9 @@
 
 Payloads are the encoded messages themselves (`robot_ctl.messages`), so the sidecar publishes and
 records the very bytes the loop encoded once. Code 255 carries the sidecar's spec (JSON), the
-first frame; code 254 (no payload) is the last frame of a stream the loop closed on purpose, so
-the sidecar can tell a controller that closed the stream from one that vanished (SIGKILL).
+first frame; code 254 is the last frame of a stream the loop closed on purpose, so the sidecar
+can tell a controller that closed the stream from one that vanished (SIGKILL); its payload is
+the count of the trial's messages the loop dropped (u32; none in older streams).
 """
 
 from __future__ import annotations
@@ -21,9 +22,18 @@ CODE_KINDS: dict[int, str] = {code: kind for kind, code in KIND_CODES.items()}
 MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
 
 
-def end_frame(t_ns: int) -> bytes:
-    """The last frame of a stream the loop closes on purpose (`t_ns`: its monotonic ns)."""
-    return HEADER.pack(END_CODE, t_ns, 0)
+_LOST = struct.Struct("<I")
+
+
+def end_frame(t_ns: int, lost: int = 0) -> bytes:
+    """The last frame of a stream the loop closes on purpose (`t_ns`: its monotonic ns), with
+    the count of messages it dropped once the sidecar was gone or too far behind."""
+    return HEADER.pack(END_CODE, t_ns, _LOST.size) + _LOST.pack(min(lost, 2**32 - 1))
+
+
+def lost_in_end_frame(payload: bytes) -> int:
+    """The dropped-message count an end frame's payload carries (0 for an empty one)."""
+    return _LOST.unpack(payload)[0] if len(payload) == _LOST.size else 0
 
 
 class FrameError(ValueError):

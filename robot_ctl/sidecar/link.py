@@ -128,7 +128,7 @@ class SidecarLink:
         if (self._gone is None or self._behind) and self._fd >= 0:
             # A failure here is kept in `gone`; the summary says what the sidecar got. One that
             # fell behind is handed what it had not taken: the robot has stopped, it may catch up.
-            end = end_frame(time.monotonic_ns())
+            end = end_frame(time.monotonic_ns(), self.lost)
             self._pending.append(end)
             self._pending_bytes += len(end)
             with contextlib.suppress(OSError, SidecarGone):

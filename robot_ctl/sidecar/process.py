@@ -38,7 +38,13 @@ from robot_ctl.background import polled
 from robot_ctl.control.realtime import keep_process_off_loop_cpu
 from robot_ctl.errors import DataError, ExitCode, RobotCtlError
 from robot_ctl.record.writer import TRIAL_ABORT_METADATA
-from robot_ctl.sidecar.framing import CODE_KINDS, END_CODE, SPEC_CODE, FrameReader
+from robot_ctl.sidecar.framing import (
+    CODE_KINDS,
+    END_CODE,
+    SPEC_CODE,
+    FrameReader,
+    lost_in_end_frame,
+)
 from robot_ctl.sidecar.spec import RecordSpec, SidecarSpec
 
 if TYPE_CHECKING:
@@ -111,9 +117,11 @@ class StatusPipe:
 @dataclass
 class StreamEnd:
     """How the stream from the loop ended: whether with the end frame, whether the trial's
-    `start` and `stop` events came, the last message's time (monotonic ns)."""
+    `start` and `stop` events came, the last message's time (monotonic ns), and how many
+    messages the loop dropped once this process was gone or too far behind (its end frame)."""
 
     closed: bool = False
+    lost: int = 0
     started: bool = False
     stopped: bool = False
     last_ns: int = 0
@@ -166,6 +174,7 @@ def _serve(status: StatusPipe) -> int:
         for code, t_ns, payload in frames:
             if code == END_CODE:
                 end.closed = True
+                end.lost = lost_in_end_frame(bytes(payload))
                 frames.close()  # the reader lets go of what it handed out: nothing is pending
                 break
             kind = CODE_KINDS[code]
@@ -239,6 +248,8 @@ def _record_abort(
     `trial_abort` metadata record, both saying `reason`."""
     t_ns = max(time.monotonic_ns(), end.last_ns)
     detail = {"source": "sidecar", "last_message_t_ns": end.last_ns}
+    if end.lost:  # the loop dropped them once this process fell behind: the ramp to rest, …
+        detail["lost_messages"] = end.lost
     if truncated_bytes:
         detail["truncated_bytes"] = truncated_bytes
     payload = messages.encode("event", {"kind": "fault", "reason": reason, "detail": detail}, t_ns)
