@@ -292,3 +292,28 @@ def test_bad_arguments_name_the_value_and_the_fix(options: dict, text: str) -> N
     with pytest.raises(UsageError) as err:
         NatNetClient("127.0.0.1", **options)
     assert text in err.value.message and err.value.fix
+
+
+class UnreadableModels(SimNatNetServer):
+    """A server whose NAT_MODELDEF does not decode (a layout robotctl does not know)."""
+
+    def model_definitions_packet(self) -> bytes:
+        return struct.pack("<HHi", 5, 4, 1 << 30)  # a count of a billion definitions
+
+
+def test_model_definitions_that_do_not_decode_are_asked_for_three_times_not_forever(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """review25G: a MODELDEF in a layout we cannot read was asked for again every retry for the
+    whole session, its rejections climbing as if the network were corrupt."""
+    server = UnreadableModels(LineMarkerSource(4), command_port=0, data_port=free_udp_port())
+    with server, caplog.at_level("WARNING"):
+        client = NatNetClient(
+            "127.0.0.1", server.command_port, free_udp_port(), modeldef_retry_s=0.05
+        )
+        with client:
+            client.wait_for_server_info(2.0)
+            time.sleep(0.6)  # twelve retry periods
+    assert client.stats.modeldef_requests == client_module.MODELDEF_UNREADABLE_TRIES
+    assert client.model_definitions is None
+    assert "model definitions do not decode" in caplog.text

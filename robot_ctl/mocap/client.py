@@ -100,6 +100,7 @@ DATA_SOURCE_SILENCE_S = 1.0  # after this long without frames, another source po
 RECONNECT_AFTER_S = 2.0  # without frames this long after connecting, CONNECT again ...
 RECONNECT_EVERY_S = 1.0  # ... this often, until frames come (a restarted server forgot us)
 UNDECODED_KEPT = 4096  # frame datagrams held while they do not decode (11 s at 360 FPS)
+MODELDEF_UNREADABLE_TRIES = 3  # NAT_MODELDEF replies that do not decode before it stops asking
 FREQUENCY_HOLD_S = 1.0  # longest a stream's first frames wait for the clock frequency check
 # After the burst, echoes come this often (one per ClockSync bucket) for this long before they
 # slow to `echo_interval_s`: the skew shows only over a lever arm of seconds, and in a trial two
@@ -314,6 +315,7 @@ class NatNetClient:
         self._echo_early_until_ns: int | None = None  # None: from the first echo after the burst
         self._modeldef_wanted = False
         self._last_modeldef_request_ns = -(1 << 62)
+        self._modeldef_unreadable = 0  # replies of this server info that did not decode
         self._refusal: MocapError | None = None
         self._sanity = FrameSanity()
         self._frequency_check: FrequencyCheck | None = None  # the current stream's
@@ -502,6 +504,8 @@ class NatNetClient:
         if isinstance(message, Rejected):
             if message.message_id == MessageId.SERVERINFO and on_command_socket:
                 self._unreadable_server_info = f"{message.reason}: {message.detail}"
+            if message.message_id == MessageId.MODELDEF and self._modeldef_wanted:
+                self._give_up_unreadable_models(message)
             if message.reason == "no_version" and message.message_id == MessageId.FRAMEOFDATA:
                 stats.frames_without_version += 1
             else:
@@ -743,6 +747,25 @@ class NatNetClient:
         sample = self.clock.add_echo(echo.client_stamp, echo.server_ticks, receive_ns)
         self._call(self.on_echo, sample)
 
+    def _give_up_unreadable_models(self, rejected: Rejected) -> None:
+        """A NAT_MODELDEF that does not decode: asked again, it would come the same, every
+        `modeldef_retry_s` for the whole session. After MODELDEF_UNREADABLE_TRIES say so once and
+        stop asking (the frames do not need it; the trial file then lacks natnet_models)."""
+        self._modeldef_unreadable += 1
+        if self._modeldef_unreadable < MODELDEF_UNREADABLE_TRIES:
+            return
+        self._modeldef_wanted = False
+        log.warning(
+            "the NatNet server's model definitions do not decode as NatNet %s (%s: %s), %d "
+            "times: no longer asked for; frames are recorded all the same, without the models' "
+            "names (fix: set Motive's bitstream version, Edit > Settings > Streaming, to one "
+            "robotctl reads, 4.2 or older)",
+            self.natnet_version,
+            rejected.reason,
+            rejected.detail,
+            self._modeldef_unreadable,
+        )
+
     def _handle_server_info(self, info: ServerInfo) -> None:
         if self._server_info is not None or self._refusal is not None:
             if info == self._server_info:
@@ -785,6 +808,7 @@ class NatNetClient:
         self._verdict = None
         self._checked_frequency_hz = None
         self._holding = True
+        self._modeldef_unreadable = 0
         self.request_model_definitions()
         self._next_echo_ns = 0
         self._call(self.on_server_info, info)
