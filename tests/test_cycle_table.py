@@ -76,7 +76,7 @@ def test_a_trial_serves_its_gait_from_the_table_with_the_computed_commands() -> 
         runner = TrialRunner(bus, trial(cycles=2.0), lambda k, p, t: messages.append(json.loads(p)))
         result = runner.run()
     assert result.exit_code is ExitCode.OK
-    gait = [m for m in messages if m.get("mode") == "gait"]
+    gait = [m for m in messages if m["schema"].startswith("robotctl.cmd") and m["mode"] == "gait"]
     assert runner.table_ticks >= len(gait) // 2, (runner.table_ticks, len(gait))
     assert gait[-1]["tick"] == 200
 
