@@ -303,3 +303,22 @@ def test_a_recorder_that_cannot_write_stops_the_trial_with_its_reason(full_disk:
     assert err.value.exit_code is ExitCode.DATA
     assert "free disk space" in err.value.fix
     link.close()
+
+
+def test_the_sidecar_runs_this_robot_ctl_whatever_the_working_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """review25A: `python -m robot_ctl.sidecar` put the working directory first on sys.path, so
+    a run started beside another checkout (any directory holding a `robot_ctl/`) recorded with
+    that checkout's code."""
+    other = tmp_path / "robot_ctl"
+    other.mkdir()
+    (other / "__init__.py").write_text('raise ImportError("another checkout")\n', "utf-8")
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "trial.mcap"
+    link = SidecarLink(SidecarSpec(record=RecordSpec(str(path), {"gait": "body30"}, {}))).start()
+    link.send("event", messages.encode("event", {"kind": "start", "reason": "x"}), 1)
+    assert link.close() is not None
+    with open_trial(path) as trial:
+        first = next(iter(trial.iter_messages()))
+    assert first.topic == "/event" and json.loads(first.payload)["kind"] == "start"

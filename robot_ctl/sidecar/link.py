@@ -16,13 +16,13 @@ import json
 import os
 import select
 import subprocess
-import sys
 import time
 from collections import deque
 from itertools import islice
 from types import TracebackType
 from typing import Any
 
+from robot_ctl.childproc import python_command, same_code_env
 from robot_ctl.errors import ExitCode, RobotCtlError
 from robot_ctl.sidecar.framing import end_frame, frame, spec_frame
 from robot_ctl.sidecar.spec import SidecarSpec
@@ -81,7 +81,8 @@ class SidecarLink:
     def start(self, timeout_s: float = STARTUP_TIMEOUT_S) -> SidecarLink:
         """Start the sidecar and wait until it has opened everything (or raise its error)."""
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "robot_ctl.sidecar"],
+            python_command("-m", "robot_ctl.sidecar"),
+            env=same_code_env(),
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             close_fds=True,

@@ -31,7 +31,6 @@ import os
 import select
 import statistics
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -39,6 +38,7 @@ from functools import partial
 
 import bench_args
 
+from robot_ctl.childproc import python_command, same_code_env
 from robot_ctl.control.realtime import keep_off_loop_cpu
 from robot_ctl.hal.bus import ReadResult, retrying
 from robot_ctl.hal.control_table import BAUD_RATES
@@ -65,9 +65,9 @@ def emulator_process(
     """`robotctl sim bus` (ids first_id, first_id + 1, ...) in a subprocess; yields its pty."""
     code = "import sys; from robot_ctl.cli import main; sys.exit(main(sys.argv[1:]))"
     ids = f"--ids={first_id}-{first_id + n_servos - 1}"
-    command = [sys.executable, "-c", code, "sim", "bus", ids, f"--baud={baud}"]
+    command = python_command("-c", code, "sim", "bus", ids, f"--baud={baud}")
     command += ["--wire-timing"] if wire_timing else []
-    server = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+    server = subprocess.Popen(command, stdout=subprocess.PIPE, text=True, env=same_code_env())
     keep_off_loop_cpu(server.pid)  # the servos are other hardware: not on the loop's CPU
     try:
         assert server.stdout is not None
