@@ -162,9 +162,7 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
     t_frames = t_frames[keep]
     world = _world_angles(spec, jm, generator, t_frames, start_pose, end_pose, rest)
     body_rad, leg_l = world[:, jm.body_index], world[:, jm.retract_index]
-    geometry = RobotGeometry(
-        n, robot.geometry.module_length_m, robot.geometry.leg_length_m, robot.geometry.mass_kg
-    )
+    geometry = RobotGeometry.from_config(robot)
     shape = body_shape(body_rad, leg_l, -leg_l, geometry)
     pose = _body_pose(spec, gait, robot, t_frames, gait_end)
     centres = se2.to_world(shape.centers, pose)

@@ -298,7 +298,8 @@ def analyze_trial(
         notes.append(
             f"{unknown} of {complete} stance intervals lost to foot-marker gaps over "
             f"{1000 * options.max_gap_s:g} ms: `--feet kinematic` takes the feet from the module "
-            "markers and the joint angles instead, and keeps them"
+            "markers and the joint angles instead, and keeps those in which the module markers "
+            "were seen"
         )
     prediction, model_error = None, None
     if options.model:
@@ -329,7 +330,24 @@ def analyze_trial(
     )
     analysis.excluded = _exclusions(analysis)
     _check_contacts(analysis)
+    _check_direction(analysis)
     return analysis
+
+
+def _check_direction(analysis: TrialAnalysis) -> None:
+    """Note a trial measured going the other way than its model, which a marker map in the
+    wrong order gives without any other sign on a leg gait (review25E): the markers of a
+    straight body fit it as well tail first, so head and tail, left and right trade places."""
+    prediction, measured = analysis.prediction, analysis.step_length_m
+    if prediction is None or not math.isfinite(measured):
+        return
+    model = prediction.step_length_m
+    if measured * model < 0 and abs(measured) > 0.25 * abs(model):
+        analysis.notes.append(
+            f"the robot went the other way than the model ({100 * measured:+.2f} against "
+            f"{100 * model:+.2f} cm/cycle): check that the marker map runs head first (module 1 "
+            "is the head; `--markers ID1,…,IDn`) and the robot config's direction signs"
+        )
 
 
 def no_cycle_error(trial: Trial, cycles: Cycles) -> DataError:

@@ -6,7 +6,8 @@ mid-cycle (Ctrl-C, a fault, a crash) leaves its last partial cycle out, and the 
 
 Per cycle: the CoG displacement between its two ends, the cycle-mean body heading (circular mean
 over its valid frames), the step length = displacement · heading direction (m/cycle, signed: + is
-head first, as in `robot_ctl.model`) and in body lengths per cycle, the lateral drift, the turn.
+head first, as in `robot_ctl.model`; |displacement| with that sign for a cycle whose frames cover
+less than `EVEN_COVERAGE` of it) and in body lengths per cycle, the lateral drift, the turn.
 A cycle is *valid* when the CoG is known at both ends (a mocap gap of more than `max_gap_s` at a
 cycle end makes it unknown) and at least `MIN_COVERAGE` of its frames have a pose.
 
@@ -33,6 +34,10 @@ from robot_ctl.analysis.trial import Trial
 
 TWO_PI = 2.0 * math.pi
 MIN_COVERAGE = 0.5
+EVEN_COVERAGE = 0.9
+"""Below this share of frames with a pose, the cycle's mean heading is of the phases it has (the
+body's heading swings ±9° in a body60 cycle at n = 6): its step is then the displacement's
+length, signed by that heading, not its projection (review25E: −0.4 % for 0.9 s of 1 s lost)."""
 REL_TOL = 0.10
 ABS_TOL_BL = 0.01
 
@@ -121,6 +126,8 @@ def segment_cycles(
     displacement = cog_end - cog_start
     u = np.column_stack((np.cos(heading), np.sin(heading)))
     step = (displacement * u).sum(axis=1)
+    uneven = coverage < EVEN_COVERAGE
+    step[uneven] = np.copysign(np.hypot(*displacement[uneven].T), step[uneven])
     lateral = u[:, 0] * displacement[:, 1] - u[:, 1] * displacement[:, 0]
     reasons = []
     for k in range(count):

@@ -82,6 +82,24 @@ def _rigid_map(n: int, seen: set[int], source: str) -> MarkerMap:
     return MarkerMap(modules, None, source)
 
 
+def parse_markers(text: str, n_hint: int | None = None) -> MarkerMap | str:
+    """`--markers TEXT`: "plain" or "rigid", or ids head first ("65537,131073,…") as a
+    `MarkerMap` (`n_hint`: the modules it must name, when known). UsageError for anything else."""
+    word = text.strip().lower()
+    if word in ("plain", "rigid"):
+        return word
+    example = "e.g. --markers 65537,131073,196609 or --markers plain"
+    try:
+        ids = tuple(int(part) for part in word.split(",") if part.strip())
+    except ValueError:
+        raise UsageError(f"--markers {text!r}: not a list of marker ids", example) from None
+    if not ids or len(set(ids)) != len(ids) or (n_hint is not None and len(ids) != n_hint):
+        raise UsageError(
+            f"--markers {text!r}: need one distinct id per module, head first", example
+        )
+    return MarkerMap(ids, None, "--markers")
+
+
 def resolve_marker_map(
     frames: MocapFrames,
     n: int,
@@ -90,6 +108,8 @@ def resolve_marker_map(
 ) -> MarkerMap:
     """The marker map for a trial of `n` modules (see the module docstring for the rules)."""
     seen = {int(v) for v in _distinct(frames.ids).tolist()}
+    if isinstance(override, str):  # the Python API's `markers="ID1,…"` as the CLI's flag
+        override = parse_markers(override)
     if isinstance(override, MarkerMap):
         if len(override.modules) != n or (override.feet is not None and len(override.feet) != n):
             # The map is the caller's (--markers), not the file's: a usage error (exit 2).

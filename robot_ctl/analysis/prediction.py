@@ -136,6 +136,7 @@ def predict(
         g.module_length_m,
         g.leg_length_m,
         g.mass_kg,
+        g.leg_mount_x_m,
         float(freq_hz),
         int(phases),
     )
@@ -148,6 +149,7 @@ def _predict(
     pitch_m: float,
     leg_m: float,
     mass_kg: float,
+    leg_mount_x_m: float,
     freq_hz: float,
     phases: int,
 ) -> ModelPrediction:
@@ -159,7 +161,7 @@ def _predict(
         slip_angles,
     )
 
-    geometry = RobotGeometry(n, pitch_m, leg_m, mass_kg)
+    geometry = RobotGeometry(n, pitch_m, leg_m, mass_kg, leg_mount_x_m)
     batch = simulate_cycles([gait], geometry, phases)
     angles = slip_angles(batch)
     summary = gait_slip_summary(batch)

@@ -327,11 +327,7 @@ def heatmap_figure(
     ns = sorted({int(cast(int, r["n_modules"])) for r in good})
     geometry_of: dict[int, RobotGeometry] = {}
     for a in analyses:
-        g = a.trial.robot.geometry
-        geometry_of.setdefault(
-            a.trial.n_modules,
-            RobotGeometry(a.trial.n_modules, g.module_length_m, g.leg_length_m, g.mass_kg),
-        )
+        geometry_of.setdefault(a.trial.n_modules, RobotGeometry.from_config(a.trial.robot))
     fig, axes = plt.subplots(len(ns), 2, figsize=(10.5, 4.2 * len(ns)), squeeze=False)
     for row_axes, n in zip(axes, ns, strict=True):
         mine = [r for r in good if r["n_modules"] == n]

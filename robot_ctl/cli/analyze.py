@@ -148,24 +148,9 @@ def _options(args: argparse.Namespace) -> AnalysisOptions:
 def _markers(args: argparse.Namespace, n_hint: int | None) -> MarkerMap | str | None:
     if not args.markers:
         return None
-    word = args.markers.strip().lower()
-    if word in ("plain", "rigid"):
-        return word
-    from robot_ctl.analysis.markers import MarkerMap
+    from robot_ctl.analysis.markers import parse_markers
 
-    try:
-        ids = tuple(int(part) for part in word.split(",") if part.strip())
-    except ValueError:
-        raise UsageError(
-            f"--markers {args.markers!r}: not a list of marker ids",
-            "e.g. --markers 65537,131073,196609 or --markers plain",
-        ) from None
-    if not ids or len(set(ids)) != len(ids) or (n_hint is not None and len(ids) != n_hint):
-        raise UsageError(
-            f"--markers {args.markers!r}: need one distinct id per module, head first",
-            "e.g. --markers 65537,131073,196609 or --markers plain",
-        )
-    return MarkerMap(ids, None, "--markers")
+    return parse_markers(args.markers, n_hint)
 
 
 def _unique_paths(paths: list[Path]) -> list[Path]:
