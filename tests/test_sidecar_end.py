@@ -289,3 +289,43 @@ def test_messages_dropped_once_the_sidecar_fell_behind_are_counted_in_the_trial_
     info = trial_info(path)
     assert info["abort"]["lost_messages"] == "51"
     assert "51 later messages of the trial (its stop among them) were dropped" in format_info(info)
+
+
+@pytest.mark.slow
+def test_mocap_frames_too_late_for_the_file_are_said_in_the_summary(tmp_path: Path) -> None:
+    """review25E: a simulated world 6.5 s behind sent its last frames after the file closed; the
+    recording's mocap ended 5 s before the trial and nothing said so (the stream was not
+    silent: frames kept arriving, only late). Here frames come 4.5 s after their exposure and
+    the tail waits at most 3 s."""
+    path = tmp_path / "t.mcap"
+    data_port = free_udp_port()
+    server = SimNatNetServer(
+        lambda t: np.zeros((3, 3)) + t, fps=120, command_port=0, data_port=data_port,
+        exposure_latency_s=4.5,
+    )  # fmt: skip
+    with server:
+        target = MocapTarget("127.0.0.1", server.command_port, data_port)
+        spec = SidecarSpec(record=RecordSpec(str(path), {"test": "late"}), mocap=target)
+        with SidecarLink(spec) as link:
+            t0 = time.monotonic_ns()
+            link.send("event", event("start", "trial start", t0), t0)
+            time.sleep(0.5)
+            t_stop = time.monotonic_ns()
+            link.send("event", event("stop", "completed", t_stop), t_stop)
+    assert link.summary is not None
+    mocap = link.summary["mocap"]
+    assert "silent_at_end_s" not in mocap and 1.0 < mocap["recorded_short_s"] < 2.5, mocap
+
+
+def test_run_warns_when_the_files_mocap_ends_before_the_trial(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from types import SimpleNamespace
+
+    from robot_ctl.cli.run import _print_sidecar_problems
+
+    link = SimpleNamespace(gone=None, lost=0, summary={"mocap": {"recorded_short_s": 5.3}})
+    _print_sidecar_problems(link, recording=True, simulated=True)  # type: ignore[arg-type]
+    err = capsys.readouterr().err
+    assert "the trial file's mocap ends 5.3 s before the trial" in err
+    assert "the simulated world fell behind" in err and "fix: rerun on a quieter machine" in err

@@ -740,6 +740,20 @@ def _print_sidecar_problems(link: SidecarLink, *, recording: bool, simulated: bo
             "info TRIAL.mcap` shows the frames recorded",
             file=sys.stderr,
         )
+    short_s = mocap.get("recorded_short_s")
+    if short_s:
+        late = (
+            "the simulated world fell behind this busy machine (the lines above say how far)"
+            if simulated or mocap.get("simulated_server")
+            else "frames came that late (check the network to Motive and this machine's load)"
+        )
+        print(
+            f"robotctl run: warning: the trial file's mocap ends {short_s:.1f} s before the "
+            f"trial: its last frames were still on their way when it closed; {late}\n  "
+            "fix: rerun on a quieter machine (or with a lower --hz); `robotctl info "
+            "TRIAL.mcap` shows the frames recorded",
+            file=sys.stderr,
+        )
     problem = mocap.get("problem")
     if problem:
         print(

@@ -235,6 +235,12 @@ def _serve(status: StatusPipe) -> int:
             silent_s = (ended_ns - ingest.last_frame_ns) / 1e9 - tail_wait_s
             if silent_s > SILENT_AT_END_S:
                 summary["mocap"]["silent_at_end_s"] = round(silent_s, 2)
+            elif tail is not None and tail.newest_ns and end.last_ns:
+                # Frames still came, but so late that the file closed before those exposed in
+                # the trial's last seconds (a simulated world far behind, a stalled network).
+                short_s = (end.last_ns - tail.newest_ns) / 1e9
+                if short_s > SILENT_AT_END_S:
+                    summary["mocap"]["recorded_short_s"] = round(short_s, 2)
     if not status.say({"summary": summary}) and not end.closed:
         where = f"; the trial file {recorder.path} is closed" if recorder is not None else ""
         _tell_stderr(f"robotctl sidecar: {reason or VANISHED}{where}")
