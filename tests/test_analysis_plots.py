@@ -4,6 +4,7 @@ and `robotctl analyze` writes them as PNG and SVG."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -13,7 +14,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.image import AxesImage
 
 from robot_ctl.analysis import AnalysisOptions, analyze_trial
-from robot_ctl.analysis.plots import motion_figure, slip_figure
+from robot_ctl.analysis.plots import motion_figure, psi_shown, slip_figure
 from robot_ctl.analysis.table import heatmap_figure, on_the_model_map, trial_row
 from robot_ctl.cli import main
 from robot_ctl.errors import DataError
@@ -209,3 +210,11 @@ def test_cli_writes_png_svg_and_the_json_report(trial_path: Path, tmp_path: Path
         json.loads((out / "plot_body60.analysis.json").read_text())["step_length_m"]
         == (report["step_length_m"])
     )
+
+
+def test_the_time_plot_keeps_sideways_slip_away_from_its_edges() -> None:
+    """review25E: Ψ in (−π, π] put slip near π at both the top and the bottom of panel (ii)."""
+    psi = np.array([math.pi - 0.01, -math.pi + 0.01, 0.0, math.pi / 2, -math.pi / 2])
+    shown = psi_shown(psi)
+    assert shown[:2] == pytest.approx([math.pi - 0.01, math.pi + 0.01])
+    assert shown[2:] == pytest.approx([0.0, math.pi / 2, -math.pi / 2])

@@ -50,6 +50,16 @@ MODEL = "tab:red"
 MODEL_MOTION = "tab:blue"
 FEET_LAG = "the feet's lag"
 PI_TICKS = ([-math.pi, -math.pi / 2, 0.0, math.pi / 2, math.pi], ["−π", "−π/2", "0", "π/2", "π"])
+PSI_TICKS = (
+    [-math.pi / 2, 0.0, math.pi / 2, math.pi, 3 * math.pi / 2],
+    ["−π/2", "0", "π/2", "π", "3π/2"],
+)
+
+
+def psi_shown(psi: np.ndarray) -> np.ndarray:
+    """Ψ (rad) in [−π/2, 3π/2) for the time plot: sideways slip (0 and π) away from its edges,
+    where (−π, π] split slip near π between the top and the bottom (review25E)."""
+    return np.mod(psi + math.pi / 2, 2 * math.pi) - math.pi / 2
 
 
 def title(analysis: TrialAnalysis) -> str:
@@ -298,7 +308,7 @@ def _psi_series(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
     rows = slip.stance.of_foot(module, side)
     rows = rows[slip.included[rows]][:MAX_PSI_STANCES]
     t = slip.t_mid[rows].ravel()
-    psi = slip.psi[rows].ravel()
+    psi = psi_shown(slip.psi[rows].ravel())
     ax.plot(t, psi, ".", color=MEASURED, ms=2.5, label="measured")
     if a.prediction is not None and rows.size:
         p = a.prediction
@@ -310,17 +320,19 @@ def _psi_series(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
         )
         # Piecewise constant on the model's phase intervals: no interpolation across ±π.
         cell = np.clip(np.searchsorted(p.tau_nodes, tau, side="right") - 1, 0, p.tau_mid.size - 1)
-        model_psi = p.psi[cell, module - 1, side]
+        model_psi = psi_shown(p.psi[cell, module - 1, side])
         jumps = np.abs(np.diff(model_psi, prepend=model_psi[:1])) > np.pi
         model_psi[jumps] = np.nan
         ax.plot(t_grid, model_psi, color=MODEL, lw=1.2, label="model", zorder=1)
-    ax.set_yticks(*PI_TICKS)
-    ax.set_ylim(-math.pi - 0.2, math.pi + 0.2)
+    ax.set_yticks(*PSI_TICKS)
+    ax.set_ylim(-math.pi / 2 - 0.2, 3 * math.pi / 2 + 0.2)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("slip angle Ψ (rad)")
     if a.prediction is not None:
         _model_timing(ax, f"model {_delayed(_feet_delay_s(a), FEET_LAG)}")
-    ax.set_title(f"(ii) Ψ over time, {rows.size} stance(s) (0, ±π sideways; ±π/2 fore–aft)")
+    ax.set_title(
+        f"(ii) Ψ over time, {rows.size} stance(s) (0, π sideways; π/2, 3π/2 = −π/2 fore–aft)"
+    )
     ax.legend(loc="upper right", fontsize=7)
 
 
