@@ -168,27 +168,36 @@ def test_a_controller_that_closed_mid_trial_without_stop_is_recorded_as_failed(
     assert metadata(path)[ABORT_METADATA]["reason"] == FAILED_IN_TRIAL
 
 
-def test_the_recording_waits_for_mocap_frames_exposed_before_the_stop(tmp_path: Path) -> None:
-    """Frames reach the ingest a latency after their exposure (here 0.3 s): the sidecar keeps
-    recording after the stream ended until a frame exposed at or after the last message came."""
-    path = tmp_path / "t.mcap"
+def record_late_frames(
+    path: Path, latency_s: float, trial_s: float
+) -> tuple[SidecarLink, int, float]:
+    """A trial of `trial_s` s recorded by the sidecar from a simulated OptiTrack whose frames
+    leave `latency_s` after their exposure; (the closed link, the stop's t_ns, the seconds its
+    close took)."""
     data_port = free_udp_port()
-    markers = np.zeros((3, 3))
     server = SimNatNetServer(
-        lambda t: markers + t, fps=120, command_port=0, data_port=data_port,
-        exposure_latency_s=0.3,
+        lambda t: np.zeros((3, 3)) + t, fps=120, command_port=0, data_port=data_port,
+        exposure_latency_s=latency_s,
     )  # fmt: skip
     with server:
         target = MocapTarget("127.0.0.1", server.command_port, data_port)
-        spec = SidecarSpec(record=RecordSpec(str(path), {"test": "tail"}), mocap=target)
+        spec = SidecarSpec(record=RecordSpec(str(path), {"test": "late"}), mocap=target)
         with SidecarLink(spec) as link:
             t0 = time.monotonic_ns()
             link.send("event", event("start", "trial start", t0), t0)
-            time.sleep(1.0)
+            time.sleep(trial_s)
             t_stop = time.monotonic_ns()
             link.send("event", event("stop", "completed", t_stop), t_stop)
             closing = time.monotonic()
         waited = time.monotonic() - closing
+    return link, t_stop, waited
+
+
+def test_the_recording_waits_for_mocap_frames_exposed_before_the_stop(tmp_path: Path) -> None:
+    """Frames reach the ingest a latency after their exposure (here 0.3 s): the sidecar keeps
+    recording after the stream ended until a frame exposed at or after the last message came."""
+    path = tmp_path / "t.mcap"
+    link, t_stop, waited = record_late_frames(path, latency_s=0.3, trial_s=1.0)
     assert link.summary is not None
     assert 0.2 < link.summary["mocap"]["tail_wait_s"] < 1.5, link.summary
     assert waited > 0.2
@@ -297,21 +306,7 @@ def test_mocap_frames_too_late_for_the_file_are_said_in_the_summary(tmp_path: Pa
     recording's mocap ended 5 s before the trial and nothing said so (the stream was not
     silent: frames kept arriving, only late). Here frames come 4.5 s after their exposure and
     the tail waits at most 3 s."""
-    path = tmp_path / "t.mcap"
-    data_port = free_udp_port()
-    server = SimNatNetServer(
-        lambda t: np.zeros((3, 3)) + t, fps=120, command_port=0, data_port=data_port,
-        exposure_latency_s=4.5,
-    )  # fmt: skip
-    with server:
-        target = MocapTarget("127.0.0.1", server.command_port, data_port)
-        spec = SidecarSpec(record=RecordSpec(str(path), {"test": "late"}), mocap=target)
-        with SidecarLink(spec) as link:
-            t0 = time.monotonic_ns()
-            link.send("event", event("start", "trial start", t0), t0)
-            time.sleep(0.5)
-            t_stop = time.monotonic_ns()
-            link.send("event", event("stop", "completed", t_stop), t_stop)
+    link, _, _ = record_late_frames(tmp_path / "t.mcap", latency_s=4.5, trial_s=0.5)
     assert link.summary is not None
     mocap = link.summary["mocap"]
     assert "silent_at_end_s" not in mocap and 1.0 < mocap["recorded_short_s"] < 2.5, mocap
