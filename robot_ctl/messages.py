@@ -148,12 +148,14 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         ["tick", "phase", "cycle", "ids", "goal_rad", "goal_ticks"],
     ),
     # Readback of a round-robin subset of servos, in the slot of the cmd of that tick and mode;
-    # read_ns: when each servo's reply was taken (controller monotonic ns).
+    # read_from_ns: when the readback began (controller monotonic ns; servos in read order, one
+    # after the other, until t_ns).
     "state": _obj(
         "robotctl.state",
         {
             "tick": _INT,
             "mode": {"type": "string", "enum": ["ramp_in", "gait", "ramp_out"]},
+            "read_from_ns": _INT,
             "servos": {
                 "type": "array",
                 "items": {
@@ -168,7 +170,6 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                         "temperature_c": _NUM,
                         "moving": {"type": "boolean"},
                         "error_byte": _INT,
-                        "read_ns": _INT,
                     },
                 },
             },

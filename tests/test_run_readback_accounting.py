@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from robot_ctl.analysis.decode import decode_state
@@ -172,10 +173,11 @@ class SlowReads(LoopbackBus):
         return result
 
 
-def test_each_reading_carries_when_it_was_read_and_analysis_times_it_so(tmp_path: Path) -> None:
+def test_the_analysis_times_each_reading_when_it_was_read(tmp_path: Path) -> None:
     """One `t_ns` per /state, taken after its last servo, stamped the first servo's position a
     whole readback late (15 ms at `--hz 50` on the real driver with 17 servos); the analysis
-    took that time for measured joints and the servos' lag."""
+    took that time for measured joints and the servos' lag. Each /state now says when its
+    readback began, and the analysis spreads its servos, read one after the other, over it."""
     path = tmp_path / "trial.mcap"
     recorder = TrialRecorder(path, {"gait": "body30", "robot": ROBOT.name, "hz": 50.0})
     recorder.start()
@@ -185,16 +187,16 @@ def test_each_reading_carries_when_it_was_read_and_analysis_times_it_so(tmp_path
         recorder.close()
     states = sink.of("state")
     assert len(states) == len(bus.read_at) > 10
-    off_ms = [
-        abs(servo["read_ns"] - read_at[servo["id"]]) / 1e6
-        for state, read_at in zip(states, bus.read_at, strict=True)
-        for servo in state["servos"]
-    ]
-    assert max(off_ms) < 1.0, f"readings stamped up to {max(off_ms):.1f} ms from their read"
+    assert all(s["read_from_ns"] <= s["t_ns"] for s in states)
     with open_trial(path) as reader:
         readings = decode_state(read_topics(reader, ["/state"])["/state"])
-    expected = [servo["read_ns"] for state in states for servo in state["servos"]]
-    assert readings.t_ns.tolist() == expected
+    truth = [read_at[servo["id"]] for state, read_at in zip(states, bus.read_at, strict=True)
+             for servo in state["servos"]]  # fmt: skip
+    off_ms = np.abs(readings.t_ns - np.array(truth)) / 1e6
+    # Evenly spread, as reads of one servo take about the same time (a host stall in one of
+    # them shifts the next few: the tail); one stamp per message put most of them 2-8 ms off.
+    p50, p90 = (float(x) for x in np.percentile(off_ms, [50, 90]))
+    assert p50 < 0.5 and p90 < 2.0, f"readings timed {p50:.2f} ms (p50), {p90:.2f} ms (p90) off"
 
 
 def test_each_state_names_the_slot_of_its_cmd_by_tick_and_mode() -> None:

@@ -17,8 +17,8 @@ as decoding the whole topic at once, so a long trial is decoded without holding 
 Fields used: `/cmd` mode, phase, tick, goal_rad, contact_l, contact_r (log time = `t_ns`);
 `/mocap` frame_number and labeled_markers[].id, .pos, .occluded (log time = mid-exposure `t_ns`;
 positions from `/markers` when it matches, see `decode_mocap`);
-`/state` servos[].id, .position_ticks and .read_ns (when the reply was read; files before it:
-the log time, when the readback finished).
+`/state` servos[].id and .position_ticks, timed by `read_spread_ns` from read_from_ns and the log
+time (files before read_from_ns: the log time, when the readback finished).
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ _OCC_RE = re.compile(rb'"occluded":(true|false)')
 _TICKS_KEY = b'"position_ticks":'
 _STATE_ID_RE = re.compile(rb'\{"id":(\d+),"position_rad":')
 _STATE_TICKS_RE = re.compile(rb'"position_ticks":(-?\d+)')
-_STATE_READ_NS_RE = re.compile(rb'"read_ns":(\d+)')
+_STATE_READ_FROM_RE = re.compile(rb'"read_from_ns":(\d+)')
 
 
 class _Mismatch(Exception):
@@ -826,9 +826,9 @@ def _decode_mocap_json(messages: TopicPayloads) -> MocapFrames:
 class StateReadings:
     """`/state` servo readbacks flattened: R readings of (time, servo id, present position).
 
-    t_ns (R,): when the servo's reply was read (its `read_ns`; for files before it, the log time
-    of the message), controller monotonic ns; ids (R,); ticks (R,): present position in servo
-    ticks (calibrate with `JointMap.from_ticks`). bad: messages left out.
+    t_ns (R,): when the servo was read (`read_spread_ns`; for files before `read_from_ns`, the
+    log time of the message), controller monotonic ns; ids (R,); ticks (R,): present position
+    in servo ticks (calibrate with `JointMap.from_ticks`). bad: messages left out.
     """
 
     t_ns: np.ndarray
@@ -875,6 +875,20 @@ class StateDecoder(_BatchDecoder):
         return StateReadings(t_ns, ids, ticks, self._bad, "json" if self._json else "fast")
 
 
+def read_spread_ns(read_from_ns: np.ndarray, end_ns: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """When each servo of a readback was read (int64 ns, flattened in message order): the c
+    servos of a message, read one after the other from `read_from_ns` to `end_ns` (its log
+    time), are spread evenly, the k-th (1-based) at from + k/c of the way (a read's duration is
+    about the same for each; the message of a 50 Hz tick reading 17 servos spans 15 ms)."""
+    counts = np.asarray(counts, dtype=np.int64)
+    start = np.minimum(np.asarray(read_from_ns, dtype=np.int64), end_ns)
+    span = np.asarray(end_ns, dtype=np.int64) - start
+    first = np.repeat(np.cumsum(counts) - counts, counts)
+    k = np.arange(int(counts.sum()), dtype=np.int64) - first + 1
+    c = np.repeat(counts, counts)
+    return np.repeat(start, counts) + (np.repeat(span, counts) * k) // np.maximum(c, 1)
+
+
 def _decode_state_fast(messages: TopicPayloads) -> StateReadings:
     k = len(messages)
     counts = np.fromiter((p.count(_TICKS_KEY) for p in messages.payloads), np.int64, count=k)
@@ -890,10 +904,11 @@ def _decode_state_fast(messages: TopicPayloads) -> StateReadings:
         raise _Mismatch("servo entries not in the expected form")
     ids = _ints(ids_text, total)
     ticks = _ints(ticks_text, total)
-    read_text = _STATE_READ_NS_RE.findall(buffer)
-    if read_text and len(read_text) != total:
-        raise _Mismatch("read_ns in some servo entries only")
-    times = _ints(read_text, total) if read_text else np.repeat(messages.log_time_ns, counts)
+    from_text = _STATE_READ_FROM_RE.findall(buffer)
+    if from_text and len(from_text) != k:
+        raise _Mismatch("read_from_ns in some messages only")
+    log_ns = np.asarray(messages.log_time_ns, dtype=np.int64)
+    times = read_spread_ns(_ints(from_text, k) if from_text else log_ns, log_ns, counts)
     out = StateReadings(times, ids, ticks, 0, "fast")
     offsets = np.concatenate(([0], np.cumsum(counts)))
     for i in _spot_indices(k):
@@ -903,8 +918,7 @@ def _decode_state_fast(messages: TopicPayloads) -> StateReadings:
             raise _Mismatch(f"state message {i}")
         if [int(s["position_ticks"]) for s in servos] != ticks[a:b].tolist():
             raise _Mismatch(f"state message {i}")
-        log_ns = int(messages.log_time_ns[i])
-        if [int(s.get("read_ns") or log_ns) for s in servos] != times[a:b].tolist():
+        if bool(from_text) != (b'"read_from_ns"' in messages.payloads[i]):
             raise _Mismatch(f"state message {i}")
     return out
 
@@ -916,16 +930,18 @@ def _decode_state_json(messages: TopicPayloads) -> StateReadings:
     bad = 0
     for t_ns, payload in zip(messages.log_time_ns.tolist(), messages.payloads, strict=True):
         try:
-            servos = json.loads(payload).get("servos") or []
-            rows = [
-                (int(s.get("read_ns") or t_ns), int(s["id"]), int(s["position_ticks"]))
-                for s in servos
-            ]
+            body = json.loads(payload)
+            servos = body.get("servos") or []
+            pairs = [(int(s["id"]), int(s["position_ticks"])) for s in servos]
+            read_from = int(body.get("read_from_ns") or t_ns)
         except (ValueError, KeyError, TypeError, AttributeError):
             bad += 1
             continue
-        for read_ns, servo, position in rows:
-            times.append(read_ns)
+        spread = read_spread_ns(
+            np.array([read_from]), np.array([t_ns]), np.array([len(pairs)])
+        ).tolist()
+        for at, (servo, position) in zip(spread, pairs, strict=True):
+            times.append(at)
             ids.append(servo)
             ticks.append(position)
     return StateReadings(

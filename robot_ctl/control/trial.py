@@ -872,6 +872,7 @@ class TrialRunner:
             return
         else:
             budget_s = budget_ns / 1e9
+        read_from_ns = time.monotonic_ns()
         with sched.stage("read"):
             result = self.bus.read_states(order, budget_s=budget_s)
         reached = len(result.states) + len(result.failed)
@@ -902,7 +903,7 @@ class TrialRunner:
             if not self._servo_failures.get(servo_id):
                 self._servo_failing_since_ns[servo_id] = now_ns
             self._servo_failures[servo_id] = self._servo_failures.get(servo_id, 0) + 1
-        self._publish_state(result, index if cmd_tick is None else cmd_tick, mode)
+        self._publish_state(result, index if cmd_tick is None else cmd_tick, mode, read_from_ns)
         self._check_torque_limits(result)
         self._check_alarms(result)
         if self._stopping:
@@ -1113,7 +1114,9 @@ class TrialRunner:
         body = {"kind": kind, "reason": reason, "detail": detail}
         self.sink("event", messages.encode("event", body, t_ns), t_ns)
 
-    def _publish_state(self, result: ReadResult, tick: int, mode: str) -> None:
+    def _publish_state(self, result: ReadResult, tick: int, mode: str, read_from_ns: int) -> None:
+        """The `state` message of one readback: its servos in read order, which began at
+        `read_from_ns` (monotonic ns) and ended about when the message is stamped."""
         if not result.states and not result.failed:
             return
         servos = [
@@ -1127,14 +1130,19 @@ class TrialRunner:
                 "temperature_c": s.temperature_c,
                 "moving": s.moving,
                 "error_byte": s.error_byte,
-                "read_ns": s.read_ns,
             }
             for s in result.states.values()
         ]
         failed = [{"id": i, "error": type(e).__name__} for i, e in result.failed.items()]
         t_ns = time.monotonic_ns()
         # The slot's own tick, as its cmd: a count of ticks run would fall behind at a skip.
-        body = {"tick": tick, "mode": mode, "servos": servos, "failed": failed}
+        body = {
+            "tick": tick,
+            "mode": mode,
+            "read_from_ns": read_from_ns,
+            "servos": servos,
+            "failed": failed,
+        }
         self.sink("state", messages.encode("state", body, t_ns), t_ns)
 
     def _publish_loop(self, sched: FixedRateScheduler) -> None:

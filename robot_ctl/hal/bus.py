@@ -48,7 +48,6 @@ class ServoState:
     moving: bool
     torque_limit: int
     error_byte: int = 0  # the status packet's error bits; non-zero means an alarm
-    read_ns: int = 0  # monotonic ns when the reply was decoded (0: not known)
 
 
 @dataclass

@@ -262,7 +262,7 @@ def reply_deadline_ms(
 
 def decode_state_block(servo_id: int, data: Sequence[int], error_byte: int = 0) -> ServoState:
     """A `ServoState` (rad, rad/s, load fraction, V, °C; Torque Limit raw) from the 13 bytes at
-    addresses 34..46: Torque Limit, then present position .. moving; read now (`read_ns`)."""
+    addresses 34..46: Torque Limit, then present position .. moving."""
     if len(data) != STATE_BLOCK_SIZE:
         raise CorruptPacket(
             f"servo {servo_id}: state reply has {len(data)} data bytes, expected "
@@ -282,7 +282,6 @@ def decode_state_block(servo_id: int, data: Sequence[int], error_byte: int = 0) 
         moving=bool(data[12]),
         error_byte=error_byte,
         torque_limit=data[0] | data[1] << 8,
-        read_ns=time.monotonic_ns(),
     )
 
 
