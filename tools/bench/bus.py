@@ -3,8 +3,8 @@
 24 AX-12A servos at 1 Mbps, Return Delay Time written to 0 first. Each figure is printed next to
 its wire-time lower bound (packet bytes × 10 bits / baud) and the ratio:
 
-- read: one READ of the 11-byte state block of one servo (`read_states([id])`), instruction
-  8 bytes + status 17 bytes = 250 µs at 1 Mbps, plus the return delay (0).
+- read: one READ of the 13-byte state block of one servo (`read_states([id])`), instruction
+  8 bytes + status 6 + 13 = 19 bytes = 270 µs at 1 Mbps, plus the return delay (0).
 - sync write: `write_goals` for 24 servos, ONE SYNC_WRITE of 8 + 24 × 3 = 80 bytes = 800 µs.
   A sync write gets no reply and a pty has no wire: `write_goals` returns (after tcdrain) long
   before a real bus could have carried the bytes, so its return time (`sync_write_call_us`)
@@ -19,6 +19,15 @@ is separate hardware; it then competes with this process for the machine's cores
 and its timed replies are spun, not slept, for their last 0.3 ms. `--server thread` runs it on a
 thread of this process instead (GIL shared). The baseline for the driver's blocking receive is
 the SDK's own busy-wait receive, measured in the same run (`read_us_sdk_busy_wait`).
+
+A read that fails (no reply in time, a corrupt reply) is counted in `failed_reads` (per kind of
+sample, the 200 warm-up reads included: servos that failed) and its sample is left out of the
+timings (a timed-out read would
+time the timeout). Targets (`read_target_met`: median read ≤ `READ_TARGET_RATIO` × its wire
+time; `sync_write_target_met`: `sync_write_us` ≤ `SYNC_WRITE_TARGET_RATIO` × its wire time; both
+given in the JSON in µs as well) are not met when any read failed. Percentiles: p50 the median,
+p99 the nearest rank (the ⌈0.99·N⌉-th smallest sample). Exit 0 (the targets are reported, not
+judged by the exit code), 2 for a bad flag, 3 when the benchmark broke.
 
     python tools/bench/bus.py --json
 """
@@ -37,9 +46,11 @@ from contextlib import contextmanager
 from functools import partial
 
 import bench_args
+import numpy as np
 
 from robot_ctl.childproc import python_command, same_code_env
 from robot_ctl.control.realtime import keep_off_loop_cpu
+from robot_ctl.control.stats import nearest_rank_percentiles
 from robot_ctl.hal.bus import ReadResult, retrying
 from robot_ctl.hal.control_table import BAUD_RATES
 from robot_ctl.hal.dynamixel_bus import (
@@ -51,6 +62,8 @@ from robot_ctl.hal.dynamixel_bus import (
 
 BITS_PER_BYTE = 10
 SERVER_START_TIMEOUT_S = 20.0
+READ_TARGET_RATIO = 2.0  # median read ≤ this × its wire time
+SYNC_WRITE_TARGET_RATIO = 1.5  # sync_write_us ≤ this × its wire time
 
 
 def wire_us(n_bytes: int, baud: int) -> float:
@@ -90,37 +103,58 @@ def emulator_thread(n_servos: int, baud: int, wire_timing: bool) -> Iterator[str
         yield u2d2.port_path
 
 
-def sample_us(call: Callable[[int], object], n: int) -> list[float]:
-    """Durations (µs) of `call(k)` for k = 0..n-1."""
+def sample_us(call: Callable[[int], bool], n: int) -> list[float]:
+    """Durations (µs) of `call(k)` for k = 0..n-1, leaving out the calls that return False
+    (a failed read: its time is that of the timeout)."""
     out = []
     for k in range(n):
         start = time.perf_counter_ns()
-        call(k)
-        out.append((time.perf_counter_ns() - start) / 1000.0)
+        ok = call(k)
+        elapsed = (time.perf_counter_ns() - start) / 1000.0
+        if ok:
+            out.append(elapsed)
     return out
 
 
-def summary(samples: list[float]) -> dict[str, float]:
-    """Mean, median and 99th percentile of `samples` (µs), rounded."""
-    ordered = sorted(samples)
+def summary(samples: list[float]) -> dict[str, float | int | None]:
+    """Count, mean, median and nearest-rank 99th percentile of `samples` (µs), rounded; None
+    figures when there is no sample."""
+    if not samples:
+        return {"count": 0, "mean": None, "median": None, "p99": None}
+    (p99,) = nearest_rank_percentiles(np.asarray(samples, dtype=np.float64), (99.0,))
     return {
-        "mean": round(statistics.fmean(ordered), 1),
-        "median": round(statistics.median(ordered), 1),
-        "p99": round(ordered[int(0.99 * (len(ordered) - 1))], 1),
+        "count": len(samples),
+        "mean": round(statistics.fmean(samples), 1),
+        "median": round(statistics.median(samples), 1),
+        "p99": round(p99, 1),
     }
 
 
+def _median(samples: list[float]) -> float | None:
+    return statistics.median(samples) if samples else None
+
+
+def _round(value: float | None, digits: int = 1) -> float | None:
+    return None if value is None else round(value, digits)
+
+
+def _ratio(value: float | None, wire: float) -> float | None:
+    return None if value is None else round(value / wire, 3)
+
+
 def measure(port: str, n_servos: int, baud: int, iterations: int) -> dict[str, object]:
-    """Every figure of the benchmark on the emulator behind `port`."""
+    """Every figure of the benchmark on the emulator behind `port` (µs unless named)."""
     ids = list(range(1, n_servos + 1))
     goals_a = [500 + (i % 5) for i in ids]
     goals_b = [520 - (i % 5) for i in ids]
     result: dict[str, object] = {}
     failures: dict[str, int] = {}
 
-    def count_failures(what: str, got: ReadResult) -> None:
+    def succeeded(what: str, got: ReadResult) -> bool:
+        """True when every servo of `got` answered; else count the failures under `what`."""
         if got.failed:
             failures[what] = failures.get(what, 0) + len(got.failed)
+        return not got.failed
 
     with DynamixelBus(port, baud=baud) as bus:
         # Set-up exchanges retry a lost reply (an emulator the host stalled), as provisioning does.
@@ -129,11 +163,12 @@ def measure(port: str, n_servos: int, baud: int, iterations: int) -> dict[str, o
         assert all(retrying(partial(bus.read, i, "return_delay_time")) == 0 for i in ids)
         bus.set_torque(ids, True)
 
-        def read_one(k: int) -> None:
-            count_failures("read", bus.read_states([ids[k % n_servos]]))
+        def read_one(k: int, what: str) -> bool:
+            return succeeded(what, bus.read_states([ids[k % n_servos]]))
 
-        def interleaved(speeds: list[int] | None) -> dict[str, list[float]]:
-            """Per iteration: one read alone, then write_goals followed by one read.
+        def interleaved(speeds: list[int] | None, tag: str) -> dict[str, list[float]]:
+            """Per iteration: one read alone, then write_goals followed by one read (a sample
+            whose read failed is left out).
 
             Interleaving lets both see the same machine load. Never two sync writes back to
             back: alone they would outrun the emulated 1 Mbps line and fill the pty buffer.
@@ -141,26 +176,28 @@ def measure(port: str, n_servos: int, baud: int, iterations: int) -> dict[str, o
             out: dict[str, list[float]] = {"read": [], "call": [], "pair": []}
             for k in range(iterations):
                 t0 = time.perf_counter_ns()
-                read_one(k)
+                alone = read_one(k, f"read{tag}")
                 t1 = time.perf_counter_ns()
                 bus.write_goals(ids, goals_a if k % 2 else goals_b, speeds)
                 t2 = time.perf_counter_ns()
-                read_one(k + 1)
+                after = read_one(k + 1, f"read_after_sync_write{tag}")
                 t3 = time.perf_counter_ns()
-                out["read"].append((t1 - t0) / 1000.0)
+                if alone:
+                    out["read"].append((t1 - t0) / 1000.0)
                 out["call"].append((t2 - t1) / 1000.0)
-                out["pair"].append((t3 - t1) / 1000.0)
+                if after:
+                    out["pair"].append((t3 - t1) / 1000.0)
             return out
 
-        def tick(k: int) -> None:
+        def tick(k: int) -> bool:
             bus.write_goals(ids, goals_a if k % 2 else goals_b)
-            count_failures("tick", bus.read_states(ids))
+            return succeeded("tick", bus.read_states(ids))
 
-        sample_us(read_one, 200)  # warm up
+        sample_us(lambda k: read_one(k, "warm_up"), 200)  # warm up: counted, not timed
         cpu_start = time.process_time()
-        plain = interleaved(None)
+        plain = interleaved(None, "")
         cpu_per_iteration = (time.process_time() - cpu_start) / iterations * 1e6
-        with_speeds = interleaved([300] * n_servos)
+        with_speeds = interleaved([300] * n_servos, "_with_speeds")
         ticks = sample_us(tick, max(50, iterations // 20))
         bus.set_torque(ids, False)
 
@@ -168,9 +205,7 @@ def measure(port: str, n_servos: int, baud: int, iterations: int) -> dict[str, o
         sdk_bus.read_states([1])
         cpu_start = time.process_time()
         busy = sample_us(
-            lambda k: count_failures(
-                "read_sdk_busy_wait", sdk_bus.read_states([ids[k % n_servos]])
-            ),
+            lambda k: succeeded("read_sdk_busy_wait", sdk_bus.read_states([ids[k % n_servos]])),
             iterations,
         )
         cpu_per_busy = (time.process_time() - cpu_start) / iterations * 1e6
@@ -179,35 +214,53 @@ def measure(port: str, n_servos: int, baud: int, iterations: int) -> dict[str, o
     sync_bytes = sync_write_packet_bytes(n_servos, 2)
     sync_wire = wire_us(sync_bytes, baud)
     read_stats, pair_stats, call_stats = (summary(plain[k]) for k in ("read", "pair", "call"))
-    sync_cycle = pair_stats["median"] - read_stats["median"]
-    speeds_cycle = summary(with_speeds["pair"])["median"] - summary(with_speeds["read"])["median"]
-    tick_stats = summary(ticks)
+    read_median = _median(plain["read"])
+    pair_median = _median(plain["pair"])
+    sync_cycle = None if read_median is None or pair_median is None else pair_median - read_median
+    speeds_read, speeds_pair = _median(with_speeds["read"]), _median(with_speeds["pair"])
+    speeds_cycle = None if speeds_read is None or speeds_pair is None else speeds_pair - speeds_read
+    tick_median = _median(ticks)
     tick_wire = sync_wire + n_servos * read_wire
+    call_median = _median(plain["call"])
+    failed_total = sum(failures.values())
+    read_target_us = READ_TARGET_RATIO * read_wire
+    sync_target_us = SYNC_WRITE_TARGET_RATIO * sync_wire
     result.update(
-        sync_write_us=round(sync_cycle, 1),
+        sync_write_us=_round(sync_cycle),
         sync_write_wire_us=round(sync_wire, 1),
-        sync_write_ratio=round(sync_cycle / sync_wire, 3),
-        read_us=read_stats["median"],
+        sync_write_ratio=_ratio(sync_cycle, sync_wire),
+        read_us=_round(read_median),
         read_wire_us=round(read_wire, 1),
-        read_ratio=round(read_stats["median"] / read_wire, 3),
+        read_ratio=_ratio(read_median, read_wire),
+        read_block_bytes=STATE_BLOCK_SIZE,
         read_stats_us=read_stats,
-        read_us_sdk_busy_wait=summary(busy)["median"],
+        read_us_sdk_busy_wait=_round(_median(busy)),
         cpu_us_per_read_sdk_busy_wait=round(cpu_per_busy, 1),
         cpu_us_per_iteration_select_wait=round(cpu_per_iteration, 1),  # 2 reads + 1 sync write
         sync_write_bytes=sync_bytes,
-        sync_write_call_us=call_stats["median"],
+        sync_write_call_us=_round(call_median),
         sync_write_call_stats_us=call_stats,
-        sync_write_call_ratio=round(call_stats["median"] / sync_wire, 3),
+        sync_write_call_ratio=_ratio(call_median, sync_wire),
         sync_write_then_read_us=pair_stats,
-        sync_write_with_speeds_us=round(speeds_cycle, 1),
+        sync_write_with_speeds_us=_round(speeds_cycle),
         sync_write_with_speeds_wire_us=round(wire_us(sync_write_packet_bytes(n_servos, 4), baud)),
-        sync_write_with_speeds_call_us=summary(with_speeds["call"])["median"],
-        tick_us=tick_stats["median"],
+        sync_write_with_speeds_call_us=_round(_median(with_speeds["call"])),
+        tick_us=_round(tick_median),
         tick_wire_us=round(tick_wire, 1),
-        tick_ratio=round(tick_stats["median"] / tick_wire, 3),
+        tick_ratio=_ratio(tick_median, tick_wire),
+        timed_ticks=len(ticks),
         failed_reads=failures,
-        sync_write_target_met=sync_cycle <= 1.5 * sync_wire,
-        read_target_met=read_stats["median"] <= 2.0 * read_wire,
+        failed_reads_total=failed_total,
+        read_target_ratio=READ_TARGET_RATIO,
+        read_target_us=round(read_target_us, 1),
+        sync_write_target_ratio=SYNC_WRITE_TARGET_RATIO,
+        sync_write_target_us=round(sync_target_us, 1),
+        sync_write_target_met=failed_total == 0
+        and sync_cycle is not None
+        and sync_cycle <= sync_target_us,
+        read_target_met=failed_total == 0
+        and read_median is not None
+        and read_median <= read_target_us,
     )
     return result
 

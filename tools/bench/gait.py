@@ -4,8 +4,16 @@ Both evaluate the same gait at the same phases in the same run, in alternating b
 figures are the median over batches of (batch time / calls), in µs per tick. The loop baseline is
 the paper's equations in scalar Python (`math`), module by module, returning lists
 (`loop_tick_us`); `loop_to_arrays_tick_us` adds turning those lists into the numpy arrays of a
-`JointTargets`, which is what the contract returns. Before timing, generator and loop are checked
-to agree.
+`JointTargets`, which is what the contract returns: the like-for-like baseline. Before timing,
+generator and loop are checked to agree.
+
+Ratios (> 1: the vectorised tick is faster, < 1: slower): `speedup_vs_loop` = loop_tick_us /
+tick_us (against the bare lists), `speedup_vs_loop_to_arrays` = loop_to_arrays_tick_us / tick_us
+(like for like); `faster_than_loop` and `faster_than_loop_to_arrays` say it in words. At small n
+numpy's per-call overhead outweighs the per-module work, so the vectorised tick can be slower
+than the plain loop (n = 8: about 0.7×) and only the like-for-like ratio is near or above 1; the
+target is the absolute `target_tick_us` (`meets_target`). Exit 0 (the target is reported, not
+judged by the exit code), 2 for a bad flag, 3 when the benchmark broke.
 
     python tools/bench/gait.py --json            # n = 8, hybrid60_15 at D = 0.6, ξ = 1.3
 """
@@ -75,7 +83,9 @@ def max_difference(gen: GaitGenerator, phases: list[float]) -> float:
         for got, want in ((fast.body, body), (fast.leg_l, leg_l), (fast.leg_r, leg_r)):
             worst = max(worst, float(np.max(np.abs(got - np.array(want)))))
         if list(fast.contact_l) != c_l or list(fast.contact_r) != c_r:
-            raise SystemExit(f"contacts differ between generator and loop at phase {tau}")
+            raise bench_args.BenchFailed(
+                f"contacts differ between generator and loop at phase {tau}"
+            )
     return worst
 
 
@@ -108,6 +118,7 @@ def run(gait: str, n: int, batches: int, reps: int, xi: float, duty: float) -> d
     )
     tick = statistics.median(tick_us)
     loop_tick_us = statistics.median(loop_us)
+    loop_arrays_tick_us = statistics.median(loop_arrays_us)
     return {
         "bench": "gait",
         "gait": params.to_dict(n),
@@ -116,16 +127,27 @@ def run(gait: str, n: int, batches: int, reps: int, xi: float, duty: float) -> d
         "reps_per_batch": reps,
         "tick_us": round(tick, 3),
         "loop_tick_us": round(loop_tick_us, 3),
-        "loop_to_arrays_tick_us": round(statistics.median(loop_arrays_us), 3),
+        "loop_to_arrays_tick_us": round(loop_arrays_tick_us, 3),
         "speedup_vs_loop": round(loop_tick_us / tick, 2),
+        "speedup_vs_loop_to_arrays": round(loop_arrays_tick_us / tick, 2),
+        "faster_than_loop": tick < loop_tick_us,
+        "faster_than_loop_to_arrays": tick < loop_arrays_tick_us,
         "target_tick_us": TARGET_TICK_US,
         "meets_target": tick <= TARGET_TICK_US,
         "tick_us_batches": [round(x, 3) for x in tick_us],
         "loop_tick_us_batches": [round(x, 3) for x in loop_us],
+        "loop_to_arrays_tick_us_batches": [round(x, 3) for x in loop_arrays_us],
         "sample_1000_phases_us": round(sample_us, 1),
         "max_abs_diff_rad": diff,
         **bench_args.host_facts(),
     }
+
+
+def _versus(ratio: object) -> str:
+    """`ratio` (baseline time / our time) in words for the text report."""
+    assert isinstance(ratio, float)
+    verdict = "faster" if ratio > 1 else "slower" if ratio < 1 else "as fast"
+    return f"speed-up ×{ratio:g}: the vectorised tick is {verdict}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -158,7 +180,10 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(
             f"gait tick, n = {args.modules}: {result['tick_us']} µs (target ≤ {TARGET_TICK_US}), "
-            f"plain Python loop {result['loop_tick_us']} µs, "
+            f"plain Python loop {result['loop_tick_us']} µs "
+            f"({_versus(result['speedup_vs_loop'])}), "
+            f"loop turned into arrays {result['loop_to_arrays_tick_us']} µs "
+            f"({_versus(result['speedup_vs_loop_to_arrays'])}), "
             f"sample(1000 phases) {result['sample_1000_phases_us']} µs"
         )
     return 0

@@ -8,9 +8,11 @@ Ours runs as `robotctl run` runs it, under `robot_ctl.control.realtime` (SCHED_F
 CPU and the 0 µs CPU wake-up latency hold where the OS permits). The baseline runs as pypot runs
 it, on normal time-sharing on any CPU with no hold (`baseline_*`), and a third time under all our
 real-time settings (`rt_baseline_*`: what the sleep and spin and the absolute deadlines add on
-their own). `--no-realtime` runs all on normal time-sharing without the hold. For each it reports:
+their own). `--no-realtime` runs all on normal time-sharing without the hold (and the
+`rt_baseline_*` keys are null: there is no third loop). For each it reports:
 
-- interval error |t_k − t_(k−1) − period| between consecutive tick starts: p50/p99/max in µs;
+- interval error |t_k − t_(k−1) − period| between consecutive tick starts: p50/p99/max in µs
+  (nearest rank, as `robot_ctl.control.stats`; null, and the target not met, without intervals);
 - lateness against the absolute schedule start + k·period (k = the tick's slot: ours skips missed
   slots, the baseline has no notion of them, so its k is the count of ticks done);
 - drift after the run: `drift_periods` = how many periods behind the ideal schedule the last tick
@@ -19,11 +21,27 @@ their own). `--no-realtime` runs all on normal time-sharing without the hold. Fo
   run (deadlines before its end) minus ticks done: for the baseline its drift again, for ours
   the ticks skipped by the overrun policy (the host stalling the loop for over a period).
 
-Then `tick_cpu_us`: the CPU time (thread CPU clock) of one full tick for n = 8, paced at 1 kHz by
-our scheduler, median over `--cpu-ticks` ticks: `TrialRunner.gait_tick` of `robotctl run` (gait →
-joint map → slew limit and limit check → SYNC_WRITE through dynamixel-sdk to a virtual U2D2 in
-another process → encode `cmd` → hand-off to the sidecar process that publishes over zenoh and
-records to MCAP). Controller and sidecar run as in `robotctl run`.
+Both loops call the same `TrialRunner` per rate, its slots continuing from segment to segment
+(the slot numbers of each segment's loop are shifted on from the last slot served), so no
+segment starts with a slew ramp back to slot 0 that `robotctl run` never commands.
+
+Then `tick_cpu`: the CPU time (thread CPU clock, µs) of one full tick for n = 8, paced at 1 kHz
+by our scheduler, over `--cpu-ticks` ticks of a fresh `TrialRunner` from slot 0, as `robotctl run`
+starts its gait after the ramp in (which ends at the gait's first pose): `TrialRunner.gait_tick`
+(SYNC_WRITE through dynamixel-sdk to a virtual U2D2 in another process → encode `cmd` → hand-off
+to the sidecar process that publishes over zenoh and records to MCAP; with gait → joint map →
+slew limit and limit check on the ticks the cycle table does not serve). The two kinds of tick
+cost very differently, so each is reported on its own (`table_ticks`, `table_p50_us`: rows of
+the cycle table; `computed_ticks`, `computed_p50_us`: computed, the first ticks until the
+command settles into the table's and each tick after a skipped slot), with the p50 and p99 of
+all. `tick_cpu_us` is the mean over all those ticks — the CPU per tick `robotctl run` spends with
+this mix — and the target (`TARGET_TICK_CPU_US`) is judged on it.
+
+Flags are checked before the emulator and sidecar start: rates within 1..1000 Hz (what the
+scheduler and `robotctl run` take), `--seconds` ≥ `MIN_SECONDS`, `--segment-s` ≥ `MIN_SEGMENT_S`
+with at least `MIN_SEGMENT_TICKS` ticks per segment and `MIN_INTERVALS` intervals per loop at every
+rate, `--cpu-ticks` ≥ `MIN_CPU_TICKS`. Exit 0 (the targets are reported, not judged by the exit
+code), 2 for a bad flag, 3 when the benchmark broke.
 
     python tools/bench/loop.py --json                 # 2 rates × (ours + baseline) × 20 s
     python tools/bench/loop.py --json --seconds 2     # quick run
@@ -54,7 +72,8 @@ from bus import emulator_process
 
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, reset_to_normal
-from robot_ctl.control.scheduler import FixedRateScheduler
+from robot_ctl.control.scheduler import MAX_HZ, MIN_HZ, FixedRateScheduler
+from robot_ctl.control.stats import nearest_rank_percentiles
 from robot_ctl.control.trial import TrialPlan, TrialRunner
 from robot_ctl.gait import parse_gait
 from robot_ctl.hal.dynamixel_bus import DynamixelBus
@@ -65,7 +84,12 @@ N_MODULES = 8
 GAIT = "body60"
 GAIT_FREQ_HZ = 0.5
 TARGET_RATIO = {200.0: 5.0, 1000.0: 2.0}
-TARGET_TICK_CPU_US = 150.0
+TARGET_TICK_CPU_US = 150.0  # mean CPU per tick as `robotctl run` ticks (µs)
+MIN_SECONDS = 1.0  # per loop and rate
+MIN_SEGMENT_S = 0.25
+MIN_SEGMENT_TICKS = 10  # ticks per segment at each rate
+MIN_INTERVALS = 100  # tick intervals per loop and rate: a p99 of fewer is one of the few largest
+MIN_CPU_TICKS = 100
 
 
 # -- the work of one tick ------------------------------------------------------------------------
@@ -95,19 +119,44 @@ class FullTick:
         )
         self.link = stack.enter_context(SidecarLink(spec))
         self.stages = FixedRateScheduler(1000.0)  # collects the stage timers only
-        self._runners: dict[float, TrialRunner] = {}
+        self._ticks: dict[float, RunnerTick] = {}
 
-    def for_rate(self, hz: float) -> Callable[[int, int], None]:
-        """The tick at `hz` set points/s: a function of (schedule slot, deadline ns)."""
-        runner = self._runners.get(hz)
-        if runner is None:
-            plan = TrialPlan(self.robot, parse_gait(GAIT), hz=hz, freq_hz=GAIT_FREQ_HZ)
-            runner = self._runners[hz] = TrialRunner(self.bus, plan, self.link.send)
+    def runner(self, hz: float) -> TrialRunner:
+        """A fresh `TrialRunner` at `hz` set points/s on this bus and sidecar (slot 0 next)."""
+        plan = TrialPlan(self.robot, parse_gait(GAIT), hz=hz, freq_hz=GAIT_FREQ_HZ)
+        return TrialRunner(self.bus, plan, self.link.send)
 
-        def tick(index: int, deadline_ns: int) -> None:
-            runner.gait_tick(index, deadline_ns, self.stages)
-
+    def for_rate(self, hz: float) -> RunnerTick:
+        """The tick at `hz` set points/s: a function of (schedule slot, deadline ns), one
+        runner per rate whose slots continue across the loops' segments."""
+        tick = self._ticks.get(hz)
+        if tick is None:
+            tick = self._ticks[hz] = RunnerTick(self.runner(hz), self)
         return tick
+
+
+class RunnerTick:
+    """`TrialRunner.gait_tick` for a loop's (slot, deadline ns), its slots continuing.
+
+    Each segment's loop counts its slots from 0; a runner given slot 0 again after slot k would
+    compute a slew ramp from slot k's pose back to slot 0's, which `robotctl run` never does. So a
+    slot that is not past the last one given starts a new segment, shifted on to follow the last
+    slot served; within a segment the loop's own slots (and the skips between them) are kept.
+    """
+
+    def __init__(self, runner: TrialRunner, full: FullTick) -> None:
+        self.runner = runner
+        self._full = full
+        self._offset = 0
+        self._last_given = -1
+        self._last_slot = -1
+
+    def __call__(self, index: int, deadline_ns: int) -> None:
+        if index <= self._last_given:  # a new segment: continue after the last slot served
+            self._offset = self._last_slot + 1 - index
+        self._last_given = index
+        self._last_slot = index + self._offset
+        self.runner.gait_tick(self._last_slot, deadline_ns, self._full.stages)
 
 
 def spin_work(work_ns: int) -> Callable[[int, int], None]:
@@ -124,10 +173,12 @@ def spin_work(work_ns: int) -> Callable[[int, int], None]:
 # -- the two loops -------------------------------------------------------------------------------
 
 
-def _summary_us(values_ns: np.ndarray) -> dict[str, float]:
+def _summary_us(values_ns: np.ndarray) -> dict[str, float | None]:
+    """Nearest-rank p50 and p99 and the max of `values_ns` in µs; None for each when empty
+    (nothing measured is no figure)."""
     if values_ns.size == 0:
-        return {"p50_us": 0.0, "p99_us": 0.0, "max_us": 0.0}
-    p50, p99 = np.percentile(values_ns, (50.0, 99.0))
+        return {"p50_us": None, "p99_us": None, "max_us": None}
+    p50, p99 = nearest_rank_percentiles(values_ns, (50.0, 99.0))
     return {
         "p50_us": round(float(p50) / 1e3, 2),
         "p99_us": round(float(p99) / 1e3, 2),
@@ -219,6 +270,13 @@ def _segment(
     }
 
 
+def _p99_ratio(baseline_p99_us: float | None, ours_p99_us: float | None) -> float | None:
+    """baseline p99 / ours (floored at 1 ns), rounded; None when either is not measured."""
+    if baseline_p99_us is None or ours_p99_us is None:
+        return None
+    return round(baseline_p99_us / max(ours_p99_us, 1e-3), 1)
+
+
 def merge_segments(parts: list[dict], drift_adds_up: bool) -> dict:
     """One result from segments run in turn: intervals and lateness pooled, counts summed; the
     drift summed (`drift_adds_up`: a loop that falls behind keeps falling) or its max."""
@@ -227,6 +285,7 @@ def merge_segments(parts: list[dict], drift_adds_up: bool) -> dict:
         "interval": _summary_us(np.concatenate([p["intervals_ns"] for p in parts])),
         "lateness": _summary_us(np.concatenate([p["late_ns"] for p in parts])),
         "drift_periods": sum(drifts) if drift_adds_up else max(drifts),
+        "intervals": sum(p["intervals_ns"].size for p in parts),
         **{
             key: sum(p[key] for p in parts)
             for key in ("ticks", "ideal_ticks", "missed_ticks", "overruns", "skipped")
@@ -235,32 +294,48 @@ def merge_segments(parts: list[dict], drift_adds_up: bool) -> dict:
 
 
 def measure_tick_cpu(full: FullTick, ticks: int) -> dict[str, Any]:
-    """Thread CPU time of the full tick, paced at 1 kHz by our scheduler (median and more).
+    """Thread CPU time (µs) of the full tick over `ticks` ticks of a fresh runner from slot 0,
+    paced at 1 kHz by our scheduler (as `robotctl run` runs its gait after the ramp in): table
+    and computed ticks on their own (count, p50), the mean and p50/p99 of all (nearest rank).
 
     The stage times (wall clock, as `robotctl run` reports them) come from the same ticks.
     """
-    tick_fn = full.for_rate(1000.0)
+    runner = full.runner(1000.0)
     sched = FixedRateScheduler(1000.0)
-    full.stages = FixedRateScheduler(1000.0)
+    stages = FixedRateScheduler(1000.0)
     cpu = time.thread_time_ns
     totals: list[int] = []
     wall: list[int] = []
+    from_table: list[bool] = []
     for tick in sched.ticks():
+        served = runner.table_ticks
         c0, w0 = cpu(), time.perf_counter_ns()
-        tick_fn(tick.index, tick.deadline_ns)
+        runner.gait_tick(tick.index, tick.deadline_ns, stages)
         totals.append(cpu() - c0)
         wall.append(time.perf_counter_ns() - w0)
+        from_table.append(runner.table_ticks > served)
         if len(totals) >= ticks:
             break
-    arr = np.array(totals)
-    stages = {name: round(stage.run.p50_us, 1) for name, stage in full.stages.stats.stages.items()}
+    arr = np.array(totals, dtype=np.int64)
+    table = np.array(from_table, dtype=bool)
+
+    def p50_us(values: np.ndarray) -> float | None:
+        return round(nearest_rank_percentiles(values, (50.0,))[0] / 1e3, 1) if values.size else None
+
+    p50, p99 = nearest_rank_percentiles(arr, (50.0, 99.0))
+    names = stages.stats.stages.items()
     return {
-        "p50_us": round(float(np.median(arr)) / 1e3, 1),
-        "mean_us": round(float(arr.mean()) / 1e3, 1),
-        "p99_us": round(float(np.percentile(arr, 99)) / 1e3, 1),
-        "wall_p50_us": round(float(np.median(wall)) / 1e3, 1),
-        "stage_wall_p50_us": stages,
         "ticks": len(totals),
+        "table_ticks": int(table.sum()),
+        "table_p50_us": p50_us(arr[table]),
+        "computed_ticks": int((~table).sum()),
+        "computed_p50_us": p50_us(arr[~table]),
+        "skipped": sched.skipped_count,
+        "mean_us": round(float(arr.mean()) / 1e3, 1),
+        "p50_us": round(p50 / 1e3, 1),
+        "p99_us": round(p99 / 1e3, 1),
+        "wall_p50_us": round(float(np.median(wall)) / 1e3, 1),
+        "stage_wall_p50_us": {name: round(stage.run.p50_us, 1) for name, stage in names},
     }
 
 
@@ -286,15 +361,20 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument(
-        "--seconds", type=bench_args.positive_float, default=20.0, help="per loop and rate (s)"
+        "--seconds",
+        type=bench_args.at_least(MIN_SECONDS, " s"),
+        default=20.0,
+        help=f"per loop and rate (s, at least {MIN_SECONDS:g}; default 20)",
     )
     parser.add_argument(
         "--segment-s",
-        type=bench_args.positive_float,
+        type=bench_args.at_least(MIN_SEGMENT_S, " s"),
         default=2.0,
-        help="the loops take turns in segments this long",
+        help=f"the loops take turns in segments this long (s, at least {MIN_SEGMENT_S:g})",
     )
-    parser.add_argument("--rates", default="200,1000", help="comma-separated rates in Hz")
+    parser.add_argument(
+        "--rates", default="200,1000", help=f"comma-separated rates in Hz ({MIN_HZ:g}..{MAX_HZ:g})"
+    )
     parser.add_argument(
         "--work",
         choices=("tick", "spin"),
@@ -305,7 +385,10 @@ def main(argv: list[str] | None = None) -> int:
         "--work-us", type=bench_args.positive_float, default=100.0, help="busy-wait for --work spin"
     )
     parser.add_argument(
-        "--cpu-ticks", type=bench_args.positive_int, default=3000, help="ticks for tick_cpu_us"
+        "--cpu-ticks",
+        type=bench_args.int_in(MIN_CPU_TICKS, 10**7),
+        default=3000,
+        help=f"ticks for tick_cpu_us (at least {MIN_CPU_TICKS}; default 3000)",
     )
     parser.add_argument("--no-realtime", action="store_true", help="skip SCHED_FIFO/affinity")
     parser.add_argument(
@@ -321,6 +404,21 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--rates: {err}")
     if not rates:
         parser.error("--rates: give at least one rate in Hz, e.g. 200,1000")
+    segments = max(1, round(args.seconds / args.segment_s))
+    seg_s = args.seconds / segments
+    for hz in rates:
+        if not MIN_HZ <= hz <= MAX_HZ:
+            parser.error(f"--rates: {hz:g} Hz is outside {MIN_HZ:g}..{MAX_HZ:g} Hz, e.g. 200,1000")
+        if seg_s * hz < MIN_SEGMENT_TICKS:
+            parser.error(
+                f"--segment-s: {seg_s:g} s segments hold under {MIN_SEGMENT_TICKS} ticks at "
+                f"{hz:g} Hz: pass --segment-s {MIN_SEGMENT_TICKS / hz:g} or more"
+            )
+        if segments * (math.floor(seg_s * hz) - 1) < MIN_INTERVALS:
+            parser.error(
+                f"--seconds: {args.seconds:g} s gives under {MIN_INTERVALS} tick intervals per "
+                f"loop at {hz:g} Hz: pass --seconds {(MIN_INTERVALS + 2 * segments) / hz:g} or more"
+            )
     cpus = _cpu_count()  # before the loop thread is pinned
 
     with ExitStack() as stack, tempfile.TemporaryDirectory(prefix="robotctl-bench-") as tmp:
@@ -359,11 +457,11 @@ def main(argv: list[str] | None = None) -> int:
 
         results = []
         for hz in rates:
-            work = full.for_rate(hz) if args.work == "tick" else spin_work(int(args.work_us * 1e3))
+            work: Callable[[int, int], None] = (
+                full.for_rate(hz) if args.work == "tick" else spin_work(int(args.work_us * 1e3))
+            )
             # Alternate the two loops in short segments so that both meet the same bursts of
             # load on a shared machine.
-            segments = max(1, round(args.seconds / args.segment_s))
-            seg_s = args.seconds / segments
             loops: dict[str, tuple[Callable[[], None], Callable[..., dict]]] = {
                 "ours": (realtime_on, run_ours),
                 "baseline": (realtime_off, run_baseline),
@@ -380,10 +478,20 @@ def main(argv: list[str] | None = None) -> int:
             realtime_on()
             ours = merge_segments(parts["ours"], drift_adds_up=False)
             base = merge_segments(parts["baseline"], drift_adds_up=True)
-            rt_parts = parts.get("rt_baseline", parts["baseline"])
-            rt_base = merge_segments(rt_parts, drift_adds_up=True)
-            ratio = base["interval"]["p99_us"] / max(ours["interval"]["p99_us"], 1e-3)
-            rt_ratio = rt_base["interval"]["p99_us"] / max(ours["interval"]["p99_us"], 1e-3)
+            ours_p99 = ours["interval"]["p99_us"]
+            ratio = _p99_ratio(base["interval"]["p99_us"], ours_p99)
+            # The third loop runs only under our real-time settings: none with --no-realtime.
+            rt: dict[str, Any] = dict.fromkeys(
+                ("rt_baseline_p50_us", "rt_baseline_p99_us", "rt_baseline_drift_periods")
+            )
+            if "rt_baseline" in parts:
+                rt_base = merge_segments(parts["rt_baseline"], drift_adds_up=True)
+                rt.update(
+                    rt_baseline_p50_us=rt_base["interval"]["p50_us"],
+                    rt_baseline_p99_us=rt_base["interval"]["p99_us"],
+                    rt_baseline_drift_periods=rt_base["drift_periods"],
+                )
+            rt["rt_baseline_p99_ratio"] = _p99_ratio(rt["rt_baseline_p99_us"], ours_p99)
             results.append(
                 {
                     "hz": hz,
@@ -397,25 +505,28 @@ def main(argv: list[str] | None = None) -> int:
                     "baseline_p50_us": base["interval"]["p50_us"],
                     "baseline_max_us": base["interval"]["max_us"],
                     "baseline_lateness_p99_us": base["lateness"]["p99_us"],
-                    "rt_baseline_p50_us": rt_base["interval"]["p50_us"],
-                    "rt_baseline_p99_us": rt_base["interval"]["p99_us"],
-                    "rt_baseline_drift_periods": rt_base["drift_periods"],
-                    "rt_baseline_p99_ratio": round(rt_ratio, 1),
+                    **rt,
                     "ticks": ours["ticks"],
                     "baseline_ticks": base["ticks"],
                     "ideal_ticks": ours["ideal_ticks"],
+                    "intervals": ours["intervals"],
+                    "baseline_intervals": base["intervals"],
                     "overruns": ours["overruns"],
                     "skipped": ours["skipped"],
                     "segments": segments,
                     "spin_margin_us": round(FixedRateScheduler(hz).spin_margin_s * 1e6, 1),
-                    "p99_ratio": round(ratio, 1),
+                    "p99_ratio": ratio,
                     "target_ratio": TARGET_RATIO.get(hz),
-                    "target_met": ratio >= TARGET_RATIO.get(hz, 1.0) and ours["drift_periods"] < 1,
+                    "target_met": ratio is not None
+                    and min(ours["intervals"], base["intervals"]) >= MIN_INTERVALS
+                    and ratio >= TARGET_RATIO.get(hz, 1.0)
+                    and ours["drift_periods"] < 1,
                 }
             )
         tick_cpu = measure_tick_cpu(full, args.cpu_ticks)
         tick_cpu["target_us"] = TARGET_TICK_CPU_US
-        tick_cpu["target_met"] = tick_cpu["p50_us"] <= TARGET_TICK_CPU_US
+        tick_cpu["target_on"] = "mean_us"
+        tick_cpu["target_met"] = tick_cpu["mean_us"] <= TARGET_TICK_CPU_US
         sidecar = full.link.close()
         handoff = {"sent": full.link.sent, "lost": full.link.lost, "sidecar": sidecar}
 
@@ -428,7 +539,7 @@ def main(argv: list[str] | None = None) -> int:
         "cpus": cpus,
         "realtime": realtime,
         "rates": results,
-        "tick_cpu_us": tick_cpu["p50_us"],
+        "tick_cpu_us": tick_cpu["mean_us"],
         "tick_cpu": tick_cpu,
         "handoff": handoff,
         "stats_snapshot_us": stats_snapshot_cost_us(),
@@ -443,9 +554,14 @@ def main(argv: list[str] | None = None) -> int:
                 f"lateness p99 {r['lateness_p99_us']} µs; drift {r['drift_periods']} periods "
                 f"(baseline {r['baseline_drift_periods']}); {r['skipped']} ticks skipped; "
                 f"baseline under our real-time settings p99 {r['rt_baseline_p99_us']} µs "
-                f"(×{r['rt_baseline_p99_ratio']})"
+                f"(×{r['rt_baseline_p99_ratio']}); target met: {r['target_met']}"
             )
-        print(f"tick CPU n={N_MODULES}: {tick_cpu['p50_us']} µs (p99 {tick_cpu['p99_us']} µs)")
+        print(
+            f"tick CPU n={N_MODULES}: mean {tick_cpu['mean_us']} µs (target ≤ "
+            f"{TARGET_TICK_CPU_US:g}: {tick_cpu['target_met']}); {tick_cpu['table_ticks']} "
+            f"table ticks p50 {tick_cpu['table_p50_us']} µs, {tick_cpu['computed_ticks']} "
+            f"computed p50 {tick_cpu['computed_p50_us']} µs"
+        )
     return 0
 
 

@@ -1,15 +1,27 @@
-"""Benchmark the trial recorder: real rates without drops, and throughput next to plain mcap.
+"""Benchmark the trial recorder: real rates without drops or lag, and throughput next to plain mcap.
 
 Two parts, in one run:
 
 1. Real rates: a mocap thread at 360 FPS with 24 markers (`/mocap` + `/markers` + `/mocap/raw`,
    encoded per frame as the ingest does) concurrent with a 200 Hz loop thread (`/cmd` + `/state`),
-   both on absolute deadlines, for `--duration` s. Reports drops (`mocap_dropped` must be 0) and
-   the time spent inside `log()`.
+   both on absolute deadlines, for `--duration` s (at least `MIN_DURATION_S`), about 1,480
+   messages/s. The recorder's queue holds 65,536 messages, so a writer that falls behind drops
+   nothing for ~44 s: drops alone say nothing in a 5 s run. So a third thread samples the queue's
+   depth every `QUEUE_SAMPLE_S` (messages waiting for the writer thread); `writer_lag_max_s` is
+   its peak in seconds of offered messages (peak depth / offered messages per second), and must
+   stay ≤ `MAX_WRITER_LAG_S` (a writer slower than the offered rate builds a backlog that grows
+   by the second and fails this within the run). `close_s`, the time `close()` takes to drain
+   what is left and write the summary (s), must stay ≤ `MAX_CLOSE_S`. Also reported: drops
+   (`mocap_dropped`, `dropped_total`, both must be 0), the time spent inside `log()` by the
+   loop thread (µs: p50, nearest-rank p99, max), and the frames and ticks done, which must be at
+   least `MIN_DONE_FRACTION` of the expected ones (else nothing was measured).
 2. Throughput: the same mix of messages, pre-encoded, written as fast as possible through
    `TrialRecorder` (a producer thread logging, the writer thread draining) and through a plain
    `mcap` Writer (same compression and chunk size), alternated `--repeats` times (each first in
    turn); the medians are `msgs_per_s` and `plain_msgs_per_s` (target ratio ≥ 0.7).
+
+`meets_target` is all of these (`rates_target_met`: part 1; `ratio_target_met`: part 2). Exit 0
+when met, 1 when not, 2 for a bad flag, 3 when the benchmark broke (the writer raised, close hung).
 
     python tools/bench/record.py --json
 """
@@ -27,9 +39,11 @@ from pathlib import Path
 from typing import Any
 
 import bench_args
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from robot_ctl import messages
+from robot_ctl.control.stats import nearest_rank_percentiles
 from robot_ctl.record import TrialRecorder, foxglove_markers_payload
 from robot_ctl.record.writer import TOPICS, encode_raw_mocap
 
@@ -39,6 +53,13 @@ MOCAP_PERIOD_NS = 1_000_000_000 // 360
 LOOP_PERIOD_NS = 5_000_000
 RAW_BYTES = 730  # a NatNet 3.x frame with 24 labeled markers
 TARGET_RATIO = 0.7  # our recorder against the plain mcap writer, same messages
+MIN_DURATION_S = 1.0  # the real-rate part: 360 frames and 200 ticks at least
+MIN_DONE_FRACTION = 0.9  # frames and ticks done against duration × rate, else not measured
+QUEUE_SAMPLE_S = 0.002  # how often the queue depth is sampled (s)
+MAX_WRITER_LAG_S = 0.5  # peak queue depth in seconds of offered messages: one flush interval
+MAX_CLOSE_S = 2.0  # close(): drain the rest, write summary and footer (s)
+MIN_MESSAGES = 1000  # the throughput part: fewer time start-up, not writing
+CLOSE_TIMEOUT_S = 60.0  # a close that takes this long is a hung writer: the bench failed
 
 
 def mocap_body(frame: int, rng: random.Random) -> dict[str, Any]:
@@ -96,11 +117,14 @@ def state_body(tick: int) -> dict[str, Any]:
 
 
 def run_real_rates(directory: Path, duration_s: float) -> dict[str, Any]:
-    """Part 1: 360 FPS mocap + 200 Hz loop through one TrialRecorder; drops and log() cost."""
+    """Part 1: 360 FPS mocap + 200 Hz loop through one TrialRecorder for `duration_s` s: drops,
+    the writer's lag (queue depth sampled every `QUEUE_SAMPLE_S`), close() time and log() cost.
+    BenchFailed when the writer raised or close() hung."""
     rec = TrialRecorder(directory / "rates.mcap", {"gait": "bench", "robot": "bench"})
     rec.start()
     stop_at = time.monotonic_ns() + int(duration_s * 1e9)
     log_ns: dict[str, list[int]] = {"mocap": [], "loop": []}
+    depths: list[int] = []
 
     def mocap_thread() -> None:
         rng = random.Random(1)
@@ -135,25 +159,61 @@ def run_real_rates(directory: Path, duration_s: float) -> dict[str, Any]:
             tick += 1
             due += LOOP_PERIOD_NS
 
-    threads = [threading.Thread(target=mocap_thread), threading.Thread(target=loop_thread)]
+    def queue_thread() -> None:
+        while time.monotonic_ns() < stop_at:
+            depths.append(rec.queued)
+            time.sleep(QUEUE_SAMPLE_S)
+
+    threads = [threading.Thread(target=f) for f in (mocap_thread, loop_thread, queue_thread)]
     for thread in threads:
         thread.start()
     for thread in threads:
         thread.join()
-    rec.close()
-    loop_log = sorted(log_ns["loop"])
-    return {
+    left = rec.queued
+    began = time.perf_counter()
+    rec.close(timeout_s=CLOSE_TIMEOUT_S)
+    close_s = time.perf_counter() - began
+    if rec.error is not None:
+        raise bench_args.BenchFailed(f"the trial writer failed: {rec.error!r}")
+    if close_s >= CLOSE_TIMEOUT_S:
+        raise bench_args.BenchFailed(f"close() did not finish within {CLOSE_TIMEOUT_S:g} s")
+    frames, ticks = len(log_ns["mocap"]), len(log_ns["loop"])
+    offered_per_s = (3 * frames + 2 * ticks) / duration_s
+    lag_max_s = max(depths, default=0) / offered_per_s if offered_per_s > 0 else None
+    done = min(frames / (duration_s * 360.0), ticks / (duration_s * 200.0))
+    loop_log = np.array(log_ns["loop"], dtype=np.int64)
+    p50, p99 = nearest_rank_percentiles(loop_log, (50.0, 99.0)) if ticks else (0.0, 0.0)
+    result: dict[str, Any] = {
         "rates_duration_s": duration_s,
         "rates_written": rec.written,
-        "mocap_frames": len(log_ns["mocap"]),
-        "loop_ticks": len(loop_log),
+        "mocap_frames": frames,
+        "loop_ticks": ticks,
+        "done_fraction": round(done, 3),
+        "min_done_fraction": MIN_DONE_FRACTION,
+        "offered_msgs_per_s": round(offered_per_s),
         "mocap_dropped": rec.dropped["mocap"],
         "dropped_total": sum(rec.dropped.values()),
-        "loop_log_p50_us": statistics.median(loop_log) / 1e3 if loop_log else None,
-        "loop_log_p99_us": loop_log[int(0.99 * (len(loop_log) - 1))] / 1e3 if loop_log else None,
-        "loop_log_max_us": loop_log[-1] / 1e3 if loop_log else None,
-        "writer_error": None if rec.error is None else repr(rec.error),
+        "queue_samples": len(depths),
+        "writer_queue_max": max(depths, default=None),
+        "writer_queue_left": left,
+        "writer_lag_max_s": None if lag_max_s is None else round(lag_max_s, 4),
+        "max_writer_lag_s": MAX_WRITER_LAG_S,
+        "close_s": round(close_s, 4),
+        "max_close_s": MAX_CLOSE_S,
+        "loop_log_p50_us": p50 / 1e3 if ticks else None,
+        "loop_log_p99_us": p99 / 1e3 if ticks else None,
+        "loop_log_max_us": float(loop_log.max()) / 1e3 if ticks else None,
+        "writer_error": None,
     }
+    result["rates_target_met"] = bool(
+        done >= MIN_DONE_FRACTION
+        and len(depths) > 0
+        and result["dropped_total"] == 0
+        and lag_max_s is not None
+        and lag_max_s <= MAX_WRITER_LAG_S
+        and close_s <= MAX_CLOSE_S
+    )
+    return result
 
 
 def pre_encoded_mix(n_messages: int) -> list[tuple[str, bytes, int]]:
@@ -222,14 +282,20 @@ def recorder_rate(path: Path, mix: list[tuple[str, bytes, int]]) -> tuple[float,
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run both parts and print the results (one JSON object with --json)."""
+    """Run both parts and print the results (one JSON object with --json); the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument(
-        "--duration", type=bench_args.positive_float, default=5.0, help="real-rate part, s"
+        "--duration",
+        type=bench_args.at_least(MIN_DURATION_S, " s"),
+        default=5.0,
+        help=f"real-rate part, s (at least {MIN_DURATION_S:g}; default 5)",
     )
     parser.add_argument(
-        "--messages", type=bench_args.positive_int, default=100_000, help="throughput part size"
+        "--messages",
+        type=bench_args.int_in(MIN_MESSAGES, 10**8),
+        default=100_000,
+        help=f"throughput part size (at least {MIN_MESSAGES}; default 100000)",
     )
     parser.add_argument(
         "--repeats", type=bench_args.positive_int, default=6, help="throughput runs of each writer"
@@ -260,13 +326,15 @@ def main(argv: list[str] | None = None) -> int:
         throughput_dropped=dropped,
         mean_payload_bytes=round(sum(len(p) for _, p, _ in mix) / len(mix)),
     )
-    result["meets_target"] = result["mocap_dropped"] == 0 and result["ratio"] >= TARGET_RATIO
+    result["target_ratio"] = TARGET_RATIO
+    result["ratio_target_met"] = result["ratio"] >= TARGET_RATIO and dropped == 0
+    result["meets_target"] = result["rates_target_met"] and result["ratio_target_met"]
     if args.json:
         print(json.dumps(result))
     else:
         for key, value in result.items():
             print(f"{key:>22}: {value}")
-    return 0 if result["meets_target"] else 1
+    return 0 if result["meets_target"] else bench_args.TARGET_MISSED
 
 
 if __name__ == "__main__":

@@ -18,7 +18,11 @@ The field is the paper's board (`--bricks` on 100 × 60 cells of 1.5 cm, `--seed
 options of the same names (`tools/lego_field.py --study`).
 
 `meets_target`: the slowest case with the field reaches `TARGET_RTF` in CPU time (the world's
-own cost; `run --sim` gives it a CPU of its own); exit 1 when it does not.
+own cost; `run --sim` gives it a CPU of its own), every case over at least `MIN_BATCHES` batches.
+Flags are checked before anything runs: `--hz` within 1..1000 and `--freq` within 0.001..5 (what
+`robotctl run` takes, with at least 4 set points per cycle), `--seed` 0..2³²−1, and at least
+`MIN_GAIT_S` (at most `MAX_GAIT_S`) of gait (`--cycles` / `--freq`). Exit 0 when the target is
+met, 1 when not, 2 for a bad flag, 3 when the benchmark broke.
 
     python tools/bench/world_field.py --json
 """
@@ -36,11 +40,16 @@ import bench_args
 from robot_ctl.cli.sim_world import FIELD_FROM_EDGE_M
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.robot import RobotConfig
-from robot_ctl.gait.names import parse_gait
+from robot_ctl.control.scheduler import MAX_HZ, MIN_HZ
+from robot_ctl.gait.names import MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
 from sim_backend.obstacles import PAPER_BRICKS, ObstacleField
 from sim_backend.world import SimWorld, WorldConfig, WorldHistory, simulate_trial
 
 TARGET_RTF = 1.5
+MIN_GAIT_S = 0.5  # simulated seconds of gait per case (12 batches of 40 ms at least)
+MAX_GAIT_S = 600.0  # ... and at most (the samples of one case are held in memory)
+MIN_BATCHES = 10  # batches a case must span for its real-time factor to count
+SEED_MAX = 2**32 - 1
 
 
 def servo_samples(
@@ -89,17 +98,36 @@ def realtime_factor(
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Check the flags, measure every case, print the figures (one JSON object with --json);
+    the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--gaits", default="body60,leg30", help="gaits, comma separated")
     parser.add_argument(
-        "--hz", default="200,50", help="control rates (set points per s), comma separated"
+        "--hz",
+        default="200,50",
+        help=f"control rates (set points per s, {MIN_HZ:g}..{MAX_HZ:g}), comma separated",
     )
-    parser.add_argument("--freq", type=bench_args.positive_float, default=1.0, help="gait Hz")
-    parser.add_argument("--cycles", type=bench_args.positive_float, default=2.0, help="cycles")
+    parser.add_argument(
+        "--freq",
+        type=bench_args.in_range(MIN_FREQ_HZ, MAX_FREQ_HZ, " Hz"),
+        default=1.0,
+        help=f"gait cycles/s, {MIN_FREQ_HZ:g}..{MAX_FREQ_HZ:g} (default 1)",
+    )
+    parser.add_argument(
+        "--cycles",
+        type=bench_args.positive_float,
+        default=2.0,
+        help=f"gait cycles per case (at least {MIN_GAIT_S:g} s of gait; default 2)",
+    )
     parser.add_argument("--modules", type=bench_args.int_in(4, 8), default=6, help="robot n")
     parser.add_argument("--bricks", type=bench_args.int_in(1, 6000), default=PAPER_BRICKS)
-    parser.add_argument("--seed", type=int, default=1, help="random seed of the board")
+    parser.add_argument(
+        "--seed",
+        type=bench_args.int_in(0, SEED_MAX),
+        default=1,
+        help=f"random seed of the board, 0..{SEED_MAX} (default 1)",
+    )
     parser.add_argument(
         "--leg-reach-mm", type=float, default=0.0, help="world leg reach (mm; 0: tips only)"
     )
@@ -118,6 +146,23 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"argument --hz: {err}")
     if not gaits or not rates:
         parser.error("give at least one gait (--gaits) and one rate (--hz)")
+    for hz in rates:
+        if not MIN_HZ <= hz <= MAX_HZ:
+            parser.error(
+                f"argument --hz: {hz:g} is outside {MIN_HZ:g}..{MAX_HZ:g} (as robotctl run)"
+            )
+        if args.freq * 4 > hz:
+            parser.error(
+                f"argument --hz: {hz:g} gives under 4 set points per gait cycle at --freq "
+                f"{args.freq:g}: raise --hz or lower --freq"
+            )
+    gait_s = args.cycles / args.freq
+    if not MIN_GAIT_S <= gait_s <= MAX_GAIT_S:
+        parser.error(
+            f"argument --cycles: {args.cycles:g} cycles at --freq {args.freq:g} Hz is {gait_s:g} s "
+            f"of gait, outside {MIN_GAIT_S:g}..{MAX_GAIT_S:g} s: pass --cycles "
+            f"{MIN_GAIT_S * args.freq:g}..{MAX_GAIT_S * args.freq:g}"
+        )
     if not 0 <= args.leg_reach_mm < 120:
         parser.error(f"argument --leg-reach-mm: {args.leg_reach_mm:g} is outside 0..120")
     for gait in gaits:
@@ -147,16 +192,19 @@ def main(argv: list[str] | None = None) -> int:
                     "rtf_flat_cpu": round(cpu_flat, 3),
                     "rtf_field_backlog_cpu": round(cpu_backlog, 3),
                     "contact_steps": world.contact_steps,
+                    "batches": math.ceil(samples.t.size / with_field.batch_samples),
                 }
             )
     slowest = min(c["rtf_field_cpu"] for c in cases)
+    long_enough = all(c["batches"] >= MIN_BATCHES for c in cases)
     out = {
         "cases": cases,
         "min_rtf_field": min(c["rtf_field"] for c in cases),
         "min_rtf_flat": min(c["rtf_flat"] for c in cases),
         "min_rtf_field_cpu": slowest,
         "target_rtf": TARGET_RTF,
-        "meets_target": slowest >= TARGET_RTF,
+        "meets_target": slowest >= TARGET_RTF and long_enough,
+        "min_batches": MIN_BATCHES,
         "modules": args.modules,
         "freq_hz": args.freq,
         "cycles": args.cycles,
@@ -180,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         verdict = "meets" if out["meets_target"] else "misses"
         print(f"slowest with the field, CPU: {slowest:.2f} ({verdict} the target {TARGET_RTF})")
-    return 0 if out["meets_target"] else 1
+    return 0 if out["meets_target"] else bench_args.TARGET_MISSED
 
 
 if __name__ == "__main__":
