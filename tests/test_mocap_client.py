@@ -305,7 +305,8 @@ def test_model_definitions_that_do_not_decode_are_asked_for_three_times_not_fore
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     """review25G: a MODELDEF in a layout we cannot read was asked for again every retry for the
-    whole session, its rejections climbing as if the network were corrupt."""
+    whole session, its rejections climbing as if the network were corrupt; review25H: once
+    given up on, frames saying the models changed asked (and warned) again."""
     server = UnreadableModels(LineMarkerSource(4), command_port=0, data_port=free_udp_port())
     with server, caplog.at_level("WARNING"):
         client = NatNetClient(
@@ -313,7 +314,12 @@ def test_model_definitions_that_do_not_decode_are_asked_for_three_times_not_fore
         )
         with client:
             client.wait_for_server_info(2.0)
-            time.sleep(0.6)  # twelve retry periods
+            time.sleep(0.4)  # the three tries, then the give-up
+            assert client.stats.modeldef_requests == client_module.MODELDEF_UNREADABLE_TRIES
+            for _ in range(3):  # Motive flags a frame after an asset was edited, say
+                server.set_models_changed()
+                time.sleep(0.15)
     assert client.stats.modeldef_requests == client_module.MODELDEF_UNREADABLE_TRIES
     assert client.model_definitions is None
-    assert "model definitions do not decode" in caplog.text
+    warnings = [r for r in caplog.records if "model definitions do not decode" in r.getMessage()]
+    assert len(warnings) == 1, [r.getMessage()[:120] for r in warnings]

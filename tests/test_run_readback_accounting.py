@@ -24,6 +24,7 @@ from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.control.trial import TrialPlan, TrialResult, TrialRunner
 from robot_ctl.gait import parse_gait
 from robot_ctl.hal.bus import ReadResult
+from robot_ctl.hal.errors import LateReply
 from robot_ctl.record import open_trial
 from robot_ctl.record.info import format_info, trial_info
 from robot_ctl.record.writer import TrialRecorder
@@ -208,3 +209,40 @@ def test_each_state_names_the_slot_of_its_cmd_by_tick_and_mode() -> None:
     states = [(s["mode"], s["tick"]) for s in sink.of("state")]
     assert states and set(states) <= set(slots)
     assert {mode for mode, _ in states} == {"ramp_in", "gait", "ramp_out"}
+
+
+class CutByTheBudget(LoopbackBus):
+    """Every EVERY-th budgeted readback is cut by the budget: one LateReply, no state, as the
+    real driver's `read_states` returns it."""
+
+    def __init__(self, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.budgeted = 0
+        self.cut = 0
+
+    def read_states(self, ids, budget_s=None):  # type: ignore[no-untyped-def]
+        if budget_s is not None:
+            self.budgeted += 1
+            if self.budgeted % EVERY == 0:
+                self.cut += 1
+                first = ids[0]
+                late = LateReply("no reply before the tick's read budget ran out", servo_id=first)
+                return ReadResult(failed={first: late}, skipped=list(ids)[1:])
+        return super().read_states(ids, budget_s)
+
+
+def test_a_tick_whose_reads_only_failed_counts_as_reading_no_servo(tmp_path: Path) -> None:
+    """review25H: a tick whose one read the budget cut (a LateReply) read no position, yet
+    counted as read: only ticks that reached nothing at all were counted."""
+    path = tmp_path / "trial.mcap"
+    recorder = TrialRecorder(path, {"gait": "body30", "robot": ROBOT.name, "hz": HZ})
+    recorder.start()
+    try:
+        sink, result, bus = run_trial(CutByTheBudget, recorder)
+    finally:
+        recorder.close()
+    assert isinstance(bus, CutByTheBudget) and bus.cut > 5 and result.late_replies == bus.cut
+    assert result.unread_ticks == bus.cut
+    failures_only = [s for s in sink.of("state") if not s["servos"]]
+    assert len(failures_only) == bus.cut and all(s["failed"] for s in failures_only)
+    assert f"readback: {bus.cut} of" in format_info(trial_info(path))

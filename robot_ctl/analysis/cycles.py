@@ -6,8 +6,9 @@ mid-cycle (Ctrl-C, a fault, a crash) leaves its last partial cycle out, and the 
 
 Per cycle: the CoG displacement between its two ends, the cycle-mean body heading (circular mean
 over its valid frames), the step length = displacement · heading direction (m/cycle, signed: + is
-head first, as in `robot_ctl.model`; |displacement| with that sign for a cycle whose frames cover
-less than `EVEN_COVERAGE` of it) and in body lengths per cycle, the lateral drift, the turn.
+head first, as in `robot_ctl.model`; |displacement| with that sign for a cycle whose frames leave
+out more than `LONG_GAP_SHARE` of it in one piece) and in body lengths per cycle, the lateral
+drift, the turn.
 A cycle is *valid* when the CoG is known at both ends (a mocap gap of more than `max_gap_s` at a
 cycle end makes it unknown) and at least `MIN_COVERAGE` of its frames have a pose.
 
@@ -34,10 +35,11 @@ from robot_ctl.analysis.trial import Trial
 
 TWO_PI = 2.0 * math.pi
 MIN_COVERAGE = 0.5
-EVEN_COVERAGE = 0.9
-"""Below this share of frames with a pose, the cycle's mean heading is of the phases it has (the
-body's heading swings ±9° in a body60 cycle at n = 6): its step is then the displacement's
-length, signed by that heading, not its projection (review25E: −0.4 % for 0.9 s of 1 s lost)."""
+LONG_GAP_SHARE = 0.1
+"""A cycle whose frames leave out more than this share of it in one piece has a mean heading of
+the phases it has (the body's heading swings ±9° in a body60 cycle at n = 6): its step is then
+the displacement's length, signed by that heading, not its projection on it (review25E: −0.4 %
+for 0.9 s of 1 s lost). Frames lost a few at a time leave the mean whole (review25H)."""
 REL_TOL = 0.10
 ABS_TOL_BL = 0.01
 
@@ -126,7 +128,9 @@ def segment_cycles(
     displacement = cog_end - cog_start
     u = np.column_stack((np.cos(heading), np.sin(heading)))
     step = (displacement * u).sum(axis=1)
-    uneven = coverage < EVEN_COVERAGE
+    uneven = _longest_gaps(track.t[track.valid], t_start, t_end) > LONG_GAP_SHARE * (
+        t_end - t_start
+    )
     step[uneven] = np.copysign(np.hypot(*displacement[uneven].T), step[uneven])
     lateral = u[:, 0] * displacement[:, 1] - u[:, 1] * displacement[:, 0]
     reasons = []
@@ -171,6 +175,18 @@ def segment_cycles(
         partial_cycles=partial,
         commanded_cycles=commanded,
     )
+
+
+def _longest_gaps(t_valid: np.ndarray, t_start: np.ndarray, t_end: np.ndarray) -> np.ndarray:
+    """(K,) the longest time (s) within each cycle [t_start, t_end) without a frame with a pose
+    (`t_valid`, sorted), its two ends counted."""
+    out = np.empty(t_start.shape)
+    lo = np.searchsorted(t_valid, t_start, side="left")
+    hi = np.searchsorted(t_valid, t_end, side="left")
+    for k in range(t_start.size):
+        times = np.concatenate(([t_start[k]], t_valid[lo[k] : hi[k]], [t_end[k]]))
+        out[k] = float(np.diff(times).max())
+    return out
 
 
 def _frame_rate(t: np.ndarray) -> float:

@@ -128,7 +128,7 @@ class TrialResult:
     late_replies: int = 0  # of bus_failures: reads the tick's budget cut short (LateReply)
     forced_reads: int = 0  # reads made although the tick left no time (READBACK_MAX_GAP_NS)
     readback_ticks: int = 0  # ticks whose readback was tried (ramps and gait)
-    unread_ticks: int = 0  # of those, ticks that read no servo back: no /state for them
+    unread_ticks: int = 0  # of those, ticks that read no servo's position back
     alarms: list[str] = field(default_factory=list)
     stats: SchedulerStats | None = None
     safety: SafetyReport | None = None
@@ -152,7 +152,8 @@ class TrialResult:
         if self.unread_ticks:
             lines.append(
                 f"readback: {self.unread_ticks} of {self.readback_ticks} ticks read no servo back "
-                "(too little of the tick was left); the trial file has no /state for them"
+                "(too little of the tick was left, or the reads failed): the trial file has no "
+                "position of theirs"
             )
         if self.forced_reads:
             lines.append(
@@ -324,7 +325,7 @@ class TrialRunner:
         self.late_replies = 0
         self.forced_reads = 0
         self.readback_ticks = 0  # ticks whose readback was tried, in every mode
-        self.unread_ticks = 0  # of those, ticks that read no servo back (no /state message)
+        self.unread_ticks = 0  # of those, ticks that read no servo's position back
         self._last_read_ns = 0  # monotonic ns of the last readback that reached a servo (0: none)
         self._budget_reached_nothing = False  # the last budgeted read reached no servo
         self.alarms: list[str] = []
@@ -849,8 +850,8 @@ class TrialRunner:
     ) -> None:
         """Read a round-robin subset of servos within what is left of slot `index`; the state
         carries `mode` and `cmd_tick` (default `index`), the slot's cmd. A tick that reads no
-        servo back (too little time left, or a budget that fit no read) sends no state and is
-        counted in `unread_ticks`."""
+        servo back (too little time left, a budget that fit no read, reads that failed) is
+        counted in `unread_ticks`; it sends a state only to list the failures."""
         self.readback_ticks += 1
         next_deadline = sched.deadline_ns(index + 1)
         now_ns = time.monotonic_ns()
@@ -878,7 +879,7 @@ class TrialRunner:
         reached = len(result.states) + len(result.failed)
         if reached:
             self._last_read_ns = now_ns
-        else:
+        if not result.states:  # nothing read (a cut or failed read is in `failed`: no position)
             self.unread_ticks += 1
         if budget_s is not None:
             self._budget_reached_nothing = not reached

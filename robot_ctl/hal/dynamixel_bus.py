@@ -132,6 +132,7 @@ their durations, not the longest: one read slowed 4× by a host stall had stoppe
 budgeted readback of the next second (review25C). A read that then overruns what is left is cut
 at the budget's end (a LateReply), never past the tick."""
 READ_TIME_FEW_READS = 10
+READ_TIMES_KEPT = 64  # at most this many recent reads inform the gate (one sort per readback)
 _OS_TX_BUFFER_BYTES = 4096
 
 
@@ -355,7 +356,8 @@ class DynamixelBus(ServoBus):
         self._lock = threading.Lock()
         self._last_goal_ids: list[int] = []  # the ids of the last valid write_goals
         # (monotonic s when done, duration s) of the last successful state reads
-        self._read_times: deque[tuple[float, float]] = deque(maxlen=16)
+        # (done, duration) of recent reads: enough that a quantile drops more than one outlier.
+        self._read_times: deque[tuple[float, float]] = deque(maxlen=READ_TIMES_KEPT)
         # servo id → monotonic s until which a reply it failed to deliver in time may still come
         self._late_reply_until: dict[int, float] = {}
         self._gone: PortGone | None = None
@@ -614,11 +616,12 @@ class DynamixelBus(ServoBus):
         result = ReadResult()
         end = None if budget_s is None else time.monotonic() + budget_s
         self._port.reply_cap_ms = None if end is None else end * 1000.0
+        expected_s = self._expected_read_s() if end is not None else 0.0
         try:
             for index, servo_id in enumerate(int_ids):
                 self._wait_out_late_reply(servo_id)  # not part of how long a read takes
                 t0 = time.monotonic()
-                if end is not None and end - t0 < self._expected_read_s():
+                if end is not None and end - t0 < expected_s:
                     result.skipped.extend(int_ids[index:])
                     break
                 try:

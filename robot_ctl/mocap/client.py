@@ -642,6 +642,7 @@ class NatNetClient:
         if (
             frame.tracked_models_changed
             and self._command_socket is not None
+            and self._modeldef_unreadable < MODELDEF_UNREADABLE_TRIES  # not given up on
             and receive_ns - self._last_modeldef_request_ns >= self.modeldef_retry_ns
         ):
             self.request_model_definitions()

@@ -538,7 +538,7 @@ def format_info(info: dict[str, Any]) -> str:
         unread, ticks = readback["unread_ticks"], readback["ticks"]
         lines.append(
             f"  readback: {unread} of {ticks} ticks read no servo back (too little of the tick "
-            "was left): no /state for them, not messages lost"
+            "was left, or the reads failed): no position of theirs in /state, not messages lost"
             if unread
             else f"  readback: every one of {ticks} ticks read servos back"
         )
