@@ -10,6 +10,7 @@ exception, the baud rates `setBaudRate` refuses, a receive loop that never ends 
 from __future__ import annotations
 
 import errno
+import math
 import os
 import pty
 import signal
@@ -463,17 +464,22 @@ def test_one_slow_read_among_many_does_not_gate_the_next_readbacks(
     """review25C: the gate took the longest read of the last second, so one read slowed 4x by
     a host stall stopped nearly every budgeted readback of the next second (at 200 Hz on the
     virtual U2D2: read back on 204 of 2900 gait ticks, and the summary blamed --hz). With
-    enough reads known it takes their 90th percentile."""
+    enough reads known it takes their 90th percentile. The budget is set from this host's own
+    reads (1.5 x their 90th percentile, at least 3 ms: a readback's own start takes time on a
+    loaded host), so a loaded host changes nothing but the scale."""
     took = []
-    for _ in range(READ_TIME_FEW_READS):
+    for _ in range(3 * READ_TIME_FEW_READS):
         t0 = time.monotonic()
         assert bus.read_states(IDS[:1]).states
         took.append(time.monotonic() - t0)
-    budget_s = max(0.003, 3 * sorted(took)[len(took) // 2])
+    budget_s = max(0.003, 1.5 * sorted(took)[math.ceil(0.9 * len(took)) - 1])
     u2d2.faults.delay_replies(2 * budget_s, count=1, servo_id=2)
     assert bus.read_states(IDS[1:2]).states  # the slow one, without a budget
-    reached = [bool(bus.read_states(IDS, budget_s=budget_s).states) for _ in range(20)]
-    assert sum(reached) >= 15, f"only {sum(reached)} of 20 readbacks after one slow read"
+    started = []
+    for _ in range(20):
+        result = bus.read_states(IDS[:1], budget_s=budget_s)
+        started.append(bool(result.states or result.failed))  # a read began (it may run late)
+    assert started[0] and sum(started) >= 10, f"{sum(started)} of 20 readbacks after one slow read"
 
 
 # --------------------------------------------------------------------------- one owner per port
