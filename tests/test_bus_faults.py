@@ -509,14 +509,15 @@ def test_a_read_right_after_a_sync_write_waits_for_it_to_leave_the_wire() -> Non
     The deadline once counted only the READ's own bytes: every readback after a write timed
     out and `run --baud 57600` stopped on a healthy bus. The emulator is a thread of this
     process and the latency allowance 1 ms (a larger one would hide the 11 ms): the best of
-    three rounds, since a host stall can cost any one read (before the fix: 10 of 15 failed)."""
+    up to five rounds, since a host stall can cost any one read (before the fix: 10 of 15
+    failed; on a loaded CI host 1, 1 and 2 of 15 once failed in three rounds)."""
     ids = list(range(1, 19))
     rounds = []
     with (
         VirtualU2D2(ids=ids, baud=57_600, wire_timing=True) as u2d2,
         DynamixelBus(u2d2.port_path, baud=57_600, latency_timer_ms=1.0) as bus,
     ):
-        for _ in range(3):
+        for _ in range(5):
             failures = 0
             for _ in range(5):
                 bus.write_goals(ids, [512] * len(ids))
