@@ -105,6 +105,20 @@ def run_trial(
     return sink, result, bus
 
 
+def recorded_trial(
+    tmp_path: Path, bus_class: type[LoopbackBus], **kw: Any
+) -> tuple[Path, Collector, TrialResult, LoopbackBus]:
+    """`run_trial` recorded to a trial file in `tmp_path`, as the sidecar records it."""
+    path = tmp_path / "trial.mcap"
+    recorder = TrialRecorder(path, {"gait": "body30", "robot": ROBOT.name, "hz": kw.get("hz", HZ)})
+    recorder.start()
+    try:
+        sink, result, bus = run_trial(bus_class, recorder, **kw)
+    finally:
+        recorder.close()
+    return path, sink, result, bus
+
+
 def slots_without_state(sink: Collector) -> int:
     """cmd slots (every mode) after which no /state came before the next cmd."""
     missing = 0
@@ -136,13 +150,7 @@ def test_ticks_that_read_nothing_back_are_counted_in_the_summary_stop_event_and_
 
 
 def test_info_says_how_many_ticks_read_nothing_back(tmp_path: Path) -> None:
-    path = tmp_path / "trial.mcap"
-    recorder = TrialRecorder(path, {"gait": "body30", "robot": ROBOT.name, "hz": HZ})
-    recorder.start()
-    try:
-        sink, result, _ = run_trial(BudgetFitsNoRead, recorder)
-    finally:
-        recorder.close()
+    path, sink, result, _ = recorded_trial(tmp_path, BudgetFitsNoRead)
     info = trial_info(path)
     topics = info["topics"]
     assert topics["/cmd"]["count"] - topics["/state"]["count"] == result.unread_ticks > 0
@@ -179,13 +187,7 @@ def test_the_analysis_times_each_reading_when_it_was_read(tmp_path: Path) -> Non
     whole readback late (15 ms at `--hz 50` on the real driver with 17 servos); the analysis
     took that time for measured joints and the servos' lag. Each /state now says when its
     readback began, and the analysis spreads its servos, read one after the other, over it."""
-    path = tmp_path / "trial.mcap"
-    recorder = TrialRecorder(path, {"gait": "body30", "robot": ROBOT.name, "hz": 50.0})
-    recorder.start()
-    try:
-        sink, _, bus = run_trial(SlowReads, recorder, hz=50.0, cycles=0.5)
-    finally:
-        recorder.close()
+    path, sink, _, bus = recorded_trial(tmp_path, SlowReads, hz=50.0, cycles=0.5)
     states = sink.of("state")
     assert len(states) == len(bus.read_at) > 10
     assert all(s["read_from_ns"] <= s["t_ns"] for s in states)
@@ -234,13 +236,7 @@ class CutByTheBudget(LoopbackBus):
 def test_a_tick_whose_reads_only_failed_counts_as_reading_no_servo(tmp_path: Path) -> None:
     """review25H: a tick whose one read the budget cut (a LateReply) read no position, yet
     counted as read: only ticks that reached nothing at all were counted."""
-    path = tmp_path / "trial.mcap"
-    recorder = TrialRecorder(path, {"gait": "body30", "robot": ROBOT.name, "hz": HZ})
-    recorder.start()
-    try:
-        sink, result, bus = run_trial(CutByTheBudget, recorder)
-    finally:
-        recorder.close()
+    path, sink, result, bus = recorded_trial(tmp_path, CutByTheBudget)
     assert isinstance(bus, CutByTheBudget) and bus.cut > 5 and result.late_replies == bus.cut
     assert result.unread_ticks == bus.cut
     failures_only = [s for s in sink.of("state") if not s["servos"]]
