@@ -198,3 +198,14 @@ def test_the_least_varying_axis_is_vertical_even_when_the_walk_is_narrow(up: int
     tilted[..., 1] = lateral  # 2 cm of sway, more than ...
     tilted[..., 2] = 0.05 + along * math.tan(math.radians(1.0))  # ... the tilt's 1.4 cm
     assert detect_up_axis(tilted)[0] == "z"  # review18 7: "least varying" alone took y
+
+
+def test_marker_positions_are_kept_as_natnet_sends_them_and_tracked_in_float64(
+    trial_path: Path,
+) -> None:
+    """review25L: the dense module markers (a long trial's largest array, 59 MiB at 20 min)
+    were float64 copies of NatNet's float32 positions; float32 holds them exactly. The ground
+    plane the fits use is float64 (a float32 array would keep the fits in float32)."""
+    trial = load_trial(trial_path)
+    assert trial.markers.modules.dtype == np.float32
+    assert track_mod.ground_plane(trial.markers.modules, "z").dtype == np.float64

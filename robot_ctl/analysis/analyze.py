@@ -331,6 +331,7 @@ def analyze_trial(
     analysis.excluded = _exclusions(analysis)
     _check_contacts(analysis)
     _check_direction(analysis)
+    release_free_memory()  # the stages' temporaries, before the report and figures
     return analysis
 
 

@@ -691,7 +691,7 @@ def _decode_mocap_with_clouds(messages: TopicPayloads, points: TopicPayloads | N
     frame_numbers = _ints(frames_text, f)
     occluded = _occluded(blob, total)
     out = MocapFrames(
-        messages.log_time_ns, frame_numbers, counts, ids, pos.astype(float), occluded, 0, "fast"
+        messages.log_time_ns, frame_numbers, counts, ids, pos, occluded, 0, "fast"
     )
     _check_mocap_sample(messages, out)
     return out

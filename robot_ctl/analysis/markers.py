@@ -190,7 +190,8 @@ def dense_markers(
     wanted_ids = np.asarray(wanted, dtype=np.int64)
     order = np.argsort(wanted_ids)
     sorted_ids = wanted_ids[order]
-    all_points = np.full((f, len(wanted), 3), np.nan)
+    # float32, as NatNet sends them (exact; half the memory of a long trial's largest array).
+    all_points = np.full((f, len(wanted), 3), np.nan, dtype=np.float32)
     first = np.concatenate(([0], np.cumsum(frames.counts)))  # each frame's first marker row
     step = max(int(chunk_frames), 1) if chunk_frames else max(f, 1)
     occluded = duplicates = unknown = 0

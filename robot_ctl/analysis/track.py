@@ -120,13 +120,15 @@ class BodyTrack:
 
 
 def ground_plane(points: np.ndarray, up_axis: str) -> np.ndarray:
-    """(…, 2) ground-plane coordinates of (…, 3) Motive points for the given vertical axis."""
+    """(…, 2) ground-plane coordinates (float64) of (…, 3) Motive points (float32 as NatNet sends
+    them, or float64) for the given vertical axis. Float64 out: the fits that use them would
+    otherwise run in float32 (numpy's promotion rules keep a float32 array's type)."""
     if up_axis == "z":
-        return points[..., :2].copy()
+        return points[..., :2].astype(np.float64)
     if up_axis == "y":
-        return np.stack((points[..., 0], -points[..., 2]), axis=-1)
+        return np.stack((points[..., 0], -points[..., 2]), axis=-1).astype(np.float64)
     if up_axis == "x":
-        return points[..., 1:3].copy()
+        return points[..., 1:3].astype(np.float64)
     raise ValueError(f"up axis must be x, y or z, got {up_axis!r}")
 
 
