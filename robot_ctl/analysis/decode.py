@@ -690,9 +690,7 @@ def _decode_mocap_with_clouds(messages: TopicPayloads, points: TopicPayloads | N
     ids = _ints(ids_text, total)
     frame_numbers = _ints(frames_text, f)
     occluded = _occluded(blob, total)
-    out = MocapFrames(
-        messages.log_time_ns, frame_numbers, counts, ids, pos, occluded, 0, "fast"
-    )
+    out = MocapFrames(messages.log_time_ns, frame_numbers, counts, ids, pos, occluded, 0, "fast")
     _check_mocap_sample(messages, out)
     return out
 
