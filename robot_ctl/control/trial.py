@@ -873,7 +873,6 @@ class TrialRunner:
             return
         else:
             budget_s = budget_ns / 1e9
-        read_from_ns = time.monotonic_ns()
         with sched.stage("read"):
             result = self.bus.read_states(order, budget_s=budget_s)
         reached = len(result.states) + len(result.failed)
@@ -890,21 +889,21 @@ class TrialRunner:
             gone = [e for e in result.failed.values() if isinstance(e, PortGone)]
             if gone:
                 raise gone[0]
-        now_ns = time.monotonic_ns()
+        done_ns = time.monotonic_ns()
         if result.states:  # a servo answered: only failures after it can still be consecutive
             self._consecutive_failures = len(result.failed)
-            self._failing_since_ns = now_ns
+            self._failing_since_ns = done_ns
         else:
             if not self._consecutive_failures:
-                self._failing_since_ns = now_ns
+                self._failing_since_ns = done_ns
             self._consecutive_failures += len(result.failed)
         for servo_id in result.states:
             self._servo_failures[servo_id] = 0
         for servo_id in result.failed:
             if not self._servo_failures.get(servo_id):
-                self._servo_failing_since_ns[servo_id] = now_ns
+                self._servo_failing_since_ns[servo_id] = done_ns
             self._servo_failures[servo_id] = self._servo_failures.get(servo_id, 0) + 1
-        self._publish_state(result, index if cmd_tick is None else cmd_tick, mode, read_from_ns)
+        self._publish_state(result, index if cmd_tick is None else cmd_tick, mode, now_ns)
         self._check_torque_limits(result)
         self._check_alarms(result)
         if self._stopping:
@@ -912,7 +911,7 @@ class TrialRunner:
         limit = self.plan.max_bus_failures
         # A count alone would also stop on a stall of a few ticks (reads cut at the tick's end,
         # e.g. a loaded machine's emulator); a bus or servo that is really gone stays gone.
-        silent_ns = now_ns - self._failing_since_ns
+        silent_ns = done_ns - self._failing_since_ns
         if self._consecutive_failures >= limit and silent_ns >= MIN_FAILING_NS:
             ids = sorted(result.failed)
             raise _Stop(
@@ -921,7 +920,7 @@ class TrialRunner:
                 {"fix": "check cabling, power and the U2D2; robotctl scan lists what answers"},
             )
         for servo_id, err in result.failed.items():
-            failing_ns = now_ns - self._servo_failing_since_ns[servo_id]
+            failing_ns = done_ns - self._servo_failing_since_ns[servo_id]
             if self._servo_failures[servo_id] >= limit and failing_ns >= MIN_FAILING_NS:
                 module, kind, _ = self.plan.robot.joint_by_id(servo_id)
                 raise _Stop(

@@ -179,7 +179,8 @@ def _is_ipv4(text: str) -> bool:
         return False
 
 
-def _is_multicast(text: str) -> bool:
+def is_multicast_group(text: str) -> bool:
+    """True for the dotted address of an IPv4 multicast group."""
     return _is_ipv4(text) and ipaddress.ip_address(text).is_multicast
 
 
@@ -252,7 +253,7 @@ class NatNetClient:
     ) -> None:
         _check_port("command port", command_port, allow_zero=False)
         _check_port("data port", data_port, allow_zero=True)
-        if multicast_group is not None and not _is_multicast(multicast_group):
+        if multicast_group is not None and not is_multicast_group(multicast_group):
             raise UsageError(
                 f"multicast group {multicast_group!r} is not an IPv4 multicast address",
                 "use Motive's group (Edit > Settings > Streaming), e.g. --multicast 239.255.42.99",

@@ -10,7 +10,6 @@ info and model definitions are stored as metadata records when the ingest stops.
 from __future__ import annotations
 
 import errno
-import ipaddress
 import threading
 import time
 from collections.abc import Callable
@@ -19,7 +18,7 @@ from typing import Any, Protocol
 
 from robot_ctl import messages
 from robot_ctl.errors import RobotCtlError, UsageError
-from robot_ctl.mocap.client import MocapError, NatNetClient, SocketOpenError
+from robot_ctl.mocap.client import MocapError, NatNetClient, SocketOpenError, is_multicast_group
 from robot_ctl.mocap.clock import EchoSample
 from robot_ctl.mocap.packets import FrameOfData, ModelDefinitions
 
@@ -243,7 +242,8 @@ class MocapIngest:
         if (
             info.multicast
             and target.multicast_group is not None
-            and _is_multicast(info.multicast_group)
+            and info.multicast_group is not None
+            and is_multicast_group(info.multicast_group)
             and info.multicast_group != target.multicast_group
         ):
             return (
@@ -369,11 +369,3 @@ class MocapIngest:
             self.recorder.log_mocap(payload, message, t_ns)
         if self.publish is not None:
             self.publish("mocap", payload)
-
-
-def _is_multicast(address: str | None) -> bool:
-    """True for an IPv4 multicast group's dotted address (a server info's group can be unset)."""
-    try:
-        return address is not None and ipaddress.IPv4Address(address).is_multicast
-    except ValueError:
-        return False
