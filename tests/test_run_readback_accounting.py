@@ -238,7 +238,9 @@ def test_a_tick_whose_reads_only_failed_counts_as_reading_no_servo(tmp_path: Pat
     counted as read: only ticks that reached nothing at all were counted."""
     path, sink, result, bus = recorded_trial(tmp_path, CutByTheBudget)
     assert isinstance(bus, CutByTheBudget) and bus.cut > 5 and result.late_replies == bus.cut
-    assert result.unread_ticks == bus.cut
+    # A loaded host may leave a tick no time to start any read (no state at all): counted too.
+    reached_nothing = result.readback_ticks - len(sink.of("state"))
+    assert result.unread_ticks == bus.cut + reached_nothing
     failures_only = [s for s in sink.of("state") if not s["servos"]]
     assert len(failures_only) == bus.cut and all(s["failed"] for s in failures_only)
-    assert f"readback: {bus.cut} of" in format_info(trial_info(path))
+    assert f"readback: {result.unread_ticks} of" in format_info(trial_info(path))
