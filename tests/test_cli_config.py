@@ -191,3 +191,24 @@ def test_config_check_gait_checks_speeds_at_runs_default_frequency(
     assert main(["config", "check", robot, "--gait", str(gait)]) == 4
     err = capsys.readouterr().err
     assert "at 0.5 Hz on robot centipede-n6" in err and "above the max joint speed" in err
+
+
+@pytest.mark.parametrize(
+    ("key", "value"), [("leg_mount_x_m", 0.06), ("body_width_m", 0.16)], ids=["mount", "width"]
+)
+@pytest.mark.parametrize("gait", [None, "body0"])
+def test_a_geometry_that_collides_standing_straight_is_blamed_on_the_geometry(
+    tmp_path: Path, key: str, value: float, gait: str | None, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """review26R: legs mounted 6 cm ahead (inside the ±pitch/2 allowed) or 16 cm bodies on a
+    17 cm pitch collide with every joint at 0. It was accepted; then every gait, body0 too, was
+    refused with "lower the body or leg amplitude"."""
+    data = yaml.safe_load(default_robot_path(6).read_text())
+    data["geometry"][key] = value
+    path = tmp_path / "mine.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    argv = ["config", "check", str(path), *(["--gait", gait] if gait else [])]
+    assert main(argv) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert "standing straight, with every joint at 0" in err and "overlap by" in err, err
+    assert f"{key} {value:g}" in err and "amplitude" not in err, err

@@ -163,6 +163,10 @@ BAD_ROBOTS: list[tuple[str, Callable[[dict[str, Any]], None], list[str], str]] =
     ("missing geometry key", _delete(("geometry", "mass_kg")),
      ["geometry", "missing key `mass_kg`"], "mass_kg"),
     ("negative mass", _set(("geometry", "mass_kg"), -1.0), ["geometry.mass_kg = -1.0"], "kg"),
+    # review26R: one module's mass taken for the robot's ran the torque check on a sixth of it.
+    ("a module's mass", _set(("geometry", "mass_kg"), 0.25),
+     ["geometry.mass_kg = 0.25", "lighter than the robot's own 17 AX-12A (0.93 kg"],
+     "the whole robot's mass"),
     # review24d: 20 deg written in radians passed, and the lift servo turned by 2 ticks.
     ("lift angle in radians", _set(("lift_angle_deg",), 0.35),
      ["lift_angle_deg = 0.35", "no foot leaves the floor", "looks like radians, 20.1 deg"],

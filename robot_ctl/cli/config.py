@@ -92,6 +92,8 @@ def check_command(args: argparse.Namespace) -> int:
         raise UsageError("--mu needs --gait", "add --gait NAME, e.g. --gait body60")
     if args.mu is not None:
         require_mu(args.mu)
+    from robot_ctl.control.safety import check_rest_pose
+
     files = list(args.files) or [default_robot_path()]
     gait = parse_gait(args.gait) if args.gait is not None else None  # unknown or "": exit 2
     for path in files:
@@ -99,6 +101,7 @@ def check_command(args: argparse.Namespace) -> int:
             print(_firmware_summary(load_firmware(path)))
             continue
         robot = load_robot(path)
+        check_rest_pose(robot)
         gait_text, gait_warnings = (
             _gait_summary(robot, gait, args.gait, args.freq or DEFAULT_FREQ_HZ, args.mu)
             if gait is not None

@@ -26,7 +26,7 @@ from typing import Any
 from robot_ctl.config.validate import Node, load_yaml_document
 from robot_ctl.errors import ConfigError
 from robot_ctl.hal.control_table import MAX_ID
-from robot_ctl.hal.units import RAD_PER_TICK, TICKS_PER_REV_RANGE
+from robot_ctl.hal.units import AX12A_MASS_KG, RAD_PER_TICK, TICKS_PER_REV_RANGE
 from robot_ctl.telemetry import keys
 
 MIN_MODULES = 3
@@ -289,6 +289,7 @@ def load_robot(path: str | Path) -> RobotConfig:
         safety=safety,
     )
     _check_lift_fits(top, robot)
+    _check_mass(top, robot)
     return robot
 
 
@@ -422,6 +423,23 @@ def _load_joint(node: Node, module_index: int, kind: str) -> JointConfig:
             "recalibrate the zero (the tick at the joint's neutral pose) or widen the limits",
         )
     return JointConfig(servo_id, zero, int(direction), lo, hi)
+
+
+def _check_mass(top: Node, robot: RobotConfig) -> None:
+    """`mass_kg` is the whole robot's: it cannot weigh less than its own servos (a module's mass
+    written there made the torque check run on a fraction of the load)."""
+    servos = len(robot.all_servo_ids())
+    least = servos * AX12A_MASS_KG
+    if robot.geometry.mass_kg < least:
+        raise (
+            top.child("geometry")
+            .child("mass_kg")
+            .error(
+                f"lighter than the robot's own {servos} AX-12A ({least:.2f} kg at 54.6 g each)",
+                "give the whole robot's mass in kg, servos, frames and cables included (not one "
+                f"module's), e.g. `mass_kg: {0.25 * robot.n_modules:.2f}` for 0.25 kg a module",
+            )
+        )
 
 
 def _check_lift_fits(top: Node, robot: RobotConfig) -> None:

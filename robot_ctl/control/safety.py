@@ -332,6 +332,7 @@ def check_gait(
         raise ValueError(f"check_gait needs at least 8 samples, got {samples}")
     name = _gait_name(generator)
     jointmap = JointMap(robot)
+    check_rest_pose(robot, jointmap)
     tau = TWO_PI * np.arange(samples) / samples
     targets = generator.sample(tau)
     angles = jointmap.to_radians(targets)
@@ -349,14 +350,8 @@ def check_gait(
     phase_deg = 360.0 * float(k) / samples
     required = robot.safety.collision_clearance_m
     if min_clear < required:
-        if min_clear + allowance <= 1e-9:
-            state = "cross (their centre lines meet)"
-        elif min_clear < 0:
-            state = f"overlap by {-min_clear:.4f} m"
-        else:
-            state = f"come within {min_clear:.4f} m"
         raise UnsafeGaitError(
-            f"gait {name} on robot {robot.name}: the {where} {state} "
+            f"gait {name} on robot {robot.name}: the {where} {_contact(min_clear, allowance)} "
             f"at phase {phase_deg:.1f} deg (clearance {min_clear:.4f} m, at least "
             f"{required:.4f} m required); nothing was written",
             _collision_fix(curled=min_clear < near_clear, neighbours=near_clear < required),
@@ -421,6 +416,38 @@ def _closest_approach(
             worst[0],
         )
     return worst
+
+
+def check_rest_pose(robot: RobotConfig, jointmap: JointMap | None = None) -> None:
+    """Refuse a robot whose geometry breaks the collision envelope standing straight (every
+    joint at 0 rad): no gait could be run on it, and lowering amplitudes cannot help. Raises
+    ConfigError naming the contact, its clearance (m) and the geometry keys to check."""
+    jointmap = jointmap or JointMap(robot)
+    rest = jointmap.rest_pose()[None, :]
+    clear, where, _, allowance, _ = _closest_approach(robot, rest, jointmap)
+    required = robot.safety.collision_clearance_m
+    if clear < required:
+        g = robot.geometry
+        raise ConfigError(
+            f"robot {robot.name} ({robot.source}): standing straight, with every joint at 0, "
+            f"the {where} {_contact(clear, allowance)} (clearance {clear:.4f} m, at least "
+            f"{required:.4f} m required): "
+            "its geometry collides before any gait moves it",
+            "check the geometry against the robot: module_length_m "
+            f"{g.module_length_m:g}, body_width_m {g.body_width_m:g}, leg_width_m "
+            f"{g.leg_width_m:g}, leg_mount_x_m {g.leg_mount_x_m:g} (the leg axis' offset "
+            "toward the head), or lower safety.collision_clearance_m",
+        )
+
+
+def _contact(clearance_m: float, allowance_m: float) -> str:
+    """How two parts of the envelope meet, in words, from their surface clearance (m) and the
+    widths it subtracts (m)."""
+    if clearance_m + allowance_m <= 1e-9:
+        return "cross (their centre lines meet)"
+    if clearance_m < 0:
+        return f"overlap by {-clearance_m:.4f} m"
+    return f"come within {clearance_m:.4f} m"
 
 
 def _collision_fix(*, curled: bool, neighbours: bool) -> str:

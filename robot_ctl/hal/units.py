@@ -26,6 +26,8 @@ RATED_NO_LOAD_RPM = 59.0
 """AX-12A no-load speed at 12 V in the ROBOTIS e-manual's specification table (354 °/s)."""
 STALL_TORQUE_NM = 1.5
 """AX-12A stall torque at 12 V, 1.5 A (e-manual specification table), N·m."""
+AX12A_MASS_KG = 0.0546
+"""AX-12A weight (e-manual specification table), kg."""
 
 
 def ticks_to_rad(ticks: int | npt.NDArray[np.integer]) -> float | npt.NDArray[np.float64]:
