@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 import zenoh
 from ports import free_port
+from waiting import wait_for
 
 from robot_ctl import messages
 from robot_ctl.errors import ExitCode, UsageError
@@ -37,7 +38,9 @@ INFO = b'{"robot":"n8","gait":"body60","version":"0.1.0"}'
 class Robotctl:
     """A `robotctl ...` subprocess whose stdout lines are read by a thread."""
 
-    def __init__(self, *args: str, sigint_ignored: bool = False) -> None:
+    def __init__(
+        self, *args: str, sigint_ignored: bool = False, watch_stderr: bool = False
+    ) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-c", ROBOTCTL, *args],
             stdout=subprocess.PIPE,
@@ -51,11 +54,29 @@ class Robotctl:
         self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
+        # With watch_stderr, stderr is read as it comes too, so a test can wait for a warning
+        # (`says`) instead of sleeping past the time it is due.
+        self._err_lines: list[str] | None = None
+        if watch_stderr:
+            self._err_lines = []
+            self._err_reader = threading.Thread(target=self._read_stderr, daemon=True)
+            self._err_reader.start()
 
     def _read(self) -> None:
         assert self.proc.stdout is not None
         for line in self.proc.stdout:
             self.lines.put(line.rstrip("\n"))
+
+    def _read_stderr(self) -> None:
+        assert self.proc.stderr is not None and self._err_lines is not None
+        for line in self.proc.stderr:
+            self._err_lines.append(line)
+
+    def says(self, text: str, timeout_s: float = 20.0) -> bool:
+        """With watch_stderr: True once `text` is in its stderr, False after `timeout_s`."""
+        assert self._err_lines is not None, "started without watch_stderr"
+        err_lines = self._err_lines
+        return wait_for(lambda: text in "".join(err_lines), timeout_s)
 
     def next_line(self, timeout_s: float = 10.0) -> str:
         try:
@@ -77,6 +98,9 @@ class Robotctl:
     def stderr(self) -> str:
         if self.proc.poll() is None:
             return "(still running)"
+        if self._err_lines is not None:
+            self._err_reader.join(10)
+            return "".join(self._err_lines)
         assert self.proc.stderr is not None
         return self.proc.stderr.read()
 
@@ -352,7 +376,7 @@ def run_seen_through_router(
     monitor = Robotctl("monitor", "--json", "--zenoh-connect", endpoint)
     run = subprocess.Popen(
         [
-            *(sys.executable, "-c", ROBOTCTL, "run", "--sim", "--gait", "body60"),
+            *(sys.executable, "-c", ROBOTCTL, "run", "--sim", "--gait", "body15"),
             *("--hz", "50", "--duration", f"{duration_s:g}", "--zenoh-connect", endpoint),
         ],
         stdout=subprocess.PIPE,
@@ -523,7 +547,7 @@ def test_monitor_started_before_the_run_gets_it_when_it_comes_up(robot_endpoint:
         time.sleep(1.0)  # the monitor finds nothing to connect to yet and keeps trying
         assert monitor.proc.poll() is None
         run = run_robotctl(
-            "run", "--sim", "--gait", "body60", "--hz", "50", "--freq", "1", "--cycles", "1",
+            "run", "--sim", "--gait", "body15", "--hz", "50", "--freq", "1", "--cycles", "1",
             "--zenoh-listen", robot_endpoint,
         )  # fmt: skip
         assert run.returncode == 0, run.stderr
@@ -611,17 +635,24 @@ def test_started_in_the_background_a_sigint_while_it_starts_up_stops_it() -> Non
 def test_router_says_when_its_connect_endpoint_is_not_reached_lost_and_back() -> None:
     upstream = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there yet
     proc = Robotctl(
-        "router", "--listen", f"tcp/127.0.0.1:{free_port()}", "--zenoh-connect", upstream
+        "router",
+        "--listen",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--zenoh-connect",
+        upstream,
+        watch_stderr=True,
     )
     other = None
     try:
         assert proc.next_line().startswith("robotctl router: listening on")
-        time.sleep(6.5)  # past the 5 s hint
+        # The 5 s hint, seen before the upstream router is up (it once slept 6.5 s for it).
+        assert proc.says(f"warning: not connected to {upstream} after 5 s", timeout_s=7.5)
         other = Robotctl("router", "--listen", upstream)
         assert other.next_line().startswith(f"robotctl router: listening on {upstream}")
         assert proc.next_line(timeout_s=20) == f"robotctl router: connected to {upstream}"
         other.stop()
-        time.sleep(1.0)  # the loss is seen within 0.5 s
+        # The loss is seen within 0.5 s: before a new upstream router could be up.
+        assert proc.says(f"warning: lost the connection to {upstream}", timeout_s=2.0)
         other = Robotctl("router", "--listen", upstream)
         assert proc.next_line(timeout_s=20) == f"robotctl router: connected to {upstream}"
     finally:
@@ -640,13 +671,18 @@ def test_a_peer_monitor_on_a_router_is_told_to_be_a_client(
     """A monitor that listens and connects is a zenoh peer, and the router will not relay a
     peer robot's data to it: its quiet hint says so and how to fix it."""
     listen = f"tcp/127.0.0.1:{free_port()}"
-    done = run_robotctl(
+    monitor = Robotctl(
         "monitor", "--zenoh-listen", listen, "--zenoh-connect", router_endpoint,
-        "--json", "--duration", "6.5",
+        "--json", "--duration", "6.5", watch_stderr=True,
     )  # fmt: skip
-    assert done.returncode == 0, done.stderr
-    assert "a router does not relay between peers" in done.stderr, done.stderr
-    assert "drop --zenoh-listen" in done.stderr
+    try:
+        monitor.says("drop --zenoh-listen")  # the quiet hint, 5 s in: no need to wait the rest
+    finally:
+        code = monitor.stop(signal.SIGINT)
+    err = monitor.stderr()
+    assert code == 0, err
+    assert "a router does not relay between peers" in err, err
+    assert "drop --zenoh-listen" in err
 
 
 def test_monitor_json_onto_a_full_disk_stops_with_exit_8(robot_endpoint: str) -> None:
@@ -684,7 +720,7 @@ def test_a_monitor_waiting_for_a_run_sees_its_start_event_and_first_command(
         time.sleep(1.0)  # the monitor is retrying: nothing listens yet
         run = subprocess.run(
             [
-                sys.executable, "-c", ROBOTCTL, "run", "--sim", "--gait", "body60", "--hz", "50",
+                sys.executable, "-c", ROBOTCTL, "run", "--sim", "--gait", "body15", "--hz", "50",
                 "--cycles", "0.5", "--zenoh-listen", robot_endpoint,
             ],
             capture_output=True, text=True, timeout=120,

@@ -185,7 +185,13 @@ def test_sigterm_ends_a_finite_job_as_ctrl_c_does(tmp_path) -> None:
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-        time.sleep(3.0)
+        # The job is under way once it has made its --out (the sweep starts right after).
+        made = tmp_path / "out" / "sweep"
+        deadline = time.monotonic() + 30
+        while not made.is_dir() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert made.is_dir(), "the sweep never made its --out"
+        time.sleep(0.3)  # into the sweep
         proc.send_signal(signal.SIGTERM)
         _out, err = proc.communicate(timeout=60)
     finally:

@@ -61,7 +61,7 @@ def test_run_sim_streams_cmd_at_rate_loop_stats_events_and_liveliness(
     latency_readable = cpu_latency_request_us() is not None
     proc = subprocess.Popen(
         robotctl(
-            "run", "--sim", "--gait", "body60", "--hz", "200", "--freq", "1",
+            "run", "--sim", "--gait", "body15", "--hz", "200", "--freq", "1",
             "--duration", "60", "--zenoh-connect", endpoint,
         ),
         stdout=subprocess.PIPE,
@@ -264,7 +264,7 @@ def test_run_called_in_process_leaves_the_caller_on_normal_scheduling() -> None:
         sys.getswitchinterval(),
     )
     code = main(
-        ["run", "--sim", "--gait", "body60", "--hz", "50", "--cycles", "0.2", "--no-telemetry"]
+        ["run", "--sim", "--gait", "body15", "--hz", "50", "--cycles", "0.2", "--no-telemetry"]
     )
     assert code == ExitCode.OK
     assert os.sched_getscheduler(0) == policy
@@ -282,7 +282,7 @@ def test_run_without_the_latency_hold_still_runs_and_says_once_how_to_get_it(
         run_module, "CpuWakeLatencyHold", lambda: realtime.CpuWakeLatencyHold(refusing)
     )
     code = main(
-        ["run", "--sim", "--gait", "body60", "--hz", "50", "--cycles", "0.2", "--no-telemetry"]
+        ["run", "--sim", "--gait", "body15", "--hz", "50", "--cycles", "0.2", "--no-telemetry"]
     )
     err = capsys.readouterr().err
     assert code == ExitCode.OK, err
@@ -300,7 +300,7 @@ def test_a_signal_to_the_whole_process_group_stops_the_trial_safely(tmp_path, ca
 
     ignore = signal.SIG_IGN if case == "nohup" else signal.SIG_DFL
     proc = subprocess.Popen(
-        robotctl("run", "--sim", "--gait", "body60", "--hz", "50", "--freq", "1",
+        robotctl("run", "--sim", "--gait", "body15", "--hz", "50", "--freq", "1",
                  "--duration", "4" if case == "nohup" else "60", "--no-telemetry",
                  "--record", str(tmp_path)),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
@@ -344,7 +344,7 @@ def test_a_second_ctrl_c_while_the_trial_file_closes_is_waited_out(
 
     monkeypatch.setattr(SidecarLink, "close", close_with_a_ctrl_c)
     code = main(
-        ["run", "--sim", "--gait", "body60", "--hz", "50", "--cycles", "0.3", "--no-telemetry",
+        ["run", "--sim", "--gait", "body15", "--hz", "50", "--cycles", "0.3", "--no-telemetry",
          "--record", str(tmp_path)]
     )  # fmt: skip
     out, err = capsys.readouterr()
@@ -374,7 +374,7 @@ def test_a_third_ctrl_c_stops_waiting_for_the_close_and_still_prints_the_summary
     monkeypatch.setattr(SidecarLink, "close", close_with_two_ctrl_c)
     try:
         code = main(
-            ["run", "--sim", "--gait", "body60", "--hz", "50", "--cycles", "0.3",
+            ["run", "--sim", "--gait", "body15", "--hz", "50", "--cycles", "0.3",
              "--no-telemetry", "--record", str(tmp_path)]
         )  # fmt: skip
     finally:
@@ -511,7 +511,7 @@ def test_a_run_that_listens_and_cannot_reach_its_router_says_only_that_route_is_
     nobody = f"tcp/127.0.0.1:{free_port()}"
     proc = subprocess.run(
         robotctl(
-            *("run", "--sim", "--gait", "body60", "--hz", "50", "--duration", "6.5"),
+            *("run", "--sim", "--gait", "body15", "--hz", "50", "--duration", "6.5"),
             *("--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--zenoh-connect", nobody),
         ),
         capture_output=True,

@@ -158,7 +158,8 @@ def test_a_stop_asked_during_the_ramp_to_rest_lets_it_finish_and_a_second_skips_
     for requests in (1, 2):
         sink = Collector()
         with LoopbackBus(ids=ROBOT.all_servo_ids()) as bus:
-            runner = TrialRunner(bus, plan(cycles=1.0, ramp_speed_rad_s=1.0), sink)
+            # Half a cycle: the gait ends in the pose of phase pi, as far from rest as phase 0's.
+            runner = TrialRunner(bus, plan(cycles=0.5, ramp_speed_rad_s=1.0), sink)
             thread, out = run_in_thread(runner)
             deadline = time.monotonic() + 20
             while not any(c["mode"] == "ramp_out" for c in sink.of("cmd")):

@@ -206,15 +206,15 @@ def test_a_stream_that_loses_every_marker_is_told_at_once_and_when_they_return(
 
     line = LineMarkerSource(n=4)
 
-    def lost_between_1_and_4_s(t_s: float) -> np.ndarray:
+    def lost_between_1_and_3_s(t_s: float) -> np.ndarray:
         markers = line(t_s)
-        return np.full_like(markers, np.nan) if 1.0 <= t_s < 4.0 else markers
+        return np.full_like(markers, np.nan) if 1.0 <= t_s < 3.0 else markers
 
     data_port = free_udp_port()
     server = SimNatNetServer(
         command_port=free_udp_port(),
         data_port=data_port,
-        marker_source=lost_between_1_and_4_s,
+        marker_source=lost_between_1_and_3_s,
         app_name=APP_NAME[simulated],
     ).start()
     target = MocapTarget("127.0.0.1", server.command_port, data_port, simulated=simulated)

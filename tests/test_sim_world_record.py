@@ -63,7 +63,7 @@ def test_a_recorded_sim_trial_carries_its_world_file_field_and_markers(tmp_path:
     ports = f"{free_udp_port()}:{free_udp_port()}"
     proc = subprocess.run(
         [
-            sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body60",
+            sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body15",
             "--hz", "50", "--cycles", "0.25", "--no-telemetry", "--record", str(trials),
             "--mocap-sim", ports, "--world", str(world), "--start", "0.2,0.1,90",
             "--servo-rpm", "45",
