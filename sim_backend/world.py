@@ -28,9 +28,11 @@ not mind (its motion depends on the path of the shape, not on the rate; the legs
 together, which the compliance slope gives), but a dynamic model whose shape is prescribed would
 have to jerk the body for every burst: fed full-speed bursts it barely moves (body45 at 0.5 Hz,
 μ 0.6: 3 mm per cycle instead of 0.37 m). The dynamic world therefore sees the shape through a
-first-order lag (`shape_lag_s`, 10 ms), a stand-in for the AX-12A's compliance and load.
+first-order lag of the servo angles (`shape_lag_s`, 10 ms), a stand-in for the AX-12A's
+compliance and load; with the angles taken as linear between samples it is solved exactly over
+each interval, so the lagged shape follows the sampled motion however far apart samples come.
 Gaps in the samples longer than 1.5 steps (a starved sampler) are filled by linear
-interpolation at `step_s`.
+interpolation of the servo angles at `step_s`.
 
 The world's pose is that of the model's body frame: origin at the centre of geometry of the
 module centres (where the mocap markers are), x along the mean module heading. The servos move
@@ -184,19 +186,44 @@ def make_servos(
     clock: Callable[[], float] = time.monotonic,
     no_load_rpm: float | None = None,
     start_ticks: Mapping[int, int] | None = None,
+    baud_register: int | None = None,
 ) -> dict[int, AX12AServo]:
-    """Simulated AX-12A servos for a robot's ids.
+    """Simulated AX-12A servos for these ids, keyed by id.
 
     no_load_rpm: cap every servo below the motor's no-load 59 rpm by starting it with that
     Moving Speed (a driver that writes Moving Speed changes it); None keeps the servo model's
-    default (Moving Speed 0: the no-load speed). start_ticks: initial shaft positions.
+    default (Moving Speed 0: the no-load speed). start_ticks: initial shaft positions (ticks;
+    512, the centre, for an id not in it). baud_register: the Baud Rate register (2 Mbps /
+    (value + 1)); None keeps the model's default (1 Mbps). A robot's servos: `robot_servos`.
     """
     extra = {} if no_load_rpm is None else {"moving_speed": servo_no_load_register(no_load_rpm)}
+    if baud_register is not None:
+        extra["baud_rate"] = baud_register
     start = start_ticks or {}
     return {
         int(i): AX12AServo(int(i), clock=clock, present_position=int(start.get(i, 512)), **extra)
         for i in ids
     }
+
+
+def robot_servos(
+    robot: RobotConfig,
+    clock: Callable[[], float] = time.monotonic,
+    no_load_rpm: float | None = None,
+    pose_rad: np.ndarray | None = None,
+    baud_register: int | None = None,
+) -> dict[int, AX12AServo]:
+    """Simulated AX-12A servos for `robot`'s joints, keyed by id in id order, every shaft at its
+    joint's angle in `pose_rad` (rad, `JointMap` servo order; None: the rest pose, each servo at
+    its `zero_offset_ticks`, which the config keeps inside the joint's limits, as a robot at rest
+    stands). Every simulator that knows the robot makes its servos here, so that a calibrated
+    robot whose zeros are far from the centre tick 512 starts inside its limits.
+    no_load_rpm, baud_register: as `make_servos`.
+    """
+    jointmap = JointMap(robot)
+    ticks = jointmap.to_ticks(jointmap.rest_pose() if pose_rad is None else pose_rad)
+    start = {int(i): int(v) for i, v in zip(jointmap.servo_ids, ticks, strict=True)}
+    return make_servos(sorted(start), clock, no_load_rpm, start, baud_register)
 
 
 class ServoJoints:
@@ -353,7 +380,7 @@ class SimWorld:
             else None
         )
         self._stall_state: StallState | None = None
-        self._last_added_q: np.ndarray | None = None
+        self._last_raw_q: np.ndarray | None = None  # last queued servo angles, before any lag
         self.contact_steps = 0
         self.long_gap_s = 0.0  # time spent in input gaps longer than LONG_GAP_S (s)
         self.solve_s = 0.0
@@ -387,7 +414,10 @@ class SimWorld:
             if last is not None and t <= last:
                 return False
             if last is not None:
-                last_q = self._pending_q[-1] if self._pending_q else self._last_added_q
+                # From the servo angles, not the dynamic model's lagged shape: filling from
+                # that lagged the gap's ramp once more and shortened the step (review26R).
+                last_q = self._last_raw_q
+                assert last_q is not None
                 gap = t - last
                 steps = int(gap / self.config.step_s + 0.5)
                 if gap > 1.5 * self.config.step_s:
@@ -449,18 +479,29 @@ class SimWorld:
             self.on_advance()
 
     def _add_sample(self, t: float, q: np.ndarray) -> None:
-        """Queue a sample; the dynamic model sees the shape through a first-order lag."""
+        """Queue the servo joint angles `q` (rad, servo order) at `t` (s). The dynamic model
+        queues the shape instead: the first-order lag (`shape_lag_s`) of the servo angles, taken
+        to move linearly from the previous sample to this one, solved exactly over the interval
+        (so the lagged shape at a sample does not depend on how many samples lie before it on
+        that line, e.g. a gap's filling)."""
+        previous = self._last_raw_q
+        self._last_raw_q = queued = np.array(q, dtype=float)
         if self.config.model == DYNAMIC and self.config.shape_lag_s > 0:
             last_t = self._pending_t[-1] if self._pending_t else self._last_time()
-            if last_t is None:
-                self._lagged = q.copy()
+            if previous is None or last_t is None:  # the first sample
+                self._lagged = queued.copy()
             else:
-                a = 1.0 - math.exp(-(t - last_t) / self.config.shape_lag_s)
-                self._lagged = self._lagged + a * (q - self._lagged)
-            q = self._lagged
+                x = (t - last_t) / self.config.shape_lag_s
+                decay = -math.expm1(-x)  # 1 - e^-x
+                # τ y' = u - y with u ramping from `previous` to `queued` over the interval.
+                self._lagged = (
+                    self._lagged
+                    + decay * (previous - self._lagged)
+                    + (1.0 - decay / x) * (queued - previous)
+                )
+            queued = self._lagged.copy()
         self._pending_t.append(t)
-        self._pending_q.append(np.array(q, dtype=float))
-        self._last_added_q = self._pending_q[-1]
+        self._pending_q.append(queued)
 
     def _commit_first(self) -> None:
         t = np.array(self._pending_t[:1])
@@ -1038,12 +1079,9 @@ def simulate_trial(
     first = jointmap.to_radians(generator.at(0.0))
     start = jointmap.rest_pose() if from_rest else first
     ramp = list(ramp_between(start, first, ramp_speed_rad_s, hz)) if from_rest else []
-    ticks0 = jointmap.to_ticks(start)
     clock = FakeClock()
     ids = [int(i) for i in jointmap.servo_ids]
-    servos = make_servos(
-        ids, clock, no_load_rpm, {i: int(v) for i, v in zip(ids, ticks0, strict=True)}
-    )
+    servos = robot_servos(robot, clock, no_load_rpm, start)
     bus = LoopbackBus(servos=servos, clock=clock)
     bus.open()
     bus.set_torque(ids, True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -241,3 +242,59 @@ def test_the_world_history_of_a_long_run_is_thinned_beyond_its_recent_seconds() 
     old = kept[: buffer.coarse]
     assert np.diff(old).max() == pytest.approx(0.001 * HISTORY_STRIDE)
     np.testing.assert_allclose(buffer.pose[:n, 0], 0.1 * kept)  # poses stay on their times
+
+
+def _walk(model: str, spacing_s: Callable[[np.random.Generator], float]) -> float:
+    """One body60 cycle at 1 Hz, the gait's own angles fed at times `spacing_s` apart (s):
+    the step (m)."""
+    gen = GaitGenerator(parse_gait("body60"), ROBOT.n_modules)
+    world = SimWorld(ROBOT, WorldConfig(model=model))
+    rng = np.random.default_rng(1)
+    t = 0.0
+    while t <= 1.0:
+        world.feed(t, JM.to_radians(gen.at(2 * math.pi * t)))
+        t += spacing_s(rng)
+    world.feed(1.0, JM.to_radians(gen.at(2 * math.pi)))
+    world.flush()
+    return gait_motion(world.history(), 0.0, 1.0, 1).cycle_steps_m[0]
+
+
+SPACINGS: dict[str, Callable[[np.random.Generator], float]] = {
+    "2 ms": lambda rng: 0.002,
+    "1.4 ms": lambda rng: 0.0014,
+    "1-2 ms": lambda rng: rng.uniform(0.001, 0.002),
+    "1 ms, 12 ms gaps": lambda rng: 0.012 if rng.random() < 0.01 else 0.001,
+}
+
+
+@pytest.mark.parametrize("spacing", sorted(SPACINGS))
+@pytest.mark.parametrize("model", ["quasistatic", "dynamic"])
+def test_the_world_walks_the_same_however_its_samples_are_spaced(model: str, spacing: str) -> None:
+    """review26R: the dynamic world filled a gap from its lagged shape, not from the servo
+    angles, and lagged the fill once more: with samples 2 ms apart it walked 13 % short (n = 6;
+    `run --sim` 17 %, n = 3: 27 %). Now only the sampling itself (how well the samples trace
+    the joints' path) moves the body differently: 0.2 % here."""
+    every_1 = _walk(model, lambda rng: 0.001)
+    other = _walk(model, SPACINGS[spacing])
+    assert other == pytest.approx(every_1, rel=0.002), (
+        f"{model} world: {every_1:.4f} m with a sample every 1 ms, {other:.4f} m every {spacing}"
+    )
+
+
+def test_the_dynamic_shape_lag_is_exact_for_joints_moving_linearly_between_samples() -> None:
+    """The dynamic world's shape is the first-order lag of the servo angles taken as linear
+    between samples, solved exactly: a ramp's lag is s (t - τ (1 - e^(-t/τ))) at every sample,
+    however the samples are spaced (gaps filled or not), and the quasi-static world keeps the
+    angles as they came."""
+    slope = np.linspace(-0.5, 0.5, JM.size)  # rad/s
+    rng = np.random.default_rng(3)
+    t = np.cumsum(np.concatenate(([0.0], rng.choice([0.0004, 0.0011, 0.0014, 0.006], 150))))
+    for model in ("dynamic", "quasistatic"):
+        world = SimWorld(ROBOT, WorldConfig(model=model))
+        world.feed_many(t, t[:, None] * slope)
+        world.flush()
+        history = world.history()
+        got = history.joints[np.isin(history.t, t)]
+        tau = world.config.shape_lag_s
+        lag = t - tau * -np.expm1(-t / tau) if model == "dynamic" else t
+        assert np.abs(got - lag[:, None] * slope).max() < 1e-12, model

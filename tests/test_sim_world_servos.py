@@ -1,22 +1,31 @@
 """The world driven through the simulated servos: `run --sim` moves the body by the model's step
-length, and a gait faster than the servos can follow loses step length."""
+length, and a gait faster than the servos can follow loses step length. A robot's simulated
+servos (`run --sim`, `sim bus`, `sim mocap`) start at its rest pose."""
 
 from __future__ import annotations
 
+import os
 import re
+import signal
 import subprocess
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 
 import pytest
 from children import run_robotctl
 
 from robot_ctl.config import default_robot_path, load_robot
+from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.safety import check_gait
 from robot_ctl.errors import ExitCode, UnsafeGaitError
 from robot_ctl.gait import GaitGenerator, parse_gait
 from sim_backend.world import (
     WorldConfig,
+    make_servos,
     model_step_length,
+    robot_servos,
     simulate_trial,
 )
 
@@ -136,3 +145,115 @@ def test_a_slow_leg_dominated_gait_moves_by_the_model_step_length(name: str) -> 
     step = simulate_trial(ROBOT, gait, 0.5, 2).motion.cycle_steps_m[-1]
     model = model_step_length(ROBOT, gait, 0.5)
     assert step == pytest.approx(model, rel=0.03), f"{name}: {step:.4f} vs model {model:.4f}"
+
+
+# -------------------------------------------- a calibrated robot's servos start at its rest pose
+
+# servo id: (zero, direction, min, max ticks) of the joints `offset_robot` recalibrates
+RECALIBRATED = {8: (300, 1, 181, 419), 4: (650, -1, 326, 974), 3: (400, -1, 161, 639)}
+
+
+def offset_robot(tmp_path: Path) -> Path:
+    """The shipped 4-module robot as a user may have calibrated theirs (review26R): module 3's
+    lift (servo 8) with its horn turned, zero 300 and limits 181..419 (±35° as shipped), module
+    2's body (servo 4) and module 1's retraction (servo 3) mounted reversed, zeros 650 and 400.
+    `config check` accepts it; at 512 ticks servo 8 would stand outside its limits."""
+    text = default_robot_path(4).read_text(encoding="utf-8")
+    for servo, (zero, direction, lo, hi) in RECALIBRATED.items():
+        text, found = re.subn(
+            rf"\{{servo_id: +{servo},[^}}]*\}}",
+            f"{{servo_id: {servo}, zero_offset_ticks: {zero}, direction: {direction}, "
+            f"min_ticks: {lo}, max_ticks: {hi}}}",
+            text,
+        )
+        assert found == 1
+    path = tmp_path / "my_n4.yaml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_a_robots_simulated_servos_start_at_its_rest_pose(tmp_path: Path) -> None:
+    robot = load_robot(offset_robot(tmp_path))
+    jm = JointMap(robot)
+    servos = robot_servos(robot)
+    assert list(servos) == robot.all_servo_ids()
+    where = {i: s.present_position for i, s in servos.items()}
+    assert where == {int(i): int(z) for i, z in zip(jm.servo_ids, jm.zero_ticks, strict=True)}
+    assert where[8] == 300 and where[4] == 650
+    pose = jm.to_radians(GaitGenerator(BODY60, robot.n_modules).at(1.0))
+    posed = robot_servos(robot, pose_rad=pose)
+    ticks = jm.to_ticks(pose)
+    assert [posed[int(i)].present_position for i in jm.servo_ids] == list(ticks)
+    # `sim bus --robot --baud 57600`: the servos listen at the bus's baud (2 Mbps / 35).
+    assert {s.baud_register for s in robot_servos(robot, baud_register=34).values()} == {34}
+    # Without a robot there is no rest pose to take: the centre tick.
+    assert {s.present_position for s in make_servos([1, 2]).values()} == {512}
+
+
+def test_the_offline_world_walks_a_calibrated_robot_as_the_shipped_one(tmp_path: Path) -> None:
+    """Zero offsets and reversed servos change the ticks, not the motion."""
+    mine = simulate_trial(load_robot(offset_robot(tmp_path)), BODY60, 1.0, 1, hz=100)
+    shipped = simulate_trial(load_robot(default_robot_path(4)), BODY60, 1.0, 1, hz=100)
+    assert mine.motion.cycle_steps_m == pytest.approx(shipped.motion.cycle_steps_m, abs=1e-9)
+
+
+def test_run_sim_runs_a_robot_whose_zero_offsets_are_far_from_512(tmp_path: Path) -> None:
+    """review26R: the simulated servos all started at 512 ticks, so `run --sim` refused such a
+    robot (exit 3, servo 8 "outside its limits"; fix: move the joint by hand)."""
+    robot = offset_robot(tmp_path)
+    proc = run_robotctl(
+        [
+            "run", "--sim", "--robot", str(robot), "--gait", "body30", "--hz", "50",
+            "--cycles", "0.1", "--no-telemetry",
+        ],
+        timeout_s=60,
+    )  # fmt: skip
+    assert "outside its limits" not in proc.stderr, proc.stderr
+    assert proc.returncode == ExitCode.OK, proc.stderr
+
+
+@contextmanager
+def serving_pty(*args: str) -> Iterator[str]:
+    """`robotctl ARGS` (a simulator serving a pty) for the block; yields the pty path."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "robot_ctl.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        assert proc.stdout is not None
+        for _ in range(2):  # `sim bus` prints the pty first, `sim mocap` second
+            line = proc.stdout.readline().strip()
+            if line.startswith("/dev/"):
+                break
+        assert line.startswith("/dev/"), line
+        yield line
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.mark.parametrize(
+    "command",
+    [["sim", "bus"], ["sim", "mocap", "--serve-bus", "--command-port", "0"]],
+    ids=["sim bus", "sim mocap"],
+)
+def test_the_simulators_serve_a_robots_servos_at_its_rest_pose(
+    tmp_path: Path, command: list[str]
+) -> None:
+    from robot_ctl.hal.dynamixel_bus import DynamixelBus
+
+    path = offset_robot(tmp_path)
+    robot = load_robot(path)
+    with (
+        serving_pty(*command, "--robot", str(path)) as port,
+        DynamixelBus(port, latency_timer_ms=10.0) as bus,
+    ):
+        where = {j.servo_id: bus.read(j.servo_id, "present_position") for *_, j in robot.joints()}
+    assert where == {j.servo_id: j.zero_offset_ticks for *_, j in robot.joints()}

@@ -8,7 +8,6 @@ The world's flags and `run --sim`'s simulator are `robot_ctl.cli.sim_world`. Not
 from __future__ import annotations
 
 import argparse
-import importlib
 import ipaddress
 import json
 import math
@@ -60,7 +59,9 @@ def register_bus(sim_commands: argparse._SubParsersAction) -> None:
         help=f"servo ids, ranges and lists like 1-18 or 1,2,5-7 (default {DEFAULT_IDS})",
     )
     which.add_argument(
-        "--robot", metavar="FILE", help="take the servo ids from a robot config YAML"
+        "--robot",
+        metavar="FILE",
+        help="the servos of a robot config YAML, each at its zero offset (the rest pose)",
     )
     bus.add_argument(
         "--wire-timing",
@@ -92,31 +93,23 @@ def _parse_rate(text: str, flag: str) -> float:
     return rate
 
 
-def _ids_from_robot(path: str) -> list[int]:
-    config = importlib.import_module("robot_ctl.config")
-    load_robot = getattr(config, "load_robot", None)
-    if load_robot is None:
-        raise UsageError(
-            "--robot needs robot_ctl.config, not yet available",
-            "use --ids for now, e.g. --ids 1-18",
-        )
-    return sorted(load_robot(path).all_servo_ids())
-
-
 def run_bus(args: argparse.Namespace) -> int:
     """Serve the virtual U2D2 until SIGINT/SIGTERM; the pty path is the first stdout line."""
     from robot_ctl.hal.control_table import BAUD_RATES
     from sim_backend.faults import FaultInjector
     from sim_backend.virtual_u2d2 import VirtualU2D2, baud_register_for
 
-    ids = (
-        _ids_from_robot(args.robot)
-        if args.robot
-        else parse_id_ranges(DEFAULT_IDS if args.ids is None else args.ids)
-    )
+    robot = None
+    if args.robot:
+        from robot_ctl.config import load_robot
+
+        robot = load_robot(args.robot)
+        ids = robot.all_servo_ids()
+    else:
+        ids = parse_id_ranges(DEFAULT_IDS if args.ids is None else args.ids)
     try:
         baud = int(args.baud)
-        baud_register_for(baud)
+        register = baud_register_for(baud)
         rates = sorted(BAUD_RATES.values(), reverse=True)  # those scan, run and firmware take
         if baud not in rates:
             raise ValueError(f"robotctl takes {', '.join(map(str, rates))}")
@@ -143,6 +136,11 @@ def run_bus(args: argparse.Namespace) -> int:
     faults = FaultInjector()
     if drop or corrupt:
         faults.set_rates(drop=drop, corrupt=corrupt, seed=seed)
+    servos = None
+    if robot is not None:  # the robot's servos stand at its rest pose, not all at 512
+        from sim_backend.world import robot_servos
+
+        servos = robot_servos(robot, baud_register=register)
 
     stop = threading.Event()
 
@@ -153,6 +151,7 @@ def run_bus(args: argparse.Namespace) -> int:
     try:
         with VirtualU2D2(
             ids=ids,
+            servos=servos,
             baud=baud,
             wire_timing=args.wire_timing,
             faults=faults,
@@ -336,7 +335,7 @@ def run_mocap(args: argparse.Namespace) -> int:
     from sim_backend.loopback import LoopbackBus
     from sim_backend.sim_mocap import GaitDriver, MocapOptions, SimProcess
     from sim_backend.virtual_u2d2 import VirtualU2D2
-    from sim_backend.world import make_servos
+    from sim_backend.world import robot_servos
 
     gait = parse_gait(args.gait) if args.gait else None
     freq = DEFAULT_FREQ_HZ if args.freq is None else args.freq
@@ -345,7 +344,7 @@ def run_mocap(args: argparse.Namespace) -> int:
         lag = _gait_speed_warning(robot, gait, freq, setup.servo_rpm)
         if lag:
             print(f"robotctl sim mocap: warning: {lag}", file=sys.stderr, flush=True)
-    servos = make_servos(robot.all_servo_ids(), no_load_rpm=setup.servo_rpm)
+    servos = robot_servos(robot, no_load_rpm=setup.servo_rpm)
     mocap = MocapOptions(
         fps=args.fps,
         natnet=args.natnet,

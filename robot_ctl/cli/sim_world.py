@@ -374,11 +374,11 @@ class SimRun:
     def __init__(self, args: argparse.Namespace, plan: Any) -> None:
         from sim_backend.loopback import LoopbackBus
         from sim_backend.sim_mocap import GaitWindow, MocapOptions, SimProcess
-        from sim_backend.world import make_servos
+        from sim_backend.world import robot_servos
 
         self.plan = plan
         self.setup = sim_setup(args, plan.robot.n_modules)
-        servos = make_servos(plan.robot.all_servo_ids(), no_load_rpm=self.setup.servo_rpm)
+        servos = robot_servos(plan.robot, no_load_rpm=self.setup.servo_rpm)
         self.bus = LoopbackBus(servos=servos)
         mocap = None
         self._ingest_data_port = 0
