@@ -43,3 +43,22 @@ def test_analyze_model_uses_the_robot_configs_leg_mount(tmp_path: Path) -> None:
     assert p.summary["slip"]["path_bl_per_cycle"] == pytest.approx(
         float(truth_slip["slip_path_bl"][0]), rel=1e-6
     )
+
+
+@pytest.mark.parametrize("name", ["my_n4.YAML", "my_n4.conf", "my_n4"])
+def test_a_trial_that_does_not_name_its_robot_attachment_still_finds_it(
+    tmp_path: Path, name: str
+) -> None:
+    """review26R: trials from before the metadata named the robot's attachment (here the
+    synthetic writer's) took the first one ending in .yaml: my_n4.YAML, .conf or no suffix fell
+    back to the shipped robot_n4.yaml and another geometry."""
+    from robot_ctl.analysis import analyze_trial
+    from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
+
+    shipped = default_robot_path(4).read_text(encoding="utf-8")
+    path = tmp_path / name
+    path.write_text(shipped.replace("module_length_m: 0.17 ", "module_length_m: 0.21 "))
+    trial = tmp_path / "trial.mcap"
+    write_synthetic_trial(trial, SyntheticSpec(gait="body45", robot=load_robot(path), cycles=2))
+    result = analyze_trial(trial)
+    assert result.trial.robot.geometry.module_length_m == 0.21, result.notes

@@ -239,3 +239,38 @@ def test_a_trial_file_left_open_makes_the_summary_say_exit_8_from_its_first_line
     assert unfinished_recording_fails(done, recording=False, closed=False) is done
     stopped = TrialResult(ExitCode.BUS, "bus fault")  # its own failure is the one to report
     assert unfinished_recording_fails(stopped, recording=True, closed=False) is stopped
+
+
+@pytest.mark.parametrize("name", ["ax12a.yaml", "my robot.conf"])
+def test_analyze_uses_the_recorded_robot_whatever_its_file_was_called(
+    tmp_path: Path, name: str
+) -> None:
+    """review26R: analyze took the robot config from the first attachment ending in .yaml, so a
+    robot saved as my_n4.YAML or .conf fell back to the shipped one (another geometry), and
+    one saved as ax12a.yaml was overwritten by the firmware file's attachment."""
+    from robot_ctl.analysis import analyze_trial
+    from robot_ctl.config import default_robot_path
+    from robot_ctl.record.reader import open_trial
+
+    shipped = default_robot_path(4).read_text(encoding="utf-8")
+    assert "module_length_m: 0.17 " in shipped
+    robot = tmp_path / name
+    robot.write_text(shipped.replace("module_length_m: 0.17 ", "module_length_m: 0.19 "))
+    trials = tmp_path / "trials"
+    proc = subprocess.run(
+        [
+            sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--robot", str(robot),
+            "--gait", "body15", "--hz", "50", "--freq", "2", "--cycles", "1", "--no-telemetry",
+            "--record", str(trials),
+        ],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == ExitCode.OK, proc.stderr
+    (path,) = trials.glob("*.mcap")
+    with open_trial(path) as trial:
+        names = [a.name for a in trial.attachments()]
+    firmware = "firmware_ax12a.yaml" if name == "ax12a.yaml" else "ax12a.yaml"
+    assert name in names and firmware in names, names
+    result = analyze_trial(path)
+    assert result.trial.robot.geometry.module_length_m == 0.19, result.notes
+    assert result.trial.robot_source == f"attachment {name}"

@@ -48,12 +48,16 @@ from robot_ctl.record.reader import open_trial
 from robot_ctl.record.recover import recording_was_complete, recovery_losses, source_end_intact
 from robot_ctl.record.writer import (
     RECOVERY_METADATA,
+    TELEMETRY_INFO_ATTACHMENT,
     TRIAL_ABORT_METADATA,
     TRIAL_END_METADATA,
     TRIAL_METADATA,
 )
 
-_STRING_KEYS = ("gait", "robot", "surface", "host", "bus", "software_version", "direction")
+_STRING_KEYS = (
+    *("gait", "robot", "surface", "host", "bus", "software_version", "direction"),
+    *("robot_attachment", "firmware_attachment"),
+)
 _FIRMWARE_ATTACHMENT = "ax12a.yaml"
 
 
@@ -349,20 +353,29 @@ def _robot(
             return load_robot(given), f"--robot {given}"
         except ConfigError as err:
             raise ConfigError(f"--robot {given}: {err.message}", err.fix) from None
-    for attachment in attachments:
+    named = metadata.get("robot_attachment")
+    if isinstance(named, str):  # the run names it (whatever the user's file was called)
+        candidates = [a for a in attachments if a.name == named]
+    else:  # older trials: any attachment but the firmware, telemetry info and sim world files
+        others = {_FIRMWARE_ATTACHMENT, TELEMETRY_INFO_ATTACHMENT}
+        world = metadata.get("sim_world")
+        if isinstance(world, dict) and isinstance(world.get("attachments"), dict):
+            others |= {str(v) for v in world["attachments"].values()}
+        candidates = [a for a in attachments if a.name not in others]
+    for attachment in candidates:
         name = attachment.name
-        if not name.endswith((".yaml", ".yml")) or name == _FIRMWARE_ATTACHMENT:
-            continue
         with tempfile.TemporaryDirectory(prefix="robotctl-analyze-") as tmp:
-            file = Path(tmp) / Path(name).name
+            file = Path(tmp) / (Path(name).name or "robot.yaml")
             file.write_bytes(attachment.data)
             try:
                 config = load_robot(file)
             except ConfigError as err:
-                raise DataError(
-                    f"{path}: the attached robot config {name} is invalid: {err.message}",
-                    "pass the robot YAML of the run with --robot FILE",
-                ) from None
+                if isinstance(named, str) or name.lower().endswith((".yaml", ".yml")):
+                    raise DataError(
+                        f"{path}: the attached robot config {name} is invalid: {err.message}",
+                        "pass the robot YAML of the run with --robot FILE",
+                    ) from None
+                continue  # an attachment of another kind
         return config, f"attachment {name}"
     n = metadata.get("n_modules")
     if not isinstance(n, int):

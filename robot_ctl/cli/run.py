@@ -639,13 +639,19 @@ def _record_spec(
     directory = Path(args.record)
     make_output_dir(directory, "--record")
     path = default_trial_path(directory, plan.gait.name, plan.robot.n_modules)
+    robot_name = plan.robot.source.name
+    # The firmware file keeps its name unless the robot's file has it (a robot config saved as
+    # ax12a.yaml): the metadata names both, so that neither is taken for the other.
+    firmware_name = "ax12a.yaml" if robot_name != "ax12a.yaml" else "firmware_ax12a.yaml"
     attachments = {
-        plan.robot.source.name: robot_yaml.encode(),
-        "ax12a.yaml": default_firmware_path().read_bytes(),
+        robot_name: robot_yaml.encode(),
+        firmware_name: default_firmware_path().read_bytes(),
         TELEMETRY_INFO_ATTACHMENT: _info_payload(plan, robot_yaml),
     }
     attached = _attach_sim_files(sim, attachments) if sim is not None else {}
     metadata = _trial_metadata(args, plan, sim, attached)
+    metadata["robot_attachment"] = robot_name
+    metadata["firmware_attachment"] = firmware_name
     return RecordSpec(str(path), metadata, attachments, auto_named=True)
 
 
