@@ -212,3 +212,22 @@ def test_a_geometry_that_collides_standing_straight_is_blamed_on_the_geometry(
     err = capsys.readouterr().err
     assert "standing straight, with every joint at 0" in err and "overlap by" in err, err
     assert f"{key} {value:g}" in err and "amplitude" not in err, err
+
+
+@pytest.mark.parametrize(
+    ("duty", "freq", "warned"), [(0.6, 0.5, True), (0.6, 0.1, False), (0.5, 2.0, False)]
+)
+def test_a_double_stance_the_lift_servo_shortens_is_warned_about(
+    tmp_path: Path, duty: float, freq: float, warned: bool, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """review26R: at D > 0.5 the lift servo takes ~56 ms (20 deg at 354 deg/s) to set the raised
+    foot down, so each commanded double stance is shorter on the robot, and the model (commanded
+    contacts) was 4-24 % off the simulated world's step (body30, D 0.6, n 3, 0.1-0.5 Hz)."""
+    gait = tmp_path / "gait.yaml"
+    gait.write_text(f"name: body30_d\nbody_deg: 30\nleg_deg: 0\nduty: {duty}\n")
+    argv = ["config", "check", "--gait", str(gait), "--freq", str(freq)]
+    assert main(argv) == ExitCode.OK
+    err = capsys.readouterr().err
+    assert ("a lift servo takes about 56 ms" in err) is warned, err
+    if warned:
+        assert "200 ms each" in err and "at most 0.177 Hz keeps the loss under 10%" in err, err

@@ -143,13 +143,19 @@ def _gait_summary(
     """The gait's safety summary on `robot` with the joint speeds at `freq_hz` (cycles/s), and
     `run`'s warnings: joint speed, and servo torque on a floor of friction `mu` when given
     (`gait_arg`: the --gait value, named in the torque warning's command)."""
-    from robot_ctl.control.safety import check_gait, servo_load_warning, servo_speed_warning
+    from robot_ctl.control.safety import (
+        check_gait,
+        double_stance_warning,
+        servo_load_warning,
+        servo_speed_warning,
+    )
     from robot_ctl.gait import GaitGenerator
 
     generator = GaitGenerator(params, robot.n_modules)
     report = check_gait(robot, generator, freq_hz=freq_hz)
     warnings = [
         servo_speed_warning(report, freq_hz),
+        double_stance_warning(robot, params, freq_hz),
         servo_load_warning(robot, params, mu, gait_arg=gait_arg) if mu is not None else None,
     ]
     return report.summary(), [w for w in warnings if w]

@@ -23,7 +23,12 @@ from robot_ctl.cli.sim_world import SimRun, add_world_flags
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
 from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, reset_to_normal
-from robot_ctl.control.safety import servo_load_warning, servo_speed_warning, three_digits
+from robot_ctl.control.safety import (
+    double_stance_warning,
+    servo_load_warning,
+    servo_speed_warning,
+    three_digits,
+)
 from robot_ctl.control.trial import READBACK_MARGIN_NS, TrialPlan, TrialResult, TrialRunner, prepare
 from robot_ctl.errors import ConfigError, ExitCode, Interrupted, UsageError
 from robot_ctl.gait import DEFAULT_FREQ_HZ, MAX_FREQ_HZ, MIN_FREQ_HZ, parse_gait
@@ -484,6 +489,11 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
     )
     if lag:
         print(f"robotctl run: warning: {lag}", file=sys.stderr)
+    double = double_stance_warning(
+        robot, gait, plan.freq_hz, sim.setup.servo_rpm if sim is not None else None
+    )
+    if double:
+        print(f"robotctl run: warning: {double}", file=sys.stderr)
     mu = sim.setup.world.mu if sim is not None else args.mu  # the floor, when it is known
     load = (
         servo_load_warning(robot, gait, mu, gait_arg=args.gait, simulated=sim is not None)

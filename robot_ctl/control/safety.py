@@ -503,6 +503,41 @@ def servo_speed_warning(
     )
 
 
+DOUBLE_STANCE_WARN_SHARE = 0.1
+"""A lift travel this share of a commanded double stance (or more) is warned about."""
+
+
+def double_stance_warning(
+    robot: RobotConfig, params: GaitParams, freq_hz: float, simulated_rpm: float | None = None
+) -> str | None:
+    """A warning when a gait of duty factor D > 0.5 at `freq_hz` (cycles/s) commands double
+    stances (both feet down, twice a cycle, (D − 0.5)/f s each) that the lift servo's travel
+    (lift_angle_deg at an AX-12A's rated 354 °/s, or `simulated_rpm`) visibly shortens: the
+    raised foot lands that much after the command. The model takes the commanded contacts, so
+    its step differs from the robot's (the simulated world: body30, D 0.6, n 3 at 0.5 Hz walks
+    1.24 × the model). None for D ≤ 0.5 or when the travel is under DOUBLE_STANCE_WARN_SHARE
+    of the double stance."""
+    if params.duty <= 0.5:
+        return None
+    window_s = (params.duty - 0.5) / freq_hz
+    rpm = RATED_NO_LOAD_RPM if simulated_rpm is None else simulated_rpm
+    travel_s = robot.lift_angle_rad / rpm_to_rad_s(rpm)
+    share = travel_s / window_s
+    if share < DOUBLE_STANCE_WARN_SHARE:
+        return None
+    keep_hz = DOUBLE_STANCE_WARN_SHARE * (params.duty - 0.5) / travel_s
+    return (
+        f"gait {params.name} at {freq_hz:g} Hz commands two double stances a cycle of "
+        f"{1e3 * window_s:.0f} ms each (duty {params.duty:g}), and a lift servo takes about "
+        f"{1e3 * travel_s:.0f} ms ({math.degrees(robot.lift_angle_rad):g} deg at "
+        f"{math.degrees(rpm_to_rad_s(rpm)):.0f} deg/s) to set the raised foot down: the robot "
+        f"stands on both feet {min(share, 1.0):.0%} less than the gait asks, which the model's "
+        "step (run --sim's and analyze's prediction) leaves out: expect them to differ; at most "
+        f"{hz_at_most(keep_hz)} keeps the loss under "
+        f"{DOUBLE_STANCE_WARN_SHARE:.0%}"
+    )
+
+
 def servo_load_warning(
     robot: RobotConfig,
     params: GaitParams,
