@@ -16,9 +16,10 @@ body motion built here, with one marker per module centre (and optionally per fo
   tips throughout (the truth for the feet the analysis computes from the joints).
 - servos: the world's joints follow the commands `servo_lag_s` late (a pure delay); with `state`
   `/state` reads them back every command tick (`state_servos` per tick round-robin, default all),
-  as integer ticks like the AX-12A. `swaps` (module a, module b, t_from, t_to) exchange two
-  module markers' labels for a while (a Motive label swap); during `stale` (t_from, t_to) every
-  frame re-sends the last fresh frame's markers (a stream that lags).
+  as integer ticks like the AX-12A (`state_flicker_ticks` k > 0: every other readback k ticks
+  higher, as the reading of a shaft at a tick's edge flickers). `swaps` (module a, module b,
+  t_from, t_to) exchange two module markers' labels for a while (a Motive label swap); during
+  `stale` (t_from, t_to) every frame re-sends the last fresh frame's markers (a stream that lags).
 - occlusions (module, t_from, t_to) of module markers, foot_occlusions (module, t_from, t_to) of a
   module's two foot markers, gaps (t_from, t_to) without frames, Gaussian marker noise.
 - marker ids "plain" (module i = id i, plus `marker_id_offset`) or "rigid" (rigid body i, id
@@ -95,6 +96,7 @@ class SyntheticSpec:
     raw_mocap: bool = False
     state: bool = False
     state_servos: int | None = None
+    state_flicker_ticks: int = 0
     servo_lag_s: float = 0.0
     swaps: tuple[tuple[int, int, float, float], ...] = ()
     stale: tuple[tuple[float, float], ...] = ()
@@ -623,6 +625,8 @@ def _log_state(
     count = len(servo_ids) if spec.state_servos is None else spec.state_servos
     first = (j * count) % len(servo_ids)
     chosen = [(first + k) % len(servo_ids) for k in range(min(count, len(servo_ids)))]
+    if spec.state_flicker_ticks and j % 2:
+        ticks = [tick + spec.state_flicker_ticks for tick in ticks]
     body = state_body(j, servo_ids, ticks, chosen)
     t_read = t_ns + 300_000  # read back 0.3 ms after the command went out
     recorder.log("state", messages.encode("state", body, t_read), t_read)

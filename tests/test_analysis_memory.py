@@ -40,7 +40,10 @@ def _same(a: object, b: object) -> bool:
 
 def _assert_same_track(a: BodyTrack, b: BodyTrack) -> None:
     for f in dataclasses.fields(BodyTrack):
-        assert _same(getattr(a, f.name), getattr(b, f.name)), f.name
+        if f.name != "inputs":  # what the markers and feet are made from when asked
+            assert _same(getattr(a, f.name), getattr(b, f.name)), f.name
+    assert _same(a.markers, b.markers)
+    assert _same(a.feet, b.feet)
 
 
 SPECS = {
@@ -209,3 +212,78 @@ def test_marker_positions_are_kept_as_natnet_sends_them_and_tracked_in_float64(
     trial = load_trial(trial_path)
     assert trial.markers.modules.dtype == np.float32
     assert track_mod.ground_plane(trial.markers.modules, "z").dtype == np.float64
+
+
+@pytest.mark.parametrize("feet", ["auto", "kinematic"])
+def test_feet_and_markers_made_when_asked_are_those_of_all_frames_at_once(
+    trial_path: Path, feet: str
+) -> None:
+    """The track no longer holds its foot tips (for 20 minutes 79 MiB) nor its ground-plane
+    markers (40 MiB): made a module and a chunk of frames at a time, they are the arrays the
+    whole trial's computation gives."""
+    trial = load_trial(trial_path)
+    joints = choose_joints(trial, "auto")
+    track = track_body(trial, joints=joints, feet=feet)
+    geometry = trial.robot.geometry
+    if track.feet_from_markers:
+        assert trial.markers.feet is not None
+        ground_feet = track_mod.ground_plane(trial.markers.feet, track.up_axis)
+        whole = track_mod._to_trial(ground_feet, track.origin, track.rotation)
+    else:
+        retract = joints.at(track.t, trial.jointmap.retract_index)
+        whole = track_mod._kinematic_feet(track.centres, track.module_heading, retract, geometry)
+    assert _same(track.feet, whole)
+    for module in range(trial.n_modules):
+        assert _same(track.module_feet(module), whole[:, module])
+    ground = track_mod.ground_plane(trial.markers.modules, track.up_axis)
+    ground[track.stale] = np.nan
+    ground[track.outliers] = np.nan
+    assert int(track.outliers.sum()) == track.rejected
+    assert _same(track.markers, track_mod._to_trial(ground, track.origin, track.rotation))
+
+
+def test_slip_interpolated_a_few_stances_at_a_time_is_that_of_all_at_once(
+    trial_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from robot_ctl.analysis import analyze_trial
+    from robot_ctl.analysis import slip as slip_mod
+
+    trial = load_trial(trial_path)
+    monkeypatch.setattr(slip_mod, "STANCE_CHUNK", 1 << 30)
+    whole = analyze_trial(trial).slip
+    monkeypatch.setattr(slip_mod, "STANCE_CHUNK", 1)
+    part = analyze_trial(trial).slip
+    for f in dataclasses.fields(whole):
+        if isinstance(getattr(whole, f.name), np.ndarray):
+            assert _same(getattr(whole, f.name), getattr(part, f.name)), f.name
+
+
+def test_state_ids_and_ticks_are_kept_in_two_bytes_as_the_same_numbers(trial_path: Path) -> None:
+    from robot_ctl.analysis.decode import _compact_ints, _decode_state_json
+
+    trial = load_trial(trial_path)
+    if len(trial.state):
+        assert trial.state.ids.dtype == trial.state.ticks.dtype == np.int16
+        with open_trial(trial_path) as reader:
+            reference = _decode_state_json(read_topics(reader, ["/state"])["/state"])
+        assert np.array_equal(trial.state.ids, reference.ids)
+        assert np.array_equal(trial.state.ticks, reference.ticks)
+    for values, dtype in (
+        ([0, 1023, -5], np.int16),
+        ([40_000], np.int32),
+        ([-(2**40)], np.int64),
+        ([], np.int16),
+    ):
+        compact = _compact_ints(np.array(values, dtype=np.int64))
+        assert compact.dtype == dtype and compact.tolist() == values
+
+
+def test_the_nearest_contact_change_is_the_argmin_of_the_distances() -> None:
+    from robot_ctl.analysis.analyze import _nearest
+
+    rng = np.random.default_rng(6)
+    for _ in range(500):
+        ascending = np.sort(np.round(rng.uniform(0.0, 10.0, rng.integers(1, 30)), 1))
+        times = np.round(rng.uniform(-1.0, 11.0, rng.integers(1, 30)), 1)  # ties too
+        argmin = np.abs(times[:, None] - ascending[None, :]).argmin(axis=1)
+        assert np.array_equal(ascending[_nearest(ascending, times)], ascending[argmin])

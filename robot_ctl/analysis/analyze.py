@@ -537,13 +537,23 @@ def feet_lag(trial: Trial, stance: StanceIntervals, source: str) -> FeetLag:
                 (t[starts], stance.t_on[rows], on_lags),
                 (t[ends - 1], stance.t_off[rows], off_lags),
             ):
-                nearest = np.abs(measured[:, None] - commanded[None, :]).argmin(axis=1)
-                out.extend((measured - commanded[nearest]).tolist())
+                out.extend((measured - commanded[_nearest(commanded, measured)]).tolist())
     return FeetLag(
         float(np.mean(on_lags)) if on_lags else math.nan,
         float(np.mean(off_lags)) if off_lags else math.nan,
         source,
     )
+
+
+def _nearest(ascending: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """For each of `times` (s) the index of the nearest of `ascending` (s, sorted), the earlier
+    of two as near: the argmin of their distances, without the (times × ascending) matrix of
+    them (a stance per foot and cycle against as many contact changes: 26 MB for an hour)."""
+    after = np.searchsorted(ascending, times)
+    before = np.maximum(after - 1, 0)
+    after = np.minimum(after, ascending.size - 1)
+    earlier = np.abs(times - ascending[before]) <= np.abs(times - ascending[after])
+    return np.where(earlier, before, after)
 
 
 def motion_profile(

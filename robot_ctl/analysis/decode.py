@@ -826,7 +826,8 @@ class StateReadings:
 
     t_ns (R,): when the servo was read (`read_spread_ns`; for files before `read_from_ns`, the
     log time of the message), controller monotonic ns; ids (R,); ticks (R,): present position
-    in servo ticks (calibrate with `JointMap.from_ticks`). bad: messages left out.
+    in servo ticks (calibrate with `JointMap.from_ticks`); ids and ticks int16 where they fit
+    (`StateDecoder`). bad: messages left out.
     """
 
     t_ns: np.ndarray
@@ -858,7 +859,9 @@ class StateDecoder(_BatchDecoder):
             (lambda: _decode_state_fast(messages),), lambda: _decode_state_json(messages)
         )
         if len(part):
-            self._parts.append(part)
+            self._parts.append(
+                replace(part, ids=_compact_ints(part.ids), ticks=_compact_ints(part.ticks))
+            )
 
     def result(self) -> StateReadings:
         """All batches added, as one `StateReadings` in log-time order (decoder "json" if any
@@ -871,6 +874,16 @@ class StateDecoder(_BatchDecoder):
             order = np.argsort(t_ns, kind="stable")
             t_ns, ids, ticks = t_ns[order], ids[order], ticks[order]
         return StateReadings(t_ns, ids, ticks, self._bad, "json" if self._json else "fast")
+
+
+def _compact_ints(values: np.ndarray) -> np.ndarray:
+    """Integers (servo ids, ticks) as int16, else int32, when all of them fit: the same numbers
+    in a quarter or half of int64's memory (a long trial's `/state` holds 800 a second)."""
+    for dtype in (np.int16, np.int32):
+        limits = np.iinfo(dtype)
+        if not values.size or (limits.min <= values.min() and values.max() <= limits.max):
+            return values.astype(dtype)
+    return values
 
 
 def read_spread_ns(read_from_ns: np.ndarray, end_ns: np.ndarray, counts: np.ndarray) -> np.ndarray:

@@ -52,6 +52,9 @@ DEFAULT_SAMPLES = 48
 DEFAULT_STICK_BL_PER_CYCLE = 0.02
 DEFAULT_TRIM = 0.0
 PROFILE_BINS = 64
+STANCE_CHUNK = 256
+"""Stance intervals of a foot whose fine foot path `slip_samples` interpolates at a time: its
+per-sample temporaries then take a few MB however many stances the trial has."""
 
 
 @dataclass(frozen=True)
@@ -152,21 +155,27 @@ def slip_samples(
     gait = trial.gait_mask
     phase_gait, t_gait = trial.cmd.phase[gait], trial.t_cmd_s[gait]
     # The foot path at every `per`-th of m·per + 1 phases, smoothed over its neighbours: computed
-    # a foot at a time, so that the full-resolution samples of one foot only are held at once.
+    # a foot and `STANCE_CHUNK` stances at a time, so that few full-resolution samples are held.
     path = np.full((count, m + 1, 2), np.nan)
     for i in range(trial.n_modules):
+        feet = None  # the module's foot tracks, made when one of them is needed
         for side in (0, 1):
             rows = stance.of_foot(i + 1, side)
-            if rows.size:
+            if not rows.size:
+                continue
+            feet = track.module_feet(i) if feet is None else feet
+            foot = feet[:, side]
+            known = np.isfinite(foot).all(axis=-1) & track.valid
+            t_known, foot_known = track.t[known], foot[known]
+            for start in range(0, rows.size, STANCE_CHUNK):
+                part = rows[start : start + STANCE_CHUNK]
                 t_fine = np.interp(
-                    stance.tau_on[rows, None] + span[rows, None] * frac, phase_gait, t_gait
+                    stance.tau_on[part, None] + span[part, None] * frac, phase_gait, t_gait
                 )
-                foot = track.feet[:, i, side]
-                foot_ok = np.isfinite(foot).all(axis=-1) & track.valid
-                fine = interp_valid(t_fine, track.t, foot, foot_ok, max_gap_s)
+                fine = interp_valid(t_fine, t_known, foot_known, None, max_gap_s)
                 if per > 1:
                     fine = symmetric_smooth(fine, per // 2, axis=1, every=per)
-                path[rows] = fine
+                path[part] = fine
     tau = stance.tau_on[:, None] + span[:, None] * frac[::per]
     t = np.interp(tau, phase_gait, t_gait)
     tau_mid = 0.5 * (tau[:, 1:] + tau[:, :-1])

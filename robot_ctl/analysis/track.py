@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -65,42 +66,63 @@ COMMANDED_STILL_RAD = 2 * RAD_PER_TICK
 AX-12A does not start for a goal change within its compliance margin (1 tick), so the robot
 stands still, its markers repeating bit for bit, while its commands creep (the ramps' starts)."""
 
+MEASURED_STILL_RAD = 1.5 * RAD_PER_TICK
+"""With measured joints, `frozen_frames` counts a joint as moved only past this: the readback of
+a standing AX-12A flickers between two adjacent ticks (a shaft at a tick's edge, or creeping
+within one), and interpolated between sparse readbacks the angle of a still joint changes by up
+to one tick while its markers repeat bit for bit (`run --sim --hz 33`: up to 0.9 tick at the
+gait start and the ramps' ends). Past 1.5 ticks two readbacks differ by two ticks or more."""
+
 MAX_BODY_SPEED_M_S = 3.0
 """A CoG faster than this between two mocap frames is no walk of the robot (it walks under
 1 m/s; marker noise of 0.5 mm at 360 FPS is about 0.1 m/s of CoG): the frames are bad."""
+
+
+@dataclass(frozen=True, eq=False)
+class TrackInputs:
+    """What a `BodyTrack` computes its markers and feet from when asked (the arrays themselves,
+    not copies): Motive's module markers (F, n, 3) and foot markers (F, n, 2, 3; None without),
+    m; the joint angles and the servo indices of the retraction joints; the robot's geometry."""
+
+    modules: np.ndarray
+    feet: np.ndarray | None
+    joints: Joints
+    retract_index: np.ndarray
+    geometry: Geometry
 
 
 @dataclass(frozen=True)
 class BodyTrack:
     """Body motion per mocap frame (F frames, n modules), trial frame, SI units.
 
-    t (F,): s from the gait start. markers (F, n, 2): measured module markers (NaN missing).
-    centres (F, n, 2): measured, else fitted. filled (F, n): centre taken from the fit. valid (F,):
-    the frame has a pose (≥ 2 module markers). cog (F, 2), heading (F,) (unwrapped),
-    module_heading (F, n) (unwrapped): rad. feet (F, n, 2, 2): [module, side (0 left), xy].
-    residual (F,): RMS distance of the markers from the fitted shape (m). rejected: marker
-    samples left out as outliers (more than `OUTLIER_M` from the first fit); stale (F,): frames
-    left out as stale repeats (`frozen_frames`), `frozen` their count. up_axis: Motive's
+    t (F,): s from the gait start. centres (F, n, 2): measured, else fitted. filled (F, n):
+    centre taken from the fit. valid (F,): the frame has a pose (≥ 2 module markers). cog
+    (F, 2), heading (F,) (unwrapped), module_heading (F, n) (unwrapped): rad. residual (F,): RMS
+    distance of the markers from the fitted shape (m). rejected: marker samples left out as
+    outliers (more than `OUTLIER_M` from the first fit), `outliers` (F, n) which; stale (F,):
+    frames left out as stale repeats (`frozen_frames`), `frozen` their count. up_axis: Motive's
     vertical. origin / rotation: the trial frame is R(−rotation)(ground − origin).
+    `markers` (F, n, 2) and the foot tips (`module_feet`, `feet`) are computed from `inputs`
+    when asked, not kept (for 10 minutes at 360 FPS and n = 6, 21 and 41 MB).
     """
 
     t: np.ndarray
-    markers: np.ndarray
     centres: np.ndarray
     filled: np.ndarray
     valid: np.ndarray
     cog: np.ndarray
     heading: np.ndarray
     module_heading: np.ndarray
-    feet: np.ndarray
     feet_from_markers: bool
     residual: np.ndarray
     rejected: int
+    outliers: np.ndarray
     stale: np.ndarray
     up_axis: str
     origin: np.ndarray
     rotation: float
     notes: tuple[str, ...]
+    inputs: TrackInputs = field(repr=False, compare=False)
 
     @property
     def frozen(self) -> int:
@@ -118,6 +140,47 @@ class BodyTrack:
         values = np.column_stack((self.cog, self.heading))
         return interp_valid(t_query, self.t, values, self.valid, max_gap_s)
 
+    @property
+    def markers(self) -> np.ndarray:
+        """(F, n, 2) measured module markers (m, trial frame), NaN where missing or left out
+        (stale frames, outliers); computed on each call."""
+        raw = self.inputs.modules
+        out = np.empty((*raw.shape[:-1], 2))
+        for sl in _frame_slices(raw.shape[0], CHUNK_FRAMES):
+            ground = ground_plane(raw[sl], self.up_axis)
+            ground[self.stale[sl, None] | self.outliers[sl]] = np.nan
+            out[sl] = _to_trial(ground, self.origin, self.rotation)
+        return out
+
+    def module_feet(self, module: int) -> np.ndarray:
+        """(F, 2, 2) foot tips of module `module` (0-based), [side (0 left), xy], m, trial
+        frame: from the foot markers when `feet_from_markers`, else from the module's centre,
+        heading and retraction angle (the module docstring). Computed on each call."""
+        inputs = self.inputs
+        out = np.empty((self.t.size, 2, 2))
+        column = slice(module, module + 1)
+        for sl in _frame_slices(self.t.size, CHUNK_FRAMES):
+            if self.feet_from_markers:
+                assert inputs.feet is not None
+                ground = ground_plane(inputs.feet[sl, module], self.up_axis)
+                out[sl] = _to_trial(ground, self.origin, self.rotation)
+                continue
+            # Contiguous, as the whole track's columns were: numpy's SIMD sin and cos differ
+            # from its strided loops in the last bit.
+            out[sl] = _kinematic_feet(
+                np.ascontiguousarray(self.centres[sl, column]),
+                np.ascontiguousarray(self.module_heading[sl, column]),
+                inputs.joints.at(self.t[sl], inputs.retract_index[column]),
+                inputs.geometry,
+            )[:, 0]
+        return out
+
+    @property
+    def feet(self) -> np.ndarray:
+        """(F, n, 2, 2) every foot tip, [module, side (0 left), xy] (`module_feet`), m, trial
+        frame; computed on each call: take `module_feet` for a module's alone."""
+        return np.stack([self.module_feet(i) for i in range(self.centres.shape[1])], axis=1)
+
 
 def ground_plane(points: np.ndarray, up_axis: str) -> np.ndarray:
     """(…, 2) ground-plane coordinates (float64) of (…, 3) Motive points (float32 as NatNet sends
@@ -130,6 +193,27 @@ def ground_plane(points: np.ndarray, up_axis: str) -> np.ndarray:
     if up_axis == "x":
         return points[..., 1:3].astype(np.float64)
     raise ValueError(f"up axis must be x, y or z, got {up_axis!r}")
+
+
+_HORIZONTAL = {"z": slice(0, 2), "y": slice(0, 3, 2), "x": slice(1, 3)}
+"""Motive's coordinates that `ground_plane` takes for each vertical axis, as a view's slice."""
+
+
+def horizontal(points: np.ndarray, up_axis: str) -> np.ndarray:
+    """A view of the two coordinates of (…, 3) Motive points that `ground_plane` maps onto the
+    ground plane (as sent, without its float64 copy and sign): equal where the ground-plane
+    points are equal, and NaN where they are."""
+    return points[..., _HORIZONTAL[up_axis]]
+
+
+def _to_trial(points: np.ndarray, origin: np.ndarray, rotation: float) -> np.ndarray:
+    """(…, 2) ground-plane points (m) in the trial frame: R(−rotation)(points − origin)."""
+    c, s = math.cos(-rotation), math.sin(-rotation)
+    shifted = points - origin
+    return np.stack(
+        (c * shifted[..., 0] - s * shifted[..., 1], s * shifted[..., 0] + c * shifted[..., 1]),
+        axis=-1,
+    )
 
 
 def detect_up_axis(points: np.ndarray) -> tuple[str, str | None]:
@@ -208,39 +292,49 @@ def repeated_frames(points: np.ndarray) -> np.ndarray:
 
 def frozen_frames(
     ground: np.ndarray,
-    body: np.ndarray,
-    retract: np.ndarray,
+    angles_at: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
     walking: np.ndarray,
-    min_change_rad: float = 1e-4,
+    min_change_rad: float = MEASURED_STILL_RAD,
 ) -> np.ndarray:
-    """(F,) True for frames whose module markers (F, n, 2) equal the previous frame's bit for
-    bit although, since the last frame that differed, the body angles (F, n − 1) changed by
-    more than `min_change_rad`, or the retraction angles (F, n) did while the robot walked
-    (`walking` (F,): inside the gait): real markers would have moved, and camera noise alone
-    makes two frames differ. Measured from the last distinct frame, so that a slow gait's
-    repeats are caught too. A gait that moves no joint (body0 with still legs) stands still:
-    its markers may repeat."""
+    """(F,) True for frames whose module markers `ground` (F, n, 2; or `horizontal`'s view)
+    equal the previous frame's bit for bit although, since the last frame that differed, the
+    body angles changed by more than `min_change_rad` (rad), or the retraction angles did
+    while the robot walked (`walking` (F,): inside the gait; counted from the first walking
+    frame, since the ramps turn the legs with every foot down, which need not move the body):
+    real markers would have moved, and camera noise alone makes two frames differ. Measured
+    from the last distinct frame, so that a slow gait's repeats are caught too. A gait that
+    moves no joint (body0 with still legs) stands still: its markers may repeat.
+    `angles_at(rows)`: the body (R, n − 1) and retraction (R, n) angles (rad) at frames `rows`
+    (R,), asked only of the repeats and the frames they are compared with. `min_change_rad`:
+    `COMMANDED_STILL_RAD` or `MEASURED_STILL_RAD` for the joints' source."""
     frames = ground.shape[0]
     out = np.zeros(frames, dtype=bool)
     if frames < 2:
         return out
-    same = repeated_frames(ground)[1:]  # frame k + 1 against frame k
-    seen = np.empty(frames - 1, dtype=bool)
-    for sl in _frame_slices(frames - 1, CHUNK_FRAMES):
-        seen[sl] = np.isfinite(ground[sl.start + 1 : sl.stop + 1]).any(axis=(1, 2))
+    same = repeated_frames(ground)
     # The first frame of each run of repeats: where each frame's markers were last new.
     index = np.arange(frames)
-    last_new = np.maximum.accumulate(np.where(np.r_[True, ~same], index, 0))[1:]
-    moving = np.zeros(frames - 1, dtype=bool)
+    last_new = np.maximum.accumulate(np.where(same, 0, index))
     walking = np.asarray(walking, dtype=bool)
-    for sl in _frame_slices(frames - 1, CHUNK_FRAMES):
-        later, new = slice(sl.start + 1, sl.stop + 1), last_new[sl]
+    # ... and for the retraction the first walking frame of a run that began before the gait.
+    walk_start = np.maximum.accumulate(np.where(walking & ~np.r_[False, walking[:-1]], index, 0))
+    for sl in _frame_slices(frames, CHUNK_FRAMES):  # a repeat of no marker at all says nothing
+        same[sl] &= np.isfinite(ground[sl]).any(axis=(1, 2))
+    rows = np.flatnonzero(same)
+    for sl in _frame_slices(rows.size, CHUNK_FRAMES):
+        later = rows[sl]
+        new = last_new[later]
+        since = np.maximum(new, walk_start[later])
+        body, retract = angles_at(np.concatenate((later, new, since)))
+        count = later.size
+        moving = np.zeros(count, dtype=bool)
         if body.shape[1]:
-            moving[sl] |= np.abs(body[later] - body[new]).max(axis=1) > min_change_rad
+            change = body[:count] - body[count : 2 * count]
+            moving |= np.abs(change).max(axis=1) > min_change_rad
         if retract.shape[1]:
-            stepping = np.abs(retract[later] - retract[new]).max(axis=1) > min_change_rad
-            moving[sl] |= stepping & walking[later]
-    out[1:] = same & seen & moving
+            change = retract[:count] - retract[2 * count :]
+            moving |= (np.abs(change).max(axis=1) > min_change_rad) & walking[later]
+        out[later] = moving
     return out
 
 
@@ -464,19 +558,21 @@ def track_body(
             notes.append(note)
     frames = raw.shape[0]
     slices = _frame_slices(frames, chunk_frames)
-    ground = np.empty((*raw.shape[:-1], 2))
-    for sl in slices:
-        ground[sl] = ground_plane(raw[sl], up_axis)
     t = trial.t_mocap_s
     commanded = joints.source == "commanded"
     notes.extend(_lag_notes(joints))
-    body, retract = joint_angles_at(trial, joints, t)
     gait_t = trial.t_cmd_s[trial.gait_mask]
     walking = (t > gait_t[0]) & (t <= gait_t[-1])
-    still = COMMANDED_STILL_RAD if commanded else 1e-4
-    frozen = frozen_frames(ground, body, retract, walking, still)
+    still = COMMANDED_STILL_RAD if commanded else MEASURED_STILL_RAD
+    # The ground-plane markers and the joint angles are made a chunk of frames at a time where
+    # they are used (for 10 minutes, 21 and 19 MB as whole arrays); the same values.
+    frozen = frozen_frames(
+        horizontal(raw, up_axis),
+        lambda rows: joint_angles_at(trial, joints, t[rows]),
+        walking,
+        still,
+    )
     if frozen.any():
-        ground[frozen] = np.nan
         cause = (
             "the joint angles are the commands, which the servos follow late: most likely the "
             "robot stood still while its commands moved; else the mocap stream re-sent old "
@@ -489,7 +585,7 @@ def track_body(
             f"exactly while the robot walks or bends: left out as stale ({cause})"
         )
     geometry = trial.robot.geometry
-    n = ground.shape[1]
+    n = raw.shape[1]
     centres = np.empty((frames, n, 2))
     module_heading = np.empty((frames, n))
     heading = np.empty(frames)
@@ -497,16 +593,18 @@ def track_body(
     residual = np.empty(frames)
     valid = np.empty(frames, dtype=bool)
     filled = np.empty((frames, n), dtype=bool)
-    rejected = 0
+    outliers = np.empty((frames, n), dtype=bool)
     for sl in slices:
-        rejected += _fit_frames(
-            body[sl],
-            ground[sl],
+        ground = ground_plane(raw[sl], up_axis)
+        ground[frozen[sl]] = np.nan
+        _fit_frames(
+            joints.at(t[sl], trial.jointmap.body_index),
+            ground,
             geometry.module_length_m,
             (centres[sl], module_heading[sl], heading[sl], cog[sl], residual[sl], valid[sl]),
-            filled[sl],
+            (filled[sl], outliers[sl]),
         )
-    del body
+    rejected = int(outliers.sum())
     if rejected:
         notes.append(
             f"{rejected} module marker samples more than {100 * OUTLIER_M:g} cm from "
@@ -525,31 +623,13 @@ def track_body(
             f"no mocap pose at the gait start: the trial frame is set at t = {t[first]:.3f} s"
         )
     origin, rotation = start[:2], float(start[2])
-    c, s = math.cos(-rotation), math.sin(-rotation)
-
-    def to_trial(points: np.ndarray) -> np.ndarray:
-        shifted = points - origin
-        return np.stack(
-            (c * shifted[..., 0] - s * shifted[..., 1], s * shifted[..., 0] + c * shifted[..., 1]),
-            axis=-1,
-        )
-
     for sl in slices:  # in place: the measured-else-fitted centres are not needed any more
-        centres[sl] = to_trial(centres[sl])
+        centres[sl] = _to_trial(centres[sl], origin, rotation)
     module_heading -= rotation
     module_heading = unwrap_columns(module_heading, np.broadcast_to(valid[:, None], (frames, n)))
     heading_t = unwrap_columns(heading - rotation, valid)
-    foot_points = np.empty((frames, n, 2, 2))
     marker_feet = trial.markers.feet
     from_markers = marker_feet is not None and feet != "kinematic"
-    for sl in slices:
-        if marker_feet is not None and from_markers:
-            foot_points[sl] = to_trial(ground_plane(marker_feet[sl], up_axis))
-        else:
-            foot_points[sl] = _kinematic_feet(
-                centres[sl], module_heading[sl], retract[sl], geometry
-            )
-    del retract
     jumps, fastest = _body_jumps(t, cog, valid)
     if jumps:
         notes.append(
@@ -577,26 +657,24 @@ def track_body(
             "it is noise, slip paths, which add up small motions, read long (1 mm of noise: "
             "about +13 % on leg30); step lengths do not"
         )
-    for sl in slices:  # in place: the ground-plane markers become the trial frame's
-        ground[sl] = to_trial(ground[sl])
     return BodyTrack(
         t=t,
-        markers=ground,
         centres=centres,
         filled=filled,
         valid=valid,
-        cog=to_trial(cog),
+        cog=_to_trial(cog, origin, rotation),
         heading=heading_t,
         module_heading=module_heading,
-        feet=foot_points,
         feet_from_markers=from_markers,
         residual=residual,
         rejected=rejected,
+        outliers=outliers,
         stale=frozen,
         up_axis=up_axis,
         origin=origin,
         rotation=rotation,
         notes=tuple(notes),
+        inputs=TrackInputs(raw, marker_feet, joints, trial.jointmap.retract_index, geometry),
     )
 
 
@@ -605,13 +683,15 @@ def _fit_frames(
     ground: np.ndarray,
     module_length_m: float,
     out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    filled: np.ndarray,
-) -> int:
+    masks: tuple[np.ndarray, np.ndarray],
+) -> None:
     """Pose fit of a run of frames (see `track_body`): body angles (f, n − 1) rad, ground-plane
     module markers (f, n, 2) m, NaN missing, whose outliers are set to NaN in place. Writes the
     centres (f, n, 2), module headings (f, n), heading (f,), CoG (f, 2), RMS residual (f,) and
-    valid (f,) into `out`, and `filled` (f, n); returns the number of outliers left out."""
+    valid (f,) into `out`, and into `masks` which centres were filled from the fit and which
+    markers were left out as outliers (f, n)."""
     centres, module_heading, heading, cog, residual, valid = out
+    filled, left_out = masks
     shape, shape_heading = module_chain(body, module_length_m)
     phi, translation, _count, res = fit_poses(shape, ground)
     # One robust pass: a marker far from the fitted shape while the others of its frame fit (a
@@ -630,8 +710,7 @@ def _fit_frames(
     )
     left = np.isfinite(ground).all(axis=-1) & ~outliers
     outliers &= (left.sum(axis=1) >= MIN_MARKERS)[:, None]
-    rejected = int(outliers.sum())
-    if rejected:
+    if outliers.any():
         ground[outliers] = np.nan
         phi, translation, _count, res = fit_poses(shape, ground)
     ok = np.isfinite(phi)
@@ -646,7 +725,7 @@ def _fit_frames(
     residual[...] = res
     valid[...] = ok
     filled[...] = ok[:, None] & ~visible
-    return rejected
+    left_out[...] = outliers
 
 
 def _kinematic_feet(
