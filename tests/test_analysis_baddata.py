@@ -243,6 +243,38 @@ def test_a_marker_label_swap_is_rejected_as_outliers(tmp_path: Path) -> None:
     assert abs(slip["fore_aft_index"] - model["fore_aft_index"]) < 0.03
 
 
+def _robot_of(tmp_path: Path, n: int):  # type: ignore[no-untyped-def]
+    """A shipped robot, or for n = 3 (none ships) the shipped n = 4 without its last module."""
+    if n != 3:
+        return load_robot(default_robot_path(n))
+    import yaml
+
+    data = yaml.safe_load(default_robot_path(4).read_text(encoding="utf-8"))
+    data.update(name="my-n3", n_modules=3, modules=data["modules"][:3])
+    data["geometry"]["mass_kg"] = 0.75
+    path = tmp_path / "my_n3.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return load_robot(path)
+
+
+@pytest.mark.parametrize("n", [3, 4])
+def test_a_label_swap_on_a_robot_of_few_modules_is_left_out(tmp_path: Path, n: int) -> None:
+    """review26R: with 3 or 4 markers two swapped ones are the median of the distances from the
+    fit, so the outlier rule above never fired: a 0.5 s swap raised the slip path by 60 % (n 3)
+    and 40 % (n 4), unsaid. The swap is found by trading the two labels back."""
+    robot = _robot_of(tmp_path, n)
+    paths = {}
+    for label, swaps in (("clean", ()), ("swapped", ((1, 2, 2.3, 2.8),))):
+        paths[label] = tmp_path / f"{label}.mcap"
+        spec = SyntheticSpec(gait="body45", robot=robot, cycles=4.0, swaps=swaps, noise_m=0.0002)
+        write_synthetic_trial(paths[label], spec)
+    clean, swapped = (analyze_trial(paths[k]).to_dict() for k in ("clean", "swapped"))
+    outliers = _excluded(swapped, "module marker samples (outliers)")
+    assert outliers and outliers[0]["count"] >= 2 * int(0.5 * 360) - 4, swapped["excluded"]
+    before, after = (r["slip"]["path_bl_per_cycle"] for r in (clean, swapped))
+    assert after == pytest.approx(before, rel=0.01), f"slip path {before:.3f} -> {after:.3f}"
+
+
 def test_foot_marker_gaps_that_cost_stance_intervals_point_to_kinematic_feet(
     tmp_path: Path,
 ) -> None:

@@ -713,6 +713,11 @@ def _fit_frames(
     if outliers.any():
         ground[outliers] = np.nan
         phi, translation, _count, res = fit_poses(shape, ground)
+    swapped = _swapped_labels(shape, ground, res)
+    if swapped.any():
+        ground[swapped] = np.nan
+        outliers |= swapped
+        phi, translation, _count, res = fit_poses(shape, ground)
     ok = np.isfinite(phi)
     fitted = _apply(shape, np.nan_to_num(phi), np.nan_to_num(translation))
     visible = np.isfinite(ground).all(axis=-1)
@@ -726,6 +731,36 @@ def _fit_frames(
     valid[...] = ok
     filled[...] = ok[:, None] & ~visible
     left_out[...] = outliers
+
+
+def _swapped_labels(shape: np.ndarray, ground: np.ndarray, residual: np.ndarray) -> np.ndarray:
+    """(f, n) the two module markers of each frame whose labels Motive exchanged: frames that
+    fit `shape` (f, n, 2) badly (RMS `residual` (f,) over OUTLIER_M) but under OUTLIER_M, and
+    OUTLIER_RATIO times better, once two of their markers `ground` (f, n, 2) trade places. With
+    three or four markers two swapped ones are half of them, and the median rule cannot tell
+    them from the rest (n = 3: a 0.5 s swap raised the slip path by 60 %, unsaid)."""
+    out = np.zeros(ground.shape[:2], dtype=bool)
+    visible = np.isfinite(ground).all(axis=-1)
+    bad = np.flatnonzero(np.isfinite(residual) & (residual > OUTLIER_M) & (visible.sum(1) >= 3))
+    if bad.size == 0:
+        return out
+    markers, shapes = ground[bad], shape[bad]
+    best = residual[bad].copy()
+    pair = np.full((bad.size, 2), -1)
+    n = ground.shape[1]
+    for i in range(n):
+        for j in range(i + 1, n):
+            exchanged = markers.copy()
+            exchanged[:, [i, j]] = markers[:, [j, i]]
+            fit = fit_poses(shapes, exchanged)[3]
+            better = visible[bad, i] & visible[bad, j] & np.isfinite(fit) & (fit < best)
+            best[better] = fit[better]
+            pair[better] = (i, j)
+    found = (pair[:, 0] >= 0) & (best < OUTLIER_M) & (OUTLIER_RATIO * best < residual[bad])
+    rows = bad[found]
+    out[rows, pair[found, 0]] = True
+    out[rows, pair[found, 1]] = True
+    return out
 
 
 def _kinematic_feet(
