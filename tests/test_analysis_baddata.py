@@ -342,3 +342,43 @@ def test_frames_that_repeat_stale_positions_are_left_out(tmp_path: Path) -> None
     assert stale["count"] == pytest.approx((0.03 + 0.15) * 360, abs=3)
     assert [row["valid"] for row in report["per_cycle"]] == [True, False, False, True]
     assert result.step_length_m == pytest.approx(result.prediction.step_length_m, rel=0.002)
+
+
+def test_a_frame_with_a_joint_far_off_is_no_label_swap() -> None:
+    """review26H: three markers end for end are the chain bent the other way at one joint: a
+    frame whose joint is far off (a servo's direction wrong in the config) fitted 3x better with
+    the end labels traded, and two of its three markers were dropped as a label swap."""
+    from robot_ctl.analysis.track import _swapped_labels, fit_poses
+    from robot_ctl.model.kinematics import module_chain
+
+    true = np.radians([[1.0, 30.0]])  # the robot bends +30 deg at its second joint ...
+    model = np.radians([[1.0, -30.0]])  # ... the joints say -30 deg (no marker swapped)
+    markers, _ = module_chain(true, 0.17)
+    shape, _ = module_chain(model, 0.17)
+    residual = fit_poses(shape, markers)[3]
+    assert residual[0] > 0.02  # a bad fit, as the large-residual note says
+    swapped = _swapped_labels(shape, markers.copy(), residual)
+    assert not swapped.any(), f"markers {np.flatnonzero(swapped[0])} taken for a label swap"
+
+
+def test_a_trial_without_swaps_keeps_its_markers_with_a_wrong_joint_direction(
+    tmp_path: Path,
+) -> None:
+    import yaml
+
+    data = yaml.safe_load(default_robot_path(4).read_text(encoding="utf-8"))
+    data.update(name="my-n3", n_modules=3, modules=data["modules"][:3])
+    data["geometry"]["mass_kg"] = 0.75
+    (tmp_path / "n3.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    data["modules"][2]["body"]["direction"] = -data["modules"][2]["body"].get("direction", 1)
+    (tmp_path / "flipped.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    path = tmp_path / "t.mcap"
+    spec = SyntheticSpec(
+        gait="body60", robot=load_robot(tmp_path / "n3.yaml"), cycles=4.0, noise_m=0.0002,
+        state=True,
+    )  # fmt: skip
+    write_synthetic_trial(path, spec)
+    report = analyze_trial(path, robot=tmp_path / "flipped.yaml").to_dict()
+    outliers = [e for e in report["excluded"] if "outliers" in e["what"]]
+    assert not outliers, outliers  # 712 samples "outliers" (356 frames lost) with no swap
+    assert report["slip"]["path_bl_per_cycle"] is not None

@@ -62,3 +62,22 @@ def test_a_trial_that_does_not_name_its_robot_attachment_still_finds_it(
     write_synthetic_trial(trial, SyntheticSpec(gait="body45", robot=load_robot(path), cycles=2))
     result = analyze_trial(trial)
     assert result.trial.robot.geometry.module_length_m == 0.21, result.notes
+
+
+def test_an_older_trial_whose_robot_gave_one_modules_mass_still_analyses(tmp_path: Path) -> None:
+    """review26H: a robot config giving one module's mass, accepted before the mass check, was
+    refused when its trial was analysed, with a fix naming the very file refused."""
+    from robot_ctl.analysis import analyze_trial
+    from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
+
+    robot_file = tmp_path / "mine.yaml"
+    text = default_robot_path(4).read_text(encoding="utf-8")
+    assert "mass_kg: 1.00" in text
+    robot_file.write_text(text)
+    robot = load_robot(robot_file)
+    robot_file.write_text(text.replace("mass_kg: 1.00", "mass_kg: 0.25"))  # as it was recorded
+    trial = tmp_path / "old.mcap"
+    write_synthetic_trial(trial, SyntheticSpec(gait="body45", robot=robot, cycles=2))
+    result = analyze_trial(trial)  # DataError: "... mass_kg = 0.25: lighter than ..."
+    assert result.trial.robot.n_modules == 4
+    assert any("mass_kg 0.25" in note for note in result.notes), result.notes

@@ -212,6 +212,8 @@ def test_a_geometry_that_collides_standing_straight_is_blamed_on_the_geometry(
     err = capsys.readouterr().err
     assert "standing straight, with every joint at 0" in err and "overlap by" in err, err
     assert f"{key} {value:g}" in err and "amplitude" not in err, err
+    # review26H: an overlap is no matter of the clearance margin (it goes no lower than 0).
+    assert "collision_clearance_m" not in err.split("fix:", 1)[1], err
 
 
 @pytest.mark.parametrize(

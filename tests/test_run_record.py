@@ -241,13 +241,14 @@ def test_a_trial_file_left_open_makes_the_summary_say_exit_8_from_its_first_line
     assert unfinished_recording_fails(stopped, recording=True, closed=False) is stopped
 
 
-@pytest.mark.parametrize("name", ["ax12a.yaml", "my robot.conf"])
+@pytest.mark.parametrize("name", ["ax12a.yaml", "telemetry_info.json", "my robot.conf"])
 def test_analyze_uses_the_recorded_robot_whatever_its_file_was_called(
     tmp_path: Path, name: str
 ) -> None:
     """review26R: analyze took the robot config from the first attachment ending in .yaml, so a
     robot saved as my_n4.YAML or .conf fell back to the shipped one (another geometry), and
-    one saved as ax12a.yaml was overwritten by the firmware file's attachment."""
+    one saved as ax12a.yaml (telemetry_info.json: review26H) was overwritten by the run's own
+    attachment of that name."""
     from robot_ctl.analysis import analyze_trial
     from robot_ctl.config import default_robot_path
     from robot_ctl.record.reader import open_trial
@@ -269,8 +270,8 @@ def test_analyze_uses_the_recorded_robot_whatever_its_file_was_called(
     (path,) = trials.glob("*.mcap")
     with open_trial(path) as trial:
         names = [a.name for a in trial.attachments()]
-    firmware = "firmware_ax12a.yaml" if name == "ax12a.yaml" else "ax12a.yaml"
-    assert name in names and firmware in names, names
+    stored = name if name == "my robot.conf" else f"robot_{name}"  # not the run's own files
+    assert {stored, "ax12a.yaml", "telemetry_info.json"} <= set(names), names
     result = analyze_trial(path)
     assert result.trial.robot.geometry.module_length_m == 0.19, result.notes
-    assert result.trial.robot_source == f"attachment {name}"
+    assert result.trial.robot_source == f"attachment {stored}"

@@ -733,23 +733,33 @@ def _fit_frames(
     left_out[...] = outliers
 
 
+SWAP_SEARCH_MAX_MODULES = 4
+"""`_swapped_labels` looks for label swaps only on robots of this many modules or fewer, and only
+in frames that show every marker (fewer markers fit other bends of the chain as well)."""
+
+
 def _swapped_labels(shape: np.ndarray, ground: np.ndarray, residual: np.ndarray) -> np.ndarray:
-    """(f, n) the two module markers of each frame whose labels Motive exchanged: frames that
-    fit `shape` (f, n, 2) badly (RMS `residual` (f,) over OUTLIER_M) but under OUTLIER_M, and
-    OUTLIER_RATIO times better, once two of their markers `ground` (f, n, 2) trade places. With
-    three or four markers two swapped ones are half of them, and the median rule cannot tell
-    them from the rest (n = 3: a 0.5 s swap raised the slip path by 60 %, unsaid)."""
+    """(f, n) the two module markers of each frame whose labels Motive exchanged, on a robot of
+    three or four modules: frames showing every marker that fit `shape` (f, n, 2) badly (RMS
+    `residual` (f,) over OUTLIER_M) but under OUTLIER_M, and OUTLIER_RATIO times better, once
+    two of their markers `ground` (f, n, 2) trade places. There two swapped markers are half of
+    them, and the median rule cannot tell them from the rest (n = 3: a 0.5 s swap raised the
+    slip path by 60 %, unsaid)."""
     out = np.zeros(ground.shape[:2], dtype=bool)
+    n = ground.shape[1]
+    if n > SWAP_SEARCH_MAX_MODULES:
+        return out  # the median rule finds two swapped markers among five or more
     visible = np.isfinite(ground).all(axis=-1)
-    bad = np.flatnonzero(np.isfinite(residual) & (residual > OUTLIER_M) & (visible.sum(1) >= 3))
+    bad = np.flatnonzero(np.isfinite(residual) & (residual > OUTLIER_M) & visible.all(axis=1))
     if bad.size == 0:
         return out
     markers, shapes = ground[bad], shape[bad]
     best = residual[bad].copy()
     pair = np.full((bad.size, 2), -1)
-    n = ground.shape[1]
     for i in range(n):
         for j in range(i + 1, n):
+            if n == 3 and (i, j) == (0, 2):
+                continue  # three markers end for end are the chain bent the other way: no swap
             exchanged = markers.copy()
             exchanged[:, [i, j]] = markers[:, [j, i]]
             fit = fit_poses(shapes, exchanged)[3]

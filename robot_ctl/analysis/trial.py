@@ -40,6 +40,7 @@ from robot_ctl.analysis.markers import (
 from robot_ctl.analysis.memory import release_free_memory
 from robot_ctl.analysis.stream import BATCH_MESSAGES, decode_topics
 from robot_ctl.config import RobotConfig, default_robot_path, load_robot
+from robot_ctl.config.robot import mass_below_servos
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.errors import ConfigError, DataError, UsageError
 from robot_ctl.gait import GaitParams, parse_gait
@@ -47,6 +48,7 @@ from robot_ctl.gait.params import same_phase
 from robot_ctl.record.reader import open_trial
 from robot_ctl.record.recover import recording_was_complete, recovery_losses, source_end_intact
 from robot_ctl.record.writer import (
+    FIRMWARE_ATTACHMENT,
     RECOVERY_METADATA,
     TELEMETRY_INFO_ATTACHMENT,
     TRIAL_ABORT_METADATA,
@@ -56,9 +58,8 @@ from robot_ctl.record.writer import (
 
 _STRING_KEYS = (
     *("gait", "robot", "surface", "host", "bus", "software_version", "direction"),
-    *("robot_attachment", "firmware_attachment"),
+    "robot_attachment",
 )
-_FIRMWARE_ATTACHMENT = "ax12a.yaml"
 
 
 @dataclass
@@ -357,7 +358,7 @@ def _robot(
     if isinstance(named, str):  # the run names it (whatever the user's file was called)
         candidates = [a for a in attachments if a.name == named]
     else:  # older trials: any attachment but the firmware, telemetry info and sim world files
-        others = {_FIRMWARE_ATTACHMENT, TELEMETRY_INFO_ATTACHMENT}
+        others = {FIRMWARE_ATTACHMENT, TELEMETRY_INFO_ATTACHMENT}
         world = metadata.get("sim_world")
         if isinstance(world, dict) and isinstance(world.get("attachments"), dict):
             others |= {str(v) for v in world["attachments"].values()}
@@ -368,7 +369,7 @@ def _robot(
             file = Path(tmp) / (Path(name).name or "robot.yaml")
             file.write_bytes(attachment.data)
             try:
-                config = load_robot(file)
+                config = load_robot(file, check_mass=False)  # as it was recorded
             except ConfigError as err:
                 if isinstance(named, str) or name.lower().endswith((".yaml", ".yml")):
                     raise DataError(
@@ -376,6 +377,13 @@ def _robot(
                         "pass the robot YAML of the run with --robot FILE",
                     ) from None
                 continue  # an attachment of another kind
+        light = mass_below_servos(config)
+        if light is not None:
+            notes.append(
+                f"the recorded robot config {name} gives mass_kg {config.geometry.mass_kg:g}, "
+                f"{light}: taken as it is (the model's step and slip do not depend on the "
+                "mass; run and config check now refuse it)"
+            )
         return config, f"attachment {name}"
     n = metadata.get("n_modules")
     if not isinstance(n, int):

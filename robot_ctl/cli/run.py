@@ -644,24 +644,28 @@ def _telemetry_spec(args: argparse.Namespace, plan: TrialPlan, robot_yaml: str) 
 def _record_spec(
     args: argparse.Namespace, plan: TrialPlan, robot_yaml: str, sim: SimRun | None = None
 ) -> RecordSpec:
-    from robot_ctl.record.writer import TELEMETRY_INFO_ATTACHMENT, default_trial_path
+    from robot_ctl.record.writer import (
+        FIRMWARE_ATTACHMENT,
+        TELEMETRY_INFO_ATTACHMENT,
+        default_trial_path,
+    )
 
     directory = Path(args.record)
     make_output_dir(directory, "--record")
     path = default_trial_path(directory, plan.gait.name, plan.robot.n_modules)
     robot_name = plan.robot.source.name
-    # The firmware file keeps its name unless the robot's file has it (a robot config saved as
-    # ax12a.yaml): the metadata names both, so that neither is taken for the other.
-    firmware_name = "ax12a.yaml" if robot_name != "ax12a.yaml" else "firmware_ax12a.yaml"
+    # The robot's file under its own name, unless it is one the run writes (a robot config
+    # saved as ax12a.yaml or telemetry_info.json): the metadata names it either way.
+    if robot_name in (FIRMWARE_ATTACHMENT, TELEMETRY_INFO_ATTACHMENT):
+        robot_name = f"robot_{robot_name}"
     attachments = {
         robot_name: robot_yaml.encode(),
-        firmware_name: default_firmware_path().read_bytes(),
+        FIRMWARE_ATTACHMENT: default_firmware_path().read_bytes(),
         TELEMETRY_INFO_ATTACHMENT: _info_payload(plan, robot_yaml),
     }
     attached = _attach_sim_files(sim, attachments) if sim is not None else {}
     metadata = _trial_metadata(args, plan, sim, attached)
     metadata["robot_attachment"] = robot_name
-    metadata["firmware_attachment"] = firmware_name
     return RecordSpec(str(path), metadata, attachments, auto_named=True)
 
 

@@ -241,8 +241,10 @@ def default_robot_path(n_modules: int = DEFAULT_MODULES) -> Path:
     return path
 
 
-def load_robot(path: str | Path) -> RobotConfig:
-    """Load and validate a robot YAML; raises ConfigError naming file, key path, value and fix."""
+def load_robot(path: str | Path, *, check_mass: bool = True) -> RobotConfig:
+    """Load and validate a robot YAML; raises ConfigError naming file, key path, value and fix.
+    `check_mass=False` takes a `mass_kg` lighter than the robot's servos (a trial recorded
+    before that was refused keeps its robot: `mass_below_servos` tells)."""
     top = load_yaml_document(
         path,
         "robot config",
@@ -289,7 +291,8 @@ def load_robot(path: str | Path) -> RobotConfig:
         safety=safety,
     )
     _check_lift_fits(top, robot)
-    _check_mass(top, robot)
+    if check_mass:
+        _check_mass(top, robot)
     return robot
 
 
@@ -425,20 +428,26 @@ def _load_joint(node: Node, module_index: int, kind: str) -> JointConfig:
     return JointConfig(servo_id, zero, int(direction), lo, hi)
 
 
+def mass_below_servos(robot: RobotConfig) -> str | None:
+    """What is wrong with `robot`'s `mass_kg` when it is lighter than its own 3n − 1 AX-12A
+    (54.6 g each), else None: the mass is the whole robot's."""
+    servos = len(robot.all_servo_ids())
+    least = servos * AX12A_MASS_KG
+    if robot.geometry.mass_kg >= least:
+        return None
+    return f"lighter than the robot's own {servos} AX-12A ({least:.2f} kg at 54.6 g each)"
+
+
 def _check_mass(top: Node, robot: RobotConfig) -> None:
     """`mass_kg` is the whole robot's: it cannot weigh less than its own servos (a module's mass
     written there made the torque check run on a fraction of the load)."""
-    servos = len(robot.all_servo_ids())
-    least = servos * AX12A_MASS_KG
-    if robot.geometry.mass_kg < least:
-        raise (
-            top.child("geometry")
-            .child("mass_kg")
-            .error(
-                f"lighter than the robot's own {servos} AX-12A ({least:.2f} kg at 54.6 g each)",
-                "give the whole robot's mass in kg, servos, frames and cables included (not one "
-                f"module's), e.g. `mass_kg: {0.25 * robot.n_modules:.2f}` for 0.25 kg a module",
-            )
+    problem = mass_below_servos(robot)
+    if problem is not None:
+        node = top.child("geometry").child("mass_kg")
+        raise node.error(
+            problem,
+            "give the whole robot's mass in kg, servos, frames and cables included (not one "
+            f"module's), e.g. `mass_kg: {0.25 * robot.n_modules:.2f}` for 0.25 kg a module",
         )
 
 

@@ -436,7 +436,7 @@ def check_rest_pose(robot: RobotConfig, jointmap: JointMap | None = None) -> Non
             "check the geometry against the robot: module_length_m "
             f"{g.module_length_m:g}, body_width_m {g.body_width_m:g}, leg_width_m "
             f"{g.leg_width_m:g}, leg_mount_x_m {g.leg_mount_x_m:g} (the leg axis' offset "
-            "toward the head), or lower safety.collision_clearance_m",
+            "toward the head)" + (", or lower safety.collision_clearance_m" if clear >= 0 else ""),
         )
 
 

@@ -45,6 +45,7 @@ from robot_ctl.record.recording_lock import hold_while_recording
 log = logging.getLogger(__name__)
 
 TRIAL_METADATA = "trial"
+FIRMWARE_ATTACHMENT = "ax12a.yaml"  # the firmware settings a run provisioned with
 TELEMETRY_INFO_ATTACHMENT = "telemetry_info.json"
 """Attachment holding the live run's `robotctl/<robot>/info` answer, which replay gives back."""
 TRIAL_END_METADATA = "trial_end"
