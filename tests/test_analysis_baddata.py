@@ -243,18 +243,28 @@ def test_a_marker_label_swap_is_rejected_as_outliers(tmp_path: Path) -> None:
     assert abs(slip["fore_aft_index"] - model["fore_aft_index"]) < 0.03
 
 
-def _robot_of(tmp_path: Path, n: int):  # type: ignore[no-untyped-def]
-    """A shipped robot, or for n = 3 (none ships) the shipped n = 4 without its last module."""
-    if n != 3:
-        return load_robot(default_robot_path(n))
+def _n3_robot_data() -> dict:  # type: ignore[type-arg]
+    """A 3-module robot config (none ships): the shipped n = 4 without its last module."""
     import yaml
 
     data = yaml.safe_load(default_robot_path(4).read_text(encoding="utf-8"))
     data.update(name="my-n3", n_modules=3, modules=data["modules"][:3])
     data["geometry"]["mass_kg"] = 0.75
-    path = tmp_path / "my_n3.yaml"
+    return data
+
+
+def _write_robot(path: Path, data: dict) -> Path:  # type: ignore[type-arg]
+    import yaml
+
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
-    return load_robot(path)
+    return path
+
+
+def _robot_of(tmp_path: Path, n: int):  # type: ignore[no-untyped-def]
+    """A shipped robot, or for n = 3 `_n3_robot_data`."""
+    if n != 3:
+        return load_robot(default_robot_path(n))
+    return load_robot(_write_robot(tmp_path / "my_n3.yaml", _n3_robot_data()))
 
 
 @pytest.mark.parametrize("n", [3, 4])
@@ -364,19 +374,12 @@ def test_a_frame_with_a_joint_far_off_is_no_label_swap() -> None:
 def test_a_trial_without_swaps_keeps_its_markers_with_a_wrong_joint_direction(
     tmp_path: Path,
 ) -> None:
-    import yaml
-
-    data = yaml.safe_load(default_robot_path(4).read_text(encoding="utf-8"))
-    data.update(name="my-n3", n_modules=3, modules=data["modules"][:3])
-    data["geometry"]["mass_kg"] = 0.75
-    (tmp_path / "n3.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    data = _n3_robot_data()
+    robot = load_robot(_write_robot(tmp_path / "n3.yaml", data))
     data["modules"][2]["body"]["direction"] = -data["modules"][2]["body"].get("direction", 1)
-    (tmp_path / "flipped.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    _write_robot(tmp_path / "flipped.yaml", data)
     path = tmp_path / "t.mcap"
-    spec = SyntheticSpec(
-        gait="body60", robot=load_robot(tmp_path / "n3.yaml"), cycles=4.0, noise_m=0.0002,
-        state=True,
-    )  # fmt: skip
+    spec = SyntheticSpec(gait="body60", robot=robot, cycles=4.0, noise_m=0.0002, state=True)
     write_synthetic_trial(path, spec)
     report = analyze_trial(path, robot=tmp_path / "flipped.yaml").to_dict()
     outliers = [e for e in report["excluded"] if "outliers" in e["what"]]
