@@ -94,10 +94,14 @@ def test_step_with_the_dynamic_model(capsys):
         (["sweep", "--mu", "-0.1"], "--mu"),
         (["sweep", "--module-mass", "0"], "--module-mass"),
         # Audit 16: huge or subnormal masses and frictions gave NaN, wrong figures or a traceback.
-        (["step", "--gait", "body60", "--modules", "6", "--mass", "1e308"], "0.01..50 kg"),
+        (["step", "--gait", "body60", "--modules", "6", "--mass", "1e308"], "at most 50 kg"),
         (["step", "--gait", "body60", "--modules", "6", "--mass", "1e-320"], "--mass"),
         (["sweep", "--modules", "4,8", "--module-mass", "7"], "x 4..8 modules: 28..56 kg"),
-        (["sweep", "--modules", "8,4", "--module-mass", "0.002"], "between 0.0025 and 6.25"),
+        (["sweep", "--modules", "8,4", "--module-mass", "0.002"], "between 0.157 and 6.25"),
+        # A robot lighter than its own servos (0.93 kg of AX-12A at n = 6; at n = 8 per module
+        # 23/8 × 54.6 g) made the torques a fraction of the load.
+        (["step", "--gait", "body60", "--modules", "6", "--mass", "0.5"], "own 17 AX-12A"),
+        (["sweep", "--modules", "4,8", "--module-mass", "0.15"], "between 0.157 and 6.25"),
         (["sweep", "--module-mass", "1e308"], "--module-mass"),
         (["step", "--gait", "leg30", "--modules", "6", "--mu", "5e-324"], "[0.001, 10]"),
         (["sweep", "--mu", "1e-320"], "--mu"),
@@ -237,10 +241,10 @@ def test_step_reports_the_servo_torques_in_proportion_to_weight_and_friction(cap
     assert heavy_torque["work_per_cycle_j"] == pytest.approx(torque["work_per_cycle_j"], rel=1e-6)
     assert heavy["step_length_m"] == pytest.approx(base["step_length_m"], rel=1e-9)
     light = run_json(
-        capsys, "step", "--gait", "body60", "--modules", "6", "--mass", "0.75", "--json"
+        capsys, "step", "--gait", "body60", "--modules", "6", "--mass", "1.0", "--json"
     )
     assert light["servo_torque_nm"]["work_per_cycle_j"] == pytest.approx(
-        0.5 * torque["work_per_cycle_j"], rel=1e-6
+        torque["work_per_cycle_j"] / 1.5, rel=1e-6
     )
 
 

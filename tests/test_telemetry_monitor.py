@@ -62,8 +62,8 @@ def feed_run(model: MonitorModel, robot: str = "n8", hz: int = 200) -> int:
     state = {
         "tick": hz,
         "servos": [
-            {"id": 1, "position_rad": math.radians(-5.0), "voltage_v": 11.8, "temperature_c": 38},
-            {"id": 2, "position_rad": 0.0, "voltage_v": 12.1, "temperature_c": 41},
+            {"id": 1, "position_ticks": 495, "voltage_v": 11.8, "temperature_c": 38},  # -4.99°
+            {"id": 2, "position_ticks": 512, "voltage_v": 12.1, "temperature_c": 41},
         ],
         "failed": [{"id": 7, "error": "timeout"}],
     }
@@ -188,3 +188,56 @@ def test_control_characters_from_a_publisher_never_reach_the_terminal() -> None:
     lines = [*model.render(t), model.status_line(t)]
     assert not any(ch in line for line in lines for ch in "\x1b\x07\u202e"), lines
     assert any("\\x1b]0;OWNED\\x07" in line for line in lines)
+
+
+def _robot_info(robot_yaml: str) -> bytes:
+    return json.dumps({"gait": "body60", "robot_yaml": robot_yaml}).encode()
+
+
+def test_every_joint_of_an_eight_module_robot_is_shown_with_its_goal_and_read_back_angle() -> None:
+    """The goal line showed the first 12 of the 23 servos of an 8-module robot, without ids,
+    and the read-back line raw servo angles: a calibrated joint (zero offset 300, direction
+    −1) read 62° off its goal while it followed it."""
+    from robot_ctl.config.robot import default_robot_path
+
+    text = default_robot_path(8).read_text(encoding="utf-8")
+    text = text.replace(
+        "retract: {servo_id: 24, zero_offset_ticks: 512, direction: 1,",
+        "retract: {servo_id: 24, zero_offset_ticks: 300, direction: -1,",
+    )
+    assert "zero_offset_ticks: 300, direction: -1" in text
+    model = MonitorModel()
+    model.on_info("robotctl/n8/info", _robot_info(text))
+    ids = [i for i in range(2, 25)]  # module 1: lift 2, retract 3; module k: body, lift, retract
+    goals = [math.radians(0.5 * i) for i in ids]
+    cmd = {"mode": "gait", "tick": 1, "phase": 0.1, "cycle": 0.0, "ids": ids, "goal_rad": goals}
+    model.on_sample("robotctl/n8/cmd", messages.encode("cmd", cmd), 1 * S)
+    follows = round(300 - math.radians(12.0) / (math.radians(300) / 1023))  # servo 24 at +12°
+    servos = [{"id": 24, "position_ticks": follows}, {"id": 22, "position_ticks": 512}]
+    model.on_sample("robotctl/n8/state", messages.encode("state", {"servos": servos}), 1 * S)
+    lines = model.render(1 * S)
+    header = next(line for line in lines if line.startswith("  joints [deg]"))
+    assert header.split()[2:] == [f"m{i}" for i in range(1, 9)], lines
+    rows = {
+        tuple(line.split()[:2]): line.split()[2:]
+        for line in lines
+        if line.startswith("    ") and line.split()[0] in ("body", "lift", "retract")
+    }
+    assert rows[("retract", "goal")] == [f"{0.5 * i:+.1f}" for i in (3, 6, 9, 12, 15, 18, 21, 24)]
+    assert rows[("body", "goal")] == ["-"] + [f"{0.5 * i:+.1f}" for i in range(4, 23, 3)]
+    read = [line.split() for line in lines if line.split()[:1] == ["read"]]
+    assert read[2][1:] == ["-"] * 7 + ["+12.0"], lines  # the retract row: joint angle, not servo
+    assert read[0][1:] == ["-"] * 7 + ["+0.0"], lines  # servo 22: module 8's body at 512
+    assert all(len(line) <= 80 for line in lines), lines
+
+
+def test_a_robot_without_a_config_in_its_info_shows_every_servo_by_id() -> None:
+    model = MonitorModel()
+    model.on_info("robotctl/x/info", _robot_info("modules: not a list"))
+    ids = list(range(1, 24))
+    cmd = {"tick": 1, "ids": ids, "goal_rad": [math.radians(1.0)] * 23}
+    model.on_sample("robotctl/x/cmd", messages.encode("cmd", cmd), 1 * S)
+    servos = [{"id": i, "position_ticks": 512} for i in ids]
+    model.on_sample("robotctl/x/state", messages.encode("state", {"servos": servos}), 1 * S)
+    text = "\n".join(model.render(1 * S))
+    assert "23:+1.0" in text and "23:+0.0" in text and "servo angle" in text, text

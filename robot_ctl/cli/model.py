@@ -33,6 +33,7 @@ from robot_ctl.gait import (
     parse_gait,
     require_resolved_wave,
 )
+from robot_ctl.hal.units import AX12A_MASS_KG
 from robot_ctl.model.friction import require_mu
 from robot_ctl.model.geometry import (
     DEFAULT_LEG_LENGTH_M,
@@ -288,27 +289,37 @@ def _geometry(args: argparse.Namespace, n: int) -> RobotGeometry:
     mass_text = getattr(args, "mass", None)  # `model step`: the whole robot
     module_text = getattr(args, "module_mass", None)  # `model sweep`: over several n, per module
     if mass_text is not None:
-        return RobotGeometry(n, pitch, leg, parse_mass("--mass", mass_text, (1, 1)))
+        mass = parse_mass("--mass", mass_text, (n, n), per_module=False)
+        return RobotGeometry(n, pitch, leg, mass)
     if module_text is not None:
-        return RobotGeometry(n, pitch, leg, n * parse_mass("--module-mass", module_text, (n, n)))
+        module_mass = parse_mass("--module-mass", module_text, (n, n), per_module=True)
+        return RobotGeometry(n, pitch, leg, n * module_mass)
     return RobotGeometry(n, pitch, leg)
 
 
-def parse_mass(flag: str, text: str, modules: tuple[int, int]) -> float:
-    """A mass flag (kg) of which (fewest, most) `modules` make the robots modelled, each of
-    whose mass must lie within a robot config's bounds (MIN_ROBOT_MASS_KG..MAX_ROBOT_MASS_KG);
-    UsageError naming the flag and the one range that fits them all."""
+def parse_mass(flag: str, text: str, modules: tuple[int, int], *, per_module: bool) -> float:
+    """A mass flag (kg): the whole robot's, or with `per_module` each module's, for robots of
+    (fewest, most) `modules`. Each robot's mass must lie within a robot config's bounds: at
+    least its own 3n − 1 AX-12A (and MIN_ROBOT_MASS_KG), at most MAX_ROBOT_MASS_KG; UsageError
+    naming the flag and the one range that fits them all."""
     from robot_ctl.config.robot import MAX_ROBOT_MASS_KG, MIN_ROBOT_MASS_KG
 
     mass = parse_float(flag, text)
     fewest, most = modules
-    low, high = MIN_ROBOT_MASS_KG / fewest, MAX_ROBOT_MASS_KG / most
+    if per_module:  # the lightest robot per module is the one with most modules: 3 − 1/n servos
+        low = max(MIN_ROBOT_MASS_KG / fewest, (3 - 1 / most) * AX12A_MASS_KG)
+        high = MAX_ROBOT_MASS_KG / most
+        robots = f" (x {fewest}..{most} modules: {mass * fewest:g}..{mass * most:g} kg)"
+    else:
+        low = max(MIN_ROBOT_MASS_KG, (3 * most - 1) * AX12A_MASS_KG)
+        high = MAX_ROBOT_MASS_KG
+        robots = ""
     if not low <= mass <= high:
-        robots = "" if most == 1 else f" (x {fewest}..{most} modules: {mass * fewest:g}.."
-        robots += "" if most == 1 else f"{mass * most:g} kg)"
+        servos = f"{3 * fewest - 1}" if fewest == most else f"{3 * fewest - 1}..{3 * most - 1}"
         raise UsageError(
-            f"{flag} {mass:g}{robots} is outside the robot masses the model takes "
-            f"({MIN_ROBOT_MASS_KG:g}..{MAX_ROBOT_MASS_KG:g} kg, as a robot config's mass_kg)",
+            f"{flag} {mass:g}{robots} is outside the robot masses the model takes: at least "
+            f"the robot's own {servos} AX-12A (54.6 g each), at most {MAX_ROBOT_MASS_KG:g} kg, "
+            "as for a robot config's mass_kg",
             f"pass {flag} between {low:.3g} and {high:.3g}",
         )
     return mass
@@ -574,7 +585,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     mu = parse_float("--mu", args.mu)
     require_mu(mu)
     if args.module_mass is not None:  # every robot of the sweep, before any is built
-        parse_mass("--module-mass", args.module_mass, (min(ns), max(ns)))
+        parse_mass("--module-mass", args.module_mass, (min(ns), max(ns)), per_module=True)
     if len(ns) * body.size * leg.size > MAX_GRID_POINTS:
         raise UsageError(
             f"--body/--leg/--modules: {len(ns) * body.size * leg.size} gaits is more than "

@@ -15,6 +15,10 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+import yaml
+
+from robot_ctl.hal.control_table import MAX_ID
+from robot_ctl.hal.units import CENTER_TICK, RAD_PER_TICK, TICKS_PER_REV_RANGE
 from robot_ctl.messages import kind_of
 from robot_ctl.telemetry import keys
 
@@ -22,7 +26,12 @@ RATE_WINDOW_NS = 1_000_000_000  # receive-rate window for cmd messages
 STALE_AFTER_NS = 2_000_000_000  # "no data for N s" after this silence
 FAULT_EVENT_KINDS = frozenset({"fault", "alarm"})
 _MAX_EVENTS = 6
-_MAX_GOALS_SHOWN = 12
+_VALUES_PER_LINE = 12  # servo values per line where no robot config names the joints
+_MAX_ROBOT_YAML_BYTES = 256 * 1024  # a robot config is a few kB; anything larger is not parsed
+_JOINT_KINDS = ("body", "lift", "retract")
+_MAX_MODULES_SHOWN = 12  # columns of the joint table (robots have 3..8 modules)
+_LABEL_WIDTH = 17
+_CELL_WIDTH = 7
 # Shown as escapes (`printable`): C0 and C1 controls, DEL, and the bidirectional overrides.
 _CONTROL = [*range(0x00, 0x20), *range(0x7F, 0xA0), *range(0x202A, 0x202F), *range(0x2066, 0x206A)]
 _ESCAPED = {c: f"\\x{c:02x}" if c < 0x100 else f"\\u{c:04x}" for c in _CONTROL}
@@ -69,6 +78,53 @@ def alive_json_line(key: str, alive: bool) -> str:
     return json.dumps({"key": str(key), "alive": bool(alive)}, separators=(",", ":"))
 
 
+@dataclass(frozen=True)
+class Joint:
+    """One servo joint of the robot config: its id and how its ticks map to the joint angle."""
+
+    servo_id: int
+    zero_offset_ticks: int
+    direction: int
+
+    def angle_rad(self, ticks: int) -> float:
+        """The joint angle (rad) at `ticks` (position ticks of this servo)."""
+        return self.direction * (ticks - self.zero_offset_ticks) * RAD_PER_TICK
+
+
+def robot_joints(robot_yaml: Any) -> list[dict[str, Joint]] | None:
+    """The joints of each module (by kind: body, lift, retract) from a robot config's YAML text,
+    as `robotctl run` puts it in its info; None when the text does not give them (another
+    publisher, a damaged config). Not validated beyond what the monitor needs to show them."""
+    if not isinstance(robot_yaml, str) or len(robot_yaml) > _MAX_ROBOT_YAML_BYTES:
+        return None
+    try:
+        top = yaml.safe_load(robot_yaml)
+    except (yaml.YAMLError, RecursionError, ValueError):
+        return None
+    modules = top.get("modules") if isinstance(top, dict) else None
+    if not isinstance(modules, list) or not modules:
+        return None
+    found: list[dict[str, Joint]] = []
+    for module in modules:
+        if not isinstance(module, dict):
+            return None
+        joints: dict[str, Joint] = {}
+        for kind in _JOINT_KINDS:
+            node = module.get(kind)
+            if node is None:
+                continue
+            values = [node.get(k) if isinstance(node, dict) else None for k in _JOINT_FIELDS]
+            numbers = [v for v in values if isinstance(v, int) and not isinstance(v, bool)]
+            if len(numbers) != len(_JOINT_FIELDS):
+                return None
+            joints[kind] = Joint(*numbers)
+        found.append(joints)
+    return found
+
+
+_JOINT_FIELDS = ("servo_id", "zero_offset_ticks", "direction")
+
+
 @dataclass
 class RobotView:
     """Everything the monitor knows about one robot."""
@@ -80,11 +136,13 @@ class RobotView:
     cmd_rx_ns: deque[int] = field(default_factory=deque)
     last_cmd: dict[str, Any] | None = None
     last_state: dict[str, Any] | None = None
+    positions: dict[int, int] = field(default_factory=dict)  # servo id → last read position, ticks
     last_loop: dict[str, Any] | None = None
     last_mocap: dict[str, Any] | None = None
     events: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=_MAX_EVENTS))
     faults: int = 0
     info: dict[str, Any] | None = None
+    joints: list[dict[str, Joint]] | None = None  # per module, by kind: from the info's robot_yaml
     bad_messages: int = 0
 
     def cmd_rate_hz(self, now_ns: int) -> float:
@@ -139,6 +197,16 @@ class MonitorModel:
             view.cmd_rx_ns.append(now_ns)
         elif kind == "state":
             view.last_state = message
+            for servo in message.get("servos") or []:
+                if isinstance(servo, dict):
+                    servo_id, ticks = servo.get("id"), servo.get("position_ticks")
+                    if (
+                        isinstance(servo_id, int)
+                        and isinstance(ticks, int)
+                        and 0 <= servo_id <= MAX_ID
+                        and 0 <= ticks <= TICKS_PER_REV_RANGE
+                    ):
+                        view.positions[servo_id] = ticks
         elif kind == "loop":
             view.last_loop = message
         elif kind == "mocap":
@@ -182,7 +250,9 @@ class MonitorModel:
         except (UnicodeDecodeError, ValueError, RecursionError):
             return None
         if isinstance(info, dict):
-            self._view(parsed[0]).info = info
+            view = self._view(parsed[0])
+            view.info = info
+            view.joints = robot_joints(info.get("robot_yaml"))
         return parsed[0]
 
     def render(self, now_ns: int | None = None) -> list[str]:
@@ -250,14 +320,78 @@ def _num(value: Any, fmt: str) -> str:
         return "-"
 
 
-def _deg(values: Any, limit: int = _MAX_GOALS_SHOWN) -> str:
-    if not isinstance(values, list):
+def _deg_cell(value: Any) -> str:
+    """An angle (rad) from a message in degrees, or '-' when missing or not a finite number."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
         return "-"
-    shown = [
-        f"{math.degrees(v):+.1f}" if isinstance(v, int | float) else "?" for v in values[:limit]
+    try:
+        return f"{math.degrees(value):+.1f}" if math.isfinite(value) else "-"
+    except OverflowError:  # a JSON integer beyond a double
+        return "-"
+
+
+def _goals_by_id(cmd: dict[str, Any]) -> dict[int, Any]:
+    ids, goals = cmd.get("ids"), cmd.get("goal_rad")
+    if not isinstance(ids, list) or not isinstance(goals, list) or len(ids) != len(goals):
+        return {}
+    return {i: g for i, g in zip(ids, goals, strict=True) if isinstance(i, int)}
+
+
+def _joint_lines(view: RobotView) -> list[str]:
+    """The goal and read-back angle of every joint (degrees): a table by module and kind when
+    the info's robot config names the joints, else the servos' values by id."""
+    cmd = view.last_cmd or {}
+    if view.joints:
+        return _joint_table(view.joints, _goals_by_id(cmd), view.positions)
+    lines: list[str] = []
+    goals = cmd.get("goal_rad")
+    if isinstance(goals, list):
+        ids = cmd.get("ids")
+        if isinstance(ids, list) and len(ids) == len(goals):
+            cells = [f"{i}:{_deg_cell(g)}" for i, g in zip(ids, goals, strict=True)]
+        else:
+            cells = [_deg_cell(g) for g in goals]
+        lines += _wrapped("  goal  [deg]", cells)
+    if view.positions:
+        cells = [
+            f"{i}:{_deg_cell((t - CENTER_TICK) * RAD_PER_TICK)}"
+            for i, t in sorted(view.positions.items())
+        ]
+        lines += _wrapped("  read  [deg, servo angle]", cells)
+    return lines
+
+
+def _joint_table(
+    joints: list[dict[str, Joint]], goals: dict[int, Any], positions: dict[int, int]
+) -> list[str]:
+    modules = joints[:_MAX_MODULES_SHOWN]
+    more = f"  … (+{len(joints) - len(modules)} modules)" if len(joints) > len(modules) else ""
+    header = "  joints [deg]".ljust(_LABEL_WIDTH)
+    lines = [header + "".join(f"m{i}".rjust(_CELL_WIDTH) for i in range(1, len(modules) + 1))]
+    lines[0] += more
+    for kind in _JOINT_KINDS:
+        if not any(kind in module for module in modules):
+            continue
+        goal_cells, read_cells = [], []
+        for module in modules:
+            joint = module.get(kind)
+            ticks = None if joint is None else positions.get(joint.servo_id)
+            goal_cells.append("-" if joint is None else _deg_cell(goals.get(joint.servo_id)))
+            read_cells.append(
+                "-" if joint is None or ticks is None else _deg_cell(joint.angle_rad(ticks))
+            )
+        for label, cells in ((f"    {kind:<8}goal", goal_cells), (f"    {'':<8}read", read_cells)):
+            lines.append(label.ljust(_LABEL_WIDTH) + "".join(c.rjust(_CELL_WIDTH) for c in cells))
+    return lines
+
+
+def _wrapped(label: str, cells: list[str]) -> list[str]:
+    """`label` then `cells`, _VALUES_PER_LINE to a line (continuation lines indented under it)."""
+    rows = [cells[k : k + _VALUES_PER_LINE] for k in range(0, len(cells), _VALUES_PER_LINE)] or [[]]
+    indent = " " * (len(label) + 1)
+    return [
+        f"{label if k == 0 else indent[:-1]} {' '.join(row) or '-'}" for k, row in enumerate(rows)
     ]
-    more = f" … (+{len(values) - limit})" if len(values) > limit else ""
-    return " ".join(shown) + more
 
 
 def _info_text(info: dict[str, Any] | None) -> str:
@@ -287,7 +421,7 @@ def _render_robot(view: RobotView, now: int, link_lost: bool = False) -> list[st
             f"rx {view.cmd_rate_hz(now):6.1f} Hz  tick {_num(cmd.get('tick'), 'd')}  "
             f"cycle {_num(cmd.get('cycle'), '.2f')}  phase {_num(cmd.get('phase'), '.2f')} rad"
         )
-        lines.append(f"  goal  [deg] {_deg(cmd.get('goal_rad'))}")
+    lines.extend(_joint_lines(view))
     loop = view.last_loop
     if loop is not None:
         lines.append(
@@ -302,18 +436,13 @@ def _render_robot(view: RobotView, now: int, link_lost: bool = False) -> list[st
     state = view.last_state
     if state is not None:
         servos = [s for s in state.get("servos") or [] if isinstance(s, dict)]
-        positions = " ".join(
-            f"{s.get('id')}:{math.degrees(s['position_rad']):+.1f}"
-            for s in servos[:_MAX_GOALS_SHOWN]
-            if isinstance(s.get("position_rad"), int | float)
-        )
         volts = [s["voltage_v"] for s in servos if isinstance(s.get("voltage_v"), int | float)]
         temps = [
             s["temperature_c"] for s in servos if isinstance(s.get("temperature_c"), int | float)
         ]
         failed = [f.get("id") for f in state.get("failed") or [] if isinstance(f, dict)]
         lines.append(
-            f"  state [deg] {positions or '-'}  V {_range(volts, ' V')}  T {_range(temps, ' °C')}"
+            f"  state V {_range(volts, ' V')}  T {_range(temps, ' °C')}"
             + (f"  failed ids {failed}" if failed else "")
         )
     if view.last_mocap is not None:
