@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import resource
 import signal
@@ -183,46 +182,61 @@ def test_a_mocap_data_port_in_use_refuses_the_run_naming_its_flag(tmp_path, simu
     assert list(tmp_path.glob("*.mcap")) == []
 
 
-def test_a_stuck_subscriber_gives_no_false_mocap_silence_warning(tmp_path) -> None:
-    """A remote subscriber whose callback blocks holds up the zenoh session's close for seconds:
-    that time was once counted as mocap silence ('the mocap stream stopped 2 s before the end')
-    although the file's /mocap ran up to the stop."""
-    import threading
+_STOPPED_SUBSCRIBER = """
+import sys, threading, time
+from robot_ctl.telemetry.session import make_config, open_session
+from robot_ctl.errors import UsageError
+deadline = time.monotonic() + 30
+receiving = threading.Event()
+while True:
+    try:
+        with open_session(make_config(connect=[sys.argv[1]])) as session:
+            session.declare_subscriber("robotctl/**", lambda sample: receiving.set())
+            receiving.wait(30)  # the run sends to this subscriber: stopping it now backs it up
+            print("receiving", flush=True)
+            time.sleep(120)
+    except UsageError:  # the run is not listening yet
+        if time.monotonic() > deadline:
+            raise
+        time.sleep(0.1)
+"""
 
+
+def test_a_stuck_subscriber_gives_no_false_mocap_silence_warning(tmp_path) -> None:
+    """A remote subscriber that stops reading (here a process stopped with SIGSTOP) holds up
+    the run's zenoh close for seconds: that time was once counted as mocap silence ('the mocap
+    stream stopped 9 s before the end') although the file's /mocap ran up to the stop."""
     from ports import free_port
 
-    from robot_ctl.errors import UsageError
-    from robot_ctl.telemetry.session import make_config, open_session
-
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    release = threading.Event()
     proc = subprocess.Popen(
         [
-            sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body60",
+            sys.executable, "-m", "robot_ctl.cli", "run", "--sim", "--gait", "body15",
             "--hz", "50", "--duration", "2", "--record", str(tmp_path),
             "--zenoh-listen", endpoint,
         ],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
+    subscriber = subprocess.Popen(
+        [sys.executable, "-c", _STOPPED_SUBSCRIBER, endpoint],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
     try:
-        deadline = time.monotonic() + 30
-        with contextlib.ExitStack() as stack:
-            session = None
-            while session is None and time.monotonic() < deadline and proc.poll() is None:
-                try:
-                    session = stack.enter_context(open_session(make_config(connect=[endpoint])))
-                except UsageError:  # the run is not listening yet
-                    time.sleep(0.1)
-            assert session is not None, "could not reach the run's zenoh listener"
-            session.declare_subscriber("robotctl/**", lambda sample: release.wait(8.0))
-            _, err = proc.communicate(timeout=90)
-            release.set()
+        assert subscriber.stdout is not None
+        assert subscriber.stdout.readline().strip() == "receiving"
+        subscriber.send_signal(signal.SIGSTOP)
+        started = time.monotonic()
+        _, err = proc.communicate(timeout=90)
+        held_s = time.monotonic() - started
     finally:
-        release.set()
+        subscriber.send_signal(signal.SIGCONT)
+        subscriber.kill()
+        subscriber.wait()
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == ExitCode.OK, err
-    assert "mocap stream stopped" not in err, err
+    assert "did not close cleanly" in err, err  # the stopped subscriber did hold the close up
+    assert "mocap stream stopped" not in err, f"{err}\n(the run took {held_s:.1f} s)"
 
 
 def test_a_trial_file_left_open_makes_the_summary_say_exit_8_from_its_first_line() -> None:
