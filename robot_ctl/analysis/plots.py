@@ -33,6 +33,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from robot_ctl.analysis.analyze import TrialAnalysis
 from robot_ctl.analysis.stance import SIDES
@@ -49,6 +50,11 @@ MEASURED = "black"
 MODEL = "tab:red"
 MODEL_MOTION = "tab:blue"
 FEET_LAG = "the feet's lag"
+LEGEND_ROOM = 0.2  # of a profile's y range, above the data, for its legend
+NOTE_ROOM = 0.09  # below the data, for the model-timing note
+# Ψ's directions (the paper's: from the medial direction; + along travel), beside panel (ii)
+PSI_WORDS = ["backward", "medial", "forward", "lateral", "backward"]
+PI_WORDS_BAR = ["−π\nlateral", "−π/2\nbackward", "0\nmedial", "π/2\nforward", "π\nlateral"]
 PI_TICKS = ([-math.pi, -math.pi / 2, 0.0, math.pi / 2, math.pi], ["−π", "−π/2", "0", "π/2", "π"])
 PSI_TICKS = (
     [-math.pi / 2, 0.0, math.pi / 2, math.pi, 3 * math.pi / 2],
@@ -181,17 +187,33 @@ def _profiles(ax_disp: plt.Axes, ax_vel: plt.Axes, a: TrialAnalysis) -> None:
         )
     ax_disp.set_xlabel("time (s)")
     ax_disp.set_ylabel("CoG displacement along travel (cm)")
-    ax_disp.set_title(
-        f"(d) displacement: {100 * a.step_length_m:.1f} cm/cycle ({a.step_length_bl:.3f} BL/cycle)"
-    )
+    ax_disp.set_title(f"(d) displacement: {_step_words(a)}")
     ax_vel.set_xlabel("time (s)")
     ax_vel.set_ylabel("CoG velocity along travel (cm/s)")
     ax_vel.set_title("(d) velocity (shaded: transient)")
     if m.model_velocity is not None:
         for ax in (ax_disp, ax_vel):
             _model_timing(ax, f"model {_delayed(m.model_delay_s)}")
-    ax_disp.legend(loc="upper left", fontsize=7)
-    ax_vel.legend(loc="upper left", fontsize=7)
+    for ax in (ax_disp, ax_vel):
+        _make_room(ax, top=LEGEND_ROOM, bottom=NOTE_ROOM)
+        ax.legend(loc="upper left", fontsize=7)
+
+
+def _step_words(a: TrialAnalysis) -> str:
+    """The step length for panel (d)'s title, or why there is none (never "nan cm/cycle")."""
+    if math.isfinite(a.step_length_m):
+        return f"{100 * a.step_length_m:.1f} cm/cycle ({a.step_length_bl:.3f} BL/cycle)"
+    if a.transient_steps_m.size:
+        return "transient only (no step length)"
+    return "no step length (no cycle measured)"
+
+
+def _make_room(ax: plt.Axes, top: float = 0.0, bottom: float = 0.0) -> None:
+    """Widen the y range by `top` and `bottom` (fractions of it): bands without data for the
+    legend (upper corner) and the model-timing note (lower right), which hid curves."""
+    lo, hi = ax.get_ylim()
+    span = hi - lo
+    ax.set_ylim(lo - bottom * span, hi + top * span)
 
 
 def _delayed(delay_s: float, lag: str = "the servos' lag") -> str:
@@ -256,11 +278,18 @@ def _foot_paths(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
         lines.set_array(progress)
         ax.add_collection(lines)
         ax.plot(points[:, 0, 0], points[:, 0, 1], "o", color="k", ms=2)
+    handles = []
+    if rows.size:
+        handles.append(Line2D([], [], color=cmap(0.6), lw=1.2, label="measured (colour: progress)"))
     if a.prediction is not None:
         model = 100 * a.prediction.foot_stance_path(module, side)
         if model.size:
-            ax.plot(model[:, 0], model[:, 1], color=MODEL, lw=1.5, ls="--", label="model", zorder=3)
-            ax.legend(loc="best", fontsize=7)
+            (line,) = ax.plot(
+                model[:, 0], model[:, 1], color=MODEL, lw=1.5, ls="--", label="model", zorder=3
+            )
+            handles.append(line)
+    if handles:
+        ax.legend(handles=handles, loc="best", fontsize=7)
     if not rows.size:
         others = _feet_with_stances(a)
         ax.text(
@@ -276,6 +305,7 @@ def _foot_paths(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
             ha="center",
             va="center",
             fontsize=9,
+            bbox={"facecolor": "w", "edgecolor": "0.7", "alpha": 0.85},
         )
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, 1))
     ax.figure.colorbar(sm, ax=ax, label="stance progress", fraction=0.046, pad=0.02)
@@ -325,15 +355,43 @@ def _psi_series(ax: plt.Axes, a: TrialAnalysis, module: int, side: int) -> None:
         model_psi[jumps] = np.nan
         ax.plot(t_grid, model_psi, color=MODEL, lw=1.2, label="model", zorder=1)
     ax.set_yticks(*PSI_TICKS)
-    ax.set_ylim(-math.pi / 2 - 0.2, 3 * math.pi / 2 + 0.2)
+    # Room above the data for the legend, below for the model-timing note (they hid dots).
+    ax.set_ylim(-math.pi / 2 - 0.75, 3 * math.pi / 2 + 1.3)
+    words = ax.secondary_yaxis("right")
+    words.set_yticks(PSI_TICKS[0], labels=PSI_WORDS, fontsize=7)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("slip angle Ψ (rad)")
-    if a.prediction is not None:
+    if not rows.size:
+        _no_stance(ax, a, "of this foot")
+        t_gait = a.trial.t_cmd_s[a.trial.gait_mask]
+        if t_gait.size:
+            ax.set_xlim(float(t_gait[0]), float(t_gait[-1]))
+    elif a.prediction is not None:
         _model_timing(ax, f"model {_delayed(_feet_delay_s(a), FEET_LAG)}")
     ax.set_title(
         f"(ii) Ψ over time, {rows.size} stance(s) (0, π sideways; π/2, 3π/2 = −π/2 fore–aft)"
     )
     ax.legend(loc="upper right", fontsize=7)
+
+
+def _no_stance(ax: plt.Axes, a: TrialAnalysis, which: str) -> None:
+    """Say in an empty panel that it has no included stance, and why when the trial is
+    transient only (the report's `excluded` lists the rest)."""
+    why = (
+        "the trial is transient only: no limit cycle"
+        if a.transient_steps_m.size and not math.isfinite(a.step_length_m)
+        else 'the report\'s "excluded" says why'
+    )
+    ax.text(
+        0.5,
+        0.5,
+        f"no included stance {which}\n({why})",
+        transform=ax.transAxes,
+        ha="center",
+        va="center",
+        fontsize=9,
+        bbox={"facecolor": "w", "edgecolor": "0.7", "alpha": 0.85},
+    )
 
 
 def _slip_profiles(fig: Figure, axes: list[plt.Axes], a: TrialAnalysis) -> None:
@@ -386,9 +444,12 @@ def _slip_profiles(fig: Figure, axes: list[plt.Axes], a: TrialAnalysis) -> None:
         ax.set_xlabel("gait phase τ_b / 2π")
         ax.set_ylabel("foot (module, side)")
         ax.set_title(name if values is not None else f"{name} (no model)")
+        if values is not None and not np.isfinite(values).any():
+            _no_stance(ax, a, "of any foot")
         bar = fig.colorbar(image, ax=ax, label=unit, fraction=0.046, pad=0.02)
         if cmap == "twilight":
-            bar.set_ticks(PI_TICKS[0], labels=PI_TICKS[1])
+            bar.set_ticks(PI_TICKS[0], labels=PI_WORDS_BAR)
+            bar.ax.tick_params(labelsize=7)
 
 
 def save_figure(fig: Figure, base: Path, outputs: Outputs | None = None) -> list[Path]:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -11,7 +13,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.colors import ListedColormap, Normalize
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
 from robot_ctl.hal.units import STALL_TORQUE_NM
@@ -20,41 +24,87 @@ from robot_ctl.model.torques import STABLE_LOAD_FRACTION
 
 DPI = 110
 HATCH = "////"  # over the gaits whose servos need more than 1/5 of stall
+# Diverging, as step length is signed: brown tail first, white 0, teal head first. Its darkest
+# eighths are cut off, so that the black hatching and the iso-lines show on every cell.
+CMAP = ListedColormap(plt.get_cmap("BrBG")(np.linspace(0.12, 0.88, 256)), name="BrBG_mid")
+ISO = "0.25"
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "h")
+MAX_COLUMNS = 3
 
 
 def heatmap_figure(result: SweepResult, min_clearance_m: float | None = 0.0) -> Figure:
-    """Step length (cm/cycle) over Θ_body × Θ_leg, one panel per n, with iso-lines, the gaits
-    above the 90th percentile (white dots), their centroid (star), a red dashed line around
-    the gaits whose neighbouring legs never cross in the plane (clearance > `min_clearance_m`),
-    and hatching over those whose servos need more than 1/5 of the AX-12A's stall torque (the
-    e-manual's limit for stable motion). A grid with a single Θ_body or Θ_leg value
+    """Step length (cm/cycle) over Θ_body × Θ_leg, one panel per n (at most three a row), with
+    iso-lines, the gaits above the 90th percentile (white dots), their centroid (star), a red
+    dashed line around the gaits whose neighbouring legs never cross in the plane (clearance >
+    `min_clearance_m`), and hatching over those whose servos need more than 1/5 of the AX-12A's
+    stall torque (the e-manual's limit for stable motion). The panels share one colour scale,
+    diverging about 0 (step length is signed: + head first), so that colours compare across n;
+    the legend sits under the panels, off the cells. A grid with a single Θ_body or Θ_leg value
     (or a flat step length) gets no iso-lines."""
     count = len(result.n_modules)
-    fig, axes = plt.subplots(1, count, figsize=(4.6 * count, 4.2), squeeze=False)
-    for i, ax in enumerate(axes[0]):
-        values = 100.0 * result.step_length_m[i]
-        extent = _extent(result)
+    cols = _columns(count)
+    rows = math.ceil(count / cols)
+    fig, grid = plt.subplots(
+        rows,
+        cols,
+        figsize=(4.2 * cols + 1.2, 3.9 * rows + 1.3),
+        squeeze=False,
+        layout="constrained",
+    )
+    axes = list(grid.ravel())
+    for spare in axes[count:]:
+        fig.delaxes(spare)
+    axes = axes[:count]
+    values_cm = 100.0 * np.asarray(result.step_length_m, dtype=float)
+    finite = values_cm[np.isfinite(values_cm)]
+    limit = float(np.abs(finite).max()) if finite.size else 1.0
+    norm = Normalize(-(limit or 1.0), limit or 1.0)
+    extent = _extent(result)
+    contourable = result.body_deg.size > 1 and result.leg_deg.size > 1
+    any_over = any_line = False
+    image = None
+    for i, ax in enumerate(axes):
+        values = values_cm[i]
         image = ax.imshow(
             values,
             origin="lower",
             aspect="auto",
             extent=extent,
-            cmap="viridis",
+            cmap=CMAP,
+            norm=norm,
             interpolation="nearest",
         )
-        contourable = result.body_deg.size > 1 and result.leg_deg.size > 1
         if contourable and np.ptp(values) > 0:
             ax.contour(
-                result.leg_deg, result.body_deg, values, levels=8, colors="w", linewidths=0.5
+                result.leg_deg, result.body_deg, values, levels=8, colors=ISO, linewidths=0.6
             )
-        fig.colorbar(image, ax=ax, label="step length (cm/cycle)")
         opt = result.optimum(i)
-        ax.scatter(opt.members[:, 1], opt.members[:, 0], s=8, c="w", label="≥ P90")
-        ax.scatter([opt.leg_deg], [opt.body_deg], marker="*", s=160, c="r", label="P90 centroid")
+        ax.scatter(
+            opt.members[:, 1],
+            opt.members[:, 0],
+            s=10,
+            c="w",
+            edgecolors="k",
+            linewidths=0.4,
+            label="≥ P90",
+            zorder=3,
+        )
+        ax.scatter(
+            [opt.leg_deg],
+            [opt.body_deg],
+            marker="*",
+            s=170,
+            c="r",
+            edgecolors="k",
+            linewidths=0.6,
+            label="P90 centroid",
+            zorder=4,
+        )
         if min_clearance_m is not None:
             clear = result.leg_clearance_m[i]
             crossing = (clear <= min_clearance_m).any() and (clear > min_clearance_m).any()
             if contourable and crossing:
+                any_line = True
                 ax.contour(
                     result.leg_deg,
                     result.body_deg,
@@ -65,23 +115,31 @@ def heatmap_figure(result: SweepResult, min_clearance_m: float | None = 0.0) -> 
                     linestyles="--",
                 )
         over = result.peak_torque_nm[i] > STABLE_LOAD_FRACTION * STALL_TORQUE_NM
+        any_over = any_over or bool(over.any())
         _hatch_cells(ax, result, over)
 
         geo = result.geometries[i]
         ax.set_title(f"n = {result.n_modules[i]} (BL {100 * geo.body_length_m:.0f} cm)")
         ax.set_xlabel("Θ_leg (deg)")
         ax.set_ylabel("Θ_body (deg)")
-        handles, _ = ax.get_legend_handles_labels()
-        if over.any():
-            handles.append(Patch(facecolor="none", hatch=HATCH, label="servo > 1/5 stall"))
-        ax.legend(handles=handles, loc="upper right", fontsize=7)
-    fig.suptitle(
-        "Quasi-static step length (red dashed: below/left of it neighbouring legs never cross)\n"
-        f"hatched: a servo needs more than 1/5 of the AX-12A's stall torque (μ {result.mu:g}, "
-        f"{result.geometries[0].module_mass_kg:g} kg per module)",
-        fontsize=9,
+        _single_value_ticks(ax, result)
+    assert image is not None
+    fig.colorbar(image, ax=axes, label="step length (cm/cycle), + head first", shrink=0.9)
+    handles, _ = axes[0].get_legend_handles_labels()
+    if any_line:
+        handles.append(
+            Line2D([], [], color="r", lw=1.5, ls="--", label="legs never cross below/left")
+        )
+    if any_over:
+        handles.append(Patch(facecolor="none", hatch=HATCH, label="servo > 1/5 stall"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8)
+    lines = (
+        "Quasi-static step length (red dashed: below/left of it neighbouring legs never cross)",
+        "hatched: a servo needs more than 1/5 of the AX-12A's stall torque "
+        f"(μ\u00a0{result.mu:g}, {result.geometries[0].module_mass_kg:g}\u00a0kg per module)",
     )
-    fig.tight_layout()
+    width = max(40, int(float(fig.get_size_inches()[0]) * 13))  # characters of 9 pt a line
+    fig.suptitle("\n".join(textwrap.fill(line, width) for line in lines), fontsize=9)
     return fig
 
 
@@ -95,16 +153,25 @@ def optimum_figure(result: SweepResult, min_clearance_m: float | None = None) ->
         color = cmap(0.85 * i / max(len(ns) - 1, 1))
         opt = result.optimum(i, min_clearance_m=min_clearance_m)
         ax.scatter(opt.members[:, 1], opt.members[:, 0], s=10, color=color, alpha=0.35)
+        # Shrinking markers of their own shape: centroids that coincide stay visible.
         ax.scatter(
-            [opt.leg_deg], [opt.body_deg], s=120, color=color, edgecolor="k", label=f"n = {n}"
+            [opt.leg_deg],
+            [opt.body_deg],
+            s=200.0 - 140.0 * i / max(len(ns) - 1, 1),
+            marker=MARKERS[i % len(MARKERS)],
+            color=color,
+            edgecolor="k",
+            label=f"n = {n}",
+            zorder=3 + i,
         )
     ax.set_xlim(result.leg_deg.min() - 2, result.leg_deg.max() + 2)
     ax.set_ylim(result.body_deg.min() - 2, result.body_deg.max() + 2)
     ax.set_xlabel("Θ_leg (deg)")
     ax.set_ylabel("Θ_body (deg)")
     where = "" if min_clearance_m is None else " (legs not crossing)"
+    _single_value_ticks(ax, result)
     ax.set_title(f"Optimum per n: gaits ≥ 90th percentile{where}")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="best", title="centroid (small: ≥ P90)", title_fontsize=7)
     fig.tight_layout()
     return fig
 
@@ -127,6 +194,22 @@ def _hatch_cells(ax: Axes, result: SweepResult, cells: np.ndarray) -> None:
         ax.add_patch(
             Rectangle((leg - lb, body - bb), 2 * lb, 2 * bb, fill=False, hatch=HATCH, linewidth=0)
         )
+
+
+def _columns(count: int) -> int:
+    """Panels a row: all of them up to MAX_COLUMNS, else as even rows as fit (4 → 2 × 2)."""
+    if count <= MAX_COLUMNS:
+        return count
+    rows = math.ceil(count / MAX_COLUMNS)
+    return math.ceil(count / rows)
+
+
+def _single_value_ticks(ax: Axes, result: SweepResult) -> None:
+    """An axis of a single grid value gets that value as its only tick (not 59.6 … 60.4)."""
+    if result.leg_deg.size == 1:
+        ax.set_xticks([float(result.leg_deg[0])])
+    if result.body_deg.size == 1:
+        ax.set_yticks([float(result.body_deg[0])])
 
 
 def _half_cell(values: np.ndarray) -> float:
