@@ -177,9 +177,19 @@ def test_heatmap_has_measured_and_model_panels_per_n(analysis) -> None:
     fig = heatmap_figure([trial_row(analysis)], [analysis])
     try:
         titles = sorted(ax.get_title() for ax in fig.axes if ax.get_title())
-        assert titles == ["n = 6: measured (1 trial)", "n = 6: quasi-static model"]
+        assert titles == [
+            "n = 6: measured (1 trial)",
+            "n = 6: quasi-static model (rings: the trials' gaits)",
+        ]
         model_ax = _by_title(fig, "n = 6: quasi-static model")
         assert len(model_ax.get_images()) == 1
+        # One colour scale, diverging about 0 (step length is signed), measured and model alike:
+        # it was viridis from the smallest to the largest step of each n.
+        (image,) = model_ax.get_images()
+        (points,) = _by_title(fig, "n = 6: measured").collections
+        assert image.norm.vmax > 0 and image.norm.vmin == -image.norm.vmax
+        assert (points.norm.vmin, points.norm.vmax) == (image.norm.vmin, image.norm.vmax)
+        assert image.get_cmap()(0.5)[:3] == pytest.approx((0.96, 0.96, 0.96), abs=0.03)
         for ax in fig.axes:
             if ax.get_title():
                 assert (ax.get_xlabel(), ax.get_ylabel()) == ("Θ_leg (deg)", "Θ_body (deg)")

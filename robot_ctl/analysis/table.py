@@ -23,6 +23,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from robot_ctl.analysis.analyze import TrialAnalysis, model_slip_of_feet, step_from
@@ -304,6 +305,7 @@ def heatmap_figure(
     (with the fix) when no such row has a step length.
     """
     from robot_ctl.model import RobotGeometry, run_sweep
+    from robot_ctl.model.plots import STEP_CMAP
 
     good = [r for r in rows if not r.get("error") and _finite(r.get("step_cm_mean"))]
     unmeasured = [
@@ -328,8 +330,8 @@ def heatmap_figure(
     geometry_of: dict[int, RobotGeometry] = {}
     for a in analyses:
         geometry_of.setdefault(a.trial.n_modules, RobotGeometry.from_config(a.trial.robot))
-    fig, axes = plt.subplots(len(ns), 2, figsize=(10.5, 4.2 * len(ns)), squeeze=False)
-    for row_axes, n in zip(axes, ns, strict=True):
+    panels = []
+    for n in ns:
         mine = [r for r in good if r["n_modules"] == n]
         gaits: dict[tuple[float, float], list[float]] = {}
         for r in mine:
@@ -337,16 +339,25 @@ def heatmap_figure(
             gaits.setdefault(key, []).append(cast(float, r["step_cm_mean"]))
         body = np.array([k[0] for k in gaits])
         leg = np.array([k[1] for k in gaits])
-        mean = np.array([np.mean(v) for v in gaits.values()])
         body_grid, leg_grid = _grid(body.max()), _grid(leg.max())
         sweep = run_sweep([n], body_grid, leg_grid, geometry_of.get(n))
-        model_cm = 100 * sweep.step_length_m[0]
-        lo = float(min(model_cm.min(), mean.min()))
-        hi = float(max(model_cm.max(), mean.max()))
-        ax_m, ax_q = row_axes
-        points = ax_m.scatter(
-            leg, body, c=mean, s=180, cmap="viridis", vmin=lo, vmax=hi, edgecolors="k"
+        panels.append(
+            (n, mine, gaits, body, leg, body_grid, leg_grid, 100 * sweep.step_length_m[0])
         )
+    # One scale for every panel, diverging about 0 (step length is signed: + head first), as
+    # `model sweep`'s heat map: colours compare across n and between measured and model.
+    limit = max(
+        max(float(np.abs(model_cm).max()), max(abs(v) for g in gaits.values() for v in g))
+        for _, _, gaits, _, _, _, _, model_cm in panels
+    )
+    norm = Normalize(-(limit or 1.0), limit or 1.0)
+    fig, axes = plt.subplots(len(ns), 2, figsize=(10.5, 4.2 * len(ns)), squeeze=False)
+    for row_axes, (n, mine, gaits, body, leg, body_grid, leg_grid, model_cm) in zip(
+        axes, panels, strict=True
+    ):
+        mean = np.array([np.mean(v) for v in gaits.values()])
+        ax_m, ax_q = row_axes
+        points = ax_m.scatter(leg, body, c=mean, s=180, cmap=STEP_CMAP, norm=norm, edgecolors="k")
         for x, y, v, key in zip(leg, body, mean, gaits, strict=True):
             ax_m.annotate(
                 f"{v:.1f} (×{len(gaits[key])})",
@@ -363,20 +374,19 @@ def heatmap_figure(
             model_cm,
             origin="lower",
             aspect="auto",
-            cmap="viridis",
-            vmin=lo,
-            vmax=hi,
+            cmap=STEP_CMAP,
+            norm=norm,
             extent=(leg_grid[0] - 2.5, leg_grid[-1] + 2.5, body_grid[0] - 2.5, body_grid[-1] + 2.5),
             interpolation="nearest",
         )
-        ax_q.scatter(leg, body, s=30, facecolors="none", edgecolors="w", label="trials")
-        ax_q.legend(loc="upper right", fontsize=7)
-        ax_q.set_title(f"n = {n}: quasi-static model")
+        ax_q.scatter(leg, body, s=36, facecolors="none", edgecolors="k", linewidths=1.2)
+        ax_q.set_title(f"n = {n}: quasi-static model (rings: the trials' gaits)")
         for ax in row_axes:
             ax.set_xlabel("Θ_leg (deg)")
             ax.set_ylabel("Θ_body (deg)")
-        fig.colorbar(points, ax=ax_m, label="step length (cm/cycle)")
-        fig.colorbar(image, ax=ax_q, label="step length (cm/cycle)")
+        label = "step length (cm/cycle), + head first"
+        fig.colorbar(points, ax=ax_m, label=label)
+        fig.colorbar(image, ax=ax_q, label=label)
     fig.suptitle("Performance space: measured trials beside the model")
     fig.tight_layout()
     if unmeasured:

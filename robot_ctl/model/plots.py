@@ -26,7 +26,7 @@ DPI = 110
 HATCH = "////"  # over the gaits whose servos need more than 1/5 of stall
 # Diverging, as step length is signed: brown tail first, white 0, teal head first. Its darkest
 # eighths are cut off, so that the black hatching and the iso-lines show on every cell.
-CMAP = ListedColormap(plt.get_cmap("BrBG")(np.linspace(0.12, 0.88, 256)), name="BrBG_mid")
+STEP_CMAP = ListedColormap(plt.get_cmap("BrBG")(np.linspace(0.12, 0.88, 256)), name="BrBG_mid")
 ISO = "0.25"
 MARKERS = ("o", "s", "^", "D", "v", "P", "X", "h")
 MAX_COLUMNS = 3
@@ -70,7 +70,7 @@ def heatmap_figure(result: SweepResult, min_clearance_m: float | None = 0.0) -> 
             origin="lower",
             aspect="auto",
             extent=extent,
-            cmap=CMAP,
+            cmap=STEP_CMAP,
             norm=norm,
             interpolation="nearest",
         )
