@@ -113,7 +113,7 @@ def test_servos_faster_than_an_ax12a_are_refused() -> None:
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert proc.returncode == ExitCode.USAGE, proc.stderr
-    assert "--servo-rpm 114 is outside (0, 59]" in proc.stderr and "59 rpm" in proc.stderr
+    assert "--servo-rpm 114 is outside [1, 59]" in proc.stderr and "59 rpm" in proc.stderr
 
 
 def test_dynamic_world_through_the_servos_moves_like_the_quasistatic_one() -> None:

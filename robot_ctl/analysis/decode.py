@@ -71,6 +71,27 @@ class _BadMessage(Exception):
     """One payload is not a message of the expected kind; the text says why."""
 
 
+# What a robotctl trial's fields can hold; a value beyond (NaN, an infinity, 1e308, 2**70: a
+# foreign producer or a damaged digit) makes its message bad, as a missing field does.
+MAX_PHASE_RAD = 2 * np.pi * 1e9  # a billion gait cycles
+MAX_SERVO_ID = 253
+MAX_POSITION_TICKS = 1023
+MAX_TIME_NS = 2**63 - 1
+
+
+def _bounded_int(value: Any, low: int, high: int, what: str) -> int:
+    """`value` (a JSON number) as an int within [low, high]; _BadMessage naming `what` for a
+    non-number, a fraction, a NaN or infinity, or a number out of the range."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise _BadMessage(f"{what} is not a number")
+    if isinstance(value, float) and not (np.isfinite(value) and value.is_integer()):
+        raise _BadMessage(f"{what} {value!r} is not an integer")
+    number = int(value)
+    if not low <= number <= high:
+        raise _BadMessage(f"{what} {number} is outside {low}..{high}")
+    return number
+
+
 _JSON_TYPE = {list: "an array", str: "a string", int: "a number", float: "a number"}
 
 
@@ -176,7 +197,7 @@ def _ints(chunks: Sequence[bytes], expected: int) -> np.ndarray:
         return np.empty(0, dtype=np.int64)
     try:
         return np.array(chunks).astype(np.int64)
-    except ValueError as err:  # not an integer after all
+    except (ValueError, OverflowError) as err:  # not an integer after all, or past int64
         raise _Mismatch(str(err)) from None
 
 
@@ -386,6 +407,10 @@ def _decode_cmd_fast(
     phase = _floats(phases, k)
     tick = _ints(ticks, k)
     goal = _floats(goals, k * len(ids)).reshape(k, len(ids))
+    if not (np.abs(phase) <= MAX_PHASE_RAD).all() or not np.isfinite(goal).all():
+        raise _Mismatch("a phase or goal beyond what a trial holds")
+    if any(not 0 <= i <= MAX_SERVO_ID for i in ids) or (tick < 0).any():
+        raise _Mismatch("a servo id or tick out of range")
     starts = np.concatenate(
         ([0], np.cumsum(np.fromiter(map(len, messages.payloads), np.int64, k) + 1)[:-1])
     )
@@ -466,13 +491,19 @@ def _empty_cmd(decoder: str) -> CmdArrays:
     )
 
 
-def _number(message: dict, key: str) -> float:
+def _number(message: dict, key: str, limit: float = MAX_PHASE_RAD) -> float:
     value = message.get(key)
     if value is None:
         raise _BadMessage(f"no {key!r} field")
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise _BadMessage(f"field {key!r} is not a number")
-    return float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # a JSON integer beyond a double
+        raise _BadMessage(f"field {key!r} is beyond a double") from None
+    if not abs(number) <= limit:  # NaN too
+        raise _BadMessage(f"field {key!r} = {number!r} is not a number within ±{limit:.3g}")
+    return number
 
 
 def _numbers(message: dict, key: str, required: bool) -> list[float] | None:
@@ -485,7 +516,13 @@ def _numbers(message: dict, key: str, required: bool) -> list[float] | None:
         isinstance(v, int | float) and not isinstance(v, bool) for v in value
     ):
         raise _BadMessage(f"field {key!r} is not a list of numbers")
-    return [float(v) for v in value]
+    try:
+        numbers = [float(v) for v in value]
+    except OverflowError:  # a JSON integer beyond a double
+        raise _BadMessage(f"field {key!r} holds a number beyond a double") from None
+    if not np.isfinite(numbers).all():
+        raise _BadMessage(f"field {key!r} holds a NaN or an infinity")
+    return numbers
 
 
 def _cmd_fields(
@@ -496,18 +533,24 @@ def _cmd_fields(
     message = _json_object(payload)
     goal = _numbers(message, "goal_rad", required=True)
     phase = _number(message, "phase")
-    ids = tuple(int(v) for v in _numbers(message, "ids", required=False) or ())
+    ids = tuple(
+        _bounded_int(v, 0, MAX_SERVO_ID, "a servo id")
+        for v in _numbers(message, "ids", required=False) or ()
+    )
     mode = message.get("mode")
     tick = message.get("tick")
     contacts = {}
     for key in ("contact_l", "contact_r"):
         values = _numbers(message, key, required=False)
         if values is not None:
-            contacts[key] = [int(v) for v in values]
+            contacts[key] = [_bounded_int(v, 0, 1, f"a {key} value") for v in values]
+    tick_or_none = -1
+    if isinstance(tick, int) and not isinstance(tick, bool) and 0 <= tick <= MAX_TIME_NS:
+        tick_or_none = tick
     return (
         MODE_CODE.get(mode, UNKNOWN_MODE) if isinstance(mode, str) else UNKNOWN_MODE,
         phase,
-        tick if isinstance(tick, int) and not isinstance(tick, bool) else -1,
+        tick_or_none,
         goal or [],
         ids,
         contacts,
@@ -915,6 +958,8 @@ def _decode_state_fast(messages: TopicPayloads) -> StateReadings:
         raise _Mismatch("servo entries not in the expected form")
     ids = _ints(ids_text, total)
     ticks = _ints(ticks_text, total)
+    if (ids > MAX_SERVO_ID).any() or (ticks > MAX_POSITION_TICKS).any():
+        raise _Mismatch("a servo id or position out of range")
     from_text = _STATE_READ_FROM_RE.findall(buffer)
     if from_text and len(from_text) != k:
         raise _Mismatch("read_from_ns in some messages only")
@@ -943,9 +988,15 @@ def _decode_state_json(messages: TopicPayloads) -> StateReadings:
         try:
             body = json.loads(payload)
             servos = body.get("servos") or []
-            pairs = [(int(s["id"]), int(s["position_ticks"])) for s in servos]
-            read_from = int(body.get("read_from_ns") or t_ns)
-        except (ValueError, KeyError, TypeError, AttributeError):
+            pairs = [
+                (
+                    _bounded_int(s["id"], 0, MAX_SERVO_ID, "a servo id"),
+                    _bounded_int(s["position_ticks"], 0, MAX_POSITION_TICKS, "a position"),
+                )
+                for s in servos
+            ]
+            read_from = _bounded_int(body.get("read_from_ns") or t_ns, 0, MAX_TIME_NS, "read")
+        except (_BadMessage, ValueError, KeyError, TypeError, AttributeError):
             bad += 1
             continue
         spread = read_spread_ns(

@@ -93,6 +93,10 @@ def parse_markers(text: str, n_hint: int | None = None) -> MarkerMap | str:
         ids = tuple(int(part) for part in word.split(",") if part.strip())
     except ValueError:
         raise UsageError(f"--markers {text!r}: not a list of marker ids", example) from None
+    if any(not -(2**31) <= i < 2**31 for i in ids):  # NatNet marker ids are int32
+        raise UsageError(
+            f"--markers {text!r}: marker ids are 32-bit (NatNet), within ±2147483647", example
+        )
     if not ids or len(set(ids)) != len(ids) or (n_hint is not None and len(ids) != n_hint):
         raise UsageError(
             f"--markers {text!r}: need one distinct id per module, head first", example

@@ -17,7 +17,9 @@ chunk's payloads, not the whole file's (`robot_ctl.analysis.stream`); `read_topi
 
 from __future__ import annotations
 
+import os
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
@@ -134,7 +136,15 @@ def _scan_chunks(reader: TrialReader, channel_topic: dict[int, str]) -> Iterator
         return
     indexes = sorted(reader.summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
     with open(reader.path, "rb") as stream:
+        size = os.fstat(stream.fileno()).st_size
         for index in indexes:
+            if index.chunk_start_offset + index.chunk_length + index.message_index_length > size:
+                raise DataError(
+                    f"{reader.path}: the chunk index of the chunk at byte "
+                    f"{index.chunk_start_offset} gives it a length past the file's end (a "
+                    "damaged chunk index)",
+                    recover_hint(reader.path),
+                )
             offsets = index.message_index_offsets
             present = [cid for cid in channel_topic if cid in offsets]
             if offsets and not present:
@@ -205,7 +215,7 @@ def _chunk_records(reader: TrialReader, data: bytes) -> bytes:
         if data[0] != _OP_CHUNK:
             raise ValueError(f"expected a chunk record (opcode 6), found opcode {data[0]}")
         offset = 9
-        _start, _end, size, _crc = _CHUNK_HEAD.unpack_from(data, offset)
+        _start, _end, size, crc = _CHUNK_HEAD.unpack_from(data, offset)
         offset += _CHUNK_HEAD.size
         name_length = _U32.unpack_from(data, offset)[0]
         compression = data[offset + 4 : offset + 4 + name_length].decode()
@@ -214,16 +224,22 @@ def _chunk_records(reader: TrialReader, data: bytes) -> bytes:
         offset += 8
         raw = data[offset : offset + records_length]
         if compression == "":
-            return raw
-        if compression == "lz4":
+            records = raw
+        elif compression == "lz4":
             import lz4.frame
 
-            return lz4.frame.decompress(raw)
-        if compression == "zstd":
+            records = lz4.frame.decompress(raw)
+        elif compression == "zstd":
             import zstandard
 
-            return zstandard.ZstdDecompressor().decompress(raw, max_output_size=size)
-        raise ValueError(f"unknown chunk compression {compression!r}")
+            records = zstandard.ZstdDecompressor().decompress(raw, max_output_size=size)
+        else:
+            raise ValueError(f"unknown chunk compression {compression!r}")
+        # The recorder writes each chunk's CRC: a flipped bit in a payload digit would otherwise
+        # enter the figures unsaid (recover leaves such a chunk out).
+        if crc and zlib.crc32(records) != crc:
+            raise ValueError("its CRC does not match its data (damaged bytes)")
+        return records
     except ImportError as err:
         raise DataError(
             f"{reader.path} uses a chunk compression this install cannot read: {err}",

@@ -18,6 +18,7 @@ import argparse
 import glob
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -155,10 +156,10 @@ def _markers(args: argparse.Namespace, n_hint: int | None) -> MarkerMap | str | 
 
 def _unique_paths(paths: list[Path]) -> list[Path]:
     """`paths` without repeats of the same file (a file named twice is analysed once)."""
-    seen: set[Path] = set()
+    seen: set[str] = set()
     out: list[Path] = []
     for path in paths:
-        key = path.resolve()
+        key = os.path.realpath(path)  # Path.resolve raises on a symlink loop (Python < 3.13)
         if key not in seen:
             seen.add(key)
             out.append(path)
@@ -559,9 +560,9 @@ def _check_csv_target(path: Path, trials: list[Path]) -> None:
             f"--csv {path} is a directory, not a file",
             f"give a file name, e.g. {path / 'table.csv'}",
         )
-    target = path.resolve()
+    target = os.path.realpath(path)
     named_mcap = path.suffix.lower() == ".mcap"  # the next `analyze DIR/*.mcap` would read it
-    if any(target == trial.resolve() for trial in trials) or _is_mcap(path) or named_mcap:
+    if any(target == os.path.realpath(trial) for trial in trials) or _is_mcap(path) or named_mcap:
         raise UsageError(
             f"--csv {path} is (or is named as) a trial file: the table must not be written there",
             f"give a new file name, e.g. {path.with_name('table.csv')}",

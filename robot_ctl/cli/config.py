@@ -18,8 +18,10 @@ import yaml
 from robot_ctl.config import default_robot_path, load_firmware, load_robot
 from robot_ctl.config.firmware import FirmwareConfig
 from robot_ctl.config.robot import RobotConfig
+from robot_ctl.config.validate import ConfigLoader
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import DEFAULT_FREQ_HZ, MAX_FREQ_HZ, MIN_FREQ_HZ, GaitParams, parse_gait
+from robot_ctl.input_files import special_file_kind
 from robot_ctl.model.friction import require_mu
 
 FACTORY_ID = 1  # the id of every new AX-12A
@@ -67,8 +69,10 @@ def _usage(parser: argparse.ArgumentParser) -> int:
 
 def _is_firmware_file(path: Path) -> bool:
     """A provisioning file has a top-level `settings` mapping; anything else is a robot."""
+    if special_file_kind(path) is not None:
+        return False  # a FIFO would block the read: the robot loader refuses it
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=ConfigLoader)
     except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError):
         return False  # let the robot loader report the problem with its context
     if not isinstance(data, dict) or "modules" in data:

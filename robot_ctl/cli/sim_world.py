@@ -41,6 +41,7 @@ MARKER_KEYS = (
     "seed",
 )
 MIN_WORLD_STEP_MS = 0.1  # finer steps cost more than real time: the world never catches up
+MIN_SERVO_RPM = 1.0  # 6 °/s: slower, the simulated servo is a typo, not a study
 FIELD_FROM_EDGE_M = 0.55  # default placement: the robot's CoG this far in from the near edge
 
 
@@ -150,11 +151,11 @@ def _world_file(path: str) -> dict[str, Any]:
         ]
     for key, lo, hi, fix in (
         ("lift_threshold_deg", 0, 45, "e.g. lift_threshold_deg: 1"),
-        ("servo_rpm", 0, RATED_NO_LOAD_RPM, "e.g. servo_rpm: 45"),
+        ("servo_rpm", MIN_SERVO_RPM, RATED_NO_LOAD_RPM, "e.g. servo_rpm: 45"),
         ("step_ms", MIN_WORLD_STEP_MS, 50, "e.g. step_ms: 1"),
     ):
         if top.has(key):
-            out[key] = top.child(key).number_in(lo, hi, fix, lo_open=key != "lift_threshold_deg")
+            out[key] = top.child(key).number_in(lo, hi, fix, lo_open=key == "step_ms")
     if top.has("field"):
         node = top.child("field").mapping(required=("csv",), optional=("origin_m",))
         csv_path = Path(node.child("csv").string("csv: path/to/lego_field.csv"))
@@ -255,9 +256,9 @@ def sim_setup(args: argparse.Namespace, n_modules: int) -> SimSetup:
             )
     pose = (start[0], start[1], math.radians(start[2]))
     servo_rpm = args.servo_rpm if args.servo_rpm is not None else spec.get("servo_rpm")
-    if servo_rpm is not None and not 0 < servo_rpm <= RATED_NO_LOAD_RPM:
+    if servo_rpm is not None and not MIN_SERVO_RPM <= servo_rpm <= RATED_NO_LOAD_RPM:
         raise UsageError(
-            f"--servo-rpm {servo_rpm:g} is outside (0, {RATED_NO_LOAD_RPM:g}]",
+            f"--servo-rpm {servo_rpm:g} is outside [{MIN_SERVO_RPM:g}, {RATED_NO_LOAD_RPM:g}]",
             f"an AX-12A turns at most {RATED_NO_LOAD_RPM:g} rpm (the e-manual's no-load speed at "
             "12 V, the simulated servos' default): pass less, e.g. --servo-rpm 45",
         )

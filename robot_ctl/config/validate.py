@@ -27,6 +27,7 @@ from typing import Any
 import yaml
 
 from robot_ctl.errors import ConfigError
+from robot_ctl.input_files import special_file_kind
 
 PathPart = str | int
 
@@ -245,6 +246,31 @@ DAMAGED_FILE_FIX = (
 )
 
 
+class UnreadableTaggedValue(yaml.constructor.ConstructorError):
+    """A scalar whose explicit tag its text does not fit (`!!int 1.5`, `!!bool maybe`)."""
+
+    def __init__(self, node: yaml.Node) -> None:
+        tag = str(node.tag).replace("tag:yaml.org,2002:", "!!")
+        super().__init__(None, None, f"{node.value!r} cannot be read as {tag}", node.start_mark)
+
+
+TAGGED_VALUE_FIX = "write the value without its `!!` tag (e.g. `mass_kg: 1.5`), as YAML reads it"
+
+
+class ConfigLoader(yaml.SafeLoader):
+    """PyYAML's SafeLoader, except that a tagged scalar whose text does not convert raises
+    UnreadableTaggedValue (a YAML error marking its line) instead of the bare ValueError,
+    KeyError, AttributeError or IndexError that PyYAML's constructors let out."""
+
+    def construct_object(self, node: yaml.Node, deep: bool = False) -> Any:
+        try:
+            return super().construct_object(node, deep=deep)
+        except yaml.YAMLError:
+            raise
+        except (ValueError, TypeError, KeyError, AttributeError, IndexError, OverflowError):
+            raise UnreadableTaggedValue(node) from None
+
+
 def yaml_syntax_message(file: str | Path, err: yaml.MarkedYAMLError) -> str:
     """One line `FILE:LINE:COL: YAML syntax error: PROBLEM` for a YAML error with a mark."""
     mark = err.problem_mark or err.context_mark
@@ -304,6 +330,10 @@ def load_yaml_document(
     (with line) or an empty document.
     """
     file = Path(path)
+    kind = special_file_kind(file)
+    if kind is not None:
+        what_file = what.removesuffix(" file")
+        raise ConfigError(f"{file}: is {kind}, not a {what_file} file", fix_missing)
     try:
         text = file.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -317,7 +347,7 @@ def load_yaml_document(
             f"{file}: cannot read {what}: {err}", "check the file's permissions and encoding"
         ) from None
     try:
-        loader = yaml.SafeLoader(text)  # its reader refuses control characters here already
+        loader = ConfigLoader(text)  # its reader refuses control characters here already
     except yaml.reader.ReaderError as err:
         raise ConfigError(
             f"{yaml_character_message(file, text, err)} (read as a {what})", DAMAGED_FILE_FIX
@@ -333,6 +363,8 @@ def load_yaml_document(
         lines: dict[tuple[PathPart, ...], int] = {}
         _record_lines(root, (), lines, file, set())
         data = loader.construct_document(root)
+    except UnreadableTaggedValue as err:
+        raise ConfigError(yaml_syntax_message(file, err), TAGGED_VALUE_FIX) from None
     except yaml.MarkedYAMLError as err:
         raise ConfigError(
             yaml_syntax_message(file, err),

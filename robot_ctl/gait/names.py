@@ -27,6 +27,9 @@ import yaml
 
 from robot_ctl.config.validate import (
     DAMAGED_FILE_FIX,
+    TAGGED_VALUE_FIX,
+    ConfigLoader,
+    UnreadableTaggedValue,
     closest_key,
     misread_number,
     yaml_character_message,
@@ -35,6 +38,7 @@ from robot_ctl.config.validate import (
 )
 from robot_ctl.errors import ConfigError, UsageError
 from robot_ctl.gait.params import DIRECTIONS, RETROGRADE, GaitParams
+from robot_ctl.input_files import special_file_kind
 
 MAX_AMPLITUDE_DEG = 90.0
 MIN_FREQ_HZ = 0.001  # gait cycles/s a trial may run at: one cycle in under 17 minutes ...
@@ -150,6 +154,9 @@ def load_gait_file(path: Path) -> GaitParams:
     Raises UsageError if the file cannot be read; ConfigError naming the file, the key and the
     bad value for unknown or duplicate keys, wrong types or out-of-range values.
     """
+    kind = special_file_kind(path)
+    if kind is not None:
+        raise ConfigError(f"{path}: is {kind}, not a gait file", fix=GRAMMAR_FIX)
     try:
         source = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -163,6 +170,8 @@ def load_gait_file(path: Path) -> GaitParams:
         ) from None
     try:
         doc, lines = _load_with_lines(path, source)
+    except UnreadableTaggedValue as err:
+        raise ConfigError(yaml_syntax_message(path, err), fix=TAGGED_VALUE_FIX) from None
     except yaml.MarkedYAMLError as err:  # one line with file:line:column, as a robot config's
         raise ConfigError(
             yaml_syntax_message(path, err),
@@ -398,11 +407,11 @@ def _keys_fix() -> str:
     return f"a gait file is a YAML mapping with any of the keys: {', '.join(YAML_KEYS)}"
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
+class _UniqueKeyLoader(ConfigLoader):
     """SafeLoader that refuses duplicate mapping keys instead of keeping the last one."""
 
 
-def _construct_unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict:
+def _construct_unique_mapping(loader: ConfigLoader, node: yaml.MappingNode) -> dict:
     """Build a mapping, raising a YAML error that marks a repeated key."""
     seen: set[object] = set()
     for key_node, _ in node.value:

@@ -15,6 +15,7 @@ from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
+from robot_ctl.errors import DataError
 from robot_ctl.hal.units import rpm_to_rad_s
 from robot_ctl.mocap.sanity import REORDER_WINDOW
 from robot_ctl.mocap.watch import SILENT_AT_END_S
@@ -74,14 +75,26 @@ class _MocapStats:
 
 
 def _frame_number(payload: bytes) -> int | None:
+    """The frame number of a `/mocap` payload; None without one, or one past int64 (a damaged
+    or foreign file: NatNet's are int32)."""
     match = _FRAME_NUMBER.search(payload)
     if match:
-        return int(match.group(1))
-    try:
-        value = json.loads(payload).get("frame_number")
-    except (ValueError, AttributeError):
+        value: object = int(match.group(1))
+    else:
+        try:
+            value = json.loads(payload).get("frame_number")
+        except (ValueError, AttributeError):
+            return None
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int)
+        or not _INT64_MIN <= value <= _INT64_MAX
+    ):
         return None
-    return int(value) if isinstance(value, int) else None
+    return value
+
+
+_INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
 
 
 def _sees_a_marker(payload: bytes) -> bool:
@@ -107,6 +120,8 @@ def _sees_a_marker_json(payload: bytes) -> bool:
     try:
         markers = json.loads(payload).get("labeled_markers") or []
     except (ValueError, AttributeError):
+        return False
+    if not isinstance(markers, list):  # a damaged or foreign frame
         return False
     return any(isinstance(m, dict) and not m.get("occluded", False) for m in markers)
 
@@ -305,13 +320,19 @@ def trial_info(path: Path | str) -> dict[str, Any]:
             if message.topic == "/event" and b'"stop"' in message.payload:
                 readback = _readback_of_stop(message.payload) or readback
             if message.topic == MOCAP_TOPIC:
+                if t > _INT64_MAX:  # MCAP's log times are u64; robotctl's are monotonic ns
+                    raise DataError(
+                        f"{path}: a {MOCAP_TOPIC} message has a log time past 2^63 ns: the file "
+                        "is corrupt or not a robotctl trial",
+                        "inspect a trial recorded with `robotctl run --record DIR`",
+                    )
                 mocap.times.append(t)
                 mocap.seen.append(_sees_a_marker(message.payload))
                 frame = _frame_number(message.payload)
                 if frame is not None:
                     mocap.frames.append(frame)
                     received = _RECEIVE_NS.search(message.payload)
-                    if received is not None:
+                    if received is not None and int(received.group(1)) <= _INT64_MAX:
                         mocap.receive_ns.append(int(received.group(1)))
                 method = _TIME_METHOD.search(message.payload)
                 if method is not None:
@@ -570,5 +591,5 @@ def _readback_of_stop(payload: bytes) -> dict[str, int] | None:
         body = json.loads(payload)
         detail = body["detail"] if body.get("kind") == "stop" else {}
         return {"ticks": int(detail["readback_ticks"]), "unread_ticks": int(detail["unread_ticks"])}
-    except (ValueError, KeyError, TypeError, AttributeError):
-        return None
+    except (ValueError, KeyError, TypeError, AttributeError, OverflowError):
+        return None  # OverflowError: a count of Infinity, in a damaged or foreign file

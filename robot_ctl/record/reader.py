@@ -6,7 +6,9 @@ Every failure to open a file is a DataError naming the file and the fix; a file 
 
 from __future__ import annotations
 
+import errno
 import io
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +21,7 @@ from mcap.records import Channel
 from mcap.summary import Summary
 
 from robot_ctl.errors import DataError
+from robot_ctl.input_files import special_file_kind
 from robot_ctl.record.recording_lock import being_recorded
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -68,6 +71,9 @@ def write_failed_fix(path: Path) -> str:
 
 def check_mcap_magic(path: Path) -> None:
     """Raise DataError unless `path` is a readable file that starts with the MCAP magic."""
+    kind = special_file_kind(path)
+    if kind is not None:
+        raise DataError(f"{path} is {kind}, not a trial file", "pass a .mcap file")
     try:
         with open(path, "rb") as stream:
             head = stream.read(len(_MAGIC))
@@ -76,7 +82,12 @@ def check_mcap_magic(path: Path) -> None:
     except IsADirectoryError as err:
         raise DataError(f"{path} is a directory, not a trial file", "pass a .mcap file") from err
     except OSError as err:
-        raise DataError(f"cannot read {path}: {err.strerror or err}", "check permissions") from err
+        fix = (
+            "its symbolic links lead back to themselves: give the trial file itself"
+            if err.errno == errno.ELOOP
+            else "check permissions"
+        )
+        raise DataError(f"cannot read {path}: {err.strerror or err}", fix) from err
     if not head:
         raise DataError(
             f"{path} is an empty file (0 bytes): the recording never started",
@@ -89,6 +100,15 @@ def check_mcap_magic(path: Path) -> None:
         )
 
 
+# What mcap's reader lets out on damaged bytes besides McapError and ValueError: a message on a
+# channel no record defines (KeyError), an index pointing past the end (struct.error), a length
+# beyond memory (MemoryError, OverflowError).
+DAMAGED_RECORD_ERRORS = (KeyError, IndexError, struct.error, MemoryError, OverflowError)
+# No record robotctl writes comes near this (chunks are flushed twice a second); a damaged length
+# beyond it is refused by the reader instead of allocated.
+RECORD_SIZE_LIMIT = 1 << 30
+
+
 class TrialReader:
     """An open, finished (indexed) trial file. Use as a context manager or call close()."""
 
@@ -97,7 +117,9 @@ class TrialReader:
         check_mcap_magic(self.path)
         self._stream: IO[bytes] = open(self.path, "rb")  # noqa: SIM115 - closed in close()
         try:
-            self._reader = SeekingReader(self._stream)
+            self._reader = SeekingReader(
+                self._stream, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT
+            )
             summary = self._reader.get_summary()
         except (InvalidMagic, McapError, ValueError, OSError) as err:
             self._stream.close()
@@ -163,7 +185,7 @@ class TrialReader:
         """Metadata records by name (a later record of the same name wins)."""
         try:
             return {record.name: dict(record.metadata) for record in self._reader.iter_metadata()}
-        except (McapError, ValueError, OSError) as err:
+        except (McapError, ValueError, OSError, *DAMAGED_RECORD_ERRORS) as err:
             raise DataError(
                 f"cannot read metadata of {self.path}: {err}", recover_hint(self.path)
             ) from err
@@ -175,7 +197,7 @@ class TrialReader:
                 AttachmentInfo(a.name, a.media_type, bytes(a.data))
                 for a in self._reader.iter_attachments()
             ]
-        except (McapError, ValueError, OSError) as err:
+        except (McapError, ValueError, OSError, *DAMAGED_RECORD_ERRORS) as err:
             raise DataError(
                 f"cannot read attachments of {self.path}: {err}", recover_hint(self.path)
             ) from err
@@ -202,6 +224,11 @@ class TrialReader:
         except (McapError, ValueError, RuntimeError, OSError, io.UnsupportedOperation) as err:
             raise DataError(
                 f"{self.path} has a corrupt chunk: {err}", recover_hint(self.path)
+            ) from err
+        except DAMAGED_RECORD_ERRORS as err:  # the mcap reader's own, on damaged bytes
+            raise DataError(
+                f"{self.path} has a corrupt chunk or chunk index ({type(err).__name__}: {err})",
+                recover_hint(self.path),
             ) from err
 
 

@@ -251,7 +251,7 @@ def _check_target(source: Path, target: Path, overwrite: bool) -> None:
             "a trial file, never over one of those, even with --force",
             f"give a file name, e.g. {recovered_path(source)}",
         )
-    if target.exists() and target.resolve() == source.resolve():
+    if target.exists() and os.path.realpath(target) == os.path.realpath(source):
         raise UsageError(
             f"recover would write over its input {source}",
             f"give a different output file, e.g. {recovered_path(source)}",

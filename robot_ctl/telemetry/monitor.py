@@ -17,6 +17,7 @@ from typing import Any
 
 import yaml
 
+from robot_ctl.config.validate import ConfigLoader
 from robot_ctl.hal.control_table import MAX_ID
 from robot_ctl.hal.units import CENTER_TICK, RAD_PER_TICK, TICKS_PER_REV_RANGE
 from robot_ctl.messages import kind_of
@@ -98,8 +99,8 @@ def robot_joints(robot_yaml: Any) -> list[dict[str, Joint]] | None:
     if not isinstance(robot_yaml, str) or len(robot_yaml) > _MAX_ROBOT_YAML_BYTES:
         return None
     try:
-        top = yaml.safe_load(robot_yaml)
-    except (yaml.YAMLError, RecursionError, ValueError):
+        top = yaml.load(robot_yaml, Loader=ConfigLoader)
+    except (yaml.YAMLError, RecursionError):
         return None
     modules = top.get("modules") if isinstance(top, dict) else None
     if not isinstance(modules, list) or not modules:

@@ -36,6 +36,7 @@ from typing import Literal
 import zenoh
 
 from robot_ctl.errors import ConfigError, UsageError
+from robot_ctl.input_files import special_file_kind
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LISTEN_FLAG = "--zenoh-listen"
@@ -175,6 +176,12 @@ def _load_config_file(path: str | Path) -> zenoh.Config:
         raise ConfigError(
             f"{CONFIG_FLAG} {file}: is a directory, not a file",
             fix="give the path of a zenoh config file (.json5, .json or .yaml) inside it",
+        )
+    kind = special_file_kind(file)
+    if kind is not None:
+        raise ConfigError(
+            f"{CONFIG_FLAG} {file}: is {kind}, not a file",
+            fix="give the path of a zenoh config file (.json5, .json or .yaml)",
         )
     if not file.is_file():
         raise ConfigError(
@@ -483,6 +490,12 @@ def read_auth_file(path: str | Path) -> dict[str, str]:
     if file.is_dir():
         raise ConfigError(
             f"{AUTH_FLAG} {file}: is a directory, not a file",
+            fix="give a text file with one user:password per line",
+        )
+    kind = special_file_kind(file)
+    if kind is not None:
+        raise ConfigError(
+            f"{AUTH_FLAG} {file}: is {kind}, not a file",
             fix="give a text file with one user:password per line",
         )
     try:
