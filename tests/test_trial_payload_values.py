@@ -96,6 +96,7 @@ CASES = [
     ("/cmd", ("phase",), float("inf")),
     ("/cmd", ("phase",), 1e308),
     ("/cmd", ("ids", 0), float("nan")),
+    ("/cmd", ("ids", 0), float("inf")),
     ("/state", ("read_from_ns",), float("inf")),
     ("/state", ("servos", 0, "id"), -1e308),
 ]

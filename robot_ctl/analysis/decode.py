@@ -64,7 +64,15 @@ class _Mismatch(Exception):
 
 # What the fast paths can raise on payloads they were not written for (another producer, a
 # corrupt file): every one of them sends the topic to the message-by-message JSON path.
-_FAST_PATH_ERRORS = (_Mismatch, ValueError, TypeError, AttributeError, KeyError, IndexError)
+_FAST_PATH_ERRORS = (
+    _Mismatch,
+    ValueError,
+    TypeError,
+    AttributeError,
+    KeyError,
+    IndexError,
+    OverflowError,
+)
 
 
 class _BadMessage(Exception):

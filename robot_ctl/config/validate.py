@@ -254,7 +254,7 @@ class UnreadableTaggedValue(yaml.constructor.ConstructorError):
         super().__init__(None, None, f"{node.value!r} cannot be read as {tag}", node.start_mark)
 
 
-TAGGED_VALUE_FIX = "write the value without its `!!` tag (e.g. `mass_kg: 1.5`), as YAML reads it"
+TAGGED_VALUE_FIX = "drop the `!!` tag: a plain value (1.5, true, a word) is read as what it is"
 
 
 class ConfigLoader(yaml.SafeLoader):
