@@ -190,7 +190,11 @@ deadline = time.monotonic() + 30
 receiving = threading.Event()
 while True:
     try:
-        with open_session(make_config(connect=[sys.argv[1]])) as session:
+        config = make_config(connect=[sys.argv[1]])
+        # A small receive buffer: once stopped, the socket fills at once (the kernel's default
+        # grows to megabytes, which a short run under load may never fill).
+        config.insert_json5("transport/link/tcp/so_rcvbuf", "4096")
+        with open_session(config) as session:
             session.declare_subscriber("robotctl/**", lambda sample: receiving.set())
             receiving.wait(30)  # the run sends to this subscriber: stopping it now backs it up
             print("receiving", flush=True)
@@ -235,7 +239,9 @@ def test_a_stuck_subscriber_gives_no_false_mocap_silence_warning(tmp_path) -> No
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == ExitCode.OK, err
-    assert "did not close cleanly" in err, err  # the stopped subscriber did hold the close up
+    # The stopped subscriber held the close up until its lease ran out (10 s after the stop) or
+    # zenoh's close gave up: the run alone ends about 5 s after the stop.
+    assert held_s > 8.0, f"the stopped subscriber held nothing up ({held_s:.1f} s): {err}"
     assert "mocap stream stopped" not in err, f"{err}\n(the run took {held_s:.1f} s)"
 
 
