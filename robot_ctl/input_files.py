@@ -1,10 +1,16 @@
-"""Input files that are not files: a FIFO, a socket or a device given where a file is read."""
+"""Input files that are not files: a FIFO, a socket or a device given where a file is read.
+
+A trial file must be a file (MCAP is read by seeking). A text input (a YAML or CSV) may be a
+FIFO with a writer, the shell's `<(...)`: `read_input_text` reads it; sockets and devices
+(`/dev/zero` reads without end) are refused by the loaders (`unreadable_kind`)."""
 
 from __future__ import annotations
 
 import os
 import stat
 from pathlib import Path
+
+FIFO = "a FIFO (named pipe)"
 
 
 def special_file_kind(path: str | Path) -> str | None:
@@ -19,9 +25,42 @@ def special_file_kind(path: str | Path) -> str | None:
     if stat.S_ISREG(mode) or stat.S_ISDIR(mode):
         return None
     if stat.S_ISFIFO(mode):
-        return "a FIFO (named pipe)"
+        return FIFO
     if stat.S_ISSOCK(mode):
         return "a socket"
     if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
         return "a device"
     return "not a regular file"
+
+
+def unreadable_kind(path: str | Path) -> str | None:
+    """What `path` is when a text loader must refuse it (a socket or a device); None for a
+    regular file, a directory, a FIFO (`read_input_text` reads those) or a missing path."""
+    kind = special_file_kind(path)
+    return None if kind == FIFO else kind
+
+
+def read_input_text(path: str | Path, encoding: str = "utf-8") -> str:
+    """The text of the file `path`, as `Path.read_text` reads it, except that a FIFO is read
+    only while a writer holds it (the shell's `<(...)`): one nobody writes to reads as empty at
+    once instead of waiting for ever. Raises what `read_text` raises (OSError,
+    UnicodeDecodeError)."""
+    file = Path(path)
+    if special_file_kind(file) != FIFO:
+        return file.read_text(encoding=encoding)
+    fd = os.open(file, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        chunks = []
+        try:
+            chunk = os.read(fd, 1 << 16)  # b"" at once when no writer holds the FIFO
+        except BlockingIOError:  # a writer, nothing written yet: wait for it as a file would
+            chunk = None
+        if chunk is None or chunk:
+            os.set_blocking(fd, True)
+            while chunk is None or chunk:
+                if chunk:
+                    chunks.append(chunk)
+                chunk = os.read(fd, 1 << 16)
+        return b"".join(chunks).decode(encoding)
+    finally:
+        os.close(fd)

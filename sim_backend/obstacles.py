@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_ctl.errors import ConfigError
-from robot_ctl.input_files import special_file_kind
+from robot_ctl.input_files import read_input_text, unreadable_kind
 from robot_ctl.model.friction import TwistProblem, speed_scale
 from sim_backend.twist_solver import BrickArrays, solve_twists_fast
 
@@ -206,11 +206,11 @@ class ObstacleField:
         UTF-8") and blank lines, also Excel's all-empty ones (",,,"), are accepted."""
         path = Path(path)
         fix = "make one with `python tools/lego_field.py --out DIR` (columns row,col,x_m,y_m)"
-        kind = special_file_kind(path)
+        kind = unreadable_kind(path)
         if kind is not None:
             raise ConfigError(f"obstacle field {path} is {kind}, not a CSV file", fix)
         try:
-            text = path.read_text(encoding="utf-8-sig")
+            text = read_input_text(path, encoding="utf-8-sig")
         except OSError as err:
             raise ConfigError(
                 f"obstacle field {path}: cannot read it ({err.strerror})", fix

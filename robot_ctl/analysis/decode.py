@@ -437,6 +437,8 @@ def _decode_cmd_fast(
             rows = np.searchsorted(starts, found, side="right") - 1
         if values_text:
             values = _floats(values_text, len(values_text) * width)
+            if not ((values >= -128) & (values <= 127) & (values == np.round(values))).all():
+                raise _Mismatch("a contact value that is no int8")  # the JSON path's bound
             array[rows] = values.reshape(len(values_text), width).astype(np.int8)
         contacts.append(array)
     out = CmdArrays(
@@ -551,7 +553,7 @@ def _cmd_fields(
     for key in ("contact_l", "contact_r"):
         values = _numbers(message, key, required=False)
         if values is not None:
-            contacts[key] = [_bounded_int(v, 0, 1, f"a {key} value") for v in values]
+            contacts[key] = [_bounded_int(v, -128, 127, f"a {key} value") for v in values]
     tick_or_none = -1
     if isinstance(tick, int) and not isinstance(tick, bool) and 0 <= tick <= MAX_TIME_NS:
         tick_or_none = tick
@@ -966,7 +968,7 @@ def _decode_state_fast(messages: TopicPayloads) -> StateReadings:
         raise _Mismatch("servo entries not in the expected form")
     ids = _ints(ids_text, total)
     ticks = _ints(ticks_text, total)
-    if (ids > MAX_SERVO_ID).any() or (ticks > MAX_POSITION_TICKS).any():
+    if (ids > MAX_SERVO_ID).any() or (ticks < 0).any() or (ticks > MAX_POSITION_TICKS).any():
         raise _Mismatch("a servo id or position out of range")
     from_text = _STATE_READ_FROM_RE.findall(buffer)
     if from_text and len(from_text) != k:

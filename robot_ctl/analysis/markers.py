@@ -95,7 +95,7 @@ def parse_markers(text: str, n_hint: int | None = None) -> MarkerMap | str:
         raise UsageError(f"--markers {text!r}: not a list of marker ids", example) from None
     if any(not -(2**31) <= i < 2**31 for i in ids):  # NatNet marker ids are int32
         raise UsageError(
-            f"--markers {text!r}: marker ids are 32-bit (NatNet), within ±2147483647", example
+            f"--markers {text!r}: marker ids are 32-bit (NatNet), -2147483648..2147483647", example
         )
     if not ids or len(set(ids)) != len(ids) or (n_hint is not None and len(ids) != n_hint):
         raise UsageError(

@@ -346,10 +346,13 @@ def heatmap_figure(
         )
     # One scale for every panel, diverging about 0 (step length is signed: + head first), as
     # `model sweep`'s heat map: colours compare across n and between measured and model.
-    limit = max(
-        max(float(np.abs(model_cm).max()), max(abs(v) for g in gaits.values() for v in g))
+    steps = [
+        np.concatenate((np.ravel(model_cm), [v for g in gaits.values() for v in g]))
         for _, _, gaits, _, _, _, _, model_cm in panels
-    )
+    ]
+    finite = np.abs(np.concatenate(steps))
+    finite = finite[np.isfinite(finite)]
+    limit = float(finite.max()) if finite.size else 1.0
     norm = Normalize(-(limit or 1.0), limit or 1.0)
     fig, axes = plt.subplots(len(ns), 2, figsize=(10.5, 4.2 * len(ns)), squeeze=False)
     for row_axes, (n, mine, gaits, body, leg, body_grid, leg_grid, model_cm) in zip(

@@ -70,7 +70,7 @@ def _usage(parser: argparse.ArgumentParser) -> int:
 def _is_firmware_file(path: Path) -> bool:
     """A provisioning file has a top-level `settings` mapping; anything else is a robot."""
     if special_file_kind(path) is not None:
-        return False  # a FIFO would block the read: the robot loader refuses it
+        return False  # a FIFO (`<(...)`) reads once: it is taken as a robot config
     try:
         data = yaml.load(path.read_text(encoding="utf-8"), Loader=ConfigLoader)
     except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError):

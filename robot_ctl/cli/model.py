@@ -15,7 +15,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TextIO
 
@@ -320,9 +320,17 @@ def parse_mass(flag: str, text: str, modules: tuple[int, int], *, per_module: bo
             f"{flag} {mass:g}{robots} is outside the robot masses the model takes: at least "
             f"the robot's own {servos} AX-12A (54.6 g each), at most {MAX_ROBOT_MASS_KG:g} kg, "
             "as for a robot config's mass_kg",
-            f"pass {flag} between {low:.3g} and {high:.3g}",
+            f"pass {flag} between {_round_to_3(low, math.ceil)} and "
+            f"{_round_to_3(high, math.floor)}",
         )
     return mass
+
+
+def _round_to_3(value: float, direction: Callable[[float], int]) -> str:
+    """`value` to 3 significant digits, rounded by `direction` (math.ceil for a lower bound,
+    math.floor for an upper one), so that the number printed lies inside the range."""
+    scale = 10.0 ** (math.floor(math.log10(abs(value))) - 2) if value else 1.0
+    return f"{direction(value / scale) * scale:.3g}"
 
 
 def _gait(args: argparse.Namespace) -> GaitParams:

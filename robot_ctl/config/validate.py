@@ -27,7 +27,7 @@ from typing import Any
 import yaml
 
 from robot_ctl.errors import ConfigError
-from robot_ctl.input_files import special_file_kind
+from robot_ctl.input_files import read_input_text, unreadable_kind
 
 PathPart = str | int
 
@@ -254,7 +254,10 @@ class UnreadableTaggedValue(yaml.constructor.ConstructorError):
         super().__init__(None, None, f"{node.value!r} cannot be read as {tag}", node.start_mark)
 
 
-TAGGED_VALUE_FIX = "drop the `!!` tag: a plain value (1.5, true, a word) is read as what it is"
+TAGGED_VALUE_FIX = (
+    "write the value as its type reads it (1.5, true, 2024-05-01), or quote it to keep it as "
+    "text; a `!!` tag before it, if any, goes"
+)
 
 
 class ConfigLoader(yaml.SafeLoader):
@@ -330,12 +333,12 @@ def load_yaml_document(
     (with line) or an empty document.
     """
     file = Path(path)
-    kind = special_file_kind(file)
+    kind = unreadable_kind(file)
     if kind is not None:
         what_file = what.removesuffix(" file")
         raise ConfigError(f"{file}: is {kind}, not a {what_file} file", fix_missing)
     try:
-        text = file.read_text(encoding="utf-8")
+        text = read_input_text(file)
     except FileNotFoundError:
         raise ConfigError(f"{file}: {what} not found", fix_missing) from None
     except IsADirectoryError:

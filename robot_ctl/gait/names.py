@@ -38,7 +38,7 @@ from robot_ctl.config.validate import (
 )
 from robot_ctl.errors import ConfigError, UsageError
 from robot_ctl.gait.params import DIRECTIONS, RETROGRADE, GaitParams
-from robot_ctl.input_files import special_file_kind
+from robot_ctl.input_files import read_input_text, unreadable_kind
 
 MAX_AMPLITUDE_DEG = 90.0
 MIN_FREQ_HZ = 0.001  # gait cycles/s a trial may run at: one cycle in under 17 minutes ...
@@ -154,11 +154,11 @@ def load_gait_file(path: Path) -> GaitParams:
     Raises UsageError if the file cannot be read; ConfigError naming the file, the key and the
     bad value for unknown or duplicate keys, wrong types or out-of-range values.
     """
-    kind = special_file_kind(path)
+    kind = unreadable_kind(path)
     if kind is not None:
         raise ConfigError(f"{path}: is {kind}, not a gait file", fix=GRAMMAR_FIX)
     try:
-        source = path.read_text(encoding="utf-8")
+        source = read_input_text(path)
     except FileNotFoundError:
         raise UsageError(
             f"gait file {str(path)!r} does not exist",

@@ -115,7 +115,14 @@ def robot_joints(robot_yaml: Any) -> list[dict[str, Joint]] | None:
             if node is None:
                 continue
             values = [node.get(k) if isinstance(node, dict) else None for k in _JOINT_FIELDS]
-            numbers = [v for v in values if isinstance(v, int) and not isinstance(v, bool)]
+            numbers = [  # as the robot config takes them: `direction: -1.0` too
+                int(v)
+                for v in values
+                if isinstance(v, int | float)
+                and not isinstance(v, bool)
+                and abs(v) < 2**31  # before float(): a JSON integer may exceed a double
+                and float(v).is_integer()
+            ]
             if len(numbers) != len(_JOINT_FIELDS):
                 return None
             joints[kind] = Joint(*numbers)

@@ -36,7 +36,7 @@ from typing import Literal
 import zenoh
 
 from robot_ctl.errors import ConfigError, UsageError
-from robot_ctl.input_files import special_file_kind
+from robot_ctl.input_files import read_input_text, special_file_kind, unreadable_kind
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LISTEN_FLAG = "--zenoh-listen"
@@ -492,14 +492,14 @@ def read_auth_file(path: str | Path) -> dict[str, str]:
             f"{AUTH_FLAG} {file}: is a directory, not a file",
             fix="give a text file with one user:password per line",
         )
-    kind = special_file_kind(file)
+    kind = unreadable_kind(file)
     if kind is not None:
         raise ConfigError(
             f"{AUTH_FLAG} {file}: is {kind}, not a file",
             fix="give a text file with one user:password per line",
         )
     try:
-        text = file.read_text(encoding="utf-8")
+        text = read_input_text(file)
     except (OSError, UnicodeDecodeError) as err:
         reason = err.strerror if isinstance(err, OSError) else "not UTF-8 text"
         raise ConfigError(
