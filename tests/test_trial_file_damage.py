@@ -14,7 +14,7 @@ import struct
 from pathlib import Path
 
 import pytest
-from mcap.writer import Writer
+from mcap_copy import copy_mcap
 from ports import free_port
 
 from robot_ctl.cli import main
@@ -115,39 +115,15 @@ def test_info_of_a_chunk_index_pointing_past_the_chunks_is_no_struct_error(
 def _file_with_a_message_on_an_unknown_channel(source: Path, out: Path) -> None:
     """Copy `source` record for record, with one /cmd message moved to channel id 0x4141 (what
     a single bit flip in an lz4 chunk of a real trial produced: `KeyError: 16705`)."""
-    from mcap.reader import make_reader
+    moved = []
 
-    with source.open("rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        assert summary is not None
-        with out.open("wb") as g:
-            w = Writer(g)
-            w.start(profile="", library="review27F")
-            schemas = {
-                sid: w.register_schema(name=s.name, encoding=s.encoding, data=s.data)
-                for sid, s in summary.schemas.items()
-            }
-            channels = {
-                cid: w.register_channel(
-                    topic=c.topic,
-                    message_encoding=c.message_encoding,
-                    schema_id=schemas[c.schema_id],
-                    metadata=dict(c.metadata),
-                )
-                for cid, c in summary.channels.items()
-            }
-            for md in make_reader(source.open("rb")).iter_metadata():
-                w.add_metadata(md.name, dict(md.metadata))
-            for att in make_reader(source.open("rb")).iter_attachments():
-                w.add_attachment(att.create_time, att.log_time, att.name, att.media_type, att.data)
-            moved = False
-            for _schema, channel, message in reader.iter_messages(log_time_order=False):
-                channel_id = channels[channel.id]
-                if channel.topic == "/cmd" and not moved:
-                    channel_id, moved = 0x4141, True
-                w.add_message(channel_id, message.log_time, message.data, message.publish_time)
-            w.finish()
+    def edit(topic: str, channel_id: int, log_time: int, data: bytes) -> tuple[int, int, bytes]:
+        if topic == "/cmd" and not moved:
+            moved.append(channel_id)
+            return 0x4141, log_time, data
+        return channel_id, log_time, data
+
+    copy_mcap(source, out, edit)
     assert moved
 
 

@@ -18,8 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from mcap.reader import make_reader
-from mcap.writer import Writer
+from mcap_copy import copy_mcap
 
 from robot_ctl.cli import main
 from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
@@ -44,50 +43,33 @@ def _rewrite(
     log_time: int | None = None,
 ) -> None:
     """Copy `source` with `key` of every `topic` message set to `value` (json.dumps writes NaN
-    and Infinity as Python's json reads them)."""
-    with source.open("rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        assert summary is not None
-        metadata = [
-            (m.name, dict(m.metadata)) for m in make_reader(source.open("rb")).iter_metadata()
-        ]
-        attachments = list(make_reader(source.open("rb")).iter_attachments())
-        with out.open("wb") as g:
-            w = Writer(g)
-            w.start(profile="", library="review27F")
-            schemas = {
-                sid: w.register_schema(name=s.name, encoding=s.encoding, data=s.data)
-                for sid, s in summary.schemas.items()
-            }
-            channels = {
-                cid: w.register_channel(
-                    c.topic, c.message_encoding, schemas[c.schema_id], dict(c.metadata)
-                )
-                for cid, c in summary.channels.items()
-            }
-            for name, md in metadata:
-                w.add_metadata(name, md)
-            for a in attachments:
-                w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-            changed = 0
-            for _schema, channel, message in reader.iter_messages(log_time_order=False):
-                data = message.data
-                if channel.topic == topic and key:
-                    body = json.loads(data)
-                    node = body
-                    for part in key[:-1]:
-                        node = node[part]
-                    node[key[-1]] = value
-                    data = json.dumps(body).encode()
-                if channel.topic == topic:
-                    changed += 1
-                when = message.log_time
-                if channel.topic == topic and log_time is not None:
-                    when = log_time
-                w.add_message(channels[channel.id], when, data, message.publish_time)
-            w.finish()
+    and Infinity as Python's json reads them), and their log time set to `log_time` if given."""
+    changed = []
+
+    def edit(name: str, channel_id: int, when: int, data: bytes) -> tuple[int, int, bytes]:
+        if name != topic:
+            return channel_id, when, data
+        changed.append(1)
+        if key:
+            body = json.loads(data)
+            node = body
+            for part in key[:-1]:
+                node = node[part]
+            node[key[-1]] = value
+            data = json.dumps(body).encode()
+        return channel_id, when if log_time is None else log_time, data
+
+    copy_mcap(source, out, edit)
     assert changed, f"no {topic} message in the trial"
+
+
+def _assert_taken_or_refused(code: int, err: str, path: Path) -> None:
+    """No traceback: the file analysed (bad messages left out, with a note) or refused (exit 8
+    naming it)."""
+    assert "Traceback" not in err
+    assert code in (0, 8), err
+    if code == 8:
+        assert str(path) in err, err
 
 
 CASES = [
@@ -118,10 +100,7 @@ def test_analyze_of_non_finite_or_huge_payload_numbers_is_no_traceback(
     before = hashlib.sha256(path.read_bytes()).hexdigest()
     code = main(["analyze", str(path), "--no-plots", "--json", "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
-    assert "Traceback" not in err
-    assert code in (0, 8), err
-    if code == 8:
-        assert str(path) in err, err
+    _assert_taken_or_refused(code, err, path)
     assert hashlib.sha256(path.read_bytes()).hexdigest() == before
 
 
@@ -151,10 +130,7 @@ def test_info_of_non_finite_or_huge_payload_values_is_no_traceback(
     _rewrite(base_trial, path, topic, key, value)
     code = main(["info", str(path)])
     err = capsys.readouterr().err
-    assert "Traceback" not in err
-    assert code in (0, 8), err
-    if code == 8:
-        assert str(path) in err, err
+    _assert_taken_or_refused(code, err, path)
 
 
 def test_info_of_a_mocap_log_time_past_2_63_is_no_traceback(
