@@ -247,7 +247,8 @@ DAMAGED_FILE_FIX = (
 
 
 class UnreadableTaggedValue(yaml.constructor.ConstructorError):
-    """A scalar whose explicit tag its text does not fit (`!!int 1.5`, `!!bool maybe`)."""
+    """A scalar whose text its tag does not fit: an explicit one (`!!int 1.5`, `!!bool maybe`)
+    or the one YAML resolves it to (`2024-13-45` is read as a date)."""
 
     def __init__(self, node: yaml.Node) -> None:
         tag = str(node.tag).replace("tag:yaml.org,2002:", "!!")
@@ -261,7 +262,7 @@ TAGGED_VALUE_FIX = (
 
 
 class ConfigLoader(yaml.SafeLoader):
-    """PyYAML's SafeLoader, except that a tagged scalar whose text does not convert raises
+    """PyYAML's SafeLoader, except that a scalar whose text its tag does not convert raises
     UnreadableTaggedValue (a YAML error marking its line) instead of the bare ValueError,
     KeyError, AttributeError or IndexError that PyYAML's constructors let out."""
 
