@@ -563,6 +563,9 @@ class SimNatNetServer:
         self._stream_start_ns: int | None = None
         self._stream_wanted = False
         self._clients_lock = threading.Lock()
+        # Held while a frame goes to the clients and while a silent one is dropped and told:
+        # no frame may reach a client after its NAT_DISCONNECTBYTIMEOUT.
+        self._send_lock = threading.Lock()
         # Replaced, never changed in place: the streaming thread reads it without the lock.
         self._clients: tuple[SimClient, ...] = ()
         self._foreign_told: set[str] = set()
@@ -775,14 +778,15 @@ class SimNatNetServer:
                 k += 1
                 continue
             sent = False
-            for client in clients:
-                try:
-                    sock.sendto(packet, client.address)
-                except OSError as err:
-                    self.stats.send_errors += 1
-                    log.debug("simulated NatNet send to %s failed: %s", client.address, err)
-                else:
-                    sent = True
+            with self._send_lock:
+                for client in () if self.claims_multicast else self._clients:
+                    try:
+                        sock.sendto(packet, client.address)
+                    except OSError as err:
+                        self.stats.send_errors += 1
+                        log.debug("simulated NatNet send to %s failed: %s", client.address, err)
+                    else:
+                        sent = True
             if sent:
                 self.stats.frames_sent += 1
             k += 1
@@ -860,15 +864,16 @@ class SimNatNetServer:
             if not c.static and now_ns - c.alive_ns > self.client_timeout_ns
         ]
         for client in silent:
-            if not self._unregister(client.address):
-                continue
-            self.stats.clients_timed_out += 1
-            sock = self._command_socket
-            if sock is not None:
-                try:
-                    sock.sendto(_packet(NAT_DISCONNECTBYTIMEOUT, b""), client.address)
-                except OSError:
-                    self.stats.send_errors += 1
+            with self._send_lock:
+                if not self._unregister(client.address):
+                    continue
+                self.stats.clients_timed_out += 1
+                sock = self._command_socket
+                if sock is not None:
+                    try:
+                        sock.sendto(_packet(NAT_DISCONNECTBYTIMEOUT, b""), client.address)
+                    except OSError:
+                        self.stats.send_errors += 1
 
     def _handle_command(
         self, data: bytes, receive_ns: int, source: tuple[str, int]
