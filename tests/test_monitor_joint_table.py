@@ -48,9 +48,9 @@ def test_anchors_and_merge_keys_still_give_the_joint_table() -> None:
 
 def test_a_huge_zero_offset_in_the_info_does_not_blank_the_whole_view() -> None:
     """A damaged or foreign info whose robot_yaml has `zero_offset_ticks: 1000…0` (400 digits):
-    robot_joints takes the int, Joint.angle_rad overflows (int too large to convert to float)
-    in render, and the whole robot's view becomes "(unreadable message fields)": goals,
-    loop, state and events all hidden by one joint's cell."""
+    robot_joints takes the int, the tick-to-angle conversion overflows (int too large to
+    convert to float) in render, and the whole robot's view becomes "(unreadable message
+    fields)": goals, loop, state and events all hidden by one joint's cell."""
     import json
 
     from robot_ctl import messages

@@ -23,7 +23,6 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from robot_ctl.analysis.analyze import TrialAnalysis, model_slip_of_feet, step_from
@@ -305,7 +304,7 @@ def heatmap_figure(
     (with the fix) when no such row has a step length.
     """
     from robot_ctl.model import RobotGeometry, run_sweep
-    from robot_ctl.model.plots import STEP_CMAP
+    from robot_ctl.model.plots import STEP_CMAP, step_norm
 
     good = [r for r in rows if not r.get("error") and _finite(r.get("step_cm_mean"))]
     unmeasured = [
@@ -346,14 +345,10 @@ def heatmap_figure(
         )
     # One scale for every panel, diverging about 0 (step length is signed: + head first), as
     # `model sweep`'s heat map: colours compare across n and between measured and model.
-    steps = [
-        np.concatenate((np.ravel(model_cm), [v for g in gaits.values() for v in g]))
-        for _, _, gaits, _, _, _, _, model_cm in panels
-    ]
-    finite = np.abs(np.concatenate(steps))
-    finite = finite[np.isfinite(finite)]
-    limit = float(finite.max()) if finite.size else 1.0
-    norm = Normalize(-(limit or 1.0), limit or 1.0)
+    norm = step_norm(
+        *(model_cm for *_, model_cm in panels),
+        *(np.array([v for g in gaits.values() for v in g]) for _, _, gaits, *_ in panels),
+    )
     fig, axes = plt.subplots(len(ns), 2, figsize=(10.5, 4.2 * len(ns)), squeeze=False)
     for row_axes, (n, mine, gaits, body, leg, body_grid, leg_grid, model_cm) in zip(
         axes, panels, strict=True

@@ -38,7 +38,7 @@ MAX_SERVO_SPEED_DEG_S = 684.0
 allow (the motor itself turns at most 59 rpm, `robot_ctl.hal.units.RATED_NO_LOAD_RPM`: a gait
 asking more runs with a warning that the joints will lag)."""
 
-_JOINT_KEYS = ("servo_id", "zero_offset_ticks", "direction", "min_ticks", "max_ticks")
+JOINT_KEYS = ("servo_id", "zero_offset_ticks", "direction", "min_ticks", "max_ticks")
 MIN_ROBOT_MASS_KG = 0.01  # the whole robot; lighter, the model's torques lose their digits
 MAX_ROBOT_MASS_KG = 50.0
 _GEOMETRY_REQUIRED = ("module_length_m", "leg_length_m", "mass_kg", "body_width_m")
@@ -398,7 +398,7 @@ def _load_modules(node: Node, n_modules: int, n_node: Node) -> tuple[ModuleConfi
 
 
 def _load_joint(node: Node, module_index: int, kind: str) -> JointConfig:
-    node.mapping(_JOINT_KEYS)
+    node.mapping(JOINT_KEYS)
     label = f"module {module_index} {kind}"
     servo_id = node.child("servo_id").int_in(
         0, MAX_ID, f"give the {label} servo its bus id, 0..{MAX_ID} (254 is broadcast)"

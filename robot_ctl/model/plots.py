@@ -32,6 +32,15 @@ MARKERS = ("o", "s", "^", "D", "v", "P", "X", "h")
 MAX_COLUMNS = 3
 
 
+def step_norm(*values: np.ndarray) -> Normalize:
+    """The colour scale of step lengths (any unit) drawn with STEP_CMAP: symmetric about 0 up
+    to the largest finite magnitude in `values` (1 when there is none), so + and − read alike."""
+    magnitudes = np.abs(np.concatenate([np.ravel(np.asarray(v, dtype=float)) for v in values]))
+    finite = magnitudes[np.isfinite(magnitudes)]
+    limit = float(finite.max()) if finite.size else 0.0
+    return Normalize(-(limit or 1.0), limit or 1.0)
+
+
 def heatmap_figure(result: SweepResult, min_clearance_m: float | None = 0.0) -> Figure:
     """Step length (cm/cycle) over Θ_body × Θ_leg, one panel per n (at most three a row), with
     iso-lines, the gaits above the 90th percentile (white dots), their centroid (star), a red
@@ -56,9 +65,7 @@ def heatmap_figure(result: SweepResult, min_clearance_m: float | None = 0.0) -> 
         fig.delaxes(spare)
     axes = axes[:count]
     values_cm = 100.0 * np.asarray(result.step_length_m, dtype=float)
-    finite = values_cm[np.isfinite(values_cm)]
-    limit = float(np.abs(finite).max()) if finite.size else 1.0
-    norm = Normalize(-(limit or 1.0), limit or 1.0)
+    norm = step_norm(values_cm)
     extent = _extent(result)
     contourable = result.body_deg.size > 1 and result.leg_deg.size > 1
     any_over = any_line = False

@@ -17,9 +17,10 @@ from typing import Any
 
 import yaml
 
+from robot_ctl.config.robot import JOINT_KEYS, JointConfig
 from robot_ctl.config.validate import ConfigLoader
 from robot_ctl.hal.control_table import MAX_ID
-from robot_ctl.hal.units import CENTER_TICK, RAD_PER_TICK, TICKS_PER_REV_RANGE
+from robot_ctl.hal.units import TICKS_PER_REV_RANGE, ticks_to_rad
 from robot_ctl.messages import kind_of
 from robot_ctl.telemetry import keys
 
@@ -79,20 +80,7 @@ def alive_json_line(key: str, alive: bool) -> str:
     return json.dumps({"key": str(key), "alive": bool(alive)}, separators=(",", ":"))
 
 
-@dataclass(frozen=True)
-class Joint:
-    """One servo joint of the robot config: its id and how its ticks map to the joint angle."""
-
-    servo_id: int
-    zero_offset_ticks: int
-    direction: int
-
-    def angle_rad(self, ticks: int) -> float:
-        """The joint angle (rad) at `ticks` (position ticks of this servo)."""
-        return self.direction * (ticks - self.zero_offset_ticks) * RAD_PER_TICK
-
-
-def robot_joints(robot_yaml: Any) -> list[dict[str, Joint]] | None:
+def robot_joints(robot_yaml: Any) -> list[dict[str, JointConfig]] | None:
     """The joints of each module (by kind: body, lift, retract) from a robot config's YAML text,
     as `robotctl run` puts it in its info; None when the text does not give them (another
     publisher, a damaged config). Not validated beyond what the monitor needs to show them."""
@@ -105,16 +93,16 @@ def robot_joints(robot_yaml: Any) -> list[dict[str, Joint]] | None:
     modules = top.get("modules") if isinstance(top, dict) else None
     if not isinstance(modules, list) or not modules:
         return None
-    found: list[dict[str, Joint]] = []
+    found: list[dict[str, JointConfig]] = []
     for module in modules:
         if not isinstance(module, dict):
             return None
-        joints: dict[str, Joint] = {}
+        joints: dict[str, JointConfig] = {}
         for kind in _JOINT_KINDS:
             node = module.get(kind)
             if node is None:
                 continue
-            values = [node.get(k) if isinstance(node, dict) else None for k in _JOINT_FIELDS]
+            values = [node.get(k) if isinstance(node, dict) else None for k in JOINT_KEYS]
             numbers = [  # as the robot config takes them: `direction: -1.0` too
                 int(v)
                 for v in values
@@ -123,14 +111,11 @@ def robot_joints(robot_yaml: Any) -> list[dict[str, Joint]] | None:
                 and abs(v) < 2**31  # before float(): a JSON integer may exceed a double
                 and float(v).is_integer()
             ]
-            if len(numbers) != len(_JOINT_FIELDS):
+            if len(numbers) != len(JOINT_KEYS):
                 return None
-            joints[kind] = Joint(*numbers)
+            joints[kind] = JointConfig(*numbers)
         found.append(joints)
     return found
-
-
-_JOINT_FIELDS = ("servo_id", "zero_offset_ticks", "direction")
 
 
 @dataclass
@@ -150,7 +135,8 @@ class RobotView:
     events: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=_MAX_EVENTS))
     faults: int = 0
     info: dict[str, Any] | None = None
-    joints: list[dict[str, Joint]] | None = None  # per module, by kind: from the info's robot_yaml
+    # Per module, by kind (body, lift, retract): from the info's robot_yaml.
+    joints: list[dict[str, JointConfig]] | None = None
     bad_messages: int = 0
 
     def cmd_rate_hz(self, now_ns: int) -> float:
@@ -361,16 +347,13 @@ def _joint_lines(view: RobotView) -> list[str]:
             cells = [_deg_cell(g) for g in goals]
         lines += _wrapped("  goal  [deg]", cells)
     if view.positions:
-        cells = [
-            f"{i}:{_deg_cell((t - CENTER_TICK) * RAD_PER_TICK)}"
-            for i, t in sorted(view.positions.items())
-        ]
+        cells = [f"{i}:{_deg_cell(ticks_to_rad(t))}" for i, t in sorted(view.positions.items())]
         lines += _wrapped("  read  [deg, servo angle]", cells)
     return lines
 
 
 def _joint_table(
-    joints: list[dict[str, Joint]], goals: dict[int, Any], positions: dict[int, int]
+    joints: list[dict[str, JointConfig]], goals: dict[int, Any], positions: dict[int, int]
 ) -> list[str]:
     modules = joints[:_MAX_MODULES_SHOWN]
     more = f"  … (+{len(joints) - len(modules)} modules)" if len(joints) > len(modules) else ""
@@ -386,7 +369,7 @@ def _joint_table(
             ticks = None if joint is None else positions.get(joint.servo_id)
             goal_cells.append("-" if joint is None else _deg_cell(goals.get(joint.servo_id)))
             read_cells.append(
-                "-" if joint is None or ticks is None else _deg_cell(joint.angle_rad(ticks))
+                "-" if joint is None or ticks is None else _deg_cell(joint.ticks_to_angle(ticks))
             )
         for label, cells in ((f"    {kind:<8}goal", goal_cells), (f"    {'':<8}read", read_cells)):
             lines.append(label.ljust(_LABEL_WIDTH) + "".join(c.rjust(_CELL_WIDTH) for c in cells))
