@@ -7,10 +7,12 @@ FIFO with a writer, the shell's `<(...)`: `read_input_text` reads it; sockets an
 from __future__ import annotations
 
 import os
+import select
 import stat
 from pathlib import Path
 
 FIFO = "a FIFO (named pipe)"
+WRITER_GRACE_S = 1.0  # how long a FIFO nobody writes to is given to get a writer
 
 
 def special_file_kind(path: str | Path) -> str | None:
@@ -42,9 +44,9 @@ def unreadable_kind(path: str | Path) -> str | None:
 
 def read_input_text(path: str | Path, encoding: str = "utf-8") -> str:
     """The text of the file `path`, as `Path.read_text` reads it, except that a FIFO is read
-    only while a writer holds it (the shell's `<(...)`): one nobody writes to reads as empty at
-    once instead of waiting for ever. Raises what `read_text` raises (OSError,
-    UnicodeDecodeError)."""
+    only when a writer holds it (the shell's `<(...)`) or comes within WRITER_GRACE_S (one
+    waiting in its own open, `cat r.yaml > fifo &`): one nobody writes to reads as empty then,
+    instead of waiting for ever. Raises what `read_text` raises (OSError, UnicodeDecodeError)."""
     file = Path(path)
     if special_file_kind(file) != FIFO:
         return file.read_text(encoding=encoding)
@@ -52,15 +54,22 @@ def read_input_text(path: str | Path, encoding: str = "utf-8") -> str:
     try:
         chunks = []
         try:
-            chunk = os.read(fd, 1 << 16)  # b"" at once when no writer holds the FIFO
+            chunk: bytes | None = os.read(fd, 1 << 16)  # b"": no writer holds it (yet)
         except BlockingIOError:  # a writer, nothing written yet: wait for it as a file would
             chunk = None
-        if chunk is None or chunk:
-            os.set_blocking(fd, True)
-            while chunk is None or chunk:
-                if chunk:
-                    chunks.append(chunk)
-                chunk = os.read(fd, 1 << 16)
+        if chunk == b"":
+            # A writer blocked in its open() joins only now that this end is open: wait for its
+            # data or its close (Linux reports neither for a FIFO no writer has opened).
+            poller = select.poll()
+            poller.register(fd, select.POLLIN)
+            if not poller.poll(WRITER_GRACE_S * 1000):
+                return ""
+            chunk = None
+        os.set_blocking(fd, True)
+        while chunk is None or chunk:
+            if chunk:
+                chunks.append(chunk)
+            chunk = os.read(fd, 1 << 16)
         return b"".join(chunks).decode(encoding)
     finally:
         os.close(fd)
