@@ -608,10 +608,10 @@ START_UP_INTERRUPTED = """
 import os, signal, sys, time
 import robot_ctl.cli as cli
 real_build_parser = cli.build_parser
-def slow_start():  # the SIGINT arrives while the commands and zenoh are imported
+def slow_start(*given):  # the SIGINT arrives while the commands and zenoh are imported
     os.kill(os.getpid(), signal.SIGINT)
     time.sleep(10)
-    return real_build_parser()
+    return real_build_parser(*given)
 cli.build_parser = slow_start
 sys.exit(cli.main(sys.argv[1:]))
 """

@@ -19,31 +19,40 @@ _Handler = Callable[[int, FrameType | None], Any] | int | signal.Handlers | None
 """What `signal.signal` takes and returns."""
 
 # Each module defines `register(subparsers)`, adding its sub-commands with a `func(args) -> int`.
-COMMAND_MODULES = (
-    "run",
-    "scan",
-    "sim",
-    "gait",
-    "config",
-    "firmware",
-    "router",
-    "monitor",
-    "mocap",
-    "record",
-    "model",
-    "analyze",
-)
+# Keyed by the sub-command's name, so that a start imports only the module it runs: importing
+# every command (zenoh, the model, the mocap stack) was half a second of every `robotctl info`.
+COMMAND_MODULES = {
+    "run": "run",
+    "scan": "scan",
+    "sim": "sim",
+    "gait": "gait",
+    "config": "config",
+    "firmware": "firmware",
+    "router": "router",
+    "monitor": "monitor",
+    "mocap": "mocap",
+    "recover": "record",
+    "info": "record",
+    "replay": "record",
+    "model": "model",
+    "analyze": "analyze",
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser with every sub-command registered."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser: with only `command`'s sub-commands registered when it names one
+    (what a start needs), else with every sub-command (for the top-level help and errors)."""
     parser = argparse.ArgumentParser(
         prog="robotctl",
         description="Control, simulate, record and analyse AX-12A centipede robots.",
     )
     parser.add_argument("--version", action="version", version=f"robotctl {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    if command in COMMAND_MODULES:
+        modules = [COMMAND_MODULES[command]]
+    else:
+        modules = list(dict.fromkeys(COMMAND_MODULES.values()))
+    for name in modules:
         importlib.import_module(f"robot_ctl.cli.{name}").register(subparsers)
     return parser
 
@@ -115,12 +124,13 @@ def _signals_as_ctrl_c() -> dict[signal.Signals, _Handler]:
 
 
 def _main(argv: Sequence[str] | None) -> int:
+    args_given = list(sys.argv[1:] if argv is None else argv)
     try:
-        parser = build_parser()  # imports every command: the first half second of a start
+        parser = build_parser(args_given[0] if args_given else None)  # imports the command
     except KeyboardInterrupt:
         _tell(f"robotctl: interrupted ({interrupt_cause()}) before it started")
         return ExitCode.INTERRUPTED
-    args = parser.parse_args(argv)
+    args = parser.parse_args(args_given)
     if not getattr(args, "func", None):
         parser.print_help()
         return ExitCode.USAGE
