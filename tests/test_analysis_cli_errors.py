@@ -378,6 +378,27 @@ def test_a_max_gap_below_the_frame_interval_is_a_flag_error(
     assert "fix: pass --max-gap-ms 6 or more" in err
 
 
+def test_a_stream_that_lost_99_percent_of_its_frames_is_a_data_error_not_a_flag_error(
+    tmp_path: Path, capsys
+) -> None:
+    """A 360 FPS stream of which only every 100th frame reached the file had been told to
+    "pass --max-gap-ms 556" as if the flag (never given) were wrong, exit 2: its frame numbers
+    say the frames were lost, so it is the file's fault (exit 8), the fix naming `info`."""
+    path = tmp_path / "lost99.mcap"
+    fps = 360.0
+    gaps = tuple(((k * 100 + 0.5) / fps, (k * 100 + 99.5) / fps) for k in range(-30, 60))
+    write_synthetic_trial(path, SyntheticSpec(gait="body60", gaps=gaps))
+    code, _, err = _run(["analyze", str(path), "--no-plots", "--out", str(tmp_path / "o")], capsys)
+    assert code == ExitCode.DATA, err
+    assert "only 26 of its 2501 mocap frames (frame numbers 51..2551, 2.78 ms apart)" in err, err
+    assert f"`robotctl info {path}` lists the dropped frames" in err, err
+    assert "or pass --max-gap-ms 556 to interpolate" in err, err
+    assert not (tmp_path / "o").exists()
+    argv = ["analyze", str(path), "--no-plots", "--out", str(tmp_path / "o"), "--max-gap-ms", "556"]
+    code, _, err = _run(argv, capsys)
+    assert code == 0, err
+
+
 def test_low_rate_mocap_is_analysed_at_the_default_max_gap(tmp_path: Path, capsys) -> None:
     """review18 2: 25 FPS mocap (40 ms frames) was refused at the default --max-gap-ms 50."""
     path = tmp_path / "fps25.mcap"

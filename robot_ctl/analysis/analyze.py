@@ -207,18 +207,40 @@ class TrialAnalysis:
 
 
 def _check_max_gap(trial: Trial, max_gap_s: float) -> None:
-    """UsageError when `max_gap_s` is shorter than one mocap frame interval: then no pose between
-    frames can be interpolated and every cycle looks like a gap."""
+    """Refuse a `max_gap_s` (s) shorter than the interval between the recorded mocap frames,
+    where then no pose between frames can be interpolated and every cycle looks like a gap.
+
+    UsageError when the stream itself is that slow; DataError when its frame numbers show
+    that it was fast enough but most of its frames are missing from the file (lost on the way).
+    """
     times = trial.t_mocap_s
     if times.size < 2:
         return
     interval = float(np.median(np.diff(times)))
-    if interval > 0 and max_gap_s < interval:
-        raise UsageError(
-            f"--max-gap-ms {max_gap_s * 1e3:g} (50 unless given) is shorter than one mocap frame "
-            f"interval ({interval * 1e3:.2f} ms): no pose between frames could be bridged",
-            f"pass --max-gap-ms {math.ceil(2 * interval * 1e3)} or more",
-        )
+    if not (interval > 0 and max_gap_s < interval):
+        return
+    numbers = trial.mocap.frame_number
+    steps = np.diff(numbers)
+    numbered = (numbers[:-1] >= 0) & (steps > 0)
+    if np.any(numbered):
+        per_frame = float(np.median(np.diff(times)[numbered] / steps[numbered]))
+        if 0 < per_frame <= max_gap_s:
+            valid = numbers[numbers >= 0]
+            first, last = int(valid.min()), int(valid.max())
+            raise DataError(
+                f"{trial.path}: only {times.size} of its {last - first + 1} mocap frames (frame "
+                f"numbers {first}..{last}, {1e3 * per_frame:.2f} ms apart) are in the file: "
+                f"the frames recorded are {interval * 1e3:.1f} ms apart, more than "
+                f"--max-gap-ms {max_gap_s * 1e3:g} bridges, so no cycle could be tracked",
+                f"`robotctl info {trial.path}` lists the dropped frames; record the trial again "
+                "(check the network to Motive), or pass --max-gap-ms "
+                f"{math.ceil(2 * interval * 1e3)} to interpolate poses across the missing frames",
+            )
+    raise UsageError(
+        f"--max-gap-ms {max_gap_s * 1e3:g} (50 unless given) is shorter than one mocap frame "
+        f"interval ({interval * 1e3:.2f} ms): no pose between frames could be bridged",
+        f"pass --max-gap-ms {math.ceil(2 * interval * 1e3)} or more",
+    )
 
 
 def analyze_trial(
