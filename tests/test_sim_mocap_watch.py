@@ -168,7 +168,9 @@ def test_the_simulated_optitrack_counts_the_frames_it_served_for_the_summary() -
     assert result is not None and len(frames) > 200
     assert result.server_stats["frames_sent"] >= len(frames)
     assert 0.9 * result.server_stats["frames_sent"] <= result.frames_served
-    assert result.frames_served <= result.server_stats["frames_sent"]
+    # The last frame may be built for the client and then find it gone (its disconnect came
+    # in between): served, not sent.
+    assert result.frames_served <= result.server_stats["frames_sent"] + 1
     assert 0 <= result.frames_stale <= result.frames_waited <= result.frames_served
 
 
