@@ -29,7 +29,6 @@ def run(*args: str) -> subprocess.CompletedProcess[str]:
 @pytest.mark.parametrize(
     ("flags", "named"),
     [
-        (["--server", ""], "--server"),
         (["--server", "0"], "0.0.0.0"),  # before: commands to 0.0.0.0, replies dropped, exit 9
         (["--server", "239.255.42.99"], "multicast"),  # before: CONNECTs to a LAN multicast group
         (["--server", "255.255.255.255"], "broadcast"),

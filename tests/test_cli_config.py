@@ -71,8 +71,10 @@ def test_freq_without_gait_is_a_usage_error(capsys: pytest.CaptureFixture[str]) 
 
 def test_an_empty_gait_is_refused_not_taken_for_no_gait(capsys: pytest.CaptureFixture[str]) -> None:
     """audit18_model 4: `--gait ""` checked no gait and exited 0, ignoring --freq and --mu."""
-    assert main(["config", "check", "--gait", "", "--freq", "5"]) == ExitCode.USAGE
-    assert "unknown gait ''" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stopped:
+        main(["config", "check", "--gait", "", "--freq", "5"])
+    assert stopped.value.code == ExitCode.USAGE
+    assert "argument --gait: is empty ('')" in capsys.readouterr().err
 
 
 def test_installed_command_exit_codes(tmp_path: Path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
@@ -209,3 +210,22 @@ def test_a_servo_alarmed_by_its_own_voltage_limit_can_be_repaired(
         assert device.servos[victim].memory[volts.address] == 60
         assert device.servos[victim + 1].memory[heat.address] == 70
         assert main(firmware("verify", device.port_path)) == ExitCode.OK
+
+
+def test_the_printed_apply_command_quotes_paths_with_spaces(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """review28S 11: `verify` told to run `robotctl firmware apply --port /…/my port --robot
+    /…/my robot.yaml`, which pasted into a shell gives other words."""
+    robot = tmp_path / "my robot.yaml"
+    robot.write_text(ROBOT_FILE.read_text())
+    port_link = tmp_path / "my port"
+    with VirtualU2D2(ids=ROBOT.all_servo_ids()) as device:
+        port_link.symlink_to(device.port_path)
+        code = main(["firmware", "verify", "--port", str(port_link), "--robot", str(robot)])
+    err = capsys.readouterr().err
+    assert code == ExitCode.CONFIG, err  # fresh servos differ from the firmware config
+    words = shlex.split(err.split("`")[1])
+    assert words[:3] == ["robotctl", "firmware", "apply"], words
+    assert words[words.index("--port") + 1] == str(port_link), words
+    assert words[words.index("--robot") + 1] == str(robot), words

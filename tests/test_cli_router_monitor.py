@@ -301,7 +301,7 @@ def test_monitor_bad_flags() -> None:
         proc.returncode == 2 and "argument --duration: expected a finite number > 0" in proc.stderr
     )
     proc = run_robotctl("router", "--auth", "")
-    assert proc.returncode == 3 and "--auth '': empty file name" in proc.stderr, proc.stderr
+    assert proc.returncode == 2 and "argument --auth: is empty ('')" in proc.stderr, proc.stderr
 
 
 def viewer_session_args(endpoint: str) -> argparse.Namespace:

@@ -105,7 +105,6 @@ def test_step_with_the_dynamic_model(capsys):
         (["sweep", "--module-mass", "1e308"], "--module-mass"),
         (["step", "--gait", "leg30", "--modules", "6", "--mu", "5e-324"], "[0.001, 10]"),
         (["sweep", "--mu", "1e-320"], "--mu"),
-        (["sweep", "--out", ""], "--out"),
         (["step", "--gait", "body60"], "--modules N or --robot FILE"),
         (["step", "--gait", "body60", "--robot", "r.yaml", "--modules", "6"], "--robot and"),
         (["step", "--gait", "body60", "--modules", "4", "--phase-lag", "north"], "--phase-lag"),

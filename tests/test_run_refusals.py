@@ -134,7 +134,8 @@ def test_a_lossy_bus_at_200_hz_completes(sim_bus: SimBus) -> None:
 def test_record_must_name_a_directory(tmp_path: Path) -> None:
     afile = tmp_path / "a.txt"
     afile.write_text("x")
-    for value, needle in (("", "--record is empty"), (str(afile), "is a file, not a directory")):
+    cases = (("", "argument --record: is empty"), (str(afile), "is a file, not a directory"))
+    for value, needle in cases:
         done = run("--sim", "--gait", "body30", "--cycles", "0.3", "--record", value)
         assert done.returncode == ExitCode.USAGE, (value, done.stderr)
         assert needle in done.stderr, done.stderr

@@ -12,6 +12,7 @@ why) and `notes`.
 from __future__ import annotations
 
 import math
+import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -232,8 +233,8 @@ def _check_max_gap(trial: Trial, max_gap_s: float) -> None:
                 f"numbers {first}..{last}, {1e3 * per_frame:.2f} ms apart) are in the file: "
                 f"the frames recorded are {interval * 1e3:.1f} ms apart, more than "
                 f"--max-gap-ms {max_gap_s * 1e3:g} bridges, so no cycle could be tracked",
-                f"`robotctl info {trial.path}` lists the dropped frames; record the trial again "
-                "(check the network to Motive), or pass --max-gap-ms "
+                f"`robotctl info {shlex.quote(str(trial.path))}` lists the dropped frames; record "
+                "the trial again (check the network to Motive), or pass --max-gap-ms "
                 f"{math.ceil(2 * interval * 1e3)} to interpolate poses across the missing frames",
             )
     raise UsageError(

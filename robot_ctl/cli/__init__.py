@@ -12,6 +12,7 @@ from types import FrameType
 from typing import Any, TextIO, cast
 
 from robot_ctl import __version__
+from robot_ctl.cli.argtypes import CommandParser
 from robot_ctl.errors import ExitCode, RobotCtlError
 from robot_ctl.interrupts import forget_stop_signals, interrupt_cause, note_stop_signal
 
@@ -42,7 +43,7 @@ COMMAND_MODULES = {
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The argument parser: with only `command`'s sub-commands registered when it names one
     (what a start needs), else with every sub-command (for the top-level help and errors)."""
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog="robotctl",
         description="Control, simulate, record and analyse AX-12A centipede robots.",
     )

@@ -5,6 +5,42 @@ from __future__ import annotations
 
 import argparse
 import math
+from typing import Any
+
+
+class CommandParser(argparse.ArgumentParser):
+    """The parser of `robotctl` and its sub-commands: no value of any flag or argument may be
+    empty, blank, hold a line break (an unset shell variable, the output of a command with its
+    newline) or start with a `~` the shell left unexpanded. Empty values had been taken as "not
+    given" where the code tests a flag for truth (`--start ''` ran from the default pose), and
+    as the current directory by paths; a quoted `'~/x'` made a directory named `~`.
+    """
+
+    def _get_value(self, action: argparse.Action, arg_string: str) -> Any:
+        # A sub-command's words all pass here; its own parser checks them.
+        if not isinstance(action, argparse._SubParsersAction):
+            problem = value_problem(arg_string, bool(action.option_strings))
+            if problem is not None:
+                raise argparse.ArgumentError(action, problem)
+        return super()._get_value(action, arg_string)
+
+
+def value_problem(text: str, optional: bool = True) -> str | None:
+    """Why `text` cannot be a command-line value, with the fix; None when it can."""
+    leave = ", or leave the flag out" if optional else ""
+    if text == "":
+        return f"is empty (''): give a value{leave}"
+    if not text.strip():
+        return f"is blank ({text!r}): give a value{leave}"
+    if "\n" in text or "\r" in text:
+        return f"{text!r} holds a line break: give the value without it"
+    if text == "~" or text.startswith("~/"):
+        rest = text[1:]
+        return (
+            f"{text!r} starts with a ~ the shell did not expand (it was quoted): write "
+            f"$HOME{rest} or leave the ~ unquoted"
+        )
+    return None
 
 
 def positive_int(text: str) -> int:

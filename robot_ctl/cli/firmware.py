@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -405,14 +406,14 @@ def verify_command(args: argparse.Namespace) -> int:
 
 def _apply_command(args: argparse.Namespace) -> str:
     """The `firmware apply` command for the bus, robot and settings these flags name."""
-    words = ["robotctl firmware apply", f"--port {args.port}"]
+    words = ["robotctl firmware apply", f"--port {shlex.quote(args.port)}"]
     if args.baud != 1_000_000:
         words.append(f"--baud {args.baud}")
     if args.latency_ms != 1.0:
         words.append(f"--latency-ms {args.latency_ms:g}")
-    words.append(f"--robot {args.robot or default_robot_path()}")
+    words.append(f"--robot {shlex.quote(str(args.robot or default_robot_path()))}")
     if args.firmware is not None:
-        words.append(f"--firmware {args.firmware}")
+        words.append(f"--firmware {shlex.quote(str(args.firmware))}")
     if args.area != "all":
         words.append(f"--area {args.area}")
     return " ".join(words)

@@ -72,7 +72,7 @@ def record_command(args: argparse.Namespace) -> int:
         raise UsageError(
             "--multicast needs --local-ip", "pass the address of the interface facing Motive"
         )
-    if not str(args.out).strip() or args.out.is_dir():
+    if args.out.is_dir():
         raise UsageError(
             f"--out {str(args.out)!r} is not a file name", "pass the new file, e.g. mocap.mcap"
         )

@@ -600,8 +600,6 @@ def run_sweep_command(args: argparse.Namespace) -> int:
             f"{MAX_GRID_POINTS}",
             "use a coarser STEP",
         )
-    if not args.out.strip():
-        raise UsageError("--out is empty", f"pass a directory, e.g. --out {DEFAULT_SWEEP_DIR}")
     out_dir = Path(args.out)
     files = {
         "csv": out_dir / "sweep.csv",

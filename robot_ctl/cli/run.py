@@ -191,8 +191,6 @@ def _validate(args: argparse.Namespace) -> None:
                 f"--mocap-data-port {args.mocap_data_port} is not a UDP port",
                 "pass the local port Motive sends frames to, in 1..65535 (Motive's default 1511)",
             )
-    if args.record is not None and not args.record.strip():
-        raise UsageError("--record is empty", "pass the directory for trial files, e.g. trials/")
 
 
 def _robot_path(args: argparse.Namespace) -> Path:
@@ -793,11 +791,10 @@ def _print_summary(result: TrialResult, trial_path: Path | None, closed: bool) -
     if closed:
         print(f"trial recorded to {trial_path}", file=stream)
     else:
-        from robot_ctl.record.reader import recovered_path
+        from robot_ctl.record.reader import recover_command
 
-        fixed = recovered_path(trial_path)
         print(
             f"trial file {trial_path} was left unfinished (the recorder did not close it): "
-            f"rebuild it with `robotctl recover {trial_path} {fixed}`",
+            f"rebuild it with `{recover_command(trial_path)}`",
             file=stream,
         )

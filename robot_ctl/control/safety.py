@@ -297,7 +297,8 @@ def check_servo_settings(
     if problems:
         raise ConfigError(
             "; ".join(problems) + "; nothing was switched on",
-            f"`robotctl firmware apply --port PORT --robot {jointmap.robot.source}` writes the "
+            "`robotctl firmware apply --port PORT --robot "
+            f"{shlex.quote(str(jointmap.robot.source))}` writes the "
             "joints' angle limits and Status Return Level 2 (with torque off)",
         )
 

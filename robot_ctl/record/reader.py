@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import errno
 import io
+import shlex
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -54,17 +55,20 @@ def recovered_path(path: Path) -> Path:
 
 def recover_hint(path: Path) -> str:
     """The fix text for a trial file without a valid footer."""
-    fixed = recovered_path(path)
-    return f"run `robotctl recover {path} {fixed}` and use the recovered file"
+    return f"run `{recover_command(path)}` and use the recovered file"
+
+
+def recover_command(path: Path) -> str:
+    """The `robotctl recover` command (shell-quoted) that rebuilds `path` beside it."""
+    return f"robotctl recover {shlex.quote(str(path))} {shlex.quote(str(recovered_path(path)))}"
 
 
 def write_failed_fix(path: Path) -> str:
     """The fix text when writing the trial file `path` failed (a full disk, say) mid-recording:
     what was written before is in it, but it has no footer until `robotctl recover` rebuilds it."""
-    fixed = recovered_path(path)
     return (
         "free disk space, or record to another disk; everything written before the failure is "
-        f"in the file: rebuild it with `robotctl recover {path} {fixed}` once there is space "
+        f"in the file: rebuild it with `{recover_command(path)}` once there is space "
         "(or give recover an output on another disk)"
     )
 
