@@ -217,7 +217,7 @@ def test_the_sweep_progress_bar_shows_the_time_left_and_ends_its_line() -> None:
     bar(100, 400)
     assert "] 100/400 gaits, 4 s, ~12 s left" in stream.getvalue()
     bar(400, 400)
-    assert stream.getvalue().endswith("] 400/400 gaits, 4 s\x1b[K")
+    assert stream.getvalue().endswith("] 400/400 gaits, 4 s")
     bar.finish()
     assert stream.getvalue().endswith("\n")
 

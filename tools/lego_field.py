@@ -77,10 +77,7 @@ LATERAL_SPREAD_M = 0.2
 
 def save_png(field: ObstacleField, path: Path, title: str) -> None:
     """Draw the board seen from above: bricks as filled cells, x along the length."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from robot_ctl.figures import plt
 
     length, width = field.size_m
     fig, ax = plt.subplots(figsize=(10, 6.4))
@@ -648,10 +645,7 @@ def study_table(result: dict) -> str:
 
 
 def _plot_study(rows: list[dict], kappas: list[float], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from robot_ctl.figures import plt
 
     fig, axes = plt.subplots(
         1, len(kappas), figsize=(4.2 * len(kappas), 4.2), sharey=True, squeeze=False

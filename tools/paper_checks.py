@@ -16,13 +16,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt
 import numpy as np
 
+from robot_ctl.figures import plt
 from robot_ctl.gait import GaitParams
 from robot_ctl.model import plots, se2
 from robot_ctl.model.dynamic import DynamicRun, simulate_dynamic

@@ -245,6 +245,8 @@ def _chunk_records(reader: TrialReader, data: bytes) -> bytes:
             f"{reader.path} uses a chunk compression this install cannot read: {err}",
             "install the missing package (lz4 or zstandard) into robotctl's environment",
         ) from err
+    except MemoryError:
+        raise  # the machine's, not the file's
     except Exception as err:  # lz4/zstd raise their own error types for corrupt data
         raise DataError(
             f"{reader.path} has a corrupt chunk: {err}", recover_hint(reader.path)

@@ -25,11 +25,6 @@ import contextlib
 import math
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
@@ -38,6 +33,7 @@ from matplotlib.lines import Line2D
 from robot_ctl.analysis.analyze import TrialAnalysis
 from robot_ctl.analysis.stance import SIDES
 from robot_ctl.atomic import Outputs, replaced_together
+from robot_ctl.figures import plt
 
 DPI = 110
 SNAPSHOTS_PER_CYCLE = 8

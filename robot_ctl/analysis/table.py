@@ -17,11 +17,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, cast
 
-import matplotlib
-
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
@@ -29,6 +24,7 @@ from robot_ctl.analysis.analyze import TrialAnalysis, model_slip_of_feet, step_f
 from robot_ctl.analysis.slip import stance_counts
 from robot_ctl.atomic import Outputs, write_replacing
 from robot_ctl.errors import DataError
+from robot_ctl.figures import plt
 
 COLUMNS = (
     "trial",

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import codecs
+import contextlib
 import importlib
+import io
 import os
 import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from types import FrameType
 from typing import Any, TextIO, cast
 
@@ -67,16 +70,61 @@ def main(argv: Sequence[str] | None = None) -> int:
     130, a finished file) instead of being killed outright or not at all; commands that run
     until stopped install their own handlers for the time they run.
     """
+    # Every figure is drawn to a file (robot_ctl.figures): a MPLBACKEND naming no backend made
+    # matplotlib's import raise in analyze and model sweep.
+    os.environ.pop("MPLBACKEND", None)
+    try:
+        os.getcwd()
+    except FileNotFoundError:
+        _tell(
+            "robotctl: error: the working directory no longer exists (deleted or moved under "
+            "this shell)\n  fix: cd to an existing directory and run the command again"
+        )
+        return ExitCode.USAGE
     forget_stop_signals()
     previous = _signals_as_ctrl_c()
-    given_stdout = sys.stdout
-    sys.stdout = cast(TextIO, _WatchedStdout(given_stdout))
+    with _printable_streams():
+        given_stdout = sys.stdout
+        sys.stdout = cast(TextIO, _WatchedStdout(given_stdout))
+        try:
+            return _main(argv)
+        finally:
+            sys.stdout = given_stdout
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+
+@contextlib.contextmanager
+def _printable_streams() -> Iterator[None]:
+    """stdout and stderr that any text can be printed to for the block: a closed one (`>&-`,
+    None in Python) goes to /dev/null, and one whose encoding is not UTF-8 (PYTHONIOENCODING=ascii,
+    a Latin-1 locale) writes what it cannot encode as backslash escapes (µs as \\xb5s) instead of
+    raising UnicodeEncodeError in the summary of a trial that ran."""
+    names = ("stdout", "stderr")
+    given = {name: getattr(sys, name) for name in names}
+    opened: list[TextIO] = []
+    strict: list[tuple[io.TextIOWrapper, str]] = []
+    for name, stream in given.items():
+        if stream is None:
+            sink = open(os.devnull, "w", encoding="utf-8")  # noqa: SIM115 (closed below)
+            opened.append(sink)
+            setattr(sys, name, sink)
+        elif (
+            isinstance(stream, io.TextIOWrapper)
+            and stream.errors in ("strict", "surrogateescape")
+            and not codecs.lookup(stream.encoding).name.startswith("utf")
+        ):
+            strict.append((stream, stream.errors))
+            stream.reconfigure(errors="backslashreplace")
     try:
-        return _main(argv)
+        yield
     finally:
-        sys.stdout = given_stdout
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        for wrapper, errors in strict:
+            wrapper.reconfigure(errors=errors)
+        for name, original in given.items():
+            setattr(sys, name, original)
+        for devnull in opened:
+            devnull.close()
 
 
 class _WatchedStdout:
@@ -147,6 +195,13 @@ def _main(argv: Sequence[str] | None) -> int:
         # themselves and exit 0; anywhere else it cut the work short.
         _tell(f"robotctl {args.command}: interrupted ({interrupt_cause()}) before it finished")
         return ExitCode.INTERRUPTED
+    except MemoryError:
+        _tell(
+            f"robotctl {args.command}: error: out of memory (the machine's, or a limit such as "
+            "ulimit -v)\n  fix: close other programs or raise the limit and run it again"
+            + ("; --no-plots needs less" if args.command == "analyze" else "")
+        )
+        return ExitCode.INTERNAL
     except BrokenPipeError:  # `robotctl ... | head`: the reader left; not an error of ours
         _silence_stdout()
         return ExitCode.OK

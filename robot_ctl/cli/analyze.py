@@ -15,6 +15,7 @@ labelled by their directories (`day1/fixed`), and with `--out` written to `DIR/d
 from __future__ import annotations
 
 import argparse
+import errno
 import glob
 import json
 import math
@@ -339,9 +340,11 @@ def _single(
             text = json.dumps(report, indent=2) + "\n"
             outputs.write(report_path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     except OSError as err:
+        fix = "pass a writable directory with --out"
+        if err.errno == errno.ENAMETOOLONG:  # the files are named after the trial
+            fix = f"copy or rename the trial to a shorter name (its {len(trial.name)} characters)"
         raise UsageError(
-            f"--out {out_dir}: cannot write the report ({err.strerror or err})",
-            "pass a writable directory with --out",
+            f"--out {out_dir}: cannot write the report ({err.strerror or err})", fix
         ) from None
     if not args.json:
         print(format_summary(report))

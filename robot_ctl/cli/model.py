@@ -23,6 +23,7 @@ import numpy as np
 
 from robot_ctl.atomic import Write, failed_output, write_all_replacing
 from robot_ctl.cli.outdir import make_output_dir
+from robot_ctl.cli.terminal import rewritten_line
 from robot_ctl.config.robot import MAX_LENGTH_M
 from robot_ctl.errors import UsageError
 from robot_ctl.gait import (
@@ -723,7 +724,7 @@ class _ProgressBar:
         bar = "#" * filled + "-" * (self.WIDTH - filled)
         spent = time.perf_counter() - self.started
         left = f", ~{spent * (total - done) / done:.0f} s left" if 0 < done < total else ""
-        self.stream.write(f"\r[{bar}] {done}/{total} gaits, {spent:.0f} s{left}\x1b[K")
+        self.stream.write(rewritten_line(f"[{bar}] {done}/{total} gaits, {spent:.0f} s{left}"))
         self.stream.flush()
 
     def finish(self) -> None:

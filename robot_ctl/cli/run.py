@@ -20,6 +20,7 @@ from typing import Any, TextIO
 from robot_ctl import __version__, messages
 from robot_ctl.cli.outdir import make_output_dir
 from robot_ctl.cli.sim_world import SimRun, add_world_flags
+from robot_ctl.cli.terminal import rewritten_line
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
 from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, reset_to_normal
@@ -296,7 +297,7 @@ class StatusLine:
                 text, self._latest = self._latest, None
                 closing = self._closing
             if text is not None and self.enabled:
-                self._write("\r\x1b[2K" + text)
+                self._write(rewritten_line(text))
                 self._shown = self.enabled
             if closing:
                 if self._shown:

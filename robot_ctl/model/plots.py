@@ -6,11 +6,6 @@ import math
 import textwrap
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.colors import ListedColormap, Normalize
@@ -18,6 +13,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
+from robot_ctl.figures import plt
 from robot_ctl.hal.units import STALL_TORQUE_NM
 from robot_ctl.model.performance import SweepResult
 from robot_ctl.model.torques import STABLE_LOAD_FRACTION

@@ -106,8 +106,9 @@ def check_mcap_magic(path: Path) -> None:
 
 # What mcap's reader lets out on damaged bytes besides McapError and ValueError: a message on a
 # channel no record defines (KeyError), an index pointing past the end (struct.error), a length
-# beyond memory (MemoryError, OverflowError).
-DAMAGED_RECORD_ERRORS = (KeyError, IndexError, struct.error, MemoryError, OverflowError)
+# past any size (OverflowError). Not MemoryError: a length the reader would allocate is bounded
+# by RECORD_SIZE_LIMIT, and a machine out of memory is no damage of the file's.
+DAMAGED_RECORD_ERRORS = (KeyError, IndexError, struct.error, OverflowError)
 # No record robotctl writes comes near this (chunks are flushed twice a second); a damaged length
 # beyond it is refused by the reader instead of allocated.
 RECORD_SIZE_LIMIT = 1 << 30

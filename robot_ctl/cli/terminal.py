@@ -1,0 +1,18 @@
+"""Lines a command rewrites in place on a terminal (run's status line, a sweep's progress bar)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+
+def rewritten_line(text: str) -> str:
+    """What to write to replace the terminal's current line with `text`: cut to the terminal's
+    width, since a longer line wraps and a carriage return goes back to its last row only (a
+    20-column terminal filled with leftovers); ANSI's erase-line, or spaces on a TERM=dumb
+    terminal, which shows escape codes as they are."""
+    columns = shutil.get_terminal_size().columns
+    text = text[: max(columns - 1, 1)]
+    if os.environ.get("TERM") == "dumb":
+        return "\r" + text.ljust(columns - 1)
+    return "\r\x1b[2K" + text
