@@ -31,10 +31,11 @@ MAIN = "import sys; from robot_ctl.cli import main; sys.exit(main())"
 
 
 @pytest.fixture(autouse=True)
-def short_sdk_timeout(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A missing reply costs 2 × LATENCY_TIMER + 2 ms in the SDK: make it 18 ms, not 34 ms. (At
-    6 ms the emulator thread, scheduled late on a loaded 2-CPU machine, missed a first PING.)"""
-    monkeypatch.setattr(sdk_port_handler, "LATENCY_TIMER", 8)
+def patient_sdk_timeout(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The SDK waits 2 × LATENCY_TIMER + 2 ms for a reply: make it 102 ms, not the 34 ms of a
+    real U2D2. These tests check bytes, not timing, and the emulator thread, scheduled late on a
+    loaded 2-CPU machine, missed 6 ms and once 18 ms (a write's reply, in a fresh-clone CI)."""
+    monkeypatch.setattr(sdk_port_handler, "LATENCY_TIMER", 50)
 
 
 @pytest.fixture
@@ -105,9 +106,9 @@ def test_sdk_sees_injected_faults_and_recovers(
     assert packets.read1ByteTxRx(sdk_port, 2, 3)[1] == sdk.COMM_RX_CORRUPT
     u2d2.faults.set_error_bits(2, 0x24)
     assert packets.read1ByteTxRx(sdk_port, 2, 3) == (2, sdk.COMM_SUCCESS, 0x24)
-    u2d2.faults.delay_replies(0.05)  # beyond the SDK's 18 ms timeout
+    u2d2.faults.delay_replies(0.3)  # beyond the SDK's 102 ms timeout
     assert packets.read1ByteTxRx(sdk_port, 2, 3)[1] == sdk.COMM_RX_TIMEOUT
-    time.sleep(0.06)  # the late reply arrives; the SDK flushes it before the next packet
+    time.sleep(0.3)  # the late reply arrives; the SDK flushes it before the next packet
     u2d2.faults.clear()
     assert packets.read1ByteTxRx(sdk_port, 2, 3) == (2, sdk.COMM_SUCCESS, 0)
 
