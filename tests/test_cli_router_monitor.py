@@ -402,6 +402,7 @@ def stop_all(run: subprocess.Popen[str], monitor: Robotctl, router: Robotctl) ->
     router.stop()
 
 
+@pytest.mark.slow  # waits out zenoh's reconnects and leases: 10-16 s
 def test_a_router_lost_mid_run_is_named_by_run_and_monitor_and_both_reconnect(
     router_endpoint: str,
 ) -> None:
@@ -433,6 +434,7 @@ def test_a_router_lost_mid_run_is_named_by_run_and_monitor_and_both_reconnect(
     assert events[-1] == "stop", events
 
 
+@pytest.mark.slow  # waits out zenoh's reconnects and leases: 10-16 s
 def test_a_robot_that_ended_while_the_router_was_down_is_gone_once_it_is_back(
     router_endpoint: str,
 ) -> None:
@@ -466,6 +468,7 @@ def read_all(fd: int, into: list[bytes]) -> None:
         into.append(chunk)
 
 
+@pytest.mark.slow  # waits out zenoh's reconnects and leases: 10-16 s
 def test_every_monitor_view_says_why_nothing_arrives(tmp_path: Path, router_endpoint: str) -> None:
     """After 5 s of silence each view says why: nothing listens there, a router refused the
     session (credentials), something accepts TCP but does not speak zenoh (each attempt gives
@@ -632,6 +635,7 @@ def test_started_in_the_background_a_sigint_while_it_starts_up_stops_it() -> Non
     assert "interrupted (Ctrl-C) before it started" in result.stderr
 
 
+@pytest.mark.slow  # waits out zenoh's reconnects and leases: 10-16 s
 def test_router_says_when_its_connect_endpoint_is_not_reached_lost_and_back() -> None:
     upstream = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there yet
     proc = Robotctl(

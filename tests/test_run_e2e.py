@@ -503,6 +503,7 @@ def test_a_run_told_to_connect_where_no_zenoh_answers_stops_before_motion_naming
     assert proc.stdout == "", "the trial never started"
 
 
+@pytest.mark.slow  # waits out zenoh's reconnects and leases: 10-16 s
 def test_a_run_that_listens_and_cannot_reach_its_router_says_only_that_route_is_missing(
     tmp_path: Path,
 ) -> None:

@@ -206,6 +206,7 @@ while True:
 """
 
 
+@pytest.mark.slow  # waits out zenoh's reconnects and leases: 10-16 s
 def test_a_stuck_subscriber_gives_no_false_mocap_silence_warning(tmp_path) -> None:
     """A remote subscriber that stops reading (here a process stopped with SIGSTOP) holds up
     the run's zenoh close for seconds: that time was once counted as mocap silence ('the mocap
