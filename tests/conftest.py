@@ -15,8 +15,8 @@ import pytest
 from robot_ctl.control.realtime import CPU_LATENCY_DEVICE
 
 # The suite starts robotctl processes (each with its sidecar and world) hundreds of times. Where
-# the environment sets PYTHONDONTWRITEBYTECODE (this workplace's machines and CI do) every one of
-# them compiled each module from source, and each pytest worker rewrote every test module's
+# the environment sets PYTHONDONTWRITEBYTECODE (this workplace's machines do) every one of them
+# compiled each module from source, and each pytest worker rewrote every test module's
 # asserts (11 s of collection against 3 s from the cache): the checkout's bytecode is cached.
 os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 sys.dont_write_bytecode = False

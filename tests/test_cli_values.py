@@ -21,10 +21,12 @@ from robot_ctl.errors import ExitCode
 
 
 def _valued_actions() -> list[tuple[list[str], argparse.Action]]:
-    """(sub-command words, action) for every flag and argument that takes a value."""
+    """(words before the value, action) for every flag and argument that takes a value: the
+    sub-command's words, and for a positional a plain word for each positional before it."""
     found: list[tuple[list[str], argparse.Action]] = []
 
     def walk(parser: argparse.ArgumentParser, words: list[str]) -> None:
+        before: list[str] = []
         for action in parser._actions:
             if isinstance(action, argparse._SubParsersAction):
                 for name, sub in action.choices.items():
@@ -32,7 +34,9 @@ def _valued_actions() -> list[tuple[list[str], argparse.Action]]:
             elif action.nargs != 0 and not isinstance(
                 action, argparse._HelpAction | argparse._VersionAction
             ):
-                found.append((words, action))
+                found.append(([*words, *before], action))
+                if not action.option_strings:
+                    before.append("word")
 
     walk(build_parser(), [])
     return found
@@ -59,9 +63,8 @@ def test_every_flag_and_argument_refuses_a_value_that_cannot_be_meant(
             err = _parse_error([*words, flag, value], capsys)
             assert f"argument {'/'.join(action.option_strings)}: " in err, (words, flag, err)
         else:
-            # Positionals: each given the value in turn, the others a valid-looking word.
             err = _parse_error([*words, value], capsys)
-            assert "argument " in err, (words, action.dest, err)
+            assert f"argument {action.metavar or action.dest}: " in err, (words, action.dest, err)
         assert repr(value) in err or "is empty ('')" in err, (words, action.dest, err)
 
 
