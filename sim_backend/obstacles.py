@@ -211,6 +211,11 @@ class ObstacleField:
             raise ConfigError(f"obstacle field {path} is {kind}, not a CSV file", fix)
         try:
             text = read_input_text(path, encoding="utf-8-sig")
+        except FileNotFoundError:
+            raise ConfigError(
+                f"obstacle field {path}: no such file",
+                f"check the path given to --field (or field: csv: in the --world file), or {fix}",
+            ) from None
         except OSError as err:
             raise ConfigError(
                 f"obstacle field {path}: cannot read it ({err.strerror})", fix

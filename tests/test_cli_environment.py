@@ -133,3 +133,48 @@ def test_rewritten_lines_fit_the_terminal_and_a_dumb_one_gets_no_escape_codes(
     monkeypatch.setenv("TERM", "dumb")
     assert rewritten_line("short") == "\r" + "short".ljust(19)
     assert rewritten_line(text) == "\r" + text[:19]
+
+
+def _monitor_screen(term: str) -> str:
+    """What `robotctl monitor` draws on a terminal with TERM=`term` in about a second."""
+    import pty
+    import threading
+
+    from tests.ports import free_port
+
+    master, child = pty.openpty()
+    nobody = f"tcp/127.0.0.1:{free_port()}"
+    monitor = subprocess.Popen(
+        [ROBOTCTL, "monitor", "--zenoh-connect", nobody, "--duration", "1"],
+        stdout=child,
+        stderr=subprocess.PIPE,
+        env={**os.environ, "TERM": term},
+    )
+    os.close(child)
+    screen: list[bytes] = []
+
+    def read_all() -> None:
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:  # EIO once the child side closes
+                return
+            if not chunk:
+                return
+            screen.append(chunk)
+
+    reader = threading.Thread(target=read_all, daemon=True)
+    reader.start()
+    assert monitor.wait(30) == 0, monitor.stderr.read() if monitor.stderr else ""
+    reader.join(10)
+    os.close(master)
+    return b"".join(screen).decode("utf-8", "replace")
+
+
+def test_monitor_on_a_dumb_terminal_prints_lines_not_escape_codes() -> None:
+    """On TERM=dumb (Emacs' shell) the monitor drew its screen with ANSI codes shown as they
+    are (^[[H^[[K after every line); it now prints status lines as it does into a pipe."""
+    assert "\x1b[H" in _monitor_screen("xterm")
+    dumb = _monitor_screen("dumb")
+    assert "\x1b" not in dumb, repr(dumb[:300])
+    assert "waiting for" in dumb, dumb

@@ -95,3 +95,12 @@ def test_run_sim_refuses_a_bad_board_before_anything_moves_or_is_recorded(
     assert f"obstacle field {field}" in captured.err and "fix:" in captured.err
     assert "Traceback" not in captured.err and "ramp" not in captured.out
     assert not trials.exists() or not any(trials.iterdir()), "no trial file"
+
+
+def test_a_board_that_is_not_there_says_where_its_path_came_from(tmp_path: Path) -> None:
+    """A mistyped path had been told to make a new board, not to check the path it gave."""
+    with pytest.raises(ConfigError) as caught:
+        ObstacleField.load_csv(tmp_path / "borad.csv")
+    message = str(caught.value)
+    assert f"obstacle field {tmp_path / 'borad.csv'}: no such file" in message, message
+    assert "check the path given to --field (or field: csv: in the --world file)" in message

@@ -16,6 +16,7 @@ from typing import TextIO
 import zenoh
 
 from robot_ctl.cli.argtypes import positive_float, positive_int
+from robot_ctl.cli.terminal import redraws_in_place
 from robot_ctl.errors import DataError, UsageError
 from robot_ctl.interrupts import stop_signals
 from robot_ctl.telemetry import keys
@@ -162,7 +163,7 @@ class _Monitor:
         self.inbox = _Inbox()
         self.model = MonitorModel(robot)
         self.as_json = bool(args.json)
-        self.tty = out.isatty() and not self.as_json
+        self.tty = redraws_in_place(out) and not self.as_json
         # With --json, stdout carries only the JSON lines: notes for the user go to stderr.
         self.notes = sys.stderr if self.as_json else out
         self.pattern = keys.data_pattern(robot)

@@ -4,6 +4,13 @@ from __future__ import annotations
 
 import os
 import shutil
+from typing import TextIO
+
+
+def redraws_in_place(out: TextIO) -> bool:
+    """Whether `out` is a terminal that moves its cursor on ANSI codes: not a pipe or file, and
+    not TERM=dumb (Emacs' shell, some IDE consoles), which shows the codes as they are."""
+    return out.isatty() and os.environ.get("TERM") != "dumb"
 
 
 def rewritten_line(text: str) -> str:
