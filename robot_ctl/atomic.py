@@ -7,6 +7,7 @@ import errno
 import os
 import signal
 import stat
+import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -25,7 +26,7 @@ def write_replacing(path: Path, write: Write) -> None:
     figure or report from an earlier run stays whole); OSError and the rest propagate. A symlink
     is written through (its target is replaced, the link kept), an existing file keeps its
     mode, and where no sibling can be made (a directory that is not writable, the file itself
-    is) the file is written in place as before.
+    is) the file is written in place as before; so is a pipe or device (/dev/stdout).
     """
     write_all_replacing([(path, write)])
 
@@ -48,7 +49,12 @@ class Outputs:
     def write(self, path: Path, write: Write) -> Path:
         """Run `write(tmp)` on a hidden sibling of `path` with the same suffix (so writers that
         go by the suffix, as matplotlib's savefig, pick the format); returns `path`. Where no
-        sibling can be made, `path` itself is written now."""
+        sibling can be made, `path` itself is written now, as is a special file (a pipe, a
+        terminal, /dev/stdout, /dev/null), which a move would replace with a plain file."""
+        if _is_special(path):
+            sys.stdout.flush()  # /dev/stdout: what was printed before comes before
+            write(path)
+            return path
         target = Path(os.path.realpath(path))
         tmp = partial_of(target)
         self._staged.append((tmp, target))  # before it exists: a Ctrl-C now leaves no stray
@@ -108,6 +114,16 @@ def failed_output(err: OSError, paths: Sequence[Path]) -> Path | None:
         return None
     failed = Path(os.fsdecode(err.filename)).name
     return next((p for p in paths if failed in (p.name, partial_of(p).name)), None)
+
+
+def _is_special(path: Path) -> bool:
+    """Whether `path` (followed through symlinks) is there and neither a plain file nor a
+    directory: a FIFO, a character device, a socket."""
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        return False
+    return not (stat.S_ISREG(mode) or stat.S_ISDIR(mode))
 
 
 def _made(tmp: Path) -> bool:

@@ -82,7 +82,7 @@ NAT_DISCOVERY = 14
 NAT_UNRECOGNIZED_REQUEST = 100
 
 SUPPORTED_VERSIONS = ((3, 0), (3, 1), (4, 0), (4, 1), (4, 2))
-APP_NAME = "robotctl-sim"  # its server info's name; robot_ctl.mocap.ingest.SIMULATED_APP_NAME
+APP_NAME = "robotctl-sim"  # its server info's name; robot_ctl.mocap.packets.SIMULATED_APP_NAME
 CLIENT_TIMEOUT_S = 10.0  # a unicast client without a keepalive this long is dropped, as by Motive
 FIB_TRIE = Path("/proc/net/fib_trie")  # Linux: the kernel's routes, broadcast addresses too
 LIMITED_BROADCAST = ipaddress.IPv4Address("255.255.255.255")

@@ -385,3 +385,35 @@ def test_a_trial_without_swaps_keeps_its_markers_with_a_wrong_joint_direction(
     outliers = [e for e in report["excluded"] if "outliers" in e["what"]]
     assert not outliers, outliers  # 712 samples "outliers" (356 frames lost) with no swap
     assert report["slip"]["path_bl_per_cycle"] is not None
+
+
+def test_frames_without_marker_poses_are_blamed_on_their_source(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """A trial whose mocap frames mostly lack markers was told to check Motive's tracking, also
+    when the frames came from the simulated OptiTrack, whose world had fallen behind on a busy
+    machine (940 of 1395 frames without markers) or whose marker dropout hid them."""
+    hidden_after_1s = tuple((m, 1.0, 10.0) for m in range(1, 6))
+    motive = _write(tmp_path, "motive", occlusions=hidden_after_1s)
+    assert main(["analyze", str(motive), "--no-plots"]) == ExitCode.DATA
+    err = capfd.readouterr().err
+    assert "fewer than two module markers" in err and "check that Motive tracked" in err, err
+    everywhere = tuple((m, -2.0, 10.0) for m in range(1, 6))
+    motive = _write(tmp_path, "motive_none", occlusions=everywhere)
+    assert main(["analyze", str(motive), "--no-plots", "--markers", "rigid"]) == ExitCode.DATA
+    err = capfd.readouterr().err
+    assert "no mocap frame shows two or more module markers" in err, err
+    assert "that Motive tracked the robot" in err
+    trials = tmp_path / "sim"
+    run = ["run", "--sim", "--gait", "body15", "--cycles", "1", "--no-telemetry"]
+    world = tmp_path / "hidden.yaml"
+    world.write_text("markers: {dropout_rate: 0.99, dropout_frames: 2000, seed: 1}\n")
+    assert main([*run, "--world", str(world), "--record", str(trials)]) == 0
+    err = capfd.readouterr().err  # the sidecar's warning had blamed a slow world alone
+    assert "hold no measured marker" in err and "markers: dropout_rate 0.99" in err, err
+    (sim,) = trials.glob("*.mcap")
+    assert main(["analyze", str(sim), "--no-plots"]) == ExitCode.DATA
+    err = capfd.readouterr().err
+    assert "no mocap frame shows two or more module markers" in err, err
+    assert "the simulated OptiTrack sent these frames without markers" in err
+    assert "markers: dropout_rate in the --world file" in err and "Motive" not in err

@@ -153,6 +153,7 @@ def test_heatmap_files_are_written(trials, tmp_path: Path, capsys) -> None:
         (["--max-gap-ms", "-1"], "--max-gap-ms"),
         (["--markers", "1,two"], "--markers"),
         (["--table", "--out", "reports"], "the table writes no files there"),
+        (["--table", "--csv", "-"], "--csv /dev/stdout prints the CSV"),  # had made a file "-"
     ],
 )
 def test_bad_flags_are_usage_errors(trials, flags, message, capsys) -> None:
@@ -265,3 +266,26 @@ def test_a_heatmap_that_cannot_be_written_leaves_the_earlier_table_whole(
     assert main(["analyze", body, *argv]) == ExitCode.USAGE
     assert "cannot write the heatmap" in capsys.readouterr().err
     assert table.read_bytes() == before
+
+
+def test_the_table_csv_can_go_to_stdout(tmp_path: Path) -> None:
+    """`--csv /dev/stdout` had failed ("No such file or directory", exit 2): the CSV was to be
+    written beside /dev/stdout's real path and moved there."""
+    import subprocess
+    import sys
+
+    trial = tmp_path / "a.mcap"
+    write_synthetic_trial(trial, SyntheticSpec(gait="body60", cycles=3.0))
+    robotctl = str(Path(sys.executable).with_name("robotctl"))
+    done = subprocess.run(
+        [robotctl, "analyze", str(trial), "--table", "--csv", "/dev/stdout"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    rows = [line for line in done.stdout.splitlines() if line.startswith("a,")]
+    assert len(rows) == 1, done.stdout
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("trial,gait,n_modules,"), "the CSV, written before the table"
+    assert lines[2].split()[:3] == ["trial", "gait", "n"] and lines[-1] == "wrote /dev/stdout"

@@ -104,3 +104,24 @@ def test_a_directory_in_the_way_of_one_output_leaves_all_as_they_were(tmp_path: 
 
 def _new(tmp: Path) -> None:
     tmp.write_text("new")
+
+
+def test_a_pipe_or_device_is_written_as_it_is_not_replaced_by_a_file(tmp_path: Path) -> None:
+    """`analyze --table --csv FIFO` (or /dev/stdout) had replaced the pipe with a plain file,
+    or failed: /dev/stdout's real path is no file in a directory (ENOENT)."""
+    import os
+    import stat
+    import threading
+
+    fifo = tmp_path / "table.csv"
+    os.mkfifo(fifo)
+    got: list[bytes] = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()), daemon=True)
+    reader.start()
+    write_replacing(fifo, lambda path: path.write_text("a,b\n", encoding="utf-8"))
+    reader.join(10)
+    assert got == [b"a,b\n"]
+    assert stat.S_ISFIFO(fifo.stat().st_mode), "still the pipe"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["table.csv"], "no partial sibling"
+    write_replacing(Path("/dev/null"), lambda path: path.write_text("x", encoding="utf-8"))
+    assert stat.S_ISCHR(Path("/dev/null").stat().st_mode)

@@ -140,7 +140,7 @@ def _monitor_screen(term: str) -> str:
     import pty
     import threading
 
-    from tests.ports import free_port
+    from ports import free_port
 
     master, child = pty.openpty()
     nobody = f"tcp/127.0.0.1:{free_port()}"

@@ -11,7 +11,8 @@ import pytest
 from ports import free_udp_port
 from waiting import wait_for
 
-from robot_ctl.mocap.ingest import SIMULATED_APP_NAME, MocapIngest, MocapTarget
+from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
+from robot_ctl.mocap.packets import SIMULATED_APP_NAME
 from robot_ctl.mocap.watch import StreamWatch
 from sim_backend.natnet_server import LineMarkerSource, SimNatNetServer
 

@@ -38,7 +38,7 @@ from robot_ctl.analysis.slip import (
 )
 from robot_ctl.analysis.stance import StanceIntervals, stance_intervals
 from robot_ctl.analysis.timeseries import interp_valid, runs
-from robot_ctl.analysis.track import BodyTrack, track_body
+from robot_ctl.analysis.track import SIMULATED_NO_MARKERS_FIX, BodyTrack, track_body
 from robot_ctl.analysis.trial import Trial, load_trial
 from robot_ctl.config import RobotConfig
 from robot_ctl.errors import DataError, UsageError
@@ -462,7 +462,9 @@ def no_step_error(analysis: TrialAnalysis) -> DataError | None:
             f"{track.no_markers} of {track.t.size} mocap frames show fewer than two module markers"
         )
         fix = (
-            "check that Motive tracked every module marker and the marker map "
+            SIMULATED_NO_MARKERS_FIX
+            if trial.mocap_simulated
+            else "check that Motive tracked every module marker and the marker map "
             f"({trial.marker_map.source}; --markers ID1,...,IDn), then record again"
         )
     elif all(r.startswith((MOCAP_ENDS, MOCAP_STARTS)) for r in cycles.reason if r):

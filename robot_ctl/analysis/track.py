@@ -799,10 +799,22 @@ def _body_jumps(t: np.ndarray, cog: np.ndarray, valid: np.ndarray) -> tuple[int,
     return int(fast.sum()), float(speed.max()) if fast.any() else 0.0
 
 
+SIMULATED_NO_MARKERS_FIX = (
+    "the simulated OptiTrack sent these frames without markers: its world fell behind on a "
+    "busy machine (the run's summary warned of stale frames), or its marker dropout hid them "
+    "(markers: dropout_rate in the --world file, or sim mocap's --marker-dropout); record "
+    "again on a quieter machine, with a lower --hz, or with less dropout"
+)
+"""The fix for frames without module markers that came from `run --sim`'s simulated OptiTrack
+(`Trial.mocap_simulated`), where Motive and its marker map are not the cause."""
+
+
 def raise_no_pose(trial: Trial) -> None:
     """DataError: no mocap frame has two module markers."""
     raise DataError(
         f"{trial.path}: no mocap frame shows two or more module markers "
         f"(marker map: {trial.marker_map.source}, ids {list(trial.marker_map.modules)})",
-        "check the marker map (--markers ID1,...,IDn) and that Motive tracked the robot",
+        SIMULATED_NO_MARKERS_FIX
+        if trial.mocap_simulated
+        else "check the marker map (--markers ID1,...,IDn) and that Motive tracked the robot",
     )

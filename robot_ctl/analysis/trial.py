@@ -45,6 +45,7 @@ from robot_ctl.control.jointmap import JointMap
 from robot_ctl.errors import ConfigError, DataError, UsageError
 from robot_ctl.gait import GaitParams, parse_gait
 from robot_ctl.gait.params import same_phase
+from robot_ctl.mocap.packets import SIMULATED_APP_NAME
 from robot_ctl.record.reader import open_trial
 from robot_ctl.record.recover import recording_was_complete, recovery_losses, source_end_intact
 from robot_ctl.record.writer import (
@@ -71,7 +72,8 @@ class Trial:
     where missing, metres in Motive's frame. gait:
     the gait that ran; robot: its robot config; jointmap: the servo order of `cmd.goal_rad`.
     notes: what loading had to assume or leave out, for the report. gait_override: the warning
-    when a given gait replaced the one the trial recorded (None otherwise).
+    when a given gait replaced the one the trial recorded (None otherwise). mocap_simulated:
+    the mocap came from robotctl's simulated OptiTrack (its server info says so).
     """
 
     path: Path
@@ -92,6 +94,7 @@ class Trial:
     events: list[dict[str, Any]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     gait_override: str | None = None
+    mocap_simulated: bool = False
 
     @property
     def name(self) -> str:
@@ -284,6 +287,7 @@ def load_trial(
         events=events,
         notes=notes,
         gait_override=gait_override,
+        mocap_simulated=meta_records.get("natnet_server", {}).get("app_name") == SIMULATED_APP_NAME,
     )
 
 

@@ -557,7 +557,12 @@ def _is_mcap(path: Path) -> bool:
 
 def _check_csv_target(path: Path, trials: list[Path]) -> None:
     """UsageError when `--csv` names a directory, one of the trials given, or any MCAP file: the
-    table must never be written over a recording."""
+    table must never be written over a recording; nor a file named "-", meant as stdout."""
+    if str(path) == "-":
+        raise UsageError(
+            "--csv -: analyze takes no '-' for stdout (it would write a file named '-')",
+            "give a file name, e.g. --csv table.csv; --csv /dev/stdout prints the CSV",
+        )
     if path.is_dir():
         raise UsageError(
             f"--csv {path} is a directory, not a file",

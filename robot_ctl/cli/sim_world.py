@@ -418,6 +418,7 @@ class SimRun:
             self._ingest_data_port,
             data_port_flag="data port in --mocap-sim CMD_PORT:DATA_PORT (0:0 picks free ports)",
             simulated=True,
+            marker_dropout=self.setup.markers.dropout_rate,
         )
 
     def __enter__(self) -> SimRun:

@@ -20,11 +20,7 @@ from robot_ctl import messages
 from robot_ctl.errors import RobotCtlError, UsageError
 from robot_ctl.mocap.client import MocapError, NatNetClient, SocketOpenError, is_multicast_group
 from robot_ctl.mocap.clock import EchoSample
-from robot_ctl.mocap.packets import FrameOfData, ModelDefinitions
-
-SIMULATED_APP_NAME = "robotctl-sim"
-"""The application name in the simulated OptiTrack's server info (`sim_backend.natnet_server.
-APP_NAME`); Motive's own is "Motive"."""
+from robot_ctl.mocap.packets import SIMULATED_APP_NAME, FrameOfData, ModelDefinitions
 
 
 class MocapSink(Protocol):
@@ -49,6 +45,7 @@ class MocapTarget:
     data_port_flag: str = "--data-port"  # the command's flag for data_port, named in fixes
     multicast_flag: str | None = "--multicast"  # the command's flag joining a group, if it has one
     simulated: bool = False  # the simulated OptiTrack of this run's own world (no Motive)
+    marker_dropout: float = 0.0  # that world's chance per frame of occluding a marker
 
 
 def parse_mocap_target(text: str) -> MocapTarget:

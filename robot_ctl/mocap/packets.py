@@ -328,6 +328,10 @@ def _rigid_body_dict(body: RigidBody) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------- command channel
 
+SIMULATED_APP_NAME = "robotctl-sim"
+"""The application name in the simulated OptiTrack's server info (`sim_backend.natnet_server.
+APP_NAME`); Motive's own is "Motive"."""
+
 
 @dataclass(frozen=True, slots=True)
 class ServerInfo:

@@ -121,6 +121,14 @@ class StreamWatch:
     def _markerless_fix(self) -> str:
         """What to check when most frames came without markers: Motive, this run's world, or
         the world of a simulated OptiTrack elsewhere (`robotctl sim mocap`)."""
+        dropout = self.ingest.target.marker_dropout
+        if self.ingest.target.simulated and dropout > 0:
+            return (
+                f"this run's world occludes markers (markers: dropout_rate {dropout:g} in the "
+                "--world file), or it is behind real time and sends frames without markers "
+                "until it catches up: lower dropout_rate or dropout_frames, or stop other load "
+                "here"
+            )
         if self.ingest.target.simulated:
             return (
                 "the simulated world is behind real time (a busy machine, or a world that costs "
