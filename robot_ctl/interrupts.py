@@ -4,6 +4,7 @@ which `robotctl` turns into the same KeyboardInterrupt (`robot_ctl.cli.main`).""
 from __future__ import annotations
 
 import signal
+import time
 
 _received: list[str] = []
 
@@ -31,3 +32,35 @@ def stop_signals() -> list[signal.Signals]:
     if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
         wanted.append(signal.SIGHUP)
     return wanted
+
+
+class StopFlag:
+    """A stop that signal handlers ask for and a command's loop waits on, in place of a
+    `threading.Event`: Event.set() takes the Event's lock, which the interrupted main thread
+    may hold (inside its own wait, or inside the set() of the first of two signals, as a closed
+    terminal sends SIGHUP twice), and then waits for it forever: a router hung so. Setting
+    this is one store; waiting polls it."""
+
+    POLL_S = 0.02  # how soon (s) a wait sees a stop asked from another thread or a handler
+
+    def __init__(self) -> None:
+        self._asked = False
+
+    def set(self) -> None:
+        """Ask for the stop (safe in a signal handler and from any thread)."""
+        self._asked = True
+
+    def is_set(self) -> bool:
+        """Whether the stop was asked."""
+        return self._asked
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Wait until the stop is asked or `timeout_s` seconds passed (None: no limit); returns
+        whether it was asked."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not self._asked:
+            left = self.POLL_S if deadline is None else deadline - time.monotonic()
+            if left <= 0:
+                break
+            time.sleep(min(left, self.POLL_S))
+        return self._asked

@@ -16,7 +16,7 @@ from types import FrameType
 
 from robot_ctl import __version__
 from robot_ctl.errors import DataError, ExitCode, UsageError
-from robot_ctl.interrupts import note_stop_signal, stop_signals
+from robot_ctl.interrupts import StopFlag, note_stop_signal, stop_signals
 from robot_ctl.mocap.client import MocapError
 from robot_ctl.mocap.ingest import MocapIngest, MocapTarget
 from robot_ctl.mocap.watch import NO_FRAMES_WARNING_S, StreamWatch
@@ -95,7 +95,7 @@ def record_command(args: argparse.Namespace) -> int:
         "software_version": __version__,
         "host": socket.gethostname(),
     }
-    done = threading.Event()
+    done = StopFlag()
     starting = threading.Event()  # inside ingest.start(), whose except removes the empty file
 
     def stop(signum: int, frame: FrameType | None) -> None:
@@ -237,7 +237,7 @@ def _warn_data_port(ingest: MocapIngest, data_port: int) -> None:
 
 
 def _wait(
-    done: threading.Event,
+    done: StopFlag,
     deadline: float | None,
     watch: StreamWatch,
     failed: Callable[[], bool],

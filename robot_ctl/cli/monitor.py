@@ -7,7 +7,6 @@ import os
 import queue
 import signal
 import sys
-import threading
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -18,7 +17,7 @@ import zenoh
 from robot_ctl.cli.argtypes import positive_float, positive_int
 from robot_ctl.cli.terminal import redraws_in_place
 from robot_ctl.errors import DataError, UsageError
-from robot_ctl.interrupts import stop_signals
+from robot_ctl.interrupts import StopFlag, stop_signals
 from robot_ctl.telemetry import keys
 from robot_ctl.telemetry import session as zsession
 from robot_ctl.telemetry.link import LinkWatch
@@ -96,7 +95,7 @@ def run_monitor(args: argparse.Namespace) -> int:
     """
     robot = keys.validate_robot_name(args.robot, "--robot") if args.robot is not None else None
     config = zsession.config_from_args(args, role="viewer")
-    stop = threading.Event()
+    stop = StopFlag()
     # Both signals set `stop` explicitly: a monitor started in the background by a script has
     # SIGINT ignored from birth, and Python would then never raise KeyboardInterrupt.
     previous = {
@@ -152,7 +151,7 @@ class _Monitor:
         config: zenoh.Config,
         robot: str | None,
         args: argparse.Namespace,
-        stop: threading.Event,
+        stop: StopFlag,
         out: TextIO,
     ) -> None:
         self.config = config

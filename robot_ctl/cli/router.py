@@ -11,12 +11,11 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-import threading
 from collections.abc import Sequence
 
 import zenoh
 
-from robot_ctl.interrupts import stop_signals
+from robot_ctl.interrupts import StopFlag, stop_signals
 from robot_ctl.telemetry import session as zsession
 from robot_ctl.telemetry.link import UNREACHED_AFTER_S, LinkWatch
 
@@ -46,7 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run_router(args: argparse.Namespace) -> int:
     """Run the router until SIGINT/SIGTERM; returns exit code 0."""
     config = zsession.config_from_args(args, role="router")
-    stop = threading.Event()
+    stop = StopFlag()
     # Both signals set `stop` explicitly: a router started in the background by a script has
     # SIGINT ignored from birth, and Python would then never raise KeyboardInterrupt.
     previous = {

@@ -13,7 +13,6 @@ import json
 import math
 import signal
 import sys
-import threading
 from types import FrameType
 from typing import Any
 
@@ -21,7 +20,7 @@ from robot_ctl.cli.servo_ids import parse_id_ranges
 from robot_ctl.cli.sim_world import add_world_flags, sampler_warning, sim_setup
 from robot_ctl.errors import ExitCode, UsageError
 from robot_ctl.gait import DEFAULT_FREQ_HZ, MAX_FREQ_HZ, MIN_FREQ_HZ
-from robot_ctl.interrupts import stop_signals
+from robot_ctl.interrupts import StopFlag, stop_signals
 
 DEFAULT_IDS = "1-18"
 # `sim mocap` says when more of the world's servo samples were late: a quiet 0.5 s run has ~2 %
@@ -142,7 +141,7 @@ def run_bus(args: argparse.Namespace) -> int:
 
         servos = robot_servos(robot, baud_register=register)
 
-    stop = threading.Event()
+    stop = StopFlag()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
@@ -353,7 +352,7 @@ def run_mocap(args: argparse.Namespace) -> int:
         data_port=args.data_port,
         markers=setup.markers,
     )
-    stop = threading.Event()
+    stop = StopFlag()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()

@@ -14,7 +14,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -298,7 +297,8 @@ class TrialRunner:
         self.table_ticks = 0  # gait ticks served from the cycle table
         self._omega = TWO_PI * plan.freq_hz
         self._stop_request: str | None = None
-        self._abort_ramp = threading.Event()
+        self._abort_ramp = False  # a second stop asked to skip the ramp out (a plain store:
+        # request_stop runs in signal handlers, where an Event's lock could deadlock)
         self._commanded: npt.NDArray[np.float64] | None = None
         self._readback_next = 0
         self._consecutive_failures = 0  # reads in a row that failed, over all servos
@@ -342,7 +342,7 @@ class TrialRunner:
         if self._stopping:
             if self._stop_request is not None:  # the second: skip what is left of the ramp
                 self._second_request = self._second_request or reason
-                self._abort_ramp.set()
+                self._abort_ramp = True
                 if self._sched is not None:
                     self._sched.stop()
             else:
@@ -350,7 +350,7 @@ class TrialRunner:
             return
         if self._stop_request is not None:
             self._second_request = self._second_request or reason
-            self._abort_ramp.set()
+            self._abort_ramp = True
         self._stop_request = reason
         if self._sched is not None:
             self._sched.stop()
@@ -716,7 +716,7 @@ class TrialRunner:
                 return True
             if mode == "ramp_in" and self._stop_request is not None:
                 return False
-            if mode == "ramp_out" and self._abort_ramp.is_set():
+            if mode == "ramp_out" and self._abort_ramp:
                 return False
             self._command(pose, tick.index, tick.deadline_ns, 0.0, None, mode, sched)
             if mode == "ramp_out":
@@ -1034,7 +1034,7 @@ class TrialRunner:
         self._ramp_end = "unmoved" if not self._moved else "failed"
         sink_failures = 0
         while self._moved:
-            if self._abort_ramp.is_set():
+            if self._abort_ramp:
                 self._ramp_end = "skipped"
                 break
             start = self._ramp_start()  # where the last try left off
