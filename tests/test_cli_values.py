@@ -114,3 +114,34 @@ def test_printed_recover_commands_quote_a_path_with_spaces(
     err = capsys.readouterr().err
     fixed = tmp_path / "cut trial.recovered.mcap"
     assert f"`robotctl recover {shlex.quote(str(cut))} {shlex.quote(str(fixed))}`" in err, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["run", "--sim", "--gait", "body15", "--cycls", "1"],
+         "robotctl run: error: unrecognized arguments: --cycls 1; did you mean --cycles? "
+         "(see robotctl run --help)"),
+        (["info", "x.mcap", "--jsn"], "robotctl info: error: unrecognized arguments: --jsn; "
+         "did you mean --json?"),
+        (["sim", "bus", "--idz", "1-3"], "robotctl sim bus: error: unrecognized arguments: "
+         "--idz 1-3; did you mean --ids?"),
+        (["model", "step", "--gait", "body60", "--freqq=1"], "did you mean --freq?"),
+        (["gait", "list", "--zzzz"], "robotctl gait list: error: unrecognized arguments: --zzzz "
+         "(see robotctl gait list --help)"),
+    ],
+)  # fmt: skip
+def test_a_mistyped_flag_gets_its_commands_usage_and_the_flag_meant(
+    argv: list[str], expected: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """It had got robotctl's top-level usage and no hint ("robotctl: error: unrecognized
+    arguments: --cycls 1"), in every sub-command."""
+    with pytest.raises(SystemExit) as stopped:
+        main(argv)
+    assert stopped.value.code == 2
+    err = capsys.readouterr().err
+    assert expected in err, err
+    assert (
+        f"usage: robotctl {' '.join(argv[: 2 if argv[0] in ('sim', 'model', 'gait') else 1])}"
+        in err
+    )

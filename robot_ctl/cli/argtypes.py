@@ -4,7 +4,9 @@ naming the flag, and exit 2."""
 from __future__ import annotations
 
 import argparse
+import difflib
 import math
+from collections.abc import Sequence
 from typing import Any
 
 
@@ -15,6 +17,28 @@ class CommandParser(argparse.ArgumentParser):
     given" where the code tests a flag for truth (`--start ''` ran from the default pose), and
     as the current directory by paths; a quoted `'~/x'` made a directory named `~`.
     """
+
+    def parse_known_args(  # type: ignore[override]
+        self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
+    ) -> tuple[argparse.Namespace, list[str]]:
+        """As argparse's, but a sub-command refuses words it does not know itself, with its own
+        usage and the flag meant: left to the top-level parser they had got robotctl's usage
+        and no hint ("robotctl: error: unrecognized arguments: --cycls 1")."""
+        parsed, extras = super().parse_known_args(args, namespace)
+        if extras and " " in self.prog:  # "robotctl run", "robotctl sim bus"
+            self.error(f"unrecognized arguments: {' '.join(extras)}{self._meant(extras)}")
+        return parsed, extras
+
+    def _meant(self, words: list[str]) -> str:
+        """"; did you mean --cycles?" for the first unknown flag close to one of this
+        command's, with a pointer to its help; else the pointer only."""
+        flags = [f for f in self._option_string_actions if f.startswith("--")]
+        for word in words:
+            if word.startswith("-"):
+                close = difflib.get_close_matches(word.split("=", 1)[0], flags, n=1, cutoff=0.6)
+                if close:
+                    return f"; did you mean {close[0]}? (see {self.prog} --help)"
+        return f" (see {self.prog} --help)"
 
     def _get_value(self, action: argparse.Action, arg_string: str) -> Any:
         # A sub-command's words all pass here; its own parser checks them.
