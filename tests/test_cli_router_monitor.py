@@ -762,3 +762,22 @@ def test_a_second_robot_of_the_same_name_is_refused(robot_endpoint: str, tmp_pat
     assert run.returncode == 2, run.stderr
     assert "robot 'centipede-n6' is already live" in run.stderr and "name:" in run.stderr
     assert "torque" not in run.stdout.lower() and list(tmp_path.glob("*.mcap")) == []
+
+
+def test_a_monitor_of_a_robot_name_nobody_has_names_the_robots_that_are_live(
+    robot_endpoint: str,
+) -> None:
+    """`monitor --robot n7` beside a live n6 had said that no robot publishes there and asked
+    whether a run was up and connected: one was, under another name."""
+    with open_session(make_config(listen=[robot_endpoint])) as session:
+        telemetry = TelemetryPublisher(session, "n6", INFO).start()
+        try:
+            argv = ["monitor", "--robot", "n7", "--zenoh-connect", robot_endpoint, "--json"]
+            proc = run_robotctl(*argv, "--duration", "6.5")
+        finally:
+            telemetry.close()
+    assert proc.returncode == 0, proc.stderr
+    assert (
+        "nothing from robotctl/n7/** via "
+        f"{robot_endpoint} in 5 s: robot(s) n6 is live there, not n7: check --robot"
+    ) in proc.stderr, proc.stderr

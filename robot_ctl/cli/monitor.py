@@ -26,6 +26,7 @@ from robot_ctl.telemetry.monitor import MonitorModel, alive_json_line, json_line
 REFRESH_S = 0.25  # terminal view refresh period
 STATUS_S = 1.0  # status-line period when stdout is not a terminal
 INFO_TIMEOUT_S = 2.0
+LIVE_QUERY_S = 1.0  # the quiet hint's query for robots live under other names
 QUIET_HINT_S = 5.0  # say why when nothing has arrived by then (--json: on stderr)
 RETRY_S = 0.05  # a client monitor retries reaching its endpoints this often (a run publishes
 # its start event ~0.2 s after its listener opens: a slower retry missed it)
@@ -225,6 +226,14 @@ class _Monitor:
         return f"{self.unreachable}; still trying"
 
     def _quiet_hint(self) -> str:
+        others = self._other_live_robots()
+        if others:
+            named = ", ".join(others)
+            return (
+                f"robot(s) {named} {'is' if len(others) == 1 else 'are'} live there, not "
+                f"{self.robot}: check --robot (the `name:` in the robot's YAML), or leave it "
+                "out to watch every robot"
+            )
         if self.client:
             return (
                 "connected, but no robot publishes there: is a robotctl run up and connected "
@@ -242,6 +251,24 @@ class _Monitor:
                 "--zenoh-config file) here and on the robot"
             )
         return "is a robotctl run (or router) reachable there?"
+
+    def _other_live_robots(self) -> list[str]:
+        """With --robot, the names of the robots whose liveliness tokens are up where this
+        monitor is connected (their runs are up under other names); else none."""
+        if self.robot is None or self.session is None:
+            return []
+        try:
+            replies = list(
+                self.session.liveliness().get(keys.alive_pattern(None), timeout=LIVE_QUERY_S)
+            )
+        except zenoh.ZError:
+            return []
+        names = {
+            parsed[0]
+            for reply in replies
+            if reply.ok is not None and (parsed := keys.parse_key(str(reply.ok.key_expr)))
+        }
+        return sorted(names - {self.robot})
 
     def _tick(self, now: float, hint: Callable[[], str]) -> None:
         """Redraw when due, and give the quiet hint once when it is due."""
