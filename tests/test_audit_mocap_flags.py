@@ -36,6 +36,9 @@ def run(*args: str) -> subprocess.CompletedProcess[str]:
         (["--server", "127.0.0.1", "--data-port", "0"], "--data-port 0"),  # before: random port
         (["--server", "127.0.0.1", "--command-port", "70000"], "--command-port 70000"),
         (["--server", "127.0.0.1", "--data-port", "-1"], "--data-port -1"),
+        # As `run --mocap HOST:PORT` takes it; before: exit 9 "Name or service not known".
+        (["--server", "127.0.0.1:1510"], "fix: pass --server 127.0.0.1 --command-port 1510"),
+        (["--server", "http://motive.lab"], "fix: pass --server motive.lab"),
     ],
 )
 def test_mocap_record_refuses_bad_flags_by_name(tmp_path, flags, named) -> None:

@@ -186,6 +186,22 @@ def record_command(args: argparse.Namespace) -> int:
     return ExitCode.OK
 
 
+def _refuse_a_port_or_url(server: str) -> None:
+    """UsageError for a --server given as HOST:PORT (as `run --mocap` takes it) or a URL: it
+    had been looked up as a host name, exit 9 "Name or service not known"."""
+    _scheme, sep, rest = server.partition("://")
+    host = rest.split("/", 1)[0] if sep else server
+    host, colon, port = host.partition(":")
+    if not (sep or colon or "/" in server):
+        return
+    example = f"--server {host}" + (f" --command-port {port}" if port.isdigit() else "")
+    raise UsageError(
+        f"--server {server!r} is not a host name or IP address alone"
+        + (f" (it holds the port {port})" if port.isdigit() else ""),
+        f"pass {example}" if host else "pass Motive's IP address, e.g. --server 192.168.0.106",
+    )
+
+
 def _check_flags(args: argparse.Namespace) -> None:
     """Refuse flag values that can never work, naming the flag and the fix (UsageError)."""
     for flag, port in (("--command-port", args.command_port), ("--data-port", args.data_port)):
@@ -203,6 +219,7 @@ def _check_flags(args: argparse.Namespace) -> None:
     try:
         address = ipaddress.ip_address(server)
     except ValueError:
+        _refuse_a_port_or_url(server)
         return  # a host name: resolved (and checked) when connecting
     if address.version != 4:
         raise UsageError(
