@@ -289,3 +289,27 @@ def test_the_table_csv_can_go_to_stdout(tmp_path: Path) -> None:
     lines = done.stdout.splitlines()
     assert lines[0].startswith("trial,gait,n_modules,"), "the CSV, written before the table"
     assert lines[2].split()[:3] == ["trial", "gait", "n"] and lines[-1] == "wrote /dev/stdout"
+
+
+def test_the_table_replaces_an_earlier_table_but_no_other_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`--csv robot.yaml` (a slip of the shell's completion) had replaced the robot YAML with
+    the table, also when no trial could be analysed."""
+    trial = tmp_path / "a.mcap"
+    write_synthetic_trial(trial, SyntheticSpec(gait="body60", cycles=3.0))
+    table = tmp_path / "table.csv"
+    argv = ["analyze", str(trial), "--table", "--csv"]
+    assert main([*argv, str(table)]) == 0
+    assert main([*argv, str(table)]) == 0, "an earlier table is written over"
+    empty = tmp_path / "empty.csv"
+    empty.write_bytes(b"")
+    assert main([*argv, str(empty)]) == 0
+    capsys.readouterr()
+    robot = tmp_path / "robot.yaml"
+    robot.write_text("name: mine\nn_modules: 6\n", encoding="utf-8")
+    assert main([*argv, str(robot)]) == ExitCode.USAGE
+    err = capsys.readouterr().err
+    assert f"--csv {robot} exists and is not a table analyze wrote (its first line: " in err
+    assert "'name: mine'" in err and "or delete" in err
+    assert robot.read_text(encoding="utf-8") == "name: mine\nn_modules: 6\n"

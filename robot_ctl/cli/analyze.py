@@ -575,6 +575,30 @@ def _check_csv_target(path: Path, trials: list[Path]) -> None:
             f"--csv {path} is (or is named as) a trial file: the table must not be written there",
             f"give a new file name, e.g. {path.with_name('table.csv')}",
         )
+    first = _first_line(path)
+    if first is not None and first and not first.startswith(TABLE_CSV_START):
+        raise UsageError(
+            f"--csv {path} exists and is not a table analyze wrote (its first line: "
+            f"{first[:60]!r}): writing the table would replace it",
+            f"give a new file name, e.g. {path.with_name('table.csv')}, or delete {path} first",
+        )
+
+
+TABLE_CSV_START = "trial,gait,"  # the first columns of `robot_ctl.analysis.table.COLUMNS`
+
+
+def _first_line(path: Path) -> str | None:
+    """The first line of the plain file `path` (up to 4 KiB, undecodable bytes replaced), ""
+    for an empty one, None where there is no plain file to read."""
+    if not path.is_file():
+        return None
+    try:
+        with path.open("rb") as stream:
+            head = stream.read(4096)
+    except OSError:
+        return None  # written later, or refused with the reason then
+    lines = head.decode("utf-8", "replace").lstrip("\ufeff").splitlines()
+    return lines[0] if lines else ""
 
 
 def _write_csv(rows: list[dict], path: Path, outputs: Outputs) -> Path:
