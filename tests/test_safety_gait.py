@@ -170,7 +170,7 @@ def test_high_body_with_high_leg_amplitude_is_refused(n: int) -> None:
     assert "of module" in message and "at phase" in message and " deg" in message
     assert "clearance -" in message or "clearance 0.00" in message
     assert "nothing was written" in message
-    assert "lower the body" in err.value.fix  # n = 8 also curls its body onto itself
+    assert "lower the" in err.value.fix and "it passes up to body" in err.value.fix
 
 
 @pytest.mark.parametrize("n", [4, 5, 6, 7, 8])
@@ -183,6 +183,33 @@ def test_the_preset_list_is_right_that_the_shipped_robots_refuse_hybrid60_15(n: 
     assert "shipped robots" in preset.description and "refuse it" in preset.description
     with pytest.raises(UnsafeGaitError, match="legs of modules"):
         check_gait(ROBOTS[n], GaitGenerator(preset.params, n))
+
+
+@pytest.mark.parametrize(
+    ("name", "shown"),
+    [("body75", "--gait body63"), ("hybrid60_40", "--gait hybrid43_28"), ("body90", "body63")],
+)
+def test_a_colliding_gait_is_told_the_largest_amplitudes_that_pass_and_they_do(
+    name: str, shown: str
+) -> None:
+    """body75 had been told to lower "high body and leg amplitudes together" (its leg
+    amplitude is 0) and pointed at the source, not at what passes: users stepped down 5° a try."""
+    robot = ROBOTS[6]
+    with pytest.raises(UnsafeGaitError) as err:
+        check_gait(robot, GaitGenerator(parse_gait(name), 6))
+    fix = err.value.fix
+    assert "on this robot it passes up to body " in fix and shown in fix, fix
+    assert "robot_ctl.control" not in fix and "together" not in fix
+    suggested = fix.rsplit("--gait ", 1)[1].rstrip(")")
+    check_gait(robot, GaitGenerator(parse_gait(suggested), 6))  # passes
+    body, leg = parse_gait(suggested).body_amp, parse_gait(suggested).leg_amp
+    one_more = GaitParams(name="x", body_amp=body + math.radians(1), leg_amp=leg)
+    with pytest.raises(UnsafeGaitError):  # and is the largest, to the degree
+        check_gait(robot, GaitGenerator(one_more, 6))
+    from_file = GaitParams(name="mine", body_amp=math.radians(75), leg_amp=0.0)
+    with pytest.raises(UnsafeGaitError) as err:
+        check_gait(robot, GaitGenerator(from_file, 6))
+    assert err.value.fix.endswith("passes up to body 63°, leg 0° (body_deg, leg_deg in its file)")
 
 
 def test_refusal_names_the_modules_phase_and_clearance_of_the_worst_approach() -> None:

@@ -351,11 +351,14 @@ def check_gait(
     phase_deg = 360.0 * float(k) / samples
     required = robot.safety.collision_clearance_m
     if min_clear < required:
+        fix = _collision_fix(curled=min_clear < near_clear, neighbours=near_clear < required)
+        if params is not None:
+            fix += _largest_clear(robot, jointmap, params, tau)
         raise UnsafeGaitError(
             f"gait {name} on robot {robot.name}: the {where} {_contact(min_clear, allowance)} "
             f"at phase {phase_deg:.1f} deg (clearance {min_clear:.4f} m, at least "
             f"{required:.4f} m required); nothing was written",
-            _collision_fix(curled=min_clear < near_clear, neighbours=near_clear < required),
+            fix,
         )
 
     peak, peak_joint, max_freq = _peak_rate(robot, jointmap, generator)
@@ -451,24 +454,59 @@ def _contact(clearance_m: float, allowance_m: float) -> str:
     return f"come within {clearance_m:.4f} m"
 
 
+def _largest_clear(
+    robot: RobotConfig, jointmap: JointMap, params: GaitParams, tau: np.ndarray
+) -> str:
+    """The fix's pointer to what passes: the largest whole-degree amplitudes in this gait's
+    body:leg proportion that keep the collision envelope clear on `robot` at phases `tau`
+    (rad), and the gait name that runs them when `params` came from a gait name."""
+    from dataclasses import replace
+
+    from robot_ctl.gait.generator import GaitGenerator
+    from robot_ctl.gait.names import is_gait_name
+
+    required = robot.safety.collision_clearance_m
+
+    def clear(body_rad: float, leg_rad: float) -> bool:
+        scaled = replace(params, body_amp=body_rad, leg_amp=leg_rad)
+        angles = jointmap.to_radians(GaitGenerator(scaled, robot.n_modules).sample(tau))
+        return bool(_closest_approach(robot, angles, jointmap)[0] >= required)
+
+    low, high = 0.0, 1.0  # the rest pose is clear (checked before), the gait is not
+    for _ in range(14):
+        mid = 0.5 * (low + high)
+        if clear(mid * params.body_amp, mid * params.leg_amp):
+            low = mid
+        else:
+            high = mid
+    body = math.floor(math.degrees(low * params.body_amp))
+    leg = math.floor(math.degrees(low * params.leg_amp))
+    while (body or leg) and not clear(math.radians(body), math.radians(leg)):
+        body, leg = max(body - 1, 0), max(leg - 1, 0)
+    if not (body or leg):
+        return ""
+    text = f"; on this robot it passes up to body {body}°, leg {leg}°"
+    if not is_gait_name(params.name):
+        return text + " (body_deg, leg_deg in its file)"
+    kind = "hybrid" if body and leg else "body" if body else "leg"
+    named = f"hybrid{body}_{leg}" if kind == "hybrid" else f"{kind}{body or leg}"
+    return text + f" (--gait {named})"
+
+
 def _collision_fix(*, curled: bool, neighbours: bool) -> str:
     """The fix for a refused collision: the body curling onto itself (modules two or more
     apart), neighbouring modules' legs colliding, or both."""
-    see = " (see the collision envelope in robot_ctl.control.safety)"
     if curled and not neighbours:
         return (
             "lower the body amplitude, or raise xi (more spatial waves): at this amplitude the "
-            "body wave curls the body back onto itself" + see
+            "body wave curls the body back onto itself"
         )
     if curled:
         return (
             "lower the body amplitude: the body curls back onto itself, and neighbouring "
-            "modules' legs collide too (lower the leg amplitude as well if they still do)" + see
+            "modules' legs collide too (lower the leg amplitude as well if they still do)"
         )
-    return (
-        "lower the body or leg amplitude: high body and leg amplitudes together make "
-        "neighbouring legs collide" + see
-    )
+    return "lower the amplitudes: at these, neighbouring modules' legs collide"
 
 
 def rated_keep_up_hz(report: SafetyReport, rpm: float = RATED_NO_LOAD_RPM) -> float:

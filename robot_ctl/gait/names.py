@@ -312,6 +312,11 @@ def _looks_like_path(text: str) -> bool:
     )
 
 
+def is_gait_name(text: str) -> bool:
+    """Whether `text` is a name of the gait grammar (`body60`, `leg37.5`, `hybrid45_15`)."""
+    return _parse_name(text.lower()) is not None
+
+
 def _parse_name(text: str) -> tuple[str, float, float] | None:
     """(kind, body_deg, leg_deg) for a grammar name, or None if it does not match."""
     if m := _BODY.fullmatch(text):
