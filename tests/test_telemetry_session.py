@@ -65,6 +65,19 @@ def test_bad_endpoints_name_the_flag(endpoint: str, why: str) -> None:
         zs.make_config(connect=[endpoint])
 
 
+def test_port_0_in_a_config_file_is_refused_as_from_the_flags(tmp_path: Path) -> None:
+    """review29M 11: `run --zenoh-config F` with `listen: tcp/127.0.0.1:0` in F ran, on a port
+    no monitor could find; the same endpoint given as a flag is refused."""
+    file = tmp_path / "zero.json5"
+    file.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:0"] } }')
+    with pytest.raises(UsageError) as err:
+        zs.make_config(config_file=file)
+    assert f"--zenoh-config {file}: listen/endpoints 'tcp/127.0.0.1:0': port 0" in str(err.value)
+    given = f"tcp/127.0.0.1:{free_port()}"  # the flag replaces the file's endpoints: fine
+    config = zs.make_config(listen=[given], config_file=file)
+    assert value(config, "listen/endpoints") == [given]
+
+
 def test_listening_where_it_connects_is_refused_naming_both_flags(tmp_path: Path) -> None:
     """audit19_telemetry 2: the run talked to itself and then blamed a router's --auth."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -334,6 +347,11 @@ def test_unreachable_reason_tells_nothing_there_from_a_refusal() -> None:
         busy = f"tcp/127.0.0.1:{listener.getsockname()[1]}"
         nobody = f"tcp/127.0.0.1:{free_port()}"
         assert "nothing accepts connections" in zs.unreachable_reason([nobody])
+        # A run had been told to "start robotctl run ... there": itself (review29M 16).
+        assert (
+            f"start `robotctl router --listen {nobody}` there (or the robot's run with "
+            f"--zenoh-listen {nobody})"
+        ) in zs.unreachable_reason([nobody])
         refused = zs.unreachable_reason([nobody, busy])
         assert f"{busy} accepts connections but refused" in refused and "--auth" in refused
         assert "check the user/password" in zs.unreachable_reason([busy], has_credentials=True)

@@ -24,6 +24,7 @@ import argparse
 import json
 import os
 import re
+import shlex
 import socket
 import sys
 import tempfile
@@ -197,7 +198,10 @@ def _load_config_file(path: str | Path) -> zenoh.Config:
         file.read_bytes()
         return zenoh.Config.from_file(str(file))
     except OSError as err:
-        raise ConfigError(f"{CONFIG_FLAG} {file}: cannot read it ({err.strerror})") from err
+        raise ConfigError(
+            f"{CONFIG_FLAG} {file}: cannot read it ({err.strerror})",
+            fix=f"check that this user may read it (ls -l {shlex.quote(str(file))})",
+        ) from err
     except zenoh.ZError as err:
         text = _strip_location(str(err))
         first = _first_json5_character(file)
@@ -218,6 +222,28 @@ def _first_json5_character(file: Path) -> str:
     text = file.read_text(encoding="utf-8", errors="replace")
     text = re.sub(r"//[^\n]*|/\*.*?\*/", "", text, flags=re.DOTALL).lstrip()
     return text[:1]
+
+
+def _refuse_port_zero(config: zenoh.Config, file: str | Path, listen: bool, connect: bool) -> None:
+    """UsageError for a listen (or connect) endpoint of the config `file` on port 0, as for the
+    flags: the system picks a port nobody could find. `listen`, `connect`: whether the file's
+    endpoints of that kind are used (the flags replace them)."""
+    kinds: tuple[tuple[Literal["listen", "connect"], bool], ...] = (
+        ("listen", listen),
+        ("connect", connect),
+    )
+    for which, used in kinds:
+        for endpoint in endpoints(config, which) if used else []:
+            match = _ENDPOINT.fullmatch(endpoint)
+            if match is None or match["proto"] not in _HOST_PORT_PROTOCOLS:
+                continue
+            port = match["addr"].rpartition(":")[2]
+            if port.isdigit() and int(port) == 0:
+                raise UsageError(
+                    f"{CONFIG_FLAG} {file}: {which}/endpoints {endpoint!r}: port 0 lets the "
+                    "system pick a port, which nobody could then connect to",
+                    f"give the port in the file, e.g. {DEFAULT_ENDPOINT}",
+                )
 
 
 def make_config(
@@ -251,6 +277,7 @@ def make_config(
     )
     if config_file is not None:
         config = _load_config_file(config_file)
+        _refuse_port_zero(config, config_file, listen_list is None, connect_list is None)
     else:
         config = zenoh.Config()
         _insert(config, "scouting/multicast/enabled", False, "scouting/multicast/enabled")
@@ -405,9 +432,11 @@ def unreachable_reason(
     answering = [e for e in connect if tcp_listener_at(e)]
     if not answering:
         where = ", ".join(connect) or "nothing"
+        listen = connect[0] if len(connect) == 1 else "EP"
         return (
-            f"nothing accepts connections on {where}: start robotctl run or robotctl router "
-            "there, or fix the endpoint"
+            f"nothing accepts connections on {where}: start `robotctl router --listen "
+            f"{listen}` there (or the robot's run with --zenoh-listen {listen}), or fix the "
+            "endpoint"
         )
     if timed_out_s is not None:
         return (
