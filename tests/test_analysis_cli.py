@@ -313,3 +313,22 @@ def test_the_table_replaces_an_earlier_table_but_no_other_file(
     assert f"--csv {robot} exists and is not a table analyze wrote (its first line: " in err
     assert "'name: mine'" in err and "or delete" in err
     assert robot.read_text(encoding="utf-8") == "name: mine\nn_modules: 6\n"
+
+
+def test_a_robot_given_that_is_not_the_trials_is_told_to_drop_the_flag(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`analyze T --robot robot_n4.yaml` of an n = 6 trial had been told to "pass the robot YAML
+    of the run with --robot FILE" (exit 8), which the trial holds."""
+    from robot_ctl.config import default_robot_path
+
+    trials = tmp_path / "trials"
+    run = ["run", "--sim", "--gait", "body15", "--cycles", "0.5", "--no-telemetry"]
+    assert main([*run, "--record", str(trials)]) == 0
+    (trial,) = trials.glob("*.mcap")
+    capsys.readouterr()
+    n4 = default_robot_path(4)
+    assert main(["analyze", str(trial), "--no-plots", "--robot", str(n4)]) == ExitCode.USAGE
+    err = capsys.readouterr().err
+    assert f"--robot {n4}: {trial}: /cmd drives servos [2, 3," in err, err
+    assert "fix: drop --robot: the trial holds the robot YAML of its run (robot_n6.yaml)" in err

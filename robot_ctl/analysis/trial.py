@@ -245,7 +245,7 @@ def load_trial(
         )
     robot_config, robot_source = _robot(path, robot, attachments, metadata, cmd, notes)
     jointmap = JointMap(robot_config)
-    cmd = _in_servo_order(path, cmd, jointmap)
+    cmd = _in_servo_order(path, cmd, jointmap, robot, metadata.get("robot_attachment"))
     gait_params, gait_override = _chosen_gait(path, gait, metadata, robot_config.n_modules)
     if gait_override:
         notes.append(gait_override)
@@ -408,17 +408,31 @@ def _robot(
     return config, f"shipped {config.source.name}"
 
 
-def _in_servo_order(path: Path, cmd: CmdArrays, jointmap: JointMap) -> CmdArrays:
-    """`cmd` with goal_rad columns in the joint map's servo order; DataError if ids differ."""
+def _in_servo_order(
+    path: Path,
+    cmd: CmdArrays,
+    jointmap: JointMap,
+    given: str | Path | RobotConfig | None,
+    recorded: object,
+) -> CmdArrays:
+    """`cmd` with goal_rad columns in the joint map's servo order; if the ids differ, DataError
+    or, for a robot the caller gave (`given`; `recorded`: the name of the robot YAML the trial
+    holds, if any), UsageError."""
     expected = tuple(int(i) for i in jointmap.servo_ids)
     if cmd.ids == expected:
         return cmd
     if sorted(cmd.ids) != sorted(expected):
-        raise DataError(
+        what = (
             f"{path}: /cmd drives servos {list(cmd.ids)} but robot {jointmap.robot.name!r} has "
-            f"{list(expected)}",
-            "pass the robot YAML of the run with --robot FILE",
+            f"{list(expected)}"
         )
+        if given is not None and isinstance(recorded, str):
+            source = given.source if isinstance(given, RobotConfig) else given
+            raise UsageError(
+                f"--robot {source}: {what}",
+                f"drop --robot: the trial holds the robot YAML of its run ({recorded})",
+            )
+        raise DataError(what, "pass the robot YAML of the run with --robot FILE")
     column = {servo: k for k, servo in enumerate(cmd.ids)}
     order = [column[servo] for servo in expected]
     return CmdArrays(
