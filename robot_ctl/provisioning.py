@@ -28,6 +28,7 @@ at its old rate.
 from __future__ import annotations
 
 import contextlib
+import shlex
 from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import partial
@@ -156,6 +157,35 @@ def no_servo_answers(
         fix="check the servo power supply and the cable; a new AX-12A is at 1000000 baud: find "
         "the servos' rate with `robotctl scan --port PORT --baud RATE` and pass it as --baud; "
         + LATE_REPLIES_HINT,
+    )
+
+
+def first_answering(bus: ServoBus, ids: Iterable[int]) -> int | None:
+    """The first of `ids` whose servo answers a PING cleanly (one try each), or None: whether
+    anything at all answers on the bus at its baud rate."""
+    for servo_id in ids:
+        try:
+            bus.ping(servo_id)
+        except PingOnly:
+            return servo_id  # a servo at Status Return Level 0 still answers
+        except (BusTimeout, CorruptPacket):
+            continue
+        return servo_id
+    return None
+
+
+def _nothing_answers(bus: ServoBus, from_id: int) -> BusError:
+    """set-id's bus fault (exit 5) when no id at all answers: power, cable or baud rate."""
+    port = getattr(bus, "port_name", None)
+    baud = getattr(bus, "baud", None)
+    on = (f" on {port}" if port else "") + (f" at {baud} baud" if baud else "")
+    port_flag = shlex.quote(port) if port else "PORT"
+    return BusError(
+        f"no servo answers{on} (not at id {from_id}, nor at any other id 0-{MAX_ID}); nothing "
+        "was changed",
+        fix="check the servo power supply and the cable; a new AX-12A is at 1000000 baud: find "
+        f"the servo's rate with `robotctl scan --port {port_flag} --baud RATE` and pass it as "
+        "--baud; " + LATE_REPLIES_HINT,
     )
 
 
@@ -706,12 +736,13 @@ def set_id(
     hears of any other setting it had to write.
 
     Raises UsageError for ids outside 0..253 or equal ids, ConfigError (nothing written) if
-    nothing answers at `from_id`, if anything answers at `to_id`, or if either id gets only
-    corrupt replies (two servos sharing it). A servo at `from_id` at Status Return Level 0 (it
-    answers PING only) first gets level 2 written blind, as `firmware apply` does. Each check
-    retries lost replies, so one lost reply never makes a taken id look free. After the write,
-    the servo must answer at `to_id` and nothing at `from_id` (else a second servo had
-    `from_id`: BusError saying so).
+    nothing answers at `from_id` while another servo does, if anything answers at `to_id`, or
+    if either id gets only corrupt replies (two servos sharing it); BusError (nothing written)
+    if no id at all answers (power, cable or baud rate). A servo at `from_id` at Status Return
+    Level 0 (it answers PING only) first gets level 2 written blind, as `firmware apply` does.
+    Each check retries lost replies, so one lost reply never makes a taken id look free. After
+    the write, the servo must answer at `to_id` and nothing at `from_id` (else a second servo
+    had `from_id`: BusError saying so).
     Connect one servo with the id being changed at a time: every servo at `from_id` obeys.
     """
     check_set_id_args(from_id, to_id)
@@ -758,6 +789,11 @@ def set_id(
             f"connect only the servo to renumber (one servo at id {from_id}), then try again",
         )
     if not source.found:
+        if (
+            first_answering(bus, (i for i in range(MAX_ID + 1) if i not in (from_id, to_id)))
+            is None
+        ):
+            raise _nothing_answers(bus, from_id)
         raise ConfigError(
             f"no servo answers at id {from_id}; nothing was changed",
             "check power, cabling and --baud; `robotctl scan` lists the ids that answer "

@@ -128,6 +128,21 @@ def test_set_id(u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]) -> None:
     assert main([*base, "--from", "1", "--to", "300"]) == ExitCode.USAGE
 
 
+def test_set_id_with_no_servo_answering_at_all_is_a_bus_fault_naming_port_and_baud(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """review29 1: every servo at 57600 baud gave exit 3 "no servo answers at id 1", where
+    diff, apply, verify, scan and run give 5 and point at --baud."""
+    with VirtualU2D2(ids=[2, 3, 4], baud=57600) as device:
+        argv = ["firmware", "set-id", "--port", device.port_path, "--from", "1", "--to", "19"]
+        assert main(argv) == ExitCode.BUS
+        assert all(servo.servo_id != 19 for servo in device.servos.values())
+    err = capsys.readouterr().err
+    assert f"no servo answers on {device.port_path} at 1000000 baud" in err, err
+    assert "nothing was changed" in err and "--baud" in err and "fix:" in err, err
+    assert "Traceback" not in err
+
+
 def test_set_id_checks_its_ids_before_the_port_and_says_what_else_it_wrote(
     capsys: pytest.CaptureFixture[str],
 ) -> None:

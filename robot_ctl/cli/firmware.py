@@ -5,7 +5,8 @@
   `--dry-run` prints what it would write and writes nothing. A baud-rate change is confirmed by
   re-reading every servo at the new rate.
 - `verify`: re-read everything; exit 0 when all match, 3 (CONFIG) listing what does not.
-- `set-id --from A --to B`: renumber one servo; refused (exit 3) if B is taken or A absent.
+- `set-id --from A --to B`: renumber one servo; refused (exit 3) if B is taken or A absent
+  (exit 5 when no id answers at all).
 
 Settings come from `--firmware FILE` (default: the shipped ax12a.yaml) and each joint's angle
 limits from `--robot FILE` (default: the shipped 6-module robot). Both are validated before the
