@@ -51,6 +51,7 @@ from robot_ctl.hal.errors import (
     InstructionCorrupted,
     PingOnly,
 )
+from robot_ctl.hal.port_discovery import not_usb_fix
 from robot_ctl.interrupts import interrupt_cause
 
 AREAS = ("EEPROM", "RAM")
@@ -150,11 +151,14 @@ def no_servo_answers(
 ) -> BusError:
     """The bus fault (exit 5) when none of the robot's servos `ids` answers: power, cable or
     baud rate; `then` ends the message (what was or was not done)."""
+    port = getattr(bus, "port_name", None)
     baud = getattr(bus, "baud", None)
+    on = f" on {port}" if port else " on the bus"
     at = f" at {baud} baud" if baud else ""
     return BusError(
-        f"no servo of robot {robot.name} answers on the bus{at} (ids {id_ranges(list(ids))}){then}",
-        fix="check the servo power supply and the cable; a new AX-12A is at 1000000 baud: find "
+        f"no servo of robot {robot.name} answers{on}{at} (ids {id_ranges(list(ids))}){then}",
+        fix=(not_usb_fix(port) if port else "")
+        + "check the servo power supply and the cable; a new AX-12A is at 1000000 baud: find "
         "the servos' rate with `robotctl scan --port PORT --baud RATE` and pass it as --baud; "
         + LATE_REPLIES_HINT,
     )
@@ -183,7 +187,8 @@ def _nothing_answers(bus: ServoBus, from_id: int) -> BusError:
     return BusError(
         f"no servo answers{on} (not at id {from_id}, nor at any other id 0-{MAX_ID}); nothing "
         "was changed",
-        fix="check the servo power supply and the cable; a new AX-12A is at 1000000 baud: find "
+        fix=(not_usb_fix(port) if port else "")
+        + "check the servo power supply and the cable; a new AX-12A is at 1000000 baud: find "
         f"the servo's rate with `robotctl scan --port {port_flag} --baud RATE` and pass it as "
         "--baud; " + LATE_REPLIES_HINT,
     )

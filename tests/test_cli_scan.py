@@ -389,6 +389,43 @@ def test_run_refuses_an_ftdi_latency_timer_it_cannot_read_back_in_before_any_pac
     assert code == ExitCode.OK, err
 
 
+def fake_tty_subsystem(root: Path, port_path: str, subsystem: str) -> None:
+    """A sysfs tty entry under `root` for the tty of `port_path`, on bus `subsystem`."""
+    bus = root / "bus" / subsystem
+    bus.mkdir(parents=True)
+    device = root / "class" / Path(port_path).name / "device"
+    device.mkdir(parents=True)
+    (device / "subsystem").symlink_to(bus)
+
+
+@pytest.mark.parametrize("command", ["scan", "run"])
+def test_nothing_answering_on_a_port_that_is_not_usb_says_to_pass_the_u2d2s_port(
+    command: str,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    tmp_path: Path,
+) -> None:
+    """review29 2: `scan --port /dev/ttyS0` (a built-in serial port) blamed power, baud and
+    latency only; sysfs says the port is not a USB adapter, so no U2D2 is behind it."""
+    argv = {
+        "scan": ["scan", "--ids", "2-3"],
+        "run": ["run", "--gait", "body15", "--no-telemetry", "--cycles", "0.25"],
+    }[command]
+    for subsystem, told in (("pnp", True), ("usb-serial", False)):
+        root = tmp_path / subsystem
+        with VirtualU2D2(ids=[2, 3], baud=57600) as device:
+            fake_tty_subsystem(root, device.port_path, subsystem)
+            monkeypatch.setattr(port_discovery, "SYSFS_TTY_CLASS", root / "class", raising=False)
+            code = main([*argv, "--port", device.port_path])
+        err = capsys.readouterr().err
+        assert code == ExitCode.BUS, err
+        hint = f"{device.port_path} is not a USB adapter (no U2D2, USB 0403:6014"
+        assert (hint in err) == told, err
+        if told:
+            fix = err.split("fix: ", 1)[1]
+            assert "pass the U2D2's port" in fix and "--port auto" in fix, err
+
+
 def interrupt_at_ping(u2d2: VirtualU2D2, servo_id: int) -> None:
     """Ctrl-C (SIGINT to this process) as the emulator receives the first PING of `servo_id`."""
     handle = u2d2.server.handle

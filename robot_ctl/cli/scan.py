@@ -172,7 +172,7 @@ def format_table(report: ScanReport) -> str:
 def run_scan(args: argparse.Namespace) -> int:
     """Handler of `robotctl scan`: open the port, scan, print, return the exit code."""
     from robot_ctl.hal.dynamixel_bus import SUPPORTED_BAUD_RATES, DynamixelBus
-    from robot_ctl.hal.port_discovery import bus_latency_ms, resolve_port
+    from robot_ctl.hal.port_discovery import bus_latency_ms, not_usb_fix, resolve_port
 
     ids = parse_id_ranges(args.ids)
     if args.baud not in SUPPORTED_BAUD_RATES:
@@ -212,10 +212,10 @@ def run_scan(args: argparse.Namespace) -> int:
     if not report.servos:
         print(
             f"robotctl scan: error: no servo answered on {port} at {args.baud} baud "
-            f"(ids {args.ids})\n  fix: check the servo power supply and cable, and try the other "
-            "baud rates with --baud (a new AX-12A is at 1000000); replies held back by a USB "
-            "latency timer above --latency-ms (Linux's default is 16 ms) are missed too: pass "
-            "--latency-ms 16 or set the timer to 1 ms",
+            f"(ids {args.ids})\n  fix: {not_usb_fix(port)}check the servo power supply and "
+            "cable, and try the other baud rates with --baud (a new AX-12A is at 1000000); "
+            "replies held back by a USB latency timer above --latency-ms (Linux's default is "
+            "16 ms) are missed too: pass --latency-ms 16 or set the timer to 1 ms",
             file=sys.stderr,
         )
         return ExitCode.BUS

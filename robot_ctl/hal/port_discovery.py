@@ -23,6 +23,9 @@ U2D2_VID = 0x0403
 U2D2_PID = 0x6014
 """USB vendor and product id of the U2D2's FTDI FT232H."""
 SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
+SYSFS_TTY_CLASS = Path("/sys/class/tty")
+"""Where sysfs lists each tty; `<tty>/device/subsystem` tells a USB adapter from a built-in port."""
+USB_SUBSYSTEMS = ("usb", "usb-serial")  # cdc_acm (ttyACM*) is on "usb", FTDI on "usb-serial"
 WANTED_LATENCY_MS = 1
 
 
@@ -159,6 +162,31 @@ def bus_latency_ms(
         f"each servo reply. fix: {fix}",
     )
     return max(float(measured), requested_ms)
+
+
+def is_non_usb_serial_port(device: str, sysfs_root: Path | None = None) -> bool:
+    """True when sysfs shows `device` as a serial port of this computer that is not on USB (a
+    built-in UART such as /dev/ttyS0: no U2D2 can be behind it); False for USB adapters, ptys
+    and anything sysfs does not describe."""
+    tty = os.path.basename(os.path.realpath(device))
+    subsystem = (sysfs_root or SYSFS_TTY_CLASS) / tty / "device" / "subsystem"
+    try:
+        name = os.path.basename(os.path.realpath(subsystem, strict=True))
+    except OSError:
+        return False
+    return name not in USB_SUBSYSTEMS
+
+
+def not_usb_fix(device: str, sysfs_root: Path | None = None) -> str:
+    """The first words of a fix for a bus where nothing answers when `device` is not a USB
+    adapter ("" when it is one, or sysfs cannot tell)."""
+    if not is_non_usb_serial_port(device, sysfs_root):
+        return ""
+    return (
+        f"{device} is not a USB adapter (no U2D2, USB {U2D2_VID:04x}:{U2D2_PID:04x}, is behind "
+        "it: sysfs lists it as a built-in serial port): pass the U2D2's port (e.g. "
+        "/dev/ttyUSB0) or --port auto; "
+    )
 
 
 def _usb_id(port: PortRecord) -> str:
