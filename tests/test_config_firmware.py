@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
+from robot_ctl.cli import main
 from robot_ctl.config import default_firmware_path, default_robot_path, load_firmware, load_robot
-from robot_ctl.errors import ConfigError
+from robot_ctl.errors import ConfigError, ExitCode
 
 
 def test_shipped_firmware_config_has_the_required_settings() -> None:
@@ -60,3 +61,27 @@ def test_bad_firmware_config_is_refused(tmp_path: Path, text: str, expected: str
     assert str(path) in err.value.message
     assert expected in err.value.message
     assert fix in err.value.fix
+
+
+@pytest.mark.parametrize(
+    ("line", "written", "fix"),
+    [
+        ("baud_rate: 1 ", "baud_rate: 1000000 ", "so 1000000 bit/s is baud_rate: 1"),
+        ("baud_rate: 1 ", "baud_rate: 57600 ", "so 57600 bit/s is baud_rate: 34"),
+        ("min_voltage_limit: 60 ", "min_voltage_limit: 6.0 ", "so 6.0 V is min_voltage_limit: 60"),
+        ("max_voltage_limit: 140 ", "max_voltage_limit: 14 ", "so 14 V is max_voltage_limit: 140"),
+    ],
+)
+def test_a_setting_written_in_bit_s_or_volts_is_told_its_register_value(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], line: str, written: str, fix: str
+) -> None:
+    """review29 3: `baud_rate: 1000000` and `min_voltage_limit: 6.0` were told the register's
+    range and "see the AX-12A e-manual", not the value that means what was written."""
+    path = tmp_path / "fw.yaml"
+    text = default_firmware_path().read_text()
+    assert line in text
+    path.write_text(text.replace(line, written))
+    assert main(["config", "check", str(path)]) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert f"{path}:" in err and "looks like" in err, err
+    assert fix in err.split("  fix: ", 1)[1], err

@@ -14,6 +14,7 @@ power-up.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -129,6 +130,7 @@ def load_firmware(path: str | Path | None = None) -> FirmwareConfig:
     for name in settings_node.value:
         entry = CONTROL_TABLE[name]
         node = settings_node.child(name)
+        _refuse_human_units(name, node)
         value = node.int_in(
             entry.min,
             entry.max,
@@ -160,6 +162,37 @@ def load_firmware(path: str | Path | None = None) -> FirmwareConfig:
             "60 and 140)",
         )
     return FirmwareConfig(tuple(settings), from_robot, file, model)
+
+
+VOLTAGE_ITEMS = ("min_voltage_limit", "max_voltage_limit")
+"""Items whose register unit is 0.1 V (60 = 6.0 V)."""
+
+
+def _refuse_human_units(name: str, node: Node) -> None:
+    """Refuse a value that is out of the register's range but reads as the quantity itself, saying
+    the register value that means it: a baud rate in bit/s, a voltage limit in volts (only where
+    the register's unit is certain: BAUD_RATES, 0.1 V)."""
+    value = node.value
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        return
+    if name == "baud_rate" and value > CONTROL_TABLE[name].max and value == int(value):
+        bps = int(value)
+        register = {rate: reg for reg, rate in BAUD_RATES.items()}.get(bps)
+        rates = ", ".join(f"{reg} ({rate} bit/s)" for reg, rate in BAUD_RATES.items())
+        raise node.error(
+            "looks like bit/s, but the register holds a divisor: 2000000/(value+1) bit/s",
+            f"so {bps} bit/s is baud_rate: {register}"
+            if register is not None
+            else f"the AX-12A has no {bps} bit/s; use one of: {rates}",
+        )
+    entry = CONTROL_TABLE[name]
+    if name in VOLTAGE_ITEMS and entry.min / 10 <= value <= entry.max / 10:
+        tenths = round(value * 10)
+        near = "" if math.isclose(value * 10, tenths) else "nearest 0.1 V; "
+        raise node.error(
+            "looks like volts, but the register is in 0.1 V",
+            f"so {value} V is {name}: {tenths} ({near}factory {entry.default})",
+        )
 
 
 def _check_usable(name: str, value: int, node: Node) -> None:
