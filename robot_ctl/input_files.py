@@ -11,6 +11,8 @@ import select
 import stat
 from pathlib import Path
 
+from robot_ctl.errors import ConfigError
+
 FIFO = "a FIFO (named pipe)"
 WRITER_GRACE_S = 1.0  # how long a FIFO nobody writes to is given to get a writer
 
@@ -73,3 +75,36 @@ def read_input_text(path: str | Path, encoding: str = "utf-8") -> str:
         return b"".join(chunks).decode(encoding)
     finally:
         os.close(fd)
+
+
+def not_utf8_error(file: str | Path, what: str, err: UnicodeDecodeError) -> ConfigError:
+    """The ConfigError for text input `file` (a `what`, e.g. "robot config") that `err` found not
+    to be UTF-8: `FILE:LINE:COLUMN` of its first bad byte, and the fix to save it as UTF-8 with
+    what that byte likely was (a ° typed in Latin-1 is byte 0xb0)."""
+    data = bytes(err.object)
+    start = err.start
+    line_start = data.rfind(b"\n", 0, start) + 1
+    line = data.count(b"\n", 0, start) + 1
+    # Everything before the first bad byte decodes: count the column in characters.
+    column = len(data[line_start:start].decode("utf-8", "replace")) + 1
+    byte = data[start]
+    utf16 = data.startswith((b"\xff\xfe", b"\xfe\xff"))
+    if b"\0" in data and not utf16:  # no text at all: saving it as UTF-8 is no fix
+        return ConfigError(
+            f"{file}: {what} is not text (binary data: it holds NUL bytes)",
+            f"give the {what} as a UTF-8 text file (this one is an image, archive or the like)",
+        )
+    where = f"line {line}, column {column} holds byte 0x{byte:02x}, not UTF-8"
+    if utf16:
+        hint = "; it starts with a UTF-16 byte-order mark: the file is UTF-16"
+    elif byte >= 0xA0:
+        hint = f"; e.g. a {bytes([byte]).decode('latin-1')} typed in Latin-1"
+    else:
+        try:
+            hint = f"; e.g. a {bytes([byte]).decode('cp1252')} typed in Windows-1252"
+        except UnicodeDecodeError:
+            hint = ""
+    return ConfigError(
+        f"{file}:{line}:{column}: {what} is not UTF-8 text (byte 0x{byte:02x})",
+        f"save {file} as UTF-8 ({where}{hint})",
+    )

@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_ctl.errors import ConfigError
-from robot_ctl.input_files import read_input_text, unreadable_kind
+from robot_ctl.input_files import not_utf8_error, read_input_text, unreadable_kind
 from robot_ctl.model.friction import TwistProblem, speed_scale
 from sim_backend.twist_solver import BrickArrays, solve_twists_fast
 
@@ -220,8 +220,10 @@ class ObstacleField:
             raise ConfigError(
                 f"obstacle field {path}: cannot read it ({err.strerror})", fix
             ) from None
-        except UnicodeDecodeError:
-            raise ConfigError(f"obstacle field {path}: not a text (CSV) file", fix) from None
+        except UnicodeDecodeError as err:
+            if b"\0" in err.object:
+                raise ConfigError(f"obstacle field {path}: not a text (CSV) file", fix) from None
+            raise not_utf8_error(path, "obstacle field CSV", err) from None
         header = ",".join(CSV_HEADER)
         try:
             lines = list(csv.reader(text.splitlines()))

@@ -246,6 +246,28 @@ def test_a_robot_file_damaged_by_zero_bytes_or_deep_nesting_is_a_config_error(
         assert needle in err_text and "fix:" in err_text and "Traceback" not in err_text
 
 
+@pytest.mark.parametrize("kind", ["robot", "firmware"])
+def test_a_latin_1_byte_is_told_by_line_and_column_with_the_fix_to_save_as_utf_8(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], kind: str
+) -> None:
+    """review29 4: a Latin-1 ° (byte 0xb0) in a comment gave "'utf-8' codec can't decode byte
+    0xb0 in position 2373" and "check the file's permissions and encoding"."""
+    from robot_ctl.cli import main
+    from robot_ctl.config import default_firmware_path
+
+    shipped = default_robot_path(6) if kind == "robot" else default_firmware_path()
+    lines = shipped.read_text().splitlines(keepends=True)
+    lines.insert(3, "# µ fine here, then 20 °C in Latin-1\n")
+    path = tmp_path / f"{kind}.yaml"
+    path.write_bytes("".join(lines).encode().replace("°".encode(), "°".encode("latin-1")))
+    assert main(["config", "check", str(path)]) == ExitCode.CONFIG
+    err = capsys.readouterr().err
+    assert f"{path}:4:24: {kind} config is not UTF-8 text (byte 0xb0)" in err, err
+    fix = err.split("  fix: ", 1)[1]  # the column counts characters: µ is one
+    assert f"save {path} as UTF-8 (line 4, column 24 holds byte 0xb0" in fix, err
+    assert "° typed in Latin-1" in fix and "codec" not in err and "Traceback" not in err
+
+
 def test_an_integer_beyond_a_double_is_a_config_error(tmp_path: Path) -> None:
     text = default_robot_path(6).read_text()
     huge = "1" + "0" * 400

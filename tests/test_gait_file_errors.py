@@ -54,3 +54,16 @@ def test_a_gait_file_may_repeat_a_built_in_gait_under_its_name(tmp_path: Path) -
     gait = tmp_path / "body60.yaml"
     gait.write_text("name: body60\nbody_deg: 60\n", encoding="utf-8")
     assert main(["gait", "show", str(gait), "--modules", "6", "--samples", "2"]) == 0
+
+
+def test_a_gait_file_with_a_latin_1_byte_names_its_line_and_column(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """review29 4: a non-UTF-8 gait file printed the codec's byte offset, exit 2."""
+    gait = tmp_path / "long_stance.yaml"
+    gait.write_bytes(GAIT.replace("duty: 1.2", "duty: 0.6  # 45° body").encode("latin-1"))
+    rc = main(["gait", "show", str(gait), "--modules", "6", "--samples", "2"])
+    err = capsys.readouterr().err
+    assert rc == 3, err
+    assert f"{gait}:5:16: gait file is not UTF-8 text (byte 0xb0)" in err, err
+    assert f"save {gait} as UTF-8 (line 5, column 16 holds byte 0xb0" in err, err

@@ -72,7 +72,8 @@ def _is_firmware_file(path: Path) -> bool:
     if special_file_kind(path) is not None:
         return False  # a FIFO (`<(...)`) reads once: it is taken as a robot config
     try:
-        data = yaml.load(path.read_text(encoding="utf-8"), Loader=ConfigLoader)
+        # Undecodable bytes replaced: the loader it picks then tells where they are.
+        data = yaml.load(path.read_text(encoding="utf-8", errors="replace"), Loader=ConfigLoader)
     except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError):
         return False  # let the robot loader report the problem with its context
     if not isinstance(data, dict) or "modules" in data:

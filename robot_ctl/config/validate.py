@@ -27,7 +27,7 @@ from typing import Any
 import yaml
 
 from robot_ctl.errors import ConfigError
-from robot_ctl.input_files import read_input_text, unreadable_kind
+from robot_ctl.input_files import not_utf8_error, read_input_text, unreadable_kind
 
 PathPart = str | int
 
@@ -346,9 +346,11 @@ def load_yaml_document(
         raise ConfigError(
             f"{file}: is a directory, not a {what.removesuffix(' file')} file", fix_missing
         ) from None
-    except (OSError, UnicodeDecodeError) as err:
+    except UnicodeDecodeError as err:
+        raise not_utf8_error(file, what, err) from None
+    except OSError as err:
         raise ConfigError(
-            f"{file}: cannot read {what}: {err}", "check the file's permissions and encoding"
+            f"{file}: cannot read {what}: {err}", "check the file's permissions"
         ) from None
     try:
         loader = ConfigLoader(text)  # its reader refuses control characters here already

@@ -38,7 +38,7 @@ from robot_ctl.config.validate import (
 )
 from robot_ctl.errors import ConfigError, UsageError
 from robot_ctl.gait.params import DIRECTIONS, RETROGRADE, GaitParams
-from robot_ctl.input_files import read_input_text, unreadable_kind
+from robot_ctl.input_files import not_utf8_error, read_input_text, unreadable_kind
 
 MAX_AMPLITUDE_DEG = 90.0
 MIN_FREQ_HZ = 0.001  # gait cycles/s a trial may run at: one cycle in under 17 minutes ...
@@ -164,7 +164,9 @@ def load_gait_file(path: Path) -> GaitParams:
             f"gait file {str(path)!r} does not exist",
             fix=f"give an existing file, or {GRAMMAR_FIX}",
         ) from None
-    except (OSError, UnicodeDecodeError) as err:
+    except UnicodeDecodeError as err:
+        raise not_utf8_error(path, "gait file", err) from None
+    except OSError as err:
         raise UsageError(
             f"gait file {str(path)!r} cannot be read: {err}", fix="give a readable UTF-8 YAML file"
         ) from None
