@@ -67,3 +67,23 @@ def test_a_gait_file_with_a_latin_1_byte_names_its_line_and_column(
     assert rc == 3, err
     assert f"{gait}:5:16: gait file is not UTF-8 text (byte 0xb0)" in err, err
     assert f"save {gait} as UTF-8 (line 5, column 16 holds byte 0xb0" in err, err
+
+
+@pytest.mark.parametrize(
+    ("text", "line", "argv"),
+    [
+        ("name: xi\nbody_deg: 30\nleg_deg: 15\nxi: 3\n", 4, ["config", "check"]),
+        ("name: xi\nbody_deg: 30\nleg_deg: 15\nxi: 3\n", 4, ["run", "--sim", "--no-telemetry"]),
+        ("name: d4\nbody_deg: 30\nduty: 0.4\n", 3, ["config", "check"]),
+    ],
+)
+def test_a_gait_files_value_refused_against_the_robot_names_the_file_and_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, line: int, argv: list[str]
+) -> None:
+    """review29 5: xi 3 on 6 modules (or duty 0.4 on the robot) said "gait 'xi': ..." with
+    neither the file nor the line, where key errors in the same file give FILE:LINE."""
+    gait = tmp_path / "g.yaml"
+    gait.write_text(text, encoding="utf-8")
+    assert main([*argv, "--gait", str(gait)]) == 3
+    err = capsys.readouterr().err
+    assert f"error: {gait}:{line}: gait " in err and "fix:" in err, err

@@ -40,7 +40,7 @@ import numpy.typing as npt
 from robot_ctl.config.robot import MAX_SERVO_SPEED_DEG_S, RobotConfig
 from robot_ctl.control.jointmap import JointMap, TargetsLike
 from robot_ctl.errors import ConfigError, UnsafeGaitError
-from robot_ctl.gait.params import GaitParams, require_resolved_wave
+from robot_ctl.gait.params import GaitParams, gait_at, require_resolved_wave
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM, rpm_to_rad_s
 from robot_ctl.model.kinematics import body_segments, modules_two_apart, segment_distances
 
@@ -654,8 +654,8 @@ def require_one_foot_down(params: GaitParams) -> None:
     both = 1.0 - 2.0 * params.duty
     duty = repr(params.duty)  # every digit: 0.4999999 is not "0.5"
     raise ConfigError(
-        f"gait {params.name!r}: duty {duty} is below 0.5, but one lift servo tilts "
-        "each rigid leg pair and cannot raise both feet: for "
+        f"{gait_at(params, 'duty')}gait {params.name!r}: duty {duty} is below 0.5, but one "
+        "lift servo tilts each rigid leg pair and cannot raise both feet: for "
         f"{_share(both)} of the cycle both would stand, each foot {_share(1 - params.duty)} of "
         f"it, so the robot would not do the duty {duty} it records",
         "use duty 0.5 or more on a robot with rigid leg pairs (0.5 keeps one foot of each pair "

@@ -37,7 +37,7 @@ from robot_ctl.config.validate import (
     yaml_syntax_message,
 )
 from robot_ctl.errors import ConfigError, UsageError
-from robot_ctl.gait.params import DIRECTIONS, RETROGRADE, GaitParams
+from robot_ctl.gait.params import DIRECTIONS, RETROGRADE, GaitParams, GaitSource
 from robot_ctl.input_files import not_utf8_error, read_input_text, unreadable_kind
 
 MAX_AMPLITUDE_DEG = 90.0
@@ -235,7 +235,7 @@ def load_gait_file(path: Path) -> GaitParams:
     except ValueError as err:  # every field is checked above; kept as a guard
         raise ConfigError(f"{path}: {err}", fix=_keys_fix()) from None
     _refuse_a_preset_name(path, lines, params)
-    return params
+    return dataclasses.replace(params, source=GaitSource(str(path), tuple(lines.items())))
 
 
 def _refuse_a_preset_name(path: Path, lines: dict[str, int], params: GaitParams) -> None:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from robot_ctl.errors import ConfigError
 
@@ -44,6 +44,25 @@ def same_phase(a_rad: float, b_rad: float, tol_rad: float = 1e-9) -> bool:
 
 
 @dataclass(frozen=True)
+class GaitSource:
+    """The gait file a gait was read from, and the line of each top-level key it sets."""
+
+    path: str
+    lines: tuple[tuple[str, int], ...] = ()
+
+    def at(self, key: str) -> str:
+        """`FILE:LINE` of `key`, or `FILE` for a key the file leaves at its default."""
+        line = dict(self.lines).get(key)
+        return f"{self.path}:{line}" if line else self.path
+
+
+def gait_at(params: GaitParams, key: str) -> str:
+    """`FILE:LINE: ` of gait-file key `key` for a message about the value of a gait read from a
+    file ("" for a named gait): value errors found later (against the robot) name it too."""
+    return "" if params.source is None else f"{params.source.at(key)}: "
+
+
+@dataclass(frozen=True)
 class GaitParams:
     """One gait: amplitudes in rad, ξ waves, duty factor D, wave direction, optional lag in rad.
 
@@ -60,6 +79,8 @@ class GaitParams:
     duty: float = 0.5
     direction: str = RETROGRADE
     phase_lag: float | None = None
+    # The gait file it came from, for messages; not part of the gait (equal gaits compare equal).
+    source: GaitSource | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -140,7 +161,8 @@ def require_resolved_wave(params: GaitParams, n_modules: int) -> None:
     if not math.isclose(abs(alias), limit) and alias < 0:
         seen += ", a wave running the other way"
     raise ConfigError(
-        f"gait {params.name!r}: xi {params.xi:g} spatial waves on {n_modules} modules is at or "
-        f"above n/2 = {limit:g}: {n_modules} modules sample it as {seen}",
+        f"{gait_at(params, 'xi')}gait {params.name!r}: xi {params.xi:g} spatial waves on "
+        f"{n_modules} modules is at or above n/2 = {limit:g}: {n_modules} modules sample it "
+        f"as {seen}",
         f"use xi below {limit:g} for this robot (the paper uses 1 and 1.3)",
     )
