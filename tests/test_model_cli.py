@@ -81,6 +81,26 @@ def test_step_with_the_dynamic_model(capsys):
 
 
 @pytest.mark.parametrize(
+    ("value", "example"),
+    [
+        ("90:0:5", "e.g. --body 0:90:5 (START:STOP:STEP in degrees)"),
+        ("0:90:0", "e.g. --body 0:90:5 (START:STOP:STEP in degrees)"),
+        ("0:90:-10", "e.g. --body 0:90:10 (START:STOP:STEP in degrees)"),
+        ("nan", "e.g. --body 0:90:5 (START:STOP:STEP in degrees)"),
+        ("0:inf:5", "e.g. --body 0:90:5 (START:STOP:STEP in degrees)"),
+    ],
+)
+def test_a_sweep_range_backwards_or_not_finite_gets_a_fix_with_an_example(
+    capsys: pytest.CaptureFixture[str], value: str, example: str
+) -> None:
+    """review29 6: `--body 90:0:5` and `--body nan` were exit 2 with no fix line."""
+    assert main(["model", "sweep", "--body", value]) == ExitCode.USAGE
+    err = capsys.readouterr().err
+    assert "error: --body: " in err, err
+    assert "  fix: " in err and example in err.split("  fix: ", 1)[1], err
+
+
+@pytest.mark.parametrize(
     ("argv", "flag"),
     [
         (["step", "--gait", "body60", "--modules", "six"], "--modules"),

@@ -219,13 +219,20 @@ def parse_range(flag: str, text: str) -> np.ndarray:
             f"{flag}: expected START:STOP:STEP in degrees, got {text!r}", f"e.g. {flag} 0:90:5"
         ) from None
     if not all(math.isfinite(x) for x in numbers):
-        raise UsageError(f"{flag}: values must be finite, got {text!r}")
+        raise UsageError(
+            f"{flag}: values must be finite, got {text!r}",
+            f"give finite degrees, e.g. {flag} 0:90:5 (START:STOP:STEP in degrees)",
+        )
     if len(numbers) == 1:
         values = np.array(numbers)
     elif len(numbers) == 3:
         start, stop, step = numbers
         if step <= 0 or stop < start:
-            raise UsageError(f"{flag}: need STEP > 0 and STOP >= START, got {text!r}")
+            low, high = sorted((start, stop))
+            raise UsageError(
+                f"{flag}: need STEP > 0 and STOP >= START, got {text!r}",
+                f"e.g. {flag} {low:g}:{high:g}:{abs(step) or 5:g} (START:STOP:STEP in degrees)",
+            )
         count = math.floor((stop - start) / step + 1e-9) + 1
         if count > MAX_GRID_POINTS:  # before the array: a tiny STEP would not fit in memory
             raise UsageError(
