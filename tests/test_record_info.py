@@ -214,6 +214,25 @@ def test_bad_files_are_data_errors_with_a_fix(
     assert main(["info", str(empty)]) == 8
 
 
+def test_a_trial_cut_before_its_first_chunk_is_told_to_record_again_as_recover_would(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """review29 7: info on a file cut before its first complete chunk sent the user to
+    `robotctl recover`, which then exited 8 "record the trial again"."""
+    path = tmp_path / "t.mcap"
+    _trial(path)
+    tiny = tmp_path / "tiny.mcap"
+    tiny.write_bytes(path.read_bytes()[:100])
+    assert main(["info", str(tiny)]) == 8
+    err = capsys.readouterr().err
+    assert "no valid footer" in err and "no complete message could be recovered" in err, err
+    assert "robotctl recover tiny" not in err and "run `robotctl recover" not in err, err
+    fix = err.split("  fix: ", 1)[1]
+    assert main(["recover", str(tiny), str(tmp_path / "fixed.mcap")]) == 8
+    assert capsys.readouterr().err.split("  fix: ", 1)[1] == fix  # recover's own verdict
+    assert "record the trial again" in fix and not (tmp_path / "fixed.mcap").exists()
+
+
 def test_info_takes_several_files_and_reports_each_bad_one(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

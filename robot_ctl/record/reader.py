@@ -134,6 +134,15 @@ class TrialReader:
                     "writing it)",
                     "wait for that run to finish, then read it; do not recover it",
                 ) from err
+            from robot_ctl.record.recover import nothing_recoverable  # it imports this module
+
+            verdict = nothing_recoverable(self.path)
+            if verdict is not None:  # recover would end so: say it here, not "run recover"
+                raise DataError(
+                    f"trial file {self.path} has no valid footer (the recording was killed or "
+                    f"the file cut), and {verdict.message.removeprefix(f'{self.path}: ')}",
+                    verdict.fix,
+                ) from err
             raise DataError(
                 f"trial file {self.path} has no valid footer: the recording was killed before "
                 "it finished, or the file is truncated",

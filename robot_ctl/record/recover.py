@@ -274,24 +274,63 @@ def _cannot_write(target: Path, err: OSError) -> UsageError:
     )
 
 
-def _nothing_recovered(source: Path, target: Path, report: RecoveryReport) -> DataError:
+def nothing_recoverable(broken: Path | str) -> DataError | None:
+    """The DataError `robotctl recover` would end with for `broken` because no complete message
+    can be recovered from it (its verdict and fix, worded for a reader of the file), or None
+    when recover would rebuild something. Reads as recover does, writing nothing, and stops at
+    the first message recover would copy."""
+    source = Path(broken)
+    try:
+        report = RecoveryReport(str(source), "", source.stat().st_size)
+        with open(source, "rb") as stream:
+            copier = _Probe(Writer(io.BytesIO(), compression=CompressionType.NONE), report)
+            summary = _register_summary_channels(stream, copier)
+            _copy_records(stream, copier, report, _record_offsets(summary), _chunk_lengths(summary))
+    except _FirstMessage:
+        return None
+    except MemoryError:
+        raise
+    except Exception:  # a probe only: whatever recover would meet, the caller's hint stands
+        return None
+    return None if report.messages else _nothing_recovered(source, None, report)
+
+
+class _FirstMessage(Exception):
+    """The dry run of `nothing_recoverable` reached a message recover would copy."""
+
+
+class _Probe(_Copier):
+    """A copier that stops at the first message it would copy (orphans are counted)."""
+
+    def message(self, message: Message) -> None:
+        if message.channel_id in self.channel_ids:
+            raise _FirstMessage
+        super().message(message)
+
+
+def _nothing_recovered(source: Path, target: Path | None, report: RecoveryReport) -> DataError:
+    """Recover's verdict on a file it can copy no message from; `target` None: said to a reader
+    of `source` (`info`), not of an output recover did not write."""
+    unwritten = (
+        "`robotctl recover` would write nothing" if target is None else f"{target} was not written"
+    )
     if report.corrupt_chunks or report.orphan_messages:
         return DataError(
             f"{source}: no message could be recovered: {report.corrupt_chunks} of its "
             f"{report.corrupt_chunks + report.chunks} chunks are corrupt and "
-            f"{report.orphan_messages} messages lost their channel ({target} was not written)",
+            f"{report.orphan_messages} messages lost their channel ({unwritten})",
             "the file is damaged beyond what recover can mend; keep it (a later tool may read "
             "more), and record the trial again",
         )
     if report.source_was_complete:
         return DataError(
             f"{source} is a complete trial file that holds no messages: nothing to recover "
-            f"({target} was not written)",
+            f"({unwritten})",
             "the recording stopped before its first command; record the trial again",
         )
     return DataError(
         f"{source}: no complete message could be recovered from its {report.source_bytes} "
-        f"bytes ({report.stop_reason}); {target} was not written",
+        f"bytes ({report.stop_reason}); {unwritten}",
         "the recorder died before it wrote its first chunk (it flushes twice a second): "
         "record the trial again",
     )
