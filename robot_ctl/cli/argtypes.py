@@ -30,7 +30,7 @@ class CommandParser(argparse.ArgumentParser):
         return parsed, extras
 
     def _meant(self, words: list[str]) -> str:
-        """"; did you mean --cycles?" for the first unknown flag close to one of this
+        """The hint "; did you mean --cycles?" for the first unknown flag close to one of this
         command's, with a pointer to its help; else the pointer only."""
         flags = [f for f in self._option_string_actions if f.startswith("--")]
         for word in words:
