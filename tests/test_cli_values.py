@@ -108,8 +108,12 @@ def test_printed_recover_commands_quote_a_path_with_spaces(
 ) -> None:
     """review28S 11: `info "cut trial.mcap"` told to run `robotctl recover cut trial.mcap cut
     trial.recovered.mcap`, which the shell splits into four words."""
-    cut = tmp_path / "cut trial.mcap"
-    cut.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 64)  # a magic and no footer: unfinished
+    from sim_backend.synthetic_trial import SyntheticSpec, write_synthetic_trial
+
+    whole = tmp_path / "whole.mcap"
+    write_synthetic_trial(whole, SyntheticSpec(cycles=2.0, chunk_size=1 << 14))
+    cut = tmp_path / "cut trial.mcap"  # chunks that recover can copy, and no footer
+    cut.write_bytes(whole.read_bytes()[: int(whole.stat().st_size * 0.8)])
     assert main(["info", str(cut)]) == ExitCode.DATA
     err = capsys.readouterr().err
     fixed = tmp_path / "cut trial.recovered.mcap"
