@@ -405,7 +405,7 @@ def test_frames_without_marker_poses_are_blamed_on_their_source(
     assert "no mocap frame shows two or more module markers" in err, err
     assert "that Motive tracked the robot" in err
     trials = tmp_path / "sim"
-    run = ["run", "--sim", "--gait", "body15", "--cycles", "1", "--no-telemetry"]
+    run = ["run", "--sim", "--gait", "body15", "--cycles", "1", "--freq", "2", "--no-telemetry"]
     world = tmp_path / "hidden.yaml"
     world.write_text("markers: {dropout_rate: 0.99, dropout_frames: 2000, seed: 1}\n")
     assert main([*run, "--world", str(world), "--record", str(trials)]) == 0

@@ -323,7 +323,7 @@ def test_a_robot_given_that_is_not_the_trials_is_told_to_drop_the_flag(
     from robot_ctl.config import default_robot_path
 
     trials = tmp_path / "trials"
-    run = ["run", "--sim", "--gait", "body15", "--cycles", "0.5", "--no-telemetry"]
+    run = ["run", "--sim", "--gait", "body15", "--cycles", "0.5", "--freq", "2", "--no-telemetry"]
     assert main([*run, "--record", str(trials)]) == 0
     (trial,) = trials.glob("*.mcap")
     capsys.readouterr()
