@@ -362,6 +362,23 @@ def test_overload_alarm_stops_with_alarm_exit_code(u2d2: VirtualU2D2) -> None:
     assert summary.count(f"servo {victim} reports alarm") == 1, summary
 
 
+def test_a_fault_stop_switches_torque_off_also_with_keep_torque(u2d2: VirtualU2D2) -> None:
+    """review29B 1: with --keep-torque an overload alarm left every servo energised, the one in
+    alarm too, and nothing said so; --keep-torque is for a trial that ends as planned."""
+    victim = ROBOT.all_servo_ids()[3]
+    with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:
+        kept = plan(torque_off_at_end=False)
+        sink, out = overload_mid_trial(bus, u2d2.faults, kept, victim, 20)
+        torque = torque_states(bus)
+    result = out["result"]
+    assert result.exit_code is ExitCode.ALARM, result.summary_lines()
+    assert torque == dict.fromkeys(ROBOT.all_servo_ids(), 0), f"torque left on: {torque}"
+    assert sink.events("stop")[-1]["detail"]["torque_off"]
+    assert result.reason.endswith(
+        "; torque switched off although --keep-torque: a fault stop always does"
+    ), result.reason
+
+
 def test_repeated_timeouts_stop_with_bus_exit_code(u2d2: VirtualU2D2) -> None:
     sink = Collector()
     with DynamixelBus(u2d2.port_path, latency_timer_ms=LATENCY_MS) as bus:

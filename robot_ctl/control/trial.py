@@ -309,6 +309,7 @@ class TrialRunner:
         # The first fault the readback met in the safe stop (an alarm, a servo that reset): a
         # trial that had ended normally takes its exit code.
         self._stop_fault: _Stop | None = None
+        self._faulted = False  # a fault or alarm stopped the trial or met its safe stop
         self._max_torque: dict[int, int] = {}  # Max Torque (EEPROM) per servo, read before start
         self._torque_limit_at_start: dict[int, int] = {}  # Torque Limit per servo, before start
         # Servos found reset or shut down mid-trial -> where they stood (ticks): the ramp to rest
@@ -425,6 +426,7 @@ class TrialRunner:
         if code is not ExitCode.OK:
             kind = "fault" if code is not ExitCode.ALARM else "alarm"
             self._event_best_effort(kind, reason, detail)
+            self._faulted = True
         asked_before = self._stop_request
         stop_fault: _Stop | None = None
         if bus_alive:
@@ -445,6 +447,8 @@ class TrialRunner:
             )
         elif where:
             reason += f"; {where}"
+        if not self.plan.torque_off_at_end and self._faulted and torque_warning is None:
+            reason += "; torque switched off although --keep-torque: a fault stop always does"
         stats = self._gait_sched.stats if self._gait_sched is not None else None
         gait_ticks = self._gait_ticks
         result = TrialResult(
@@ -480,7 +484,7 @@ class TrialRunner:
                 "bus_failures": self.bus_failures,
                 "readback_ticks": self.readback_ticks,
                 "unread_ticks": self.unread_ticks,
-                "torque_off": self.plan.torque_off_at_end and torque_warning is None,
+                "torque_off": self._switches_torque_off() and torque_warning is None,
             },
         )
         if unexpected is not None:
@@ -500,9 +504,14 @@ class TrialRunner:
             return "the ramp to rest failed" + (" too" if after_fault else "")
         return None
 
+    def _switches_torque_off(self) -> bool:
+        """Whether the safe stop switches torque off: unless --keep-torque, and after a fault
+        always (a servo in alarm, or one that failed, must not go on holding its joint)."""
+        return self.plan.torque_off_at_end or self._faulted
+
     def _left_where_it_stood(self, torque_warning: str | None) -> str:
         """What became of the robot's torque where the safe stop left it short of rest."""
-        if not self.plan.torque_off_at_end:
+        if not self._switches_torque_off():
             return "the robot was left where it stood, torque on (--keep-torque)"
         if torque_warning is not None:  # the warning says which servos may hold torque
             return "the robot was left where it stood"
@@ -532,7 +541,7 @@ class TrialRunner:
         what = "the robot was ramped to rest" if self._ramp_end == "rest" else "nothing had moved"
         if torque_warning is not None:
             return f"{what}; {torque_warning}"
-        if not self.plan.torque_off_at_end:
+        if not self._switches_torque_off():
             return f"{what}; its torque was left on (--keep-torque)"
         if self._ramp_end == "rest":
             return f"{what} and its torque switched off"
@@ -1026,6 +1035,7 @@ class TrialRunner:
 
         def met(code: ExitCode, what: str, detail: dict[str, object]) -> None:
             nonlocal fault
+            self._faulted = True
             self._event_best_effort("fault", what, detail)
             if fault is None:
                 fault = _Stop(code, what, detail)
@@ -1061,7 +1071,8 @@ class TrialRunner:
                 met(ExitCode.INTERNAL, reason, {})
                 break
         warning = None
-        if self.plan.torque_off_at_end:
+        self._faulted = self._faulted or self._stop_fault is not None
+        if self._switches_torque_off():
             try:
                 self.bus.set_torque(self.ids, False)
             except TorqueFailed as err:
@@ -1092,7 +1103,7 @@ class TrialRunner:
 
     def _torque_unknown(self) -> str | None:
         """The warning when the bus is gone before torque could be turned off."""
-        if not self.plan.torque_off_at_end:
+        if not self._switches_torque_off():
             return None
         return (
             "the bus is gone, so torque could not be turned off: servos keep their last goal "
