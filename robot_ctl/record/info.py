@@ -306,6 +306,7 @@ def trial_info(path: Path | str) -> dict[str, Any]:
         stats: dict[str, _TopicStats] = {topic: _TopicStats() for topic in schema_by_topic}
         mocap = _MocapStats()
         readback: dict[str, int] | None = None
+        stop: dict[str, Any] | None = None
         for message in trial.iter_messages():
             topic_stats = stats.setdefault(message.topic, _TopicStats())
             t = message.log_time_ns
@@ -319,6 +320,7 @@ def trial_info(path: Path | str) -> dict[str, Any]:
             topic_stats.count += 1
             if message.topic == "/event" and b'"stop"' in message.payload:
                 readback = _readback_of_stop(message.payload) or readback
+                stop = _stop_of(message.payload) or stop
             if message.topic == MOCAP_TOPIC:
                 if t > _INT64_MAX:  # MCAP's log times are u64; robotctl's are monotonic ns
                     raise DataError(
@@ -371,6 +373,7 @@ def trial_info(path: Path | str) -> dict[str, Any]:
         "recovery": recovery,
         "abort": metadata.get(TRIAL_ABORT_METADATA),
         "readback": readback,
+        "stop": stop,
         "duration_s": (end_ns - start_ns) / 1e9,
         "start_time_ns": start_ns,
         "end_time_ns": end_ns,
@@ -470,6 +473,12 @@ def format_info(info: dict[str, Any]) -> str:
         f"start: {info['start_wall_utc'] or '-'}   duration: {info['duration_s']:.3f} s   "
         f"messages: {info['message_count']}",
     ]
+    stop = info.get("stop")
+    if stop is not None:
+        torque = {True: "torque off", False: "torque left on", None: "torque: not recorded"}
+        lines.append(
+            f"  trial: {stop['reason']} (exit {stop['exit_code']}); {torque[stop['torque_off']]}"
+        )
     shown = {"gait", "robot", "start_wall_utc", "sim_world"}
     meta = {k: v for k, v in info["metadata"].items() if k not in shown}
     if meta:
@@ -581,6 +590,25 @@ def format_info(info: dict[str, Any]) -> str:
     for a in info["attachments"]:
         lines.append(f"  attachment: {a['name']} ({a['bytes']} B, {a['media_type']})")
     return "\n".join(lines)
+
+
+def _stop_of(payload: bytes) -> dict[str, Any] | None:
+    """{"reason", "exit_code", "torque_off"} of a stop event (`robot_ctl.control.trial`: why
+    the trial ended, the run's exit code, and whether every servo's torque went off), None for
+    another event or one without them."""
+    try:
+        body = json.loads(payload)
+        if body.get("kind") != "stop":
+            return None
+        detail = body.get("detail") or {}
+        torque = detail.get("torque_off")
+        return {
+            "reason": str(body["reason"]),
+            "exit_code": int(detail["exit_code"]),
+            "torque_off": torque if isinstance(torque, bool) else None,
+        }
+    except (ValueError, KeyError, TypeError, AttributeError, OverflowError):
+        return None
 
 
 def _readback_of_stop(payload: bytes) -> dict[str, int] | None:
