@@ -62,8 +62,8 @@ def start_sidecar() -> subprocess.Popen[bytes]:
     )
 
 
-def spec_for(path: Path) -> SidecarSpec:
-    return SidecarSpec(record=RecordSpec(str(path), {"test": "sidecar end"}))
+def spec_for(path: Path, bus: str = "sim") -> SidecarSpec:
+    return SidecarSpec(record=RecordSpec(str(path), {"test": "sidecar end", "bus": bus}))
 
 
 def test_a_killed_controller_leaves_one_plain_line_and_a_file_that_says_so(tmp_path: Path) -> None:
@@ -74,7 +74,7 @@ def test_a_killed_controller_leaves_one_plain_line_and_a_file_that_says_so(tmp_p
     proc = start_sidecar()
     assert proc.stdin is not None and proc.stdout is not None and proc.stderr is not None
     try:
-        proc.stdin.write(spec_frame(spec_for(path).to_json()))
+        proc.stdin.write(spec_frame(spec_for(path, "/dev/ttyUSB0").to_json()))
         proc.stdin.flush()
         assert b'"ready"' in proc.stdout.readline()
         proc.stdout.close()  # the controller is gone: nobody reads the status any more
@@ -95,7 +95,10 @@ def test_a_killed_controller_leaves_one_plain_line_and_a_file_that_says_so(tmp_p
         proc.stderr.close()
     assert "Traceback" not in stderr and "Error" not in stderr, stderr
     assert stderr.strip().splitlines() == [
-        f"robotctl sidecar: {VANISHED_IN_TRIAL}; the trial file {path} is closed"
+        f"robotctl sidecar: {VANISHED_IN_TRIAL}; the trial file {path} is closed",
+        # Nothing switched the real servos off (review29B 2): the user must know.
+        "  warning: the servos on /dev/ttyUSB0 may still hold torque at their last goal "
+        "(nothing switched it off): switch the robot's servo power off before touching it",
     ]
     assert code == 0
     kinds = [(e["kind"], e["reason"]) for e in events(path)]

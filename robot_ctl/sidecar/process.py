@@ -243,8 +243,22 @@ def _serve(status: StatusPipe) -> int:
                     summary["mocap"]["recorded_short_s"] = round(short_s, 2)
     if not status.say({"summary": summary}) and not end.closed:
         where = f"; the trial file {recorder.path} is closed" if recorder is not None else ""
-        _tell_stderr(f"robotctl sidecar: {reason or VANISHED}{where}")
+        torque = _torque_left_on_warning(spec) if reason == VANISHED_IN_TRIAL else ""
+        _tell_stderr(f"robotctl sidecar: {reason or VANISHED}{where}{torque}")
     return 0
+
+
+def _torque_left_on_warning(spec: SidecarSpec) -> str:
+    """What a controller killed mid-trial left behind: nothing switched the servos' torque
+    off, so they hold their last goal. Empty for `run --sim` (simulated servos)."""
+    bus = spec.record.metadata.get("bus") if spec.record is not None else None
+    if bus == "sim":
+        return ""
+    whose = f"the servos on {bus}" if bus else "if it drove a robot, its servos"
+    return (
+        f"\n  warning: {whose} may still hold torque at their last goal (nothing switched it "
+        "off): switch the robot's servo power off before touching it"
+    )
 
 
 def _record_abort(
