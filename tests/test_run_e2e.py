@@ -351,7 +351,7 @@ def test_a_second_ctrl_c_while_the_trial_file_closes_is_waited_out(
     assert code == ExitCode.OK, err
     (trial,) = tmp_path.glob("*.mcap")
     assert "stopped: completed" in out and f"trial recorded to {trial}" in out, out
-    assert "SIGINT: the robot is stopped; finishing the trial file" in err, err
+    assert "SIGINT: the trial is over; finishing the trial file" in err, err
     assert trial_info(trial)["finished"]
 
 
@@ -385,6 +385,10 @@ def test_a_third_ctrl_c_stops_waiting_for_the_close_and_still_prints_the_summary
     assert "the close was cut short" in err and "robotctl recover" in err, err
     assert "stopped: completed" in out + err, out + err
     assert code == ExitCode.DATA  # the trial file was not seen closed
+    # Nothing is known of the recorder: it had been said to have left the file unfinished and
+    # to have ended without its summary, killed? (review29B 4).
+    assert "was left unfinished" not in out + err and "(killed?)" not in err, out + err
+    assert err.count("the close was cut short") == 1, err
 
 
 def test_the_status_line_goes_quiet_when_the_terminal_is_gone() -> None:

@@ -364,7 +364,7 @@ class _TrialSignals:
         self._told = True
         with suppress(OSError):  # the terminal may be gone (SIGHUP)
             print(
-                f"\nrobotctl run: {signal.Signals(signum).name}: the robot is stopped; "
+                f"\nrobotctl run: {signal.Signals(signum).name}: the trial is over; "
                 "finishing the trial file and telemetry (seconds; up to 2 minutes when the "
                 "recording is behind): wait, or press Ctrl-C again to stop waiting",
                 file=sys.stderr,
@@ -505,7 +505,7 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
     status.start()  # no earlier: a refusal above leaves no thread behind
     recorded_to: list[Path] = []  # the trial file, once the sidecar has made it
     try:
-        result, link = _run_trial(
+        result, link, cut_short = _run_trial(
             args, plan, runner, sim, bus, sinks, record, robot_yaml, recorded_to
         )
     except BaseException:
@@ -524,10 +524,12 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
     result = unfinished_recording_fails(result, recording=record is not None, closed=closed)
     trial_path = recorded_to[0] if recorded_to else None
     with suppress(OSError):  # the terminal may be gone (SIGHUP): the trial file holds it all
-        _print_summary(result, trial_path, closed)
+        _print_summary(result, trial_path, closed, cut_short)
         if link is not None:
             own_world = sim is not None and not args.mocap  # the world serves the mocap
-            _print_sidecar_problems(link, recording=record is not None, simulated=own_world)
+            _print_sidecar_problems(
+                link, recording=record is not None, simulated=own_world, cut_short=cut_short
+            )
         if sim is not None:
             print("\n".join(sim.summary_lines()))
     return int(result.exit_code)
@@ -554,11 +556,11 @@ def _run_trial(
     record: RecordSpec | None,
     robot_yaml: str,
     recorded_to: list[Path],
-) -> tuple[TrialResult, SidecarLink | None]:
+) -> tuple[TrialResult, SidecarLink | None, bool]:
     """Start the world and the sidecar, open the bus and run the trial; all closed on return.
     A second signal while they close (`_TrialSignals`) stops the waiting: the result is still
-    returned, with a note on stderr. `recorded_to` gets the trial file the sidecar made (its
-    name may have moved on to a free suffix)."""
+    returned, with True for a close cut short (else False). `recorded_to` gets the trial file
+    the sidecar made (its name may have moved on to a free suffix)."""
     link = None
     result: TrialResult | None = None
     try:
@@ -612,13 +614,8 @@ def _run_trial(
     except KeyboardInterrupt:
         if result is None:  # before or during the trial: run_command says so
             raise
-        with suppress(OSError):
-            print(
-                "robotctl run: the close was cut short: the trial file may lack its end "
-                "(`robotctl info FILE` says; `robotctl recover` rebuilds it)",
-                file=sys.stderr,
-            )
-    return result, link
+        return result, link, True
+    return result, link, False
 
 
 @contextmanager
@@ -693,10 +690,13 @@ def _attach_sim_files(sim: SimRun, attachments: dict[str, bytes]) -> dict[str, s
     return attached
 
 
-def _print_sidecar_problems(link: SidecarLink, *, recording: bool, simulated: bool = False) -> None:
+def _print_sidecar_problems(
+    link: SidecarLink, *, recording: bool, simulated: bool = False, cut_short: bool = False
+) -> None:
     """Say on stderr when telemetry or the recording did not get everything (`recording`: a
     trial file was being written, whose state the summary has already told; `simulated`: the
-    mocap stream was the simulated world's, not Motive's)."""
+    mocap stream was the simulated world's, not Motive's; `cut_short`: the user stopped the
+    wait for the close, so a missing summary says nothing of the process)."""
     if link.gone is not None:
         print(f"robotctl run: {link.gone}", file=sys.stderr)
     if link.lost:
@@ -707,8 +707,8 @@ def _print_sidecar_problems(link: SidecarLink, *, recording: bool, simulated: bo
         )
     summary = link.summary
     if summary is None:
-        if link.gone is not None:
-            return  # said above, with its fix
+        if link.gone is not None or cut_short:
+            return  # said above, with its fix; or the user did not wait for it
         print(
             "robotctl run: the telemetry/recording process ended without its summary (killed?)"
             + ("" if recording else "; live telemetry may have missed the trial's end"),
@@ -782,15 +782,27 @@ def _print_sidecar_problems(link: SidecarLink, *, recording: bool, simulated: bo
         )
 
 
-def _print_summary(result: TrialResult, trial_path: Path | None, closed: bool) -> None:
-    """Print the trial's summary; `closed`: the recorder reported the trial file finished."""
+def _print_summary(
+    result: TrialResult, trial_path: Path | None, closed: bool, cut_short: bool = False
+) -> None:
+    """Print the trial's summary; `closed`: the recorder reported the trial file finished;
+    `cut_short`: the user stopped the wait for the close (Ctrl-C again), so whether it finished
+    is not known here."""
     stream = sys.stdout if result.exit_code is ExitCode.OK else sys.stderr
     for line in result.summary_lines():
         print(line, file=stream)
+    if cut_short:
+        print(
+            "robotctl run: the close was cut short: the trial file may lack its end "
+            "(`robotctl info FILE` says; `robotctl recover` rebuilds it)",
+            file=sys.stderr,
+        )
     if trial_path is None:
         return
     if closed:
         print(f"trial recorded to {trial_path}", file=stream)
+    elif cut_short:
+        print(f"trial file: {trial_path}", file=stream)
     else:
         from robot_ctl.record.reader import recover_command
 
