@@ -111,6 +111,10 @@ def test_a_killed_recorder_stops_the_robot_and_says_how_to_recover_the_file(tmp_
     )
     assert code == ExitCode.DATA, err
     assert "stopped: the telemetry/recording process ended" in err, err
+    # Said once, and how it ended in words (review29B 5: "(exit status -9): [Errno 32] Broken
+    # pipe", then reason and fix again after "robotctl run:").
+    assert "the telemetry/recording process ended (killed by SIGKILL)" in err, err
+    assert "Broken pipe" not in err and err.count("any messages it left are above") == 1, err
     (trial,) = tmp_path.glob("*_body45_n4.mcap")
     assert f"trial file {trial} was left unfinished" in err and "robotctl recover" in err, err
     assert "trial recorded to" not in out + err

@@ -528,7 +528,11 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
         if link is not None:
             own_world = sim is not None and not args.mocap  # the world serves the mocap
             _print_sidecar_problems(
-                link, recording=record is not None, simulated=own_world, cut_short=cut_short
+                link,
+                recording=record is not None,
+                simulated=own_world,
+                cut_short=cut_short,
+                stop_reason=result.reason,
             )
         if sim is not None:
             print("\n".join(sim.summary_lines()))
@@ -691,13 +695,19 @@ def _attach_sim_files(sim: SimRun, attachments: dict[str, bytes]) -> dict[str, s
 
 
 def _print_sidecar_problems(
-    link: SidecarLink, *, recording: bool, simulated: bool = False, cut_short: bool = False
+    link: SidecarLink,
+    *,
+    recording: bool,
+    simulated: bool = False,
+    cut_short: bool = False,
+    stop_reason: str = "",
 ) -> None:
     """Say on stderr when telemetry or the recording did not get everything (`recording`: a
     trial file was being written, whose state the summary has already told; `simulated`: the
     mocap stream was the simulated world's, not Motive's; `cut_short`: the user stopped the
-    wait for the close, so a missing summary says nothing of the process)."""
-    if link.gone is not None:
+    wait for the close, so a missing summary says nothing of the process; `stop_reason`: the
+    summary's, which already holds the sidecar's end when that stopped the trial)."""
+    if link.gone is not None and link.gone.message not in stop_reason:
         print(f"robotctl run: {link.gone}", file=sys.stderr)
     if link.lost:
         print(

@@ -15,6 +15,7 @@ import fcntl
 import json
 import os
 import select
+import signal
 import subprocess
 import time
 from collections import deque
@@ -224,9 +225,9 @@ class SidecarLink:
                     self._fail(error["message"], error.get("fix", ""))
                 status = self._proc.poll() if self._proc is not None else None
                 self._fail(
-                    f"the telemetry/recording process ended (exit status {status}): {err}",
-                    "see its messages above; a trial file it left open can be rebuilt with "
-                    "`robotctl recover FILE FIXED.mcap`",
+                    f"the telemetry/recording process ended ({_how_it_ended(status, err)})",
+                    "any messages it left are above; a trial file it left open can be rebuilt "
+                    "with `robotctl recover FILE FIXED.mcap`",
                 )
             self._pending_bytes -= written
             while written:
@@ -295,3 +296,15 @@ class SidecarLink:
                 with contextlib.suppress(OSError):
                     stream.close()
         return code
+
+
+def _how_it_ended(status: int | None, err: OSError) -> str:
+    """How the sidecar ended, in words: killed by a signal (a negative status), its exit
+    status, or, while it is still being reaped, the broken pipe that showed it."""
+    if status is not None and status < 0:
+        with contextlib.suppress(ValueError):
+            return f"killed by {signal.Signals(-status).name}"
+        return f"killed by signal {-status}"
+    if status is not None:
+        return f"exit status {status}"
+    return f"its stream broke: {err.strerror or err}"
