@@ -20,6 +20,14 @@ RUN_60_S = (
 """A minute-long simulated run, long enough to be killed into."""
 
 
+def bytecode_unwritten() -> dict[str, str]:
+    """This environment with PYTHONDONTWRITEBYTECODE set, for a child under a file-size limit:
+    its bytecode writes past the limit are cut short without an error (a short write), and a
+    truncated .pyc of robot_ctl.cli.run failed every later robotctl start with "EOFError:
+    marshal data too short" (the suite caches the checkout's bytecode: conftest)."""
+    return {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
+
+
 def run_robotctl(args: list[str], timeout_s: float = 120) -> subprocess.CompletedProcess[str]:
     """`robotctl ARGS` to its end, output captured; once more if a loaded host stopped it with
     sustained overruns (exit 7), as `.ci/run` reruns the main job: the tests that use it check

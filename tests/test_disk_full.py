@@ -4,7 +4,6 @@ EFBIG, as one on a full disk fails with ENOSPC), so no root and no mount is need
 
 from __future__ import annotations
 
-import os
 import resource
 import signal
 import subprocess
@@ -12,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+from children import bytecode_unwritten
 from ports import free_udp_port
 
 from robot_ctl.errors import ExitCode
@@ -40,6 +40,7 @@ def test_a_trial_file_the_disk_refuses_at_the_start_is_exit_8_and_leaves_no_file
         robotctl("run", "--sim", "--gait", "body60", "--hz", "50", "--cycles", "0.5",
                  "--no-telemetry", "--record", str(out)),
         capture_output=True, text=True, timeout=120, preexec_fn=_limited(2048),
+        env=bytecode_unwritten(),
     )  # fmt: skip
     assert proc.returncode == ExitCode.DATA, proc.stderr
     assert "cannot write trial file" in proc.stderr and "free disk space" in proc.stderr
@@ -60,7 +61,7 @@ def test_mocap_record_stops_at_a_write_failure_says_so_and_keeps_what_it_wrote(
                      "--command-port", str(server.command_port), "--data-port", str(data_port),
                      "--duration", "60", "--out", str(out)),
             capture_output=True, text=True, timeout=120, preexec_fn=_limited(400_000),
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            env={**bytecode_unwritten(), "PYTHONUNBUFFERED": "1"},
         )  # fmt: skip
         took = time.monotonic() - start
     assert proc.returncode == ExitCode.DATA, proc.stderr

@@ -27,12 +27,15 @@ def _event(kind: str, t_ns: int) -> bytes:
     return messages.encode("event", {"kind": kind, "reason": "", "detail": {}}, t_ns)
 
 
-def test_a_trial_file_whose_close_fails_is_not_reported_as_recorded(tmp_path: Path) -> None:
+def test_a_trial_file_whose_close_fails_is_not_reported_as_recorded(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The disk fills at the trial's end (the last chunk, trial_end, summary, footer): the file
     has no footer, so the sidecar's summary must not say that it recorded it. `robotctl run`
     takes "record" in the summary for "the trial file is closed" (closed=True): it prints
     "trial recorded to FILE" and exits 0 for a file every reader refuses."""
     path = tmp_path / "t.mcap"
+    monkeypatch.setenv("PYTHONDONTWRITEBYTECODE", "1")  # its writes are limited: children.py
     link = SidecarLink(SidecarSpec(record=RecordSpec(str(path), {"gait": "x"}))).start()
     try:
         head = path.stat().st_size  # header, metadata, attachments: flushed before `ready`

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from children import RUN_60_S, run_killing_child
+from children import RUN_60_S, bytecode_unwritten, run_killing_child
 from mcap.reader import make_reader
 from ports import free_udp_port
 
@@ -139,6 +139,7 @@ def test_a_full_disk_stops_the_robot_and_keeps_what_was_recorded(tmp_path) -> No
         text=True,
         timeout=90,
         preexec_fn=lambda: _file_size_limit(400_000),
+        env=bytecode_unwritten(),
     )  # fmt: skip
     assert proc.returncode == ExitCode.DATA, proc.stderr
     (trial,) = tmp_path.glob("*_body45_n4.mcap")
