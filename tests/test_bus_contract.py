@@ -446,6 +446,8 @@ def test_instructions_damaged_every_time_are_a_bus_fault_not_an_alarm(rig: Rig) 
     assert isinstance(caught.value.failed[3], InstructionCorrupted)
     assert caught.value.exit_code is ExitCode.BUS
     assert "damaged instruction" in caught.value.message
+    assert "(servo 3 received a damaged instruction" in caught.value.message  # named once
+    assert "servo 3: servo 3" not in caught.value.message, caught.value.message
     assert rig.bus.read(3, "torque_enable") == 1  # truly not carried out
     rig.faults.damage_instructions(1, servo_id=1)
     with pytest.raises(InstructionCorrupted) as read_error:

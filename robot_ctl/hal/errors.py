@@ -141,7 +141,7 @@ class TorqueFailed(BusError):
         self.failed = dict(failed)
         state = "on" if enabled else "off"
         each = "; ".join(
-            err.message if err.message.startswith(f"servo {i}:") else f"servo {i}: {err.message}"
+            err.message if _names_servo(err.message, i) else f"servo {i}: {err.message}"
             for i, err in sorted(failed.items())
         )
         super().__init__(
@@ -156,6 +156,13 @@ class TorqueFailed(BusError):
         )
         if all(isinstance(err, ServoAlarm) for err in failed.values()):
             self.exit_code = ExitCode.ALARM
+
+
+def _names_servo(message: str, servo_id: int) -> bool:
+    """Whether `message` starts by naming servo `servo_id` ("servo 5: ...", "servo 5 received
+    ..."), so that it is not named twice."""
+    head = f"servo {servo_id}"
+    return message.startswith(head) and message[len(head) : len(head) + 1] in (":", " ", "")
 
 
 SHUTDOWN_RECOVERY = (
