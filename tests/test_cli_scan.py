@@ -73,6 +73,25 @@ def test_human_table_has_a_row_per_servo(
     assert "AX-12A" in lines[1] and "11.2 V" in lines[1] and "32 °C" in lines[1]
 
 
+def test_scan_shows_which_servos_hold_torque(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """review29B 2: after a run killed mid-trial the servos hold torque, and scan had no way
+    to show it."""
+    u2d2.servos[2].write_memory(24, b"\x01")  # Torque Enable, as a killed run leaves it
+    code, out, _ = scan(capsys, "--port", u2d2.port_path, "--ids", "1-5", "--json", *LATENCY)
+    assert code == ExitCode.OK
+    assert {row["id"]: row["torque_on"] for row in json.loads(out)} == {
+        1: False,
+        2: True,
+        5: False,
+    }
+    code, out, _ = scan(capsys, "--port", u2d2.port_path, "--ids", "1-5", *LATENCY)
+    lines = out.strip().splitlines()
+    assert lines[0].split()[5] == "torque"
+    assert [line.split()[-2] for line in lines[1:]] == ["off", "on", "off"]
+
+
 def test_no_servo_found_prints_an_empty_list_and_exits_bus(
     u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -1,4 +1,5 @@
-"""`robotctl scan`: list every servo on a bus with id, model, firmware, voltage and temperature.
+"""`robotctl scan`: list every servo on a bus with id, model, firmware, voltage, temperature and
+torque.
 
 Exit codes: 0 when at least one servo answered and none reported trouble; 6 (ALARM) when a servo
 answered with alarm bits (it is still listed, with its alarms); 5 (BUS) when no servo answered,
@@ -35,7 +36,8 @@ from robot_ctl.interrupts import interrupt_cause
 
 @dataclass
 class FoundServo:
-    """One servo that answered a scan; voltage in V, temperature in °C."""
+    """One servo that answered a scan; voltage in V, temperature in °C; torque_on: its Torque
+    Enable (a run killed mid-trial leaves it on), None where the read was lost."""
 
     id: int
     model: int
@@ -43,6 +45,7 @@ class FoundServo:
     voltage_v: float | None
     temperature_c: float | None
     alarms: list[str] = field(default_factory=list)
+    torque_on: bool | None = None
 
 
 @dataclass
@@ -144,6 +147,7 @@ def probe_servo(bus: ServoBus, servo_id: int) -> FoundServo:
     )
     voltage = value(lambda: bus.read(servo_id, "present_voltage"))
     temperature = value(lambda: bus.read(servo_id, "present_temperature"))
+    torque = value(lambda: bus.read(servo_id, "torque_enable"))
     return FoundServo(
         id=servo_id,
         model=model if model is not None else -1,
@@ -151,20 +155,26 @@ def probe_servo(bus: ServoBus, servo_id: int) -> FoundServo:
         voltage_v=None if voltage is None else round(voltage_raw_to_v(voltage), 1),
         temperature_c=None if temperature is None else float(temperature),
         alarms=sorted(alarms),
+        torque_on=None if torque is None else bool(torque),
     )
 
 
 def format_table(report: ScanReport) -> str:
     """A human-readable table of the servos found."""
-    lines = [f"{'id':>3}  {'model':>6}  {'firmware':>8}  {'voltage':>8}  {'temp':>6}  alarms"]
+    lines = [
+        f"{'id':>3}  {'model':>6}  {'firmware':>8}  {'voltage':>8}  {'temp':>6}  {'torque':>6}  "
+        "alarms"
+    ]
     for s in report.servos:
         model = "AX-12A" if s.model == 12 else str(s.model)
         voltage = "?" if s.voltage_v is None else f"{s.voltage_v:.1f} V"
         temperature = "?" if s.temperature_c is None else f"{s.temperature_c:.0f} °C"
         firmware = "?" if s.firmware is None else str(s.firmware)
         alarms = ", ".join(s.alarms) or "-"
+        torque = {True: "on", False: "off", None: "?"}[s.torque_on]
         lines.append(
-            f"{s.id:>3}  {model:>6}  {firmware:>8}  {voltage:>8}  {temperature:>6}  {alarms}"
+            f"{s.id:>3}  {model:>6}  {firmware:>8}  {voltage:>8}  {temperature:>6}  {torque:>6}  "
+            f"{alarms}"
         )
     return "\n".join(lines)
 
@@ -190,7 +200,7 @@ def run_scan(args: argparse.Namespace) -> int:
     with DynamixelBus(port, baud=args.baud, latency_timer_ms=latency) as bus:
         report = scan_bus(bus, ids)
     if args.json:
-        keys = ("id", "model", "firmware", "voltage_v", "temperature_c", "alarms")
+        keys = ("id", "model", "firmware", "voltage_v", "temperature_c", "torque_on", "alarms")
         rows = [{k: asdict(s)[k] for k in keys} for s in report.servos]
         print(json.dumps(rows))
     elif report.servos:
@@ -272,7 +282,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `robotctl scan` to `subparsers`."""
     parser = subparsers.add_parser(
         "scan",
-        help="list the servos on a bus (id, model, firmware, voltage, temperature)",
+        help="list the servos on a bus (id, model, firmware, voltage, temperature, torque)",
         description="Ping every id and list the servos that answer. Exit 0: servos found; "
         "5: none found or a corrupt reply; 6: a servo reports an alarm.",
     )
@@ -295,6 +305,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--json",
         action="store_true",
-        help="print a JSON list of {id, model, firmware, voltage_v, temperature_c, alarms}",
+        help="print a JSON list of {id, model, firmware, voltage_v, temperature_c, torque_on, "
+        "alarms}",
     )
     parser.set_defaults(func=run_scan)
