@@ -149,7 +149,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     ),
     # Readback of a round-robin subset of servos, in the slot of the cmd of that tick and mode;
     # read_from_ns: when the readback began (controller monotonic ns; servos in read order, one
-    # after the other, until t_ns).
+    # after the other, until t_ns). position_rad, speed_rad_s and load's sign are the joint's,
+    # in the frame of cmd's goal_rad (zero offset, direction); position_ticks the servo's own.
     "state": _obj(
         "robotctl.state",
         {

@@ -301,3 +301,53 @@ def test_analyze_uses_the_recorded_robot_whatever_its_file_was_called(
     result = analyze_trial(path)
     assert result.trial.robot.geometry.module_length_m == 0.19, result.notes
     assert result.trial.robot_source == f"attachment {stored}"
+
+
+def test_state_angles_are_the_joints_in_the_frame_of_the_commands(tmp_path: Path) -> None:
+    """review29R 1: /state position_rad was the servo's own angle (tick 512 = 0, direction
+    ignored) beside /cmd goal_rad through the robot config: on a calibrated robot a servo
+    standing at its goal read 3.5° off it, and a reversed one read with the opposite sign."""
+    import numpy as np
+    import yaml
+
+    from robot_ctl.cli import main
+    from robot_ctl.config import default_robot_path
+
+    config = yaml.safe_load(default_robot_path(4).read_text())
+    config["modules"][0]["retract"].update(
+        zero_offset_ticks=530, direction=-1, min_ticks=291, max_ticks=769
+    )
+    config["modules"][1]["body"]["zero_offset_ticks"] = 500
+    robot = tmp_path / "calibrated.yaml"
+    robot.write_text(yaml.safe_dump(config, sort_keys=False))
+    trials = tmp_path / "trials"
+    run = ["run", "--sim", "--robot", str(robot), "--gait", "hybrid30_30", "--cycles", "1"]
+    assert main([*run, "--freq", "1", "--no-telemetry", "--record", str(trials)]) == 0
+    (trial,) = trials.glob("*.mcap")
+    goals: dict[int, dict[int, float]] = {}  # tick -> servo -> goal_rad
+    read: list[tuple[str, int, int, float, int]] = []  # mode, tick, servo, rad, ticks
+    with trial.open("rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=["/cmd", "/state"]):
+            body = json.loads(message.data)
+            if channel.topic == "/cmd" and body["mode"] == "gait":
+                goals[body["tick"]] = dict(zip(body["ids"], body["goal_rad"], strict=True))
+            elif channel.topic == "/state":
+                for s in body["servos"]:
+                    read.append(
+                        (
+                            body["mode"],
+                            body["tick"],
+                            s["id"],
+                            s["position_rad"],
+                            s["position_ticks"],
+                        )
+                    )
+    at_rest = {servo: (rad, ticks) for mode, _, servo, rad, ticks in read if mode == "ramp_out"}
+    assert abs(at_rest[4][0]) < 0.01 and abs(at_rest[4][1] - 500) <= 2, at_rest[4]
+    assert abs(at_rest[3][0]) < 0.01 and abs(at_rest[3][1] - 530) <= 2, at_rest[3]
+    for servo in (3, 4):  # in the gait each reading follows its goal, sign and all
+        gait = [(t, rad) for mode, t, s, rad, _ in read if s == servo and mode == "gait"]
+        pairs = [(goals[t][servo], rad) for t, rad in gait if t in goals]
+        goal, angle = np.array(pairs).T
+        assert np.corrcoef(goal, angle)[0, 1] > 0.9, servo
+        assert np.mean(np.abs(angle - goal)) < 0.1, servo

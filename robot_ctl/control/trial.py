@@ -55,6 +55,7 @@ from robot_ctl.hal.errors import (
     ServoShutDown,
     TorqueFailed,
 )
+from robot_ctl.hal.units import RAD_PER_TICK
 from robot_ctl.provisioning import LATE_REPLIES_HINT, no_servo_answers
 
 Sink = Callable[[str, bytes, int], None]
@@ -287,6 +288,13 @@ class TrialRunner:
         # `prepare(plan)` already run by the caller (checks before any port is opened), or now.
         self.generator, self.jointmap, self.safety = prepared or prepare(plan)
         self.ids = [int(i) for i in self.jointmap.servo_ids]
+        # Per servo id: (zero offset ticks, direction), for `state` in the frame of `cmd`.
+        self._joint_frame = {
+            servo: (float(zero), float(sign))
+            for servo, zero, sign in zip(
+                self.ids, self.jointmap.zero_ticks, self.jointmap.direction, strict=True
+            )
+        }
         self.slew = SlewLimiter.for_robot(plan.robot)
         self._cmd = messages.CmdEncoder(self.ids)
         self._period = period_ticks(plan.hz, plan.freq_hz)
@@ -1127,16 +1135,21 @@ class TrialRunner:
 
     def _publish_state(self, result: ReadResult, tick: int, mode: str, read_from_ns: int) -> None:
         """The `state` message of one readback: its servos in read order, which began at
-        `read_from_ns` (monotonic ns) and ended about when the message is stamped."""
+        `read_from_ns` (monotonic ns) and ended about when the message is stamped. Angle, speed
+        and load are the joint's, in the frame of `cmd`'s goal_rad (the robot config's zero
+        offset and direction); position_ticks is the servo's own reading."""
         if not result.states and not result.failed:
             return
+        frame = self._joint_frame
         servos = [
             {
                 "id": s.id,
-                "position_rad": round(s.position_rad, 6),
+                "position_rad": round(
+                    (s.position_ticks - frame[s.id][0]) * RAD_PER_TICK * frame[s.id][1], 6
+                ),
                 "position_ticks": s.position_ticks,
-                "speed_rad_s": round(s.speed_rad_s, 5),
-                "load": round(s.load, 5),
+                "speed_rad_s": round(s.speed_rad_s * frame[s.id][1], 5),
+                "load": round(s.load * frame[s.id][1], 5),
                 "voltage_v": round(s.voltage_v, 2),
                 "temperature_c": s.temperature_c,
                 "moving": s.moving,
