@@ -332,3 +332,27 @@ def test_a_robot_given_that_is_not_the_trials_is_told_to_drop_the_flag(
     err = capsys.readouterr().err
     assert f"--robot {n4}: {trial}: /cmd drives servos [2, 3," in err, err
     assert "fix: drop --robot: the trial holds the robot YAML of its run (robot_n6.yaml)" in err
+
+
+def test_one_cycle_has_no_spread_and_amplitudes_keep_their_decimals(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """review29R 3, 6: a mean over one cycle had std 0 in the JSON, the CSV and the table
+    ("28.1 ± 0.0"), read as a perfect repeat when pooled; the table showed leg37.5 as 38 and
+    hybrid22.5_7.5 as 22 and 8."""
+    one = tmp_path / "one.mcap"
+    write_synthetic_trial(one, SyntheticSpec(gait="hybrid22.5_7.5", cycles=2.0))
+    argv = ["analyze", str(one), "--no-plots", "--out", str(tmp_path / "out"), "--json"]
+    assert main([*argv, "--transient", "1"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["cycles"]["used_for_mean"] == 1 and report["step_length_m"] is not None
+    assert report["step_length_std_m"] is None and report["step_length_std_bl"] is None
+    table = tmp_path / "table.csv"
+    argv = ["analyze", str(one), "--table", "--transient", "1", "--csv", str(table)]
+    assert main(argv) == 0
+    row = capsys.readouterr().out.splitlines()[1].split()
+    assert row[3:5] == ["22.5", "7.5"], row
+    assert "±" not in row[9:11], row
+    with open(table, newline="") as stream:
+        (cells,) = list(csv.DictReader(stream))
+    assert cells["step_cm_std"] == "" and cells["step_cm_mean"] != ""

@@ -193,9 +193,10 @@ class TrialAnalysis:
 
     @property
     def step_length_std_m(self) -> float:
-        """Standard deviation of the limit-cycle step lengths (m; 0 for one cycle)."""
+        """Standard deviation of the limit-cycle step lengths (m); NaN for fewer than two cycles,
+        whose spread is not measured (0 had read as a perfect repeat in pooled tables)."""
         steps = self.limit_steps_m
-        return float(steps.std(ddof=1)) if steps.size > 1 else (0.0 if steps.size else math.nan)
+        return float(steps.std(ddof=1)) if steps.size > 1 else math.nan
 
     @property
     def step_length_bl(self) -> float:

@@ -25,6 +25,7 @@ from robot_ctl.analysis.slip import stance_counts
 from robot_ctl.atomic import Outputs, write_replacing
 from robot_ctl.errors import DataError
 from robot_ctl.figures import plt
+from robot_ctl.gait.names import format_degrees
 
 COLUMNS = (
     "trial",
@@ -182,6 +183,21 @@ def _cell(value: object, digits: int = 3) -> str:
     return str(value)
 
 
+def _spread(mean: object, std: object, digits: int) -> str:
+    """The cell "mean ± std", or the mean alone where the spread was not measured (one cycle)."""
+    if isinstance(std, float) and math.isfinite(std):
+        return f"{_cell(mean, digits)} ± {_cell(std, digits)}"
+    return _cell(mean, digits)
+
+
+def _degrees(value: object) -> str:
+    """An amplitude in degrees as the gait names it: 37.5 stays 37.5 (rounding had shown leg37.5
+    and leg38 alike, and 22.5 as 22), whole degrees without decimals."""
+    if isinstance(value, float) and math.isfinite(value):
+        return format_degrees(round(value, 2))
+    return _cell(value)
+
+
 def format_table(rows: Sequence[dict[str, object]]) -> str:
     """Aligned text table: trial, gait, n, Θ_body, Θ_leg, ξ, surface, μ, step ± std (cm, BL),
     model step (BL), fore–aft index and lateral fraction measured / model (over the measured
@@ -215,18 +231,14 @@ def format_table(rows: Sequence[dict[str, object]]) -> str:
                 str(r["trial"]) + mark,
                 str(r["gait"]),
                 str(r["n_modules"]),
-                _cell(r["body_deg"], 0),
-                _cell(r["leg_deg"], 0),
+                _degrees(r["body_deg"]),
+                _degrees(r["leg_deg"]),
                 _cell(r["xi"], 2),
                 str(r["surface"] or "-"),
                 _cell(r["mu"], 2),
                 str(r["cycles_used"]),
-                TRANSIENT_ONLY
-                if only
-                else f"{_cell(r['step_cm_mean'], 1)} ± {_cell(r['step_cm_std'], 1)}",
-                TRANSIENT_ONLY
-                if only
-                else f"{_cell(r['step_bl_mean'])} ± {_cell(r['step_bl_std'])}",
+                TRANSIENT_ONLY if only else _spread(r["step_cm_mean"], r["step_cm_std"], 1),
+                TRANSIENT_ONLY if only else _spread(r["step_bl_mean"], r["step_bl_std"], 3),
                 _cell(r["model_step_bl"]),
                 _cell(r["step_ratio"]),
                 f"{_cell(r['fore_aft_index'], 2)}/{_cell(r['model_fore_aft_index'], 2)}",
