@@ -356,3 +356,19 @@ def test_one_cycle_has_no_spread_and_amplitudes_keep_their_decimals(
     with open(table, newline="") as stream:
         (cells,) = list(csv.DictReader(stream))
     assert cells["step_cm_std"] == "" and cells["step_cm_mean"] != ""
+
+
+def test_a_trial_without_a_step_keeps_its_gait_and_robot_in_the_csv(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """review29R 2: the CLI's CSV row of an analysed trial with no step length held only its
+    name and error (gait, n, μ, freq and step_from lost), where the Python API's held them."""
+    short = tmp_path / "short.mcap"
+    write_synthetic_trial(short, SyntheticSpec(gait="leg30", n_modules=4, cycles=1.0))
+    table = tmp_path / "table.csv"
+    assert main(["analyze", str(short), "--table", "--csv", str(table)]) == ExitCode.DATA
+    capsys.readouterr()
+    with open(table, newline="") as stream:
+        (row,) = list(csv.DictReader(stream))
+    assert (row["gait"], row["n_modules"], row["step_from"]) == ("leg30", "4", "transient only")
+    assert row["mu"] == "0.5" and row["freq_hz"] and "transient only" in row["error"], row

@@ -478,6 +478,7 @@ def _many(
 
     rows, analyses, failed, flag_errors = [], [], 0, 0
     for path in paths:
+        analysis = None
         try:
             analysis = _analyze(path, args, options, None)  # a table draws no foot figure
             problem = no_step_error(analysis)
@@ -488,7 +489,10 @@ def _many(
             # is that trial's error: the other rows are still made, and the exit code is 2.
             failed += 1
             flag_errors += isinstance(err, UsageError)
-            rows.append(error_row(labels[path], err))
+            row = error_row(labels[path], err)
+            if analysis is not None:  # analysed, with no step length: its gait, n, μ, ... stay
+                row = {**trial_row(analysis, labels[path]), "error": row["error"]}
+            rows.append(row)
             print(f"robotctl analyze: error: {err}", file=sys.stderr)
             continue
         analyses.append(analysis)
