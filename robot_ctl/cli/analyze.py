@@ -476,7 +476,10 @@ def _many(
         trial_row,
     )
 
-    rows, analyses, failed, flag_errors = [], [], 0, 0
+    rows, failed, flag_errors = [], 0, 0
+    # The heat map takes each n's robot geometry from its first analysis; keeping every one
+    # held ~32 MB per 2-minute trial to the end of a batch.
+    first_of_n: dict[int, TrialAnalysis] = {}
     for path in paths:
         analysis = None
         try:
@@ -495,8 +498,10 @@ def _many(
             rows.append(row)
             print(f"robotctl analyze: error: {err}", file=sys.stderr)
             continue
-        analyses.append(analysis)
+        if args.heatmap:
+            first_of_n.setdefault(analysis.trial.n_modules, analysis)
         rows.append(trial_row(analysis, labels[path]))
+        del analysis  # before the next trial is loaded
     written: list[str] = []
     figure = None
     out_dir = Path(args.out or "analysis")
@@ -510,7 +515,7 @@ def _many(
                 file=sys.stderr,
             )
         try:
-            figure = heatmap_figure(rows, analyses)
+            figure = heatmap_figure(rows, list(first_of_n.values()))
         except DataError as err:
             raise DataError(f"--heatmap: {err.message}", err.fix) from None
     try:
