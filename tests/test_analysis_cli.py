@@ -372,3 +372,31 @@ def test_a_trial_without_a_step_keeps_its_gait_and_robot_in_the_csv(
         (row,) = list(csv.DictReader(stream))
     assert (row["gait"], row["n_modules"], row["step_from"]) == ("leg30", "4", "transient only")
     assert row["mu"] == "0.5" and row["freq_hz"] and "transient only" in row["error"], row
+
+
+def test_the_table_stays_aligned_on_a_terminal_that_cannot_show_greek(tmp_path: Path) -> None:
+    """review29R 5: on an ASCII stdout Θ, ξ and μ print as escapes (\\u0398), six characters
+    for one, and the header no longer sat over its columns."""
+    import os
+    import subprocess
+    import sys
+
+    trial = tmp_path / "a.mcap"
+    write_synthetic_trial(trial, SyntheticSpec(gait="body60", cycles=3.0))
+    robotctl = str(Path(sys.executable).with_name("robotctl"))
+    done = subprocess.run(
+        [robotctl, "analyze", str(trial), "--table"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONIOENCODING": "ascii"},
+    )
+    assert done.returncode == 0, done.stderr
+    header, row = done.stdout.splitlines()[:2]
+    assert "\\u0398b\\xb0" in header
+    import re
+
+    def starts(line: str) -> list[int]:  # columns are two spaces apart at least
+        return [m.start() for m in re.finditer(r"(?:^|(?<=  ))\S", line)]
+
+    assert starts(header) == starts(row), (header, row)  # each cell starts under its header

@@ -198,11 +198,13 @@ def _degrees(value: object) -> str:
     return _cell(value)
 
 
-def format_table(rows: Sequence[dict[str, object]]) -> str:
+def format_table(rows: Sequence[dict[str, object]], encoding: str | None = None) -> str:
     """Aligned text table: trial, gait, n, Θ_body, Θ_leg, ξ, surface, μ, step ± std (cm, BL),
     model step (BL), fore–aft index and lateral fraction measured / model (over the measured
     feet); a recovered file's trial marked `*` and named below; a trial with only its from-rest
-    transient measured shows "transient only" for its step; errors at the end."""
+    transient measured shows "transient only" for its step; errors at the end. `encoding`:
+    the stream's, where it cannot show every character (the columns are aligned as its
+    backslash escapes print)."""
     header = (
         "trial",
         "gait",
@@ -245,10 +247,15 @@ def format_table(rows: Sequence[dict[str, object]]) -> str:
                 f"{_cell(r['lateral_fraction'], 2)}/{_cell(r['model_lateral_fraction'], 2)}",
             )
         )
-    widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
+    if encoding is not None:  # as the stream will print them: Θ as \u0398 on an ASCII one
+        shown = [[c.encode(encoding, "backslashreplace").decode(encoding) for c in line]
+                 for line in lines]  # fmt: skip
+    else:
+        shown = [list(line) for line in lines]
+    widths = [max(len(line[i]) for line in shown) for i in range(len(header))]
     text = [
         "  ".join(cell.ljust(w) for cell, w in zip(line, widths, strict=True)).rstrip()
-        for line in lines
+        for line in shown
     ]
     marked = [
         r for r in rows if not r.get("error") and r.get("recording") not in (None, "complete")

@@ -541,7 +541,7 @@ def _many(
         print(json.dumps({"rows": json_safe(rows), "files": written}, indent=2))
     else:
         if args.table:
-            print(format_table(rows))
+            print(format_table(rows, _narrow_encoding(sys.stdout)))
         for name in written:
             print(f"wrote {name}")
     if failed:
@@ -549,6 +549,18 @@ def _many(
     if flag_errors:
         return int(ExitCode.USAGE)
     return int(ExitCode.DATA if failed else ExitCode.OK)
+
+
+def _narrow_encoding(stream: object) -> str | None:
+    """`stream`'s encoding where it cannot show Θ, ξ or μ (ASCII, Latin-1), else None."""
+    encoding = getattr(stream, "encoding", None)
+    if not isinstance(encoding, str):
+        return None
+    try:
+        "Θξμ±°".encode(encoding)
+    except (UnicodeEncodeError, LookupError):
+        return encoding
+    return None
 
 
 def _is_mcap(path: Path) -> bool:
