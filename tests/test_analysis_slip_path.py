@@ -119,7 +119,9 @@ def test_the_summary_names_the_feet_the_model_slip_is_over(tmp_path: Path, capsy
     argv = ["analyze", "--no-plots", "--out", str(tmp_path / "out")]
     assert main([*argv, str(_trial(tmp_path, 1.5)), "--transient", "0"]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if "slip:" in x)
-    assert "fore-aft index 0.46 (model 0.46 for the same 8 feet)" in line, line
+    # Said of both models, not of the first only (review29R 8).
+    assert "fore-aft index 0.46 (model 0.46), lateral fraction " in line, line
+    assert "(both models for the same 8 feet), path" in line, line
     assert main([*argv, str(_trial(tmp_path, 3.0))]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if "slip:" in x)
     assert "for the same" not in line.split("path")[0]

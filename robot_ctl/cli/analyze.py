@@ -395,20 +395,21 @@ def format_summary(report: dict) -> str:
     ms = m["slip"] if m is not None else None
     comparison = report.get("comparison") or {}
     measured, total = s.get("feet_measured", 0), s.get("feet_total", 0)
-    subset = f" for the same {measured} feet" if 0 < measured < total else ""
+    # Both models over the feet that were measured, like for like when some lack a stance:
+    # said once for the two (it had been said of the first only).
+    subset = f" (both models for the same {measured} feet)" if 0 < measured < total else ""
 
-    def pair(key: str, label_subset: bool = False) -> str:
+    def pair(key: str) -> str:
         got = s.get(key)
         shown = f"{got:.2f}" if got is not None else "-"
-        # The model over the feet that were measured: like for like when some lack a stance.
         model = comparison.get(f"model_{key}_measured_feet", ms.get(key) if ms else None)
-        where = subset if label_subset else ""
-        return shown + (f" (model {model:.2f}{where})" if model is not None else "")
+        return shown + (f" (model {model:.2f})" if model is not None else "")
 
     lines.append(f"  feet from: {_feet_text(t)}")
     lines.append(
-        f"  slip{_slip_caveat(report)}: fore-aft index {pair('fore_aft_index', True)}, lateral "
-        f"fraction {pair('lateral_fraction')}, {_path_text(s, ms, report.get('comparison'))}"
+        f"  slip{_slip_caveat(report)}: fore-aft index {pair('fore_aft_index')}, lateral "
+        f"fraction {pair('lateral_fraction')}{subset}, "
+        f"{_path_text(s, ms, report.get('comparison'))}"
     )
     for item in report["excluded"]:
         if str(item["what"]).startswith("transient"):
