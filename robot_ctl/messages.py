@@ -118,6 +118,29 @@ _INT = {"type": "integer"}
 _NUMS = {"type": "array", "items": _NUM}
 _INTS = {"type": "array", "items": _INT}
 _HEAD = {"schema": {"type": "string"}, "t_ns": _INT, "wall_ns": _INT}
+_BOOL = {"type": "boolean"}
+_NUM_OR_NULL = {"type": ["number", "null"]}  # NaN and infinities travel as null (JSON has none)
+_POINT = {"type": "array", "items": _NUM_OR_NULL}
+_POINTS = {"type": "array", "items": _POINT}
+_RIGID_BODY = {
+    "type": "object",
+    "properties": {
+        "id": _INT,
+        "pos": _POINT,
+        "quat": _POINT,
+        "error": _NUM_OR_NULL,
+        "params": _INT,
+        "tracking_valid": _BOOL,
+    },
+}
+
+
+_RIGID_BODIES = {"type": "array", "items": _RIGID_BODY}
+
+
+def _array(props: dict[str, Any]) -> dict[str, Any]:
+    """The schema of an array of objects with the properties `props`."""
+    return {"type": "array", "items": {"type": "object", "properties": props}}
 
 
 def _obj(title: str, props: dict[str, Any], required: list[str]) -> dict[str, Any]:
@@ -217,18 +240,56 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "robotctl.mocap",
         {
             "frame_number": _INT,
-            "timestamp": {"type": ["number", "null"]},
+            "natnet_version": {"type": "string"},
+            "timestamp": _NUM_OR_NULL,
             "stamp_camera_mid_exposure": _INT,
             "stamp_data_received": _INT,
             "stamp_transmit": _INT,
-            "labeled_markers": {
-                "type": "array",
-                "items": {
-                    "type": "object",
-                    "properties": {"id": _INT, "pos": _NUMS, "size": _NUM, "params": _INT},
-                },
-            },
-            "rigid_bodies": {"type": "array", "items": {"type": "object"}},
+            "precision_timestamp_secs": _INT,
+            "precision_timestamp_frac_secs": _INT,
+            "software_latency": _NUM_OR_NULL,
+            "timecode": _INT,
+            "timecode_subframe": _INT,
+            "params": _INT,
+            "is_recording": _BOOL,
+            "tracked_models_changed": _BOOL,
+            "labeled_markers": _array(
+                {
+                    "id": _INT,
+                    "model_id": _INT,
+                    "marker_id": _INT,
+                    "pos": _POINT,
+                    "size": _NUM_OR_NULL,
+                    "params": _INT,
+                    "occluded": _BOOL,
+                    "residual": _NUM_OR_NULL,
+                }
+            ),
+            "rigid_bodies": _RIGID_BODIES,
+            "marker_sets": _array({"name": {"type": "string"}, "positions": _POINTS}),
+            "legacy_markers": _POINTS,
+            "skeletons": _array({"id": _INT, "rigid_bodies": _RIGID_BODIES}),
+            "assets": _array(
+                {
+                    "id": _INT,
+                    "rigid_bodies": _RIGID_BODIES,
+                    "markers": _array(
+                        {
+                            "id": _INT,
+                            "pos": _POINT,
+                            "size": _NUM_OR_NULL,
+                            "params": _INT,
+                            "residual": _NUM_OR_NULL,
+                        }
+                    ),
+                }
+            ),
+            "force_plates": _array({"id": _INT, "channels": _POINTS}),
+            "devices": _array({"id": _INT, "channels": _POINTS}),
+            # How t_ns was found (echo: the server clock through the echo fit; receive: the
+            # arrival time), and when the datagram arrived (controller monotonic ns).
+            "time_method": {"type": "string"},
+            "receive_ns": _INT,
         },
         ["frame_number", "labeled_markers"],
     ),
