@@ -72,3 +72,24 @@ def test_the_raw_mocap_channel_validates_too(trial: Path) -> None:
             break
         else:
             pytest.fail("no /mocap/raw message")
+
+
+def test_the_recorded_clock_estimate_re_times_frames_as_the_recorder_did(trial: Path) -> None:
+    """review29R 9: `offset_s` alone (the intercept at monotonic 0, hours back, with a skew
+    of a few ppm) put a third party's frame times up to 0.5 s off; the estimate now holds a
+    point near the trial, from which the server stamp of each frame follows its t_ns."""
+    with trial.open("rb") as f:
+        reader = make_reader(f)
+        clock = next(m.metadata for m in reader.iter_metadata() if m.name == "natnet_clock")
+        estimate = json.loads(clock["estimate"])
+    with trial.open("rb") as f:
+        worst = 0.0
+        for _, _, message in make_reader(f).iter_messages(topics=["/mocap"]):
+            body = json.loads(message.data)
+            if body.get("time_method") != "echo":
+                continue
+            server_ns = (body["t_ns"] - estimate["reference_ns"]) * (1 + estimate["skew"])
+            ticks = estimate["reference_ticks"] + server_ns * estimate["frequency_hz"] / 1e9
+            worst = max(worst, abs(ticks - body["stamp_camera_mid_exposure"]))
+    tick_ns = 1e9 / estimate["frequency_hz"]
+    assert worst * tick_ns <= estimate["uncertainty_ns"] + 2 * tick_ns, (worst, estimate)

@@ -160,6 +160,10 @@ class ClockEstimate:
             "frequency_hz": self.frequency_hz,
             "offset_s": self.offset_s,
             "skew": self.skew,
+            # A point of the line near the trial: server ticks at controller monotonic ns (the
+            # intercept offset_s lies hours back, where skew's uncertainty weighs seconds).
+            "reference_ticks": self.reference_ticks,
+            "reference_ns": self.reference_ns,
             "samples_used": self.samples_used,
             "uncertainty_ns": self.uncertainty_ns,
             "skew_uncertainty": self.skew_uncertainty,
