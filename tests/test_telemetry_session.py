@@ -233,6 +233,7 @@ def test_open_session_always_closes() -> None:
     assert session.is_closed()
 
 
+@pytest.mark.slow  # waits out zenoh's close timeout after a stalled peer: 10-14 s
 def test_a_session_whose_router_stalled_closes_with_a_warning_not_an_error(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
