@@ -87,3 +87,15 @@ def test_a_gait_files_value_refused_against_the_robot_names_the_file_and_line(
     assert main([*argv, "--gait", str(gait)]) == 3
     err = capsys.readouterr().err
     assert f"error: {gait}:{line}: gait " in err and "fix:" in err, err
+
+
+def test_a_gait_file_refused_as_unsafe_names_the_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A collision or limit refusal (exit 4) had named the gait by its file's stem alone."""
+    gait = tmp_path / "fast.yaml"
+    gait.write_text("body_deg: 75\n", encoding="utf-8")
+    assert main(["config", "check", "--gait", str(gait)]) == 4
+    err = capsys.readouterr().err
+    assert f"error: gait fast ({gait}) on robot centipede-n6: the left legs" in err, err
+    assert "(body_deg, leg_deg in its file)" in err

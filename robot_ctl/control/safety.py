@@ -782,8 +782,11 @@ def _joint_label(jointmap: JointMap, j: int) -> str:
 
 
 def _gait_name(generator: object) -> str:
+    """The gait's name for messages, with the file it was read from (`GaitParams.source`)."""
     params = getattr(generator, "params", None)
-    return str(getattr(params, "name", None) or getattr(generator, "name", "?"))
+    name = str(getattr(params, "name", None) or getattr(generator, "name", "?"))
+    source = getattr(params, "source", None)
+    return f"{name} ({source.path})" if source is not None else name
 
 
 # -- slew limiting -----------------------------------------------------------------------------
