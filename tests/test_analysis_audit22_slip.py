@@ -102,6 +102,15 @@ def test_the_python_table_row_and_heatmap_mark_a_transient_only_trial(
         assert any("transient_only (transient only)" in t for t in notes), notes
     finally:
         plt.close(fig)
+    # As `analyze --table --heatmap` passes it: the row with its error (review29R 2) is still
+    # named under the map, not left out unsaid.
+    rows[1] = {**rows[1], "error": "no limit-cycle step length (transient only)"}
+    fig = heatmap_figure(rows, [whole])
+    try:
+        notes = [t.get_text() for t in fig.texts]
+        assert any("transient_only (transient only)" in t for t in notes), notes
+    finally:
+        plt.close(fig)
 
 
 def test_a_one_cycle_trial_has_no_step_unless_its_first_cycle_is_taken(trials: Path) -> None:

@@ -322,10 +322,10 @@ def heatmap_figure(
     from robot_ctl.model.plots import STEP_CMAP, step_norm
 
     good = [r for r in rows if not r.get("error") and _finite(r.get("step_cm_mean"))]
-    unmeasured = [
+    unmeasured = [  # analysed (they have a gait), with no step: `analyze` gives them an error
         f"{r['trial']} ({TRANSIENT_ONLY if r.get('step_from') == TRANSIENT_ONLY else 'no step'})"
         for r in rows
-        if not r.get("error") and not _finite(r.get("step_cm_mean"))
+        if r.get("gait") is not None and not _finite(r.get("step_cm_mean"))
     ]
     if not good:
         raise DataError(
