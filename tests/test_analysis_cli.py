@@ -289,6 +289,13 @@ def test_the_table_csv_can_go_to_stdout(tmp_path: Path) -> None:
     lines = done.stdout.splitlines()
     assert lines[0].startswith("trial,gait,n_modules,"), "the CSV, written before the table"
     assert lines[2].split()[:3] == ["trial", "gait", "n"] and lines[-1] == "wrote /dev/stdout"
+    # Redirected to a file (review29Q 1): the CSV had replaced the file, the table was lost.
+    out = tmp_path / "out.txt"
+    with out.open("w") as stream:
+        argv = [robotctl, "analyze", str(trial), "--table", "--csv", "/dev/stdout"]
+        done = subprocess.run(argv, stdout=stream, stderr=subprocess.PIPE, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert out.read_text().splitlines() == lines
 
 
 def test_the_table_replaces_an_earlier_table_but_no_other_file(
@@ -310,9 +317,14 @@ def test_the_table_replaces_an_earlier_table_but_no_other_file(
     robot.write_text("name: mine\nn_modules: 6\n", encoding="utf-8")
     assert main([*argv, str(robot)]) == ExitCode.USAGE
     err = capsys.readouterr().err
-    assert f"--csv {robot} exists and is not a table analyze wrote (its first line: " in err
-    assert "'name: mine'" in err and "or delete" in err
+    assert f"--csv {robot} exists and is not a table analyze wrote (it begins 'name: mine')" in err
+    assert "or delete" in err
     assert robot.read_text(encoding="utf-8") == "name: mine\nn_modules: 6\n"
+    blank_first = tmp_path / "blank_first.yaml"  # review29Q 3: a blank first line let it through
+    blank_first.write_text("\n# my robot\nname: x\n", encoding="utf-8")
+    assert main([*argv, str(blank_first)]) == ExitCode.USAGE
+    assert "(it begins '# my robot')" in capsys.readouterr().err
+    assert blank_first.read_text(encoding="utf-8") == "\n# my robot\nname: x\n"
 
 
 def test_a_robot_given_that_is_not_the_trials_is_told_to_drop_the_flag(

@@ -15,7 +15,7 @@ import csv
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, TextIO, cast
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -281,16 +281,21 @@ def write_csv(
 
     def write(tmp: Path) -> None:
         with open(tmp, "w", newline="", encoding="utf-8") as stream:
-            writer = csv.DictWriter(stream, fieldnames=list(COLUMNS), extrasaction="ignore")
-            writer.writeheader()
-            for r in rows:
-                writer.writerow({k: _csv_value(v) for k, v in r.items()})
+            write_csv_rows(rows, stream)
 
     if outputs is not None:
         outputs.write(path, write)
     else:
         write_replacing(path, write)
     return path
+
+
+def write_csv_rows(rows: Sequence[dict[str, object]], stream: TextIO) -> None:
+    """The rows as CSV with the columns of `COLUMNS` onto an open text `stream`."""
+    writer = csv.DictWriter(stream, fieldnames=list(COLUMNS), extrasaction="ignore")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: _csv_value(v) for k, v in r.items()})
 
 
 def _csv_value(value: object) -> object:

@@ -521,7 +521,12 @@ def _many(
             raise DataError(f"--heatmap: {err.message}", err.fix) from None
     try:
         with replaced_together() as outputs:
-            if args.csv:
+            if args.csv and _is_own_stdout(Path(args.csv)):
+                from robot_ctl.analysis.table import write_csv_rows
+
+                write_csv_rows(rows, sys.stdout)  # a reopened /dev/stdout would truncate it
+                written.append(args.csv)
+            elif args.csv:
                 written.append(str(_write_csv(rows, Path(args.csv), outputs)))
             if figure is not None:
                 written += [str(p) for p in save_figure(figure, out_dir / "heatmap", outputs)]
@@ -579,7 +584,10 @@ def _is_mcap(path: Path) -> bool:
 
 def _check_csv_target(path: Path, trials: list[Path]) -> None:
     """UsageError when `--csv` names a directory, one of the trials given, or any MCAP file: the
-    table must never be written over a recording; nor a file named "-", meant as stdout."""
+    table must never be written over a recording; nor a file named "-", meant as stdout.
+    This command's own stdout (/dev/stdout, also redirected to a file) is written to as it is."""
+    if _is_own_stdout(path):
+        return
     if str(path) == "-":
         raise UsageError(
             "--csv -: analyze takes no '-' for stdout (it would write a file named '-')",
@@ -600,7 +608,7 @@ def _check_csv_target(path: Path, trials: list[Path]) -> None:
     first = _first_line(path)
     if first is not None and first and not first.startswith(TABLE_CSV_START):
         raise UsageError(
-            f"--csv {path} exists and is not a table analyze wrote (its first line: "
+            f"--csv {path} exists and is not a table analyze wrote (it begins "
             f"{first[:60]!r}): writing the table would replace it",
             f"give a new file name, e.g. {path.with_name('table.csv')}, or delete {path} first",
         )
@@ -610,8 +618,9 @@ TABLE_CSV_START = "trial,gait,"  # the first columns of `robot_ctl.analysis.tabl
 
 
 def _first_line(path: Path) -> str | None:
-    """The first line of the plain file `path` (up to 4 KiB, undecodable bytes replaced), ""
-    for an empty one, None where there is no plain file to read."""
+    """The first line of the plain file `path` that is not blank (in its first 4 KiB,
+    undecodable bytes replaced), "" for a file of nothing but white space, None where there
+    is no plain file to read."""
     if not path.is_file():
         return None
     try:
@@ -620,7 +629,18 @@ def _first_line(path: Path) -> str | None:
     except OSError:
         return None  # written later, or refused with the reason then
     lines = head.decode("utf-8", "replace").lstrip("\ufeff").splitlines()
-    return lines[0] if lines else ""
+    return next((line for line in lines if line.strip()), "")
+
+
+def _is_own_stdout(path: Path) -> bool:
+    """Whether `path` is the file this process's stdout writes to (/dev/stdout, a pipe, or
+    the file a `> out.txt` made): reopening it would truncate what was printed already."""
+    try:
+        mine = os.fstat(sys.stdout.fileno())
+        theirs = os.stat(path)
+    except (OSError, ValueError, AttributeError):
+        return False  # no stdout with a descriptor (captured in-process), or no such file
+    return (mine.st_dev, mine.st_ino) == (theirs.st_dev, theirs.st_ino)
 
 
 def _write_csv(rows: list[dict], path: Path, outputs: Outputs) -> Path:
