@@ -13,6 +13,9 @@ import time
 from typing import Any
 
 SCHEMA_VERSION = 1
+KIND_VERSIONS = {"state": 2}
+"""Kinds whose payload changed meaning since version 1: `state` 2 gives position_rad, speed_rad_s
+and load's sign in the joint's frame (that of cmd's goal_rad), 1 in the servo's (tick 512 = 0)."""
 TWO_PI = 2.0 * math.pi
 KINDS = ("cmd", "state", "loop", "event", "mocap")
 
@@ -20,8 +23,8 @@ _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 
 def schema_name(kind: str) -> str:
-    """The `schema` field value for a message kind, e.g. `robotctl.cmd/1`."""
-    return f"robotctl.{kind}/{SCHEMA_VERSION}"
+    """The `schema` field value for a message kind, e.g. `robotctl.cmd/1`, `robotctl.state/2`."""
+    return f"robotctl.{kind}/{KIND_VERSIONS.get(kind, SCHEMA_VERSION)}"
 
 
 def encode(kind: str, body: dict[str, Any], t_ns: int | None = None) -> bytes:

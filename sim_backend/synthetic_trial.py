@@ -47,7 +47,6 @@ from robot_ctl.config import RobotConfig, default_robot_path, load_robot
 from robot_ctl.control.jointmap import JointMap
 from robot_ctl.control.ramps import minimum_jerk
 from robot_ctl.gait import GaitGenerator, GaitParams, parse_gait
-from robot_ctl.hal.units import RAD_PER_TICK
 from robot_ctl.model import se2
 from robot_ctl.model.geometry import RobotGeometry
 from robot_ctl.model.kinematics import body_shape
@@ -296,7 +295,7 @@ def write_synthetic_trial(path: Path | str, spec: SyntheticSpec | None = None) -
             hidden_feet.reshape(t_frames.size, -1),
             module_ids,
             foot_ids,
-            ids,
+            jm,
             state_ticks,
         )
     finally:
@@ -532,7 +531,7 @@ def _write_all(
     hidden_feet: np.ndarray,
     module_ids: list[int],
     foot_ids: list[list[int]] | None,
-    servo_ids: list[int],
+    jm: JointMap,
     state_ticks: list[list[int]] | None,
 ) -> None:
     """Log commands and frames in time order (the way a live run interleaves them)."""
@@ -554,7 +553,7 @@ def _write_all(
             t_ns, kind, payload = cmd_items[j]
             recorder.log(kind, payload, t_ns)
             if state_ticks is not None:
-                _log_state(recorder, spec, servo_ids, state_ticks[j], j, t_ns)
+                _log_state(recorder, spec, jm, state_ticks[j], j, t_ns)
             j += 1
         if f == t_frames.size:
             break
@@ -589,16 +588,16 @@ def _write_all(
 
 
 def state_body(
-    tick: int, servo_ids: Sequence[int], ticks: Sequence[int], chosen: Sequence[int]
+    tick: int, jm: JointMap, ticks: Sequence[int], chosen: Sequence[int]
 ) -> dict[str, object]:
-    """The `/state` body of command `tick` reading back the servos at indices `chosen` of
-    `servo_ids`, at goal `ticks` (servo order; positions in rad from the centre tick 512)."""
+    """The `/state` body of command `tick` reading back the servos at indices `chosen` of `jm`'s
+    servo order, at goal `ticks` (servo order; angles in the joint's frame, as a run's)."""
     return {
         "tick": tick,
         "servos": [
             {
-                "id": servo_ids[k],
-                "position_rad": round((ticks[k] - 512) * RAD_PER_TICK, 6),
+                "id": int(jm.servo_ids[k]),
+                "position_rad": round(float(jm.servo_from_ticks(k, ticks[k])), 6),
                 "position_ticks": ticks[k],
                 "speed_rad_s": 0.0,
                 "load": 0.0,
@@ -616,17 +615,18 @@ def state_body(
 def _log_state(
     recorder: TrialRecorder,
     spec: SyntheticSpec,
-    servo_ids: list[int],
+    jm: JointMap,
     ticks: list[int],
     j: int,
     t_ns: int,
 ) -> None:
     """One `/state` readback after command j: all servos, or `state_servos` of them in turn."""
-    count = len(servo_ids) if spec.state_servos is None else spec.state_servos
-    first = (j * count) % len(servo_ids)
-    chosen = [(first + k) % len(servo_ids) for k in range(min(count, len(servo_ids)))]
+    servos = jm.size
+    count = servos if spec.state_servos is None else spec.state_servos
+    first = (j * count) % servos
+    chosen = [(first + k) % servos for k in range(min(count, servos))]
     if spec.state_flicker_ticks and j % 2:
         ticks = [tick + spec.state_flicker_ticks for tick in ticks]
-    body = state_body(j, servo_ids, ticks, chosen)
+    body = state_body(j, jm, ticks, chosen)
     t_read = t_ns + 300_000  # read back 0.3 ms after the command went out
     recorder.log("state", messages.encode("state", body, t_read), t_read)

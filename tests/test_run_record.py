@@ -332,6 +332,7 @@ def test_state_angles_are_the_joints_in_the_frame_of_the_commands(tmp_path: Path
             if channel.topic == "/cmd" and body["mode"] == "gait":
                 goals[body["tick"]] = dict(zip(body["ids"], body["goal_rad"], strict=True))
             elif channel.topic == "/state":
+                assert body["schema"] == "robotctl.state/2", body["schema"]  # /1: servo frame
                 for s in body["servos"]:
                     read.append(
                         (

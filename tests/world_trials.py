@@ -107,7 +107,7 @@ def write_world_trial(
         reads = [(j * state_every_s + 3e-4, [j % len(ids)]) for j in range(count)]
     for j, (t_r, servos) in enumerate(reads):
         ticks = jm.to_ticks(at(np.array([t_r]), history.joints)[0]).tolist()
-        body = state_body(j, ids, ticks, servos)
+        body = state_body(j, jm, ticks, servos)
         t_ns = T0_NS + round(t_r * 1e9)
         items.append((t_ns, "state", messages.encode("state", body, t_ns)))
     meta = {
