@@ -63,18 +63,16 @@ def start_sidecar() -> subprocess.Popen[bytes]:
 
 
 def spec_for(path: Path, bus: str = "sim") -> SidecarSpec:
-    return SidecarSpec(record=RecordSpec(str(path), {"test": "sidecar end", "bus": bus}))
+    return SidecarSpec(record=RecordSpec(str(path), {"test": "sidecar end"}), bus=bus)
 
 
-def test_a_killed_controller_leaves_one_plain_line_and_a_file_that_says_so(tmp_path: Path) -> None:
+def _killed_controller(spec: SidecarSpec) -> tuple[int, str, int]:
     """The controller's side as a SIGKILL leaves it: the status pipe's reader is gone, the
-    stream stops mid-frame without the end frame. The sidecar prints no traceback, one line
-    on stderr, and closes the file with a `fault` event and a `trial_abort` record."""
-    path = tmp_path / "t.mcap"
+    stream stops mid-frame without the end frame. (exit code, stderr, t0 ns of the trial)."""
     proc = start_sidecar()
     assert proc.stdin is not None and proc.stdout is not None and proc.stderr is not None
     try:
-        proc.stdin.write(spec_frame(spec_for(path, "/dev/ttyUSB0").to_json()))
+        proc.stdin.write(spec_frame(spec.to_json()))
         proc.stdin.flush()
         assert b'"ready"' in proc.stdout.readline()
         proc.stdout.close()  # the controller is gone: nobody reads the status any more
@@ -93,6 +91,14 @@ def test_a_killed_controller_leaves_one_plain_line_and_a_file_that_says_so(tmp_p
             proc.kill()
             proc.wait()
         proc.stderr.close()
+    return code, stderr, t0
+
+
+def test_a_killed_controller_leaves_one_plain_line_and_a_file_that_says_so(tmp_path: Path) -> None:
+    """The sidecar prints no traceback, its line on stderr, and closes the file with a
+    `fault` event and a `trial_abort` record."""
+    path = tmp_path / "t.mcap"
+    code, stderr, t0 = _killed_controller(spec_for(path, "/dev/ttyUSB0"))
     assert "Traceback" not in stderr and "Error" not in stderr, stderr
     assert stderr.strip().splitlines() == [
         f"robotctl sidecar: {VANISHED_IN_TRIAL}; the trial file {path} is closed",
@@ -120,6 +126,24 @@ def test_a_killed_controller_leaves_one_plain_line_and_a_file_that_says_so(tmp_p
     first_line = format_info(trial_info(tmp_path / "fixed.mcap")).splitlines()[0]
     assert "from a complete file (nothing was lost)" in first_line, first_line
     assert "the trial did not end normally" in first_line and VANISHED_IN_TRIAL in first_line
+
+
+@pytest.mark.parametrize(
+    ("bus", "warned"),
+    [("sim", None), (None, "  warning: if it drove a robot, its servos may still hold torque")],
+)
+def test_the_torque_warning_of_a_killed_controller_goes_by_its_bus(
+    tmp_path: Path, bus: str | None, warned: str | None
+) -> None:
+    """review29Q 2: the warning went by the recording's metadata, so `run --sim` with
+    telemetry but no trial file warned of servos holding torque."""
+    code, stderr, _ = _killed_controller(SidecarSpec(record=None, bus=bus))
+    lines = stderr.strip().splitlines()
+    assert code == 0 and lines[0] == f"robotctl sidecar: {VANISHED_IN_TRIAL}", stderr
+    if warned is None:
+        assert len(lines) == 1, stderr
+    else:
+        assert lines[1].startswith(warned), stderr
 
 
 def test_a_stream_ended_without_the_end_frame_before_any_trial_says_the_controller_vanished(

@@ -586,6 +586,7 @@ def _run_trial(
                 telemetry=None if args.no_telemetry else _telemetry_spec(args, plan, robot_yaml),
                 record=record,
                 mocap=mocap,
+                bus="sim" if args.sim else str(args.port),
             )
             if spec.telemetry or spec.record or spec.mocap:
                 # Telemetry, recording and the NatNet ingest run in their own process: no thread of

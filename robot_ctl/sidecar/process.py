@@ -251,7 +251,7 @@ def _serve(status: StatusPipe) -> int:
 def _torque_left_on_warning(spec: SidecarSpec) -> str:
     """What a controller killed mid-trial left behind: nothing switched the servos' torque
     off, so they hold their last goal. Empty for `run --sim` (simulated servos)."""
-    bus = spec.record.metadata.get("bus") if spec.record is not None else None
+    bus = spec.bus
     if bus == "sim":
         return ""
     whose = f"the servos on {bus}" if bus else "if it drove a robot, its servos"

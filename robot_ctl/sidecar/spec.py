@@ -42,11 +42,13 @@ class RecordSpec:
 
 @dataclass(frozen=True)
 class SidecarSpec:
-    """Everything the sidecar opens; each part may be absent."""
+    """Everything the sidecar opens; each part may be absent. `bus`: the servo bus the run
+    drives ("sim", or its port; None where not known), for what a killed run leaves behind."""
 
     telemetry: TelemetrySpec | None = None
     record: RecordSpec | None = None
     mocap: MocapTarget | None = None
+    bus: str | None = None
 
     def to_json(self) -> bytes:
         """The spec as JSON bytes (attachments base64)."""
@@ -71,4 +73,5 @@ class SidecarSpec:
             telemetry=TelemetrySpec(**data["telemetry"]) if data.get("telemetry") else None,
             record=RecordSpec(**record) if record else None,
             mocap=MocapTarget(**data["mocap"]) if data.get("mocap") else None,
+            bus=data.get("bus"),
         )
