@@ -42,6 +42,7 @@ def test_a_killed_world_stops_the_trial_with_exit_8_and_says_why(
     assert info["torque_off"] is True
     assert main(["info", str(trial)]) == 0
     lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == f"{trial}: file finished, but the trial stopped with exit 8", lines[0]
     assert lines[2].startswith("  trial: the simulated world (pid ") and lines[2].endswith(
         "(exit 8); torque off"
     ), lines[:4]

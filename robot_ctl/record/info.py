@@ -463,6 +463,9 @@ def format_info(info: dict[str, Any]) -> str:
         state += f"; {ended_early}" if ended_early else ""
     elif ended_early:
         state = f"recording closed, but {ended_early}"
+    elif info["finished"] and (info.get("stop") or {}).get("exit_code", 0) != 0:
+        # The file is whole; the trial it holds stopped on a fault (its line below says which).
+        state = f"file finished, but the trial stopped with exit {info['stop']['exit_code']}"
     elif info["finished"]:
         state = "finished normally"
     else:
