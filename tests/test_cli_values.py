@@ -133,6 +133,9 @@ def test_printed_recover_commands_quote_a_path_with_spaces(
         (["model", "step", "--gait", "body60", "--freqq=1"], "did you mean --freq?"),
         (["gait", "list", "--zzzz"], "robotctl gait list: error: unrecognized arguments: --zzzz "
          "(see robotctl gait list --help)"),
+        # No flag is hinted for "--" or what follows it ("did you mean --mu?": review29Q 7).
+        (["run", "--sim", "--gait", "body15", "--", "--cycles"], "unrecognized arguments: -- "
+         "--cycles (see robotctl run --help)"),
     ],
 )  # fmt: skip
 def test_a_mistyped_flag_gets_its_commands_usage_and_the_flag_meant(

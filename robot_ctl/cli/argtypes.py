@@ -33,6 +33,8 @@ class CommandParser(argparse.ArgumentParser):
         """The hint "; did you mean --cycles?" for the first unknown flag close to one of this
         command's, with a pointer to its help; else the pointer only."""
         flags = [f for f in self._option_string_actions if f.startswith("--")]
+        if "--" in words:  # what follows it is not meant as a flag
+            words = words[: words.index("--")]
         for word in words:
             if word.startswith("-"):
                 close = difflib.get_close_matches(word.split("=", 1)[0], flags, n=1, cutoff=0.6)
