@@ -187,7 +187,7 @@ def test_the_preset_list_is_right_that_the_shipped_robots_refuse_hybrid60_15(n: 
 
 @pytest.mark.parametrize(
     ("name", "shown"),
-    [("body75", "--gait body63"), ("hybrid60_40", "--gait hybrid43_28"), ("body90", "body63")],
+    [("body75", "--gait body63"), ("hybrid60_40", "--gait hybrid43_28.7"), ("body90", "body63")],
 )
 def test_a_colliding_gait_is_told_the_largest_amplitudes_that_pass_and_they_do(
     name: str, shown: str
@@ -202,8 +202,12 @@ def test_a_colliding_gait_is_told_the_largest_amplitudes_that_pass_and_they_do(
     assert "robot_ctl.control" not in fix and "together" not in fix
     suggested = fix.rsplit("--gait ", 1)[1].rstrip(")")
     check_gait(robot, GaitGenerator(parse_gait(suggested), 6))  # passes
-    body, leg = parse_gait(suggested).body_amp, parse_gait(suggested).leg_amp
-    one_more = GaitParams(name="x", body_amp=body + math.radians(1), leg_amp=leg)
+    asked = parse_gait(name)
+    body = parse_gait(suggested).body_amp
+    ratio = asked.leg_amp / asked.body_amp  # kept (review29Q 5: floored apart, it had drifted)
+    assert parse_gait(suggested).leg_amp == pytest.approx(body * ratio, abs=math.radians(0.05))
+    more = body + math.radians(1)
+    one_more = GaitParams(name="x", body_amp=more, leg_amp=more * ratio)
     with pytest.raises(UnsafeGaitError):  # and is the largest, to the degree
         check_gait(robot, GaitGenerator(one_more, 6))
     from_file = GaitParams(name="mine", body_amp=math.radians(75), leg_amp=0.0)

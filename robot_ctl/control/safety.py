@@ -463,7 +463,7 @@ def _largest_clear(
     from dataclasses import replace
 
     from robot_ctl.gait.generator import GaitGenerator
-    from robot_ctl.gait.names import is_gait_name
+    from robot_ctl.gait.names import format_degrees, is_gait_name
 
     required = robot.safety.collision_clearance_m
 
@@ -479,17 +479,27 @@ def _largest_clear(
             low = mid
         else:
             high = mid
-    body = math.floor(math.degrees(low * params.body_amp))
-    leg = math.floor(math.degrees(low * params.leg_amp))
-    while (body or leg) and not clear(math.radians(body), math.radians(leg)):
-        body, leg = max(body - 1, 0), max(leg - 1, 0)
-    if not (body or leg):
+    # Whole degrees of the larger amplitude, the other in proportion to 0.1°: the largest that
+    # passes (the envelope's clearance need not shrink evenly, so each is checked).
+    big, small = sorted((params.body_amp, params.leg_amp), reverse=True)
+    ratio = small / big
+    found = None
+    for whole in range(math.floor(math.degrees(low * big) + 1e-9), 0, -1):
+        other = round(whole * ratio, 1)
+        body, leg = (whole, other) if params.body_amp >= params.leg_amp else (other, whole)
+        if clear(math.radians(body), math.radians(leg)):
+            found = (body, leg)
+            break
+    if found is None:
         return ""
-    text = f"; on this robot it passes up to body {body}°, leg {leg}°"
+    body_deg, leg_deg = (format_degrees(v) for v in found)
+    text = f"; on this robot it passes up to body {body_deg}°, leg {leg_deg}°"
     if not is_gait_name(params.name):
         return text + " (body_deg, leg_deg in its file)"
-    kind = "hybrid" if body and leg else "body" if body else "leg"
-    named = f"hybrid{body}_{leg}" if kind == "hybrid" else f"{kind}{body or leg}"
+    if params.body_amp and params.leg_amp:
+        named = f"hybrid{body_deg}_{leg_deg}"
+    else:
+        named = f"body{body_deg}" if params.body_amp else f"leg{leg_deg}"
     return text + f" (--gait {named})"
 
 
