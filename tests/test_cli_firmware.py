@@ -123,9 +123,16 @@ def test_set_id(u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]) -> None:
     assert main([*base, "--from", "77", "--to", "78"]) == ExitCode.CONFIG
     assert "no servo answers at id 77" in capsys.readouterr().err
     assert main([*base, "--from", "1", "--to", "13"]) == ExitCode.OK
-    assert "servo 1 is now id 13 (AX-12A" in capsys.readouterr().out
+    out, err = capsys.readouterr()
+    assert "servo 1 is now id 13 (AX-12A" in out and "its servo_id in the robot YAML" in out
+    assert "warning" not in err
     assert u2d2.servos[1].servo_id == 13
     assert main([*base, "--from", "1", "--to", "300"]) == ExitCode.USAGE
+    capsys.readouterr()
+    # Back to the factory id, as for a spare: told what that means (review29W 6).
+    assert main([*base, "--from", "13", "--to", "1"]) == ExitCode.OK
+    err = capsys.readouterr().err
+    assert "warning: id 1 is the id every new AX-12A ships with" in err, err
 
 
 def test_set_id_with_no_servo_answering_at_all_is_a_bus_fault_naming_port_and_baud(

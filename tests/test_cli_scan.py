@@ -89,7 +89,22 @@ def test_scan_shows_which_servos_hold_torque(
     code, out, _ = scan(capsys, "--port", u2d2.port_path, "--ids", "1-5", *LATENCY)
     lines = out.strip().splitlines()
     assert lines[0].split()[5] == "torque"
-    assert [line.split()[-2] for line in lines[1:]] == ["off", "on", "off"]
+    assert [line.split()[-3] for line in lines[1:]] == ["off", "on", "off"]
+
+
+def test_scan_reads_each_servos_position_for_its_zero_offset(
+    u2d2: VirtualU2D2, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """review29W 1: no command read a joint's position, so a builder could not calibrate
+    zero_offset_ticks (a joint held at its neutral pose, torque off: that reading)."""
+    code, out, _ = scan(capsys, "--port", u2d2.port_path, "--ids", "1-5", "--json", *LATENCY)
+    assert code == ExitCode.OK
+    rows = {row["id"]: row["position_ticks"] for row in json.loads(out)}
+    assert rows == {i: u2d2.servos[i].present_position for i in (1, 2, 5)}
+    code, out, _ = scan(capsys, "--port", u2d2.port_path, "--ids", "1-5", *LATENCY)
+    lines = out.strip().splitlines()
+    assert lines[0].split()[6] == "position"
+    assert [int(line.split()[-2]) for line in lines[1:]] == [rows[i] for i in (1, 2, 5)]
 
 
 def test_no_servo_found_prints_an_empty_list_and_exits_bus(

@@ -124,3 +124,24 @@ def test_direction_minus_one_reaches_the_servo_mirrored(tmp_path: Path) -> None:
     peak_plain = max(plain, key=lambda g: abs(g - 512))
     peak_mirrored = max(mirrored, key=lambda g: abs(g - 512))
     assert abs((peak_plain - 512) + (peak_mirrored - 512)) <= 2
+
+
+def test_a_real_port_run_with_the_template_calibration_is_warned(
+    tmp_path: Path, u2d2: tuple[VirtualU2D2, Counting], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """review29W 2: `run --port` with the shipped robot (or a copy never calibrated) ran
+    without a word, though a joint's zero offset and sign decide where the real joint goes."""
+    dev, _ = u2d2
+    copy = tmp_path / "mine.yaml"
+    copy.write_text(BASE, encoding="utf-8")
+    assert _run(dev.port_path, copy, "body15") == 0
+    err = capsys.readouterr().err
+    assert (
+        f"warning: robot centipede-n4 ({copy}) has the zero offsets and directions of the " in err
+    )
+    assert "shipped template robot_n4.yaml" in err and "robotctl scan" in err, err
+    calibrated = _robot(
+        tmp_path, BODY7, BODY7.replace("zero_offset_ticks: 512", "zero_offset_ticks: 509")
+    )
+    assert _run(dev.port_path, calibrated, "body15") == 0
+    assert "shipped template" not in capsys.readouterr().err

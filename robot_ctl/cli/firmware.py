@@ -429,6 +429,16 @@ def set_id_command(args: argparse.Namespace) -> int:
     print(
         f"servo {args.from_id} is now id {info.id} ({model}, firmware "
         f"{'?' if info.firmware is None else info.firmware}); "
-        "update the robot config if it is part of a robot"
+        "if it drives a joint, its servo_id in the robot YAML must be this id"
     )
+    if info.id == FACTORY_ID:
+        print(
+            f"robotctl firmware: warning: id {FACTORY_ID} is the id every new AX-12A ships with: "
+            "a robot servo there answers together with the next new servo plugged in (and "
+            "`set-id --from 1` would renumber both); keep it for spares",
+            file=sys.stderr,
+        )
     return ExitCode.OK
+
+
+FACTORY_ID = 1  # a new AX-12A's id; the shipped robots leave it free

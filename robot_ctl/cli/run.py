@@ -23,6 +23,7 @@ from robot_ctl.cli.sim_world import SimRun, add_world_flags
 from robot_ctl.cli.terminal import rewritten_line
 from robot_ctl.config import default_robot_path, load_robot
 from robot_ctl.config.firmware import default_firmware_path
+from robot_ctl.config.robot import template_calibration_warning
 from robot_ctl.control.realtime import CpuWakeLatencyHold, enable_realtime, reset_to_normal
 from robot_ctl.control.safety import (
     double_stance_warning,
@@ -501,6 +502,9 @@ def _run_command(args: argparse.Namespace, runners: list[TrialRunner]) -> int:
     )
     if load:
         print(f"robotctl run: warning: {load}", file=sys.stderr)
+    template = template_calibration_warning(robot) if sim is None else None
+    if template:
+        print(f"robotctl run: warning: {template}", file=sys.stderr)
     record = _record_spec(args, plan, robot_yaml, sim) if args.record is not None else None
     status.start()  # no earlier: a refusal above leaves no thread behind
     recorded_to: list[Path] = []  # the trial file, once the sidecar has made it

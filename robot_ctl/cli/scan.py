@@ -1,5 +1,5 @@
-"""`robotctl scan`: list every servo on a bus with id, model, firmware, voltage, temperature and
-torque.
+"""`robotctl scan`: list every servo on a bus with id, model, firmware, voltage, temperature,
+torque and position (ticks).
 
 Exit codes: 0 when at least one servo answered and none reported trouble; 6 (ALARM) when a servo
 answered with alarm bits (it is still listed, with its alarms); 5 (BUS) when no servo answered,
@@ -46,6 +46,7 @@ class FoundServo:
     temperature_c: float | None
     alarms: list[str] = field(default_factory=list)
     torque_on: bool | None = None
+    position_ticks: int | None = None  # Present Position: a joint's zero offset, read limp
 
 
 @dataclass
@@ -148,6 +149,7 @@ def probe_servo(bus: ServoBus, servo_id: int) -> FoundServo:
     voltage = value(lambda: bus.read(servo_id, "present_voltage"))
     temperature = value(lambda: bus.read(servo_id, "present_temperature"))
     torque = value(lambda: bus.read(servo_id, "torque_enable"))
+    position = value(lambda: bus.read(servo_id, "present_position"))
     return FoundServo(
         id=servo_id,
         model=model if model is not None else -1,
@@ -156,6 +158,7 @@ def probe_servo(bus: ServoBus, servo_id: int) -> FoundServo:
         temperature_c=None if temperature is None else float(temperature),
         alarms=sorted(alarms),
         torque_on=None if torque is None else bool(torque),
+        position_ticks=position,
     )
 
 
@@ -163,7 +166,7 @@ def format_table(report: ScanReport) -> str:
     """A human-readable table of the servos found."""
     lines = [
         f"{'id':>3}  {'model':>6}  {'firmware':>8}  {'voltage':>8}  {'temp':>6}  {'torque':>6}  "
-        "alarms"
+        f"{'position':>8}  alarms"
     ]
     for s in report.servos:
         model = "AX-12A" if s.model == 12 else str(s.model)
@@ -172,9 +175,10 @@ def format_table(report: ScanReport) -> str:
         firmware = "?" if s.firmware is None else str(s.firmware)
         alarms = ", ".join(s.alarms) or "-"
         torque = {True: "on", False: "off", None: "?"}[s.torque_on]
+        position = "?" if s.position_ticks is None else str(s.position_ticks)
         lines.append(
             f"{s.id:>3}  {model:>6}  {firmware:>8}  {voltage:>8}  {temperature:>6}  {torque:>6}  "
-            f"{alarms}"
+            f"{position:>8}  {alarms}"
         )
     return "\n".join(lines)
 
@@ -200,7 +204,8 @@ def run_scan(args: argparse.Namespace) -> int:
     with DynamixelBus(port, baud=args.baud, latency_timer_ms=latency) as bus:
         report = scan_bus(bus, ids)
     if args.json:
-        keys = ("id", "model", "firmware", "voltage_v", "temperature_c", "torque_on", "alarms")
+        keys = ("id", "model", "firmware", "voltage_v", "temperature_c", "torque_on",
+                "position_ticks", "alarms")  # fmt: skip
         rows = [{k: asdict(s)[k] for k in keys} for s in report.servos]
         print(json.dumps(rows))
     elif report.servos:
@@ -306,6 +311,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--json",
         action="store_true",
         help="print a JSON list of {id, model, firmware, voltage_v, temperature_c, torque_on, "
-        "alarms}",
+        "position_ticks, alarms}",
     )
     parser.set_defaults(func=run_scan)

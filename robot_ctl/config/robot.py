@@ -241,6 +241,27 @@ def default_robot_path(n_modules: int = DEFAULT_MODULES) -> Path:
     return path
 
 
+def template_calibration_warning(robot: RobotConfig) -> str | None:
+    """The warning for a robot whose zero offsets and directions are those of the shipped
+    config for its module count (the template itself, or a copy whose calibration was never
+    done), None otherwise: a real joint then stands elsewhere than the gait and the collision
+    check assume, and a wrong sign lifts the stance foot."""
+    try:
+        shipped = load_robot(default_robot_path(robot.n_modules), check_mass=False)
+    except ConfigError:
+        return None
+    calibration = [(j.servo_id, j.zero_offset_ticks, j.direction) for _, _, j in robot.joints()]
+    template = [(j.servo_id, j.zero_offset_ticks, j.direction) for _, _, j in shipped.joints()]
+    if calibration != template:
+        return None
+    return (
+        f"robot {robot.name} ({robot.source}) has the zero offsets and directions of the shipped "
+        f"template {shipped.source.name}, not a calibration of your robot: each joint's zero pose "
+        "and sign decide where it goes\n  fix: calibrate a copy (README, 'First day with a new "
+        "robot': `robotctl scan` reads each joint's position) and pass --robot FILE"
+    )
+
+
 def load_robot(path: str | Path, *, check_mass: bool = True) -> RobotConfig:
     """Load and validate a robot YAML; raises ConfigError naming file, key path, value and fix.
     `check_mass=False` takes a `mass_kg` lighter than the robot's servos (a trial recorded
