@@ -580,6 +580,8 @@ def test_a_servo_shut_down_before_the_start_is_refused_before_torque_on(u2d2: Vi
         ({"cw_angle_limit": 0, "ccw_angle_limit": 0}, "is in wheel mode"),
         ({"cw_angle_limit": 400}, "has angle limits 400..1023 ticks, narrower than its joint's"),
         ({"status_return_level": 1}, "is at Status Return Level 1 (it does not answer writes)"),
+        # review29W 7: a servo that would not shut down when overheating ran without a word.
+        ({"shutdown": 32}, "has Shutdown mask 32 without overheating (4)"),
     ],
 )
 def test_servo_eeprom_settings_that_would_disobey_the_gait_are_refused_before_torque_on(

@@ -41,6 +41,7 @@ from robot_ctl.config.robot import MAX_SERVO_SPEED_DEG_S, RobotConfig
 from robot_ctl.control.jointmap import JointMap, TargetsLike
 from robot_ctl.errors import ConfigError, UnsafeGaitError
 from robot_ctl.gait.params import GaitParams, gait_at, require_resolved_wave
+from robot_ctl.hal.errors import AlarmBits
 from robot_ctl.hal.units import RATED_NO_LOAD_RPM, rpm_to_rad_s
 from robot_ctl.model.kinematics import body_segments, modules_two_apart, segment_distances
 
@@ -268,14 +269,18 @@ def check_servo_settings(
     cw_limits: npt.ArrayLike,
     ccw_limits: npt.ArrayLike,
     status_return_levels: npt.ArrayLike,
+    shutdown_masks: npt.ArrayLike,
 ) -> None:
     """Raise ConfigError, before torque on, for servo EEPROM settings that would make the servos
-    disobey the gait: wheel mode (CW and CCW Angle Limit 0: the servo turns without end instead
-    of holding goals), angle limits narrower than the joint's (the servo stops short of the
-    gait's goals, and no status reply to a SYNC_WRITE says so) and a Status Return Level below 2
-    (no replies to writes: torque on would look like a bus fault). Arrays in servo order."""
+    disobey the gait or harm themselves: wheel mode (CW and CCW Angle Limit 0: the servo turns
+    without end instead of holding goals), angle limits narrower than the joint's (the servo
+    stops short of the gait's goals, and no status reply to a SYNC_WRITE says so), a Status
+    Return Level below 2 (no replies to writes: torque on would look like a bus fault) and a
+    Shutdown mask without overheating (a stalled servo would go on driving while it burns, the
+    setting `firmware` refuses to write). Arrays in servo order."""
     cw, ccw = np.asarray(cw_limits), np.asarray(ccw_limits)
     srl = np.asarray(status_return_levels)
+    shutdown = np.asarray(shutdown_masks)
     problems = []
     for k in range(len(jointmap.servo_ids)):
         label = _joint_label(jointmap, k)
@@ -294,12 +299,17 @@ def check_servo_settings(
             problems.append(
                 f"{label} is at Status Return Level {int(srl[k])} (it does not answer writes)"
             )
+        if not int(shutdown[k]) & AlarmBits.OVERHEATING:
+            problems.append(
+                f"{label} has Shutdown mask {int(shutdown[k])} without overheating (4): it would "
+                "keep its torque on while it overheats"
+            )
     if problems:
         raise ConfigError(
             "; ".join(problems) + "; nothing was switched on",
             "`robotctl firmware apply --port PORT --robot "
             f"{shlex.quote(str(jointmap.robot.source))}` writes the "
-            "joints' angle limits and Status Return Level 2 (with torque off)",
+            "joints' angle limits, Status Return Level 2 and the Shutdown mask (with torque off)",
         )
 
 

@@ -668,7 +668,7 @@ class TrialRunner:
             self.jointmap,
             *(
                 [retrying(partial(self.bus.read, i, item)) for i in self.ids]
-                for item in ("cw_angle_limit", "ccw_angle_limit", "status_return_level")
+                for item in ("cw_angle_limit", "ccw_angle_limit", "status_return_level", "shutdown")
             ),
         )
         ticks = np.array([result.states[i].position_ticks for i in self.ids], dtype=np.int64)
