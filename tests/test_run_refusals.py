@@ -66,7 +66,7 @@ def test_a_run_at_a_baud_rate_no_servo_hears_is_a_bus_fault(sim_bus: SimBus) -> 
         )  # fmt: skip
     assert done.returncode == ExitCode.BUS, done.stderr
     assert "no servo of robot" in done.stderr and "at 57600 baud" in done.stderr
-    fix = done.stderr.split("fix:", 1)[1]
+    fix = done.stderr.split("error:", 1)[1].split("fix:", 1)[1]  # the error's, not a warning's
     assert "57600" not in fix and "1000000" in fix and "robotctl scan" in fix
 
 
