@@ -62,6 +62,7 @@ def test_apply_then_verify_is_clean_and_second_apply_sends_no_write(
     assert main(firmware("apply", u2d2.port_path)) == ExitCode.OK
     out = capsys.readouterr().out
     assert "wrote 44 settings (EEPROM 44, RAM 0) on 11 of 11 servos" in out
+    assert f"already matched (robot {ROBOT.source})" in out  # which file's limits (review29W 9)
     assert packets.counts["WRITE"] == 44
 
     assert main(firmware("verify", u2d2.port_path)) == ExitCode.OK

@@ -803,7 +803,8 @@ SIMULATED_NO_MARKERS_FIX = (
     "the simulated OptiTrack sent these frames without markers: its world fell behind on a "
     "busy machine (the run's summary warned of stale frames), or its marker dropout hid them "
     "(markers: dropout_rate in the --world file, or sim mocap's --marker-dropout); record "
-    "again on a quieter machine, with a lower --hz, or with less dropout"
+    "again on a quieter machine, at a lower --hz (run) or --fps (sim mocap), or with less "
+    "dropout"
 )
 """The fix for frames without module markers that came from `run --sim`'s simulated OptiTrack
 (`Trial.mocap_simulated`), where Motive and its marker map are not the cause."""

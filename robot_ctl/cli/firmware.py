@@ -293,7 +293,7 @@ def apply_command(args: argparse.Namespace) -> int:
         print(
             f"wrote {len(written)} setting{'' if len(written) == 1 else 's'} (EEPROM {eeprom}, "
             f"RAM {len(written) - eeprom}) on "
-            f"{servos} of {n} servos; {n - servos} already matched",
+            f"{servos} of {n} servos; {n - servos} already matched (robot {robot.source})",
             flush=True,
         )
     if moved:
