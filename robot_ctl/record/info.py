@@ -319,8 +319,10 @@ def trial_info(path: Path | str) -> dict[str, Any]:
             topic_stats.last_ns = t
             topic_stats.count += 1
             if message.topic == "/event" and b'"stop"' in message.payload:
-                readback = _readback_of_stop(message.payload) or readback
-                stop = _stop_of(message.payload) or stop
+                body = _stop_event(message.payload)
+                if body is not None:
+                    readback = _readback_of_stop(body) or readback
+                    stop = _stop_of(body) or stop
             if message.topic == MOCAP_TOPIC:
                 if t > _INT64_MAX:  # MCAP's log times are u64; robotctl's are monotonic ns
                     raise DataError(
@@ -595,14 +597,20 @@ def format_info(info: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _stop_of(payload: bytes) -> dict[str, Any] | None:
-    """{"reason", "exit_code", "torque_off"} of a stop event (`robot_ctl.control.trial`: why
-    the trial ended, the run's exit code, and whether every servo's torque went off), None for
-    another event or one without them."""
+def _stop_event(payload: bytes) -> dict[str, Any] | None:
+    """The decoded body of an `/event` payload that is a stop event, else None."""
     try:
         body = json.loads(payload)
-        if body.get("kind") != "stop":
-            return None
+    except ValueError:
+        return None
+    return body if isinstance(body, dict) and body.get("kind") == "stop" else None
+
+
+def _stop_of(body: dict[str, Any]) -> dict[str, Any] | None:
+    """{"reason", "exit_code", "torque_off"} of a stop event's body (`robot_ctl.control.trial`:
+    why the trial ended, the run's exit code, and whether every servo's torque went off), None
+    for one without them."""
+    try:
         detail = body.get("detail") or {}
         torque = detail.get("torque_off")
         return {
@@ -614,13 +622,12 @@ def _stop_of(payload: bytes) -> dict[str, Any] | None:
         return None
 
 
-def _readback_of_stop(payload: bytes) -> dict[str, int] | None:
-    """{"ticks", "unread_ticks"} from a stop event's detail (`robot_ctl.control.trial`: ticks
-    whose readback was tried, and those that read no servo), None for another event or a file
-    from before the counts."""
+def _readback_of_stop(body: dict[str, Any]) -> dict[str, int] | None:
+    """{"ticks", "unread_ticks"} from a stop event body's detail (`robot_ctl.control.trial`:
+    ticks whose readback was tried, and those that read no servo), None for a file from
+    before the counts."""
     try:
-        body = json.loads(payload)
-        detail = body["detail"] if body.get("kind") == "stop" else {}
+        detail = body["detail"]
         return {"ticks": int(detail["readback_ticks"]), "unread_ticks": int(detail["unread_ticks"])}
     except (ValueError, KeyError, TypeError, AttributeError, OverflowError):
         return None  # OverflowError: a count of Infinity, in a damaged or foreign file
