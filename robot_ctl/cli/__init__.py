@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import codecs
 import contextlib
 import importlib
 import io
@@ -16,6 +15,7 @@ from typing import Any, TextIO, cast
 
 from robot_ctl import __version__
 from robot_ctl.cli.argtypes import CommandParser
+from robot_ctl.cli.terminal import narrow_encoding
 from robot_ctl.errors import ExitCode, RobotCtlError
 from robot_ctl.interrupts import forget_stop_signals, interrupt_cause, note_stop_signal
 
@@ -112,7 +112,7 @@ def _printable_streams() -> Iterator[None]:
         elif (
             isinstance(stream, io.TextIOWrapper)
             and stream.errors in ("strict", "surrogateescape")
-            and not codecs.lookup(stream.encoding).name.startswith("utf")
+            and narrow_encoding(stream) is not None
         ):
             strict.append((stream, stream.errors))
             stream.reconfigure(errors="backslashreplace")

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from robot_ctl.atomic import Outputs, failed_output, replaced_together
+from robot_ctl.cli.terminal import narrow_encoding
 from robot_ctl.errors import DataError, ExitCode, UsageError
 
 if TYPE_CHECKING:  # imported lazily at run time: `robotctl --help` stays quick
@@ -547,7 +548,7 @@ def _many(
         print(json.dumps({"rows": json_safe(rows), "files": written}, indent=2))
     else:
         if args.table:
-            print(format_table(rows, _narrow_encoding(sys.stdout)))
+            print(format_table(rows, narrow_encoding(sys.stdout)))
         for name in written:
             print(f"wrote {name}")
     if failed:
@@ -555,18 +556,6 @@ def _many(
     if flag_errors:
         return int(ExitCode.USAGE)
     return int(ExitCode.DATA if failed else ExitCode.OK)
-
-
-def _narrow_encoding(stream: object) -> str | None:
-    """`stream`'s encoding where it cannot show Θ, ξ or μ (ASCII, Latin-1), else None."""
-    encoding = getattr(stream, "encoding", None)
-    if not isinstance(encoding, str):
-        return None
-    try:
-        "Θξμ±°".encode(encoding)
-    except (UnicodeEncodeError, LookupError):
-        return encoding
-    return None
 
 
 def _is_mcap(path: Path) -> bool:

@@ -2,9 +2,23 @@
 
 from __future__ import annotations
 
+import codecs
 import os
 import shutil
 from typing import TextIO
+
+
+def narrow_encoding(stream: object) -> str | None:
+    """The encoding of text `stream` when it is not a UTF one (ASCII, Latin-1: it cannot show
+    every character, µ, Θ or ξ), else None (also for a stream without an encoding)."""
+    encoding = getattr(stream, "encoding", None)
+    if not isinstance(encoding, str):
+        return None
+    try:
+        name = codecs.lookup(encoding).name
+    except LookupError:
+        return None
+    return None if name.startswith("utf") else encoding
 
 
 def redraws_in_place(out: TextIO) -> bool:
