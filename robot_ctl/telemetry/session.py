@@ -53,6 +53,7 @@ OPEN_TIMEOUT_S = 2.0
 
 _HOST_PORT_PROTOCOLS = {"tcp", "udp", "tls", "quic", "ws"}
 _OTHER_PROTOCOLS = {"unixsock-stream", "unixpipe", "serial", "vsock"}
+PORT_ZERO_WHY = "port 0 lets the system pick a port, which nobody could then connect to"
 _ENDPOINT = re.compile(r"(?P<proto>[a-z][a-z0-9\-]*)/(?P<addr>[^?#]+)(?P<rest>[?#].*)?")
 _CONFIG_SUFFIXES = (".json5", ".json", ".yaml", ".yml")
 
@@ -147,8 +148,7 @@ def validate_endpoint(endpoint: str, flag: str) -> str:
             raise UsageError(f"{flag} {endpoint!r}: unbalanced [ ] around the IPv6 host", example)
         if int(port) == 0:
             raise UsageError(
-                f"{flag} {endpoint!r}: port 0 lets the system pick a port, which nobody could "
-                "then connect to",
+                f"{flag} {endpoint!r}: {PORT_ZERO_WHY}",
                 fix=f"give the port, {example}",
             )
     elif proto not in _OTHER_PROTOCOLS:
@@ -240,8 +240,7 @@ def _refuse_port_zero(config: zenoh.Config, file: str | Path, listen: bool, conn
             port = match["addr"].rpartition(":")[2]
             if port.isdigit() and int(port) == 0:
                 raise UsageError(
-                    f"{CONFIG_FLAG} {file}: {which}/endpoints {endpoint!r}: port 0 lets the "
-                    "system pick a port, which nobody could then connect to",
+                    f"{CONFIG_FLAG} {file}: {which}/endpoints {endpoint!r}: {PORT_ZERO_WHY}",
                     f"give the port in the file, e.g. {DEFAULT_ENDPOINT}",
                 )
 
