@@ -141,6 +141,7 @@ def _monitor_screen(term: str) -> str:
     import threading
 
     from ports import free_port
+    from test_cli_router_monitor import read_all
 
     master, child = pty.openpty()
     nobody = f"tcp/127.0.0.1:{free_port()}"
@@ -152,18 +153,7 @@ def _monitor_screen(term: str) -> str:
     )
     os.close(child)
     screen: list[bytes] = []
-
-    def read_all() -> None:
-        while True:
-            try:
-                chunk = os.read(master, 4096)
-            except OSError:  # EIO once the child side closes
-                return
-            if not chunk:
-                return
-            screen.append(chunk)
-
-    reader = threading.Thread(target=read_all, daemon=True)
+    reader = threading.Thread(target=read_all, args=(master, screen), daemon=True)
     reader.start()
     assert monitor.wait(30) == 0, monitor.stderr.read() if monitor.stderr else ""
     reader.join(10)
